@@ -1,7 +1,7 @@
 """One virtual-fixture update (projection + general rule), fast kernel beside a naive pinv version.
 
 Run: ``.venv/bin/python -m pytest benchmarks/bench_fixtures.py`` (add ``-s`` to see the ratio line).
-Target (issue 8): under 20 us median for one update.
+Target (set when the fixtures were written): under 20 us median for one update.
 """
 
 import time

@@ -1,6 +1,6 @@
 """Servo-tick cost of FlexibleShaft.fit + jacobian beside the solve_bvp reference elastica.
 
-Run: ``.venv/bin/python -m pytest benchmarks/bench_flexible.py -s``. Targets (issue 4): fit + jacobian
+Run: ``.venv/bin/python -m pytest benchmarks/bench_flexible.py -s``. Targets (set when the model was written): fit + jacobian
 median < 20 us and p99 < 50 us on the 2-core machine. pytest-benchmark reports the median; the p99
 comes from a separate loop of single-call timings (printed, and stored in ``extra_info``).
 """

@@ -5,7 +5,7 @@ the same rendered frames of the breathing/beating surface (sigma-2 noise, uint8)
 Run: ``.venv/bin/python -m pytest benchmarks/bench_stereo.py -s`` (``-s`` shows the summary
 lines with fps and the SGBM/ours ratio measured in one run).
 
-Goals (issue 9): >= 30 fps tracking a 320 x 240 ROI with 8 x 6 control points and >= 15 fps
+Goals (Hager et al. track at video rate): >= 30 fps tracking a 320 x 240 ROI with 8 x 6 control points and >= 15 fps
 on a 640 x 480 ROI on this 2-core machine.  Timings are noisy (shared cores): reported, not
 asserted.
 """

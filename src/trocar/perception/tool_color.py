@@ -21,7 +21,7 @@ The tool is a mono-coloured cylinder.  Per image:
    A few iterations re-warp the window at the updated parameters.
 4. **Stereo.** Tip and axis are found independently in the left and right rectified images;
    if ``|v_left - v_right|`` is below a threshold the tip is triangulated (disparity
-   ``d = u_R - u_L``, the issue-9 :class:`~trocar.perception.StereoCamera`) and the two image
+   ``d = u_R - u_L``, the :class:`~trocar.perception.StereoCamera`) and the two image
    lines give the 3-D axis (intersection of the two back-projected planes).
 
 A match is reported *poor* (``ok=False``) when the fraction of the reference shaft pixels

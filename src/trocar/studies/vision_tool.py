@@ -354,7 +354,7 @@ def report(rows, summary):
         fig.tight_layout()
         figs.append(ReportFigure(f"tool_{s}_trace", f"{s} sequence ({r['tracker']} tracker), repeat {r['repeat']}", fig))
     notes = [
-        "Backgrounds are a fixed phantom per sequence kind (issue-9 renderer, rendered once per process, static during a "
+        "Backgrounds are a fixed phantom per sequence kind (the stereo-scene renderer, rendered once per process, static during a "
         "sequence); the tool is ray-cast per frame.",
         "Vision-only errors count only the frames whose match passed; the tracker's window was placed by the fused "
         "prediction (the paper's data flow, Fig. 10), so vision-only is not a stand-alone tracker.",
