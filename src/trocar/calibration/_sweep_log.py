@@ -631,7 +631,7 @@ def analyse_log(
         series, so the lag ``(L - I0) / s`` is overestimated by up to this fraction; the
         difference of the two walls' lags times this ratio over sqrt(3) enters the uncertainty.
     target_accuracy_deg : float
-        The accuracy the log is asked to determine the home to (the issue's goal: 0.3 deg). The result
+        The accuracy the log is asked to determine the home to (default 0.3 deg). The result
         is ``identified`` when ``home_uncertainty_deg <= target_accuracy_deg``. The noise part of the
         variance, ``sum_walls (1/4) g^T sigma^2 (J^T J)^-1 g`` (``g`` the gradient of the corrected
         contact over the hinge parameters), is the Cramer-Rao bound for Gaussian current noise (the
@@ -639,9 +639,14 @@ def analyse_log(
         ``coverage_factor * home_sd_noise_deg`` exceeds the target no estimator that uses this log alone
         can promise it either.
 
-    Other parameters set the segmentation (``rest_speed_deg_s``, ``max_speed_deg_s`` for the
-    position-jump check, ``min_travel_deg``) and the sample counts required of a sweep, of its
-    free motion and of its rise.
+    Other Parameters
+    ----------------
+    rest_speed_deg_s, max_speed_deg_s, min_travel_deg : float
+        The segmentation (``max_speed_deg_s`` is also the position-jump check).
+    min_sweep_samples, min_free_samples, min_rise_samples : int
+        The sample counts required of a sweep, of its free motion and of its rise.
+    min_free_deg, min_rise_a, free_span_deg, transient_margin_deg : float
+        The extent required of the free motion and of the rise, and the spans used to fit them.
 
     Returns
     -------

@@ -583,6 +583,8 @@ class FlexibleShaft:
             (Using the port's *direction* instead, eq. (22), leaves ``a`` ill-conditioned: an error in
             the port angle is amplified by ``3 L / (T0 - TL)``; see docs/flexion-model.md.)
 
+        Notes
+        -----
         Exactly one of ``p_tip`` and ``p_port`` must be given. The returned ``tip_position`` is the
         model's in both modes.
 

@@ -103,6 +103,8 @@ class FlexedShaftModel:
         A tip-fitted port farther than this from the known one is refused
         (:class:`InstrumentFitError`). ``None`` (default, the paper's controller): no check.
 
+    Notes
+    -----
     Raises (from :meth:`tip_and_jacobian_from`) :class:`InstrumentFitError` when the wrist tangent is
     missing, the port is unobservable (a straight shaft fitted from the tip) or too far from the
     known one; the fit's own ``ValidationError`` (``a`` outside ``(0, L)``, a tangent pointing

@@ -181,6 +181,8 @@ class ToolTrackerSystem(LeafSystem):
     rate_hz : float or None
         Declared rate (default event-driven).
 
+    Notes
+    -----
     A step needs a prediction (``inputs.prediction``; ``None`` is refused: a tool tracker only
     searches near a predicted pose).
     """

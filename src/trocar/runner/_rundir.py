@@ -258,6 +258,8 @@ class RunDirectory:
     wait : bool
         Wait for another process's lock instead of refusing (when ``lock`` is not given).
 
+    Notes
+    -----
     The manifest is written at construction (status ``"running"``) and again by
     :meth:`finish`, so an interrupted run still says what it was. The directory stays locked
     (:class:`RunDirectoryLock`) until :meth:`finish` or :meth:`close`.

@@ -39,6 +39,8 @@ class Recorder(LeafSystem):
     rate_hz : float or None
         Logging rate, or ``None`` to log each time a connected source produces a sample.
 
+    Notes
+    -----
     ``columns()`` gives ``{"t_s": [...], port: [...], ...}`` as lists, ``arrays()`` the same as
     arrays. Values are logged as received (records' arrays are read-only, so nothing is copied).
     """

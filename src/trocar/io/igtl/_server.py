@@ -32,6 +32,8 @@ class IgtlServer(Endpoint):
     **kwargs
         Those of :class:`~trocar.io.igtl._endpoint.Endpoint`.
 
+    Notes
+    -----
     The socket is bound in the constructor; nothing runs until :meth:`pump` or :meth:`start`.
     """
 
