@@ -1,25 +1,42 @@
-"""Finding studies by name: modules of :mod:`trocar.studies`, or ``module:attribute`` references."""
+"""Finding studies by name: the ``trocar.studies`` entry-point group, or ``module:attribute`` references.
+
+A study registers itself in its package's metadata, so the runner never imports the studies it
+runs (no cycle: every study imports :mod:`trocar.runner`). trocar's own are declared in its
+``pyproject.toml``; a package of your own adds its studies the same way::
+
+    [project.entry-points."trocar.studies"]
+    my-study = "my_package.my_study:STUDY"
+
+and ``trocar reproduce --list`` shows them beside the built-in ones once it is installed.
+"""
 
 from __future__ import annotations
 
 import importlib
-import pkgutil
+from importlib.metadata import entry_points
 
 from trocar.errors import ValidationError
 from trocar.runner._study import Study
 
-__all__ = ["available_studies", "get_study", "study_reference"]
+__all__ = ["available_studies", "get_study", "study_reference", "ENTRY_POINT_GROUP"]
+
+#: The entry-point group studies register under.
+ENTRY_POINT_GROUP = "trocar.studies"
 
 
 def available_studies() -> dict[str, str]:
-    """``{cli_name: "module:STUDY"}`` of the built-in studies, sorted by name."""
-    import trocar.studies
+    """``{cli_name: "module:attribute"}`` of the registered studies, sorted by name.
 
-    out = {}
-    for info in pkgutil.iter_modules(trocar.studies.__path__):
-        if info.name.startswith("_"):
-            continue
-        out[info.name.replace("_", "-")] = f"trocar.studies.{info.name}:STUDY"
+    Raises
+    ------
+    ValidationError
+        Two distributions register one name with different targets.
+    """
+    out: dict[str, str] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in out and out[ep.name] != ep.value:
+            raise ValidationError(f"Expected one study named {ep.name!r}, got two registered: {out[ep.name]!r} and {ep.value!r}")
+        out[ep.name] = ep.value
     return dict(sorted(out.items()))
 
 
@@ -29,7 +46,7 @@ def study_reference(name: str) -> str:
         return name
     studies = available_studies()
     if name not in studies:
-        listing = ", ".join(studies) if studies else "(none)"
+        listing = ", ".join(studies) if studies else "(none: is trocar installed? pip install -e .)"
         raise ValidationError(f"Unknown study {name!r}; available studies: {listing}")
     return studies[name]
 
