@@ -5,7 +5,8 @@
   :data:`EVENT`), ``initial_output()``, ``reset()``, ``step(t, inputs) -> outputs``.
 - Wiring: :class:`DiagramBuilder` (``connect("a.x", "b.y")``, checked by ``build()``),
   :class:`Diagram`, :class:`WiringError`.
-- Executors: :class:`SimulatedClock` (the :class:`Executor` interface a wall clock implements too).
+- Executors: :class:`SimulatedClock` and :class:`RealTimeExecutor` (the wall clock), both
+  :class:`Executor`.
 - Sinks and sources: :class:`Recorder`, :class:`ConstantSource`, :class:`FunctionSource`,
   :class:`ExternalSource` (samples injected by an executor: the wall clock's boundary inputs).
 
@@ -14,6 +15,7 @@ See ``docs/architecture.md`` for the contract in full and a diagram walked throu
 
 from trocar.system._diagram import FRAME_AND_UNIT_TOKENS, Diagram, DiagramBuilder, WiringError
 from trocar.system._executor import Executor, PeriodicSchedule, SimulatedClock
+from trocar.system._realtime import TIMING_KEYS, RealTimeExecutor, read_steal_ticks
 from trocar.system._records import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
 from trocar.system._recorder import ConstantSource, ExternalSource, FunctionSource, NoOutputs, Recorder
 from trocar.system._system import EVENT, GeneratorSnapshot, LeafSystem, check_rate
@@ -38,6 +40,9 @@ __all__ = [
     "Executor",
     "PeriodicSchedule",
     "SimulatedClock",
+    "RealTimeExecutor",
+    "TIMING_KEYS",
+    "read_steal_ticks",
     "Recorder",
     "NoOutputs",
     "ConstantSource",
