@@ -14,7 +14,7 @@ from trocar.runner._rundir import (
     to_jsonable,
     write_json,
 )
-from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study
+from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 
 __all__ = [
     "Trial",
@@ -39,4 +39,6 @@ __all__ = [
     "ReportFigure",
     "ReportTable",
     "Study",
+    "Trace",
+    "TrialOutput",
 ]

@@ -4,6 +4,10 @@ Every executor calls :func:`execute_trial` with the same arguments, so a trial's
 not depend on where it ran. A failed trial (exception, timeout, dead worker) is retried
 ``retries`` times, then reported with its error and traceback. Results are handed to
 ``on_result(trial, result)`` as they arrive, in completion order.
+
+``trace_for(trial) -> bool`` says which trials return their per-tick :class:`~trocar.runner.Trace` too
+(``result["trace"]``; the study's ``trial(params, rng, trace=True)``); only that flag travels to the
+worker, and the trace comes back pickled with the result (a dict of numpy arrays: raw buffers).
 """
 
 from __future__ import annotations
@@ -27,11 +31,17 @@ from trocar._optional import require
 from trocar.errors import StudyError, ValidationError
 from trocar.runner._grid import Trial, trial_rng
 from trocar.runner._registry import get_study
+from trocar.runner._study import Trace, TrialOutput
 
 __all__ = ["execute_trial", "run_in_process", "run_in_pool", "run_on_dask", "TrialResult"]
 
 TrialResult = dict[str, Any]
 OnResult = Callable[[Trial, TrialResult], None]
+TraceFor = Callable[[Trial], bool]
+
+
+def _no_trace(trial: Trial) -> bool:
+    return False
 _SCALARS = (bool, int, float, str, type(None))
 _study_cache: dict[str, Any] = {}
 
@@ -51,8 +61,19 @@ def _flat_record(record: Any) -> dict[str, Any]:
     return out
 
 
-def execute_trial(study_ref: str, seed: int, coords: tuple[int, ...], params: dict) -> TrialResult:
-    """Run one trial and return ``{"ok", "record" | "error", "traceback", "duration_s"}``.
+def _traced(study, params: dict, rng: np.random.Generator) -> tuple[Any, Trace]:
+    """``trial(params, rng, trace=True)``, checked: a :class:`TrialOutput` with a :class:`Trace`."""
+    if not study.trace_columns:
+        raise StudyError(f"Expected a study that declares trace_columns to trace its trials, got study {study.name!r} without")
+    out = study.trial(params, rng, trace=True)
+    if not isinstance(out, TrialOutput) or not isinstance(out.trace, Trace):
+        raise StudyError(f"Expected trial(params, rng, trace=True) of study {study.name!r} to return a TrialOutput with a Trace, got {type(out).__name__}")
+    return out.record, out.trace
+
+
+def execute_trial(study_ref: str, seed: int, coords: tuple[int, ...], params: dict, trace: bool = False) -> TrialResult:
+    """Run one trial and return ``{"ok", "record" | "error", "traceback", "duration_s"}`` (plus ``"trace"``,
+    a :class:`~trocar.runner.Trace`, when ``trace``).
 
     Exceptions of the trial become a failed result; ``BaseException`` (timeouts, interrupts)
     propagates to the executor.
@@ -62,6 +83,9 @@ def execute_trial(study_ref: str, seed: int, coords: tuple[int, ...], params: di
         study = _study_cache[study_ref] = get_study(study_ref)
     t0 = time.perf_counter()
     try:
+        if trace:
+            raw, tr = _traced(study, dict(params), trial_rng(seed, coords))
+            return {"ok": True, "record": _flat_record(raw), "trace": tr, "duration_s": time.perf_counter() - t0}
         record = _flat_record(study.trial(dict(params), trial_rng(seed, coords)))
         return {"ok": True, "record": record, "duration_s": time.perf_counter() - t0}
     except Exception as exc:  # a trial's failure is data, not a crash of the study
@@ -100,7 +124,7 @@ class _TrialTimeout(BaseException):
     own ``except Exception`` cannot swallow it)."""
 
 
-def run_in_process(trials: Iterable[Trial], study_ref: str, seed: int, *, timeout_s: float, retries: int, on_result: OnResult) -> None:
+def run_in_process(trials: Iterable[Trial], study_ref: str, seed: int, *, timeout_s: float, retries: int, on_result: OnResult, trace_for: TraceFor = _no_trace) -> None:
     """Run trials one after another in this process.
 
     The per-trial timeout uses ``SIGALRM`` and so applies only in the main thread, and only
@@ -121,7 +145,7 @@ def run_in_process(trials: Iterable[Trial], study_ref: str, seed: int, *, timeou
             try:
                 if use_alarm:
                     signal.setitimer(signal.ITIMER_REAL, timeout_s)
-                result = execute_trial(study_ref, seed, trial.rng_coords, trial.params)
+                result = execute_trial(study_ref, seed, trial.rng_coords, trial.params, trace_for(trial))
             except _TrialTimeout:
                 result = _failure(f"TrialTimeout: trial exceeded {timeout_s:g} s", time.perf_counter() - t0)
             finally:
@@ -146,8 +170,8 @@ def _worker_main(conn) -> None:
             return
         if task is None:
             return
-        task_id, study_ref, seed, coords, params = task
-        conn.send((task_id, execute_trial(study_ref, seed, coords, params)))
+        task_id, study_ref, seed, coords, params, trace = task
+        conn.send((task_id, execute_trial(study_ref, seed, coords, params, trace)))
 
 
 class _PoolWorker:
@@ -187,7 +211,7 @@ def _pool_context():
     return ctx
 
 
-def run_in_pool(trials: Iterable[Trial], study_ref: str, seed: int, *, workers: int, timeout_s: float, retries: int, on_result: OnResult) -> None:
+def run_in_pool(trials: Iterable[Trial], study_ref: str, seed: int, *, workers: int, timeout_s: float, retries: int, on_result: OnResult, trace_for: TraceFor = _no_trace) -> None:
     """Run trials on ``workers`` local processes; a trial past ``timeout_s`` has its worker killed and replaced."""
     if workers < 1:
         raise ValidationError(f"Expected --workers >= 1, got {workers}")
@@ -214,7 +238,7 @@ def run_in_pool(trials: Iterable[Trial], study_ref: str, seed: int, *, workers: 
                     w.task = (next_id, trial, attempt)
                     w.started = time.perf_counter()
                     w.deadline = w.started + timeout_s
-                    w.conn.send((next_id, study_ref, seed, trial.rng_coords, trial.params))
+                    w.conn.send((next_id, study_ref, seed, trial.rng_coords, trial.params, trace_for(trial)))
                     next_id += 1
             busy = [w for w in pool if w.task is not None]
             if not busy:
@@ -291,6 +315,7 @@ def run_on_dask(
     retries: int,
     on_result: OnResult,
     log: Callable[[str], None] = lambda s: None,
+    trace_for: TraceFor = _no_trace,
 ) -> dict[str, Any]:
     """Run trials on a Dask cluster: ``scheduler`` (``tcp://host:port``) or, if ``None``, a new
     ``distributed.LocalCluster`` with ``local_workers`` single-threaded worker processes.
@@ -330,7 +355,7 @@ def run_on_dask(
         while queue or inflight:
             while queue and len(inflight) < 2 * nthreads:
                 trial, attempt = queue.popleft()
-                fut = client.submit(execute_trial, study_ref, seed, trial.rng_coords, trial.params, pure=False)
+                fut = client.submit(execute_trial, study_ref, seed, trial.rng_coords, trial.params, trace_for(trial), pure=False)
                 inflight[fut] = (trial, attempt, time.perf_counter())
                 fut.add_done_callback(finished.put)
             try:

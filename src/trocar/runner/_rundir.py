@@ -7,6 +7,8 @@
                        platform, start and end time, wall time, status, files written
       summary.json     the headline metrics, machine-readable
       <table>.parquet  tables (one row per sample or per trial)
+      traces/*.parquet per-tick traces of the trials asked for (:func:`write_trace`; one row per tick)
+      mcap/*.mcap      the same traces as MCAP logs for Foxglove / Lichtblick (:mod:`trocar.io.mcap`)
       figures/*.png    figures
       .lock            the OS lock of the process writing the directory (its pid, command, start time)
 
@@ -44,7 +46,12 @@ __all__ = [
     "to_jsonable",
     "write_json",
     "read_json",
+    "write_trace",
+    "read_trace",
+    "TRACE_METADATA_KEY",
 ]
+
+TRACE_METADATA_KEY = b"trocar.trace"
 
 _DEPENDENCIES = (
     "trocar", "numpy", "scipy", "numba", "pyarrow", "matplotlib", "pydantic", "typer", "rich",
@@ -93,6 +100,52 @@ def write_json(path: Path, data: Any) -> None:
 
 def read_json(path: Path) -> Any:
     return json.loads(Path(path).read_text())
+
+
+def write_trace(path, trace, meta: Mapping[str, Any] | None = None) -> Path:
+    """Write a :class:`~trocar.runner.Trace` as Parquet, atomically (temp file + rename).
+
+    Columns keep their dtypes (float64 bit for bit, bool, int64, str); the scene and ``meta`` (trial id,
+    parameters, the study's column descriptions) travel in the schema metadata under ``trocar.trace``, so the
+    file alone rebuilds the trial's MCAP (``trocar export``).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    arrays = {}
+    for name, values in trace.columns.items():
+        arrays[name] = pa.array(values.tolist()) if values.dtype.kind == "U" else pa.array(values)
+    table = pa.table(arrays)
+    info = {"scene": trace.scene, **dict(meta or {})}
+    table = table.replace_schema_metadata({TRACE_METADATA_KEY: json.dumps(to_jsonable(info), allow_nan=False).encode()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_trace(path):
+    """``(Trace, meta)`` from a file written by :func:`write_trace` (``meta`` without the scene)."""
+    import pyarrow.parquet as pq
+
+    from trocar.runner._study import Trace
+
+    table = pq.read_table(Path(path))
+    raw = (table.schema.metadata or {}).get(TRACE_METADATA_KEY)
+    if raw is None:
+        raise RunDirectoryError(f"Expected a trace written by trocar (schema metadata {TRACE_METADATA_KEY.decode()}), got {str(path)!r}")
+    info = json.loads(raw)
+    cols = {}
+    for name in table.column_names:
+        col = table.column(name)
+        if str(col.type) in ("string", "large_string"):
+            cols[name] = np.asarray(col.to_pylist(), dtype=str)
+        else:
+            cols[name] = col.to_numpy()
+    scene = info.pop("scene", {})
+    return Trace(cols, scene), info
 
 
 def _now_iso() -> str:
@@ -328,6 +381,16 @@ class RunDirectory:
     def register_file(self, relative: str) -> Path:
         """Record a file written into the directory by other code."""
         return self._register(self.path / relative)
+
+    def write_trace(self, trial_id: str, trace, meta: Mapping[str, Any] | None = None) -> Path:
+        """Write ``traces/<trial_id>.parquet`` (:func:`write_trace`) and record it."""
+        return self._register(write_trace(self.path / "traces" / f"{trial_id}.parquet", trace, {"trial_id": trial_id, **dict(meta or {})}))
+
+    def save_manifest(self) -> Path:
+        """Write the manifest as it is now (status unchanged), e.g. before a file that a kill could cut."""
+        path = self.path / "manifest.json"
+        write_json(path, self.manifest)
+        return path
 
     def finish(self, status: str = "ok", *, release: bool = True, **extra: Any) -> Path:
         """Write the final manifest with end time and wall time, and release the lock (unless ``release=False``:

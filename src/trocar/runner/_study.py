@@ -14,6 +14,11 @@ A study is a set of independent trials over a named parameter grid. It declares
   rows, each row being ``{**params, **record}``.
 - ``report(rows, summary) -> ReportContent``: tables (ours beside the paper's), figures and
   notes for ``report.html``; recomputable from stored records alone.
+- optionally ``trace_columns``: the documented per-tick table of the trial's loop. A study that declares
+  it accepts ``trial(params, rng, trace=True)`` and then returns a :class:`TrialOutput` (the same record
+  plus a :class:`Trace`); the runner asks for it only for the trials whose traces are wanted
+  (``trocar reproduce --traces/--mcap``) and writes it as ``traces/<trial_id>.parquet``. Asking for the
+  trace never changes the record.
 
 Trial and summary functions must be importable module-level functions (they run in worker
 processes and on Dask workers, which look the study up by name).
@@ -26,9 +31,84 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["Study", "ReportContent", "ReportTable", "ReportFigure"]
+__all__ = ["Study", "ReportContent", "ReportTable", "ReportFigure", "Trace", "TrialOutput", "TRACE_SCALARS"]
 
 Record = dict[str, Any]
+
+
+TRACE_SCALARS = "fbiU"  # numpy dtype kinds a trace column may have (float, bool, int, fixed-width str)
+
+
+@dataclass(frozen=True)
+class Trace:
+    """The per-tick table of one trial's loop, returned by the trial (pure data: no file I/O in a trial).
+
+    Attributes
+    ----------
+    columns : dict of str -> numpy.ndarray
+        One 1-D array per column, all of one length (one row per tick of the loop), ``"t_s"`` among them
+        (simulation time, s, non-decreasing). Dtypes: float64, bool, int64 or fixed-width unicode (numpy
+        ``<U``), so the trace pickles as raw buffers (worker processes, Dask) and maps onto Parquet types.
+        Vectors are split into ``<name>_x``, ``_y``, ``_z`` columns, in metres in the world frame.
+    scene : dict
+        What does not change per tick (JSON-serialisable): ``p_port_world``, the wall plane, the rod's
+        length, the study and loop rates, ... (the MCAP scene is built from it, :mod:`trocar.io.mcap`).
+    """
+
+    columns: dict
+    scene: dict
+
+    def __post_init__(self):
+        cols = {}
+        n = None
+        for name, values in self.columns.items():
+            a = np.asarray(values)
+            if a.ndim != 1:
+                raise ValueError(f"Expected trace column {name!r} to be 1-D, got shape {a.shape}")
+            if a.dtype.kind not in TRACE_SCALARS:
+                raise ValueError(f"Expected trace column {name!r} of kind float, bool, int or str, got dtype {a.dtype}")
+            if n is None:
+                n = a.shape[0]
+            elif a.shape[0] != n:
+                raise ValueError(f"Expected every trace column to have {n} rows, got {a.shape[0]} in {name!r}")
+            cols[str(name)] = a
+        if "t_s" not in cols:
+            raise ValueError(f"Expected a 't_s' column in the trace, got columns {sorted(cols)}")
+        object.__setattr__(self, "columns", cols)
+
+    def __len__(self) -> int:
+        return int(self.columns["t_s"].shape[0])
+
+    @classmethod
+    def from_arrays(cls, scene: dict, arrays: Mapping[str, Any]) -> "Trace":
+        """A trace from per-tick arrays: ``(K, 3)`` arrays become ``<name>_x/_y/_z`` float columns, object
+        arrays (strings, enums) fixed-width strings, ``None`` entries are left out (a column the loop does not log)."""
+        cols: dict[str, np.ndarray] = {}
+        for name, value in arrays.items():
+            if value is None:
+                continue
+            a = np.asarray(value)
+            if a.ndim == 2 and a.shape[1] == 3:
+                a = np.asarray(a, dtype=float)
+                for i, axis in enumerate("xyz"):
+                    cols[f"{name}_{axis}"] = np.ascontiguousarray(a[:, i])
+                continue
+            if a.dtype.kind == "O":
+                a = np.asarray([getattr(v, "value", v) for v in a.tolist()], dtype=str)
+            elif a.dtype.kind in "iu":
+                a = a.astype(np.int64)
+            elif a.dtype.kind == "f":
+                a = a.astype(np.float64)
+            cols[name] = a
+        return cls(cols, dict(scene))
+
+
+@dataclass(frozen=True)
+class TrialOutput:
+    """What ``trial(params, rng, trace=True)`` returns: the flat record and the trial's :class:`Trace`."""
+
+    record: dict
+    trace: Trace | None = None
 
 
 @dataclass
@@ -96,6 +176,9 @@ class Study:
         Grid axes whose values share random numbers (common random numbers: a trial's generator is
         spawned from its coordinates with these axes set to 0), for paired comparisons between their
         values; empty (the default): every trial draws its own numbers.
+    trace_columns : mapping of str -> str
+        The per-tick trace the trial can return (``trial(params, rng, trace=True) -> TrialOutput``): column
+        name -> description with its unit. Empty (the default): the study has no trace.
     """
 
     name: str
@@ -110,3 +193,4 @@ class Study:
     paired_axes: tuple[str, ...] = ()
     requires: tuple[str, ...] = ()
     check_options: Callable[[dict], None] | None = None
+    trace_columns: Mapping[str, str] = field(default_factory=dict)

@@ -51,12 +51,12 @@ import math
 import numpy as np
 
 from trocar._optional import available, missing_extra
-from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
+from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, SensorFault, run_flexion_trial
 from trocar.sim.flexion_operator import SyntheticSubject, controller_order, sample_traits
 from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD, EMErrorModel
 
-__all__ = ["STUDY", "grid", "trial", "summarize", "report", "trial_metrics", "CONTROLLERS", "PAPER"]
+__all__ = ["STUDY", "grid", "trial", "summarize", "report", "trial_metrics", "CONTROLLERS", "PAPER", "TRACE_COLUMNS", "flexion_trace"]
 
 CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
 LABELS = {"straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate", "flex_track": "Flex-Track"}
@@ -274,8 +274,55 @@ def trial_metrics(t_s, p_tip, depth_beyond, geo: BenchGeometry) -> dict:
     return out
 
 
-def trial(params: dict, rng: np.random.Generator) -> dict:
-    """One subject x one controller: run the bench and return flat per-trial scalars."""
+#: the per-tick trace of a flexion trial (one row per 144 Hz outer-loop tick; SI units, world frame); a
+#: column marked "when logged" appears once the bench logs it per tick
+TRACE_COLUMNS = {
+    "t_s": "simulation time of the outer-loop tick (s)",
+    "p_tip_true_world_x/_y/_z": "true tip of the flexing rod (m)",
+    "p_tip_measured_world_x/_y/_z": "tip as the EM tip tracker reported it, registered frame (m; NaN on a tracker fault)",
+    "p_tip_desired_world_x/_y/_z": "desired tip after the forbidden-region fixture (m)",
+    "p_master_world_x/_y/_z": "the subject's command before the fixture (m)",
+    "p_wrist_world_x/_y/_z": "wrist position (m; when logged)",
+    "p_wrist_setpoint_world_x/_y/_z": "wrist setpoint the safety monitor passed on (m; when logged)",
+    "p_wall_world_x/_y/_z": "a point of the virtual wall plane, 6 mm beneath the surface (m; constant)",
+    "n_wall_world_x/_y/_z": "the wall plane's unit normal, out of the silicone (constant)",
+    "depth_beyond_wall_m": "true tip beyond the wall (m; > 0 inside the forbidden region)",
+    "tip_valid": "the tip tracker's sample was finite (bool)",
+    "wrist_deflection_m": "port friction: the wrist's axial offset from the servo (m; 0 without friction)",
+    "port_sticking": "the rod stuck in the port at that tick (bool)",
+    "port_normal_force_n": "the port's normal force used for the friction limit (N)",
+    "fallback": "the controller's fallback this tick ('' none, 'tip_invalid', 'fit_failed', ...; when logged)",
+    "safety_state": "the safety monitor's state (ENABLED, PAUSED, FAULT, ...; when logged)",
+    "hold": "the controller held the wrist this tick (bool; when logged)",
+}
+
+
+def flexion_trace(log, geo: BenchGeometry, cfg: BenchConfig, params: dict) -> Trace:
+    """The per-tick :class:`~trocar.runner.Trace` of a flexion bench log (:data:`TRACE_COLUMNS`)."""
+    k = len(log.t_s)
+    p_wall = geo.surface_center - cfg.wall_depth_m * geo.normal_out
+    scene = {
+        "study": "flexion", "controller": str(params.get("controller")), "rate_hz": float(cfg.sensor_rate_hz),
+        "p_port_world": geo.p_port.tolist(), "surface_center_world": geo.surface_center.tolist(), "normal_out_world": geo.normal_out.tolist(),
+        "wall_depth_m": float(cfg.wall_depth_m), "wall_moving": False, "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
+    }  # fmt: skip
+    return Trace.from_arrays(scene, {
+        "t_s": log.t_s,
+        "p_tip_true_world": log.p_tip_true, "p_tip_measured_world": log.p_tip_measured, "p_tip_desired_world": log.p_tip_desired,
+        "p_master_world": log.p_master,
+        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+        "p_wall_world": np.tile(p_wall, (k, 1)), "n_wall_world": np.tile(geo.normal_out, (k, 1)),
+        "depth_beyond_wall_m": log.depth_beyond_wall_m, "tip_valid": np.isfinite(log.p_tip_measured).all(axis=1),
+        "wrist_deflection_m": log.wrist_deflection_m if log.wrist_deflection_m is not None else np.zeros(k),
+        "port_sticking": log.port_sticking if log.port_sticking is not None else np.zeros(k, dtype=bool),
+        "port_normal_force_n": log.port_normal_force_n if log.port_normal_force_n is not None else np.zeros(k),
+        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None), "hold": getattr(log, "hold", None),
+    })  # fmt: skip
+
+
+def trial(params: dict, rng: np.random.Generator, trace: bool = False):
+    """One subject x one controller: run the bench and return flat per-trial scalars (with ``trace``: a
+    :class:`~trocar.runner.TrialOutput` of the same record and the per-tick :func:`flexion_trace`)."""
     log, geo, cfg, traits = run_trial_log(params, rng)
     rec = trial_metrics(log.t_s, log.p_tip_true, log.depth_beyond_wall_m, geo)
     # the paper's metric: incursions as the tip tracker recorded them (in the registered frame)
@@ -309,6 +356,8 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     )
     # the options, so that the report's re-run (Fig. 8) uses the same bench and controllers
     rec.update({k: params.get(k, v) for k, v in OPTIONS.items() if k != "subjects"})
+    if trace:
+        return TrialOutput(rec, flexion_trace(log, geo, cfg, params))
     return rec
 
 
@@ -603,4 +652,5 @@ STUDY = Study(
     paper=PAPER,
     trial_timeout_s=300.0,
     check_options=check_options,
+    trace_columns=TRACE_COLUMNS,
 )

@@ -25,15 +25,15 @@ import math
 
 import numpy as np
 
-from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
+from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
-from trocar.sim.image_guided_scene import SURFACE_KINDS
+from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface
 from trocar.sim.image_guided_tips import TipSourceConfig
 from trocar.studies.flexion import trial_metrics
 
-__all__ = ["STUDY", "grid", "trial", "summarize", "report", "OPTIONS", "config_key"]
+__all__ = ["STUDY", "grid", "trial", "summarize", "report", "OPTIONS", "config_key", "TRACE_COLUMNS", "image_guided_trace"]
 
 LABELS = {
     "straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate",
@@ -137,8 +137,58 @@ def _stats(x: np.ndarray, prefix: str) -> dict:
     return {f"{prefix}_rms_mm": 1e3 * float(np.sqrt(np.mean(x**2))), f"{prefix}_max_mm": 1e3 * float(x.max()), f"{prefix}_mean_mm": 1e3 * float(x.mean())}
 
 
-def trial(params: dict, rng: np.random.Generator) -> dict:
-    """One configuration x one subject: flat scalars."""
+#: the per-tick trace of an image-guided trial (one row per 144 Hz outer-loop tick; SI units, world frame);
+#: a column marked "when logged" appears once the bench logs it per tick
+TRACE_COLUMNS = {
+    "t_s": "simulation time of the outer-loop tick (s)",
+    "p_tip_true_world_x/_y/_z": "true tip of the flexing rod (m)",
+    "p_tip_used_world_x/_y/_z": "the tip the controller used: EM, fused or exact (m; NaN on hold)",
+    "p_master_world_x/_y/_z": "the subject's command before the fixture (m)",
+    "p_wrist_world_x/_y/_z": "wrist position (m; when logged)",
+    "p_wrist_setpoint_world_x/_y/_z": "wrist setpoint the safety monitor passed on (m; when logged)",
+    "p_wall_world_x/_y/_z": "the true (moving) wall under the true tip: the surface's tangent-plane point minus 6 mm along its normal (m)",
+    "n_wall_world_x/_y/_z": "the true surface's unit normal there, out of the tissue",
+    "depth_beyond_wall_m": "true tip beyond the true moving wall (m; > 0 inside)",
+    "wall_error_m": "how much deeper the wall in use is than the true wall at the true tip (m; > 0 unsafe)",
+    "tip_error_normal_m": "how much deeper the true tip is than the tip in use (m; > 0 unsafe)",
+    "conservative": "the tracked-surface fixture is in conservative mode (bool)",
+    "fallback": "the controller's fallback this tick ('' none; when logged)",
+    "safety_state": "the safety monitor's state (when logged)",
+    "hold": "the controller held the wrist this tick (bool; when logged)",
+    "fixture_mode": "the fixture's mode (tracking, conservative, ...; when logged)",
+}
+
+
+def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
+    """The per-tick :class:`~trocar.runner.Trace` of an image-guided bench log (:data:`TRACE_COLUMNS`)."""
+    cfg = BenchConfig()
+    sc = _scene(params)
+    surf = BreathingSurface.for_bench(geo, sc.surface, respiration_amp_m=sc.respiration_amp_m, heart_amp_m=sc.heart_amp_m)
+    k = len(log.t_s)
+    p_wall, n_wall = np.empty((k, 3)), np.empty((k, 3))
+    for i in range(k):
+        q, n = surf.tangent_plane(float(log.t_s[i]), log.p_tip_true[i])
+        p_wall[i], n_wall[i] = q - cfg.wall_depth_m * n, n
+    scene = {
+        "study": "image-guided", "controller": str(params.get("controller")), "surface": sc.surface, "fixture": sc.fixture_source,
+        "rate_hz": float(cfg.sensor_rate_hz), "p_port_world": geo.p_port.tolist(), "surface_center_world": geo.surface_center.tolist(),
+        "normal_out_world": geo.normal_out.tolist(), "wall_depth_m": float(cfg.wall_depth_m), "wall_moving": bool(surf.moving),
+        "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
+    }  # fmt: skip
+    return Trace.from_arrays(scene, {
+        "t_s": log.t_s, "p_tip_true_world": log.p_tip_true, "p_tip_used_world": log.p_tip_used, "p_master_world": log.p_master,
+        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+        "p_wall_world": p_wall, "n_wall_world": n_wall,
+        "depth_beyond_wall_m": log.depth_beyond_wall_m, "wall_error_m": log.wall_error_m, "tip_error_normal_m": log.tip_error_normal_m,
+        "conservative": np.asarray(log.conservative, dtype=bool),
+        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None), "hold": getattr(log, "hold", None),
+        "fixture_mode": getattr(log, "fixture_mode", None),
+    })  # fmt: skip
+
+
+def trial(params: dict, rng: np.random.Generator, trace: bool = False):
+    """One configuration x one subject: flat scalars (with ``trace``: a :class:`~trocar.runner.TrialOutput` of
+    the same record and the per-tick :func:`image_guided_trace`)."""
     log, geo = run_trial_log(params, rng)
     rec = trial_metrics(log.t_s, log.p_tip_true, log.depth_beyond_wall_m, geo)
     d = log.depth_beyond_wall_m
@@ -161,6 +211,8 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     for k in ("em_accepted", "vision_accepted", "kinematics_accepted", "vision_frames_dropped"):
         rec[f"fusion_{k}"] = int(log.fusion_counts.get(k, 0))
     rec.update({k: params.get(k, v) for k, v in OPTIONS.items() if k != "subjects"})
+    if trace:
+        return TrialOutput(rec, image_guided_trace(log, geo, params))
     return rec
 
 
@@ -310,4 +362,5 @@ STUDY = Study(
     paired_axes=("surface", "fixture", "controller"),
     check_options=check_options,
     trial_timeout_s=300.0,
+    trace_columns=TRACE_COLUMNS,
 )

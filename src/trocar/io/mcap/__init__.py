@@ -1,0 +1,34 @@
+"""MCAP logs of trocar's loops for Foxglove, Lichtblick and any MCAP reader (``pip install 'trocar[mcap]'``).
+
+- :func:`write_trace_mcap`: a per-tick trace (:class:`trocar.runner.Trace`, what the studies return and
+  ``traces/<trial_id>.parquet`` stores) -> one ``.mcap`` file with foxglove schemas; deterministic.
+- :class:`McapSink`: the same, tick by tick, attached to a running loop (``trocar live``), images on a
+  writer thread.
+- :func:`read_mcap`, :func:`decode`, :func:`mcap_file_status`: read back (cut files too).
+- :func:`layout_path`: the Foxglove layout shipped with trocar (3-D scene, images, plots of depth and state).
+
+Channels (stable; ``docs/viewing.md``): :mod:`trocar.io.mcap._channels`. foxglove-sdk and mcap are imported
+where they are used, never at import of this package.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+from trocar.io.mcap._channels import EVENT_COLUMNS, EVENTS_TOPIC, FRAMES, PORT_TOPIC, SCENE_TOPICS, SCHEMAS, STATE_TOPIC
+from trocar.io.mcap._reader import McapContents, McapMessage, decode, mcap_file_status, read_mcap
+from trocar.io.mcap._writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, McapSink, expected_counts, require_mcap_extra, write_trace_mcap
+
+__all__ = [
+    "write_trace_mcap", "expected_counts", "McapSink", "read_mcap", "decode", "mcap_file_status", "McapContents", "McapMessage",
+    "layout_path", "FRAMES", "EVENT_COLUMNS", "SCHEMAS", "STATE_TOPIC", "EVENTS_TOPIC", "PORT_TOPIC", "SCENE_TOPICS", "COMPRESSIONS",
+    "DEFAULT_CHUNK_SIZE", "require_mcap_extra", "LAYOUT_NAME",
+]
+
+LAYOUT_NAME = "trocar-foxglove-layout.json"
+
+
+def layout_path() -> Path:
+    """The Foxglove / Lichtblick layout file shipped in the package (import it once: Layouts -> Import)."""
+    return Path(str(files("trocar.io.mcap") / LAYOUT_NAME))

@@ -1,0 +1,63 @@
+"""The channels of trocar's MCAP logs: one list for every study and for ``trocar live`` (stable names).
+
+A trace (:class:`trocar.runner.Trace`) is a per-tick table. Its columns map onto channels by name:
+
+- pose columns ``<name>_x, _y, _z`` (metres, world frame) listed in :data:`FRAMES` become
+  ``foxglove.FrameTransform`` messages ``world -> <frame>`` on ``/tf/<frame>`` (identity rotation: the traces
+  carry positions), one per tick whose position is finite;
+- every other column (scalars, flags, states) becomes one field of the JSON message on ``/state``, one per
+  tick (non-finite floats are ``null``);
+- :data:`EVENT_COLUMNS` become ``foxglove.Log`` messages on ``/events``, one at the first tick and one at
+  every tick where the value changes (a controller fallback taken or cleared, a safety-state change, the
+  tracked fixture entering or leaving conservative mode, a hold);
+- the scene (``foxglove.SceneUpdate``): ``/scene/static`` once (port, tissue surface), ``/scene/wall`` once,
+  or every tick if the trace's wall moves (``scene["wall_moving"]``), ``/scene/rod`` every tick (the rod as a
+  line strip wrist -> port -> tip and spheres at the true, measured and desired tips).
+- ``/tf/port``: ``world -> port`` once, at the first tick.
+
+Images (``/camera/<side>/image`` ``foxglove.RawImage`` and ``/camera/<side>/calibration``
+``foxglove.CameraCalibration``) are written by :class:`~trocar.io.mcap.McapSink` when a loop hands it frames;
+the study traces carry none.
+"""
+
+from __future__ import annotations
+
+__all__ = ["FRAMES", "EVENT_COLUMNS", "SCENE_TOPICS", "STATE_TOPIC", "EVENTS_TOPIC", "PORT_TOPIC", "frame_topic", "SCHEMAS", "STATE_SCHEMA_NAME"]
+
+#: frame id -> the trace's position column (``<column>_x/_y/_z``)
+FRAMES: dict[str, str] = {
+    "tip": "p_tip_true_world",
+    "tip_measured": "p_tip_measured_world",
+    "tip_desired": "p_tip_desired_world",
+    "tip_used": "p_tip_used_world",
+    "master": "p_master_world",
+    "wrist": "p_wrist_world",
+    "wrist_setpoint": "p_wrist_setpoint_world",
+}
+#: columns that are positions but not frames (the wall plane's point and normal: the scene uses them)
+SCENE_VECTORS = ("p_wall_world", "n_wall_world")
+#: columns whose changes are events (``/events``), with the level of a non-default value
+EVENT_COLUMNS: dict[str, str] = {
+    "fallback": "warning",
+    "safety_state": "error",
+    "conservative": "warning",
+    "hold": "warning",
+    "fixture_mode": "info",
+}
+STATE_TOPIC = "/state"
+EVENTS_TOPIC = "/events"
+PORT_TOPIC = "/tf/port"
+SCENE_TOPICS = ("/scene/static", "/scene/wall", "/scene/rod")
+STATE_SCHEMA_NAME = "trocar.State"
+#: topic -> schema name, for the channels a study trace can produce (images: only when a loop supplies them)
+SCHEMAS: dict[str, str] = {
+    **{f"/tf/{f}": "foxglove.FrameTransform" for f in FRAMES},
+    PORT_TOPIC: "foxglove.FrameTransform",
+    **{t: "foxglove.SceneUpdate" for t in SCENE_TOPICS},
+    STATE_TOPIC: STATE_SCHEMA_NAME,
+    EVENTS_TOPIC: "foxglove.Log",
+}
+
+
+def frame_topic(frame: str) -> str:
+    return f"/tf/{frame}"

@@ -1,0 +1,349 @@
+"""Write traces to MCAP with foxglove schemas (foxglove-sdk), deterministically.
+
+The writer is ``foxglove.open_mcap`` on a private ``foxglove.Context`` with explicit log times (simulation
+time in ns; ``publish_time`` equals it) and single-threaded chunk compression (``compression_threads=0``),
+so the same trace written twice with the same foxglove-sdk gives the same bytes (tested). Metadata records
+(the run's manifest, the trial's parameters, the scene, the channel list) are written first, before any
+message, so a file cut by a killed run still carries them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from trocar.errors import MissingExtraError, ValidationError
+from trocar.io.mcap._channels import EVENT_COLUMNS, EVENTS_TOPIC, FRAMES, PORT_TOPIC, SCENE_VECTORS, STATE_SCHEMA_NAME, STATE_TOPIC
+
+__all__ = ["McapSink", "write_trace_mcap", "COMPRESSIONS", "require_mcap_extra", "DEFAULT_CHUNK_SIZE"]
+
+COMPRESSIONS = ("zstd", "lz4", "none")
+DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
+_LEVELS = {"info": "Info", "warning": "Warning", "error": "Error"}
+_QUIET = {"fallback": ("", "none"), "safety_state": ("ENABLED",), "conservative": (False,), "hold": (False,), "fixture_mode": ("tracking", "fixed", "")}
+
+
+def require_mcap_extra(module: str, purpose: str):
+    """Import ``module`` (foxglove, mcap, mcap_protobuf) or raise one line naming the ``mcap`` extra."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        dist = {"foxglove": "foxglove-sdk", "mcap": "mcap", "mcap_protobuf": "mcap-protobuf-support"}.get(module.split(".")[0], module)
+        raise MissingExtraError(f"{dist} is not installed for {purpose}: pip install 'trocar[mcap]'", extra="mcap") from exc
+
+
+def _ns(t_s: float) -> int:
+    return int(round(float(t_s) * 1e9))
+
+
+def _plain(v: Any) -> Any:
+    """A JSON value of one cell (non-finite floats -> None)."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        return x if math.isfinite(x) else None
+    return str(v)
+
+
+def _quat_z_to(n) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) rotating e_z onto the unit vector ``n`` (the shortest arc)."""
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n)
+    w = 1.0 + n[2]
+    if w < 1e-12:  # n = -e_z: half a turn about x
+        return (1.0, 0.0, 0.0, 0.0)
+    q = np.array([-n[1], n[0], 0.0, w])  # cross(e_z, n), 1 + e_z . n
+    q /= np.linalg.norm(q)
+    return tuple(float(c) for c in q)
+
+
+def _state_schema(columns) -> bytes:
+    props = {c: {"type": ["number", "boolean", "string", "null"]} for c in columns}
+    return json.dumps({"type": "object", "title": STATE_SCHEMA_NAME, "properties": props}, sort_keys=True).encode()
+
+
+class McapSink:
+    """An MCAP log of one loop: call :meth:`tick` once per tick with the row of the per-tick table.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.mcap`` file (overwritten).
+    scene : mapping
+        The static scene (``p_port_world``, ``wall_depth_m``, ``wall_moving``, ...; see :mod:`trocar.io.mcap`).
+    columns : sequence of str
+        The columns of the per-tick table (``t_s`` and the rest; vectors as ``<name>_x/_y/_z``). They fix the
+        channels and the ``/state`` schema before the first tick.
+    metadata : mapping of str -> mapping, optional
+        MCAP metadata records (name -> {key: value}); values that are not strings are written as JSON.
+    compression : {"zstd", "lz4", "none"}
+    chunk_size : int
+        Uncompressed bytes per chunk; a killed writer loses at most the last chunk.
+
+    :meth:`image` queues a frame for a writer thread (images never encode on the caller's thread); the
+    other messages are encoded on the caller's thread (the per-tick cost, ``benchmarks/bench_mcap.py``).
+    """
+
+    def __init__(self, path, scene: Mapping[str, Any], columns, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
+                 compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE):
+        if compression not in COMPRESSIONS:
+            raise ValidationError(f"Expected compression in {COMPRESSIONS}, got {compression!r}")
+        if not (isinstance(chunk_size, int) and chunk_size >= 1024):
+            raise ValidationError(f"Expected chunk_size an int >= 1024 bytes, got {chunk_size!r}")
+        fg = require_mcap_extra("foxglove", "writing MCAP logs")
+        from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._m = require_mcap_extra("foxglove.messages", "writing MCAP logs")
+        self.path = Path(path)
+        self.scene = dict(scene)
+        columns = list(columns)
+        if "t_s" not in columns:
+            raise ValidationError(f"Expected a 't_s' column among the trace's columns, got {columns}")
+        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[compression]
+        self._ctx = fg.Context()
+        opts = MCAPWriteOptions(compression=comp, chunk_size=int(chunk_size), compression_threads=0, profile="")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = fg.open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=opts)
+        for name, record in (metadata or {}).items():
+            self._writer.write_metadata(str(name), {str(k): (v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)) for k, v in record.items()})
+        present = set(columns)
+        self.frames = {f: col for f, col in FRAMES.items() if f"{col}_x" in present}
+        vec = {f"{c}_{a}" for c in (*self.frames.values(), *SCENE_VECTORS) for a in "xyz"}
+        self.state_columns = [c for c in columns if c not in vec]
+        self.event_columns = [c for c in EVENT_COLUMNS if c in present]
+        self._tf = {f: FrameTransformChannel(f"/tf/{f}", context=self._ctx) for f in self.frames}
+        self._tf_port = FrameTransformChannel(PORT_TOPIC, context=self._ctx)
+        self._scene_static = SceneUpdateChannel("/scene/static", context=self._ctx)
+        self._scene_wall = SceneUpdateChannel("/scene/wall", context=self._ctx)
+        self._scene_rod = SceneUpdateChannel("/scene/rod", context=self._ctx)
+        self._state = fg.Channel(STATE_TOPIC, message_encoding="json", context=self._ctx,
+                                 schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=_state_schema(self.state_columns)))
+        self._events = LogChannel(EVENTS_TOPIC, context=self._ctx)
+        self._has_wall = all(f"{c}_{a}" in present for c in SCENE_VECTORS for a in "xyz")
+        self._wall_moving = bool(self.scene.get("wall_moving", False))
+        self._last_event: dict[str, Any] = {}
+        self._ticks = 0
+        self._images: queue.SimpleQueue | None = None
+        self._image_thread: threading.Thread | None = None
+        self._image_channels: dict = {}
+        self._image_error: BaseException | None = None
+        self.closed = False
+
+    # ------------------------------------------------------------------ messages
+    def _stamp(self, ns: int):
+        return self._m.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    def _v3(self, p):
+        return self._m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+    def _static_scene(self, ns: int) -> None:
+        m = self._m
+        port = self.scene.get("p_port_world")
+        ents = []
+        if port is not None:
+            ents.append(m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="port",
+                                      spheres=[m.SpherePrimitive(pose=m.Pose(position=self._v3(port), orientation=m.Quaternion(w=1.0)),
+                                                                 size=m.Vector3(x=0.008, y=0.008, z=0.008), color=m.Color(r=0.6, g=0.6, b=0.6, a=1.0))]))
+            self._tf_port.log(m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="world", child_frame_id="port",
+                                               translation=self._v3(port), rotation=m.Quaternion(w=1.0)), log_time=ns)
+        self._scene_static.log(m.SceneUpdate(entities=ents), log_time=ns)
+
+    def _wall_scene(self, ns: int, p_wall, n_wall) -> None:
+        m = self._m
+        if not (np.isfinite(p_wall).all() and np.isfinite(n_wall).all()):
+            return
+        qx, qy, qz, qw = _quat_z_to(n_wall)
+        rot = m.Quaternion(x=qx, y=qy, z=qz, w=qw)
+        side = float(self.scene.get("wall_size_m", 0.08))
+        depth = float(self.scene.get("wall_depth_m", 0.0))
+        n = np.asarray(n_wall, dtype=float) / np.linalg.norm(n_wall)
+        p_surf = np.asarray(p_wall, dtype=float) + depth * n
+        ents = [
+            m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="wall",
+                          cubes=[m.CubePrimitive(pose=m.Pose(position=self._v3(p_wall), orientation=rot), size=m.Vector3(x=side, y=side, z=0.0002),
+                                                 color=m.Color(r=0.9, g=0.1, b=0.1, a=0.35))]),
+            m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="surface",
+                          cubes=[m.CubePrimitive(pose=m.Pose(position=self._v3(p_surf), orientation=rot), size=m.Vector3(x=side, y=side, z=0.0002),
+                                                 color=m.Color(r=0.95, g=0.75, b=0.6, a=0.25))]),
+        ]
+        self._scene_wall.log(m.SceneUpdate(entities=ents), log_time=ns)
+
+    def _rod_scene(self, ns: int, poses: dict) -> None:
+        m = self._m
+        pts = [poses[k] for k in ("wrist",) if k in poses]
+        port = self.scene.get("p_port_world")
+        if port is not None:
+            pts.append(np.asarray(port, dtype=float))
+        if "tip" in poses:
+            pts.append(poses["tip"])
+        ents = [m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="rod",
+                              lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip, thickness=float(self.scene.get("rod_diameter_m", 0.00238)),
+                                                     points=[m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],
+                                                     color=m.Color(r=0.8, g=0.8, b=0.85, a=1.0))])]
+        for frame, rgb in (("tip", (0.1, 0.8, 0.1)), ("tip_measured", (1.0, 0.55, 0.0)), ("tip_desired", (0.1, 0.3, 1.0))):
+            if frame in poses:
+                ents.append(m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id=frame,
+                                          spheres=[m.SpherePrimitive(pose=m.Pose(position=self._v3(poses[frame]), orientation=m.Quaternion(w=1.0)),
+                                                                     size=m.Vector3(x=0.0015, y=0.0015, z=0.0015), color=m.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0))]))
+        self._scene_rod.log(m.SceneUpdate(entities=ents), log_time=ns)
+
+    def _event(self, ns: int, t_s: float, column: str, value: Any) -> None:
+        m = self._m
+        first = column not in self._last_event
+        old = self._last_event.get(column)
+        self._last_event[column] = value
+        if not first and value == old:
+            return
+        quiet = value in _QUIET.get(column, ())
+        level = getattr(m.LogLevel, "Info" if quiet else _LEVELS[EVENT_COLUMNS[column]])
+        text = f"{column} = {value!r} at t = {t_s:.6f} s" + ("" if first else f" (was {old!r})")
+        self._events.log(m.Log(timestamp=self._stamp(ns), level=level, message=text, name=column), log_time=ns)
+
+    def tick(self, row: Mapping[str, Any]) -> None:
+        """Log one tick: ``row`` maps every column (``t_s`` and the rest) to its value at this tick."""
+        t_s = float(row["t_s"])
+        ns = _ns(t_s)
+        m = self._m
+        if self._ticks == 0:
+            self._static_scene(ns)
+        poses = {}
+        stamp = self._stamp(ns)
+        ident = m.Quaternion(w=1.0)
+        for frame, col in self.frames.items():
+            x, y, z = float(row[col + "_x"]), float(row[col + "_y"]), float(row[col + "_z"])
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+                poses[frame] = (x, y, z)
+                self._tf[frame].log(m.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=frame,
+                                                     translation=m.Vector3(x=x, y=y, z=z), rotation=ident), log_time=ns)
+        if self._has_wall and (self._ticks == 0 or self._wall_moving):
+            self._wall_scene(ns, [float(row[f"p_wall_world_{a}"]) for a in "xyz"], [float(row[f"n_wall_world_{a}"]) for a in "xyz"])
+        self._rod_scene(ns, poses)
+        state = {c: _plain(row[c]) for c in self.state_columns}
+        self._state.log(json.dumps(state, allow_nan=False).encode(), log_time=ns)
+        for c in self.event_columns:
+            self._event(ns, t_s, c, _plain(row[c]))
+        self._ticks += 1
+
+    # ------------------------------------------------------------------ images (off the caller's thread)
+    def image(self, t_s: float, camera: str, pixels: np.ndarray, *, K=None) -> None:
+        """Queue an 8-bit frame (``H x W`` mono or ``H x W x 3`` RGB) of ``camera`` (``"left"``, ``"right"``) for the
+        writer thread: ``/camera/<camera>/image`` (RawImage) and, with ``K`` (3x3 intrinsics, px), ``/camera/<camera>/calibration``."""
+        if self._image_error is not None:
+            raise self._image_error
+        if self._images is None:
+            self._images = queue.SimpleQueue()
+            self._image_thread = threading.Thread(target=self._image_worker, name="mcap-images", daemon=True)
+            self._image_thread.start()
+        self._images.put((float(t_s), str(camera), np.array(pixels, dtype=np.uint8, copy=True), None if K is None else np.asarray(K, dtype=float)))
+
+    def _image_worker(self) -> None:
+        from foxglove.channels import CameraCalibrationChannel, RawImageChannel
+
+        m = self._m
+        try:
+            while True:
+                item = self._images.get()
+                if item is None:
+                    return
+                t_s, cam, px, K = item
+                ns = _ns(t_s)
+                if cam not in self._image_channels:
+                    self._image_channels[cam] = (RawImageChannel(f"/camera/{cam}/image", context=self._ctx),
+                                                 CameraCalibrationChannel(f"/camera/{cam}/calibration", context=self._ctx))
+                img_ch, cal_ch = self._image_channels[cam]
+                h, w = px.shape[:2]
+                enc, step = ("mono8", w) if px.ndim == 2 else ("rgb8", 3 * w)
+                img_ch.log(m.RawImage(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, encoding=enc, step=step,
+                                      data=np.ascontiguousarray(px).tobytes()), log_time=ns)
+                if K is not None:
+                    P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
+                    cal_ch.log(m.CameraCalibration(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, distortion_model="plumb_bob",
+                                                   D=[0.0] * 5, K=[float(v) for v in K.ravel()], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], P=[float(v) for v in P]), log_time=ns)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
+            self._image_error = exc
+
+    def close(self) -> None:
+        """Finish the file (summary, footer); waits for the queued images. Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if self._image_thread is not None:
+                self._images.put(None)
+                self._image_thread.join()
+        finally:
+            self._writer.close()
+        if self._image_error is not None:
+            raise self._image_error
+
+    def __enter__(self) -> "McapSink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_trace_mcap(path, trace, *, metadata: Mapping[str, Mapping[str, Any]] | None = None, compression: str = "zstd",
+                     chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, int]:
+    """Write a whole :class:`~trocar.runner.Trace` to ``path`` as MCAP; return the message count per topic.
+
+    The same trace, metadata and options give the same bytes with the same foxglove-sdk (``trocar export``
+    rebuilds a run's files byte for byte). For ``trocar live``: build a ``Trace`` from the per-tick table, or
+    attach a :class:`McapSink` to the loop.
+    """
+    cols = trace.columns
+    names = list(cols)
+    meta = dict(metadata or {})
+    meta.setdefault("trocar.scene", {"scene": trace.scene})
+    with McapSink(path, trace.scene, names, metadata=meta, compression=compression, chunk_size=chunk_size) as sink:
+        lists = {k: v.tolist() for k, v in cols.items()}  # python scalars: one conversion per column, not per cell
+        for i in range(len(trace)):
+            sink.tick({k: lists[k][i] for k in names})
+    return expected_counts(trace)
+
+
+def expected_counts(trace) -> dict[str, int]:
+    """Messages per topic that :func:`write_trace_mcap` writes for ``trace`` (the documented rules)."""
+    cols = trace.columns
+    n = len(trace)
+    out: dict[str, int] = {}
+    if n == 0:
+        return out
+    for frame, col in FRAMES.items():
+        if f"{col}_x" in cols:
+            fin = np.isfinite(cols[f"{col}_x"]) & np.isfinite(cols[f"{col}_y"]) & np.isfinite(cols[f"{col}_z"])
+            if fin.any():
+                out[f"/tf/{frame}"] = int(fin.sum())
+    out["/scene/static"] = 1
+    if trace.scene.get("p_port_world") is not None:
+        out[PORT_TOPIC] = 1
+    if all(f"{c}_{a}" in cols for c in SCENE_VECTORS for a in "xyz"):
+        fin = np.ones(n, dtype=bool)
+        for c in SCENE_VECTORS:
+            for a in "xyz":
+                fin &= np.isfinite(cols[f"{c}_{a}"])
+        k = int(fin.sum()) if trace.scene.get("wall_moving") else int(fin[0])
+        if k:
+            out["/scene/wall"] = k
+    out["/scene/rod"] = n
+    out[STATE_TOPIC] = n
+    ev = 0
+    for c in EVENT_COLUMNS:
+        if c in cols:
+            v = cols[c]
+            ev += 1 + int(np.count_nonzero(v[1:] != v[:-1]))
+    if ev:
+        out[EVENTS_TOPIC] = ev
+    return out
