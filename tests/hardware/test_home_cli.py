@@ -308,3 +308,32 @@ def test_log_units_match_the_analyser():
     from trocar.hardware.homing_run import LOG_HEADER
 
     assert _UNITS == UNITS and _LOG_COLUMNS == LOG_HEADER
+
+
+def test_sigterm_stops_trocar_home_with_torque_off_a_failed_manifest_and_the_log(tmp_path):
+    """``trocar home --emulate`` in its own process, stopped by SIGTERM mid-sweep: exit 1 with one line
+    naming the signal, the manifest says failed, the log of the samples so far is written."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    trocar = Path(sys.executable).with_name("trocar")
+    out = tmp_path / "run"
+    p = subprocess.Popen([str(trocar), "home", "--emulate", "--sheath", "sine", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "MPLBACKEND": "Agg"})
+    deadline = time.monotonic() + 60.0
+    while not (out / "manifest.json").exists() and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.02)
+    time.sleep(1.5)  # into the sweeps (on this bed the emulated homing takes about 2.5 s after the manifest)
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1, (stdout, stderr)
+    assert "SIGTERM" in stderr and "torque switched off" in stderr and len(stderr.strip().splitlines()) == 1
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and "HomingInterrupted" in manifest["error"]
+    rows = (out / "homing_log.csv").read_text().splitlines()
+    assert rows[0] == "time_s,present_position,present_current,goal_position" and len(rows) >= 2

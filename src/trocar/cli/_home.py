@@ -118,8 +118,6 @@ def home(
 
 
 def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out) -> None:
-    from trocar.calibration.homing import HomingConfig, replay
-
     def finish(res, contact_current_a, **extra) -> None:
         cp, cm = res.contact_deg
         rundir.write_summary({"home_deg": res.home_deg, "contact_deg": [cp, cm], "method": res.method, "contact_current_a": contact_current_a,
@@ -128,8 +126,16 @@ def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl
 
     method = method or "improved"
 
+    from trocar.hardware.homing_run import raise_on_stop_signals
+
+    with raise_on_stop_signals():  # SIGTERM/SIGHUP: torque off, the run directory says failed, exit 1
+        _home_servo(rundir, finish, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out)
+
+
+def _home_servo(rundir, finish, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out) -> None:
     import numpy as np
 
+    from trocar.calibration.homing import HomingConfig
     from trocar.hardware.driver import MX106Driver
     from trocar.hardware.homing_run import DriverServo, run_homing
 
@@ -147,7 +153,7 @@ def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl
         with MX106Emulator(bench, dxl_id=dxl_id, step_s=hc.sample_period_s, rng=rng) as emu:
             with MX106Driver(emu.port_name, dxl_id=dxl_id, baudrate=baud) as drv:
                 drv.configure(goal_current_a=i_c, watchdog_s=0.1)
-                run = run_homing(DriverServo(drv), hc, log_path=log_path)
+                run = run_homing(DriverServo(drv), hc, log_path=log_path, stop_on_signals=True)
         err = run.result.home_deg - cfg.home_motor_deg
         rundir.register_file(LOG_NAME)
         finish(run.result, i_c, true_home_deg=cfg.home_motor_deg, error_deg=err)
@@ -159,7 +165,7 @@ def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl
     hc = HomingConfig(method=method, contact_current_a=i_c)
     with MX106Driver(port, dxl_id=dxl_id, baudrate=baud) as drv:
         drv.configure(goal_current_a=i_c, watchdog_s=0.1)
-        run = run_homing(DriverServo(drv), hc, log_path=log_path, pace=True)
+        run = run_homing(DriverServo(drv), hc, log_path=log_path, pace=True, stop_on_signals=True)
     rundir.register_file(LOG_NAME)
     finish(run.result, i_c)
     _print_result(run.result, json_out, extra=f", log {log_path}")

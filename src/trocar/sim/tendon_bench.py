@@ -30,8 +30,9 @@ import numpy as np
 
 from trocar.calibration.homing import HomingCommand, HomingSample
 from trocar.errors import ValidationError
-from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_rate
+from trocar.system import GeneratorSnapshot, LeafSystem, check_rate
 from trocar.hardware import dynamixel as dx
+from trocar.hardware.homing_run import ServoCommandInputs
 from trocar.instruments.tendon import (
     SHEATH_SHAPES,
     TendonSheath,
@@ -262,12 +263,23 @@ class TendonBench:
 
 class BenchServo:
     """The runner's servo interface on the bench directly (no pty): each read advances the physics
-    by ``step_s``, exactly as the lockstep emulator does, and returns raw register words."""
+    by ``step_s``, exactly as the lockstep emulator does, and returns raw register words.
+
+    ``reset()`` puts the bench (a copy of the one given, as it was given) and the generator back
+    where they were at construction (the servo blocks of :mod:`trocar.hardware.homing_run` call it).
+    """
 
     def __init__(self, bench: TendonBench, rng: np.random.Generator | None, step_s: float = 0.01) -> None:
         self.bench = bench
         self.rng = rng
         self.step_s = float(step_s)
+        self._bench0 = copy.deepcopy(bench)
+        self._rng0 = GeneratorSnapshot(rng) if rng is not None else None
+
+    def reset(self) -> None:
+        self.bench = copy.deepcopy(self._bench0)
+        if self._rng0 is not None:
+            self._rng0.restore()
 
     def read_raw(self) -> tuple[float, int, int]:
         self.bench.advance(self.step_s)
@@ -292,13 +304,6 @@ class BenchServo:
 
     def torque_off(self) -> None:
         self.bench.set_torque(False)
-
-
-@dataclass(frozen=True)
-class ServoCommandInputs(Record):
-    """The servo command a bench reads (the homing state machine's latest, held between its steps)."""
-
-    command: HomingCommand
 
 
 class TendonBenchSystem(LeafSystem):
