@@ -6,6 +6,9 @@ precisely; we model it in Cartesian space as a unit point mass per axis under PD
 component's rate, and a speed limit. Defaults (assumptions, documented in
 ``docs/simulation.md``): ``w_n = 2 pi 8 Hz``, ``zeta = 1`` (critically damped),
 ``max_speed = 0.2 m/s``.
+
+:class:`WristPDPlant` is a leaf system (:mod:`trocar.system`): ``step(t, WristInputs) -> WristOutputs``
+at its declared rate (the integration step is ``1 / rate_hz``).
 """
 
 from __future__ import annotations
@@ -15,27 +18,38 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.geometry import check_positive, check_vector
+from trocar.system import LeafSystem, Record
 
 __all__ = ["WristInputs", "WristOutputs", "WristPDPlant", "WristSensor", "WristSensorOutputs"]
 
 
 @dataclass(frozen=True)
-class WristInputs:
+class WristInputs(Record):
     """Wrist setpoint, m, world frame."""
 
     p_wrist_setpoint_world: np.ndarray
 
 
 @dataclass(frozen=True)
-class WristOutputs:
+class WristOutputs(Record):
     """True wrist position and velocity (m, m/s, world frame)."""
 
     p_wrist_world: np.ndarray
     v_wrist_world: np.ndarray
 
 
-class WristPDPlant:
+def _frozen_copy(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
+    a.flags.writeable = False
+    return a
+
+
+class WristPDPlant(LeafSystem):
     """Wrist position tracking its setpoint through a critically damped PD loop.
+
+    A periodic leaf system at ``rate_hz``. A non-finite setpoint propagates into the state (a plant
+    model has no fallback; the safety monitor upstream never sends one). ``reset()`` puts the wrist back
+    at rest at its initial position.
 
     Parameters
     ----------
@@ -47,16 +61,30 @@ class WristPDPlant:
         The rate the loop steps this component at (integration step ``1 / rate_hz``).
     """
 
+    Inputs = WristInputs
+    Outputs = WristOutputs
+
     def __init__(self, p_wrist_initial_world, *, natural_frequency_hz: float = 8.0, damping_ratio: float = 1.0, max_speed_m_s: float = 0.2, rate_hz: float = 1000.0):
-        self.p = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
+        self._p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
+        self.p = self._p0.copy()
         self.v = np.zeros(3)
         self.wn = 2 * np.pi * check_positive(natural_frequency_hz, "natural_frequency_hz")
         self.zeta = check_positive(damping_ratio, "damping_ratio")
         self.max_speed = check_positive(max_speed_m_s, "max_speed_m_s")
-        self.dt = 1.0 / check_positive(rate_hz, "rate_hz")
+        self.rate_hz = check_positive(rate_hz, "rate_hz")
+        self.dt = 1.0 / self.rate_hz
+
+    def reset(self) -> None:
+        """At rest at the initial position."""
+        self.p = self._p0.copy()
+        self.v = np.zeros(3)
+
+    def initial_output(self) -> WristOutputs:
+        return WristOutputs(_frozen_copy(self._p0), _frozen_copy(np.zeros(3)))
 
     def outputs(self) -> WristOutputs:
-        return WristOutputs(self.p.copy(), self.v.copy())
+        """The current state (read-only copies)."""
+        return WristOutputs(_frozen_copy(self.p), _frozen_copy(self.v))
 
     def step(self, t: float, inputs: WristInputs) -> WristOutputs:
         a = self.wn**2 * (inputs.p_wrist_setpoint_world - self.p) - 2 * self.zeta * self.wn * self.v

@@ -2,7 +2,7 @@
 
 World frame: origin on the robot base axis, ``x`` forward (toward the port and the silicone), ``z`` up.
 
-Components (each with ``step(t, inputs) -> outputs``), clocked by :class:`trocar.sim.MultiRateLoop`:
+Components:
 
 - :class:`SiliconeTarget` -- the soft silicone (RTV 6166, E = 3.4 kPa) in its Petri dish, facing the
   robot at 740 mm; the tip's interaction is an elastic-plastic spring to an anchor point in the
@@ -17,25 +17,42 @@ Components (each with ``step(t, inputs) -> outputs``), clocked by :class:`trocar
 - The robot's wrist is :class:`trocar.sim.WristPDPlant` (1 kHz), the controllers are
   :class:`trocar.control.flexion.FlexionTipController`, the wall is
   :class:`trocar.control.forbidden_region.ForbiddenRegionFixture`, the loop is watched by
-  :class:`trocar.control.safety.SafetyMonitor`; :func:`run_flexion_trial` wires them.
+  :class:`trocar.control.safety.SafetyMonitor`.
+
+:func:`build_flexion_diagram` wires them as a :mod:`trocar.system` diagram, the block diagram of
+Beasley & Howe's Fig. 3 (blocks stepped in this order within one instant)::
+
+    rod (144 Hz: RodAndSensorsSystem) --p_tip_true_world--> subject (OperatorSystem: sees the true tip)
+    subject --p_master_world--> fixture (ForbiddenRegionSystem) --p_tip_adjusted_world--> controller (TipController)
+    rod --EM wrist, tangents, tracked tip, sample times--> controller
+    controller --p_wrist_desired_world, hold--> request (SetpointRequest) <--held setpoint-- safety
+    request --p_wrist_requested_world--> safety (SafetyMonitor) <--servo wrist, sample times-- rod
+    safety --p_wrist_setpoint_world--> plant (WristPDPlant, 1 kHz) --p_wrist_world--> rod
+    rod, subject, fixture, controller, safety --> record (Recorder, 144 Hz)
+
+:func:`run_flexion_trial` runs it under :class:`trocar.system.SimulatedClock` and builds the
+:class:`TrialLog` from the recorder's columns.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+import copy
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar.control.flexion import FlexionControlInputs, controller_for_variant
+from trocar.control import ForbiddenRegionSystem
+from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
-from trocar.control.safety import SafetyInputs, SafetyMonitor
+from trocar.control.safety import SafetyInputs, SafetyMonitor, SafetyState
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive, matrix_from_rotation_vector
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, RigidShaft, flexural_rigidity
-from trocar.sim._loop import MultiRateLoop
-from trocar.sim._wrist import WristInputs, WristPDPlant
+from trocar.sim._wrist import WristPDPlant
+from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_rate
 from trocar.sim.flexion_rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
 from trocar.sim.flexion_sensors import EMErrorModel, SensorErrors, draw_sensor_errors
 
@@ -53,7 +70,15 @@ __all__ = [
     "RodAndSensors",
     "TrialLog",
     "run_flexion_trial",
+    "build_flexion_diagram",
+    "initial_wrist",
     "supervised_wrist_command",
+    "ServoWrist",
+    "RodSensorOutputs",
+    "RodAndSensorsSystem",
+    "RequestInputs",
+    "RequestOutputs",
+    "SetpointRequest",
 ]
 
 
@@ -251,6 +276,10 @@ class SiliconeTarget:
         self.k_per_depth = cfg.lateral_stiffness_factor * E
         self.anchor: np.ndarray | None = None
         self.depth_m = -1.0
+
+    def set_time(self, t_s: float) -> None:
+        """The tissue's time before a solve: the bench's silicone does not move (no-op; see
+        :class:`~trocar.sim.image_guided_scene.BreathingSilicone`)."""
 
     def load(self) -> TipLoad:
         """Tip load for the next rod solve (from the current anchor and depth)."""
@@ -476,9 +505,179 @@ class RodAndSensors:
         return EMSample(p_w, d_w, t_meas, tip[0], tip[1], tip[2], sol.tip.copy(), np.array(p_wrist_true, dtype=float), force, sol.converged, p_wrist_servo.copy(), sticking)
 
 
+# ---------------------------------------------------------------------------------------------- blocks
+
+
+@dataclass(frozen=True)
+class ServoWrist(Record):
+    """Where the robot's servo (encoders) holds the wrist (m, world): the rod's input."""
+
+    p_wrist_servo_world: np.ndarray
+
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class RodSensorOutputs(Record):
+    """One EM tracker update with the rod's truth (m, world; unit tangents; s; N).
+
+    Attributes
+    ----------
+    p_wrist_world, wrist_direction_world, t_wrist_s
+        The EM wrist sensor: position, tangent (toward the tip) and its measurement time.
+    p_tip_world, tip_direction_world, t_tip_s
+        The tracked tip (tip sensor + its offset along its tangent), its tangent and measurement time
+        (faults applied, :class:`SensorFault`).
+    p_tip_true_world, p_wrist_true_world, p_wrist_servo_world
+        The rod's true tip (the solve's), the true wrist (moved by port friction, if any) and the servo's.
+    tip_direction_true_world, wrist_direction_true_world
+        The rod's exact unit tangents at the tip (``DiscreteRod.point_at(solution, L)``) and at the wrist.
+    p_tip_end_true_world
+        The tip as ``DiscreteRod.point_at(solution, L)`` gives it (what the endoscope sees).
+    tip_force_n, rod_converged
+        Magnitude of the silicone's force on the tip; whether the rod's Newton solve converged.
+    port_sticking, wrist_deflection_m, port_normal_force_n
+        Port friction (:class:`PortFriction`; ``False``, 0, 0 without it).
+    solved
+        False before the first solve (then every position is NaN and every time ``-inf``).
+    sample_times_s
+        ``(t_wrist_s,)``: the sample times the safety monitor's watchdog checks (derived).
+    """
+
+    p_wrist_world: np.ndarray
+    wrist_direction_world: np.ndarray
+    t_wrist_s: float
+    p_tip_world: np.ndarray
+    tip_direction_world: np.ndarray
+    t_tip_s: float
+    p_tip_true_world: np.ndarray
+    p_wrist_true_world: np.ndarray
+    p_wrist_servo_world: np.ndarray
+    tip_direction_true_world: np.ndarray
+    wrist_direction_true_world: np.ndarray
+    p_tip_end_true_world: np.ndarray
+    tip_force_n: float
+    rod_converged: bool
+    port_sticking: bool
+    wrist_deflection_m: float
+    port_normal_force_n: float
+    solved: bool
+    sample_times_s: tuple = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "sample_times_s", (self.t_wrist_s,))
+        super().__post_init__()
+
+
+class RodAndSensorsSystem(LeafSystem):
+    """The rod, the silicone and the two EM sensors as one periodic block (the tracker's 144 Hz).
+
+    Wraps a :class:`RodAndSensors` built from the same arguments (kept in :attr:`sensors`; its
+    ``step(t, p_wrist_servo) -> EMSample`` is unchanged): each step sets the tissue's time
+    (``silicone.set_time(t)``), solves the rod at the servo's wrist and samples the sensors.
+
+    Bad input: a non-finite servo wrist propagates (the rod solve does not converge and the sample is
+    NaN: a plant and sensor model has no fallback; the controller and the safety monitor hold on it).
+    Stale and out-of-order samples do not arise (the block is the sensor); the latency and fault models
+    of :class:`RodAndSensors` stamp each sample with its measurement time. ``reset()`` rebuilds the rod,
+    the silicone (a copy of the one given, as it was) and the generator's position (so the mounting
+    misalignment is drawn again identically).
+    """
+
+    Inputs = ServoWrist
+    Outputs = RodSensorOutputs
+
+    def __init__(self, cfg: BenchConfig, geometry: BenchGeometry, silicone: SiliconeTarget, rng: np.random.Generator, faults: tuple = (), *,
+                 errors: SensorErrors | None = None, rate_hz: float | None = None):  # fmt: skip
+        self.cfg, self.geo, self.faults, self._errors = cfg, geometry, tuple(faults), errors
+        self.rng = rng
+        self.rate_hz = check_rate(cfg.sensor_rate_hz if rate_hz is None else rate_hz)
+        self._silicone0 = copy.deepcopy(silicone)
+        self._rng0 = GeneratorSnapshot(rng)  # before the constructor's draws (mounting misalignment)
+        self.sensors = RodAndSensors(cfg, geometry, silicone, rng, self.faults, errors=errors)
+
+    def reset(self) -> None:
+        self._rng0.restore()
+        self.sensors = RodAndSensors(self.cfg, self.geo, copy.deepcopy(self._silicone0), self.rng, self.faults, errors=self._errors)
+
+    @property
+    def silicone(self) -> SiliconeTarget:
+        return self.sensors.silicone
+
+    def initial_output(self) -> RodSensorOutputs:
+        n = _NAN3
+        return RodSensorOutputs(n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False)
+
+    def step(self, t: float, inputs: ServoWrist) -> RodSensorOutputs:
+        sensors = self.sensors
+        sensors.silicone.set_time(t)
+        em: EMSample = sensors.step(t, inputs.p_wrist_servo_world)
+        sol, rod = sensors.solution, sensors.rod
+        p_end, d_end = rod.point_at(sol, self.cfg.rod_length_m)
+        fr = sensors.friction
+        return RodSensorOutputs(
+            em.p_wrist, em.wrist_direction, em.t_wrist_s, em.p_tip, em.tip_direction, em.t_tip_s, em.p_tip_true, em.p_wrist_true,
+            em.p_wrist_servo, d_end, rod.wrist_tangent(sol), p_end, em.tip_force_n, bool(em.rod_converged), bool(em.port_sticking),
+            fr.delta_m if fr is not None else 0.0, fr.normal_force_n if fr is not None else 0.0, True,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RequestInputs(Record):
+    """The controller's new setpoint and hold flag, and the safety monitor's setpoint in force (m, world)."""
+
+    p_wrist_desired_world: np.ndarray
+    hold: bool
+    p_wrist_setpoint_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class RequestOutputs(Record):
+    """The setpoint requested from the safety monitor (m, world)."""
+
+    p_wrist_requested_world: np.ndarray
+
+
+class SetpointRequest(LeafSystem):
+    """What the controller asks the safety monitor for: its new setpoint, or -- when it holds without
+    one (a hold before its first good update: NaN) -- the monitor's own setpoint in force, so that a
+    controller with nothing to say keeps the robot where it is instead of tripping the monitor's
+    non-finite watchdog (the rule of :func:`supervised_wrist_command`).
+
+    Stateless (``reset()`` does nothing). NaN: a non-finite setpoint of a controller that does not hold
+    is passed on (the monitor holds on it); a non-finite monitor setpoint is passed on the same way.
+    """
+
+    Inputs = RequestInputs
+    Outputs = RequestOutputs
+
+    def __init__(self, rate_hz: float | None = None):
+        self.rate_hz = check_rate(rate_hz)
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self) -> RequestOutputs:
+        return RequestOutputs(_NAN3)
+
+    def step(self, t: float, inputs: RequestInputs) -> RequestOutputs:
+        p = inputs.p_wrist_desired_world
+        if not inputs.hold or all_finite(p):
+            return RequestOutputs(p)
+        return RequestOutputs(inputs.p_wrist_setpoint_world)
+
+
+# ---------------------------------------------------------------------------------------------- the trial
+
+
 @dataclass
 class TrialLog:
-    """Per-sample record of one trial at the EM rate (arrays of equal length; m, s)."""
+    """Per-sample record of one trial at the EM rate (arrays of equal length K; m, s).
+
+    The per-tick traces (one row per EM update) are ``t_s`` to ``hold``; the rest are summaries.
+    """
 
     t_s: np.ndarray
     p_tip_true: np.ndarray  # (K, 3)
@@ -497,6 +696,13 @@ class TrialLog:
     wrist_deflection_m: np.ndarray | None = None  # (K,) port friction: the wrist's axial offset from the servo (> 0 toward the port)
     port_sticking: np.ndarray | None = None  # (K,) bool: the rod stuck in the port at that tick
     port_normal_force_n: np.ndarray | None = None  # (K,) the port's normal force used for the friction limit
+    p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
+    p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used (EM sensor or encoders), m, world
+    p_wrist_setpoint_world: np.ndarray | None = None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none; trocar.control.FALLBACKS)
+    safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update (ENABLED, HOLD, FAULT)
+    safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
+    hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
 
 
 def supervised_wrist_command(t, ctrl, monitor, inputs, p_wrist_encoder_world, t_wrist_s, fallbacks: dict, events: dict):
@@ -515,6 +721,95 @@ def supervised_wrist_command(t, ctrl, monitor, inputs, p_wrist_encoder_world, t_
     return out, so
 
 
+def initial_wrist(cfg: BenchConfig, geometry: BenchGeometry) -> np.ndarray:
+    """The wrist a trial starts from: the straight rod's tip 5 mm in front of the surface centre (m, world)."""
+    psi = math.radians(cfg.rod_inclination_deg)
+    return geometry.p_wrist_nominal - 0.005 * np.array([math.cos(psi), 0.0, -math.sin(psi)])
+
+
+#: What the flexion bench's recorder logs at each EM update: ``{port: (source, type)}``.
+_FLEXION_RECORD = {
+    "p_tip_true_world": ("rod.p_tip_true_world", np.ndarray),
+    "p_tip_measured_world": ("rod.p_tip_world", np.ndarray),
+    "p_wrist_world": ("rod.p_wrist_true_world", np.ndarray),
+    "p_wrist_measured_world": (None, np.ndarray),  # the controller's wrist source (EM or encoders)
+    "tip_force_n": ("rod.tip_force_n", float),
+    "rod_converged": ("rod.rod_converged", bool),
+    "port_sticking": ("rod.port_sticking", bool),
+    "wrist_deflection_m": ("rod.wrist_deflection_m", float),
+    "port_normal_force_n": ("rod.port_normal_force_n", float),
+    "p_master_world": ("subject.p_master_world", np.ndarray),
+    "p_tip_desired_world": ("fixture.p_tip_adjusted_world", np.ndarray),
+    "fallback": ("controller.fallback", str),
+    "hold": ("controller.hold", bool),
+    "safety_state": ("safety.state", SafetyState),
+    "safety_event": ("safety.event", str),
+    "p_wrist_setpoint_world": ("safety.p_wrist_setpoint_world", np.ndarray),
+}
+
+
+def build_flexion_diagram(variant: str, operator, rng: np.random.Generator, *, cfg: BenchConfig = BenchConfig(), faults: tuple = (),
+                          controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
+    """The flexion bench of :func:`run_flexion_trial` as a diagram (the module docstring draws it).
+
+    Blocks: ``rod`` (:class:`RodAndSensorsSystem`), ``subject`` (:class:`~trocar.sim.flexion_operator.OperatorSystem`
+    around ``operator``), ``fixture`` (:class:`~trocar.control.ForbiddenRegionSystem`), ``controller``
+    (:class:`~trocar.control.TipController` of ``variant``), ``request`` (:class:`SetpointRequest`), ``safety``
+    (:class:`~trocar.control.SafetyMonitor`), ``plant`` (:class:`~trocar.sim.WristPDPlant`) and ``record``
+    (:class:`~trocar.system.Recorder`). The outer chain runs at the EM rate, the plant at the servo rate.
+    """
+    from trocar.sim.flexion_operator import OperatorSystem
+
+    geo = BenchGeometry.from_config(cfg)
+    rate = cfg.sensor_rate_hz
+    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    if controller_kwargs:
+        kw.update(controller_kwargs)
+    p_w0 = initial_wrist(cfg, geo)
+    wrist_source = "rod.p_wrist_world" if cfg.wrist_position_source == "em" else "rod.p_wrist_servo_world"  # EM sensor or robot encoders
+
+    b = DiagramBuilder()
+    b.add("rod", RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng, faults))
+    b.add("subject", OperatorSystem(operator, rate_hz=rate))
+    b.add("fixture", ForbiddenRegionSystem(ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m), rate_hz=rate))
+    b.add("controller", controller_for_variant(variant, cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw))
+    b.add("request", SetpointRequest(rate_hz=rate))
+    b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
+    b.add("plant", WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
+                                max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
+    b.add("record", Recorder({k: tp for k, (_, tp) in _FLEXION_RECORD.items()}, rate_hz=rate))
+
+    b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")  # the subject watches the true tip on the monitor
+    b.connect("subject.p_master_world", "fixture.p_tip_desired_world")
+    b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
+    b.connect(wrist_source, "controller.p_wrist_world")
+    b.connect("rod.wrist_direction_world", "controller.wrist_direction_world")
+    b.fix_input("controller.p_port_world", geo.p_port)
+    b.connect("rod.p_tip_world", "controller.p_tip_measured_world")
+    b.connect("rod.tip_direction_world", "controller.tip_direction_world")
+    b.connect("rod.t_wrist_s", "controller.t_wrist_sample_s")
+    b.connect("rod.t_tip_s", "controller.t_tip_sample_s")
+    b.connect("controller", "request")  # p_wrist_desired_world, hold
+    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")  # the setpoint in force (held)
+    b.connect("request", "safety")  # p_wrist_requested_world
+    b.connect("rod.p_wrist_servo_world", "safety.p_wrist_measured_world")  # the robot's encoders
+    b.connect("rod.sample_times_s", "safety.sample_times_s")
+    b.connect("safety.p_wrist_setpoint_world", "plant.p_wrist_setpoint_world")
+    b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
+    for port, (src, _) in _FLEXION_RECORD.items():
+        b.connect(wrist_source if src is None else src, f"record.{port}")
+    return b.build()
+
+
+def _first_seen_counts(values) -> dict:
+    """``{value: count}`` of the non-empty strings, in the order they first appear."""
+    out: dict[str, int] = {}
+    for v in values:
+        if v:
+            out[v] = out.get(v, 0) + 1
+    return out
+
+
 def run_flexion_trial(
     variant: str,
     operator,
@@ -526,6 +821,9 @@ def run_flexion_trial(
     controller_kwargs: dict | None = None,
 ) -> TrialLog:
     """Run one subject (``operator``) with one controller on the bench; return the per-sample log.
+
+    The bench is the diagram of :func:`build_flexion_diagram`, run under
+    :class:`~trocar.system.SimulatedClock` at the servo rate; the log is built from its recorder.
 
     Parameters
     ----------
@@ -541,92 +839,47 @@ def run_flexion_trial(
         Extra :class:`~trocar.control.flexion.FlexionTipController` arguments.
     """
     check_positive(duration_s, "duration_s")
+    diagram = build_flexion_diagram(variant, operator, rng, cfg=cfg, faults=faults, controller_kwargs=controller_kwargs)
+    SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
     geo = BenchGeometry.from_config(cfg)
-    silicone = SiliconeTarget(cfg, geo)
-    sensors = RodAndSensors(cfg, geo, silicone, rng, faults)
-    fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
-    if controller_kwargs:
-        kw.update(controller_kwargs)
-    ctrl = controller_for_variant(variant, cfg.rod_length_m, cfg.EI, **kw)
-    # start with the tip 5 mm in front of the surface centre (straight rod)
-    p_w0 = geo.p_wrist_nominal - 0.005 * np.array([math.cos(math.radians(cfg.rod_inclination_deg)), 0.0, -math.sin(math.radians(cfg.rod_inclination_deg))])
-    plant = WristPDPlant(
-        p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-        max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz,
-    )  # fmt: skip
-    monitor = SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
+    sensors: RodAndSensors = diagram.system("rod").sensors
+    c = diagram.system("record").columns()
+    K = len(c["t_s"])
 
-    n_max = int(duration_s * cfg.sensor_rate_hz) + 2
-    log_t = np.empty(n_max)
-    log_true = np.empty((n_max, 3))
-    log_des = np.empty((n_max, 3))
-    log_master = np.empty((n_max, 3))
-    log_meas = np.empty((n_max, 3))
-    log_defl = np.zeros(n_max)
-    log_stick = np.zeros(n_max, dtype=bool)
-    log_normal = np.zeros(n_max)
-    counter = {"k": 0}
-    fallbacks: dict[str, int] = {}
-    events: dict[str, int] = {}
-    stats = {"force": 0.0, "flex": 0.0}
+    def arr(name, dtype=float):
+        return np.asarray(c[name], dtype=dtype).reshape((K, 3) if dtype is float and name.startswith("p_") else (K,))
 
+    p_true, p_wrist = arr("p_tip_true_world"), arr("p_wrist_world")
     straight = RigidShaft(cfg.rod_length_m)
-
-    class _Outer:
-        """EM sample -> operator -> fixture -> controller -> safety monitor (one 144 Hz component)."""
-
-        def step(self, t, bus):
-            em: EMSample = sensors.step(t, bus["plant"].p_wrist_world)
-            p_master = np.asarray(operator.step(t, em.p_tip_true), dtype=float)
-            p_des = fixture.apply(p_master).p_tip_adjusted_world
-            p_w_ctrl = em.p_wrist if cfg.wrist_position_source == "em" else em.p_wrist_servo  # EM sensor or robot encoders
-            inputs = FlexionControlInputs(p_des, p_w_ctrl, em.wrist_direction, geo.p_port, em.p_tip, em.tip_direction, em.t_wrist_s, em.t_tip_s)
-            out, so = supervised_wrist_command(t, ctrl, monitor, inputs, em.p_wrist_servo, em.t_wrist_s, fallbacks, events)
-            k = counter["k"]
-            if k < n_max:
-                log_t[k] = t
-                log_true[k] = em.p_tip_true
-                log_des[k] = p_des
-                log_master[k] = p_master
-                log_meas[k] = em.p_tip
-                if sensors.friction is not None:
-                    log_defl[k] = sensors.friction.delta_m
-                    log_stick[k] = em.port_sticking
-                    log_normal[k] = sensors.friction.normal_force_n
-                counter["k"] = k + 1
-            stats["force"] = max(stats["force"], em.tip_force_n)
-            straight_tip = straight.tip_position(em.p_wrist_true, geo.p_port)  # eq. (4): where a rigid rod's tip would be
-            stats["flex"] = max(stats["flex"], float(np.linalg.norm(em.p_tip_true - straight_tip)))
-            return so.p_wrist_setpoint_world
-
-    loop = MultiRateLoop(cfg.servo_rate_hz)
-    loop.add("outer", _Outer(), cfg.sensor_rate_hz, lambda t, bus: bus, initial=p_w0.copy())
-    loop.add("plant", plant, cfg.servo_rate_hz, lambda t, bus: WristInputs(bus["outer"]), initial=plant.outputs())
-    loop.run(duration_s)
-
-    k = counter["k"]
+    flex = [float(np.linalg.norm(p_true[k] - straight.tip_position(p_wrist[k], geo.p_port))) for k in range(K)]  # eq. (4): a rigid rod's tip
     static_tip = np.zeros(3)
     if sensors.errors is not None:
         u = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
         static_tip = sensors.errors.static_tip_error(geo.p_tip_nominal - cfg.tip_sensor_offset_m * u, u, cfg.tip_sensor_offset_m)
-    wall_d = np.array([geo.depth(p) for p in log_true[:k]]) - cfg.wall_depth_m
+    states = [s.value for s in c["safety_state"]]
     return TrialLog(
-        t_s=log_t[:k].copy(),
-        p_tip_true=log_true[:k].copy(),
-        p_tip_desired=log_des[:k].copy(),
-        p_master=log_master[:k].copy(),
-        p_tip_measured=log_meas[:k].copy(),
-        depth_beyond_wall_m=wall_d,
-        fallbacks=fallbacks,
-        safety_events=events,
-        safety_state_final=monitor.state.value,
-        rod_not_converged=sensors.not_converged,
-        max_tip_force_n=stats["force"],
-        max_flexion_m=stats["flex"],
+        t_s=arr("t_s"),
+        p_tip_true=p_true,
+        p_tip_desired=arr("p_tip_desired_world"),
+        p_master=arr("p_master_world"),
+        p_tip_measured=arr("p_tip_measured_world"),
+        depth_beyond_wall_m=np.array([geo.depth(p) for p in p_true]) - cfg.wall_depth_m,
+        fallbacks=_first_seen_counts(c["fallback"]),
+        safety_events=_first_seen_counts(c["safety_event"]),
+        safety_state_final=states[-1] if states else SafetyState.ENABLED.value,
+        rod_not_converged=int(sum(not ok for ok in c["rod_converged"])),
+        max_tip_force_n=functools.reduce(max, c["tip_force_n"], 0.0),  # Python's max: a NaN force never wins
+        max_flexion_m=functools.reduce(max, flex, 0.0),
         registration_fre_m=sensors.errors.fre_m if sensors.errors is not None else math.nan,
         static_tip_error_m=static_tip,
-        wrist_deflection_m=log_defl[:k].copy(),
-        port_sticking=log_stick[:k].copy(),
-        port_normal_force_n=log_normal[:k].copy(),
+        wrist_deflection_m=arr("wrist_deflection_m"),
+        port_sticking=arr("port_sticking", bool),
+        port_normal_force_n=arr("port_normal_force_n"),
+        p_wrist_world=p_wrist,
+        p_wrist_measured_world=arr("p_wrist_measured_world"),
+        p_wrist_setpoint_world=arr("p_wrist_setpoint_world"),
+        fallback=np.array(c["fallback"], dtype=str),
+        safety_state=np.array(states, dtype=str),
+        safety_event=np.array(c["safety_event"], dtype=str),
+        hold=arr("hold", bool),
     )

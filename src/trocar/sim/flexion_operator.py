@@ -20,10 +20,14 @@ A :class:`SyntheticSubject` does that with a few behavioural traits (:class:`Sub
 Everything random comes from the :class:`numpy.random.Generator` given to the subject (the path, the
 lifts) or to :func:`sample_traits` (the traits). Controller order is counterbalanced with a Williams
 Latin square (:func:`controller_order`).
+
+:class:`OperatorSystem` puts any such operator (``step(t, p_tip_seen_world) -> p_master_world``) into a
+:mod:`trocar.system` diagram.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -32,8 +36,9 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
+from trocar.system import LeafSystem, Record, check_rate
 
-__all__ = ["SubjectTraits", "sample_traits", "SyntheticSubject", "controller_order", "WILLIAMS_SQUARE_4"]
+__all__ = ["SubjectTraits", "sample_traits", "SyntheticSubject", "controller_order", "WILLIAMS_SQUARE_4", "OperatorInputs", "OperatorOutputs", "OperatorSystem"]
 
 WILLIAMS_SQUARE_4 = ((0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1))
 """Williams design for four conditions: each condition once in every position and immediately
@@ -180,3 +185,62 @@ class SyntheticSubject:
         rate = 0.02  # m/s: the hand pushes in or lifts at 20 mm/s
         self.depth_cmd += float(np.clip(goal_depth - self.depth_cmd, -rate * dt, rate * dt))
         return self.c + self.hand[0] * self.e1 + self.hand[1] * self.e2 - self.depth_cmd * self.n
+
+
+@dataclass(frozen=True)
+class OperatorInputs(Record):
+    """What the operator sees: the tip on the monitor (m, world)."""
+
+    p_tip_seen_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class OperatorOutputs(Record):
+    """Where the operator puts the master: the desired tip before any fixture (m, world)."""
+
+    p_master_world: np.ndarray
+
+
+class OperatorSystem(LeafSystem):
+    """An operator (a :class:`SyntheticSubject`, or any object with ``step(t, p_tip_seen_world) ->
+    p_master_world``) as a periodic block.
+
+    The operator given is stepped itself (a caller holding it sees its state advance). ``reset()`` replaces
+    it by a copy of the operator as it was when this block was built (its generator included), so a reset
+    block repeats the first run. NaN: a non-finite seen tip propagates into the master (a subject model has
+    no fallback; the fixture downstream refuses it). Stale samples do not arise: the operator sees the
+    monitor at every update, delayed by its own reaction time.
+
+    Parameters
+    ----------
+    operator : object with ``step(t, p_tip_seen_world)``
+    rate_hz : float
+        The rate it is stepped at (the subject's filters assume it; the EM rate on the bench).
+    """
+
+    Inputs = OperatorInputs
+    Outputs = OperatorOutputs
+
+    def __init__(self, operator, *, rate_hz: float = 144.0):
+        if not callable(getattr(operator, "step", None)):
+            raise ValidationError(f"Expected operator with a step(t, p_tip_seen_world) method, got {type(operator).__name__}")
+        self.rate_hz = check_rate(rate_hz)
+        if self.rate_hz is None:
+            raise ValidationError("Expected rate_hz a positive number of Hz for an operator, got None")
+        self._operator0 = copy.deepcopy(operator)
+        self.operator = operator
+        self.rng = getattr(operator, "rng", None)
+
+    def reset(self) -> None:
+        self.operator = copy.deepcopy(self._operator0)
+        self.rng = getattr(self.operator, "rng", None)
+
+    def initial_output(self) -> OperatorOutputs:
+        return OperatorOutputs(_NAN3)
+
+    def step(self, t: float, inputs: OperatorInputs) -> OperatorOutputs:
+        return OperatorOutputs(np.asarray(self.operator.step(t, inputs.p_tip_seen_world), dtype=float))
+
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
