@@ -55,6 +55,10 @@ def reproduce(
     option: list[str] = typer.Option([], "--option", help="Study option KEY=VALUE (repeatable; VALUE parsed as JSON)."),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar (automatic when not a terminal)."),
     wait: bool = typer.Option(False, "--wait", help="If another process is writing --out, wait for it instead of refusing."),
+    traces: str = typer.Option(None, "--traces", help="Write per-tick traces (traces/<trial_id>.parquet) of these trials: all, first, none or a list like 0,3-5 (the study's trial order)."),
+    mcap: bool = typer.Option(False, "--mcap", help="Also write MCAP logs (mcap/<trial_id>.mcap) for Foxglove / Lichtblick; needs trocar[mcap]."),
+    mcap_trials: str = typer.Option(None, "--mcap-trials", help="With --mcap: which trials (all, first or a list like 0,3-5; default all)."),
+    mcap_compression: str = typer.Option("zstd", "--mcap-compression", help="Chunk compression of the MCAP files: zstd, lz4 or none."),
 ) -> int:
     """Reproduce a paper's experiment in simulation and write its run directory and report.html."""
     from trocar.runner import available_studies, get_study, run_study
@@ -94,7 +98,10 @@ def reproduce(
                 skipped.append(name)
                 continue
         run_out = base / name if study == "all" else base
-        result = run_study(name, run_out, quick=quick, seed=seed, options=st_opts, executor=executor, workers=workers, scheduler=scheduler, progress=progress, log=typer.echo, wait=wait)
+        traced = study != "all" or bool(get_study(name).trace_columns)  # with 'all': the studies that have traces
+        result = run_study(name, run_out, quick=quick, seed=seed, options=st_opts, executor=executor, workers=workers, scheduler=scheduler, progress=progress, log=typer.echo, wait=wait,
+                           traces=traces if traced else None, mcap=mcap and traced, mcap_trials=mcap_trials if (mcap and traced) else None,
+                           mcap_compression=mcap_compression)
         _print_run(name, result)
         results.append((name, result))
     if study == "all":

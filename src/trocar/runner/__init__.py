@@ -11,8 +11,10 @@ from trocar.runner._rundir import (
     platform_info,
     prepare_run_directory,
     read_json,
+    read_trace,
     to_jsonable,
     write_json,
+    write_trace,
 )
 from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 
@@ -35,6 +37,8 @@ __all__ = [
     "read_json",
     "to_jsonable",
     "write_json",
+    "read_trace",
+    "write_trace",
     "ReportContent",
     "ReportFigure",
     "ReportTable",

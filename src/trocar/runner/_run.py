@@ -9,11 +9,15 @@
       records.parquet   one row per trial: grid values, record fields, trial_id, status,
                         error, traceback, attempts, duration_s
       summary.json      the study's headline metrics plus {"trials": {"total", "failed"}}
+      traces/<id>.parquet  per-tick traces of the trials asked for (--traces, --mcap; one row per tick)
+      mcap/<id>.mcap    the same as MCAP logs (--mcap; manifest "mcap": "writing" -> "complete" per file)
       figures/*.png     the report's figures
       report.html       self-contained report (see :mod:`trocar.runner._report`)
 
 Rerunning with the same ``--out`` and the same study, seed, ``--quick`` and options resumes:
-trials already in the journal with status ``ok`` are not run again; failed ones are.
+trials already in the journal with status ``ok`` are not run again; failed ones are. Traces and MCAP files
+of finished trials are kept; a finished trial newly asked for a trace is run again for it (its record in
+the journal stays), an MCAP file missing or cut (a killed run) is written again from its stored trace.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from trocar.runner._registry import get_study, study_reference
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, to_jsonable
 from trocar.runner._study import Study
 
-__all__ = ["StudyRun", "run_study", "rows_from_table", "load_rows", "EXECUTORS"]
+__all__ = ["StudyRun", "run_study", "rows_from_table", "load_rows", "EXECUTORS", "parse_trial_selection"]
 
 EXECUTORS = ("inprocess", "pool", "dask")
 META_COLUMNS = ("trial_id", "status", "error", "traceback", "attempts", "duration_s")
@@ -161,6 +165,31 @@ def load_rows(out: Path) -> tuple[list[dict], list[dict]]:
     return rows_from_table(table), failed
 
 
+def parse_trial_selection(spec: str, n: int, option: str = "--mcap-trials") -> list[int]:
+    """Trial indices (the study's trial order, from 0) of ``all``, ``first``, ``none`` or a list like ``0,3-5``."""
+    text = str(spec).strip().lower()
+    allowed = f"all, first, none or a list of indices in 0..{n - 1} like 0,3-5"
+    if text == "all":
+        return list(range(n))
+    if text == "first":
+        return [0] if n else []
+    if text == "none":
+        return []
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        lo, sep, hi = part.partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if sep else a
+        except ValueError:
+            raise ValidationError(f"Expected {option} {allowed}, got {spec!r}") from None
+        if not (0 <= a <= b < n):
+            raise ValidationError(f"Expected {option} {allowed}, got {spec!r} ({part!r} is outside 0..{n - 1} or reversed)")
+        out.extend(i for i in range(a, b + 1) if i not in out)
+    return sorted(out)
+
+
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
@@ -194,6 +223,10 @@ def run_study(
     command: str | None = None,
     log: Callable[[str], None] = lambda s: None,
     wait: bool = False,
+    traces: str | None = None,
+    mcap: bool = False,
+    mcap_trials: str | None = None,
+    mcap_compression: str = "zstd",
 ) -> StudyRun:
     """Run (or resume) a study into the run directory ``out`` and build its report.
 
@@ -221,6 +254,13 @@ def run_study(
         Show a progress bar (trials done / total, ETA).
     wait : bool
         If another process holds the run directory's lock, wait for it instead of refusing.
+    traces : str, optional
+        Trials whose per-tick trace is written to ``traces/<trial_id>.parquet``: ``"all"``, ``"first"``,
+        ``"none"`` or indices in the study's trial order like ``"0,3-5"`` (:func:`parse_trial_selection`).
+    mcap : bool
+        Also write ``mcap/<trial_id>.mcap`` (:mod:`trocar.io.mcap`) for the trials of ``mcap_trials``
+        (default all); their traces are written too.
+    mcap_compression : {"zstd", "lz4", "none"}
 
     Raises
     ------
@@ -252,6 +292,20 @@ def run_study(
     require_study_extras(st)
     if executor == "dask":
         require("distributed", "Dask executors")
+    if mcap_trials is not None and not mcap:
+        raise ValidationError(f"Expected --mcap with --mcap-trials {mcap_trials!r}, got --mcap-trials alone")
+    trace_idx = set(parse_trial_selection(traces, len(trials), "--traces")) if traces is not None else set()
+    mcap_idx = set(parse_trial_selection(mcap_trials or "all", len(trials), "--mcap-trials")) if mcap else set()
+    trace_idx |= mcap_idx
+    if trace_idx and not st.trace_columns:
+        raise ValidationError(f"Expected a study with per-tick traces for --traces/--mcap, got {st.name!r}, which declares none")
+    if mcap:
+        from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
+
+        if mcap_compression not in COMPRESSIONS:
+            raise ValidationError(f"Expected --mcap-compression in {COMPRESSIONS}, got {mcap_compression!r}")
+        require_mcap_extra("foxglove", "--mcap")
+        require_mcap_extra("mcap", "--mcap")
     command = command or shlex.join(["trocar", *sys.argv[1:]])
     # the lock comes first: no other process reads or writes the journal until this run is finished
     lock = RunDirectoryLock(out, wait=wait, command=command)
@@ -261,9 +315,13 @@ def run_study(
         journal_path = out / JOURNAL
         previous = _read_journal(journal_path, header)
         finished = {tid: e for tid, e in previous.items() if e["status"] == "ok"}
-        todo = [t for t in trials if t.trial_id not in finished]
+        # a finished trial newly asked for its trace runs again for it (the journal keeps its record)
+        retrace = {t.trial_id for t in trials if t.trial_id in finished and t.index in trace_idx and not (out / "traces" / f"{t.trial_id}.parquet").exists()}
+        todo = [t for t in trials if t.trial_id not in finished or t.trial_id in retrace]
+        old_manifest = _old_manifest(out)
         config = {"study": st.name, "reference": ref, "quick": quick, "options": opts, "executor": executor, "workers": workers, "scheduler": scheduler, "retries": retries, "grid": {a: list(v) for a, v in grid.items()}}
         run = RunDirectory(out, command=command, config=config, seed=seed, lock=lock)
+        _carry_over_outputs(run, old_manifest, {t.trial_id for t in trials if t.trial_id in finished})
         # one entry per trial: the journal is rewritten with the header and the finished trials only (failed
         # trials of the previous run are run again and appended once)
         _write_journal(journal_path, header, [finished[t.trial_id] for t in trials if t.trial_id in finished])
@@ -275,9 +333,25 @@ def run_study(
 
     entries: dict[str, dict] = dict(finished)
     journal = journal_path.open("a")
-    bar = _Progress(progress, f"{st.name}", len(trials), len(finished))
+    bar = _Progress(progress, f"{st.name}", len(trials) + len(retrace), len(finished))
+
+    by_id = {t.trial_id: t for t in trials}
+
+    def store_trace(trial: Trial, trace) -> None:
+        meta = {"index": trial.index, "study": st.name, "params": to_jsonable(trial.params), "columns": dict(st.trace_columns), "run": _run_metadata(run.manifest)}
+        run.write_trace(trial.trial_id, trace, meta)
+        if trial.index in mcap_idx:
+            _write_mcap(run, trace, {"trial_id": trial.trial_id, **meta}, mcap_compression)
 
     def on_result(trial: Trial, result: dict) -> None:
+        trace = result.pop("trace", None)
+        if trial.trial_id in retrace:  # run again only for its trace: the journal already has its record
+            if not result["ok"]:
+                log(f"{trial.trial_id}: re-run for its trace failed: {result.get('error')}")
+            elif trace is not None:
+                store_trace(trial, trace)
+            bar.advance(ok=True)
+            return
         entry = {
             "kind": "trial",
             "trial_id": trial.trial_id,
@@ -291,19 +365,26 @@ def run_study(
         journal.write(json.dumps(to_jsonable(entry)) + "\n")
         journal.flush()
         entries[trial.trial_id] = entry
+        # after the journal: a run killed while writing the trace or the MCAP resumes without re-running the trial
+        if trace is not None and result["ok"]:
+            store_trace(trial, trace)
         bar.advance(ok=result["ok"])
 
     t0 = time.perf_counter()
     cluster_info = None
     status = "interrupted"
+    trace_for = (lambda t: t.index in trace_idx) if trace_idx else (lambda t: False)  # noqa: E731
     try:
+        # MCAP files of finished trials that are missing or were cut: written again from their stored traces
+        if mcap_idx:
+            _refresh_mcap(run, [by_id[tid] for tid in finished if by_id[tid].index in mcap_idx and tid not in retrace], mcap_compression, log)
         with bar:
             if executor == "inprocess":
-                run_in_process(todo, ref, seed, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result)
+                run_in_process(todo, ref, seed, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, trace_for=trace_for)
             elif executor == "pool":
-                run_in_pool(todo, ref, seed, workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result)
+                run_in_pool(todo, ref, seed, workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, trace_for=trace_for)
             else:
-                cluster_info = run_on_dask(todo, ref, seed, scheduler=scheduler, local_workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, log=log)
+                cluster_info = run_on_dask(todo, ref, seed, scheduler=scheduler, local_workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, log=log, trace_for=trace_for)
         status = "ok"
     finally:
         journal.close()
@@ -313,6 +394,62 @@ def run_study(
         return _finish_run(st, run, out, trials, axes, entries, finished, cluster_info, t0)
     finally:
         run.close()
+
+
+def _old_manifest(out: Path) -> dict:
+    """The manifest a previous run left in ``out`` (empty if none or unreadable)."""
+    try:
+        return json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _carry_over_outputs(run: RunDirectory, old: dict, finished: set) -> None:
+    """Keep the traces and MCAP entries of finished trials from the previous run's manifest (a resume)."""
+    for rel in old.get("files") or []:
+        stem = Path(rel).stem
+        if rel.startswith(("traces/", "mcap/")) and stem in finished and (run.path / rel).exists():
+            run.register_file(rel)
+    # finished trials' files, and the files a killed run left "writing" (so that their rewrite says so)
+    entries = {tid: e for tid, e in (old.get("mcap") or {}).items() if tid in finished or e.get("status") == "writing"}
+    if entries:
+        run.manifest["mcap"] = entries
+    run.save_manifest()
+
+
+def _run_metadata(manifest: dict) -> dict:
+    from trocar.io.mcap._export import run_metadata  # pure: no optional import
+
+    return run_metadata(manifest)
+
+
+def _write_mcap(run: RunDirectory, trace, meta: dict, compression: str) -> dict:
+    from trocar.io.mcap import write_trial_mcap
+
+    return write_trial_mcap(run.path, run.manifest, trace, meta, save=run.save_manifest, compression=compression)
+
+
+def _refresh_mcap(run: RunDirectory, trials: list, compression: str, log: Callable[[str], None]) -> None:
+    """For finished trials: keep a complete MCAP file, write a missing or cut one from the stored trace."""
+    from trocar.io.mcap import mcap_file_status
+    from trocar.runner._rundir import read_trace
+
+    for t in trials:
+        rel = f"mcap/{t.trial_id}.mcap"
+        said = (run.manifest.get("mcap") or {}).get(t.trial_id, {}).get("status")
+        st = mcap_file_status(run.path / rel)
+        if st["complete"] and said == "complete":
+            run.register_file(rel)
+            continue
+        trace_path = run.path / "traces" / f"{t.trial_id}.parquet"
+        if not trace_path.exists():
+            log(f"{rel}: no stored trace to write it from")
+            continue
+        trace, meta = read_trace(trace_path)
+        if said == "writing" or (st["error"] not in (None, "missing")):
+            log(f"{rel}: cut by a previous run ({st['messages']} messages readable); written again")
+            run.manifest.setdefault("mcap", {}).setdefault(t.trial_id, {})["status"] = "writing"
+        _write_mcap(run, trace, meta, compression)
 
 
 def _finish_run(st: Study, run: RunDirectory, out: Path, trials, axes, entries, finished, cluster_info, t0) -> StudyRun:

@@ -38,6 +38,7 @@ FRAMES: dict[str, str] = {
 SCENE_VECTORS = ("p_wall_world", "n_wall_world")
 #: columns whose changes are events (``/events``), with the level of a non-default value
 EVENT_COLUMNS: dict[str, str] = {
+    "tip_valid": "warning",
     "fallback": "warning",
     "safety_state": "error",
     "conservative": "warning",
