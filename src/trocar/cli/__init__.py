@@ -38,6 +38,10 @@ app.command("reproduce")(reproduce)
 app.command("report")(report)
 app.command("home")(home)
 
+from trocar.cli._export import export  # noqa: E402
+
+app.command("export")(export)
+
 from trocar.cli._igtl import igtl_app  # noqa: E402
 
 app.add_typer(igtl_app, name="igtl")
