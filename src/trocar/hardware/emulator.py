@@ -16,8 +16,15 @@ as the link allows; the Realtime Tick register reports this simulated time. In `
 the physics follows the wall clock.
 
 Fault injection (link): ``drop_rate`` (status packet not sent), ``corrupt_rate`` (one byte of
-the status packet flipped, so the CRC fails), ``stalled`` (the device stops answering), and
-``hardware_error`` (Hardware Error Status bits; status packets then carry the alert bit).
+the status packet flipped, so the CRC fails), ``stalled`` (the device stops answering; on the
+first emulator of a bus, the whole bus), and ``hardware_error`` (Hardware Error Status bits;
+status packets then carry the alert bit).
+
+Several servos on one bus: :meth:`MX106Emulator.add_servo` adds another MX-106 (its own control
+table and bench) behind the same pseudo-terminal, as a daisy chain shares one half-duplex line.
+Every instruction packet reaches every servo; each answers what is addressed to it, and the status
+packets of a SYNC READ (or a broadcast PING) go out in the order of the ids in the instruction,
+as the servos on a real bus answer in turn.
 """
 
 from __future__ import annotations
@@ -89,6 +96,27 @@ class MX106Emulator:
         self.port_name: str | None = None
         self._last_wall = None
         self._last_instruction_t = 0.0
+        self._devices: list[MX106Emulator] = [self]  # the servos behind this bus (the first is self)
+        self._bus: MX106Emulator = self
+
+    def add_servo(self, bench, dxl_id: int, **kwargs) -> "MX106Emulator":
+        """Another MX-106 with id ``dxl_id`` on this emulator's bus (same pseudo-terminal), backed by
+        ``bench``; ``kwargs`` as the constructor's (mode defaults to this bus's). Returns the new servo
+        (its fault-injection attributes work per servo). Add servos before or while serving."""
+        if any(d.dxl_id == int(dxl_id) for d in self._bus._devices):
+            raise ValidationError(f"Expected a dxl_id not yet on the bus {[d.dxl_id for d in self._bus._devices]}, got {dxl_id}")
+        kwargs.setdefault("mode", self.mode)
+        kwargs.setdefault("step_s", self.step_s)
+        dev = MX106Emulator(bench, dxl_id=dxl_id, **kwargs)
+        dev._bus = self._bus
+        with self._bus._lock:
+            self._bus._devices.append(dev)
+        return dev
+
+    @property
+    def servos(self) -> list["MX106Emulator"]:
+        """Every servo on this bus, the first emulator first."""
+        return list(self._bus._devices)
 
     # ------------------------------------------------------------------ table
     def _put(self, item, value: int) -> None:
@@ -281,11 +309,19 @@ class MX106Emulator:
                         self.ignore_next -= 1
                         self.packets_dropped += 1
                         continue
-                    reply = self.handle(pkt)
-                    if reply is None:
-                        continue
-                    reply = self._inject(reply)
-                if reply is not None:
+                    replies = []
+                    for dev in self._devices:
+                        if dev is not self and dev.stalled:
+                            continue
+                        reply = dev.handle(pkt)
+                        if reply is not None:
+                            reply = dev._inject(reply)
+                        if reply is not None:
+                            replies.append((dev.dxl_id, reply))
+                    if len(replies) > 1:  # answer in the order the instruction lists the ids (then by id)
+                        order = list(pkt.params[4:]) if pkt.instruction == p2.INST_SYNC_READ else []
+                        replies.sort(key=lambda r: (order.index(r[0]) if r[0] in order else len(order), r[0]))
+                for _, reply in replies:
                     try:
                         os.write(master, reply)
                     except OSError:

@@ -1,0 +1,186 @@
+"""A robot seen over OpenIGTLink: ``servo_cp`` goes out as a TRANSFORM, ``measured_cp`` comes in.
+
+The robot (or the simulated bench, ``trocar bench-sim``) runs an OpenIGTLink server that streams
+the wrist pose (default device ``WristToTracker``) and accepts setpoints (``WristTargetToTracker``);
+both in the tracker's frame and in millimetres, as PLUS names and scales transforms. Inside trocar
+they are metres in the world frame: ``T_world_wrist = T_world_tracker @ T_tracker_wrist``.
+
+Incoming poses go through :class:`~trocar.io.igtl.IgtlTrackerSource` (units, ``TransformStatus``,
+the sender's clock mapped onto ``time.monotonic``), so ``measured_cp().t_s`` is the capture time
+on this host's monotonic clock; a sample whose status is not OK makes ``measured_cp`` invalid
+(t 0). Everything on the wire is untrusted: the transport rejects malformed, non-rigid and
+non-finite messages and counts them (``docs/openigtlink.md``); other devices are ignored.
+
+Safety: once ENABLED, a connection that closes, or no valid ``measured_cp`` for longer than
+``peer_timeout_s`` (default 100 ms, the transport's dead-peer rule at 144 Hz), is a FAULT. On
+disable, pause and fault the robot stops sending setpoints and, if the peer is still there,
+sends the last measured pose once as the setpoint (hold here); with ``command_device`` set it also
+sends a STRING (``ENABLE``, ``DISABLE``, ``PAUSE``, ``FAULT``) for a robot that has a power state.
+Homing is the remote robot's own business: ``is_homed`` is True.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from trocar.errors import ValidationError
+from trocar.geometry import check_positive, check_transform
+from trocar.robot._interface import Robot
+from trocar.robot._values import RobotError, StampedPose
+
+__all__ = ["IgtlRobot"]
+
+
+def _device(name, what: str) -> str:
+    if not isinstance(name, str) or not name or len(name.encode("utf-8")) > 20:
+        raise ValidationError(f"Expected {what} to be a device name of 1-20 bytes (e.g. 'WristToTracker'), got {name!r}")
+    return name
+
+
+class IgtlRobot(Robot):
+    """A robot behind an OpenIGTLink server.
+
+    Parameters
+    ----------
+    address : str
+        ``igtl://HOST:PORT`` of the robot's server.
+    measured_device, servo_device : str
+        Device names of the measured wrist pose (in) and of the setpoint (out).
+    command_device : str, optional
+        Device of the STRING power-state commands (None: none are sent).
+    T_world_tracker : array-like (4, 4), m, optional
+        The robot's (tracker's) frame in trocar's world (default identity).
+    peer_timeout_s : float
+        Longest silence of ``measured_cp`` while enabled (default 0.1 s).
+    connect_timeout_s : float
+        How long :meth:`enable` waits for the connection and a first valid pose (default 2 s).
+    client : IgtlClient, optional
+        An existing client (tests); by default one is made from ``address`` by :meth:`connect`.
+    sleep, poll_s, position_tolerance_m, rotation_tolerance_rad
+        As :class:`~trocar.robot.Robot`; the clock is ``time.monotonic`` (the transport's).
+    """
+
+    def __init__(self, address: str = "igtl://127.0.0.1:18944", *, measured_device: str = "WristToTracker",
+                 servo_device: str = "WristTargetToTracker", command_device: str | None = None, T_world_tracker=None,
+                 peer_timeout_s: float = 0.1, connect_timeout_s: float = 2.0, client=None, sleep=None, **kwargs):
+        from trocar.io.igtl import parse_connect
+
+        self.host, self.port = parse_connect(address, "--robot igtl://HOST:PORT")
+        super().__init__(f"igtl://{self.host}:{self.port}", clock=time.monotonic, sleep=sleep, **kwargs)
+        self.measured_device = _device(measured_device, "measured_device (--wrist-device)")
+        self.servo_device = _device(servo_device, "servo_device (--servo-device)")
+        self.command_device = None if command_device is None else _device(command_device, "command_device")
+        self.T_world_tracker = np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker").copy()
+        self.T_tracker_world = np.linalg.inv(self.T_world_tracker)
+        self.peer_timeout_s = check_positive(peer_timeout_s, "peer_timeout_s")
+        self.connect_timeout_s = check_positive(connect_timeout_s, "connect_timeout_s")
+        self._client = client
+        self._source = None
+        self._latest = StampedPose.invalid()
+        self._last_valid_rx_s = None
+        self._was_connected = False
+        self.sent = 0
+
+    # ------------------------------------------------------------------ link
+    def connect(self) -> "IgtlRobot":
+        """Start the client (its own thread, reconnecting); returns self."""
+        if self._source is None:
+            from trocar.io.igtl import IgtlClient
+            from trocar.io.igtl._tracker import IgtlTrackerSource
+
+            if self._client is None:
+                self._client = IgtlClient(self.host, self.port, expected_period_s=None)
+            self._source = IgtlTrackerSource(self.name, self.measured_device, T_world_tracker=self.T_world_tracker,
+                                             client=self._client)
+            self._client.start()
+        return self
+
+    @property
+    def client(self):
+        return self._client
+
+    @property
+    def stats(self):
+        """The transport's counters (accepted, rejected by kind, sent ...)."""
+        return self._client.stats if self._client is not None else {}
+
+    def _refresh(self) -> None:
+        if self._source is None:
+            return
+        for s in self._source.poll():
+            if s.valid:
+                self._latest = StampedPose(max(s.t_s, 1e-9), s.T_world_tool)
+                self._last_valid_rx_s = s.t_rx_s
+            else:
+                self._latest = StampedPose.invalid()
+        connected = self._client.connected
+        if connected:
+            self._was_connected = True
+        if self._state.value in ("ENABLED", "PAUSED"):
+            if self._was_connected and not connected:
+                self._was_connected = False
+                raise RobotError(f"connection lost (device {self.measured_device})")
+            age = None if self._last_valid_rx_s is None else time.monotonic() - self._last_valid_rx_s
+            if age is None or age > self.peer_timeout_s:
+                raise RobotError(f"no valid {self.measured_device} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
+                                 f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)")
+
+    def _measured_cp(self) -> StampedPose:
+        return self._latest
+
+    def _send(self, message) -> int:
+        if self._client is None:
+            return 0
+        n = self._client.send(message)
+        self.sent += n
+        return n
+
+    def _transform_message(self, T_world: np.ndarray):
+        from trocar.io.igtl import Message, Transform
+
+        T = self.T_tracker_world @ T_world
+        T[:3, 3] *= 1e3  # m -> mm on the wire
+        return Message(self.servo_device, Transform(T), time.time(), {"TransformStatus": "OK"}, header_version=2)
+
+    def _send_cp(self, T: np.ndarray) -> None:
+        if self._send(self._transform_message(T)) == 0:
+            raise RobotError(f"not connected: {self.servo_device} not sent")
+
+    def _say(self, text: str) -> None:
+        if self.command_device is not None:
+            from trocar.io.igtl import Message, String
+
+            self._send(Message(self.command_device, String(text), time.time()))
+
+    def _enable(self) -> None:
+        self.connect()
+        deadline = time.monotonic() + self.connect_timeout_s
+        while True:
+            self._refresh()
+            fresh = self._last_valid_rx_s is not None and time.monotonic() - self._last_valid_rx_s <= self.peer_timeout_s
+            if self._client.connected and fresh and self._latest.valid:
+                break
+            if time.monotonic() >= deadline:
+                raise RobotError(f"no valid {self.measured_device} from {self.name} within {self.connect_timeout_s:g} s "
+                                 f"({'connected' if self._client.connected else 'not connected'})")
+            self._sleep(self.poll_s)
+        self._say("ENABLE")
+        self._hold_here()
+
+    def _hold_here(self) -> None:
+        m = self._latest
+        if m.valid and self._client is not None and self._client.connected:
+            T = np.array(m.T_world_tool)
+            if self._send(self._transform_message(T)):
+                self._setpoint_cp = StampedPose(time.monotonic(), T)
+
+    def _hold(self, kind: str) -> None:
+        self._say(kind.upper())
+        self._hold_here()
+
+    def _close(self) -> None:
+        if self._client is not None:
+            time.sleep(0.005)  # let the thread flush the last hold
+            self._client.close()
