@@ -78,7 +78,8 @@ def _trial(controller, scene, seconds=1.5):
 def test_trial_fused_tracked_breathing_with_smoke_goes_conservative():
     log = _trial("flex_fused", ImageGuidedConfig(surface_dropouts=((0.5, 0.8),)))
     assert log.variant_used == "flex_track"
-    assert log.fusion_counts["em_accepted"] > 150 and log.fusion_counts["vision_accepted"] > 20 and log.fusion_counts["kinematics_accepted"] == 1500
+    # 1.5 s of 1 kHz kinematics: every sample fused but the last instant's (taken after the last step of the estimator)
+    assert log.fusion_counts["em_accepted"] > 150 and log.fusion_counts["vision_accepted"] > 20 and log.fusion_counts["kinematics_accepted"] == 1499
     assert log.surface_bad_frames >= 9  # 0.3 s of texture-less frames
     cons = log.conservative
     t = log.t_s

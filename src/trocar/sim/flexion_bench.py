@@ -542,6 +542,9 @@ class RodSensorOutputs(Record):
         Port friction (:class:`PortFriction`; ``False``, 0, 0 without it).
     solved
         False before the first solve (then every position is NaN and every time ``-inf``).
+    t_delivered_s
+        When the tracker delivered this update (the step time; the measurement times above lag it by the
+        tracker's latency).
     sample_times_s
         ``(t_wrist_s,)``: the sample times the safety monitor's watchdog checks (derived).
     """
@@ -564,6 +567,7 @@ class RodSensorOutputs(Record):
     wrist_deflection_m: float
     port_normal_force_n: float
     solved: bool
+    t_delivered_s: float
     sample_times_s: tuple = field(init=False)
 
     def __post_init__(self):
@@ -608,7 +612,7 @@ class RodAndSensorsSystem(LeafSystem):
 
     def initial_output(self) -> RodSensorOutputs:
         n = _NAN3
-        return RodSensorOutputs(n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False)
+        return RodSensorOutputs(n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False, -math.inf)
 
     def step(self, t: float, inputs: ServoWrist) -> RodSensorOutputs:
         sensors = self.sensors
@@ -620,7 +624,7 @@ class RodAndSensorsSystem(LeafSystem):
         return RodSensorOutputs(
             em.p_wrist, em.wrist_direction, em.t_wrist_s, em.p_tip, em.tip_direction, em.t_tip_s, em.p_tip_true, em.p_wrist_true,
             em.p_wrist_servo, d_end, rod.wrist_tangent(sol), p_end, em.tip_force_n, bool(em.rod_converged), bool(em.port_sticking),
-            fr.delta_m if fr is not None else 0.0, fr.normal_force_n if fr is not None else 0.0, True,
+            fr.delta_m if fr is not None else 0.0, fr.normal_force_n if fr is not None else 0.0, True, float(t),
         )  # fmt: skip
 
 

@@ -31,6 +31,23 @@ Controllers (``controller`` of :func:`run_image_guided_trial`):
 ==================  ===========================================================================
 
 Metrics use the true tip against the true moving wall.
+
+The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`): Beasley & Howe's Fig. 3
+(:mod:`trocar.sim.flexion_bench`) with the vision blocks added, stepped in this order within one instant::
+
+    camera (30 Hz: EndoscopeCapture, the rod as it stands) --> tool_tracker
+    rod (144 Hz: RodAndSensorsSystem over the breathing silicone) --EM sample--> fusion, controller
+    fusion (1 kHz: TipFusionSystem: queued vision, kinematics, EM) --predicted tip--> tool_tracker
+    tool_tracker (30 Hz: rendered colour tracker or the measurement model) --vision tip--> fusion (next tick)
+    subject (OperatorSystem: sees the true tip) --p_master_world--> surface (SurfaceFramesSystem), fixture
+    surface (the tracked surface near the command) --SurfacePatch--> fixture
+    fixture (TrackedSurfaceSystem, with the depth guidance, or TrueSurfaceFixture) --> controller
+    controller (TipController) --> request (SetpointRequest) --> safety (SafetyMonitor) --> plant (WristPDPlant, 1 kHz)
+    plant --p_wrist_world--> rod, kinematics (1 kHz: KinematicsSystem) --> fusion (next tick)
+    record (Recorder, 144 Hz)
+
+The camera, the outer chain, the plant and the kinematics step in the legacy loop's order, and the
+estimator is called in the order its numbers depend on (:class:`~trocar.sim.image_guided_tips.TipFusionSystem`).
 """
 
 from __future__ import annotations
@@ -40,21 +57,36 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar.control.flexion import FlexionControlInputs, controller_for_variant
+import functools
+
+from trocar.control import ForbiddenRegionSystem, RegionInputs, RegionOutputs, SafetyState, TrackedRegionInputs, TrackedSurfaceSystem
+from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, TrackedSurfaceFixture
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
-from trocar.sim._loop import MultiRateLoop
-from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, EMSample, RodAndSensors, supervised_wrist_command
-from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSilicone, BreathingSurface, track_surface_sequence
-from trocar.sim.image_guided_tips import TipFusion, TipSourceConfig, VisionToolModel, kinematic_tip
-from trocar.sim.image_guided_vision import RenderedToolTracker
+from trocar.sim._wrist import WristPDPlant
+from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, _first_seen_counts, initial_wrist
+from trocar.sim.flexion_operator import OperatorSystem
+from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
+from trocar.sim.image_guided_tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, VisionModelSystem, kinematic_tip
+from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+from trocar.system import Diagram, DiagramBuilder, LeafSystem, Recorder, SimulatedClock, check_finite, check_rate
 
-__all__ = ["IG_CONTROLLERS", "FIXTURE_SOURCES", "VISION_MODELS", "ImageGuidedConfig", "ImageGuidedLog", "run_image_guided_trial", "loop_lag_s"]
+__all__ = [
+    "IG_CONTROLLERS",
+    "FIXTURE_SOURCES",
+    "VISION_MODELS",
+    "ImageGuidedConfig",
+    "ImageGuidedLog",
+    "run_image_guided_trial",
+    "build_image_guided_diagram",
+    "loop_lag_s",
+    "TrueSurfaceFixture",
+    "GuidedTrackedSurfaceSystem",
+]
 
 IG_CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track", "flex_fused", "flex_oracle")
 FIXTURE_SOURCES = ("true", "tracked")
@@ -139,9 +171,93 @@ def loop_lag_s(cfg: BenchConfig) -> float:
     return 2.0 * cfg.wrist_damping_ratio / omega + 0.5 / cfg.sensor_rate_hz
 
 
+class TrueSurfaceFixture(LeafSystem):
+    """The forbidden region beneath the *true* surface, as a block: the exact local tangent plane under the
+    command at each step (a moving surface; anticipated by ``lead_s``: the shallower of the plane now and
+    ``lead_s`` ahead, ``lead_mode="rising"``, or the plane ahead, ``"both"``), or the fixed wall beneath the
+    static surface; with ``guidance_depth_m`` the command is first put that deep beneath the plane.
+
+    Stateless (``reset()`` does nothing). A non-finite command is refused (``ValidationError`` naming
+    ``p_tip_desired_world``). Never conservative.
+    """
+
+    Inputs = RegionInputs
+    Outputs = RegionOutputs
+
+    def __init__(self, surface: BreathingSurface, geometry: BenchGeometry, wall_depth_m: float, *, lead_s: float = 0.0, lead_mode: str = "rising",
+                 guidance_depth_m: float | None = None, rate_hz: float | None = None):  # fmt: skip
+        if lead_mode not in LEAD_MODES:
+            raise ValidationError(f"Expected lead_mode in {LEAD_MODES}, got {lead_mode!r}")
+        self.surface, self.geo = surface, geometry
+        self.wall_depth_m = check_positive(wall_depth_m, "wall_depth_m", allow_zero=True)
+        self.lead_s = check_positive(lead_s, "lead_s", allow_zero=True)
+        self.lead_mode = lead_mode
+        self.guidance_depth_m = None if guidance_depth_m is None else check_positive(guidance_depth_m, "guidance_depth_m", allow_zero=True)
+        self.fixed = ForbiddenRegionFixture.below_surface(geometry.surface_center, geometry.normal_out, self.wall_depth_m)
+        self.rate_hz = check_rate(rate_hz)
+
+    @property
+    def mode(self) -> str:
+        """``"moving"`` (the tangent plane follows the surface) or ``"fixed"``."""
+        return "moving" if self.surface.moving else "fixed"
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self) -> RegionOutputs:
+        return ForbiddenRegionSystem(self.fixed).initial_output()
+
+    def step(self, t: float, inputs: RegionInputs) -> RegionOutputs:
+        check_finite(inputs, "p_tip_desired_world")
+        p_master = inputs.p_tip_desired_world
+        surf = self.surface
+        if surf.moving:
+            q, n = surf.tangent_plane(t, p_master)
+            if self.lead_s > 0.0:  # anticipate the surface's motion ("rising": only toward the tip, never relax early)
+                q_l, n_l = surf.tangent_plane(t + self.lead_s, p_master)
+                if self.lead_mode == "both" or float((q_l - q) @ n) > 0.0:
+                    q, n = q_l, n_l
+            used = ForbiddenRegionFixture.below_surface(q, n, self.wall_depth_m)
+        else:
+            q, n = self.geo.surface_center, self.geo.normal_out
+            used = self.fixed
+        g = self.guidance_depth_m
+        p_cmd = p_master if g is None else p_master - (float((p_master - q) @ n) + g) * n
+        out = used.apply(p_cmd)
+        return RegionOutputs(out.p_tip_adjusted_world, bool(out.projected), float(out.excess_depth_m), used.plane.normal, float(used.plane.offset), False)
+
+
+class GuidedTrackedSurfaceSystem(TrackedSurfaceSystem):
+    """:class:`~trocar.control.TrackedSurfaceSystem` with the depth guidance before its wall
+    (:class:`~trocar.control.tracked_surface.TrackedDepthGuidance`): each step offers the patch and checks the
+    wall's age as the plain block does, then projects the *guided* command (held ``guidance_depth_m``
+    beneath the tracked surface in use) onto the wall. Bad input as :class:`~trocar.control.TrackedSurfaceSystem`.
+    """
+
+    def __init__(self, tracked: TrackedSurfaceFixture, guidance_depth_m: float, rate_hz: float | None = None):
+        super().__init__(tracked, rate_hz=rate_hz)
+        self.guidance_depth_m = check_positive(guidance_depth_m, "guidance_depth_m", allow_zero=True)
+        self.guidance = TrackedDepthGuidance(self.tracked, self.guidance_depth_m)
+
+    def reset(self) -> None:
+        super().reset()
+        self.guidance = TrackedDepthGuidance(self.tracked, self.guidance_depth_m)
+
+    def step(self, t: float, inputs: TrackedRegionInputs) -> RegionOutputs:
+        super().step(t, inputs)  # the surface update, the age check (and the unguided projection, unused)
+        tr = self.tracked
+        out = tr.apply(self.guidance.apply(inputs.p_tip_desired_world))
+        plane = tr.fixture.plane
+        return RegionOutputs(out.p_tip_adjusted_world, bool(out.projected), float(out.excess_depth_m), plane.normal, float(plane.offset),
+                             tr.mode == "conservative")  # fmt: skip
+
+
 @dataclass
 class ImageGuidedLog:
-    """Per-sample record at the EM rate (m, s) plus counters."""
+    """Per-sample record at the EM rate (m, s) plus counters.
+
+    The per-tick traces (one row per EM update) are ``t_s`` to ``fixture_mode``; the rest are summaries.
+    """
 
     t_s: np.ndarray
     p_tip_true: np.ndarray
@@ -162,12 +278,158 @@ class ImageGuidedLog:
     surface_rmse_px: float = math.nan
     fusion_counts: dict = field(default_factory=dict)
     variant_used: str = ""
+    p_tip_desired_world: np.ndarray | None = None  # (K, 3) the command after the fixture, m, world
+    p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
+    p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used, m, world
+    p_wrist_setpoint_world: np.ndarray | None = None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none)
+    safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update
+    safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none)
+    hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
+    fixture_mode: np.ndarray | None = None  # (K,) str: "tracking" / "conservative" (tracked surface), "moving" / "fixed" (true surface)
+
+
+#: What the image-guided recorder logs at each EM update: ``{port: (source, type)}`` (None: the controller's wrist).
+_IG_RECORD = {
+    "p_tip_true_world": ("rod.p_tip_true_world", np.ndarray),
+    "p_tip_used_world": ("controller.p_tip_world", np.ndarray),
+    "p_master_world": ("subject.p_master_world", np.ndarray),
+    "p_tip_desired_world": ("fixture.p_tip_adjusted_world", np.ndarray),
+    "wall_normal_world": ("fixture.wall_normal_world", np.ndarray),
+    "wall_offset_m": ("fixture.wall_offset_m", float),
+    "conservative": ("fixture.conservative", bool),
+    "tip_force_n": ("rod.tip_force_n", float),
+    "rod_converged": ("rod.rod_converged", bool),
+    "p_wrist_world": ("rod.p_wrist_true_world", np.ndarray),
+    "p_wrist_measured_world": (None, np.ndarray),
+    "p_wrist_setpoint_world": ("safety.p_wrist_setpoint_world", np.ndarray),
+    "fallback": ("controller.fallback", str),
+    "hold": ("controller.hold", bool),
+    "safety_state": ("safety.state", SafetyState),
+    "safety_event": ("safety.event", str),
+}
+
+
+def _variant(controller: str, scene: ImageGuidedConfig) -> str:
+    return {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(controller, controller)
+
+
+def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
+                               scene: ImageGuidedConfig = ImageGuidedConfig(), controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
+    """The image-guided bench of :func:`run_image_guided_trial` as a diagram (the module docstring draws it).
+
+    ``rng`` is split into the EM, vision and kinematics generators (``rng.spawn(3)``, in that order), each
+    kept by its block. ``duration_s`` sizes the endoscope's sequence (``duration_s + 0.1`` s).
+    """
+    if controller not in IG_CONTROLLERS:
+        raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
+    check_positive(duration_s, "duration_s")
+    geo = BenchGeometry.from_config(cfg)
+    surf = BreathingSurface.for_bench(geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)
+    em_rng, vis_rng, kin_rng = rng.spawn(3)
+    wall = cfg.wall_depth_m
+    lead = loop_lag_s(cfg) if scene.fixture_lead_s is None else float(scene.fixture_lead_s)
+    rate, src = cfg.sensor_rate_hz, scene.sources
+    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    if controller_kwargs:
+        kw.update(controller_kwargs)
+    p_w0 = initial_wrist(cfg, geo)
+    fused, oracle = controller == "flex_fused", controller == "flex_oracle"
+    scene_kw = dict(dropouts=scene.surface_dropouts, width=scene.camera_width, working_distance_m=scene.working_distance_m,
+                    noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)  # fmt: skip
+
+    b = DiagramBuilder()
+    if fused and src.vision:
+        b.add("camera", EndoscopeCapture(rate_hz=src.vision_rate_hz))
+    b.add("rod", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, surf), em_rng))
+    if fused:
+        shaft = RigidShaft(cfg.rod_length_m)
+        b.add("fusion", TipFusionSystem(TipFusion(src, kinematic_tip(shaft, p_w0, geo.p_port)), rate_hz=cfg.servo_rate_hz))
+        if src.vision:
+            if scene.vision_model == "rendered":
+                b.add("tool_tracker", RenderedToolTrackerSystem(scene.surface, duration_s + 0.1, scene.surface_seed, vis_rng, rate_hz=src.vision_rate_hz, **scene_kw))
+            else:
+                b.add("tool_tracker", VisionModelSystem(src, vis_rng))
+    b.add("subject", OperatorSystem(operator, rate_hz=rate))
+    if scene.fixture_source == "tracked":
+        seq = track_surface_sequence(scene.surface, duration_s + 0.1, scene.surface_seed, **scene_kw)
+        b.add("surface", SurfaceFramesSystem(seq, latency_s=scene.surface_latency_s, half_width_m=scene.patch_half_width_m, rate_hz=rate))
+        tracked = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
+                                        max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
+                                        lead_s=lead if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
+        if scene.guidance_depth_m is None:
+            b.add("fixture", TrackedSurfaceSystem(tracked, rate_hz=rate))
+        else:
+            b.add("fixture", GuidedTrackedSurfaceSystem(tracked, scene.guidance_depth_m, rate_hz=rate))
+    else:
+        b.add("fixture", TrueSurfaceFixture(surf, geo, wall, lead_s=lead, lead_mode=scene.fixture_lead_mode, guidance_depth_m=scene.guidance_depth_m, rate_hz=rate))
+    b.add("controller", controller_for_variant(_variant(controller, scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw))
+    b.add("request", SetpointRequest(rate_hz=rate))
+    b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
+    b.add("plant", WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
+                                max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
+    if fused:
+        b.add("kinematics", KinematicsSystem(RigidShaft(cfg.rod_length_m), geo.p_port, src.kinematics_noise_m, kin_rng, rate_hz=src.kinematics_rate_hz))
+    b.add("record", Recorder({k: tp for k, (_, tp) in _IG_RECORD.items()}, rate_hz=rate))
+
+    # the vision blocks: the frame's scene, the predicted tip for the tracker's window, the three tip sources into the filter
+    if fused:
+        if src.vision:
+            b.connect("rod", "camera")  # solved, p_tip_true_world, p_tip_end_true_world, tip_direction_true_world
+            if scene.vision_model == "rendered":
+                b.connect("camera", "tool_tracker.view")
+                b.connect("fusion.p_tip_predicted_world", "tool_tracker.p_tip_predicted_world")
+            else:
+                b.connect("camera", "tool_tracker")
+            b.connect("tool_tracker.t_capture_s", "fusion.t_vision_capture_s")
+            b.connect("tool_tracker.p_tip_world", "fusion.p_vision_world")
+            b.connect("tool_tracker.R_world_m2", "fusion.R_vision_m2")
+        b.connect("rod.p_tip_world", "fusion.p_em_world")
+        b.connect("rod.t_delivered_s", "fusion.t_em_s")
+        b.connect("kinematics.p_tip_world", "fusion.p_kinematics_world")
+        b.connect("kinematics.t_sample_s", "fusion.t_kinematics_s")
+        b.connect("plant.p_wrist_world", "kinematics.p_wrist_world")
+    # Fig. 3: subject -> fixture -> controller -> safety -> wrist -> rod
+    b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")
+    if scene.fixture_source == "tracked":
+        b.connect("subject.p_master_world", "surface.p_master_world")
+        b.connect("surface", "fixture.surface")
+    b.connect("subject.p_master_world", "fixture.p_tip_desired_world")
+    b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
+    wrist = "rod.p_wrist_true_world" if oracle else "rod.p_wrist_world"
+    b.connect(wrist, "controller.p_wrist_world")
+    b.connect("rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world", "controller.wrist_direction_world")
+    b.fix_input("controller.p_port_world", geo.p_port)
+    if fused:
+        b.connect("fusion.p_tip_world", "controller.p_tip_measured_world")
+        b.connect("fusion.t_s", "controller.t_tip_sample_s")
+    else:
+        b.connect("rod.p_tip_end_true_world" if oracle else "rod.p_tip_world", "controller.p_tip_measured_world")
+        b.connect("rod.t_tip_s", "controller.t_tip_sample_s")
+    if fused and not src.em:  # vision may localise the tip but not give its tangent
+        b.fix_input("controller.tip_direction_world", None)
+    else:
+        b.connect("rod.tip_direction_true_world" if oracle else "rod.tip_direction_world", "controller.tip_direction_world")
+    b.connect("rod.t_wrist_s", "controller.t_wrist_sample_s")
+    b.connect("controller", "request")
+    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")
+    b.connect("request", "safety")
+    b.connect("rod.p_wrist_true_world", "safety.p_wrist_measured_world")
+    b.connect("rod.sample_times_s", "safety.sample_times_s")
+    b.connect("safety.p_wrist_setpoint_world", "plant.p_wrist_setpoint_world")
+    b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
+    for port, (source, _) in _IG_RECORD.items():
+        b.connect(wrist if source is None else source, f"record.{port}")
+    return b.build()
 
 
 def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0,
                            cfg: BenchConfig = BenchConfig(), scene: ImageGuidedConfig = ImageGuidedConfig(),
                            controller_kwargs: dict | None = None) -> ImageGuidedLog:
     """One subject with one controller on the image-guided bench; the per-sample log.
+
+    The bench is the diagram of :func:`build_image_guided_diagram`, run under
+    :class:`~trocar.system.SimulatedClock` at the servo rate; the log is built from its recorder.
 
     Parameters
     ----------
@@ -181,162 +443,55 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
     controller_kwargs : dict, optional
         Extra :class:`~trocar.control.flexion.FlexionTipController` arguments.
     """
-    if controller not in IG_CONTROLLERS:
-        raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
-    check_positive(duration_s, "duration_s")
+    diagram = build_image_guided_diagram(controller, operator, rng, duration_s=duration_s, cfg=cfg, scene=scene, controller_kwargs=controller_kwargs)
+    SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
     geo = BenchGeometry.from_config(cfg)
     surf = BreathingSurface.for_bench(geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)
-    silicone = BreathingSilicone(cfg, geo, surf)
-    em_rng, vis_rng, kin_rng = rng.spawn(3)
-    sensors = RodAndSensors(cfg, geo, silicone, em_rng)
     wall = cfg.wall_depth_m
-    lead = loop_lag_s(cfg) if scene.fixture_lead_s is None else float(scene.fixture_lead_s)
-    fixed_fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, wall)
-    seq = tracked = None
-    if scene.fixture_source == "tracked":
-        seq = track_surface_sequence(scene.surface, duration_s + 0.1, scene.surface_seed, dropouts=scene.surface_dropouts,
-                                     width=scene.camera_width, working_distance_m=scene.working_distance_m,
-                                     noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m,
-                                     heart_amp_m=scene.heart_amp_m)  # fmt: skip
-        tracked = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
-                                        max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
-                                        lead_s=lead if scene.surface_prediction == "linear" else 0.0,
-                                        lead_mode=scene.fixture_lead_mode)
-    guidance = None if (tracked is None or scene.guidance_depth_m is None) else TrackedDepthGuidance(tracked, scene.guidance_depth_m)
-    g_depth = scene.guidance_depth_m
-    variant = {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(controller, controller)
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
-    if controller_kwargs:
-        kw.update(controller_kwargs)
-    ctrl = controller_for_variant(variant, cfg.rod_length_m, cfg.EI, **kw)
-    psi = math.radians(cfg.rod_inclination_deg)
-    p_w0 = geo.p_wrist_nominal - 0.005 * np.array([math.cos(psi), 0.0, -math.sin(psi)])
-    plant = WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-                         max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz)
-    monitor = SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
-    shaft = RigidShaft(cfg.rod_length_m)
-    fusion = vision = None
-    if controller == "flex_fused":
-        fusion = TipFusion(scene.sources, kinematic_tip(shaft, p_w0, geo.p_port))
-        if scene.vision_model == "rendered" and scene.sources.vision:
-            vision = RenderedToolTracker(scene.surface, duration_s + 0.1, scene.surface_seed, vis_rng, dropouts=scene.surface_dropouts,
-                                         width=scene.camera_width, working_distance_m=scene.working_distance_m,
-                                         noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m,
-                                         heart_amp_m=scene.heart_amp_m)  # fmt: skip
-        else:
-            vision = VisionToolModel(scene.sources, vis_rng)
-    sig_kin = scene.sources.kinematics_noise_m
+    c = diagram.system("record").columns()
+    K = len(c["t_s"])
 
-    n_max = int(duration_s * cfg.sensor_rate_hz) + 2
-    L = {k: np.full((n_max, 3), np.nan) for k in ("true", "used", "master")}
-    S = {k: np.full(n_max, np.nan) for k in ("t", "depth", "wall_err", "tip_err")}
-    cons = np.zeros(n_max, dtype=bool)
-    st = {"k": 0, "force": 0.0, "flex": 0.0, "last_frame": -1, "p_master": geo.surface_center.copy()}
-    fallbacks: dict[str, int] = {}
-    events: dict[str, int] = {}
+    def vec(name):
+        return np.asarray(c[name], dtype=float).reshape(K, 3)
+
+    t_s = np.asarray(c["t_s"], dtype=float)
+    p_true, p_used, p_wrist = vec("p_tip_true_world"), vec("p_tip_used_world"), vec("p_wrist_world")
     n_in = -geo.normal_out  # into the tissue
-
-    class _Camera:
-        """30 Hz: a frame captured at ``t``; the stereo tool tracker's tip reaches the filter one latency later."""
-
-        def step(self, t, bus):
-            if fusion is None or sensors.solution is None or not scene.sources.vision:
-                return
-            if isinstance(vision, RenderedToolTracker):
-                p_true, d_true = sensors.rod.point_at(sensors.solution, cfg.rod_length_m)
-                z = vision.measure(t, p_true, d_true, fusion.estimate(t))  # window placed at the fused prediction
-                fusion.vision(t, z, None if z is None else vision.R_world)
-            else:
-                fusion.vision(t, vision.measure(sensors.solution.tip))
-
-    class _Kinematics:
-        """1 kHz: the robot's straight-rod tip from its encoder wrist into the filter."""
-
-        def step(self, t, bus):
-            p = kinematic_tip(shaft, bus["plant"].p_wrist_world, geo.p_port) + kin_rng.normal(0.0, sig_kin, 3)
-            fusion.kinematics(t, p)
-
-    class _Outer:
-        def step(self, t, bus):
-            silicone.set_time(t)
-            em: EMSample = sensors.step(t, bus["plant"].p_wrist_world)
-            p_master = np.asarray(operator.step(t, em.p_tip_true), dtype=float)
-            # ------------------------------------------------ forbidden region
-            if tracked is not None:
-                k = seq.frame_index(t - scene.surface_latency_s)
-                if k > st["last_frame"]:
-                    st["last_frame"] = k
-                    pts = seq.points_near(k, p_master, scene.patch_half_width_m)
-                    tracked.update_surface(seq.t_s[k], pts, confidence=float(seq.confidence[k]), lost=bool(seq.lost[k]))
-                out_f = tracked.step(t, p_master)
-                if guidance is not None:
-                    out_f = tracked.apply(guidance.apply(p_master))
-                used_fixture = tracked.fixture
-            else:
-                if surf.moving:
-                    q, n = surf.tangent_plane(t, p_master)
-                    if lead > 0.0:  # anticipate the surface's motion ("rising": only toward the tip, never relax early)
-                        q_l, n_l = surf.tangent_plane(t + lead, p_master)
-                        if scene.fixture_lead_mode == "both" or float((q_l - q) @ n) > 0.0:
-                            q, n = q_l, n_l
-                    used_fixture = ForbiddenRegionFixture.below_surface(q, n, wall)
-                else:
-                    q, n = geo.surface_center, geo.normal_out
-                    used_fixture = fixed_fixture
-                p_cmd = p_master if g_depth is None else p_master - (float((p_master - q) @ n) + g_depth) * n
-                out_f = used_fixture.apply(p_cmd)
-            p_des = out_f.p_tip_adjusted_world
-            # ------------------------------------------------ tip
-            p_tip, d_tip, t_tip = em.p_tip, em.tip_direction, em.t_tip_s
-            if controller == "flex_oracle":
-                p_tip, d_tip = sensors.rod.point_at(sensors.solution, cfg.rod_length_m)
-                d_wrist, p_wrist = sensors.rod.wrist_tangent(sensors.solution), em.p_wrist_true
-            else:
-                d_wrist, p_wrist = em.wrist_direction, em.p_wrist
-            if fusion is not None:
-                fusion.em(t, em.p_tip)
-                p_tip, t_tip = fusion.estimate(t), t
-                if not scene.sources.em:
-                    d_tip = None
-            inputs = FlexionControlInputs(p_des, p_wrist, d_wrist, geo.p_port, p_tip, d_tip, em.t_wrist_s, t_tip)
-            out, so = supervised_wrist_command(t, ctrl, monitor, inputs, em.p_wrist_true, em.t_wrist_s, fallbacks, events)
-            k = st["k"]
-            if k < n_max:
-                true_beyond = surf.depth(t, em.p_tip_true) - wall
-                S["t"][k] = t
-                S["depth"][k] = true_beyond
-                S["wall_err"][k] = true_beyond - used_fixture.depth_beyond(em.p_tip_true)
-                S["tip_err"][k] = float((em.p_tip_true - out.p_tip_world) @ n_in)
-                L["true"][k], L["used"][k], L["master"][k] = em.p_tip_true, out.p_tip_world, p_master
-                cons[k] = tracked is not None and tracked.mode == "conservative"
-                st["k"] = k + 1
-            st["force"] = max(st["force"], em.tip_force_n)
-            straight_tip = shaft.tip_position(em.p_wrist_true, geo.p_port)  # eq. (4): where a rigid rod's tip would be
-            st["flex"] = max(st["flex"], float(np.linalg.norm(em.p_tip_true - straight_tip)))
-            return so.p_wrist_setpoint_world
-
-    loop = MultiRateLoop(cfg.servo_rate_hz)
-    if fusion is not None:
-        loop.add("camera", _Camera(), scene.sources.vision_rate_hz, lambda t, bus: None)
-    loop.add("outer", _Outer(), cfg.sensor_rate_hz, lambda t, bus: bus, initial=p_w0.copy())
-    loop.add("plant", plant, cfg.servo_rate_hz, lambda t, bus: WristInputs(bus["outer"]), initial=plant.outputs())
-    if fusion is not None:
-        loop.add("kin", _Kinematics(), scene.sources.kinematics_rate_hz, lambda t, bus: bus)
-    loop.run(duration_s)
-
-    k = st["k"]
+    true_beyond = np.array([surf.depth(t, p) - wall for t, p in zip(c["t_s"], p_true)])
+    # the wall in use at the true tip (ForbiddenRegionFixture.depth_beyond of the recorded wall)
+    wall_err = np.array([tb - float(o - (p @ n)) for tb, p, n, o in zip(true_beyond, p_true, c["wall_normal_world"], c["wall_offset_m"])])
+    tip_err = np.array([float((p_true[k] - p_used[k]) @ n_in) for k in range(K)])
+    shaft = RigidShaft(cfg.rod_length_m)
+    flex = [float(np.linalg.norm(p_true[k] - shaft.tip_position(p_wrist[k], geo.p_port))) for k in range(K)]  # eq. (4): a rigid rod's tip
+    conservative = np.asarray(c["conservative"], dtype=bool).reshape(K)
+    fixture = diagram.system("fixture")
+    tracked = getattr(fixture, "tracked", None)
+    if tracked is not None:
+        mode = np.where(conservative, "conservative", "tracking")
+    else:
+        mode = np.full(K, fixture.mode)
     counts = {}
-    if fusion is not None:
+    if controller == "flex_fused":
+        fusion = diagram.system("fusion").fusion
         for name in ("em", "vision", "kinematics"):
             counts[f"{name}_accepted"] = fusion.accepted[name]
             counts[f"{name}_rejected"] = fusion.rejected[name]
-        counts["vision_frames_dropped"] = vision.n_rejected
+        tt = diagram.system("tool_tracker") if "tool_tracker" in diagram.names else None
+        counts["vision_frames_dropped"] = 0 if tt is None else (tt.tracker.n_rejected if hasattr(tt, "tracker") else tt.model.n_rejected)
+    seq = diagram.system("surface").seq if "surface" in diagram.names else None
+    states = [s.value for s in c["safety_state"]]
     return ImageGuidedLog(
-        t_s=S["t"][:k].copy(), p_tip_true=L["true"][:k].copy(), p_tip_used=L["used"][:k].copy(), p_master=L["master"][:k].copy(),
-        depth_beyond_wall_m=S["depth"][:k].copy(), wall_error_m=S["wall_err"][:k].copy(), tip_error_normal_m=S["tip_err"][:k].copy(),
-        conservative=cons[:k].copy(), fallbacks=fallbacks, safety_events=events, safety_state_final=monitor.state.value,
-        rod_not_converged=sensors.not_converged, max_tip_force_n=st["force"], max_flexion_m=st["flex"],
+        t_s=t_s, p_tip_true=p_true, p_tip_used=p_used, p_master=vec("p_master_world"),
+        depth_beyond_wall_m=true_beyond, wall_error_m=wall_err, tip_error_normal_m=tip_err,
+        conservative=conservative, fallbacks=_first_seen_counts(c["fallback"]), safety_events=_first_seen_counts(c["safety_event"]),
+        safety_state_final=states[-1] if states else SafetyState.ENABLED.value,
+        rod_not_converged=int(sum(not ok for ok in c["rod_converged"])),
+        max_tip_force_n=functools.reduce(max, c["tip_force_n"], 0.0), max_flexion_m=functools.reduce(max, flex, 0.0),
         surface_bad_frames=0 if tracked is None else tracked.n_bad_frames, surface_frames=0 if tracked is None else tracked.n_frames,
         surface_rmse_px=math.nan if seq is None else seq.disparity_rmse_px,
-        fusion_counts=counts, variant_used=variant,
+        fusion_counts=counts, variant_used=_variant(controller, scene),
+        p_tip_desired_world=vec("p_tip_desired_world"), p_wrist_world=p_wrist, p_wrist_measured_world=vec("p_wrist_measured_world"),
+        p_wrist_setpoint_world=vec("p_wrist_setpoint_world"), fallback=np.array(c["fallback"], dtype=str),
+        safety_state=np.array(states, dtype=str), safety_event=np.array(c["safety_event"], dtype=str),
+        hold=np.asarray(c["hold"], dtype=bool).reshape(K), fixture_mode=mode,
     )  # fmt: skip

@@ -25,6 +25,9 @@ Pieces:
   trials of one subject share one sequence; the rendered uint8 frames are kept too, 23 MB per 20 s, for the
   tool tracker). :class:`TrackedSurfaceSequence` evaluates the tracked surface near a world point
   (triangulated points, world frame).
+- :class:`SurfaceFramesSystem`: the tracked sequence as a block of the image-guided diagram: each frame,
+  usable ``latency_s`` after its capture, becomes a :class:`~trocar.control.SurfacePatch` of the tracked
+  points near the subject's command.
 
 Camera (assumption, documented in ``docs/image-guided.md``): ``default_stereo_camera(160, 120)``
 (f = 200 px, B = 12 mm) at 100 mm: 0.5 mm per pixel laterally, disparity about -24 px, one pixel of
@@ -39,13 +42,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.perception import StereoCamera, SurfaceTracker, bspline_basis
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.stereo_scenes import StereoScene, default_stereo_camera, random_texture
+from trocar.system import LeafSystem, Record, check_finite, check_rate
 
 __all__ = [
+    "SurfaceFramesInputs",
+    "SurfaceFramesSystem",
     "BreathingSurface",
     "BreathingSilicone",
     "BreathingSiliconeScene",
@@ -358,3 +365,51 @@ def track_surface_sequence(kind: str, duration_s: float, seed: int, *, dropouts:
     drops = tuple((float(a), float(b)) for a, b in dropouts)
     return _cached_sequence(kind, float(duration_s), int(seed), drops, int(width), float(working_distance_m), float(noise_sigma),
                             float(respiration_amp_m), float(heart_amp_m), float(fps))
+
+
+@dataclass(frozen=True)
+class SurfaceFramesInputs(Record):
+    """Where the tracked points are wanted: the subject's command (m, world)."""
+
+    p_master_world: np.ndarray
+
+
+class SurfaceFramesSystem(LeafSystem):
+    """The surface tracker's frames as they become usable: at ``t``, the latest frame captured at or before
+    ``t - latency_s`` (the tracking time); when it is newer than the last one given, its tracked points
+    within ``+-half_width_m`` of the command (:meth:`TrackedSurfaceSequence.points_near`) as a
+    :class:`~trocar.control.SurfacePatch` stamped with its capture time, with the tracker's confidence and
+    lost flag; else the last patch, held. Before the first usable frame: an empty patch at ``-inf``.
+
+    ``reset()`` forgets the last frame given. NaN: a non-finite command is refused (``ValidationError``
+    naming ``p_master_world``).
+    """
+
+    Inputs = SurfaceFramesInputs
+    Outputs = SurfacePatch
+
+    def __init__(self, sequence: TrackedSurfaceSequence, *, latency_s: float, half_width_m: float = 0.005, rate_hz: float | None = 144.0):
+        self.seq = sequence
+        self.latency_s = check_positive(latency_s, "latency_s", allow_zero=True)
+        self.half_width_m = check_positive(half_width_m, "half_width_m")
+        self.rate_hz = check_rate(rate_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self._last_frame = -1
+        self._last = self.initial_output()
+
+    def initial_output(self):
+        empty = np.zeros((0, 3))
+        empty.flags.writeable = False
+        return SurfacePatch(-math.inf, empty, 0.0, True)
+
+    def step(self, t: float, inputs: SurfaceFramesInputs):
+        check_finite(inputs, "p_master_world")
+        seq = self.seq
+        k = seq.frame_index(t - self.latency_s)
+        if k > self._last_frame:
+            self._last_frame = k
+            pts = seq.points_near(k, inputs.p_master_world, self.half_width_m)
+            self._last = SurfacePatch(float(seq.t_s[k]), pts, float(seq.confidence[k]), bool(seq.lost[k]))
+        return self._last

@@ -23,6 +23,11 @@
 :class:`TipFusion` feeds whichever are switched on into one :class:`trocar.perception.FusionEstimator`
 (a :class:`trocar.perception.ToolKalmanFilter` with the vision latency queue; world frame; registration
 perfect: assumption) and returns the fused tip.
+
+Blocks of the image-guided diagram (:mod:`trocar.system`): :class:`EndoscopeCapture` (the scene at each
+frame instant), :class:`VisionModelSystem` (the measurement model on it), :class:`KinematicsSystem`
+(the robot's straight-rod tip at 1 kHz) and :class:`TipFusionSystem` (the estimator, stepped at the
+servo rate in the order the filter's numbers depend on).
 """
 
 from __future__ import annotations
@@ -33,11 +38,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar.geometry import check_positive, check_vector
 from trocar.instruments import RigidShaft
-from trocar.perception import FusionEstimator, ToolKalmanFilter
+from trocar.perception import FusionEstimator, FusionEstimatorInputs, ToolKalmanFilter
+from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_rate
 
-__all__ = ["TipSourceConfig", "VisionToolModel", "TipFusion", "kinematic_tip"]
+__all__ = [
+    "TipSourceConfig",
+    "VisionToolModel",
+    "TipFusion",
+    "kinematic_tip",
+    "RodView",
+    "EndoscopeView",
+    "EndoscopeCapture",
+    "VisionTipSample",
+    "VisionModelSystem",
+    "WristPosition",
+    "KinematicTipSample",
+    "KinematicsSystem",
+    "TipFusionOutputs",
+    "TipFusionSystem",
+]
 
 
 @dataclass(frozen=True)
@@ -177,3 +198,221 @@ class TipFusion:
         """Fused tip at ``t_s`` (predicted forward without changing the filter)."""
         self.estimator.deliver(t_s)
         return self.kf.position_at(t_s)
+
+
+# ---------------------------------------------------------------------------------------------- blocks
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class RodView(Record):
+    """The rod as the camera would see it: the true tip (the solve's, and as ``point_at(L)`` gives it), the
+    tangent there (m, world; unit) and whether the rod has been solved yet."""
+
+    solved: bool
+    p_tip_true_world: np.ndarray
+    p_tip_end_true_world: np.ndarray
+    tip_direction_true_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class EndoscopeView(Record):
+    """The scene at a frame's capture instant ``t_capture_s`` (s): the rod's true tip and tangent (m, world),
+    ``visible`` False before the rod's first solve (no frame is taken)."""
+
+    t_capture_s: float
+    visible: bool
+    p_tip_true_world: np.ndarray
+    p_tip_end_true_world: np.ndarray
+    tip_direction_true_world: np.ndarray
+
+
+class EndoscopeCapture(LeafSystem):
+    """The endoscope's shutter: at each frame instant (``rate_hz``, 30 Hz) it samples the rod as it stands
+    (the last solve; placed before the rod's block, it sees the shape of the previous tracker tick).
+
+    Stateless. NaN: a non-finite rod pose propagates (the tracker downstream rejects or raises on it).
+    """
+
+    Inputs = RodView
+    Outputs = EndoscopeView
+
+    def __init__(self, rate_hz: float = 30.0):
+        self.rate_hz = check_rate(rate_hz)
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self) -> EndoscopeView:
+        return EndoscopeView(-math.inf, False, _NAN3, _NAN3, _NAN3)
+
+    def step(self, t: float, inputs: RodView) -> EndoscopeView:
+        return EndoscopeView(float(t), bool(inputs.solved), inputs.p_tip_true_world, inputs.p_tip_end_true_world, inputs.tip_direction_true_world)
+
+
+@dataclass(frozen=True)
+class VisionTipSample(Record):
+    """A stereo tool tracker's tip (m, world) of the frame captured at ``t_capture_s`` (s), with its covariance
+    (m^2; ``None``: the estimator's default); ``p_tip_world`` None: the frame was rejected."""
+
+    t_capture_s: float
+    p_tip_world: np.ndarray | None
+    R_world_m2: np.ndarray | None
+
+
+class VisionModelSystem(LeafSystem):
+    """:class:`VisionToolModel` (true tip + noise, frames dropped) as a block on the endoscope's frames.
+
+    Each new visible frame (capture time newer than the last) is measured once; otherwise the last sample is
+    held. ``reset()`` restores the generator and the counters. NaN: a non-finite true tip propagates into the
+    measurement (the estimator rejects it).
+    """
+
+    Inputs = EndoscopeView
+    Outputs = VisionTipSample
+
+    def __init__(self, cfg: TipSourceConfig, rng: np.random.Generator, *, rate_hz: float | None = None):
+        self.cfg = cfg
+        self.rng = rng
+        self.rate_hz = check_rate(cfg.vision_rate_hz if rate_hz is None else rate_hz)
+        self._rng0 = GeneratorSnapshot(rng)
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng0.restore()
+        self.model = VisionToolModel(self.cfg, self.rng)
+        self._last = self.initial_output()
+
+    def initial_output(self) -> VisionTipSample:
+        return VisionTipSample(-math.inf, None, None)
+
+    def step(self, t: float, inputs: EndoscopeView) -> VisionTipSample:
+        if inputs.visible and inputs.t_capture_s > self._last.t_capture_s:
+            z = self.model.measure(inputs.p_tip_true_world)
+            self._last = VisionTipSample(inputs.t_capture_s, z, None)
+        return self._last
+
+
+@dataclass(frozen=True)
+class WristPosition(Record):
+    """The robot's wrist (m, world), as its encoders give it."""
+
+    p_wrist_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class KinematicTipSample(Record):
+    """The robot's straight-rod tip (m, world) at ``t_sample_s`` (s)."""
+
+    p_tip_world: np.ndarray
+    t_sample_s: float
+
+
+class KinematicsSystem(LeafSystem):
+    """The robot's kinematic tip report: eq. (4) of the straight rod on the encoder wrist, plus Gaussian noise
+    of ``noise_m`` per axis, stamped with the step time (1 kHz).
+
+    ``reset()`` restores the generator. NaN: a non-finite wrist propagates (the estimator rejects the sample).
+    """
+
+    Inputs = WristPosition
+    Outputs = KinematicTipSample
+
+    def __init__(self, shaft: RigidShaft, p_port_world, noise_m: float, rng: np.random.Generator, *, rate_hz: float = 1000.0):
+        self.shaft = shaft
+        self.p_port_world = check_vector(p_port_world, "p_port_world").copy()
+        self.noise_m = check_positive(noise_m, "noise_m", allow_zero=True)
+        self.rng = rng
+        self.rate_hz = check_rate(rate_hz)
+        self._rng0 = GeneratorSnapshot(rng)
+
+    def reset(self) -> None:
+        self._rng0.restore()
+
+    def initial_output(self) -> KinematicTipSample:
+        return KinematicTipSample(_NAN3, -math.inf)
+
+    def step(self, t: float, inputs: WristPosition) -> KinematicTipSample:
+        p = kinematic_tip(self.shaft, inputs.p_wrist_world, self.p_port_world) + self.rng.normal(0.0, self.noise_m, 3)
+        return KinematicTipSample(_frozen(p), float(t))
+
+
+@dataclass(frozen=True)
+class TipFusionOutputs(Record):
+    """The fused tip at the step time ``t_s`` (s): after this step's EM sample (``p_tip_world``, what the
+    controller uses) and before it (``p_tip_predicted_world``: the prediction that places the stereo tool
+    tracker's window on a frame captured at ``t_s``), m, world."""
+
+    p_tip_world: np.ndarray
+    p_tip_predicted_world: np.ndarray
+    t_s: float
+
+
+class TipFusionSystem(LeafSystem):
+    """The tip-fusion estimator of the image-guided bench (:class:`TipFusion`, over
+    :class:`~trocar.perception.FusionEstimator`) as one periodic block at the servo rate.
+
+    Inputs are the sources' latest samples (:class:`~trocar.perception.FusionEstimatorInputs`, each stamped
+    with its own time; held samples are fused once). One step at ``t``, in the order the filter's numbers
+    depend on (and in which the legacy per-source loop called it):
+
+    1. a new vision sample (a frame captured earlier) is queued for delivery ``vision_latency_s`` after its
+       capture (the tool tracker steps after this block in an instant, so its frame arrives here at the next
+       step);
+    2. a new kinematic sample (taken after the wrist's update of the previous instant) is fused at its time;
+    3. the vision samples due at ``t`` are fused at their capture times; the prediction at ``t`` is
+       ``p_tip_predicted_world`` (for the tool tracker's window);
+    4. a new EM sample is fused at its time; the estimate at ``t`` is ``p_tip_world``.
+
+    With a vision latency of less than one servo tick a frame therefore reaches the filter one tick after its
+    capture (fused at its capture time). A kinematic sample of the last instant of a run is not fused (no
+    later step). ``reset()`` restores the filter as constructed and forgets the queue and counters.
+
+    Contract: a non-finite sample is rejected by the filter (counted; the estimate holds, outputs finite); a
+    sample not newer than its source's last is not fused again; an out-of-order vision sample is fused at
+    its capture time (history) or rejected as stale.
+    """
+
+    Inputs = FusionEstimatorInputs
+    Outputs = TipFusionOutputs
+
+    def __init__(self, fusion: TipFusion, *, rate_hz: float = 1000.0):
+        if not isinstance(fusion, TipFusion):
+            raise ValidationError(f"Expected fusion a TipFusion, got {type(fusion).__name__}")
+        self.fusion = fusion
+        self.rate_hz = check_rate(rate_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self.fusion.estimator.reset()
+        self._t_last = {"em": -math.inf, "vision": -math.inf, "kinematics": -math.inf}
+
+    def initial_output(self) -> TipFusionOutputs:
+        kf = self.fusion.kf
+        return TipFusionOutputs(_frozen(kf.p_m), _frozen(kf.p_m), kf.t_s)
+
+    def _new(self, name: str, t_s) -> bool:
+        if t_s is None or not float(t_s) > self._t_last[name]:
+            return False
+        self._t_last[name] = float(t_s)
+        return True
+
+    def step(self, t: float, inputs: FusionEstimatorInputs) -> TipFusionOutputs:
+        f = self.fusion
+        if self._new("vision", inputs.t_vision_capture_s):
+            f.vision(float(inputs.t_vision_capture_s), inputs.p_vision_world, inputs.R_vision_m2)
+        if inputs.p_kinematics_world is not None and self._new("kinematics", inputs.t_kinematics_s):
+            f.kinematics(float(inputs.t_kinematics_s), inputs.p_kinematics_world)
+        predicted = f.estimate(t)
+        if inputs.p_em_world is not None and self._new("em", inputs.t_em_s):
+            f.em(float(inputs.t_em_s), inputs.p_em_world)
+            p = f.estimate(t)
+        else:
+            p = predicted
+        return TipFusionOutputs(_frozen(p), _frozen(predicted), float(t))

@@ -35,13 +35,15 @@ times the pixels: 640 x 480, f = 800 px, the vision-tool study's camera, of whic
 are the 4 x 4 binning; the rod is rendered at that resolution over the upsampled frame, and the colour
 tracker keeps its vision-tool settings (96 x 48 window, tip row 24). ``python -m trocar.sim.image_guided_vision``
 prints the accuracy, rejections and per-frame cost (``docs/image-guided-vision.md``).
+
+:class:`RenderedToolTrackerSystem` is the tracker as a block of the image-guided diagram (:mod:`trocar.system`).
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -51,10 +53,12 @@ from trocar.geometry import check_in_range, check_positive, check_unit_vector, c
 from trocar.perception.tool_color import StereoColourTracker
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
 from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
+from trocar.sim.image_guided_tips import EndoscopeView, VisionTipSample
 from trocar.sim.stereo_scenes import default_stereo_camera
 from trocar.sim.tool_sequences import ToolModel, render_tool
+from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_rate
 
-__all__ = ["MARKER_SLEEVE", "STEEL_ROD", "RenderedToolTracker", "visible_rod_length"]
+__all__ = ["MARKER_SLEEVE", "STEEL_ROD", "RenderedToolTracker", "visible_rod_length", "ToolTrackerBlockInputs", "RenderedToolTrackerSystem"]
 
 _R_ROD = 2.38e-3 / 2.0
 #: The coloured marker sleeve on the rod's distal end (green: the vision-tool study's tool colour; assumption).
@@ -402,6 +406,54 @@ class RenderedToolTracker:
     @property
     def rejected_share(self) -> float:
         return self.n_rejected / self.n_frames if self.n_frames else math.nan
+
+
+# ---------------------------------------------------------------------------------------------- the block
+@dataclass(frozen=True)
+class ToolTrackerBlockInputs(Record):
+    """The frame's scene (:class:`~trocar.sim.image_guided_tips.EndoscopeView`) and the predicted tip for the
+    tracker's window (m, world; the fused estimate at the capture time)."""
+
+    view: EndoscopeView
+    p_tip_predicted_world: np.ndarray | None = None
+
+
+class RenderedToolTrackerSystem(LeafSystem):
+    """:class:`RenderedToolTracker` as a block: renders and tracks each new visible frame once (capture time
+    newer than the last), holding its last sample in between.
+
+    Built from the tracker's own arguments (``RenderedToolTracker(kind, duration_s, seed, rng, **kwargs)``, kept
+    in :attr:`tracker`); ``reset()`` rebuilds it and restores the generator. Bad input: a non-finite true
+    pose or prediction is refused by the tracker (``ValidationError`` naming it); a frame not newer than the
+    last is not tracked again; a rejected frame gives a sample with ``p_tip_world`` None.
+    """
+
+    Inputs = ToolTrackerBlockInputs
+    Outputs = VisionTipSample
+
+    def __init__(self, kind: str, duration_s: float, seed: int, rng: np.random.Generator, *, rate_hz: float | None = None, **kwargs):
+        self._args = (kind, duration_s, seed)
+        self._kwargs = dict(kwargs)
+        self.rng = rng
+        self._rng0 = GeneratorSnapshot(rng)
+        self.tracker = RenderedToolTracker(kind, duration_s, seed, rng, **kwargs)
+        self.rate_hz = check_rate(self.tracker.fps if rate_hz is None else rate_hz)
+        self._last = self.initial_output()
+
+    def reset(self) -> None:
+        self._rng0.restore()
+        self.tracker = RenderedToolTracker(*self._args, self.rng, **self._kwargs)
+        self._last = self.initial_output()
+
+    def initial_output(self) -> VisionTipSample:
+        return VisionTipSample(-math.inf, None, None)
+
+    def step(self, t: float, inputs: ToolTrackerBlockInputs) -> VisionTipSample:
+        v = inputs.view
+        if v.visible and v.t_capture_s > self._last.t_capture_s:
+            z = self.tracker.measure(v.t_capture_s, v.p_tip_end_true_world, v.tip_direction_true_world, inputs.p_tip_predicted_world)
+            self._last = VisionTipSample(v.t_capture_s, z, None if z is None else self.tracker.R_world)
+        return self._last
 
 
 # ---------------------------------------------------------------------------------------------- demo
