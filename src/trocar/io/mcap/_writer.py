@@ -90,17 +90,22 @@ class McapSink:
     compression : {"zstd", "lz4", "none"}
     chunk_size : int
         Uncompressed bytes per chunk; a killed writer loses at most the last chunk.
+    scene_period_s : float
+        ``/scene/rod`` (and a moving ``/scene/wall``) at most once per this period (0: every tick). A 1 kHz loop
+        needs no 1 kHz scene: a viewer draws at display rate; the poses and ``/state`` stay at every tick.
 
     :meth:`image` queues a frame for a writer thread (images never encode on the caller's thread); the
     other messages are encoded on the caller's thread (the per-tick cost, ``benchmarks/bench_mcap.py``).
     """
 
     def __init__(self, path, scene: Mapping[str, Any], columns, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
-                 compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE):
+                 compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE, scene_period_s: float = 0.0):
         if compression not in COMPRESSIONS:
             raise ValidationError(f"Expected compression in {COMPRESSIONS}, got {compression!r}")
         if not (isinstance(chunk_size, int) and chunk_size >= 1024):
             raise ValidationError(f"Expected chunk_size an int >= 1024 bytes, got {chunk_size!r}")
+        if not (isinstance(scene_period_s, (int, float)) and 0.0 <= scene_period_s <= 10.0):
+            raise ValidationError(f"Expected scene_period_s in [0, 10] s, got {scene_period_s!r}")
         fg = require_mcap_extra("foxglove", "writing MCAP logs")
         from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -135,6 +140,16 @@ class McapSink:
         self._wall_moving = bool(self.scene.get("wall_moving", False))
         self._last_event: dict[str, Any] = {}
         self._ticks = 0
+        self._scene_period_ns = _ns(scene_period_s)
+        self._next_scene_ns = -(1 << 62)
+        m = self._m  # the parts of every message that never change, built once
+        self._ident = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        self._tip_size = m.Vector3(x=0.0015, y=0.0015, z=0.0015)
+        self._rod_color = m.Color(r=0.8, g=0.8, b=0.85, a=1.0)
+        self._tip_colors = {"tip": m.Color(r=0.1, g=0.8, b=0.1, a=1.0), "tip_measured": m.Color(r=1.0, g=0.55, b=0.0, a=1.0),
+                            "tip_desired": m.Color(r=0.1, g=0.3, b=1.0, a=1.0)}
+        port = self.scene.get("p_port_world")
+        self._port_point = None if port is None else m.Point3(x=float(port[0]), y=float(port[1]), z=float(port[2]))
         self._images: queue.SimpleQueue | None = None
         self._image_thread: threading.Thread | None = None
         self._image_channels: dict = {}
@@ -182,21 +197,22 @@ class McapSink:
 
     def _rod_scene(self, ns: int, poses: dict) -> None:
         m = self._m
-        pts = [poses[k] for k in ("wrist",) if k in poses]
-        port = self.scene.get("p_port_world")
-        if port is not None:
-            pts.append(np.asarray(port, dtype=float))
+        pts = [m.Point3(x=p[0], y=p[1], z=p[2]) for p in (poses.get("wrist"),) if p is not None]
+        if self._port_point is not None:
+            pts.append(self._port_point)
         if "tip" in poses:
-            pts.append(poses["tip"])
-        ents = [m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="rod",
+            p = poses["tip"]
+            pts.append(m.Point3(x=p[0], y=p[1], z=p[2]))
+        stamp = self._stamp(ns)
+        ents = [m.SceneEntity(timestamp=stamp, frame_id="world", id="rod",
                               lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip, thickness=float(self.scene.get("rod_diameter_m", 0.00238)),
-                                                     points=[m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],
-                                                     color=m.Color(r=0.8, g=0.8, b=0.85, a=1.0))])]
-        for frame, rgb in (("tip", (0.1, 0.8, 0.1)), ("tip_measured", (1.0, 0.55, 0.0)), ("tip_desired", (0.1, 0.3, 1.0))):
-            if frame in poses:
-                ents.append(m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id=frame,
-                                          spheres=[m.SpherePrimitive(pose=m.Pose(position=self._v3(poses[frame]), orientation=m.Quaternion(w=1.0)),
-                                                                     size=m.Vector3(x=0.0015, y=0.0015, z=0.0015), color=m.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0))]))
+                                                     points=pts, color=self._rod_color)])]
+        for frame, color in self._tip_colors.items():
+            p = poses.get(frame)
+            if p is not None:
+                ents.append(m.SceneEntity(timestamp=stamp, frame_id="world", id=frame,
+                                          spheres=[m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=p[0], y=p[1], z=p[2]), orientation=self._ident),
+                                                                     size=self._tip_size, color=color)]))
         self._scene_rod.log(m.SceneUpdate(entities=ents), log_time=ns)
 
     def _event(self, ns: int, t_s: float, column: str, value: Any) -> None:
@@ -220,16 +236,18 @@ class McapSink:
             self._static_scene(ns)
         poses = {}
         stamp = self._stamp(ns)
-        ident = m.Quaternion(w=1.0)
+        ident = self._ident
         for frame, col in self.frames.items():
             x, y, z = float(row[col + "_x"]), float(row[col + "_y"]), float(row[col + "_z"])
             if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
                 poses[frame] = (x, y, z)
                 self._tf[frame].log(m.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=frame,
                                                      translation=m.Vector3(x=x, y=y, z=z), rotation=ident), log_time=ns)
-        if self._has_wall and (self._ticks == 0 or self._wall_moving):
-            self._wall_scene(ns, [float(row[f"p_wall_world_{a}"]) for a in "xyz"], [float(row[f"n_wall_world_{a}"]) for a in "xyz"])
-        self._rod_scene(ns, poses)
+        if ns >= self._next_scene_ns:  # every tick unless scene_period_s decimates the scene
+            self._next_scene_ns = ns + self._scene_period_ns if self._scene_period_ns else -(1 << 62)
+            if self._has_wall and (self._ticks == 0 or self._wall_moving):
+                self._wall_scene(ns, [float(row[f"p_wall_world_{a}"]) for a in "xyz"], [float(row[f"n_wall_world_{a}"]) for a in "xyz"])
+            self._rod_scene(ns, poses)
         state = {c: _plain(row[c]) for c in self.state_columns}
         self._state.log(json.dumps(state, allow_nan=False).encode(), log_time=ns)
         for c in self.event_columns:
