@@ -65,6 +65,7 @@ class DynamixelRobot(Robot):
         When a move has arrived (default 0.5 deg: about 6 encoder ticks; assumption).
     homing_pace : bool
         Pace the homing samples on the wall clock (True for hardware; False for the lockstep emulator).
+        After homing every joint, the robot moves to the joint zero (every joint at its home) and holds.
     check_every : int
         Read Hardware Error Status and Bus Watchdog every this many state reads (default 50).
     baudrate, retries : as :class:`~trocar.robot._dxl_bus.DynamixelChain`
@@ -110,6 +111,7 @@ class DynamixelRobot(Robot):
         self.joint_tolerance_rad = check_positive(joint_tolerance_rad, "joint_tolerance_rad")
         self.homing_pace = bool(homing_pace)
         self.check_every = int(check_every)
+        self.home_move_timeout_s = 10.0  # the move to the home after homing (assumption: 180 deg at >= 18 deg/s)
         self.home_results_: list = []
         self._js = JointState.invalid(n)
         self._reads = 0
@@ -247,6 +249,18 @@ class DynamixelRobot(Robot):
         self.home_results_ = results
         self._enable()  # operating current, profile, watchdogs cleared (the other joints were silent), torque on
         self._js = JointState.invalid(len(self.chain.ids))
+        # then go to the joint zero (the home of every joint), as the dVRK does after homing
+        zero = np.zeros(len(self.chain.ids))
+        self._send_jp(zero)
+        deadline = self._clock() + self.home_move_timeout_s
+        while True:
+            self._refresh()
+            if self._reached_jp(zero):
+                break
+            if self._clock() >= deadline:
+                raise RobotError(f"the joints did not reach their home within {self.home_move_timeout_s:g} s "
+                                 f"(at {np.degrees(self._js.position).round(2).tolist()} deg)")
+            self._sleep(self.poll_s)
 
     @property
     def _homed(self) -> bool:

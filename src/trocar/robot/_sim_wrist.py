@@ -63,7 +63,8 @@ class SimulatedWristRobot(Robot):
         self.max_catch_up_s = check_positive(max_catch_up_s, "max_catch_up_s")
         self._target = p0.copy()
         self._R = np.eye(3)
-        self._t_plant = float(self._clock())
+        self._t_plant = self._t_origin = float(self._clock())
+        self._n_steps = 0
         self._measured = self._sample()
 
     def _sample(self) -> tuple[float, np.ndarray, np.ndarray]:
@@ -73,19 +74,19 @@ class SimulatedWristRobot(Robot):
         return self._t_plant, p, self.plant.v.copy()
 
     def _refresh(self) -> None:
+        # steps counted from an origin (not by accumulating dt), so rounding never loses a step
         now = float(self._clock())
-        dt = 1.0 / self.rate_hz
-        gap = now - self._t_plant
-        if gap > self.max_catch_up_s:  # integrate the last max_catch_up_s only
-            self._t_plant = now - self.max_catch_up_s
-            gap = self.max_catch_up_s
-        n = int(math.floor(gap * self.rate_hz + 1e-9))
+        if now - self._t_plant > self.max_catch_up_s:  # integrate the last max_catch_up_s only
+            self._t_origin, self._n_steps = now - self.max_catch_up_s, 0
+        due = int(math.floor((now - self._t_origin) * self.rate_hz + 1e-6))
+        n = due - self._n_steps
         if n <= 0:
             return
         u = WristInputs(self._target)
         for _ in range(n):
             self.plant.step(self._t_plant, u)
-        self._t_plant += n * dt
+        self._n_steps = due
+        self._t_plant = self._t_origin + due / self.rate_hz
         self._measured = self._sample()
 
     def _pose(self, p: np.ndarray) -> np.ndarray:
