@@ -1,98 +1,91 @@
-"""Build the image-guided loop from trocar's parts: a flexible rod through a port into breathing silicone,
-a stereo endoscope tracking the surface, a forbidden region 6 mm beneath the *tracked* surface, the tip
-fused from EM + vision + kinematics, and Beasley & Howe's flexion-corrected controller. Run:
-``python examples/image_guided_loop.py`` (headless, 3-13 s). The study version: ``trocar reproduce image-guided``."""
+"""The image-guided loop as a block diagram: Beasley & Howe's Fig. 2-3 (subject, forbidden region, Jacobian tip
+controller, the robot's wrist loop, the flexible rod with its EM tracker) with the vision blocks of Hager et al.
+added (an endoscope tracking the breathing silicone's surface, a stereo tool tracker, Kalman fusion of EM + vision +
+kinematics). Run: ``python examples/image_guided_loop.py`` (headless, 3-13 s). The study: ``trocar reproduce image-guided``."""
 
 import numpy as np
 
-from trocar.control.flexion import FlexionControlInputs, controller_for_variant
+from trocar.control import SafetyMonitor, TrackedSurfaceSystem
+from trocar.control.flexion import controller_for_variant
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
-from trocar.sim import MultiRateLoop, WristInputs, WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensors
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.sim import WristPDPlant
+from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
+from trocar.sim.flexion_operator import OperatorSystem, SyntheticSubject, sample_traits
 from trocar.sim.image_guided import loop_lag_s
-from trocar.sim.image_guided_scene import BreathingSilicone, BreathingSurface, track_surface_sequence
-from trocar.sim.image_guided_tips import TipFusion, TipSourceConfig, kinematic_tip
-from trocar.sim.image_guided_vision import RenderedToolTracker
+from trocar.sim.image_guided_scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
+from trocar.sim.image_guided_tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
+from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
-DURATION_S = 4.0
-rng = np.random.default_rng(0)
-
-# 1. The bench (Beasley & Howe II-F) with a breathing silicone surface (2 mm at 75/min + heartbeat).
-cfg = BenchConfig()
+DURATION_S, EM_HZ = 4.0, 144.0
+em_rng, vision_rng, kinematics_rng, subject_rng = np.random.default_rng(0).spawn(4)
+cfg = BenchConfig()  # the bench of Beasley & Howe II-F: 600 mm rod, port at 460 mm, silicone at 740 mm
 geo = BenchGeometry.from_config(cfg)
-surface = BreathingSurface.for_bench(geo, "breathing")
-silicone = BreathingSilicone(cfg, geo, surface)
-rod = RodAndSensors(cfg, geo, silicone, rng)  # true rod shape + EM sensors at 144 Hz
-
-# 2. The endoscope: render the silicone at 30 Hz and track it (B-spline stereo tracker, Hager et al. IV-B).
-frames = track_surface_sequence("breathing", DURATION_S + 0.1, seed=0)
-print(f"surface tracked: {len(frames.t_s)} frames, {frames.disparity_rmse_px:.3f} px rms")
-
-# 3. The forbidden region: 6 mm beneath the tracked surface, conservative if the surface is lost or stale;
-#    latency-compensated, and moved early (by the loop's lag) when the surface rises toward the tip.
-fixture = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=cfg.wall_depth_m, prediction="linear",
-                                lead_s=loop_lag_s(cfg))
-
-# 4. Tip sources fused in a Kalman filter: EM (144 Hz), the stereo colour tracker on the rod rendered into the
-#    endoscope frames (30 Hz, fused one frame late at its capture time), kinematics (1 kHz).
-sources = TipSourceConfig(em=True, vision=True, kinematics=True)
+surface = BreathingSurface.for_bench(geo, "breathing")  # 2 mm at 75/min + heartbeat
+frames = track_surface_sequence("breathing", DURATION_S + 0.1, seed=0)  # the endoscope's surface tracking (30 Hz)
+p_wrist0 = initial_wrist(cfg, geo)
 shaft = RigidShaft(cfg.rod_length_m)
-p_wrist0 = geo.p_wrist_nominal - 0.005 * (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
-fusion = TipFusion(sources, kinematic_tip(shaft, p_wrist0, geo.p_port))
-vision = RenderedToolTracker("breathing", DURATION_S + 0.1, 0, rng)  # shares the cached endoscope frames
-
-# 5. The flexion-corrected Jacobian controller, the robot's wrist, and a synthetic surgeon.
-ctrl = controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, max_wrist_step_m=cfg.max_wrist_step_m,
-                              straight_tolerance_rad=cfg.straight_tolerance_rad)
-plant = WristPDPlant(p_wrist0)
-subject = SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
+sources = TipSourceConfig(em=True, vision=True, kinematics=True)
+subject = SyntheticSubject(sample_traits(subject_rng), subject_rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
                            e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)
-log = {"depth": [], "last_frame": -1}
+wall = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=cfg.wall_depth_m, prediction="linear", lead_s=loop_lag_s(cfg))
 
+b = DiagramBuilder()  # blocks step in this order within one instant
+b.add("endoscope", EndoscopeCapture(rate_hz=30.0))  # the rod in view at each frame
+b.add("instrument", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, surface), em_rng))  # rod + EM tracker, 144 Hz
+b.add("tip_fusion", TipFusionSystem(TipFusion(sources, kinematic_tip(shaft, p_wrist0, geo.p_port))))  # Kalman filter, 1 kHz
+b.add("tool_tracker", RenderedToolTrackerSystem("breathing", DURATION_S + 0.1, 0, vision_rng))  # stereo colour tracker, 30 Hz
+b.add("subject", OperatorSystem(subject, rate_hz=EM_HZ))  # the surgeon at the master, watching the tip
+b.add("surface_tracker", SurfaceFramesSystem(frames, latency_s=1 / 30, rate_hz=EM_HZ))  # tracked points near the command
+b.add("forbidden_region", TrackedSurfaceSystem(wall, rate_hz=EM_HZ))  # 6 mm beneath the tracked surface
+b.add("tip_controller", controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, max_wrist_step_m=cfg.max_wrist_step_m,
+                                               straight_tolerance_rad=cfg.straight_tolerance_rad, rate_hz=EM_HZ))  # Fig. 3
+b.add("request", SetpointRequest(rate_hz=EM_HZ))
+b.add("safety", SafetyMonitor(p_wrist0, max_speed_m_s=cfg.max_wrist_step_m * EM_HZ * 1.5, rate_hz=EM_HZ))
+b.add("wrist_loop", WristPDPlant(p_wrist0))  # the robot's inner loop, 1 kHz
+b.add("kinematics", KinematicsSystem(shaft, geo.p_port, sources.kinematics_noise_m, kinematics_rng))  # straight-rod tip, 1 kHz
+b.add("record", Recorder({"t_tip_s": float, "p_tip_true_world": np.ndarray, "conservative": bool}, rate_hz=EM_HZ))
 
-class Outer:
-    """144 Hz: EM sample -> surgeon -> tracked fixture -> fused tip -> controller."""
+b.connect("instrument", "endoscope")  # the rod's true tip and tangent
+b.connect("endoscope", "tool_tracker.view")
+b.connect("tip_fusion.p_tip_predicted_world", "tool_tracker.p_tip_predicted_world")  # the tracker's window
+b.connect("tool_tracker.t_capture_s", "tip_fusion.t_vision_capture_s")
+b.connect("tool_tracker.p_tip_world", "tip_fusion.p_vision_world")
+b.connect("tool_tracker.R_world_m2", "tip_fusion.R_vision_m2")
+b.connect("instrument.p_tip_world", "tip_fusion.p_em_world")
+b.connect("instrument.t_delivered_s", "tip_fusion.t_em_s")
+b.connect("kinematics.p_tip_world", "tip_fusion.p_kinematics_world")
+b.connect("kinematics.t_sample_s", "tip_fusion.t_kinematics_s")
+b.connect("instrument.p_tip_true_world", "subject.p_tip_seen_world")
+b.connect("subject.p_master_world", "surface_tracker.p_master_world")
+b.connect("surface_tracker", "forbidden_region.surface")
+b.connect("subject.p_master_world", "forbidden_region.p_tip_desired_world")
+b.connect("forbidden_region.p_tip_adjusted_world", "tip_controller.p_tip_desired_world")
+b.connect("instrument.p_wrist_world", "tip_controller.p_wrist_world")
+b.connect("instrument.wrist_direction_world", "tip_controller.wrist_direction_world")
+b.connect("instrument.tip_direction_world", "tip_controller.tip_direction_world")
+b.connect("instrument.t_wrist_s", "tip_controller.t_wrist_sample_s")
+b.fix_input("tip_controller.p_port_world", geo.p_port)
+b.connect("tip_fusion.p_tip_world", "tip_controller.p_tip_measured_world")  # Track: p_t of eq. (2) is the fused tip
+b.connect("tip_fusion.t_s", "tip_controller.t_tip_sample_s")
+b.connect("tip_controller", "request")
+b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")
+b.connect("request", "safety")
+b.connect("instrument.p_wrist_servo_world", "safety.p_wrist_measured_world")
+b.connect("instrument.sample_times_s", "safety.sample_times_s")
+b.connect("safety.p_wrist_setpoint_world", "wrist_loop.p_wrist_setpoint_world")
+b.connect("wrist_loop.p_wrist_world", "instrument.p_wrist_servo_world")
+b.connect("wrist_loop.p_wrist_world", "kinematics.p_wrist_world")
+b.connect("instrument.t_delivered_s", "record.t_tip_s")
+b.connect("instrument.p_tip_true_world", "record.p_tip_true_world")
+b.connect("forbidden_region.conservative", "record.conservative")
+diagram = b.build()  # every connection checked here (names, types, frames and units)
 
-    def step(self, t, bus):
-        silicone.set_time(t)  # the tissue moves
-        em = rod.step(t, bus["plant"].p_wrist_world)
-        p_master = subject.step(t, em.p_tip_true)
-        k = frames.frame_index(t - 1 / 30)  # a frame is usable one frame after capture
-        if k > log["last_frame"]:
-            log["last_frame"] = k
-            pts = frames.points_near(k, p_master)
-            fixture.update_surface(frames.t_s[k], pts, confidence=frames.confidence[k], lost=bool(frames.lost[k]))
-        p_desired = fixture.step(t, p_master).p_tip_adjusted_world
-        fusion.em(t, em.p_tip)
-        out = ctrl.step(t, FlexionControlInputs(p_desired, em.p_wrist, em.wrist_direction, geo.p_port,
-                                                fusion.estimate(t), em.tip_direction, em.t_wrist_s, t))
-        log["depth"].append(surface.depth(t, em.p_tip_true) - cfg.wall_depth_m)  # beyond the TRUE moving wall
-        return out.p_wrist_desired_world if np.isfinite(out.p_wrist_desired_world).all() else bus["outer"]  # hold
-
-
-class Camera:
-    def step(self, t, bus):
-        if rod.solution is not None:
-            p_tip, tangent = rod.rod.point_at(rod.solution, cfg.rod_length_m)  # what the camera sees
-            z = vision.measure(t, p_tip, tangent, fusion.estimate(t))
-            fusion.vision(t, z, None if z is None else vision.R_world)
-
-
-class Kinematics:
-    def step(self, t, bus):
-        fusion.kinematics(t, kinematic_tip(shaft, bus["plant"].p_wrist_world, geo.p_port))
-
-
-loop = MultiRateLoop(1000.0)
-loop.add("camera", Camera(), 30.0, lambda t, bus: None)
-loop.add("outer", Outer(), 144.0, lambda t, bus: bus, initial=p_wrist0)
-loop.add("plant", plant, 1000.0, lambda t, bus: WristInputs(bus["outer"]), initial=plant.outputs())
-loop.add("kinematics", Kinematics(), 1000.0, lambda t, bus: bus)
-loop.run(DURATION_S)
-
-depth = np.array(log["depth"])
+SimulatedClock(diagram, 1000.0).run(DURATION_S)
+log = diagram.system("record").arrays()
+depth = np.array([surface.depth(t, p) for t, p in zip(log["t_s"], log["p_tip_true_world"])]) - cfg.wall_depth_m
+print(f"surface tracked: {len(frames.t_s)} frames, {frames.disparity_rmse_px:.3f} px rms; recorded {len(depth)} EM updates")
 print(f"{DURATION_S:g} s: max depth beyond the moving wall {1e3 * max(depth.max(), 0):.2f} mm, "
-      f"time in region {100 * np.mean(depth > 0):.0f} %, fixture conservative for {fixture.n_conservative_steps} of "
-      f"{fixture.n_steps} updates, fused-tip updates {fusion.accepted}")
+      f"time in region {100 * np.mean(depth > 0):.0f} %, fixture conservative for {int(log['conservative'].sum())} of "
+      f"{len(depth)} updates, fused-tip updates {diagram.system('tip_fusion').fusion.accepted}")
