@@ -571,4 +571,195 @@ HOMING = [
 ]
 
 
-REGISTRY: list[Entry] = SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING
+
+# ----------------------------------------------------------------------------- homing run (hardware blocks over a servo)
+
+
+def _bench_servo(rng):
+    from trocar.sim.tendon_bench import BenchServo, TendonBench, setup_config
+
+    b = TendonBench.at_start(setup_config("straight", 53.3, np.random.default_rng(0)), 10.0)
+    return BenchServo(b, rng, 0.005)
+
+
+def _servo_reader(rng):
+    from trocar.hardware.homing_run import ServoReader
+
+    return ServoReader(_bench_servo(rng), 200.0)
+
+
+def _servo_writer(rng):
+    from trocar.hardware.homing_run import ServoWriter
+
+    return ServoWriter(_bench_servo(rng))
+
+
+def _writer_inputs(rng, t):
+    from trocar.calibration import HomingCommand
+    from trocar.hardware.homing_run import ServoCommandInputs
+
+    return ServoCommandInputs(HomingCommand(goal_position_rad=3.0 + 0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t))
+
+
+def _supervisor_inputs(rng, t):
+    from trocar.hardware.homing_run import SupervisorInputs
+
+    return SupervisorInputs(t, 100.0 + t, bool(t >= 0.1))
+
+
+def scenario_servo_writer_sends_each_command_once(rng):
+    """ServoWriter: a held command (same stamp) is not re-sent; an older (out-of-order), unstamped or NaN-stamped command is never sent."""
+    from trocar.calibration import HomingCommand
+    from trocar.hardware.homing_run import ServoCommandInputs, ServoWriter
+
+    servo = _bench_servo(rng)
+    sent = []
+    real = servo.command
+    servo.command = lambda cmd: (sent.append(cmd.t_sample_s), real(cmd))[1]
+    w = ServoWriter(servo)
+    go = HomingCommand(goal_position_rad=3.1, profile_velocity_rad_s=0.5, torque=True, t_sample_s=0.5)
+    first = w.step(0.5, ServoCommandInputs(go))
+    assert w.step(0.505, ServoCommandInputs(go)) is first
+    for stamp in (0.4, -math.inf, math.nan):
+        assert w.step(0.51, ServoCommandInputs(HomingCommand(torque=False, t_sample_s=stamp))) is first
+    assert sent == [0.5] and servo.bench.torque_enabled
+
+
+def scenario_homing_supervisor_settles_and_times_out(rng):
+    """HomingSupervisor: settled at the first sample settle_s (device time) after the machine's done; timed out after max_time_s unless settled."""
+    from trocar.hardware.homing_run import HomingSupervisor, SupervisorInputs
+
+    s = HomingSupervisor(settle_s=0.25, max_time_s=2.0)
+    assert not s.step(0.0, SupervisorInputs(0.5, 10.5, True)).settled
+    assert not s.step(0.0, SupervisorInputs(0.625, 10.625, True)).settled
+    assert s.step(0.0, SupervisorInputs(0.75, 10.75, True)).settled
+    s.reset()
+    assert not s.step(0.0, SupervisorInputs(2.0, 12.0, False)).timed_out
+    assert s.step(0.0, SupervisorInputs(2.005, 12.005, False)).timed_out
+
+
+HOMING_RUN = [
+    Entry("ServoReader(BenchServo)", _servo_reader, lambda rng, t: None, on_nan="none",
+          nan_outputs=frozenset({"time_s", "position_rad", "current_a", "device_time_s"})),
+    Entry("ServoWriter(BenchServo)", _servo_writer, _writer_inputs, on_nan="none", scenarios=(scenario_servo_writer_sends_each_command_once,)),
+    Entry("HomingSupervisor", lambda rng: __import__("trocar.hardware.homing_run", fromlist=["x"]).HomingSupervisor(0.3, 60.0),
+          _supervisor_inputs, on_nan="none", scenarios=(scenario_homing_supervisor_settles_and_times_out,)),
+]
+
+
+# ----------------------------------------------------------------------------- haptic interface (tracking and wall benches)
+
+
+@functools.lru_cache(maxsize=None)
+def _tracking_parts():
+    from trocar.sim.haptic_tracking import TrackingConfig, make_tracking_bench
+
+    cfg = TrackingConfig(n_laps=1, period_s=2.0, ramp_s=0.5)
+    return cfg, make_tracking_bench(cfg, np.random.default_rng(0)).prep
+
+
+def _joint_pid(rng):
+    from trocar.sim.haptic_tracking import JointPIDController
+
+    _, prep = _tracking_parts()
+    return JointPIDController(prep["gains"], prep["tau_lim"], prep["deriv_cut"], 1000.0)
+
+
+def _pid_inputs(rng, t):
+    from trocar.sim.haptic_tracking import PIDInputs
+
+    _, prep = _tracking_parts()
+    q = prep["q_des"][0]
+    return PIDInputs(q + 1e-3 * rng.normal(size=3), q + 1e-3 * rng.normal(size=3))
+
+
+def _joint_plant(rng):
+    from trocar.sim.haptic_tracking import JointDrivePlant
+
+    cfg, prep = _tracking_parts()
+    return JointDrivePlant(prep["x0"], prep["P"], prep["r"], cfg.payload_kg, 20, prep["counts"], rng.normal(0.0, 1e-3, 3), 1000.0)
+
+
+def _optical_tracker(rng):
+    from trocar.devices.haptic import HapticInterface
+    from trocar.sim.haptic_tracking import OpticalTracker
+
+    cfg, prep = _tracking_parts()
+    return OpticalTracker(cfg, HapticInterface(), prep["reg_R"], prep["reg_t"], rng)
+
+
+def _tracker_inputs(rng, t):
+    from trocar.sim.haptic_tracking import TipTrackerInputs
+
+    _, prep = _tracking_parts()
+    return TipTrackerInputs(prep["q_des"][0] + 1e-3 * rng.normal(size=3))
+
+
+def scenario_joint_pid_ignores_a_non_finite_reading(rng):
+    """JointPIDController: a non-finite encoder reading (or setpoint) gives zero torque and leaves the state as it was (the next good reading gives the torque it would have given)."""
+    import dataclasses as dc
+
+    a, b = _joint_pid(rng), _joint_pid(rng)
+    ins = [_pid_inputs(rng, k / 1000.0) for k in range(6)]
+    for x in ins[:3]:
+        a.step(0.0, x), b.step(0.0, x)
+    bad = dc.replace(ins[3], q_encoder_rad=np.array([np.nan, 0.0, 0.0]))
+    assert np.array_equal(a.step(0.003, bad).tau_nm, np.zeros(3))
+    for x in ins[4:]:
+        assert records_equal(a.step(0.0, x), b.step(0.0, x))
+
+
+_wall_cache: dict = {}
+
+
+def _wall_parts():
+    if not _wall_cache:
+        from trocar.sim.haptic_wall import WallConfig, make_wall_bench
+
+        _wall_cache["bench"] = make_wall_bench(WallConfig())
+    return _wall_cache["bench"]
+
+
+def _wall_renderer(rng):
+    from trocar.sim.haptic_wall import VirtualWallRenderer
+
+    p = _wall_parts().prep
+    return VirtualWallRenderer(1000.0, p["n_vec"], p["dwall"], p["r"], p["lim"], 1000.0)
+
+
+def _renderer_inputs(rng, t):
+    from trocar.sim.haptic_wall import RendererInputs
+
+    p = _wall_parts().prep
+    return RendererInputs(p["x0"] + np.array([0.05, 0.0, 0.0]) * rng.uniform(0.0, 1.0) + 1e-3 * rng.normal(size=3))
+
+
+def _hand_plant(rng):
+    from trocar.sim.haptic_wall import HandDevicePlant
+
+    p = _wall_parts().prep
+    return HandDevicePlant(p["x0"], p["P"], p["r"], p["hand"], 20, p["counts"], 1000.0)
+
+
+def _hand_plant_inputs(rng, t):
+    from trocar.sim.haptic_wall import HandPlantInputs
+
+    p = _wall_parts().prep
+    return HandPlantInputs(0.1 * rng.normal(size=3), p["ref"][0] + 1e-3 * rng.normal(size=3))
+
+
+HAPTIC = [
+    Entry("JointTrajectorySource", lambda rng: __import__("trocar.sim.haptic_tracking", fromlist=["x"]).JointTrajectorySource(
+        _tracking_parts()[1]["q_des"], 1000.0), lambda rng, t: None, on_nan="none"),
+    Entry("JointPIDController", _joint_pid, _pid_inputs, on_nan="finite", scenarios=(scenario_joint_pid_ignores_a_non_finite_reading,)),
+    Entry("JointDrivePlant", _joint_plant, lambda rng, t: __import__("trocar.sim.haptic_tracking", fromlist=["x"]).JointTorques(
+        0.5 * rng.normal(size=3)), on_nan="propagate"),
+    Entry("OpticalTracker", _optical_tracker, _tracker_inputs, on_nan="error", nan_outputs=frozenset({"p_tip_tracker"})),
+    Entry("HandReferenceSource", lambda rng: __import__("trocar.sim.haptic_wall", fromlist=["x"]).HandReferenceSource(
+        _wall_parts().prep["ref"], 1000.0), lambda rng, t: None, on_nan="none"),
+    Entry("VirtualWallRenderer", _wall_renderer, _renderer_inputs, on_nan="finite"),
+    Entry("HandDevicePlant", _hand_plant, _hand_plant_inputs, on_nan="propagate"),
+]
+
+
+REGISTRY: list[Entry] = SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + HOMING_RUN + HAPTIC

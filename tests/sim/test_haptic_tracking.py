@@ -77,3 +77,65 @@ def test_bad_inputs():
         simulate_tracking(replace(FAST, circle_depth_m=0.30), np.random.default_rng(0))
     with pytest.raises(ValidationError, match="circle_radius_m"):
         TrackingConfig(circle_radius_m=-1.0)
+
+
+def test_the_diagram_equals_the_single_kernel():
+    """The bench as blocks (trajectory source, PIDs, plant with one numba call per period, tracker,
+    recorders) against the single numba kernel it replaced: encoder, link and torque rows bitwise;
+    the tracker's samples to rounding (the registration rotation is one BLAS product per sample in
+    the block, one product over all samples in the kernel, whose summation order differs)."""
+    from trocar.sim.haptic_tracking import simulate_tracking_kernel
+
+    for cfg in (FAST, replace(FAST, imperfections=False, payload_kg=0.0)):
+        a = simulate_tracking_kernel(cfg, np.random.default_rng(3))
+        b = simulate_tracking(cfg, np.random.default_rng(3))
+        for name in ("q_enc", "q_link", "tau_nm", "p_control", "p_true", "t_tracker_s"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert a.p_tracker.shape == b.p_tracker.shape
+        assert np.max(np.abs(a.p_tracker - b.p_tracker)) < 1e-15  # m; a few ulps of 0.2 m
+        for k, v in a.metrics.items():
+            assert b.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+
+
+def test_blocks_on_bad_input_and_reset():
+    from trocar.sim.haptic_tracking import JointTorques, PIDInputs, make_tracking_bench
+
+    bench = make_tracking_bench(FAST, np.random.default_rng(0))
+    q = bench.prep["q_des"][0]
+    pid = bench.controller
+    assert np.array_equal(pid.step(0.0, PIDInputs(q, np.full(3, np.nan))).tau_nm, np.zeros(3))
+    plant = bench.plant
+    first = plant.step(0.001, JointTorques(np.array([1.0, 0.0, 0.0])))
+    assert first.x_motor_rad[0] > q[0]  # a positive torque turns the pitch motor forward
+    plant.reset()
+    assert np.array_equal(plant.initial_output().x_motor_rad, q)
+    assert np.array_equal(plant.step(0.001, JointTorques(np.array([1.0, 0.0, 0.0]))).x_motor_rad, first.x_motor_rad)
+    bad = plant.step(0.002, JointTorques(np.array([np.nan, 0.0, 0.0])))
+    assert np.isnan(bad.x_motor_rad[0])  # a plant propagates (documented)
+    with pytest.raises(ValidationError, match="x_link_rad"):
+        from trocar.sim.haptic_tracking import TipTrackerInputs
+
+        bench.tracker.step(0.0, TipTrackerInputs(np.array([np.nan, 0.0, 0.0])))
+
+
+def test_every_leaf_system_of_the_homing_and_haptic_benches_is_registered():
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    from trocar.hardware import homing_run
+    from trocar.sim import haptic_tracking, haptic_wall, tendon_bench
+    from trocar.system import LeafSystem
+
+    path = Path(__file__).resolve().parents[1] / "conformance" / "registry.py"
+    spec = importlib.util.spec_from_file_location("trocar_conformance_registry", path)
+    R = sys.modules.get(spec.name)
+    if R is None:
+        R = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = R
+        spec.loader.exec_module(R)
+    registered = {type(e.make(np.random.default_rng(0))) for e in R.REGISTRY}
+    for module in (homing_run, haptic_tracking, haptic_wall, tendon_bench):
+        for value in vars(module).values():
+            if isinstance(value, type) and issubclass(value, LeafSystem) and value.__module__ == module.__name__:
+                assert value in registered, f"{value.__name__} is a LeafSystem but not in tests/conformance/registry.py"

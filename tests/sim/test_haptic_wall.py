@@ -1,5 +1,6 @@
 """1 kHz virtual wall rendered through J^T by the haptic interface."""
 
+import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
@@ -48,3 +49,28 @@ def test_bad_config():
         WallConfig(wall_normal=(1.0, 1.0, 0.0))
     with pytest.raises(ValidationError, match="phases_s"):
         WallConfig(phases_s=(1.0, 2.0))
+
+
+@pytest.mark.parametrize("k_n_per_mm, changes", [(1.0, {}), (64.0, {}), (8.0, {"torque_limits_nm": (0.5, 0.5, 0.05, 0.34)})])
+def test_the_diagram_equals_the_single_kernel(k_n_per_mm, changes):
+    """The demo as blocks (hand reference, renderer, plant with the hand, recorders) against the single
+    numba kernel it replaced: every logged series bitwise, the verdicts equal (the last case saturates)."""
+    from dataclasses import replace
+
+    from trocar.sim.haptic_wall import WallConfig, simulate_wall, simulate_wall_kernel
+
+    cfg = replace(WallConfig(), stiffness_n_per_m=k_n_per_mm * 1e3, **changes)
+    a, b = simulate_wall_kernel(cfg), simulate_wall(cfg)
+    for name in ("t_s", "penetration_m", "force_n", "work_j", "saturated", "wall_energy_out_j"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert (a.stable, a.passive, a.hold_oscillation_m, a.hold_force_ripple) == (b.stable, b.passive, b.hold_oscillation_m, b.hold_force_ripple)
+    if changes:
+        assert b.saturation_fraction > 0
+
+
+def test_renderer_gives_zero_torque_on_a_bad_reading():
+    from trocar.sim.haptic_wall import RendererInputs, make_wall_bench
+
+    bench = make_wall_bench()
+    out = bench.renderer.step(0.0, RendererInputs(np.array([np.nan, 0.0, 1.0])))
+    assert np.array_equal(out.tau_nm, np.zeros(3)) and out.force_n == 0.0 and not out.saturated

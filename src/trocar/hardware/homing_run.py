@@ -240,9 +240,10 @@ class SupervisorInputs(Record):
 class HomingStatus(Record):
     """Whether the run is over: ``settled`` (done, and ``settle_s`` spent moving to the home) or
     ``timed_out`` (``max_time_s`` since the first sample without finishing); ``t_done_s`` is the
-    device time of the sample at which the state machine finished (NaN before)."""
+    device time of the sample at which the state machine finished (``-inf`` before: "no such
+    sample yet", the contract's convention for a time not yet reached)."""
 
-    t_done_s: float = math.nan
+    t_done_s: float = -math.inf
     settled: bool = False
     timed_out: bool = False
 
@@ -280,7 +281,7 @@ class HomingSupervisor(LeafSystem):
         elif inputs.device_time_s - self._t_done >= self.settle_s:
             settled = True
         timed_out = not settled and inputs.time_s > self.max_time_s
-        return HomingStatus(math.nan if self._t_done is None else self._t_done, settled, timed_out)
+        return HomingStatus(-math.inf if self._t_done is None else self._t_done, settled, timed_out)
 
 
 class PacedClock(SimulatedClock):

@@ -27,6 +27,7 @@ only from the ``numpy.random.Generator`` passed to :func:`simulate_tracking`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numba
@@ -35,8 +36,12 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
+from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate, freeze_array
 
-__all__ = ["JointDrive", "TrackingConfig", "TrackingResult", "offset_circle", "default_drives", "simulate_tracking", "PAPER_TRACKING"]
+__all__ = ["JointDrive", "TrackingConfig", "TrackingResult", "offset_circle", "default_drives", "simulate_tracking", "simulate_tracking_kernel",
+           "true_tip_world", "PAPER_TRACKING", "JointSetpoint", "DriveState", "JointTorques", "PIDInputs", "TipTrackerInputs", "TrackerSample",
+           "JointTrajectorySource", "JointPIDController", "JointDrivePlant", "OpticalTracker", "TrackingBench", "make_tracking_bench",
+           "build_tracking_diagram"]
 
 #: The paper's measured numbers (Sec. 3), for the report only.
 PAPER_TRACKING = {
@@ -340,19 +345,13 @@ def _rot_small(v):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
-def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingResult:
-    """Run the offset-circle experiment once.
-
-    Metrics (after the start ramp): ``joint_max_error_deg_{pitch,yaw,insertion}`` (|desired -
-    encoder|, insertion as the pinion angle q4), ``control_vs_actual_{max,rms}_mm``,
-    ``actual_vs_desired_{max,rms}_mm``, ``control_vs_desired_{max,rms}_mm`` (tip distances,
-    at the tracker samples), ``true_vs_desired_{max,rms}_mm`` (noise-free), ``max_torque_nm_*``.
-    """
+def _prepare(cfg: TrackingConfig, rng: np.random.Generator, dev: HapticInterface) -> dict:
+    """The trial's fixed parts: the desired circle and its joints (eq. (9)), the drives' parameter
+    table and PID gains, and the imperfections drawn once per trial (in this order: homing
+    offsets, registration translation, registration rotation)."""
     if not isinstance(rng, np.random.Generator):
         raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
-    dev = device or HapticInterface()
     drives = cfg.drives
-    order = ("pitch", "yaw", "insertion")
     dt = 1.0 / cfg.control_rate_hz
     n = int(round(cfg.duration_s * cfg.control_rate_hz)) + 1
     t = np.arange(n) * dt
@@ -365,7 +364,7 @@ def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: Hap
     counts = np.zeros(3)
     tau_lim = np.zeros(3)
     l_mid = float(np.mean(np.linalg.norm(p_des, axis=1)))
-    for j, name in enumerate(order):
+    for j, name in enumerate(JOINTS):
         d = drives[name]
         P[j, :9] = [d.motor_inertia, d.link_inertia, d.stiffness, d.damping, d.backlash, d.coulomb_motor, d.coulomb_link, d.viscous_motor, d.viscous_link]
         pay = cfg.payload_kg * (l_mid**2 if j < 2 else r * r)
@@ -376,29 +375,41 @@ def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: Hap
     zero_off = rng.normal(0.0, cfg.homing_sigma_rad, 3) if cfg.imperfections else np.zeros(3)
     reg_t = rng.normal(0.0, cfg.registration_sigma_m, 3) if cfg.imperfections else np.zeros(3)
     reg_R = _rot_small(rng.normal(0.0, cfg.registration_sigma_rad, 3)) if cfg.imperfections else np.eye(3)
-    # Start at rest on the first desired pose with the payload hanging (link sag ignored at t=0).
-    x0 = q_des[0].copy()
-    deriv_cut = 5.0 * np.array([drives[k].bandwidth for k in order])
-    enc, link, mot, u = _simulate(q_des, x0, P, r, cfg.payload_kg, dt, int(cfg.substeps), counts, zero_off, tau_lim, gains, deriv_cut)
-    # Joint vectors of the device (q3 = roll = 0).
-    def full(q3cols):
-        return np.column_stack([q3cols[:, 0], q3cols[:, 1], np.zeros(len(q3cols)), q3cols[:, 2]])
+    deriv_cut = 5.0 * np.array([drives[k].bandwidth for k in JOINTS])
+    return {"dt": dt, "n": n, "t": t, "p_des": p_des, "q_des": q_des, "r": r, "P": P, "gains": gains, "counts": counts,
+            "tau_lim": tau_lim, "zero_off": zero_off, "reg_t": reg_t, "reg_R": reg_R, "deriv_cut": deriv_cut,
+            # start at rest on the first desired pose with the payload hanging (link sag ignored at t = 0)
+            "x0": q_des[0].copy(), "tracker_step": max(1, int(round(cfg.control_rate_hz / cfg.tracker_rate_hz))),
+            "sigma_axis": cfg.tracker_noise_rms_m / np.sqrt(3.0)}
 
-    _, p_control = dev.forward(full(enc))
-    R_true, p_link = dev.forward(full(link))
+
+def _full(q3cols: np.ndarray) -> np.ndarray:
+    """Joint vectors of the device from (q1, q2, q4) rows (q3 = roll = 0)."""
+    return np.column_stack([q3cols[:, 0], q3cols[:, 1], np.zeros(len(q3cols)), q3cols[:, 2]])
+
+
+def true_tip_world(cfg: TrackingConfig, dev: HapticInterface, q_link: np.ndarray) -> np.ndarray:
+    """The true tip, shape (n, 3), m, base frame, from link-side joint rows ``(q1, q2, q4)``:
+    forward kinematics (eq. (1)-(4)) plus the shaft's bending under the lateral component of the
+    payload's weight (a cantilever from the carriage end, ``F L^3 / (3 EI)``)."""
+    R_true, p_link = dev.forward(_full(q_link))
     p_true = p_link.copy()
     if cfg.imperfections and cfg.payload_kg > 0:
-        # Shaft bending under the lateral component of the payload weight (cantilever from the carriage).
         z = R_true[:, :, 2]
         F = np.array([0.0, 0.0, cfg.payload_kg * G])
         F_lat = F[None, :] - (z @ F)[:, None] * z
         L_free = np.maximum(np.linalg.norm(p_link, axis=1) - cfg.shaft_free_from_m, 0.0)
         p_true = p_true + F_lat * (L_free**3 / (3.0 * cfg.shaft_ei))[:, None]
-    # Tracker samples: registration (tracker frame = base frame perturbed) + noise.
-    step = max(1, int(round(cfg.control_rate_hz / cfg.tracker_rate_hz)))
-    idx = np.arange(0, n, step)
-    sigma_axis = cfg.tracker_noise_rms_m / np.sqrt(3.0)
-    p_tracker = (p_true[idx] @ reg_R.T) + reg_t + rng.normal(0.0, sigma_axis, (len(idx), 3))
+    return p_true
+
+
+def _result(cfg: TrackingConfig, dev: HapticInterface, prep: dict, enc, link, u, p_tracker) -> TrackingResult:
+    """Trajectories and metrics from the logged encoder, link and torque rows (control rate) and the
+    tracker samples (every ``tracker_step``-th control instant)."""
+    t, q_des, p_des, r, n = prep["t"], prep["q_des"], prep["p_des"], prep["r"], prep["n"]
+    _, p_control = dev.forward(_full(enc))
+    p_true = true_tip_world(cfg, dev, link)
+    idx = np.arange(0, n, prep["tracker_step"])
     after = t[idx] >= cfg.ramp_s
     after_c = t >= cfg.ramp_s
 
@@ -408,7 +419,7 @@ def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: Hap
 
     metrics = {}
     jerr = np.abs(q_des - enc)[after_c]
-    for j, name in enumerate(order):
+    for j, name in enumerate(JOINTS):
         metrics[f"joint_max_error_deg_{name}"] = float(np.rad2deg(jerr[:, j].max()))
         metrics[f"joint_rms_error_deg_{name}"] = float(np.rad2deg(np.sqrt(np.mean(jerr[:, j] ** 2))))
         metrics[f"max_torque_nm_{name}"] = float(np.abs(u[after_c, j]).max())
@@ -424,3 +435,376 @@ def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: Hap
         metrics[f"{key}_max_mm"] = mx
         metrics[f"{key}_rms_mm"] = rms
     return TrackingResult(t, q_des, enc, link, p_des, p_control, p_true, t[idx], p_tracker, p_des[idx], p_control[idx], u, metrics)
+
+
+def simulate_tracking_kernel(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingResult:
+    """The offset-circle experiment in one numba kernel (:func:`_simulate`: controller and plant
+    substeps in one loop, tracker samples afterwards): the reference the block diagram of
+    :func:`simulate_tracking` is tested against (same encoder, link and torque rows bitwise) and
+    benchmarked beside."""
+    dev = device or HapticInterface()
+    prep = _prepare(cfg, rng, dev)
+    enc, link, mot, u = _simulate(prep["q_des"], prep["x0"], prep["P"], prep["r"], cfg.payload_kg, prep["dt"], int(cfg.substeps),
+                                  prep["counts"], prep["zero_off"], prep["tau_lim"], prep["gains"], prep["deriv_cut"])
+    idx = np.arange(0, prep["n"], prep["tracker_step"])
+    p_true = true_tip_world(cfg, dev, link[idx])
+    p_tracker = (p_true @ prep["reg_R"].T) + prep["reg_t"] + rng.normal(0.0, prep["sigma_axis"], (len(idx), 3))
+    return _result(cfg, dev, prep, enc, link, u, p_tracker)
+
+
+def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingResult:
+    """Run the offset-circle experiment once, as the block diagram of :func:`build_tracking_diagram`.
+
+    Metrics (after the start ramp): ``joint_max_error_deg_{pitch,yaw,insertion}`` (|desired -
+    encoder|, insertion as the pinion angle q4), ``control_vs_actual_{max,rms}_mm``,
+    ``actual_vs_desired_{max,rms}_mm``, ``control_vs_desired_{max,rms}_mm`` (tip distances,
+    at the tracker samples), ``true_vs_desired_{max,rms}_mm`` (noise-free), ``max_torque_nm_*``.
+    """
+    dev = device or HapticInterface()
+    bench = make_tracking_bench(cfg, rng, dev)
+    diagram = build_tracking_diagram(bench)
+    SimulatedClock(diagram, cfg.control_rate_hz).run(bench.prep["n"] / cfg.control_rate_hz)
+    log = diagram.system("log").columns()
+    tracker = diagram.system("tracker_log").columns()
+    enc, link, u = (np.array(log[k]) for k in ("q_encoder_rad", "x_link_rad", "tau_nm"))
+    p_tracker = np.array(tracker["p_tip_tracker"]).reshape(-1, 3)
+    return _result(cfg, dev, bench.prep, enc, link, u, p_tracker)
+
+
+# ----------------------------------------------------------------------------- the bench as blocks
+
+JOINTS = ("pitch", "yaw", "insertion")
+
+
+@numba.njit(cache=True)
+def _encoder(xm, zero_off, counts):
+    """Encoder readings of the motor angles: ``floor((x_m + offset) / q) q`` with ``q = 2 pi / counts``."""
+    out = np.empty(3)
+    for j in range(3):
+        qz = 2.0 * np.pi / counts[j]
+        out[j] = np.floor((xm[j] + zero_off[j]) / qz) * qz
+    return out
+
+
+@numba.njit(cache=True)
+def _pid_update(q_des, meas, integ, dfilt, prev_meas, gains, tau_lim, deriv_cut, dt_ctrl):
+    """One period of the three independent-joint PIDs (the controller half of :func:`_simulate`):
+    derivative on the measurement through a first-order filter, torque saturation, conditional
+    integration (anti-windup). Updates ``integ``, ``dfilt``, ``prev_meas`` in place and returns the
+    torques; if any setpoint or measurement is not finite, returns zero torques and changes nothing."""
+    tau = np.zeros(3)
+    for j in range(3):
+        if not (np.isfinite(q_des[j]) and np.isfinite(meas[j])):
+            return tau
+    for j in range(3):
+        e = q_des[j] - meas[j]
+        raw_d = -(meas[j] - prev_meas[j]) / dt_ctrl
+        alpha_d = deriv_cut[j] * dt_ctrl / (1.0 + deriv_cut[j] * dt_ctrl)
+        dfilt[j] = dfilt[j] + alpha_d * (raw_d - dfilt[j])
+        prev_meas[j] = meas[j]
+        kp, ki, kd = gains[j, 0], gains[j, 1], gains[j, 2]
+        u = kp * e + ki * integ[j] + kd * dfilt[j]
+        if u > tau_lim[j]:
+            u = tau_lim[j]
+        elif u < -tau_lim[j]:
+            u = -tau_lim[j]
+        else:
+            integ[j] += e * dt_ctrl
+        tau[j] = u
+    return tau
+
+
+@numba.njit(cache=True)
+def _plant_period(xm, xl, vm, vl, tau, P, r, m_payload, h, substeps):
+    """One control period of the two-mass joints under the held torques ``tau`` (the plant half of
+    :func:`_simulate`, semi-implicit Euler at ``h``): updates the state arrays in place."""
+    veps = 1e-3
+    for _ in range(substeps):
+        l = r * xl[2]
+        uz, duz1, duz2 = _u_and_dz(xl[0], xl[1])
+        Qg0 = m_payload * 9.81 * l * duz1
+        Qg1 = m_payload * 9.81 * l * duz2
+        Qg2 = m_payload * 9.81 * r * uz
+        Jpay0 = m_payload * l * l
+        for j in range(3):
+            Jm, Jl, kk, dd, delta = P[j, 0], P[j, 1], P[j, 2], P[j, 3], P[j, 4]
+            Fm, Fl, bm, bl = P[j, 5], P[j, 6], P[j, 7], P[j, 8]
+            if j == 0:
+                Qg = Qg0
+                Jl = Jl + Jpay0
+            elif j == 1:
+                Qg = Qg1
+                Jl = Jl + Jpay0
+            else:
+                Qg = Qg2
+                Jl = Jl + m_payload * r * r
+            tt = backlash_cable_torque(xm[j] - xl[j], vm[j] - vl[j], 0.5 * delta, kk, dd)
+            am = (tau[j] - tt - bm * vm[j] - Fm * np.tanh(vm[j] / veps)) / Jm
+            al = (tt + Qg - bl * vl[j] - Fl * np.tanh(vl[j] / veps)) / Jl
+            vm[j] += h * am
+            vl[j] += h * al
+            xm[j] += h * vm[j]
+            xl[j] += h * vl[j]
+
+
+@dataclass(frozen=True)
+class JointSetpoint(Record):
+    """Desired joints ``(q1, q2, q4)`` (pitch, yaw, insertion pinion angle), rad."""
+
+    q_des_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class DriveState(Record):
+    """The drives after a period: motor-side and link-side angles ``(q1, q2, q4)`` and the motor
+    encoders' readings (quantised, with the homing offsets), rad."""
+
+    x_motor_rad: np.ndarray
+    x_link_rad: np.ndarray
+    q_encoder_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointTorques(Record):
+    """Joint torque commands ``(pitch, yaw, insertion)``, N*m (at the joint)."""
+
+    tau_nm: np.ndarray
+
+
+@dataclass(frozen=True)
+class PIDInputs(Record):
+    q_des_rad: np.ndarray
+    q_encoder_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class TipTrackerInputs(Record):
+    x_link_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class TrackerSample(Record):
+    """One optical-tracker sample: its time and the tip in the tracker frame, m (before the first:
+    time ``-inf`` and a NaN tip)."""
+
+    t_sample_s: float
+    p_tip_tracker: np.ndarray
+
+
+def _owned(a: np.ndarray) -> np.ndarray:
+    """Mark a fresh array (made by this step, referenced nowhere else) read-only, so that the
+    output record keeps it without a copy."""
+    a.flags.writeable = False
+    return a
+
+
+class JointTrajectorySource(LeafSystem):
+    """The desired joint trajectory as a periodic source: row ``round(t * rate)`` of a table
+    computed once by inverse kinematics (eq. (9)); the last row is held after its end. No inputs."""
+
+    Outputs = JointSetpoint
+
+    def __init__(self, q_des_rad: np.ndarray, rate_hz: float) -> None:
+        q = np.array(q_des_rad, dtype=float)
+        if q.ndim != 2 or q.shape[1] != 3 or not np.all(np.isfinite(q)):
+            raise ValidationError(f"Expected q_des_rad finite, shape (n, 3), got shape {q.shape}")
+        q.flags.writeable = False
+        self.q_des_rad = q
+        self.rate_hz = check_rate(rate_hz)
+
+    def initial_output(self) -> JointSetpoint:
+        return JointSetpoint(self.q_des_rad[0])
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t: float, inputs=None) -> JointSetpoint:
+        k = min(int(round(t * self.rate_hz)), len(self.q_des_rad) - 1)
+        return JointSetpoint(self.q_des_rad[k])
+
+
+class JointPIDController(LeafSystem):
+    """The independent-joint PIDs on the motor encoders (Sec. 2.4), one step per control period.
+
+    Gains from :meth:`JointDrive.gains` (a triple pole at the design bandwidth); derivative on the
+    measurement through a first-order filter at ``deriv_cut`` rad/s, torques saturated at the
+    amplifier limits, conditional integration. The first measurement primes the derivative (no
+    kick). Inputs are sampled synchronously each period (no sample times, so none is stale or out
+    of order); a non-finite setpoint or encoder reading gives zero torque and leaves the
+    controller's state unchanged (a sensor fault must not wind the integrator up).
+    """
+
+    Inputs = PIDInputs
+    Outputs = JointTorques
+
+    def __init__(self, gains: np.ndarray, tau_limit_nm: np.ndarray, deriv_cut_rad_s: np.ndarray, rate_hz: float) -> None:
+        self.gains = np.array(gains, dtype=float).reshape(3, 3)
+        self.tau_limit_nm = np.array(tau_limit_nm, dtype=float).reshape(3)
+        self.deriv_cut_rad_s = np.array(deriv_cut_rad_s, dtype=float).reshape(3)
+        self.rate_hz = check_rate(rate_hz)
+        if self.rate_hz is None:
+            raise ValidationError("Expected rate_hz a positive number of Hz for the joint controllers, got None")
+        self.dt_s = 1.0 / self.rate_hz
+        self.reset()
+
+    def initial_output(self) -> JointTorques:
+        return JointTorques(np.zeros(3))
+
+    def reset(self) -> None:
+        self._integ = np.zeros(3)
+        self._dfilt = np.zeros(3)
+        self._prev: np.ndarray | None = None
+
+    def step(self, t: float, inputs: PIDInputs) -> JointTorques:
+        q_des, meas = inputs.q_des_rad, inputs.q_encoder_rad
+        if self._prev is None:
+            if not all_finite(meas):
+                return JointTorques(np.zeros(3))
+            self._prev = np.array(meas, dtype=float)
+        tau = _pid_update(q_des, meas, self._integ, self._dfilt, self._prev, self.gains, self.tau_limit_nm, self.deriv_cut_rad_s, self.dt_s)
+        return JointTorques(_owned(tau))
+
+
+class JointDrivePlant(LeafSystem):
+    """The three joint drives (two-mass, backlash, friction, payload gravity) with their encoders.
+
+    Each step holds the torques for one control period and integrates it in ``substeps`` (one
+    numba call, :func:`_plant_period`), then reads the encoders. A NaN torque propagates into the
+    state (a plant model has no fallback; the controller never sends one). ``reset()`` returns
+    to the start state.
+    """
+
+    Inputs = JointTorques
+    Outputs = DriveState
+
+    def __init__(self, x0_rad: np.ndarray, P: np.ndarray, r_m: float, payload_kg: float, substeps: int, counts: np.ndarray,
+                 zero_offset_rad: np.ndarray, rate_hz: float) -> None:
+        self.x0_rad = np.array(x0_rad, dtype=float).reshape(3)
+        self.P = np.array(P, dtype=float)
+        self.r_m = float(r_m)
+        self.payload_kg = float(payload_kg)
+        self.substeps = int(substeps)
+        self.counts = np.array(counts, dtype=float).reshape(3)
+        self.zero_offset_rad = np.array(zero_offset_rad, dtype=float).reshape(3)
+        self.rate_hz = check_rate(rate_hz)
+        if self.rate_hz is None or self.substeps < 1:
+            raise ValidationError(f"Expected a periodic plant (rate_hz > 0) with substeps >= 1, got {rate_hz!r}, {substeps!r}")
+        self.h_s = (1.0 / self.rate_hz) / self.substeps
+        self.reset()
+
+    def _out(self) -> DriveState:
+        return DriveState(freeze_array(self._xm), freeze_array(self._xl), _owned(_encoder(self._xm, self.zero_offset_rad, self.counts)))
+
+    def initial_output(self) -> DriveState:
+        return self._init
+
+    def reset(self) -> None:
+        self._xm = self.x0_rad.copy()
+        self._xl = self.x0_rad.copy()
+        self._vm = np.zeros(3)
+        self._vl = np.zeros(3)
+        self._init = self._out()
+
+    def step(self, t: float, inputs: JointTorques) -> DriveState:
+        _plant_period(self._xm, self._xl, self._vm, self._vl, np.asarray(inputs.tau_nm, dtype=float), self.P, self.r_m,
+                      self.payload_kg, self.h_s, self.substeps)
+        return self._out()
+
+
+class OpticalTracker(LeafSystem):
+    """The optical tracker (MicronTracker class, 20 Hz): the true tip (:func:`true_tip_world` of the
+    link-side joints) seen through the tracker-to-base registration and the tracker's noise.
+
+    Each step is one sample at the step time; noise from ``rng`` (three normals per sample,
+    ``sigma = rms / sqrt(3)`` per axis). A non-finite joint is refused with a ``ValidationError``
+    naming ``x_link_rad`` (the forward kinematics has no meaning for it; the plant gives one only
+    if the simulation diverged). The joints are read synchronously (no stale or out-of-order input).
+    Before the first sample the time is ``-inf`` and the tip NaN.
+    """
+
+    Inputs = TipTrackerInputs
+    Outputs = TrackerSample
+
+    def __init__(self, cfg: TrackingConfig, device: HapticInterface, R_registration: np.ndarray, t_registration_m: np.ndarray,
+                 rng: np.random.Generator, rate_hz: float | None = None) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
+        self.cfg, self.device = cfg, device
+        self.R_registration = np.array(R_registration, dtype=float).reshape(3, 3)
+        self.t_registration_m = np.array(t_registration_m, dtype=float).reshape(3)
+        self.sigma_axis_m = cfg.tracker_noise_rms_m / np.sqrt(3.0)
+        self.rate_hz = check_rate(cfg.tracker_rate_hz if rate_hz is None else rate_hz)
+        self.rng = rng
+        self._rng0 = GeneratorSnapshot(rng)
+
+    def initial_output(self) -> TrackerSample:
+        return TrackerSample(-math.inf, np.full(3, np.nan))
+
+    def reset(self) -> None:
+        self._rng0.restore()
+
+    def step(self, t: float, inputs: TipTrackerInputs) -> TrackerSample:
+        check_finite(inputs, "x_link_rad")
+        p_true = true_tip_world(self.cfg, self.device, np.asarray(inputs.x_link_rad, dtype=float)[None, :])
+        p = (p_true @ self.R_registration.T) + self.t_registration_m + self.rng.normal(0.0, self.sigma_axis_m, 3)
+        return TrackerSample(float(t), p[0])
+
+
+@dataclass
+class TrackingBench:
+    """The blocks of one tracking trial (built by :func:`make_tracking_bench`)."""
+
+    cfg: TrackingConfig
+    device: HapticInterface
+    prep: dict
+    reference: JointTrajectorySource
+    controller: JointPIDController
+    plant: JointDrivePlant
+    tracker: OpticalTracker
+
+
+def make_tracking_bench(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingBench:
+    """Draw the trial (homing offsets, registration; then the tracker's noise as it runs, all from
+    ``rng``) and build the blocks."""
+    dev = device or HapticInterface()
+    prep = _prepare(cfg, rng, dev)
+    rate = cfg.control_rate_hz
+    return TrackingBench(
+        cfg, dev, prep,
+        JointTrajectorySource(prep["q_des"], rate),
+        JointPIDController(prep["gains"], prep["tau_lim"], prep["deriv_cut"], rate),
+        JointDrivePlant(prep["x0"], prep["P"], prep["r"], cfg.payload_kg, int(cfg.substeps), prep["counts"], prep["zero_off"], rate),
+        OpticalTracker(cfg, dev, prep["reg_R"], prep["reg_t"], rng, rate / prep["tracker_step"]),
+    )
+
+
+def build_tracking_diagram(bench: TrackingBench) -> Diagram:
+    """The tracking experiment of Sec. 2.4 as a diagram::
+
+        reference  --q_des_rad------------------> controller
+        plant      --q_encoder_rad--------------> controller
+        controller --tau_nm---------------------> plant
+        plant      --x_link_rad-----------------> tracker
+        tracker    --t_sample_s, p_tip_tracker--> tracker_log
+        plant, controller --q_encoder_rad, x_link_rad, x_motor_rad, tau_nm--> log
+
+    Order within a control period: the reference's setpoint, the tracker's sample of the tip (on
+    its 20 Hz instants), the PIDs on the encoders, the log of the state the period starts from
+    with its torques, then the plant integrates the period.
+    """
+    rate = bench.cfg.control_rate_hz
+    b = DiagramBuilder()
+    b.add("reference", bench.reference)
+    b.add("tracker", bench.tracker)
+    b.add("tracker_log", Recorder({"t_sample_s": float, "p_tip_tracker": np.ndarray}))
+    b.add("controller", bench.controller)
+    b.add("log", Recorder({"q_encoder_rad": np.ndarray, "x_link_rad": np.ndarray, "x_motor_rad": np.ndarray, "tau_nm": np.ndarray}, rate_hz=rate))
+    b.add("plant", bench.plant)
+    b.connect("reference", "controller")
+    b.connect("plant", "controller")
+    b.connect("controller", "plant")
+    b.connect("plant", "tracker")
+    b.connect("tracker", "tracker_log")
+    b.connect("plant", "log")
+    b.connect("controller", "log")
+    return b.build()
