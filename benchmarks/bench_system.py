@@ -4,15 +4,17 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_system.py -s`` (the ratio lin
 
 *ours*: :func:`trocar.sim.cooperative.run_cooperative_task` (a diagram under ``SimulatedClock``:
 input records built from the wiring, outputs type-checked, arrays frozen). *reference*: the same
-blocks, drawn from the same generator, under :class:`trocar.sim.MultiRateLoop` with hand-written
-input functions (the pre-contract loop). Both give the same trajectory bitwise (checked first),
+blocks, drawn from the same generator, under the legacy ``MultiRateLoop`` (its frozen copy,
+``tests/sim/_legacy_loop.py``) with hand-written input functions (the pre-contract loop). Both give the same trajectory bitwise (checked first),
 so the ratio is the price of the contract. 2 s of a surface-following trial (201 ticks, 7 blocks).
 """
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
 
-from trocar.sim import MultiRateLoop
-from trocar.sim import Recorder as LoopRecorder
 from trocar.sim.cooperative import (
     ControllerInputs,
     OperatorInputs,
@@ -21,6 +23,12 @@ from trocar.sim.cooperative import (
     make_cooperative_bench,
     run_cooperative_task,
 )
+
+_spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_loop.py")
+_legacy = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _legacy
+_spec.loader.exec_module(_legacy)
+MultiRateLoop, LoopRecorder = _legacy.MultiRateLoop, _legacy.Recorder
 
 DURATION_S = 2.0
 

@@ -1,10 +1,22 @@
-"""MultiRateLoop scheduling, the wrist inner loop and the demo scenario."""
+"""The legacy MultiRateLoop's scheduling (its frozen copy, ``_legacy_loop.py``: the reference the diagram
+schedule is compared with), the wrist inner loop and the demo scenario."""
+
+import importlib.util
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from trocar.sim import MultiRateLoop, Recorder, WristInputs, WristPDPlant
+from trocar.sim import WristInputs, WristPDPlant
 from trocar.sim.demo import DemoConfig, run_demo
+
+_spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py")
+_legacy = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _legacy  # its dataclasses look their module up
+_spec.loader.exec_module(_legacy)
+MultiRateLoop = _legacy.MultiRateLoop
+Recorder = _legacy.Recorder
 
 
 class Counter:

@@ -5,7 +5,6 @@ from dataclasses import FrozenInstanceError, dataclass
 import numpy as np
 import pytest
 
-from trocar.sim import MultiRateLoop
 from trocar.system import (
     ConstantSource,
     DiagramBuilder,
@@ -271,7 +270,21 @@ def test_closed_loop_converges_and_recorder_logs_each_tick():
     assert abs(np.linalg.norm(cols["p_tip_world"][0]) - 0.05) < 0.005
 
 
+def _legacy_multirate_loop():
+    """The frozen copy of the legacy loop (``tests/sim/_legacy_loop.py``)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.MultiRateLoop
+
+
 def test_same_schedule_as_the_legacy_loop_for_rates_that_do_not_divide_the_tick():
+    MultiRateLoop = _legacy_multirate_loop()
     b = DiagramBuilder()
     src = b.add("src", ConstantSource(Pos(np.zeros(3)), rate_hz=1000.0))
     em = b.add("em", Counter(rate_hz=144.0))

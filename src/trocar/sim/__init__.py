@@ -1,12 +1,8 @@
-"""Simulation (time and randomness): the multi-rate loop, the wrist inner loop, scenarios."""
+"""Simulation (time and randomness): the wrist inner loop and the scenarios, each a :mod:`trocar.system` diagram."""
 
-from trocar.sim._loop import Component, MultiRateLoop, Recorder
 from trocar.sim._wrist import WristInputs, WristOutputs, WristPDPlant, WristSensor, WristSensorOutputs
 
 __all__ = [
-    "Component",
-    "MultiRateLoop",
-    "Recorder",
     "WristInputs",
     "WristOutputs",
     "WristPDPlant",

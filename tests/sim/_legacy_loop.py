@@ -1,10 +1,9 @@
-"""The legacy multi-rate loop (being replaced by :mod:`trocar.system` diagrams).
+"""A frozen copy of the legacy multi-rate loop (``trocar.sim.MultiRateLoop`` before every loop became a
+:mod:`trocar.system` diagram), kept only as the reference of the tests and the benchmark that compare the
+diagrams with it (``tests/sim/test_loop.py``, ``tests/system/test_diagram.py``, ``benchmarks/bench_system.py``).
+Not part of the package: loaded by file path (``importlib.util.spec_from_file_location``).
 
-New loops are diagrams: :class:`trocar.system.DiagramBuilder` wires typed components by port
-name and :class:`trocar.system.SimulatedClock` runs them (see ``docs/architecture.md``). This
-loop stays for the scenarios not yet migrated (the flexion bench and the image-guided loop);
-it uses the same sampling rule as the simulated clock (:class:`trocar.system.PeriodicSchedule`),
-so a loop moved onto a diagram steps its components at the same instants.
+It uses the same sampling rule as the simulated clock (:class:`trocar.system.PeriodicSchedule`).
 
 A component is any object with ``step(t, inputs) -> outputs``. The loop ticks at a base
 rate; a component with rate ``r`` steps on the first base tick at or after each of its
@@ -133,3 +132,4 @@ class MultiRateLoop:
             if until is not None and until(self.t, self.bus):
                 break
         return self.t
+
