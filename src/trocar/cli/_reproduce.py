@@ -100,7 +100,7 @@ def reproduce(
         run_out = base / name if study == "all" else base
         traced = study != "all" or bool(get_study(name).trace_columns)  # with 'all': the studies that have traces
         result = run_study(name, run_out, quick=quick, seed=seed, options=st_opts, executor=executor, workers=workers, scheduler=scheduler, progress=progress, log=typer.echo, wait=wait,
-                           traces=traces if traced else None, mcap=mcap and traced, mcap_trials=mcap_trials if (mcap and traced) else None,
+                           traces=traces if traced else None, mcap=mcap and traced, mcap_trials=mcap_trials if traced else None,
                            mcap_compression=mcap_compression)
         _print_run(name, result)
         results.append((name, result))

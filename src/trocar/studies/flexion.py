@@ -274,16 +274,17 @@ def trial_metrics(t_s, p_tip, depth_beyond, geo: BenchGeometry) -> dict:
     return out
 
 
-#: the per-tick trace of a flexion trial (one row per 144 Hz outer-loop tick; SI units, world frame); a
-#: column marked "when logged" appears once the bench logs it per tick
+#: the per-tick trace of a flexion trial (one row per 144 Hz EM update; SI units, world frame); a column the
+#: bench's log does not carry (an older log) is left out
 TRACE_COLUMNS = {
     "t_s": "simulation time of the outer-loop tick (s)",
     "p_tip_true_world_x/_y/_z": "true tip of the flexing rod (m)",
     "p_tip_measured_world_x/_y/_z": "tip as the EM tip tracker reported it, registered frame (m; NaN on a tracker fault)",
     "p_tip_desired_world_x/_y/_z": "desired tip after the forbidden-region fixture (m)",
     "p_master_world_x/_y/_z": "the subject's command before the fixture (m)",
-    "p_wrist_world_x/_y/_z": "wrist position (m; when logged)",
-    "p_wrist_setpoint_world_x/_y/_z": "wrist setpoint the safety monitor passed on (m; when logged)",
+    "p_wrist_world_x/_y/_z": "the true wrist, where the rod was solved (m)",
+    "p_wrist_measured_world_x/_y/_z": "the wrist the controller used: EM sensor or encoders (m)",
+    "p_wrist_setpoint_world_x/_y/_z": "the setpoint the safety monitor sent to the wrist's PD loop (m)",
     "p_wall_world_x/_y/_z": "a point of the virtual wall plane, 6 mm beneath the surface (m; constant)",
     "n_wall_world_x/_y/_z": "the wall plane's unit normal, out of the silicone (constant)",
     "depth_beyond_wall_m": "true tip beyond the wall (m; > 0 inside the forbidden region)",
@@ -291,9 +292,10 @@ TRACE_COLUMNS = {
     "wrist_deflection_m": "port friction: the wrist's axial offset from the servo (m; 0 without friction)",
     "port_sticking": "the rod stuck in the port at that tick (bool)",
     "port_normal_force_n": "the port's normal force used for the friction limit (N)",
-    "fallback": "the controller's fallback this tick ('' none, 'tip_invalid', 'fit_failed', ...; when logged)",
-    "safety_state": "the safety monitor's state (ENABLED, PAUSED, FAULT, ...; when logged)",
-    "hold": "the controller held the wrist this tick (bool; when logged)",
+    "fallback": "the controller's fallback at that update ('' none; trocar.control.FALLBACKS)",
+    "safety_state": "the safety monitor's state after that update (ENABLED, HOLD, FAULT)",
+    "safety_event": "the safety monitor's event at that update ('' none)",
+    "hold": "the controller held its previous setpoint (bool)",
 }
 
 
@@ -310,13 +312,15 @@ def flexion_trace(log, geo: BenchGeometry, cfg: BenchConfig, params: dict) -> Tr
         "t_s": log.t_s,
         "p_tip_true_world": log.p_tip_true, "p_tip_measured_world": log.p_tip_measured, "p_tip_desired_world": log.p_tip_desired,
         "p_master_world": log.p_master,
-        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
+        "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
         "p_wall_world": np.tile(p_wall, (k, 1)), "n_wall_world": np.tile(geo.normal_out, (k, 1)),
         "depth_beyond_wall_m": log.depth_beyond_wall_m, "tip_valid": np.isfinite(log.p_tip_measured).all(axis=1),
         "wrist_deflection_m": log.wrist_deflection_m if log.wrist_deflection_m is not None else np.zeros(k),
         "port_sticking": log.port_sticking if log.port_sticking is not None else np.zeros(k, dtype=bool),
         "port_normal_force_n": log.port_normal_force_n if log.port_normal_force_n is not None else np.zeros(k),
-        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None), "hold": getattr(log, "hold", None),
+        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None),
+        "safety_event": getattr(log, "safety_event", None), "hold": getattr(log, "hold", None),
     })  # fmt: skip
 
 

@@ -137,25 +137,28 @@ def _stats(x: np.ndarray, prefix: str) -> dict:
     return {f"{prefix}_rms_mm": 1e3 * float(np.sqrt(np.mean(x**2))), f"{prefix}_max_mm": 1e3 * float(x.max()), f"{prefix}_mean_mm": 1e3 * float(x.mean())}
 
 
-#: the per-tick trace of an image-guided trial (one row per 144 Hz outer-loop tick; SI units, world frame);
-#: a column marked "when logged" appears once the bench logs it per tick
+#: the per-tick trace of an image-guided trial (one row per 144 Hz EM update; SI units, world frame); a column
+#: the bench's log does not carry (an older log) is left out
 TRACE_COLUMNS = {
-    "t_s": "simulation time of the outer-loop tick (s)",
+    "t_s": "simulation time of the EM update (s)",
     "p_tip_true_world_x/_y/_z": "true tip of the flexing rod (m)",
     "p_tip_used_world_x/_y/_z": "the tip the controller used: EM, fused or exact (m; NaN on hold)",
+    "p_tip_desired_world_x/_y/_z": "the command after the fixture (m)",
     "p_master_world_x/_y/_z": "the subject's command before the fixture (m)",
-    "p_wrist_world_x/_y/_z": "wrist position (m; when logged)",
-    "p_wrist_setpoint_world_x/_y/_z": "wrist setpoint the safety monitor passed on (m; when logged)",
+    "p_wrist_world_x/_y/_z": "the true wrist, where the rod was solved (m)",
+    "p_wrist_measured_world_x/_y/_z": "the wrist the controller used (m)",
+    "p_wrist_setpoint_world_x/_y/_z": "the setpoint the safety monitor sent to the wrist's PD loop (m)",
     "p_wall_world_x/_y/_z": "the true (moving) wall under the true tip: the surface's tangent-plane point minus 6 mm along its normal (m)",
     "n_wall_world_x/_y/_z": "the true surface's unit normal there, out of the tissue",
     "depth_beyond_wall_m": "true tip beyond the true moving wall (m; > 0 inside)",
     "wall_error_m": "how much deeper the wall in use is than the true wall at the true tip (m; > 0 unsafe)",
     "tip_error_normal_m": "how much deeper the true tip is than the tip in use (m; > 0 unsafe)",
     "conservative": "the tracked-surface fixture is in conservative mode (bool)",
-    "fallback": "the controller's fallback this tick ('' none; when logged)",
-    "safety_state": "the safety monitor's state (when logged)",
-    "hold": "the controller held the wrist this tick (bool; when logged)",
-    "fixture_mode": "the fixture's mode (tracking, conservative, ...; when logged)",
+    "fallback": "the controller's fallback at that update ('' none)",
+    "safety_state": "the safety monitor's state after that update (ENABLED, HOLD, FAULT)",
+    "safety_event": "the safety monitor's event at that update ('' none)",
+    "hold": "the controller held its previous setpoint (bool)",
+    "fixture_mode": "the fixture's mode at that update",
 }
 
 
@@ -176,13 +179,15 @@ def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
         "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
     }  # fmt: skip
     return Trace.from_arrays(scene, {
-        "t_s": log.t_s, "p_tip_true_world": log.p_tip_true, "p_tip_used_world": log.p_tip_used, "p_master_world": log.p_master,
-        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+        "t_s": log.t_s, "p_tip_true_world": log.p_tip_true, "p_tip_used_world": log.p_tip_used,
+        "p_tip_desired_world": getattr(log, "p_tip_desired_world", None), "p_master_world": log.p_master,
+        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
+        "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
         "p_wall_world": p_wall, "n_wall_world": n_wall,
         "depth_beyond_wall_m": log.depth_beyond_wall_m, "wall_error_m": log.wall_error_m, "tip_error_normal_m": log.tip_error_normal_m,
         "conservative": np.asarray(log.conservative, dtype=bool),
-        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None), "hold": getattr(log, "hold", None),
-        "fixture_mode": getattr(log, "fixture_mode", None),
+        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None),
+        "safety_event": getattr(log, "safety_event", None), "hold": getattr(log, "hold", None), "fixture_mode": getattr(log, "fixture_mode", None),
     })  # fmt: skip
 
 

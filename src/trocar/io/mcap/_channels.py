@@ -32,6 +32,7 @@ FRAMES: dict[str, str] = {
     "tip_used": "p_tip_used_world",
     "master": "p_master_world",
     "wrist": "p_wrist_world",
+    "wrist_measured": "p_wrist_measured_world",
     "wrist_setpoint": "p_wrist_setpoint_world",
 }
 #: columns that are positions but not frames (the wall plane's point and normal: the scene uses them)
@@ -41,6 +42,7 @@ EVENT_COLUMNS: dict[str, str] = {
     "tip_valid": "warning",
     "fallback": "warning",
     "safety_state": "error",
+    "safety_event": "warning",
     "conservative": "warning",
     "hold": "warning",
     "fixture_mode": "info",

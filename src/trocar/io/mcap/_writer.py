@@ -26,7 +26,7 @@ __all__ = ["McapSink", "write_trace_mcap", "COMPRESSIONS", "require_mcap_extra",
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
 _LEVELS = {"info": "Info", "warning": "Warning", "error": "Error"}
-_QUIET = {"tip_valid": (True,), "fallback": ("", "none"), "safety_state": ("ENABLED",), "conservative": (False,), "hold": (False,), "fixture_mode": ("tracking", "fixed", "")}
+_QUIET = {"tip_valid": (True,), "fallback": ("", "none"), "safety_state": ("ENABLED",), "safety_event": ("", "none"), "conservative": (False,), "hold": (False,), "fixture_mode": ("tracking", "fixed", "")}
 
 
 def require_mcap_extra(module: str, purpose: str):
