@@ -1,0 +1,93 @@
+"""``trocar bench-sim --serve [HOST:]PORT``: the simulated flexion bench as a real-time process on one OpenIGTLink port.
+
+Devices and units: :mod:`trocar.sim.bench_sim` and ``docs/live.md`` ("Simulated bench").
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from trocar.cli._common import OUT_OPTION_HELP
+from trocar.errors import ValidationError
+
+__all__ = ["bench_sim"]
+
+
+def bench_sim(
+    serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."),
+    surface: str = typer.Option("static", "--surface", help="Tissue surface: static (breathing: not streamed yet)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise and the subject's path."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C / SIGTERM]."),
+    subject: int = typer.Option(0, "--subject", help="Synthetic subject (traits from the flexion study's population, seed 0)."),
+    sensor_model: str = typer.Option("realistic", "--sensor-model", help="EM tracker model: realistic (static errors + noise) or ideal (noise only)."),
+    drop_tip: Optional[list[str]] = typer.Option(None, "--drop-tip", help="Tip tracker dropout START:END (s, repeatable)."),
+    drop_wrist: Optional[list[str]] = typer.Option(None, "--drop-wrist", help="WristToTracker (measured_cp) dropout START:END (s, repeatable)."),
+    drop_style: str = typer.Option("status", "--drop-style", help="During a dropout: status (sent with TransformStatus MISSING, as PLUS) or silent (not sent)."),
+    no_master: bool = typer.Option(False, "--no-master", help="Do not stream StylusTipToTracker (a real master drives the controller)."),
+    rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
+    cpu: Optional[int] = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
+    allow: Optional[list[str]] = typer.Option(None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."),
+    out: Optional[Path] = typer.Option(None, "--out", help=OUT_OPTION_HELP + " Optional: the run's timing and counts."),
+) -> None:
+    """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over OpenIGTLink."""
+    import math
+
+    from trocar.geometry import check_choice
+    from trocar.io.igtl import IgtlServer, parse_serve
+    from trocar.sim.bench_sim import DROP_STYLES, SENSOR_MODELS, SURFACES, BenchSim, BenchSimOptions, parse_window
+
+    host, port = parse_serve(serve)
+    check_choice(surface, "--surface", SURFACES)
+    if surface != "static":
+        raise ValidationError(f"Expected --surface static (the breathing surface's stereo frames are not streamed yet), got {surface!r}")
+    check_choice(sensor_model, "--sensor-model", SENSOR_MODELS)
+    check_choice(drop_style, "--drop-style", DROP_STYLES)
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
+    for name, v in (("--seed", seed), ("--subject", subject)):
+        if v < 0:
+            raise ValidationError(f"Expected {name} an integer >= 0, got {v}")
+    options = BenchSimOptions(
+        surface=surface, seed=seed, subject=subject, sensor_model=sensor_model,
+        drop_tip=tuple(parse_window(w, "--drop-tip") for w in drop_tip or ()),
+        drop_wrist=tuple(parse_window(w, "--drop-wrist") for w in drop_wrist or ()),
+        drop_style=drop_style, master=not no_master,
+    )  # fmt: skip
+    rt_kw = dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {}
+    run = None
+    if out is not None:
+        from trocar.runner import RunDirectory
+
+        config = {"serve": f"{host}:{port}", "surface": surface, "duration_s": duration, "subject": subject, "sensor_model": sensor_model,
+                  "drop_tip": [list(w) for w in options.drop_tip], "drop_wrist": [list(w) for w in options.drop_wrist],
+                  "drop_style": drop_style, "master": not no_master, "rt": rt, "cpu": cpu}
+        run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
+    server = IgtlServer(host, port, allow=allow)
+    try:
+        bench = BenchSim(server, options, cpu=cpu, **rt_kw)
+        typer.echo(f"bench-sim: serving on {server.address}", err=False)
+        sys.stdout.flush()
+        summary = bench.run(math.inf if duration is None else duration)
+    except BaseException as exc:
+        server.close()
+        if run is not None:
+            run.finish("failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    server.close()
+    t = summary["timing"]
+    c = summary["counts"]
+    if run is not None:
+        run.write_summary({k: v for k, v in summary.items() if k != "timing"})
+        run.finish("ok", timing=t)
+    applied = ",".join(k for k, v in t["rt_options"].items() if v.get("applied")) or "none"
+    p99 = t["lateness_p99_ms"]
+    typer.echo(
+        f"bench-sim: stopped ({summary['ended']}) after {summary['t_s']:.2f} s: {c['tracker_updates']} tracker updates, "
+        f"{c['servo_accepted']} servo_cp accepted, {c['servo_refused']} refused, {summary['igtl'].get('accepted', 0)} messages in, "
+        f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t['overruns']} overruns, rt: {applied}"
+    )

@@ -1,0 +1,552 @@
+"""The simulated flexion bench as a separate real-time process that speaks only OpenIGTLink (``trocar bench-sim``).
+
+Beasley & Howe's bench (section II-F): a robot holds a flexible rod through a port, an EM tracker
+(Ascension miniBIRD, 144 Hz) measures the wrist and a point 20 mm from the tip, and an operator drives
+a master. Here the rod, the port, the silicone, the EM tracker and the robot's PD wrist run on the wall
+clock as a :class:`~trocar.system.Diagram` under :class:`~trocar.system.RealTimeExecutor`; everything a
+controller needs travels over one OpenIGTLink port (:class:`~trocar.io.igtl.IgtlServer`), as from a
+real bench through PLUS:
+
+===========================  =====  ========  ====================================================
+device                       type   rate      content (mm, tracker frame = trocar's world frame)
+===========================  =====  ========  ====================================================
+``TipToTracker``             out    144 Hz    the EM tip sensor + 20 mm along its axis (the tracked
+                                              tip); rotation's z axis = the sensor's axis
+``WristSensorToTracker``     out    144 Hz    the EM wrist sensor; z axis = the rod's wrist tangent
+``WristToTracker``           out    144 Hz    the robot's ``measured_cp``: its encoders' wrist
+                                              position (identity rotation: a 3-DOF wrist)
+``StylusTipToTracker``       out    144 Hz    the master: a synthetic subject doing the II-G protocol
+``TipTrueToTracker``         out    144 Hz    the true tip (evaluation only, never for a controller)
+``BenchSimInfo``             out    connect   STRING, JSON: geometry (port, surface, wall), rod, devices
+``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation)
+===========================  =====  ========  ====================================================
+
+Every TRANSFORM is sent with header version 2 and PLUS's ``TransformStatus`` metadata (``OK``, or
+``MISSING`` during a scripted dropout), its timestamp the measurement time on the sender's clock
+(seconds since 1970). A ``servo_cp`` is accepted when it is a rigid, finite TRANSFORM (the codec's
+checks), its status is OK, its units millimetres, and its translation within ``workspace_m`` of the
+nominal wrist; anything else is counted and changes nothing.
+
+The tracker frame is the bench's world frame (``T_world_tracker`` = identity): the realistic sensor
+model's estimated registration is already applied to the EM samples, as a real tracker's samples are
+mapped by the registration a lab measured (:mod:`trocar.sim.flexion_sensors`).
+
+The components reuse the in-process bench's: :class:`~trocar.sim.flexion_bench.RodAndSensors` (rod,
+port, silicone, EM sensors) at the tracker rate, :class:`~trocar.sim.WristPDPlant` (the robot's PD
+wrist at 1 kHz, advanced on the wall clock to each tracker tick and to each ``servo_cp`` arrival, so a
+late tick does not slow the robot down and a command acts from when it arrived), and
+:class:`~trocar.sim.flexion_operator.SyntheticSubject` (the master; it sees the true tip, as the
+paper's subjects saw the rod on a monitor).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from trocar.errors import ValidationError
+from trocar.geometry import check_choice, check_positive
+from trocar.sim._wrist import WristInputs, WristPDPlant
+from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
+from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD
+from trocar.system import DiagramBuilder, ExternalSource, FunctionSource, LeafSystem, NoOutputs, RealTimeExecutor, Record
+
+__all__ = [
+    "DEVICES",
+    "SURFACES",
+    "SENSOR_MODELS",
+    "BenchSimOptions",
+    "bench_sim_config",
+    "initial_wrist",
+    "parse_window",
+    "pose_from_direction",
+    "ServoSample",
+    "WristState",
+    "BenchSample",
+    "MasterSample",
+    "ClockTick",
+    "WristPlantSystem",
+    "RodSensorsSystem",
+    "SubjectSystem",
+    "BenchSim",
+]
+
+DEVICES = {
+    "tip": "TipToTracker",
+    "wrist_sensor": "WristSensorToTracker",
+    "wrist": "WristToTracker",
+    "master": "StylusTipToTracker",
+    "truth": "TipTrueToTracker",
+    "servo": "WristTargetToTracker",
+    "info": "BenchSimInfo",
+}
+SURFACES = ("static", "breathing")
+SENSOR_MODELS = ("ideal", "realistic")
+DROP_STYLES = ("status", "silent")
+MAX_PLANT_SUBSTEPS = 200  # a stall longer than 0.2 s is not caught up (counted)
+
+
+def bench_sim_config(sensor_model: str = "realistic") -> BenchConfig:
+    """The bench of ``trocar bench-sim``: the flexion study's geometry (horizontal rod: the paper's distances
+    fit it exactly) with the realistic sensor model (``REALISTIC_MINIBIRD``; ``p_w`` from the robot, as the
+    study does for that model) or the paper's noise only (``"ideal"``)."""
+    check_choice(sensor_model, "sensor_model", SENSOR_MODELS)
+    realistic = sensor_model == "realistic"
+    return BenchConfig(
+        rod_inclination_deg=0.0,
+        sensor_errors=REALISTIC_MINIBIRD if realistic else None,
+        sensor_error_seed=0,
+        wrist_position_source="robot" if realistic else "em",
+    )
+
+
+def initial_wrist(cfg: BenchConfig, geo: BenchGeometry) -> np.ndarray:
+    """Where the wrist starts: the tip 5 mm in front of the surface centre, straight rod (as the in-process trial)."""
+    psi = math.radians(cfg.rod_inclination_deg)
+    return geo.p_wrist_nominal - 0.005 * np.array([math.cos(psi), 0.0, -math.sin(psi)])
+
+
+def parse_window(text: str, what: str) -> tuple[float, float]:
+    """``"START:END"`` (s, 0 <= START < END) -> ``(start, end)``."""
+    try:
+        a, b = (float(x) for x in str(text).split(":"))
+    except ValueError:
+        raise ValidationError(f"Expected {what} as START:END in seconds, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a < b):
+        raise ValidationError(f"Expected {what} as START:END with 0 <= START < END, got {text!r}")
+    return a, b
+
+
+def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
+    """A 4x4 pose (mm) at ``p_mm`` whose z axis is ``direction`` (identity rotation without one).
+
+    The x axis is ``world_z x direction`` normalised (``world_x x direction`` when the direction is within
+    about 25 deg of world z), y completes a right-handed frame: a 5-DOF sensor has no roll, so any
+    fixed choice is as good as another.
+    """
+    T = np.eye(4)
+    T[:3, 3] = p_mm
+    if direction is None:
+        return T
+    zx, zy, zz = (float(v) for v in direction)  # plain floats: a few us, where np.cross costs tens
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    if abs(zz) < 0.9:  # x = world_z x z
+        xx, xy, xz = -zy, zx, 0.0
+    else:  # x = world_x x z
+        xx, xy, xz = 0.0, -zz, zy
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # y = z x x
+    T[:3, :3] = ((xx, yx, zx), (xy, yy, zy), (xz, yz, zz))
+    return T
+
+
+@dataclass(frozen=True)
+class BenchSimOptions:
+    """What ``trocar bench-sim`` runs (times in s on the bench's clock, from its start)."""
+
+    surface: str = "static"
+    seed: int = 0
+    subject: int = 0
+    population_seed: int = 0
+    sensor_model: str = "realistic"
+    drop_tip: tuple = ()  # ((start, end), ...): TipToTracker dropouts
+    drop_wrist: tuple = ()  # WristToTracker (measured_cp) dropouts
+    drop_style: str = "status"  # "status": sent with TransformStatus MISSING (PLUS); "silent": not sent
+    workspace_m: float = 0.10  # a servo_cp farther than this from the nominal wrist is refused (A: the bench's reach)
+    master: bool = True
+
+    def __post_init__(self):
+        check_choice(self.surface, "surface", SURFACES)
+        check_choice(self.sensor_model, "sensor_model", SENSOR_MODELS)
+        check_choice(self.drop_style, "drop_style", DROP_STYLES)
+        check_positive(self.workspace_m, "workspace_m")
+        for name in ("seed", "subject", "population_seed"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValidationError(f"Expected {name} an integer >= 0, got {v!r}")
+        for name in ("drop_tip", "drop_wrist"):
+            for w in getattr(self, name):
+                if len(w) != 2 or not (0.0 <= w[0] < w[1]):
+                    raise ValidationError(f"Expected {name} windows (start, end) with 0 <= start < end, got {w!r}")
+
+
+# ---------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class ServoSample(Record):
+    """A ``servo_cp`` received (m, world; ``t_sample_s`` its receive time on the bench's clock)."""
+
+    p_wrist_setpoint_world: np.ndarray
+    t_sample_s: float
+
+
+@dataclass(frozen=True)
+class WristState(Record):
+    """The robot's wrist (m, m/s, world): what its encoders read."""
+
+    p_wrist_world: np.ndarray
+    v_wrist_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class WristIn(Record):
+    p_wrist_setpoint_world: np.ndarray
+    t_tick_s: float = -math.inf  # the tracker clock (its only role: trigger a step at each tick)
+
+
+@dataclass(frozen=True)
+class ClockTick(Record):
+    t_tick_s: float
+
+
+@dataclass(frozen=True)
+class BenchSample(Record):
+    """One EM tracker update with the truth beside it (m, world; unit directions; s)."""
+
+    t_s: float
+    p_tip_world: np.ndarray
+    tip_direction_world: np.ndarray
+    t_tip_s: float
+    p_wrist_sensor_world: np.ndarray
+    wrist_direction_world: np.ndarray
+    t_wrist_s: float
+    p_tip_true_world: np.ndarray
+    p_wrist_servo_world: np.ndarray
+    tip_force_n: float
+    rod_converged: bool
+
+
+@dataclass(frozen=True)
+class RodIn(Record):
+    p_wrist_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class MasterSample(Record):
+    p_master_world: np.ndarray
+    t_s: float
+
+
+@dataclass(frozen=True)
+class SubjectIn(Record):
+    p_tip_true_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class PublishIn(Record):
+    sample: BenchSample
+    master: MasterSample
+
+
+# ---------------------------------------------------------------------- systems
+
+
+class WristPlantSystem(LeafSystem):
+    """The robot's PD wrist (:class:`~trocar.sim.WristPDPlant`, 1 kHz steps) advanced on the wall clock.
+
+    Event-driven: stepped at each tracker tick (before the rod reads it) and on each ``servo_cp``
+    arrival. A step at ``t`` first advances the plant to ``t`` under the setpoint in effect (the
+    plant has then made ``floor(t rate) + 1`` steps of ``1 / rate``), then adopts the input's
+    setpoint: a zero-order hold of each command from its arrival, whatever the executor's lateness.
+    At most ``MAX_PLANT_SUBSTEPS`` steps are made per call; the rest of a longer stall is dropped and
+    counted in :attr:`dropped_substeps`.
+    """
+
+    Inputs = WristIn
+    Outputs = WristState
+    rate_hz = None
+
+    def __init__(self, p_wrist_initial_world, cfg: BenchConfig):
+        self.p0 = np.array(p_wrist_initial_world, dtype=float)
+        self.cfg = cfg
+        self.servo_rate_hz = float(cfg.servo_rate_hz)
+        self.reset()
+
+    def _plant(self) -> WristPDPlant:
+        c = self.cfg
+        return WristPDPlant(self.p0, natural_frequency_hz=c.wrist_natural_frequency_hz, damping_ratio=c.wrist_damping_ratio,
+                            max_speed_m_s=c.wrist_max_speed_m_s, rate_hz=c.servo_rate_hz)
+
+    def initial_output(self) -> WristState:
+        return WristState(self.p0.copy(), np.zeros(3))
+
+    def reset(self) -> None:
+        self.plant = self._plant()
+        self.steps_done = 0
+        self.dropped_substeps = 0
+        self.setpoint = WristInputs(self.p0.copy())
+        self.last = self.initial_output()
+
+    def step(self, t: float, inputs: WristIn) -> WristState:
+        target = math.floor(t * self.servo_rate_hz + 1e-6) + 1
+        n = target - self.steps_done
+        if n > MAX_PLANT_SUBSTEPS:
+            self.dropped_substeps += n - MAX_PLANT_SUBSTEPS
+            n = MAX_PLANT_SUBSTEPS
+        self.steps_done = max(self.steps_done, target)
+        out = None
+        for k in range(max(0, n)):
+            out = self.plant.step(t, self.setpoint)
+        if out is not None:
+            self.last = WristState(np.array(out.p_wrist_world, dtype=float), np.array(out.v_wrist_world, dtype=float))
+        self.setpoint = WristInputs(np.array(inputs.p_wrist_setpoint_world, dtype=float))
+        return self.last
+
+
+class RodSensorsSystem(LeafSystem):
+    """:class:`~trocar.sim.flexion_bench.RodAndSensors` at the tracker rate: rod, port, silicone, EM sensors."""
+
+    Inputs = RodIn
+    Outputs = BenchSample
+
+    def __init__(self, cfg: BenchConfig, geo: BenchGeometry, rng: np.random.Generator, p_wrist_initial_world):
+        self.cfg, self.geo, self.rng = cfg, geo, rng
+        self.rate_hz = float(cfg.sensor_rate_hz)
+        self.p0 = np.array(p_wrist_initial_world, dtype=float)
+        self._rng_state = rng.bit_generator.state
+        self._build()
+
+    def _build(self) -> None:
+        self.silicone = SiliconeTarget(self.cfg, self.geo)
+        self.sensors = RodAndSensors(self.cfg, self.geo, self.silicone, self.rng)
+
+    def initial_output(self) -> BenchSample:
+        nan3 = np.full(3, np.nan)
+        return BenchSample(-math.inf, nan3, nan3, -math.inf, nan3, nan3, -math.inf, nan3, self.p0.copy(), 0.0, False)
+
+    def reset(self) -> None:
+        self.rng.bit_generator.state = self._rng_state  # the constructor's draws again (mounting errors)
+        self._build()
+
+    def step(self, t: float, inputs: RodIn) -> BenchSample:
+        em = self.sensors.step(t, inputs.p_wrist_world)
+        return BenchSample(t, em.p_tip, em.tip_direction, em.t_tip_s, em.p_wrist, em.wrist_direction, em.t_wrist_s,
+                           em.p_tip_true, em.p_wrist_servo if em.p_wrist_servo is not None else em.p_wrist_true,
+                           float(em.tip_force_n), bool(em.rod_converged))
+
+
+class SubjectSystem(LeafSystem):
+    """The master: a :class:`~trocar.sim.flexion_operator.SyntheticSubject`, stepped on each tracker update."""
+
+    Inputs = SubjectIn
+    Outputs = MasterSample
+    rate_hz = None
+
+    def __init__(self, make_subject, p_master_initial_world):
+        self.make_subject = make_subject
+        self.p0 = np.array(p_master_initial_world, dtype=float)
+        self.subject = make_subject()
+
+    def initial_output(self) -> MasterSample:
+        return MasterSample(self.p0.copy(), -math.inf)
+
+    def reset(self) -> None:
+        self.subject = self.make_subject()
+
+    def step(self, t: float, inputs: SubjectIn) -> MasterSample:
+        return MasterSample(np.asarray(self.subject.step(t, inputs.p_tip_true_world), dtype=float), t)
+
+
+class _Publisher(LeafSystem):
+    """The sink that puts each tracker update on the wire (publishing happens in sinks only)."""
+
+    Inputs = PublishIn
+    Outputs = NoOutputs
+    rate_hz = None
+
+    def __init__(self, bench: "BenchSim"):
+        self.bench = bench
+
+    def initial_output(self) -> NoOutputs:
+        return NoOutputs()
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t: float, inputs: PublishIn) -> NoOutputs:
+        self.bench._publish(t, inputs.sample, inputs.master)
+        return NoOutputs()
+
+
+# ---------------------------------------------------------------------- the process
+
+
+def _in(windows, t: float) -> bool:
+    return any(a <= t < b for a, b in windows)
+
+
+class BenchSim:
+    """The bench behind one OpenIGTLink port (see the module docstring for the devices).
+
+    Parameters
+    ----------
+    server : IgtlServer
+        Bound, not started (the bench pumps it from its executor).
+    options : BenchSimOptions
+    cfg : BenchConfig, optional
+        Default :func:`bench_sim_config` of ``options.sensor_model``.
+    **executor_kwargs
+        Those of :class:`~trocar.system.RealTimeExecutor` (``sched_fifo_priority``, ``cpu``, ...).
+    """
+
+    def __init__(self, server, options: BenchSimOptions = BenchSimOptions(), *, cfg: BenchConfig | None = None, **executor_kwargs):
+        from trocar.io.igtl import Message, String, Transform  # noqa: F401  (the I/O edge)
+
+        if options.surface != "static":
+            raise ValidationError(f"Expected --surface static (the breathing surface's stereo frames are not streamed yet), got {options.surface!r}")
+        self.server, self.options = server, options
+        self.cfg = cfg if cfg is not None else bench_sim_config(options.sensor_model)
+        self.geo = BenchGeometry.from_config(self.cfg)
+        self.p_w0 = initial_wrist(self.cfg, self.geo)
+        rng = np.random.default_rng(options.seed)
+        op_rng, sensor_rng = rng.spawn(2)  # as the flexion study's trial: the subject's, then the sensors'
+        traits = sample_traits(np.random.default_rng(np.random.SeedSequence(int(options.population_seed), spawn_key=(int(options.subject),))))
+        op_state = op_rng.bit_generator.state
+        cfg_, geo = self.cfg, self.geo
+
+        def make_subject():
+            op_rng.bit_generator.state = op_state
+            return SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
+                                    e_vertical=geo.e_vertical, wall_depth_m=cfg_.wall_depth_m, circle_radius_m=cfg_.circle_diameter_m / 2,
+                                    rate_hz=cfg_.sensor_rate_hz)
+
+        self.traits = traits
+        b = DiagramBuilder()
+        b.add("servo_rx", ExternalSource(ServoSample(self.p_w0.copy(), -math.inf)))
+        b.add("clock", FunctionSource(ClockTick, ClockTick, self.cfg.sensor_rate_hz))
+        b.add("wrist", WristPlantSystem(self.p_w0, self.cfg))
+        b.add("rod", RodSensorsSystem(self.cfg, self.geo, sensor_rng, self.p_w0))
+        b.add("subject", SubjectSystem(make_subject, self.geo.surface_center))
+        b.add("publish", _Publisher(self))
+        b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")
+        b.connect("clock.t_tick_s", "wrist.t_tick_s")
+        b.connect("wrist.p_wrist_world", "rod.p_wrist_world")
+        b.connect("rod.p_tip_true_world", "subject.p_tip_true_world")
+        b.connect("rod", "publish.sample")
+        b.connect("subject", "publish.master")
+        self.diagram = b.build()
+        self.executor = RealTimeExecutor(self.diagram, **executor_kwargs)
+        self.executor.add_poller(self._fds, self._on_ready)
+        self.epoch0_s = time.time()
+        self.counts: dict[str, int] = {"tracker_updates": 0, "servo_accepted": 0, "servo_refused": 0, "ignored": 0,
+                                       "tip_dropped": 0, "wrist_dropped": 0, "rod_not_converged": 0}
+        self.p_setpoint_world = self.p_w0.copy()
+        server.on_connect_cb = self._on_connect
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One tracker update and one encoded message before the clock starts (the rod's and the codec's
+        kernels compile now, not in the first tick), then the diagram back to its initial state."""
+        s = self.diagram.system("rod").step(0.0, RodIn(self.p_w0))
+        from trocar.io.igtl import encode
+
+        encode(self._transform(DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), 0.0))
+        self.diagram.reset()
+
+    # ------------------------------------------------------------------ wire
+    def info(self) -> dict[str, Any]:
+        """What every client gets at connect (``BenchSimInfo``): geometry in mm, the rod, the devices."""
+        g, c = self.geo, self.cfg
+        mm = lambda v: [round(1e3 * float(x), 6) for x in v]  # noqa: E731
+        return {
+            "units": "mm", "frame": "Tracker = world (T_world_tracker identity)",
+            "port_mm": mm(g.p_port), "surface_center_mm": mm(g.surface_center), "surface_normal_out": [float(x) for x in g.normal_out],
+            "wall_depth_mm": 1e3 * c.wall_depth_m, "circle_diameter_mm": 1e3 * c.circle_diameter_m,
+            "rod_length_mm": 1e3 * c.rod_length_m, "rod_diameter_mm": 1e3 * c.rod_diameter_m, "EI_n_m2": c.EI,
+            "tip_sensor_offset_mm": 1e3 * c.tip_sensor_offset_m, "wrist_initial_mm": mm(self.p_w0),
+            "tracker_rate_hz": c.sensor_rate_hz, "sensor_model": self.options.sensor_model, "seed": int(self.options.seed),
+            "subject": int(self.options.subject), "devices": DEVICES,
+        }
+
+    def _on_connect(self, conn) -> None:
+        from trocar.io.igtl import Message, String
+
+        self.server.send(Message(DEVICES["info"], String(json.dumps(self.info())), timestamp_s=time.time(), header_version=2), to=conn)
+
+    def _fds(self):
+        return [key.fd for key in self.server._sel.get_map().values()]  # the listener, the clients, the wake-up pair
+
+    def _on_ready(self, t: float) -> None:
+        from trocar.io.igtl import Transform
+        from trocar.io.igtl._errors import UnitsError
+        from trocar.io.igtl._tracker import sample_status
+
+        self.server.pump(0.0)
+        for rec in self.server.drain():
+            msg = rec.message
+            if msg.device_name != DEVICES["servo"] or not isinstance(msg.content, Transform):
+                self.counts["ignored"] += 1
+                continue
+            try:
+                status = sample_status(msg.metadata)
+            except UnitsError:
+                status = "UNITS"
+            p = np.asarray(msg.content.matrix[:3, 3], dtype=float) * 1e-3
+            if status != "OK" or not np.isfinite(p).all() or float(np.linalg.norm(p - self.geo.p_wrist_nominal)) > self.options.workspace_m:
+                self.counts["servo_refused"] += 1
+                if self.counts["servo_refused"] in (1, 10, 100) or self.counts["servo_refused"] % 1000 == 0:
+                    self.server.log_event("servo_refused", f"{rec.peer}: status {status}, translation {np.round(p * 1e3, 3).tolist()} mm "
+                                                           f"({self.counts['servo_refused']} refused so far)")
+                continue
+            self.counts["servo_accepted"] += 1
+            self.p_setpoint_world = p
+            self.diagram.inject("servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns)))
+
+    def _transform(self, device: str, T_mm: np.ndarray, t_meas_s: float, status: str = "OK"):
+        from trocar.io.igtl import Message, Transform
+
+        return Message(device, Transform(T_mm), timestamp_s=self.epoch0_s + t_meas_s, metadata={"TransformStatus": status}, header_version=2)
+
+    def _publish(self, t: float, s: BenchSample, m: MasterSample) -> None:
+        o, send = self.options, self.server.send
+        self.counts["tracker_updates"] += 1
+        if not s.rod_converged:
+            self.counts["rod_not_converged"] += 1
+        tip_ok = np.isfinite(s.p_tip_world).all() and np.isfinite(s.tip_direction_world).all()
+        if _in(o.drop_tip, t) or not tip_ok:
+            self.counts["tip_dropped"] += 1
+            if o.drop_style == "status" or not tip_ok:
+                send(self._transform(DEVICES["tip"], np.eye(4), s.t_tip_s if math.isfinite(s.t_tip_s) else t, "MISSING"))
+        else:
+            send(self._transform(DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), s.t_tip_s))
+        send(self._transform(DEVICES["wrist_sensor"], pose_from_direction(1e3 * s.p_wrist_sensor_world, s.wrist_direction_world), s.t_wrist_s))
+        if _in(o.drop_wrist, t):
+            self.counts["wrist_dropped"] += 1
+            if o.drop_style == "status":
+                send(self._transform(DEVICES["wrist"], np.eye(4), t, "MISSING"))
+        else:
+            send(self._transform(DEVICES["wrist"], pose_from_direction(1e3 * s.p_wrist_servo_world), t))
+        if o.master:
+            send(self._transform(DEVICES["master"], pose_from_direction(1e3 * m.p_master_world), t))
+        send(self._transform(DEVICES["truth"], pose_from_direction(1e3 * s.p_tip_true_world), t))
+        # no pump here: send() already wrote what each socket takes (and writes a held-back rest first on the
+        # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
+
+    # ------------------------------------------------------------------ run
+    def run(self, duration_s: float = math.inf) -> dict:
+        """Serve until ``duration_s`` (s), :meth:`stop` or SIGINT / SIGTERM; return the summary."""
+        self.epoch0_s = time.time() - self.executor.t
+        self.executor.run(duration_s)
+        return self.summary()
+
+    def stop(self, reason: str = "stop") -> None:
+        self.executor.stop(reason)
+
+    def summary(self) -> dict:
+        wrist = self.diagram.system("wrist")
+        return {
+            "ended": self.executor.stop_reason,
+            "t_s": self.executor.t,
+            "counts": dict(self.counts, plant_substeps_dropped=wrist.dropped_substeps),
+            "igtl": {k: int(v) for k, v in self.server.stats.items()},
+            "timing": self.executor.stats(),
+        }

@@ -1,0 +1,273 @@
+"""``trocar bench-sim``: a real subprocess on loopback, read by our IgtlClient and by pyigtl. The streams and
+their rate (from the sender's timestamps, not from the wall clock of the reader), a servo_cp moving the wrist,
+a flood of malformed input changing nothing, scripted dropouts, SIGTERM ending it cleanly, bad arguments."""
+
+import json
+import math
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trocar.cli import main
+from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, decode, encode
+from trocar.sim.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
+from trocar.sim.flexion_bench import BenchGeometry
+
+HOOK = Path(__file__).with_name("_blocked_imports.py")
+
+
+class BenchSimProcess:
+    """``trocar bench-sim --serve 0 ...`` in a subprocess; its port read from the first stdout line."""
+
+    def __init__(self, *args, blocked: str | None = None):
+        cmd = [sys.executable, "-m", "trocar", "bench-sim", "--serve", "0", *args]
+        if blocked is not None:
+            cmd = [sys.executable, str(HOOK), blocked, "--", "bench-sim", "--serve", "0", *args]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if "serving on" not in line:
+            out, err = self.proc.communicate(timeout=30)
+            raise AssertionError(f"bench-sim did not start: {line!r} {out!r} {err!r}")
+        self.host, port = line.strip().rsplit(" ", 1)[-1].rsplit(":", 1)
+        self.port = int(port)
+
+    def stop(self, sig=signal.SIGTERM, timeout=30):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate(timeout=30)
+
+
+@pytest.fixture
+def bench():
+    procs = []
+
+    def start(*args, **kw):
+        p = BenchSimProcess(*args, **kw)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        p.kill()
+
+
+def collect(client: IgtlClient, seconds: float) -> list:
+    """Every message received during ``seconds`` (pumped by the reader: no thread)."""
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        client.pump(0.01)
+        out += client.drain()
+    return out
+
+
+def by_device(recs) -> dict:
+    d = {}
+    for r in recs:
+        d.setdefault(r.message.device_name, []).append(r.message)
+    return d
+
+
+def wait_connected(client, timeout=10.0):
+    end = time.monotonic() + timeout
+    while not client.connected and time.monotonic() < end:
+        client.pump(0.01)
+    assert client.connected
+
+
+GEO_CFG = bench_sim_config("realistic")
+GEO = BenchGeometry.from_config(GEO_CFG)
+P_W0_MM = 1e3 * initial_wrist(GEO_CFG, GEO)
+
+
+def servo(p_mm, status="OK", device=DEVICES["servo"], **meta):
+    return Message(device, Transform(pose_from_direction(np.asarray(p_mm, dtype=float))), timestamp_s=time.time(),
+                   metadata={"TransformStatus": status, **meta}, header_version=2)
+
+
+def nan_transform(p_mm) -> bytes:
+    """A header-version-1 servo TRANSFORM whose x translation is NaN, with the CRC of that body."""
+    raw = encode(Message(DEVICES["servo"], Transform(pose_from_direction(np.asarray(p_mm, dtype=float))), 0.0))
+    body = bytearray(raw[58:])
+    body[36:40] = struct.pack(">f", math.nan)  # the 10th float: translation x
+    return raw[:50] + struct.pack(">Q", crc64(bytes(body))) + bytes(body)
+
+
+def test_streams_servo_flood_and_sigterm(bench):
+    b = bench("--seed", "3", "--duration", "60")
+    client = IgtlClient(b.host, b.port)
+    try:
+        wait_connected(client)
+        recs = collect(client, 2.0)
+        dev = by_device(recs)
+        # the info STRING first, then every device
+        assert recs[0].message.device_name == DEVICES["info"]
+        info = json.loads(recs[0].message.content.text)
+        assert info["units"] == "mm" and info["devices"] == DEVICES and info["seed"] == 3
+        np.testing.assert_allclose(info["wrist_initial_mm"], P_W0_MM, atol=1e-6)
+        for key in ("tip", "wrist_sensor", "wrist", "master", "truth"):
+            msgs = dev[DEVICES[key]]
+            assert len(msgs) > 50, key
+            assert all(m.header_version == 2 and m.metadata.get("TransformStatus") == "OK" for m in msgs), key
+            ts = np.array([m.timestamp_s for m in msgs])
+            assert np.all(np.diff(ts) > 0), key
+            # 144 Hz by the sender's own clock (median period; the executor's lateness is microseconds to a few ms)
+            assert abs(np.median(np.diff(ts)) - 1 / 144) < 0.5e-3, (key, np.median(np.diff(ts)))
+        # the tracked tip near the silicone (x = 740 mm), the truth beside it within the sensor model's errors
+        tip = np.array([m.content.matrix[:3, 3] for m in dev[DEVICES["tip"]]])
+        true = np.array([m.content.matrix[:3, 3] for m in dev[DEVICES["truth"]]])
+        assert np.all(np.abs(tip[:, 0] - 735.0) < 30.0)
+        n = min(len(tip), len(true))
+        assert np.median(np.linalg.norm(tip[:n] - true[:n], axis=1)) < 5.0
+        # the robot's measured_cp: exactly where it started (the PD plant at rest on its initial setpoint)
+        wrist = np.array([m.content.matrix[:3, 3] for m in dev[DEVICES["wrist"]]])
+        np.testing.assert_allclose(wrist, np.tile(P_W0_MM, (len(wrist), 1)), atol=1e-3)
+        p_rest = wrist[-1].copy()
+
+        # ---- a flood of malformed input changes nothing ----
+        good = encode(servo(P_W0_MM + [0.0, 5.0, 0.0]))
+        flood = socket.create_connection((b.host, b.port))
+        flood.settimeout(5.0)
+        rng = np.random.default_rng(0)
+        bad = []
+        bad.append(good[:-8] + bytes(8 - 1) + b"\x01")  # wrong CRC (last byte of the body changed)
+        h = bytearray(good)
+        h[2:14] = b"NOTATYPE\x00\x00\x00\x00"  # unknown type
+        bad.append(bytes(h))
+        bad.append(nan_transform(P_W0_MM + [0.0, 5.0, 0.0]))  # NaN, with a right CRC
+        skew = pose_from_direction(P_W0_MM + [0.0, 5.0, 0.0])
+        skew[:3, :3] *= 1.5  # not rigid
+        bad.append(encode(Message(DEVICES["servo"], Transform(skew), 0.0, {"TransformStatus": "OK"}, 2)))
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], status="INVALID")))
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], Units="m")))  # wrong units
+        bad.append(encode(servo(P_W0_MM + [500.0, 0.0, 0.0])))  # outside the workspace
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], device="OtherToTracker")))  # another device
+        bad.append(encode(Message(DEVICES["servo"], String("move!"), 0.0, {}, 2)))  # right name, wrong type
+        for _ in range(20):
+            for m in bad:
+                flood.sendall(m)
+        # then random bytes and a header announcing a 4 GiB body (closes that connection, nothing else)
+        flood.sendall(rng.integers(0, 256, 4096, dtype=np.uint8).tobytes())
+        time.sleep(0.5)  # closing with the bench's stream unread resets the connection, which may discard what it has not read yet
+        flood.close()
+        huge = socket.create_connection((b.host, b.port))
+        hdr = bytearray(good[:58])
+        struct.pack_into(">Q", hdr, 42, 4 * 1024**3)
+        huge.sendall(bytes(hdr))
+        time.sleep(0.3)
+        huge.close()
+        client.drain()
+        recs = collect(client, 1.0)
+        wrist = np.array([m.content.matrix[:3, 3] for m in by_device(recs)[DEVICES["wrist"]]])
+        assert len(wrist) > 20
+        np.testing.assert_array_equal(wrist, np.tile(p_rest, (len(wrist), 1)))  # not a micrometre of motion
+
+        # ---- a servo_cp moves the wrist ----
+        target = P_W0_MM + np.array([0.0, 5.0, 0.0])
+        client.send(servo(target))
+        recs = collect(client, 1.5)
+        wrist = np.array([m.content.matrix[:3, 3] for m in by_device(recs)[DEVICES["wrist"]]])
+        np.testing.assert_allclose(wrist[-1], target, atol=0.2)  # the 8 Hz critically damped PD loop has settled
+        assert np.all(np.diff(wrist[:, 1]) >= -1e-3)  # approached monotonically (critically damped)
+    finally:
+        client.close()
+    code, out, err = b.stop(signal.SIGTERM)
+    assert code == 0, err
+    line = out.strip().splitlines()[-1]
+    assert line.startswith("bench-sim: stopped (SIGTERM)"), out
+    # the good one accepted; refused: 20 x (status INVALID, units m, outside the workspace); the NaN and the non-rigid
+    # ones never got past the codec, the other device and the STRING are ignored
+    assert " 1 servo_cp accepted, 60 refused" in line, line
+
+
+def test_scripted_dropouts_and_pyigtl_reads_the_streams(bench):
+    pyigtl = pytest.importorskip("pyigtl")
+    b = bench("--drop-tip", "0.8:1.2", "--drop-wrist", "0.8:1.2", "--drop-style", "status", "--duration", "60")
+    client = IgtlClient(b.host, b.port)
+    try:
+        wait_connected(client)
+        recs = collect(client, 2.0)
+    finally:
+        client.close()
+    dev = by_device(recs)
+    for key in ("tip", "wrist"):
+        msgs = dev[DEVICES[key]]
+        status = [m.metadata["TransformStatus"] for m in msgs]
+        ts = np.array([m.timestamp_s for m in msgs])
+        missing = ts[np.array(status) == "MISSING"]
+        assert len(missing) > 30, key  # 0.4 s at 144 Hz: about 58
+        assert missing.max() - missing.min() < 0.42, key
+        ok = ts[np.array(status) == "OK"]
+        assert np.any(ok < missing.min()) and np.any(ok > missing.max()), key
+    # pyigtl, the independent peer, parses the same stream
+    c = pyigtl.OpenIGTLinkClient(b.host, b.port)
+    try:
+        msg = c.wait_for_message(DEVICES["tip"], timeout=10)
+        assert msg is not None and msg.matrix.shape == (4, 4)
+        assert abs(msg.matrix[0, 3] - 735.0) < 30.0
+    finally:
+        code, out, err = b.stop()  # first: pyigtl's stop() waits for its reader thread, which waits for the server to close
+        c.stop()
+    assert code == 0, err
+
+
+def test_silent_wrist_dropout_sends_nothing(bench):
+    b = bench("--drop-wrist", "0.5:1.0", "--drop-style", "silent", "--duration", "60", "--no-rt")
+    client = IgtlClient(b.host, b.port)
+    try:
+        wait_connected(client)
+        recs = collect(client, 1.6)
+    finally:
+        client.close()
+    dev = by_device(recs)
+    ts_tip = np.array([m.timestamp_s for m in dev[DEVICES["tip"]]])
+    ts_w = np.array([m.timestamp_s for m in dev[DEVICES["wrist"]]])
+    gap = np.max(np.diff(ts_w))
+    assert 0.45 < gap < 0.52  # the wrist stream stops for the window, the tip stream does not
+    assert np.max(np.diff(ts_tip)) < 0.1
+    assert all(m.metadata["TransformStatus"] == "OK" for m in dev[DEVICES["wrist"]])
+    assert b.stop()[0] == 0
+
+
+def test_runs_in_a_core_install_and_writes_its_timing(bench, tmp_path):
+    from trocar._optional import EXTRAS
+
+    b = bench("--duration", "0.5", "--out", str(tmp_path / "run"), blocked=",".join(sorted(EXTRAS)))
+    code, out, err = b.proc.wait(timeout=60), *b.proc.communicate(timeout=30)
+    assert code == 0, err
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["status"] == "ok"
+    for key in ("lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction", "steal_ms", "rt_options"):
+        assert key in manifest["timing"], key
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["counts"]["tracker_updates"] > 10 and summary["ended"] == "duration"
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--serve", "99999"], "--serve"),
+    (["--surface", "wavy"], "--surface"),
+    (["--sensor-model", "perfect"], "--sensor-model"),
+    (["--drop-tip", "5:1"], "--drop-tip"),
+    (["--drop-wrist", "x"], "--drop-wrist"),
+    (["--drop-style", "loud"], "--drop-style"),
+    (["--duration", "-1"], "--duration"),
+    (["--seed", "-2"], "--seed"),
+])
+def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
+    assert main(["bench-sim", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
