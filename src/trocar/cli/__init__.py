@@ -38,6 +38,10 @@ app.command("reproduce")(reproduce)
 app.command("report")(report)
 app.command("home")(home)
 
+from trocar.cli._bench_sim import bench_sim  # noqa: E402
+
+app.command("bench-sim")(bench_sim)
+
 from trocar.cli._export import export  # noqa: E402
 
 app.command("export")(export)
