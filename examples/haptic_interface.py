@@ -10,6 +10,9 @@ interface for haptic simulation of large-organ laparoscopic surgery): kinematics
 3. Torque sizing by J^T (eq. (19)): the joint torques holding the 1 kg hanging weight of the tracking
    tests (Sec. 3) at the tip at full insertion (gravity along base +z, the tool hanging tip down),
    and the Table 1 handle moments plus 5 % (Sec. 2.3).
+4. The tracking test (Sec. 2.4) as a block diagram: desired joints -> joint PIDs on the encoders ->
+   joint drives (backlash, friction, 1 kg payload) -> 20 Hz optical tracker, with recorders; one
+   short lap, the tracker's tip against the desired circle.
 
 Run: python examples/haptic_interface.py
 """
@@ -63,3 +66,20 @@ paper = {"pitch": 8.4, "yaw": 8.2, "roll": 1.05, "insertion": 0.21, "grasp": 0.0
 print("  Table 1 handle loads + 5 % (worst case over signs, roll -90..90 deg in 45 deg steps):")
 for joint, need in req.items():
     print(f"    {joint:9s} ours {need:.3f} N m   (paper {paper[joint]} N m)")
+
+# ----------------------------------------------------------------------------- 4. the tracking bench as a diagram
+from trocar.sim.haptic_tracking import TrackingConfig, build_tracking_diagram, make_tracking_bench
+from trocar.system import SimulatedClock
+
+cfg = TrackingConfig(n_laps=1, period_s=4.0)  # one 4 s lap of the 40 mm offset circle (assumed geometry, docs/haptic.md)
+bench = make_tracking_bench(cfg, np.random.default_rng(1), dev)  # homing offsets, registration; tracker noise as it runs
+diagram = build_tracking_diagram(bench)  # reference, tracker, tracker_log, controller, log, plant
+rates = {n: diagram.rate_hz(n) for n in diagram.names}
+print("\n4. Tracking test as a diagram:", ", ".join(f"{n} ({r:g} Hz)" if r else f"{n} (on each sample)" for n, r in rates.items()))
+SimulatedClock(diagram, cfg.control_rate_hz).run(cfg.duration_s + 1.0 / cfg.control_rate_hz)
+trk = diagram.system("tracker_log").arrays()
+after = trk["t_sample_s"] >= cfg.ramp_s
+p_des = bench.prep["p_des"][np.round(trk["t_sample_s"] * cfg.control_rate_hz).astype(int)]
+p_meas = np.stack(trk["p_tip_tracker"])
+d_mm = np.linalg.norm(p_meas - p_des, axis=1)[after] * 1e3
+print(f"  {len(p_meas)} tracker samples; tracker tip vs desired after the ramp: rms {np.sqrt(np.mean(d_mm ** 2)):.2f} mm, max {d_mm.max():.2f} mm")

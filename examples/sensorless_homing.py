@@ -45,10 +45,10 @@ b.connect("bench", "log")
 diagram = b.build()
 machine = diagram.system("machine")
 
-clock = SimulatedClock(diagram, rate_hz)
-t = 0.0
-while machine.state not in ("done", "failed") and t < 120.0:
-    t = clock.run(1.0)  # one simulated second at a time until the machine finishes
+# run for at most 120 simulated seconds, until the machine has finished (its command says done)
+t = SimulatedClock(diagram, rate_hz).run(120.0, until=lambda t, d: d.output("machine").done)
+# On the MX-106 the same machine runs in trocar.hardware.homing_run.build_homing_diagram, between the
+# servo's read and write blocks (ServoReader, ServoWriter over DriverServo), paced to the wall clock.
 
 true_home_deg = math.degrees(diagram.system("bench").bench.true_home_rad)
 print(f"Part 1: homing state machine ({config.method}), sheath {SHEATH}, contact angle {CONTACT_DEG} deg, start {START_DEG:+.1f} deg")

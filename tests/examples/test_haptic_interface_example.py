@@ -43,3 +43,11 @@ def test_example_is_short_and_prints_the_kinematics_isotropy_and_torques():
     assert m is not None and float(m.group(1)) < 1e-6, out
     m = re.search(rf"pitch +ours {NUM} N m", out)
     assert m is not None and abs(float(m.group(1)) - 9.196) < 0.01, out  # docs/haptic.md torque table
+
+    assert "4. Tracking test as a diagram: reference (1000 Hz), tracker (20 Hz), tracker_log (on each sample), controller (1000 Hz), log (1000 Hz), plant (1000 Hz)" in out
+    m = re.search(rf"{NUM} tracker samples; tracker tip vs desired after the ramp: rms {NUM} mm, max {NUM} mm", out)
+    assert m is not None, out
+    n_samples, rms, mx = map(float, m.groups())
+    assert n_samples == 101  # (1 s ramp + one 4 s lap) at 20 Hz, both ends
+    # tracker noise 0.25 mm rms, registration 0.2 mm + 0.1 deg at ~0.2 m, payload sag: a broken loop would be off by cm
+    assert 0.1 < rms < 2.0 and rms <= mx < 4.0
