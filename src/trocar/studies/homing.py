@@ -3,9 +3,11 @@
 3 sheath shapes x 3 contact angles x 6 trials from random start positions; in every trial both
 methods (the report's threshold/midpoint baseline and trocar's improved onset + lag-compensated
 method) home the *same* simulated test bed from the *same* start, error = experimental minus true
-home. The physics runs directly (:class:`trocar.sim.tendon_bench.BenchServo`, the same raw
-register quantisation the pty emulator serves); the end-to-end pty path is exercised by the tests
-and by ``trocar home --emulate``.
+home. Each homing runs the diagram ``trocar home`` runs on the MX-106
+(:func:`trocar.hardware.homing_run.build_homing_diagram`: servo read, log, state machine, servo
+write, supervisor) with the simulated bench as the servo (:class:`trocar.sim.tendon_bench.BenchServo`,
+the same raw register quantisation the pty emulator serves); the end-to-end pty path is exercised by
+the tests and by ``trocar home --emulate``.
 
 Each configuration (a re-arrangement of the sheath) gets its own tendon asymmetries, drawn from a
 generator seeded by the ``setup_seed`` option and the configuration, so the two methods and all
