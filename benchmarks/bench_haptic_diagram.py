@@ -1,0 +1,53 @@
+"""What the component contract costs the haptic benches: each diagram beside the single numba
+kernel it replaced (the kernels stay as the references of the equality tests).
+
+Run: ``.venv/bin/python -m pytest benchmarks/bench_haptic_diagram.py -s`` (prints the ratios).
+
+- The offset-circle tracking test (21 s simulated: 21,001 control periods of 20 plant substeps,
+  421 tracker samples): ``simulate_tracking`` (trajectory source, PIDs, plant with one numba call
+  per period, tracker, recorders) vs ``simulate_tracking_kernel``.
+- The virtual wall at 1 N/mm (4.5 s simulated, 4,501 periods): ``simulate_wall`` vs
+  ``simulate_wall_kernel``.
+
+Each first checks that both give the same trajectories (bitwise, except the tracker's samples to
+rounding), so the times compare equal work. No time is asserted (2 shared cores).
+"""
+
+import time
+
+import numpy as np
+
+from trocar.sim.haptic_tracking import TrackingConfig, simulate_tracking, simulate_tracking_kernel
+from trocar.sim.haptic_wall import WallConfig, simulate_wall, simulate_wall_kernel
+
+
+def _best_of(f, n):
+    best = np.inf
+    for _ in range(n):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def test_tracking_diagram_vs_kernel(benchmark):
+    cfg = TrackingConfig()
+    a = simulate_tracking_kernel(cfg, np.random.default_rng(0))
+    b = benchmark.pedantic(simulate_tracking, args=(cfg, np.random.default_rng(0)), rounds=3, iterations=1)
+    assert np.array_equal(a.q_enc, b.q_enc) and np.array_equal(a.tau_nm, b.tau_nm)
+    assert np.max(np.abs(a.p_tracker - b.p_tracker)) < 1e-15
+    t_kernel = _best_of(lambda: simulate_tracking_kernel(cfg, np.random.default_rng(0)), 5)
+    t_diagram = _best_of(lambda: simulate_tracking(cfg, np.random.default_rng(0)), 3)
+    print(f"\ntracking, 21,001 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
+          f"x{t_diagram / t_kernel:.1f} ({t_diagram / 21001 * 1e6:.0f} us per period)")
+
+
+def test_wall_diagram_vs_kernel(benchmark):
+    cfg = WallConfig()
+    a = simulate_wall_kernel(cfg)
+    b = benchmark.pedantic(simulate_wall, args=(cfg,), rounds=3, iterations=1)
+    assert np.array_equal(a.penetration_m, b.penetration_m) and np.array_equal(a.work_j, b.work_j)
+    t_kernel = _best_of(lambda: simulate_wall_kernel(cfg), 5)
+    t_diagram = _best_of(lambda: simulate_wall(cfg), 3)
+    print(f"\nwall, 4,501 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
+          f"x{t_diagram / t_kernel:.1f} ({t_diagram / 4501 * 1e6:.0f} us per period)")
