@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -762,4 +763,268 @@ HAPTIC = [
 ]
 
 
-REGISTRY: list[Entry] = SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + HOMING_RUN + HAPTIC
+# ----------------------------------------------------------------------------- flexion and image-guided benches (Beasley & Howe Fig. 3; Hager et al.)
+
+
+@functools.cache
+def _bench():
+    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, initial_wrist
+
+    cfg = BenchConfig()
+    geo = BenchGeometry.from_config(cfg)
+    return cfg, geo, initial_wrist(cfg, geo)
+
+
+def _rod(misalignment=0.0):
+    def make(rng):
+        from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+
+        cfg = BenchConfig(sensor_misalignment_rad=misalignment)
+        geo = BenchGeometry.from_config(cfg)
+        return RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng)
+
+    return make
+
+
+def _servo_inputs(rng, t):
+    from trocar.sim.flexion_bench import ServoWrist
+
+    return ServoWrist(_bench()[2] + np.array([0.004 * t, 0.0, 0.0]) + 2e-4 * rng.normal(size=3))
+
+
+def _subject(rng):
+    from trocar.sim.flexion_operator import OperatorSystem, SyntheticSubject, sample_traits
+
+    _, geo, _ = _bench()
+    return OperatorSystem(SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
+                                           e_lateral=geo.e_lateral, e_vertical=geo.e_vertical))  # fmt: skip
+
+
+def _subject_inputs(rng, t):
+    from trocar.sim.flexion_operator import OperatorInputs
+
+    return OperatorInputs(_bench()[1].p_tip_nominal + 1e-3 * rng.normal(size=3))
+
+
+def _request_inputs(rng, t):
+    from trocar.sim.flexion_bench import RequestInputs
+
+    p = _bench()[2]
+    return RequestInputs(p + 1e-3 * rng.normal(size=3), bool(rng.integers(2)), p + 1e-4 * rng.normal(size=3))
+
+
+def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng):
+    """SetpointRequest: a controller holding with no setpoint (NaN, hold) asks for the monitor's setpoint in force;
+    a holding controller with a setpoint, or one that does not hold, asks for its own."""
+    from trocar.sim.flexion_bench import RequestInputs, SetpointRequest
+
+    r = SetpointRequest(rate_hz=144.0)
+    sp, own = np.array([0.1, 0.0, 0.05]), np.array([0.1, 0.001, 0.05])
+    assert np.array_equal(r.step(0.0, RequestInputs(np.full(3, np.nan), True, sp)).p_wrist_requested_world, sp)
+    assert np.array_equal(r.step(0.01, RequestInputs(own, True, sp)).p_wrist_requested_world, own)
+    assert np.array_equal(r.step(0.02, RequestInputs(own, False, sp)).p_wrist_requested_world, own)
+
+
+def scenario_rod_stamps_samples_with_their_measurement_time(rng):
+    """RodAndSensorsSystem: with a tracker latency of two periods each sample carries the measurement time two
+    updates back (the first ones their own), delivered at the step time; sample_times_s is (t_wrist_s,)."""
+    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+
+    cfg = BenchConfig(tracker_latency_s=2 / 144)
+    geo = BenchGeometry.from_config(cfg)
+    rod = RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng)
+    outs = [rod.step(k / 144, _servo_inputs(rng, k / 144)) for k in range(6)]
+    assert [o.t_wrist_s for o in outs] == [0.0, 0.0, 0.0, 1 / 144, 2 / 144, 3 / 144]
+    assert [o.t_delivered_s for o in outs] == [k / 144 for k in range(6)] and all(o.sample_times_s == (o.t_wrist_s,) for o in outs)
+
+
+def _ig_sources():
+    from trocar.sim.image_guided_tips import TipSourceConfig
+
+    return TipSourceConfig()
+
+
+def _rod_view(rng, t):
+    from trocar.sim.image_guided_tips import RodView
+
+    _, geo, _ = _bench()
+    d = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
+    p = geo.p_tip_nominal + 1e-3 * rng.normal(size=3)
+    return RodView(True, p, p.copy(), d)
+
+
+def _view(rng, t, visible=True):
+    from trocar.sim.image_guided_tips import EndoscopeView
+
+    v = _rod_view(rng, t)
+    return EndoscopeView(t, visible, v.p_tip_true_world, v.p_tip_end_true_world, v.tip_direction_true_world)
+
+
+def _vision_model(rng):
+    from trocar.sim.image_guided_tips import VisionModelSystem
+
+    return VisionModelSystem(_ig_sources(), rng)
+
+
+def _rendered_tracker(rng):
+    from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+
+    return RenderedToolTrackerSystem("breathing", 1.0, 0, rng)
+
+
+def _tracker_block_inputs(rng, t):
+    from trocar.sim.image_guided_vision import ToolTrackerBlockInputs
+
+    v = _view(rng, t)
+    return ToolTrackerBlockInputs(v, v.p_tip_true_world + 2e-4 * rng.normal(size=3))
+
+
+def scenario_vision_blocks_measure_each_new_frame_once(rng):
+    """VisionModelSystem, RenderedToolTrackerSystem: a frame not newer than the last one measured, or not visible,
+    is not measured again (the last sample is held); a newer one is."""
+    from trocar.sim.image_guided_vision import ToolTrackerBlockInputs
+
+    for make, inputs in ((_vision_model, lambda r, t, vis=True: _view(r, t, vis)),
+                         (_rendered_tracker, lambda r, t, vis=True: ToolTrackerBlockInputs(_view(r, t, vis), None))):  # fmt: skip
+        b = make(rng)
+        first = b.step(0.1, inputs(rng, 0.1))
+        assert b.step(0.13, inputs(rng, 0.1)) is first and b.step(0.16, inputs(rng, 0.05)) is first  # repeated, older
+        assert b.step(0.2, inputs(rng, 0.2, False)) is first  # no frame taken (rod not solved yet)
+        assert b.step(0.23, inputs(rng, 0.2)).t_capture_s == 0.2
+
+
+def _kinematics(rng):
+    from trocar.instruments import RigidShaft
+    from trocar.sim.image_guided_tips import KinematicsSystem
+
+    _, geo, _ = _bench()
+    return KinematicsSystem(RigidShaft(0.6), geo.p_port, 5e-5, rng)
+
+
+def _tip_fusion(rng):
+    from trocar.instruments import RigidShaft
+    from trocar.sim.image_guided_tips import TipFusion, TipFusionSystem, kinematic_tip
+
+    _, geo, p_w0 = _bench()
+    return TipFusionSystem(TipFusion(_ig_sources(), kinematic_tip(RigidShaft(0.6), p_w0, geo.p_port)))
+
+
+def _tip_fusion_inputs(rng, t):
+    from trocar.perception import FusionEstimatorInputs
+
+    _, geo, _ = _bench()
+    p = geo.p_tip_nominal + np.array([0.005 * t, 0.0, 0.0])
+    return FusionEstimatorInputs(p + 1e-4 * rng.normal(size=3), t, p + 1e-4 * rng.normal(size=3), t - 0.01, None,
+                                 p + np.array([0.0, 0.003, 0.0]) + 5e-5 * rng.normal(size=3), t - 0.001)  # fmt: skip
+
+
+def scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture(rng):
+    """TipFusionSystem: each sample is fused once however long it is held; a vision sample is fused
+    vision_latency_s after its capture, at its capture time; the prediction precedes the step's EM sample."""
+    from trocar.perception import FusionEstimatorInputs
+
+    f = _tip_fusion(rng)
+    _, geo, _ = _bench()
+    p = geo.p_tip_nominal
+    for k in range(60):
+        t = k / 1000.0
+        f.step(t, FusionEstimatorInputs(p_kinematics_world=p + np.array([0.0, 0.003, 0.0]), t_kinematics_s=t - 0.001 if k else None,
+                                        p_em_world=p, t_em_s=0.0, p_vision_world=p + 1e-4, t_vision_capture_s=0.01))  # fmt: skip
+    acc = f.fusion.accepted
+    assert acc["em"] == 1 and acc["kinematics"] == 59 and acc["vision"] == 1 and f.fusion.kf.n_out_of_sequence == 1
+    out = f.step(0.06, FusionEstimatorInputs(p_em_world=p + 1e-3, t_em_s=0.06))
+    assert not np.array_equal(out.p_tip_world, out.p_tip_predicted_world) and out.t_s == 0.06
+
+
+def _surface_frames(rng):
+    from trocar.sim.image_guided_scene import SurfaceFramesSystem, track_surface_sequence
+
+    return SurfaceFramesSystem(track_surface_sequence("breathing", 1.0, 0), latency_s=1 / 30)
+
+
+def _surface_frames_inputs(rng, t):
+    from trocar.sim.image_guided_scene import SurfaceFramesInputs
+
+    return SurfaceFramesInputs(_bench()[1].surface_center + 1e-3 * rng.normal(size=3))
+
+
+def scenario_surface_frames_give_each_frame_once_after_its_latency(rng):
+    """SurfaceFramesSystem: a frame becomes a patch latency_s after its capture, stamped with its capture time; in
+    between (and at a repeated instant) the last patch is held; before the first: an empty patch at -inf."""
+    s = _surface_frames(rng)
+    outs = [s.step(k / 144, _surface_frames_inputs(rng, k / 144)) for k in range(20)]
+    assert outs[0].t_capture_s == -math.inf and outs[0].points_world.shape == (0, 3)
+    stamps = [o.t_capture_s for o in outs]
+    assert stamps[4] == -math.inf and stamps[5] == stamps[9] == 0.0 and stamps[10] == 1 / 30 and stamps[19] == 2 / 30  # k/144 >= (j+1)/30
+    assert outs[6] is outs[5]
+
+
+def _true_fixture(moving=True, guidance=None):
+    def make(rng):
+        from trocar.sim.image_guided import TrueSurfaceFixture
+        from trocar.sim.image_guided_scene import BreathingSurface
+
+        _, geo, _ = _bench()
+        surf = BreathingSurface.for_bench(geo, "breathing" if moving else "static")
+        return TrueSurfaceFixture(surf, geo, 0.006, lead_s=0.0435, guidance_depth_m=guidance, rate_hz=144.0)
+
+    return make
+
+
+def _true_fixture_inputs(rng, t):
+    from trocar.control import RegionInputs
+
+    _, geo, _ = _bench()
+    return RegionInputs(geo.surface_center - 0.006 * geo.normal_out + 2e-3 * rng.normal(size=3))
+
+
+def _guided_tracked(rng):
+    from trocar.control.tracked_surface import TrackedSurfaceFixture
+    from trocar.sim.image_guided import GuidedTrackedSurfaceSystem
+
+    return GuidedTrackedSurfaceSystem(TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"), 0.003)
+
+
+def _wrist_plant(rng):
+    from trocar.sim import WristPDPlant
+
+    return WristPDPlant(_bench()[2])
+
+
+def _wrist_inputs(rng, t):
+    from trocar.sim import WristInputs
+
+    return WristInputs(_bench()[2] + 1e-3 * rng.normal(size=3))
+
+
+def _lazy(module: str, name: str):
+    return getattr(importlib.import_module(module), name)
+
+
+BENCHES = [
+    Entry("RodAndSensorsSystem", _rod(), _servo_inputs, on_nan="error", nan_outputs=frozenset({
+        "p_wrist_world", "wrist_direction_world", "p_tip_world", "tip_direction_world", "p_tip_true_world", "p_wrist_true_world",
+        "p_wrist_servo_world", "tip_direction_true_world", "wrist_direction_true_world", "p_tip_end_true_world"}),
+        scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,)),  # fmt: skip
+    Entry("RodAndSensorsSystem(misaligned sensors)", _rod(0.01), _servo_inputs, on_nan="error", nan_outputs=frozenset({
+        "p_wrist_world", "wrist_direction_world", "p_tip_world", "tip_direction_world", "p_tip_true_world", "p_wrist_true_world",
+        "p_wrist_servo_world", "tip_direction_true_world", "wrist_direction_true_world", "p_tip_end_true_world"})),  # fmt: skip
+    Entry("OperatorSystem(SyntheticSubject)", _subject, _subject_inputs, on_nan="propagate", nan_outputs=frozenset({"p_master_world"})),
+    Entry("SetpointRequest", lambda rng: _lazy("trocar.sim.flexion_bench", "SetpointRequest")(rate_hz=144.0), _request_inputs,
+          on_nan="propagate", nan_outputs=frozenset({"p_wrist_requested_world"}),
+          scenarios=(scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one,)),
+    Entry("WristPDPlant", _wrist_plant, _wrist_inputs, on_nan="propagate"),
+    Entry("EndoscopeCapture", lambda rng: _lazy("trocar.sim.image_guided_tips", "EndoscopeCapture")(), _rod_view, on_nan="propagate",
+          nan_outputs=frozenset({"p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world"})),
+    Entry("VisionModelSystem", _vision_model, _view, on_nan="propagate", scenarios=(scenario_vision_blocks_measure_each_new_frame_once,)),
+    Entry("RenderedToolTrackerSystem", _rendered_tracker, _tracker_block_inputs, on_nan="error"),
+    Entry("KinematicsSystem", _kinematics, lambda rng, t: _lazy("trocar.sim.image_guided_tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
+          on_nan="error", nan_outputs=frozenset({"p_tip_world"})),
+    Entry("TipFusionSystem", _tip_fusion, _tip_fusion_inputs, on_nan="finite", scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,)),
+    Entry("SurfaceFramesSystem", _surface_frames, _surface_frames_inputs, on_nan="error", scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,)),
+    Entry("TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
+    Entry("TrueSurfaceFixture(static, guidance)", _true_fixture(False, 0.003), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
+    Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs, on_nan="error", nan_outputs=_REGION_NAN),
+]
+
+REGISTRY: list[Entry] = SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC

@@ -52,7 +52,7 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive, matrix_from_rotation_vector
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, RigidShaft, flexural_rigidity
 from trocar.sim._wrist import WristPDPlant
-from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_rate
+from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate
 from trocar.sim.flexion_rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
 from trocar.sim.flexion_sensors import EMErrorModel, SensorErrors, draw_sensor_errors
 
@@ -582,9 +582,9 @@ class RodAndSensorsSystem(LeafSystem):
     ``step(t, p_wrist_servo) -> EMSample`` is unchanged): each step sets the tissue's time
     (``silicone.set_time(t)``), solves the rod at the servo's wrist and samples the sensors.
 
-    Bad input: a non-finite servo wrist propagates (the rod solve does not converge and the sample is
-    NaN: a plant and sensor model has no fallback; the controller and the safety monitor hold on it).
-    Stale and out-of-order samples do not arise (the block is the sensor); the latency and fault models
+    Bad input: a non-finite servo wrist is refused (``ValidationError`` naming ``p_wrist_servo_world``: the rod
+    cannot be solved there; the safety monitor upstream never sends one). Stale and out-of-order samples do
+    not arise (the block is the sensor); the latency and fault models
     of :class:`RodAndSensors` stamp each sample with its measurement time. ``reset()`` rebuilds the rod,
     the silicone (a copy of the one given, as it was) and the generator's position (so the mounting
     misalignment is drawn again identically).
@@ -615,6 +615,7 @@ class RodAndSensorsSystem(LeafSystem):
         return RodSensorOutputs(n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False, -math.inf)
 
     def step(self, t: float, inputs: ServoWrist) -> RodSensorOutputs:
+        check_finite(inputs, "p_wrist_servo_world")
         sensors = self.sensors
         sensors.silicone.set_time(t)
         em: EMSample = sensors.step(t, inputs.p_wrist_servo_world)

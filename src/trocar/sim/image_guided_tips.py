@@ -41,7 +41,7 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive, check_vector
 from trocar.instruments import RigidShaft
 from trocar.perception import FusionEstimator, FusionEstimatorInputs, ToolKalmanFilter
-from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_rate
+from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate
 
 __all__ = [
     "TipSourceConfig",
@@ -318,7 +318,8 @@ class KinematicsSystem(LeafSystem):
     """The robot's kinematic tip report: eq. (4) of the straight rod on the encoder wrist, plus Gaussian noise
     of ``noise_m`` per axis, stamped with the step time (1 kHz).
 
-    ``reset()`` restores the generator. NaN: a non-finite wrist propagates (the estimator rejects the sample).
+    ``reset()`` restores the generator. NaN: a non-finite wrist is refused (``ValidationError`` naming
+    ``p_wrist_world``; the wrist plant never gives one for a finite setpoint).
     """
 
     Inputs = WristPosition
@@ -339,6 +340,7 @@ class KinematicsSystem(LeafSystem):
         return KinematicTipSample(_NAN3, -math.inf)
 
     def step(self, t: float, inputs: WristPosition) -> KinematicTipSample:
+        check_finite(inputs, "p_wrist_world")
         p = kinematic_tip(self.shaft, inputs.p_wrist_world, self.p_port_world) + self.rng.normal(0.0, self.noise_m, 3)
         return KinematicTipSample(_frozen(p), float(t))
 

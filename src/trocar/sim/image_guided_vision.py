@@ -56,7 +56,7 @@ from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track
 from trocar.sim.image_guided_tips import EndoscopeView, VisionTipSample
 from trocar.sim.stereo_scenes import default_stereo_camera
 from trocar.sim.tool_sequences import ToolModel, render_tool
-from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_rate
+from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate
 
 __all__ = ["MARKER_SLEEVE", "STEEL_ROD", "RenderedToolTracker", "visible_rod_length", "ToolTrackerBlockInputs", "RenderedToolTrackerSystem"]
 
@@ -423,9 +423,10 @@ class RenderedToolTrackerSystem(LeafSystem):
     newer than the last), holding its last sample in between.
 
     Built from the tracker's own arguments (``RenderedToolTracker(kind, duration_s, seed, rng, **kwargs)``, kept
-    in :attr:`tracker`); ``reset()`` rebuilds it and restores the generator. Bad input: a non-finite true
-    pose or prediction is refused by the tracker (``ValidationError`` naming it); a frame not newer than the
-    last is not tracked again; a rejected frame gives a sample with ``p_tip_world`` None.
+    in :attr:`tracker`); ``reset()`` rebuilds it and restores the generator. Bad input: a new visible frame with
+    a non-finite true pose or prediction is refused (``ValidationError`` naming the field); a frame not newer
+    than the last, or not visible, is not tracked (the last sample is held); a rejected frame gives a sample
+    with ``p_tip_world`` None.
     """
 
     Inputs = ToolTrackerBlockInputs
@@ -451,6 +452,8 @@ class RenderedToolTrackerSystem(LeafSystem):
     def step(self, t: float, inputs: ToolTrackerBlockInputs) -> VisionTipSample:
         v = inputs.view
         if v.visible and v.t_capture_s > self._last.t_capture_s:
+            check_finite(v, "p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world")
+            check_finite(inputs, "p_tip_predicted_world")
             z = self.tracker.measure(v.t_capture_s, v.p_tip_end_true_world, v.tip_direction_true_world, inputs.p_tip_predicted_world)
             self._last = VisionTipSample(v.t_capture_s, z, None if z is None else self.tracker.R_world)
         return self._last

@@ -1,0 +1,136 @@
+"""The flexion bench as a diagram: the same trial, bitwise, as the legacy closure loop it replaced (a frozen
+copy of that wiring over today's components, ``_legacy_benches.py``); its wiring; and every LeafSystem of the
+bench modules is in the conformance registry."""
+
+import dataclasses
+import importlib
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trocar.sim import WristPDPlant
+from trocar.sim import flexion_bench as FB
+from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.system import DiagramBuilder, LeafSystem, SimulatedClock, WiringError
+
+HERE = Path(__file__).resolve().parent
+
+
+def _load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+LEGACY = _load("trocar_legacy_benches", HERE / "_legacy_benches.py")
+
+
+def _subject(seed=1, cfg=FB.BenchConfig()):
+    geo = FB.BenchGeometry.from_config(cfg)
+    return SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 100), surface_center=geo.surface_center,
+                            normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+
+
+def assert_logs_equal(a, b, fields):
+    for name in fields:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), name
+        elif isinstance(x, float) and x != x:
+            assert y != y, name
+        else:
+            assert x == y, (name, x, y)
+
+
+LEGACY_FIELDS = [f.name for f in dataclasses.fields(FB.TrialLog)][:17]  # the fields the legacy loop filled
+
+CASES = {
+    "flex_track": ("flex_track", {}, ()),
+    "friction": ("flex_calculate", dict(port_friction_coefficient=0.2), ()),
+    "faults+latency+encoders": ("straight_track", dict(wrist_position_source="robot", tracker_latency_s=2 / 144),
+                                (FB.SensorFault("nan", 0.5, 0.7), FB.SensorFault("wrist_spike", 1.0, 1.1), FB.SensorFault("freeze", 1.3, 1.6),
+                                 FB.SensorFault("gap", 1.7, 1.9))),
+    "misaligned, NaN tip": ("flex_track", dict(sensor_misalignment_rad=0.01, rod_inclination_deg=0.0), (FB.SensorFault("nan", 0.5, 0.9),)),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_diagram_equals_the_legacy_loop_bitwise(case):
+    variant, kw, faults = CASES[case]
+    cfg = FB.BenchConfig(**kw)
+    old = LEGACY.run_flexion_trial(variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults)
+    new = FB.run_flexion_trial(variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults)
+    assert len(new.t_s) == 288
+    assert_logs_equal(old, new, LEGACY_FIELDS)
+
+
+def test_per_tick_traces_agree_with_the_summaries():
+    cfg = FB.BenchConfig(tracker_latency_s=2 / 144)
+    faults = (FB.SensorFault("nan", 0.5, 0.7), FB.SensorFault("wrist_spike", 1.0, 1.05))
+    log = FB.run_flexion_trial("flex_track", _subject(cfg=cfg), np.random.default_rng(3), duration_s=1.5, cfg=cfg, faults=faults)
+    K = len(log.t_s)
+    for name in ("p_wrist_world", "p_wrist_measured_world", "p_wrist_setpoint_world"):
+        assert getattr(log, name).shape == (K, 3) and np.isfinite(getattr(log, name)).all(), name
+    assert log.fallback.shape == log.safety_state.shape == log.safety_event.shape == log.hold.shape == (K,)
+    counted = {v: int(np.sum(log.fallback == v)) for v in set(log.fallback.tolist()) - {""}}
+    assert counted == log.fallbacks and log.fallbacks.get("tip_invalid", 0) > 0
+    assert log.safety_state[-1] == log.safety_state_final and set(log.safety_state.tolist()) <= {"ENABLED", "HOLD", "FAULT"}
+    assert log.hold[(log.fallback == "wrist_spike")].all() and not log.hold[log.fallback == ""].any()
+    # the setpoint follows the wrist: the PD loop tracks it within the step bound plus the loop's lag
+    assert np.max(np.linalg.norm(log.p_wrist_setpoint_world - log.p_wrist_world, axis=1)) < 0.02
+
+
+def test_diagram_blocks_and_wiring():
+    cfg = FB.BenchConfig(wrist_position_source="robot")
+    d = FB.build_flexion_diagram("flex_calculate", _subject(), np.random.default_rng(0), cfg=cfg)
+    assert d.names == ("rod", "subject", "fixture", "controller", "request", "safety", "plant", "record")
+    assert [d.rate_hz(n) for n in d.names] == [144.0] * 6 + [1000.0, 144.0]
+    # the encoders, not the EM wrist sensor, feed the controller
+    SimulatedClock(d, 1000.0).run(0.01)
+    rod = d.output("rod")
+    assert np.array_equal(d.inputs_of("controller").p_wrist_world, rod.p_wrist_servo_world)
+    assert not np.array_equal(rod.p_wrist_world, rod.p_wrist_servo_world)  # the EM sample is noisy
+    with pytest.raises(ValueError, match="variant"):
+        FB.build_flexion_diagram("flex_nothing", _subject(), np.random.default_rng(0))
+
+
+def test_reset_diagram_repeats_the_trial():
+    d = FB.build_flexion_diagram("flex_track", _subject(), np.random.default_rng(5), cfg=FB.BenchConfig(sensor_misalignment_rad=0.01))
+    clock = SimulatedClock(d, 1000.0)
+    clock.run(0.5)
+    first = d.system("record").arrays()
+    clock.reset()
+    clock.run(0.5)
+    again = d.system("record").arrays()
+    for k in first:
+        if first[k].dtype.kind in "fb":
+            assert np.array_equal(first[k], again[k], equal_nan=True), k
+
+
+BENCH_MODULES = ("trocar.sim._wrist", "trocar.sim.flexion_bench", "trocar.sim.flexion_operator", "trocar.sim.image_guided",
+                 "trocar.sim.image_guided_scene", "trocar.sim.image_guided_tips", "trocar.sim.image_guided_vision")  # fmt: skip
+
+
+def test_every_leaf_system_of_the_bench_modules_is_registered():
+    R = _load("trocar_conformance_registry_benches", HERE.parent / "conformance" / "registry.py")
+    registered = {type(e.make(np.random.default_rng(0))) for e in R.REGISTRY}
+    missing = [f"{name}.{v.__name__}" for name in BENCH_MODULES for v in vars(importlib.import_module(name)).values()
+               if isinstance(v, type) and issubclass(v, LeafSystem) and v.__module__ == name and v not in registered]  # fmt: skip
+    assert not missing, f"LeafSystems not in tests/conformance/registry.py: {missing}"
+
+
+def test_no_closure_components_or_whole_bus_lambdas_in_src_or_examples():
+    root = HERE.parents[1]
+    hits = [str(p.relative_to(root)) for top in ("src", "examples") for p in (root / top).rglob("*.py") if "lambda t, bus" in p.read_text()]
+    assert not hits, hits
+    assert not (root / "src" / "trocar" / "sim" / "_loop.py").exists()
+    b = DiagramBuilder()  # a bench block's wiring is checked when built: the plant has no input named like this
+    b.add("plant", WristPDPlant(np.full(3, 0.1)))
+    b.fix_input("plant.p_wrist_world", np.zeros(3))
+    with pytest.raises(WiringError, match="plant"):
+        b.build()
