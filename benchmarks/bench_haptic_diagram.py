@@ -33,7 +33,7 @@ def _best_of(f, n):
 def test_tracking_diagram_vs_kernel(benchmark):
     cfg = TrackingConfig()
     a = simulate_tracking_kernel(cfg, np.random.default_rng(0))
-    b = benchmark.pedantic(simulate_tracking, args=(cfg, np.random.default_rng(0)), rounds=3, iterations=1)
+    b = benchmark.pedantic(simulate_tracking, setup=lambda: ((cfg, np.random.default_rng(0)), {}), rounds=3, iterations=1)
     assert np.array_equal(a.q_enc, b.q_enc) and np.array_equal(a.tau_nm, b.tau_nm)
     assert np.max(np.abs(a.p_tracker - b.p_tracker)) < 1e-15
     t_kernel = _best_of(lambda: simulate_tracking_kernel(cfg, np.random.default_rng(0)), 5)
