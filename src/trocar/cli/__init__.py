@@ -42,6 +42,10 @@ from trocar.cli._bench_sim import bench_sim  # noqa: E402
 
 app.command("bench-sim")(bench_sim)
 
+from trocar.cli._live import live  # noqa: E402
+
+app.command("live")(live)
+
 from trocar.cli._export import export  # noqa: E402
 
 app.command("export")(export)

@@ -1,0 +1,186 @@
+"""``trocar live``: Beasley & Howe's controllers on the wall clock against a live tracker and a robot.
+
+The loop, its safety rules and its run directory: :mod:`trocar.robot.live` and ``docs/live.md``
+("trocar live", "Safety"). Exit codes: 0 the duration ran out, 1 the run could not start (one line
+says why), 2 bad arguments, 3 a fault (tracking error, a lost tracker, a lost robot), 130 SIGINT,
+143 SIGTERM.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from trocar.cli._common import OUT_OPTION_HELP
+from trocar.errors import ValidationError
+
+__all__ = ["live"]
+
+_WALLS = ("known", "tracked")
+
+
+def live(
+    tracker: str = typer.Option(..., "--tracker", help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim)."),
+    robot: str = typer.Option("sim", "--robot", help="sim (the PD wrist on the wall clock), igtl://HOST:PORT (a robot behind OpenIGTLink) or dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0)."),
+    master: Optional[str] = typer.Option(None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."),
+    publish: Optional[str] = typer.Option(None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."),
+    controller: str = typer.Option("flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."),
+    wall: str = typer.Option("known", "--wall", help="known (the wall of the bench's geometry) or tracked (the stereo surface tracker: not available yet)."),
+    duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
+    out: Path = typer.Option(Path("runs/live"), "--out", help=OUT_OPTION_HELP),
+    tip_device: str = typer.Option("TipToTracker", "--tip-device", help="Device of the tracked tip."),
+    wrist_device: str = typer.Option("WristToTracker", "--wrist-device", help="Device of the robot's measured_cp (--robot igtl://...)."),
+    wrist_sensor_device: str = typer.Option("WristSensorToTracker", "--wrist-sensor-device", help="Device of the EM sensor at the wrist (the rod's wrist tangent)."),
+    master_device: str = typer.Option("StylusTipToTracker", "--master-device", help="Device of the master (the desired tip)."),
+    servo_device: str = typer.Option("WristTargetToTracker", "--servo-device", help="Device the servo_cp is sent as (--robot igtl://...)."),
+    truth_device: str = typer.Option("TipTrueToTracker", "--truth-device", help="Device of the true tip (evaluation only; absent on a real bench)."),
+    registration: Optional[Path] = typer.Option(None, "--registration", help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim]."),
+    geometry: Optional[Path] = typer.Option(None, "--geometry", help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo]."),
+    kinematics: Optional[str] = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.robot.kinematics:EXAMPLE_ARM)."),
+    dxl_ids: str = typer.Option("1,2,3", "--dxl-ids", help="With --robot dxl:...: servo ids in joint order."),
+    interactive: bool = typer.Option(False, "--interactive", help="On a FAULT, wait for Enter to acknowledge and re-enable instead of ending the run."),
+    rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
+    cpu: Optional[int] = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
+    robot_timeout: float = typer.Option(0.1, "--robot-timeout", help="A robot silent this long (s) is lost: FAULT."),
+    tracker_timeout: float = typer.Option(0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."),
+    status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
+) -> int:
+    """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
+    import math
+
+    import numpy as np
+
+    from trocar.control.flexion import VARIANTS
+    from trocar.geometry import check_choice
+    from trocar.io.igtl import IgtlClient, parse_connect
+    from trocar.robot.live import DEFAULT_DEVICES, LiveGeometry, LiveLoop, LiveOptions, load_registration
+    from trocar.runner import RunDirectory
+
+    check_choice(controller, "--controller", tuple(VARIANTS))
+    check_choice(wall, "--wall", _WALLS)
+    if wall == "tracked":
+        raise ValidationError("Expected --wall known: --wall tracked needs stereo frames over the wire, which bench-sim does not stream yet")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
+    for name, v in (("--robot-timeout", robot_timeout), ("--tracker-timeout", tracker_timeout)):
+        if not (math.isfinite(v) and 0.02 <= v <= 10.0):
+            raise ValidationError(f"Expected {name} in [0.02, 10] s, got {v}")
+    host, port = parse_connect(tracker, "--tracker igtl://HOST:PORT")
+    master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
+    if publish is not None:
+        parse_connect(publish, "--publish igtl://HOST:PORT")
+    devices = dict(DEFAULT_DEVICES, tip=tip_device, wrist=wrist_device, wrist_sensor=wrist_sensor_device, master=master_device,
+                   servo=servo_device, truth=truth_device)
+    for key, name in devices.items():
+        if not name or len(name.encode("utf-8")) > 20:
+            raise ValidationError(f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}")
+    T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
+    geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
+    try:
+        ids = tuple(int(x) for x in dxl_ids.split(","))
+    except ValueError:
+        raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
+
+    config = {"tracker": tracker, "robot": robot, "master": master, "publish": publish, "controller": controller, "wall": wall,
+              "duration_s": duration, "devices": devices, "registration": str(registration) if registration else None,
+              "geometry": str(geometry) if geometry else None, "kinematics": kinematics, "dxl_ids": list(ids),
+              "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout}
+    run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
+    tracker_client = IgtlClient(host, port, expected_period_s=None)
+    master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None
+    rob = pub = loop = None
+    try:
+        if geo is None:
+            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker)
+        rob = _open_robot(robot, geo, devices, T_world_tracker, kinematics, ids, robot_timeout)
+        if publish is not None:
+            from trocar.io.igtl import IgtlScenePublisher
+
+            pub = IgtlScenePublisher(publish)
+        opts = LiveOptions(controller=controller, duration_s=duration, devices=devices, T_world_tracker=T_world_tracker,
+                           tracker_timeout_s=tracker_timeout, interactive=interactive, status=status,
+                           executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})))
+        loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
+        loop.start()
+        code = loop.run()
+    except BaseException as exc:
+        if rob is not None:
+            rob.close()
+        if loop is not None and loop.rows:
+            _write(run, loop)
+        run.finish("failed", error=f"{type(exc).__name__}: {exc}")
+        for c in (tracker_client, master_client, pub):
+            if c is not None:
+                c.close()
+        raise
+    rob.close()
+    for c in (tracker_client, master_client, pub):
+        if c is not None:
+            c.close()
+    summary = _write(run, loop)
+    status_ = "ok" if code == 0 else ("fault" if code == 3 else "interrupted")
+    run.finish(status_, reason=loop.reason, exit_code=code, timing=loop.executor.stats(), robot_events=[list(e) for e in rob.events])
+    lat = summary["latency_rx_to_servo_ms"]
+    inc = summary.get("incursion")
+    typer.echo(f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
+               f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
+               f"safety {summary['safety_events'] or 'none'}"
+               + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "") + f"; run directory {run.path}")
+    return code
+
+
+def _ms(v) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def _write(run, loop) -> dict:
+    trace = loop.table()
+    run.write_table("ticks", trace.columns)
+    summary = dict(loop.summary(), scene=trace.scene)
+    run.write_summary(summary)
+    return summary
+
+
+def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: float = 3.0):
+    """The bench's geometry from its ``BenchSimInfo`` (sent by trocar bench-sim at connect)."""
+    import json
+    import time
+
+    from trocar.errors import TrocarError
+    from trocar.robot.live import LiveGeometry
+
+    deadline = time.monotonic() + timeout_s
+    kept = []
+    while time.monotonic() < deadline:
+        client.pump(0.01)
+        for rec in client.drain():
+            if rec.message.device_name == info_device:
+                try:
+                    info = json.loads(rec.message.content.text)
+                except (AttributeError, ValueError) as exc:
+                    raise ValidationError(f"Expected {info_device} to be a JSON STRING, got: {exc}") from None
+                return LiveGeometry.from_info(info, T_world_tracker, info_device)
+            kept.append(rec)
+    where = "connected" if client.connected else "not connected"
+    raise TrocarError(f"no {info_device} from igtl://{client.address} within {timeout_s:g} s ({where}); give the bench's geometry with --geometry FILE")
+
+
+def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids, robot_timeout: float):
+    from trocar.robot import open_robot
+
+    spec = str(spec)
+    if spec == "sim":
+        p0 = geo.p_wrist_initial_world if geo.p_wrist_initial_world is not None else geo.p_port_world
+        return open_robot("sim", p_wrist_initial_world=p0)
+    if spec.startswith("igtl://"):
+        return open_robot(spec, measured_device=devices["wrist"], servo_device=devices["servo"], T_world_tracker=T_world_tracker,
+                          peer_timeout_s=robot_timeout)
+    if spec.startswith("dxl:"):
+        if kinematics is None:
+            raise ValidationError("Expected --kinematics module:attribute with --robot dxl:... (the controller commands Cartesian poses)")
+        return open_robot(spec, ids=ids, kinematics=kinematics)
+    return open_robot(spec)

@@ -1,0 +1,642 @@
+"""``trocar live``: the flexion controllers of Beasley & Howe on the wall clock, against a live tracker and a robot.
+
+The loop is the block diagram of the in-process flexion bench (Fig. 3) without the bench: the tip
+controller (:class:`~trocar.control.TipController` of the chosen variant, Flex-Track by default), the
+forbidden-region wall (:class:`~trocar.control.ForbiddenRegionSystem`) in front of it and the safety
+monitor (:class:`~trocar.control.SafetyMonitor`) behind it, run by
+:class:`~trocar.system.RealTimeExecutor`::
+
+    sample (ExternalSource: one LiveSample per tip update) --p_master_world--> fixture
+    fixture --p_tip_adjusted_world--> controller <--tip, tangents, wrist, sample times-- sample
+    controller --p_wrist_desired_world--> safety <--measured wrist, its time-- sample
+    safety --state, setpoint--> command (sink: robot.servo_cp)
+    sample, fixture, controller, safety --> record (sink: the per-tick table)
+    heartbeat (periodic): the executor's tick, at which the watchdogs and the status line run
+
+I/O edge (this module): the tracker's OpenIGTLink client is read by the executor's poller as soon as
+a message arrives; a batch holding a new tip sample (valid or not) becomes one :class:`LiveSample`
+(the latest master, wrist tangent, true tip and the robot's ``measured_cp`` beside it) injected into
+``sample``, so the outer loop runs once per tracker update, not at the next tick.
+
+Safety rules (the safety monitor's and the controller's, as documented in :mod:`trocar.control`):
+
+- a stale or invalid tip sample: the controller's Track -> Calculate (and Flex -> Straight) fallback
+  (``fallback = "tip_invalid"`` in the table);
+- a wrist sample (the robot's ``measured_cp``) older than the watchdog (30 ms): HOLD (the setpoint stays);
+- a tracking-error FAULT of the monitor: the robot is disabled and the run ends (exit 3), unless
+  ``interactive``, where Enter acknowledges the fault and re-enables (as the dVRK's console);
+- a lost tracker (connection closed, or no message for ``tracker_timeout_s``), a lost robot (its own
+  FAULT: :mod:`trocar.robot`), SIGINT / SIGTERM: the robot is disabled (hold; torque off for a
+  Dynamixel chain) and the run directory says why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trocar.errors import ValidationError
+from trocar.geometry import check_positive, check_transform, check_unit_vector, check_vector
+from trocar.robot._values import OperatingState, RobotError
+from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
+
+__all__ = ["LiveGeometry", "LiveSample", "LiveOptions", "LiveLoop", "load_registration", "EXIT_OK", "EXIT_FAULT", "DEFAULT_DEVICES"]
+
+EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+
+#: The devices of ``trocar bench-sim`` (``trocar.sim.bench_sim.DEVICES``; equality tested).
+DEFAULT_DEVICES = {
+    "tip": "TipToTracker",
+    "wrist_sensor": "WristSensorToTracker",
+    "wrist": "WristToTracker",
+    "master": "StylusTipToTracker",
+    "truth": "TipTrueToTracker",
+    "servo": "WristTargetToTracker",
+    "info": "BenchSimInfo",
+}
+
+
+def load_registration(path) -> np.ndarray:
+    """``T_world_tracker`` (4x4, translation in metres) from a ``.npy``, a JSON list of 4 rows (or
+    ``{"T_world_tracker": ...}``) or a text file of 4 rows of 4 numbers."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValidationError(f"Expected --registration to be an existing file with a 4x4 transform, got {str(p)!r}")
+    try:
+        if p.suffix == ".npy":
+            T = np.load(p)
+        elif p.suffix == ".json":
+            data = json.loads(p.read_text())
+            T = np.asarray(data["T_world_tracker"] if isinstance(data, dict) else data, dtype=float)
+        else:
+            T = np.loadtxt(p, delimiter="," if p.suffix == ".csv" else None)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValidationError(f"Expected --registration {str(p)!r} to hold a 4x4 transform, got: {exc}") from None
+    return check_transform(T, f"--registration {p.name}", atol=1e-5)
+
+
+@dataclass(frozen=True)
+class LiveGeometry:
+    """What the controller knows of the bench (m, world frame): the port, the wall, the rod.
+
+    From ``trocar bench-sim``'s ``BenchSimInfo`` (:meth:`from_info`) or from a JSON file of the same
+    keys for a real bench (``--geometry FILE``): ``port_mm``, ``surface_center_mm``,
+    ``surface_normal_out``, ``wall_depth_mm``, ``rod_length_mm``, ``EI_n_m2``, ``tracker_rate_hz``,
+    optionally ``wrist_initial_mm`` -- all in the tracker frame, mapped into the world by ``T_world_tracker``.
+    """
+
+    p_port_world: np.ndarray
+    surface_center_world: np.ndarray
+    normal_out_world: np.ndarray
+    wall_depth_m: float
+    rod_length_m: float
+    EI_n_m2: float
+    tracker_rate_hz: float
+    p_wrist_initial_world: np.ndarray | None = None
+
+    @classmethod
+    def from_info(cls, info: dict, T_world_tracker=None, what: str = "BenchSimInfo") -> "LiveGeometry":
+        T = np.eye(4) if T_world_tracker is None else np.asarray(T_world_tracker, dtype=float)
+        R, t = T[:3, :3], T[:3, 3]
+
+        def point(key):
+            return R @ (check_vector(_get(info, key, what), f"{what} {key}") * 1e-3) + t
+
+        try:
+            n = R @ check_unit_vector(_get(info, "surface_normal_out", what), f"{what} surface_normal_out", atol=1e-4)
+            wrist = info.get("wrist_initial_mm")
+            return cls(point("port_mm"), point("surface_center_mm"), n,
+                       check_positive(_get(info, "wall_depth_mm", what), f"{what} wall_depth_mm") * 1e-3,
+                       check_positive(_get(info, "rod_length_mm", what), f"{what} rod_length_mm") * 1e-3,
+                       check_positive(_get(info, "EI_n_m2", what), f"{what} EI_n_m2"),
+                       check_positive(_get(info, "tracker_rate_hz", what), f"{what} tracker_rate_hz"),
+                       None if wrist is None else point("wrist_initial_mm"))
+        except (TypeError, AttributeError) as exc:
+            raise ValidationError(f"Expected {what} to be a JSON object of the bench's geometry, got: {exc}") from None
+
+    @classmethod
+    def from_file(cls, path, T_world_tracker=None) -> "LiveGeometry":
+        p = Path(path)
+        try:
+            info = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValidationError(f"Expected --geometry {str(p)!r} to be a JSON file of the bench's geometry, got: {exc}") from None
+        return cls.from_info(info, T_world_tracker, f"--geometry {p.name}")
+
+    def depth_beyond_wall_m(self, p_world) -> float:
+        """How far ``p_world`` is beyond the wall (> 0 inside the forbidden region)."""
+        return float(-(np.asarray(p_world) - self.surface_center_world) @ self.normal_out_world) - self.wall_depth_m
+
+    def scene(self) -> dict:
+        p_wall = self.surface_center_world - self.wall_depth_m * self.normal_out_world
+        return {"p_port_world": self.p_port_world.tolist(), "surface_center_world": self.surface_center_world.tolist(),
+                "normal_out_world": self.normal_out_world.tolist(), "wall_depth_m": self.wall_depth_m, "p_wall_world": p_wall.tolist(),
+                "rod_length_m": self.rod_length_m, "EI_n_m2": self.EI_n_m2, "rate_hz": self.tracker_rate_hz}
+
+
+def _get(info: dict, key: str, what: str):
+    if key not in info:
+        raise ValidationError(f"Expected {what} to give {key!r}, got the keys {sorted(info)}")
+    return info[key]
+
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class LiveSample(Record):
+    """One outer-loop input (m, world; times s on the executor's clock; ``-inf``: never).
+
+    ``p_tip_world`` / ``tip_direction_world`` are None for an invalid tip sample (the controller then
+    falls back); ``p_wrist_world`` is the robot's last valid ``measured_cp`` with its time
+    ``t_wrist_s`` (its age is the watchdog's business); ``p_master_world`` the last valid master (the
+    desired tip); ``t_rx_s`` when the tip message arrived.
+    """
+
+    t_rx_s: float
+    p_tip_world: np.ndarray | None
+    tip_direction_world: np.ndarray | None
+    t_tip_s: float
+    tip_status: str
+    p_wrist_world: np.ndarray
+    t_wrist_s: float
+    wrist_direction_world: np.ndarray | None
+    p_master_world: np.ndarray
+    p_tip_true_world: np.ndarray
+    sample_times_s: tuple = ()
+
+    @classmethod
+    def none(cls, p_wrist_world, p_master_world) -> "LiveSample":
+        return cls(-math.inf, None, None, -math.inf, "NONE", np.asarray(p_wrist_world, float), -math.inf, None,
+                   np.asarray(p_master_world, float), _NAN3, (-math.inf,))
+
+
+@dataclass(frozen=True)
+class _CommandInputs(Record):
+    state: Any
+    p_wrist_setpoint_world: np.ndarray
+    event: str
+    message: str
+
+
+@dataclass(frozen=True)
+class _RecordInputs(Record):
+    sample: LiveSample
+    region: Any
+    control: Any
+    safety: Any
+
+
+@dataclass(frozen=True)
+class _Beat(Record):
+    n: int
+
+
+class _Heartbeat(LeafSystem):
+    """The executor's periodic tick (the watchdogs and the status line run after each)."""
+
+    Inputs = None
+    Outputs = _Beat
+
+    def __init__(self, rate_hz: float):
+        self.rate_hz = float(rate_hz)
+        self.n = 0
+
+    def reset(self) -> None:
+        self.n = 0
+
+    def initial_output(self) -> _Beat:
+        return _Beat(0)
+
+    def step(self, t: float, inputs=None) -> _Beat:
+        self.n += 1
+        return _Beat(self.n)
+
+
+class _CommandSink(LeafSystem):
+    """Sends the safety monitor's setpoint to the robot (``servo_cp``); a FAULT goes to the loop."""
+
+    Inputs = _CommandInputs
+    Outputs = NoOutputs
+    rate_hz = EVENT
+
+    def __init__(self, loop: "LiveLoop"):
+        self.loop = loop
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self):
+        return NoOutputs()
+
+    def step(self, t: float, inputs: _CommandInputs):
+        self.loop._command(t, inputs)
+        return NoOutputs()
+
+
+class _RecordSink(LeafSystem):
+    """Appends one row per outer-loop update to the loop's table."""
+
+    Inputs = _RecordInputs
+    Outputs = NoOutputs
+    rate_hz = EVENT
+
+    def __init__(self, loop: "LiveLoop"):
+        self.loop = loop
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self):
+        return NoOutputs()
+
+    def step(self, t: float, inputs: _RecordInputs):
+        self.loop._record(t, inputs)
+        return NoOutputs()
+
+
+@dataclass
+class LiveOptions:
+    """What ``trocar live`` runs (see the CLI's help for each)."""
+
+    controller: str = "flex_track"
+    duration_s: float = 60.0
+    devices: dict = field(default_factory=lambda: dict(DEFAULT_DEVICES))
+    T_world_tracker: np.ndarray | None = None
+    watchdog_s: float = 0.030
+    tracking_error_limit_m: float = 0.010
+    tracker_timeout_s: float = 0.1
+    connect_timeout_s: float = 3.0
+    heartbeat_hz: float = 500.0
+    max_wrist_step_m: float = 5e-3  # per tracker update, as the in-process flexion bench (docs/flexion-study.md)
+    gain: float = 1.0
+    interactive: bool = False
+    status: bool = True
+    status_period_s: float = 1.0
+    executor: dict = field(default_factory=dict)
+
+
+class LiveLoop:
+    """The live run: tracker in, controller diagram, robot out (see the module docstring).
+
+    Parameters
+    ----------
+    tracker : IgtlClient
+        Connected (or connecting) to the tracker's server; pumped by the executor (no thread).
+    robot : trocar.robot.Robot
+        Enabled and homed by :meth:`run`.
+    geometry : LiveGeometry
+    options : LiveOptions
+    master : IgtlClient, optional
+        Another server for the master (default: the tracker's connection carries it).
+    publisher : IgtlScenePublisher, optional
+        The scene to 3D Slicer.
+    """
+
+    def __init__(self, tracker, robot, geometry: LiveGeometry, options: LiveOptions = LiveOptions(), *, master=None,
+                 publisher=None, stream=None):
+        from trocar.control import ForbiddenRegionSystem
+        from trocar.control.flexion import VARIANTS, controller_for_variant
+        from trocar.control.forbidden_region import ForbiddenRegionFixture
+        from trocar.control.safety import SafetyMonitor
+        from trocar.io.igtl._tracker import IgtlTrackerSource
+        from trocar.system import DiagramBuilder, RealTimeExecutor
+
+        if options.controller not in VARIANTS:
+            raise ValidationError(f"Expected --controller in {tuple(VARIANTS)}, got {options.controller!r}")
+        self.tracker, self.robot, self.geo, self.options = tracker, robot, geometry, options
+        self.master = master
+        self.publisher = publisher
+        self.stream = stream if stream is not None else sys.stderr
+        dev = options.devices
+        T = options.T_world_tracker
+        mk = lambda name, client: IgtlTrackerSource("igtl://x:1", dev[name], T_world_tracker=T, client=client)  # noqa: E731
+        self._sources = {k: mk(k, tracker) for k in ("tip", "wrist_sensor", "truth")}
+        self._sources["master"] = mk("master", master if master is not None else tracker)
+        p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
+        self.fixture = ForbiddenRegionFixture.below_surface(geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m)
+        b = DiagramBuilder()
+        b.add("sample", ExternalSource(LiveSample.none(p_w0, geometry.surface_center_world)))
+        b.add("fixture", ForbiddenRegionSystem(self.fixture))
+        b.add("controller", controller_for_variant(options.controller, geometry.rod_length_m, geometry.EI_n_m2, gain=options.gain,
+                                                   max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s))
+        b.add("safety", SafetyMonitor(p_w0, max_sample_age_s=options.watchdog_s, tracking_error_limit_m=options.tracking_error_limit_m,
+                                      max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5))
+        b.add("command", _CommandSink(self))
+        b.add("record", _RecordSink(self))
+        b.add("heartbeat", _Heartbeat(options.heartbeat_hz))
+        b.connect("sample.p_master_world", "fixture.p_tip_desired_world")
+        b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
+        b.connect("sample.p_wrist_world", "controller.p_wrist_world")
+        b.connect("sample.wrist_direction_world", "controller.wrist_direction_world")
+        b.fix_input("controller.p_port_world", geometry.p_port_world)
+        b.connect("sample.p_tip_world", "controller.p_tip_measured_world")
+        b.connect("sample.tip_direction_world", "controller.tip_direction_world")
+        b.connect("sample.t_wrist_s", "controller.t_wrist_sample_s")
+        b.connect("sample.t_tip_s", "controller.t_tip_sample_s")
+        b.connect("controller.p_wrist_desired_world", "safety.p_wrist_requested_world")
+        b.connect("sample.p_wrist_world", "safety.p_wrist_measured_world")
+        b.connect("sample.sample_times_s", "safety.sample_times_s")
+        b.connect("safety", "command")
+        b.connect("sample", "record.sample")
+        b.connect("fixture", "record.region")
+        b.connect("controller", "record.control")
+        b.connect("safety", "record.safety")
+        self.diagram = b.build()
+        self.executor = RealTimeExecutor(self.diagram, **options.executor)
+        self.executor.add_poller(self._fds, self._on_ready)
+        self.rows: list[tuple] = []
+        self.fallbacks: dict[str, int] = {}
+        self.safety_events: dict[str, int] = {}
+        self.latency_ms: list[float] = []
+        self.reason: str | None = None
+        self.exit_code = EXIT_OK
+        self.fault_t_monotonic_s: float | None = None
+        self.fault_acknowledged = 0
+        self.servo_sent = 0
+        self.servo_failed = 0
+        self._latest: dict[str, Any] = {}
+        self._last_tracker_rx = None
+        self._last_tip_rx = None
+        self._last_wrist = None  # (p, t) of the robot's last valid measured_cp, executor clock
+        self._awaiting_ack = False
+        self._next_status = 0.0
+        self._t_tip_last_injected = -math.inf
+
+    # ------------------------------------------------------------------ clock
+    def _exec_time(self, t_monotonic_s: float) -> float:
+        return self.executor.to_time(int(round(t_monotonic_s * 1e9)))
+
+    # ------------------------------------------------------------------ input
+    def _clients(self):
+        return [self.tracker] + ([self.master] if self.master is not None else [])
+
+    def _fds(self):
+        fds = []
+        for c in self._clients():
+            fds.extend(key.fd for key in c._sel.get_map().values())  # its sockets and its wake-up pair
+        return fds
+
+    def _robot_wrist(self) -> tuple[np.ndarray, float]:
+        m = self.robot.measured_cp()
+        if m.valid:
+            self._last_wrist = (np.array(m.p_world), self._exec_time(m.t_s))
+        if self._last_wrist is None:
+            return _NAN3, -math.inf
+        return self._last_wrist
+
+    def _on_ready(self, t: float) -> None:
+        new_tip = False
+        info_device = self.options.devices["info"]
+        for c in self._clients():
+            c.pump(0.0)
+            keys = ("master",) if c is self.master else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
+            by_device = {self._sources[k].device: k for k in keys}
+            for rec in c.drain():
+                self._last_tracker_rx = t
+                name = rec.message.device_name
+                key = by_device.get(name)
+                if key is None:
+                    if name == info_device:
+                        self._latest["info"] = rec.message.content
+                    continue
+                s = self._sources[key].sample_from(rec)
+                if s is None:  # another type, or units refused (counted by the source)
+                    continue
+                if key == "tip":
+                    new_tip = True
+                    self._latest["tip"] = s
+                    self._last_tip_rx = self.executor.to_time(rec.rx_ns)
+                elif s.valid:
+                    self._latest[key] = s
+        if new_tip:
+            self._inject(t)
+
+    def _inject(self, t: float) -> None:
+        L = self._latest
+        master = L.get("master")
+        p_wrist, t_wrist = self._robot_wrist()
+        if master is None or not math.isfinite(t_wrist):
+            return  # not armed yet: no desired tip or no wrist
+        tip = L.get("tip")
+        ws = L.get("wrist_sensor")
+        truth = L.get("truth")
+        tip_ok = tip is not None and tip.valid
+        sample = LiveSample(
+            self._last_tip_rx if self._last_tip_rx is not None else t,
+            tip.p_m if tip_ok else None,
+            tip.T_world_tool[:3, 2].copy() if tip_ok else None,
+            self._exec_time(tip.t_s) if tip is not None else -math.inf,
+            tip.status if tip is not None else "NONE",
+            p_wrist, t_wrist,
+            ws.T_world_tool[:3, 2].copy() if ws is not None else None,
+            master.p_m,
+            truth.p_m if truth is not None else _NAN3,
+            (t_wrist,),
+        )
+        self.diagram.inject("sample", t, sample)
+
+    # ------------------------------------------------------------------ output
+    def _command(self, t: float, so) -> None:
+        from trocar.control.safety import SafetyState
+
+        if so.event:
+            self.safety_events[so.event] = self.safety_events.get(so.event, 0) + 1
+        if so.state is SafetyState.FAULT:
+            if so.event == "fault":
+                self._fault(f"safety monitor: {so.message}")
+            return
+        if self.robot._state is not OperatingState.ENABLED:
+            return
+        T = np.eye(4)
+        T[:3, 3] = so.p_wrist_setpoint_world
+        try:
+            self.robot.servo_cp(T)
+            self.servo_sent += 1
+        except (RobotError, ValidationError) as exc:
+            self.servo_failed += 1
+            self._fault(f"robot: {exc}")
+            return
+        sample = self.diagram.output("sample")
+        if math.isfinite(sample.t_rx_s):
+            self.latency_ms.append(1e3 * (self.executor.now() - sample.t_rx_s))
+
+    def _record(self, t: float, r: _RecordInputs) -> None:
+        s, reg, c, so = r.sample, r.region, r.control, r.safety
+        if c.fallback:
+            self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
+        p_tip = s.p_tip_world if s.p_tip_world is not None else _NAN3
+        self.rows.append((t, s.t_rx_s, s.t_tip_s, s.t_wrist_s, s.p_tip_true_world, p_tip, reg.p_tip_adjusted_world, s.p_master_world,
+                          s.p_wrist_world, c.p_wrist_desired_world, so.p_wrist_setpoint_world, c.fallback, so.state.value, so.event,
+                          bool(c.hold), s.tip_status, self.latency_ms[-1] if self.latency_ms else math.nan))
+        if self.publisher is not None:
+            try:
+                self.publisher.publish(p_tip_world=p_tip if s.p_tip_world is not None else None, tip_direction=s.tip_direction_world,
+                                       p_tip_desired_world=reg.p_tip_adjusted_world, p_wrist_world=s.p_wrist_world,
+                                       wall=self.fixture.plane, state=so.state.value, fallback=c.fallback or None)
+            except Exception:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
+                pass
+
+    # ------------------------------------------------------------------ supervision
+    def _fault(self, reason: str) -> None:
+        if self.fault_t_monotonic_s is None or not self._awaiting_ack:
+            self.fault_t_monotonic_s = time.monotonic()
+        self.robot.fault(reason)
+        if self.options.interactive:
+            if not self._awaiting_ack:
+                self._awaiting_ack = True
+                self._say(f"FAULT: {reason}; press Enter to acknowledge and re-enable")
+            return
+        self.reason = f"fault: {reason}"
+        self.exit_code = EXIT_FAULT
+        self.executor.stop("fault")
+
+    def _acknowledge(self, t: float) -> None:
+        try:
+            line = sys.stdin.readline()
+        except (OSError, ValueError):
+            line = ""
+        if not self._awaiting_ack or line == "":
+            return
+        p, _ = self._robot_wrist()
+        try:
+            self.robot.enable()
+        except RobotError as exc:
+            self._say(f"cannot re-enable: {exc}")
+            return
+        if np.isfinite(p).all():
+            self.diagram.system("safety").acknowledge(p)
+        self.diagram.system("controller").reset()
+        self._awaiting_ack = False
+        self.fault_acknowledged += 1
+        self._say("fault acknowledged: re-enabled")
+
+    def _watch(self, t: float, diagram) -> bool:
+        """After each heartbeat tick: pump the tracker (reconnects), the robot's own watchdog, the
+        lost-tracker timeout, the status line."""
+        for c in self._clients():
+            c.pump(0.0)
+        if self.robot.update() is OperatingState.FAULT and not self._awaiting_ack and self.reason is None:
+            self._fault(f"robot: {self.robot.fault_reason}")
+        if not self.tracker.connected:
+            self._fault("lost tracker: connection closed")
+        elif self._last_tracker_rx is not None and t - self._last_tracker_rx > self.options.tracker_timeout_s:
+            self._fault(f"lost tracker: no message for {1e3 * (t - self._last_tracker_rx):.0f} ms")
+        if self.options.status and t >= self._next_status:
+            self._next_status = t + self.options.status_period_s
+            self._status(t)
+        return False
+
+    def _say(self, text: str) -> None:
+        try:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def _status(self, t: float) -> None:
+        n = len(self.rows)
+        rate = n / t if t > 0 else 0.0
+        late = self.executor.tick_log["lateness_s"][-500:].tolist()
+        p99 = 1e3 * float(np.percentile(late, 99)) if late else float("nan")
+        state = self.rows[-1][12] if self.rows else "-"
+        fb = ",".join(f"{k}:{v}" for k, v in self.fallbacks.items()) or "none"
+        lat = f"{np.median(self.latency_ms[-500:]):.2f}" if self.latency_ms else "-"
+        self._say(f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
+                  f"robot {self.robot._state.value}  fallbacks {fb}")
+
+    # ------------------------------------------------------------------ run
+    def start(self) -> None:
+        """Enable (and home if needed) the robot; wait for the tracker's connection."""
+        deadline = time.monotonic() + self.options.connect_timeout_s
+        for c in self._clients():
+            while not c.connected and time.monotonic() < deadline:
+                c.pump(0.01)
+            if not c.connected:
+                raise RobotError(f"tracker at {c.address} not reachable within {self.options.connect_timeout_s:g} s")
+        self.robot.enable()
+        if not self.robot.is_homed:
+            self.robot.home()
+
+    def run(self) -> int:
+        """Run for the duration (or until a fault or a signal); the robot is disabled at the end."""
+        if self.options.interactive:
+            try:
+                self.executor.add_reader(sys.stdin, self._acknowledge)
+            except (OSError, ValueError, AttributeError):
+                pass
+        try:
+            self.executor.run(self.options.duration_s, until=self._watch)
+        finally:
+            self.robot.disable()
+        sr = self.executor.stop_reason
+        if self.reason is None:
+            self.reason = {"duration": "duration", "SIGINT": "interrupted (SIGINT)", "SIGTERM": "terminated (SIGTERM)"}.get(sr, str(sr))
+            self.exit_code = {"SIGINT": EXIT_SIGINT, "SIGTERM": EXIT_SIGTERM}.get(sr, EXIT_OK)
+        return self.exit_code
+
+    # ------------------------------------------------------------------ results
+    def table(self):
+        """The per-tick table (one row per outer-loop update), with the flexion study's column names."""
+        from trocar.runner import Trace
+
+        names = ("t_s", "t_rx_s", "t_tip_sample_s", "t_wrist_sample_s", "p_tip_true_world", "p_tip_measured_world",
+                 "p_tip_desired_world", "p_master_world", "p_wrist_measured_world", "p_wrist_desired_world", "p_wrist_setpoint_world",
+                 "fallback", "safety_state", "safety_event", "hold", "tip_status", "latency_ms")
+        cols: dict[str, Any] = {}
+        for k, name in enumerate(names):
+            vals = [r[k] for r in self.rows]
+            if name.startswith("p_"):
+                cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
+            else:
+                cols[name] = np.array(vals, dtype=str if name in ("fallback", "safety_state", "safety_event", "tip_status") else
+                                      (bool if name == "hold" else float))
+        p_true = cols["p_tip_true_world"]
+        cols["depth_beyond_wall_m"] = np.array([self.geo.depth_beyond_wall_m(p) for p in p_true]) if len(p_true) else np.zeros(0)
+        cols["tip_valid"] = np.isfinite(cols["p_tip_measured_world"]).all(axis=1) if len(p_true) else np.zeros(0, dtype=bool)
+        return Trace.from_arrays(dict(self.geo.scene(), controller=self.options.controller), cols)
+
+    def summary(self) -> dict:
+        """Headline numbers: updates, rate, fallbacks, safety events, latency, incursion (with truth)."""
+        trace = self.table()
+        c = trace.columns
+        n = len(trace)
+        d = c["depth_beyond_wall_m"]
+        finite = np.isfinite(d)
+        lat = np.array(self.latency_ms)
+        duration = float(self.executor.t)
+        out = {
+            "ended": self.reason,
+            "exit_code": self.exit_code,
+            "controller": self.options.controller,
+            "duration_s": duration,
+            "updates": n,
+            "update_rate_hz": n / duration if duration > 0 else 0.0,
+            "servo_sent": self.servo_sent,
+            "servo_failed": self.servo_failed,
+            "fallbacks": dict(self.fallbacks),
+            "safety_events": dict(self.safety_events),
+            "safety_state_final": str(c["safety_state"][-1]) if n else None,
+            "robot_state_final": self.robot._state.value,
+            "robot_fault_reason": self.robot.fault_reason,
+            "fault_monotonic_s": self.fault_t_monotonic_s,
+            "fault_acknowledged": self.fault_acknowledged,
+            "latency_rx_to_servo_ms": {"median": float(np.median(lat)) if lat.size else None,
+                                       "p99": float(np.percentile(lat, 99)) if lat.size else None,
+                                       "max": float(lat.max()) if lat.size else None, "n": int(lat.size)},
+            "truth_available": bool(finite.any()),
+            "igtl_tracker": {k: int(v) for k, v in self.tracker.stats.items()},
+        }
+        if finite.any():
+            dd = d[finite]
+            out["incursion"] = {"max_depth_mm": 1e3 * max(float(dd.max()), 0.0), "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
+                                "samples": int(dd.size)}
+        return out
