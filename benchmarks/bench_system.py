@@ -72,3 +72,45 @@ def test_bench_diagram(benchmark, ratios):
 def test_bench_legacy_loop(benchmark, ratios):
     benchmark(reference_trial, 0)
     ratios.record("cooperative trial, 2 s at 100 Hz", "reference", benchmark)
+
+
+# ----------------------------------------------------------------------------- the flexion bench (Beasley & Howe Fig. 3)
+# *ours*: run_flexion_trial, the diagram of build_flexion_diagram (8 blocks, 144 Hz outer chain, 1 kHz wrist, a recorder).
+# *reference*: the closure loop it replaced, frozen in tests/sim/_legacy_benches.py (the same components on the legacy
+# MultiRateLoop). Both give the same log bitwise (checked first). 2 s of a Flex-Track trial.
+
+_spec_b = importlib.util.spec_from_file_location("trocar_legacy_benches", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_benches.py")
+_legacy_benches = importlib.util.module_from_spec(_spec_b)
+sys.modules[_spec_b.name] = _legacy_benches
+_spec_b.loader.exec_module(_legacy_benches)
+
+FLEXION_S = 2.0
+
+
+def _flexion(run, seed: int):
+    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
+    from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+
+    geo = BenchGeometry.from_config(BenchConfig())
+    subject = SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 1), surface_center=geo.surface_center,
+                               normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return run("flex_track", subject, np.random.default_rng(seed + 2), duration_s=FLEXION_S)
+
+
+def test_flexion_diagram_and_legacy_loop_agree_bitwise():
+    from trocar.sim.flexion_bench import run_flexion_trial
+
+    a, b = _flexion(run_flexion_trial, 3), _flexion(_legacy_benches.run_flexion_trial, 3)
+    assert np.array_equal(a.p_tip_true, b.p_tip_true) and np.array_equal(a.p_tip_desired, b.p_tip_desired)
+
+
+def test_bench_flexion_diagram(benchmark, ratios):
+    from trocar.sim.flexion_bench import run_flexion_trial
+
+    benchmark.pedantic(_flexion, args=(run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1)
+    ratios.record("flexion trial, 2 s (Flex-Track)", "ours", benchmark)
+
+
+def test_bench_flexion_legacy_loop(benchmark, ratios):
+    benchmark.pedantic(_flexion, args=(_legacy_benches.run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1)
+    ratios.record("flexion trial, 2 s (Flex-Track)", "reference", benchmark)
