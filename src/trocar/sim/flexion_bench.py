@@ -681,7 +681,8 @@ class SetpointRequest(LeafSystem):
 class TrialLog:
     """Per-sample record of one trial at the EM rate (arrays of equal length K; m, s).
 
-    The per-tick traces (one row per EM update) are ``t_s`` to ``hold``; the rest are summaries.
+    Per-tick traces (one row per EM update): ``t_s`` to ``depth_beyond_wall_m``, the port-friction arrays and
+    ``p_wrist_world`` to ``hold``; the other fields are summaries of the trial.
     """
 
     t_s: np.ndarray

@@ -256,7 +256,8 @@ class GuidedTrackedSurfaceSystem(TrackedSurfaceSystem):
 class ImageGuidedLog:
     """Per-sample record at the EM rate (m, s) plus counters.
 
-    The per-tick traces (one row per EM update) are ``t_s`` to ``fixture_mode``; the rest are summaries.
+    Per-tick traces (one row per EM update): ``t_s`` to ``conservative`` and ``p_tip_desired_world`` to
+    ``fixture_mode``; the other fields are summaries of the trial.
     """
 
     t_s: np.ndarray
