@@ -271,3 +271,43 @@ def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
     assert main(["bench-sim", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
+
+
+def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench):
+    from trocar.sim.bench_sim import EndoscopeSystem
+    from trocar.sim.image_guided_scene import BreathingSurface
+
+    b = bench("--surface", "breathing", "--seed", "5", "--duration", "60")
+    client = IgtlClient(b.host, b.port)
+    try:
+        wait_connected(client)
+        recs = collect(client, 1.5)
+    finally:
+        client.close()
+    assert b.stop()[0] == 0
+    dev = by_device(recs)
+    names = [r.message.device_name for r in recs[:3]]
+    assert names == [DEVICES["info"], DEVICES["calibration"], DEVICES["camera"]]  # at connect, before any stream
+    cal = json.loads(dev[DEVICES["calibration"]][0].content.text)
+    assert (cal["width"], cal["height"], cal["f_px"], cal["baseline_mm"]) == (160, 120, 200.0, 12.0)
+    np.testing.assert_allclose(dev[DEVICES["camera"]][0].content.matrix, cal["T_tracker_left_camera_mm"], atol=1e-3)
+    info = json.loads(dev[DEVICES["info"]][0].content.text)
+    assert info["surface"] == "breathing" and info["breathing"]["respiration_bpm"] == 75.0
+    # the expected noise-free pairs: the same camera generator (the third child of --seed, after the subject's and the sensors')
+    geo_surface = BreathingSurface.for_bench(GEO, "breathing")
+    ref = EndoscopeSystem(geo_surface, np.random.default_rng(5).spawn(3)[2])
+    for side, base in (("left_image", ref.left), ("right_image", ref.right)):
+        msgs = dev[DEVICES[side]]
+        assert len(msgs) > 20
+        ts = np.array([m.timestamp_s for m in msgs])
+        assert abs(np.median(np.diff(ts)) - 1 / 30) < 1e-3  # 30 Hz by the sender's clock
+        frames = [int(m.metadata["FrameNumber"]) for m in msgs]
+        assert frames == sorted(frames) and len(set(frames)) == len(frames)
+        for m, k in zip(msgs[::7], frames[::7]):
+            img = m.content.pixels[0, :, :, 0]
+            assert img.dtype == np.uint8 and img.shape == (120, 160)
+            r = img.astype(float) - base[k % len(base)]
+            assert 1.5 < r.std() < 2.6 and abs(r.mean()) < 0.3, (side, k, r.std(), r.mean())  # the 2-grey-level camera noise, nothing else
+            others = np.array([np.std(img.astype(float) - b) for b in base])
+            assert r.std() <= others.min() + 0.05  # no other phase matches better (two phases of equal amplitude render alike)
+            assert np.median(others) > r.std() + 1.0  # and the surface does move: most phases look different

@@ -20,7 +20,7 @@ __all__ = ["bench_sim"]
 
 def bench_sim(
     serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."),
-    surface: str = typer.Option("static", "--surface", help="Tissue surface: static (breathing: not streamed yet)."),
+    surface: str = typer.Option("static", "--surface", help="Tissue surface: static, or breathing (moving silicone; the endoscope's stereo frames streamed at 30 Hz)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise and the subject's path."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C / SIGTERM]."),
     subject: int = typer.Option(0, "--subject", help="Synthetic subject (traits from the flexion study's population, seed 0)."),
@@ -43,8 +43,6 @@ def bench_sim(
 
     host, port = parse_serve(serve)
     check_choice(surface, "--surface", SURFACES)
-    if surface != "static":
-        raise ValidationError(f"Expected --surface static (the breathing surface's stereo frames are not streamed yet), got {surface!r}")
     check_choice(sensor_model, "--sensor-model", SENSOR_MODELS)
     check_choice(drop_style, "--drop-style", DROP_STYLES)
     if duration is not None and not (duration > 0 and math.isfinite(duration)):

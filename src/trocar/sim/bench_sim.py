@@ -21,6 +21,17 @@ device                       type   rate      content (mm, tracker frame = troca
 ``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation)
 ===========================  =====  ========  ====================================================
 
+With ``surface="breathing"`` (the image-guided bench's moving silicone, :mod:`trocar.sim.image_guided_scene`)
+the silicone under the rod moves too, and the endoscope's rectified stereo pair is streamed:
+
+===========================  =====  ========  ====================================================
+``LeftImage``, ``RightImage``  out  30 Hz     IMAGE, uint8 grey 160 x 120, ``FrameNumber`` metadata;
+                                              placed on the plane 100 mm in front of the left camera
+``CameraCalibration``        out    connect   STRING, JSON: f, principal points, baseline (mm), size,
+                                              the left camera's pose in the tracker frame (mm)
+``LeftCameraToTracker``      out    connect   TRANSFORM: the same pose
+===========================  =====  ========  ====================================================
+
 Every TRANSFORM is sent with header version 2 and PLUS's ``TransformStatus`` metadata (``OK``, or
 ``MISSING`` during a scripted dropout), its timestamp the measurement time on the sender's clock
 (seconds since 1970). A ``servo_cp`` is accepted when it is a rigid, finite TRANSFORM (the codec's
@@ -75,6 +86,9 @@ __all__ = [
     "RodSensorsSystem",
     "SubjectSystem",
     "BenchSim",
+    "EndoscopeSystem",
+    "StereoFrameSample",
+    "motion_period_s",
 ]
 
 DEVICES = {
@@ -85,6 +99,10 @@ DEVICES = {
     "truth": "TipTrueToTracker",
     "servo": "WristTargetToTracker",
     "info": "BenchSimInfo",
+    "left_image": "LeftImage",
+    "right_image": "RightImage",
+    "calibration": "CameraCalibration",
+    "camera": "LeftCameraToTracker",
 }
 SURFACES = ("static", "breathing")
 SENSOR_MODELS = ("ideal", "realistic")
@@ -303,20 +321,30 @@ class WristPlantSystem(LeafSystem):
 
 
 class RodSensorsSystem(LeafSystem):
-    """:class:`~trocar.sim.flexion_bench.RodAndSensors` at the tracker rate: rod, port, silicone, EM sensors."""
+    """:class:`~trocar.sim.flexion_bench.RodAndSensors` at the tracker rate: rod, port, silicone, EM sensors.
+
+    With a moving ``surface`` (:class:`~trocar.sim.image_guided_scene.BreathingSurface`) the silicone is the
+    image-guided bench's :class:`~trocar.sim.image_guided_scene.BreathingSilicone`, set to each step's time
+    before the rod's solve (the embedded anchor moves with the tissue).
+    """
 
     Inputs = RodIn
     Outputs = BenchSample
 
-    def __init__(self, cfg: BenchConfig, geo: BenchGeometry, rng: np.random.Generator, p_wrist_initial_world):
-        self.cfg, self.geo, self.rng = cfg, geo, rng
+    def __init__(self, cfg: BenchConfig, geo: BenchGeometry, rng: np.random.Generator, p_wrist_initial_world, surface=None):
+        self.cfg, self.geo, self.rng, self.surface = cfg, geo, rng, surface
         self.rate_hz = float(cfg.sensor_rate_hz)
         self.p0 = np.array(p_wrist_initial_world, dtype=float)
         self._rng_state = rng.bit_generator.state
         self._build()
 
     def _build(self) -> None:
-        self.silicone = SiliconeTarget(self.cfg, self.geo)
+        if self.surface is not None and self.surface.moving:
+            from trocar.sim.image_guided_scene import BreathingSilicone
+
+            self.silicone = BreathingSilicone(self.cfg, self.geo, self.surface)
+        else:
+            self.silicone = SiliconeTarget(self.cfg, self.geo)
         self.sensors = RodAndSensors(self.cfg, self.geo, self.silicone, self.rng)
 
     def initial_output(self) -> BenchSample:
@@ -328,10 +356,114 @@ class RodSensorsSystem(LeafSystem):
         self._build()
 
     def step(self, t: float, inputs: RodIn) -> BenchSample:
+        if hasattr(self.silicone, "set_time"):
+            self.silicone.set_time(t)
         em = self.sensors.step(t, inputs.p_wrist_world)
         return BenchSample(t, em.p_tip, em.tip_direction, em.t_tip_s, em.p_wrist, em.wrist_direction, em.t_wrist_s,
                            em.p_tip_true, em.p_wrist_servo if em.p_wrist_servo is not None else em.p_wrist_true,
                            float(em.tip_force_n), bool(em.rod_converged))
+
+
+@dataclass(frozen=True)
+class StereoFrameSample(Record):
+    """One rendered endoscope pair (uint8 grey, rows x columns) and its capture time (s)."""
+
+    left_image: np.ndarray
+    right_image: np.ndarray
+    t_capture_s: float
+    frame: int
+
+
+def motion_period_s(surface, limit_s: float = 60.0) -> float:
+    """The period (s) of the breathing model's motion: the least common multiple of the respiration and the
+    heartbeat periods (0.8 s and 0.5 s: 4 s), found on a 1 ms grid up to ``limit_s``."""
+    periods = [60.0 / surface.respiration_bpm, 60.0 / surface.heart_bpm]
+    k = 1
+    while k * periods[0] <= limit_s + 1e-9:
+        T = k * periods[0]
+        if abs(T / periods[1] - round(T / periods[1])) < 1e-6:
+            return T
+        k += 1
+    raise ValidationError(f"Expected the breathing model's respiration and heart periods {periods} to repeat within {limit_s:g} s")
+
+
+class EndoscopeSystem(LeafSystem):
+    """The endoscope's stereo pair over the breathing surface at ``rate_hz`` (30 Hz).
+
+    The surface's motion does not depend on the robot (the rod is not rendered into these frames, as in the
+    image-guided bench: :mod:`trocar.sim.image_guided_scene`), and it repeats with the model's period (4 s),
+    so the noise-free pairs of one period are rendered once, when the bench is built (a 160 x 120 pair takes
+    about 7 ms, longer than a tracker period); each step then adds fresh camera noise (``noise_sigma`` grey
+    levels, from ``rng``) and quantises to uint8, about 1 ms.
+
+    Camera (as the image-guided bench, ``docs/image-guided.md``): ``default_stereo_camera(160, 120)``
+    (f = 200 px, B = 12 mm) 100 mm in front of the surface centre, looking along its inward normal.
+    """
+
+    Outputs = StereoFrameSample
+
+    def __init__(self, surface, rng: np.random.Generator, *, rate_hz: float = 30.0, width: int = 160,
+                 working_distance_m: float = 0.10, noise_sigma: float = 2.0):
+        from trocar.sim.image_guided_scene import BreathingSiliconeScene, CameraPose
+        from trocar.sim.stereo_scenes import default_stereo_camera, random_texture
+
+        self.rate_hz = check_positive(rate_hz, "rate_hz")
+        self.noise_sigma = check_positive(noise_sigma, "noise_sigma", allow_zero=True)
+        self.camera = default_stereo_camera(width, int(round(width * 3 / 4)))
+        self.working_distance_m = float(working_distance_m)
+        self.pose = CameraPose.facing(surface, self.working_distance_m)
+        cam = self.camera
+        texel = self.working_distance_m / cam.f_px / 1.3  # the image-guided bench's texture scale
+        span = 2.6 * self.working_distance_m * max(cam.width, cam.height) / cam.f_px
+        tex_rng, self.rng = rng.spawn(2)
+        scene = BreathingSiliconeScene(cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surface, self.working_distance_m)
+        period = motion_period_s(surface) if surface.moving else 1.0 / self.rate_hz
+        n = int(round(period * self.rate_hz))
+        if abs(n - period * self.rate_hz) > 1e-6:
+            raise ValidationError(f"Expected the motion period {period:g} s to hold a whole number of frames at {self.rate_hz:g} Hz")
+        base = [scene.render(k / self.rate_hz) for k in range(n)]
+        self.left = np.stack([f.left for f in base]).astype(np.float32)
+        self.right = np.stack([f.right for f in base]).astype(np.float32)
+        self._rng_state = self.rng.bit_generator.state
+        self.k = 0
+
+    def calibration(self) -> dict[str, Any]:
+        """The pair's calibration and pose (mm, tracker = world frame), sent to every client at connect."""
+        c = self.camera
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
+        return {"f_px": c.f_px, "cx_px": c.cx_px, "cy_px": c.cy_px, "cx_right_px": c.cx_right_px, "baseline_mm": 1e3 * c.baseline_m,
+                "width": c.width, "height": c.height, "working_distance_mm": 1e3 * self.working_distance_m,
+                "T_tracker_left_camera_mm": T.round(9).tolist(), "rate_hz": self.rate_hz, "rectified": True,
+                "convention": "right camera at +baseline along the left camera's x; disparity = right column - left column"}
+
+    def image_to_tracker_mm(self) -> np.ndarray:
+        """IMAGE ``ijk_to_world`` (mm): pixel (i, j) on the plane at the working distance in front of the left camera."""
+        c, Z = self.camera, 1e3 * self.working_distance_m
+        s = Z / c.f_px
+        K = np.array([[s, 0.0, 0.0, -c.cx_px * s], [0.0, s, 0.0, -c.cy_px * s], [0.0, 0.0, 1.0, Z], [0.0, 0.0, 0.0, 1.0]])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
+        return T @ K
+
+    def initial_output(self) -> StereoFrameSample:
+        z = np.zeros((self.camera.height, self.camera.width), dtype=np.uint8)
+        return StereoFrameSample(z, z, -math.inf, -1)
+
+    def reset(self) -> None:
+        self.rng.bit_generator.state = self._rng_state
+        self.k = 0
+
+    def step(self, t: float, inputs) -> StereoFrameSample:
+        k = int(math.floor(t * self.rate_hz + 1e-6))  # the frame of this instant (a skipped instant is a dropped frame)
+        i = k % len(self.left)
+        left, right = self.left[i], self.right[i]
+        if self.noise_sigma > 0:
+            left = left + self.rng.normal(0.0, self.noise_sigma, left.shape).astype(np.float32)
+            right = right + self.rng.normal(0.0, self.noise_sigma, right.shape).astype(np.float32)
+        q = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
+        self.k += 1
+        return StereoFrameSample(q(left), q(right), k / self.rate_hz, k)
 
 
 class SubjectSystem(LeafSystem):
@@ -377,6 +509,32 @@ class _Publisher(LeafSystem):
         return NoOutputs()
 
 
+@dataclass(frozen=True)
+class FramePublishIn(Record):
+    frame: StereoFrameSample
+
+
+class _FramePublisher(LeafSystem):
+    """The sink that puts each stereo pair on the wire as two IMAGE messages."""
+
+    Inputs = FramePublishIn
+    Outputs = NoOutputs
+    rate_hz = None
+
+    def __init__(self, bench: "BenchSim"):
+        self.bench = bench
+
+    def initial_output(self) -> NoOutputs:
+        return NoOutputs()
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t: float, inputs) -> NoOutputs:
+        self.bench._publish_frames(inputs.frame)
+        return NoOutputs()
+
+
 # ---------------------------------------------------------------------- the process
 
 
@@ -401,8 +559,6 @@ class BenchSim:
     def __init__(self, server, options: BenchSimOptions = BenchSimOptions(), *, cfg: BenchConfig | None = None, **executor_kwargs):
         from trocar.io.igtl import Message, String, Transform  # noqa: F401  (the I/O edge)
 
-        if options.surface != "static":
-            raise ValidationError(f"Expected --surface static (the breathing surface's stereo frames are not streamed yet), got {options.surface!r}")
         self.server, self.options = server, options
         self.cfg = cfg if cfg is not None else bench_sim_config(options.sensor_model)
         self.geo = BenchGeometry.from_config(self.cfg)
@@ -420,11 +576,19 @@ class BenchSim:
                                     rate_hz=cfg_.sensor_rate_hz)
 
         self.traits = traits
+        self.surface = None
+        self.endoscope = None
+        if options.surface == "breathing":
+            from trocar.sim.image_guided_scene import BreathingSurface
+
+            self.surface = BreathingSurface.for_bench(self.geo, "breathing")
+            (cam_rng,) = rng.spawn(1)  # after the subject's and the sensors': their streams are those of --surface static
+            self.endoscope = EndoscopeSystem(self.surface, cam_rng)
         b = DiagramBuilder()
         b.add("servo_rx", ExternalSource(ServoSample(self.p_w0.copy(), -math.inf)))
         b.add("clock", FunctionSource(ClockTick, ClockTick, self.cfg.sensor_rate_hz))
         b.add("wrist", WristPlantSystem(self.p_w0, self.cfg))
-        b.add("rod", RodSensorsSystem(self.cfg, self.geo, sensor_rng, self.p_w0))
+        b.add("rod", RodSensorsSystem(self.cfg, self.geo, sensor_rng, self.p_w0, surface=self.surface))
         b.add("subject", SubjectSystem(make_subject, self.geo.surface_center))
         b.add("publish", _Publisher(self))
         b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")
@@ -433,13 +597,18 @@ class BenchSim:
         b.connect("rod.p_tip_true_world", "subject.p_tip_true_world")
         b.connect("rod", "publish.sample")
         b.connect("subject", "publish.master")
+        if self.endoscope is not None:
+            b.add("endoscope", self.endoscope)
+            b.add("publish_frames", _FramePublisher(self))
+            b.connect("endoscope", "publish_frames.frame")
         self.diagram = b.build()
         self.executor = RealTimeExecutor(self.diagram, **executor_kwargs)
         self.executor.add_poller(self._fds, self._on_ready)
         self.epoch0_s = time.time()
         self.counts: dict[str, int] = {"tracker_updates": 0, "servo_accepted": 0, "servo_refused": 0, "ignored": 0,
-                                       "tip_dropped": 0, "wrist_dropped": 0, "rod_not_converged": 0}
+                                       "tip_dropped": 0, "wrist_dropped": 0, "rod_not_converged": 0, "frames": 0}
         self.p_setpoint_world = self.p_w0.copy()
+        self._image_matrix = self.endoscope.image_to_tracker_mm() if self.endoscope is not None else None
         server.on_connect_cb = self._on_connect
         self._warm_up()
 
@@ -464,13 +633,29 @@ class BenchSim:
             "rod_length_mm": 1e3 * c.rod_length_m, "rod_diameter_mm": 1e3 * c.rod_diameter_m, "EI_n_m2": c.EI,
             "tip_sensor_offset_mm": 1e3 * c.tip_sensor_offset_m, "wrist_initial_mm": mm(self.p_w0),
             "tracker_rate_hz": c.sensor_rate_hz, "sensor_model": self.options.sensor_model, "seed": int(self.options.seed),
-            "subject": int(self.options.subject), "devices": DEVICES,
+            "subject": int(self.options.subject), "devices": DEVICES, "surface": self.options.surface,
+            "breathing": None if self.surface is None else {
+                "respiration_bpm": self.surface.respiration_bpm, "respiration_amp_mm": 1e3 * self.surface.respiration_amp_m,
+                "heart_bpm": self.surface.heart_bpm, "heart_amp_mm": 1e3 * self.surface.heart_amp_m, "bump_sigma_mm": 1e3 * self.surface.bump_sigma_m},
         }
 
     def _on_connect(self, conn) -> None:
         from trocar.io.igtl import Message, String
 
         self.server.send(Message(DEVICES["info"], String(json.dumps(self.info())), timestamp_s=time.time(), header_version=2), to=conn)
+        if self.endoscope is not None:
+            cal = self.endoscope.calibration()
+            self.server.send(Message(DEVICES["calibration"], String(json.dumps(cal)), timestamp_s=time.time(), header_version=2), to=conn)
+            self.server.send(self._transform(DEVICES["camera"], np.array(cal["T_tracker_left_camera_mm"]), self.executor.t), to=conn)
+
+    def _publish_frames(self, f: "StereoFrameSample") -> None:
+        from trocar.io.igtl import Image, Message
+
+        M = self._image_matrix
+        ts = self.epoch0_s + f.t_capture_s
+        self.counts["frames"] += 1
+        for dev, pix in ((DEVICES["left_image"], f.left_image), (DEVICES["right_image"], f.right_image)):
+            self.server.send(Message(dev, Image.from_array(pix, M), timestamp_s=ts, metadata={"FrameNumber": str(f.frame)}, header_version=2))
 
     def _fds(self):
         return [key.fd for key in self.server._sel.get_map().values()]  # the listener, the clients, the wake-up pair
