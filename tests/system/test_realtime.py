@@ -244,6 +244,20 @@ def test_poller_fds_are_asked_each_round():
     w.close()
 
 
+def test_periodic_poller_is_called_readable_or_not():
+    b = DiagramBuilder()
+    b.add("fast", Counter(100.0))
+    d = b.build()
+    ex = RealTimeExecutor(d, handle_signals=False)
+    calls = []
+    ex.add_poller(lambda: [], calls.append, every_s=0.02)
+    ex.run(0.2)
+    assert 2 <= len(calls) <= 11  # never more often than every 20 ms (0.2 s / 20 ms + the call at 0)
+    assert np.all(np.diff(calls) >= 0.02 - 1e-9)
+    with pytest.raises(ValidationError, match="every_s"):
+        ex.add_poller(lambda: [], calls.append, every_s=0.0)
+
+
 def test_overrun_is_skipped_never_burst():
     b = DiagramBuilder()
     b.add("slow", Slow(100.0, slow_steps={3}, work_s=0.055))  # step 3 takes 5.5 periods

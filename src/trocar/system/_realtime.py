@@ -66,7 +66,7 @@ TIMING_KEYS = (
     "lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction",
     "steal_ms", "steal_ms_per_cpu", "late_ticks", "rt_options",
     "ticks", "skipped_instants", "duration_s", "compute_median_ms", "compute_p99_ms", "compute_max_ms", "event_rounds",
-)
+)  # event_rounds: rounds that handled arriving input or a periodic poller call
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _LATE_S = 2e-3
@@ -140,7 +140,7 @@ class RealTimeExecutor:
         eps = 1e-9 / self.rate_hz if self.rate_hz else 1e-12
         self._schedules = {n: PeriodicSchedule(rates[n], eps) for n in self._periodic}
         self._readers: dict[int, Callable[[float], None]] = {}
-        self._pollers: list[tuple[Callable[[], Iterable[int]], Callable[[float], None]]] = []
+        self._pollers: list[list] = []  # [filenos, on_ready, every_s, next_due_s]
         self._stop = False
         self.stop_reason: str | None = None
         self.rt_options: dict = {}
@@ -161,19 +161,27 @@ class RealTimeExecutor:
     def remove_reader(self, fd) -> None:
         self._readers.pop(fd if isinstance(fd, int) else fd.fileno(), None)
 
-    def add_poller(self, filenos: Callable[[], Iterable[int]], on_ready: Callable[[float], None]) -> None:
+    def add_poller(self, filenos: Callable[[], Iterable[int]], on_ready: Callable[[float], None], *, every_s: float | None = None) -> None:
         """A reader over a changing set of fds: ``filenos()`` is asked before each wait; when any of
         them is readable, ``on_ready(t_s)`` is called once (e.g. it pumps an OpenIGTLink endpoint,
-        whose clients come and go, and injects what it received)."""
+        whose clients come and go, and injects what it received).
+
+        ``every_s``: also call ``on_ready`` when that long has passed since its last call, readable or
+        not (an endpoint's housekeeping: a client's reconnection attempts, the dead-peer check).
+        """
         if not callable(filenos) or not callable(on_ready):
             raise ValidationError("Expected add_poller(filenos: callable() -> fds, on_ready: callable(t_s))")
-        self._pollers.append((filenos, on_ready))
+        if every_s is not None:
+            every_s = check_positive(every_s, "every_s")
+        self._pollers.append([filenos, on_ready, every_s, 0.0])
 
     # ------------------------------------------------------------------ clock
     def reset_clock(self) -> None:
         """Forget the tick log and put the clock back to 0 (the diagram is not reset)."""
         for s in self._schedules.values():
             s.reset()
+        for p in getattr(self, "_pollers", ()):
+            p[3] = 0.0
         self.t = 0.0
         self._t_offset = 0.0
         self._nominal: list[float] = []
@@ -272,46 +280,55 @@ class RealTimeExecutor:
         return old
 
     # ------------------------------------------------------------------ loop
-    def _fds(self) -> tuple[list[int], list[tuple[set, Callable]]]:
+    def _fds(self) -> tuple[list[int], list[tuple[set, list]]]:
         fds = list(self._readers)
         groups = []
-        for filenos, on_ready in self._pollers:
-            g = {int(f) for f in filenos()}
-            if g:
-                groups.append((g, on_ready))
-                fds.extend(g)
+        for p in self._pollers:
+            g = {int(f) for f in p[0]()}
+            groups.append((g, p))
+            fds.extend(g)
         return fds, groups
 
     def _wait(self, timeout_s: float) -> bool:
-        """One ``select`` round on every registered fd (up to ``timeout_s``); handle what is readable.
-        Returns True when something was handled."""
+        """One ``select`` round on every registered fd (up to ``timeout_s``, shortened to the next
+        periodic poller call); handle what is readable or due. Returns True when something was handled."""
         fds, groups = self._fds()
+        now = self.now()
+        due = [p for _, p in groups if p[2] is not None]
+        if due:
+            timeout_s = min(timeout_s, max(0.0, min(p[3] for p in due) - now))
+        ready: list[int] = []
         if not fds:
             if timeout_s > 0:
                 time.sleep(timeout_s)
-            return False
-        try:
-            ready, _, _ = select.select(fds, [], [], max(0.0, timeout_s))
-        except (OSError, ValueError):  # a reader's fd was closed: drop it, never spin on the error
-            for f in list(self._readers):
-                try:
-                    select.select([f], [], [], 0.0)
-                except (OSError, ValueError):
-                    del self._readers[f]
-            if timeout_s > 0:
-                time.sleep(timeout_s)
-            return False
-        if not ready:
-            return False
+        else:
+            try:
+                ready, _, _ = select.select(fds, [], [], max(0.0, timeout_s))
+            except (OSError, ValueError):  # a reader's fd was closed: drop it, never spin on the error
+                for f in list(self._readers):
+                    try:
+                        select.select([f], [], [], 0.0)
+                    except (OSError, ValueError):
+                        del self._readers[f]
+                if timeout_s > 0:
+                    time.sleep(timeout_s)
+                ready = []
         t = max(self.now(), self.t)
         rs = set(ready)
+        handled = False
         for f in ready:
             cb = self._readers.get(f)
             if cb is not None:
                 cb(t)
-        for g, on_ready in groups:
-            if g & rs:
-                on_ready(t)
+                handled = True
+        for g, p in groups:
+            if (g & rs) or (p[2] is not None and t >= p[3]):
+                p[1](t)
+                if p[2] is not None:
+                    p[3] = t + p[2]
+                handled = True
+        if not handled:
+            return False
         d = self.diagram
         for name in d.names:
             if d.is_pending(name) and name not in self._schedules:
