@@ -936,7 +936,7 @@ def scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture(rng):
     assert not np.array_equal(out.p_tip_world, out.p_tip_predicted_world) and out.t_s == 0.06
 
 
-def _surface_frames(rng):
+def _surface_frames_block(rng):
     from trocar.sim.image_guided_scene import SurfaceFramesSystem, track_surface_sequence
 
     return SurfaceFramesSystem(track_surface_sequence("breathing", 1.0, 0), latency_s=1 / 30)
@@ -951,7 +951,7 @@ def _surface_frames_inputs(rng, t):
 def scenario_surface_frames_give_each_frame_once_after_its_latency(rng):
     """SurfaceFramesSystem: a frame becomes a patch latency_s after its capture, stamped with its capture time; in
     between (and at a repeated instant) the last patch is held; before the first: an empty patch at -inf."""
-    s = _surface_frames(rng)
+    s = _surface_frames_block(rng)
     outs = [s.step(k / 144, _surface_frames_inputs(rng, k / 144)) for k in range(20)]
     assert outs[0].t_capture_s == -math.inf and outs[0].points_world.shape == (0, 3)
     stamps = [o.t_capture_s for o in outs]
@@ -1021,7 +1021,7 @@ BENCHES = [
     Entry("KinematicsSystem", _kinematics, lambda rng, t: _lazy("trocar.sim.image_guided_tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
           on_nan="error", nan_outputs=frozenset({"p_tip_world"})),
     Entry("TipFusionSystem", _tip_fusion, _tip_fusion_inputs, on_nan="finite", scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,)),
-    Entry("SurfaceFramesSystem", _surface_frames, _surface_frames_inputs, on_nan="error", scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,)),
+    Entry("SurfaceFramesSystem", _surface_frames_block, _surface_frames_inputs, on_nan="error", scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,)),
     Entry("TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
     Entry("TrueSurfaceFixture(static, guidance)", _true_fixture(False, 0.003), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
     Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs, on_nan="error", nan_outputs=_REGION_NAN),
