@@ -17,7 +17,11 @@ import time
 
 import numpy as np
 
-from trocar.sim.haptic_tracking import TrackingConfig, simulate_tracking, simulate_tracking_kernel
+from trocar.sim.haptic_tracking import (
+    TrackingConfig,
+    simulate_tracking,
+    simulate_tracking_kernel,
+)
 from trocar.sim.haptic_wall import WallConfig, simulate_wall, simulate_wall_kernel
 
 

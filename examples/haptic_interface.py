@@ -19,7 +19,14 @@ Run: python examples/haptic_interface.py
 
 import numpy as np
 
-from trocar.devices.haptic import TABLE1_WORKSPACE, DesiredWorkspace, HapticInterface, condition_number_map, joint_torques_from_wrench, required_torques
+from trocar.devices.haptic import (
+    TABLE1_WORKSPACE,
+    DesiredWorkspace,
+    HapticInterface,
+    condition_number_map,
+    joint_torques_from_wrench,
+    required_torques,
+)
 
 dev = HapticInterface()  # Table 2 link lengths, r = 6.5 mm (assumption, see docs/haptic.md)
 rng = np.random.default_rng(0)
@@ -68,7 +75,11 @@ for joint, need in req.items():
     print(f"    {joint:9s} ours {need:.3f} N m   (paper {paper[joint]} N m)")
 
 # ----------------------------------------------------------------------------- 4. the tracking bench as a diagram
-from trocar.sim.haptic_tracking import TrackingConfig, build_tracking_diagram, make_tracking_bench
+from trocar.sim.haptic_tracking import (
+    TrackingConfig,
+    build_tracking_diagram,
+    make_tracking_bench,
+)
 from trocar.system import SimulatedClock
 
 cfg = TrackingConfig(n_laps=1, period_s=4.0)  # one 4 s lap of the 40 mm offset circle (assumed geometry, docs/haptic.md)

@@ -21,7 +21,12 @@ import numpy as np
 
 from trocar.calibration import HomingConfig, HomingStateMachine
 from trocar.calibration.homing import analyse_log
-from trocar.sim.tendon_bench import REPORT_CONTACT_CURRENT_A, TendonBench, TendonBenchSystem, setup_config
+from trocar.sim.tendon_bench import (
+    REPORT_CONTACT_CURRENT_A,
+    TendonBench,
+    TendonBenchSystem,
+    setup_config,
+)
 from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
 SHEATH = "sine"  # the y = sin(x) sheath, the most curved: accumulated bend 180 deg (Yi 3.3, Fig. 3.6)

@@ -11,7 +11,12 @@ import time
 import numpy as np
 import pytest
 
-from trocar.calibration.homing import HomingConfig, HomingError, HomingSample, HomingStateMachine
+from trocar.calibration.homing import (
+    HomingConfig,
+    HomingError,
+    HomingSample,
+    HomingStateMachine,
+)
 from trocar.hardware import dynamixel as dx
 from trocar.hardware.homing_run import (
     HomingInterrupted,
@@ -26,7 +31,12 @@ from trocar.hardware.homing_run import (
     read_log,
     run_homing,
 )
-from trocar.sim.tendon_bench import REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, setup_config
+from trocar.sim.tendon_bench import (
+    REPORT_CONTACT_CURRENT_A,
+    BenchServo,
+    TendonBench,
+    setup_config,
+)
 
 
 def _legacy_run_homing(servo, config, *, max_time_s=60.0, settle_s=0.3):
@@ -44,7 +54,7 @@ def _legacy_run_homing(servo, config, *, max_time_s=60.0, settle_s=0.3):
                 t, pos_u32, cur_u16 = servo.read_raw()
             except HomingError:
                 raise
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - as the loop did
                 _raise_as_homing_error(exc, t0)
             if t0 is None:
                 t0 = t
@@ -57,7 +67,7 @@ def _legacy_run_homing(servo, config, *, max_time_s=60.0, settle_s=0.3):
                 cmd = machine.step(sample.time_s, sample)
                 try:
                     g = servo.command(cmd)
-                except Exception as exc:
+                except Exception as exc:  # noqa: BLE001 - as the loop did
                     _raise_as_homing_error(exc, t0)
                 if g is not None:
                     goal_raw = dx.to_unsigned(g, 32)
@@ -68,7 +78,7 @@ def _legacy_run_homing(servo, config, *, max_time_s=60.0, settle_s=0.3):
             if t - t0 > max_time_s:
                 raise HomingError(f"homing did not finish within {max_time_s} s (state {machine.state}, "
                                   f"{len(machine.contacts)} contacts)")
-    except BaseException as exc:
+    except BaseException as exc:  # noqa: BLE001 - as the loop did
         err = exc
         servo.torque_off()
     return machine.result_, rows, err
@@ -108,10 +118,10 @@ def _servo(sheath="straight", seed=0, start=10.0, method="baseline", **bench_cha
 
 
 CASES = {
-    "baseline-straight": dict(sheath="straight", seed=0, start=10.0, method="baseline"),
-    "improved-sine": dict(sheath="sine", seed=1, start=-20.0, method="improved"),
-    "improved-half-sine-far": dict(sheath="half-sine", seed=5, start=40.0, method="improved"),
-    "jammed": dict(sheath="straight", seed=2, start=0.0, method="improved", jammed=True),
+    "baseline-straight": {"sheath": "straight", "seed": 0, "start": 10.0, "method": "baseline"},
+    "improved-sine": {"sheath": "sine", "seed": 1, "start": -20.0, "method": "improved"},
+    "improved-half-sine-far": {"sheath": "half-sine", "seed": 5, "start": 40.0, "method": "improved"},
+    "jammed": {"sheath": "straight", "seed": 2, "start": 0.0, "method": "improved", "jammed": True},
 }
 
 
@@ -237,7 +247,7 @@ def test_supervisor_settles_after_settle_s_and_times_out_after_max_time_s():
 def test_writer_sends_a_command_once_and_never_an_unstamped_one():
     from trocar.calibration.homing import HomingCommand
 
-    servo, hc = _servo()
+    servo, _ = _servo()
     spy = _Spy(servo)
     w = ServoWriter(spy)
     cmd = HomingCommand(goal_position_rad=3.0, profile_velocity_rad_s=1.0, torque=True, t_sample_s=0.0)

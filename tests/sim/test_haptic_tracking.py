@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.haptic_tracking import TrackingConfig, default_drives, offset_circle, simulate_tracking
+from trocar.sim.haptic_tracking import (
+    TrackingConfig,
+    default_drives,
+    offset_circle,
+    simulate_tracking,
+)
 
 FAST = TrackingConfig(n_laps=1, period_s=5.0)
 

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.haptic_wall import WallConfig, colgate_bound, largest_stable_stiffness, simulate_wall
+from trocar.sim.haptic_wall import (
+    WallConfig,
+    colgate_bound,
+    largest_stable_stiffness,
+    simulate_wall,
+)
 
 
 def test_wall_at_1_n_per_mm_is_stable_and_passive():

@@ -74,6 +74,7 @@ __all__ = [
     "PositionJumpError",
     "HomingSample",
     "HomingCommand",
+    "ServoCommandInputs",
     "HomingConfig",
     "Contact",
     "HomingResult",
@@ -116,6 +117,14 @@ class HomingCommand(Record):
     torque: bool | None = None
     done: bool = False
     t_sample_s: float = field(default=-math.inf, compare=False)
+
+
+@dataclass(frozen=True)
+class ServoCommandInputs(Record):
+    """The input of a servo block: the homing state machine's latest command (held between its steps;
+    the block applies a command once, by its ``t_sample_s``)."""
+
+    command: HomingCommand
 
 
 @dataclass(frozen=True)

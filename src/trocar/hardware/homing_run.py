@@ -36,11 +36,21 @@ from trocar.calibration.homing import (
     HomingResult,
     HomingSample,
     HomingStateMachine,
+    ServoCommandInputs,
 )
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.hardware import dynamixel as dx
-from trocar.system import EVENT, Diagram, DiagramBuilder, LeafSystem, Record, Recorder, SimulatedClock, check_rate
+from trocar.system import (
+    EVENT,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    check_rate,
+)
 
 __all__ = ["Servo", "DriverServo", "ServoReading", "ServoGoal", "ServoCommandInputs", "ServoReader", "ServoWriter",
            "SupervisorInputs", "HomingStatus", "HomingSupervisor", "PacedClock", "HomingInterrupted", "raise_on_stop_signals", "build_homing_diagram",
@@ -167,7 +177,7 @@ class ServoReader(LeafSystem):
             t_dev, pos_u32, cur_u16 = self.servo.read_raw()
         except HomingError:
             raise
-        except Exception as exc:  # communication failure after the driver's retries
+        except Exception as exc:  # noqa: BLE001 - any driver failure, mapped to the homing error it means
             _raise_as_homing_error(exc, self._t0)
         if self._t0 is None:
             self._t0 = t_dev
@@ -175,13 +185,6 @@ class ServoReader(LeafSystem):
         cur_u16 &= 0xFFFF
         return ServoReading(t_dev - self._t0, dx.rad_from_ticks(dx.to_signed(pos_u32, 32)), dx.amps_from_current_raw(cur_u16),
                             float(t_dev), int(pos_u32), int(cur_u16))
-
-
-@dataclass(frozen=True)
-class ServoCommandInputs(Record):
-    """The servo command a servo block reads (the homing state machine's latest, held between its steps)."""
-
-    command: HomingCommand
 
 
 class ServoWriter(LeafSystem):
@@ -222,7 +225,7 @@ class ServoWriter(LeafSystem):
             g = self.servo.command(cmd)
         except HomingError:
             raise
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - any driver failure, mapped to the homing error it means
             _raise_as_homing_error(exc, None)
         goal = self._out.goal_position_raw if g is None else dx.to_unsigned(int(g), 32)
         self._out = ServoGoal(goal, float(cmd.t_sample_s))
@@ -431,11 +434,11 @@ def run_homing(servo, config: HomingConfig, *, log_path: str | Path | None = Non
             if not status.settled:
                 raise HomingError(f"homing did not finish within {max_time_s} s (state {machine.state}, "
                                   f"{len(machine.contacts)} contacts)")
-    except BaseException as exc:
+    except BaseException as exc:  # noqa: BLE001 - torque off on anything, Ctrl-C and signals included
         err = exc
         try:
             servo.torque_off()
-        except BaseException:  # noqa: BLE001 - already failing; the original error is what matters
+        except BaseException:  # noqa: BLE001, S110 - already failing; the original error is what matters
             pass
     finally:
         rows = log_rows(diagram.system("log"))
@@ -449,7 +452,11 @@ def run_homing(servo, config: HomingConfig, *, log_path: str | Path | None = Non
 
 def _raise_as_homing_error(exc: BaseException, t0) -> None:
     """Re-raise a driver error as the homing error it means (hardware fault or bus failure)."""
-    from trocar.hardware.driver import DynamixelCommError, DynamixelError, DynamixelHardwareError
+    from trocar.hardware.driver import (
+        DynamixelCommError,
+        DynamixelError,
+        DynamixelHardwareError,
+    )
 
     if isinstance(exc, DynamixelHardwareError):
         raise HomingError(f"servo hardware error while homing: {exc}") from exc

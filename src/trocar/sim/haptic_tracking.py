@@ -36,7 +36,19 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
-from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate, freeze_array
+from trocar.system import (
+    Diagram,
+    DiagramBuilder,
+    GeneratorSnapshot,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    all_finite,
+    check_finite,
+    check_rate,
+    freeze_array,
+)
 
 __all__ = ["JointDrive", "TrackingConfig", "TrackingResult", "offset_circle", "default_drives", "simulate_tracking", "simulate_tracking_kernel",
            "true_tip_world", "PAPER_TRACKING", "JointSetpoint", "DriveState", "JointTorques", "PIDInputs", "TipTrackerInputs", "TrackerSample",
@@ -444,7 +456,7 @@ def simulate_tracking_kernel(cfg: TrackingConfig, rng: np.random.Generator, devi
     benchmarked beside."""
     dev = device or HapticInterface()
     prep = _prepare(cfg, rng, dev)
-    enc, link, mot, u = _simulate(prep["q_des"], prep["x0"], prep["P"], prep["r"], cfg.payload_kg, prep["dt"], int(cfg.substeps),
+    enc, link, _mot, u = _simulate(prep["q_des"], prep["x0"], prep["P"], prep["r"], cfg.payload_kg, prep["dt"], int(cfg.substeps),
                                   prep["counts"], prep["zero_off"], prep["tau_lim"], prep["gains"], prep["deriv_cut"])
     idx = np.arange(0, prep["n"], prep["tracker_step"])
     p_true = true_tip_world(cfg, dev, link[idx])

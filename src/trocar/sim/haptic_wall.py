@@ -33,8 +33,22 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive, check_unit_vector
-from trocar.sim.haptic_tracking import JointDrive, _encoder, backlash_cable_torque, default_drives
-from trocar.system import Diagram, DiagramBuilder, LeafSystem, Record, Recorder, SimulatedClock, check_rate, freeze_array
+from trocar.sim.haptic_tracking import (
+    JointDrive,
+    _encoder,
+    backlash_cable_torque,
+    default_drives,
+)
+from trocar.system import (
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    check_rate,
+    freeze_array,
+)
 
 __all__ = ["WallConfig", "WallResult", "simulate_wall", "simulate_wall_kernel", "largest_stable_stiffness", "colgate_bound",
            "HandReference", "RendererInputs", "WallCommand", "HandPlantInputs", "HandDeviceState", "HandReferenceSource",

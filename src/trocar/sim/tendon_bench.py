@@ -28,11 +28,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from trocar.calibration.homing import HomingCommand, HomingSample
+from trocar.calibration.homing import HomingSample, ServoCommandInputs
 from trocar.errors import ValidationError
-from trocar.system import GeneratorSnapshot, LeafSystem, check_rate
 from trocar.hardware import dynamixel as dx
-from trocar.hardware.homing_run import ServoCommandInputs
 from trocar.instruments.tendon import (
     SHEATH_SHAPES,
     TendonSheath,
@@ -40,6 +38,7 @@ from trocar.instruments.tendon import (
     free_sliding_torque,
     sheath_bend_angle,
 )
+from trocar.system import GeneratorSnapshot, LeafSystem, check_rate
 
 __all__ = ["BenchConfig", "TendonBench", "BenchServo", "TendonBenchSystem", "ServoCommandInputs", "CONTACT_ANGLES_DEG", "REPORT_CONTACT_CURRENT_A", "setup_config", "setup_seeded"]
 
