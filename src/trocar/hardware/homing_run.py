@@ -288,12 +288,15 @@ class HomingSupervisor(LeafSystem):
 
 
 class PacedClock(SimulatedClock):
-    """The simulated clock's schedule held to the wall clock: before each tick after the first it
-    sleeps until ``k / base_rate_hz`` seconds after the first (``time.monotonic``), as the hardware
-    loop always has; a tick that overran is not made up (the next starts at once, its deadline
-    still on the original grid). The blocks read their own times (the servo's Realtime Tick), so
-    pacing decides only when they run. The wall-clock executor of :mod:`trocar.system` replaces
-    this class without a change to the blocks."""
+    """The simulated clock's schedule held to the wall clock, as the hardware loop always paced itself.
+
+    Before each tick after the first it sleeps until ``k / base_rate_hz`` seconds after the first
+    (``time.monotonic``). The deadlines stay on that grid: after a late tick the following ticks
+    start at once until the grid is caught up (the loop's behaviour, kept; the wall-clock executor
+    of :mod:`trocar.system` skips missed instants instead). The blocks read their own times (the
+    servo's Realtime Tick), so pacing decides only when they run; that executor replaces this class
+    without a change to the blocks.
+    """
 
     def __init__(self, diagram: Diagram, base_rate_hz: float) -> None:
         super().__init__(diagram, base_rate_hz)
