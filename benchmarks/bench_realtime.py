@@ -30,7 +30,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from trocar.system import DiagramBuilder, LeafSystem, RealTimeExecutor, Record, read_steal_ticks
+from trocar.system import (
+    DiagramBuilder,
+    LeafSystem,
+    RealTimeExecutor,
+    Record,
+    read_steal_ticks,
+)
 
 DURATION_S = float(os.environ.get("TROCAR_RT_BENCH_S", "3"))
 RATE_HZ = 500.0

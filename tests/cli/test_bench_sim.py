@@ -4,7 +4,6 @@ a flood of malformed input changing nothing, scripted dropouts, SIGTERM ending i
 
 import json
 import math
-import os
 import signal
 import socket
 import struct
@@ -17,8 +16,13 @@ import numpy as np
 import pytest
 
 from trocar.cli import main
-from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, decode, encode
-from trocar.sim.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
+from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
+from trocar.sim.bench_sim import (
+    DEVICES,
+    bench_sim_config,
+    initial_wrist,
+    pose_from_direction,
+)
 from trocar.sim.flexion_bench import BenchGeometry
 
 HOOK = Path(__file__).with_name("_blocked_imports.py")
@@ -220,7 +224,7 @@ def test_scripted_dropouts_and_pyigtl_reads_the_streams(bench):
         assert msg is not None and msg.matrix.shape == (4, 4)
         assert abs(msg.matrix[0, 3] - 735.0) < 30.0
     finally:
-        code, out, err = b.stop()  # first: pyigtl's stop() waits for its reader thread, which waits for the server to close
+        code, _, err = b.stop()  # first: pyigtl's stop() waits for its reader thread, which waits for the server to close
         c.stop()
     assert code == 0, err
 
@@ -247,7 +251,7 @@ def test_runs_in_a_core_install_and_writes_its_timing(bench, tmp_path):
     from trocar._optional import EXTRAS
 
     b = bench("--duration", "0.5", "--out", str(tmp_path / "run"), blocked=",".join(sorted(EXTRAS)))
-    code, out, err = b.proc.wait(timeout=60), *b.proc.communicate(timeout=30)
+    code, _, err = b.proc.wait(timeout=60), *b.proc.communicate(timeout=30)
     assert code == 0, err
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert manifest["status"] == "ok"

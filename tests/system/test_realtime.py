@@ -17,7 +17,16 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.system import TIMING_KEYS, DiagramBuilder, ExternalSource, LeafSystem, RealTimeExecutor, Record, Recorder, SimulatedClock
+from trocar.system import (
+    TIMING_KEYS,
+    DiagramBuilder,
+    ExternalSource,
+    LeafSystem,
+    RealTimeExecutor,
+    Record,
+    Recorder,
+    SimulatedClock,
+)
 
 
 @dataclass(frozen=True)
@@ -250,12 +259,12 @@ def test_periodic_poller_is_called_readable_or_not():
     d = b.build()
     ex = RealTimeExecutor(d, handle_signals=False)
     calls = []
-    ex.add_poller(lambda: [], calls.append, every_s=0.02)
+    ex.add_poller(list, calls.append, every_s=0.02)
     ex.run(0.2)
     assert 2 <= len(calls) <= 11  # never more often than every 20 ms (0.2 s / 20 ms + the call at 0)
     assert np.all(np.diff(calls) >= 0.02 - 1e-9)
     with pytest.raises(ValidationError, match="every_s"):
-        ex.add_poller(lambda: [], calls.append, every_s=0.0)
+        ex.add_poller(list, calls.append, every_s=0.0)
 
 
 def test_overrun_is_skipped_never_burst():

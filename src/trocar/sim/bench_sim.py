@@ -55,7 +55,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -63,32 +63,49 @@ import numpy as np
 from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion_bench import (
+    BenchConfig,
+    BenchGeometry,
+    RodAndSensorsSystem,
+    RodSensorOutputs,
+    ServoWrist,
+    SiliconeTarget,
+    initial_wrist,
+)
+from trocar.sim.flexion_operator import (
+    OperatorOutputs,
+    OperatorSystem,
+    SyntheticSubject,
+    sample_traits,
+)
 from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD
-from trocar.system import DiagramBuilder, ExternalSource, FunctionSource, LeafSystem, NoOutputs, RealTimeExecutor, Record
+from trocar.system import (
+    DiagramBuilder,
+    ExternalSource,
+    FunctionSource,
+    LeafSystem,
+    NoOutputs,
+    RealTimeExecutor,
+    Record,
+)
 
 __all__ = [
     "DEVICES",
-    "SURFACES",
     "SENSOR_MODELS",
+    "SURFACES",
+    "BenchSim",
     "BenchSimOptions",
+    "ClockTick",
+    "EndoscopeSystem",
+    "ServoSample",
+    "StereoFrameSample",
+    "WristPlantSystem",
+    "WristState",
     "bench_sim_config",
     "initial_wrist",
+    "motion_period_s",
     "parse_window",
     "pose_from_direction",
-    "ServoSample",
-    "WristState",
-    "BenchSample",
-    "MasterSample",
-    "ClockTick",
-    "WristPlantSystem",
-    "RodSensorsSystem",
-    "SubjectSystem",
-    "BenchSim",
-    "EndoscopeSystem",
-    "StereoFrameSample",
-    "motion_period_s",
 ]
 
 DEVICES = {
@@ -122,12 +139,6 @@ def bench_sim_config(sensor_model: str = "realistic") -> BenchConfig:
         sensor_error_seed=0,
         wrist_position_source="robot" if realistic else "em",
     )
-
-
-def initial_wrist(cfg: BenchConfig, geo: BenchGeometry) -> np.ndarray:
-    """Where the wrist starts: the tip 5 mm in front of the surface centre, straight rod (as the in-process trial)."""
-    psi = math.radians(cfg.rod_inclination_deg)
-    return geo.p_wrist_nominal - 0.005 * np.array([math.cos(psi), 0.0, -math.sin(psi)])
 
 
 def parse_window(text: str, what: str) -> tuple[float, float]:
@@ -227,42 +238,9 @@ class ClockTick(Record):
 
 
 @dataclass(frozen=True)
-class BenchSample(Record):
-    """One EM tracker update with the truth beside it (m, world; unit directions; s)."""
-
-    t_s: float
-    p_tip_world: np.ndarray
-    tip_direction_world: np.ndarray
-    t_tip_s: float
-    p_wrist_sensor_world: np.ndarray
-    wrist_direction_world: np.ndarray
-    t_wrist_s: float
-    p_tip_true_world: np.ndarray
-    p_wrist_servo_world: np.ndarray
-    tip_force_n: float
-    rod_converged: bool
-
-
-@dataclass(frozen=True)
-class RodIn(Record):
-    p_wrist_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class MasterSample(Record):
-    p_master_world: np.ndarray
-    t_s: float
-
-
-@dataclass(frozen=True)
-class SubjectIn(Record):
-    p_tip_true_world: np.ndarray
-
-
-@dataclass(frozen=True)
 class PublishIn(Record):
-    sample: BenchSample
-    master: MasterSample
+    sample: RodSensorOutputs
+    master: OperatorOutputs
 
 
 # ---------------------------------------------------------------------- systems
@@ -318,50 +296,6 @@ class WristPlantSystem(LeafSystem):
             self.last = WristState(np.array(out.p_wrist_world, dtype=float), np.array(out.v_wrist_world, dtype=float))
         self.setpoint = WristInputs(np.array(inputs.p_wrist_setpoint_world, dtype=float))
         return self.last
-
-
-class RodSensorsSystem(LeafSystem):
-    """:class:`~trocar.sim.flexion_bench.RodAndSensors` at the tracker rate: rod, port, silicone, EM sensors.
-
-    With a moving ``surface`` (:class:`~trocar.sim.image_guided_scene.BreathingSurface`) the silicone is the
-    image-guided bench's :class:`~trocar.sim.image_guided_scene.BreathingSilicone`, set to each step's time
-    before the rod's solve (the embedded anchor moves with the tissue).
-    """
-
-    Inputs = RodIn
-    Outputs = BenchSample
-
-    def __init__(self, cfg: BenchConfig, geo: BenchGeometry, rng: np.random.Generator, p_wrist_initial_world, surface=None):
-        self.cfg, self.geo, self.rng, self.surface = cfg, geo, rng, surface
-        self.rate_hz = float(cfg.sensor_rate_hz)
-        self.p0 = np.array(p_wrist_initial_world, dtype=float)
-        self._rng_state = rng.bit_generator.state
-        self._build()
-
-    def _build(self) -> None:
-        if self.surface is not None and self.surface.moving:
-            from trocar.sim.image_guided_scene import BreathingSilicone
-
-            self.silicone = BreathingSilicone(self.cfg, self.geo, self.surface)
-        else:
-            self.silicone = SiliconeTarget(self.cfg, self.geo)
-        self.sensors = RodAndSensors(self.cfg, self.geo, self.silicone, self.rng)
-
-    def initial_output(self) -> BenchSample:
-        nan3 = np.full(3, np.nan)
-        return BenchSample(-math.inf, nan3, nan3, -math.inf, nan3, nan3, -math.inf, nan3, self.p0.copy(), 0.0, False)
-
-    def reset(self) -> None:
-        self.rng.bit_generator.state = self._rng_state  # the constructor's draws again (mounting errors)
-        self._build()
-
-    def step(self, t: float, inputs: RodIn) -> BenchSample:
-        if hasattr(self.silicone, "set_time"):
-            self.silicone.set_time(t)
-        em = self.sensors.step(t, inputs.p_wrist_world)
-        return BenchSample(t, em.p_tip, em.tip_direction, em.t_tip_s, em.p_wrist, em.wrist_direction, em.t_wrist_s,
-                           em.p_tip_true, em.p_wrist_servo if em.p_wrist_servo is not None else em.p_wrist_true,
-                           float(em.tip_force_n), bool(em.rod_converged))
 
 
 @dataclass(frozen=True)
@@ -461,31 +395,9 @@ class EndoscopeSystem(LeafSystem):
         if self.noise_sigma > 0:
             left = left + self.rng.normal(0.0, self.noise_sigma, left.shape).astype(np.float32)
             right = right + self.rng.normal(0.0, self.noise_sigma, right.shape).astype(np.float32)
-        q = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
+        q = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)
         self.k += 1
         return StereoFrameSample(q(left), q(right), k / self.rate_hz, k)
-
-
-class SubjectSystem(LeafSystem):
-    """The master: a :class:`~trocar.sim.flexion_operator.SyntheticSubject`, stepped on each tracker update."""
-
-    Inputs = SubjectIn
-    Outputs = MasterSample
-    rate_hz = None
-
-    def __init__(self, make_subject, p_master_initial_world):
-        self.make_subject = make_subject
-        self.p0 = np.array(p_master_initial_world, dtype=float)
-        self.subject = make_subject()
-
-    def initial_output(self) -> MasterSample:
-        return MasterSample(self.p0.copy(), -math.inf)
-
-    def reset(self) -> None:
-        self.subject = self.make_subject()
-
-    def step(self, t: float, inputs: SubjectIn) -> MasterSample:
-        return MasterSample(np.asarray(self.subject.step(t, inputs.p_tip_true_world), dtype=float), t)
 
 
 class _Publisher(LeafSystem):
@@ -495,7 +407,7 @@ class _Publisher(LeafSystem):
     Outputs = NoOutputs
     rate_hz = None
 
-    def __init__(self, bench: "BenchSim"):
+    def __init__(self, bench: BenchSim):
         self.bench = bench
 
     def initial_output(self) -> NoOutputs:
@@ -521,7 +433,7 @@ class _FramePublisher(LeafSystem):
     Outputs = NoOutputs
     rate_hz = None
 
-    def __init__(self, bench: "BenchSim"):
+    def __init__(self, bench: BenchSim):
         self.bench = bench
 
     def initial_output(self) -> NoOutputs:
@@ -566,15 +478,9 @@ class BenchSim:
         rng = np.random.default_rng(options.seed)
         op_rng, sensor_rng = rng.spawn(2)  # as the flexion study's trial: the subject's, then the sensors'
         traits = sample_traits(np.random.default_rng(np.random.SeedSequence(int(options.population_seed), spawn_key=(int(options.subject),))))
-        op_state = op_rng.bit_generator.state
-        cfg_, geo = self.cfg, self.geo
-
-        def make_subject():
-            op_rng.bit_generator.state = op_state
-            return SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
-                                    e_vertical=geo.e_vertical, wall_depth_m=cfg_.wall_depth_m, circle_radius_m=cfg_.circle_diameter_m / 2,
-                                    rate_hz=cfg_.sensor_rate_hz)
-
+        subject = SyntheticSubject(traits, op_rng, surface_center=self.geo.surface_center, normal_out=self.geo.normal_out,
+                                   e_lateral=self.geo.e_lateral, e_vertical=self.geo.e_vertical, wall_depth_m=self.cfg.wall_depth_m,
+                                   circle_radius_m=self.cfg.circle_diameter_m / 2, rate_hz=self.cfg.sensor_rate_hz)  # as the flexion study's trial
         self.traits = traits
         self.surface = None
         self.endoscope = None
@@ -588,13 +494,19 @@ class BenchSim:
         b.add("servo_rx", ExternalSource(ServoSample(self.p_w0.copy(), -math.inf)))
         b.add("clock", FunctionSource(ClockTick, ClockTick, self.cfg.sensor_rate_hz))
         b.add("wrist", WristPlantSystem(self.p_w0, self.cfg))
-        b.add("rod", RodSensorsSystem(self.cfg, self.geo, sensor_rng, self.p_w0, surface=self.surface))
-        b.add("subject", SubjectSystem(make_subject, self.geo.surface_center))
+        if self.surface is not None:
+            from trocar.sim.image_guided_scene import BreathingSilicone
+
+            silicone = BreathingSilicone(self.cfg, self.geo, self.surface)
+        else:
+            silicone = SiliconeTarget(self.cfg, self.geo)
+        b.add("rod", RodAndSensorsSystem(self.cfg, self.geo, silicone, sensor_rng))
+        b.add("subject", OperatorSystem(subject, rate_hz=self.cfg.sensor_rate_hz))  # after the rod: it sees this tick's tip
         b.add("publish", _Publisher(self))
         b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")
         b.connect("clock.t_tick_s", "wrist.t_tick_s")
-        b.connect("wrist.p_wrist_world", "rod.p_wrist_world")
-        b.connect("rod.p_tip_true_world", "subject.p_tip_true_world")
+        b.connect("wrist.p_wrist_world", "rod.p_wrist_servo_world")
+        b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")
         b.connect("rod", "publish.sample")
         b.connect("subject", "publish.master")
         if self.endoscope is not None:
@@ -615,7 +527,7 @@ class BenchSim:
     def _warm_up(self) -> None:
         """One tracker update and one encoded message before the clock starts (the rod's and the codec's
         kernels compile now, not in the first tick), then the diagram back to its initial state."""
-        s = self.diagram.system("rod").step(0.0, RodIn(self.p_w0))
+        s = self.diagram.system("rod").step(0.0, ServoWrist(self.p_w0))
         from trocar.io.igtl import encode
 
         encode(self._transform(DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), 0.0))
@@ -625,7 +537,7 @@ class BenchSim:
     def info(self) -> dict[str, Any]:
         """What every client gets at connect (``BenchSimInfo``): geometry in mm, the rod, the devices."""
         g, c = self.geo, self.cfg
-        mm = lambda v: [round(1e3 * float(x), 6) for x in v]  # noqa: E731
+        mm = lambda v: [round(1e3 * float(x), 6) for x in v]
         return {
             "units": "mm", "frame": "Tracker = world (T_world_tracker identity)",
             "port_mm": mm(g.p_port), "surface_center_mm": mm(g.surface_center), "surface_normal_out": [float(x) for x in g.normal_out],
@@ -648,7 +560,7 @@ class BenchSim:
             self.server.send(Message(DEVICES["calibration"], String(json.dumps(cal)), timestamp_s=time.time(), header_version=2), to=conn)
             self.server.send(self._transform(DEVICES["camera"], np.array(cal["T_tracker_left_camera_mm"]), self.executor.t), to=conn)
 
-    def _publish_frames(self, f: "StereoFrameSample") -> None:
+    def _publish_frames(self, f: StereoFrameSample) -> None:
         from trocar.io.igtl import Image, Message
 
         M = self._image_matrix
@@ -691,7 +603,7 @@ class BenchSim:
 
         return Message(device, Transform(T_mm), timestamp_s=self.epoch0_s + t_meas_s, metadata={"TransformStatus": status}, header_version=2)
 
-    def _publish(self, t: float, s: BenchSample, m: MasterSample) -> None:
+    def _publish(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
         o, send = self.options, self.server.send
         self.counts["tracker_updates"] += 1
         if not s.rod_converged:
@@ -703,7 +615,7 @@ class BenchSim:
                 send(self._transform(DEVICES["tip"], np.eye(4), s.t_tip_s if math.isfinite(s.t_tip_s) else t, "MISSING"))
         else:
             send(self._transform(DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), s.t_tip_s))
-        send(self._transform(DEVICES["wrist_sensor"], pose_from_direction(1e3 * s.p_wrist_sensor_world, s.wrist_direction_world), s.t_wrist_s))
+        send(self._transform(DEVICES["wrist_sensor"], pose_from_direction(1e3 * s.p_wrist_world, s.wrist_direction_world), s.t_wrist_s))
         if _in(o.drop_wrist, t):
             self.counts["wrist_dropped"] += 1
             if o.drop_style == "status":

@@ -50,7 +50,7 @@ import select
 import signal
 import threading
 import time
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
@@ -59,7 +59,7 @@ from trocar.geometry import check_positive
 from trocar.system._diagram import Diagram
 from trocar.system._executor import PeriodicSchedule
 
-__all__ = ["RealTimeExecutor", "read_steal_ticks", "TIMING_KEYS"]
+__all__ = ["TIMING_KEYS", "RealTimeExecutor", "read_steal_ticks"]
 
 #: The keys of :meth:`RealTimeExecutor.stats` (the manifest's ``timing``).
 TIMING_KEYS = (
