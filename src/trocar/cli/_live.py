@@ -47,6 +47,7 @@ def live(
     cpu: Optional[int] = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
     robot_timeout: float = typer.Option(0.1, "--robot-timeout", help="A robot silent this long (s) is lost: FAULT."),
     tracker_timeout: float = typer.Option(0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."),
+    connect_timeout: float = typer.Option(3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."),
     status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
@@ -66,9 +67,10 @@ def live(
         raise ValidationError("Expected --wall known: --wall tracked needs stereo frames over the wire, which bench-sim does not stream yet")
     if not (math.isfinite(duration) and duration > 0):
         raise ValidationError(f"Expected --duration > 0 s, got {duration}")
-    for name, v in (("--robot-timeout", robot_timeout), ("--tracker-timeout", tracker_timeout)):
-        if not (math.isfinite(v) and 0.02 <= v <= 10.0):
-            raise ValidationError(f"Expected {name} in [0.02, 10] s, got {v}")
+    for name, v, hi in (("--robot-timeout", robot_timeout, 10.0), ("--tracker-timeout", tracker_timeout, 10.0),
+                        ("--connect-timeout", connect_timeout, 120.0)):
+        if not (math.isfinite(v) and 0.02 <= v <= hi):
+            raise ValidationError(f"Expected {name} in [0.02, {hi:g}] s, got {v}")
     host, port = parse_connect(tracker, "--tracker igtl://HOST:PORT")
     master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
     if publish is not None:
@@ -88,21 +90,22 @@ def live(
     config = {"tracker": tracker, "robot": robot, "master": master, "publish": publish, "controller": controller, "wall": wall,
               "duration_s": duration, "devices": devices, "registration": str(registration) if registration else None,
               "geometry": str(geometry) if geometry else None, "kinematics": kinematics, "dxl_ids": list(ids),
-              "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout}
+              "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout,
+              "connect_timeout_s": connect_timeout}
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
     tracker_client = IgtlClient(host, port, expected_period_s=None)
     master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None
     rob = pub = loop = None
     try:
         if geo is None:
-            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker)
+            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker, connect_timeout)
         rob = _open_robot(robot, geo, devices, T_world_tracker, kinematics, ids, robot_timeout)
         if publish is not None:
             from trocar.io.igtl import IgtlScenePublisher
 
             pub = IgtlScenePublisher(publish)
         opts = LiveOptions(controller=controller, duration_s=duration, devices=devices, T_world_tracker=T_world_tracker,
-                           tracker_timeout_s=tracker_timeout, interactive=interactive, status=status,
+                           tracker_timeout_s=tracker_timeout, connect_timeout_s=connect_timeout, interactive=interactive, status=status,
                            executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})))
         loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
         loop.start()

@@ -554,8 +554,27 @@ class LiveLoop:
                   f"robot {self.robot._state.value}  fallbacks {fb}")
 
     # ------------------------------------------------------------------ run
+    def warm_up(self) -> None:
+        """Step the controller once on a straight rod through the port, then reset it: its compiled
+        kernels (the flexion fit) compile now, not in the first tick (seconds on a loaded machine)."""
+        from trocar.control import TipControllerInputs
+        from trocar.instruments import RigidShaft
+
+        g = self.geo
+        p_w = g.p_wrist_initial_world if g.p_wrist_initial_world is not None else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
+        d = g.p_port_world - p_w
+        if float(d @ d) < 1e-12:
+            return
+        d = d / np.linalg.norm(d)
+        p_t = RigidShaft(g.rod_length_m).tip_position(p_w, g.p_port_world)
+        ctrl = self.diagram.system("controller")
+        for k in range(2):
+            ctrl.step(0.001 * k, TipControllerInputs(p_t + 1e-3 * g.normal_out_world, p_w, d, g.p_port_world, p_t + 1e-5 * k, d, 0.0, 0.0))
+        ctrl.reset()
+
     def start(self) -> None:
         """Enable (and home if needed) the robot; wait for the tracker's connection."""
+        self.warm_up()
         deadline = time.monotonic() + self.options.connect_timeout_s
         for c in self._clients():
             while not c.connected and time.monotonic() < deadline:
@@ -565,6 +584,12 @@ class LiveLoop:
         self.robot.enable()
         if not self.robot.is_homed:
             self.robot.home()
+        m = self.robot.measured_cp()
+        if not m.valid:
+            raise RobotError(f"{self.robot.name} reports no valid measured_cp after enable")
+        # the monitor starts from where the robot is (not from the bench's nominal start): its setpoint is
+        # the measured wrist, as after an acknowledged fault
+        self.diagram.system("safety").acknowledge(np.array(m.p_world))
 
     def run(self) -> int:
         """Run for the duration (or until a fault or a signal); the robot is disabled at the end."""
