@@ -21,7 +21,7 @@ def bench_sim(
     serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."),
     surface: str = typer.Option("static", "--surface", help="Tissue surface: static, or breathing (moving silicone; the endoscope's stereo frames streamed at 30 Hz)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise and the subject's path."),
-    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C / SIGTERM]."),
+    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds (default: until Ctrl-C or SIGTERM)."),
     subject: int = typer.Option(0, "--subject", help="Synthetic subject (traits from the flexion study's population, seed 0)."),
     sensor_model: str = typer.Option("realistic", "--sensor-model", help="EM tracker model: realistic (static errors + noise) or ideal (noise only)."),
     drop_tip: list[str] | None = typer.Option(None, "--drop-tip", help="Tip tracker dropout START:END (s, repeatable)."),
