@@ -267,6 +267,28 @@ def test_periodic_poller_is_called_readable_or_not():
         ex.add_poller(list, calls.append, every_s=0.0)
 
 
+def test_until_is_checked_after_event_rounds_too():
+    b = DiagramBuilder()
+    b.add("rx", ExternalSource(Sample(math.nan, -math.inf)))
+    b.add("echo", Echo())
+    b.connect("rx", "echo")
+    d = b.build()
+    r, w = socket.socketpair()
+    r.setblocking(False)
+    ex = RealTimeExecutor(d, handle_signals=False)
+
+    def on_readable(t):
+        for byte in r.recv(64):
+            d.inject("rx", t, Sample(float(byte), t))
+
+    ex.add_reader(r, on_readable)
+    w.send(b"\x01")
+    ex.run(30.0, until=lambda t, dg: dg.steps_of("echo") >= 1)  # an event-only diagram: no tick ever checks until
+    assert ex.stop_reason == "until" and d.steps_of("echo") == 1
+    r.close()
+    w.close()
+
+
 def test_overrun_is_skipped_never_burst():
     b = DiagramBuilder()
     b.add("slow", Slow(100.0, slow_steps={3}, work_s=0.055))  # step 3 takes 5.5 periods

@@ -193,6 +193,7 @@ class RealTimeExecutor:
         self._steal: list[tuple[float, dict[str, int]]] = []
         self._run_s = 0.0
         self.t0_perf: float | None = None
+        self._t0_mono = time.monotonic() - self.t
 
     def reset(self) -> None:
         """Reset the diagram and the clock."""
@@ -344,7 +345,8 @@ class RealTimeExecutor:
 
     def run(self, duration_s: float = math.inf, *, until: Callable[[float, Diagram], bool] | None = None) -> float:
         """Run for ``duration_s`` seconds of wall clock (``inf``: until :meth:`stop`, a signal or
-        ``until(t, diagram)`` is true after a tick); return the time of the last tick or event round.
+        ``until(t, diagram)`` is true after a tick or an event round); return the time of the last tick or
+        event round.
 
         A second call continues the clock where the first one stopped (the wall time in between is not
         counted); :meth:`reset_clock` starts again from 0.
@@ -378,7 +380,8 @@ class RealTimeExecutor:
                         left = end - self.now()
                         if left <= 0:
                             break
-                        self._wait(min(left, self.max_wait_s))
+                        if self._wait(min(left, self.max_wait_s)) and until is not None and until(self.t, d):
+                            self.stop("until")
                     if self.stop_reason is None:
                         self.stop_reason = "duration"
                     break
@@ -387,7 +390,8 @@ class RealTimeExecutor:
                     left = nominal - (perf() - self.t0_perf)
                     if left <= 0.0:
                         break
-                    self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0)
+                    if self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0) and until is not None and until(self.t, d):
+                        self.stop("until")
                 if self._stop:
                     break
                 t = perf() - self.t0_perf
