@@ -159,6 +159,7 @@ def test_streams_servo_flood_and_sigterm(bench):
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], status="INVALID")))
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], Units="m")))  # wrong units
         bad.append(encode(servo(P_W0_MM + [500.0, 0.0, 0.0])))  # outside the workspace
+        bad.append(encode(servo(P_W0_MM + [25.0, 0.0, 0.0])))  # the straight tip 20 mm deep: through the dish's 15 mm bottom
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], device="OtherToTracker")))  # another device
         bad.append(encode(Message(DEVICES["servo"], String("move!"), 0.0, {}, 2)))  # right name, wrong type
         for _ in range(20):
@@ -193,9 +194,9 @@ def test_streams_servo_flood_and_sigterm(bench):
     assert code == 0, err
     line = out.strip().splitlines()[-1]
     assert line.startswith("bench-sim: stopped (SIGTERM)"), out
-    # the good one accepted; refused: 20 x (status INVALID, units m, outside the workspace); the NaN and the non-rigid
-    # ones never got past the codec, the other device and the STRING are ignored
-    assert " 1 servo_cp accepted, 60 refused" in line, line
+    # the good one accepted; refused: 20 x (status INVALID, units m, outside the workspace, through the dish); the NaN
+    # and the non-rigid ones never got past the codec, the other device and the STRING are ignored
+    assert " 1 servo_cp accepted, 80 refused" in line, line
 
 
 def test_scripted_dropouts_and_pyigtl_reads_the_streams(bench):

@@ -35,8 +35,9 @@ the silicone under the rod moves too, and the endoscope's rectified stereo pair 
 Every TRANSFORM is sent with header version 2 and PLUS's ``TransformStatus`` metadata (``OK``, or
 ``MISSING`` during a scripted dropout), its timestamp the measurement time on the sender's clock
 (seconds since 1970). A ``servo_cp`` is accepted when it is a rigid, finite TRANSFORM (the codec's
-checks), its status is OK, its units millimetres, and its translation within ``workspace_m`` of the
-nominal wrist; anything else is counted and changes nothing.
+checks), its status is OK, its units millimetres, and its translation reachable (:meth:`BenchSim.reachable`:
+within ``workspace_m`` of the nominal wrist, the straight rod's tip no deeper than the dish's bottom);
+anything else is counted and changes nothing.
 
 The tracker frame is the bench's world frame (``T_world_tracker`` = identity): the realistic sensor
 model's estimated registration is already applied to the EM samples, as a real tracker's samples are
@@ -62,6 +63,7 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive
+from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
 from trocar.sim.flexion_bench import (
     BenchConfig,
@@ -475,6 +477,7 @@ class BenchSim:
         self.cfg = cfg if cfg is not None else bench_sim_config(options.sensor_model)
         self.geo = BenchGeometry.from_config(self.cfg)
         self.p_w0 = initial_wrist(self.cfg, self.geo)
+        self._straight = RigidShaft(self.cfg.rod_length_m)
         rng = np.random.default_rng(options.seed)
         op_rng, sensor_rng = rng.spawn(2)  # as the flexion study's trial: the subject's, then the sensors'
         traits = sample_traits(np.random.default_rng(np.random.SeedSequence(int(options.population_seed), spawn_key=(int(options.subject),))))
@@ -588,7 +591,7 @@ class BenchSim:
             except UnitsError:
                 status = "UNITS"
             p = np.asarray(msg.content.matrix[:3, 3], dtype=float) * 1e-3
-            if status != "OK" or not np.isfinite(p).all() or float(np.linalg.norm(p - self.geo.p_wrist_nominal)) > self.options.workspace_m:
+            if status != "OK" or not self.reachable(p):
                 self.counts["servo_refused"] += 1
                 if self.counts["servo_refused"] in (1, 10, 100) or self.counts["servo_refused"] % 1000 == 0:
                     self.server.log_event("servo_refused", f"{rec.peer}: status {status}, translation {np.round(p * 1e3, 3).tolist()} mm "
@@ -597,6 +600,18 @@ class BenchSim:
             self.counts["servo_accepted"] += 1
             self.p_setpoint_world = p
             self.diagram.inject("servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns)))
+
+    def reachable(self, p_wrist_world) -> bool:
+        """A ``servo_cp`` the bench accepts: finite, within ``workspace_m`` of the nominal wrist, and with the
+        straight rod's tip (eq. (4) through the port) no deeper than the dish's rigid bottom (15 mm): the
+        bench's software limits (assumption). Beyond the bottom the rod would be driven into a rigid wall
+        and buckle (the rod's solve stops converging there)."""
+        p = np.asarray(p_wrist_world, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all() or float(np.linalg.norm(p - self.geo.p_wrist_nominal)) > self.options.workspace_m:
+            return False
+        if float(np.linalg.norm(self.geo.p_port - p)) >= self.cfg.rod_length_m:
+            return False
+        return self.geo.depth(self._straight.tip_position(p, self.geo.p_port)) <= self.cfg.dish_depth_m
 
     def _transform(self, device: str, T_mm: np.ndarray, t_meas_s: float, status: str = "OK"):
         from trocar.io.igtl import Message, Transform
