@@ -36,10 +36,10 @@ Beasley & Howe's Fig. 3 (blocks stepped in this order within one instant)::
 
 from __future__ import annotations
 
-import math
-from collections import deque
 import copy
 import functools
+import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,9 +52,9 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive, matrix_from_rotation_vector
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, RigidShaft, flexural_rigidity
 from trocar.sim._wrist import WristPDPlant
-from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate
 from trocar.sim.flexion_rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
 from trocar.sim.flexion_sensors import EMErrorModel, SensorErrors, draw_sensor_errors
+from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate
 
 NOISE_AXES = ("3d", "per_axis")
 MAX_LATENCY_PERIODS = 4

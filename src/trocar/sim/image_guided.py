@@ -52,12 +52,11 @@ estimator is called in the order its numbers depend on (:class:`~trocar.sim.imag
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-import functools
 
 from trocar.control import ForbiddenRegionSystem, RegionInputs, RegionOutputs, SafetyState, TrackedRegionInputs, TrackedSurfaceSystem
 from trocar.control.flexion import controller_for_variant
