@@ -145,7 +145,8 @@ class TipFusion:
     (the estimator's latency queue), then fuse their own sample. The filter is built from the config
     (``history_s = max(0.2, 3 vision_latency_s)``, so a vision measurement is fused at its capture time,
     out of sequence, exactly). Calls for a switched-off source are ignored (counted in :attr:`ignored`).
-    Time must run forward across calls. In a diagram, use :attr:`estimator` itself.
+    Time must run forward across calls. In a diagram: :class:`TipFusionSystem` (this front-end, called in the
+    order the image-guided bench's numbers depend on) or the estimator itself (:attr:`estimator`, a leaf system).
     """
 
     def __init__(self, cfg: TipSourceConfig, p0_m, t0_s: float = 0.0):
