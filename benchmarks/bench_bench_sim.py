@@ -13,7 +13,9 @@ in-process reference is ``run_flexion_trial("flex_track", ...)`` with the bench'
 (``bench_sim_config()``), the subject's traits and the same ``rng.spawn(2)`` order. Both runs draw the
 same noise; the wire adds the transport (float32 millimetres), the setpoint's arrival time (the loop
 delay through the client) and the wall clock. The table prints the max depth beyond the wall
-(true tip), the fallbacks, and the client's receive-to-send time. This is the `trocar live` issue's
+(true tip), the fallbacks, the client's receive-to-send time, and the tip sample's age when the client
+receives it (its measurement time on the sender's clock to the receipt: the bench's rod solve and
+the transport; the two clocks are the same machine's ``time.time()`` and ``time.monotonic()``). This is the `trocar live` issue's
 side-by-side in miniature, not a replacement for it.
 """
 
@@ -61,7 +63,8 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                                   straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)  # fmt: skip
     monitor = SafetyMonitor(initial_wrist(cfg, geo), max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
     fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
-    latest, depth_mm, fallbacks, events, compute_ns = {}, [], {}, {}, []
+    latest, depth_mm, fallbacks, events, compute_ns, age_s = {}, [], {}, {}, [], []
+    wall_minus_mono = time.time() - time.monotonic()  # the sender stamps seconds since 1970; receive times are monotonic
     epoch0 = None
     end = time.monotonic() + DURATION_S + 15
     try:
@@ -70,6 +73,8 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
             for rec in client.drain():
                 m = rec.message
                 latest[m.device_name] = m
+                if m.device_name == DEVICES["tip"]:
+                    age_s.append(rec.rx_ns * 1e-9 + wall_minus_mono - m.timestamp_s)
                 if m.device_name == DEVICES["truth"]:
                     if epoch0 is not None and m.timestamp_s - epoch0 <= DURATION_S:
                         depth_mm.append(float(-(m.content.matrix[:3, 3] * 1e-3 - geo.surface_center) @ geo.normal_out - cfg.wall_depth_m) * 1e3)
@@ -95,6 +100,7 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
             proc.kill()
     line = proc.stdout.read().strip().splitlines()[-1]
     return {"max_depth_mm": max(depth_mm), "fallbacks": fallbacks, "events": events, "samples": len(depth_mm),
+            "tip_age_median_ms": 1e3 * float(np.median(age_s)), "tip_age_p99_ms": 1e3 * float(np.percentile(age_s, 99)),
             "rx_to_send_median_ms": float(np.median(compute_ns)) * 1e-6, "rx_to_send_p99_ms": float(np.percentile(compute_ns, 99)) * 1e-6,
             "bench_sim": line}  # fmt: skip
 
@@ -118,6 +124,7 @@ def teardown_module(module):
         a, b = r["in_process"], r["wire"]
         print(f"{r['subject']:7d} {a['max_depth_mm']:13.3f} {b['max_depth_mm']:8.3f} {b['max_depth_mm'] / a['max_depth_mm']:6.2f}  "
               f"{str(a['fallbacks']) + ' / ' + str(b['fallbacks']):34s} {b['rx_to_send_median_ms']:9.3f} / {b['rx_to_send_p99_ms']:.3f}")
+        print(f"        tip sample age at receipt (measurement -> client): median {b['tip_age_median_ms']:.3f} ms, p99 {b['tip_age_p99_ms']:.3f} ms")
         print(f"        {b['bench_sim']}")
     a = np.mean([r["in_process"]["max_depth_mm"] for r in ROWS])
     b = np.mean([r["wire"]["max_depth_mm"] for r in ROWS])

@@ -519,7 +519,6 @@ class BenchSim:
         self.diagram = b.build()
         self.executor = RealTimeExecutor(self.diagram, **executor_kwargs)
         self.executor.add_poller(self._fds, self._on_ready)
-        self.epoch0_s = time.time()
         self.counts: dict[str, int] = {"tracker_updates": 0, "servo_accepted": 0, "servo_refused": 0, "ignored": 0,
                                        "tip_dropped": 0, "wrist_dropped": 0, "rod_not_converged": 0, "frames": 0}
         self.p_setpoint_world = self.p_w0.copy()
@@ -567,7 +566,7 @@ class BenchSim:
         from trocar.io.igtl import Image, Message
 
         M = self._image_matrix
-        ts = self.epoch0_s + f.t_capture_s
+        ts = self.executor.to_epoch(f.t_capture_s)
         self.counts["frames"] += 1
         for dev, pix in ((DEVICES["left_image"], f.left_image), (DEVICES["right_image"], f.right_image)):
             self.server.send(Message(dev, Image.from_array(pix, M), timestamp_s=ts, metadata={"FrameNumber": str(f.frame)}, header_version=2))
@@ -616,7 +615,7 @@ class BenchSim:
     def _transform(self, device: str, T_mm: np.ndarray, t_meas_s: float, status: str = "OK"):
         from trocar.io.igtl import Message, Transform
 
-        return Message(device, Transform(T_mm), timestamp_s=self.epoch0_s + t_meas_s, metadata={"TransformStatus": status}, header_version=2)
+        return Message(device, Transform(T_mm), timestamp_s=self.executor.to_epoch(t_meas_s), metadata={"TransformStatus": status}, header_version=2)
 
     def _publish(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
         o, send = self.options, self.server.send
@@ -646,7 +645,6 @@ class BenchSim:
     # ------------------------------------------------------------------ run
     def run(self, duration_s: float = math.inf) -> dict:
         """Serve until ``duration_s`` (s), :meth:`stop` or SIGINT / SIGTERM; return the summary."""
-        self.epoch0_s = time.time() - self.executor.t
         self.executor.run(duration_s)
         return self.summary()
 

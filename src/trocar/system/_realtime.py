@@ -194,6 +194,7 @@ class RealTimeExecutor:
         self._run_s = 0.0
         self.t0_perf: float | None = None
         self._t0_mono = time.monotonic() - self.t
+        self.t0_epoch_s = time.time() - self.t
 
     def reset(self) -> None:
         """Reset the diagram and the clock."""
@@ -203,6 +204,12 @@ class RealTimeExecutor:
     def now(self) -> float:
         """The executor's time now (s since the start of the run; only meaningful during :meth:`run`)."""
         return time.perf_counter() - self.t0_perf if self.t0_perf is not None else self.t
+
+    def to_epoch(self, t_s: float) -> float:
+        """An executor time as seconds since 1970 (``time.time()``'s clock at the run's start), for message
+        timestamps. The real-time options are applied before the clock starts, so a slow ``mlockall``
+        does not shift it."""
+        return self.t0_epoch_s + t_s
 
     def to_time(self, monotonic_ns: int) -> float:
         """A ``time.monotonic_ns()`` reading (a socket's receive time) on the executor's clock."""
@@ -365,6 +372,7 @@ class RealTimeExecutor:
         old_signals = self._install_signals()
         self.t0_perf = time.perf_counter() - start
         self._t0_mono = time.monotonic() - start
+        self.t0_epoch_s = time.time() - start  # t = 0 in seconds since 1970 (for timestamps others read)
         wall0 = time.perf_counter()
         self._sample_steal(start)
         next_steal = start + self.steal_sample_s
