@@ -15,8 +15,8 @@ same noise; the wire adds the transport (float32 millimetres), the setpoint's ar
 delay through the client) and the wall clock. The table prints the max depth beyond the wall
 (true tip), the fallbacks, the client's receive-to-send time, and the tip sample's age when the client
 receives it (its measurement time on the sender's clock to the receipt: the bench's rod solve and
-the transport; the two clocks are the same machine's ``time.time()`` and ``time.monotonic()``). This is the `trocar live` issue's
-side-by-side in miniature, not a replacement for it.
+the transport; the two clocks are the same machine's ``time.time()`` and ``time.monotonic()``). It is the side-by-side of ``trocar live``
+in miniature, not a replacement for it.
 """
 
 from __future__ import annotations

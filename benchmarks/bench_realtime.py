@@ -1,7 +1,7 @@
 """The wall-clock executor alone at 500 Hz: lateness with and without SCHED_FIFO, idle and with one core loaded.
 
 Run: ``.venv/bin/python -m pytest benchmarks/bench_realtime.py -q -s`` (short: 3 s per configuration);
-``TROCAR_RT_BENCH_S=60`` gives the issue's 60 s runs. Prints one row per configuration and writes
+``TROCAR_RT_BENCH_S=60`` gives the 60 s runs of ``docs/live.md``. Prints one row per configuration and writes
 them as JSON to ``TROCAR_RT_BENCH_JSON`` if set.
 
 Each configuration runs a diagram of one 500 Hz system doing 0.1 ms of work per tick (a busy wait on
@@ -13,7 +13,7 @@ Each configuration runs a diagram of one 500 Hz system doing 0.1 ms of work per 
 
 beside the reference, a naive loop that ``time.sleep``s until each instant (no spin, no select).
 "loaded" starts a busy subprocess (``while True: pass``, not pinned) for the run: one of the two
-cores is taken. Goals (the issue): p99 lateness <= 0.5 ms and at most 0.5 % of ticks later than
+cores is taken. Goals (``docs/live.md``): p99 lateness <= 0.5 ms and at most 0.5 % of ticks later than
 2 ms on the idle machine. Nothing here asserts a timing; the numbers are printed.
 """
 

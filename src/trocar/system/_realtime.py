@@ -100,8 +100,8 @@ class RealTimeExecutor:
     ----------
     diagram : Diagram
     spin_s : float
-        Busy-wait this long before each instant (default 0.3 ms: longer than the wake-up delay of a
-        ``SCHED_FIFO`` thread measured on the 2-vCPU machine, ``docs/live.md``).
+        Busy-wait this long before each instant (default 0.3 ms, the spin of the measurements in
+        ``docs/live.md``: it absorbs the wake-up delay of the sleep).
     sched_fifo_priority : int, optional
         Run under ``SCHED_FIFO`` at this priority (1-99) during :meth:`run`; default: not requested.
     cpu : int, optional
