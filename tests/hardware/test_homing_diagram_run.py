@@ -264,3 +264,27 @@ def test_reader_refuses_a_servo_without_the_interface():
 
     with pytest.raises(ValidationError, match="read_raw"):
         ServoReader(object(), 200.0)
+
+
+def test_paced_homing_on_the_realtime_emulator_keeps_real_time_and_a_timeout_switches_the_torque_off():
+    """The hardware path end to end (driver over the pty, the emulator's clock following the wall
+    clock, PacedClock): the device time advances with the wall clock, and the supervisor's timeout
+    stops the run with the torque off."""
+    from trocar.hardware.driver import MX106Driver
+    from trocar.hardware.emulator import MX106Emulator
+    from trocar.hardware.homing_run import DriverServo
+
+    cfg = setup_config("straight", 53.3, np.random.default_rng(3))
+    hc = HomingConfig(method="improved", contact_current_a=1.2)
+    with MX106Emulator(TendonBench.at_start(cfg, 5.0), mode="realtime", rng=np.random.default_rng(1)) as emu, \
+            MX106Driver(emu.port_name) as d:
+        d.configure(goal_current_a=1.2, watchdog_s=0.1)
+        t0 = time.monotonic()
+        run = run_homing(DriverServo(d), hc, pace=True, max_time_s=1.0, raise_errors=False)
+        wall_s = time.monotonic() - t0
+        assert not emu.torque_enabled
+    assert isinstance(run.error, HomingError) and "did not finish within 1.0 s" in str(run.error)
+    span_s = run.rows[-1][0] - run.rows[0][0]
+    assert span_s > 1.0  # the timeout is on the servo's own clock
+    assert wall_s >= 0.9 * span_s  # paced: not faster than the device's real time
+    assert len(run.rows) <= span_s / hc.sample_period_s + 3  # at most one read per period (no burst beyond the grid)
