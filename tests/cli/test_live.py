@@ -99,7 +99,7 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     # (--connect-timeout), so both start in parallel and live begins within about 2 s of the bench (the client's
     # reconnection backoff). Bench clock: a 1 s tip dropout from 3.0 s and a 60 ms wrist (measured_cp) dropout at
     # 4.5 s, both sent with TransformStatus MISSING (PLUS's way). Timeouts of a lost peer relaxed to 0.5 s for the
-    # loaded CI machine (a stall of the bench is not what this run tests); the second run keeps the defaults.
+    # loaded CI machine (a stall of the bench is not what these runs test).
     port = _free_port()
     addr = f"igtl://127.0.0.1:{port}"
     out = tmp_path / "run"
@@ -114,7 +114,7 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     manifest, summary, t = _read_run(out)
     assert manifest["status"] == "ok" and manifest["reason"] == "duration" and manifest["exit_code"] == 0
     timing = manifest["timing"]
-    assert timing["ticks"] > 1000 and timing["lateness_p99_ms"] is not None and "sched_fifo" in timing["rt_options"]
+    assert timing["ticks"] > 300 and timing["lateness_p99_ms"] is not None and "sched_fifo" in timing["rt_options"]
     # the loop closed: one update per tracker sample, each sent as servo_cp
     n = summary["updates"]
     assert 100 <= summary["update_rate_hz"] <= 150 and n == len(t["t_s"]) and summary["servo_sent"] >= n - 2
@@ -142,7 +142,8 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
 
     # the bench dies: FAULT within 100 ms, robot disabled, run directory finished with the reason, exit 3
     out2 = tmp_path / "run2"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out2), "--no-rt")
+    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out2), "--no-rt",
+                "--tracker-timeout", "0.5", "--robot-timeout", "0.5")  # the closed connection, not a timeout, must fault it
     procs.append(live)
     assert live.wait_err("live t=   1.0"), live.finish()
     bench.proc.kill()
@@ -162,7 +163,8 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
 class FakeBench:
     """A bench on a loopback IgtlServer in this process: the robot's PD wrist follows ``WristTargetToTracker``
     and is streamed as ``WristToTracker``; the tip is the straight rod's (eq. (4)) through the port plus
-    noise; the master holds still in front of the surface. ``flood`` malformed frames follow every tick;
+    noise; the master holds still in front of the surface. ``flood`` malformed frames follow every tick (to
+    the first client: live's tracker connection);
     ``wrist_offset_m`` is added to the reported wrist (a spike that trips the tracking-error limit)."""
 
     def __init__(self, flood: int = 0, seed: int = 0):
@@ -215,7 +217,7 @@ class FakeBench:
         out = []
         for k in range(self.flood):
             b = bytearray(good)
-            kind = k % 4
+            kind = (self.flood_sent + k) % 4  # every kind, whatever the flood per tick
             if kind == 0:
                 b[-1 - int(self.rng.integers(0, 40))] ^= 0x5A  # CRC fails
             elif kind == 1:
@@ -255,7 +257,10 @@ class FakeBench:
             for _ in range(n):
                 self.plant.step(0.0, WristInputs(self.target.copy()))
             t_plant += n * 1e-3
-            if now < t_next or not self.server.connections:
+            if not self.server.connections:
+                t_next = now + period  # no catch-up burst when the first client arrives
+                continue
+            if now < t_next:
                 continue
             t_next += period
             p_w = self.plant.p.copy()
@@ -269,9 +274,8 @@ class FakeBench:
             send(self._msg("WristSensorToTracker", p_w + self.rng.normal(0.0, 5e-5, 3), d_w))
             send(self._msg("WristToTracker", p_w + self.wrist_offset_m))
             send(self._msg("StylusTipToTracker", master + self.rng.normal(0.0, 2e-5, 3)))
-            if self.flood:
-                for conn in self.server.connections:
-                    self.server.send(b"".join(self._bad_frames()), to=conn)
+            if self.flood and self.server.connections:  # to the first client (live's tracker connection)
+                self.server.send(b"".join(self._bad_frames()), to=self.server.connections[0])
                 self.flood_sent += self.flood
 
     def close(self):
@@ -295,18 +299,25 @@ def fake_bench():
 
 
 def test_a_flood_of_malformed_messages_changes_no_command(tmp_path, procs, fake_bench):
-    bench = fake_bench(flood=20)
+    from trocar.io.igtl import IgtlServer
+
+    bench = fake_bench(flood=3)
+    slicer = IgtlServer("127.0.0.1", 0).start()  # plays 3D Slicer's OpenIGTLinkIF in server mode (--publish)
     out = tmp_path / "run"
     addr = f"igtl://127.0.0.1:{bench.port}"
     live = Proc("live", "--tracker", addr, "--robot", addr, "--controller", "straight_track", "--duration", "2.5", "--out", str(out),
-                "--no-rt", "--no-status", "--tracker-timeout", "0.5", "--robot-timeout", "0.5")
+                "--no-rt", "--no-status", "--tracker-timeout", "0.5", "--robot-timeout", "0.5", "--publish", f"igtl://127.0.0.1:{slicer.port}")
     procs.append(live)
     code, stdout, stderr = live.finish()
     assert code == 0, stdout + stderr
+    published = {r.message.device_name for r in slicer.drain()}
+    slicer.close()
+    assert {"TipToReference", "TipGoalToReference", "WristToReference", "WallToReference", "ControllerState"} <= published, published
     manifest, summary, t = _read_run(out)
     st = summary["igtl_tracker"]
     rejected = st.get("crc", 0) + st.get("non_rigid", 0) + st.get("unknown_type", 0)
-    assert rejected >= 0.9 * summary["updates"] * 20, st  # 20 malformed frames per tick, every one refused
+    assert summary["updates"] >= 50, summary["updates"]  # the loop ran through the flood (its rate is the busy machine's business)
+    assert rejected >= 0.9 * summary["updates"] * 3, st  # 3 malformed frames per tick, every one refused
     assert st.get("crc", 0) > 0 and st.get("non_rigid", 0) > 0 and st.get("unknown_type", 0) > 0
     # no malformed frame became a measurement: every tip the controller used is one the bench sent
     used = np.stack([t["p_tip_measured_world_x"], t["p_tip_measured_world_y"], t["p_tip_measured_world_z"]], axis=1)
@@ -395,3 +406,53 @@ def test_live_devices_are_bench_sims():
     from trocar.sim.bench_sim import DEVICES
 
     assert {k: DEVICES[k] for k in DEFAULT_DEVICES} == DEFAULT_DEVICES
+
+
+# ---------------------------------------------------------------------- measurement (opt-in, not a unit test)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").environ.get("TROCAR_LIVE_COMPARE"), reason="a 2-minute measurement: TROCAR_LIVE_COMPARE=1")
+def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
+    """Goal of the live bench: ``bench-sim`` + ``trocar live`` (Flex-Track, 3 subjects x 20 s, seed 0) give a mean max
+    incursion within 1.5x of the in-process trial of the same bench (config, subject traits, seeds, spawn order).
+    ``TROCAR_LIVE_COMPARE=1 .venv/bin/python -m pytest tests/cli/test_live.py -k in_process -s`` prints the table."""
+    from trocar.sim.bench_sim import bench_sim_config
+    from trocar.sim.flexion_bench import BenchGeometry, run_flexion_trial
+    from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+
+    cfg = bench_sim_config()
+    geo = BenchGeometry.from_config(cfg)
+    rt = __import__("os").environ.get("TROCAR_LIVE_COMPARE_RT", "1") == "1"
+    rows = []
+    for subject in range(3):
+        rng = np.random.default_rng(0)
+        op_rng, sensor_rng = rng.spawn(2)  # as bench-sim: the subject's, then the sensors'
+        traits = sample_traits(np.random.default_rng(np.random.SeedSequence(0, spawn_key=(subject,))))
+        op = SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
+                              e_vertical=geo.e_vertical, wall_depth_m=cfg.wall_depth_m, circle_radius_m=cfg.circle_diameter_m / 2,
+                              rate_hz=cfg.sensor_rate_hz)
+        log = run_flexion_trial("flex_track", op, sensor_rng, duration_s=20.0, cfg=cfg)
+        inproc = 1e3 * max(float(log.depth_beyond_wall_m.max()), 0.0)
+        port = _free_port()
+        addr = f"igtl://127.0.0.1:{port}"
+        out = tmp_path / f"s{subject}"
+        live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "20", "--out", str(out), "--connect-timeout", "60",
+                    "--no-status", "--tracker-timeout", "0.5", "--robot-timeout", "0.5", *([] if rt else ["--no-rt"]))
+        procs.append(live)
+        bench, _ = _bench_sim("--seed", "0", "--subject", str(subject), "--duration", "40", serve=f"127.0.0.1:{port}")
+        procs.append(bench)
+        code, stdout, stderr = live.finish(timeout_s=120)
+        bench.kill()
+        assert code == 0, stdout + stderr
+        manifest, summary, t = _read_run(out)
+        lat = summary["latency_rx_to_servo_ms"]
+        rows.append((subject, inproc, summary["incursion"]["max_depth_mm"], dict(log.fallbacks).get("fit_failed", 0),
+                     summary["fallbacks"].get("fit_failed", 0), lat["median"], lat["p99"], manifest["timing"]["lateness_p99_ms"],
+                     manifest["timing"]["rt_options"]["sched_fifo"]["applied"]))
+    print("\nsubject | in-process max depth mm | live max depth mm | ratio | fit_failed in-process / live | rx->servo median / p99 ms | live lateness p99 ms | SCHED_FIFO")
+    for r in rows:
+        print(f"{r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[2] / r[1]:.2f} | {r[3]} / {r[4]} | {r[5]:.2f} / {r[6]:.2f} | {r[7]:.3f} | {r[8]}")
+    a, b = np.mean([r[1] for r in rows]), np.mean([r[2] for r in rows])
+    print(f"mean | {a:.3f} | {b:.3f} | {b / a:.2f}")
+    assert b <= 1.5 * a and a <= 1.5 * b

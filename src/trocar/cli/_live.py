@@ -92,6 +92,13 @@ def live(
               "geometry": str(geometry) if geometry else None, "kinematics": kinematics, "dxl_ids": list(ids),
               "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout,
               "connect_timeout_s": connect_timeout}
+    import logging
+
+    from trocar.robot.live import RateLimitedLog
+
+    igtl_log = logging.getLogger("trocar.io.igtl")
+    if not any(isinstance(f, RateLimitedLog) for f in igtl_log.filters):
+        igtl_log.addFilter(RateLimitedLog())
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
     tracker_client = IgtlClient(host, port, expected_period_s=None)
     master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None

@@ -33,6 +33,7 @@ Safety rules (the safety monitor's and the controller's, as documented in :mod:`
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sys
 import time
@@ -47,7 +48,7 @@ from trocar.geometry import check_positive, check_transform, check_unit_vector, 
 from trocar.robot._values import OperatingState, RobotError
 from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
 
-__all__ = ["LiveGeometry", "LiveSample", "LiveOptions", "LiveLoop", "load_registration", "EXIT_OK", "EXIT_FAULT", "DEFAULT_DEVICES"]
+__all__ = ["RateLimitedLog", "LiveGeometry", "LiveSample", "LiveOptions", "LiveLoop", "load_registration", "EXIT_OK", "EXIT_FAULT", "DEFAULT_DEVICES"]
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
@@ -61,6 +62,27 @@ DEFAULT_DEVICES = {
     "servo": "WristTargetToTracker",
     "info": "BenchSimInfo",
 }
+
+
+class RateLimitedLog(logging.Filter):
+    """Lets the first ``first`` records of each kind through, then one in ``every``: a sustained flood of
+    malformed messages (each one logged by the OpenIGTLink transport) must not cost the loop its time.
+    Everything stays counted in the endpoints' ``stats``."""
+
+    def __init__(self, first: int = 5, every: int = 1000):
+        super().__init__()
+        self.first, self.every = int(first), int(every)
+        self.seen: dict[str, int] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        kind = str(record.args[0]) if isinstance(record.args, tuple) and record.args else record.getMessage()[:40]
+        n = self.seen.get(kind, 0) + 1
+        self.seen[kind] = n
+        if n == self.first + 1:
+            record.msg = record.msg + " (further ones: one in %d is logged, all are counted)"
+            record.args = tuple(record.args) + (self.every,)
+            return True
+        return n <= self.first or n % self.every == 0
 
 
 def load_registration(path) -> np.ndarray:
@@ -275,7 +297,7 @@ class LiveOptions:
     tracking_error_limit_m: float = 0.010
     tracker_timeout_s: float = 0.1
     connect_timeout_s: float = 3.0
-    heartbeat_hz: float = 500.0
+    heartbeat_hz: float = 100.0  # the watchdogs and the status line; the outer loop itself runs on each tracker sample
     max_wrist_step_m: float = 5e-3  # per tracker update, as the in-process flexion bench (docs/flexion-study.md)
     gain: float = 1.0
     interactive: bool = False
@@ -352,7 +374,9 @@ class LiveLoop:
         b.connect("safety", "record.safety")
         self.diagram = b.build()
         self.executor = RealTimeExecutor(self.diagram, **options.executor)
-        self.executor.add_poller(self._fds, self._on_ready)
+        # read the moment a message arrives; also every 5 ms, readable or not (reconnection, dead peers). Only the
+        # poller pumps the tracker's client: a pump elsewhere would read messages the select then never sees
+        self.executor.add_poller(self._fds, self._on_ready, every_s=0.005)
         self.rows: list[tuple] = []
         self.fallbacks: dict[str, int] = {}
         self.safety_events: dict[str, int] = {}
@@ -361,6 +385,8 @@ class LiveLoop:
         self.exit_code = EXIT_OK
         self.fault_t_monotonic_s: float | None = None
         self.fault_acknowledged = 0
+        self.last_fault_reason: str | None = None
+        self.publish_errors = 0
         self.servo_sent = 0
         self.servo_failed = 0
         self._latest: dict[str, Any] = {}
@@ -482,18 +508,22 @@ class LiveLoop:
                 self.publisher.publish(p_tip_world=p_tip if s.p_tip_world is not None else None, tip_direction=s.tip_direction_world,
                                        p_tip_desired_world=reg.p_tip_adjusted_world, p_wrist_world=s.p_wrist_world,
                                        wall=self.fixture.plane, state=so.state.value, fallback=c.fallback or None)
-            except Exception:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
-                pass
+            except Exception as exc:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
+                self.publish_errors += 1
+                if self.publish_errors == 1:  # said once, counted in the summary
+                    self._say(f"publish failed (the loop goes on): {type(exc).__name__}: {exc}")
 
     # ------------------------------------------------------------------ supervision
     def _fault(self, reason: str) -> None:
-        if self.fault_t_monotonic_s is None or not self._awaiting_ack:
-            self.fault_t_monotonic_s = time.monotonic()
+        """The first cause is kept (a dying bench is seen by the tracker and the robot at once)."""
+        if self._awaiting_ack or self.reason is not None:
+            return
+        self.fault_t_monotonic_s = time.monotonic()
         self.robot.fault(reason)
         if self.options.interactive:
-            if not self._awaiting_ack:
-                self._awaiting_ack = True
-                self._say(f"FAULT: {reason}; press Enter to acknowledge and re-enable")
+            self._awaiting_ack = True
+            self.last_fault_reason = reason
+            self._say(f"FAULT: {reason}; press Enter to acknowledge and re-enable")
             return
         self.reason = f"fault: {reason}"
         self.exit_code = EXIT_FAULT
@@ -520,10 +550,7 @@ class LiveLoop:
         self._say("fault acknowledged: re-enabled")
 
     def _watch(self, t: float, diagram) -> bool:
-        """After each heartbeat tick: pump the tracker (reconnects), the robot's own watchdog, the
-        lost-tracker timeout, the status line."""
-        for c in self._clients():
-            c.pump(0.0)
+        """After each heartbeat tick: the robot's own watchdog, the lost-tracker checks, the status line."""
         if self.robot.update() is OperatingState.FAULT and not self._awaiting_ack and self.reason is None:
             self._fault(f"robot: {self.robot.fault_reason}")
         if not self.tracker.connected:
@@ -653,12 +680,15 @@ class LiveLoop:
             "robot_state_final": self.robot._state.value,
             "robot_fault_reason": self.robot.fault_reason,
             "fault_monotonic_s": self.fault_t_monotonic_s,
+            "last_fault_reason": self.last_fault_reason if self.reason is None or not self.reason.startswith("fault") else self.reason[7:],
             "fault_acknowledged": self.fault_acknowledged,
             "latency_rx_to_servo_ms": {"median": float(np.median(lat)) if lat.size else None,
                                        "p99": float(np.percentile(lat, 99)) if lat.size else None,
                                        "max": float(lat.max()) if lat.size else None, "n": int(lat.size)},
             "truth_available": bool(finite.any()),
             "igtl_tracker": {k: int(v) for k, v in self.tracker.stats.items()},
+            "publish": None if self.publisher is None else {"sent": int(self.publisher.sent), "errors": self.publish_errors,
+                                                            "dropped": int(self.publisher.dropped)},
         }
         if finite.any():
             dd = d[finite]
