@@ -277,13 +277,13 @@ def test_input_latency_event_driven_vs_read_per_tick(mode):
         while len(buf) >= _MSG:
             (ts,) = struct.unpack(">d", bytes(buf[:8]))
             del buf[:_MSG]
-            d.inject("rx", t, Arrival(ts))
+            ex.inject("rx", t, Arrival(ts))  # each sample on its own (two in one read would otherwise coalesce)
         if not data:
             ex.remove_reader(conn)
 
     if mode == "event":
         ex.add_reader(conn, on_readable)
-    ex.run(DURATION_S + 0.6)
+    ex.run(DURATION_S + 30.0, until=lambda t, dg: sender.poll() is not None)  # until the sender has sent everything and closed
     sender.wait(timeout=30)
     conn.close()
     lst.close()

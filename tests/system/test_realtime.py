@@ -223,6 +223,30 @@ def test_event_driven_system_steps_on_an_fds_arrival_not_at_the_next_tick():
     w.close()
 
 
+@pytest.mark.parametrize("each", [True, False])
+def test_executor_inject_handles_each_sample_diagram_inject_keeps_the_latest(each):
+    b = DiagramBuilder()
+    b.add("rx", ExternalSource(Sample(math.nan, -math.inf)))
+    b.add("echo", Echo())
+    b.connect("rx", "echo")
+    d = b.build()
+    r, w = socket.socketpair()
+    r.setblocking(False)
+    ex = RealTimeExecutor(d, handle_signals=False)
+
+    def on_readable(t):
+        for byte in r.recv(64):  # three samples in one read
+            (ex.inject if each else d.inject)("rx", t, Sample(float(byte), t))
+        ex.stop("read")
+
+    ex.add_reader(r, on_readable)
+    w.send(b"\x01\x02\x03")
+    ex.run(5.0)
+    assert [v for _, v, _ in d.system("echo").seen] == ([1.0, 2.0, 3.0] if each else [3.0])
+    r.close()
+    w.close()
+
+
 def test_poller_fds_are_asked_each_round():
     b = DiagramBuilder()
     b.add("rx", ExternalSource(Sample(math.nan, -math.inf)))

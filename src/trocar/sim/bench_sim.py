@@ -598,7 +598,7 @@ class BenchSim:
                 continue
             self.counts["servo_accepted"] += 1
             self.p_setpoint_world = p
-            self.diagram.inject("servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns)))
+            self.executor.inject("servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns)))  # each command on its own
 
     def reachable(self, p_wrist_world) -> bool:
         """A ``servo_cp`` the bench accepts: finite, within ``workspace_m`` of the nominal wrist, and with the

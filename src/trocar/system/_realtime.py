@@ -17,9 +17,10 @@ from :class:`~trocar.system.SimulatedClock`:
 - **boundary inputs arrive when they arrive.** A reader registered with :meth:`add_reader` (one fd)
   or :meth:`add_poller` (a changing set of fds, e.g. an OpenIGTLink endpoint's sockets) is called
   with the executor's time as soon as its fd is readable, during the sleep or the spin; it reads and
-  calls ``diagram.inject(name, t, record)``. The event-driven systems that became pending are stepped
-  at once, in the diagram's order, at that time (Beasley & Howe's outer loop runs on each tracker
-  sample, not at the next tick).
+  calls :meth:`inject` (each sample handled on its own: the event-driven systems it made pending step
+  at once) or ``diagram.inject(name, t, record)`` (the latest sample of the callback wins). The
+  event-driven systems still pending after the callback are stepped then, in the diagram's order, at
+  that time (Beasley & Howe's outer loop runs on each tracker sample, not at the next tick).
 - **overruns are skipped, never burst.** A tick that starts after the next instant of one of its
   periodic systems steps that system once, and its schedule moves to the first instant after now:
   the missed instants are counted (``overruns`` ticks, ``skipped_instants`` in all) and never made up.
@@ -157,6 +158,20 @@ class RealTimeExecutor:
         if not callable(callback):
             raise ValidationError(f"Expected callback a callable(t_s), got {callback!r}")
         self._readers[int(fileno)] = callback
+
+    def inject(self, name: str, t: float, record) -> None:
+        """Deliver one boundary sample and step, at once and at ``t``, the event-driven systems it made
+        pending (in the diagram's order), so that each sample is handled on its own.
+
+        ``diagram.inject`` alone holds the sample for the end of the callback: two samples injected into
+        one source in one callback then reach its event-driven readers as one (the latest; sample and
+        hold). Use this method when every sample counts (a tracker stream read in bursts).
+        """
+        d = self.diagram
+        d.inject(name, t, record)
+        for n in d.names:
+            if d.is_pending(n) and n not in self._schedules:
+                d.step(n, t)
 
     def remove_reader(self, fd) -> None:
         self._readers.pop(fd if isinstance(fd, int) else fd.fileno(), None)
