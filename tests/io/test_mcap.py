@@ -22,7 +22,7 @@ from trocar.io.mcap import (  # noqa: E402
     EVENT_COLUMNS, FRAMES, SCHEMAS, McapSink, decode, expected_counts, layout_path, mcap_file_status, read_mcap, require_mcap_extra,
     write_trace_mcap,
 )
-from trocar.io.mcap._writer import _quat_z_to  # noqa: E402
+from trocar.io.mcap._writer import _quat_from_matrix, _quat_z_to  # noqa: E402
 from trocar.runner import Trace  # noqa: E402
 
 
@@ -235,3 +235,44 @@ def test_the_shipped_layout_names_only_documented_topics():
     assert {"/scene/rod", "/state", "/events"} <= topics
     assert any(k.startswith("3D!") for k in layout["configById"]) and any(k.startswith("Plot!") for k in layout["configById"])
     assert any(k.startswith("Image!") for k in layout["configById"])
+
+
+def test_quaternion_from_a_rotation_matrix_round_trips():
+    from scipy.spatial.transform import Rotation
+
+    for R in [*Rotation.random(30, random_state=2).as_matrix(), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]), np.eye(3)]:
+        x, y, z, w = _quat_from_matrix(R)
+        np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), R, atol=1e-12)
+
+
+def test_camera_frames_become_images_calibrations_and_a_surface_mesh(tmp_path):
+    rng = np.random.default_rng(4)
+    base = make_trace(ticks=144)
+    nf = 30
+    t_f = np.arange(nf) / 30.0
+    gy, gz = np.meshgrid(np.linspace(-0.02, 0.02, 4), np.linspace(-0.02, 0.02, 5), indexing="ij")
+    grids = np.stack([np.full_like(gy, 0.3) + 1e-4 * rng.standard_normal(gy.shape), gy, gz], axis=-1)[None].repeat(nf, axis=0)
+    grids[7] = np.nan  # a frame where the tracker was lost: no mesh
+    frames = {"t_s": t_f, "left": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8), "right": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8), "surface_world": grids}
+    R = np.column_stack([[0.0, 1, 0], [0, 0, -1.0], [-1.0, 0, 0]])
+    scene = {**base.scene, "camera": {"f_px": 200.0, "cx_px": 3.5, "cy_px": 2.5, "cx_right_px": None, "baseline_m": 0.012, "width": 8, "height": 6,
+                                      "center_world": [0.2, 0.0, 0.0], "R_world_cam": R.tolist()}}
+    tr = Trace(base.columns, scene, frames)
+    write_trace_mcap(tmp_path / "f.mcap", tr)
+    c = read_mcap(tmp_path / "f.mcap")
+    by = c.by_topic()
+    assert {t: len(v) for t, v in by.items()} == expected_counts(tr)
+    assert len(by["/camera/left/image"]) == len(by["/camera/right/calibration"]) == nf and len(by["/scene/surface"]) == nf - 1
+    assert [bytes(decode(m, c).data) for m in by["/camera/right/image"]] == [f.tobytes() for f in frames["right"]]
+    assert [m.log_time_ns for m in by["/camera/left/image"]] == [round(t * 1e9) for t in t_f]
+    P = list(decode(by["/camera/right/calibration"][0], c).P)
+    assert P[3] == pytest.approx(-200.0 * 0.012) and list(decode(by["/camera/left/calibration"][0], c).K) == [200.0, 0, 3.5, 0, 200.0, 2.5, 0, 0, 1.0]
+    cam = decode(by["/tf/camera_left"][0], c)
+    assert cam.child_frame_id == "camera_left" and [cam.rotation.x, cam.rotation.y, cam.rotation.z, cam.rotation.w] == pytest.approx(_quat_from_matrix(R))
+    tri = decode(by["/scene/surface"][0], c).entities[0].triangles[0].points
+    assert len(tri) == 6 * 3 * 4  # two triangles per cell of the 4 x 5 grid
+    g = grids[0]
+    assert {(round(p.x, 12), round(p.y, 12), round(p.z, 12)) for p in tri} == {tuple(np.round(q, 12)) for q in g.reshape(-1, 3)}
+    # frames are interleaved with the ticks in time order
+    times = [m.log_time_ns for m in c.messages if m.topic in ("/camera/left/image", "/state")]
+    assert times == sorted(times)

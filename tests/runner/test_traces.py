@@ -70,6 +70,20 @@ def test_parquet_traces_round_trip_exactly_with_scene_and_meta(tmp_path):
     assert not list(tmp_path.glob("traces/*.tmp*"))  # written atomically
 
 
+def test_camera_frames_are_stored_beside_the_trace(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = {"t_s": np.arange(4) / 30.0, "left": rng.integers(0, 255, (4, 3, 5), dtype=np.uint8), "surface_world": rng.normal(size=(4, 2, 2, 3))}
+    tr = Trace({"t_s": np.arange(10) / 144.0}, {"a": 1}, frames)
+    path = write_trace(tmp_path / "t" / "1.parquet", tr)
+    assert (tmp_path / "t" / "1.frames.npz").exists()
+    back, _ = read_trace(path)
+    assert set(back.frames) == set(frames) and all(np.array_equal(back.frames[k], v) and back.frames[k].dtype == v.dtype for k, v in frames.items())
+    write_trace(path, Trace(tr.columns, tr.scene))  # the same trial without frames: the old frames file goes
+    assert not (tmp_path / "t" / "1.frames.npz").exists() and read_trace(path)[0].frames is None
+    with pytest.raises(ValueError, match="frames"):
+        Trace({"t_s": np.zeros(2)}, {}, {"t_s": np.zeros(3), "left": np.zeros((2, 4))})
+
+
 def test_runner_writes_the_traces_asked_for_and_the_records_do_not_change(tmp_path):
     plain = run_study(TOY, tmp_path / "plain", executor="inprocess")
     traced = run_study(TOY, tmp_path / "traced", executor="inprocess", traces="0,2-3")

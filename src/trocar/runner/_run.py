@@ -407,7 +407,7 @@ def _old_manifest(out: Path) -> dict:
 def _carry_over_outputs(run: RunDirectory, old: dict, finished: set) -> None:
     """Keep the traces and MCAP entries of finished trials from the previous run's manifest (a resume)."""
     for rel in old.get("files") or []:
-        stem = Path(rel).stem
+        stem = Path(rel).name.split(".")[0]  # "traces/0-1.parquet", "traces/0-1.frames.npz", "mcap/0-1.mcap"
         if rel.startswith(("traces/", "mcap/")) and stem in finished and (run.path / rel).exists():
             run.register_file(rel)
     # finished trials' files, and the files a killed run left "writing" (so that their rewrite says so)

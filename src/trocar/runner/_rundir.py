@@ -107,7 +107,8 @@ def write_trace(path, trace, meta: Mapping[str, Any] | None = None) -> Path:
 
     Columns keep their dtypes (float64 bit for bit, bool, int64, str); the scene and ``meta`` (trial id,
     parameters, the study's column descriptions) travel in the schema metadata under ``trocar.trace``, so the
-    file alone rebuilds the trial's MCAP (``trocar export``).
+    file alone rebuilds the trial's MCAP (``trocar export``). The trace's camera ``frames``, if any, go to
+    ``<stem>.frames.npz`` beside it (compressed NumPy arrays, written first, also atomically).
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -120,10 +121,22 @@ def write_trace(path, trace, meta: Mapping[str, Any] | None = None) -> Path:
     info = {"scene": trace.scene, **dict(meta or {})}
     table = table.replace_schema_metadata({TRACE_METADATA_KEY: json.dumps(to_jsonable(info), allow_nan=False).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
+    frames_path = _frames_path(path)
+    if getattr(trace, "frames", None) is not None:
+        tmp = frames_path.with_name(frames_path.name + f".tmp-{os.getpid()}")
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **trace.frames)
+        os.replace(tmp, frames_path)
+    else:
+        frames_path.unlink(missing_ok=True)
     tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
     pq.write_table(table, tmp)
     os.replace(tmp, path)
     return path
+
+
+def _frames_path(path: Path) -> Path:
+    return path.with_name(path.stem + ".frames.npz")
 
 
 def read_trace(path):
@@ -145,7 +158,12 @@ def read_trace(path):
         else:
             cols[name] = col.to_numpy()
     scene = info.pop("scene", {})
-    return Trace(cols, scene), info
+    frames = None
+    fp = _frames_path(Path(path))
+    if fp.exists():
+        with np.load(fp, allow_pickle=False) as z:
+            frames = {k: z[k] for k in z.files}
+    return Trace(cols, scene, frames), info
 
 
 def _now_iso() -> str:
@@ -384,7 +402,10 @@ class RunDirectory:
 
     def write_trace(self, trial_id: str, trace, meta: Mapping[str, Any] | None = None) -> Path:
         """Write ``traces/<trial_id>.parquet`` (:func:`write_trace`) and record it."""
-        return self._register(write_trace(self.path / "traces" / f"{trial_id}.parquet", trace, {"trial_id": trial_id, **dict(meta or {})}))
+        path = write_trace(self.path / "traces" / f"{trial_id}.parquet", trace, {"trial_id": trial_id, **dict(meta or {})})
+        if getattr(trace, "frames", None) is not None:
+            self._register(_frames_path(path))
+        return self._register(path)
 
     def save_manifest(self) -> Path:
         """Write the manifest as it is now (status unchanged), e.g. before a file that a kill could cut."""

@@ -53,10 +53,15 @@ class Trace:
     scene : dict
         What does not change per tick (JSON-serialisable): ``p_port_world``, the wall plane, the rod's
         length, the study and loop rates, ... (the MCAP scene is built from it, :mod:`trocar.io.mcap`).
+    frames : dict of str -> numpy.ndarray, optional
+        A second table at a camera's rate: ``"t_s"`` (F,) and arrays whose first axis has F entries (the
+        endoscope's ``left`` / ``right`` uint8 images, ``surface_world`` (F, R, C, 3) tracked surface grids, ...);
+        ``None``: the loop has no camera.
     """
 
     columns: dict
     scene: dict
+    frames: dict | None = None
 
     def __post_init__(self):
         cols = {}
@@ -75,6 +80,15 @@ class Trace:
         if "t_s" not in cols:
             raise ValueError(f"Expected a 't_s' column in the trace, got columns {sorted(cols)}")
         object.__setattr__(self, "columns", cols)
+        if self.frames is not None:
+            fr = {str(k): np.asarray(v) for k, v in self.frames.items()}
+            if "t_s" not in fr:
+                raise ValueError(f"Expected a 't_s' entry in the trace's frames, got {sorted(fr)}")
+            f = fr["t_s"].shape[0]
+            for k, v in fr.items():
+                if v.ndim < 1 or v.shape[0] != f or v.dtype.kind not in "fbiu":
+                    raise ValueError(f"Expected frames[{k!r}] to be numeric with {f} entries along its first axis, got shape {v.shape}, dtype {v.dtype}")
+            object.__setattr__(self, "frames", fr)
 
     def __len__(self) -> int:
         return int(self.columns["t_s"].shape[0])

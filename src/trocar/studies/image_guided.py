@@ -29,7 +29,7 @@ from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
-from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface
+from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
 from trocar.sim.image_guided_tips import TipSourceConfig
 from trocar.studies.flexion import trial_metrics
 
@@ -178,7 +178,8 @@ def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
         "normal_out_world": geo.normal_out.tolist(), "wall_depth_m": float(cfg.wall_depth_m), "wall_moving": bool(surf.moving),
         "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
     }  # fmt: skip
-    return Trace.from_arrays(scene, {
+    frames = _camera_frames(sc, params, float(log.t_s[-1]) if k else 0.0, scene)
+    tr = Trace.from_arrays(scene, {
         "t_s": log.t_s, "p_tip_true_world": log.p_tip_true, "p_tip_used_world": log.p_tip_used,
         "p_tip_desired_world": getattr(log, "p_tip_desired_world", None), "p_master_world": log.p_master,
         "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
@@ -189,6 +190,48 @@ def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
         "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None),
         "safety_event": getattr(log, "safety_event", None), "hold": getattr(log, "hold", None), "fixture_mode": getattr(log, "fixture_mode", None),
     })  # fmt: skip
+    return Trace(tr.columns, tr.scene, frames)
+
+
+SURFACE_GRID = 9  # tracked-surface mesh: SURFACE_GRID x SURFACE_GRID points over the tracker's ROI
+
+
+def _camera_frames(sc: ImageGuidedConfig, params: dict, t_end_s: float, scene: dict) -> dict | None:
+    """The endoscope frames of a trial that rendered them (tracked fixture, or Flex-Fused with the rendered tool
+    tracker): the sequence the bench tracked (the same cached call, so no second rendering), cut at the trial's
+    end: left / right images as the surface tracker saw them (without the rod: the tool tracker's renders of
+    the rod are not kept) and the tracked B-spline surface on a grid over the ROI in the world (NaN when lost).
+    Adds the camera's intrinsics and pose to ``scene["camera"]``."""
+    rendered_tool = params.get("controller") == "flex_fused" and sc.vision_model == "rendered" and sc.sources.vision
+    if sc.fixture_source != "tracked" and not rendered_tool:
+        return None
+    from trocar.perception import bspline_basis
+
+    seq = track_surface_sequence(sc.surface, float(params["trial_s"]) + 0.1, sc.surface_seed, dropouts=sc.surface_dropouts, width=sc.camera_width,
+                                 working_distance_m=sc.working_distance_m, noise_sigma=sc.camera_noise_sigma,
+                                 respiration_amp_m=sc.respiration_amp_m, heart_amp_m=sc.heart_amp_m)  # fmt: skip
+    if seq.frames_left is None:
+        return None
+    keep = seq.t_s <= t_end_s + 1e-9
+    cam, (x0, y0, w, h) = seq.camera, seq.roi
+    us = np.linspace(x0, x0 + w - 1, SURFACE_GRID)
+    vs = np.linspace(y0, y0 + h - 1, SURFACE_GRID)
+    n, m = seq.control_points.shape[1:]
+    Bu = bspline_basis(us - x0, max(w - 1, 1), m, seq.degree)
+    Bv = bspline_basis(vs - y0, max(h - 1, 1), n, seq.degree)
+    V, U = np.meshgrid(vs, us, indexing="ij")
+    grids = np.full((int(keep.sum()), SURFACE_GRID, SURFACE_GRID, 3), np.nan)
+    for i in np.nonzero(keep)[0]:
+        if not seq.lost[i]:
+            pts = cam.points_from_disparity(Bv @ seq.control_points[i] @ Bu.T, U, V).reshape(-1, 3)
+            grids[i] = seq.pose.to_world(pts).reshape(SURFACE_GRID, SURFACE_GRID, 3)
+    scene["camera"] = {
+        "f_px": float(cam.f_px), "cx_px": float(cam.cx_px), "cy_px": float(cam.cy_px),
+        "cx_right_px": None if cam.cx_right_px is None else float(cam.cx_right_px), "baseline_m": float(cam.baseline_m),
+        "width": int(cam.width), "height": int(cam.height), "center_world": seq.pose.center_world.tolist(), "R_world_cam": seq.pose.R_world_cam.tolist(),
+        "rate_hz": 30.0, "frame_stamp": "capture time",
+    }  # fmt: skip
+    return {"t_s": seq.t_s[keep], "left": seq.frames_left[keep], "right": seq.frames_right[keep], "surface_world": grids}
 
 
 def trial(params: dict, rng: np.random.Generator, trace: bool = False):

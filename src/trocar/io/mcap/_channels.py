@@ -15,9 +15,11 @@ A trace (:class:`trocar.runner.Trace`) is a per-tick table. Its columns map onto
   line strip wrist -> port -> tip and spheres at the true, measured and desired tips).
 - ``/tf/port``: ``world -> port`` once, at the first tick.
 
-Images (``/camera/<side>/image`` ``foxglove.RawImage`` and ``/camera/<side>/calibration``
-``foxglove.CameraCalibration``) are written by :class:`~trocar.io.mcap.McapSink` when a loop hands it frames;
-the study traces carry none.
+A trace's camera ``frames`` (and a live loop's :meth:`~trocar.io.mcap.McapSink.image`) become
+``/camera/<side>/image`` (``foxglove.RawImage``, mono8 or rgb8) with ``/camera/<side>/calibration``
+(``foxglove.CameraCalibration``) per frame, ``/tf/camera_left`` (world -> camera_left) and
+``/tf/camera_right`` (camera_left -> camera_right) once, and the tracked surface as a triangle mesh on
+``/scene/surface`` per frame where it was tracked.
 """
 
 from __future__ import annotations
@@ -59,6 +61,14 @@ SCHEMAS: dict[str, str] = {
     **{t: "foxglove.SceneUpdate" for t in SCENE_TOPICS},
     STATE_TOPIC: STATE_SCHEMA_NAME,
     EVENTS_TOPIC: "foxglove.Log",
+    # a trace with camera frames (the image-guided study's endoscope) or a live loop's images
+    "/tf/camera_left": "foxglove.FrameTransform",
+    "/tf/camera_right": "foxglove.FrameTransform",
+    "/camera/left/image": "foxglove.RawImage",
+    "/camera/right/image": "foxglove.RawImage",
+    "/camera/left/calibration": "foxglove.CameraCalibration",
+    "/camera/right/calibration": "foxglove.CameraCalibration",
+    "/scene/surface": "foxglove.SceneUpdate",
 }
 
 

@@ -68,6 +68,27 @@ def _quat_z_to(n) -> tuple[float, float, float, float]:
     return tuple(float(c) for c in q)
 
 
+def _quat_from_matrix(R) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method: the largest of w, x, y, z first)."""
+    R = np.asarray(R, dtype=float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > max(R[0, 0], R[1, 1], R[2, 2]):
+        w = 0.5 * math.sqrt(1.0 + tr)
+        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        x = 0.5 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, y, z = (R[2, 1] - R[1, 2]) / (4 * x), (R[0, 1] + R[1, 0]) / (4 * x), (R[0, 2] + R[2, 0]) / (4 * x)
+    elif R[1, 1] >= R[2, 2]:
+        y = 0.5 * math.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
+        w, x, z = (R[0, 2] - R[2, 0]) / (4 * y), (R[0, 1] + R[1, 0]) / (4 * y), (R[1, 2] + R[2, 1]) / (4 * y)
+    else:
+        z = 0.5 * math.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
+        w, x, y = (R[1, 0] - R[0, 1]) / (4 * z), (R[0, 2] + R[2, 0]) / (4 * z), (R[1, 2] + R[2, 1]) / (4 * z)
+    q = np.array([x, y, z, w])
+    q = q / np.linalg.norm(q)
+    return tuple(float(c) for c in (q if q[3] >= 0 else -q))
+
+
 def _state_schema(columns) -> bytes:
     props = {c: {"type": ["number", "boolean", "string", "null"]} for c in columns}
     return json.dumps({"type": "object", "title": STATE_SCHEMA_NAME, "properties": props}, sort_keys=True).encode()
@@ -153,7 +174,10 @@ class McapSink:
         self._images: queue.SimpleQueue | None = None
         self._image_thread: threading.Thread | None = None
         self._image_channels: dict = {}
+        self._image_lock = threading.Lock()
         self._image_error: BaseException | None = None
+        self._frames = 0
+        self._scene_surface = None
         self.closed = False
 
     # ------------------------------------------------------------------ messages
@@ -266,31 +290,85 @@ class McapSink:
             self._image_thread.start()
         self._images.put((float(t_s), str(camera), np.array(pixels, dtype=np.uint8, copy=True), None if K is None else np.asarray(K, dtype=float)))
 
-    def _image_worker(self) -> None:
+    def _camera_channels(self, cam: str):
         from foxglove.channels import CameraCalibrationChannel, RawImageChannel
 
+        with self._image_lock:
+            if cam not in self._image_channels:
+                self._image_channels[cam] = (RawImageChannel(f"/camera/{cam}/image", context=self._ctx),
+                                             CameraCalibrationChannel(f"/camera/{cam}/calibration", context=self._ctx))
+            return self._image_channels[cam]
+
+    def _log_image(self, ns: int, cam: str, px: np.ndarray, K, P=None) -> None:
         m = self._m
+        img_ch, cal_ch = self._camera_channels(cam)
+        h, w = px.shape[:2]
+        enc, step = ("mono8", w) if px.ndim == 2 else ("rgb8", 3 * w)
+        img_ch.log(m.RawImage(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, encoding=enc, step=step,
+                              data=np.ascontiguousarray(px).tobytes()), log_time=ns)
+        if K is not None:
+            K = np.asarray(K, dtype=float)
+            if P is None:
+                P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
+            cal_ch.log(m.CameraCalibration(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, distortion_model="plumb_bob",
+                                           D=[0.0] * 5, K=[float(v) for v in K.ravel()], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], P=[float(v) for v in P]), log_time=ns)
+
+    def _image_worker(self) -> None:
         try:
             while True:
                 item = self._images.get()
                 if item is None:
                     return
                 t_s, cam, px, K = item
-                ns = _ns(t_s)
-                if cam not in self._image_channels:
-                    self._image_channels[cam] = (RawImageChannel(f"/camera/{cam}/image", context=self._ctx),
-                                                 CameraCalibrationChannel(f"/camera/{cam}/calibration", context=self._ctx))
-                img_ch, cal_ch = self._image_channels[cam]
-                h, w = px.shape[:2]
-                enc, step = ("mono8", w) if px.ndim == 2 else ("rgb8", 3 * w)
-                img_ch.log(m.RawImage(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, encoding=enc, step=step,
-                                      data=np.ascontiguousarray(px).tobytes()), log_time=ns)
-                if K is not None:
-                    P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
-                    cal_ch.log(m.CameraCalibration(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, distortion_model="plumb_bob",
-                                                   D=[0.0] * 5, K=[float(v) for v in K.ravel()], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], P=[float(v) for v in P]), log_time=ns)
+                self._log_image(_ns(t_s), cam, px, K)
         except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
             self._image_error = exc
+
+    # ------------------------------------------------------------------ camera frames of a trace (caller's thread)
+    def frame(self, t_s: float, left: np.ndarray | None = None, right: np.ndarray | None = None, surface_world: np.ndarray | None = None) -> None:
+        """Log one camera frame of a trace: the stereo endoscope's images with their calibration (from
+        ``scene["camera"]``: ``f_px``, ``cx_px``, ``cy_px``, ``cx_right_px``, ``baseline_m``, ``center_world``,
+        ``R_world_cam``) and the tracked surface, a ``(R, C, 3)`` grid of world points, as a triangle mesh."""
+        m = self._m
+        ns = _ns(t_s)
+        cam = self.scene.get("camera") or {}
+        if self._frames == 0 and cam:
+            from foxglove.channels import FrameTransformChannel
+
+            qx, qy, qz, qw = _quat_from_matrix(cam["R_world_cam"])
+            FrameTransformChannel("/tf/camera_left", context=self._ctx).log(
+                m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="world", child_frame_id="camera_left", translation=self._v3(cam["center_world"]),
+                                 rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw)), log_time=ns)
+            FrameTransformChannel("/tf/camera_right", context=self._ctx).log(
+                m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="camera_left", child_frame_id="camera_right",
+                                 translation=m.Vector3(x=float(cam["baseline_m"]), y=0.0, z=0.0), rotation=self._ident), log_time=ns)
+        self._frames += 1
+        K = None
+        if cam:
+            f, cx, cy = float(cam["f_px"]), float(cam["cx_px"]), float(cam["cy_px"])
+            K = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
+        for side, px in (("left", left), ("right", right)):
+            if px is None:
+                continue
+            P = None
+            if K is not None and side == "right":  # ROS convention: Tx = -f B; the right principal point may differ
+                cxr = float(cam.get("cx_right_px") if cam.get("cx_right_px") is not None else cam["cx_px"])
+                P = [K[0][0], 0.0, cxr, -K[0][0] * float(cam["baseline_m"]), 0.0, K[1][1], K[1][2], 0.0, 0.0, 0.0, 1.0, 0.0]
+            self._log_image(ns, side, np.asarray(px, dtype=np.uint8), K, P)
+        if surface_world is not None:
+            g = np.asarray(surface_world, dtype=float)
+            if g.ndim == 3 and g.shape[0] >= 2 and g.shape[1] >= 2 and np.isfinite(g).all():
+                if self._scene_surface is None:
+                    from foxglove.channels import SceneUpdateChannel
+
+                    self._scene_surface = SceneUpdateChannel("/scene/surface", context=self._ctx)
+                a, b, c, d = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
+                tri = np.stack([a, b, c, b, d, c], axis=2).reshape(-1, 3)  # two triangles per grid cell
+                pts = [m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in tri]
+                self._scene_surface.log(m.SceneUpdate(entities=[m.SceneEntity(
+                    timestamp=self._stamp(ns), frame_id="world", id="tracked_surface",
+                    triangles=[m.TriangleListPrimitive(pose=m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=self._ident), points=pts,
+                                                       color=m.Color(r=0.2, g=0.7, b=0.9, a=0.45))])]), log_time=ns)
 
     def close(self) -> None:
         """Finish the file (summary, footer); waits for the queued images. Idempotent."""
@@ -325,10 +403,25 @@ def write_trace_mcap(path, trace, *, metadata: Mapping[str, Mapping[str, Any]] |
     names = list(cols)
     meta = dict(metadata or {})
     meta.setdefault("trocar.scene", {"scene": trace.scene})
+    frames = getattr(trace, "frames", None)
     with McapSink(path, trace.scene, names, metadata=meta, compression=compression, chunk_size=chunk_size) as sink:
         lists = {k: v.tolist() for k, v in cols.items()}  # python scalars: one conversion per column, not per cell
+        f_ns = [_ns(t) for t in frames["t_s"]] if frames is not None else []
+        j = 0
+
+        def emit_frame(j):
+            sink.frame(float(frames["t_s"][j]), frames.get("left", [None] * (j + 1))[j], frames.get("right", [None] * (j + 1))[j],
+                       frames["surface_world"][j] if "surface_world" in frames else None)
+
         for i in range(len(trace)):
+            t_ns = _ns(lists["t_s"][i])
+            while j < len(f_ns) and f_ns[j] <= t_ns:  # frames interleaved with the ticks in time order
+                emit_frame(j)
+                j += 1
             sink.tick({k: lists[k][i] for k in names})
+        while j < len(f_ns):
+            emit_frame(j)
+            j += 1
     return expected_counts(trace)
 
 
@@ -364,4 +457,20 @@ def expected_counts(trace) -> dict[str, int]:
             ev += 1 + int(np.count_nonzero(v[1:] != v[:-1]))
     if ev:
         out[EVENTS_TOPIC] = ev
+    frames = getattr(trace, "frames", None)
+    if frames is not None and len(frames["t_s"]):
+        nf = len(frames["t_s"])
+        cam = bool(trace.scene.get("camera"))
+        if cam:
+            out["/tf/camera_left"] = out["/tf/camera_right"] = 1
+        for side in ("left", "right"):
+            if side in frames:
+                out[f"/camera/{side}/image"] = nf
+                if cam:
+                    out[f"/camera/{side}/calibration"] = nf
+        if "surface_world" in frames:
+            g = np.asarray(frames["surface_world"], dtype=float)
+            k = int(np.isfinite(g.reshape(nf, -1)).all(axis=1).sum()) if g.ndim == 4 and g.shape[1] >= 2 and g.shape[2] >= 2 else 0
+            if k:
+                out["/scene/surface"] = k
     return out
