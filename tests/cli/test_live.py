@@ -456,3 +456,15 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
     a, b = np.mean([r[1] for r in rows]), np.mean([r[2] for r in rows])
     print(f"mean | {a:.3f} | {b:.3f} | {b / a:.2f}")
     assert b <= 1.5 * a and a <= 1.5 * b
+
+
+def test_a_dynamixel_robot_without_the_hardware_extra_says_which_in_one_line(tmp_path, fake_bench):
+    bench = fake_bench()
+    hook = Path(__file__).with_name("_blocked_imports.py")
+    proc = subprocess.run([sys.executable, str(hook), "dynamixel_sdk,serial", "--", "live", "--tracker", f"igtl://127.0.0.1:{bench.port}",
+                           "--robot", "dxl:/dev/null", "--kinematics", "trocar.robot.kinematics:EXAMPLE_ARM", "--duration", "1",
+                           "--out", str(tmp_path / "run"), "--no-rt"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("trocar: error")]
+    assert len(lines) == 1 and "trocar[hardware]" in lines[0], proc.stderr
+    assert json.loads((tmp_path / "run" / "manifest.json").read_text())["status"] == "failed"

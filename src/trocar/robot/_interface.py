@@ -38,6 +38,7 @@ from typing import Callable
 
 import numpy as np
 
+from trocar.errors import MissingExtraError
 from trocar.geometry import check_array, check_positive, check_transform
 from trocar.robot._values import JointState, OperatingState, RobotCapabilityError, RobotError, RobotStateError, StampedPose
 
@@ -245,6 +246,8 @@ class Robot(ABC):
         try:
             self._enable()
             self._refresh()
+        except MissingExtraError:
+            raise  # nothing was powered: the one line naming the extra is the answer
         except Exception as exc:  # noqa: BLE001
             self._to_fault(f"{self.name}: enable failed: {exc}")
             raise RobotError(f"{self.name} could not be enabled: {exc}") from exc
