@@ -468,3 +468,21 @@ def test_a_dynamixel_robot_without_the_hardware_extra_says_which_in_one_line(tmp
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("trocar: error")]
     assert len(lines) == 1 and "trocar[hardware]" in lines[0], proc.stderr
     assert json.loads((tmp_path / "run" / "manifest.json").read_text())["status"] == "failed"
+
+
+def test_sigterm_disables_the_robot_and_finishes_the_run_with_the_reason(tmp_path, procs, fake_bench):
+    bench = fake_bench()
+    addr = f"igtl://127.0.0.1:{bench.port}"
+    out = tmp_path / "run"
+    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out), "--no-rt", "--tracker-timeout", "0.5",
+                "--robot-timeout", "0.5")
+    procs.append(live)
+    assert live.wait_err("live t=   1.0"), live.finish()
+    n_servo = bench.servo
+    live.proc.send_signal(signal.SIGTERM)
+    code, stdout, stderr = live.finish()
+    assert code == 143, stdout + stderr
+    manifest, summary, t = _read_run(out)
+    assert manifest["status"] == "interrupted" and manifest["reason"] == "terminated (SIGTERM)"
+    assert summary["robot_state_final"] == "DISABLED" and len(t["t_s"]) > 50
+    assert bench.servo > n_servo  # it was commanding until the signal
