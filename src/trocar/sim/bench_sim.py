@@ -471,8 +471,6 @@ class BenchSim:
     """
 
     def __init__(self, server, options: BenchSimOptions = BenchSimOptions(), *, cfg: BenchConfig | None = None, **executor_kwargs):
-        from trocar.io.igtl import Message, String, Transform  # noqa: F401  (the I/O edge)
-
         self.server, self.options = server, options
         self.cfg = cfg if cfg is not None else bench_sim_config(options.sensor_model)
         self.geo = BenchGeometry.from_config(self.cfg)
