@@ -14,6 +14,9 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_mcap.py -q -s`` (needs ``troc
   160 x 120 RGB frames handed to :meth:`McapSink.image` (encoded on the sink's writer thread), beside the same
   loop without the sink: lateness of the tick starts (median, p99) and the time spent in the sink per tick.
   Printed, not asserted (timing depends on the machine's load).
+- Size per minute of the studies' trials (a 60 s flexion trial, a 20 s image-guided trial on the tracked
+  breathing surface with and without its endoscope frames): Parquet trace and MCAP with zstd / lz4 / no
+  compression (``docs/viewing.md``). About a minute.
 """
 
 from __future__ import annotations
@@ -155,3 +158,33 @@ def test_a_1khz_loop_with_the_sink_attached(tmp_path):
     print(f"\n1 kHz loop, {DURATION_S:g} s: lateness without sink {q(late0)}; with sink + 30 Hz images {q(late1)}; "
           f"time in the sink per tick {q(spent)} (budget {BUDGET_1KHZ_US:g} us); file {size / 1e6:.2f} MB "
           f"= {size / 1e6 * 60 / DURATION_S:.0f} MB per minute (images included)")
+
+
+def test_size_per_minute_of_the_study_trials(tmp_path):
+    from trocar.runner import Trace, write_trace
+    from trocar.io.mcap import write_trace_mcap
+    from trocar.studies import flexion
+    from trocar.studies import image_guided as ig
+
+    cases = [("flexion, Flex-Track, 60 s", flexion, {**flexion.OPTIONS, "subject": 0, "controller": "flex_track", "trial_s": 60.0}, False)]
+    try:
+        import cv2  # noqa: F401
+
+        p = {**ig.OPTIONS, "surface": "breathing", "fixture": "tracked", "controller": "flex_fused", "subject": 0, "trial_s": 20.0}
+        cases += [("image-guided, breathing, tracked, Flex-Fused, 20 s, ticks only", ig, p, True), ("the same with its endoscope frames", ig, p, False)]
+    except ImportError:
+        print("\nimage-guided sizes skipped: opencv not installed (pip install 'trocar[vision]')")
+    for name, mod, params, drop_frames in cases:
+        tr = mod.trial(params, np.random.default_rng(0), trace=True).trace
+        if drop_frames:
+            tr = Trace(tr.columns, tr.scene)
+        per_min = 60.0 / (float(tr.columns["t_s"][-1]) + float(np.median(np.diff(tr.columns["t_s"]))))
+        write_trace(tmp_path / "t.parquet", tr)
+        sizes = [f"Parquet {(tmp_path / 't.parquet').stat().st_size / 1e6 * per_min:.2f} MB/min"]
+        if (tmp_path / "t.frames.npz").exists():
+            sizes.append(f"frames npz {(tmp_path / 't.frames.npz').stat().st_size / 1e6 * per_min:.1f} MB/min")
+        for comp in ("zstd", "lz4", "none"):
+            t0 = time.perf_counter()
+            counts = write_trace_mcap(tmp_path / f"t.{comp}.mcap", tr, compression=comp)
+            sizes.append(f"MCAP {comp} {(tmp_path / f't.{comp}.mcap').stat().st_size / 1e6 * per_min:.2f} MB/min ({time.perf_counter() - t0:.2f} s to write)")
+        print(f"\n{name}: {len(tr)} ticks, {sum(counts.values())} messages on {len(counts)} channels; " + "; ".join(sizes))
