@@ -5,7 +5,6 @@ malformed messages, a tracking-error FAULT with and without ``--interactive``), 
 from __future__ import annotations
 
 import json
-import math
 import signal
 import struct
 import subprocess
@@ -193,7 +192,7 @@ class FakeBench:
 
     def info(self) -> dict:
         g, c = self.geo, self.cfg
-        mm = lambda v: [1e3 * float(x) for x in v]  # noqa: E731
+        mm = lambda v: [1e3 * float(x) for x in v]
         return {"port_mm": mm(g.p_port), "surface_center_mm": mm(g.surface_center), "surface_normal_out": [float(x) for x in g.normal_out],
                 "wall_depth_mm": 1e3 * c.wall_depth_m, "rod_length_mm": 1e3 * c.rod_length_m, "EI_n_m2": c.EI,
                 "tracker_rate_hz": 144.0, "wrist_initial_mm": mm(self.p_w0)}

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from _peers import FakeClock, IgtlRobotPeer, emulated_chain
 
 from trocar.errors import ValidationError
 from trocar.robot import (
@@ -19,8 +20,6 @@ from trocar.robot import (
     RobotStateError,
     SimulatedWristRobot,
 )
-
-from _peers import FakeClock, IgtlRobotPeer, emulated_chain  # noqa: E402  (tests/robot on sys.path via conftest)
 
 Q_START = np.array([0.2, 0.1, -0.7])  # the example arm's start (rad from each joint's home)
 

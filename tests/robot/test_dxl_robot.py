@@ -7,12 +7,18 @@ import math
 
 import numpy as np
 import pytest
-
 from _peers import emulated_chain
+
 from trocar.calibration.homing import HomingConfig
 from trocar.errors import ValidationError
 from trocar.hardware.dynamixel import MX106
-from trocar.robot import DynamixelRobot, OperatingState, RobotCapabilityError, RobotStateError, open_robot
+from trocar.robot import (
+    DynamixelRobot,
+    OperatingState,
+    RobotCapabilityError,
+    RobotStateError,
+    open_robot,
+)
 from trocar.robot.kinematics import EXAMPLE_ARM, ElbowArm, load_kinematics
 
 Q0 = np.array([0.2, 0.1, -0.7])

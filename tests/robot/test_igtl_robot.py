@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
-
 from _peers import IgtlRobotPeer
+
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_axis_angle
 from trocar.robot import IgtlRobot, OperatingState, open_robot

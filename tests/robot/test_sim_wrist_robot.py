@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from _peers import FakeClock
+
 from trocar.errors import ValidationError
 from trocar.robot import OperatingState, SimulatedWristRobot
 from trocar.sim._wrist import WristInputs, WristPDPlant
@@ -17,7 +17,6 @@ def test_the_robot_on_a_clock_is_the_plant_stepped_at_its_rate():
     T = np.eye(4)
     T[:3, 3] = [0.01, -0.005, 0.1]
     r.servo_cp(T)
-    ref = []
     for k in range(100):  # 0.2 s in uneven reads: 1, 2, 3 ... ms
         clock.advance(0.001 * (1 + k % 3))
         r.update()

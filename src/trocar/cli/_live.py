@@ -11,7 +11,6 @@ from __future__ import annotations
 import shlex
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -26,8 +25,8 @@ _WALLS = ("known", "tracked")
 def live(
     tracker: str = typer.Option(..., "--tracker", help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim)."),
     robot: str = typer.Option("sim", "--robot", help="sim (the PD wrist on the wall clock), igtl://HOST:PORT (a robot behind OpenIGTLink) or dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0)."),
-    master: Optional[str] = typer.Option(None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."),
-    publish: Optional[str] = typer.Option(None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."),
+    master: str | None = typer.Option(None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."),
+    publish: str | None = typer.Option(None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."),
     controller: str = typer.Option("flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."),
     wall: str = typer.Option("known", "--wall", help="known (the wall of the bench's geometry) or tracked (the stereo surface tracker: not available yet)."),
     duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
@@ -38,13 +37,13 @@ def live(
     master_device: str = typer.Option("StylusTipToTracker", "--master-device", help="Device of the master (the desired tip)."),
     servo_device: str = typer.Option("WristTargetToTracker", "--servo-device", help="Device the servo_cp is sent as (--robot igtl://...)."),
     truth_device: str = typer.Option("TipTrueToTracker", "--truth-device", help="Device of the true tip (evaluation only; absent on a real bench)."),
-    registration: Optional[Path] = typer.Option(None, "--registration", help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim]."),
-    geometry: Optional[Path] = typer.Option(None, "--geometry", help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo]."),
-    kinematics: Optional[str] = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.robot.kinematics:EXAMPLE_ARM)."),
+    registration: Path | None = typer.Option(None, "--registration", help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim]."),
+    geometry: Path | None = typer.Option(None, "--geometry", help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo]."),
+    kinematics: str | None = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.robot.kinematics:EXAMPLE_ARM)."),
     dxl_ids: str = typer.Option("1,2,3", "--dxl-ids", help="With --robot dxl:...: servo ids in joint order."),
     interactive: bool = typer.Option(False, "--interactive", help="On a FAULT, wait for Enter to acknowledge and re-enable instead of ending the run."),
     rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
-    cpu: Optional[int] = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
+    cpu: int | None = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
     robot_timeout: float = typer.Option(0.1, "--robot-timeout", help="A robot silent this long (s) is lost: FAULT."),
     tracker_timeout: float = typer.Option(0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."),
     connect_timeout: float = typer.Option(3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."),
@@ -57,9 +56,8 @@ def live(
 
     from trocar.control.flexion import VARIANTS
     from trocar.geometry import check_choice
-    from trocar.io.igtl import IgtlClient, parse_connect
-    from trocar.robot.live import DEFAULT_DEVICES, LiveGeometry, LiveLoop, LiveOptions, load_registration
-    from trocar.runner import RunDirectory
+    from trocar.io.igtl import parse_connect
+    from trocar.robot.live import DEFAULT_DEVICES, LiveGeometry, load_registration
 
     check_choice(controller, "--controller", tuple(VARIANTS))
     check_choice(wall, "--wall", _WALLS)
@@ -97,8 +95,21 @@ def live(
     from trocar.robot.live import RateLimitedLog
 
     igtl_log = logging.getLogger("trocar.io.igtl")
-    if not any(isinstance(f, RateLimitedLog) for f in igtl_log.filters):
-        igtl_log.addFilter(RateLimitedLog())
+    limiter = RateLimitedLog()
+    igtl_log.addFilter(limiter)  # for this run only (a caller's own logging is left as it was)
+    try:
+        return _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
+                    controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt)
+    finally:
+        igtl_log.removeFilter(limiter)
+
+
+def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
+         controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt) -> int:
+    from trocar.io.igtl import IgtlClient
+    from trocar.robot.live import LiveLoop, LiveOptions
+    from trocar.runner import RunDirectory
+
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
     tracker_client = IgtlClient(host, port, expected_period_s=None)
     master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None

@@ -18,10 +18,27 @@ from trocar.robot._igtl_robot import IgtlRobot
 from trocar.robot._interface import MoveHandle, Robot, check_pose
 from trocar.robot._open import open_robot
 from trocar.robot._sim_wrist import SimulatedWristRobot
-from trocar.robot._values import JointState, OperatingState, RobotCapabilityError, RobotError, RobotStateError, StampedPose
+from trocar.robot._values import (
+    JointState,
+    OperatingState,
+    RobotCapabilityError,
+    RobotError,
+    RobotStateError,
+    StampedPose,
+)
 
 __all__ = [
-    "Robot", "MoveHandle", "check_pose", "OperatingState", "StampedPose", "JointState",
-    "RobotError", "RobotStateError", "RobotCapabilityError",
-    "SimulatedWristRobot", "IgtlRobot", "DynamixelRobot", "open_robot",
+    "DynamixelRobot",
+    "IgtlRobot",
+    "JointState",
+    "MoveHandle",
+    "OperatingState",
+    "Robot",
+    "RobotCapabilityError",
+    "RobotError",
+    "RobotStateError",
+    "SimulatedWristRobot",
+    "StampedPose",
+    "check_pose",
+    "open_robot",
 ]

@@ -22,7 +22,7 @@ from trocar.errors import ValidationError
 from trocar.hardware import dynamixel as dx
 from trocar.hardware.dynamixel import MX106
 
-__all__ = ["DynamixelChain", "ChainJointServo", "STATE_START", "STATE_LENGTH"]
+__all__ = ["STATE_LENGTH", "STATE_START", "ChainJointServo", "DynamixelChain"]
 
 STATE_START = MX106.REALTIME_TICK.address  # 120
 STATE_LENGTH = MX106.PRESENT_POSITION.address + 4 - STATE_START  # 16 bytes: 120..135
@@ -72,7 +72,12 @@ class DynamixelChain:
         return f"{what} of servo id {dxl_id} on {self.port}"
 
     def _call(self, fn, what: str, dxl_id: int):
-        from trocar.hardware.driver import DynamixelCommError, DynamixelError, DynamixelHardwareError, DynamixelTimeoutError
+        from trocar.hardware.driver import (
+            DynamixelCommError,
+            DynamixelError,
+            DynamixelHardwareError,
+            DynamixelTimeoutError,
+        )
 
         sdk = _sdk()
         if self._port is None:
@@ -98,7 +103,7 @@ class DynamixelChain:
         raise cls(f"{text} during {self._where(what, dxl_id)} after {self.retries + 1} attempt(s)")
 
     # ------------------------------------------------------------------ public
-    def connect(self) -> "DynamixelChain":
+    def connect(self) -> DynamixelChain:
         """Open the port, ping every id and check it is an MX-106 (Protocol 2.0); returns self."""
         from trocar.hardware.driver import DynamixelCommError, DynamixelModelError
 
@@ -152,7 +157,11 @@ class DynamixelChain:
         return (wraps * 32768 + tick) * 1e-3, int(pos), int(cur), int(vel)
 
     def _txrx(self, group, ids, what: str) -> list[tuple[float, int, int, int]]:
-        from trocar.hardware.driver import DynamixelCommError, DynamixelError, DynamixelTimeoutError
+        from trocar.hardware.driver import (
+            DynamixelCommError,
+            DynamixelError,
+            DynamixelTimeoutError,
+        )
 
         sdk = _sdk()
         if group is None:

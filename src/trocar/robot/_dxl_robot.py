@@ -30,7 +30,12 @@ from trocar.hardware import dynamixel as dx
 from trocar.hardware.dynamixel import MX106
 from trocar.robot._dxl_bus import ChainJointServo, DynamixelChain
 from trocar.robot._interface import Robot
-from trocar.robot._values import JointState, RobotCapabilityError, RobotError, StampedPose
+from trocar.robot._values import (
+    JointState,
+    RobotCapabilityError,
+    RobotError,
+    StampedPose,
+)
 from trocar.robot.kinematics import check_kinematics, load_kinematics
 
 __all__ = ["DynamixelRobot"]
@@ -118,7 +123,7 @@ class DynamixelRobot(Robot):
         self._goal_q: np.ndarray | None = None
 
     # ------------------------------------------------------------------ link
-    def connect(self) -> "DynamixelRobot":
+    def connect(self) -> DynamixelRobot:
         """Open the bus and ping every joint; returns self."""
         if not self.chain.is_connected:
             self.chain.connect()

@@ -84,7 +84,7 @@ class IgtlRobot(Robot):
         self.sent = 0
 
     # ------------------------------------------------------------------ link
-    def connect(self) -> "IgtlRobot":
+    def connect(self) -> IgtlRobot:
         """Start the client (its own thread, reconnecting); returns self."""
         if self._source is None:
             from trocar.io.igtl import IgtlClient

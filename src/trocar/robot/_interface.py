@@ -34,15 +34,22 @@ import collections
 import math
 import time
 from abc import ABC, abstractmethod
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from trocar.errors import MissingExtraError
 from trocar.geometry import check_array, check_positive, check_transform
-from trocar.robot._values import JointState, OperatingState, RobotCapabilityError, RobotError, RobotStateError, StampedPose
+from trocar.robot._values import (
+    JointState,
+    OperatingState,
+    RobotCapabilityError,
+    RobotError,
+    RobotStateError,
+    StampedPose,
+)
 
-__all__ = ["Robot", "MoveHandle", "check_pose"]
+__all__ = ["MoveHandle", "Robot", "check_pose"]
 
 
 def check_pose(value, name: str = "T_world_tool") -> np.ndarray:
@@ -64,7 +71,7 @@ class MoveHandle:
     superseded it (``succeeded`` False, ``aborted`` True).
     """
 
-    def __init__(self, robot: "Robot", generation: int, reached: Callable[[], bool] | None):
+    def __init__(self, robot: Robot, generation: int, reached: Callable[[], bool] | None):
         self._robot, self._generation, self._reached = robot, generation, reached
         self._done = reached is None
         self.aborted = False
@@ -248,7 +255,7 @@ class Robot(ABC):
             self._refresh()
         except MissingExtraError:
             raise  # nothing was powered: the one line naming the extra is the answer
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self._to_fault(f"{self.name}: enable failed: {exc}")
             raise RobotError(f"{self.name} could not be enabled: {exc}") from exc
         self._state = OperatingState.ENABLED
@@ -292,7 +299,7 @@ class Robot(ABC):
         try:
             self._home()
             self._refresh()
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self._to_fault(f"{self.name}: homing failed: {exc}")
             raise RobotError(f"{self.name} homing failed: {exc}") from exc
         self._event("homed", "")
@@ -319,7 +326,7 @@ class Robot(ABC):
             send(value)
         except RobotCapabilityError:
             raise
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self._to_fault(f"{self.name}: {what} failed: {exc}")
             raise RobotError(f"{self.name}: {what} failed: {exc}") from exc
         self._generation += 1

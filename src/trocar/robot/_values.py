@@ -18,7 +18,7 @@ import numpy as np
 from trocar.errors import TrocarError
 from trocar.system import Record
 
-__all__ = ["OperatingState", "StampedPose", "JointState", "RobotError", "RobotStateError", "RobotCapabilityError"]
+__all__ = ["JointState", "OperatingState", "RobotCapabilityError", "RobotError", "RobotStateError", "StampedPose"]
 
 
 class OperatingState(str, enum.Enum):
@@ -67,7 +67,7 @@ class StampedPose(Record):
     T_world_tool: np.ndarray
 
     @classmethod
-    def invalid(cls) -> "StampedPose":
+    def invalid(cls) -> StampedPose:
         return cls(0.0, _NAN_POSE)
 
     @property
@@ -98,7 +98,7 @@ class JointState(Record):
     effort: np.ndarray
 
     @classmethod
-    def invalid(cls, n: int) -> "JointState":
+    def invalid(cls, n: int) -> JointState:
         nan = np.full(n, np.nan)
         return cls(0.0, nan, nan, nan)
 

@@ -37,7 +37,7 @@ import numpy as np
 from trocar.errors import ValidationError
 from trocar.geometry import check_array, check_positive
 
-__all__ = ["ElbowArm", "EXAMPLE_ARM", "load_kinematics", "check_kinematics"]
+__all__ = ["EXAMPLE_ARM", "ElbowArm", "check_kinematics", "load_kinematics"]
 
 
 class ElbowArm:

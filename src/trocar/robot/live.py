@@ -44,11 +44,16 @@ from typing import Any
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_transform, check_unit_vector, check_vector
+from trocar.geometry import (
+    check_positive,
+    check_transform,
+    check_unit_vector,
+    check_vector,
+)
 from trocar.robot._values import OperatingState, RobotError
 from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
 
-__all__ = ["RateLimitedLog", "LiveGeometry", "LiveSample", "LiveOptions", "LiveLoop", "load_registration", "EXIT_OK", "EXIT_FAULT", "DEFAULT_DEVICES"]
+__all__ = ["DEFAULT_DEVICES", "EXIT_FAULT", "EXIT_OK", "LiveGeometry", "LiveLoop", "LiveOptions", "LiveSample", "RateLimitedLog", "load_registration"]
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
@@ -124,7 +129,7 @@ class LiveGeometry:
     p_wrist_initial_world: np.ndarray | None = None
 
     @classmethod
-    def from_info(cls, info: dict, T_world_tracker=None, what: str = "BenchSimInfo") -> "LiveGeometry":
+    def from_info(cls, info: dict, T_world_tracker=None, what: str = "BenchSimInfo") -> LiveGeometry:
         T = np.eye(4) if T_world_tracker is None else np.asarray(T_world_tracker, dtype=float)
         R, t = T[:3, :3], T[:3, 3]
 
@@ -144,7 +149,7 @@ class LiveGeometry:
             raise ValidationError(f"Expected {what} to be a JSON object of the bench's geometry, got: {exc}") from None
 
     @classmethod
-    def from_file(cls, path, T_world_tracker=None) -> "LiveGeometry":
+    def from_file(cls, path, T_world_tracker=None) -> LiveGeometry:
         p = Path(path)
         try:
             info = json.loads(p.read_text())
@@ -196,7 +201,7 @@ class LiveSample(Record):
     sample_times_s: tuple = ()
 
     @classmethod
-    def none(cls, p_wrist_world, p_master_world) -> "LiveSample":
+    def none(cls, p_wrist_world, p_master_world) -> LiveSample:
         return cls(-math.inf, None, None, -math.inf, "NONE", np.asarray(p_wrist_world, float), -math.inf, None,
                    np.asarray(p_master_world, float), _NAN3, (-math.inf,))
 
@@ -250,7 +255,7 @@ class _CommandSink(LeafSystem):
     Outputs = NoOutputs
     rate_hz = EVENT
 
-    def __init__(self, loop: "LiveLoop"):
+    def __init__(self, loop: LiveLoop):
         self.loop = loop
 
     def reset(self) -> None:
@@ -271,7 +276,7 @@ class _RecordSink(LeafSystem):
     Outputs = NoOutputs
     rate_hz = EVENT
 
-    def __init__(self, loop: "LiveLoop"):
+    def __init__(self, loop: LiveLoop):
         self.loop = loop
 
     def reset(self) -> None:
@@ -340,7 +345,7 @@ class LiveLoop:
         self.stream = stream if stream is not None else sys.stderr
         dev = options.devices
         T = options.T_world_tracker
-        mk = lambda name, client: IgtlTrackerSource("igtl://x:1", dev[name], T_world_tracker=T, client=client)  # noqa: E731
+        mk = lambda name, client: IgtlTrackerSource("igtl://x:1", dev[name], T_world_tracker=T, client=client)
         self._sources = {k: mk(k, tracker) for k in ("tip", "wrist_sensor", "truth")}
         self._sources["master"] = mk("master", master if master is not None else tracker)
         p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
