@@ -141,8 +141,10 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
 
     # the bench dies: FAULT within 100 ms, robot disabled, run directory finished with the reason, exit 3
     out2 = tmp_path / "run2"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out2), "--no-rt",
-                "--tracker-timeout", "0.5", "--robot-timeout", "0.5")  # the closed connection, not a timeout, must fault it
+    # the closed connection, not a timeout, must fault it; SCHED_FIFO (as a deployment would run it; where the OS
+    # refuses it the run says so in rt_options) so that the busy machine does not deschedule it past 100 ms
+    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out2), "--rt",
+                "--tracker-timeout", "0.5", "--robot-timeout", "0.5")
     procs.append(live)
     assert live.wait_err("live t=   1.0"), live.finish()
     bench.proc.kill()
