@@ -32,7 +32,7 @@ import pytest
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'trocar[mcap]')")
 pytest.importorskip("mcap", reason="mcap not installed (pip install 'trocar[mcap]')")
 
-from trocar.io.mcap import McapSink  # noqa: E402
+from trocar.io.mcap import McapSink
 
 DURATION_S = float(os.environ.get("TROCAR_MCAP_BENCH_S", "2"))
 BUDGET_1KHZ_US = 1000.0
@@ -154,15 +154,15 @@ def test_a_1khz_loop_with_the_sink_attached(tmp_path):
 
         late1, spent = _paced_loop(DURATION_S, 1000.0, work)
     size = (tmp_path / "loop.mcap").stat().st_size
-    q = lambda x: f"median {1e6 * np.median(x):.0f} us, p99 {1e6 * np.percentile(x, 99):.0f} us"  # noqa: E731
+    q = lambda x: f"median {1e6 * np.median(x):.0f} us, p99 {1e6 * np.percentile(x, 99):.0f} us"
     print(f"\n1 kHz loop, {DURATION_S:g} s: lateness without sink {q(late0)}; with sink + 30 Hz images {q(late1)}; "
           f"time in the sink per tick {q(spent)} (budget {BUDGET_1KHZ_US:g} us); file {size / 1e6:.2f} MB "
           f"= {size / 1e6 * 60 / DURATION_S:.0f} MB per minute (images included)")
 
 
 def test_size_per_minute_of_the_study_trials(tmp_path):
-    from trocar.runner import Trace, write_trace
     from trocar.io.mcap import write_trace_mcap
+    from trocar.runner import Trace, write_trace
     from trocar.studies import flexion
     from trocar.studies import image_guided as ig
 

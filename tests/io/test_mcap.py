@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 import textwrap
@@ -17,13 +16,21 @@ pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 
 pytest.importorskip("mcap", reason="mcap not installed (pip install 'trocar[mcap]')")
 pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support not installed (pip install 'trocar[mcap]')")
 
-from trocar.errors import MissingExtraError, ValidationError  # noqa: E402
-from trocar.io.mcap import (  # noqa: E402
-    EVENT_COLUMNS, FRAMES, SCHEMAS, McapSink, decode, expected_counts, layout_path, mcap_file_status, read_mcap, require_mcap_extra,
+from trocar.errors import MissingExtraError, ValidationError
+from trocar.io.mcap import (
+    EVENT_COLUMNS,
+    SCHEMAS,
+    McapSink,
+    decode,
+    expected_counts,
+    layout_path,
+    mcap_file_status,
+    read_mcap,
+    require_mcap_extra,
     write_trace_mcap,
 )
-from trocar.io.mcap._writer import _quat_from_matrix, _quat_z_to  # noqa: E402
-from trocar.runner import Trace  # noqa: E402
+from trocar.io.mcap._writer import _quat_from_matrix, _quat_z_to
+from trocar.runner import Trace
 
 
 def make_trace(ticks: int = 400, seed: int = 0, moving: bool = True) -> Trace:
@@ -55,7 +62,7 @@ def test_channels_schemas_counts_values_and_times_read_back(tmp_path):
     by = c.by_topic()
     cols = tr.columns
     # counts, computed here from the documented rules (not by the writer's own function)
-    fin = lambda name: int(np.isfinite(np.c_[cols[name + "_x"], cols[name + "_y"], cols[name + "_z"]]).all(axis=1).sum())  # noqa: E731
+    fin = lambda name: int(np.isfinite(np.c_[cols[name + "_x"], cols[name + "_y"], cols[name + "_z"]]).all(axis=1).sum())
     assert len(by["/tf/tip"]) == len(tr) and len(by["/tf/tip_desired"]) == len(tr)
     assert len(by["/tf/tip_measured"]) == fin("p_tip_measured_world") == len(tr) - 10
     assert len(by["/state"]) == len(by["/scene/rod"]) == len(by["/scene/wall"]) == len(tr)

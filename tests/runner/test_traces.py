@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -89,10 +88,11 @@ def test_runner_writes_the_traces_asked_for_and_the_records_do_not_change(tmp_pa
     traced = run_study(TOY, tmp_path / "traced", executor="inprocess", traces="0,2-3")
     assert sorted(p.stem for p in (tmp_path / "traced" / "traces").glob("*.parquet")) == ["0", "2", "3"]
     assert not (tmp_path / "plain" / "traces").exists()
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "duration_s"} for r in rows]  # noqa: E731
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "duration_s"} for r in rows]
     assert strip(plain.rows) == strip(traced.rows)
     # the stored trace is the trial's own: re-run it alone
     import trocar_trace_toy as toy
+
     from trocar.runner import trial_rng
 
     out = toy.STUDY.trial({"i": 2, **toy.STUDY.options}, trial_rng(0, (2,)), trace=True)

@@ -11,8 +11,8 @@ import pytest
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'trocar[mcap]')")
 pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support not installed (pip install 'trocar[mcap]')")
 
-from trocar.io.mcap import expected_counts, export_run_mcap, mcap_entries, read_mcap  # noqa: E402
-from trocar.runner import read_trace, run_study  # noqa: E402
+from trocar.io.mcap import expected_counts, export_run_mcap, mcap_entries, read_mcap
+from trocar.runner import read_trace, run_study
 
 HERE = Path(__file__).resolve().parent
 TOY = "trocar_trace_toy:STUDY"

@@ -16,16 +16,66 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
-from trocar.io.mcap._channels import EVENT_COLUMNS, EVENTS_TOPIC, FRAMES, PORT_TOPIC, SCENE_TOPICS, SCHEMAS, STATE_TOPIC
-from trocar.io.mcap._export import MCAP_DIR, export_run_mcap, mcap_entries, run_metadata, trace_metadata, write_trial_mcap
-from trocar.io.mcap._reader import McapContents, McapMessage, decode, mcap_file_status, read_mcap
-from trocar.io.mcap._writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, McapSink, expected_counts, require_mcap_extra, write_trace_mcap
+from trocar.io.mcap._channels import (
+    EVENT_COLUMNS,
+    EVENTS_TOPIC,
+    FRAMES,
+    PORT_TOPIC,
+    SCENE_TOPICS,
+    SCHEMAS,
+    STATE_TOPIC,
+)
+from trocar.io.mcap._export import (
+    MCAP_DIR,
+    export_run_mcap,
+    mcap_entries,
+    run_metadata,
+    trace_metadata,
+    write_trial_mcap,
+)
+from trocar.io.mcap._reader import (
+    McapContents,
+    McapMessage,
+    decode,
+    mcap_file_status,
+    read_mcap,
+)
+from trocar.io.mcap._writer import (
+    COMPRESSIONS,
+    DEFAULT_CHUNK_SIZE,
+    McapSink,
+    expected_counts,
+    require_mcap_extra,
+    write_trace_mcap,
+)
 
 __all__ = [
-    "write_trace_mcap", "expected_counts", "McapSink", "read_mcap", "decode", "mcap_file_status", "McapContents", "McapMessage",
-    "layout_path", "FRAMES", "EVENT_COLUMNS", "SCHEMAS", "STATE_TOPIC", "EVENTS_TOPIC", "PORT_TOPIC", "SCENE_TOPICS", "COMPRESSIONS",
-    "DEFAULT_CHUNK_SIZE", "require_mcap_extra", "LAYOUT_NAME", "MCAP_DIR", "export_run_mcap", "mcap_entries", "run_metadata",
-    "trace_metadata", "write_trial_mcap",
+    "COMPRESSIONS",
+    "DEFAULT_CHUNK_SIZE",
+    "EVENTS_TOPIC",
+    "EVENT_COLUMNS",
+    "FRAMES",
+    "LAYOUT_NAME",
+    "MCAP_DIR",
+    "PORT_TOPIC",
+    "SCENE_TOPICS",
+    "SCHEMAS",
+    "STATE_TOPIC",
+    "McapContents",
+    "McapMessage",
+    "McapSink",
+    "decode",
+    "expected_counts",
+    "export_run_mcap",
+    "layout_path",
+    "mcap_entries",
+    "mcap_file_status",
+    "read_mcap",
+    "require_mcap_extra",
+    "run_metadata",
+    "trace_metadata",
+    "write_trace_mcap",
+    "write_trial_mcap",
 ]
 
 LAYOUT_NAME = "trocar-foxglove-layout.json"

@@ -11,14 +11,15 @@ same foxglove-sdk). Before a file is written the manifest records it as ``"writi
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 from trocar.io.mcap._channels import SCHEMAS
 from trocar.io.mcap._reader import mcap_file_status
 from trocar.io.mcap._writer import DEFAULT_CHUNK_SIZE, write_trace_mcap
 
-__all__ = ["run_metadata", "trace_metadata", "write_trial_mcap", "mcap_entries", "export_run_mcap", "MCAP_DIR"]
+__all__ = ["MCAP_DIR", "export_run_mcap", "mcap_entries", "run_metadata", "trace_metadata", "write_trial_mcap"]
 
 MCAP_DIR = "mcap"
 _RUN_KEYS = ("command", "seed", "started_at", "versions", "platform")

@@ -14,7 +14,7 @@ from typing import Any
 
 from trocar.io.mcap._writer import require_mcap_extra
 
-__all__ = ["McapContents", "McapMessage", "read_mcap", "decode", "mcap_file_status"]
+__all__ = ["McapContents", "McapMessage", "decode", "mcap_file_status", "read_mcap"]
 
 
 @dataclass(frozen=True)

@@ -13,15 +13,24 @@ import json
 import math
 import queue
 import threading
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from trocar.errors import MissingExtraError, ValidationError
-from trocar.io.mcap._channels import EVENT_COLUMNS, EVENTS_TOPIC, FRAMES, PORT_TOPIC, SCENE_VECTORS, STATE_SCHEMA_NAME, STATE_TOPIC
+from trocar.io.mcap._channels import (
+    EVENT_COLUMNS,
+    EVENTS_TOPIC,
+    FRAMES,
+    PORT_TOPIC,
+    SCENE_VECTORS,
+    STATE_SCHEMA_NAME,
+    STATE_TOPIC,
+)
 
-__all__ = ["McapSink", "write_trace_mcap", "COMPRESSIONS", "require_mcap_extra", "DEFAULT_CHUNK_SIZE"]
+__all__ = ["COMPRESSIONS", "DEFAULT_CHUNK_SIZE", "McapSink", "require_mcap_extra", "write_trace_mcap"]
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
@@ -128,7 +137,11 @@ class McapSink:
         if not (isinstance(scene_period_s, (int, float)) and 0.0 <= scene_period_s <= 10.0):
             raise ValidationError(f"Expected scene_period_s in [0, 10] s, got {scene_period_s!r}")
         fg = require_mcap_extra("foxglove", "writing MCAP logs")
-        from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
+        from foxglove.channels import (
+            FrameTransformChannel,
+            LogChannel,
+            SceneUpdateChannel,
+        )
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         self._m = require_mcap_extra("foxglove.messages", "writing MCAP logs")
@@ -384,7 +397,7 @@ class McapSink:
         if self._image_error is not None:
             raise self._image_error
 
-    def __enter__(self) -> "McapSink":
+    def __enter__(self) -> McapSink:
         return self
 
     def __exit__(self, *exc) -> None:
