@@ -59,7 +59,7 @@ from trocar.calibration._homing_errors import (
 )
 from trocar.calibration._sweep_log import LogAnalysis, SweepSegment, WallContact, analyse_log
 from trocar.errors import ValidationError
-from trocar.system import EVENT, LeafSystem, Record
+from trocar._contract import EVENT, LeafSystem, Record
 
 __all__ = [
     "HomingError",

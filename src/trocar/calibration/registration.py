@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array
+from trocar._validation import check_array
 
 __all__ = [
     "RigidRegistration",

@@ -27,7 +27,7 @@ import numpy as np
 
 from trocar.control._damped import damped_least_squares3
 from trocar.errors import ValidationError
-from trocar.geometry import check_choice, check_positive, check_vector
+from trocar._validation import check_choice, check_positive, check_vector
 from trocar.instruments import InstrumentModel, RigidShaft, ShaftMeasurement
 
 __all__ = [

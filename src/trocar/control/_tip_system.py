@@ -47,9 +47,9 @@ import numpy as np
 
 from trocar.control._tip_controller import TipStepParameters, tip_update
 from trocar.errors import ValidationError
-from trocar.geometry import check_choice, check_positive
+from trocar._validation import check_choice, check_positive
 from trocar.instruments import InstrumentModel, RigidShaft, ShaftMeasurement
-from trocar.system import EVENT, LeafSystem, Record, check_rate
+from trocar._contract import EVENT, LeafSystem, Record, check_rate
 
 __all__ = ["TipControllerInputs", "TipControllerOutputs", "TipController", "FALLBACKS"]
 

@@ -33,9 +33,9 @@ from typing import Literal
 
 from trocar.control._tip_system import FALLBACKS, TipController, TipControllerInputs, TipControllerOutputs
 from trocar.errors import ValidationError
-from trocar.geometry import check_choice, check_positive
+from trocar._validation import check_choice, check_positive
 from trocar.instruments import FlexedShaftModel, FlexibleShaft, RigidShaft
-from trocar.system import EVENT
+from trocar._contract import EVENT
 
 __all__ = [
     "FlexionControlInputs",

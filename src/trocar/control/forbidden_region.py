@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.geometry import Plane, check_positive, check_unit_vector, check_vector, clamp_to_half_space
+from trocar.geometry import Plane, clamp_to_half_space
+from trocar._validation import check_positive, check_unit_vector, check_vector
 
 __all__ = ["ForbiddenRegionFixture", "FixtureOutput"]
 

@@ -31,8 +31,8 @@ from enum import Enum
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_vector
-from trocar.system import EVENT, LeafSystem, Record, check_rate
+from trocar._validation import check_positive, check_vector
+from trocar._contract import EVENT, LeafSystem, Record, check_rate
 
 __all__ = ["SafetyState", "SafetyInputs", "SafetyOutputs", "SafetyMonitor", "EVENTS"]
 

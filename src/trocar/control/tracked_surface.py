@@ -30,7 +30,8 @@ import numpy as np
 
 from trocar.control.forbidden_region import FixtureOutput, ForbiddenRegionFixture
 from trocar.errors import ValidationError
-from trocar.geometry import Plane, check_positive, check_unit_vector, check_vector
+from trocar.geometry import Plane
+from trocar._validation import check_positive, check_unit_vector, check_vector
 
 __all__ = ["fit_tangent_plane", "TrackedSurfaceFixture", "TrackedDepthGuidance", "MODES", "LEAD_MODES"]
 

@@ -4,7 +4,7 @@ Conventions (see ``docs/conventions.md``): SI units; ``R_a_b`` maps frame-``b`` 
 into frame ``a``; ``T_a_b`` the same for homogeneous 4x4 transforms.
 """
 
-from trocar.geometry._checks import (
+from trocar._validation import (
     check_array,
     check_choice,
     check_in_range,

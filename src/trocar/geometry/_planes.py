@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.geometry._checks import check_array, check_points, check_unit_vector, check_vector
+from trocar._validation import check_array, check_points, check_unit_vector, check_vector
 
 __all__ = ["Plane", "signed_distance", "project_onto_plane", "clamp_to_half_space"]
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trocar.geometry._checks import check_array
+from trocar._validation import check_array
 
 __all__ = ["span_projection", "kernel_projection", "projection_rank", "RANK_RTOL"]
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trocar.geometry._checks import check_array, check_rotation_matrix, check_unit_vector, check_vector
+from trocar._validation import check_array, check_rotation_matrix, check_unit_vector, check_vector
 
 __all__ = [
     "skew",

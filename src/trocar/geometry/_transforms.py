@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trocar.geometry._checks import check_points, check_rotation_matrix, check_transform, check_vector
+from trocar._validation import check_points, check_rotation_matrix, check_transform, check_vector
 
 __all__ = [
     "transform_from",

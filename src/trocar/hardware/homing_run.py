@@ -39,7 +39,7 @@ from trocar.calibration.homing import (
     ServoCommandInputs,
 )
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.hardware import dynamixel as dx
 from trocar.system import (
     EVENT,

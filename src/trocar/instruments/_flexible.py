@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_in_range, check_positive, check_vector
+from trocar._validation import check_in_range, check_positive, check_vector
 from trocar.instruments._cantilever import PHI0_MAX_RAD, cantilever_table
 
 __all__ = [

@@ -29,7 +29,7 @@ from typing import ClassVar, Literal, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_choice, check_positive
+from trocar._validation import check_choice, check_positive
 from trocar.instruments._flexible import FlexibleShaft
 
 __all__ = ["ShaftMeasurement", "ShaftFit", "InstrumentModel", "InstrumentFitError", "FlexedShaftModel"]

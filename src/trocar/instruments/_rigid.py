@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_vector
+from trocar._validation import check_positive, check_vector
 
 if TYPE_CHECKING:
     from trocar.instruments._model import ShaftFit, ShaftMeasurement

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.integrate import solve_bvp
 
 from trocar.errors import TrocarError, ValidationError
-from trocar.geometry import check_positive, check_rotation_matrix, check_vector
+from trocar._validation import check_positive, check_rotation_matrix, check_vector
 
 __all__ = [
     "ElasticaSolution",

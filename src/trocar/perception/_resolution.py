@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 
 __all__ = ["StereoOptics", "depth_resolution", "TABLE_I_OPTICS", "EYE_TESTBED_OPTICS"]
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from trocar._optional import require
 from trocar.errors import ValidationError
-from trocar.geometry import check_array, check_positive, check_rotation_matrix
+from trocar._validation import check_array, check_positive, check_rotation_matrix
 
 __all__ = [
     "StereoCamera",

@@ -31,7 +31,7 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
-from trocar.system import EVENT, LeafSystem, Record, all_finite, check_rate
+from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_rate
 
 __all__ = ["StereoPair", "ToolPrediction", "TrackerInputs", "SurfaceTrackerOutputs", "ToolTrackerOutputs", "SurfaceTrackerSystem", "ToolTrackerSystem"]
 

@@ -69,8 +69,8 @@ import numpy as np
 from numba import njit
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array, check_positive
-from trocar.system import EVENT, LeafSystem, Record, check_rate
+from trocar._validation import check_array, check_positive
+from trocar._contract import EVENT, LeafSystem, Record, check_rate
 
 __all__ = [
     "ToolKalmanFilter",

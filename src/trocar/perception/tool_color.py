@@ -39,7 +39,7 @@ from numba import njit
 
 from trocar._optional import require
 from trocar.errors import ValidationError
-from trocar.geometry import check_array, check_positive
+from trocar._validation import check_array, check_positive
 from trocar.perception import StereoCamera
 
 __all__ = [

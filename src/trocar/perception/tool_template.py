@@ -35,7 +35,7 @@ from numba import njit
 
 from trocar._optional import require
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.perception import StereoCamera
 from trocar.perception.tool_color import ImageToolEstimate, StereoToolEstimate, stereo_estimate
 

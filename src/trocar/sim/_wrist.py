@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.geometry import check_positive, check_vector
+from trocar._validation import check_positive, check_vector
 from trocar.system import LeafSystem, Record
 
 __all__ = ["WristInputs", "WristOutputs", "WristPDPlant", "WristSensor", "WristSensorOutputs"]

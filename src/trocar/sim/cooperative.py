@@ -54,7 +54,8 @@ from trocar.control.fixtures import (
     alignment_error,
 )
 from trocar.errors import ValidationError
-from trocar.geometry import Plane, check_positive, matrix_from_rotation_vector
+from trocar.geometry import Plane, matrix_from_rotation_vector
+from trocar._validation import check_positive
 from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite
 
 __all__ = [

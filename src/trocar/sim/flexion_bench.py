@@ -49,7 +49,8 @@ from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyInputs, SafetyMonitor, SafetyState
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, matrix_from_rotation_vector
+from trocar.geometry import matrix_from_rotation_vector
+from trocar._validation import check_positive
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, RigidShaft, flexural_rigidity
 from trocar.sim._wrist import WristPDPlant
 from trocar.sim.flexion_rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.system import LeafSystem, Record, check_rate
 
 __all__ = ["SubjectTraits", "sample_traits", "SyntheticSubject", "controller_order", "WILLIAMS_SQUARE_4", "OperatorInputs", "OperatorOutputs", "OperatorSystem"]

@@ -33,7 +33,7 @@ import numba
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_vector
+from trocar._validation import check_positive, check_vector
 
 __all__ = ["TipLoad", "RodSolution", "DiscreteRod", "STEEL_DENSITY_KG_M3", "elastica_comparison"]
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.system import (
     Diagram,
     DiagramBuilder,

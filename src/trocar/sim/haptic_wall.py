@@ -32,7 +32,7 @@ import numpy as np
 
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_unit_vector
+from trocar._validation import check_positive, check_unit_vector
 from trocar.sim.haptic_tracking import (
     JointDrive,
     _encoder,

@@ -64,7 +64,7 @@ from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, TrackedSurfaceFixture
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, _first_seen_counts, initial_wrist

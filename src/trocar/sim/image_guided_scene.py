@@ -44,7 +44,7 @@ import numpy as np
 
 from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.perception import StereoCamera, SurfaceTracker, bspline_basis
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.stereo_scenes import StereoScene, default_stereo_camera, random_texture

@@ -49,7 +49,7 @@ import numpy as np
 
 from trocar._optional import require
 from trocar.errors import ValidationError
-from trocar.geometry import check_in_range, check_positive, check_unit_vector, check_vector
+from trocar._validation import check_in_range, check_positive, check_unit_vector, check_vector
 from trocar.perception.tool_color import StereoColourTracker
 from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
 from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence

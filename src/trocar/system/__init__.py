@@ -16,9 +16,9 @@ See ``docs/architecture.md`` for the contract in full and a diagram walked throu
 from trocar.system._diagram import FRAME_AND_UNIT_TOKENS, Diagram, DiagramBuilder, WiringError
 from trocar.system._executor import Executor, PeriodicSchedule, SimulatedClock
 from trocar.system._realtime import TIMING_KEYS, RealTimeExecutor, read_steal_ticks
-from trocar.system._records import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
+from trocar._contract import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
 from trocar.system._recorder import ConstantSource, ExternalSource, FunctionSource, NoOutputs, Recorder
-from trocar.system._system import EVENT, GeneratorSnapshot, LeafSystem, check_rate
+from trocar._contract import EVENT, GeneratorSnapshot, LeafSystem, check_rate
 
 __all__ = [
     "Record",

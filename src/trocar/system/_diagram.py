@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.system._records import freeze_array, is_record_type, record_fields, type_fits, type_name, value_fits
-from trocar.system._system import GeneratorSnapshot, LeafSystem, check_rate
+from trocar._contract._records import freeze_array, is_record_type, record_fields, type_fits, type_name, value_fits
+from trocar._contract._leaf import GeneratorSnapshot, LeafSystem, check_rate
 
 __all__ = ["DiagramBuilder", "Diagram", "WiringError", "FRAME_AND_UNIT_TOKENS"]
 

@@ -23,7 +23,7 @@ import math
 from typing import Callable, Protocol
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.system._diagram import Diagram
 
 __all__ = ["Executor", "PeriodicSchedule", "SimulatedClock"]

@@ -9,8 +9,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.system._records import Record
-from trocar.system._system import EVENT, LeafSystem, check_rate
+from trocar._contract._records import Record
+from trocar._contract._leaf import EVENT, LeafSystem, check_rate
 
 __all__ = ["Recorder", "NoOutputs", "ConstantSource", "FunctionSource", "ExternalSource"]
 

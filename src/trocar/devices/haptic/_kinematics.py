@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trocar.errors import SingularJacobianError, ValidationError
-from trocar.geometry import check_array, check_positive
+from trocar._validation import check_array, check_positive
 
 __all__ = [
     "HapticInterface",

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array
+from trocar._validation import check_array
 from trocar.devices.haptic._kinematics import HapticInterface
 
 __all__ = ["RenderedWrench", "joint_torques_from_wrench", "render_wrench"]

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array, check_positive
+from trocar._validation import check_array, check_positive
 from trocar.devices.haptic._kinematics import LinkLengths
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.devices.haptic._kinematics import (
     HapticInterface,
     rotation_condition_number,

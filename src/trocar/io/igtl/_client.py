@@ -14,7 +14,7 @@ import socket
 import time
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.io.igtl._endpoint import Endpoint
 
 __all__ = ["IgtlClient"]

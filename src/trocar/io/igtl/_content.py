@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array
+from trocar._validation import check_array
 from trocar.io.igtl._errors import MalformedBodyError, NonRigidTransformError
 from trocar.io.igtl._header import ENCODING_ASCII, ENCODING_UTF8
 

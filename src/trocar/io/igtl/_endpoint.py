@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from trocar.geometry import check_positive
+from trocar._validation import check_positive
 from trocar.io.igtl._codec import DEFAULT_MAX_BODY_BYTES, Message, decode_body, encode
 from trocar.io.igtl._content import DEFAULT_RIGID_ATOL
 from trocar.io.igtl._crc import crc64, warm_up

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array
+from trocar._validation import check_array
 from trocar.io.igtl._errors import MalformedBodyError
 
 __all__ = ["Image", "SCALAR_TYPES"]

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_array
+from trocar._validation import check_array
 from trocar.io.igtl._errors import MalformedBodyError
 
 __all__ = ["PolyData", "mesh_grid"]

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_transform
+from trocar._validation import check_positive, check_transform
 from trocar.io.igtl._address import parse_connect
 from trocar.io.igtl._client import IgtlClient
 from trocar.io.igtl._codec import Message

@@ -1,0 +1,25 @@
+"""The component contract's types: port records and the leaf-system base class.
+
+They sit below every layer (beside the validators and the errors) so that the pure layers
+(``control``, ``perception``, ``calibration``) can implement the contract without importing
+:mod:`trocar.system`, which wires and runs components (diagrams, executors, sinks) and sits
+above them. Users import these names from :mod:`trocar.system`, which re-exports them.
+"""
+
+from trocar._contract._leaf import EVENT, GeneratorSnapshot, LeafSystem, check_rate
+from trocar._contract._records import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
+
+__all__ = [
+    "Record",
+    "all_finite",
+    "check_finite",
+    "freeze_array",
+    "is_record_type",
+    "record_fields",
+    "records_equal",
+    "type_fits",
+    "LeafSystem",
+    "EVENT",
+    "GeneratorSnapshot",
+    "check_rate",
+]
