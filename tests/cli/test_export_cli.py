@@ -53,3 +53,19 @@ def test_reproduce_mcap_then_export_and_check(tmp_path, capsys):
     assert (out / "mcap" / "2.mcap").read_bytes() == data
     m = json.loads((out / "manifest.json").read_text())
     assert m["mcap"]["2"]["status"] == "complete" and m["status"] == "ok"
+
+
+def test_a_missing_mcap_extra_is_one_line_and_exit_2_before_any_trial(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # import foxglove -> ImportError, as on a core install
+    out = tmp_path / "run"
+    assert main(["reproduce", TOY, "--out", str(out), "--mcap", "--in-process", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'trocar[mcap]'" in err and "foxglove-sdk" in err
+    assert not (out / "trials.jsonl").exists()
+    assert main(["reproduce", TOY, "--out", str(out), "--traces", "first", "--in-process", "--no-progress"]) == 0  # traces need no extra
+    assert (out / "traces" / "0.parquet").exists()
+    capsys.readouterr()
+    assert main(["export", str(out), "--mcap"]) == 2
+    assert "pip install 'trocar[mcap]'" in capsys.readouterr().err
