@@ -20,6 +20,8 @@ nav:
       - Haptic interface: haptic.md
       - Simulation: simulation.md
       - OpenIGTLink: openigtlink.md
+      - The live bench: live.md
+      - Viewing runs (MCAP, Foxglove): viewing.md
       - Runner: runner.md
   - API reference:
       - geometry: api/geometry.md
@@ -35,6 +37,7 @@ nav:
       - hardware: api/hardware.md
       - io: api/io.md
       - io.igtl: api/io.igtl.md
+      - io.mcap: api/io.mcap.md
       - runner: api/runner.md
 plugins:
   - search

@@ -124,6 +124,8 @@ class McapSink:
         ``/scene/rod`` (and a moving ``/scene/wall``) at most once per this period (0: every tick). A 1 kHz loop
         needs no 1 kHz scene: a viewer draws at display rate; the poses and ``/state`` stay at every tick.
 
+    Notes
+    -----
     :meth:`image` queues a frame for a writer thread (images never encode on the caller's thread); the
     other messages are encoded on the caller's thread (the per-tick cost, ``benchmarks/bench_mcap.py``).
     """
