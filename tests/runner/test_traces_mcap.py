@@ -11,7 +11,8 @@ import pytest
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'trocar[mcap]')")
 pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support not installed (pip install 'trocar[mcap]')")
 
-from trocar.io.mcap import expected_counts, export_run_mcap, mcap_entries, read_mcap
+from trocar.io.mcap import expected_counts, read_mcap
+from trocar.runner import export_run_mcap, mcap_entries
 from trocar.runner import read_trace, run_study
 
 HERE = Path(__file__).resolve().parent
@@ -52,7 +53,7 @@ def test_mcap_per_trial_matches_its_trace_and_export_rebuilds_the_same_bytes(tmp
 
 
 def test_a_run_killed_while_writing_an_mcap_says_so_and_resume_writes_it_again(tmp_path, monkeypatch):
-    import trocar.io.mcap._export as ex
+    import trocar.runner._mcap as ex
 
     out = tmp_path / "k"
     real = ex.write_trace_mcap

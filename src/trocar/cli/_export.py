@@ -18,12 +18,8 @@ def export(
     wait: bool = typer.Option(False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."),
 ) -> int:
     """Rebuild the MCAP logs of a run from its stored per-tick traces, deterministically."""
-    from trocar.io.mcap import (
-        COMPRESSIONS,
-        export_run_mcap,
-        mcap_entries,
-        require_mcap_extra,
-    )
+    from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
+    from trocar.runner import export_run_mcap, mcap_entries
     from trocar.runner._run import parse_trial_selection
 
     if not run_dir.is_dir():

@@ -1,13 +1,15 @@
 """Study runner and run directories (I/O)."""
 
 from trocar.runner._grid import Trial, expand_grid, trial_rng
+from trocar.runner._mcap import export_run_mcap, mcap_entries
 from trocar.runner._registry import available_studies, get_study
 from trocar.runner._report import rebuild_report
-from trocar.runner._run import EXECUTORS, StudyRun, load_rows, run_study
+from trocar.runner._run import EXECUTORS, StudyRun, run_study
 from trocar.runner._rundir import (
     RunDirectory,
     RunDirectoryLock,
     dependency_versions,
+    load_rows,
     platform_info,
     prepare_run_directory,
     read_json,
@@ -22,6 +24,8 @@ __all__ = [
     "Trial",
     "expand_grid",
     "trial_rng",
+    "export_run_mcap",
+    "mcap_entries",
     "available_studies",
     "get_study",
     "rebuild_report",

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from trocar.runner._rundir import RunDirectory, RunDirectoryLock, read_json, to_jsonable, write_json
+from trocar.runner._rundir import RunDirectory, RunDirectoryLock, load_rows, read_json, to_jsonable, write_json
 from trocar.runner._study import ReportContent, Study
 
 __all__ = ["write_report", "rebuild_report", "render_html"]
@@ -116,7 +116,6 @@ def rebuild_report(out, *, wait: bool = False) -> tuple[Path, ReportContent]:
     """
     from trocar.errors import ValidationError
     from trocar.runner._registry import get_study
-    from trocar.runner._run import load_rows
 
     out = Path(out)
     if not (out / "manifest.json").exists():

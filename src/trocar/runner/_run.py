@@ -36,13 +36,13 @@ from trocar.errors import ValidationError
 from trocar.runner._execute import run_in_pool, run_in_process, run_on_dask
 from trocar.runner._grid import Trial, expand_grid
 from trocar.runner._registry import get_study, study_reference
-from trocar.runner._rundir import RunDirectory, RunDirectoryLock, to_jsonable
+from trocar.runner._report import write_report
+from trocar.runner._rundir import META_COLUMNS, RunDirectory, RunDirectoryLock, load_rows, rows_from_table, to_jsonable
 from trocar.runner._study import Study
 
-__all__ = ["StudyRun", "run_study", "rows_from_table", "load_rows", "EXECUTORS", "parse_trial_selection"]
+__all__ = ["StudyRun", "run_study", "EXECUTORS", "parse_trial_selection"]
 
 EXECUTORS = ("inprocess", "pool", "dask")
-META_COLUMNS = ("trial_id", "status", "error", "traceback", "attempts", "duration_s")
 JOURNAL = "trials.jsonl"
 
 
@@ -141,28 +141,6 @@ def _table_from_rows(rows: list[dict]):
         except (pa.ArrowInvalid, pa.ArrowTypeError):
             arrays[c] = pa.array([None if v is None else str(v) for v in values])
     return pa.table(arrays)
-
-
-def rows_from_table(table) -> list[dict]:
-    """Successful rows (``status == "ok"``) of a records table, without the bookkeeping columns."""
-    rows = []
-    for r in table.to_pylist():
-        if r.get("status") != "ok":
-            continue
-        rows.append({k: v for k, v in r.items() if k not in META_COLUMNS or k == "trial_id"})
-    return rows
-
-
-def load_rows(out: Path) -> tuple[list[dict], list[dict]]:
-    """``(ok_rows, failed_rows)`` from ``out/records.parquet``."""
-    import pyarrow.parquet as pq
-
-    path = Path(out) / "records.parquet"
-    if not path.exists():
-        raise ValidationError(f"Expected a run directory with records.parquet, got {str(out)!r} (no records.parquet)")
-    table = pq.read_table(path)
-    failed = [r for r in table.to_pylist() if r.get("status") != "ok"]
-    return rows_from_table(table), failed
 
 
 def parse_trial_selection(spec: str, n: int, option: str = "--mcap-trials") -> list[int]:
@@ -418,13 +396,13 @@ def _carry_over_outputs(run: RunDirectory, old: dict, finished: set) -> None:
 
 
 def _run_metadata(manifest: dict) -> dict:
-    from trocar.io.mcap._export import run_metadata  # pure: no optional import
+    from trocar.runner._mcap import run_metadata  # pure: no optional import
 
     return run_metadata(manifest)
 
 
 def _write_mcap(run: RunDirectory, trace, meta: dict, compression: str) -> dict:
-    from trocar.io.mcap import write_trial_mcap
+    from trocar.runner._mcap import write_trial_mcap
 
     return write_trial_mcap(run.path, run.manifest, trace, meta, save=run.save_manifest, compression=compression)
 
@@ -463,7 +441,6 @@ def _finish_run(st: Study, run: RunDirectory, out: Path, trials, axes, entries, 
     summary["trials"] = {"total": len(trials), "failed": failed}
     run.write_summary(summary)
 
-    from trocar.runner._report import write_report
 
     run.manifest["config"]["cluster"] = cluster_info
     run.finish("ok" if failed == 0 else "ok_with_failures", release=False, trials_total=len(trials), trials_failed=failed, trials_resumed=len(finished), run_time_s=time.perf_counter() - t0)

@@ -35,9 +35,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from trocar.errors import RunDirectoryError
+from trocar.errors import RunDirectoryError, ValidationError
 
 __all__ = [
+    "META_COLUMNS",
+    "rows_from_table",
+    "load_rows",
     "RunDirectory",
     "RunDirectoryLock",
     "prepare_run_directory",
@@ -100,6 +103,32 @@ def write_json(path: Path, data: Any) -> None:
 
 def read_json(path: Path) -> Any:
     return json.loads(Path(path).read_text())
+
+
+#: The bookkeeping columns of ``records.parquet`` (beside the study's own).
+META_COLUMNS = ("trial_id", "status", "error", "traceback", "attempts", "duration_s")
+
+
+def rows_from_table(table) -> list[dict]:
+    """Successful rows (``status == "ok"``) of a records table, without the bookkeeping columns."""
+    rows = []
+    for r in table.to_pylist():
+        if r.get("status") != "ok":
+            continue
+        rows.append({k: v for k, v in r.items() if k not in META_COLUMNS or k == "trial_id"})
+    return rows
+
+
+def load_rows(out: Path) -> tuple[list[dict], list[dict]]:
+    """``(ok_rows, failed_rows)`` from ``out/records.parquet``."""
+    import pyarrow.parquet as pq
+
+    path = Path(out) / "records.parquet"
+    if not path.exists():
+        raise ValidationError(f"Expected a run directory with records.parquet, got {str(out)!r} (no records.parquet)")
+    table = pq.read_table(path)
+    failed = [r for r in table.to_pylist() if r.get("status") != "ok"]
+    return rows_from_table(table), failed
 
 
 def write_trace(path, trace, meta: Mapping[str, Any] | None = None) -> Path:

@@ -25,14 +25,6 @@ from trocar.io.mcap._channels import (
     SCHEMAS,
     STATE_TOPIC,
 )
-from trocar.io.mcap._export import (
-    MCAP_DIR,
-    export_run_mcap,
-    mcap_entries,
-    run_metadata,
-    trace_metadata,
-    write_trial_mcap,
-)
 from trocar.io.mcap._reader import (
     McapContents,
     McapMessage,
@@ -56,7 +48,6 @@ __all__ = [
     "EVENT_COLUMNS",
     "FRAMES",
     "LAYOUT_NAME",
-    "MCAP_DIR",
     "PORT_TOPIC",
     "SCENE_TOPICS",
     "SCHEMAS",
@@ -66,16 +57,11 @@ __all__ = [
     "McapSink",
     "decode",
     "expected_counts",
-    "export_run_mcap",
     "layout_path",
-    "mcap_entries",
     "mcap_file_status",
     "read_mcap",
     "require_mcap_extra",
-    "run_metadata",
-    "trace_metadata",
     "write_trace_mcap",
-    "write_trial_mcap",
 ]
 
 LAYOUT_NAME = "trocar-foxglove-layout.json"

@@ -75,7 +75,7 @@ def mcap_entries(run_path) -> dict[str, dict]:
     """Each MCAP file of a run directory with its state: ``"complete"``, ``"cut"`` (the manifest says
     ``"writing"`` or the file has no footer; ``readable_messages`` are those of its complete chunks) or
     ``"missing"``."""
-    from trocar.runner import read_json
+    from trocar.runner._rundir import read_json
 
     run_path = Path(run_path)
     manifest = read_json(run_path / "manifest.json") if (run_path / "manifest.json").exists() else {}
@@ -98,7 +98,7 @@ def export_run_mcap(run_path, *, select: Callable[[list[int]], Iterable[int]] | 
     file written (``trial_id``, ``messages``, ``bytes``, ``was``: the state before, from :func:`mcap_entries`).
     """
     from trocar.errors import ValidationError
-    from trocar.runner import RunDirectoryLock, read_json, read_trace, write_json
+    from trocar.runner._rundir import RunDirectoryLock, read_json, read_trace, write_json
 
     run_path = Path(run_path)
     if not (run_path / "manifest.json").exists():
