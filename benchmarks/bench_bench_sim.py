@@ -34,8 +34,8 @@ from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.io.igtl import IgtlClient, Message, Transform
 from trocar.sim.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
-from trocar.sim.flexion_bench import BenchGeometry, run_flexion_trial, supervised_wrist_command
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial, supervised_wrist_command
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
 DURATION_S = float(os.environ.get("TROCAR_BENCH_SIM_S", "20"))
 SUBJECTS = int(os.environ.get("TROCAR_BENCH_SIM_SUBJECTS", "3"))

@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 
-from trocar.sim.haptic_tracking import (
+from trocar.sim.haptic.tracking import (
     TrackingConfig,
     simulate_tracking,
     simulate_tracking_kernel,
 )
-from trocar.sim.haptic_wall import WallConfig, simulate_wall, simulate_wall_kernel
+from trocar.sim.haptic.wall import WallConfig, simulate_wall, simulate_wall_kernel
 
 
 def _best_of(f, n):

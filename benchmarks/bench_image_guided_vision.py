@@ -4,8 +4,8 @@ reads the clock):
 - the surface tracking of the endoscope sequence (render the breathing silicone at 160 x 120, then
   :class:`~trocar.perception.SurfaceTracker` on the 104 x 104 ROI), which ``TrackedSurfaceSequence``
   used to time into ``seconds_per_frame``;
-- :class:`~trocar.sim.image_guided_vision.RenderedToolTracker.measure` (composite the rod into the 640 x 480
-  frames, the colour tracker, triangulation), which ``python -m trocar.sim.image_guided_vision`` used to
+- :class:`~trocar.sim.image_guided.vision.RenderedToolTracker.measure` (composite the rod into the 640 x 480
+  frames, the colour tracker, triangulation), which ``python -m trocar.sim.image_guided.vision`` used to
   time into its ``ms/frame`` column.
 
 Run: ``.venv/bin/python -m pytest benchmarks/bench_image_guided_vision.py -s`` (``ms_per_frame`` in each
@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided_scene import BreathingSurface, _track
-from trocar.sim.image_guided_vision import RenderedToolTracker, bench_tip_path, run_path
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.image_guided.scene import BreathingSurface, _track
+from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path
 
 DURATION_S = 1.0
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from trocar.perception import SurfaceTracker, disparity_from_opencv
-from trocar.sim.stereo_scenes import default_stereo_camera, deforming_surface_scene
+from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene
 
 N_FRAMES = 30
 

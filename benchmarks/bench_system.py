@@ -88,8 +88,8 @@ FLEXION_S = 2.0
 
 
 def _flexion(run, seed: int):
-    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-    from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+    from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     geo = BenchGeometry.from_config(BenchConfig())
     subject = SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 1), surface_center=geo.surface_center,
@@ -98,14 +98,14 @@ def _flexion(run, seed: int):
 
 
 def test_flexion_diagram_and_legacy_loop_agree_bitwise():
-    from trocar.sim.flexion_bench import run_flexion_trial
+    from trocar.sim.flexion.bench import run_flexion_trial
 
     a, b = _flexion(run_flexion_trial, 3), _flexion(_legacy_benches.run_flexion_trial, 3)
     assert np.array_equal(a.p_tip_true, b.p_tip_true) and np.array_equal(a.p_tip_desired, b.p_tip_desired)
 
 
 def test_bench_flexion_diagram(benchmark, ratios):
-    from trocar.sim.flexion_bench import run_flexion_trial
+    from trocar.sim.flexion.bench import run_flexion_trial
 
     benchmark.pedantic(_flexion, args=(run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1)
     ratios.record("flexion trial, 2 s (Flex-Track)", "ours", benchmark)

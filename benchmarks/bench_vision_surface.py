@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from trocar.perception import SurfaceTracker, disparity_from_opencv
-from trocar.sim.stereo_scenes import deforming_surface_scene
+from trocar.sim.render.stereo_scenes import deforming_surface_scene
 from trocar.studies.vision_surface import SYNTHETIC_RANGE, SYNTHETIC_ROI, _bm, _sgbm
 
 N_FRAMES = 30

@@ -75,7 +75,7 @@ for joint, need in req.items():
     print(f"    {joint:9s} ours {need:.3f} N m   (paper {paper[joint]} N m)")
 
 # ----------------------------------------------------------------------------- 4. the tracking bench as a diagram
-from trocar.sim.haptic_tracking import (
+from trocar.sim.haptic.tracking import (
     TrackingConfig,
     build_tracking_diagram,
     make_tracking_bench,

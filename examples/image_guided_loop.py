@@ -10,12 +10,12 @@ from trocar.control.flexion import controller_for_variant
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
-from trocar.sim.flexion_operator import OperatorSystem, SyntheticSubject, sample_traits
-from trocar.sim.image_guided import loop_lag_s
-from trocar.sim.image_guided_scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
-from trocar.sim.image_guided_tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
-from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
+from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
+from trocar.sim.image_guided.bench import loop_lag_s
+from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
+from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
+from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
 from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
 DURATION_S, EM_HZ = 4.0, 144.0

@@ -21,7 +21,7 @@ import numpy as np
 
 from trocar.calibration import HomingConfig, HomingStateMachine
 from trocar.calibration.homing import analyse_log
-from trocar.sim.tendon_bench import (
+from trocar.sim.homing.bench import (
     REPORT_CONTACT_CURRENT_A,
     TendonBench,
     TendonBenchSystem,

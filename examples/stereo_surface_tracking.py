@@ -13,7 +13,7 @@ Run: python examples/stereo_surface_tracking.py
 import numpy as np
 
 from trocar.perception import StereoPair, SurfaceTracker, SurfaceTrackerSystem
-from trocar.sim.stereo_scenes import deforming_surface_scene
+from trocar.sim.render.stereo_scenes import deforming_surface_scene
 from trocar.system import DiagramBuilder, FunctionSource, Recorder, SimulatedClock
 
 FPS = 30.0  # video rate (section V-A)

@@ -1,6 +1,6 @@
 """An independent generator of homing sweep logs, written for the tests of ``analyse_log``.
 
-Not the tendon bench (``trocar.sim.tendon_bench``, on which the state machine was designed): no
+Not the tendon bench (``trocar.sim.homing.bench``, on which the state machine was designed): no
 time stepping, no servo model. The log is built kinematically, sweep by sweep, from closed-form
 piecewise-linear current profiles along the motor position:
 

@@ -8,7 +8,7 @@ import pytest
 
 from trocar.calibration import HomingConfig, HomingSample, HomingStateMachine
 from trocar.hardware.homing_run import run_homing
-from trocar.sim.tendon_bench import REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, TendonBenchSystem, setup_config
+from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, TendonBenchSystem, setup_config
 from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
 
@@ -49,7 +49,7 @@ def test_homing_diagram_equals_the_lockstep_runner(method, sheath, seed, start):
 
 def test_a_held_command_is_applied_once_and_an_unstamped_one_never():
     from trocar.calibration import HomingCommand
-    from trocar.sim.tendon_bench import ServoCommandInputs
+    from trocar.sim.homing.bench import ServoCommandInputs
 
     b = _bench("straight", 0, 0.0)
     sys_ = TendonBenchSystem(b, None)

@@ -23,7 +23,7 @@ from trocar.sim.bench_sim import (
     initial_wrist,
     pose_from_direction,
 )
-from trocar.sim.flexion_bench import BenchGeometry
+from trocar.sim.flexion.bench import BenchGeometry
 
 HOOK = Path(__file__).with_name("_blocked_imports.py")
 
@@ -280,7 +280,7 @@ def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
 
 def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench):
     from trocar.sim.bench_sim import EndoscopeSystem
-    from trocar.sim.image_guided_scene import BreathingSurface
+    from trocar.sim.image_guided.scene import BreathingSurface
 
     b = bench("--surface", "breathing", "--seed", "5", "--duration", "60")
     client = IgtlClient(b.host, b.port)

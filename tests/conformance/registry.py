@@ -48,7 +48,7 @@ from trocar.geometry import Plane
 from trocar.instruments import RigidShaft
 from trocar.sim import cooperative as C
 from trocar.sim import demo as D
-from trocar.system import ConstantSource, ExternalSource, FunctionSource, Recorder, freeze_array, records_equal
+from trocar.system import ConstantSource, ExternalSource, FunctionSource, Record, Recorder, freeze_array, records_equal
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def _rot(rng):
 
 
 @dataclass(frozen=True)
-class _P(C.Record):
+class _P(Record):
     p_tip_world: np.ndarray
     flag: bool
 
@@ -263,7 +263,7 @@ FIXTURES = [
 @functools.cache
 def _surface_frames():
     """Eight rendered frames of the slanted plane (320 x 240, quantised), read-only."""
-    from trocar.sim.stereo_scenes import deforming_surface_scene
+    from trocar.sim.render.stereo_scenes import deforming_surface_scene
 
     scene = deforming_surface_scene(np.random.default_rng(0))
     frames = []
@@ -289,7 +289,7 @@ def _surface_inputs(rng, t):
 @functools.cache
 def _tool_sequences():
     """Short rendered tool sequences (retina: colour tracker; tissue: template tracker), frames read-only."""
-    from trocar.sim.tool_sequences import render_templates, retina_tool_sequence, tissue_tool_sequence
+    from trocar.sim.render.tool_sequences import render_templates, retina_tool_sequence, tissue_tool_sequence
 
     out = {}
     for name, make in (("retina", retina_tool_sequence), ("tissue", tissue_tool_sequence)):
@@ -537,14 +537,14 @@ def scenario_homing_machine_fails_on_a_gap_and_on_nan(rng):
 
 
 def _tendon_bench(rng):
-    from trocar.sim.tendon_bench import TendonBench, TendonBenchSystem, setup_config
+    from trocar.sim.homing.bench import TendonBench, TendonBenchSystem, setup_config
 
     return TendonBenchSystem(TendonBench.at_start(setup_config("straight", 53.3, np.random.default_rng(0)), 10.0), rng)
 
 
 def _tendon_inputs(rng, t):
     from trocar.calibration import HomingCommand
-    from trocar.sim.tendon_bench import ServoCommandInputs
+    from trocar.sim.homing.bench import ServoCommandInputs
 
     return ServoCommandInputs(HomingCommand(goal_position_rad=0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t))
 
@@ -577,7 +577,7 @@ HOMING = [
 
 
 def _bench_servo(rng):
-    from trocar.sim.tendon_bench import BenchServo, TendonBench, setup_config
+    from trocar.sim.homing.bench import BenchServo, TendonBench, setup_config
 
     b = TendonBench.at_start(setup_config("straight", 53.3, np.random.default_rng(0)), 10.0)
     return BenchServo(b, rng, 0.005)
@@ -653,21 +653,21 @@ HOMING_RUN = [
 
 @functools.lru_cache(maxsize=None)
 def _tracking_parts():
-    from trocar.sim.haptic_tracking import TrackingConfig, make_tracking_bench
+    from trocar.sim.haptic.tracking import TrackingConfig, make_tracking_bench
 
     cfg = TrackingConfig(n_laps=1, period_s=2.0, ramp_s=0.5)
     return cfg, make_tracking_bench(cfg, np.random.default_rng(0)).prep
 
 
 def _joint_pid(rng):
-    from trocar.sim.haptic_tracking import JointPIDController
+    from trocar.sim.haptic.tracking import JointPIDController
 
     _, prep = _tracking_parts()
     return JointPIDController(prep["gains"], prep["tau_lim"], prep["deriv_cut"], 1000.0)
 
 
 def _pid_inputs(rng, t):
-    from trocar.sim.haptic_tracking import PIDInputs
+    from trocar.sim.haptic.tracking import PIDInputs
 
     _, prep = _tracking_parts()
     q = prep["q_des"][0]
@@ -675,7 +675,7 @@ def _pid_inputs(rng, t):
 
 
 def _joint_plant(rng):
-    from trocar.sim.haptic_tracking import JointDrivePlant
+    from trocar.sim.haptic.tracking import JointDrivePlant
 
     cfg, prep = _tracking_parts()
     return JointDrivePlant(prep["x0"], prep["P"], prep["r"], cfg.payload_kg, 20, prep["counts"], rng.normal(0.0, 1e-3, 3), 1000.0)
@@ -683,14 +683,14 @@ def _joint_plant(rng):
 
 def _optical_tracker(rng):
     from trocar.devices.haptic import HapticInterface
-    from trocar.sim.haptic_tracking import OpticalTracker
+    from trocar.sim.haptic.tracking import OpticalTracker
 
     cfg, prep = _tracking_parts()
     return OpticalTracker(cfg, HapticInterface(), prep["reg_R"], prep["reg_t"], rng)
 
 
 def _tracker_inputs(rng, t):
-    from trocar.sim.haptic_tracking import TipTrackerInputs
+    from trocar.sim.haptic.tracking import TipTrackerInputs
 
     _, prep = _tracking_parts()
     return TipTrackerInputs(prep["q_des"][0] + 1e-3 * rng.normal(size=3))
@@ -715,48 +715,48 @@ _wall_cache: dict = {}
 
 def _wall_parts():
     if not _wall_cache:
-        from trocar.sim.haptic_wall import WallConfig, make_wall_bench
+        from trocar.sim.haptic.wall import WallConfig, make_wall_bench
 
         _wall_cache["bench"] = make_wall_bench(WallConfig())
     return _wall_cache["bench"]
 
 
 def _wall_renderer(rng):
-    from trocar.sim.haptic_wall import VirtualWallRenderer
+    from trocar.sim.haptic.wall import VirtualWallRenderer
 
     p = _wall_parts().prep
     return VirtualWallRenderer(1000.0, p["n_vec"], p["dwall"], p["r"], p["lim"], 1000.0)
 
 
 def _renderer_inputs(rng, t):
-    from trocar.sim.haptic_wall import RendererInputs
+    from trocar.sim.haptic.wall import RendererInputs
 
     p = _wall_parts().prep
     return RendererInputs(p["x0"] + np.array([0.05, 0.0, 0.0]) * rng.uniform(0.0, 1.0) + 1e-3 * rng.normal(size=3))
 
 
 def _hand_plant(rng):
-    from trocar.sim.haptic_wall import HandDevicePlant
+    from trocar.sim.haptic.wall import HandDevicePlant
 
     p = _wall_parts().prep
     return HandDevicePlant(p["x0"], p["P"], p["r"], p["hand"], 20, p["counts"], 1000.0)
 
 
 def _hand_plant_inputs(rng, t):
-    from trocar.sim.haptic_wall import HandPlantInputs
+    from trocar.sim.haptic.wall import HandPlantInputs
 
     p = _wall_parts().prep
     return HandPlantInputs(0.1 * rng.normal(size=3), p["ref"][0] + 1e-3 * rng.normal(size=3))
 
 
 HAPTIC = [
-    Entry("JointTrajectorySource", lambda rng: __import__("trocar.sim.haptic_tracking", fromlist=["x"]).JointTrajectorySource(
+    Entry("JointTrajectorySource", lambda rng: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTrajectorySource(
         _tracking_parts()[1]["q_des"], 1000.0), lambda rng, t: None, on_nan="none"),
     Entry("JointPIDController", _joint_pid, _pid_inputs, on_nan="finite", scenarios=(scenario_joint_pid_ignores_a_non_finite_reading,)),
-    Entry("JointDrivePlant", _joint_plant, lambda rng, t: __import__("trocar.sim.haptic_tracking", fromlist=["x"]).JointTorques(
+    Entry("JointDrivePlant", _joint_plant, lambda rng, t: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTorques(
         0.5 * rng.normal(size=3)), on_nan="propagate"),
     Entry("OpticalTracker", _optical_tracker, _tracker_inputs, on_nan="error", nan_outputs=frozenset({"p_tip_tracker"})),
-    Entry("HandReferenceSource", lambda rng: __import__("trocar.sim.haptic_wall", fromlist=["x"]).HandReferenceSource(
+    Entry("HandReferenceSource", lambda rng: __import__("trocar.sim.haptic.wall", fromlist=["x"]).HandReferenceSource(
         _wall_parts().prep["ref"], 1000.0), lambda rng, t: None, on_nan="none"),
     Entry("VirtualWallRenderer", _wall_renderer, _renderer_inputs, on_nan="finite"),
     Entry("HandDevicePlant", _hand_plant, _hand_plant_inputs, on_nan="propagate"),
@@ -768,7 +768,7 @@ HAPTIC = [
 
 @functools.cache
 def _bench():
-    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, initial_wrist
+    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
 
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
@@ -777,7 +777,7 @@ def _bench():
 
 def _rod(misalignment=0.0):
     def make(rng):
-        from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+        from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
 
         cfg = BenchConfig(sensor_misalignment_rad=misalignment)
         geo = BenchGeometry.from_config(cfg)
@@ -787,13 +787,13 @@ def _rod(misalignment=0.0):
 
 
 def _servo_inputs(rng, t):
-    from trocar.sim.flexion_bench import ServoWrist
+    from trocar.sim.flexion.bench import ServoWrist
 
     return ServoWrist(_bench()[2] + np.array([0.004 * t, 0.0, 0.0]) + 2e-4 * rng.normal(size=3))
 
 
 def _subject(rng):
-    from trocar.sim.flexion_operator import OperatorSystem, SyntheticSubject, sample_traits
+    from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
 
     _, geo, _ = _bench()
     return OperatorSystem(SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
@@ -801,13 +801,13 @@ def _subject(rng):
 
 
 def _subject_inputs(rng, t):
-    from trocar.sim.flexion_operator import OperatorInputs
+    from trocar.sim.flexion.operator import OperatorInputs
 
     return OperatorInputs(_bench()[1].p_tip_nominal + 1e-3 * rng.normal(size=3))
 
 
 def _request_inputs(rng, t):
-    from trocar.sim.flexion_bench import RequestInputs
+    from trocar.sim.flexion.bench import RequestInputs
 
     p = _bench()[2]
     return RequestInputs(p + 1e-3 * rng.normal(size=3), bool(rng.integers(2)), p + 1e-4 * rng.normal(size=3))
@@ -816,7 +816,7 @@ def _request_inputs(rng, t):
 def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng):
     """SetpointRequest: a controller holding with no setpoint (NaN, hold) asks for the monitor's setpoint in force;
     a holding controller with a setpoint, or one that does not hold, asks for its own."""
-    from trocar.sim.flexion_bench import RequestInputs, SetpointRequest
+    from trocar.sim.flexion.bench import RequestInputs, SetpointRequest
 
     r = SetpointRequest(rate_hz=144.0)
     sp, own = np.array([0.1, 0.0, 0.05]), np.array([0.1, 0.001, 0.05])
@@ -828,7 +828,7 @@ def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng
 def scenario_rod_stamps_samples_with_their_measurement_time(rng):
     """RodAndSensorsSystem: with a tracker latency of two periods each sample carries the measurement time two
     updates back (the first ones their own), delivered at the step time; sample_times_s is (t_wrist_s,)."""
-    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
 
     cfg = BenchConfig(tracker_latency_s=2 / 144)
     geo = BenchGeometry.from_config(cfg)
@@ -839,13 +839,13 @@ def scenario_rod_stamps_samples_with_their_measurement_time(rng):
 
 
 def _ig_sources():
-    from trocar.sim.image_guided_tips import TipSourceConfig
+    from trocar.sim.image_guided.tips import TipSourceConfig
 
     return TipSourceConfig()
 
 
 def _rod_view(rng, t):
-    from trocar.sim.image_guided_tips import RodView
+    from trocar.sim.image_guided.tips import RodView
 
     _, geo, _ = _bench()
     d = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
@@ -854,26 +854,26 @@ def _rod_view(rng, t):
 
 
 def _view(rng, t, visible=True):
-    from trocar.sim.image_guided_tips import EndoscopeView
+    from trocar.sim.image_guided.tips import EndoscopeView
 
     v = _rod_view(rng, t)
     return EndoscopeView(t, visible, v.p_tip_true_world, v.p_tip_end_true_world, v.tip_direction_true_world)
 
 
 def _vision_model(rng):
-    from trocar.sim.image_guided_tips import VisionModelSystem
+    from trocar.sim.image_guided.tips import VisionModelSystem
 
     return VisionModelSystem(_ig_sources(), rng)
 
 
 def _rendered_tracker(rng):
-    from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+    from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
 
     return RenderedToolTrackerSystem("breathing", 1.0, 0, rng)
 
 
 def _tracker_block_inputs(rng, t):
-    from trocar.sim.image_guided_vision import ToolTrackerBlockInputs
+    from trocar.sim.image_guided.vision import ToolTrackerBlockInputs
 
     v = _view(rng, t)
     return ToolTrackerBlockInputs(v, v.p_tip_true_world + 2e-4 * rng.normal(size=3))
@@ -882,7 +882,7 @@ def _tracker_block_inputs(rng, t):
 def scenario_vision_blocks_measure_each_new_frame_once(rng):
     """VisionModelSystem, RenderedToolTrackerSystem: a frame not newer than the last one measured, or not visible,
     is not measured again (the last sample is held); a newer one is."""
-    from trocar.sim.image_guided_vision import ToolTrackerBlockInputs
+    from trocar.sim.image_guided.vision import ToolTrackerBlockInputs
 
     for make, inputs in ((_vision_model, lambda r, t, vis=True: _view(r, t, vis)),
                          (_rendered_tracker, lambda r, t, vis=True: ToolTrackerBlockInputs(_view(r, t, vis), None))):  # fmt: skip
@@ -895,7 +895,7 @@ def scenario_vision_blocks_measure_each_new_frame_once(rng):
 
 def _kinematics(rng):
     from trocar.instruments import RigidShaft
-    from trocar.sim.image_guided_tips import KinematicsSystem
+    from trocar.sim.image_guided.tips import KinematicsSystem
 
     _, geo, _ = _bench()
     return KinematicsSystem(RigidShaft(0.6), geo.p_port, 5e-5, rng)
@@ -903,7 +903,7 @@ def _kinematics(rng):
 
 def _tip_fusion(rng):
     from trocar.instruments import RigidShaft
-    from trocar.sim.image_guided_tips import TipFusion, TipFusionSystem, kinematic_tip
+    from trocar.sim.image_guided.tips import TipFusion, TipFusionSystem, kinematic_tip
 
     _, geo, p_w0 = _bench()
     return TipFusionSystem(TipFusion(_ig_sources(), kinematic_tip(RigidShaft(0.6), p_w0, geo.p_port)))
@@ -937,13 +937,13 @@ def scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture(rng):
 
 
 def _surface_frames_block(rng):
-    from trocar.sim.image_guided_scene import SurfaceFramesSystem, track_surface_sequence
+    from trocar.sim.image_guided.scene import SurfaceFramesSystem, track_surface_sequence
 
     return SurfaceFramesSystem(track_surface_sequence("breathing", 1.0, 0), latency_s=1 / 30)
 
 
 def _surface_frames_inputs(rng, t):
-    from trocar.sim.image_guided_scene import SurfaceFramesInputs
+    from trocar.sim.image_guided.scene import SurfaceFramesInputs
 
     return SurfaceFramesInputs(_bench()[1].surface_center + 1e-3 * rng.normal(size=3))
 
@@ -961,8 +961,8 @@ def scenario_surface_frames_give_each_frame_once_after_its_latency(rng):
 
 def _true_fixture(moving=True, guidance=None):
     def make(rng):
-        from trocar.sim.image_guided import TrueSurfaceFixture
-        from trocar.sim.image_guided_scene import BreathingSurface
+        from trocar.sim.image_guided.bench import TrueSurfaceFixture
+        from trocar.sim.image_guided.scene import BreathingSurface
 
         _, geo, _ = _bench()
         surf = BreathingSurface.for_bench(geo, "breathing" if moving else "static")
@@ -980,7 +980,7 @@ def _true_fixture_inputs(rng, t):
 
 def _guided_tracked(rng):
     from trocar.control.tracked_surface import TrackedSurfaceFixture
-    from trocar.sim.image_guided import GuidedTrackedSurfaceSystem
+    from trocar.sim.image_guided.bench import GuidedTrackedSurfaceSystem
 
     return GuidedTrackedSurfaceSystem(TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"), 0.003)
 
@@ -1010,15 +1010,15 @@ BENCHES = [
         "p_wrist_world", "wrist_direction_world", "p_tip_world", "tip_direction_world", "p_tip_true_world", "p_wrist_true_world",
         "p_wrist_servo_world", "tip_direction_true_world", "wrist_direction_true_world", "p_tip_end_true_world"})),  # fmt: skip
     Entry("OperatorSystem(SyntheticSubject)", _subject, _subject_inputs, on_nan="propagate", nan_outputs=frozenset({"p_master_world"})),
-    Entry("SetpointRequest", lambda rng: _lazy("trocar.sim.flexion_bench", "SetpointRequest")(rate_hz=144.0), _request_inputs,
+    Entry("SetpointRequest", lambda rng: _lazy("trocar.sim.flexion.bench", "SetpointRequest")(rate_hz=144.0), _request_inputs,
           on_nan="propagate", nan_outputs=frozenset({"p_wrist_requested_world"}),
           scenarios=(scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one,)),
     Entry("WristPDPlant", _wrist_plant, _wrist_inputs, on_nan="propagate"),
-    Entry("EndoscopeCapture", lambda rng: _lazy("trocar.sim.image_guided_tips", "EndoscopeCapture")(), _rod_view, on_nan="propagate",
+    Entry("EndoscopeCapture", lambda rng: _lazy("trocar.sim.image_guided.tips", "EndoscopeCapture")(), _rod_view, on_nan="propagate",
           nan_outputs=frozenset({"p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world"})),
     Entry("VisionModelSystem", _vision_model, _view, on_nan="propagate", scenarios=(scenario_vision_blocks_measure_each_new_frame_once,)),
     Entry("RenderedToolTrackerSystem", _rendered_tracker, _tracker_block_inputs, on_nan="error"),
-    Entry("KinematicsSystem", _kinematics, lambda rng, t: _lazy("trocar.sim.image_guided_tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
+    Entry("KinematicsSystem", _kinematics, lambda rng, t: _lazy("trocar.sim.image_guided.tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
           on_nan="error", nan_outputs=frozenset({"p_tip_world"})),
     Entry("TipFusionSystem", _tip_fusion, _tip_fusion_inputs, on_nan="finite", scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,)),
     Entry("SurfaceFramesSystem", _surface_frames_block, _surface_frames_inputs, on_nan="error", scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,)),

@@ -7,13 +7,13 @@ from trocar.errors import ValidationError
 from trocar.hardware import dynamixel as dx
 from trocar.hardware.dynamixel import MX106
 from trocar.hardware.emulator import MX106Emulator
-from trocar.sim.tendon_bench import BenchConfig, TendonBench
+from trocar.sim.homing.bench import TendonBenchConfig, TendonBench
 
 
 def _bus(offsets_deg=(0.0, 10.0, -20.0)):
-    emu = MX106Emulator(TendonBench.at_start(BenchConfig(current_noise_a=0.0), offsets_deg[0]), dxl_id=1)
+    emu = MX106Emulator(TendonBench.at_start(TendonBenchConfig(current_noise_a=0.0), offsets_deg[0]), dxl_id=1)
     for i, off in enumerate(offsets_deg[1:], start=2):
-        emu.add_servo(TendonBench.at_start(BenchConfig(current_noise_a=0.0), off), i)
+        emu.add_servo(TendonBench.at_start(TendonBenchConfig(current_noise_a=0.0), off), i)
     return emu
 
 
@@ -50,7 +50,7 @@ def test_sync_read_and_sync_write_reach_each_servo_of_the_chain():
 def test_a_duplicate_id_is_refused():
     emu = _bus()
     with pytest.raises(ValidationError, match=r"dxl_id not yet on the bus \[1, 2, 3\], got 2"):
-        emu.add_servo(TendonBench.at_start(BenchConfig(), 0.0), 2)
+        emu.add_servo(TendonBench.at_start(TendonBenchConfig(), 0.0), 2)
 
 
 def test_one_stalled_servo_leaves_the_others_answering():

@@ -20,11 +20,11 @@ from trocar.hardware.driver import (
 from trocar.hardware.dynamixel import MX106
 from trocar.hardware.emulator import MX106Emulator
 from trocar.hardware.homing_run import LOG_HEADER, DriverServo, read_log, run_homing
-from trocar.sim.tendon_bench import BenchConfig, TendonBench, setup_config
+from trocar.sim.homing.bench import TendonBenchConfig, TendonBench, setup_config
 
 
 def _emu(**kw):
-    cfg = kw.pop("cfg", None) or BenchConfig()
+    cfg = kw.pop("cfg", None) or TendonBenchConfig()
     return MX106Emulator(TendonBench.at_start(cfg, kw.pop("start", 0.0)), **kw)
 
 

@@ -110,7 +110,7 @@ def test_a_failed_run_finishes_its_manifest(tmp_path):
 def test_cli_choices_match_the_model_constants():
     from trocar.cli._home import _CONTACTS, _SHEATHS
     from trocar.instruments.tendon import SHEATH_SHAPES
-    from trocar.sim.tendon_bench import CONTACT_ANGLES_DEG
+    from trocar.sim.homing.bench import CONTACT_ANGLES_DEG
 
     assert _SHEATHS == SHEATH_SHAPES and _CONTACTS == CONTACT_ANGLES_DEG
 

@@ -31,7 +31,7 @@ from trocar.hardware.homing_run import (
     read_log,
     run_homing,
 )
-from trocar.sim.tendon_bench import (
+from trocar.sim.homing.bench import (
     REPORT_CONTACT_CURRENT_A,
     BenchServo,
     TendonBench,

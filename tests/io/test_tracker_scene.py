@@ -139,7 +139,7 @@ def test_scene_publisher_never_blocks_on_a_stalled_peer():
 
 
 def test_tracker_samples_feed_the_image_guided_tip_fusion_like_the_simulated_em_sensor():
-    from trocar.sim.image_guided_tips import TipFusion, TipSourceConfig
+    from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig
 
     srv = IgtlServer(port=0).start()
     src = IgtlTrackerSource(f"igtl://127.0.0.1:{srv.port}", "NeedleToTracker").start()

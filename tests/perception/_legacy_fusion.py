@@ -1,6 +1,6 @@
 """Frozen copy of the two fusion front-ends as they were before the fusion estimator (the reference of
 the equality tests): ``ToolFusion`` (src/trocar/perception/kalman.py) and ``TipFusion``
-(src/trocar/sim/image_guided_tips.py) exactly as committed in 6808b32. Do not edit."""
+(src/trocar/sim/image_guided/tips.py) exactly as committed in 6808b32. Do not edit."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Proof that the fusion estimator reproduces the two fusion front-ends it replaces.
 
 ``tests/perception/_legacy_fusion.py`` is a frozen copy of ``ToolFusion`` (perception.kalman) and
-``TipFusion`` (sim.image_guided_tips) before the merge. Both are driven with the same recorded
+``TipFusion`` (sim.image_guided.tips) before the merge. Both are driven with the same recorded
 input sequences as :class:`~trocar.perception.FusionEstimator` (through the new ``TipFusion``
 front-end for the per-source calls of the image-guided loop) and the outputs compared:
 
@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from trocar.perception import FusionEstimator, FusionEstimatorInputs, ToolKalmanFilter
-from trocar.sim import image_guided as IG
-from trocar.sim.image_guided_tips import TipFusion, TipSourceConfig
+from trocar.sim.image_guided import bench as IG
+from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig
 
 _spec = importlib.util.spec_from_file_location("trocar_legacy_fusion", Path(__file__).with_name("_legacy_fusion.py"))
 LEGACY = importlib.util.module_from_spec(_spec)
@@ -63,8 +63,8 @@ class _RecordingTipFusion(TipFusion):
 
 
 def _record(monkeypatch, scene, seconds):
-    from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-    from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+    from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     _RecordingTipFusion.logs = []
     monkeypatch.setattr(IG, "TipFusion", _RecordingTipFusion)

@@ -10,7 +10,7 @@ from scipy import ndimage
 from trocar.errors import ValidationError
 from trocar.perception import SurfaceTracker, bspline_basis, tensor_basis_matrix
 from trocar.perception._surface_tracker import _GRADIENTS, _warp_terms
-from trocar.sim.stereo_scenes import (
+from trocar.sim.render.stereo_scenes import (
     deforming_surface_scene,
     slanted_plane_scene,
     spherical_cap_scene,

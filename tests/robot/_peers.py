@@ -98,7 +98,7 @@ def emulated_chain(q_start_rad, step_s: float = 0.005, seed: int = 0, dxl_ids=(1
     +-53.3 deg about 180 deg), each starting at ``q_start_rad`` from its home. Returns the first
     emulator (the bus), not started."""
     from trocar.hardware.emulator import MX106Emulator
-    from trocar.sim.tendon_bench import TendonBench, setup_config
+    from trocar.sim.homing.bench import TendonBench, setup_config
 
     rng = np.random.default_rng(seed)
     emu = None

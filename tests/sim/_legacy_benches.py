@@ -17,11 +17,11 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, EMSample, RodAndSensors, SiliconeTarget, TrialLog, supervised_wrist_command
-from trocar.sim.image_guided import IG_CONTROLLERS, ImageGuidedConfig, ImageGuidedLog, loop_lag_s
-from trocar.sim.image_guided_scene import BreathingSilicone, BreathingSurface, track_surface_sequence
-from trocar.sim.image_guided_tips import TipFusion, VisionToolModel, kinematic_tip
-from trocar.sim.image_guided_vision import RenderedToolTracker
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, EMSample, RodAndSensors, SiliconeTarget, TrialLog, supervised_wrist_command
+from trocar.sim.image_guided.bench import IG_CONTROLLERS, ImageGuidedConfig, ImageGuidedLog, loop_lag_s
+from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, track_surface_sequence
+from trocar.sim.image_guided.tips import TipFusion, VisionToolModel, kinematic_tip
+from trocar.sim.image_guided.vision import RenderedToolTracker
 
 _spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().with_name("_legacy_loop.py"))
 _legacy = importlib.util.module_from_spec(_spec)
@@ -46,7 +46,7 @@ def run_flexion_trial(
     ----------
     variant : {"straight_calculate", "straight_track", "flex_calculate", "flex_track"}
     operator : object with ``step(t, p_tip_seen_world) -> p_master_world`` (see
-        :mod:`trocar.sim.flexion_operator`); it sees the true tip (the monitor's camera view).
+        :mod:`trocar.sim.flexion.operator`); it sees the true tip (the monitor's camera view).
     rng : numpy.random.Generator
         Sensor noise.
     duration_s : float
@@ -155,7 +155,7 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
     Parameters
     ----------
     controller : one of :data:`IG_CONTROLLERS`
-    operator : ``step(t, p_tip_seen_world) -> p_master_world`` (:class:`trocar.sim.flexion_operator.SyntheticSubject`)
+    operator : ``step(t, p_tip_seen_world) -> p_master_world`` (:class:`trocar.sim.flexion.operator.SyntheticSubject`)
     rng : Generator
         EM and vision-model noise.
     duration_s : float

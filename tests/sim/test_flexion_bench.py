@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensors, SensorFault, SiliconeTarget, run_flexion_trial
-from trocar.sim.flexion_operator import WILLIAMS_SQUARE_4, SubjectTraits, SyntheticSubject, controller_order, sample_traits
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SensorFault, SiliconeTarget, run_flexion_trial
+from trocar.sim.flexion.operator import WILLIAMS_SQUARE_4, SubjectTraits, SyntheticSubject, controller_order, sample_traits
 
 CFG = BenchConfig()
 GEO = BenchGeometry.from_config(CFG)
@@ -130,7 +130,7 @@ def test_closed_loop_trial_tracks_and_falls_back(faults):
 
 # ---------------------------------------------------------------------------------- tracker model, port friction
 
-from trocar.sim.flexion_bench import PortFriction  # noqa: E402
+from trocar.sim.flexion.bench import PortFriction  # noqa: E402
 
 
 def test_port_friction_sticks_then_slips_with_hysteresis():

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from trocar.sim import WristPDPlant
-from trocar.sim import flexion_bench as FB
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion import bench as FB
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.system import DiagramBuilder, LeafSystem, SimulatedClock, WiringError
 
 HERE = Path(__file__).resolve().parent
@@ -112,8 +112,8 @@ def test_reset_diagram_repeats_the_trial():
             assert np.array_equal(first[k], again[k], equal_nan=True), k
 
 
-BENCH_MODULES = ("trocar.sim._wrist", "trocar.sim.flexion_bench", "trocar.sim.flexion_operator", "trocar.sim.image_guided",
-                 "trocar.sim.image_guided_scene", "trocar.sim.image_guided_tips", "trocar.sim.image_guided_vision")  # fmt: skip
+BENCH_MODULES = ("trocar.sim._wrist", "trocar.sim.flexion.bench", "trocar.sim.flexion.operator", "trocar.sim.image_guided.bench",
+                 "trocar.sim.image_guided.scene", "trocar.sim.image_guided.tips", "trocar.sim.image_guided.vision")  # fmt: skip
 
 
 def test_every_leaf_system_of_the_bench_modules_is_registered():

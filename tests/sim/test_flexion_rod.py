@@ -8,7 +8,7 @@ import pytest
 from trocar.errors import ValidationError
 from trocar.instruments import flexural_rigidity
 from trocar.instruments.elastica import solve_elastica
-from trocar.sim.flexion_rod import DiscreteRod, TipLoad
+from trocar.sim.flexion.rod import DiscreteRod, TipLoad
 
 L = 0.6
 EI = flexural_rigidity(193e9, 2.38e-3)
@@ -77,7 +77,7 @@ def test_tearing_spring_force_is_bounded_and_warm_start_converges():
 def _polished_tip(rod, sol, w, p, load):
     """The equilibrium to the rounding floor, by an independent Newton iteration: numpy, central-difference
     Hessian, dense solve, no line search (the solver's answer is close enough for plain Newton)."""
-    from trocar.sim.flexion_rod import _energy_grad, _nodes
+    from trocar.sim.flexion.rod import _energy_grad, _nodes
 
     q = np.r_[sol.port_arclength, sol.nodes[1:rod.N1].ravel(), sol.nodes[rod.N1 + 1 :].ravel()]
     n = q.size

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
-from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD, DistortionField, EMErrorModel, SensorErrors, draw_sensor_errors, fiducial_box
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
+from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, DistortionField, EMErrorModel, SensorErrors, draw_sensor_errors, fiducial_box
 from trocar.studies import flexion as fx
 
 CFG = BenchConfig(include_gravity=False)
@@ -124,8 +124,8 @@ def test_study_sensor_model_options_and_errors():
 
 
 def test_em_wrist_bias_in_eq1_leaves_a_steady_tip_offset_the_robot_wrist_does_not():
-    from trocar.sim.flexion_bench import run_flexion_trial
-    from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.bench import run_flexion_trial
+    from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     with pytest.raises(ValidationError, match="wrist_position_source"):
         BenchConfig(wrist_position_source="camera")
@@ -150,7 +150,7 @@ def test_em_wrist_bias_in_eq1_leaves_a_steady_tip_offset_the_robot_wrist_does_no
 
 def test_scalar_rodrigues_matches_the_rotation_matrix():
     from trocar.geometry import matrix_from_rotation_vector
-    from trocar.sim.flexion_sensors import _rotate
+    from trocar.sim.flexion.sensors import _rotate
 
     rng = np.random.default_rng(7)
     for _ in range(50):

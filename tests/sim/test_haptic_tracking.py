@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.haptic_tracking import (
+from trocar.sim.haptic.tracking import (
     TrackingConfig,
     default_drives,
     offset_circle,
@@ -89,7 +89,7 @@ def test_the_diagram_equals_the_single_kernel():
     recorders) against the single numba kernel it replaced: encoder, link and torque rows bitwise;
     the tracker's samples to rounding (the registration rotation is one BLAS product per sample in
     the block, one product over all samples in the kernel, whose summation order differs)."""
-    from trocar.sim.haptic_tracking import simulate_tracking_kernel
+    from trocar.sim.haptic.tracking import simulate_tracking_kernel
 
     for cfg in (FAST, replace(FAST, imperfections=False, payload_kg=0.0)):
         a = simulate_tracking_kernel(cfg, np.random.default_rng(3))
@@ -103,7 +103,7 @@ def test_the_diagram_equals_the_single_kernel():
 
 
 def test_blocks_on_bad_input_and_reset():
-    from trocar.sim.haptic_tracking import JointTorques, PIDInputs, make_tracking_bench
+    from trocar.sim.haptic.tracking import JointTorques, PIDInputs, make_tracking_bench
 
     bench = make_tracking_bench(FAST, np.random.default_rng(0))
     q = bench.prep["q_des"][0]
@@ -118,7 +118,7 @@ def test_blocks_on_bad_input_and_reset():
     bad = plant.step(0.002, JointTorques(np.array([np.nan, 0.0, 0.0])))
     assert np.isnan(bad.x_motor_rad[0])  # a plant propagates (documented)
     with pytest.raises(ValidationError, match="x_link_rad"):
-        from trocar.sim.haptic_tracking import TipTrackerInputs
+        from trocar.sim.haptic.tracking import TipTrackerInputs
 
         bench.tracker.step(0.0, TipTrackerInputs(np.array([np.nan, 0.0, 0.0])))
 
@@ -129,7 +129,9 @@ def test_every_leaf_system_of_the_homing_and_haptic_benches_is_registered():
     from pathlib import Path
 
     from trocar.hardware import homing_run
-    from trocar.sim import haptic_tracking, haptic_wall, tendon_bench
+    from trocar.sim.haptic import tracking as haptic_tracking
+    from trocar.sim.haptic import wall as haptic_wall
+    from trocar.sim.homing import bench as tendon_bench
     from trocar.system import LeafSystem
 
     path = Path(__file__).resolve().parents[1] / "conformance" / "registry.py"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.haptic_wall import (
+from trocar.sim.haptic.wall import (
     WallConfig,
     colgate_bound,
     largest_stable_stiffness,
@@ -62,7 +62,7 @@ def test_the_diagram_equals_the_single_kernel(k_n_per_mm, changes):
     numba kernel it replaced: every logged series bitwise, the verdicts equal (the last case saturates)."""
     from dataclasses import replace
 
-    from trocar.sim.haptic_wall import WallConfig, simulate_wall, simulate_wall_kernel
+    from trocar.sim.haptic.wall import WallConfig, simulate_wall, simulate_wall_kernel
 
     cfg = replace(WallConfig(), stiffness_n_per_m=k_n_per_mm * 1e3, **changes)
     a, b = simulate_wall_kernel(cfg), simulate_wall(cfg)
@@ -74,7 +74,7 @@ def test_the_diagram_equals_the_single_kernel(k_n_per_mm, changes):
 
 
 def test_renderer_gives_zero_torque_on_a_bad_reading():
-    from trocar.sim.haptic_wall import RendererInputs, make_wall_bench
+    from trocar.sim.haptic.wall import RendererInputs, make_wall_bench
 
     bench = make_wall_bench()
     out = bench.renderer.step(0.0, RendererInputs(np.array([np.nan, 0.0, 1.0])))

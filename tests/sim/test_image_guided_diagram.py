@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.sim import image_guided as IG
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
-from trocar.sim.image_guided_tips import TipSourceConfig
+from trocar.sim.image_guided import bench as IG
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.image_guided.tips import TipSourceConfig
 
 HERE = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location("trocar_legacy_benches", HERE / "_legacy_benches.py")

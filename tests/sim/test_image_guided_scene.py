@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided_scene import BreathingSilicone, BreathingSiliconeScene, BreathingSurface, CameraPose, track_surface_sequence
-from trocar.sim.stereo_scenes import default_stereo_camera
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSiliconeScene, BreathingSurface, CameraPose, track_surface_sequence
+from trocar.sim.render.stereo_scenes import default_stereo_camera
 
 CFG = BenchConfig()
 GEO = BenchGeometry.from_config(CFG)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
-from trocar.sim.image_guided import ImageGuidedConfig, run_image_guided_trial
-from trocar.sim.image_guided_tips import TipFusion, TipSourceConfig, VisionToolModel
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.image_guided.bench import ImageGuidedConfig, run_image_guided_trial
+from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig, VisionToolModel
 
 
 def _feed(cfg, seconds=2.0, bias=np.array([0.0, 0.004, -0.002])):
@@ -104,7 +104,7 @@ def test_optional_depth_guidance_holds_the_tip_at_depth(fixture):
 
 
 def test_fixture_lead_is_the_loop_lag_and_is_validated():
-    from trocar.sim.image_guided import loop_lag_s
+    from trocar.sim.image_guided.bench import loop_lag_s
 
     assert loop_lag_s(BenchConfig()) == pytest.approx(2.0 / (2 * np.pi * 8.0) + 0.5 / 144.0, rel=1e-12)  # 43.3 ms
     with pytest.raises(ValidationError, match=r"fixture_lead_s None or in \[0, 0.5\] s, got 1.0"):

@@ -1,4 +1,4 @@
-"""The rendered stereo tool tracker of the image-guided bench (trocar.sim.image_guided_vision)."""
+"""The rendered stereo tool tracker of the image-guided bench (trocar.sim.image_guided.vision)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided_vision import RenderedToolTracker, bench_tip_path, run_path, visible_rod_length
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path, visible_rod_length
 
 GEO = BenchGeometry.from_config(BenchConfig())
 DUR = 3.1  # one cached breathing sequence shared by most tests

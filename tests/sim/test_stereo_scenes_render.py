@@ -5,7 +5,7 @@ import pytest
 from scipy import ndimage
 
 from trocar.errors import ValidationError
-from trocar.sim.stereo_scenes import (
+from trocar.sim.render.stereo_scenes import (
     default_stereo_camera,
     deforming_surface_scene,
     slanted_plane_scene,

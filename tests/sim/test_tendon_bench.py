@@ -7,12 +7,12 @@ import pytest
 
 from trocar.errors import ValidationError
 from trocar.hardware import dynamixel as dx
-from trocar.sim.tendon_bench import REPORT_BASELINE_CURRENT_A, BenchConfig, BenchServo, TendonBench, setup_config
+from trocar.sim.homing.bench import REPORT_BASELINE_CURRENT_A, TendonBenchConfig, BenchServo, TendonBench, setup_config
 
 
 @pytest.mark.parametrize("sheath", ["straight", "half-sine", "sine"])
 def test_identified_friction_reproduces_the_report_baseline_currents(sheath):
-    assert BenchConfig(sheath=sheath).free_current_a(+1) == pytest.approx(REPORT_BASELINE_CURRENT_A[sheath], abs=0.005)
+    assert TendonBenchConfig(sheath=sheath).free_current_a(+1) == pytest.approx(REPORT_BASELINE_CURRENT_A[sheath], abs=0.005)
 
 
 def _sweep(cfg, goal_deg, seconds, cap=1.2):
@@ -27,21 +27,21 @@ def _sweep(cfg, goal_deg, seconds, cap=1.2):
 
 
 def test_free_motion_current_and_lag():
-    cfg = BenchConfig(sheath="sine", current_noise_a=0.0)
+    cfg = TendonBenchConfig(sheath="sine", current_noise_a=0.0)
     b = _sweep(cfg, 40.0, 0.7)  # still sliding freely (wall at 53.3 deg)
     assert b.current_a == pytest.approx(cfg.free_current_a(+1), abs=1e-6)
     assert b.q_motor - b.q_distal == pytest.approx(cfg.transmission().lag_rad(+1), abs=1e-9)
 
 
 def test_blocked_motor_current_saturates_at_goal_current():
-    cfg = BenchConfig(sheath="straight", current_noise_a=0.0)
+    cfg = TendonBenchConfig(sheath="straight", current_noise_a=0.0)
     b = _sweep(cfg, 120.0, 3.0, cap=1.2)
     assert abs(b.current_a) == pytest.approx(1.2, abs=1e-3)
     assert math.degrees(b.q_distal - b.true_home_rad) == pytest.approx(53.3, abs=2.0)
 
 
 def test_raw_readings_are_quantised_and_reproducible():
-    cfg = BenchConfig(current_noise_a=0.02)
+    cfg = TendonBenchConfig(current_noise_a=0.02)
     b = TendonBench.at_start(cfg, 10.0)
     s1 = BenchServo(b, np.random.default_rng(5))
     t, pos, cur = s1.read_raw()
@@ -60,6 +60,6 @@ def test_setup_config_draws_asymmetries_from_the_generator():
 
 def test_bad_configuration_is_rejected():
     with pytest.raises(ValidationError, match="sheath"):
-        BenchConfig(sheath="loop")
+        TendonBenchConfig(sheath="loop")
     with pytest.raises(ValidationError, match="friction_asymmetry"):
-        BenchConfig(friction_asymmetry=0.9)
+        TendonBenchConfig(friction_asymmetry=0.9)

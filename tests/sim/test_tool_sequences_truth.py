@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.tool_sequences import (
+from trocar.sim.render.tool_sequences import (
     DAVINCI_TOOL,
     RETINA_TOOL,
     axis_from_angles,

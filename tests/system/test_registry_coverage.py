@@ -18,7 +18,7 @@ MODULES = (
     "trocar.perception.kalman",
     "trocar.perception._tracker_system",
     "trocar.calibration.homing",
-    "trocar.sim.tendon_bench",
+    "trocar.sim.homing.bench",
 )
 
 

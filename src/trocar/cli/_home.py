@@ -14,7 +14,7 @@ from trocar.errors import ValidationError
 __all__ = ["home"]
 
 _SHEATHS = ("straight", "half-sine", "sine")  # == trocar.instruments.tendon.SHEATH_SHAPES (tested)
-_CONTACTS = (52.7, 53.3, 53.9)  # == trocar.sim.tendon_bench.CONTACT_ANGLES_DEG (tested)
+_CONTACTS = (52.7, 53.3, 53.9)  # == trocar.sim.homing.bench.CONTACT_ANGLES_DEG (tested)
 _METHODS = ("baseline", "improved")
 _UNITS = ("raw", "si")  # == trocar.calibration._sweep_log.UNITS (tested)
 _CURRENT_SIGNS = ("auto", "+1", "-1", "1")
@@ -143,7 +143,7 @@ def _home_servo(rundir, finish, method, goal_current, emulate, sheath, contact, 
     log_path = out / LOG_NAME
     if emulate:
         from trocar.hardware.emulator import MX106Emulator
-        from trocar.sim.tendon_bench import REPORT_CONTACT_CURRENT_A, TendonBench, setup_seeded
+        from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, TendonBench, setup_seeded
 
         rng = np.random.default_rng(seed)
         cfg = setup_seeded(sheath, contact, seed)

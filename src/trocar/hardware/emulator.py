@@ -47,7 +47,7 @@ __all__ = ["MX106Emulator"]
 
 
 class MX106Emulator:
-    """Protocol 2.0 MX-106 on a pty, backed by a :class:`trocar.sim.tendon_bench.TendonBench`.
+    """Protocol 2.0 MX-106 on a pty, backed by a :class:`trocar.sim.homing.bench.TendonBench`.
 
     Parameters
     ----------

@@ -3,7 +3,7 @@
 A *servo* here is anything with ``read_raw() -> (time_s, position_u32, current_u16)``,
 ``command(HomingCommand) -> goal ticks or None`` and ``torque_off()``: :class:`DriverServo`
 wraps :class:`trocar.hardware.driver.MX106Driver` (a real MX-106 or the emulator);
-:class:`trocar.sim.tendon_bench.BenchServo` drives the physics directly (the study's fast path).
+:class:`trocar.sim.homing.bench.BenchServo` drives the physics directly (the study's fast path).
 
 :func:`build_homing_diagram` wires the servo's read half (:class:`ServoReader`, periodic at the
 sample period), a recorder, the state machine (:class:`~trocar.calibration.HomingStateMachine`,
@@ -136,7 +136,7 @@ class ServoReader(LeafSystem):
     """The servo's state as a periodic source (the read half of :class:`Servo`'s work as a block).
 
     Each step reads ``servo.read_raw()`` once (one bus transaction on hardware; one period of the
-    physics on :class:`~trocar.sim.tendon_bench.BenchServo`) and decodes it exactly as the homing
+    physics on :class:`~trocar.sim.homing.bench.BenchServo`) and decodes it exactly as the homing
     log is decoded (two's complement, ticks -> rad, 3.36 mA units -> A). A driver error is raised
     as the homing error it means (a hardware fault: :class:`HomingError`; a bus failure after the
     driver's retries: :class:`CommunicationTimeoutError`), which stops the run (the caller turns the
@@ -330,7 +330,7 @@ def build_homing_diagram(servo, config: HomingConfig, *, settle_s: float = 0.3, 
     (:class:`~trocar.calibration.HomingStateMachine`) steps on the sample, ``writer``
     (:class:`ServoWriter`) sends its command, ``supervisor`` (:class:`HomingSupervisor`) says when
     the run is over. ``servo`` is anything with the :class:`Servo` interface: the MX-106 driver
-    (:class:`DriverServo`) or the simulated bench (:class:`~trocar.sim.tendon_bench.BenchServo`).
+    (:class:`DriverServo`) or the simulated bench (:class:`~trocar.sim.homing.bench.BenchServo`).
     """
     if not isinstance(config, HomingConfig):
         raise ValidationError(f"Expected config a HomingConfig, got {type(config).__name__}")

@@ -4,7 +4,7 @@ The paper displays, in the surgeon's console, the tracked tool, the position rep
 robot kinematics (Fig. 13: "a small ellipse") and the fused estimate.  :func:`draw_tool_overlay`
 draws any number of named estimates -- a tip marker, optionally the axis and an uncertainty
 ellipse -- on a copy of the frame (pure: array in, array out; writing PNG/GIF files is in
-:mod:`trocar.sim.tool_sequences`).
+:mod:`trocar.sim.render.tool_sequences`).
 """
 
 from __future__ import annotations

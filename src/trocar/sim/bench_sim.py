@@ -21,7 +21,7 @@ device                       type   rate      content (mm, tracker frame = troca
 ``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation)
 ===========================  =====  ========  ====================================================
 
-With ``surface="breathing"`` (the image-guided bench's moving silicone, :mod:`trocar.sim.image_guided_scene`)
+With ``surface="breathing"`` (the image-guided bench's moving silicone, :mod:`trocar.sim.image_guided.scene`)
 the silicone under the rod moves too, and the endoscope's rectified stereo pair is streamed:
 
 ===========================  =====  ========  ====================================================
@@ -41,13 +41,13 @@ anything else is counted and changes nothing.
 
 The tracker frame is the bench's world frame (``T_world_tracker`` = identity): the realistic sensor
 model's estimated registration is already applied to the EM samples, as a real tracker's samples are
-mapped by the registration a lab measured (:mod:`trocar.sim.flexion_sensors`).
+mapped by the registration a lab measured (:mod:`trocar.sim.flexion.sensors`).
 
-The components reuse the in-process bench's: :class:`~trocar.sim.flexion_bench.RodAndSensors` (rod,
+The components reuse the in-process bench's: :class:`~trocar.sim.flexion.bench.RodAndSensors` (rod,
 port, silicone, EM sensors) at the tracker rate, :class:`~trocar.sim.WristPDPlant` (the robot's PD
 wrist at 1 kHz, advanced on the wall clock to each tracker tick and to each ``servo_cp`` arrival, so a
 late tick does not slow the robot down and a command acts from when it arrived), and
-:class:`~trocar.sim.flexion_operator.SyntheticSubject` (the master; it sees the true tip, as the
+:class:`~trocar.sim.flexion.operator.SyntheticSubject` (the master; it sees the true tip, as the
 paper's subjects saw the rod on a monitor).
 """
 
@@ -65,7 +65,7 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion_bench import (
+from trocar.sim.flexion.bench import (
     BenchConfig,
     BenchGeometry,
     RodAndSensorsSystem,
@@ -74,13 +74,13 @@ from trocar.sim.flexion_bench import (
     SiliconeTarget,
     initial_wrist,
 )
-from trocar.sim.flexion_operator import (
+from trocar.sim.flexion.operator import (
     OperatorOutputs,
     OperatorSystem,
     SyntheticSubject,
     sample_traits,
 )
-from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD
+from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD
 from trocar.system import (
     DiagramBuilder,
     ExternalSource,
@@ -327,7 +327,7 @@ class EndoscopeSystem(LeafSystem):
     """The endoscope's stereo pair over the breathing surface at ``rate_hz`` (30 Hz).
 
     The surface's motion does not depend on the robot (the rod is not rendered into these frames, as in the
-    image-guided bench: :mod:`trocar.sim.image_guided_scene`), and it repeats with the model's period (4 s),
+    image-guided bench: :mod:`trocar.sim.image_guided.scene`), and it repeats with the model's period (4 s),
     so the noise-free pairs of one period are rendered once, when the bench is built (a 160 x 120 pair takes
     about 7 ms, longer than a tracker period); each step then adds fresh camera noise (``noise_sigma`` grey
     levels, from ``rng``) and quantises to uint8, about 1 ms.
@@ -340,8 +340,8 @@ class EndoscopeSystem(LeafSystem):
 
     def __init__(self, surface, rng: np.random.Generator, *, rate_hz: float = 30.0, width: int = 160,
                  working_distance_m: float = 0.10, noise_sigma: float = 2.0):
-        from trocar.sim.image_guided_scene import BreathingSiliconeScene, CameraPose
-        from trocar.sim.stereo_scenes import default_stereo_camera, random_texture
+        from trocar.sim.image_guided.scene import BreathingSiliconeScene, CameraPose
+        from trocar.sim.render.stereo_scenes import default_stereo_camera, random_texture
 
         self.rate_hz = check_positive(rate_hz, "rate_hz")
         self.noise_sigma = check_positive(noise_sigma, "noise_sigma", allow_zero=True)
@@ -486,7 +486,7 @@ class BenchSim:
         self.surface = None
         self.endoscope = None
         if options.surface == "breathing":
-            from trocar.sim.image_guided_scene import BreathingSurface
+            from trocar.sim.image_guided.scene import BreathingSurface
 
             self.surface = BreathingSurface.for_bench(self.geo, "breathing")
             (cam_rng,) = rng.spawn(1)  # after the subject's and the sensors': their streams are those of --surface static
@@ -496,7 +496,7 @@ class BenchSim:
         b.add("clock", FunctionSource(ClockTick, ClockTick, self.cfg.sensor_rate_hz))
         b.add("wrist", WristPlantSystem(self.p_w0, self.cfg))
         if self.surface is not None:
-            from trocar.sim.image_guided_scene import BreathingSilicone
+            from trocar.sim.image_guided.scene import BreathingSilicone
 
             silicone = BreathingSilicone(self.cfg, self.geo, self.surface)
         else:

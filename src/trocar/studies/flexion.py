@@ -1,8 +1,8 @@
 """The flexion study of Beasley & Howe (sections II-F, II-G, III): four controllers x synthetic subjects.
 
 Each trial is one subject with one controller (Straight-Calculate, Straight-Track, Flex-Calculate,
-Flex-Track) on the simulated bench (:mod:`trocar.sim.flexion_bench`) for one minute (10 s with
-``--quick``). The subject (:mod:`trocar.sim.flexion_operator`) digs in the silicone inside the 40 mm
+Flex-Track) on the simulated bench (:mod:`trocar.sim.flexion.bench`) for one minute (10 s with
+``--quick``). The subject (:mod:`trocar.sim.flexion.operator`) digs in the silicone inside the 40 mm
 circle and relies on the virtual wall 6 mm under the surface; the controllers' order per subject is
 counterbalanced (Williams square; recorded as ``order_position``: our simulated subjects neither learn nor
 tire, so the order has no effect here).
@@ -27,7 +27,7 @@ Per trial (true tip, sampled at the tracker's 144 Hz; the paper used the tip tra
 
 Sensor model (option ``sensor_model``): ``"ideal"`` (default) -- the EM trackers have the paper's rms noise
 only; ``"realistic"`` -- plus static field distortion, mounting misalignment and a registration estimated
-from fiducials (:data:`trocar.sim.flexion_sensors.REALISTIC_MINIBIRD`, drawn once per set-up from
+from fiducials (:data:`trocar.sim.flexion.sensors.REALISTIC_MINIBIRD`, drawn once per set-up from
 ``sensor_seed``), with ``p_w`` of eq. (1) from the robot's encoders (option ``wrist_source``). Overrides for
 sensitivity runs: ``em_position_bias_mm``, ``em_orientation_bias_deg``, ``em_mount_deg``,
 ``registration_pointer_mm``.
@@ -52,9 +52,9 @@ import numpy as np
 
 from trocar._optional import available, missing_extra
 from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, SensorFault, run_flexion_trial
-from trocar.sim.flexion_operator import SyntheticSubject, controller_order, sample_traits
-from trocar.sim.flexion_sensors import REALISTIC_MINIBIRD, EMErrorModel
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SensorFault, run_flexion_trial
+from trocar.sim.flexion.operator import SyntheticSubject, controller_order, sample_traits
+from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, EMErrorModel
 
 __all__ = ["STUDY", "grid", "trial", "summarize", "report", "trial_metrics", "CONTROLLERS", "PAPER", "TRACE_COLUMNS", "flexion_trace"]
 

@@ -120,7 +120,7 @@ def _torque(step: float) -> dict:
 
 
 def _tracking(params: dict, rng: np.random.Generator) -> dict:
-    from trocar.sim.haptic_tracking import TrackingConfig, simulate_tracking
+    from trocar.sim.haptic.tracking import TrackingConfig, simulate_tracking
 
     cfg = TrackingConfig(n_laps=int(params.get("laps", OPTIONS["laps"])))
     device = HapticInterface()
@@ -148,7 +148,7 @@ def _tracking(params: dict, rng: np.random.Generator) -> dict:
 def _wall(k_n_per_mm: float) -> dict:
     from dataclasses import replace
 
-    from trocar.sim.haptic_wall import WallConfig, colgate_bound, simulate_wall
+    from trocar.sim.haptic.wall import WallConfig, colgate_bound, simulate_wall
 
     cfg = replace(WallConfig(), stiffness_n_per_m=k_n_per_mm * 1e3)
     res = simulate_wall(cfg)

@@ -5,7 +5,7 @@ methods (the report's threshold/midpoint baseline and trocar's improved onset + 
 method) home the *same* simulated test bed from the *same* start, error = experimental minus true
 home. Each homing runs the diagram ``trocar home`` runs on the MX-106
 (:func:`trocar.hardware.homing_run.build_homing_diagram`: servo read, log, state machine, servo
-write, supervisor) with the simulated bench as the servo (:class:`trocar.sim.tendon_bench.BenchServo`,
+write, supervisor) with the simulated bench as the servo (:class:`trocar.sim.homing.bench.BenchServo`,
 the same raw register quantisation the pty emulator serves); the end-to-end pty path is exercised by
 the tests and by ``trocar home --emulate``.
 
@@ -26,7 +26,7 @@ from trocar.hardware.dynamixel import amps_from_current_raw
 from trocar.hardware.homing_run import run_homing
 from trocar.instruments.tendon import SHEATH_SHAPES
 from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
-from trocar.sim.tendon_bench import (
+from trocar.sim.homing.bench import (
     CONTACT_ANGLES_DEG,
     REPORT_CONTACT_CURRENT_A,
     BenchServo,

@@ -3,7 +3,7 @@
 Grid: surface (static, breathing) x fixture source (true surface, tracked surface) x controller (the four of
 Beasley & Howe, ``flex_fused`` = Flex-Track on the Kalman-fused tip, ``flex_oracle`` = Flex-Track on the
 exact tip: the model-error floor) x subjects (3 x 20 s; ``--quick``: 1 x 5 s). Bench, scene, sources:
-:mod:`trocar.sim.image_guided`. Metrics as the flexion study (:func:`trocar.studies.flexion.trial_metrics`,
+:mod:`trocar.sim.image_guided.bench`. Metrics as the flexion study (:func:`trocar.studies.flexion.trial_metrics`,
 true tip against the true moving wall), plus an exact per-sample decomposition of the incursion at its
 deepest sample::
 
@@ -26,11 +26,11 @@ import math
 import numpy as np
 
 from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.flexion_operator import SyntheticSubject, sample_traits
-from trocar.sim.image_guided import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
-from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
-from trocar.sim.image_guided_tips import TipSourceConfig
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.image_guided.bench import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
+from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
+from trocar.sim.image_guided.tips import TipSourceConfig
 from trocar.studies.flexion import trial_metrics
 
 __all__ = ["STUDY", "grid", "trial", "summarize", "report", "OPTIONS", "config_key", "TRACE_COLUMNS", "image_guided_trace"]
@@ -106,7 +106,7 @@ def _scene(params: dict) -> ImageGuidedConfig:
 
 
 def _lead_s(value) -> float | None:
-    """``"auto"`` (the loop's lag, :func:`trocar.sim.image_guided.loop_lag_s`) or a lead in ms."""
+    """``"auto"`` (the loop's lag, :func:`trocar.sim.image_guided.bench.loop_lag_s`) or a lead in ms."""
     if value is None or str(value).strip().lower() == "auto":
         return None
     try:

@@ -3,7 +3,7 @@
 ``trocar reproduce vision-surface [--quick] --out DIR``
 
 Trials: scene x condition.  Scenes: the synthetic slanted plane, the retina-textured concave
-cap (eye phantom) and the breathing/beating surface (:mod:`trocar.sim.stereo_scenes`), and
+cap (eye phantom) and the breathing/beating surface (:mod:`trocar.sim.render.stereo_scenes`), and
 three smooth regions of the Middlebury "motorcycle" pair shipped with scikit-image.
 Conditions: ``clean`` (images rounded to uint8, no added noise) and ``noisy`` (Gaussian noise
 of sigma 2 grey levels, right image 20 % brighter from the second frame on).
@@ -161,7 +161,7 @@ def grid(quick: bool, **options):
 
 
 def _synthetic_scene(name, rng, params):
-    from trocar.sim.stereo_scenes import deforming_surface_scene, slanted_plane_scene, spherical_cap_scene
+    from trocar.sim.render.stereo_scenes import deforming_surface_scene, slanted_plane_scene, spherical_cap_scene
 
     if name == "slanted_plane":
         return slanted_plane_scene(rng)

@@ -2,7 +2,7 @@
 
 ``trocar reproduce vision-tool [--quick] --out DIR``
 
-Trials: sequence x repeat.  Sequences (:mod:`trocar.sim.tool_sequences`): ``retina`` -- the
+Trials: sequence x repeat.  Sequences (:mod:`trocar.sim.render.tool_sequences`): ``retina`` -- the
 green cylinder over the retina phantom, tracked by the colour tracker (IV-C.1); ``tissue`` --
 the metallic tool with jaws and highlights over tissue, tracked by the multi-template SSD
 tracker (IV-C.2).  Each sequence has a fast segment (``fast_factor`` = 2.5x the typical speed,
@@ -38,7 +38,7 @@ from trocar.perception.kalman import ToolKalmanFilter
 from trocar.perception.tool_color import StereoColourTracker
 from trocar.perception.tool_template import StereoTemplateTracker, estimate_epsilon
 from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
-from trocar.sim.tool_sequences import (
+from trocar.sim.render.tool_sequences import (
     axis_from_angles,
     foreshortening,
     render_templates,
@@ -374,7 +374,7 @@ def write_overlay_sequence(out_dir, sequence: str = "tissue", seed: int = 0, *, 
     from pathlib import Path
 
     from trocar.perception.overlay import OverlayMark, draw_tool_overlay
-    from trocar.sim.tool_sequences import save_gif, save_png
+    from trocar.sim.render.tool_sequences import save_gif, save_png
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

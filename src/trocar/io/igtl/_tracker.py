@@ -47,7 +47,7 @@ _MM = {"mm", "millimeter", "millimeters", "millimetre", "millimetres"}
 class TrackerSample(Record):
     """One tracker update, in the units and frames of trocar (m, world frame, s on trocar's clock).
 
-    ``t_s`` and ``p_m`` are what :meth:`~trocar.sim.image_guided_tips.TipFusion.em` and
+    ``t_s`` and ``p_m`` are what :meth:`~trocar.sim.image_guided.tips.TipFusion.em` and
     :meth:`~trocar.perception.ToolKalmanFilter.update_tracker` take (the simulated EM sensor's shape).
     ``p_m`` / ``T_world_tool`` are None for an invalid sample. A port record of the component
     contract (arrays frozen): a wall-clock executor injects it into an
@@ -216,7 +216,7 @@ class IgtlTrackerSource:
 
     def feed(self, target, R=None, samples: list[TrackerSample] | None = None) -> int:
         """Fuse the new valid samples into ``target`` exactly as the simulated EM sensor is fused:
-        ``target.em(t_s, p_m)`` (a :class:`~trocar.sim.image_guided_tips.TipFusion`) or
+        ``target.em(t_s, p_m)`` (a :class:`~trocar.sim.image_guided.tips.TipFusion`) or
         ``target.update_tracker(t_s, p_m, R, source=device)`` (a :class:`~trocar.perception.ToolKalmanFilter`,
         ``R`` in m^2 required). Returns how many were fused (invalid samples never are)."""
         samples = self.poll() if samples is None else samples

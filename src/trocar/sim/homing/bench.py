@@ -5,7 +5,7 @@ study when it runs without the pseudo-terminal. Units are SI inside; :meth:`Tend
 returns raw register values exactly as the servo would (position ticks, signed 16-bit current
 units), so the same quantisation reaches the homing algorithm either way.
 
-Model (parameters and sources in :class:`BenchConfig` and ``docs/homing.md``):
+Model (parameters and sources in :class:`TendonBenchConfig` and ``docs/homing.md``):
 
 - servo: current-based position mode (Operating Mode 5). A profile generator moves the
   reference toward Goal Position at Profile Velocity; the output follows the reference as long
@@ -40,7 +40,7 @@ from trocar.instruments.tendon import (
 )
 from trocar.system import GeneratorSnapshot, LeafSystem, check_rate
 
-__all__ = ["BenchConfig", "TendonBench", "BenchServo", "TendonBenchSystem", "ServoCommandInputs", "CONTACT_ANGLES_DEG", "REPORT_CONTACT_CURRENT_A", "setup_config", "setup_seeded"]
+__all__ = ["TendonBenchConfig", "TendonBench", "BenchServo", "TendonBenchSystem", "ServoCommandInputs", "CONTACT_ANGLES_DEG", "REPORT_CONTACT_CURRENT_A", "setup_config", "setup_seeded"]
 
 CONTACT_ANGLES_DEG = (52.7, 53.3, 53.9)
 """Contact angles of Yi's three wall positions (10/20/30 mm from the edge, Fig. 3.7)."""
@@ -56,7 +56,7 @@ NO_LOAD_SPEED_RAD_S = 45.0 * 2.0 * math.pi / 60.0  # 45 rev/min at 12 V (Yi 4.1.
 
 
 @dataclass(frozen=True)
-class BenchConfig:
+class TendonBenchConfig:
     """Parameters of the simulated test bed.
 
     Sources: [Y] Yi's report, [E] ROBOTIS e-Manual MX-106(2.0), [I] identified from [Y]'s
@@ -120,7 +120,7 @@ class BenchConfig:
         return self.no_load_current_a + tau / self.torque_constant_nm_per_a
 
 
-def setup_config(sheath: str, contact_deg: float, rng: np.random.Generator, **overrides) -> BenchConfig:
+def setup_config(sheath: str, contact_deg: float, rng: np.random.Generator, **overrides) -> TendonBenchConfig:
     """A test-bed configuration with the asymmetries of one arrangement of the sheath.
 
     Every re-arrangement of the sheath (a configuration of Yi's study) threads the antagonistic
@@ -128,7 +128,7 @@ def setup_config(sheath: str, contact_deg: float, rng: np.random.Generator, **ov
     drawn uniformly in +/-15 % ([A]) from ``rng``.
     """
     a_k, a_f = rng.uniform(-0.15, 0.15, size=2)
-    return BenchConfig(sheath=sheath, contact_deg=float(contact_deg), stiffness_asymmetry=float(a_k),
+    return TendonBenchConfig(sheath=sheath, contact_deg=float(contact_deg), stiffness_asymmetry=float(a_k),
                        friction_asymmetry=float(a_f), **overrides)
 
 
@@ -140,7 +140,7 @@ class TendonBench:
     unloaded transmission) is at ``config.home_motor_deg``.
     """
 
-    config: BenchConfig
+    config: TendonBenchConfig
     q_motor: float = 0.0
     q_distal: float = 0.0
     time_s: float = 0.0
@@ -161,7 +161,7 @@ class TendonBench:
         self.wall_hi = home + math.radians(c.contact_deg)
 
     @classmethod
-    def at_start(cls, config: BenchConfig, start_offset_deg: float, distal_lag_deg: float = 0.0) -> "TendonBench":
+    def at_start(cls, config: TendonBenchConfig, start_offset_deg: float, distal_lag_deg: float = 0.0) -> "TendonBench":
         """A bench whose motor starts ``start_offset_deg`` from home, the distal pulley lagging by
         ``distal_lag_deg`` (any state inside the hysteresis band)."""
         home = math.radians(config.home_motor_deg)
@@ -368,7 +368,7 @@ class TendonBenchSystem(LeafSystem):
         return HomingSample(round(t_s - self._t0, 6), dx.rad_from_ticks(pos), dx.amps_from_current_raw(cur_u16 & 0xFFFF))
 
 
-def setup_seeded(sheath: str, contact_deg: float, setup_seed: int, **overrides) -> BenchConfig:
+def setup_seeded(sheath: str, contact_deg: float, setup_seed: int, **overrides) -> TendonBenchConfig:
     """:func:`setup_config` with the per-arrangement draws seeded from ``setup_seed`` and the
     configuration (``[setup_seed, sheath index, round(10 contact_deg)]``): the same physical
     test bed for a given seed, sheath and contact angle, in the study and in ``trocar home``."""

@@ -8,7 +8,7 @@ surface is a plane ``n . p = d``: when the tip (computed by forward kinematics f
 (pushing out, zero-order held for 1 ms), mapped to joint torques through ``J^T``
 (:func:`trocar.devices.haptic.render_wrench`) and saturated at the actuator limits. The
 joints are the same two-mass drives with backlash and friction as in
-:mod:`trocar.sim.haptic_tracking` (pitch, yaw, insertion; roll fixed).
+:mod:`trocar.sim.haptic.tracking` (pitch, yaw, insertion; roll fixed).
 
 Stability and passivity are judged from the simulation:
 
@@ -33,7 +33,7 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar._validation import check_positive, check_unit_vector
-from trocar.sim.haptic_tracking import (
+from trocar.sim.haptic.tracking import (
     JointDrive,
     _encoder,
     backlash_cable_torque,

@@ -13,7 +13,7 @@ normal to the chord):
   and the arclength ``a`` of that node from the wrist is an unknown of the equilibrium (the rod slides
   through the port until the axial forces balance; the port force is then normal to the rod);
 - the tip (free end) loaded by the tissue through a potential (:class:`TipLoad`: a constant force and
-  an elastic-plastic spring to an anchor point, see :mod:`trocar.sim.flexion_bench`);
+  an elastic-plastic spring to an anchor point, see :mod:`trocar.sim.flexion.bench`);
 - optionally the rod's own weight (lumped nodal masses).
 
 Equilibrium is the minimum of the total energy over the free nodes and ``a``; it is found by Newton's

@@ -10,7 +10,7 @@ Components:
   the tearing force, then the tip cuts through and the anchor follows). Stiffness and tearing force grow
   with the embedded depth. See ``docs/flexion-study.md`` for every parameter and its source.
 - :class:`RodAndSensors` -- at the EM tracker rate (144 Hz): solves the rod's true shape
-  (:class:`trocar.sim.flexion_rod.DiscreteRod`, 3-D large deflection, sliding port, self-weight) at the
+  (:class:`trocar.sim.flexion.rod.DiscreteRod`, 3-D large deflection, sliding port, self-weight) at the
   current true wrist position under the silicone's tip load, updates the silicone, and samples the two
   EM sensors (wrist; 20 mm from the tip) with the paper's noise. Faults can be injected
   (:class:`SensorFault`).
@@ -53,8 +53,8 @@ from trocar.geometry import matrix_from_rotation_vector
 from trocar._validation import check_positive
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, RigidShaft, flexural_rigidity
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion_rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
-from trocar.sim.flexion_sensors import EMErrorModel, SensorErrors, draw_sensor_errors
+from trocar.sim.flexion.rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
+from trocar.sim.flexion.sensors import EMErrorModel, SensorErrors, draw_sensor_errors
 from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate
 
 NOISE_AXES = ("3d", "per_axis")
@@ -100,7 +100,7 @@ class BenchConfig:
         normal). The paper gives no angle, and its distances fit a horizontal rod exactly (tissue 740 mm,
         rod 600 mm: wrist at 140 mm; port 460 mm: a = 320 mm, b = 280 mm), so the flexion study passes
         0 (its option ``rod_inclination_deg``); 30 stays the class default because the image-guided
-        scene (:mod:`trocar.sim.image_guided`) was built and measured with it.
+        scene (:mod:`trocar.sim.image_guided.bench`) was built and measured with it.
     silicone_modulus_pa : 3.4e3 (P)
     silicone_poisson : 0.5 (A: rubber, incompressible)
     lateral_stiffness_factor : 3.0 (A: lateral stiffness of an embedded rod ``~ 3 E d`` per depth ``d``)
@@ -132,7 +132,7 @@ class BenchConfig:
     sensor_misalignment_rad : 0 (A: rms per axis of a fixed mounting rotation of each EM sensor on the
         rod, drawn once per trial; the paper reports noise only, so the default is none)
     sensor_errors : EMErrorModel or None : None (the paper's noise only). Static EM-tracker errors
-        (field distortion, mounting, estimated registration; :mod:`trocar.sim.flexion_sensors`), drawn
+        (field distortion, mounting, estimated registration; :mod:`trocar.sim.flexion.sensors`), drawn
         once per set-up from ``sensor_error_seed`` (the same lab for every trial), not from the trial's
         generator, so the per-sample noise sequence is unchanged.
     sensor_error_seed : 0
@@ -280,7 +280,7 @@ class SiliconeTarget:
 
     def set_time(self, t_s: float) -> None:
         """The tissue's time before a solve: the bench's silicone does not move (no-op; see
-        :class:`~trocar.sim.image_guided_scene.BreathingSilicone`)."""
+        :class:`~trocar.sim.image_guided.scene.BreathingSilicone`)."""
 
     def load(self) -> TipLoad:
         """Tip load for the next rod solve (from the current anchor and depth)."""
@@ -351,7 +351,7 @@ class EMSample:
 class PortFriction:
     """Coulomb friction on the rod's axial sliding in the port (stick-slip), around the frictionless rod solver.
 
-    The rod solver's port (:class:`~trocar.sim.flexion_rod.DiscreteRod`) is a frictionless sliding pin: for a
+    The rod solver's port (:class:`~trocar.sim.flexion.rod.DiscreteRod`) is a frictionless sliding pin: for a
     given wrist, the rod's arclength ``a`` from the wrist to the port balances the axial forces, and with
     steel's real ``EA`` it is fixed by the wrist's position to within nanometres. A rod held by friction in
     the port can therefore stick only if the wrist yields: the robot's servo is taken as a spring ``k``
@@ -414,7 +414,7 @@ class PortFriction:
 class RodAndSensors:
     """Solve the rod, update the silicone and sample the EM sensors (one 144 Hz component).
 
-    ``errors`` (keyword, optional): a :class:`~trocar.sim.flexion_sensors.SensorErrors` realisation of static
+    ``errors`` (keyword, optional): a :class:`~trocar.sim.flexion.sensors.SensorErrors` realisation of static
     tracker errors applied before the noise; by default it is drawn from ``cfg.sensor_errors`` and
     ``cfg.sensor_error_seed`` (``None`` when those are unset: the paper's noise only, as before).
     """
@@ -759,13 +759,13 @@ def build_flexion_diagram(variant: str, operator, rng: np.random.Generator, *, c
                           controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
     """The flexion bench of :func:`run_flexion_trial` as a diagram (the module docstring draws it).
 
-    Blocks: ``rod`` (:class:`RodAndSensorsSystem`), ``subject`` (:class:`~trocar.sim.flexion_operator.OperatorSystem`
+    Blocks: ``rod`` (:class:`RodAndSensorsSystem`), ``subject`` (:class:`~trocar.sim.flexion.operator.OperatorSystem`
     around ``operator``), ``fixture`` (:class:`~trocar.control.ForbiddenRegionSystem`), ``controller``
     (:class:`~trocar.control.TipController` of ``variant``), ``request`` (:class:`SetpointRequest`), ``safety``
     (:class:`~trocar.control.SafetyMonitor`), ``plant`` (:class:`~trocar.sim.WristPDPlant`) and ``record``
     (:class:`~trocar.system.Recorder`). The outer chain runs at the EM rate, the plant at the servo rate.
     """
-    from trocar.sim.flexion_operator import OperatorSystem
+    from trocar.sim.flexion.operator import OperatorSystem
 
     geo = BenchGeometry.from_config(cfg)
     rate = cfg.sensor_rate_hz
@@ -836,7 +836,7 @@ def run_flexion_trial(
     ----------
     variant : {"straight_calculate", "straight_track", "flex_calculate", "flex_track"}
     operator : object with ``step(t, p_tip_seen_world) -> p_master_world`` (see
-        :mod:`trocar.sim.flexion_operator`); it sees the true tip (the monitor's camera view).
+        :mod:`trocar.sim.flexion.operator`); it sees the true tip (the monitor's camera view).
     rng : numpy.random.Generator
         Sensor noise.
     duration_s : float

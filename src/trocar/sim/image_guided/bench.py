@@ -1,21 +1,21 @@
 """The integrated image-guided bench: flexion-corrected tip control with a vision-defined forbidden region.
 
-Beasley & Howe's flexion bench (:mod:`trocar.sim.flexion_bench`: rod through a port into silicone, EM
+Beasley & Howe's flexion bench (:mod:`trocar.sim.flexion.bench`: rod through a port into silicone, EM
 sensors, wrist PD plant, :class:`~trocar.control.flexion.FlexionTipController`,
 :class:`~trocar.control.safety.SafetyMonitor`, synthetic subject) with
 
-- a silicone surface that breathes (:class:`~trocar.sim.image_guided_scene.BreathingSurface`, the vision
+- a silicone surface that breathes (:class:`~trocar.sim.image_guided.scene.BreathingSurface`, the vision
   issue's respiration + heartbeat model) or stays static;
 - a stereo endoscope rendering it at 30 Hz and a :class:`~trocar.perception.SurfaceTracker`
-  (:func:`~trocar.sim.image_guided_scene.track_surface_sequence`);
+  (:func:`~trocar.sim.image_guided.scene.track_surface_sequence`);
 - the forbidden region 6 mm beneath either the *true* surface (its exact local tangent plane under the
   subject's command, every tick) or the *tracked* surface
   (:class:`~trocar.control.tracked_surface.TrackedSurfaceFixture`: tangent plane fitted to the tracked points
   near the command at each new frame, available ``surface_latency_s`` after capture; conservative mode when
   lost/stale);
-- tip sources (:mod:`trocar.sim.image_guided_tips`): EM 144 Hz, stereo tool tracker 30 Hz (the colour tracker
-  on the rod rendered into the endoscope frames, :class:`~trocar.sim.image_guided_vision.RenderedToolTracker`;
-  or the measurement model :class:`~trocar.sim.image_guided_tips.VisionToolModel`), kinematics 1 kHz, fused by
+- tip sources (:mod:`trocar.sim.image_guided.tips`): EM 144 Hz, stereo tool tracker 30 Hz (the colour tracker
+  on the rod rendered into the endoscope frames, :class:`~trocar.sim.image_guided.vision.RenderedToolTracker`;
+  or the measurement model :class:`~trocar.sim.image_guided.tips.VisionToolModel`), kinematics 1 kHz, fused by
   a Kalman filter (vision one frame late, fused at its capture time).
 
 Controllers (``controller`` of :func:`run_image_guided_trial`):
@@ -33,7 +33,7 @@ Controllers (``controller`` of :func:`run_image_guided_trial`):
 Metrics use the true tip against the true moving wall.
 
 The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`): Beasley & Howe's Fig. 3
-(:mod:`trocar.sim.flexion_bench`) with the vision blocks added, stepped in this order within one instant::
+(:mod:`trocar.sim.flexion.bench`) with the vision blocks added, stepped in this order within one instant::
 
     camera (30 Hz: EndoscopeCapture, the rod as it stands) --> tool_tracker
     rod (144 Hz: RodAndSensorsSystem over the breathing silicone) --EM sample--> fusion, controller
@@ -47,7 +47,7 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
     record (Recorder, 144 Hz)
 
 The camera, the outer chain, the plant and the kinematics step in the legacy loop's order, and the
-estimator is called in the order its numbers depend on (:class:`~trocar.sim.image_guided_tips.TipFusionSystem`).
+estimator is called in the order its numbers depend on (:class:`~trocar.sim.image_guided.tips.TipFusionSystem`).
 """
 
 from __future__ import annotations
@@ -67,11 +67,11 @@ from trocar.errors import ValidationError
 from trocar._validation import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, _first_seen_counts, initial_wrist
-from trocar.sim.flexion_operator import OperatorSystem
-from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
-from trocar.sim.image_guided_tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, VisionModelSystem, kinematic_tip
-from trocar.sim.image_guided_vision import RenderedToolTrackerSystem
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, _first_seen_counts, initial_wrist
+from trocar.sim.flexion.operator import OperatorSystem
+from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
+from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, VisionModelSystem, kinematic_tip
+from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
 from trocar.system import Diagram, DiagramBuilder, LeafSystem, Recorder, SimulatedClock, check_finite, check_rate
 
 __all__ = [
@@ -434,7 +434,7 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
     Parameters
     ----------
     controller : one of :data:`IG_CONTROLLERS`
-    operator : ``step(t, p_tip_seen_world) -> p_master_world`` (:class:`trocar.sim.flexion_operator.SyntheticSubject`)
+    operator : ``step(t, p_tip_seen_world) -> p_master_world`` (:class:`trocar.sim.flexion.operator.SyntheticSubject`)
     rng : Generator
         EM and vision-model noise.
     duration_s : float

@@ -4,14 +4,14 @@ Two sequences, as in the paper:
 
 - :func:`retina_tool_sequence`: the eye-surgery case (IV-C.1) -- a mono-coloured cylinder
   (1 mm radius, green: an assumption, the paper does not give the colour) over the retina
-  phantom (the :func:`~trocar.sim.stereo_scenes.spherical_cap_scene`, textured with
+  phantom (the :func:`~trocar.sim.render.stereo_scenes.spherical_cap_scene`, textured with
   ``skimage.data.retina()``, tinted to fundus colours), RGB frames.
 - :func:`tissue_tool_sequence`: the da Vinci case (IV-C.2) -- a grey metallic tool (2.5 mm
   radius) with a dark wrist ring and two jaws whose gap depends on the roll angle, a Phong
   specular stripe (and specular *dropouts*, when the highlight spreads over most of the tool:
-  the failure of Fig. 13), over the deforming tissue texture of :mod:`trocar.sim.stereo_scenes`, grey frames.
+  the failure of Fig. 13), over the deforming tissue texture of :mod:`trocar.sim.render.stereo_scenes`, grey frames.
 
-Both use the :mod:`trocar.sim.stereo_scenes` renderer for the background (a fixed phantom texture per kind, rendered
+Both use the :mod:`trocar.sim.render.stereo_scenes` renderer for the background (a fixed phantom texture per kind, rendered
 once per process and static during a sequence: an assumption) and the :class:`~trocar.perception.StereoCamera`
 (640 x 480, f = 800 px, B = 12 mm).  The tool is rendered per frame by exact ray casting of its
 axis: a pixel's ray is tested against the tool axis segment (closest approach distance vs the
@@ -41,7 +41,7 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
-from trocar.sim.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
+from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
 
 __all__ = [
     "ToolModel",

@@ -1,23 +1,23 @@
 """The image-guided bench's tissue and endoscope: a breathing silicone surface seen by a stereo pair.
 
-World frame as :mod:`trocar.sim.flexion_bench` (``x`` toward the port and the silicone, ``z`` up; the
+World frame as :mod:`trocar.sim.flexion.bench` (``x`` toward the port and the silicone, ``z`` up; the
 silicone's outward normal is ``-x``). The silicone surface moves along its outward normal by
 
     h(t, y, z) = A(t) exp(-(y^2 + z^2) / (2 sigma^2)),   A(t) = a_r sin(2 pi f_r t) + a_h (sin(2 pi f_h t) + 0.3 sin(4 pi f_h t + 0.5))
 
-(``y, z`` measured from the surface centre; the respiration model of ``trocar.sim.stereo_scenes``'s
+(``y, z`` measured from the surface centre; the respiration model of ``trocar.sim.render.stereo_scenes``'s
 deforming scene: 75 breaths/min, 2 mm; heartbeat 120/min, 0.5 mm; Gaussian bulge sigma 30 mm), so the
 wall 6 mm beneath it moves too. ``h = 0`` everywhere is the static bench.
 
 Pieces:
 
 - :class:`BreathingSurface`: the analytic surface (height, local tangent plane, depth of a point).
-- :class:`BreathingSilicone`: the bench's :class:`~trocar.sim.flexion_bench.SiliconeTarget` with the
+- :class:`BreathingSilicone`: the bench's :class:`~trocar.sim.flexion.bench.SiliconeTarget` with the
   moving surface (the embedded anchor moves with the material).
-- :class:`BreathingSiliconeScene`: the same surface as a :class:`~trocar.sim.stereo_scenes.StereoScene`
+- :class:`BreathingSiliconeScene`: the same surface as a :class:`~trocar.sim.render.stereo_scenes.StereoScene`
   (ray cast, band-limited random texture), seen frontally by a rectified pair ``working_distance_m``
   in front of the surface centre. The rod is not rendered into these frames (it would occlude part of the
-  ROI); :class:`trocar.sim.image_guided_vision.RenderedToolTracker` composites it onto copies of them for the
+  ROI); :class:`trocar.sim.image_guided.vision.RenderedToolTracker` composites it onto copies of them for the
   stereo tool tracker.
 - :func:`track_surface_sequence`: renders the pair at 30 Hz, runs
   :class:`trocar.perception.SurfaceTracker` on the ROI and stores, per frame, its control points,
@@ -46,8 +46,8 @@ from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
 from trocar._validation import check_positive
 from trocar.perception import StereoCamera, SurfaceTracker, bspline_basis
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry, SiliconeTarget
-from trocar.sim.stereo_scenes import StereoScene, default_stereo_camera, random_texture
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+from trocar.sim.render.stereo_scenes import StereoScene, default_stereo_camera, random_texture
 from trocar.system import LeafSystem, Record, check_finite, check_rate
 
 __all__ = [
@@ -72,7 +72,7 @@ class BreathingSurface:
     Attributes
     ----------
     center, normal_out, e_lateral, e_vertical : ndarray, shape (3,)
-        Surface centre and axes (from :class:`~trocar.sim.flexion_bench.BenchGeometry`).
+        Surface centre and axes (from :class:`~trocar.sim.flexion.bench.BenchGeometry`).
     respiration_bpm, respiration_amp_m, heart_bpm, heart_amp_m, bump_sigma_m : float
         Motion model (vision issue: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm). Amplitudes 0: static.
     """
@@ -133,7 +133,7 @@ class BreathingSurface:
 
 
 class BreathingSilicone(SiliconeTarget):
-    """:class:`~trocar.sim.flexion_bench.SiliconeTarget` under a moving surface.
+    """:class:`~trocar.sim.flexion.bench.SiliconeTarget` under a moving surface.
 
     Call :meth:`set_time` before each rod solve: the embedded anchor (a material point) moves with the
     tissue by the change of ``h`` along the outward normal; the depth used by the stiffness law and the
@@ -241,7 +241,7 @@ class TrackedSurfaceSequence:
         RMS disparity error of the tracked ROI over the frames that were not lost (against the renderer's truth).
     frames_left, frames_right : ndarray (K, H, W) uint8, optional
         The rendered frames exactly as the tracker saw them (camera noise, quantisation, dropouts applied):
-        the backgrounds of :class:`trocar.sim.image_guided_vision.RenderedToolTracker` (2 x K x H x W bytes,
+        the backgrounds of :class:`trocar.sim.image_guided.vision.RenderedToolTracker` (2 x K x H x W bytes,
         23 MB for 20 s at 160 x 120). They do not enter any tracking result.
     dropouts : tuple of (t0, t1)
         The texture-less intervals of the sequence.

@@ -1,14 +1,14 @@
 """The image-guided bench's stereo tool tracker, run on the rod rendered into the endoscope frames.
 
-Replaces the measurement model :class:`trocar.sim.image_guided_tips.VisionToolModel` (true tip + Gaussian
+Replaces the measurement model :class:`trocar.sim.image_guided.tips.VisionToolModel` (true tip + Gaussian
 noise, frames dropped at a rate) with the real colour tracker of Hager et al. IV-C.1
 (:class:`trocar.perception.tool_color.StereoColourTracker`) on images:
 
 1. **Background.** The breathing silicone's frame nearest the capture time, exactly as the surface tracker
-   saw it (:func:`trocar.sim.image_guided_scene.track_surface_sequence` keeps its uint8 frames: camera
+   saw it (:func:`trocar.sim.image_guided.scene.track_surface_sequence` keeps its uint8 frames: camera
    noise, quantisation and smoke dropouts included), grey, as RGB.
 2. **Rod.** The rod's distal part, a straight cylinder along the rod's true tangent at the tip (2.38 mm, the
-   bench's rod), composited in both cameras with :func:`trocar.sim.tool_sequences.render_tool` (exact ray
+   bench's rod), composited in both cameras with :func:`trocar.sim.render.tool_sequences.render_tool` (exact ray
    cast of the axis, one-pixel antialiasing): a coloured **marker sleeve** on the distal ``sleeve_length_m``
    (green, :data:`MARKER_SLEEVE`) and the stainless rod (matte grey, :data:`STEEL_ROD`) beyond it, up to
    where it leaves the camera's view. The part beneath the silicone is seen through the clear gel
@@ -33,7 +33,7 @@ along the surface normal, the direction the forbidden region cares about -- and 
 ~2.4 mm rms along it. The tool tracker therefore sees the same optics at ``resolution_factor`` (default 4)
 times the pixels: 640 x 480, f = 800 px, the vision-tool study's camera, of which the surface tracker's frames
 are the 4 x 4 binning; the rod is rendered at that resolution over the upsampled frame, and the colour
-tracker keeps its vision-tool settings (96 x 48 window, tip row 24). ``python -m trocar.sim.image_guided_vision``
+tracker keeps its vision-tool settings (96 x 48 window, tip row 24). ``python -m trocar.sim.image_guided.vision``
 prints the accuracy, rejections and per-frame cost (``docs/image-guided-vision.md``).
 
 :class:`RenderedToolTrackerSystem` is the tracker as a block of the image-guided diagram (:mod:`trocar.system`).
@@ -51,11 +51,11 @@ from trocar._optional import require
 from trocar.errors import ValidationError
 from trocar._validation import check_in_range, check_positive, check_unit_vector, check_vector
 from trocar.perception.tool_color import StereoColourTracker
-from trocar.sim.flexion_bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided_scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
-from trocar.sim.image_guided_tips import EndoscopeView, VisionTipSample
-from trocar.sim.stereo_scenes import default_stereo_camera
-from trocar.sim.tool_sequences import ToolModel, render_tool
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
+from trocar.sim.image_guided.tips import EndoscopeView, VisionTipSample
+from trocar.sim.render.stereo_scenes import default_stereo_camera
+from trocar.sim.render.tool_sequences import ToolModel, render_tool
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate
 
 __all__ = ["MARKER_SLEEVE", "STEEL_ROD", "RenderedToolTracker", "visible_rod_length", "ToolTrackerBlockInputs", "RenderedToolTrackerSystem"]
@@ -67,7 +67,7 @@ MARKER_SLEEVE = ToolModel(radius_m=_R_ROD, length_m=0.030, colour=(40.0, 190.0, 
 STEEL_ROD = ToolModel(radius_m=_R_ROD, length_m=0.100, colour=(150.0, 150.0, 150.0))
 
 #: Tip pixel noise for the measurement covariance per resolution factor: this tracker's measured per-axis rms
-#: (``python -m trocar.sim.image_guided_vision [--factor 1]``: 0.36 / 0.32 px at f = 4, 0.67 / 0.55 px at f = 1),
+#: (``python -m trocar.sim.image_guided.vision [--factor 1]``: 0.36 / 0.32 px at f = 4, 0.67 / 0.55 px at f = 1),
 #: rounded up; other factors keep the colour tracker's defaults (0.5 / 0.7 px, unmeasured here).
 _SIGMA_UV_PX = {**{f: 0.5 for f in range(1, 9)}, 1: 0.7, 4: 0.4}
 _SIGMA_D_PX = {**{f: 0.7 for f in range(1, 9)}, 1: 0.6, 4: 0.4}
@@ -115,7 +115,7 @@ class RenderedToolTracker:
     Parameters
     ----------
     kind, duration_s, seed, dropouts, width, working_distance_m, noise_sigma, respiration_amp_m, heart_amp_m, fps
-        The scene, exactly as :func:`~trocar.sim.image_guided_scene.track_surface_sequence` takes them (the
+        The scene, exactly as :func:`~trocar.sim.image_guided.scene.track_surface_sequence` takes them (the
         cached sequence is shared with the surface tracking of the same trial).
     rng : numpy.random.Generator
         This tracker's own image noise on the tool pixels.
@@ -411,7 +411,7 @@ class RenderedToolTracker:
 # ---------------------------------------------------------------------------------------------- the block
 @dataclass(frozen=True)
 class ToolTrackerBlockInputs(Record):
-    """The frame's scene (:class:`~trocar.sim.image_guided_tips.EndoscopeView`) and the predicted tip for the
+    """The frame's scene (:class:`~trocar.sim.image_guided.tips.EndoscopeView`) and the predicted tip for the
     tracker's window (m, world; the fused estimate at the capture time)."""
 
     view: EndoscopeView

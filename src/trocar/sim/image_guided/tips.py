@@ -1,11 +1,11 @@
 """Tip sources of the image-guided bench and their Kalman fusion, each switchable.
 
 - **EM tracker, 144 Hz** (Beasley & Howe II-F): the bench's tip sensor
-  (:class:`trocar.sim.flexion_bench.RodAndSensors`: sensor 20 mm from the tip, 0.13 mm / 0.56 mrad rms,
+  (:class:`trocar.sim.flexion.bench.RodAndSensors`: sensor 20 mm from the tip, 0.13 mm / 0.56 mrad rms,
   tracked tip = sensor + 20 mm along its tangent). Unbiased: ``update_tracker(..., source="em")``.
 - **Stereo tool tracker, 30 Hz** (Hager et al. IV-C): by default the colour tracker on the rod rendered into
-  the endoscope frames (:class:`trocar.sim.image_guided_vision.RenderedToolTracker`, chosen by
-  :mod:`trocar.sim.image_guided`); or :class:`VisionToolModel`, a *measurement model*: the true tip plus
+  the endoscope frames (:class:`trocar.sim.image_guided.vision.RenderedToolTracker`, chosen by
+  :mod:`trocar.sim.image_guided.bench`); or :class:`VisionToolModel`, a *measurement model*: the true tip plus
   Gaussian noise with the 3-D rms the vision-tool study measured for the vision-only tracker (0.19 mm), and a
   frame dropped (match rejected) with that study's rejected-frame rate (9.1 %).
   Unbiased: ``update_vision``. Its **latency** (``vision_latency_s``, one frame period by default:
