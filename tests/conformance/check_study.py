@@ -4,7 +4,7 @@
 - ``summarize`` over the stored records (``records.parquet``) equals ``summary.json`` exactly;
 - ``trocar report`` (``rebuild_report``) rebuilds ``report.html`` and the same ``summary.json``
   from the records alone, without running a trial (the study's trial function is replaced by one
-  that fails the check if called).
+  that fails the check if called) or any other simulation (``SimulatedClock.run`` likewise).
 
 Used by ``tests/golden/test_golden.py`` on the run it makes for the snapshot (so each quick grid
 runs once) and by ``test_check_study.py`` here.
@@ -41,11 +41,18 @@ def check_study(study: str, out) -> None:
     def no_trial(params, rng):
         raise AssertionError(f"{study}: rebuilding the report ran a trial")
 
-    original = st.trial
+    def no_simulation(self, *args, **kwargs):
+        raise AssertionError(f"{study}: rebuilding the report ran a simulation (SimulatedClock.run)")
+
+    from trocar.system import SimulatedClock
+
+    original, original_run = st.trial, SimulatedClock.run
     object.__setattr__(st, "trial", no_trial)  # Study is frozen; restored below
+    SimulatedClock.run = no_simulation  # a report that re-runs a bench outside st.trial is caught too
     try:
         path, _ = rebuild_report(out)
     finally:
         object.__setattr__(st, "trial", original)
+        SimulatedClock.run = original_run
     assert Path(path) == report and report.stat().st_size > 0
     assert read_json(out / "summary.json") == summary

@@ -43,8 +43,8 @@ def test_flexion_trace_is_the_documented_table_and_leaves_the_record_unchanged(t
     from trocar.studies import flexion
 
     p = {**flexion.OPTIONS, "subject": 0, "controller": "flex_track", "trial_s": 0.5}
-    out = flexion.trial(p, np.random.default_rng(3), trace=True)
-    assert isinstance(out, TrialOutput) and out.record == flexion.trial(p, np.random.default_rng(3))
+    out = flexion.STUDY.trial(p, np.random.default_rng(3), trace=True)
+    assert isinstance(out, TrialOutput) and out.record == flexion.STUDY.trial(p, np.random.default_rng(3))
     tr = out.trace
     assert set(tr.columns) == documented(flexion.TRACE_COLUMNS)
     assert len(tr) == out.record["samples"]
@@ -64,8 +64,8 @@ def test_image_guided_trace_follows_the_moving_wall(tmp_path):
     from trocar.studies import image_guided as ig
 
     p = {**ig.OPTIONS, "surface": "breathing", "fixture": "true", "controller": "flex_track", "subject": 0, "trial_s": 0.5}
-    out = ig.trial(p, np.random.default_rng(3), trace=True)
-    assert out.record == ig.trial(p, np.random.default_rng(3))
+    out = ig.STUDY.trial(p, np.random.default_rng(3), trace=True)
+    assert out.record == ig.STUDY.trial(p, np.random.default_rng(3))
     tr = out.trace
     assert set(tr.columns) == documented(ig.TRACE_COLUMNS)
     assert tr.scene["wall_moving"] is True and np.ptp(tr.columns["p_wall_world_x"]) > 1e-5  # the wall breathes
@@ -81,8 +81,8 @@ def test_image_guided_tracked_trial_carries_the_endoscope_frames_and_the_tracked
     from trocar.studies import image_guided as ig
 
     p = {**ig.OPTIONS, "surface": "breathing", "fixture": "tracked", "controller": "flex_track", "subject": 0, "trial_s": 0.5}
-    out = ig.trial(p, np.random.default_rng(3), trace=True)
-    assert out.record == ig.trial(p, np.random.default_rng(3))
+    out = ig.STUDY.trial(p, np.random.default_rng(3), trace=True)
+    assert out.record == ig.STUDY.trial(p, np.random.default_rng(3))
     fr = out.trace.frames
     assert fr["left"].dtype == np.uint8 and fr["left"].shape[1:] == (120, 160) and fr["right"].shape == fr["left"].shape
     assert fr["t_s"][-1] <= out.trace.columns["t_s"][-1] + 1e-9 and len(fr["t_s"]) == 15

@@ -9,6 +9,7 @@ from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
 from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, DistortionField, EMErrorModel, SensorErrors, draw_sensor_errors, fiducial_box
 from trocar.studies import flexion as fx
+from trocar.studies.flexion import trial as fx_trial
 
 CFG = BenchConfig(include_gravity=False)
 GEO = BenchGeometry.from_config(CFG)
@@ -38,7 +39,7 @@ def test_defaults_are_the_ideal_bench_bit_for_bit():
         assert np.array_equal(x.p_tip, y.p_tip) and np.array_equal(x.p_wrist, y.p_wrist) and np.array_equal(x.tip_direction, y.tip_direction)
     assert fx.sensor_error_model({"sensor_model": "ideal"}) is None
     # the study's bench is the class default except the paper's horizontal rod (the class keeps 30 deg for image-guided)
-    assert fx._config(dict(fx.OPTIONS)) == BenchConfig(rod_inclination_deg=0.0)
+    assert fx_trial._config(dict(fx.OPTIONS)) == BenchConfig(rod_inclination_deg=0.0)
 
 
 def test_a_fixed_position_bias_shifts_both_sensors_by_the_bias():

@@ -18,7 +18,7 @@ def quick_rows():
     for combo in itertools.product(*[g[k] for k in keys]):
         params = {**dict(zip(keys, combo)), **S.OPTIONS}
         idx = [g[k].index(v) for k, v in zip(keys, combo)]
-        rows.append({**params, **S.trial(params, np.random.default_rng([11, *idx]))})
+        rows.append({**params, **S.STUDY.trial(params, np.random.default_rng([11, *idx]))})
     return rows
 
 
@@ -36,8 +36,8 @@ def test_study_contract():
 
 def test_trial_record_is_flat_and_reproducible():
     params = {"task": "targeting", "surface": "concave", "fixture": True, "repeat": 0, **S.OPTIONS}
-    a = S.trial(params, np.random.default_rng(3))
-    b = S.trial(params, np.random.default_rng(3))
+    a = S.STUDY.trial(params, np.random.default_rng(3))
+    b = S.STUDY.trial(params, np.random.default_rng(3))
     assert a == b
     assert all(isinstance(v, (int, float, bool, str, type(None))) for v in a.values())
     assert a["unit"] == "mm" and a["final_error"] < a["max_error"]
@@ -67,7 +67,7 @@ def test_summary_shape_and_fixture_reduces_error(quick_rows):
 def test_report_has_tables_beside_the_paper_and_fig19(quick_rows):
     summary = S.summarize(quick_rows)
     summary["trials"] = {"total": 24, "failed": 0}  # the runner adds this key before report()
-    rep = S.report(quick_rows, summary)
+    rep = S.STUDY.report(quick_rows, summary)
     assert isinstance(rep, ReportContent)
     assert len(rep.tables[0].rows) == 12
     assert any("3 +- 2" in str(cell) for row in rep.tables[1].rows for cell in row)

@@ -90,7 +90,7 @@ def test_trace_trial_and_report_from_stored_records():
         for s in (0,):
             for c in fs.CONTROLLERS:
                 params = {**fs.OPTIONS, "cell": cid, "subject": s, "controller": c, "trial_s": 2.0}
-                rec = fs.trial(params, trial_rng(0, (0, s, 0, 0)))
+                rec = fs.STUDY.trial(params, trial_rng(0, (0, s, 0, 0)))
                 assert all(isinstance(v, (bool, int, float, str, type(None))) for v in rec.values())
                 rows.append({**params, **rec})
     traced = [r for r in rows if r["trace"]]
@@ -104,7 +104,7 @@ def test_trace_trial_and_report_from_stored_records():
     summary = fs.summarize(rows)
     assert set(summary["cells"]) == {"baseline", fric} and summary["maps"] == {}
     assert summary["sweeps"]["port_friction"] == ["baseline", fric]
-    content = fs.report(rows, summary)
+    content = fs.STUDY.report(rows, summary)
     names = [f.name for f in content.figures]
     assert "stick_slip_trace" in names and "sweeps" in names
     assert any("port friction" in t.title for t in content.tables)

@@ -7,6 +7,7 @@ import pytest
 
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.studies import flexion as fx
+from trocar.studies.flexion import report as fx_report
 
 GEO = BenchGeometry.from_config(BenchConfig())
 
@@ -97,7 +98,7 @@ def test_a_missing_statsmodels_is_said_in_the_summary_and_the_report(monkeypatch
     s = fx.summarize(rows)
     assert all(v is None for v in s["anova_p"].values())
     assert "pip install 'trocar[stats]'" in s["anova_unavailable"]
-    rep = fx.report(rows, s)
+    rep = fx.STUDY.report(rows, s)
     assert any("ANOVA was not computed" in n and "trocar[stats]" in n for n in rep.notes)
     anova = next(t for t in rep.tables if t.title.startswith("Repeated-measures ANOVA"))
     assert anova.rows[0][1] == "not computed (statsmodels missing)"
@@ -108,21 +109,21 @@ def test_short_trials_summary_and_report():
     for subject in (0, 1):
         for c in fx.CONTROLLERS:
             params = {**fx.OPTIONS, "subject": subject, "controller": c, "trial_s": 2.0}
-            rec = fx.trial(params, np.random.default_rng([subject, fx.CONTROLLERS.index(c)]))
+            rec = fx.STUDY.trial(params, np.random.default_rng([subject, fx.CONTROLLERS.index(c)]))
             assert all(v is None or isinstance(v, (int, float, str, bool)) for v in rec.values())  # flat scalars
             assert rec["samples"] == pytest.approx(288, abs=2)
             assert rec["rod_not_converged"] == 0
             rows.append({"subject": subject, "controller": c, "trial_s": 2.0, **rec})
     s = fx.summarize(rows)
     assert set(fx.CONTROLLERS) <= set(s)
-    content = fx.report(rows, s)
+    content = fx.STUDY.report(rows, s)
     titles = [t.title for t in content.tables]
     assert any("ours vs Beasley" in t for t in titles)
     names = {f.name for f in content.figures}
     assert {"fig8_trajectories", "fig9_depth_histogram", "fig10_max_depth", "fig12_time_per_subject", "fig13_depth_per_subject"} <= names
-    ours = f"Flex-Calculate {fx._fmt(s['flex_calculate']['reduction_vs_straight_calculate_pct'], None, 0)} % (28 %)"
+    ours = f"Flex-Calculate {fx_report._fmt(s['flex_calculate']['reduction_vs_straight_calculate_pct'], None, 0)} % (28 %)"
     assert any(ours in n for n in content.notes)  # our reduction, computed, printed next to the paper's
-    tir = f"{fx._fmt(s['straight_track']['time_in_region_pct'], None, 0)} % (Straight-Track)"
+    tir = f"{fx_report._fmt(s['straight_track']['time_in_region_pct'], None, 0)} % (Straight-Track)"
     assert any(tir in n for n in content.notes)  # the disagreement note quotes our number, not a typed one
 
 
@@ -145,7 +146,7 @@ def test_realistic_sensor_model_records_registration_and_the_trackers_metric():
     for subject in (0, 1):
         for c in fx.CONTROLLERS:
             params = {**fx.OPTIONS, "subject": subject, "controller": c, "trial_s": 1.5, "sensor_model": "realistic"}
-            rec = fx.trial(params, np.random.default_rng([subject, fx.CONTROLLERS.index(c)]))
+            rec = fx.STUDY.trial(params, np.random.default_rng([subject, fx.CONTROLLERS.index(c)]))
             assert rec["sensor_model"] == "realistic" and 0.2 < rec["registration_fre_mm"] < 3.0
             assert 0.0 < rec["static_tip_error_mm"] < 5.0
             assert rec["max_depth_tracked_mm"] >= 0.0 and 0.0 <= rec["time_in_region_tracked_pct"] <= 100.0
@@ -155,9 +156,9 @@ def test_realistic_sensor_model_records_registration_and_the_trackers_metric():
     s = fx.summarize(rows)
     assert s["registration_fre_mm"] == pytest.approx(rows[0]["registration_fre_mm"])
     assert isinstance(s["ordering_consistent_subjects_tracked"], int)
-    content = fx.report(rows, s)
+    content = fx.STUDY.report(rows, s)
     assert any("tip tracker recorded" in t.title for t in content.tables)
     assert any("Sensor model: realistic; p_w of eq. (1) from: robot" in n for n in content.notes)
     # the ideal default: no registration, the tracked tip has no static error
-    ideal = fx.trial({**fx.OPTIONS, "subject": 0, "controller": "straight_track", "trial_s": 0.5}, np.random.default_rng(0))
+    ideal = fx.STUDY.trial({**fx.OPTIONS, "subject": 0, "controller": "straight_track", "trial_s": 0.5}, np.random.default_rng(0))
     assert ideal["registration_fre_mm"] is None and ideal["static_tip_error_mm"] == 0.0

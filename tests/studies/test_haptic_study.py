@@ -15,7 +15,7 @@ def quick_rows():
     rows = []
     for i, case in enumerate(g["case"]):
         params = {"case": case, **S.OPTIONS}
-        rows.append({**params, **S.trial(params, np.random.default_rng([7, i]))})
+        rows.append({**params, **S.STUDY.trial(params, np.random.default_rng([7, i]))})
     return rows
 
 
@@ -29,14 +29,14 @@ def test_contract_and_grid():
     assert "wall:1024" in full
     assert S.STUDY.paper["required_torque_nm"]["pitch"] == 8.4
     with pytest.raises(ValueError, match="Expected case"):
-        S.trial({"case": "nope"}, np.random.default_rng(0))
+        S.STUDY.trial({"case": "nope"}, np.random.default_rng(0))
 
 
 def test_records_are_flat_and_reproducible(quick_rows):
     for row in quick_rows:
         assert all(isinstance(v, (int, float, bool, str, type(None))) for v in row.values()), row["case"]
     p = {"case": "tracking:1", **S.OPTIONS, "laps": 1}
-    a, b = S.trial(p, np.random.default_rng(3)), S.trial(p, np.random.default_rng(3))
+    a, b = S.STUDY.trial(p, np.random.default_rng(3)), S.STUDY.trial(p, np.random.default_rng(3))
     assert a == b and a["trajectory_json"] is None
 
 
@@ -58,7 +58,7 @@ def test_summary_keys_and_values(quick_rows):
 
 def test_report_has_tables_and_figures(quick_rows):
     s = S.summarize(quick_rows)
-    rep = S.report(quick_rows, s)
+    rep = S.STUDY.report(quick_rows, s)
     assert isinstance(rep, ReportContent)
     titles = " | ".join(t.title for t in rep.tables)
     for word in ("Isotropy", "synthesis", "torques", "tracking", "virtual wall"):

@@ -15,7 +15,7 @@ def quick_rows():
     rows = []
     for k, (sh, ca, tr) in enumerate(itertools.product(g["sheath"], g["contact_deg"], [0])):
         p = {"sheath": sh, "contact_deg": ca, "trial": tr, **H.STUDY.options}
-        rows.append({**p, **H.trial(p, np.random.default_rng([1, k]))})
+        rows.append({**p, **H.STUDY.trial(p, np.random.default_rng([1, k]))})
     return rows
 
 
@@ -26,8 +26,8 @@ def test_full_grid_is_3x3x6():
 
 def test_trial_is_reproducible():
     p = {"sheath": "sine", "contact_deg": 52.7, "trial": 1, **H.STUDY.options}
-    a = H.trial(p, np.random.default_rng(5))
-    b = H.trial(p, np.random.default_rng(5))
+    a = H.STUDY.trial(p, np.random.default_rng(5))
+    b = H.STUDY.trial(p, np.random.default_rng(5))
     assert a["improved_error_deg"] == b["improved_error_deg"] and a["baseline_error_deg"] == b["baseline_error_deg"]
 
 
@@ -45,7 +45,7 @@ def test_summary_schema_and_goals(quick_rows):
 
 def test_report_has_table_beside_the_paper_and_figures(quick_rows):
     s = H.summarize(quick_rows)
-    rep = H.report(quick_rows, s)
+    rep = H.STUDY.report(quick_rows, s)
     t = rep.tables[0]
     assert "report mean err" in t.columns and len(t.rows) == 9
     assert t.rows[0][2] == "3.00" and t.rows[3][2] == "4.13"

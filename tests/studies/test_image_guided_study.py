@@ -20,7 +20,7 @@ def _rows():
     for s, f, c in [("static", "true", "flex_track"), ("breathing", "true", "flex_oracle"), ("breathing", "true", "flex_fused"),
                     ("breathing", "tracked", "flex_fused")]:
         params = {**ig.OPTIONS, "surface": s, "fixture": f, "controller": c, "subject": 0, "trial_s": 2.0}
-        rec = ig.trial(params, np.random.default_rng(np.random.SeedSequence(0, spawn_key=(1,))))
+        rec = ig.STUDY.trial(params, np.random.default_rng(np.random.SeedSequence(0, spawn_key=(1,))))
         rows.append({**params, **rec})
     return rows
 
@@ -43,6 +43,6 @@ def test_trials_summary_and_report():
     g = summ["goal"]
     assert g["ratio"] == pytest.approx(summ[key]["max_depth_mm_mean"] / summ[ig.config_key("static", "true", "flex_track")]["max_depth_mm_mean"])
     assert g["met"] == (g["ratio"] <= 1.5)
-    content = ig.report(rows, summ)
+    content = ig.STUDY.report(rows, summ)
     assert len(content.tables) == 3 and len(content.figures) == 1
     assert ig.STUDY.name == "image-guided"

@@ -19,7 +19,7 @@ def quick_run():
         params = {n: axes[n][c] for n, c in zip(names, coords)}
         params.update(vs.STUDY.options)
         rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=coords))
-        rows.append({**params, **vs.trial(params, rng)})
+        rows.append({**params, **vs.STUDY.trial(params, rng)})
     return rows, vs.summarize(rows)
 
 
@@ -57,7 +57,7 @@ def test_tracking_never_lost_and_rates_recovered(quick_run):
 
 def test_report_tables(quick_run):
     rows, s = quick_run
-    content = vs.report(rows, s)
+    content = vs.STUDY.report(rows, s)
     assert isinstance(content, ReportContent)
     assert len(content.tables) == 3 and len(content.figures) == 4  # the fps table moved to benchmarks/bench_vision_surface.py
     res = content.tables[2]

@@ -61,8 +61,8 @@ def test_records_flat_and_dropouts_rejected(quick_run):
 
 def test_trial_reproducible_from_its_rng():
     params = {"sequence": "retina", "length_s": 1.0, "repeat": 0, **S.OPTIONS}
-    a = S.trial(params, np.random.default_rng(9))
-    b = S.trial(params, np.random.default_rng(9))
+    a = S.STUDY.trial(params, np.random.default_rng(9))
+    b = S.STUDY.trial(params, np.random.default_rng(9))
     assert a == b and a["frames"] == 30
 
 

@@ -36,7 +36,9 @@ import math
 import numpy as np
 
 from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
+from trocar.sim.flexion.bench import BenchConfig
 from trocar.studies import flexion as fx
+from trocar.studies.flexion import trial as fx_trial
 
 __all__ = ["STUDY", "grid", "trial", "summarize", "report", "cell_id", "cell_overrides", "BASELINE", "SWEEPS", "MAPS", "holm"]
 
@@ -166,12 +168,12 @@ def grid(quick: bool, **options) -> dict:
 
 def check_options(params: dict) -> None:
     """Option values checked before any trial runs."""
-    n = fx._number(params, "subjects", OPTIONS["subjects"], int)
+    n = fx_trial._number(params, "subjects", OPTIONS["subjects"], int)
     if n < 2:
         raise ValueError(f"Expected subjects >= 2 (paired tests), got {n}")
-    if not fx._number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
+    if not fx_trial._number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
         raise ValueError(f"Expected trial_duration_s > 0 (s), got {params.get('trial_duration_s')!r}")
-    fx._number(params, "population_seed", 0, int)
+    fx_trial._number(params, "population_seed", 0, int)
     if params.get("sensor_model", "ideal") not in fx.SENSOR_MODELS:
         raise ValueError(f"Expected sensor_model in {fx.SENSOR_MODELS}, got {params.get('sensor_model')!r}")
 
@@ -421,7 +423,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         if base is not None:
             tb = json.loads(base["trace"])
             axes[2].plot(tb["t_s"], tb["tip_depth_mm"], "k--", lw=0.7, label="frictionless (same subject, same noise)")
-        axes[2].axhline(1e3 * fx.BenchConfig.wall_depth_m, color="r", lw=0.8, label="virtual wall")
+        axes[2].axhline(1e3 * BenchConfig.wall_depth_m, color="r", lw=0.8, label="virtual wall")
         axes[2].set_ylabel("true tip depth (mm)")
         axes[2].set_xlabel("time (s)")
         axes[2].legend(fontsize=7)

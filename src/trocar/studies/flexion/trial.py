@@ -50,19 +50,38 @@ import math
 
 import numpy as np
 
-from trocar._optional import available, missing_extra
-from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SensorFault, run_flexion_trial
-from trocar.sim.flexion.operator import SyntheticSubject, controller_order, sample_traits
+from trocar.runner import (
+    Trace,
+    TrialOutput,
+)
+from trocar.sim.flexion.bench import (
+    BenchConfig,
+    BenchGeometry,
+    SensorFault,
+    run_flexion_trial,
+)
+from trocar.sim.flexion.operator import (
+    SyntheticSubject,
+    controller_order,
+    sample_traits,
+)
 from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, EMErrorModel
 
-__all__ = ["STUDY", "grid", "trial", "summarize", "report", "trial_metrics", "CONTROLLERS", "PAPER", "TRACE_COLUMNS", "flexion_trace"]
-
 CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
+
+
 LABELS = {"straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate", "flex_track": "Flex-Track"}
+
+
 ORDER_EXPECTED = ("flex_track", "straight_track", "flex_calculate", "straight_calculate")  # increasing max depth
+
+
 HIST_BIN_MM = 0.5
+
+
 HIST_BINS = 16
+
+
 OPTIONS = {
     "subjects": 10,
     "population_seed": 0,
@@ -94,7 +113,9 @@ OPTIONS = {
     "wrist_source": None,
 }
 
+
 SENSOR_MODELS = ("ideal", "realistic")
+
 
 PAPER = {
     "time_in_region_pct": {"flex_track": "11 +- 5", "straight_track": "32 +- 10", "flex_calculate": "59 +- 13", "straight_calculate": "78 +- 10"},
@@ -109,7 +130,9 @@ PAPER = {
     "trial_s": 60,
 }
 
+
 TRACK_FITS = ("p_tip", "p_port")  # FlexionTipController(track_fit=...)
+
 
 FAULT_SCHEDULES = {
     "none": (),
@@ -324,6 +347,32 @@ def flexion_trace(log, geo: BenchGeometry, cfg: BenchConfig, params: dict) -> Tr
     })  # fmt: skip
 
 
+
+#: Fig. 8 of the report: the tip's path in the vertical plane over the first seconds of a trial, stored in
+#: the record (decimated) so that the report needs no re-run
+FIG8_WINDOW_S = 15.0
+FIG8_EVERY = 4  # every 4th 144 Hz update: 36 Hz, smooth at the figure's scale
+
+
+def fig8_fields(log, geo: BenchGeometry) -> dict:
+    """The record fields of the report's Fig. 8: ``fig8_vertical_mm`` (the tip's vertical position in the
+    surface) and ``fig8_height_mm`` (its height above the wall), comma-separated, over the first
+    :data:`FIG8_WINDOW_S` of the trial, every :data:`FIG8_EVERY`-th update."""
+    t = np.asarray(log.t_s)
+    keep = np.nonzero(t <= t[0] + FIG8_WINDOW_S + 1e-9)[0][::FIG8_EVERY] if t.size else np.zeros(0, dtype=int)
+    vertical_mm = [1e3 * float(geo.lateral(log.p_tip_true[i])[1]) for i in keep]
+    height_mm = [-1e3 * float(log.depth_beyond_wall_m[i]) for i in keep]
+    return {"fig8_vertical_mm": ",".join(f"{v:.3f}" for v in vertical_mm), "fig8_height_mm": ",".join(f"{v:.3f}" for v in height_mm)}
+
+
+def fig8_path(record: dict):
+    """``(vertical_mm, height_mm)`` arrays from a record's :func:`fig8_fields`; ``None`` when it has none."""
+    v, h = record.get("fig8_vertical_mm"), record.get("fig8_height_mm")
+    if not isinstance(v, str) or not isinstance(h, str) or not v or not h:
+        return None
+    return np.array([float(x) for x in v.split(",")]), np.array([float(x) for x in h.split(",")])
+
+
 def trial(params: dict, rng: np.random.Generator, trace: bool = False):
     """One subject x one controller: run the bench and return flat per-trial scalars (with ``trace``: a
     :class:`~trocar.runner.TrialOutput` of the same record and the per-tick :func:`flexion_trace`)."""
@@ -358,303 +407,9 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
         port_stick_pct=100.0 * float(np.mean(log.port_sticking)) if log.port_sticking is not None and len(log.port_sticking) else 0.0,
         max_wrist_deflection_um=1e6 * float(np.max(np.abs(log.wrist_deflection_m))) if log.wrist_deflection_m is not None and len(log.wrist_deflection_m) else 0.0,
     )
-    # the options, so that the report's re-run (Fig. 8) uses the same bench and controllers
+    rec.update(fig8_fields(log, geo))
+    # the options the trial ran with (the report and the sensitivity study read them)
     rec.update({k: params.get(k, v) for k, v in OPTIONS.items() if k != "subjects"})
     if trace:
         return TrialOutput(rec, flexion_trace(log, geo, cfg, params))
     return rec
-
-
-# ------------------------------------------------------------------------------------------------ summary
-
-
-def _by(rows: list[dict]) -> dict:
-    table: dict = {}
-    for r in rows:
-        table.setdefault(int(r["subject"]), {})[r["controller"]] = r
-    return {s: v for s, v in table.items() if all(c in v for c in CONTROLLERS)}
-
-
-def _anova_p(rows_by_subject: dict, key: str) -> float | None:
-    if len(rows_by_subject) < 2:
-        return None
-    try:
-        import pandas as pd
-        from statsmodels.stats.anova import AnovaRM
-    except ImportError:  # summarize() records why (anova_unavailable) and the report says so
-        return None
-    data = [{"subject": s, "controller": c, "y": float(v[c][key])} for s, v in rows_by_subject.items() for c in CONTROLLERS]
-    df = pd.DataFrame(data)
-    if df["y"].std() == 0.0:
-        return None
-    try:
-        res = AnovaRM(df, depvar="y", subject="subject", within=["controller"]).fit()
-        p = float(res.anova_table["Pr > F"].iloc[0])
-    except (ValueError, np.linalg.LinAlgError, ZeroDivisionError):
-        return None
-    return p if math.isfinite(p) else None
-
-
-def summarize(rows: list[dict]) -> dict:
-    """Per-controller means (sd over subjects), reductions vs Straight-Calculate, ordering count, ANOVA."""
-    by = _by(rows)
-    out: dict = {}
-    for c in CONTROLLERS:
-        rs = [r for r in rows if r["controller"] == c]
-        if not rs:
-            continue
-
-        def col(k):
-            return np.array([float(r[k]) for r in rs])
-
-        md = col("max_depth_mm")
-        out[c] = {
-            "time_in_region_pct": float(col("time_in_region_pct").mean()),
-            "time_in_region_pct_sd": float(col("time_in_region_pct").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "max_depth_mm_mean": float(md.mean()),
-            "max_depth_mm_sd": float(md.std(ddof=1)) if len(rs) > 1 else 0.0,
-            "area_trapezoid_mm2": float(col("area_trapezoid_mm2").mean()),
-            "area_trapezoid_mm2_sd": float(col("area_trapezoid_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "area_projection_mm2": float(col("area_projection_mm2").mean()),
-            "area_projection_mm2_sd": float(col("area_projection_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "rms_tip_error_mm": float(col("rms_tip_error_mm").mean()),
-            **(
-                {
-                    "time_in_region_tracked_pct": float(col("time_in_region_tracked_pct").mean()),
-                    "max_depth_tracked_mm_mean": float(col("max_depth_tracked_mm").mean()),
-                    "max_depth_tracked_mm_sd": float(col("max_depth_tracked_mm").std(ddof=1)) if len(rs) > 1 else 0.0,
-                }
-                if all("max_depth_tracked_mm" in r for r in rs)
-                else {}
-            ),
-            "subjects": len(rs),
-            "fallback_tip_invalid": int(col("fallback_tip_invalid").sum()),
-            "fallback_fit_failed": int(col("fallback_fit_failed").sum()),
-            "controller_holds": int(col("controller_holds").sum()),
-            "safety_faults": int(col("safety_faults").sum()),
-        }
-    base = out.get("straight_calculate")
-    for c, v in out.items():
-        if base and base["max_depth_mm_mean"] > 0:
-            v["reduction_vs_straight_calculate_pct"] = 100.0 * (1.0 - v["max_depth_mm_mean"] / base["max_depth_mm_mean"])
-            v["reduction_projection_area_vs_straight_calculate_pct"] = (
-                100.0 * (1.0 - v["area_projection_mm2"] / base["area_projection_mm2"]) if base["area_projection_mm2"] > 0 else None
-            )
-        else:
-            v["reduction_vs_straight_calculate_pct"] = None
-            v["reduction_projection_area_vs_straight_calculate_pct"] = None
-    consistent = sum(1 for v in by.values() if all(v[a]["max_depth_mm"] < v[b]["max_depth_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])))
-    consistent_time = sum(
-        1 for v in by.values() if all(v[a]["time_in_region_pct"] < v[b]["time_in_region_pct"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
-    )
-    out["ordering_consistent_subjects"] = int(consistent)
-    if by and all("max_depth_tracked_mm" in v[c] for v in by.values() for c in CONTROLLERS):
-        out["ordering_consistent_subjects_tracked"] = sum(
-            1 for v in by.values() if all(v[a]["max_depth_tracked_mm"] < v[b]["max_depth_tracked_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
-        )
-    fres = [float(r["registration_fre_mm"]) for r in rows if r.get("registration_fre_mm") is not None]
-    if fres:
-        out["registration_fre_mm"] = float(np.mean(fres))
-        out["static_tip_error_mm"] = float(np.mean([float(r["static_tip_error_mm"]) for r in rows]))
-        out["static_tip_error_depth_mm"] = float(np.mean([float(r["static_tip_error_depth_mm"]) for r in rows]))
-    out["ordering_consistent_subjects_time"] = int(consistent_time)
-    out["subjects_complete"] = len(by)
-    out["anova_p"] = {k: _anova_p(by, k) for k in ("time_in_region_pct", "max_depth_mm", "area_trapezoid_mm2", "area_projection_mm2")}
-    if not (available("statsmodels") and available("pandas")):  # said in the report, never dropped silently
-        out["anova_unavailable"] = str(missing_extra("statsmodels", "the repeated-measures ANOVA"))
-    return out
-
-
-# ------------------------------------------------------------------------------------------------ report
-
-
-def _fmt(mean, sd=None, digits=1):
-    if mean is None:
-        return "n/a"
-    return f"{mean:.{digits}f}" + (f" +- {sd:.{digits}f}" if sd is not None else "")
-
-
-def report(rows: list[dict], summary: dict) -> ReportContent:
-    """Tables beside the paper, Fig. 8/9/10/12/13 analogues, and notes on where we disagree."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    content = ReportContent()
-    ctrls = [c for c in CONTROLLERS if c in summary]
-    main_rows = []
-    for c in ctrls:
-        s = summary[c]
-        main_rows.append([
-            LABELS[c],
-            _fmt(s["time_in_region_pct"], s.get("time_in_region_pct_sd"), 0), PAPER["time_in_region_pct"][c],
-            _fmt(s["max_depth_mm_mean"], s["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
-            _fmt(s["area_trapezoid_mm2"], s.get("area_trapezoid_mm2_sd"), 0), PAPER["area_trapezoid_mm2"][c],
-            _fmt(s["area_projection_mm2"], s.get("area_projection_mm2_sd"), 0), PAPER["area_projection_mm2"][c],
-        ])  # fmt: skip
-    content.tables.append(
-        ReportTable(
-            "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
-            ["controller", "time in region % (ours)", "(paper)", "max depth mm (ours)", "(paper)", "area trapezoid mm^2 (ours)", "(paper)", "area projections mm^2 (ours)", "(paper)"],
-            main_rows,
-            note="Ours: simulated bench and synthetic subjects, true tip at 144 Hz. Paper: Section III.",
-        )
-    )
-    red_rows = []
-    for c in ("flex_calculate", "straight_track", "flex_track"):
-        if c in summary:
-            r = summary[c]["reduction_vs_straight_calculate_pct"]
-            ra = summary[c].get("reduction_projection_area_vs_straight_calculate_pct")
-            red_rows.append([LABELS[c], _fmt(r, None, 0), PAPER["reduction_max_depth_pct"][c], _fmt(ra, None, 0), PAPER["reduction_damaged_outline_pct"][c]])
-    content.tables.append(
-        ReportTable("Reduction vs Straight-Calculate", ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"], red_rows)
-    )
-    ap = summary.get("anova_p", {})
-    unavailable = summary.get("anova_unavailable")
-    if unavailable:
-        content.notes.append(f"The repeated-measures ANOVA was not computed: {unavailable}.")
-    content.tables.append(
-        ReportTable(
-            "Repeated-measures ANOVA (controller within subjects) and ordering",
-            ["measure", "p (ours)", "paper"],
-            [[k, ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}", PAPER["anova_p"]] for k, v in ap.items()]
-            + [["subjects with order FT < ST < FC < SC in max depth", f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]],
-               ["... in time in region", f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]]],
-        )  # fmt: skip
-    )
-    if all("max_depth_tracked_mm_mean" in summary[c] for c in ctrls):
-        content.tables.append(
-            ReportTable(
-                "The paper's metric: incursions as the tip tracker recorded them (registered frame) vs the true tip",
-                ["controller", "max depth mm, tracked (ours)", "max depth mm, true (ours)", "(paper, tracked)", "time %, tracked (ours)", "time %, true (ours)", "(paper, tracked)"],
-                [
-                    [LABELS[c], _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2), _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
-                     _fmt(summary[c]["time_in_region_tracked_pct"], None, 0), _fmt(summary[c]["time_in_region_pct"], None, 0), PAPER["time_in_region_pct"][c]]
-                    for c in ctrls
-                ],
-                note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
-            )  # fmt: skip
-        )
-    fb_rows = [[LABELS[c], summary[c]["fallback_tip_invalid"], summary[c]["fallback_fit_failed"], summary[c]["controller_holds"], summary[c]["safety_faults"]] for c in ctrls]
-    content.tables.append(ReportTable("Fallbacks and safety events (updates, summed over subjects)", ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"], fb_rows))
-
-    by = _by(rows)
-    colors = {"straight_calculate": "tab:red", "straight_track": "tab:orange", "flex_calculate": "tab:blue", "flex_track": "tab:green"}
-    # Fig. 9: histogram of time at depth
-    fig, ax = plt.subplots(figsize=(7, 4))
-    edges = np.arange(HIST_BINS) * HIST_BIN_MM
-    width = HIST_BIN_MM / (len(ctrls) + 1)
-    for i, c in enumerate(ctrls):
-        rs = [r for r in rows if r["controller"] == c]
-        h = np.mean([[r[f"hist_{k:02d}_s"] for k in range(HIST_BINS)] for r in rs], axis=0)
-        ax.bar(edges + i * width, h, width=width, label=LABELS[c], color=colors[c])
-    ax.set_xlabel("incursion depth beyond the wall (mm)")
-    ax.set_ylabel("mean time per trial (s)")
-    ax.legend()
-    content.figures.append(ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig))
-    # Fig. 10: max depth bars
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for i, c in enumerate(ctrls):
-        md = np.array([r["max_depth_mm"] for r in rows if r["controller"] == c])
-        se = md.std(ddof=1) / math.sqrt(len(md)) if len(md) > 1 else 0.0
-        ax.bar(i, md.mean(), yerr=se, color=colors[c], capsize=4)
-        ax.plot([i, i], [md.min(), md.max()], "ko", mfc="none")
-    ax.set_xticks(range(len(ctrls)), [LABELS[c] for c in ctrls], rotation=15)
-    ax.set_ylabel("max incursion depth (mm)")
-    content.figures.append(ReportFigure("fig10_max_depth", "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).", fig))
-    # Fig. 12-13: per subject, ordered by Straight-Calculate max depth
-    subs = sorted(by, key=lambda s: by[s]["straight_calculate"]["max_depth_mm"]) if by else []
-    for key, name, cap in (("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."), ("max_depth_mm", "fig13_depth_per_subject", "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).")):
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for c in ctrls:
-            ax.plot(range(len(subs)), [by[s][c][key] for s in subs], "o-", color=colors[c], label=LABELS[c])
-        ax.set_xticks(range(len(subs)), [str(s) for s in subs])
-        ax.set_xlabel("subject")
-        ax.set_ylabel("time in region (%)" if key == "time_in_region_pct" else "max depth (mm)")
-        ax.legend(fontsize=8)
-        content.figures.append(ReportFigure(name, cap, fig))
-    # Fig. 8: representative trajectories (re-run, 15 s, of the subject with the median Straight-Calculate depth)
-    if subs:
-        med = subs[len(subs) // 2]
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for c in ctrls:
-            rerun_s = min(15.0, float(by[med][c].get("trial_s", 15.0)))
-            params = {**OPTIONS, **{k: by[med][c].get(k, OPTIONS.get(k)) for k in OPTIONS}, "subject": med, "controller": c, "trial_s": rerun_s}
-            log, geo, cfg, _ = run_trial_log(params, np.random.default_rng(np.random.SeedSequence(0, spawn_key=(med, CONTROLLERS.index(c)))))
-            lat = np.array([geo.lateral(p) for p in log.p_tip_true]) * 1e3
-            ax.plot(lat[:, 1], -1e3 * log.depth_beyond_wall_m, color=colors[c], lw=0.8, label=LABELS[c])
-        ax.axhline(0.0, color="k", lw=1)
-        ax.set_xlabel("vertical position in the surface (mm)")
-        ax.set_ylabel("height above the wall (mm)")
-        ax.legend(fontsize=8)
-        content.figures.append(ReportFigure("fig8_trajectories", f"Tip trajectories projected into the vertical plane, subject {med} (median), an illustrative {rerun_s:g} s re-run with seed 0 (cf. Fig. 8).", fig))
-
-    # notes: our numbers against the paper's
-    notes = []
-    if "straight_calculate" in summary and "flex_track" in summary:
-        reds = {c: summary[c]["reduction_vs_straight_calculate_pct"] for c in ("flex_calculate", "straight_track", "flex_track") if c in summary}
-        notes.append(
-            "Max-depth reductions vs Straight-Calculate, ours (paper): "
-            + ", ".join(f"{LABELS[c]} {_fmt(v, None, 0)} % ({PAPER['reduction_max_depth_pct'][c]} %)" for c, v in reds.items())
-            + "."
-        )
-        notes.append(
-            f"Subjects with the paper's ordering (FT < ST < FC < SC) in max depth: {summary['ordering_consistent_subjects']} of {summary['subjects_complete']} (paper: 9 of 10)."
-        )
-    models = sorted({str(r.get("sensor_model") or "ideal") for r in rows})
-    wsrc = sorted({wrist_source(r) for r in rows})
-    sens = f"Sensor model: {', '.join(models)}; p_w of eq. (1) from: {', '.join(wsrc)}."
-    if "registration_fre_mm" in summary:
-        sens += (
-            f" Static EM errors (field distortion, mounting, registration estimated from fiducials, sensor seed(s) "
-            f"{', '.join(sorted({str(r.get('sensor_seed', 0)) for r in rows}))}): registration FRE {summary['registration_fre_mm']:.2f} mm; "
-            f"static error of the tracked tip at the surface centre {summary['static_tip_error_mm']:.2f} mm "
-            f"({summary['static_tip_error_depth_mm']:+.2f} mm along the depth: a tracked controller that converges puts the true tip "
-            f"that much {'deeper' if summary['static_tip_error_depth_mm'] < 0 else 'shallower'} than the wall)."
-        )
-    nc = sum(int(r.get("rod_not_converged", 0) or 0) for r in rows)
-    if nc:
-        sens += (
-            f" {nc} rod solve(s) missed their tolerance in {sum(1 for r in rows if r.get('rod_not_converged'))} trial(s); such a tick "
-            "can hold a one-tick jump of the tip that sets that trial's max depth (docs/flexion-study.md, section 6)."
-        )
-    notes.append(sens)
-    if "realistic" in models:
-        notes.append(
-            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within published "
-            "accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are what the bench "
-            "gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to orientation errors (the "
-            "slope-fitted port moves by centimetres for a few mrad), so it falls behind Straight-Track; the tracked "
-            "controllers' true tips sit off the wall by the tracked tip's static error, which the tracker's own record "
-            "(the paper's metric) cannot see."
-        )
-    notes.append(
-        "Where we disagree with the paper and why we believe it does (docs/flexion-study.md): (1) with the ideal sensor model our Flex-Calculate "
-        "is about as good as the tracked controllers, not between them, because our simulated EM sensors have only "
-        "the paper's rms noise (no field distortion, mounting misalignment or registration error, the factors the "
-        "paper names for Flex-Calculate) and the port-based fit is well conditioned; (2) our Flex-Track is not better "
-        "than Straight-Track: both converge on the tracked tip and what limits them is the tip lagging the subject "
-        "while the silicone holds it, which neither Jacobian models, and the slope-fitted port (eq. (9)) makes the "
-        "flexion Jacobian noisy; (3) the tracked controllers spend "
-        + " and ".join(f"{_fmt(summary[c]['time_in_region_pct'], None, 0)} % ({LABELS[c]})" for c in ("straight_track", "flex_track") if c in summary)
-        + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
-        "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
-    )
-    content.notes.extend(notes)
-    return content
-
-
-STUDY = Study(
-    name="flexion",
-    description="Beasley & Howe: four Jacobian tip controllers x synthetic subjects, forbidden-region incursions (II-F, II-G, III)",
-    grid=grid,
-    trial=trial,
-    summarize=summarize,
-    report=report,
-    options=OPTIONS,
-    paper=PAPER,
-    trial_timeout_s=300.0,
-    check_options=check_options,
-    trace_columns=TRACE_COLUMNS,
-)

@@ -1,0 +1,207 @@
+"""The report of the flexion study, built from the stored records and the summary alone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from trocar.runner import (
+    ReportContent,
+    ReportFigure,
+    ReportTable,
+)
+from trocar.studies._common import pyplot
+from trocar.studies.flexion.summary import _by
+from trocar.studies.flexion.trial import (
+    CONTROLLERS,
+    FIG8_WINDOW_S,
+    HIST_BIN_MM,
+    HIST_BINS,
+    LABELS,
+    PAPER,
+    fig8_path,
+    wrist_source,
+)
+
+# ------------------------------------------------------------------------------------------------ report
+
+
+def _fmt(mean, sd=None, digits=1):
+    if mean is None:
+        return "n/a"
+    return f"{mean:.{digits}f}" + (f" +- {sd:.{digits}f}" if sd is not None else "")
+
+
+def report(rows: list[dict], summary: dict) -> ReportContent:
+    """Tables beside the paper, Fig. 8/9/10/12/13 analogues, and notes on where we disagree."""
+    plt = pyplot()
+
+    content = ReportContent()
+    ctrls = [c for c in CONTROLLERS if c in summary]
+    main_rows = []
+    for c in ctrls:
+        s = summary[c]
+        main_rows.append([
+            LABELS[c],
+            _fmt(s["time_in_region_pct"], s.get("time_in_region_pct_sd"), 0), PAPER["time_in_region_pct"][c],
+            _fmt(s["max_depth_mm_mean"], s["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
+            _fmt(s["area_trapezoid_mm2"], s.get("area_trapezoid_mm2_sd"), 0), PAPER["area_trapezoid_mm2"][c],
+            _fmt(s["area_projection_mm2"], s.get("area_projection_mm2_sd"), 0), PAPER["area_projection_mm2"][c],
+        ])  # fmt: skip
+    content.tables.append(
+        ReportTable(
+            "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
+            ["controller", "time in region % (ours)", "(paper)", "max depth mm (ours)", "(paper)", "area trapezoid mm^2 (ours)", "(paper)", "area projections mm^2 (ours)", "(paper)"],
+            main_rows,
+            note="Ours: simulated bench and synthetic subjects, true tip at 144 Hz. Paper: Section III.",
+        )
+    )
+    red_rows = []
+    for c in ("flex_calculate", "straight_track", "flex_track"):
+        if c in summary:
+            r = summary[c]["reduction_vs_straight_calculate_pct"]
+            ra = summary[c].get("reduction_projection_area_vs_straight_calculate_pct")
+            red_rows.append([LABELS[c], _fmt(r, None, 0), PAPER["reduction_max_depth_pct"][c], _fmt(ra, None, 0), PAPER["reduction_damaged_outline_pct"][c]])
+    content.tables.append(
+        ReportTable("Reduction vs Straight-Calculate", ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"], red_rows)
+    )
+    ap = summary.get("anova_p", {})
+    unavailable = summary.get("anova_unavailable")
+    if unavailable:
+        content.notes.append(f"The repeated-measures ANOVA was not computed: {unavailable}.")
+    content.tables.append(
+        ReportTable(
+            "Repeated-measures ANOVA (controller within subjects) and ordering",
+            ["measure", "p (ours)", "paper"],
+            [[k, ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}", PAPER["anova_p"]] for k, v in ap.items()]
+            + [["subjects with order FT < ST < FC < SC in max depth", f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]],
+               ["... in time in region", f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]]],
+        )  # fmt: skip
+    )
+    if all("max_depth_tracked_mm_mean" in summary[c] for c in ctrls):
+        content.tables.append(
+            ReportTable(
+                "The paper's metric: incursions as the tip tracker recorded them (registered frame) vs the true tip",
+                ["controller", "max depth mm, tracked (ours)", "max depth mm, true (ours)", "(paper, tracked)", "time %, tracked (ours)", "time %, true (ours)", "(paper, tracked)"],
+                [
+                    [LABELS[c], _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2), _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
+                     _fmt(summary[c]["time_in_region_tracked_pct"], None, 0), _fmt(summary[c]["time_in_region_pct"], None, 0), PAPER["time_in_region_pct"][c]]
+                    for c in ctrls
+                ],
+                note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
+            )  # fmt: skip
+        )
+    fb_rows = [[LABELS[c], summary[c]["fallback_tip_invalid"], summary[c]["fallback_fit_failed"], summary[c]["controller_holds"], summary[c]["safety_faults"]] for c in ctrls]
+    content.tables.append(ReportTable("Fallbacks and safety events (updates, summed over subjects)", ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"], fb_rows))
+
+    by = _by(rows)
+    colors = {"straight_calculate": "tab:red", "straight_track": "tab:orange", "flex_calculate": "tab:blue", "flex_track": "tab:green"}
+    # Fig. 9: histogram of time at depth
+    fig, ax = plt.subplots(figsize=(7, 4))
+    edges = np.arange(HIST_BINS) * HIST_BIN_MM
+    width = HIST_BIN_MM / (len(ctrls) + 1)
+    for i, c in enumerate(ctrls):
+        rs = [r for r in rows if r["controller"] == c]
+        h = np.mean([[r[f"hist_{k:02d}_s"] for k in range(HIST_BINS)] for r in rs], axis=0)
+        ax.bar(edges + i * width, h, width=width, label=LABELS[c], color=colors[c])
+    ax.set_xlabel("incursion depth beyond the wall (mm)")
+    ax.set_ylabel("mean time per trial (s)")
+    ax.legend()
+    content.figures.append(ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig))
+    # Fig. 10: max depth bars
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, c in enumerate(ctrls):
+        md = np.array([r["max_depth_mm"] for r in rows if r["controller"] == c])
+        se = md.std(ddof=1) / math.sqrt(len(md)) if len(md) > 1 else 0.0
+        ax.bar(i, md.mean(), yerr=se, color=colors[c], capsize=4)
+        ax.plot([i, i], [md.min(), md.max()], "ko", mfc="none")
+    ax.set_xticks(range(len(ctrls)), [LABELS[c] for c in ctrls], rotation=15)
+    ax.set_ylabel("max incursion depth (mm)")
+    content.figures.append(ReportFigure("fig10_max_depth", "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).", fig))
+    # Fig. 12-13: per subject, ordered by Straight-Calculate max depth
+    subs = sorted(by, key=lambda s: by[s]["straight_calculate"]["max_depth_mm"]) if by else []
+    for key, name, cap in (("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."), ("max_depth_mm", "fig13_depth_per_subject", "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).")):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for c in ctrls:
+            ax.plot(range(len(subs)), [by[s][c][key] for s in subs], "o-", color=colors[c], label=LABELS[c])
+        ax.set_xticks(range(len(subs)), [str(s) for s in subs])
+        ax.set_xlabel("subject")
+        ax.set_ylabel("time in region (%)" if key == "time_in_region_pct" else "max depth (mm)")
+        ax.legend(fontsize=8)
+        content.figures.append(ReportFigure(name, cap, fig))
+    # Fig. 8: the stored tip paths (first FIG8_WINDOW_S of each trial) of the subject with the median
+    # Straight-Calculate depth; records without them (an older run) leave the figure out
+    if subs:
+        med = subs[len(subs) // 2]
+        paths = {c: fig8_path(by[med][c]) for c in ctrls}
+        paths = {c: p for c, p in paths.items() if p is not None}
+        if paths:
+            fig, ax = plt.subplots(figsize=(8, 4))
+            for c, (vertical_mm, height_mm) in paths.items():
+                ax.plot(vertical_mm, height_mm, color=colors[c], lw=0.8, label=LABELS[c])
+            ax.axhline(0.0, color="k", lw=1)
+            ax.set_xlabel("vertical position in the surface (mm)")
+            ax.set_ylabel("height above the wall (mm)")
+            ax.legend(fontsize=8)
+            window_s = min(FIG8_WINDOW_S, min(float(by[med][c].get("trial_s", FIG8_WINDOW_S)) for c in paths))
+            content.figures.append(ReportFigure(
+                "fig8_trajectories",
+                f"Tip trajectories projected into the vertical plane, subject {med} (median), the first {window_s:g} s of "
+                f"each controller's trial as stored in its record (cf. Fig. 8).",
+                fig,
+            ))
+
+    # notes: our numbers against the paper's
+    notes = []
+    if "straight_calculate" in summary and "flex_track" in summary:
+        reds = {c: summary[c]["reduction_vs_straight_calculate_pct"] for c in ("flex_calculate", "straight_track", "flex_track") if c in summary}
+        notes.append(
+            "Max-depth reductions vs Straight-Calculate, ours (paper): "
+            + ", ".join(f"{LABELS[c]} {_fmt(v, None, 0)} % ({PAPER['reduction_max_depth_pct'][c]} %)" for c, v in reds.items())
+            + "."
+        )
+        notes.append(
+            f"Subjects with the paper's ordering (FT < ST < FC < SC) in max depth: {summary['ordering_consistent_subjects']} of {summary['subjects_complete']} (paper: 9 of 10)."
+        )
+    models = sorted({str(r.get("sensor_model") or "ideal") for r in rows})
+    wsrc = sorted({wrist_source(r) for r in rows})
+    sens = f"Sensor model: {', '.join(models)}; p_w of eq. (1) from: {', '.join(wsrc)}."
+    if "registration_fre_mm" in summary:
+        sens += (
+            f" Static EM errors (field distortion, mounting, registration estimated from fiducials, sensor seed(s) "
+            f"{', '.join(sorted({str(r.get('sensor_seed', 0)) for r in rows}))}): registration FRE {summary['registration_fre_mm']:.2f} mm; "
+            f"static error of the tracked tip at the surface centre {summary['static_tip_error_mm']:.2f} mm "
+            f"({summary['static_tip_error_depth_mm']:+.2f} mm along the depth: a tracked controller that converges puts the true tip "
+            f"that much {'deeper' if summary['static_tip_error_depth_mm'] < 0 else 'shallower'} than the wall)."
+        )
+    nc = sum(int(r.get("rod_not_converged", 0) or 0) for r in rows)
+    if nc:
+        sens += (
+            f" {nc} rod solve(s) missed their tolerance in {sum(1 for r in rows if r.get('rod_not_converged'))} trial(s); such a tick "
+            "can hold a one-tick jump of the tip that sets that trial's max depth (docs/flexion-study.md, section 6)."
+        )
+    notes.append(sens)
+    if "realistic" in models:
+        notes.append(
+            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within published "
+            "accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are what the bench "
+            "gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to orientation errors (the "
+            "slope-fitted port moves by centimetres for a few mrad), so it falls behind Straight-Track; the tracked "
+            "controllers' true tips sit off the wall by the tracked tip's static error, which the tracker's own record "
+            "(the paper's metric) cannot see."
+        )
+    notes.append(
+        "Where we disagree with the paper and why we believe it does (docs/flexion-study.md): (1) with the ideal sensor model our Flex-Calculate "
+        "is about as good as the tracked controllers, not between them, because our simulated EM sensors have only "
+        "the paper's rms noise (no field distortion, mounting misalignment or registration error, the factors the "
+        "paper names for Flex-Calculate) and the port-based fit is well conditioned; (2) our Flex-Track is not better "
+        "than Straight-Track: both converge on the tracked tip and what limits them is the tip lagging the subject "
+        "while the silicone holds it, which neither Jacobian models, and the slope-fitted port (eq. (9)) makes the "
+        "flexion Jacobian noisy; (3) the tracked controllers spend "
+        + " and ".join(f"{_fmt(summary[c]['time_in_region_pct'], None, 0)} % ({LABELS[c]})" for c in ("straight_track", "flex_track") if c in summary)
+        + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
+        "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
+    )
+    content.notes.extend(notes)
+    return content
