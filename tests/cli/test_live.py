@@ -487,3 +487,18 @@ def test_sigterm_disables_the_robot_and_finishes_the_run_with_the_reason(tmp_pat
     assert manifest["status"] == "interrupted" and manifest["reason"] == "terminated (SIGTERM)"
     assert summary["robot_state_final"] == "DISABLED" and len(t["t_s"]) > 50
     assert bench.servo > n_servo  # it was commanding until the signal
+
+
+def test_warm_up_runs_the_flexed_fit_and_the_straight_fallback():
+    """Both compiled paths of the Flex-Track update run before the clock starts (a cold cache cost the first
+    ticks 1.5-4.5 s on the loaded machine: a lost tracker)."""
+    from trocar.io.igtl import IgtlClient
+    from trocar.robot import SimulatedWristRobot
+    from trocar.robot.live import LiveGeometry, LiveLoop, LiveOptions
+
+    geo = LiveGeometry.from_info(dict(_GEOMETRY, wrist_initial_mm=[100.0, 0.0, 0.0]))
+    client = IgtlClient("127.0.0.1", 1)
+    loop = LiveLoop(client, SimulatedWristRobot([0.1, 0.0, 0.0]), geo, LiveOptions())
+    assert loop.warm_up() == {"none": 2, "fit_failed": 1}
+    assert loop.diagram.system("controller")._last_setpoint is None  # reset afterwards
+    client.close()

@@ -586,23 +586,38 @@ class LiveLoop:
                   f"robot {self.robot._state.value}  fallbacks {fb}")
 
     # ------------------------------------------------------------------ run
-    def warm_up(self) -> None:
-        """Step the controller once on a straight rod through the port, then reset it: its compiled
-        kernels (the flexion fit) compile now, not in the first tick (seconds on a loaded machine)."""
+    def warm_up(self) -> dict:
+        """Step the controller on synthetic samples, then reset it: its compiled kernels (the flexion fit, the
+        Jacobian, the straight fallback) compile or load now, not in the first ticks (1.5-4.5 s on a loaded
+        machine with a cold cache). The samples: a rod through the port bent by a small port force (the
+        small-deflection beam of eq. (5)-(6): end slopes ``beam_slope``), which the flexed model fits, and
+        a straight one, which it cannot (``fit_failed``: the straight fallback). Returns the fallbacks seen."""
         from trocar.control import TipControllerInputs
-        from trocar.instruments import RigidShaft
+        from trocar.instruments._flexible import beam_slope
+        from trocar.io.igtl import Message, Transform, decode, encode
 
+        decode(encode(Message("WarmUp", Transform(np.eye(4)), header_version=2, metadata={"TransformStatus": "OK"})))  # the codec's kernels
         g = self.geo
         p_w = g.p_wrist_initial_world if g.p_wrist_initial_world is not None else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
-        d = g.p_port_world - p_w
-        if float(d @ d) < 1e-12:
-            return
-        d = d / np.linalg.norm(d)
-        p_t = RigidShaft(g.rod_length_m).tip_position(p_w, g.p_port_world)
+        a = float(np.linalg.norm(g.p_port_world - p_w))
+        if not 0.0 < a < g.rod_length_m:
+            return {}
+        ex = (g.p_port_world - p_w) / a
+        ey = np.cross([0.0, 0.0, 1.0], ex)
+        if np.linalg.norm(ey) < 0.1:
+            ey = np.cross([1.0, 0.0, 0.0], ex)
+        ey /= np.linalg.norm(ey)
         ctrl = self.diagram.system("controller")
-        for k in range(2):
-            ctrl.step(0.001 * k, TipControllerInputs(p_t + 1e-3 * g.normal_out_world, p_w, d, g.p_port_world, p_t + 1e-5 * k, d, 0.0, 0.0))
-        ctrl.reset()
+        seen: dict[str, int] = {}
+        for k, force_n in enumerate((0.2, 0.0, 0.5)):
+            s0, sL = beam_slope([0.0, g.rod_length_m], a, force_n, g.rod_length_m, g.EI_n_m2)
+            t_w = (ex + s0 * ey) / math.hypot(1.0, s0)
+            t_t = (ex + sL * ey) / math.hypot(1.0, sL)
+            p_t = p_w + g.rod_length_m * ex
+            out = ctrl.step(1e-3 * k, TipControllerInputs(p_t + 1e-3 * ex, p_w, t_w, g.p_port_world, p_t + 1e-6 * k * ey, t_t, 1e-3 * k, 1e-3 * k))
+            seen[out.fallback or "none"] = seen.get(out.fallback or "none", 0) + 1
+            ctrl.reset()
+        return seen
 
     def start(self) -> None:
         """Enable (and home if needed) the robot; wait for the tracker's connection."""
