@@ -8,6 +8,7 @@ import pytest
 
 from trocar.runner import expand_grid, trial_rng
 from trocar.studies import flexion_sensitivity as fs
+from trocar.studies.flexion_sensitivity import trial as fs_trial
 
 
 def test_cells_round_trip_and_the_baseline_is_the_flexion_studys_default():
@@ -17,7 +18,7 @@ def test_cells_round_trip_and_the_baseline_is_the_flexion_studys_default():
         default = fx.OPTIONS[k] if fx.OPTIONS[k] is not None else 2.38
         assert default == v, k
     for quick in (True, False):
-        for cid in fs._cells(quick):
+        for cid in fs_trial._cells(quick):
             assert fs.cell_id(fs.cell_overrides(cid)) == cid
     assert fs.cell_id(dict(fs.BASELINE)) == "baseline"
     assert fs.cell_overrides("noise_axes=per_axis;rod_inclination_deg=15") == {**fs.BASELINE, "noise_axes": "per_axis", "rod_inclination_deg": 15.0}

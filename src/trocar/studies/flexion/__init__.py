@@ -4,7 +4,7 @@ The study ``flexion``: trials in :mod:`trocar.studies.flexion.trial`, the summar
 (from stored records only) in :mod:`trocar.studies.flexion.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
-from trocar.studies.flexion import report, summary, trial
+from trocar.studies.flexion import report, trial
 from trocar.studies.flexion.summary import summarize
 from trocar.studies.flexion.trial import (
     CONTROLLERS,

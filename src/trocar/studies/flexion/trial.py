@@ -347,7 +347,6 @@ def flexion_trace(log, geo: BenchGeometry, cfg: BenchConfig, params: dict) -> Tr
     })  # fmt: skip
 
 
-
 #: Fig. 8 of the report: the tip's path in the vertical plane over the first seconds of a trial, stored in
 #: the record (decimated) so that the report needs no re-run
 FIG8_WINDOW_S = 15.0

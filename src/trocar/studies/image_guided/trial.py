@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from trocar.runner import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
+from trocar.runner import Trace, TrialOutput
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided.bench import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
@@ -33,13 +33,15 @@ from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track
 from trocar.sim.image_guided.tips import TipSourceConfig
 from trocar.studies.flexion import trial_metrics
 
-__all__ = ["STUDY", "grid", "trial", "summarize", "report", "OPTIONS", "config_key", "TRACE_COLUMNS", "image_guided_trace"]
-
 LABELS = {
     "straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate",
     "flex_track": "Flex-Track", "flex_fused": "Flex-Fused", "flex_oracle": "Flex-oracle (exact tip)",
 }  # fmt: skip
+
+
 SHORT = {"straight_calculate": "SC", "straight_track": "ST", "flex_calculate": "FC", "flex_track": "FT", "flex_fused": "FF", "flex_oracle": "FO"}
+
+
 OPTIONS = {
     "subjects": 3,
     "population_seed": 0,
@@ -55,7 +57,11 @@ OPTIONS = {
     "fixture_lead_mode": "rising",
     "vision_model": "rendered",
 }
+
+
 DROPOUTS = {"none": (), "smoke": ((3.0, 3.5), (12.0, 12.3))}
+
+
 PAPER = {
     "flex_track_max_depth_mm": "1.0 +- 0.5 (Beasley & Howe, static plane)",
     "straight_calculate_max_depth_mm": "6.0 +- 0.5",
@@ -262,153 +268,3 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
     if trace:
         return TrialOutput(rec, image_guided_trace(log, geo, params))
     return rec
-
-
-# ------------------------------------------------------------------------------------------------ summary
-
-
-def _mean(rs, k):
-    v = np.array([float(r[k]) for r in rs], dtype=float)
-    v = v[np.isfinite(v)]
-    return float(v.mean()) if v.size else None
-
-
-def _sd(rs, k):
-    v = np.array([float(r[k]) for r in rs], dtype=float)
-    return float(v.std(ddof=1)) if v.size > 1 else 0.0
-
-
-def summarize(rows: list[dict]) -> dict:
-    """Per-configuration means; error decomposition; the issue's goal ratio."""
-    out: dict = {}
-    groups: dict = {}
-    for r in rows:
-        groups.setdefault(config_key(r["surface"], r["fixture"], r["controller"]), []).append(r)
-    for key, rs in groups.items():
-        out[key] = {
-            "max_depth_mm_mean": _mean(rs, "max_depth_mm"), "max_depth_mm_sd": _sd(rs, "max_depth_mm"),
-            "time_in_region_pct": _mean(rs, "time_in_region_pct"), "time_in_region_pct_sd": _sd(rs, "time_in_region_pct"),
-            "area_trapezoid_mm2": _mean(rs, "area_trapezoid_mm2"), "area_projection_mm2": _mean(rs, "area_projection_mm2"),
-            "wall_error_rms_mm": _mean(rs, "wall_error_rms_mm"), "wall_error_mean_mm": _mean(rs, "wall_error_mean_mm"),
-            "tip_error_rms_mm": _mean(rs, "tip_error_rms_mm"),
-            "at_max_wall_error_mm": _mean(rs, "at_max_wall_error_mm"), "at_max_tip_error_mm": _mean(rs, "at_max_tip_error_mm"),
-            "at_max_control_mm": _mean(rs, "at_max_control_mm"), "conservative_pct": _mean(rs, "conservative_pct"),
-            "surface_bad_frames": int(sum(int(r["surface_bad_frames"]) for r in rs)),
-            "fallbacks": int(sum(int(r["fallback_tip_invalid"]) + int(r["fallback_fit_failed"]) for r in rs)),
-            "safety_faults": int(sum(int(r["safety_faults"]) for r in rs)), "subjects": len(rs),
-        }  # fmt: skip
-
-    def md(s, f, c):
-        v = out.get(config_key(s, f, c))
-        return None if v is None else v["max_depth_mm_mean"]
-
-    dec = {}
-    for s in SURFACE_KINDS:
-        oracle, fused_true, fused_tr = md(s, "true", "flex_oracle"), md(s, "true", "flex_fused"), md(s, "tracked", "flex_fused")
-        if None not in (oracle, fused_true, fused_tr):
-            dec[s] = {"model_mm": oracle, "tip_mm": fused_true - oracle, "surface_tracking_mm": fused_tr - fused_true, "total_mm": fused_tr}
-        for c in IG_CONTROLLERS:
-            a, b = md(s, "true", c), md(s, "tracked", c)
-            if a is not None and b is not None:
-                dec.setdefault(f"{s}_surface_tracking_by_controller_mm", {})[c] = b - a
-    out["decomposition"] = dec
-    ref, got = md("static", "true", "flex_track"), md("breathing", "tracked", "flex_fused")
-    out["goal"] = {
-        "reference_static_true_flex_track_mm": ref, "breathing_tracked_flex_fused_mm": got,
-        "ratio": (got / ref) if (ref and got is not None) else None, "target_ratio": 1.5,
-        "met": bool(ref and got is not None and got <= 1.5 * ref),
-    }  # fmt: skip
-    return out
-
-
-# ------------------------------------------------------------------------------------------------ report
-
-
-def _f(v, d=2):
-    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{d}f}"
-
-
-def report(rows: list[dict], summary: dict) -> ReportContent:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    content = ReportContent()
-    trs = []
-    for s in SURFACE_KINDS:
-        for f in FIXTURE_SOURCES:
-            for c in IG_CONTROLLERS:
-                v = summary.get(config_key(s, f, c))
-                if v is None:
-                    continue
-                trs.append([s, f, LABELS[c], f"{_f(v['max_depth_mm_mean'])} +- {_f(v['max_depth_mm_sd'])}", _f(v["time_in_region_pct"], 0),
-                            _f(v["area_projection_mm2"], 0), _f(v["wall_error_rms_mm"]), _f(v.get("wall_error_mean_mm")), _f(v["tip_error_rms_mm"]), _f(v["at_max_wall_error_mm"]),
-                            _f(v["at_max_tip_error_mm"]), _f(v["at_max_control_mm"]), _f(v["conservative_pct"], 1)])
-    content.tables.append(ReportTable(
-        "Incursions beyond the true (moving) wall per configuration (mean over subjects)",
-        ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
-         "wall error mean mm", "tip error rms mm", "at max: wall error mm", "at max: tip error mm", "at max: control residual mm", "conservative %"],
-        trs, note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): "
-        f"Flex-Track {PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
-    ))  # fmt: skip
-    dec = summary.get("decomposition", {})
-    drows = [[s, _f(dec[s]["model_mm"]), _f(dec[s]["tip_mm"]), _f(dec[s]["surface_tracking_mm"]), _f(dec[s]["total_mm"])] for s in SURFACE_KINDS if s in dec]
-    content.tables.append(ReportTable(
-        "Where the Flex-Fused incursion comes from (max depth, mm; configuration differences)",
-        ["surface", "model (Flex-oracle, true surface)", "tip (Flex-Fused - oracle, true surface)", "surface tracking (tracked - true surface)", "total (Flex-Fused, tracked)"],
-        drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
-    ))  # fmt: skip
-    g = summary.get("goal", {})
-    content.tables.append(ReportTable("Goal (issue 11)", ["reference: static plane, true, Flex-Track mm", "breathing, tracked, Flex-Fused mm", "ratio", "target", "met"],
-                                      [[_f(g.get("reference_static_true_flex_track_mm")), _f(g.get("breathing_tracked_flex_fused_mm")), _f(g.get("ratio")), "<= 1.5", str(g.get("met"))]]))
-    fig, ax = plt.subplots(figsize=(10, 4))
-    x = 0
-    ticks = []
-    colors = {"true": "tab:blue", "tracked": "tab:orange"}
-    labelled = set()
-    for s in SURFACE_KINDS:
-        for c in IG_CONTROLLERS:
-            for j, f in enumerate(FIXTURE_SOURCES):
-                v = summary.get(config_key(s, f, c))
-                if v is not None:
-                    ax.bar(x + 0.4 * j, v["max_depth_mm_mean"], width=0.4, color=colors[f], label=None if f in labelled else f"fixture from {f} surface")
-                    labelled.add(f)
-            ticks.append((x + 0.2, f"{s[:6]}\n{SHORT[c]}"))
-            x += 1
-        x += 0.5
-    ax.set_xticks([t for t, _ in ticks], [n for _, n in ticks], fontsize=7)
-    ax.set_ylabel("max depth beyond the true wall (mm)")
-    ax.legend()
-    content.figures.append(ReportFigure("max_depth", "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.", fig))
-    vm = str(rows[0].get("vision_model", "rendered")) if rows else "rendered"
-    content.notes.append(
-        ("Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
-         "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. " if vm == "rendered" else
-         "Tool tracker: the measurement model (true tip + 0.19 mm 3-D rms noise, 9.1 % rejected frames). ")
-        + "Surface: rendered at 30 Hz at 160 x 120 px and tracked by the B-spline tracker; the tracked wall lags by the frame hold "
-        "plus one frame of latency (linear prediction by default). The wall anticipates a rising surface by the loop's lag "
-        "(43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall error mean' column (negative = "
-        "shallower than the true wall). Trials are paired across surface, fixture and controller (common random numbers). "
-        "See docs/image-guided.md."
-    )
-    if g.get("ratio") is not None:
-        content.notes.append(f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}.")
-    return content
-
-
-STUDY = Study(
-    name="image-guided",
-    description="Image-guided, flexion-corrected control: tracked breathing surface as forbidden region, EM/vision/kinematic tip fusion (issue 11)",
-    grid=grid,
-    requires=("cv2",),
-    trial=trial,
-    summarize=summarize,
-    report=report,
-    options=OPTIONS,
-    paper=PAPER,
-    paired_axes=("surface", "fixture", "controller"),
-    check_options=check_options,
-    trial_timeout_s=300.0,
-    trace_columns=TRACE_COLUMNS,
-)

@@ -1,0 +1,81 @@
+"""The report of the image-guided study, built from the stored records and the summary alone."""
+
+from __future__ import annotations
+
+from trocar.runner import ReportContent, ReportFigure, ReportTable
+from trocar.sim.image_guided.bench import FIXTURE_SOURCES, IG_CONTROLLERS
+from trocar.sim.image_guided.scene import SURFACE_KINDS
+from trocar.studies._common import fmt, pyplot
+from trocar.studies.image_guided.trial import LABELS, PAPER, SHORT, config_key
+
+# ------------------------------------------------------------------------------------------------ report
+
+
+def _f(v, d=2):
+    return fmt(v, d, missing="n/a")
+
+
+def report(rows: list[dict], summary: dict) -> ReportContent:
+    plt = pyplot()
+
+    content = ReportContent()
+    trs = []
+    for s in SURFACE_KINDS:
+        for f in FIXTURE_SOURCES:
+            for c in IG_CONTROLLERS:
+                v = summary.get(config_key(s, f, c))
+                if v is None:
+                    continue
+                trs.append([s, f, LABELS[c], f"{_f(v['max_depth_mm_mean'])} +- {_f(v['max_depth_mm_sd'])}", _f(v["time_in_region_pct"], 0),
+                            _f(v["area_projection_mm2"], 0), _f(v["wall_error_rms_mm"]), _f(v.get("wall_error_mean_mm")), _f(v["tip_error_rms_mm"]), _f(v["at_max_wall_error_mm"]),
+                            _f(v["at_max_tip_error_mm"]), _f(v["at_max_control_mm"]), _f(v["conservative_pct"], 1)])
+    content.tables.append(ReportTable(
+        "Incursions beyond the true (moving) wall per configuration (mean over subjects)",
+        ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
+         "wall error mean mm", "tip error rms mm", "at max: wall error mm", "at max: tip error mm", "at max: control residual mm", "conservative %"],
+        trs, note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): "
+        f"Flex-Track {PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
+    ))  # fmt: skip
+    dec = summary.get("decomposition", {})
+    drows = [[s, _f(dec[s]["model_mm"]), _f(dec[s]["tip_mm"]), _f(dec[s]["surface_tracking_mm"]), _f(dec[s]["total_mm"])] for s in SURFACE_KINDS if s in dec]
+    content.tables.append(ReportTable(
+        "Where the Flex-Fused incursion comes from (max depth, mm; configuration differences)",
+        ["surface", "model (Flex-oracle, true surface)", "tip (Flex-Fused - oracle, true surface)", "surface tracking (tracked - true surface)", "total (Flex-Fused, tracked)"],
+        drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
+    ))  # fmt: skip
+    g = summary.get("goal", {})
+    content.tables.append(ReportTable("Goal (issue 11)", ["reference: static plane, true, Flex-Track mm", "breathing, tracked, Flex-Fused mm", "ratio", "target", "met"],
+                                      [[_f(g.get("reference_static_true_flex_track_mm")), _f(g.get("breathing_tracked_flex_fused_mm")), _f(g.get("ratio")), "<= 1.5", str(g.get("met"))]]))
+    fig, ax = plt.subplots(figsize=(10, 4))
+    x = 0
+    ticks = []
+    colors = {"true": "tab:blue", "tracked": "tab:orange"}
+    labelled = set()
+    for s in SURFACE_KINDS:
+        for c in IG_CONTROLLERS:
+            for j, f in enumerate(FIXTURE_SOURCES):
+                v = summary.get(config_key(s, f, c))
+                if v is not None:
+                    ax.bar(x + 0.4 * j, v["max_depth_mm_mean"], width=0.4, color=colors[f], label=None if f in labelled else f"fixture from {f} surface")
+                    labelled.add(f)
+            ticks.append((x + 0.2, f"{s[:6]}\n{SHORT[c]}"))
+            x += 1
+        x += 0.5
+    ax.set_xticks([t for t, _ in ticks], [n for _, n in ticks], fontsize=7)
+    ax.set_ylabel("max depth beyond the true wall (mm)")
+    ax.legend()
+    content.figures.append(ReportFigure("max_depth", "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.", fig))
+    vm = str(rows[0].get("vision_model", "rendered")) if rows else "rendered"
+    content.notes.append(
+        ("Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
+         "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. " if vm == "rendered" else
+         "Tool tracker: the measurement model (true tip + 0.19 mm 3-D rms noise, 9.1 % rejected frames). ")
+        + "Surface: rendered at 30 Hz at 160 x 120 px and tracked by the B-spline tracker; the tracked wall lags by the frame hold "
+        "plus one frame of latency (linear prediction by default). The wall anticipates a rising surface by the loop's lag "
+        "(43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall error mean' column (negative = "
+        "shallower than the true wall). Trials are paired across surface, fixture and controller (common random numbers). "
+        "See docs/image-guided.md."
+    )
+    if g.get("ratio") is not None:
+        content.notes.append(f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}.")
+    return content
