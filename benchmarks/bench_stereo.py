@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from trocar.perception import SurfaceTracker, disparity_from_opencv
+from trocar.perception.baselines import sgbm_matcher
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene
 
 N_FRAMES = 30
@@ -45,14 +46,6 @@ def _run_tracking(tr, frames):
         tr.update(fr.left, fr.right)
 
 
-def _sgbm(nd):
-    import cv2
-
-    bs = 5
-    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
-                                 disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2)
-
-
 @pytest.mark.parametrize("reference", [False, True], ids=["numba", "blas"])
 def test_bench_tracking(benchmark, sequence, reference):
     name, roi, drange, nd, frames = sequence
@@ -76,7 +69,7 @@ def test_bench_tracking(benchmark, sequence, reference):
 
 def test_bench_sgbm(benchmark, sequence):
     name, roi, drange, nd, frames = sequence
-    sgbm = _sgbm(nd)
+    sgbm = sgbm_matcher(nd)
     benchmark.extra_info["image"] = f"{frames[0].left.shape[1]}x{frames[0].left.shape[0]}"
     benchmark.pedantic(lambda: [sgbm.compute(f.left, f.right) for f in frames[:10]], rounds=2, iterations=1)
     benchmark.extra_info["fps"] = 10 / benchmark.stats.stats.mean
@@ -96,7 +89,7 @@ def test_ratio_ours_vs_sgbm_same_run(sequence):
         cpu_ours = (time.process_time() - c0) / (N_FRAMES - 1)
         if reference:
             t_blas = t_ours
-    sgbm = _sgbm(nd)
+    sgbm = sgbm_matcher(nd)
     t0, c0 = time.perf_counter(), time.process_time()
     # SGBM on the ROI plus the search margin to its left (what it needs to cover the ROI).
     x_lo = max(0, x0 - nd)

@@ -15,7 +15,8 @@ import pytest
 
 from trocar.perception import SurfaceTracker, disparity_from_opencv
 from trocar.sim.render.stereo_scenes import deforming_surface_scene
-from trocar.studies.vision_surface import SYNTHETIC_RANGE, SYNTHETIC_ROI, _bm, _sgbm
+from trocar.perception.baselines import bm_matcher, sgbm_matcher
+from trocar.studies.vision_surface import SYNTHETIC_RANGE, SYNTHETIC_ROI
 
 N_FRAMES = 30
 
@@ -48,7 +49,7 @@ def test_fps_trocar(benchmark, frames):
 
 @pytest.mark.parametrize("peer", ["sgbm", "bm"])
 def test_fps_opencv_peer(benchmark, frames, peer):
-    matcher = _sgbm(64) if peer == "sgbm" else _bm(64)
+    matcher = sgbm_matcher(64) if peer == "sgbm" else bm_matcher(64)
     out = benchmark.pedantic(lambda: [matcher.compute(f.left, f.right) for f in frames[1:]], rounds=3, iterations=1)
     benchmark.extra_info["fps"] = (N_FRAMES - 1) / benchmark.stats.stats.mean
     assert np.isfinite(disparity_from_opencv(out[-1])).any()

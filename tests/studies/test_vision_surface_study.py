@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from trocar.perception.rates import estimate_rates
 from trocar.runner import ReportContent
 from trocar.studies import vision_surface as vs
 
@@ -68,7 +69,7 @@ def test_rate_estimator_on_known_signal():
     fs = 30.0
     t = np.arange(300) / fs
     z = 2 * np.sin(2 * np.pi * 75 / 60 * t) + 0.5 * np.sin(2 * np.pi * 120 / 60 * t)
-    r, h, resp, heart = vs.estimate_rates(z, fs)
+    r, h, resp, heart = estimate_rates(z, fs)
     assert r == pytest.approx(75.0, rel=0.005)
     assert h == pytest.approx(120.0, rel=0.005)
     assert resp.shape == heart.shape == z.shape

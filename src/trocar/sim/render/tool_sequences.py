@@ -41,6 +41,7 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
+from trocar.perception.tool_pipeline import axis_from_angles, foreshortening
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
 
 __all__ = [
@@ -101,13 +102,6 @@ RETINA_TOOL = ToolModel(radius_m=1.0e-3, length_m=0.05, colour=(40.0, 190.0, 90.
 DAVINCI_TOOL = ToolModel(radius_m=2.5e-3, length_m=0.05, colour=(150.0, 150.0, 150.0), specular=120.0,
                          specular_width=0.12, specular_offset=0.35, jaw_length_m=5e-3, jaw_gap=0.35,
                          ring=(6.5e-3, 9.0e-3, 0.25))
-
-
-def axis_from_angles(phi_rad: float, elevation_rad: float) -> np.ndarray:
-    """Unit tool axis (tip -> shaft) in the left camera frame from its image-plane angle ``phi``
-    (about the optical axis, from +x toward +y) and elevation toward the camera."""
-    ce = math.cos(elevation_rad)
-    return np.array([ce * math.cos(phi_rad), ce * math.sin(phi_rad), -math.sin(elevation_rad)])
 
 
 def render_tool(camera: StereoCamera, background: np.ndarray, p_tip_m, axis, roll_rad: float, model: ToolModel,
@@ -440,15 +434,6 @@ def tissue_tool_sequence(rng: np.random.Generator, *, duration_s: float = 10.0, 
                   angle_noise_rad=np.radians(1.0), fast_factor=fast_factor, fast_window_s=fast_window_s,
                   occlusions_s=occlusions_s, specular_s=specular_s, depth_m=0.095, amplitude_m=(8e-3, 5e-3, 3e-3),
                   phi0=np.radians(-80.0), noise_sigma=noise_sigma)
-
-
-def foreshortening(p_m, axis, right: bool = False, baseline_m: float = 0.0) -> float:
-    """Image length per unit axis length, relative: ``|a - (a . r) r|`` for the unit viewing ray
-    ``r`` from the camera centre to ``p_m`` (right camera at ``+baseline_m`` along x)."""
-    r = np.asarray(p_m, dtype=np.float64) - np.array([baseline_m if right else 0.0, 0.0, 0.0])
-    r = r / np.linalg.norm(r)
-    a = np.asarray(axis, dtype=np.float64)
-    return float(np.linalg.norm(a - (a @ r) * r))
 
 
 def render_templates(camera: StereoCamera, model: ToolModel, *, elevation_edges_deg=(15.0, 26.0, 34.0, 45.0),

@@ -32,23 +32,28 @@ import numpy as np
 
 from trocar._optional import require
 from trocar.perception import (
-    EYE_TESTBED_OPTICS,
-    TABLE_I_OPTICS,
     StereoPair,
     SurfaceTracker,
     SurfaceTrackerSystem,
     TrackerInputs,
-    disparity_from_opencv,
 )
-from trocar.runner import ReportContent, ReportFigure, ReportTable, Study
-
-__all__ = ["STUDY", "grid", "trial", "summarize", "report", "MOTORCYCLE_REGIONS", "estimate_rates"]
+from trocar.perception.baselines import bm_matcher, opencv_disparity, sgbm_matcher
+from trocar.perception.rates import estimate_rates
 
 SCENES = ("slanted_plane", "spherical_cap", "deforming", "motorcycle")
+
+
 CONDITIONS = ("clean", "noisy")
+
+
 METHODS = ("trocar", "sgbm", "bm")
+
+
 SYNTHETIC_ROI = (60, 20, 240, 200)  # (x, y, width, height) in the 320 x 240 synthetic frames
+
+
 SYNTHETIC_RANGE = (-64.0, -16.0)
+
 
 #: Smooth, textured regions of skimage's motorcycle pair (741 x 500), (x, y, width, height):
 #: three patches of the (planar) floor in front of the motorcycle, each fully covered by the
@@ -59,29 +64,12 @@ MOTORCYCLE_REGIONS = {
     "floor_centre": (220, 416, 96, 48),
     "floor_right": (360, 424, 128, 64),
 }
+
+
 MOTORCYCLE_RANGE = (-64.0, -24.0)
 
 
 # ------------------------------------------------------------------ the peers
-def _sgbm(num_disparities: int = 64):
-    cv2 = require("cv2", "the OpenCV SGBM peer")
-
-    bs = 5
-    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disparities, blockSize=bs, P1=8 * bs * bs,
-                                 P2=32 * bs * bs, disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100,
-                                 speckleRange=2)
-
-
-def _bm(num_disparities: int = 64):
-    cv2 = require("cv2", "the OpenCV BM peer")
-
-    return cv2.StereoBM_create(numDisparities=num_disparities, blockSize=15)
-
-
-def _peer(matcher, left_u8, right_u8):
-    return disparity_from_opencv(matcher.compute(left_u8, right_u8))
-
-
 def _roi(a, roi):
     x0, y0, w, h = roi
     return a[y0 : y0 + h, x0 : x0 + w]
@@ -110,45 +98,6 @@ def _surface_error_m(camera, est, gt, valid, roi):
 
 
 # ------------------------------------------------------------------ rates
-def _spectral_peak_bpm(x, fs, lo_bpm, hi_bpm, exclude=None):
-    x = np.asarray(x, dtype=np.float64)
-    x = x - np.polyval(np.polyfit(np.arange(len(x)), x, 1), np.arange(len(x)))
-    n = len(x)
-    nfft = 16 * n
-    X = np.abs(np.fft.rfft(x * np.hanning(n), nfft))
-    f = np.fft.rfftfreq(nfft, 1.0 / fs) * 60.0
-    band = (f >= lo_bpm) & (f <= hi_bpm)
-    if exclude is not None:
-        band &= np.abs(f - exclude[0]) > exclude[1] * exclude[0]
-    if not np.any(band):
-        return float("nan")
-    k = int(np.argmax(np.where(band, X, -1.0)))
-    if 0 < k < len(X) - 1:
-        a, b, c = np.log(X[k - 1 : k + 2] + 1e-300)
-        den = a - 2 * b + c
-        dk = 0.5 * (a - c) / den if den != 0 else 0.0
-    else:
-        dk = 0.0
-    return float((k + dk) * (f[1] - f[0]))
-
-
-def estimate_rates(signal, fs: float, *, savgol_window_s: float = 0.7, savgol_polyorder: int = 2):
-    """Respiration and heart rates (per minute) of a tracked point's motion.
-
-    Savitzky-Golay low-pass (window ``savgol_window_s``) -> respiration; the remainder ->
-    heartbeat.  Returns ``(respiration_bpm, heart_bpm, respiration_signal, heart_signal)``.
-    """
-    from scipy.signal import savgol_filter
-
-    x = np.asarray(signal, dtype=np.float64)
-    win = int(round(savgol_window_s * fs)) | 1
-    resp = savgol_filter(x, win, savgol_polyorder)
-    heart = x - resp
-    r_bpm = _spectral_peak_bpm(resp, fs, 20.0, 200.0)
-    h_bpm = _spectral_peak_bpm(heart, fs, 40.0, 300.0, exclude=(r_bpm, 0.15))
-    return r_bpm, h_bpm, resp, heart
-
-
 # ------------------------------------------------------------------ study functions
 def grid(quick: bool, **options):
     """Scenes x conditions; the sequence lengths depend on ``quick``."""
@@ -212,7 +161,7 @@ def _trial_synthetic(params, rng):
     peer_every = max(1, n_frames // 12) if deforming else 1
     roi = SYNTHETIC_ROI
     tracker = _tracker(roi, params, SYNTHETIC_RANGE)
-    sgbm, bm = _sgbm(64), _bm(64)
+    sgbm, bm = sgbm_matcher(64), bm_matcher(64)
     per = {m: {"rmse": [], "surf": [], "cov": []} for m in METHODS}
     centre = []
     lost = 0
@@ -234,7 +183,7 @@ def _trial_synthetic(params, rng):
         centre.append(float(cam.depth_from_disparity(est[h // 2, w // 2])))
         if k % peer_every == 0:
             for name, matcher in (("sgbm", sgbm), ("bm", bm)):
-                d = _peer(matcher, fr.left, fr.right)
+                d = opencv_disparity(matcher, fr.left, fr.right)
                 e = _roi(d, roi)
                 r, c = _rmse(e, gt, valid)
                 per[name]["rmse"].append(r)
@@ -294,8 +243,8 @@ def _trial_motorcycle(params, rng):
     per = {m: {"rmse": [], "surf": [], "cov": []} for m in METHODS}
     sq = {m: [] for m in METHODS}
     d_peer = {}
-    for name, matcher in (("sgbm", _sgbm(64)), ("bm", _bm(64))):
-        d_peer[name] = _peer(matcher, L8, R8)
+    for name, matcher in (("sgbm", sgbm_matcher(64)), ("bm", bm_matcher(64))):
+        d_peer[name] = opencv_disparity(matcher, L8, R8)
     rec = {}
     for region, roi in MOTORCYCLE_REGIONS.items():
         g, valid = _roi(gt, roi), _roi(valid_all, roi)
@@ -326,154 +275,3 @@ def trial(params, rng):
     if params["scene"] == "motorcycle":
         return _trial_motorcycle(params, rng)
     return _trial_synthetic(params, rng)
-
-
-def _scene_key(row):
-    return row["scene"] if row["condition"] == "clean" else f"{row['scene']}_noisy"
-
-
-def summarize(rows):
-    """``rmse_px[method][scene]``, rate errors, Table I resolutions (frame rates: ``benchmarks/bench_vision_surface.py``)."""
-    rmse = {m: {} for m in METHODS}
-    surf = {m: {} for m in METHODS}
-    for row in rows:
-        key = _scene_key(row)
-        for m in METHODS:
-            v = row.get(f"rmse_px_{m}")
-            rmse[m][key] = None if v is None or not np.isfinite(v) else float(v)
-            s = row.get(f"surface_error_mm_{m}")
-            if s is not None and np.isfinite(s):
-                surf[m][key] = float(s)
-    resp = [r["respiration_bpm_error_pct"] for r in rows if r.get("respiration_bpm_error_pct") is not None]
-    heart = [r["heart_bpm_error_pct"] for r in rows if r.get("heart_bpm_error_pct") is not None]
-    worst = lambda xs: float(max(xs, key=abs)) if xs else None  # noqa: E731
-    smooth = [k for k in rmse["trocar"] if not k.startswith("motorcycle")]
-    better = all(rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None
-                 and rmse["trocar"][k] < rmse["sgbm"][k] for k in smooth)
-    every = all(rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None
-                and rmse["trocar"][k] < rmse["sgbm"][k] for k in rmse["trocar"])
-    clean = [rmse["trocar"][k] for k in ("slanted_plane", "spherical_cap", "deforming") if rmse["trocar"].get(k) is not None]
-    return {
-        "rmse_px": rmse,
-        "respiration_bpm_error_pct": worst(resp),
-        "heart_bpm_error_pct": worst(heart),
-        "surface_error_mm": surf,
-        "trocar_max_clean_rmse_px": max(clean) if clean else None,
-        "trocar_better_than_sgbm_on_every_synthetic_scene": bool(better),
-        "trocar_better_than_sgbm_on_every_scene": bool(every),
-        "depth_resolution_mm_per_px": {o.name: o.depth_resolution_m * 1e3 for o in TABLE_I_OPTICS},
-        "eye_testbed_depth_for_3mm_per_px_m": EYE_TESTBED_OPTICS.depth_for_resolution(3e-3),
-    }
-
-
-def report(rows, summary):
-    """Tables (ours beside the paper's and OpenCV's), figures of the deforming sequence."""
-    content = ReportContent()
-    scenes = sorted(summary["rmse_px"]["trocar"])
-    fmt = lambda v, p=4: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
-    content.tables.append(ReportTable(
-        title="Disparity RMSE (px) per scene, same frames for every method",
-        columns=["scene", "trocar (ours)", "StereoSGBM", "StereoBM", "3-D error ours (mm)", "3-D error SGBM (mm)"],
-        rows=[[s, fmt(summary["rmse_px"]["trocar"].get(s)), fmt(summary["rmse_px"]["sgbm"].get(s)),
-               fmt(summary["rmse_px"]["bm"].get(s)), fmt(summary["surface_error_mm"]["trocar"].get(s), 3),
-               fmt(summary["surface_error_mm"]["sgbm"].get(s), 3)] for s in scenes],
-        note="OpenCV disparities converted to the paper's convention (d = -d_cv / 16); their invalid pixels are "
-             "excluded (coverage in records.parquet). Goal: <= 0.1 px on clean smooth scenes.",
-    ))
-    rrows = [[r["condition"], fmt(r.get("respiration_bpm"), 2), fmt(r.get("respiration_bpm_true"), 1),
-              fmt(r.get("heart_bpm"), 2), fmt(r.get("heart_bpm_true"), 1)] for r in rows if r["scene"] == "deforming"]
-    content.tables.append(ReportTable(
-        title="Rates recovered from a tracked surface point (Savitzky-Golay separation)",
-        columns=["condition", "respiration (1/min)", "true", "heart (1/min)", "true"],
-        rows=rrows,
-        note="Paper (sec. V-A): rat respiration 75 breaths/min recovered from a fixed point of the tracked surface; "
-             "pig heartbeat and respiration separated by Savitzky-Golay filtering (no rate printed).",
-    ))
-    content.tables.append(ReportTable(
-        title="Depth resolution per pixel of disparity, Z^2 / (f B) (Table I with documented optics)",
-        columns=["setup", "f (px)", "B (mm)", "Z (mm)", "ours (mm/px)", "paper"],
-        rows=[[o.name, f"{o.f_px:.0f}", f"{o.baseline_m * 1e3:.1f}", f"{o.working_distance_m * 1e3:.0f}",
-               f"{o.depth_resolution_m * 1e3:.3f}", "~3 mm/pix" if o is EYE_TESTBED_OPTICS else "(Table I lost in extraction)"]
-              for o in TABLE_I_OPTICS],
-        note=f"With the eye testbed's optics one pixel is worth 3 mm at Z = "
-             f"{summary['eye_testbed_depth_for_3mm_per_px_m']:.2f} m (the text gives 0.6 m camera-to-robot).",
-    ))
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        for r in rows:
-            if r["scene"] != "deforming" or "centre_depth_m_frames" not in r:
-                continue
-            z = np.asarray(json.loads(r["centre_depth_m_frames"]))
-            fs = float(r.get("frame_rate_hz", 30.0))
-            _, _, resp, heart = estimate_rates(z, fs, savgol_window_s=float(r.get("savgol_window_s", 0.7)),
-                                               savgol_polyorder=int(r.get("savgol_polyorder", 2)))
-            t = np.arange(len(z)) / fs
-            fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-            ax[0].plot(t, z * 1e3, label="tracked point depth")
-            ax[0].plot(t, resp * 1e3, "r:", label="respiration (Savitzky-Golay)")
-            ax[0].set_ylabel("Z (mm)")
-            ax[0].legend(fontsize=8)
-            ax[1].plot(t, heart * 1e3, label="heartbeat (remainder)")
-            ax[1].set_xlabel("t (s)")
-            ax[1].set_ylabel("mm")
-            ax[1].legend(fontsize=8)
-            content.figures.append(ReportFigure(f"tracked_point_{r['condition']}",
-                                                f"Depth of the tracked centre point, {r['condition']} (cf. paper Fig. 15-16)", fig))
-            fig2, ax2 = plt.subplots(figsize=(7, 3))
-            for m in METHODS:
-                vals = [np.nan if v is None else v for v in json.loads(r[f"rmse_px_frames_{m}"])]
-                step = max(1, len(json.loads(r["rmse_px_frames_trocar"])) // max(1, len(vals)))
-                ax2.semilogy(np.arange(len(vals)) * (step if m != "trocar" else 1) / fs, vals, ".-", label=m)
-            ax2.set_xlabel("t (s)")
-            ax2.set_ylabel("disparity RMSE (px)")
-            ax2.legend(fontsize=8)
-            content.figures.append(ReportFigure(f"rmse_frames_{r['condition']}",
-                                                f"Per-frame disparity RMSE on the deforming surface, {r['condition']}", fig2))
-    except ImportError:  # pragma: no cover - matplotlib is a core dependency
-        content.notes.append("matplotlib unavailable: no figures")
-    content.notes.append(
-        "Disparity convention: the paper's (left (u, v) matches right (u + d, v)); negative for our rectified pairs. "
-        "OpenCV's StereoBM/StereoSGBM give left x matching right x - d_cv, so d = -d_cv.")
-    content.notes.append(
-        "Frame rates are not part of the study (a trial reads no clock): benchmarks/bench_vision_surface.py times the "
-        "three methods on the study's 320x240 frames, benchmarks/bench_stereo.py the 320x240 and 640x480 ROIs.")
-    content.notes.append(
-        "Heart rate 120 beats/min is an assumption (typical anaesthetised 20 kg pig); the rat's respiration "
-        "(75/min) is from the paper. Table I's numbers did not survive the text extraction; our optics are documented "
-        "in trocar.perception.TABLE_I_OPTICS.")
-    return content
-
-
-STUDY = Study(
-    name="vision-surface",
-    check_options=check_options,
-    description="Stereo surface tracking (B-spline disparity, ZSSD Gauss-Newton) vs OpenCV SGBM/BM; respiration and heart rates",
-    grid=grid,
-    requires=("cv2", "skimage"),
-    trial=trial,
-    summarize=summarize,
-    report=report,
-    options={
-        "knots": "8x6",
-        "motorcycle_knots": "4x4",
-        "iterations": 10,
-        "frame_rate_hz": 30.0,
-        "respiration_bpm": 75.0,
-        "heart_bpm": 120.0,
-        "savgol_window_s": 0.7,
-        "savgol_polyorder": 2,
-    },
-    paper={
-        "eye_testbed_depth_resolution_mm_per_px": 3.0,
-        "eye_testbed_baseline_m": 0.18,
-        "eye_testbed_focal_length_m": 0.012,
-        "rat_respiration_bpm": 75.0,
-        "video_rate_fps": 30.0,
-        "table_i": "not recoverable from the extracted text",
-    },
-    trial_timeout_s=600.0,
-)
