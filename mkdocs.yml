@@ -39,6 +39,7 @@ nav:
       - io.igtl: api/io.igtl.md
       - io.mcap: api/io.mcap.md
       - runner: api/runner.md
+      - bench: api/bench.md
 plugins:
   - search
   - mkdocstrings:

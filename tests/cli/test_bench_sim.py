@@ -17,7 +17,7 @@ import pytest
 
 from trocar.cli import main
 from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
-from trocar.sim.bench_sim import (
+from trocar.bench.bench_sim import (
     DEVICES,
     bench_sim_config,
     initial_wrist,
@@ -279,7 +279,7 @@ def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
 
 
 def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench):
-    from trocar.sim.bench_sim import EndoscopeSystem
+    from trocar.bench.bench_sim import EndoscopeSystem
     from trocar.sim.image_guided.scene import BreathingSurface
 
     b = bench("--surface", "breathing", "--seed", "5", "--duration", "60")

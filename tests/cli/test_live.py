@@ -171,7 +171,7 @@ class FakeBench:
     def __init__(self, flood: int = 0, seed: int = 0):
         from trocar.io.igtl import IgtlServer
         from trocar.sim._wrist import WristPDPlant
-        from trocar.sim.bench_sim import bench_sim_config, initial_wrist
+        from trocar.bench.bench_sim import bench_sim_config, initial_wrist
         from trocar.sim.flexion.bench import BenchGeometry
 
         self.cfg = cfg = bench_sim_config("ideal")
@@ -206,7 +206,7 @@ class FakeBench:
 
     def _msg(self, device, p_m, z=None, status="OK"):
         from trocar.io.igtl import Message, Transform
-        from trocar.sim.bench_sim import pose_from_direction
+        from trocar.bench.bench_sim import pose_from_direction
 
         return Message(device, Transform(pose_from_direction(1e3 * np.asarray(p_m), z)), time.time(), {"TransformStatus": status},
                        header_version=2)
@@ -403,8 +403,8 @@ def test_an_unreachable_tracker_exits_1_with_one_line_and_a_failed_run(tmp_path,
 
 
 def test_live_devices_are_bench_sims():
-    from trocar.robot.live import DEFAULT_DEVICES
-    from trocar.sim.bench_sim import DEVICES
+    from trocar.bench.live import DEFAULT_DEVICES
+    from trocar.bench.bench_sim import DEVICES
 
     assert {k: DEVICES[k] for k in DEFAULT_DEVICES} == DEFAULT_DEVICES
 
@@ -418,7 +418,7 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
     """Goal of the live bench: ``bench-sim`` + ``trocar live`` (Flex-Track, 3 subjects x 20 s, seed 0) give a mean max
     incursion within 1.5x of the in-process trial of the same bench (config, subject traits, seeds, spawn order).
     ``TROCAR_LIVE_COMPARE=1 .venv/bin/python -m pytest tests/cli/test_live.py -k in_process -s`` prints the table."""
-    from trocar.sim.bench_sim import bench_sim_config
+    from trocar.bench.bench_sim import bench_sim_config
     from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
@@ -463,7 +463,7 @@ def test_a_dynamixel_robot_without_the_hardware_extra_says_which_in_one_line(tmp
     bench = fake_bench()
     hook = Path(__file__).with_name("_blocked_imports.py")
     proc = subprocess.run([sys.executable, str(hook), "dynamixel_sdk,serial", "--", "live", "--tracker", f"igtl://127.0.0.1:{bench.port}",
-                           "--robot", "dxl:/dev/null", "--kinematics", "trocar.robot.kinematics:EXAMPLE_ARM", "--duration", "1",
+                           "--robot", "dxl:/dev/null", "--kinematics", "trocar.hardware.kinematics:EXAMPLE_ARM", "--duration", "1",
                            "--out", str(tmp_path / "run"), "--no-rt"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("trocar: error")]
@@ -493,8 +493,8 @@ def test_warm_up_runs_the_flexed_fit_and_the_straight_fallback():
     """Both compiled paths of the Flex-Track update run before the clock starts (a cold cache cost the first
     ticks 1.5-4.5 s on the loaded machine: a lost tracker)."""
     from trocar.io.igtl import IgtlClient
-    from trocar.robot import SimulatedWristRobot
-    from trocar.robot.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.bench import SimulatedWristRobot
+    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
 
     geo = LiveGeometry.from_info(dict(_GEOMETRY, wrist_initial_mm=[100.0, 0.0, 0.0]))
     client = IgtlClient("127.0.0.1", 1)

@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
 
 
 @pytest.mark.parametrize(

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
 from trocar.hardware.emulator import MX106Emulator
 from trocar.sim.homing.bench import TendonBenchConfig, TendonBench
 

@@ -8,7 +8,7 @@ import pytest
 
 from trocar.calibration.homing import CommunicationTimeoutError, HomingConfig
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
+from trocar.devices import dynamixel as dx
 from trocar.hardware.driver import (
     DynamixelCommError,
     DynamixelError,
@@ -17,7 +17,7 @@ from trocar.hardware.driver import (
     DynamixelTimeoutError,
     MX106Driver,
 )
-from trocar.hardware.dynamixel import MX106
+from trocar.devices.dynamixel import MX106
 from trocar.hardware.emulator import MX106Emulator
 from trocar.hardware.homing_run import LOG_HEADER, DriverServo, read_log, run_homing
 from trocar.sim.homing.bench import TendonBenchConfig, TendonBench, setup_config

@@ -17,7 +17,7 @@ from trocar.calibration.homing import (
     HomingSample,
     HomingStateMachine,
 )
-from trocar.hardware import dynamixel as dx
+from trocar.devices import dynamixel as dx
 from trocar.hardware.homing_run import (
     HomingInterrupted,
     HomingSupervisor,
@@ -285,6 +285,6 @@ def test_paced_homing_on_the_realtime_emulator_keeps_real_time_and_a_timeout_swi
         assert not emu.torque_enabled
     assert isinstance(run.error, HomingError) and "did not finish within 1.0 s" in str(run.error)
     span_s = run.rows[-1][0] - run.rows[0][0]
-    assert span_s > 1.0  # the timeout is on the servo's own clock
+    assert span_s >= 1.0 - hc.sample_period_s  # the timeout is on the servo's own clock (rows carry the device's Realtime Tick: within one period)
     assert wall_s >= 0.9 * span_s  # paced: not faster than the device's real time
     assert len(run.rows) <= span_s / hc.sample_period_s + 3  # at most one read per period (no burst beyond the grid)

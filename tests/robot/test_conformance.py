@@ -12,7 +12,7 @@ import pytest
 from _peers import FakeClock, IgtlRobotPeer, emulated_chain
 
 from trocar.errors import ValidationError
-from trocar.robot import (
+from trocar.bench import (
     DynamixelRobot,
     IgtlRobot,
     OperatingState,
@@ -65,7 +65,7 @@ class IgtlHarness:
 class DxlHarness:
     tol_m = 1.5e-3  # joint tolerance 0.5 deg at 0.18 m reach
     def __init__(self):
-        from trocar.robot.kinematics import EXAMPLE_ARM
+        from trocar.hardware.kinematics import EXAMPLE_ARM
 
         self.emu = emulated_chain(Q_START).start()
         # a saved calibration: the test beds' true homes (sensorless homing is tested in test_dxl_robot.py)

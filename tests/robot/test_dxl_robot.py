@@ -11,15 +11,15 @@ from _peers import emulated_chain
 
 from trocar.calibration.homing import HomingConfig
 from trocar.errors import ValidationError
-from trocar.hardware.dynamixel import MX106
-from trocar.robot import (
+from trocar.devices.dynamixel import MX106
+from trocar.bench import (
     DynamixelRobot,
     OperatingState,
     RobotCapabilityError,
     RobotStateError,
     open_robot,
 )
-from trocar.robot.kinematics import EXAMPLE_ARM, ElbowArm, load_kinematics
+from trocar.hardware.kinematics import EXAMPLE_ARM, ElbowArm, load_kinematics
 
 Q0 = np.array([0.2, 0.1, -0.7])
 
@@ -192,13 +192,13 @@ def test_example_arm_position_jacobian_matches_central_differences_of_inverse():
 
 
 def test_load_kinematics():
-    assert load_kinematics("trocar.robot.kinematics:EXAMPLE_ARM") is EXAMPLE_ARM
-    assert isinstance(load_kinematics("trocar.robot.kinematics:ElbowArm"), ElbowArm)
+    assert load_kinematics("trocar.hardware.kinematics:EXAMPLE_ARM") is EXAMPLE_ARM
+    assert isinstance(load_kinematics("trocar.hardware.kinematics:ElbowArm"), ElbowArm)
     with pytest.raises(ValidationError, match="module:attribute"):
         load_kinematics("EXAMPLE_ARM")
     with pytest.raises(ValidationError, match="module 'no_such_module' to be importable"):
         load_kinematics("no_such_module:X")
     with pytest.raises(ValidationError, match="attribute 'NOPE'"):
-        load_kinematics("trocar.robot.kinematics:NOPE")
+        load_kinematics("trocar.hardware.kinematics:NOPE")
     with pytest.raises(ValidationError, match="without joint_names, forward, inverse"):
         load_kinematics("math:pi")

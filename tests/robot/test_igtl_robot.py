@@ -13,7 +13,7 @@ from _peers import IgtlRobotPeer
 
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_axis_angle
-from trocar.robot import IgtlRobot, OperatingState, open_robot
+from trocar.bench import IgtlRobot, OperatingState, open_robot
 
 
 def _wait(cond, timeout_s=2.0):

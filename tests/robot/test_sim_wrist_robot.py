@@ -5,7 +5,7 @@ import pytest
 from _peers import FakeClock
 
 from trocar.errors import ValidationError
-from trocar.robot import OperatingState, SimulatedWristRobot
+from trocar.bench import OperatingState, SimulatedWristRobot
 from trocar.sim._wrist import WristInputs, WristPDPlant
 
 

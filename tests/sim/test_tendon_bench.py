@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
+from trocar.devices import dynamixel as dx
 from trocar.sim.homing.bench import REPORT_BASELINE_CURRENT_A, TendonBenchConfig, BenchServo, TendonBench, setup_config
 
 

@@ -75,7 +75,7 @@ from trocar.errors import ValidationError
 __all__ = ["HingeFit", "fit_hinge", "SweepSegment", "WallContact", "LogAnalysis", "analyse_log", "UNITS"]
 
 UNITS = ("raw", "si")
-TICKS_PER_REV = 4096  # MX-106(2.0) e-Manual, Present Position (== trocar.hardware.dynamixel, tested)
+TICKS_PER_REV = 4096  # MX-106(2.0) e-Manual, Present Position (== trocar.devices.dynamixel, tested)
 DEG_PER_TICK = 360.0 / TICKS_PER_REV
 CURRENT_A_PER_UNIT = 3.36e-3  # MX-106(2.0) e-Manual, Present Current
 MAX_SPEED_DEG_S = 270.0  # 45 rev/min no-load speed at 12 V (Yi 4.1.1, e-Manual)

@@ -1,6 +1,6 @@
 """``trocar bench-sim --serve [HOST:]PORT``: the simulated flexion bench as a real-time process on one OpenIGTLink port.
 
-Devices and units: :mod:`trocar.sim.bench_sim` and ``docs/live.md`` ("Simulated bench").
+Devices and units: :mod:`trocar.bench.bench_sim` and ``docs/live.md`` ("Simulated bench").
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def bench_sim(
 
     from trocar.geometry import check_choice
     from trocar.io.igtl import IgtlServer, parse_serve
-    from trocar.sim.bench_sim import (
+    from trocar.bench.bench_sim import (
         DROP_STYLES,
         SENSOR_MODELS,
         SURFACES,

@@ -273,7 +273,7 @@ def _home_log(rundir, log, method, goal_current, json_out, *, column_map, units,
               no_load_current, spread_tolerance) -> None:
     """``--log``: the procedure-independent analyser on any log; the state-machine replay too where it applies."""
     from trocar.calibration.homing import HomingConfig, HomingError, HomingSample, analyse_log, replay
-    from trocar.hardware import dynamixel as dx
+    from trocar.devices import dynamixel as dx
     from trocar.studies.homing import log_analysis_figure, log_plot_data
 
     cols = read_any_log(log, column_map)

@@ -1,6 +1,6 @@
 """``trocar live``: Beasley & Howe's controllers on the wall clock against a live tracker and a robot.
 
-The loop, its safety rules and its run directory: :mod:`trocar.robot.live` and ``docs/live.md``
+The loop, its safety rules and its run directory: :mod:`trocar.bench.live` and ``docs/live.md``
 ("trocar live", "Safety"). Exit codes: 0 the duration ran out, 1 the run could not start (one line
 says why), 2 bad arguments, 3 a fault (tracking error, a lost tracker, a lost robot), 130 SIGINT,
 143 SIGTERM.
@@ -39,7 +39,7 @@ def live(
     truth_device: str = typer.Option("TipTrueToTracker", "--truth-device", help="Device of the true tip (evaluation only; absent on a real bench)."),
     registration: Path | None = typer.Option(None, "--registration", help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim]."),
     geometry: Path | None = typer.Option(None, "--geometry", help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo]."),
-    kinematics: str | None = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.robot.kinematics:EXAMPLE_ARM)."),
+    kinematics: str | None = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM)."),
     dxl_ids: str = typer.Option("1,2,3", "--dxl-ids", help="With --robot dxl:...: servo ids in joint order."),
     interactive: bool = typer.Option(False, "--interactive", help="On a FAULT, wait for Enter to acknowledge and re-enable instead of ending the run."),
     rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
@@ -57,7 +57,7 @@ def live(
     from trocar.control.flexion import VARIANTS
     from trocar.geometry import check_choice
     from trocar.io.igtl import parse_connect
-    from trocar.robot.live import DEFAULT_DEVICES, LiveGeometry, load_registration
+    from trocar.bench.live import DEFAULT_DEVICES, LiveGeometry, load_registration
 
     check_choice(controller, "--controller", tuple(VARIANTS))
     check_choice(wall, "--wall", _WALLS)
@@ -92,7 +92,7 @@ def live(
               "connect_timeout_s": connect_timeout}
     import logging
 
-    from trocar.robot.live import RateLimitedLog
+    from trocar.bench.live import RateLimitedLog
 
     igtl_log = logging.getLogger("trocar.io.igtl")
     limiter = RateLimitedLog()
@@ -107,7 +107,7 @@ def live(
 def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
          controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt) -> int:
     from trocar.io.igtl import IgtlClient
-    from trocar.robot.live import LiveLoop, LiveOptions
+    from trocar.bench.live import LiveLoop, LiveOptions
     from trocar.runner import RunDirectory
 
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
@@ -172,7 +172,7 @@ def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: f
     import time
 
     from trocar.errors import TrocarError
-    from trocar.robot.live import LiveGeometry
+    from trocar.bench.live import LiveGeometry
 
     deadline = time.monotonic() + timeout_s
     kept = []
@@ -191,7 +191,7 @@ def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: f
 
 
 def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids, robot_timeout: float):
-    from trocar.robot import open_robot
+    from trocar.bench import open_robot
 
     spec = str(spec)
     if spec == "sim":

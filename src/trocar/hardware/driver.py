@@ -22,8 +22,8 @@ import time
 
 from trocar._optional import require
 from trocar.errors import TrocarError, ValidationError
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106, RegisterItem
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106, RegisterItem
 
 __all__ = [
     "DynamixelError",

@@ -40,8 +40,8 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.hardware import _protocol2 as p2
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
 
 __all__ = ["MX106Emulator"]
 

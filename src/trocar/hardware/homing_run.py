@@ -40,7 +40,7 @@ from trocar.calibration.homing import (
 )
 from trocar.errors import ValidationError
 from trocar._validation import check_positive
-from trocar.hardware import dynamixel as dx
+from trocar.devices import dynamixel as dx
 from trocar.system import (
     EVENT,
     Diagram,
@@ -80,7 +80,7 @@ class DriverServo:
             status = self.driver.hardware_error_status()  # sync reads do not surface the alert bit
             if status:
                 from trocar.hardware.driver import DynamixelHardwareError
-                from trocar.hardware.dynamixel import describe_hardware_error
+                from trocar.devices.dynamixel import describe_hardware_error
 
                 raise DynamixelHardwareError(
                     f"servo id {self.driver.dxl_id} on {self.driver.port} reports Hardware Error Status "

@@ -7,6 +7,10 @@
   :class:`Diagram`, :class:`WiringError`.
 - Executors: :class:`SimulatedClock` and :class:`RealTimeExecutor` (the wall clock), both
   :class:`Executor`.
+- Robots: :class:`Robot`, the CRTK-named robot interface (``measured_cp``, ``servo_cp``, ``move_cp``,
+  ``operating_state``, ...), its stamped values and states; the backends live with their I/O
+  (:class:`trocar.sim.robot.SimulatedWristRobot`, :class:`trocar.io.igtl.IgtlRobot`,
+  :class:`trocar.hardware.dxl_robot.DynamixelRobot`), :func:`trocar.bench.open_robot` picks one.
 - Sinks and sources: :class:`Recorder`, :class:`ConstantSource`, :class:`FunctionSource`,
   :class:`ExternalSource` (samples injected by an executor: the wall clock's boundary inputs).
 
@@ -17,10 +21,21 @@ from trocar.system._diagram import FRAME_AND_UNIT_TOKENS, Diagram, DiagramBuilde
 from trocar.system._executor import Executor, PeriodicSchedule, SimulatedClock
 from trocar.system._realtime import TIMING_KEYS, RealTimeExecutor, read_steal_ticks
 from trocar._contract import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
+from trocar.system._robot import MoveHandle, Robot, check_pose
+from trocar.system._robot_values import JointState, OperatingState, RobotCapabilityError, RobotError, RobotStateError, StampedPose
 from trocar.system._recorder import ConstantSource, ExternalSource, FunctionSource, NoOutputs, Recorder
 from trocar._contract import EVENT, GeneratorSnapshot, LeafSystem, check_rate
 
 __all__ = [
+    "Robot",
+    "MoveHandle",
+    "check_pose",
+    "JointState",
+    "OperatingState",
+    "RobotCapabilityError",
+    "RobotError",
+    "RobotStateError",
+    "StampedPose",
     "Record",
     "all_finite",
     "check_finite",

@@ -33,7 +33,10 @@ from trocar.io.igtl._polydata import PolyData, mesh_grid
 from trocar.io.igtl._scene import IgtlScenePublisher
 from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
 
+from trocar.io.igtl._robot import IgtlRobot
+
 __all__ = [
+    "IgtlRobot",
     "DEFAULT_PORT", "parse_connect", "parse_serve",
     "IgtlClient", "IgtlServer", "Endpoint", "Connection", "Received", "dead_peer_timeout_s",
     "Message", "encode", "decode", "decode_body", "CONTENT_TYPES", "DEFAULT_MAX_BODY_BYTES",

@@ -30,7 +30,7 @@ import numpy as np
 
 from trocar.calibration.homing import HomingSample, ServoCommandInputs
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
+from trocar.devices import dynamixel as dx
 from trocar.instruments.tendon import (
     SHEATH_SHAPES,
     TendonSheath,

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from trocar.calibration.homing import HomingConfig
-from trocar.hardware.dynamixel import amps_from_current_raw
+from trocar.devices.dynamixel import amps_from_current_raw
 from trocar.hardware.homing_run import run_homing
 from trocar.instruments.tendon import SHEATH_SHAPES
 from trocar.sim.homing.bench import (

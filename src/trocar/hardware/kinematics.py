@@ -1,4 +1,4 @@
-"""Kinematics objects for :class:`~trocar.robot.DynamixelRobot`, and the documented example.
+"""Kinematics objects for :class:`~trocar.bench.DynamixelRobot`, and the documented example.
 
 A kinematics object maps joint positions to the tool pose and back; any object with these members
 works (``--kinematics module:attribute`` names one, :func:`load_kinematics` loads it):
@@ -10,7 +10,7 @@ works (``--kinematics module:attribute`` names one, :func:`load_kinematics` load
   (and orientation, for a 6-joint arm), the solution nearest ``q_seed_rad``; raises
   :class:`~trocar.errors.ValidationError` for an unreachable pose.
 
-The example, :data:`EXAMPLE_ARM` (``trocar.robot.kinematics:EXAMPLE_ARM``), is the classic
+The example, :data:`EXAMPLE_ARM` (``trocar.hardware.kinematics:EXAMPLE_ARM``), is the classic
 yaw-pitch-pitch (anthropomorphic) arm of three MX-106: a base yaw ``q1`` about world z, a
 shoulder pitch ``q2`` and an elbow pitch ``q3``, links ``l1``, ``l2`` from a shoulder at height
 ``h``. With ``r = l1 cos q2 + l2 cos(q2 + q3)``:
@@ -101,7 +101,7 @@ class ElbowArm:
         return best[1]
 
 
-#: The example kinematics: ``--kinematics trocar.robot.kinematics:EXAMPLE_ARM``.
+#: The example kinematics: ``--kinematics trocar.hardware.kinematics:EXAMPLE_ARM``.
 EXAMPLE_ARM = ElbowArm()
 
 
@@ -119,7 +119,7 @@ def load_kinematics(spec: str) -> object:
     text = str(spec)
     mod, sep, attr = text.partition(":")
     if not sep or not mod or not attr:
-        raise ValidationError(f"Expected --kinematics as module:attribute (e.g. trocar.robot.kinematics:EXAMPLE_ARM), got {spec!r}")
+        raise ValidationError(f"Expected --kinematics as module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM), got {spec!r}")
     try:
         obj = importlib.import_module(mod)
     except ImportError as exc:

@@ -40,7 +40,7 @@ import numpy as np
 
 from trocar.errors import MissingExtraError
 from trocar.geometry import check_array, check_positive, check_transform
-from trocar.robot._values import (
+from trocar.system._robot_values import (
     JointState,
     OperatingState,
     RobotCapabilityError,

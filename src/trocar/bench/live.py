@@ -26,7 +26,7 @@ Safety rules (the safety monitor's and the controller's, as documented in :mod:`
 - a tracking-error FAULT of the monitor: the robot is disabled and the run ends (exit 3), unless
   ``interactive``, where Enter acknowledges the fault and re-enables (as the dVRK's console);
 - a lost tracker (connection closed, or no message for ``tracker_timeout_s``), a lost robot (its own
-  FAULT: :mod:`trocar.robot`), SIGINT / SIGTERM: the robot is disabled (hold; torque off for a
+  FAULT: :mod:`trocar.bench`), SIGINT / SIGTERM: the robot is disabled (hold; torque off for a
   Dynamixel chain) and the run directory says why.
 """
 
@@ -50,14 +50,14 @@ from trocar.geometry import (
     check_unit_vector,
     check_vector,
 )
-from trocar.robot._values import OperatingState, RobotError
+from trocar.system._robot_values import OperatingState, RobotError
 from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
 
 __all__ = ["DEFAULT_DEVICES", "EXIT_FAULT", "EXIT_OK", "LiveGeometry", "LiveLoop", "LiveOptions", "LiveSample", "RateLimitedLog", "load_registration"]
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
-#: The devices of ``trocar bench-sim`` (``trocar.sim.bench_sim.DEVICES``; equality tested).
+#: The devices of ``trocar bench-sim`` (``trocar.bench.bench_sim.DEVICES``; equality tested).
 DEFAULT_DEVICES = {
     "tip": "TipToTracker",
     "wrist_sensor": "WristSensorToTracker",
@@ -318,7 +318,7 @@ class LiveLoop:
     ----------
     tracker : IgtlClient
         Connected (or connecting) to the tracker's server; pumped by the executor (no thread).
-    robot : trocar.robot.Robot
+    robot : trocar.system.Robot
         Enabled and homed by :meth:`run`.
     geometry : LiveGeometry
     options : LiveOptions

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 from trocar._optional import require
 from trocar.errors import ValidationError
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
 
 __all__ = ["STATE_LENGTH", "STATE_START", "ChainJointServo", "DynamixelChain"]
 

@@ -27,8 +27,8 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive, check_transform
-from trocar.robot._interface import Robot
-from trocar.robot._values import RobotError, StampedPose
+from trocar.system._robot import Robot
+from trocar.system._robot_values import RobotError, StampedPose
 
 __all__ = ["IgtlRobot"]
 
@@ -58,8 +58,8 @@ class IgtlRobot(Robot):
         How long :meth:`enable` waits for the connection and a first valid pose (default 2 s).
     client : IgtlClient, optional
         An existing client (tests); by default one is made from ``address`` by :meth:`connect`.
-    sleep, poll_s, position_tolerance_m, rotation_tolerance_rad
-        As :class:`~trocar.robot.Robot`; the clock is ``time.monotonic`` (the transport's).
+    **kwargs
+        ``sleep``, ``poll_s``, ``position_tolerance_m``, ``rotation_tolerance_rad``: as :class:`~trocar.system.Robot`; the clock is ``time.monotonic`` (the transport's).
     """
 
     def __init__(self, address: str = "igtl://127.0.0.1:18944", *, measured_device: str = "WristToTracker",

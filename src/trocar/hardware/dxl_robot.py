@@ -26,17 +26,17 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
-from trocar.hardware import dynamixel as dx
-from trocar.hardware.dynamixel import MX106
-from trocar.robot._dxl_bus import ChainJointServo, DynamixelChain
-from trocar.robot._interface import Robot
-from trocar.robot._values import (
+from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
+from trocar.hardware._dxl_chain import ChainJointServo, DynamixelChain
+from trocar.system._robot import Robot
+from trocar.system._robot_values import (
     JointState,
     RobotCapabilityError,
     RobotError,
     StampedPose,
 )
-from trocar.robot.kinematics import check_kinematics, load_kinematics
+from trocar.hardware.kinematics import check_kinematics, load_kinematics
 
 __all__ = ["DynamixelRobot"]
 
@@ -53,7 +53,7 @@ class DynamixelRobot(Robot):
     ids : sequence of int
         Servo ids in joint order.
     kinematics : object or str, optional
-        A kinematics object (see :mod:`trocar.robot.kinematics`) or ``"module:attribute"``; without
+        A kinematics object (see :mod:`trocar.hardware.kinematics`) or ``"module:attribute"``; without
         one the robot takes joint commands only. Its joint count must equal ``len(ids)``.
     homing : HomingConfig or sequence of them, optional
         The sensorless homing of each joint (default ``HomingConfig()``: the improved method, 1.2 A contact current).
@@ -73,8 +73,9 @@ class DynamixelRobot(Robot):
         After homing every joint, the robot moves to the joint zero (every joint at its home) and holds.
     check_every : int
         Read Hardware Error Status and Bus Watchdog every this many state reads (default 50).
-    baudrate, retries : as :class:`~trocar.robot._dxl_bus.DynamixelChain`
-    clock, sleep, poll_s : as :class:`~trocar.robot.Robot`
+    baudrate, retries : as :class:`~trocar.hardware._dxl_chain.DynamixelChain`
+    **kwargs
+        ``clock``, ``sleep``, ``poll_s``: as :class:`~trocar.system.Robot`.
     """
 
     def __init__(self, port: str, ids=(1, 2, 3), *, kinematics=None, homing=None, home_deg=None, goal_current_a: float = 1.5,
@@ -181,7 +182,7 @@ class DynamixelRobot(Robot):
     def servo_cp(self, T_world_tool) -> None:
         if self.kinematics is None:
             raise RobotCapabilityError(f"{self.name} has no kinematics: servo_cp needs --kinematics module:attribute")
-        from trocar.robot._interface import check_pose
+        from trocar.system._robot import check_pose
 
         T = check_pose(T_world_tool, "T_world_tool")
         seed = self._js.position if self._js.valid else np.zeros(len(self.chain.ids))

@@ -18,8 +18,8 @@ import math
 import numpy as np
 
 from trocar.geometry import check_positive, check_vector
-from trocar.robot._interface import Robot
-from trocar.robot._values import JointState, StampedPose
+from trocar.system._robot import Robot
+from trocar.system._robot_values import JointState, StampedPose
 from trocar.sim._wrist import WristInputs, WristPDPlant
 
 __all__ = ["SimulatedWristRobot"]
@@ -31,7 +31,7 @@ class SimulatedWristRobot(Robot):
     Parameters
     ----------
     p_wrist_initial_world : array-like, shape (3,), m
-    clock, sleep : see :class:`~trocar.robot.Robot` (a fake clock makes a run deterministic)
+    clock, sleep : see :class:`~trocar.system.Robot` (a fake clock makes a run deterministic)
     rate_hz : float
         Integration rate of the plant (default 1000 Hz, as the flexion bench's inner loop).
     natural_frequency_hz, damping_ratio, max_speed_m_s : float

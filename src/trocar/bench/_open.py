@@ -10,21 +10,21 @@ __all__ = ["open_robot"]
 def open_robot(spec: str, **options):
     """The backend named by ``spec``; ``options`` go to its constructor.
 
-    - ``sim``: :class:`~trocar.robot.SimulatedWristRobot` (options: ``p_wrist_initial_world``, ...);
-    - ``igtl://HOST:PORT``: :class:`~trocar.robot.IgtlRobot` (``measured_device``, ``servo_device``, ...);
-    - ``dxl:PORT`` (``dxl:/dev/ttyUSB0``): :class:`~trocar.robot.DynamixelRobot` (``ids``, ``kinematics``, ...).
+    - ``sim``: :class:`~trocar.bench.SimulatedWristRobot` (options: ``p_wrist_initial_world``, ...);
+    - ``igtl://HOST:PORT``: :class:`~trocar.bench.IgtlRobot` (``measured_device``, ``servo_device``, ...);
+    - ``dxl:PORT`` (``dxl:/dev/ttyUSB0``): :class:`~trocar.bench.DynamixelRobot` (``ids``, ``kinematics``, ...).
     """
     text = str(spec).strip()
     if text == "sim":
-        from trocar.robot._sim_wrist import SimulatedWristRobot
+        from trocar.sim.robot import SimulatedWristRobot
 
         return SimulatedWristRobot(**options)
     if text.startswith("igtl://"):
-        from trocar.robot._igtl_robot import IgtlRobot
+        from trocar.io.igtl._robot import IgtlRobot
 
         return IgtlRobot(text, **options)
     if text.startswith("dxl:") and len(text) > 4:
-        from trocar.robot._dxl_robot import DynamixelRobot
+        from trocar.hardware.dxl_robot import DynamixelRobot
 
         return DynamixelRobot(text[4:], **options)
     raise ValidationError(f"Expected --robot sim, igtl://HOST:PORT or dxl:PORT (e.g. dxl:/dev/ttyUSB0), got {spec!r}")

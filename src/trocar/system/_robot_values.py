@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.errors import TrocarError
-from trocar.system import Record
+from trocar._contract import Record
 
 __all__ = ["JointState", "OperatingState", "RobotCapabilityError", "RobotError", "RobotStateError", "StampedPose"]
 
