@@ -18,7 +18,6 @@ the servo id and the port. A status packet with the alert bit set raises
 from __future__ import annotations
 
 import math
-import time
 
 from trocar._optional import require
 from trocar.errors import TrocarError, ValidationError
@@ -326,10 +325,3 @@ class MX106Driver:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def sleep_until(deadline_s: float) -> None:
-    """Sleep until ``time.monotonic()`` reaches ``deadline_s`` (hardware pacing)."""
-    dt = deadline_s - time.monotonic()
-    if dt > 0:
-        time.sleep(dt)

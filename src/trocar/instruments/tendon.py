@@ -33,7 +33,6 @@ __all__ = [
     "sheath_bend_angle",
     "free_sliding_torque",
     "TendonSheath",
-    "dead_zone",
     "elastic_torque",
     "distal_equilibrium",
 ]
@@ -130,15 +129,6 @@ class TendonSheath:
         if direction > 0:
             return self.backlash_rad + self.tau_f_plus_nm / self.k_plus_nm_per_rad
         return self.backlash_rad + self.tau_f_minus_nm / self.k_minus_nm_per_rad
-
-
-def dead_zone(x: float, b: float) -> float:
-    """``sign(x) max(|x| - b, 0)``."""
-    if x > b:
-        return x - b
-    if x < -b:
-        return x + b
-    return 0.0
 
 
 def elastic_torque(ts: TendonSheath, deflection_rad: float) -> float:
