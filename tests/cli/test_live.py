@@ -374,7 +374,11 @@ def test_interactive_enter_acknowledges_the_fault_and_re_enables(tmp_path, procs
 @pytest.mark.parametrize("args, match", [
     (["--tracker", "tcp://x:1"], "--tracker igtl://HOST:PORT"),
     (["--tracker", "igtl://127.0.0.1:1", "--controller", "pid"], "--controller"),
-    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked"], "--wall known"),
+    (["--tracker", "igtl://127.0.0.1:1", "--wall", "flat"], "--wall"),
+    (["--tracker", "igtl://127.0.0.1:1", "--camera", "opencv:0"], "only with --wall tracked"),
+    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "usb:0"], "--camera opencv:INDEX"),
+    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "opencv:0"], "--camera-calibration FILE"),
+    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera-calibration", "/nonexistent.json"], "--camera-calibration"),
     (["--tracker", "igtl://127.0.0.1:1", "--duration", "0"], "--duration > 0"),
     (["--tracker", "igtl://127.0.0.1:1", "--robot", "ur5"], "--robot sim, igtl://HOST:PORT or dxl:PORT"),
     (["--tracker", "igtl://127.0.0.1:1", "--robot", "dxl:/dev/null"], "--kinematics module:attribute"),

@@ -66,6 +66,10 @@ DEFAULT_DEVICES = {
     "truth": "TipTrueToTracker",
     "servo": "WristTargetToTracker",
     "info": "BenchSimInfo",
+    "left_image": "LeftImage",
+    "right_image": "RightImage",
+    "calibration": "CameraCalibration",
+    "camera": "LeftCameraToTracker",
 }
 
 
@@ -174,6 +178,269 @@ def _get(info: dict, key: str, what: str):
     return info[key]
 
 
+# ---------------------------------------------------------------------- --wall tracked: the stereo surface
+
+
+def _empty_patch():
+    from trocar.control import SurfacePatch
+
+    empty = np.zeros((0, 3))
+    empty.flags.writeable = False
+    return SurfacePatch(-math.inf, empty, 0.0, True)
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """The rectified stereo pair's intrinsics and the left camera's pose in the world (m).
+
+    From bench-sim's ``CameraCalibration`` STRING or a ``--camera-calibration`` JSON file of the same keys
+    (:meth:`from_json`): ``f_px``, ``cx_px``, ``cy_px``, ``cx_right_px`` (optional, default ``cx_px``),
+    ``baseline_mm``, ``width``, ``height`` (one image, px), ``T_tracker_left_camera_mm`` (4x4, the left
+    camera's pose in the tracker frame, columns = camera axes, z along the view) and optionally
+    ``working_distance_mm`` (the nominal distance to the surface; default 100). Convention: the right
+    camera at +baseline along the left camera's x; disparity = right column - left column.
+    """
+
+    camera: Any
+    T_world_camera: np.ndarray
+    working_distance_m: float = 0.10
+
+    @classmethod
+    def from_json(cls, data: dict, T_world_tracker=None, what: str = "CameraCalibration") -> StereoCalibration:
+        from trocar.perception import StereoCamera
+
+        if not isinstance(data, dict):
+            raise ValidationError(f"Expected {what} to be a JSON object, got {type(data).__name__}")
+        try:
+            cam = StereoCamera(f_px=check_positive(_get(data, "f_px", what), f"{what} f_px"),
+                               cx_px=float(_get(data, "cx_px", what)), cy_px=float(_get(data, "cy_px", what)),
+                               baseline_m=1e-3 * check_positive(_get(data, "baseline_mm", what), f"{what} baseline_mm"),
+                               width=int(_get(data, "width", what)), height=int(_get(data, "height", what)),
+                               cx_right_px=None if data.get("cx_right_px") is None else float(data["cx_right_px"]))
+            T = check_transform(np.asarray(_get(data, "T_tracker_left_camera_mm", what), dtype=float), f"{what} T_tracker_left_camera_mm", atol=1e-5)
+            wd = 1e-3 * check_positive(data.get("working_distance_mm", 100.0), f"{what} working_distance_mm")
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ValidationError):
+                raise
+            raise ValidationError(f"Expected {what} to hold a stereo calibration, got: {exc}") from None
+        return cls(cam, cls._world_pose(T, T_world_tracker), wd)
+
+    @staticmethod
+    def _world_pose(T_tracker_camera_mm, T_world_tracker=None) -> np.ndarray:
+        T = np.array(T_tracker_camera_mm, dtype=float)
+        T[:3, 3] *= 1e-3
+        return (np.eye(4) if T_world_tracker is None else np.asarray(T_world_tracker, float)) @ T
+
+    @classmethod
+    def from_file(cls, path, T_world_tracker=None) -> StereoCalibration:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValidationError(f"Expected --camera-calibration {str(p)!r} to be a JSON file of the stereo calibration, got: {exc}") from None
+        return cls.from_json(data, T_world_tracker, f"--camera-calibration {p.name}")
+
+    def with_pose_mm(self, T_tracker_camera_mm, T_world_tracker=None) -> StereoCalibration:
+        return StereoCalibration(self.camera, self._world_pose(T_tracker_camera_mm, T_world_tracker), self.working_distance_m)
+
+    def make_tracker(self):
+        """The surface tracker of the image-guided bench (``trocar.sim.image_guided.scene``): a square ROI of
+        +-26 mm at the working distance, 6 x 6 control points, disparity within +-8 px of the nominal, 2 levels."""
+        from trocar.perception import SurfaceTracker
+        from trocar.sim.image_guided.scene import _tracking_roi
+
+        cam = self.camera
+        roi = _tracking_roi(cam, self.working_distance_m)
+        d_nom = -cam.f_px * cam.baseline_m / self.working_distance_m
+        return SurfaceTracker(roi, knots=(6, 6), disparity_range=(d_nom - 8.0, d_nom + 8.0), levels=2)
+
+    def points_near(self, disparity_roi_px: np.ndarray, roi, p_world, half_width_m: float = 0.005, count: int = 5) -> np.ndarray:
+        """Tracked points (N x 3, m, world) on a ``count x count`` pixel grid spanning ``+-half_width_m`` around
+        ``p_world``'s image (clipped to the ROI; NaN disparities dropped), as the image-guided bench's patch."""
+        cam = self.camera
+        R, c = self.T_world_camera[:3, :3], self.T_world_camera[:3, 3]
+        pc = (np.asarray(p_world, float) - c) @ R
+        zc = max(float(pc[2]), 1e-3)
+        x0, y0, w, h = roi
+        du = cam.f_px * half_width_m / zc
+        off = np.linspace(-du, du, count)
+        us = np.unique(np.clip(np.rint(cam.cx_px + cam.f_px * pc[0] / zc + off), x0, x0 + w - 1)).astype(int)
+        vs = np.unique(np.clip(np.rint(cam.cy_px + cam.f_px * pc[1] / zc + off), y0, y0 + h - 1)).astype(int)
+        V, U = np.meshgrid(vs, us, indexing="ij")
+        d = np.asarray(disparity_roi_px)[V - y0, U - x0]
+        ok = np.isfinite(d)
+        if not ok.any():
+            return np.zeros((0, 3))
+        pts = cam.points_from_disparity(d[ok], U[ok].astype(float), V[ok].astype(float)).reshape(-1, 3)
+        return pts @ R.T + c
+
+
+class SurfaceFeed:
+    """Stereo frames in, the tracked surface patch near the desired tip out (``--wall tracked``).
+
+    Frames arrive as LeftImage / RightImage IMAGE pairs (matched by timestamp, or ``FrameNumber``) or from
+    :class:`OpenCVStereoCamera`; the newest complete pair is tracked by :class:`~trocar.perception.SurfaceTrackerSystem`
+    (Hager et al. IV-B) when :meth:`update` is called -- at most one update per call, older pairs are
+    dropped and counted (the tracker keeps up with the newest frame rather than queueing). The patch is the
+    tracker's disparity near ``p_master_world``, triangulated and mapped to the world by the calibration.
+    """
+
+    def __init__(self, calibration: StereoCalibration | None = None, T_world_tracker=None):
+        self.T_world_tracker = T_world_tracker
+        self.calibration = None
+        self.system = None
+        self.counts = {"left": 0, "right": 0, "pairs": 0, "pairs_dropped": 0, "unmatched": 0, "updates": 0, "lost": 0,
+                       "bad_image": 0, "calibrations": 0}
+        self.update_ms: list[float] = []
+        self._half: dict[str, dict] = {"left": {}, "right": {}}
+        self._pair = None  # (t_capture_s, left, right), newest complete
+        self.patch = _empty_patch()
+        self._last = None
+        if calibration is not None:
+            self.set_calibration(calibration)
+
+    def set_calibration(self, calibration: StereoCalibration) -> None:
+        from trocar.perception import SurfaceTrackerSystem
+
+        if self.calibration is not None and self.calibration.camera == calibration.camera:
+            self.calibration = calibration  # a new pose only: the tracker goes on
+            return
+        self.calibration = calibration
+        self.system = SurfaceTrackerSystem(calibration.make_tracker())
+        self.counts["calibrations"] += 1
+
+    def set_pose_mm(self, T_tracker_camera_mm) -> None:
+        if self.calibration is not None:
+            self.calibration = self.calibration.with_pose_mm(T_tracker_camera_mm, self.T_world_tracker)
+
+    def offer(self, side: str, key, t_capture_s: float, pixels) -> None:
+        """One image of a pair: ``side`` "left"/"right", ``key`` what pairs them (timestamp or frame number)."""
+        a = np.asarray(pixels)
+        if a.ndim == 4:  # (k, j, i, components) of an IMAGE
+            a = a[0]
+        if a.ndim == 3:
+            a = a[..., 0] if a.shape[-1] == 1 else a.mean(axis=-1)
+        if a.ndim != 2 or not math.isfinite(t_capture_s):
+            self.counts["bad_image"] += 1
+            return
+        self.counts[side] += 1
+        other = self._half["right" if side == "left" else "left"]
+        if key in other:
+            t_o, b = other.pop(key)
+            left, right = (a, b) if side == "left" else (b, a)
+            if self._pair is not None:
+                self.counts["pairs_dropped"] += 1
+            self._pair = (min(t_capture_s, t_o), left, right)
+            self.counts["pairs"] += 1
+            stale = [k for k in other]  # anything older than a matched pair will not be matched
+            self.counts["unmatched"] += len(stale)
+            other.clear()
+            self._half[side].clear()
+        else:
+            mine = self._half[side]
+            if len(mine) >= 4:  # never matched: keep the newest few
+                mine.pop(next(iter(mine)))
+                self.counts["unmatched"] += 1
+            mine[key] = (t_capture_s, a)
+
+    def pending(self) -> bool:
+        return self._pair is not None and self.system is not None
+
+    def update(self, p_master_world, t: float = 0.0):
+        """Track the newest pair (if any), then the patch near ``p_master_world``; returns the patch (held)."""
+        from trocar.control import SurfacePatch
+        from trocar.perception import StereoPair, TrackerInputs
+
+        if self.pending():
+            t_cap, left, right = self._pair
+            self._pair = None
+            if left.shape != right.shape or left.shape != (self.calibration.camera.height, self.calibration.camera.width):
+                self.counts["bad_image"] += 1
+                return self.patch
+            t0 = time.perf_counter()
+            try:
+                out = self.system.step(t, TrackerInputs(StereoPair(t_cap, left, right)))
+            except ValidationError:
+                self.counts["bad_image"] += 1
+                return self.patch
+            self.update_ms.append(1e3 * (time.perf_counter() - t0))
+            self.counts["updates"] += 1
+            self.counts["lost"] += int(out.lost)
+            self._last = out
+        if self._last is not None and self._last.initialised and p_master_world is not None and np.isfinite(p_master_world).all():
+            out = self._last
+            if out.t_capture_s > self.patch.t_capture_s:
+                pts = self.calibration.points_near(out.disparity_px, self.system.tracker.roi, p_master_world)
+                pts.flags.writeable = False
+                self.patch = SurfacePatch(float(out.t_capture_s), pts, float(out.confidence), bool(out.lost))
+        return self.patch
+
+    def stats(self) -> dict:
+        ms = np.array(self.update_ms)
+        return dict(self.counts, update_ms={"median": float(np.median(ms)) if ms.size else None,
+                                            "p99": float(np.percentile(ms, 99)) if ms.size else None,
+                                            "max": float(ms.max()) if ms.size else None})
+
+
+class OpenCVStereoCamera:
+    """A side-by-side stereo camera through OpenCV (``--camera opencv:INDEX``): each frame (H x 2W) is split
+    into the left and right halves, converted to grey, stamped with its grab time (monotonic s). A thread
+    reads the camera (``VideoCapture.read`` blocks for a frame) and keeps the newest; :meth:`take` hands it
+    over (None: nothing new). The frames must be rectified already (the calibration's convention)."""
+
+    def __init__(self, index: int):
+        import threading
+
+        from trocar._optional import require
+
+        cv2 = require("cv2", "trocar live --camera opencv:INDEX")
+        self.cv2 = cv2
+        self.index = int(index)
+        self.cap = cv2.VideoCapture(self.index)
+        if not self.cap.isOpened():
+            raise ValidationError(f"Expected --camera opencv:{self.index} to be an OpenCV camera that opens, got none at index {self.index}")
+        self.frames = 0
+        self.failed = 0
+        self._lock = threading.Lock()
+        self._newest = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="opencv-stereo", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            ok, frame = self.cap.read()
+            t = time.monotonic()
+            if not ok or frame is None:
+                self.failed += 1
+                self._stop.wait(0.01)
+                continue
+            f = np.asarray(frame)
+            grey = self.cv2.cvtColor(f, self.cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f
+            w = grey.shape[1] // 2
+            with self._lock:
+                self.frames += 1
+                self._newest = (t, self.frames, grey[:, :w].copy(), grey[:, w : 2 * w].copy())
+
+    def take(self):
+        with self._lock:
+            out, self._newest = self._newest, None
+        return out
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.cap.release()
+
+
+def parse_camera(spec: str) -> int:
+    """``opencv:INDEX`` -> INDEX."""
+    kind, _, idx = str(spec).partition(":")
+    if kind != "opencv" or not idx.isdigit():
+        raise ValidationError(f"Expected --camera opencv:INDEX (INDEX a non-negative integer), got {spec!r}")
+    return int(idx)
+
+
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
 
@@ -199,11 +466,12 @@ class LiveSample(Record):
     p_master_world: np.ndarray
     p_tip_true_world: np.ndarray
     sample_times_s: tuple = ()
+    surface: Any = None  # --wall tracked: the latest tracked SurfacePatch near the desired tip
 
     @classmethod
     def none(cls, p_wrist_world, p_master_world) -> LiveSample:
         return cls(-math.inf, None, None, -math.inf, "NONE", np.asarray(p_wrist_world, float), -math.inf, None,
-                   np.asarray(p_master_world, float), _NAN3, (-math.inf,))
+                   np.asarray(p_master_world, float), _NAN3, (-math.inf,), _empty_patch())
 
 
 @dataclass(frozen=True)
@@ -309,6 +577,11 @@ class LiveOptions:
     status: bool = True
     status_period_s: float = 1.0
     executor: dict = field(default_factory=dict)
+    wall: str = "known"  # or "tracked": the forbidden region beneath the stereo-tracked surface
+    camera_calibration: StereoCalibration | None = None  # --wall tracked without bench-sim's CameraCalibration
+    camera: Any = None  # an OpenCVStereoCamera (or anything with take() -> (t_monotonic_s, n, left, right) | None)
+    conservative_margin_m: float = 0.005  # the image-guided bench's defaults (docs/image-guided.md)
+    max_surface_age_s: float = 0.1
 
 
 class LiveLoop:
@@ -337,6 +610,8 @@ class LiveLoop:
         from trocar.io.igtl._tracker import IgtlTrackerSource
         from trocar.system import DiagramBuilder, RealTimeExecutor
 
+        if options.wall not in ("known", "tracked"):
+            raise ValidationError(f"Expected --wall in ('known', 'tracked'), got {options.wall!r}")
         if options.controller not in VARIANTS:
             raise ValidationError(f"Expected --controller in {tuple(VARIANTS)}, got {options.controller!r}")
         self.tracker, self.robot, self.geo, self.options = tracker, robot, geometry, options
@@ -352,7 +627,18 @@ class LiveLoop:
         self.fixture = ForbiddenRegionFixture.below_surface(geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m)
         b = DiagramBuilder()
         b.add("sample", ExternalSource(LiveSample.none(p_w0, geometry.surface_center_world)))
-        b.add("fixture", ForbiddenRegionSystem(self.fixture))
+        self.surface_feed = None
+        if options.wall == "tracked":
+            from trocar.control import TrackedSurfaceSystem
+            from trocar.control.tracked_surface import TrackedSurfaceFixture
+
+            self.surface_feed = SurfaceFeed(options.camera_calibration, T)
+            tracked = TrackedSurfaceFixture(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
+                                            conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)
+            b.add("fixture", TrackedSurfaceSystem(tracked))
+            b.connect("sample.surface", "fixture.surface")
+        else:
+            b.add("fixture", ForbiddenRegionSystem(self.fixture))
         b.add("controller", controller_for_variant(options.controller, geometry.rod_length_m, geometry.EI_n_m2, gain=options.gain,
                                                    max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s))
         b.add("safety", SafetyMonitor(p_w0, max_sample_age_s=options.watchdog_s, tracking_error_limit_m=options.tracking_error_limit_m,
@@ -401,6 +687,10 @@ class LiveLoop:
         self._awaiting_ack = False
         self._next_status = 0.0
         self._t_tip_last_injected = -math.inf
+        self.conservative_updates = 0
+        self.tips_superseded = 0
+        self.conservative_exits = 0
+        self._was_conservative = None
 
     # ------------------------------------------------------------------ clock
     def _exec_time(self, t_monotonic_s: float) -> float:
@@ -427,6 +717,9 @@ class LiveLoop:
     def _on_ready(self, t: float) -> None:
         new_tip = False
         info_device = self.options.devices["info"]
+        dev = self.options.devices
+        images = {dev.get("left_image", "LeftImage"): "left", dev.get("right_image", "RightImage"): "right"}
+        feed = self.surface_feed
         for c in self._clients():
             c.pump(0.0)
             keys = ("master",) if c is self.master else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
@@ -438,11 +731,19 @@ class LiveLoop:
                 if key is None:
                     if name == info_device:
                         self._latest["info"] = rec.message.content
+                    elif feed is not None and c is self.tracker:
+                        self._surface_message(rec, images)
                     continue
                 s = self._sources[key].sample_from(rec)
                 if s is None:  # another type, or units refused (counted by the source)
                     continue
                 if key == "tip":
+                    if new_tip:  # the previous tip of this burst gets its own update (with what came after it) ...
+                        prev = self._latest["tip"]
+                        if t - self._exec_time(prev.t_s) <= self.options.watchdog_s:
+                            self._inject(t)
+                        else:  # ... unless it is already older than the watchdog (a backlog): superseded, counted
+                            self.tips_superseded += 1
                     new_tip = True
                     self._latest["tip"] = s
                     self._last_tip_rx = self.executor.to_time(rec.rx_ns)
@@ -450,6 +751,44 @@ class LiveLoop:
                     self._latest[key] = s
         if new_tip:
             self._inject(t)
+        if feed is not None:
+            self._surface_step(t)
+
+    def _surface_message(self, rec, images: dict) -> None:
+        """An IMAGE of the pair, the CameraCalibration STRING or the LeftCameraToTracker TRANSFORM."""
+        from trocar.io.igtl import Image, String, Transform
+
+        feed, msg, dev = self.surface_feed, rec.message, self.options.devices
+        name = msg.device_name
+        if name in images and isinstance(msg.content, Image):
+            t_rx = rec.rx_ns * 1e-9
+            off = self._sources["tip"].clock.offset_s
+            t_send = float(msg.timestamp_s)
+            t_cap = min(t_rx, t_send + off) if (off is not None and t_send > 0) else t_rx
+            key = msg.metadata.get("FrameNumber") or round(t_send, 6)
+            feed.offer(images[name], key, self._exec_time(t_cap), msg.content.pixels)
+        elif name == dev.get("calibration", "CameraCalibration") and isinstance(msg.content, String) and self.options.camera_calibration is None:
+            try:
+                feed.set_calibration(StereoCalibration.from_json(json.loads(msg.content.text), self.options.T_world_tracker, name))
+            except (ValueError, ValidationError) as exc:
+                feed.counts["bad_calibration"] = feed.counts.get("bad_calibration", 0) + 1
+                self._say(f"{name} refused: {exc}")
+        elif name == dev.get("camera", "LeftCameraToTracker") and isinstance(msg.content, Transform) and self.options.camera_calibration is None:
+            feed.set_pose_mm(np.asarray(msg.content.matrix, dtype=float))
+
+    def _surface_step(self, t: float) -> None:
+        """At most one surface update per call, after the tip's update (off the tip path)."""
+        feed = self.surface_feed
+        cam = self.options.camera
+        if cam is not None:
+            got = cam.take()
+            if got is not None:
+                t_grab, n, left, right = got
+                feed.offer("left", n, self._exec_time(t_grab), left)
+                feed.offer("right", n, self._exec_time(t_grab), right)
+        if feed.pending():
+            master = self._latest.get("master")
+            feed.update(master.p_m if master is not None else None, t)
 
     def _inject(self, t: float) -> None:
         L = self._latest
@@ -472,8 +811,11 @@ class LiveLoop:
             master.p_m,
             truth.p_m if truth is not None else _NAN3,
             (t_wrist,),
+            self.surface_feed.patch if self.surface_feed is not None else None,
         )
-        self.diagram.inject("sample", t, sample)
+        # the executor's inject: this sample is handled now, on its own (diagram.inject would hold it to the
+        # end of the callback, and two tips of one burst would reach the controller as one)
+        self.executor.inject("sample", t, sample)
 
     # ------------------------------------------------------------------ output
     def _command(self, t: float, so) -> None:
@@ -507,16 +849,26 @@ class LiveLoop:
         p_tip = s.p_tip_world if s.p_tip_world is not None else _NAN3
         self.rows.append((t, s.t_rx_s, s.t_tip_s, s.t_wrist_s, s.p_tip_true_world, p_tip, reg.p_tip_adjusted_world, s.p_master_world,
                           s.p_wrist_world, c.p_wrist_desired_world, so.p_wrist_setpoint_world, c.fallback, so.state.value, so.event,
-                          bool(c.hold), s.tip_status, self.latency_ms[-1] if self.latency_ms else math.nan))
+                          bool(c.hold), s.tip_status, self.latency_ms[-1] if self.latency_ms else math.nan, bool(reg.conservative)))
+        if self.surface_feed is not None:
+            self.conservative_updates += int(reg.conservative)
+            if self._was_conservative and not reg.conservative:
+                self.conservative_exits += 1
+            self._was_conservative = bool(reg.conservative)
         if self.publisher is not None:
             try:
                 self.publisher.publish(p_tip_world=p_tip if s.p_tip_world is not None else None, tip_direction=s.tip_direction_world,
                                        p_tip_desired_world=reg.p_tip_adjusted_world, p_wrist_world=s.p_wrist_world,
-                                       wall=self.fixture.plane, state=so.state.value, fallback=c.fallback or None)
+                                       wall=self._wall_plane(), state=so.state.value, fallback=c.fallback or None)
             except Exception as exc:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
                 self.publish_errors += 1
                 if self.publish_errors == 1:  # said once, counted in the summary
                     self._say(f"publish failed (the loop goes on): {type(exc).__name__}: {exc}")
+
+    def _wall_plane(self):
+        if self.surface_feed is None:
+            return self.fixture.plane
+        return self.diagram.system("fixture").tracked.fixture.plane
 
     # ------------------------------------------------------------------ supervision
     def _fault(self, reason: str) -> None:
@@ -597,6 +949,8 @@ class LiveLoop:
         from trocar.io.igtl import Message, Transform, decode, encode
 
         decode(encode(Message("WarmUp", Transform(np.eye(4)), header_version=2, metadata={"TransformStatus": "OK"})))  # the codec's kernels
+        if self.surface_feed is not None:
+            self._warm_up_surface()
         g = self.geo
         p_w = g.p_wrist_initial_world if g.p_wrist_initial_world is not None else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
         a = float(np.linalg.norm(g.p_port_world - p_w))
@@ -618,6 +972,20 @@ class LiveLoop:
             seen[out.fallback or "none"] = seen.get(out.fallback or "none", 0) + 1
             ctrl.reset()
         return seen
+
+    @staticmethod
+    def _warm_up_surface() -> None:
+        """The surface tracker's kernels on a synthetic textured pair (a throwaway tracker): its first update
+        takes 0.25-0.45 s cold, against 1.5 ms warm, and must not happen inside the loop."""
+        from trocar.io.igtl import Image, Message, decode, encode
+        from trocar.perception import SurfaceTracker
+
+        tex = np.random.default_rng(0).integers(0, 256, (120, 200)).astype(np.uint8)  # a fixed pattern, not a trial's draw
+        left, right = tex[:, 24:184], tex[:, :160]  # a fronto-parallel plane at 24 px disparity (right = left shifted)
+        decode(encode(Message("WarmUp", Image.from_array(left), header_version=2)))
+        tr = SurfaceTracker((30, 8, 104, 104), knots=(6, 6), disparity_range=(-32.0, -16.0), levels=2)
+        for _ in range(2):
+            tr.update(left, right)
 
     def start(self) -> None:
         """Enable (and home if needed) the robot; wait for the tracker's connection."""
@@ -662,7 +1030,7 @@ class LiveLoop:
 
         names = ("t_s", "t_rx_s", "t_tip_sample_s", "t_wrist_sample_s", "p_tip_true_world", "p_tip_measured_world",
                  "p_tip_desired_world", "p_master_world", "p_wrist_measured_world", "p_wrist_desired_world", "p_wrist_setpoint_world",
-                 "fallback", "safety_state", "safety_event", "hold", "tip_status", "latency_ms")
+                 "fallback", "safety_state", "safety_event", "hold", "tip_status", "latency_ms", "conservative")
         cols: dict[str, Any] = {}
         for k, name in enumerate(names):
             vals = [r[k] for r in self.rows]
@@ -670,7 +1038,7 @@ class LiveLoop:
                 cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
             else:
                 cols[name] = np.array(vals, dtype=str if name in ("fallback", "safety_state", "safety_event", "tip_status") else
-                                      (bool if name == "hold" else float))
+                                      (bool if name in ("hold", "conservative") else float))
         p_true = cols["p_tip_true_world"]
         cols["depth_beyond_wall_m"] = np.array([self.geo.depth_beyond_wall_m(p) for p in p_true]) if len(p_true) else np.zeros(0)
         cols["tip_valid"] = np.isfinite(cols["p_tip_measured_world"]).all(axis=1) if len(p_true) else np.zeros(0, dtype=bool)
@@ -694,6 +1062,7 @@ class LiveLoop:
             "update_rate_hz": n / duration if duration > 0 else 0.0,
             "servo_sent": self.servo_sent,
             "servo_failed": self.servo_failed,
+            "tips_superseded": self.tips_superseded,
             "fallbacks": dict(self.fallbacks),
             "safety_events": dict(self.safety_events),
             "safety_state_final": str(c["safety_state"][-1]) if n else None,
@@ -710,6 +1079,10 @@ class LiveLoop:
             "publish": None if self.publisher is None else {"sent": int(self.publisher.sent), "errors": self.publish_errors,
                                                             "dropped": int(self.publisher.dropped)},
         }
+        if self.surface_feed is not None:
+            out["surface"] = dict(self.surface_feed.stats(), conservative_updates=self.conservative_updates,
+                                  conservative_exits=self.conservative_exits,
+                                  conservative_final=bool(c["conservative"][-1]) if n else None)
         if finite.any():
             dd = d[finite]
             out["incursion"] = {"max_depth_mm": 1e3 * max(float(dd.max()), 0.0), "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),

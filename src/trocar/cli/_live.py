@@ -28,7 +28,9 @@ def live(
     master: str | None = typer.Option(None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."),
     publish: str | None = typer.Option(None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."),
     controller: str = typer.Option("flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."),
-    wall: str = typer.Option("known", "--wall", help="known (the wall of the bench's geometry) or tracked (the stereo surface tracker: not available yet)."),
+    wall: str = typer.Option("known", "--wall", help="known (the wall of the bench's geometry) or tracked (beneath the stereo-tracked surface: frames over the wire, or --camera)."),
+    camera: str | None = typer.Option(None, "--camera", help="With --wall tracked: frames from a side-by-side stereo camera through OpenCV, opencv:INDEX [default: LeftImage/RightImage over the wire]."),
+    camera_calibration: Path | None = typer.Option(None, "--camera-calibration", help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's CameraCalibration; docs/live.md) [default: CameraCalibration over the wire]."),
     duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
     out: Path = typer.Option(Path("runs/live"), "--out", help=OUT_OPTION_HELP),
     tip_device: str = typer.Option("TipToTracker", "--tip-device", help="Device of the tracked tip."),
@@ -61,8 +63,13 @@ def live(
 
     check_choice(controller, "--controller", tuple(VARIANTS))
     check_choice(wall, "--wall", _WALLS)
-    if wall == "tracked":
-        raise ValidationError("Expected --wall known: --wall tracked needs stereo frames over the wire, which bench-sim does not stream yet")
+    from trocar.bench.live import StereoCalibration, parse_camera
+
+    if wall != "tracked" and (camera is not None or camera_calibration is not None):
+        raise ValidationError(f"Expected --camera / --camera-calibration only with --wall tracked, got --wall {wall}")
+    camera_index = parse_camera(camera) if camera is not None else None
+    if camera_index is not None and camera_calibration is None:
+        raise ValidationError("Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)")
     if not (math.isfinite(duration) and duration > 0):
         raise ValidationError(f"Expected --duration > 0 s, got {duration}")
     for name, v, hi in (("--robot-timeout", robot_timeout, 10.0), ("--tracker-timeout", tracker_timeout, 10.0),
@@ -79,6 +86,7 @@ def live(
         if not name or len(name.encode("utf-8")) > 20:
             raise ValidationError(f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}")
     T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
+    calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None
     geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
     try:
         ids = tuple(int(x) for x in dxl_ids.split(","))
@@ -89,7 +97,7 @@ def live(
               "duration_s": duration, "devices": devices, "registration": str(registration) if registration else None,
               "geometry": str(geometry) if geometry else None, "kinematics": kinematics, "dxl_ids": list(ids),
               "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout,
-              "connect_timeout_s": connect_timeout}
+              "connect_timeout_s": connect_timeout, "camera": camera, "camera_calibration": str(camera_calibration) if camera_calibration else None}
     import logging
 
     from trocar.bench.live import RateLimitedLog
@@ -99,13 +107,15 @@ def live(
     igtl_log.addFilter(limiter)  # for this run only (a caller's own logging is left as it was)
     try:
         return _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
-                    controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt)
+                    controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt, wall=wall, calib=calib,
+                    camera_index=camera_index)
     finally:
         igtl_log.removeFilter(limiter)
 
 
 def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
-         controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt) -> int:
+         controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt, *, wall="known", calib=None,
+         camera_index=None) -> int:
     from trocar.io.igtl import IgtlClient
     from trocar.bench.live import LiveLoop, LiveOptions
     from trocar.runner import RunDirectory
@@ -113,8 +123,12 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
     tracker_client = IgtlClient(host, port, expected_period_s=None)
     master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None
-    rob = pub = loop = None
+    rob = pub = loop = cam = None
     try:
+        if camera_index is not None:
+            from trocar.bench.live import OpenCVStereoCamera
+
+            cam = OpenCVStereoCamera(camera_index)
         if geo is None:
             geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker, connect_timeout)
         rob = _open_robot(robot, geo, devices, T_world_tracker, kinematics, ids, robot_timeout)
@@ -124,7 +138,8 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
             pub = IgtlScenePublisher(publish)
         opts = LiveOptions(controller=controller, duration_s=duration, devices=devices, T_world_tracker=T_world_tracker,
                            tracker_timeout_s=tracker_timeout, connect_timeout_s=connect_timeout, interactive=interactive, status=status,
-                           executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})))
+                           executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})),
+                           wall=wall, camera_calibration=calib, camera=cam)
         loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
         loop.start()
         code = loop.run()
@@ -134,12 +149,12 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
         if loop is not None and loop.rows:
             _write(run, loop)
         run.finish("failed", error=f"{type(exc).__name__}: {exc}")
-        for c in (tracker_client, master_client, pub):
+        for c in (tracker_client, master_client, pub, cam):
             if c is not None:
                 c.close()
         raise
     rob.close()
-    for c in (tracker_client, master_client, pub):
+    for c in (tracker_client, master_client, pub, cam):
         if c is not None:
             c.close()
     summary = _write(run, loop)
@@ -150,7 +165,9 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
     typer.echo(f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
                f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
                f"safety {summary['safety_events'] or 'none'}"
-               + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "") + f"; run directory {run.path}")
+               + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "")
+               + (f", surface {summary['surface']['updates']} updates ({summary['surface']['lost']} lost)" if "surface" in summary else "")
+               + f"; run directory {run.path}")
     return code
 
 
