@@ -4,8 +4,8 @@ Beasley & Howe's flexion bench (:mod:`trocar.sim.flexion.bench`: rod through a p
 sensors, wrist PD plant, :class:`~trocar.control.flexion.FlexionTipController`,
 :class:`~trocar.control.safety.SafetyMonitor`, synthetic subject) with
 
-- a silicone surface that breathes (:class:`~trocar.sim.image_guided.scene.BreathingSurface`, the vision
-  issue's respiration + heartbeat model) or stays static;
+- a silicone surface that breathes (:class:`~trocar.sim.image_guided.scene.BreathingSurface`, the
+  respiration + heartbeat model of the stereo scenes, Hager et al. V-A) or stays static;
 - a stereo endoscope rendering it at 30 Hz and a :class:`~trocar.perception.SurfaceTracker`
   (:func:`~trocar.sim.image_guided.scene.track_surface_sequence`);
 - the forbidden region 6 mm beneath either the *true* surface (its exact local tangent plane under the
@@ -102,7 +102,7 @@ class ImageGuidedConfig:
     fixture_source : {"true", "tracked"}
     sources : TipSourceConfig
         Tip sources of ``flex_fused``.
-    respiration_amp_m, heart_amp_m : 2 mm, 0.5 mm (vision issue's model)
+    respiration_amp_m, heart_amp_m : 2 mm, 0.5 mm (the stereo scenes' deforming-surface model)
     surface_seed : int
         Texture and camera noise of the endoscope sequence (shared by all controllers of a subject).
     camera_width : 160 px (reduced resolution for speed), working_distance_m : 0.10

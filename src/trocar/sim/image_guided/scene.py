@@ -74,7 +74,7 @@ class BreathingSurface:
     center, normal_out, e_lateral, e_vertical : ndarray, shape (3,)
         Surface centre and axes (from :class:`~trocar.sim.flexion.bench.BenchGeometry`).
     respiration_bpm, respiration_amp_m, heart_bpm, heart_amp_m, bump_sigma_m : float
-        Motion model (vision issue: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm). Amplitudes 0: static.
+        Motion model (the deforming stereo scene, Hager et al. V-A: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm). Amplitudes 0: static.
     """
 
     center: np.ndarray

@@ -136,7 +136,7 @@ TRACK_FITS = ("p_tip", "p_port")  # FlexionTipController(track_fit=...)
 
 FAULT_SCHEDULES = {
     "none": (),
-    # one of each tracker fault of the issue, and a wrist-sensor spike: the controller falls back or holds
+    # one of each tracker fault (NaN, frozen, gap) and a wrist-sensor spike: the controller falls back or holds
     "tracker": (
         SensorFault("nan", 3.0, 3.1),
         SensorFault("freeze", 5.0, 5.2),

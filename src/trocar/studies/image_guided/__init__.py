@@ -25,7 +25,7 @@ __all__ = ["STUDY", "DROPOUTS", "LABELS", "OPTIONS", "PAPER", "SHORT", "SURFACE_
 
 STUDY = Study(
     name="image-guided",
-    description="Image-guided, flexion-corrected control: tracked breathing surface as forbidden region, EM/vision/kinematic tip fusion (issue 11)",
+    description="Image-guided, flexion-corrected control: tracked breathing surface as forbidden region, EM/vision/kinematic tip fusion",
     grid=grid,
     requires=("cv2",),
     trial=trial.trial,

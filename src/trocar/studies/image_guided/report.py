@@ -44,7 +44,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
     ))  # fmt: skip
     g = summary.get("goal", {})
-    content.tables.append(ReportTable("Goal (issue 11)", ["reference: static plane, true, Flex-Track mm", "breathing, tracked, Flex-Fused mm", "ratio", "target", "met"],
+    content.tables.append(ReportTable("Goal: the fused, tracked bench within 1.5x of the ideal static one", ["reference: static plane, true, Flex-Track mm", "breathing, tracked, Flex-Fused mm", "ratio", "target", "met"],
                                       [[_f(g.get("reference_static_true_flex_track_mm")), _f(g.get("breathing_tracked_flex_fused_mm")), _f(g.get("ratio")), "<= 1.5", str(g.get("met"))]]))
     fig, ax = plt.subplots(figsize=(10, 4))
     x = 0

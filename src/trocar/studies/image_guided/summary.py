@@ -12,7 +12,7 @@ from trocar.studies.image_guided.trial import config_key
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Per-configuration means; error decomposition; the issue's goal ratio."""
+    """Per-configuration means; error decomposition; the goal ratio (fused, tracked bench over the ideal static one)."""
     out: dict = {}
     groups: dict = {}
     for r in rows:

@@ -65,7 +65,7 @@ DROPOUTS = {"none": (), "smoke": ((3.0, 3.5), (12.0, 12.3))}
 PAPER = {
     "flex_track_max_depth_mm": "1.0 +- 0.5 (Beasley & Howe, static plane)",
     "straight_calculate_max_depth_mm": "6.0 +- 0.5",
-    "goal": "fused tip + tracked breathing surface within 1.5x of Flex-Track on the static plane with perfect knowledge (issue 11)",
+    "goal": "fused tip + tracked breathing surface within 1.5x of Flex-Track on the static plane with perfect knowledge (our goal)",
 }
 
 
