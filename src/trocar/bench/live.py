@@ -286,6 +286,8 @@ class SurfaceFeed:
     """
 
     def __init__(self, calibration: StereoCalibration | None = None, T_world_tracker=None):
+        import trocar.sim.image_guided.scene  # noqa: F401 - imported now: the tracker is made when the calibration arrives, inside the loop
+
         self.T_world_tracker = T_world_tracker
         self.calibration = None
         self.system = None
@@ -367,7 +369,7 @@ class SurfaceFeed:
             self.counts["updates"] += 1
             self.counts["lost"] += int(out.lost)
             self._last = out
-        if self._last is not None and self._last.initialised and p_master_world is not None and np.isfinite(p_master_world).all():
+        if self._last is not None and p_master_world is not None and np.isfinite(p_master_world).all():
             out = self._last
             if out.t_capture_s > self.patch.t_capture_s:
                 pts = self.calibration.points_near(out.disparity_px, self.system.tracker.roi, p_master_world)
@@ -1086,5 +1088,9 @@ class LiveLoop:
         if finite.any():
             dd = d[finite]
             out["incursion"] = {"max_depth_mm": 1e3 * max(float(dd.max()), 0.0), "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
-                                "samples": int(dd.size)}
+                                "samples": int(dd.size),
+                                # the true tip against the bench's fixed (nominal) wall: with a moving surface (bench-sim
+                                # --surface breathing) the tracked wall moves with the tissue, and this is not the incursion
+                                # beneath the moving tissue (live does not know the true surface)
+                                "wall": "nominal"}
         return out
