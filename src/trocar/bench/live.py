@@ -334,8 +334,8 @@ class SurfaceFeed:
                 self.counts["pairs_dropped"] += 1
             self._pair = (min(t_capture_s, t_o), left, right)
             self.counts["pairs"] += 1
-            stale = [k for k in other]  # anything older than a matched pair will not be matched
-            self.counts["unmatched"] += len(stale)
+            # halves left over from before a matched pair will not be matched now
+            self.counts["unmatched"] += len(other) + len(self._half[side])
             other.clear()
             self._half[side].clear()
         else:
