@@ -169,9 +169,9 @@ class FakeBench:
     ``wrist_offset_m`` is added to the reported wrist (a spike that trips the tracking-error limit)."""
 
     def __init__(self, flood: int = 0, seed: int = 0):
+        from trocar.bench.bench_sim import bench_sim_config, initial_wrist
         from trocar.io.igtl import IgtlServer
         from trocar.sim._wrist import WristPDPlant
-        from trocar.bench.bench_sim import bench_sim_config, initial_wrist
         from trocar.sim.flexion.bench import BenchGeometry
 
         self.cfg = cfg = bench_sim_config("ideal")
@@ -205,8 +205,8 @@ class FakeBench:
         self.server.send(Message("BenchSimInfo", String(json.dumps(self.info()))), to=conn)
 
     def _msg(self, device, p_m, z=None, status="OK"):
-        from trocar.io.igtl import Message, Transform
         from trocar.bench.bench_sim import pose_from_direction
+        from trocar.io.igtl import Message, Transform
 
         return Message(device, Transform(pose_from_direction(1e3 * np.asarray(p_m), z)), time.time(), {"TransformStatus": status},
                        header_version=2)
@@ -407,8 +407,8 @@ def test_an_unreachable_tracker_exits_1_with_one_line_and_a_failed_run(tmp_path,
 
 
 def test_live_devices_are_bench_sims():
-    from trocar.bench.live import DEFAULT_DEVICES
     from trocar.bench.bench_sim import DEVICES
+    from trocar.bench.live import DEFAULT_DEVICES
 
     assert {k: DEVICES[k] for k in DEFAULT_DEVICES} == DEFAULT_DEVICES
 
@@ -496,9 +496,9 @@ def test_sigterm_disables_the_robot_and_finishes_the_run_with_the_reason(tmp_pat
 def test_warm_up_runs_the_flexed_fit_and_the_straight_fallback():
     """Both compiled paths of the Flex-Track update run before the clock starts (a cold cache cost the first
     ticks 1.5-4.5 s on the loaded machine: a lost tracker)."""
-    from trocar.io.igtl import IgtlClient
     from trocar.bench import SimulatedWristRobot
     from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.io.igtl import IgtlClient
 
     geo = LiveGeometry.from_info(dict(_GEOMETRY, wrist_initial_mm=[100.0, 0.0, 0.0]))
     client = IgtlClient("127.0.0.1", 1)

@@ -13,8 +13,13 @@ monitor (:class:`~trocar.control.SafetyMonitor`) behind it, run by
     sample, fixture, controller, safety --> record (sink: the per-tick table)
     heartbeat (periodic): the executor's tick, at which the watchdogs and the status line run
 
+With ``wall="tracked"`` the fixture is :class:`~trocar.control.TrackedSurfaceSystem`, the wall beneath the
+stereo-tracked surface (:class:`SurfaceFeed`: IMAGE pairs over the wire or :class:`OpenCVStereoCamera`
+-> :class:`~trocar.perception.SurfaceTrackerSystem` -> the patch near the desired tip, carried by the next
+``LiveSample``); the surface update runs after the tip's update of the same poller callback.
+
 I/O edge (this module): the tracker's OpenIGTLink client is read by the executor's poller as soon as
-a message arrives; a batch holding a new tip sample (valid or not) becomes one :class:`LiveSample`
+a message arrives; each new tip sample (valid or not) becomes one :class:`LiveSample`
 (the latest master, wrist tangent, true tip and the robot's ``measured_cp`` beside it) injected into
 ``sample``, so the outer loop runs once per tracker update, not at the next tick.
 
@@ -50,10 +55,11 @@ from trocar.geometry import (
     check_unit_vector,
     check_vector,
 )
-from trocar.system._robot_values import OperatingState, RobotError
 from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
+from trocar.system._robot_values import OperatingState, RobotError
 
-__all__ = ["DEFAULT_DEVICES", "EXIT_FAULT", "EXIT_OK", "LiveGeometry", "LiveLoop", "LiveOptions", "LiveSample", "RateLimitedLog", "load_registration"]
+__all__ = ["DEFAULT_DEVICES", "EXIT_FAULT", "EXIT_OK", "LiveGeometry", "LiveLoop", "LiveOptions", "LiveSample", "OpenCVStereoCamera", "RateLimitedLog",
+           "StereoCalibration", "SurfaceFeed", "load_registration", "parse_camera"]
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
@@ -936,8 +942,12 @@ class LiveLoop:
         state = self.rows[-1][12] if self.rows else "-"
         fb = ",".join(f"{k}:{v}" for k, v in self.fallbacks.items()) or "none"
         lat = f"{np.median(self.latency_ms[-500:]):.2f}" if self.latency_ms else "-"
+        surf = ""
+        if self.surface_feed is not None:
+            c = self.surface_feed.counts
+            surf = f"  surface {c['updates']} ({c['lost']} lost){' CONSERVATIVE' if self._was_conservative else ''}"
         self._say(f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
-                  f"robot {self.robot._state.value}  fallbacks {fb}")
+                  f"robot {self.robot._state.value}  fallbacks {fb}{surf}")
 
     # ------------------------------------------------------------------ run
     def warm_up(self) -> dict:

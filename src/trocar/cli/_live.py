@@ -56,10 +56,10 @@ def live(
 
     import numpy as np
 
+    from trocar.bench.live import DEFAULT_DEVICES, LiveGeometry, load_registration
     from trocar.control.flexion import VARIANTS
     from trocar.geometry import check_choice
     from trocar.io.igtl import parse_connect
-    from trocar.bench.live import DEFAULT_DEVICES, LiveGeometry, load_registration
 
     check_choice(controller, "--controller", tuple(VARIANTS))
     check_choice(wall, "--wall", _WALLS)
@@ -116,8 +116,8 @@ def live(
 def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
          controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt, *, wall="known", calib=None,
          camera_index=None) -> int:
-    from trocar.io.igtl import IgtlClient
     from trocar.bench.live import LiveLoop, LiveOptions
+    from trocar.io.igtl import IgtlClient
     from trocar.runner import RunDirectory
 
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
@@ -188,8 +188,8 @@ def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: f
     import json
     import time
 
-    from trocar.errors import TrocarError
     from trocar.bench.live import LiveGeometry
+    from trocar.errors import TrocarError
 
     deadline = time.monotonic() + timeout_s
     kept = []
