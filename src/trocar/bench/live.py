@@ -609,7 +609,7 @@ class LiveLoop:
         The scene to 3D Slicer.
     """
 
-    def __init__(self, tracker, robot, geometry: LiveGeometry, options: LiveOptions = LiveOptions(), *, master=None,
+    def __init__(self, tracker, robot, geometry: LiveGeometry, options: LiveOptions | None = None, *, master=None,
                  publisher=None, stream=None):
         from trocar.control import ForbiddenRegionSystem
         from trocar.control.flexion import VARIANTS, controller_for_variant
@@ -618,6 +618,7 @@ class LiveLoop:
         from trocar.io.igtl._tracker import IgtlTrackerSource
         from trocar.system import DiagramBuilder, RealTimeExecutor
 
+        options = LiveOptions() if options is None else options
         if options.wall not in ("known", "tracked"):
             raise ValidationError(f"Expected --wall in ('known', 'tracked'), got {options.wall!r}")
         if options.controller not in VARIANTS:
