@@ -159,7 +159,9 @@ def fake_cv2(monkeypatch, endoscope):
     cam = endoscope[0]
     cam.reset()
     _FakeCapture.frames = [cam.step(k / 30.0, None) for k in range(8)]
+    real = pytest.importorskip("cv2")  # the surface tracker itself uses OpenCV's filters
     mod = types.ModuleType("cv2")
+    mod.__getattr__ = lambda name: getattr(real, name)
     mod.VideoCapture = _FakeCapture
     mod.COLOR_BGR2GRAY = 6
     mod.cvtColor = lambda img, code: img[:, :, 1].copy() if code == 6 else None
@@ -273,14 +275,15 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
 
     now = time.time()
     client.batches = [tick(p_tip, now) + tick(p_tip + [0, 1e-3, 0], now + 1 / 144)]
-    loop._on_ready(loop.executor.now())
+    t_now = lambda: loop._exec_time(time.monotonic())  # the executor's clock (its now() is only meaningful in run())
+    loop._on_ready(t_now())
     try:
         assert len(loop.rows) == 2, len(loop.rows)  # diagram.inject would have coalesced them into one
         assert np.allclose(loop.rows[0][5], p_tip, atol=1e-6) and np.allclose(loop.rows[1][5], p_tip + [0, 1e-3, 0], atol=1e-6)
         # a backlog: a tip 0.5 s old on the sender's clock (the clock offset is known by now) is superseded
         now = time.time()
         client.batches = [tick(p_tip, now - 0.5) + tick(p_tip, now)]
-        loop._on_ready(loop.executor.now())
+        loop._on_ready(t_now())
         assert len(loop.rows) == 3 and loop.tips_superseded == 1
     finally:
         robot.close()

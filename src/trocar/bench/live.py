@@ -331,6 +331,7 @@ class SurfaceFeed:
         if a.ndim != 2 or not math.isfinite(t_capture_s):
             self.counts["bad_image"] += 1
             return
+        a = np.array(a, order="C")  # a copy: IMAGE pixels are a read-only view of the received body (and one kernel layout)
         self.counts[side] += 1
         other = self._half["right" if side == "left" else "left"]
         if key in other:
@@ -994,7 +995,9 @@ class LiveLoop:
         from trocar.perception import SurfaceTracker
 
         tex = np.random.default_rng(0).integers(0, 256, (120, 200)).astype(np.uint8)  # a fixed pattern, not a trial's draw
-        left, right = tex[:, 24:184], tex[:, :160]  # a fronto-parallel plane at 24 px disparity (right = left shifted)
+        # a fronto-parallel plane at 24 px disparity (right = left shifted); C-contiguous and writable as SurfaceFeed
+        # hands them over (numba compiles one kernel per array layout: a view here would warm up the wrong one)
+        left, right = np.ascontiguousarray(tex[:, 24:184]), np.ascontiguousarray(tex[:, :160])
         decode(encode(Message("WarmUp", Image.from_array(left), header_version=2)))
         tr = SurfaceTracker((30, 8, 104, 104), knots=(6, 6), disparity_range=(-32.0, -16.0), levels=2)
         for _ in range(2):
