@@ -19,6 +19,11 @@ MODULES = (
     "trocar.perception._tracker_system",
     "trocar.calibration.homing",
     "trocar.sim.homing.bench",
+    "trocar.sim.cooperative.operator",
+    "trocar.sim.cooperative.vision",
+    "trocar.sim.cooperative.robot",
+    "trocar.sim.cooperative.scene",
+    "trocar.sim.cooperative.controller",
 )
 
 
