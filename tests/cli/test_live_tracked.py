@@ -215,7 +215,7 @@ def test_live_with_an_opencv_camera_tracks_the_surface(tmp_path, fake_cv2, endos
         geo.write_text(json.dumps(bench.info()))
         out = tmp_path / "out"
         code = main(["live", "--tracker", f"igtl://127.0.0.1:{bench.port}", "--robot", "sim", "--geometry", str(geo), "--wall", "tracked",
-                     "--camera", "opencv:0", "--camera-calibration", str(cal), "--duration", "2", "--no-rt", "--no-status",
+                     "--camera", "opencv:0", "--camera-calibration", str(cal), "--duration", "4", "--no-rt", "--no-status",
                      "--tracker-timeout", "5", "--out", str(out)])
     finally:
         bench.close()
@@ -326,3 +326,29 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     # the incursion is recorded (against the nominal wall: the tracked wall moves with the +-2.5 mm surface)
     inc = summary["incursion"]
     assert inc["wall"] == "nominal" and 0.0 <= inc["max_depth_mm"] < 8.0 and inc["samples"] == summary["updates"]
+
+
+def test_the_calibration_read_with_bench_sim_info_reaches_the_surface_feed(endoscope):
+    # bench-sim sends CameraCalibration once, at connect, right after BenchSimInfo: read in the same batch as
+    # the geometry, it must not be lost
+    from tests.cli.test_live import _GEOMETRY
+
+    from trocar.bench import open_robot
+    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.io.igtl import Message, String
+    from trocar.io.igtl._endpoint import Received
+
+    geo = LiveGeometry.from_info(_GEOMETRY)
+    robot = open_robot("sim", p_wrist_initial_world=geo.p_port_world - 0.15 * geo.normal_out_world)
+    try:
+        loop = LiveLoop(_StubClient(), robot, geo, LiveOptions(status=False, wall="tracked"))
+        assert loop.surface_feed.calibration is None
+        cal = endoscope[0].calibration()
+        recs = [Received(Message(name, String(json.dumps(body)), time.time(), header_version=2), time.monotonic_ns(), "stub", b"")
+                for name, body in (("BenchSimInfo", _GEOMETRY), ("CameraCalibration", cal))]
+        loop.offer_connect_messages(recs)
+        feed = loop.surface_feed
+        assert feed.calibration is not None and feed.counts["calibrations"] == 1
+        assert np.allclose(feed.calibration.T_world_camera[:3, 3], np.array(cal["T_tracker_left_camera_mm"])[:3, 3] * 1e-3)
+    finally:
+        robot.close()

@@ -786,6 +786,17 @@ class LiveLoop:
         elif name == dev.get("camera", "LeftCameraToTracker") and isinstance(msg.content, Transform) and self.options.camera_calibration is None:
             feed.set_pose_mm(np.asarray(msg.content.matrix, dtype=float))
 
+    def offer_connect_messages(self, records) -> None:
+        """Messages read before the loop was built (e.g. with ``BenchSimInfo`` at connect): the camera's
+        calibration and pose are kept (they are sent once); the rest is stale by now and dropped."""
+        if self.surface_feed is None:
+            return
+        dev = self.options.devices
+        keep = (dev.get("calibration", "CameraCalibration"), dev.get("camera", "LeftCameraToTracker"))
+        for rec in records:
+            if rec.message.device_name in keep:
+                self._surface_message(rec, {})
+
     def _surface_step(self, t: float) -> None:
         """At most one surface update per call, after the tip's update (off the tip path)."""
         feed = self.surface_feed

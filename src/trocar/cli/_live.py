@@ -129,8 +129,9 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
             from trocar.bench.live import OpenCVStereoCamera
 
             cam = OpenCVStereoCamera(camera_index)
+        early = []  # what came with BenchSimInfo (bench-sim's CameraCalibration is sent once, at connect)
         if geo is None:
-            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker, connect_timeout)
+            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker, connect_timeout, kept=early)
         rob = _open_robot(robot, geo, devices, T_world_tracker, kinematics, ids, robot_timeout)
         if publish is not None:
             from trocar.io.igtl import IgtlScenePublisher
@@ -141,6 +142,7 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
                            executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})),
                            wall=wall, camera_calibration=calib, camera=cam)
         loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
+        loop.offer_connect_messages(early)
         loop.start()
         code = loop.run()
     except BaseException as exc:
@@ -183,7 +185,7 @@ def _write(run, loop) -> dict:
     return summary
 
 
-def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: float = 3.0):
+def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: float = 3.0, kept: list | None = None):
     """The bench's geometry from its ``BenchSimInfo`` (sent by trocar bench-sim at connect)."""
     import json
     import time
@@ -192,15 +194,17 @@ def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: f
     from trocar.errors import TrocarError
 
     deadline = time.monotonic() + timeout_s
-    kept = []
+    kept = [] if kept is None else kept
     while time.monotonic() < deadline:
         client.pump(0.01)
-        for rec in client.drain():
+        recs = client.drain()
+        for k, rec in enumerate(recs):
             if rec.message.device_name == info_device:
                 try:
                     info = json.loads(rec.message.content.text)
                 except (AttributeError, ValueError) as exc:
                     raise ValidationError(f"Expected {info_device} to be a JSON STRING, got: {exc}") from None
+                kept.extend(r for r in recs[k + 1 :])  # the rest of this read: for the loop (offer_connect_messages)
                 return LiveGeometry.from_info(info, T_world_tracker, info_device)
             kept.append(rec)
     where = "connected" if client.connected else "not connected"
