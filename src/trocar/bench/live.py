@@ -771,6 +771,9 @@ class LiveLoop:
         feed, msg, dev = self.surface_feed, rec.message, self.options.devices
         name = msg.device_name
         if name in images and isinstance(msg.content, Image):
+            if self.options.camera is not None:  # --camera: its frames only
+                feed.counts["ignored_images"] = feed.counts.get("ignored_images", 0) + 1
+                return
             t_rx = rec.rx_ns * 1e-9
             off = self._sources["tip"].clock.offset_s
             t_send = float(msg.timestamp_s)
