@@ -29,11 +29,11 @@ import time
 import numpy as np
 import pytest
 
+from trocar.bench.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
 from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.io.igtl import IgtlClient, Message, Transform
-from trocar.bench.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
 from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial, supervised_wrist_command
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 

@@ -7,7 +7,6 @@ Target (set when the fixtures were written): under 20 us median for one update.
 import time
 
 import numpy as np
-import pytest
 
 from trocar.control.fixtures import FixtureGains, SurfaceFollowing, ToolAlignment, guidance_velocity
 from trocar.control.fixtures._law import _guidance_kernel

@@ -13,7 +13,13 @@ import time
 
 import numpy as np
 
-from trocar.devices.haptic import TABLE1_WORKSPACE, condition_number_map, rotation_jacobian, torque_scan, torque_scan_loop
+from trocar.devices.haptic import (
+    TABLE1_WORKSPACE,
+    condition_number_map,
+    rotation_jacobian,
+    torque_scan,
+    torque_scan_loop,
+)
 
 
 def _cond_loop():

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from trocar.perception import SurfaceTracker, disparity_from_opencv
-from trocar.sim.render.stereo_scenes import deforming_surface_scene
 from trocar.perception.baselines import bm_matcher, sgbm_matcher
+from trocar.sim.render.stereo_scenes import deforming_surface_scene
 from trocar.studies.vision_surface import SYNTHETIC_RANGE, SYNTHETIC_ROI
 
 N_FRAMES = 30

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.control.fixtures import FixtureGains, PlaneSurface, SurfaceFollowing, GuidanceFixtureSystem
+from trocar.control.fixtures import FixtureGains, GuidanceFixtureSystem, PlaneSurface, SurfaceFollowing
 from trocar.geometry import Plane
 from trocar.sim import cooperative as coop
 from trocar.system import ConstantSource, DiagramBuilder, Record, Recorder, SimulatedClock

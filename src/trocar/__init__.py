@@ -10,7 +10,8 @@ Subpackages follow the layers of the design (imports point down only):
 - :mod:`trocar.cli` -- the ``trocar`` command.
 """
 
-from importlib.metadata import PackageNotFoundError, version as _version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 try:
     __version__ = _version("trocar")

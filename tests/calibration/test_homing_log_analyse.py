@@ -16,7 +16,6 @@ from trocar.calibration.homing import (
     replay,
 )
 
-
 _G = importlib.import_module("trocar_test_sweep_logs")
 SweepLogSpec, generate, home_error_deg, random_spec = _G.SweepLogSpec, _G.generate, _G.home_error_deg, _G.random_spec
 
@@ -222,7 +221,13 @@ def test_result_is_frozen_and_reports_diagnostics():
 def test_trocars_own_logs_agree_with_the_replay_within_0_1_deg():
     """Logs the state machine wrote on its bench (improved method, the study's setups): analyser and replay agree."""
     from trocar.hardware.homing_run import run_homing
-    from trocar.sim.homing.bench import CONTACT_ANGLES_DEG, REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, setup_seeded
+    from trocar.sim.homing.bench import (
+        CONTACT_ANGLES_DEG,
+        REPORT_CONTACT_CURRENT_A,
+        BenchServo,
+        TendonBench,
+        setup_seeded,
+    )
 
     diffs, err_a, err_r, unc = [], [], [], []
     for k, (sheath, contact) in enumerate((s, c) for s in ("straight", "half-sine", "sine") for c in CONTACT_ANGLES_DEG):

@@ -19,7 +19,6 @@ from trocar.calibration.homing import (
 )
 from trocar.errors import ValidationError
 
-
 _G = importlib.import_module("trocar_test_sweep_logs")
 BASE = _G.SweepLogSpec(home_deg=0.0, half_width_deg=45.0, speed_deg_s=12.0, rate_hz=100.0, noise_a=0.02, sweeps=2,
                        start_deg=0.0, stop_rise_a=0.6, register="si", level_a=(0.6, 0.65))

@@ -18,7 +18,6 @@ import pytest
 from trocar.calibration.homing import analyse_log
 from trocar.errors import ValidationError
 
-
 G = importlib.import_module("trocar_test_sweep_logs")
 
 # soft tendons (lags of 9-14 deg), 50 mA noise, one pair, 0.5 A rises at 25 deg/s and 80 Hz: the lag

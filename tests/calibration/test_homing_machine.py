@@ -1,6 +1,5 @@
 """Homing state machine: filters and detectors, both methods, every named error, replay."""
 
-import math
 
 import numpy as np
 import pytest
@@ -22,7 +21,7 @@ from trocar.calibration.homing import (
 )
 from trocar.errors import ValidationError
 from trocar.hardware.homing_run import run_homing, samples_from_log
-from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, TendonBenchConfig, BenchServo, TendonBench, setup_config
+from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, setup_config
 
 
 def test_threshold_of_the_sine_sheath_is_1_5_amp_not_1_7():

@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.cli import main
-from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
 from trocar.bench.bench_sim import (
     DEVICES,
     bench_sim_config,
     initial_wrist,
     pose_from_direction,
 )
+from trocar.cli import main
+from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
 from trocar.sim.flexion.bench import BenchGeometry
 
 HOOK = Path(__file__).with_name("_blocked_imports.py")

@@ -27,8 +27,9 @@ import dataclasses
 import functools
 import importlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -247,7 +248,7 @@ def _fixture_inputs(rng, t):
 
 _PLANE = PlaneSurface(Plane(np.array([0.0, 0.0, 1.0]), 0.0))
 FIXTURES = [
-    Entry(f"GuidanceFixtureSystem({type(fx).__name__})", (lambda fx: lambda rng: GuidanceFixtureSystem(fx))(fx), _fixture_inputs, on_nan="error")
+    Entry(f"GuidanceFixtureSystem({type(fx).__name__})", (lambda fx: lambda rng: GuidanceFixtureSystem(fx))(fx), _fixture_inputs, on_nan="error")  # noqa: B023 -- bound by the outer lambda
     for fx in (
         FreeMotion(),
         ToolInsertion(axis=np.array([0.0, 0.0, -1.0]), entry_point_m=np.zeros(3)),
@@ -651,7 +652,7 @@ HOMING_RUN = [
 # ----------------------------------------------------------------------------- haptic interface (tracking and wall benches)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tracking_parts():
     from trocar.sim.haptic.tracking import TrackingConfig, make_tracking_bench
 

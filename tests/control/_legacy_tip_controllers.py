@@ -16,6 +16,7 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive, check_vector
 from trocar.instruments import FlexibleShaft, RigidShaft
 
+
 @dataclass(frozen=True)
 class TipControlInputs:
     """Inputs of one controller update (all m, world frame).

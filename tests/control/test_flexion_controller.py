@@ -1,6 +1,5 @@
 """FlexionTipController: the four variants of Fig. 3, eq. (1)-(2), and its fallbacks and holds."""
 
-import math
 
 import numpy as np
 import pytest
@@ -8,7 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trocar.control import JacobianTipController, TipControlInputs
-from trocar.control.flexion import FALLBACKS, VARIANTS, FlexionControlInputs, FlexionTipController, controller_for_variant
+from trocar.control.flexion import (
+    FALLBACKS,
+    VARIANTS,
+    FlexionControlInputs,
+    FlexionTipController,
+    controller_for_variant,
+)
 from trocar.errors import ValidationError
 from trocar.instruments import FlexibleShaft, RigidShaft, flexural_rigidity
 from trocar.instruments.elastica import elastica_measurements, solve_elastica
@@ -111,7 +116,7 @@ def test_transpose_method_converges_on_the_rigid_shaft():
     target = rigid.tip_position(P_WRIST, P_PORT) + np.array([0.004, -0.006, 0.003])
     c = FlexionTipController(L, EI, method="transpose", gain=1.0, max_wrist_step_m=1e-3)
     p_w = P_WRIST.copy()
-    for k in range(1000):
+    for _ in range(1000):
         p_w = c.step(0.0, FlexionControlInputs(target, p_w, None, P_PORT)).p_wrist_desired_world
     assert np.linalg.norm(rigid.tip_position(p_w, P_PORT) - target) < 1e-6
 

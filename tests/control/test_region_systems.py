@@ -6,7 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from trocar.control import ForbiddenRegionFixture, ForbiddenRegionSystem, RegionInputs, SurfacePatch, TrackedRegionInputs, TrackedSurfaceSystem
+from trocar.control import (
+    ForbiddenRegionFixture,
+    ForbiddenRegionSystem,
+    RegionInputs,
+    SurfacePatch,
+    TrackedRegionInputs,
+    TrackedSurfaceSystem,
+)
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 
 

@@ -180,7 +180,7 @@ def test_the_rigid_and_the_strict_controller_agree_on_finite_inputs():
     strict = JacobianTipController(RigidShaft(L), gain=0.7, max_wrist_step_m=2e-3)
     ctrl = TipController(RigidShaft(L), gain=0.7, max_wrist_step_m=2e-3, max_wrist_jump_m=1.0)
     rng = np.random.default_rng(3)
-    for k in range(500):
+    for _ in range(500):
         i = _rigid_case(rng)
         if not (np.all(np.isfinite(i.p_wrist_world)) and np.linalg.norm(i.p_port_world - i.p_wrist_world) > 1e-3):
             continue

@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trocar.devices.haptic import (
+    PAPER_LINK_LENGTHS,
     HapticInterface,
     JointLimits,
-    PAPER_LINK_LENGTHS,
     rotation_condition_number,
     rotation_singular_values,
     tool_axis,

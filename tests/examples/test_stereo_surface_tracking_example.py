@@ -19,7 +19,7 @@ def test_example_is_short_and_tracks_the_deforming_surface():
     out = res.stdout
     rows = re.findall(rf"^\| (\d+) \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \|$", out, flags=re.M)
     assert len(rows) == 30, out  # 1 s at 30 frames/s, one fit per frame
-    for _, _, _, rms, mx, dz_mm, zncc, held in (map(float, r) for r in rows):
+    for _, _, _, rms, mx, dz_mm, zncc, _held in (map(float, r) for r in rows):
         assert rms < 0.02  # sub-pixel on a clean smooth synthetic scene (docs/stereo.md: <= 0.1 px)
         assert mx < 0.2
         assert abs(dz_mm) < 0.05  # centre depth within 50 um of the truth at 0.12 m

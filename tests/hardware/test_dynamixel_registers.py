@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
 
 
 @pytest.mark.parametrize(

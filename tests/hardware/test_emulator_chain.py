@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
 from trocar.hardware.emulator import MX106Emulator
-from trocar.sim.homing.bench import TendonBenchConfig, TendonBench
+from trocar.sim.homing.bench import TendonBench, TendonBenchConfig
 
 
 def _bus(offsets_deg=(0.0, 10.0, -20.0)):

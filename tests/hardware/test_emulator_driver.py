@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from trocar.calibration.homing import CommunicationTimeoutError, HomingConfig
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
+from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
 from trocar.hardware.driver import (
     DynamixelCommError,
     DynamixelError,
@@ -17,10 +18,9 @@ from trocar.hardware.driver import (
     DynamixelTimeoutError,
     MX106Driver,
 )
-from trocar.devices.dynamixel import MX106
 from trocar.hardware.emulator import MX106Emulator
 from trocar.hardware.homing_run import LOG_HEADER, DriverServo, read_log, run_homing
-from trocar.sim.homing.bench import TendonBenchConfig, TendonBench, setup_config
+from trocar.sim.homing.bench import TendonBench, TendonBenchConfig, setup_config
 
 
 def _emu(**kw):

@@ -145,8 +145,9 @@ def _write_csv(path, log, names=None, drop=()):
 
 def _issue_log(tmp_path, **changes):
     """The issue's first log: trocar's CSV format, raw registers, 0.5 s at rest before the sweeps."""
-    import numpy as np
     from dataclasses import replace
+
+    import numpy as np
 
     G = _generator()
     spec = replace(G.SweepLogSpec(home_deg=180.0, half_width_deg=53.3, level_a=(0.62, 0.7),

@@ -1,9 +1,8 @@
 """Protocol 2.0 packet codec against the e-Manual examples and dynamixel-sdk's own code."""
 
+from dynamixel_sdk import PacketHandler
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from dynamixel_sdk import PacketHandler
 
 from trocar.hardware import _protocol2 as p2
 

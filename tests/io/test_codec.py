@@ -1,18 +1,35 @@
 """OpenIGTLink codec: CRC-64 against its definition and pyigtl's crcmod, every type round-trips and
 matches pyigtl's packing byte for byte where pyigtl packs it, and every rejection is named."""
 
-import os
 import struct
 
 import numpy as np
 import pytest
 
+from trocar.errors import TrocarError, ValidationError
 from trocar.io.igtl import (
-    CrcError, FramingError, HeaderError, Image, MalformedBodyError, Message, NonRigidTransformError, PointItem, Points,
-    PolyData, Position, Status, String, Transform, UnknownTypeError, crc64, crc64_reference, decode, encode, mesh_grid,
+    CrcError,
+    FramingError,
+    HeaderError,
+    Image,
+    MalformedBodyError,
+    Message,
+    NonRigidTransformError,
+    PointItem,
+    Points,
+    PolyData,
+    Position,
+    Status,
+    String,
+    Transform,
+    UnknownTypeError,
+    crc64,
+    crc64_reference,
+    decode,
+    encode,
+    mesh_grid,
 )
 from trocar.io.igtl._header import timestamp_from_wire, timestamp_to_wire
-from trocar.errors import TrocarError, ValidationError
 
 pyigtl = pytest.importorskip("pyigtl")
 
@@ -65,7 +82,7 @@ def test_string_utf8_round_trip_and_pyigtl_ascii():
     m = decode(encode(Message("ControllerState", String(txt))))
     assert m.content.text == txt
     assert encode(Message("S", String("ENABLED"), 2.0)) == pyigtl.StringMessage("ENABLED", timestamp=2.0, device_name="S").pack()
-    with pytest.raises(Exception):  # pyigtl cannot send non-ASCII text (its encode_text catches the wrong error)
+    with pytest.raises(Exception):  # noqa: B017 -- whatever pyigtl raises; pyigtl cannot send non-ASCII text (its encode_text catches the wrong error)
         pyigtl.StringMessage(txt, device_name="S").pack()
 
 

@@ -10,7 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.io.igtl import IgtlClient, IgtlServer, Image, Message, PointItem, Points, PolyData, Position, Status, String, Transform
+from trocar.io.igtl import (
+    IgtlClient,
+    IgtlServer,
+    Image,
+    Message,
+    PointItem,
+    Points,
+    PolyData,
+    Position,
+    Status,
+    String,
+    Transform,
+)
 
 PEER = Path(os.environ.get("TROCAR_IGTL_PEER", Path(__file__).resolve().parents[2] / ".ci" / "build" / "igtl_peer"))
 pytestmark = pytest.mark.skipif(not os.access(PEER, os.X_OK), reason=f"C++ OpenIGTLink peer not built ({PEER}): run .ci/install-openigtlink.sh")

@@ -10,8 +10,22 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from trocar.io.igtl import (
-    FrameParser, FramingError, IgtlError, Image, Message, PointItem, Points, PolyData, Position, Status, String, Transform,
-    decode, decode_body, encode, unpack_header,
+    FrameParser,
+    FramingError,
+    IgtlError,
+    Image,
+    Message,
+    PointItem,
+    Points,
+    PolyData,
+    Position,
+    Status,
+    String,
+    Transform,
+    decode,
+    decode_body,
+    encode,
+    unpack_header,
 )
 
 _T = np.eye(4)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from trocar.io.igtl import IgtlClient, IgtlServer, Image, Message, String, Transform
+from trocar.io.igtl import IgtlClient, IgtlServer, Image, Message, Transform
 
 pyigtl = pytest.importorskip("pyigtl")
 

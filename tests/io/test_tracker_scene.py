@@ -9,7 +9,15 @@ import pytest
 
 from trocar.errors import ValidationError
 from trocar.geometry import Plane
-from trocar.io.igtl import IgtlScenePublisher, IgtlServer, IgtlTrackerSource, Message, Position, TrackerSample, Transform
+from trocar.io.igtl import (
+    IgtlScenePublisher,
+    IgtlServer,
+    IgtlTrackerSource,
+    Message,
+    Position,
+    TrackerSample,
+    Transform,
+)
 from trocar.io.igtl._tracker import ClockOffset, sample_status
 from trocar.perception import ToolKalmanFilter
 

@@ -11,7 +11,17 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.io.igtl import IgtlClient, IgtlServer, Message, String, Transform, dead_peer_timeout_s, encode, parse_connect, parse_serve
+from trocar.io.igtl import (
+    IgtlClient,
+    IgtlServer,
+    Message,
+    String,
+    Transform,
+    dead_peer_timeout_s,
+    encode,
+    parse_connect,
+    parse_serve,
+)
 
 
 def _T(x):

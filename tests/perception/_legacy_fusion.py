@@ -12,6 +12,8 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception import ToolKalmanFilter
+from trocar.sim.image_guided.tips import TipSourceConfig
+
 
 # ----------------------------------------------------------------------------- loop component
 @dataclass(frozen=True)

@@ -262,7 +262,7 @@ def test_out_of_sequence_vision_equals_in_order_processing(gate):
     res_ordered = {(t, kind): _deliver(ordered, t, kind, z).reason for t, kind, z in ev}
     res_late = {}
     checks = 0
-    for t_arr, t, kind, z in arrivals:
+    for _t_arr, t, kind, z in arrivals:
         res_late[(t, kind)] = _deliver(late, t, kind, z).reason
     # the final states agree, and so do the per-measurement outcomes
     ordered.predict(max(ordered.t_s, late.t_s))
@@ -282,7 +282,7 @@ def test_out_of_sequence_vision_equals_in_order_processing(gate):
         for t, kind, z in ev:
             if t + (latency if kind == "vision" else 0.0) <= t_cut:
                 _deliver(a, t, kind, z)
-        for t_arr, t, kind, z in arrivals[: cut + 1]:
+        for _t_arr, t, kind, z in arrivals[: cut + 1]:
             _deliver(b, t, kind, z)
         a.predict(max(a.t_s, b.t_s))
         b.predict(a.t_s)

@@ -74,7 +74,7 @@ def test_localises_tip_and_axis_from_a_perturbed_prediction(tracker_and_scene, b
     tr, P0, a0 = tracker_and_scene
     rng = np.random.default_rng(3)
     errs, angs = [], []
-    for i in range(25):
+    for _ in range(25):
         P = P0 + rng.uniform(-3e-3, 3e-3, 3) * [1, 1, 0.3]
         a = axis_from_angles(np.radians(-100 + rng.uniform(-15, 15)), np.radians(30 + rng.uniform(-5, 5)))
         img, _ = _view(backgrounds[0], P, a, rng=rng)

@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.perception import StereoPair, SurfaceTracker, SurfaceTrackerSystem, ToolPrediction, ToolTrackerSystem, TrackerInputs
+from trocar.perception import (
+    StereoPair,
+    SurfaceTracker,
+    ToolPrediction,
+    TrackerInputs,
+)
 from trocar.perception.tool_template import StereoTemplateTracker
 from trocar.system import ConstantSource, DiagramBuilder, SimulatedClock
 

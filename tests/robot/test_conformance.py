@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from _peers import FakeClock, IgtlRobotPeer, emulated_chain
 
-from trocar.errors import ValidationError
 from trocar.bench import (
     DynamixelRobot,
     IgtlRobot,
@@ -20,6 +19,7 @@ from trocar.bench import (
     RobotStateError,
     SimulatedWristRobot,
 )
+from trocar.errors import ValidationError
 
 Q_START = np.array([0.2, 0.1, -0.7])  # the example arm's start (rad from each joint's home)
 

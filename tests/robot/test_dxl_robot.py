@@ -9,9 +9,6 @@ import numpy as np
 import pytest
 from _peers import emulated_chain
 
-from trocar.calibration.homing import HomingConfig
-from trocar.errors import ValidationError
-from trocar.devices.dynamixel import MX106
 from trocar.bench import (
     DynamixelRobot,
     OperatingState,
@@ -19,6 +16,9 @@ from trocar.bench import (
     RobotStateError,
     open_robot,
 )
+from trocar.calibration.homing import HomingConfig
+from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
 from trocar.hardware.kinematics import EXAMPLE_ARM, ElbowArm, load_kinematics
 
 Q0 = np.array([0.2, 0.1, -0.7])

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from _peers import IgtlRobotPeer
 
+from trocar.bench import IgtlRobot, OperatingState, open_robot
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_axis_angle
-from trocar.bench import IgtlRobot, OperatingState, open_robot
 
 
 def _wait(cond, timeout_s=2.0):

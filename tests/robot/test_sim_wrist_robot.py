@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from _peers import FakeClock
 
-from trocar.errors import ValidationError
 from trocar.bench import OperatingState, SimulatedWristRobot
+from trocar.errors import ValidationError
 from trocar.sim._wrist import WristInputs, WristPDPlant
 
 

@@ -12,8 +12,7 @@ pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 
 pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support not installed (pip install 'trocar[mcap]')")
 
 from trocar.io.mcap import expected_counts, read_mcap
-from trocar.runner import export_run_mcap, mcap_entries
-from trocar.runner import read_trace, run_study
+from trocar.runner import export_run_mcap, mcap_entries, read_trace, run_study
 
 HERE = Path(__file__).resolve().parent
 TOY = "trocar_trace_toy:STUDY"

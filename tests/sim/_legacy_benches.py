@@ -17,7 +17,15 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, EMSample, RodAndSensors, SiliconeTarget, TrialLog, supervised_wrist_command
+from trocar.sim.flexion.bench import (
+    BenchConfig,
+    BenchGeometry,
+    EMSample,
+    RodAndSensors,
+    SiliconeTarget,
+    TrialLog,
+    supervised_wrist_command,
+)
 from trocar.sim.image_guided.bench import IG_CONTROLLERS, ImageGuidedConfig, ImageGuidedLog, loop_lag_s
 from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, track_surface_sequence
 from trocar.sim.image_guided.tips import TipFusion, VisionToolModel, kinematic_tip

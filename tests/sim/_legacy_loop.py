@@ -22,8 +22,9 @@ Example
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive

@@ -6,8 +6,21 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SensorFault, SiliconeTarget, run_flexion_trial
-from trocar.sim.flexion.operator import WILLIAMS_SQUARE_4, SubjectTraits, SyntheticSubject, controller_order, sample_traits
+from trocar.sim.flexion.bench import (
+    BenchConfig,
+    BenchGeometry,
+    RodAndSensors,
+    SensorFault,
+    SiliconeTarget,
+    run_flexion_trial,
+)
+from trocar.sim.flexion.operator import (
+    WILLIAMS_SQUARE_4,
+    SubjectTraits,
+    SyntheticSubject,
+    controller_order,
+    sample_traits,
+)
 
 CFG = BenchConfig()
 GEO = BenchGeometry.from_config(CFG)
@@ -140,7 +153,7 @@ def test_port_friction_sticks_then_slips_with_hysteresis():
     N = np.array([0.0, 0.05, 0.0])  # the port's normal force (normal to the rod along x)
     servo = np.array([-0.3, 0.0, 0.0])
     deltas, stuck = [], []
-    for k in range(12):  # toward the port (a decreases)
+    for _ in range(12):  # toward the port (a decreases)
         w = pf.wrist(servo, port)
         deltas.append(pf.delta_m)
         stuck.append(pf.sticking)
@@ -153,7 +166,7 @@ def test_port_friction_sticks_then_slips_with_hysteresis():
     # reverse: the rod stays stuck until the servo has moved back 20 um (from -10 um to +10 um)
     servo = servo - np.array([3e-6, 0.0, 0.0])
     back = []
-    for k in range(9):
+    for _ in range(9):
         servo = servo - np.array([3e-6, 0.0, 0.0])
         w = pf.wrist(servo, port)
         back.append((pf.delta_m, pf.sticking))

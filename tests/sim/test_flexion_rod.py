@@ -109,7 +109,7 @@ def test_convergence_guarantee_holds_under_rounding_sized_perturbations():
         rng = np.random.default_rng(seed)
 
         def ulps(x):
-            return np.asarray(x) * (1.0 + rng.uniform(-4.0, 4.0, 3) * np.finfo(float).eps)
+            return np.asarray(x) * (1.0 + rng.uniform(-4.0, 4.0, 3) * np.finfo(float).eps)  # noqa: B023 -- used in this iteration
 
         rod = DiscreteRod(L, EI, EA)
         w, p = ulps(w0), ulps(p0)

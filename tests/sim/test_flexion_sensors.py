@@ -7,7 +7,14 @@ import pytest
 
 from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
-from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, DistortionField, EMErrorModel, SensorErrors, draw_sensor_errors, fiducial_box
+from trocar.sim.flexion.sensors import (
+    REALISTIC_MINIBIRD,
+    DistortionField,
+    EMErrorModel,
+    SensorErrors,
+    draw_sensor_errors,
+    fiducial_box,
+)
 from trocar.studies import flexion as fx
 from trocar.studies.flexion import trial as fx_trial
 

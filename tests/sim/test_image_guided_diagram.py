@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.sim.image_guided import bench as IG
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.image_guided import bench as IG
 from trocar.sim.image_guided.tips import TipSourceConfig
 
 HERE = Path(__file__).resolve().parent

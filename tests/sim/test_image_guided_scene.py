@@ -5,7 +5,13 @@ import pytest
 
 from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSiliconeScene, BreathingSurface, CameraPose, track_surface_sequence
+from trocar.sim.image_guided.scene import (
+    BreathingSilicone,
+    BreathingSiliconeScene,
+    BreathingSurface,
+    CameraPose,
+    track_surface_sequence,
+)
 from trocar.sim.render.stereo_scenes import default_stereo_camera
 
 CFG = BenchConfig()

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
-from trocar.sim.homing.bench import REPORT_BASELINE_CURRENT_A, TendonBenchConfig, BenchServo, TendonBench, setup_config
+from trocar.errors import ValidationError
+from trocar.sim.homing.bench import REPORT_BASELINE_CURRENT_A, BenchServo, TendonBench, TendonBenchConfig, setup_config
 
 
 @pytest.mark.parametrize("sheath", ["straight", "half-sine", "sine"])

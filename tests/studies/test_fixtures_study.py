@@ -51,7 +51,7 @@ def test_summary_shape_and_fixture_reduces_error(quick_rows):
     for task, by_surface in summary.items():
         assert set(by_surface) == {"plane", "concave"}
         unit = "deg" if task == "alignment" else "mm"
-        for surface, by_cond in by_surface.items():
+        for by_cond in by_surface.values():
             assert set(by_cond) == {"fixture", "free"}
             for R in by_cond.values():
                 assert {f"mean_error_{unit}", f"final_error_{unit}", "settling_time_s"} <= set(R)

@@ -7,7 +7,16 @@ above them. Users import these names from :mod:`trocar.system`, which re-exports
 """
 
 from trocar._contract._leaf import EVENT, GeneratorSnapshot, LeafSystem, check_rate
-from trocar._contract._records import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
+from trocar._contract._records import (
+    Record,
+    all_finite,
+    check_finite,
+    freeze_array,
+    is_record_type,
+    record_fields,
+    records_equal,
+    type_fits,
+)
 
 __all__ = [
     "Record",

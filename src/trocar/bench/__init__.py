@@ -18,20 +18,20 @@ through a kinematics object such as :data:`trocar.hardware.kinematics.EXAMPLE_AR
 re-exported here. See ``docs/live.md``. The PyPI package named ``crtk`` is unrelated.
 """
 
+from trocar.bench._open import open_robot
 from trocar.hardware.dxl_robot import DynamixelRobot
 from trocar.io.igtl._robot import IgtlRobot
-from trocar.bench._open import open_robot
 from trocar.sim.robot import SimulatedWristRobot
 from trocar.system import (
-    MoveHandle,
-    Robot,
-    check_pose,
     JointState,
+    MoveHandle,
     OperatingState,
+    Robot,
     RobotCapabilityError,
     RobotError,
     RobotStateError,
     StampedPose,
+    check_pose,
 )
 
 __all__ = [

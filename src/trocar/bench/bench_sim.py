@@ -292,7 +292,7 @@ class WristPlantSystem(LeafSystem):
             n = MAX_PLANT_SUBSTEPS
         self.steps_done = max(self.steps_done, target)
         out = None
-        for k in range(max(0, n)):
+        for _ in range(max(0, n)):
             out = self.plant.step(t, self.setpoint)
         if out is not None:
             self.last = WristState(np.array(out.p_wrist_world, dtype=float), np.array(out.v_wrist_world, dtype=float))

@@ -56,8 +56,9 @@ Everything here is pure: no clock, no I/O, no randomness.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

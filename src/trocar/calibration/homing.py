@@ -40,11 +40,12 @@ with a confidence interval, lag correction where the data identify it).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Iterable, Sequence
 
 import numpy as np
 
+from trocar._contract import EVENT, LeafSystem, Record
 from trocar.calibration._homing_errors import (
     CommunicationTimeoutError,
     ContactBeforeMovementError,
@@ -59,7 +60,6 @@ from trocar.calibration._homing_errors import (
 )
 from trocar.calibration._sweep_log import LogAnalysis, SweepSegment, WallContact, analyse_log
 from trocar.errors import ValidationError
-from trocar._contract import EVENT, LeafSystem, Record
 
 __all__ = [
     "HomingError",

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array
+from trocar.errors import ValidationError
 
 __all__ = [
     "RigidRegistration",

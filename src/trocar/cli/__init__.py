@@ -29,7 +29,6 @@ def _root() -> None:
 
 
 from trocar.cli._demo import demo  # noqa: E402  (verbs register after the app exists)
-
 from trocar.cli._home import home  # noqa: E402
 from trocar.cli._reproduce import report, reproduce  # noqa: E402
 

@@ -36,8 +36,6 @@ def bench_sim(
     """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over OpenIGTLink."""
     import math
 
-    from trocar.geometry import check_choice
-    from trocar.io.igtl import IgtlServer, parse_serve
     from trocar.bench.bench_sim import (
         DROP_STYLES,
         SENSOR_MODELS,
@@ -46,6 +44,8 @@ def bench_sim(
         BenchSimOptions,
         parse_window,
     )
+    from trocar.geometry import check_choice
+    from trocar.io.igtl import IgtlServer, parse_serve
 
     host, port = parse_serve(serve)
     check_choice(surface, "--surface", SURFACES)

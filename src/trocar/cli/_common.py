@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 OUT_OPTION_HELP = "Run directory to write (manifest.json, summary.json, Parquet tables, figures)."
 SEED_OPTION_HELP = "Seed every random draw of the run derives from."

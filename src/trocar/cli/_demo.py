@@ -24,10 +24,9 @@ def demo(
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     from trocar.runner import RunDirectory
-    from trocar.sim.demo import DemoConfig, run_demo
+    from trocar.sim.demo import DemoConfig
 
     config = DemoConfig(dwell_s=dwell, gain=gain)
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=asdict(config), seed=seed, wait=wait)

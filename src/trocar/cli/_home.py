@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -35,26 +34,26 @@ def _print_result(res, json_out: bool, extra: str = "") -> None:
 
 
 def home(
-    port: Optional[str] = typer.Option(None, "--port", help="Serial port of the MX-106 bus, e.g. /dev/ttyUSB0."),
+    port: str | None = typer.Option(None, "--port", help="Serial port of the MX-106 bus, e.g. /dev/ttyUSB0."),
     dxl_id: int = typer.Option(1, "--id", help="Dynamixel id of the servo (0-252)."),
     baud: int = typer.Option(1_000_000, "--baud", help="Bus baud rate."),
-    method: Optional[str] = typer.Option(None, "--method", help="Homing method: baseline (the report's) or improved [default: improved; with --log, the method that recorded it]."),
+    method: str | None = typer.Option(None, "--method", help="Homing method: baseline (the report's) or improved [default: improved; with --log, the method that recorded it]."),
     emulate: bool = typer.Option(False, "--emulate", help="Home the emulated MX-106 test bed over a pseudo-terminal."),
     sheath: str = typer.Option("straight", "--sheath", help="Emulated sheath shape: straight, half-sine or sine."),
     contact: float = typer.Option(53.3, "--contact", help="Emulated contact angle (deg): 52.7, 53.3 or 53.9."),
-    log: Optional[Path] = typer.Option(None, "--log", help="Analyse a recorded CSV sweep log (any procedure; trocar's own logs are also replayed) instead of moving a servo."),
+    log: Path | None = typer.Option(None, "--log", help="Analyse a recorded CSV sweep log (any procedure; trocar's own logs are also replayed) instead of moving a servo."),
     json_out: bool = typer.Option(False, "--json", help='Print {"home_deg", "contact_deg", "method"} as JSON (with --log also the uncertainty and the replay).'),
     out: Path = typer.Option(Path("runs/home"), "--out", help="Run directory: manifest.json, summary.json and the CSV log (homing_log.csv)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the emulated test bed (start position, noise)."),
-    goal_current: Optional[float] = typer.Option(None, "--goal-current",
+    goal_current: float | None = typer.Option(None, "--goal-current",
                                                  help="Goal Current cap and contact current I_c (A); default 1.2 on "
                                                       "hardware, the report's value of the sheath when emulated."),
-    columns: Optional[str] = typer.Option(None, "--columns",
+    columns: str | None = typer.Option(None, "--columns",
                                           help="With --log: map the log's column names, e.g. "
                                                "time_s=t,present_position=pos,present_current=cur,goal_position=goal."),
     units: str = typer.Option("raw", "--units", help="With --log: raw (register ticks and 3.36 mA units) or si "
                                                      "(degrees and amperes)."),
-    sample_period: Optional[float] = typer.Option(None, "--sample-period",
+    sample_period: float | None = typer.Option(None, "--sample-period",
                                                   help="With --log: sample period (s) of a log without time_s."),
     current_sign: str = typer.Option("auto", "--current-sign",
                                      help="With --log: sign of the current that drives toward + positions: auto, +1 "

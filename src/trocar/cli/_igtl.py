@@ -13,7 +13,6 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -46,7 +45,7 @@ def _until_interrupted():
             signal.signal(s, h)
 
 
-def _check_duration(duration: Optional[float], name: str = "--duration") -> None:
+def _check_duration(duration: float | None, name: str = "--duration") -> None:
     if duration is not None and not duration > 0:
         raise ValidationError(f"Expected {name} > 0 s, got {duration}")
 
@@ -55,7 +54,7 @@ def _check_duration(duration: Optional[float], name: str = "--duration") -> None
 def record(
     address: str = typer.Argument(..., help=ADDRESS_HELP),
     out: Path = typer.Option(..., "--out", help=OUT_OPTION_HELP + " The stream goes to DIR/recording.mcap."),
-    duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
+    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
     max_body_mb: float = typer.Option(64.0, "--max-body-mb", help="Largest message body accepted (MiB); a larger one closes the connection."),
 ) -> None:
     """Record every message of a stream, with its receive time, into DIR/recording.mcap (Ctrl-C ends it)."""
@@ -127,7 +126,7 @@ def replay(
     serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given)."),
     speed: float = typer.Option(1.0, "--speed", help="Pace factor: 2 replays twice as fast."),
     clients: int = typer.Option(0, "--clients", help="Exit after serving this many clients the whole recording [default: 0, until Ctrl-C]."),
-    allow: Optional[list[str]] = typer.Option(None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."),
+    allow: list[str] | None = typer.Option(None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."),
 ) -> None:
     """Serve a recording to each client that connects, in order, at the recorded pace times --speed."""
     from trocar.io.igtl import IgtlServer, parse_serve
@@ -175,7 +174,7 @@ def replay(
 def monitor(
     address: str = typer.Argument(..., help=ADDRESS_HELP),
     interval: float = typer.Option(1.0, "--interval", help="Seconds between tables (and the rate window)."),
-    duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
+    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON line per interval instead of a table."),
 ) -> None:
     """List the devices of a live stream: types, counts, rates, last sender timestamps, rejections."""

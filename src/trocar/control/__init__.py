@@ -3,10 +3,30 @@ the forbidden-region fixture, the safety monitor, and (submodule ``fixtures``) g
 fixtures of Hager et al."""
 
 from trocar.control._damped import DampedSolution, damped_least_squares, damped_least_squares3
-from trocar.control._tip_controller import JacobianTipController, TipControlInputs, TipControlOutputs, TipStepParameters, TipUpdate, limit_step, tip_update
+from trocar.control._region_systems import (
+    ForbiddenRegionSystem,
+    RegionInputs,
+    RegionOutputs,
+    SurfacePatch,
+    TrackedRegionInputs,
+    TrackedSurfaceSystem,
+)
+from trocar.control._tip_controller import (
+    JacobianTipController,
+    TipControlInputs,
+    TipControlOutputs,
+    TipStepParameters,
+    TipUpdate,
+    limit_step,
+    tip_update,
+)
 from trocar.control._tip_system import TipController, TipControllerInputs, TipControllerOutputs
-from trocar.control.flexion import FlexionControlInputs, FlexionControlOutputs, FlexionTipController, controller_for_variant
-from trocar.control._region_systems import ForbiddenRegionSystem, RegionInputs, RegionOutputs, SurfacePatch, TrackedRegionInputs, TrackedSurfaceSystem
+from trocar.control.flexion import (
+    FlexionControlInputs,
+    FlexionControlOutputs,
+    FlexionTipController,
+    controller_for_variant,
+)
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyInputs, SafetyMonitor, SafetyOutputs, SafetyState
 

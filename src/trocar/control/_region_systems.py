@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import LeafSystem, Record, check_rate
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.errors import ValidationError
-from trocar._contract import LeafSystem, Record, check_rate
 
 __all__ = ["RegionInputs", "RegionOutputs", "SurfacePatch", "TrackedRegionInputs", "ForbiddenRegionSystem", "TrackedSurfaceSystem"]
 

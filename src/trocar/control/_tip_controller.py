@@ -25,10 +25,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from trocar._validation import check_choice, check_positive, check_vector
 from trocar.control._damped import damped_least_squares3
 from trocar.errors import ValidationError
-from trocar._validation import check_choice, check_positive, check_vector
-from trocar.instruments import InstrumentModel, RigidShaft, ShaftMeasurement
+from trocar.instruments import InstrumentModel, ShaftMeasurement
 
 __all__ = [
     "TipControlInputs",

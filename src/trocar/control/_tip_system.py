@@ -45,11 +45,11 @@ from typing import Literal
 
 import numpy as np
 
+from trocar._contract import EVENT, LeafSystem, Record, check_rate
+from trocar._validation import check_choice, check_positive
 from trocar.control._tip_controller import TipStepParameters, tip_update
 from trocar.errors import ValidationError
-from trocar._validation import check_choice, check_positive
 from trocar.instruments import InstrumentModel, RigidShaft, ShaftMeasurement
-from trocar._contract import EVENT, LeafSystem, Record, check_rate
 
 __all__ = ["TipControllerInputs", "TipControllerOutputs", "TipController", "FALLBACKS"]
 

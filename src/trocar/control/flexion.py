@@ -31,11 +31,11 @@ from __future__ import annotations
 
 from typing import Literal
 
+from trocar._contract import EVENT
+from trocar._validation import check_choice, check_positive
 from trocar.control._tip_system import FALLBACKS, TipController, TipControllerInputs, TipControllerOutputs
 from trocar.errors import ValidationError
-from trocar._validation import check_choice, check_positive
 from trocar.instruments import FlexedShaftModel, FlexibleShaft, RigidShaft
-from trocar._contract import EVENT
 
 __all__ = [
     "FlexionControlInputs",

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.geometry import Plane, clamp_to_half_space
 from trocar._validation import check_positive, check_unit_vector, check_vector
+from trocar.geometry import Plane, clamp_to_half_space
 
 __all__ = ["ForbiddenRegionFixture", "FixtureOutput"]
 
@@ -59,7 +59,7 @@ class ForbiddenRegionFixture:
         self._offset = float(plane.offset)
 
     @classmethod
-    def below_surface(cls, surface_point, surface_normal, depth_m: float) -> "ForbiddenRegionFixture":
+    def below_surface(cls, surface_point, surface_normal, depth_m: float) -> ForbiddenRegionFixture:
         """The wall ``depth_m`` beneath a surface through ``surface_point`` with outward unit ``surface_normal``.
 
         The paper's wall is 6 mm beneath the silicone surface (``depth_m = 0.006``).

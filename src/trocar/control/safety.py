@@ -30,9 +30,9 @@ from enum import Enum
 
 import numpy as np
 
-from trocar.errors import ValidationError
-from trocar._validation import check_positive, check_vector
 from trocar._contract import EVENT, LeafSystem, Record, check_rate
+from trocar._validation import check_positive, check_vector
+from trocar.errors import ValidationError
 
 __all__ = ["SafetyState", "SafetyInputs", "SafetyOutputs", "SafetyMonitor", "EVENTS"]
 

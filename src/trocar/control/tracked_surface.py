@@ -28,10 +28,10 @@ import math
 
 import numpy as np
 
+from trocar._validation import check_positive, check_unit_vector, check_vector
 from trocar.control.forbidden_region import FixtureOutput, ForbiddenRegionFixture
 from trocar.errors import ValidationError
 from trocar.geometry import Plane
-from trocar._validation import check_positive, check_unit_vector, check_vector
 
 __all__ = ["fit_tangent_plane", "TrackedSurfaceFixture", "TrackedDepthGuidance", "MODES", "LEAD_MODES"]
 

@@ -39,7 +39,7 @@ class Plane:
         object.__setattr__(self, "offset", float(check_array(self.offset, "offset", ())))
 
     @classmethod
-    def from_point_normal(cls, point, normal) -> "Plane":
+    def from_point_normal(cls, point, normal) -> Plane:
         """Plane through ``point`` (shape (3,), m) with unit ``normal``."""
         p = check_vector(point, "point")
         n = check_unit_vector(normal, "normal")
@@ -50,7 +50,7 @@ class Plane:
         """The point of the plane closest to the origin."""
         return self.normal * self.offset
 
-    def shifted(self, distance_m: float) -> "Plane":
+    def shifted(self, distance_m: float) -> Plane:
         """The parallel plane moved by ``distance_m`` along the normal."""
         return Plane(self.normal, self.offset + float(distance_m))
 

@@ -18,9 +18,9 @@ host stops sending, by each servo's bus watchdog (it stops the motor).
 from __future__ import annotations
 
 from trocar._optional import require
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
 
 __all__ = ["STATE_LENGTH", "STATE_START", "ChainJointServo", "DynamixelChain"]
 

@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 
 from trocar._optional import require
-from trocar.errors import TrocarError, ValidationError
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106, RegisterItem
+from trocar.errors import TrocarError, ValidationError
 
 __all__ = [
     "DynamixelError",
@@ -165,7 +165,7 @@ class MX106Driver:
             return None
 
     # ------------------------------------------------------------------ public API
-    def connect(self) -> "MX106Driver":
+    def connect(self) -> MX106Driver:
         """Open the port, ping the servo, check the model; returns self."""
         sdk = _sdk()
         port = sdk.PortHandler(self.port)
@@ -318,7 +318,7 @@ class MX106Driver:
         self.torque_off(best_effort=True)
         self._close_port()
 
-    def __enter__(self) -> "MX106Driver":
+    def __enter__(self) -> MX106Driver:
         if self._port is None:
             self.connect()
         return self

@@ -24,11 +24,12 @@ import math
 
 import numpy as np
 
-from trocar.errors import ValidationError
-from trocar.geometry import check_positive
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
+from trocar.geometry import check_positive
 from trocar.hardware._dxl_chain import ChainJointServo, DynamixelChain
+from trocar.hardware.kinematics import check_kinematics, load_kinematics
 from trocar.system._robot import Robot
 from trocar.system._robot_values import (
     JointState,
@@ -36,7 +37,6 @@ from trocar.system._robot_values import (
     RobotError,
     StampedPose,
 )
-from trocar.hardware.kinematics import check_kinematics, load_kinematics
 
 __all__ = ["DynamixelRobot"]
 

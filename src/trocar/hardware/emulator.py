@@ -38,10 +38,10 @@ import tty
 
 import numpy as np
 
-from trocar.errors import ValidationError
-from trocar.hardware import _protocol2 as p2
 from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
+from trocar.errors import ValidationError
+from trocar.hardware import _protocol2 as p2
 
 __all__ = ["MX106Emulator"]
 
@@ -99,7 +99,7 @@ class MX106Emulator:
         self._devices: list[MX106Emulator] = [self]  # the servos behind this bus (the first is self)
         self._bus: MX106Emulator = self
 
-    def add_servo(self, bench, dxl_id: int, **kwargs) -> "MX106Emulator":
+    def add_servo(self, bench, dxl_id: int, **kwargs) -> MX106Emulator:
         """Another MX-106 with id ``dxl_id`` on this emulator's bus (same pseudo-terminal), backed by
         ``bench``; ``kwargs`` as the constructor's (mode defaults to this bus's). Returns the new servo
         (its fault-injection attributes work per servo). Add servos before or while serving."""
@@ -114,7 +114,7 @@ class MX106Emulator:
         return dev
 
     @property
-    def servos(self) -> list["MX106Emulator"]:
+    def servos(self) -> list[MX106Emulator]:
         """Every servo on this bus, the first emulator first."""
         return list(self._bus._devices)
 
@@ -327,7 +327,7 @@ class MX106Emulator:
                     except OSError:
                         return
 
-    def start(self) -> "MX106Emulator":
+    def start(self) -> MX106Emulator:
         """Open the pty and start serving; returns self (``port_name`` is then set)."""
         if self._thread is not None:
             return self
@@ -360,7 +360,7 @@ class MX106Emulator:
                 pass
         self._master = self._slave = None
 
-    def __enter__(self) -> "MX106Emulator":
+    def __enter__(self) -> MX106Emulator:
         return self.start()
 
     def __exit__(self, *exc) -> None:

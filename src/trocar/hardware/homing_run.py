@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from trocar._validation import check_positive
 from trocar.calibration.homing import (
     CommunicationTimeoutError,
     HomingCommand,
@@ -38,9 +39,8 @@ from trocar.calibration.homing import (
     HomingStateMachine,
     ServoCommandInputs,
 )
-from trocar.errors import ValidationError
-from trocar._validation import check_positive
 from trocar.devices import dynamixel as dx
+from trocar.errors import ValidationError
 from trocar.system import (
     EVENT,
     Diagram,
@@ -79,8 +79,8 @@ class DriverServo:
         if self.hardware_check_every and self._reads % self.hardware_check_every == 0:
             status = self.driver.hardware_error_status()  # sync reads do not surface the alert bit
             if status:
-                from trocar.hardware.driver import DynamixelHardwareError
                 from trocar.devices.dynamixel import describe_hardware_error
+                from trocar.hardware.driver import DynamixelHardwareError
 
                 raise DynamixelHardwareError(
                     f"servo id {self.driver.dxl_id} on {self.driver.port} reports Hardware Error Status "

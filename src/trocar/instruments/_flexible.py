@@ -31,8 +31,8 @@ from typing import Literal
 import numba
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_in_range, check_positive, check_vector
+from trocar.errors import ValidationError
 from trocar.instruments._cantilever import PHI0_MAX_RAD, cantilever_table
 
 __all__ = [

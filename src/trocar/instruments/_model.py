@@ -28,8 +28,8 @@ from typing import ClassVar, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_choice, check_positive
+from trocar.errors import ValidationError
 from trocar.instruments._flexible import FlexibleShaft
 
 __all__ = ["ShaftMeasurement", "ShaftFit", "InstrumentModel", "InstrumentFitError", "FlexedShaftModel"]

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive, check_vector
+from trocar.errors import ValidationError
 
 if TYPE_CHECKING:
     from trocar.instruments._model import ShaftFit, ShaftMeasurement
@@ -99,7 +99,7 @@ class RigidShaft:
         x, y, z = p_w.tolist()
         return np.array([x + k * dx, y + k * dy, z + k * dz]), J, n
 
-    def tip_and_jacobian_from(self, measurement: "ShaftMeasurement") -> "ShaftFit":
+    def tip_and_jacobian_from(self, measurement: ShaftMeasurement) -> ShaftFit:
         """Instrument-model protocol: eq. (4) tip and eq. (3) Jacobian from the measured wrist and
         the known port (other measurements unused); ``port_distance_m`` is the wrist-to-port distance
         ``a = |p_p - p_w|`` (the straight rod's port arclength)."""

@@ -35,8 +35,8 @@ from typing import Literal
 import numpy as np
 from scipy.integrate import solve_bvp
 
-from trocar.errors import TrocarError, ValidationError
 from trocar._validation import check_positive, check_rotation_matrix, check_vector
+from trocar.errors import TrocarError, ValidationError
 
 __all__ = [
     "ElasticaSolution",

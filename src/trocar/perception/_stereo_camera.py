@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar._optional import require
-from trocar.errors import ValidationError
 from trocar._validation import check_array, check_positive, check_rotation_matrix
+from trocar.errors import ValidationError
 
 __all__ = [
     "StereoCamera",

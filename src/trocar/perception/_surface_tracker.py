@@ -445,7 +445,7 @@ class SurfaceTracker:
         sums = None
         it = 0
         converged = False
-        for it in range(1, self.iterations + 1):
+        for it in range(1, self.iterations + 1):  # noqa: B007 -- the count is returned
             if self.reference:
                 sums = _warp_terms(Rz, Lz, Lx, lev.rows, lev.cols, lev.disparity(P), lev.wts, mode, lev.c, lev.b)
                 nv = sums[4]

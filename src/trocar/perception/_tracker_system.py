@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_rate
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
-from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_rate
 
 __all__ = ["StereoPair", "ToolPrediction", "TrackerInputs", "SurfaceTrackerOutputs", "ToolTrackerOutputs", "SurfaceTrackerSystem", "ToolTrackerSystem"]
 

@@ -68,9 +68,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from trocar.errors import ValidationError
-from trocar._validation import check_array, check_positive
 from trocar._contract import EVENT, LeafSystem, Record, check_rate
+from trocar._validation import check_array, check_positive
+from trocar.errors import ValidationError
 
 __all__ = [
     "ToolKalmanFilter",

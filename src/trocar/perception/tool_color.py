@@ -38,8 +38,8 @@ import numpy as np
 from numba import njit
 
 from trocar._optional import require
-from trocar.errors import ValidationError
 from trocar._validation import check_array, check_positive
+from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
 
 __all__ = [
@@ -65,7 +65,7 @@ class GaussianColourModel:
     cov: np.ndarray
 
     @classmethod
-    def fit(cls, pixels, name: str = "pixels", ridge: float = 1.0) -> "GaussianColourModel":
+    def fit(cls, pixels, name: str = "pixels", ridge: float = 1.0) -> GaussianColourModel:
         """Maximum-likelihood model of ``pixels`` (N, 3) with a ``ridge`` (grey levels^2) on the
         diagonal (quantisation and noise floor) so a flat colour stays invertible."""
         p = np.asarray(pixels, dtype=np.float64).reshape(-1, 3) if np.size(pixels) else np.empty((0, 3))
@@ -380,7 +380,7 @@ class ColourToolTracker:
             raise ValidationError(f"Expected {name} of dtype uint8 or float32, got {image.dtype}")
         return image
 
-    def init(self, image, selection, tip_uv, angle_rad: float) -> "ColourToolTracker":
+    def init(self, image, selection, tip_uv, angle_rad: float) -> ColourToolTracker:
         """Build the colour models from a first-frame selection and store the reference.
 
         Parameters
@@ -500,7 +500,7 @@ class StereoColourTracker:
         self.left = ColourToolTracker(**tracker_kw)
         self.right = ColourToolTracker(**tracker_kw)
 
-    def init(self, left, right, sel_left, sel_right, tip_left, angle_left, tip_right, angle_right) -> "StereoColourTracker":
+    def init(self, left, right, sel_left, sel_right, tip_left, angle_left, tip_right, angle_right) -> StereoColourTracker:
         self.left.init(left, sel_left, tip_left, angle_left)
         self.right.init(right, sel_right, tip_right, angle_right)
         return self

@@ -34,8 +34,8 @@ import numpy as np
 from numba import njit
 
 from trocar._optional import require
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
+from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
 from trocar.perception.tool_color import ImageToolEstimate, StereoToolEstimate, stereo_estimate
 

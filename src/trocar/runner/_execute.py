@@ -13,17 +13,18 @@ worker, and the trace comes back pickled with the result (a dict of numpy arrays
 from __future__ import annotations
 
 import collections
-import queue as _queue
 import math
 import multiprocessing as mp
 import os
+import queue as _queue
 import signal
 import threading
 import time
 import traceback
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from multiprocessing.connection import wait as wait_connections
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 

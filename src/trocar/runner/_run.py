@@ -27,9 +27,10 @@ import os
 import shlex
 import sys
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from trocar._optional import available, missing_extra, require
 from trocar.errors import ValidationError
@@ -37,7 +38,7 @@ from trocar.runner._execute import run_in_pool, run_in_process, run_on_dask
 from trocar.runner._grid import Trial, expand_grid
 from trocar.runner._registry import get_study, study_reference
 from trocar.runner._report import write_report
-from trocar.runner._rundir import META_COLUMNS, RunDirectory, RunDirectoryLock, load_rows, rows_from_table, to_jsonable
+from trocar.runner._rundir import RunDirectory, RunDirectoryLock, rows_from_table, to_jsonable
 from trocar.runner._study import Study
 
 __all__ = ["StudyRun", "run_study", "EXECUTORS", "parse_trial_selection"]
@@ -457,7 +458,14 @@ class _Progress:
         self.enabled = enabled
         self.failed = 0
         if enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             self._progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), transient=False)
             self._task = self._progress.add_task(title, total=total, completed=done, failed=0)

@@ -28,10 +28,11 @@ import os
 import platform
 import sys
 import time
-from datetime import datetime, timezone
+from collections.abc import Mapping
+from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -196,7 +197,7 @@ def read_trace(path):
 
 
 def _now_iso() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _cpu_model() -> str | None:
@@ -326,7 +327,7 @@ class RunDirectoryLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> "RunDirectoryLock":
+    def __enter__(self) -> RunDirectoryLock:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -26,8 +26,9 @@ processes and on Dask workers, which look the study up by name).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +95,7 @@ class Trace:
         return int(self.columns["t_s"].shape[0])
 
     @classmethod
-    def from_arrays(cls, scene: dict, arrays: Mapping[str, Any]) -> "Trace":
+    def from_arrays(cls, scene: dict, arrays: Mapping[str, Any]) -> Trace:
         """A trace from per-tick arrays: ``(K, 3)`` arrays become ``<name>_x/_y/_z`` float columns, object
         arrays (strings, enums) fixed-width strings, ``None`` entries are left out (a column the loop does not log)."""
         cols: dict[str, np.ndarray] = {}

@@ -25,12 +25,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._validation import check_points, check_positive, check_vector
 from trocar.control import JacobianTipController, TipControlInputs, TipControlOutputs
 from trocar.errors import ValidationError
-from trocar._validation import check_points, check_positive, check_vector
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant, WristSensor
-from trocar.system import Diagram, DiagramBuilder, FunctionSource, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, check_finite, record_fields
+from trocar.system import (
+    Diagram,
+    DiagramBuilder,
+    FunctionSource,
+    GeneratorSnapshot,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    check_finite,
+    record_fields,
+)
 
 __all__ = [
     "DemoConfig",

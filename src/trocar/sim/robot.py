@@ -18,9 +18,9 @@ import math
 import numpy as np
 
 from trocar.geometry import check_positive, check_vector
+from trocar.sim._wrist import WristInputs, WristPDPlant
 from trocar.system._robot import Robot
 from trocar.system._robot_values import JointState, StampedPose
-from trocar.sim._wrist import WristInputs, WristPDPlant
 
 __all__ = ["SimulatedWristRobot"]
 

@@ -17,14 +17,33 @@
 See ``docs/architecture.md`` for the contract in full and a diagram walked through.
 """
 
+from trocar._contract import (
+    EVENT,
+    GeneratorSnapshot,
+    LeafSystem,
+    Record,
+    all_finite,
+    check_finite,
+    check_rate,
+    freeze_array,
+    is_record_type,
+    record_fields,
+    records_equal,
+    type_fits,
+)
 from trocar.system._diagram import FRAME_AND_UNIT_TOKENS, Diagram, DiagramBuilder, WiringError
 from trocar.system._executor import Executor, PeriodicSchedule, SimulatedClock
 from trocar.system._realtime import TIMING_KEYS, RealTimeExecutor, read_steal_ticks
-from trocar._contract import Record, all_finite, check_finite, freeze_array, is_record_type, record_fields, records_equal, type_fits
-from trocar.system._robot import MoveHandle, Robot, check_pose
-from trocar.system._robot_values import JointState, OperatingState, RobotCapabilityError, RobotError, RobotStateError, StampedPose
 from trocar.system._recorder import ConstantSource, ExternalSource, FunctionSource, NoOutputs, Recorder
-from trocar._contract import EVENT, GeneratorSnapshot, LeafSystem, check_rate
+from trocar.system._robot import MoveHandle, Robot, check_pose
+from trocar.system._robot_values import (
+    JointState,
+    OperatingState,
+    RobotCapabilityError,
+    RobotError,
+    RobotStateError,
+    StampedPose,
+)
 
 __all__ = [
     "Robot",

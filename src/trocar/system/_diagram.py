@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from trocar.errors import ValidationError
-from trocar._contract._records import freeze_array, is_record_type, record_fields, type_fits, type_name, value_fits
 from trocar._contract._leaf import GeneratorSnapshot, LeafSystem, check_rate
+from trocar._contract._records import freeze_array, is_record_type, record_fields, type_fits, type_name, value_fits
+from trocar.errors import ValidationError
 
 __all__ = ["DiagramBuilder", "Diagram", "WiringError", "FRAME_AND_UNIT_TOKENS"]
 
@@ -150,7 +150,7 @@ class DiagramBuilder:
             out += [(_Link(s, f, d, f), how) for f in names]
         return out
 
-    def build(self) -> "Diagram":
+    def build(self) -> Diagram:
         """Check every connection and return the diagram (raises :class:`WiringError`)."""
         links = self._links + self._expand_by_name()
         driven: dict[tuple[str, str], str] = {}

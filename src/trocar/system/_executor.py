@@ -20,10 +20,11 @@ steps the due and the pending systems in the same order.
 from __future__ import annotations
 
 import math
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
+from trocar.errors import ValidationError
 from trocar.system._diagram import Diagram
 
 __all__ = ["Executor", "PeriodicSchedule", "SimulatedClock"]

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
-from trocar.errors import ValidationError
-from trocar._contract._records import Record
 from trocar._contract._leaf import EVENT, LeafSystem, check_rate
+from trocar._contract._records import Record
+from trocar.errors import ValidationError
 
 __all__ = ["Recorder", "NoOutputs", "ConstantSource", "FunctionSource", "ExternalSource"]
 

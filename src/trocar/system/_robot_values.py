@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import TrocarError
 from trocar._contract import Record
+from trocar.errors import TrocarError
 
 __all__ = ["JointState", "OperatingState", "RobotCapabilityError", "RobotError", "RobotStateError", "StampedPose"]
 

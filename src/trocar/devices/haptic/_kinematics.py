@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar.errors import SingularJacobianError, ValidationError
 from trocar._validation import check_array, check_positive
+from trocar.errors import SingularJacobianError, ValidationError
 
 __all__ = [
     "HapticInterface",
@@ -82,7 +82,7 @@ class LinkLengths:
         return np.array([self.l1, self.l2, self.l3, self.l4, self.l5])
 
     @classmethod
-    def from_array(cls, values) -> "LinkLengths":
+    def from_array(cls, values) -> LinkLengths:
         v = check_array(values, "link_lengths", (5,))
         return cls(*(float(x) for x in v))
 

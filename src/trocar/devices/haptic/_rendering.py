@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array
 from trocar.devices.haptic._kinematics import HapticInterface
+from trocar.errors import ValidationError
 
 __all__ = ["RenderedWrench", "joint_torques_from_wrench", "render_wrench"]
 

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array, check_positive
 from trocar.devices.haptic._kinematics import LinkLengths
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
+from trocar.errors import ValidationError
 
 __all__ = ["CollisionModel", "INITIAL_LINK_LENGTHS", "binding_constraint", "design_margins", "sampled_design_margins", "synthesis_cost", "SynthesisResult", "synthesize"]
 

@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
 from trocar.devices.haptic._kinematics import DEFAULT_TRANSMISSION_RATIO, _k_entries
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
+from trocar.errors import ValidationError
 
 __all__ = [
     "GRAVITY_ALLOWANCE",

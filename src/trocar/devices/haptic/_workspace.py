@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
 from trocar.devices.haptic._kinematics import (
     HapticInterface,
@@ -14,6 +13,7 @@ from trocar.devices.haptic._kinematics import (
     rotation_jacobian_det,
     tool_axis,
 )
+from trocar.errors import ValidationError
 
 __all__ = ["DesiredWorkspace", "ConditionMap", "condition_number_map", "singular_points_inside", "max_condition_by_shape", "TABLE1_WORKSPACE"]
 

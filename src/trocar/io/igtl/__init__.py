@@ -13,7 +13,17 @@ what 3D Slicer shows, how to connect PLUS and Slicer.
 from trocar.io.igtl._address import DEFAULT_PORT, parse_connect, parse_serve
 from trocar.io.igtl._client import IgtlClient
 from trocar.io.igtl._codec import CONTENT_TYPES, DEFAULT_MAX_BODY_BYTES, Message, decode, decode_body, encode
-from trocar.io.igtl._content import DEFAULT_RIGID_ATOL, STATUS_CODES, PointItem, Points, Position, RawContent, Status, String, Transform
+from trocar.io.igtl._content import (
+    DEFAULT_RIGID_ATOL,
+    STATUS_CODES,
+    PointItem,
+    Points,
+    Position,
+    RawContent,
+    Status,
+    String,
+    Transform,
+)
 from trocar.io.igtl._crc import crc64, crc64_reference
 from trocar.io.igtl._endpoint import Connection, Endpoint, Received, dead_peer_timeout_s
 from trocar.io.igtl._errors import (
@@ -30,10 +40,9 @@ from trocar.io.igtl._framing import Frame, FrameParser
 from trocar.io.igtl._header import HEADER_SIZE, Header, unpack_header
 from trocar.io.igtl._image import Image
 from trocar.io.igtl._polydata import PolyData, mesh_grid
+from trocar.io.igtl._robot import IgtlRobot
 from trocar.io.igtl._scene import IgtlScenePublisher
 from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
-
-from trocar.io.igtl._robot import IgtlRobot
 
 __all__ = [
     "IgtlRobot",

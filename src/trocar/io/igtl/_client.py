@@ -13,8 +13,8 @@ import errno
 import socket
 import time
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
+from trocar.errors import ValidationError
 from trocar.io.igtl._endpoint import Endpoint
 
 __all__ = ["IgtlClient"]

@@ -17,7 +17,15 @@ from trocar.errors import ValidationError
 from trocar.io.igtl._content import DEFAULT_RIGID_ATOL, Points, Position, RawContent, Status, String, Transform
 from trocar.io.igtl._crc import crc64
 from trocar.io.igtl._errors import CrcError, FramingError, HeaderError, UnknownTypeError
-from trocar.io.igtl._header import EXTENDED_HEADER_SIZE, HEADER_SIZE, Header, pack_header, pack_metadata, split_v2_body, unpack_header
+from trocar.io.igtl._header import (
+    EXTENDED_HEADER_SIZE,
+    HEADER_SIZE,
+    Header,
+    pack_header,
+    pack_metadata,
+    split_v2_body,
+    unpack_header,
+)
 from trocar.io.igtl._image import Image
 from trocar.io.igtl._polydata import PolyData
 

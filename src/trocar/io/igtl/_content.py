@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array
+from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError, NonRigidTransformError
 from trocar.io.igtl._header import ENCODING_ASCII, ENCODING_UTF8
 
@@ -89,7 +89,7 @@ class Transform:
         return _F12.pack(*T[:3, 0], *T[:3, 1], *T[:3, 2], *T[:3, 3])
 
     @classmethod
-    def unpack(cls, content, rigid_atol: float | None = DEFAULT_RIGID_ATOL) -> "Transform":
+    def unpack(cls, content, rigid_atol: float | None = DEFAULT_RIGID_ATOL) -> Transform:
         """Decode and check: finite, and (unless ``rigid_atol`` is None) ``max |R^T R - I| <= rigid_atol``, det > 0."""
         _expect_size(content, 48, "TRANSFORM")
         v = np.frombuffer(content, dtype=">f4").astype(np.float64)
@@ -120,7 +120,7 @@ class Position:
         return struct.pack(">7f", *p, *q)
 
     @classmethod
-    def unpack(cls, content) -> "Position":
+    def unpack(cls, content) -> Position:
         n = len(content)
         if n not in (12, 24, 28):
             raise MalformedBodyError(f"Expected a 12-, 24- or 28-byte POSITION body, got {n} bytes")
@@ -167,7 +167,7 @@ class Points:
         return b"".join(out)
 
     @classmethod
-    def unpack(cls, content) -> "Points":
+    def unpack(cls, content) -> Points:
         if len(content) % _POINT.size:
             raise MalformedBodyError(f"Expected a POINT body of a multiple of {_POINT.size} bytes, got {len(content)}")
         items = []
@@ -195,7 +195,7 @@ class String:
         return struct.pack(">HH", ENCODING_ASCII if ascii_ else ENCODING_UTF8, len(raw)) + raw
 
     @classmethod
-    def unpack(cls, content) -> "String":
+    def unpack(cls, content) -> String:
         if len(content) < 4:
             raise MalformedBodyError(f"Expected a STRING body of at least 4 bytes, got {len(content)}")
         enc, n = struct.unpack_from(">HH", content, 0)
@@ -230,7 +230,7 @@ class Status:
         return _STATUS_HEAD.pack(int(self.code), int(self.subcode), _fixed(self.error_name, 20, "an error name")) + self.text.encode("utf-8") + b"\0"
 
     @classmethod
-    def unpack(cls, content) -> "Status":
+    def unpack(cls, content) -> Status:
         if len(content) < _STATUS_HEAD.size:
             raise MalformedBodyError(f"Expected a STATUS body of at least {_STATUS_HEAD.size} bytes, got {len(content)}")
         code, sub, name = _STATUS_HEAD.unpack_from(content, 0)

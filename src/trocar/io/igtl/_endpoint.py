@@ -24,8 +24,8 @@ import selectors
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from trocar._validation import check_positive
 from trocar.io.igtl._codec import DEFAULT_MAX_BODY_BYTES, Message, decode_body, encode
@@ -336,7 +336,7 @@ class Endpoint:
             self._inbox.clear()
         return out
 
-    def start(self) -> "Endpoint":
+    def start(self) -> Endpoint:
         """Run :meth:`pump` in a daemon thread until :meth:`close`."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=f"igtl-{type(self).__name__}", daemon=True)

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array
+from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError
 
 __all__ = ["Image", "SCALAR_TYPES"]
@@ -47,7 +47,7 @@ class Image:
     TYPE = "IMAGE"
 
     @classmethod
-    def from_array(cls, pixels, ijk_to_world=None, coordinate_system: str = "RAS") -> "Image":
+    def from_array(cls, pixels, ijk_to_world=None, coordinate_system: str = "RAS") -> Image:
         """From (rows, cols) grey, (rows, cols, components) colour, or (k, j, i, components) volume arrays."""
         a = np.asarray(pixels)
         if a.ndim == 2:
@@ -78,7 +78,7 @@ class Image:
         return head + np.ascontiguousarray(a).tobytes()
 
     @classmethod
-    def unpack(cls, content) -> "Image":
+    def unpack(cls, content) -> Image:
         if len(content) < _HEAD.size:
             raise MalformedBodyError(f"Expected an IMAGE body of at least {_HEAD.size} bytes, got {len(content)}")
         v = _HEAD.unpack_from(content, 0)

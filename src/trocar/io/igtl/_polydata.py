@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from trocar.errors import ValidationError
 from trocar._validation import check_array
+from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError
 
 __all__ = ["PolyData", "mesh_grid"]
@@ -59,7 +59,7 @@ class PolyData:
     TYPE = "POLYDATA"
 
     @classmethod
-    def from_triangles(cls, points, triangles) -> "PolyData":
+    def from_triangles(cls, points, triangles) -> PolyData:
         P = check_array(points, "points", (None, 3))
         tri = np.asarray(triangles)
         if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= len(P))):
@@ -90,7 +90,7 @@ class PolyData:
         return _HEAD.pack(*head) + P.astype(">f4").tobytes() + b"".join(arrays) + bytes(self.attributes_raw)
 
     @classmethod
-    def unpack(cls, content) -> "PolyData":
+    def unpack(cls, content) -> PolyData:
         n = len(content)
         if n < _HEAD.size:
             raise MalformedBodyError(f"Expected a POLYDATA body of at least {_HEAD.size} bytes, got {n}")

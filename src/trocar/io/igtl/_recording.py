@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from trocar._optional import available, require
-from trocar.errors import MissingExtraError, ValidationError
 from trocar._validation import check_positive
+from trocar.errors import MissingExtraError, ValidationError
 from trocar.io.igtl._header import Header
 
 __all__ = ["require_mcap", "RECORDING_NAME", "MESSAGE_ENCODING", "McapRecorder", "RecordedMessage", "read_recording", "ReplaySchedule", "StreamMonitor"]

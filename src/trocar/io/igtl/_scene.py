@@ -31,9 +31,9 @@ import time
 
 import numpy as np
 
+from trocar._validation import check_positive, check_transform, check_unit_vector, check_vector
 from trocar.errors import ValidationError
 from trocar.geometry import Plane
-from trocar._validation import check_positive, check_transform, check_unit_vector, check_vector
 from trocar.io.igtl._address import parse_connect
 from trocar.io.igtl._client import IgtlClient
 from trocar.io.igtl._codec import Message, encode

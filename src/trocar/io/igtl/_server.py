@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import ipaddress
 import socket
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 from trocar.errors import ValidationError
 from trocar.io.igtl._endpoint import Connection, Endpoint

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive, check_transform
+from trocar.errors import ValidationError
 from trocar.io.igtl._address import parse_connect
 from trocar.io.igtl._client import IgtlClient
 from trocar.io.igtl._codec import Message
@@ -64,7 +64,7 @@ class TrackerSample(Record):
     t_rx_s: float
 
     @classmethod
-    def none(cls, device: str) -> "TrackerSample":
+    def none(cls, device: str) -> TrackerSample:
         """"No sample yet" (``t_s = -inf``, invalid): an ExternalSource's initial output."""
         return cls(device, -math.inf, None, None, False, "NONE", 0.0, -math.inf)
 
@@ -141,7 +141,7 @@ class IgtlTrackerSource:
         self.latest: TrackerSample | None = None
 
     # ------------------------------------------------------------------ transport
-    def start(self) -> "IgtlTrackerSource":
+    def start(self) -> IgtlTrackerSource:
         """Receive in a background thread (otherwise call :meth:`pump` from the loop)."""
         self.client.start()
         return self

@@ -2,11 +2,27 @@
 :mod:`trocar.system` diagram: :mod:`~trocar.sim.cooperative.bench` wires and runs it, one module per
 block (operator, vision, robot, scene, controller)."""
 
-from trocar.sim.cooperative.bench import CooperativeBench, CooperativeResult, build_cooperative_diagram, cooperative_result, make_cooperative_bench, run_cooperative_task
+from trocar.sim.cooperative.bench import (
+    CooperativeBench,
+    CooperativeResult,
+    build_cooperative_diagram,
+    cooperative_result,
+    make_cooperative_bench,
+    run_cooperative_task,
+)
 from trocar.sim.cooperative.controller import ControllerInputs, ControllerOutputs, FixtureController
 from trocar.sim.cooperative.operator import OperatorInputs, OperatorOutputs, OperatorParams, SyntheticOperator
 from trocar.sim.cooperative.robot import AdmittanceRobot, HandleSensor, RobotInputs, RobotOutputs, RobotParams
-from trocar.sim.cooperative.scene import SURFACES, TASKS, GoalInputs, GoalOutputs, TaskGoal, TaskScene, make_scene, make_surface
+from trocar.sim.cooperative.scene import (
+    SURFACES,
+    TASKS,
+    GoalInputs,
+    GoalOutputs,
+    TaskGoal,
+    TaskScene,
+    make_scene,
+    make_surface,
+)
 from trocar.sim.cooperative.vision import VisionInputs, VisionOutputs, VisionParams, VisionSystem
 
 __all__ = [

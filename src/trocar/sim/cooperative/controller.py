@@ -9,7 +9,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar._validation import check_positive
-from trocar.control.fixtures import FixtureGains, FreeMotion, SurfaceFollowing, Targeting, TaskFixture, ToolAlignment, TransformedSurface
+from trocar.control.fixtures import (
+    FixtureGains,
+    FreeMotion,
+    SurfaceFollowing,
+    Targeting,
+    TaskFixture,
+    ToolAlignment,
+    TransformedSurface,
+)
 from trocar.sim.cooperative.operator import OperatorOutputs
 from trocar.sim.cooperative.scene import TaskScene
 from trocar.sim.cooperative.vision import VisionOutputs

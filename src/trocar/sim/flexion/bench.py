@@ -36,24 +36,35 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trocar._validation import check_positive
 from trocar.control import ForbiddenRegionSystem
 from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyInputs, SafetyMonitor, SafetyState
-from trocar._validation import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.sensors import SensorErrors
-from trocar.system import Diagram, DiagramBuilder, GeneratorSnapshot, LeafSystem, Record, Recorder, SimulatedClock, all_finite, check_finite, check_rate
 from trocar.sim.flexion.plant import (
     NOISE_AXES,
     BenchConfig,
     BenchGeometry,
-    SiliconeTarget,
-    SensorFault,
     EMSample,
     PortFriction,
     RodAndSensors,
+    SensorFault,
+    SiliconeTarget,
+)
+from trocar.sim.flexion.sensors import SensorErrors
+from trocar.system import (
+    Diagram,
+    DiagramBuilder,
+    GeneratorSnapshot,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    all_finite,
+    check_finite,
+    check_rate,
 )
 
 __all__ = [

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive
+from trocar.errors import ValidationError
 from trocar.system import LeafSystem, Record, check_rate
 
 __all__ = ["SubjectTraits", "sample_traits", "SyntheticSubject", "controller_order", "WILLIAMS_SQUARE_4", "OperatorInputs", "OperatorOutputs", "OperatorSystem"]

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_rotation_vector
-from trocar._validation import check_positive
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, flexural_rigidity
 from trocar.sim.flexion.rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
 from trocar.sim.flexion.sensors import EMErrorModel, SensorErrors, draw_sensor_errors
@@ -193,7 +193,7 @@ class BenchGeometry:
     p_tip_nominal: np.ndarray
 
     @classmethod
-    def from_config(cls, cfg: BenchConfig) -> "BenchGeometry":
+    def from_config(cls, cfg: BenchConfig) -> BenchGeometry:
         psi = math.radians(cfg.rod_inclination_deg)
         t = np.array([math.cos(psi), 0.0, -math.sin(psi)])
         port = np.array([cfg.port_x_m, 0.0, 0.0])

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive, check_vector
+from trocar.errors import ValidationError
 
 __all__ = ["TipLoad", "RodSolution", "DiscreteRod", "STEEL_DENSITY_KG_M3", "elastica_comparison"]
 

@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from trocar._validation import check_positive
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar._validation import check_positive
 from trocar.system import (
     Diagram,
     DiagramBuilder,

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from trocar._validation import check_positive, check_unit_vector
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar._validation import check_positive, check_unit_vector
 from trocar.sim.haptic.tracking import (
     JointDrive,
     _encoder,

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from trocar.calibration.homing import HomingSample, ServoCommandInputs
-from trocar.errors import ValidationError
 from trocar.devices import dynamixel as dx
+from trocar.errors import ValidationError
 from trocar.instruments.tendon import (
     SHEATH_SHAPES,
     TendonSheath,
@@ -161,7 +161,7 @@ class TendonBench:
         self.wall_hi = home + math.radians(c.contact_deg)
 
     @classmethod
-    def at_start(cls, config: TendonBenchConfig, start_offset_deg: float, distal_lag_deg: float = 0.0) -> "TendonBench":
+    def at_start(cls, config: TendonBenchConfig, start_offset_deg: float, distal_lag_deg: float = 0.0) -> TendonBench:
         """A bench whose motor starts ``start_offset_deg`` from home, the distal pulley lagging by
         ``distal_lag_deg`` (any state inside the hysteresis band)."""
         home = math.radians(config.home_motor_deg)
@@ -253,7 +253,7 @@ class TendonBench:
         vel = dx.velocity_raw_from_rad_s(self.velocity_rad_s) if self.velocity_rad_s != 0 else 0
         return pos, cur, vel
 
-    def with_config(self, **changes) -> "TendonBench":
+    def with_config(self, **changes) -> TendonBench:
         """A copy of the bench with some configuration fields changed (state kept)."""
         nb = TendonBench(config=replace(self.config, **changes), q_motor=self.q_motor, q_distal=self.q_distal,
                          time_s=self.time_s, torque_enabled=self.torque_enabled)

@@ -58,19 +58,47 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar.control import ForbiddenRegionSystem, RegionInputs, RegionOutputs, SafetyState, TrackedRegionInputs, TrackedSurfaceSystem
+from trocar._validation import check_positive
+from trocar.control import (
+    ForbiddenRegionSystem,
+    RegionInputs,
+    RegionOutputs,
+    SafetyState,
+    TrackedRegionInputs,
+    TrackedSurfaceSystem,
+)
 from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, TrackedSurfaceFixture
 from trocar.errors import ValidationError
-from trocar._validation import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, _first_seen_counts, initial_wrist
+from trocar.sim.flexion.bench import (
+    BenchConfig,
+    BenchGeometry,
+    RodAndSensorsSystem,
+    SetpointRequest,
+    _first_seen_counts,
+    initial_wrist,
+)
 from trocar.sim.flexion.operator import OperatorSystem
-from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
-from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, VisionModelSystem, kinematic_tip
+from trocar.sim.image_guided.scene import (
+    SURFACE_KINDS,
+    BreathingSilicone,
+    BreathingSurface,
+    SurfaceFramesSystem,
+    track_surface_sequence,
+)
+from trocar.sim.image_guided.tips import (
+    EndoscopeCapture,
+    KinematicsSystem,
+    TipFusion,
+    TipFusionSystem,
+    TipSourceConfig,
+    VisionModelSystem,
+    kinematic_tip,
+)
 from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
 from trocar.system import Diagram, DiagramBuilder, LeafSystem, Recorder, SimulatedClock, check_finite, check_rate
 

@@ -42,9 +42,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trocar._validation import check_positive
 from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
-from trocar._validation import check_positive
 from trocar.perception import StereoCamera, SurfaceTracker, bspline_basis
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.render.stereo_scenes import StereoScene, default_stereo_camera, random_texture
@@ -88,7 +88,7 @@ class BreathingSurface:
     bump_sigma_m: float = 0.030
 
     @classmethod
-    def for_bench(cls, geo: BenchGeometry, kind: str = "breathing", **kw) -> "BreathingSurface":
+    def for_bench(cls, geo: BenchGeometry, kind: str = "breathing", **kw) -> BreathingSurface:
         """The bench's surface, ``kind`` in ``("static", "breathing")``."""
         if kind not in SURFACE_KINDS:
             raise ValidationError(f"Expected kind in {SURFACE_KINDS}, got {kind!r}")
@@ -176,7 +176,7 @@ class CameraPose:
     R_world_cam: np.ndarray
 
     @classmethod
-    def facing(cls, surface: BreathingSurface, working_distance_m: float) -> "CameraPose":
+    def facing(cls, surface: BreathingSurface, working_distance_m: float) -> CameraPose:
         """Looking along the inward normal at the surface centre; image x = -lateral, image y = -vertical."""
         z_c = -surface.normal_out
         y_c = -surface.e_vertical

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.errors import ValidationError
 from trocar._validation import check_positive, check_vector
+from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.perception import FusionEstimator, FusionEstimatorInputs, ToolKalmanFilter
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate

@@ -48,8 +48,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from trocar._optional import require
-from trocar.errors import ValidationError
 from trocar._validation import check_in_range, check_positive, check_unit_vector, check_vector
+from trocar.errors import ValidationError
 from trocar.perception.tool_color import StereoColourTracker
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence

@@ -49,7 +49,7 @@ def summarize(rows: list[dict]) -> dict:
             continue
 
         def col(k):
-            return np.array([float(r[k]) for r in rs])
+            return np.array([float(r[k]) for r in rs])  # noqa: B023 -- called within this iteration
 
         md = col("max_depth_mm")
         out[c] = {
@@ -78,7 +78,7 @@ def summarize(rows: list[dict]) -> dict:
             "safety_faults": int(col("safety_faults").sum()),
         }
     base = out.get("straight_calculate")
-    for c, v in out.items():
+    for v in out.values():
         if base and base["max_depth_mm_mean"] > 0:
             v["reduction_vs_straight_calculate_pct"] = 100.0 * (1.0 - v["max_depth_mm_mean"] / base["max_depth_mm_mean"])
             v["reduction_projection_area_vs_straight_calculate_pct"] = (

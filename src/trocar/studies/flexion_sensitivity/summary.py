@@ -6,7 +6,17 @@ import math
 
 import numpy as np
 
-from trocar.studies.flexion_sensitivity.trial import ALPHA, BASELINE, CONTROLLERS, MAPS, ORDER, PAIRS, SHORT, SWEEPS, cell_id
+from trocar.studies.flexion_sensitivity.trial import (
+    ALPHA,
+    BASELINE,
+    CONTROLLERS,
+    MAPS,
+    ORDER,
+    PAIRS,
+    SHORT,
+    SWEEPS,
+    cell_id,
+)
 
 # ------------------------------------------------------------------------------------------------ summary
 

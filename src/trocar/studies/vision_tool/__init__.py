@@ -6,7 +6,17 @@ The study ``vision-tool``: trials in :mod:`trocar.studies.vision_tool.trial`, th
 from trocar.runner import Study
 from trocar.studies.vision_tool import report, trial
 from trocar.studies.vision_tool.summary import summarize
-from trocar.studies.vision_tool.trial import OPTIONS, PAPER, REASONS, SEQUENCES, SOURCES, grid, make_sequence, track_sequence, write_overlay_sequence
+from trocar.studies.vision_tool.trial import (
+    OPTIONS,
+    PAPER,
+    REASONS,
+    SEQUENCES,
+    SOURCES,
+    grid,
+    make_sequence,
+    track_sequence,
+    write_overlay_sequence,
+)
 
 __all__ = ["STUDY", "OPTIONS", "PAPER", "REASONS", "SEQUENCES", "SOURCES", "grid", "make_sequence", "summarize", "track_sequence", "write_overlay_sequence"]
 
