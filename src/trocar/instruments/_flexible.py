@@ -144,7 +144,9 @@ def port_from_end_slopes(slope_wrist: float, slope_tip: float, length: float, EI
     if not (math.isfinite(s0) and math.isfinite(sL)):
         raise ValidationError(f"Expected finite slopes, got slope_wrist={slope_wrist!r}, slope_tip={slope_tip!r}")
     if sL == s0:
-        raise ValidationError(f"Expected slope_wrist != slope_tip (a straight shaft leaves a undetermined), got both {s0!r}")
+        raise ValidationError(
+            f"Expected slope_wrist != slope_tip (a straight shaft leaves a undetermined), got both {s0!r}"
+        )
     a = L * (2.0 * sL + s0) / (sL - s0)
     if not (0.0 < a < L):
         raise ValidationError(
@@ -166,8 +168,18 @@ def _rho(alpha, rho, drho, h):
     s = u - i
     s2 = s * s
     s3 = s2 * s
-    r = (2 * s3 - 3 * s2 + 1) * rho[i] + (s3 - 2 * s2 + s) * h * drho[i] + (-2 * s3 + 3 * s2) * rho[i + 1] + (s3 - s2) * h * drho[i + 1]
-    dr = ((6 * s2 - 6 * s) * rho[i] + (3 * s2 - 4 * s + 1) * h * drho[i] + (-6 * s2 + 6 * s) * rho[i + 1] + (3 * s2 - 2 * s) * h * drho[i + 1]) / h
+    r = (
+        (2 * s3 - 3 * s2 + 1) * rho[i]
+        + (s3 - 2 * s2 + s) * h * drho[i]
+        + (-2 * s3 + 3 * s2) * rho[i + 1]
+        + (s3 - s2) * h * drho[i + 1]
+    )
+    dr = (
+        (6 * s2 - 6 * s) * rho[i]
+        + (3 * s2 - 4 * s + 1) * h * drho[i]
+        + (-6 * s2 + 6 * s) * rho[i + 1]
+        + (3 * s2 - 2 * s) * h * drho[i + 1]
+    ) / h
     return r, dr
 
 
@@ -503,9 +515,12 @@ _F64 = np.dtype(np.float64)
 
 
 def _vec3(v, name: str) -> np.ndarray:
-    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,) and v.flags.c_contiguous:
+    # Always a writable C-contiguous float64 (3,): numba compiles one specialisation per array type
+    # and treats a read-only array (a frozen record's field) as another type, so passing both kinds
+    # would compile a second signature at the first call with the other kind (seconds, mid-loop).
+    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,) and v.flags.c_contiguous and v.flags.writeable:
         return v
-    return np.ascontiguousarray(check_vector(v, name))
+    return np.array(check_vector(v, name), dtype=_F64, order="C", copy=True)
 
 
 class FlexibleShaft:
@@ -644,7 +659,9 @@ class FlexibleShaft:
                 f"Expected {name} to be a unit vector (norm 1 within 1e-06), got {value.tolist()} with norm {raw[0]:.6g}"
             )
         if status == 3:
-            raise ValidationError(f"Expected {ref_name} to differ from p_wrist, got distance {raw[0]:.3g} m ({pr.tolist()})")
+            raise ValidationError(
+                f"Expected {ref_name} to differ from p_wrist, got distance {raw[0]:.3g} m ({pr.tolist()})"
+            )
         if status in (7, 8):
             name = "wrist_direction" if status == 7 else "tip_direction"
             raise ValidationError(
@@ -673,7 +690,9 @@ class FlexibleShaft:
     # ----------------------------------------------------------------------------------------- jacobian
     def _check_state(self, state) -> None:
         if not isinstance(state, FlexState):
-            raise ValidationError(f"Expected state to be a FlexState from FlexibleShaft.fit, got {type(state).__name__}")
+            raise ValidationError(
+                f"Expected state to be a FlexState from FlexibleShaft.fit, got {type(state).__name__}"
+            )
         if state._shaft_key != self._key:
             raise ValidationError(
                 f"Expected a state fitted by this shaft (length, EI, correction = {self._key}), got one from {state._shaft_key}"
@@ -717,7 +736,9 @@ class FlexibleShaft:
         """
         if type(state) is not FlexState or state._shaft_key != self._key or not state.port_observable:
             self._check_state(state)
-        ok, J = _jacobian_kernel(state._raw, self.length, self.EI, self._corr, self._rho, self._drho, self._h, self._amax)
+        ok, J = _jacobian_kernel(
+            state._raw, self.length, self.EI, self._corr, self._rho, self._drho, self._h, self._amax
+        )
         if not ok:
             raise ValidationError(
                 f"Expected cantilever end slopes <= {PHI0_MAX_RAD} rad (eq. (15) table) for the Jacobian, got port force "
