@@ -64,7 +64,9 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
     monitor = SafetyMonitor(initial_wrist(cfg, geo), max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
     fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
     latest, depth_mm, fallbacks, events, compute_ns, age_s = {}, [], {}, {}, [], []
-    wall_minus_mono = time.time() - time.monotonic()  # the sender stamps seconds since 1970; receive times are monotonic
+    wall_minus_mono = (
+        time.time() - time.monotonic()
+    )  # the sender stamps seconds since 1970; receive times are monotonic
     epoch0 = None
     end = time.monotonic() + DURATION_S + 15
     try:
@@ -77,8 +79,16 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                     age_s.append(rec.rx_ns * 1e-9 + wall_minus_mono - m.timestamp_s)
                 if m.device_name == DEVICES["truth"]:
                     if epoch0 is not None and m.timestamp_s - epoch0 <= DURATION_S:
-                        depth_mm.append(float(-(m.content.matrix[:3, 3] * 1e-3 - geo.surface_center) @ geo.normal_out - cfg.wall_depth_m) * 1e3)
-                if m.device_name != DEVICES["master"] or not all(DEVICES[k] in latest for k in ("tip", "wrist", "wrist_sensor")):
+                        depth_mm.append(
+                            float(
+                                -(m.content.matrix[:3, 3] * 1e-3 - geo.surface_center) @ geo.normal_out
+                                - cfg.wall_depth_m
+                            )
+                            * 1e3
+                        )
+                if m.device_name != DEVICES["master"] or not all(
+                    DEVICES[k] in latest for k in ("tip", "wrist", "wrist_sensor")
+                ):
                     continue
                 epoch0 = m.timestamp_s if epoch0 is None else epoch0
                 t = m.timestamp_s - epoch0
@@ -89,7 +99,9 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                 p_w = w.content.matrix[:3, 3] * 1e-3  # the robot's measured_cp (the realistic model's p_w source)
                 inputs = FlexionControlInputs(p_des, p_w, ws.content.matrix[:3, 2], geo.p_port, tip.content.matrix[:3, 3] * 1e-3,
                                               tip.content.matrix[:3, 2], ws.timestamp_s - epoch0, tip.timestamp_s - epoch0)  # fmt: skip
-                _, so = supervised_wrist_command(t, ctrl, monitor, inputs, p_w, w.timestamp_s - epoch0, fallbacks, events)
+                _, so = supervised_wrist_command(
+                    t, ctrl, monitor, inputs, p_w, w.timestamp_s - epoch0, fallbacks, events
+                )
                 client.send(Message(DEVICES["servo"], Transform(pose_from_direction(1e3 * so.p_wrist_setpoint_world)), time.time(),
                                     {"TransformStatus": "OK"}, 2))  # fmt: skip
                 compute_ns.append(time.monotonic_ns() - rec.rx_ns)
@@ -119,12 +131,18 @@ def teardown_module(module):
     if not ROWS:
         return
     print(f"\nFlex-Track, bench-sim (realistic sensor model), seed {SEED}, {DURATION_S:g} s per subject")
-    print(f"{'subject':>7s} {'in-process mm':>13s} {'wire mm':>8s} {'ratio':>6s}  {'fallbacks in-process / wire':34s} {'rx->send med/p99 ms':>20s}")
+    print(
+        f"{'subject':>7s} {'in-process mm':>13s} {'wire mm':>8s} {'ratio':>6s}  {'fallbacks in-process / wire':34s} {'rx->send med/p99 ms':>20s}"
+    )
     for r in ROWS:
         a, b = r["in_process"], r["wire"]
-        print(f"{r['subject']:7d} {a['max_depth_mm']:13.3f} {b['max_depth_mm']:8.3f} {b['max_depth_mm'] / a['max_depth_mm']:6.2f}  "
-              f"{str(a['fallbacks']) + ' / ' + str(b['fallbacks']):34s} {b['rx_to_send_median_ms']:9.3f} / {b['rx_to_send_p99_ms']:.3f}")
-        print(f"        tip sample age at receipt (measurement -> client): median {b['tip_age_median_ms']:.3f} ms, p99 {b['tip_age_p99_ms']:.3f} ms")
+        print(
+            f"{r['subject']:7d} {a['max_depth_mm']:13.3f} {b['max_depth_mm']:8.3f} {b['max_depth_mm'] / a['max_depth_mm']:6.2f}  "
+            f"{str(a['fallbacks']) + ' / ' + str(b['fallbacks']):34s} {b['rx_to_send_median_ms']:9.3f} / {b['rx_to_send_p99_ms']:.3f}"
+        )
+        print(
+            f"        tip sample age at receipt (measurement -> client): median {b['tip_age_median_ms']:.3f} ms, p99 {b['tip_age_p99_ms']:.3f} ms"
+        )
         print(f"        {b['bench_sim']}")
     a = np.mean([r["in_process"]["max_depth_mm"] for r in ROWS])
     b = np.mean([r["wire"]["max_depth_mm"] for r in ROWS])

@@ -87,5 +87,7 @@ def test_report_ratio(capsys):
     fast = _median_us(fast_update, CASE)
     naive = _median_us(naive_update, CASE)
     with capsys.disabled():
-        print(f"\nfixture update median: fast kernel {fast:.2f} us, naive pinv {naive:.2f} us, ratio {naive / fast:.1f}x")
+        print(
+            f"\nfixture update median: fast kernel {fast:.2f} us, naive pinv {naive:.2f} us, ratio {naive / fast:.1f}x"
+        )
     assert fast > 0 and naive > 0

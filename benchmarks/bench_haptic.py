@@ -60,7 +60,9 @@ def test_condition_map_ratio(benchmark):
     assert np.max(np.abs(condition_number_map().kappa / ref_out - 1)) < 1e-8
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
-    print(f"\ncondition map 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms, ratio {ratio:.0f}x")
+    print(
+        f"\ncondition map 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms, ratio {ratio:.0f}x"
+    )
     benchmark.pedantic(lambda: None, rounds=1)
 
 
@@ -77,5 +79,7 @@ def test_torque_scan_ratio(benchmark):
     assert np.max(np.abs(torque_scan().tau_nm - ref)) < 1e-12
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
-    print(f"\ntorque scan 5 x 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms, ratio {ratio:.0f}x")
+    print(
+        f"\ntorque scan 5 x 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms, ratio {ratio:.0f}x"
+    )
     benchmark.pedantic(lambda: None, rounds=1)

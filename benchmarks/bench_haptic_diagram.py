@@ -37,13 +37,17 @@ def _best_of(f, n):
 def test_tracking_diagram_vs_kernel(benchmark):
     cfg = TrackingConfig()
     a = simulate_tracking_kernel(cfg, np.random.default_rng(0))
-    b = benchmark.pedantic(simulate_tracking, setup=lambda: ((cfg, np.random.default_rng(0)), {}), rounds=3, iterations=1)
+    b = benchmark.pedantic(
+        simulate_tracking, setup=lambda: ((cfg, np.random.default_rng(0)), {}), rounds=3, iterations=1
+    )
     assert np.array_equal(a.q_enc, b.q_enc) and np.array_equal(a.tau_nm, b.tau_nm)
     assert np.max(np.abs(a.p_tracker - b.p_tracker)) < 1e-15
     t_kernel = _best_of(lambda: simulate_tracking_kernel(cfg, np.random.default_rng(0)), 5)
     t_diagram = _best_of(lambda: simulate_tracking(cfg, np.random.default_rng(0)), 3)
-    print(f"\ntracking, 21,001 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
-          f"x{t_diagram / t_kernel:.1f} ({t_diagram / 21001 * 1e6:.0f} us per period)")
+    print(
+        f"\ntracking, 21,001 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
+        f"x{t_diagram / t_kernel:.1f} ({t_diagram / 21001 * 1e6:.0f} us per period)"
+    )
 
 
 def test_wall_diagram_vs_kernel(benchmark):
@@ -53,5 +57,7 @@ def test_wall_diagram_vs_kernel(benchmark):
     assert np.array_equal(a.penetration_m, b.penetration_m) and np.array_equal(a.work_j, b.work_j)
     t_kernel = _best_of(lambda: simulate_wall_kernel(cfg), 5)
     t_diagram = _best_of(lambda: simulate_wall(cfg), 3)
-    print(f"\nwall, 4,501 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
-          f"x{t_diagram / t_kernel:.1f} ({t_diagram / 4501 * 1e6:.0f} us per period)")
+    print(
+        f"\nwall, 4,501 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
+        f"x{t_diagram / t_kernel:.1f} ({t_diagram / 4501 * 1e6:.0f} us per period)"
+    )

@@ -24,7 +24,8 @@ def _generator():
     name = "trocar_test_sweep_logs"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(
-            name, Path(__file__).parents[1] / "tests" / "calibration" / "_sweep_logs.py")
+            name, Path(__file__).parents[1] / "tests" / "calibration" / "_sweep_logs.py"
+        )
         mod = importlib.util.module_from_spec(spec)
         sys.modules[name] = mod
         spec.loader.exec_module(mod)
@@ -33,8 +34,20 @@ def _generator():
 
 def _log_10k():
     G = _generator()
-    spec = replace(G.SweepLogSpec(home_deg=30.0, half_width_deg=50.0, speed_deg_s=10.0, rate_hz=130.0, sweeps=6,
-                                  start_deg=30.0, noise_a=0.04, stop_rise_a=0.5, lead_in_s=0.3), register="multi")
+    spec = replace(
+        G.SweepLogSpec(
+            home_deg=30.0,
+            half_width_deg=50.0,
+            speed_deg_s=10.0,
+            rate_hz=130.0,
+            sweeps=6,
+            start_deg=30.0,
+            noise_a=0.04,
+            stop_rise_a=0.5,
+            lead_in_s=0.3,
+        ),
+        register="multi",
+    )
     log = G.generate(spec, np.random.default_rng(0))
     cols = {k: v for k, v in log.items() if k != "truth"}
     n = cols["time_s"].size
@@ -87,5 +100,7 @@ def test_hinge_fit_profile_vs_per_break_least_squares(benchmark, ratios):
     slow = _best_of(lambda: _per_break_reference(u, y), 1)
     fast = _best_of(lambda: fit_hinge(u, y), 20)
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "reference_ms": slow * 1e3, "ratio": slow / fast})
-    print(f"\nhinge fit 1600 samples: profile {fast * 1e3:.2f} ms, per-break lstsq {slow * 1e3:.0f} ms, "
-          f"ratio {slow / fast:.0f}x")
+    print(
+        f"\nhinge fit 1600 samples: profile {fast * 1e3:.2f} ms, per-break lstsq {slow * 1e3:.0f} ms, "
+        f"ratio {slow / fast:.0f}x"
+    )

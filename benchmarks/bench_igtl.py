@@ -70,7 +70,9 @@ def test_decode_transform_ours(benchmark, ratios):
 
 def test_decode_transform_pyigtl(benchmark, ratios):
     raw = encode(Message("NeedleToTracker", Transform(_pose()), 1.0))
-    m = benchmark.pedantic(_pyigtl_decode, (raw, pyigtl.TransformMessage), rounds=20000, iterations=1, warmup_rounds=200)
+    m = benchmark.pedantic(
+        _pyigtl_decode, (raw, pyigtl.TransformMessage), rounds=20000, iterations=1, warmup_rounds=200
+    )
     np.testing.assert_allclose(m.matrix, _pose(), atol=1e-6)
     ratios.record("decode TRANSFORM incl. CRC-64", "reference", benchmark)
 
@@ -138,7 +140,9 @@ def _send(kind: str, port: int, n: int, rate_hz: float) -> None:
 
 
 def _start_sender(kind, port, n, rate):
-    p = subprocess.Popen([sys.executable, __file__, "send", kind, str(port), str(n), str(rate)], stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, __file__, "send", kind, str(port), str(n), str(rate)], stdout=subprocess.PIPE, text=True
+    )
     assert p.stdout.readline().strip() == "LISTENING"
     return p
 
@@ -176,13 +180,23 @@ def _receive_pyigtl(port, n, timeout_s):
 
 
 def _receive_cpp(port, n, timeout_s):
-    p = subprocess.run([str(PEER), "receive", "127.0.0.1", str(port), str(n)], capture_output=True, text=True, timeout=timeout_s + 10)
-    got = {int(float(line.split()[3])) for line in p.stdout.splitlines() if line.startswith("TRANSFORM") and line.split()[2] == "1"}
+    p = subprocess.run(
+        [str(PEER), "receive", "127.0.0.1", str(port), str(n)], capture_output=True, text=True, timeout=timeout_s + 10
+    )
+    got = {
+        int(float(line.split()[3]))
+        for line in p.stdout.splitlines()
+        if line.startswith("TRANSFORM") and line.split()[2] == "1"
+    }
     return len(got), np.array([])
 
 
-RECEIVERS = {"ours (thread)": _receive_ours, "ours (pumped)": lambda *a: _receive_ours(*a, thread=False),
-             "pyigtl": _receive_pyigtl, "C++ library": _receive_cpp}
+RECEIVERS = {
+    "ours (thread)": _receive_ours,
+    "ours (pumped)": lambda *a: _receive_ours(*a, thread=False),
+    "pyigtl": _receive_pyigtl,
+    "C++ library": _receive_cpp,
+}
 
 
 @pytest.mark.parametrize("rate_hz", [144, 1000])
@@ -202,9 +216,13 @@ def test_stream_loss_and_latency(rate_hz, sender, receiver, ratios):
     late = out.strip().split("=")[-1] if out.strip() else "?"
     group = f"stream {rate_hz} Hz from the {sender} server, {DURATION_S:g} s"
     role = f"{receiver} client received {got}/{n}"
-    ratios.rows.setdefault(group, {})[role] = (float(np.median(lat)), float(np.percentile(lat, 99))) if lat.size else (float("nan"),) * 2
-    print(f"\n{group}: {role}; latency median {np.median(lat) * 1e3 if lat.size else float('nan'):.3f} ms, "
-          f"p99 {np.percentile(lat, 99) * 1e3 if lat.size else float('nan'):.3f} ms; sender's worst lateness {late} ms")
+    ratios.rows.setdefault(group, {})[role] = (
+        (float(np.median(lat)), float(np.percentile(lat, 99))) if lat.size else (float("nan"),) * 2
+    )
+    print(
+        f"\n{group}: {role}; latency median {np.median(lat) * 1e3 if lat.size else float('nan'):.3f} ms, "
+        f"p99 {np.percentile(lat, 99) * 1e3 if lat.size else float('nan'):.3f} ms; sender's worst lateness {late} ms"
+    )
     if sender == "ours" and receiver != "pyigtl":
         assert got == n  # TCP delivers everything; our sender and every framing reader must not lose any
 
@@ -232,7 +250,10 @@ def test_dead_peer_detection(ratios):
         cli.close()
         srv.close()
     d = np.array(delays)
-    ratios.rows.setdefault("dead peer at 144 Hz: last receipt -> dropped", {})["ours (10 runs)"] = (float(np.median(d)), float(d.max()))
+    ratios.rows.setdefault("dead peer at 144 Hz: last receipt -> dropped", {})["ours (10 runs)"] = (
+        float(np.median(d)),
+        float(d.max()),
+    )
     print(f"\ndead peer: dropped {np.median(d) * 1e3:.1f} ms (max {d.max() * 1e3:.1f} ms) after the last message")
     assert np.all(d >= 0.1)  # never before the silence limit
 

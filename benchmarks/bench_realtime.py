@@ -100,9 +100,12 @@ def _naive(duration_s: float) -> dict:
     late *= 1e3
     hz = os.sysconf("SC_CLK_TCK")
     return {
-        "lateness_median_ms": float(np.median(late)), "lateness_p99_ms": float(np.percentile(late, 99)),
-        "lateness_p999_ms": float(np.percentile(late, 99.9)), "lateness_max_ms": float(late.max()),
-        "overruns": None, "late_2ms_fraction": float(np.mean(late > 2.0)),
+        "lateness_median_ms": float(np.median(late)),
+        "lateness_p99_ms": float(np.percentile(late, 99)),
+        "lateness_p999_ms": float(np.percentile(late, 99.9)),
+        "lateness_max_ms": float(late.max()),
+        "overruns": None,
+        "late_2ms_fraction": float(np.mean(late > 2.0)),
         "steal_ms": None if not (steal0 and steal1) else 1e3 * sum(steal1[c] - steal0[c] for c in steal1) / hz,
     }
 
@@ -128,8 +131,25 @@ def test_executor_500hz(config, load):
             busy.kill()
             busy.wait()
     applied = ",".join(k for k, v in st.get("rt_options", {}).items() if v.get("applied")) or "-"
-    row = {"config": config, "load": load, "duration_s": DURATION_S, "loadavg_1min": os.getloadavg()[0], "rt_applied": applied,
-           **{k: st[k] for k in ("lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction", "steal_ms")}}
+    row = {
+        "config": config,
+        "load": load,
+        "duration_s": DURATION_S,
+        "loadavg_1min": os.getloadavg()[0],
+        "rt_applied": applied,
+        **{
+            k: st[k]
+            for k in (
+                "lateness_median_ms",
+                "lateness_p99_ms",
+                "lateness_p999_ms",
+                "lateness_max_ms",
+                "overruns",
+                "late_2ms_fraction",
+                "steal_ms",
+            )
+        },
+    }
     if "late_ticks" in st:
         row["late_ticks_with_steal"] = sum(1 for e in st["late_ticks"] if e["steal_ms"])
         row["late_ticks"] = len(st["late_ticks"])
@@ -145,20 +165,28 @@ def teardown_module(module):
 
 def _print_rows():
     print(f"\nRealTimeExecutor alone, {RATE_HZ:g} Hz, {WORK_S * 1e3:g} ms work per tick, {DURATION_S:g} s per row")
-    print(f"{'config':7s} {'load':7s} {'median':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s} {'>2ms %':>7s} {'overr':>6s} {'steal ms':>9s} {'loadavg':>7s}  applied")
+    print(
+        f"{'config':7s} {'load':7s} {'median':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s} {'>2ms %':>7s} {'overr':>6s} {'steal ms':>9s} {'loadavg':>7s}  applied"
+    )
     for r in ROWS:
         ov = "-" if r["overruns"] is None else str(r["overruns"])
         steal = "-" if r["steal_ms"] is None else f"{r['steal_ms']:.0f}"
-        print(f"{r['config']:7s} {r['load']:7s} {r['lateness_median_ms']:8.3f} {r['lateness_p99_ms']:8.3f} {r['lateness_p999_ms']:8.3f} "
-              f"{r['lateness_max_ms']:8.3f} {100 * r['late_2ms_fraction']:7.3f} {ov:>6s} {steal:>9s} {r['loadavg_1min']:7.2f}  {r['rt_applied']}")
+        print(
+            f"{r['config']:7s} {r['load']:7s} {r['lateness_median_ms']:8.3f} {r['lateness_p99_ms']:8.3f} {r['lateness_p999_ms']:8.3f} "
+            f"{r['lateness_max_ms']:8.3f} {100 * r['late_2ms_fraction']:7.3f} {ov:>6s} {steal:>9s} {r['loadavg_1min']:7.2f}  {r['rt_applied']}"
+        )
 
 
 def _print_latency_and_json():
     if LAT_ROWS:
-        print(f"\nInput latency, 144 Hz messages of 100 bytes over loopback TCP from another process (send -> the consumer's step), "
-              f"executor at 500 Hz with SCHED_FIFO, {DURATION_S:g} s")
+        print(
+            f"\nInput latency, 144 Hz messages of 100 bytes over loopback TCP from another process (send -> the consumer's step), "
+            f"executor at 500 Hz with SCHED_FIFO, {DURATION_S:g} s"
+        )
         for r in LAT_ROWS:
-            print(f"{r['mode']:9s} {r['messages']:6d}/{r['sent']:<6d} median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms")
+            print(
+                f"{r['mode']:9s} {r['messages']:6d}/{r['sent']:<6d} median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms"
+            )
     out = os.environ.get("TROCAR_RT_BENCH_JSON")
     if out:
         with open(out, "w") as f:
@@ -283,11 +311,21 @@ def test_input_latency_event_driven_vs_read_per_tick(mode):
 
     if mode == "event":
         ex.add_reader(conn, on_readable)
-    ex.run(DURATION_S + 30.0, until=lambda t, dg: sender.poll() is not None)  # until the sender has sent everything and closed
+    ex.run(
+        DURATION_S + 30.0, until=lambda t, dg: sender.poll() is not None
+    )  # until the sender has sent everything and closed
     sender.wait(timeout=30)
     conn.close()
     lst.close()
     lat = np.array(consumer.latency_s) * 1e3
-    LAT_ROWS.append({"mode": mode, "messages": int(lat.size), "sent": n, "median_ms": float(np.median(lat)),
-                     "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())})
+    LAT_ROWS.append(
+        {
+            "mode": mode,
+            "messages": int(lat.size),
+            "sent": n,
+            "median_ms": float(np.median(lat)),
+            "p99_ms": float(np.percentile(lat, 99)),
+            "max_ms": float(lat.max()),
+        }
+    )
     assert lat.size > 0

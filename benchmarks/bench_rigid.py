@@ -29,7 +29,11 @@ def reference_step(p_d, p_w, p_p, max_step=1e-3):
 
 
 def test_reference_matches_ours():
-    ours = JacobianTipController(RigidShaft(L), gain=1.0).step(0.0, TipControlInputs(TARGET, P_WRIST, P_PORT)).p_wrist_desired_world
+    ours = (
+        JacobianTipController(RigidShaft(L), gain=1.0)
+        .step(0.0, TipControlInputs(TARGET, P_WRIST, P_PORT))
+        .p_wrist_desired_world
+    )
     assert np.allclose(ours, reference_step(TARGET, P_WRIST, P_PORT), atol=1e-12)
 
 

@@ -33,7 +33,13 @@ def test_dask_local_cluster_speedup_over_in_process(tmp_path, benchmark, ratios)
     t_in = time.perf_counter() - t0
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         result = benchmark.pedantic(
-            lambda: run_study("trocar.runner._selftest:CPU", tmp_path / f"dask-{time.perf_counter_ns()}", executor="dask", scheduler=cluster.scheduler_address, options=opts),
+            lambda: run_study(
+                "trocar.runner._selftest:CPU",
+                tmp_path / f"dask-{time.perf_counter_ns()}",
+                executor="dask",
+                scheduler=cluster.scheduler_address,
+                options=opts,
+            ),
             rounds=1,
             iterations=1,
         )
@@ -42,7 +48,9 @@ def test_dask_local_cluster_speedup_over_in_process(tmp_path, benchmark, ratios)
     run_study("trocar.runner._selftest:CPU", tmp_path / "dask-local", executor="dask", workers=2, options=opts)
     t_local = time.perf_counter() - t0
     assert result.summary == a.summary
-    print(f"\n200 CPU-bound trials: in-process {t_in:.2f} s; running LocalCluster (2 workers) {t_dask:.2f} s, speed-up x{t_in / t_dask:.2f} (target >= 1.6); --cluster local incl. start-up {t_local:.2f} s, x{t_in / t_local:.2f}")
+    print(
+        f"\n200 CPU-bound trials: in-process {t_in:.2f} s; running LocalCluster (2 workers) {t_dask:.2f} s, speed-up x{t_in / t_dask:.2f} (target >= 1.6); --cluster local incl. start-up {t_local:.2f} s, x{t_in / t_local:.2f}"
+    )
     group = "200 CPU trials: in-process (reference) vs Dask LocalCluster 2 workers (ours)"
     ratios.rows.setdefault(group, {})["reference"] = (t_in, t_in)
     ratios.record(group, "ours", benchmark)

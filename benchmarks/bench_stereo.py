@@ -103,8 +103,10 @@ def test_ratio_ours_vs_sgbm_same_run(sequence):
     ok_s = ok & np.isfinite(d_s)
     rmse_ours = float(np.sqrt(np.mean((tr.disparity - gt)[ok] ** 2)))
     rmse_sgbm = float(np.sqrt(np.mean((d_s - gt)[ok_s] ** 2)))
-    print(f"\n[bench_stereo] ROI {name}: ours {1 / t_ours:.1f} fps ({t_ours * 1e3:.1f} ms, RMSE {rmse_ours:.4f} px), "
-          f"SGBM {1 / t_sgbm:.1f} fps ({t_sgbm * 1e3:.1f} ms, RMSE {rmse_sgbm:.4f} px), "
-          f"SGBM time / ours = {t_sgbm / t_ours:.2f}; blas backend {1 / t_blas:.1f} fps; "
-          f"CPU time per frame ours {cpu_ours * 1e3:.1f} ms, SGBM {cpu_sgbm * 1e3:.1f} ms (all its threads)")
+    print(
+        f"\n[bench_stereo] ROI {name}: ours {1 / t_ours:.1f} fps ({t_ours * 1e3:.1f} ms, RMSE {rmse_ours:.4f} px), "
+        f"SGBM {1 / t_sgbm:.1f} fps ({t_sgbm * 1e3:.1f} ms, RMSE {rmse_sgbm:.4f} px), "
+        f"SGBM time / ours = {t_sgbm / t_ours:.2f}; blas backend {1 / t_blas:.1f} fps; "
+        f"CPU time per frame ours {cpu_ours * 1e3:.1f} ms, SGBM {cpu_sgbm * 1e3:.1f} ms (all its threads)"
+    )
     assert rmse_ours < rmse_sgbm

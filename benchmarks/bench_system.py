@@ -24,7 +24,9 @@ from trocar.sim.cooperative import (
     run_cooperative_task,
 )
 
-_spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_loop.py")
+_spec = importlib.util.spec_from_file_location(
+    "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_loop.py"
+)
 _legacy = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = _legacy
 _spec.loader.exec_module(_legacy)
@@ -48,16 +50,36 @@ def reference_trial(seed: int) -> np.ndarray:
     loop.add("goal", bench.goal, rate, lambda t, bus: type(bench.goal).Inputs(bus["robot"].p_tip_world))
     loop.add("operator", bench.operator, rate, operator_inputs)
     loop.add("sensor", bench.sensor, rate, lambda t, bus: bus["operator"])
-    loop.add("vision", bench.vision, rate, lambda t, bus: VisionInputs(bus["robot"].p_tip_world, bus["robot"].z_tool_world), initial=bench.vision.initial_output())
-    loop.add("controller", bench.controller, rate, lambda t, bus: ControllerInputs(bus["sensor"], bus["vision"], bus["robot"].p_tip_world), initial=bench.controller.initial_output())
-    loop.add("robot", bench.robot, rate, lambda t, bus: RobotInputs(bus["controller"].v_world, bus["controller"].omega_world), initial=bench.robot.initial_output())
+    loop.add(
+        "vision",
+        bench.vision,
+        rate,
+        lambda t, bus: VisionInputs(bus["robot"].p_tip_world, bus["robot"].z_tool_world),
+        initial=bench.vision.initial_output(),
+    )
+    loop.add(
+        "controller",
+        bench.controller,
+        rate,
+        lambda t, bus: ControllerInputs(bus["sensor"], bus["vision"], bus["robot"].p_tip_world),
+        initial=bench.controller.initial_output(),
+    )
+    loop.add(
+        "robot",
+        bench.robot,
+        rate,
+        lambda t, bus: RobotInputs(bus["controller"].v_world, bus["controller"].omega_world),
+        initial=bench.robot.initial_output(),
+    )
     n = int(round(DURATION_S * rate)) + 1
     loop.run(n / rate)
     return np.array(rec.columns()["p"])
 
 
 def ours_trial(seed: int) -> np.ndarray:
-    return run_cooperative_task("surface_following", "plane", np.random.default_rng(seed), duration_s=DURATION_S).p_tip_world
+    return run_cooperative_task(
+        "surface_following", "plane", np.random.default_rng(seed), duration_s=DURATION_S
+    ).p_tip_world
 
 
 def test_diagram_and_legacy_loop_agree_bitwise():
@@ -79,7 +101,9 @@ def test_bench_legacy_loop(benchmark, ratios):
 # *reference*: the closure loop it replaced, frozen in tests/sim/_legacy_benches.py (the same components on the legacy
 # MultiRateLoop). Both give the same log bitwise (checked first). 2 s of a Flex-Track trial.
 
-_spec_b = importlib.util.spec_from_file_location("trocar_legacy_benches", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_benches.py")
+_spec_b = importlib.util.spec_from_file_location(
+    "trocar_legacy_benches", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_benches.py"
+)
 _legacy_benches = importlib.util.module_from_spec(_spec_b)
 sys.modules[_spec_b.name] = _legacy_benches
 _spec_b.loader.exec_module(_legacy_benches)

@@ -19,7 +19,10 @@ from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.instruments import flexural_rigidity
 from trocar.instruments.elastica import elastica_measurements, solve_elastica
 
-_spec = importlib.util.spec_from_file_location("trocar_legacy_tip_controllers_bench", Path(__file__).parents[1] / "tests" / "control" / "_legacy_tip_controllers.py")
+_spec = importlib.util.spec_from_file_location(
+    "trocar_legacy_tip_controllers_bench",
+    Path(__file__).parents[1] / "tests" / "control" / "_legacy_tip_controllers.py",
+)
 LEGACY = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = LEGACY
 _spec.loader.exec_module(LEGACY)
@@ -28,13 +31,27 @@ L = 0.6
 EI = flexural_rigidity(193e9, 2.38e-3)
 _x = np.array([np.cos(np.radians(30)), 0.0, -np.sin(np.radians(30))])
 _y = np.array([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
-M = elastica_measurements(solve_elastica(L, EI, 0.28, 0.25), np.array([0.22, 0.0, 0.139]), np.column_stack([_x, _y, np.cross(_x, _y)]))
+M = elastica_measurements(
+    solve_elastica(L, EI, 0.28, 0.25), np.array([0.22, 0.0, 0.139]), np.column_stack([_x, _y, np.cross(_x, _y)])
+)
 TARGET = M.p_tip + np.array([0.001, 0.0, -0.001])
 
 
 def _tick(ctrl, Inputs):
     ctrl.reset()
-    return ctrl.step(0.0, Inputs(TARGET + 0.0, M.p_wrist + 0.0, M.wrist_direction + 0.0, M.p_port + 0.0, M.p_tip + 0.0, M.tip_direction + 0.0, 0.0, 0.0))
+    return ctrl.step(
+        0.0,
+        Inputs(
+            TARGET + 0.0,
+            M.p_wrist + 0.0,
+            M.wrist_direction + 0.0,
+            M.p_port + 0.0,
+            M.p_tip + 0.0,
+            M.tip_direction + 0.0,
+            0.0,
+            0.0,
+        ),
+    )
 
 
 def test_tip_controller_tick_ours(benchmark):
@@ -45,5 +62,7 @@ def test_tip_controller_tick_ours(benchmark):
 
 def test_tip_controller_tick_reference_legacy_class(benchmark):
     ctrl = LEGACY.controller_for_variant("flex_track", L, EI, max_wrist_step_m=5e-3)
-    out = benchmark.pedantic(_tick, args=(ctrl, LEGACY.FlexionControlInputs), rounds=3000, iterations=1, warmup_rounds=100)
+    out = benchmark.pedantic(
+        _tick, args=(ctrl, LEGACY.FlexionControlInputs), rounds=3000, iterations=1, warmup_rounds=100
+    )
     assert not out.hold and out.fallback == ""

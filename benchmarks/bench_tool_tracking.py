@@ -120,8 +120,9 @@ def retina():
     left, right = seq.frame(3)
     sl, sr = seq.tool_masks(0)
     l0, r0 = seq.frame(0)
-    tr = StereoColourTracker(seq.camera).init(l0, r0, sl, sr, seq.uv_left[0], seq.angle_left[0], seq.uv_right[0],
-                                              seq.angle_right[0])
+    tr = StereoColourTracker(seq.camera).init(
+        l0, r0, sl, sr, seq.uv_left[0], seq.angle_left[0], seq.uv_right[0], seq.angle_right[0]
+    )
     return seq, tr, left, right
 
 
@@ -139,7 +140,9 @@ def test_colour_tracker_reference_matchtemplate(benchmark, ratios, retina):
     grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
     u, v = np.round(seq.uv_left[3]).astype(int)
     tpl = grey[v - 10 : v + 30, u - 20 : u + 20].copy()
-    res = benchmark.pedantic(cv2.matchTemplate, args=(grey, tpl, cv2.TM_SQDIFF), rounds=100, iterations=1, warmup_rounds=3)
+    res = benchmark.pedantic(
+        cv2.matchTemplate, args=(grey, tpl, cv2.TM_SQDIFF), rounds=100, iterations=1, warmup_rounds=3
+    )
     assert res.shape == (441, 601)
     ratios.record("colour tracker, stereo pair 640x480", "reference", benchmark)
 
@@ -159,8 +162,19 @@ def test_template_tracker_ours(benchmark, ratios, tissue):
     k = 3
     p, a = seq.p_tip_m[k], seq.axis[k]
     fs = (foreshortening(p, a), foreshortening(p, a, True, seq.camera.baseline_m))
-    args = (left, right, seq.uv_left[k] + 1.5, seq.angle_left[k], seq.uv_right[k] + 1.5, seq.angle_right[k], p[2],
-            seq.elevation_rad[k], seq.roll_rad[k], 8, fs)
+    args = (
+        left,
+        right,
+        seq.uv_left[k] + 1.5,
+        seq.angle_left[k],
+        seq.uv_right[k] + 1.5,
+        seq.angle_right[k],
+        p[2],
+        seq.elevation_rad[k],
+        seq.roll_rad[k],
+        8,
+        fs,
+    )
     est, ml, _ = benchmark.pedantic(tr.track, args=args, rounds=300, iterations=1, warmup_rounds=5)
     assert est.ok and ml.ratio > 0.9
     m, _ = ratios.record("template tracker, stereo pair 640x480", "ours", benchmark)

@@ -72,7 +72,12 @@ def check_array(value, name: str, shape: tuple[int | None, ...] | None = None) -
 
 def check_vector(value, name: str, size: int = 3) -> np.ndarray:
     """Return a finite float64 vector of shape ``(size,)``."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,) and all(map(math.isfinite, value.tolist())):
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == (size,)
+        and all(map(math.isfinite, value.tolist()))
+    ):
         return value  # fast path, once per servo tick per input
     return check_array(value, name, (size,))
 
@@ -96,7 +101,9 @@ def check_unit_vector(value, name: str, size: int = 3, atol: float = 1e-6) -> np
     arr = check_vector(value, name, size)
     norm = float(np.sqrt(arr @ arr))
     if abs(norm - 1.0) > atol:
-        raise ValidationError(f"Expected {name} to be a unit vector (|{name}| = 1 within {atol:g}), got {_short(arr)} with norm {norm:.6g}")
+        raise ValidationError(
+            f"Expected {name} to be a unit vector (|{name}| = 1 within {atol:g}), got {_short(arr)} with norm {norm:.6g}"
+        )
     return arr / norm
 
 
@@ -105,7 +112,9 @@ def check_rotation_matrix(value, name: str = "R", atol: float = 1e-6) -> np.ndar
     R = check_array(value, name, (3, 3))
     err = float(np.max(np.abs(R.T @ R - np.eye(3))))
     if err > atol:
-        raise ValidationError(f"Expected {name} to be orthonormal (max |R^T R - I| <= {atol:g}), got deviation {err:.3g}")
+        raise ValidationError(
+            f"Expected {name} to be orthonormal (max |R^T R - I| <= {atol:g}), got deviation {err:.3g}"
+        )
     det = float(np.linalg.det(R))
     if det < 0:
         raise ValidationError(f"Expected {name} to be a proper rotation (det = +1), got det = {det:.6g} (a reflection)")
@@ -133,7 +142,9 @@ def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
     return x
 
 
-def check_in_range(value, name: str, low: float, high: float, *, low_open: bool = False, high_open: bool = False) -> float:
+def check_in_range(
+    value, name: str, low: float, high: float, *, low_open: bool = False, high_open: bool = False
+) -> float:
     """Return ``value`` as a float inside ``[low, high]`` (ends open if asked)."""
     try:
         x = float(value)

@@ -104,8 +104,11 @@ def random_spec(rng: np.random.Generator, **overrides) -> SweepLogSpec:
         goal=bool(rng.integers(0, 2)),
     )
     if rng.uniform() < 1.0 / 3.0:  # current-based position mode: held at the current limit for a while
-        spec = replace(spec, current_limit_a=float(max(spec.level_a) + spec.stop_rise_a * rng.uniform(0.6, 0.95)),
-                       stall_s=float(rng.uniform(0.2, 1.0)))
+        spec = replace(
+            spec,
+            current_limit_a=float(max(spec.level_a) + spec.stop_rise_a * rng.uniform(0.6, 0.95)),
+            stall_s=float(rng.uniform(0.2, 1.0)),
+        )
     start = spec.home_deg + float(rng.uniform(-0.5, 0.5)) * spec.half_width_deg
     return replace(spec, start_deg=start, **overrides)
 
@@ -209,8 +212,19 @@ def generate(spec: SweepLogSpec, rng: np.random.Generator) -> dict:
         pts_u[4] = pts_u[3] + (L_s - I0_A) / s_t
         pts_y = [2 * I0_A - y_end, 2 * I0_A - L_p, I0_A, I0_A, L_s]
         u_end = d * spec.home_deg
-        phases.append(("sweep", d, spec.speed_deg_s, u0, max(u_end, u0 + 1.0), (np.array(pts_u), np.array(pts_y)),
-                       np.inf, 0.0, 1.0))
+        phases.append(
+            (
+                "sweep",
+                d,
+                spec.speed_deg_s,
+                u0,
+                max(u_end, u0 + 1.0),
+                (np.array(pts_u), np.array(pts_y)),
+                np.inf,
+                0.0,
+                1.0,
+            )
+        )
         q_now = d * max(u_end, u0 + 1.0)
         phases.append(("rest", spec.trail_s, q_now, 0, rest_i, q_now))
 
@@ -274,8 +288,12 @@ def generate(spec: SweepLogSpec, rng: np.random.Generator) -> dict:
         home_out = spec.home_deg + spec.offset_ticks * DEG_PER_TICK
     if not spec.goal:
         out["goal_position"] = None
-    out["truth"] = {"home_deg": home_out, "onsets_deg": (onset_deg(spec, 1), onset_deg(spec, -1)),
-                    "rise_samples": rise_samples, "home_frame_offset_deg": home_out - spec.home_deg}
+    out["truth"] = {
+        "home_deg": home_out,
+        "onsets_deg": (onset_deg(spec, 1), onset_deg(spec, -1)),
+        "rise_samples": rise_samples,
+        "home_frame_offset_deg": home_out - spec.home_deg,
+    }
     return out
 
 

@@ -18,7 +18,9 @@ def _bench(sheath, seed, start):
     return b
 
 
-@pytest.mark.parametrize("method, sheath, seed, start", [("baseline", "straight", 0, 10.0), ("improved", "sine", 1, -20.0)])
+@pytest.mark.parametrize(
+    "method, sheath, seed, start", [("baseline", "straight", 0, 10.0), ("improved", "sine", 1, -20.0)]
+)
 def test_homing_diagram_equals_the_lockstep_runner(method, sheath, seed, start):
     hc = HomingConfig(method=method, contact_current_a=REPORT_CONTACT_CURRENT_A[sheath])
     b = _bench(sheath, seed, start)

@@ -32,17 +32,33 @@ def _analyse(spec, seed=0, **kw):
     return res, log
 
 
-BASE = SweepLogSpec(home_deg=12.0, half_width_deg=50.0, level_a=(0.62, 0.71), stiffness_nm_per_rad=(3.0, 2.6),
-                    speed_deg_s=12.0, rate_hz=100.0, noise_a=0.02, sweeps=2, start_deg=0.0, stop_rise_a=0.6,
-                    offset_ticks=2048)
+BASE = SweepLogSpec(
+    home_deg=12.0,
+    half_width_deg=50.0,
+    level_a=(0.62, 0.71),
+    stiffness_nm_per_rad=(3.0, 2.6),
+    speed_deg_s=12.0,
+    rate_hz=100.0,
+    noise_a=0.02,
+    sweeps=2,
+    start_deg=0.0,
+    stop_rise_a=0.6,
+    offset_ticks=2048,
+)
 
 
 def _samples_from(log):
     """HomingSample list decoded from raw registers (what trocar's replay takes)."""
     from trocar.hardware.homing_run import samples_from_log
 
-    rows = list(zip(log["time_s"], log["present_position"].astype(int), log["present_current"].astype(int),
-                    log["present_position"].astype(int)))
+    rows = list(
+        zip(
+            log["time_s"],
+            log["present_position"].astype(int),
+            log["present_current"].astype(int),
+            log["present_position"].astype(int),
+        )
+    )
     return samples_from_log(rows)
 
 
@@ -148,8 +164,9 @@ def test_free_motion_slope_along_the_position_is_estimated():
     assert abs(home_error_deg(res.home_deg, log["truth"])) <= 0.3
 
 
-@pytest.mark.parametrize("register, offset", [("multi", -3 * 4096 - 100), ("multi", 2**20), ("single", 4000),
-                                              ("single", 100), ("si", 0)])
+@pytest.mark.parametrize(
+    "register, offset", [("multi", -3 * 4096 - 100), ("multi", 2**20), ("single", 4000), ("single", 100), ("si", 0)]
+)
 def test_position_registers_negative_multi_turn_and_wrapping_single_turn(register, offset):
     """Single-turn registers wrap at 4096 ticks in the middle of a sweep; multi-turn ones go negative (u32)."""
     spec = replace(BASE, register=register, offset_ticks=offset, sweeps=4)
@@ -197,8 +214,10 @@ def test_homing_samples_in_radians_are_accepted():
     spec = replace(BASE, register="si", sweeps=4)
     rng = np.random.default_rng(13)
     log = generate(spec, rng)
-    samples = [HomingSample(t, math.radians(q), i) for t, q, i in
-               zip(log["time_s"], log["present_position"], log["present_current"])]
+    samples = [
+        HomingSample(t, math.radians(q), i)
+        for t, q, i in zip(log["time_s"], log["present_position"], log["present_current"])
+    ]
     a = analyse_log(samples)
     b = analyse_log(_cols(log), units="si")
     assert a.home_deg == pytest.approx(b.home_deg, abs=1e-4)
@@ -230,7 +249,9 @@ def test_trocars_own_logs_agree_with_the_replay_within_0_1_deg():
     )
 
     diffs, err_a, err_r, unc = [], [], [], []
-    for k, (sheath, contact) in enumerate((s, c) for s in ("straight", "half-sine", "sine") for c in CONTACT_ANGLES_DEG):
+    for k, (sheath, contact) in enumerate(
+        (s, c) for s in ("straight", "half-sine", "sine") for c in CONTACT_ANGLES_DEG
+    ):
         cfg = setup_seeded(sheath, contact, 2024)
         rng = np.random.default_rng(100 + k)
         hc = HomingConfig(contact_current_a=REPORT_CONTACT_CURRENT_A[sheath])
@@ -238,17 +259,21 @@ def test_trocars_own_logs_agree_with_the_replay_within_0_1_deg():
         bench.goal_current_a = hc.contact_current_a
         run = run_homing(BenchServo(bench, rng, hc.sample_period_s), hc)
         rows = np.asarray(run.rows, dtype=float)
-        res = analyse_log({"time_s": rows[:, 0], "position": rows[:, 1], "current": rows[:, 2],
-                           "goal_position": rows[:, 3]}, units="raw")
+        res = analyse_log(
+            {"time_s": rows[:, 0], "position": rows[:, 1], "current": rows[:, 2], "goal_position": rows[:, 3]},
+            units="raw",
+        )
         assert abs(res.home_deg - run.result.home_deg) <= 0.1, (sheath, contact)
         assert abs(res.home_deg - cfg.home_motor_deg) <= res.home_uncertainty_deg
         diffs.append(res.home_deg - run.result.home_deg)
         err_a.append(res.home_deg - cfg.home_motor_deg)
         err_r.append(run.result.home_deg - cfg.home_motor_deg)
         unc.append(res.home_uncertainty_deg)
-    print(f"\nanalyser - replay: max |diff| {np.max(np.abs(diffs)):.3f} deg, mean {np.mean(np.abs(diffs)):.3f}; mean |err| "
-          f"analyser {np.mean(np.abs(err_a)):.3f}, replay {np.mean(np.abs(err_r)):.3f} deg; expanded uncertainty "
-          f"{min(unc):.2f}-{max(unc):.2f} deg")
+    print(
+        f"\nanalyser - replay: max |diff| {np.max(np.abs(diffs)):.3f} deg, mean {np.mean(np.abs(diffs)):.3f}; mean |err| "
+        f"analyser {np.mean(np.abs(err_a)):.3f}, replay {np.mean(np.abs(err_r)):.3f} deg; expanded uncertainty "
+        f"{min(unc):.2f}-{max(unc):.2f} deg"
+    )
 
 
 def test_random_logs_smoke():

@@ -26,14 +26,25 @@ def _run():
         log = G.generate(spec, rng)
         rise = min(log["truth"]["rise_samples"])
         try:
-            res = analyse_log({k: v for k, v in log.items() if k != "truth"},
-                              units="si" if spec.register == "si" else "raw")
+            res = analyse_log(
+                {k: v for k, v in log.items() if k != "truth"}, units="si" if spec.register == "si" else "raw"
+            )
         except TooFewSamplesError:
             assert rise < 5  # refusing a short rise is allowed, nothing else
             out.append((np.nan, np.nan, np.nan, rise, spec.sweeps, 0, np.nan, np.nan))
             continue
-        out.append((G.home_error_deg(res.home_deg, log["truth"]), res.home_sd_deg, res.home_uncertainty_deg,
-                    rise, spec.sweeps, len(res.contacts), float(res.identified), res.home_sd_noise_deg))
+        out.append(
+            (
+                G.home_error_deg(res.home_deg, log["truth"]),
+                res.home_sd_deg,
+                res.home_uncertainty_deg,
+                rise,
+                spec.sweeps,
+                len(res.contacts),
+                float(res.identified),
+                res.home_sd_noise_deg,
+            )
+        )
     return np.array(out, dtype=float)
 
 
@@ -49,15 +60,21 @@ def test_home_error_and_coverage_over_300_seeded_logs():
     cover_1 = float(np.mean(a <= sd))
     cover_2 = float(np.mean(a <= 2 * sd))
     within = float(np.mean(a <= 0.3))
-    print(f"\n{N_LOGS} logs, {int(long_rise.sum())} with rises of >= 5 samples: mean |err| {a.mean():.3f} deg, median {np.median(a):.3f}, 95th pct {np.percentile(a, 95):.3f}, "
-          f"max {a.max():.3f}; |err| <= 0.3 deg in {within:.1%}; covered by U (k=3) {cover_u:.1%}, by 2 sd {cover_2:.1%}, "
-          f"by 1 sd {cover_1:.1%}; median sd {np.median(sd):.3f} deg")
-    print(f"  identified to 0.3 deg (U <= 0.3): {ident.mean():.1%} of the logs ({int(ident.sum())}), |err| <= 0.3 in "
-          f"{np.mean(a[ident] <= 0.3):.1%}, max {a[ident].max():.3f} deg; not identified: |err| <= 0.3 in "
-          f"{np.mean(a[~ident] <= 0.3):.1%}, max {a[~ident].max():.3f}; median noise sd (Cramer-Rao) {np.median(sd_noise):.3f} deg")
+    print(
+        f"\n{N_LOGS} logs, {int(long_rise.sum())} with rises of >= 5 samples: mean |err| {a.mean():.3f} deg, median {np.median(a):.3f}, 95th pct {np.percentile(a, 95):.3f}, "
+        f"max {a.max():.3f}; |err| <= 0.3 deg in {within:.1%}; covered by U (k=3) {cover_u:.1%}, by 2 sd {cover_2:.1%}, "
+        f"by 1 sd {cover_1:.1%}; median sd {np.median(sd):.3f} deg"
+    )
+    print(
+        f"  identified to 0.3 deg (U <= 0.3): {ident.mean():.1%} of the logs ({int(ident.sum())}), |err| <= 0.3 in "
+        f"{np.mean(a[ident] <= 0.3):.1%}, max {a[ident].max():.3f} deg; not identified: |err| <= 0.3 in "
+        f"{np.mean(a[~ident] <= 0.3):.1%}, max {a[~ident].max():.3f}; median noise sd (Cramer-Rao) {np.median(sd_noise):.3f} deg"
+    )
     for k in (2, 4, 6):
         m = sweeps == k
-        print(f"  {k} sweeps: n={int(m.sum())} mean |err| {a[m].mean():.3f}, |err| <= 0.3 in {np.mean(a[m] <= 0.3):.1%}")
+        print(
+            f"  {k} sweeps: n={int(m.sum())} mean |err| {a[m].mean():.3f}, |err| <= 0.3 in {np.mean(a[m] <= 0.3):.1%}"
+        )
     # the reported uncertainty covers the true error (the goal: >= 95 %) ...
     assert cover_u >= 0.95
     # ... and is neither inflated nor too small: the standard uncertainty covers about 68 %

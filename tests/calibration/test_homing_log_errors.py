@@ -20,8 +20,18 @@ from trocar.calibration.homing import (
 from trocar.errors import ValidationError
 
 _G = importlib.import_module("trocar_test_sweep_logs")
-BASE = _G.SweepLogSpec(home_deg=0.0, half_width_deg=45.0, speed_deg_s=12.0, rate_hz=100.0, noise_a=0.02, sweeps=2,
-                       start_deg=0.0, stop_rise_a=0.6, register="si", level_a=(0.6, 0.65))
+BASE = _G.SweepLogSpec(
+    home_deg=0.0,
+    half_width_deg=45.0,
+    speed_deg_s=12.0,
+    rate_hz=100.0,
+    noise_a=0.02,
+    sweeps=2,
+    start_deg=0.0,
+    stop_rise_a=0.6,
+    register="si",
+    level_a=(0.6, 0.65),
+)
 
 
 def _log(spec=BASE, seed=0):
@@ -34,8 +44,15 @@ def _cut(cols, keep):
 
 
 def test_every_error_is_a_homing_error():
-    for e in (ContactBeforeMovementError, InconsistentSweepsError, NoContactError, PositionJumpError, SingleWallError,
-              TimestampError, TooFewSamplesError):
+    for e in (
+        ContactBeforeMovementError,
+        InconsistentSweepsError,
+        NoContactError,
+        PositionJumpError,
+        SingleWallError,
+        TimestampError,
+        TooFewSamplesError,
+    ):
         assert issubclass(e, HomingError) and issubclass(e, RuntimeError)
     assert issubclass(SingleWallError, NoContactError)
 
@@ -47,7 +64,9 @@ def test_no_contact_in_one_direction():
     # cut the sweep toward - 10 deg before its contact: it moved, but the current never rose
     turn = int(np.argmax(q))
     stop = turn + int(np.nonzero(q[turn:] < on_minus + 10.0)[0][0])
-    with pytest.raises(NoContactError, match=r"no contact toward -: in sweep\(s\) 1 .* never rose above the free-motion band"):
+    with pytest.raises(
+        NoContactError, match=r"no contact toward -: in sweep\(s\) 1 .* never rose above the free-motion band"
+    ):
         analyse_log(_cut(cols, slice(0, stop)), units="si")
 
 
@@ -63,8 +82,11 @@ def test_too_few_samples_in_the_rise():
     spec = replace(BASE, stiffness_nm_per_rad=(12.0, 12.0), speed_deg_s=30.0, rate_hz=50.0, stop_rise_a=0.25)
     cols, truth = _log(spec)
     assert max(truth["rise_samples"]) <= 2
-    with pytest.raises(TooFewSamplesError, match=r"no usable contact toward [+-]: sweep \d has \d samples in the contact "
-                                                 r"rise \(at least 3 needed\)"):
+    with pytest.raises(
+        TooFewSamplesError,
+        match=r"no usable contact toward [+-]: sweep \d has \d samples in the contact "
+        r"rise \(at least 3 needed\)",
+    ):
         analyse_log(cols, units="si")
     with pytest.raises(TooFewSamplesError, match=r"at least 5 needed"):
         analyse_log(_log(replace(spec, stop_rise_a=0.35))[0], units="si", min_rise_samples=5)
@@ -72,7 +94,9 @@ def test_too_few_samples_in_the_rise():
 
 def test_too_few_samples_in_a_sweep_and_in_the_log():
     cols, _ = _log(replace(BASE, rate_hz=1.0, speed_deg_s=20.0, lead_in_s=10.0, trail="rest", trail_s=20.0))
-    with pytest.raises(TooFewSamplesError, match=r"no usable contact toward \+: sweep 0 has \d samples \(at least 12 needed\)"):
+    with pytest.raises(
+        TooFewSamplesError, match=r"no usable contact toward \+: sweep 0 has \d samples \(at least 12 needed\)"
+    ):
         analyse_log(cols, units="si")
     with pytest.raises(TooFewSamplesError, match="log has 5 samples"):
         analyse_log(np.zeros((5, 3)) + np.arange(5)[:, None], units="si")
@@ -109,8 +133,11 @@ def test_current_at_the_limit_from_the_first_sample():
     rng = np.random.default_rng(1)
     q = np.full(n, 33.0) + rng.integers(-1, 2, n) * 0.088  # standing still, one tick of jitter
     i = 1.2 + rng.normal(0.0, 0.02, n)
-    with pytest.raises(ContactBeforeMovementError, match=r"current 1\.\d+ A .* from the first sample while the motor stood at "
-                                                         r"33\.\d+ deg .*blocked before moving"):
+    with pytest.raises(
+        ContactBeforeMovementError,
+        match=r"current 1\.\d+ A .* from the first sample while the motor stood at "
+        r"33\.\d+ deg .*blocked before moving",
+    ):
         analyse_log(np.column_stack([t, q, i]), units="si")
 
 
@@ -127,20 +154,25 @@ def test_sweeps_to_the_same_wall_disagreeing():
     t = np.concatenate([a["time_s"], a["time_s"][-1] + 0.01 + b["time_s"]])
     q = np.concatenate([a["present_position"], b["present_position"]])
     i = np.concatenate([a["present_current"], b["present_current"]])
-    with pytest.raises(InconsistentSweepsError, match=r"sweeps toward \+ disagree by [23]\.\d\d deg \(tolerance 1\.0 deg\)"):
+    with pytest.raises(
+        InconsistentSweepsError, match=r"sweeps toward \+ disagree by [23]\.\d\d deg \(tolerance 1\.0 deg\)"
+    ):
         analyse_log({"time_s": t, "position": q, "current": i}, units="si")
     # a wider tolerance accepts them (the home is then between the two setups)
     res = analyse_log({"time_s": t, "position": q, "current": i}, units="si", spread_tolerance_deg=5.0)
     assert 0.5 < res.home_deg < 2.5
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"units": "volts"}, "units in"),
-    ({"current_sign": 2}, "current_sign"),
-    ({"coverage_factor": -1.0}, "coverage_factor"),
-    ({"min_rise_samples": 1}, "min_rise_samples"),
-    ({"no_load_current_a": 5.0}, "no_load_current_a"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"units": "volts"}, "units in"),
+        ({"current_sign": 2}, "current_sign"),
+        ({"coverage_factor": -1.0}, "coverage_factor"),
+        ({"min_rise_samples": 1}, "min_rise_samples"),
+        ({"no_load_current_a": 5.0}, "no_load_current_a"),
+    ],
+)
 def test_bad_arguments_are_validation_errors(kwargs, match):
     cols, _ = _log()
     with pytest.raises(ValidationError, match=match):

@@ -22,12 +22,32 @@ G = importlib.import_module("trocar_test_sweep_logs")
 
 # soft tendons (lags of 9-14 deg), 50 mA noise, one pair, 0.5 A rises at 25 deg/s and 80 Hz: the lag
 # correction extrapolates a short noisy rise far back; a very stiff wall, so the compliance bias is small
-SOFT = G.SweepLogSpec(home_deg=12.0, half_width_deg=50.0, level_a=(0.82, 0.74), stiffness_nm_per_rad=(2.2, 2.5),
-                      speed_deg_s=25.0, rate_hz=80.0, noise_a=0.05, sweeps=2, start_deg=0.0, stop_rise_a=0.5,
-                      wall_ratio=100.0, register="si")
+SOFT = G.SweepLogSpec(
+    home_deg=12.0,
+    half_width_deg=50.0,
+    level_a=(0.82, 0.74),
+    stiffness_nm_per_rad=(2.2, 2.5),
+    speed_deg_s=25.0,
+    rate_hz=80.0,
+    noise_a=0.05,
+    sweeps=2,
+    start_deg=0.0,
+    stop_rise_a=0.5,
+    wall_ratio=100.0,
+    register="si",
+)
 # stiff tendons (lags of 1-2 deg), 20 mA, three pairs, 0.8 A rises at 10 deg/s and 150 Hz
-STIFF = replace(SOFT, level_a=(0.62, 0.66), stiffness_nm_per_rad=(9.0, 8.0), speed_deg_s=10.0, rate_hz=150.0,
-                noise_a=0.02, sweeps=6, stop_rise_a=0.8, wall_ratio=40.0)
+STIFF = replace(
+    SOFT,
+    level_a=(0.62, 0.66),
+    stiffness_nm_per_rad=(9.0, 8.0),
+    speed_deg_s=10.0,
+    rate_hz=150.0,
+    noise_a=0.02,
+    sweeps=6,
+    stop_rise_a=0.8,
+    wall_ratio=40.0,
+)
 
 
 def _analyse(spec, seed, **kw):

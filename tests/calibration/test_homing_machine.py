@@ -1,6 +1,5 @@
 """Homing state machine: filters and detectors, both methods, every named error, replay."""
 
-
 import numpy as np
 import pytest
 
@@ -60,7 +59,9 @@ def _bench(sheath="straight", contact=53.3, start=10.0, seed=0, **cfg):
 
 def _home(method, sheath="straight", contact=53.3, start=10.0, seed=0, bench_kw=None, **hk):
     c, b = _bench(sheath, contact, start, seed, **(bench_kw or {}))
-    hc = HomingConfig(method=method, contact_current_a=hk.pop("contact_current_a", REPORT_CONTACT_CURRENT_A[sheath]), **hk)
+    hc = HomingConfig(
+        method=method, contact_current_a=hk.pop("contact_current_a", REPORT_CONTACT_CURRENT_A[sheath]), **hk
+    )
     b.goal_current_a = hc.contact_current_a
     run = run_homing(BenchServo(b, np.random.default_rng(seed + 100), hc.sample_period_s), hc, raise_errors=False)
     return c, b, hc, run
@@ -104,13 +105,17 @@ def test_communication_timeout_on_a_sample_gap():
     m = HomingStateMachine(HomingConfig())
     m.step(0.0, HomingSample(0.0, 0.0, 0.0))
     m.step(0.005, HomingSample(0.005, 0.001, 0.4))
-    with pytest.raises(CommunicationTimeoutError, match=r"no sample for 0.995 s \(limit 0.5 s\) during sweep 0 toward \+"):
+    with pytest.raises(
+        CommunicationTimeoutError, match=r"no sample for 0.995 s \(limit 0.5 s\) during sweep 0 toward \+"
+    ):
         m.step(1.0, HomingSample(1.0, 0.002, 0.4))
     assert m.state == "failed" and m.final_command.torque is False
 
 
 def test_inconsistent_sweeps_after_retries():
-    _, b, _, run = _home("improved", spread_tolerance_deg=1e-4, max_retries=1, pairs=2, sheath="sine", bench_kw={"current_noise_a": 0.05})
+    _, b, _, run = _home(
+        "improved", spread_tolerance_deg=1e-4, max_retries=1, pairs=2, sheath="sine", bench_kw={"current_noise_a": 0.05}
+    )
     assert isinstance(run.error, InconsistentSweepsError)
     assert "after 1 retries" in str(run.error)
     assert not b.torque_enabled

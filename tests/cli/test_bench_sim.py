@@ -99,8 +99,13 @@ P_W0_MM = 1e3 * initial_wrist(GEO_CFG, GEO)
 
 
 def servo(p_mm, status="OK", device=DEVICES["servo"], **meta):
-    return Message(device, Transform(pose_from_direction(np.asarray(p_mm, dtype=float))), timestamp_s=time.time(),
-                   metadata={"TransformStatus": status, **meta}, header_version=2)
+    return Message(
+        device,
+        Transform(pose_from_direction(np.asarray(p_mm, dtype=float))),
+        timestamp_s=time.time(),
+        metadata={"TransformStatus": status, **meta},
+        header_version=2,
+    )
 
 
 def nan_transform(p_mm) -> bytes:
@@ -159,7 +164,9 @@ def test_streams_servo_flood_and_sigterm(bench):
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], status="INVALID")))
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], Units="m")))  # wrong units
         bad.append(encode(servo(P_W0_MM + [500.0, 0.0, 0.0])))  # outside the workspace
-        bad.append(encode(servo(P_W0_MM + [25.0, 0.0, 0.0])))  # the straight tip 20 mm deep: through the dish's 15 mm bottom
+        bad.append(
+            encode(servo(P_W0_MM + [25.0, 0.0, 0.0]))
+        )  # the straight tip 20 mm deep: through the dish's 15 mm bottom
         bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], device="OtherToTracker")))  # another device
         bad.append(encode(Message(DEVICES["servo"], String("move!"), 0.0, {}, 2)))  # right name, wrong type
         for _ in range(20):
@@ -167,7 +174,9 @@ def test_streams_servo_flood_and_sigterm(bench):
                 flood.sendall(m)
         # then random bytes and a header announcing a 4 GiB body (closes that connection, nothing else)
         flood.sendall(rng.integers(0, 256, 4096, dtype=np.uint8).tobytes())
-        time.sleep(0.5)  # closing with the bench's stream unread resets the connection, which may discard what it has not read yet
+        time.sleep(
+            0.5
+        )  # closing with the bench's stream unread resets the connection, which may discard what it has not read yet
         flood.close()
         huge = socket.create_connection((b.host, b.port))
         hdr = bytearray(good[:58])
@@ -225,7 +234,9 @@ def test_scripted_dropouts_and_pyigtl_reads_the_streams(bench):
         assert msg is not None and msg.matrix.shape == (4, 4)
         assert abs(msg.matrix[0, 3] - 735.0) < 30.0
     finally:
-        code, _, err = b.stop()  # first: pyigtl's stop() waits for its reader thread, which waits for the server to close
+        code, _, err = (
+            b.stop()
+        )  # first: pyigtl's stop() waits for its reader thread, which waits for the server to close
         c.stop()
     assert code == 0, err
 
@@ -256,22 +267,34 @@ def test_runs_in_a_core_install_and_writes_its_timing(bench, tmp_path):
     assert code == 0, err
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert manifest["status"] == "ok"
-    for key in ("lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction", "steal_ms", "rt_options"):
+    for key in (
+        "lateness_median_ms",
+        "lateness_p99_ms",
+        "lateness_p999_ms",
+        "lateness_max_ms",
+        "overruns",
+        "late_2ms_fraction",
+        "steal_ms",
+        "rt_options",
+    ):
         assert key in manifest["timing"], key
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["counts"]["tracker_updates"] > 10 and summary["ended"] == "duration"
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--serve", "99999"], "--serve"),
-    (["--surface", "wavy"], "--surface"),
-    (["--sensor-model", "perfect"], "--sensor-model"),
-    (["--drop-tip", "5:1"], "--drop-tip"),
-    (["--drop-wrist", "x"], "--drop-wrist"),
-    (["--drop-style", "loud"], "--drop-style"),
-    (["--duration", "-1"], "--duration"),
-    (["--seed", "-2"], "--seed"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--serve", "99999"], "--serve"),
+        (["--surface", "wavy"], "--surface"),
+        (["--sensor-model", "perfect"], "--sensor-model"),
+        (["--drop-tip", "5:1"], "--drop-tip"),
+        (["--drop-wrist", "x"], "--drop-wrist"),
+        (["--drop-style", "loud"], "--drop-style"),
+        (["--duration", "-1"], "--duration"),
+        (["--seed", "-2"], "--seed"),
+    ],
+)
 def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
     assert main(["bench-sim", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -312,7 +335,14 @@ def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench)
             img = m.content.pixels[0, :, :, 0]
             assert img.dtype == np.uint8 and img.shape == (120, 160)
             r = img.astype(float) - base[k % len(base)]
-            assert 1.5 < r.std() < 2.6 and abs(r.mean()) < 0.3, (side, k, r.std(), r.mean())  # the 2-grey-level camera noise, nothing else
+            assert 1.5 < r.std() < 2.6 and abs(r.mean()) < 0.3, (
+                side,
+                k,
+                r.std(),
+                r.mean(),
+            )  # the 2-grey-level camera noise, nothing else
             others = np.array([np.std(img.astype(float) - b) for b in base])
-            assert r.std() <= others.min() + 0.05  # no other phase matches better (two phases of equal amplitude render alike)
+            assert (
+                r.std() <= others.min() + 0.05
+            )  # no other phase matches better (two phases of equal amplitude render alike)
             assert np.median(others) > r.std() + 1.0  # and the surface does move: most phases look different

@@ -37,7 +37,10 @@ def test_demo_writes_the_run_directory(tmp_path):
         (["demo", "--bogus"], "--bogus"),
         (["frobnicate"], "frobnicate"),
         (["reproduce", "no-such-study"], "available studies"),
-        (["reproduce", "--scheduler", "tcp://127.0.0.1:1", "--cluster", "local", "x"], "at most one of --scheduler and --cluster"),
+        (
+            ["reproduce", "--scheduler", "tcp://127.0.0.1:1", "--cluster", "local", "x"],
+            "at most one of --scheduler and --cluster",
+        ),
         (["report", "/nonexistent/dir"], "run directory"),
     ],
 )

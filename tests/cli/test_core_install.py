@@ -16,8 +16,13 @@ OPTIONAL = sorted(EXTRAS)  # every optional module trocar knows of
 
 
 def _trocar(args, blocked=OPTIONAL, timeout=240):
-    proc = subprocess.run([sys.executable, str(HOOK), ",".join(blocked), "--", *args], capture_output=True,
-                          text=True, timeout=timeout, env={**os.environ, "MPLBACKEND": "Agg"})
+    proc = subprocess.run(
+        [sys.executable, str(HOOK), ",".join(blocked), "--", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
     return proc.returncode, proc.stdout, proc.stderr
 
 
@@ -39,13 +44,16 @@ def test_list_names_every_study_and_marks_the_missing_extras():
         assert "not installed" not in lines[name], lines[name]
 
 
-@pytest.mark.parametrize("args,extra", [
-    (["reproduce", "vision-tool", "--quick"], "vision"),
-    (["reproduce", "vision-surface", "--quick"], "vision"),
-    (["reproduce", "image-guided", "--quick"], "vision"),
-    (["reproduce", "fixtures", "--quick", "--cluster", "local"], "cluster"),
-    (["home", "--emulate"], "hardware"),
-])
+@pytest.mark.parametrize(
+    "args,extra",
+    [
+        (["reproduce", "vision-tool", "--quick"], "vision"),
+        (["reproduce", "vision-surface", "--quick"], "vision"),
+        (["reproduce", "image-guided", "--quick"], "vision"),
+        (["reproduce", "fixtures", "--quick", "--cluster", "local"], "cluster"),
+        (["home", "--emulate"], "hardware"),
+    ],
+)
 def test_a_verb_that_needs_a_missing_extra_says_which_in_one_line(args, extra, tmp_path):
     code, out, err = _trocar([*args, "--out", str(tmp_path / "run")])
     assert code == 2, (out, err)

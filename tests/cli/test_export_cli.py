@@ -25,12 +25,33 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     assert "RUN_DIR" in capsys.readouterr().err
     assert main(["export", str(tmp_path)]) == 2
     assert "--mcap" in capsys.readouterr().err
-    assert main(["reproduce", TOY, "--out", str(tmp_path / "a"), "--mcap-trials", "first", "--in-process", "--no-progress"]) == 2
+    assert (
+        main(
+            ["reproduce", TOY, "--out", str(tmp_path / "a"), "--mcap-trials", "first", "--in-process", "--no-progress"]
+        )
+        == 2
+    )
     assert "--mcap with --mcap-trials" in capsys.readouterr().err
-    assert main(["reproduce", TOY, "--out", str(tmp_path / "a"), "--traces", "0,9", "--in-process", "--no-progress"]) == 2
+    assert (
+        main(["reproduce", TOY, "--out", str(tmp_path / "a"), "--traces", "0,9", "--in-process", "--no-progress"]) == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--traces" in err and "0..3" in err
-    assert main(["reproduce", "trocar.runner._selftest:NOOP", "--out", str(tmp_path / "b"), "--traces", "all", "--in-process", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "reproduce",
+                "trocar.runner._selftest:NOOP",
+                "--out",
+                str(tmp_path / "b"),
+                "--traces",
+                "all",
+                "--in-process",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "declares none" in capsys.readouterr().err
     assert main(["export", str(tmp_path / "a"), "--mcap"]) == 2  # nothing was run: no manifest
     capsys.readouterr()
@@ -39,7 +60,10 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
 def test_reproduce_mcap_then_export_and_check(tmp_path, capsys):
     pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'trocar[mcap]')")
     out = tmp_path / "run"
-    assert main(["reproduce", TOY, "--out", str(out), "--mcap", "--mcap-trials", "1-2", "--in-process", "--no-progress"]) == 0
+    assert (
+        main(["reproduce", TOY, "--out", str(out), "--mcap", "--mcap-trials", "1-2", "--in-process", "--no-progress"])
+        == 0
+    )
     assert sorted(p.name for p in (out / "mcap").glob("*")) == ["1.mcap", "2.mcap"]
     capsys.readouterr()
     assert main(["export", str(out), "--check"]) == 0
@@ -64,7 +88,9 @@ def test_a_missing_mcap_extra_is_one_line_and_exit_2_before_any_trial(tmp_path, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install 'trocar[mcap]'" in err and "foxglove-sdk" in err
     assert not (out / "trials.jsonl").exists()
-    assert main(["reproduce", TOY, "--out", str(out), "--traces", "first", "--in-process", "--no-progress"]) == 0  # traces need no extra
+    assert (
+        main(["reproduce", TOY, "--out", str(out), "--traces", "first", "--in-process", "--no-progress"]) == 0
+    )  # traces need no extra
     assert (out / "traces" / "0.parquet").exists()
     capsys.readouterr()
     assert main(["export", str(out), "--mcap"]) == 2

@@ -32,8 +32,13 @@ class Proc:
     """A ``trocar`` subprocess; its stderr read line by line in a thread (the live status lines)."""
 
     def __init__(self, *args, stdin=None):
-        self.proc = subprocess.Popen([sys.executable, "-m", "trocar", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     stdin=stdin, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "trocar", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=stdin,
+            text=True,
+        )
         self.err_lines: list[str] = []
         self._t = threading.Thread(target=self._read_err, daemon=True)
         self._t.start()
@@ -102,8 +107,24 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     port = _free_port()
     addr = f"igtl://127.0.0.1:{port}"
     out = tmp_path / "run"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "5", "--out", str(out), "--no-rt",
-                "--tracker-timeout", "0.5", "--robot-timeout", "0.5", "--connect-timeout", "30")
+    live = Proc(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--duration",
+        "5",
+        "--out",
+        str(out),
+        "--no-rt",
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+        "--connect-timeout",
+        "30",
+    )
     procs.append(live)
     bench, _ = _bench_sim("--drop-tip", "3.0:4.0", "--drop-wrist", "4.5:4.56", serve=f"127.0.0.1:{port}")
     procs.append(bench)
@@ -118,7 +139,11 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     n = summary["updates"]
     assert 100 <= summary["update_rate_hz"] <= 150 and n == len(t["t_s"]) and summary["servo_sent"] >= n - 2
     assert summary["truth_available"] and 0.0 <= summary["incursion"]["max_depth_mm"] < 10.0
-    assert np.all(np.isfinite(np.stack([t["p_wrist_setpoint_world_x"], t["p_wrist_setpoint_world_y"], t["p_wrist_setpoint_world_z"]])))
+    assert np.all(
+        np.isfinite(
+            np.stack([t["p_wrist_setpoint_world_x"], t["p_wrist_setpoint_world_y"], t["p_wrist_setpoint_world_z"]])
+        )
+    )
     assert summary["latency_rx_to_servo_ms"]["median"] < 5.0  # goal 1 ms (docs/live.md has the measured numbers)
     # tip dropout: every update on a MISSING tip took the Track -> Calculate fallback, none otherwise
     missing = t["tip_status"] == "MISSING"
@@ -135,7 +160,9 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     assert stale.sum() >= 1, age.max()
     assert np.all(t["safety_state"][stale] == "HOLD")
     assert not np.any(t["safety_event"][~stale] == "hold_stale")
-    k = int(np.nonzero(t["safety_event"] == "hold_stale")[0][-1])  # the dropout's (a stall of the loaded machine may add others)
+    k = int(
+        np.nonzero(t["safety_event"] == "hold_stale")[0][-1]
+    )  # the dropout's (a stall of the loaded machine may add others)
     assert "resumed" in t["safety_event"][k:]  # and back to ENABLED when measured_cp returns
     assert summary["robot_state_final"] == "DISABLED" and summary["robot_fault_reason"] is None
 
@@ -143,8 +170,22 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     out2 = tmp_path / "run2"
     # the closed connection, not a timeout, must fault it; SCHED_FIFO (as a deployment would run it; where the OS
     # refuses it the run says so in rt_options) so that the busy machine does not deschedule it past 100 ms
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out2), "--rt",
-                "--tracker-timeout", "0.5", "--robot-timeout", "0.5")
+    live = Proc(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--duration",
+        "30",
+        "--out",
+        str(out2),
+        "--rt",
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+    )
     procs.append(live)
     assert live.wait_err("live t=   1.0"), live.finish()
     bench.proc.kill()
@@ -195,9 +236,16 @@ class FakeBench:
     def info(self) -> dict:
         g, c = self.geo, self.cfg
         mm = lambda v: [1e3 * float(x) for x in v]
-        return {"port_mm": mm(g.p_port), "surface_center_mm": mm(g.surface_center), "surface_normal_out": [float(x) for x in g.normal_out],
-                "wall_depth_mm": 1e3 * c.wall_depth_m, "rod_length_mm": 1e3 * c.rod_length_m, "EI_n_m2": c.EI,
-                "tracker_rate_hz": 144.0, "wrist_initial_mm": mm(self.p_w0)}
+        return {
+            "port_mm": mm(g.p_port),
+            "surface_center_mm": mm(g.surface_center),
+            "surface_normal_out": [float(x) for x in g.normal_out],
+            "wall_depth_mm": 1e3 * c.wall_depth_m,
+            "rod_length_mm": 1e3 * c.rod_length_m,
+            "EI_n_m2": c.EI,
+            "tracker_rate_hz": 144.0,
+            "wrist_initial_mm": mm(self.p_w0),
+        }
 
     def _on_connect(self, conn):
         from trocar.io.igtl import Message, String
@@ -208,8 +256,13 @@ class FakeBench:
         from trocar.bench.bench_sim import pose_from_direction
         from trocar.io.igtl import Message, Transform
 
-        return Message(device, Transform(pose_from_direction(1e3 * np.asarray(p_m), z)), time.time(), {"TransformStatus": status},
-                       header_version=2)
+        return Message(
+            device,
+            Transform(pose_from_direction(1e3 * np.asarray(p_m), z)),
+            time.time(),
+            {"TransformStatus": status},
+            header_version=2,
+        )
 
     def _bad_frames(self) -> list[bytes]:
         from trocar.io.igtl import crc64, encode
@@ -306,18 +359,45 @@ def test_a_flood_of_malformed_messages_changes_no_command(tmp_path, procs, fake_
     slicer = IgtlServer("127.0.0.1", 0).start()  # plays 3D Slicer's OpenIGTLinkIF in server mode (--publish)
     out = tmp_path / "run"
     addr = f"igtl://127.0.0.1:{bench.port}"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--controller", "straight_track", "--duration", "2.5", "--out", str(out),
-                "--no-rt", "--no-status", "--tracker-timeout", "0.5", "--robot-timeout", "0.5", "--publish", f"igtl://127.0.0.1:{slicer.port}")
+    live = Proc(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--controller",
+        "straight_track",
+        "--duration",
+        "2.5",
+        "--out",
+        str(out),
+        "--no-rt",
+        "--no-status",
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+        "--publish",
+        f"igtl://127.0.0.1:{slicer.port}",
+    )
     procs.append(live)
     code, stdout, stderr = live.finish()
     assert code == 0, stdout + stderr
     published = {r.message.device_name for r in slicer.drain()}
     slicer.close()
-    assert {"TipToReference", "TipGoalToReference", "WristToReference", "WallToReference", "ControllerState"} <= published, published
+    assert {
+        "TipToReference",
+        "TipGoalToReference",
+        "WristToReference",
+        "WallToReference",
+        "ControllerState",
+    } <= published, published
     manifest, summary, t = _read_run(out)
     st = summary["igtl_tracker"]
     rejected = st.get("crc", 0) + st.get("non_rigid", 0) + st.get("unknown_type", 0)
-    assert summary["updates"] >= 50, summary["updates"]  # the loop ran through the flood (its rate is the busy machine's business)
+    assert summary["updates"] >= 50, summary[
+        "updates"
+    ]  # the loop ran through the flood (its rate is the busy machine's business)
     assert rejected >= 0.9 * summary["updates"] * 3, st  # 3 malformed frames per tick, every one refused
     assert st.get("crc", 0) > 0 and st.get("non_rigid", 0) > 0 and st.get("unknown_type", 0) > 0
     # no malformed frame became a measurement: every tip the controller used is one the bench sent
@@ -333,8 +413,22 @@ def _fault_run(tmp_path, procs, fake_bench, interactive: bool):
     bench = fake_bench()
     out = tmp_path / ("interactive" if interactive else "plain")
     addr = f"igtl://127.0.0.1:{bench.port}"
-    args = ["live", "--tracker", addr, "--robot", addr, "--duration", "4", "--out", str(out), "--no-rt", "--tracker-timeout", "0.5",
-            "--robot-timeout", "0.5"] + (["--interactive"] if interactive else [])
+    args = [
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--duration",
+        "4",
+        "--out",
+        str(out),
+        "--no-rt",
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+    ] + (["--interactive"] if interactive else [])
     live = Proc(*args, stdin=subprocess.PIPE if interactive else None)
     procs.append(live)
     assert live.wait_err("live t=   1.0"), live.finish()
@@ -365,26 +459,34 @@ def test_interactive_enter_acknowledges_the_fault_and_re_enables(tmp_path, procs
     manifest, summary, t = _read_run(out)
     assert manifest["status"] == "ok" and summary["fault_acknowledged"] == 1 and summary["safety_events"]["fault"] == 1
     k = int(np.nonzero(t["safety_state"] == "FAULT")[0][-1])
-    assert np.all(t["safety_state"][k + 1:] != "FAULT") and len(t["t_s"]) - k > 50  # running again after the acknowledgement
+    assert (
+        np.all(t["safety_state"][k + 1 :] != "FAULT") and len(t["t_s"]) - k > 50
+    )  # running again after the acknowledgement
 
 
 # ---------------------------------------------------------------------- arguments
 
 
-@pytest.mark.parametrize("args, match", [
-    (["--tracker", "tcp://x:1"], "--tracker igtl://HOST:PORT"),
-    (["--tracker", "igtl://127.0.0.1:1", "--controller", "pid"], "--controller"),
-    (["--tracker", "igtl://127.0.0.1:1", "--wall", "flat"], "--wall"),
-    (["--tracker", "igtl://127.0.0.1:1", "--camera", "opencv:0"], "only with --wall tracked"),
-    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "usb:0"], "--camera opencv:INDEX"),
-    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "opencv:0"], "--camera-calibration FILE"),
-    (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera-calibration", "/nonexistent.json"], "--camera-calibration"),
-    (["--tracker", "igtl://127.0.0.1:1", "--duration", "0"], "--duration > 0"),
-    (["--tracker", "igtl://127.0.0.1:1", "--robot", "ur5"], "--robot sim, igtl://HOST:PORT or dxl:PORT"),
-    (["--tracker", "igtl://127.0.0.1:1", "--robot", "dxl:/dev/null"], "--kinematics module:attribute"),
-    (["--tracker", "igtl://127.0.0.1:1", "--tip-device", "X" * 21], "--tip-device"),
-    (["--tracker", "igtl://127.0.0.1:1", "--registration", "/nonexistent.npy"], "--registration"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--tracker", "tcp://x:1"], "--tracker igtl://HOST:PORT"),
+        (["--tracker", "igtl://127.0.0.1:1", "--controller", "pid"], "--controller"),
+        (["--tracker", "igtl://127.0.0.1:1", "--wall", "flat"], "--wall"),
+        (["--tracker", "igtl://127.0.0.1:1", "--camera", "opencv:0"], "only with --wall tracked"),
+        (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "usb:0"], "--camera opencv:INDEX"),
+        (["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera", "opencv:0"], "--camera-calibration FILE"),
+        (
+            ["--tracker", "igtl://127.0.0.1:1", "--wall", "tracked", "--camera-calibration", "/nonexistent.json"],
+            "--camera-calibration",
+        ),
+        (["--tracker", "igtl://127.0.0.1:1", "--duration", "0"], "--duration > 0"),
+        (["--tracker", "igtl://127.0.0.1:1", "--robot", "ur5"], "--robot sim, igtl://HOST:PORT or dxl:PORT"),
+        (["--tracker", "igtl://127.0.0.1:1", "--robot", "dxl:/dev/null"], "--kinematics module:attribute"),
+        (["--tracker", "igtl://127.0.0.1:1", "--tip-device", "X" * 21], "--tip-device"),
+        (["--tracker", "igtl://127.0.0.1:1", "--registration", "/nonexistent.npy"], "--registration"),
+    ],
+)
 def test_bad_arguments_exit_2_naming_the_argument(tmp_path, capsys, args, match):
     geo = tmp_path / "geo.json"
     geo.write_text(json.dumps(_GEOMETRY))
@@ -394,15 +496,25 @@ def test_bad_arguments_exit_2_naming_the_argument(tmp_path, capsys, args, match)
     assert match in err and err.count("\n") == 1, err
 
 
-_GEOMETRY = {"port_mm": [460.0, 0.0, 0.0], "surface_center_mm": [740.0, 0.0, 0.0], "surface_normal_out": [-1.0, 0.0, 0.0],
-             "wall_depth_mm": 6.0, "rod_length_mm": 400.0, "EI_n_m2": 0.5, "tracker_rate_hz": 144.0}
+_GEOMETRY = {
+    "port_mm": [460.0, 0.0, 0.0],
+    "surface_center_mm": [740.0, 0.0, 0.0],
+    "surface_normal_out": [-1.0, 0.0, 0.0],
+    "wall_depth_mm": 6.0,
+    "rod_length_mm": 400.0,
+    "EI_n_m2": 0.5,
+    "tracker_rate_hz": 144.0,
+}
 
 
 def test_an_unreachable_tracker_exits_1_with_one_line_and_a_failed_run(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["live", "--tracker", "igtl://127.0.0.1:1", "--out", str(out), "--connect-timeout", "0.3"]) == 1
     err = capsys.readouterr().err
-    assert "no BenchSimInfo from igtl://127.0.0.1:1 within 0.3 s (not connected); give the bench's geometry with --geometry FILE" in err
+    assert (
+        "no BenchSimInfo from igtl://127.0.0.1:1 within 0.3 s (not connected); give the bench's geometry with --geometry FILE"
+        in err
+    )
     assert json.loads((out / "manifest.json").read_text())["status"] == "failed"
 
 
@@ -417,7 +529,9 @@ def test_live_devices_are_bench_sims():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not __import__("os").environ.get("TROCAR_LIVE_COMPARE"), reason="a 2-minute measurement: TROCAR_LIVE_COMPARE=1")
+@pytest.mark.skipif(
+    not __import__("os").environ.get("TROCAR_LIVE_COMPARE"), reason="a 2-minute measurement: TROCAR_LIVE_COMPARE=1"
+)
 def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
     """Goal of the live bench: ``bench-sim`` + ``trocar live`` (Flex-Track, 3 subjects x 20 s, seed 0) give a mean max
     incursion within 1.5x of the in-process trial of the same bench (config, subject traits, seeds, spawn order).
@@ -434,16 +548,41 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
         rng = np.random.default_rng(0)
         op_rng, sensor_rng = rng.spawn(2)  # as bench-sim: the subject's, then the sensors'
         traits = sample_traits(np.random.default_rng(np.random.SeedSequence(0, spawn_key=(subject,))))
-        op = SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
-                              e_vertical=geo.e_vertical, wall_depth_m=cfg.wall_depth_m, circle_radius_m=cfg.circle_diameter_m / 2,
-                              rate_hz=cfg.sensor_rate_hz)
+        op = SyntheticSubject(
+            traits,
+            op_rng,
+            surface_center=geo.surface_center,
+            normal_out=geo.normal_out,
+            e_lateral=geo.e_lateral,
+            e_vertical=geo.e_vertical,
+            wall_depth_m=cfg.wall_depth_m,
+            circle_radius_m=cfg.circle_diameter_m / 2,
+            rate_hz=cfg.sensor_rate_hz,
+        )
         log = run_flexion_trial("flex_track", op, sensor_rng, duration_s=20.0, cfg=cfg)
         inproc = 1e3 * max(float(log.depth_beyond_wall_m.max()), 0.0)
         port = _free_port()
         addr = f"igtl://127.0.0.1:{port}"
         out = tmp_path / f"s{subject}"
-        live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "20", "--out", str(out), "--connect-timeout", "60",
-                    "--no-status", "--tracker-timeout", "0.5", "--robot-timeout", "0.5", *([] if rt else ["--no-rt"]))
+        live = Proc(
+            "live",
+            "--tracker",
+            addr,
+            "--robot",
+            addr,
+            "--duration",
+            "20",
+            "--out",
+            str(out),
+            "--connect-timeout",
+            "60",
+            "--no-status",
+            "--tracker-timeout",
+            "0.5",
+            "--robot-timeout",
+            "0.5",
+            *([] if rt else ["--no-rt"]),
+        )
         procs.append(live)
         bench, _ = _bench_sim("--seed", "0", "--subject", str(subject), "--duration", "40", serve=f"127.0.0.1:{port}")
         procs.append(bench)
@@ -452,12 +591,26 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
         assert code == 0, stdout + stderr
         manifest, summary, t = _read_run(out)
         lat = summary["latency_rx_to_servo_ms"]
-        rows.append((subject, inproc, summary["incursion"]["max_depth_mm"], dict(log.fallbacks).get("fit_failed", 0),
-                     summary["fallbacks"].get("fit_failed", 0), lat["median"], lat["p99"], manifest["timing"]["lateness_p99_ms"],
-                     manifest["timing"]["rt_options"]["sched_fifo"]["applied"]))
-    print("\nsubject | in-process max depth mm | live max depth mm | ratio | fit_failed in-process / live | rx->servo median / p99 ms | live lateness p99 ms | SCHED_FIFO")
+        rows.append(
+            (
+                subject,
+                inproc,
+                summary["incursion"]["max_depth_mm"],
+                dict(log.fallbacks).get("fit_failed", 0),
+                summary["fallbacks"].get("fit_failed", 0),
+                lat["median"],
+                lat["p99"],
+                manifest["timing"]["lateness_p99_ms"],
+                manifest["timing"]["rt_options"]["sched_fifo"]["applied"],
+            )
+        )
+    print(
+        "\nsubject | in-process max depth mm | live max depth mm | ratio | fit_failed in-process / live | rx->servo median / p99 ms | live lateness p99 ms | SCHED_FIFO"
+    )
     for r in rows:
-        print(f"{r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[2] / r[1]:.2f} | {r[3]} / {r[4]} | {r[5]:.2f} / {r[6]:.2f} | {r[7]:.3f} | {r[8]}")
+        print(
+            f"{r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[2] / r[1]:.2f} | {r[3]} / {r[4]} | {r[5]:.2f} / {r[6]:.2f} | {r[7]:.3f} | {r[8]}"
+        )
     a, b = np.mean([r[1] for r in rows]), np.mean([r[2] for r in rows])
     print(f"mean | {a:.3f} | {b:.3f} | {b / a:.2f}")
     assert b <= 1.5 * a and a <= 1.5 * b
@@ -466,9 +619,29 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
 def test_a_dynamixel_robot_without_the_hardware_extra_says_which_in_one_line(tmp_path, fake_bench):
     bench = fake_bench()
     hook = Path(__file__).with_name("_blocked_imports.py")
-    proc = subprocess.run([sys.executable, str(hook), "dynamixel_sdk,serial", "--", "live", "--tracker", f"igtl://127.0.0.1:{bench.port}",
-                           "--robot", "dxl:/dev/null", "--kinematics", "trocar.hardware.kinematics:EXAMPLE_ARM", "--duration", "1",
-                           "--out", str(tmp_path / "run"), "--no-rt"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(hook),
+            "dynamixel_sdk,serial",
+            "--",
+            "live",
+            "--tracker",
+            f"igtl://127.0.0.1:{bench.port}",
+            "--robot",
+            "dxl:/dev/null",
+            "--kinematics",
+            "trocar.hardware.kinematics:EXAMPLE_ARM",
+            "--duration",
+            "1",
+            "--out",
+            str(tmp_path / "run"),
+            "--no-rt",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("trocar: error")]
     assert len(lines) == 1 and "trocar[hardware]" in lines[0], proc.stderr
@@ -479,8 +652,22 @@ def test_sigterm_disables_the_robot_and_finishes_the_run_with_the_reason(tmp_pat
     bench = fake_bench()
     addr = f"igtl://127.0.0.1:{bench.port}"
     out = tmp_path / "run"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "30", "--out", str(out), "--no-rt", "--tracker-timeout", "0.5",
-                "--robot-timeout", "0.5")
+    live = Proc(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--duration",
+        "30",
+        "--out",
+        str(out),
+        "--no-rt",
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+    )
     procs.append(live)
     assert live.wait_err("live t=   1.0"), live.finish()
     n_servo = bench.servo

@@ -58,7 +58,10 @@ def test_the_tracked_patch_lies_on_the_true_moving_surface(endoscope):
         heights.append(h_true.mean())
     err = np.concatenate(errs)
     assert np.max(heights) - np.min(heights) > 2e-3  # the surface did move
-    assert np.sqrt(np.mean(err**2)) < 0.3e-3 and np.max(np.abs(err)) < 1e-3, (np.sqrt(np.mean(err**2)), np.abs(err).max())
+    assert np.sqrt(np.mean(err**2)) < 0.3e-3 and np.max(np.abs(err)) < 1e-3, (
+        np.sqrt(np.mean(err**2)),
+        np.abs(err).max(),
+    )
     s = feed.stats()
     assert s["updates"] == 24 and s["pairs"] == 24 and s["lost"] == 0 and s["update_ms"]["median"] > 0
 
@@ -88,7 +91,9 @@ def test_a_lost_surface_puts_the_tracked_wall_in_conservative_mode_and_a_good_on
 
     cam, _, geo = endoscope
     feed = _feed(endoscope)
-    fixture = TrackedSurfaceSystem(TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=0.006, max_age_s=0.1))
+    fixture = TrackedSurfaceSystem(
+        TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=0.006, max_age_s=0.1)
+    )
     p = geo.surface_center + 0.004 * geo.normal_out
     modes = []
     for k in range(30):
@@ -116,9 +121,14 @@ def test_stereo_calibration_file_and_bad_ones(tmp_path, endoscope):
     T[:3, 3] = [0.1, 0.0, 0.0]
     c = StereoCalibration.from_file(f, T)
     assert c.camera.f_px == cal["f_px"] and c.camera.baseline_m == pytest.approx(cal["baseline_mm"] * 1e-3)
-    assert np.allclose(c.T_world_camera[:3, 3], np.array(cal["T_tracker_left_camera_mm"])[:3, 3] * 1e-3 + [0.1, 0.0, 0.0])
-    for bad, match in ((dict(cal, f_px=-1.0), "f_px"), ({k: v for k, v in cal.items() if k != "baseline_mm"}, "baseline_mm"),
-                       (dict(cal, T_tracker_left_camera_mm=np.diag([2.0, 1, 1, 1]).tolist()), "T_tracker_left_camera_mm")):
+    assert np.allclose(
+        c.T_world_camera[:3, 3], np.array(cal["T_tracker_left_camera_mm"])[:3, 3] * 1e-3 + [0.1, 0.0, 0.0]
+    )
+    for bad, match in (
+        (dict(cal, f_px=-1.0), "f_px"),
+        ({k: v for k, v in cal.items() if k != "baseline_mm"}, "baseline_mm"),
+        (dict(cal, T_tracker_left_camera_mm=np.diag([2.0, 1, 1, 1]).tolist()), "T_tracker_left_camera_mm"),
+    ):
         f.write_text(json.dumps(bad))
         with pytest.raises(ValidationError, match=match):
             StereoCalibration.from_file(f)
@@ -214,9 +224,31 @@ def test_live_with_an_opencv_camera_tracks_the_surface(tmp_path, fake_cv2, endos
         geo = tmp_path / "geo.json"
         geo.write_text(json.dumps(bench.info()))
         out = tmp_path / "out"
-        code = main(["live", "--tracker", f"igtl://127.0.0.1:{bench.port}", "--robot", "sim", "--geometry", str(geo), "--wall", "tracked",
-                     "--camera", "opencv:0", "--camera-calibration", str(cal), "--duration", "4", "--no-rt", "--no-status",
-                     "--tracker-timeout", "5", "--out", str(out)])
+        code = main(
+            [
+                "live",
+                "--tracker",
+                f"igtl://127.0.0.1:{bench.port}",
+                "--robot",
+                "sim",
+                "--geometry",
+                str(geo),
+                "--wall",
+                "tracked",
+                "--camera",
+                "opencv:0",
+                "--camera-calibration",
+                str(cal),
+                "--duration",
+                "4",
+                "--no-rt",
+                "--no-status",
+                "--tracker-timeout",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
     finally:
         bench.close()
     assert code == 0
@@ -250,8 +282,13 @@ def _rec(device, p_m, t_send):
     from trocar.io.igtl import Message, Transform
     from trocar.io.igtl._endpoint import Received
 
-    msg = Message(device, Transform(pose_from_direction(1e3 * np.asarray(p_m, float), np.array([1.0, 0.0, 0.0]))), t_send,
-                  {"TransformStatus": "OK"}, header_version=2)
+    msg = Message(
+        device,
+        Transform(pose_from_direction(1e3 * np.asarray(p_m, float), np.array([1.0, 0.0, 0.0]))),
+        t_send,
+        {"TransformStatus": "OK"},
+        header_version=2,
+    )
     return Received(msg, time.monotonic_ns(), "stub", b"")
 
 
@@ -270,8 +307,12 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
     p_tip = geo.p_port_world + 0.25 * (geo.p_port_world - p_w0) / np.linalg.norm(geo.p_port_world - p_w0)
 
     def tick(p, t_send):
-        return [_rec("TipToTracker", p, t_send), _rec("WristSensorToTracker", p_w0, t_send),
-                _rec("StylusTipToTracker", p + 1e-3, t_send), _rec("TipTrueToTracker", p, t_send)]
+        return [
+            _rec("TipToTracker", p, t_send),
+            _rec("WristSensorToTracker", p_w0, t_send),
+            _rec("StylusTipToTracker", p + 1e-3, t_send),
+            _rec("TipTrueToTracker", p, t_send),
+        ]
 
     now = time.time()
     client.batches = [tick(p_tip, now) + tick(p_tip + [0, 1e-3, 0], now + 1 / 144)]
@@ -279,7 +320,9 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
     loop._on_ready(t_now())
     try:
         assert len(loop.rows) == 2, len(loop.rows)  # diagram.inject would have coalesced them into one
-        assert np.allclose(loop.rows[0][5], p_tip, atol=1e-6) and np.allclose(loop.rows[1][5], p_tip + [0, 1e-3, 0], atol=1e-6)
+        assert np.allclose(loop.rows[0][5], p_tip, atol=1e-6) and np.allclose(
+            loop.rows[1][5], p_tip + [0, 1e-3, 0], atol=1e-6
+        )
         # a backlog: a tip 0.5 s old on the sender's clock (the clock offset is known by now) is superseded
         now = time.time()
         client.batches = [tick(p_tip, now - 0.5) + tick(p_tip, now)]
@@ -302,8 +345,27 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     port = _free_port()
     addr = f"igtl://127.0.0.1:{port}"
     out = tmp_path / "run"
-    live = Proc("live", "--tracker", addr, "--robot", addr, "--wall", "tracked", "--duration", "6", "--out", str(out), "--no-rt",
-                "--tracker-timeout", "5", "--robot-timeout", "5", "--connect-timeout", "30", "--no-status")
+    live = Proc(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--wall",
+        "tracked",
+        "--duration",
+        "6",
+        "--out",
+        str(out),
+        "--no-rt",
+        "--tracker-timeout",
+        "5",
+        "--robot-timeout",
+        "5",
+        "--connect-timeout",
+        "30",
+        "--no-status",
+    )
     bench = None
     try:
         bench, _ = _bench_sim("--surface", "breathing", serve=f"127.0.0.1:{port}")
@@ -344,11 +406,17 @@ def test_the_calibration_read_with_bench_sim_info_reaches_the_surface_feed(endos
         loop = LiveLoop(_StubClient(), robot, geo, LiveOptions(status=False, wall="tracked"))
         assert loop.surface_feed.calibration is None
         cal = endoscope[0].calibration()
-        recs = [Received(Message(name, String(json.dumps(body)), time.time(), header_version=2), time.monotonic_ns(), "stub", b"")
-                for name, body in (("BenchSimInfo", _GEOMETRY), ("CameraCalibration", cal))]
+        recs = [
+            Received(
+                Message(name, String(json.dumps(body)), time.time(), header_version=2), time.monotonic_ns(), "stub", b""
+            )
+            for name, body in (("BenchSimInfo", _GEOMETRY), ("CameraCalibration", cal))
+        ]
         loop.offer_connect_messages(recs)
         feed = loop.surface_feed
         assert feed.calibration is not None and feed.counts["calibrations"] == 1
-        assert np.allclose(feed.calibration.T_world_camera[:3, 3], np.array(cal["T_tracker_left_camera_mm"])[:3, 3] * 1e-3)
+        assert np.allclose(
+            feed.calibration.T_world_camera[:3, 3], np.array(cal["T_tracker_left_camera_mm"])[:3, 3] * 1e-3
+        )
     finally:
         robot.close()

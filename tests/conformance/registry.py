@@ -88,11 +88,38 @@ def _recorder_inputs(rng, t):
 
 
 SYSTEM = [
-    Entry("Recorder(100 Hz)", lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}, rate_hz=100.0), _recorder_inputs, on_nan="propagate"),
-    Entry("Recorder(event)", lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}), _recorder_inputs, on_nan="propagate"),
-    Entry("ConstantSource", lambda rng: ConstantSource(_P(np.ones(3), True), rate_hz=10.0), lambda rng, t: None, on_nan="none"),
-    Entry("ExternalSource", lambda rng: ExternalSource(_P(np.full(3, np.nan), False)), lambda rng, t: _P(rng.normal(size=3), bool(rng.integers(2))), on_nan="none", nan_outputs=frozenset({"p_tip_world"}), steps_by_injection=True),
-    Entry("FunctionSource", lambda rng: FunctionSource(lambda t: _P(np.array([t, 0.0, 0.0]), t > 0.5), _P, rate_hz=50.0), lambda rng, t: None, on_nan="none"),
+    Entry(
+        "Recorder(100 Hz)",
+        lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}, rate_hz=100.0),
+        _recorder_inputs,
+        on_nan="propagate",
+    ),
+    Entry(
+        "Recorder(event)",
+        lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}),
+        _recorder_inputs,
+        on_nan="propagate",
+    ),
+    Entry(
+        "ConstantSource",
+        lambda rng: ConstantSource(_P(np.ones(3), True), rate_hz=10.0),
+        lambda rng, t: None,
+        on_nan="none",
+    ),
+    Entry(
+        "ExternalSource",
+        lambda rng: ExternalSource(_P(np.full(3, np.nan), False)),
+        lambda rng, t: _P(rng.normal(size=3), bool(rng.integers(2))),
+        on_nan="none",
+        nan_outputs=frozenset({"p_tip_world"}),
+        steps_by_injection=True,
+    ),
+    Entry(
+        "FunctionSource",
+        lambda rng: FunctionSource(lambda t: _P(np.array([t, 0.0, 0.0]), t > 0.5), _P, rate_hz=50.0),
+        lambda rng, t: None,
+        on_nan="none",
+    ),
 ]
 
 
@@ -115,7 +142,14 @@ def _vision_inputs(rng, t):
 
 
 def _vision_outputs(rng, t, new=True, t_capture=None):
-    return C.VisionOutputs(t - 0.08 if t_capture is None else t_capture, 1e-2 * rng.normal(size=3), _unit(rng), _rot(rng) if new else np.eye(3), 1e-3 * rng.normal(size=3), new)
+    return C.VisionOutputs(
+        t - 0.08 if t_capture is None else t_capture,
+        1e-2 * rng.normal(size=3),
+        _unit(rng),
+        _rot(rng) if new else np.eye(3),
+        1e-3 * rng.normal(size=3),
+        new,
+    )
 
 
 def _controller(task, fixture=True, pose_source="vision"):
@@ -146,7 +180,9 @@ def scenario_controller_ignores_out_of_order_frame(rng):
     _command(a, 1.1, wrench, f1, p)
     _command(b, 1.1, wrench, f1, p)
     late = _command(a, 1.2, wrench, f0, p)  # older capture arrives later
-    held = _command(b, 1.2, wrench, C.VisionOutputs(1.0, f1.p_tip_world, f1.z_tool_world, f1.R_surface, f1.t_surface_m, False), p)
+    held = _command(
+        b, 1.2, wrench, C.VisionOutputs(1.0, f1.p_tip_world, f1.z_tool_world, f1.R_surface, f1.t_surface_m, False), p
+    )
     assert records_equal(late, held)
 
 
@@ -169,8 +205,14 @@ def scenario_controller_holds_stale_estimate_and_ignores_nan_frame(rng):
 def scenario_controller_holds_still_on_nan_wrench(rng):
     """FixtureController: a non-finite handle wrench gives a zero twist."""
     ctrl = _controller("alignment")(rng)
-    out = _command(ctrl, 0.0, C.OperatorOutputs(np.array([np.nan, 0.0, 0.0]), np.zeros(3)), _vision_outputs(rng, 0.0), np.zeros(3))
-    assert np.array_equal(out.v_world, np.zeros(3)) and np.array_equal(out.omega_world, np.zeros(3)) and out.switched is False
+    out = _command(
+        ctrl, 0.0, C.OperatorOutputs(np.array([np.nan, 0.0, 0.0]), np.zeros(3)), _vision_outputs(rng, 0.0), np.zeros(3)
+    )
+    assert (
+        np.array_equal(out.v_world, np.zeros(3))
+        and np.array_equal(out.omega_world, np.zeros(3))
+        and out.switched is False
+    )
 
 
 def scenario_vision_delivers_after_latency_and_holds(rng):
@@ -179,14 +221,38 @@ def scenario_vision_delivers_after_latency_and_holds(rng):
     outs = [cam.step(k / 100.0, C.VisionInputs(np.zeros(3), np.array([0.0, 0.0, -1.0]))) for k in range(20)]
     new_at = [k for k, o in enumerate(outs) if o.new]
     assert new_at == [5, 15]
-    assert outs[4].t_capture_s == -np.inf and outs[5].t_capture_s == 0.0 and outs[14].t_capture_s == 0.0 and outs[15].t_capture_s == 0.1
+    assert (
+        outs[4].t_capture_s == -np.inf
+        and outs[5].t_capture_s == 0.0
+        and outs[14].t_capture_s == 0.0
+        and outs[15].t_capture_s == 0.1
+    )
 
 
 COOPERATIVE = [
-    Entry("TaskGoal(alignment)", lambda rng: C.TaskGoal(_scene("alignment")), lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)), on_nan="error"),
-    Entry("TaskGoal(surface_following)", lambda rng: C.TaskGoal(_scene("surface_following")), lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)), on_nan="error"),
-    Entry("SyntheticOperator", lambda rng: C.SyntheticOperator(C.OperatorParams(), rng, 0.01), _operator_inputs, on_nan="error"),
-    Entry("HandleSensor", lambda rng: C.HandleSensor(C.RobotParams(), rng), lambda rng, t: C.OperatorOutputs(rng.normal(size=3), 0.01 * rng.normal(size=3))),
+    Entry(
+        "TaskGoal(alignment)",
+        lambda rng: C.TaskGoal(_scene("alignment")),
+        lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)),
+        on_nan="error",
+    ),
+    Entry(
+        "TaskGoal(surface_following)",
+        lambda rng: C.TaskGoal(_scene("surface_following")),
+        lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)),
+        on_nan="error",
+    ),
+    Entry(
+        "SyntheticOperator",
+        lambda rng: C.SyntheticOperator(C.OperatorParams(), rng, 0.01),
+        _operator_inputs,
+        on_nan="error",
+    ),
+    Entry(
+        "HandleSensor",
+        lambda rng: C.HandleSensor(C.RobotParams(), rng),
+        lambda rng, t: C.OperatorOutputs(rng.normal(size=3), 0.01 * rng.normal(size=3)),
+    ),
     Entry(
         "VisionSystem",
         lambda rng: C.VisionSystem(C.VisionParams(), rng, np.zeros(3), np.array([0.0, 0.0, -1.0])),
@@ -199,12 +265,28 @@ COOPERATIVE = [
         _controller("surface_following"),
         _controller_inputs,
         on_nan="finite",
-        scenarios=(scenario_controller_ignores_out_of_order_frame, scenario_controller_holds_stale_estimate_and_ignores_nan_frame, scenario_controller_holds_still_on_nan_wrench),
+        scenarios=(
+            scenario_controller_ignores_out_of_order_frame,
+            scenario_controller_holds_stale_estimate_and_ignores_nan_frame,
+            scenario_controller_holds_still_on_nan_wrench,
+        ),
     ),
-    Entry("FixtureController(targeting, vision+kinematics)", _controller("targeting", pose_source="vision+kinematics"), _controller_inputs, on_nan="finite"),
+    Entry(
+        "FixtureController(targeting, vision+kinematics)",
+        _controller("targeting", pose_source="vision+kinematics"),
+        _controller_inputs,
+        on_nan="finite",
+    ),
     Entry("FixtureController(alignment)", _controller("alignment"), _controller_inputs, on_nan="finite"),
-    Entry("FixtureController(free motion)", _controller("targeting", fixture=False), _controller_inputs, on_nan="finite"),
-    Entry("AdmittanceRobot", lambda rng: C.AdmittanceRobot(C.RobotParams(), np.zeros(3), np.eye(3)), lambda rng, t: C.RobotInputs(0.01 * rng.normal(size=3), 0.2 * rng.normal(size=3)), on_nan="error"),
+    Entry(
+        "FixtureController(free motion)", _controller("targeting", fixture=False), _controller_inputs, on_nan="finite"
+    ),
+    Entry(
+        "AdmittanceRobot",
+        lambda rng: C.AdmittanceRobot(C.RobotParams(), np.zeros(3), np.eye(3)),
+        lambda rng, t: C.RobotInputs(0.01 * rng.normal(size=3), 0.2 * rng.normal(size=3)),
+        on_nan="error",
+    ),
 ]
 
 
@@ -216,11 +298,20 @@ def _wrist_state(rng, t):
 
 
 def _tip_inputs(rng, t):
-    return TipControlInputs(D.default_targets()[0] + 1e-3 * rng.normal(size=3), D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3), D.PORT_WORLD.copy())
+    return TipControlInputs(
+        D.default_targets()[0] + 1e-3 * rng.normal(size=3),
+        D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3),
+        D.PORT_WORLD.copy(),
+    )
 
 
 DEMO = [
-    Entry("WristPlantSystem", lambda rng: D.WristPlantSystem(D.WRIST_INITIAL_WORLD), lambda rng, t: D.WristSetpoint(D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)), on_nan="error"),
+    Entry(
+        "WristPlantSystem",
+        lambda rng: D.WristPlantSystem(D.WRIST_INITIAL_WORLD),
+        lambda rng, t: D.WristSetpoint(D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)),
+        on_nan="error",
+    ),
     Entry("WristSensorSystem", lambda rng: D.WristSensorSystem(rng, D.WRIST_INITIAL_WORLD), _wrist_state),
     Entry(
         "TipControllerSystem",
@@ -232,7 +323,9 @@ DEMO = [
     Entry(
         "DemoProbe",
         lambda rng: D.DemoProbe(RigidShaft(0.6), D.PORT_WORLD),
-        lambda rng, t: D.ProbeInputs(int(rng.integers(4)), D.default_targets()[0], D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)),
+        lambda rng, t: D.ProbeInputs(
+            int(rng.integers(4)), D.default_targets()[0], D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)
+        ),
         on_nan="error",
         nan_outputs=frozenset(set(D.DemoSample.__dataclass_fields__) - {"target_index"}),
     ),
@@ -243,12 +336,22 @@ DEMO = [
 
 
 def _fixture_inputs(rng, t):
-    return FixtureInputs(np.array([0.0, 0.0, 0.005]) + 1e-3 * rng.normal(size=3), _unit(rng), rng.normal(size=3), 0.01 * rng.normal(size=3))
+    return FixtureInputs(
+        np.array([0.0, 0.0, 0.005]) + 1e-3 * rng.normal(size=3),
+        _unit(rng),
+        rng.normal(size=3),
+        0.01 * rng.normal(size=3),
+    )
 
 
 _PLANE = PlaneSurface(Plane(np.array([0.0, 0.0, 1.0]), 0.0))
 FIXTURES = [
-    Entry(f"GuidanceFixtureSystem({type(fx).__name__})", (lambda fx: lambda rng: GuidanceFixtureSystem(fx))(fx), _fixture_inputs, on_nan="error")  # noqa: B023 -- bound by the outer lambda
+    Entry(
+        f"GuidanceFixtureSystem({type(fx).__name__})",
+        (lambda fx: lambda rng: GuidanceFixtureSystem(fx))(fx),  # noqa: B023 -- bound by the outer lambda
+        _fixture_inputs,
+        on_nan="error",
+    )
     for fx in (
         FreeMotion(),
         ToolInsertion(axis=np.array([0.0, 0.0, -1.0]), entry_point_m=np.zeros(3)),
@@ -277,7 +380,9 @@ def _surface_frames():
 def _surface_tracker(rng):
     from trocar.perception import SurfaceTracker, SurfaceTrackerSystem
 
-    return SurfaceTrackerSystem(SurfaceTracker((60, 20, 240, 200), knots=(6, 5), disparity_range=(-64.0, -16.0), iterations=5))
+    return SurfaceTrackerSystem(
+        SurfaceTracker((60, 20, 240, 200), knots=(6, 5), disparity_range=(-64.0, -16.0), iterations=5)
+    )
 
 
 def _surface_inputs(rng, t):
@@ -308,7 +413,9 @@ def _colour_tracker(rng):
     seq, frames = _tool_sequences()["retina"]
     sl, sr = seq.tool_masks(0)
     l0, r0 = frames[0]
-    tr = StereoColourTracker(seq.camera).init(l0, r0, sl, sr, seq.uv_left[0], seq.angle_left[0], seq.uv_right[0], seq.angle_right[0])
+    tr = StereoColourTracker(seq.camera).init(
+        l0, r0, sl, sr, seq.uv_left[0], seq.angle_left[0], seq.uv_right[0], seq.angle_right[0]
+    )
     return ToolTrackerSystem(tr)
 
 
@@ -328,8 +435,15 @@ def _tool_inputs(name):
         seq, frames = _tool_sequences()[name]
         k = int(rng.integers(len(frames)))
         e = 0.5 * rng.normal(size=4)
-        pred = ToolPrediction(seq.uv_left[k] + e[:2], float(seq.angle_left[k]), seq.uv_right[k] + e[2:], float(seq.angle_right[k]),
-                              float(seq.p_tip_m[k][2]), float(seq.elevation_rad[k]), float(seq.roll_rad[k]))
+        pred = ToolPrediction(
+            seq.uv_left[k] + e[:2],
+            float(seq.angle_left[k]),
+            seq.uv_right[k] + e[2:],
+            float(seq.angle_right[k]),
+            float(seq.p_tip_m[k][2]),
+            float(seq.elevation_rad[k]),
+            float(seq.roll_rad[k]),
+        )
         return TrackerInputs(StereoPair(t, *frames[k]), pred)
 
     return inputs
@@ -357,13 +471,37 @@ def scenario_tool_tracker_refuses_a_missing_prediction(rng):
 
 
 _TRACKER_NAN = frozenset({"t_capture_s", "disparity_px", "confidence", "residual"})
-_TOOL_NAN = frozenset({"t_capture_s", "p_tip_camera", "axis_camera", "R_camera_m2", "tip_left_uv_px", "angle_left_rad", "tip_right_uv_px", "angle_right_rad", "dv_px"})
+_TOOL_NAN = frozenset(
+    {
+        "t_capture_s",
+        "p_tip_camera",
+        "axis_camera",
+        "R_camera_m2",
+        "tip_left_uv_px",
+        "angle_left_rad",
+        "tip_right_uv_px",
+        "angle_right_rad",
+        "dv_px",
+    }
+)
 TRACKERS = [
-    Entry("SurfaceTrackerSystem", _surface_tracker, _surface_inputs, on_nan="none", nan_outputs=_TRACKER_NAN,
-          scenarios=(scenario_trackers_hold_on_a_repeated_or_older_frame,)),
+    Entry(
+        "SurfaceTrackerSystem",
+        _surface_tracker,
+        _surface_inputs,
+        on_nan="none",
+        nan_outputs=_TRACKER_NAN,
+        scenarios=(scenario_trackers_hold_on_a_repeated_or_older_frame,),
+    ),
     Entry("ToolTrackerSystem(colour)", _colour_tracker, _tool_inputs("retina"), on_nan="error", nan_outputs=_TOOL_NAN),
-    Entry("ToolTrackerSystem(template)", _template_tracker, _tool_inputs("tissue"), on_nan="error", nan_outputs=_TOOL_NAN,
-          scenarios=(scenario_tool_tracker_refuses_a_missing_prediction,)),
+    Entry(
+        "ToolTrackerSystem(template)",
+        _template_tracker,
+        _tool_inputs("tissue"),
+        on_nan="error",
+        nan_outputs=_TOOL_NAN,
+        scenarios=(scenario_tool_tracker_refuses_a_missing_prediction,),
+    ),
 ]
 
 
@@ -414,24 +552,46 @@ def scenario_tip_controller_holds_on_nan_and_stale_wrist(rng):
     first = c.step(0.0, good)
     nan = c.step(0.01, dataclasses.replace(good, p_wrist_world=np.array([np.nan, 0.0, 0.0])))
     stale = c.step(0.1, dataclasses.replace(good, t_wrist_sample_s=0.0, t_tip_sample_s=0.1))
-    assert nan.hold and nan.fallback == "wrist_invalid" and np.array_equal(nan.p_wrist_desired_world, first.p_wrist_desired_world)
-    assert stale.hold and stale.fallback == "wrist_stale" and np.array_equal(stale.p_wrist_desired_world, first.p_wrist_desired_world)
-    frozen = [c.step(0.2 + 0.01 * k, dataclasses.replace(good, t_wrist_sample_s=0.2 + 0.01 * k, t_tip_sample_s=0.2 + 0.01 * k)) for k in range(3)]
+    assert (
+        nan.hold
+        and nan.fallback == "wrist_invalid"
+        and np.array_equal(nan.p_wrist_desired_world, first.p_wrist_desired_world)
+    )
+    assert (
+        stale.hold
+        and stale.fallback == "wrist_stale"
+        and np.array_equal(stale.p_wrist_desired_world, first.p_wrist_desired_world)
+    )
+    frozen = [
+        c.step(
+            0.2 + 0.01 * k, dataclasses.replace(good, t_wrist_sample_s=0.2 + 0.01 * k, t_tip_sample_s=0.2 + 0.01 * k)
+        )
+        for k in range(3)
+    ]
     assert frozen[-1].fallback == "tip_invalid" and frozen[-1].shaft_model_used == "rigid" and not frozen[-1].hold
 
 
 def _fusion(rng):
     from trocar.perception import FusionEstimator, ToolKalmanFilter
 
-    return FusionEstimator(ToolKalmanFilter(np.zeros(3), r_kinematics=3e-4, history_s=0.2), vision_latency_s=0.03, R_em_m2=np.eye(3) * 1e-8)
+    return FusionEstimator(
+        ToolKalmanFilter(np.zeros(3), r_kinematics=3e-4, history_s=0.2), vision_latency_s=0.03, R_em_m2=np.eye(3) * 1e-8
+    )
 
 
 def _fusion_inputs(rng, t):
     from trocar.perception import FusionEstimatorInputs
 
     p = np.array([0.01 * t, 0.0, 0.0])
-    return FusionEstimatorInputs(p + 1e-4 * rng.normal(size=3), t, p + 1e-4 * rng.normal(size=3), t - 0.01, np.eye(3) * 1e-8,
-                                 p + np.array([0.0, 0.005, 0.0]) + 3e-4 * rng.normal(size=3), t)
+    return FusionEstimatorInputs(
+        p + 1e-4 * rng.normal(size=3),
+        t,
+        p + 1e-4 * rng.normal(size=3),
+        t - 0.01,
+        np.eye(3) * 1e-8,
+        p + np.array([0.0, 0.005, 0.0]) + 3e-4 * rng.normal(size=3),
+        t,
+    )
 
 
 def scenario_fusion_fuses_late_vision_at_capture_time_and_once(rng):
@@ -505,7 +665,11 @@ def scenario_safety_holds_on_stale_sample(rng):
     m = SafetyMonitor(np.zeros(3))
     m.step(0.0, SafetyInputs(np.zeros(3), np.zeros(3), (0.0,)))
     held = m.step(0.1, SafetyInputs(np.full(3, 1e-3), np.zeros(3), (0.05,)))
-    assert held.state is SafetyState.HOLD and held.event == "hold_stale" and np.array_equal(held.p_wrist_setpoint_world, np.zeros(3))
+    assert (
+        held.state is SafetyState.HOLD
+        and held.event == "hold_stale"
+        and np.array_equal(held.p_wrist_setpoint_world, np.zeros(3))
+    )
     assert m.step(0.11, SafetyInputs(np.full(3, 1e-3), np.zeros(3), (0.11,))).event == "resumed"
 
 
@@ -547,31 +711,73 @@ def _tendon_inputs(rng, t):
     from trocar.calibration import HomingCommand
     from trocar.sim.homing.bench import ServoCommandInputs
 
-    return ServoCommandInputs(HomingCommand(goal_position_rad=0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t))
+    return ServoCommandInputs(
+        HomingCommand(goal_position_rad=0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t)
+    )
 
 
 _TIP_NAN = frozenset({"p_wrist_desired_world", "p_tip_world", "tip_error_m", "sigma_min", "port_distance_m"})
 _REGION_NAN = frozenset({"p_tip_adjusted_world"})
 CONTROL = [
-    *[Entry(f"TipController({v})", _tip_controller(v), _tip_controller_inputs, on_nan="propagate", nan_outputs=_TIP_NAN,
-            scenarios=(scenario_tip_controller_holds_on_nan_and_stale_wrist,) if v == "flex_track" else ())
-      for v in ("straight_calculate", "straight_track", "flex_calculate", "flex_track")],
-    Entry("FusionEstimator", _fusion, _fusion_inputs, on_nan="finite", scenarios=(scenario_fusion_fuses_late_vision_at_capture_time_and_once,)),
-    Entry("ForbiddenRegionSystem", lambda rng: __import__("trocar.control", fromlist=["x"]).ForbiddenRegionSystem(
-        __import__("trocar.control", fromlist=["x"]).ForbiddenRegionFixture.below_surface(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.006), rate_hz=1000.0),
-        lambda rng, t: __import__("trocar.control", fromlist=["x"]).RegionInputs(np.array([0.0, 0.0, -0.006]) + 1e-3 * rng.normal(size=3)),
-        on_nan="error", nan_outputs=_REGION_NAN),
-    Entry("TrackedSurfaceSystem", _tracked_surface, _tracked_inputs, on_nan="error", nan_outputs=_REGION_NAN,
-          scenarios=(scenario_tracked_surface_goes_conservative_when_stale_or_lost,)),
-    Entry("SafetyMonitor", lambda rng: __import__("trocar.control", fromlist=["x"]).SafetyMonitor(np.array([0.22, 0.0, 0.139])), _safety_inputs,
-          on_nan="finite", scenarios=(scenario_safety_holds_on_stale_sample,)),
+    *[
+        Entry(
+            f"TipController({v})",
+            _tip_controller(v),
+            _tip_controller_inputs,
+            on_nan="propagate",
+            nan_outputs=_TIP_NAN,
+            scenarios=(scenario_tip_controller_holds_on_nan_and_stale_wrist,) if v == "flex_track" else (),
+        )
+        for v in ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
+    ],
+    Entry(
+        "FusionEstimator",
+        _fusion,
+        _fusion_inputs,
+        on_nan="finite",
+        scenarios=(scenario_fusion_fuses_late_vision_at_capture_time_and_once,),
+    ),
+    Entry(
+        "ForbiddenRegionSystem",
+        lambda rng: __import__("trocar.control", fromlist=["x"]).ForbiddenRegionSystem(
+            __import__("trocar.control", fromlist=["x"]).ForbiddenRegionFixture.below_surface(
+                np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.006
+            ),
+            rate_hz=1000.0,
+        ),
+        lambda rng, t: __import__("trocar.control", fromlist=["x"]).RegionInputs(
+            np.array([0.0, 0.0, -0.006]) + 1e-3 * rng.normal(size=3)
+        ),
+        on_nan="error",
+        nan_outputs=_REGION_NAN,
+    ),
+    Entry(
+        "TrackedSurfaceSystem",
+        _tracked_surface,
+        _tracked_inputs,
+        on_nan="error",
+        nan_outputs=_REGION_NAN,
+        scenarios=(scenario_tracked_surface_goes_conservative_when_stale_or_lost,),
+    ),
+    Entry(
+        "SafetyMonitor",
+        lambda rng: __import__("trocar.control", fromlist=["x"]).SafetyMonitor(np.array([0.22, 0.0, 0.139])),
+        _safety_inputs,
+        on_nan="finite",
+        scenarios=(scenario_safety_holds_on_stale_sample,),
+    ),
 ]
 
 HOMING = [
-    Entry("HomingStateMachine", _homing_machine, _homing_inputs, on_nan="none", scenarios=(scenario_homing_machine_fails_on_a_gap_and_on_nan,)),
+    Entry(
+        "HomingStateMachine",
+        _homing_machine,
+        _homing_inputs,
+        on_nan="none",
+        scenarios=(scenario_homing_machine_fails_on_a_gap_and_on_nan,),
+    ),
     Entry("TendonBenchSystem", _tendon_bench, _tendon_inputs, on_nan="none"),
 ]
-
 
 
 # ----------------------------------------------------------------------------- homing run (hardware blocks over a servo)
@@ -600,7 +806,9 @@ def _writer_inputs(rng, t):
     from trocar.calibration import HomingCommand
     from trocar.hardware.homing_run import ServoCommandInputs
 
-    return ServoCommandInputs(HomingCommand(goal_position_rad=3.0 + 0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t))
+    return ServoCommandInputs(
+        HomingCommand(goal_position_rad=3.0 + 0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t)
+    )
 
 
 def _supervisor_inputs(rng, t):
@@ -641,11 +849,27 @@ def scenario_homing_supervisor_settles_and_times_out(rng):
 
 
 HOMING_RUN = [
-    Entry("ServoReader(BenchServo)", _servo_reader, lambda rng, t: None, on_nan="none",
-          nan_outputs=frozenset({"time_s", "position_rad", "current_a", "device_time_s"})),
-    Entry("ServoWriter(BenchServo)", _servo_writer, _writer_inputs, on_nan="none", scenarios=(scenario_servo_writer_sends_each_command_once,)),
-    Entry("HomingSupervisor", lambda rng: __import__("trocar.hardware.homing_run", fromlist=["x"]).HomingSupervisor(0.3, 60.0),
-          _supervisor_inputs, on_nan="none", scenarios=(scenario_homing_supervisor_settles_and_times_out,)),
+    Entry(
+        "ServoReader(BenchServo)",
+        _servo_reader,
+        lambda rng, t: None,
+        on_nan="none",
+        nan_outputs=frozenset({"time_s", "position_rad", "current_a", "device_time_s"}),
+    ),
+    Entry(
+        "ServoWriter(BenchServo)",
+        _servo_writer,
+        _writer_inputs,
+        on_nan="none",
+        scenarios=(scenario_servo_writer_sends_each_command_once,),
+    ),
+    Entry(
+        "HomingSupervisor",
+        lambda rng: __import__("trocar.hardware.homing_run", fromlist=["x"]).HomingSupervisor(0.3, 60.0),
+        _supervisor_inputs,
+        on_nan="none",
+        scenarios=(scenario_homing_supervisor_settles_and_times_out,),
+    ),
 ]
 
 
@@ -679,7 +903,9 @@ def _joint_plant(rng):
     from trocar.sim.haptic.tracking import JointDrivePlant
 
     cfg, prep = _tracking_parts()
-    return JointDrivePlant(prep["x0"], prep["P"], prep["r"], cfg.payload_kg, 20, prep["counts"], rng.normal(0.0, 1e-3, 3), 1000.0)
+    return JointDrivePlant(
+        prep["x0"], prep["P"], prep["r"], cfg.payload_kg, 20, prep["counts"], rng.normal(0.0, 1e-3, 3), 1000.0
+    )
 
 
 def _optical_tracker(rng):
@@ -751,14 +977,38 @@ def _hand_plant_inputs(rng, t):
 
 
 HAPTIC = [
-    Entry("JointTrajectorySource", lambda rng: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTrajectorySource(
-        _tracking_parts()[1]["q_des"], 1000.0), lambda rng, t: None, on_nan="none"),
-    Entry("JointPIDController", _joint_pid, _pid_inputs, on_nan="finite", scenarios=(scenario_joint_pid_ignores_a_non_finite_reading,)),
-    Entry("JointDrivePlant", _joint_plant, lambda rng, t: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTorques(
-        0.5 * rng.normal(size=3)), on_nan="propagate"),
-    Entry("OpticalTracker", _optical_tracker, _tracker_inputs, on_nan="error", nan_outputs=frozenset({"p_tip_tracker"})),
-    Entry("HandReferenceSource", lambda rng: __import__("trocar.sim.haptic.wall", fromlist=["x"]).HandReferenceSource(
-        _wall_parts().prep["ref"], 1000.0), lambda rng, t: None, on_nan="none"),
+    Entry(
+        "JointTrajectorySource",
+        lambda rng: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTrajectorySource(
+            _tracking_parts()[1]["q_des"], 1000.0
+        ),
+        lambda rng, t: None,
+        on_nan="none",
+    ),
+    Entry(
+        "JointPIDController",
+        _joint_pid,
+        _pid_inputs,
+        on_nan="finite",
+        scenarios=(scenario_joint_pid_ignores_a_non_finite_reading,),
+    ),
+    Entry(
+        "JointDrivePlant",
+        _joint_plant,
+        lambda rng, t: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTorques(0.5 * rng.normal(size=3)),
+        on_nan="propagate",
+    ),
+    Entry(
+        "OpticalTracker", _optical_tracker, _tracker_inputs, on_nan="error", nan_outputs=frozenset({"p_tip_tracker"})
+    ),
+    Entry(
+        "HandReferenceSource",
+        lambda rng: __import__("trocar.sim.haptic.wall", fromlist=["x"]).HandReferenceSource(
+            _wall_parts().prep["ref"], 1000.0
+        ),
+        lambda rng, t: None,
+        on_nan="none",
+    ),
     Entry("VirtualWallRenderer", _wall_renderer, _renderer_inputs, on_nan="finite"),
     Entry("HandDevicePlant", _hand_plant, _hand_plant_inputs, on_nan="propagate"),
 ]
@@ -836,7 +1086,9 @@ def scenario_rod_stamps_samples_with_their_measurement_time(rng):
     rod = RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng)
     outs = [rod.step(k / 144, _servo_inputs(rng, k / 144)) for k in range(6)]
     assert [o.t_wrist_s for o in outs] == [0.0, 0.0, 0.0, 1 / 144, 2 / 144, 3 / 144]
-    assert [o.t_delivered_s for o in outs] == [k / 144 for k in range(6)] and all(o.sample_times_s == (o.t_wrist_s,) for o in outs)
+    assert [o.t_delivered_s for o in outs] == [k / 144 for k in range(6)] and all(
+        o.sample_times_s == (o.t_wrist_s,) for o in outs
+    )
 
 
 def _ig_sources():
@@ -956,7 +1208,9 @@ def scenario_surface_frames_give_each_frame_once_after_its_latency(rng):
     outs = [s.step(k / 144, _surface_frames_inputs(rng, k / 144)) for k in range(20)]
     assert outs[0].t_capture_s == -math.inf and outs[0].points_world.shape == (0, 3)
     stamps = [o.t_capture_s for o in outs]
-    assert stamps[4] == -math.inf and stamps[5] == stamps[9] == 0.0 and stamps[10] == 1 / 30 and stamps[19] == 2 / 30  # k/144 >= (j+1)/30
+    assert (
+        stamps[4] == -math.inf and stamps[5] == stamps[9] == 0.0 and stamps[10] == 1 / 30 and stamps[19] == 2 / 30
+    )  # k/144 >= (j+1)/30
     assert outs[6] is outs[5]
 
 
@@ -983,7 +1237,9 @@ def _guided_tracked(rng):
     from trocar.control.tracked_surface import TrackedSurfaceFixture
     from trocar.sim.image_guided.bench import GuidedTrackedSurfaceSystem
 
-    return GuidedTrackedSurfaceSystem(TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"), 0.003)
+    return GuidedTrackedSurfaceSystem(
+        TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"), 0.003
+    )
 
 
 def _wrist_plant(rng):
@@ -1003,29 +1259,112 @@ def _lazy(module: str, name: str):
 
 
 BENCHES = [
-    Entry("RodAndSensorsSystem", _rod(), _servo_inputs, on_nan="error", nan_outputs=frozenset({
-        "p_wrist_world", "wrist_direction_world", "p_tip_world", "tip_direction_world", "p_tip_true_world", "p_wrist_true_world",
-        "p_wrist_servo_world", "tip_direction_true_world", "wrist_direction_true_world", "p_tip_end_true_world"}),
-        scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,)),  # fmt: skip
-    Entry("RodAndSensorsSystem(misaligned sensors)", _rod(0.01), _servo_inputs, on_nan="error", nan_outputs=frozenset({
-        "p_wrist_world", "wrist_direction_world", "p_tip_world", "tip_direction_world", "p_tip_true_world", "p_wrist_true_world",
-        "p_wrist_servo_world", "tip_direction_true_world", "wrist_direction_true_world", "p_tip_end_true_world"})),  # fmt: skip
-    Entry("OperatorSystem(SyntheticSubject)", _subject, _subject_inputs, on_nan="propagate", nan_outputs=frozenset({"p_master_world"})),
-    Entry("SetpointRequest", lambda rng: _lazy("trocar.sim.flexion.bench", "SetpointRequest")(rate_hz=144.0), _request_inputs,
-          on_nan="propagate", nan_outputs=frozenset({"p_wrist_requested_world"}),
-          scenarios=(scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one,)),
+    Entry(
+        "RodAndSensorsSystem",
+        _rod(),
+        _servo_inputs,
+        on_nan="error",
+        nan_outputs=frozenset(
+            {
+                "p_wrist_world",
+                "wrist_direction_world",
+                "p_tip_world",
+                "tip_direction_world",
+                "p_tip_true_world",
+                "p_wrist_true_world",
+                "p_wrist_servo_world",
+                "tip_direction_true_world",
+                "wrist_direction_true_world",
+                "p_tip_end_true_world",
+            }
+        ),
+        scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,),
+    ),  # fmt: skip
+    Entry(
+        "RodAndSensorsSystem(misaligned sensors)",
+        _rod(0.01),
+        _servo_inputs,
+        on_nan="error",
+        nan_outputs=frozenset(
+            {
+                "p_wrist_world",
+                "wrist_direction_world",
+                "p_tip_world",
+                "tip_direction_world",
+                "p_tip_true_world",
+                "p_wrist_true_world",
+                "p_wrist_servo_world",
+                "tip_direction_true_world",
+                "wrist_direction_true_world",
+                "p_tip_end_true_world",
+            }
+        ),
+    ),  # fmt: skip
+    Entry(
+        "OperatorSystem(SyntheticSubject)",
+        _subject,
+        _subject_inputs,
+        on_nan="propagate",
+        nan_outputs=frozenset({"p_master_world"}),
+    ),
+    Entry(
+        "SetpointRequest",
+        lambda rng: _lazy("trocar.sim.flexion.bench", "SetpointRequest")(rate_hz=144.0),
+        _request_inputs,
+        on_nan="propagate",
+        nan_outputs=frozenset({"p_wrist_requested_world"}),
+        scenarios=(scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one,),
+    ),
     Entry("WristPDPlant", _wrist_plant, _wrist_inputs, on_nan="propagate"),
-    Entry("EndoscopeCapture", lambda rng: _lazy("trocar.sim.image_guided.tips", "EndoscopeCapture")(), _rod_view, on_nan="propagate",
-          nan_outputs=frozenset({"p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world"})),
-    Entry("VisionModelSystem", _vision_model, _view, on_nan="propagate", scenarios=(scenario_vision_blocks_measure_each_new_frame_once,)),
+    Entry(
+        "EndoscopeCapture",
+        lambda rng: _lazy("trocar.sim.image_guided.tips", "EndoscopeCapture")(),
+        _rod_view,
+        on_nan="propagate",
+        nan_outputs=frozenset({"p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world"}),
+    ),
+    Entry(
+        "VisionModelSystem",
+        _vision_model,
+        _view,
+        on_nan="propagate",
+        scenarios=(scenario_vision_blocks_measure_each_new_frame_once,),
+    ),
     Entry("RenderedToolTrackerSystem", _rendered_tracker, _tracker_block_inputs, on_nan="error"),
-    Entry("KinematicsSystem", _kinematics, lambda rng, t: _lazy("trocar.sim.image_guided.tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
-          on_nan="error", nan_outputs=frozenset({"p_tip_world"})),
-    Entry("TipFusionSystem", _tip_fusion, _tip_fusion_inputs, on_nan="finite", scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,)),
-    Entry("SurfaceFramesSystem", _surface_frames_block, _surface_frames_inputs, on_nan="error", scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,)),
-    Entry("TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
-    Entry("TrueSurfaceFixture(static, guidance)", _true_fixture(False, 0.003), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN),
+    Entry(
+        "KinematicsSystem",
+        _kinematics,
+        lambda rng, t: _lazy("trocar.sim.image_guided.tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
+        on_nan="error",
+        nan_outputs=frozenset({"p_tip_world"}),
+    ),
+    Entry(
+        "TipFusionSystem",
+        _tip_fusion,
+        _tip_fusion_inputs,
+        on_nan="finite",
+        scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,),
+    ),
+    Entry(
+        "SurfaceFramesSystem",
+        _surface_frames_block,
+        _surface_frames_inputs,
+        on_nan="error",
+        scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,),
+    ),
+    Entry(
+        "TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN
+    ),
+    Entry(
+        "TrueSurfaceFixture(static, guidance)",
+        _true_fixture(False, 0.003),
+        _true_fixture_inputs,
+        on_nan="error",
+        nan_outputs=_REGION_NAN,
+    ),
     Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs, on_nan="error", nan_outputs=_REGION_NAN),
 ]
 
-REGISTRY: list[Entry] = SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC
+REGISTRY: list[Entry] = (
+    SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC
+)

@@ -67,7 +67,9 @@ def _leaves(value, path=""):
 
 
 def _assert_frozen_and_finite(entry, out, system, allow_nan=frozenset()):
-    assert isinstance(out, system.output_type()), f"{entry.name}: output {type(out).__name__}, declared {system.output_type().__name__}"
+    assert isinstance(out, system.output_type()), (
+        f"{entry.name}: output {type(out).__name__}, declared {system.output_type().__name__}"
+    )
     fields = dataclasses.fields(out)
     if fields:
         with pytest.raises(dataclasses.FrozenInstanceError):
@@ -165,7 +167,9 @@ def test_nan_inputs_get_the_documented_behaviour(entry):
             assert isinstance(system.step(0.0, bad), system.output_type())
 
 
-@pytest.mark.parametrize("name, scenario", [(e.name, s) for e in R.REGISTRY for s in e.scenarios], ids=lambda v: getattr(v, "__name__", v))
+@pytest.mark.parametrize(
+    "name, scenario", [(e.name, s) for e in R.REGISTRY for s in e.scenarios], ids=lambda v: getattr(v, "__name__", v)
+)
 def test_documented_stale_and_out_of_order_behaviour(name, scenario):
     scenario(np.random.default_rng(2))
 
@@ -184,7 +188,9 @@ def test_runs_in_a_diagram_at_its_declared_rate(entry):
     SimulatedClock(d, base).run(1.0)
     expected = 0 if system.rate_hz is None and system.input_type() is None else math.ceil(src_rate * 1.0 - 1e-9)
     assert d.steps_of("system") == expected
-    _assert_frozen_and_finite(entry, d.output("system"), system, allow_nan=entry.nan_outputs if expected == 0 else frozenset())
+    _assert_frozen_and_finite(
+        entry, d.output("system"), system, allow_nan=entry.nan_outputs if expected == 0 else frozenset()
+    )
 
 
 def test_every_migrated_component_class_is_registered():
@@ -193,9 +199,23 @@ def test_every_migrated_component_class_is_registered():
     from trocar.sim import demo as D
     from trocar.system import ConstantSource, ExternalSource, FunctionSource, Recorder
 
-    classes = {C.TaskGoal, C.SyntheticOperator, C.HandleSensor, C.VisionSystem, C.FixtureController, C.AdmittanceRobot,
-               D.WristPlantSystem, D.WristSensorSystem, D.TipControllerSystem, D.DemoProbe, GuidanceFixtureSystem,
-               Recorder, ConstantSource, FunctionSource, ExternalSource}
+    classes = {
+        C.TaskGoal,
+        C.SyntheticOperator,
+        C.HandleSensor,
+        C.VisionSystem,
+        C.FixtureController,
+        C.AdmittanceRobot,
+        D.WristPlantSystem,
+        D.WristSensorSystem,
+        D.TipControllerSystem,
+        D.DemoProbe,
+        GuidanceFixtureSystem,
+        Recorder,
+        ConstantSource,
+        FunctionSource,
+        ExternalSource,
+    }
     registered = {type(e.make(np.random.default_rng(0))) for e in R.REGISTRY}
     assert classes <= registered, classes - registered
     for module in (C, D):

@@ -66,7 +66,9 @@ class TipControlOutputs:
     step_limited: bool
 
 
-def check_step_parameters(method: str, gain: float, max_wrist_step_m: float, sigma_threshold: float, max_damping: float) -> tuple:
+def check_step_parameters(
+    method: str, gain: float, max_wrist_step_m: float, sigma_threshold: float, max_damping: float
+) -> tuple:
     """Validated ``(method, gain, max_wrist_step_m, sigma_threshold, max_damping)`` of a Jacobian
     wrist-step update (shared by every tip controller)."""
     check_choice(method, "method", ("inverse", "transpose"))
@@ -97,7 +99,9 @@ def limit_step(step: np.ndarray, max_norm: float) -> tuple[np.ndarray, bool]:
     return step, False
 
 
-def jacobian_wrist_step(J: np.ndarray, dp_tip: np.ndarray, method: str, gain: float, sigma_threshold: float, max_damping: float) -> tuple[np.ndarray, float, bool]:
+def jacobian_wrist_step(
+    J: np.ndarray, dp_tip: np.ndarray, method: str, gain: float, sigma_threshold: float, max_damping: float
+) -> tuple[np.ndarray, float, bool]:
     """Wrist motion for a tip error, eq. (1): ``(dp_wrist, sigma_min, damped)``.
 
     ``method="inverse"``: ``J^-1 (gain dp_tip)``, damped near singularity
@@ -155,10 +159,14 @@ class JacobianTipController:
         p_t, J = self.shaft.tip_and_jacobian(p_w, p_p)
         if self.tip_source == "tracked":
             if inputs.p_tip_measured_world is None:
-                raise ValidationError("Expected p_tip_measured_world for a controller with tip_source='tracked', got None")
+                raise ValidationError(
+                    "Expected p_tip_measured_world for a controller with tip_source='tracked', got None"
+                )
             p_t = check_vector(inputs.p_tip_measured_world, "p_tip_measured_world")
         dp_t = p_d - p_t  # eq. (2)
-        dp_w, sigma_min, damped = jacobian_wrist_step(J, dp_t, self.method, self.gain, self.sigma_threshold, self.max_damping)
+        dp_w, sigma_min, damped = jacobian_wrist_step(
+            J, dp_t, self.method, self.gain, self.sigma_threshold, self.max_damping
+        )
         dp_w, limited = limit_step(dp_w, self.max_wrist_step_m)
         return TipControlOutputs(
             p_wrist_desired_world=p_w + dp_w,
@@ -365,7 +373,9 @@ class FlexionTipController:
         self.shaft_model = check_choice(shaft_model, "shaft_model", ("rigid", "flexible"))
         self.tip_source = check_choice(tip_source, "tip_source", ("calculated", "tracked"))
         self.track_fit = check_choice(track_fit, "track_fit", ("p_tip", "p_port"))
-        self.max_port_mismatch_m = None if max_port_mismatch_m is None else check_positive(max_port_mismatch_m, "max_port_mismatch_m")
+        self.max_port_mismatch_m = (
+            None if max_port_mismatch_m is None else check_positive(max_port_mismatch_m, "max_port_mismatch_m")
+        )
         self.length = check_positive(length, "length")
         self.method, self.gain, self.max_wrist_step_m, self.sigma_threshold, self.max_damping = check_step_parameters(
             method, gain, max_wrist_step_m, sigma_threshold, max_damping
@@ -377,7 +387,12 @@ class FlexionTipController:
         self.frozen_updates = int(frozen_updates)
         self.rigid = RigidShaft(self.length)
         self.flexible = (
-            FlexibleShaft(self.length, check_positive(EI, "EI"), length_correction=length_correction, straight_tolerance_rad=straight_tolerance_rad)
+            FlexibleShaft(
+                self.length,
+                check_positive(EI, "EI"),
+                length_correction=length_correction,
+                straight_tolerance_rad=straight_tolerance_rad,
+            )
             if shaft_model == "flexible"
             else None
         )
@@ -386,7 +401,9 @@ class FlexionTipController:
     @property
     def variant(self) -> str:
         """The study key of this controller (``"flex_track"``, ...)."""
-        return ("straight" if self.shaft_model == "rigid" else "flex") + ("_calculate" if self.tip_source == "calculated" else "_track")
+        return ("straight" if self.shaft_model == "rigid" else "flex") + (
+            "_calculate" if self.tip_source == "calculated" else "_track"
+        )
 
     def reset(self) -> None:
         """Forget the previous setpoint and tip sample."""
@@ -408,7 +425,9 @@ class FlexionTipController:
             return True
         return not math.isfinite(ts) or (t - ts) > self.max_sample_age_s
 
-    def _tip_usable(self, t: float, inputs: FlexionControlInputs, need_direction: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _tip_usable(
+        self, t: float, inputs: FlexionControlInputs, need_direction: bool
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(tip position, tip tangent) if the tip sample is usable, else (None, None); updates the frozen counter."""
         p = _finite3(inputs.p_tip_measured_world)
         d = _unit3(inputs.tip_direction_world) if need_direction else None
@@ -482,7 +501,10 @@ class FlexionTipController:
                         state = self.flexible.fit(p_w, w_dir, t_dir, p_port=p_p)
                     if not state.port_observable:
                         state = None
-                    elif self.max_port_mismatch_m is not None and _safe_norm(state.port_position - p_p) > self.max_port_mismatch_m:
+                    elif (
+                        self.max_port_mismatch_m is not None
+                        and _safe_norm(state.port_position - p_p) > self.max_port_mismatch_m
+                    ):
                         state = None  # the slope-fitted port disagrees with the known one: do not trust the fit
                     else:
                         J = self.flexible.jacobian(state)
@@ -498,13 +520,17 @@ class FlexionTipController:
             p_t = p_tip_meas if source == "tracked" else p_tip_model
 
         dp_t = p_d - p_t  # eq. (2)
-        dp_w, sigma_min, damped = jacobian_wrist_step(J, dp_t, self.method, self.gain, self.sigma_threshold, self.max_damping)
+        dp_w, sigma_min, damped = jacobian_wrist_step(
+            J, dp_t, self.method, self.gain, self.sigma_threshold, self.max_damping
+        )
         if _finite3(dp_w) is None:
             return self._hold("jacobian_invalid", self.shaft_model, self.tip_source)
         dp_w, limited = limit_step(dp_w, self.max_wrist_step_m)
         sp = p_w + dp_w
         self._last_setpoint = sp
-        return FlexionControlOutputs(sp, p_t, _safe_norm(dp_t), shaft, source, fallback, False, sigma_min, damped, limited, a)
+        return FlexionControlOutputs(
+            sp, p_t, _safe_norm(dp_t), shaft, source, fallback, False, sigma_min, damped, limited, a
+        )
 
 
 def controller_for_variant(variant: str, length: float, EI: float, **kwargs) -> FlexionTipController:

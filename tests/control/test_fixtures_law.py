@@ -75,7 +75,9 @@ def test_soft_fixture_attenuates_nonpreferred_by_exactly_c_tau(D, data, c, c_tau
     tol = 1e-12 * max(1.0, c * np.linalg.norm(f))
     np.testing.assert_allclose(K @ v, c * c_tau * (K @ f), rtol=0, atol=tol)
     np.testing.assert_allclose(P @ v, c * (P @ f), rtol=0, atol=tol)
-    np.testing.assert_allclose(v, naive_admittance(D, f, c, c_tau), rtol=0, atol=1e-11 * max(1.0, c * np.linalg.norm(f)))
+    np.testing.assert_allclose(
+        v, naive_admittance(D, f, c, c_tau), rtol=0, atol=1e-11 * max(1.0, c * np.linalg.norm(f))
+    )
 
 
 def test_isotropic_and_empty_fixtures():

@@ -25,10 +25,17 @@ from trocar.errors import ValidationError
 from trocar.geometry import Plane, matrix_from_rotation_vector, span_projection
 
 SETTINGS = settings(max_examples=50, deadline=None, derandomize=True)
-unit = st.lists(st.floats(-1, 1), min_size=3, max_size=3).map(np.array).filter(lambda v: np.linalg.norm(v) > 0.1).map(lambda v: v / np.linalg.norm(v))
+unit = (
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3)
+    .map(np.array)
+    .filter(lambda v: np.linalg.norm(v) > 0.1)
+    .map(lambda v: v / np.linalg.norm(v))
+)
 vec = lambda s: st.lists(st.floats(-s, s), min_size=3, max_size=3).map(np.array)  # noqa: E731
 
-CONCAVE = SphereSurface(np.array([0.0, 0.0, 0.075]), 0.075, concave=True, axis=np.array([0.0, 0.0, -1.0]), max_angle_rad=np.pi / 2)
+CONCAVE = SphereSurface(
+    np.array([0.0, 0.0, 0.075]), 0.075, concave=True, axis=np.array([0.0, 0.0, -1.0]), max_angle_rad=np.pi / 2
+)
 
 
 def test_free_motion_is_isotropic_admittance():

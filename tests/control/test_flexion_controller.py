@@ -1,6 +1,5 @@
 """FlexionTipController: the four variants of Fig. 3, eq. (1)-(2), and its fallbacks and holds."""
 
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -34,7 +33,9 @@ def _R_from_chord(p_w, p_t_dir, bend_dir):
 def _bent(port_force=0.25, a=0.28):
     """Exact elastica of the paper's rod placed in the world: measurements and the true tip."""
     sol = solve_elastica(L, EI, a, port_force)
-    R = _R_from_chord(P_WRIST, np.array([np.cos(np.radians(30)), 0.0, -np.sin(np.radians(30))]), np.array([0.0, 0.0, 1.0]))
+    R = _R_from_chord(
+        P_WRIST, np.array([np.cos(np.radians(30)), 0.0, -np.sin(np.radians(30))]), np.array([0.0, 0.0, 1.0])
+    )
     m = elastica_measurements(sol, P_WRIST, R)
     return sol, m
 
@@ -108,7 +109,9 @@ def test_flex_jacobian_step_lands_on_target_under_the_flex_model():
     c2 = controller_for_variant("straight_calculate", L, EI, max_wrist_step_m=1.0)
     out2 = c2.step(0.0, _inputs(m, rigid.tip_position(m.p_wrist, m.p_port) + np.array([0.0, 2e-4, -1e-4])))
     moved2 = shaft.tip_from_wrist(state, out2.p_wrist_desired_world)
-    assert np.linalg.norm((moved2 - state.tip_position) - np.array([0.0, 2e-4, -1e-4])) > 5 * np.linalg.norm(moved - target)
+    assert np.linalg.norm((moved2 - state.tip_position) - np.array([0.0, 2e-4, -1e-4])) > 5 * np.linalg.norm(
+        moved - target
+    )
 
 
 def test_transpose_method_converges_on_the_rigid_shaft():
@@ -125,13 +128,26 @@ def test_transpose_method_converges_on_the_rigid_shaft():
 def test_tip_dropout_falls_back_to_straight_calculate(fault):
     sol, m = _bent()
     target = m.p_tip + np.array([0.0, 0.001, -0.001])
-    ref = controller_for_variant("straight_calculate", L, EI).step(0.1, _inputs(m, target, t_wrist_sample_s=0.1, t_tip_sample_s=0.1))
+    ref = controller_for_variant("straight_calculate", L, EI).step(
+        0.1, _inputs(m, target, t_wrist_sample_s=0.1, t_tip_sample_s=0.1)
+    )
     for key in ("straight_track", "flex_calculate", "flex_track"):
         c = controller_for_variant(key, L, EI)
         if fault == "nan":
-            out = c.step(0.1, _inputs(m, target, p_tip_measured_world=np.array([np.nan, 0, 0]), tip_direction_world=np.full(3, np.nan), t_wrist_sample_s=0.1))
+            out = c.step(
+                0.1,
+                _inputs(
+                    m,
+                    target,
+                    p_tip_measured_world=np.array([np.nan, 0, 0]),
+                    tip_direction_world=np.full(3, np.nan),
+                    t_wrist_sample_s=0.1,
+                ),
+            )
         elif fault == "missing":
-            out = c.step(0.1, _inputs(m, target, p_tip_measured_world=None, tip_direction_world=None, t_wrist_sample_s=0.1))
+            out = c.step(
+                0.1, _inputs(m, target, p_tip_measured_world=None, tip_direction_world=None, t_wrist_sample_s=0.1)
+            )
         elif fault == "stale_100ms":
             out = c.step(0.1, _inputs(m, target, t_wrist_sample_s=0.1, t_tip_sample_s=0.0))
         else:
@@ -150,13 +166,18 @@ def test_port_fit_outside_the_shaft_falls_back_to_straight():
     # tip tangent bent the "wrong" way: eq. (9) puts the port outside (0, L)
     bad_tip_dir = m.wrist_direction + 3.0 * (m.wrist_direction - m.tip_direction)
     bad_tip_dir /= np.linalg.norm(bad_tip_dir)
-    for key, source, tdir in (("flex_track", "tracked", bad_tip_dir), ("flex_calculate", "calculated", -m.tip_direction)):
+    for key, source, tdir in (
+        ("flex_track", "tracked", bad_tip_dir),
+        ("flex_calculate", "calculated", -m.tip_direction),
+    ):
         out = controller_for_variant(key, L, EI).step(0.0, _inputs(m, target, tip_direction_world=tdir))
         assert out.fallback == "fit_failed", key
         assert (out.shaft_model_used, out.tip_source_used) == ("rigid", source)
         assert not out.hold
     # port beyond the tip (D > L): the p_port fit cannot place it
-    out = controller_for_variant("flex_calculate", L, EI).step(0.0, _inputs(m, target, p_port_world=m.p_wrist + 0.65 * m.wrist_direction))
+    out = controller_for_variant("flex_calculate", L, EI).step(
+        0.0, _inputs(m, target, p_port_world=m.p_wrist + 0.65 * m.wrist_direction)
+    )
     assert out.fallback == "fit_failed"
 
 
@@ -185,7 +206,11 @@ def test_holds_on_bad_essentials_keep_the_previous_setpoint():
 
 
 _f = st.floats(allow_nan=True, allow_infinity=True, width=64)
-_vec = st.one_of(st.none(), st.tuples(_f, _f, _f).map(np.array), st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).map(np.array))
+_vec = st.one_of(
+    st.none(),
+    st.tuples(_f, _f, _f).map(np.array),
+    st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).map(np.array),
+)
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)
@@ -215,8 +240,12 @@ def test_port_mismatch_check_rejects_a_fit_far_from_the_known_port():
     far_port = m.p_port + np.array([0.0, 0.0, 0.03])  # the "known" port 30 mm from the fitted one
     loose = controller_for_variant("flex_track", L, EI).step(0.0, _inputs(m, target, p_port_world=far_port))
     assert loose.fallback == "" and loose.shaft_model_used == "flexible"
-    strict = controller_for_variant("flex_track", L, EI, max_port_mismatch_m=0.02).step(0.0, _inputs(m, target, p_port_world=far_port))
-    assert strict.fallback == "fit_failed" and strict.shaft_model_used == "rigid" and strict.tip_source_used == "tracked"
+    strict = controller_for_variant("flex_track", L, EI, max_port_mismatch_m=0.02).step(
+        0.0, _inputs(m, target, p_port_world=far_port)
+    )
+    assert (
+        strict.fallback == "fit_failed" and strict.shaft_model_used == "rigid" and strict.tip_source_used == "tracked"
+    )
     ok = controller_for_variant("flex_track", L, EI, max_port_mismatch_m=0.02).step(0.0, _inputs(m, target))
     assert ok.fallback == ""
     with pytest.raises(ValidationError, match="track_fit"):

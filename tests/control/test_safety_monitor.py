@@ -110,7 +110,11 @@ def test_validation_and_event_names():
 def _inputs(p_req, p_meas=(0.0, 0.0, 0.0), times=()):
     from trocar.control.safety import SafetyInputs
 
-    return SafetyInputs(p_wrist_requested_world=np.asarray(p_req, float), p_wrist_measured_world=np.asarray(p_meas, float), sample_times_s=times)
+    return SafetyInputs(
+        p_wrist_requested_world=np.asarray(p_req, float),
+        p_wrist_measured_world=np.asarray(p_meas, float),
+        sample_times_s=times,
+    )
 
 
 def test_non_finite_time_holds_and_does_not_disable_the_speed_bound():

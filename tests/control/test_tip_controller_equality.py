@@ -24,7 +24,9 @@ from trocar.instruments import RigidShaft, flexural_rigidity
 from trocar.instruments.elastica import elastica_measurements, solve_elastica
 from trocar.system import records_equal
 
-_spec = importlib.util.spec_from_file_location("trocar_legacy_tip_controllers", Path(__file__).with_name("_legacy_tip_controllers.py"))
+_spec = importlib.util.spec_from_file_location(
+    "trocar_legacy_tip_controllers", Path(__file__).with_name("_legacy_tip_controllers.py")
+)
 LEGACY = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = LEGACY
 _spec.loader.exec_module(LEGACY)
@@ -75,7 +77,20 @@ def _sequence(rng, n=N_STEPS):
         )
         r = rng.uniform()
         if r < 0.03:
-            fields[str(rng.choice(["p_wrist_world", "p_tip_desired_world", "p_port_world", "p_tip_measured_world", "tip_direction_world", "wrist_direction_world"]))] = np.array([np.nan, 0.0, 0.0])
+            fields[
+                str(
+                    rng.choice(
+                        [
+                            "p_wrist_world",
+                            "p_tip_desired_world",
+                            "p_port_world",
+                            "p_tip_measured_world",
+                            "tip_direction_world",
+                            "wrist_direction_world",
+                        ]
+                    )
+                )
+            ] = np.array([np.nan, 0.0, 0.0])
         elif r < 0.06:
             fields[str(rng.choice(["p_tip_measured_world", "tip_direction_world", "wrist_direction_world"]))] = None
         elif r < 0.09:
@@ -128,7 +143,9 @@ def test_flexion_controller_outputs_bitwise_equal_to_the_legacy_class(config):
             if not a.hold and a.shaft_model_used == "rigid":
                 # the one intended change: the straight model reports a = |p_p - p_w| (it reported NaN)
                 p_w, p_p = np.asarray(fields["p_wrist_world"]), np.asarray(fields["p_port_world"])
-                assert np.isnan(fa["port_distance_m"]) and fb["port_distance_m"] == math.sqrt(float((p_p - p_w) @ (p_p - p_w)))
+                assert np.isnan(fa["port_distance_m"]) and fb["port_distance_m"] == math.sqrt(
+                    float((p_p - p_w) @ (p_p - p_w))
+                )
                 fb["port_distance_m"] = fa["port_distance_m"]
             assert records_equal(fa, fb), (config, seed, t, fa, fb)
             seen.add(a.fallback)
@@ -152,7 +169,15 @@ def _rigid_case(rng):
     return TipControlInputs(p_d, p_w, p_p, meas)
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(tip_source="tracked"), dict(method="transpose", gain=0.3), dict(gain=0.4, max_wrist_step_m=0.05, sigma_threshold=0.1, max_damping=0.0)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(),
+        dict(tip_source="tracked"),
+        dict(method="transpose", gain=0.3),
+        dict(gain=0.4, max_wrist_step_m=0.05, sigma_threshold=0.1, max_damping=0.0),
+    ],
+)
 def test_jacobian_controller_outputs_bitwise_equal_to_the_legacy_class(kw):
     old = LEGACY.JacobianTipController(RigidShaft(L), **kw)
     new = JacobianTipController(RigidShaft(L), **kw)
@@ -161,7 +186,12 @@ def test_jacobian_controller_outputs_bitwise_equal_to_the_legacy_class(kw):
     for k in range(2000):
         inputs = _rigid_case(rng)
         try:
-            a = old.step(k * 0.01, LEGACY.TipControlInputs(inputs.p_tip_desired_world, inputs.p_wrist_world, inputs.p_port_world, inputs.p_tip_measured_world))
+            a = old.step(
+                k * 0.01,
+                LEGACY.TipControlInputs(
+                    inputs.p_tip_desired_world, inputs.p_wrist_world, inputs.p_port_world, inputs.p_tip_measured_world
+                ),
+            )
         except ValueError as exc:
             with pytest.raises(type(exc), match="^" + __import__("re").escape(str(exc)) + "$"):
                 new.step(k * 0.01, inputs)

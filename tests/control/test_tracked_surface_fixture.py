@@ -58,7 +58,9 @@ def test_same_interface_as_fixed_plane_fixture():
     assert a.excess_depth_m == pytest.approx(b.excess_depth_m, abs=1e-12)
 
 
-@pytest.mark.parametrize("bad", [dict(lost=True), dict(confidence=0.2), dict(points=np.full((25, 3), np.nan)), dict(points="tilted")])
+@pytest.mark.parametrize(
+    "bad", [dict(lost=True), dict(confidence=0.2), dict(points=np.full((25, 3), np.nan)), dict(points="tilted")]
+)
 def test_bad_frame_keeps_last_good_surface_with_widened_margin(bad):
     f = make()
     f.update_surface(0.0, patch(0.002), confidence=1.0)
@@ -135,8 +137,12 @@ def test_validation_errors_name_the_argument():
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(st.lists(st.tuples(st.booleans(), st.floats(-1, 1), st.floats(-0.003, 0.003)), min_size=1, max_size=12),
-       st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-0.02, 0.02))
+@given(
+    st.lists(st.tuples(st.booleans(), st.floats(-1, 1), st.floats(-0.003, 0.003)), min_size=1, max_size=12),
+    st.floats(-0.02, 0.02),
+    st.floats(-0.02, 0.02),
+    st.floats(-0.02, 0.02),
+)
 def test_fixture_never_disappears_and_output_never_beyond_conservative_bound(frames, dx, dy, dz):
     """Whatever frames arrive, the adjusted tip is never deeper than the deepest wall the fixture may use."""
     f = make()

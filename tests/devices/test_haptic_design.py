@@ -174,7 +174,9 @@ def test_render_wrench_jt_and_saturation():
     big = render_wrench(dev, q, 200 * F)
     assert big.any_saturated
     assert np.max(np.abs(big.tau_joint_nm) / np.array([9.0, 9.0, 1.3, 0.34])) == pytest.approx(1.0)
-    assert big.tau_joint_nm / np.linalg.norm(big.tau_joint_nm) == pytest.approx(big.tau_desired_nm / np.linalg.norm(big.tau_desired_nm))
+    assert big.tau_joint_nm / np.linalg.norm(big.tau_joint_nm) == pytest.approx(
+        big.tau_desired_nm / np.linalg.norm(big.tau_desired_nm)
+    )
     clip = render_wrench(dev, q, 200 * F, mode="clip")
     assert np.all(np.abs(clip.tau_joint_nm) <= np.array([9.0, 9.0, 1.3, 0.34]) + 1e-12)
     # A pure moment m about the shaft: tau = J3^T (0, 0, m) = m (sin(alpha), 0, 1), none on insertion.

@@ -50,7 +50,14 @@ def test_rotation_is_eq1_with_atan2_alpha():
     assert np.max(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3))) < 1e-14
     assert np.allclose(np.linalg.det(R), 1.0)
     # Corrected eq. (7) entry (3, 1): s1 s3 - c1^2 s2 c3 / sqrt(e).
-    c1, s1, c2, s2, c3, s3 = np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 1]), np.sin(q[:, 1]), np.cos(q[:, 2]), np.sin(q[:, 2])
+    c1, s1, c2, s2, c3, s3 = (
+        np.cos(q[:, 0]),
+        np.sin(q[:, 0]),
+        np.cos(q[:, 1]),
+        np.sin(q[:, 1]),
+        np.cos(q[:, 2]),
+        np.sin(q[:, 2]),
+    )
     e = c1**2 * s2**2 + c2**2
     assert np.max(np.abs(R[:, 2, 0] - (s1 * s3 - c1**2 * s2 * c3 / np.sqrt(e)))) < 1e-14
     # The printed entry differs wherever c1 != 1 and s2 c3 != 0.
@@ -173,7 +180,9 @@ def test_condition_number_values_at_edges_and_corners():
 
 def test_singularities_at_plus_minus_90_degrees():
     half = np.pi / 2
-    qs = np.array([[half, 0.3, 0, 20], [-half, -0.2, 0, 20], [0.4, half, 0, 20], [0.1, -half, 1.0, 20], [0.5, 0.5, 0, 20]])
+    qs = np.array(
+        [[half, 0.3, 0, 20], [-half, -0.2, 0, 20], [0.4, half, 0, 20], [0.1, -half, 1.0, 20], [0.5, 0.5, 0, 20]]
+    )
     sing = DEV.is_singular(qs)
     assert sing.tolist() == [True, True, True, True, False]
     assert np.all(DEV.condition_number(qs[:4]) > 1e15)  # cos(pi/2) = 6e-17 in floating point
@@ -207,7 +216,10 @@ def test_bad_joint_vectors_raise(bad, match):
 
 
 def test_ik_outside_workspace_names_target_and_limit():
-    with pytest.raises(ValidationError, match=r"Target p_tip = \(0\.000, 0\.000, 300\.000\) mm.*insertion l = \|p\| in \[50\.0, 250\.0\] mm"):
+    with pytest.raises(
+        ValidationError,
+        match=r"Target p_tip = \(0\.000, 0\.000, 300\.000\) mm.*insertion l = \|p\| in \[50\.0, 250\.0\] mm",
+    ):
         DEV.inverse([0.0, 0.0, 0.3])
     # yaw 70 deg > 60 deg
     p = 0.15 * np.array([np.sin(np.deg2rad(70)), 0.0, np.cos(np.deg2rad(70))])

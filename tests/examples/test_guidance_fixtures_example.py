@@ -20,7 +20,9 @@ def test_guidance_fixtures_example_runs_headless():
     out = proc.stdout
     end = float(re.search(r"end ([0-9.]+) mm \(offset 3 mm\)", out).group(1))
     assert abs(end - 3.0) < 0.05  # the hard fixture's closed-loop term puts the tip on the offset plane
-    slid, free = map(float, re.search(r"slid along x: ([0-9.]+) mm \(free sliding would give c F_x T = ([0-9.]+) mm\)", out).groups())
+    slid, free = map(
+        float, re.search(r"slid along x: ([0-9.]+) mm \(free sliding would give c F_x T = ([0-9.]+) mm\)", out).groups()
+    )
     assert free == 15.0 and abs(slid - free) < 1.5  # along the surface the fixture is free motion, v = c F
     rows = [l for l in out.splitlines() if l.startswith("| ") and ("fixture |" in l or "free |" in l)]
     assert len(rows) == 6

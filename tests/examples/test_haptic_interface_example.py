@@ -12,7 +12,13 @@ NUM = r"([-+]?[0-9.]+(?:e[-+]?[0-9]+)?)"
 
 def test_example_is_short_and_prints_the_kinematics_isotropy_and_torques():
     assert len(EXAMPLE.read_text().splitlines()) < 100
-    res = subprocess.run([sys.executable, str(EXAMPLE)], capture_output=True, text=True, timeout=120, env={"MPLBACKEND": "Agg", "PATH": ""})
+    res = subprocess.run(
+        [sys.executable, str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"MPLBACKEND": "Agg", "PATH": ""},
+    )
     assert res.returncode == 0, res.stderr
     out = res.stdout
 
@@ -24,7 +30,10 @@ def test_example_is_short_and_prints_the_kinematics_isotropy_and_torques():
     assert float(m.group(1)) < 1e-6  # h = 1e-6: truncation ~ l h^2, rounding ~ eps l / h
 
     for half, expected in ((45, 1 + math.sqrt(2)), (60, 2 + math.sqrt(3))):  # (1 + sin q2) / cos q2 at q2 = half
-        m = re.search(rf"square \+-{half} deg: max kappa {NUM} at \(q1, q2\) = \({NUM}, {NUM}\) deg; SVD there {NUM}, closed form {NUM}; corner {NUM}", out)
+        m = re.search(
+            rf"square \+-{half} deg: max kappa {NUM} at \(q1, q2\) = \({NUM}, {NUM}\) deg; SVD there {NUM}, closed form {NUM}; corner {NUM}",
+            out,
+        )
         assert m is not None, out
         kappa, q1, q2, svd, _, corner = map(float, m.groups())
         assert abs(kappa - expected) < 0.01  # DESIGN.md errata: 2.414 (+-45), 3.732 (+-60)
@@ -44,7 +53,10 @@ def test_example_is_short_and_prints_the_kinematics_isotropy_and_torques():
     m = re.search(rf"pitch +ours {NUM} N m", out)
     assert m is not None and abs(float(m.group(1)) - 9.196) < 0.01, out  # docs/haptic.md torque table
 
-    assert "4. Tracking test as a diagram: reference (1000 Hz), tracker (20 Hz), tracker_log (on each sample), controller (1000 Hz), log (1000 Hz), plant (1000 Hz)" in out
+    assert (
+        "4. Tracking test as a diagram: reference (1000 Hz), tracker (20 Hz), tracker_log (on each sample), controller (1000 Hz), log (1000 Hz), plant (1000 Hz)"
+        in out
+    )
     m = re.search(rf"{NUM} tracker samples; tracker tip vs desired after the ramp: rms {NUM} mm, max {NUM} mm", out)
     assert m is not None, out
     n_samples, rms, mx = map(float, m.groups())

@@ -17,7 +17,13 @@ def test_example_is_short_and_a_diagram():
 
 
 def test_example_runs():
-    res = subprocess.run([sys.executable, str(EXAMPLE)], capture_output=True, text=True, timeout=120, env={"MPLBACKEND": "Agg", "PATH": ""})
+    res = subprocess.run(
+        [sys.executable, str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"MPLBACKEND": "Agg", "PATH": ""},
+    )
     assert res.returncode == 0, res.stderr
     m = re.search(r"max depth beyond the moving wall ([0-9.]+) mm", res.stdout)
     assert m is not None, res.stdout

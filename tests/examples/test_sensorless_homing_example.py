@@ -11,7 +11,13 @@ NUM = r"([-+]?[0-9.]+)"
 
 def test_example_is_short_and_finds_the_home():
     assert len(EXAMPLE.read_text().splitlines()) < 100
-    res = subprocess.run([sys.executable, str(EXAMPLE)], capture_output=True, text=True, timeout=120, env={"MPLBACKEND": "Agg", "PATH": ""})
+    res = subprocess.run(
+        [sys.executable, str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"MPLBACKEND": "Agg", "PATH": ""},
+    )
     assert res.returncode == 0, res.stderr
     out = res.stdout
     m = re.search(rf"home found {NUM} deg, true home {NUM} deg, error {NUM} deg", out)

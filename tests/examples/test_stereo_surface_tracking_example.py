@@ -14,7 +14,13 @@ NUM = r"([-+]?[0-9.]+)"
 def test_example_is_short_and_tracks_the_deforming_surface():
     pytest.importorskip("cv2")  # the tracker's filters and pyramids (the vision extra)
     assert len(EXAMPLE.read_text().splitlines()) < 100
-    res = subprocess.run([sys.executable, str(EXAMPLE)], capture_output=True, text=True, timeout=120, env={"MPLBACKEND": "Agg", "PATH": ""})
+    res = subprocess.run(
+        [sys.executable, str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"MPLBACKEND": "Agg", "PATH": ""},
+    )
     assert res.returncode == 0, res.stderr
     out = res.stdout
     rows = re.findall(rf"^\| (\d+) \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| {NUM} \|$", out, flags=re.M)

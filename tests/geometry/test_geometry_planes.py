@@ -8,7 +8,11 @@ from hypothesis.extra.numpy import arrays
 
 from trocar.geometry import Plane, clamp_to_half_space, project_onto_plane, signed_distance
 
-unit3 = arrays(np.float64, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 1e-2).map(lambda v: v / np.linalg.norm(v))
+unit3 = (
+    arrays(np.float64, 3, elements=st.floats(-1, 1))
+    .filter(lambda v: np.linalg.norm(v) > 1e-2)
+    .map(lambda v: v / np.linalg.norm(v))
+)
 points = arrays(np.float64, (7, 3), elements=st.floats(-1.0, 1.0))
 
 

@@ -24,7 +24,11 @@ from trocar.geometry import (
     unskew,
 )
 
-unit3 = arrays(np.float64, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 1e-3).map(lambda v: v / np.linalg.norm(v))
+unit3 = (
+    arrays(np.float64, 3, elements=st.floats(-1, 1))
+    .filter(lambda v: np.linalg.norm(v) > 1e-3)
+    .map(lambda v: v / np.linalg.norm(v))
+)
 angle = st.floats(-np.pi, np.pi)
 
 
@@ -74,13 +78,22 @@ def test_skew_is_cross_product(v, w):
 
 
 @settings(max_examples=100, deadline=None)
-@given(unit3, angle, arrays(np.float64, 3, elements=st.floats(-2, 2)), unit3, angle, arrays(np.float64, 3, elements=st.floats(-2, 2)))
+@given(
+    unit3,
+    angle,
+    arrays(np.float64, 3, elements=st.floats(-2, 2)),
+    unit3,
+    angle,
+    arrays(np.float64, 3, elements=st.floats(-2, 2)),
+)
 def test_transform_composition_and_inverse(k1, a1, p1, k2, a2, p2):
     T1 = transform_from(matrix_from_axis_angle(k1, a1), p1)
     T2 = transform_from(matrix_from_axis_angle(k2, a2), p2)
     assert np.allclose(concat(T1, invert_transform(T1)), np.eye(4), atol=1e-12)
     pts = np.array([[0.1, 0.2, 0.3], [1.0, -1.0, 0.5]])
-    assert np.allclose(transform_points(concat(T1, T2), pts), transform_points(T1, transform_points(T2, pts)), atol=1e-12)
+    assert np.allclose(
+        transform_points(concat(T1, T2), pts), transform_points(T1, transform_points(T2, pts)), atol=1e-12
+    )
     assert np.allclose(invert_transform(concat(T1, T2)), concat(invert_transform(T2), invert_transform(T1)), atol=1e-12)
 
 

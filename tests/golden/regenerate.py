@@ -48,17 +48,31 @@ WIDER: dict[tuple[str, str], tuple[float, float, str]] = {}
 
 #: Per-study tolerances for the closed loops, which amplify rounding: ``{study: (rel, abs, reason)}``.
 STUDY_TOL: dict[str, tuple[float, float, str]] = {
-    "flexion": (1e-4, 1e-6, "closed loop through the rod solver: its quick summary differed by up to 2.7e-6 relative "
-                "(3.5e-8 mm) between OpenBLAS Haswell with host numba code and OpenBLAS Prescott with generic numba code"),
-    "image-guided": (1e-4, 1e-6, "closed loop through the rod solver, the surface tracker and the rendered tool tracker: "
-                     "up to 1.4e-5 relative (2.2e-7 mm) between the same two arithmetic set-ups"),
+    "flexion": (
+        1e-4,
+        1e-6,
+        "closed loop through the rod solver: its quick summary differed by up to 2.7e-6 relative "
+        "(3.5e-8 mm) between OpenBLAS Haswell with host numba code and OpenBLAS Prescott with generic numba code",
+    ),
+    "image-guided": (
+        1e-4,
+        1e-6,
+        "closed loop through the rod solver, the surface tracker and the rendered tool tracker: "
+        "up to 1.4e-5 relative (2.2e-7 mm) between the same two arithmetic set-ups",
+    ),
 }
 
 
 def is_timing_key(key: str) -> bool:
     """True for a key that reports a duration or a rate of this machine."""
     k = key.lower()
-    return k in TIMING_KEYS or k.endswith("_fps") or k.startswith("fps_") or "wall" in k or k.endswith("_time_ms_per_frame")
+    return (
+        k in TIMING_KEYS
+        or k.endswith("_fps")
+        or k.startswith("fps_")
+        or "wall" in k
+        or k.endswith("_time_ms_per_frame")
+    )
 
 
 def strip_timing(value):
@@ -117,7 +131,11 @@ def compare(study: str, expected, actual, path: str = "") -> list[str]:
         return out
     # counts, booleans, strings, None: exact
     if isinstance(expected, (bool, int, str, type(None))) and not isinstance(expected, float):
-        return [] if expected == actual and type(expected) is type(actual) else [f"{where}: expected {expected!r}, got {actual!r}"]
+        return (
+            []
+            if expected == actual and type(expected) is type(actual)
+            else [f"{where}: expected {expected!r}, got {actual!r}"]
+        )
     if isinstance(expected, (int, float)) and isinstance(actual, (int, float)) and not isinstance(actual, bool):
         e, a = float(expected), float(actual)
         if math.isnan(e) or math.isnan(a):
@@ -126,14 +144,18 @@ def compare(study: str, expected, actual, path: str = "") -> list[str]:
         rel, abs_, _ = WIDER.get((study, path), default)
         if math.isclose(a, e, rel_tol=rel, abs_tol=abs_):
             return []
-        return [f"{where}: expected {e!r}, got {a!r} (rel {abs(a - e) / max(abs(e), 1e-300):.2e}; tolerance rel {rel:g} / abs {abs_:g})"]
+        return [
+            f"{where}: expected {e!r}, got {a!r} (rel {abs(a - e) / max(abs(e), 1e-300):.2e}; tolerance rel {rel:g} / abs {abs_:g})"
+        ]
     return [f"{where}: expected {expected!r}, got {actual!r}"]
 
 
 def regenerate(study: str) -> Path:
     """Run the study and write its snapshot; return the path."""
     if study not in STUDIES:
-        raise SystemExit(f"regenerate.py: expected a study in {', '.join(STUDIES)} (or add it to STUDIES), got {study!r}")
+        raise SystemExit(
+            f"regenerate.py: expected a study in {', '.join(STUDIES)} (or add it to STUDIES), got {study!r}"
+        )
     path = snapshot_path(study)
     path.write_text(json.dumps(run_quick(study), indent=1, sort_keys=True, allow_nan=True) + "\n")
     return path

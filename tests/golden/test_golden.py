@@ -20,7 +20,9 @@ import pytest
 _spec = importlib.util.spec_from_file_location("trocar_golden_regenerate", Path(__file__).with_name("regenerate.py"))
 G = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(G)
-_spec = importlib.util.spec_from_file_location("trocar_check_study", Path(__file__).parents[1] / "conformance" / "check_study.py")
+_spec = importlib.util.spec_from_file_location(
+    "trocar_check_study", Path(__file__).parents[1] / "conformance" / "check_study.py"
+)
 CS = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(CS)
 
@@ -59,5 +61,10 @@ def test_compare_reports_each_kind_of_difference():
 
 
 def test_strip_timing_removes_rates_and_durations_at_any_depth():
-    s = {"fps": {"trocar": 30.0}, "rmse_px": {"trocar": {"a": 0.1}}, "wall_time_s": 3.0, "rows": [{"duration_s": 1.0, "error_mm": 2.0}]}
+    s = {
+        "fps": {"trocar": 30.0},
+        "rmse_px": {"trocar": {"a": 0.1}},
+        "wall_time_s": 3.0,
+        "rows": [{"duration_s": 1.0, "error_mm": 2.0}],
+    }
     assert G.strip_timing(s) == {"rmse_px": {"trocar": {"a": 0.1}}, "rows": [{"error_mm": 2.0}]}

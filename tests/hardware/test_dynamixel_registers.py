@@ -41,9 +41,19 @@ def test_items_do_not_overlap():
 
 @pytest.mark.parametrize(
     "raw, bits, value",
-    [(0x0000, 16, 0), (0x7FFF, 16, 32767), (0x8000, 16, -32768), (0xFFFF, 16, -1), (0xFE47, 16, -441),
-     (0x7F, 8, 127), (0x80, 8, -128), (0xFF, 8, -1), (0x7FFFFFFF, 32, 2**31 - 1), (0x80000000, 32, -(2**31)),
-     (0xFFFFFFFF, 32, -1)],
+    [
+        (0x0000, 16, 0),
+        (0x7FFF, 16, 32767),
+        (0x8000, 16, -32768),
+        (0xFFFF, 16, -1),
+        (0xFE47, 16, -441),
+        (0x7F, 8, 127),
+        (0x80, 8, -128),
+        (0xFF, 8, -1),
+        (0x7FFFFFFF, 32, 2**31 - 1),
+        (0x80000000, 32, -(2**31)),
+        (0xFFFFFFFF, 32, -1),
+    ],
 )
 def test_twos_complement_edge_values(raw, bits, value):
     assert dx.to_signed(raw, bits) == value

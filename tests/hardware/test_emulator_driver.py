@@ -77,7 +77,10 @@ def test_wrong_id_times_out_naming_id_and_port():
 
 
 def test_dropped_and_corrupted_packets_are_retried():
-    with _emu(drop_rate=0.15, corrupt_rate=0.15, rng=np.random.default_rng(3)) as emu, MX106Driver(emu.port_name, retries=8) as d:
+    with (
+        _emu(drop_rate=0.15, corrupt_rate=0.15, rng=np.random.default_rng(3)) as emu,
+        MX106Driver(emu.port_name, retries=8) as d,
+    ):
         for _ in range(60):
             d.read_state()
         assert d.retry_count > 5
@@ -87,7 +90,9 @@ def test_dropped_and_corrupted_packets_are_retried():
 def test_stalled_device_raises_timeout_naming_the_register():
     with _emu() as emu, MX106Driver(emu.port_name, retries=1) as d:
         emu.stalled = True
-        with pytest.raises(DynamixelTimeoutError, match=r"sync read of Realtime Tick..Present Position \(addresses 120-135\)"):
+        with pytest.raises(
+            DynamixelTimeoutError, match=r"sync read of Realtime Tick..Present Position \(addresses 120-135\)"
+        ):
             d.read_state()
 
 
@@ -148,7 +153,12 @@ def test_bus_failure_during_homing_is_a_communication_timeout_and_torque_goes_of
         offs = []
         real_off = servo.torque_off
         # the bus comes back, but the first torque-off packet is still lost: only a retry switches it off
-        servo.torque_off = lambda: (offs.append(1), setattr(emu, "ignore_next", 1), setattr(emu, "stalled", False), real_off())
+        servo.torque_off = lambda: (
+            offs.append(1),
+            setattr(emu, "ignore_next", 1),
+            setattr(emu, "stalled", False),
+            real_off(),
+        )
         with pytest.raises(CommunicationTimeoutError, match=r"bus failure while homing: .*sync read"):
             run_homing(servo, hc)
         assert offs == [1]
@@ -188,8 +198,12 @@ def test_homing_over_a_lossy_link_still_succeeds():
     cfg = setup_config("straight", 52.7, np.random.default_rng(4))
     hc = HomingConfig(method="improved", contact_current_a=1.2)
     bench = TendonBench.at_start(cfg, -20.0)
-    with MX106Emulator(bench, step_s=hc.sample_period_s, drop_rate=0.02, corrupt_rate=0.02,
-                       rng=np.random.default_rng(9)) as emu, MX106Driver(emu.port_name, retries=5) as d:
+    with (
+        MX106Emulator(
+            bench, step_s=hc.sample_period_s, drop_rate=0.02, corrupt_rate=0.02, rng=np.random.default_rng(9)
+        ) as emu,
+        MX106Driver(emu.port_name, retries=5) as d,
+    ):
         d.configure(goal_current_a=1.2)
         run = run_homing(DriverServo(d), hc)
         assert d.retry_count > 20 and emu.packets_dropped > 0 and emu.packets_corrupted > 0

@@ -23,8 +23,22 @@ runner = CliRunner()
 
 
 def test_emulated_homing_prints_json_and_writes_the_log(tmp_path):
-    r = runner.invoke(app, ["home", "--emulate", "--sheath", "half-sine", "--contact", "53.9", "--json",
-                            "--out", str(tmp_path), "--seed", "4"])
+    r = runner.invoke(
+        app,
+        [
+            "home",
+            "--emulate",
+            "--sheath",
+            "half-sine",
+            "--contact",
+            "53.9",
+            "--json",
+            "--out",
+            str(tmp_path),
+            "--seed",
+            "4",
+        ],
+    )
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(out) == {"home_deg", "contact_deg", "method"} and out["method"] == "improved"
@@ -35,7 +49,9 @@ def test_emulated_homing_prints_json_and_writes_the_log(tmp_path):
 
     # re-analysis of the recorded log: the replay with the same method gives the same home, the
     # procedure-independent analyser agrees with it within 0.1 deg
-    r2 = runner.invoke(app, ["home", "--log", str(log), "--json", "--goal-current", "1.5", "--out", str(tmp_path / "re")])
+    r2 = runner.invoke(
+        app, ["home", "--log", str(log), "--json", "--goal-current", "1.5", "--out", str(tmp_path / "re")]
+    )
     assert r2.exit_code == 0, r2.output
     again = json.loads(r2.stdout.strip())
     assert again["replay"]["home_deg"] == pytest.approx(out["home_deg"], abs=1e-3)
@@ -87,7 +103,24 @@ def test_log_replay_uses_the_recorded_method_and_contact_current(tmp_path):
     from trocar.cli import main
 
     run_dir, replay_dir = tmp_path / "run", tmp_path / "replay"
-    assert main(["home", "--emulate", "--sheath", "sine", "--contact", "53.9", "--method", "baseline", "--out", str(run_dir), "--json"]) == 0
+    assert (
+        main(
+            [
+                "home",
+                "--emulate",
+                "--sheath",
+                "sine",
+                "--contact",
+                "53.9",
+                "--method",
+                "baseline",
+                "--out",
+                str(run_dir),
+                "--json",
+            ]
+        )
+        == 0
+    )
     recorded = json.loads((run_dir / "summary.json").read_text())
     assert recorded["method"] == "baseline" and recorded["contact_current_a"] == pytest.approx(1.8)
     assert main(["home", "--log", str(run_dir / "homing_log.csv"), "--out", str(replay_dir)]) == 0
@@ -124,7 +157,8 @@ def _generator():
     name = "trocar_test_sweep_logs"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(
-            name, Path(__file__).parents[1] / "calibration" / "_sweep_logs.py")
+            name, Path(__file__).parents[1] / "calibration" / "_sweep_logs.py"
+        )
         mod = importlib.util.module_from_spec(spec)
         sys.modules[name] = mod
         spec.loader.exec_module(mod)
@@ -133,12 +167,23 @@ def _generator():
 
 def _write_csv(path, log, names=None, drop=()):
     names = names or {}
-    keys = [k for k in ("time_s", "present_position", "present_current", "goal_position")
-            if k not in drop and log.get(k) is not None]
+    keys = [
+        k
+        for k in ("time_s", "present_position", "present_current", "goal_position")
+        if k not in drop and log.get(k) is not None
+    ]
     lines = [",".join(names.get(k, k) for k in keys)]
     for row in zip(*(log[k] for k in keys)):
-        lines.append(",".join(f"{v:.6f}" if isinstance(v, float) and not float(v).is_integer() else str(int(v))
-                              if float(v).is_integer() else str(v) for v in row))
+        lines.append(
+            ",".join(
+                f"{v:.6f}"
+                if isinstance(v, float) and not float(v).is_integer()
+                else str(int(v))
+                if float(v).is_integer()
+                else str(v)
+                for v in row
+            )
+        )
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -150,9 +195,22 @@ def _issue_log(tmp_path, **changes):
     import numpy as np
 
     G = _generator()
-    spec = replace(G.SweepLogSpec(home_deg=180.0, half_width_deg=53.3, level_a=(0.62, 0.7),
-                                  stiffness_nm_per_rad=(3.0, 2.6), speed_deg_s=12.0, rate_hz=200.0, sweeps=6,
-                                  start_deg=190.0, stop_rise_a=0.45, lead_in_s=0.5, rest_current_a=0.14), **changes)
+    spec = replace(
+        G.SweepLogSpec(
+            home_deg=180.0,
+            half_width_deg=53.3,
+            level_a=(0.62, 0.7),
+            stiffness_nm_per_rad=(3.0, 2.6),
+            speed_deg_s=12.0,
+            rate_hz=200.0,
+            sweeps=6,
+            start_deg=190.0,
+            stop_rise_a=0.45,
+            lead_in_s=0.5,
+            rest_current_a=0.14,
+        ),
+        **changes,
+    )
     log = G.generate(spec, np.random.default_rng(21))
     return log, spec
 
@@ -189,21 +247,61 @@ def test_foreign_log_with_other_columns_si_units_and_no_time(tmp_path):
     import numpy as np
 
     G = _generator()
-    spec = replace(G.SweepLogSpec(home_deg=-20.0, speed_deg_s=20.0, rate_hz=50.0, sweeps=4, start_deg=-10.0,
-                                  register="si", noise_a=0.04, current_sign=-1, goal=False))
+    spec = replace(
+        G.SweepLogSpec(
+            home_deg=-20.0,
+            speed_deg_s=20.0,
+            rate_hz=50.0,
+            sweeps=4,
+            start_deg=-10.0,
+            register="si",
+            noise_a=0.04,
+            current_sign=-1,
+            goal=False,
+        )
+    )
     log = G.generate(spec, np.random.default_rng(5))
     names = {"time_s": "t", "present_position": "angle_deg", "present_current": "amps"}
     p = _write_csv(tmp_path / "rig.csv", log, names=names)
-    r = runner.invoke(app, ["home", "--log", str(p), "--columns", "time_s=t,present_position=angle_deg,present_current=amps",
-                            "--units", "si", "--json", "--out", str(tmp_path / "o1")])
+    r = runner.invoke(
+        app,
+        [
+            "home",
+            "--log",
+            str(p),
+            "--columns",
+            "time_s=t,present_position=angle_deg,present_current=amps",
+            "--units",
+            "si",
+            "--json",
+            "--out",
+            str(tmp_path / "o1"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     got = json.loads(r.stdout.strip())
     assert abs(got["home_deg"] - (-20.0)) <= 0.3 and got["replay"] is None and got["method"] == "log-analysis"
     # the same log without its time column, with --sample-period, and the current sign given
     p2 = _write_csv(tmp_path / "rig2.csv", log, names=names, drop=("time_s",))
-    r2 = runner.invoke(app, ["home", "--log", str(p2), "--columns", "present_position=angle_deg,present_current=amps",
-                             "--units", "si", "--sample-period", "0.02", "--current-sign", "-1", "--json",
-                             "--out", str(tmp_path / "o2")])
+    r2 = runner.invoke(
+        app,
+        [
+            "home",
+            "--log",
+            str(p2),
+            "--columns",
+            "present_position=angle_deg,present_current=amps",
+            "--units",
+            "si",
+            "--sample-period",
+            "0.02",
+            "--current-sign",
+            "-1",
+            "--json",
+            "--out",
+            str(tmp_path / "o2"),
+        ],
+    )
     assert r2.exit_code == 0, r2.output
     assert json.loads(r2.stdout.strip())["home_deg"] == pytest.approx(got["home_deg"], abs=0.05)
 
@@ -217,7 +315,7 @@ def _errors_log(tmp_path, kind):
     q = log["present_position"]
     turn = int(np.argmax(q))
     if kind == "one wall":
-        log = {k: (None if v is None else v[:turn + 3]) for k, v in log.items()}
+        log = {k: (None if v is None else v[: turn + 3]) for k, v in log.items()}
     elif kind == "no contact":
         stop = turn + int(np.nonzero(q[turn:] < q[turn] - 60 / 0.0879)[0][0])
         log = {k: (None if v is None else v[:stop]) for k, v in log.items()}
@@ -227,18 +325,25 @@ def _errors_log(tmp_path, kind):
         q[200] += 900
     elif kind == "blocked":
         n = 300
-        log = {"time_s": np.arange(n) * 0.005, "present_position": np.full(n, 2048.0),
-               "present_current": np.full(n, 357.0), "goal_position": np.full(n, 4000.0)}
+        log = {
+            "time_s": np.arange(n) * 0.005,
+            "present_position": np.full(n, 2048.0),
+            "present_current": np.full(n, 357.0),
+            "goal_position": np.full(n, 4000.0),
+        }
     return _write_csv(tmp_path / f"{kind.replace(' ', '_')}.csv", log)
 
 
-@pytest.mark.parametrize("kind, message", [
-    ("one wall", "only one wall reached: the log has no sweep toward -"),
-    ("no contact", "no contact toward -"),
-    ("time", "timestamps do not increase at sample 100"),
-    ("jump", "corrupted position register"),
-    ("blocked", "blocked before moving"),
-])
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("one wall", "only one wall reached: the log has no sweep toward -"),
+        ("no contact", "no contact toward -"),
+        ("time", "timestamps do not increase at sample 100"),
+        ("jump", "corrupted position register"),
+        ("blocked", "blocked before moving"),
+    ],
+)
 def test_log_failures_exit_1_with_one_line(tmp_path, capsys, kind, message):
     from trocar.cli import main
 
@@ -275,14 +380,17 @@ def test_inconsistent_sweeps_exit_1(tmp_path, capsys):
     assert len(err) == 1 and "disagree by" in err[0] and "tolerance 1.0 deg" in err[0]
 
 
-@pytest.mark.parametrize("args, name", [
-    (["--units", "kelvin"], "--units"),
-    (["--columns", "time=t"], "--columns"),
-    (["--columns", "present_position=angle"], "angle"),
-    (["--current-sign", "up"], "--current-sign"),
-    (["--sample-period", "-1"], "--sample-period"),
-    (["--no-load-current", "3"], "--no-load-current"),
-])
+@pytest.mark.parametrize(
+    "args, name",
+    [
+        (["--units", "kelvin"], "--units"),
+        (["--columns", "time=t"], "--columns"),
+        (["--columns", "present_position=angle"], "angle"),
+        (["--current-sign", "up"], "--current-sign"),
+        (["--sample-period", "-1"], "--sample-period"),
+        (["--no-load-current", "3"], "--no-load-current"),
+    ],
+)
 def test_log_bad_arguments_exit_2_naming_the_option(tmp_path, capsys, args, name):
     from trocar.cli import main
 
@@ -323,9 +431,13 @@ def test_sigterm_stops_trocar_home_with_torque_off_a_failed_manifest_and_the_log
 
     trocar = Path(sys.executable).with_name("trocar")
     out = tmp_path / "run"
-    p = subprocess.Popen([str(trocar), "home", "--emulate", "--sheath", "sine", "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "MPLBACKEND": "Agg"})
+    p = subprocess.Popen(
+        [str(trocar), "home", "--emulate", "--sheath", "sine", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
     deadline = time.monotonic() + 60.0
     while not (out / "manifest.json").exists() and time.monotonic() < deadline and p.poll() is None:
         time.sleep(0.02)

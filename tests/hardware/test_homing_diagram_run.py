@@ -76,8 +76,10 @@ def _legacy_run_homing(servo, config, *, max_time_s=60.0, settle_s=0.3):
             elif t - t_done >= settle_s:
                 break
             if t - t0 > max_time_s:
-                raise HomingError(f"homing did not finish within {max_time_s} s (state {machine.state}, "
-                                  f"{len(machine.contacts)} contacts)")
+                raise HomingError(
+                    f"homing did not finish within {max_time_s} s (state {machine.state}, "
+                    f"{len(machine.contacts)} contacts)"
+                )
     except BaseException as exc:  # noqa: BLE001 - as the loop did
         err = exc
         servo.torque_off()
@@ -228,7 +230,9 @@ def test_paced_run_keeps_the_sample_period():
     clock.run(0.2)  # 40 ticks at 5 ms
     elapsed = time.monotonic() - t0
     assert d.steps_of("reader") == 40
-    assert elapsed >= 39 * hc.sample_period_s  # never faster than the period (no upper bound: a loaded machine is slower)
+    assert (
+        elapsed >= 39 * hc.sample_period_s
+    )  # never faster than the period (no upper bound: a loaded machine is slower)
 
 
 def test_supervisor_settles_after_settle_s_and_times_out_after_max_time_s():
@@ -276,8 +280,10 @@ def test_paced_homing_on_the_realtime_emulator_keeps_real_time_and_a_timeout_swi
 
     cfg = setup_config("straight", 53.3, np.random.default_rng(3))
     hc = HomingConfig(method="improved", contact_current_a=1.2)
-    with MX106Emulator(TendonBench.at_start(cfg, 5.0), mode="realtime", rng=np.random.default_rng(1)) as emu, \
-            MX106Driver(emu.port_name) as d:
+    with (
+        MX106Emulator(TendonBench.at_start(cfg, 5.0), mode="realtime", rng=np.random.default_rng(1)) as emu,
+        MX106Driver(emu.port_name) as d,
+    ):
         d.configure(goal_current_a=1.2, watchdog_s=0.1)
         t0 = time.monotonic()
         run = run_homing(DriverServo(d), hc, pace=True, max_time_s=1.0, raise_errors=False)
@@ -285,6 +291,8 @@ def test_paced_homing_on_the_realtime_emulator_keeps_real_time_and_a_timeout_swi
         assert not emu.torque_enabled
     assert isinstance(run.error, HomingError) and "did not finish within 1.0 s" in str(run.error)
     span_s = run.rows[-1][0] - run.rows[0][0]
-    assert span_s >= 1.0 - hc.sample_period_s  # the timeout is on the servo's own clock (rows carry the device's Realtime Tick: within one period)
+    assert (
+        span_s >= 1.0 - hc.sample_period_s
+    )  # the timeout is on the servo's own clock (rows carry the device's Realtime Tick: within one period)
     assert wall_s >= 0.9 * span_s  # paced: not faster than the device's real time
     assert len(run.rows) <= span_s / hc.sample_period_s + 3  # at most one read per period (no burst beyond the grid)

@@ -38,7 +38,7 @@ def test_stuffing_round_trips_and_matches_sdk(params):
     pkt = [0xFF, 0xFF, 0xFD, 0x00, 1, length & 0xFF, length >> 8] + list(body) + [0, 0]
     out = SDK.addStuffing(pkt)
     n = out[5] | out[6] << 8
-    assert bytes(out[7:7 + n - 2]) == stuffed
+    assert bytes(out[7 : 7 + n - 2]) == stuffed
 
 
 def test_parser_handles_garbage_split_feeds_and_bad_crc():
@@ -49,15 +49,20 @@ def test_parser_handles_garbage_split_feeds_and_bad_crc():
     parser = p2.PacketParser()
     got = []
     for i in range(0, len(stream), 3):
-        got += parser.feed(stream[i:i + 3])
+        got += parser.feed(stream[i : i + 3])
     assert [(g.instruction, g.crc_ok) for g in got] == [(p2.INST_STATUS, True), (p2.INST_PING, False)]
     assert got[0].params == bytes([0, 0xFF, 0xFF, 0xFD, 0x10])
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(st.lists(st.tuples(st.integers(0, 252), st.sampled_from([1, 2, 3, 0x55]),
-                          st.binary(max_size=20)), min_size=1, max_size=5))
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 252), st.sampled_from([1, 2, 3, 0x55]), st.binary(max_size=20)), min_size=1, max_size=5
+    )
+)
 def test_parser_round_trips_any_packet_sequence(packets):
     stream = b"".join(p2.build_packet(i, inst, prm) for i, inst, prm in packets)
     got = p2.PacketParser().feed(stream)
-    assert [(g.dxl_id, g.instruction, g.params, g.crc_ok) for g in got] == [(i, inst, prm, True) for i, inst, prm in packets]
+    assert [(g.dxl_id, g.instruction, g.params, g.crc_ok) for g in got] == [
+        (i, inst, prm, True) for i, inst, prm in packets
+    ]

@@ -11,7 +11,11 @@ from trocar.instruments import cantilever_load_parameter, cantilever_reach_ratio
 
 def alpha_quad(phi0):
     # (1/4) (int_0^phi0 dphi / sqrt(sin phi0 - sin phi))^2 with the endpoint singularity as a weight
-    f = lambda p: np.sqrt((phi0 - p) / (2 * np.cos((phi0 + p) / 2) * np.sin((phi0 - p) / 2))) if p < phi0 else 1 / np.sqrt(np.cos(phi0))  # noqa: E731
+    f = lambda p: (
+        np.sqrt((phi0 - p) / (2 * np.cos((phi0 + p) / 2) * np.sin((phi0 - p) / 2)))
+        if p < phi0
+        else 1 / np.sqrt(np.cos(phi0))
+    )  # noqa: E731
     val = quad(f, 0, phi0, weight="alg", wvar=(0, -0.5), epsabs=1e-15, epsrel=1e-13)[0]
     return 0.25 * val**2
 

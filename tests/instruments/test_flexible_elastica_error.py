@@ -50,7 +50,9 @@ def test_design_note_numbers_port_at_075L_10mm():
     m = elastica_measurements(sol, np.zeros(3), np.eye(3))
     err = {}
     for corr in ("arclength", "cantilever"):
-        st = FlexibleShaft(L, EI, length_correction=corr).fit(m.p_wrist, m.wrist_direction, m.tip_direction, p_tip=m.p_tip)
+        st = FlexibleShaft(L, EI, length_correction=corr).fit(
+            m.p_wrist, m.wrist_direction, m.tip_direction, p_tip=m.p_tip
+        )
         err[corr] = abs(st.chord_length - sol.chord_length)
     assert 0.3e-3 < err["cantilever"] < 1.0e-3
     assert err["arclength"] < 0.03e-3
@@ -64,8 +66,12 @@ def test_error_goals_with_a_frictionless_port_in_a_random_pose(frac):
     R = matrix_from_euler_xyz([1.0, -0.7, 2.5])
     m = elastica_measurements(sol, np.array([0.2, 0.1, -0.3]), R)
     shaft = FlexibleShaft(L, EI)
-    e_tip = np.linalg.norm(shaft.fit(m.p_wrist, m.wrist_direction, m.tip_direction, p_tip=m.p_tip).tip_position - m.p_tip)
-    e_port = np.linalg.norm(shaft.fit(m.p_wrist, m.wrist_direction, m.tip_direction, p_port=m.p_port).tip_position - m.p_tip)
+    e_tip = np.linalg.norm(
+        shaft.fit(m.p_wrist, m.wrist_direction, m.tip_direction, p_tip=m.p_tip).tip_position - m.p_tip
+    )
+    e_port = np.linalg.norm(
+        shaft.fit(m.p_wrist, m.wrist_direction, m.tip_direction, p_port=m.p_port).tip_position - m.p_tip
+    )
     assert e_tip < 0.05e-3 and e_port < 0.3e-3
 
 

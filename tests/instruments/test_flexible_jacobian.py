@@ -34,7 +34,10 @@ def fitted_state(shaft, frac, defl, angles, p_w, mode):
 
 def fd_jacobian(shaft, state):
     p_w = state.p_wrist
-    cols = [(shaft.tip_from_wrist(state, p_w + H * e) - shaft.tip_from_wrist(state, p_w - H * e)) / (2 * H) for e in np.eye(3)]
+    cols = [
+        (shaft.tip_from_wrist(state, p_w + H * e) - shaft.tip_from_wrist(state, p_w - H * e)) / (2 * H)
+        for e in np.eye(3)
+    ]
     return np.column_stack(cols)
 
 

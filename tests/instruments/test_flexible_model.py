@@ -128,7 +128,10 @@ def test_arclength_correction_is_half_integral_of_slope_squared():
 def test_length_corrections_agree_at_mid_shaft_and_none_keeps_length():
     a, F = 0.3, 0.6
     _, _, t_w, t_t = model_measurements(a, F)
-    chords = {c: FlexibleShaft(L, EI, length_correction=c).fit(PW, t_w, t_t, p_tip=PW + R0[:, 0]).chord_length for c in ("arclength", "cantilever", "none")}
+    chords = {
+        c: FlexibleShaft(L, EI, length_correction=c).fit(PW, t_w, t_t, p_tip=PW + R0[:, 0]).chord_length
+        for c in ("arclength", "cantilever", "none")
+    }
     assert chords["none"] == L
     assert chords["arclength"] < L
     # with the port at mid-shaft the two-cantilever model is exact to within 1 um of the arclength one

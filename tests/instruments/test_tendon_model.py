@@ -41,7 +41,9 @@ def test_free_sliding_torque_limits():
     assert free_sliding_torque(20.0, 0.01, 10.0, 10.0) == pytest.approx(0.4)
 
 
-TS = TendonSheath(k_plus_nm_per_rad=3.0, k_minus_nm_per_rad=2.0, backlash_rad=0.01, tau_f_plus_nm=0.3, tau_f_minus_nm=0.2)
+TS = TendonSheath(
+    k_plus_nm_per_rad=3.0, k_minus_nm_per_rad=2.0, backlash_rad=0.01, tau_f_plus_nm=0.3, tau_f_minus_nm=0.2
+)
 
 
 def test_sticks_inside_the_hysteresis_band():

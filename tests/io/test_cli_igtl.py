@@ -19,7 +19,14 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
 def _trocar(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "trocar", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "trocar", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        **kw,
+    )
 
 
 def _wait(cond, timeout=10.0):
@@ -108,7 +115,9 @@ def test_replay_serves_in_order_at_the_paced_speed(recording):
 
 def test_monitor_lists_devices_and_rates():
     srv = IgtlServer(port=0).start()
-    proc = _trocar("igtl", "monitor", f"igtl://127.0.0.1:{srv.port}", "--duration", "1.2", "--interval", "0.5", "--json")
+    proc = _trocar(
+        "igtl", "monitor", f"igtl://127.0.0.1:{srv.port}", "--duration", "1.2", "--interval", "0.5", "--json"
+    )
     try:
         assert _wait(lambda: srv.connected)
         t_end = time.monotonic() + 1.5
@@ -129,12 +138,15 @@ def test_monitor_lists_devices_and_rates():
     assert row["last_timestamp_s"] >= 5.0 + row["count"] - 1 - 1e-6
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["igtl", "record", "tcp://h:1", "--out", "x"], "igtl://HOST:PORT"),
-    (["igtl", "monitor", "igtl://h:70000"], "port in [1, 65535]"),
-    (["igtl", "replay", ".", "--serve", "abc"], "--serve"),
-    (["igtl", "replay", "/nonexistent", "--serve", "0"], "recording.mcap"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["igtl", "record", "tcp://h:1", "--out", "x"], "igtl://HOST:PORT"),
+        (["igtl", "monitor", "igtl://h:70000"], "port in [1, 65535]"),
+        (["igtl", "replay", ".", "--serve", "abc"], "--serve"),
+        (["igtl", "replay", "/nonexistent", "--serve", "0"], "recording.mcap"),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(args, needle, capsys):
     from trocar.cli import main
 

@@ -66,7 +66,11 @@ def test_timestamp_fraction():
 @pytest.mark.parametrize("version", [1, 2])
 def test_transform_matches_pyigtl_bytes(version):
     T = _pose()
-    ours = encode(Message("NeedleToTracker", Transform(T), 1700000000.5, {"TransformStatus": "OK"} if version == 2 else {}, version))
+    ours = encode(
+        Message(
+            "NeedleToTracker", Transform(T), 1700000000.5, {"TransformStatus": "OK"} if version == 2 else {}, version
+        )
+    )
     theirs = pyigtl.TransformMessage(T, timestamp=1700000000.5, device_name="NeedleToTracker")
     theirs.header_version = version
     if version == 2:
@@ -81,7 +85,10 @@ def test_string_utf8_round_trip_and_pyigtl_ascii():
     txt = "HOLD — fallback=kinematics µ"
     m = decode(encode(Message("ControllerState", String(txt))))
     assert m.content.text == txt
-    assert encode(Message("S", String("ENABLED"), 2.0)) == pyigtl.StringMessage("ENABLED", timestamp=2.0, device_name="S").pack()
+    assert (
+        encode(Message("S", String("ENABLED"), 2.0))
+        == pyigtl.StringMessage("ENABLED", timestamp=2.0, device_name="S").pack()
+    )
     with pytest.raises(Exception):  # noqa: B017 -- whatever pyigtl raises; pyigtl cannot send non-ASCII text (its encode_text catches the wrong error)
         pyigtl.StringMessage(txt, device_name="S").pack()
 
@@ -106,7 +113,10 @@ def test_image_round_trip_and_pyigtl_decodes_ours():
 
 
 def test_points_position_status_polydata_round_trip():
-    items = (PointItem("Entry", np.array([1.0, 2.0, 3.0]), "Targets", (255, 0, 0, 255), 2.0), PointItem("Goal", np.array([-1.0, 0, 9.5])))
+    items = (
+        PointItem("Entry", np.array([1.0, 2.0, 3.0]), "Targets", (255, 0, 0, 255), 2.0),
+        PointItem("Goal", np.array([-1.0, 0, 9.5])),
+    )
     m = decode(encode(Message("Targets", Points(items))))
     assert [i.name for i in m.content.items] == ["Entry", "Goal"] and m.content.items[0].rgba == (255, 0, 0, 255)
     np.testing.assert_allclose(m.content.items[1].position, [-1.0, 0, 9.5])

@@ -25,7 +25,9 @@ from trocar.io.igtl import (
 )
 
 PEER = Path(os.environ.get("TROCAR_IGTL_PEER", Path(__file__).resolve().parents[2] / ".ci" / "build" / "igtl_peer"))
-pytestmark = pytest.mark.skipif(not os.access(PEER, os.X_OK), reason=f"C++ OpenIGTLink peer not built ({PEER}): run .ci/install-openigtlink.sh")
+pytestmark = pytest.mark.skipif(
+    not os.access(PEER, os.X_OK), reason=f"C++ OpenIGTLink peer not built ({PEER}): run .ci/install-openigtlink.sh"
+)
 
 
 def _free_port():
@@ -59,7 +61,11 @@ def test_cpp_server_to_our_client():
     assert all(b.timestamp_s >= a.timestamp_s > 1e9 for a, b in zip(tr, tr[1:]))  # the library's wall-clock stamps
     by = {m.type: m for m in got[50:]}
     assert by["STRING"].content.text == "ENABLED"
-    assert (by["STATUS"].content.code_name, by["STATUS"].content.subcode, by["STATUS"].content.text) == ("NOT_READY", -7, "warming up")
+    assert (by["STATUS"].content.code_name, by["STATUS"].content.subcode, by["STATUS"].content.text) == (
+        "NOT_READY",
+        -7,
+        "warming up",
+    )
     np.testing.assert_allclose(by["POSITION"].content.position, [1.5, -2.5, 3.5])
     np.testing.assert_allclose(by["POSITION"].content.quaternion_xyzw, [0, 0, 0.6, 0.8], atol=1e-7)
     pt = by["POINT"].content.items[0]
@@ -89,7 +95,14 @@ def test_our_server_to_cpp_client():
         srv.send(Message("Probe", Position(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.6, 0.0, 0.8]))))
         srv.send(Message("Targets", Points((PointItem("Goal", np.array([4.0, 5.0, 6.0]), "Targets"),))))
         srv.send(Message("Video", Image.from_array(np.arange(48, dtype=np.uint8).reshape(6, 8))))
-        srv.send(Message("TrackedSurface", PolyData.from_triangles(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0], [2, 2, 2]]), [[0, 1, 2], [1, 3, 2]])))
+        srv.send(
+            Message(
+                "TrackedSurface",
+                PolyData.from_triangles(
+                    np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0], [2, 2, 2]]), [[0, 1, 2], [1, 3, 2]]
+                ),
+            )
+        )
         out, _ = proc.communicate(timeout=10)
     finally:
         proc.kill()

@@ -41,7 +41,11 @@ VALID = [
     encode(Message("M", PolyData.from_triangles(np.eye(3), [[0, 1, 2]]), header_version=2, metadata={"a": "b"})),
 ]
 MAX_BODY = 1 << 20
-FUZZ = settings(max_examples=int(__import__("os").environ.get("TROCAR_FUZZ_EXAMPLES", "300")), deadline=500, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=int(__import__("os").environ.get("TROCAR_FUZZ_EXAMPLES", "300")),
+    deadline=500,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 
 def _bounded(fn, data: bytes):

@@ -42,10 +42,17 @@ def make_trace(ticks: int = 400, seed: int = 0, moving: bool = True) -> Trace:
     wall = np.tile([0.3, 0.0, -0.006], (ticks, 1)) + np.outer(np.sin(2 * t), [0.0, 0.0, 2e-3])
     n = np.tile([0.0, 0.0, 1.0], (ticks, 1))
     cols = {
-        "t_s": t, "p_tip_true_world": tip, "p_tip_measured_world": meas, "p_tip_desired_world": tip + 1e-5,
-        "p_wall_world": wall, "n_wall_world": n, "depth_beyond_wall_m": wall[:, 2] - tip[:, 2] + 1.0 / 3.0,
-        "tip_valid": np.isfinite(meas).all(axis=1), "fallback": np.where(np.isfinite(meas).all(axis=1), "", "tip_invalid"),
-        "conservative": (np.arange(ticks) // 90) % 2 == 1, "safety_state": np.array(["ENABLED"] * (ticks - 3) + ["FAULT"] * 3),
+        "t_s": t,
+        "p_tip_true_world": tip,
+        "p_tip_measured_world": meas,
+        "p_tip_desired_world": tip + 1e-5,
+        "p_wall_world": wall,
+        "n_wall_world": n,
+        "depth_beyond_wall_m": wall[:, 2] - tip[:, 2] + 1.0 / 3.0,
+        "tip_valid": np.isfinite(meas).all(axis=1),
+        "fallback": np.where(np.isfinite(meas).all(axis=1), "", "tip_invalid"),
+        "conservative": (np.arange(ticks) // 90) % 2 == 1,
+        "safety_state": np.array(["ENABLED"] * (ticks - 3) + ["FAULT"] * 3),
         "count": np.arange(ticks),
     }
     return Trace.from_arrays({"p_port_world": [0.1, 0.0, 0.05], "wall_depth_m": 0.006, "wall_moving": moving}, cols)
@@ -62,7 +69,9 @@ def test_channels_schemas_counts_values_and_times_read_back(tmp_path):
     by = c.by_topic()
     cols = tr.columns
     # counts, computed here from the documented rules (not by the writer's own function)
-    fin = lambda name: int(np.isfinite(np.c_[cols[name + "_x"], cols[name + "_y"], cols[name + "_z"]]).all(axis=1).sum())
+    fin = lambda name: int(
+        np.isfinite(np.c_[cols[name + "_x"], cols[name + "_y"], cols[name + "_z"]]).all(axis=1).sum()
+    )
     assert len(by["/tf/tip"]) == len(tr) and len(by["/tf/tip_desired"]) == len(tr)
     assert len(by["/tf/tip_measured"]) == fin("p_tip_measured_world") == len(tr) - 10
     assert len(by["/state"]) == len(by["/scene/rod"]) == len(by["/scene/wall"]) == len(tr)
@@ -72,7 +81,10 @@ def test_channels_schemas_counts_values_and_times_read_back(tmp_path):
     assert {t: len(v) for t, v in by.items()} == expected_counts(tr)
     # values equal to the trace
     meas_rows = np.nonzero(np.isfinite(cols["p_tip_measured_world_x"]))[0]
-    for topic, col, rows in (("/tf/tip", "p_tip_true_world", np.arange(len(tr))), ("/tf/tip_measured", "p_tip_measured_world", meas_rows)):
+    for topic, col, rows in (
+        ("/tf/tip", "p_tip_true_world", np.arange(len(tr))),
+        ("/tf/tip_measured", "p_tip_measured_world", meas_rows),
+    ):
         got = np.array([[m.translation.x, m.translation.y, m.translation.z] for m in (decode(x, c) for x in by[topic])])
         want = np.c_[cols[col + "_x"], cols[col + "_y"], cols[col + "_z"]][rows]
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
@@ -115,7 +127,9 @@ def test_same_trace_gives_the_same_bytes_and_lz4_the_same_messages(tmp_path):
     write_trace_mcap(z, tr, metadata=meta, compression="lz4")
     ca, cz = read_mcap(a), read_mcap(z)
     assert cz.compression == {"lz4"}
-    assert [(m.topic, m.log_time_ns, m.data) for m in ca.messages] == [(m.topic, m.log_time_ns, m.data) for m in cz.messages]
+    assert [(m.topic, m.log_time_ns, m.data) for m in ca.messages] == [
+        (m.topic, m.log_time_ns, m.data) for m in cz.messages
+    ]
 
 
 def _chunk_ends(path):
@@ -143,7 +157,9 @@ def test_a_file_cut_mid_write_reads_up_to_its_last_complete_chunk(tmp_path):
         c = read_mcap(cut)
         assert not c.complete and c.error
         assert len(c.messages) == readable > 0
-        assert [(m.topic, m.log_time_ns, m.data) for m in c.messages] == [(m.topic, m.log_time_ns, m.data) for m in whole.messages[: len(c.messages)]]
+        assert [(m.topic, m.log_time_ns, m.data) for m in c.messages] == [
+            (m.topic, m.log_time_ns, m.data) for m in whole.messages[: len(c.messages)]
+        ]
         assert c.metadata["trocar.trial"] == {"trial_id": "x"}  # metadata comes before the first chunk
         st = mcap_file_status(cut)
         assert st["complete"] is False and st["messages"] == readable
@@ -164,7 +180,9 @@ def test_a_killed_writer_leaves_a_file_readable_up_to_its_last_chunk(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", script])
     try:
         deadline = time.monotonic() + 60
-        while (not path.exists() or path.stat().st_size < 100_000) and time.monotonic() < deadline and proc.poll() is None:
+        while (
+            (not path.exists() or path.stat().st_size < 100_000) and time.monotonic() < deadline and proc.poll() is None
+        ):
             time.sleep(0.05)
     finally:
         proc.kill()
@@ -192,7 +210,11 @@ def test_images_are_written_off_the_callers_thread(tmp_path):
     c = read_mcap(tmp_path / "i.mcap")
     by = c.by_topic()
     imgs = [decode(m, c) for m in by["/camera/left/image"]]
-    assert [bytes(i.data) for i in imgs] == [f.tobytes() for f in frames] and imgs[0].encoding == "mono8" and imgs[0].width == 16
+    assert (
+        [bytes(i.data) for i in imgs] == [f.tobytes() for f in frames]
+        and imgs[0].encoding == "mono8"
+        and imgs[0].width == 16
+    )
     cal = decode(by["/camera/left/calibration"][0], c)
     assert list(cal.K) == K.ravel().tolist() and c.channels["/camera/left/image"] == "foxglove.RawImage"
 
@@ -240,14 +262,22 @@ def test_the_shipped_layout_names_only_documented_topics():
     cameras = {"/camera/left/image", "/camera/left/calibration", "/camera/right/image", "/camera/right/calibration"}
     assert topics and topics <= set(SCHEMAS) | cameras
     assert {"/scene/rod", "/state", "/events"} <= topics
-    assert any(k.startswith("3D!") for k in layout["configById"]) and any(k.startswith("Plot!") for k in layout["configById"])
+    assert any(k.startswith("3D!") for k in layout["configById"]) and any(
+        k.startswith("Plot!") for k in layout["configById"]
+    )
     assert any(k.startswith("Image!") for k in layout["configById"])
 
 
 def test_quaternion_from_a_rotation_matrix_round_trips():
     from scipy.spatial.transform import Rotation
 
-    for R in [*Rotation.random(30, random_state=2).as_matrix(), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]), np.eye(3)]:
+    for R in [
+        *Rotation.random(30, random_state=2).as_matrix(),
+        np.diag([1.0, -1, -1]),
+        np.diag([-1.0, 1, -1]),
+        np.diag([-1.0, -1, 1]),
+        np.eye(3),
+    ]:
         x, y, z, w = _quat_from_matrix(R)
         np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), R, atol=1e-12)
 
@@ -258,28 +288,67 @@ def test_camera_frames_become_images_calibrations_and_a_surface_mesh(tmp_path):
     nf = 30
     t_f = np.arange(nf) / 30.0
     gy, gz = np.meshgrid(np.linspace(-0.02, 0.02, 4), np.linspace(-0.02, 0.02, 5), indexing="ij")
-    grids = np.stack([np.full_like(gy, 0.3) + 1e-4 * rng.standard_normal(gy.shape), gy, gz], axis=-1)[None].repeat(nf, axis=0)
+    grids = np.stack([np.full_like(gy, 0.3) + 1e-4 * rng.standard_normal(gy.shape), gy, gz], axis=-1)[None].repeat(
+        nf, axis=0
+    )
     grids[7] = np.nan  # a frame where the tracker was lost: no mesh
-    frames = {"t_s": t_f, "left": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8), "right": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8), "surface_world": grids}
+    frames = {
+        "t_s": t_f,
+        "left": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8),
+        "right": rng.integers(0, 255, (nf, 6, 8), dtype=np.uint8),
+        "surface_world": grids,
+    }
     R = np.column_stack([[0.0, 1, 0], [0, 0, -1.0], [-1.0, 0, 0]])
-    scene = {**base.scene, "camera": {"f_px": 200.0, "cx_px": 3.5, "cy_px": 2.5, "cx_right_px": None, "baseline_m": 0.012, "width": 8, "height": 6,
-                                      "center_world": [0.2, 0.0, 0.0], "R_world_cam": R.tolist()}}
+    scene = {
+        **base.scene,
+        "camera": {
+            "f_px": 200.0,
+            "cx_px": 3.5,
+            "cy_px": 2.5,
+            "cx_right_px": None,
+            "baseline_m": 0.012,
+            "width": 8,
+            "height": 6,
+            "center_world": [0.2, 0.0, 0.0],
+            "R_world_cam": R.tolist(),
+        },
+    }
     tr = Trace(base.columns, scene, frames)
     write_trace_mcap(tmp_path / "f.mcap", tr)
     c = read_mcap(tmp_path / "f.mcap")
     by = c.by_topic()
     assert {t: len(v) for t, v in by.items()} == expected_counts(tr)
-    assert len(by["/camera/left/image"]) == len(by["/camera/right/calibration"]) == nf and len(by["/scene/surface"]) == nf - 1
+    assert (
+        len(by["/camera/left/image"]) == len(by["/camera/right/calibration"]) == nf
+        and len(by["/scene/surface"]) == nf - 1
+    )
     assert [bytes(decode(m, c).data) for m in by["/camera/right/image"]] == [f.tobytes() for f in frames["right"]]
     assert [m.log_time_ns for m in by["/camera/left/image"]] == [round(t * 1e9) for t in t_f]
     P = list(decode(by["/camera/right/calibration"][0], c).P)
-    assert P[3] == pytest.approx(-200.0 * 0.012) and list(decode(by["/camera/left/calibration"][0], c).K) == [200.0, 0, 3.5, 0, 200.0, 2.5, 0, 0, 1.0]
+    assert P[3] == pytest.approx(-200.0 * 0.012) and list(decode(by["/camera/left/calibration"][0], c).K) == [
+        200.0,
+        0,
+        3.5,
+        0,
+        200.0,
+        2.5,
+        0,
+        0,
+        1.0,
+    ]
     cam = decode(by["/tf/camera_left"][0], c)
-    assert cam.child_frame_id == "camera_left" and [cam.rotation.x, cam.rotation.y, cam.rotation.z, cam.rotation.w] == pytest.approx(_quat_from_matrix(R))
+    assert cam.child_frame_id == "camera_left" and [
+        cam.rotation.x,
+        cam.rotation.y,
+        cam.rotation.z,
+        cam.rotation.w,
+    ] == pytest.approx(_quat_from_matrix(R))
     tri = decode(by["/scene/surface"][0], c).entities[0].triangles[0].points
     assert len(tri) == 6 * 3 * 4  # two triangles per cell of the 4 x 5 grid
     g = grids[0]
-    assert {(round(p.x, 12), round(p.y, 12), round(p.z, 12)) for p in tri} == {tuple(np.round(q, 12)) for q in g.reshape(-1, 3)}
+    assert {(round(p.x, 12), round(p.y, 12), round(p.z, 12)) for p in tri} == {
+        tuple(np.round(q, 12)) for q in g.reshape(-1, 3)
+    }
     # frames are interleaved with the ticks in time order
     times = [m.log_time_ns for m in c.messages if m.topic in ("/camera/left/image", "/state")]
     assert times == sorted(times)

@@ -63,7 +63,9 @@ def test_tracker_source_plus_conventions_and_kalman_feed():
     t_send0 = time.monotonic() + clock_offset
     statuses = ["OK", "OK", "MISSING", "OK"]
     for i, status in enumerate(statuses):
-        srv.send(Message("NeedleToTracker", Transform(_T_mm(10.0 * i)), t_send0 + 0.01 * i, {"TransformStatus": status}, 2))
+        srv.send(
+            Message("NeedleToTracker", Transform(_T_mm(10.0 * i)), t_send0 + 0.01 * i, {"TransformStatus": status}, 2)
+        )
         time.sleep(0.01)
     srv.send(Message("NeedleToTracker", Transform(_T_mm(0.0)), t_send0, {"Units": "m"}, 2))  # wrong units: rejected
     srv.send(Message("StylusToTracker", Transform(_T_mm(0.0)), t_send0))  # another device: ignored
@@ -76,7 +78,9 @@ def test_tracker_source_plus_conventions_and_kalman_feed():
     np.testing.assert_allclose(samples[1].T_world_tool[:3, :3], _T_mm(0)[:3, :3])
     np.testing.assert_allclose(samples[4].p_m, [0.101, 0.002, 0.003], atol=1e-9)
     assert src.counts["units"] == 1 and src.counts["ignored"] == 1 and src.client.stats["units"] == 1
-    for s in samples:  # capture time on trocar's clock: the sender's time plus the estimated offset, never after receipt
+    for (
+        s
+    ) in samples:  # capture time on trocar's clock: the sender's time plus the estimated offset, never after receipt
         assert s.t_s <= s.t_rx_s and s.t_rx_s - s.t_s < 0.05
     assert samples[1].t_s - samples[0].t_s == pytest.approx(0.01, abs=2e-3)  # the sender's spacing is kept
     kf = ToolKalmanFilter(samples[0].p_m, t0_s=samples[0].t_s - 1e-3, sigma_p0_m=0.05)
@@ -94,14 +98,31 @@ def test_scene_publisher_names_units_rate_cap():
     wall = Plane.from_point_normal([0.0, 0.0, 0.05], [0.0, 0.0, 1.0])
     G = np.stack(np.meshgrid(np.linspace(0, 0.04, 9), np.linspace(0, 0.03, 7)), -1)
     G = np.concatenate([G, np.full((7, 9, 1), 0.05)], -1)
-    sent = pub.publish(p_tip_world=[0.01, 0.02, 0.03], tip_direction=[0, 0, 1], p_tip_desired_world=[0.0, 0.0, 0.04],
-                       p_wrist_world=[0.0, 0.0, 0.3], wrist_direction=[0.0, 0.6, 0.8], wall=wall, surface_points_world=G,
-                       surface_stride=2, targets_world=[[0.0, 0.0, 0.05]], state="HOLD", fallback="kinematics")
+    sent = pub.publish(
+        p_tip_world=[0.01, 0.02, 0.03],
+        tip_direction=[0, 0, 1],
+        p_tip_desired_world=[0.0, 0.0, 0.04],
+        p_wrist_world=[0.0, 0.0, 0.3],
+        wrist_direction=[0.0, 0.6, 0.8],
+        wall=wall,
+        surface_points_world=G,
+        surface_stride=2,
+        targets_world=[[0.0, 0.0, 0.05]],
+        state="HOLD",
+        fallback="kinematics",
+    )
     assert sent == 7
     assert _wait(lambda: srv.stats["accepted"] == 7)
     got = {r.message.device_name: r.message for r in srv.drain()}
-    assert set(got) == {"TipToReference", "TipGoalToReference", "WristToReference", "WallToReference", "TrackedSurface",
-                        "Targets", "ControllerState"}
+    assert set(got) == {
+        "TipToReference",
+        "TipGoalToReference",
+        "WristToReference",
+        "WallToReference",
+        "TrackedSurface",
+        "Targets",
+        "ControllerState",
+    }
     np.testing.assert_allclose(got["TipToReference"].content.matrix[:3, 3], [10.0, 20.0, 30.0], atol=1e-4)  # mm
     np.testing.assert_allclose(got["WristToReference"].content.matrix[:3, 2], [0.0, 0.6, 0.8], atol=1e-6)
     np.testing.assert_allclose(got["WallToReference"].content.matrix[:3, 3], [0, 0, 50.0], atol=1e-4)
@@ -155,7 +176,11 @@ def test_tracker_samples_feed_the_image_guided_tip_fusion_like_the_simulated_em_
     for i in range(20):
         T = np.eye(4)
         T[:3, 3] = [10.0 + 0.1 * i, 0.0, 50.0]  # mm: the tip creeps along x
-        srv.send(Message("NeedleToTracker", Transform(T), time.monotonic(), {"TransformStatus": "OK" if i != 5 else "INVALID"}, 2))
+        srv.send(
+            Message(
+                "NeedleToTracker", Transform(T), time.monotonic(), {"TransformStatus": "OK" if i != 5 else "INVALID"}, 2
+            )
+        )
         time.sleep(0.007)  # a 144 Hz tracker
     assert _wait(lambda: src.client.stats["accepted"] == 20)
     samples = src.poll()
@@ -204,7 +229,9 @@ def test_tracker_samples_are_records_of_the_component_contract():
     src = IgtlTrackerSource(f"igtl://127.0.0.1:{srv.port}", "NeedleToTracker").start()
     assert _wait(lambda: srv.connected and src.client.connected)
     for i, status in enumerate(["OK", "MISSING", "OK"]):
-        srv.send(Message("NeedleToTracker", Transform(_T_mm(5.0 * i)), time.monotonic(), {"TransformStatus": status}, 2))
+        srv.send(
+            Message("NeedleToTracker", Transform(_T_mm(5.0 * i)), time.monotonic(), {"TransformStatus": status}, 2)
+        )
         time.sleep(0.005)
     assert _wait(lambda: src.client.stats["accepted"] == 3)
     for s in src.poll():

@@ -61,7 +61,11 @@ class ToolFusion:
 
     def step(self, t: float, inputs: FusionInputs) -> FusionOutputs:
         todo = []
-        if inputs.p_kinematics_m is not None and inputs.t_kinematics_s is not None and inputs.t_kinematics_s > self._t_kin:
+        if (
+            inputs.p_kinematics_m is not None
+            and inputs.t_kinematics_s is not None
+            and inputs.t_kinematics_s > self._t_kin
+        ):
             todo.append((float(inputs.t_kinematics_s), 0))
         if inputs.p_vision_m is not None and inputs.t_vision_s is not None and inputs.t_vision_s > self._t_vis:
             todo.append((float(inputs.t_vision_s), 1))
@@ -89,9 +93,17 @@ class TipFusion:
 
     def __init__(self, cfg: TipSourceConfig, p0_m, t0_s: float = 0.0):
         self.cfg = cfg
-        self.kf = ToolKalmanFilter(p0_m, t0_s=t0_s, sigma_p0_m=0.01, sigma_b0_m=0.02, q_acc=cfg.q_acc, q_bias=cfg.q_bias,
-                                   r_kinematics=cfg.kinematics_noise_m, r_vision=cfg.vision_rms_m / math.sqrt(3.0),
-                                   history_s=max(0.2, 3.0 * cfg.vision_latency_s))
+        self.kf = ToolKalmanFilter(
+            p0_m,
+            t0_s=t0_s,
+            sigma_p0_m=0.01,
+            sigma_b0_m=0.02,
+            q_acc=cfg.q_acc,
+            q_bias=cfg.q_bias,
+            r_kinematics=cfg.kinematics_noise_m,
+            r_vision=cfg.vision_rms_m / math.sqrt(3.0),
+            history_s=max(0.2, 3.0 * cfg.vision_latency_s),
+        )
         self._pending: deque = deque()  # (t_due, t_capture, z, R) of vision measurements in flight
         self.R_em = np.eye(3) * (cfg.em_rms_m**2 / 3.0)
         self.R_vis = np.eye(3) * (cfg.vision_rms_m**2 / 3.0)
@@ -121,7 +133,14 @@ class TipFusion:
         if not self.cfg.vision or p_m is None:
             self.ignored["vision"] += 1
             return
-        self._pending.append((t_s + self.cfg.vision_latency_s, t_s, np.array(p_m, dtype=np.float64), self.R_vis if R_m2 is None else R_m2))
+        self._pending.append(
+            (
+                t_s + self.cfg.vision_latency_s,
+                t_s,
+                np.array(p_m, dtype=np.float64),
+                self.R_vis if R_m2 is None else R_m2,
+            )
+        )
         self._deliver(t_s)
 
     @property

@@ -89,8 +89,12 @@ def _replay(cls, calls):
 SCENES = {
     "rendered": IG.ImageGuidedConfig(),
     "model": IG.ImageGuidedConfig(vision_model="model", surface="static", fixture_source="true"),
-    "no-em": IG.ImageGuidedConfig(vision_model="model", surface="static", fixture_source="true", sources=TipSourceConfig(em=False)),
-    "late-vision": IG.ImageGuidedConfig(vision_model="model", surface="static", fixture_source="true", sources=TipSourceConfig(vision_latency_s=0.1)),
+    "no-em": IG.ImageGuidedConfig(
+        vision_model="model", surface="static", fixture_source="true", sources=TipSourceConfig(em=False)
+    ),
+    "late-vision": IG.ImageGuidedConfig(
+        vision_model="model", surface="static", fixture_source="true", sources=TipSourceConfig(vision_latency_s=0.1)
+    ),
 }
 
 
@@ -141,7 +145,9 @@ def _held_sequence(rng, seconds=3.0, base_hz=1000.0, late=False, bad=False):
 
 @pytest.mark.parametrize("kind", ["in-order", "late-with-history", "late-without-history", "bad-samples"])
 def test_estimator_equals_tool_fusion_to_1e12_on_held_sequences(kind):
-    rng = np.random.default_rng({"in-order": 1, "late-with-history": 2, "late-without-history": 3, "bad-samples": 4}[kind])
+    rng = np.random.default_rng(
+        {"in-order": 1, "late-with-history": 2, "late-without-history": 3, "bad-samples": 4}[kind]
+    )
     steps = _held_sequence(rng, late=kind.startswith("late"), bad=kind == "bad-samples")
     history = 0.2 if kind == "late-with-history" else 0.0
     R = np.eye(3) * 4e-8
@@ -156,7 +162,12 @@ def test_estimator_equals_tool_fusion_to_1e12_on_held_sequences(kind):
     for t, (tk, pk), vis in steps:
         tv, pv = vis if vis is not None else (None, None)
         a = old.step(t, LEGACY.FusionInputs(pk, tk, pv, tv, R))
-        b = new.step(t, FusionEstimatorInputs(p_vision_world=pv, t_vision_capture_s=tv, R_vision_m2=R, p_kinematics_world=pk, t_kinematics_s=tk))
+        b = new.step(
+            t,
+            FusionEstimatorInputs(
+                p_vision_world=pv, t_vision_capture_s=tv, R_vision_m2=R, p_kinematics_world=pk, t_kinematics_s=tk
+            ),
+        )
         for x, y in ((a.p_tip_m, b.p_tip_world), (a.v_tip_m_s, b.v_tip_world), (a.offset_m, b.offset_world)):
             worst = max(worst, float(np.max(np.abs(x - y))))
         assert a.vision_accepted == b.vision_accepted, (kind, t)

@@ -258,7 +258,9 @@ def test_out_of_sequence_vision_equals_in_order_processing(gate):
     ordered = ToolKalmanFilter(_truth(0.0) + OFFSET, **kw)
     late = ToolKalmanFilter(_truth(0.0) + OFFSET, history_s=0.1, **kw)
     latency = 0.040
-    arrivals = sorted([(t + (latency if kind == "vision" else 0.0), t, kind, z) for t, kind, z in ev], key=lambda a: a[0])
+    arrivals = sorted(
+        [(t + (latency if kind == "vision" else 0.0), t, kind, z) for t, kind, z in ev], key=lambda a: a[0]
+    )
     res_ordered = {(t, kind): _deliver(ordered, t, kind, z).reason for t, kind, z in ev}
     res_late = {}
     checks = 0

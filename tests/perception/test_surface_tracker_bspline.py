@@ -207,7 +207,9 @@ def test_numba_normal_equations_equal_dense_blas_reference():
             P = tr.control_points + rng.normal(0, 0.5, (6, 8))
             mode = _GRADIENTS[mode_name]
             H, g, nv = lev.accumulate(P, pr[lv], pl[lv], gx[lv], mode)
-            sums = _warp_terms(pr[lv], pl[lv], gx[lv], lev.rows, lev.cols, lev.disparity(P), lev.wts, mode, lev.c, lev.b)
+            sums = _warp_terms(
+                pr[lv], pl[lv], gx[lv], lev.rows, lev.cols, lev.disparity(P), lev.wts, mode, lev.c, lev.b
+            )
             H_ref, g_ref = lev.normal_equations()
             assert nv == sums[4]
             np.testing.assert_allclose(H, H_ref, rtol=1e-9, atol=1e-9 * np.abs(H_ref).max())

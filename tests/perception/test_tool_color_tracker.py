@@ -32,8 +32,13 @@ def backgrounds():
 
 
 def _view(bg, P, axis, right=False, noise=2.0, rng=None, colour_gain=1.0):
-    tool = RETINA_TOOL if colour_gain == 1.0 else RETINA_TOOL.__class__(
-        **{**RETINA_TOOL.__dict__, "colour": tuple(c * colour_gain for c in RETINA_TOOL.colour)})
+    tool = (
+        RETINA_TOOL
+        if colour_gain == 1.0
+        else RETINA_TOOL.__class__(
+            **{**RETINA_TOOL.__dict__, "colour": tuple(c * colour_gain for c in RETINA_TOOL.colour)}
+        )
+    )
     img, cov = render_tool(CAM, bg, P, axis, 0.0, tool, right=right)
     rng = rng or np.random.default_rng(1)
     img = np.clip(np.rint(img + rng.normal(0, noise, img.shape)), 0, 255).astype(np.uint8)
@@ -162,9 +167,14 @@ def test_geometry_helpers_exact():
         return CAM.points_from_disparity(np.array([d]), np.array([u]), np.array([v]))[0]
 
     h = 1e-4
-    J = np.stack([(tri(ul[0] + h, ul[1], d0) - tri(ul[0] - h, ul[1], d0)) / (2 * h),
-                  (tri(ul[0], ul[1] + h, d0) - tri(ul[0], ul[1] - h, d0)) / (2 * h),
-                  (tri(ul[0], ul[1], d0 + h) - tri(ul[0], ul[1], d0 - h)) / (2 * h)], axis=1)
+    J = np.stack(
+        [
+            (tri(ul[0] + h, ul[1], d0) - tri(ul[0] - h, ul[1], d0)) / (2 * h),
+            (tri(ul[0], ul[1] + h, d0) - tri(ul[0], ul[1] - h, d0)) / (2 * h),
+            (tri(ul[0], ul[1], d0 + h) - tri(ul[0], ul[1], d0 - h)) / (2 * h),
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(Rm, J @ np.diag([su**2, su**2, sd**2]) @ J.T, rtol=1e-6)
 
 

@@ -114,8 +114,18 @@ def test_stereo_template_tracking(templates, background):
     ir = _view(background[:, 40:], P, a, roll, right=True)
     ul, al = _truth(P, a)
     ur, ar = _truth(P, a, True)
-    est, ml, mr = st.track(il, ir, ul + [1, 1], al, ur + [1, 1], ar, P[2], elev, roll,
-                           foreshortening=(foreshortening(P, a), foreshortening(P, a, True, CAM.baseline_m)))
+    est, ml, mr = st.track(
+        il,
+        ir,
+        ul + [1, 1],
+        al,
+        ur + [1, 1],
+        ar,
+        P[2],
+        elev,
+        roll,
+        foreshortening=(foreshortening(P, a), foreshortening(P, a, True, CAM.baseline_m)),
+    )
     assert est.ok
     assert np.linalg.norm(est.p_tip_m - P) < 1e-3
     st.epsilon = 0.999

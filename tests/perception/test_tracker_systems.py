@@ -18,7 +18,9 @@ from trocar.perception import (
 from trocar.perception.tool_template import StereoTemplateTracker
 from trocar.system import ConstantSource, DiagramBuilder, SimulatedClock
 
-_spec = importlib.util.spec_from_file_location("trocar_conformance_registry_p", Path(__file__).parents[1] / "conformance" / "registry.py")
+_spec = importlib.util.spec_from_file_location(
+    "trocar_conformance_registry_p", Path(__file__).parents[1] / "conformance" / "registry.py"
+)
 R = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = R
 _spec.loader.exec_module(R)
@@ -44,12 +46,33 @@ def test_tool_tracker_systems_equal_the_trackers():
     colour = R._colour_tracker(None)
     rseq, rframes = seqs["retina"]
     for k in range(len(frames)):
-        pred = ToolPrediction(seq.uv_left[k] + 0.3, float(seq.angle_left[k]), seq.uv_right[k] + 0.3, float(seq.angle_right[k]),
-                              float(seq.p_tip_m[k][2]), float(seq.elevation_rad[k]), float(seq.roll_rad[k]), search_px=8)
-        est, _, _ = ref.track(*frames[k], pred.tip_left_uv_px, pred.angle_left_rad, pred.tip_right_uv_px, pred.angle_right_rad,
-                              pred.depth_m, pred.elevation_rad, pred.roll_rad, search_px=8)
+        pred = ToolPrediction(
+            seq.uv_left[k] + 0.3,
+            float(seq.angle_left[k]),
+            seq.uv_right[k] + 0.3,
+            float(seq.angle_right[k]),
+            float(seq.p_tip_m[k][2]),
+            float(seq.elevation_rad[k]),
+            float(seq.roll_rad[k]),
+            search_px=8,
+        )
+        est, _, _ = ref.track(
+            *frames[k],
+            pred.tip_left_uv_px,
+            pred.angle_left_rad,
+            pred.tip_right_uv_px,
+            pred.angle_right_rad,
+            pred.depth_m,
+            pred.elevation_rad,
+            pred.roll_rad,
+            search_px=8,
+        )
         out = block.step(k / 30.0, TrackerInputs(StereoPair(k / 30.0, *frames[k]), pred))
-        assert out.ok == est.ok and np.array_equal(out.p_tip_camera, est.p_tip_m, equal_nan=True) and out.reason == est.reason
+        assert (
+            out.ok == est.ok
+            and np.array_equal(out.p_tip_camera, est.p_tip_m, equal_nan=True)
+            and out.reason == est.reason
+        )
         cp = ToolPrediction(rseq.uv_left[k], float(rseq.angle_left[k]), rseq.uv_right[k], float(rseq.angle_right[k]))
         ce = colour_ref.track(*rframes[k], cp.tip_left_uv_px, cp.angle_left_rad, cp.tip_right_uv_px, cp.angle_right_rad)
         co = colour.step(k / 30.0, TrackerInputs(StereoPair(k / 30.0, *rframes[k]), cp))
@@ -61,7 +84,13 @@ def test_tool_tracker_systems_equal_the_trackers():
 def test_reset_restores_the_initialised_colour_models():
     seq, frames = R._tool_sequences()["retina"]
     block = R._colour_tracker(None)
-    inputs = [TrackerInputs(StereoPair(k / 30.0, *frames[k]), ToolPrediction(seq.uv_left[k], float(seq.angle_left[k]), seq.uv_right[k], float(seq.angle_right[k]))) for k in range(len(frames))]
+    inputs = [
+        TrackerInputs(
+            StereoPair(k / 30.0, *frames[k]),
+            ToolPrediction(seq.uv_left[k], float(seq.angle_left[k]), seq.uv_right[k], float(seq.angle_right[k])),
+        )
+        for k in range(len(frames))
+    ]
     first = [block.step(k / 30.0, i) for k, i in enumerate(inputs)]
     block.reset()
     again = [block.step(k / 30.0, i) for k, i in enumerate(inputs)]
@@ -78,7 +107,12 @@ def test_bad_frames_and_predictions_are_refused_by_name():
     tool = R._template_tracker(None)
     ok = R._tool_inputs("tissue")(np.random.default_rng(0), 0.0)
     with pytest.raises(ValueError, match="tip_right_uv_px"):
-        tool.step(0.0, dataclasses.replace(ok, prediction=dataclasses.replace(ok.prediction, tip_right_uv_px=np.array([np.nan, 1.0]))))
+        tool.step(
+            0.0,
+            dataclasses.replace(
+                ok, prediction=dataclasses.replace(ok.prediction, tip_right_uv_px=np.array([np.nan, 1.0]))
+            ),
+        )
     with pytest.raises(ValueError, match="TrackerInputs.prediction"):
         tool.step(0.0, dataclasses.replace(ok, prediction=None))
 

@@ -28,8 +28,13 @@ class IgtlRobotPeer:
     clock at 1 kHz, ``WristToTracker`` streamed at ``rate_hz`` (mm, TransformStatus OK),
     ``WristTargetToTracker`` taken as its setpoint."""
 
-    def __init__(self, p0_world=(0.05, 0.0, 0.1), rate_hz: float = 144.0, measured_device="WristToTracker",
-                 servo_device="WristTargetToTracker"):
+    def __init__(
+        self,
+        p0_world=(0.05, 0.0, 0.1),
+        rate_hz: float = 144.0,
+        measured_device="WristToTracker",
+        servo_device="WristTargetToTracker",
+    ):
         from trocar.io.igtl import IgtlServer
         from trocar.sim._wrist import WristPDPlant
 
@@ -84,8 +89,15 @@ class IgtlRobotPeer:
                     T = np.eye(4)
                     T[:3, :3] = self.R
                     T[:3, 3] = self.plant.p * 1e3
-                    self.server.send(Message(self.measured_device, Transform(T), time.time(), {"TransformStatus": self.status},
-                                             header_version=2))
+                    self.server.send(
+                        Message(
+                            self.measured_device,
+                            Transform(T),
+                            time.time(),
+                            {"TransformStatus": self.status},
+                            header_version=2,
+                        )
+                    )
 
     def close(self) -> None:
         self._stop.set()

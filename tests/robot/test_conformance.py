@@ -26,6 +26,7 @@ Q_START = np.array([0.2, 0.1, -0.7])  # the example arm's start (rad from each j
 
 class SimHarness:
     tol_m = 2e-4
+
     def __init__(self):
         self.clock = FakeClock()
         self.robot = SimulatedWristRobot([0.05, 0.0, 0.1], clock=self.clock, sleep=self.clock.advance)
@@ -43,6 +44,7 @@ class SimHarness:
 
 class IgtlHarness:
     tol_m = 3e-4
+
     def __init__(self):
         self.peer = IgtlRobotPeer()
         self.robot = IgtlRobot(self.peer.address, command_device="RobotCommand").connect()
@@ -64,13 +66,15 @@ class IgtlHarness:
 
 class DxlHarness:
     tol_m = 1.5e-3  # joint tolerance 0.5 deg at 0.18 m reach
+
     def __init__(self):
         from trocar.hardware.kinematics import EXAMPLE_ARM
 
         self.emu = emulated_chain(Q_START).start()
         # a saved calibration: the test beds' true homes (sensorless homing is tested in test_dxl_robot.py)
-        self.robot = DynamixelRobot(self.emu.port_name, ids=(1, 2, 3), kinematics=EXAMPLE_ARM, home_deg=[180.0] * 3,
-                                    homing_pace=False).connect()
+        self.robot = DynamixelRobot(
+            self.emu.port_name, ids=(1, 2, 3), kinematics=EXAMPLE_ARM, home_deg=[180.0] * 3, homing_pace=False
+        ).connect()
 
     def advance(self, dt):
         for _ in range(max(1, int(round(dt / self.emu.step_s)))):  # lockstep: each state read advances step_s
@@ -168,13 +172,16 @@ def test_a_newer_command_supersedes_a_move(h):
     assert handle.wait(0.1) is False
 
 
-@pytest.mark.parametrize("bad, match", [
-    (np.eye(3), r"T_world_tool with shape \(4, 4\)"),
-    (np.full((4, 4), np.nan), r"T_world_tool to be finite"),
-    (np.diag([1.1, 1.0, 1.0, 1.0]), r"T_world_tool\[:3, :3\] to be orthonormal"),
-    (np.diag([-1.0, 1.0, 1.0, 1.0]), r"proper rotation"),
-    ("pose", r"T_world_tool to be a numeric array"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.eye(3), r"T_world_tool with shape \(4, 4\)"),
+        (np.full((4, 4), np.nan), r"T_world_tool to be finite"),
+        (np.diag([1.1, 1.0, 1.0, 1.0]), r"T_world_tool\[:3, :3\] to be orthonormal"),
+        (np.diag([-1.0, 1.0, 1.0, 1.0]), r"proper rotation"),
+        ("pose", r"T_world_tool to be a numeric array"),
+    ],
+)
 def test_bad_poses_are_refused_and_change_nothing(h, bad, match):
     _enabled(h)
     r = h.robot

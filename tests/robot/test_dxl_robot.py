@@ -33,9 +33,11 @@ def chain():
 
 def _home_chain(ids):
     # one contact pair per joint (pairs=1) to keep the test short; the straight sheath's contact current (Yi 4.2.3)
-    emu = emulated_chain(Q0[:len(ids)], dxl_ids=ids).start()
+    emu = emulated_chain(Q0[: len(ids)], dxl_ids=ids).start()
     try:
-        r = DynamixelRobot(emu.port_name, ids=ids, homing=HomingConfig(pairs=1, contact_current_a=1.2), homing_pace=False)
+        r = DynamixelRobot(
+            emu.port_name, ids=ids, homing=HomingConfig(pairs=1, contact_current_a=1.2), homing_pace=False
+        )
         r.enable()
         assert not r.is_homed
         with pytest.raises(RobotStateError, match="homed for servo_jp"):
@@ -187,7 +189,10 @@ def test_example_arm_position_jacobian_matches_central_differences_of_inverse():
         Tp, Tm = T.copy(), T.copy()
         Tp[k, 3] += h
         Tm[k, 3] -= h
-        J[:, k] = (EXAMPLE_ARM.forward(EXAMPLE_ARM.inverse(Tp, q))[:3, 3] - EXAMPLE_ARM.forward(EXAMPLE_ARM.inverse(Tm, q))[:3, 3]) / (2 * h)
+        J[:, k] = (
+            EXAMPLE_ARM.forward(EXAMPLE_ARM.inverse(Tp, q))[:3, 3]
+            - EXAMPLE_ARM.forward(EXAMPLE_ARM.inverse(Tm, q))[:3, 3]
+        ) / (2 * h)
     assert np.allclose(J, np.eye(3), atol=1e-6)
 
 

@@ -34,7 +34,9 @@ def test_servo_cp_goes_out_in_the_trackers_frame_in_mm_and_measured_cp_comes_bac
     T_world_tracker = np.eye(4)
     T_world_tracker[:3, :3] = matrix_from_axis_angle([0.0, 0.0, 1.0], 0.3)
     T_world_tracker[:3, 3] = [0.01, -0.02, 0.03]
-    r = IgtlRobot(peer.address, measured_device="ArmToBase", servo_device="ArmTargetToBase", T_world_tracker=T_world_tracker)
+    r = IgtlRobot(
+        peer.address, measured_device="ArmToBase", servo_device="ArmTargetToBase", T_world_tracker=T_world_tracker
+    )
     r.enable()
     m = r.measured_cp()
     p_tracker_m = peer.plant.p
@@ -105,6 +107,7 @@ def test_a_flood_of_malformed_messages_changes_no_command(peer):
             b = bytearray(encode(Message("ArmToBase", Transform(np.eye(4)))))
             b[58:] = nan_T  # NaN body ...
             from trocar.io.igtl import crc64
+
             b[50:58] = struct.pack(">Q", crc64(bytes(b[58:])))  # ... with a right CRC: non-finite, refused
         else:
             scaled = np.diag([3.0, 1.0, 1.0, 1.0])
@@ -129,7 +132,9 @@ def test_device_names_and_address_are_validated():
         IgtlRobot("igtl://127.0.0.1:18944", measured_device="")
     r = open_robot("igtl://127.0.0.1:1", connect_timeout_s=0.2)
     assert isinstance(r, IgtlRobot)
-    with pytest.raises(Exception, match="no valid WristToTracker from igtl://127.0.0.1:1 within 0.2 s \\(not connected\\)"):
+    with pytest.raises(
+        Exception, match="no valid WristToTracker from igtl://127.0.0.1:1 within 0.2 s \\(not connected\\)"
+    ):
         r.enable()
     assert r.operating_state is OperatingState.FAULT
     r.close()
@@ -138,7 +143,9 @@ def test_device_names_and_address_are_validated():
 
 
 def test_power_state_strings_when_a_command_device_is_set(peer):
-    r = IgtlRobot(peer.address, measured_device="ArmToBase", servo_device="ArmTargetToBase", command_device="ArmCommand")
+    r = IgtlRobot(
+        peer.address, measured_device="ArmToBase", servo_device="ArmTargetToBase", command_device="ArmCommand"
+    )
     r.enable()
     r.pause()
     r.resume()

@@ -23,8 +23,10 @@ def test_every_builtin_study_module_is_registered():
 
 
 def test_listing_the_studies_imports_none_of_them():
-    code = ("import sys, trocar.runner as r; names = r.available_studies(); "
-            "assert names and not [m for m in sys.modules if m.startswith('trocar.studies')], sorted(sys.modules)")
+    code = (
+        "import sys, trocar.runner as r; names = r.available_studies(); "
+        "assert names and not [m for m in sys.modules if m.startswith('trocar.studies')], sorted(sys.modules)"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -33,16 +35,21 @@ def _fake(monkeypatch, eps):
 
 
 def test_a_users_package_registers_a_study_the_same_way(monkeypatch):
-    eps = [EntryPoint("flexion", "trocar.studies.flexion:STUDY", "trocar.studies"),
-           EntryPoint("my-study", "trocar.studies.homing:STUDY", "trocar.studies"),
-           EntryPoint("other", "x:y", "some.other.group")]
+    eps = [
+        EntryPoint("flexion", "trocar.studies.flexion:STUDY", "trocar.studies"),
+        EntryPoint("my-study", "trocar.studies.homing:STUDY", "trocar.studies"),
+        EntryPoint("other", "x:y", "some.other.group"),
+    ]
     _fake(monkeypatch, eps)
     assert available_studies() == {"flexion": "trocar.studies.flexion:STUDY", "my-study": "trocar.studies.homing:STUDY"}
     assert get_study("my-study").name == "homing"
 
 
 def test_two_targets_for_one_name_are_refused(monkeypatch):
-    _fake(monkeypatch, [EntryPoint("flexion", "a.b:STUDY", "trocar.studies"), EntryPoint("flexion", "c.d:STUDY", "trocar.studies")])
+    _fake(
+        monkeypatch,
+        [EntryPoint("flexion", "a.b:STUDY", "trocar.studies"), EntryPoint("flexion", "c.d:STUDY", "trocar.studies")],
+    )
     with pytest.raises(ValidationError, match="'a.b:STUDY' and 'c.d:STUDY'"):
         available_studies()
 

@@ -20,13 +20,17 @@ ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
 def _trocar(*args, timeout=180):
-    return subprocess.run([sys.executable, "-m", "trocar", *args], capture_output=True, text=True, timeout=timeout, env=ENV)
+    return subprocess.run(
+        [sys.executable, "-m", "trocar", *args], capture_output=True, text=True, timeout=timeout, env=ENV
+    )
 
 
 def _holder(path, hold_s=60.0):
     """A process holding the lock of ``path``; returns once the lock is held."""
-    code = ("import sys, time\nfrom trocar.runner import RunDirectoryLock\n"
-            f"lock = RunDirectoryLock({str(path)!r}, command='holder')\nprint('locked', flush=True)\ntime.sleep({hold_s})\n")
+    code = (
+        "import sys, time\nfrom trocar.runner import RunDirectoryLock\n"
+        f"lock = RunDirectoryLock({str(path)!r}, command='holder')\nprint('locked', flush=True)\ntime.sleep({hold_s})\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=ENV)
     assert proc.stdout.readline().strip() == "locked"
     return proc
@@ -86,8 +90,12 @@ def test_wait_waits_for_the_holder(tmp_path):
 def test_two_runs_started_together_never_write_a_trial_twice(tmp_path):
     out = tmp_path / "run"
     args = ["reproduce", FLAKY, "--in-process", "--option", "sleep_s=0.2", "--option", "n=6", "--out", str(out)]
-    procs = [subprocess.Popen([sys.executable, "-m", "trocar", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env=ENV) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "trocar", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV
+        )
+        for _ in range(2)
+    ]
     results = [(p.wait(timeout=180), p.stderr.read()) for p in procs]
     codes = sorted(c for c, _ in results)
     assert codes in ([0, 0], [0, 2]), results  # the second either was refused or ran after the first finished
@@ -107,8 +115,17 @@ def test_a_resumed_run_keeps_one_journal_entry_per_trial(tmp_path):
 
 
 def test_a_study_whose_every_trial_failed_exits_1_with_the_first_error(tmp_path):
-    proc = _trocar("reproduce", FLAKY, "--in-process", "--option", "n=3", "--option", "fail=[0,1,2]",
-                   "--out", str(tmp_path / "run"))
+    proc = _trocar(
+        "reproduce",
+        FLAKY,
+        "--in-process",
+        "--option",
+        "n=3",
+        "--option",
+        "fail=[0,1,2]",
+        "--out",
+        str(tmp_path / "run"),
+    )
     assert proc.returncode == 1
     assert "all 3 trials failed; first error: RuntimeError: trial 0 fails by design" in proc.stderr, proc.stderr
 

@@ -50,7 +50,9 @@ def test_in_process_pool_and_dask_local_cluster_agree_bit_for_bit(tmp_path):
     opts = {"n": 12, "work": 200}
     a = run_study(CPU, tmp_path / "inproc", executor="inprocess", options=opts, seed=4)
     b = run_study(CPU, tmp_path / "pool", executor="pool", workers=2, options=opts, seed=4)
-    c = run_study(CPU, tmp_path / "dask", executor="dask", workers=2, options=opts, seed=4)  # a real distributed.LocalCluster
+    c = run_study(
+        CPU, tmp_path / "dask", executor="dask", workers=2, options=opts, seed=4
+    )  # a real distributed.LocalCluster
     assert a.summary == b.summary == c.summary
     for col in ("eigenvalue", "draw"):
         va = [r[col] for r in records(tmp_path / "inproc")]
@@ -96,7 +98,22 @@ def test_a_hanging_trial_times_out_and_the_rest_complete(tmp_path, executor):
 
 def test_interrupted_run_resumes_from_the_records_on_disk(tmp_path):
     out = tmp_path / "resume"
-    cmd = [sys.executable, "-m", "trocar", "reproduce", FLAKY, "--out", str(out), "--in-process", "--option", "n=12", "--option", "sleep_s=0.25", "--seed", "2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "trocar",
+        "reproduce",
+        FLAKY,
+        "--out",
+        str(out),
+        "--in-process",
+        "--option",
+        "n=12",
+        "--option",
+        "sleep_s=0.25",
+        "--seed",
+        "2",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / "trials.jsonl"
     deadline = time.time() + 60
@@ -164,7 +181,10 @@ def test_a_study_with_paired_axes_gives_equal_draws_across_the_treatment_through
 
 def test_bad_option_values_are_refused_before_any_trial(tmp_path):
     """A number option given a string, and the study's own check, both stop the run before a trial runs."""
-    with pytest.raises(ValidationError, match=r"Expected option work of study 'selftest-cpu' to be a number \(default 2000\), got 'lots'"):
+    with pytest.raises(
+        ValidationError,
+        match=r"Expected option work of study 'selftest-cpu' to be a number \(default 2000\), got 'lots'",
+    ):
         run_study(CPU, tmp_path / "a", executor="inprocess", options={"work": "lots"})
     assert not (tmp_path / "a").exists()
     from trocar.runner._run import check_study_options

@@ -47,8 +47,21 @@ def test_the_trace_contract_refuses_ragged_or_untyped_columns():
         Trace({"t_s": np.zeros(2), "o": np.array([{}, {}], dtype=object)}, {})
     with pytest.raises(ValueError, match="1-D"):
         Trace({"t_s": np.zeros((2, 2))}, {})
-    tr = Trace.from_arrays({"a": 1}, {"t_s": [0.0, 1.0], "p": np.ones((2, 3)), "s": np.array(["x", None], dtype=object), "skip": None, "k": np.array([1, 2], dtype=np.int32)})
-    assert list(tr.columns) == ["t_s", "p_x", "p_y", "p_z", "s", "k"] and tr.columns["s"].tolist() == ["x", "None"] and tr.columns["k"].dtype == np.int64
+    tr = Trace.from_arrays(
+        {"a": 1},
+        {
+            "t_s": [0.0, 1.0],
+            "p": np.ones((2, 3)),
+            "s": np.array(["x", None], dtype=object),
+            "skip": None,
+            "k": np.array([1, 2], dtype=np.int32),
+        },
+    )
+    assert (
+        list(tr.columns) == ["t_s", "p_x", "p_y", "p_z", "s", "k"]
+        and tr.columns["s"].tolist() == ["x", "None"]
+        and tr.columns["k"].dtype == np.int64
+    )
 
 
 def test_parquet_traces_round_trip_exactly_with_scene_and_meta(tmp_path):
@@ -71,12 +84,18 @@ def test_parquet_traces_round_trip_exactly_with_scene_and_meta(tmp_path):
 
 def test_camera_frames_are_stored_beside_the_trace(tmp_path):
     rng = np.random.default_rng(0)
-    frames = {"t_s": np.arange(4) / 30.0, "left": rng.integers(0, 255, (4, 3, 5), dtype=np.uint8), "surface_world": rng.normal(size=(4, 2, 2, 3))}
+    frames = {
+        "t_s": np.arange(4) / 30.0,
+        "left": rng.integers(0, 255, (4, 3, 5), dtype=np.uint8),
+        "surface_world": rng.normal(size=(4, 2, 2, 3)),
+    }
     tr = Trace({"t_s": np.arange(10) / 144.0}, {"a": 1}, frames)
     path = write_trace(tmp_path / "t" / "1.parquet", tr)
     assert (tmp_path / "t" / "1.frames.npz").exists()
     back, _ = read_trace(path)
-    assert set(back.frames) == set(frames) and all(np.array_equal(back.frames[k], v) and back.frames[k].dtype == v.dtype for k, v in frames.items())
+    assert set(back.frames) == set(frames) and all(
+        np.array_equal(back.frames[k], v) and back.frames[k].dtype == v.dtype for k, v in frames.items()
+    )
     write_trace(path, Trace(tr.columns, tr.scene))  # the same trial without frames: the old frames file goes
     assert not (tmp_path / "t" / "1.frames.npz").exists() and read_trace(path)[0].frames is None
     with pytest.raises(ValueError, match="frames"):
@@ -98,9 +117,18 @@ def test_runner_writes_the_traces_asked_for_and_the_records_do_not_change(tmp_pa
     out = toy.STUDY.trial({"i": 2, **toy.STUDY.options}, trial_rng(0, (2,)), trace=True)
     assert isinstance(out, TrialOutput)
     back, meta = read_trace(tmp_path / "traced" / "traces" / "2.parquet")
-    assert meta["index"] == 2 and meta["study"] == "trace-toy" and meta["columns"] == toy.COLUMNS and meta["run"]["seed"] == 0
+    assert (
+        meta["index"] == 2
+        and meta["study"] == "trace-toy"
+        and meta["columns"] == toy.COLUMNS
+        and meta["run"]["seed"] == 0
+    )
     for k, v in out.trace.columns.items():
-        assert np.array_equal(back.columns[k], v, equal_nan=True) if v.dtype.kind == "f" else back.columns[k].tolist() == v.tolist()
+        assert (
+            np.array_equal(back.columns[k], v, equal_nan=True)
+            if v.dtype.kind == "f"
+            else back.columns[k].tolist() == v.tolist()
+        )
     manifest = json.loads((tmp_path / "traced" / "manifest.json").read_text())
     assert {"traces/0.parquet", "traces/2.parquet", "traces/3.parquet"} <= set(manifest["files"])
 
@@ -138,7 +166,9 @@ def test_resume_keeps_finished_trials_and_reruns_one_only_for_a_missing_trace(tm
     res = run_study(TOY, out, executor="inprocess", traces="0-1", options={"fail": [3]}, retries=0)
     assert res.resumed == 3
     second = journal(out)
-    assert [e for e in second if e.get("trial_id") in ("0", "1", "2")] == [e for e in first if e.get("trial_id") in ("0", "1", "2")]
+    assert [e for e in second if e.get("trial_id") in ("0", "1", "2")] == [
+        e for e in first if e.get("trial_id") in ("0", "1", "2")
+    ]
     assert (out / "traces" / "0.parquet").stat().st_mtime_ns == t0  # kept
     assert (out / "traces" / "1.parquet").exists()
     manifest = json.loads((out / "manifest.json").read_text())

@@ -39,7 +39,11 @@ def test_mcap_per_trial_matches_its_trace_and_export_rebuilds_the_same_bytes(tmp
         trace, meta = read_trace(out / "traces" / f"{tid}.parquet")
         c = read_mcap(out / "mcap" / f"{tid}.mcap")
         counts = {t: len(v) for t, v in c.by_topic().items()}
-        assert e["status"] == "complete" and e["topics"] == counts == expected_counts(trace) and e["messages"] == len(c.messages)
+        assert (
+            e["status"] == "complete"
+            and e["topics"] == counts == expected_counts(trace)
+            and e["messages"] == len(c.messages)
+        )
         assert json.loads(c.metadata["trocar.trial"]["params"])["i"] == int(tid)
         assert json.loads(c.metadata["trocar.run"]["seed"]) == 0 and "command" in c.metadata["trocar.run"]
         assert f"mcap/{tid}.mcap" in m["files"]
@@ -48,7 +52,9 @@ def test_mcap_per_trial_matches_its_trace_and_export_rebuilds_the_same_bytes(tmp
         p.unlink()
     done = export_run_mcap(out)
     assert [d["trial_id"] for d in done] == ["0", "2"] and all(d["was"] == "missing" for d in done)
-    assert {p.name: p.read_bytes() for p in (out / "mcap").glob("*.mcap")} == original  # byte for byte, from the traces alone
+    assert {
+        p.name: p.read_bytes() for p in (out / "mcap").glob("*.mcap")
+    } == original  # byte for byte, from the traces alone
 
 
 def test_a_run_killed_while_writing_an_mcap_says_so_and_resume_writes_it_again(tmp_path, monkeypatch):
@@ -71,9 +77,15 @@ def test_a_run_killed_while_writing_an_mcap_says_so_and_resume_writes_it_again(t
     with pytest.raises(KeyboardInterrupt):
         run_study(TOY, out, executor="inprocess", mcap=True, options={"ticks": 800})
     m = manifest(out)
-    assert m["status"] == "interrupted" and m["mcap"]["0"]["status"] == "complete" and m["mcap"]["1"]["status"] == "writing"
+    assert (
+        m["status"] == "interrupted"
+        and m["mcap"]["0"]["status"] == "complete"
+        and m["mcap"]["1"]["status"] == "writing"
+    )
     entries = mcap_entries(out)
-    assert entries["0"]["state"] == "complete" and entries["1"]["state"] == "cut" and entries["1"]["readable_messages"] > 0
+    assert (
+        entries["0"]["state"] == "complete" and entries["1"]["state"] == "cut" and entries["1"]["readable_messages"] > 0
+    )
     assert read_mcap(out / "mcap" / "1.mcap").complete is False
     monkeypatch.setattr(ex, "write_trace_mcap", real)
     before0 = (out / "mcap" / "0.mcap").read_bytes()

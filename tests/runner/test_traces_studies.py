@@ -28,14 +28,30 @@ def check_mcap(tmp_path, trace):
     c = read_mcap(path)
     by = c.by_topic()
     frames = {f for f, col in FRAMES.items() if f"{col}_x" in trace.columns}
-    want = {f"/tf/{f}" for f in frames} | {"/tf/port", "/scene/static", "/scene/wall", "/scene/rod", "/state", "/events"}
+    want = {f"/tf/{f}" for f in frames} | {
+        "/tf/port",
+        "/scene/static",
+        "/scene/wall",
+        "/scene/rod",
+        "/state",
+        "/events",
+    }
     if trace.frames is not None:
-        want |= {"/tf/camera_left", "/tf/camera_right", "/camera/left/image", "/camera/right/image", "/camera/left/calibration",
-                 "/camera/right/calibration", "/scene/surface"}
+        want |= {
+            "/tf/camera_left",
+            "/tf/camera_right",
+            "/camera/left/image",
+            "/camera/right/image",
+            "/camera/left/calibration",
+            "/camera/right/calibration",
+            "/scene/surface",
+        }
     assert set(by) == want and all(c.channels[t] == SCHEMAS[t] for t in want)
     assert len(by["/state"]) == len(trace) == len(by["/tf/tip"])
     last = decode(by["/tf/wrist"][-1], c).translation
-    np.testing.assert_allclose([last.x, last.y, last.z], [trace.columns[f"p_wrist_world_{a}"][-1] for a in "xyz"], atol=1e-12)
+    np.testing.assert_allclose(
+        [last.x, last.y, last.z], [trace.columns[f"p_wrist_world_{a}"][-1] for a in "xyz"], atol=1e-12
+    )
     return c
 
 
@@ -63,7 +79,14 @@ def test_image_guided_trace_follows_the_moving_wall(tmp_path):
     pytest.importorskip("cv2", reason="opencv not installed (pip install 'trocar[vision]')")
     from trocar.studies import image_guided as ig
 
-    p = {**ig.OPTIONS, "surface": "breathing", "fixture": "true", "controller": "flex_track", "subject": 0, "trial_s": 0.5}
+    p = {
+        **ig.OPTIONS,
+        "surface": "breathing",
+        "fixture": "true",
+        "controller": "flex_track",
+        "subject": 0,
+        "trial_s": 0.5,
+    }
     out = ig.STUDY.trial(p, np.random.default_rng(3), trace=True)
     assert out.record == ig.STUDY.trial(p, np.random.default_rng(3))
     tr = out.trace
@@ -80,7 +103,14 @@ def test_image_guided_tracked_trial_carries_the_endoscope_frames_and_the_tracked
     from trocar.sim.image_guided.scene import BreathingSurface
     from trocar.studies import image_guided as ig
 
-    p = {**ig.OPTIONS, "surface": "breathing", "fixture": "tracked", "controller": "flex_track", "subject": 0, "trial_s": 0.5}
+    p = {
+        **ig.OPTIONS,
+        "surface": "breathing",
+        "fixture": "tracked",
+        "controller": "flex_track",
+        "subject": 0,
+        "trial_s": 0.5,
+    }
     out = ig.STUDY.trial(p, np.random.default_rng(3), trace=True)
     assert out.record == ig.STUDY.trial(p, np.random.default_rng(3))
     fr = out.trace.frames
@@ -89,8 +119,17 @@ def test_image_guided_tracked_trial_carries_the_endoscope_frames_and_the_tracked
     # the mesh is the tracked surface: its points lie on the true breathing surface at the frame's time (to the tracker's error)
     geo = BenchGeometry.from_config(BenchConfig())
     surf = BreathingSurface.for_bench(geo, "breathing", respiration_amp_m=2e-3, heart_amp_m=0.5e-3)
-    err = [surf.depth(float(t), q) for t, g in zip(fr["t_s"], fr["surface_world"]) if np.isfinite(g).all() for q in g.reshape(-1, 3)]
+    err = [
+        surf.depth(float(t), q)
+        for t, g in zip(fr["t_s"], fr["surface_world"])
+        if np.isfinite(g).all()
+        for q in g.reshape(-1, 3)
+    ]
     assert len(err) > 0 and float(np.sqrt(np.mean(np.square(err)))) < 0.5e-3
     c = check_mcap(tmp_path, out.trace)
     by = c.by_topic()
-    assert len(by["/camera/left/image"]) == len(by["/camera/right/image"]) == 15 and len(by["/scene/surface"]) >= 1 and "/tf/camera_left" in by
+    assert (
+        len(by["/camera/left/image"]) == len(by["/camera/right/image"]) == 15
+        and len(by["/scene/surface"]) >= 1
+        and "/tf/camera_left" in by
+    )

@@ -6,9 +6,17 @@ import numpy as np
 
 from trocar.runner import Study, Trace, TrialOutput
 
-COLUMNS = {"t_s": "time (s)", "p_tip_true_world_x/_y/_z": "tip (m)", "p_tip_desired_world_x/_y/_z": "desired tip (m)",
-           "p_wall_world_x/_y/_z": "wall point (m)", "n_wall_world_x/_y/_z": "wall normal", "depth_beyond_wall_m": "depth (m)",
-           "fallback": "fallback", "conservative": "flag", "safety_state": "state"}
+COLUMNS = {
+    "t_s": "time (s)",
+    "p_tip_true_world_x/_y/_z": "tip (m)",
+    "p_tip_desired_world_x/_y/_z": "desired tip (m)",
+    "p_wall_world_x/_y/_z": "wall point (m)",
+    "n_wall_world_x/_y/_z": "wall normal",
+    "depth_beyond_wall_m": "depth (m)",
+    "fallback": "fallback",
+    "conservative": "flag",
+    "safety_state": "state",
+}
 
 
 def _grid(quick: bool, n: int = 4, **_) -> dict:
@@ -26,9 +34,20 @@ def toy_trace(i: int, rng: np.random.Generator, ticks: int) -> Trace:
     cons = (np.arange(ticks) // 70) % 2 == 1
     state = np.where(np.arange(ticks) > ticks - 5, "FAULT", "ENABLED")
     scene = {"study": "toy", "p_port_world": [0.1, 0.0, 0.05], "wall_depth_m": 0.006, "wall_moving": True, "index": i}
-    return Trace.from_arrays(scene, {"t_s": t, "p_tip_true_world": tip, "p_tip_desired_world": des, "p_wall_world": wall, "n_wall_world": n,
-                                     "depth_beyond_wall_m": wall[:, 2] - tip[:, 2], "fallback": fallback, "conservative": cons,
-                                     "safety_state": state.astype(object)})
+    return Trace.from_arrays(
+        scene,
+        {
+            "t_s": t,
+            "p_tip_true_world": tip,
+            "p_tip_desired_world": des,
+            "p_wall_world": wall,
+            "n_wall_world": n,
+            "depth_beyond_wall_m": wall[:, 2] - tip[:, 2],
+            "fallback": fallback,
+            "conservative": cons,
+            "safety_state": state.astype(object),
+        },
+    )
 
 
 def _trial(params: dict, rng: np.random.Generator, trace: bool = False):
@@ -45,5 +64,13 @@ def _summarize(rows: list[dict]) -> dict:
     return {"count": len(rows), "draw_sum": float(sum(r["draw"] for r in rows))}
 
 
-STUDY = Study(name="trace-toy", description="toy traced study", grid=_grid, trial=_trial, summarize=_summarize,
-              options={"n": 4, "ticks": 300, "fail": []}, trace_columns=COLUMNS, trial_timeout_s=60.0)
+STUDY = Study(
+    name="trace-toy",
+    description="toy traced study",
+    grid=_grid,
+    trial=_trial,
+    summarize=_summarize,
+    options={"n": 4, "ticks": 300, "fail": []},
+    trace_columns=COLUMNS,
+    trial_timeout_s=60.0,
+)

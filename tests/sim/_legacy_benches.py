@@ -31,7 +31,9 @@ from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, t
 from trocar.sim.image_guided.tips import TipFusion, VisionToolModel, kinematic_tip
 from trocar.sim.image_guided.vision import RenderedToolTracker
 
-_spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().with_name("_legacy_loop.py"))
+_spec = importlib.util.spec_from_file_location(
+    "trocar_legacy_loop", Path(__file__).resolve().with_name("_legacy_loop.py")
+)
 _legacy = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = _legacy
 _spec.loader.exec_module(_legacy)
@@ -68,12 +70,19 @@ def run_flexion_trial(
     silicone = SiliconeTarget(cfg, geo)
     sensors = RodAndSensors(cfg, geo, silicone, rng, faults)
     fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    kw = dict(
+        gain=cfg.controller_gain,
+        max_wrist_step_m=cfg.max_wrist_step_m,
+        straight_tolerance_rad=cfg.straight_tolerance_rad,
+        method=cfg.method,
+    )
     if controller_kwargs:
         kw.update(controller_kwargs)
     ctrl = controller_for_variant(variant, cfg.rod_length_m, cfg.EI, **kw)
     # start with the tip 5 mm in front of the surface centre (straight rod)
-    p_w0 = geo.p_wrist_nominal - 0.005 * np.array([math.cos(math.radians(cfg.rod_inclination_deg)), 0.0, -math.sin(math.radians(cfg.rod_inclination_deg))])
+    p_w0 = geo.p_wrist_nominal - 0.005 * np.array(
+        [math.cos(math.radians(cfg.rod_inclination_deg)), 0.0, -math.sin(math.radians(cfg.rod_inclination_deg))]
+    )
     plant = WristPDPlant(
         p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
         max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz,
@@ -103,9 +112,15 @@ def run_flexion_trial(
             em: EMSample = sensors.step(t, bus["plant"].p_wrist_world)
             p_master = np.asarray(operator.step(t, em.p_tip_true), dtype=float)
             p_des = fixture.apply(p_master).p_tip_adjusted_world
-            p_w_ctrl = em.p_wrist if cfg.wrist_position_source == "em" else em.p_wrist_servo  # EM sensor or robot encoders
-            inputs = FlexionControlInputs(p_des, p_w_ctrl, em.wrist_direction, geo.p_port, em.p_tip, em.tip_direction, em.t_wrist_s, em.t_tip_s)
-            out, so = supervised_wrist_command(t, ctrl, monitor, inputs, em.p_wrist_servo, em.t_wrist_s, fallbacks, events)
+            p_w_ctrl = (
+                em.p_wrist if cfg.wrist_position_source == "em" else em.p_wrist_servo
+            )  # EM sensor or robot encoders
+            inputs = FlexionControlInputs(
+                p_des, p_w_ctrl, em.wrist_direction, geo.p_port, em.p_tip, em.tip_direction, em.t_wrist_s, em.t_tip_s
+            )
+            out, so = supervised_wrist_command(
+                t, ctrl, monitor, inputs, em.p_wrist_servo, em.t_wrist_s, fallbacks, events
+            )
             k = counter["k"]
             if k < n_max:
                 log_t[k] = t
@@ -119,7 +134,9 @@ def run_flexion_trial(
                     log_normal[k] = sensors.friction.normal_force_n
                 counter["k"] = k + 1
             stats["force"] = max(stats["force"], em.tip_force_n)
-            straight_tip = straight.tip_position(em.p_wrist_true, geo.p_port)  # eq. (4): where a rigid rod's tip would be
+            straight_tip = straight.tip_position(
+                em.p_wrist_true, geo.p_port
+            )  # eq. (4): where a rigid rod's tip would be
             stats["flex"] = max(stats["flex"], float(np.linalg.norm(em.p_tip_true - straight_tip)))
             return so.p_wrist_setpoint_world
 
@@ -132,7 +149,9 @@ def run_flexion_trial(
     static_tip = np.zeros(3)
     if sensors.errors is not None:
         u = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
-        static_tip = sensors.errors.static_tip_error(geo.p_tip_nominal - cfg.tip_sensor_offset_m * u, u, cfg.tip_sensor_offset_m)
+        static_tip = sensors.errors.static_tip_error(
+            geo.p_tip_nominal - cfg.tip_sensor_offset_m * u, u, cfg.tip_sensor_offset_m
+        )
     wall_d = np.array([geo.depth(p) for p in log_true[:k]]) - cfg.wall_depth_m
     return TrialLog(
         t_s=log_t[:k].copy(),
@@ -155,9 +174,16 @@ def run_flexion_trial(
     )
 
 
-def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0,
-                           cfg: BenchConfig = BenchConfig(), scene: ImageGuidedConfig = ImageGuidedConfig(),
-                           controller_kwargs: dict | None = None) -> ImageGuidedLog:
+def run_image_guided_trial(
+    controller: str,
+    operator,
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 20.0,
+    cfg: BenchConfig = BenchConfig(),
+    scene: ImageGuidedConfig = ImageGuidedConfig(),
+    controller_kwargs: dict | None = None,
+) -> ImageGuidedLog:
     """One subject with one controller on the image-guided bench; the per-sample log.
 
     Parameters
@@ -176,7 +202,9 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
         raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
     check_positive(duration_s, "duration_s")
     geo = BenchGeometry.from_config(cfg)
-    surf = BreathingSurface.for_bench(geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)
+    surf = BreathingSurface.for_bench(
+        geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
+    )
     silicone = BreathingSilicone(cfg, geo, surf)
     em_rng, vis_rng, kin_rng = rng.spawn(3)
     sensors = RodAndSensors(cfg, geo, silicone, em_rng)
@@ -189,21 +217,43 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
                                      width=scene.camera_width, working_distance_m=scene.working_distance_m,
                                      noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m,
                                      heart_amp_m=scene.heart_amp_m)  # fmt: skip
-        tracked = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
-                                        max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
-                                        lead_s=lead if scene.surface_prediction == "linear" else 0.0,
-                                        lead_mode=scene.fixture_lead_mode)
-    guidance = None if (tracked is None or scene.guidance_depth_m is None) else TrackedDepthGuidance(tracked, scene.guidance_depth_m)
+        tracked = TrackedSurfaceFixture(
+            geo.surface_center,
+            geo.normal_out,
+            depth_m=wall,
+            conservative_margin_m=scene.conservative_margin_m,
+            max_age_s=scene.max_surface_age_s,
+            prediction=scene.surface_prediction,
+            lead_s=lead if scene.surface_prediction == "linear" else 0.0,
+            lead_mode=scene.fixture_lead_mode,
+        )
+    guidance = (
+        None
+        if (tracked is None or scene.guidance_depth_m is None)
+        else TrackedDepthGuidance(tracked, scene.guidance_depth_m)
+    )
     g_depth = scene.guidance_depth_m
-    variant = {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(controller, controller)
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    variant = {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(
+        controller, controller
+    )
+    kw = dict(
+        gain=cfg.controller_gain,
+        max_wrist_step_m=cfg.max_wrist_step_m,
+        straight_tolerance_rad=cfg.straight_tolerance_rad,
+        method=cfg.method,
+    )
     if controller_kwargs:
         kw.update(controller_kwargs)
     ctrl = controller_for_variant(variant, cfg.rod_length_m, cfg.EI, **kw)
     psi = math.radians(cfg.rod_inclination_deg)
     p_w0 = geo.p_wrist_nominal - 0.005 * np.array([math.cos(psi), 0.0, -math.sin(psi)])
-    plant = WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-                         max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz)
+    plant = WristPDPlant(
+        p_w0,
+        natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+        damping_ratio=cfg.wrist_damping_ratio,
+        max_speed_m_s=cfg.wrist_max_speed_m_s,
+        rate_hz=cfg.servo_rate_hz,
+    )
     monitor = SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
     shaft = RigidShaft(cfg.rod_length_m)
     fusion = vision = None
@@ -290,7 +340,9 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
                 if not scene.sources.em:
                     d_tip = None
             inputs = FlexionControlInputs(p_des, p_wrist, d_wrist, geo.p_port, p_tip, d_tip, em.t_wrist_s, t_tip)
-            out, so = supervised_wrist_command(t, ctrl, monitor, inputs, em.p_wrist_true, em.t_wrist_s, fallbacks, events)
+            out, so = supervised_wrist_command(
+                t, ctrl, monitor, inputs, em.p_wrist_true, em.t_wrist_s, fallbacks, events
+            )
             k = st["k"]
             if k < n_max:
                 true_beyond = surf.depth(t, em.p_tip_true) - wall

@@ -67,7 +67,7 @@ class Recorder:
 
     def columns(self) -> dict[str, list]:
         out: dict[str, list] = {"t_s": list(self._t)}
-        for key in (self._rows[0] if self._rows else {}):
+        for key in self._rows[0] if self._rows else {}:
             out[key] = [row[key] for row in self._rows]
         return out
 
@@ -94,16 +94,30 @@ class MultiRateLoop:
     def __post_init__(self):
         self.base_rate_hz = check_positive(self.base_rate_hz, "base_rate_hz")
 
-    def add(self, name: str, component: Component, rate_hz: float, make_inputs: Callable[[float, dict], Any], *, initial: Any = None) -> None:
+    def add(
+        self,
+        name: str,
+        component: Component,
+        rate_hz: float,
+        make_inputs: Callable[[float, dict], Any],
+        *,
+        initial: Any = None,
+    ) -> None:
         """Add a component stepped at ``rate_hz``; ``initial`` is its output before its first step."""
         rate = check_positive(rate_hz, "rate_hz")
         if rate > self.base_rate_hz * (1 + 1e-12):
-            raise ValidationError(f"Expected rate_hz <= base_rate_hz = {self.base_rate_hz:g} for component {name!r}, got {rate_hz!r}")
+            raise ValidationError(
+                f"Expected rate_hz <= base_rate_hz = {self.base_rate_hz:g} for component {name!r}, got {rate_hz!r}"
+            )
         if any(e.name == name for e in self._entries):
             raise ValidationError(f"Expected a new component name, got {name!r} twice")
         if not callable(getattr(component, "step", None)):
-            raise ValidationError(f"Expected component {name!r} to have a step(t, inputs) method, got {type(component).__name__}")
-        self._entries.append(_Entry(name, component, rate, make_inputs, PeriodicSchedule(rate, 1e-9 / self.base_rate_hz)))
+            raise ValidationError(
+                f"Expected component {name!r} to have a step(t, inputs) method, got {type(component).__name__}"
+            )
+        self._entries.append(
+            _Entry(name, component, rate, make_inputs, PeriodicSchedule(rate, 1e-9 / self.base_rate_hz))
+        )
         self.bus[name] = initial
 
     def steps_of(self, name: str) -> int:
@@ -133,4 +147,3 @@ class MultiRateLoop:
             if until is not None and until(self.t, self.bus):
                 break
         return self.t
-

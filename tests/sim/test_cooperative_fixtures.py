@@ -64,7 +64,9 @@ def test_operator_pushes_toward_the_goal_through_a_low_pass():
 
 
 def test_vision_rate_latency_and_hold():
-    cam = VisionSystem(VisionParams(rate_hz=12.0, latency_s=0.08), np.random.default_rng(1), np.zeros(3), np.array([0, 0, -1.0]))
+    cam = VisionSystem(
+        VisionParams(rate_hz=12.0, latency_s=0.08), np.random.default_rng(1), np.zeros(3), np.array([0, 0, -1.0])
+    )
     new_at, captures = [], []
     for k in range(101):
         t = 0.01 * k
@@ -90,7 +92,12 @@ def test_robot_saturates_speed_keeping_direction():
 @pytest.mark.parametrize("surface", ["plane", "concave"])
 def test_hard_fixture_with_perfect_vision_holds_the_offset(surface):
     res = run_cooperative_task(
-        "surface_following", surface, np.random.default_rng(2), operator=QUIET_OPERATOR, vision=PERFECT_VISION, pose_source="vision+kinematics"
+        "surface_following",
+        surface,
+        np.random.default_rng(2),
+        operator=QUIET_OPERATOR,
+        vision=PERFECT_VISION,
+        pose_source="vision+kinematics",
     )
     late = res.t_s > 3.0
     assert res.error[late].max() < 0.2e-3
@@ -99,13 +106,23 @@ def test_hard_fixture_with_perfect_vision_holds_the_offset(surface):
 
 def test_fixture_beats_free_motion_for_surface_following_with_a_biased_operator():
     op = OperatorParams(depth_bias_sigma_m=3e-3)
-    fx = [run_cooperative_task("surface_following", "plane", np.random.default_rng(s), operator=op).error[500:].mean() for s in range(3)]
-    free = [run_cooperative_task("surface_following", "plane", np.random.default_rng(s), operator=op, fixture=False).error[500:].mean() for s in range(3)]
+    fx = [
+        run_cooperative_task("surface_following", "plane", np.random.default_rng(s), operator=op).error[500:].mean()
+        for s in range(3)
+    ]
+    free = [
+        run_cooperative_task("surface_following", "plane", np.random.default_rng(s), operator=op, fixture=False)
+        .error[500:]
+        .mean()
+        for s in range(3)
+    ]
     assert np.mean(fx) < np.mean(free)
 
 
 def test_alignment_converges_with_the_fixture():
-    res = run_cooperative_task("alignment", "concave", np.random.default_rng(4), operator=QUIET_OPERATOR, vision=PERFECT_VISION)
+    res = run_cooperative_task(
+        "alignment", "concave", np.random.default_rng(4), operator=QUIET_OPERATOR, vision=PERFECT_VISION
+    )
     assert res.error[0] > np.radians(19.0)
     assert res.error[-1] < np.radians(1.0)
     assert np.all(np.diff(res.error[::100]) < 0.0)  # decays second by second

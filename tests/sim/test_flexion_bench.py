@@ -77,7 +77,12 @@ def test_sensors_have_the_papers_noise_and_offset():
 
 def test_injected_faults():
     rng = np.random.default_rng(1)
-    faults = (SensorFault("nan", 0.1, 0.2), SensorFault("freeze", 0.3, 0.4), SensorFault("gap", 0.5, 0.6), SensorFault("wrist_spike", 0.7, 0.8, 0.02))
+    faults = (
+        SensorFault("nan", 0.1, 0.2),
+        SensorFault("freeze", 0.3, 0.4),
+        SensorFault("gap", 0.5, 0.6),
+        SensorFault("wrist_spike", 0.7, 0.8, 0.02),
+    )
     rs = RodAndSensors(CFG, GEO, SiliconeTarget(CFG, GEO), rng, faults)
     s0 = rs.step(0.05, GEO.p_wrist_nominal)
     assert np.isnan(rs.step(0.15, GEO.p_wrist_nominal).p_tip).all()
@@ -96,7 +101,14 @@ def test_injected_faults():
 
 def _subject(seed=0):
     tr = sample_traits(np.random.default_rng(seed))
-    return SyntheticSubject(tr, np.random.default_rng(seed + 100), surface_center=GEO.surface_center, normal_out=GEO.normal_out, e_lateral=GEO.e_lateral, e_vertical=GEO.e_vertical)
+    return SyntheticSubject(
+        tr,
+        np.random.default_rng(seed + 100),
+        surface_center=GEO.surface_center,
+        normal_out=GEO.normal_out,
+        e_lateral=GEO.e_lateral,
+        e_vertical=GEO.e_vertical,
+    )
 
 
 def test_subject_digs_inside_the_circle_beyond_the_wall():
@@ -125,7 +137,9 @@ def test_traits_and_counterbalancing():
         controller_order(0, ("a", "b"))
 
 
-@pytest.mark.parametrize("faults", [(), (SensorFault("nan", 1.0, 1.1), SensorFault("gap", 1.5, 1.6), SensorFault("freeze", 2.0, 2.1))])
+@pytest.mark.parametrize(
+    "faults", [(), (SensorFault("nan", 1.0, 1.1), SensorFault("gap", 1.5, 1.6), SensorFault("freeze", 2.0, 2.1))]
+)
 def test_closed_loop_trial_tracks_and_falls_back(faults):
     log = run_flexion_trial("flex_track", _subject(1), np.random.default_rng(2), duration_s=3.0, faults=faults)
     assert len(log.t_s) == pytest.approx(3.0 * 144, abs=2)
@@ -177,13 +191,17 @@ def test_port_friction_sticks_then_slips_with_hysteresis():
 
 def test_bench_port_friction_bounds_the_wrist_and_off_is_todays_bench():
     cfg0 = BenchConfig(include_gravity=True, rod_inclination_deg=0.0)
-    cfg = BenchConfig(include_gravity=True, rod_inclination_deg=0.0, port_friction_coefficient=0.3, wrist_axial_stiffness_n_m=3500.0)
+    cfg = BenchConfig(
+        include_gravity=True, rod_inclination_deg=0.0, port_friction_coefficient=0.3, wrist_axial_stiffness_n_m=3500.0
+    )
     geo = BenchGeometry.from_config(cfg)
     u = (geo.p_port - geo.p_wrist_nominal) / np.linalg.norm(geo.p_port - geo.p_wrist_nominal)
     a = RodAndSensors(cfg0, geo, SiliconeTarget(cfg0, geo), np.random.default_rng(1))
     b = RodAndSensors(cfg, geo, SiliconeTarget(cfg, geo), np.random.default_rng(1))
     assert a.friction is None and b.friction is not None
-    path = [0.2e-3 * k for k in range(20)] + [0.2e-3 * 19] * 10 + [0.2e-3 * (19 - k) for k in range(1, 20)]  # push, hold, pull back
+    path = (
+        [0.2e-3 * k for k in range(20)] + [0.2e-3 * 19] * 10 + [0.2e-3 * (19 - k) for k in range(1, 20)]
+    )  # push, hold, pull back
     stuck = []
     for k, x in enumerate(path):
         s = geo.p_wrist_nominal + x * u
@@ -191,7 +209,9 @@ def test_bench_port_friction_bounds_the_wrist_and_off_is_todays_bench():
         assert np.array_equal(ea.p_wrist_true, s) and np.array_equal(ea.p_wrist_servo, s)
         dev = eb.p_wrist_true - eb.p_wrist_servo
         assert np.linalg.norm(np.cross(dev, u)) < 1e-12  # the wrist yields along the rod only
-        assert abs(b.friction.delta_m) <= 0.3 * 0.3 / 3500.0 + 1e-12  # the normal force here is the rod's weight share (< 0.3 N)
+        assert (
+            abs(b.friction.delta_m) <= 0.3 * 0.3 / 3500.0 + 1e-12
+        )  # the normal force here is the rod's weight share (< 0.3 N)
         if k > 1 and not eb.port_sticking:  # slipping: the servo's spring carries exactly mu N (of the previous solve)
             assert abs(float(dev @ u)) == pytest.approx(abs(b.friction.delta_m), rel=1e-9)
             assert abs(b.friction.delta_m) > 0.0

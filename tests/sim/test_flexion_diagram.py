@@ -63,8 +63,12 @@ CASES = {
 def test_diagram_equals_the_legacy_loop_bitwise(case):
     variant, kw, faults = CASES[case]
     cfg = FB.BenchConfig(**kw)
-    old = LEGACY.run_flexion_trial(variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults)
-    new = FB.run_flexion_trial(variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults)
+    old = LEGACY.run_flexion_trial(
+        variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults
+    )
+    new = FB.run_flexion_trial(
+        variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults
+    )
     assert len(new.t_s) == 288
     assert_logs_equal(old, new, LEGACY_FIELDS)
 
@@ -72,14 +76,20 @@ def test_diagram_equals_the_legacy_loop_bitwise(case):
 def test_per_tick_traces_agree_with_the_summaries():
     cfg = FB.BenchConfig(tracker_latency_s=2 / 144)
     faults = (FB.SensorFault("nan", 0.5, 0.7), FB.SensorFault("wrist_spike", 1.0, 1.05))
-    log = FB.run_flexion_trial("flex_track", _subject(cfg=cfg), np.random.default_rng(3), duration_s=1.5, cfg=cfg, faults=faults)
+    log = FB.run_flexion_trial(
+        "flex_track", _subject(cfg=cfg), np.random.default_rng(3), duration_s=1.5, cfg=cfg, faults=faults
+    )
     K = len(log.t_s)
     for name in ("p_wrist_world", "p_wrist_measured_world", "p_wrist_setpoint_world"):
         assert getattr(log, name).shape == (K, 3) and np.isfinite(getattr(log, name)).all(), name
     assert log.fallback.shape == log.safety_state.shape == log.safety_event.shape == log.hold.shape == (K,)
     counted = {v: int(np.sum(log.fallback == v)) for v in set(log.fallback.tolist()) - {""}}
     assert counted == log.fallbacks and log.fallbacks.get("tip_invalid", 0) > 0
-    assert log.safety_state[-1] == log.safety_state_final and set(log.safety_state.tolist()) <= {"ENABLED", "HOLD", "FAULT"}
+    assert log.safety_state[-1] == log.safety_state_final and set(log.safety_state.tolist()) <= {
+        "ENABLED",
+        "HOLD",
+        "FAULT",
+    }
     assert log.hold[(log.fallback == "wrist_spike")].all() and not log.hold[log.fallback == ""].any()
     # the setpoint follows the wrist: the PD loop tracks it within the step bound plus the loop's lag
     assert np.max(np.linalg.norm(log.p_wrist_setpoint_world - log.p_wrist_world, axis=1)) < 0.02
@@ -100,7 +110,9 @@ def test_diagram_blocks_and_wiring():
 
 
 def test_reset_diagram_repeats_the_trial():
-    d = FB.build_flexion_diagram("flex_track", _subject(), np.random.default_rng(5), cfg=FB.BenchConfig(sensor_misalignment_rad=0.01))
+    d = FB.build_flexion_diagram(
+        "flex_track", _subject(), np.random.default_rng(5), cfg=FB.BenchConfig(sensor_misalignment_rad=0.01)
+    )
     clock = SimulatedClock(d, 1000.0)
     clock.run(0.5)
     first = d.system("record").arrays()
@@ -126,7 +138,12 @@ def test_every_leaf_system_of_the_bench_modules_is_registered():
 
 def test_no_closure_components_or_whole_bus_lambdas_in_src_or_examples():
     root = HERE.parents[1]
-    hits = [str(p.relative_to(root)) for top in ("src", "examples") for p in (root / top).rglob("*.py") if "lambda t, bus" in p.read_text()]
+    hits = [
+        str(p.relative_to(root))
+        for top in ("src", "examples")
+        for p in (root / top).rglob("*.py")
+        if "lambda t, bus" in p.read_text()
+    ]
     assert not hits, hits
     assert not (root / "src" / "trocar" / "sim" / "_loop.py").exists()
     b = DiagramBuilder()  # a bench block's wiring is checked when built: the plant has no input named like this

@@ -79,14 +79,30 @@ def _polished_tip(rod, sol, w, p, load):
     Hessian, dense solve, no line search (the solver's answer is close enough for plain Newton)."""
     from trocar.sim.flexion.rod import _energy_grad, _nodes
 
-    q = np.r_[sol.port_arclength, sol.nodes[1:rod.N1].ravel(), sol.nodes[rod.N1 + 1 :].ravel()]
+    q = np.r_[sol.port_arclength, sol.nodes[1 : rod.N1].ravel(), sol.nodes[rod.N1 + 1 :].ravel()]
     n = q.size
     F, anchor = np.asarray(load.force, float), np.asarray(load.anchor, float)
 
     def grad(x):
         g, gs = np.empty(n), np.empty(n)
-        _energy_grad(x, w, p, rod.length, rod.N1, rod.N2, rod.EI, rod.EA, rod.linear_mass, rod.gravity, F,
-                     float(load.stiffness), anchor, float(load.yield_distance), g, gs)
+        _energy_grad(
+            x,
+            w,
+            p,
+            rod.length,
+            rod.N1,
+            rod.N2,
+            rod.EI,
+            rod.EA,
+            rod.linear_mass,
+            rod.gravity,
+            F,
+            float(load.stiffness),
+            anchor,
+            float(load.yield_distance),
+            g,
+            gs,
+        )
         return g
 
     for _ in range(3):

@@ -43,7 +43,11 @@ def test_defaults_are_the_ideal_bench_bit_for_bit():
     rs1, b = _samples(BenchConfig(include_gravity=False, sensor_errors=EMErrorModel()))
     assert rs0.errors is None and rs1.errors is None
     for x, y in zip(a, b):
-        assert np.array_equal(x.p_tip, y.p_tip) and np.array_equal(x.p_wrist, y.p_wrist) and np.array_equal(x.tip_direction, y.tip_direction)
+        assert (
+            np.array_equal(x.p_tip, y.p_tip)
+            and np.array_equal(x.p_wrist, y.p_wrist)
+            and np.array_equal(x.tip_direction, y.tip_direction)
+        )
     assert fx.sensor_error_model({"sensor_model": "ideal"}) is None
     # the study's bench is the class default except the paper's horizontal rod (the class keeps 30 deg for image-guided)
     assert fx_trial._config(dict(fx.OPTIONS)) == BenchConfig(rod_inclination_deg=0.0)
@@ -110,7 +114,12 @@ def test_realistic_errors_come_from_the_setup_seed_not_the_trial():
     cfg = BenchConfig(sensor_errors=REALISTIC_MINIBIRD, sensor_error_seed=3)
     a = RodAndSensors(cfg, GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(0)).errors
     b = RodAndSensors(cfg, GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(99)).errors
-    c = RodAndSensors(BenchConfig(sensor_errors=REALISTIC_MINIBIRD, sensor_error_seed=4), GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(0)).errors
+    c = RodAndSensors(
+        BenchConfig(sensor_errors=REALISTIC_MINIBIRD, sensor_error_seed=4),
+        GEO,
+        SiliconeTarget(cfg, GEO),
+        np.random.default_rng(0),
+    ).errors
     assert np.array_equal(a.registration.R, b.registration.R) and a.fre_m == b.fre_m
     assert not np.array_equal(a.registration.R, c.registration.R)
     assert 0.2e-3 < a.fre_m < 3e-3
@@ -119,7 +128,9 @@ def test_realistic_errors_come_from_the_setup_seed_not_the_trial():
 def test_study_sensor_model_options_and_errors():
     assert fx.sensor_error_model({"sensor_model": "realistic"}) is REALISTIC_MINIBIRD
     m = fx.sensor_error_model({"sensor_model": "realistic", "em_position_bias_mm": 0.5, "em_orientation_bias_deg": 0.1})
-    assert m.position_bias_rms_m == pytest.approx(0.5e-3) and m.orientation_bias_rms_rad == pytest.approx(math.radians(0.1))
+    assert m.position_bias_rms_m == pytest.approx(0.5e-3) and m.orientation_bias_rms_rad == pytest.approx(
+        math.radians(0.1)
+    )
     assert m.misalignment_rms_rad == REALISTIC_MINIBIRD.misalignment_rms_rad
     with pytest.raises(ValueError, match="sensor_model"):
         fx.sensor_error_model({"sensor_model": "perfect"})
@@ -137,13 +148,22 @@ def test_em_wrist_bias_in_eq1_leaves_a_steady_tip_offset_the_robot_wrist_does_no
 
     with pytest.raises(ValidationError, match="wrist_position_source"):
         BenchConfig(wrist_position_source="camera")
-    assert fx.wrist_source({"sensor_model": "ideal"}) == "em" and fx.wrist_source({"sensor_model": "realistic"}) == "robot"
+    assert (
+        fx.wrist_source({"sensor_model": "ideal"}) == "em" and fx.wrist_source({"sensor_model": "realistic"}) == "robot"
+    )
     assert fx.wrist_source({"sensor_model": "realistic", "wrist_source": "em"}) == "em"
     geo = BenchGeometry.from_config(BenchConfig())
     offsets = {}
     for src in ("em", "robot"):
         cfg = BenchConfig(sensor_errors=REALISTIC_MINIBIRD, wrist_position_source=src)
-        sub = SyntheticSubject(sample_traits(np.random.default_rng(1)), np.random.default_rng(101), surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)
+        sub = SyntheticSubject(
+            sample_traits(np.random.default_rng(1)),
+            np.random.default_rng(101),
+            surface_center=geo.surface_center,
+            normal_out=geo.normal_out,
+            e_lateral=geo.e_lateral,
+            e_vertical=geo.e_vertical,
+        )
         log = run_flexion_trial("straight_track", sub, np.random.default_rng(2), duration_s=4.0, cfg=cfg)
         dm = np.array([geo.depth(p) for p in log.p_tip_measured])
         dd = np.array([geo.depth(p) for p in log.p_tip_desired])

@@ -53,13 +53,17 @@ def test_ideal_mechanics_give_near_perfect_control_vs_actual():
 
 def test_error_contributions_are_ordered():
     rng = lambda: np.random.default_rng(1)
-    ideal = simulate_tracking(replace(FAST, imperfections=False, tracker_noise_rms_m=0.0, drives=_no_backlash()), rng()).metrics
+    ideal = simulate_tracking(
+        replace(FAST, imperfections=False, tracker_noise_rms_m=0.0, drives=_no_backlash()), rng()
+    ).metrics
     backlash = simulate_tracking(replace(FAST, imperfections=False, tracker_noise_rms_m=0.0), rng()).metrics
     full = simulate_tracking(FAST, rng()).metrics
     assert ideal["true_vs_desired_rms_mm"] < backlash["true_vs_desired_rms_mm"]
     assert backlash["control_vs_actual_rms_mm"] < full["control_vs_actual_rms_mm"]
     # payload: the insertion drive carries its weight along the shaft
-    heavy = simulate_tracking(replace(FAST, payload_kg=3.0, tracker_noise_rms_m=0.0, imperfections=False), rng()).metrics
+    heavy = simulate_tracking(
+        replace(FAST, payload_kg=3.0, tracker_noise_rms_m=0.0, imperfections=False), rng()
+    ).metrics
     none = simulate_tracking(replace(FAST, payload_kg=0.0, tracker_noise_rms_m=0.0, imperfections=False), rng()).metrics
     assert none["max_torque_nm_insertion"] < full["max_torque_nm_insertion"] < heavy["max_torque_nm_insertion"]
     assert heavy["max_torque_nm_insertion"] > 3 * 9.81 * 0.0065 * 0.9

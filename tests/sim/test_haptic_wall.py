@@ -56,7 +56,9 @@ def test_bad_config():
         WallConfig(phases_s=(1.0, 2.0))
 
 
-@pytest.mark.parametrize("k_n_per_mm, changes", [(1.0, {}), (64.0, {}), (8.0, {"torque_limits_nm": (0.5, 0.5, 0.05, 0.34)})])
+@pytest.mark.parametrize(
+    "k_n_per_mm, changes", [(1.0, {}), (64.0, {}), (8.0, {"torque_limits_nm": (0.5, 0.5, 0.05, 0.34)})]
+)
 def test_the_diagram_equals_the_single_kernel(k_n_per_mm, changes):
     """The demo as blocks (hand reference, renderer, plant with the hand, recorders) against the single
     numba kernel it replaced: every logged series bitwise, the verdicts equal (the last case saturates)."""
@@ -68,7 +70,12 @@ def test_the_diagram_equals_the_single_kernel(k_n_per_mm, changes):
     a, b = simulate_wall_kernel(cfg), simulate_wall(cfg)
     for name in ("t_s", "penetration_m", "force_n", "work_j", "saturated", "wall_energy_out_j"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    assert (a.stable, a.passive, a.hold_oscillation_m, a.hold_force_ripple) == (b.stable, b.passive, b.hold_oscillation_m, b.hold_force_ripple)
+    assert (a.stable, a.passive, a.hold_oscillation_m, a.hold_force_ripple) == (
+        b.stable,
+        b.passive,
+        b.hold_oscillation_m,
+        b.hold_force_ripple,
+    )
     if changes:
         assert b.saturation_fraction > 0
 

@@ -25,7 +25,11 @@ C = IG.ImageGuidedConfig
 CASES = {
     "fused, rendered vision, tracked": ("flex_fused", C(), 0.8),
     "fused, vision model, no EM": ("flex_fused", C(vision_model="model", sources=TipSourceConfig(em=False)), 1.5),
-    "fused, late vision, true moving wall": ("flex_fused", C(vision_model="model", fixture_source="true", sources=TipSourceConfig(vision_latency_s=0.1)), 1.5),
+    "fused, late vision, true moving wall": (
+        "flex_fused",
+        C(vision_model="model", fixture_source="true", sources=TipSourceConfig(vision_latency_s=0.1)),
+        1.5,
+    ),
     "oracle, tracked": ("flex_oracle", C(), 1.0),
     "guided, true wall": ("straight_track", C(fixture_source="true", guidance_depth_m=0.003), 1.0),
     "guided, tracked, smoke": ("flex_track", C(guidance_depth_m=0.003, surface_dropouts=((0.3, 0.6),)), 1.0),
@@ -43,14 +47,19 @@ def _subject():
 @pytest.mark.parametrize("case", list(CASES))
 def test_diagram_equals_the_legacy_loop(case):
     controller, scene, seconds = CASES[case]
-    old = LEGACY.run_image_guided_trial(controller, _subject(), np.random.default_rng(2), duration_s=seconds, scene=scene)
+    old = LEGACY.run_image_guided_trial(
+        controller, _subject(), np.random.default_rng(2), duration_s=seconds, scene=scene
+    )
     new = IG.run_image_guided_trial(controller, _subject(), np.random.default_rng(2), duration_s=seconds, scene=scene)
     assert len(new.t_s) == len(old.t_s) > 100
     for name in LEGACY_FIELDS:
         a, b = getattr(old, name), getattr(new, name)
         if name == "fusion_counts" and a:
             assert b["kinematics_accepted"] == a["kinematics_accepted"] - 1 == round(seconds * 1000) - 1
-            a, b = {k: v for k, v in a.items() if k != "kinematics_accepted"}, {k: v for k, v in b.items() if k != "kinematics_accepted"}
+            a, b = (
+                {k: v for k, v in a.items() if k != "kinematics_accepted"},
+                {k: v for k, v in b.items() if k != "kinematics_accepted"},
+            )
         if isinstance(a, np.ndarray):
             assert a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
         elif isinstance(a, float) and a != a:
@@ -68,7 +77,9 @@ def test_per_tick_traces_and_fixture_mode():
     assert set(log.fixture_mode.tolist()) == {"tracking", "conservative"}
     assert np.array_equal(log.fixture_mode == "conservative", log.conservative)
     assert log.safety_state[-1] == log.safety_state_final and log.hold.dtype == bool and log.fallback.shape == (K,)
-    true = IG.run_image_guided_trial("straight_calculate", _subject(), np.random.default_rng(2), duration_s=0.2, scene=C(fixture_source="true"))
+    true = IG.run_image_guided_trial(
+        "straight_calculate", _subject(), np.random.default_rng(2), duration_s=0.2, scene=C(fixture_source="true")
+    )
     assert set(true.fixture_mode.tolist()) == {"moving"} and not true.conservative.any()
 
 
@@ -76,7 +87,9 @@ def test_diagram_blocks_in_the_legacy_order():
     d = IG.build_image_guided_diagram("flex_fused", _subject(), np.random.default_rng(0), duration_s=0.5)
     assert d.names == ("camera", "rod", "fusion", "tool_tracker", "subject", "surface", "fixture", "controller", "request", "safety",
                        "plant", "kinematics", "record")  # fmt: skip
-    d = IG.build_image_guided_diagram("flex_track", _subject(), np.random.default_rng(0), duration_s=0.5, scene=C(fixture_source="true"))
+    d = IG.build_image_guided_diagram(
+        "flex_track", _subject(), np.random.default_rng(0), duration_s=0.5, scene=C(fixture_source="true")
+    )
     assert d.names == ("rod", "subject", "fixture", "controller", "request", "safety", "plant", "record")
     with pytest.raises(ValueError, match="controller"):
         IG.build_image_guided_diagram("flex_nothing", _subject(), np.random.default_rng(0))

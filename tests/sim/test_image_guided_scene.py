@@ -22,7 +22,10 @@ def test_surface_height_depth_and_tangent_plane():
     s = BreathingSurface.for_bench(GEO, "breathing")
     t = 0.2  # respiration phase 0.25 of a 0.8 s breath: A = 2 mm + heartbeat
     a = s.amplitude(t)
-    assert a == pytest.approx(2e-3 * np.sin(2 * np.pi * 1.25 * t) + 0.5e-3 * (np.sin(2 * np.pi * 2 * t) + 0.3 * np.sin(4 * np.pi * 2 * t + 0.5)))
+    assert a == pytest.approx(
+        2e-3 * np.sin(2 * np.pi * 1.25 * t)
+        + 0.5e-3 * (np.sin(2 * np.pi * 2 * t) + 0.3 * np.sin(4 * np.pi * 2 * t + 0.5))
+    )
     assert s.depth(t, GEO.surface_center) == pytest.approx(a)  # the surface moved out by A over the centre
     p = GEO.surface_center + 0.01 * GEO.e_lateral
     q, n = s.tangent_plane(t, p)

@@ -70,8 +70,14 @@ def test_no_source_is_an_error():
 def _trial(controller, scene, seconds=1.5):
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
-    op = SyntheticSubject(sample_traits(np.random.default_rng(4)), np.random.default_rng(5), surface_center=geo.surface_center,
-                          normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)
+    op = SyntheticSubject(
+        sample_traits(np.random.default_rng(4)),
+        np.random.default_rng(5),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
     return run_image_guided_trial(controller, op, np.random.default_rng(6), duration_s=seconds, cfg=cfg, scene=scene)
 
 
@@ -79,7 +85,11 @@ def test_trial_fused_tracked_breathing_with_smoke_goes_conservative():
     log = _trial("flex_fused", ImageGuidedConfig(surface_dropouts=((0.5, 0.8),)))
     assert log.variant_used == "flex_track"
     # 1.5 s of 1 kHz kinematics: every sample fused but the last instant's (taken after the last step of the estimator)
-    assert log.fusion_counts["em_accepted"] > 150 and log.fusion_counts["vision_accepted"] > 20 and log.fusion_counts["kinematics_accepted"] == 1499
+    assert (
+        log.fusion_counts["em_accepted"] > 150
+        and log.fusion_counts["vision_accepted"] > 20
+        and log.fusion_counts["kinematics_accepted"] == 1499
+    )
     assert log.surface_bad_frames >= 9  # 0.3 s of texture-less frames
     cons = log.conservative
     t = log.t_s
@@ -89,7 +99,11 @@ def test_trial_fused_tracked_breathing_with_smoke_goes_conservative():
 
 
 def test_trial_without_em_uses_straight_track_on_the_fused_tip():
-    log = _trial("flex_fused", ImageGuidedConfig(surface="static", fixture_source="true", sources=TipSourceConfig(em=False)), seconds=1.0)
+    log = _trial(
+        "flex_fused",
+        ImageGuidedConfig(surface="static", fixture_source="true", sources=TipSourceConfig(em=False)),
+        seconds=1.0,
+    )
     assert log.variant_used == "straight_track"
     assert log.fusion_counts["em_accepted"] == 0 and log.fusion_counts["vision_accepted"] > 10
     assert np.nanmax(np.abs(log.wall_error_m)) < 1e-12  # true static plane: the wall in use is the true wall

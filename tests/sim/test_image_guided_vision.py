@@ -89,7 +89,9 @@ def test_rejects_when_the_tip_leaves_the_view():
     T = P - GEO.p_port
     T /= np.linalg.norm(T, axis=1, keepdims=True)
     Z = run_path(tr, ts, P, T)
-    vis = np.array([visible_rod_length(tr.camera, tr.pose.to_camera(p), -t @ tr.pose.R_world_cam) for p, t in zip(P, T)])
+    vis = np.array(
+        [visible_rod_length(tr.camera, tr.pose.to_camera(p), -t @ tr.pose.R_world_cam) for p, t in zip(P, T)]
+    )
     out = vis == 0.0
     assert 10 < out.sum() < len(ts) - 10
     got = np.all(np.isfinite(Z), axis=1)
@@ -140,7 +142,12 @@ def test_frames_kept_by_the_surface_sequence():
     K = len(tr.seq.t_s)
     assert tr.seq.frames_left.shape == (K, 120, 160) and tr.seq.frames_left.dtype == np.uint8
     assert tr.seq.frames_right.shape == (K, 120, 160)
-    left, right, ml, mr = tr.render(0.0, GEO.surface_center, (GEO.surface_center - GEO.p_port) / np.linalg.norm(GEO.surface_center - GEO.p_port), full=True)
+    left, right, ml, mr = tr.render(
+        0.0,
+        GEO.surface_center,
+        (GEO.surface_center - GEO.p_port) / np.linalg.norm(GEO.surface_center - GEO.p_port),
+        full=True,
+    )
     assert left.shape == (480, 640, 3) and left.dtype == np.uint8
     assert 200 < ml.sum() and 200 < mr.sum()
     g = left[ml].astype(float).mean(axis=0)
@@ -184,12 +191,16 @@ def test_measure_validation():
     assert tr.n_frames == 0
 
 
-
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(r=st.floats(0.0, 0.020), phi=st.floats(0.0, 2 * math.pi), depth=st.floats(0.0, 0.008))
 def test_tip_stays_in_view_over_the_circle(r, phi, depth):
     tr = _tracker()
-    p = GEO.surface_center + r * math.cos(phi) * GEO.e_lateral + r * math.sin(phi) * GEO.e_vertical - depth * GEO.normal_out
+    p = (
+        GEO.surface_center
+        + r * math.cos(phi) * GEO.e_lateral
+        + r * math.sin(phi) * GEO.e_vertical
+        - depth * GEO.normal_out
+    )
     a = (GEO.p_port - p) / np.linalg.norm(GEO.p_port - p)
     L = visible_rod_length(tr.camera, tr.pose.to_camera(p), a @ tr.pose.R_world_cam)
     assert 0.013 <= L <= 0.07  # measured over the disc: 13.5-66.5 mm

@@ -11,7 +11,9 @@ import pytest
 from trocar.sim import WristInputs, WristPDPlant
 from trocar.sim.demo import DemoConfig, run_demo
 
-_spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py")
+_spec = importlib.util.spec_from_file_location(
+    "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py"
+)
 _legacy = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = _legacy  # its dataclasses look their module up
 _spec.loader.exec_module(_legacy)

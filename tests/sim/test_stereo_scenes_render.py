@@ -22,11 +22,14 @@ def _photo_consistency(frame):
     return float(np.median(np.abs(frame.left[ok] - r))), float(np.std(frame.left[ok]))
 
 
-@pytest.mark.parametrize("make", [
-    lambda: slanted_plane_scene(np.random.default_rng(0)),
-    lambda: spherical_cap_scene(),
-    lambda: deforming_surface_scene(np.random.default_rng(0)),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: slanted_plane_scene(np.random.default_rng(0)),
+        lambda: spherical_cap_scene(),
+        lambda: deforming_surface_scene(np.random.default_rng(0)),
+    ],
+)
 def test_left_pixel_matches_right_pixel_u_plus_d(make):
     fr = make().render(0.3)
     med, spread = _photo_consistency(fr)

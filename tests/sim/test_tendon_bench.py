@@ -12,7 +12,9 @@ from trocar.sim.homing.bench import REPORT_BASELINE_CURRENT_A, BenchServo, Tendo
 
 @pytest.mark.parametrize("sheath", ["straight", "half-sine", "sine"])
 def test_identified_friction_reproduces_the_report_baseline_currents(sheath):
-    assert TendonBenchConfig(sheath=sheath).free_current_a(+1) == pytest.approx(REPORT_BASELINE_CURRENT_A[sheath], abs=0.005)
+    assert TendonBenchConfig(sheath=sheath).free_current_a(+1) == pytest.approx(
+        REPORT_BASELINE_CURRENT_A[sheath], abs=0.005
+    )
 
 
 def _sweep(cfg, goal_deg, seconds, cap=1.2):

@@ -20,7 +20,9 @@ from trocar.sim.render.tool_sequences import (
 
 @pytest.fixture(scope="module")
 def retina():
-    return retina_tool_sequence(np.random.default_rng(4), duration_s=2.0, fast_window_s=(0.8, 1.4), occlusions_s=((1.5, 1.8),))
+    return retina_tool_sequence(
+        np.random.default_rng(4), duration_s=2.0, fast_window_s=(0.8, 1.4), occlusions_s=((1.5, 1.8),)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +50,13 @@ def test_stereo_truth_is_rectified_and_triangulates(retina):
 
 
 def test_kinematics_carry_the_offset_and_noise(retina):
-    truth = retina_tool_sequence(np.random.default_rng(4), duration_s=2.0, fast_window_s=(0.8, 1.4), occlusions_s=((1.5, 1.8),),
-                                 kinematics_noise_m=0.0)
+    truth = retina_tool_sequence(
+        np.random.default_rng(4),
+        duration_s=2.0,
+        fast_window_s=(0.8, 1.4),
+        occlusions_s=((1.5, 1.8),),
+        kinematics_noise_m=0.0,
+    )
     err = retina.p_kin_m - truth.p_kin_m + truth.offset_m
     np.testing.assert_allclose(truth.p_kin_m - retina.offset_m, truth.p_kin_m - [0, 5e-3, 0])
     assert np.abs(err.mean(axis=0) - retina.offset_m).max() < 4 * 2e-4 / np.sqrt(len(err))
@@ -78,7 +85,9 @@ def test_occlusion_hides_the_tip(retina):
     u, v = np.round(retina.uv_left[k]).astype(int)
     tool_green = np.array(RETINA_TOOL.colour)
     clean, _ = retina.frame(0)
-    u0, v0 = np.round(retina.uv_left[0] + 3 * np.array([np.cos(retina.angle_left[0]), np.sin(retina.angle_left[0])])).astype(int)
+    u0, v0 = np.round(
+        retina.uv_left[0] + 3 * np.array([np.cos(retina.angle_left[0]), np.sin(retina.angle_left[0])])
+    ).astype(int)
     # the unoccluded tip is green; the occluded one is not
     assert np.linalg.norm(clean[v0, u0].astype(float) - tool_green) < 60
     assert np.linalg.norm(left[v, u].astype(float) - tool_green) > 100

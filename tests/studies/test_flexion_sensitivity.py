@@ -21,7 +21,11 @@ def test_cells_round_trip_and_the_baseline_is_the_flexion_studys_default():
         for cid in fs_trial._cells(quick):
             assert fs.cell_id(fs.cell_overrides(cid)) == cid
     assert fs.cell_id(dict(fs.BASELINE)) == "baseline"
-    assert fs.cell_overrides("noise_axes=per_axis;rod_inclination_deg=15") == {**fs.BASELINE, "noise_axes": "per_axis", "rod_inclination_deg": 15.0}
+    assert fs.cell_overrides("noise_axes=per_axis;rod_inclination_deg=15") == {
+        **fs.BASELINE,
+        "noise_axes": "per_axis",
+        "rod_inclination_deg": 15.0,
+    }
     with pytest.raises(ValueError, match="cell parameter"):
         fs.cell_overrides("bogus=1")
     g = fs.grid(True)

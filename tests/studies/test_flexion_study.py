@@ -26,7 +26,12 @@ def _path(lat_mm, depth_beyond_mm, vert_mm=0.0):
     """Points on the bench at lateral positions (mm), depth beyond the 6 mm wall (mm)."""
     lat = np.asarray(lat_mm, float) * 1e-3
     d = np.asarray(depth_beyond_mm, float) * 1e-3
-    p = GEO.surface_center + np.outer(lat, GEO.e_lateral) + vert_mm * 1e-3 * GEO.e_vertical - np.outer(0.006 + d, GEO.normal_out)
+    p = (
+        GEO.surface_center
+        + np.outer(lat, GEO.e_lateral)
+        + vert_mm * 1e-3 * GEO.e_vertical
+        - np.outer(0.006 + d, GEO.normal_out)
+    )
     return p, d
 
 
@@ -64,7 +69,13 @@ def _rows(n=6, seed=0):
     rows = []
     for s in range(n):
         for c in fx.CONTROLLERS:
-            r = {"subject": s, "controller": c, "trial_s": 60.0, "max_depth_mm": base[c] + rng.normal(0, 0.1), "time_in_region_pct": 10 * base[c] + rng.normal(0, 1)}
+            r = {
+                "subject": s,
+                "controller": c,
+                "trial_s": 60.0,
+                "max_depth_mm": base[c] + rng.normal(0, 0.1),
+                "time_in_region_pct": 10 * base[c] + rng.normal(0, 1),
+            }
             r.update(area_trapezoid_mm2=100 * base[c], area_projection_mm2=10 * base[c], rms_tip_error_mm=1.0)
             r.update(fallback_tip_invalid=0, fallback_fit_failed=1, controller_holds=0, safety_faults=0)
             r.update({f"hist_{k:02d}_s": 0.1 for k in range(fx.HIST_BINS)})
@@ -76,10 +87,19 @@ def test_summary_reductions_ordering_and_anova():
     rows = _rows()
     s = fx.summarize(rows)
     for c in fx.CONTROLLERS:
-        for key in ("time_in_region_pct", "max_depth_mm_mean", "max_depth_mm_sd", "area_trapezoid_mm2", "area_projection_mm2", "reduction_vs_straight_calculate_pct"):
+        for key in (
+            "time_in_region_pct",
+            "max_depth_mm_mean",
+            "max_depth_mm_sd",
+            "area_trapezoid_mm2",
+            "area_projection_mm2",
+            "reduction_vs_straight_calculate_pct",
+        ):
             assert key in s[c], (c, key)
     md = {c: np.mean([r["max_depth_mm"] for r in rows if r["controller"] == c]) for c in fx.CONTROLLERS}
-    assert s["flex_track"]["reduction_vs_straight_calculate_pct"] == pytest.approx(100 * (1 - md["flex_track"] / md["straight_calculate"]))
+    assert s["flex_track"]["reduction_vs_straight_calculate_pct"] == pytest.approx(
+        100 * (1 - md["flex_track"] / md["straight_calculate"])
+    )
     assert s["straight_calculate"]["reduction_vs_straight_calculate_pct"] == pytest.approx(0.0)
     assert s["ordering_consistent_subjects"] == 6 and s["subjects_complete"] == 6
     assert s["anova_p"]["max_depth_mm"] < 1e-6
@@ -120,8 +140,16 @@ def test_short_trials_summary_and_report():
     titles = [t.title for t in content.tables]
     assert any("ours vs Beasley" in t for t in titles)
     names = {f.name for f in content.figures}
-    assert {"fig8_trajectories", "fig9_depth_histogram", "fig10_max_depth", "fig12_time_per_subject", "fig13_depth_per_subject"} <= names
-    ours = f"Flex-Calculate {fx_report._fmt(s['flex_calculate']['reduction_vs_straight_calculate_pct'], None, 0)} % (28 %)"
+    assert {
+        "fig8_trajectories",
+        "fig9_depth_histogram",
+        "fig10_max_depth",
+        "fig12_time_per_subject",
+        "fig13_depth_per_subject",
+    } <= names
+    ours = (
+        f"Flex-Calculate {fx_report._fmt(s['flex_calculate']['reduction_vs_straight_calculate_pct'], None, 0)} % (28 %)"
+    )
     assert any(ours in n for n in content.notes)  # our reduction, computed, printed next to the paper's
     tir = f"{fx_report._fmt(s['straight_track']['time_in_region_pct'], None, 0)} % (Straight-Track)"
     assert any(tir in n for n in content.notes)  # the disagreement note quotes our number, not a typed one
@@ -134,7 +162,14 @@ def test_reproduce_quick_writes_the_summary_keys(tmp_path):
     assert run.failed == 0 and run.total == 8
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
     for c in fx.CONTROLLERS:
-        for key in ("time_in_region_pct", "max_depth_mm_mean", "max_depth_mm_sd", "area_trapezoid_mm2", "area_projection_mm2", "reduction_vs_straight_calculate_pct"):
+        for key in (
+            "time_in_region_pct",
+            "max_depth_mm_mean",
+            "max_depth_mm_sd",
+            "area_trapezoid_mm2",
+            "area_projection_mm2",
+            "reduction_vs_straight_calculate_pct",
+        ):
             assert isinstance(summary[c][key], float), (c, key)
     assert isinstance(summary["ordering_consistent_subjects"], int)
     assert (tmp_path / "d" / "report.html").exists()
@@ -160,5 +195,7 @@ def test_realistic_sensor_model_records_registration_and_the_trackers_metric():
     assert any("tip tracker recorded" in t.title for t in content.tables)
     assert any("Sensor model: realistic; p_w of eq. (1) from: robot" in n for n in content.notes)
     # the ideal default: no registration, the tracked tip has no static error
-    ideal = fx.STUDY.trial({**fx.OPTIONS, "subject": 0, "controller": "straight_track", "trial_s": 0.5}, np.random.default_rng(0))
+    ideal = fx.STUDY.trial(
+        {**fx.OPTIONS, "subject": 0, "controller": "straight_track", "trial_s": 0.5}, np.random.default_rng(0)
+    )
     assert ideal["registration_fre_mm"] is None and ideal["static_tip_error_mm"] == 0.0

@@ -43,7 +43,14 @@ def test_records_are_flat_and_reproducible(quick_rows):
 def test_summary_keys_and_values(quick_rows):
     s = S.summarize(quick_rows)
     json.dumps(s)
-    for key in ("max_condition_number", "singular_points_in_workspace", "optimal_link_lengths_mm", "required_torque_nm", "tracking_rms_mm", "tracking_max_mm"):
+    for key in (
+        "max_condition_number",
+        "singular_points_in_workspace",
+        "optimal_link_lengths_mm",
+        "required_torque_nm",
+        "tracking_rms_mm",
+        "tracking_max_mm",
+    ):
         assert s[key] is not None, key
     assert s["max_condition_number"] == pytest.approx(2 + np.sqrt(3))
     assert s["singular_points_in_workspace"] == 0
@@ -65,7 +72,12 @@ def test_report_has_tables_and_figures(quick_rows):
         assert word in titles
     iso = rep.tables[0]
     assert iso.rows[0][1] == "3.732" and iso.rows[0][2] == "about 2"
-    assert {f.name for f in rep.figures} == {"fig7_condition_number", "fig8_torques", "fig10_joint_tracking", "fig11_tip_tracking"}
+    assert {f.name for f in rep.figures} == {
+        "fig7_condition_number",
+        "fig8_torques",
+        "fig10_joint_tracking",
+        "fig11_tip_tracking",
+    }
 
 
 def test_summary_tolerates_missing_cases():

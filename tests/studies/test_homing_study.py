@@ -11,7 +11,11 @@ from trocar.studies import homing as H
 @pytest.fixture(scope="module")
 def quick_rows():
     g = H.grid(quick=True)
-    assert g["sheath"] == ["straight", "half-sine", "sine"] and g["contact_deg"] == [52.7, 53.3, 53.9] and g["trial"] == [0, 1]
+    assert (
+        g["sheath"] == ["straight", "half-sine", "sine"]
+        and g["contact_deg"] == [52.7, 53.3, 53.9]
+        and g["trial"] == [0, 1]
+    )
     rows = []
     for k, (sh, ca, tr) in enumerate(itertools.product(g["sheath"], g["contact_deg"], [0])):
         p = {"sheath": sh, "contact_deg": ca, "trial": tr, **H.STUDY.options}

@@ -27,7 +27,9 @@ def quick_run():
 def test_summary_shape_and_methods(quick_run):
     rows, s = quick_run
     assert set(s["rmse_px"]) == {"trocar", "sgbm", "bm"}
-    assert "fps" not in s and not any(k.startswith(("time_s_", "init_time_s", "timed_frames_")) for r in rows for k in r)  # no clock in a trial
+    assert "fps" not in s and not any(
+        k.startswith(("time_s_", "init_time_s", "timed_frames_")) for r in rows for k in r
+    )  # no clock in a trial
     scenes = {"slanted_plane", "spherical_cap", "deforming", "motorcycle"}
     assert scenes | {f"{k}_noisy" for k in scenes} == set(s["rmse_px"]["trocar"])
     json.dumps(s)  # JSON-serialisable
@@ -60,7 +62,9 @@ def test_report_tables(quick_run):
     rows, s = quick_run
     content = vs.STUDY.report(rows, s)
     assert isinstance(content, ReportContent)
-    assert len(content.tables) == 3 and len(content.figures) == 4  # the fps table moved to benchmarks/bench_vision_surface.py
+    assert (
+        len(content.tables) == 3 and len(content.figures) == 4
+    )  # the fps table moved to benchmarks/bench_vision_surface.py
     res = content.tables[2]
     assert res.rows[0][-1] == "~3 mm/pix" and float(res.rows[0][4]) == pytest.approx(1.042, abs=1e-3)
 

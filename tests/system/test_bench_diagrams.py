@@ -30,7 +30,9 @@ def test_cooperative_diagram_names_and_order():
     d = C.build_cooperative_diagram(bench)
     assert d.names == ("record", "goal", "operator", "sensor", "vision", "controller", "robot")
     assert all(d.rate_hz(n) == 100.0 for n in d.names)
-    free = C.build_cooperative_diagram(C.make_cooperative_bench("targeting", "plane", np.random.default_rng(0), fixture=False))
+    free = C.build_cooperative_diagram(
+        C.make_cooperative_bench("targeting", "plane", np.random.default_rng(0), fixture=False)
+    )
     assert "vision" not in free.names
 
 
@@ -52,5 +54,7 @@ def test_a_miswired_bench_fails_at_build_naming_both_ends():
     b.add("vision", bench.vision)
     b.add("robot", bench.robot)
     b.connect("vision.t_capture_s", "robot.v_world")
-    with pytest.raises(WiringError, match=r"vision.t_capture_s -> robot.v_world: output type float does not fit input type ndarray"):
+    with pytest.raises(
+        WiringError, match=r"vision.t_capture_s -> robot.v_world: output type float does not fit input type ndarray"
+    ):
         b.build()

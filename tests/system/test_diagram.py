@@ -178,12 +178,28 @@ def _builder():
 @pytest.mark.parametrize(
     "src, dst, message",
     [
-        ("plant.p_tip_world", "ctrl.p_tip_world", r"Cannot connect plant.p_tip_world -> ctrl.p_tip_world: no system named 'ctrl' at the destination"),
+        (
+            "plant.p_tip_world",
+            "ctrl.p_tip_world",
+            r"Cannot connect plant.p_tip_world -> ctrl.p_tip_world: no system named 'ctrl' at the destination",
+        ),
         ("plnt.p_tip_world", "controller.p_tip_world", r"no system named 'plnt' at the source"),
-        ("plant.p_tip", "controller.p_tip_world", r"plant.p_tip -> controller.p_tip_world: 'plant' has no output port 'p_tip' \(outputs: p_tip_world, t_sample_s\)"),
+        (
+            "plant.p_tip",
+            "controller.p_tip_world",
+            r"plant.p_tip -> controller.p_tip_world: 'plant' has no output port 'p_tip' \(outputs: p_tip_world, t_sample_s\)",
+        ),
         ("plant.p_tip_world", "controller.p_tp_world", r"'controller' has no input port 'p_tp_world'"),
-        ("plant.t_sample_s", "controller.p_tip_world", r"plant.t_sample_s -> controller.p_tip_world: output type float does not fit input type ndarray"),
-        ("camera.p_tip_camera", "controller.p_tip_world", r"camera.p_tip_camera -> controller.p_tip_world: the frame or unit changes \('camera' -> 'world'\)"),
+        (
+            "plant.t_sample_s",
+            "controller.p_tip_world",
+            r"plant.t_sample_s -> controller.p_tip_world: output type float does not fit input type ndarray",
+        ),
+        (
+            "camera.p_tip_camera",
+            "controller.p_tip_world",
+            r"camera.p_tip_camera -> controller.p_tip_world: the frame or unit changes \('camera' -> 'world'\)",
+        ),
         ("plant", "controller.p_goal_world", r"output type Pos does not fit input type ndarray"),
     ],
 )
@@ -204,7 +220,10 @@ def test_missing_and_double_connections():
     b.fix_input("controller.p_goal_world", np.zeros(3))
     b.build()  # gain has a default: may stay unconnected
     b.connect("plant.p_tip_world", "controller.p_goal_world")
-    with pytest.raises(WiringError, match=r"plant.p_tip_world -> controller.p_goal_world: input controller.p_goal_world is already driven by a fixed value"):
+    with pytest.raises(
+        WiringError,
+        match=r"plant.p_tip_world -> controller.p_goal_world: input controller.p_goal_world is already driven by a fixed value",
+    ):
         b.build()
 
 
@@ -213,7 +232,10 @@ def test_fixed_inputs_are_type_checked_and_frozen():
     b.connect("plant.p_tip_world", "controller.p_tip_world")
     b.connect("controller", "plant")
     b.fix_input("controller.p_goal_world", 0.5)
-    with pytest.raises(WiringError, match=r"Cannot fix input controller.p_goal_world: a value of type float does not fit input type ndarray"):
+    with pytest.raises(
+        WiringError,
+        match=r"Cannot fix input controller.p_goal_world: a value of type float does not fit input type ndarray",
+    ):
         b.build()
     b = _builder()
     b.connect("plant.p_tip_world", "controller.p_tip_world")
@@ -223,7 +245,9 @@ def test_fixed_inputs_are_type_checked_and_frozen():
     b.fix_input("controller.gain", 1)  # an int fits a float port
     d = b.build()
     goal[2] = 5.0  # the diagram holds its own frozen copy
-    assert d.inputs_of("controller").p_goal_world[2] == 0.01 and not d.inputs_of("controller").p_goal_world.flags.writeable
+    assert (
+        d.inputs_of("controller").p_goal_world[2] == 0.01 and not d.inputs_of("controller").p_goal_world.flags.writeable
+    )
 
 
 def test_optional_input_accepts_a_required_output_and_sources_have_no_inputs():
@@ -245,7 +269,10 @@ def test_connect_by_name_and_bad_names():
     b.add("a", ConstantSource(Count(1)))
     b.add("c", Controller())
     b.connect("a", "c")
-    with pytest.raises(WiringError, match=r"Cannot connect a -> c by name: no input of 'c' \(p_tip_world, p_goal_world, gain\) is named like an output of 'a' \(n\)"):
+    with pytest.raises(
+        WiringError,
+        match=r"Cannot connect a -> c by name: no input of 'c' \(p_tip_world, p_goal_world, gain\) is named like an output of 'a' \(n\)",
+    ):
         b.build()
     with pytest.raises(WiringError, match="twice"):
         b.add("a", ConstantSource(Count(1)))
@@ -276,7 +303,9 @@ def _legacy_multirate_loop():
     import sys
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py")
+    spec = importlib.util.spec_from_file_location(
+        "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py"
+    )
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)

@@ -340,7 +340,14 @@ def test_stats_keys_and_rt_options_reported():
     ex.run(0.1)
     st = ex.stats()
     assert tuple(st) == TIMING_KEYS
-    for key in ("lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction"):
+    for key in (
+        "lateness_median_ms",
+        "lateness_p99_ms",
+        "lateness_p999_ms",
+        "lateness_max_ms",
+        "overruns",
+        "late_2ms_fraction",
+    ):
         assert st[key] is not None
     assert st["lateness_median_ms"] <= st["lateness_p99_ms"] <= st["lateness_p999_ms"] <= st["lateness_max_ms"]
     assert 0.0 <= st["late_2ms_fraction"] <= 1.0

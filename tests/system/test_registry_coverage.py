@@ -28,7 +28,9 @@ MODULES = (
 
 
 def test_every_leaf_system_of_the_migrated_modules_is_registered():
-    spec = importlib.util.spec_from_file_location("trocar_conformance_registry_cov", Path(__file__).parents[1] / "conformance" / "registry.py")
+    spec = importlib.util.spec_from_file_location(
+        "trocar_conformance_registry_cov", Path(__file__).parents[1] / "conformance" / "registry.py"
+    )
     R = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = R
     spec.loader.exec_module(R)

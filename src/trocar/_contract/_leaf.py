@@ -52,7 +52,9 @@ def check_rate(rate_hz, name: str = "rate_hz") -> float | None:
     try:
         r = float(rate_hz)
     except (TypeError, ValueError):
-        raise ValidationError(f"Expected {name} a positive number of Hz or None (event-driven), got {rate_hz!r}") from None
+        raise ValidationError(
+            f"Expected {name} a positive number of Hz or None (event-driven), got {rate_hz!r}"
+        ) from None
     if not (r > 0.0 and np.isfinite(r)):
         raise ValidationError(f"Expected {name} a positive number of Hz or None (event-driven), got {rate_hz!r}")
     return r

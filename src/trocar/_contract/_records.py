@@ -51,7 +51,6 @@ class Record:
                     object.__setattr__(self, name, v)
 
 
-
 def is_record_type(tp) -> bool:
     """True for a dataclass type (a port record; :class:`Record` subclasses freeze their arrays)."""
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
@@ -116,7 +115,9 @@ def records_equal(a, b) -> bool:
         return all(records_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         a, b = np.asarray(a), np.asarray(b)
-        return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc" and b.dtype.kind in "fc"))
+        return a.shape == b.shape and bool(
+            np.array_equal(a, b, equal_nan=a.dtype.kind in "fc" and b.dtype.kind in "fc")
+        )
     if isinstance(a, (tuple, list)):
         return isinstance(b, (tuple, list)) and len(a) == len(b) and all(records_equal(x, y) for x, y in zip(a, b))
     if isinstance(a, dict):

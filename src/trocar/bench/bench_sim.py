@@ -271,8 +271,13 @@ class WristPlantSystem(LeafSystem):
 
     def _plant(self) -> WristPDPlant:
         c = self.cfg
-        return WristPDPlant(self.p0, natural_frequency_hz=c.wrist_natural_frequency_hz, damping_ratio=c.wrist_damping_ratio,
-                            max_speed_m_s=c.wrist_max_speed_m_s, rate_hz=c.servo_rate_hz)
+        return WristPDPlant(
+            self.p0,
+            natural_frequency_hz=c.wrist_natural_frequency_hz,
+            damping_ratio=c.wrist_damping_ratio,
+            max_speed_m_s=c.wrist_max_speed_m_s,
+            rate_hz=c.servo_rate_hz,
+        )
 
     def initial_output(self) -> WristState:
         return WristState(self.p0.copy(), np.zeros(3))
@@ -320,7 +325,9 @@ def motion_period_s(surface, limit_s: float = 60.0) -> float:
         if abs(T / periods[1] - round(T / periods[1])) < 1e-6:
             return T
         k += 1
-    raise ValidationError(f"Expected the breathing model's respiration and heart periods {periods} to repeat within {limit_s:g} s")
+    raise ValidationError(
+        f"Expected the breathing model's respiration and heart periods {periods} to repeat within {limit_s:g} s"
+    )
 
 
 class EndoscopeSystem(LeafSystem):
@@ -338,8 +345,16 @@ class EndoscopeSystem(LeafSystem):
 
     Outputs = StereoFrameSample
 
-    def __init__(self, surface, rng: np.random.Generator, *, rate_hz: float = 30.0, width: int = 160,
-                 working_distance_m: float = 0.10, noise_sigma: float = 2.0):
+    def __init__(
+        self,
+        surface,
+        rng: np.random.Generator,
+        *,
+        rate_hz: float = 30.0,
+        width: int = 160,
+        working_distance_m: float = 0.10,
+        noise_sigma: float = 2.0,
+    ):
         from trocar.sim.image_guided.scene import BreathingSiliconeScene, CameraPose
         from trocar.sim.render.stereo_scenes import default_stereo_camera, random_texture
 
@@ -352,11 +367,15 @@ class EndoscopeSystem(LeafSystem):
         texel = self.working_distance_m / cam.f_px / 1.3  # the image-guided bench's texture scale
         span = 2.6 * self.working_distance_m * max(cam.width, cam.height) / cam.f_px
         tex_rng, self.rng = rng.spawn(2)
-        scene = BreathingSiliconeScene(cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surface, self.working_distance_m)
+        scene = BreathingSiliconeScene(
+            cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surface, self.working_distance_m
+        )
         period = motion_period_s(surface) if surface.moving else 1.0 / self.rate_hz
         n = int(round(period * self.rate_hz))
         if abs(n - period * self.rate_hz) > 1e-6:
-            raise ValidationError(f"Expected the motion period {period:g} s to hold a whole number of frames at {self.rate_hz:g} Hz")
+            raise ValidationError(
+                f"Expected the motion period {period:g} s to hold a whole number of frames at {self.rate_hz:g} Hz"
+            )
         base = [scene.render(k / self.rate_hz) for k in range(n)]
         self.left = np.stack([f.left for f in base]).astype(np.float32)
         self.right = np.stack([f.right for f in base]).astype(np.float32)
@@ -368,16 +387,28 @@ class EndoscopeSystem(LeafSystem):
         c = self.camera
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
-        return {"f_px": c.f_px, "cx_px": c.cx_px, "cy_px": c.cy_px, "cx_right_px": c.cx_right_px, "baseline_mm": 1e3 * c.baseline_m,
-                "width": c.width, "height": c.height, "working_distance_mm": 1e3 * self.working_distance_m,
-                "T_tracker_left_camera_mm": T.round(9).tolist(), "rate_hz": self.rate_hz, "rectified": True,
-                "convention": "right camera at +baseline along the left camera's x; disparity = right column - left column"}
+        return {
+            "f_px": c.f_px,
+            "cx_px": c.cx_px,
+            "cy_px": c.cy_px,
+            "cx_right_px": c.cx_right_px,
+            "baseline_mm": 1e3 * c.baseline_m,
+            "width": c.width,
+            "height": c.height,
+            "working_distance_mm": 1e3 * self.working_distance_m,
+            "T_tracker_left_camera_mm": T.round(9).tolist(),
+            "rate_hz": self.rate_hz,
+            "rectified": True,
+            "convention": "right camera at +baseline along the left camera's x; disparity = right column - left column",
+        }
 
     def image_to_tracker_mm(self) -> np.ndarray:
         """IMAGE ``ijk_to_world`` (mm): pixel (i, j) on the plane at the working distance in front of the left camera."""
         c, Z = self.camera, 1e3 * self.working_distance_m
         s = Z / c.f_px
-        K = np.array([[s, 0.0, 0.0, -c.cx_px * s], [0.0, s, 0.0, -c.cy_px * s], [0.0, 0.0, 1.0, Z], [0.0, 0.0, 0.0, 1.0]])
+        K = np.array(
+            [[s, 0.0, 0.0, -c.cx_px * s], [0.0, s, 0.0, -c.cy_px * s], [0.0, 0.0, 1.0, Z], [0.0, 0.0, 0.0, 1.0]]
+        )
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
         return T @ K
@@ -470,7 +501,9 @@ class BenchSim:
         Those of :class:`~trocar.system.RealTimeExecutor` (``sched_fifo_priority``, ``cpu``, ...).
     """
 
-    def __init__(self, server, options: BenchSimOptions = BenchSimOptions(), *, cfg: BenchConfig | None = None, **executor_kwargs):
+    def __init__(
+        self, server, options: BenchSimOptions = BenchSimOptions(), *, cfg: BenchConfig | None = None, **executor_kwargs
+    ):
         self.server, self.options = server, options
         self.cfg = cfg if cfg is not None else bench_sim_config(options.sensor_model)
         self.geo = BenchGeometry.from_config(self.cfg)
@@ -478,10 +511,22 @@ class BenchSim:
         self._straight = RigidShaft(self.cfg.rod_length_m)
         rng = np.random.default_rng(options.seed)
         op_rng, sensor_rng = rng.spawn(2)  # as the flexion study's trial: the subject's, then the sensors'
-        traits = sample_traits(np.random.default_rng(np.random.SeedSequence(int(options.population_seed), spawn_key=(int(options.subject),))))
-        subject = SyntheticSubject(traits, op_rng, surface_center=self.geo.surface_center, normal_out=self.geo.normal_out,
-                                   e_lateral=self.geo.e_lateral, e_vertical=self.geo.e_vertical, wall_depth_m=self.cfg.wall_depth_m,
-                                   circle_radius_m=self.cfg.circle_diameter_m / 2, rate_hz=self.cfg.sensor_rate_hz)  # as the flexion study's trial
+        traits = sample_traits(
+            np.random.default_rng(
+                np.random.SeedSequence(int(options.population_seed), spawn_key=(int(options.subject),))
+            )
+        )
+        subject = SyntheticSubject(
+            traits,
+            op_rng,
+            surface_center=self.geo.surface_center,
+            normal_out=self.geo.normal_out,
+            e_lateral=self.geo.e_lateral,
+            e_vertical=self.geo.e_vertical,
+            wall_depth_m=self.cfg.wall_depth_m,
+            circle_radius_m=self.cfg.circle_diameter_m / 2,
+            rate_hz=self.cfg.sensor_rate_hz,
+        )  # as the flexion study's trial
         self.traits = traits
         self.surface = None
         self.endoscope = None
@@ -489,7 +534,9 @@ class BenchSim:
             from trocar.sim.image_guided.scene import BreathingSurface
 
             self.surface = BreathingSurface.for_bench(self.geo, "breathing")
-            (cam_rng,) = rng.spawn(1)  # after the subject's and the sensors': their streams are those of --surface static
+            (cam_rng,) = rng.spawn(
+                1
+            )  # after the subject's and the sensors': their streams are those of --surface static
             self.endoscope = EndoscopeSystem(self.surface, cam_rng)
         b = DiagramBuilder()
         b.add("servo_rx", ExternalSource(ServoSample(self.p_w0.copy(), -math.inf)))
@@ -502,7 +549,9 @@ class BenchSim:
         else:
             silicone = SiliconeTarget(self.cfg, self.geo)
         b.add("rod", RodAndSensorsSystem(self.cfg, self.geo, silicone, sensor_rng))
-        b.add("subject", OperatorSystem(subject, rate_hz=self.cfg.sensor_rate_hz))  # after the rod: it sees this tick's tip
+        b.add(
+            "subject", OperatorSystem(subject, rate_hz=self.cfg.sensor_rate_hz)
+        )  # after the rod: it sees this tick's tip
         b.add("publish", _Publisher(self))
         b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")
         b.connect("clock.t_tick_s", "wrist.t_tick_s")
@@ -517,8 +566,16 @@ class BenchSim:
         self.diagram = b.build()
         self.executor = RealTimeExecutor(self.diagram, **executor_kwargs)
         self.executor.add_poller(self._fds, self._on_ready)
-        self.counts: dict[str, int] = {"tracker_updates": 0, "servo_accepted": 0, "servo_refused": 0, "ignored": 0,
-                                       "tip_dropped": 0, "wrist_dropped": 0, "rod_not_converged": 0, "frames": 0}
+        self.counts: dict[str, int] = {
+            "tracker_updates": 0,
+            "servo_accepted": 0,
+            "servo_refused": 0,
+            "ignored": 0,
+            "tip_dropped": 0,
+            "wrist_dropped": 0,
+            "rod_not_converged": 0,
+            "frames": 0,
+        }
         self.p_setpoint_world = self.p_w0.copy()
         self._image_matrix = self.endoscope.image_to_tracker_mm() if self.endoscope is not None else None
         server.on_connect_cb = self._on_connect
@@ -539,26 +596,51 @@ class BenchSim:
         g, c = self.geo, self.cfg
         mm = lambda v: [round(1e3 * float(x), 6) for x in v]
         return {
-            "units": "mm", "frame": "Tracker = world (T_world_tracker identity)",
-            "port_mm": mm(g.p_port), "surface_center_mm": mm(g.surface_center), "surface_normal_out": [float(x) for x in g.normal_out],
-            "wall_depth_mm": 1e3 * c.wall_depth_m, "circle_diameter_mm": 1e3 * c.circle_diameter_m,
-            "rod_length_mm": 1e3 * c.rod_length_m, "rod_diameter_mm": 1e3 * c.rod_diameter_m, "EI_n_m2": c.EI,
-            "tip_sensor_offset_mm": 1e3 * c.tip_sensor_offset_m, "wrist_initial_mm": mm(self.p_w0),
-            "tracker_rate_hz": c.sensor_rate_hz, "sensor_model": self.options.sensor_model, "seed": int(self.options.seed),
-            "subject": int(self.options.subject), "devices": DEVICES, "surface": self.options.surface,
-            "breathing": None if self.surface is None else {
-                "respiration_bpm": self.surface.respiration_bpm, "respiration_amp_mm": 1e3 * self.surface.respiration_amp_m,
-                "heart_bpm": self.surface.heart_bpm, "heart_amp_mm": 1e3 * self.surface.heart_amp_m, "bump_sigma_mm": 1e3 * self.surface.bump_sigma_m},
+            "units": "mm",
+            "frame": "Tracker = world (T_world_tracker identity)",
+            "port_mm": mm(g.p_port),
+            "surface_center_mm": mm(g.surface_center),
+            "surface_normal_out": [float(x) for x in g.normal_out],
+            "wall_depth_mm": 1e3 * c.wall_depth_m,
+            "circle_diameter_mm": 1e3 * c.circle_diameter_m,
+            "rod_length_mm": 1e3 * c.rod_length_m,
+            "rod_diameter_mm": 1e3 * c.rod_diameter_m,
+            "EI_n_m2": c.EI,
+            "tip_sensor_offset_mm": 1e3 * c.tip_sensor_offset_m,
+            "wrist_initial_mm": mm(self.p_w0),
+            "tracker_rate_hz": c.sensor_rate_hz,
+            "sensor_model": self.options.sensor_model,
+            "seed": int(self.options.seed),
+            "subject": int(self.options.subject),
+            "devices": DEVICES,
+            "surface": self.options.surface,
+            "breathing": None
+            if self.surface is None
+            else {
+                "respiration_bpm": self.surface.respiration_bpm,
+                "respiration_amp_mm": 1e3 * self.surface.respiration_amp_m,
+                "heart_bpm": self.surface.heart_bpm,
+                "heart_amp_mm": 1e3 * self.surface.heart_amp_m,
+                "bump_sigma_mm": 1e3 * self.surface.bump_sigma_m,
+            },
         }
 
     def _on_connect(self, conn) -> None:
         from trocar.io.igtl import Message, String
 
-        self.server.send(Message(DEVICES["info"], String(json.dumps(self.info())), timestamp_s=time.time(), header_version=2), to=conn)
+        self.server.send(
+            Message(DEVICES["info"], String(json.dumps(self.info())), timestamp_s=time.time(), header_version=2),
+            to=conn,
+        )
         if self.endoscope is not None:
             cal = self.endoscope.calibration()
-            self.server.send(Message(DEVICES["calibration"], String(json.dumps(cal)), timestamp_s=time.time(), header_version=2), to=conn)
-            self.server.send(self._transform(DEVICES["camera"], np.array(cal["T_tracker_left_camera_mm"]), self.executor.t), to=conn)
+            self.server.send(
+                Message(DEVICES["calibration"], String(json.dumps(cal)), timestamp_s=time.time(), header_version=2),
+                to=conn,
+            )
+            self.server.send(
+                self._transform(DEVICES["camera"], np.array(cal["T_tracker_left_camera_mm"]), self.executor.t), to=conn
+            )
 
     def _publish_frames(self, f: StereoFrameSample) -> None:
         from trocar.io.igtl import Image, Message
@@ -567,7 +649,15 @@ class BenchSim:
         ts = self.executor.to_epoch(f.t_capture_s)
         self.counts["frames"] += 1
         for dev, pix in ((DEVICES["left_image"], f.left_image), (DEVICES["right_image"], f.right_image)):
-            self.server.send(Message(dev, Image.from_array(pix, M), timestamp_s=ts, metadata={"FrameNumber": str(f.frame)}, header_version=2))
+            self.server.send(
+                Message(
+                    dev,
+                    Image.from_array(pix, M),
+                    timestamp_s=ts,
+                    metadata={"FrameNumber": str(f.frame)},
+                    header_version=2,
+                )
+            )
 
     def _fds(self):
         return [key.fd for key in self.server._sel.get_map().values()]  # the listener, the clients, the wake-up pair
@@ -591,12 +681,17 @@ class BenchSim:
             if status != "OK" or not self.reachable(p):
                 self.counts["servo_refused"] += 1
                 if self.counts["servo_refused"] in (1, 10, 100) or self.counts["servo_refused"] % 1000 == 0:
-                    self.server.log_event("servo_refused", f"{rec.peer}: status {status}, translation {np.round(p * 1e3, 3).tolist()} mm "
-                                                           f"({self.counts['servo_refused']} refused so far)")
+                    self.server.log_event(
+                        "servo_refused",
+                        f"{rec.peer}: status {status}, translation {np.round(p * 1e3, 3).tolist()} mm "
+                        f"({self.counts['servo_refused']} refused so far)",
+                    )
                 continue
             self.counts["servo_accepted"] += 1
             self.p_setpoint_world = p
-            self.executor.inject("servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns)))  # each command on its own
+            self.executor.inject(
+                "servo_rx", t, ServoSample(p, self.executor.to_time(rec.rx_ns))
+            )  # each command on its own
 
     def reachable(self, p_wrist_world) -> bool:
         """A ``servo_cp`` the bench accepts: finite, within ``workspace_m`` of the nominal wrist, and with the
@@ -604,7 +699,11 @@ class BenchSim:
         bench's software limits (assumption). Beyond the bottom the rod would be driven into a rigid wall
         and buckle (the rod's solve stops converging there)."""
         p = np.asarray(p_wrist_world, dtype=float)
-        if p.shape != (3,) or not np.isfinite(p).all() or float(np.linalg.norm(p - self.geo.p_wrist_nominal)) > self.options.workspace_m:
+        if (
+            p.shape != (3,)
+            or not np.isfinite(p).all()
+            or float(np.linalg.norm(p - self.geo.p_wrist_nominal)) > self.options.workspace_m
+        ):
             return False
         if float(np.linalg.norm(self.geo.p_port - p)) >= self.cfg.rod_length_m:
             return False
@@ -613,7 +712,13 @@ class BenchSim:
     def _transform(self, device: str, T_mm: np.ndarray, t_meas_s: float, status: str = "OK"):
         from trocar.io.igtl import Message, Transform
 
-        return Message(device, Transform(T_mm), timestamp_s=self.executor.to_epoch(t_meas_s), metadata={"TransformStatus": status}, header_version=2)
+        return Message(
+            device,
+            Transform(T_mm),
+            timestamp_s=self.executor.to_epoch(t_meas_s),
+            metadata={"TransformStatus": status},
+            header_version=2,
+        )
 
     def _publish(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
         o, send = self.options, self.server.send
@@ -624,10 +729,22 @@ class BenchSim:
         if _in(o.drop_tip, t) or not tip_ok:
             self.counts["tip_dropped"] += 1
             if o.drop_style == "status" or not tip_ok:
-                send(self._transform(DEVICES["tip"], np.eye(4), s.t_tip_s if math.isfinite(s.t_tip_s) else t, "MISSING"))
+                send(
+                    self._transform(DEVICES["tip"], np.eye(4), s.t_tip_s if math.isfinite(s.t_tip_s) else t, "MISSING")
+                )
         else:
-            send(self._transform(DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), s.t_tip_s))
-        send(self._transform(DEVICES["wrist_sensor"], pose_from_direction(1e3 * s.p_wrist_world, s.wrist_direction_world), s.t_wrist_s))
+            send(
+                self._transform(
+                    DEVICES["tip"], pose_from_direction(1e3 * s.p_tip_world, s.tip_direction_world), s.t_tip_s
+                )
+            )
+        send(
+            self._transform(
+                DEVICES["wrist_sensor"],
+                pose_from_direction(1e3 * s.p_wrist_world, s.wrist_direction_world),
+                s.t_wrist_s,
+            )
+        )
         if _in(o.drop_wrist, t):
             self.counts["wrist_dropped"] += 1
             if o.drop_style == "status":

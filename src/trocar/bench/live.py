@@ -58,8 +58,21 @@ from trocar.geometry import (
 from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
 from trocar.system._robot_values import OperatingState, RobotError
 
-__all__ = ["DEFAULT_DEVICES", "EXIT_FAULT", "EXIT_OK", "LiveGeometry", "LiveLoop", "LiveOptions", "LiveSample", "OpenCVStereoCamera", "RateLimitedLog",
-           "StereoCalibration", "SurfaceFeed", "load_registration", "parse_camera"]
+__all__ = [
+    "DEFAULT_DEVICES",
+    "EXIT_FAULT",
+    "EXIT_OK",
+    "LiveGeometry",
+    "LiveLoop",
+    "LiveOptions",
+    "LiveSample",
+    "OpenCVStereoCamera",
+    "RateLimitedLog",
+    "StereoCalibration",
+    "SurfaceFeed",
+    "load_registration",
+    "parse_camera",
+]
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
@@ -149,12 +162,16 @@ class LiveGeometry:
         try:
             n = R @ check_unit_vector(_get(info, "surface_normal_out", what), f"{what} surface_normal_out", atol=1e-4)
             wrist = info.get("wrist_initial_mm")
-            return cls(point("port_mm"), point("surface_center_mm"), n,
-                       check_positive(_get(info, "wall_depth_mm", what), f"{what} wall_depth_mm") * 1e-3,
-                       check_positive(_get(info, "rod_length_mm", what), f"{what} rod_length_mm") * 1e-3,
-                       check_positive(_get(info, "EI_n_m2", what), f"{what} EI_n_m2"),
-                       check_positive(_get(info, "tracker_rate_hz", what), f"{what} tracker_rate_hz"),
-                       None if wrist is None else point("wrist_initial_mm"))
+            return cls(
+                point("port_mm"),
+                point("surface_center_mm"),
+                n,
+                check_positive(_get(info, "wall_depth_mm", what), f"{what} wall_depth_mm") * 1e-3,
+                check_positive(_get(info, "rod_length_mm", what), f"{what} rod_length_mm") * 1e-3,
+                check_positive(_get(info, "EI_n_m2", what), f"{what} EI_n_m2"),
+                check_positive(_get(info, "tracker_rate_hz", what), f"{what} tracker_rate_hz"),
+                None if wrist is None else point("wrist_initial_mm"),
+            )
         except (TypeError, AttributeError) as exc:
             raise ValidationError(f"Expected {what} to be a JSON object of the bench's geometry, got: {exc}") from None
 
@@ -164,7 +181,9 @@ class LiveGeometry:
         try:
             info = json.loads(p.read_text())
         except (OSError, ValueError) as exc:
-            raise ValidationError(f"Expected --geometry {str(p)!r} to be a JSON file of the bench's geometry, got: {exc}") from None
+            raise ValidationError(
+                f"Expected --geometry {str(p)!r} to be a JSON file of the bench's geometry, got: {exc}"
+            ) from None
         return cls.from_info(info, T_world_tracker, f"--geometry {p.name}")
 
     def depth_beyond_wall_m(self, p_world) -> float:
@@ -173,9 +192,16 @@ class LiveGeometry:
 
     def scene(self) -> dict:
         p_wall = self.surface_center_world - self.wall_depth_m * self.normal_out_world
-        return {"p_port_world": self.p_port_world.tolist(), "surface_center_world": self.surface_center_world.tolist(),
-                "normal_out_world": self.normal_out_world.tolist(), "wall_depth_m": self.wall_depth_m, "p_wall_world": p_wall.tolist(),
-                "rod_length_m": self.rod_length_m, "EI_n_m2": self.EI_n_m2, "rate_hz": self.tracker_rate_hz}
+        return {
+            "p_port_world": self.p_port_world.tolist(),
+            "surface_center_world": self.surface_center_world.tolist(),
+            "normal_out_world": self.normal_out_world.tolist(),
+            "wall_depth_m": self.wall_depth_m,
+            "p_wall_world": p_wall.tolist(),
+            "rod_length_m": self.rod_length_m,
+            "EI_n_m2": self.EI_n_m2,
+            "rate_hz": self.tracker_rate_hz,
+        }
 
 
 def _get(info: dict, key: str, what: str):
@@ -218,12 +244,20 @@ class StereoCalibration:
         if not isinstance(data, dict):
             raise ValidationError(f"Expected {what} to be a JSON object, got {type(data).__name__}")
         try:
-            cam = StereoCamera(f_px=check_positive(_get(data, "f_px", what), f"{what} f_px"),
-                               cx_px=float(_get(data, "cx_px", what)), cy_px=float(_get(data, "cy_px", what)),
-                               baseline_m=1e-3 * check_positive(_get(data, "baseline_mm", what), f"{what} baseline_mm"),
-                               width=int(_get(data, "width", what)), height=int(_get(data, "height", what)),
-                               cx_right_px=None if data.get("cx_right_px") is None else float(data["cx_right_px"]))
-            T = check_transform(np.asarray(_get(data, "T_tracker_left_camera_mm", what), dtype=float), f"{what} T_tracker_left_camera_mm", atol=1e-5)
+            cam = StereoCamera(
+                f_px=check_positive(_get(data, "f_px", what), f"{what} f_px"),
+                cx_px=float(_get(data, "cx_px", what)),
+                cy_px=float(_get(data, "cy_px", what)),
+                baseline_m=1e-3 * check_positive(_get(data, "baseline_mm", what), f"{what} baseline_mm"),
+                width=int(_get(data, "width", what)),
+                height=int(_get(data, "height", what)),
+                cx_right_px=None if data.get("cx_right_px") is None else float(data["cx_right_px"]),
+            )
+            T = check_transform(
+                np.asarray(_get(data, "T_tracker_left_camera_mm", what), dtype=float),
+                f"{what} T_tracker_left_camera_mm",
+                atol=1e-5,
+            )
             wd = 1e-3 * check_positive(data.get("working_distance_mm", 100.0), f"{what} working_distance_mm")
         except (TypeError, ValueError) as exc:
             if isinstance(exc, ValidationError):
@@ -243,11 +277,15 @@ class StereoCalibration:
         try:
             data = json.loads(p.read_text())
         except (OSError, ValueError) as exc:
-            raise ValidationError(f"Expected --camera-calibration {str(p)!r} to be a JSON file of the stereo calibration, got: {exc}") from None
+            raise ValidationError(
+                f"Expected --camera-calibration {str(p)!r} to be a JSON file of the stereo calibration, got: {exc}"
+            ) from None
         return cls.from_json(data, T_world_tracker, f"--camera-calibration {p.name}")
 
     def with_pose_mm(self, T_tracker_camera_mm, T_world_tracker=None) -> StereoCalibration:
-        return StereoCalibration(self.camera, self._world_pose(T_tracker_camera_mm, T_world_tracker), self.working_distance_m)
+        return StereoCalibration(
+            self.camera, self._world_pose(T_tracker_camera_mm, T_world_tracker), self.working_distance_m
+        )
 
     def make_tracker(self):
         """The surface tracker of the image-guided bench (``trocar.sim.image_guided.scene``): a square ROI of
@@ -260,7 +298,9 @@ class StereoCalibration:
         d_nom = -cam.f_px * cam.baseline_m / self.working_distance_m
         return SurfaceTracker(roi, knots=(6, 6), disparity_range=(d_nom - 8.0, d_nom + 8.0), levels=2)
 
-    def points_near(self, disparity_roi_px: np.ndarray, roi, p_world, half_width_m: float = 0.005, count: int = 5) -> np.ndarray:
+    def points_near(
+        self, disparity_roi_px: np.ndarray, roi, p_world, half_width_m: float = 0.005, count: int = 5
+    ) -> np.ndarray:
         """Tracked points (N x 3, m, world) on a ``count x count`` pixel grid spanning ``+-half_width_m`` around
         ``p_world``'s image (clipped to the ROI; NaN disparities dropped), as the image-guided bench's patch."""
         cam = self.camera
@@ -297,8 +337,17 @@ class SurfaceFeed:
         self.T_world_tracker = T_world_tracker
         self.calibration = None
         self.system = None
-        self.counts = {"left": 0, "right": 0, "pairs": 0, "pairs_dropped": 0, "unmatched": 0, "updates": 0, "lost": 0,
-                       "bad_image": 0, "calibrations": 0}
+        self.counts = {
+            "left": 0,
+            "right": 0,
+            "pairs": 0,
+            "pairs_dropped": 0,
+            "unmatched": 0,
+            "updates": 0,
+            "lost": 0,
+            "bad_image": 0,
+            "calibrations": 0,
+        }
         self.update_ms: list[float] = []
         self._half: dict[str, dict] = {"left": {}, "right": {}}
         self._pair = None  # (t_capture_s, left, right), newest complete
@@ -331,7 +380,9 @@ class SurfaceFeed:
         if a.ndim != 2 or not math.isfinite(t_capture_s):
             self.counts["bad_image"] += 1
             return
-        a = np.array(a, order="C")  # a copy: IMAGE pixels are a read-only view of the received body (and one kernel layout)
+        a = np.array(
+            a, order="C"
+        )  # a copy: IMAGE pixels are a read-only view of the received body (and one kernel layout)
         self.counts[side] += 1
         other = self._half["right" if side == "left" else "left"]
         if key in other:
@@ -363,7 +414,10 @@ class SurfaceFeed:
         if self.pending():
             t_cap, left, right = self._pair
             self._pair = None
-            if left.shape != right.shape or left.shape != (self.calibration.camera.height, self.calibration.camera.width):
+            if left.shape != right.shape or left.shape != (
+                self.calibration.camera.height,
+                self.calibration.camera.width,
+            ):
                 self.counts["bad_image"] += 1
                 return self.patch
             t0 = time.perf_counter()
@@ -386,9 +440,14 @@ class SurfaceFeed:
 
     def stats(self) -> dict:
         ms = np.array(self.update_ms)
-        return dict(self.counts, update_ms={"median": float(np.median(ms)) if ms.size else None,
-                                            "p99": float(np.percentile(ms, 99)) if ms.size else None,
-                                            "max": float(ms.max()) if ms.size else None})
+        return dict(
+            self.counts,
+            update_ms={
+                "median": float(np.median(ms)) if ms.size else None,
+                "p99": float(np.percentile(ms, 99)) if ms.size else None,
+                "max": float(ms.max()) if ms.size else None,
+            },
+        )
 
 
 class OpenCVStereoCamera:
@@ -407,7 +466,9 @@ class OpenCVStereoCamera:
         self.index = int(index)
         self.cap = cv2.VideoCapture(self.index)
         if not self.cap.isOpened():
-            raise ValidationError(f"Expected --camera opencv:{self.index} to be an OpenCV camera that opens, got none at index {self.index}")
+            raise ValidationError(
+                f"Expected --camera opencv:{self.index} to be an OpenCV camera that opens, got none at index {self.index}"
+            )
         self.frames = 0
         self.failed = 0
         self._lock = threading.Lock()
@@ -479,8 +540,20 @@ class LiveSample(Record):
 
     @classmethod
     def none(cls, p_wrist_world, p_master_world) -> LiveSample:
-        return cls(-math.inf, None, None, -math.inf, "NONE", np.asarray(p_wrist_world, float), -math.inf, None,
-                   np.asarray(p_master_world, float), _NAN3, (-math.inf,), _empty_patch())
+        return cls(
+            -math.inf,
+            None,
+            None,
+            -math.inf,
+            "NONE",
+            np.asarray(p_wrist_world, float),
+            -math.inf,
+            None,
+            np.asarray(p_master_world, float),
+            _NAN3,
+            (-math.inf,),
+            _empty_patch(),
+        )
 
 
 @dataclass(frozen=True)
@@ -610,8 +683,17 @@ class LiveLoop:
         The scene to 3D Slicer.
     """
 
-    def __init__(self, tracker, robot, geometry: LiveGeometry, options: LiveOptions | None = None, *, master=None,
-                 publisher=None, stream=None):
+    def __init__(
+        self,
+        tracker,
+        robot,
+        geometry: LiveGeometry,
+        options: LiveOptions | None = None,
+        *,
+        master=None,
+        publisher=None,
+        stream=None,
+    ):
         from trocar.control import ForbiddenRegionSystem
         from trocar.control.flexion import VARIANTS, controller_for_variant
         from trocar.control.forbidden_region import ForbiddenRegionFixture
@@ -634,7 +716,9 @@ class LiveLoop:
         self._sources = {k: mk(k, tracker) for k in ("tip", "wrist_sensor", "truth")}
         self._sources["master"] = mk("master", master if master is not None else tracker)
         p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
-        self.fixture = ForbiddenRegionFixture.below_surface(geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m)
+        self.fixture = ForbiddenRegionFixture.below_surface(
+            geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m
+        )
         b = DiagramBuilder()
         b.add("sample", ExternalSource(LiveSample.none(p_w0, geometry.surface_center_world)))
         self.surface_feed = None
@@ -643,16 +727,37 @@ class LiveLoop:
             from trocar.control.tracked_surface import TrackedSurfaceFixture
 
             self.surface_feed = SurfaceFeed(options.camera_calibration, T)
-            tracked = TrackedSurfaceFixture(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
-                                            conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)
+            tracked = TrackedSurfaceFixture(
+                geometry.surface_center_world,
+                geometry.normal_out_world,
+                depth_m=geometry.wall_depth_m,
+                conservative_margin_m=options.conservative_margin_m,
+                max_age_s=options.max_surface_age_s,
+            )
             b.add("fixture", TrackedSurfaceSystem(tracked))
             b.connect("sample.surface", "fixture.surface")
         else:
             b.add("fixture", ForbiddenRegionSystem(self.fixture))
-        b.add("controller", controller_for_variant(options.controller, geometry.rod_length_m, geometry.EI_n_m2, gain=options.gain,
-                                                   max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s))
-        b.add("safety", SafetyMonitor(p_w0, max_sample_age_s=options.watchdog_s, tracking_error_limit_m=options.tracking_error_limit_m,
-                                      max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5))
+        b.add(
+            "controller",
+            controller_for_variant(
+                options.controller,
+                geometry.rod_length_m,
+                geometry.EI_n_m2,
+                gain=options.gain,
+                max_wrist_step_m=options.max_wrist_step_m,
+                max_sample_age_s=options.watchdog_s,
+            ),
+        )
+        b.add(
+            "safety",
+            SafetyMonitor(
+                p_w0,
+                max_sample_age_s=options.watchdog_s,
+                tracking_error_limit_m=options.tracking_error_limit_m,
+                max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5,
+            ),
+        )
         b.add("command", _CommandSink(self))
         b.add("record", _RecordSink(self))
         b.add("heartbeat", _Heartbeat(options.heartbeat_hz))
@@ -732,7 +837,11 @@ class LiveLoop:
         feed = self.surface_feed
         for c in self._clients():
             c.pump(0.0)
-            keys = ("master",) if c is self.master else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
+            keys = (
+                ("master",)
+                if c is self.master
+                else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
+            )
             by_device = {self._sources[k].device: k for k in keys}
             for rec in c.drain():
                 self._last_tracker_rx = t
@@ -780,13 +889,23 @@ class LiveLoop:
             t_cap = min(t_rx, t_send + off) if (off is not None and t_send > 0) else t_rx
             key = msg.metadata.get("FrameNumber") or round(t_send, 6)
             feed.offer(images[name], key, self._exec_time(t_cap), msg.content.pixels)
-        elif name == dev.get("calibration", "CameraCalibration") and isinstance(msg.content, String) and self.options.camera_calibration is None:
+        elif (
+            name == dev.get("calibration", "CameraCalibration")
+            and isinstance(msg.content, String)
+            and self.options.camera_calibration is None
+        ):
             try:
-                feed.set_calibration(StereoCalibration.from_json(json.loads(msg.content.text), self.options.T_world_tracker, name))
+                feed.set_calibration(
+                    StereoCalibration.from_json(json.loads(msg.content.text), self.options.T_world_tracker, name)
+                )
             except (ValueError, ValidationError) as exc:
                 feed.counts["bad_calibration"] = feed.counts.get("bad_calibration", 0) + 1
                 self._say(f"{name} refused: {exc}")
-        elif name == dev.get("camera", "LeftCameraToTracker") and isinstance(msg.content, Transform) and self.options.camera_calibration is None:
+        elif (
+            name == dev.get("camera", "LeftCameraToTracker")
+            and isinstance(msg.content, Transform)
+            and self.options.camera_calibration is None
+        ):
             feed.set_pose_mm(np.asarray(msg.content.matrix, dtype=float))
 
     def offer_connect_messages(self, records) -> None:
@@ -830,7 +949,8 @@ class LiveLoop:
             tip.T_world_tool[:3, 2].copy() if tip_ok else None,
             self._exec_time(tip.t_s) if tip is not None else -math.inf,
             tip.status if tip is not None else "NONE",
-            p_wrist, t_wrist,
+            p_wrist,
+            t_wrist,
             ws.T_world_tool[:3, 2].copy() if ws is not None else None,
             master.p_m,
             truth.p_m if truth is not None else _NAN3,
@@ -871,9 +991,28 @@ class LiveLoop:
         if c.fallback:
             self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
         p_tip = s.p_tip_world if s.p_tip_world is not None else _NAN3
-        self.rows.append((t, s.t_rx_s, s.t_tip_s, s.t_wrist_s, s.p_tip_true_world, p_tip, reg.p_tip_adjusted_world, s.p_master_world,
-                          s.p_wrist_world, c.p_wrist_desired_world, so.p_wrist_setpoint_world, c.fallback, so.state.value, so.event,
-                          bool(c.hold), s.tip_status, self.latency_ms[-1] if self.latency_ms else math.nan, bool(reg.conservative)))
+        self.rows.append(
+            (
+                t,
+                s.t_rx_s,
+                s.t_tip_s,
+                s.t_wrist_s,
+                s.p_tip_true_world,
+                p_tip,
+                reg.p_tip_adjusted_world,
+                s.p_master_world,
+                s.p_wrist_world,
+                c.p_wrist_desired_world,
+                so.p_wrist_setpoint_world,
+                c.fallback,
+                so.state.value,
+                so.event,
+                bool(c.hold),
+                s.tip_status,
+                self.latency_ms[-1] if self.latency_ms else math.nan,
+                bool(reg.conservative),
+            )
+        )
         if self.surface_feed is not None:
             self.conservative_updates += int(reg.conservative)
             if self._was_conservative and not reg.conservative:
@@ -881,9 +1020,15 @@ class LiveLoop:
             self._was_conservative = bool(reg.conservative)
         if self.publisher is not None:
             try:
-                self.publisher.publish(p_tip_world=p_tip if s.p_tip_world is not None else None, tip_direction=s.tip_direction_world,
-                                       p_tip_desired_world=reg.p_tip_adjusted_world, p_wrist_world=s.p_wrist_world,
-                                       wall=self._wall_plane(), state=so.state.value, fallback=c.fallback or None)
+                self.publisher.publish(
+                    p_tip_world=p_tip if s.p_tip_world is not None else None,
+                    tip_direction=s.tip_direction_world,
+                    p_tip_desired_world=reg.p_tip_adjusted_world,
+                    p_wrist_world=s.p_wrist_world,
+                    wall=self._wall_plane(),
+                    state=so.state.value,
+                    fallback=c.fallback or None,
+                )
             except Exception as exc:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
                 self.publish_errors += 1
                 if self.publish_errors == 1:  # said once, counted in the summary
@@ -962,8 +1107,10 @@ class LiveLoop:
         if self.surface_feed is not None:
             c = self.surface_feed.counts
             surf = f"  surface {c['updates']} ({c['lost']} lost){' CONSERVATIVE' if self._was_conservative else ''}"
-        self._say(f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
-                  f"robot {self.robot._state.value}  fallbacks {fb}{surf}")
+        self._say(
+            f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
+            f"robot {self.robot._state.value}  fallbacks {fb}{surf}"
+        )
 
     # ------------------------------------------------------------------ run
     def warm_up(self) -> dict:
@@ -976,11 +1123,17 @@ class LiveLoop:
         from trocar.instruments._flexible import beam_slope
         from trocar.io.igtl import Message, Transform, decode, encode
 
-        decode(encode(Message("WarmUp", Transform(np.eye(4)), header_version=2, metadata={"TransformStatus": "OK"})))  # the codec's kernels
+        decode(
+            encode(Message("WarmUp", Transform(np.eye(4)), header_version=2, metadata={"TransformStatus": "OK"}))
+        )  # the codec's kernels
         if self.surface_feed is not None:
             self._warm_up_surface()
         g = self.geo
-        p_w = g.p_wrist_initial_world if g.p_wrist_initial_world is not None else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
+        p_w = (
+            g.p_wrist_initial_world
+            if g.p_wrist_initial_world is not None
+            else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
+        )
         a = float(np.linalg.norm(g.p_port_world - p_w))
         if not 0.0 < a < g.rod_length_m:
             return {}
@@ -996,7 +1149,12 @@ class LiveLoop:
             t_w = (ex + s0 * ey) / math.hypot(1.0, s0)
             t_t = (ex + sL * ey) / math.hypot(1.0, sL)
             p_t = p_w + g.rod_length_m * ex
-            out = ctrl.step(1e-3 * k, TipControllerInputs(p_t + 1e-3 * ex, p_w, t_w, g.p_port_world, p_t + 1e-6 * k * ey, t_t, 1e-3 * k, 1e-3 * k))
+            out = ctrl.step(
+                1e-3 * k,
+                TipControllerInputs(
+                    p_t + 1e-3 * ex, p_w, t_w, g.p_port_world, p_t + 1e-6 * k * ey, t_t, 1e-3 * k, 1e-3 * k
+                ),
+            )
             seen[out.fallback or "none"] = seen.get(out.fallback or "none", 0) + 1
             ctrl.reset()
         return seen
@@ -1008,7 +1166,9 @@ class LiveLoop:
         from trocar.io.igtl import Image, Message, decode, encode
         from trocar.perception import SurfaceTracker
 
-        tex = np.random.default_rng(0).integers(0, 256, (120, 200)).astype(np.uint8)  # a fixed pattern, not a trial's draw
+        tex = (
+            np.random.default_rng(0).integers(0, 256, (120, 200)).astype(np.uint8)
+        )  # a fixed pattern, not a trial's draw
         # a fronto-parallel plane at 24 px disparity (right = left shifted); C-contiguous and writable as SurfaceFeed
         # hands them over (numba compiles one kernel per array layout: a view here would warm up the wrong one)
         left, right = np.ascontiguousarray(tex[:, 24:184]), np.ascontiguousarray(tex[:, :160])
@@ -1049,7 +1209,11 @@ class LiveLoop:
             self.robot.disable()
         sr = self.executor.stop_reason
         if self.reason is None:
-            self.reason = {"duration": "duration", "SIGINT": "interrupted (SIGINT)", "SIGTERM": "terminated (SIGTERM)"}.get(sr, str(sr))
+            self.reason = {
+                "duration": "duration",
+                "SIGINT": "interrupted (SIGINT)",
+                "SIGTERM": "terminated (SIGTERM)",
+            }.get(sr, str(sr))
             self.exit_code = {"SIGINT": EXIT_SIGINT, "SIGTERM": EXIT_SIGTERM}.get(sr, EXIT_OK)
         return self.exit_code
 
@@ -1058,20 +1222,45 @@ class LiveLoop:
         """The per-tick table (one row per outer-loop update), with the flexion study's column names."""
         from trocar.runner import Trace
 
-        names = ("t_s", "t_rx_s", "t_tip_sample_s", "t_wrist_sample_s", "p_tip_true_world", "p_tip_measured_world",
-                 "p_tip_desired_world", "p_master_world", "p_wrist_measured_world", "p_wrist_desired_world", "p_wrist_setpoint_world",
-                 "fallback", "safety_state", "safety_event", "hold", "tip_status", "latency_ms", "conservative")
+        names = (
+            "t_s",
+            "t_rx_s",
+            "t_tip_sample_s",
+            "t_wrist_sample_s",
+            "p_tip_true_world",
+            "p_tip_measured_world",
+            "p_tip_desired_world",
+            "p_master_world",
+            "p_wrist_measured_world",
+            "p_wrist_desired_world",
+            "p_wrist_setpoint_world",
+            "fallback",
+            "safety_state",
+            "safety_event",
+            "hold",
+            "tip_status",
+            "latency_ms",
+            "conservative",
+        )
         cols: dict[str, Any] = {}
         for k, name in enumerate(names):
             vals = [r[k] for r in self.rows]
             if name.startswith("p_"):
                 cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
             else:
-                cols[name] = np.array(vals, dtype=str if name in ("fallback", "safety_state", "safety_event", "tip_status") else
-                                      (bool if name in ("hold", "conservative") else float))
+                cols[name] = np.array(
+                    vals,
+                    dtype=str
+                    if name in ("fallback", "safety_state", "safety_event", "tip_status")
+                    else (bool if name in ("hold", "conservative") else float),
+                )
         p_true = cols["p_tip_true_world"]
-        cols["depth_beyond_wall_m"] = np.array([self.geo.depth_beyond_wall_m(p) for p in p_true]) if len(p_true) else np.zeros(0)
-        cols["tip_valid"] = np.isfinite(cols["p_tip_measured_world"]).all(axis=1) if len(p_true) else np.zeros(0, dtype=bool)
+        cols["depth_beyond_wall_m"] = (
+            np.array([self.geo.depth_beyond_wall_m(p) for p in p_true]) if len(p_true) else np.zeros(0)
+        )
+        cols["tip_valid"] = (
+            np.isfinite(cols["p_tip_measured_world"]).all(axis=1) if len(p_true) else np.zeros(0, dtype=bool)
+        )
         return Trace.from_arrays(dict(self.geo.scene(), controller=self.options.controller), cols)
 
     def summary(self) -> dict:
@@ -1099,26 +1288,42 @@ class LiveLoop:
             "robot_state_final": self.robot._state.value,
             "robot_fault_reason": self.robot.fault_reason,
             "fault_monotonic_s": self.fault_t_monotonic_s,
-            "last_fault_reason": self.last_fault_reason if self.reason is None or not self.reason.startswith("fault") else self.reason[7:],
+            "last_fault_reason": self.last_fault_reason
+            if self.reason is None or not self.reason.startswith("fault")
+            else self.reason[7:],
             "fault_acknowledged": self.fault_acknowledged,
-            "latency_rx_to_servo_ms": {"median": float(np.median(lat)) if lat.size else None,
-                                       "p99": float(np.percentile(lat, 99)) if lat.size else None,
-                                       "max": float(lat.max()) if lat.size else None, "n": int(lat.size)},
+            "latency_rx_to_servo_ms": {
+                "median": float(np.median(lat)) if lat.size else None,
+                "p99": float(np.percentile(lat, 99)) if lat.size else None,
+                "max": float(lat.max()) if lat.size else None,
+                "n": int(lat.size),
+            },
             "truth_available": bool(finite.any()),
             "igtl_tracker": {k: int(v) for k, v in self.tracker.stats.items()},
-            "publish": None if self.publisher is None else {"sent": int(self.publisher.sent), "errors": self.publish_errors,
-                                                            "dropped": int(self.publisher.dropped)},
+            "publish": None
+            if self.publisher is None
+            else {
+                "sent": int(self.publisher.sent),
+                "errors": self.publish_errors,
+                "dropped": int(self.publisher.dropped),
+            },
         }
         if self.surface_feed is not None:
-            out["surface"] = dict(self.surface_feed.stats(), conservative_updates=self.conservative_updates,
-                                  conservative_exits=self.conservative_exits,
-                                  conservative_final=bool(c["conservative"][-1]) if n else None)
+            out["surface"] = dict(
+                self.surface_feed.stats(),
+                conservative_updates=self.conservative_updates,
+                conservative_exits=self.conservative_exits,
+                conservative_final=bool(c["conservative"][-1]) if n else None,
+            )
         if finite.any():
             dd = d[finite]
-            out["incursion"] = {"max_depth_mm": 1e3 * max(float(dd.max()), 0.0), "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
-                                "samples": int(dd.size),
-                                # the true tip against the bench's fixed (nominal) wall: with a moving surface (bench-sim
-                                # --surface breathing) the tracked wall moves with the tissue, and this is not the incursion
-                                # beneath the moving tissue (live does not know the true surface)
-                                "wall": "nominal"}
+            out["incursion"] = {
+                "max_depth_mm": 1e3 * max(float(dd.max()), 0.0),
+                "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
+                "samples": int(dd.size),
+                # the true tip against the bench's fixed (nominal) wall: with a moving surface (bench-sim
+                # --surface breathing) the tracked wall moves with the tissue, and this is not the incursion
+                # beneath the moving tissue (live does not know the true surface)
+                "wall": "nominal",
+            }
         return out

@@ -141,8 +141,9 @@ def _profile(u, y, sums, cands, sign):
     return sse, s, a, b, n - m, m
 
 
-def fit_hinge(u, y, *, sign: int = 1, min_before: int = 3, min_after: int = 2, refine: int = 16,
-              polish: bool = True) -> HingeFit | None:
+def fit_hinge(
+    u, y, *, sign: int = 1, min_before: int = 3, min_after: int = 2, refine: int = 16, polish: bool = True
+) -> HingeFit | None:
     """Profile least-squares fit of a continuous hinge with a sloped free line.
 
     Parameters
@@ -181,12 +182,22 @@ def fit_hinge(u, y, *, sign: int = 1, min_before: int = 3, min_after: int = 2, r
         return np.concatenate([np.cumsum(x[::-1])[::-1], [0.0]])
 
     S0 = np.arange(n, -1, -1, dtype=float)
-    sums = (float(n), su2, float(y.sum()), float(uc @ y), float(y @ y), S0, suffix(uc), suffix(uc * uc),
-            suffix(y), suffix(uc * y))
+    sums = (
+        float(n),
+        su2,
+        float(y.sum()),
+        float(uc @ y),
+        float(y @ y),
+        S0,
+        suffix(uc),
+        suffix(uc * uc),
+        suffix(y),
+        suffix(uc * y),
+    )
     lo, hi = min_before - 1, n - min_after - 1
     if hi < lo:
         return None
-    cands = uc[lo:hi + 1]
+    cands = uc[lo : hi + 1]
     sse, *_ = _profile(uc, y, sums, cands, sign)
     if not np.isfinite(sse).any():
         return None
@@ -315,25 +326,56 @@ class LogAnalysis:
 
     def table(self) -> list[dict[str, Any]]:
         """One row per contact: the per-wall diagnostics."""
-        return [{"sweep": c.sweep, "wall": "+" if c.direction > 0 else "-", "onset_deg": c.onset_deg,
-                 "onset_sd_deg": c.onset_sd_deg, "contact_deg": c.contact_deg, "baseline_a": c.baseline_level_a,
-                 "baseline_slope_a_per_deg": c.baseline_slope_a_per_deg, "rise_slope_a_per_deg": c.rise_slope_a_per_deg,
-                 "residual_a": c.residual_a, "free_samples": c.free_samples, "rise_samples": c.rise_samples,
-                 "speed_deg_s": c.speed_deg_s} for c in self.contacts]
+        return [
+            {
+                "sweep": c.sweep,
+                "wall": "+" if c.direction > 0 else "-",
+                "onset_deg": c.onset_deg,
+                "onset_sd_deg": c.onset_sd_deg,
+                "contact_deg": c.contact_deg,
+                "baseline_a": c.baseline_level_a,
+                "baseline_slope_a_per_deg": c.baseline_slope_a_per_deg,
+                "rise_slope_a_per_deg": c.rise_slope_a_per_deg,
+                "residual_a": c.residual_a,
+                "free_samples": c.free_samples,
+                "rise_samples": c.rise_samples,
+                "speed_deg_s": c.speed_deg_s,
+            }
+            for c in self.contacts
+        ]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no sample arrays)."""
-        return {"home_deg": self.home_deg, "home_sd_deg": self.home_sd_deg,
-                "home_uncertainty_deg": self.home_uncertainty_deg, "coverage_factor": self.coverage_factor,
-                "walls_deg": list(self.walls_deg), "walls_sd_deg": list(self.walls_sd_deg),
-                "pair_homes_deg": list(self.pair_homes_deg), "wall_spread_deg": list(self.wall_spread_deg),
-                "lag_deg": None if self.lag_deg is None else list(self.lag_deg), "lag_note": self.lag_note,
-                "current_sign": self.current_sign, "home_sd_noise_deg": self.home_sd_noise_deg,
-                "target_accuracy_deg": self.target_accuracy_deg, "identified": self.identified,
-                "identified_note": self.identified_note, "contacts": self.table(),
-                "sweeps": [{"index": s.index, "direction": s.direction, "start": s.start, "end": s.end,
-                            "speed_deg_s": s.speed_deg_s, "travel_deg": s.travel_deg, "status": s.status}
-                           for s in self.sweeps]}
+        return {
+            "home_deg": self.home_deg,
+            "home_sd_deg": self.home_sd_deg,
+            "home_uncertainty_deg": self.home_uncertainty_deg,
+            "coverage_factor": self.coverage_factor,
+            "walls_deg": list(self.walls_deg),
+            "walls_sd_deg": list(self.walls_sd_deg),
+            "pair_homes_deg": list(self.pair_homes_deg),
+            "wall_spread_deg": list(self.wall_spread_deg),
+            "lag_deg": None if self.lag_deg is None else list(self.lag_deg),
+            "lag_note": self.lag_note,
+            "current_sign": self.current_sign,
+            "home_sd_noise_deg": self.home_sd_noise_deg,
+            "target_accuracy_deg": self.target_accuracy_deg,
+            "identified": self.identified,
+            "identified_note": self.identified_note,
+            "contacts": self.table(),
+            "sweeps": [
+                {
+                    "index": s.index,
+                    "direction": s.direction,
+                    "start": s.start,
+                    "end": s.end,
+                    "speed_deg_s": s.speed_deg_s,
+                    "travel_deg": s.travel_deg,
+                    "status": s.status,
+                }
+                for s in self.sweeps
+            ],
+        }
 
 
 # ---------------------------------------------------------------------------------- decoding
@@ -366,8 +408,13 @@ def _split(samples) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarr
         g = _column(samples, ("goal_position", "goal"))
         if p is None or i is None:
             raise ValidationError(f"Expected samples with position and current columns, got {sorted(samples)}")
-        return (None if t is None else _as_array(t, "time_s"), _as_array(p, "position"), _as_array(i, "current"),
-                None if g is None else _as_array(g, "goal_position"), False)
+        return (
+            None if t is None else _as_array(t, "time_s"),
+            _as_array(p, "position"),
+            _as_array(i, "current"),
+            None if g is None else _as_array(g, "goal_position"),
+            False,
+        )
     seq = list(samples) if not isinstance(samples, np.ndarray) else samples
     if len(seq) and hasattr(seq[0], "position_rad"):
         t = np.array([s.time_s for s in seq], dtype=float)
@@ -378,7 +425,8 @@ def _split(samples) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarr
     if a.ndim != 2 or a.shape[1] not in (2, 3, 4):
         raise ValidationError(
             f"Expected samples as HomingSample objects, a mapping of columns, or an array of shape (n, 2|3|4) "
-            f"(position, current | time_s, position, current[, goal_position]), got shape {a.shape}")
+            f"(position, current | time_s, position, current[, goal_position]), got shape {a.shape}"
+        )
     if a.shape[1] == 2:
         return None, _as_array(a[:, 0], "position"), _as_array(a[:, 1], "current"), None, False
     g = _as_array(a[:, 3], "goal_position") if a.shape[1] == 4 else None
@@ -411,7 +459,8 @@ def _unwrap(q_deg: np.ndarray, t: np.ndarray, max_speed_deg_s: float, quantum_de
         raise PositionJumpError(
             f"position jumps {dq[k]:+.2f} deg between samples {k} and {k + 1} (t={t[k]:.4f}-{t[k + 1]:.4f} s), more "
             f"than the motion allows ({allowed[k]:.2f} deg at {max_speed_deg_s:g} deg/s) and not a whole turn: a "
-            f"corrupted position register")
+            f"corrupted position register"
+        )
     return q_deg[0] + np.concatenate([[0.0], np.cumsum(dq - 360.0 * turns)]), bool((turns != 0).any())
 
 
@@ -448,13 +497,13 @@ def _segments(t, q, goal, rest_speed, half_window_s, min_travel):
         floor = out[-1][1] if out else 0
         while s > floor and d * q[s - 1] < d * q[s] and sgn[s - 1] == 0:  # not into a rest (equal positions)
             s -= 1
-        u = d * q[s:e + 1]
+        u = d * q[s : e + 1]
         e = s + int(np.argmax(u))  # first sample at the furthest position: a stall is cut off
         if goal is not None:
-            ahead = d * (goal[s:e + 1] - q[s:e + 1])
+            ahead = d * (goal[s : e + 1] - q[s : e + 1])
             first_ahead = np.nonzero(ahead > 1e-9)[0]
             if first_ahead.size:
-                behind = np.nonzero(ahead[first_ahead[0]:] < -1e-9)[0]
+                behind = np.nonzero(ahead[first_ahead[0] :] < -1e-9)[0]
                 if behind.size:
                     e = min(e, s + int(first_ahead[0] + behind[0]) - 1)
         if e <= s or d * (q[e] - q[s]) < min_travel:
@@ -477,8 +526,8 @@ class _SweepFit:
 
 
 def _fit_sweep(idx, s, e, d, speed, q, y_signed, p) -> _SweepFit:
-    u_all = d * q[s:e + 1]
-    y_all = d * y_signed[s:e + 1]
+    u_all = d * q[s : e + 1]
+    y_all = d * y_signed[s : e + 1]
     # the turning point: a last sample whose current already fell (the reversal began at that tick)
     if u_all.size > 4:
         sig = float(np.median(np.abs(np.diff(y_all)))) / 0.954
@@ -546,22 +595,44 @@ def _fit_sweep(idx, s, e, d, speed, q, y_signed, p) -> _SweepFit:
     if rise < band:
         return _SweepFit(None, "free", "free", rise, band)
     if fit.n_after < p["min_rise_samples"]:
-        return _SweepFit(None, f"rejected: {fit.n_after} samples in the contact rise (at least "
-                               f"{p['min_rise_samples']} needed)", "few-rise", rise, band)
+        return _SweepFit(
+            None,
+            f"rejected: {fit.n_after} samples in the contact rise (at least {p['min_rise_samples']} needed)",
+            "few-rise",
+            rise,
+            band,
+        )
     if fit.n_before < p["min_free_samples"] or (uu[free].max() - uu[0] if free.any() else 0.0) < p["min_free_deg"]:
-        return _SweepFit(None, f"rejected: {int(free.sum())} free-motion samples over "
-                               f"{(uu[free].max() - uu[0]) if free.any() else 0.0:.2f} deg before the contact (at least "
-                               f"{p['min_free_samples']} over {p['min_free_deg']} deg needed)", "few-free", rise, band)
+        return _SweepFit(
+            None,
+            f"rejected: {int(free.sum())} free-motion samples over "
+            f"{(uu[free].max() - uu[0]) if free.any() else 0.0:.2f} deg before the contact (at least "
+            f"{p['min_free_samples']} over {p['min_free_deg']} deg needed)",
+            "few-free",
+            rise,
+            band,
+        )
     c = fit.c
     cov = fit.cov
     wc = WallContact(
-        sweep=idx, direction=d, onset_deg=float(d * c), onset_sd_deg=fit.c_sd, contact_deg=float(d * c),
-        baseline_level_a=fit.level_at(c), baseline_level_sd_a=fit.level_sd_at(c), baseline_slope_a_per_deg=fit.b,
+        sweep=idx,
+        direction=d,
+        onset_deg=float(d * c),
+        onset_sd_deg=fit.c_sd,
+        contact_deg=float(d * c),
+        baseline_level_a=fit.level_at(c),
+        baseline_level_sd_a=fit.level_sd_at(c),
+        baseline_slope_a_per_deg=fit.b,
         rise_slope_a_per_deg=fit.s + fit.b,
         rise_slope_sd_a_per_deg=float(math.sqrt(max(cov[1, 1] + cov[2, 2] + 2.0 * cov[1, 2], 0.0))),
-        residual_a=float(math.sqrt(fit.sse / max(uu.size, 1))), free_samples=int(fit.n_before),
-        rise_samples=int(fit.n_after), speed_deg_s=speed, fit_start=int(gidx[start:].min()),
-        fit_end=int(gidx[start:].max()), baseline_u0_deg=fit.u0)
+        residual_a=float(math.sqrt(fit.sse / max(uu.size, 1))),
+        free_samples=int(fit.n_before),
+        rise_samples=int(fit.n_after),
+        speed_deg_s=speed,
+        fit_start=int(gidx[start:].min()),
+        fit_end=int(gidx[start:].max()),
+        baseline_u0_deg=fit.u0,
+    )
     return _SweepFit(wc, "contact", "contact", rise, band, cov)
 
 
@@ -665,21 +736,33 @@ def analyse_log(
         raise ValidationError(f"Expected units in {UNITS}, got {units!r}")
     if current_sign not in (None, 1, -1):
         raise ValidationError(f"Expected current_sign +1, -1 or None, got {current_sign!r}")
-    for name, v in (("spread_tolerance_deg", spread_tolerance_deg), ("coverage_factor", coverage_factor),
-                    ("target_accuracy_deg", target_accuracy_deg),
-                    ("rest_speed_deg_s", rest_speed_deg_s), ("max_speed_deg_s", max_speed_deg_s),
-                    ("min_travel_deg", min_travel_deg), ("min_rise_a", min_rise_a), ("free_span_deg", free_span_deg),
-                    ("min_free_deg", min_free_deg)):
+    for name, v in (
+        ("spread_tolerance_deg", spread_tolerance_deg),
+        ("coverage_factor", coverage_factor),
+        ("target_accuracy_deg", target_accuracy_deg),
+        ("rest_speed_deg_s", rest_speed_deg_s),
+        ("max_speed_deg_s", max_speed_deg_s),
+        ("min_travel_deg", min_travel_deg),
+        ("min_rise_a", min_rise_a),
+        ("free_span_deg", free_span_deg),
+        ("min_free_deg", min_free_deg),
+    ):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValidationError(f"Expected {name} > 0 and finite, got {v!r}")
-    for name, v in (("no_load_current_sd_a", no_load_current_sd_a), ("transient_margin_deg", transient_margin_deg),
-                    ("wall_compliance_ratio", wall_compliance_ratio)):
+    for name, v in (
+        ("no_load_current_sd_a", no_load_current_sd_a),
+        ("transient_margin_deg", transient_margin_deg),
+        ("wall_compliance_ratio", wall_compliance_ratio),
+    ):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValidationError(f"Expected {name} >= 0 and finite, got {v!r}")
     if no_load_current_a is not None and not (math.isfinite(no_load_current_a) and 0 <= no_load_current_a < 2.0):
         raise ValidationError(f"Expected no_load_current_a in [0, 2.0) A or None, got {no_load_current_a!r}")
-    for name, v, low in (("min_sweep_samples", min_sweep_samples, 8), ("min_free_samples", min_free_samples, 3),
-                         ("min_rise_samples", min_rise_samples, 2)):
+    for name, v, low in (
+        ("min_sweep_samples", min_sweep_samples, 8),
+        ("min_free_samples", min_free_samples, 3),
+        ("min_rise_samples", min_rise_samples, 2),
+    ):
         if isinstance(v, bool) or not isinstance(v, int) or v < low:
             raise ValidationError(f"Expected {name} an integer >= {low}, got {v!r}")
 
@@ -694,8 +777,9 @@ def analyse_log(
             raise ValidationError(f"Expected sample_period_s > 0 and finite, got {sample_period_s!r}")
         t = np.arange(n) * float(sample_period_s)
     if n < 2 * min_sweep_samples:
-        raise TooFewSamplesError(f"log has {n} samples; at least {2 * min_sweep_samples} are needed (two sweeps "
-                                 f"of {min_sweep_samples})")
+        raise TooFewSamplesError(
+            f"log has {n} samples; at least {2 * min_sweep_samples} are needed (two sweeps of {min_sweep_samples})"
+        )
     dt = np.diff(t)
     if not (dt > 0).all():
         k = int(np.nonzero(~(dt > 0))[0][0])
@@ -728,21 +812,30 @@ def analyse_log(
         if i_lead >= 0.8 * i_max and i_lead >= 2 * min_rise_a:
             raise ContactBeforeMovementError(
                 f"current {i_lead:.3f} A (the log's maximum is {i_max:.3f} A) from the first sample while the motor stood "
-                f"at {q[0]:.2f} deg for {t[max(first - 1, 0)] - t[0]:.2f} s: blocked before moving")
+                f"at {q[0]:.2f} deg for {t[max(first - 1, 0)] - t[0]:.2f} s: blocked before moving"
+            )
     if not segs:
-        raise TooFewSamplesError(f"no sweep found: the motor never moved {min_travel_deg} deg at more than "
-                                 f"{rest_speed_deg_s} deg/s ({n} samples over {q.max() - q.min():.2f} deg)")
+        raise TooFewSamplesError(
+            f"no sweep found: the motor never moved {min_travel_deg} deg at more than "
+            f"{rest_speed_deg_s} deg/s ({n} samples over {q.max() - q.min():.2f} deg)"
+        )
 
     if current_sign is None:
         prod = []
         for s, e, d, _ in segs:
-            prod.append(np.median(d * i_a[s:e + 1]))
+            prod.append(np.median(d * i_a[s : e + 1]))
         current_sign = 1 if float(np.median(prod)) >= 0 else -1
     y = current_sign * i_a
 
-    p = {"min_sweep_samples": min_sweep_samples, "min_free_samples": min_free_samples, "min_rise_samples": min_rise_samples,
-         "min_rise_a": min_rise_a, "free_span_deg": free_span_deg, "transient_margin_deg": transient_margin_deg,
-         "min_free_deg": min_free_deg}
+    p = {
+        "min_sweep_samples": min_sweep_samples,
+        "min_free_samples": min_free_samples,
+        "min_rise_samples": min_rise_samples,
+        "min_rise_a": min_rise_a,
+        "free_span_deg": free_span_deg,
+        "transient_margin_deg": transient_margin_deg,
+        "min_free_deg": min_free_deg,
+    }
     fits = []
     sweeps = []
     for k, (s, e, d, speed) in enumerate(segs):
@@ -765,18 +858,22 @@ def analyse_log(
             other = "-" if d > 0 else "+"
             raise SingleWallError(
                 f"only one wall reached: the log has no sweep toward {name} ({len(segs)} sweep(s), all toward {other}, "
-                f"from {q.min():.2f} to {q.max():.2f} deg)")
+                f"from {q.min():.2f} to {q.max():.2f} deg)"
+            )
         few = [(k, f) for k, f in mine if f.reason_kind.startswith("few")]
         if few:
             k, f = few[0]
-            raise TooFewSamplesError(f"no usable contact toward {name}: sweep {k} has {f.status.removeprefix('rejected: ')}"
-                                     + (f" (and {len(few) - 1} more sweep(s) like it)" if len(few) > 1 else ""))
+            raise TooFewSamplesError(
+                f"no usable contact toward {name}: sweep {k} has {f.status.removeprefix('rejected: ')}"
+                + (f" (and {len(few) - 1} more sweep(s) like it)" if len(few) > 1 else "")
+            )
         k_best, f_best = max(mine, key=lambda kf: kf[1].rise_a)
         ends = ", ".join(f"{q[sweeps[k].end]:.2f}" for k, _ in mine[:4])
         raise NoContactError(
             f"no contact toward {name}: in sweep(s) {', '.join(str(k) for k, _ in mine[:6])} (ending at {ends} deg) the "
             f"current never rose above the free-motion band (largest rise {f_best.rise_a:.3f} A in sweep {k_best}, "
-            f"band {f_best.band_a:.3f} A)")
+            f"band {f_best.band_a:.3f} A)"
+        )
 
     # lag correction (L - I0)/s, per sweep with the fit's full covariance, only where the data identify it
     pooled = {}
@@ -803,8 +900,10 @@ def analyse_log(
             L, S, _ = pooled[d]
             lag[d] = (L - no_load_current_a) / S
         lag_deg = (lag[1], lag[-1])
-        lag_note = (f"lag (L - I0)/s corrected per sweep with I0 = {no_load_current_a} A: mean "
-                    f"{lag[1]:.3f} deg toward +, {lag[-1]:.3f} deg toward -; backlash cancels in the midpoint")
+        lag_note = (
+            f"lag (L - I0)/s corrected per sweep with I0 = {no_load_current_a} A: mean "
+            f"{lag[1]:.3f} deg toward +, {lag[-1]:.3f} deg toward -; backlash cancels in the midpoint"
+        )
     else:
         lag_deg = None
         lag_note = "no lag correction: " + "; ".join(reasons)
@@ -812,8 +911,12 @@ def analyse_log(
     # enters the uncertainty as a systematic term (its value and its own uncertainty)
     uncorrected_var = 0.0
     if not corrected and no_load_current_a is not None and all(pooled[d][1] > 0 for d in (1, -1)):
-        half = 0.5 * ((pooled[1][0] - no_load_current_a) / pooled[1][1] - (pooled[-1][0] - no_load_current_a) / pooled[-1][1])
-        half_sd = 0.5 * math.hypot(*((pooled[d][0] - no_load_current_a) * pooled[d][2] / pooled[d][1] ** 2 for d in (1, -1)))
+        half = 0.5 * (
+            (pooled[1][0] - no_load_current_a) / pooled[1][1] - (pooled[-1][0] - no_load_current_a) / pooled[-1][1]
+        )
+        half_sd = 0.5 * math.hypot(
+            *((pooled[d][0] - no_load_current_a) * pooled[d][2] / pooled[d][1] ** 2 for d in (1, -1))
+        )
         uncorrected_var = half**2 + half_sd**2
         lag_note += f"; the uncorrected lag asymmetry, about {half:+.2f} +- {half_sd:.2f} deg, is in the uncertainty"
     elif not corrected:
@@ -832,8 +935,14 @@ def analyse_log(
                 dL = L - no_load_current_a
                 cu = d * c.onset_deg
                 x = cu - dL / S_
-                g = np.array([-1.0 / S_, -(cu - c.baseline_u0_deg) / S_ + dL / S_**2, dL / S_**2,
-                              1.0 - c.baseline_slope_a_per_deg / S_])
+                g = np.array(
+                    [
+                        -1.0 / S_,
+                        -(cu - c.baseline_u0_deg) / S_ + dL / S_**2,
+                        dL / S_**2,
+                        1.0 - c.baseline_slope_a_per_deg / S_,
+                    ]
+                )
                 sd_x = float(math.sqrt(max(g @ cov_of[(c.sweep)] @ g, 0.0)))
                 cs.append(WallContact(**{**c.__dict__, "contact_deg": float(d * x)}))
                 sds.append(sd_x)
@@ -848,8 +957,11 @@ def analyse_log(
             nm = "+" if d > 0 else "-"
             raise InconsistentSweepsError(
                 f"sweeps toward {nm} disagree by {spread:.2f} deg (tolerance {spread_tolerance_deg} deg): contacts "
-                + ", ".join(f"{v:.2f}" for v in x) + " deg in sweeps " + ", ".join(str(c.sweep) for c in cs)
-                + f" ({z:.1f} standard deviations apart)")
+                + ", ".join(f"{v:.2f}" for v in x)
+                + " deg in sweeps "
+                + ", ".join(str(c.sweep) for c in cs)
+                + f" ({z:.1f} standard deviations apart)"
+            )
         m, se = _wmean(x, sds)
         walls[d], walls_sd[d], spreads[d] = m, se, spread
         final.extend(cs)
@@ -865,35 +977,58 @@ def analyse_log(
     unc = coverage_factor * sd
     identified = unc <= target_accuracy_deg
     if identified:
-        identified_note = (f"the log determines the home to {target_accuracy_deg:g} deg (expanded uncertainty "
-                           f"{unc:.3f} deg, k = {coverage_factor:g})")
+        identified_note = (
+            f"the log determines the home to {target_accuracy_deg:g} deg (expanded uncertainty "
+            f"{unc:.3f} deg, k = {coverage_factor:g})"
+        )
     else:
         # which wall, and how much of its contact's uncertainty is the lag extrapolation back to I0
         worst = max((1, -1), key=lambda d: walls_sd[d])
-        parts = [f"the current noise alone (Cramer-Rao bound) allows +-{coverage_factor * sd_noise:.3f} deg "
-                 f"(k = {coverage_factor:g}), most of it from the wall toward {'+' if worst > 0 else '-'} (contact sd "
-                 f"{walls_sd[worst]:.3f} deg)"]
+        parts = [
+            f"the current noise alone (Cramer-Rao bound) allows +-{coverage_factor * sd_noise:.3f} deg "
+            f"(k = {coverage_factor:g}), most of it from the wall toward {'+' if worst > 0 else '-'} (contact sd "
+            f"{walls_sd[worst]:.3f} deg)"
+        ]
         if corrected:
             parts.append(f"its lag correction extrapolates the contact rise {abs(lag[worst]):.1f} deg back to I0")
         if var_sys > 0:
-            parts.append(f"systematic terms (wall compliance, I0, uncorrected lag) +-{coverage_factor * math.sqrt(var_sys):.3f} deg")
-        identified_note = (f"the log does not determine the home to {target_accuracy_deg:g} deg: expanded uncertainty "
-                           f"{unc:.3f} deg; " + "; ".join(parts))
+            parts.append(
+                f"systematic terms (wall compliance, I0, uncorrected lag) +-{coverage_factor * math.sqrt(var_sys):.3f} deg"
+            )
+        identified_note = (
+            f"the log does not determine the home to {target_accuracy_deg:g} deg: expanded uncertainty "
+            f"{unc:.3f} deg; " + "; ".join(parts)
+        )
     # pair homes: each contact with the next contact on the other wall
     pair_homes = []
     for a, b in zip(final[:-1], final[1:]):
         if a.direction != b.direction:
             pair_homes.append(0.5 * (a.contact_deg + b.contact_deg))
+
     def ro(x):  # the result is frozen: read-only copies of the decoded samples
         a = np.array(x, dtype=float)
         a.flags.writeable = False
         return a
 
     return LogAnalysis(
-        home_deg=float(home), home_sd_deg=sd, home_uncertainty_deg=unc, coverage_factor=float(coverage_factor),
-        walls_deg=(walls[1], walls[-1]), walls_sd_deg=(walls_sd[1], walls_sd[-1]), contacts=tuple(final),
-        sweeps=tuple(sweeps), pair_homes_deg=tuple(pair_homes), wall_spread_deg=(spreads[1], spreads[-1]),
-        lag_deg=lag_deg, lag_note=lag_note, current_sign=int(current_sign), home_sd_noise_deg=sd_noise,
-        target_accuracy_deg=float(target_accuracy_deg), identified=bool(identified), identified_note=identified_note,
-        time_s=ro(t), position_deg=ro(q),
-        current_a=ro(i_a))
+        home_deg=float(home),
+        home_sd_deg=sd,
+        home_uncertainty_deg=unc,
+        coverage_factor=float(coverage_factor),
+        walls_deg=(walls[1], walls[-1]),
+        walls_sd_deg=(walls_sd[1], walls_sd[-1]),
+        contacts=tuple(final),
+        sweeps=tuple(sweeps),
+        pair_homes_deg=tuple(pair_homes),
+        wall_spread_deg=(spreads[1], spreads[-1]),
+        lag_deg=lag_deg,
+        lag_note=lag_note,
+        current_sign=int(current_sign),
+        home_sd_noise_deg=sd_noise,
+        target_accuracy_deg=float(target_accuracy_deg),
+        identified=bool(identified),
+        identified_note=identified_note,
+        time_s=ro(t),
+        position_deg=ro(q),
+        current_a=ro(i_a),
+    )

@@ -171,15 +171,35 @@ class HomingConfig:
                 raise ValidationError(f"Expected {name} an integer in [{low}, {high}], got {v!r}")
         if not 0.0 < self.threshold_fraction < 1.0:
             raise ValidationError(f"Expected threshold_fraction in (0, 1), got {self.threshold_fraction}")
-        for name in ("sample_period_s", "baseline_speed_deg_s", "fast_speed_deg_s", "slow_speed_deg_s",
-                     "travel_limit_deg", "contact_current_a", "safety_current_a", "timeout_s",
-                     "spread_tolerance_deg", "onset_margin_a", "fit_span_deg", "stall_time_s", "no_load_current_a",
-                     "min_movement_deg", "slow_zone_deg", "backoff_deg", "baseline_duration_s", "flat_span_deg",
-                     "flat_tolerance_a"):
+        for name in (
+            "sample_period_s",
+            "baseline_speed_deg_s",
+            "fast_speed_deg_s",
+            "slow_speed_deg_s",
+            "travel_limit_deg",
+            "contact_current_a",
+            "safety_current_a",
+            "timeout_s",
+            "spread_tolerance_deg",
+            "onset_margin_a",
+            "fit_span_deg",
+            "stall_time_s",
+            "no_load_current_a",
+            "min_movement_deg",
+            "slow_zone_deg",
+            "backoff_deg",
+            "baseline_duration_s",
+            "flat_span_deg",
+            "flat_tolerance_a",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValidationError(f"Expected {name} > 0 and finite, got {v!r}")
-        if not (isinstance(self.baseline_settle_s, (int, float)) and math.isfinite(self.baseline_settle_s) and self.baseline_settle_s >= 0):
+        if not (
+            isinstance(self.baseline_settle_s, (int, float))
+            and math.isfinite(self.baseline_settle_s)
+            and self.baseline_settle_s >= 0
+        ):
             raise ValidationError(f"Expected baseline_settle_s >= 0 and finite, got {self.baseline_settle_s!r}")
         if self.contact_current_a >= self.safety_current_a:
             raise ValidationError(
@@ -463,7 +483,9 @@ class HomingStateMachine(LeafSystem):
         sample's time. ``t`` (s) is the executor's time (unused: the sample carries its own)."""
         if self.state in ("done", "failed"):  # the final command, stamped once (a plant applies it once)
             if self._final_out is None:
-                self._final_out = replace(self.final_command or HomingCommand(done=True), t_sample_s=float(sample.time_s))
+                self._final_out = replace(
+                    self.final_command or HomingCommand(done=True), t_sample_s=float(sample.time_s)
+                )
             return self._final_out
         out = replace(self._step(sample), t_sample_s=float(sample.time_s))
         if self.state in ("done", "failed"):
@@ -478,16 +500,26 @@ class HomingStateMachine(LeafSystem):
         if not (math.isfinite(t) and math.isfinite(q) and math.isfinite(i)):
             raise self._fail(CommunicationTimeoutError(f"non-finite sample t={t}, q={q}, I={i}"))
         if self._last_time is not None and t - self._last_time > c.timeout_s:
-            where = f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
-            raise self._fail(CommunicationTimeoutError(
-                f"no sample for {t - self._last_time:.3f} s (limit {c.timeout_s} s) during {where}, at "
-                f"{math.degrees(q):.2f} deg"))
+            where = (
+                f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
+            )
+            raise self._fail(
+                CommunicationTimeoutError(
+                    f"no sample for {t - self._last_time:.3f} s (limit {c.timeout_s} s) during {where}, at "
+                    f"{math.degrees(q):.2f} deg"
+                )
+            )
         self._last_time = t
         if abs(i) > c.safety_current_a:
-            where = f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
-            raise self._fail(SafetyLimitError(
-                f"current {i:.3f} A above the safety limit {c.safety_current_a} A during {where}, at "
-                f"{math.degrees(q):.2f} deg, t={t:.3f} s"))
+            where = (
+                f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
+            )
+            raise self._fail(
+                SafetyLimitError(
+                    f"current {i:.3f} A above the safety limit {c.safety_current_a} A during {where}, at "
+                    f"{math.degrees(q):.2f} deg, t={t:.3f} s"
+                )
+            )
         if self.state == "idle":
             self.state = "sweeping"
             self._start_time = t
@@ -516,17 +548,23 @@ class HomingStateMachine(LeafSystem):
 
         # stalled / blocked before moving
         if moved < math.radians(c.min_movement_deg):
-            ma_now = float(np.mean(sw.currents[-c.window:]))
+            ma_now = float(np.mean(sw.currents[-c.window :]))
             high = ma_now >= threshold_current(c.no_load_current_a, c.contact_current_a, c.threshold_fraction)
             if elapsed > c.stall_time_s and (high or moved < math.radians(c.min_movement_deg) / 4):
-                raise self._fail(ContactBeforeMovementError(
-                    f"motor moved {math.degrees(moved):.2f} deg in {elapsed:.2f} s at the start of sweep {sw.index} "
-                    f"toward {self._dir_name(d)} (current {d * ma_now:.3f} A), from {math.degrees(sw.start_pos):.2f} deg"))
+                raise self._fail(
+                    ContactBeforeMovementError(
+                        f"motor moved {math.degrees(moved):.2f} deg in {elapsed:.2f} s at the start of sweep {sw.index} "
+                        f"toward {self._dir_name(d)} (current {d * ma_now:.3f} A), from {math.degrees(sw.start_pos):.2f} deg"
+                    )
+                )
             return cmd
         if moved > math.radians(c.travel_limit_deg) - math.radians(0.5):
-            raise self._fail(NoContactError(
-                f"no contact within {c.travel_limit_deg} deg of travel in sweep {sw.index} toward "
-                f"{self._dir_name(d)}, from {math.degrees(sw.start_pos):.2f} deg to {math.degrees(q):.2f} deg"))
+            raise self._fail(
+                NoContactError(
+                    f"no contact within {c.travel_limit_deg} deg of travel in sweep {sw.index} toward "
+                    f"{self._dir_name(d)}, from {math.degrees(sw.start_pos):.2f} deg to {math.degrees(q):.2f} deg"
+                )
+            )
 
         contact: Contact | None = None
         if c.method == "baseline":
@@ -542,15 +580,20 @@ class HomingStateMachine(LeafSystem):
             # slow down near the predicted contact
             if not sw.slowed and sw.slow_from is not None and d * q >= sw.slow_from:
                 sw.slowed = True
-                cmd = HomingCommand(goal_position_rad=sw.start_pos + d * math.radians(c.travel_limit_deg),
-                                    profile_velocity_rad_s=self._speed(False))
+                cmd = HomingCommand(
+                    goal_position_rad=sw.start_pos + d * math.radians(c.travel_limit_deg),
+                    profile_velocity_rad_s=self._speed(False),
+                )
             ma = moving_average(sw.currents, c.window)
             if sw.level_a is None and (self._stalled(sw) or ma[-1] >= 0.9 * c.contact_current_a):
                 # contact before the free level could be measured (start close to the wall): back off
                 if self._backoffs >= c.max_backoffs:
-                    raise self._fail(NoContactError(
-                        f"contact reached before a free-sliding level could be measured in sweep {sw.index} toward "
-                        f"{self._dir_name(d)} at {math.degrees(q):.2f} deg, after {self._backoffs} back-offs"))
+                    raise self._fail(
+                        NoContactError(
+                            f"contact reached before a free-sliding level could be measured in sweep {sw.index} toward "
+                            f"{self._dir_name(d)} at {math.degrees(q):.2f} deg, after {self._backoffs} back-offs"
+                        )
+                    )
                 self._backoffs += 1
                 target = q - d * math.radians(c.backoff_deg)
                 self._backoff = (d, target)
@@ -593,14 +636,17 @@ class HomingStateMachine(LeafSystem):
         minus = [ct for ct in used if ct.direction < 0]
         npairs = min(len(plus), len(minus))
         if npairs >= c.pairs and len(plus) == len(minus):
-            homes = [0.5 * (p.position_rad + m.position_rad) for p, m in zip(plus[-c.pairs:], minus[-c.pairs:])]
+            homes = [0.5 * (p.position_rad + m.position_rad) for p, m in zip(plus[-c.pairs :], minus[-c.pairs :])]
             spread = max(homes) - min(homes)
             if spread > math.radians(c.spread_tolerance_deg):
                 if self._retries >= c.max_retries:
-                    raise self._fail(InconsistentSweepsError(
-                        f"home estimates of the last {c.pairs} sweep pairs spread {math.degrees(spread):.2f} deg "
-                        f"(tolerance {c.spread_tolerance_deg} deg) after {self._retries} retries; estimates "
-                        f"{', '.join(f'{math.degrees(h):.2f}' for h in homes)} deg"))
+                    raise self._fail(
+                        InconsistentSweepsError(
+                            f"home estimates of the last {c.pairs} sweep pairs spread {math.degrees(spread):.2f} deg "
+                            f"(tolerance {c.spread_tolerance_deg} deg) after {self._retries} retries; estimates "
+                            f"{', '.join(f'{math.degrees(h):.2f}' for h in homes)} deg"
+                        )
+                    )
                 self._retries += 1
                 for ct in used:
                     self._contacts.remove(ct)
@@ -608,10 +654,12 @@ class HomingStateMachine(LeafSystem):
             else:
                 home = float(np.mean(homes))
                 self.state = "done"
-                self.result_ = HomingResult(c.method, home, tuple(self._contacts), tuple(homes), spread,
-                                            self._retries, t - self._start_time)
-                self.final_command = HomingCommand(goal_position_rad=home, profile_velocity_rad_s=self._speed(True),
-                                                   torque=True, done=True)
+                self.result_ = HomingResult(
+                    c.method, home, tuple(self._contacts), tuple(homes), spread, self._retries, t - self._start_time
+                )
+                self.final_command = HomingCommand(
+                    goal_position_rad=home, profile_velocity_rad_s=self._speed(True), torque=True, done=True
+                )
                 return self.final_command
         return self._start_sweep(-contact.direction, q, t)
 

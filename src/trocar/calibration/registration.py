@@ -123,7 +123,9 @@ def register_points(points_a, points_b, weights=None) -> RigidRegistration:
     U, S, Vt = np.linalg.svd(H)
     scale = max(S[0], 1e-300)
     if S[1] <= 1e-12 * scale:
-        raise ValidationError(f"Expected non-collinear points (rank >= 2 spread), got singular values {S} of the cross-covariance")
+        raise ValidationError(
+            f"Expected non-collinear points (rank >= 2 spread), got singular values {S} of the cross-covariance"
+        )
     d = float(np.sign(np.linalg.det(Vt.T @ U.T)))
     if d == 0.0:
         d = 1.0

@@ -22,7 +22,6 @@ app = typer.Typer(
 )
 
 
-
 @app.callback()
 def _root() -> None:
     """trocar: accurate, safe control of minimally invasive surgical instruments."""

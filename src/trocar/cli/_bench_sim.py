@@ -18,19 +18,45 @@ __all__ = ["bench_sim"]
 
 
 def bench_sim(
-    serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."),
-    surface: str = typer.Option("static", "--surface", help="Tissue surface: static, or breathing (moving silicone; the endoscope's stereo frames streamed at 30 Hz)."),
+    serve: str = typer.Option(
+        "18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."
+    ),
+    surface: str = typer.Option(
+        "static",
+        "--surface",
+        help="Tissue surface: static, or breathing (moving silicone; the endoscope's stereo frames streamed at 30 Hz).",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise and the subject's path."),
-    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds (default: until Ctrl-C or SIGTERM)."),
-    subject: int = typer.Option(0, "--subject", help="Synthetic subject (traits from the flexion study's population, seed 0)."),
-    sensor_model: str = typer.Option("realistic", "--sensor-model", help="EM tracker model: realistic (static errors + noise) or ideal (noise only)."),
-    drop_tip: list[str] | None = typer.Option(None, "--drop-tip", help="Tip tracker dropout START:END (s, repeatable)."),
-    drop_wrist: list[str] | None = typer.Option(None, "--drop-wrist", help="WristToTracker (measured_cp) dropout START:END (s, repeatable)."),
-    drop_style: str = typer.Option("status", "--drop-style", help="During a dropout: status (sent with TransformStatus MISSING, as PLUS) or silent (not sent)."),
-    no_master: bool = typer.Option(False, "--no-master", help="Do not stream StylusTipToTracker (a real master drives the controller)."),
-    rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
+    duration: float | None = typer.Option(
+        None, "--duration", help="Stop after this many seconds (default: until Ctrl-C or SIGTERM)."
+    ),
+    subject: int = typer.Option(
+        0, "--subject", help="Synthetic subject (traits from the flexion study's population, seed 0)."
+    ),
+    sensor_model: str = typer.Option(
+        "realistic", "--sensor-model", help="EM tracker model: realistic (static errors + noise) or ideal (noise only)."
+    ),
+    drop_tip: list[str] | None = typer.Option(
+        None, "--drop-tip", help="Tip tracker dropout START:END (s, repeatable)."
+    ),
+    drop_wrist: list[str] | None = typer.Option(
+        None, "--drop-wrist", help="WristToTracker (measured_cp) dropout START:END (s, repeatable)."
+    ),
+    drop_style: str = typer.Option(
+        "status",
+        "--drop-style",
+        help="During a dropout: status (sent with TransformStatus MISSING, as PLUS) or silent (not sent).",
+    ),
+    no_master: bool = typer.Option(
+        False, "--no-master", help="Do not stream StylusTipToTracker (a real master drives the controller)."
+    ),
+    rt: bool = typer.Option(
+        True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."
+    ),
     cpu: int | None = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
-    allow: list[str] | None = typer.Option(None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."),
+    allow: list[str] | None = typer.Option(
+        None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."
+    ),
     out: Path | None = typer.Option(None, "--out", help=OUT_OPTION_HELP + " Optional: the run's timing and counts."),
 ) -> None:
     """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over OpenIGTLink."""
@@ -67,9 +93,19 @@ def bench_sim(
     if out is not None:
         from trocar.runner import RunDirectory
 
-        config = {"serve": f"{host}:{port}", "surface": surface, "duration_s": duration, "subject": subject, "sensor_model": sensor_model,
-                  "drop_tip": [list(w) for w in options.drop_tip], "drop_wrist": [list(w) for w in options.drop_wrist],
-                  "drop_style": drop_style, "master": not no_master, "rt": rt, "cpu": cpu}
+        config = {
+            "serve": f"{host}:{port}",
+            "surface": surface,
+            "duration_s": duration,
+            "subject": subject,
+            "sensor_model": sensor_model,
+            "drop_tip": [list(w) for w in options.drop_tip],
+            "drop_wrist": [list(w) for w in options.drop_wrist],
+            "drop_style": drop_style,
+            "master": not no_master,
+            "rt": rt,
+            "cpu": cpu,
+        }
         run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
     server = IgtlServer(host, port, allow=allow)
     try:

@@ -17,8 +17,12 @@ def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help=OUT_OPTION_HELP),
     seed: int = typer.Option(0, "--seed", min=0, help=SEED_OPTION_HELP),
     dwell: float = typer.Option(2.0, "--dwell", min=0.5, max=60.0, help="Seconds the tip is held at each target."),
-    gain: float = typer.Option(0.3, "--gain", min=0.01, max=1.0, help="Fraction of the tip error corrected per 100 Hz update."),
-    wait: bool = typer.Option(False, "--wait", help="If another process is writing --out, wait for it instead of refusing."),
+    gain: float = typer.Option(
+        0.3, "--gain", min=0.01, max=1.0, help="Fraction of the tip error corrected per 100 Hz update."
+    ),
+    wait: bool = typer.Option(
+        False, "--wait", help="If another process is writing --out, wait for it instead of refusing."
+    ),
 ) -> None:
     """Drive a rigid instrument's tip to four targets through a port and report the tip errors."""
     import matplotlib
@@ -45,13 +49,19 @@ def _demo(run, out: Path, seed: int, config) -> None:
     result = run_demo(np.random.default_rng(seed), config=config)
 
     rows = []
-    for k, (target, err, settle) in enumerate(zip(result.targets_world, result.final_tip_error_m, result.settle_time_s)):
-        rows.append({
-            "target": k,
-            "x_mm": target[0] * 1e3, "y_mm": target[1] * 1e3, "z_mm": target[2] * 1e3,
-            "final_tip_error_mm": err * 1e3,
-            "settle_time_s": settle,
-        })
+    for k, (target, err, settle) in enumerate(
+        zip(result.targets_world, result.final_tip_error_m, result.settle_time_s)
+    ):
+        rows.append(
+            {
+                "target": k,
+                "x_mm": target[0] * 1e3,
+                "y_mm": target[1] * 1e3,
+                "z_mm": target[2] * 1e3,
+                "final_tip_error_mm": err * 1e3,
+                "settle_time_s": settle,
+            }
+        )
     run.write_table("targets", rows)
     run.write_table("trajectory", result.trajectory)
 
@@ -70,7 +80,9 @@ def _demo(run, out: Path, seed: int, config) -> None:
     summary = {
         "max_tip_error_m": result.max_tip_error_m,
         "mean_tip_error_m": float(np.mean(result.final_tip_error_m)),
-        "max_settle_time_s": float(np.nanmax(result.settle_time_s)) if np.any(np.isfinite(result.settle_time_s)) else None,
+        "max_settle_time_s": float(np.nanmax(result.settle_time_s))
+        if np.any(np.isfinite(result.settle_time_s))
+        else None,
         "targets": len(rows),
         "converged_within_0_1_mm": bool(result.max_tip_error_m < 1e-4),
     }
@@ -79,6 +91,16 @@ def _demo(run, out: Path, seed: int, config) -> None:
     print_table(
         "trocar demo: rigid shaft, Straight-Calculate controller (Beasley & Howe eq. (1)-(4))",
         ["target", "x (mm)", "y (mm)", "z (mm)", "final tip error (mm)", "settle to 0.1 mm (s)"],
-        [[r["target"], f"{r['x_mm']:.1f}", f"{r['y_mm']:.1f}", f"{r['z_mm']:.1f}", f"{r['final_tip_error_mm']:.4f}", f"{r['settle_time_s']:.2f}"] for r in rows],
+        [
+            [
+                r["target"],
+                f"{r['x_mm']:.1f}",
+                f"{r['y_mm']:.1f}",
+                f"{r['z_mm']:.1f}",
+                f"{r['final_tip_error_mm']:.4f}",
+                f"{r['settle_time_s']:.2f}",
+            ]
+            for r in rows
+        ],
     )
     typer.echo(f"max tip error {result.max_tip_error_m * 1e3:.4f} mm; run directory: {out}")

@@ -12,10 +12,20 @@ from trocar.errors import ValidationError
 def export(
     run_dir: Path = typer.Argument(..., help="A run directory written by 'trocar reproduce --traces/--mcap'."),
     mcap: bool = typer.Option(False, "--mcap", help="Write mcap/<trial_id>.mcap from traces/<trial_id>.parquet."),
-    mcap_trials: str = typer.Option(None, "--mcap-trials", help="Which stored traces: all, first or a list like 0,3-5 (the study's trial order; default all)."),
+    mcap_trials: str = typer.Option(
+        None,
+        "--mcap-trials",
+        help="Which stored traces: all, first or a list like 0,3-5 (the study's trial order; default all).",
+    ),
     mcap_compression: str = typer.Option("zstd", "--mcap-compression", help="Chunk compression: zstd, lz4 or none."),
-    check: bool = typer.Option(False, "--check", help="Only list the run's MCAP files and whether each is complete or cut (exit 1 if any is cut or missing)."),
-    wait: bool = typer.Option(False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."),
+    check: bool = typer.Option(
+        False,
+        "--check",
+        help="Only list the run's MCAP files and whether each is complete or cut (exit 1 if any is cut or missing).",
+    ),
+    wait: bool = typer.Option(
+        False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."
+    ),
 ) -> int:
     """Rebuild the MCAP logs of a run from its stored per-tick traces, deterministically."""
     from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
@@ -29,7 +39,11 @@ def export(
         entries = mcap_entries(run_dir)
         bad = 0
         for tid, e in entries.items():
-            note = "" if e["state"] == "complete" else f" ({e['readable_messages']} messages readable in {e['chunks']} complete chunks; {e['error'] or 'manifest says writing'})"
+            note = (
+                ""
+                if e["state"] == "complete"
+                else f" ({e['readable_messages']} messages readable in {e['chunks']} complete chunks; {e['error'] or 'manifest says writing'})"
+            )
             typer.echo(f"mcap/{tid}.mcap\t{e['state']}\t{e['bytes']} bytes{note}")
             bad += e["state"] != "complete"
         if not entries:

@@ -22,8 +22,12 @@ from trocar.errors import ValidationError
 
 __all__ = ["igtl_app", "record", "replay", "monitor"]
 
-igtl_app = typer.Typer(name="igtl", help="OpenIGTLink: record a stream, replay a recording, monitor a stream.",
-                       no_args_is_help=True, add_completion=False)
+igtl_app = typer.Typer(
+    name="igtl",
+    help="OpenIGTLink: record a stream, replay a recording, monitor a stream.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 
 _BACKLOG = 1024  # messages queued to one replay client before holding back
 ADDRESS_HELP = "Server to connect to, igtl://HOST:PORT (PLUS, 3D Slicer in server mode, a replay)."
@@ -54,8 +58,12 @@ def _check_duration(duration: float | None, name: str = "--duration") -> None:
 def record(
     address: str = typer.Argument(..., help=ADDRESS_HELP),
     out: Path = typer.Option(..., "--out", help=OUT_OPTION_HELP + " The stream goes to DIR/recording.mcap."),
-    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
-    max_body_mb: float = typer.Option(64.0, "--max-body-mb", help="Largest message body accepted (MiB); a larger one closes the connection."),
+    duration: float | None = typer.Option(
+        None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."
+    ),
+    max_body_mb: float = typer.Option(
+        64.0, "--max-body-mb", help="Largest message body accepted (MiB); a larger one closes the connection."
+    ),
 ) -> None:
     """Record every message of a stream, with its receive time, into DIR/recording.mcap (Ctrl-C ends it)."""
     from trocar.io.igtl import IgtlClient, parse_connect
@@ -72,8 +80,15 @@ def record(
     run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
     rec = McapRecorder(run.path / RECORDING_NAME)
     run.register_file(RECORDING_NAME)
-    client = IgtlClient(host, port, allow_unknown=True, rigid_atol=None, on_frame=rec, inbox_size=4096,
-                        max_body_bytes=int(max_body_mb * 1024 * 1024))
+    client = IgtlClient(
+        host,
+        port,
+        allow_unknown=True,
+        rigid_atol=None,
+        on_frame=rec,
+        inbox_size=4096,
+        max_body_bytes=int(max_body_mb * 1024 * 1024),
+    )
     t0 = time.monotonic()
     ended = "duration"
     try:
@@ -93,13 +108,20 @@ def record(
     rec.close()
     stats = dict(client.stats)
     client.close()
-    summary = {"messages": int(sum(rec.counts.values())), "by_device": dict(rec.counts), "ended_by": ended,
-               "rejected": {k: v for k, v in stats.items() if k in ("crc", "header", "framing", "malformed", "unknown_type")},
-               "connections": stats.get("connected", 0), "duration_s": round(time.monotonic() - t0, 3)}
+    summary = {
+        "messages": int(sum(rec.counts.values())),
+        "by_device": dict(rec.counts),
+        "ended_by": ended,
+        "rejected": {k: v for k, v in stats.items() if k in ("crc", "header", "framing", "malformed", "unknown_type")},
+        "connections": stats.get("connected", 0),
+        "duration_s": round(time.monotonic() - t0, 3),
+    }
     run.write_summary(summary)
     run.finish("ok", messages=summary["messages"])
-    typer.echo(f"recorded {summary['messages']} messages from {len(rec.counts)} device streams into {run.path / RECORDING_NAME} "
-               f"(ended by {ended})")
+    typer.echo(
+        f"recorded {summary['messages']} messages from {len(rec.counts)} device streams into {run.path / RECORDING_NAME} "
+        f"(ended by {ended})"
+    )
 
 
 def _warm_up_codec() -> None:
@@ -125,8 +147,12 @@ def replay(
     directory: Path = typer.Argument(..., help="Run directory of 'trocar igtl record' (or its recording.mcap)."),
     serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given)."),
     speed: float = typer.Option(1.0, "--speed", help="Pace factor: 2 replays twice as fast."),
-    clients: int = typer.Option(0, "--clients", help="Exit after serving this many clients the whole recording [default: 0, until Ctrl-C]."),
-    allow: list[str] | None = typer.Option(None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."),
+    clients: int = typer.Option(
+        0, "--clients", help="Exit after serving this many clients the whole recording [default: 0, until Ctrl-C]."
+    ),
+    allow: list[str] | None = typer.Option(
+        None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."
+    ),
 ) -> None:
     """Serve a recording to each client that connects, in order, at the recorded pace times --speed."""
     from trocar.io.igtl import IgtlServer, parse_serve
@@ -145,7 +171,14 @@ def replay(
     def on_connect(conn):
         state[conn] = [0, time.monotonic()]
 
-    server = IgtlServer(host, port, allow=allow, on_connect=on_connect, on_disconnect=lambda c: state.pop(c, None), out_queue=2 * _BACKLOG)
+    server = IgtlServer(
+        host,
+        port,
+        allow=allow,
+        on_connect=on_connect,
+        on_disconnect=lambda c: state.pop(c, None),
+        out_queue=2 * _BACKLOG,
+    )
     typer.echo(f"serving {len(schedule)} messages on {server.address} at x{speed:g}", err=True)
     served = 0
     try:
@@ -174,7 +207,9 @@ def replay(
 def monitor(
     address: str = typer.Argument(..., help=ADDRESS_HELP),
     interval: float = typer.Option(1.0, "--interval", help="Seconds between tables (and the rate window)."),
-    duration: float | None = typer.Option(None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."),
+    duration: float | None = typer.Option(
+        None, "--duration", help="Stop after this many seconds [default: until Ctrl-C]."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON line per interval instead of a table."),
 ) -> None:
     """List the devices of a live stream: types, counts, rates, last sender timestamps, rejections."""
@@ -194,14 +229,29 @@ def monitor(
 
     def show():
         rows = mon.rows(time.monotonic_ns())
-        rejected = {k: v for k, v in client.stats.items() if k in ("crc", "header", "framing", "malformed", "unknown_type")}
+        rejected = {
+            k: v for k, v in client.stats.items() if k in ("crc", "header", "framing", "malformed", "unknown_type")
+        }
         if json_out:
-            typer.echo(json.dumps({"t_s": round(time.monotonic() - t0, 3), "connected": client.connected, "devices": rows,
-                                   "rejected": rejected}))
+            typer.echo(
+                json.dumps(
+                    {
+                        "t_s": round(time.monotonic() - t0, 3),
+                        "connected": client.connected,
+                        "devices": rows,
+                        "rejected": rejected,
+                    }
+                )
+            )
         else:
-            print_table(f"igtl://{host}:{port} ({'connected' if client.connected else 'not connected'}; rejected {rejected or 0})",
-                        ["device", "type", "count", "rate (Hz)", "last timestamp (s)"],
-                        [[r["device"], r["type"], r["count"], f"{r['rate_hz']:.1f}", f"{r['last_timestamp_s']:.3f}"] for r in rows])
+            print_table(
+                f"igtl://{host}:{port} ({'connected' if client.connected else 'not connected'}; rejected {rejected or 0})",
+                ["device", "type", "count", "rate (Hz)", "last timestamp (s)"],
+                [
+                    [r["device"], r["type"], r["count"], f"{r['rate_hz']:.1f}", f"{r['last_timestamp_s']:.3f}"]
+                    for r in rows
+                ],
+            )
 
     try:
         with _until_interrupted() as stop:

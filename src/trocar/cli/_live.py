@@ -23,32 +23,90 @@ _WALLS = ("known", "tracked")
 
 
 def live(
-    tracker: str = typer.Option(..., "--tracker", help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim)."),
-    robot: str = typer.Option("sim", "--robot", help="sim (the PD wrist on the wall clock), igtl://HOST:PORT (a robot behind OpenIGTLink) or dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0)."),
-    master: str | None = typer.Option(None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."),
-    publish: str | None = typer.Option(None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."),
-    controller: str = typer.Option("flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."),
-    wall: str = typer.Option("known", "--wall", help="known (the wall of the bench's geometry) or tracked (beneath the stereo-tracked surface: frames over the wire, or --camera)."),
-    camera: str | None = typer.Option(None, "--camera", help="With --wall tracked: frames from a side-by-side stereo camera through OpenCV, opencv:INDEX [default: LeftImage/RightImage over the wire]."),
-    camera_calibration: Path | None = typer.Option(None, "--camera-calibration", help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's CameraCalibration; docs/live.md) [default: CameraCalibration over the wire]."),
+    tracker: str = typer.Option(
+        ..., "--tracker", help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim)."
+    ),
+    robot: str = typer.Option(
+        "sim",
+        "--robot",
+        help="sim (the PD wrist on the wall clock), igtl://HOST:PORT (a robot behind OpenIGTLink) or dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0).",
+    ),
+    master: str | None = typer.Option(
+        None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."
+    ),
+    publish: str | None = typer.Option(
+        None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."
+    ),
+    controller: str = typer.Option(
+        "flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."
+    ),
+    wall: str = typer.Option(
+        "known",
+        "--wall",
+        help="known (the wall of the bench's geometry) or tracked (beneath the stereo-tracked surface: frames over the wire, or --camera).",
+    ),
+    camera: str | None = typer.Option(
+        None,
+        "--camera",
+        help="With --wall tracked: frames from a side-by-side stereo camera through OpenCV, opencv:INDEX [default: LeftImage/RightImage over the wire].",
+    ),
+    camera_calibration: Path | None = typer.Option(
+        None,
+        "--camera-calibration",
+        help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's CameraCalibration; docs/live.md) [default: CameraCalibration over the wire].",
+    ),
     duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
     out: Path = typer.Option(Path("runs/live"), "--out", help=OUT_OPTION_HELP),
     tip_device: str = typer.Option("TipToTracker", "--tip-device", help="Device of the tracked tip."),
-    wrist_device: str = typer.Option("WristToTracker", "--wrist-device", help="Device of the robot's measured_cp (--robot igtl://...)."),
-    wrist_sensor_device: str = typer.Option("WristSensorToTracker", "--wrist-sensor-device", help="Device of the EM sensor at the wrist (the rod's wrist tangent)."),
-    master_device: str = typer.Option("StylusTipToTracker", "--master-device", help="Device of the master (the desired tip)."),
-    servo_device: str = typer.Option("WristTargetToTracker", "--servo-device", help="Device the servo_cp is sent as (--robot igtl://...)."),
-    truth_device: str = typer.Option("TipTrueToTracker", "--truth-device", help="Device of the true tip (evaluation only; absent on a real bench)."),
-    registration: Path | None = typer.Option(None, "--registration", help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim]."),
-    geometry: Path | None = typer.Option(None, "--geometry", help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo]."),
-    kinematics: str | None = typer.Option(None, "--kinematics", help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM)."),
+    wrist_device: str = typer.Option(
+        "WristToTracker", "--wrist-device", help="Device of the robot's measured_cp (--robot igtl://...)."
+    ),
+    wrist_sensor_device: str = typer.Option(
+        "WristSensorToTracker",
+        "--wrist-sensor-device",
+        help="Device of the EM sensor at the wrist (the rod's wrist tangent).",
+    ),
+    master_device: str = typer.Option(
+        "StylusTipToTracker", "--master-device", help="Device of the master (the desired tip)."
+    ),
+    servo_device: str = typer.Option(
+        "WristTargetToTracker", "--servo-device", help="Device the servo_cp is sent as (--robot igtl://...)."
+    ),
+    truth_device: str = typer.Option(
+        "TipTrueToTracker", "--truth-device", help="Device of the true tip (evaluation only; absent on a real bench)."
+    ),
+    registration: Path | None = typer.Option(
+        None,
+        "--registration",
+        help="Tracker to world, 4x4 in metres (.npy, .json, .txt) [default: identity, as bench-sim].",
+    ),
+    geometry: Path | None = typer.Option(
+        None,
+        "--geometry",
+        help="The bench's geometry as JSON (the keys of bench-sim's BenchSimInfo) [default: from BenchSimInfo].",
+    ),
+    kinematics: str | None = typer.Option(
+        None,
+        "--kinematics",
+        help="With --robot dxl:...: kinematics module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM).",
+    ),
     dxl_ids: str = typer.Option("1,2,3", "--dxl-ids", help="With --robot dxl:...: servo ids in joint order."),
-    interactive: bool = typer.Option(False, "--interactive", help="On a FAULT, wait for Enter to acknowledge and re-enable instead of ending the run."),
-    rt: bool = typer.Option(True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."),
+    interactive: bool = typer.Option(
+        False,
+        "--interactive",
+        help="On a FAULT, wait for Enter to acknowledge and re-enable instead of ending the run.",
+    ),
+    rt: bool = typer.Option(
+        True, "--rt/--no-rt", help="SCHED_FIFO (priority 50), mlockall and gc.freeze where the OS permits."
+    ),
     cpu: int | None = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
     robot_timeout: float = typer.Option(0.1, "--robot-timeout", help="A robot silent this long (s) is lost: FAULT."),
-    tracker_timeout: float = typer.Option(0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."),
-    connect_timeout: float = typer.Option(3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."),
+    tracker_timeout: float = typer.Option(
+        0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."
+    ),
+    connect_timeout: float = typer.Option(
+        3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."
+    ),
     status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
@@ -69,22 +127,36 @@ def live(
         raise ValidationError(f"Expected --camera / --camera-calibration only with --wall tracked, got --wall {wall}")
     camera_index = parse_camera(camera) if camera is not None else None
     if camera_index is not None and camera_calibration is None:
-        raise ValidationError("Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)")
+        raise ValidationError(
+            "Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)"
+        )
     if not (math.isfinite(duration) and duration > 0):
         raise ValidationError(f"Expected --duration > 0 s, got {duration}")
-    for name, v, hi in (("--robot-timeout", robot_timeout, 10.0), ("--tracker-timeout", tracker_timeout, 10.0),
-                        ("--connect-timeout", connect_timeout, 120.0)):
+    for name, v, hi in (
+        ("--robot-timeout", robot_timeout, 10.0),
+        ("--tracker-timeout", tracker_timeout, 10.0),
+        ("--connect-timeout", connect_timeout, 120.0),
+    ):
         if not (math.isfinite(v) and 0.02 <= v <= hi):
             raise ValidationError(f"Expected {name} in [0.02, {hi:g}] s, got {v}")
     host, port = parse_connect(tracker, "--tracker igtl://HOST:PORT")
     master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
     if publish is not None:
         parse_connect(publish, "--publish igtl://HOST:PORT")
-    devices = dict(DEFAULT_DEVICES, tip=tip_device, wrist=wrist_device, wrist_sensor=wrist_sensor_device, master=master_device,
-                   servo=servo_device, truth=truth_device)
+    devices = dict(
+        DEFAULT_DEVICES,
+        tip=tip_device,
+        wrist=wrist_device,
+        wrist_sensor=wrist_sensor_device,
+        master=master_device,
+        servo=servo_device,
+        truth=truth_device,
+    )
     for key, name in devices.items():
         if not name or len(name.encode("utf-8")) > 20:
-            raise ValidationError(f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}")
+            raise ValidationError(
+                f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}"
+            )
     T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
     calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None
     geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
@@ -93,11 +165,28 @@ def live(
     except ValueError:
         raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
 
-    config = {"tracker": tracker, "robot": robot, "master": master, "publish": publish, "controller": controller, "wall": wall,
-              "duration_s": duration, "devices": devices, "registration": str(registration) if registration else None,
-              "geometry": str(geometry) if geometry else None, "kinematics": kinematics, "dxl_ids": list(ids),
-              "interactive": interactive, "rt": rt, "cpu": cpu, "robot_timeout_s": robot_timeout, "tracker_timeout_s": tracker_timeout,
-              "connect_timeout_s": connect_timeout, "camera": camera, "camera_calibration": str(camera_calibration) if camera_calibration else None}
+    config = {
+        "tracker": tracker,
+        "robot": robot,
+        "master": master,
+        "publish": publish,
+        "controller": controller,
+        "wall": wall,
+        "duration_s": duration,
+        "devices": devices,
+        "registration": str(registration) if registration else None,
+        "geometry": str(geometry) if geometry else None,
+        "kinematics": kinematics,
+        "dxl_ids": list(ids),
+        "interactive": interactive,
+        "rt": rt,
+        "cpu": cpu,
+        "robot_timeout_s": robot_timeout,
+        "tracker_timeout_s": tracker_timeout,
+        "connect_timeout_s": connect_timeout,
+        "camera": camera,
+        "camera_calibration": str(camera_calibration) if camera_calibration else None,
+    }
     import logging
 
     from trocar.bench.live import RateLimitedLog
@@ -106,16 +195,63 @@ def live(
     limiter = RateLimitedLog()
     igtl_log.addFilter(limiter)  # for this run only (a caller's own logging is left as it was)
     try:
-        return _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
-                    controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt, wall=wall, calib=calib,
-                    camera_index=camera_index)
+        return _run(
+            out,
+            config,
+            host,
+            port,
+            master_addr,
+            publish,
+            geo,
+            devices,
+            T_world_tracker,
+            robot,
+            kinematics,
+            ids,
+            robot_timeout,
+            controller,
+            duration,
+            tracker_timeout,
+            connect_timeout,
+            interactive,
+            status,
+            cpu,
+            rt,
+            wall=wall,
+            calib=calib,
+            camera_index=camera_index,
+        )
     finally:
         igtl_log.removeFilter(limiter)
 
 
-def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tracker, robot, kinematics, ids, robot_timeout,
-         controller, duration, tracker_timeout, connect_timeout, interactive, status, cpu, rt, *, wall="known", calib=None,
-         camera_index=None) -> int:
+def _run(
+    out,
+    config,
+    host,
+    port,
+    master_addr,
+    publish,
+    geo,
+    devices,
+    T_world_tracker,
+    robot,
+    kinematics,
+    ids,
+    robot_timeout,
+    controller,
+    duration,
+    tracker_timeout,
+    connect_timeout,
+    interactive,
+    status,
+    cpu,
+    rt,
+    *,
+    wall="known",
+    calib=None,
+    camera_index=None,
+) -> int:
     from trocar.bench.live import LiveLoop, LiveOptions
     from trocar.io.igtl import IgtlClient
     from trocar.runner import RunDirectory
@@ -137,10 +273,20 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
             from trocar.io.igtl import IgtlScenePublisher
 
             pub = IgtlScenePublisher(publish)
-        opts = LiveOptions(controller=controller, duration_s=duration, devices=devices, T_world_tracker=T_world_tracker,
-                           tracker_timeout_s=tracker_timeout, connect_timeout_s=connect_timeout, interactive=interactive, status=status,
-                           executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})),
-                           wall=wall, camera_calibration=calib, camera=cam)
+        opts = LiveOptions(
+            controller=controller,
+            duration_s=duration,
+            devices=devices,
+            T_world_tracker=T_world_tracker,
+            tracker_timeout_s=tracker_timeout,
+            connect_timeout_s=connect_timeout,
+            interactive=interactive,
+            status=status,
+            executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})),
+            wall=wall,
+            camera_calibration=calib,
+            camera=cam,
+        )
         loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
         loop.offer_connect_messages(early)
         loop.start()
@@ -161,15 +307,27 @@ def _run(out, config, host, port, master_addr, publish, geo, devices, T_world_tr
             c.close()
     summary = _write(run, loop)
     status_ = "ok" if code == 0 else ("fault" if code == 3 else "interrupted")
-    run.finish(status_, reason=loop.reason, exit_code=code, timing=loop.executor.stats(), robot_events=[list(e) for e in rob.events])
+    run.finish(
+        status_,
+        reason=loop.reason,
+        exit_code=code,
+        timing=loop.executor.stats(),
+        robot_events=[list(e) for e in rob.events],
+    )
     lat = summary["latency_rx_to_servo_ms"]
     inc = summary.get("incursion")
-    typer.echo(f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
-               f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
-               f"safety {summary['safety_events'] or 'none'}"
-               + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "")
-               + (f", surface {summary['surface']['updates']} updates ({summary['surface']['lost']} lost)" if "surface" in summary else "")
-               + f"; run directory {run.path}")
+    typer.echo(
+        f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
+        f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
+        f"safety {summary['safety_events'] or 'none'}"
+        + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "")
+        + (
+            f", surface {summary['surface']['updates']} updates ({summary['surface']['lost']} lost)"
+            if "surface" in summary
+            else ""
+        )
+        + f"; run directory {run.path}"
+    )
     return code
 
 
@@ -208,7 +366,9 @@ def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: f
                 return LiveGeometry.from_info(info, T_world_tracker, info_device)
             kept.append(rec)
     where = "connected" if client.connected else "not connected"
-    raise TrocarError(f"no {info_device} from igtl://{client.address} within {timeout_s:g} s ({where}); give the bench's geometry with --geometry FILE")
+    raise TrocarError(
+        f"no {info_device} from igtl://{client.address} within {timeout_s:g} s ({where}); give the bench's geometry with --geometry FILE"
+    )
 
 
 def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids, robot_timeout: float):
@@ -219,10 +379,17 @@ def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids,
         p0 = geo.p_wrist_initial_world if geo.p_wrist_initial_world is not None else geo.p_port_world
         return open_robot("sim", p_wrist_initial_world=p0)
     if spec.startswith("igtl://"):
-        return open_robot(spec, measured_device=devices["wrist"], servo_device=devices["servo"], T_world_tracker=T_world_tracker,
-                          peer_timeout_s=robot_timeout)
+        return open_robot(
+            spec,
+            measured_device=devices["wrist"],
+            servo_device=devices["servo"],
+            T_world_tracker=T_world_tracker,
+            peer_timeout_s=robot_timeout,
+        )
     if spec.startswith("dxl:"):
         if kinematics is None:
-            raise ValidationError("Expected --kinematics module:attribute with --robot dxl:... (the controller commands Cartesian poses)")
+            raise ValidationError(
+                "Expected --kinematics module:attribute with --robot dxl:... (the controller commands Cartesian poses)"
+            )
         return open_robot(spec, ids=ids, kinematics=kinematics)
     return open_robot(spec)

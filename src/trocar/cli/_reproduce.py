@@ -32,7 +32,9 @@ def _parse_options(pairs: list[str], subjects: int | None) -> dict:
 def _print_run(name: str, result) -> None:
     for table in (result.tables or [])[:1]:
         print_table(f"{name}: {table.title}", table.columns, [[_cell(v) for v in row] for row in table.rows])
-    typer.echo(f"{name}: {result.total} trials ({result.failed} failed, {result.resumed} resumed); report: {result.report}")
+    typer.echo(
+        f"{name}: {result.total} trials ({result.failed} failed, {result.resumed} resumed); report: {result.report}"
+    )
 
 
 def _cell(v) -> str:
@@ -42,23 +44,43 @@ def _cell(v) -> str:
 
 
 def reproduce(
-    study: str = typer.Argument(None, help="Study name (see --list), 'all', or a module:attribute reference of your own Study."),
+    study: str = typer.Argument(
+        None, help="Study name (see --list), 'all', or a module:attribute reference of your own Study."
+    ),
     list_: bool = typer.Option(False, "--list", help="List the studies, one a line, and exit."),
     quick: bool = typer.Option(False, "--quick", help="Run the study's small grid (tests, a first look)."),
     seed: int = typer.Option(0, "--seed", min=0, help=SEED_OPTION_HELP),
-    out: Path = typer.Option(None, "--out", help="Run directory (default runs/<study>); rerun with the same one to resume."),
+    out: Path = typer.Option(
+        None, "--out", help="Run directory (default runs/<study>); rerun with the same one to resume."
+    ),
     workers: int = typer.Option(None, "--workers", min=1, help="Local worker processes (default: one per core)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Run on a Dask cluster at this address (tcp://host:port)."),
     cluster: str = typer.Option(None, "--cluster", help="'local': start a Dask LocalCluster for the run."),
     in_process: bool = typer.Option(False, "--in-process", help="Run trials in this process (debugging)."),
-    subjects: int = typer.Option(None, "--subjects", min=1, help="Number of synthetic subjects (studies that have them)."),
+    subjects: int = typer.Option(
+        None, "--subjects", min=1, help="Number of synthetic subjects (studies that have them)."
+    ),
     option: list[str] = typer.Option([], "--option", help="Study option KEY=VALUE (repeatable; VALUE parsed as JSON)."),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar (automatic when not a terminal)."),
-    wait: bool = typer.Option(False, "--wait", help="If another process is writing --out, wait for it instead of refusing."),
-    traces: str = typer.Option(None, "--traces", help="Write per-tick traces (traces/<trial_id>.parquet) of these trials: all, first, none or a list like 0,3-5 (the study's trial order)."),
-    mcap: bool = typer.Option(False, "--mcap", help="Also write MCAP logs (mcap/<trial_id>.mcap) for Foxglove / Lichtblick; needs trocar[mcap]."),
-    mcap_trials: str = typer.Option(None, "--mcap-trials", help="With --mcap: which trials (all, first or a list like 0,3-5; default all)."),
-    mcap_compression: str = typer.Option("zstd", "--mcap-compression", help="Chunk compression of the MCAP files: zstd, lz4 or none."),
+    wait: bool = typer.Option(
+        False, "--wait", help="If another process is writing --out, wait for it instead of refusing."
+    ),
+    traces: str = typer.Option(
+        None,
+        "--traces",
+        help="Write per-tick traces (traces/<trial_id>.parquet) of these trials: all, first, none or a list like 0,3-5 (the study's trial order).",
+    ),
+    mcap: bool = typer.Option(
+        False,
+        "--mcap",
+        help="Also write MCAP logs (mcap/<trial_id>.mcap) for Foxglove / Lichtblick; needs trocar[mcap].",
+    ),
+    mcap_trials: str = typer.Option(
+        None, "--mcap-trials", help="With --mcap: which trials (all, first or a list like 0,3-5; default all)."
+    ),
+    mcap_compression: str = typer.Option(
+        "zstd", "--mcap-compression", help="Chunk compression of the MCAP files: zstd, lz4 or none."
+    ),
 ) -> int:
     """Reproduce a paper's experiment in simulation and write its run directory and report.html."""
     from trocar.runner import available_studies, get_study, run_study
@@ -70,7 +92,9 @@ def reproduce(
             typer.echo(f"{name}\t{st.description}" + (f"\t[not installed: {missing}]" if missing else ""))
         return 0
     if study is None:
-        raise ValidationError(f"Expected a study name, 'all' or --list; available studies: {', '.join(available_studies()) or '(none)'}")
+        raise ValidationError(
+            f"Expected a study name, 'all' or --list; available studies: {', '.join(available_studies()) or '(none)'}"
+        )
     if scheduler and cluster:
         raise ValidationError("Expected at most one of --scheduler and --cluster, got both")
     if cluster not in (None, "local"):
@@ -99,9 +123,23 @@ def reproduce(
                 continue
         run_out = base / name if study == "all" else base
         traced = study != "all" or bool(get_study(name).trace_columns)  # with 'all': the studies that have traces
-        result = run_study(name, run_out, quick=quick, seed=seed, options=st_opts, executor=executor, workers=workers, scheduler=scheduler, progress=progress, log=typer.echo, wait=wait,
-                           traces=traces if traced else None, mcap=mcap and traced, mcap_trials=mcap_trials if traced else None,
-                           mcap_compression=mcap_compression)
+        result = run_study(
+            name,
+            run_out,
+            quick=quick,
+            seed=seed,
+            options=st_opts,
+            executor=executor,
+            workers=workers,
+            scheduler=scheduler,
+            progress=progress,
+            log=typer.echo,
+            wait=wait,
+            traces=traces if traced else None,
+            mcap=mcap and traced,
+            mcap_trials=mcap_trials if traced else None,
+            mcap_compression=mcap_compression,
+        )
         _print_run(name, result)
         results.append((name, result))
     if study == "all":
@@ -129,7 +167,8 @@ def _missing_extra(st) -> str | None:
 
 def _write_index(base: Path, results) -> None:
     rows = "".join(
-        f"<tr><td><a href='{html.escape(name)}/report.html'>{html.escape(name)}</a></td><td>{r.total}</td><td>{r.failed}</td></tr>" for name, r in results
+        f"<tr><td><a href='{html.escape(name)}/report.html'>{html.escape(name)}</a></td><td>{r.total}</td><td>{r.failed}</td></tr>"
+        for name, r in results
     )
     (base / "index.html").write_text(
         "<!doctype html><html><head><meta charset='utf-8'><title>trocar studies</title></head><body>"
@@ -140,7 +179,9 @@ def _write_index(base: Path, results) -> None:
 
 def report(
     run_dir: Path = typer.Argument(..., help="A run directory written by 'trocar reproduce'."),
-    wait: bool = typer.Option(False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."),
+    wait: bool = typer.Option(
+        False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."
+    ),
 ) -> None:
     """Rebuild summary.json and report.html of a run directory from its stored records (no re-run)."""
     from trocar.runner import rebuild_report

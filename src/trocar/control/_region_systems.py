@@ -30,7 +30,14 @@ from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.errors import ValidationError
 
-__all__ = ["RegionInputs", "RegionOutputs", "SurfacePatch", "TrackedRegionInputs", "ForbiddenRegionSystem", "TrackedSurfaceSystem"]
+__all__ = [
+    "RegionInputs",
+    "RegionOutputs",
+    "SurfacePatch",
+    "TrackedRegionInputs",
+    "ForbiddenRegionSystem",
+    "TrackedSurfaceSystem",
+]
 
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
@@ -78,7 +85,14 @@ class RegionOutputs(Record):
 
 def _outputs(fixture: ForbiddenRegionFixture, out, conservative: bool) -> RegionOutputs:
     n = fixture.plane.normal
-    return RegionOutputs(out.p_tip_adjusted_world, bool(out.projected), float(out.excess_depth_m), n, float(fixture.plane.offset), conservative)
+    return RegionOutputs(
+        out.p_tip_adjusted_world,
+        bool(out.projected),
+        float(out.excess_depth_m),
+        n,
+        float(fixture.plane.offset),
+        conservative,
+    )
 
 
 class ForbiddenRegionSystem(LeafSystem):
@@ -141,12 +155,16 @@ class TrackedSurfaceSystem(LeafSystem):
 
     def initial_output(self) -> RegionOutputs:
         f = self._tracked0.fixture
-        return RegionOutputs(_NAN3, False, 0.0, f.plane.normal, float(f.plane.offset), self._tracked0.mode == "conservative")
+        return RegionOutputs(
+            _NAN3, False, 0.0, f.plane.normal, float(f.plane.offset), self._tracked0.mode == "conservative"
+        )
 
     def step(self, t: float, inputs: TrackedRegionInputs) -> RegionOutputs:
         patch = inputs.surface
         if patch is not None and float(patch.t_capture_s) > self._t_patch:  # NaN-stamped: never offered
             self._t_patch = float(patch.t_capture_s)
-            self.tracked.update_surface(patch.t_capture_s, patch.points_world, confidence=patch.confidence, lost=patch.lost)
+            self.tracked.update_surface(
+                patch.t_capture_s, patch.points_world, confidence=patch.confidence, lost=patch.lost
+            )
         out = self.tracked.step(t, inputs.p_tip_desired_world)
         return _outputs(self.tracked.fixture, out, self.tracked.mode == "conservative")

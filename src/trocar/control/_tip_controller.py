@@ -92,7 +92,9 @@ class TipControlOutputs:
     step_limited: bool
 
 
-def check_step_parameters(method: str, gain: float, max_wrist_step_m: float, sigma_threshold: float, max_damping: float) -> tuple:
+def check_step_parameters(
+    method: str, gain: float, max_wrist_step_m: float, sigma_threshold: float, max_damping: float
+) -> tuple:
     """Validated ``(method, gain, max_wrist_step_m, sigma_threshold, max_damping)`` of a Jacobian
     wrist-step update (shared by every tip controller)."""
     check_choice(method, "method", ("inverse", "transpose"))
@@ -123,7 +125,9 @@ def limit_step(step: np.ndarray, max_norm: float) -> tuple[np.ndarray, bool]:
     return step, False
 
 
-def jacobian_wrist_step(J: np.ndarray, dp_tip: np.ndarray, method: str, gain: float, sigma_threshold: float, max_damping: float) -> tuple[np.ndarray, float, bool]:
+def jacobian_wrist_step(
+    J: np.ndarray, dp_tip: np.ndarray, method: str, gain: float, sigma_threshold: float, max_damping: float
+) -> tuple[np.ndarray, float, bool]:
     """Wrist motion for a tip error, eq. (1): ``(dp_wrist, sigma_min, damped)``.
 
     ``method="inverse"``: ``J^-1 (gain dp_tip)``, damped near singularity
@@ -159,7 +163,9 @@ class TipStepParameters:
     max_damping: float = 0.05
 
     def __post_init__(self):
-        values = check_step_parameters(self.method, self.gain, self.max_wrist_step_m, self.sigma_threshold, self.max_damping)
+        values = check_step_parameters(
+            self.method, self.gain, self.max_wrist_step_m, self.sigma_threshold, self.max_damping
+        )
         for name, v in zip(("method", "gain", "max_wrist_step_m", "sigma_threshold", "max_damping"), values):
             object.__setattr__(self, name, v)
 
@@ -177,7 +183,13 @@ class TipUpdate(NamedTuple):
     finite: bool
 
 
-def tip_update(J: np.ndarray, p_tip_desired_world: np.ndarray, p_tip_world: np.ndarray, p_wrist_world: np.ndarray, params: TipStepParameters) -> TipUpdate:
+def tip_update(
+    J: np.ndarray,
+    p_tip_desired_world: np.ndarray,
+    p_tip_world: np.ndarray,
+    p_wrist_world: np.ndarray,
+    params: TipStepParameters,
+) -> TipUpdate:
     """The pure tip-controller update, eq. (1)-(2) of Beasley & Howe.
 
     ``Delta p_t = p_t,desired - p_t`` (eq. (2)); ``Delta p_w`` from ``J_i`` by ``params.method``
@@ -192,7 +204,9 @@ def tip_update(J: np.ndarray, p_tip_desired_world: np.ndarray, p_tip_world: np.n
     params : TipStepParameters
     """
     dp_t = p_tip_desired_world - p_tip_world  # eq. (2)
-    dp_w, sigma_min, damped = jacobian_wrist_step(J, dp_t, params.method, params.gain, params.sigma_threshold, params.max_damping)
+    dp_w, sigma_min, damped = jacobian_wrist_step(
+        J, dp_t, params.method, params.gain, params.sigma_threshold, params.max_damping
+    )
     x, y, z = dp_w.tolist()
     finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
     dp_w, limited = limit_step(dp_w, params.max_wrist_step_m)
@@ -239,12 +253,18 @@ class JacobianTipController:
         max_damping: float = 0.05,
     ):
         if not isinstance(shaft, InstrumentModel):
-            raise ValidationError(f"Expected shaft an instrument model (RigidShaft, FlexedShaftModel), got {type(shaft).__name__}")
+            raise ValidationError(
+                f"Expected shaft an instrument model (RigidShaft, FlexedShaftModel), got {type(shaft).__name__}"
+            )
         self.shaft = shaft
         self.tip_source = check_choice(tip_source, "tip_source", ("calculated", "tracked"))
         self._tracked = self.tip_source == "tracked"
         self.params = TipStepParameters(method, gain, max_wrist_step_m, sigma_threshold, max_damping)
-        self.method, self.gain, self.max_wrist_step_m = self.params.method, self.params.gain, self.params.max_wrist_step_m
+        self.method, self.gain, self.max_wrist_step_m = (
+            self.params.method,
+            self.params.gain,
+            self.params.max_wrist_step_m,
+        )
         self.sigma_threshold, self.max_damping = self.params.sigma_threshold, self.params.max_damping
 
     def step(self, t: float, inputs: TipControlInputs) -> TipControlOutputs:
@@ -255,7 +275,9 @@ class JacobianTipController:
         p_t, J, _ = self.shaft.tip_and_jacobian_from(ShaftMeasurement(p_w, p_p))
         if self._tracked:
             if inputs.p_tip_measured_world is None:
-                raise ValidationError("Expected p_tip_measured_world for a controller with tip_source='tracked', got None")
+                raise ValidationError(
+                    "Expected p_tip_measured_world for a controller with tip_source='tracked', got None"
+                )
             p_t = check_vector(inputs.p_tip_measured_world, "p_tip_measured_world")
         u = tip_update(J, p_d, p_t, p_w, self.params)
         dp_t = u.dp_tip_world

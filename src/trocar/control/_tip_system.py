@@ -232,11 +232,15 @@ class TipController(LeafSystem):
         rate_hz: float | None = EVENT,
     ):
         if not isinstance(model, InstrumentModel):
-            raise ValidationError(f"Expected model an instrument model (RigidShaft, FlexedShaftModel), got {type(model).__name__}")
+            raise ValidationError(
+                f"Expected model an instrument model (RigidShaft, FlexedShaftModel), got {type(model).__name__}"
+            )
         if fallback is None:
             fallback = model if not model.needs_tip_direction else RigidShaft(model.length)
         if not isinstance(fallback, InstrumentModel) or fallback.needs_tip_direction:
-            raise ValidationError(f"Expected fallback an instrument model that needs no tip direction (RigidShaft), got {type(fallback).__name__}")
+            raise ValidationError(
+                f"Expected fallback an instrument model that needs no tip direction (RigidShaft), got {type(fallback).__name__}"
+            )
         self.model, self.fallback = model, fallback
         self.tip_source = check_choice(tip_source, "tip_source", ("calculated", "tracked"))
         self._tracked = self.tip_source == "tracked"
@@ -280,7 +284,9 @@ class TipController(LeafSystem):
 
     def initial_output(self) -> TipControllerOutputs:
         """Before the first update: no setpoint (NaN, ``hold=True``)."""
-        return TipControllerOutputs(_NAN3, _NAN3, math.nan, self.shaft_model, self.tip_source, "", True, math.nan, False, False, math.nan)
+        return TipControllerOutputs(
+            _NAN3, _NAN3, math.nan, self.shaft_model, self.tip_source, "", True, math.nan, False, False, math.nan
+        )
 
     # ------------------------------------------------------------------------------------------ helpers
     def _hold(self, reason: str, shaft: str, source: str) -> TipControllerOutputs:
@@ -296,7 +302,9 @@ class TipController(LeafSystem):
             return True
         return not math.isfinite(ts) or (t - ts) > self.max_sample_age_s
 
-    def _tip_usable(self, t: float, inputs: TipControllerInputs, need_direction: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _tip_usable(
+        self, t: float, inputs: TipControllerInputs, need_direction: bool
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(tip position, tip tangent) if the tip sample is usable, else (None, None); updates the frozen counter."""
         p = _finite3(inputs.p_tip_measured_world)
         d = _unit3(inputs.tip_direction_world) if need_direction else None
@@ -361,7 +369,9 @@ class TipController(LeafSystem):
 
         fit = None
         if model is not self.fallback:
-            measurement = ShaftMeasurement(p_w, p_p, _unit3(inputs.wrist_direction_world), t_dir, p_tip_meas if tracked else None)
+            measurement = ShaftMeasurement(
+                p_w, p_p, _unit3(inputs.wrist_direction_world), t_dir, p_tip_meas if tracked else None
+            )
             try:
                 fit = model.tip_and_jacobian_from(measurement)
             except (ValueError, ArithmeticError):

@@ -189,7 +189,11 @@ class SafetyMonitor(LeafSystem):
         measured = _finite3(inputs.p_wrist_measured_world)
         requested = _finite3(inputs.p_wrist_requested_world)
         times = tuple(inputs.sample_times_s or ())
-        if measured is None or requested is None or not all(isinstance(x, numbers.Real) and math.isfinite(x) for x in times):
+        if (
+            measured is None
+            or requested is None
+            or not all(isinstance(x, numbers.Real) and math.isfinite(x) for x in times)
+        ):
             return self._hold("hold_nonfinite", "rejected a non-finite input; setpoint held")
         err = np.abs(self.setpoint - measured)
         over = err > self.tracking_error_limit_m
@@ -204,7 +208,10 @@ class SafetyMonitor(LeafSystem):
             )
         oldest = min(times) if times else t
         if t - oldest > self.max_sample_age_s:
-            return self._hold("hold_stale", f"sensor sample {1e3 * (t - oldest):.1f} ms old > {1e3 * self.max_sample_age_s:.1f} ms; setpoint held")
+            return self._hold(
+                "hold_stale",
+                f"sensor sample {1e3 * (t - oldest):.1f} ms old > {1e3 * self.max_sample_age_s:.1f} ms; setpoint held",
+            )
         event = ""
         if self.state is SafetyState.HOLD:
             self.state = SafetyState.ENABLED
@@ -214,7 +221,10 @@ class SafetyMonitor(LeafSystem):
         max_move = self.max_speed_m_s * dt
         if n > max_move:
             self.setpoint = self.setpoint + d * (max_move / n)
-            return self._out(event or "speed_limited", "" if event else f"setpoint change {n * 1e3:.3f} mm limited to {max_move * 1e3:.3f} mm")
+            return self._out(
+                event or "speed_limited",
+                "" if event else f"setpoint change {n * 1e3:.3f} mm limited to {max_move * 1e3:.3f} mm",
+            )
         self.setpoint = requested.copy()
         return self._out(event)
 

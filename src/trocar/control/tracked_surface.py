@@ -103,10 +103,23 @@ class TrackedSurfaceFixture:
         surface lowers the wall before the tissue has gone).
     """
 
-    def __init__(self, prior_surface_point, prior_outward_normal, *, depth_m: float = 0.006, conservative_margin_m: float = 0.005,
-                 max_age_s: float = 0.1, min_confidence: float = 0.7, min_points: int = 6, max_tilt_rad: float = math.radians(30.0),
-                 max_flatness: float = 0.3, prediction: str = "none", max_surface_speed_m_s: float = 0.05, lead_s: float = 0.0,
-                 lead_mode: str = "rising"):
+    def __init__(
+        self,
+        prior_surface_point,
+        prior_outward_normal,
+        *,
+        depth_m: float = 0.006,
+        conservative_margin_m: float = 0.005,
+        max_age_s: float = 0.1,
+        min_confidence: float = 0.7,
+        min_points: int = 6,
+        max_tilt_rad: float = math.radians(30.0),
+        max_flatness: float = 0.3,
+        prediction: str = "none",
+        max_surface_speed_m_s: float = 0.05,
+        lead_s: float = 0.0,
+        lead_mode: str = "rising",
+    ):
         if prediction not in ("none", "linear"):
             raise ValidationError(f"Expected prediction in ('none', 'linear'), got {prediction!r}")
         self.prediction = prediction
@@ -122,7 +135,9 @@ class TrackedSurfaceFixture:
         self.depth_m = check_positive(depth_m, "depth_m", allow_zero=True)
         self.margin_m = check_positive(conservative_margin_m, "conservative_margin_m", allow_zero=True)
         if self.margin_m > self.depth_m:
-            raise ValidationError(f"Expected conservative_margin_m <= depth_m = {self.depth_m!r}, got {conservative_margin_m!r} (the wall would rise above the surface)")
+            raise ValidationError(
+                f"Expected conservative_margin_m <= depth_m = {self.depth_m!r}, got {conservative_margin_m!r} (the wall would rise above the surface)"
+            )
         self.max_age_s = check_positive(max_age_s, "max_age_s")
         if not (-1.0 <= float(min_confidence) <= 1.0):
             raise ValidationError(f"Expected min_confidence in [-1, 1], got {min_confidence!r}")
@@ -168,7 +183,9 @@ class TrackedSurfaceFixture:
         if self.prediction == "linear" and not conservative and t is not None and self._have_good:
             shift = self._velocity * min(max(t - self._t_good, 0.0), self.max_age_s)
             ahead = self._velocity * self.lead_s
-            shift += max(0.0, ahead) if self.lead_mode == "rising" else ahead  # rising toward the tip: move the wall early
+            shift += (
+                max(0.0, ahead) if self.lead_mode == "rising" else ahead
+            )  # rising toward the tip: move the wall early
         key = (self._version, conservative, shift)
         if key == self._fixture_key:
             return

@@ -179,7 +179,9 @@ def to_unsigned(value: int, bits: int) -> int:
     _check_bits(bits)
     value = int(value)
     if not -(1 << (bits - 1)) <= value < (1 << bits):
-        raise ValidationError(f"Expected value in [{-(1 << (bits - 1))}, {(1 << bits) - 1}] for {bits} bits, got {value}")
+        raise ValidationError(
+            f"Expected value in [{-(1 << (bits - 1))}, {(1 << bits) - 1}] for {bits} bits, got {value}"
+        )
     return value & ((1 << bits) - 1)
 
 

@@ -125,7 +125,11 @@ def matrix_from_euler_xyz(angles) -> np.ndarray:
     a = check_array(angles, "angles")
     if a.shape[-1] != 3 or a.ndim not in (1, 2):
         raise ValueError(f"Expected angles with shape (3,) or (N, 3), got {a.shape}")
-    return active_matrix_from_angle(0, a[..., 0]) @ active_matrix_from_angle(1, a[..., 1]) @ active_matrix_from_angle(2, a[..., 2])
+    return (
+        active_matrix_from_angle(0, a[..., 0])
+        @ active_matrix_from_angle(1, a[..., 1])
+        @ active_matrix_from_angle(2, a[..., 2])
+    )
 
 
 def euler_xyz_from_matrix(R) -> np.ndarray:

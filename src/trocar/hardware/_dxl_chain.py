@@ -92,13 +92,19 @@ class DynamixelChain:
                 if error & 0x80:
                     raise DynamixelHardwareError(f"hardware alert during {self._where(what, dxl_id)}")
                 if error & 0x7F != 0x03:  # not a CRC error seen by the servo: permanent
-                    raise DynamixelError(f"servo rejected {self._where(what, dxl_id)}: {self._ph.getRxPacketError(error)} "
-                                         f"(error 0x{error & 0x7F:02X})")
+                    raise DynamixelError(
+                        f"servo rejected {self._where(what, dxl_id)}: {self._ph.getRxPacketError(error)} "
+                        f"(error 0x{error & 0x7F:02X})"
+                    )
             last = result
             if attempt < self.retries:
                 self.retry_count += 1
                 self._port.clearPort()
-        text = self._ph.getTxRxResult(last).replace("[TxRxResult] ", "").strip() if last != sdk.COMM_SUCCESS else "CRC errors"
+        text = (
+            self._ph.getTxRxResult(last).replace("[TxRxResult] ", "").strip()
+            if last != sdk.COMM_SUCCESS
+            else "CRC errors"
+        )
         cls = DynamixelTimeoutError if last == sdk.COMM_RX_TIMEOUT else DynamixelCommError
         raise cls(f"{text} during {self._where(what, dxl_id)} after {self.retries + 1} attempt(s)")
 
@@ -121,8 +127,10 @@ class DynamixelChain:
             for i in self.ids:
                 model = int(self._call(lambda i=i: self._ph.ping(self._port, i), "ping", i))
                 if model != dx.MX106_MODEL_NUMBER:
-                    raise DynamixelModelError(f"servo id {i} on {self.port} is model {model}, expected "
-                                              f"{dx.MX106_MODEL_NUMBER} (MX-106, Protocol 2.0)")
+                    raise DynamixelModelError(
+                        f"servo id {i} on {self.port} is model {model}, expected "
+                        f"{dx.MX106_MODEL_NUMBER} (MX-106, Protocol 2.0)"
+                    )
             self._sync_read = sdk.GroupSyncRead(self._port, self._ph, STATE_START, STATE_LENGTH)
             for i in self.ids:
                 self._sync_read.addParam(i)
@@ -135,7 +143,13 @@ class DynamixelChain:
     def read(self, item, dxl_id: int) -> int:
         ph, port = self._ph, self._port
         fn = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[item.size] if ph else None
-        return item.decode(int(self._call(lambda: fn(port, dxl_id, item.address), f"read of {item.name} (address {item.address})", dxl_id)))
+        return item.decode(
+            int(
+                self._call(
+                    lambda: fn(port, dxl_id, item.address), f"read of {item.name} (address {item.address})", dxl_id
+                )
+            )
+        )
 
     def write(self, item, dxl_id: int, value: int) -> None:
         if not item.writable:
@@ -143,7 +157,11 @@ class DynamixelChain:
         raw = item.encode(value)
         ph, port = self._ph, self._port
         fn = {1: ph.write1ByteTxRx, 2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[item.size] if ph else None
-        self._call(lambda: fn(port, dxl_id, item.address, raw), f"write of {item.name} = {value} (address {item.address})", dxl_id)
+        self._call(
+            lambda: fn(port, dxl_id, item.address, raw),
+            f"write of {item.name} = {value} (address {item.address})",
+            dxl_id,
+        )
 
     def _decode_state(self, group, dxl_id: int) -> tuple[float, int, int, int]:
         tick = group.getData(dxl_id, MX106.REALTIME_TICK.address, 2)
@@ -177,8 +195,10 @@ class DynamixelChain:
                 self._port.clearPort()
         text = self._ph.getTxRxResult(last).replace("[TxRxResult] ", "").strip()
         cls = DynamixelTimeoutError if last == sdk.COMM_RX_TIMEOUT else DynamixelCommError
-        raise cls(f"{text} during the {what} (addresses {STATE_START}-{STATE_START + STATE_LENGTH - 1}) of servo ids "
-                  f"{list(ids)} on {self.port} after {self.retries + 1} attempt(s)")
+        raise cls(
+            f"{text} during the {what} (addresses {STATE_START}-{STATE_START + STATE_LENGTH - 1}) of servo ids "
+            f"{list(ids)} on {self.port} after {self.retries + 1} attempt(s)"
+        )
 
     def read_states(self) -> list[tuple[float, int, int, int]]:
         """One GroupSyncRead of every servo: per id (device time s, Present Position u32, Present
@@ -204,8 +224,10 @@ class DynamixelChain:
             g.addParam(i, list(dx.encode_le(raw, 4)))
         res = g.txPacket()
         if res != sdk.COMM_SUCCESS:
-            raise DynamixelCommError(f"{self._ph.getTxRxResult(res).strip()} during the sync write of Goal Position to servo ids "
-                                     f"{list(ticks_by_id)} on {self.port}")
+            raise DynamixelCommError(
+                f"{self._ph.getTxRxResult(res).strip()} during the sync write of Goal Position to servo ids "
+                f"{list(ticks_by_id)} on {self.port}"
+            )
 
     def torque_off_all(self) -> bool:
         """Best effort, never raises: Torque Enable 0 on every servo; True if every servo confirmed."""
@@ -259,8 +281,10 @@ class ChainJointServo:
             if status:
                 from trocar.hardware.driver import DynamixelHardwareError
 
-                raise DynamixelHardwareError(f"servo id {self.dxl_id} on {self.chain.port} reports Hardware Error Status "
-                                             f"0x{status:02X} ({dx.describe_hardware_error(status)})")
+                raise DynamixelHardwareError(
+                    f"servo id {self.dxl_id} on {self.chain.port} reports Hardware Error Status "
+                    f"0x{status:02X} ({dx.describe_hardware_error(status)})"
+                )
         return t, pos, cur
 
     def command(self, cmd) -> int | None:
@@ -273,7 +297,9 @@ class ChainJointServo:
             c.write(MX106.TORQUE_ENABLE, self.dxl_id, 1)  # torque-on sets the goal to the present position
             self._torque = True
         if cmd.profile_velocity_rad_s is not None:
-            c.write(MX106.PROFILE_VELOCITY, self.dxl_id, max(1, abs(dx.velocity_raw_from_rad_s(cmd.profile_velocity_rad_s))))
+            c.write(
+                MX106.PROFILE_VELOCITY, self.dxl_id, max(1, abs(dx.velocity_raw_from_rad_s(cmd.profile_velocity_rad_s)))
+            )
         if cmd.goal_position_rad is not None:
             ticks = dx.ticks_from_rad(cmd.goal_position_rad)
             c.write(MX106.GOAL_POSITION, self.dxl_id, ticks)

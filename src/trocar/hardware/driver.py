@@ -81,8 +81,14 @@ class MX106Driver:
         Model number checked after ping (321 for the MX-106(2.0)); None skips the check.
     """
 
-    def __init__(self, port: str, dxl_id: int = 1, baudrate: int = 1_000_000, retries: int = 3,
-                 expected_model: int | None = dx.MX106_MODEL_NUMBER) -> None:
+    def __init__(
+        self,
+        port: str,
+        dxl_id: int = 1,
+        baudrate: int = 1_000_000,
+        retries: int = 3,
+        expected_model: int | None = dx.MX106_MODEL_NUMBER,
+    ) -> None:
         if not isinstance(port, str) or not port:
             raise ValidationError(f"Expected port to be a device name such as /dev/ttyUSB0, got {port!r}")
         if not 0 <= int(dxl_id) <= 252:
@@ -124,12 +130,16 @@ class MX106Driver:
                 status = self._read_hw_status_noraise()
                 raise DynamixelHardwareError(
                     f"hardware error during {self._where(what)}: Hardware Error Status 0x{status:02X} "
-                    f"({dx.describe_hardware_error(status)})" if status is not None else
-                    f"hardware alert during {self._where(what)} (Hardware Error Status unreadable)")
+                    f"({dx.describe_hardware_error(status)})"
+                    if status is not None
+                    else f"hardware alert during {self._where(what)} (Hardware Error Status unreadable)"
+                )
             code = error & 0x7F
             if code == 0x03:  # CRC error seen by the servo: transient
                 return True
-            raise DynamixelError(f"servo rejected {self._where(what)}: {self._ph.getRxPacketError(error)} (error 0x{code:02X})")
+            raise DynamixelError(
+                f"servo rejected {self._where(what)}: {self._ph.getRxPacketError(error)} (error 0x{code:02X})"
+            )
         return False
 
     def _fail(self, result: int, what: str, attempts: int) -> DynamixelCommError:
@@ -186,7 +196,8 @@ class MX106Driver:
             if self.expected_model is not None and self.model_number != self.expected_model:
                 raise DynamixelModelError(
                     f"servo id {self.dxl_id} on {self.port} is model {self.model_number}, expected "
-                    f"{self.expected_model} (MX-106, Protocol 2.0)")
+                    f"{self.expected_model} (MX-106, Protocol 2.0)"
+                )
             self.firmware_version = self.read(MX106.FIRMWARE_VERSION)
             self._sync = sdk.GroupSyncRead(self._port, self._ph, STATE_START_ADDRESS, STATE_LENGTH)
             self._sync.addParam(self.dxl_id)
@@ -215,11 +226,17 @@ class MX106Driver:
         """Hardware Error Status (address 70); 0 when healthy."""
         return self.read(MX106.HARDWARE_ERROR_STATUS)
 
-    def configure(self, goal_current_a: float, watchdog_s: float | None = 0.1,
-                  mode: int = dx.OPERATING_MODE_CURRENT_BASED_POSITION) -> None:
+    def configure(
+        self,
+        goal_current_a: float,
+        watchdog_s: float | None = 0.1,
+        mode: int = dx.OPERATING_MODE_CURRENT_BASED_POSITION,
+    ) -> None:
         """Torque off, operating mode, goal-current cap, bus watchdog; raises on hardware error."""
         if not (math.isfinite(goal_current_a) and 0 < goal_current_a <= 2047 * dx.CURRENT_A_PER_UNIT):
-            raise ValidationError(f"Expected goal_current_a in (0, {2047 * dx.CURRENT_A_PER_UNIT:.2f}] A, got {goal_current_a}")
+            raise ValidationError(
+                f"Expected goal_current_a in (0, {2047 * dx.CURRENT_A_PER_UNIT:.2f}] A, got {goal_current_a}"
+            )
         if watchdog_s is not None and not (0.02 <= watchdog_s <= 127 * 0.02):
             raise ValidationError(f"Expected watchdog_s in [0.02, 2.54] s or None, got {watchdog_s}")
         try:
@@ -228,14 +245,17 @@ class MX106Driver:
             if status:
                 raise DynamixelHardwareError(
                     f"servo id {self.dxl_id} on {self.port} reports Hardware Error Status 0x{status:02X} "
-                    f"({dx.describe_hardware_error(status)}); reboot it before homing")
+                    f"({dx.describe_hardware_error(status)}); reboot it before homing"
+                )
             if self.read(MX106.OPERATING_MODE) != mode:
                 self.write(MX106.OPERATING_MODE, mode)
             units = int(round(goal_current_a / dx.CURRENT_A_PER_UNIT))
             limit = self.read(MX106.CURRENT_LIMIT)
             if units > limit:
-                raise ValidationError(f"Expected goal_current_a <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A "
-                                      f"of servo id {self.dxl_id}, got {goal_current_a}")
+                raise ValidationError(
+                    f"Expected goal_current_a <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A "
+                    f"of servo id {self.dxl_id}, got {goal_current_a}"
+                )
             self.write(MX106.GOAL_CURRENT, units)
             self.write(MX106.BUS_WATCHDOG, 0)  # clears a previous watchdog error
             if watchdog_s is not None:
@@ -254,7 +274,9 @@ class MX106Driver:
         if best_effort:  # the bus may be what failed: retry, clearing the port between tries
             for _ in range(self.retries + 1):
                 try:
-                    res = self._ph.write1ByteTxRx(self._port, self.dxl_id, MX106.TORQUE_ENABLE.address, 0)[0]  # (result, error)
+                    res = self._ph.write1ByteTxRx(self._port, self.dxl_id, MX106.TORQUE_ENABLE.address, 0)[
+                        0
+                    ]  # (result, error)
                     if res == _sdk().COMM_SUCCESS:
                         self.torque_off_confirmed = True
                         return
@@ -283,7 +305,9 @@ class MX106Driver:
         Present Current as unsigned 16-bit), raw words as on the bus."""
         sync = self._sync
         if sync is None:
-            raise DynamixelError(f"not connected: call connect() before reading the state of servo id {self.dxl_id} on {self.port}")
+            raise DynamixelError(
+                f"not connected: call connect() before reading the state of servo id {self.dxl_id} on {self.port}"
+            )
         sdk = _sdk()
         what = f"sync read of Realtime Tick..Present Position (addresses {STATE_START_ADDRESS}-{STATE_START_ADDRESS + STATE_LENGTH - 1})"
         last = None

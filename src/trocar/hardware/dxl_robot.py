@@ -78,9 +78,24 @@ class DynamixelRobot(Robot):
         ``clock``, ``sleep``, ``poll_s``: as :class:`~trocar.system.Robot`.
     """
 
-    def __init__(self, port: str, ids=(1, 2, 3), *, kinematics=None, homing=None, home_deg=None, goal_current_a: float = 1.5,
-                 profile_velocity_rad_s: float | None = None, watchdog_s: float | None = 0.1, joint_tolerance_rad: float = math.radians(0.5),
-                 homing_pace: bool = True, check_every: int = 50, baudrate: int = 1_000_000, retries: int = 3, **kwargs):
+    def __init__(
+        self,
+        port: str,
+        ids=(1, 2, 3),
+        *,
+        kinematics=None,
+        homing=None,
+        home_deg=None,
+        goal_current_a: float = 1.5,
+        profile_velocity_rad_s: float | None = None,
+        watchdog_s: float | None = 0.1,
+        joint_tolerance_rad: float = math.radians(0.5),
+        homing_pace: bool = True,
+        check_every: int = 50,
+        baudrate: int = 1_000_000,
+        retries: int = 3,
+        **kwargs,
+    ):
         from trocar.calibration.homing import HomingConfig
 
         self.chain = DynamixelChain(port, ids, baudrate=baudrate, retries=retries)
@@ -89,9 +104,15 @@ class DynamixelRobot(Robot):
             kinematics = load_kinematics(kinematics)
         self.kinematics = None if kinematics is None else check_kinematics(kinematics)
         if self.kinematics is not None and len(self.kinematics.joint_names) != n:
-            raise ValidationError(f"Expected kinematics with {n} joints (one per id {self.chain.ids}), got "
-                                  f"{len(self.kinematics.joint_names)} ({', '.join(self.kinematics.joint_names)})")
-        self.joint_names = tuple(self.kinematics.joint_names) if self.kinematics is not None else tuple(f"id{i}" for i in self.chain.ids)
+            raise ValidationError(
+                f"Expected kinematics with {n} joints (one per id {self.chain.ids}), got "
+                f"{len(self.kinematics.joint_names)} ({', '.join(self.kinematics.joint_names)})"
+            )
+        self.joint_names = (
+            tuple(self.kinematics.joint_names)
+            if self.kinematics is not None
+            else tuple(f"id{i}" for i in self.chain.ids)
+        )
         self.joint_units = ("rad",) * n
         super().__init__(f"dxl:{port}", **kwargs)
         lim = getattr(self.kinematics, "joint_limits_rad", None)
@@ -108,9 +129,13 @@ class DynamixelRobot(Robot):
                 raise ValidationError(f"Expected home_deg with {n} finite angles (one per joint), got {home_deg!r}")
             self.home_rad = np.radians(h)
         if not (math.isfinite(goal_current_a) and 0 < goal_current_a <= 2047 * dx.CURRENT_A_PER_UNIT):
-            raise ValidationError(f"Expected goal_current_a in (0, {2047 * dx.CURRENT_A_PER_UNIT:.2f}] A, got {goal_current_a}")
+            raise ValidationError(
+                f"Expected goal_current_a in (0, {2047 * dx.CURRENT_A_PER_UNIT:.2f}] A, got {goal_current_a}"
+            )
         self.goal_current_a = float(goal_current_a)
-        self.profile_velocity_rad_s = None if profile_velocity_rad_s is None else check_positive(profile_velocity_rad_s, "profile_velocity_rad_s")
+        self.profile_velocity_rad_s = (
+            None if profile_velocity_rad_s is None else check_positive(profile_velocity_rad_s, "profile_velocity_rad_s")
+        )
         if watchdog_s is not None and not (0.02 <= watchdog_s <= 127 * 0.02):
             raise ValidationError(f"Expected watchdog_s in [0.02, 2.54] s or None, got {watchdog_s}")
         self.watchdog_s = watchdog_s
@@ -131,7 +156,11 @@ class DynamixelRobot(Robot):
         return self
 
     def _zero_rad(self) -> np.ndarray:
-        return self.home_rad if self.home_rad is not None else np.full(len(self.chain.ids), math.radians(NOMINAL_CENTRE_DEG))
+        return (
+            self.home_rad
+            if self.home_rad is not None
+            else np.full(len(self.chain.ids), math.radians(NOMINAL_CENTRE_DEG))
+        )
 
     def _refresh(self) -> None:
         if not self.chain.is_connected or self._state.value == "FAULT":
@@ -150,9 +179,13 @@ class DynamixelRobot(Robot):
         for i in self.chain.ids:
             status = self.chain.read(MX106.HARDWARE_ERROR_STATUS, i)
             if status:
-                raise RobotError(f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)})")
+                raise RobotError(
+                    f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)})"
+                )
             if self.watchdog_s is not None and self.chain.read(MX106.BUS_WATCHDOG, i) == -1:
-                raise RobotError(f"servo id {i}: bus watchdog tripped (no instruction for more than {self.watchdog_s * 1e3:.0f} ms)")
+                raise RobotError(
+                    f"servo id {i}: bus watchdog tripped (no instruction for more than {self.watchdog_s * 1e3:.0f} ms)"
+                )
 
     # ------------------------------------------------------------------ values
     def _measured_js(self) -> JointState:
@@ -160,7 +193,9 @@ class DynamixelRobot(Robot):
 
     def _measured_cp(self) -> StampedPose:
         if self.kinematics is None:
-            raise RobotCapabilityError(f"{self.name} has no kinematics: measured_cp needs --kinematics module:attribute")
+            raise RobotCapabilityError(
+                f"{self.name} has no kinematics: measured_cp needs --kinematics module:attribute"
+            )
         js = self._js
         if not js.valid:
             return StampedPose.invalid()
@@ -172,8 +207,10 @@ class DynamixelRobot(Robot):
             return
         for j, (v, (lo, hi)) in enumerate(zip(q, self.joint_limits_rad)):
             if not lo <= v <= hi:
-                raise ValidationError(f"Expected {what}[{j}] ({self.joint_names[j]}) in [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg, "
-                                      f"got {math.degrees(v):.2f} deg")
+                raise ValidationError(
+                    f"Expected {what}[{j}] ({self.joint_names[j]}) in [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg, "
+                    f"got {math.degrees(v):.2f} deg"
+                )
 
     def servo_jp(self, q) -> None:
         self._check_limits(self._check_q(q, "q"), "q")
@@ -216,15 +253,23 @@ class DynamixelRobot(Robot):
         c.write(MX106.TORQUE_ENABLE, i, 0)
         status = c.read(MX106.HARDWARE_ERROR_STATUS, i)
         if status:
-            raise RobotError(f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)}); reboot it")
+            raise RobotError(
+                f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)}); reboot it"
+            )
         if c.read(MX106.OPERATING_MODE, i) != dx.OPERATING_MODE_CURRENT_BASED_POSITION:
             c.write(MX106.OPERATING_MODE, i, dx.OPERATING_MODE_CURRENT_BASED_POSITION)
         units = int(round(goal_current_a / dx.CURRENT_A_PER_UNIT))
         limit = c.read(MX106.CURRENT_LIMIT, i)
         if units > limit:
-            raise ValidationError(f"Expected goal current <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A of servo id {i}, got {goal_current_a}")
+            raise ValidationError(
+                f"Expected goal current <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A of servo id {i}, got {goal_current_a}"
+            )
         c.write(MX106.GOAL_CURRENT, i, units)
-        pv = 0 if self.profile_velocity_rad_s is None else max(1, abs(dx.velocity_raw_from_rad_s(self.profile_velocity_rad_s)))
+        pv = (
+            0
+            if self.profile_velocity_rad_s is None
+            else max(1, abs(dx.velocity_raw_from_rad_s(self.profile_velocity_rad_s)))
+        )
         c.write(MX106.PROFILE_VELOCITY, i, pv)
         c.write(MX106.BUS_WATCHDOG, i, 0)  # clears a tripped watchdog
         if self.watchdog_s is not None:
@@ -264,8 +309,10 @@ class DynamixelRobot(Robot):
             if self._reached_jp(zero):
                 break
             if self._clock() >= deadline:
-                raise RobotError(f"the joints did not reach their home within {self.home_move_timeout_s:g} s "
-                                 f"(at {np.degrees(self._js.position).round(2).tolist()} deg)")
+                raise RobotError(
+                    f"the joints did not reach their home within {self.home_move_timeout_s:g} s "
+                    f"(at {np.degrees(self._js.position).round(2).tolist()} deg)"
+                )
             self._sleep(self.poll_s)
 
     @property

@@ -63,9 +63,17 @@ class MX106Emulator:
         Source of measurement noise and of the link faults.
     """
 
-    def __init__(self, bench, dxl_id: int = 1, mode: str = "lockstep", step_s: float = 0.01,
-                 drop_rate: float = 0.0, corrupt_rate: float = 0.0, rng: np.random.Generator | None = None,
-                 current_limit_a: float = 2047 * dx.CURRENT_A_PER_UNIT) -> None:
+    def __init__(
+        self,
+        bench,
+        dxl_id: int = 1,
+        mode: str = "lockstep",
+        step_s: float = 0.01,
+        drop_rate: float = 0.0,
+        corrupt_rate: float = 0.0,
+        rng: np.random.Generator | None = None,
+        current_limit_a: float = 2047 * dx.CURRENT_A_PER_UNIT,
+    ) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ValidationError(f"Expected mode in ('lockstep', 'realtime'), got {mode!r}")
         for name, v in (("drop_rate", drop_rate), ("corrupt_rate", corrupt_rate)):
@@ -104,7 +112,9 @@ class MX106Emulator:
         ``bench``; ``kwargs`` as the constructor's (mode defaults to this bus's). Returns the new servo
         (its fault-injection attributes work per servo). Add servos before or while serving."""
         if any(d.dxl_id == int(dxl_id) for d in self._bus._devices):
-            raise ValidationError(f"Expected a dxl_id not yet on the bus {[d.dxl_id for d in self._bus._devices]}, got {dxl_id}")
+            raise ValidationError(
+                f"Expected a dxl_id not yet on the bus {[d.dxl_id for d in self._bus._devices]}, got {dxl_id}"
+            )
         kwargs.setdefault("mode", self.mode)
         kwargs.setdefault("step_s", self.step_s)
         dev = MX106Emulator(bench, dxl_id=dxl_id, **kwargs)
@@ -120,10 +130,10 @@ class MX106Emulator:
 
     # ------------------------------------------------------------------ table
     def _put(self, item, value: int) -> None:
-        self._table[item.address:item.address + item.size] = dx.encode_le(item.encode(value), item.size)
+        self._table[item.address : item.address + item.size] = dx.encode_le(item.encode(value), item.size)
 
     def _get(self, item) -> int:
-        return item.decode(dx.decode_le(self._table[item.address:item.address + item.size]))
+        return item.decode(dx.decode_le(self._table[item.address : item.address + item.size]))
 
     def _init_table(self, current_limit_a: float) -> None:
         self._put(MX106.MODEL_NUMBER, self.model_number)
@@ -142,7 +152,7 @@ class MX106Emulator:
         pos, cur, vel = b.read_raw(self.rng)
         self._put(MX106.PRESENT_POSITION, pos)
         self._table[126:128] = dx.encode_le(cur, 2)
-        self._put(MX106.PRESENT_VELOCITY, max(-2**31, min(2**31 - 1, vel)))
+        self._put(MX106.PRESENT_VELOCITY, max(-(2**31), min(2**31 - 1, vel)))
         self._put(MX106.REALTIME_TICK, int(round(b.time_s * 1000.0)) % 32768)
         self._put(MX106.MOVING, 1 if abs(b.velocity_rad_s) > 1e-3 else 0)
         self._put(MX106.HARDWARE_ERROR_STATUS, self.hardware_error)
@@ -175,7 +185,7 @@ class MX106Emulator:
         new = bytearray(self._table)
         new[address:end] = data
         for it in touched:
-            v = it.decode(dx.decode_le(new[it.address:it.address + it.size]))
+            v = it.decode(dx.decode_le(new[it.address : it.address + it.size]))
             if it is MX106.GOAL_CURRENT and abs(v) > self._get(MX106.CURRENT_LIMIT):
                 return p2.ERR_DATA_LIMIT
             if it is MX106.OPERATING_MODE and v not in (0, 1, 3, 4, 5, 16):
@@ -240,7 +250,7 @@ class MX106Emulator:
                 self._refresh_present()
             elif addr <= MX106.HARDWARE_ERROR_STATUS.address < addr + n:
                 self._refresh_present()
-            return self._status(0, bytes(self._table[addr:addr + n]))
+            return self._status(0, bytes(self._table[addr : addr + n]))
         if inst == p2.INST_WRITE and mine:
             if len(prm) < 3:
                 return self._status(p2.ERR_DATA_LENGTH)
@@ -257,7 +267,7 @@ class MX106Emulator:
             self._refresh_present()
             if addr + n > len(self._table):
                 return self._status(p2.ERR_DATA_RANGE)
-            return self._status(0, bytes(self._table[addr:addr + n]))
+            return self._status(0, bytes(self._table[addr : addr + n]))
         if inst == p2.INST_SYNC_WRITE and bcast:
             if len(prm) < 4:
                 return None
@@ -265,7 +275,7 @@ class MX106Emulator:
             k = 4
             while k + 1 + n <= len(prm):
                 if prm[k] == self.dxl_id:
-                    self._apply_write(addr, bytes(prm[k + 1:k + 1 + n]))
+                    self._apply_write(addr, bytes(prm[k + 1 : k + 1 + n]))
                 k += 1 + n
             return None
         if bcast:

@@ -52,9 +52,29 @@ from trocar.system import (
     check_rate,
 )
 
-__all__ = ["Servo", "DriverServo", "ServoReading", "ServoGoal", "ServoCommandInputs", "ServoReader", "ServoWriter",
-           "SupervisorInputs", "HomingStatus", "HomingSupervisor", "PacedClock", "HomingInterrupted", "raise_on_stop_signals", "build_homing_diagram",
-           "log_rows", "HomingRun", "run_homing", "LOG_HEADER", "write_log", "read_log", "samples_from_log"]
+__all__ = [
+    "Servo",
+    "DriverServo",
+    "ServoReading",
+    "ServoGoal",
+    "ServoCommandInputs",
+    "ServoReader",
+    "ServoWriter",
+    "SupervisorInputs",
+    "HomingStatus",
+    "HomingSupervisor",
+    "PacedClock",
+    "HomingInterrupted",
+    "raise_on_stop_signals",
+    "build_homing_diagram",
+    "log_rows",
+    "HomingRun",
+    "run_homing",
+    "LOG_HEADER",
+    "write_log",
+    "read_log",
+    "samples_from_log",
+]
 
 LOG_HEADER = ("time_s", "present_position", "present_current", "goal_position")
 
@@ -84,7 +104,8 @@ class DriverServo:
 
                 raise DynamixelHardwareError(
                     f"servo id {self.driver.dxl_id} on {self.driver.port} reports Hardware Error Status "
-                    f"0x{status:02X} ({describe_hardware_error(status)})")
+                    f"0x{status:02X} ({describe_hardware_error(status)})"
+                )
         return t, pos, cur
 
     def command(self, cmd: HomingCommand) -> int | None:
@@ -156,7 +177,9 @@ class ServoReader(LeafSystem):
     def __init__(self, servo, rate_hz: float) -> None:
         for attr in ("read_raw", "command", "torque_off"):
             if not callable(getattr(servo, attr, None)):
-                raise ValidationError(f"Expected servo with read_raw(), command() and torque_off(), got {type(servo).__name__} without {attr}()")
+                raise ValidationError(
+                    f"Expected servo with read_raw(), command() and torque_off(), got {type(servo).__name__} without {attr}()"
+                )
         self.servo = servo
         self.rate_hz = check_rate(rate_hz)
         if self.rate_hz is None:
@@ -183,8 +206,14 @@ class ServoReader(LeafSystem):
             self._t0 = t_dev
         pos_u32 &= 0xFFFFFFFF
         cur_u16 &= 0xFFFF
-        return ServoReading(t_dev - self._t0, dx.rad_from_ticks(dx.to_signed(pos_u32, 32)), dx.amps_from_current_raw(cur_u16),
-                            float(t_dev), int(pos_u32), int(cur_u16))
+        return ServoReading(
+            t_dev - self._t0,
+            dx.rad_from_ticks(dx.to_signed(pos_u32, 32)),
+            dx.amps_from_current_raw(cur_u16),
+            float(t_dev),
+            int(pos_u32),
+            int(cur_u16),
+        )
 
 
 class ServoWriter(LeafSystem):
@@ -355,7 +384,9 @@ def log_rows(log: Recorder) -> list[tuple[float, int, int, int]]:
     cols = log.columns()
     rows = []
     first = cols["present_position_raw"][0] if cols["present_position_raw"] else 0
-    for t, p, c, g in zip(cols["time_s"], cols["present_position_raw"], cols["present_current_raw"], cols["goal_position_raw"]):
+    for t, p, c, g in zip(
+        cols["time_s"], cols["present_position_raw"], cols["present_current_raw"], cols["goal_position_raw"]
+    ):
         rows.append((round(t, 6), p, c, first if g is None else g))
     return rows
 
@@ -397,9 +428,17 @@ class HomingRun:
     wall_time_s: float
 
 
-def run_homing(servo, config: HomingConfig, *, log_path: str | Path | None = None, pace: bool = False,
-               max_time_s: float = 60.0, settle_s: float = 0.3, raise_errors: bool = True,
-               stop_on_signals: bool = False) -> HomingRun:
+def run_homing(
+    servo,
+    config: HomingConfig,
+    *,
+    log_path: str | Path | None = None,
+    pace: bool = False,
+    max_time_s: float = 60.0,
+    settle_s: float = 0.3,
+    raise_errors: bool = True,
+    stop_on_signals: bool = False,
+) -> HomingRun:
     """Home ``servo`` with ``config`` by running :func:`build_homing_diagram`; torque goes off on any failure.
 
     Runs until the supervisor says settled or timed out, under :class:`~trocar.system.SimulatedClock`
@@ -435,8 +474,10 @@ def run_homing(servo, config: HomingConfig, *, log_path: str | Path | None = Non
             clock.run(max_time_s + settle_s + 10 * config.sample_period_s, until=over)
             status = diagram.output("supervisor")
             if not status.settled:
-                raise HomingError(f"homing did not finish within {max_time_s} s (state {machine.state}, "
-                                  f"{len(machine.contacts)} contacts)")
+                raise HomingError(
+                    f"homing did not finish within {max_time_s} s (state {machine.state}, "
+                    f"{len(machine.contacts)} contacts)"
+                )
     except BaseException as exc:  # noqa: BLE001 - torque off on anything, Ctrl-C and signals included
         err = exc
         try:
@@ -496,7 +537,9 @@ def read_log(path: str | Path) -> list[tuple[float, int, int, int]]:
             try:
                 t, p, c, g = float(line[0]), int(line[1]), int(line[2]), int(line[3])
             except (ValueError, IndexError) as exc:
-                raise ValidationError(f"{path}:{n}: expected time_s,present_position,present_current,goal_position, got {line}") from exc
+                raise ValidationError(
+                    f"{path}:{n}: expected time_s,present_position,present_current,goal_position, got {line}"
+                ) from exc
             if not (0 <= p < 2**32 and 0 <= c < 2**16 and 0 <= g < 2**32 and math.isfinite(t)):
                 raise ValidationError(f"{path}:{n}: raw values out of range (position/goal u32, current u16): {line}")
             rows.append((t, p, c, g))

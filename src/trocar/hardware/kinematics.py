@@ -55,7 +55,9 @@ class ElbowArm:
 
     joint_names = ("yaw", "shoulder", "elbow")
 
-    def __init__(self, l1_m: float = 0.10, l2_m: float = 0.08, shoulder_height_m: float = 0.05, joint_limit_deg: float = 50.0):
+    def __init__(
+        self, l1_m: float = 0.10, l2_m: float = 0.08, shoulder_height_m: float = 0.05, joint_limit_deg: float = 50.0
+    ):
         self.l1 = check_positive(l1_m, "l1_m")
         self.l2 = check_positive(l2_m, "l2_m")
         self.h = float(shoulder_height_m)
@@ -82,13 +84,17 @@ class ElbowArm:
         x, y, z = T[:3, 3]
         r = math.hypot(x, y)
         if r < 1e-9:
-            raise ValidationError(f"Expected a tool position off the yaw axis (|(x, y)| > 1e-9 m), got {T[:3, 3].tolist()}")
+            raise ValidationError(
+                f"Expected a tool position off the yaw axis (|(x, y)| > 1e-9 m), got {T[:3, 3].tolist()}"
+            )
         zp = z - self.h
-        D = (r * r + zp * zp - self.l1 ** 2 - self.l2 ** 2) / (2.0 * self.l1 * self.l2)
+        D = (r * r + zp * zp - self.l1**2 - self.l2**2) / (2.0 * self.l1 * self.l2)
         if not -1.0 <= D <= 1.0:
             reach = (abs(self.l1 - self.l2), self.l1 + self.l2)
-            raise ValidationError(f"Expected a tool position within the arm's reach ({reach[0]:.3f}-{reach[1]:.3f} m from the "
-                                  f"shoulder), got {T[:3, 3].tolist()} at {math.hypot(r, zp):.4f} m")
+            raise ValidationError(
+                f"Expected a tool position within the arm's reach ({reach[0]:.3f}-{reach[1]:.3f} m from the "
+                f"shoulder), got {T[:3, 3].tolist()} at {math.hypot(r, zp):.4f} m"
+            )
         q1 = math.atan2(y, x)
         best = None
         for sign in (1.0, -1.0):
@@ -109,8 +115,10 @@ def check_kinematics(kin, what: str = "kinematics") -> object:
     """``kin`` if it has ``joint_names``, ``forward`` and ``inverse``; else a ValidationError naming what is missing."""
     missing = [m for m in ("joint_names", "forward", "inverse") if not hasattr(kin, m)]
     if missing:
-        raise ValidationError(f"Expected {what} to have joint_names, forward(q) and inverse(T, q_seed), got {kin!r} without "
-                              f"{', '.join(missing)}")
+        raise ValidationError(
+            f"Expected {what} to have joint_names, forward(q) and inverse(T, q_seed), got {kin!r} without "
+            f"{', '.join(missing)}"
+        )
     return kin
 
 
@@ -119,7 +127,9 @@ def load_kinematics(spec: str) -> object:
     text = str(spec)
     mod, sep, attr = text.partition(":")
     if not sep or not mod or not attr:
-        raise ValidationError(f"Expected --kinematics as module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM), got {spec!r}")
+        raise ValidationError(
+            f"Expected --kinematics as module:attribute (e.g. trocar.hardware.kinematics:EXAMPLE_ARM), got {spec!r}"
+        )
     try:
         obj = importlib.import_module(mod)
     except ImportError as exc:

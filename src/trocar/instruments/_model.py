@@ -123,7 +123,9 @@ class FlexedShaftModel:
             raise ValidationError(f"Expected shaft to be a FlexibleShaft, got {type(self.shaft).__name__}")
         check_choice(self.fit_with, "fit_with", ("p_tip", "p_port"))
         if self.max_port_mismatch_m is not None:
-            object.__setattr__(self, "max_port_mismatch_m", check_positive(self.max_port_mismatch_m, "max_port_mismatch_m"))
+            object.__setattr__(
+                self, "max_port_mismatch_m", check_positive(self.max_port_mismatch_m, "max_port_mismatch_m")
+            )
 
     @property
     def length(self) -> float:
@@ -136,13 +138,19 @@ class FlexedShaftModel:
             raise InstrumentFitError("Expected wrist_direction_world for the flexed shaft model, got None")
         p_p = m.p_port_world
         if m.p_tip_measured_world is not None and self.fit_with == "p_tip":
-            state = self.shaft.fit(m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world)
+            state = self.shaft.fit(
+                m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world
+            )
         else:
             state = self.shaft.fit(m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_port=p_p)
         if not state.port_observable:
-            raise InstrumentFitError("Expected an observable port (a straight shaft fitted from the tip cannot place it)")
+            raise InstrumentFitError(
+                "Expected an observable port (a straight shaft fitted from the tip cannot place it)"
+            )
         if self.max_port_mismatch_m is not None:
             mismatch = math.hypot(*(state.port_position - p_p).tolist())
             if mismatch > self.max_port_mismatch_m:
-                raise InstrumentFitError(f"Expected the fitted port within max_port_mismatch_m={self.max_port_mismatch_m} m of the known port, got {mismatch:.6g} m")
+                raise InstrumentFitError(
+                    f"Expected the fitted port within max_port_mismatch_m={self.max_port_mismatch_m} m of the known port, got {mismatch:.6g} m"
+                )
         return ShaftFit(state.tip_position, self.shaft.jacobian(state), state.port_distance)

@@ -49,7 +49,9 @@ class RigidShaft:
         d = p_p - p_w
         n = math.sqrt(d.dot(d))
         if n < 1e-9 * self.length:
-            raise ValidationError(f"Expected p_wrist and p_port to differ, got the same point {p_w.tolist()} (distance {n:.3g} m)")
+            raise ValidationError(
+                f"Expected p_wrist and p_port to differ, got the same point {p_w.tolist()} (distance {n:.3g} m)"
+            )
         return p_w, d, n
 
     def tip_position(self, p_wrist, p_port) -> np.ndarray:
@@ -91,11 +93,13 @@ class RigidShaft:
         k = self.length / n
         c, o = k / (n * n), 1.0 - k
         dx, dy, dz = d.tolist()
-        J = np.array([
-            [c * dx * dx + o, c * dx * dy, c * dx * dz],
-            [c * dy * dx, c * dy * dy + o, c * dy * dz],
-            [c * dz * dx, c * dz * dy, c * dz * dz + o],
-        ])
+        J = np.array(
+            [
+                [c * dx * dx + o, c * dx * dy, c * dx * dz],
+                [c * dy * dx, c * dy * dy + o, c * dy * dz],
+                [c * dz * dx, c * dz * dy, c * dz * dz + o],
+            ]
+        )
         x, y, z = p_w.tolist()
         return np.array([x + k * dx, y + k * dy, z + k * dz]), J, n
 

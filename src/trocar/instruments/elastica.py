@@ -390,7 +390,9 @@ def flexion_model_error_table(
         EI = flexural_rigidity(STAINLESS_STEEL_YOUNGS_MODULUS_PA, PAPER_ROD_DIAMETER_M)
     shafts = {c: FlexibleShaft(L, EI, length_correction=c) for c in corrections}
     c1, s1, c2, s2 = np.cos(0.4), np.sin(0.4), np.cos(-0.9), np.sin(-0.9)
-    R = np.array([[c1, -s1, 0.0], [s1, c1, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0.0, 0.0], [0.0, c2, -s2], [0.0, s2, c2]])
+    R = np.array([[c1, -s1, 0.0], [s1, c1, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+        [[1.0, 0.0, 0.0], [0.0, c2, -s2], [0.0, s2, c2]]
+    )
     p_w = np.array([0.05, -0.02, 0.3])
     rows = []
     for frac in port_fractions:
@@ -438,7 +440,9 @@ def format_error_table(rows: list[dict]) -> str:
         )
     lines.append("")
     for mode, (w, ratio) in worst.items():
-        lines.append(f"default (arclength), {mode}: worst tip error {1e3 * w:.4f} mm; smallest straight/model ratio above 5 mm: {ratio:.0f}x")
+        lines.append(
+            f"default (arclength), {mode}: worst tip error {1e3 * w:.4f} mm; smallest straight/model ratio above 5 mm: {ratio:.0f}x"
+        )
     return "\n".join(lines)
 
 

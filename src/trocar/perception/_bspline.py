@@ -27,7 +27,8 @@ def clamped_uniform_knots(length: float, count: int, degree: int) -> np.ndarray:
     """Clamped uniform knot vector for ``count`` basis functions over ``[0, length]``."""
     if count < degree + 1:
         raise ValidationError(
-            f"Expected at least degree + 1 = {degree + 1} control points per axis for degree {degree}, got {count}")
+            f"Expected at least degree + 1 = {degree + 1} control points per axis for degree {degree}, got {count}"
+        )
     if not length > 0:
         raise ValidationError(f"Expected a positive axis length, got {length!r}")
     inner = np.linspace(0.0, float(length), count - degree + 1)

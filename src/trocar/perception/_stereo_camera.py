@@ -118,12 +118,16 @@ class StereoCamera:
         d = check_array(d_px, "d_px")
         if u_px is None or v_px is None:
             if d.ndim != 2:
-                raise ValidationError(f"Expected u_px and v_px for d_px with shape {d.shape} (only a 2-D map has a default grid)")
+                raise ValidationError(
+                    f"Expected u_px and v_px for d_px with shape {d.shape} (only a 2-D map has a default grid)"
+                )
             v_px, u_px = np.mgrid[0 : d.shape[0], 0 : d.shape[1]].astype(np.float64)
         u = check_array(u_px, "u_px")
         v = check_array(v_px, "v_px")
         if u.shape != d.shape or v.shape != d.shape:
-            raise ValidationError(f"Expected u_px and v_px with the shape of d_px {d.shape}, got {u.shape} and {v.shape}")
+            raise ValidationError(
+                f"Expected u_px and v_px with the shape of d_px {d.shape}, got {u.shape} and {v.shape}"
+            )
         z = self.depth_from_disparity(d)
         return np.stack([(u - self.cx_px) * z / self.f_px, (v - self.cy_px) * z / self.f_px, z], axis=-1)
 
@@ -144,7 +148,9 @@ class StereoCamera:
             raise ValidationError(f"Expected p_left with shape (..., 3), got {p.shape}")
         z = p[..., 2]
         if np.any(z <= 0):
-            raise ValidationError(f"Expected every point in front of the cameras (Z > 0), got min Z = {float(z.min()):.6g} m")
+            raise ValidationError(
+                f"Expected every point in front of the cameras (Z > 0), got min Z = {float(z.min()):.6g} m"
+            )
         u = self.f_px * p[..., 0] / z + self.cx_px
         v = self.f_px * p[..., 1] / z + self.cy_px
         return u, v, self.disparity_from_depth(z)
@@ -219,13 +225,17 @@ class RectifiedStereo:
         r = np.asarray(right)
         size = (self.camera.height, self.camera.width)
         if l.shape[:2] != size or r.shape[:2] != size:
-            raise ValidationError(f"Expected left and right images of shape {size}, got {l.shape[:2]} and {r.shape[:2]}")
+            raise ValidationError(
+                f"Expected left and right images of shape {size}, got {l.shape[:2]} and {r.shape[:2]}"
+            )
         lr = cv2.remap(l, self.maps_left[0], self.maps_left[1], cv2.INTER_LINEAR)
         rr = cv2.remap(r, self.maps_right[0], self.maps_right[1], cv2.INTER_LINEAR)
         return lr, rr
 
 
-def rectify_stereo_pair(K_left, dist_left, K_right, dist_right, R_right_left, t_right_left, image_size) -> RectifiedStereo:
+def rectify_stereo_pair(
+    K_left, dist_left, K_right, dist_right, R_right_left, t_right_left, image_size
+) -> RectifiedStereo:
     """Rectify a calibrated stereo pair with OpenCV ``stereoRectify`` and ``initUndistortRectifyMap``.
 
     Parameters
@@ -260,15 +270,28 @@ def rectify_stereo_pair(K_left, dist_left, K_right, dist_right, R_right_left, t_
     w, h = int(image_size[0]), int(image_size[1])
     if np.linalg.norm(t) <= 0:
         raise ValidationError("Expected a non-zero baseline t_right_left, got (0, 0, 0)")
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, (w, h), R, t.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        K1, D1, K2, D2, (w, h), R, t.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+    )
     m1 = cv2.initUndistortRectifyMap(K1, D1, R1, P1, (w, h), cv2.CV_32FC1)
     m2 = cv2.initUndistortRectifyMap(K2, D2, R2, P2, (w, h), cv2.CV_32FC1)
     if abs(P2[1, 3]) > 1e-9 * abs(P2[0, 3]) + 1e-12:
-        raise ValidationError("Expected a horizontal stereo pair (OpenCV rectified it vertically); swap the roles of x and y")
+        raise ValidationError(
+            "Expected a horizontal stereo pair (OpenCV rectified it vertically); swap the roles of x and y"
+        )
     f = float(P1[0, 0])
     baseline = abs(float(P2[0, 3]) / float(P2[0, 0]))
     if P2[0, 3] > 0:
-        raise ValidationError("Expected the right camera at +x of the left one (t_right_left[0] < 0); got it at -x: swap left and right")
-    cam = StereoCamera(f_px=f, cx_px=float(P1[0, 2]), cy_px=float(P1[1, 2]), baseline_m=baseline, width=w, height=h,
-                       cx_right_px=float(P2[0, 2]))
+        raise ValidationError(
+            "Expected the right camera at +x of the left one (t_right_left[0] < 0); got it at -x: swap left and right"
+        )
+    cam = StereoCamera(
+        f_px=f,
+        cx_px=float(P1[0, 2]),
+        cy_px=float(P1[1, 2]),
+        baseline_m=baseline,
+        width=w,
+        height=h,
+        cx_right_px=float(P2[0, 2]),
+    )
     return RectifiedStereo(cam, R1, R2, P1, P2, Q, tuple(m1), tuple(m2))

@@ -213,8 +213,13 @@ class _Level:
 
     def disparity(self, P):
         """Disparity at this level's samples, in this level's pixels."""
-        return _eval_spline(self.Bv, np.ascontiguousarray(P, dtype=np.float64), self.Bu, self.scale,
-                            np.empty((self.Bv.shape[0], self.Bu.shape[0])))
+        return _eval_spline(
+            self.Bv,
+            np.ascontiguousarray(P, dtype=np.float64),
+            self.Bu,
+            self.scale,
+            np.empty((self.Bv.shape[0], self.Bu.shape[0])),
+        )
 
     def accumulate(self, P, Rz, Lz, Lx, mode):
         """Warp and normal equations (numba, single thread): ``(H, g, n_valid)`` of eq. (18)."""
@@ -295,11 +300,26 @@ class SurfaceTracker:
         Gauss-Newton iterations the last frame used (all levels).
     """
 
-    def __init__(self, roi, knots=(8, 6), degree: int = 3, disparity_range=(-64.0, 0.0), iterations: int = 10,
-                 weights=None, *, levels: int = 3, track_levels: int = 1, mean_sigma_px: float = 4.0,
-                 smooth_sigma_px: float = 1.0, min_confidence: float = 0.5, tolerance_px: float = 5e-3,
-                 gradient: str = "mean", damping: float = 1e-6, min_texture: float = 0.5,
-                 backend: str = "numba"):
+    def __init__(
+        self,
+        roi,
+        knots=(8, 6),
+        degree: int = 3,
+        disparity_range=(-64.0, 0.0),
+        iterations: int = 10,
+        weights=None,
+        *,
+        levels: int = 3,
+        track_levels: int = 1,
+        mean_sigma_px: float = 4.0,
+        smooth_sigma_px: float = 1.0,
+        min_confidence: float = 0.5,
+        tolerance_px: float = 5e-3,
+        gradient: str = "mean",
+        damping: float = 1e-6,
+        min_texture: float = 0.5,
+        backend: str = "numba",
+    ):
         try:
             roi_t = tuple(int(r) for r in roi)
         except (TypeError, ValueError) as exc:
@@ -318,15 +338,20 @@ class SurfaceTracker:
             raise ValidationError(f"Expected knots as (m, n) integers, got {knots!r}") from exc
         if m < degree + 1 or n < degree + 1:
             raise ValidationError(
-                f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got {knots!r}")
+                f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got {knots!r}"
+            )
         if m > w or n > h:
-            raise ValidationError(f"Expected at most one control point per pixel (m <= width={w}, n <= height={h}), got {knots!r}")
+            raise ValidationError(
+                f"Expected at most one control point per pixel (m <= width={w}, n <= height={h}), got {knots!r}"
+            )
         try:
             dmin, dmax = (float(d) for d in disparity_range)
         except (TypeError, ValueError) as exc:
             raise ValidationError(f"Expected disparity_range as (dmin, dmax), got {disparity_range!r}") from exc
         if not (np.isfinite(dmin) and np.isfinite(dmax) and dmin < dmax):
-            raise ValidationError(f"Expected disparity_range (dmin, dmax) finite with dmin < dmax, got {disparity_range!r}")
+            raise ValidationError(
+                f"Expected disparity_range (dmin, dmax) finite with dmin < dmax, got {disparity_range!r}"
+            )
         if int(iterations) != iterations or iterations < 1:
             raise ValidationError(f"Expected iterations a positive integer, got {iterations!r}")
         if gradient not in _GRADIENTS:
@@ -387,12 +412,16 @@ class SurfaceTracker:
         x0, y0, w, h = self.roi
         H, W = shape
         if x0 + w > W or y0 + h > H:
-            raise ValidationError(f"Expected roi (x={x0}, y={y0}, width={w}, height={h}) inside the image of "
-                                  f"width {W} and height {H}")
+            raise ValidationError(
+                f"Expected roi (x={x0}, y={y0}, width={w}, height={h}) inside the image of width {W} and height {H}"
+            )
         n_levels = max(self.levels, self.track_levels)
         # Do not go coarser than ~8 samples or 2 per control point on an axis.
-        while n_levels > 1 and (min(w, h) / 2 ** (n_levels - 1) < 8 or
-                                w / 2 ** (n_levels - 1) < 2 * self.knots[0] or h / 2 ** (n_levels - 1) < 2 * self.knots[1]):
+        while n_levels > 1 and (
+            min(w, h) / 2 ** (n_levels - 1) < 8
+            or w / 2 ** (n_levels - 1) < 2 * self.knots[0]
+            or h / 2 ** (n_levels - 1) < 2 * self.knots[1]
+        ):
             n_levels -= 1
         S = 2 ** (n_levels - 1)
         pad = int(3 * (self.mean_sigma_px + self.smooth_sigma_px)) + 2 * S + 2
@@ -418,7 +447,9 @@ class SurfaceTracker:
             if not (np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
                 raise ValidationError(f"Expected {name} image of integer or float dtype, got {img.dtype}")
             if np.issubdtype(img.dtype, np.floating) and not np.all(np.isfinite(img)):
-                raise ValidationError(f"Expected {name} image pixels to be finite, got {int(np.sum(~np.isfinite(img)))} non-finite")
+                raise ValidationError(
+                    f"Expected {name} image pixels to be finite, got {int(np.sum(~np.isfinite(img)))} non-finite"
+                )
         return L, R
 
     def _pyramids(self, L, R, n_levels):
@@ -542,8 +573,18 @@ class SurfaceTracker:
         if sums is None or not converged:
             # Statistics of the final solution (converged: those of the last evaluated iterate,
             # which differs from it by less than tolerance_px).
-            sums = _warp_terms(pr[0], pl[0], gx[0], lev0.rows, lev0.cols, lev0.disparity(P), lev0.wts,
-                               _GRADIENTS[self.gradient], lev0.c, lev0.b)
+            sums = _warp_terms(
+                pr[0],
+                pl[0],
+                gx[0],
+                lev0.rows,
+                lev0.cols,
+                lev0.disparity(P),
+                lev0.wts,
+                _GRADIENTS[self.gradient],
+                lev0.c,
+                lev0.b,
+            )
         e2, ll, rr, lr, nvalid, wsum = (float(x) for x in sums)
         conf = lr / math.sqrt(ll * rr) if ll > 0 and rr > 0 else 0.0
         frac = nvalid / lev0.c.size
@@ -555,7 +596,13 @@ class SurfaceTracker:
         texture = math.sqrt(ll / wsum) if wsum > 0 else 0.0
         if texture < self.min_texture:  # a texture-less pair matches itself perfectly: no evidence, no confidence
             self.confidence_ = 0.0
-        self.lost_ = bool(self.confidence_ < self.min_confidence or frac < 0.5 or texture < self.min_texture or not np.all(np.isfinite(P)) or out_of_range)
+        self.lost_ = bool(
+            self.confidence_ < self.min_confidence
+            or frac < 0.5
+            or texture < self.min_texture
+            or not np.all(np.isfinite(P))
+            or out_of_range
+        )
         self.initialised_ = bool(init)
         self.iterations_ = total
         self._P = P
@@ -568,8 +615,9 @@ class SurfaceTracker:
             m, n = self.knots
             self._Bu_full = bspline_basis(np.arange(w), max(w - 1, 1), m, self.degree)
             self._Bv_full = bspline_basis(np.arange(h), max(h - 1, 1), n, self.degree)
-        return _eval_spline(self._Bv_full, np.ascontiguousarray(P, dtype=np.float64), self._Bu_full, 1.0,
-                            np.empty((h, w)))
+        return _eval_spline(
+            self._Bv_full, np.ascontiguousarray(P, dtype=np.float64), self._Bu_full, 1.0, np.empty((h, w))
+        )
 
     def reset(self) -> None:
         """Forget the current solution: the next :meth:`update` re-initialises."""

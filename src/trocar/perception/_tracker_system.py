@@ -33,7 +33,15 @@ from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_rate
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
 
-__all__ = ["StereoPair", "ToolPrediction", "TrackerInputs", "SurfaceTrackerOutputs", "ToolTrackerOutputs", "SurfaceTrackerSystem", "ToolTrackerSystem"]
+__all__ = [
+    "StereoPair",
+    "ToolPrediction",
+    "TrackerInputs",
+    "SurfaceTrackerOutputs",
+    "ToolTrackerOutputs",
+    "SurfaceTrackerSystem",
+    "ToolTrackerSystem",
+]
 
 
 @dataclass(frozen=True)
@@ -115,14 +123,18 @@ def _check_frame(frame: StereoPair) -> None:
         if not isinstance(img, np.ndarray):
             raise ValidationError(f"Expected StereoPair.{name} to be an image array, got {type(img).__name__}")
         if img.dtype.kind == "f" and not bool(np.isfinite(img).all()):
-            raise ValidationError(f"Expected StereoPair.{name} to be finite, got {int(np.sum(~np.isfinite(img)))} non-finite pixels")
+            raise ValidationError(
+                f"Expected StereoPair.{name} to be finite, got {int(np.sum(~np.isfinite(img)))} non-finite pixels"
+            )
 
 
 def _is_new(t_capture_s, t_last: float) -> bool:
     try:
         t = float(t_capture_s)
     except (TypeError, ValueError):
-        raise ValidationError(f"Expected StereoPair.t_capture_s to be a number of seconds, got {t_capture_s!r}") from None
+        raise ValidationError(
+            f"Expected StereoPair.t_capture_s to be a number of seconds, got {t_capture_s!r}"
+        ) from None
     return t > t_last  # NaN: never new
 
 
@@ -166,7 +178,9 @@ class SurfaceTrackerSystem(LeafSystem):
         d = tr.update(frame.left_image, frame.right_image)
         d.flags.writeable = False
         self._t_last = float(frame.t_capture_s)
-        self._last = SurfaceTrackerOutputs(self._t_last, d, float(tr.confidence_), float(tr.residual_), bool(tr.lost_), bool(tr.initialised_))
+        self._last = SurfaceTrackerOutputs(
+            self._t_last, d, float(tr.confidence_), float(tr.residual_), bool(tr.lost_), bool(tr.initialised_)
+        )
         return self._last
 
 
@@ -192,12 +206,16 @@ class ToolTrackerSystem(LeafSystem):
 
     def __init__(self, tracker, rate_hz: float | None = EVENT):
         if not callable(getattr(tracker, "track_predicted", None)):
-            raise ValidationError(f"Expected tracker a stereo tool tracker (StereoColourTracker, StereoTemplateTracker), got {type(tracker).__name__}")
+            raise ValidationError(
+                f"Expected tracker a stereo tool tracker (StereoColourTracker, StereoTemplateTracker), got {type(tracker).__name__}"
+            )
         self.tracker = tracker
         self._tracker0 = copy.deepcopy(tracker)
         self.rate_hz = check_rate(rate_hz)
         nan2, nan3 = np.full(2, np.nan), np.full(3, np.nan)
-        self._initial = ToolTrackerOutputs(-math.inf, False, "no_frame", nan3, nan3, np.full((3, 3), np.nan), nan2, math.nan, nan2, math.nan, math.nan)
+        self._initial = ToolTrackerOutputs(
+            -math.inf, False, "no_frame", nan3, nan3, np.full((3, 3), np.nan), nan2, math.nan, nan2, math.nan, math.nan
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -212,7 +230,9 @@ class ToolTrackerSystem(LeafSystem):
         frame, pred = inputs.frame, inputs.prediction
         _check_frame(frame)
         if not isinstance(pred, ToolPrediction):
-            raise ValidationError(f"Expected TrackerInputs.prediction to be a ToolPrediction for a tool tracker, got {type(pred).__name__}")
+            raise ValidationError(
+                f"Expected TrackerInputs.prediction to be a ToolPrediction for a tool tracker, got {type(pred).__name__}"
+            )
         for name in ("tip_left_uv_px", "tip_right_uv_px"):
             v = getattr(pred, name)
             if not (isinstance(v, np.ndarray) and v.shape == (2,) and all_finite(v.astype(float))):

@@ -36,8 +36,17 @@ def sgbm_matcher(num_disparities: int = 64):
     cv2 = require("cv2", "the OpenCV SGBM baseline")
     n = _num_disparities(num_disparities)
     bs = SGBM_BLOCK_SIZE
-    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=n, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
-                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2)
+    return cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=n,
+        blockSize=bs,
+        P1=8 * bs * bs,
+        P2=32 * bs * bs,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+    )
 
 
 def bm_matcher(num_disparities: int = 64):

@@ -348,10 +348,24 @@ class ToolKalmanFilter:
         ``"stale"``. Memory and the cost of a late update grow with the number of updates in it.
     """
 
-    def __init__(self, p0_m, *, t0_s: float = 0.0, v0_m_s=None, b0_m=None, sigma_p0_m: float = 0.01,
-                 sigma_v0_m_s: float = 0.05, sigma_b0_m: float = 0.01, q_acc: float = 0.05, q_bias: float = 1e-8,
-                 r_kinematics=3e-4, r_vision=3e-4, gate_probability: float = 0.999, max_horizon_s: float = 1.0,
-                 history_s: float = 0.0):
+    def __init__(
+        self,
+        p0_m,
+        *,
+        t0_s: float = 0.0,
+        v0_m_s=None,
+        b0_m=None,
+        sigma_p0_m: float = 0.01,
+        sigma_v0_m_s: float = 0.05,
+        sigma_b0_m: float = 0.01,
+        q_acc: float = 0.05,
+        q_bias: float = 1e-8,
+        r_kinematics=3e-4,
+        r_vision=3e-4,
+        gate_probability: float = 0.999,
+        max_horizon_s: float = 1.0,
+        history_s: float = 0.0,
+    ):
         p0 = check_array(p0_m, "p0_m", (3,))
         v0 = np.zeros(3) if v0_m_s is None else check_array(v0_m_s, "v0_m_s", (3,))
         b0 = np.zeros(3) if b0_m is None else check_array(b0_m, "b0_m", (3,))
@@ -750,14 +764,18 @@ class FusionEstimator(LeafSystem):
     def estimate(self, t: float) -> FusionEstimatorOutputs:
         """The output record at ``t`` (no measurement fused)."""
         kf = self.kf
-        return FusionEstimatorOutputs(_frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, None, len(self._pending))
+        return FusionEstimatorOutputs(
+            _frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, None, len(self._pending)
+        )
 
     def step(self, t: float, inputs: FusionEstimatorInputs) -> FusionEstimatorOutputs:
         t = float(t)
         tv = inputs.t_vision_capture_s
         if tv is not None and float(tv) > self._t_last["vision"]:
             self._t_last["vision"] = float(tv)
-            self.queue_vision(float(tv), inputs.p_vision_world, inputs.R_vision_m2)  # a rejected frame (None) is counted as ignored
+            self.queue_vision(
+                float(tv), inputs.p_vision_world, inputs.R_vision_m2
+            )  # a rejected frame (None) is counted as ignored
         accepted = self._deliver(t)
         todo = []
         if self._new("em", inputs.p_em_world, inputs.t_em_s):
@@ -770,4 +788,6 @@ class FusionEstimator(LeafSystem):
             else:
                 self.fuse_kinematics(tm, z)
         kf = self.kf
-        return FusionEstimatorOutputs(_frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, accepted, len(self._pending))
+        return FusionEstimatorOutputs(
+            _frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, accepted, len(self._pending)
+        )

@@ -70,7 +70,9 @@ class GaussianColourModel:
         diagonal (quantisation and noise floor) so a flat colour stays invertible."""
         p = np.asarray(pixels, dtype=np.float64).reshape(-1, 3) if np.size(pixels) else np.empty((0, 3))
         if p.shape[0] < 4:
-            raise ValidationError(f"Expected {name} to hold at least 4 pixels (a non-empty selection), got {p.shape[0]}")
+            raise ValidationError(
+                f"Expected {name} to hold at least 4 pixels (a non-empty selection), got {p.shape[0]}"
+            )
         mean = p.mean(axis=0)
         cov = np.cov(p.T) + ridge * np.eye(3)
         return cls(mean, cov)
@@ -132,8 +134,9 @@ def warp_window(image: np.ndarray, tip_uv, angle_rad: float, shape: tuple[int, i
     u, v = float(tip_uv[0]), float(tip_uv[1])
     M = np.array([[-sa, ca, u + c0 * sa - tip_row * ca], [ca, sa, v - c0 * ca - tip_row * sa]])
     cv2 = require("cv2", "tool tracking")
-    return cv2.warpAffine(image, M, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_REPLICATE)
+    return cv2.warpAffine(
+        image, M, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+    )
 
 
 def _window_to_image(tip_uv, angle_rad, r, c, cols, tip_row):
@@ -203,17 +206,21 @@ def _segment(win, mu_t, Si_t, ln_t, mu_b, Si_b, ln_b, gate2, mask, csum):
             x0 = win[r, c, 0] - mu_t[0]
             x1 = win[r, c, 1] - mu_t[1]
             x2 = win[r, c, 2] - mu_t[2]
-            dt2 = (x0 * (Si_t[0, 0] * x0 + Si_t[0, 1] * x1 + Si_t[0, 2] * x2)
-                   + x1 * (Si_t[1, 0] * x0 + Si_t[1, 1] * x1 + Si_t[1, 2] * x2)
-                   + x2 * (Si_t[2, 0] * x0 + Si_t[2, 1] * x1 + Si_t[2, 2] * x2))
+            dt2 = (
+                x0 * (Si_t[0, 0] * x0 + Si_t[0, 1] * x1 + Si_t[0, 2] * x2)
+                + x1 * (Si_t[1, 0] * x0 + Si_t[1, 1] * x1 + Si_t[1, 2] * x2)
+                + x2 * (Si_t[2, 0] * x0 + Si_t[2, 1] * x1 + Si_t[2, 2] * x2)
+            )
             m = 0
             if dt2 < gate2:
                 y0 = win[r, c, 0] - mu_b[0]
                 y1 = win[r, c, 1] - mu_b[1]
                 y2 = win[r, c, 2] - mu_b[2]
-                db2 = (y0 * (Si_b[0, 0] * y0 + Si_b[0, 1] * y1 + Si_b[0, 2] * y2)
-                       + y1 * (Si_b[1, 0] * y0 + Si_b[1, 1] * y1 + Si_b[1, 2] * y2)
-                       + y2 * (Si_b[2, 0] * y0 + Si_b[2, 1] * y1 + Si_b[2, 2] * y2))
+                db2 = (
+                    y0 * (Si_b[0, 0] * y0 + Si_b[0, 1] * y1 + Si_b[0, 2] * y2)
+                    + y1 * (Si_b[1, 0] * y0 + Si_b[1, 1] * y1 + Si_b[1, 2] * y2)
+                    + y2 * (Si_b[2, 0] * y0 + Si_b[2, 1] * y1 + Si_b[2, 2] * y2)
+                )
                 if ln_t - 0.5 * dt2 > ln_b - 0.5 * db2:
                     m = 1
                     n += 1
@@ -308,7 +315,7 @@ def _localise(mask, tip_row, half, n_ang, ang_step, out):
     level = 0.0
     for r in range(r_lo, H):
         level += p[r]
-    level /= (H - r_lo)
+    level /= H - r_lo
     if level <= 0.5:
         return
     half_level = 0.5 * level
@@ -348,9 +355,19 @@ class ColourToolTracker:
         A match is poor when the tip moves further than this from the prediction.
     """
 
-    def __init__(self, *, window: tuple[int, int] = (96, 48), tip_row: int = 24, alpha: float = 0.9, gate: float = 3.0,
-                 angle_step_deg: float = 1.5, n_angles: int = 4, iterations: int = 2, min_fill: float = 0.6,
-                 max_jump_px: float = 12.0):
+    def __init__(
+        self,
+        *,
+        window: tuple[int, int] = (96, 48),
+        tip_row: int = 24,
+        alpha: float = 0.9,
+        gate: float = 3.0,
+        angle_step_deg: float = 1.5,
+        n_angles: int = 4,
+        iterations: int = 2,
+        min_fill: float = 0.6,
+        max_jump_px: float = 12.0,
+    ):
         rows, cols = int(window[0]), int(window[1])
         if rows < 16 or cols < 8:
             raise ValidationError(f"Expected a window of at least 16 x 8 px, got {window}")
@@ -374,8 +391,10 @@ class ColourToolTracker:
     @staticmethod
     def _check_image(image, name="image"):
         if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3:
-            raise ValidationError(f"Expected {name} as an (H, W, 3) RGB array, got {type(image).__name__} "
-                                  f"with shape {getattr(image, 'shape', None)}")
+            raise ValidationError(
+                f"Expected {name} as an (H, W, 3) RGB array, got {type(image).__name__} "
+                f"with shape {getattr(image, 'shape', None)}"
+            )
         if image.dtype not in (np.uint8, np.float32):
             raise ValidationError(f"Expected {name} of dtype uint8 or float32, got {image.dtype}")
         return image
@@ -404,12 +423,24 @@ class ColourToolTracker:
         self._prep()
         # reference shaft count and tool width at the true pose
         win = warp_window(img, tip, angle_rad, self.window, self.tip_row)
-        n = _segment(win, self._mu_t, self._Si_t, self._ln_t, self.background_.mean, self._Si_b, self._ln_b,
-                     self.gate**2, self._mask, self._csum)
+        n = _segment(
+            win,
+            self._mu_t,
+            self._Si_t,
+            self._ln_t,
+            self.background_.mean,
+            self._Si_b,
+            self._ln_b,
+            self.gate**2,
+            self._mask,
+            self._csum,
+        )
         rows_shaft = self.window[0] - (self.tip_row + 3)
         shaft = self._mask[self.tip_row + 3 :].sum()
         if n == 0 or shaft == 0:
-            raise ValidationError("Expected the selection to be segmented as tool at the given tip and angle; got no tool pixels")
+            raise ValidationError(
+                "Expected the selection to be segmented as tool at the given tip and angle; got no tool pixels"
+            )
         self.width_px_ = shaft / rows_shaft
         self._half = max(1, int(math.ceil(self.width_px_ / 2.0)))
         self.reference_count_ = float(shaft)
@@ -419,7 +450,9 @@ class ColourToolTracker:
         self._r_ref, self._c_ref = float(self.tip_row), (self.window[1] - 1) / 2.0
         _localise(self._mask, self.tip_row, self._half, self.n_angles, self.angle_step, self._out)
         if self._out[4] == 0.0:
-            raise ValidationError("Expected the tool's end to be visible in the first frame at the given tip; no step edge found")
+            raise ValidationError(
+                "Expected the tool's end to be visible in the first frame at the given tip; no step edge found"
+            )
         xc, shear, r_tip = self._out[0], self._out[1], self._out[2]
         r_mid = 0.5 * (self.tip_row + 3 + self.window[0] - 1)
         self._r_ref = float(r_tip)
@@ -455,8 +488,18 @@ class ColourToolTracker:
         n = 0
         for _ in range(self.iterations):
             win = warp_window(img, tip, ang, self.window, self.tip_row)
-            n = _segment(win, self._mu_t, self._Si_t, self._ln_t, self.background_.mean, self._Si_b, self._ln_b,
-                         self.gate**2, self._mask, self._csum)
+            n = _segment(
+                win,
+                self._mu_t,
+                self._Si_t,
+                self._ln_t,
+                self.background_.mean,
+                self._Si_b,
+                self._ln_b,
+                self.gate**2,
+                self._mask,
+                self._csum,
+            )
             _localise(self._mask, self.tip_row, self._half, self.n_angles, self.angle_step, out)
             if out[4] == 0.0:
                 return ImageToolEstimate(tip, ang, False, float(out[3]) / self.reference_count_, "no_edge")
@@ -464,8 +507,9 @@ class ColourToolTracker:
             r_mid = 0.5 * (self.tip_row + 3 + rows - 1)
             c_tip = xc + shear * (r_tip - r_mid)
             c0 = (cols - 1) / 2.0
-            tip = _window_to_image(tip, ang, r_tip - (self._r_ref - self.tip_row), c_tip - (self._c_ref - c0), cols,
-                                   self.tip_row)
+            tip = _window_to_image(
+                tip, ang, r_tip - (self._r_ref - self.tip_row), c_tip - (self._c_ref - c0), cols, self.tip_row
+            )
             ang = ang + math.atan(shear)
         fill = float(out[3]) / self.reference_count_
         jump = float(np.hypot(*(tip - tip0)))
@@ -491,8 +535,15 @@ class StereoColourTracker:
         per image, so ~0.7 px in disparity).
     """
 
-    def __init__(self, camera: StereoCamera, *, max_dv_px: float = 2.0, sigma_uv_px: float = 0.5,
-                 sigma_d_px: float = 0.7, **tracker_kw):
+    def __init__(
+        self,
+        camera: StereoCamera,
+        *,
+        max_dv_px: float = 2.0,
+        sigma_uv_px: float = 0.5,
+        sigma_d_px: float = 0.7,
+        **tracker_kw,
+    ):
         self.camera = camera
         self.max_dv_px = check_positive(max_dv_px, "max_dv_px")
         self.sigma_uv_px = check_positive(sigma_uv_px, "sigma_uv_px")
@@ -500,7 +551,9 @@ class StereoColourTracker:
         self.left = ColourToolTracker(**tracker_kw)
         self.right = ColourToolTracker(**tracker_kw)
 
-    def init(self, left, right, sel_left, sel_right, tip_left, angle_left, tip_right, angle_right) -> StereoColourTracker:
+    def init(
+        self, left, right, sel_left, sel_right, tip_left, angle_left, tip_right, angle_right
+    ) -> StereoColourTracker:
         self.left.init(left, sel_left, tip_left, angle_left)
         self.right.init(right, sel_right, tip_right, angle_right)
         return self
@@ -517,13 +570,16 @@ class StereoColourTracker:
         return self.track(left, right, p.tip_left_uv_px, p.angle_left_rad, p.tip_right_uv_px, p.angle_right_rad)
 
 
-def stereo_estimate(camera, el: ImageToolEstimate, er: ImageToolEstimate, max_dv_px, sigma_uv_px, sigma_d_px) -> StereoToolEstimate:
+def stereo_estimate(
+    camera, el: ImageToolEstimate, er: ImageToolEstimate, max_dv_px, sigma_uv_px, sigma_d_px
+) -> StereoToolEstimate:
     """Combine two image estimates: stereo check, triangulated tip, axis and covariance."""
     dv = float(el.tip_uv[1] - er.tip_uv[1])
     nan3 = np.full(3, np.nan)
     if not (el.ok and er.ok):
-        return StereoToolEstimate(el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv,
-                                  el.reason if not el.ok else er.reason)
+        return StereoToolEstimate(
+            el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv, el.reason if not el.ok else er.reason
+        )
     if abs(dv) > max_dv_px:
         return StereoToolEstimate(el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv, "stereo_check")
     d = float(er.tip_uv[0] - el.tip_uv[0])

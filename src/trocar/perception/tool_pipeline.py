@@ -48,8 +48,9 @@ def predicted_image_pose(cam, p, axis, right):
     return uv, math.atan2(d[1], d[0])
 
 
-def track_tool_sequence(seq, tracker, *, gate_probability=0.999, q_acc=0.05, q_bias=1e-9, kinematics_noise_mm=0.2,
-                        keep_frames: tuple = ()) -> dict:
+def track_tool_sequence(
+    seq, tracker, *, gate_probability=0.999, q_acc=0.05, q_bias=1e-9, kinematics_noise_mm=0.2, keep_frames: tuple = ()
+) -> dict:
     """Track the tool over a stereo sequence with its kinematics (Hager et al. IV-C, Fig. 10).
 
     The kinematic reports update a :class:`~trocar.perception.kalman.ToolKalmanFilter` at their own
@@ -84,9 +85,17 @@ def track_tool_sequence(seq, tracker, *, gate_probability=0.999, q_acc=0.05, q_b
     """
     cam = seq.camera
     n = len(seq)
-    kf = ToolKalmanFilter(seq.p_kin_m[0], t0_s=float(seq.t_kin_s[0]), sigma_p0_m=0.01, sigma_v0_m_s=0.05,
-                          sigma_b0_m=0.01, q_acc=q_acc, q_bias=q_bias, r_kinematics=kinematics_noise_mm * 1e-3,
-                          gate_probability=gate_probability)
+    kf = ToolKalmanFilter(
+        seq.p_kin_m[0],
+        t0_s=float(seq.t_kin_s[0]),
+        sigma_p0_m=0.01,
+        sigma_v0_m_s=0.05,
+        sigma_b0_m=0.01,
+        q_acc=q_acc,
+        q_bias=q_bias,
+        r_kinematics=kinematics_noise_mm * 1e-3,
+        gate_probability=gate_probability,
+    )
     p_vis = np.full((n, 3), np.nan)
     p_kin = np.zeros((n, 3))
     p_fus = np.zeros((n, 3))
@@ -139,11 +148,29 @@ def track_tool_sequence(seq, tracker, *, gate_probability=0.999, q_acc=0.05, q_b
         p_kin[k] = seq.p_kin_m[jk]
         p_fus[k] = kf.p_m
         if k in keep_frames:
-            frames[k] = (left, right, dict(vision=est.tip_left_uv_px if est.ok else None, kin=project_left_right(cam, p_kin[k]),
-                                           fused=project_left_right(cam, p_fus[k]), angle=est.angle_left_rad))
+            frames[k] = (
+                left,
+                right,
+                dict(
+                    vision=est.tip_left_uv_px if est.ok else None,
+                    kin=project_left_right(cam, p_kin[k]),
+                    fused=project_left_right(cam, p_fus[k]),
+                    angle=est.angle_left_rad,
+                ),
+            )
     uv = {}
     for name, P in (("vision", p_vis), ("kinematics", p_kin), ("fused", p_fus)):
         with np.errstate(invalid="ignore", divide="ignore"):
-            uv[name] = np.stack([P[:, 0] * cam.f_px / P[:, 2] + cam.cx_px, P[:, 1] * cam.f_px / P[:, 2] + cam.cy_px], -1)
-    return dict(p_vision=p_vis, p_kin=p_kin, p_fused=p_fus, uv=uv, vision_used=used, reason=reasons, offset_m=kf.b_m,
-                frames=frames)
+            uv[name] = np.stack(
+                [P[:, 0] * cam.f_px / P[:, 2] + cam.cx_px, P[:, 1] * cam.f_px / P[:, 2] + cam.cy_px], -1
+            )
+    return dict(
+        p_vision=p_vis,
+        p_kin=p_kin,
+        p_fused=p_fus,
+        uv=uv,
+        vision_used=used,
+        reason=reasons,
+        offset_m=kf.b_m,
+        frames=frames,
+    )

@@ -49,8 +49,16 @@ __all__ = [
 ]
 
 
-def warp_scaled_window(image, tip_uv, angle_rad: float, scale: float, shape: tuple[int, int], tip_row: float,
-                       tip_col: float | None = None, axial_scale: float | None = None) -> np.ndarray:
+def warp_scaled_window(
+    image,
+    tip_uv,
+    angle_rad: float,
+    scale: float,
+    shape: tuple[int, int],
+    tip_row: float,
+    tip_col: float | None = None,
+    axial_scale: float | None = None,
+) -> np.ndarray:
     """Window pixel ``(r, c)`` samples ``tip + k (c - tip_col) n + k_a (r - tip_row) a`` (bilinear),
     with ``k = scale`` across the axis and ``k_a = axial_scale`` (default ``scale``) along it."""
     rows, cols = shape
@@ -59,10 +67,16 @@ def warp_scaled_window(image, tip_uv, angle_rad: float, scale: float, shape: tup
     u, v = float(tip_uv[0]), float(tip_uv[1])
     k = float(scale)
     ka = k if axial_scale is None else float(axial_scale)
-    M = np.array([[-sa * k, ca * ka, u + k * c0 * sa - ka * tip_row * ca], [ca * k, sa * ka, v - k * c0 * ca - ka * tip_row * sa]])
+    M = np.array(
+        [
+            [-sa * k, ca * ka, u + k * c0 * sa - ka * tip_row * ca],
+            [ca * k, sa * ka, v - k * c0 * ca - ka * tip_row * sa],
+        ]
+    )
     cv2 = require("cv2", "tool tracking")
-    return cv2.warpAffine(image, M, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_REPLICATE)
+    return cv2.warpAffine(
+        image, M, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+    )
 
 
 @dataclass(frozen=True)
@@ -96,9 +110,13 @@ class ToolTemplate:
 
     def __post_init__(self):
         if self.image.ndim != 2 or self.mask.shape != self.image.shape:
-            raise ValidationError(f"Expected a 2-D template image and a mask of its shape, got {self.image.shape} and {self.mask.shape}")
+            raise ValidationError(
+                f"Expected a 2-D template image and a mask of its shape, got {self.image.shape} and {self.mask.shape}"
+            )
         if int(np.count_nonzero(self.mask)) < 16:
-            raise ValidationError(f"Expected a template mask of at least 16 tool pixels, got {int(np.count_nonzero(self.mask))}")
+            raise ValidationError(
+                f"Expected a template mask of at least 16 tool pixels, got {int(np.count_nonzero(self.mask))}"
+            )
 
     def contains(self, elevation_rad: float, roll_rad: float) -> bool:
         e0, e1 = self.elevation_range_rad
@@ -213,15 +231,18 @@ class TemplateToolTracker:
         Half-range ``S`` of the shift search, window pixels.
     """
 
-    def __init__(self, templates, *, epsilon: float = 0.5, tau: float = 25.0, specular_level: float = 235.0,
-                 search_px: int = 8):
+    def __init__(
+        self, templates, *, epsilon: float = 0.5, tau: float = 25.0, specular_level: float = 235.0, search_px: int = 8
+    ):
         ts = list(templates)
         if not ts:
             raise ValidationError("Expected at least one template, got none")
         shape = ts[0].image.shape
         for t in ts:
             if t.image.shape != shape or t.tip_row != ts[0].tip_row:
-                raise ValidationError(f"Expected all templates with shape {shape} and tip_row {ts[0].tip_row}, got {t.image.shape}, {t.tip_row}")
+                raise ValidationError(
+                    f"Expected all templates with shape {shape} and tip_row {ts[0].tip_row}, got {t.image.shape}, {t.tip_row}"
+                )
         self.templates = ts
         self._T = [np.ascontiguousarray(t.image, dtype=np.float32) for t in ts]
         self._M = [np.ascontiguousarray(t.mask, dtype=np.bool_) for t in ts]
@@ -240,16 +261,28 @@ class TemplateToolTracker:
                 return i
         return int(np.argmin([t.distance(elevation_rad, roll_rad) for t in self.templates]))
 
-    def match(self, image, tip_uv_pred, angle_pred_rad: float, depth_pred_m: float, elevation_rad: float,
-              roll_rad: float, *, foreshortening: float | None = None, search_px: int | None = None) -> TemplateMatch:
+    def match(
+        self,
+        image,
+        tip_uv_pred,
+        angle_pred_rad: float,
+        depth_pred_m: float,
+        elevation_rad: float,
+        roll_rad: float,
+        *,
+        foreshortening: float | None = None,
+        search_px: int | None = None,
+    ) -> TemplateMatch:
         """Match at a predicted pose; ``estimate.ok`` is the ratio test ``ratio >= epsilon``.
 
         ``foreshortening`` is the predicted image length per unit axis length relative to the
         viewing ray (default ``cos(elevation)``, exact on the optical axis).
         """
         if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype not in (np.uint8, np.float32):
-            raise ValidationError(f"Expected a grey (H, W) uint8 or float32 image, got {type(image).__name__} "
-                                  f"{getattr(image, 'dtype', None)} with shape {getattr(image, 'shape', None)}")
+            raise ValidationError(
+                f"Expected a grey (H, W) uint8 or float32 image, got {type(image).__name__} "
+                f"{getattr(image, 'dtype', None)} with shape {getattr(image, 'shape', None)}"
+            )
         tip = np.array([float(tip_uv_pred[0]), float(tip_uv_pred[1])])
         vals = (tip[0], tip[1], angle_pred_rad, depth_pred_m, elevation_rad, roll_rad)
         if not all(math.isfinite(float(x)) for x in vals) or depth_pred_m <= 0:
@@ -259,13 +292,16 @@ class TemplateToolTracker:
         i = self.select(elevation_rad, roll_rad)
         tpl = self.templates[i]
         if not (0 <= tip[0] < W and 0 <= tip[1] < H):
-            return TemplateMatch(ImageToolEstimate(tip, float(angle_pred_rad), False, 0.0, "outside"), 0.0, i, (0.0, 0.0), math.nan)
+            return TemplateMatch(
+                ImageToolEstimate(tip, float(angle_pred_rad), False, 0.0, "outside"), 0.0, i, (0.0, 0.0), math.nan
+            )
         h, w = tpl.image.shape
         scale = tpl.depth_ref_m / float(depth_pred_m)
         fs = math.cos(elevation_rad) if foreshortening is None else float(foreshortening)
         axial = scale * fs / tpl.foreshortening_ref
-        win = warp_scaled_window(image, tip, angle_pred_rad, scale, (h + 2 * S, w + 2 * S), tpl.tip_row + S,
-                                 (w - 1) / 2.0 + S, axial)
+        win = warp_scaled_window(
+            image, tip, angle_pred_rad, scale, (h + 2 * S, w + 2 * S), tpl.tip_row + S, (w - 1) / 2.0 + S, axial
+        )
         if win.dtype != np.float32:
             win = win.astype(np.float32)
         out = self._out
@@ -282,8 +318,17 @@ class TemplateToolTracker:
 class StereoTemplateTracker:
     """Template tracking in both rectified images, the stereo check and triangulation."""
 
-    def __init__(self, camera: StereoCamera, templates_left, templates_right, *, max_dv_px: float = 2.0,
-                 sigma_uv_px: float = 0.5, sigma_d_px: float = 0.7, **kw):
+    def __init__(
+        self,
+        camera: StereoCamera,
+        templates_left,
+        templates_right,
+        *,
+        max_dv_px: float = 2.0,
+        sigma_uv_px: float = 0.5,
+        sigma_d_px: float = 0.7,
+        **kw,
+    ):
         self.camera = camera
         self.left = TemplateToolTracker(templates_left, **kw)
         self.right = TemplateToolTracker(templates_right, **kw)
@@ -299,12 +344,40 @@ class StereoTemplateTracker:
     def epsilon(self, value: float) -> None:
         self.left.epsilon = self.right.epsilon = float(value)
 
-    def track(self, left, right, tip_left, angle_left, tip_right, angle_right, depth_m, elevation_rad, roll_rad,
-              search_px=None, foreshortening=(None, None)) -> tuple[StereoToolEstimate, TemplateMatch, TemplateMatch]:
-        ml = self.left.match(left, tip_left, angle_left, depth_m, elevation_rad, roll_rad, search_px=search_px,
-                             foreshortening=foreshortening[0])
-        mr = self.right.match(right, tip_right, angle_right, depth_m, elevation_rad, roll_rad, search_px=search_px,
-                              foreshortening=foreshortening[1])
+    def track(
+        self,
+        left,
+        right,
+        tip_left,
+        angle_left,
+        tip_right,
+        angle_right,
+        depth_m,
+        elevation_rad,
+        roll_rad,
+        search_px=None,
+        foreshortening=(None, None),
+    ) -> tuple[StereoToolEstimate, TemplateMatch, TemplateMatch]:
+        ml = self.left.match(
+            left,
+            tip_left,
+            angle_left,
+            depth_m,
+            elevation_rad,
+            roll_rad,
+            search_px=search_px,
+            foreshortening=foreshortening[0],
+        )
+        mr = self.right.match(
+            right,
+            tip_right,
+            angle_right,
+            depth_m,
+            elevation_rad,
+            roll_rad,
+            search_px=search_px,
+            foreshortening=foreshortening[1],
+        )
         est = stereo_estimate(self.camera, ml.estimate, mr.estimate, self.max_dv_px, self.sigma_uv_px, self.sigma_d_px)
         return est, ml, mr
 

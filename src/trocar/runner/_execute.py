@@ -43,6 +43,8 @@ TraceFor = Callable[[Trial], bool]
 
 def _no_trace(trial: Trial) -> bool:
     return False
+
+
 _SCALARS = (bool, int, float, str, type(None))
 _study_cache: dict[str, Any] = {}
 
@@ -57,7 +59,9 @@ def _flat_record(record: Any) -> dict[str, Any]:
         if isinstance(value, np.generic):
             value = value.item()
         if not isinstance(value, _SCALARS):
-            raise StudyError(f"Expected record field {key!r} to be a scalar (records are flat rows), got {type(value).__name__}")
+            raise StudyError(
+                f"Expected record field {key!r} to be a scalar (records are flat rows), got {type(value).__name__}"
+            )
         out[key] = value
     return out
 
@@ -65,10 +69,14 @@ def _flat_record(record: Any) -> dict[str, Any]:
 def _traced(study, params: dict, rng: np.random.Generator) -> tuple[Any, Trace]:
     """``trial(params, rng, trace=True)``, checked: a :class:`TrialOutput` with a :class:`Trace`."""
     if not study.trace_columns:
-        raise StudyError(f"Expected a study that declares trace_columns to trace its trials, got study {study.name!r} without")
+        raise StudyError(
+            f"Expected a study that declares trace_columns to trace its trials, got study {study.name!r} without"
+        )
     out = study.trial(params, rng, trace=True)
     if not isinstance(out, TrialOutput) or not isinstance(out.trace, Trace):
-        raise StudyError(f"Expected trial(params, rng, trace=True) of study {study.name!r} to return a TrialOutput with a Trace, got {type(out).__name__}")
+        raise StudyError(
+            f"Expected trial(params, rng, trace=True) of study {study.name!r} to return a TrialOutput with a Trace, got {type(out).__name__}"
+        )
     return out.record, out.trace
 
 
@@ -125,7 +133,16 @@ class _TrialTimeout(BaseException):
     own ``except Exception`` cannot swallow it)."""
 
 
-def run_in_process(trials: Iterable[Trial], study_ref: str, seed: int, *, timeout_s: float, retries: int, on_result: OnResult, trace_for: TraceFor = _no_trace) -> None:
+def run_in_process(
+    trials: Iterable[Trial],
+    study_ref: str,
+    seed: int,
+    *,
+    timeout_s: float,
+    retries: int,
+    on_result: OnResult,
+    trace_for: TraceFor = _no_trace,
+) -> None:
     """Run trials one after another in this process.
 
     The per-trial timeout uses ``SIGALRM`` and so applies only in the main thread, and only
@@ -212,7 +229,17 @@ def _pool_context():
     return ctx
 
 
-def run_in_pool(trials: Iterable[Trial], study_ref: str, seed: int, *, workers: int, timeout_s: float, retries: int, on_result: OnResult, trace_for: TraceFor = _no_trace) -> None:
+def run_in_pool(
+    trials: Iterable[Trial],
+    study_ref: str,
+    seed: int,
+    *,
+    workers: int,
+    timeout_s: float,
+    retries: int,
+    on_result: OnResult,
+    trace_for: TraceFor = _no_trace,
+) -> None:
     """Run trials on ``workers`` local processes; a trial past ``timeout_s`` has its worker killed and replaced."""
     if workers < 1:
         raise ValidationError(f"Expected --workers >= 1, got {workers}")
@@ -260,10 +287,15 @@ def run_in_pool(trials: Iterable[Trial], study_ref: str, seed: int, *, workers: 
                             raise StudyError(f"worker returned task {got_id}, expected {task_id}")
                     except (EOFError, OSError):
                         code = w.proc.exitcode if not w.proc.is_alive() else None
-                        result = _failure(f"WorkerDied: the worker process exited (exit code {code}) during the trial", now - w.started)
+                        result = _failure(
+                            f"WorkerDied: the worker process exited (exit code {code}) during the trial",
+                            now - w.started,
+                        )
                         replace = True
                 elif now >= w.deadline:
-                    result = _failure(f"TrialTimeout: trial exceeded {timeout_s:g} s; its worker was killed", now - w.started)
+                    result = _failure(
+                        f"TrialTimeout: trial exceeded {timeout_s:g} s; its worker was killed", now - w.started
+                    )
                     replace = True
                 if result is None:
                     continue
@@ -333,7 +365,13 @@ def run_on_dask(
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+        cluster = LocalCluster(
+            n_workers=local_workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
         try:
             client = Client(cluster)
         except BaseException:
@@ -356,7 +394,9 @@ def run_on_dask(
         while queue or inflight:
             while queue and len(inflight) < 2 * nthreads:
                 trial, attempt = queue.popleft()
-                fut = client.submit(execute_trial, study_ref, seed, trial.rng_coords, trial.params, trace_for(trial), pure=False)
+                fut = client.submit(
+                    execute_trial, study_ref, seed, trial.rng_coords, trial.params, trace_for(trial), pure=False
+                )
                 inflight[fut] = (trial, attempt, time.perf_counter())
                 fut.add_done_callback(finished.put)
             try:
@@ -384,7 +424,10 @@ def run_on_dask(
                 if now - t0 > 2 * timeout_s and not fut.done():
                     del inflight[fut]
                     fut.cancel()
-                    result = _failure(f"TrialTimeout: trial not done {2 * timeout_s:g} s after submission to Dask (2 x {timeout_s:g} s); cancelled", now - t0)
+                    result = _failure(
+                        f"TrialTimeout: trial not done {2 * timeout_s:g} s after submission to Dask (2 x {timeout_s:g} s); cancelled",
+                        now - t0,
+                    )
                     attempts.finish(trial, attempt, result, requeue)
         return info
     finally:

@@ -56,8 +56,9 @@ def _plain(value: Any, where: str) -> Any:
     return value
 
 
-def expand_grid(grid: Mapping[str, Sequence[Any]], options: Mapping[str, Any] | None = None,
-                paired_axes: Sequence[str] = ()) -> list[Trial]:
+def expand_grid(
+    grid: Mapping[str, Sequence[Any]], options: Mapping[str, Any] | None = None, paired_axes: Sequence[str] = ()
+) -> list[Trial]:
     """Cartesian product of the named axes, row-major in the declared order.
 
     Parameters

@@ -28,12 +28,15 @@ _RUN_KEYS = ("command", "seed", "started_at", "versions", "platform")
 def run_metadata(manifest: Mapping[str, Any]) -> dict:
     """The part of a run manifest that is fixed when the run starts (what each MCAP carries as metadata)."""
     run = {k: manifest.get(k) for k in _RUN_KEYS}
-    run["config"] = {k: v for k, v in (manifest.get("config") or {}).items() if k != "cluster"}  # cluster: known only at the end
+    run["config"] = {
+        k: v for k, v in (manifest.get("config") or {}).items() if k != "cluster"
+    }  # cluster: known only at the end
     return run
 
 
 def trace_metadata(trace_meta: Mapping[str, Any]) -> dict[str, dict[str, str]]:
     """MCAP metadata records from a stored trace's metadata (``run``, trial id, study, parameters, columns)."""
+
     def strs(d):
         return {str(k): (v if isinstance(v, str) else json.dumps(v, sort_keys=True)) for k, v in d.items()}
 
@@ -48,8 +51,16 @@ def trace_metadata(trace_meta: Mapping[str, Any]) -> dict[str, dict[str, str]]:
     return out
 
 
-def write_trial_mcap(run_path: Path, manifest: dict, trace, trace_meta: Mapping[str, Any], *, save: Callable[[], Any],
-                     compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict:
+def write_trial_mcap(
+    run_path: Path,
+    manifest: dict,
+    trace,
+    trace_meta: Mapping[str, Any],
+    *,
+    save: Callable[[], Any],
+    compression: str = "zstd",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+) -> dict:
     """Write ``mcap/<trial_id>.mcap`` of a run from a trace: manifest entry ``"writing"`` (saved), the file, then
     ``"complete"`` (saved). Returns the entry."""
     trial_id = str(trace_meta["trial_id"])
@@ -62,8 +73,19 @@ def write_trial_mcap(run_path: Path, manifest: dict, trace, trace_meta: Mapping[
     entries[trial_id] = entry
     save()
     scene_meta = {"trocar.scene": {"scene": trace.scene}}
-    counts = write_trace_mcap(Path(run_path) / rel, trace, metadata={**trace_metadata(trace_meta), **scene_meta}, compression=compression, chunk_size=chunk_size)
-    entry.update(status="complete", messages=int(sum(counts.values())), bytes=(Path(run_path) / rel).stat().st_size, topics=counts)
+    counts = write_trace_mcap(
+        Path(run_path) / rel,
+        trace,
+        metadata={**trace_metadata(trace_meta), **scene_meta},
+        compression=compression,
+        chunk_size=chunk_size,
+    )
+    entry.update(
+        status="complete",
+        messages=int(sum(counts.values())),
+        bytes=(Path(run_path) / rel).stat().st_size,
+        topics=counts,
+    )
     files = manifest.setdefault("files", [])
     if rel not in files:
         files.append(rel)
@@ -85,13 +107,29 @@ def mcap_entries(run_path) -> dict[str, dict]:
     for tid in sorted(names):
         st = mcap_file_status(run_path / MCAP_DIR / f"{tid}.mcap")
         said = recorded.get(tid, {}).get("status")
-        state = "missing" if st["error"] == "missing" else ("complete" if st["complete"] and said != "writing" else "cut")
-        out[tid] = {"state": state, "manifest_status": said, "readable_messages": st["messages"], "chunks": st["chunks"], "bytes": st["bytes"], "error": st["error"]}
+        state = (
+            "missing" if st["error"] == "missing" else ("complete" if st["complete"] and said != "writing" else "cut")
+        )
+        out[tid] = {
+            "state": state,
+            "manifest_status": said,
+            "readable_messages": st["messages"],
+            "chunks": st["chunks"],
+            "bytes": st["bytes"],
+            "error": st["error"],
+        }
     return out
 
 
-def export_run_mcap(run_path, *, select: Callable[[list[int]], Iterable[int]] | None = None, wait: bool = False,
-                    compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE, log: Callable[[str], None] = lambda s: None) -> list[dict]:
+def export_run_mcap(
+    run_path,
+    *,
+    select: Callable[[list[int]], Iterable[int]] | None = None,
+    wait: bool = False,
+    compression: str = "zstd",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    log: Callable[[str], None] = lambda s: None,
+) -> list[dict]:
     """Rebuild ``mcap/*.mcap`` of a run directory from its stored traces alone (holding the directory's lock).
 
     ``select(indices)`` picks among the traces' trial indices (grid order); default all. Returns one entry per
@@ -105,7 +143,9 @@ def export_run_mcap(run_path, *, select: Callable[[list[int]], Iterable[int]] | 
         raise ValidationError(f"Expected a run directory with manifest.json, got {str(run_path)!r}")
     paths = sorted((run_path / "traces").glob("*.parquet"))
     if not paths:
-        raise ValidationError(f"Expected stored traces in {str(run_path / 'traces')!r} (run with --traces or --mcap), got none")
+        raise ValidationError(
+            f"Expected stored traces in {str(run_path / 'traces')!r} (run with --traces or --mcap), got none"
+        )
     with RunDirectoryLock(run_path, wait=wait, command="trocar export"):
         before = mcap_entries(run_path)
         manifest = read_json(run_path / "manifest.json")
@@ -119,9 +159,18 @@ def export_run_mcap(run_path, *, select: Callable[[list[int]], Iterable[int]] | 
         for index, trace, meta in loaded:
             if index not in wanted:
                 continue
-            entry = write_trial_mcap(run_path, manifest, trace, meta, save=lambda: write_json(run_path / "manifest.json", manifest),
-                                     compression=compression, chunk_size=chunk_size)
+            entry = write_trial_mcap(
+                run_path,
+                manifest,
+                trace,
+                meta,
+                save=lambda: write_json(run_path / "manifest.json", manifest),
+                compression=compression,
+                chunk_size=chunk_size,
+            )
             was = before.get(str(meta["trial_id"]), {}).get("state", "missing")
-            done.append({"trial_id": meta["trial_id"], "messages": entry["messages"], "bytes": entry["bytes"], "was": was})
+            done.append(
+                {"trial_id": meta["trial_id"], "messages": entry["messages"], "bytes": entry["bytes"], "was": was}
+            )
             log(f"mcap/{meta['trial_id']}.mcap: {entry['messages']} messages, {entry['bytes']} bytes (was {was})")
         return done

@@ -35,7 +35,9 @@ def available_studies() -> dict[str, str]:
     out: dict[str, str] = {}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name in out and out[ep.name] != ep.value:
-            raise ValidationError(f"Expected one study named {ep.name!r}, got two registered: {out[ep.name]!r} and {ep.value!r}")
+            raise ValidationError(
+                f"Expected one study named {ep.name!r}, got two registered: {out[ep.name]!r} and {ep.value!r}"
+            )
         out[ep.name] = ep.value
     return dict(sorted(out.items()))
 

@@ -47,13 +47,24 @@ def _table_html(title: str, columns: list[str], rows: list[list[Any]], note: str
     return f"<h3>{html.escape(title)}</h3><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note_html}"
 
 
-def render_html(study: Study, content: ReportContent, summary: dict, manifest: dict, figures_png: list[tuple[str, str, bytes]], failed_rows: list[dict]) -> str:
+def render_html(
+    study: Study,
+    content: ReportContent,
+    summary: dict,
+    manifest: dict,
+    figures_png: list[tuple[str, str, bytes]],
+    failed_rows: list[dict],
+) -> str:
     """The report page as a string (figures given as ``(name, caption, png_bytes)``)."""
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>trocar — {html.escape(study.name)}</title><style>{_CSS}</style></head><body>"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>trocar — {html.escape(study.name)}</title><style>{_CSS}</style></head><body>"
+    ]
     parts.append(f"<h1>trocar reproduce {html.escape(study.name)}</h1><p>{html.escape(study.description)}</p>")
     trials = summary.get("trials", {})
     cls = "bad" if trials.get("failed") else ""
-    parts.append(f"<p class='{cls}'>Trials: {trials.get('total', '?')} total, {trials.get('failed', '?')} failed. Seed {manifest.get('seed')}; quick = {manifest.get('config', {}).get('quick')}.</p>")
+    parts.append(
+        f"<p class='{cls}'>Trials: {trials.get('total', '?')} total, {trials.get('failed', '?')} failed. Seed {manifest.get('seed')}; quick = {manifest.get('config', {}).get('quick')}.</p>"
+    )
     if content.tables:
         parts.append("<h2>Results beside the paper</h2>")
         for t in content.tables:
@@ -64,20 +75,39 @@ def render_html(study: Study, content: ReportContent, summary: dict, manifest: d
         parts.append("<h2>Figures</h2>")
         for name, caption, png in figures_png:
             b64 = base64.b64encode(png).decode("ascii")
-            parts.append(f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'><figcaption>{html.escape(caption)}</figcaption></figure>")
+            parts.append(
+                f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'><figcaption>{html.escape(caption)}</figcaption></figure>"
+            )
     if failed_rows:
         parts.append("<h2 class='bad'>Failed trials</h2>")
-        parts.append(_table_html("", ["trial", "attempts", "error"], [[r.get("trial_id"), r.get("attempts"), r.get("error")] for r in failed_rows]))
-    parts.append("<h2>Summary (summary.json)</h2><pre>" + html.escape(json.dumps(to_jsonable(summary), indent=2)) + "</pre>")
+        parts.append(
+            _table_html(
+                "",
+                ["trial", "attempts", "error"],
+                [[r.get("trial_id"), r.get("attempts"), r.get("error")] for r in failed_rows],
+            )
+        )
+    parts.append(
+        "<h2>Summary (summary.json)</h2><pre>" + html.escape(json.dumps(to_jsonable(summary), indent=2)) + "</pre>"
+    )
     versions = manifest.get("versions", {})
-    rows = [["command", manifest.get("command")], ["seed", manifest.get("seed")], ["started", manifest.get("started_at")], ["finished", manifest.get("finished_at")], ["wall time (s)", manifest.get("wall_time_s")], ["executor", manifest.get("config", {}).get("executor")]]
+    rows = [
+        ["command", manifest.get("command")],
+        ["seed", manifest.get("seed")],
+        ["started", manifest.get("started_at")],
+        ["finished", manifest.get("finished_at")],
+        ["wall time (s)", manifest.get("wall_time_s")],
+        ["executor", manifest.get("config", {}).get("executor")],
+    ]
     rows += [[k, v] for k, v in versions.items() if v]
     parts.append("<h2>Manifest</h2>" + _table_html("", ["item", "value"], rows))
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def write_report(out: Path, study: Study, rows: list[dict], summary: dict, failed_rows: list[dict], run: RunDirectory | None = None) -> tuple[Path, ReportContent]:
+def write_report(
+    out: Path, study: Study, rows: list[dict], summary: dict, failed_rows: list[dict], run: RunDirectory | None = None
+) -> tuple[Path, ReportContent]:
     """Build the study's report content, save its figures as PNG and write ``report.html``;
     return its path and the content (tables, notes)."""
     import matplotlib

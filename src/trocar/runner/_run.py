@@ -63,7 +63,14 @@ class StudyRun:
 
 
 def _journal_header(ref: str, seed: int, quick: bool, options: Mapping[str, Any], n: int) -> dict:
-    return {"kind": "header", "study": ref, "seed": int(seed), "quick": bool(quick), "options": to_jsonable(dict(options)), "trials": n}
+    return {
+        "kind": "header",
+        "study": ref,
+        "seed": int(seed),
+        "quick": bool(quick),
+        "options": to_jsonable(dict(options)),
+        "trials": n,
+    }
 
 
 def _write_journal(path: Path, header: dict, entries: list[dict]) -> None:
@@ -97,7 +104,9 @@ def _read_journal(path: Path, header: dict) -> dict[str, dict]:
     keys = ("study", "seed", "quick", "options", "trials")
     if any(old.get(k) != header[k] for k in keys):
         diff = ", ".join(f"{k}: {old.get(k)!r} on disk vs {header[k]!r} now" for k in keys if old.get(k) != header[k])
-        raise ValidationError(f"Expected --out to hold a run of the same study and arguments to resume it, got a different one ({diff}); use another --out")
+        raise ValidationError(
+            f"Expected --out to hold a run of the same study and arguments to resume it, got a different one ({diff}); use another --out"
+        )
     for line in lines[1:]:
         try:
             entry = json.loads(line)
@@ -164,7 +173,9 @@ def parse_trial_selection(spec: str, n: int, option: str = "--mcap-trials") -> l
         except ValueError:
             raise ValidationError(f"Expected {option} {allowed}, got {spec!r}") from None
         if not (0 <= a <= b < n):
-            raise ValidationError(f"Expected {option} {allowed}, got {spec!r} ({part!r} is outside 0..{n - 1} or reversed)")
+            raise ValidationError(
+                f"Expected {option} {allowed}, got {spec!r} ({part!r} is outside 0..{n - 1} or reversed)"
+            )
         out.extend(i for i in range(a, b + 1) if i not in out)
     return sorted(out)
 
@@ -179,7 +190,9 @@ def check_study_options(st: Study, opts: dict, given: set) -> None:
     for key in sorted(given):
         default = st.options.get(key)
         if _is_number(default) and not _is_number(opts[key]):
-            raise ValidationError(f"Expected option {key} of study {st.name!r} to be a number (default {default!r}), got {opts[key]!r}")
+            raise ValidationError(
+                f"Expected option {key} of study {st.name!r} to be a number (default {default!r}), got {opts[key]!r}"
+            )
     if st.check_options is not None:
         try:
             st.check_options(dict(opts))
@@ -277,7 +290,9 @@ def run_study(
     mcap_idx = set(parse_trial_selection(mcap_trials or "all", len(trials), "--mcap-trials")) if mcap else set()
     trace_idx |= mcap_idx
     if trace_idx and not st.trace_columns:
-        raise ValidationError(f"Expected a study with per-tick traces for --traces/--mcap, got {st.name!r}, which declares none")
+        raise ValidationError(
+            f"Expected a study with per-tick traces for --traces/--mcap, got {st.name!r}, which declares none"
+        )
     if mcap:
         from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
 
@@ -295,10 +310,26 @@ def run_study(
         previous = _read_journal(journal_path, header)
         finished = {tid: e for tid, e in previous.items() if e["status"] == "ok"}
         # a finished trial newly asked for its trace runs again for it (the journal keeps its record)
-        retrace = {t.trial_id for t in trials if t.trial_id in finished and t.index in trace_idx and not (out / "traces" / f"{t.trial_id}.parquet").exists()}
+        retrace = {
+            t.trial_id
+            for t in trials
+            if t.trial_id in finished
+            and t.index in trace_idx
+            and not (out / "traces" / f"{t.trial_id}.parquet").exists()
+        }
         todo = [t for t in trials if t.trial_id not in finished or t.trial_id in retrace]
         old_manifest = _old_manifest(out)
-        config = {"study": st.name, "reference": ref, "quick": quick, "options": opts, "executor": executor, "workers": workers, "scheduler": scheduler, "retries": retries, "grid": {a: list(v) for a, v in grid.items()}}
+        config = {
+            "study": st.name,
+            "reference": ref,
+            "quick": quick,
+            "options": opts,
+            "executor": executor,
+            "workers": workers,
+            "scheduler": scheduler,
+            "retries": retries,
+            "grid": {a: list(v) for a, v in grid.items()},
+        }
         run = RunDirectory(out, command=command, config=config, seed=seed, lock=lock)
         _carry_over_outputs(run, old_manifest, {t.trial_id for t in trials if t.trial_id in finished})
         # one entry per trial: the journal is rewritten with the header and the finished trials only (failed
@@ -317,7 +348,13 @@ def run_study(
     by_id = {t.trial_id: t for t in trials}
 
     def store_trace(trial: Trial, trace) -> None:
-        meta = {"index": trial.index, "study": st.name, "params": to_jsonable(trial.params), "columns": dict(st.trace_columns), "run": _run_metadata(run.manifest)}
+        meta = {
+            "index": trial.index,
+            "study": st.name,
+            "params": to_jsonable(trial.params),
+            "columns": dict(st.trace_columns),
+            "run": _run_metadata(run.manifest),
+        }
         run.write_trace(trial.trial_id, trace, meta)
         if trial.index in mcap_idx:
             _write_mcap(run, trace, {"trial_id": trial.trial_id, **meta}, mcap_compression)
@@ -356,14 +393,47 @@ def run_study(
     try:
         # MCAP files of finished trials that are missing or were cut: written again from their stored traces
         if mcap_idx:
-            _refresh_mcap(run, [by_id[tid] for tid in finished if by_id[tid].index in mcap_idx and tid not in retrace], mcap_compression, log)
+            _refresh_mcap(
+                run,
+                [by_id[tid] for tid in finished if by_id[tid].index in mcap_idx and tid not in retrace],
+                mcap_compression,
+                log,
+            )
         with bar:
             if executor == "inprocess":
-                run_in_process(todo, ref, seed, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, trace_for=trace_for)
+                run_in_process(
+                    todo,
+                    ref,
+                    seed,
+                    timeout_s=st.trial_timeout_s,
+                    retries=retries,
+                    on_result=on_result,
+                    trace_for=trace_for,
+                )
             elif executor == "pool":
-                run_in_pool(todo, ref, seed, workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, trace_for=trace_for)
+                run_in_pool(
+                    todo,
+                    ref,
+                    seed,
+                    workers=workers,
+                    timeout_s=st.trial_timeout_s,
+                    retries=retries,
+                    on_result=on_result,
+                    trace_for=trace_for,
+                )
             else:
-                cluster_info = run_on_dask(todo, ref, seed, scheduler=scheduler, local_workers=workers, timeout_s=st.trial_timeout_s, retries=retries, on_result=on_result, log=log, trace_for=trace_for)
+                cluster_info = run_on_dask(
+                    todo,
+                    ref,
+                    seed,
+                    scheduler=scheduler,
+                    local_workers=workers,
+                    timeout_s=st.trial_timeout_s,
+                    retries=retries,
+                    on_result=on_result,
+                    log=log,
+                    trace_for=trace_for,
+                )
         status = "ok"
     finally:
         journal.close()
@@ -442,13 +512,31 @@ def _finish_run(st: Study, run: RunDirectory, out: Path, trials, axes, entries, 
     summary["trials"] = {"total": len(trials), "failed": failed}
     run.write_summary(summary)
 
-
     run.manifest["config"]["cluster"] = cluster_info
-    run.finish("ok" if failed == 0 else "ok_with_failures", release=False, trials_total=len(trials), trials_failed=failed, trials_resumed=len(finished), run_time_s=time.perf_counter() - t0)
+    run.finish(
+        "ok" if failed == 0 else "ok_with_failures",
+        release=False,
+        trials_total=len(trials),
+        trials_failed=failed,
+        trials_resumed=len(finished),
+        run_time_s=time.perf_counter() - t0,
+    )
     report_path, content = write_report(out, st, ok_rows, summary, [r for r in rows_all if r["status"] != "ok"], run)
     run.finish("ok" if failed == 0 else "ok_with_failures")
-    first_error = next((entries[t.trial_id].get("error") for t in trials if entries[t.trial_id]["status"] != "ok"), None)
-    return StudyRun(out=out, summary=summary, rows=ok_rows, total=len(trials), failed=failed, resumed=len(finished), report=report_path, tables=list(content.tables), first_error=first_error)
+    first_error = next(
+        (entries[t.trial_id].get("error") for t in trials if entries[t.trial_id]["status"] != "ok"), None
+    )
+    return StudyRun(
+        out=out,
+        summary=summary,
+        rows=ok_rows,
+        total=len(trials),
+        failed=failed,
+        resumed=len(finished),
+        report=report_path,
+        tables=list(content.tables),
+        first_error=first_error,
+    )
 
 
 class _Progress:
@@ -467,7 +555,16 @@ class _Progress:
                 TimeRemainingColumn,
             )
 
-            self._progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), transient=False)
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[failed]} failed"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                transient=False,
+            )
             self._task = self._progress.add_task(title, total=total, completed=done, failed=0)
 
     def __enter__(self):

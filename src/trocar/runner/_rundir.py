@@ -58,8 +58,22 @@ __all__ = [
 TRACE_METADATA_KEY = b"trocar.trace"
 
 _DEPENDENCIES = (
-    "trocar", "numpy", "scipy", "numba", "pyarrow", "matplotlib", "pydantic", "typer", "rich",
-    "opencv-python-headless", "scikit-image", "dynamixel-sdk", "pyserial", "dask", "distributed", "statsmodels",
+    "trocar",
+    "numpy",
+    "scipy",
+    "numba",
+    "pyarrow",
+    "matplotlib",
+    "pydantic",
+    "typer",
+    "rich",
+    "opencv-python-headless",
+    "scikit-image",
+    "dynamixel-sdk",
+    "pyserial",
+    "dask",
+    "distributed",
+    "statsmodels",
 )
 
 
@@ -178,7 +192,9 @@ def read_trace(path):
     table = pq.read_table(Path(path))
     raw = (table.schema.metadata or {}).get(TRACE_METADATA_KEY)
     if raw is None:
-        raise RunDirectoryError(f"Expected a trace written by trocar (schema metadata {TRACE_METADATA_KEY.decode()}), got {str(path)!r}")
+        raise RunDirectoryError(
+            f"Expected a trace written by trocar (schema metadata {TRACE_METADATA_KEY.decode()}), got {str(path)!r}"
+        )
     info = json.loads(raw)
     cols = {}
     for name in table.column_names:
@@ -310,7 +326,9 @@ class RunDirectoryLock:
             time.sleep(0.01)
         os.close(fd)
         who = f" by {holder}" if holder else " by another process"
-        raise RunDirectoryError(f"Run directory {str(self.path)!r} is in use{who}; wait for it with --wait or choose another --out")
+        raise RunDirectoryError(
+            f"Run directory {str(self.path)!r} is in use{who}; wait for it with --wait or choose another --out"
+        )
 
     @property
     def held(self) -> bool:
@@ -366,8 +384,16 @@ class RunDirectory:
     (:class:`RunDirectoryLock`) until :meth:`finish` or :meth:`close`.
     """
 
-    def __init__(self, path, *, command: str, config: Mapping[str, Any], seed: int,
-                 lock: RunDirectoryLock | None = None, wait: bool = False):
+    def __init__(
+        self,
+        path,
+        *,
+        command: str,
+        config: Mapping[str, Any],
+        seed: int,
+        lock: RunDirectoryLock | None = None,
+        wait: bool = False,
+    ):
         self.lock = lock if lock is not None else RunDirectoryLock(path, wait=wait, command=command)
         self.path = self.lock.path
         try:
@@ -432,7 +458,9 @@ class RunDirectory:
 
     def write_trace(self, trial_id: str, trace, meta: Mapping[str, Any] | None = None) -> Path:
         """Write ``traces/<trial_id>.parquet`` (:func:`write_trace`) and record it."""
-        path = write_trace(self.path / "traces" / f"{trial_id}.parquet", trace, {"trial_id": trial_id, **dict(meta or {})})
+        path = write_trace(
+            self.path / "traces" / f"{trial_id}.parquet", trace, {"trial_id": trial_id, **dict(meta or {})}
+        )
         if getattr(trace, "frames", None) is not None:
             self._register(_frames_path(path))
         return self._register(path)

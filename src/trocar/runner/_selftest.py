@@ -57,15 +57,37 @@ def _flaky_trial(params: dict, rng: np.random.Generator) -> dict:
 def _summarize(rows: list[dict]) -> dict:
     vals = [r.get("value", r.get("eigenvalue")) for r in rows]
     draws = [r["draw"] for r in rows if r.get("draw") is not None]
-    return {"count": len(rows), "total": float(np.sum(vals)) if vals else 0.0, "draw_sum": float(np.sum(draws)) if draws else 0.0}
+    return {
+        "count": len(rows),
+        "total": float(np.sum(vals)) if vals else 0.0,
+        "draw_sum": float(np.sum(draws)) if draws else 0.0,
+    }
 
 
 def _report(rows: list[dict], summary: dict) -> ReportContent:
     return ReportContent(tables=[ReportTable("Self-test", ["metric", "value"], [[k, v] for k, v in summary.items()])])
 
 
-NOOP = Study("selftest-noop", "No-op trials (runner overhead).", _grid, _noop_trial, _summarize, _report, options={"n": 10}, trial_timeout_s=60)
-CPU = Study("selftest-cpu", "CPU-bound trials (executor speed-up).", _grid, _cpu_trial, _summarize, _report, options={"n": 10, "work": 2000}, trial_timeout_s=120)
+NOOP = Study(
+    "selftest-noop",
+    "No-op trials (runner overhead).",
+    _grid,
+    _noop_trial,
+    _summarize,
+    _report,
+    options={"n": 10},
+    trial_timeout_s=60,
+)
+CPU = Study(
+    "selftest-cpu",
+    "CPU-bound trials (executor speed-up).",
+    _grid,
+    _cpu_trial,
+    _summarize,
+    _report,
+    options={"n": 10, "work": 2000},
+    trial_timeout_s=120,
+)
 FLAKY = Study(
     "selftest-flaky",
     "Trials that fail, hang or sleep (retry, timeout, resume).",
@@ -76,11 +98,22 @@ FLAKY = Study(
     options={"n": 10, "fail": [], "hang": [], "sleep_s": 0.0, "fail_once_dir": ""},
     trial_timeout_s=2.0,
 )
+
+
 def _check_n(options: dict) -> None:
     if int(options.get("n", 1)) < 1:
         raise ValueError(f"Expected n >= 1, got {options['n']!r}")
 
 
-PAIRED = Study("selftest-paired", "Trials sharing random numbers along the treatment axis (common random numbers).", _paired_grid,
-               _flaky_trial, _summarize, _report, options={"n": 3}, trial_timeout_s=60, paired_axes=("treatment",),
-               check_options=_check_n)
+PAIRED = Study(
+    "selftest-paired",
+    "Trials sharing random numbers along the treatment axis (common random numbers).",
+    _paired_grid,
+    _flaky_trial,
+    _summarize,
+    _report,
+    options={"n": 3},
+    trial_timeout_s=60,
+    paired_axes=("treatment",),
+    check_options=_check_n,
+)

@@ -88,7 +88,9 @@ class Trace:
             f = fr["t_s"].shape[0]
             for k, v in fr.items():
                 if v.ndim < 1 or v.shape[0] != f or v.dtype.kind not in "fbiu":
-                    raise ValueError(f"Expected frames[{k!r}] to be numeric with {f} entries along its first axis, got shape {v.shape}, dtype {v.dtype}")
+                    raise ValueError(
+                        f"Expected frames[{k!r}] to be numeric with {f} entries along its first axis, got shape {v.shape}, dtype {v.dtype}"
+                    )
             object.__setattr__(self, "frames", fr)
 
     def __len__(self) -> int:

@@ -64,7 +64,15 @@ class WristPDPlant(LeafSystem):
     Inputs = WristInputs
     Outputs = WristOutputs
 
-    def __init__(self, p_wrist_initial_world, *, natural_frequency_hz: float = 8.0, damping_ratio: float = 1.0, max_speed_m_s: float = 0.2, rate_hz: float = 1000.0):
+    def __init__(
+        self,
+        p_wrist_initial_world,
+        *,
+        natural_frequency_hz: float = 8.0,
+        damping_ratio: float = 1.0,
+        max_speed_m_s: float = 0.2,
+        rate_hz: float = 1000.0,
+    ):
         self._p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
         self.p = self._p0.copy()
         self.v = np.zeros(3)

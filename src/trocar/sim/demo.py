@@ -90,7 +90,16 @@ class DemoConfig:
     final_window_s: float = 0.2
 
     def __post_init__(self):
-        for name in ("shaft_length_m", "controller_rate_hz", "servo_rate_hz", "dwell_s", "gain", "max_wrist_step_m", "settle_tolerance_m", "final_window_s"):
+        for name in (
+            "shaft_length_m",
+            "controller_rate_hz",
+            "servo_rate_hz",
+            "dwell_s",
+            "gain",
+            "max_wrist_step_m",
+            "settle_tolerance_m",
+            "final_window_s",
+        ):
             check_positive(getattr(self, name), name)
         check_positive(self.wrist_noise_m, "wrist_noise_m", allow_zero=True)
         if self.final_window_s >= self.dwell_s:
@@ -222,7 +231,9 @@ class WristSensorSystem(LeafSystem):
     Inputs = WristState
     Outputs = WristSample
 
-    def __init__(self, rng: np.random.Generator, p_wrist_initial_world, *, noise_m: float = 1e-5, rate_hz: float = 100.0):
+    def __init__(
+        self, rng: np.random.Generator, p_wrist_initial_world, *, noise_m: float = 1e-5, rate_hz: float = 100.0
+    ):
         self.rng = rng
         self.sensor = WristSensor(rng, noise_m=noise_m)
         self._p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
@@ -268,7 +279,9 @@ class TipControllerSystem(LeafSystem):
 
     def step(self, t: float, inputs: TipControlInputs) -> TipCommand:
         out: TipControlOutputs = self.controller.step(t, inputs)
-        return TipCommand(out.p_wrist_desired_world, out.p_tip_world, out.tip_error_m, out.sigma_min, out.damped, out.step_limited)
+        return TipCommand(
+            out.p_wrist_desired_world, out.p_tip_world, out.tip_error_m, out.sigma_min, out.damped, out.step_limited
+        )
 
 
 class DemoProbe(LeafSystem):
@@ -297,9 +310,15 @@ class DemoProbe(LeafSystem):
         tip = self.shaft.tip_position(p_w, self.p_port_world)
         return DemoSample(
             int(inputs.target_index),
-            target[0], target[1], target[2],
-            tip[0], tip[1], tip[2],
-            p_w[0], p_w[1], p_w[2],
+            target[0],
+            target[1],
+            target[2],
+            tip[0],
+            tip[1],
+            tip[2],
+            p_w[0],
+            p_w[1],
+            p_w[2],
             float(np.linalg.norm(tip - target)),
         )
 
@@ -345,7 +364,11 @@ def run_demo(rng: np.random.Generator, targets_world=None, config: DemoConfig = 
         Tip targets; :func:`default_targets` if omitted.
     config : DemoConfig
     """
-    targets = default_targets(config.shaft_length_m) if targets_world is None else check_points(targets_world, "targets_world")
+    targets = (
+        default_targets(config.shaft_length_m)
+        if targets_world is None
+        else check_points(targets_world, "targets_world")
+    )
     targets = np.atleast_2d(targets)
     diagram = build_demo_diagram(rng, targets, config)
     SimulatedClock(diagram, config.servo_rate_hz).run(config.dwell_s * len(targets))

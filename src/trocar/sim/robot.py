@@ -47,17 +47,35 @@ class SimulatedWristRobot(Robot):
     joint_names = ("x", "y", "z")
     joint_units = ("m", "m", "m")
 
-    def __init__(self, p_wrist_initial_world=(0.0, 0.0, 0.0), *, clock=None, sleep=None, rate_hz: float = 1000.0,
-                 natural_frequency_hz: float = 8.0, damping_ratio: float = 1.0, max_speed_m_s: float = 0.2,
-                 noise_m: float = 0.0, rng: np.random.Generator | None = None, max_catch_up_s: float = 1.0, **kwargs):
+    def __init__(
+        self,
+        p_wrist_initial_world=(0.0, 0.0, 0.0),
+        *,
+        clock=None,
+        sleep=None,
+        rate_hz: float = 1000.0,
+        natural_frequency_hz: float = 8.0,
+        damping_ratio: float = 1.0,
+        max_speed_m_s: float = 0.2,
+        noise_m: float = 0.0,
+        rng: np.random.Generator | None = None,
+        max_catch_up_s: float = 1.0,
+        **kwargs,
+    ):
         super().__init__("sim", clock=clock, sleep=sleep, **kwargs)
         p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
         self.rate_hz = check_positive(rate_hz, "rate_hz")
-        self.plant = WristPDPlant(p0, natural_frequency_hz=natural_frequency_hz, damping_ratio=damping_ratio,
-                                  max_speed_m_s=max_speed_m_s, rate_hz=self.rate_hz)
+        self.plant = WristPDPlant(
+            p0,
+            natural_frequency_hz=natural_frequency_hz,
+            damping_ratio=damping_ratio,
+            max_speed_m_s=max_speed_m_s,
+            rate_hz=self.rate_hz,
+        )
         self.noise_m = check_positive(noise_m, "noise_m", allow_zero=True)
         if self.noise_m > 0 and rng is None:
             from trocar.errors import ValidationError
+
             raise ValidationError("Expected rng (a numpy.random.Generator) with noise_m > 0, got None")
         self.rng = rng
         self.max_catch_up_s = check_positive(max_catch_up_s, "max_catch_up_s")

@@ -43,10 +43,31 @@ from trocar.errors import ValidationError
 __all__ = ["DiagramBuilder", "Diagram", "WiringError", "FRAME_AND_UNIT_TOKENS"]
 
 #: Last tokens of a port name that say its frame or unit; two connected fields must agree on it.
-FRAME_AND_UNIT_TOKENS = frozenset({
-    "world", "camera", "left", "right", "tool", "robot", "base", "port", "tracker", "model", "image",
-    "m", "mm", "s", "ms", "rad", "deg", "n", "nm", "hz", "px",
-})
+FRAME_AND_UNIT_TOKENS = frozenset(
+    {
+        "world",
+        "camera",
+        "left",
+        "right",
+        "tool",
+        "robot",
+        "base",
+        "port",
+        "tracker",
+        "model",
+        "image",
+        "m",
+        "mm",
+        "s",
+        "ms",
+        "rad",
+        "deg",
+        "n",
+        "nm",
+        "hz",
+        "px",
+    }
+)
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -90,12 +111,18 @@ class DiagramBuilder:
             raise WiringError(f"Expected a new system name, got {name!r} twice")
         for attr in ("step", "reset", "initial_output"):
             if not callable(getattr(system, attr, None)):
-                raise WiringError(f"Expected system {name!r} to implement the LeafSystem contract (missing {attr}()), got {type(system).__name__}")
+                raise WiringError(
+                    f"Expected system {name!r} to implement the LeafSystem contract (missing {attr}()), got {type(system).__name__}"
+                )
         if not is_record_type(system.output_type()):
-            raise WiringError(f"Expected system {name!r} to declare an Outputs record type (a dataclass), got {system.output_type()!r}")
+            raise WiringError(
+                f"Expected system {name!r} to declare an Outputs record type (a dataclass), got {system.output_type()!r}"
+            )
         it = system.input_type()
         if it is not None and not is_record_type(it):
-            raise WiringError(f"Expected system {name!r} to declare an Inputs record type (a dataclass) or None, got {it!r}")
+            raise WiringError(
+                f"Expected system {name!r} to declare an Inputs record type (a dataclass) or None, got {it!r}"
+            )
         check_rate(getattr(system, "rate_hz", None), f"rate_hz of system {name!r}")
         self._systems[name] = system
         return system
@@ -111,7 +138,9 @@ class DiagramBuilder:
         d, dp = _split(dst, "a connection's destination")
         if dp is None:
             if sp is not None:
-                raise WiringError(f"Expected a destination port for source port {src!r} (as 'system.port'), got {dst!r}")
+                raise WiringError(
+                    f"Expected a destination port for source port {src!r} (as 'system.port'), got {dst!r}"
+                )
             self._pending_by_name.append((s, d))
             return
         self._links.append((_Link(s, sp, d, dp), f"{src} -> {dst}"))
@@ -163,24 +192,34 @@ class DiagramBuilder:
             ins = record_fields(it)
             outs = record_fields(src.output_type(), derived=True)
             if link.dst_port not in ins:
-                raise WiringError(f"Cannot connect {how}: {link.dst!r} has no input port {link.dst_port!r} (inputs: {', '.join(ins)})")
+                raise WiringError(
+                    f"Cannot connect {how}: {link.dst!r} has no input port {link.dst_port!r} (inputs: {', '.join(ins)})"
+                )
             if link.src_port is None:
                 out_tp = src.output_type()
             elif link.src_port not in outs:
-                raise WiringError(f"Cannot connect {how}: {link.src!r} has no output port {link.src_port!r} (outputs: {', '.join(outs)})")
+                raise WiringError(
+                    f"Cannot connect {how}: {link.src!r} has no output port {link.src_port!r} (outputs: {', '.join(outs)})"
+                )
             else:
                 out_tp = outs[link.src_port]
             in_tp = ins[link.dst_port]
             if not type_fits(out_tp, in_tp):
-                raise WiringError(f"Cannot connect {how}: output type {type_name(out_tp)} does not fit input type {type_name(in_tp)}")
+                raise WiringError(
+                    f"Cannot connect {how}: output type {type_name(out_tp)} does not fit input type {type_name(in_tp)}"
+                )
             if link.src_port is not None:
                 a, b = link.src_port.rsplit("_", 1)[-1].lower(), link.dst_port.rsplit("_", 1)[-1].lower()
                 if a != b and a in FRAME_AND_UNIT_TOKENS and b in FRAME_AND_UNIT_TOKENS:
-                    raise WiringError(f"Cannot connect {how}: the frame or unit changes ({a!r} -> {b!r}); convert it in a system of its own")
+                    raise WiringError(
+                        f"Cannot connect {how}: the frame or unit changes ({a!r} -> {b!r}); convert it in a system of its own"
+                    )
             key = (link.dst, link.dst_port)
             if key in driven or key in self._fixed:
                 first = driven.get(key, "a fixed value")
-                raise WiringError(f"Cannot connect {how}: input {link.dst}.{link.dst_port} is already driven by {first}")
+                raise WiringError(
+                    f"Cannot connect {how}: input {link.dst}.{link.dst_port} is already driven by {first}"
+                )
             driven[key] = link.describe()
         for (d, dp), value in self._fixed.items():
             dst = self._system(d, f"fixed {d}.{dp}", "destination")
@@ -188,7 +227,9 @@ class DiagramBuilder:
                 raise WiringError(f"Cannot fix input {d}.{dp}: {d!r} has no input port {dp!r}")
             in_tp = record_fields(dst.input_type())[dp]
             if not value_fits(value, in_tp):
-                raise WiringError(f"Cannot fix input {d}.{dp}: a value of type {type(value).__name__} does not fit input type {type_name(in_tp)}")
+                raise WiringError(
+                    f"Cannot fix input {d}.{dp}: a value of type {type(value).__name__} does not fit input type {type_name(in_tp)}"
+                )
         for name, system in self._systems.items():
             it = system.input_type()
             if it is None:
@@ -198,7 +239,9 @@ class DiagramBuilder:
                     continue
                 has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
                 if (name, f.name) not in driven and (name, f.name) not in self._fixed and not has_default:
-                    raise WiringError(f"Input {name}.{f.name} is not connected (connect an output to it or fix_input it)")
+                    raise WiringError(
+                        f"Input {name}.{f.name} is not connected (connect an output to it or fix_input it)"
+                    )
         return Diagram(dict(self._systems), [l for l, _ in links], dict(self._fixed))
 
 
@@ -250,7 +293,9 @@ class Diagram:
     def system(self, name: str) -> LeafSystem:
         """The system added under ``name``."""
         if name not in self._systems:
-            raise ValidationError(f"Expected the name of a system of this diagram ({', '.join(self.names)}), got {name!r}")
+            raise ValidationError(
+                f"Expected the name of a system of this diagram ({', '.join(self.names)}), got {name!r}"
+            )
         return self._systems[name]
 
     def rate_hz(self, name: str) -> float | None:
@@ -307,7 +352,9 @@ class Diagram:
         """Set the output of an event-driven source (no inputs) from outside: an arriving sample."""
         system = self.system(name)
         if system.rate_hz is not None or system.input_type() is not None:
-            raise ValidationError(f"Expected an event-driven source without inputs to inject into, got {name!r} (rate_hz={system.rate_hz!r})")
+            raise ValidationError(
+                f"Expected an event-driven source without inputs to inject into, got {name!r} (rate_hz={system.rate_hz!r})"
+            )
         self._check_output(name, outputs, "injected sample")
         self._publish(name, t, outputs)
 

@@ -82,7 +82,9 @@ class SimulatedClock:
         self.base_rate_hz = check_positive(base_rate_hz, "base_rate_hz")
         for name, r in rates.items():
             if r is not None and r > self.base_rate_hz * (1 + 1e-12):
-                raise ValidationError(f"Expected rate_hz <= base_rate_hz = {self.base_rate_hz:g} for system {name!r}, got {r!r}")
+                raise ValidationError(
+                    f"Expected rate_hz <= base_rate_hz = {self.base_rate_hz:g} for system {name!r}, got {r!r}"
+                )
         eps = 1e-9 / self.base_rate_hz
         self._schedules = {n: PeriodicSchedule(r, eps) for n, r in rates.items() if r is not None}
         self._tick = 0

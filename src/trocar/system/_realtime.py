@@ -64,9 +64,23 @@ __all__ = ["TIMING_KEYS", "RealTimeExecutor", "read_steal_ticks"]
 
 #: The keys of :meth:`RealTimeExecutor.stats` (the manifest's ``timing``).
 TIMING_KEYS = (
-    "lateness_median_ms", "lateness_p99_ms", "lateness_p999_ms", "lateness_max_ms", "overruns", "late_2ms_fraction",
-    "steal_ms", "steal_ms_per_cpu", "late_ticks", "rt_options",
-    "ticks", "skipped_instants", "duration_s", "compute_median_ms", "compute_p99_ms", "compute_max_ms", "event_rounds",
+    "lateness_median_ms",
+    "lateness_p99_ms",
+    "lateness_p999_ms",
+    "lateness_max_ms",
+    "overruns",
+    "late_2ms_fraction",
+    "steal_ms",
+    "steal_ms_per_cpu",
+    "late_ticks",
+    "rt_options",
+    "ticks",
+    "skipped_instants",
+    "duration_s",
+    "compute_median_ms",
+    "compute_p99_ms",
+    "compute_max_ms",
+    "event_rounds",
 )  # event_rounds: rounds that handled arriving input or a periodic poller call
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
@@ -119,15 +133,29 @@ class RealTimeExecutor:
         Period of the ``/proc/stat`` steal samples taken in the slack after a tick (default 0.1 s).
     """
 
-    def __init__(self, diagram: Diagram, *, spin_s: float = 3e-4, sched_fifo_priority: int | None = None,
-                 cpu: int | None = None, mlockall: bool = False, gc_freeze: bool = False, handle_signals: bool = True,
-                 max_wait_s: float = 0.05, steal_sample_s: float = 0.1):
+    def __init__(
+        self,
+        diagram: Diagram,
+        *,
+        spin_s: float = 3e-4,
+        sched_fifo_priority: int | None = None,
+        cpu: int | None = None,
+        mlockall: bool = False,
+        gc_freeze: bool = False,
+        handle_signals: bool = True,
+        max_wait_s: float = 0.05,
+        steal_sample_s: float = 0.1,
+    ):
         if not isinstance(diagram, Diagram):
             raise ValidationError(f"Expected diagram a trocar.system.Diagram, got {type(diagram).__name__}")
         self.diagram = diagram
         self.spin_s = check_positive(spin_s, "spin_s", allow_zero=True)
-        if sched_fifo_priority is not None and not (isinstance(sched_fifo_priority, int) and 1 <= sched_fifo_priority <= 99):
-            raise ValidationError(f"Expected sched_fifo_priority an integer in [1, 99] or None, got {sched_fifo_priority!r}")
+        if sched_fifo_priority is not None and not (
+            isinstance(sched_fifo_priority, int) and 1 <= sched_fifo_priority <= 99
+        ):
+            raise ValidationError(
+                f"Expected sched_fifo_priority an integer in [1, 99] or None, got {sched_fifo_priority!r}"
+            )
         ncpu = os.cpu_count() or 1
         if cpu is not None and not (isinstance(cpu, int) and 0 <= cpu < ncpu):
             raise ValidationError(f"Expected cpu an integer in [0, {ncpu - 1}] or None, got {cpu!r}")
@@ -176,7 +204,9 @@ class RealTimeExecutor:
     def remove_reader(self, fd) -> None:
         self._readers.pop(fd if isinstance(fd, int) else fd.fileno(), None)
 
-    def add_poller(self, filenos: Callable[[], Iterable[int]], on_ready: Callable[[float], None], *, every_s: float | None = None) -> None:
+    def add_poller(
+        self, filenos: Callable[[], Iterable[int]], on_ready: Callable[[float], None], *, every_s: float | None = None
+    ) -> None:
         """A reader over a changing set of fds: ``filenos()`` is asked before each wait; when any of
         them is readable, ``on_ready(t_s)`` is called once (e.g. it pumps an OpenIGTLink endpoint,
         whose clients come and go, and injects what it received).
@@ -239,7 +269,11 @@ class RealTimeExecutor:
     @property
     def tick_log(self) -> dict[str, np.ndarray]:
         """Per tick: ``nominal_s`` (the instant served), ``lateness_s``, ``compute_s``."""
-        return {"nominal_s": np.array(self._nominal), "lateness_s": np.array(self._late), "compute_s": np.array(self._compute)}
+        return {
+            "nominal_s": np.array(self._nominal),
+            "lateness_s": np.array(self._late),
+            "compute_s": np.array(self._compute),
+        }
 
     # ------------------------------------------------------------------ real-time options
     def _apply_rt(self) -> list[Callable[[], None]]:
@@ -413,7 +447,11 @@ class RealTimeExecutor:
                     left = nominal - (perf() - self.t0_perf)
                     if left <= 0.0:
                         break
-                    if self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0) and until is not None and until(self.t, d):
+                    if (
+                        self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0)
+                        and until is not None
+                        and until(self.t, d)
+                    ):
                         self.stop("until")
                 if self._stop:
                     break
@@ -427,7 +465,11 @@ class RealTimeExecutor:
                             first = sched.next_sample
                             d.step(name, t)
                             sched.advance(t)
-                            last = sched.next_sample if end == math.inf else min(sched.next_sample, math.ceil(end * sched.rate_hz - 1e-6))
+                            last = (
+                                sched.next_sample
+                                if end == math.inf
+                                else min(sched.next_sample, math.ceil(end * sched.rate_hz - 1e-6))
+                            )
                             skipped += max(0, last - first - 1)  # instants of this run passed over
                     elif d.is_pending(name):
                         d.step(name, t)
@@ -486,7 +528,12 @@ class RealTimeExecutor:
         ts = [t for t, _ in self._steal]
         for nom, lt in zip(self._nominal, self._late):
             if lt > _LATE_S and len(late_ticks) < _MAX_LATE_LOGGED:
-                entry = {"t_s": round(nom + lt, 6), "lateness_ms": round(lt * 1e3, 3), "steal_ms": None, "window_s": None}
+                entry = {
+                    "t_s": round(nom + lt, 6),
+                    "lateness_ms": round(lt * 1e3, 3),
+                    "steal_ms": None,
+                    "window_s": None,
+                }
                 i = int(np.searchsorted(ts, nom + lt))
                 if 0 < i < len(ts):
                     a, b = self._steal[i - 1][1], self._steal[i][1]

@@ -125,8 +125,16 @@ class Robot(ABC):
     joint_names: tuple[str, ...] = ()
     joint_units: tuple[str, ...] = ()
 
-    def __init__(self, name: str, *, clock: Callable[[], float] | None = None, sleep: Callable[[float], None] | None = None,
-                 poll_s: float = 0.002, position_tolerance_m: float = 2e-4, rotation_tolerance_rad: float = math.radians(0.2)):
+    def __init__(
+        self,
+        name: str,
+        *,
+        clock: Callable[[], float] | None = None,
+        sleep: Callable[[float], None] | None = None,
+        poll_s: float = 0.002,
+        position_tolerance_m: float = 2e-4,
+        rotation_tolerance_rad: float = math.radians(0.2),
+    ):
         self.name = str(name)
         self._clock = clock if clock is not None else time.monotonic
         self._sleep = sleep if sleep is not None else time.sleep
@@ -181,7 +189,10 @@ class Robot(ABC):
         if not m.valid:
             return False
         d = float(np.linalg.norm(m.T_world_tool[:3, 3] - T_goal[:3, 3]))
-        return d <= self.position_tolerance_m and rotation_angle_rad(m.T_world_tool[:3, :3], T_goal[:3, :3]) <= self.rotation_tolerance_rad
+        return (
+            d <= self.position_tolerance_m
+            and rotation_angle_rad(m.T_world_tool[:3, :3], T_goal[:3, :3]) <= self.rotation_tolerance_rad
+        )
 
     def _reached_jp(self, q_goal: np.ndarray) -> bool:
         raise RobotCapabilityError(f"{self.name} takes no joint commands (move_jp)")
@@ -235,13 +246,17 @@ class Robot(ABC):
         return self._move is not None and self._move.is_busy
 
     def _describe(self) -> str:
-        return self._state.value + (f" ({self._fault_reason})" if self._state is OperatingState.FAULT and self._fault_reason else "")
+        return self._state.value + (
+            f" ({self._fault_reason})" if self._state is OperatingState.FAULT and self._fault_reason else ""
+        )
 
     def _require(self, what: str, *states: OperatingState) -> None:
         if self._closed:
             raise RobotStateError(f"Expected {self.name} open for {what}, got a closed robot")
         if self._state not in states:
-            raise RobotStateError(f"Expected {self.name} {' or '.join(s.value for s in states)} for {what}, got {self._describe()}")
+            raise RobotStateError(
+                f"Expected {self.name} {' or '.join(s.value for s in states)} for {what}, got {self._describe()}"
+            )
 
     def enable(self) -> None:
         """Power on and hold the present pose (DISABLED or FAULT -> ENABLED; from FAULT this

@@ -256,7 +256,9 @@ class HapticInterface:
             object.__setattr__(self, "link_lengths", LinkLengths.from_array(self.link_lengths))
         lo, hi = self.insertion_range_m
         if not (0.0 < lo < hi):
-            raise ValidationError(f"Expected an insertion range 0 < l_min < l_max, got [{lo:g}, {hi:g}] m (link lengths {self.link_lengths})")
+            raise ValidationError(
+                f"Expected an insertion range 0 < l_min < l_max, got [{lo:g}, {hi:g}] m (link lengths {self.link_lengths})"
+            )
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -271,7 +273,9 @@ class HapticInterface:
     def _check_q(self, q, name: str = "q") -> np.ndarray:
         arr = check_array(q, name)
         if arr.ndim not in (1, 2) or arr.shape[-1] != 4:
-            raise ValidationError(f"Expected {name} with shape (4,) or (N, 4) = (q1, q2, q3, q4) in rad, got {arr.shape}")
+            raise ValidationError(
+                f"Expected {name} with shape (4,) or (N, 4) = (q1, q2, q3, q4) in rad, got {arr.shape}"
+            )
         return arr
 
     # -------------------------------------------------------------- kinematics
@@ -360,7 +364,9 @@ class HapticInterface:
             raise ValidationError(f"Expected p_tip with shape (3,) or (N, 3), m, got {p.shape}")
         roll_arr = check_array(roll, "roll")
         if roll_arr.ndim > 1 or (roll_arr.ndim == 1 and (p.ndim != 2 or roll_arr.shape[0] != p.shape[0])):
-            raise ValidationError(f"Expected roll as a scalar or shape ({p.shape[0] if p.ndim == 2 else 1},), got {roll_arr.shape}")
+            raise ValidationError(
+                f"Expected roll as a scalar or shape ({p.shape[0] if p.ndim == 2 else 1},), got {roll_arr.shape}"
+            )
         x, y, z = p[..., 0], p[..., 1], p[..., 2]
         l = np.sqrt(x * x + y * y + z * z)
         q1 = np.arctan2(-y, z)
@@ -374,13 +380,27 @@ class HapticInterface:
         lo, hi = self.insertion_range_m
         tests = [
             (np.atleast_1d(p[..., 2] <= 0.0), "z_p > 0 (the tip must lie on the tool side of the gimbal centre)"),
-            (np.atleast_1d((q1 < lim.q1[0] - 1e-12) | (q1 > lim.q1[1] + 1e-12)), f"pitch q1 in [{_fmt_deg(lim.q1[0])}, {_fmt_deg(lim.q1[1])}]"),
-            (np.atleast_1d((q2 < lim.q2[0] - 1e-12) | (q2 > lim.q2[1] + 1e-12)), f"yaw q2 in [{_fmt_deg(lim.q2[0])}, {_fmt_deg(lim.q2[1])}]"),
-            (np.atleast_1d((q3 < lim.q3[0] - 1e-12) | (q3 > lim.q3[1] + 1e-12)), f"roll q3 in [{_fmt_deg(lim.q3[0])}, {_fmt_deg(lim.q3[1])}]"),
-            (np.atleast_1d((l < lo - 1e-12) | (l > hi + 1e-12)), f"insertion l = |p| in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm"),
+            (
+                np.atleast_1d((q1 < lim.q1[0] - 1e-12) | (q1 > lim.q1[1] + 1e-12)),
+                f"pitch q1 in [{_fmt_deg(lim.q1[0])}, {_fmt_deg(lim.q1[1])}]",
+            ),
+            (
+                np.atleast_1d((q2 < lim.q2[0] - 1e-12) | (q2 > lim.q2[1] + 1e-12)),
+                f"yaw q2 in [{_fmt_deg(lim.q2[0])}, {_fmt_deg(lim.q2[1])}]",
+            ),
+            (
+                np.atleast_1d((q3 < lim.q3[0] - 1e-12) | (q3 > lim.q3[1] + 1e-12)),
+                f"roll q3 in [{_fmt_deg(lim.q3[0])}, {_fmt_deg(lim.q3[1])}]",
+            ),
+            (
+                np.atleast_1d((l < lo - 1e-12) | (l > hi + 1e-12)),
+                f"insertion l = |p| in [{lo * 1e3:.1f}, {hi * 1e3:.1f}] mm",
+            ),
         ]
         P = np.atleast_2d(p)
-        Q = np.stack(np.broadcast_arrays(np.atleast_1d(q1), np.atleast_1d(q2), np.atleast_1d(q3), np.atleast_1d(l)), axis=-1)
+        Q = np.stack(
+            np.broadcast_arrays(np.atleast_1d(q1), np.atleast_1d(q2), np.atleast_1d(q3), np.atleast_1d(l)), axis=-1
+        )
         for bad, limit in tests:
             if np.any(bad):
                 i = int(np.flatnonzero(bad)[0])
@@ -398,8 +418,14 @@ class HapticInterface:
         lo, hi = self.insertion_range_m
         l = self.transmission_ratio * q[..., 3]
         return (
-            (q[..., 0] >= lim.q1[0]) & (q[..., 0] <= lim.q1[1]) & (q[..., 1] >= lim.q2[0]) & (q[..., 1] <= lim.q2[1])
-            & (q[..., 2] >= lim.q3[0]) & (q[..., 2] <= lim.q3[1]) & (l >= lo) & (l <= hi)
+            (q[..., 0] >= lim.q1[0])
+            & (q[..., 0] <= lim.q1[1])
+            & (q[..., 1] >= lim.q2[0])
+            & (q[..., 1] <= lim.q2[1])
+            & (q[..., 2] >= lim.q3[0])
+            & (q[..., 2] <= lim.q3[1])
+            & (l >= lo)
+            & (l <= hi)
         )
 
     # ---------------------------------------------------------------- velocity
@@ -491,7 +517,9 @@ class HapticInterface:
         ld = float(check_array(l_dot, "l_dot", ()))
         smin = float(self.singular_values(q)[-1])
         if smin < sigma_min:
-            raise SingularJacobianError(f"Rotational Jacobian is singular at q = {np.rad2deg(q[:3]).round(3)} deg (sigma_min = {smin:.3g} < {sigma_min:g})")
+            raise SingularJacobianError(
+                f"Rotational Jacobian is singular at q = {np.rad2deg(q[:3]).round(3)} deg (sigma_min = {smin:.3g} < {sigma_min:g})"
+            )
         dq = np.empty(4)
         dq[:3] = np.linalg.solve(rotation_jacobian(q), w)
         dq[3] = ld / self.transmission_ratio

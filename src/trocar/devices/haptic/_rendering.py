@@ -66,7 +66,15 @@ def joint_torques_from_wrench(device: HapticInterface, q, force_base, moment_bas
     return tau
 
 
-def render_wrench(device: HapticInterface, q, force_base, moment_base=None, *, torque_limits_nm=(9.0, 9.0, 1.3, 0.34), mode: str = "scale") -> RenderedWrench:
+def render_wrench(
+    device: HapticInterface,
+    q,
+    force_base,
+    moment_base=None,
+    *,
+    torque_limits_nm=(9.0, 9.0, 1.3, 0.34),
+    mode: str = "scale",
+) -> RenderedWrench:
     """Joint torques for a desired wrench, saturated at the actuators' limits.
 
     ``mode="scale"`` shrinks the whole torque vector by one factor (keeps the force direction);

@@ -37,7 +37,16 @@ from trocar.devices.haptic._kinematics import LinkLengths
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
 from trocar.errors import ValidationError
 
-__all__ = ["CollisionModel", "INITIAL_LINK_LENGTHS", "binding_constraint", "design_margins", "sampled_design_margins", "synthesis_cost", "SynthesisResult", "synthesize"]
+__all__ = [
+    "CollisionModel",
+    "INITIAL_LINK_LENGTHS",
+    "binding_constraint",
+    "design_margins",
+    "sampled_design_margins",
+    "synthesis_cost",
+    "SynthesisResult",
+    "synthesize",
+]
 
 #: Table 2, initial column: l1 = l3 = 141 mm, l2 = l4 = 63 mm, l5 = 300 mm (the ``l_i^*`` of eq. (18)).
 INITIAL_LINK_LENGTHS = LinkLengths(0.141, 0.063, 0.141, 0.063, 0.300)
@@ -95,14 +104,22 @@ def _in_plane_angles(workspace: DesiredWorkspace, step_deg: float = 1.0) -> tupl
     return float(alpha.max()), float(beta.max())
 
 
-def design_margins(lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE) -> dict[str, float]:
+def design_margins(
+    lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE
+) -> dict[str, float]:
     """Constraint margins, m (>= 0 satisfied), in closed form.
 
     Keys ``"<arm>.<constraint>"`` with arm ``pitch`` (l1, l2) or ``yaw`` (l3, l4), plus ``"shaft.stroke"``.
     """
     L = _as_lengths(lengths)
     phi_p, phi_y = _in_plane_angles(workspace)
-    w, c, h, R, rs = model.bar_width_m, model.clearance_m, model.carriage_half_length_m, model.carriage_radius_m, model.shaft_radius_m
+    w, c, h, R, rs = (
+        model.bar_width_m,
+        model.clearance_m,
+        model.carriage_half_length_m,
+        model.carriage_radius_m,
+        model.shaft_radius_m,
+    )
     out = {}
     for arm, a, b, phi in (("pitch", L[0], L[1], phi_p), ("yaw", L[2], L[3], phi_y)):
         out[f"{arm}.bar_clears_carriage"] = b - w / 2 - c - _env_max(h, R, phi, along=True)
@@ -112,7 +129,13 @@ def design_margins(lengths, model: CollisionModel = CollisionModel(), workspace:
     return {k: float(v) for k, v in out.items()}
 
 
-def sampled_design_margins(lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE, step_deg: float = 1.0, n_roll: int = 72) -> dict[str, float]:
+def sampled_design_margins(
+    lengths,
+    model: CollisionModel = CollisionModel(),
+    workspace: DesiredWorkspace = TABLE1_WORKSPACE,
+    step_deg: float = 1.0,
+    n_roll: int = 72,
+) -> dict[str, float]:
     """The same margins found by sweeping the workspace grid (pitch, yaw at ``step_deg``; roll
     at ``n_roll`` angles) and the carriage's corner points: the "observe the resulting
     workspace" check of Sec. 2.3, used to verify :func:`design_margins`."""
@@ -121,7 +144,13 @@ def sampled_design_margins(lengths, model: CollisionModel = CollisionModel(), wo
     inside = workspace.contains(Q1, Q2)
     c1, s1, c2, s2 = np.cos(Q1), np.sin(Q1), np.cos(Q2), np.sin(Q2)
     angles = {"pitch": np.arctan2(c1 * s2, c2)[inside], "yaw": np.arctan2(s1 * c2, c1)[inside]}
-    w, c, h, R, rs = model.bar_width_m, model.clearance_m, model.carriage_half_length_m, model.carriage_radius_m, model.shaft_radius_m
+    w, c, h, R, rs = (
+        model.bar_width_m,
+        model.clearance_m,
+        model.carriage_half_length_m,
+        model.carriage_radius_m,
+        model.shaft_radius_m,
+    )
     # Carriage surface points in the shaft frame: the rim circles at +-h, rolled around the shaft.
     th = np.linspace(0.0, 2 * np.pi, n_roll, endpoint=False)
     pts = np.concatenate([np.stack([R * np.cos(th), R * np.sin(th), np.full_like(th, z)], 1) for z in (-h, h)])
@@ -148,7 +177,14 @@ def _as_lengths(lengths) -> np.ndarray:
     return arr
 
 
-def synthesis_cost(lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE, weights=(1.0, 1.0, 1.0, 1.0, 1.0), initial: LinkLengths = INITIAL_LINK_LENGTHS, tol: float = 1e-9) -> float:
+def synthesis_cost(
+    lengths,
+    model: CollisionModel = CollisionModel(),
+    workspace: DesiredWorkspace = TABLE1_WORKSPACE,
+    weights=(1.0, 1.0, 1.0, 1.0, 1.0),
+    initial: LinkLengths = INITIAL_LINK_LENGTHS,
+    tol: float = 1e-9,
+) -> float:
     """Eq. (18): ``sum_i w_i l_i / l_i^*`` if the collision-free workspace is covered, else ``inf``."""
     L = _as_lengths(lengths)
     margins = design_margins(L, model, workspace)
@@ -248,11 +284,17 @@ def synthesize(
                 if k.endswith("slot_within_legs") and n in ("l2", "l4"):
                     continue
                 deciding[n].append(k)
-    msg = res.message if feasible else f"no collision-free design inside bounds {bounds_m} m; binding constraint: {binding} (margin {margins[binding] * 1e3:.2f} mm)"
+    msg = (
+        res.message
+        if feasible
+        else f"no collision-free design inside bounds {bounds_m} m; binding constraint: {binding} (margin {margins[binding] * 1e3:.2f} mm)"
+    )
     return SynthesisResult(LinkLengths.from_array(x), cost, bool(feasible), deciding, binding, margins, str(msg))
 
 
-def binding_constraint(lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE) -> tuple[str, float]:
+def binding_constraint(
+    lengths, model: CollisionModel = CollisionModel(), workspace: DesiredWorkspace = TABLE1_WORKSPACE
+) -> tuple[str, float]:
     """The tightest constraint of a design and its margin, m (negative: violated, eq. (18) is inf)."""
     margins = design_margins(lengths, model, workspace)
     name = min(margins, key=margins.get)

@@ -86,11 +86,33 @@ class Actuator:
 #: are our assumptions. The grasp requirement is already at the motor (HandleGeometry
 #: includes its 10:1 capstan), hence reduction 1 there.
 DEFAULT_ACTUATORS = {
-    "pitch": Actuator("maxon EC 90 flat 90 W, 24 V + 20:1 cable capstan", 0.444, 20.0, "maxon catalogue (nominal torque); reduction assumed"),
-    "yaw": Actuator("maxon EC 90 flat 90 W, 24 V + 20:1 cable capstan", 0.444, 20.0, "maxon catalogue (nominal torque); reduction assumed"),
-    "roll": Actuator("maxon RE 40 150 W, 24 V + 8:1 cable capstan", 0.170, 8.0, "maxon catalogue (nominal torque); reduction assumed"),
-    "insertion": Actuator("maxon RE 40 150 W, 24 V + 2:1 cable to the pinion", 0.170, 2.0, "maxon catalogue (nominal torque); reduction assumed"),
-    "grasp": Actuator("maxon RE 30 60 W, 24 V (capstan in HandleGeometry)", 0.085, 1.0, "maxon catalogue (nominal torque, approximate)"),
+    "pitch": Actuator(
+        "maxon EC 90 flat 90 W, 24 V + 20:1 cable capstan",
+        0.444,
+        20.0,
+        "maxon catalogue (nominal torque); reduction assumed",
+    ),
+    "yaw": Actuator(
+        "maxon EC 90 flat 90 W, 24 V + 20:1 cable capstan",
+        0.444,
+        20.0,
+        "maxon catalogue (nominal torque); reduction assumed",
+    ),
+    "roll": Actuator(
+        "maxon RE 40 150 W, 24 V + 8:1 cable capstan", 0.170, 8.0, "maxon catalogue (nominal torque); reduction assumed"
+    ),
+    "insertion": Actuator(
+        "maxon RE 40 150 W, 24 V + 2:1 cable to the pinion",
+        0.170,
+        2.0,
+        "maxon catalogue (nominal torque); reduction assumed",
+    ),
+    "grasp": Actuator(
+        "maxon RE 30 60 W, 24 V (capstan in HandleGeometry)",
+        0.085,
+        1.0,
+        "maxon catalogue (nominal torque, approximate)",
+    ),
 }
 
 
@@ -155,7 +177,12 @@ def torque_scan(
     return TorqueScan(np.asarray(roll_deg, float), np.rad2deg(Q1[:, 0]), np.rad2deg(Q2[0, :]), tau, m)
 
 
-def torque_scan_loop(workspace: DesiredWorkspace = TABLE1_WORKSPACE, roll_deg=DEFAULT_ROLL_ANGLES_DEG, step_deg: float = 1.0, gravity_allowance: float = GRAVITY_ALLOWANCE):
+def torque_scan_loop(
+    workspace: DesiredWorkspace = TABLE1_WORKSPACE,
+    roll_deg=DEFAULT_ROLL_ANGLES_DEG,
+    step_deg: float = 1.0,
+    gravity_allowance: float = GRAVITY_ALLOWANCE,
+):
     """Reference implementation: per pose, build J3 (eq. (20)) and take ``|J3|^T m``. Slow; for tests/benchmarks."""
     from trocar.devices.haptic._kinematics import rotation_jacobian
 
@@ -193,7 +220,9 @@ def required_torques(
     }
 
 
-def actuator_margins(required_nm: dict[str, float], actuators: dict[str, Actuator] = DEFAULT_ACTUATORS) -> dict[str, dict]:
+def actuator_margins(
+    required_nm: dict[str, float], actuators: dict[str, Actuator] = DEFAULT_ACTUATORS
+) -> dict[str, dict]:
     """Continuous-rating margin per joint: ``joint continuous torque / required - 1`` (>= 0 passes)."""
     out = {}
     for joint, need in required_nm.items():
@@ -201,5 +230,11 @@ def actuator_margins(required_nm: dict[str, float], actuators: dict[str, Actuato
             raise ValidationError(f"Expected an actuator for joint {joint!r}; have {sorted(actuators)}")
         act = actuators[joint]
         avail = act.joint_continuous_torque_nm
-        out[joint] = {"actuator": act.name, "required_nm": float(need), "continuous_nm": float(avail), "margin": float(avail / need - 1.0), "ok": bool(avail >= need)}
+        out[joint] = {
+            "actuator": act.name,
+            "required_nm": float(need),
+            "continuous_nm": float(avail),
+            "margin": float(avail / need - 1.0),
+            "ok": bool(avail >= need),
+        }
     return out

@@ -15,7 +15,14 @@ from trocar.devices.haptic._kinematics import (
 )
 from trocar.errors import ValidationError
 
-__all__ = ["DesiredWorkspace", "ConditionMap", "condition_number_map", "singular_points_inside", "max_condition_by_shape", "TABLE1_WORKSPACE"]
+__all__ = [
+    "DesiredWorkspace",
+    "ConditionMap",
+    "condition_number_map",
+    "singular_points_inside",
+    "max_condition_by_shape",
+    "TABLE1_WORKSPACE",
+]
 
 
 @dataclass(frozen=True)
@@ -55,7 +62,9 @@ class DesiredWorkspace:
         for name in ("pitch_range_deg", "yaw_range_deg", "insertion_stroke_m", "roll_range_deg", "grasp_range_deg"):
             check_positive(getattr(self, name), name)
         if self.pitch_range_deg >= 180.0 or self.yaw_range_deg >= 180.0:
-            raise ValidationError(f"Expected pitch/yaw ranges < 180 deg (the gimbal is singular at +-90 deg), got {self.pitch_range_deg}, {self.yaw_range_deg}")
+            raise ValidationError(
+                f"Expected pitch/yaw ranges < 180 deg (the gimbal is singular at +-90 deg), got {self.pitch_range_deg}, {self.yaw_range_deg}"
+            )
         if self.shape not in ("square", "cone"):
             raise ValidationError(f"Expected shape in {{'square', 'cone'}}, got {self.shape!r}")
 
@@ -99,7 +108,9 @@ class DesiredWorkspace:
         from trocar.devices.haptic._kinematics import JointLimits
 
         r3 = np.deg2rad(self.roll_range_deg / 2.0)
-        limits = JointLimits((-self.q1_limit_rad, self.q1_limit_rad), (-self.q2_limit_rad, self.q2_limit_rad), (-r3, r3))
+        limits = JointLimits(
+            (-self.q1_limit_rad, self.q1_limit_rad), (-self.q2_limit_rad, self.q2_limit_rad), (-r3, r3)
+        )
         return HapticInterface(joint_limits=limits, **kwargs)
 
 
@@ -156,7 +167,9 @@ def condition_number_map(workspace: DesiredWorkspace = TABLE1_WORKSPACE, step_de
     return ConditionMap(np.rad2deg(Q1[:, 0]), np.rad2deg(Q2[0, :]), kappa, det)
 
 
-def singular_points_inside(workspace: DesiredWorkspace = TABLE1_WORKSPACE, step_deg: float = 1.0, tol: float = 1e-9) -> int:
+def singular_points_inside(
+    workspace: DesiredWorkspace = TABLE1_WORKSPACE, step_deg: float = 1.0, tol: float = 1e-9
+) -> int:
     """Number of grid poses inside the workspace where ``|det J3| <= tol`` (eq. (16)).
 
     The singular set is ``q1 = +-90 deg`` or ``q2 = +-90 deg``; a workspace with ranges below

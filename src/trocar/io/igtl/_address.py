@@ -33,7 +33,7 @@ def parse_connect(address: str, what: str = "an address igtl://HOST:PORT") -> tu
     text = str(address).strip()
     if not text.startswith("igtl://"):
         raise ValidationError(f"Expected {what}, got {address!r}")
-    rest = text[len("igtl://"):].rstrip("/")
+    rest = text[len("igtl://") :].rstrip("/")
     if not rest:
         raise ValidationError(f"Expected {what}, got {address!r}")
     if ":" not in rest or (rest.startswith("[") and "]:" not in rest):

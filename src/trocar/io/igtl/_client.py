@@ -33,8 +33,15 @@ class IgtlClient(Endpoint):
         silence check).
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 18944, *, backoff_initial_s: float = 0.05,
-                 backoff_max_s: float = 2.0, **kwargs):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 18944,
+        *,
+        backoff_initial_s: float = 0.05,
+        backoff_max_s: float = 2.0,
+        **kwargs,
+    ):
         if not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValidationError(f"Expected port in [1, 65535], got {port!r}")
         super().__init__(**kwargs)
@@ -69,7 +76,10 @@ class IgtlClient(Endpoint):
     def _failed(self, why: str) -> None:
         self.stats["connect_failed"] += 1
         if self.stats["connect_failed"] in (1, 10) or self.stats["connect_failed"] % 100 == 0:
-            self.log_event("connect_failed", f"{self.address}: {why} (attempt {self.stats['connect_attempts']}, next in {self._backoff:.2f} s)")
+            self.log_event(
+                "connect_failed",
+                f"{self.address}: {why} (attempt {self.stats['connect_attempts']}, next in {self._backoff:.2f} s)",
+            )
         self._next_attempt_ns = time.monotonic_ns() + int(self._backoff * 1e9)
         self._backoff = min(2.0 * self._backoff, self.backoff_max_s)
 

@@ -70,28 +70,43 @@ def encode(message: Message) -> bytes:
     content = message.content.pack()
     if message.header_version == 2:
         mh, mb = pack_metadata(message.metadata)
-        body = _EXT.pack(EXTENDED_HEADER_SIZE, len(mh), len(mb), int(message.message_id) & 0xFFFFFFFF) + content + mh + mb
+        body = (
+            _EXT.pack(EXTENDED_HEADER_SIZE, len(mh), len(mb), int(message.message_id) & 0xFFFFFFFF) + content + mh + mb
+        )
     else:
         body = content
-    return pack_header(message.header_version, message.type, message.device_name, message.timestamp_s, body, crc64(body)) + body
+    return (
+        pack_header(message.header_version, message.type, message.device_name, message.timestamp_s, body, crc64(body))
+        + body
+    )
 
 
 def check_body_size(header: Header, max_body_bytes: int) -> None:
     """Refuse a body larger than the bound (before reading or allocating it)."""
     if header.body_size > max_body_bytes:
-        raise FramingError(f"Expected a body of at most {max_body_bytes} bytes, got a header announcing {header.body_size} bytes "
-                           f"({header.type_name} {header.device_name!r})")
+        raise FramingError(
+            f"Expected a body of at most {max_body_bytes} bytes, got a header announcing {header.body_size} bytes "
+            f"({header.type_name} {header.device_name!r})"
+        )
 
 
-def decode_body(header: Header, body, *, rigid_atol: float | None = DEFAULT_RIGID_ATOL, allow_unknown: bool = False,
-                check_crc: bool = True) -> Message:
+def decode_body(
+    header: Header,
+    body,
+    *,
+    rigid_atol: float | None = DEFAULT_RIGID_ATOL,
+    allow_unknown: bool = False,
+    check_crc: bool = True,
+) -> Message:
     """Decode ``body`` (exactly ``header.body_size`` bytes) of a parsed header."""
     if len(body) != header.body_size:
         raise HeaderError(f"Expected a {header.body_size}-byte body, got {len(body)} bytes")
     if check_crc:
         crc = crc64(body)
         if crc != header.crc:
-            raise CrcError(f"Expected CRC-64 {header.crc:#018x} of the {header.type_name} {header.device_name!r} body, computed {crc:#018x}")
+            raise CrcError(
+                f"Expected CRC-64 {header.crc:#018x} of the {header.type_name} {header.device_name!r} body, computed {crc:#018x}"
+            )
     cls = CONTENT_TYPES.get(header.type_name)
     if cls is None and not allow_unknown:
         raise UnknownTypeError(f"Expected a message type in {sorted(CONTENT_TYPES)}, got {header.type_name!r}")
@@ -106,11 +121,18 @@ def decode_body(header: Header, body, *, rigid_atol: float | None = DEFAULT_RIGI
         value = Transform.unpack(content, rigid_atol)
     else:
         value = cls.unpack(content)
-    return Message(header.device_name, value, header.timestamp_s, metadata, header.version, message_id, header.type_name)
+    return Message(
+        header.device_name, value, header.timestamp_s, metadata, header.version, message_id, header.type_name
+    )
 
 
-def decode(data, *, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, rigid_atol: float | None = DEFAULT_RIGID_ATOL,
-           allow_unknown: bool = False) -> Message:
+def decode(
+    data,
+    *,
+    max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
+    rigid_atol: float | None = DEFAULT_RIGID_ATOL,
+    allow_unknown: bool = False,
+) -> Message:
     """Decode exactly one whole message (header + body) from ``data``."""
     header = unpack_header(data)
     check_body_size(header, max_body_bytes)

@@ -19,7 +19,17 @@ from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError, NonRigidTransformError
 from trocar.io.igtl._header import ENCODING_ASCII, ENCODING_UTF8
 
-__all__ = ["Transform", "Position", "PointItem", "Points", "String", "Status", "RawContent", "DEFAULT_RIGID_ATOL", "STATUS_CODES"]
+__all__ = [
+    "Transform",
+    "Position",
+    "PointItem",
+    "Points",
+    "String",
+    "Status",
+    "RawContent",
+    "DEFAULT_RIGID_ATOL",
+    "STATUS_CODES",
+]
 
 #: Default tolerance on ``max |R^T R - I|`` of a received TRANSFORM: three orders of magnitude above
 #: float32 rounding (~1e-7, the wire's precision) and 0.01 mm of scale error at 100 mm (assumption).
@@ -30,10 +40,28 @@ _POINT = struct.Struct(">64s32s4B3ff20s")
 _STATUS_HEAD = struct.Struct(">Hq20s")
 
 #: STATUS codes of the specification (``igtl_status.h``).
-STATUS_CODES = {0: "INVALID", 1: "OK", 2: "UNKNOWN_ERROR", 3: "PANICK_MODE", 4: "NOT_FOUND", 5: "ACCESS_DENIED", 6: "BUSY",
-                7: "TIME_OUT", 8: "OVERFLOW", 9: "CHECKSUM_ERROR", 10: "CONFIG_ERROR", 11: "RESOURCE_ERROR",
-                12: "UNKNOWN_INSTRUCTION", 13: "NOT_READY", 14: "MANUAL_MODE", 15: "DISABLED", 16: "NOT_PRESENT",
-                17: "UNKNOWN_VERSION", 18: "HARDWARE_FAILURE", 19: "SHUT_DOWN"}
+STATUS_CODES = {
+    0: "INVALID",
+    1: "OK",
+    2: "UNKNOWN_ERROR",
+    3: "PANICK_MODE",
+    4: "NOT_FOUND",
+    5: "ACCESS_DENIED",
+    6: "BUSY",
+    7: "TIME_OUT",
+    8: "OVERFLOW",
+    9: "CHECKSUM_ERROR",
+    10: "CONFIG_ERROR",
+    11: "RESOURCE_ERROR",
+    12: "UNKNOWN_INSTRUCTION",
+    13: "NOT_READY",
+    14: "MANUAL_MODE",
+    15: "DISABLED",
+    16: "NOT_PRESENT",
+    17: "UNKNOWN_VERSION",
+    18: "HARDWARE_FAILURE",
+    19: "SHUT_DOWN",
+}
 
 
 @njit(cache=True, nogil=True)
@@ -56,8 +84,11 @@ def _transform_from_wire(v, out):  # pragma: no cover - numba
         for j in range(3):
             d = out[0, i] * out[0, j] + out[1, i] * out[1, j] + out[2, i] * out[2, j] - (1.0 if i == j else 0.0)
             err = max(err, abs(d))
-    det = (out[0, 0] * (out[1, 1] * out[2, 2] - out[2, 1] * out[1, 2]) - out[0, 1] * (out[1, 0] * out[2, 2] - out[2, 0] * out[1, 2])
-           + out[0, 2] * (out[1, 0] * out[2, 1] - out[2, 0] * out[1, 1]))
+    det = (
+        out[0, 0] * (out[1, 1] * out[2, 2] - out[2, 1] * out[1, 2])
+        - out[0, 1] * (out[1, 0] * out[2, 2] - out[2, 0] * out[1, 2])
+        + out[0, 2] * (out[1, 0] * out[2, 1] - out[2, 0] * out[1, 1])
+    )
     return finite, err, det
 
 
@@ -99,10 +130,14 @@ class Transform:
             raise NonRigidTransformError(f"Expected a finite TRANSFORM, got {v.tolist()}")
         if rigid_atol is not None:
             if err > rigid_atol:
-                raise NonRigidTransformError(f"Expected a rigid TRANSFORM: rotation orthonormal within {rigid_atol:g} "
-                                             f"(max |R^T R - I|), got deviation {err:.3g}")
+                raise NonRigidTransformError(
+                    f"Expected a rigid TRANSFORM: rotation orthonormal within {rigid_atol:g} "
+                    f"(max |R^T R - I|), got deviation {err:.3g}"
+                )
             if det < 0:
-                raise NonRigidTransformError(f"Expected a rigid TRANSFORM: a proper rotation (det = +1), got det = {det:.6g} (a reflection)")
+                raise NonRigidTransformError(
+                    f"Expected a rigid TRANSFORM: a proper rotation (det = +1), got det = {det:.6g} (a reflection)"
+                )
         return cls(T)
 
 
@@ -162,8 +197,16 @@ class Points:
             rgba = tuple(int(c) for c in it.rgba)
             if len(rgba) != 4 or not all(0 <= c <= 255 for c in rgba):
                 raise ValidationError(f"Expected items[{i}].rgba to be 4 integers in [0, 255], got {it.rgba!r}")
-            out.append(_POINT.pack(_fixed(it.name, 64, "a point name"), _fixed(it.group, 32, "a point group"), *rgba,
-                                   *p, float(it.diameter), _fixed(it.owner, 20, "a point owner")))
+            out.append(
+                _POINT.pack(
+                    _fixed(it.name, 64, "a point name"),
+                    _fixed(it.group, 32, "a point group"),
+                    *rgba,
+                    *p,
+                    float(it.diameter),
+                    _fixed(it.owner, 20, "a point owner"),
+                )
+            )
         return b"".join(out)
 
     @classmethod
@@ -207,7 +250,9 @@ class String:
         try:
             return cls(raw.decode("ascii" if enc == ENCODING_ASCII else "utf-8"))
         except UnicodeDecodeError:
-            raise MalformedBodyError(f"Expected a valid {'ASCII' if enc == ENCODING_ASCII else 'UTF-8'} STRING, got {raw[:40]!r}") from None
+            raise MalformedBodyError(
+                f"Expected a valid {'ASCII' if enc == ENCODING_ASCII else 'UTF-8'} STRING, got {raw[:40]!r}"
+            ) from None
 
 
 @dataclass(frozen=True)
@@ -227,12 +272,18 @@ class Status:
     def pack(self) -> bytes:
         if not 0 <= int(self.code) <= 0xFFFF:
             raise ValidationError(f"Expected a STATUS code in [0, 65535], got {self.code!r}")
-        return _STATUS_HEAD.pack(int(self.code), int(self.subcode), _fixed(self.error_name, 20, "an error name")) + self.text.encode("utf-8") + b"\0"
+        return (
+            _STATUS_HEAD.pack(int(self.code), int(self.subcode), _fixed(self.error_name, 20, "an error name"))
+            + self.text.encode("utf-8")
+            + b"\0"
+        )
 
     @classmethod
     def unpack(cls, content) -> Status:
         if len(content) < _STATUS_HEAD.size:
-            raise MalformedBodyError(f"Expected a STATUS body of at least {_STATUS_HEAD.size} bytes, got {len(content)}")
+            raise MalformedBodyError(
+                f"Expected a STATUS body of at least {_STATUS_HEAD.size} bytes, got {len(content)}"
+            )
         code, sub, name = _STATUS_HEAD.unpack_from(content, 0)
         text = bytes(content[_STATUS_HEAD.size :]).split(b"\0", 1)[0]
         return cls(code, sub, _name(name), text.decode("utf-8", errors="replace"))

@@ -66,10 +66,16 @@ def _crc64_kernel(buf, crc, T):  # pragma: no cover - numba
         for j in range(8):
             w = (w << s8) | np.uint64(buf[i + j])
         x = crc ^ w
-        crc = (T[7, (x >> np.uint64(56)) & m8] ^ T[6, (x >> np.uint64(48)) & m8]
-               ^ T[5, (x >> np.uint64(40)) & m8] ^ T[4, (x >> np.uint64(32)) & m8]
-               ^ T[3, (x >> np.uint64(24)) & m8] ^ T[2, (x >> np.uint64(16)) & m8]
-               ^ T[1, (x >> s8) & m8] ^ T[0, x & m8])
+        crc = (
+            T[7, (x >> np.uint64(56)) & m8]
+            ^ T[6, (x >> np.uint64(48)) & m8]
+            ^ T[5, (x >> np.uint64(40)) & m8]
+            ^ T[4, (x >> np.uint64(32)) & m8]
+            ^ T[3, (x >> np.uint64(24)) & m8]
+            ^ T[2, (x >> np.uint64(16)) & m8]
+            ^ T[1, (x >> s8) & m8]
+            ^ T[0, x & m8]
+        )
         i += 8
     while i < n:
         crc = T[0, ((crc >> s56) ^ np.uint64(buf[i])) & m8] ^ (crc << s8)

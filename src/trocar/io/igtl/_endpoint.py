@@ -108,18 +108,30 @@ class Endpoint:
         Called for every frame whose CRC is right, before decoding (the recorder's tap).
     """
 
-    def __init__(self, *, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES, rigid_atol: float | None = DEFAULT_RIGID_ATOL,
-                 allow_unknown: bool = False, inbox_size: int = 100_000, out_queue: int = 1024,
-                 expected_period_s: float | None = None, on_frame: Callable | None = None):
+    def __init__(
+        self,
+        *,
+        max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
+        rigid_atol: float | None = DEFAULT_RIGID_ATOL,
+        allow_unknown: bool = False,
+        inbox_size: int = 100_000,
+        out_queue: int = 1024,
+        expected_period_s: float | None = None,
+        on_frame: Callable | None = None,
+    ):
         self.max_body_bytes = int(check_positive(max_body_bytes, "max_body_bytes"))
         self.rigid_atol, self.allow_unknown = rigid_atol, bool(allow_unknown)
         self.out_queue = int(check_positive(out_queue, "out_queue"))
-        self.silence_s = dead_peer_timeout_s(None if expected_period_s is None else check_positive(expected_period_s, "expected_period_s"))
+        self.silence_s = dead_peer_timeout_s(
+            None if expected_period_s is None else check_positive(expected_period_s, "expected_period_s")
+        )
         self.on_frame = on_frame
         warm_up()  # before the first message, not during it
         self.stats: collections.Counter = collections.Counter()
         self.events: collections.deque = collections.deque(maxlen=500)
-        self._inbox: collections.deque[Received] = collections.deque(maxlen=int(check_positive(inbox_size, "inbox_size")))
+        self._inbox: collections.deque[Received] = collections.deque(
+            maxlen=int(check_positive(inbox_size, "inbox_size"))
+        )
         self._cond = threading.Condition()
         self._sel = selectors.SelectSelector()
         self._conns: dict[int, Connection] = {}
@@ -188,7 +200,9 @@ class Endpoint:
             body = memoryview(frame.raw)[HEADER_SIZE:]
             crc = crc64(body)
             if crc != h.crc:
-                raise CrcError(f"Expected CRC-64 {h.crc:#018x} of {h.type_name} {h.device_name!r}, computed {crc:#018x}")
+                raise CrcError(
+                    f"Expected CRC-64 {h.crc:#018x} of {h.type_name} {h.device_name!r}, computed {crc:#018x}"
+                )
             if self.on_frame is not None:
                 self.on_frame(frame.raw, h, rx_ns, conn.peer)
             msg = decode_body(h, body, rigid_atol=self.rigid_atol, allow_unknown=self.allow_unknown, check_crc=False)
@@ -244,8 +258,11 @@ class Endpoint:
                 if len(conn.out) == conn.out.maxlen:
                     self.stats["send_dropped"] += 1
                     if self.stats["send_dropped"] in (1, 10, 100, 1000) or self.stats["send_dropped"] % 10000 == 0:
-                        self.log_event("send_dropped", f"{conn.peer}: outgoing queue full ({conn.out.maxlen}); "
-                                    f"{self.stats['send_dropped']} oldest messages dropped so far")
+                        self.log_event(
+                            "send_dropped",
+                            f"{conn.peer}: outgoing queue full ({conn.out.maxlen}); "
+                            f"{self.stats['send_dropped']} oldest messages dropped so far",
+                        )
                 conn.out.append(bytes(data))
                 try:
                     conn.flush()

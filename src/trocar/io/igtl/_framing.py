@@ -62,8 +62,10 @@ class FrameParser:
         (size,) = _SIZE.unpack_from(self._buf, self._pos + _SIZE_OFFSET)
         if size > self.max_body_bytes:
             type_raw = bytes(self._buf[self._pos + 2 : self._pos + 14]).split(b"\0", 1)[0]
-            raise FramingError(f"Expected a body of at most {self.max_body_bytes} bytes, got a header announcing {size} bytes "
-                               f"(type {type_raw!r})")
+            raise FramingError(
+                f"Expected a body of at most {self.max_body_bytes} bytes, got a header announcing {size} bytes "
+                f"(type {type_raw!r})"
+            )
         end = HEADER_SIZE + size
         if avail < end:
             return None

@@ -84,7 +84,9 @@ def pack_header(version: int, type_name: str, device_name: str, timestamp_s: flo
     if version not in (1, 2):
         raise ValidationError(f"Expected header version 1 or 2, got {version!r}")
     sec, frac = timestamp_to_wire(timestamp_s)
-    return _HEADER.pack(version, _fixed(type_name, 12, "type"), _fixed(device_name, 20, "device"), sec, frac, len(body), crc)
+    return _HEADER.pack(
+        version, _fixed(type_name, 12, "type"), _fixed(device_name, 20, "device"), sec, frac, len(body), crc
+    )
 
 
 def _text(raw: bytes, what: str) -> str:
@@ -132,7 +134,9 @@ def _decode_text(raw: bytes, encoding: int, what: str) -> str:
     try:
         return raw.decode("ascii" if encoding == ENCODING_ASCII else "utf-8")
     except UnicodeDecodeError:
-        raise MalformedBodyError(f"Expected {what} to be valid {'ASCII' if encoding == ENCODING_ASCII else 'UTF-8'}, got {raw[:40]!r}") from None
+        raise MalformedBodyError(
+            f"Expected {what} to be valid {'ASCII' if encoding == ENCODING_ASCII else 'UTF-8'}, got {raw[:40]!r}"
+        ) from None
 
 
 def split_v2_body(body) -> tuple[memoryview, dict[str, str], int]:
@@ -145,7 +149,8 @@ def split_v2_body(body) -> tuple[memoryview, dict[str, str], int]:
     if ext_size < EXTENDED_HEADER_SIZE or ext_size + meta_head_size + meta_size > n:
         raise MalformedBodyError(
             f"Expected extended header ({ext_size}) + metadata header ({meta_head_size}) + metadata ({meta_size}) "
-            f"<= body size {n} with extended header >= {EXTENDED_HEADER_SIZE}")
+            f"<= body size {n} with extended header >= {EXTENDED_HEADER_SIZE}"
+        )
     content_end = n - meta_head_size - meta_size
     metadata: dict[str, str] = {}
     if meta_head_size:
@@ -154,13 +159,17 @@ def split_v2_body(body) -> tuple[memoryview, dict[str, str], int]:
             raise MalformedBodyError(f"Expected a metadata header of at least 2 bytes, got {meta_head_size}")
         (count,) = struct.unpack_from(">H", head, 0)
         if 2 + 8 * count != meta_head_size:
-            raise MalformedBodyError(f"Expected metadata header size 2 + 8 x {count} = {2 + 8 * count}, got {meta_head_size}")
+            raise MalformedBodyError(
+                f"Expected metadata header size 2 + 8 x {count} = {2 + 8 * count}, got {meta_head_size}"
+            )
         pos = content_end + meta_head_size
         end = n
         for i in range(count):
             key_size, enc, value_size = _META_ENTRY.unpack_from(head, 2 + 8 * i)
             if pos + key_size + value_size > end:
-                raise MalformedBodyError(f"Expected metadata entry {i} ({key_size} + {value_size} bytes) within the {meta_size}-byte metadata")
+                raise MalformedBodyError(
+                    f"Expected metadata entry {i} ({key_size} + {value_size} bytes) within the {meta_size}-byte metadata"
+                )
             key = _decode_text(bytes(body[pos : pos + key_size]), ENCODING_UTF8, "metadata key")
             pos += key_size
             metadata[key] = _decode_text(bytes(body[pos : pos + value_size]), enc, f"metadata value of {key!r}")

@@ -23,7 +23,16 @@ from trocar.io.igtl._errors import MalformedBodyError
 
 __all__ = ["Image", "SCALAR_TYPES"]
 
-SCALAR_TYPES = {2: np.int8, 3: np.uint8, 4: np.int16, 5: np.uint16, 6: np.int32, 7: np.uint32, 10: np.float32, 11: np.float64}
+SCALAR_TYPES = {
+    2: np.int8,
+    3: np.uint8,
+    4: np.int16,
+    5: np.uint16,
+    6: np.int32,
+    7: np.uint32,
+    10: np.float32,
+    11: np.float64,
+}
 _TYPE_OF = {np.dtype(v): k for k, v in SCALAR_TYPES.items()}
 _HEAD = struct.Struct(">HBBBB3H12f6H")
 
@@ -56,14 +65,20 @@ class Image:
             a = a[None]
         elif a.ndim != 4:
             raise ValidationError(f"Expected pixels of 2, 3 or 4 dimensions, got shape {a.shape}")
-        return cls(a, np.eye(4) if ijk_to_world is None else check_array(ijk_to_world, "ijk_to_world", (4, 4)), coordinate_system)
+        return cls(
+            a,
+            np.eye(4) if ijk_to_world is None else check_array(ijk_to_world, "ijk_to_world", (4, 4)),
+            coordinate_system,
+        )
 
     def pack(self) -> bytes:
         a = np.asarray(self.pixels)
         if a.ndim != 4:
             raise ValidationError(f"Expected pixels of shape (k, j, i, components), got {a.shape}")
         if a.dtype.newbyteorder("=") not in _TYPE_OF:
-            raise ValidationError(f"Expected pixels of dtype in {sorted(str(np.dtype(t)) for t in SCALAR_TYPES.values())}, got {a.dtype}")
+            raise ValidationError(
+                f"Expected pixels of dtype in {sorted(str(np.dtype(t)) for t in SCALAR_TYPES.values())}, got {a.dtype}"
+            )
         if self.coordinate_system not in ("RAS", "LPS"):
             raise ValidationError(f"Expected coordinate_system 'RAS' or 'LPS', got {self.coordinate_system!r}")
         k, j, i, comps = a.shape
@@ -73,8 +88,22 @@ class Image:
         M = check_array(self.ijk_to_world, "ijk_to_world", (4, 4))
         centre = M @ np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0, (size[2] - 1) / 2.0, 1.0])
         big = a.dtype.byteorder == ">" or (a.dtype.byteorder == "=" and np.little_endian is False)
-        head = _HEAD.pack(1, comps, _TYPE_OF[a.dtype.newbyteorder("=")], 1 if big else 2, 1 if self.coordinate_system == "RAS" else 2,
-                          *size, *M[:3, 0], *M[:3, 1], *M[:3, 2], *centre[:3], *self.subvolume_offset, i, j, k)
+        head = _HEAD.pack(
+            1,
+            comps,
+            _TYPE_OF[a.dtype.newbyteorder("=")],
+            1 if big else 2,
+            1 if self.coordinate_system == "RAS" else 2,
+            *size,
+            *M[:3, 0],
+            *M[:3, 1],
+            *M[:3, 2],
+            *centre[:3],
+            *self.subvolume_offset,
+            i,
+            j,
+            k,
+        )
         return head + np.ascontiguousarray(a).tobytes()
 
     @classmethod
@@ -87,8 +116,10 @@ class Image:
         f = np.array(v[8:20], dtype=np.float64)
         off, sub = tuple(v[20:23]), tuple(v[23:26])
         if stype not in SCALAR_TYPES or endian not in (1, 2) or frame not in (1, 2) or comps < 1:
-            raise MalformedBodyError(f"Expected IMAGE scalar type in {sorted(SCALAR_TYPES)}, endian 1|2, frame 1|2, components >= 1, "
-                                     f"got {stype}, {endian}, {frame}, {comps}")
+            raise MalformedBodyError(
+                f"Expected IMAGE scalar type in {sorted(SCALAR_TYPES)}, endian 1|2, frame 1|2, components >= 1, "
+                f"got {stype}, {endian}, {frame}, {comps}"
+            )
         if not np.all(np.isfinite(f)):
             raise MalformedBodyError("Expected a finite IMAGE matrix")
         if any(o + s > n for o, s, n in zip(off, sub, size)):
@@ -96,7 +127,9 @@ class Image:
         dt = np.dtype(SCALAR_TYPES[stype]).newbyteorder(">" if endian == 1 else "<")
         need = sub[0] * sub[1] * sub[2] * comps * dt.itemsize
         if len(content) - _HEAD.size != need:
-            raise MalformedBodyError(f"Expected {need} pixel bytes for {sub} x {comps} x {dt.itemsize}, got {len(content) - _HEAD.size}")
+            raise MalformedBodyError(
+                f"Expected {need} pixel bytes for {sub} x {comps} x {dt.itemsize}, got {len(content) - _HEAD.size}"
+            )
         pixels = np.frombuffer(content, dtype=dt, offset=_HEAD.size).reshape(sub[2], sub[1], sub[0], comps)
         M = np.eye(4)
         M[:3, 0], M[:3, 1], M[:3, 2] = f[0:3], f[3:6], f[6:9]

@@ -99,7 +99,9 @@ class PolyData:
         counts = h[1:9:2]
         need = _HEAD.size + 12 * npoints + sum(sizes)
         if need > n or any(s % 4 for s in sizes):
-            raise MalformedBodyError(f"Expected POLYDATA sections ({npoints} points, cell arrays {list(sizes)} bytes) within {n} bytes")
+            raise MalformedBodyError(
+                f"Expected POLYDATA sections ({npoints} points, cell arrays {list(sizes)} bytes) within {n} bytes"
+            )
         pos = _HEAD.size
         pts = np.frombuffer(content, dtype=">f4", count=3 * npoints, offset=pos).astype(np.float64).reshape(npoints, 3)
         if not np.all(np.isfinite(pts)):

@@ -20,7 +20,16 @@ from trocar._validation import check_positive
 from trocar.errors import MissingExtraError, ValidationError
 from trocar.io.igtl._header import Header
 
-__all__ = ["require_mcap", "RECORDING_NAME", "MESSAGE_ENCODING", "McapRecorder", "RecordedMessage", "read_recording", "ReplaySchedule", "StreamMonitor"]
+__all__ = [
+    "require_mcap",
+    "RECORDING_NAME",
+    "MESSAGE_ENCODING",
+    "McapRecorder",
+    "RecordedMessage",
+    "read_recording",
+    "ReplaySchedule",
+    "StreamMonitor",
+]
 
 RECORDING_NAME = "recording.mcap"
 MESSAGE_ENCODING = "openigtlink"
@@ -52,10 +61,14 @@ class McapRecorder:
         key = (header.device_name, header.type_name)
         ch = self._channels.get(key)
         if ch is None:
-            ch = self._w.register_channel(header.device_name, MESSAGE_ENCODING, 0, {"type": header.type_name, "peer": peer})
+            ch = self._w.register_channel(
+                header.device_name, MESSAGE_ENCODING, 0, {"type": header.type_name, "peer": peer}
+            )
             self._channels[key] = ch
         self._seq[ch] += 1
-        self._w.add_message(ch, rx_ns + self._epoch_minus_mono_ns, bytes(raw), int(header.timestamp_s * 1e9), self._seq[ch])
+        self._w.add_message(
+            ch, rx_ns + self._epoch_minus_mono_ns, bytes(raw), int(header.timestamp_s * 1e9), self._seq[ch]
+        )
         self.counts[f"{header.device_name} {header.type_name}"] += 1
 
     def close(self) -> None:
@@ -80,14 +93,18 @@ def read_recording(path) -> list[RecordedMessage]:
     if p.is_dir():
         p = p / RECORDING_NAME
     if not p.is_file():
-        raise ValidationError(f"Expected a run directory holding {RECORDING_NAME} (from 'trocar igtl record'), got {str(path)!r}")
+        raise ValidationError(
+            f"Expected a run directory holding {RECORDING_NAME} (from 'trocar igtl record'), got {str(path)!r}"
+        )
     out = []
     with open(p, "rb") as f:
         try:
             for _, channel, msg in mcap_reader.make_reader(f).iter_messages(log_time_order=True):
                 if channel.message_encoding != MESSAGE_ENCODING:
                     continue
-                out.append(RecordedMessage(msg.log_time, channel.topic, channel.metadata.get("type", ""), bytes(msg.data)))
+                out.append(
+                    RecordedMessage(msg.log_time, channel.topic, channel.metadata.get("type", ""), bytes(msg.data))
+                )
         except Exception as exc:  # the mcap package raises its own exception types for a damaged file
             if isinstance(exc, (ValidationError, MemoryError)):
                 raise
@@ -135,5 +152,13 @@ class StreamMonitor:
         return len(q) / self.window_s
 
     def rows(self, now_ns: int) -> list[dict]:
-        return [{"device": d, "type": t, "count": self.count[(d, t)], "rate_hz": round(self.rate_hz((d, t), now_ns), 2),
-                 "last_timestamp_s": round(self.last_timestamp_s[(d, t)], 6)} for d, t in sorted(self.count)]
+        return [
+            {
+                "device": d,
+                "type": t,
+                "count": self.count[(d, t)],
+                "rate_hz": round(self.rate_hz((d, t), now_ns), 2),
+                "last_timestamp_s": round(self.last_timestamp_s[(d, t)], 6),
+            }
+            for d, t in sorted(self.count)
+        ]

@@ -35,7 +35,9 @@ __all__ = ["IgtlRobot"]
 
 def _device(name, what: str) -> str:
     if not isinstance(name, str) or not name or len(name.encode("utf-8")) > 20:
-        raise ValidationError(f"Expected {what} to be a device name of 1-20 bytes (e.g. 'WristToTracker'), got {name!r}")
+        raise ValidationError(
+            f"Expected {what} to be a device name of 1-20 bytes (e.g. 'WristToTracker'), got {name!r}"
+        )
     return name
 
 
@@ -62,9 +64,20 @@ class IgtlRobot(Robot):
         ``sleep``, ``poll_s``, ``position_tolerance_m``, ``rotation_tolerance_rad``: as :class:`~trocar.system.Robot`; the clock is ``time.monotonic`` (the transport's).
     """
 
-    def __init__(self, address: str = "igtl://127.0.0.1:18944", *, measured_device: str = "WristToTracker",
-                 servo_device: str = "WristTargetToTracker", command_device: str | None = None, T_world_tracker=None,
-                 peer_timeout_s: float = 0.1, connect_timeout_s: float = 2.0, client=None, sleep=None, **kwargs):
+    def __init__(
+        self,
+        address: str = "igtl://127.0.0.1:18944",
+        *,
+        measured_device: str = "WristToTracker",
+        servo_device: str = "WristTargetToTracker",
+        command_device: str | None = None,
+        T_world_tracker=None,
+        peer_timeout_s: float = 0.1,
+        connect_timeout_s: float = 2.0,
+        client=None,
+        sleep=None,
+        **kwargs,
+    ):
         from trocar.io.igtl import parse_connect
 
         self.host, self.port = parse_connect(address, "--robot igtl://HOST:PORT")
@@ -72,7 +85,9 @@ class IgtlRobot(Robot):
         self.measured_device = _device(measured_device, "measured_device (--wrist-device)")
         self.servo_device = _device(servo_device, "servo_device (--servo-device)")
         self.command_device = None if command_device is None else _device(command_device, "command_device")
-        self.T_world_tracker = np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker").copy()
+        self.T_world_tracker = (
+            np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker").copy()
+        )
         self.T_tracker_world = np.linalg.inv(self.T_world_tracker)
         self.peer_timeout_s = check_positive(peer_timeout_s, "peer_timeout_s")
         self.connect_timeout_s = check_positive(connect_timeout_s, "connect_timeout_s")
@@ -92,8 +107,9 @@ class IgtlRobot(Robot):
 
             if self._client is None:
                 self._client = IgtlClient(self.host, self.port, expected_period_s=None)
-            self._source = IgtlTrackerSource(self.name, self.measured_device, T_world_tracker=self.T_world_tracker,
-                                             client=self._client)
+            self._source = IgtlTrackerSource(
+                self.name, self.measured_device, T_world_tracker=self.T_world_tracker, client=self._client
+            )
             self._client.start()
         return self
 
@@ -124,8 +140,10 @@ class IgtlRobot(Robot):
                 raise RobotError(f"connection lost (device {self.measured_device})")
             age = None if self._last_valid_rx_s is None else time.monotonic() - self._last_valid_rx_s
             if age is None or age > self.peer_timeout_s:
-                raise RobotError(f"no valid {self.measured_device} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
-                                 f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)")
+                raise RobotError(
+                    f"no valid {self.measured_device} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
+                    f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)"
+                )
 
     def _measured_cp(self) -> StampedPose:
         return self._latest
@@ -159,12 +177,16 @@ class IgtlRobot(Robot):
         deadline = time.monotonic() + self.connect_timeout_s
         while True:
             self._refresh()
-            fresh = self._last_valid_rx_s is not None and time.monotonic() - self._last_valid_rx_s <= self.peer_timeout_s
+            fresh = (
+                self._last_valid_rx_s is not None and time.monotonic() - self._last_valid_rx_s <= self.peer_timeout_s
+            )
             if self._client.connected and fresh and self._latest.valid:
                 break
             if time.monotonic() >= deadline:
-                raise RobotError(f"no valid {self.measured_device} from {self.name} within {self.connect_timeout_s:g} s "
-                                 f"({'connected' if self._client.connected else 'not connected'})")
+                raise RobotError(
+                    f"no valid {self.measured_device} from {self.name} within {self.connect_timeout_s:g} s "
+                    f"({'connected' if self._client.connected else 'not connected'})"
+                )
             self._sleep(self.poll_s)
         self._say("ENABLE")
         self._hold_here()

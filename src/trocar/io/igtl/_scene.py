@@ -42,8 +42,15 @@ from trocar.io.igtl._polydata import PolyData, mesh_grid
 
 __all__ = ["IgtlScenePublisher", "frame_with_z", "DEVICES"]
 
-DEVICES = {"tip": "TipToReference", "desired": "TipGoalToReference", "wrist": "WristToReference",
-           "wall": "WallToReference", "surface": "TrackedSurface", "targets": "Targets", "state": "ControllerState"}
+DEVICES = {
+    "tip": "TipToReference",
+    "desired": "TipGoalToReference",
+    "wrist": "WristToReference",
+    "wall": "WallToReference",
+    "surface": "TrackedSurface",
+    "targets": "Targets",
+    "state": "ControllerState",
+}
 
 
 def frame_with_z(z) -> np.ndarray:
@@ -75,9 +82,21 @@ class IgtlScenePublisher:
         Monotonic seconds for the rate cap (default ``time.monotonic``).
     """
 
-    def __init__(self, address: str, *, T_reference_world=None, max_rate_hz: float = 60.0, out_queue: int = 64,
-                 header_version: int = 1, thread: bool = True, clock=None, client: IgtlClient | None = None):
-        self.T_reference_world = np.eye(4) if T_reference_world is None else check_transform(T_reference_world, "T_reference_world")
+    def __init__(
+        self,
+        address: str,
+        *,
+        T_reference_world=None,
+        max_rate_hz: float = 60.0,
+        out_queue: int = 64,
+        header_version: int = 1,
+        thread: bool = True,
+        clock=None,
+        client: IgtlClient | None = None,
+    ):
+        self.T_reference_world = (
+            np.eye(4) if T_reference_world is None else check_transform(T_reference_world, "T_reference_world")
+        )
         self.min_period_s = 1.0 / check_positive(max_rate_hz, "max_rate_hz")
         if header_version not in (1, 2):
             raise ValidationError(f"Expected header_version 1 or 2, got {header_version!r}")
@@ -138,9 +157,22 @@ class IgtlScenePublisher:
                 self._pending.setdefault(name, msg)  # not connected: keep the newest for later
         return n
 
-    def publish(self, *, p_tip_world=None, tip_direction=None, p_tip_desired_world=None, p_wrist_world=None,
-                wrist_direction=None, wall: Plane | None = None, surface_points_world=None, surface_stride: int = 4,
-                targets_world=None, target_names=None, state: str | None = None, fallback: str | None = None) -> int:
+    def publish(
+        self,
+        *,
+        p_tip_world=None,
+        tip_direction=None,
+        p_tip_desired_world=None,
+        p_wrist_world=None,
+        wrist_direction=None,
+        wall: Plane | None = None,
+        surface_points_world=None,
+        surface_stride: int = 4,
+        targets_world=None,
+        target_names=None,
+        state: str | None = None,
+        fallback: str | None = None,
+    ) -> int:
         """Offer any of the scene's parts (m, world frame) and send what changed and is due.
 
         surface_points_world : (rows, cols, 3) grid of surface points (e.g. the tracked surface's ROI

@@ -37,14 +37,24 @@ class IgtlServer(Endpoint):
     The socket is bound in the constructor; nothing runs until :meth:`pump` or :meth:`start`.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 18944, *, allow: Iterable[str] | None = None,
-                 on_connect: Callable | None = None, on_disconnect: Callable | None = None, **kwargs):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 18944,
+        *,
+        allow: Iterable[str] | None = None,
+        on_connect: Callable | None = None,
+        on_disconnect: Callable | None = None,
+        **kwargs,
+    ):
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValidationError(f"Expected port in [0, 65535], got {port!r}")
         try:
             self.allow = None if allow is None else [ipaddress.ip_network(a, strict=False) for a in allow]
         except ValueError as exc:
-            raise ValidationError(f"Expected allow to list IP addresses or networks, got {list(allow)!r}: {exc}") from None
+            raise ValidationError(
+                f"Expected allow to list IP addresses or networks, got {list(allow)!r}: {exc}"
+            ) from None
         super().__init__(**kwargs)
         self.on_connect_cb, self.on_disconnect_cb = on_connect, on_disconnect
         self._listener = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
@@ -54,7 +64,9 @@ class IgtlServer(Endpoint):
         except OSError as exc:
             self._listener.close()
             super().close()
-            raise ValidationError(f"Expected --serve {host}:{port} to be free to listen on, got: {exc.strerror or exc}") from None
+            raise ValidationError(
+                f"Expected --serve {host}:{port} to be free to listen on, got: {exc.strerror or exc}"
+            ) from None
         self._listener.listen(16)
         self._listener.setblocking(False)
         self.host = host

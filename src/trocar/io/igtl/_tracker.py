@@ -65,7 +65,7 @@ class TrackerSample(Record):
 
     @classmethod
     def none(cls, device: str) -> TrackerSample:
-        """"No sample yet" (``t_s = -inf``, invalid): an ExternalSource's initial output."""
+        """ "No sample yet" (``t_s = -inf``, invalid): an ExternalSource's initial output."""
         return cls(device, -math.inf, None, None, False, "NONE", 0.0, -math.inf)
 
 
@@ -125,12 +125,26 @@ class IgtlTrackerSource:
         An existing client to read from (tests); by default one is made from ``address``.
     """
 
-    def __init__(self, address: str, device: str, *, T_world_tracker=None, expected_period_s: float | None = None,
-                 t0_s: float = 0.0, offset_window_s: float = 10.0, client: IgtlClient | None = None, **client_kwargs):
+    def __init__(
+        self,
+        address: str,
+        device: str,
+        *,
+        T_world_tracker=None,
+        expected_period_s: float | None = None,
+        t0_s: float = 0.0,
+        offset_window_s: float = 10.0,
+        client: IgtlClient | None = None,
+        **client_kwargs,
+    ):
         if not isinstance(device, str) or not device or len(device.encode("utf-8")) > 20:
-            raise ValidationError(f"Expected device to be a device name of 1-20 bytes (e.g. 'NeedleToTracker'), got {device!r}")
+            raise ValidationError(
+                f"Expected device to be a device name of 1-20 bytes (e.g. 'NeedleToTracker'), got {device!r}"
+            )
         self.device = device
-        self.T_world_tracker = np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker")
+        self.T_world_tracker = (
+            np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker")
+        )
         self.t0_s = float(t0_s)
         self.clock = ClockOffset(offset_window_s)
         if client is None:
@@ -166,9 +180,11 @@ class IgtlTrackerSource:
         q = np.asarray(c.quaternion_xyzw, dtype=float)
         x, y, z, w = q / np.linalg.norm(q)
         T = np.eye(4)
-        T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+        T[:3, :3] = [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
         T[:3, 3] = c.position
         return T
 

@@ -80,8 +80,17 @@ def read_mcap(path, *, with_data: bool = True) -> McapContents:
                     elif isinstance(r, R.Message):
                         ch = channels[r.channel_id]
                         sch = schemas.get(ch.schema_id)
-                        out.messages.append(McapMessage(ch.topic, sch.name if sch else "", ch.message_encoding, r.log_time, r.publish_time,
-                                                        r.sequence, bytes(r.data) if with_data else b""))
+                        out.messages.append(
+                            McapMessage(
+                                ch.topic,
+                                sch.name if sch else "",
+                                ch.message_encoding,
+                                r.log_time,
+                                r.publish_time,
+                                r.sequence,
+                                bytes(r.data) if with_data else b"",
+                            )
+                        )
                     elif isinstance(r, R.Metadata):
                         out.metadata[r.name] = dict(r.metadata)
                     elif isinstance(r, R.Footer):
@@ -120,4 +129,10 @@ def mcap_file_status(path) -> dict:
     if not p.exists():
         return {"complete": False, "messages": 0, "chunks": 0, "bytes": 0, "error": "missing"}
     c = read_mcap(p, with_data=False)
-    return {"complete": c.complete, "messages": len(c.messages), "chunks": c.chunks, "bytes": p.stat().st_size, "error": None if c.complete else c.error}
+    return {
+        "complete": c.complete,
+        "messages": len(c.messages),
+        "chunks": c.chunks,
+        "bytes": p.stat().st_size,
+        "error": None if c.complete else c.error,
+    }

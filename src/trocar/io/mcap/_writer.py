@@ -35,7 +35,15 @@ __all__ = ["COMPRESSIONS", "DEFAULT_CHUNK_SIZE", "McapSink", "require_mcap_extra
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
 _LEVELS = {"info": "Info", "warning": "Warning", "error": "Error"}
-_QUIET = {"tip_valid": (True,), "fallback": ("", "none"), "safety_state": ("ENABLED",), "safety_event": ("", "none"), "conservative": (False,), "hold": (False,), "fixture_mode": ("tracking", "fixed", "")}
+_QUIET = {
+    "tip_valid": (True,),
+    "fallback": ("", "none"),
+    "safety_state": ("ENABLED",),
+    "safety_event": ("", "none"),
+    "conservative": (False,),
+    "hold": (False,),
+    "fixture_mode": ("tracking", "fixed", ""),
+}
 
 
 def require_mcap_extra(module: str, purpose: str):
@@ -45,8 +53,12 @@ def require_mcap_extra(module: str, purpose: str):
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        dist = {"foxglove": "foxglove-sdk", "mcap": "mcap", "mcap_protobuf": "mcap-protobuf-support"}.get(module.split(".")[0], module)
-        raise MissingExtraError(f"{dist} is not installed for {purpose}: pip install 'trocar[mcap]'", extra="mcap") from exc
+        dist = {"foxglove": "foxglove-sdk", "mcap": "mcap", "mcap_protobuf": "mcap-protobuf-support"}.get(
+            module.split(".")[0], module
+        )
+        raise MissingExtraError(
+            f"{dist} is not installed for {purpose}: pip install 'trocar[mcap]'", extra="mcap"
+        ) from exc
 
 
 def _ns(t_s: float) -> int:
@@ -130,8 +142,17 @@ class McapSink:
     other messages are encoded on the caller's thread (the per-tick cost, ``benchmarks/bench_mcap.py``).
     """
 
-    def __init__(self, path, scene: Mapping[str, Any], columns, *, metadata: Mapping[str, Mapping[str, Any]] | None = None,
-                 compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE, scene_period_s: float = 0.0):
+    def __init__(
+        self,
+        path,
+        scene: Mapping[str, Any],
+        columns,
+        *,
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        scene_period_s: float = 0.0,
+    ):
         if compression not in COMPRESSIONS:
             raise ValidationError(f"Expected compression in {COMPRESSIONS}, got {compression!r}")
         if not (isinstance(chunk_size, int) and chunk_size >= 1024):
@@ -158,7 +179,13 @@ class McapSink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = fg.open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=opts)
         for name, record in (metadata or {}).items():
-            self._writer.write_metadata(str(name), {str(k): (v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)) for k, v in record.items()})
+            self._writer.write_metadata(
+                str(name),
+                {
+                    str(k): (v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str))
+                    for k, v in record.items()
+                },
+            )
         present = set(columns)
         self.frames = {f: col for f, col in FRAMES.items() if f"{col}_x" in present}
         vec = {f"{c}_{a}" for c in (*self.frames.values(), *SCENE_VECTORS) for a in "xyz"}
@@ -169,8 +196,12 @@ class McapSink:
         self._scene_static = SceneUpdateChannel("/scene/static", context=self._ctx)
         self._scene_wall = SceneUpdateChannel("/scene/wall", context=self._ctx)
         self._scene_rod = SceneUpdateChannel("/scene/rod", context=self._ctx)
-        self._state = fg.Channel(STATE_TOPIC, message_encoding="json", context=self._ctx,
-                                 schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=_state_schema(self.state_columns)))
+        self._state = fg.Channel(
+            STATE_TOPIC,
+            message_encoding="json",
+            context=self._ctx,
+            schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=_state_schema(self.state_columns)),
+        )
         self._events = LogChannel(EVENTS_TOPIC, context=self._ctx)
         self._has_wall = all(f"{c}_{a}" in present for c in SCENE_VECTORS for a in "xyz")
         self._wall_moving = bool(self.scene.get("wall_moving", False))
@@ -182,8 +213,11 @@ class McapSink:
         self._ident = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         self._tip_size = m.Vector3(x=0.0015, y=0.0015, z=0.0015)
         self._rod_color = m.Color(r=0.8, g=0.8, b=0.85, a=1.0)
-        self._tip_colors = {"tip": m.Color(r=0.1, g=0.8, b=0.1, a=1.0), "tip_measured": m.Color(r=1.0, g=0.55, b=0.0, a=1.0),
-                            "tip_desired": m.Color(r=0.1, g=0.3, b=1.0, a=1.0)}
+        self._tip_colors = {
+            "tip": m.Color(r=0.1, g=0.8, b=0.1, a=1.0),
+            "tip_measured": m.Color(r=1.0, g=0.55, b=0.0, a=1.0),
+            "tip_desired": m.Color(r=0.1, g=0.3, b=1.0, a=1.0),
+        }
         port = self.scene.get("p_port_world")
         self._port_point = None if port is None else m.Point3(x=float(port[0]), y=float(port[1]), z=float(port[2]))
         self._images: queue.SimpleQueue | None = None
@@ -207,11 +241,30 @@ class McapSink:
         port = self.scene.get("p_port_world")
         ents = []
         if port is not None:
-            ents.append(m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="port",
-                                      spheres=[m.SpherePrimitive(pose=m.Pose(position=self._v3(port), orientation=m.Quaternion(w=1.0)),
-                                                                 size=m.Vector3(x=0.008, y=0.008, z=0.008), color=m.Color(r=0.6, g=0.6, b=0.6, a=1.0))]))
-            self._tf_port.log(m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="world", child_frame_id="port",
-                                               translation=self._v3(port), rotation=m.Quaternion(w=1.0)), log_time=ns)
+            ents.append(
+                m.SceneEntity(
+                    timestamp=self._stamp(ns),
+                    frame_id="world",
+                    id="port",
+                    spheres=[
+                        m.SpherePrimitive(
+                            pose=m.Pose(position=self._v3(port), orientation=m.Quaternion(w=1.0)),
+                            size=m.Vector3(x=0.008, y=0.008, z=0.008),
+                            color=m.Color(r=0.6, g=0.6, b=0.6, a=1.0),
+                        )
+                    ],
+                )
+            )
+            self._tf_port.log(
+                m.FrameTransform(
+                    timestamp=self._stamp(ns),
+                    parent_frame_id="world",
+                    child_frame_id="port",
+                    translation=self._v3(port),
+                    rotation=m.Quaternion(w=1.0),
+                ),
+                log_time=ns,
+            )
         self._scene_static.log(m.SceneUpdate(entities=ents), log_time=ns)
 
     def _wall_scene(self, ns: int, p_wall, n_wall) -> None:
@@ -225,12 +278,30 @@ class McapSink:
         n = np.asarray(n_wall, dtype=float) / np.linalg.norm(n_wall)
         p_surf = np.asarray(p_wall, dtype=float) + depth * n
         ents = [
-            m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="wall",
-                          cubes=[m.CubePrimitive(pose=m.Pose(position=self._v3(p_wall), orientation=rot), size=m.Vector3(x=side, y=side, z=0.0002),
-                                                 color=m.Color(r=0.9, g=0.1, b=0.1, a=0.35))]),
-            m.SceneEntity(timestamp=self._stamp(ns), frame_id="world", id="surface",
-                          cubes=[m.CubePrimitive(pose=m.Pose(position=self._v3(p_surf), orientation=rot), size=m.Vector3(x=side, y=side, z=0.0002),
-                                                 color=m.Color(r=0.95, g=0.75, b=0.6, a=0.25))]),
+            m.SceneEntity(
+                timestamp=self._stamp(ns),
+                frame_id="world",
+                id="wall",
+                cubes=[
+                    m.CubePrimitive(
+                        pose=m.Pose(position=self._v3(p_wall), orientation=rot),
+                        size=m.Vector3(x=side, y=side, z=0.0002),
+                        color=m.Color(r=0.9, g=0.1, b=0.1, a=0.35),
+                    )
+                ],
+            ),
+            m.SceneEntity(
+                timestamp=self._stamp(ns),
+                frame_id="world",
+                id="surface",
+                cubes=[
+                    m.CubePrimitive(
+                        pose=m.Pose(position=self._v3(p_surf), orientation=rot),
+                        size=m.Vector3(x=side, y=side, z=0.0002),
+                        color=m.Color(r=0.95, g=0.75, b=0.6, a=0.25),
+                    )
+                ],
+            ),
         ]
         self._scene_wall.log(m.SceneUpdate(entities=ents), log_time=ns)
 
@@ -243,15 +314,38 @@ class McapSink:
             p = poses["tip"]
             pts.append(m.Point3(x=p[0], y=p[1], z=p[2]))
         stamp = self._stamp(ns)
-        ents = [m.SceneEntity(timestamp=stamp, frame_id="world", id="rod",
-                              lines=[m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip, thickness=float(self.scene.get("rod_diameter_m", 0.00238)),
-                                                     points=pts, color=self._rod_color)])]
+        ents = [
+            m.SceneEntity(
+                timestamp=stamp,
+                frame_id="world",
+                id="rod",
+                lines=[
+                    m.LinePrimitive(
+                        type=m.LinePrimitiveLineType.LineStrip,
+                        thickness=float(self.scene.get("rod_diameter_m", 0.00238)),
+                        points=pts,
+                        color=self._rod_color,
+                    )
+                ],
+            )
+        ]
         for frame, color in self._tip_colors.items():
             p = poses.get(frame)
             if p is not None:
-                ents.append(m.SceneEntity(timestamp=stamp, frame_id="world", id=frame,
-                                          spheres=[m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=p[0], y=p[1], z=p[2]), orientation=self._ident),
-                                                                     size=self._tip_size, color=color)]))
+                ents.append(
+                    m.SceneEntity(
+                        timestamp=stamp,
+                        frame_id="world",
+                        id=frame,
+                        spheres=[
+                            m.SpherePrimitive(
+                                pose=m.Pose(position=m.Vector3(x=p[0], y=p[1], z=p[2]), orientation=self._ident),
+                                size=self._tip_size,
+                                color=color,
+                            )
+                        ],
+                    )
+                )
         self._scene_rod.log(m.SceneUpdate(entities=ents), log_time=ns)
 
     def _event(self, ns: int, t_s: float, column: str, value: Any) -> None:
@@ -280,12 +374,24 @@ class McapSink:
             x, y, z = float(row[col + "_x"]), float(row[col + "_y"]), float(row[col + "_z"])
             if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
                 poses[frame] = (x, y, z)
-                self._tf[frame].log(m.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=frame,
-                                                     translation=m.Vector3(x=x, y=y, z=z), rotation=ident), log_time=ns)
+                self._tf[frame].log(
+                    m.FrameTransform(
+                        timestamp=stamp,
+                        parent_frame_id="world",
+                        child_frame_id=frame,
+                        translation=m.Vector3(x=x, y=y, z=z),
+                        rotation=ident,
+                    ),
+                    log_time=ns,
+                )
         if ns >= self._next_scene_ns:  # every tick unless scene_period_s decimates the scene
             self._next_scene_ns = ns + self._scene_period_ns if self._scene_period_ns else -(1 << 62)
             if self._has_wall and (self._ticks == 0 or self._wall_moving):
-                self._wall_scene(ns, [float(row[f"p_wall_world_{a}"]) for a in "xyz"], [float(row[f"n_wall_world_{a}"]) for a in "xyz"])
+                self._wall_scene(
+                    ns,
+                    [float(row[f"p_wall_world_{a}"]) for a in "xyz"],
+                    [float(row[f"n_wall_world_{a}"]) for a in "xyz"],
+                )
             self._rod_scene(ns, poses)
         state = {c: _plain(row[c]) for c in self.state_columns}
         self._state.log(json.dumps(state, allow_nan=False).encode(), log_time=ns)
@@ -303,15 +409,24 @@ class McapSink:
             self._images = queue.SimpleQueue()
             self._image_thread = threading.Thread(target=self._image_worker, name="mcap-images", daemon=True)
             self._image_thread.start()
-        self._images.put((float(t_s), str(camera), np.array(pixels, dtype=np.uint8, copy=True), None if K is None else np.asarray(K, dtype=float)))
+        self._images.put(
+            (
+                float(t_s),
+                str(camera),
+                np.array(pixels, dtype=np.uint8, copy=True),
+                None if K is None else np.asarray(K, dtype=float),
+            )
+        )
 
     def _camera_channels(self, cam: str):
         from foxglove.channels import CameraCalibrationChannel, RawImageChannel
 
         with self._image_lock:
             if cam not in self._image_channels:
-                self._image_channels[cam] = (RawImageChannel(f"/camera/{cam}/image", context=self._ctx),
-                                             CameraCalibrationChannel(f"/camera/{cam}/calibration", context=self._ctx))
+                self._image_channels[cam] = (
+                    RawImageChannel(f"/camera/{cam}/image", context=self._ctx),
+                    CameraCalibrationChannel(f"/camera/{cam}/calibration", context=self._ctx),
+                )
             return self._image_channels[cam]
 
     def _log_image(self, ns: int, cam: str, px: np.ndarray, K, P=None) -> None:
@@ -319,14 +434,36 @@ class McapSink:
         img_ch, cal_ch = self._camera_channels(cam)
         h, w = px.shape[:2]
         enc, step = ("mono8", w) if px.ndim == 2 else ("rgb8", 3 * w)
-        img_ch.log(m.RawImage(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, encoding=enc, step=step,
-                              data=np.ascontiguousarray(px).tobytes()), log_time=ns)
+        img_ch.log(
+            m.RawImage(
+                timestamp=self._stamp(ns),
+                frame_id=f"camera_{cam}",
+                width=w,
+                height=h,
+                encoding=enc,
+                step=step,
+                data=np.ascontiguousarray(px).tobytes(),
+            ),
+            log_time=ns,
+        )
         if K is not None:
             K = np.asarray(K, dtype=float)
             if P is None:
                 P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
-            cal_ch.log(m.CameraCalibration(timestamp=self._stamp(ns), frame_id=f"camera_{cam}", width=w, height=h, distortion_model="plumb_bob",
-                                           D=[0.0] * 5, K=[float(v) for v in K.ravel()], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], P=[float(v) for v in P]), log_time=ns)
+            cal_ch.log(
+                m.CameraCalibration(
+                    timestamp=self._stamp(ns),
+                    frame_id=f"camera_{cam}",
+                    width=w,
+                    height=h,
+                    distortion_model="plumb_bob",
+                    D=[0.0] * 5,
+                    K=[float(v) for v in K.ravel()],
+                    R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+                    P=[float(v) for v in P],
+                ),
+                log_time=ns,
+            )
 
     def _image_worker(self) -> None:
         try:
@@ -340,7 +477,13 @@ class McapSink:
             self._image_error = exc
 
     # ------------------------------------------------------------------ camera frames of a trace (caller's thread)
-    def frame(self, t_s: float, left: np.ndarray | None = None, right: np.ndarray | None = None, surface_world: np.ndarray | None = None) -> None:
+    def frame(
+        self,
+        t_s: float,
+        left: np.ndarray | None = None,
+        right: np.ndarray | None = None,
+        surface_world: np.ndarray | None = None,
+    ) -> None:
         """Log one camera frame of a trace: the stereo endoscope's images with their calibration (from
         ``scene["camera"]``: ``f_px``, ``cx_px``, ``cy_px``, ``cx_right_px``, ``baseline_m``, ``center_world``,
         ``R_world_cam``) and the tracked surface, a ``(R, C, 3)`` grid of world points, as a triangle mesh."""
@@ -352,11 +495,25 @@ class McapSink:
 
             qx, qy, qz, qw = _quat_from_matrix(cam["R_world_cam"])
             FrameTransformChannel("/tf/camera_left", context=self._ctx).log(
-                m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="world", child_frame_id="camera_left", translation=self._v3(cam["center_world"]),
-                                 rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw)), log_time=ns)
+                m.FrameTransform(
+                    timestamp=self._stamp(ns),
+                    parent_frame_id="world",
+                    child_frame_id="camera_left",
+                    translation=self._v3(cam["center_world"]),
+                    rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw),
+                ),
+                log_time=ns,
+            )
             FrameTransformChannel("/tf/camera_right", context=self._ctx).log(
-                m.FrameTransform(timestamp=self._stamp(ns), parent_frame_id="camera_left", child_frame_id="camera_right",
-                                 translation=m.Vector3(x=float(cam["baseline_m"]), y=0.0, z=0.0), rotation=self._ident), log_time=ns)
+                m.FrameTransform(
+                    timestamp=self._stamp(ns),
+                    parent_frame_id="camera_left",
+                    child_frame_id="camera_right",
+                    translation=m.Vector3(x=float(cam["baseline_m"]), y=0.0, z=0.0),
+                    rotation=self._ident,
+                ),
+                log_time=ns,
+            )
         self._frames += 1
         K = None
         if cam:
@@ -368,7 +525,20 @@ class McapSink:
             P = None
             if K is not None and side == "right":  # ROS convention: Tx = -f B; the right principal point may differ
                 cxr = float(cam.get("cx_right_px") if cam.get("cx_right_px") is not None else cam["cx_px"])
-                P = [K[0][0], 0.0, cxr, -K[0][0] * float(cam["baseline_m"]), 0.0, K[1][1], K[1][2], 0.0, 0.0, 0.0, 1.0, 0.0]
+                P = [
+                    K[0][0],
+                    0.0,
+                    cxr,
+                    -K[0][0] * float(cam["baseline_m"]),
+                    0.0,
+                    K[1][1],
+                    K[1][2],
+                    0.0,
+                    0.0,
+                    0.0,
+                    1.0,
+                    0.0,
+                ]
             self._log_image(ns, side, np.asarray(px, dtype=np.uint8), K, P)
         if surface_world is not None:
             g = np.asarray(surface_world, dtype=float)
@@ -380,10 +550,25 @@ class McapSink:
                 a, b, c, d = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
                 tri = np.stack([a, b, c, b, d, c], axis=2).reshape(-1, 3)  # two triangles per grid cell
                 pts = [m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in tri]
-                self._scene_surface.log(m.SceneUpdate(entities=[m.SceneEntity(
-                    timestamp=self._stamp(ns), frame_id="world", id="tracked_surface",
-                    triangles=[m.TriangleListPrimitive(pose=m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=self._ident), points=pts,
-                                                       color=m.Color(r=0.2, g=0.7, b=0.9, a=0.45))])]), log_time=ns)
+                self._scene_surface.log(
+                    m.SceneUpdate(
+                        entities=[
+                            m.SceneEntity(
+                                timestamp=self._stamp(ns),
+                                frame_id="world",
+                                id="tracked_surface",
+                                triangles=[
+                                    m.TriangleListPrimitive(
+                                        pose=m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=self._ident),
+                                        points=pts,
+                                        color=m.Color(r=0.2, g=0.7, b=0.9, a=0.45),
+                                    )
+                                ],
+                            )
+                        ]
+                    ),
+                    log_time=ns,
+                )
 
     def close(self) -> None:
         """Finish the file (summary, footer); waits for the queued images. Idempotent."""
@@ -406,8 +591,14 @@ class McapSink:
         self.close()
 
 
-def write_trace_mcap(path, trace, *, metadata: Mapping[str, Mapping[str, Any]] | None = None, compression: str = "zstd",
-                     chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, int]:
+def write_trace_mcap(
+    path,
+    trace,
+    *,
+    metadata: Mapping[str, Mapping[str, Any]] | None = None,
+    compression: str = "zstd",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+) -> dict[str, int]:
     """Write a whole :class:`~trocar.runner.Trace` to ``path`` as MCAP; return the message count per topic.
 
     The same trace, metadata and options give the same bytes with the same foxglove-sdk (``trocar export``
@@ -425,8 +616,12 @@ def write_trace_mcap(path, trace, *, metadata: Mapping[str, Mapping[str, Any]] |
         j = 0
 
         def emit_frame(j):
-            sink.frame(float(frames["t_s"][j]), frames.get("left", [None] * (j + 1))[j], frames.get("right", [None] * (j + 1))[j],
-                       frames["surface_world"][j] if "surface_world" in frames else None)
+            sink.frame(
+                float(frames["t_s"][j]),
+                frames.get("left", [None] * (j + 1))[j],
+                frames.get("right", [None] * (j + 1))[j],
+                frames["surface_world"][j] if "surface_world" in frames else None,
+            )
 
         for i in range(len(trace)):
             t_ns = _ns(lists["t_s"][i])
@@ -485,7 +680,11 @@ def expected_counts(trace) -> dict[str, int]:
                     out[f"/camera/{side}/calibration"] = nf
         if "surface_world" in frames:
             g = np.asarray(frames["surface_world"], dtype=float)
-            k = int(np.isfinite(g.reshape(nf, -1)).all(axis=1).sum()) if g.ndim == 4 and g.shape[1] >= 2 and g.shape[2] >= 2 else 0
+            k = (
+                int(np.isfinite(g.reshape(nf, -1)).all(axis=1).sum())
+                if g.ndim == 4 and g.shape[1] >= 2 and g.shape[2] >= 2
+                else 0
+            )
             if k:
                 out["/scene/surface"] = k
     return out

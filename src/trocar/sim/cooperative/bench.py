@@ -38,7 +38,14 @@ from trocar.sim.cooperative.scene import TaskGoal, TaskScene, make_scene
 from trocar.sim.cooperative.vision import VisionParams, VisionSystem
 from trocar.system import Diagram, DiagramBuilder, Recorder, SimulatedClock
 
-__all__ = ["CooperativeBench", "make_cooperative_bench", "build_cooperative_diagram", "CooperativeResult", "cooperative_result", "run_cooperative_task"]
+__all__ = [
+    "CooperativeBench",
+    "make_cooperative_bench",
+    "build_cooperative_diagram",
+    "CooperativeResult",
+    "cooperative_result",
+    "run_cooperative_task",
+]
 
 
 @dataclass
@@ -114,7 +121,10 @@ def build_cooperative_diagram(bench: CooperativeBench) -> Diagram:
     """Wire the bench's blocks (causal order within a tick: record, goal, operator, sensor,
     vision, controller, robot -- the recorder logs the pose the tick starts from)."""
     b = DiagramBuilder()
-    b.add("record", Recorder({"p_tip_world": np.ndarray, "z_tool_world": np.ndarray, "switched": bool}, rate_hz=bench.rate_hz))
+    b.add(
+        "record",
+        Recorder({"p_tip_world": np.ndarray, "z_tool_world": np.ndarray, "switched": bool}, rate_hz=bench.rate_hz),
+    )
     b.add("goal", bench.goal)
     b.add("operator", bench.operator)
     b.add("sensor", bench.sensor)
@@ -167,7 +177,16 @@ def run_cooperative_task(
     robot's own motion since the frame's capture (an alternative to the paper's plain hold).
     """
     bench = make_cooperative_bench(
-        task, surface_kind, rng, fixture=fixture, gains=gains, operator=operator, vision=vision, robot=robot, offset_m=offset_m, pose_source=pose_source
+        task,
+        surface_kind,
+        rng,
+        fixture=fixture,
+        gains=gains,
+        operator=operator,
+        vision=vision,
+        robot=robot,
+        offset_m=offset_m,
+        pose_source=pose_source,
     )
     diagram = build_cooperative_diagram(bench)
     dt = 1.0 / bench.rate_hz

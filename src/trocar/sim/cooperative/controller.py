@@ -76,7 +76,16 @@ class FixtureController(LeafSystem):
     Inputs = ControllerInputs
     Outputs = ControllerOutputs
 
-    def __init__(self, scene: TaskScene, gains: FixtureGains, fixture: bool, R_cal: np.ndarray, pose_source: str, *, rate_hz: float = 100.0):
+    def __init__(
+        self,
+        scene: TaskScene,
+        gains: FixtureGains,
+        fixture: bool,
+        R_cal: np.ndarray,
+        pose_source: str,
+        *,
+        rate_hz: float = 100.0,
+    ):
         self.scene = scene
         self.R_cal = R_cal
         self.pose_source = pose_source
@@ -103,7 +112,9 @@ class FixtureController(LeafSystem):
         if not _finite(w.force_world, w.torque_world, inputs.p_robot_world):
             return ControllerOutputs(np.zeros(3), np.zeros(3), False)
         if self._base is None:
-            cmd = self._free.command_unchecked(inputs.p_robot_world, np.array([0.0, 0.0, -1.0]), w.force_world, w.torque_world)
+            cmd = self._free.command_unchecked(
+                inputs.p_robot_world, np.array([0.0, 0.0, -1.0]), w.force_world, w.torque_world
+            )
             return ControllerOutputs(cmd.v_world, cmd.omega_world, False)
         self._history.append((t, inputs.p_robot_world))
         est = inputs.vision
@@ -112,7 +123,9 @@ class FixtureController(LeafSystem):
                 if self.scene.task == "targeting":
                     self._fx = self._base.with_target(target_m=est.R_surface @ self.scene.target_m + est.t_surface_m)
                 else:
-                    self._fx = self._base.with_target(surface=TransformedSurface(self.scene.surface, est.R_surface, est.t_surface_m))
+                    self._fx = self._base.with_target(
+                        surface=TransformedSurface(self.scene.surface, est.R_surface, est.t_surface_m)
+                    )
             self._est = est
         est = self._est
         if est is None:  # no usable estimate yet: hold still
@@ -123,5 +136,7 @@ class FixtureController(LeafSystem):
                 if th >= est.t_capture_s - 1e-12:
                     p_est = p_est + (inputs.p_robot_world - ph)
                     break
-        cmd = self._fx.command_unchecked(p_est, est.z_tool_world, self.R_cal.T @ w.force_world, self.R_cal.T @ w.torque_world)
+        cmd = self._fx.command_unchecked(
+            p_est, est.z_tool_world, self.R_cal.T @ w.force_world, self.R_cal.T @ w.torque_world
+        )
         return ControllerOutputs(self.R_cal @ cmd.v_world, self.R_cal @ cmd.omega_world, cmd.switched)

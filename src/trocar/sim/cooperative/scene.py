@@ -31,7 +31,9 @@ def make_surface(kind: str):
         return PlaneSurface(Plane(np.array([0.0, -np.sin(a), np.cos(a)]), 0.0))
     if kind == "concave":
         R = 0.075
-        return SphereSurface(np.array([0.0, 0.0, R]), R, concave=True, axis=np.array([0.0, 0.0, -1.0]), max_angle_rad=np.pi / 2)
+        return SphereSurface(
+            np.array([0.0, 0.0, R]), R, concave=True, axis=np.array([0.0, 0.0, -1.0]), max_angle_rad=np.pi / 2
+        )
     raise ValidationError(f"Expected surface kind in {SURFACES}, got {kind!r}")
 
 

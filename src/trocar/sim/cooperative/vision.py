@@ -103,7 +103,15 @@ class VisionSystem(LeafSystem):
     Inputs = VisionInputs
     Outputs = VisionOutputs
 
-    def __init__(self, params: VisionParams, rng: np.random.Generator, p0: np.ndarray, z0: np.ndarray, *, step_rate_hz: float = 100.0):
+    def __init__(
+        self,
+        params: VisionParams,
+        rng: np.random.Generator,
+        p0: np.ndarray,
+        z0: np.ndarray,
+        *,
+        step_rate_hz: float = 100.0,
+    ):
         self.params = params
         self.rng = rng
         self.rate_hz = check_positive(step_rate_hz, "step_rate_hz")
@@ -114,7 +122,9 @@ class VisionSystem(LeafSystem):
         self._surf_tilt = rng.normal(0.0, v.surface_tilt_rad, 3)
         self._surf_tilt[2] = 0.0  # a tilt, not a spin about the viewing axis
         self._period = 1.0 / check_positive(v.rate_hz, "rate_hz")
-        self._first = VisionOutputs(-np.inf, np.array(p0, dtype=float), np.array(z0, dtype=float), np.eye(3), np.zeros(3), False)
+        self._first = VisionOutputs(
+            -np.inf, np.array(p0, dtype=float), np.array(z0, dtype=float), np.eye(3), np.zeros(3), False
+        )
         self._rng0 = GeneratorSnapshot(rng)
         self.reset()
 

@@ -189,7 +189,9 @@ class RodAndSensorsSystem(LeafSystem):
 
     def reset(self) -> None:
         self._rng0.restore()
-        self.sensors = RodAndSensors(self.cfg, self.geo, copy.deepcopy(self._silicone0), self.rng, self.faults, errors=self._errors)
+        self.sensors = RodAndSensors(
+            self.cfg, self.geo, copy.deepcopy(self._silicone0), self.rng, self.faults, errors=self._errors
+        )
 
     @property
     def silicone(self) -> SiliconeTarget:
@@ -197,7 +199,9 @@ class RodAndSensorsSystem(LeafSystem):
 
     def initial_output(self) -> RodSensorOutputs:
         n = _NAN3
-        return RodSensorOutputs(n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False, -math.inf)
+        return RodSensorOutputs(
+            n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False, -math.inf
+        )
 
     def step(self, t: float, inputs: ServoWrist) -> RodSensorOutputs:
         check_finite(inputs, "p_wrist_servo_world")
@@ -283,16 +287,30 @@ class TrialLog:
     max_tip_force_n: float = 0.0
     max_flexion_m: float = 0.0
     registration_fre_m: float = math.nan  # FRE of the estimated tracker-to-world registration (NaN: exact)
-    static_tip_error_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # tracked tip's static error at the nominal tip
-    wrist_deflection_m: np.ndarray | None = None  # (K,) port friction: the wrist's axial offset from the servo (> 0 toward the port)
+    static_tip_error_m: np.ndarray = field(
+        default_factory=lambda: np.zeros(3)
+    )  # tracked tip's static error at the nominal tip
+    wrist_deflection_m: np.ndarray | None = (
+        None  # (K,) port friction: the wrist's axial offset from the servo (> 0 toward the port)
+    )
     port_sticking: np.ndarray | None = None  # (K,) bool: the rod stuck in the port at that tick
     port_normal_force_n: np.ndarray | None = None  # (K,) the port's normal force used for the friction limit
     p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
-    p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used (EM sensor or encoders), m, world
-    p_wrist_setpoint_world: np.ndarray | None = None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
-    fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none; trocar.control.FALLBACKS)
-    safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update (ENABLED, HOLD, FAULT)
-    safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
+    p_wrist_measured_world: np.ndarray | None = (
+        None  # (K, 3) the wrist the controller used (EM sensor or encoders), m, world
+    )
+    p_wrist_setpoint_world: np.ndarray | None = (
+        None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    )
+    fallback: np.ndarray | None = (
+        None  # (K,) str: the controller's fallback at that update ("" none; trocar.control.FALLBACKS)
+    )
+    safety_state: np.ndarray | None = (
+        None  # (K,) str: the safety monitor's state after that update (ENABLED, HOLD, FAULT)
+    )
+    safety_event: np.ndarray | None = (
+        None  # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
+    )
     hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
 
 
@@ -305,7 +323,9 @@ def supervised_wrist_command(t, ctrl, monitor, inputs, p_wrist_encoder_world, t_
     out = ctrl.step(t, inputs)
     if out.fallback:
         fallbacks[out.fallback] = fallbacks.get(out.fallback, 0) + 1
-    request = out.p_wrist_desired_world if not out.hold or np.isfinite(out.p_wrist_desired_world).all() else monitor.setpoint
+    request = (
+        out.p_wrist_desired_world if not out.hold or np.isfinite(out.p_wrist_desired_world).all() else monitor.setpoint
+    )
     so = monitor.step(t, SafetyInputs(request, p_wrist_encoder_world, (t_wrist_s,)))
     if so.event:
         events[so.event] = events.get(so.event, 0) + 1
@@ -353,16 +373,28 @@ def build_flexion_diagram(variant: str, operator, rng: np.random.Generator, *, c
 
     geo = BenchGeometry.from_config(cfg)
     rate = cfg.sensor_rate_hz
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    kw = dict(
+        gain=cfg.controller_gain,
+        max_wrist_step_m=cfg.max_wrist_step_m,
+        straight_tolerance_rad=cfg.straight_tolerance_rad,
+        method=cfg.method,
+    )
     if controller_kwargs:
         kw.update(controller_kwargs)
     p_w0 = initial_wrist(cfg, geo)
-    wrist_source = "rod.p_wrist_world" if cfg.wrist_position_source == "em" else "rod.p_wrist_servo_world"  # EM sensor or robot encoders
+    wrist_source = (
+        "rod.p_wrist_world" if cfg.wrist_position_source == "em" else "rod.p_wrist_servo_world"
+    )  # EM sensor or robot encoders
 
     b = DiagramBuilder()
     b.add("rod", RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng, faults))
     b.add("subject", OperatorSystem(operator, rate_hz=rate))
-    b.add("fixture", ForbiddenRegionSystem(ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m), rate_hz=rate))
+    b.add(
+        "fixture",
+        ForbiddenRegionSystem(
+            ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m), rate_hz=rate
+        ),
+    )
     b.add("controller", controller_for_variant(variant, cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw))
     b.add("request", SetpointRequest(rate_hz=rate))
     b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
@@ -442,11 +474,15 @@ def run_flexion_trial(
 
     p_true, p_wrist = arr("p_tip_true_world"), arr("p_wrist_world")
     straight = RigidShaft(cfg.rod_length_m)
-    flex = [float(np.linalg.norm(p_true[k] - straight.tip_position(p_wrist[k], geo.p_port))) for k in range(K)]  # eq. (4): a rigid rod's tip
+    flex = [
+        float(np.linalg.norm(p_true[k] - straight.tip_position(p_wrist[k], geo.p_port))) for k in range(K)
+    ]  # eq. (4): a rigid rod's tip
     static_tip = np.zeros(3)
     if sensors.errors is not None:
         u = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
-        static_tip = sensors.errors.static_tip_error(geo.p_tip_nominal - cfg.tip_sensor_offset_m * u, u, cfg.tip_sensor_offset_m)
+        static_tip = sensors.errors.static_tip_error(
+            geo.p_tip_nominal - cfg.tip_sensor_offset_m * u, u, cfg.tip_sensor_offset_m
+        )
     states = [s.value for s in c["safety_state"]]
     return TrialLog(
         t_s=arr("t_s"),

@@ -38,7 +38,16 @@ from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.system import LeafSystem, Record, check_rate
 
-__all__ = ["SubjectTraits", "sample_traits", "SyntheticSubject", "controller_order", "WILLIAMS_SQUARE_4", "OperatorInputs", "OperatorOutputs", "OperatorSystem"]
+__all__ = [
+    "SubjectTraits",
+    "sample_traits",
+    "SyntheticSubject",
+    "controller_order",
+    "WILLIAMS_SQUARE_4",
+    "OperatorInputs",
+    "OperatorOutputs",
+    "OperatorSystem",
+]
 
 WILLIAMS_SQUARE_4 = ((0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1))
 """Williams design for four conditions: each condition once in every position and immediately
@@ -120,7 +129,19 @@ class SyntheticSubject:
         The rate the subject is stepped at (for its filters and delay line).
     """
 
-    def __init__(self, traits: SubjectTraits, rng: np.random.Generator, *, surface_center, normal_out, e_lateral, e_vertical, wall_depth_m: float = 0.006, circle_radius_m: float = 0.020, rate_hz: float = 144.0):
+    def __init__(
+        self,
+        traits: SubjectTraits,
+        rng: np.random.Generator,
+        *,
+        surface_center,
+        normal_out,
+        e_lateral,
+        e_vertical,
+        wall_depth_m: float = 0.006,
+        circle_radius_m: float = 0.020,
+        rate_hz: float = 144.0,
+    ):
         self.tr = traits
         self.rng = rng
         self.c = np.asarray(surface_center, dtype=float)
@@ -223,7 +244,9 @@ class OperatorSystem(LeafSystem):
 
     def __init__(self, operator, *, rate_hz: float = 144.0):
         if not callable(getattr(operator, "step", None)):
-            raise ValidationError(f"Expected operator with a step(t, p_tip_seen_world) method, got {type(operator).__name__}")
+            raise ValidationError(
+                f"Expected operator with a step(t, p_tip_seen_world) method, got {type(operator).__name__}"
+            )
         self.rate_hz = check_rate(rate_hz)
         if self.rate_hz is None:
             raise ValidationError("Expected rate_hz a positive number of Hz for an operator, got None")

@@ -145,7 +145,9 @@ class BenchConfig:
 
     def __post_init__(self):
         if self.wrist_position_source not in ("em", "robot"):
-            raise ValidationError(f"Expected wrist_position_source in ('em', 'robot'), got {self.wrist_position_source!r}")
+            raise ValidationError(
+                f"Expected wrist_position_source in ('em', 'robot'), got {self.wrist_position_source!r}"
+            )
         if self.noise_axes not in NOISE_AXES:
             raise ValidationError(f"Expected noise_axes in {NOISE_AXES}, got {self.noise_axes!r}")
         for name in ("tracker_latency_s", "port_friction_coefficient"):
@@ -199,10 +201,20 @@ class BenchGeometry:
         port = np.array([cfg.port_x_m, 0.0, 0.0])
         b = (cfg.silicone_x_m - cfg.port_x_m) / math.cos(psi)
         if not (0.0 < b < cfg.rod_length_m):
-            raise ValidationError(f"Expected the silicone within reach of the rod beyond the port, got {b:.4g} m of {cfg.rod_length_m:g} m")
+            raise ValidationError(
+                f"Expected the silicone within reach of the rod beyond the port, got {b:.4g} m of {cfg.rod_length_m:g} m"
+            )
         tip = port + b * t
         wrist = port - (cfg.rod_length_m - b) * t
-        return cls(port, tip.copy(), np.array([-1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), wrist, tip)
+        return cls(
+            port,
+            tip.copy(),
+            np.array([-1.0, 0.0, 0.0]),
+            np.array([0.0, 1.0, 0.0]),
+            np.array([0.0, 0.0, 1.0]),
+            wrist,
+            tip,
+        )
 
     def depth(self, p) -> float:
         """Depth (m) of a point beneath the silicone surface (negative outside)."""
@@ -299,7 +311,9 @@ class EMSample:
     p_wrist_true: np.ndarray
     tip_force_n: float
     rod_converged: bool
-    p_wrist_servo: np.ndarray | None = None  # where the robot's servo (encoders) put the wrist; = p_wrist_true without port friction
+    p_wrist_servo: np.ndarray | None = (
+        None  # where the robot's servo (encoders) put the wrist; = p_wrist_true without port friction
+    )
     port_sticking: bool = False
 
 
@@ -349,7 +363,9 @@ class PortFriction:
         dist = math.sqrt(float(d @ d))
         delta = dist - (self.a_stuck - self.bow_m)
         lim = self.mu * self.normal_force_n / self.k
-        self.sticking = abs(delta) <= lim * (1.0 + 1e-9)  # at the limit (just after a slip, same load): stuck, not a rounding coin flip
+        self.sticking = abs(delta) <= lim * (
+            1.0 + 1e-9
+        )  # at the limit (just after a slip, same load): stuck, not a rounding coin flip
         if self.sticking:
             self.ticks_stuck += 1
         else:
@@ -358,7 +374,9 @@ class PortFriction:
         self.delta_m = delta
         return p_servo + (delta / dist) * d
 
-    def update(self, port_arclength_m: float, port_force_n: np.ndarray, p_wrist: np.ndarray, p_port: np.ndarray) -> None:
+    def update(
+        self, port_arclength_m: float, port_force_n: np.ndarray, p_wrist: np.ndarray, p_port: np.ndarray
+    ) -> None:
         """After the solve: the stuck arclength (kept while sticking), the bow and the port's normal force."""
         if self.a_stuck is None or not self.sticking:
             self.a_stuck = float(port_arclength_m)
@@ -396,7 +414,11 @@ class RodAndSensors:
         self.sigma_a = cfg.angle_noise_rad * per_axis
         self._last_tip: tuple | None = None
         self._delayed: deque = deque(maxlen=cfg.latency_periods + 1)  # measurements awaiting delivery
-        self.friction = PortFriction(cfg.port_friction_coefficient, cfg.wrist_axial_stiffness_n_m) if cfg.port_friction_coefficient > 0 else None
+        self.friction = (
+            PortFriction(cfg.port_friction_coefficient, cfg.wrist_axial_stiffness_n_m)
+            if cfg.port_friction_coefficient > 0
+            else None
+        )
         m = cfg.sensor_misalignment_rad
         self.R_mount_wrist = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)
         self.R_mount_tip = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)
@@ -421,7 +443,9 @@ class RodAndSensors:
         """One tracker tick with the robot's servo at ``p_wrist_servo``: the wrist (moved by port friction,
         if any), the rod's solve, the silicone, and the sample delivered now (latency, faults)."""
         p_wrist_servo = np.asarray(p_wrist_servo, dtype=float)
-        p_wrist_true = self.friction.wrist(p_wrist_servo, self.geo.p_port) if self.friction is not None else p_wrist_servo
+        p_wrist_true = (
+            self.friction.wrist(p_wrist_servo, self.geo.p_port) if self.friction is not None else p_wrist_servo
+        )
         sol = self.rod.solve(p_wrist_true, self.geo.p_port, self.silicone.load())
         if not sol.converged:
             self.not_converged += 1
@@ -445,7 +469,9 @@ class RodAndSensors:
             p_s = q_s + self.rng.normal(0.0, self.sigma_p, 3)
             d_t = self._noisy_dir(u_s)
         self._delayed.append((p_w, d_w, p_s + self.cfg.tip_sensor_offset_m * d_t, d_t, t))
-        p_w, d_w, p_tip_m, d_t, t_meas = self._delayed[0]  # measured latency_periods ticks ago (the oldest at the start)
+        p_w, d_w, p_tip_m, d_t, t_meas = self._delayed[
+            0
+        ]  # measured latency_periods ticks ago (the oldest at the start)
         tip = (p_tip_m, d_t, t_meas)
         for f in self.faults:
             if f.t_start_s <= t < f.t_end_s:
@@ -458,4 +484,17 @@ class RodAndSensors:
         self._last_tip = tip
         force = float(np.linalg.norm(sol.tip_force))
         sticking = self.friction is not None and self.friction.sticking
-        return EMSample(p_w, d_w, t_meas, tip[0], tip[1], tip[2], sol.tip.copy(), np.array(p_wrist_true, dtype=float), force, sol.converged, p_wrist_servo.copy(), sticking)
+        return EMSample(
+            p_w,
+            d_w,
+            t_meas,
+            tip[0],
+            tip[1],
+            tip[2],
+            sol.tip.copy(),
+            np.array(p_wrist_true, dtype=float),
+            force,
+            sol.converged,
+            p_wrist_servo.copy(),
+            sticking,
+        )

@@ -377,7 +377,31 @@ def _at_rounding_floor(grad, gscale):
 
 
 @numba.njit(cache=True)
-def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, tol, max_iter, fd_step, LU, piv, hdiag, have_H, full_newton, gtol):
+def _solve_kernel(
+    q,
+    w,
+    p,
+    L,
+    N1,
+    N2,
+    EI,
+    EA,
+    lin_mass,
+    g,
+    F,
+    k,
+    anchor,
+    r_y,
+    tol,
+    max_iter,
+    fd_step,
+    LU,
+    piv,
+    hdiag,
+    have_H,
+    full_newton,
+    gtol,
+):
     """Newton's method with a finite-difference Hessian whose LU factors are kept between calls (modified Newton).
 
     The Hessian is re-evaluated and re-factorised at the start when ``have_H`` is False and whenever an update
@@ -396,7 +420,9 @@ def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, to
     refreshes = 0
     fresh = not have_H
     if not have_H:
-        ok = _fd_hessian_factor(q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag)
+        ok = _fd_hessian_factor(
+            q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag
+        )
         refreshes += 1
         have_H = ok
     reason = 0
@@ -420,7 +446,9 @@ def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, to
         for i in range(n):
             slope += grad[i] * dq[i]
         if (not have_H or not slope < 0.0) and not fresh:
-            have_H = _fd_hessian_factor(q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag)
+            have_H = _fd_hessian_factor(
+                q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag
+            )
             refreshes += 1
             fresh = True
             continue
@@ -440,7 +468,9 @@ def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, to
             for i in range(n):
                 q[i] = q_old[i] + step * dq[i]
             if 0.0 < q[0] < L:
-                E_new, _, _, _, dE_new = _energy_grad(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, g2, gs2)
+                E_new, _, _, _, dE_new = _energy_grad(
+                    q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, g2, gs2
+                )
                 if E_new <= E + 1e-4 * step * slope:  # Armijo on the energy
                     accepted = True
                     break
@@ -455,7 +485,9 @@ def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, to
                 q[i] = q_old[i]
             if fresh:
                 break
-            have_H = _fd_hessian_factor(q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag)
+            have_H = _fd_hessian_factor(
+                q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag
+            )
             refreshes += 1
             fresh = True
             continue
@@ -474,13 +506,17 @@ def _solve_kernel(q, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, to
             reason = 2
             break
         if step < 1.0 and not fresh:  # the line search had to damp: the Hessian is stale
-            have_H = _fd_hessian_factor(q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag)
+            have_H = _fd_hessian_factor(
+                q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag
+            )
             refreshes += 1
             fresh = True
             prev = dmax
             continue
         if (dmax > 0.5 * prev or full_newton) and not fresh:
-            have_H = _fd_hessian_factor(q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag)
+            have_H = _fd_hessian_factor(
+                q, grad, w, p, L, N1, N2, EI, EA, lin_mass, g, F, k, anchor, r_y, fd_step, LU, piv, hdiag
+            )
             refreshes += 1
             fresh = True
         else:
@@ -683,8 +719,26 @@ class DiscreteRod:
         F = np.ascontiguousarray(load.force, dtype=np.float64)
         anchor = np.zeros(3) if load.anchor is None else np.ascontiguousarray(load.anchor, dtype=np.float64)
         r_y = float(load.yield_distance) if math.isfinite(load.yield_distance) else 1e150
-        args = (p, self.length, self.N1, self.N2, self.EI, self.EA, self.linear_mass, self.gravity, F,
-                float(load.stiffness), anchor, r_y, self.tol, self.max_iter, _FD_STEP_M, self._LU, self._piv, self._hdiag)
+        args = (
+            p,
+            self.length,
+            self.N1,
+            self.N2,
+            self.EI,
+            self.EA,
+            self.linear_mass,
+            self.gravity,
+            F,
+            float(load.stiffness),
+            anchor,
+            r_y,
+            self.tol,
+            self.max_iter,
+            _FD_STEP_M,
+            self._LU,
+            self._piv,
+            self._hdiag,
+        )
         it, conv, pf, nref, step, reason = self._kernel(q, w, args, self._have_H and not cold)
         if not conv and not cold:
             for n_sub in (4, 16):  # continuation: follow the wrist's path from the last solution
@@ -764,11 +818,23 @@ def elastica_comparison(cases=((0.28, 0.3), (0.28, 0.8), (0.40, 1.0)), segments=
             r = rod.solve(np.zeros(3), p, TipLoad(np.array([*sol.tip_force, 0.0]), 100.0, tip))
             s_nodes = np.r_[np.linspace(0.0, r.port_arclength, n + 1), np.linspace(r.port_arclength, L, n + 1)[1:]]
             shape = float(np.max(np.abs(np.interp(s_eval, s_nodes, r.nodes[:, 1]) - np.interp(s_eval, sol.s, sol.y))))
-            rows.append({"port_m": a, "force_n": F, "segments": n, "deflection_m": sol.max_deflection, "tip_error_m": float(np.linalg.norm(r.tip - tip)), "shape_error_m": shape, "port_error_m": abs(r.port_arclength - a)})
+            rows.append(
+                {
+                    "port_m": a,
+                    "force_n": F,
+                    "segments": n,
+                    "deflection_m": sol.max_deflection,
+                    "tip_error_m": float(np.linalg.norm(r.tip - tip)),
+                    "shape_error_m": shape,
+                    "port_error_m": abs(r.port_arclength - a),
+                }
+            )
     return rows
 
 
 if __name__ == "__main__":  # pragma: no cover - documentation helper
     for row in elastica_comparison():
-        print(f"a={row['port_m']:.2f} m F={row['force_n']:.1f} N N={row['segments']:2d}+{row['segments']:2d}: deflection {1e3 * row['deflection_m']:.1f} mm, "
-              f"tip {1e3 * row['tip_error_m']:.4f} mm, shape {1e3 * row['shape_error_m']:.3f} mm, port {1e3 * row['port_error_m']:.3f} mm")
+        print(
+            f"a={row['port_m']:.2f} m F={row['force_n']:.1f} N N={row['segments']:2d}+{row['segments']:2d}: deflection {1e3 * row['deflection_m']:.1f} mm, "
+            f"tip {1e3 * row['tip_error_m']:.4f} mm, shape {1e3 * row['shape_error_m']:.3f} mm, port {1e3 * row['port_error_m']:.3f} mm"
+        )

@@ -104,7 +104,12 @@ class EMErrorModel:
     @property
     def is_ideal(self) -> bool:
         """True when the model adds no error at all."""
-        return self.position_bias_rms_m == 0.0 and self.orientation_bias_rms_rad == 0.0 and self.misalignment_rms_rad == 0.0 and not self.registration
+        return (
+            self.position_bias_rms_m == 0.0
+            and self.orientation_bias_rms_rad == 0.0
+            and self.misalignment_rms_rad == 0.0
+            and not self.registration
+        )
 
 
 REALISTIC_MINIBIRD = EMErrorModel(
@@ -151,7 +156,17 @@ def fiducial_box(center, edges, n: int) -> np.ndarray:
     c = np.asarray(center, dtype=float)
     h = 0.5 * np.asarray(edges, dtype=float)
     corners = [c + h * np.array([sx, sy, sz]) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
-    faces = [c + h * e for e in (np.array([1, 0, 0]), np.array([-1, 0, 0]), np.array([0, 1, 0]), np.array([0, -1, 0]), np.array([0, 0, 1]), np.array([0, 0, -1]))]
+    faces = [
+        c + h * e
+        for e in (
+            np.array([1, 0, 0]),
+            np.array([-1, 0, 0]),
+            np.array([0, 1, 0]),
+            np.array([0, -1, 0]),
+            np.array([0, 0, 1]),
+            np.array([0, 0, -1]),
+        )
+    ]
     # with fewer than 8, take corners of a tetrahedron first (non-coplanar)
     order = [0, 3, 5, 6, 1, 2, 4, 7]
     pts = [corners[i] for i in order] + faces
@@ -168,7 +183,13 @@ def _rotate(w: np.ndarray, v: np.ndarray) -> np.ndarray:
     kx, ky, kz = wx / th, wy / th, wz / th
     c, s = math.cos(th), math.sin(th)
     kv = (kx * vx + ky * vy + kz * vz) * (1.0 - c)
-    return np.array([vx * c + (ky * vz - kz * vy) * s + kx * kv, vy * c + (kz * vx - kx * vz) * s + ky * kv, vz * c + (kx * vy - ky * vx) * s + kz * kv])
+    return np.array(
+        [
+            vx * c + (ky * vz - kz * vy) * s + kx * kv,
+            vy * c + (kz * vx - kx * vz) * s + ky * kv,
+            vz * c + (kx * vy - ky * vx) * s + kz * kv,
+        ]
+    )
 
 
 @dataclass(frozen=True)
@@ -228,7 +249,9 @@ class SensorErrors:
         return (q + offset_m * d) - (np.asarray(p_true, dtype=float) + offset_m * t / np.linalg.norm(t))
 
 
-def draw_sensor_errors(model: EMErrorModel, rng: np.random.Generator, *, fiducial_center, noise_rms_m: float = 0.0) -> SensorErrors:
+def draw_sensor_errors(
+    model: EMErrorModel, rng: np.random.Generator, *, fiducial_center, noise_rms_m: float = 0.0
+) -> SensorErrors:
     """Draw one realisation of ``model``: fields, mounting rotations and the estimated registration.
 
     Parameters
@@ -241,8 +264,16 @@ def draw_sensor_errors(model: EMErrorModel, rng: np.random.Generator, *, fiducia
     noise_rms_m : float
         The tracker's 3-D rms position noise per sample (averaged over ``samples_per_fiducial``).
     """
-    pf = DistortionField(rng, model.position_bias_rms_m, model.correlation_length_m, model.modes) if model.position_bias_rms_m > 0 else None
-    of = DistortionField(rng, model.orientation_bias_rms_rad, model.correlation_length_m, model.modes) if model.orientation_bias_rms_rad > 0 else None
+    pf = (
+        DistortionField(rng, model.position_bias_rms_m, model.correlation_length_m, model.modes)
+        if model.position_bias_rms_m > 0
+        else None
+    )
+    of = (
+        DistortionField(rng, model.orientation_bias_rms_rad, model.correlation_length_m, model.modes)
+        if model.orientation_bias_rms_rad > 0
+        else None
+    )
     m = model.misalignment_rms_rad
     Rw = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)
     Rt = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)

@@ -50,10 +50,30 @@ from trocar.system import (
     freeze_array,
 )
 
-__all__ = ["JointDrive", "TrackingConfig", "TrackingResult", "offset_circle", "default_drives", "simulate_tracking", "simulate_tracking_kernel",
-           "true_tip_world", "PAPER_TRACKING", "JointSetpoint", "DriveState", "JointTorques", "PIDInputs", "TipTrackerInputs", "TrackerSample",
-           "JointTrajectorySource", "JointPIDController", "JointDrivePlant", "OpticalTracker", "TrackingBench", "make_tracking_bench",
-           "build_tracking_diagram"]
+__all__ = [
+    "JointDrive",
+    "TrackingConfig",
+    "TrackingResult",
+    "offset_circle",
+    "default_drives",
+    "simulate_tracking",
+    "simulate_tracking_kernel",
+    "true_tip_world",
+    "PAPER_TRACKING",
+    "JointSetpoint",
+    "DriveState",
+    "JointTorques",
+    "PIDInputs",
+    "TipTrackerInputs",
+    "TrackerSample",
+    "JointTrajectorySource",
+    "JointPIDController",
+    "JointDrivePlant",
+    "OpticalTracker",
+    "TrackingBench",
+    "make_tracking_bench",
+    "build_tracking_diagram",
+]
 
 #: The paper's measured numbers (Sec. 3), for the report only.
 PAPER_TRACKING = {
@@ -130,9 +150,27 @@ def default_drives() -> dict[str, JointDrive]:
       encoder 500 CPT x 4 x 2; shaft, handle and carriage 0.5 kg.
     """
     return {
-        "pitch": JointDrive("pitch", 3.06e-4 * 400, 0.010, 1.33e4, 2.0, 2e-3, 0.10, 0.05, 0.02, 0.01, 2000 * 20, 26.6, 50.0),
-        "yaw": JointDrive("yaw", 3.06e-4 * 400, 0.010, 1.33e4, 2.0, 2e-3, 0.10, 0.05, 0.02, 0.01, 2000 * 20, 26.6, 50.0),
-        "insertion": JointDrive("insertion", 1.34e-5 * 4, 0.5 * 0.0065**2, 200.0, 0.005, 0.1e-3 / 0.0065, 0.004, 1.0 * 0.0065, 1e-4, 1e-4, 2000 * 2, 1.0, 50.0),
+        "pitch": JointDrive(
+            "pitch", 3.06e-4 * 400, 0.010, 1.33e4, 2.0, 2e-3, 0.10, 0.05, 0.02, 0.01, 2000 * 20, 26.6, 50.0
+        ),
+        "yaw": JointDrive(
+            "yaw", 3.06e-4 * 400, 0.010, 1.33e4, 2.0, 2e-3, 0.10, 0.05, 0.02, 0.01, 2000 * 20, 26.6, 50.0
+        ),
+        "insertion": JointDrive(
+            "insertion",
+            1.34e-5 * 4,
+            0.5 * 0.0065**2,
+            200.0,
+            0.005,
+            0.1e-3 / 0.0065,
+            0.004,
+            1.0 * 0.0065,
+            1e-4,
+            1e-4,
+            2000 * 2,
+            1.0,
+            50.0,
+        ),
     }
 
 
@@ -208,7 +246,11 @@ def offset_circle(cfg: TrackingConfig, t: np.ndarray) -> np.ndarray:
     else:
         phi = w * t
     return np.column_stack(
-        [cfg.circle_offset_m + cfg.circle_radius_m * np.cos(phi), cfg.circle_radius_m * np.sin(phi), np.full_like(phi, cfg.circle_depth_m)]
+        [
+            cfg.circle_offset_m + cfg.circle_radius_m * np.cos(phi),
+            cfg.circle_radius_m * np.sin(phi),
+            np.full_like(phi, cfg.circle_depth_m),
+        ]
     )
 
 
@@ -378,7 +420,17 @@ def _prepare(cfg: TrackingConfig, rng: np.random.Generator, dev: HapticInterface
     l_mid = float(np.mean(np.linalg.norm(p_des, axis=1)))
     for j, name in enumerate(JOINTS):
         d = drives[name]
-        P[j, :9] = [d.motor_inertia, d.link_inertia, d.stiffness, d.damping, d.backlash, d.coulomb_motor, d.coulomb_link, d.viscous_motor, d.viscous_link]
+        P[j, :9] = [
+            d.motor_inertia,
+            d.link_inertia,
+            d.stiffness,
+            d.damping,
+            d.backlash,
+            d.coulomb_motor,
+            d.coulomb_link,
+            d.viscous_motor,
+            d.viscous_link,
+        ]
         pay = cfg.payload_kg * (l_mid**2 if j < 2 else r * r)
         gains[j] = d.gains(pay)
         counts[j] = d.counts_per_rev
@@ -388,11 +440,26 @@ def _prepare(cfg: TrackingConfig, rng: np.random.Generator, dev: HapticInterface
     reg_t = rng.normal(0.0, cfg.registration_sigma_m, 3) if cfg.imperfections else np.zeros(3)
     reg_R = _rot_small(rng.normal(0.0, cfg.registration_sigma_rad, 3)) if cfg.imperfections else np.eye(3)
     deriv_cut = 5.0 * np.array([drives[k].bandwidth for k in JOINTS])
-    return {"dt": dt, "n": n, "t": t, "p_des": p_des, "q_des": q_des, "r": r, "P": P, "gains": gains, "counts": counts,
-            "tau_lim": tau_lim, "zero_off": zero_off, "reg_t": reg_t, "reg_R": reg_R, "deriv_cut": deriv_cut,
-            # start at rest on the first desired pose with the payload hanging (link sag ignored at t = 0)
-            "x0": q_des[0].copy(), "tracker_step": max(1, int(round(cfg.control_rate_hz / cfg.tracker_rate_hz))),
-            "sigma_axis": cfg.tracker_noise_rms_m / np.sqrt(3.0)}
+    return {
+        "dt": dt,
+        "n": n,
+        "t": t,
+        "p_des": p_des,
+        "q_des": q_des,
+        "r": r,
+        "P": P,
+        "gains": gains,
+        "counts": counts,
+        "tau_lim": tau_lim,
+        "zero_off": zero_off,
+        "reg_t": reg_t,
+        "reg_R": reg_R,
+        "deriv_cut": deriv_cut,
+        # start at rest on the first desired pose with the payload hanging (link sag ignored at t = 0)
+        "x0": q_des[0].copy(),
+        "tracker_step": max(1, int(round(cfg.control_rate_hz / cfg.tracker_rate_hz))),
+        "sigma_axis": cfg.tracker_noise_rms_m / np.sqrt(3.0),
+    }
 
 
 def _full(q3cols: np.ndarray) -> np.ndarray:
@@ -446,25 +513,43 @@ def _result(cfg: TrackingConfig, dev: HapticInterface, prep: dict, enc, link, u,
         mx, rms = dist_stats(a, b)
         metrics[f"{key}_max_mm"] = mx
         metrics[f"{key}_rms_mm"] = rms
-    return TrackingResult(t, q_des, enc, link, p_des, p_control, p_true, t[idx], p_tracker, p_des[idx], p_control[idx], u, metrics)
+    return TrackingResult(
+        t, q_des, enc, link, p_des, p_control, p_true, t[idx], p_tracker, p_des[idx], p_control[idx], u, metrics
+    )
 
 
-def simulate_tracking_kernel(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingResult:
+def simulate_tracking_kernel(
+    cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None
+) -> TrackingResult:
     """The offset-circle experiment in one numba kernel (:func:`_simulate`: controller and plant
     substeps in one loop, tracker samples afterwards): the reference the block diagram of
     :func:`simulate_tracking` is tested against (same encoder, link and torque rows bitwise) and
     benchmarked beside."""
     dev = device or HapticInterface()
     prep = _prepare(cfg, rng, dev)
-    enc, link, _mot, u = _simulate(prep["q_des"], prep["x0"], prep["P"], prep["r"], cfg.payload_kg, prep["dt"], int(cfg.substeps),
-                                  prep["counts"], prep["zero_off"], prep["tau_lim"], prep["gains"], prep["deriv_cut"])
+    enc, link, _mot, u = _simulate(
+        prep["q_des"],
+        prep["x0"],
+        prep["P"],
+        prep["r"],
+        cfg.payload_kg,
+        prep["dt"],
+        int(cfg.substeps),
+        prep["counts"],
+        prep["zero_off"],
+        prep["tau_lim"],
+        prep["gains"],
+        prep["deriv_cut"],
+    )
     idx = np.arange(0, prep["n"], prep["tracker_step"])
     p_true = true_tip_world(cfg, dev, link[idx])
     p_tracker = (p_true @ prep["reg_R"].T) + prep["reg_t"] + rng.normal(0.0, prep["sigma_axis"], (len(idx), 3))
     return _result(cfg, dev, prep, enc, link, u, p_tracker)
 
 
-def simulate_tracking(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingResult:
+def simulate_tracking(
+    cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None
+) -> TrackingResult:
     """Run the offset-circle experiment once, as the block diagram of :func:`build_tracking_diagram`.
 
     Metrics (after the start ramp): ``joint_max_error_deg_{pitch,yaw,insertion}`` (|desired -
@@ -649,7 +734,9 @@ class JointPIDController(LeafSystem):
     Inputs = PIDInputs
     Outputs = JointTorques
 
-    def __init__(self, gains: np.ndarray, tau_limit_nm: np.ndarray, deriv_cut_rad_s: np.ndarray, rate_hz: float) -> None:
+    def __init__(
+        self, gains: np.ndarray, tau_limit_nm: np.ndarray, deriv_cut_rad_s: np.ndarray, rate_hz: float
+    ) -> None:
         self.gains = np.array(gains, dtype=float).reshape(3, 3)
         self.tau_limit_nm = np.array(tau_limit_nm, dtype=float).reshape(3)
         self.deriv_cut_rad_s = np.array(deriv_cut_rad_s, dtype=float).reshape(3)
@@ -673,7 +760,17 @@ class JointPIDController(LeafSystem):
             if not all_finite(meas):
                 return JointTorques(np.zeros(3))
             self._prev = np.array(meas, dtype=float)
-        tau = _pid_update(q_des, meas, self._integ, self._dfilt, self._prev, self.gains, self.tau_limit_nm, self.deriv_cut_rad_s, self.dt_s)
+        tau = _pid_update(
+            q_des,
+            meas,
+            self._integ,
+            self._dfilt,
+            self._prev,
+            self.gains,
+            self.tau_limit_nm,
+            self.deriv_cut_rad_s,
+            self.dt_s,
+        )
         return JointTorques(_owned(tau))
 
 
@@ -689,8 +786,17 @@ class JointDrivePlant(LeafSystem):
     Inputs = JointTorques
     Outputs = DriveState
 
-    def __init__(self, x0_rad: np.ndarray, P: np.ndarray, r_m: float, payload_kg: float, substeps: int, counts: np.ndarray,
-                 zero_offset_rad: np.ndarray, rate_hz: float) -> None:
+    def __init__(
+        self,
+        x0_rad: np.ndarray,
+        P: np.ndarray,
+        r_m: float,
+        payload_kg: float,
+        substeps: int,
+        counts: np.ndarray,
+        zero_offset_rad: np.ndarray,
+        rate_hz: float,
+    ) -> None:
         self.x0_rad = np.array(x0_rad, dtype=float).reshape(3)
         self.P = np.array(P, dtype=float)
         self.r_m = float(r_m)
@@ -700,12 +806,18 @@ class JointDrivePlant(LeafSystem):
         self.zero_offset_rad = np.array(zero_offset_rad, dtype=float).reshape(3)
         self.rate_hz = check_rate(rate_hz)
         if self.rate_hz is None or self.substeps < 1:
-            raise ValidationError(f"Expected a periodic plant (rate_hz > 0) with substeps >= 1, got {rate_hz!r}, {substeps!r}")
+            raise ValidationError(
+                f"Expected a periodic plant (rate_hz > 0) with substeps >= 1, got {rate_hz!r}, {substeps!r}"
+            )
         self.h_s = (1.0 / self.rate_hz) / self.substeps
         self.reset()
 
     def _out(self) -> DriveState:
-        return DriveState(freeze_array(self._xm), freeze_array(self._xl), _owned(_encoder(self._xm, self.zero_offset_rad, self.counts)))
+        return DriveState(
+            freeze_array(self._xm),
+            freeze_array(self._xl),
+            _owned(_encoder(self._xm, self.zero_offset_rad, self.counts)),
+        )
 
     def initial_output(self) -> DriveState:
         return self._init
@@ -718,8 +830,18 @@ class JointDrivePlant(LeafSystem):
         self._init = self._out()
 
     def step(self, t: float, inputs: JointTorques) -> DriveState:
-        _plant_period(self._xm, self._xl, self._vm, self._vl, np.asarray(inputs.tau_nm, dtype=float), self.P, self.r_m,
-                      self.payload_kg, self.h_s, self.substeps)
+        _plant_period(
+            self._xm,
+            self._xl,
+            self._vm,
+            self._vl,
+            np.asarray(inputs.tau_nm, dtype=float),
+            self.P,
+            self.r_m,
+            self.payload_kg,
+            self.h_s,
+            self.substeps,
+        )
         return self._out()
 
 
@@ -737,8 +859,15 @@ class OpticalTracker(LeafSystem):
     Inputs = TipTrackerInputs
     Outputs = TrackerSample
 
-    def __init__(self, cfg: TrackingConfig, device: HapticInterface, R_registration: np.ndarray, t_registration_m: np.ndarray,
-                 rng: np.random.Generator, rate_hz: float | None = None) -> None:
+    def __init__(
+        self,
+        cfg: TrackingConfig,
+        device: HapticInterface,
+        R_registration: np.ndarray,
+        t_registration_m: np.ndarray,
+        rng: np.random.Generator,
+        rate_hz: float | None = None,
+    ) -> None:
         if not isinstance(rng, np.random.Generator):
             raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
         self.cfg, self.device = cfg, device
@@ -775,17 +904,23 @@ class TrackingBench:
     tracker: OpticalTracker
 
 
-def make_tracking_bench(cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None) -> TrackingBench:
+def make_tracking_bench(
+    cfg: TrackingConfig, rng: np.random.Generator, device: HapticInterface | None = None
+) -> TrackingBench:
     """Draw the trial (homing offsets, registration; then the tracker's noise as it runs, all from
     ``rng``) and build the blocks."""
     dev = device or HapticInterface()
     prep = _prepare(cfg, rng, dev)
     rate = cfg.control_rate_hz
     return TrackingBench(
-        cfg, dev, prep,
+        cfg,
+        dev,
+        prep,
         JointTrajectorySource(prep["q_des"], rate),
         JointPIDController(prep["gains"], prep["tau_lim"], prep["deriv_cut"], rate),
-        JointDrivePlant(prep["x0"], prep["P"], prep["r"], cfg.payload_kg, int(cfg.substeps), prep["counts"], prep["zero_off"], rate),
+        JointDrivePlant(
+            prep["x0"], prep["P"], prep["r"], cfg.payload_kg, int(cfg.substeps), prep["counts"], prep["zero_off"], rate
+        ),
         OpticalTracker(cfg, dev, prep["reg_R"], prep["reg_t"], rng, rate / prep["tracker_step"]),
     )
 
@@ -810,7 +945,13 @@ def build_tracking_diagram(bench: TrackingBench) -> Diagram:
     b.add("tracker", bench.tracker)
     b.add("tracker_log", Recorder({"t_sample_s": float, "p_tip_tracker": np.ndarray}))
     b.add("controller", bench.controller)
-    b.add("log", Recorder({"q_encoder_rad": np.ndarray, "x_link_rad": np.ndarray, "x_motor_rad": np.ndarray, "tau_nm": np.ndarray}, rate_hz=rate))
+    b.add(
+        "log",
+        Recorder(
+            {"q_encoder_rad": np.ndarray, "x_link_rad": np.ndarray, "x_motor_rad": np.ndarray, "tau_nm": np.ndarray},
+            rate_hz=rate,
+        ),
+    )
     b.add("plant", bench.plant)
     b.connect("reference", "controller")
     b.connect("plant", "controller")

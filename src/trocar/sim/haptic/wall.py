@@ -50,9 +50,25 @@ from trocar.system import (
     freeze_array,
 )
 
-__all__ = ["WallConfig", "WallResult", "simulate_wall", "simulate_wall_kernel", "largest_stable_stiffness", "colgate_bound",
-           "HandReference", "RendererInputs", "WallCommand", "HandPlantInputs", "HandDeviceState", "HandReferenceSource",
-           "VirtualWallRenderer", "HandDevicePlant", "WallBench", "make_wall_bench", "build_wall_diagram"]
+__all__ = [
+    "WallConfig",
+    "WallResult",
+    "simulate_wall",
+    "simulate_wall_kernel",
+    "largest_stable_stiffness",
+    "colgate_bound",
+    "HandReference",
+    "RendererInputs",
+    "WallCommand",
+    "HandPlantInputs",
+    "HandDeviceState",
+    "HandReferenceSource",
+    "VirtualWallRenderer",
+    "HandDevicePlant",
+    "WallBench",
+    "make_wall_bench",
+    "build_wall_diagram",
+]
 
 
 @dataclass(frozen=True)
@@ -256,12 +272,33 @@ def _prepare(cfg: WallConfig, dev: HapticInterface) -> dict:
     counts = np.zeros(3)
     for j, name in enumerate(JOINTS):
         d: JointDrive = cfg.drives[name]
-        P[j, :9] = [d.motor_inertia, d.link_inertia, d.stiffness, d.damping, d.backlash, d.coulomb_motor, d.coulomb_link, d.viscous_motor, d.viscous_link]
+        P[j, :9] = [
+            d.motor_inertia,
+            d.link_inertia,
+            d.stiffness,
+            d.damping,
+            d.backlash,
+            d.coulomb_motor,
+            d.coulomb_link,
+            d.viscous_motor,
+            d.viscous_link,
+        ]
         counts[j] = d.counts_per_rev
     hand = np.array([cfg.hand_mass_kg, cfg.hand_stiffness_n_per_m, cfg.hand_damping_ns_per_m])
     lim = np.array(cfg.torque_limits_nm, float)[[0, 1, 3]]
-    return {"r": r, "x0": x0, "n_vec": n_vec, "dwall": dwall, "t": t, "ref": ref, "hold": hold, "P": P, "counts": counts,
-            "hand": hand, "lim": lim}
+    return {
+        "r": r,
+        "x0": x0,
+        "n_vec": n_vec,
+        "dwall": dwall,
+        "t": t,
+        "ref": ref,
+        "hold": hold,
+        "P": P,
+        "counts": counts,
+        "hand": hand,
+        "lim": lim,
+    }
 
 
 def _verdicts(cfg: WallConfig, prep: dict, pen, f, w, sat, eout) -> WallResult:
@@ -273,7 +310,22 @@ def _verdicts(cfg: WallConfig, prep: dict, pen, f, w, sat, eout) -> WallResult:
     stable = finite and osc < cfg.oscillation_tol_m and ripple <= cfg.ripple_tol
     min_w = float(np.min(w)) if finite else float("-inf")
     passive = finite and min_w >= -cfg.passivity_tol_j
-    return WallResult(t, pen, f, w, sat, bool(stable), bool(passive), osc, float(np.max(pen)) if finite else float("inf"), min_w, float(np.mean(sat)), ripple, eout, float(np.max(eout)) if finite else float("inf"))
+    return WallResult(
+        t,
+        pen,
+        f,
+        w,
+        sat,
+        bool(stable),
+        bool(passive),
+        osc,
+        float(np.max(pen)) if finite else float("inf"),
+        min_w,
+        float(np.mean(sat)),
+        ripple,
+        eout,
+        float(np.max(eout)) if finite else float("inf"),
+    )
 
 
 def simulate_wall_kernel(cfg: WallConfig = WallConfig(), device: HapticInterface | None = None) -> WallResult:
@@ -281,8 +333,20 @@ def simulate_wall_kernel(cfg: WallConfig = WallConfig(), device: HapticInterface
     diagram of :func:`simulate_wall` is tested against (every logged series bitwise) and benchmarked beside."""
     dev = device or HapticInterface()
     prep = _prepare(cfg, dev)
-    pen, f, w, sat, eout = _simulate_wall(prep["x0"], prep["P"], prep["r"], float(cfg.stiffness_n_per_m), prep["n_vec"], prep["dwall"],
-                                          prep["ref"], prep["hand"], 1.0 / cfg.rate_hz, int(cfg.substeps), prep["counts"], prep["lim"])
+    pen, f, w, sat, eout = _simulate_wall(
+        prep["x0"],
+        prep["P"],
+        prep["r"],
+        float(cfg.stiffness_n_per_m),
+        prep["n_vec"],
+        prep["dwall"],
+        prep["ref"],
+        prep["hand"],
+        1.0 / cfg.rate_hz,
+        int(cfg.substeps),
+        prep["counts"],
+        prep["lim"],
+    )
     return _verdicts(cfg, prep, pen, f, w, sat, eout)
 
 
@@ -456,8 +520,15 @@ class VirtualWallRenderer(LeafSystem):
     Inputs = RendererInputs
     Outputs = WallCommand
 
-    def __init__(self, stiffness_n_per_m: float, normal_world: np.ndarray, d_wall_m: float, r_m: float, tau_limit_nm: np.ndarray,
-                 rate_hz: float) -> None:
+    def __init__(
+        self,
+        stiffness_n_per_m: float,
+        normal_world: np.ndarray,
+        d_wall_m: float,
+        r_m: float,
+        tau_limit_nm: np.ndarray,
+        rate_hz: float,
+    ) -> None:
         self.stiffness_n_per_m = check_positive(stiffness_n_per_m, "stiffness_n_per_m", allow_zero=True)
         self.normal_world = check_unit_vector(normal_world, "normal_world")
         self.d_wall_m = float(d_wall_m)
@@ -472,7 +543,9 @@ class VirtualWallRenderer(LeafSystem):
         pass
 
     def step(self, t: float, inputs: RendererInputs) -> WallCommand:
-        tau, f, sat = _render(inputs.q_encoder_rad, self.r_m, self.stiffness_n_per_m, self.normal_world, self.d_wall_m, self.tau_limit_nm)
+        tau, f, sat = _render(
+            inputs.q_encoder_rad, self.r_m, self.stiffness_n_per_m, self.normal_world, self.d_wall_m, self.tau_limit_nm
+        )
         tau.flags.writeable = False  # fresh from this step: the record keeps it without a copy
         return WallCommand(tau, float(f), bool(sat))
 
@@ -488,8 +561,16 @@ class HandDevicePlant(LeafSystem):
     Inputs = HandPlantInputs
     Outputs = HandDeviceState
 
-    def __init__(self, x0_rad: np.ndarray, P: np.ndarray, r_m: float, hand: np.ndarray, substeps: int, counts: np.ndarray,
-                 rate_hz: float) -> None:
+    def __init__(
+        self,
+        x0_rad: np.ndarray,
+        P: np.ndarray,
+        r_m: float,
+        hand: np.ndarray,
+        substeps: int,
+        counts: np.ndarray,
+        rate_hz: float,
+    ) -> None:
         self.x0_rad = np.array(x0_rad, dtype=float).reshape(3)
         self.P = np.array(P, dtype=float)
         self.r_m = float(r_m)
@@ -498,7 +579,9 @@ class HandDevicePlant(LeafSystem):
         self.counts = np.array(counts, dtype=float).reshape(3)
         self.rate_hz = check_rate(rate_hz)
         if self.rate_hz is None or self.substeps < 1:
-            raise ValidationError(f"Expected a periodic plant (rate_hz > 0) with substeps >= 1, got {rate_hz!r}, {substeps!r}")
+            raise ValidationError(
+                f"Expected a periodic plant (rate_hz > 0) with substeps >= 1, got {rate_hz!r}, {substeps!r}"
+            )
         self.h_s = (1.0 / self.rate_hz) / self.substeps
         self._no_offset = np.zeros(3)
         self.reset()
@@ -506,7 +589,9 @@ class HandDevicePlant(LeafSystem):
     def _out(self) -> HandDeviceState:
         enc = _encoder(self._xm, self._no_offset, self.counts)
         enc.flags.writeable = False
-        return HandDeviceState(freeze_array(self._xm), freeze_array(self._xl), enc, float(self._acc[0]), float(self._acc[1]))
+        return HandDeviceState(
+            freeze_array(self._xm), freeze_array(self._xl), enc, float(self._acc[0]), float(self._acc[1])
+        )
 
     def initial_output(self) -> HandDeviceState:
         return self._init
@@ -520,8 +605,20 @@ class HandDevicePlant(LeafSystem):
         self._init = self._out()
 
     def step(self, t: float, inputs: HandPlantInputs) -> HandDeviceState:
-        _hand_plant_period(self._xm, self._xl, self._vm, self._vl, np.asarray(inputs.tau_nm, dtype=float),
-                           np.asarray(inputs.p_hand_ref_world, dtype=float), self.P, self.r_m, self.hand, self.h_s, self.substeps, self._acc)
+        _hand_plant_period(
+            self._xm,
+            self._xl,
+            self._vm,
+            self._vl,
+            np.asarray(inputs.tau_nm, dtype=float),
+            np.asarray(inputs.p_hand_ref_world, dtype=float),
+            self.P,
+            self.r_m,
+            self.hand,
+            self.h_s,
+            self.substeps,
+            self._acc,
+        )
         return self._out()
 
 
@@ -541,7 +638,8 @@ def make_wall_bench(cfg: WallConfig = WallConfig(), device: HapticInterface | No
     prep = _prepare(cfg, dev)
     rate = cfg.rate_hz
     return WallBench(
-        cfg, prep,
+        cfg,
+        prep,
         HandReferenceSource(prep["ref"], rate),
         VirtualWallRenderer(float(cfg.stiffness_n_per_m), prep["n_vec"], prep["dwall"], prep["r"], prep["lim"], rate),
         HandDevicePlant(prep["x0"], prep["P"], prep["r"], prep["hand"], int(cfg.substeps), prep["counts"], rate),
@@ -576,7 +674,9 @@ def build_wall_diagram(bench: WallBench) -> Diagram:
     return b.build()
 
 
-def largest_stable_stiffness(cfg: WallConfig = WallConfig(), stiffnesses_n_per_m=None, device: HapticInterface | None = None) -> tuple[float, list[dict]]:
+def largest_stable_stiffness(
+    cfg: WallConfig = WallConfig(), stiffnesses_n_per_m=None, device: HapticInterface | None = None
+) -> tuple[float, list[dict]]:
     """Scan wall stiffness; return the largest value that is both stable and passive, and the rows.
 
     Default scan: 0.25 .. 64 N/mm in factors of 2.
@@ -588,7 +688,19 @@ def largest_stable_stiffness(cfg: WallConfig = WallConfig(), stiffnesses_n_per_m
     best = 0.0
     for K in ks:
         res = simulate_wall(replace(cfg, stiffness_n_per_m=float(K)), device)
-        rows.append({"stiffness_n_per_mm": float(K) / 1000.0, "stable": res.stable, "passive": res.passive, "hold_oscillation_mm": res.hold_oscillation_m * 1e3, "hold_force_ripple": res.hold_force_ripple, "max_penetration_mm": res.max_penetration_m * 1e3, "min_work_mj": res.min_work_j * 1e3, "max_wall_energy_out_mj": res.max_wall_energy_out_j * 1e3, "saturation_fraction": res.saturation_fraction})
+        rows.append(
+            {
+                "stiffness_n_per_mm": float(K) / 1000.0,
+                "stable": res.stable,
+                "passive": res.passive,
+                "hold_oscillation_mm": res.hold_oscillation_m * 1e3,
+                "hold_force_ripple": res.hold_force_ripple,
+                "max_penetration_mm": res.max_penetration_m * 1e3,
+                "min_work_mj": res.min_work_j * 1e3,
+                "max_wall_energy_out_mj": res.max_wall_energy_out_j * 1e3,
+                "saturation_fraction": res.saturation_fraction,
+            }
+        )
         if res.stable and res.passive:
             best = max(best, float(K))
     return best, rows

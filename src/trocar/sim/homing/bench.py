@@ -40,7 +40,17 @@ from trocar.instruments.tendon import (
 )
 from trocar.system import GeneratorSnapshot, LeafSystem, check_rate
 
-__all__ = ["TendonBenchConfig", "TendonBench", "BenchServo", "TendonBenchSystem", "ServoCommandInputs", "CONTACT_ANGLES_DEG", "REPORT_CONTACT_CURRENT_A", "setup_config", "setup_seeded"]
+__all__ = [
+    "TendonBenchConfig",
+    "TendonBench",
+    "BenchServo",
+    "TendonBenchSystem",
+    "ServoCommandInputs",
+    "CONTACT_ANGLES_DEG",
+    "REPORT_CONTACT_CURRENT_A",
+    "setup_config",
+    "setup_seeded",
+]
 
 CONTACT_ANGLES_DEG = (52.7, 53.3, 53.9)
 """Contact angles of Yi's three wall positions (10/20/30 mm from the edge, Fig. 3.7)."""
@@ -128,8 +138,13 @@ def setup_config(sheath: str, contact_deg: float, rng: np.random.Generator, **ov
     drawn uniformly in +/-15 % ([A]) from ``rng``.
     """
     a_k, a_f = rng.uniform(-0.15, 0.15, size=2)
-    return TendonBenchConfig(sheath=sheath, contact_deg=float(contact_deg), stiffness_asymmetry=float(a_k),
-                       friction_asymmetry=float(a_f), **overrides)
+    return TendonBenchConfig(
+        sheath=sheath,
+        contact_deg=float(contact_deg),
+        stiffness_asymmetry=float(a_k),
+        friction_asymmetry=float(a_f),
+        **overrides,
+    )
 
 
 @dataclass
@@ -169,7 +184,9 @@ class TendonBench:
         b = cls(config=config, q_motor=q, q_distal=q - math.radians(distal_lag_deg))
         b.goal_position_rad = q
         b._q_ref = q
-        b.q_distal, _ = distal_equilibrium(b._ts, b.q_motor, b.q_distal, b.wall_lo, b.wall_hi, config.wall_stiffness_nm_per_rad)
+        b.q_distal, _ = distal_equilibrium(
+            b._ts, b.q_motor, b.q_distal, b.wall_lo, b.wall_hi, config.wall_stiffness_nm_per_rad
+        )
         return b
 
     @property
@@ -192,7 +209,9 @@ class TendonBench:
 
     def _current_for(self, q_m: float, q_m_prev: float, h: float) -> tuple[float, float]:
         c = self.config
-        qd, tau = distal_equilibrium(self._ts, q_m, self.q_distal, self.wall_lo, self.wall_hi, c.wall_stiffness_nm_per_rad)
+        qd, tau = distal_equilibrium(
+            self._ts, q_m, self.q_distal, self.wall_lo, self.wall_hi, c.wall_stiffness_nm_per_rad
+        )
         omega = (q_m - q_m_prev) / h
         s = max(-1.0, min(1.0, omega / 0.02))
         return c.no_load_current_a * s + tau / c.torque_constant_nm_per_a, qd
@@ -255,8 +274,13 @@ class TendonBench:
 
     def with_config(self, **changes) -> TendonBench:
         """A copy of the bench with some configuration fields changed (state kept)."""
-        nb = TendonBench(config=replace(self.config, **changes), q_motor=self.q_motor, q_distal=self.q_distal,
-                         time_s=self.time_s, torque_enabled=self.torque_enabled)
+        nb = TendonBench(
+            config=replace(self.config, **changes),
+            q_motor=self.q_motor,
+            q_distal=self.q_distal,
+            time_s=self.time_s,
+            torque_enabled=self.torque_enabled,
+        )
         return nb
 
 
@@ -365,7 +389,9 @@ class TendonBenchSystem(LeafSystem):
         if self._t0 is None:
             self._t0 = t_s
         pos = dx.to_signed(pos_u32 & 0xFFFFFFFF, 32)
-        return HomingSample(round(t_s - self._t0, 6), dx.rad_from_ticks(pos), dx.amps_from_current_raw(cur_u16 & 0xFFFF))
+        return HomingSample(
+            round(t_s - self._t0, 6), dx.rad_from_ticks(pos), dx.amps_from_current_raw(cur_u16 & 0xFFFF)
+        )
 
 
 def setup_seeded(sheath: str, contact_deg: float, setup_seed: int, **overrides) -> TendonBenchConfig:

@@ -219,8 +219,12 @@ class TrueSurfaceFixture(LeafSystem):
         self.wall_depth_m = check_positive(wall_depth_m, "wall_depth_m", allow_zero=True)
         self.lead_s = check_positive(lead_s, "lead_s", allow_zero=True)
         self.lead_mode = lead_mode
-        self.guidance_depth_m = None if guidance_depth_m is None else check_positive(guidance_depth_m, "guidance_depth_m", allow_zero=True)
-        self.fixed = ForbiddenRegionFixture.below_surface(geometry.surface_center, geometry.normal_out, self.wall_depth_m)
+        self.guidance_depth_m = (
+            None if guidance_depth_m is None else check_positive(guidance_depth_m, "guidance_depth_m", allow_zero=True)
+        )
+        self.fixed = ForbiddenRegionFixture.below_surface(
+            geometry.surface_center, geometry.normal_out, self.wall_depth_m
+        )
         self.rate_hz = check_rate(rate_hz)
 
     @property
@@ -251,7 +255,14 @@ class TrueSurfaceFixture(LeafSystem):
         g = self.guidance_depth_m
         p_cmd = p_master if g is None else p_master - (float((p_master - q) @ n) + g) * n
         out = used.apply(p_cmd)
-        return RegionOutputs(out.p_tip_adjusted_world, bool(out.projected), float(out.excess_depth_m), used.plane.normal, float(used.plane.offset), False)
+        return RegionOutputs(
+            out.p_tip_adjusted_world,
+            bool(out.projected),
+            float(out.excess_depth_m),
+            used.plane.normal,
+            float(used.plane.offset),
+            False,
+        )
 
 
 class GuidedTrackedSurfaceSystem(TrackedSurfaceSystem):
@@ -309,12 +320,16 @@ class ImageGuidedLog:
     p_tip_desired_world: np.ndarray | None = None  # (K, 3) the command after the fixture, m, world
     p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
     p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used, m, world
-    p_wrist_setpoint_world: np.ndarray | None = None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    p_wrist_setpoint_world: np.ndarray | None = (
+        None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    )
     fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none)
     safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update
     safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none)
     hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
-    fixture_mode: np.ndarray | None = None  # (K,) str: "tracking" / "conservative" (tracked surface), "moving" / "fixed" (true surface)
+    fixture_mode: np.ndarray | None = (
+        None  # (K,) str: "tracking" / "conservative" (tracked surface), "moving" / "fixed" (true surface)
+    )
 
 
 #: What the image-guided recorder logs at each EM update: ``{port: (source, type)}`` (None: the controller's wrist).
@@ -339,7 +354,9 @@ _IG_RECORD = {
 
 
 def _variant(controller: str, scene: ImageGuidedConfig) -> str:
-    return {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(controller, controller)
+    return {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(
+        controller, controller
+    )
 
 
 def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
@@ -353,12 +370,19 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
         raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
     check_positive(duration_s, "duration_s")
     geo = BenchGeometry.from_config(cfg)
-    surf = BreathingSurface.for_bench(geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)
+    surf = BreathingSurface.for_bench(
+        geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
+    )
     em_rng, vis_rng, kin_rng = rng.spawn(3)
     wall = cfg.wall_depth_m
     lead = loop_lag_s(cfg) if scene.fixture_lead_s is None else float(scene.fixture_lead_s)
     rate, src = cfg.sensor_rate_hz, scene.sources
-    kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)
+    kw = dict(
+        gain=cfg.controller_gain,
+        max_wrist_step_m=cfg.max_wrist_step_m,
+        straight_tolerance_rad=cfg.straight_tolerance_rad,
+        method=cfg.method,
+    )
     if controller_kwargs:
         kw.update(controller_kwargs)
     p_w0 = initial_wrist(cfg, geo)
@@ -372,16 +396,33 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     b.add("rod", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, surf), em_rng))
     if fused:
         shaft = RigidShaft(cfg.rod_length_m)
-        b.add("fusion", TipFusionSystem(TipFusion(src, kinematic_tip(shaft, p_w0, geo.p_port)), rate_hz=cfg.servo_rate_hz))
+        b.add(
+            "fusion", TipFusionSystem(TipFusion(src, kinematic_tip(shaft, p_w0, geo.p_port)), rate_hz=cfg.servo_rate_hz)
+        )
         if src.vision:
             if scene.vision_model == "rendered":
-                b.add("tool_tracker", RenderedToolTrackerSystem(scene.surface, duration_s + 0.1, scene.surface_seed, vis_rng, rate_hz=src.vision_rate_hz, **scene_kw))
+                b.add(
+                    "tool_tracker",
+                    RenderedToolTrackerSystem(
+                        scene.surface,
+                        duration_s + 0.1,
+                        scene.surface_seed,
+                        vis_rng,
+                        rate_hz=src.vision_rate_hz,
+                        **scene_kw,
+                    ),
+                )
             else:
                 b.add("tool_tracker", VisionModelSystem(src, vis_rng))
     b.add("subject", OperatorSystem(operator, rate_hz=rate))
     if scene.fixture_source == "tracked":
         seq = track_surface_sequence(scene.surface, duration_s + 0.1, scene.surface_seed, **scene_kw)
-        b.add("surface", SurfaceFramesSystem(seq, latency_s=scene.surface_latency_s, half_width_m=scene.patch_half_width_m, rate_hz=rate))
+        b.add(
+            "surface",
+            SurfaceFramesSystem(
+                seq, latency_s=scene.surface_latency_s, half_width_m=scene.patch_half_width_m, rate_hz=rate
+            ),
+        )
         tracked = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
                                         max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
                                         lead_s=lead if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
@@ -390,14 +431,36 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
         else:
             b.add("fixture", GuidedTrackedSurfaceSystem(tracked, scene.guidance_depth_m, rate_hz=rate))
     else:
-        b.add("fixture", TrueSurfaceFixture(surf, geo, wall, lead_s=lead, lead_mode=scene.fixture_lead_mode, guidance_depth_m=scene.guidance_depth_m, rate_hz=rate))
-    b.add("controller", controller_for_variant(_variant(controller, scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw))
+        b.add(
+            "fixture",
+            TrueSurfaceFixture(
+                surf,
+                geo,
+                wall,
+                lead_s=lead,
+                lead_mode=scene.fixture_lead_mode,
+                guidance_depth_m=scene.guidance_depth_m,
+                rate_hz=rate,
+            ),
+        )
+    b.add(
+        "controller", controller_for_variant(_variant(controller, scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw)
+    )
     b.add("request", SetpointRequest(rate_hz=rate))
     b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
     b.add("plant", WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
                                 max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
     if fused:
-        b.add("kinematics", KinematicsSystem(RigidShaft(cfg.rod_length_m), geo.p_port, src.kinematics_noise_m, kin_rng, rate_hz=src.kinematics_rate_hz))
+        b.add(
+            "kinematics",
+            KinematicsSystem(
+                RigidShaft(cfg.rod_length_m),
+                geo.p_port,
+                src.kinematics_noise_m,
+                kin_rng,
+                rate_hz=src.kinematics_rate_hz,
+            ),
+        )
     b.add("record", Recorder({k: tp for k, (_, tp) in _IG_RECORD.items()}, rate_hz=rate))
 
     # the vision blocks: the frame's scene, the predicted tip for the tracker's window, the three tip sources into the filter
@@ -426,7 +489,9 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
     wrist = "rod.p_wrist_true_world" if oracle else "rod.p_wrist_world"
     b.connect(wrist, "controller.p_wrist_world")
-    b.connect("rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world", "controller.wrist_direction_world")
+    b.connect(
+        "rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world", "controller.wrist_direction_world"
+    )
     b.fix_input("controller.p_port_world", geo.p_port)
     if fused:
         b.connect("fusion.p_tip_world", "controller.p_tip_measured_world")
@@ -437,7 +502,9 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     if fused and not src.em:  # vision may localise the tip but not give its tangent
         b.fix_input("controller.tip_direction_world", None)
     else:
-        b.connect("rod.tip_direction_true_world" if oracle else "rod.tip_direction_world", "controller.tip_direction_world")
+        b.connect(
+            "rod.tip_direction_true_world" if oracle else "rod.tip_direction_world", "controller.tip_direction_world"
+        )
     b.connect("rod.t_wrist_s", "controller.t_wrist_sample_s")
     b.connect("controller", "request")
     b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")
@@ -451,9 +518,16 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     return b.build()
 
 
-def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0,
-                           cfg: BenchConfig = BenchConfig(), scene: ImageGuidedConfig = ImageGuidedConfig(),
-                           controller_kwargs: dict | None = None) -> ImageGuidedLog:
+def run_image_guided_trial(
+    controller: str,
+    operator,
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 20.0,
+    cfg: BenchConfig = BenchConfig(),
+    scene: ImageGuidedConfig = ImageGuidedConfig(),
+    controller_kwargs: dict | None = None,
+) -> ImageGuidedLog:
     """One subject with one controller on the image-guided bench; the per-sample log.
 
     The bench is the diagram of :func:`build_image_guided_diagram`, run under
@@ -471,10 +545,14 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
     controller_kwargs : dict, optional
         Extra :class:`~trocar.control.flexion.FlexionTipController` arguments.
     """
-    diagram = build_image_guided_diagram(controller, operator, rng, duration_s=duration_s, cfg=cfg, scene=scene, controller_kwargs=controller_kwargs)
+    diagram = build_image_guided_diagram(
+        controller, operator, rng, duration_s=duration_s, cfg=cfg, scene=scene, controller_kwargs=controller_kwargs
+    )
     SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
     geo = BenchGeometry.from_config(cfg)
-    surf = BreathingSurface.for_bench(geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)
+    surf = BreathingSurface.for_bench(
+        geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
+    )
     wall = cfg.wall_depth_m
     c = diagram.system("record").columns()
     K = len(c["t_s"])
@@ -487,10 +565,17 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
     n_in = -geo.normal_out  # into the tissue
     true_beyond = np.array([surf.depth(t, p) - wall for t, p in zip(c["t_s"], p_true)])
     # the wall in use at the true tip (ForbiddenRegionFixture.depth_beyond of the recorded wall)
-    wall_err = np.array([tb - float(o - (p @ n)) for tb, p, n, o in zip(true_beyond, p_true, c["wall_normal_world"], c["wall_offset_m"])])
+    wall_err = np.array(
+        [
+            tb - float(o - (p @ n))
+            for tb, p, n, o in zip(true_beyond, p_true, c["wall_normal_world"], c["wall_offset_m"])
+        ]
+    )
     tip_err = np.array([float((p_true[k] - p_used[k]) @ n_in) for k in range(K)])
     shaft = RigidShaft(cfg.rod_length_m)
-    flex = [float(np.linalg.norm(p_true[k] - shaft.tip_position(p_wrist[k], geo.p_port))) for k in range(K)]  # eq. (4): a rigid rod's tip
+    flex = [
+        float(np.linalg.norm(p_true[k] - shaft.tip_position(p_wrist[k], geo.p_port))) for k in range(K)
+    ]  # eq. (4): a rigid rod's tip
     conservative = np.asarray(c["conservative"], dtype=bool).reshape(K)
     fixture = diagram.system("fixture")
     tracked = getattr(fixture, "tracked", None)
@@ -505,7 +590,9 @@ def run_image_guided_trial(controller: str, operator, rng: np.random.Generator, 
             counts[f"{name}_accepted"] = fusion.accepted[name]
             counts[f"{name}_rejected"] = fusion.rejected[name]
         tt = diagram.system("tool_tracker") if "tool_tracker" in diagram.names else None
-        counts["vision_frames_dropped"] = 0 if tt is None else (tt.tracker.n_rejected if hasattr(tt, "tracker") else tt.model.n_rejected)
+        counts["vision_frames_dropped"] = (
+            0 if tt is None else (tt.tracker.n_rejected if hasattr(tt, "tracker") else tt.model.n_rejected)
+        )
     seq = diagram.system("surface").seq if "surface" in diagram.names else None
     states = [s.value for s in c["safety_state"]]
     return ImageGuidedLog(

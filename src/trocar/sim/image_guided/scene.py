@@ -104,7 +104,9 @@ class BreathingSurface:
         """``A(t)``: displacement of the bulge's centre along the outward normal, m."""
         t = np.asarray(t_s, dtype=np.float64)
         ph = 2 * np.pi * self.heart_bpm / 60.0 * t
-        a = self.respiration_amp_m * np.sin(2 * np.pi * self.respiration_bpm / 60.0 * t) + self.heart_amp_m * (np.sin(ph) + 0.3 * np.sin(2 * ph + 0.5))
+        a = self.respiration_amp_m * np.sin(2 * np.pi * self.respiration_bpm / 60.0 * t) + self.heart_amp_m * (
+            np.sin(ph) + 0.3 * np.sin(2 * ph + 0.5)
+        )
         return float(a) if np.ndim(a) == 0 else a
 
     def height(self, t_s: float, y_m, z_m):
@@ -196,7 +198,9 @@ class BreathingSiliconeScene(StereoScene):
     Matches :meth:`CameraPose.facing` (``lateral = -X``, ``vertical = -Y``, outward = ``-Z``).
     """
 
-    def __init__(self, camera: StereoCamera, texture, texel_m: float, surface: BreathingSurface, working_distance_m: float):
+    def __init__(
+        self, camera: StereoCamera, texture, texel_m: float, surface: BreathingSurface, working_distance_m: float
+    ):
         super().__init__(camera, texture, texel_m, "breathing_silicone")
         self.surface = surface
         self.z0 = float(working_distance_m)
@@ -301,7 +305,9 @@ def _tracking_roi(camera: StereoCamera, working_distance_m: float, half_span_m: 
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_sequence(kind, duration_s, seed, dropouts, width, working_distance_m, noise_sigma, respiration_amp_m, heart_amp_m, fps):
+def _cached_sequence(
+    kind, duration_s, seed, dropouts, width, working_distance_m, noise_sigma, respiration_amp_m, heart_amp_m, fps
+):
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
     surf = BreathingSurface.for_bench(geo, kind, respiration_amp_m=respiration_amp_m, heart_amp_m=heart_amp_m)
@@ -314,7 +320,9 @@ def _track(surf, duration_s, rng, dropouts, width, working_distance_m, noise_sig
     texel = working_distance_m / cam.f_px / 1.3
     span = 2.6 * working_distance_m * max(cam.width, cam.height) / cam.f_px
     tex_rng, noise_rng = rng.spawn(2)
-    scene = BreathingSiliconeScene(cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surf, working_distance_m)
+    scene = BreathingSiliconeScene(
+        cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surf, working_distance_m
+    )
     roi = _tracking_roi(cam, working_distance_m)
     d_nom = -cam.f_px * cam.baseline_m / working_distance_m
     tracker = SurfaceTracker(roi, knots=(6, 6), disparity_range=(d_nom - 8.0, d_nom + 8.0), levels=2)
@@ -339,13 +347,35 @@ def _track(surf, duration_s, rng, dropouts, width, working_distance_m, noise_sig
             err = d - fr.disparity[y0 : y0 + h, x0 : x0 + w]
             se += float(np.nanmean(err**2))
             cnt += 1
-    return TrackedSurfaceSequence(ts, np.array(cps), conf, lost, roi, cam, pose, 3, math.sqrt(se / cnt) if cnt else math.nan,
-                                  frames_l, frames_r, tuple(dropouts))
+    return TrackedSurfaceSequence(
+        ts,
+        np.array(cps),
+        conf,
+        lost,
+        roi,
+        cam,
+        pose,
+        3,
+        math.sqrt(se / cnt) if cnt else math.nan,
+        frames_l,
+        frames_r,
+        tuple(dropouts),
+    )
 
 
-def track_surface_sequence(kind: str, duration_s: float, seed: int, *, dropouts: tuple = (), width: int = 160,
-                           working_distance_m: float = 0.10, noise_sigma: float = 2.0, respiration_amp_m: float = 2e-3,
-                           heart_amp_m: float = 0.5e-3, fps: float = 30.0) -> TrackedSurfaceSequence:
+def track_surface_sequence(
+    kind: str,
+    duration_s: float,
+    seed: int,
+    *,
+    dropouts: tuple = (),
+    width: int = 160,
+    working_distance_m: float = 0.10,
+    noise_sigma: float = 2.0,
+    respiration_amp_m: float = 2e-3,
+    heart_amp_m: float = 0.5e-3,
+    fps: float = 30.0,
+) -> TrackedSurfaceSequence:
     """Render the bench's silicone at ``fps`` and track it; cached per process on all arguments.
 
     Parameters
@@ -363,8 +393,18 @@ def track_surface_sequence(kind: str, duration_s: float, seed: int, *, dropouts:
         raise ValidationError(f"Expected kind in {SURFACE_KINDS}, got {kind!r}")
     check_positive(duration_s, "duration_s")
     drops = tuple((float(a), float(b)) for a, b in dropouts)
-    return _cached_sequence(kind, float(duration_s), int(seed), drops, int(width), float(working_distance_m), float(noise_sigma),
-                            float(respiration_amp_m), float(heart_amp_m), float(fps))
+    return _cached_sequence(
+        kind,
+        float(duration_s),
+        int(seed),
+        drops,
+        int(width),
+        float(working_distance_m),
+        float(noise_sigma),
+        float(respiration_amp_m),
+        float(heart_amp_m),
+        float(fps),
+    )
 
 
 @dataclass(frozen=True)
@@ -388,7 +428,14 @@ class SurfaceFramesSystem(LeafSystem):
     Inputs = SurfaceFramesInputs
     Outputs = SurfacePatch
 
-    def __init__(self, sequence: TrackedSurfaceSequence, *, latency_s: float, half_width_m: float = 0.005, rate_hz: float | None = 144.0):
+    def __init__(
+        self,
+        sequence: TrackedSurfaceSequence,
+        *,
+        latency_s: float,
+        half_width_m: float = 0.005,
+        rate_hz: float | None = 144.0,
+    ):
         self.seq = sequence
         self.latency_s = check_positive(latency_s, "latency_s", allow_zero=True)
         self.half_width_m = check_positive(half_width_m, "half_width_m")

@@ -107,7 +107,9 @@ class TipSourceConfig:
 
     @property
     def label(self) -> str:
-        return "+".join(n for n, on in (("em", self.em), ("vision", self.vision), ("kinematics", self.kinematics)) if on)
+        return "+".join(
+            n for n, on in (("em", self.em), ("vision", self.vision), ("kinematics", self.kinematics)) if on
+        )
 
 
 class VisionToolModel:
@@ -133,7 +135,9 @@ class VisionToolModel:
 
 def kinematic_tip(shaft: RigidShaft, p_wrist_world, p_port_world) -> np.ndarray:
     """The straight-rod tip of eq. (4) from the robot's wrist and the port."""
-    return shaft.tip_and_jacobian(np.asarray(p_wrist_world, dtype=np.float64), np.asarray(p_port_world, dtype=np.float64))[0]
+    return shaft.tip_and_jacobian(
+        np.asarray(p_wrist_world, dtype=np.float64), np.asarray(p_port_world, dtype=np.float64)
+    )[0]
 
 
 class TipFusion:
@@ -254,7 +258,13 @@ class EndoscopeCapture(LeafSystem):
         return EndoscopeView(-math.inf, False, _NAN3, _NAN3, _NAN3)
 
     def step(self, t: float, inputs: RodView) -> EndoscopeView:
-        return EndoscopeView(float(t), bool(inputs.solved), inputs.p_tip_true_world, inputs.p_tip_end_true_world, inputs.tip_direction_true_world)
+        return EndoscopeView(
+            float(t),
+            bool(inputs.solved),
+            inputs.p_tip_true_world,
+            inputs.p_tip_end_true_world,
+            inputs.tip_direction_true_world,
+        )
 
 
 @dataclass(frozen=True)
@@ -326,7 +336,9 @@ class KinematicsSystem(LeafSystem):
     Inputs = WristPosition
     Outputs = KinematicTipSample
 
-    def __init__(self, shaft: RigidShaft, p_port_world, noise_m: float, rng: np.random.Generator, *, rate_hz: float = 1000.0):
+    def __init__(
+        self, shaft: RigidShaft, p_port_world, noise_m: float, rng: np.random.Generator, *, rate_hz: float = 1000.0
+    ):
         self.shaft = shaft
         self.p_port_world = check_vector(p_port_world, "p_port_world").copy()
         self.noise_m = check_positive(noise_m, "noise_m", allow_zero=True)

@@ -58,7 +58,14 @@ from trocar.sim.render.stereo_scenes import default_stereo_camera
 from trocar.sim.render.tool_sequences import ToolModel, render_tool
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate
 
-__all__ = ["MARKER_SLEEVE", "STEEL_ROD", "RenderedToolTracker", "visible_rod_length", "ToolTrackerBlockInputs", "RenderedToolTrackerSystem"]
+__all__ = [
+    "MARKER_SLEEVE",
+    "STEEL_ROD",
+    "RenderedToolTracker",
+    "visible_rod_length",
+    "ToolTrackerBlockInputs",
+    "RenderedToolTrackerSystem",
+]
 
 _R_ROD = 2.38e-3 / 2.0
 #: The coloured marker sleeve on the rod's distal end (green: the vision-tool study's tool colour; assumption).
@@ -76,7 +83,13 @@ _SIGMA_D_PX = {**{f: 0.7 for f in range(1, 9)}, 1: 0.6, 4: 0.4}
 def _project(camera, p_cam, right: bool) -> np.ndarray:
     ox = camera.baseline_m if right else 0.0
     cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
-    return np.stack([(p_cam[..., 0] - ox) * camera.f_px / p_cam[..., 2] + cx, p_cam[..., 1] * camera.f_px / p_cam[..., 2] + camera.cy_px], -1)
+    return np.stack(
+        [
+            (p_cam[..., 0] - ox) * camera.f_px / p_cam[..., 2] + cx,
+            p_cam[..., 1] * camera.f_px / p_cam[..., 2] + camera.cy_px,
+        ],
+        -1,
+    )
 
 
 def _image_pose(camera, p_cam, axis_cam, right: bool):
@@ -85,8 +98,9 @@ def _image_pose(camera, p_cam, axis_cam, right: bool):
     return uv, math.atan2(float(d[1]), float(d[0]))
 
 
-def visible_rod_length(camera, p_tip_cam, axis_cam, *, max_length_m: float = 0.2, step_m: float = 5e-4,
-                       min_depth_m: float = 0.01) -> float:
+def visible_rod_length(
+    camera, p_tip_cam, axis_cam, *, max_length_m: float = 0.2, step_m: float = 5e-4, min_depth_m: float = 0.01
+) -> float:
     """Length (m) of the rod from its tip that projects inside both images (0 if the tip is outside one).
 
     The rod is ``p_tip + s axis`` (camera frame, ``axis`` from the tip toward the shaft); sampled every
@@ -153,12 +167,29 @@ class RenderedToolTracker:
     last_estimate : StereoToolEstimate or None
     """
 
-    def __init__(self, kind: str, duration_s: float, seed: int, rng: np.random.Generator, *, dropouts: tuple = (),
-                 width: int = 160, working_distance_m: float = 0.10, noise_sigma: float = 2.0,
-                 respiration_amp_m: float = 2e-3, heart_amp_m: float = 0.5e-3, fps: float = 30.0,
-                 resolution_factor: int = 4, sleeve_length_m: float = 0.030, refractive_index: float = 1.0,
-                 max_dv_px: float | None = None, alpha: float = 0.9, sigma_uv_px: float | None = None,
-                 sigma_d_px: float | None = None, reacquire_after: int = 3):
+    def __init__(
+        self,
+        kind: str,
+        duration_s: float,
+        seed: int,
+        rng: np.random.Generator,
+        *,
+        dropouts: tuple = (),
+        width: int = 160,
+        working_distance_m: float = 0.10,
+        noise_sigma: float = 2.0,
+        respiration_amp_m: float = 2e-3,
+        heart_amp_m: float = 0.5e-3,
+        fps: float = 30.0,
+        resolution_factor: int = 4,
+        sleeve_length_m: float = 0.030,
+        refractive_index: float = 1.0,
+        max_dv_px: float | None = None,
+        alpha: float = 0.9,
+        sigma_uv_px: float | None = None,
+        sigma_d_px: float | None = None,
+        reacquire_after: int = 3,
+    ):
         if kind not in SURFACE_KINDS:
             raise ValidationError(f"Expected kind in {SURFACE_KINDS}, got {kind!r}")
         if not isinstance(rng, np.random.Generator):
@@ -170,12 +201,24 @@ class RenderedToolTracker:
         check_in_range(fps, "fps", 1.0, 1000.0)
         self.sleeve_length_m = check_in_range(sleeve_length_m, "sleeve_length_m", 0.0, 0.1, low_open=True)
         self.refractive_index = check_in_range(refractive_index, "refractive_index", 1.0, 2.0)
-        self.seq = track_surface_sequence(kind, duration_s, seed, dropouts=dropouts, width=width, working_distance_m=working_distance_m,
-                                          noise_sigma=noise_sigma, respiration_amp_m=respiration_amp_m, heart_amp_m=heart_amp_m, fps=fps)
+        self.seq = track_surface_sequence(
+            kind,
+            duration_s,
+            seed,
+            dropouts=dropouts,
+            width=width,
+            working_distance_m=working_distance_m,
+            noise_sigma=noise_sigma,
+            respiration_amp_m=respiration_amp_m,
+            heart_amp_m=heart_amp_m,
+            fps=fps,
+        )
         if self.seq.frames_left is None:
             raise ValidationError("Expected a tracked surface sequence that keeps its frames, got one without")
         geo = BenchGeometry.from_config(BenchConfig())
-        self.surface = BreathingSurface.for_bench(geo, kind, respiration_amp_m=respiration_amp_m, heart_amp_m=heart_amp_m)
+        self.surface = BreathingSurface.for_bench(
+            geo, kind, respiration_amp_m=respiration_amp_m, heart_amp_m=heart_amp_m
+        )
         f = int(check_in_range(resolution_factor, "resolution_factor", 1, 8))
         if f != resolution_factor:
             raise ValidationError(f"Expected resolution_factor to be an integer in [1, 8], got {resolution_factor!r}")
@@ -192,8 +235,16 @@ class RenderedToolTracker:
         self.noise_sigma = float(noise_sigma)
         self.fps = float(fps)
         self.sleeve = ToolModel(MARKER_SLEEVE.radius_m, self.sleeve_length_m, MARKER_SLEEVE.colour)
-        self.tracker = StereoColourTracker(self.camera, max_dv_px=max_dv_px, sigma_uv_px=sigma_uv_px, sigma_d_px=sigma_d_px,
-                                           window=window, tip_row=tip_row, alpha=alpha, max_jump_px=4.0 * f)
+        self.tracker = StereoColourTracker(
+            self.camera,
+            max_dv_px=max_dv_px,
+            sigma_uv_px=sigma_uv_px,
+            sigma_d_px=sigma_d_px,
+            window=window,
+            tip_row=tip_row,
+            alpha=alpha,
+            max_jump_px=4.0 * f,
+        )
         self.initialised = False
         self.n_frames = 0
         self.n_rejected = 0
@@ -261,8 +312,14 @@ class RenderedToolTracker:
             mask = np.zeros((H, W), dtype=bool)
             if segs and u1 > u0 and v1 > v0:
                 cx_r = cam.cx_right_px
-                camc = replace(cam, cx_px=cam.cx_px - u0, cy_px=cam.cy_px - v0, width=u1 - u0, height=v1 - v0,
-                               cx_right_px=None if cx_r is None else cx_r - u0)
+                camc = replace(
+                    cam,
+                    cx_px=cam.cx_px - u0,
+                    cy_px=cam.cy_px - v0,
+                    width=u1 - u0,
+                    height=v1 - v0,
+                    cx_right_px=None if cx_r is None else cx_r - u0,
+                )
                 sub = img[v0:v1, u0:u1].astype(np.float64)
                 cov_all = np.zeros(sub.shape[:2])
                 cov_sl = np.zeros(sub.shape[:2])
@@ -432,7 +489,16 @@ class RenderedToolTrackerSystem(LeafSystem):
     Inputs = ToolTrackerBlockInputs
     Outputs = VisionTipSample
 
-    def __init__(self, kind: str, duration_s: float, seed: int, rng: np.random.Generator, *, rate_hz: float | None = None, **kwargs):
+    def __init__(
+        self,
+        kind: str,
+        duration_s: float,
+        seed: int,
+        rng: np.random.Generator,
+        *,
+        rate_hz: float | None = None,
+        **kwargs,
+    ):
         self._args = (kind, duration_s, seed)
         self._kwargs = dict(kwargs)
         self.rng = rng
@@ -454,14 +520,24 @@ class RenderedToolTrackerSystem(LeafSystem):
         if v.visible and v.t_capture_s > self._last.t_capture_s:
             check_finite(v, "p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world")
             check_finite(inputs, "p_tip_predicted_world")
-            z = self.tracker.measure(v.t_capture_s, v.p_tip_end_true_world, v.tip_direction_true_world, inputs.p_tip_predicted_world)
+            z = self.tracker.measure(
+                v.t_capture_s, v.p_tip_end_true_world, v.tip_direction_true_world, inputs.p_tip_predicted_world
+            )
             self._last = VisionTipSample(v.t_capture_s, z, None if z is None else self.tracker.R_world)
         return self._last
 
 
 # ---------------------------------------------------------------------------------------------- demo
-def bench_tip_path(t_s, geo: BenchGeometry | None = None, surface: BreathingSurface | None = None, *, radius_m: float = 0.016,
-                   speed_m_s: float = 0.02, depth_amp_m: float = 0.004, depth_mean_m: float = 0.003):
+def bench_tip_path(
+    t_s,
+    geo: BenchGeometry | None = None,
+    surface: BreathingSurface | None = None,
+    *,
+    radius_m: float = 0.016,
+    speed_m_s: float = 0.02,
+    depth_amp_m: float = 0.004,
+    depth_mean_m: float = 0.003,
+):
     """A tip path like the bench subjects': a Lissajous inside the 40 mm circle at about ``speed_m_s``, its depth
     beneath the (moving) surface oscillating around ``depth_mean_m``; the rod straight through the port.
 
@@ -474,7 +550,12 @@ def bench_tip_path(t_s, geo: BenchGeometry | None = None, surface: BreathingSurf
     z = radius_m * np.sin(1.37 * w * t + 0.6)
     depth = depth_mean_m + depth_amp_m * np.sin(0.9 * w * t + 1.1)
     h = np.zeros_like(t) if surface is None else np.array([surface.height(tt, yy, zz) for tt, yy, zz in zip(t, y, z)])
-    P = geo.surface_center + y[:, None] * geo.e_lateral + z[:, None] * geo.e_vertical + (h - depth)[:, None] * geo.normal_out
+    P = (
+        geo.surface_center
+        + y[:, None] * geo.e_lateral
+        + z[:, None] * geo.e_vertical
+        + (h - depth)[:, None] * geo.normal_out
+    )
     T = P - geo.p_port
     T /= np.linalg.norm(T, axis=1, keepdims=True)
     return P, T
@@ -492,7 +573,9 @@ def run_path(tracker: RenderedToolTracker, t_s, P, T, *, use_prediction: bool = 
     return out
 
 
-def visibility_over_circle(tracker: RenderedToolTracker, radius_m: float = 0.020, depths_m=(0.0, 0.004, 0.008), n: int = 21):
+def visibility_over_circle(
+    tracker: RenderedToolTracker, radius_m: float = 0.020, depths_m=(0.0, 0.004, 0.008), n: int = 21
+):
     """Visible rod length (m) for straight-rod tips over the circle (through the port): ``(min, mean, max, share_out)``
     where ``share_out`` is the share of grid tips outside either image."""
     geo = BenchGeometry.from_config(BenchConfig())
@@ -513,26 +596,40 @@ def visibility_over_circle(tracker: RenderedToolTracker, radius_m: float = 0.020
 def _main(argv=None):  # pragma: no cover - prints the docs' table
     import argparse
 
-    ap = argparse.ArgumentParser(description="Accuracy and rejections of the rendered tool tracker (per-frame cost: "
-                                             "benchmarks/bench_image_guided_vision.py)")
+    ap = argparse.ArgumentParser(
+        description="Accuracy and rejections of the rendered tool tracker (per-frame cost: "
+        "benchmarks/bench_image_guided_vision.py)"
+    )
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--refractive-index", type=float, default=1.0)
-    ap.add_argument("--factor", type=int, default=4, help="resolution factor of the tool images over the 160 x 120 frames")
+    ap.add_argument(
+        "--factor", type=int, default=4, help="resolution factor of the tool images over the 160 x 120 frames"
+    )
     ap.add_argument("--no-prediction", action="store_true", help="predict from the tracker's last estimate only")
     args = ap.parse_args(argv)
     geo = BenchGeometry.from_config(BenchConfig())
-    print(f"resolution factor {args.factor}, refractive index {args.refractive_index:g}, "
-          f"prediction {'last estimate' if args.no_prediction else 'previous true tip'}, {args.duration:g} s per run")
-    print("| surface | seed | frames | rejected % | 3-D rms mm | along-normal rms mm (mean) | lateral rms mm | reasons |")
+    print(
+        f"resolution factor {args.factor}, refractive index {args.refractive_index:g}, "
+        f"prediction {'last estimate' if args.no_prediction else 'previous true tip'}, {args.duration:g} s per run"
+    )
+    print(
+        "| surface | seed | frames | rejected % | 3-D rms mm | along-normal rms mm (mean) | lateral rms mm | reasons |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     pix = []
     tr = None
     for kind in SURFACE_KINDS:
         allE, nrej, nfr = [], 0, 0
         for seed in range(args.seeds):
-            tr = RenderedToolTracker(kind, args.duration + 0.1, seed, np.random.default_rng(100 + seed),
-                                     refractive_index=args.refractive_index, resolution_factor=args.factor)
+            tr = RenderedToolTracker(
+                kind,
+                args.duration + 0.1,
+                seed,
+                np.random.default_rng(100 + seed),
+                refractive_index=args.refractive_index,
+                resolution_factor=args.factor,
+            )
             ts = tr.seq.t_s[tr.seq.t_s <= args.duration]
             P, T = bench_tip_path(ts + 0.37 * seed, geo, tr.surface)
             Z = run_path(tr, ts, P, T, use_prediction=not args.no_prediction)
@@ -543,26 +640,34 @@ def _main(argv=None):  # pragma: no cover - prints the docs' table
             nfr += tr.n_frames
             en = E @ geo.normal_out
             lat = np.sqrt(np.maximum(np.sum(E**2, axis=1) - en**2, 0.0))
-            print(f"| {kind} | {seed} | {len(ts)} | {100 * tr.rejected_share:.1f} | {1e3 * math.sqrt(np.mean(np.sum(E**2, 1))):.3f} | "
-                  f"{1e3 * math.sqrt(np.mean(en**2)):.3f} ({1e3 * np.mean(en):+.3f}) | {1e3 * math.sqrt(np.mean(lat**2)):.3f} | "
-                  f"{dict(tr.reasons)} |")
+            print(
+                f"| {kind} | {seed} | {len(ts)} | {100 * tr.rejected_share:.1f} | {1e3 * math.sqrt(np.mean(np.sum(E**2, 1))):.3f} | "
+                f"{1e3 * math.sqrt(np.mean(en**2)):.3f} ({1e3 * np.mean(en):+.3f}) | {1e3 * math.sqrt(np.mean(lat**2)):.3f} | "
+                f"{dict(tr.reasons)} |"
+            )
         E = np.concatenate(allE)
         en = E @ geo.normal_out
         lat = np.sqrt(np.maximum(np.sum(E**2, axis=1) - en**2, 0.0))
-        print(f"| **{kind}, all** | | {nfr} | {100 * nrej / nfr:.1f} | {1e3 * math.sqrt(np.mean(np.sum(E**2, 1))):.3f} | "
-              f"{1e3 * math.sqrt(np.mean(en**2)):.3f} ({1e3 * np.mean(en):+.3f}) | {1e3 * math.sqrt(np.mean(lat**2)):.3f} | |")
+        print(
+            f"| **{kind}, all** | | {nfr} | {100 * nrej / nfr:.1f} | {1e3 * math.sqrt(np.mean(np.sum(E**2, 1))):.3f} | "
+            f"{1e3 * math.sqrt(np.mean(en**2)):.3f} ({1e3 * np.mean(en):+.3f}) | {1e3 * math.sqrt(np.mean(lat**2)):.3f} | |"
+        )
         pix.append(E @ tr.pose.R_world_cam)
     Ec = np.concatenate(pix)
     z = 0.1
     f = tr.camera.f_px
     sd = np.sqrt(np.mean(Ec**2, axis=0))
-    print(f"per camera axis rms mm (x, y, z): {', '.join(f'{1e3 * v:.3f}' for v in sd)}; as pixels at 100 mm: "
-          f"sigma_uv ~ {sd[:2].mean() * f / z:.2f} px, sigma_d ~ {sd[2] * f * tr.camera.baseline_m / z**2:.2f} px "
-          f"(covariance in use: sigma_uv {tr.tracker.sigma_uv_px:g}, sigma_d {tr.tracker.sigma_d_px:g})")
+    print(
+        f"per camera axis rms mm (x, y, z): {', '.join(f'{1e3 * v:.3f}' for v in sd)}; as pixels at 100 mm: "
+        f"sigma_uv ~ {sd[:2].mean() * f / z:.2f} px, sigma_d ~ {sd[2] * f * tr.camera.baseline_m / z**2:.2f} px "
+        f"(covariance in use: sigma_uv {tr.tracker.sigma_uv_px:g}, sigma_d {tr.tracker.sigma_d_px:g})"
+    )
     mn, mean, mx, out = visibility_over_circle(tr)
-    print(f"visible rod over the 40 mm circle (depth 0-8 mm, straight rod through the port): min {1e3 * mn:.1f} mm, "
-          f"mean {1e3 * mean:.1f} mm, max {1e3 * mx:.1f} mm; tips outside an image: {100 * out:.1f} %; "
-          f"sleeve {1e3 * tr.sleeve_length_m:.0f} mm")
+    print(
+        f"visible rod over the 40 mm circle (depth 0-8 mm, straight rod through the port): min {1e3 * mn:.1f} mm, "
+        f"mean {1e3 * mean:.1f} mm, max {1e3 * mx:.1f} mm; tips outside an image: {100 * out:.1f} %; "
+        f"sleeve {1e3 * tr.sleeve_length_m:.0f} mm"
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -51,11 +51,19 @@ def default_stereo_camera(width: int = 320, height: int = 240) -> StereoCamera:
     geometry scaled to keep disparities inside OpenCV's default search).
     """
     f = 1.25 * width
-    return StereoCamera(f_px=f, cx_px=(width - 1) / 2.0, cy_px=(height - 1) / 2.0, baseline_m=0.012,
-                        width=int(width), height=int(height))
+    return StereoCamera(
+        f_px=f,
+        cx_px=(width - 1) / 2.0,
+        cy_px=(height - 1) / 2.0,
+        baseline_m=0.012,
+        width=int(width),
+        height=int(height),
+    )
 
 
-def random_texture(rng: np.random.Generator, shape=(512, 512), sigma_texels: float = 1.2, octaves: int = 4) -> np.ndarray:
+def random_texture(
+    rng: np.random.Generator, shape=(512, 512), sigma_texels: float = 1.2, octaves: int = 4
+) -> np.ndarray:
     """Band-limited random texture in [0, 1]: Gaussian-filtered white noise summed over octaves."""
     if not isinstance(rng, np.random.Generator):
         raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
@@ -135,13 +143,22 @@ class StereoScene(ABC):
         n0, n1 = self.texture.shape
         rows = Y / self.texel_m + (n0 - 1) / 2.0
         cols = X / self.texel_m + (n1 - 1) / 2.0
-        val = ndimage.map_coordinates(self._coeffs, [rows.ravel(), cols.ravel()], order=3, mode="mirror",
-                                      prefilter=False).reshape(X.shape)
+        val = ndimage.map_coordinates(
+            self._coeffs, [rows.ravel(), cols.ravel()], order=3, mode="mirror", prefilter=False
+        ).reshape(X.shape)
         return np.where(hit, 30.0 + 190.0 * val, 0.0)
 
-    def render(self, t_s: float = 0.0, rng: np.random.Generator | None = None, *, noise_sigma: float = 0.0,
-               left_gain: float = 1.0, right_gain: float = 1.0, right_offset: float = 0.0,
-               quantize: bool = False) -> StereoFrame:
+    def render(
+        self,
+        t_s: float = 0.0,
+        rng: np.random.Generator | None = None,
+        *,
+        noise_sigma: float = 0.0,
+        left_gain: float = 1.0,
+        right_gain: float = 1.0,
+        right_offset: float = 0.0,
+        quantize: bool = False,
+    ) -> StereoFrame:
         """Render the pair at time ``t_s``.
 
         Parameters
@@ -218,8 +235,19 @@ class _CapScene(StereoScene):
 class _DeformingScene(StereoScene):
     """Height field ``Z = Z0 + sx X + sy Y - A(t) exp(-(X^2 + Y^2) / (2 s^2))``."""
 
-    def __init__(self, camera, texture, texel_m, z0_m, slope, bump_sigma_m, respiration_bpm, respiration_amp_m,
-                 heart_bpm, heart_amp_m):
+    def __init__(
+        self,
+        camera,
+        texture,
+        texel_m,
+        z0_m,
+        slope,
+        bump_sigma_m,
+        respiration_bpm,
+        respiration_amp_m,
+        heart_bpm,
+        heart_amp_m,
+    ):
         super().__init__(camera, texture, texel_m, "deforming")
         self.z0 = float(z0_m)
         self.slope = tuple(float(s) for s in slope)
@@ -264,8 +292,13 @@ def _check_rng(rng):
         raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
 
 
-def slanted_plane_scene(rng: np.random.Generator, camera: StereoCamera | None = None, *, depth_m: float = 0.12,
-                        tilt_deg: tuple[float, float] = (25.0, 10.0)) -> StereoScene:
+def slanted_plane_scene(
+    rng: np.random.Generator,
+    camera: StereoCamera | None = None,
+    *,
+    depth_m: float = 0.12,
+    tilt_deg: tuple[float, float] = (25.0, 10.0),
+) -> StereoScene:
     """A plane through ``(0, 0, depth_m)`` tilted about y and x by ``tilt_deg``, random texture."""
     _check_rng(rng)
     cam = camera or default_stereo_camera()
@@ -277,7 +310,9 @@ def slanted_plane_scene(rng: np.random.Generator, camera: StereoCamera | None = 
     return _PlaneScene(cam, random_texture(rng, (n, n)), texel, (0.0, 0.0, depth_m), normal)
 
 
-def spherical_cap_scene(camera: StereoCamera | None = None, *, radius_m: float = 0.075, far_depth_m: float = 0.12) -> StereoScene:
+def spherical_cap_scene(
+    camera: StereoCamera | None = None, *, radius_m: float = 0.075, far_depth_m: float = 0.12
+) -> StereoScene:
     """The eye phantom: concave cap of a sphere (radius 75 mm: the 15 cm phantom, deepest point at 0.12 m), retina texture."""
     cam = camera or default_stereo_camera()
     center = (0.0, 0.0, far_depth_m - radius_m)
@@ -286,9 +321,17 @@ def spherical_cap_scene(camera: StereoCamera | None = None, *, radius_m: float =
     return _CapScene(cam, retina_texture(size), span / size, center, radius_m)
 
 
-def deforming_surface_scene(rng: np.random.Generator, camera: StereoCamera | None = None, *, depth_m: float = 0.12,
-                            respiration_bpm: float = 75.0, respiration_amp_m: float = 2e-3, heart_bpm: float = 120.0,
-                            heart_amp_m: float = 0.5e-3, bump_sigma_m: float = 0.03) -> StereoScene:
+def deforming_surface_scene(
+    rng: np.random.Generator,
+    camera: StereoCamera | None = None,
+    *,
+    depth_m: float = 0.12,
+    respiration_bpm: float = 75.0,
+    respiration_amp_m: float = 2e-3,
+    heart_bpm: float = 120.0,
+    heart_amp_m: float = 0.5e-3,
+    bump_sigma_m: float = 0.03,
+) -> StereoScene:
     """Chest-like surface: a slightly tilted plane whose central bulge breathes and beats.
 
     Respiration 75 breaths/min (the rat of sec. V-A) with 2 mm amplitude; heartbeat 120
@@ -300,5 +343,15 @@ def deforming_surface_scene(rng: np.random.Generator, camera: StereoCamera | Non
     texel = depth_m / cam.f_px / 1.3
     span = 2.6 * depth_m * max(cam.width, cam.height) / cam.f_px
     n = int(span / texel) + 16
-    return _DeformingScene(cam, random_texture(rng, (n, n)), texel, depth_m, (0.15, -0.1), bump_sigma_m,
-                           respiration_bpm, respiration_amp_m, heart_bpm, heart_amp_m)
+    return _DeformingScene(
+        cam,
+        random_texture(rng, (n, n)),
+        texel,
+        depth_m,
+        (0.15, -0.1),
+        bump_sigma_m,
+        respiration_bpm,
+        respiration_amp_m,
+        heart_bpm,
+        heart_amp_m,
+    )

@@ -99,13 +99,30 @@ class ToolModel:
 #: The eye-surgery tool: a 2 mm mono-coloured (green) cylinder.
 RETINA_TOOL = ToolModel(radius_m=1.0e-3, length_m=0.05, colour=(40.0, 190.0, 90.0))
 #: A 5 mm metallic laparoscopic tool with jaws and a dark wrist ring.
-DAVINCI_TOOL = ToolModel(radius_m=2.5e-3, length_m=0.05, colour=(150.0, 150.0, 150.0), specular=120.0,
-                         specular_width=0.12, specular_offset=0.35, jaw_length_m=5e-3, jaw_gap=0.35,
-                         ring=(6.5e-3, 9.0e-3, 0.25))
+DAVINCI_TOOL = ToolModel(
+    radius_m=2.5e-3,
+    length_m=0.05,
+    colour=(150.0, 150.0, 150.0),
+    specular=120.0,
+    specular_width=0.12,
+    specular_offset=0.35,
+    jaw_length_m=5e-3,
+    jaw_gap=0.35,
+    ring=(6.5e-3, 9.0e-3, 0.25),
+)
 
 
-def render_tool(camera: StereoCamera, background: np.ndarray, p_tip_m, axis, roll_rad: float, model: ToolModel,
-                *, right: bool = False, specular_spread: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def render_tool(
+    camera: StereoCamera,
+    background: np.ndarray,
+    p_tip_m,
+    axis,
+    roll_rad: float,
+    model: ToolModel,
+    *,
+    right: bool = False,
+    specular_spread: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Render the tool over ``background`` (float, (H, W) or (H, W, 3)) in one camera.
 
     Parameters
@@ -132,7 +149,7 @@ def render_tool(camera: StereoCamera, background: np.ndarray, p_tip_m, axis, rol
     a = np.asarray(axis, dtype=np.float64)
     f = camera.f_px
     ox = camera.baseline_m if right else 0.0
-    cx = (camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px)
+    cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
     cy = camera.cy_px
     # bounding box of the projected segment
     Q = P + model.length_m * a
@@ -189,14 +206,22 @@ def render_tool(camera: StereoCamera, background: np.ndarray, p_tip_m, axis, rol
     spec = 0.0
     if model.specular > 0:
         sw = model.specular_width * specular_spread
-        spec = model.specular * min(1.0 + 0.5 * (specular_spread - 1.0), 2.2) * np.exp(-(((w - model.specular_offset) / sw) ** 2))
+        spec = (
+            model.specular
+            * min(1.0 + 0.5 * (specular_spread - 1.0), 2.2)
+            * np.exp(-(((w - model.specular_offset) / sw) ** 2))
+        )
         # the ring is plastic: no highlight there
         if r1 > r0:
             spec = spec * (1.0 - ring)
     col = np.asarray(model.colour, dtype=np.float64)
     sub = out[v0:v1, u0:u1]
     if bg.ndim == 3:
-        tool = (albedo * shade)[..., None] * col[None, None, :] + np.asarray(spec)[..., None] if np.ndim(spec) else (albedo * shade)[..., None] * col
+        tool = (
+            (albedo * shade)[..., None] * col[None, None, :] + np.asarray(spec)[..., None]
+            if np.ndim(spec)
+            else (albedo * shade)[..., None] * col
+        )
         out[v0:v1, u0:u1] = sub * (1.0 - cov[..., None]) + tool * cov[..., None]
     else:
         tool = albedo * shade * col.mean() + spec
@@ -262,8 +287,16 @@ class ToolSequence:
         imgs = []
         rng = np.random.default_rng(self._noise_seeds[k])
         for right, bg in ((False, self.background_left), (True, self.background_right)):
-            img, _ = render_tool(self.camera, bg, self.p_tip_m[k], self.axis[k], self.roll_rad[k], self.model, right=right,
-                                 specular_spread=spread)
+            img, _ = render_tool(
+                self.camera,
+                bg,
+                self.p_tip_m[k],
+                self.axis[k],
+                self.roll_rad[k],
+                self.model,
+                right=right,
+                specular_spread=spread,
+            )
             occ = self._occluder[k]
             if occ is not None:
                 img = _draw_occluder(self.camera, img, bg, occ, right)
@@ -279,8 +312,15 @@ class ToolSequence:
         """Exact tool masks (coverage > ``threshold``) of frame ``k``: the first-frame selection."""
         masks = []
         for right, bg in ((False, self.background_left), (True, self.background_right)):
-            _, cov = render_tool(self.camera, bg[..., 0] if bg.ndim == 3 else bg, self.p_tip_m[k], self.axis[k],
-                                 self.roll_rad[k], self.model, right=right)
+            _, cov = render_tool(
+                self.camera,
+                bg[..., 0] if bg.ndim == 3 else bg,
+                self.p_tip_m[k],
+                self.axis[k],
+                self.roll_rad[k],
+                self.model,
+                right=right,
+            )
             masks.append(cov > threshold)
         return masks[0], masks[1]
 
@@ -332,7 +372,9 @@ def _phase(t, fast_factor, fast_window):
 def _project(camera, X, right):
     ox = camera.baseline_m if right else 0.0
     cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
-    return np.stack([(X[..., 0] - ox) * camera.f_px / X[..., 2] + cx, X[..., 1] * camera.f_px / X[..., 2] + camera.cy_px], -1)
+    return np.stack(
+        [(X[..., 0] - ox) * camera.f_px / X[..., 2] + cx, X[..., 1] * camera.f_px / X[..., 2] + camera.cy_px], -1
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -342,19 +384,45 @@ def _background(kind: str, width: int, height: int, seed: int):
         fr = spherical_cap_scene(cam).render(0.0)
         l, r = fr.left, fr.right
         tint = np.array([1.0, 0.55, 0.28])  # fundus colours (assumption)
-        return cam, np.clip(l[..., None] * tint * 1.35 + np.array([10.0, 4.0, 2.0]), 0, 255), \
-            np.clip(r[..., None] * tint * 1.35 + np.array([10.0, 4.0, 2.0]), 0, 255)
+        return (
+            cam,
+            np.clip(l[..., None] * tint * 1.35 + np.array([10.0, 4.0, 2.0]), 0, 255),
+            np.clip(r[..., None] * tint * 1.35 + np.array([10.0, 4.0, 2.0]), 0, 255),
+        )
     fr = deforming_surface_scene(np.random.default_rng(seed), cam).render(0.0)
     return cam, fr.left * 0.85 + 10.0, fr.right * 0.85 + 10.0
 
 
-def _build(name, kind, rng, model, colour, *, duration_s, fps, kinematics_rate_hz, offset_m, kinematics_noise_m,
-           angle_noise_rad, fast_factor, fast_window_s, occlusions_s, specular_s, depth_m, amplitude_m, phi0, noise_sigma,
-           width=640, height=480):
+def _build(
+    name,
+    kind,
+    rng,
+    model,
+    colour,
+    *,
+    duration_s,
+    fps,
+    kinematics_rate_hz,
+    offset_m,
+    kinematics_noise_m,
+    angle_noise_rad,
+    fast_factor,
+    fast_window_s,
+    occlusions_s,
+    specular_s,
+    depth_m,
+    amplitude_m,
+    phi0,
+    noise_sigma,
+    width=640,
+    height=480,
+):
     if not isinstance(rng, np.random.Generator):
         raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
     if duration_s <= 0 or fps <= 0 or kinematics_rate_hz <= 0:
-        raise ValidationError(f"Expected positive duration_s, fps and kinematics_rate_hz, got {duration_s}, {fps}, {kinematics_rate_hz}")
+        raise ValidationError(
+            f"Expected positive duration_s, fps and kinematics_rate_hz, got {duration_s}, {fps}, {kinematics_rate_hz}"
+        )
     if not 1.0 <= fast_factor <= 5.0:
         raise ValidationError(f"Expected fast_factor in [1, 5], got {fast_factor}")
     # The background is a fixed phantom (like the paper's printed retina): the same texture for
@@ -369,8 +437,14 @@ def _build(name, kind, rng, model, colour, *, duration_s, fps, kinematics_rate_h
 
     def path(tt):
         tau, _ = _phase(tt, fast_factor, fast_window_s)
-        p = np.stack([ax * np.sin(2 * np.pi * 0.11 * tau + ph[0]), ay * np.sin(2 * np.pi * 0.17 * tau + ph[1]),
-                      depth_m + az * np.sin(2 * np.pi * 0.07 * tau + ph[2])], -1)
+        p = np.stack(
+            [
+                ax * np.sin(2 * np.pi * 0.11 * tau + ph[0]),
+                ay * np.sin(2 * np.pi * 0.17 * tau + ph[1]),
+                depth_m + az * np.sin(2 * np.pi * 0.07 * tau + ph[2]),
+            ],
+            -1,
+        )
         phi = phi0 + np.radians(12.0) * np.sin(2 * np.pi * 0.05 * tau + ph[1])
         elev = np.radians(30.0) + np.radians(10.0) * np.sin(2 * np.pi * 0.06 * tau + ph[2])
         roll = np.radians(45.0) + np.radians(45.0) * np.sin(2 * np.pi * 0.08 * tau + ph[0])
@@ -386,7 +460,7 @@ def _build(name, kind, rng, model, colour, *, duration_s, fps, kinematics_rate_h
     dr = _project(cam, shaft, True) - uvr
     occluded = np.zeros(n, bool)
     occ = [None] * n
-    for (o0, o1) in occlusions_s:
+    for o0, o1 in occlusions_s:
         idx = np.nonzero((t >= o0) & (t < o1))[0]
         for i in idx:
             frac = (t[i] - o0) / max(o1 - o0, 1e-9)
@@ -398,47 +472,129 @@ def _build(name, kind, rng, model, colour, *, duration_s, fps, kinematics_rate_h
             occluded[i] = abs(frac - 0.5) * 12e-3 < (2.2e-3 if kind == "retina" else 4e-3) + model.radius_m
     spec = np.zeros(n, bool)
     if model.specular > 0:
-        for (s0, s1) in specular_s:
+        for s0, s1 in specular_s:
             spec |= (t >= s0) & (t < s1)
     pk, phik, elk, rok, _ = path(t_kin)
     p_kin = pk + np.asarray(offset_m) + rng.normal(0.0, kinematics_noise_m, pk.shape)
     ang_kin = np.stack([phik, elk, rok], -1) + rng.normal(0.0, angle_noise_rad, (m, 3))
     return ToolSequence(
-        name=name, camera=cam, model=model, colour=colour, t_s=t, p_tip_m=p, axis=axis, phi_rad=phi, elevation_rad=elev,
-        roll_rad=roll, uv_left=uvl, uv_right=uvr, angle_left=np.arctan2(dl[:, 1], dl[:, 0]),
-        angle_right=np.arctan2(dr[:, 1], dr[:, 0]), occluded=occluded, specular_dropout=spec, fast=k_speed > 1.5, speed_factor=k_speed,
-        t_kin_s=t_kin, p_kin_m=p_kin, angles_kin_rad=ang_kin, offset_m=np.asarray(offset_m, dtype=np.float64),
-        noise_sigma=noise_sigma, background_left=bgl, background_right=bgr, _occluder=occ,
-        _noise_seeds=rng.integers(0, 2**63, n))
+        name=name,
+        camera=cam,
+        model=model,
+        colour=colour,
+        t_s=t,
+        p_tip_m=p,
+        axis=axis,
+        phi_rad=phi,
+        elevation_rad=elev,
+        roll_rad=roll,
+        uv_left=uvl,
+        uv_right=uvr,
+        angle_left=np.arctan2(dl[:, 1], dl[:, 0]),
+        angle_right=np.arctan2(dr[:, 1], dr[:, 0]),
+        occluded=occluded,
+        specular_dropout=spec,
+        fast=k_speed > 1.5,
+        speed_factor=k_speed,
+        t_kin_s=t_kin,
+        p_kin_m=p_kin,
+        angles_kin_rad=ang_kin,
+        offset_m=np.asarray(offset_m, dtype=np.float64),
+        noise_sigma=noise_sigma,
+        background_left=bgl,
+        background_right=bgr,
+        _occluder=occ,
+        _noise_seeds=rng.integers(0, 2**63, n),
+    )
 
 
-def retina_tool_sequence(rng: np.random.Generator, *, duration_s: float = 10.0, fps: float = 30.0,
-                         kinematics_rate_hz: float = 100.0, offset_m=(0.0, 5e-3, 0.0), kinematics_noise_m: float = 2e-4,
-                         fast_factor: float = 2.5, fast_window_s=(4.0, 6.0), occlusions_s=((7.0, 7.6),),
-                         noise_sigma: float = 2.0) -> ToolSequence:
+def retina_tool_sequence(
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 10.0,
+    fps: float = 30.0,
+    kinematics_rate_hz: float = 100.0,
+    offset_m=(0.0, 5e-3, 0.0),
+    kinematics_noise_m: float = 2e-4,
+    fast_factor: float = 2.5,
+    fast_window_s=(4.0, 6.0),
+    occlusions_s=((7.0, 7.6),),
+    noise_sigma: float = 2.0,
+) -> ToolSequence:
     """Green cylinder over the retina phantom (RGB); tip 85-95 mm from the cameras."""
-    return _build("retina", "retina", rng, RETINA_TOOL, True, duration_s=duration_s, fps=fps,
-                  kinematics_rate_hz=kinematics_rate_hz, offset_m=offset_m, kinematics_noise_m=kinematics_noise_m,
-                  angle_noise_rad=np.radians(1.0), fast_factor=fast_factor, fast_window_s=fast_window_s,
-                  occlusions_s=occlusions_s, specular_s=(), depth_m=0.09, amplitude_m=(8e-3, 6e-3, 3e-3),
-                  phi0=np.radians(-100.0), noise_sigma=noise_sigma)
+    return _build(
+        "retina",
+        "retina",
+        rng,
+        RETINA_TOOL,
+        True,
+        duration_s=duration_s,
+        fps=fps,
+        kinematics_rate_hz=kinematics_rate_hz,
+        offset_m=offset_m,
+        kinematics_noise_m=kinematics_noise_m,
+        angle_noise_rad=np.radians(1.0),
+        fast_factor=fast_factor,
+        fast_window_s=fast_window_s,
+        occlusions_s=occlusions_s,
+        specular_s=(),
+        depth_m=0.09,
+        amplitude_m=(8e-3, 6e-3, 3e-3),
+        phi0=np.radians(-100.0),
+        noise_sigma=noise_sigma,
+    )
 
 
-def tissue_tool_sequence(rng: np.random.Generator, *, duration_s: float = 10.0, fps: float = 30.0,
-                         kinematics_rate_hz: float = 100.0, offset_m=(0.0, 5e-3, 0.0), kinematics_noise_m: float = 2e-4,
-                         fast_factor: float = 2.5, fast_window_s=(4.0, 6.0), occlusions_s=((7.0, 7.6),),
-                         specular_s=((2.0, 2.5), (8.5, 9.0)), noise_sigma: float = 2.0) -> ToolSequence:
+def tissue_tool_sequence(
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 10.0,
+    fps: float = 30.0,
+    kinematics_rate_hz: float = 100.0,
+    offset_m=(0.0, 5e-3, 0.0),
+    kinematics_noise_m: float = 2e-4,
+    fast_factor: float = 2.5,
+    fast_window_s=(4.0, 6.0),
+    occlusions_s=((7.0, 7.6),),
+    specular_s=((2.0, 2.5), (8.5, 9.0)),
+    noise_sigma: float = 2.0,
+) -> ToolSequence:
     """Grey metallic tool with jaws, wrist ring and highlights over tissue (grey); tip ~95 mm away."""
-    return _build("tissue", "tissue", rng, DAVINCI_TOOL, False, duration_s=duration_s, fps=fps,
-                  kinematics_rate_hz=kinematics_rate_hz, offset_m=offset_m, kinematics_noise_m=kinematics_noise_m,
-                  angle_noise_rad=np.radians(1.0), fast_factor=fast_factor, fast_window_s=fast_window_s,
-                  occlusions_s=occlusions_s, specular_s=specular_s, depth_m=0.095, amplitude_m=(8e-3, 5e-3, 3e-3),
-                  phi0=np.radians(-80.0), noise_sigma=noise_sigma)
+    return _build(
+        "tissue",
+        "tissue",
+        rng,
+        DAVINCI_TOOL,
+        False,
+        duration_s=duration_s,
+        fps=fps,
+        kinematics_rate_hz=kinematics_rate_hz,
+        offset_m=offset_m,
+        kinematics_noise_m=kinematics_noise_m,
+        angle_noise_rad=np.radians(1.0),
+        fast_factor=fast_factor,
+        fast_window_s=fast_window_s,
+        occlusions_s=occlusions_s,
+        specular_s=specular_s,
+        depth_m=0.095,
+        amplitude_m=(8e-3, 5e-3, 3e-3),
+        phi0=np.radians(-80.0),
+        noise_sigma=noise_sigma,
+    )
 
 
-def render_templates(camera: StereoCamera, model: ToolModel, *, elevation_edges_deg=(15.0, 26.0, 34.0, 45.0),
-                     roll_edges_deg=(-5.0, 30.0, 60.0, 95.0), depth_ref_m: float = 0.095, shape=(72, 56), tip_row: int = 10,
-                     background_level: float = 110.0, specular_level: float = 235.0):
+def render_templates(
+    camera: StereoCamera,
+    model: ToolModel,
+    *,
+    elevation_edges_deg=(15.0, 26.0, 34.0, 45.0),
+    roll_edges_deg=(-5.0, 30.0, 60.0, 95.0),
+    depth_ref_m: float = 0.095,
+    shape=(72, 56),
+    tip_row: int = 10,
+    background_level: float = 110.0,
+    specular_level: float = 235.0,
+):
     """Calibration-phase templates: the tool rendered at the centre of each (elevation, roll) bin.
 
     The tool's tip is put on the optical axis at ``depth_ref_m`` pointing up the image
@@ -468,8 +624,17 @@ def render_templates(camera: StereoCamera, model: ToolModel, *, elevation_edges_
             win = warp_scaled_window(img, uv, ang, 1.0, shape, tip_row)
             cw = warp_scaled_window(cov.astype(np.float32), uv, ang, 1.0, shape, tip_row)
             mask = (cw > 0.98) & (win < specular_level)
-            out.append(ToolTemplate(win, mask, (float(e0), float(e1)), (float(r0), float(r1)), float(depth_ref_m), int(tip_row),
-                                    foreshortening(P, axis)))
+            out.append(
+                ToolTemplate(
+                    win,
+                    mask,
+                    (float(e0), float(e1)),
+                    (float(r0), float(r1)),
+                    float(depth_ref_m),
+                    int(tip_row),
+                    foreshortening(P, axis),
+                )
+            )
     return out
 
 

@@ -27,7 +27,28 @@ from trocar.studies.flexion.trial import (
     wrist_source,
 )
 
-__all__ = ["STUDY", "CONTROLLERS", "FAULT_SCHEDULES", "HIST_BINS", "HIST_BIN_MM", "LABELS", "OPTIONS", "ORDER_EXPECTED", "PAPER", "SENSOR_MODELS", "TRACE_COLUMNS", "TRACK_FITS", "check_options", "flexion_trace", "grid", "run_trial_log", "sensor_error_model", "summarize", "trial_metrics", "wrist_source"]
+__all__ = [
+    "STUDY",
+    "CONTROLLERS",
+    "FAULT_SCHEDULES",
+    "HIST_BINS",
+    "HIST_BIN_MM",
+    "LABELS",
+    "OPTIONS",
+    "ORDER_EXPECTED",
+    "PAPER",
+    "SENSOR_MODELS",
+    "TRACE_COLUMNS",
+    "TRACK_FITS",
+    "check_options",
+    "flexion_trace",
+    "grid",
+    "run_trial_log",
+    "sensor_error_model",
+    "summarize",
+    "trial_metrics",
+    "wrist_source",
+]
 
 STUDY = Study(
     name="flexion",

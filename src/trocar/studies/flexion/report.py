@@ -52,7 +52,17 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     content.tables.append(
         ReportTable(
             "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
-            ["controller", "time in region % (ours)", "(paper)", "max depth mm (ours)", "(paper)", "area trapezoid mm^2 (ours)", "(paper)", "area projections mm^2 (ours)", "(paper)"],
+            [
+                "controller",
+                "time in region % (ours)",
+                "(paper)",
+                "max depth mm (ours)",
+                "(paper)",
+                "area trapezoid mm^2 (ours)",
+                "(paper)",
+                "area projections mm^2 (ours)",
+                "(paper)",
+            ],
             main_rows,
             note="Ours: simulated bench and synthetic subjects, true tip at 144 Hz. Paper: Section III.",
         )
@@ -62,9 +72,21 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         if c in summary:
             r = summary[c]["reduction_vs_straight_calculate_pct"]
             ra = summary[c].get("reduction_projection_area_vs_straight_calculate_pct")
-            red_rows.append([LABELS[c], _fmt(r, None, 0), PAPER["reduction_max_depth_pct"][c], _fmt(ra, None, 0), PAPER["reduction_damaged_outline_pct"][c]])
+            red_rows.append(
+                [
+                    LABELS[c],
+                    _fmt(r, None, 0),
+                    PAPER["reduction_max_depth_pct"][c],
+                    _fmt(ra, None, 0),
+                    PAPER["reduction_damaged_outline_pct"][c],
+                ]
+            )
     content.tables.append(
-        ReportTable("Reduction vs Straight-Calculate", ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"], red_rows)
+        ReportTable(
+            "Reduction vs Straight-Calculate",
+            ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"],
+            red_rows,
+        )
     )
     ap = summary.get("anova_p", {})
     unavailable = summary.get("anova_unavailable")
@@ -74,29 +96,81 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         ReportTable(
             "Repeated-measures ANOVA (controller within subjects) and ordering",
             ["measure", "p (ours)", "paper"],
-            [[k, ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}", PAPER["anova_p"]] for k, v in ap.items()]
-            + [["subjects with order FT < ST < FC < SC in max depth", f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]],
-               ["... in time in region", f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}", PAPER["ordering_consistent_subjects"]]],
+            [
+                [
+                    k,
+                    ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}",
+                    PAPER["anova_p"],
+                ]
+                for k, v in ap.items()
+            ]
+            + [
+                [
+                    "subjects with order FT < ST < FC < SC in max depth",
+                    f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}",
+                    PAPER["ordering_consistent_subjects"],
+                ],
+                [
+                    "... in time in region",
+                    f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}",
+                    PAPER["ordering_consistent_subjects"],
+                ],
+            ],
         )  # fmt: skip
     )
     if all("max_depth_tracked_mm_mean" in summary[c] for c in ctrls):
         content.tables.append(
             ReportTable(
                 "The paper's metric: incursions as the tip tracker recorded them (registered frame) vs the true tip",
-                ["controller", "max depth mm, tracked (ours)", "max depth mm, true (ours)", "(paper, tracked)", "time %, tracked (ours)", "time %, true (ours)", "(paper, tracked)"],
                 [
-                    [LABELS[c], _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2), _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
-                     _fmt(summary[c]["time_in_region_tracked_pct"], None, 0), _fmt(summary[c]["time_in_region_pct"], None, 0), PAPER["time_in_region_pct"][c]]
+                    "controller",
+                    "max depth mm, tracked (ours)",
+                    "max depth mm, true (ours)",
+                    "(paper, tracked)",
+                    "time %, tracked (ours)",
+                    "time %, true (ours)",
+                    "(paper, tracked)",
+                ],
+                [
+                    [
+                        LABELS[c],
+                        _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2),
+                        _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2),
+                        PAPER["max_depth_mm"][c],
+                        _fmt(summary[c]["time_in_region_tracked_pct"], None, 0),
+                        _fmt(summary[c]["time_in_region_pct"], None, 0),
+                        PAPER["time_in_region_pct"][c],
+                    ]
                     for c in ctrls
                 ],
                 note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
             )  # fmt: skip
         )
-    fb_rows = [[LABELS[c], summary[c]["fallback_tip_invalid"], summary[c]["fallback_fit_failed"], summary[c]["controller_holds"], summary[c]["safety_faults"]] for c in ctrls]
-    content.tables.append(ReportTable("Fallbacks and safety events (updates, summed over subjects)", ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"], fb_rows))
+    fb_rows = [
+        [
+            LABELS[c],
+            summary[c]["fallback_tip_invalid"],
+            summary[c]["fallback_fit_failed"],
+            summary[c]["controller_holds"],
+            summary[c]["safety_faults"],
+        ]
+        for c in ctrls
+    ]
+    content.tables.append(
+        ReportTable(
+            "Fallbacks and safety events (updates, summed over subjects)",
+            ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"],
+            fb_rows,
+        )
+    )
 
     by = _by(rows)
-    colors = {"straight_calculate": "tab:red", "straight_track": "tab:orange", "flex_calculate": "tab:blue", "flex_track": "tab:green"}
+    colors = {
+        "straight_calculate": "tab:red",
+        "straight_track": "tab:orange",
+        "flex_calculate": "tab:blue",
+        "flex_track": "tab:green",
+    }
     # Fig. 9: histogram of time at depth
     fig, ax = plt.subplots(figsize=(7, 4))
     edges = np.arange(HIST_BINS) * HIST_BIN_MM
@@ -108,7 +182,9 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     ax.set_xlabel("incursion depth beyond the wall (mm)")
     ax.set_ylabel("mean time per trial (s)")
     ax.legend()
-    content.figures.append(ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig))
+    content.figures.append(
+        ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig)
+    )
     # Fig. 10: max depth bars
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, c in enumerate(ctrls):
@@ -118,10 +194,23 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         ax.plot([i, i], [md.min(), md.max()], "ko", mfc="none")
     ax.set_xticks(range(len(ctrls)), [LABELS[c] for c in ctrls], rotation=15)
     ax.set_ylabel("max incursion depth (mm)")
-    content.figures.append(ReportFigure("fig10_max_depth", "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).", fig))
+    content.figures.append(
+        ReportFigure(
+            "fig10_max_depth",
+            "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).",
+            fig,
+        )
+    )
     # Fig. 12-13: per subject, ordered by Straight-Calculate max depth
     subs = sorted(by, key=lambda s: by[s]["straight_calculate"]["max_depth_mm"]) if by else []
-    for key, name, cap in (("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."), ("max_depth_mm", "fig13_depth_per_subject", "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).")):
+    for key, name, cap in (
+        ("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."),
+        (
+            "max_depth_mm",
+            "fig13_depth_per_subject",
+            "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).",
+        ),
+    ):
         fig, ax = plt.subplots(figsize=(7, 4))
         for c in ctrls:
             ax.plot(range(len(subs)), [by[s][c][key] for s in subs], "o-", color=colors[c], label=LABELS[c])
@@ -145,20 +234,28 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ax.set_ylabel("height above the wall (mm)")
             ax.legend(fontsize=8)
             window_s = min(FIG8_WINDOW_S, min(float(by[med][c].get("trial_s", FIG8_WINDOW_S)) for c in paths))
-            content.figures.append(ReportFigure(
-                "fig8_trajectories",
-                f"Tip trajectories projected into the vertical plane, subject {med} (median), the first {window_s:g} s of "
-                f"each controller's trial as stored in its record (cf. Fig. 8).",
-                fig,
-            ))
+            content.figures.append(
+                ReportFigure(
+                    "fig8_trajectories",
+                    f"Tip trajectories projected into the vertical plane, subject {med} (median), the first {window_s:g} s of "
+                    f"each controller's trial as stored in its record (cf. Fig. 8).",
+                    fig,
+                )
+            )
 
     # notes: our numbers against the paper's
     notes = []
     if "straight_calculate" in summary and "flex_track" in summary:
-        reds = {c: summary[c]["reduction_vs_straight_calculate_pct"] for c in ("flex_calculate", "straight_track", "flex_track") if c in summary}
+        reds = {
+            c: summary[c]["reduction_vs_straight_calculate_pct"]
+            for c in ("flex_calculate", "straight_track", "flex_track")
+            if c in summary
+        }
         notes.append(
             "Max-depth reductions vs Straight-Calculate, ours (paper): "
-            + ", ".join(f"{LABELS[c]} {_fmt(v, None, 0)} % ({PAPER['reduction_max_depth_pct'][c]} %)" for c, v in reds.items())
+            + ", ".join(
+                f"{LABELS[c]} {_fmt(v, None, 0)} % ({PAPER['reduction_max_depth_pct'][c]} %)" for c, v in reds.items()
+            )
             + "."
         )
         notes.append(
@@ -199,7 +296,11 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         "than Straight-Track: both converge on the tracked tip and what limits them is the tip lagging the subject "
         "while the silicone holds it, which neither Jacobian models, and the slope-fitted port (eq. (9)) makes the "
         "flexion Jacobian noisy; (3) the tracked controllers spend "
-        + " and ".join(f"{_fmt(summary[c]['time_in_region_pct'], None, 0)} % ({LABELS[c]})" for c in ("straight_track", "flex_track") if c in summary)
+        + " and ".join(
+            f"{_fmt(summary[c]['time_in_region_pct'], None, 0)} % ({LABELS[c]})"
+            for c in ("straight_track", "flex_track")
+            if c in summary
+        )
         + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
         "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
     )

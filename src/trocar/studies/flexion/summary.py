@@ -27,7 +27,9 @@ def _anova_p(rows_by_subject: dict, key: str) -> float | None:
         from statsmodels.stats.anova import AnovaRM
     except ImportError:  # summarize() records why (anova_unavailable) and the report says so
         return None
-    data = [{"subject": s, "controller": c, "y": float(v[c][key])} for s, v in rows_by_subject.items() for c in CONTROLLERS]
+    data = [
+        {"subject": s, "controller": c, "y": float(v[c][key])} for s, v in rows_by_subject.items() for c in CONTROLLERS
+    ]
     df = pd.DataFrame(data)
     if df["y"].std() == 0.0:
         return None
@@ -80,21 +82,38 @@ def summarize(rows: list[dict]) -> dict:
     base = out.get("straight_calculate")
     for v in out.values():
         if base and base["max_depth_mm_mean"] > 0:
-            v["reduction_vs_straight_calculate_pct"] = 100.0 * (1.0 - v["max_depth_mm_mean"] / base["max_depth_mm_mean"])
+            v["reduction_vs_straight_calculate_pct"] = 100.0 * (
+                1.0 - v["max_depth_mm_mean"] / base["max_depth_mm_mean"]
+            )
             v["reduction_projection_area_vs_straight_calculate_pct"] = (
-                100.0 * (1.0 - v["area_projection_mm2"] / base["area_projection_mm2"]) if base["area_projection_mm2"] > 0 else None
+                100.0 * (1.0 - v["area_projection_mm2"] / base["area_projection_mm2"])
+                if base["area_projection_mm2"] > 0
+                else None
             )
         else:
             v["reduction_vs_straight_calculate_pct"] = None
             v["reduction_projection_area_vs_straight_calculate_pct"] = None
-    consistent = sum(1 for v in by.values() if all(v[a]["max_depth_mm"] < v[b]["max_depth_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])))
+    consistent = sum(
+        1
+        for v in by.values()
+        if all(v[a]["max_depth_mm"] < v[b]["max_depth_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
+    )
     consistent_time = sum(
-        1 for v in by.values() if all(v[a]["time_in_region_pct"] < v[b]["time_in_region_pct"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
+        1
+        for v in by.values()
+        if all(
+            v[a]["time_in_region_pct"] < v[b]["time_in_region_pct"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])
+        )
     )
     out["ordering_consistent_subjects"] = int(consistent)
     if by and all("max_depth_tracked_mm" in v[c] for v in by.values() for c in CONTROLLERS):
         out["ordering_consistent_subjects_tracked"] = sum(
-            1 for v in by.values() if all(v[a]["max_depth_tracked_mm"] < v[b]["max_depth_tracked_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
+            1
+            for v in by.values()
+            if all(
+                v[a]["max_depth_tracked_mm"] < v[b]["max_depth_tracked_mm"]
+                for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])
+            )
         )
     fres = [float(r["registration_fre_mm"]) for r in rows if r.get("registration_fre_mm") is not None]
     if fres:
@@ -103,7 +122,9 @@ def summarize(rows: list[dict]) -> dict:
         out["static_tip_error_depth_mm"] = float(np.mean([float(r["static_tip_error_depth_mm"]) for r in rows]))
     out["ordering_consistent_subjects_time"] = int(consistent_time)
     out["subjects_complete"] = len(by)
-    out["anova_p"] = {k: _anova_p(by, k) for k in ("time_in_region_pct", "max_depth_mm", "area_trapezoid_mm2", "area_projection_mm2")}
+    out["anova_p"] = {
+        k: _anova_p(by, k) for k in ("time_in_region_pct", "max_depth_mm", "area_trapezoid_mm2", "area_projection_mm2")
+    }
     if not (available("statsmodels") and available("pandas")):  # said in the report, never dropped silently
         out["anova_unavailable"] = str(missing_extra("statsmodels", "the repeated-measures ANOVA"))
     return out

@@ -70,7 +70,12 @@ from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, EMErrorModel
 CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
 
 
-LABELS = {"straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate", "flex_track": "Flex-Track"}
+LABELS = {
+    "straight_calculate": "Straight-Calculate",
+    "straight_track": "Straight-Track",
+    "flex_calculate": "Flex-Calculate",
+    "flex_track": "Flex-Track",
+}
 
 
 ORDER_EXPECTED = ("flex_track", "straight_track", "flex_calculate", "straight_calculate")  # increasing max depth
@@ -118,10 +123,30 @@ SENSOR_MODELS = ("ideal", "realistic")
 
 
 PAPER = {
-    "time_in_region_pct": {"flex_track": "11 +- 5", "straight_track": "32 +- 10", "flex_calculate": "59 +- 13", "straight_calculate": "78 +- 10"},
-    "max_depth_mm": {"flex_track": "1.0 +- 0.5", "straight_track": "2.0 +- 1.0", "flex_calculate": "4.3 +- 1.0", "straight_calculate": "6.0 +- 0.5"},
-    "area_trapezoid_mm2": {"flex_track": "39 +- 21", "straight_track": "320 +- 330", "flex_calculate": "1500 +- 610", "straight_calculate": "3400 +- 1100"},
-    "area_projection_mm2": {"flex_track": "15 +- 10", "straight_track": "86 +- 81", "flex_calculate": "230 +- 86", "straight_calculate": "352 +- 86"},
+    "time_in_region_pct": {
+        "flex_track": "11 +- 5",
+        "straight_track": "32 +- 10",
+        "flex_calculate": "59 +- 13",
+        "straight_calculate": "78 +- 10",
+    },
+    "max_depth_mm": {
+        "flex_track": "1.0 +- 0.5",
+        "straight_track": "2.0 +- 1.0",
+        "flex_calculate": "4.3 +- 1.0",
+        "straight_calculate": "6.0 +- 0.5",
+    },
+    "area_trapezoid_mm2": {
+        "flex_track": "39 +- 21",
+        "straight_track": "320 +- 330",
+        "flex_calculate": "1500 +- 610",
+        "straight_calculate": "3400 +- 1100",
+    },
+    "area_projection_mm2": {
+        "flex_track": "15 +- 10",
+        "straight_track": "86 +- 81",
+        "flex_calculate": "230 +- 86",
+        "straight_calculate": "352 +- 86",
+    },
     "reduction_max_depth_pct": {"flex_calculate": 28, "straight_track": 67, "flex_track": 83},
     "reduction_damaged_outline_pct": {"flex_calculate": 35, "straight_track": 76, "flex_track": 96},
     "anova_p": "<= 0.001 (all measures)",
@@ -219,13 +244,17 @@ def _config(params: dict) -> BenchConfig:
     return BenchConfig(
         rod_inclination_deg=_number(params, "rod_inclination_deg", OPTIONS["rod_inclination_deg"]),
         lateral_stiffness_factor=_number(params, "lateral_stiffness_factor", OPTIONS["lateral_stiffness_factor"]),
-        tear_distance_m=BenchConfig.tear_distance_m if params.get("tear_distance_mm") is None else _number(params, "tear_distance_mm") / 1000.0,
+        tear_distance_m=BenchConfig.tear_distance_m
+        if params.get("tear_distance_mm") is None
+        else _number(params, "tear_distance_mm") / 1000.0,
         wrist_natural_frequency_hz=_number(params, "wrist_bandwidth_hz", OPTIONS["wrist_bandwidth_hz"]),
         tracker_latency_s=_number(params, "tracker_latency_ms", OPTIONS["tracker_latency_ms"]) / 1000.0,
         noise_axes=noise_axes,
         port_friction_coefficient=_number(params, "port_friction", OPTIONS["port_friction"]),
         wrist_axial_stiffness_n_m=1e3 * _number(params, "wrist_stiffness_n_mm", OPTIONS["wrist_stiffness_n_mm"]),
-        sensor_misalignment_rad=math.radians(_number(params, "sensor_misalignment_deg", OPTIONS["sensor_misalignment_deg"])),
+        sensor_misalignment_rad=math.radians(
+            _number(params, "sensor_misalignment_deg", OPTIONS["sensor_misalignment_deg"])
+        ),
         sensor_errors=sensor_error_model(params),
         sensor_error_seed=sensor_seed,
         wrist_position_source=wrist_source(params),
@@ -248,7 +277,15 @@ def run_trial_log(params: dict, rng: np.random.Generator):
         kw["track_fit"] = params.get("track_fit", "p_tip")
         mm = params.get("port_mismatch_mm")
         kw["max_port_mismatch_m"] = None if mm is None else 1e-3 * float(mm)
-    log = run_flexion_trial(params["controller"], op, sensor_rng, duration_s=float(params["trial_s"]), cfg=cfg, faults=faults, controller_kwargs=kw)
+    log = run_flexion_trial(
+        params["controller"],
+        op,
+        sensor_rng,
+        duration_s=float(params["trial_s"]),
+        cfg=cfg,
+        faults=faults,
+        controller_kwargs=kw,
+    )
     return log, geo, cfg, traits
 
 
@@ -285,7 +322,14 @@ def trial_metrics(t_s, p_tip, depth_beyond, geo: BenchGeometry) -> dict:
         proj = _projection_area(u, dd) + _projection_area(v, dd)
     else:
         proj = 0.0
-    hist = np.histogram(np.clip(d[inside] * 1e3, 0, HIST_BIN_MM * HIST_BINS - 1e-9), bins=HIST_BINS, range=(0.0, HIST_BIN_MM * HIST_BINS))[0] * dt
+    hist = (
+        np.histogram(
+            np.clip(d[inside] * 1e3, 0, HIST_BIN_MM * HIST_BINS - 1e-9),
+            bins=HIST_BINS,
+            range=(0.0, HIST_BIN_MM * HIST_BINS),
+        )[0]
+        * dt
+    )
     out = {
         "time_in_region_pct": 100.0 * float(np.mean(inside)) if len(d) else 0.0,
         "max_depth_mm": 1e3 * max(float(d.max()), 0.0) if len(d) else 0.0,
@@ -361,7 +405,10 @@ def fig8_fields(log, geo: BenchGeometry) -> dict:
     keep = np.nonzero(t <= t[0] + FIG8_WINDOW_S + 1e-9)[0][::FIG8_EVERY] if t.size else np.zeros(0, dtype=int)
     vertical_mm = [1e3 * float(geo.lateral(log.p_tip_true[i])[1]) for i in keep]
     height_mm = [-1e3 * float(log.depth_beyond_wall_m[i]) for i in keep]
-    return {"fig8_vertical_mm": ",".join(f"{v:.3f}" for v in vertical_mm), "fig8_height_mm": ",".join(f"{v:.3f}" for v in height_mm)}
+    return {
+        "fig8_vertical_mm": ",".join(f"{v:.3f}" for v in vertical_mm),
+        "fig8_height_mm": ",".join(f"{v:.3f}" for v in height_mm),
+    }
 
 
 def fig8_path(record: dict):
@@ -403,8 +450,12 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
         subject_speed_mm_s=1e3 * traits.speed_m_s,
         subject_press_mm=1e3 * traits.press_depth_m,
         subject_reaction_s=traits.reaction_time_s,
-        port_stick_pct=100.0 * float(np.mean(log.port_sticking)) if log.port_sticking is not None and len(log.port_sticking) else 0.0,
-        max_wrist_deflection_um=1e6 * float(np.max(np.abs(log.wrist_deflection_m))) if log.wrist_deflection_m is not None and len(log.wrist_deflection_m) else 0.0,
+        port_stick_pct=100.0 * float(np.mean(log.port_sticking))
+        if log.port_sticking is not None and len(log.port_sticking)
+        else 0.0,
+        max_wrist_deflection_um=1e6 * float(np.max(np.abs(log.wrist_deflection_m)))
+        if log.wrist_deflection_m is not None and len(log.wrist_deflection_m)
+        else 0.0,
     )
     rec.update(fig8_fields(log, geo))
     # the options the trial ran with (the report and the sensitivity study read them)

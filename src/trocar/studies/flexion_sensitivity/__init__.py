@@ -30,7 +30,33 @@ from trocar.studies.flexion_sensitivity.trial import (
     grid,
 )
 
-__all__ = ["STUDY", "ALPHA", "BASELINE", "COLUMNS", "CONTROLLERS", "LABEL", "MAPS", "OPTIONS", "ORDER", "PAIRS", "PAPER", "PERIOD_MS", "QUICK_MAPS", "QUICK_SWEEPS", "SHORT", "SWEEPS", "TRACE_FRICTION", "TRACE_WINDOW_S", "cell_id", "cell_overrides", "cell_summary", "check_options", "grid", "holm", "summarize"]
+__all__ = [
+    "STUDY",
+    "ALPHA",
+    "BASELINE",
+    "COLUMNS",
+    "CONTROLLERS",
+    "LABEL",
+    "MAPS",
+    "OPTIONS",
+    "ORDER",
+    "PAIRS",
+    "PAPER",
+    "PERIOD_MS",
+    "QUICK_MAPS",
+    "QUICK_SWEEPS",
+    "SHORT",
+    "SWEEPS",
+    "TRACE_FRICTION",
+    "TRACE_WINDOW_S",
+    "cell_id",
+    "cell_overrides",
+    "cell_summary",
+    "check_options",
+    "grid",
+    "holm",
+    "summarize",
+]
 
 STUDY = Study(
     name="flexion-sensitivity",

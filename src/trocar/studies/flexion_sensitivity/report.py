@@ -25,15 +25,31 @@ def _pair_text(s: dict) -> str:
 
 
 def _cell_row(cid: str, s: dict) -> list:
-    return [cid] + [None if s.get(f"{SHORT[c]}_mean_mm") is None else round(s[f"{SHORT[c]}_mean_mm"], 2) for c in ORDER] + [
-        f"{round(s.get('order_fraction', 0.0) * s['subjects'])}/{s['subjects']}" if "order_fraction" in s else "n/a",
-        _pair_text(s),
-        None if s.get("max_flexion_mm") is None else round(s["max_flexion_mm"], 1),
-        None if s.get("max_tip_force_n") is None else round(s["max_tip_force_n"], 2),
-    ]
+    return (
+        [cid]
+        + [None if s.get(f"{SHORT[c]}_mean_mm") is None else round(s[f"{SHORT[c]}_mean_mm"], 2) for c in ORDER]
+        + [
+            f"{round(s.get('order_fraction', 0.0) * s['subjects'])}/{s['subjects']}"
+            if "order_fraction" in s
+            else "n/a",
+            _pair_text(s),
+            None if s.get("max_flexion_mm") is None else round(s["max_flexion_mm"], 1),
+            None if s.get("max_tip_force_n") is None else round(s["max_tip_force_n"], 2),
+        ]
+    )
 
 
-COLUMNS = ["cell", "FT mm", "ST mm", "FC mm", "SC mm", "subjects in paper's order", "orderings with support (Holm p < 0.05)", "max flexion mm", "max tip force N"]
+COLUMNS = [
+    "cell",
+    "FT mm",
+    "ST mm",
+    "FC mm",
+    "SC mm",
+    "subjects in paper's order",
+    "orderings with support (Holm p < 0.05)",
+    "max flexion mm",
+    "max tip force N",
+]
 
 
 def report(rows: list[dict], summary: dict) -> ReportContent:
@@ -44,10 +60,18 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     cells = summary.get("cells", {})
     for k, ids in summary.get("sweeps", {}).items():
         if len(ids) > 1:
-            content.tables.append(ReportTable(f"One at a time: {LABEL[k]}", COLUMNS, [_cell_row(i, cells[i]) for i in ids]))
+            content.tables.append(
+                ReportTable(f"One at a time: {LABEL[k]}", COLUMNS, [_cell_row(i, cells[i]) for i in ids])
+            )
     for name, m in summary.get("maps", {}).items():
         ids = [i for row in m["cells"] for i in row]
-        content.tables.append(ReportTable(f"Map {name}: {LABEL[m['rows'][0]]} x {LABEL[m['columns'][0]]}", COLUMNS, [_cell_row(i, cells[i]) for i in ids]))
+        content.tables.append(
+            ReportTable(
+                f"Map {name}: {LABEL[m['rows'][0]]} x {LABEL[m['columns'][0]]}",
+                COLUMNS,
+                [_cell_row(i, cells[i]) for i in ids],
+            )
+        )
     if "baseline" in cells:
         b = cells["baseline"]
         content.notes.append(
@@ -55,12 +79,19 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             f"SC {b['SC_mean_mm']:.2f} mm; subjects in the paper's order {_cell_row('baseline', b)[5]}; orderings with support: {_pair_text(b)}."
         )
     content.notes.append(
-        "Cells where Flex-Track beats Straight-Track with support: " + (", ".join(summary.get("cells_with_ft_beating_st", [])) or "none")
-        + ". Cells where the paper's full order holds with support (FT<ST, ST<FC, FC<SC): " + (", ".join(summary.get("cells_with_full_order", [])) or "none") + "."
+        "Cells where Flex-Track beats Straight-Track with support: "
+        + (", ".join(summary.get("cells_with_ft_beating_st", [])) or "none")
+        + ". Cells where the paper's full order holds with support (FT<ST, ST<FC, FC<SC): "
+        + (", ".join(summary.get("cells_with_full_order", [])) or "none")
+        + "."
     )
     content.notes.append(
         "Paired t-tests over subjects (common random numbers across cells and controllers), Holm-corrected over the six "
-        "controller pairs of each cell, alpha 0.05; the paper: " + PAPER["order"] + " in " + PAPER["ordering_consistent_subjects"] + " subjects."
+        "controller pairs of each cell, alpha 0.05; the paper: "
+        + PAPER["order"]
+        + " in "
+        + PAPER["ordering_consistent_subjects"]
+        + " subjects."
     )
 
     for name, m in summary.get("maps", {}).items():
@@ -78,25 +109,51 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         for a in range(len(rv)):
             for b in range(len(cv)):
                 s = cells[ids[a][b]]
-                mark = "*" if s.get("ft_beats_st") else ("x" if s.get("pairs", {}).get("FT<ST", {}).get("reversed") else "")
+                mark = (
+                    "*"
+                    if s.get("ft_beats_st")
+                    else ("x" if s.get("pairs", {}).get("FT<ST", {}).get("reversed") else "")
+                )
                 axes[0].text(b, a, f"{diff[a, b]:+.2f}{mark}", ha="center", va="center", fontsize=8)
-                axes[1].text(b, a, f"{frac[a, b]:.2f}" + ("*" if s.get("full_order_supported") else ""), ha="center", va="center", fontsize=8, color="w")
-        for ax, title in ((axes[0], "Flex-Track minus Straight-Track (* FT<ST, x FT>ST with support)"), (axes[1], "paper's full order (* with support)")):
+                axes[1].text(
+                    b,
+                    a,
+                    f"{frac[a, b]:.2f}" + ("*" if s.get("full_order_supported") else ""),
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="w",
+                )
+        for ax, title in (
+            (axes[0], "Flex-Track minus Straight-Track (* FT<ST, x FT>ST with support)"),
+            (axes[1], "paper's full order (* with support)"),
+        ):
             ax.set_xticks(range(len(cv)), [_fmt_value(v) for v in cv])
             ax.set_yticks(range(len(rv)), [_fmt_value(v) for v in rv])
             ax.set_xlabel(LABEL[cname])
             ax.set_ylabel(LABEL[rname])
             ax.set_title(title, fontsize=9)
         fig.tight_layout()
-        content.figures.append(ReportFigure(f"map_{name}", f"Map {name}: where Flex-Track beats Straight-Track (left) and where the paper's full order appears (right).", fig))
+        content.figures.append(
+            ReportFigure(
+                f"map_{name}",
+                f"Map {name}: where Flex-Track beats Straight-Track (left) and where the paper's full order appears (right).",
+                fig,
+            )
+        )
 
     sweeps = {k: ids for k, ids in summary.get("sweeps", {}).items() if len(ids) > 1}
     if sweeps:
         ncol = min(4, len(sweeps))
         nrow = int(math.ceil(len(sweeps) / ncol))
         fig, axes = plt.subplots(nrow, ncol, figsize=(3.3 * ncol, 3.2 * nrow), squeeze=False)
-        colors = {"straight_calculate": "tab:red", "straight_track": "tab:orange", "flex_calculate": "tab:blue", "flex_track": "tab:green"}
-        for ax in axes.flat[len(sweeps):]:
+        colors = {
+            "straight_calculate": "tab:red",
+            "straight_track": "tab:orange",
+            "flex_calculate": "tab:blue",
+            "flex_track": "tab:green",
+        }
+        for ax in axes.flat[len(sweeps) :]:
             ax.set_visible(False)
         for ax, (k, ids) in zip(axes.flat, sweeps.items()):
             xs = list(range(len(ids)))
@@ -107,7 +164,13 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ax.set_ylabel("mean max depth (mm)", fontsize=8)
         axes[0][0].legend(fontsize=7)
         fig.tight_layout()
-        content.figures.append(ReportFigure("sweeps", "One-at-a-time sweeps from the default bench: mean max depth beyond the wall per controller.", fig))
+        content.figures.append(
+            ReportFigure(
+                "sweeps",
+                "One-at-a-time sweeps from the default bench: mean max depth beyond the wall per controller.",
+                fig,
+            )
+        )
 
     traces = [r for r in rows if r.get("trace")]
     fric = [r for r in traces if r["cell"] != "baseline"]
@@ -119,7 +182,16 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
         stick = np.array(tr["sticking"], dtype=bool)
         axes[0].plot(t, tr["wrist_deflection_um"], "k-", lw=0.8)
-        axes[0].fill_between(t, 0, 1, where=stick, transform=axes[0].get_xaxis_transform(), color="tab:blue", alpha=0.15, label="rod stuck in the port")
+        axes[0].fill_between(
+            t,
+            0,
+            1,
+            where=stick,
+            transform=axes[0].get_xaxis_transform(),
+            color="tab:blue",
+            alpha=0.15,
+            label="rod stuck in the port",
+        )
         axes[0].set_ylabel("wrist - servo (um)\nalong the rod")
         axes[0].legend(fontsize=7, loc="upper right")
         mu = cell_overrides(r0["cell"])["port_friction"]
@@ -133,5 +205,11 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         axes[2].set_ylabel("true tip depth (mm)")
         axes[2].set_xlabel("time (s)")
         axes[2].legend(fontsize=7)
-        content.figures.append(ReportFigure("stick_slip_trace", f"Stick-slip in the port ({fx.LABELS[r0['controller']]}, subject {r0['subject']}, cell {r0['cell']}): the rod sticks while the servo's spring stays below mu N, then slips; the tip depth beside the frictionless run.", fig))
+        content.figures.append(
+            ReportFigure(
+                "stick_slip_trace",
+                f"Stick-slip in the port ({fx.LABELS[r0['controller']]}, subject {r0['subject']}, cell {r0['cell']}): the rod sticks while the servo's spring stays below mu N, then slips; the tip depth beside the frictionless run.",
+                fig,
+            )
+        )
     return content

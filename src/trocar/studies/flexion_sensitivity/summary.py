@@ -63,7 +63,9 @@ def cell_summary(rows: list[dict]) -> dict:
     if not subs:
         return out
     D = {c: np.array([by[s][c] for s in subs]) for c in CONTROLLERS}
-    out["order_fraction"] = float(np.mean([all(D[a][i] < D[b][i] for a, b in zip(ORDER, ORDER[1:])) for i in range(len(subs))]))
+    out["order_fraction"] = float(
+        np.mean([all(D[a][i] < D[b][i] for a, b in zip(ORDER, ORDER[1:])) for i in range(len(subs))])
+    )
     ps = [_paired_p(D[a] - D[b]) for a, b in PAIRS]
     adj = holm(ps)
     pairs = {}
@@ -89,7 +91,10 @@ def summarize(rows: list[dict]) -> dict:
     for r in rows:
         cells.setdefault(str(r["cell"]), []).append(r)
     out = {"cells": {cid: cell_summary(rs) for cid, rs in cells.items()}}
-    out["sweeps"] = {k: [cell_id({**BASELINE, k: v}) for v in vals if cell_id({**BASELINE, k: v}) in cells] for k, vals in SWEEPS.items()}
+    out["sweeps"] = {
+        k: [cell_id({**BASELINE, k: v}) for v in vals if cell_id({**BASELINE, k: v}) in cells]
+        for k, vals in SWEEPS.items()
+    }
     out["maps"] = {}
     for name, (r, rv, c, cv) in MAPS.items():
         ids = [[cell_id({**BASELINE, r: a, c: b}) for b in cv] for a in rv]

@@ -80,7 +80,12 @@ QUICK_SWEEPS = {
 MAPS = {
     "inclination_x_stiffness": ("rod_inclination_deg", (0.0, 15.0, 30.0), "lateral_stiffness_factor", (3.0, 6.0, 12.0)),
     "stiffness_x_tearing": ("lateral_stiffness_factor", (3.0, 6.0, 12.0), "tear_distance_mm", (1.19, 2.38, 4.76)),
-    "inclination_x_latency": ("rod_inclination_deg", (0.0, 15.0, 30.0), "tracker_latency_ms", (0.0, round(2 * PERIOD_MS, 3), round(4 * PERIOD_MS, 3))),
+    "inclination_x_latency": (
+        "rod_inclination_deg",
+        (0.0, 15.0, 30.0),
+        "tracker_latency_ms",
+        (0.0, round(2 * PERIOD_MS, 3), round(4 * PERIOD_MS, 3)),
+    ),
     "stiffness_x_bandwidth": ("lateral_stiffness_factor", (3.0, 6.0, 12.0), "wrist_bandwidth_hz", (4.0, 8.0, 16.0)),
 }
 
@@ -225,8 +230,12 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
         "rms_tip_error_mm": 1e3 * float(np.sqrt(np.mean(np.sum((log.p_tip_true - log.p_tip_desired) ** 2, axis=1)))),
         "max_flexion_mm": 1e3 * log.max_flexion_m,
         "max_tip_force_n": log.max_tip_force_n,
-        "port_stick_pct": 100.0 * float(np.mean(log.port_sticking)) if log.port_sticking is not None and len(log.port_sticking) else 0.0,
-        "max_wrist_deflection_um": 1e6 * float(np.max(np.abs(log.wrist_deflection_m))) if log.wrist_deflection_m is not None and len(log.wrist_deflection_m) else 0.0,
+        "port_stick_pct": 100.0 * float(np.mean(log.port_sticking))
+        if log.port_sticking is not None and len(log.port_sticking)
+        else 0.0,
+        "max_wrist_deflection_um": 1e6 * float(np.max(np.abs(log.wrist_deflection_m)))
+        if log.wrist_deflection_m is not None and len(log.wrist_deflection_m)
+        else 0.0,
         "fallbacks": int(sum(log.fallbacks.values())),
         "safety_events": int(sum(v for k, v in log.safety_events.items() if k != "speed_limited")),
         "rod_not_converged": int(log.rod_not_converged),

@@ -67,7 +67,12 @@ def _fig10_11(rows):
     t = np.array(tr["t_s"])
     qd, qe = np.array(tr["q_des_deg"]), np.array(tr["q_enc_deg"])
     fig10, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for ax, d, e, lab in zip(axes, (qd[:, 0], qd[:, 1], np.array(tr["l_des_mm"])), (qe[:, 0], qe[:, 1], np.array(tr["l_enc_mm"])), ("pitch q1 [deg]", "yaw q2 [deg]", "insertion l [mm]")):
+    for ax, d, e, lab in zip(
+        axes,
+        (qd[:, 0], qd[:, 1], np.array(tr["l_des_mm"])),
+        (qe[:, 0], qe[:, 1], np.array(tr["l_enc_mm"])),
+        ("pitch q1 [deg]", "yaw q2 [deg]", "insertion l [mm]"),
+    ):
         ax.plot(t, d, "-", label="desired (IK)")
         ax.plot(t, e, "--", label="encoder")
         ax.set_ylabel(lab)
@@ -99,8 +104,16 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                 "Isotropy (eq. (17), rotational 3x3 Jacobian; independent of roll)",
                 ["quantity", "ours", "paper"],
                 [
-                    ["max condition number, +-60 deg square (Table 1)", _f(iso["max_condition_number"], "{:.3f}"), "about 2"],
-                    ["  located at (q1, |q2|) [deg]", f"({iso['argmax_q1_deg']:.0f}, {iso['argmax_q2_deg']:.0f})", "at the boundaries"],
+                    [
+                        "max condition number, +-60 deg square (Table 1)",
+                        _f(iso["max_condition_number"], "{:.3f}"),
+                        "about 2",
+                    ],
+                    [
+                        "  located at (q1, |q2|) [deg]",
+                        f"({iso['argmax_q1_deg']:.0f}, {iso['argmax_q2_deg']:.0f})",
+                        "at the boundaries",
+                    ],
                     ["  at the corners (+-60, +-60)", _f(iso["kappa_corner_square60"], "{:.3f}"), "-"],
                     ["  at the pitch edge (+-60, 0)", _f(iso["kappa_pitch_edge_square60"], "{:.3f}"), "-"],
                     ["max condition number, +-45 deg square", _f(iso["kappa_max_square45"], "{:.3f}"), "-"],
@@ -121,7 +134,16 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ReportTable(
                 "Link-length synthesis (eq. (18), equal weights, normalised by Table 2's initial lengths)",
                 ["link", "ours [mm]", "paper optimised [mm]", "paper initial [mm]", "decided by (our collision model)"],
-                [[k, f"{syn[f'{k}_mm']:.1f}", f"{p[k]:.0f}", f"{PAPER['initial_link_lengths_mm'][k]:.0f}", syn[f"decides_{k}"]] for k in ("l1", "l2", "l3", "l4", "l5")],
+                [
+                    [
+                        k,
+                        f"{syn[f'{k}_mm']:.1f}",
+                        f"{p[k]:.0f}",
+                        f"{PAPER['initial_link_lengths_mm'][k]:.0f}",
+                        syn[f"decides_{k}"],
+                    ]
+                    for k in ("l1", "l2", "l3", "l4", "l5")
+                ],
                 note=f"Cost ours {syn['cost']:.3f}; Table 2's optimised lengths cost {syn['paper_lengths_cost']:.3f} and are collision free in our model "
                 f"(tightest: {syn['paper_lengths_tightest']}, {syn['paper_lengths_tightest_margin_mm']:.1f} mm); Table 2's initial lengths are not "
                 "(l5 - l2 - l4 = 174 mm < the 200 mm stroke). The paper's collision model is not printed: ours (docs/haptic.md) decides the numbers.",
@@ -134,17 +156,37 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ReportTable(
                 "Required actuator torques (Table 1 handle loads + 5 %, eqs. (19)-(20), 1 deg scan, 5 roll angles)",
                 ["joint", "ours [N m]", "paper [N m]", "chosen actuator", "continuous at joint [N m]", "margin"],
-                [[j, f"{tq[f'required_nm_{j}']:.3f}", f"{p[j]:.2f}", tq[f"actuator_{j}"], f"{tq[f'continuous_nm_{j}']:.3f}", f"{tq[f'margin_{j}']:+.0%}"] for j in ("pitch", "yaw", "roll", "insertion", "grasp")],
+                [
+                    [
+                        j,
+                        f"{tq[f'required_nm_{j}']:.3f}",
+                        f"{p[j]:.2f}",
+                        tq[f"actuator_{j}"],
+                        f"{tq[f'continuous_nm_{j}']:.3f}",
+                        f"{tq[f'margin_{j}']:+.0%}",
+                    ]
+                    for j in ("pitch", "yaw", "roll", "insertion", "grasp")
+                ],
                 note="Pitch/yaw: worst case over moment signs |J3^T t_e|; the yaw maximum is 5.25 * max(c1/e) * sqrt(2) at q3 = +-45 deg. "
                 "Insertion: 31.5 N on the 6.5 mm pinion; grasp: 15.75 N on a 40 mm finger lever through a 10:1 capstan (assumed geometry).",
             )
         )
-        rolls = sorted({k.split("_roll_")[1] for k in tq if k.startswith("pitch_nm_roll_")}, key=lambda s: float(s[1:]) * (1 if s[0] == "p" else -1))
+        rolls = sorted(
+            {k.split("_roll_")[1] for k in tq if k.startswith("pitch_nm_roll_")},
+            key=lambda s: float(s[1:]) * (1 if s[0] == "p" else -1),
+        )
         tables.append(
             ReportTable(
                 "Maximum pitch/yaw torque per roll angle (Fig. 8)",
                 ["roll q3 [deg]", "pitch [N m]", "yaw [N m]"],
-                [[("" if s[0] == "p" else "-") + s[1:], f"{tq[f'pitch_nm_roll_{s}']:.3f}", f"{tq[f'yaw_nm_roll_{s}']:.3f}"] for s in rolls],
+                [
+                    [
+                        ("" if s[0] == "p" else "-") + s[1:],
+                        f"{tq[f'pitch_nm_roll_{s}']:.3f}",
+                        f"{tq[f'yaw_nm_roll_{s}']:.3f}",
+                    ]
+                    for s in rolls
+                ],
             )
         )
     if summary.get("tracking_rms_mm") is not None:
@@ -158,36 +200,89 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                     ["max joint error, pitch [deg]", f"{je['pitch']:.3f}", f"{pj['pitch']}"],
                     ["max joint error, yaw [deg]", f"{je['yaw']:.3f}", f"{pj['yaw']}"],
                     ["max joint error, insertion q4 [deg]", f"{je['insertion']:.3f}", f"{pj['insertion']}"],
-                    ["control vs actual, max / RMS [mm]", f"{summary['control_vs_actual_max_mm']:.2f} / {summary['control_vs_actual_rms_mm']:.2f}", f"{PAPER['control_vs_actual_mm']['max']:.1f} / {PAPER['control_vs_actual_mm']['rms']:.1f}"],
-                    ["actual vs desired, max / RMS [mm]", f"{summary['tracking_max_mm']:.2f} / {summary['tracking_rms_mm']:.2f}", f"{PAPER['tracking_max_mm']:.1f} / {PAPER['tracking_rms_mm']:.1f}"],
-                    ["control vs desired, max / RMS [mm]", f"{summary['control_vs_desired_max_mm']:.2f} / {summary['control_vs_desired_rms_mm']:.2f}", "-"],
+                    [
+                        "control vs actual, max / RMS [mm]",
+                        f"{summary['control_vs_actual_max_mm']:.2f} / {summary['control_vs_actual_rms_mm']:.2f}",
+                        f"{PAPER['control_vs_actual_mm']['max']:.1f} / {PAPER['control_vs_actual_mm']['rms']:.1f}",
+                    ],
+                    [
+                        "actual vs desired, max / RMS [mm]",
+                        f"{summary['tracking_max_mm']:.2f} / {summary['tracking_rms_mm']:.2f}",
+                        f"{PAPER['tracking_max_mm']:.1f} / {PAPER['tracking_rms_mm']:.1f}",
+                    ],
+                    [
+                        "control vs desired, max / RMS [mm]",
+                        f"{summary['control_vs_desired_max_mm']:.2f} / {summary['control_vs_desired_rms_mm']:.2f}",
+                        "-",
+                    ],
                 ],
                 note="Parameters from datasheets and stated tolerances (docs/haptic.md), not fitted. Our mechanics error comes from "
                 "slot/rack backlash, cable stretch, shaft bending, homing offsets, tracker registration and 0.25 mm RMS tracker noise; "
                 "the prototype's larger errors include manufacturing faults we do not model.",
             )
         )
-    walls = sorted((r for r in rows if str(r.get("case", "")).startswith("wall:")), key=lambda r: r["wall_stiffness_n_per_mm"])
+    walls = sorted(
+        (r for r in rows if str(r.get("case", "")).startswith("wall:")), key=lambda r: r["wall_stiffness_n_per_mm"]
+    )
     if walls:
         tables.append(
             ReportTable(
                 "1 kHz virtual wall (the interface as a master device; friction, backlash, encoder quantisation)",
-                ["K [N/mm]", "stable", "passive (hand port)", "hold oscillation [mm]", "force ripple", "max penetration [mm]", "wall energy out, max [mJ]", "saturated"],
-                [[f"{r['wall_stiffness_n_per_mm']:g}", str(r["wall_stable"]), str(r["wall_passive"]), f"{r['wall_hold_oscillation_mm']:.3f}", f"{r['wall_hold_force_ripple']:.2f}", f"{r['wall_max_penetration_mm']:.2f}", f"{r['wall_max_energy_out_mj']:.3f}", f"{r['wall_saturation_fraction']:.1%}"] for r in walls],
+                [
+                    "K [N/mm]",
+                    "stable",
+                    "passive (hand port)",
+                    "hold oscillation [mm]",
+                    "force ripple",
+                    "max penetration [mm]",
+                    "wall energy out, max [mJ]",
+                    "saturated",
+                ],
+                [
+                    [
+                        f"{r['wall_stiffness_n_per_mm']:g}",
+                        str(r["wall_stable"]),
+                        str(r["wall_passive"]),
+                        f"{r['wall_hold_oscillation_mm']:.3f}",
+                        f"{r['wall_hold_force_ripple']:.2f}",
+                        f"{r['wall_max_penetration_mm']:.2f}",
+                        f"{r['wall_max_energy_out_mj']:.3f}",
+                        f"{r['wall_saturation_fraction']:.1%}",
+                    ]
+                    for r in walls
+                ],
                 note=f"Largest stable and passive stiffness found: {_f(summary.get('largest_stable_stiffness_n_per_mm'), '{:g}')} N/mm. "
                 f"Friction-free sampled-data bound 2b/T (Colgate & Schenkel) with the drives' viscous damping: {walls[0]['colgate_bound_n_per_mm']:.2f} N/mm; "
                 "Coulomb friction absorbs the zero-order hold's energy above it. The paper reports no wall experiment.",
             )
         )
     figures = [
-        ReportFigure("fig7_condition_number", "Condition number of the rotational Jacobian over q1, q2 at 1 deg (like Fig. 7); white: kappa = 2.", _fig7()),
-        ReportFigure("fig8_torques", "Pitch and yaw actuator torques for five roll angles (like Fig. 8), maximum over the other joint angle; "
-                     "q3 = 0 and +-90 deg coincide, as do +-45 deg (the worst case over moment signs is symmetric).", _fig8()),
+        ReportFigure(
+            "fig7_condition_number",
+            "Condition number of the rotational Jacobian over q1, q2 at 1 deg (like Fig. 7); white: kappa = 2.",
+            _fig7(),
+        ),
+        ReportFigure(
+            "fig8_torques",
+            "Pitch and yaw actuator torques for five roll angles (like Fig. 8), maximum over the other joint angle; "
+            "q3 = 0 and +-90 deg coincide, as do +-45 deg (the worst case over moment signs is symmetric).",
+            _fig8(),
+        ),
     ]
     f10, f11 = _fig10_11(rows)
     if f10 is not None:
-        figures.append(ReportFigure("fig10_joint_tracking", "Desired (IK) and encoder joint trajectories, replicate 0 (like Fig. 10).", f10))
-        figures.append(ReportFigure("fig11_tip_tracking", "Desired, control (FK of encoders) and actual (tracker) tip trajectories (like Fig. 11).", f11))
+        figures.append(
+            ReportFigure(
+                "fig10_joint_tracking", "Desired (IK) and encoder joint trajectories, replicate 0 (like Fig. 10).", f10
+            )
+        )
+        figures.append(
+            ReportFigure(
+                "fig11_tip_tracking",
+                "Desired, control (FK of encoders) and actual (tracker) tip trajectories (like Fig. 11).",
+                f11,
+            )
+        )
     notes = [
         "Errata applied (docs/haptic.md): eq. (7) entry (3,1) = s1 s3 - c1^2 s2 c3/sqrt(e); rotation built from eq. (1) with alpha = atan2(c1 s2, c2); "
         "eq. (8)'s tip is l (c1 s2, -s1 c2, c1 c2)/sqrt(e); eq. (9): q2 = atan2(x_p, z_p).",

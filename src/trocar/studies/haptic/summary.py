@@ -28,11 +28,14 @@ def summarize(rows: list[dict]) -> dict:
         out["synthesis_cost"] = syn["cost"]
         out["paper_lengths_cost"] = syn["paper_lengths_cost"]
     tq = _one(rows, "torque")
-    out["required_torque_nm"] = {j: tq[f"required_nm_{j}"] for j in ("pitch", "yaw", "roll", "insertion", "grasp")} if tq else None
+    out["required_torque_nm"] = (
+        {j: tq[f"required_nm_{j}"] for j in ("pitch", "yaw", "roll", "insertion", "grasp")} if tq else None
+    )
     if tq:
         out["actuator_margin"] = {j: tq[f"margin_{j}"] for j in ("pitch", "yaw", "roll", "insertion", "grasp")}
     trk = [r for r in rows if str(r.get("case", "")).startswith("tracking:")]
     if trk:
+
         def agg(key, how):
             vals = np.array([r[key] for r in trk], float)
             return float(vals.max() if how == "max" else vals.mean())
@@ -48,12 +51,16 @@ def summarize(rows: list[dict]) -> dict:
     else:
         out["tracking_rms_mm"] = None
         out["tracking_max_mm"] = None
-    walls = sorted((r for r in rows if str(r.get("case", "")).startswith("wall:")), key=lambda r: r["wall_stiffness_n_per_mm"])
+    walls = sorted(
+        (r for r in rows if str(r.get("case", "")).startswith("wall:")), key=lambda r: r["wall_stiffness_n_per_mm"]
+    )
     if walls:
         ok = [r["wall_stiffness_n_per_mm"] for r in walls if r["wall_stable"] and r["wall_passive"]]
         out["largest_stable_stiffness_n_per_mm"] = max(ok) if ok else None
         at1 = [r for r in walls if r["wall_stiffness_n_per_mm"] == 1.0]
-        out["wall_1n_per_mm_stable_and_passive"] = bool(at1[0]["wall_stable"] and at1[0]["wall_passive"]) if at1 else None
+        out["wall_1n_per_mm_stable_and_passive"] = (
+            bool(at1[0]["wall_stable"] and at1[0]["wall_passive"]) if at1 else None
+        )
         out["colgate_bound_n_per_mm"] = walls[0]["colgate_bound_n_per_mm"]
         out["wall_stiffnesses_scanned_n_per_mm"] = [r["wall_stiffness_n_per_mm"] for r in walls]
     return out

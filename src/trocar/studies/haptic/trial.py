@@ -68,7 +68,9 @@ def grid(quick: bool, **options) -> dict:
     """One axis ``case``; ``quick`` keeps one tracking replicate and three wall stiffnesses."""
     reps = 1 if quick else int(options.get("tracking_replicates", OPTIONS["tracking_replicates"]))
     walls = QUICK_WALL_N_PER_MM if quick else FULL_WALL_N_PER_MM
-    cases = ["isotropy", "synthesis", "torque"] + [f"tracking:{k}" for k in range(reps)] + [f"wall:{k:g}" for k in walls]
+    cases = (
+        ["isotropy", "synthesis", "torque"] + [f"tracking:{k}" for k in range(reps)] + [f"wall:{k:g}" for k in walls]
+    )
     return {"case": cases}
 
 

@@ -71,38 +71,86 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             k = _key(sh, ca)
             b = summary["baseline"]["per_configuration"].get(k, {})
             im = summary["improved"]["per_configuration"].get(k, {})
-            trows.append([_SHEATH_LABEL[sh], f"{ca:.1f}", fmt(PAPER["average_error_deg"][k]), fmt(PAPER["sigma_deg"][k]),
-                          fmt(b.get("mean_abs_error_deg")), fmt(b.get("std_error_deg")),
-                          fmt(im.get("mean_abs_error_deg"), 3), fmt(im.get("std_error_deg"), 3)])
-    tables.append(ReportTable(
-        title="Home-position error per configuration: Yi Table 1 / Tables 2-10 beside ours (degrees)",
-        columns=["sheath", "contact angle", "report mean err", "report sigma", "baseline mean |err|", "baseline sd",
-                 "improved mean |err|", "improved sd"],
-        rows=trows,
-        note="Report values are its own measurements (all its errors are positive, so mean = mean |err|). "
-             "Ours: simulated test bed, same trials for both methods; sd is the population SD of the signed error."))
+            trows.append(
+                [
+                    _SHEATH_LABEL[sh],
+                    f"{ca:.1f}",
+                    fmt(PAPER["average_error_deg"][k]),
+                    fmt(PAPER["sigma_deg"][k]),
+                    fmt(b.get("mean_abs_error_deg")),
+                    fmt(b.get("std_error_deg")),
+                    fmt(im.get("mean_abs_error_deg"), 3),
+                    fmt(im.get("std_error_deg"), 3),
+                ]
+            )
+    tables.append(
+        ReportTable(
+            title="Home-position error per configuration: Yi Table 1 / Tables 2-10 beside ours (degrees)",
+            columns=[
+                "sheath",
+                "contact angle",
+                "report mean err",
+                "report sigma",
+                "baseline mean |err|",
+                "baseline sd",
+                "improved mean |err|",
+                "improved sd",
+            ],
+            rows=trows,
+            note="Report values are its own measurements (all its errors are positive, so mean = mean |err|). "
+            "Ours: simulated test bed, same trials for both methods; sd is the population SD of the signed error.",
+        )
+    )
     trial_rows = []
     for r in sorted(rows, key=lambda r: (SHEATHS.index(r["sheath"]), r["contact_deg"], r["trial"])):
         k = _key(r["sheath"], float(r["contact_deg"]))
         paper_trials = PAPER["table1_theta_err_deg"][k]
         pt = paper_trials[int(r["trial"])] if int(r["trial"]) < len(paper_trials) else None
-        trial_rows.append([_SHEATH_LABEL[r["sheath"]], f"{float(r['contact_deg']):.1f}", int(r["trial"]) + 1, fmt(pt),
-                           fmt(r.get("baseline_error_deg")), fmt(r.get("improved_error_deg"), 3),
-                           fmt(r.get("start_offset_deg"), 1)])
-    tables.append(ReportTable(title="Per-trial theta_err (Yi Table 1 beside ours, degrees)",
-                              columns=["sheath", "contact angle", "trial", "report", "baseline", "improved", "start offset"],
-                              rows=trial_rows))
-    tables.append(ReportTable(
-        title="Overall", columns=["method", "mean |err| (deg)", "sd (deg)", "failures", "max duration (s)"],
-        rows=[[m, fmt(summary[m]["mean_abs_error_deg"], 3), fmt(summary[m]["std_error_deg"], 3), summary[m]["failures"],
-               fmt(summary[m].get("max_duration_s"), 1)] for m in METHOD_NAMES]))
+        trial_rows.append(
+            [
+                _SHEATH_LABEL[r["sheath"]],
+                f"{float(r['contact_deg']):.1f}",
+                int(r["trial"]) + 1,
+                fmt(pt),
+                fmt(r.get("baseline_error_deg")),
+                fmt(r.get("improved_error_deg"), 3),
+                fmt(r.get("start_offset_deg"), 1),
+            ]
+        )
+    tables.append(
+        ReportTable(
+            title="Per-trial theta_err (Yi Table 1 beside ours, degrees)",
+            columns=["sheath", "contact angle", "trial", "report", "baseline", "improved", "start offset"],
+            rows=trial_rows,
+        )
+    )
+    tables.append(
+        ReportTable(
+            title="Overall",
+            columns=["method", "mean |err| (deg)", "sd (deg)", "failures", "max duration (s)"],
+            rows=[
+                [
+                    m,
+                    fmt(summary[m]["mean_abs_error_deg"], 3),
+                    fmt(summary[m]["std_error_deg"], 3),
+                    summary[m]["failures"],
+                    fmt(summary[m].get("max_duration_s"), 1),
+                ]
+                for m in METHOD_NAMES
+            ],
+        )
+    )
 
     # Fig. 5.1-5.9: current vs time with the detected contacts
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=False)
     for a, sh in enumerate(SHEATHS):
         for b, ca in enumerate(CONTACT_ANGLES_DEG):
             ax = axes[a][b]
-            tr = [r for r in rows if r["sheath"] == sh and abs(float(r["contact_deg"]) - ca) < 1e-6 and r.get("trace_json")]
+            tr = [
+                r
+                for r in rows
+                if r["sheath"] == sh and abs(float(r["contact_deg"]) - ca) < 1e-6 and r.get("trace_json")
+            ]
             if tr:
                 traces = json.loads(tr[0]["trace_json"])
                 for m, color in (("baseline", "tab:blue"), ("improved", "tab:orange")):
@@ -117,8 +165,13 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    figures.append(ReportFigure("current_traces", "Motor current vs time, trial 1 of each configuration, with the detected "
-                                "contacts (cf. Yi Fig. 5.1-5.9).", fig))
+    figures.append(
+        ReportFigure(
+            "current_traces",
+            "Motor current vs time, trial 1 of each configuration, with the detected contacts (cf. Yi Fig. 5.1-5.9).",
+            fig,
+        )
+    )
 
     # Fig. 5.10-5.12: error vs configuration and contact angle
     fig2, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
@@ -137,20 +190,42 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     ax1.legend()
     for m, marker in (("baseline", "o"), ("improved", "s")):
         for sh, color in zip(SHEATHS, ("tab:green", "tab:purple", "tab:red")):
-            vals = [summary[m]["per_configuration"].get(_key(sh, ca), {}).get("mean_abs_error_deg") for ca in CONTACT_ANGLES_DEG]
-            ax2.plot(CONTACT_ANGLES_DEG, [np.nan if v is None else v for v in vals], marker=marker, color=color,
-                     ls="-" if m == "baseline" else "--", label=f"{m} {_SHEATH_LABEL[sh]}")
+            vals = [
+                summary[m]["per_configuration"].get(_key(sh, ca), {}).get("mean_abs_error_deg")
+                for ca in CONTACT_ANGLES_DEG
+            ]
+            ax2.plot(
+                CONTACT_ANGLES_DEG,
+                [np.nan if v is None else v for v in vals],
+                marker=marker,
+                color=color,
+                ls="-" if m == "baseline" else "--",
+                label=f"{m} {_SHEATH_LABEL[sh]}",
+            )
     for sh, color in zip(SHEATHS, ("tab:green", "tab:purple", "tab:red")):
-        ax2.plot(CONTACT_ANGLES_DEG, [PAPER["average_error_deg"][_key(sh, ca)] for ca in CONTACT_ANGLES_DEG], marker="x",
-                 color=color, ls=":", alpha=0.6, label=f"report {_SHEATH_LABEL[sh]}")
+        ax2.plot(
+            CONTACT_ANGLES_DEG,
+            [PAPER["average_error_deg"][_key(sh, ca)] for ca in CONTACT_ANGLES_DEG],
+            marker="x",
+            color=color,
+            ls=":",
+            alpha=0.6,
+            label=f"report {_SHEATH_LABEL[sh]}",
+        )
     ax2.set_xlabel("contact angle (deg)")
     ax2.set_ylabel("mean |error| (deg)")
     ax2.set_yscale("log")
     ax2.set_title("Error vs contact angle (cf. Fig. 5.12)")
     ax2.legend(fontsize=7)
     fig2.tight_layout()
-    figures.append(ReportFigure("error_vs_configuration", "Mean absolute home error by configuration and contact angle; "
-                                "report beside our baseline and improved methods.", fig2))
+    figures.append(
+        ReportFigure(
+            "error_vs_configuration",
+            "Mean absolute home error by configuration and contact angle; "
+            "report beside our baseline and improved methods.",
+            fig2,
+        )
+    )
     # the log analyser (analyse_log) on one recorded improved-method log
     plotted = [r for r in rows if r.get("log_plot_json")]
     plotted.sort(key=lambda r: (r["sheath"] != "sine", abs(float(r["contact_deg"]) - 53.3)))
@@ -160,16 +235,27 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         if "error" in data:
             continue
         lbl = f"{_SHEATH_LABEL[r['sheath']]}, {float(r['contact_deg']):.1f} deg, trial 1"
-        fig3 = log_analysis_figure(data, title=f"{lbl}: analyse_log home {data['home_deg']:.3f} +- "
-                                               f"{data['home_uncertainty_deg']:.3f} deg; state machine "
-                                               f"{data['replay_home_deg']:.3f} deg; true {data['true_home_deg']:.3f} deg")
-        figures.append(ReportFigure("log_analysis", "The procedure-independent log analyser on the improved method's "
-                                    f"recorded log ({lbl}): current against position per sweep, the hinge fit (free-motion "
-                                    "line and rise), onsets, lag-corrected contacts and the home with its expanded "
-                                    "uncertainty.", fig3))
-        log_note = (f"Log analyser on {lbl}: home {data['home_deg']:.3f} deg (expanded uncertainty "
-                    f"{data['home_uncertainty_deg']:.3f} deg, k = {data['coverage_factor']:g}), the state machine's "
-                    f"{data['replay_home_deg']:.3f} deg, true {data['true_home_deg']:.3f} deg.")
+        fig3 = log_analysis_figure(
+            data,
+            title=f"{lbl}: analyse_log home {data['home_deg']:.3f} +- "
+            f"{data['home_uncertainty_deg']:.3f} deg; state machine "
+            f"{data['replay_home_deg']:.3f} deg; true {data['true_home_deg']:.3f} deg",
+        )
+        figures.append(
+            ReportFigure(
+                "log_analysis",
+                "The procedure-independent log analyser on the improved method's "
+                f"recorded log ({lbl}): current against position per sweep, the hinge fit (free-motion "
+                "line and rise), onsets, lag-corrected contacts and the home with its expanded "
+                "uncertainty.",
+                fig3,
+            )
+        )
+        log_note = (
+            f"Log analyser on {lbl}: home {data['home_deg']:.3f} deg (expanded uncertainty "
+            f"{data['home_uncertainty_deg']:.3f} deg, k = {data['coverage_factor']:g}), the state machine's "
+            f"{data['replay_home_deg']:.3f} deg, true {data['true_home_deg']:.3f} deg."
+        )
         break
     notes = [
         "Physics: capstan friction identified from the report's baseline currents (0.5/0.7/0.8 A), stiffness, backlash, "

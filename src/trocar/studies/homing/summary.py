@@ -26,11 +26,21 @@ def summarize(rows: list[dict]) -> dict:
         per = {}
         for sh in SHEATHS:
             for ca in CONTACT_ANGLES_DEG:
-                e = [r[f"{m}_error_deg"] for r in rows if r["sheath"] == sh and abs(float(r["contact_deg"]) - ca) < 1e-6
-                     and not r.get(f"{m}_failed") and r.get(f"{m}_error_deg") is not None]
+                e = [
+                    r[f"{m}_error_deg"]
+                    for r in rows
+                    if r["sheath"] == sh
+                    and abs(float(r["contact_deg"]) - ca) < 1e-6
+                    and not r.get(f"{m}_failed")
+                    and r.get(f"{m}_error_deg") is not None
+                ]
                 if e:
                     per[_key(sh, ca)] = _stats(e)
         durs = [r[f"{m}_duration_s"] for r in rows if r.get(f"{m}_duration_s") is not None]
-        out[m] = {**_stats(errs), "failures": int(fails), "per_configuration": per,
-                  "max_duration_s": float(max(durs)) if durs else None}
+        out[m] = {
+            **_stats(errs),
+            "failures": int(fails),
+            "per_configuration": per,
+            "max_duration_s": float(max(durs)) if durs else None,
+        }
     return out

@@ -56,14 +56,26 @@ PAPER = {
         "sine/53.9": [1.06, 1.23, 1.11, 1.05, 1.24, 1.11],
     },
     "average_error_deg": {
-        "straight/52.7": 3.00, "straight/53.3": 2.56, "straight/53.9": 0.58,
-        "half-sine/52.7": 4.13, "half-sine/53.3": 3.23, "half-sine/53.9": 0.96,
-        "sine/52.7": 3.60, "sine/53.3": 2.60, "sine/53.9": 1.14,
+        "straight/52.7": 3.00,
+        "straight/53.3": 2.56,
+        "straight/53.9": 0.58,
+        "half-sine/52.7": 4.13,
+        "half-sine/53.3": 3.23,
+        "half-sine/53.9": 0.96,
+        "sine/52.7": 3.60,
+        "sine/53.3": 2.60,
+        "sine/53.9": 1.14,
     },
     "sigma_deg": {
-        "straight/52.7": 0.23, "straight/53.3": 1.22, "straight/53.9": 0.71,
-        "half-sine/52.7": 1.54, "half-sine/53.3": 2.22, "half-sine/53.9": 0.57,
-        "sine/52.7": 3.23, "sine/53.3": 0.96, "sine/53.9": 0.08,
+        "straight/52.7": 0.23,
+        "straight/53.3": 1.22,
+        "straight/53.9": 0.71,
+        "half-sine/52.7": 1.54,
+        "half-sine/53.3": 2.22,
+        "half-sine/53.9": 0.57,
+        "sine/52.7": 3.23,
+        "sine/53.3": 0.96,
+        "sine/53.9": 0.08,
     },
 }
 
@@ -80,22 +92,44 @@ def log_plot_data(analysis, max_points: int = 200) -> dict:
         if idx.size > max_points:
             idx = idx[np.linspace(0, idx.size - 1, max_points).astype(int)]
         d = c.direction
-        out.append({"sweep": c.sweep, "direction": d, "q": np.round(q[idx], 4).tolist(),
-                    "y": np.round(d * analysis.current_sign * i[idx], 4).tolist(),
-                    "fit_q": [float(q[c.fit_start]), float(q[c.fit_end])], "onset_deg": c.onset_deg,
-                    "contact_deg": c.contact_deg, "level_a": c.baseline_level_a, "slope_a_per_deg": c.baseline_slope_a_per_deg,
-                    "rise_a_per_deg": c.rise_slope_a_per_deg})
-    return {"home_deg": analysis.home_deg, "home_uncertainty_deg": analysis.home_uncertainty_deg,
-            "coverage_factor": analysis.coverage_factor, "sweeps": out}
+        out.append(
+            {
+                "sweep": c.sweep,
+                "direction": d,
+                "q": np.round(q[idx], 4).tolist(),
+                "y": np.round(d * analysis.current_sign * i[idx], 4).tolist(),
+                "fit_q": [float(q[c.fit_start]), float(q[c.fit_end])],
+                "onset_deg": c.onset_deg,
+                "contact_deg": c.contact_deg,
+                "level_a": c.baseline_level_a,
+                "slope_a_per_deg": c.baseline_slope_a_per_deg,
+                "rise_a_per_deg": c.rise_slope_a_per_deg,
+            }
+        )
+    return {
+        "home_deg": analysis.home_deg,
+        "home_uncertainty_deg": analysis.home_uncertainty_deg,
+        "coverage_factor": analysis.coverage_factor,
+        "sweeps": out,
+    }
 
 
 def check_options(options: dict) -> None:
     """Every option value checked before any trial runs (``Study.check_options``; raises ValueError)."""
     for sheath in SHEATHS:
-        setup_seeded(sheath, CONTACT_ANGLES_DEG[0], int(options.get("setup_seed", 2024)), current_noise_a=float(options.get("current_noise_a", 0.02)),
-                     wall_stiffness_nm_per_rad=float(options.get("wall_stiffness_nm_per_rad", 30.0)),
-                     no_load_current_a=float(options.get("no_load_current_true_a", 0.4)))
-        HomingConfig(method=METHOD_NAMES[0], contact_current_a=REPORT_CONTACT_CURRENT_A[sheath], pairs=int(options.get("pairs", 3)))
+        setup_seeded(
+            sheath,
+            CONTACT_ANGLES_DEG[0],
+            int(options.get("setup_seed", 2024)),
+            current_noise_a=float(options.get("current_noise_a", 0.02)),
+            wall_stiffness_nm_per_rad=float(options.get("wall_stiffness_nm_per_rad", 30.0)),
+            no_load_current_a=float(options.get("no_load_current_true_a", 0.4)),
+        )
+        HomingConfig(
+            method=METHOD_NAMES[0],
+            contact_current_a=REPORT_CONTACT_CURRENT_A[sheath],
+            pairs=int(options.get("pairs", 3)),
+        )
     if int(options.get("trials", 6)) < 1:
         raise ValueError(f"Expected trials >= 1, got {options.get('trials')!r}")
 
@@ -125,19 +159,28 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     """Home one simulated test bed from one random start with both methods."""
     sheath = str(params["sheath"])
     contact = float(params["contact_deg"])
-    cfg = setup_seeded(sheath, contact, int(params.get("setup_seed", 2024)), current_noise_a=float(params.get("current_noise_a", 0.02)),
-                       wall_stiffness_nm_per_rad=float(params.get("wall_stiffness_nm_per_rad", 30.0)),
-                       no_load_current_a=float(params.get("no_load_current_true_a", 0.4)))
+    cfg = setup_seeded(
+        sheath,
+        contact,
+        int(params.get("setup_seed", 2024)),
+        current_noise_a=float(params.get("current_noise_a", 0.02)),
+        wall_stiffness_nm_per_rad=float(params.get("wall_stiffness_nm_per_rad", 30.0)),
+        no_load_current_a=float(params.get("no_load_current_true_a", 0.4)),
+    )
     start_deg = float(rng.uniform(-0.8, 0.8) * contact)
     lag_deg = math.degrees(cfg.transmission().lag_rad(+1))
     distal_lag_deg = float(rng.uniform(-1.0, 1.0) * lag_deg)
     seeds = rng.integers(0, 2**63 - 1, size=len(METHOD_NAMES))
-    record: dict = {"start_offset_deg": start_deg, "stiffness_asymmetry": cfg.stiffness_asymmetry,
-                    "friction_asymmetry": cfg.friction_asymmetry}
+    record: dict = {
+        "start_offset_deg": start_deg,
+        "stiffness_asymmetry": cfg.stiffness_asymmetry,
+        "friction_asymmetry": cfg.friction_asymmetry,
+    }
     traces = {}
     for method, s in zip(METHOD_NAMES, seeds):
-        hc = HomingConfig(method=method, contact_current_a=REPORT_CONTACT_CURRENT_A[sheath],
-                          pairs=int(params.get("pairs", 3)))
+        hc = HomingConfig(
+            method=method, contact_current_a=REPORT_CONTACT_CURRENT_A[sheath], pairs=int(params.get("pairs", 3))
+        )
         bench = TendonBench.at_start(cfg, start_deg, distal_lag_deg)
         bench.goal_current_a = hc.contact_current_a
         run = run_homing(BenchServo(bench, np.random.default_rng(int(s)), hc.sample_period_s), hc, raise_errors=False)
@@ -160,18 +203,33 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
                 from trocar.calibration.homing import HomingError, analyse_log
 
                 rows_a = np.asarray(run.rows, dtype=float)
-                la = analyse_log({"time_s": rows_a[:, 0], "position": rows_a[:, 1], "current": rows_a[:, 2],
-                                  "goal_position": rows_a[:, 3]}, units="raw")
-                record["log_plot_json"] = json.dumps({**log_plot_data(la, 150), "true_home_deg": cfg.home_motor_deg,
-                                                      "replay_home_deg": run.result.home_deg})
+                la = analyse_log(
+                    {
+                        "time_s": rows_a[:, 0],
+                        "position": rows_a[:, 1],
+                        "current": rows_a[:, 2],
+                        "goal_position": rows_a[:, 3],
+                    },
+                    units="raw",
+                )
+                record["log_plot_json"] = json.dumps(
+                    {
+                        **log_plot_data(la, 150),
+                        "true_home_deg": cfg.home_motor_deg,
+                        "replay_home_deg": run.result.home_deg,
+                    }
+                )
             except HomingError as exc:  # shown in the report's note, not a trial failure
                 record["log_plot_json"] = json.dumps({"error": f"{type(exc).__name__}: {exc}"})
         if int(params["trial"]) == 0:
             t = [r[0] for r in run.rows]
             i = [amps_from_current_raw(r[2]) for r in run.rows]
             contacts = [] if run.result is None else [c.time_s for c in run.result.contacts]
-            traces[method] = {"t": np.round(_downsample(t), 4).tolist(), "i": np.round(_downsample(i), 4).tolist(),
-                              "contacts_t": contacts}
+            traces[method] = {
+                "t": np.round(_downsample(t), 4).tolist(),
+                "i": np.round(_downsample(i), 4).tolist(),
+                "contacts_t": contacts,
+            }
     record["trace_json"] = json.dumps(traces) if traces else None
     record.setdefault("log_plot_json", None)
     return record

@@ -21,7 +21,22 @@ from trocar.studies.image_guided.trial import (
     run_trial_log,
 )
 
-__all__ = ["STUDY", "DROPOUTS", "LABELS", "OPTIONS", "PAPER", "SHORT", "SURFACE_GRID", "TRACE_COLUMNS", "check_options", "config_key", "grid", "image_guided_trace", "run_trial_log", "summarize"]
+__all__ = [
+    "STUDY",
+    "DROPOUTS",
+    "LABELS",
+    "OPTIONS",
+    "PAPER",
+    "SHORT",
+    "SURFACE_GRID",
+    "TRACE_COLUMNS",
+    "check_options",
+    "config_key",
+    "grid",
+    "image_guided_trace",
+    "run_trial_log",
+    "summarize",
+]
 
 STUDY = Study(
     name="image-guided",

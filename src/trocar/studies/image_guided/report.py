@@ -26,9 +26,23 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                 v = summary.get(config_key(s, f, c))
                 if v is None:
                     continue
-                trs.append([s, f, LABELS[c], f"{_f(v['max_depth_mm_mean'])} +- {_f(v['max_depth_mm_sd'])}", _f(v["time_in_region_pct"], 0),
-                            _f(v["area_projection_mm2"], 0), _f(v["wall_error_rms_mm"]), _f(v.get("wall_error_mean_mm")), _f(v["tip_error_rms_mm"]), _f(v["at_max_wall_error_mm"]),
-                            _f(v["at_max_tip_error_mm"]), _f(v["at_max_control_mm"]), _f(v["conservative_pct"], 1)])
+                trs.append(
+                    [
+                        s,
+                        f,
+                        LABELS[c],
+                        f"{_f(v['max_depth_mm_mean'])} +- {_f(v['max_depth_mm_sd'])}",
+                        _f(v["time_in_region_pct"], 0),
+                        _f(v["area_projection_mm2"], 0),
+                        _f(v["wall_error_rms_mm"]),
+                        _f(v.get("wall_error_mean_mm")),
+                        _f(v["tip_error_rms_mm"]),
+                        _f(v["at_max_wall_error_mm"]),
+                        _f(v["at_max_tip_error_mm"]),
+                        _f(v["at_max_control_mm"]),
+                        _f(v["conservative_pct"], 1),
+                    ]
+                )
     content.tables.append(ReportTable(
         "Incursions beyond the true (moving) wall per configuration (mean over subjects)",
         ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
@@ -37,15 +51,38 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         f"Flex-Track {PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
     ))  # fmt: skip
     dec = summary.get("decomposition", {})
-    drows = [[s, _f(dec[s]["model_mm"]), _f(dec[s]["tip_mm"]), _f(dec[s]["surface_tracking_mm"]), _f(dec[s]["total_mm"])] for s in SURFACE_KINDS if s in dec]
+    drows = [
+        [s, _f(dec[s]["model_mm"]), _f(dec[s]["tip_mm"]), _f(dec[s]["surface_tracking_mm"]), _f(dec[s]["total_mm"])]
+        for s in SURFACE_KINDS
+        if s in dec
+    ]
     content.tables.append(ReportTable(
         "Where the Flex-Fused incursion comes from (max depth, mm; configuration differences)",
         ["surface", "model (Flex-oracle, true surface)", "tip (Flex-Fused - oracle, true surface)", "surface tracking (tracked - true surface)", "total (Flex-Fused, tracked)"],
         drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
     ))  # fmt: skip
     g = summary.get("goal", {})
-    content.tables.append(ReportTable("Goal: the fused, tracked bench within 1.5x of the ideal static one", ["reference: static plane, true, Flex-Track mm", "breathing, tracked, Flex-Fused mm", "ratio", "target", "met"],
-                                      [[_f(g.get("reference_static_true_flex_track_mm")), _f(g.get("breathing_tracked_flex_fused_mm")), _f(g.get("ratio")), "<= 1.5", str(g.get("met"))]]))
+    content.tables.append(
+        ReportTable(
+            "Goal: the fused, tracked bench within 1.5x of the ideal static one",
+            [
+                "reference: static plane, true, Flex-Track mm",
+                "breathing, tracked, Flex-Fused mm",
+                "ratio",
+                "target",
+                "met",
+            ],
+            [
+                [
+                    _f(g.get("reference_static_true_flex_track_mm")),
+                    _f(g.get("breathing_tracked_flex_fused_mm")),
+                    _f(g.get("ratio")),
+                    "<= 1.5",
+                    str(g.get("met")),
+                ]
+            ],
+        )
+    )
     fig, ax = plt.subplots(figsize=(10, 4))
     x = 0
     ticks = []
@@ -56,7 +93,13 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             for j, f in enumerate(FIXTURE_SOURCES):
                 v = summary.get(config_key(s, f, c))
                 if v is not None:
-                    ax.bar(x + 0.4 * j, v["max_depth_mm_mean"], width=0.4, color=colors[f], label=None if f in labelled else f"fixture from {f} surface")
+                    ax.bar(
+                        x + 0.4 * j,
+                        v["max_depth_mm_mean"],
+                        width=0.4,
+                        color=colors[f],
+                        label=None if f in labelled else f"fixture from {f} surface",
+                    )
                     labelled.add(f)
             ticks.append((x + 0.2, f"{s[:6]}\n{SHORT[c]}"))
             x += 1
@@ -64,12 +107,21 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     ax.set_xticks([t for t, _ in ticks], [n for _, n in ticks], fontsize=7)
     ax.set_ylabel("max depth beyond the true wall (mm)")
     ax.legend()
-    content.figures.append(ReportFigure("max_depth", "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.", fig))
+    content.figures.append(
+        ReportFigure(
+            "max_depth",
+            "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.",
+            fig,
+        )
+    )
     vm = str(rows[0].get("vision_model", "rendered")) if rows else "rendered"
     content.notes.append(
-        ("Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
-         "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. " if vm == "rendered" else
-         "Tool tracker: the measurement model (true tip + 0.19 mm 3-D rms noise, 9.1 % rejected frames). ")
+        (
+            "Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
+            "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. "
+            if vm == "rendered"
+            else "Tool tracker: the measurement model (true tip + 0.19 mm 3-D rms noise, 9.1 % rejected frames). "
+        )
         + "Surface: rendered at 30 Hz at 160 x 120 px and tracked by the B-spline tracker; the tracked wall lags by the frame hold "
         "plus one frame of latency (linear prediction by default). The wall anticipates a rising surface by the loop's lag "
         "(43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall error mean' column (negative = "
@@ -77,5 +129,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         "See docs/image-guided.md."
     )
     if g.get("ratio") is not None:
-        content.notes.append(f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}.")
+        content.notes.append(
+            f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}."
+        )
     return content

@@ -37,9 +37,18 @@ def summarize(rows: list[dict]) -> dict:
 
     dec = {}
     for s in SURFACE_KINDS:
-        oracle, fused_true, fused_tr = md(s, "true", "flex_oracle"), md(s, "true", "flex_fused"), md(s, "tracked", "flex_fused")
+        oracle, fused_true, fused_tr = (
+            md(s, "true", "flex_oracle"),
+            md(s, "true", "flex_fused"),
+            md(s, "tracked", "flex_fused"),
+        )
         if None not in (oracle, fused_true, fused_tr):
-            dec[s] = {"model_mm": oracle, "tip_mm": fused_true - oracle, "surface_tracking_mm": fused_tr - fused_true, "total_mm": fused_tr}
+            dec[s] = {
+                "model_mm": oracle,
+                "tip_mm": fused_true - oracle,
+                "surface_tracking_mm": fused_tr - fused_true,
+                "total_mm": fused_tr,
+            }
         for c in IG_CONTROLLERS:
             a, b = md(s, "true", c), md(s, "tracked", c)
             if a is not None and b is not None:

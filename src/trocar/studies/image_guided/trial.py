@@ -39,7 +39,14 @@ LABELS = {
 }  # fmt: skip
 
 
-SHORT = {"straight_calculate": "SC", "straight_track": "ST", "flex_calculate": "FC", "flex_track": "FT", "flex_fused": "FF", "flex_oracle": "FO"}
+SHORT = {
+    "straight_calculate": "SC",
+    "straight_track": "ST",
+    "flex_calculate": "FC",
+    "flex_track": "FT",
+    "flex_fused": "FF",
+    "flex_oracle": "FO",
+}
 
 
 OPTIONS = {
@@ -84,8 +91,13 @@ def grid(quick: bool, **options) -> dict:
     n = 1 if quick else int(options.get("subjects", OPTIONS["subjects"]))
     if n < 1:
         raise ValueError(f"Expected subjects >= 1, got {n}")
-    return {"surface": list(SURFACE_KINDS), "fixture": list(FIXTURE_SOURCES), "controller": list(IG_CONTROLLERS),
-            "subject": list(range(n)), "trial_s": [5.0 if quick else 20.0]}
+    return {
+        "surface": list(SURFACE_KINDS),
+        "fixture": list(FIXTURE_SOURCES),
+        "controller": list(IG_CONTROLLERS),
+        "subject": list(range(n)),
+        "trial_s": [5.0 if quick else 20.0],
+    }
 
 
 def check_options(options: dict) -> None:
@@ -97,7 +109,11 @@ def _scene(params: dict) -> ImageGuidedConfig:
     drop = str(params.get("surface_dropout", "none"))
     if drop not in DROPOUTS:
         raise ValueError(f"Expected surface_dropout in {tuple(DROPOUTS)}, got {drop!r}")
-    src = TipSourceConfig(em=_bool(params.get("em", True)), vision=_bool(params.get("vision", True)), kinematics=_bool(params.get("kinematics", True)))
+    src = TipSourceConfig(
+        em=_bool(params.get("em", True)),
+        vision=_bool(params.get("vision", True)),
+        kinematics=_bool(params.get("kinematics", True)),
+    )
     return ImageGuidedConfig(
         surface=params["surface"], fixture_source=params["fixture"], sources=src,
         respiration_amp_m=1e-3 * float(params.get("respiration_amp_mm", 2.0)),
@@ -127,12 +143,26 @@ def _lead_s(value) -> float | None:
 def run_trial_log(params: dict, rng: np.random.Generator):
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
-    traits = sample_traits(np.random.default_rng(np.random.SeedSequence(int(params.get("population_seed", 0)), spawn_key=(int(params["subject"]),))))
+    traits = sample_traits(
+        np.random.default_rng(
+            np.random.SeedSequence(int(params.get("population_seed", 0)), spawn_key=(int(params["subject"]),))
+        )
+    )
     op_rng, sensor_rng = rng.spawn(2)
-    op = SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
-                          e_vertical=geo.e_vertical, wall_depth_m=cfg.wall_depth_m, circle_radius_m=cfg.circle_diameter_m / 2,
-                          rate_hz=cfg.sensor_rate_hz)
-    log = run_image_guided_trial(params["controller"], op, sensor_rng, duration_s=float(params["trial_s"]), cfg=cfg, scene=_scene(params))
+    op = SyntheticSubject(
+        traits,
+        op_rng,
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+        wall_depth_m=cfg.wall_depth_m,
+        circle_radius_m=cfg.circle_diameter_m / 2,
+        rate_hz=cfg.sensor_rate_hz,
+    )
+    log = run_image_guided_trial(
+        params["controller"], op, sensor_rng, duration_s=float(params["trial_s"]), cfg=cfg, scene=_scene(params)
+    )
     return log, geo
 
 
@@ -140,7 +170,11 @@ def _stats(x: np.ndarray, prefix: str) -> dict:
     x = x[np.isfinite(x)]
     if x.size == 0:
         return {f"{prefix}_rms_mm": math.nan, f"{prefix}_max_mm": math.nan, f"{prefix}_mean_mm": math.nan}
-    return {f"{prefix}_rms_mm": 1e3 * float(np.sqrt(np.mean(x**2))), f"{prefix}_max_mm": 1e3 * float(x.max()), f"{prefix}_mean_mm": 1e3 * float(x.mean())}
+    return {
+        f"{prefix}_rms_mm": 1e3 * float(np.sqrt(np.mean(x**2))),
+        f"{prefix}_max_mm": 1e3 * float(x.max()),
+        f"{prefix}_mean_mm": 1e3 * float(x.mean()),
+    }
 
 
 #: the per-tick trace of an image-guided trial (one row per 144 Hz EM update; SI units, world frame); a column
@@ -172,7 +206,9 @@ def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
     """The per-tick :class:`~trocar.runner.Trace` of an image-guided bench log (:data:`TRACE_COLUMNS`)."""
     cfg = BenchConfig()
     sc = _scene(params)
-    surf = BreathingSurface.for_bench(geo, sc.surface, respiration_amp_m=sc.respiration_amp_m, heart_amp_m=sc.heart_amp_m)
+    surf = BreathingSurface.for_bench(
+        geo, sc.surface, respiration_amp_m=sc.respiration_amp_m, heart_amp_m=sc.heart_amp_m
+    )
     k = len(log.t_s)
     p_wall, n_wall = np.empty((k, 3)), np.empty((k, 3))
     for i in range(k):
@@ -237,7 +273,12 @@ def _camera_frames(sc: ImageGuidedConfig, params: dict, t_end_s: float, scene: d
         "width": int(cam.width), "height": int(cam.height), "center_world": seq.pose.center_world.tolist(), "R_world_cam": seq.pose.R_world_cam.tolist(),
         "rate_hz": 30.0, "frame_stamp": "capture time",
     }  # fmt: skip
-    return {"t_s": seq.t_s[keep], "left": seq.frames_left[keep], "right": seq.frames_right[keep], "surface_world": grids}
+    return {
+        "t_s": seq.t_s[keep],
+        "left": seq.frames_left[keep],
+        "right": seq.frames_right[keep],
+        "surface_world": grids,
+    }
 
 
 def trial(params: dict, rng: np.random.Generator, trace: bool = False):

@@ -18,7 +18,19 @@ from trocar.studies.vision_surface.trial import (
     grid,
 )
 
-__all__ = ["STUDY", "CONDITIONS", "METHODS", "MOTORCYCLE_RANGE", "MOTORCYCLE_REGIONS", "SCENES", "SYNTHETIC_RANGE", "SYNTHETIC_ROI", "check_options", "grid", "summarize"]
+__all__ = [
+    "STUDY",
+    "CONDITIONS",
+    "METHODS",
+    "MOTORCYCLE_RANGE",
+    "MOTORCYCLE_REGIONS",
+    "SCENES",
+    "SYNTHETIC_RANGE",
+    "SYNTHETIC_ROI",
+    "check_options",
+    "grid",
+    "summarize",
+]
 
 STUDY = Study(
     name="vision-surface",

@@ -25,33 +25,64 @@ def report(rows, summary):
     def fmt(v, p=4):
         return common_fmt(v, p)
 
-    content.tables.append(ReportTable(
-        title="Disparity RMSE (px) per scene, same frames for every method",
-        columns=["scene", "trocar (ours)", "StereoSGBM", "StereoBM", "3-D error ours (mm)", "3-D error SGBM (mm)"],
-        rows=[[s, fmt(summary["rmse_px"]["trocar"].get(s)), fmt(summary["rmse_px"]["sgbm"].get(s)),
-               fmt(summary["rmse_px"]["bm"].get(s)), fmt(summary["surface_error_mm"]["trocar"].get(s), 3),
-               fmt(summary["surface_error_mm"]["sgbm"].get(s), 3)] for s in scenes],
-        note="OpenCV disparities converted to the paper's convention (d = -d_cv / 16); their invalid pixels are "
-             "excluded (coverage in records.parquet). Goal: <= 0.1 px on clean smooth scenes.",
-    ))
-    rrows = [[r["condition"], fmt(r.get("respiration_bpm"), 2), fmt(r.get("respiration_bpm_true"), 1),
-              fmt(r.get("heart_bpm"), 2), fmt(r.get("heart_bpm_true"), 1)] for r in rows if r["scene"] == "deforming"]
-    content.tables.append(ReportTable(
-        title="Rates recovered from a tracked surface point (Savitzky-Golay separation)",
-        columns=["condition", "respiration (1/min)", "true", "heart (1/min)", "true"],
-        rows=rrows,
-        note="Paper (sec. V-A): rat respiration 75 breaths/min recovered from a fixed point of the tracked surface; "
-             "pig heartbeat and respiration separated by Savitzky-Golay filtering (no rate printed).",
-    ))
-    content.tables.append(ReportTable(
-        title="Depth resolution per pixel of disparity, Z^2 / (f B) (Table I with documented optics)",
-        columns=["setup", "f (px)", "B (mm)", "Z (mm)", "ours (mm/px)", "paper"],
-        rows=[[o.name, f"{o.f_px:.0f}", f"{o.baseline_m * 1e3:.1f}", f"{o.working_distance_m * 1e3:.0f}",
-               f"{o.depth_resolution_m * 1e3:.3f}", "~3 mm/pix" if o is EYE_TESTBED_OPTICS else "(Table I lost in extraction)"]
-              for o in TABLE_I_OPTICS],
-        note=f"With the eye testbed's optics one pixel is worth 3 mm at Z = "
-             f"{summary['eye_testbed_depth_for_3mm_per_px_m']:.2f} m (the text gives 0.6 m camera-to-robot).",
-    ))
+    content.tables.append(
+        ReportTable(
+            title="Disparity RMSE (px) per scene, same frames for every method",
+            columns=["scene", "trocar (ours)", "StereoSGBM", "StereoBM", "3-D error ours (mm)", "3-D error SGBM (mm)"],
+            rows=[
+                [
+                    s,
+                    fmt(summary["rmse_px"]["trocar"].get(s)),
+                    fmt(summary["rmse_px"]["sgbm"].get(s)),
+                    fmt(summary["rmse_px"]["bm"].get(s)),
+                    fmt(summary["surface_error_mm"]["trocar"].get(s), 3),
+                    fmt(summary["surface_error_mm"]["sgbm"].get(s), 3),
+                ]
+                for s in scenes
+            ],
+            note="OpenCV disparities converted to the paper's convention (d = -d_cv / 16); their invalid pixels are "
+            "excluded (coverage in records.parquet). Goal: <= 0.1 px on clean smooth scenes.",
+        )
+    )
+    rrows = [
+        [
+            r["condition"],
+            fmt(r.get("respiration_bpm"), 2),
+            fmt(r.get("respiration_bpm_true"), 1),
+            fmt(r.get("heart_bpm"), 2),
+            fmt(r.get("heart_bpm_true"), 1),
+        ]
+        for r in rows
+        if r["scene"] == "deforming"
+    ]
+    content.tables.append(
+        ReportTable(
+            title="Rates recovered from a tracked surface point (Savitzky-Golay separation)",
+            columns=["condition", "respiration (1/min)", "true", "heart (1/min)", "true"],
+            rows=rrows,
+            note="Paper (sec. V-A): rat respiration 75 breaths/min recovered from a fixed point of the tracked surface; "
+            "pig heartbeat and respiration separated by Savitzky-Golay filtering (no rate printed).",
+        )
+    )
+    content.tables.append(
+        ReportTable(
+            title="Depth resolution per pixel of disparity, Z^2 / (f B) (Table I with documented optics)",
+            columns=["setup", "f (px)", "B (mm)", "Z (mm)", "ours (mm/px)", "paper"],
+            rows=[
+                [
+                    o.name,
+                    f"{o.f_px:.0f}",
+                    f"{o.baseline_m * 1e3:.1f}",
+                    f"{o.working_distance_m * 1e3:.0f}",
+                    f"{o.depth_resolution_m * 1e3:.3f}",
+                    "~3 mm/pix" if o is EYE_TESTBED_OPTICS else "(Table I lost in extraction)",
+                ]
+                for o in TABLE_I_OPTICS
+            ],
+            note=f"With the eye testbed's optics one pixel is worth 3 mm at Z = "
+            f"{summary['eye_testbed_depth_for_3mm_per_px_m']:.2f} m (the text gives 0.6 m camera-to-robot).",
+        )
+    )
     try:
         plt = pyplot()
 
@@ -60,8 +91,12 @@ def report(rows, summary):
                 continue
             z = np.asarray(json.loads(r["centre_depth_m_frames"]))
             fs = float(r.get("frame_rate_hz", 30.0))
-            _, _, resp, heart = estimate_rates(z, fs, savgol_window_s=float(r.get("savgol_window_s", 0.7)),
-                                               savgol_polyorder=int(r.get("savgol_polyorder", 2)))
+            _, _, resp, heart = estimate_rates(
+                z,
+                fs,
+                savgol_window_s=float(r.get("savgol_window_s", 0.7)),
+                savgol_polyorder=int(r.get("savgol_polyorder", 2)),
+            )
             t = np.arange(len(z)) / fs
             fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
             ax[0].plot(t, z * 1e3, label="tracked point depth")
@@ -72,8 +107,13 @@ def report(rows, summary):
             ax[1].set_xlabel("t (s)")
             ax[1].set_ylabel("mm")
             ax[1].legend(fontsize=8)
-            content.figures.append(ReportFigure(f"tracked_point_{r['condition']}",
-                                                f"Depth of the tracked centre point, {r['condition']} (cf. paper Fig. 15-16)", fig))
+            content.figures.append(
+                ReportFigure(
+                    f"tracked_point_{r['condition']}",
+                    f"Depth of the tracked centre point, {r['condition']} (cf. paper Fig. 15-16)",
+                    fig,
+                )
+            )
             fig2, ax2 = plt.subplots(figsize=(7, 3))
             for m in METHODS:
                 vals = [np.nan if v is None else v for v in json.loads(r[f"rmse_px_frames_{m}"])]
@@ -82,18 +122,26 @@ def report(rows, summary):
             ax2.set_xlabel("t (s)")
             ax2.set_ylabel("disparity RMSE (px)")
             ax2.legend(fontsize=8)
-            content.figures.append(ReportFigure(f"rmse_frames_{r['condition']}",
-                                                f"Per-frame disparity RMSE on the deforming surface, {r['condition']}", fig2))
+            content.figures.append(
+                ReportFigure(
+                    f"rmse_frames_{r['condition']}",
+                    f"Per-frame disparity RMSE on the deforming surface, {r['condition']}",
+                    fig2,
+                )
+            )
     except ImportError:  # pragma: no cover - matplotlib is a core dependency
         content.notes.append("matplotlib unavailable: no figures")
     content.notes.append(
         "Disparity convention: the paper's (left (u, v) matches right (u + d, v)); negative for our rectified pairs. "
-        "OpenCV's StereoBM/StereoSGBM give left x matching right x - d_cv, so d = -d_cv.")
+        "OpenCV's StereoBM/StereoSGBM give left x matching right x - d_cv, so d = -d_cv."
+    )
     content.notes.append(
         "Frame rates are not part of the study (a trial reads no clock): benchmarks/bench_vision_surface.py times the "
-        "three methods on the study's 320x240 frames, benchmarks/bench_stereo.py the 320x240 and 640x480 ROIs.")
+        "three methods on the study's 320x240 frames, benchmarks/bench_stereo.py the 320x240 and 640x480 ROIs."
+    )
     content.notes.append(
         "Heart rate 120 beats/min is an assumption (typical anaesthetised 20 kg pig); the rat's respiration "
         "(75/min) is from the paper. Table I's numbers did not survive the text extraction; our optics are documented "
-        "in trocar.perception.TABLE_I_OPTICS.")
+        "in trocar.perception.TABLE_I_OPTICS."
+    )
     return content

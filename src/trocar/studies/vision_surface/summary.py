@@ -31,11 +31,17 @@ def summarize(rows):
     heart = [r["heart_bpm_error_pct"] for r in rows if r.get("heart_bpm_error_pct") is not None]
     worst = lambda xs: float(max(xs, key=abs)) if xs else None  # noqa: E731
     smooth = [k for k in rmse["trocar"] if not k.startswith("motorcycle")]
-    better = all(rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None
-                 and rmse["trocar"][k] < rmse["sgbm"][k] for k in smooth)
-    every = all(rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None
-                and rmse["trocar"][k] < rmse["sgbm"][k] for k in rmse["trocar"])
-    clean = [rmse["trocar"][k] for k in ("slanted_plane", "spherical_cap", "deforming") if rmse["trocar"].get(k) is not None]
+    better = all(
+        rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None and rmse["trocar"][k] < rmse["sgbm"][k]
+        for k in smooth
+    )
+    every = all(
+        rmse["trocar"].get(k) is not None and rmse["sgbm"].get(k) is not None and rmse["trocar"][k] < rmse["sgbm"][k]
+        for k in rmse["trocar"]
+    )
+    clean = [
+        rmse["trocar"][k] for k in ("slanted_plane", "spherical_cap", "deforming") if rmse["trocar"].get(k) is not None
+    ]
     return {
         "rmse_px": rmse,
         "respiration_bpm_error_pct": worst(resp),

@@ -116,8 +116,9 @@ def _synthetic_scene(name, rng, params):
         return slanted_plane_scene(rng)
     if name == "spherical_cap":
         return spherical_cap_scene()
-    return deforming_surface_scene(rng, respiration_bpm=float(params["respiration_bpm"]),
-                                   heart_bpm=float(params["heart_bpm"]))
+    return deforming_surface_scene(
+        rng, respiration_bpm=float(params["respiration_bpm"]), heart_bpm=float(params["heart_bpm"])
+    )
 
 
 def _knots(params, key: str) -> tuple[int, int]:
@@ -143,7 +144,9 @@ def check_options(options: dict) -> None:
 def _tracker(roi, params, rng_range, knots_key="knots"):
     """The surface tracker as a block (``step(t, TrackerInputs)``, stepped once per frame)."""
     m, n = _knots(params, knots_key)
-    return SurfaceTrackerSystem(SurfaceTracker(roi, knots=(m, n), disparity_range=rng_range, iterations=int(params["iterations"])))
+    return SurfaceTrackerSystem(
+        SurfaceTracker(roi, knots=(m, n), disparity_range=rng_range, iterations=int(params["iterations"]))
+    )
 
 
 def _track(block, t_capture_s, left, right):
@@ -172,7 +175,9 @@ def _trial_synthetic(params, rng):
         gain = 1.2 if (noisy and k >= 1) else 1.0
         fr = scene.render(t_s, rng, noise_sigma=2.0 if noisy else 0.0, right_gain=gain, quantize=True)
         gt, valid = _roi(fr.disparity, roi), _roi(fr.valid, roi)
-        out = _track(tracker, k / fs, fr.left, fr.right)  # captured at the frame's time (static scenes: the scene's t_s stays 0)
+        out = _track(
+            tracker, k / fs, fr.left, fr.right
+        )  # captured at the frame's time (static scenes: the scene's t_s stays 0)
         est = out.disparity_px
         lost += int(out.lost)
         conf.append(out.confidence)
@@ -190,26 +195,34 @@ def _trial_synthetic(params, rng):
                 per[name]["cov"].append(c)
                 per[name]["surf"].append(_surface_error_m(cam, e, gt, valid, roi))
     rec = _method_fields(per)
-    rec.update({
-        "frames": n_frames,
-        "lost_frames": lost,
-        "min_confidence": float(np.min(conf)),
-        "roi": "x=%d y=%d w=%d h=%d" % roi,
-        "image_size": f"{cam.width}x{cam.height}",
-    })
+    rec.update(
+        {
+            "frames": n_frames,
+            "lost_frames": lost,
+            "min_confidence": float(np.min(conf)),
+            "roi": "x=%d y=%d w=%d h=%d" % roi,
+            "image_size": f"{cam.width}x{cam.height}",
+        }
+    )
     if deforming:
-        r_bpm, h_bpm, _, _ = estimate_rates(centre, fs, savgol_window_s=float(params["savgol_window_s"]),
-                                            savgol_polyorder=int(params["savgol_polyorder"]))
+        r_bpm, h_bpm, _, _ = estimate_rates(
+            centre,
+            fs,
+            savgol_window_s=float(params["savgol_window_s"]),
+            savgol_polyorder=int(params["savgol_polyorder"]),
+        )
         true_r, true_h = float(params["respiration_bpm"]), float(params["heart_bpm"])
-        rec.update({
-            "respiration_bpm": r_bpm,
-            "heart_bpm": h_bpm,
-            "respiration_bpm_true": true_r,
-            "heart_bpm_true": true_h,
-            "respiration_bpm_error_pct": 100.0 * (r_bpm - true_r) / true_r,
-            "heart_bpm_error_pct": 100.0 * (h_bpm - true_h) / true_h,
-            "centre_depth_m_frames": json.dumps([round(z, 9) for z in centre]),
-        })
+        rec.update(
+            {
+                "respiration_bpm": r_bpm,
+                "heart_bpm": h_bpm,
+                "respiration_bpm_true": true_r,
+                "heart_bpm_true": true_h,
+                "respiration_bpm_error_pct": 100.0 * (r_bpm - true_r) / true_r,
+                "heart_bpm_error_pct": 100.0 * (h_bpm - true_h) / true_h,
+                "centre_depth_m_frames": json.dumps([round(z, 9) for z in centre]),
+            }
+        )
     return rec
 
 
@@ -250,7 +263,9 @@ def _trial_motorcycle(params, rng):
         g, valid = _roi(gt, roi), _roi(valid_all, roi)
         tr = _tracker(roi, params, MOTORCYCLE_RANGE, "motorcycle_knots")
         _track(tr, 0.0, L8, R8)
-        out = _track(tr, 1.0 / 30.0, L8, R8)  # a tracking step from the initialised solution (the same pair, a frame later)
+        out = _track(
+            tr, 1.0 / 30.0, L8, R8
+        )  # a tracking step from the initialised solution (the same pair, a frame later)
         est = out.disparity_px
         rec[f"confidence_{region}"] = out.confidence
         for m, e in (("trocar", est), ("sgbm", _roi(d_peer["sgbm"], roi)), ("bm", _roi(d_peer["bm"], roi))):

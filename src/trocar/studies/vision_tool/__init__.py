@@ -18,7 +18,19 @@ from trocar.studies.vision_tool.trial import (
     write_overlay_sequence,
 )
 
-__all__ = ["STUDY", "OPTIONS", "PAPER", "REASONS", "SEQUENCES", "SOURCES", "grid", "make_sequence", "summarize", "track_sequence", "write_overlay_sequence"]
+__all__ = [
+    "STUDY",
+    "OPTIONS",
+    "PAPER",
+    "REASONS",
+    "SEQUENCES",
+    "SOURCES",
+    "grid",
+    "make_sequence",
+    "summarize",
+    "track_sequence",
+    "write_overlay_sequence",
+]
 
 STUDY = Study(
     name="vision-tool",

@@ -22,25 +22,70 @@ def report(rows, summary):
     t_rows = []
     for s, d in summary.get("by_sequence", {}).items():
         for name in SOURCES:
-            t_rows.append([s, name, f(d[name]["tip_error_px_median"]), f(d[name]["tip_error_mm_rms"]),
-                           f(d["rejected_frame_pct"], 1) if name == "fused" else "",
-                           f(d["offset_estimate_mm"]) if name == "fused" else ""])
-    tables = [ReportTable(
-        title="Tip error by source (ours; median over trials of the per-trial median, pooled RMS)",
-        columns=["sequence", "source", "tip error px (median)", "tip error mm (RMS)", "rejected frames %", "offset estimate mm"],
-        rows=t_rows,
-        note="vision: the tracker's accepted, triangulated tip; kinematics: robot report with its 5 mm offset; fused: Kalman filter.")]
+            t_rows.append(
+                [
+                    s,
+                    name,
+                    f(d[name]["tip_error_px_median"]),
+                    f(d[name]["tip_error_mm_rms"]),
+                    f(d["rejected_frame_pct"], 1) if name == "fused" else "",
+                    f(d["offset_estimate_mm"]) if name == "fused" else "",
+                ]
+            )
+    tables = [
+        ReportTable(
+            title="Tip error by source (ours; median over trials of the per-trial median, pooled RMS)",
+            columns=[
+                "sequence",
+                "source",
+                "tip error px (median)",
+                "tip error mm (RMS)",
+                "rejected frames %",
+                "offset estimate mm",
+            ],
+            rows=t_rows,
+            note="vision: the tracker's accepted, triangulated tip; kinematics: robot report with its 5 mm offset; fused: Kalman filter.",
+        )
+    ]
     paper = PAPER
-    tables.append(ReportTable(
-        title="Beside the paper (sec. V)",
-        columns=["quantity", "paper", "ours"],
-        rows=[["tool tracking error, offset accounted for", paper["tool_tracking_error_px"] + " px",
-               f(summary["fused"]["tip_error_px_median"]) + " px (fused median)"],
-              ["constant calibration offset (Fig. 17, Y)", f"{paper['offset_mm']:.0f} mm", f(summary["offset_estimate_y_mm"]) + " mm recovered"],
-              ["video rate", f"{paper['video_rate_fps']:.0f} fps", "30 fps sequences; tracker speed in benchmarks/bench_tool_tracking.py"],
-              ["fast motion", paper["fast_motion"], f"{rows[0].get('fast_factor', OPTIONS['fast_factor']) if rows else OPTIONS['fast_factor']}x typical speed during 20 % of each sequence"],
-              ["tracking failures", paper["failures"], f(summary["rejected_frame_pct"], 1) + " % frames rejected (coasted on kinematics)"],
-              ["max fused error during occlusion / specular dropout", "—", f(summary["fused_max_error_in_dropouts_mm"]) + " mm"]]))
+    tables.append(
+        ReportTable(
+            title="Beside the paper (sec. V)",
+            columns=["quantity", "paper", "ours"],
+            rows=[
+                [
+                    "tool tracking error, offset accounted for",
+                    paper["tool_tracking_error_px"] + " px",
+                    f(summary["fused"]["tip_error_px_median"]) + " px (fused median)",
+                ],
+                [
+                    "constant calibration offset (Fig. 17, Y)",
+                    f"{paper['offset_mm']:.0f} mm",
+                    f(summary["offset_estimate_y_mm"]) + " mm recovered",
+                ],
+                [
+                    "video rate",
+                    f"{paper['video_rate_fps']:.0f} fps",
+                    "30 fps sequences; tracker speed in benchmarks/bench_tool_tracking.py",
+                ],
+                [
+                    "fast motion",
+                    paper["fast_motion"],
+                    f"{rows[0].get('fast_factor', OPTIONS['fast_factor']) if rows else OPTIONS['fast_factor']}x typical speed during 20 % of each sequence",
+                ],
+                [
+                    "tracking failures",
+                    paper["failures"],
+                    f(summary["rejected_frame_pct"], 1) + " % frames rejected (coasted on kinematics)",
+                ],
+                [
+                    "max fused error during occlusion / specular dropout",
+                    "—",
+                    f(summary["fused_max_error_in_dropouts_mm"]) + " mm",
+                ],
+            ],
+        )
+    )
     figs = []
     for s in SEQUENCES:
         rs = [r for r in rows if r["sequence"] == s]
@@ -67,7 +112,9 @@ def report(rows, summary):
         ax[1].legend(fontsize=8)
         fig.suptitle(f"{s}: tip Y (cf. Fig. 17) and error; grey = occlusion/specular dropout")
         fig.tight_layout()
-        figs.append(ReportFigure(f"tool_{s}_trace", f"{s} sequence ({r['tracker']} tracker), repeat {r['repeat']}", fig))
+        figs.append(
+            ReportFigure(f"tool_{s}_trace", f"{s} sequence ({r['tracker']} tracker), repeat {r['repeat']}", fig)
+        )
     notes = [
         "Backgrounds are a fixed phantom per sequence kind (the stereo-scene renderer, rendered once per process, static during a "
         "sequence); the tool is ray-cast per frame.",

@@ -12,8 +12,10 @@ from trocar.studies.vision_tool.trial import SEQUENCES, SOURCES
 def _pool(rows, name):
     med = [r[f"{name}_px_median"] for r in rows if np.isfinite(r.get(f"{name}_px_median", math.nan))]
     ms = [r[f"{name}_mm_ms"] for r in rows if np.isfinite(r.get(f"{name}_mm_ms", math.nan))]
-    return {"tip_error_px_median": float(np.median(med)) if med else None,
-            "tip_error_mm_rms": float(math.sqrt(np.mean(ms))) if ms else None}
+    return {
+        "tip_error_px_median": float(np.median(med)) if med else None,
+        "tip_error_mm_rms": float(math.sqrt(np.mean(ms))) if ms else None,
+    }
 
 
 def summarize(rows):

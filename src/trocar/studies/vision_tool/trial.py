@@ -51,8 +51,21 @@ SOURCES = ("vision", "kinematics", "fused")
 
 
 #: Why a frame's visual measurement was or was not used (tracker, stereo check, filter gate).
-REASONS = ("ok", "jump", "low_fill", "no_edge", "outside", "ratio", "stereo_check", "disparity", "gated", "stale", "future",
-           "non_finite", "singular")
+REASONS = (
+    "ok",
+    "jump",
+    "low_fill",
+    "no_edge",
+    "outside",
+    "ratio",
+    "stereo_check",
+    "disparity",
+    "gated",
+    "stale",
+    "future",
+    "non_finite",
+    "singular",
+)
 
 
 OPTIONS = {
@@ -81,15 +94,29 @@ PAPER = {
 
 
 # ----------------------------------------------------------------------------- sequences and pipeline
-def make_sequence(name: str, rng: np.random.Generator, *, duration_s: float, fast_factor: float = 2.5,
-                  offset_mm: float = 5.0, kinematics_rate_hz: float = 100.0, kinematics_noise_mm: float = 0.2,
-                  events: bool = True):
+def make_sequence(
+    name: str,
+    rng: np.random.Generator,
+    *,
+    duration_s: float,
+    fast_factor: float = 2.5,
+    offset_mm: float = 5.0,
+    kinematics_rate_hz: float = 100.0,
+    kinematics_noise_mm: float = 0.2,
+    events: bool = True,
+):
     """A study sequence with its events scaled to the duration: fast segment at 40-60 %,
     occlusion at 70-76 %, specular dropouts (tissue) at 20-25 % and 85-90 %."""
     D = float(duration_s)
-    kw = dict(duration_s=D, kinematics_rate_hz=kinematics_rate_hz, offset_m=(0.0, offset_mm * 1e-3, 0.0),
-              kinematics_noise_m=kinematics_noise_mm * 1e-3, fast_factor=fast_factor if events else 1.0,
-              fast_window_s=(0.4 * D, 0.6 * D), occlusions_s=((0.7 * D, 0.76 * D),) if events else ())
+    kw = dict(
+        duration_s=D,
+        kinematics_rate_hz=kinematics_rate_hz,
+        offset_m=(0.0, offset_mm * 1e-3, 0.0),
+        kinematics_noise_m=kinematics_noise_mm * 1e-3,
+        fast_factor=fast_factor if events else 1.0,
+        fast_window_s=(0.4 * D, 0.6 * D),
+        occlusions_s=((0.7 * D, 0.76 * D),) if events else (),
+    )
     if name == "retina":
         return retina_tool_sequence(rng, **kw)
     if name == "tissue":
@@ -118,8 +145,17 @@ def _calibrate_epsilon(cam, templates, rng, duration_s=3.0):
     return estimate_epsilon(ratios), ratios
 
 
-def track_sequence(seq, rng: np.random.Generator, *, alpha=0.9, gate_probability=0.999, q_acc=0.05, q_bias=1e-9,
-                   kinematics_noise_mm=0.2, keep_frames: tuple = ()):
+def track_sequence(
+    seq,
+    rng: np.random.Generator,
+    *,
+    alpha=0.9,
+    gate_probability=0.999,
+    q_acc=0.05,
+    q_bias=1e-9,
+    kinematics_noise_mm=0.2,
+    keep_frames: tuple = (),
+):
     """The study's tracker on a sequence, run through :func:`trocar.perception.tool_pipeline.track_tool_sequence`.
 
     Colour sequences: a :class:`~trocar.perception.tool_color.StereoColourTracker` (``alpha``); template
@@ -135,8 +171,15 @@ def track_sequence(seq, rng: np.random.Generator, *, alpha=0.9, gate_probability
         templates = render_templates(cam, seq.model)
         epsilon, _ = _calibrate_epsilon(cam, templates, rng)
         tracker = StereoTemplateTracker(cam, templates, templates, epsilon=epsilon)
-    out = track_tool_sequence(seq, tracker, gate_probability=gate_probability, q_acc=q_acc, q_bias=q_bias,
-                              kinematics_noise_mm=kinematics_noise_mm, keep_frames=keep_frames)
+    out = track_tool_sequence(
+        seq,
+        tracker,
+        gate_probability=gate_probability,
+        q_acc=q_acc,
+        q_bias=q_bias,
+        kinematics_noise_mm=kinematics_noise_mm,
+        keep_frames=keep_frames,
+    )
     out["epsilon"] = epsilon
     return out
 
@@ -158,15 +201,32 @@ def _trace(x, nd=3):
 def trial(params, rng):
     o = {**OPTIONS, **params}
     seq_seed = int(rng.integers(0, 2**31))
-    seq = make_sequence(o["sequence"], np.random.default_rng(seq_seed), duration_s=float(o["length_s"]),
-                        fast_factor=float(o["fast_factor"]), offset_mm=float(o["offset_mm"]),
-                        kinematics_rate_hz=float(o["kinematics_rate_hz"]), kinematics_noise_mm=float(o["kinematics_noise_mm"]))
-    out = track_sequence(seq, rng, alpha=float(o["alpha"]), gate_probability=float(o["gate_probability"]),
-                         q_acc=float(o["q_acc"]), q_bias=float(o["q_bias"]), kinematics_noise_mm=float(o["kinematics_noise_mm"]))
+    seq = make_sequence(
+        o["sequence"],
+        np.random.default_rng(seq_seed),
+        duration_s=float(o["length_s"]),
+        fast_factor=float(o["fast_factor"]),
+        offset_mm=float(o["offset_mm"]),
+        kinematics_rate_hz=float(o["kinematics_rate_hz"]),
+        kinematics_noise_mm=float(o["kinematics_noise_mm"]),
+    )
+    out = track_sequence(
+        seq,
+        rng,
+        alpha=float(o["alpha"]),
+        gate_probability=float(o["gate_probability"]),
+        q_acc=float(o["q_acc"]),
+        q_bias=float(o["q_bias"]),
+        kinematics_noise_mm=float(o["kinematics_noise_mm"]),
+    )
     gt_uv = seq.uv_left
     gt_p = seq.p_tip_m
-    rec = {"sequence_seed": seq_seed, "frames": len(seq), "tracker": "colour" if seq.colour else "template",
-           "epsilon": float(out["epsilon"])}
+    rec = {
+        "sequence_seed": seq_seed,
+        "frames": len(seq),
+        "tracker": "colour" if seq.colour else "template",
+        "epsilon": float(out["epsilon"]),
+    }
     dropout = seq.occluded | seq.specular_dropout
     for name, P in (("vision", out["p_vision"]), ("kinematics", out["p_kin"]), ("fused", out["p_fused"])):
         e_px = np.hypot(*(out["uv"][name] - gt_uv).T)
@@ -185,12 +245,19 @@ def trial(params, rng):
     rec["fused_max_mm"] = float(e_f.max())
     rec["fused_max_mm_after_1s"] = float(e_f[seq.t_s >= 1.0].max()) if np.any(seq.t_s >= 1.0) else math.nan
     rec["rejected_frame_pct"] = float(100.0 * (1.0 - out["vision_used"].mean()))
-    rec["rejected_in_dropout_pct"] = float(100.0 * (1.0 - out["vision_used"][dropout].mean())) if dropout.any() else math.nan
+    rec["rejected_in_dropout_pct"] = (
+        float(100.0 * (1.0 - out["vision_used"][dropout].mean())) if dropout.any() else math.nan
+    )
     rec["rejected_outside_dropout_pct"] = float(100.0 * (1.0 - out["vision_used"][~dropout].mean()))
     rec["dropout_frames"] = int(dropout.sum())
     b = out["offset_m"] * 1e3
-    rec.update(offset_x_mm=float(b[0]), offset_y_mm=float(b[1]), offset_z_mm=float(b[2]), offset_norm_mm=float(np.linalg.norm(b)),
-               offset_true_mm=float(o["offset_mm"]))
+    rec.update(
+        offset_x_mm=float(b[0]),
+        offset_y_mm=float(b[1]),
+        offset_z_mm=float(b[2]),
+        offset_norm_mm=float(np.linalg.norm(b)),
+        offset_true_mm=float(o["offset_mm"]),
+    )
     reasons = out["reason"]
     for r in REASONS:
         rec[f"reason_{r}"] = int(sum(1 for x in reasons if x == r))
@@ -201,8 +268,9 @@ def trial(params, rng):
     return rec
 
 
-def write_overlay_sequence(out_dir, sequence: str = "tissue", seed: int = 0, *, duration_s: float = 4.0, every: int = 2,
-                           fps: float = 15.0) -> list:
+def write_overlay_sequence(
+    out_dir, sequence: str = "tissue", seed: int = 0, *, duration_s: float = 4.0, every: int = 2, fps: float = 15.0
+) -> list:
     """Run the pipeline on one sequence and write overlay PNG frames and ``overlay.gif`` to ``out_dir``.
 
     Marks: truth (white), vision (cyan, when accepted), kinematics (red), fused (yellow).
@@ -221,8 +289,11 @@ def write_overlay_sequence(out_dir, sequence: str = "tissue", seed: int = 0, *, 
     paths, frames = [], []
     for k in keep:
         left, _, mk = res["frames"][k]
-        marks = [OverlayMark("truth", seq.uv_left[k], seq.angle_left[k]), OverlayMark("kinematics", mk["kin"]),
-                 OverlayMark("fused", mk["fused"])]
+        marks = [
+            OverlayMark("truth", seq.uv_left[k], seq.angle_left[k]),
+            OverlayMark("kinematics", mk["kin"]),
+            OverlayMark("fused", mk["fused"]),
+        ]
         if mk["vision"] is not None:
             marks.insert(1, OverlayMark("vision", mk["vision"], mk["angle"]))
         img = draw_tool_overlay(left, marks)
