@@ -518,13 +518,6 @@ def test_an_unreachable_tracker_exits_1_with_one_line_and_a_failed_run(tmp_path,
     assert json.loads((out / "manifest.json").read_text())["status"] == "failed"
 
 
-def test_live_devices_are_bench_sims():
-    from trocar.bench.bench_sim import DEVICES
-    from trocar.bench.live import DEFAULT_DEVICES
-
-    assert {k: DEVICES[k] for k in DEFAULT_DEVICES} == DEFAULT_DEVICES
-
-
 # ---------------------------------------------------------------------- measurement (opt-in, not a unit test)
 
 

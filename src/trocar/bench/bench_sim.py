@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from trocar.bench._devices import DEVICES
 from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive
 from trocar.instruments import RigidShaft
@@ -110,19 +111,6 @@ __all__ = [
     "pose_from_direction",
 ]
 
-DEVICES = {
-    "tip": "TipToTracker",
-    "wrist_sensor": "WristSensorToTracker",
-    "wrist": "WristToTracker",
-    "master": "StylusTipToTracker",
-    "truth": "TipTrueToTracker",
-    "servo": "WristTargetToTracker",
-    "info": "BenchSimInfo",
-    "left_image": "LeftImage",
-    "right_image": "RightImage",
-    "calibration": "CameraCalibration",
-    "camera": "LeftCameraToTracker",
-}
 SURFACES = ("static", "breathing")
 SENSOR_MODELS = ("ideal", "realistic")
 DROP_STYLES = ("status", "silent")

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from trocar.bench._devices import DEVICES
 from trocar.errors import ValidationError
 from trocar.geometry import (
     check_positive,
@@ -76,20 +77,8 @@ __all__ = [
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
-#: The devices of ``trocar bench-sim`` (``trocar.bench.bench_sim.DEVICES``; equality tested).
-DEFAULT_DEVICES = {
-    "tip": "TipToTracker",
-    "wrist_sensor": "WristSensorToTracker",
-    "wrist": "WristToTracker",
-    "master": "StylusTipToTracker",
-    "truth": "TipTrueToTracker",
-    "servo": "WristTargetToTracker",
-    "info": "BenchSimInfo",
-    "left_image": "LeftImage",
-    "right_image": "RightImage",
-    "calibration": "CameraCalibration",
-    "camera": "LeftCameraToTracker",
-}
+#: The devices of ``trocar bench-sim`` (one table, :mod:`trocar.bench._devices`).
+DEFAULT_DEVICES = DEVICES
 
 
 class RateLimitedLog(logging.Filter):
