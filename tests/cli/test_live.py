@@ -124,6 +124,7 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
         "0.5",
         "--connect-timeout",
         "30",
+        "--mcap",
     )
     procs.append(live)
     bench, _ = _bench_sim("--drop-tip", "3.0:4.0", "--drop-wrist", "4.5:4.56", serve=f"127.0.0.1:{port}")
@@ -165,6 +166,14 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
     )  # the dropout's (a stall of the loaded machine may add others)
     assert "resumed" in t["safety_event"][k:]  # and back to ENABLED when measured_cp returns
     assert summary["robot_state_final"] == "DISABLED" and summary["robot_fault_reason"] is None
+    # --mcap: the same per-tick table as an MCAP log, one /state message and one tip pose per update
+    from trocar.io.mcap import read_mcap
+
+    log = read_mcap(out / "mcap" / "live.mcap")
+    assert log.complete and log.error is None
+    topics = log.by_topic()
+    assert len(topics["/state"]) == n and summary["mcap"]["messages"] == len(log.messages)
+    assert [m.log_time_ns for m in topics["/state"]] == sorted(m.log_time_ns for m in topics["/state"])
 
     # the bench dies: FAULT within 100 ms, robot disabled, run directory finished with the reason, exit 3
     out2 = tmp_path / "run2"

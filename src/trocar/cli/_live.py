@@ -108,6 +108,11 @@ def live(
         3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."
     ),
     status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
+    mcap: bool = typer.Option(
+        False,
+        "--mcap",
+        help="Also write the run as an MCAP log, mcap/live.mcap, from its per-tick table (docs/viewing.md; the mcap extra).",
+    ),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
     import math
@@ -119,6 +124,10 @@ def live(
     from trocar.geometry import check_choice
     from trocar.io.igtl import parse_connect
 
+    if mcap:  # before anything connects: a missing extra is one line, exit 2
+        from trocar.io.mcap import require_mcap_extra
+
+        require_mcap_extra("foxglove", "trocar live --mcap")
     check_choice(controller, "--controller", tuple(VARIANTS))
     check_choice(wall, "--wall", _WALLS)
     from trocar.bench.live import StereoCalibration, parse_camera
@@ -186,6 +195,7 @@ def live(
         "connect_timeout_s": connect_timeout,
         "camera": camera,
         "camera_calibration": str(camera_calibration) if camera_calibration else None,
+        "mcap": mcap,
     }
     import logging
 
@@ -295,7 +305,7 @@ def _run(
         if rob is not None:
             rob.close()
         if loop is not None and loop.rows:
-            _write(run, loop)
+            _write(run, loop, config.get("mcap", False))
         run.finish("failed", error=f"{type(exc).__name__}: {exc}")
         for c in (tracker_client, master_client, pub, cam):
             if c is not None:
@@ -305,7 +315,7 @@ def _run(
     for c in (tracker_client, master_client, pub, cam):
         if c is not None:
             c.close()
-    summary = _write(run, loop)
+    summary = _write(run, loop, config.get("mcap", False))
     status_ = "ok" if code == 0 else ("fault" if code == 3 else "interrupted")
     run.finish(
         status_,
@@ -335,10 +345,22 @@ def _ms(v) -> str:
     return "-" if v is None else f"{v:.3f}"
 
 
-def _write(run, loop) -> dict:
+def _write(run, loop, mcap: bool = False) -> dict:
     trace = loop.table()
     run.write_table("ticks", trace.columns)
     summary = dict(loop.summary(), scene=trace.scene)
+    if mcap and len(trace):
+        from trocar.io.mcap import write_trace_mcap
+
+        path = run.path / "mcap" / "live.mcap"
+        counts = write_trace_mcap(
+            path, trace, metadata={"trocar.run": {"command": "trocar live", "source": "ticks.parquet"}}
+        )
+        summary["mcap"] = {
+            "file": "mcap/live.mcap",
+            "messages": int(sum(counts.values())),
+            "bytes": path.stat().st_size,
+        }
     run.write_summary(summary)
     return summary
 
