@@ -1,0 +1,112 @@
+"""The size rules of the layout, checked on the source tree.
+
+In the loops and the studies (the packages below), no module is longer than ``MODULE_LINES`` lines and no
+function body longer than ``FUNCTION_LINES`` lines of code, unless the code states why it is kept whole:
+
+- a module keeps a comment ``# layout: <reason>`` in its first 40 lines;
+- a function keeps a comment ``# layout: <reason>`` on one of the three lines above its ``def`` (or above
+  its decorators).
+
+A function's body is counted from its first statement after the docstring to its end, without blank and
+comment lines: a typer command's option declarations are its signature, not its body. The rules hold for
+``src/trocar`` as installed from this checkout; a tree that breaks them fails here with every offender listed.
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
+#: The packages that hold the loops and the studies.
+SCOPE = ("sim", "bench", "studies", "runner", "cli", "system")
+MODULE_LINES = 600
+FUNCTION_LINES = 80
+MARKER = "# layout:"
+
+
+def _modules() -> list[pathlib.Path]:
+    return sorted(p for pkg in SCOPE for p in (ROOT / pkg).rglob("*.py"))
+
+
+def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef, lines: list[str]) -> int:
+    body = node.body
+    if (
+        body
+        and isinstance(body[0], ast.Expr)
+        and isinstance(body[0].value, ast.Constant)
+        and isinstance(body[0].value.value, str)
+    ):
+        body = body[1:]
+    if not body:
+        return 0
+    first, last = body[0].lineno, node.end_lineno
+    decorators = [d.lineno for d in getattr(body[0], "decorator_list", [])]
+    first = min([first, *decorators])
+    return sum(1 for text in lines[first - 1 : last] if text.strip() and not text.strip().startswith("#"))
+
+
+def _stated(node: ast.FunctionDef | ast.AsyncFunctionDef, lines: list[str]) -> bool:
+    top = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+    return any(MARKER in lines[i] for i in range(max(0, top - 4), top - 1))
+
+
+def _offenders() -> tuple[list[str], list[str]]:
+    long_modules, long_functions = [], []
+    for path in _modules():
+        text = path.read_text()
+        lines = text.splitlines()
+        name = path.relative_to(ROOT.parent)
+        if len(lines) > MODULE_LINES and not any(MARKER in line for line in lines[:40]):
+            long_modules.append(f"{name}: {len(lines)} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = _body_lines(node, lines)
+                if n > FUNCTION_LINES and not _stated(node, lines):
+                    long_functions.append(f"{name}:{node.lineno} {node.name}: {n} lines")
+    return long_modules, long_functions
+
+
+def test_scope_exists():
+    for pkg in SCOPE:
+        assert (ROOT / pkg / "__init__.py").is_file(), pkg
+
+
+def test_no_long_module_without_a_reason():
+    long_modules, _ = _offenders()
+    assert not long_modules, "modules over %d lines with no '%s' reason:\n%s" % (
+        MODULE_LINES,
+        MARKER,
+        "\n".join(long_modules),
+    )
+
+
+def test_no_long_function_without_a_reason():
+    _, long_functions = _offenders()
+    assert not long_functions, "function bodies over %d lines with no '%s' reason:\n%s" % (
+        FUNCTION_LINES,
+        MARKER,
+        "\n".join(long_functions),
+    )
+
+
+@pytest.mark.parametrize(
+    ("source", "expected"),
+    [
+        ("def f():\n    '''doc'''\n" + "    x = 1\n" * 81, 81),
+        ("def f():\n" + "    x = 1\n\n    # c\n" * 10, 10),
+        ("def f(\n    a=1,\n    b=2,\n):\n    return a\n", 1),
+    ],
+)
+def test_body_count(source, expected):
+    node = ast.parse(source).body[0]
+    assert _body_lines(node, source.splitlines()) == expected
+
+
+def test_reason_is_read_above_the_decorators():
+    source = "# layout: one numba kernel\n@njit\ndef f():\n    pass\n"
+    node = ast.parse(source).body[0]
+    assert _stated(node, source.splitlines())
+    assert not _stated(ast.parse("def f():\n    pass\n").body[0], ["def f():", "    pass"])
