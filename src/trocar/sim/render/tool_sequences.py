@@ -14,7 +14,7 @@ Two sequences, as in the paper:
 Both use the :mod:`trocar.sim.render.stereo_scenes` renderer for the background (a fixed phantom texture per kind, rendered
 once per process and static during a sequence: an assumption) and the :class:`~trocar.perception.StereoCamera`
 (640 x 480, f = 800 px, B = 12 mm).  The tool is rendered per frame by exact ray casting of its
-axis: a pixel's ray is tested against the tool axis segment (closest approach distance vs the
+axis (:func:`~trocar.sim.render.tool_render.render_tool`): a pixel's ray is tested against the tool axis segment (closest approach distance vs the
 radius, axial coordinate of the closest point in ``[0, L]``), with a one-pixel linear
 antialiasing ramp across both edges; shading is Lambertian with the light at the camera
 (endoscope), plus a Phong-like highlight for the metal.
@@ -34,7 +34,6 @@ flags for occlusion and specular dropout.  All randomness comes from the ``Gener
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +42,14 @@ from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
 from trocar.perception.tool_pipeline import axis_from_angles, foreshortening
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
+from trocar.sim.render.tool_render import (
+    DAVINCI_TOOL,
+    RETINA_TOOL,
+    ToolModel,
+    _project,
+    render_templates,
+    render_tool,
+)
 
 __all__ = [
     "ToolModel",
@@ -58,176 +65,6 @@ __all__ = [
     "save_png",
     "save_gif",
 ]
-
-
-@dataclass(frozen=True)
-class ToolModel:
-    """Appearance of a tool.
-
-    Attributes
-    ----------
-    radius_m, length_m : float
-        Shaft radius and rendered length from the tip, m.
-    colour : tuple of float
-        Albedo, RGB in 0-255 (grey tools: three equal values).
-    specular : float
-        Peak highlight added, grey levels (0: matte).
-    specular_width : float
-        Width of the highlight across the shaft, as a fraction of the radius.
-    specular_offset : float
-        Position of the highlight across the shaft (-1..1 of the radius).
-    jaw_length_m : float
-        Length of the two jaws at the tip (0: a plain cylinder).
-    jaw_gap : float
-        Half-width of the gap between the jaws at roll 0, fraction of the radius (the visible
-        gap is ``jaw_gap * |cos(roll)|``).
-    ring : tuple of float
-        Axial extent ``(start, end)`` in m of a dark wrist ring, and its albedo factor.
-    """
-
-    radius_m: float
-    length_m: float
-    colour: tuple[float, float, float]
-    specular: float = 0.0
-    specular_width: float = 0.15
-    specular_offset: float = 0.3
-    jaw_length_m: float = 0.0
-    jaw_gap: float = 0.0
-    ring: tuple[float, float, float] = (0.0, 0.0, 1.0)
-
-
-#: The eye-surgery tool: a 2 mm mono-coloured (green) cylinder.
-RETINA_TOOL = ToolModel(radius_m=1.0e-3, length_m=0.05, colour=(40.0, 190.0, 90.0))
-#: A 5 mm metallic laparoscopic tool with jaws and a dark wrist ring.
-DAVINCI_TOOL = ToolModel(
-    radius_m=2.5e-3,
-    length_m=0.05,
-    colour=(150.0, 150.0, 150.0),
-    specular=120.0,
-    specular_width=0.12,
-    specular_offset=0.35,
-    jaw_length_m=5e-3,
-    jaw_gap=0.35,
-    ring=(6.5e-3, 9.0e-3, 0.25),
-)
-
-
-def render_tool(
-    camera: StereoCamera,
-    background: np.ndarray,
-    p_tip_m,
-    axis,
-    roll_rad: float,
-    model: ToolModel,
-    *,
-    right: bool = False,
-    specular_spread: float = 1.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Render the tool over ``background`` (float, (H, W) or (H, W, 3)) in one camera.
-
-    Parameters
-    ----------
-    p_tip_m : array-like, shape (3,)
-        Centre of the tool's end face, left camera frame, m.
-    axis : array-like, shape (3,)
-        Unit axis from the tip toward the shaft.
-    roll_rad : float
-        Roll about the axis (sets the visible jaw gap).
-    right : bool
-        Render the right camera (centre at ``+B`` along x).
-    specular_spread : float
-        Multiplies the highlight width (specular dropout: > 3 floods the tool).
-
-    Returns
-    -------
-    image : ndarray, float64, the shape of ``background``
-    coverage : ndarray, (H, W), in [0, 1]
-    """
-    bg = np.asarray(background, dtype=np.float64)
-    H, W = bg.shape[:2]
-    P = np.asarray(p_tip_m, dtype=np.float64)
-    a = np.asarray(axis, dtype=np.float64)
-    f = camera.f_px
-    ox = camera.baseline_m if right else 0.0
-    cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
-    cy = camera.cy_px
-    # bounding box of the projected segment
-    Q = P + model.length_m * a
-    pts = []
-    for X in (P, Q):
-        z = max(X[2], 1e-3)
-        pts.append(((X[0] - ox) * f / z + cx, X[1] * f / z + cy))
-    pad = model.radius_m * f / max(min(P[2], Q[2]), 1e-3) + 3
-    u0 = int(max(0, math.floor(min(pts[0][0], pts[1][0]) - pad)))
-    u1 = int(min(W, math.ceil(max(pts[0][0], pts[1][0]) + pad) + 1))
-    v0 = int(max(0, math.floor(min(pts[0][1], pts[1][1]) - pad)))
-    v1 = int(min(H, math.ceil(max(pts[0][1], pts[1][1]) + pad) + 1))
-    out = bg.copy()
-    cov_full = np.zeros((H, W))
-    if u1 <= u0 or v1 <= v0:
-        return out, cov_full
-    vv, uu = np.mgrid[v0:v1, u0:u1].astype(np.float64)
-    dx = (uu - cx) / f
-    dy = (vv - cy) / f
-    # closest approach between axis P + s a and ray o + t d, d = (dx, dy, 1)
-    w0 = P - np.array([ox, 0.0, 0.0])
-    b = a[0] * dx + a[1] * dy + a[2]
-    c = dx * dx + dy * dy + 1.0
-    dd = a @ w0
-    e = dx * w0[0] + dy * w0[1] + w0[2]
-    den = np.maximum(c - b * b, 1e-12)
-    s = (b * e - c * dd) / den
-    t = (e - b * dd) / den
-    ex = t * dx - (w0[0] + s * a[0])
-    ey = t * dy - (w0[1] + s * a[1])
-    ez = t - (w0[2] + s * a[2])
-    m = np.stack([a[1] * 1.0 - a[2] * dy, a[2] * dx - a[0] * 1.0, a[0] * dy - a[1] * dx], axis=-1)
-    mn = np.linalg.norm(m, axis=-1) + 1e-15
-    signed = (ex * m[..., 0] + ey * m[..., 1] + ez * m[..., 2]) / mn
-    dist = np.abs(signed)
-    px_m = np.maximum(t, 1e-4) / f  # metres per pixel at the closest point
-    r = model.radius_m
-    cov_r = np.clip((r - dist) / px_m + 0.5, 0.0, 1.0)
-    along = np.sqrt(np.maximum(1.0 - (b * b) / c, 1e-6))  # foreshortening of the axis
-    cov_s = np.clip(s * along / px_m + 0.5, 0.0, 1.0) * np.clip((model.length_m - s) * along / px_m + 0.5, 0.0, 1.0)
-    w = np.clip(signed / r, -1.0, 1.0)
-    cov = cov_r * cov_s
-    if model.jaw_length_m > 0 and model.jaw_gap > 0:
-        g = model.jaw_gap * abs(math.cos(roll_rad))
-        in_jaw = np.clip((model.jaw_length_m - s) * along / px_m + 0.5, 0.0, 1.0)
-        gap = np.clip((g - np.abs(w)) * r / px_m + 0.5, 0.0, 1.0)
-        cov = cov * (1.0 - in_jaw * gap)
-    shade = 0.35 + 0.65 * np.sqrt(np.maximum(1.0 - w * w, 0.0))
-    albedo = np.ones_like(s)
-    r0, r1, rk = model.ring
-    if r1 > r0:
-        ring = np.clip((s - r0) * along / px_m + 0.5, 0, 1) * np.clip((r1 - s) * along / px_m + 0.5, 0, 1)
-        albedo = albedo * (1.0 - (1.0 - rk) * ring)
-    spec = 0.0
-    if model.specular > 0:
-        sw = model.specular_width * specular_spread
-        spec = (
-            model.specular
-            * min(1.0 + 0.5 * (specular_spread - 1.0), 2.2)
-            * np.exp(-(((w - model.specular_offset) / sw) ** 2))
-        )
-        # the ring is plastic: no highlight there
-        if r1 > r0:
-            spec = spec * (1.0 - ring)
-    col = np.asarray(model.colour, dtype=np.float64)
-    sub = out[v0:v1, u0:u1]
-    if bg.ndim == 3:
-        tool = (
-            (albedo * shade)[..., None] * col[None, None, :] + np.asarray(spec)[..., None]
-            if np.ndim(spec)
-            else (albedo * shade)[..., None] * col
-        )
-        out[v0:v1, u0:u1] = sub * (1.0 - cov[..., None]) + tool * cov[..., None]
-    else:
-        tool = albedo * shade * col.mean() + spec
-        out[v0:v1, u0:u1] = sub * (1.0 - cov) + tool * cov
-    cov_full[v0:v1, u0:u1] = cov
-    return out, cov_full
 
 
 @dataclass
@@ -369,14 +206,6 @@ def _phase(t, fast_factor, fast_window):
     return np.interp(t, tt, tau), np.interp(t, tt, k)
 
 
-def _project(camera, X, right):
-    ox = camera.baseline_m if right else 0.0
-    cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
-    return np.stack(
-        [(X[..., 0] - ox) * camera.f_px / X[..., 2] + cx, X[..., 1] * camera.f_px / X[..., 2] + camera.cy_px], -1
-    )
-
-
 @functools.lru_cache(maxsize=4)
 def _background(kind: str, width: int, height: int, seed: int):
     cam = default_stereo_camera(width, height)
@@ -417,14 +246,10 @@ def _build(
     width=640,
     height=480,
 ):
-    if not isinstance(rng, np.random.Generator):
-        raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
-    if duration_s <= 0 or fps <= 0 or kinematics_rate_hz <= 0:
-        raise ValidationError(
-            f"Expected positive duration_s, fps and kinematics_rate_hz, got {duration_s}, {fps}, {kinematics_rate_hz}"
-        )
-    if not 1.0 <= fast_factor <= 5.0:
-        raise ValidationError(f"Expected fast_factor in [1, 5], got {fast_factor}")
+    """The sequence of one kind: the tool's path and its image-plane truth at the video rate, the occlusion and
+    specular-dropout flags, the biased noisy kinematic stream, and one noise seed per frame (drawn from ``rng``
+    in this order: path phases, kinematic tip noise, angle noise, frame seeds)."""
+    _check_build_args(rng, duration_s, fps, kinematics_rate_hz, fast_factor)
     # The background is a fixed phantom (like the paper's printed retina): the same texture for
     # every sequence of a kind, rendered once per process; trials differ in motion and noise.
     cam, bgl, bgr = _background(kind, width, height, 0)
@@ -432,48 +257,20 @@ def _build(
     t = np.arange(n) / fps
     m = int(round(duration_s * kinematics_rate_hz))
     t_kin = np.arange(m) / kinematics_rate_hz
-    ph = rng.uniform(0, 2 * np.pi, 3)
-    ax, ay, az = amplitude_m
-
-    def path(tt):
-        tau, _ = _phase(tt, fast_factor, fast_window_s)
-        p = np.stack(
-            [
-                ax * np.sin(2 * np.pi * 0.11 * tau + ph[0]),
-                ay * np.sin(2 * np.pi * 0.17 * tau + ph[1]),
-                depth_m + az * np.sin(2 * np.pi * 0.07 * tau + ph[2]),
-            ],
-            -1,
-        )
-        phi = phi0 + np.radians(12.0) * np.sin(2 * np.pi * 0.05 * tau + ph[1])
-        elev = np.radians(30.0) + np.radians(10.0) * np.sin(2 * np.pi * 0.06 * tau + ph[2])
-        roll = np.radians(45.0) + np.radians(45.0) * np.sin(2 * np.pi * 0.08 * tau + ph[0])
-        return p, phi, elev, roll, tau
-
+    path = functools.partial(
+        _tool_path,
+        ph=rng.uniform(0, 2 * np.pi, 3),
+        amplitude_m=amplitude_m,
+        depth_m=depth_m,
+        phi0=phi0,
+        fast_factor=fast_factor,
+        fast_window_s=fast_window_s,
+    )
     p, phi, elev, roll, _ = path(t)
     _, k_speed = _phase(t, fast_factor, fast_window_s)
     axis = np.stack([axis_from_angles(a_, e_) for a_, e_ in zip(phi, elev)])
-    uvl = _project(cam, p, False)
-    uvr = _project(cam, p, True)
-    shaft = p + 0.01 * axis
-    dl = _project(cam, shaft, False) - uvl
-    dr = _project(cam, shaft, True) - uvr
-    occluded = np.zeros(n, bool)
-    occ = [None] * n
-    for o0, o1 in occlusions_s:
-        idx = np.nonzero((t >= o0) & (t < o1))[0]
-        for i in idx:
-            frac = (t[i] - o0) / max(o1 - o0, 1e-9)
-            # the flap sweeps across the tip, 3 mm in front of it, perpendicular to the axis
-            perp = np.array([-axis[i][1], axis[i][0], 0.0])
-            perp /= np.linalg.norm(perp) + 1e-12
-            c = p[i] + (frac - 0.5) * 0.012 * perp + np.array([0.0, 0.0, -3e-3])
-            occ[i] = (c, 2.2e-3 if kind == "retina" else 4e-3)
-            occluded[i] = abs(frac - 0.5) * 12e-3 < (2.2e-3 if kind == "retina" else 4e-3) + model.radius_m
-    spec = np.zeros(n, bool)
-    if model.specular > 0:
-        for s0, s1 in specular_s:
-            spec |= (t >= s0) & (t < s1)
+    uvl, uvr, angle_left, angle_right = _image_truth(cam, p, axis)
+    occluded, occ = _occlusions(t, p, axis, occlusions_s, kind, model)
     pk, phik, elk, rok, _ = path(t_kin)
     p_kin = pk + np.asarray(offset_m) + rng.normal(0.0, kinematics_noise_m, pk.shape)
     ang_kin = np.stack([phik, elk, rok], -1) + rng.normal(0.0, angle_noise_rad, (m, 3))
@@ -490,10 +287,10 @@ def _build(
         roll_rad=roll,
         uv_left=uvl,
         uv_right=uvr,
-        angle_left=np.arctan2(dl[:, 1], dl[:, 0]),
-        angle_right=np.arctan2(dr[:, 1], dr[:, 0]),
+        angle_left=angle_left,
+        angle_right=angle_right,
         occluded=occluded,
-        specular_dropout=spec,
+        specular_dropout=_specular_flags(t, model, specular_s),
         fast=k_speed > 1.5,
         speed_factor=k_speed,
         t_kin_s=t_kin,
@@ -506,6 +303,78 @@ def _build(
         _occluder=occ,
         _noise_seeds=rng.integers(0, 2**63, n),
     )
+
+
+def _check_build_args(rng, duration_s, fps, kinematics_rate_hz, fast_factor) -> None:
+    """Refuse a non-Generator ``rng``, non-positive durations or rates, and a fast factor outside [1, 5]."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
+    if duration_s <= 0 or fps <= 0 or kinematics_rate_hz <= 0:
+        raise ValidationError(
+            f"Expected positive duration_s, fps and kinematics_rate_hz, got {duration_s}, {fps}, {kinematics_rate_hz}"
+        )
+    if not 1.0 <= fast_factor <= 5.0:
+        raise ValidationError(f"Expected fast_factor in [1, 5], got {fast_factor}")
+
+
+def _tool_path(tt, *, ph, amplitude_m, depth_m, phi0, fast_factor, fast_window_s):
+    """The tool's Lissajous path at times ``tt``: ``(p_tip_m (n, 3), phi, elevation, roll, tau)``, the tip in
+    the left camera frame and the axis angles (rad) as functions of the path phase ``tau`` (:func:`_phase`);
+    ``ph`` the three random phases."""
+    ax, ay, az = amplitude_m
+    tau, _ = _phase(tt, fast_factor, fast_window_s)
+    p = np.stack(
+        [
+            ax * np.sin(2 * np.pi * 0.11 * tau + ph[0]),
+            ay * np.sin(2 * np.pi * 0.17 * tau + ph[1]),
+            depth_m + az * np.sin(2 * np.pi * 0.07 * tau + ph[2]),
+        ],
+        -1,
+    )
+    phi = phi0 + np.radians(12.0) * np.sin(2 * np.pi * 0.05 * tau + ph[1])
+    elev = np.radians(30.0) + np.radians(10.0) * np.sin(2 * np.pi * 0.06 * tau + ph[2])
+    roll = np.radians(45.0) + np.radians(45.0) * np.sin(2 * np.pi * 0.08 * tau + ph[0])
+    return p, phi, elev, roll, tau
+
+
+def _image_truth(cam, p, axis):
+    """Exact tip pixels and image axis angles (tip -> shaft, ``atan2(dv, du)``) in both cameras:
+    ``(uv_left, uv_right, angle_left, angle_right)``."""
+    uvl = _project(cam, p, False)
+    uvr = _project(cam, p, True)
+    shaft = p + 0.01 * axis
+    dl = _project(cam, shaft, False) - uvl
+    dr = _project(cam, shaft, True) - uvr
+    return uvl, uvr, np.arctan2(dl[:, 1], dl[:, 0]), np.arctan2(dr[:, 1], dr[:, 0])
+
+
+def _occlusions(t, p, axis, occlusions_s, kind, model):
+    """The tissue flap per frame during ``occlusions_s``: ``(occluded (n,) bool, occluder per frame)``, the
+    occluder a ``(centre, radius_m)`` disc or None. The flap sweeps across the tip, 3 mm in front of it,
+    perpendicular to the axis; a frame is occluded while the flap covers the tip."""
+    n = len(t)
+    occluded = np.zeros(n, bool)
+    occ = [None] * n
+    for o0, o1 in occlusions_s:
+        idx = np.nonzero((t >= o0) & (t < o1))[0]
+        for i in idx:
+            frac = (t[i] - o0) / max(o1 - o0, 1e-9)
+            # the flap sweeps across the tip, 3 mm in front of it, perpendicular to the axis
+            perp = np.array([-axis[i][1], axis[i][0], 0.0])
+            perp /= np.linalg.norm(perp) + 1e-12
+            c = p[i] + (frac - 0.5) * 0.012 * perp + np.array([0.0, 0.0, -3e-3])
+            occ[i] = (c, 2.2e-3 if kind == "retina" else 4e-3)
+            occluded[i] = abs(frac - 0.5) * 12e-3 < (2.2e-3 if kind == "retina" else 4e-3) + model.radius_m
+    return occluded, occ
+
+
+def _specular_flags(t, model, specular_s):
+    """Frames inside ``specular_s`` (specular dropouts; a matte tool has none)."""
+    spec = np.zeros(len(t), bool)
+    if model.specular > 0:
+        for s0, s1 in specular_s:
+            spec |= (t >= s0) & (t < s1)
+    return spec
 
 
 def retina_tool_sequence(
@@ -581,61 +450,6 @@ def tissue_tool_sequence(
         phi0=np.radians(-80.0),
         noise_sigma=noise_sigma,
     )
-
-
-def render_templates(
-    camera: StereoCamera,
-    model: ToolModel,
-    *,
-    elevation_edges_deg=(15.0, 26.0, 34.0, 45.0),
-    roll_edges_deg=(-5.0, 30.0, 60.0, 95.0),
-    depth_ref_m: float = 0.095,
-    shape=(72, 56),
-    tip_row: int = 10,
-    background_level: float = 110.0,
-    specular_level: float = 235.0,
-):
-    """Calibration-phase templates: the tool rendered at the centre of each (elevation, roll) bin.
-
-    The tool's tip is put on the optical axis at ``depth_ref_m`` pointing up the image
-    (``phi = -90 deg``), rendered over a flat background, and the canonical window is cut out
-    at its exact tip (so the template's tip is at ``tip_row``, centre column); the mask keeps
-    pixels fully covered by the tool (coverage > 0.98) and not saturated.
-
-    Returns
-    -------
-    list of :class:`trocar.perception.tool_template.ToolTemplate`
-    """
-    from trocar.perception.tool_template import ToolTemplate, warp_scaled_window
-
-    e_edges = np.radians(np.asarray(elevation_edges_deg, dtype=np.float64))
-    r_edges = np.radians(np.asarray(roll_edges_deg, dtype=np.float64))
-    bg = np.full((camera.height, camera.width), float(background_level))
-    P = np.array([0.0, 0.0, float(depth_ref_m)])
-    out = []
-    for e0, e1 in zip(e_edges[:-1], e_edges[1:]):
-        for r0, r1 in zip(r_edges[:-1], r_edges[1:]):
-            axis = axis_from_angles(-np.pi / 2, 0.5 * (e0 + e1))
-            img, cov = render_tool(camera, bg, P, axis, 0.5 * (r0 + r1), model)
-            img = np.clip(img, 0, 255).astype(np.float32)
-            uv = _project(camera, P, False)
-            d = _project(camera, P + 0.01 * axis, False) - uv
-            ang = float(np.arctan2(d[1], d[0]))
-            win = warp_scaled_window(img, uv, ang, 1.0, shape, tip_row)
-            cw = warp_scaled_window(cov.astype(np.float32), uv, ang, 1.0, shape, tip_row)
-            mask = (cw > 0.98) & (win < specular_level)
-            out.append(
-                ToolTemplate(
-                    win,
-                    mask,
-                    (float(e0), float(e1)),
-                    (float(r0), float(r1)),
-                    float(depth_ref_m),
-                    int(tip_row),
-                    foreshortening(P, axis),
-                )
-            )
-    return out
 
 
 # ----------------------------------------------------------------------------- I/O (sim layer)
