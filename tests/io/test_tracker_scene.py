@@ -51,6 +51,43 @@ def test_clock_offset_is_the_sliding_minimum():
     assert c.update(11.5, 6.0) == pytest.approx(5.5)  # the old minima left the window
 
 
+class _Client:
+    """A stand-in client: records handed over as one batch, as a drain after a stall returns them."""
+
+    def __init__(self, recs):
+        self.recs, self.stats = list(recs), {}
+
+    def get(self, timeout_s=0.0):
+        return self.recs.pop(0) if self.recs else None
+
+    def drain(self):
+        out, self.recs = self.recs, []
+        return out
+
+
+def test_a_backlog_read_at_once_keeps_its_capture_times():
+    """Ten samples sent 10 ms apart and read in one batch at the same instant (a backlog at connect, a stall):
+    the newest travelled fastest and fixes the offset; the older ones are older by the sender's spacing, not
+    stamped with their receipt time (one by one, each would be the window's minimum when stamped)."""
+    from trocar.io.igtl._endpoint import Received
+
+    t_rx_s, offset_s, latency_s = 50.0, -1.0e6, 0.002  # trocar's clock runs 10^6 s behind the sender's
+    t_send = [t_rx_s - latency_s - offset_s - 0.01 * (9 - i) for i in range(10)]
+    recs = [
+        Received(Message("NeedleToTracker", Transform(_T_mm(float(i))), t, {"TransformStatus": "OK"}, 2), int(t_rx_s * 1e9), "peer", b"")
+        for i, t in enumerate(t_send)
+    ]  # fmt: skip
+    src = IgtlTrackerSource("igtl://127.0.0.1:1", "NeedleToTracker", client=_Client(recs))
+    samples = src.poll()
+    ages = [t_rx_s - s.t_s for s in samples]
+    np.testing.assert_allclose(ages, [0.01 * (9 - i) for i in range(10)], atol=1e-6)
+    assert src.clock.offset_s == pytest.approx(t_rx_s - t_send[-1])
+
+    one_by_one = IgtlTrackerSource("igtl://127.0.0.1:1", "NeedleToTracker", client=_Client([]))
+    stamped = [one_by_one.sample_from(r).t_s for r in recs]  # without observe_clock: the flaw it removes
+    assert max(t_rx_s - t for t in stamped) < 1e-9
+
+
 def test_tracker_source_plus_conventions_and_kalman_feed():
     with pytest.raises(ValidationError, match="device"):
         IgtlTrackerSource("igtl://127.0.0.1:1", "")

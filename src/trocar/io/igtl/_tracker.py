@@ -13,7 +13,10 @@ are in millimetres, and each TRANSFORM of header version 2 carries ``TransformSt
   ``time.monotonic()`` minus ``t0_s``) are both kept. The clock offset is the sliding-window minimum
   of ``t_rx - t_sender`` (the sample that travelled fastest bounds the offset; the window follows clock
   drift): ``t_s = t_sender + offset`` is the capture time on trocar's clock, never later than ``t_rx``.
-  Without a sender timestamp (0) ``t_s = t_rx``.
+  Without a sender timestamp (0) ``t_s = t_rx``. Messages read together (a backlog at connect, a burst after
+  a stall) update the offset all at once before any is stamped (:meth:`IgtlTrackerSource.observe_clock`):
+  stamped one by one, each message of a backlog would be the window's newest minimum when it is stamped, and
+  every one would look as fresh as its receipt.
 
 No rate is assumed (an Aurora streams about 40 Hz, PLUS polls NDI at 50 Hz by default, a miniBIRD
 144 Hz); ``expected_period_s``, if given, only sets the dead-peer timeout ``max(100 ms, 5 periods)``.
@@ -188,6 +191,22 @@ class IgtlTrackerSource:
         T[:3, 3] = c.position
         return T
 
+    def observe_clock(self, recs) -> None:
+        """Update the clock offset from received records of this source's device without stamping them.
+
+        Call it on a batch read together before :meth:`sample_from` on each of them (:meth:`poll` does): the
+        offset is then the batch's minimum of ``t_rx - t_sender``, and the older messages of a backlog get
+        their true (older) capture times instead of their receipt time. Records of other devices or types,
+        and messages without a sender timestamp, are skipped.
+        """
+        for rec in recs:
+            msg = rec.message
+            if msg.device_name != self.device or not isinstance(msg.content, (Transform, Position)):
+                continue
+            t_send = float(msg.timestamp_s)
+            if t_send > 0:
+                self.clock.update(rec.rx_ns * 1e-9 - self.t0_s, t_send)
+
     def sample_from(self, rec: Received) -> TrackerSample | None:
         """The sample of one received message (None: another device or type, or rejected units)."""
         msg = rec.message
@@ -224,6 +243,7 @@ class IgtlTrackerSource:
         out = []
         first = self.client.get(timeout_s)
         recs = ([first] if first is not None else []) + self.client.drain()
+        self.observe_clock(recs)
         for rec in recs:
             s = self.sample_from(rec)
             if s is not None:
