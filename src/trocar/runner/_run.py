@@ -18,6 +18,11 @@ Rerunning with the same ``--out`` and the same study, seed, ``--quick`` and opti
 trials already in the journal with status ``ok`` are not run again; failed ones are. Traces and MCAP files
 of finished trials are kept; a finished trial newly asked for a trace is run again for it (its record in
 the journal stays), an MCAP file missing or cut (a killed run) is written again from its stored trace.
+
+The steps of :func:`run_study`: the arguments checked into a plan (:func:`_plan_run`), the run directory
+locked and opened against its journal (:func:`_open_run`; the journal in :mod:`trocar.runner._journal`), the
+trials run with each result journalled and its trace / MCAP file written (:func:`_run_trials`; the outputs in
+:mod:`trocar.runner._outputs`), then the records, summary and report (:func:`_finish_run`).
 """
 
 from __future__ import annotations
@@ -36,6 +41,9 @@ from trocar._optional import available, missing_extra, require
 from trocar.errors import ValidationError
 from trocar.runner._execute import run_in_pool, run_in_process, run_on_dask
 from trocar.runner._grid import Trial, expand_grid
+from trocar.runner._journal import JOURNAL, journal_entry, journal_header, read_journal, write_journal
+from trocar.runner._outputs import TraceWriter, carry_over_outputs, old_manifest, refresh_mcap
+from trocar.runner._progress import TrialProgress
 from trocar.runner._registry import get_study, study_reference
 from trocar.runner._report import write_report
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, rows_from_table, to_jsonable
@@ -44,7 +52,6 @@ from trocar.runner._study import Study
 __all__ = ["StudyRun", "run_study", "EXECUTORS", "parse_trial_selection"]
 
 EXECUTORS = ("inprocess", "pool", "dask")
-JOURNAL = "trials.jsonl"
 
 
 @dataclass(frozen=True)
@@ -62,59 +69,12 @@ class StudyRun:
     first_error: str | None = None  # the error of the first failed trial, in trial order
 
 
-def _journal_header(ref: str, seed: int, quick: bool, options: Mapping[str, Any], n: int) -> dict:
-    return {
-        "kind": "header",
-        "study": ref,
-        "seed": int(seed),
-        "quick": bool(quick),
-        "options": to_jsonable(dict(options)),
-        "trials": n,
-    }
-
-
-def _write_journal(path: Path, header: dict, entries: list[dict]) -> None:
-    """Write the journal afresh (atomically): the header line, then one line per entry."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w") as fh:
-        fh.write(json.dumps(header) + "\n")
-        for e in entries:
-            fh.write(json.dumps(to_jsonable(e)) + "\n")
-    os.replace(tmp, path)
-
-
 def require_study_extras(st: Study) -> None:
     """Raise :class:`~trocar.errors.MissingExtraError` (one line naming the extra) if an optional module the
     study's trials need is not installed."""
     for module in st.requires:
         if not available(module):
             raise missing_extra(module, f"the {st.name} study")
-
-
-def _read_journal(path: Path, header: dict) -> dict[str, dict]:
-    """Finished trials of a previous run with the same header (``trial_id -> entry``)."""
-    if not path.exists():
-        return {}
-    done: dict[str, dict] = {}
-    with path.open() as fh:
-        lines = fh.read().splitlines()
-    if not lines:
-        return {}
-    old = json.loads(lines[0])
-    keys = ("study", "seed", "quick", "options", "trials")
-    if any(old.get(k) != header[k] for k in keys):
-        diff = ", ".join(f"{k}: {old.get(k)!r} on disk vs {header[k]!r} now" for k in keys if old.get(k) != header[k])
-        raise ValidationError(
-            f"Expected --out to hold a run of the same study and arguments to resume it, got a different one ({diff}); use another --out"
-        )
-    for line in lines[1:]:
-        try:
-            entry = json.loads(line)
-        except json.JSONDecodeError:  # a line cut short by an interruption
-            continue
-        if entry.get("kind") == "trial":
-            done[entry["trial_id"]] = entry
-    return done
 
 
 def _row(trial: Trial, axes: list[str], entry: dict) -> dict:
@@ -200,6 +160,253 @@ def check_study_options(st: Study, opts: dict, given: set) -> None:
             raise ValidationError(f"Bad option of study {st.name!r}: {exc}") from None
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """A run's arguments, checked: the study, its options and trials, the executor, the outputs asked for."""
+
+    ref: str
+    st: Study
+    opts: dict
+    grid: dict
+    trials: list
+    axes: list
+    seed: int
+    quick: bool
+    executor: str
+    workers: int
+    scheduler: str | None
+    retries: int
+    trace_idx: set  # trial indices whose trace is written (those of mcap_idx included)
+    mcap_idx: set  # trial indices whose MCAP file is written
+    mcap_compression: str
+
+
+def _check_executor(executor: str, scheduler: str | None, retries: int) -> None:
+    """Refuse an unknown executor, a scheduler address without ``executor="dask"``, a negative ``retries``."""
+    if executor not in EXECUTORS:
+        raise ValidationError(f"Expected executor in {EXECUTORS}, got {executor!r}")
+    if scheduler is not None and executor != "dask":
+        raise ValidationError(f"Expected executor 'dask' with a scheduler address, got executor {executor!r}")
+    if retries < 0:
+        raise ValidationError(f"Expected retries >= 0, got {retries}")
+
+
+def _study_options(st: Study, options: Mapping[str, Any] | None) -> dict:
+    """The study's declared options with ``options`` over them (an undeclared key is refused), checked."""
+    opts = dict(st.options)
+    for key, value in (options or {}).items():
+        if key not in st.options:
+            allowed = ", ".join(st.options) or "none"
+            raise ValidationError(f"Expected an option of study {st.name!r} ({allowed}), got {key!r}")
+        opts[key] = value
+    check_study_options(st, opts, set(options or {}))
+    return opts
+
+
+def _output_selection(
+    st: Study, n: int, traces: str | None, mcap: bool, mcap_trials: str | None, mcap_compression: str
+) -> tuple[set, set]:
+    """The trial indices whose trace and whose MCAP file are written (every MCAP trial gets its trace too);
+    refuses ``--mcap-trials`` without ``--mcap``, traces of a study that declares none, an unknown compression
+    and a missing MCAP extra."""
+    if mcap_trials is not None and not mcap:
+        raise ValidationError(f"Expected --mcap with --mcap-trials {mcap_trials!r}, got --mcap-trials alone")
+    trace_idx = set(parse_trial_selection(traces, n, "--traces")) if traces is not None else set()
+    mcap_idx = set(parse_trial_selection(mcap_trials or "all", n, "--mcap-trials")) if mcap else set()
+    trace_idx |= mcap_idx
+    if trace_idx and not st.trace_columns:
+        raise ValidationError(
+            f"Expected a study with per-tick traces for --traces/--mcap, got {st.name!r}, which declares none"
+        )
+    if mcap:
+        from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
+
+        if mcap_compression not in COMPRESSIONS:
+            raise ValidationError(f"Expected --mcap-compression in {COMPRESSIONS}, got {mcap_compression!r}")
+        require_mcap_extra("foxglove", "--mcap")
+        require_mcap_extra("mcap", "--mcap")
+    return trace_idx, mcap_idx
+
+
+def _plan_run(
+    study: str,
+    *,
+    quick: bool,
+    seed: int,
+    options: Mapping[str, Any] | None,
+    executor: str,
+    workers: int | None,
+    scheduler: str | None,
+    retries: int,
+    traces: str | None,
+    mcap: bool,
+    mcap_trials: str | None,
+    mcap_compression: str,
+) -> _Plan:
+    """Check :func:`run_study`'s arguments (before anything is written) and expand the study's grid."""
+    _check_executor(executor, scheduler, retries)
+    ref = study_reference(study)
+    st = get_study(ref)
+    opts = _study_options(st, options)
+    grid = st.grid(quick, **opts)
+    trials = expand_grid(grid, opts, st.paired_axes)
+    require_study_extras(st)
+    if executor == "dask":
+        require("distributed", "Dask executors")
+    trace_idx, mcap_idx = _output_selection(st, len(trials), traces, mcap, mcap_trials, mcap_compression)
+    return _Plan(
+        ref=ref,
+        st=st,
+        opts=opts,
+        grid=grid,
+        trials=trials,
+        axes=list(grid.keys()),
+        seed=seed,
+        quick=quick,
+        executor=executor,
+        workers=int(workers or os.cpu_count() or 1),
+        scheduler=scheduler,
+        retries=retries,
+        trace_idx=trace_idx,
+        mcap_idx=mcap_idx,
+        mcap_compression=mcap_compression,
+    )
+
+
+def _run_config(plan: _Plan) -> dict:
+    """The manifest's ``config``: the study, its options and grid, the executor."""
+    return {
+        "study": plan.st.name,
+        "reference": plan.ref,
+        "quick": plan.quick,
+        "options": plan.opts,
+        "executor": plan.executor,
+        "workers": plan.workers,
+        "scheduler": plan.scheduler,
+        "retries": plan.retries,
+        "grid": {a: list(v) for a, v in plan.grid.items()},
+    }
+
+
+@dataclass(frozen=True)
+class _OpenRun:
+    """A run directory opened under its lock, and what its journal says is left to do."""
+
+    out: Path
+    run: RunDirectory
+    journal_path: Path
+    finished: dict  # trial_id -> journal entry of the trials a previous run finished (status ok)
+    retrace: set  # finished trials run again for their trace only (the journal keeps their record)
+    todo: list  # the trials to run, in the study's order
+
+
+def _open_run(plan: _Plan, lock: RunDirectoryLock, command: str) -> _OpenRun:
+    """In the locked directory: the previous run's finished trials from its journal, the trials to run, the run
+    directory started (their traces and MCAP entries kept) and the journal rewritten with the finished ones."""
+    out = lock.path
+    trials = plan.trials
+    header = journal_header(plan.ref, plan.seed, plan.quick, plan.opts, len(trials))
+    journal_path = out / JOURNAL
+    previous = read_journal(journal_path, header)
+    finished = {tid: e for tid, e in previous.items() if e["status"] == "ok"}
+    # a finished trial newly asked for its trace runs again for it (the journal keeps its record)
+    retrace = {
+        t.trial_id
+        for t in trials
+        if t.trial_id in finished
+        and t.index in plan.trace_idx
+        and not (out / "traces" / f"{t.trial_id}.parquet").exists()
+    }
+    todo = [t for t in trials if t.trial_id not in finished or t.trial_id in retrace]
+    old = old_manifest(out)
+    run = RunDirectory(out, command=command, config=_run_config(plan), seed=plan.seed, lock=lock)
+    carry_over_outputs(run, old, {t.trial_id for t in trials if t.trial_id in finished})
+    # one entry per trial: the journal is rewritten with the header and the finished trials only (failed
+    # trials of the previous run are run again and appended once)
+    write_journal(journal_path, header, [finished[t.trial_id] for t in trials if t.trial_id in finished])
+    return _OpenRun(out, run, journal_path, finished, retrace, todo)
+
+
+class _ResultSink:
+    """The executors' ``on_result``: a trial's journal line (appended and flushed), then its trace and MCAP file,
+    then the progress bar. A finished trial run again for its trace only writes the trace."""
+
+    def __init__(self, journal, entries: dict, retrace: set, write_trace: TraceWriter, bar: TrialProgress, log):
+        self.journal, self.entries, self.retrace = journal, entries, retrace
+        self.write_trace, self.bar, self.log = write_trace, bar, log
+
+    def __call__(self, trial: Trial, result: dict) -> None:
+        trace = result.pop("trace", None)
+        if trial.trial_id in self.retrace:  # run again only for its trace: the journal already has its record
+            if not result["ok"]:
+                self.log(f"{trial.trial_id}: re-run for its trace failed: {result.get('error')}")
+            elif trace is not None:
+                self.write_trace(trial, trace)
+            self.bar.advance(ok=True)
+            return
+        entry = journal_entry(trial, result)
+        self.journal.write(json.dumps(to_jsonable(entry)) + "\n")
+        self.journal.flush()
+        self.entries[trial.trial_id] = entry
+        # after the journal: a run killed while writing the trace or the MCAP resumes without re-running the trial
+        if trace is not None and result["ok"]:
+            self.write_trace(trial, trace)
+        self.bar.advance(ok=result["ok"])
+
+
+def _execute(plan: _Plan, todo: list, on_result: _ResultSink, log: Callable[[str], None]) -> dict | None:
+    """Run ``todo`` on the plan's executor, each result handed to ``on_result``; the Dask cluster's
+    description (``None`` for the in-process and pool executors)."""
+    trace_idx = plan.trace_idx
+    trace_for = (lambda t: t.index in trace_idx) if trace_idx else (lambda t: False)  # noqa: E731
+    common = dict(timeout_s=plan.st.trial_timeout_s, retries=plan.retries, on_result=on_result, trace_for=trace_for)
+    if plan.executor == "inprocess":
+        run_in_process(todo, plan.ref, plan.seed, **common)
+        return None
+    if plan.executor == "pool":
+        run_in_pool(todo, plan.ref, plan.seed, workers=plan.workers, **common)
+        return None
+    return run_on_dask(
+        todo, plan.ref, plan.seed, scheduler=plan.scheduler, local_workers=plan.workers, log=log, **common
+    )
+
+
+def _run_trials(
+    plan: _Plan, opened: _OpenRun, progress: bool, log: Callable[[str], None]
+) -> tuple[dict, dict | None, float]:
+    """Run the trials left to do: MCAP files of finished trials refreshed first, then each result journalled and
+    its outputs written as it arrives. Returns the journal entries of every finished trial, the cluster's
+    description and the start (``time.perf_counter``); on an error or an interruption the run directory is
+    finished as ``interrupted`` and the exception goes on."""
+    run, finished, retrace, trials = opened.run, opened.finished, opened.retrace, plan.trials
+    entries: dict[str, dict] = dict(finished)
+    journal = opened.journal_path.open("a")
+    bar = TrialProgress(progress, f"{plan.st.name}", len(trials) + len(retrace), len(finished))
+    write_trace = TraceWriter(run, plan.st, plan.mcap_idx, plan.mcap_compression)
+    on_result = _ResultSink(journal, entries, retrace, write_trace, bar, log)
+    by_id = {t.trial_id: t for t in trials}
+    t0 = time.perf_counter()
+    cluster_info = None
+    status = "interrupted"
+    try:
+        # MCAP files of finished trials that are missing or were cut: written again from their stored traces
+        if plan.mcap_idx:
+            refresh_mcap(
+                run,
+                [by_id[tid] for tid in finished if by_id[tid].index in plan.mcap_idx and tid not in retrace],
+                plan.mcap_compression,
+                log,
+            )
+        with bar:
+            cluster_info = _execute(plan, opened.todo, on_result, log)
+        status = "ok"
+    finally:
+        journal.close()
+        if status != "ok":
+            run.finish(status, trials_done=len(entries), trials_total=len(trials))
+    return entries, cluster_info, t0
+
+
 def run_study(
     study: str,
     out,
@@ -261,244 +468,37 @@ def run_study(
     MissingExtraError
         The study needs an optional dependency that is not installed (``Study.requires``).
     """
-    if executor not in EXECUTORS:
-        raise ValidationError(f"Expected executor in {EXECUTORS}, got {executor!r}")
-    if scheduler is not None and executor != "dask":
-        raise ValidationError(f"Expected executor 'dask' with a scheduler address, got executor {executor!r}")
-    if retries < 0:
-        raise ValidationError(f"Expected retries >= 0, got {retries}")
-    ref = study_reference(study)
-    st = get_study(ref)
-    opts = dict(st.options)
-    for key, value in (options or {}).items():
-        if key not in st.options:
-            allowed = ", ".join(st.options) or "none"
-            raise ValidationError(f"Expected an option of study {st.name!r} ({allowed}), got {key!r}")
-        opts[key] = value
-    check_study_options(st, opts, set(options or {}))
-    grid = st.grid(quick, **opts)
-    trials = expand_grid(grid, opts, st.paired_axes)
-    axes = list(grid.keys())
-    workers = int(workers or os.cpu_count() or 1)
-
-    require_study_extras(st)
-    if executor == "dask":
-        require("distributed", "Dask executors")
-    if mcap_trials is not None and not mcap:
-        raise ValidationError(f"Expected --mcap with --mcap-trials {mcap_trials!r}, got --mcap-trials alone")
-    trace_idx = set(parse_trial_selection(traces, len(trials), "--traces")) if traces is not None else set()
-    mcap_idx = set(parse_trial_selection(mcap_trials or "all", len(trials), "--mcap-trials")) if mcap else set()
-    trace_idx |= mcap_idx
-    if trace_idx and not st.trace_columns:
-        raise ValidationError(
-            f"Expected a study with per-tick traces for --traces/--mcap, got {st.name!r}, which declares none"
-        )
-    if mcap:
-        from trocar.io.mcap import COMPRESSIONS, require_mcap_extra
-
-        if mcap_compression not in COMPRESSIONS:
-            raise ValidationError(f"Expected --mcap-compression in {COMPRESSIONS}, got {mcap_compression!r}")
-        require_mcap_extra("foxglove", "--mcap")
-        require_mcap_extra("mcap", "--mcap")
+    plan = _plan_run(
+        study,
+        quick=quick,
+        seed=seed,
+        options=options,
+        executor=executor,
+        workers=workers,
+        scheduler=scheduler,
+        retries=retries,
+        traces=traces,
+        mcap=mcap,
+        mcap_trials=mcap_trials,
+        mcap_compression=mcap_compression,
+    )
     command = command or shlex.join(["trocar", *sys.argv[1:]])
     # the lock comes first: no other process reads or writes the journal until this run is finished
     lock = RunDirectoryLock(out, wait=wait, command=command)
     try:
-        out = lock.path
-        header = _journal_header(ref, seed, quick, opts, len(trials))
-        journal_path = out / JOURNAL
-        previous = _read_journal(journal_path, header)
-        finished = {tid: e for tid, e in previous.items() if e["status"] == "ok"}
-        # a finished trial newly asked for its trace runs again for it (the journal keeps its record)
-        retrace = {
-            t.trial_id
-            for t in trials
-            if t.trial_id in finished
-            and t.index in trace_idx
-            and not (out / "traces" / f"{t.trial_id}.parquet").exists()
-        }
-        todo = [t for t in trials if t.trial_id not in finished or t.trial_id in retrace]
-        old_manifest = _old_manifest(out)
-        config = {
-            "study": st.name,
-            "reference": ref,
-            "quick": quick,
-            "options": opts,
-            "executor": executor,
-            "workers": workers,
-            "scheduler": scheduler,
-            "retries": retries,
-            "grid": {a: list(v) for a, v in grid.items()},
-        }
-        run = RunDirectory(out, command=command, config=config, seed=seed, lock=lock)
-        _carry_over_outputs(run, old_manifest, {t.trial_id for t in trials if t.trial_id in finished})
-        # one entry per trial: the journal is rewritten with the header and the finished trials only (failed
-        # trials of the previous run are run again and appended once)
-        _write_journal(journal_path, header, [finished[t.trial_id] for t in trials if t.trial_id in finished])
+        opened = _open_run(plan, lock, command)
     except BaseException:
         lock.release()
         raise
-    if finished:
-        log(f"resuming {out}: {len(finished)} of {len(trials)} trials already done")
-
-    entries: dict[str, dict] = dict(finished)
-    journal = journal_path.open("a")
-    bar = _Progress(progress, f"{st.name}", len(trials) + len(retrace), len(finished))
-
-    by_id = {t.trial_id: t for t in trials}
-
-    def store_trace(trial: Trial, trace) -> None:
-        meta = {
-            "index": trial.index,
-            "study": st.name,
-            "params": to_jsonable(trial.params),
-            "columns": dict(st.trace_columns),
-            "run": _run_metadata(run.manifest),
-        }
-        run.write_trace(trial.trial_id, trace, meta)
-        if trial.index in mcap_idx:
-            _write_mcap(run, trace, {"trial_id": trial.trial_id, **meta}, mcap_compression)
-
-    def on_result(trial: Trial, result: dict) -> None:
-        trace = result.pop("trace", None)
-        if trial.trial_id in retrace:  # run again only for its trace: the journal already has its record
-            if not result["ok"]:
-                log(f"{trial.trial_id}: re-run for its trace failed: {result.get('error')}")
-            elif trace is not None:
-                store_trace(trial, trace)
-            bar.advance(ok=True)
-            return
-        entry = {
-            "kind": "trial",
-            "trial_id": trial.trial_id,
-            "status": "ok" if result["ok"] else "failed",
-            "record": result.get("record"),
-            "error": result.get("error"),
-            "traceback": result.get("traceback"),
-            "attempts": result.get("attempts", 1),
-            "duration_s": result.get("duration_s"),
-        }
-        journal.write(json.dumps(to_jsonable(entry)) + "\n")
-        journal.flush()
-        entries[trial.trial_id] = entry
-        # after the journal: a run killed while writing the trace or the MCAP resumes without re-running the trial
-        if trace is not None and result["ok"]:
-            store_trace(trial, trace)
-        bar.advance(ok=result["ok"])
-
-    t0 = time.perf_counter()
-    cluster_info = None
-    status = "interrupted"
-    trace_for = (lambda t: t.index in trace_idx) if trace_idx else (lambda t: False)  # noqa: E731
+    if opened.finished:
+        log(f"resuming {opened.out}: {len(opened.finished)} of {len(plan.trials)} trials already done")
+    entries, cluster_info, t0 = _run_trials(plan, opened, progress, log)
     try:
-        # MCAP files of finished trials that are missing or were cut: written again from their stored traces
-        if mcap_idx:
-            _refresh_mcap(
-                run,
-                [by_id[tid] for tid in finished if by_id[tid].index in mcap_idx and tid not in retrace],
-                mcap_compression,
-                log,
-            )
-        with bar:
-            if executor == "inprocess":
-                run_in_process(
-                    todo,
-                    ref,
-                    seed,
-                    timeout_s=st.trial_timeout_s,
-                    retries=retries,
-                    on_result=on_result,
-                    trace_for=trace_for,
-                )
-            elif executor == "pool":
-                run_in_pool(
-                    todo,
-                    ref,
-                    seed,
-                    workers=workers,
-                    timeout_s=st.trial_timeout_s,
-                    retries=retries,
-                    on_result=on_result,
-                    trace_for=trace_for,
-                )
-            else:
-                cluster_info = run_on_dask(
-                    todo,
-                    ref,
-                    seed,
-                    scheduler=scheduler,
-                    local_workers=workers,
-                    timeout_s=st.trial_timeout_s,
-                    retries=retries,
-                    on_result=on_result,
-                    log=log,
-                    trace_for=trace_for,
-                )
-        status = "ok"
+        return _finish_run(
+            plan.st, opened.run, opened.out, plan.trials, plan.axes, entries, opened.finished, cluster_info, t0
+        )
     finally:
-        journal.close()
-        if status != "ok":
-            run.finish(status, trials_done=len(entries), trials_total=len(trials))
-    try:
-        return _finish_run(st, run, out, trials, axes, entries, finished, cluster_info, t0)
-    finally:
-        run.close()
-
-
-def _old_manifest(out: Path) -> dict:
-    """The manifest a previous run left in ``out`` (empty if none or unreadable)."""
-    try:
-        return json.loads((out / "manifest.json").read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _carry_over_outputs(run: RunDirectory, old: dict, finished: set) -> None:
-    """Keep the traces and MCAP entries of finished trials from the previous run's manifest (a resume)."""
-    for rel in old.get("files") or []:
-        stem = Path(rel).name.split(".")[0]  # "traces/0-1.parquet", "traces/0-1.frames.npz", "mcap/0-1.mcap"
-        if rel.startswith(("traces/", "mcap/")) and stem in finished and (run.path / rel).exists():
-            run.register_file(rel)
-    # finished trials' files, and the files a killed run left "writing" (so that their rewrite says so)
-    entries = {tid: e for tid, e in (old.get("mcap") or {}).items() if tid in finished or e.get("status") == "writing"}
-    if entries:
-        run.manifest["mcap"] = entries
-    run.save_manifest()
-
-
-def _run_metadata(manifest: dict) -> dict:
-    from trocar.runner._mcap import run_metadata  # pure: no optional import
-
-    return run_metadata(manifest)
-
-
-def _write_mcap(run: RunDirectory, trace, meta: dict, compression: str) -> dict:
-    from trocar.runner._mcap import write_trial_mcap
-
-    return write_trial_mcap(run.path, run.manifest, trace, meta, save=run.save_manifest, compression=compression)
-
-
-def _refresh_mcap(run: RunDirectory, trials: list, compression: str, log: Callable[[str], None]) -> None:
-    """For finished trials: keep a complete MCAP file, write a missing or cut one from the stored trace."""
-    from trocar.io.mcap import mcap_file_status
-    from trocar.runner._rundir import read_trace
-
-    for t in trials:
-        rel = f"mcap/{t.trial_id}.mcap"
-        said = (run.manifest.get("mcap") or {}).get(t.trial_id, {}).get("status")
-        st = mcap_file_status(run.path / rel)
-        if st["complete"] and said == "complete":
-            run.register_file(rel)
-            continue
-        trace_path = run.path / "traces" / f"{t.trial_id}.parquet"
-        if not trace_path.exists():
-            log(f"{rel}: no stored trace to write it from")
-            continue
-        trace, meta = read_trace(trace_path)
-        if said == "writing" or (st["error"] not in (None, "missing")):
-            log(f"{rel}: cut by a previous run ({st['messages']} messages readable); written again")
-            run.manifest.setdefault("mcap", {}).setdefault(t.trial_id, {})["status"] = "writing"
-        _write_mcap(run, trace, meta, compression)
+        opened.run.close()
 
 
 def _finish_run(st: Study, run: RunDirectory, out: Path, trials, axes, entries, finished, cluster_info, t0) -> StudyRun:
@@ -537,48 +537,3 @@ def _finish_run(st: Study, run: RunDirectory, out: Path, trials, axes, entries, 
         tables=list(content.tables),
         first_error=first_error,
     )
-
-
-class _Progress:
-    """A rich progress bar (done / total, elapsed, ETA), or nothing when disabled."""
-
-    def __init__(self, enabled: bool, title: str, total: int, done: int):
-        self.enabled = enabled
-        self.failed = 0
-        if enabled:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._progress = Progress(
-                TextColumn("[bold]{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[failed]} failed"),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
-                transient=False,
-            )
-            self._task = self._progress.add_task(title, total=total, completed=done, failed=0)
-
-    def __enter__(self):
-        if self.enabled:
-            self._progress.start()
-        return self
-
-    def __exit__(self, *exc):
-        if self.enabled:
-            self._progress.stop()
-        return False
-
-    def advance(self, ok: bool) -> None:
-        if not ok:
-            self.failed += 1
-        if self.enabled:
-            self._progress.update(self._task, advance=1, failed=self.failed)
