@@ -40,12 +40,18 @@ with a confidence interval, lag correction where the data identify it).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record
+from trocar._contract import EVENT, LeafSystem
+from trocar.calibration._homing_detect import (
+    detect_threshold_contact,
+    fit_contact_onset,
+    moving_average,
+    threshold_current,
+)
 from trocar.calibration._homing_errors import (
     CommunicationTimeoutError,
     ContactBeforeMovementError,
@@ -57,6 +63,15 @@ from trocar.calibration._homing_errors import (
     SingleWallError,
     TimestampError,
     TooFewSamplesError,
+)
+from trocar.calibration._homing_records import (
+    METHODS,
+    Contact,
+    HomingCommand,
+    HomingConfig,
+    HomingResult,
+    HomingSample,
+    ServoCommandInputs,
 )
 from trocar.calibration._sweep_log import LogAnalysis, SweepSegment, WallContact, analyse_log
 from trocar.errors import ValidationError
@@ -90,253 +105,6 @@ __all__ = [
     "SweepSegment",
     "METHODS",
 ]
-
-METHODS = ("baseline", "improved")
-
-
-@dataclass(frozen=True)
-class HomingSample(Record):
-    """One measurement: time (s), motor position (rad), signed motor current (A)."""
-
-    time_s: float
-    position_rad: float
-    current_a: float
-
-
-@dataclass(frozen=True)
-class HomingCommand(Record):
-    """What the machine asks of the servo; ``None`` fields mean "leave unchanged".
-
-    ``t_sample_s`` is the time of the sample the command answers (stamped by
-    :meth:`HomingStateMachine.step`; ``-inf`` for a command made by hand), so that a plant reading a held
-    command applies it once. It takes no part in equality.
-    """
-
-    goal_position_rad: float | None = None
-    profile_velocity_rad_s: float | None = None
-    torque: bool | None = None
-    done: bool = False
-    t_sample_s: float = field(default=-math.inf, compare=False)
-
-
-@dataclass(frozen=True)
-class ServoCommandInputs(Record):
-    """The input of a servo block: the homing state machine's latest command (held between its steps;
-    the block applies a command once, by its ``t_sample_s``)."""
-
-    command: HomingCommand
-
-
-@dataclass(frozen=True)
-class HomingConfig:
-    """Parameters of both homing methods (angles in degrees, currents in A, times in s).
-
-    ``contact_current_a`` is the report's ``I_contact`` of the configuration (4.2.3 step 2);
-    ``no_load_current_a`` its ``I0`` (4.2.4), used by the improved method's lag compensation.
-    """
-
-    method: str = "improved"
-    pairs: int = 3
-    sample_period_s: float = 0.005
-    baseline_speed_deg_s: float = 60.0
-    fast_speed_deg_s: float = 120.0
-    slow_speed_deg_s: float = 12.0
-    slow_zone_deg: float = 3.0
-    backoff_deg: float = 45.0
-    max_backoffs: int = 3
-    travel_limit_deg: float = 200.0
-    window: int = 8
-    threshold_fraction: float = 0.7
-    contact_current_a: float = 1.2
-    no_load_current_a: float = 0.4
-    safety_current_a: float = 2.0
-    baseline_settle_s: float = 0.3
-    baseline_duration_s: float = 0.5
-    onset_margin_a: float = 0.45
-    flat_span_deg: float = 3.0
-    flat_tolerance_a: float = 0.04
-    fit_span_deg: float = 18.0
-    min_movement_deg: float = 1.0
-    stall_time_s: float = 0.5
-    timeout_s: float = 0.5
-    spread_tolerance_deg: float = 1.0
-    max_retries: int = 2
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValidationError(f"Expected method in {METHODS}, got {self.method!r}")
-        for name, low, high in (("pairs", 1, 20), ("window", 1, 200), ("max_backoffs", 0, 20), ("max_retries", 0, 10)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
-                raise ValidationError(f"Expected {name} an integer in [{low}, {high}], got {v!r}")
-        if not 0.0 < self.threshold_fraction < 1.0:
-            raise ValidationError(f"Expected threshold_fraction in (0, 1), got {self.threshold_fraction}")
-        for name in (
-            "sample_period_s",
-            "baseline_speed_deg_s",
-            "fast_speed_deg_s",
-            "slow_speed_deg_s",
-            "travel_limit_deg",
-            "contact_current_a",
-            "safety_current_a",
-            "timeout_s",
-            "spread_tolerance_deg",
-            "onset_margin_a",
-            "fit_span_deg",
-            "stall_time_s",
-            "no_load_current_a",
-            "min_movement_deg",
-            "slow_zone_deg",
-            "backoff_deg",
-            "baseline_duration_s",
-            "flat_span_deg",
-            "flat_tolerance_a",
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValidationError(f"Expected {name} > 0 and finite, got {v!r}")
-        if not (
-            isinstance(self.baseline_settle_s, (int, float))
-            and math.isfinite(self.baseline_settle_s)
-            and self.baseline_settle_s >= 0
-        ):
-            raise ValidationError(f"Expected baseline_settle_s >= 0 and finite, got {self.baseline_settle_s!r}")
-        if self.contact_current_a >= self.safety_current_a:
-            raise ValidationError(
-                f"Expected contact_current_a < safety_current_a ({self.safety_current_a} A), got {self.contact_current_a}"
-            )
-
-
-@dataclass(frozen=True)
-class Contact:
-    """A detected wall contact.
-
-    ``position_rad`` is the estimate used for the midpoint (after the method's corrections);
-    ``detected_rad`` is the raw detection (threshold crossing or hinge onset).
-    """
-
-    direction: int
-    position_rad: float
-    detected_rad: float
-    time_s: float
-    level_a: float
-    slope_a_per_rad: float
-    scout: bool
-    sweep: int
-
-
-@dataclass(frozen=True)
-class HomingResult:
-    """Outcome of a homing run."""
-
-    method: str
-    home_rad: float
-    contacts: tuple[Contact, ...]
-    pair_homes_rad: tuple[float, ...]
-    spread_rad: float
-    retries: int
-    duration_s: float
-
-    @property
-    def home_deg(self) -> float:
-        return math.degrees(self.home_rad)
-
-    @property
-    def contact_deg(self) -> list[float]:
-        """Mean contact estimate toward + and toward - (degrees), the two walls."""
-        used = [c for c in self.contacts if not c.scout] or list(self.contacts)
-        plus = [c.position_rad for c in used if c.direction > 0]
-        minus = [c.position_rad for c in used if c.direction < 0]
-        return [math.degrees(float(np.mean(plus))), math.degrees(float(np.mean(minus)))]
-
-
-def moving_average(x: Sequence[float], window: int) -> np.ndarray:
-    """Trailing moving average ``MA_t = (1/N) sum_{i<N} x_{t-i}`` (Yi 4.2.2); shorter at the start."""
-    a = np.asarray(x, dtype=float)
-    if a.size == 0:
-        return a
-    c = np.cumsum(np.insert(a, 0, 0.0))
-    idx = np.arange(1, a.size + 1)
-    lo = np.maximum(0, idx - window)
-    return (c[idx] - c[lo]) / (idx - lo)
-
-
-def threshold_current(baseline_a: float, contact_a: float, fraction: float = 0.7) -> float:
-    """``I_th = I_b + fraction (I_c - I_b)`` (Yi 4.2.3 step 3).
-
-    With the report's sin(x) values, ``0.8 + 0.7 (1.8 - 0.8) = 1.5 A`` (the report prints 1.7 A,
-    having used 1.0 A as the baseline; see DESIGN.md errata).
-    """
-    return baseline_a + fraction * (contact_a - baseline_a)
-
-
-def detect_threshold_contact(
-    positions_rad: Sequence[float], currents_dir_a: Sequence[float], threshold_a: float, window: int
-) -> tuple[int, float] | None:
-    """First crossing of ``threshold_a`` by the moving average of the direction-signed current.
-
-    Returns ``(index, delay-compensated position)``, where the position is interpolated at the
-    sample index ``k - (window - 1) / 2`` (the trailing average's group delay), or None.
-    """
-    ma = moving_average(currents_dir_a, window)
-    hits = np.nonzero(ma >= threshold_a)[0]
-    if hits.size == 0:
-        return None
-    k = int(hits[0])
-    t = max(0.0, k - (window - 1) / 2.0)
-    pos = np.asarray(positions_rad, dtype=float)
-    i0 = int(math.floor(t))
-    i1 = min(i0 + 1, pos.size - 1)
-    frac = t - i0
-    return k, float(pos[i0] * (1.0 - frac) + pos[i1] * frac)
-
-
-def fit_contact_onset(
-    positions_rad: Sequence[float], currents_dir_a: Sequence[float], direction: int, grid_step_rad: float = 2e-4
-) -> tuple[float, float, float]:
-    """Least-squares hinge fit ``I = L + s max(0, d (q - q_on))`` of a sweep's contact knee.
-
-    Parameters
-    ----------
-    positions_rad, currents_dir_a : sequences of equal length
-        Motor positions and currents signed in the sweep direction (``d * I``), from the free
-        plateau through the start of the contact rise.
-    direction : {+1, -1}
-
-    Returns
-    -------
-    q_on : float
-        Onset position (rad).
-    level_a : float
-        Free-sliding current ``L`` (A).
-    slope_a_per_rad : float
-        Post-contact slope ``s`` (A/rad, in the sweep direction).
-    """
-    q = np.asarray(positions_rad, dtype=float)
-    y = np.asarray(currents_dir_a, dtype=float)
-    if q.size < 6:
-        raise ValidationError(f"Expected at least 6 samples for the onset fit, got {q.size}")
-    u = direction * q
-    lo, hi = float(u.min()), float(u.max())
-    cands = np.arange(lo, hi, grid_step_rad)
-    if cands.size < 2:
-        cands = np.array([lo, hi])
-    x = np.maximum(0.0, u[None, :] - cands[:, None])  # (C, n)
-    n = y.size
-    sx = x.sum(axis=1)
-    sxx = (x * x).sum(axis=1)
-    sy = y.sum()
-    sxy = x @ y
-    den = n * sxx - sx * sx
-    ok = den > 1e-18
-    s = np.where(ok, (n * sxy - sx * sy) / np.where(ok, den, 1.0), 0.0)
-    L = (sy - s * sx) / n
-    resid = y[None, :] - L[:, None] - s[:, None] * x
-    sse = np.where(ok & (s > 0), (resid * resid).sum(axis=1), np.inf)
-    j = int(np.argmin(sse))
-    if not np.isfinite(sse[j]):
-        return float(direction * hi), float(np.median(y)), 0.0
-    return float(direction * cands[j]), float(L[j]), float(s[j])
 
 
 @dataclass
@@ -495,58 +263,83 @@ class HomingStateMachine(LeafSystem):
     def _step(self, sample: HomingSample) -> HomingCommand:
         if self.state in ("done", "failed"):
             return self.final_command or HomingCommand(done=True)
-        c = self.config
-        t, q, i = float(sample.time_s), float(sample.position_rad), float(sample.current_a)
-        if not (math.isfinite(t) and math.isfinite(q) and math.isfinite(i)):
-            raise self._fail(CommunicationTimeoutError(f"non-finite sample t={t}, q={q}, I={i}"))
-        if self._last_time is not None and t - self._last_time > c.timeout_s:
-            where = (
-                f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
-            )
-            raise self._fail(
-                CommunicationTimeoutError(
-                    f"no sample for {t - self._last_time:.3f} s (limit {c.timeout_s} s) during {where}, at "
-                    f"{math.degrees(q):.2f} deg"
-                )
-            )
-        self._last_time = t
-        if abs(i) > c.safety_current_a:
-            where = (
-                f"sweep {self._sweep.index} toward {self._dir_name(self._sweep.direction)}" if self._sweep else "start"
-            )
-            raise self._fail(
-                SafetyLimitError(
-                    f"current {i:.3f} A above the safety limit {c.safety_current_a} A during {where}, at "
-                    f"{math.degrees(q):.2f} deg, t={t:.3f} s"
-                )
-            )
+        t, q, i = self._checked(sample)
         if self.state == "idle":
             self.state = "sweeping"
             self._start_time = t
             return self._start_sweep(+1, q, t)
         if self._backoff is not None:
-            d_next, target = self._backoff
-            if -d_next * (q - target) >= -math.radians(0.5) or t - self._backoff_t > 3.0:
-                self._backoff = None
-                return self._start_sweep(d_next, q, t)
-            return HomingCommand()
+            return self._backing_off(q, t)
         sw = self._sweep
         assert sw is not None
-        d = sw.direction
-        sw.positions.append(q)
-        sw.currents.append(d * i)
-        sw.times.append(t)
-        moved = d * (q - sw.start_pos)
-        elapsed = t - sw.start_time
-        n = len(sw.currents)
-        cmd = HomingCommand()
+        self._record(sw, q, i, t)
+        if not self._moving(sw, q, t):
+            return HomingCommand()
+        if self.config.method == "baseline":
+            cmd, contact = HomingCommand(), self._threshold_contact(sw, q, t)
+        else:
+            cmd, contact = self._improved_contact(sw, q, t)
+        if contact is None:
+            return cmd
+        return self._on_contact(contact, q, t)
 
+    # ------------------------------------------------------------------ the steps of a step
+    def _where(self) -> str:
+        """Where the machine is, for an error message: the sweep and its direction, or the start."""
+        sw = self._sweep
+        return f"sweep {sw.index} toward {self._dir_name(sw.direction)}" if sw else "start"
+
+    def _checked(self, sample: HomingSample) -> tuple[float, float, float]:
+        """The sample as floats ``(t, q, I)``; fails on a non-finite sample, a gap over ``timeout_s`` or a
+        current over the safety limit (the machine's bad-input rules)."""
+        c = self.config
+        t, q, i = float(sample.time_s), float(sample.position_rad), float(sample.current_a)
+        if not (math.isfinite(t) and math.isfinite(q) and math.isfinite(i)):
+            raise self._fail(CommunicationTimeoutError(f"non-finite sample t={t}, q={q}, I={i}"))
+        if self._last_time is not None and t - self._last_time > c.timeout_s:
+            raise self._fail(
+                CommunicationTimeoutError(
+                    f"no sample for {t - self._last_time:.3f} s (limit {c.timeout_s} s) during {self._where()}, at "
+                    f"{math.degrees(q):.2f} deg"
+                )
+            )
+        self._last_time = t
+        if abs(i) > c.safety_current_a:
+            raise self._fail(
+                SafetyLimitError(
+                    f"current {i:.3f} A above the safety limit {c.safety_current_a} A during {self._where()}, at "
+                    f"{math.degrees(q):.2f} deg, t={t:.3f} s"
+                )
+            )
+        return t, q, i
+
+    def _backing_off(self, q: float, t: float) -> HomingCommand:
+        """During a back-off: the next sweep once the motor is back at the target (or after 3 s), else nothing."""
+        d_next, target = self._backoff
+        if -d_next * (q - target) >= -math.radians(0.5) or t - self._backoff_t > 3.0:
+            self._backoff = None
+            return self._start_sweep(d_next, q, t)
+        return HomingCommand()
+
+    def _record(self, sw: _Sweep, q: float, i: float, t: float) -> None:
+        """Append the sample to the sweep (current signed in the sweep direction); the baseline method
+        measures its baseline current ``I_b`` once the settling time is over (4.2.3 step 1)."""
+        c = self.config
+        sw.positions.append(q)
+        sw.currents.append(sw.direction * i)
+        sw.times.append(t)
         if c.method == "baseline" and self._baseline_a is None:
-            if elapsed >= c.baseline_settle_s + c.baseline_duration_s:
+            if t - sw.start_time >= c.baseline_settle_s + c.baseline_duration_s:
                 sel = [y for y, tt in zip(sw.currents, sw.times) if tt - sw.start_time >= c.baseline_settle_s]
                 self._baseline_a = float(np.mean(sel)) if sel else float(sw.currents[-1])
 
-        # stalled / blocked before moving
+    def _moving(self, sw: _Sweep, q: float, t: float) -> bool:
+        """Whether the sweep has moved far enough to look for a contact; fails if it is blocked before moving
+        (:class:`ContactBeforeMovementError`) or has gone the whole travel limit without one (:class:`NoContactError`)."""
+        c = self.config
+        d = sw.direction
+        moved = d * (q - sw.start_pos)
+        elapsed = t - sw.start_time
         if moved < math.radians(c.min_movement_deg):
             ma_now = float(np.mean(sw.currents[-c.window :]))
             high = ma_now >= threshold_current(c.no_load_current_a, c.contact_current_a, c.threshold_fraction)
@@ -557,7 +350,7 @@ class HomingStateMachine(LeafSystem):
                         f"toward {self._dir_name(d)} (current {d * ma_now:.3f} A), from {math.degrees(sw.start_pos):.2f} deg"
                     )
                 )
-            return cmd
+            return False
         if moved > math.radians(c.travel_limit_deg) - math.radians(0.5):
             raise self._fail(
                 NoContactError(
@@ -565,66 +358,100 @@ class HomingStateMachine(LeafSystem):
                     f"{self._dir_name(d)}, from {math.degrees(sw.start_pos):.2f} deg to {math.degrees(q):.2f} deg"
                 )
             )
+        return True
 
-        contact: Contact | None = None
-        if c.method == "baseline":
-            if self._baseline_a is not None:
-                i_th = threshold_current(self._baseline_a, c.contact_current_a, c.threshold_fraction)
-                k0 = max(0, n - c.window)
-                ma = float(np.mean(sw.currents[k0:]))
-                if ma >= i_th or self._stalled(sw):
-                    hit = detect_threshold_contact(sw.positions, sw.currents, i_th, c.window)
-                    k, pos = hit if hit is not None else (n - 1, q)
-                    contact = Contact(d, pos, pos, t, self._baseline_a, 0.0, False, sw.index)
-        else:
-            # slow down near the predicted contact
-            if not sw.slowed and sw.slow_from is not None and d * q >= sw.slow_from:
-                sw.slowed = True
-                cmd = HomingCommand(
-                    goal_position_rad=sw.start_pos + d * math.radians(c.travel_limit_deg),
-                    profile_velocity_rad_s=self._speed(False),
+    def _threshold_contact(self, sw: _Sweep, q: float, t: float) -> Contact | None:
+        """The baseline method (4.2.2-4.2.3): a contact where the moving average crosses ``I_th`` (or the motor
+        stalls), at the delay-compensated position; None before the baseline is measured or the crossing."""
+        c = self.config
+        if self._baseline_a is None:
+            return None
+        n = len(sw.currents)
+        i_th = threshold_current(self._baseline_a, c.contact_current_a, c.threshold_fraction)
+        k0 = max(0, n - c.window)
+        ma = float(np.mean(sw.currents[k0:]))
+        if not (ma >= i_th or self._stalled(sw)):
+            return None
+        hit = detect_threshold_contact(sw.positions, sw.currents, i_th, c.window)
+        k, pos = hit if hit is not None else (n - 1, q)
+        return Contact(sw.direction, pos, pos, t, self._baseline_a, 0.0, False, sw.index)
+
+    def _improved_contact(self, sw: _Sweep, q: float, t: float) -> tuple[HomingCommand, Contact | None]:
+        """The improved method: slow down near the predicted wall, back off if the wall comes before the free
+        level, measure the free level, then fit the onset once the current rises; returns the command and
+        the contact (None until it is found)."""
+        c = self.config
+        cmd = self._slow_down(sw, q)
+        ma = moving_average(sw.currents, c.window)
+        if sw.level_a is None and (self._stalled(sw) or ma[-1] >= 0.9 * c.contact_current_a):
+            return self._back_off(sw, q, t), None
+        if sw.level_a is None:
+            self._measure_level(sw, ma)
+        elif ma[-1] > sw.level_a + c.onset_margin_a or self._stalled(sw):
+            return cmd, self._fitted_contact(sw, t)
+        return cmd, None
+
+    def _slow_down(self, sw: _Sweep, q: float) -> HomingCommand:
+        """The slow approach's command once the sweep reaches ``slow_from`` (once a sweep), else nothing."""
+        c = self.config
+        d = sw.direction
+        if not sw.slowed and sw.slow_from is not None and d * q >= sw.slow_from:
+            sw.slowed = True
+            return HomingCommand(
+                goal_position_rad=sw.start_pos + d * math.radians(c.travel_limit_deg),
+                profile_velocity_rad_s=self._speed(False),
+            )
+        return HomingCommand()
+
+    def _back_off(self, sw: _Sweep, q: float, t: float) -> HomingCommand:
+        """Contact before the free level could be measured (a start close to the wall): move back by
+        ``backoff_deg`` and sweep again; fails after ``max_backoffs``."""
+        c = self.config
+        d = sw.direction
+        if self._backoffs >= c.max_backoffs:
+            raise self._fail(
+                NoContactError(
+                    f"contact reached before a free-sliding level could be measured in sweep {sw.index} toward "
+                    f"{self._dir_name(d)} at {math.degrees(q):.2f} deg, after {self._backoffs} back-offs"
                 )
-            ma = moving_average(sw.currents, c.window)
-            if sw.level_a is None and (self._stalled(sw) or ma[-1] >= 0.9 * c.contact_current_a):
-                # contact before the free level could be measured (start close to the wall): back off
-                if self._backoffs >= c.max_backoffs:
-                    raise self._fail(
-                        NoContactError(
-                            f"contact reached before a free-sliding level could be measured in sweep {sw.index} toward "
-                            f"{self._dir_name(d)} at {math.degrees(q):.2f} deg, after {self._backoffs} back-offs"
-                        )
-                    )
-                self._backoffs += 1
-                target = q - d * math.radians(c.backoff_deg)
-                self._backoff = (d, target)
-                self._backoff_t = t
-                return HomingCommand(goal_position_rad=target, profile_velocity_rad_s=self._speed(True))
-            if sw.level_a is None:
-                # the free plateau: the smoothed current flat over flat_span_deg of motion
-                span = math.radians(c.flat_span_deg)
-                qd = d * np.asarray(sw.positions)
-                j = min(int(np.searchsorted(np.maximum.accumulate(qd), qd[-1] - span)), n - 2 * c.window)
-                if j > 0 and qd[-1] - qd[0] > span:
-                    seg = ma[j:]
-                    # noise from first differences (Gaussian: median |diff| = 0.954 sigma)
-                    sigma = float(np.median(np.abs(np.diff(sw.currents[j:])))) / 0.954
-                    tol = max(c.flat_tolerance_a, 6.0 * sigma / math.sqrt(c.window))
-                    if float(seg.max() - seg.min()) < tol:
-                        sw.level_a = float(np.median(sw.currents[j:]))
-                        sw.level_index = j
-            elif ma[-1] > sw.level_a + c.onset_margin_a or self._stalled(sw):
-                lo_q = d * sw.positions[-1] - math.radians(c.fit_span_deg)
-                # the last `window` samples decided the stop (selection bias): leave them out of the fit
-                js = [k for k in range(sw.level_index or 0, n - c.window) if d * sw.positions[k] >= lo_q]
-                pq = [sw.positions[k] for k in js]
-                pc = [sw.currents[k] for k in js]
-                q_on, level, slope = fit_contact_onset(pq, pc, d)
-                lag = (level - c.no_load_current_a) / slope if slope > 0 else 0.0
-                contact = Contact(d, q_on - d * lag, q_on, t, level, slope, sw.scout, sw.index)
+            )
+        self._backoffs += 1
+        target = q - d * math.radians(c.backoff_deg)
+        self._backoff = (d, target)
+        self._backoff_t = t
+        return HomingCommand(goal_position_rad=target, profile_velocity_rad_s=self._speed(True))
 
-        if contact is None:
-            return cmd
-        return self._on_contact(contact, q, t)
+    def _measure_level(self, sw: _Sweep, ma: np.ndarray) -> None:
+        """The free plateau: the smoothed current flat over ``flat_span_deg`` of motion sets the sweep's
+        free-sliding level ``L`` and where it starts."""
+        c = self.config
+        n = len(sw.currents)
+        span = math.radians(c.flat_span_deg)
+        qd = sw.direction * np.asarray(sw.positions)
+        j = min(int(np.searchsorted(np.maximum.accumulate(qd), qd[-1] - span)), n - 2 * c.window)
+        if j > 0 and qd[-1] - qd[0] > span:
+            seg = ma[j:]
+            # noise from first differences (Gaussian: median |diff| = 0.954 sigma)
+            sigma = float(np.median(np.abs(np.diff(sw.currents[j:])))) / 0.954
+            tol = max(c.flat_tolerance_a, 6.0 * sigma / math.sqrt(c.window))
+            if float(seg.max() - seg.min()) < tol:
+                sw.level_a = float(np.median(sw.currents[j:]))
+                sw.level_index = j
+
+    def _fitted_contact(self, sw: _Sweep, t: float) -> Contact:
+        """The hinge fit of the last ``fit_span_deg`` before the stop (:func:`fit_contact_onset`) and its
+        friction-lag correction ``(L - I0) / s`` (4.2.4)."""
+        c = self.config
+        d = sw.direction
+        n = len(sw.currents)
+        lo_q = d * sw.positions[-1] - math.radians(c.fit_span_deg)
+        # the last `window` samples decided the stop (selection bias): leave them out of the fit
+        js = [k for k in range(sw.level_index or 0, n - c.window) if d * sw.positions[k] >= lo_q]
+        pq = [sw.positions[k] for k in js]
+        pc = [sw.currents[k] for k in js]
+        q_on, level, slope = fit_contact_onset(pq, pc, d)
+        lag = (level - c.no_load_current_a) / slope if slope > 0 else 0.0
+        return Contact(d, q_on - d * lag, q_on, t, level, slope, sw.scout, sw.index)
 
     def _on_contact(self, contact: Contact, q: float, t: float) -> HomingCommand:
         c = self.config
