@@ -29,6 +29,24 @@ from trocar.io.mcap._channels import (
     STATE_SCHEMA_NAME,
     STATE_TOPIC,
 )
+from trocar.io.mcap._messages import (
+    camera_calibration,
+    camera_matrix,
+    camera_transforms,
+    plain,
+    port_entity,
+    port_transform,
+    raw_image,
+    right_projection,
+    state_schema,
+    surface_mesh,
+    timestamp,
+    vector3,
+    wall_entities,
+)
+from trocar.io.mcap._messages import ns_from_s as _ns
+from trocar.io.mcap._messages import quat_from_matrix as _quat_from_matrix  # noqa: F401 - kept importable here
+from trocar.io.mcap._messages import quat_z_to as _quat_z_to  # noqa: F401 - kept importable here
 
 __all__ = ["COMPRESSIONS", "DEFAULT_CHUNK_SIZE", "McapSink", "require_mcap_extra", "write_trace_mcap"]
 
@@ -59,60 +77,6 @@ def require_mcap_extra(module: str, purpose: str):
         raise MissingExtraError(
             f"{dist} is not installed for {purpose}: pip install 'trocar[mcap]'", extra="mcap"
         ) from exc
-
-
-def _ns(t_s: float) -> int:
-    return int(round(float(t_s) * 1e9))
-
-
-def _plain(v: Any) -> Any:
-    """A JSON value of one cell (non-finite floats -> None)."""
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        x = float(v)
-        return x if math.isfinite(x) else None
-    return str(v)
-
-
-def _quat_z_to(n) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) rotating e_z onto the unit vector ``n`` (the shortest arc)."""
-    n = np.asarray(n, dtype=float)
-    n = n / np.linalg.norm(n)
-    w = 1.0 + n[2]
-    if w < 1e-12:  # n = -e_z: half a turn about x
-        return (1.0, 0.0, 0.0, 0.0)
-    q = np.array([-n[1], n[0], 0.0, w])  # cross(e_z, n), 1 + e_z . n
-    q /= np.linalg.norm(q)
-    return tuple(float(c) for c in q)
-
-
-def _quat_from_matrix(R) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method: the largest of w, x, y, z first)."""
-    R = np.asarray(R, dtype=float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > max(R[0, 0], R[1, 1], R[2, 2]):
-        w = 0.5 * math.sqrt(1.0 + tr)
-        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
-    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
-        x = 0.5 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        w, y, z = (R[2, 1] - R[1, 2]) / (4 * x), (R[0, 1] + R[1, 0]) / (4 * x), (R[0, 2] + R[2, 0]) / (4 * x)
-    elif R[1, 1] >= R[2, 2]:
-        y = 0.5 * math.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
-        w, x, z = (R[0, 2] - R[2, 0]) / (4 * y), (R[0, 1] + R[1, 0]) / (4 * y), (R[1, 2] + R[2, 1]) / (4 * y)
-    else:
-        z = 0.5 * math.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
-        w, x, y = (R[1, 0] - R[0, 1]) / (4 * z), (R[0, 2] + R[2, 0]) / (4 * z), (R[1, 2] + R[2, 1]) / (4 * z)
-    q = np.array([x, y, z, w])
-    q = q / np.linalg.norm(q)
-    return tuple(float(c) for c in (q if q[3] >= 0 else -q))
-
-
-def _state_schema(columns) -> bytes:
-    props = {c: {"type": ["number", "boolean", "string", "null"]} for c in columns}
-    return json.dumps({"type": "object", "title": STATE_SCHEMA_NAME, "properties": props}, sort_keys=True).encode()
 
 
 class McapSink:
@@ -160,25 +124,44 @@ class McapSink:
         if not (isinstance(scene_period_s, (int, float)) and 0.0 <= scene_period_s <= 10.0):
             raise ValidationError(f"Expected scene_period_s in [0, 10] s, got {scene_period_s!r}")
         fg = require_mcap_extra("foxglove", "writing MCAP logs")
-        from foxglove.channels import (
-            FrameTransformChannel,
-            LogChannel,
-            SceneUpdateChannel,
-        )
-        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-
         self._m = require_mcap_extra("foxglove.messages", "writing MCAP logs")
         self.path = Path(path)
         self.scene = dict(scene)
         columns = list(columns)
         if "t_s" not in columns:
             raise ValidationError(f"Expected a 't_s' column among the trace's columns, got {columns}")
-        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[compression]
         self._ctx = fg.Context()
+        self._writer = self._open(fg, compression, chunk_size)
+        self._write_metadata(metadata or {})
+        self._open_channels(fg, columns)
+        self._last_event: dict[str, Any] = {}
+        self._ticks = 0
+        self._scene_period_ns = _ns(scene_period_s)
+        self._next_scene_ns = -(1 << 62)
+        self._build_constant_parts()
+        self._images: queue.SimpleQueue | None = None
+        self._image_thread: threading.Thread | None = None
+        self._image_channels: dict = {}
+        self._image_lock = threading.Lock()
+        self._image_error: BaseException | None = None
+        self._frames = 0
+        self._scene_surface = None
+        self.closed = False
+
+    # ------------------------------------------------------------------ opening
+    def _open(self, fg, compression: str, chunk_size: int):
+        """The MCAP writer on this sink's private context: single-threaded chunk compression (deterministic
+        bytes), no profile, the file overwritten."""
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[compression]
         opts = MCAPWriteOptions(compression=comp, chunk_size=int(chunk_size), compression_threads=0, profile="")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = fg.open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=opts)
-        for name, record in (metadata or {}).items():
+        return fg.open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=opts)
+
+    def _write_metadata(self, metadata: Mapping[str, Mapping[str, Any]]) -> None:
+        """The metadata records, before any message (values that are not strings as sorted JSON)."""
+        for name, record in metadata.items():
             self._writer.write_metadata(
                 str(name),
                 {
@@ -186,6 +169,12 @@ class McapSink:
                     for k, v in record.items()
                 },
             )
+
+    def _open_channels(self, fg, columns: list[str]) -> None:
+        """The channels the columns call for, in a fixed order (the file's channel ids): a ``/tf`` per tracked
+        point, the port, the scene, ``/state`` (the columns that are not vectors) and ``/events``."""
+        from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
+
         present = set(columns)
         self.frames = {f: col for f, col in FRAMES.items() if f"{col}_x" in present}
         vec = {f"{c}_{a}" for c in (*self.frames.values(), *SCENE_VECTORS) for a in "xyz"}
@@ -200,16 +189,15 @@ class McapSink:
             STATE_TOPIC,
             message_encoding="json",
             context=self._ctx,
-            schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=_state_schema(self.state_columns)),
+            schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=state_schema(self.state_columns)),
         )
         self._events = LogChannel(EVENTS_TOPIC, context=self._ctx)
         self._has_wall = all(f"{c}_{a}" in present for c in SCENE_VECTORS for a in "xyz")
         self._wall_moving = bool(self.scene.get("wall_moving", False))
-        self._last_event: dict[str, Any] = {}
-        self._ticks = 0
-        self._scene_period_ns = _ns(scene_period_s)
-        self._next_scene_ns = -(1 << 62)
-        m = self._m  # the parts of every message that never change, built once
+
+    def _build_constant_parts(self) -> None:
+        """The parts of every message that never change, built once."""
+        m = self._m
         self._ident = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         self._tip_size = m.Vector3(x=0.0015, y=0.0015, z=0.0015)
         self._rod_color = m.Color(r=0.8, g=0.8, b=0.85, a=1.0)
@@ -220,89 +208,30 @@ class McapSink:
         }
         port = self.scene.get("p_port_world")
         self._port_point = None if port is None else m.Point3(x=float(port[0]), y=float(port[1]), z=float(port[2]))
-        self._images: queue.SimpleQueue | None = None
-        self._image_thread: threading.Thread | None = None
-        self._image_channels: dict = {}
-        self._image_lock = threading.Lock()
-        self._image_error: BaseException | None = None
-        self._frames = 0
-        self._scene_surface = None
-        self.closed = False
 
     # ------------------------------------------------------------------ messages
     def _stamp(self, ns: int):
-        return self._m.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+        return timestamp(self._m, ns)
 
     def _v3(self, p):
-        return self._m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        return vector3(self._m, p)
 
     def _static_scene(self, ns: int) -> None:
         m = self._m
         port = self.scene.get("p_port_world")
         ents = []
         if port is not None:
-            ents.append(
-                m.SceneEntity(
-                    timestamp=self._stamp(ns),
-                    frame_id="world",
-                    id="port",
-                    spheres=[
-                        m.SpherePrimitive(
-                            pose=m.Pose(position=self._v3(port), orientation=m.Quaternion(w=1.0)),
-                            size=m.Vector3(x=0.008, y=0.008, z=0.008),
-                            color=m.Color(r=0.6, g=0.6, b=0.6, a=1.0),
-                        )
-                    ],
-                )
-            )
-            self._tf_port.log(
-                m.FrameTransform(
-                    timestamp=self._stamp(ns),
-                    parent_frame_id="world",
-                    child_frame_id="port",
-                    translation=self._v3(port),
-                    rotation=m.Quaternion(w=1.0),
-                ),
-                log_time=ns,
-            )
+            ents.append(port_entity(m, ns, port))
+            self._tf_port.log(port_transform(m, ns, port), log_time=ns)
         self._scene_static.log(m.SceneUpdate(entities=ents), log_time=ns)
 
     def _wall_scene(self, ns: int, p_wall, n_wall) -> None:
         m = self._m
         if not (np.isfinite(p_wall).all() and np.isfinite(n_wall).all()):
             return
-        qx, qy, qz, qw = _quat_z_to(n_wall)
-        rot = m.Quaternion(x=qx, y=qy, z=qz, w=qw)
         side = float(self.scene.get("wall_size_m", 0.08))
         depth = float(self.scene.get("wall_depth_m", 0.0))
-        n = np.asarray(n_wall, dtype=float) / np.linalg.norm(n_wall)
-        p_surf = np.asarray(p_wall, dtype=float) + depth * n
-        ents = [
-            m.SceneEntity(
-                timestamp=self._stamp(ns),
-                frame_id="world",
-                id="wall",
-                cubes=[
-                    m.CubePrimitive(
-                        pose=m.Pose(position=self._v3(p_wall), orientation=rot),
-                        size=m.Vector3(x=side, y=side, z=0.0002),
-                        color=m.Color(r=0.9, g=0.1, b=0.1, a=0.35),
-                    )
-                ],
-            ),
-            m.SceneEntity(
-                timestamp=self._stamp(ns),
-                frame_id="world",
-                id="surface",
-                cubes=[
-                    m.CubePrimitive(
-                        pose=m.Pose(position=self._v3(p_surf), orientation=rot),
-                        size=m.Vector3(x=side, y=side, z=0.0002),
-                        color=m.Color(r=0.95, g=0.75, b=0.6, a=0.25),
-                    )
-                ],
-            ),
-        ]
+        ents = wall_entities(m, ns, p_wall, n_wall, side, depth)
         self._scene_wall.log(m.SceneUpdate(entities=ents), log_time=ns)
 
     def _rod_scene(self, ns: int, poses: dict) -> None:
@@ -393,10 +322,10 @@ class McapSink:
                     [float(row[f"n_wall_world_{a}"]) for a in "xyz"],
                 )
             self._rod_scene(ns, poses)
-        state = {c: _plain(row[c]) for c in self.state_columns}
+        state = {c: plain(row[c]) for c in self.state_columns}
         self._state.log(json.dumps(state, allow_nan=False).encode(), log_time=ns)
         for c in self.event_columns:
-            self._event(ns, t_s, c, _plain(row[c]))
+            self._event(ns, t_s, c, plain(row[c]))
         self._ticks += 1
 
     # ------------------------------------------------------------------ images (off the caller's thread)
@@ -433,37 +362,9 @@ class McapSink:
         m = self._m
         img_ch, cal_ch = self._camera_channels(cam)
         h, w = px.shape[:2]
-        enc, step = ("mono8", w) if px.ndim == 2 else ("rgb8", 3 * w)
-        img_ch.log(
-            m.RawImage(
-                timestamp=self._stamp(ns),
-                frame_id=f"camera_{cam}",
-                width=w,
-                height=h,
-                encoding=enc,
-                step=step,
-                data=np.ascontiguousarray(px).tobytes(),
-            ),
-            log_time=ns,
-        )
+        img_ch.log(raw_image(m, ns, cam, px), log_time=ns)
         if K is not None:
-            K = np.asarray(K, dtype=float)
-            if P is None:
-                P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
-            cal_ch.log(
-                m.CameraCalibration(
-                    timestamp=self._stamp(ns),
-                    frame_id=f"camera_{cam}",
-                    width=w,
-                    height=h,
-                    distortion_model="plumb_bob",
-                    D=[0.0] * 5,
-                    K=[float(v) for v in K.ravel()],
-                    R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
-                    P=[float(v) for v in P],
-                ),
-                log_time=ns,
-            )
+            cal_ch.log(camera_calibration(m, ns, cam, w, h, K, P), log_time=ns)
 
     def _image_worker(self) -> None:
         try:
@@ -487,88 +388,37 @@ class McapSink:
         """Log one camera frame of a trace: the stereo endoscope's images with their calibration (from
         ``scene["camera"]``: ``f_px``, ``cx_px``, ``cy_px``, ``cx_right_px``, ``baseline_m``, ``center_world``,
         ``R_world_cam``) and the tracked surface, a ``(R, C, 3)`` grid of world points, as a triangle mesh."""
-        m = self._m
         ns = _ns(t_s)
         cam = self.scene.get("camera") or {}
         if self._frames == 0 and cam:
-            from foxglove.channels import FrameTransformChannel
-
-            qx, qy, qz, qw = _quat_from_matrix(cam["R_world_cam"])
-            FrameTransformChannel("/tf/camera_left", context=self._ctx).log(
-                m.FrameTransform(
-                    timestamp=self._stamp(ns),
-                    parent_frame_id="world",
-                    child_frame_id="camera_left",
-                    translation=self._v3(cam["center_world"]),
-                    rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw),
-                ),
-                log_time=ns,
-            )
-            FrameTransformChannel("/tf/camera_right", context=self._ctx).log(
-                m.FrameTransform(
-                    timestamp=self._stamp(ns),
-                    parent_frame_id="camera_left",
-                    child_frame_id="camera_right",
-                    translation=m.Vector3(x=float(cam["baseline_m"]), y=0.0, z=0.0),
-                    rotation=self._ident,
-                ),
-                log_time=ns,
-            )
+            self._camera_frames(ns, cam)
         self._frames += 1
-        K = None
-        if cam:
-            f, cx, cy = float(cam["f_px"]), float(cam["cx_px"]), float(cam["cy_px"])
-            K = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
+        K = camera_matrix(cam) if cam else None
         for side, px in (("left", left), ("right", right)):
             if px is None:
                 continue
-            P = None
-            if K is not None and side == "right":  # ROS convention: Tx = -f B; the right principal point may differ
-                cxr = float(cam.get("cx_right_px") if cam.get("cx_right_px") is not None else cam["cx_px"])
-                P = [
-                    K[0][0],
-                    0.0,
-                    cxr,
-                    -K[0][0] * float(cam["baseline_m"]),
-                    0.0,
-                    K[1][1],
-                    K[1][2],
-                    0.0,
-                    0.0,
-                    0.0,
-                    1.0,
-                    0.0,
-                ]
+            P = right_projection(K, cam) if K is not None and side == "right" else None
             self._log_image(ns, side, np.asarray(px, dtype=np.uint8), K, P)
         if surface_world is not None:
-            g = np.asarray(surface_world, dtype=float)
-            if g.ndim == 3 and g.shape[0] >= 2 and g.shape[1] >= 2 and np.isfinite(g).all():
-                if self._scene_surface is None:
-                    from foxglove.channels import SceneUpdateChannel
+            self._surface(ns, surface_world)
 
-                    self._scene_surface = SceneUpdateChannel("/scene/surface", context=self._ctx)
-                a, b, c, d = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
-                tri = np.stack([a, b, c, b, d, c], axis=2).reshape(-1, 3)  # two triangles per grid cell
-                pts = [m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in tri]
-                self._scene_surface.log(
-                    m.SceneUpdate(
-                        entities=[
-                            m.SceneEntity(
-                                timestamp=self._stamp(ns),
-                                frame_id="world",
-                                id="tracked_surface",
-                                triangles=[
-                                    m.TriangleListPrimitive(
-                                        pose=m.Pose(position=m.Vector3(x=0.0, y=0.0, z=0.0), orientation=self._ident),
-                                        points=pts,
-                                        color=m.Color(r=0.2, g=0.7, b=0.9, a=0.45),
-                                    )
-                                ],
-                            )
-                        ]
-                    ),
-                    log_time=ns,
-                )
+    def _camera_frames(self, ns: int, cam: dict) -> None:
+        """``/tf/camera_left`` and ``/tf/camera_right``, once (the endoscope does not move in a trace)."""
+        from foxglove.channels import FrameTransformChannel
+
+        left, right = camera_transforms(self._m, ns, cam, self._ident)
+        FrameTransformChannel("/tf/camera_left", context=self._ctx).log(left, log_time=ns)
+        FrameTransformChannel("/tf/camera_right", context=self._ctx).log(right, log_time=ns)
+
+    def _surface(self, ns: int, surface_world) -> None:
+        """``/scene/surface``: the tracked surface's mesh when the grid is at least 2 x 2 and finite."""
+        g = np.asarray(surface_world, dtype=float)
+        if g.ndim == 3 and g.shape[0] >= 2 and g.shape[1] >= 2 and np.isfinite(g).all():
+            if self._scene_surface is None:
+                from foxglove.channels import SceneUpdateChannel
+
+                self._scene_surface = SceneUpdateChannel("/scene/surface", context=self._ctx)
+            self._scene_surface.log(surface_mesh(self._m, ns, g, self._ident), log_time=ns)
 
     def close(self) -> None:
         """Finish the file (summary, footer); waits for the queued images. Idempotent."""
