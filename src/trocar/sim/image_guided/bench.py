@@ -48,13 +48,14 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
 
 The camera, the outer chain, the plant and the kinematics step in the legacy loop's order, and the
 estimator is called in the order its numbers depend on (:class:`~trocar.sim.image_guided.tips.TipFusionSystem`).
+
+The scenario's parameters are :mod:`trocar.sim.image_guided.config` (:class:`ImageGuidedConfig`, :func:`loop_lag_s`)
+and the trial's log :mod:`trocar.sim.image_guided.log` (:class:`ImageGuidedLog`), both re-exported here.
 """
 
 from __future__ import annotations
 
-import functools
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -74,17 +75,17 @@ from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, Tra
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import (
-    BenchConfig,
-    BenchGeometry,
-    RodAndSensorsSystem,
-    SetpointRequest,
-    _first_seen_counts,
-    initial_wrist,
-)
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
 from trocar.sim.flexion.operator import OperatorSystem
+from trocar.sim.image_guided.config import (
+    FIXTURE_SOURCES,
+    IG_CONTROLLERS,
+    VISION_MODELS,
+    ImageGuidedConfig,
+    loop_lag_s,
+)
+from trocar.sim.image_guided.log import ImageGuidedLog, log_from_diagram
 from trocar.sim.image_guided.scene import (
-    SURFACE_KINDS,
     BreathingSilicone,
     BreathingSurface,
     SurfaceFramesSystem,
@@ -95,7 +96,6 @@ from trocar.sim.image_guided.tips import (
     KinematicsSystem,
     TipFusion,
     TipFusionSystem,
-    TipSourceConfig,
     VisionModelSystem,
     kinematic_tip,
 )
@@ -114,88 +114,6 @@ __all__ = [
     "TrueSurfaceFixture",
     "GuidedTrackedSurfaceSystem",
 ]
-
-IG_CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track", "flex_fused", "flex_oracle")
-FIXTURE_SOURCES = ("true", "tracked")
-VISION_MODELS = ("rendered", "model")
-
-
-@dataclass(frozen=True)
-class ImageGuidedConfig:
-    """The scenario around the bench (SI; assumptions unless noted).
-
-    Attributes
-    ----------
-    surface : {"static", "breathing"}
-    fixture_source : {"true", "tracked"}
-    sources : TipSourceConfig
-        Tip sources of ``flex_fused``.
-    respiration_amp_m, heart_amp_m : 2 mm, 0.5 mm (the stereo scenes' deforming-surface model)
-    surface_seed : int
-        Texture and camera noise of the endoscope sequence (shared by all controllers of a subject).
-    camera_width : 160 px (reduced resolution for speed), working_distance_m : 0.10
-    camera_noise_sigma : 2 grey levels (the vision study's noisy condition)
-    surface_latency_s : 1/30 (a frame is usable one frame period after capture: tracking time)
-    surface_dropouts : tuple of (t0, t1)
-        Texture-less frames (smoke): the tracker loses the surface, the fixture goes conservative.
-    patch_half_width_m : 5 mm (tracked points within +-5 mm of the command for the tangent plane)
-    conservative_margin_m : 5 mm (the breathing model's peak-to-peak motion), max_surface_age_s : 0.1
-    surface_prediction : "linear" (latency compensation of the tracked wall) or "none"
-    vision_model : "rendered" (the stereo colour tracker on rendered frames, default) or "model" (true tip + the
-        vision-tool study's measured noise and rejection rate)
-    guidance_depth_m : None (off) or a depth: the optional guidance fixture holds the command that deep beneath the
-        (true or tracked) surface (:class:`~trocar.control.tracked_surface.TrackedDepthGuidance`), before the wall
-    fixture_lead_s : None (auto) or a time: the fixture anticipates a surface rising toward the tip by this much
-        (the shallower of the wall now and ``fixture_lead_s`` ahead; ``TrackedSurfaceFixture(lead_s=...)`` for the
-        tracked surface, the true surface's own motion for the true one). ``None``: the loop's lag,
-        :func:`loop_lag_s` (the wrist PD loop's ramp-following lag ``2 zeta / omega_n`` plus half an outer period:
-        40 + 3.5 ms on the bench). 0 disables it.
-    fixture_lead_mode : "rising" (anticipate only a surface moving toward the tip; default) or "both" (unbiased
-        delay compensation), as ``TrackedSurfaceFixture(lead_mode=...)``
-    """
-
-    surface: str = "breathing"
-    fixture_source: str = "tracked"
-    sources: TipSourceConfig = TipSourceConfig()
-    respiration_amp_m: float = 2e-3
-    heart_amp_m: float = 0.5e-3
-    surface_seed: int = 0
-    camera_width: int = 160
-    working_distance_m: float = 0.10
-    camera_noise_sigma: float = 2.0
-    surface_latency_s: float = 1.0 / 30.0
-    surface_dropouts: tuple = ()
-    patch_half_width_m: float = 0.005
-    conservative_margin_m: float = 0.005
-    max_surface_age_s: float = 0.1
-    surface_prediction: str = "linear"
-    guidance_depth_m: float | None = None
-    fixture_lead_s: float | None = None
-    fixture_lead_mode: str = "rising"
-    vision_model: str = "rendered"
-
-    def __post_init__(self):
-        if self.surface not in SURFACE_KINDS:
-            raise ValidationError(f"Expected surface in {SURFACE_KINDS}, got {self.surface!r}")
-        if self.fixture_source not in FIXTURE_SOURCES:
-            raise ValidationError(f"Expected fixture_source in {FIXTURE_SOURCES}, got {self.fixture_source!r}")
-        check_positive(self.surface_latency_s, "surface_latency_s", allow_zero=True)
-        if self.guidance_depth_m is not None:
-            check_positive(self.guidance_depth_m, "guidance_depth_m", allow_zero=True)
-        if self.fixture_lead_mode not in LEAD_MODES:
-            raise ValidationError(f"Expected fixture_lead_mode in {LEAD_MODES}, got {self.fixture_lead_mode!r}")
-        if self.vision_model not in VISION_MODELS:
-            raise ValidationError(f"Expected vision_model in {VISION_MODELS}, got {self.vision_model!r}")
-        if self.fixture_lead_s is not None and not (0.0 <= float(self.fixture_lead_s) <= 0.5):
-            raise ValidationError(f"Expected fixture_lead_s None or in [0, 0.5] s, got {self.fixture_lead_s!r}")
-
-
-def loop_lag_s(cfg: BenchConfig) -> float:
-    """Lag of the tip behind a target moving at constant speed: the critically damped wrist PD loop's
-    ramp-following error ``2 zeta / omega_n`` divided by the speed (40 ms at 8 Hz, zeta 1), plus half a period
-    of the outer loop's sample-and-hold (3.5 ms at 144 Hz). The tip follows the wrist through the rod."""
-    omega = 2.0 * math.pi * cfg.wrist_natural_frequency_hz
-    return 2.0 * cfg.wrist_damping_ratio / omega + 0.5 / cfg.sensor_rate_hz
 
 
 class TrueSurfaceFixture(LeafSystem):
@@ -290,48 +208,6 @@ class GuidedTrackedSurfaceSystem(TrackedSurfaceSystem):
                              tr.mode == "conservative")  # fmt: skip
 
 
-@dataclass
-class ImageGuidedLog:
-    """Per-sample record at the EM rate (m, s) plus counters.
-
-    Per-tick traces (one row per EM update): ``t_s`` to ``conservative`` and ``p_tip_desired_world`` to
-    ``fixture_mode``; the other fields are summaries of the trial.
-    """
-
-    t_s: np.ndarray
-    p_tip_true: np.ndarray
-    p_tip_used: np.ndarray  # the tip the controller used (NaN on hold)
-    p_master: np.ndarray
-    depth_beyond_wall_m: np.ndarray  # true tip beyond the true moving wall
-    wall_error_m: np.ndarray  # how much deeper the wall in use is than the true wall at the true tip (> 0 unsafe)
-    tip_error_normal_m: np.ndarray  # how much deeper the true tip is than the tip in use (> 0 unsafe)
-    conservative: np.ndarray  # bool, fixture in conservative mode
-    fallbacks: dict = field(default_factory=dict)
-    safety_events: dict = field(default_factory=dict)
-    safety_state_final: str = "ENABLED"
-    rod_not_converged: int = 0
-    max_tip_force_n: float = 0.0
-    max_flexion_m: float = 0.0
-    surface_bad_frames: int = 0
-    surface_frames: int = 0
-    surface_rmse_px: float = math.nan
-    fusion_counts: dict = field(default_factory=dict)
-    variant_used: str = ""
-    p_tip_desired_world: np.ndarray | None = None  # (K, 3) the command after the fixture, m, world
-    p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
-    p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used, m, world
-    p_wrist_setpoint_world: np.ndarray | None = (
-        None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
-    )
-    fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none)
-    safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update
-    safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none)
-    hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
-    fixture_mode: np.ndarray | None = (
-        None  # (K,) str: "tracking" / "conservative" (tracked surface), "moving" / "fixed" (true surface)
-    )
-
-
 #: What the image-guided recorder logs at each EM update: ``{port: (source, type)}`` (None: the controller's wrist).
 _IG_RECORD = {
     "p_tip_true_world": ("rod.p_tip_true_world", np.ndarray),
@@ -354,29 +230,56 @@ _IG_RECORD = {
 
 
 def _variant(controller: str, scene: ImageGuidedConfig) -> str:
+    """The Beasley & Howe controller a trial's ``controller`` runs (Flex-Fused: Flex-Track, or Straight-Track with
+    EM off; Flex-oracle: Flex-Track)."""
     return {"flex_fused": "flex_track" if scene.sources.em else "straight_track", "flex_oracle": "flex_track"}.get(
         controller, controller
     )
 
 
-def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
-                               scene: ImageGuidedConfig = ImageGuidedConfig(), controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
-    """The image-guided bench of :func:`run_image_guided_trial` as a diagram (the module docstring draws it).
+@dataclass(frozen=True)
+class _Parts:
+    """What the blocks of one image-guided diagram are built from (:func:`_parts`): the bench, the scene, the
+    true surface, the three generators, the fixture's lead, the controller's arguments and the initial wrist."""
 
-    ``rng`` is split into the EM, vision and kinematics generators (``rng.spawn(3)``, in that order), each
-    kept by its block. ``duration_s`` sizes the endoscope's sequence (``duration_s + 0.1`` s).
-    """
-    if controller not in IG_CONTROLLERS:
-        raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
-    check_positive(duration_s, "duration_s")
+    controller: str
+    cfg: BenchConfig
+    scene: ImageGuidedConfig
+    duration_s: float
+    geo: BenchGeometry
+    surf: BreathingSurface
+    em_rng: np.random.Generator
+    vis_rng: np.random.Generator
+    kin_rng: np.random.Generator
+    lead_s: float
+    controller_kw: dict
+    p_w0: np.ndarray
+    scene_kw: dict
+
+    @property
+    def fused(self) -> bool:
+        return self.controller == "flex_fused"
+
+    @property
+    def oracle(self) -> bool:
+        return self.controller == "flex_oracle"
+
+    @property
+    def rate_hz(self) -> float:
+        """The outer loop's rate (the EM sensor's)."""
+        return self.cfg.sensor_rate_hz
+
+
+def _parts(controller, rng, duration_s, cfg, scene, controller_kwargs) -> _Parts:
+    """The bench geometry and true surface of ``cfg`` and ``scene``; ``rng`` split into the EM, vision and
+    kinematics generators (``rng.spawn(3)``); the fixture's lead (:func:`loop_lag_s` unless given); the
+    controller's arguments from ``cfg`` updated by ``controller_kwargs``; the endoscope scene's arguments."""
     geo = BenchGeometry.from_config(cfg)
     surf = BreathingSurface.for_bench(
         geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
     )
     em_rng, vis_rng, kin_rng = rng.spawn(3)
-    wall = cfg.wall_depth_m
     lead = loop_lag_s(cfg) if scene.fixture_lead_s is None else float(scene.fixture_lead_s)
-    rate, src = cfg.sensor_rate_hz, scene.sources
     kw = dict(
         gain=cfg.controller_gain,
         max_wrist_step_m=cfg.max_wrist_step_m,
@@ -385,47 +288,87 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     )
     if controller_kwargs:
         kw.update(controller_kwargs)
-    p_w0 = initial_wrist(cfg, geo)
-    fused, oracle = controller == "flex_fused", controller == "flex_oracle"
     scene_kw = dict(dropouts=scene.surface_dropouts, width=scene.camera_width, working_distance_m=scene.working_distance_m,
                     noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)  # fmt: skip
+    return _Parts(controller, cfg, scene, duration_s, geo, surf, em_rng, vis_rng, kin_rng, lead, kw,
+                  initial_wrist(cfg, geo), scene_kw)  # fmt: skip
 
+
+def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
+                               scene: ImageGuidedConfig = ImageGuidedConfig(), controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
+    """The image-guided bench of :func:`run_image_guided_trial` as a diagram (the module docstring draws it).
+
+    ``rng`` is split into the EM, vision and kinematics generators (``rng.spawn(3)``, in that order), each
+    kept by its block. ``duration_s`` sizes the endoscope's sequence (``duration_s + 0.1`` s).
+
+    The blocks are added in their stepping order -- the sensing blocks (camera, rod, fusion, tool tracker),
+    the subject, the forbidden region (surface, fixture), Fig. 3's chain (controller, request, safety, plant),
+    the kinematics and the recorder -- then wired: the tip sources into the filter, then Fig. 3.
+    """
+    if controller not in IG_CONTROLLERS:
+        raise ValidationError(f"Expected controller in {IG_CONTROLLERS}, got {controller!r}")
+    check_positive(duration_s, "duration_s")
+    p = _parts(controller, rng, duration_s, cfg, scene, controller_kwargs)
     b = DiagramBuilder()
-    if fused and src.vision:
+    _add_sensing(b, p)
+    b.add("subject", OperatorSystem(operator, rate_hz=p.rate_hz))
+    _add_forbidden_region(b, p)
+    _add_chain(b, p)
+    if p.fused:
+        _connect_tip_sources(b, p)
+    _connect_fig3(b, p)
+    return b.build()
+
+
+def _add_sensing(b: DiagramBuilder, p: _Parts) -> None:
+    """The endoscope camera (Flex-Fused with vision), the rod with its EM sensors over the breathing silicone,
+    and for Flex-Fused the tip fusion and the tool tracker (the rendered colour tracker or the measurement
+    model)."""
+    cfg, geo, src = p.cfg, p.geo, p.scene.sources
+    if p.fused and src.vision:
         b.add("camera", EndoscopeCapture(rate_hz=src.vision_rate_hz))
-    b.add("rod", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, surf), em_rng))
-    if fused:
+    b.add("rod", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, p.surf), p.em_rng))
+    if p.fused:
         shaft = RigidShaft(cfg.rod_length_m)
         b.add(
-            "fusion", TipFusionSystem(TipFusion(src, kinematic_tip(shaft, p_w0, geo.p_port)), rate_hz=cfg.servo_rate_hz)
+            "fusion",
+            TipFusionSystem(TipFusion(src, kinematic_tip(shaft, p.p_w0, geo.p_port)), rate_hz=cfg.servo_rate_hz),
         )
         if src.vision:
-            if scene.vision_model == "rendered":
-                b.add(
-                    "tool_tracker",
-                    RenderedToolTrackerSystem(
-                        scene.surface,
-                        duration_s + 0.1,
-                        scene.surface_seed,
-                        vis_rng,
-                        rate_hz=src.vision_rate_hz,
-                        **scene_kw,
-                    ),
-                )
-            else:
-                b.add("tool_tracker", VisionModelSystem(src, vis_rng))
-    b.add("subject", OperatorSystem(operator, rate_hz=rate))
+            b.add("tool_tracker", _tool_tracker(p))
+
+
+def _tool_tracker(p: _Parts) -> LeafSystem:
+    """The vision tip source: the colour tracker on the rod rendered into the endoscope frames, or the
+    measurement model (``scene.vision_model``)."""
+    scene, src = p.scene, p.scene.sources
+    if scene.vision_model == "rendered":
+        return RenderedToolTrackerSystem(
+            scene.surface,
+            p.duration_s + 0.1,
+            scene.surface_seed,
+            p.vis_rng,
+            rate_hz=src.vision_rate_hz,
+            **p.scene_kw,
+        )
+    return VisionModelSystem(src, p.vis_rng)
+
+
+def _add_forbidden_region(b: DiagramBuilder, p: _Parts) -> None:
+    """The wall 6 mm beneath the surface: from the tracked surface (its frames near the command, then the
+    tracked fixture, with the depth guidance if asked) or the exact tangent plane of the true surface."""
+    scene, rate, wall = p.scene, p.rate_hz, p.cfg.wall_depth_m
     if scene.fixture_source == "tracked":
-        seq = track_surface_sequence(scene.surface, duration_s + 0.1, scene.surface_seed, **scene_kw)
+        seq = track_surface_sequence(scene.surface, p.duration_s + 0.1, scene.surface_seed, **p.scene_kw)
         b.add(
             "surface",
             SurfaceFramesSystem(
                 seq, latency_s=scene.surface_latency_s, half_width_m=scene.patch_half_width_m, rate_hz=rate
             ),
         )
-        tracked = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
+        tracked = TrackedSurfaceFixture(p.geo.surface_center, p.geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
                                         max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
-                                        lead_s=lead if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
+                                        lead_s=p.lead_s if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
         if scene.guidance_depth_m is None:
             b.add("fixture", TrackedSurfaceSystem(tracked, rate_hz=rate))
         else:
@@ -434,55 +377,71 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
         b.add(
             "fixture",
             TrueSurfaceFixture(
-                surf,
-                geo,
+                p.surf,
+                p.geo,
                 wall,
-                lead_s=lead,
+                lead_s=p.lead_s,
                 lead_mode=scene.fixture_lead_mode,
                 guidance_depth_m=scene.guidance_depth_m,
                 rate_hz=rate,
             ),
         )
+
+
+def _add_chain(b: DiagramBuilder, p: _Parts) -> None:
+    """Fig. 3 after the fixture: the tip controller, the setpoint request, the safety monitor and the wrist's PD
+    plant (1 kHz); then the kinematic tip source (Flex-Fused) and the recorder."""
+    cfg, rate, src = p.cfg, p.rate_hz, p.scene.sources
     b.add(
-        "controller", controller_for_variant(_variant(controller, scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw)
+        "controller",
+        controller_for_variant(
+            _variant(p.controller, p.scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **p.controller_kw
+        ),
     )
     b.add("request", SetpointRequest(rate_hz=rate))
-    b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
-    b.add("plant", WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
+    b.add("safety", SafetyMonitor(p.p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
+    b.add("plant", WristPDPlant(p.p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
                                 max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
-    if fused:
+    if p.fused:
         b.add(
             "kinematics",
             KinematicsSystem(
                 RigidShaft(cfg.rod_length_m),
-                geo.p_port,
+                p.geo.p_port,
                 src.kinematics_noise_m,
-                kin_rng,
+                p.kin_rng,
                 rate_hz=src.kinematics_rate_hz,
             ),
         )
     b.add("record", Recorder({k: tp for k, (_, tp) in _IG_RECORD.items()}, rate_hz=rate))
 
-    # the vision blocks: the frame's scene, the predicted tip for the tracker's window, the three tip sources into the filter
-    if fused:
-        if src.vision:
-            b.connect("rod", "camera")  # solved, p_tip_true_world, p_tip_end_true_world, tip_direction_true_world
-            if scene.vision_model == "rendered":
-                b.connect("camera", "tool_tracker.view")
-                b.connect("fusion.p_tip_predicted_world", "tool_tracker.p_tip_predicted_world")
-            else:
-                b.connect("camera", "tool_tracker")
-            b.connect("tool_tracker.t_capture_s", "fusion.t_vision_capture_s")
-            b.connect("tool_tracker.p_tip_world", "fusion.p_vision_world")
-            b.connect("tool_tracker.R_world_m2", "fusion.R_vision_m2")
-        b.connect("rod.p_tip_world", "fusion.p_em_world")
-        b.connect("rod.t_delivered_s", "fusion.t_em_s")
-        b.connect("kinematics.p_tip_world", "fusion.p_kinematics_world")
-        b.connect("kinematics.t_sample_s", "fusion.t_kinematics_s")
-        b.connect("plant.p_wrist_world", "kinematics.p_wrist_world")
-    # Fig. 3: subject -> fixture -> controller -> safety -> wrist -> rod
+
+def _connect_tip_sources(b: DiagramBuilder, p: _Parts) -> None:
+    """The vision blocks: the frame's scene, the predicted tip for the tracker's window, the three tip sources
+    (vision, EM, kinematics) into the filter."""
+    if p.scene.sources.vision:
+        b.connect("rod", "camera")  # solved, p_tip_true_world, p_tip_end_true_world, tip_direction_true_world
+        if p.scene.vision_model == "rendered":
+            b.connect("camera", "tool_tracker.view")
+            b.connect("fusion.p_tip_predicted_world", "tool_tracker.p_tip_predicted_world")
+        else:
+            b.connect("camera", "tool_tracker")
+        b.connect("tool_tracker.t_capture_s", "fusion.t_vision_capture_s")
+        b.connect("tool_tracker.p_tip_world", "fusion.p_vision_world")
+        b.connect("tool_tracker.R_world_m2", "fusion.R_vision_m2")
+    b.connect("rod.p_tip_world", "fusion.p_em_world")
+    b.connect("rod.t_delivered_s", "fusion.t_em_s")
+    b.connect("kinematics.p_tip_world", "fusion.p_kinematics_world")
+    b.connect("kinematics.t_sample_s", "fusion.t_kinematics_s")
+    b.connect("plant.p_wrist_world", "kinematics.p_wrist_world")
+
+
+def _connect_fig3(b: DiagramBuilder, p: _Parts) -> None:
+    """Fig. 3: subject -> fixture -> controller -> safety -> wrist -> rod, and the recorder. Flex-oracle's
+    controller sees the true wrist and tip; Flex-Fused's sees the fused tip (no tangent with EM off)."""
+    oracle, fused = p.oracle, p.fused
     b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")
-    if scene.fixture_source == "tracked":
+    if p.scene.fixture_source == "tracked":
         b.connect("subject.p_master_world", "surface.p_master_world")
         b.connect("surface", "fixture.surface")
     b.connect("subject.p_master_world", "fixture.p_tip_desired_world")
@@ -492,14 +451,14 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     b.connect(
         "rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world", "controller.wrist_direction_world"
     )
-    b.fix_input("controller.p_port_world", geo.p_port)
+    b.fix_input("controller.p_port_world", p.geo.p_port)
     if fused:
         b.connect("fusion.p_tip_world", "controller.p_tip_measured_world")
         b.connect("fusion.t_s", "controller.t_tip_sample_s")
     else:
         b.connect("rod.p_tip_end_true_world" if oracle else "rod.p_tip_world", "controller.p_tip_measured_world")
         b.connect("rod.t_tip_s", "controller.t_tip_sample_s")
-    if fused and not src.em:  # vision may localise the tip but not give its tangent
+    if fused and not p.scene.sources.em:  # vision may localise the tip but not give its tangent
         b.fix_input("controller.tip_direction_world", None)
     else:
         b.connect(
@@ -515,7 +474,6 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
     for port, (source, _) in _IG_RECORD.items():
         b.connect(wrist if source is None else source, f"record.{port}")
-    return b.build()
 
 
 def run_image_guided_trial(
@@ -531,7 +489,8 @@ def run_image_guided_trial(
     """One subject with one controller on the image-guided bench; the per-sample log.
 
     The bench is the diagram of :func:`build_image_guided_diagram`, run under
-    :class:`~trocar.system.SimulatedClock` at the servo rate; the log is built from its recorder.
+    :class:`~trocar.system.SimulatedClock` at the servo rate; the log is built from its recorder
+    (:func:`~trocar.sim.image_guided.log.log_from_diagram`).
 
     Parameters
     ----------
@@ -549,64 +508,4 @@ def run_image_guided_trial(
         controller, operator, rng, duration_s=duration_s, cfg=cfg, scene=scene, controller_kwargs=controller_kwargs
     )
     SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
-    geo = BenchGeometry.from_config(cfg)
-    surf = BreathingSurface.for_bench(
-        geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
-    )
-    wall = cfg.wall_depth_m
-    c = diagram.system("record").columns()
-    K = len(c["t_s"])
-
-    def vec(name):
-        return np.asarray(c[name], dtype=float).reshape(K, 3)
-
-    t_s = np.asarray(c["t_s"], dtype=float)
-    p_true, p_used, p_wrist = vec("p_tip_true_world"), vec("p_tip_used_world"), vec("p_wrist_world")
-    n_in = -geo.normal_out  # into the tissue
-    true_beyond = np.array([surf.depth(t, p) - wall for t, p in zip(c["t_s"], p_true)])
-    # the wall in use at the true tip (ForbiddenRegionFixture.depth_beyond of the recorded wall)
-    wall_err = np.array(
-        [
-            tb - float(o - (p @ n))
-            for tb, p, n, o in zip(true_beyond, p_true, c["wall_normal_world"], c["wall_offset_m"])
-        ]
-    )
-    tip_err = np.array([float((p_true[k] - p_used[k]) @ n_in) for k in range(K)])
-    shaft = RigidShaft(cfg.rod_length_m)
-    flex = [
-        float(np.linalg.norm(p_true[k] - shaft.tip_position(p_wrist[k], geo.p_port))) for k in range(K)
-    ]  # eq. (4): a rigid rod's tip
-    conservative = np.asarray(c["conservative"], dtype=bool).reshape(K)
-    fixture = diagram.system("fixture")
-    tracked = getattr(fixture, "tracked", None)
-    if tracked is not None:
-        mode = np.where(conservative, "conservative", "tracking")
-    else:
-        mode = np.full(K, fixture.mode)
-    counts = {}
-    if controller == "flex_fused":
-        fusion = diagram.system("fusion").fusion
-        for name in ("em", "vision", "kinematics"):
-            counts[f"{name}_accepted"] = fusion.accepted[name]
-            counts[f"{name}_rejected"] = fusion.rejected[name]
-        tt = diagram.system("tool_tracker") if "tool_tracker" in diagram.names else None
-        counts["vision_frames_dropped"] = (
-            0 if tt is None else (tt.tracker.n_rejected if hasattr(tt, "tracker") else tt.model.n_rejected)
-        )
-    seq = diagram.system("surface").seq if "surface" in diagram.names else None
-    states = [s.value for s in c["safety_state"]]
-    return ImageGuidedLog(
-        t_s=t_s, p_tip_true=p_true, p_tip_used=p_used, p_master=vec("p_master_world"),
-        depth_beyond_wall_m=true_beyond, wall_error_m=wall_err, tip_error_normal_m=tip_err,
-        conservative=conservative, fallbacks=_first_seen_counts(c["fallback"]), safety_events=_first_seen_counts(c["safety_event"]),
-        safety_state_final=states[-1] if states else SafetyState.ENABLED.value,
-        rod_not_converged=int(sum(not ok for ok in c["rod_converged"])),
-        max_tip_force_n=functools.reduce(max, c["tip_force_n"], 0.0), max_flexion_m=functools.reduce(max, flex, 0.0),
-        surface_bad_frames=0 if tracked is None else tracked.n_bad_frames, surface_frames=0 if tracked is None else tracked.n_frames,
-        surface_rmse_px=math.nan if seq is None else seq.disparity_rmse_px,
-        fusion_counts=counts, variant_used=_variant(controller, scene),
-        p_tip_desired_world=vec("p_tip_desired_world"), p_wrist_world=p_wrist, p_wrist_measured_world=vec("p_wrist_measured_world"),
-        p_wrist_setpoint_world=vec("p_wrist_setpoint_world"), fallback=np.array(c["fallback"], dtype=str),
-        safety_state=np.array(states, dtype=str), safety_event=np.array(c["safety_event"], dtype=str),
-        hold=np.asarray(c["hold"], dtype=bool).reshape(K), fixture_mode=mode,
-    )  # fmt: skip
+    return log_from_diagram(diagram, controller, _variant(controller, scene), cfg, scene)
