@@ -16,9 +16,21 @@ def _f(v, d=2):
 
 
 def report(rows: list[dict], summary: dict) -> ReportContent:
+    """The study's report: the incursions per configuration, where Flex-Fused's incursion comes from, the goal
+    (tables), the max depth per configuration (figure) and the notes on the tool tracker and the goal."""
     plt = pyplot()
-
     content = ReportContent()
+    content.tables.append(_incursions_table(summary))
+    content.tables.append(_decomposition_table(summary))
+    content.tables.append(_goal_table(summary))
+    content.figures.append(_max_depth_figure(plt, summary))
+    content.notes.extend(_notes(rows, summary))
+    return content
+
+
+def _incursions_table(summary: dict) -> ReportTable:
+    """Depth, time and area beyond the true wall per surface x fixture x controller, with the wall and tip
+    errors and the decomposition at the deepest sample."""
     trs = []
     for s in SURFACE_KINDS:
         for f in FIXTURE_SOURCES:
@@ -43,46 +55,56 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                         _f(v["conservative_pct"], 1),
                     ]
                 )
-    content.tables.append(ReportTable(
+    return ReportTable(
         "Incursions beyond the true (moving) wall per configuration (mean over subjects)",
         ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
          "wall error mean mm", "tip error rms mm", "at max: wall error mm", "at max: tip error mm", "at max: control residual mm", "conservative %"],
         trs, note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): "
         f"Flex-Track {PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
-    ))  # fmt: skip
+    )  # fmt: skip
+
+
+def _decomposition_table(summary: dict) -> ReportTable:
+    """Flex-Fused's max depth split into the controller's model, the tip estimate and the surface tracking."""
     dec = summary.get("decomposition", {})
     drows = [
         [s, _f(dec[s]["model_mm"]), _f(dec[s]["tip_mm"]), _f(dec[s]["surface_tracking_mm"]), _f(dec[s]["total_mm"])]
         for s in SURFACE_KINDS
         if s in dec
     ]
-    content.tables.append(ReportTable(
+    return ReportTable(
         "Where the Flex-Fused incursion comes from (max depth, mm; configuration differences)",
         ["surface", "model (Flex-oracle, true surface)", "tip (Flex-Fused - oracle, true surface)", "surface tracking (tracked - true surface)", "total (Flex-Fused, tracked)"],
         drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
-    ))  # fmt: skip
+    )  # fmt: skip
+
+
+def _goal_table(summary: dict) -> ReportTable:
+    """The fused, tracked bench's depth against the ideal static one's (target ratio 1.5)."""
     g = summary.get("goal", {})
-    content.tables.append(
-        ReportTable(
-            "Goal: the fused, tracked bench within 1.5x of the ideal static one",
+    return ReportTable(
+        "Goal: the fused, tracked bench within 1.5x of the ideal static one",
+        [
+            "reference: static plane, true, Flex-Track mm",
+            "breathing, tracked, Flex-Fused mm",
+            "ratio",
+            "target",
+            "met",
+        ],
+        [
             [
-                "reference: static plane, true, Flex-Track mm",
-                "breathing, tracked, Flex-Fused mm",
-                "ratio",
-                "target",
-                "met",
-            ],
-            [
-                [
-                    _f(g.get("reference_static_true_flex_track_mm")),
-                    _f(g.get("breathing_tracked_flex_fused_mm")),
-                    _f(g.get("ratio")),
-                    "<= 1.5",
-                    str(g.get("met")),
-                ]
-            ],
-        )
+                _f(g.get("reference_static_true_flex_track_mm")),
+                _f(g.get("breathing_tracked_flex_fused_mm")),
+                _f(g.get("ratio")),
+                "<= 1.5",
+                str(g.get("met")),
+            ]
+        ],
     )
+
+
+def _max_depth_figure(plt, summary: dict) -> ReportFigure:
+    """Bars of the mean max depth per surface x controller, one per fixture source."""
     fig, ax = plt.subplots(figsize=(10, 4))
     x = 0
     ticks = []
@@ -107,15 +129,18 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
     ax.set_xticks([t for t, _ in ticks], [n for _, n in ticks], fontsize=7)
     ax.set_ylabel("max depth beyond the true wall (mm)")
     ax.legend()
-    content.figures.append(
-        ReportFigure(
-            "max_depth",
-            "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.",
-            fig,
-        )
+    return ReportFigure(
+        "max_depth",
+        "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.",
+        fig,
     )
+
+
+def _notes(rows: list[dict], summary: dict) -> list[str]:
+    """The tool tracker and surface in use (from the records) and, when the summary has it, the goal's verdict."""
+    g = summary.get("goal", {})
     vm = str(rows[0].get("vision_model", "rendered")) if rows else "rendered"
-    content.notes.append(
+    notes = [
         (
             "Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
             "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. "
@@ -127,9 +152,9 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         "(43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall error mean' column (negative = "
         "shallower than the true wall). Trials are paired across surface, fixture and controller (common random numbers). "
         "See docs/image-guided.md."
-    )
+    ]
     if g.get("ratio") is not None:
-        content.notes.append(
+        notes.append(
             f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}."
         )
-    return content
+    return notes
