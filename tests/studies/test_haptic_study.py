@@ -64,20 +64,26 @@ def test_summary_keys_and_values(quick_rows):
 
 
 def test_report_has_tables_and_figures(quick_rows):
+    import matplotlib.pyplot as plt
+
     s = S.summarize(quick_rows)
     rep = S.STUDY.report(quick_rows, s)
-    assert isinstance(rep, ReportContent)
-    titles = " | ".join(t.title for t in rep.tables)
-    for word in ("Isotropy", "synthesis", "torques", "tracking", "virtual wall"):
-        assert word in titles
-    iso = rep.tables[0]
-    assert iso.rows[0][1] == "3.732" and iso.rows[0][2] == "about 2"
-    assert {f.name for f in rep.figures} == {
-        "fig7_condition_number",
-        "fig8_torques",
-        "fig10_joint_tracking",
-        "fig11_tip_tracking",
-    }
+    try:
+        assert isinstance(rep, ReportContent)
+        titles = " | ".join(t.title for t in rep.tables)
+        for word in ("Isotropy", "synthesis", "torques", "tracking", "virtual wall"):
+            assert word in titles
+        iso = rep.tables[0]
+        assert iso.rows[0][1] == "3.732" and iso.rows[0][2] == "about 2"
+        assert {f.name for f in rep.figures} == {
+            "fig7_condition_number",
+            "fig8_torques",
+            "fig10_joint_tracking",
+            "fig11_tip_tracking",
+        }
+    finally:
+        for f in rep.figures:  # the runner closes each figure once it has saved it; nothing saves these
+            plt.close(f.figure)
 
 
 def test_summary_tolerates_missing_cases():

@@ -22,6 +22,7 @@ def _f(x, fmt="{:.2f}"):
 
 
 def _fig7():
+    """Like Fig. 7: the condition number (eq. (17)) over q1, q2 at 1 deg, the kappa = 2 contour in white."""
     plt = pyplot()
 
     cm = condition_number_map(TABLE1_WORKSPACE, 1.0)
@@ -38,6 +39,7 @@ def _fig7():
 
 
 def _fig8():
+    """Like Fig. 8: the pitch and yaw torques per roll angle, each the maximum over the other joint angle."""
     plt = pyplot()
 
     scan = torque_scan(step_deg=1.0)
@@ -58,6 +60,8 @@ def _fig8():
 
 
 def _fig10_11(rows):
+    """Like Figs. 10 and 11 from replicate 0's stored trajectory: the joints (desired, encoder) and the tip
+    (desired, control, actual); ``(None, None)`` when no trajectory was stored."""
     plt = pyplot()
 
     r0 = _one(rows, "tracking:0")
@@ -96,166 +100,197 @@ def _fig10_11(rows):
 
 def report(rows: list[dict], summary: dict) -> ReportContent:
     """Tables of ours beside the paper's, figures like Figs. 7, 8, 10 and 11."""
-    tables = []
+    tables = [
+        _isotropy_table(rows),
+        _synthesis_table(rows),
+        *_torque_tables(rows),
+        _tracking_table(summary),
+        _wall_table(rows, summary),
+    ]
+    tables = [t for t in tables if t is not None]
+    return ReportContent(tables=tables, figures=_figures(rows), notes=_notes())
+
+
+def _isotropy_table(rows: list[dict]) -> ReportTable | None:
+    """Isotropy (eq. (17)): the condition number's maxima over the Table 1 square, the +-45 deg square and
+    the 60 deg cone, and the singular points; ``None`` without the ``isotropy`` record."""
     iso = _one(rows, "isotropy")
-    if iso:
-        tables.append(
-            ReportTable(
-                "Isotropy (eq. (17), rotational 3x3 Jacobian; independent of roll)",
-                ["quantity", "ours", "paper"],
-                [
-                    [
-                        "max condition number, +-60 deg square (Table 1)",
-                        _f(iso["max_condition_number"], "{:.3f}"),
-                        "about 2",
-                    ],
-                    [
-                        "  located at (q1, |q2|) [deg]",
-                        f"({iso['argmax_q1_deg']:.0f}, {iso['argmax_q2_deg']:.0f})",
-                        "at the boundaries",
-                    ],
-                    ["  at the corners (+-60, +-60)", _f(iso["kappa_corner_square60"], "{:.3f}"), "-"],
-                    ["  at the pitch edge (+-60, 0)", _f(iso["kappa_pitch_edge_square60"], "{:.3f}"), "-"],
-                    ["max condition number, +-45 deg square", _f(iso["kappa_max_square45"], "{:.3f}"), "-"],
-                    ["  at the corners (+-45, +-45)", _f(iso["kappa_corner_square45"], "{:.3f}"), "-"],
-                    ["max condition number, 60 deg cone", _f(iso["kappa_max_cone60"], "{:.3f}"), "-"],
-                    ["poses in the 1 deg map", str(iso["n_poses"]), "-"],
-                    ["singular points inside the workspace", str(iso["singular_points_in_workspace"]), "0"],
-                ],
-                note="kappa(0, q2) = (1 + |sin q2|) / cos q2 along the yaw edge: 2.41 at 45 deg, 3.73 at 60 deg; it is 2 only where "
-                "|q2| <= 36.9 deg, or along the pitch edge (q2 = 0). The paper's 'about 2' matches the pitch-only edge, not the "
-                "Table 1 square or cone (see docs/haptic.md).",
-            )
-        )
+    if not iso:
+        return None
+    return ReportTable(
+        "Isotropy (eq. (17), rotational 3x3 Jacobian; independent of roll)",
+        ["quantity", "ours", "paper"],
+        [
+            [
+                "max condition number, +-60 deg square (Table 1)",
+                _f(iso["max_condition_number"], "{:.3f}"),
+                "about 2",
+            ],
+            [
+                "  located at (q1, |q2|) [deg]",
+                f"({iso['argmax_q1_deg']:.0f}, {iso['argmax_q2_deg']:.0f})",
+                "at the boundaries",
+            ],
+            ["  at the corners (+-60, +-60)", _f(iso["kappa_corner_square60"], "{:.3f}"), "-"],
+            ["  at the pitch edge (+-60, 0)", _f(iso["kappa_pitch_edge_square60"], "{:.3f}"), "-"],
+            ["max condition number, +-45 deg square", _f(iso["kappa_max_square45"], "{:.3f}"), "-"],
+            ["  at the corners (+-45, +-45)", _f(iso["kappa_corner_square45"], "{:.3f}"), "-"],
+            ["max condition number, 60 deg cone", _f(iso["kappa_max_cone60"], "{:.3f}"), "-"],
+            ["poses in the 1 deg map", str(iso["n_poses"]), "-"],
+            ["singular points inside the workspace", str(iso["singular_points_in_workspace"]), "0"],
+        ],
+        note="kappa(0, q2) = (1 + |sin q2|) / cos q2 along the yaw edge: 2.41 at 45 deg, 3.73 at 60 deg; it is 2 only where "
+        "|q2| <= 36.9 deg, or along the pitch edge (q2 = 0). The paper's 'about 2' matches the pitch-only edge, not the "
+        "Table 1 square or cone (see docs/haptic.md).",
+    )
+
+
+def _synthesis_table(rows: list[dict]) -> ReportTable | None:
+    """The link lengths of eq. (18) beside Table 2's, with the constraint that decides each; ``None``
+    without the ``synthesis`` record."""
     syn = _one(rows, "synthesis")
-    if syn:
-        p = PAPER["optimal_link_lengths_mm"]
-        tables.append(
-            ReportTable(
-                "Link-length synthesis (eq. (18), equal weights, normalised by Table 2's initial lengths)",
-                ["link", "ours [mm]", "paper optimised [mm]", "paper initial [mm]", "decided by (our collision model)"],
-                [
-                    [
-                        k,
-                        f"{syn[f'{k}_mm']:.1f}",
-                        f"{p[k]:.0f}",
-                        f"{PAPER['initial_link_lengths_mm'][k]:.0f}",
-                        syn[f"decides_{k}"],
-                    ]
-                    for k in ("l1", "l2", "l3", "l4", "l5")
-                ],
-                note=f"Cost ours {syn['cost']:.3f}; Table 2's optimised lengths cost {syn['paper_lengths_cost']:.3f} and are collision free in our model "
-                f"(tightest: {syn['paper_lengths_tightest']}, {syn['paper_lengths_tightest_margin_mm']:.1f} mm); Table 2's initial lengths are not "
-                "(l5 - l2 - l4 = 174 mm < the 200 mm stroke). The paper's collision model is not printed: ours (docs/haptic.md) decides the numbers.",
-            )
-        )
+    if not syn:
+        return None
+    p = PAPER["optimal_link_lengths_mm"]
+    return ReportTable(
+        "Link-length synthesis (eq. (18), equal weights, normalised by Table 2's initial lengths)",
+        ["link", "ours [mm]", "paper optimised [mm]", "paper initial [mm]", "decided by (our collision model)"],
+        [
+            [
+                k,
+                f"{syn[f'{k}_mm']:.1f}",
+                f"{p[k]:.0f}",
+                f"{PAPER['initial_link_lengths_mm'][k]:.0f}",
+                syn[f"decides_{k}"],
+            ]
+            for k in ("l1", "l2", "l3", "l4", "l5")
+        ],
+        note=f"Cost ours {syn['cost']:.3f}; Table 2's optimised lengths cost {syn['paper_lengths_cost']:.3f} and are collision free in our model "
+        f"(tightest: {syn['paper_lengths_tightest']}, {syn['paper_lengths_tightest_margin_mm']:.1f} mm); Table 2's initial lengths are not "
+        "(l5 - l2 - l4 = 174 mm < the 200 mm stroke). The paper's collision model is not printed: ours (docs/haptic.md) decides the numbers.",
+    )
+
+
+def _torque_tables(rows: list[dict]) -> list[ReportTable]:
+    """The required actuator torques (eqs. (19)-(20)) beside the paper's and the chosen actuators, and
+    the pitch/yaw maxima per roll angle (Fig. 8); none without the ``torque`` record."""
     tq = _one(rows, "torque")
-    if tq:
-        p = PAPER["required_torque_nm"]
-        tables.append(
-            ReportTable(
-                "Required actuator torques (Table 1 handle loads + 5 %, eqs. (19)-(20), 1 deg scan, 5 roll angles)",
-                ["joint", "ours [N m]", "paper [N m]", "chosen actuator", "continuous at joint [N m]", "margin"],
-                [
-                    [
-                        j,
-                        f"{tq[f'required_nm_{j}']:.3f}",
-                        f"{p[j]:.2f}",
-                        tq[f"actuator_{j}"],
-                        f"{tq[f'continuous_nm_{j}']:.3f}",
-                        f"{tq[f'margin_{j}']:+.0%}",
-                    ]
-                    for j in ("pitch", "yaw", "roll", "insertion", "grasp")
-                ],
-                note="Pitch/yaw: worst case over moment signs |J3^T t_e|; the yaw maximum is 5.25 * max(c1/e) * sqrt(2) at q3 = +-45 deg. "
-                "Insertion: 31.5 N on the 6.5 mm pinion; grasp: 15.75 N on a 40 mm finger lever through a 10:1 capstan (assumed geometry).",
-            )
-        )
-        rolls = sorted(
-            {k.split("_roll_")[1] for k in tq if k.startswith("pitch_nm_roll_")},
-            key=lambda s: float(s[1:]) * (1 if s[0] == "p" else -1),
-        )
-        tables.append(
-            ReportTable(
-                "Maximum pitch/yaw torque per roll angle (Fig. 8)",
-                ["roll q3 [deg]", "pitch [N m]", "yaw [N m]"],
-                [
-                    [
-                        ("" if s[0] == "p" else "-") + s[1:],
-                        f"{tq[f'pitch_nm_roll_{s}']:.3f}",
-                        f"{tq[f'yaw_nm_roll_{s}']:.3f}",
-                    ]
-                    for s in rolls
-                ],
-            )
-        )
-    if summary.get("tracking_rms_mm") is not None:
-        je = summary["joint_max_error_deg"]
-        pj = PAPER["joint_max_error_deg"]
-        tables.append(
-            ReportTable(
-                f"Offset-circle tracking under a 1 kg payload ({summary['tracking_replicates']} simulated replicate(s))",
-                ["quantity", "ours", "paper"],
-                [
-                    ["max joint error, pitch [deg]", f"{je['pitch']:.3f}", f"{pj['pitch']}"],
-                    ["max joint error, yaw [deg]", f"{je['yaw']:.3f}", f"{pj['yaw']}"],
-                    ["max joint error, insertion q4 [deg]", f"{je['insertion']:.3f}", f"{pj['insertion']}"],
-                    [
-                        "control vs actual, max / RMS [mm]",
-                        f"{summary['control_vs_actual_max_mm']:.2f} / {summary['control_vs_actual_rms_mm']:.2f}",
-                        f"{PAPER['control_vs_actual_mm']['max']:.1f} / {PAPER['control_vs_actual_mm']['rms']:.1f}",
-                    ],
-                    [
-                        "actual vs desired, max / RMS [mm]",
-                        f"{summary['tracking_max_mm']:.2f} / {summary['tracking_rms_mm']:.2f}",
-                        f"{PAPER['tracking_max_mm']:.1f} / {PAPER['tracking_rms_mm']:.1f}",
-                    ],
-                    [
-                        "control vs desired, max / RMS [mm]",
-                        f"{summary['control_vs_desired_max_mm']:.2f} / {summary['control_vs_desired_rms_mm']:.2f}",
-                        "-",
-                    ],
-                ],
-                note="Parameters from datasheets and stated tolerances (docs/haptic.md), not fitted. Our mechanics error comes from "
-                "slot/rack backlash, cable stretch, shaft bending, homing offsets, tracker registration and 0.25 mm RMS tracker noise; "
-                "the prototype's larger errors include manufacturing faults we do not model.",
-            )
-        )
+    if not tq:
+        return []
+    p = PAPER["required_torque_nm"]
+    required = ReportTable(
+        "Required actuator torques (Table 1 handle loads + 5 %, eqs. (19)-(20), 1 deg scan, 5 roll angles)",
+        ["joint", "ours [N m]", "paper [N m]", "chosen actuator", "continuous at joint [N m]", "margin"],
+        [
+            [
+                j,
+                f"{tq[f'required_nm_{j}']:.3f}",
+                f"{p[j]:.2f}",
+                tq[f"actuator_{j}"],
+                f"{tq[f'continuous_nm_{j}']:.3f}",
+                f"{tq[f'margin_{j}']:+.0%}",
+            ]
+            for j in ("pitch", "yaw", "roll", "insertion", "grasp")
+        ],
+        note="Pitch/yaw: worst case over moment signs |J3^T t_e|; the yaw maximum is 5.25 * max(c1/e) * sqrt(2) at q3 = +-45 deg. "
+        "Insertion: 31.5 N on the 6.5 mm pinion; grasp: 15.75 N on a 40 mm finger lever through a 10:1 capstan (assumed geometry).",
+    )
+    rolls = sorted(
+        {k.split("_roll_")[1] for k in tq if k.startswith("pitch_nm_roll_")},
+        key=lambda s: float(s[1:]) * (1 if s[0] == "p" else -1),
+    )
+    per_roll = ReportTable(
+        "Maximum pitch/yaw torque per roll angle (Fig. 8)",
+        ["roll q3 [deg]", "pitch [N m]", "yaw [N m]"],
+        [
+            [
+                ("" if s[0] == "p" else "-") + s[1:],
+                f"{tq[f'pitch_nm_roll_{s}']:.3f}",
+                f"{tq[f'yaw_nm_roll_{s}']:.3f}",
+            ]
+            for s in rolls
+        ],
+    )
+    return [required, per_roll]
+
+
+def _tracking_table(summary: dict) -> ReportTable | None:
+    """Offset-circle tracking under the 1 kg payload (Sec. 2.4): joint and tip errors beside the paper's;
+    ``None`` when the summary has no tracking replicate."""
+    if summary.get("tracking_rms_mm") is None:
+        return None
+    je = summary["joint_max_error_deg"]
+    pj = PAPER["joint_max_error_deg"]
+    return ReportTable(
+        f"Offset-circle tracking under a 1 kg payload ({summary['tracking_replicates']} simulated replicate(s))",
+        ["quantity", "ours", "paper"],
+        [
+            ["max joint error, pitch [deg]", f"{je['pitch']:.3f}", f"{pj['pitch']}"],
+            ["max joint error, yaw [deg]", f"{je['yaw']:.3f}", f"{pj['yaw']}"],
+            ["max joint error, insertion q4 [deg]", f"{je['insertion']:.3f}", f"{pj['insertion']}"],
+            [
+                "control vs actual, max / RMS [mm]",
+                f"{summary['control_vs_actual_max_mm']:.2f} / {summary['control_vs_actual_rms_mm']:.2f}",
+                f"{PAPER['control_vs_actual_mm']['max']:.1f} / {PAPER['control_vs_actual_mm']['rms']:.1f}",
+            ],
+            [
+                "actual vs desired, max / RMS [mm]",
+                f"{summary['tracking_max_mm']:.2f} / {summary['tracking_rms_mm']:.2f}",
+                f"{PAPER['tracking_max_mm']:.1f} / {PAPER['tracking_rms_mm']:.1f}",
+            ],
+            [
+                "control vs desired, max / RMS [mm]",
+                f"{summary['control_vs_desired_max_mm']:.2f} / {summary['control_vs_desired_rms_mm']:.2f}",
+                "-",
+            ],
+        ],
+        note="Parameters from datasheets and stated tolerances (docs/haptic.md), not fitted. Our mechanics error comes from "
+        "slot/rack backlash, cable stretch, shaft bending, homing offsets, tracker registration and 0.25 mm RMS tracker noise; "
+        "the prototype's larger errors include manufacturing faults we do not model.",
+    )
+
+
+def _wall_table(rows: list[dict], summary: dict) -> ReportTable | None:
+    """The 1 kHz virtual wall per stiffness (stable, passive, ripple, penetration, energy, saturation) and
+    the Colgate bound; ``None`` without ``wall:<K>`` records."""
     walls = sorted(
         (r for r in rows if str(r.get("case", "")).startswith("wall:")), key=lambda r: r["wall_stiffness_n_per_mm"]
     )
-    if walls:
-        tables.append(
-            ReportTable(
-                "1 kHz virtual wall (the interface as a master device; friction, backlash, encoder quantisation)",
-                [
-                    "K [N/mm]",
-                    "stable",
-                    "passive (hand port)",
-                    "hold oscillation [mm]",
-                    "force ripple",
-                    "max penetration [mm]",
-                    "wall energy out, max [mJ]",
-                    "saturated",
-                ],
-                [
-                    [
-                        f"{r['wall_stiffness_n_per_mm']:g}",
-                        str(r["wall_stable"]),
-                        str(r["wall_passive"]),
-                        f"{r['wall_hold_oscillation_mm']:.3f}",
-                        f"{r['wall_hold_force_ripple']:.2f}",
-                        f"{r['wall_max_penetration_mm']:.2f}",
-                        f"{r['wall_max_energy_out_mj']:.3f}",
-                        f"{r['wall_saturation_fraction']:.1%}",
-                    ]
-                    for r in walls
-                ],
-                note=f"Largest stable and passive stiffness found: {_f(summary.get('largest_stable_stiffness_n_per_mm'), '{:g}')} N/mm. "
-                f"Friction-free sampled-data bound 2b/T (Colgate & Schenkel) with the drives' viscous damping: {walls[0]['colgate_bound_n_per_mm']:.2f} N/mm; "
-                "Coulomb friction absorbs the zero-order hold's energy above it. The paper reports no wall experiment.",
-            )
-        )
+    if not walls:
+        return None
+    return ReportTable(
+        "1 kHz virtual wall (the interface as a master device; friction, backlash, encoder quantisation)",
+        [
+            "K [N/mm]",
+            "stable",
+            "passive (hand port)",
+            "hold oscillation [mm]",
+            "force ripple",
+            "max penetration [mm]",
+            "wall energy out, max [mJ]",
+            "saturated",
+        ],
+        [
+            [
+                f"{r['wall_stiffness_n_per_mm']:g}",
+                str(r["wall_stable"]),
+                str(r["wall_passive"]),
+                f"{r['wall_hold_oscillation_mm']:.3f}",
+                f"{r['wall_hold_force_ripple']:.2f}",
+                f"{r['wall_max_penetration_mm']:.2f}",
+                f"{r['wall_max_energy_out_mj']:.3f}",
+                f"{r['wall_saturation_fraction']:.1%}",
+            ]
+            for r in walls
+        ],
+        note=f"Largest stable and passive stiffness found: {_f(summary.get('largest_stable_stiffness_n_per_mm'), '{:g}')} N/mm. "
+        f"Friction-free sampled-data bound 2b/T (Colgate & Schenkel) with the drives' viscous damping: {walls[0]['colgate_bound_n_per_mm']:.2f} N/mm; "
+        "Coulomb friction absorbs the zero-order hold's energy above it. The paper reports no wall experiment.",
+    )
+
+
+def _figures(rows: list[dict]) -> list[ReportFigure]:
+    """Figures like Figs. 7 and 8, and like Figs. 10 and 11 when replicate 0 stored its trajectory."""
     figures = [
         ReportFigure(
             "fig7_condition_number",
@@ -283,9 +318,13 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                 f11,
             )
         )
-    notes = [
+    return figures
+
+
+def _notes() -> list[str]:
+    """The errata applied and the choice of Jacobian for the condition number."""
+    return [
         "Errata applied (docs/haptic.md): eq. (7) entry (3,1) = s1 s3 - c1^2 s2 c3/sqrt(e); rotation built from eq. (1) with alpha = atan2(c1 s2, c2); "
         "eq. (8)'s tip is l (c1 s2, -s1 c2, c1 c2)/sqrt(e); eq. (9): q2 = atan2(x_p, z_p).",
         "The condition number of the full 4x4 Jacobian of eq. (15) mixes rad/s with m/s (kappa ~ 1/r); Fig. 7 is reproduced with the 3x3 rotational block.",
     ]
-    return ReportContent(tables=tables, figures=figures, notes=notes)
