@@ -59,6 +59,7 @@ __all__ = [
     "CameraPose",
     "TrackedSurfaceSequence",
     "track_surface_sequence",
+    "tracking_roi",
     "SURFACE_KINDS",
 ]
 
@@ -293,8 +294,28 @@ class TrackedSurfaceSequence:
         return self.pose.to_world(pts)
 
 
-def _tracking_roi(camera: StereoCamera, working_distance_m: float, half_span_m: float = 0.026) -> tuple:
-    """A square ROI covering ``+-half_span_m`` around the image centre, kept inside the image's matchable part."""
+def tracking_roi(camera: StereoCamera, working_distance_m: float, half_span_m: float = 0.026) -> tuple:
+    """The surface tracker's region of interest: a square covering ``+-half_span_m`` around the image centre at
+    ``working_distance_m``, kept inside the image's matchable part.
+
+    Hager et al., section IV-B: the disparity map is defined on a given region of pixel locations in the left
+    image; this is the region the image-guided bench tracks, and ``trocar live --wall tracked`` with it.
+
+    Parameters
+    ----------
+    camera : StereoCamera
+        The rectified pair (``f_px``, ``cx_px``, ``cy_px``, ``baseline_m``, ``width``, ``height``).
+    working_distance_m : float
+        The nominal distance to the surface (m).
+    half_span_m : float
+        Half the side of the square at that distance (m; 26 mm).
+
+    Returns
+    -------
+    tuple of int
+        ``(x0, y0, w, h)`` in pixels of the left image: ``x0`` at least the nominal disparity plus 6 px from the
+        left edge (the right image's match must exist), 2 px margins elsewhere.
+    """
     half = int(math.ceil(camera.f_px * half_span_m / working_distance_m))
     d = int(math.ceil(camera.f_px * camera.baseline_m / working_distance_m)) + 6
     x0 = max(int(round(camera.cx_px)) - half, d)
@@ -323,7 +344,7 @@ def _track(surf, duration_s, rng, dropouts, width, working_distance_m, noise_sig
     scene = BreathingSiliconeScene(
         cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surf, working_distance_m
     )
-    roi = _tracking_roi(cam, working_distance_m)
+    roi = tracking_roi(cam, working_distance_m)
     d_nom = -cam.f_px * cam.baseline_m / working_distance_m
     tracker = SurfaceTracker(roi, knots=(6, 6), disparity_range=(d_nom - 8.0, d_nom + 8.0), levels=2)
     K = int(math.floor(duration_s * fps)) + 1

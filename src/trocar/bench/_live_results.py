@@ -1,0 +1,171 @@
+"""``trocar live``'s results: the per-tick table (one row per outer-loop update, the flexion study's column
+names) and the run's summary (updates, rate, fallbacks, safety events, latency, the incursion against the
+nominal wall when the bench sends the truth)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from trocar.bench._live_diagram import NAN3
+from trocar.bench._live_geometry import LiveGeometry
+
+__all__ = ["COLUMNS", "live_summary", "live_table", "table_row"]
+
+#: The columns of a row of :func:`table_row`, in order.
+COLUMNS = (
+    "t_s",
+    "t_rx_s",
+    "t_tip_sample_s",
+    "t_wrist_sample_s",
+    "p_tip_true_world",
+    "p_tip_measured_world",
+    "p_tip_desired_world",
+    "p_master_world",
+    "p_wrist_measured_world",
+    "p_wrist_desired_world",
+    "p_wrist_setpoint_world",
+    "fallback",
+    "safety_state",
+    "safety_event",
+    "hold",
+    "tip_status",
+    "latency_ms",
+    "conservative",
+)
+_TEXT = ("fallback", "safety_state", "safety_event", "tip_status")
+_FLAGS = ("hold", "conservative")
+
+
+def table_row(t: float, r, latency_ms: list[float]) -> tuple:
+    """One row of the table from the ``record`` sink's inputs ``r`` (sample, region, control, safety) at ``t``;
+    the latency is the newest of ``latency_ms`` (NaN before the first ``servo_cp``)."""
+    s, reg, c, so = r.sample, r.region, r.control, r.safety
+    p_tip = s.p_tip_world if s.p_tip_world is not None else NAN3
+    return (
+        t,
+        s.t_rx_s,
+        s.t_tip_s,
+        s.t_wrist_s,
+        s.p_tip_true_world,
+        p_tip,
+        reg.p_tip_adjusted_world,
+        s.p_master_world,
+        s.p_wrist_world,
+        c.p_wrist_desired_world,
+        so.p_wrist_setpoint_world,
+        c.fallback,
+        so.state.value,
+        so.event,
+        bool(c.hold),
+        s.tip_status,
+        latency_ms[-1] if latency_ms else math.nan,
+        bool(reg.conservative),
+    )
+
+
+def live_table(rows: list[tuple], geometry: LiveGeometry, controller: str):
+    """The :class:`~trocar.runner.Trace` of ``rows`` (:data:`COLUMNS`), with the depth of the true tip beyond the
+    nominal wall and whether the measured tip was valid; its scene is the geometry's and the controller's."""
+    from trocar.runner import Trace
+
+    cols: dict[str, Any] = {}
+    for k, name in enumerate(COLUMNS):
+        vals = [r[k] for r in rows]
+        if name.startswith("p_"):
+            cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
+        else:
+            cols[name] = np.array(vals, dtype=str if name in _TEXT else (bool if name in _FLAGS else float))
+    p_true = cols["p_tip_true_world"]
+    cols["depth_beyond_wall_m"] = (
+        np.array([geometry.depth_beyond_wall_m(p) for p in p_true]) if len(p_true) else np.zeros(0)
+    )
+    cols["tip_valid"] = (
+        np.isfinite(cols["p_tip_measured_world"]).all(axis=1) if len(p_true) else np.zeros(0, dtype=bool)
+    )
+    return Trace.from_arrays(dict(geometry.scene(), controller=controller), cols)
+
+
+def live_summary(loop, trace) -> dict:
+    """Headline numbers of ``loop`` (a :class:`~trocar.bench.live.LiveLoop` after its run) and its ``trace``."""
+    c = trace.columns
+    n = len(trace)
+    d = c["depth_beyond_wall_m"]
+    finite = np.isfinite(d)
+    duration = float(loop.executor.t)
+    out = {
+        "ended": loop.reason,
+        "exit_code": loop.exit_code,
+        "controller": loop.options.controller,
+        "duration_s": duration,
+        "updates": n,
+        "update_rate_hz": n / duration if duration > 0 else 0.0,
+        "servo_sent": loop.servo_sent,
+        "servo_failed": loop.servo_failed,
+        "tips_superseded": loop.tips_superseded,
+        "fallbacks": dict(loop.fallbacks),
+        "safety_events": dict(loop.safety_events),
+        "safety_state_final": str(c["safety_state"][-1]) if n else None,
+        "robot_state_final": loop.robot._state.value,
+        "robot_fault_reason": loop.robot.fault_reason,
+        "fault_monotonic_s": loop.fault_t_monotonic_s,
+        "last_fault_reason": loop.last_fault_reason
+        if loop.reason is None or not loop.reason.startswith("fault")
+        else loop.reason[7:],
+        "fault_acknowledged": loop.fault_acknowledged,
+        "latency_rx_to_servo_ms": _latency(np.array(loop.latency_ms)),
+        "truth_available": bool(finite.any()),
+        "igtl_tracker": {k: int(v) for k, v in loop.tracker.stats.items()},
+        "publish": _publish(loop),
+    }
+    if loop.surface_feed is not None:
+        out["surface"] = _surface(loop, c, n)
+    if finite.any():
+        out["incursion"] = _incursion(d[finite])
+    return out
+
+
+def _latency(lat: np.ndarray) -> dict:
+    """Tracker message received -> ``servo_cp`` sent (ms): median, p99, max, count."""
+    return {
+        "median": float(np.median(lat)) if lat.size else None,
+        "p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "max": float(lat.max()) if lat.size else None,
+        "n": int(lat.size),
+    }
+
+
+def _publish(loop) -> dict | None:
+    """The scene publisher's counts (None without ``--publish``)."""
+    if loop.publisher is None:
+        return None
+    return {
+        "sent": int(loop.publisher.sent),
+        "errors": loop.publish_errors,
+        "dropped": int(loop.publisher.dropped),
+    }
+
+
+def _surface(loop, c: dict, n: int) -> dict:
+    """``--wall tracked``: the surface feed's counts and how often the tracked wall was conservative."""
+    return dict(
+        loop.surface_feed.stats(),
+        conservative_updates=loop.conservative_updates,
+        conservative_exits=loop.conservative_exits,
+        conservative_final=bool(c["conservative"][-1]) if n else None,
+    )
+
+
+def _incursion(dd: np.ndarray) -> dict:
+    """The true tip's depth beyond the nominal wall (``dd``, m, finite samples only)."""
+    return {
+        "max_depth_mm": 1e3 * max(float(dd.max()), 0.0),
+        "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
+        "samples": int(dd.size),
+        # the true tip against the bench's fixed (nominal) wall: with a moving surface (bench-sim
+        # --surface breathing) the tracked wall moves with the tissue, and this is not the incursion
+        # beneath the moving tissue (live does not know the true surface)
+        "wall": "nominal",
+    }
