@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import shlex
 import sys
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from trocar.cli._common import OUT_OPTION_HELP
 from trocar.errors import ValidationError
+
+if TYPE_CHECKING:
+    from trocar.bench.live import LiveGeometry, LiveOptions
 
 __all__ = ["live"]
 
@@ -115,45 +120,22 @@ def live(
     ),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
-    import math
+    import logging
 
-    import numpy as np
-
-    from trocar.bench.live import DEFAULT_DEVICES, LiveGeometry, load_registration
-    from trocar.control.flexion import VARIANTS
-    from trocar.geometry import check_choice
+    from trocar.bench.live import LiveOptions, RateLimitedLog
     from trocar.io.igtl import parse_connect
 
     if mcap:  # before anything connects: a missing extra is one line, exit 2
         from trocar.io.mcap import require_mcap_extra
 
         require_mcap_extra("foxglove", "trocar live --mcap")
-    check_choice(controller, "--controller", tuple(VARIANTS))
-    check_choice(wall, "--wall", _WALLS)
-    from trocar.bench.live import StereoCalibration, parse_camera
-
-    if wall != "tracked" and (camera is not None or camera_calibration is not None):
-        raise ValidationError(f"Expected --camera / --camera-calibration only with --wall tracked, got --wall {wall}")
-    camera_index = parse_camera(camera) if camera is not None else None
-    if camera_index is not None and camera_calibration is None:
-        raise ValidationError(
-            "Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)"
-        )
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
-    for name, v, hi in (
-        ("--robot-timeout", robot_timeout, 10.0),
-        ("--tracker-timeout", tracker_timeout, 10.0),
-        ("--connect-timeout", connect_timeout, 120.0),
-    ):
-        if not (math.isfinite(v) and 0.02 <= v <= hi):
-            raise ValidationError(f"Expected {name} in [0.02, {hi:g}] s, got {v}")
+    camera_index = _check_wall(controller, wall, camera, camera_calibration)
+    _check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
     host, port = parse_connect(tracker, "--tracker igtl://HOST:PORT")
     master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
     if publish is not None:
         parse_connect(publish, "--publish igtl://HOST:PORT")
-    devices = dict(
-        DEFAULT_DEVICES,
+    devices = _devices(
         tip=tip_device,
         wrist=wrist_device,
         wrist_sensor=wrist_sensor_device,
@@ -161,19 +143,8 @@ def live(
         servo=servo_device,
         truth=truth_device,
     )
-    for key, name in devices.items():
-        if not name or len(name.encode("utf-8")) > 20:
-            raise ValidationError(
-                f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}"
-            )
-    T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
-    calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None
-    geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
-    try:
-        ids = tuple(int(x) for x in dxl_ids.split(","))
-    except ValueError:
-        raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
-
+    T_world_tracker, calib, geo = _load_files(registration, camera_calibration, geometry)
+    ids = _dxl_ids(dxl_ids)
     config = {
         "tracker": tracker,
         "robot": robot,
@@ -197,107 +168,160 @@ def live(
         "camera_calibration": str(camera_calibration) if camera_calibration else None,
         "mcap": mcap,
     }
-    import logging
-
-    from trocar.bench.live import RateLimitedLog
-
+    rt_options = dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {}
+    options = LiveOptions(
+        controller=controller,
+        duration_s=duration,
+        devices=devices,
+        T_world_tracker=T_world_tracker,
+        tracker_timeout_s=tracker_timeout,
+        connect_timeout_s=connect_timeout,
+        interactive=interactive,
+        status=status,
+        executor=dict(cpu=cpu, **rt_options),
+        wall=wall,
+        camera_calibration=calib,
+    )
+    args = _LiveArgs(
+        options=options,
+        out=out,
+        config=config,
+        tracker=(host, port),
+        master=master_addr,
+        publish=publish,
+        geo=geo,
+        robot=robot,
+        kinematics=kinematics,
+        ids=ids,
+        robot_timeout=robot_timeout,
+        camera_index=camera_index,
+    )
     igtl_log = logging.getLogger("trocar.io.igtl")
     limiter = RateLimitedLog()
     igtl_log.addFilter(limiter)  # for this run only (a caller's own logging is left as it was)
     try:
-        return _run(
-            out,
-            config,
-            host,
-            port,
-            master_addr,
-            publish,
-            geo,
-            devices,
-            T_world_tracker,
-            robot,
-            kinematics,
-            ids,
-            robot_timeout,
-            controller,
-            duration,
-            tracker_timeout,
-            connect_timeout,
-            interactive,
-            status,
-            cpu,
-            rt,
-            wall=wall,
-            calib=calib,
-            camera_index=camera_index,
-        )
+        return _run(args)
     finally:
         igtl_log.removeFilter(limiter)
 
 
-def _run(
-    out,
-    config,
-    host,
-    port,
-    master_addr,
-    publish,
-    geo,
-    devices,
-    T_world_tracker,
-    robot,
-    kinematics,
-    ids,
-    robot_timeout,
-    controller,
-    duration,
-    tracker_timeout,
-    connect_timeout,
-    interactive,
-    status,
-    cpu,
-    rt,
-    *,
-    wall="known",
-    calib=None,
-    camera_index=None,
-) -> int:
-    from trocar.bench.live import LiveLoop, LiveOptions
+@dataclass(frozen=True)
+class _LiveArgs:
+    """What ``live`` hands ``_run``, checked and parsed: the loop's options and how to reach the bench."""
+
+    options: LiveOptions  # all but the camera, which _run opens
+    out: Path
+    config: dict  # the manifest's record of the arguments
+    tracker: tuple[str, int]  # the tracker's server
+    master: tuple[str, int] | None  # None: the tracker's connection carries the master
+    publish: str | None  # igtl://HOST:PORT of 3D Slicer
+    geo: LiveGeometry | None  # None: from the bench's BenchSimInfo at connect
+    robot: str  # sim, igtl://HOST:PORT or dxl:PORT
+    kinematics: str | None  # with dxl:
+    ids: tuple[int, ...]  # with dxl:
+    robot_timeout: float  # s
+    camera_index: int | None  # --camera opencv:INDEX; None: frames over the wire
+
+
+def _check_wall(controller: str, wall: str, camera: str | None, camera_calibration: Path | None) -> int | None:
+    """The controller and the wall are known ones; a camera only with ``--wall tracked`` and a calibration file.
+    Returns the camera's OpenCV index (None: frames over the wire)."""
+    from trocar.bench.live import parse_camera
+    from trocar.control.flexion import VARIANTS
+    from trocar.geometry import check_choice
+
+    check_choice(controller, "--controller", tuple(VARIANTS))
+    check_choice(wall, "--wall", _WALLS)
+    if wall != "tracked" and (camera is not None or camera_calibration is not None):
+        raise ValidationError(f"Expected --camera / --camera-calibration only with --wall tracked, got --wall {wall}")
+    camera_index = parse_camera(camera) if camera is not None else None
+    if camera_index is not None and camera_calibration is None:
+        raise ValidationError(
+            "Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)"
+        )
+    return camera_index
+
+
+def _check_times(duration: float, robot_timeout: float, tracker_timeout: float, connect_timeout: float) -> None:
+    """The duration is positive; each timeout within its range (s)."""
+    import math
+
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
+    for name, v, hi in (
+        ("--robot-timeout", robot_timeout, 10.0),
+        ("--tracker-timeout", tracker_timeout, 10.0),
+        ("--connect-timeout", connect_timeout, 120.0),
+    ):
+        if not (math.isfinite(v) and 0.02 <= v <= hi):
+            raise ValidationError(f"Expected {name} in [0.02, {hi:g}] s, got {v}")
+
+
+def _devices(**names: str) -> dict:
+    """bench-sim's device names with ``names`` (by role) in their place; each name 1-20 bytes (OpenIGTLink's)."""
+    from trocar.bench.live import DEFAULT_DEVICES
+
+    devices = dict(DEFAULT_DEVICES, **names)
+    for key, name in devices.items():
+        if not name or len(name.encode("utf-8")) > 20:
+            raise ValidationError(
+                f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}"
+            )
+    return devices
+
+
+def _load_files(registration: Path | None, camera_calibration: Path | None, geometry: Path | None):
+    """``T_world_tracker`` (identity without ``--registration``), the stereo calibration and the bench's geometry
+    (None each without its file)."""
+    import numpy as np
+
+    from trocar.bench.live import LiveGeometry, StereoCalibration, load_registration
+
+    T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
+    calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None
+    geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
+    return T_world_tracker, calib, geo
+
+
+def _dxl_ids(dxl_ids: str) -> tuple[int, ...]:
+    """``"1,2,3"`` -> ``(1, 2, 3)``."""
+    try:
+        return tuple(int(x) for x in dxl_ids.split(","))
+    except ValueError:
+        raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
+
+
+def _run(args: _LiveArgs) -> int:
+    """Open the run directory, the connections, the robot (and the camera), run the loop and write the results;
+    everything opened is closed, and a failed run's directory says why."""
+    from trocar.bench.live import LiveLoop
     from trocar.io.igtl import IgtlClient
     from trocar.runner import RunDirectory
 
-    run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
-    tracker_client = IgtlClient(host, port, expected_period_s=None)
-    master_client = IgtlClient(*master_addr, expected_period_s=None) if master_addr else None
+    run = RunDirectory(args.out, command=shlex.join(["trocar", *sys.argv[1:]]), config=args.config, seed=0)
+    opts = args.options
+    tracker_client = IgtlClient(*args.tracker, expected_period_s=None)
+    master_client = IgtlClient(*args.master, expected_period_s=None) if args.master else None
     rob = pub = loop = cam = None
     try:
-        if camera_index is not None:
+        if args.camera_index is not None:
             from trocar.bench.live import OpenCVStereoCamera
 
-            cam = OpenCVStereoCamera(camera_index)
+            cam = OpenCVStereoCamera(args.camera_index)
         early = []  # what came with BenchSimInfo (bench-sim's CameraCalibration is sent once, at connect)
+        geo = args.geo
         if geo is None:
-            geo = _geometry_from_bench(tracker_client, devices["info"], T_world_tracker, connect_timeout, kept=early)
-        rob = _open_robot(robot, geo, devices, T_world_tracker, kinematics, ids, robot_timeout)
-        if publish is not None:
+            geo = _geometry_from_bench(
+                tracker_client, opts.devices["info"], opts.T_world_tracker, opts.connect_timeout_s, kept=early
+            )
+        rob = _open_robot(
+            args.robot, geo, opts.devices, opts.T_world_tracker, args.kinematics, args.ids, args.robot_timeout
+        )
+        if args.publish is not None:
             from trocar.io.igtl import IgtlScenePublisher
 
-            pub = IgtlScenePublisher(publish)
-        opts = LiveOptions(
-            controller=controller,
-            duration_s=duration,
-            devices=devices,
-            T_world_tracker=T_world_tracker,
-            tracker_timeout_s=tracker_timeout,
-            connect_timeout_s=connect_timeout,
-            interactive=interactive,
-            status=status,
-            executor=dict(cpu=cpu, **(dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {})),
-            wall=wall,
-            camera_calibration=calib,
-            camera=cam,
-        )
-        loop = LiveLoop(tracker_client, rob, geo, opts, master=master_client, publisher=pub)
+            pub = IgtlScenePublisher(args.publish)
+        loop = LiveLoop(tracker_client, rob, geo, replace(opts, camera=cam), master=master_client, publisher=pub)
         loop.offer_connect_messages(early)
         loop.start()
         code = loop.run()
@@ -305,7 +329,7 @@ def _run(
         if rob is not None:
             rob.close()
         if loop is not None and loop.rows:
-            _write(run, loop, config.get("mcap", False))
+            _write(run, loop, args.config.get("mcap", False))
         run.finish("failed", error=f"{type(exc).__name__}: {exc}")
         for c in (tracker_client, master_client, pub, cam):
             if c is not None:
@@ -315,7 +339,7 @@ def _run(
     for c in (tracker_client, master_client, pub, cam):
         if c is not None:
             c.close()
-    summary = _write(run, loop, config.get("mcap", False))
+    summary = _write(run, loop, args.config.get("mcap", False))
     status_ = "ok" if code == 0 else ("fault" if code == 3 else "interrupted")
     run.finish(
         status_,
@@ -324,9 +348,15 @@ def _run(
         timing=loop.executor.stats(),
         robot_events=[list(e) for e in rob.events],
     )
+    typer.echo(_headline(loop, summary, run))
+    return code
+
+
+def _headline(loop, summary: dict, run) -> str:
+    """The run in one line: why it ended, updates and rate, latency, fallbacks, safety, incursion, surface."""
     lat = summary["latency_rx_to_servo_ms"]
     inc = summary.get("incursion")
-    typer.echo(
+    return (
         f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
         f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
         f"safety {summary['safety_events'] or 'none'}"
@@ -338,7 +368,6 @@ def _run(
         )
         + f"; run directory {run.path}"
     )
-    return code
 
 
 def _ms(v) -> str:
