@@ -8,6 +8,7 @@ says why), 2 bad arguments, 3 a fault (tracking error, a lost tracker, a lost ro
 
 from __future__ import annotations
 
+import contextlib
 import shlex
 import sys
 from dataclasses import dataclass, replace
@@ -120,10 +121,7 @@ def live(
     ),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
-    import logging
-
-    from trocar.bench.live import LiveOptions, RateLimitedLog
-    from trocar.io.igtl import parse_connect
+    from trocar.bench.live import LiveOptions
 
     if mcap:  # before anything connects: a missing extra is one line, exit 2
         from trocar.io.mcap import require_mcap_extra
@@ -131,10 +129,7 @@ def live(
         require_mcap_extra("foxglove", "trocar live --mcap")
     camera_index = _check_wall(controller, wall, camera, camera_calibration)
     _check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
-    host, port = parse_connect(tracker, "--tracker igtl://HOST:PORT")
-    master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
-    if publish is not None:
-        parse_connect(publish, "--publish igtl://HOST:PORT")
+    tracker_addr, master_addr = _addresses(tracker, master, publish)
     devices = _devices(
         tip=tip_device,
         wrist=wrist_device,
@@ -186,7 +181,7 @@ def live(
         options=options,
         out=out,
         config=config,
-        tracker=(host, port),
+        tracker=tracker_addr,
         master=master_addr,
         publish=publish,
         geo=geo,
@@ -196,13 +191,8 @@ def live(
         robot_timeout=robot_timeout,
         camera_index=camera_index,
     )
-    igtl_log = logging.getLogger("trocar.io.igtl")
-    limiter = RateLimitedLog()
-    igtl_log.addFilter(limiter)  # for this run only (a caller's own logging is left as it was)
-    try:
+    with _igtl_log_rate_limited():
         return _run(args)
-    finally:
-        igtl_log.removeFilter(limiter)
 
 
 @dataclass(frozen=True)
@@ -240,6 +230,35 @@ def _check_wall(controller: str, wall: str, camera: str | None, camera_calibrati
             "Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)"
         )
     return camera_index
+
+
+def _addresses(tracker: str, master: str | None, publish: str | None):
+    """The tracker's ``(host, port)`` and the master's (None: the tracker's connection carries it); ``publish``
+    checked (it is opened by its address)."""
+    from trocar.io.igtl import parse_connect
+
+    tracker_addr = parse_connect(tracker, "--tracker igtl://HOST:PORT")
+    master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
+    if publish is not None:
+        parse_connect(publish, "--publish igtl://HOST:PORT")
+    return tracker_addr, master_addr
+
+
+@contextlib.contextmanager
+def _igtl_log_rate_limited():
+    """The OpenIGTLink transport's log rate-limited (:class:`~trocar.bench.live.RateLimitedLog`) for this run
+    only: a caller's own logging is left as it was."""
+    import logging
+
+    from trocar.bench.live import RateLimitedLog
+
+    igtl_log = logging.getLogger("trocar.io.igtl")
+    limiter = RateLimitedLog()
+    igtl_log.addFilter(limiter)
+    try:
+        yield
+    finally:
+        igtl_log.removeFilter(limiter)
 
 
 def _check_times(duration: float, robot_timeout: float, tracker_timeout: float, connect_timeout: float) -> None:
