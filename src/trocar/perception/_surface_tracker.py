@@ -23,8 +23,8 @@ Implementation: ``B = Bv (x) Bu`` is separable, so ``J^T W J = Bv2^T C Bu2`` wit
 with Catmull-Rom interpolation along the scanline (its derivative gives ``R~_x`` at the warped
 position); the normal equations are a second, single-threaded numba loop over rows
 (``reference = True`` computes them with dense BLAS instead; the tests match the two, and the
-sparse ``B^T C B``).  Everything that does not change per frame (bases, their products, index
-grids, buffers) is precomputed.
+sparse ``B^T C B``); both loops are in ``trocar.perception._surface_kernels``.  Everything that
+does not change per frame (bases, their products, index grids, buffers) is precomputed.
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from trocar._optional import require
 from trocar.errors import ValidationError
 from trocar.perception._bspline import bspline_basis, tensor_basis_matrix
+from trocar.perception._surface_kernels import _eval_spline, _normal_rows, _warp_terms
 
 __all__ = ["SurfaceTracker", "zero_mean_image"]
 
@@ -55,130 +55,6 @@ def zero_mean_image(image, mean_sigma_px: float, smooth_sigma_px: float = 0.0) -
     if smooth_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), smooth_sigma_px)
     return img - cv2.GaussianBlur(img, (0, 0), mean_sigma_px)
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _warp_terms(Rz, Lz, Lx, rows, cols, dl, wts, mode, c, b):  # pragma: no cover - numba
-    """Warp ``R~`` by ``dl`` along rows; fill ``c = w g^2``, ``b = w g E``; return sums.
-
-    Returns ``[sum w E^2, sum w L^2, sum w R^2, sum w L R, n_valid, sum w]``.
-    """
-    W = Rz.shape[1]
-    s0 = 0.0
-    s1 = 0.0
-    s2 = 0.0
-    s3 = 0.0
-    s4 = 0.0
-    s5 = 0.0
-    for i in range(rows.shape[0]):
-        r = rows[i]
-        for j in range(cols.shape[0]):
-            cj = cols[j]
-            ww = wts[i, j]
-            x = cj + dl[i, j]
-            xi = int(math.floor(x))
-            if xi < 1 or xi > W - 3 or ww <= 0.0:
-                c[i, j] = 0.0
-                b[i, j] = 0.0
-                continue
-            t = x - xi
-            p0 = Rz[r, xi - 1]
-            p1 = Rz[r, xi]
-            p2 = Rz[r, xi + 1]
-            p3 = Rz[r, xi + 2]
-            a1 = p2 - p0
-            a2 = 2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3
-            a3 = 3.0 * (p1 - p2) + p3 - p0
-            val = p1 + 0.5 * t * (a1 + t * (a2 + t * a3))
-            der = 0.5 * a1 + t * (a2 + 1.5 * t * a3)
-            lv = Lz[r, cj]
-            e = lv - val
-            if mode == 0:
-                g = Lx[r, cj]
-            elif mode == 1:
-                g = der
-            else:
-                g = 0.5 * (Lx[r, cj] + der)
-            c[i, j] = ww * g * g
-            b[i, j] = ww * g * e
-            s0 += ww * e * e
-            s1 += ww * lv * lv
-            s2 += ww * val * val
-            s3 += ww * lv * val
-            s4 += 1.0
-            s5 += ww
-    out = np.empty(6)
-    out[0] = s0
-    out[1] = s1
-    out[2] = s2
-    out[3] = s3
-    out[4] = s4
-    out[5] = s5
-    return out
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _eval_spline(Bv, P, Bu, scale, out):  # pragma: no cover - numba
-    """``out = Bv @ P @ Bu.T / scale`` without BLAS (whose thread pool would wake up and
-    spin beside the single-threaded tracker on a shared 2-core machine)."""
-    h, n = Bv.shape
-    w, m = Bu.shape
-    Pv = np.zeros(m)
-    for i in range(h):
-        for k in range(m):
-            acc = 0.0
-            for j in range(n):
-                acc += Bv[i, j] * P[j, k]
-            Pv[k] = acc / scale
-        for u in range(w):
-            acc = 0.0
-            for k in range(m):
-                acc += Pv[k] * Bu[u, k]
-            out[i, u] = acc
-    return out
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def _normal_rows(c, b, Bu2, Bv2, Bu, Bv, H2, G):  # pragma: no cover - numba
-    """Normal equations (18) from ``c = w g^2`` and ``b = w g E``, row by row (single thread).
-
-    ``H2[(j, j'), (i, i')] = sum_v Bv[v, j] Bv[v, j'] sum_u c[v, u] Bu[u, i] Bu[u, i']`` and
-    ``G[j, i] = sum_v Bv[v, j] sum_u b[v, u] Bu[u, i]``: the separable form of ``B^T C B`` and
-    ``B^T b`` with ``B = Bv (x) Bu``; contiguous inner loops that LLVM vectorises.
-    """
-    h, w = c.shape
-    mm = Bu2.shape[1]
-    nn = Bv2.shape[1]
-    m = Bu.shape[1]
-    n = Bv.shape[1]
-    H2[:] = 0.0
-    G[:] = 0.0
-    Tv = np.zeros(mm)
-    rv = np.zeros(m)
-    for v in range(h):
-        Tv[:] = 0.0
-        rv[:] = 0.0
-        for u in range(w):
-            cv = c[v, u]
-            if cv == 0.0:
-                continue
-            bb = b[v, u]
-            for k in range(mm):
-                Tv[k] += cv * Bu2[u, k]
-            for k in range(m):
-                rv[k] += bb * Bu[u, k]
-        for jj in range(nn):
-            wv = Bv2[v, jj]
-            if wv == 0.0:
-                continue
-            for k in range(mm):
-                H2[jj, k] += wv * Tv[k]
-        for j in range(n):
-            wv = Bv[v, j]
-            if wv == 0.0:
-                continue
-            for k in range(m):
-                G[j, k] += wv * rv[k]
 
 
 class _Level:
@@ -235,6 +111,91 @@ class _Level:
         H = (self.Bv2.T @ (self.c @ self.Bu2)).reshape(n, n, m, m).transpose(0, 2, 1, 3).reshape(n * m, n * m)
         g = (self.Bv.T @ self.b @ self.Bu).ravel()
         return H, g
+
+
+def _check_roi(roi) -> tuple[int, int, int, int]:
+    """The region of interest as ``(x, y, width, height)`` integers, ``x, y >= 0``, sides ``>= 2``."""
+    try:
+        roi_t = tuple(int(r) for r in roi)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"Expected roi as (x, y, width, height) integers, got {roi!r}") from exc
+    if len(roi_t) != 4 or any(float(a) != float(b) for a, b in zip(roi_t, roi)):
+        raise ValidationError(f"Expected roi as (x, y, width, height) integers, got {roi!r}")
+    x0, y0, w, h = roi_t
+    if x0 < 0 or y0 < 0 or w < 2 or h < 2:
+        raise ValidationError(f"Expected roi with x, y >= 0 and width, height >= 2, got {roi!r}")
+    return roi_t
+
+
+def _check_knots(knots, degree, w: int, h: int) -> tuple[int, int, int]:
+    """``(m, n, degree)``: a degree in [1, 5] and ``degree + 1 <= m <= w``, ``degree + 1 <= n <= h``."""
+    if int(degree) != degree or degree < 1 or degree > 5:
+        raise ValidationError(f"Expected degree an integer in [1, 5], got {degree!r}")
+    degree = int(degree)
+    try:
+        m, n = (int(k) for k in knots)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"Expected knots as (m, n) integers, got {knots!r}") from exc
+    if m < degree + 1 or n < degree + 1:
+        raise ValidationError(
+            f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got {knots!r}"
+        )
+    if m > w or n > h:
+        raise ValidationError(
+            f"Expected at most one control point per pixel (m <= width={w}, n <= height={h}), got {knots!r}"
+        )
+    return m, n, degree
+
+
+def _check_disparity_range(disparity_range) -> tuple[float, float]:
+    """``(dmin, dmax)``, finite with ``dmin < dmax``, pixels."""
+    try:
+        dmin, dmax = (float(d) for d in disparity_range)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"Expected disparity_range as (dmin, dmax), got {disparity_range!r}") from exc
+    if not (np.isfinite(dmin) and np.isfinite(dmax) and dmin < dmax):
+        raise ValidationError(f"Expected disparity_range (dmin, dmax) finite with dmin < dmax, got {disparity_range!r}")
+    return dmin, dmax
+
+
+def _check_solver(iterations, gradient, levels, track_levels, mean_sigma_px, tolerance_px, smooth_sigma_px) -> None:
+    """The Gauss-Newton settings: iterations, gradient, pyramid levels, image filters, tolerance."""
+    if int(iterations) != iterations or iterations < 1:
+        raise ValidationError(f"Expected iterations a positive integer, got {iterations!r}")
+    if gradient not in _GRADIENTS:
+        raise ValidationError(f"Expected gradient in {sorted(_GRADIENTS)}, got {gradient!r}")
+    for name, val, lo in (("levels", levels, 1), ("track_levels", track_levels, 1)):
+        if int(val) != val or val < lo or val > 6:
+            raise ValidationError(f"Expected {name} an integer in [1, 6], got {val!r}")
+    for name, val in (("mean_sigma_px", mean_sigma_px), ("tolerance_px", tolerance_px)):
+        if not (np.isfinite(val) and val > 0):
+            raise ValidationError(f"Expected {name} > 0, got {val!r}")
+    if not (np.isfinite(smooth_sigma_px) and smooth_sigma_px >= 0):
+        raise ValidationError(f"Expected smooth_sigma_px >= 0, got {smooth_sigma_px!r}")
+
+
+def _check_decisions(min_confidence, backend, min_texture, damping) -> None:
+    """The lost-track thresholds, the normal-equation backend and the Levenberg damping."""
+    if not (-1.0 <= min_confidence <= 1.0):
+        raise ValidationError(f"Expected min_confidence in [-1, 1], got {min_confidence!r}")
+    if backend not in ("numba", "blas"):
+        raise ValidationError(f"Expected backend in ['blas', 'numba'], got {backend!r}")
+    if not (np.isfinite(min_texture) and min_texture >= 0):
+        raise ValidationError(f"Expected min_texture >= 0, got {min_texture!r}")
+    if not (np.isfinite(damping) and damping >= 0):
+        raise ValidationError(f"Expected damping >= 0, got {damping!r}")
+
+
+def _check_weights(weights, w: int, h: int) -> np.ndarray | None:
+    """Per-pixel weights of eq. (15), shape ``(h, w)``, finite, ``>= 0``, not all zero (or ``None``)."""
+    if weights is None:
+        return None
+    wts = np.asarray(weights, dtype=np.float64)
+    if wts.shape != (h, w):
+        raise ValidationError(f"Expected weights with the ROI shape ({h}, {w}), got {wts.shape}")
+    if not np.all(np.isfinite(wts)) or np.any(wts < 0) or not np.any(wts > 0):
+        raise ValidationError("Expected weights finite, >= 0 and not all zero")
+    return wts
 
 
 class SurfaceTracker:
@@ -320,65 +281,13 @@ class SurfaceTracker:
         min_texture: float = 0.5,
         backend: str = "numba",
     ):
-        try:
-            roi_t = tuple(int(r) for r in roi)
-        except (TypeError, ValueError) as exc:
-            raise ValidationError(f"Expected roi as (x, y, width, height) integers, got {roi!r}") from exc
-        if len(roi_t) != 4 or any(float(a) != float(b) for a, b in zip(roi_t, roi)):
-            raise ValidationError(f"Expected roi as (x, y, width, height) integers, got {roi!r}")
+        roi_t = _check_roi(roi)
         x0, y0, w, h = roi_t
-        if x0 < 0 or y0 < 0 or w < 2 or h < 2:
-            raise ValidationError(f"Expected roi with x, y >= 0 and width, height >= 2, got {roi!r}")
-        if int(degree) != degree or degree < 1 or degree > 5:
-            raise ValidationError(f"Expected degree an integer in [1, 5], got {degree!r}")
-        degree = int(degree)
-        try:
-            m, n = (int(k) for k in knots)
-        except (TypeError, ValueError) as exc:
-            raise ValidationError(f"Expected knots as (m, n) integers, got {knots!r}") from exc
-        if m < degree + 1 or n < degree + 1:
-            raise ValidationError(
-                f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got {knots!r}"
-            )
-        if m > w or n > h:
-            raise ValidationError(
-                f"Expected at most one control point per pixel (m <= width={w}, n <= height={h}), got {knots!r}"
-            )
-        try:
-            dmin, dmax = (float(d) for d in disparity_range)
-        except (TypeError, ValueError) as exc:
-            raise ValidationError(f"Expected disparity_range as (dmin, dmax), got {disparity_range!r}") from exc
-        if not (np.isfinite(dmin) and np.isfinite(dmax) and dmin < dmax):
-            raise ValidationError(
-                f"Expected disparity_range (dmin, dmax) finite with dmin < dmax, got {disparity_range!r}"
-            )
-        if int(iterations) != iterations or iterations < 1:
-            raise ValidationError(f"Expected iterations a positive integer, got {iterations!r}")
-        if gradient not in _GRADIENTS:
-            raise ValidationError(f"Expected gradient in {sorted(_GRADIENTS)}, got {gradient!r}")
-        for name, val, lo in (("levels", levels, 1), ("track_levels", track_levels, 1)):
-            if int(val) != val or val < lo or val > 6:
-                raise ValidationError(f"Expected {name} an integer in [1, 6], got {val!r}")
-        for name, val in (("mean_sigma_px", mean_sigma_px), ("tolerance_px", tolerance_px)):
-            if not (np.isfinite(val) and val > 0):
-                raise ValidationError(f"Expected {name} > 0, got {val!r}")
-        if not (np.isfinite(smooth_sigma_px) and smooth_sigma_px >= 0):
-            raise ValidationError(f"Expected smooth_sigma_px >= 0, got {smooth_sigma_px!r}")
-        if not (-1.0 <= min_confidence <= 1.0):
-            raise ValidationError(f"Expected min_confidence in [-1, 1], got {min_confidence!r}")
-        if backend not in ("numba", "blas"):
-            raise ValidationError(f"Expected backend in ['blas', 'numba'], got {backend!r}")
-        if not (np.isfinite(min_texture) and min_texture >= 0):
-            raise ValidationError(f"Expected min_texture >= 0, got {min_texture!r}")
-        if not (np.isfinite(damping) and damping >= 0):
-            raise ValidationError(f"Expected damping >= 0, got {damping!r}")
-        if weights is not None:
-            wts = np.asarray(weights, dtype=np.float64)
-            if wts.shape != (h, w):
-                raise ValidationError(f"Expected weights with the ROI shape ({h}, {w}), got {wts.shape}")
-            if not np.all(np.isfinite(wts)) or np.any(wts < 0) or not np.any(wts > 0):
-                raise ValidationError("Expected weights finite, >= 0 and not all zero")
-            weights = wts
+        m, n, degree = _check_knots(knots, degree, w, h)
+        dmin, dmax = _check_disparity_range(disparity_range)
+        _check_solver(iterations, gradient, levels, track_levels, mean_sigma_px, tolerance_px, smooth_sigma_px)
+        _check_decisions(min_confidence, backend, min_texture, damping)
+        weights = _check_weights(weights, w, h)
         self.roi = roi_t
         self.knots = (m, n)
         self.degree = degree
