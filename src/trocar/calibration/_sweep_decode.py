@@ -1,0 +1,179 @@
+"""Decoding a recorded homing sweep log into time, unwrapped position and current (pure).
+
+Yi, *Home position tuning for endoscopic surgical robots*, 4.2.5 logs the MX-106's registers as
+read: Present Position in ticks of 360/4096 deg (two's complement, single-turn registers wrap at
+4096 ticks) and Present Current in units of 3.36 mA (two's complement), both unsigned as logged.
+:func:`decode_log` accepts those raw registers or degrees and amperes, unwraps the position, and
+refuses timestamps that do not increase and position steps larger than the fastest motion allows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from trocar.calibration._homing_errors import PositionJumpError, TimestampError, TooFewSamplesError
+from trocar.devices.dynamixel import CURRENT_A_PER_UNIT, DEG_PER_TICK
+from trocar.errors import ValidationError
+
+__all__ = ["UNITS", "MAX_SPEED_DEG_S", "DecodedLog", "decode_log"]
+
+UNITS = ("raw", "si")
+MAX_SPEED_DEG_S = 270.0  # 45 rev/min no-load speed at 12 V (Yi 4.1.1, e-Manual)
+
+
+def _column(samples, names: Sequence[str]):
+    for nm in names:
+        if nm in samples and samples[nm] is not None:
+            return samples[nm]
+    return None
+
+
+def _as_array(x, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"Expected {name} to be numeric, got {type(x).__name__}") from exc
+    if a.ndim != 1:
+        raise ValidationError(f"Expected {name} with shape (n,), got {a.shape}")
+    if not np.isfinite(a).all():
+        k = int(np.nonzero(~np.isfinite(a))[0][0])
+        raise ValidationError(f"Expected finite {name}, got {a[k]} at sample {k}")
+    return a
+
+
+def _split(samples) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray | None, bool]:
+    """(time, position, current, goal, is_homing_samples) from the accepted input shapes."""
+    if isinstance(samples, Mapping):
+        t = _column(samples, ("time_s",))
+        p = _column(samples, ("position", "present_position", "position_deg"))
+        i = _column(samples, ("current", "present_current", "current_a"))
+        g = _column(samples, ("goal_position", "goal"))
+        if p is None or i is None:
+            raise ValidationError(f"Expected samples with position and current columns, got {sorted(samples)}")
+        return (
+            None if t is None else _as_array(t, "time_s"),
+            _as_array(p, "position"),
+            _as_array(i, "current"),
+            None if g is None else _as_array(g, "goal_position"),
+            False,
+        )
+    seq = list(samples) if not isinstance(samples, np.ndarray) else samples
+    if len(seq) and hasattr(seq[0], "position_rad"):
+        t = np.array([s.time_s for s in seq], dtype=float)
+        p = np.degrees(np.array([s.position_rad for s in seq], dtype=float))
+        i = np.array([s.current_a for s in seq], dtype=float)
+        return _as_array(t, "time_s"), _as_array(p, "position"), _as_array(i, "current"), None, True
+    a = np.asarray(seq, dtype=float)
+    if a.ndim != 2 or a.shape[1] not in (2, 3, 4):
+        raise ValidationError(
+            f"Expected samples as HomingSample objects, a mapping of columns, or an array of shape (n, 2|3|4) "
+            f"(position, current | time_s, position, current[, goal_position]), got shape {a.shape}"
+        )
+    if a.shape[1] == 2:
+        return None, _as_array(a[:, 0], "position"), _as_array(a[:, 1], "current"), None, False
+    g = _as_array(a[:, 3], "goal_position") if a.shape[1] == 4 else None
+    return _as_array(a[:, 0], "time_s"), _as_array(a[:, 1], "position"), _as_array(a[:, 2], "current"), g, False
+
+
+def _decode_position_raw(p: np.ndarray) -> np.ndarray:
+    if (p < -(2**31)).any() or (p >= 2**32).any() or (p != np.round(p)).any():
+        raise ValidationError("Expected raw positions as 32-bit register values (integers in [-2^31, 2^32))")
+    return np.where(p >= 2**31, p - 2.0**32, p)
+
+
+def _decode_current_raw(i: np.ndarray) -> np.ndarray:
+    if (i < -(2**15)).any() or (i >= 2**16).any() or (i != np.round(i)).any():
+        raise ValidationError("Expected raw currents as 16-bit register values (integers in [-2^15, 2^16))")
+    return np.where(i >= 2**15, i - 2.0**16, i) * CURRENT_A_PER_UNIT
+
+
+def _unwrap(q_deg: np.ndarray, t: np.ndarray, max_speed_deg_s: float, quantum_deg: float) -> tuple[np.ndarray, bool]:
+    """Unwrap single-turn wraps (360 deg) and refuse other jumps larger than the motion allows.
+
+    Returns the unwrapped positions and whether any wrap was found."""
+    dq = np.diff(q_deg)
+    allowed = max_speed_deg_s * np.diff(t) + 2.0 * quantum_deg
+    turns = np.round(dq / 360.0)
+    resid = dq - 360.0 * turns
+    bad = np.abs(resid) > allowed
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        raise PositionJumpError(
+            f"position jumps {dq[k]:+.2f} deg between samples {k} and {k + 1} (t={t[k]:.4f}-{t[k + 1]:.4f} s), more "
+            f"than the motion allows ({allowed[k]:.2f} deg at {max_speed_deg_s:g} deg/s) and not a whole turn: a "
+            f"corrupted position register"
+        )
+    return q_deg[0] + np.concatenate([[0.0], np.cumsum(dq - 360.0 * turns)]), bool((turns != 0).any())
+
+
+@dataclass(frozen=True)
+class DecodedLog:
+    """A log in degrees and amperes: ``time_s``, ``position_deg`` (unwrapped), ``current_a`` and
+    ``goal_deg`` (None when not logged, or when the position wrapped: a wrapped goal register cannot be
+    put on the position's turn), with ``dt_s`` the sample intervals."""
+
+    time_s: np.ndarray
+    position_deg: np.ndarray
+    current_a: np.ndarray
+    goal_deg: np.ndarray | None
+    dt_s: np.ndarray
+
+
+def _columns_checked(samples, sample_period_s, min_sweep_samples):
+    """The columns of ``samples`` with a time column (from ``sample_period_s`` where the log has none).
+
+    Returns ``(t, pos, cur, goal, is_homing_samples, dt)``; refuses columns of unequal length, a log too
+    short for two sweeps of ``min_sweep_samples`` and timestamps that do not increase.
+    """
+    t, pos, cur, goal, is_hs = _split(samples)
+    n = pos.size
+    if n != cur.size or (t is not None and t.size != n) or (goal is not None and goal.size != n):
+        raise ValidationError("Expected time, position, current and goal columns of equal length")
+    if t is None:
+        if sample_period_s is None:
+            raise ValidationError("Expected sample_period_s (the log has no time_s column), got None")
+        if not (isinstance(sample_period_s, (int, float)) and math.isfinite(sample_period_s) and sample_period_s > 0):
+            raise ValidationError(f"Expected sample_period_s > 0 and finite, got {sample_period_s!r}")
+        t = np.arange(n) * float(sample_period_s)
+    if n < 2 * min_sweep_samples:
+        raise TooFewSamplesError(
+            f"log has {n} samples; at least {2 * min_sweep_samples} are needed (two sweeps of {min_sweep_samples})"
+        )
+    dt = np.diff(t)
+    if not (dt > 0).all():
+        k = int(np.nonzero(~(dt > 0))[0][0])
+        raise TimestampError(f"timestamps do not increase at sample {k + 1}: t={t[k]:.6f} s then {t[k + 1]:.6f} s")
+    return t, pos, cur, goal, is_hs, dt
+
+
+def decode_log(samples, units: str, sample_period_s, max_speed_deg_s: float, min_sweep_samples: int) -> DecodedLog:
+    """Decode, check and unwrap a log (the arguments as :func:`trocar.calibration.analyse_log` takes them).
+
+    Raises
+    ------
+    ValidationError
+        Columns of the wrong shape or unequal length, non-finite values, raw values outside their
+        registers, no time column and no ``sample_period_s``.
+    TooFewSamplesError, TimestampError, PositionJumpError
+        Fewer than two sweeps' samples, timestamps that do not increase, a position jump that is
+        neither a whole turn nor within the motion.
+    """
+    t, pos, cur, goal, is_hs, dt = _columns_checked(samples, sample_period_s, min_sweep_samples)
+    if is_hs or units == "si":
+        q = pos.astype(float)
+        i_a = cur.astype(float)
+        g = goal
+        quantum = 0.0
+    else:
+        q = _decode_position_raw(pos) * DEG_PER_TICK
+        i_a = _decode_current_raw(cur)
+        g = None if goal is None else _decode_position_raw(goal) * DEG_PER_TICK
+        quantum = DEG_PER_TICK
+    q, wrapped = _unwrap(q, t, max_speed_deg_s, quantum)
+    if wrapped:  # a wrapped goal register cannot be put on the position's turn: segment from motion alone
+        g = None
+    return DecodedLog(t, q, i_a, g, dt)
