@@ -405,7 +405,9 @@ class RealTimeExecutor:
         event round.
 
         A second call continues the clock where the first one stopped (the wall time in between is not
-        counted); :meth:`reset_clock` starts again from 0.
+        counted); :meth:`reset_clock` starts again from 0. The steps: the real-time options and the signal
+        handlers applied, the clock started (:meth:`_start_clock`), the ticks and the events between them
+        (:meth:`_loop`, :meth:`_events_until`), then everything put back (:meth:`_end_run`).
         """
         try:
             duration = float(duration_s)
@@ -416,90 +418,116 @@ class RealTimeExecutor:
         self._stop = False
         self.stop_reason = None
         start = self.t if self._nominal or self._event_rounds else 0.0
-        end = start + duration
         undo = self._apply_rt()
         old_signals = self._install_signals()
+        self._start_clock(start)
+        wall0 = time.perf_counter()
+        self._sample_steal(start)
+        try:
+            self._loop(start + duration, start + self.steal_sample_s, until)
+        finally:
+            self._end_run(wall0, old_signals, undo)
+        return self.t
+
+    def _start_clock(self, start: float) -> None:
+        """Put the executor's time ``start`` at now on the three clocks (perf_counter, monotonic, epoch)."""
         self.t0_perf = time.perf_counter() - start
         self._t0_mono = time.monotonic() - start
         self.t0_epoch_s = time.time() - start  # t = 0 in seconds since 1970 (for timestamps others read)
-        wall0 = time.perf_counter()
-        self._sample_steal(start)
-        next_steal = start + self.steal_sample_s
+
+    def _loop(self, end: float, next_steal: float, until: Callable[[float, Diagram], bool] | None) -> None:
+        """Tick at each due instant before ``end``, then wait for events until ``end``; return on :meth:`stop`,
+        a signal or ``until``.
+
+        Per instant: sleep (in ``select``), then spin for the last ``spin_s``, handling inputs as they arrive
+        (:meth:`_wait`); then the tick: each due periodic system and each pending event-driven one steps, in
+        the diagram's order, and the tick's lateness, compute time and the instants passed over (an overrun,
+        never made up) are logged. A steal sample is taken in the slack after a tick once ``steal_sample_s``
+        has passed since the last one. The sleep, the spin and the tick stay in this one loop: as methods of
+        their own they measured later ticks (median lateness +0.4 to +0.8 us under SCHED_FIFO, 500 Hz,
+        ``benchmarks/bench_realtime.py``), a cost paid at every tick.
+        """
         d = self.diagram
         scheds = self._schedules
-        spin = self.spin_s
         perf = time.perf_counter
-        try:
+        spin = self.spin_s
+        while not self._stop:
+            nominal = min((s.next_sample / s.rate_hz for s in scheds.values()), default=math.inf)
+            if nominal >= end - 1e-12:  # no more instants in this run: wait for events until the end
+                self._events_until(end, until)
+                break
             while not self._stop:
-                nominal = min((s.next_sample / s.rate_hz for s in scheds.values()), default=math.inf)
-                if nominal >= end - 1e-12:  # no more instants in this run: wait for events until the end
-                    while not self._stop:
-                        left = end - self.now()
-                        if left <= 0:
-                            break
-                        if self._wait(min(left, self.max_wait_s)) and until is not None and until(self.t, d):
-                            self.stop("until")
-                    if self.stop_reason is None:
-                        self.stop_reason = "duration"
+                left = nominal - (perf() - self.t0_perf)
+                if left <= 0.0:
                     break
-                # sleep (in select), then spin for the last spin_s, handling inputs as they arrive
-                while not self._stop:
-                    left = nominal - (perf() - self.t0_perf)
-                    if left <= 0.0:
-                        break
-                    if (
-                        self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0)
-                        and until is not None
-                        and until(self.t, d)
-                    ):
-                        self.stop("until")
-                if self._stop:
-                    break
-                t = perf() - self.t0_perf
-                self.t = t
-                skipped = 0
-                for name in d.names:
-                    sched = scheds.get(name)
-                    if sched is not None:
-                        if sched.due(t):
-                            first = sched.next_sample
-                            d.step(name, t)
-                            sched.advance(t)
-                            last = (
-                                sched.next_sample
-                                if end == math.inf
-                                else min(sched.next_sample, math.ceil(end * sched.rate_hz - 1e-6))
-                            )
-                            skipped += max(0, last - first - 1)  # instants of this run passed over
-                    elif d.is_pending(name):
-                        d.step(name, t)
-                c = perf() - self.t0_perf - t
-                self._nominal.append(nominal)
-                self._late.append(t - nominal)
-                self._compute.append(c)
-                if skipped > 0:
-                    self._overruns += 1
-                    self._skipped += skipped
-                if until is not None and until(t, d):
+                if (
+                    self._wait(min(left - spin, self.max_wait_s) if left > spin else 0.0)
+                    and until is not None
+                    and until(self.t, d)
+                ):
                     self.stop("until")
-                    break
-                if t >= next_steal:
-                    nxt = min((s.next_sample / s.rate_hz for s in scheds.values()), default=math.inf)
-                    if nxt - (perf() - self.t0_perf) > 1e-3:  # in the slack only
-                        self._sample_steal(t)
-                        next_steal = t + self.steal_sample_s
-        finally:
-            self._sample_steal(self.now())
-            self._run_s += perf() - wall0
-            self.t0_perf = None
-            for sig, h in old_signals:
-                signal.signal(sig, h)
-            for u in reversed(undo):
-                try:
-                    u()
-                except OSError:
-                    pass
-        return self.t
+            if self._stop:
+                break
+            t = perf() - self.t0_perf
+            self.t = t
+            skipped = 0
+            for name in d.names:
+                sched = scheds.get(name)
+                if sched is not None:
+                    if sched.due(t):
+                        first = sched.next_sample
+                        d.step(name, t)
+                        sched.advance(t)
+                        last = (
+                            sched.next_sample
+                            if end == math.inf
+                            else min(sched.next_sample, math.ceil(end * sched.rate_hz - 1e-6))
+                        )
+                        skipped += max(0, last - first - 1)  # instants of this run passed over
+                elif d.is_pending(name):
+                    d.step(name, t)
+            c = perf() - self.t0_perf - t
+            self._nominal.append(nominal)
+            self._late.append(t - nominal)
+            self._compute.append(c)
+            if skipped > 0:
+                self._overruns += 1
+                self._skipped += skipped
+            if until is not None and until(t, d):
+                self.stop("until")
+                break
+            if t >= next_steal:
+                nxt = min((s.next_sample / s.rate_hz for s in scheds.values()), default=math.inf)
+                if nxt - (perf() - self.t0_perf) > 1e-3:  # in the slack only
+                    self._sample_steal(t)
+                    next_steal = t + self.steal_sample_s
+
+    def _events_until(self, end: float, until: Callable[[float, Diagram], bool] | None) -> None:
+        """After the run's last instant: handle arriving inputs until ``end`` (stop reason ``"duration"`` unless
+        the run was stopped otherwise)."""
+        d = self.diagram
+        while not self._stop:
+            left = end - self.now()
+            if left <= 0:
+                break
+            if self._wait(min(left, self.max_wait_s)) and until is not None and until(self.t, d):
+                self.stop("until")
+        if self.stop_reason is None:
+            self.stop_reason = "duration"
+
+    def _end_run(self, wall0: float, old_signals: list[tuple[int, object]], undo: list[Callable[[], None]]) -> None:
+        """The last steal sample, the run's wall time, the clock stopped; the signal handlers and the real-time
+        options put back (an option that cannot be undone is left as it is)."""
+        self._sample_steal(self.now())
+        self._run_s += time.perf_counter() - wall0
+        self.t0_perf = None
+        for sig, h in old_signals:
+            signal.signal(sig, h)
+        for u in reversed(undo):
+            try:
+                u()
+            except OSError:
+                pass
 
     # ------------------------------------------------------------------ statistics
     def stats(self) -> dict:
