@@ -60,11 +60,19 @@ def log_analysis_figure(data: dict, title: str | None = None):
     return fig
 
 
-def report(rows: list[dict], summary: dict) -> ReportContent:
-    """Table 1 beside ours, current traces (Fig. 5.1-5.9), error vs configuration (Fig. 5.10-5.12)."""
-    plt = pyplot()
+_SHEATH_COLORS = ("tab:green", "tab:purple", "tab:red")
+_METHOD_COLORS = (("baseline", "tab:blue"), ("improved", "tab:orange"))
+_NOTES = (
+    "Physics: capstan friction identified from the report's baseline currents (0.5/0.7/0.8 A), stiffness, backlash, "
+    "asymmetries and noise are documented assumptions (docs/homing.md). The report's sin(x) threshold is 1.5 A, "
+    "not 1.7 A (erratum).",
+    "The baseline's error comes from the threshold offset (I_th - I_b)/slope differing between the two directions "
+    "(direction-dependent friction and stiffness); the improved method fits the onset and compensates the lag.",
+)
 
-    tables, figures = [], []
+
+def _configuration_table(summary: dict) -> ReportTable:
+    """Yi Table 1 / Tables 2-10 (mean error and sigma per configuration) beside both methods' summaries."""
     trows = []
     for sh in SHEATHS:
         for ca in CONTACT_ANGLES_DEG:
@@ -83,24 +91,26 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                     fmt(im.get("std_error_deg"), 3),
                 ]
             )
-    tables.append(
-        ReportTable(
-            title="Home-position error per configuration: Yi Table 1 / Tables 2-10 beside ours (degrees)",
-            columns=[
-                "sheath",
-                "contact angle",
-                "report mean err",
-                "report sigma",
-                "baseline mean |err|",
-                "baseline sd",
-                "improved mean |err|",
-                "improved sd",
-            ],
-            rows=trows,
-            note="Report values are its own measurements (all its errors are positive, so mean = mean |err|). "
-            "Ours: simulated test bed, same trials for both methods; sd is the population SD of the signed error.",
-        )
+    return ReportTable(
+        title="Home-position error per configuration: Yi Table 1 / Tables 2-10 beside ours (degrees)",
+        columns=[
+            "sheath",
+            "contact angle",
+            "report mean err",
+            "report sigma",
+            "baseline mean |err|",
+            "baseline sd",
+            "improved mean |err|",
+            "improved sd",
+        ],
+        rows=trows,
+        note="Report values are its own measurements (all its errors are positive, so mean = mean |err|). "
+        "Ours: simulated test bed, same trials for both methods; sd is the population SD of the signed error.",
     )
+
+
+def _trial_table(rows: list[dict]) -> ReportTable:
+    """Each trial's theta_err beside Yi Table 1's trial of the same configuration and number."""
     trial_rows = []
     for r in sorted(rows, key=lambda r: (SHEATHS.index(r["sheath"]), r["contact_deg"], r["trial"])):
         k = _key(r["sheath"], float(r["contact_deg"]))
@@ -117,31 +127,34 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                 fmt(r.get("start_offset_deg"), 1),
             ]
         )
-    tables.append(
-        ReportTable(
-            title="Per-trial theta_err (Yi Table 1 beside ours, degrees)",
-            columns=["sheath", "contact angle", "trial", "report", "baseline", "improved", "start offset"],
-            rows=trial_rows,
-        )
-    )
-    tables.append(
-        ReportTable(
-            title="Overall",
-            columns=["method", "mean |err| (deg)", "sd (deg)", "failures", "max duration (s)"],
-            rows=[
-                [
-                    m,
-                    fmt(summary[m]["mean_abs_error_deg"], 3),
-                    fmt(summary[m]["std_error_deg"], 3),
-                    summary[m]["failures"],
-                    fmt(summary[m].get("max_duration_s"), 1),
-                ]
-                for m in METHOD_NAMES
-            ],
-        )
+    return ReportTable(
+        title="Per-trial theta_err (Yi Table 1 beside ours, degrees)",
+        columns=["sheath", "contact angle", "trial", "report", "baseline", "improved", "start offset"],
+        rows=trial_rows,
     )
 
-    # Fig. 5.1-5.9: current vs time with the detected contacts
+
+def _overall_table(summary: dict) -> ReportTable:
+    """Both methods over all configurations: mean |error|, SD, failures, the longest run."""
+    return ReportTable(
+        title="Overall",
+        columns=["method", "mean |err| (deg)", "sd (deg)", "failures", "max duration (s)"],
+        rows=[
+            [
+                m,
+                fmt(summary[m]["mean_abs_error_deg"], 3),
+                fmt(summary[m]["std_error_deg"], 3),
+                summary[m]["failures"],
+                fmt(summary[m].get("max_duration_s"), 1),
+            ]
+            for m in METHOD_NAMES
+        ],
+    )
+
+
+def _current_traces_figure(rows: list[dict]) -> ReportFigure:
+    """Fig. 5.1-5.9: motor current against time, trial 1 of each configuration, with the detected contacts."""
+    plt = pyplot()
     fig, axes = plt.subplots(3, 3, figsize=(13, 9), sharex=False)
     for a, sh in enumerate(SHEATHS):
         for b, ca in enumerate(CONTACT_ANGLES_DEG):
@@ -153,7 +166,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ]
             if tr:
                 traces = json.loads(tr[0]["trace_json"])
-                for m, color in (("baseline", "tab:blue"), ("improved", "tab:orange")):
+                for m, color in _METHOD_COLORS:
                     if m in traces:
                         d = traces[m]
                         ax.plot(d["t"], d["i"], color=color, lw=0.7, label=m)
@@ -165,36 +178,39 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    figures.append(
-        ReportFigure(
-            "current_traces",
-            "Motor current vs time, trial 1 of each configuration, with the detected contacts (cf. Yi Fig. 5.1-5.9).",
-            fig,
-        )
+    return ReportFigure(
+        "current_traces",
+        "Motor current vs time, trial 1 of each configuration, with the detected contacts (cf. Yi Fig. 5.1-5.9).",
+        fig,
     )
 
-    # Fig. 5.10-5.12: error vs configuration and contact angle
-    fig2, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+
+def _error_bars(ax, summary: dict) -> None:
+    """Fig. 5.10-5.11: mean |error| (bars, SD as error bars) per configuration, the report's beside ours."""
     labels = [f"{_SHEATH_LABEL[sh]}\n{ca:.1f}" for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
     x = np.arange(len(labels))
     keys = [_key(sh, ca) for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
     w = 0.27
-    ax1.bar(x - w, [PAPER["average_error_deg"][k] for k in keys], w, label="report", color="0.6")
-    for off, m, color in ((0.0, "baseline", "tab:blue"), (w, "improved", "tab:orange")):
+    ax.bar(x - w, [PAPER["average_error_deg"][k] for k in keys], w, label="report", color="0.6")
+    for off, (m, color) in zip((0.0, w), _METHOD_COLORS):
         vals = [summary[m]["per_configuration"].get(k, {}).get("mean_abs_error_deg") or 0.0 for k in keys]
         sds = [summary[m]["per_configuration"].get(k, {}).get("std_error_deg") or 0.0 for k in keys]
-        ax1.bar(x + off, vals, w, yerr=sds, label=m, color=color)
-    ax1.set_xticks(x, labels, fontsize=7)
-    ax1.set_ylabel("mean |error| (deg)")
-    ax1.set_title("Error per configuration (cf. Fig. 5.10, 5.11)")
-    ax1.legend()
+        ax.bar(x + off, vals, w, yerr=sds, label=m, color=color)
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_ylabel("mean |error| (deg)")
+    ax.set_title("Error per configuration (cf. Fig. 5.10, 5.11)")
+    ax.legend()
+
+
+def _error_vs_contact_angle(ax, summary: dict) -> None:
+    """Fig. 5.12: mean |error| against the contact angle per sheath, both methods and the report (log scale)."""
     for m, marker in (("baseline", "o"), ("improved", "s")):
-        for sh, color in zip(SHEATHS, ("tab:green", "tab:purple", "tab:red")):
+        for sh, color in zip(SHEATHS, _SHEATH_COLORS):
             vals = [
                 summary[m]["per_configuration"].get(_key(sh, ca), {}).get("mean_abs_error_deg")
                 for ca in CONTACT_ANGLES_DEG
             ]
-            ax2.plot(
+            ax.plot(
                 CONTACT_ANGLES_DEG,
                 [np.nan if v is None else v for v in vals],
                 marker=marker,
@@ -202,8 +218,8 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                 ls="-" if m == "baseline" else "--",
                 label=f"{m} {_SHEATH_LABEL[sh]}",
             )
-    for sh, color in zip(SHEATHS, ("tab:green", "tab:purple", "tab:red")):
-        ax2.plot(
+    for sh, color in zip(SHEATHS, _SHEATH_COLORS):
+        ax.plot(
             CONTACT_ANGLES_DEG,
             [PAPER["average_error_deg"][_key(sh, ca)] for ca in CONTACT_ANGLES_DEG],
             marker="x",
@@ -212,58 +228,71 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             alpha=0.6,
             label=f"report {_SHEATH_LABEL[sh]}",
         )
-    ax2.set_xlabel("contact angle (deg)")
-    ax2.set_ylabel("mean |error| (deg)")
-    ax2.set_yscale("log")
-    ax2.set_title("Error vs contact angle (cf. Fig. 5.12)")
-    ax2.legend(fontsize=7)
-    fig2.tight_layout()
-    figures.append(
-        ReportFigure(
-            "error_vs_configuration",
-            "Mean absolute home error by configuration and contact angle; "
-            "report beside our baseline and improved methods.",
-            fig2,
-        )
+    ax.set_xlabel("contact angle (deg)")
+    ax.set_ylabel("mean |error| (deg)")
+    ax.set_yscale("log")
+    ax.set_title("Error vs contact angle (cf. Fig. 5.12)")
+    ax.legend(fontsize=7)
+
+
+def _error_vs_configuration_figure(summary: dict) -> ReportFigure:
+    """Fig. 5.10-5.12 side by side: :func:`_error_bars` and :func:`_error_vs_contact_angle`."""
+    plt = pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    _error_bars(ax1, summary)
+    _error_vs_contact_angle(ax2, summary)
+    fig.tight_layout()
+    return ReportFigure(
+        "error_vs_configuration",
+        "Mean absolute home error by configuration and contact angle; report beside our baseline and improved methods.",
+        fig,
     )
-    # the log analyser (analyse_log) on one recorded improved-method log
+
+
+def _log_analysis_section(rows: list[dict]) -> tuple[ReportFigure | None, str | None]:
+    """The log analyser (``analyse_log``) on one recorded improved-method log: its figure and its note.
+
+    The log is the first usable one of a sin(x) sheath nearest 53.3 deg; ``(None, None)`` when no record
+    holds a usable log."""
     plotted = [r for r in rows if r.get("log_plot_json")]
     plotted.sort(key=lambda r: (r["sheath"] != "sine", abs(float(r["contact_deg"]) - 53.3)))
-    log_note = None
     for r in plotted:
         data = json.loads(r["log_plot_json"])
         if "error" in data:
             continue
         lbl = f"{_SHEATH_LABEL[r['sheath']]}, {float(r['contact_deg']):.1f} deg, trial 1"
-        fig3 = log_analysis_figure(
+        fig = log_analysis_figure(
             data,
             title=f"{lbl}: analyse_log home {data['home_deg']:.3f} +- "
             f"{data['home_uncertainty_deg']:.3f} deg; state machine "
             f"{data['replay_home_deg']:.3f} deg; true {data['true_home_deg']:.3f} deg",
         )
-        figures.append(
-            ReportFigure(
-                "log_analysis",
-                "The procedure-independent log analyser on the improved method's "
-                f"recorded log ({lbl}): current against position per sweep, the hinge fit (free-motion "
-                "line and rise), onsets, lag-corrected contacts and the home with its expanded "
-                "uncertainty.",
-                fig3,
-            )
+        figure = ReportFigure(
+            "log_analysis",
+            "The procedure-independent log analyser on the improved method's "
+            f"recorded log ({lbl}): current against position per sweep, the hinge fit (free-motion "
+            "line and rise), onsets, lag-corrected contacts and the home with its expanded "
+            "uncertainty.",
+            fig,
         )
-        log_note = (
+        note = (
             f"Log analyser on {lbl}: home {data['home_deg']:.3f} deg (expanded uncertainty "
             f"{data['home_uncertainty_deg']:.3f} deg, k = {data['coverage_factor']:g}), the state machine's "
             f"{data['replay_home_deg']:.3f} deg, true {data['true_home_deg']:.3f} deg."
         )
-        break
-    notes = [
-        "Physics: capstan friction identified from the report's baseline currents (0.5/0.7/0.8 A), stiffness, backlash, "
-        "asymmetries and noise are documented assumptions (docs/homing.md). The report's sin(x) threshold is 1.5 A, "
-        "not 1.7 A (erratum).",
-        "The baseline's error comes from the threshold offset (I_th - I_b)/slope differing between the two directions "
-        "(direction-dependent friction and stiffness); the improved method fits the onset and compensates the lag.",
-    ]
-    if log_note:
+        return figure, note
+    return None, None
+
+
+def report(rows: list[dict], summary: dict) -> ReportContent:
+    """Table 1 beside ours, current traces (Fig. 5.1-5.9), error vs configuration (Fig. 5.10-5.12).
+
+    Built from the stored records and the summary alone; the figures are closed by the runner once saved."""
+    tables = [_configuration_table(summary), _trial_table(rows), _overall_table(summary)]
+    figures = [_current_traces_figure(rows), _error_vs_configuration_figure(summary)]
+    log_figure, log_note = _log_analysis_section(rows)
+    notes = list(_NOTES)
+    if log_figure is not None:
+        figures.append(log_figure)
         notes.append(log_note)
     return ReportContent(tables=tables, figures=figures, notes=notes)
