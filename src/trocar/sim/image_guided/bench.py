@@ -290,8 +290,8 @@ def _parts(controller, rng, duration_s, cfg, scene, controller_kwargs) -> _Parts
         kw.update(controller_kwargs)
     scene_kw = dict(dropouts=scene.surface_dropouts, width=scene.camera_width, working_distance_m=scene.working_distance_m,
                     noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)  # fmt: skip
-    return _Parts(controller, cfg, scene, duration_s, geo, surf, em_rng, vis_rng, kin_rng, lead, kw,
-                  initial_wrist(cfg, geo), scene_kw)  # fmt: skip
+    p_w0 = initial_wrist(cfg, geo)
+    return _Parts(controller, cfg, scene, duration_s, geo, surf, em_rng, vis_rng, kin_rng, lead, kw, p_w0, scene_kw)
 
 
 def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
