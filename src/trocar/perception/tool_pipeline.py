@@ -85,17 +85,7 @@ def track_tool_sequence(
     """
     cam = seq.camera
     n = len(seq)
-    kf = ToolKalmanFilter(
-        seq.p_kin_m[0],
-        t0_s=float(seq.t_kin_s[0]),
-        sigma_p0_m=0.01,
-        sigma_v0_m_s=0.05,
-        sigma_b0_m=0.01,
-        q_acc=q_acc,
-        q_bias=q_bias,
-        r_kinematics=kinematics_noise_mm * 1e-3,
-        gate_probability=gate_probability,
-    )
+    kf = _filter_for(seq, gate_probability, q_acc, q_bias, kinematics_noise_mm)
     p_vis = np.full((n, 3), np.nan)
     p_kin = np.zeros((n, 3))
     p_fus = np.zeros((n, 3))
@@ -112,28 +102,8 @@ def track_tool_sequence(
             ik += 1
         kf.predict(t)
         jk = max(ik - 1, 0)
-        phi, elev, roll = seq.angles_kin_rad[jk]
-        axis = axis_from_angles(phi, elev)
         left, right = seq.frame(k)
-        if k == 0:  # the user's selection on the first frame
-            tl, al, trr, ar = seq.uv_left[0], seq.angle_left[0], seq.uv_right[0], seq.angle_right[0]
-        else:
-            p_pred = kf.p_m
-            tl, al = predicted_image_pose(cam, p_pred, axis, False)
-            trr, ar = predicted_image_pose(cam, p_pred, axis, True)
-        tl, trr = np.asarray(tl, dtype=np.float64), np.asarray(trr, dtype=np.float64)
-        if seq.colour:
-            if k == 0:
-                sl, sr = seq.tool_masks(0)
-                tracker.init(left, right, sl, sr, tl, al, trr, ar)
-            pred = ToolPrediction(tl, float(al), trr, float(ar))
-        else:
-            p_ref = seq.p_tip_m[0] if k == 0 else kf.p_m
-            sig_px = math.sqrt(float(np.max(np.diag(kf.position_covariance())))) * cam.f_px / p_ref[2]
-            S = 16 if k == 0 else int(np.clip(math.ceil(3 * sig_px) + 2, 4, 16))
-            fs = (foreshortening(p_ref, axis), foreshortening(p_ref, axis, True, cam.baseline_m))
-            pred = ToolPrediction(tl, float(al), trr, float(ar), float(p_ref[2]), float(elev), float(roll), search_px=S,
-                                  foreshortening_left=fs[0], foreshortening_right=fs[1])  # fmt: skip
+        pred = _window_prediction(seq, kf, k, seq.angles_kin_rad[jk], tracker, left, right)
         if block is None:  # the tracker as a block (one signature for both trackers), ready after the colour init
             block = ToolTrackerSystem(tracker)
         est = block.step(t, TrackerInputs(StereoPair(t, left, right), pred))
@@ -148,29 +118,89 @@ def track_tool_sequence(
         p_kin[k] = seq.p_kin_m[jk]
         p_fus[k] = kf.p_m
         if k in keep_frames:
-            frames[k] = (
-                left,
-                right,
-                dict(
-                    vision=est.tip_left_uv_px if est.ok else None,
-                    kin=project_left_right(cam, p_kin[k]),
-                    fused=project_left_right(cam, p_fus[k]),
-                    angle=est.angle_left_rad,
-                ),
-            )
-    uv = {}
-    for name, P in (("vision", p_vis), ("kinematics", p_kin), ("fused", p_fus)):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            uv[name] = np.stack(
-                [P[:, 0] * cam.f_px / P[:, 2] + cam.cx_px, P[:, 1] * cam.f_px / P[:, 2] + cam.cy_px], -1
-            )
+            frames[k] = (left, right, _frame_marks(cam, est, p_kin[k], p_fus[k]))
     return dict(
         p_vision=p_vis,
         p_kin=p_kin,
         p_fused=p_fus,
-        uv=uv,
+        uv=_left_pixels(cam, {"vision": p_vis, "kinematics": p_kin, "fused": p_fus}),
         vision_used=used,
         reason=reasons,
         offset_m=kf.b_m,
         frames=frames,
     )
+
+
+def _filter_for(seq, gate_probability, q_acc, q_bias, kinematics_noise_mm) -> ToolKalmanFilter:
+    """The fusion filter of :func:`track_tool_sequence`, started on the sequence's first kinematic report."""
+    return ToolKalmanFilter(
+        seq.p_kin_m[0],
+        t0_s=float(seq.t_kin_s[0]),
+        sigma_p0_m=0.01,
+        sigma_v0_m_s=0.05,
+        sigma_b0_m=0.01,
+        q_acc=q_acc,
+        q_bias=q_bias,
+        r_kinematics=kinematics_noise_mm * 1e-3,
+        gate_probability=gate_probability,
+    )
+
+
+def _window_prediction(seq, kf: ToolKalmanFilter, k: int, angles_rad, tracker, left, right) -> ToolPrediction:
+    """Where frame ``k``'s tracker window goes: the user's selection on frame 0, else the filter's
+    prediction projected with the kinematic axis angles ``(phi, elevation, roll)``; the colour tracker
+    is initialised on frame 0, the template tracker gets the depth, angles, search radius (3 sigma of
+    the predicted tip, 4-16 px) and foreshortening."""
+    cam = seq.camera
+    phi, elev, roll = angles_rad
+    axis = axis_from_angles(phi, elev)
+    if k == 0:  # the user's selection on the first frame
+        tl, al, trr, ar = seq.uv_left[0], seq.angle_left[0], seq.uv_right[0], seq.angle_right[0]
+    else:
+        p_pred = kf.p_m
+        tl, al = predicted_image_pose(cam, p_pred, axis, False)
+        trr, ar = predicted_image_pose(cam, p_pred, axis, True)
+    tl, trr = np.asarray(tl, dtype=np.float64), np.asarray(trr, dtype=np.float64)
+    if seq.colour:
+        if k == 0:
+            sl, sr = seq.tool_masks(0)
+            tracker.init(left, right, sl, sr, tl, al, trr, ar)
+        return ToolPrediction(tl, float(al), trr, float(ar))
+    p_ref = seq.p_tip_m[0] if k == 0 else kf.p_m
+    sig_px = math.sqrt(float(np.max(np.diag(kf.position_covariance())))) * cam.f_px / p_ref[2]
+    S = 16 if k == 0 else int(np.clip(math.ceil(3 * sig_px) + 2, 4, 16))
+    fs = (foreshortening(p_ref, axis), foreshortening(p_ref, axis, True, cam.baseline_m))
+    return ToolPrediction(
+        tl,
+        float(al),
+        trr,
+        float(ar),
+        float(p_ref[2]),
+        float(elev),
+        float(roll),
+        search_px=S,
+        foreshortening_left=fs[0],
+        foreshortening_right=fs[1],
+    )
+
+
+def _frame_marks(cam, est, p_kin_m, p_fused_m) -> dict:
+    """A kept frame's marks in the left image: the vision tip (``None`` if no match), the kinematic
+    and fused tips projected, the tracked axis angle."""
+    return dict(
+        vision=est.tip_left_uv_px if est.ok else None,
+        kin=project_left_right(cam, p_kin_m),
+        fused=project_left_right(cam, p_fused_m),
+        angle=est.angle_left_rad,
+    )
+
+
+def _left_pixels(cam, positions_m: dict) -> dict:
+    """Each source's (n, 3) tips (m, left camera frame; NaN rows stay NaN) projected into the left image, (n, 2) px."""
+    uv = {}
+    for name, P in positions_m.items():
+        with np.errstate(invalid="ignore", divide="ignore"):
+            uv[name] = np.stack(
+                [P[:, 0] * cam.f_px / P[:, 2] + cam.cx_px, P[:, 1] * cam.f_px / P[:, 2] + cam.cy_px], -1
+            )
+    return uv
