@@ -19,7 +19,7 @@ reference elastica the angle reading is more accurate (at 20 mm deflection, port
 0.0001 mm vs 0.046 mm in p_tip mode, 0.08 mm vs 0.36 mm in p_port mode; ``docs/flexion-model.md``).
 
 Hot path: :meth:`FlexibleShaft.fit` and :meth:`FlexibleShaft.jacobian` run once per servo tick; the
-arithmetic is in two numba kernels (``cache=True``) on scalars, with cheap checks in the wrappers.
+arithmetic is in two numba kernels on scalars (``_flexible_kernels``, ``cache=True``), with cheap checks in the wrappers.
 """
 
 from __future__ import annotations
@@ -28,12 +28,27 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-import numba
 import numpy as np
 
 from trocar._validation import check_in_range, check_positive, check_vector
 from trocar.errors import ValidationError
 from trocar.instruments._cantilever import PHI0_MAX_RAD, cantilever_table
+from trocar.instruments._flexible_kernels import (
+    _A,
+    _BETA,
+    _C,
+    _DELTA,
+    _F,
+    _OBS,
+    _STRAIGHT,
+    _TH0,
+    _THL,
+    _X,
+    _Y,
+    _shape_at_force,
+    fit_kernel,
+    jacobian_kernel,
+)
 
 __all__ = [
     "STAINLESS_STEEL_YOUNGS_MODULUS_PA",
@@ -59,11 +74,6 @@ LENGTH_CORRECTIONS = ("arclength", "cantilever", "none")
 """Large-deflection corrections of the wrist-to-tip distance (chord) accepted by FlexibleShaft."""
 
 _CORR_CODE = {"arclength": 0, "cantilever": 1, "none": 2}
-
-# Layout of the kernel output vector ``FlexState._raw``.
-_TIP, _PORT, _R = 0, 3, 6
-_A, _F, _C, _X, _Y, _TH0, _THL, _BETA, _STRAIGHT, _OBS, _DELTA, _PW = 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26
-_RAW_SIZE = 29
 
 
 def flexural_rigidity(youngs_modulus_pa: float, outer_diameter_m: float, inner_diameter_m: float = 0.0) -> float:
@@ -153,309 +163,6 @@ def port_from_end_slopes(slope_wrist: float, slope_tip: float, length: float, EI
             f"Expected the fitted port distance a in (0, {L:g}) m, got a = {a:.6g} m from slope_wrist={s0:.6g}, slope_tip={sL:.6g}"
         )
     return a, 2.0 * EI * (s0 - sL) / (a * (L - a))
-
-
-# --------------------------------------------------------------------------------------------- kernels
-
-
-@numba.njit(cache=True, fastmath=False)
-def _rho(alpha, rho, drho, h):
-    """Cubic Hermite lookup of the cantilever reach ratio and its derivative (see _cantilever.py)."""
-    u = alpha / h
-    i = int(u)
-    if i > rho.size - 2:
-        i = rho.size - 2
-    s = u - i
-    s2 = s * s
-    s3 = s2 * s
-    r = (
-        (2 * s3 - 3 * s2 + 1) * rho[i]
-        + (s3 - 2 * s2 + s) * h * drho[i]
-        + (-2 * s3 + 3 * s2) * rho[i + 1]
-        + (s3 - s2) * h * drho[i + 1]
-    )
-    dr = (
-        (6 * s2 - 6 * s) * rho[i]
-        + (3 * s2 - 4 * s + 1) * h * drho[i]
-        + (-6 * s2 + 6 * s) * rho[i + 1]
-        + (3 * s2 - 2 * s) * h * drho[i + 1]
-    ) / h
-    return r, dr
-
-
-@numba.njit(cache=True)
-def _shape_at_turning(a, delta, L, corr, rho, drho, h, amax):
-    """Port position (X, Y), chord c and dX/da, dY/da at fixed turning angle ``delta = theta0 - thetaL``.
-
-    Returns (X, Xa, Y, Ya, c, ok). Used by the fit (the measured tangents fix ``delta``).
-    ``Y = y_m(a) = 2 delta a b / (3 L)`` is eq. (25) with ``F_p = 2 EI delta / (a b)`` (eq. (8)).
-    """
-    b = L - a
-    Y = 2.0 * delta * a * b / (3.0 * L)
-    Ya = 2.0 * delta * (L - 2.0 * a) / (3.0 * L)
-    if corr == 0:
-        # second-order arclength: x(a) = a - 1/2 int_0^a y'^2, chord = L - 1/2 int_0^L y'^2 (closed form of eq. (6))
-        Qw = 4.0 * L * L - 8.0 * L * a + 4.8 * a * a
-        Qt = 4.0 * L * L - 8.0 * L * b + 4.8 * b * b
-        k = delta * delta / (18.0 * L * L)
-        X = a - k * a * Qw
-        Xa = 1.0 - k * (Qw + a * (-8.0 * L + 9.6 * a))
-        c = L - k * (a * Qw + b * Qt)
-        return X, Xa, Y, Ya, c, True
-    if corr == 1:
-        aw = delta * a / L
-        at = delta * b / L
-        if aw < 0.0 or at < 0.0 or aw > amax or at > amax:
-            return 0.0, 0.0, 0.0, 0.0, 0.0, False
-        rw, drw = _rho(aw, rho, drho, h)
-        rt, _ = _rho(at, rho, drho, h)
-        X = a * rw
-        return X, rw + a * drw * delta / L, Y, Ya, X + b * rt, True
-    return a, 1.0, Y, Ya, L, True
-
-
-@numba.njit(cache=True)
-def _shape_at_force(a, F, L, EI, corr, rho, drho, h, amax):
-    """Port position (X, Y), chord c and their a-derivatives at fixed port force ``F`` (eq. (25)).
-
-    Returns (X, Xa, Y, Ya, c, ca, ok). Used by the Jacobian and the forward map (``F_p`` held fixed).
-    """
-    b = L - a
-    Y = F * a * a * b * b / (3.0 * EI * L)
-    Ya = 2.0 * F * a * b * (b - a) / (3.0 * EI * L)
-    if corr == 0:
-        K = F * F / (72.0 * EI * EI * L * L)
-        Qw = 4.0 * L * L - 8.0 * L * a + 4.8 * a * a
-        Qt = 4.0 * L * L - 8.0 * L * b + 4.8 * b * b
-        Pw = a**3 * b * b * Qw
-        Pt = a * a * b**3 * Qt
-        dPw = 3.0 * a * a * b * b * Qw - 2.0 * a**3 * b * Qw + a**3 * b * b * (-8.0 * L + 9.6 * a)
-        dPt = 2.0 * a * b**3 * Qt - 3.0 * a * a * b * b * Qt + a * a * b**3 * (8.0 * L - 9.6 * b)
-        return a - K * Pw, 1.0 - K * dPw, Y, Ya, L - K * (Pw + Pt), -K * (dPw + dPt), True
-    if corr == 1:
-        Fa = abs(F)
-        aw = Fa * a * a * b / (2.0 * EI * L)
-        at = Fa * a * b * b / (2.0 * EI * L)
-        if aw > amax or at > amax:
-            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
-        rw, drw = _rho(aw, rho, drho, h)
-        rt, drt = _rho(at, rho, drho, h)
-        Xa = rw + a * drw * Fa * (2.0 * a * b - a * a) / (2.0 * EI * L)
-        ca = Xa - rt + b * drt * Fa * (b * b - 2.0 * a * b) / (2.0 * EI * L)
-        return a * rw, Xa, Y, Ya, a * rw + b * rt, ca, True
-    return a, 1.0, Y, Ya, L, 0.0, True
-
-
-@numba.njit(cache=True)
-def _perp(vx, vy, vz):
-    """A unit vector perpendicular to the unit vector (vx, vy, vz), deterministic."""
-    ax, ay, az = abs(vx), abs(vy), abs(vz)
-    if ax <= ay and ax <= az:
-        ex, ey, ez = 1.0, 0.0, 0.0
-    elif ay <= az:
-        ex, ey, ez = 0.0, 1.0, 0.0
-    else:
-        ex, ey, ez = 0.0, 0.0, 1.0
-    d = ex * vx + ey * vy + ez * vz
-    px, py, pz = ex - d * vx, ey - d * vy, ez - d * vz
-    n = math.sqrt(px * px + py * py + pz * pz)
-    return px / n, py / n, pz / n
-
-
-@numba.njit(cache=True)
-def _fit_kernel(mode, pw, tw, tt, pr, L, EI, corr, straight_tol, rho, drho, h, amax):
-    """Fit the flexion model; returns (status, raw). status 0 = ok, else an error code (FlexibleShaft._raise)."""
-    out = np.empty(_RAW_SIZE)
-    for i in range(3):
-        if not math.isfinite(pw[i]):
-            return 11, out
-        if not math.isfinite(tw[i]):
-            return 12, out
-        if not math.isfinite(tt[i]):
-            return 13, out
-        if not math.isfinite(pr[i]):
-            return 14, out
-    nw = math.sqrt(tw[0] * tw[0] + tw[1] * tw[1] + tw[2] * tw[2])
-    nt = math.sqrt(tt[0] * tt[0] + tt[1] * tt[1] + tt[2] * tt[2])
-    if abs(nw - 1.0) > 1e-6:
-        out[0] = nw
-        return 22, out
-    if abs(nt - 1.0) > 1e-6:
-        out[0] = nt
-        return 23, out
-    twx, twy, twz = tw[0] / nw, tw[1] / nw, tw[2] / nw
-    ttx, tty, ttz = tt[0] / nt, tt[1] / nt, tt[2] / nt
-    dx, dy, dz = pr[0] - pw[0], pr[1] - pw[1], pr[2] - pw[2]
-    D = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if D < 1e-9 * L:
-        out[0] = D
-        return 3, out
-    # reference direction u: the chord (p_tip mode) or the wrist-to-port line (p_port mode)
-    ux, uy, uz = dx / D, dy / D, dz / D
-    cw = twx * ux + twy * uy + twz * uz
-    ct = ttx * ux + tty * uy + ttz * uz
-    if cw <= 0.0:
-        out[0] = cw
-        return 7, out
-    if ct <= 0.0:
-        out[0] = ct
-        return 8, out
-    # bending direction: the in-plane components of the two tangents, perpendicular to u, differenced
-    qx = (twx - cw * ux) - (ttx - ct * ux)
-    qy = (twy - cw * uy) - (tty - ct * uy)
-    qz = (twz - cw * uz) - (ttz - ct * uz)
-    qu = qx * ux + qy * uy + qz * uz  # re-orthogonalise: q is a small difference, its rounding leaks along u
-    qx, qy, qz = qx - qu * ux, qy - qu * uy, qz - qu * uz
-    nq = math.sqrt(qx * qx + qy * qy + qz * qz)
-    if nq > 1e-300:
-        wx, wy, wz = qx / nq, qy / nq, qz / nq
-    else:
-        wx, wy, wz = _perp(ux, uy, uz)
-    T0 = math.atan2(twx * wx + twy * wy + twz * wz, cw)  # tangent angles from u, in the plane (u, w)
-    TL = math.atan2(ttx * wx + tty * wy + ttz * wz, ct)
-    delta = T0 - TL
-    if delta < -straight_tol:
-        # only possible when the tangents have large components out of any common plane with u
-        out[_DELTA] = delta
-        return 9, out
-    straight = delta <= straight_tol
-    observable = True
-    beta = 0.0
-    if straight:
-        F = 0.0
-        c = L
-        if mode == 0:
-            a = math.nan
-            X = math.nan
-            Y = math.nan
-            observable = False
-        else:
-            a = D
-            X = D
-            Y = 0.0
-            if not (0.0 < a < L):
-                out[_A] = a
-                return 4, out
-        th0 = T0
-        thL = TL
-    elif mode == 0:
-        th0 = T0
-        thL = TL
-        a = -L * (th0 + 2.0 * thL) / delta  # eq. (9)
-        if not (0.0 < a < L):
-            out[_A] = a
-            return 4, out
-        X, _, Y, _, c, ok = _shape_at_turning(a, delta, L, corr, rho, drho, h, amax)
-        if not ok:
-            out[_A] = a
-            out[_DELTA] = delta
-            return 5, out
-        F = 2.0 * EI * delta / (a * (L - a))  # eq. (8), corrected sign
-    else:
-        # p_port: the port distance fixes a. Newton on |(x_p(a), y_m(a))| = D at the measured turning
-        # angle delta (eq. (8), (24)-(25)), from a = D; then eq. (9) with delta gives the slopes from the
-        # chord, theta0 = delta (2 - a/L) / 3, thetaL = -delta (1 + a/L) / 3, and the chord direction.
-        a = D
-        if not (0.0 < a < L):
-            out[_A] = a
-            return 4, out
-        converged = False
-        for _ in range(40):
-            X, Xa, Y, Ya, c, ok = _shape_at_turning(a, delta, L, corr, rho, drho, h, amax)
-            if not ok:
-                out[_A] = a
-                out[_DELTA] = delta
-                return 5, out
-            Dm = math.sqrt(X * X + Y * Y)
-            step = (Dm - D) * Dm / (X * Xa + Y * Ya)
-            a_new = a - step
-            if not (0.0 < a_new < L):
-                out[_A] = a_new
-                return 4, out
-            a = a_new
-            if abs(step) <= 1e-14 * L:
-                converged = True
-                break
-        if not converged:
-            out[_A] = a
-            return 6, out
-        X, _, Y, _, c, ok = _shape_at_turning(a, delta, L, corr, rho, drho, h, amax)
-        if not ok:
-            out[_A] = a
-            out[_DELTA] = delta
-            return 5, out
-        th0 = delta * (2.0 - a / L) / 3.0
-        thL = th0 - delta
-        beta = th0 - T0  # angle of the wrist-to-port line u from the chord
-        F = 2.0 * EI * delta / (a * (L - a))
-    # model frame: v_x = chord, rotated from u by -beta in the (u, w) plane
-    cb, sb = math.cos(beta), math.sin(beta)
-    vxx, vxy, vxz = cb * ux - sb * wx, cb * uy - sb * wy, cb * uz - sb * wz
-    vyx, vyy, vyz = sb * ux + cb * wx, sb * uy + cb * wy, sb * uz + cb * wz
-    vzx = vxy * vyz - vxz * vyy
-    vzy = vxz * vyx - vxx * vyz
-    vzz = vxx * vyy - vxy * vyx
-    out[_TIP + 0] = pw[0] + c * vxx  # eq. (10) with eq. (19), gamma = 0 in this frame
-    out[_TIP + 1] = pw[1] + c * vxy
-    out[_TIP + 2] = pw[2] + c * vxz
-    out[_PORT + 0] = pw[0] + X * vxx + Y * vyx  # eq. (24)-(25)
-    out[_PORT + 1] = pw[1] + X * vxy + Y * vyy
-    out[_PORT + 2] = pw[2] + X * vxz + Y * vyz
-    out[_R + 0], out[_R + 1], out[_R + 2] = vxx, vyx, vzx
-    out[_R + 3], out[_R + 4], out[_R + 5] = vxy, vyy, vzy
-    out[_R + 6], out[_R + 7], out[_R + 8] = vxz, vyz, vzz
-    out[_A] = a
-    out[_F] = F
-    out[_C] = c
-    out[_X] = X
-    out[_Y] = Y
-    out[_TH0] = th0
-    out[_THL] = thL
-    out[_BETA] = beta
-    out[_STRAIGHT] = 1.0 if straight else 0.0
-    out[_OBS] = 1.0 if observable else 0.0
-    out[_DELTA] = delta
-    out[_PW + 0], out[_PW + 1], out[_PW + 2] = pw[0], pw[1], pw[2]
-    return 0, out
-
-
-@numba.njit(cache=True)
-def _jacobian_kernel(raw, L, EI, corr, rho, drho, h, amax):
-    """World-frame flexion Jacobian (eq. (26)) from a fitted state; returns (ok, J)."""
-    J = np.empty((3, 3))
-    a = raw[_A]
-    F = raw[_F]
-    X, Xa, Y, Ya, c, ca, ok = _shape_at_force(a, F, L, EI, corr, rho, drho, h, amax)
-    if not ok:
-        return False, J
-    D2 = X * X + Y * Y
-    D = math.sqrt(D2)
-    ux, uy = X / D, Y / D
-    gp = (X * Xa + Y * Ya) / D  # dD/da at fixed F_p
-    ba = (X * Ya - Y * Xa) / D2  # d/da atan2(Y, X)
-    # da/dw = -u / gp; dphi/dw = (Y, -X) / D^2 + ba u / gp; dc/dw = -ca u / gp  (w = wrist, model frame)
-    j00 = 1.0 - ca * ux / gp
-    j01 = -ca * uy / gp
-    j10 = c * (Y / D2 + ba * ux / gp)
-    j11 = 1.0 + c * (-X / D2 + ba * uy / gp)
-    j22 = -(L - a) / a  # eq. (26): lever ratio of the lengths on either side of the port
-    Jm = np.zeros((3, 3))
-    Jm[0, 0], Jm[0, 1], Jm[1, 0], Jm[1, 1], Jm[2, 2] = j00, j01, j10, j11, j22
-    # J = R Jm R^T with R = raw[6:15] (row-major)
-    for i in range(3):
-        for k in range(3):
-            s = 0.0
-            for m in range(3):
-                rim = raw[_R + 3 * i + m]
-                if rim == 0.0:
-                    continue
-                for n in range(3):
-                    s += rim * Jm[m, n] * raw[_R + 3 * k + n]
-            J[i, k] = s
-    return True, J
-
-
-# --------------------------------------------------------------------------------------------- public
 
 
 @dataclass(frozen=True)
@@ -622,7 +329,7 @@ class FlexibleShaft:
         tw = _vec3(wrist_direction, "wrist_direction")
         tt = _vec3(tip_direction, "tip_direction")
         pr = _vec3(ref, ref_name)
-        status, raw = _fit_kernel(
+        status, raw = fit_kernel(
             mode, pw, tw, tt, pr, self.length, self.EI, self._corr, self.straight_tolerance_rad,
             self._rho, self._drho, self._h, self._amax,
         )  # fmt: skip
@@ -736,7 +443,7 @@ class FlexibleShaft:
         """
         if type(state) is not FlexState or state._shaft_key != self._key or not state.port_observable:
             self._check_state(state)
-        ok, J = _jacobian_kernel(
+        ok, J = jacobian_kernel(
             state._raw, self.length, self.EI, self._corr, self._rho, self._drho, self._h, self._amax
         )
         if not ok:

@@ -250,9 +250,28 @@ def solve_elastica(
         raise ValidationError(f"Expected port_force_normal_to in ('chord', 'shaft'), got {port_force_normal_to!r}")
     shaft_normal = port_force_normal_to == "shaft"
     b = L - a
+    tau, Y, p0 = _linear_guess(L, EI, a, Fp, shaft_normal, int(n_nodes))
+    res = solve_bvp(
+        _rhs_factory(a, b, EI, P, Fp, shaft_normal),
+        _bc_factory(shaft_normal),
+        tau,
+        Y,
+        p=p0,
+        tol=tol,
+        bc_tol=tol * 1e-2,
+        max_nodes=200000,
+    )
+    if not res.success:
+        raise ElasticaError(f"solve_bvp did not converge for a={a:g} m, F_p={Fp:g} N, P={P:g} N: {res.message}")
+    return _solution(res, L, EI, a, Fp, P, shaft_normal)
 
-    # Initial guess: the linear pinned-pinned beam, eq. (5)-(6) of Beasley & Howe.
-    tau = np.linspace(0.0, 1.0, int(n_nodes))
+
+def _linear_guess(L: float, EI: float, a: float, Fp: float, shaft_normal: bool, n_nodes: int):
+    """The initial guess of the BVP: the linear pinned-pinned beam, eq. (5)-(6) of Beasley & Howe, on both
+    segments. Returns (tau, Y, p0): the mesh on ``[0, 1]``, the 8 states on it and the parameters
+    (the wrist reaction, and with ``shaft_normal`` the tangent angle at the port)."""
+    b = L - a
+    tau = np.linspace(0.0, 1.0, n_nodes)
     s1, s2 = a * tau, a + b * tau
     k = Fp / (6.0 * EI * L)
 
@@ -268,18 +287,13 @@ def solve_elastica(
     Y = np.vstack((s1, y1, np.arctan(yp1), m1, s2, y2, np.arctan(yp2), m2))
     Fw0 = Fp * b / L
     p0 = [Fw0, float(np.arctan(lin(np.array([a]))[1][0]))] if shaft_normal else [Fw0]
-    res = solve_bvp(
-        _rhs_factory(a, b, EI, P, Fp, shaft_normal),
-        _bc_factory(shaft_normal),
-        tau,
-        Y,
-        p=p0,
-        tol=tol,
-        bc_tol=tol * 1e-2,
-        max_nodes=200000,
-    )
-    if not res.success:
-        raise ElasticaError(f"solve_bvp did not converge for a={a:g} m, F_p={Fp:g} N, P={P:g} N: {res.message}")
+    return tau, Y, p0
+
+
+def _solution(res, L: float, EI: float, a: float, Fp: float, P: float, shaft_normal: bool) -> ElasticaSolution:
+    """The :class:`ElasticaSolution` of a converged ``solve_bvp`` result: the two segments joined at the
+    port, the three forces in equilibrium, the chord and the deflections."""
+    b = L - a
     Ym = res.y
     tau_m = res.x
     s = np.concatenate((a * tau_m, a + b * tau_m[1:]))
