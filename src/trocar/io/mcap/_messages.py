@@ -129,6 +129,22 @@ def port_transform(m, ns: int, port):
     )
 
 
+def _square(m, ns: int, entity_id: str, position, rot, side_m: float, color):
+    """A thin square (a 0.2 mm cube of side ``side_m``) in the world frame, one scene entity."""
+    return m.SceneEntity(
+        timestamp=timestamp(m, ns),
+        frame_id="world",
+        id=entity_id,
+        cubes=[
+            m.CubePrimitive(
+                pose=m.Pose(position=vector3(m, position), orientation=rot),
+                size=m.Vector3(x=side_m, y=side_m, z=0.0002),
+                color=color,
+            )
+        ],
+    )
+
+
 def wall_entities(m, ns: int, p_wall, n_wall, side_m: float, depth_m: float) -> list:
     """The virtual wall (a red square of side ``side_m`` through ``p_wall``, normal ``n_wall``) and the
     tissue surface ``depth_m`` beyond it along the normal (``/scene/wall``)."""
@@ -137,30 +153,8 @@ def wall_entities(m, ns: int, p_wall, n_wall, side_m: float, depth_m: float) -> 
     n = np.asarray(n_wall, dtype=float) / np.linalg.norm(n_wall)
     p_surf = np.asarray(p_wall, dtype=float) + depth_m * n
     return [
-        m.SceneEntity(
-            timestamp=timestamp(m, ns),
-            frame_id="world",
-            id="wall",
-            cubes=[
-                m.CubePrimitive(
-                    pose=m.Pose(position=vector3(m, p_wall), orientation=rot),
-                    size=m.Vector3(x=side_m, y=side_m, z=0.0002),
-                    color=m.Color(r=0.9, g=0.1, b=0.1, a=0.35),
-                )
-            ],
-        ),
-        m.SceneEntity(
-            timestamp=timestamp(m, ns),
-            frame_id="world",
-            id="surface",
-            cubes=[
-                m.CubePrimitive(
-                    pose=m.Pose(position=vector3(m, p_surf), orientation=rot),
-                    size=m.Vector3(x=side_m, y=side_m, z=0.0002),
-                    color=m.Color(r=0.95, g=0.75, b=0.6, a=0.25),
-                )
-            ],
-        ),
+        _square(m, ns, "wall", p_wall, rot, side_m, m.Color(r=0.9, g=0.1, b=0.1, a=0.35)),
+        _square(m, ns, "surface", p_surf, rot, side_m, m.Color(r=0.95, g=0.75, b=0.6, a=0.25)),
     ]
 
 
