@@ -35,6 +35,10 @@ raised the caller must switch torque off (the hardware runner does so in a ``fin
 :func:`analyse_log` (from ``_sweep_log``) finds the home in *any* recorded sweep log, whatever
 procedure recorded it (segmentation from the motion, hinge fit of the current against position
 with a confidence interval, lag correction where the data identify it).
+
+This module holds the state machine and :func:`replay`; the records and the configuration are defined in
+``_homing_records``, the contact-detection functions (:func:`moving_average`, :func:`threshold_current`,
+:func:`detect_threshold_contact`, :func:`fit_contact_onset`) in ``_homing_detect``; all are importable from here.
 """
 
 from __future__ import annotations
