@@ -49,6 +49,10 @@ wrist at 1 kHz, advanced on the wall clock to each tracker tick and to each ``se
 late tick does not slow the robot down and a command acts from when it arrived), and
 :class:`~trocar.sim.flexion.operator.SyntheticSubject` (the master; it sees the true tip, as the
 paper's subjects saw the rod on a monitor).
+
+The options and the bench's configuration are in :mod:`trocar.bench._bench_sim_config`, the bench's own
+blocks (the wall-clock wrist, the endoscope) and records in :mod:`trocar.bench._bench_sim_blocks`; this
+module is the process (:class:`BenchSim`: the diagram, the wire) and re-exports both.
 """
 
 from __future__ import annotations
@@ -61,11 +65,27 @@ from typing import Any
 
 import numpy as np
 
+from trocar.bench._bench_sim_blocks import MAX_PLANT_SUBSTEPS as MAX_PLANT_SUBSTEPS  # re-exported ("X as X")
+from trocar.bench._bench_sim_blocks import (
+    ClockTick,
+    EndoscopeSystem,
+    ServoSample,
+    StereoFrameSample,
+    WristPlantSystem,
+    WristState,
+    motion_period_s,
+)
+from trocar.bench._bench_sim_blocks import WristIn as WristIn
+from trocar.bench._bench_sim_config import DROP_STYLES as DROP_STYLES
+from trocar.bench._bench_sim_config import (
+    SENSOR_MODELS,
+    SURFACES,
+    BenchSimOptions,
+    bench_sim_config,
+    parse_window,
+)
 from trocar.bench._devices import DEVICES
-from trocar.errors import ValidationError
-from trocar.geometry import check_choice, check_positive
 from trocar.instruments import RigidShaft
-from trocar.sim._wrist import WristInputs, WristPDPlant
 from trocar.sim.flexion.bench import (
     BenchConfig,
     BenchGeometry,
@@ -81,7 +101,6 @@ from trocar.sim.flexion.operator import (
     SyntheticSubject,
     sample_traits,
 )
-from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD
 from trocar.system import (
     DiagramBuilder,
     ExternalSource,
@@ -111,36 +130,6 @@ __all__ = [
     "pose_from_direction",
 ]
 
-SURFACES = ("static", "breathing")
-SENSOR_MODELS = ("ideal", "realistic")
-DROP_STYLES = ("status", "silent")
-MAX_PLANT_SUBSTEPS = 200  # a stall longer than 0.2 s is not caught up (counted)
-
-
-def bench_sim_config(sensor_model: str = "realistic") -> BenchConfig:
-    """The bench of ``trocar bench-sim``: the flexion study's geometry (horizontal rod: the paper's distances
-    fit it exactly) with the realistic sensor model (``REALISTIC_MINIBIRD``; ``p_w`` from the robot, as the
-    study does for that model) or the paper's noise only (``"ideal"``)."""
-    check_choice(sensor_model, "sensor_model", SENSOR_MODELS)
-    realistic = sensor_model == "realistic"
-    return BenchConfig(
-        rod_inclination_deg=0.0,
-        sensor_errors=REALISTIC_MINIBIRD if realistic else None,
-        sensor_error_seed=0,
-        wrist_position_source="robot" if realistic else "em",
-    )
-
-
-def parse_window(text: str, what: str) -> tuple[float, float]:
-    """``"START:END"`` (s, 0 <= START < END) -> ``(start, end)``."""
-    try:
-        a, b = (float(x) for x in str(text).split(":"))
-    except ValueError:
-        raise ValidationError(f"Expected {what} as START:END in seconds, got {text!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a < b):
-        raise ValidationError(f"Expected {what} as START:END with 0 <= START < END, got {text!r}")
-    return a, b
-
 
 def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
     """A 4x4 pose (mm) at ``p_mm`` whose z axis is ``direction`` (identity rotation without one).
@@ -167,258 +156,13 @@ def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
     return T
 
 
-@dataclass(frozen=True)
-class BenchSimOptions:
-    """What ``trocar bench-sim`` runs (times in s on the bench's clock, from its start)."""
-
-    surface: str = "static"
-    seed: int = 0
-    subject: int = 0
-    population_seed: int = 0
-    sensor_model: str = "realistic"
-    drop_tip: tuple = ()  # ((start, end), ...): TipToTracker dropouts
-    drop_wrist: tuple = ()  # WristToTracker (measured_cp) dropouts
-    drop_style: str = "status"  # "status": sent with TransformStatus MISSING (PLUS); "silent": not sent
-    workspace_m: float = 0.10  # a servo_cp farther than this from the nominal wrist is refused (A: the bench's reach)
-    master: bool = True
-
-    def __post_init__(self):
-        check_choice(self.surface, "surface", SURFACES)
-        check_choice(self.sensor_model, "sensor_model", SENSOR_MODELS)
-        check_choice(self.drop_style, "drop_style", DROP_STYLES)
-        check_positive(self.workspace_m, "workspace_m")
-        for name in ("seed", "subject", "population_seed"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 0:
-                raise ValidationError(f"Expected {name} an integer >= 0, got {v!r}")
-        for name in ("drop_tip", "drop_wrist"):
-            for w in getattr(self, name):
-                if len(w) != 2 or not (0.0 <= w[0] < w[1]):
-                    raise ValidationError(f"Expected {name} windows (start, end) with 0 <= start < end, got {w!r}")
-
-
-# ---------------------------------------------------------------------- records
-
-
-@dataclass(frozen=True)
-class ServoSample(Record):
-    """A ``servo_cp`` received (m, world; ``t_sample_s`` its receive time on the bench's clock)."""
-
-    p_wrist_setpoint_world: np.ndarray
-    t_sample_s: float
-
-
-@dataclass(frozen=True)
-class WristState(Record):
-    """The robot's wrist (m, m/s, world): what its encoders read."""
-
-    p_wrist_world: np.ndarray
-    v_wrist_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class WristIn(Record):
-    p_wrist_setpoint_world: np.ndarray
-    t_tick_s: float = -math.inf  # the tracker clock (its only role: trigger a step at each tick)
-
-
-@dataclass(frozen=True)
-class ClockTick(Record):
-    t_tick_s: float
+# ---------------------------------------------------------------------- sinks
 
 
 @dataclass(frozen=True)
 class PublishIn(Record):
     sample: RodSensorOutputs
     master: OperatorOutputs
-
-
-# ---------------------------------------------------------------------- systems
-
-
-class WristPlantSystem(LeafSystem):
-    """The robot's PD wrist (:class:`~trocar.sim.WristPDPlant`, 1 kHz steps) advanced on the wall clock.
-
-    Event-driven: stepped at each tracker tick (before the rod reads it) and on each ``servo_cp``
-    arrival. A step at ``t`` first advances the plant to ``t`` under the setpoint in effect (the
-    plant has then made ``floor(t rate) + 1`` steps of ``1 / rate``), then adopts the input's
-    setpoint: a zero-order hold of each command from its arrival, whatever the executor's lateness.
-    At most ``MAX_PLANT_SUBSTEPS`` steps are made per call; the rest of a longer stall is dropped and
-    counted in :attr:`dropped_substeps`.
-    """
-
-    Inputs = WristIn
-    Outputs = WristState
-    rate_hz = None
-
-    def __init__(self, p_wrist_initial_world, cfg: BenchConfig):
-        self.p0 = np.array(p_wrist_initial_world, dtype=float)
-        self.cfg = cfg
-        self.servo_rate_hz = float(cfg.servo_rate_hz)
-        self.reset()
-
-    def _plant(self) -> WristPDPlant:
-        c = self.cfg
-        return WristPDPlant(
-            self.p0,
-            natural_frequency_hz=c.wrist_natural_frequency_hz,
-            damping_ratio=c.wrist_damping_ratio,
-            max_speed_m_s=c.wrist_max_speed_m_s,
-            rate_hz=c.servo_rate_hz,
-        )
-
-    def initial_output(self) -> WristState:
-        return WristState(self.p0.copy(), np.zeros(3))
-
-    def reset(self) -> None:
-        self.plant = self._plant()
-        self.steps_done = 0
-        self.dropped_substeps = 0
-        self.setpoint = WristInputs(self.p0.copy())
-        self.last = self.initial_output()
-
-    def step(self, t: float, inputs: WristIn) -> WristState:
-        target = math.floor(t * self.servo_rate_hz + 1e-6) + 1
-        n = target - self.steps_done
-        if n > MAX_PLANT_SUBSTEPS:
-            self.dropped_substeps += n - MAX_PLANT_SUBSTEPS
-            n = MAX_PLANT_SUBSTEPS
-        self.steps_done = max(self.steps_done, target)
-        out = None
-        for _ in range(max(0, n)):
-            out = self.plant.step(t, self.setpoint)
-        if out is not None:
-            self.last = WristState(np.array(out.p_wrist_world, dtype=float), np.array(out.v_wrist_world, dtype=float))
-        self.setpoint = WristInputs(np.array(inputs.p_wrist_setpoint_world, dtype=float))
-        return self.last
-
-
-@dataclass(frozen=True)
-class StereoFrameSample(Record):
-    """One rendered endoscope pair (uint8 grey, rows x columns) and its capture time (s)."""
-
-    left_image: np.ndarray
-    right_image: np.ndarray
-    t_capture_s: float
-    frame: int
-
-
-def motion_period_s(surface, limit_s: float = 60.0) -> float:
-    """The period (s) of the breathing model's motion: the least common multiple of the respiration and the
-    heartbeat periods (0.8 s and 0.5 s: 4 s), found on a 1 ms grid up to ``limit_s``."""
-    periods = [60.0 / surface.respiration_bpm, 60.0 / surface.heart_bpm]
-    k = 1
-    while k * periods[0] <= limit_s + 1e-9:
-        T = k * periods[0]
-        if abs(T / periods[1] - round(T / periods[1])) < 1e-6:
-            return T
-        k += 1
-    raise ValidationError(
-        f"Expected the breathing model's respiration and heart periods {periods} to repeat within {limit_s:g} s"
-    )
-
-
-class EndoscopeSystem(LeafSystem):
-    """The endoscope's stereo pair over the breathing surface at ``rate_hz`` (30 Hz).
-
-    The surface's motion does not depend on the robot (the rod is not rendered into these frames, as in the
-    image-guided bench: :mod:`trocar.sim.image_guided.scene`), and it repeats with the model's period (4 s),
-    so the noise-free pairs of one period are rendered once, when the bench is built (a 160 x 120 pair takes
-    about 7 ms, longer than a tracker period); each step then adds fresh camera noise (``noise_sigma`` grey
-    levels, from ``rng``) and quantises to uint8, about 1 ms.
-
-    Camera (as the image-guided bench, ``docs/image-guided.md``): ``default_stereo_camera(160, 120)``
-    (f = 200 px, B = 12 mm) 100 mm in front of the surface centre, looking along its inward normal.
-    """
-
-    Outputs = StereoFrameSample
-
-    def __init__(
-        self,
-        surface,
-        rng: np.random.Generator,
-        *,
-        rate_hz: float = 30.0,
-        width: int = 160,
-        working_distance_m: float = 0.10,
-        noise_sigma: float = 2.0,
-    ):
-        from trocar.sim.image_guided.scene import BreathingSiliconeScene, CameraPose
-        from trocar.sim.render.stereo_scenes import default_stereo_camera, random_texture
-
-        self.rate_hz = check_positive(rate_hz, "rate_hz")
-        self.noise_sigma = check_positive(noise_sigma, "noise_sigma", allow_zero=True)
-        self.camera = default_stereo_camera(width, int(round(width * 3 / 4)))
-        self.working_distance_m = float(working_distance_m)
-        self.pose = CameraPose.facing(surface, self.working_distance_m)
-        cam = self.camera
-        texel = self.working_distance_m / cam.f_px / 1.3  # the image-guided bench's texture scale
-        span = 2.6 * self.working_distance_m * max(cam.width, cam.height) / cam.f_px
-        tex_rng, self.rng = rng.spawn(2)
-        scene = BreathingSiliconeScene(
-            cam, random_texture(tex_rng, (int(span / texel) + 16,) * 2), texel, surface, self.working_distance_m
-        )
-        period = motion_period_s(surface) if surface.moving else 1.0 / self.rate_hz
-        n = int(round(period * self.rate_hz))
-        if abs(n - period * self.rate_hz) > 1e-6:
-            raise ValidationError(
-                f"Expected the motion period {period:g} s to hold a whole number of frames at {self.rate_hz:g} Hz"
-            )
-        base = [scene.render(k / self.rate_hz) for k in range(n)]
-        self.left = np.stack([f.left for f in base]).astype(np.float32)
-        self.right = np.stack([f.right for f in base]).astype(np.float32)
-        self._rng_state = self.rng.bit_generator.state
-        self.k = 0
-
-    def calibration(self) -> dict[str, Any]:
-        """The pair's calibration and pose (mm, tracker = world frame), sent to every client at connect."""
-        c = self.camera
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
-        return {
-            "f_px": c.f_px,
-            "cx_px": c.cx_px,
-            "cy_px": c.cy_px,
-            "cx_right_px": c.cx_right_px,
-            "baseline_mm": 1e3 * c.baseline_m,
-            "width": c.width,
-            "height": c.height,
-            "working_distance_mm": 1e3 * self.working_distance_m,
-            "T_tracker_left_camera_mm": T.round(9).tolist(),
-            "rate_hz": self.rate_hz,
-            "rectified": True,
-            "convention": "right camera at +baseline along the left camera's x; disparity = right column - left column",
-        }
-
-    def image_to_tracker_mm(self) -> np.ndarray:
-        """IMAGE ``ijk_to_world`` (mm): pixel (i, j) on the plane at the working distance in front of the left camera."""
-        c, Z = self.camera, 1e3 * self.working_distance_m
-        s = Z / c.f_px
-        K = np.array(
-            [[s, 0.0, 0.0, -c.cx_px * s], [0.0, s, 0.0, -c.cy_px * s], [0.0, 0.0, 1.0, Z], [0.0, 0.0, 0.0, 1.0]]
-        )
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = self.pose.R_world_cam, 1e3 * self.pose.center_world
-        return T @ K
-
-    def initial_output(self) -> StereoFrameSample:
-        z = np.zeros((self.camera.height, self.camera.width), dtype=np.uint8)
-        return StereoFrameSample(z, z, -math.inf, -1)
-
-    def reset(self) -> None:
-        self.rng.bit_generator.state = self._rng_state
-        self.k = 0
-
-    def step(self, t: float, inputs) -> StereoFrameSample:
-        k = int(math.floor(t * self.rate_hz + 1e-6))  # the frame of this instant (a skipped instant is a dropped frame)
-        i = k % len(self.left)
-        left, right = self.left[i], self.right[i]
-        if self.noise_sigma > 0:
-            left = left + self.rng.normal(0.0, self.noise_sigma, left.shape).astype(np.float32)
-            right = right + self.rng.normal(0.0, self.noise_sigma, right.shape).astype(np.float32)
-        q = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)
-        self.k += 1
-        return StereoFrameSample(q(left), q(right), k / self.rate_hz, k)
 
 
 class _Publisher(LeafSystem):
