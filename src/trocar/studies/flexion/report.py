@@ -33,12 +33,62 @@ def _fmt(mean, sd=None, digits=1):
     return f"{mean:.{digits}f}" + (f" +- {sd:.{digits}f}" if sd is not None else "")
 
 
+#: One colour per controller, the same in every figure of the flexion studies.
+CONTROLLER_COLORS = {
+    "straight_calculate": "tab:red",
+    "straight_track": "tab:orange",
+    "flex_calculate": "tab:blue",
+    "flex_track": "tab:green",
+}
+
+
+#: Fig. 12 and 13: (measure, figure name, caption).
+_PER_SUBJECT_FIGURES = (
+    ("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."),
+    (
+        "max_depth_mm",
+        "fig13_depth_per_subject",
+        "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).",
+    ),
+)
+
+
 def report(rows: list[dict], summary: dict) -> ReportContent:
     """Tables beside the paper, Fig. 8/9/10/12/13 analogues, and notes on where we disagree."""
     plt = pyplot()
 
     content = ReportContent()
     ctrls = [c for c in CONTROLLERS if c in summary]
+    content.tables.append(_incursions_table(summary, ctrls))
+    content.tables.append(_reduction_table(summary))
+    unavailable = summary.get("anova_unavailable")
+    if unavailable:
+        content.notes.append(f"The repeated-measures ANOVA was not computed: {unavailable}.")
+    content.tables.append(_anova_table(summary))
+    if all("max_depth_tracked_mm_mean" in summary[c] for c in ctrls):
+        content.tables.append(_tracked_table(summary, ctrls))
+    content.tables.append(_fallbacks_table(summary, ctrls))
+
+    by = _by(rows)
+    content.figures.append(_fig9_depth_histogram(plt, rows, ctrls))
+    content.figures.append(_fig10_max_depth(plt, rows, ctrls))
+    # Fig. 12-13: per subject, ordered by Straight-Calculate max depth
+    subs = sorted(by, key=lambda s: by[s]["straight_calculate"]["max_depth_mm"]) if by else []
+    for key, name, caption in _PER_SUBJECT_FIGURES:
+        content.figures.append(_per_subject_figure(plt, by, subs, ctrls, key, name, caption))
+    fig8 = _fig8_trajectories(plt, by, subs, ctrls)
+    if fig8 is not None:
+        content.figures.append(fig8)
+
+    content.notes.extend(_notes(rows, summary))
+    return content
+
+
+# ------------------------------------------------------------------------------------------------ tables
+
+
+def _incursions_table(summary: dict, ctrls: list[str]) -> ReportTable:
+    """The paper's Section III table: time in region, max depth and the two damaged areas, ours beside theirs."""
     main_rows = []
     for c in ctrls:
         s = summary[c]
@@ -49,24 +99,26 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             _fmt(s["area_trapezoid_mm2"], s.get("area_trapezoid_mm2_sd"), 0), PAPER["area_trapezoid_mm2"][c],
             _fmt(s["area_projection_mm2"], s.get("area_projection_mm2_sd"), 0), PAPER["area_projection_mm2"][c],
         ])  # fmt: skip
-    content.tables.append(
-        ReportTable(
-            "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
-            [
-                "controller",
-                "time in region % (ours)",
-                "(paper)",
-                "max depth mm (ours)",
-                "(paper)",
-                "area trapezoid mm^2 (ours)",
-                "(paper)",
-                "area projections mm^2 (ours)",
-                "(paper)",
-            ],
-            main_rows,
-            note="Ours: simulated bench and synthetic subjects, true tip at 144 Hz. Paper: Section III.",
-        )
+    return ReportTable(
+        "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
+        [
+            "controller",
+            "time in region % (ours)",
+            "(paper)",
+            "max depth mm (ours)",
+            "(paper)",
+            "area trapezoid mm^2 (ours)",
+            "(paper)",
+            "area projections mm^2 (ours)",
+            "(paper)",
+        ],
+        main_rows,
+        note="Ours: simulated bench and synthetic subjects, true tip at 144 Hz. Paper: Section III.",
     )
+
+
+def _reduction_table(summary: dict) -> ReportTable:
+    """Reductions of max depth and damaged outline against Straight-Calculate, ours beside the paper's."""
     red_rows = []
     for c in ("flex_calculate", "straight_track", "flex_track"):
         if c in summary:
@@ -81,71 +133,74 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
                     PAPER["reduction_damaged_outline_pct"][c],
                 ]
             )
-    content.tables.append(
-        ReportTable(
-            "Reduction vs Straight-Calculate",
-            ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"],
-            red_rows,
-        )
+    return ReportTable(
+        "Reduction vs Straight-Calculate",
+        ["controller", "max depth % (ours)", "(paper)", "damaged outline % (ours)", "(paper)"],
+        red_rows,
     )
+
+
+def _anova_table(summary: dict) -> ReportTable:
+    """The repeated-measures ANOVA's p per measure and the subjects in the paper's order."""
     ap = summary.get("anova_p", {})
     unavailable = summary.get("anova_unavailable")
-    if unavailable:
-        content.notes.append(f"The repeated-measures ANOVA was not computed: {unavailable}.")
-    content.tables.append(
-        ReportTable(
-            "Repeated-measures ANOVA (controller within subjects) and ordering",
-            ["measure", "p (ours)", "paper"],
+    return ReportTable(
+        "Repeated-measures ANOVA (controller within subjects) and ordering",
+        ["measure", "p (ours)", "paper"],
+        [
             [
-                [
-                    k,
-                    ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}",
-                    PAPER["anova_p"],
-                ]
-                for k, v in ap.items()
+                k,
+                ("not computed (statsmodels missing)" if unavailable else "n/a") if v is None else f"{v:.3g}",
+                PAPER["anova_p"],
             ]
-            + [
-                [
-                    "subjects with order FT < ST < FC < SC in max depth",
-                    f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}",
-                    PAPER["ordering_consistent_subjects"],
-                ],
-                [
-                    "... in time in region",
-                    f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}",
-                    PAPER["ordering_consistent_subjects"],
-                ],
+            for k, v in ap.items()
+        ]
+        + [
+            [
+                "subjects with order FT < ST < FC < SC in max depth",
+                f"{summary.get('ordering_consistent_subjects')} of {summary.get('subjects_complete')}",
+                PAPER["ordering_consistent_subjects"],
             ],
-        )  # fmt: skip
-    )
-    if all("max_depth_tracked_mm_mean" in summary[c] for c in ctrls):
-        content.tables.append(
-            ReportTable(
-                "The paper's metric: incursions as the tip tracker recorded them (registered frame) vs the true tip",
-                [
-                    "controller",
-                    "max depth mm, tracked (ours)",
-                    "max depth mm, true (ours)",
-                    "(paper, tracked)",
-                    "time %, tracked (ours)",
-                    "time %, true (ours)",
-                    "(paper, tracked)",
-                ],
-                [
-                    [
-                        LABELS[c],
-                        _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2),
-                        _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2),
-                        PAPER["max_depth_mm"][c],
-                        _fmt(summary[c]["time_in_region_tracked_pct"], None, 0),
-                        _fmt(summary[c]["time_in_region_pct"], None, 0),
-                        PAPER["time_in_region_pct"][c],
-                    ]
-                    for c in ctrls
-                ],
-                note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
-            )  # fmt: skip
-        )
+            [
+                "... in time in region",
+                f"{summary.get('ordering_consistent_subjects_time')} of {summary.get('subjects_complete')}",
+                PAPER["ordering_consistent_subjects"],
+            ],
+        ],
+    )  # fmt: skip
+
+
+def _tracked_table(summary: dict, ctrls: list[str]) -> ReportTable:
+    """The paper's own metric (the tracked tip, registered frame) beside the true tip's."""
+    return ReportTable(
+        "The paper's metric: incursions as the tip tracker recorded them (registered frame) vs the true tip",
+        [
+            "controller",
+            "max depth mm, tracked (ours)",
+            "max depth mm, true (ours)",
+            "(paper, tracked)",
+            "time %, tracked (ours)",
+            "time %, true (ours)",
+            "(paper, tracked)",
+        ],
+        [
+            [
+                LABELS[c],
+                _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2),
+                _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2),
+                PAPER["max_depth_mm"][c],
+                _fmt(summary[c]["time_in_region_tracked_pct"], None, 0),
+                _fmt(summary[c]["time_in_region_pct"], None, 0),
+                PAPER["time_in_region_pct"][c],
+            ]
+            for c in ctrls
+        ],
+        note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
+    )  # fmt: skip
+
+
+def _fallbacks_table(summary: dict, ctrls: list[str]) -> ReportTable:
+    """Fallbacks, holds and safety faults per controller, summed over subjects."""
     fb_rows = [
         [
             LABELS[c],
@@ -156,94 +211,110 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         ]
         for c in ctrls
     ]
-    content.tables.append(
-        ReportTable(
-            "Fallbacks and safety events (updates, summed over subjects)",
-            ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"],
-            fb_rows,
-        )
+    return ReportTable(
+        "Fallbacks and safety events (updates, summed over subjects)",
+        ["controller", "tip invalid -> Straight-Calculate", "fit failed -> Straight", "holds", "safety faults"],
+        fb_rows,
     )
 
-    by = _by(rows)
-    colors = {
-        "straight_calculate": "tab:red",
-        "straight_track": "tab:orange",
-        "flex_calculate": "tab:blue",
-        "flex_track": "tab:green",
-    }
-    # Fig. 9: histogram of time at depth
+
+# ------------------------------------------------------------------------------------------------ figures
+
+
+def _fig9_depth_histogram(plt, rows: list[dict], ctrls: list[str]) -> ReportFigure:
+    """Fig. 9: the mean time per trial at each incursion depth, one bar series per controller."""
     fig, ax = plt.subplots(figsize=(7, 4))
     edges = np.arange(HIST_BINS) * HIST_BIN_MM
     width = HIST_BIN_MM / (len(ctrls) + 1)
     for i, c in enumerate(ctrls):
         rs = [r for r in rows if r["controller"] == c]
         h = np.mean([[r[f"hist_{k:02d}_s"] for k in range(HIST_BINS)] for r in rs], axis=0)
-        ax.bar(edges + i * width, h, width=width, label=LABELS[c], color=colors[c])
+        ax.bar(edges + i * width, h, width=width, label=LABELS[c], color=CONTROLLER_COLORS[c])
     ax.set_xlabel("incursion depth beyond the wall (mm)")
     ax.set_ylabel("mean time per trial (s)")
     ax.legend()
-    content.figures.append(
-        ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig)
-    )
-    # Fig. 10: max depth bars
+    return ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig)
+
+
+def _fig10_max_depth(plt, rows: list[dict], ctrls: list[str]) -> ReportFigure:
+    """Fig. 10: max depth per controller, the mean with one standard error and the subjects' min/max."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, c in enumerate(ctrls):
         md = np.array([r["max_depth_mm"] for r in rows if r["controller"] == c])
         se = md.std(ddof=1) / math.sqrt(len(md)) if len(md) > 1 else 0.0
-        ax.bar(i, md.mean(), yerr=se, color=colors[c], capsize=4)
+        ax.bar(i, md.mean(), yerr=se, color=CONTROLLER_COLORS[c], capsize=4)
         ax.plot([i, i], [md.min(), md.max()], "ko", mfc="none")
     ax.set_xticks(range(len(ctrls)), [LABELS[c] for c in ctrls], rotation=15)
     ax.set_ylabel("max incursion depth (mm)")
-    content.figures.append(
-        ReportFigure(
-            "fig10_max_depth",
-            "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).",
-            fig,
-        )
+    return ReportFigure(
+        "fig10_max_depth",
+        "Maximum incursion depth per controller: mean, one standard error, min/max (cf. Fig. 10).",
+        fig,
     )
-    # Fig. 12-13: per subject, ordered by Straight-Calculate max depth
-    subs = sorted(by, key=lambda s: by[s]["straight_calculate"]["max_depth_mm"]) if by else []
-    for key, name, cap in (
-        ("time_in_region_pct", "fig12_time_per_subject", "Time in the forbidden region per subject (cf. Fig. 12)."),
-        (
-            "max_depth_mm",
-            "fig13_depth_per_subject",
-            "Maximum depth per subject, subjects ordered by Straight-Calculate (cf. Fig. 13).",
-        ),
-    ):
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for c in ctrls:
-            ax.plot(range(len(subs)), [by[s][c][key] for s in subs], "o-", color=colors[c], label=LABELS[c])
-        ax.set_xticks(range(len(subs)), [str(s) for s in subs])
-        ax.set_xlabel("subject")
-        ax.set_ylabel("time in region (%)" if key == "time_in_region_pct" else "max depth (mm)")
-        ax.legend(fontsize=8)
-        content.figures.append(ReportFigure(name, cap, fig))
-    # Fig. 8: the stored tip paths (first FIG8_WINDOW_S of each trial) of the subject with the median
-    # Straight-Calculate depth; records without them (an older run) leave the figure out
-    if subs:
-        med = subs[len(subs) // 2]
-        paths = {c: fig8_path(by[med][c]) for c in ctrls}
-        paths = {c: p for c, p in paths.items() if p is not None}
-        if paths:
-            fig, ax = plt.subplots(figsize=(8, 4))
-            for c, (vertical_mm, height_mm) in paths.items():
-                ax.plot(vertical_mm, height_mm, color=colors[c], lw=0.8, label=LABELS[c])
-            ax.axhline(0.0, color="k", lw=1)
-            ax.set_xlabel("vertical position in the surface (mm)")
-            ax.set_ylabel("height above the wall (mm)")
-            ax.legend(fontsize=8)
-            window_s = min(FIG8_WINDOW_S, min(float(by[med][c].get("trial_s", FIG8_WINDOW_S)) for c in paths))
-            content.figures.append(
-                ReportFigure(
-                    "fig8_trajectories",
-                    f"Tip trajectories projected into the vertical plane, subject {med} (median), the first {window_s:g} s of "
-                    f"each controller's trial as stored in its record (cf. Fig. 8).",
-                    fig,
-                )
-            )
 
-    # notes: our numbers against the paper's
+
+def _per_subject_figure(plt, by: dict, subs: list, ctrls: list[str], key: str, name: str, caption: str) -> ReportFigure:
+    """Fig. 12 / 13: one measure per subject (subjects in the order ``subs``), one line per controller."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c in ctrls:
+        ax.plot(range(len(subs)), [by[s][c][key] for s in subs], "o-", color=CONTROLLER_COLORS[c], label=LABELS[c])
+    ax.set_xticks(range(len(subs)), [str(s) for s in subs])
+    ax.set_xlabel("subject")
+    ax.set_ylabel("time in region (%)" if key == "time_in_region_pct" else "max depth (mm)")
+    ax.legend(fontsize=8)
+    return ReportFigure(name, caption, fig)
+
+
+def _fig8_trajectories(plt, by: dict, subs: list, ctrls: list[str]) -> ReportFigure | None:
+    """Fig. 8: the stored tip paths (first ``FIG8_WINDOW_S`` of each trial) of the subject with the median
+    Straight-Calculate depth; ``None`` when the records hold no paths (an older run)."""
+    if not subs:
+        return None
+    med = subs[len(subs) // 2]
+    paths = {c: fig8_path(by[med][c]) for c in ctrls}
+    paths = {c: p for c, p in paths.items() if p is not None}
+    if not paths:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for c, (vertical_mm, height_mm) in paths.items():
+        ax.plot(vertical_mm, height_mm, color=CONTROLLER_COLORS[c], lw=0.8, label=LABELS[c])
+    ax.axhline(0.0, color="k", lw=1)
+    ax.set_xlabel("vertical position in the surface (mm)")
+    ax.set_ylabel("height above the wall (mm)")
+    ax.legend(fontsize=8)
+    window_s = min(FIG8_WINDOW_S, min(float(by[med][c].get("trial_s", FIG8_WINDOW_S)) for c in paths))
+    return ReportFigure(
+        "fig8_trajectories",
+        f"Tip trajectories projected into the vertical plane, subject {med} (median), the first {window_s:g} s of "
+        f"each controller's trial as stored in its record (cf. Fig. 8).",
+        fig,
+    )
+
+
+# ------------------------------------------------------------------------------------------------ notes
+
+
+def _notes(rows: list[dict], summary: dict) -> list[str]:
+    """The notes, in order: our reductions and ordering beside the paper's, the sensor set-up, the realistic
+    sensor model's caveat, and where we disagree with the paper."""
+    notes = _reduction_notes(summary)
+    models = sorted({str(r.get("sensor_model") or "ideal") for r in rows})
+    notes.append(_sensor_note(rows, summary, models))
+    if "realistic" in models:
+        notes.append(
+            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within published "
+            "accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are what the bench "
+            "gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to orientation errors (the "
+            "slope-fitted port moves by centimetres for a few mrad), so it falls behind Straight-Track; the tracked "
+            "controllers' true tips sit off the wall by the tracked tip's static error, which the tracker's own record "
+            "(the paper's metric) cannot see."
+        )
+    notes.append(_disagreement_note(summary))
+    return notes
+
+
+def _reduction_notes(summary: dict) -> list[str]:
+    """Our max-depth reductions and ordering count beside the paper's (none without both ends of the order)."""
     notes = []
     if "straight_calculate" in summary and "flex_track" in summary:
         reds = {
@@ -261,7 +332,12 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         notes.append(
             f"Subjects with the paper's ordering (FT < ST < FC < SC) in max depth: {summary['ordering_consistent_subjects']} of {summary['subjects_complete']} (paper: 9 of 10)."
         )
-    models = sorted({str(r.get("sensor_model") or "ideal") for r in rows})
+    return notes
+
+
+def _sensor_note(rows: list[dict], summary: dict, models: list[str]) -> str:
+    """The sensor model and the source of eq. (1)'s ``p_w``, the static EM errors, and the rod solves that
+    missed their tolerance."""
     wsrc = sorted({wrist_source(r) for r in rows})
     sens = f"Sensor model: {', '.join(models)}; p_w of eq. (1) from: {', '.join(wsrc)}."
     if "registration_fre_mm" in summary:
@@ -278,17 +354,12 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
             f" {nc} rod solve(s) missed their tolerance in {sum(1 for r in rows if r.get('rod_not_converged'))} trial(s); such a tick "
             "can hold a one-tick jump of the tip that sets that trial's max depth (docs/flexion-study.md, section 6)."
         )
-    notes.append(sens)
-    if "realistic" in models:
-        notes.append(
-            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within published "
-            "accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are what the bench "
-            "gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to orientation errors (the "
-            "slope-fitted port moves by centimetres for a few mrad), so it falls behind Straight-Track; the tracked "
-            "controllers' true tips sit off the wall by the tracked tip's static error, which the tracker's own record "
-            "(the paper's metric) cannot see."
-        )
-    notes.append(
+    return sens
+
+
+def _disagreement_note(summary: dict) -> str:
+    """Where we disagree with the paper and why we believe it does."""
+    return (
         "Where we disagree with the paper and why we believe it does (docs/flexion-study.md): (1) with the ideal sensor model our Flex-Calculate "
         "is about as good as the tracked controllers, not between them, because our simulated EM sensors have only "
         "the paper's rms noise (no field distortion, mounting misalignment or registration error, the factors the "
@@ -304,5 +375,3 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
         "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
     )
-    content.notes.extend(notes)
-    return content

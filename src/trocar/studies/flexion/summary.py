@@ -47,38 +47,64 @@ def summarize(rows: list[dict]) -> dict:
     out: dict = {}
     for c in CONTROLLERS:
         rs = [r for r in rows if r["controller"] == c]
-        if not rs:
-            continue
+        if rs:
+            out[c] = _controller_summary(rs)
+    _add_reductions(out)
+    out["ordering_consistent_subjects"] = int(_subjects_in_order(by, "max_depth_mm"))
+    if by and all("max_depth_tracked_mm" in v[c] for v in by.values() for c in CONTROLLERS):
+        out["ordering_consistent_subjects_tracked"] = _subjects_in_order(by, "max_depth_tracked_mm")
+    fres = [float(r["registration_fre_mm"]) for r in rows if r.get("registration_fre_mm") is not None]
+    if fres:
+        out["registration_fre_mm"] = float(np.mean(fres))
+        out["static_tip_error_mm"] = float(np.mean([float(r["static_tip_error_mm"]) for r in rows]))
+        out["static_tip_error_depth_mm"] = float(np.mean([float(r["static_tip_error_depth_mm"]) for r in rows]))
+    out["ordering_consistent_subjects_time"] = int(_subjects_in_order(by, "time_in_region_pct"))
+    out["subjects_complete"] = len(by)
+    out["anova_p"] = {
+        k: _anova_p(by, k) for k in ("time_in_region_pct", "max_depth_mm", "area_trapezoid_mm2", "area_projection_mm2")
+    }
+    if not (available("statsmodels") and available("pandas")):  # said in the report, never dropped silently
+        out["anova_unavailable"] = str(missing_extra("statsmodels", "the repeated-measures ANOVA"))
+    return out
 
-        def col(k):
-            return np.array([float(r[k]) for r in rs])  # noqa: B023 -- called within this iteration
 
-        md = col("max_depth_mm")
-        out[c] = {
-            "time_in_region_pct": float(col("time_in_region_pct").mean()),
-            "time_in_region_pct_sd": float(col("time_in_region_pct").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "max_depth_mm_mean": float(md.mean()),
-            "max_depth_mm_sd": float(md.std(ddof=1)) if len(rs) > 1 else 0.0,
-            "area_trapezoid_mm2": float(col("area_trapezoid_mm2").mean()),
-            "area_trapezoid_mm2_sd": float(col("area_trapezoid_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "area_projection_mm2": float(col("area_projection_mm2").mean()),
-            "area_projection_mm2_sd": float(col("area_projection_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
-            "rms_tip_error_mm": float(col("rms_tip_error_mm").mean()),
-            **(
-                {
-                    "time_in_region_tracked_pct": float(col("time_in_region_tracked_pct").mean()),
-                    "max_depth_tracked_mm_mean": float(col("max_depth_tracked_mm").mean()),
-                    "max_depth_tracked_mm_sd": float(col("max_depth_tracked_mm").std(ddof=1)) if len(rs) > 1 else 0.0,
-                }
-                if all("max_depth_tracked_mm" in r for r in rs)
-                else {}
-            ),
-            "subjects": len(rs),
-            "fallback_tip_invalid": int(col("fallback_tip_invalid").sum()),
-            "fallback_fit_failed": int(col("fallback_fit_failed").sum()),
-            "controller_holds": int(col("controller_holds").sum()),
-            "safety_faults": int(col("safety_faults").sum()),
-        }
+def _controller_summary(rs: list[dict]) -> dict:
+    """One controller's means (sd over its subjects) of the incursion measures, and its summed event counts."""
+
+    def col(k):
+        return np.array([float(r[k]) for r in rs])
+
+    md = col("max_depth_mm")
+    return {
+        "time_in_region_pct": float(col("time_in_region_pct").mean()),
+        "time_in_region_pct_sd": float(col("time_in_region_pct").std(ddof=1)) if len(rs) > 1 else 0.0,
+        "max_depth_mm_mean": float(md.mean()),
+        "max_depth_mm_sd": float(md.std(ddof=1)) if len(rs) > 1 else 0.0,
+        "area_trapezoid_mm2": float(col("area_trapezoid_mm2").mean()),
+        "area_trapezoid_mm2_sd": float(col("area_trapezoid_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
+        "area_projection_mm2": float(col("area_projection_mm2").mean()),
+        "area_projection_mm2_sd": float(col("area_projection_mm2").std(ddof=1)) if len(rs) > 1 else 0.0,
+        "rms_tip_error_mm": float(col("rms_tip_error_mm").mean()),
+        **(
+            {
+                "time_in_region_tracked_pct": float(col("time_in_region_tracked_pct").mean()),
+                "max_depth_tracked_mm_mean": float(col("max_depth_tracked_mm").mean()),
+                "max_depth_tracked_mm_sd": float(col("max_depth_tracked_mm").std(ddof=1)) if len(rs) > 1 else 0.0,
+            }
+            if all("max_depth_tracked_mm" in r for r in rs)
+            else {}
+        ),
+        "subjects": len(rs),
+        "fallback_tip_invalid": int(col("fallback_tip_invalid").sum()),
+        "fallback_fit_failed": int(col("fallback_fit_failed").sum()),
+        "controller_holds": int(col("controller_holds").sum()),
+        "safety_faults": int(col("safety_faults").sum()),
+    }
+
+
+def _add_reductions(out: dict) -> None:
+    """Add to every controller's entry its reductions of max depth and damaged outline (projection area) vs
+    Straight-Calculate, in per cent (``None`` without a Straight-Calculate depth to compare with)."""
     base = out.get("straight_calculate")
     for v in out.values():
         if base and base["max_depth_mm_mean"] > 0:
@@ -93,38 +119,8 @@ def summarize(rows: list[dict]) -> dict:
         else:
             v["reduction_vs_straight_calculate_pct"] = None
             v["reduction_projection_area_vs_straight_calculate_pct"] = None
-    consistent = sum(
-        1
-        for v in by.values()
-        if all(v[a]["max_depth_mm"] < v[b]["max_depth_mm"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:]))
-    )
-    consistent_time = sum(
-        1
-        for v in by.values()
-        if all(
-            v[a]["time_in_region_pct"] < v[b]["time_in_region_pct"] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])
-        )
-    )
-    out["ordering_consistent_subjects"] = int(consistent)
-    if by and all("max_depth_tracked_mm" in v[c] for v in by.values() for c in CONTROLLERS):
-        out["ordering_consistent_subjects_tracked"] = sum(
-            1
-            for v in by.values()
-            if all(
-                v[a]["max_depth_tracked_mm"] < v[b]["max_depth_tracked_mm"]
-                for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])
-            )
-        )
-    fres = [float(r["registration_fre_mm"]) for r in rows if r.get("registration_fre_mm") is not None]
-    if fres:
-        out["registration_fre_mm"] = float(np.mean(fres))
-        out["static_tip_error_mm"] = float(np.mean([float(r["static_tip_error_mm"]) for r in rows]))
-        out["static_tip_error_depth_mm"] = float(np.mean([float(r["static_tip_error_depth_mm"]) for r in rows]))
-    out["ordering_consistent_subjects_time"] = int(consistent_time)
-    out["subjects_complete"] = len(by)
-    out["anova_p"] = {
-        k: _anova_p(by, k) for k in ("time_in_region_pct", "max_depth_mm", "area_trapezoid_mm2", "area_projection_mm2")
-    }
-    if not (available("statsmodels") and available("pandas")):  # said in the report, never dropped silently
-        out["anova_unavailable"] = str(missing_extra("statsmodels", "the repeated-measures ANOVA"))
-    return out
+
+
+def _subjects_in_order(by: dict, key: str) -> int:
+    """Subjects whose ``key`` is strictly increasing along the paper's order (FT < ST < FC < SC)."""
+    return sum(1 for v in by.values() if all(v[a][key] < v[b][key] for a, b in zip(ORDER_EXPECTED, ORDER_EXPECTED[1:])))
