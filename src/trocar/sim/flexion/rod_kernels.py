@@ -27,10 +27,10 @@ Why one module: numba's on-disk cache (``cache=True``) is keyed on the source fi
 and a cached kernel holds a compiled copy of every kernel it calls. A solver in another file than the energy
 would keep its stale copy of the energy after an edit of the energy's file (checked: the cached solver went on
 returning the old equilibrium). The small step kernels are ``inline="always"``: numba inlines them into their
-caller before compiling, so splitting the energy and the solver into steps changes neither the compile time
-(measured within noise of the kernels written in one piece; compiled separately, the steps cost 30-50 % more)
-nor any bit of the result (the same operations in the same order; checked bit for bit against the kernels
-written in one piece).
+caller before compiling. Splitting the energy and the solver into steps changes no bit of the result (the
+same operations in the same order; checked bit for bit against the kernels written in one piece) and costs some
+compile time once per machine, with an empty cache: 20-25 % more than the kernels in one piece (measured,
+CPU time; compiled separately instead of inlined, the steps cost 30-50 % more).
 """
 
 from __future__ import annotations
