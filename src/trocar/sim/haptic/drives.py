@@ -4,15 +4,18 @@ Each actuated joint (pitch q1, yaw q2, insertion pinion angle q4; roll is held a
 two-mass drive reflected to the joint side: motor, cable transmission with a backlash gap, link. This
 module holds its parameters (:class:`JointDrive`, :func:`default_drives`, the kernels' table
 :func:`drive_table`) and the two pieces of it both benches' numba kernels share: the transmission
-torque :func:`backlash_cable_torque` and the motor encoder's quantised reading.
+torque :func:`backlash_cable_torque` and the motor encoder's quantised reading, defined in
+:mod:`~trocar.sim.haptic.kernels` beside the kernels that call them (numba's cache) and re-exported here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
+
+# re-exported: the kernel lives with the kernels that call it
+from trocar.sim.haptic.kernels import backlash_cable_torque
 
 __all__ = ["JOINTS", "JointDrive", "default_drives", "drive_table", "backlash_cable_torque"]
 
@@ -136,28 +139,3 @@ def drive_table(drives: dict[str, JointDrive]) -> tuple[np.ndarray, np.ndarray]:
         ]
         counts[j] = d.counts_per_rev
     return P, counts
-
-
-@numba.njit(cache=True)
-def backlash_cable_torque(dx, dv, half_gap, k, d):
-    """Torque of a cable transmission with a backlash gap ``2 half_gap`` (rad), stiffness ``k``
-    (N*m/rad) and damping ``d`` (N*m*s/rad); ``dx``, ``dv`` = motor minus link angle and rate.
-    Zero inside the gap; outside, spring-damper that can only pull (never pushes back through
-    the gap)."""
-    if dx > half_gap:
-        t = k * (dx - half_gap) + d * dv
-        return t if t > 0.0 else 0.0
-    if dx < -half_gap:
-        t = k * (dx + half_gap) + d * dv
-        return t if t < 0.0 else 0.0
-    return 0.0
-
-
-@numba.njit(cache=True)
-def _encoder(xm, zero_off, counts):
-    """Encoder readings of the motor angles: ``floor((x_m + offset) / q) q`` with ``q = 2 pi / counts``."""
-    out = np.empty(3)
-    for j in range(3):
-        qz = 2.0 * np.pi / counts[j]
-        out[j] = np.floor((xm[j] + zero_off[j]) / qz) * qz
-    return out

@@ -26,7 +26,7 @@ only from the ``numpy.random.Generator`` passed to :func:`simulate_tracking`.
 
 The parts, one module each (all re-exported here): the drives' parameters
 (:mod:`~trocar.sim.haptic.drives`), the set-up (:mod:`~trocar.sim.haptic.tracking_setup`), the numba
-kernels (:mod:`~trocar.sim.haptic.tracking_kernels`), the blocks and their diagram
+kernels (:mod:`~trocar.sim.haptic.kernels`), the blocks and their diagram
 (:mod:`~trocar.sim.haptic.tracking_blocks`); this module holds the result, its metrics and the two ways
 to run the test (the diagram, and the single kernel it is checked against).
 """
@@ -40,6 +40,7 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.sim.haptic.drives import JOINTS, JointDrive, default_drives
 from trocar.sim.haptic.drives import backlash_cable_torque as backlash_cable_torque
+from trocar.sim.haptic.kernels import _simulate
 from trocar.sim.haptic.tracking_blocks import (
     DriveState,
     JointDrivePlant,
@@ -55,7 +56,6 @@ from trocar.sim.haptic.tracking_blocks import (
     build_tracking_diagram,
     make_tracking_bench,
 )
-from trocar.sim.haptic.tracking_kernels import _simulate
 from trocar.sim.haptic.tracking_setup import G as G
 from trocar.sim.haptic.tracking_setup import TrackingConfig, _full, _prepare, offset_circle, true_tip_world
 from trocar.system import SimulatedClock

@@ -11,8 +11,7 @@ import numpy as np
 
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.sim.haptic.drives import _encoder
-from trocar.sim.haptic.tracking_kernels import _pid_update, _plant_period
+from trocar.sim.haptic.kernels import _encoder, _pid_update, _plant_period
 from trocar.sim.haptic.tracking_setup import TrackingConfig, _prepare, true_tip_world
 from trocar.system import (
     Diagram,

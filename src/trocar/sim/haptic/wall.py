@@ -23,7 +23,7 @@ The friction-free sampled-data bound of Colgate & Schenkel, ``K < 2 b / T`` with
 viscous damping at the tip, is computed by :func:`colgate_bound` for comparison.
 
 The parts, one module each (all re-exported here): the set-up (:mod:`~trocar.sim.haptic.wall_setup`),
-the numba kernels (:mod:`~trocar.sim.haptic.wall_kernels`), the blocks and their diagram
+the numba kernels (:mod:`~trocar.sim.haptic.kernels`), the blocks and their diagram
 (:mod:`~trocar.sim.haptic.wall_blocks`), on the drives of :mod:`~trocar.sim.haptic.drives`; this module
 holds the result, the verdicts, the two ways to run the demo (the diagram, and the single kernel it is
 checked against) and the stiffness scan.
@@ -37,6 +37,7 @@ import numpy as np
 
 from trocar.devices.haptic import HapticInterface
 from trocar.sim.haptic.drives import JOINTS as JOINTS
+from trocar.sim.haptic.kernels import _simulate_wall, _true_penetration
 from trocar.sim.haptic.wall_blocks import (
     HandDevicePlant,
     HandDeviceState,
@@ -50,7 +51,6 @@ from trocar.sim.haptic.wall_blocks import (
     build_wall_diagram,
     make_wall_bench,
 )
-from trocar.sim.haptic.wall_kernels import _simulate_wall, _true_penetration
 from trocar.sim.haptic.wall_setup import WallConfig, _prepare
 from trocar.system import SimulatedClock
 

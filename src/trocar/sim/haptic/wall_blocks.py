@@ -11,8 +11,7 @@ import numpy as np
 from trocar._validation import check_positive, check_unit_vector
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.sim.haptic.drives import _encoder
-from trocar.sim.haptic.wall_kernels import _hand_plant_period, _render
+from trocar.sim.haptic.kernels import _encoder, _hand_plant_period, _render
 from trocar.sim.haptic.wall_setup import WallConfig, _prepare
 from trocar.system import (
     Diagram,
