@@ -332,6 +332,39 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
         robot.close()
 
 
+def test_a_backlog_in_the_first_batch_is_superseded_not_taken_as_fresh():
+    """The first batch a loop reads (a backlog queued at connect) fixes the clock offset before any tip is
+    stamped: its old tip is 0.5 s old and superseded; stamped one by one, each tip would have been the offset
+    window's minimum when stamped and looked as fresh as its receipt (two updates, none superseded)."""
+    from tests.cli.test_live import _GEOMETRY
+
+    from trocar.bench import open_robot
+    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+
+    geo = LiveGeometry.from_info(_GEOMETRY)
+    client = _StubClient()
+    p_w0 = geo.p_port_world - 0.15 * geo.normal_out_world
+    robot = open_robot("sim", p_wrist_initial_world=p_w0)
+    loop = LiveLoop(client, robot, geo, LiveOptions(status=False))
+    loop.start()
+    p_tip = geo.p_port_world + 0.25 * (geo.p_port_world - p_w0) / np.linalg.norm(geo.p_port_world - p_w0)
+    now = time.time()
+    client.batches = [
+        [
+            _rec(device, p, t_send)
+            for t_send in (now - 0.5, now)
+            for device, p in (("TipToTracker", p_tip), ("WristSensorToTracker", p_w0), ("StylusTipToTracker", p_tip))
+        ]
+    ]
+    try:
+        loop._on_ready(loop._exec_time(time.monotonic()))
+        assert loop.tips_superseded == 1 and len(loop.rows) == 1, (loop.tips_superseded, len(loop.rows))
+        tip = loop._latest["tip"]
+        assert loop._exec_time(time.monotonic()) - loop._exec_time(tip.t_s) < 0.25  # the fresh one is kept
+    finally:
+        robot.close()
+
+
 # ---------------------------------------------------------------------- end to end over loopback
 
 

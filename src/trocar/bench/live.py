@@ -230,7 +230,10 @@ class LiveLoop:
                 else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
             )
             by_device = {self._sources[k].device: k for k in keys}
-            for rec in c.drain():
+            recs = c.drain()
+            for k in keys:  # the clock offsets from the whole batch first: a backlog keeps its capture times
+                self._sources[k].observe_clock(recs)
+            for rec in recs:
                 self._last_tracker_rx = t
                 name = rec.message.device_name
                 key = by_device.get(name)
