@@ -248,7 +248,7 @@ def test_size_per_minute_of_the_study_trials(tmp_path):
     except ImportError:
         print("\nimage-guided sizes skipped: opencv not installed (pip install 'trocar[vision]')")
     for name, mod, params, drop_frames in cases:
-        tr = mod.trial(params, np.random.default_rng(0), trace=True).trace
+        tr = mod.STUDY.trial(params, np.random.default_rng(0), trace=True).trace
         if drop_frames:
             tr = Trace(tr.columns, tr.scene)
         per_min = 60.0 / (float(tr.columns["t_s"][-1]) + float(np.median(np.diff(tr.columns["t_s"]))))

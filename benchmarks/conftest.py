@@ -21,6 +21,8 @@ class _Ratios:
         self.rows: dict[str, dict[str, tuple[float, float]]] = {}
 
     def record(self, group: str, role: str, benchmark) -> tuple[float, float]:
+        if benchmark.stats is None:  # --benchmark-disable: each function ran once, untimed
+            return float("nan"), float("nan")
         data = np.asarray(benchmark.stats.stats.data, dtype=float)
         median, p99 = float(np.median(data)), float(np.percentile(data, 99))
         self.rows.setdefault(group, {})[role] = (median, p99)

@@ -115,10 +115,12 @@ def test_tracker_source_plus_conventions_and_kalman_feed():
     np.testing.assert_allclose(samples[1].T_world_tool[:3, :3], _T_mm(0)[:3, :3])
     np.testing.assert_allclose(samples[4].p_m, [0.101, 0.002, 0.003], atol=1e-9)
     assert src.counts["units"] == 1 and src.counts["ignored"] == 1 and src.client.stats["units"] == 1
-    for (
-        s
-    ) in samples:  # capture time on trocar's clock: the sender's time plus the estimated offset, never after receipt
-        assert s.t_s <= s.t_rx_s and s.t_rx_s - s.t_s < 0.05
+    # capture time on trocar's clock: the sender's time plus the offset, the batch's minimum of receipt minus
+    # sender time (the sample that travelled fastest), so never after receipt; judged on the samples' own
+    # receipt times, not on a wall-clock bound a loaded machine can break
+    offset = min(s.t_rx_s - s.t_sender_s for s in samples)
+    for s in samples:
+        assert s.t_s == pytest.approx(s.t_sender_s + offset, abs=1e-9) and s.t_s <= s.t_rx_s
     assert samples[1].t_s - samples[0].t_s == pytest.approx(0.01, abs=2e-3)  # the sender's spacing is kept
     kf = ToolKalmanFilter(samples[0].p_m, t0_s=samples[0].t_s - 1e-3, sigma_p0_m=0.05)
     assert src.feed(kf, R=np.eye(3) * 1e-8, samples=samples) == 4  # the invalid sample never reaches the filter
