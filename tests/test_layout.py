@@ -1,7 +1,8 @@
 """The size rules of the layout, checked on the source tree.
 
-In the loops and the studies (the packages below), no module is longer than ``MODULE_LINES`` lines and no
-function body longer than ``FUNCTION_LINES`` lines of code, unless the code states why it is kept whole:
+Across ``src/trocar`` (the loops and the studies first, then the pure layers and the I/O), no module is longer
+than ``MODULE_LINES`` lines and no function body longer than ``FUNCTION_LINES`` lines of code, unless the code
+states why it is kept whole:
 
 - a module keeps a comment ``# layout: <reason>`` in its first 40 lines;
 - a function keeps a comment ``# layout: <reason>`` on one of the three lines above its ``def`` (or above
@@ -20,15 +21,15 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
-#: The packages that hold the loops and the studies.
-SCOPE = ("sim", "bench", "studies", "runner", "cli", "system")
+#: Every package of trocar (the top-level modules are checked too).
+SCOPE = tuple(sorted(p.name for p in ROOT.iterdir() if (p / "__init__.py").is_file()))
 MODULE_LINES = 600
 FUNCTION_LINES = 80
 MARKER = "# layout:"
 
 
 def _modules() -> list[pathlib.Path]:
-    return sorted(p for pkg in SCOPE for p in (ROOT / pkg).rglob("*.py"))
+    return sorted([*ROOT.glob("*.py"), *(p for pkg in SCOPE for p in (ROOT / pkg).rglob("*.py"))])
 
 
 def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef, lines: list[str]) -> int:
@@ -69,9 +70,9 @@ def _offenders() -> tuple[list[str], list[str]]:
     return long_modules, long_functions
 
 
-def test_scope_exists():
-    for pkg in SCOPE:
-        assert (ROOT / pkg / "__init__.py").is_file(), pkg
+def test_scope_covers_the_loops_studies_and_layers():
+    assert {"sim", "bench", "studies", "runner", "cli", "system", "control", "perception", "io"} <= set(SCOPE)
+    assert len(_modules()) > 200
 
 
 def test_no_long_module_without_a_reason():
