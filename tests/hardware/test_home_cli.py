@@ -439,9 +439,16 @@ def test_sigterm_stops_trocar_home_with_torque_off_a_failed_manifest_and_the_log
         env={**os.environ, "MPLBACKEND": "Agg"},
     )
     deadline = time.monotonic() + 60.0
-    while not (out / "manifest.json").exists() and time.monotonic() < deadline and p.poll() is None:
+
+    def driver_open() -> bool:  # the driver has the emulator's pseudo-terminal open: the sweeps are starting
+        try:
+            return any(os.readlink(f).startswith("/dev/pts/") for f in Path(f"/proc/{p.pid}/fd").iterdir())
+        except OSError:
+            return False
+
+    while not ((out / "manifest.json").exists() and driver_open()) and time.monotonic() < deadline and p.poll() is None:
         time.sleep(0.02)
-    time.sleep(1.5)  # into the sweeps (on this bed the emulated homing takes about 2.5 s after the manifest)
+    time.sleep(0.5)  # into the sweeps (on this bed the emulated homing takes about 2.5 s after the manifest)
     p.send_signal(signal.SIGTERM)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1, (stdout, stderr)
@@ -450,3 +457,34 @@ def test_sigterm_stops_trocar_home_with_torque_off_a_failed_manifest_and_the_log
     assert manifest["status"] == "failed" and "HomingInterrupted" in manifest["error"]
     rows = (out / "homing_log.csv").read_text().splitlines()
     assert rows[0] == "time_s,present_position,present_current,goal_position" and len(rows) >= 2
+
+
+def test_sigterm_while_trocar_home_starts_still_ends_the_run_as_failed(tmp_path):
+    """SIGTERM as soon as the run directory exists (before the servo is reached): exit 1, the manifest says
+    failed; the handler is installed before the run directory is created, so the signal cannot kill the process
+    with the run left 'running'."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    trocar = Path(sys.executable).with_name("trocar")
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [str(trocar), "home", "--emulate", "--sheath", "sine", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
+    deadline = time.monotonic() + 60.0
+    while not (out / "manifest.json").exists() and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.002)
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1, (p.returncode, stdout, stderr)
+    assert "SIGTERM" in stderr and len(stderr.strip().splitlines()) == 1
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and "HomingInterrupted" in manifest["error"]

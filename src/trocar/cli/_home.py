@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -170,15 +171,26 @@ def home(
             else {}
         ),
     }
-    rundir = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed, wait=wait)
-    try:
-        if log is not None:
-            _home_log(rundir, log, method, goal_current, json_out, **log_opts)
-        else:
-            _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out)
-    except BaseException as exc:  # the run directory says how the run ended, then the error propagates
-        rundir.finish("failed", error=f"{type(exc).__name__}: {exc}")
-        raise
+    # a servo run: SIGTERM/SIGHUP raise from here on, so one that arrives while the run starts (imports, the
+    # port) also ends with the run directory saying failed, instead of killing the process
+    with contextlib.nullcontext() if log is not None else _stop_signals():
+        rundir = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed, wait=wait)
+        try:
+            if log is not None:
+                _home_log(rundir, log, method, goal_current, json_out, **log_opts)
+            else:
+                _home(
+                    rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out
+                )
+        except BaseException as exc:  # the run directory says how the run ended, then the error propagates
+            rundir.finish("failed", error=f"{type(exc).__name__}: {exc}")
+            raise
+
+
+def _stop_signals():
+    from trocar.hardware.homing_run import raise_on_stop_signals
+
+    return raise_on_stop_signals()
 
 
 def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out) -> None:
