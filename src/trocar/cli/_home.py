@@ -143,11 +143,6 @@ def home(
         "spread_tolerance": spread_tolerance,
     }
 
-    import shlex
-    import sys
-
-    from trocar.runner import RunDirectory
-
     config = {
         "mode": modes[0].lstrip("-"),
         "port": port,
@@ -171,18 +166,30 @@ def home(
             else {}
         ),
     }
-    # a servo run: SIGTERM/SIGHUP raise from here on, so one that arrives while the run starts (imports, the
-    # port) also ends with the run directory saying failed, instead of killing the process
-    with contextlib.nullcontext() if log is not None else _stop_signals():
+
+    def body(rundir) -> None:
+        if log is not None:
+            _home_log(rundir, log, method, goal_current, json_out, **log_opts)
+        else:
+            _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out)
+
+    _in_run_directory(out, config, seed, wait, servo=log is None, body=body)
+
+
+def _in_run_directory(out, config: dict, seed: int, wait: bool, *, servo: bool, body) -> None:
+    """``body(rundir)`` in a new run directory, which says how the run ended (an error propagates). For a servo
+    run, SIGTERM/SIGHUP raise from before the directory is made, so one that arrives while the run starts
+    (imports, the port) also ends with the directory saying failed, instead of killing the process."""
+    import shlex
+    import sys
+
+    from trocar.runner import RunDirectory
+
+    with _stop_signals() if servo else contextlib.nullcontext():
         rundir = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed, wait=wait)
         try:
-            if log is not None:
-                _home_log(rundir, log, method, goal_current, json_out, **log_opts)
-            else:
-                _home(
-                    rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out
-                )
-        except BaseException as exc:  # the run directory says how the run ended, then the error propagates
+            body(rundir)
+        except BaseException as exc:
             rundir.finish("failed", error=f"{type(exc).__name__}: {exc}")
             raise
 
