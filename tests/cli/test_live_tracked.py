@@ -373,6 +373,9 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     # surface off the tip path and puts the wall beneath it. Bounds are generous (a loaded 2-core CI machine), and
     # so are the lost-peer timeouts: on a cold numba cache the flexion fit compiles a signature its warm-up did not
     # at the first fitted update (1-4 s; the lost-tracker detection is test_live's business, not this test's).
+    # A fresh-clone run once saw a 5 s stall at start-up (the robot's 5 s peer timeout fired after 26 updates;
+    # cause not found), hence 10 s timeouts (the most --robot-timeout takes) and a 10 s run, so that a stall
+    # leaves enough of the run to judge.
     from tests.cli.test_live import Proc, _bench_sim, _free_port, _read_run
 
     port = _free_port()
@@ -387,14 +390,14 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
         "--wall",
         "tracked",
         "--duration",
-        "6",
+        "10",
         "--out",
         str(out),
         "--no-rt",
         "--tracker-timeout",
-        "5",
+        "10",
         "--robot-timeout",
-        "5",
+        "10",
         "--connect-timeout",
         "30",
         "--no-status",
