@@ -18,6 +18,7 @@ from trocar.runner._rundir import (
     write_json,
     write_trace,
 )
+from trocar.runner._stages import LIVE_STAGES, RunStages
 from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 
 __all__ = [
@@ -43,6 +44,8 @@ __all__ = [
     "write_json",
     "read_trace",
     "write_trace",
+    "LIVE_STAGES",
+    "RunStages",
     "ReportContent",
     "ReportFigure",
     "ReportTable",

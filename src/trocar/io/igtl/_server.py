@@ -29,12 +29,17 @@ class IgtlServer(Endpoint):
     allow : iterable of str, optional
         Peer addresses or networks (``"10.0.0.5"``, ``"10.0.0.0/24"``) allowed to connect; default any.
     on_connect, on_disconnect : callable(Connection), optional
+    listen : bool
+        Listen at once (default). ``False``: the port is bound (so it is reserved and :attr:`port` is known)
+        but a client's connection is refused until :meth:`listen`, e.g. until a server's own warm-up is done,
+        so that no client connects to a server that cannot serve it yet.
     **kwargs
         Those of :class:`~trocar.io.igtl._endpoint.Endpoint`.
 
     Notes
     -----
-    The socket is bound in the constructor; nothing runs until :meth:`pump` or :meth:`start`.
+    The socket is bound in the constructor (and listens there unless ``listen=False``); nothing runs until
+    :meth:`pump` or :meth:`start`.
     """
 
     def __init__(
@@ -45,6 +50,7 @@ class IgtlServer(Endpoint):
         allow: Iterable[str] | None = None,
         on_connect: Callable | None = None,
         on_disconnect: Callable | None = None,
+        listen: bool = True,
         **kwargs,
     ):
         if not isinstance(port, int) or not 0 <= port <= 65535:
@@ -67,11 +73,20 @@ class IgtlServer(Endpoint):
             raise ValidationError(
                 f"Expected --serve {host}:{port} to be free to listen on, got: {exc.strerror or exc}"
             ) from None
-        self._listener.listen(16)
         self._listener.setblocking(False)
         self.host = host
         self.port = self._listener.getsockname()[1]
+        self.listening = False
+        if listen:
+            self.listen()
+
+    def listen(self) -> None:
+        """Start accepting connections (idempotent): before it, a client's connection is refused."""
+        if self.listening:
+            return
+        self._listener.listen(16)
         self._sel.register(self._listener, 1, self._accept)
+        self.listening = True
 
     @property
     def address(self) -> str:
@@ -110,7 +125,8 @@ class IgtlServer(Endpoint):
 
     def _close_extra(self) -> None:
         try:
-            self._sel.unregister(self._listener)
+            if self.listening:
+                self._sel.unregister(self._listener)
         except (KeyError, ValueError):
             pass
         self._listener.close()
