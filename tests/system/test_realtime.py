@@ -361,6 +361,29 @@ def test_stats_keys_and_rt_options_reported():
         assert st["steal_ms"] is not None and st["steal_ms"] >= 0.0
 
 
+def test_realtime_options_applied_before_the_run_stay_through_it_until_released():
+    # apply_realtime() before run() (trocar live: before the robot is enabled, mlockall stalls the process):
+    # run() neither applies them again nor puts them back; release_realtime() does
+    import gc
+
+    b = DiagramBuilder()
+    b.add("fast", Counter(500.0))
+    ex = RealTimeExecutor(b.build(), handle_signals=False, gc_freeze=True, sched_fifo_priority=10)
+    frozen_before = gc.get_freeze_count()
+    opts = ex.apply_realtime()
+    assert opts["gc_freeze"]["applied"] and ex.apply_realtime() is opts  # idempotent
+    fifo = opts["sched_fifo"]["applied"]
+    ex.run(0.05)
+    assert ex.stats()["rt_options"] is opts
+    assert gc.get_freeze_count() >= frozen_before  # still frozen after the run
+    if fifo:
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    ex.release_realtime()
+    ex.release_realtime()
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO
+    assert gc.get_freeze_count() == 0
+
+
 def test_until_and_stop_and_continuation():
     b = DiagramBuilder()
     b.add("fast", Counter(200.0))

@@ -26,7 +26,9 @@ from :class:`~trocar.system.SimulatedClock`:
   the missed instants are counted (``overruns`` ticks, ``skipped_instants`` in all) and never made up.
 - **real-time options where the OS permits.** ``sched_fifo_priority`` (``SCHED_FIFO``), ``cpu``
   (affinity), ``mlockall``, ``gc_freeze`` are applied at the start of :meth:`run` and reverted at its
-  end; each one refused is reported in :meth:`stats` under ``rt_options``, never raised.
+  end, or applied earlier by :meth:`apply_realtime` (before a robot is enabled: ``mlockall`` stalls the
+  process for 100-200 ms) and reverted by :meth:`release_realtime`; each one refused is reported in
+  :meth:`stats` under ``rt_options``, never raised (:mod:`trocar.system._rt_options`).
 - **stop.** :meth:`stop` (a flag), ``until(t, diagram)`` after each tick, the duration, or SIGINT /
   SIGTERM (handlers installed for the run when called from the main thread, the previous ones put
   back after): :meth:`run` returns and :attr:`stop_reason` says why, so the caller's ``finally``
@@ -43,8 +45,6 @@ it is the executor, the place the contract leaves time to.
 
 from __future__ import annotations
 
-import ctypes
-import gc
 import math
 import os
 import select
@@ -59,6 +59,7 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_positive
 from trocar.system._diagram import Diagram
 from trocar.system._executor import PeriodicSchedule
+from trocar.system._rt_options import apply_realtime_options, undo_realtime_options
 
 __all__ = ["TIMING_KEYS", "RealTimeExecutor", "read_steal_ticks"]
 
@@ -83,7 +84,6 @@ TIMING_KEYS = (
     "event_rounds",
 )  # event_rounds: rounds that handled arriving input or a periodic poller call
 
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
 _LATE_S = 2e-3
 _MAX_LATE_LOGGED = 200
 
@@ -173,6 +173,7 @@ class RealTimeExecutor:
         self._stop = False
         self.stop_reason: str | None = None
         self.rt_options: dict = {}
+        self._rt_undo: list[Callable[[], None]] | None = None  # set while the options are applied
         self.reset_clock()
 
     # ------------------------------------------------------------------ inputs
@@ -276,53 +277,21 @@ class RealTimeExecutor:
         }
 
     # ------------------------------------------------------------------ real-time options
-    def _apply_rt(self) -> list[Callable[[], None]]:
-        undo: list[Callable[[], None]] = []
-        opts: dict = {}
+    def apply_realtime(self) -> dict:
+        """Apply the real-time options now (idempotent), before :meth:`run`, e.g. before a robot is enabled:
+        ``mlockall`` stalls the process for 100-200 ms, which must not fall inside a peer's watchdog. :meth:`run`
+        then leaves them as they are, and :meth:`release_realtime` puts them back. Returns :attr:`rt_options`."""
+        if self._rt_undo is None:
+            self.rt_options, self._rt_undo = apply_realtime_options(
+                self.sched_fifo_priority, self.cpu, self.mlockall, self.gc_freeze
+            )
+        return self.rt_options
 
-        def refused(exc: BaseException) -> str:
-            return f"{type(exc).__name__}: {exc}"
-
-        if self.sched_fifo_priority is not None:
-            try:
-                policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.sched_fifo_priority))
-                undo.append(lambda: os.sched_setscheduler(0, policy, param))
-                opts["sched_fifo"] = {"requested": self.sched_fifo_priority, "applied": True}
-            except (OSError, AttributeError) as exc:
-                opts["sched_fifo"] = {"requested": self.sched_fifo_priority, "applied": False, "error": refused(exc)}
-        else:
-            opts["sched_fifo"] = {"requested": None, "applied": False}
-        if self.cpu is not None:
-            try:
-                before = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {self.cpu})
-                undo.append(lambda: os.sched_setaffinity(0, before))
-                opts["affinity"] = {"requested": self.cpu, "applied": True}
-            except (OSError, AttributeError) as exc:
-                opts["affinity"] = {"requested": self.cpu, "applied": False, "error": refused(exc)}
-        else:
-            opts["affinity"] = {"requested": None, "applied": False}
-        if self.mlockall:
-            try:
-                libc = ctypes.CDLL(None, use_errno=True)
-                if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-                    e = ctypes.get_errno()
-                    raise OSError(e, os.strerror(e))
-                undo.append(lambda: libc.munlockall())
-                opts["mlockall"] = {"requested": True, "applied": True}
-            except (OSError, AttributeError) as exc:
-                opts["mlockall"] = {"requested": True, "applied": False, "error": refused(exc)}
-        else:
-            opts["mlockall"] = {"requested": False, "applied": False}
-        if self.gc_freeze:
-            gc.freeze()
-            undo.append(gc.unfreeze)
-            opts["gc_freeze"] = {"requested": True, "applied": True}
-        else:
-            opts["gc_freeze"] = {"requested": False, "applied": False}
-        self.rt_options = opts
-        return undo
+    def release_realtime(self) -> None:
+        """Put back the options :meth:`apply_realtime` applied (idempotent; the report in :meth:`stats` stays)."""
+        if self._rt_undo is not None:
+            undo_realtime_options(self._rt_undo)
+            self._rt_undo = None
 
     def _install_signals(self) -> list[tuple[int, object]]:
         if not self.handle_signals or threading.current_thread() is not threading.main_thread():
@@ -418,7 +387,8 @@ class RealTimeExecutor:
         self._stop = False
         self.stop_reason = None
         start = self.t if self._nominal or self._event_rounds else 0.0
-        undo = self._apply_rt()
+        own_rt = self._rt_undo is None  # applied here (and put back at the end) unless apply_realtime() came first
+        self.apply_realtime()
         old_signals = self._install_signals()
         self._start_clock(start)
         wall0 = time.perf_counter()
@@ -426,7 +396,7 @@ class RealTimeExecutor:
         try:
             self._loop(start + duration, start + self.steal_sample_s, until)
         finally:
-            self._end_run(wall0, old_signals, undo)
+            self._end_run(wall0, old_signals, own_rt)
         return self.t
 
     def _start_clock(self, start: float) -> None:
@@ -515,19 +485,16 @@ class RealTimeExecutor:
         if self.stop_reason is None:
             self.stop_reason = "duration"
 
-    def _end_run(self, wall0: float, old_signals: list[tuple[int, object]], undo: list[Callable[[], None]]) -> None:
-        """The last steal sample, the run's wall time, the clock stopped; the signal handlers and the real-time
-        options put back (an option that cannot be undone is left as it is)."""
+    def _end_run(self, wall0: float, old_signals: list[tuple[int, object]], own_rt: bool) -> None:
+        """The last steal sample, the run's wall time, the clock stopped; the signal handlers put back, and the
+        real-time options when this run applied them (an option that cannot be undone is left as it is)."""
         self._sample_steal(self.now())
         self._run_s += time.perf_counter() - wall0
         self.t0_perf = None
         for sig, h in old_signals:
             signal.signal(sig, h)
-        for u in reversed(undo):
-            try:
-                u()
-            except OSError:
-                pass
+        if own_rt:
+            self.release_realtime()
 
     # ------------------------------------------------------------------ statistics
     def stats(self) -> dict:
