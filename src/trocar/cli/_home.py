@@ -97,6 +97,12 @@ def home(
     wait: bool = typer.Option(
         False, "--wait", help="If another process is writing --out, wait for it instead of refusing."
     ),
+    status: bool | None = typer.Option(
+        None,
+        "--status/--no-status",
+        help="With --port or --emulate: a status line (stderr) at each stage of the run "
+        "[default: when stderr is a terminal].",
+    ),
 ) -> None:
     """Find the home position from motor current: sweep to both channel walls, take the midpoint."""
     if method is not None and method not in _METHODS:
@@ -171,7 +177,9 @@ def home(
         if log is not None:
             _home_log(rundir, log, method, goal_current, json_out, **log_opts)
         else:
-            _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out)
+            _home(
+                rundir, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out, status
+            )
 
     _in_run_directory(out, config, seed, wait, servo=log is None, body=body)
 
@@ -200,43 +208,26 @@ def _stop_signals():
     return raise_on_stop_signals()
 
 
-def _home(rundir, log, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out) -> None:
-    def finish(res, contact_current_a, **extra) -> None:
-        cp, cm = res.contact_deg
-        rundir.write_summary(
-            {
-                "home_deg": res.home_deg,
-                "contact_deg": [cp, cm],
-                "method": res.method,
-                "contact_current_a": contact_current_a,
-                "spread_deg": math.degrees(res.spread_rad),
-                "duration_s": res.duration_s,
-                **extra,
-            }
-        )
-        rundir.finish()
+def _home(rundir, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out, status):
+    """A servo run (``--port`` or ``--emulate``) in the stages of :mod:`trocar.cli._home_servo`."""
+    import sys
 
-    method = method or "improved"
-
-    from trocar.hardware.homing_run import raise_on_stop_signals
-
-    with raise_on_stop_signals():  # SIGTERM/SIGHUP: torque off, the run directory says failed, exit 1
-        _home_servo(
-            rundir, finish, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out
-        )
-
-
-def _home_servo(
-    rundir, finish, method, goal_current, emulate, sheath, contact, seed, dxl_id, baud, port, out, json_out
-) -> None:
     import numpy as np
 
     from trocar.calibration.homing import HomingConfig
+    from trocar.cli._home_servo import HOME_STAGES, home_servo
     from trocar.hardware.driver import MX106Driver
-    from trocar.hardware.homing_run import DriverServo, run_homing
+    from trocar.runner import RunStages
 
+    if status is None:
+        status = sys.stderr.isatty()
+    say = (lambda line: typer.echo(line, err=True)) if status else None
+    stages = RunStages(rundir, say, prefix="home", names=HOME_STAGES)
+    method = method or "improved"
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / LOG_NAME
+    where = f"MX-106 id {dxl_id} on {port} at {baud} baud"
+    extra, note = {}, f", log {log_path}"
     if emulate:
         from trocar.hardware.emulator import MX106Emulator
         from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, TendonBench, setup_seeded
@@ -246,28 +237,42 @@ def _home_servo(
         i_c = goal_current or REPORT_CONTACT_CURRENT_A[sheath]
         hc = HomingConfig(method=method, contact_current_a=i_c)
         bench = TendonBench.at_start(cfg, float(rng.uniform(-0.8, 0.8) * contact))
-        with MX106Emulator(bench, dxl_id=dxl_id, step_s=hc.sample_period_s, rng=rng) as emu:
-            with MX106Driver(emu.port_name, dxl_id=dxl_id, baudrate=baud) as drv:
-                drv.configure(goal_current_a=i_c, watchdog_s=0.1)
-                run = run_homing(DriverServo(drv), hc, log_path=log_path, stop_on_signals=True)
-        err = run.result.home_deg - cfg.home_motor_deg
-        rundir.register_file(LOG_NAME)
-        finish(run.result, i_c, true_home_deg=cfg.home_motor_deg, error_deg=err)
-        _print_result(
-            run.result,
-            json_out,
-            extra=f"; true home {cfg.home_motor_deg:.3f} deg, error {err:+.3f} deg, log {log_path}",
-        )
-        return
+        where = f"emulated MX-106 id {dxl_id} ({sheath} sheath) over a pseudo-terminal at {baud} baud"
 
-    i_c = goal_current or 1.2
-    hc = HomingConfig(method=method, contact_current_a=i_c)
-    with MX106Driver(port, dxl_id=dxl_id, baudrate=baud) as drv:
-        drv.configure(goal_current_a=i_c, watchdog_s=0.1)
-        run = run_homing(DriverServo(drv), hc, log_path=log_path, pace=True, stop_on_signals=True)
+        @contextlib.contextmanager
+        def bus():
+            with MX106Emulator(bench, dxl_id=dxl_id, step_s=hc.sample_period_s, rng=rng) as emu:
+                with MX106Driver(emu.port_name, dxl_id=dxl_id, baudrate=baud) as drv:
+                    yield drv
+
+        run = home_servo(stages, bus, hc, log_path=log_path, pace=False, warm_sheath=sheath, where=where)
+        err = run.result.home_deg - cfg.home_motor_deg
+        extra = {"true_home_deg": cfg.home_motor_deg, "error_deg": err}
+        note = f"; true home {cfg.home_motor_deg:.3f} deg, error {err:+.3f} deg, log {log_path}"
+    else:
+        i_c = goal_current or 1.2
+        hc = HomingConfig(method=method, contact_current_a=i_c)
+
+        def bus():
+            return MX106Driver(port, dxl_id=dxl_id, baudrate=baud)
+
+        run = home_servo(stages, bus, hc, log_path=log_path, pace=True, warm_sheath="straight", where=where)
+    res = run.result
     rundir.register_file(LOG_NAME)
-    finish(run.result, i_c)
-    _print_result(run.result, json_out, extra=f", log {log_path}")
+    rundir.write_summary(
+        {
+            "home_deg": res.home_deg,
+            "contact_deg": list(res.contact_deg),
+            "method": res.method,
+            "contact_current_a": i_c,
+            "spread_deg": math.degrees(res.spread_rad),
+            "duration_s": res.duration_s,
+            "stage_durations_s": stages.durations_s(),
+            **extra,
+        }
+    )
+    rundir.finish()
+    _print_result(res, json_out, extra=note)
 
 
 def _parse_columns(text: str | None) -> dict[str, str]:
