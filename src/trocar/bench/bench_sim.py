@@ -18,7 +18,10 @@ device                       type   rate      content (mm, tracker frame = troca
 ``StylusTipToTracker``       out    144 Hz    the master: a synthetic subject doing the II-G protocol
 ``TipTrueToTracker``         out    144 Hz    the true tip (evaluation only, never for a controller)
 ``BenchSimInfo``             out    connect   STRING, JSON: geometry (port, surface, wall), rod, devices
-``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation)
+``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation),
+                                              from the client holding command authority only
+``RobotCommand``             both   any       STRING: command authority (``ENABLE`` claims it, ``DISABLE``
+                                              releases it; :mod:`trocar.io.igtl._authority`)
 ===========================  =====  ========  ====================================================
 
 With ``surface="breathing"`` (the image-guided bench's moving silicone, :mod:`trocar.sim.image_guided.scene`)
@@ -34,8 +37,10 @@ the silicone under the rod moves too, and the endoscope's rectified stereo pair 
 
 Every TRANSFORM is sent with header version 2 and PLUS's ``TransformStatus`` metadata (``OK``, or
 ``MISSING`` during a scripted dropout), its timestamp the measurement time on the sender's clock
-(seconds since 1970). A ``servo_cp`` is accepted when it is a rigid, finite TRANSFORM (the codec's
-checks), its status is OK, its units millimetres, and its translation reachable (:meth:`BenchSim.reachable`:
+(seconds since 1970). A ``servo_cp`` is accepted when it comes from the client that holds command authority
+and carries its ``CommandToken`` (:class:`~trocar.io.igtl.CommandAuthority`: one client at a time claims
+control on ``RobotCommand``; another client's commands are refused, counted as ``servo_unauthorised``, logged
+once per client and reported to the holder), it is a rigid, finite TRANSFORM (the codec's checks), its status is OK, its units millimetres, and its translation reachable (:meth:`BenchSim.reachable`:
 within ``workspace_m`` of the nominal wrist, the straight rod's tip no deeper than the dish's bottom);
 anything else is counted and changes nothing.
 
@@ -302,6 +307,8 @@ class BenchSim:
             "tracker_updates": 0,
             "servo_accepted": 0,
             "servo_refused": 0,
+            "servo_unauthorised": 0,  # from a client without command authority (or without its token)
+            "authority_messages": 0,  # on the command device (claims, releases, the holder's state)
             "ignored": 0,
             "tip_dropped": 0,
             "wrist_dropped": 0,
@@ -310,7 +317,18 @@ class BenchSim:
         }
         self.p_setpoint_world = self.p_w0.copy()
         self._image_matrix = self.endoscope.image_to_tracker_mm() if self.endoscope is not None else None
+        from trocar.io.igtl import CommandAuthority
+
+        self.authority = CommandAuthority(server)
         server.on_connect_cb = self._on_connect
+        previous = server.on_disconnect_cb
+
+        def on_disconnect(conn, previous=previous):
+            self.authority.disconnected(conn)  # the holder's loss releases control
+            if previous is not None:
+                previous(conn)
+
+        server.on_disconnect_cb = on_disconnect
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -325,6 +343,8 @@ class BenchSim:
     # ------------------------------------------------------------------ wire
     def info(self) -> dict[str, Any]:
         """What every client gets at connect (``BenchSimInfo``): geometry in mm, the rod, the devices."""
+        from trocar.io.igtl import AUTHORITY_PROTOCOL, TOKEN_KEY
+
         g, c = self.geo, self.cfg
         mm = lambda v: [round(1e3 * float(x), 6) for x in v]
         return {
@@ -345,6 +365,12 @@ class BenchSim:
             "seed": int(self.options.seed),
             "subject": int(self.options.subject),
             "devices": DEVICES,
+            "command_authority": {  # claim here before commanding (docs/openigtlink.md, "Command authority")
+                "protocol": AUTHORITY_PROTOCOL,
+                "device": self.authority.device,
+                "token_key": TOKEN_KEY,
+                "commands": [DEVICES["servo"]],
+            },
             "surface": self.options.surface,
             "breathing": None
             if self.surface is None
@@ -402,8 +428,14 @@ class BenchSim:
         self.server.pump(0.0)
         for rec in self.server.drain():
             msg = rec.message
+            if self.authority.handle(rec):
+                self.counts["authority_messages"] += 1
+                continue
             if msg.device_name != DEVICES["servo"] or not isinstance(msg.content, Transform):
                 self.counts["ignored"] += 1
+                continue
+            if not self.authority.authorise(rec, f"{msg.device_name} (servo_cp)"):
+                self.counts["servo_unauthorised"] += 1
                 continue
             try:
                 status = sample_status(msg.metadata)
@@ -505,5 +537,6 @@ class BenchSim:
             "t_s": self.executor.t,
             "counts": dict(self.counts, plant_substeps_dropped=wrist.dropped_substeps),
             "igtl": {k: int(v) for k, v in self.server.stats.items()},
+            "authority": self.authority.summary(),
             "timing": self.executor.stats(),
         }

@@ -11,6 +11,13 @@ what 3D Slicer shows, how to connect PLUS and Slicer.
 """
 
 from trocar.io.igtl._address import DEFAULT_PORT, parse_connect, parse_serve
+from trocar.io.igtl._authority import (
+    AUTHORITY_PROTOCOL,
+    DEFAULT_COMMAND_DEVICE,
+    TOKEN_KEY,
+    CommandAuthority,
+    Holder,
+)
 from trocar.io.igtl._client import IgtlClient
 from trocar.io.igtl._codec import CONTENT_TYPES, DEFAULT_MAX_BODY_BYTES, Message, decode, decode_body, encode
 from trocar.io.igtl._content import (
@@ -46,6 +53,11 @@ from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
 
 __all__ = [
     "IgtlRobot",
+    "CommandAuthority",
+    "Holder",
+    "AUTHORITY_PROTOCOL",
+    "DEFAULT_COMMAND_DEVICE",
+    "TOKEN_KEY",
     "DEFAULT_PORT",
     "parse_connect",
     "parse_serve",

@@ -14,23 +14,36 @@ non-finite messages and counts them (``docs/openigtlink.md``); other devices are
 Safety: once ENABLED, a connection that closes, or no valid ``measured_cp`` for longer than
 ``peer_timeout_s`` (default 100 ms, the transport's dead-peer rule at 144 Hz), is a FAULT. On
 disable, pause and fault the robot stops sending setpoints and, if the peer is still there,
-sends the last measured pose once as the setpoint (hold here); with ``command_device`` set it also
+sends the last measured pose once as the setpoint (hold here); on ``command_device`` it also
 sends a STRING (``ENABLE``, ``DISABLE``, ``PAUSE``, ``FAULT``) for a robot that has a power state.
 Homing is the remote robot's own business: ``is_homed`` is True.
+
+Command authority (``authority="required"``, the default; ``docs/openigtlink.md``, "Command authority"):
+:meth:`enable` claims control (``ENABLE`` on ``command_device``, default ``RobotCommand``) after the first
+valid ``measured_cp`` and before any setpoint, and waits for the server's ``GRANTED`` and its session token,
+which every later ``servo_cp`` (and ``PAUSE`` / ``FAULT`` / ``DISABLE``) carries as ``CommandToken``
+metadata; ``DISABLE`` releases it. A ``REFUSED`` claim raises :class:`~trocar.system.RobotError` naming the
+holder; an ``INTRUSION`` report (another client tried to command the robot) is a FAULT naming the intruder.
+``authority="none"`` speaks to a server without the protocol (a third-party robot server): then nothing
+stops another client from commanding that robot, and the user must provide that protection (the docs say how).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
 from trocar.errors import ValidationError
-from trocar.geometry import check_positive, check_transform
+from trocar.geometry import check_choice, check_positive, check_transform
+from trocar.io.igtl._authority import CLIENT_NAME_KEY, DEFAULT_COMMAND_DEVICE, TOKEN_KEY, sanitize
 from trocar.system._robot import Robot
 from trocar.system._robot_values import RobotError, StampedPose
 
-__all__ = ["IgtlRobot"]
+__all__ = ["AUTHORITY_MODES", "IgtlRobot"]
+
+AUTHORITY_MODES = ("required", "none")
 
 
 def _device(name, what: str) -> str:
@@ -51,7 +64,15 @@ class IgtlRobot(Robot):
     measured_device, servo_device : str
         Device names of the measured wrist pose (in) and of the setpoint (out).
     command_device : str, optional
-        Device of the STRING power-state commands (None: none are sent).
+        Device of the STRING power-state commands and of the authority claim (default ``RobotCommand`` with
+        ``authority="required"``; with ``"none"``, None: no STRING is sent).
+    authority : {"required", "none"}
+        ``"required"`` (default): claim command authority in :meth:`enable` and carry its token on every
+        command; a server that does not answer the claim within ``connect_timeout_s`` is an error.
+        ``"none"``: a server without trocar's authority protocol; no claim, no token (the user must keep
+        other clients from commanding that robot: ``docs/openigtlink.md``, "Command authority").
+    client_name : str, optional
+        How the server names this client to others (default ``"trocar pid <pid>"``; at most 64 characters).
     T_world_tracker : array-like (4, 4), m, optional
         The robot's (tracker's) frame in trocar's world (default identity).
     peer_timeout_s : float
@@ -71,6 +92,8 @@ class IgtlRobot(Robot):
         measured_device: str = "WristToTracker",
         servo_device: str = "WristTargetToTracker",
         command_device: str | None = None,
+        authority: str = "required",
+        client_name: str | None = None,
         T_world_tracker=None,
         peer_timeout_s: float = 0.1,
         connect_timeout_s: float = 2.0,
@@ -84,7 +107,14 @@ class IgtlRobot(Robot):
         super().__init__(f"igtl://{self.host}:{self.port}", clock=time.monotonic, sleep=sleep, **kwargs)
         self.measured_device = _device(measured_device, "measured_device (--wrist-device)")
         self.servo_device = _device(servo_device, "servo_device (--servo-device)")
+        self.authority = check_choice(authority, "authority", AUTHORITY_MODES)
+        if command_device is None and self.authority == "required":
+            command_device = DEFAULT_COMMAND_DEVICE
         self.command_device = None if command_device is None else _device(command_device, "command_device")
+        name = f"trocar pid {os.getpid()}" if client_name is None else client_name
+        if not isinstance(name, str) or not 0 < len(name) <= 64 or sanitize(name) != name:
+            raise ValidationError(f"Expected client_name printable ASCII of 1-64 characters, got {client_name!r}")
+        self.client_name = name
         self.T_world_tracker = (
             np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker").copy()
         )
@@ -97,6 +127,12 @@ class IgtlRobot(Robot):
         self._last_valid_rx_s = None
         self._was_connected = False
         self.sent = 0
+        self._token: str | None = None  # the session token of the command authority we hold
+        self._token_conn = 0  # the client's connection count when it was granted (a reconnect voids it)
+        self._refusal: str | None = None
+        self._grants = 0
+        self._intrusion: str | None = None
+        self.authority_events: list[tuple[float, str, dict]] = []  # (monotonic s, word, metadata), bounded
 
     # ------------------------------------------------------------------ link
     def connect(self) -> IgtlRobot:
@@ -125,7 +161,15 @@ class IgtlRobot(Robot):
     def _refresh(self) -> None:
         if self._source is None:
             return
-        for s in self._source.poll():
+        recs = self._client.drain()
+        self._source.observe_clock(recs)
+        for rec in recs:
+            if self.command_device is not None and rec.message.device_name == self.command_device:
+                self._on_authority(rec.message)
+                continue
+            s = self._source.sample_from(rec)
+            if s is None:
+                continue
             if s.valid:
                 self._latest = StampedPose(max(s.t_s, 1e-9), s.T_world_tool)
                 self._last_valid_rx_s = s.t_rx_s
@@ -134,6 +178,11 @@ class IgtlRobot(Robot):
         connected = self._client.connected
         if connected:
             self._was_connected = True
+        if self._token is not None and (not connected or self._client.stats["connected"] != self._token_conn):
+            self._token = None  # the server released it when the connection closed
+        if self._intrusion is not None and self._state.value in ("ENABLED", "PAUSED"):
+            why, self._intrusion = self._intrusion, None
+            raise RobotError(why)
         if self._state.value in ("ENABLED", "PAUSED"):
             if self._was_connected and not connected:
                 self._was_connected = False
@@ -144,6 +193,59 @@ class IgtlRobot(Robot):
                     f"no valid {self.measured_device} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
                     f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)"
                 )
+
+    def _on_authority(self, msg) -> None:
+        """A reply of the robot's server on the command device (``docs/openigtlink.md``, "Command authority")."""
+        text = getattr(msg.content, "text", "")
+        word = text.strip().upper()[:16] if isinstance(text, str) else ""
+        meta = {k: sanitize(v, 128) for k, v in list((msg.metadata or {}).items())[:8]}
+        if len(self.authority_events) < 1000:
+            self.authority_events.append((time.monotonic(), word, {k: v for k, v in meta.items() if k != TOKEN_KEY}))
+        if self.authority != "required":
+            return
+        if word == "GRANTED":
+            token = (msg.metadata or {}).get(TOKEN_KEY, "")
+            if 0 < len(token) <= 64:
+                self._token, self._token_conn = token, self._client.stats["connected"]
+                self._grants += 1
+        elif word == "REFUSED":
+            self._refusal = f"held by {meta.get('Holder') or 'nobody'}: {meta.get('Reason', 'no reason given')}"
+        elif word == "RELEASED":
+            self._token = None
+        elif word == "INTRUSION" and meta.get("Kind") == "command" and self._token is not None:
+            self._intrusion = (
+                f"another client commanded the robot: {meta.get('Intruder', 'unknown')} sent "
+                f"{meta.get('Device', 'commands')} ({meta.get('Count', '?')} refused by the server, which holds "
+                f"the robot for this client); treated as a fault"
+            )
+
+    def _claim(self) -> None:
+        """Claim command authority and wait for the answer (``connect_timeout_s``)."""
+        from trocar.io.igtl import Message, String
+
+        self._refusal = None
+        self._refresh()  # older replies (a stale REFUSED, RELEASED) before this claim
+        self._refusal = None
+        meta = {CLIENT_NAME_KEY: self.client_name}
+        if self._token is not None:
+            meta[TOKEN_KEY] = self._token  # claiming again (re-enable after a fault): the server keeps the token
+        if self._send(Message(self.command_device, String("ENABLE"), time.time(), meta, header_version=2)) == 0:
+            raise RobotError(f"not connected: the claim on {self.command_device} was not sent")
+        deadline, grants = time.monotonic() + self.connect_timeout_s, self._grants
+        while True:
+            self._refresh()
+            if self._refusal is not None:
+                raise RobotError(f"command authority refused on {self.command_device}: {self._refusal}")
+            if self._grants > grants and self._token is not None:
+                return
+            if time.monotonic() >= deadline:
+                raise RobotError(
+                    f"no answer to the claim of command authority on {self.command_device} within "
+                    f"{self.connect_timeout_s:g} s: the server does not speak trocar's authority protocol "
+                    f"(docs/openigtlink.md, 'Command authority'); for a third-party robot server use "
+                    f"authority='none' and keep other clients from commanding it yourself"
+                )
+            self._sleep(self.poll_s)
 
     def _measured_cp(self) -> StampedPose:
         return self._latest
@@ -160,17 +262,24 @@ class IgtlRobot(Robot):
 
         T = self.T_tracker_world @ T_world
         T[:3, 3] *= 1e3  # m -> mm on the wire
-        return Message(self.servo_device, Transform(T), time.time(), {"TransformStatus": "OK"}, header_version=2)
+        meta = {"TransformStatus": "OK"}
+        if self._token is not None:
+            meta[TOKEN_KEY] = self._token
+        return Message(self.servo_device, Transform(T), time.time(), meta, header_version=2)
 
     def _send_cp(self, T: np.ndarray) -> None:
+        if self.authority == "required" and self._token is None:
+            raise RobotError(f"no command authority (lost or released): {self.servo_device} not sent")
         if self._send(self._transform_message(T)) == 0:
             raise RobotError(f"not connected: {self.servo_device} not sent")
 
     def _say(self, text: str) -> None:
-        if self.command_device is not None:
-            from trocar.io.igtl import Message, String
+        if self.command_device is None or (self.authority == "required" and self._token is None):
+            return  # a client without authority says nothing (it would be refused and reported to the holder)
+        from trocar.io.igtl import Message, String
 
-            self._send(Message(self.command_device, String(text), time.time()))
+        meta = {} if self._token is None else {TOKEN_KEY: self._token}
+        self._send(Message(self.command_device, String(text), time.time(), meta, header_version=2))
 
     def _enable(self) -> None:
         self.connect()
@@ -188,19 +297,26 @@ class IgtlRobot(Robot):
                     f"({'connected' if self._client.connected else 'not connected'})"
                 )
             self._sleep(self.poll_s)
-        self._say("ENABLE")
+        if self.authority == "required":
+            self._claim()
+        else:
+            self._say("ENABLE")
         self._hold_here()
 
     def _hold_here(self) -> None:
         m = self._latest
+        if self.authority == "required" and self._token is None:
+            return
         if m.valid and self._client is not None and self._client.connected:
             T = np.array(m.T_world_tool)
             if self._send(self._transform_message(T)):
                 self._setpoint_cp = StampedPose(time.monotonic(), T)
 
     def _hold(self, kind: str) -> None:
+        self._hold_here()  # the hold setpoint first: a DISABLE releases the authority it is sent with
         self._say(kind.upper())
-        self._hold_here()
+        if kind == "disable":
+            self._token = None
 
     def _close(self) -> None:
         if self._client is not None:
