@@ -1,0 +1,159 @@
+"""``trocar home`` on a servo goes through named stages (warming, connecting, waiting, armed, homing, stopping),
+recorded with their times in the manifest and shown on the status line; the torque ends off on every way out."""
+
+import contextlib
+import json
+
+import pytest
+
+from trocar.calibration.homing import CommunicationTimeoutError, HomingCommand, HomingConfig
+from trocar.cli import main
+from trocar.cli._home_servo import HOME_STAGES, StagedServo, home_servo
+from trocar.hardware.driver import DynamixelCommError, MX106Driver
+from trocar.hardware.emulator import MX106Emulator
+from trocar.runner import RunStages
+from trocar.sim.homing.bench import TendonBench, setup_seeded
+
+
+def _manifest(out):
+    return json.loads((out / "manifest.json").read_text())
+
+
+def test_emulated_home_records_every_stage_in_order_with_times(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["home", "--emulate", "--status", "--json", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.strip().splitlines()[-1])["method"] == "improved"  # stdout stays the result
+    manifest = _manifest(out)
+    assert manifest["status"] == "ok"
+    stages = manifest["stages"]
+    assert [s["stage"] for s in stages] == list(HOME_STAGES)
+    t = [s["t_s"] for s in stages]
+    assert t == sorted(t) and all(s["at"].endswith("+00:00") for s in stages)
+    detail = {s["stage"]: s["detail"] for s in stages}
+    assert "no compiled kernels" in detail["warming"] and "3116 samples, done" in detail["warming"]
+    assert "model 321" in detail["connecting"] and "no hardware error" in detail["waiting"]
+    assert "torque on" in detail["armed"] and "homing done" in detail["stopping"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["stage_durations_s"]) == list(HOME_STAGES)
+    # the status line: one line at each stage (and one per finding), on stderr, prefixed with the verb
+    lines = captured.err.strip().splitlines()
+    assert all(line.startswith("home: ") for line in lines)
+    seen = [line.split()[1] for line in lines]
+    assert [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s] == list(HOME_STAGES)
+
+
+def test_status_line_is_off_when_stderr_is_not_a_terminal(tmp_path, capsys):
+    assert main(["home", "--emulate", "--out", str(tmp_path / "run")]) == 0
+    assert capsys.readouterr().err == ""
+    assert [s["stage"] for s in _manifest(tmp_path / "run")["stages"]] == list(HOME_STAGES)
+
+
+def test_a_port_that_does_not_open_stops_after_connecting(tmp_path, capsys):
+    out = tmp_path / "f"
+    assert main(["home", "--port", "/dev/ttyNOPE9", "--status", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("trocar: error: ") and "ttyNOPE9" in err[-1]
+    manifest = _manifest(out)
+    assert manifest["status"] == "failed"
+    assert [s["stage"] for s in manifest["stages"]] == ["warming", "connecting", "stopping"]
+    assert "DynamixelCommError" in manifest["stages"][-1]["detail"]
+
+
+class _Flaky(MX106Driver):
+    """The real driver whose state reads fail (as a dead bus does, after the retries) from the n-th on."""
+
+    fail_after = 400
+
+    def read_state(self):
+        self._n = getattr(self, "_n", 0) + 1
+        if self._n > self.fail_after:
+            raise DynamixelCommError(f"sync read failed on {self.port} (injected)")
+        return super().read_state()
+
+
+def test_a_bus_lost_while_homing_ends_in_stopping_with_the_torque_off(tmp_path):
+    hc = HomingConfig(contact_current_a=1.2)
+    emu = MX106Emulator(TendonBench.at_start(setup_seeded("straight", 53.3, 0), 5.0), step_s=hc.sample_period_s)
+
+    @contextlib.contextmanager
+    def bus():
+        with emu, _Flaky(emu.port_name) as drv:
+            yield drv
+
+    class Run:
+        def __init__(self):
+            self.manifest = {}
+
+        def save_manifest(self):
+            pass
+
+    stages = RunStages(Run(), names=HOME_STAGES)
+    with pytest.raises(CommunicationTimeoutError, match="injected"):
+        home_servo(stages, bus, hc, log_path=tmp_path / "log.csv", pace=False, warm_sheath="straight", where="x")
+    assert [s["stage"] for s in stages.entered] == list(HOME_STAGES)
+    assert "CommunicationTimeoutError" in stages.entered[-1]["detail"]
+    assert "torque switched off" in stages.entered[-1]["detail"]
+    assert not emu.torque_enabled
+    assert len((tmp_path / "log.csv").read_text().splitlines()) == 1 + _Flaky.fail_after - 1  # the first read: waiting
+
+
+class _Recorder:
+    def __init__(self):
+        self.calls = []
+
+    def read_raw(self):
+        return 0.0, 0, 0
+
+    def command(self, cmd):
+        self.calls.append((cmd.torque, cmd.goal_position_rad, cmd.profile_velocity_rad_s))
+        return None if cmd.goal_position_rad is None else 7
+
+    def torque_off(self):
+        self.calls.append("off")
+
+
+def test_staged_servo_enables_the_torque_before_the_first_goal_and_says_so():
+    inner, entered = _Recorder(), []
+    servo = StagedServo(inner, lambda stage, detail="": entered.append(stage))
+    assert servo.command(HomingCommand()) is None and entered == []  # nothing to do yet: no stage
+    assert servo.command(HomingCommand(goal_position_rad=1.0, profile_velocity_rad_s=2.0, torque=True)) == 7
+    assert entered == ["armed", "homing"]
+    assert inner.calls == [(None, None, None), (True, None, None), (True, 1.0, 2.0)]
+    servo.command(HomingCommand(goal_position_rad=0.5, torque=True))
+    servo.command(HomingCommand(torque=False, done=True))
+    servo.torque_off()
+    assert entered == ["armed", "homing"] and inner.calls[-2:] == [(False, None, None), "off"]
+
+
+def test_staged_servo_makes_the_same_driver_writes_as_the_plain_one():
+    """DriverServo behind StagedServo: torque on, then Profile Velocity and Goal Position, as without it."""
+    from trocar.hardware.homing_run import DriverServo
+
+    class Driver:
+        dxl_id, port = 1, "fake"
+
+        def __init__(self):
+            self.log = []
+
+        def torque_on(self):
+            self.log.append("torque_on")
+
+        def torque_off(self, best_effort=False):
+            self.log.append("torque_off")
+
+        def set_goal(self, position_rad=None, profile_velocity_rad_s=None):
+            self.log.append(("goal", position_rad, profile_velocity_rad_s))
+            return 5
+
+    cmds = [
+        HomingCommand(goal_position_rad=1.0, profile_velocity_rad_s=2.0, torque=True),
+        HomingCommand(goal_position_rad=1.5, torque=True),
+        HomingCommand(torque=False, done=True),
+    ]
+    plain, staged = Driver(), Driver()
+    p, s = DriverServo(plain), StagedServo(DriverServo(staged), lambda *a: None)
+    for c in cmds:
+        p.command(c)
+        s.command(c)
+    assert staged.log == plain.log == ["torque_on", ("goal", 1.0, 2.0), ("goal", 1.5, None), "torque_off"]
