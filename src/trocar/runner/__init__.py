@@ -14,12 +14,14 @@ from trocar.runner._rundir import (
     prepare_run_directory,
     read_json,
     read_trace,
+    recover_run_directory,
     to_jsonable,
     write_json,
     write_trace,
 )
 from trocar.runner._stages import LIVE_STAGES, RunStages
 from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
+from trocar.runner._table_stream import StreamedTable, TableStream, read_table_stream
 
 __all__ = [
     "Trial",
@@ -36,6 +38,10 @@ __all__ = [
     "run_study",
     "RunDirectory",
     "RunDirectoryLock",
+    "recover_run_directory",
+    "TableStream",
+    "StreamedTable",
+    "read_table_stream",
     "platform_info",
     "prepare_run_directory",
     "dependency_versions",

@@ -15,7 +15,11 @@
 Every verb that writes a run directory holds an exclusive ``fcntl.flock`` on ``DIR/.lock`` while it
 writes: a second process on the same directory is refused with one line naming the holder (or waits for it
 with ``wait=True``, the CLI's ``--wait``). The kernel releases the lock when the holder exits or is killed,
-so a crashed run never leaves the directory locked.
+so a crashed run never leaves the directory locked. The next process that takes the lock of a directory whose
+manifest still says ``running`` knows its holder died (a live holder would still hold the lock): it marks the
+run ``crashed`` (``manifest["crashed"]``: when it was detected, the holder's lock line) and converts each streamed
+table ``<name>.arrows`` (:class:`~trocar.runner.TableStream`) to ``<name>.parquet``, deleting nothing.
+:func:`recover_run_directory` does the same for a reader, without taking a directory a live holder has.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ __all__ = [
     "load_rows",
     "RunDirectory",
     "RunDirectoryLock",
+    "recover_run_directory",
     "prepare_run_directory",
     "dependency_versions",
     "platform_info",
@@ -272,6 +277,86 @@ def prepare_run_directory(path) -> Path:
     return path
 
 
+def _lock_line(fd: int) -> str:
+    try:
+        return os.pread(fd, 512, 0).decode("utf-8", "replace").strip()
+    except OSError:
+        return ""
+
+
+def _mark_crashed(path: Path, holder: str, *, write: bool = True) -> dict[str, Any] | None:
+    """With the lock of ``path`` held: its manifest (``None``: no readable one), marked ``crashed`` (and
+    rewritten, with each streamed table converted, when ``write``) if it still said ``running``."""
+    manifest = _read_manifest(path)
+    if manifest is None or manifest.get("status") != "running":
+        return manifest
+    from trocar.runner._table_stream import STREAM_SUFFIX, convert_table_stream
+
+    streams = {}
+    files = manifest.setdefault("files", [])
+    for stream in sorted(path.glob(f"*{STREAM_SUFFIX}")) if write else ():
+        try:
+            out, got = convert_table_stream(stream)
+            streams[stream.name] = {"rows": len(got), "batches": got.batches, "complete": got.complete}
+            streams[stream.name]["parquet"] = out.name if out is not None else None
+            for name in (stream.name, out.name if out is not None else None):
+                if name is not None and name not in files:
+                    files.append(name)
+        except Exception as exc:  # a damaged stream must not block the directory: say so, keep the file
+            streams[stream.name] = {"error": f"{type(exc).__name__}: {exc}"}
+    manifest["status"] = "crashed"
+    manifest["crashed"] = {"detected_at": _now_iso(), "holder": holder or None, "streams": streams}
+    if write:
+        write_json(path / "manifest.json", manifest)
+    return manifest
+
+
+def recover_run_directory(path) -> str | None:
+    """The status of the run in directory ``path`` (``None``: no run there), for a verb that only reads it.
+
+    A manifest that says ``running`` while the directory's lock is free is a run whose holder died: it is
+    marked ``crashed`` and its streamed tables converted (as :class:`RunDirectoryLock` does), under the lock,
+    which is released again. A live holder's directory is not touched (``"running"``); a read-only directory
+    is reported ``"crashed"`` without being rewritten. Nothing is created where there is no run.
+    """
+    path = Path(path)
+    if not (path / "manifest.json").is_file():
+        return None
+    lock_path = path / RunDirectoryLock.FILE
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        writable = True
+    except OSError:
+        try:
+            fd, writable = os.open(lock_path, os.O_RDONLY | os.O_CLOEXEC), False
+        except OSError:
+            fd, writable = None, False
+    try:
+        if fd is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    manifest = _read_manifest(path)
+                    return None if manifest is None else manifest.get("status")
+                raise
+        manifest = _mark_crashed(path, _lock_line(fd) if fd is not None else "", write=writable)
+        if writable and fd is not None:
+            os.ftruncate(fd, 0)  # the dead holder's line: its death is now recorded in the manifest
+        return None if manifest is None else manifest.get("status")
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the lock
+
+
+def _read_manifest(path: Path) -> dict[str, Any] | None:
+    try:
+        m = read_json(path / "manifest.json")
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) else None
+
+
 class RunDirectoryLock:
     """An exclusive OS lock (``fcntl.flock``) on a run directory, held until :meth:`release` or process exit.
 
@@ -301,10 +386,15 @@ class RunDirectoryLock:
         except OSError as exc:
             raise RunDirectoryError(f"Cannot lock run directory {str(self.path)!r}: {exc.strerror}") from None
         self._acquire(fd, wait)
+        holder = _lock_line(fd)  # not empty: the previous holder died without releasing
         info = f"pid {os.getpid()} ({command or 'trocar'}, since {_now_iso()})"
         os.ftruncate(fd, 0)
         os.pwrite(fd, info.encode("utf-8", "replace"), 0)
         self._fd: int | None = fd
+        #: The status of the run found in the directory when the lock was taken (``None``: no run there),
+        #: ``"crashed"`` when its holder had died (then just marked so); its manifest is :attr:`previous`.
+        self.previous: dict[str, Any] | None = _mark_crashed(self.path, holder)
+        self.found_status: str | None = None if self.previous is None else self.previous.get("status")
 
     def _acquire(self, fd: int, wait: bool) -> None:
         """Take the lock on ``fd`` or close it and raise. A refusal with an empty lock file is a holder that has
@@ -414,6 +504,10 @@ class RunDirectory:
             "status": "running",
             "files": [],
         }
+        prev = getattr(self.lock, "previous", None)
+        if prev is not None:  # what this directory held before: its status (and crash record) stays on file
+            keys = ("command", "started_at", "finished_at", "status", "crashed")
+            self.manifest["previous_run"] = {k: prev[k] for k in keys if k in prev}
         write_json(self.path / "manifest.json", self.manifest)
 
     def _register(self, path: Path) -> Path:
@@ -440,7 +534,9 @@ class RunDirectory:
         else:
             table = pa.Table.from_pylist(list(columns))
         path = self.path / f"{name}.parquet"
-        pq.write_table(table, path)
+        tmp = path.with_name(path.name + f".tmp-{os.getpid()}")  # atomic: a kill never leaves half a table
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
         return self._register(path)
 
     def write_figure(self, name: str, figure, *, dpi: int = 110) -> Path:
