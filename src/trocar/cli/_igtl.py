@@ -178,6 +178,7 @@ def replay(
         on_connect=on_connect,
         on_disconnect=lambda c: state.pop(c, None),
         out_queue=2 * _BACKLOG,
+        receive=False,  # send-only: what clients send is checked and counted, never decoded or kept
     )
     typer.echo(f"serving {len(schedule)} messages on {server.address} at x{speed:g}", err=True)
     served = 0

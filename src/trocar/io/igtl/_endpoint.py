@@ -3,23 +3,39 @@ received message queued with its receive time, bounded outgoing queues, counted 
 
 Why not pyigtl's transport (measured in ``docs/openigtlink.md``): its client keeps only the latest
 message per device name, ``wait_for_message`` polls in 10 ms sleeps, its server serves one client and
-installs signal handlers in its constructor. Here one ``select`` round (:meth:`pump`) reads every
-readable socket to ``EAGAIN``, frames and checks each message, and queues all of them; a caller waits
-on the queue (:meth:`get`) and is woken as soon as a message is queued. ``selectors.SelectSelector``
+installs signal handlers in its constructor. Here one ``select`` round (:meth:`pump`) reads each
+readable socket once, at most ``read_budget_bytes`` (64 KiB) from each, frames and checks each message,
+and queues all of them; a caller waits on the queue (:meth:`get`) and is woken as soon as a message is
+queued. What a peer sent beyond the budget stays in its socket for the next round (``select`` returns
+at once), so a client that floods delays the others by at most one budget's worth of work per round.
+A body larger than 64 KiB is received in place and its CRC-64 computed piece by piece as it arrives
+(:class:`~trocar.io.igtl._framing.FrameParser`): a 32 MiB message is read over many rounds, none long. ``selectors.SelectSelector``
 is used because epoll rounds its timeout up to whole milliseconds.
 
 Run it either pumped by the caller (``pump(timeout_s)`` in the caller's loop; no thread) or in its
 own thread (:meth:`start` / :meth:`close`). No signal handler is installed.
 
 Rejections are counted in :attr:`stats` under the error's ``kind`` (``crc``, ``unknown_type``,
-``malformed``, ``non_rigid``, ``header``, ``framing``) and logged (:attr:`events`, and the
-``trocar.io.igtl`` logger). A framing error closes that connection; every other kind skips one message.
+``malformed``, ``non_rigid``, ``header``, ``framing``), kept in :attr:`events` and logged on the
+``trocar.io.igtl`` logger at most once per ``log_interval_s`` (1 s) per kind and peer address, the line
+after a quiet spell saying how many were not logged (``crc: 127.0.0.1:5555: ... (4,812 more in the last
+1.0 s)``). A framing error closes that connection; every other kind skips one message, and a run of
+``max_consecutive_bad`` (64) rejected messages in a row (any kind but ``unknown_type``, which a peer may
+legitimately send) closes it too (``stats["bad_run"]``): a peer that sends nothing valid is broken or
+hostile, and the connection is not worth its cost. It may reconnect; the others are served meanwhile.
+
+Memory: the receive queue is bounded by count (``inbox_size``) and by the raw bytes it holds
+(``inbox_bytes``, 256 MiB); beyond either the oldest are dropped and counted (``stats["inbox_dropped"]``).
+A send-only endpoint (``receive=False``) frames and checks everything it is sent (so the budget and the
+bad-run rule hold) but decodes and queues nothing (``stats["discarded"]``), and drops a large body piece
+by piece as its CRC is computed.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import mmap
 import selectors
 import socket
 import threading
@@ -28,6 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from trocar._validation import check_positive
+from trocar.errors import ValidationError
 from trocar.io.igtl._codec import DEFAULT_MAX_BODY_BYTES, Message, decode_body, encode
 from trocar.io.igtl._content import DEFAULT_RIGID_ATOL
 from trocar.io.igtl._crc import crc64, warm_up
@@ -38,7 +55,16 @@ from trocar.io.igtl._header import HEADER_SIZE
 __all__ = ["Received", "Connection", "Endpoint", "dead_peer_timeout_s"]
 
 log = logging.getLogger("trocar.io.igtl")
-_CHUNK = 262144
+READ_BUDGET_BYTES = 65536
+MAX_CONSECUTIVE_BAD = 64
+INBOX_BYTES = 256 * 1024 * 1024
+_NOT_BAD = frozenset({"unknown_type"})  # a rejection that does not count towards a bad run
+
+
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValidationError(f"Expected {name} an integer >= 1, got {value!r}")
+    return value
 
 
 def dead_peer_timeout_s(expected_period_s: float | None) -> float | None:
@@ -48,7 +74,10 @@ def dead_peer_timeout_s(expected_period_s: float | None) -> float | None:
 
 @dataclass(frozen=True)
 class Received:
-    """A received message with its receive time (``time.monotonic_ns()`` when its last byte was read)."""
+    """A received message with its receive time (``time.monotonic_ns()`` when its last byte was read).
+
+    ``raw`` is the message's bytes (``bytes``; for a body over 64 KiB, the :class:`mmap.mmap` it was
+    received into, which reads like bytes)."""
 
     message: Message
     rx_ns: int
@@ -56,14 +85,64 @@ class Received:
     raw: bytes
 
 
+class RateLimitedLog:
+    """Log each key (kind, peer address) at most once per ``interval_s``; the next line logged for a key
+    says how many were held back since the last, and :meth:`flush` logs a pending count once its interval
+    has passed without a new line (so a flood that stops is still reported).
+
+    ``emit(level, line)`` writes a line; the clock is ``time.monotonic_ns`` unless given.
+    """
+
+    def __init__(
+        self, interval_s: float, emit: Callable[[int, str], None], clock: Callable[[], int] = time.monotonic_ns
+    ):
+        self.interval_ns = int(check_positive(interval_s, "log_interval_s") * 1e9)
+        self.emit, self.clock = emit, clock
+        self._keys: dict[tuple[str, str], list] = {}  # key -> [time logged (ns), held back, last text, level]
+        self._next_flush_ns = 0
+
+    def log(self, kind: str, peer: str, text: str, level: int) -> bool:
+        """Log ``kind: text`` unless ``kind`` was logged for ``peer``'s address less than an interval ago
+        (then count it); returns whether a line was written."""
+        now = self.clock()
+        key = (kind, peer.rsplit(":", 1)[0])
+        st = self._keys.get(key)
+        if st is not None and now - st[0] < self.interval_ns:
+            st[1] += 1
+            st[2], st[3] = text, level
+            return False
+        if st is not None and st[1]:
+            self.emit(level, f"{kind}: {text} ({st[1]:,} more in the last {(now - st[0]) * 1e-9:.1f} s)")
+        else:
+            self.emit(level, f"{kind}: {text}")
+        self._keys[key] = [now, 0, None, level]
+        return True
+
+    def flush(self) -> None:
+        """Log the count held back for each key whose interval has passed; forget idle keys."""
+        now = self.clock()
+        if not self._keys or now < self._next_flush_ns:
+            return
+        self._next_flush_ns = now + self.interval_ns // 4
+        for key, st in list(self._keys.items()):
+            if now - st[0] < self.interval_ns:
+                continue
+            if st[1]:
+                self.emit(st[3], f"{key[0]}: {st[2]} (the last of {st[1]:,} in the last {(now - st[0]) * 1e-9:.1f} s)")
+                self._keys[key] = [now, 0, None, st[3]]
+            else:
+                del self._keys[key]
+
+
 class Connection:
     """One TCP peer: its socket, framing state, partial and queued outgoing bytes."""
 
-    def __init__(self, sock: socket.socket, peer: str, max_body_bytes: int, out_queue: int):
+    def __init__(self, sock: socket.socket, peer: str, max_body_bytes: int, out_queue: int, keep_bodies: bool = True):
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock, self.peer = sock, peer
-        self.parser = FrameParser(max_body_bytes)
+        self.parser = FrameParser(max_body_bytes, keep_bodies=keep_bodies)
+        self.bad_run = 0  # rejected messages in a row
         self.out: collections.deque[bytes] = collections.deque(maxlen=out_queue)
         self.partial = memoryview(b"")
         self.lock = threading.Lock()
@@ -106,6 +185,19 @@ class Endpoint:
         The peer's expected message period; silence longer than ``max(0.1, 5 periods)`` s is a dead peer.
     on_frame : callable(raw, header, rx_ns, peer), optional
         Called for every frame whose CRC is right, before decoding (the recorder's tap).
+    read_budget_bytes : int
+        At most this many bytes are read from one connection per :meth:`pump` round (default 64 KiB:
+        at most about 600 small messages of work, a few ms, per client per round).
+    max_consecutive_bad : int or None
+        Close a connection after this many rejected messages in a row (default 64; None: never).
+    inbox_bytes : int
+        Bound of the raw bytes held in the receive queue (default 256 MiB; oldest dropped and counted).
+    receive : bool
+        ``False``: a send-only endpoint; what peers send is framed, CRC-checked and counted
+        (``stats["discarded"]``, and ``on_frame`` still called) but neither decoded nor queued.
+    log_interval_s : float
+        Each kind of event is logged at most once per this interval per peer address (default 1 s);
+        every one is still counted in :attr:`stats` and kept in :attr:`events`.
     """
 
     def __init__(
@@ -118,7 +210,19 @@ class Endpoint:
         out_queue: int = 1024,
         expected_period_s: float | None = None,
         on_frame: Callable | None = None,
+        read_budget_bytes: int = READ_BUDGET_BYTES,
+        max_consecutive_bad: int | None = MAX_CONSECUTIVE_BAD,
+        inbox_bytes: int = INBOX_BYTES,
+        receive: bool = True,
+        log_interval_s: float = 1.0,
     ):
+        self.read_budget_bytes = _positive_int(read_budget_bytes, "read_budget_bytes")
+        self.max_consecutive_bad = (
+            None if max_consecutive_bad is None else _positive_int(max_consecutive_bad, "max_consecutive_bad")
+        )
+        self.inbox_bytes = _positive_int(inbox_bytes, "inbox_bytes")
+        self.receive = bool(receive)
+        self._limiter = RateLimitedLog(log_interval_s, lambda level, line: log.log(level, "%s", line))
         self.max_body_bytes = int(check_positive(max_body_bytes, "max_body_bytes"))
         self.rigid_atol, self.allow_unknown = rigid_atol, bool(allow_unknown)
         self.out_queue = int(check_positive(out_queue, "out_queue"))
@@ -132,6 +236,7 @@ class Endpoint:
         self._inbox: collections.deque[Received] = collections.deque(
             maxlen=int(check_positive(inbox_size, "inbox_size"))
         )
+        self._inbox_nbytes = 0
         self._cond = threading.Condition()
         self._sel = selectors.SelectSelector()
         self._conns: dict[int, Connection] = {}
@@ -144,10 +249,17 @@ class Endpoint:
         self._closed = False
 
     # ------------------------------------------------------------------ events
-    def log_event(self, kind: str, text: str, level: int = logging.WARNING) -> None:
-        """Keep ``(time_ns, kind, text)`` in :attr:`events` and log it on the ``trocar.io.igtl`` logger."""
+    def log_event(self, kind: str, text: str, level: int = logging.WARNING, *, peer: str | None = None) -> None:
+        """Keep ``(time_ns, kind, text)`` in :attr:`events` and log it on the ``trocar.io.igtl`` logger.
+
+        With ``peer``, the log line is rate-limited: at most one per ``log_interval_s`` per ``kind`` and
+        peer address, with the count of those held back (:class:`RateLimitedLog`); without it, every
+        event is logged (the caller thins its own)."""
         self.events.append((time.monotonic_ns(), kind, text))
-        log.log(level, "%s: %s", kind, text)
+        if peer is None:
+            log.log(level, "%s: %s", kind, text)
+        else:
+            self._limiter.log(kind, peer, text, level)
 
     @property
     def connections(self) -> list[Connection]:
@@ -158,11 +270,13 @@ class Endpoint:
         return bool(self.connections)
 
     def _add(self, sock: socket.socket, peer: str) -> Connection:
-        conn = Connection(sock, peer, self.max_body_bytes, self.out_queue)
+        conn = Connection(
+            sock, peer, self.max_body_bytes, self.out_queue, keep_bodies=self.receive or self.on_frame is not None
+        )
         self._conns[sock.fileno()] = conn
         self._sel.register(sock, selectors.EVENT_READ, conn)
         self.stats["connected"] += 1
-        self.log_event("connected", peer, logging.INFO)
+        self.log_event("connected", peer, logging.INFO, peer=peer)
         self._on_connect(conn)
         return conn
 
@@ -180,7 +294,7 @@ class Endpoint:
         self._conns.pop(conn.sock.fileno(), None)
         conn.sock.close()
         self.stats["disconnected"] += 1
-        self.log_event("disconnected", f"{conn.peer}: {why}", logging.INFO)
+        self.log_event("disconnected", f"{conn.peer}: {why}", logging.INFO, peer=conn.peer)
         self._on_disconnect(conn)
 
     def _on_disconnect(self, conn: Connection) -> None:
@@ -198,56 +312,85 @@ class Endpoint:
                 raise frame.error
             h = frame.header
             body = memoryview(frame.raw)[HEADER_SIZE:]
-            crc = crc64(body)
+            crc = frame.body_crc if frame.body_crc is not None else crc64(body)
             if crc != h.crc:
                 raise CrcError(
                     f"Expected CRC-64 {h.crc:#018x} of {h.type_name} {h.device_name!r}, computed {crc:#018x}"
                 )
             if self.on_frame is not None:
                 self.on_frame(frame.raw, h, rx_ns, conn.peer)
+            if not self.receive:
+                conn.bad_run = 0
+                self.stats["discarded"] += 1
+                return
             msg = decode_body(h, body, rigid_atol=self.rigid_atol, allow_unknown=self.allow_unknown, check_crc=False)
         except IgtlError as exc:
             self.stats[exc.kind] += 1
-            self.log_event(exc.kind, f"{conn.peer}: {exc}")
+            if exc.kind not in _NOT_BAD:
+                conn.bad_run += 1
+            self.log_event(exc.kind, f"{conn.peer}: {exc}", peer=conn.peer)
             return
+        conn.bad_run = 0
         self.stats["accepted"] += 1
+        self._queue(Received(msg, rx_ns, conn.peer, frame.raw))
+
+    def _queue(self, rec: Received) -> None:
+        """Append to the inbox, dropping the oldest beyond its count or byte bound (the newest is kept)."""
+        size = len(rec.raw)
         with self._cond:
-            if len(self._inbox) == self._inbox.maxlen:
+            inbox = self._inbox
+            while inbox and (len(inbox) >= inbox.maxlen or self._inbox_nbytes + size > self.inbox_bytes):
+                self._inbox_nbytes -= len(inbox.popleft().raw)
                 self.stats["inbox_dropped"] += 1
-            self._inbox.append(Received(msg, rx_ns, conn.peer, frame.raw))
+            inbox.append(rec)
+            self._inbox_nbytes += size
             self._cond.notify_all()
 
     def _read(self, conn: Connection) -> None:
-        while True:
-            try:
-                data = conn.sock.recv(_CHUNK)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                self._drop(conn, f"receive failed: {exc}")
-                return
-            rx_ns = time.monotonic_ns()
-            if not data:
-                self._drop(conn, "closed by peer")
-                return
-            conn.last_rx_ns = rx_ns
-            conn.parser.feed(data)
-            try:
-                while (frame := conn.parser.next_frame()) is not None:
-                    self._frame(conn, frame, rx_ns)
-            except FramingError as exc:
-                self.stats[exc.kind] += 1
-                self.log_event(exc.kind, f"{conn.peer}: {exc}")
-                self._drop(conn, "framing broken")
-                return
-            if len(data) < _CHUNK:
-                return
+        """One receive of at most :attr:`read_budget_bytes` (the rest waits for the next round), then every
+        whole frame it completes."""
+        parser = conn.parser
+        view = parser.receive_buffer(self.read_budget_bytes)  # a large body: straight into its buffer
+        try:
+            if view is None:
+                data = conn.sock.recv(self.read_budget_bytes)
+                n = len(data)
+            else:
+                n = conn.sock.recv_into(view)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(conn, f"receive failed: {exc}")
+            return
+        finally:
+            if view is not None:
+                view.release()
+        rx_ns = time.monotonic_ns()
+        if not n:
+            self._drop(conn, "closed by peer")
+            return
+        conn.last_rx_ns = rx_ns
+        if view is None:
+            parser.feed(data)
+        else:
+            parser.received(n)
+        try:
+            while (frame := parser.next_frame()) is not None:
+                self._frame(conn, frame, rx_ns)
+                if self.max_consecutive_bad is not None and conn.bad_run >= self.max_consecutive_bad:
+                    self.stats["bad_run"] += 1
+                    self._drop(conn, f"{conn.bad_run} bad messages in a row (max_consecutive_bad)")
+                    return
+        except FramingError as exc:
+            self.stats[exc.kind] += 1
+            self.log_event(exc.kind, f"{conn.peer}: {exc}", peer=conn.peer)
+            self._drop(conn, "framing broken")
 
     # ------------------------------------------------------------------ send
     def send(self, message: Message | bytes, to: Connection | None = None) -> int:
         """Queue ``message`` (a :class:`Message` or encoded bytes) to ``to`` or to every connection;
         write what the socket takes now, never block. Returns the number of connections it was queued to."""
-        data = message if isinstance(message, (bytes, bytearray)) else encode(message)
+        data = message if isinstance(message, (bytes, bytearray, memoryview, mmap.mmap)) else encode(message)
         targets = [to] if to is not None else self.connections
         n = 0
         wake = False
@@ -320,6 +463,7 @@ class Endpoint:
                             self._drop(obj, f"send failed: {exc}")
             else:
                 obj(mask)
+        self._limiter.flush()
         if self.silence_s is not None:
             now = time.monotonic_ns()
             for conn in self.connections:
@@ -334,7 +478,7 @@ class Endpoint:
         while True:
             with self._cond:
                 if self._inbox:
-                    return self._inbox.popleft()
+                    return self._pop()
                 left = deadline - time.monotonic()
                 if self._thread is not None:
                     if left <= 0:
@@ -344,14 +488,20 @@ class Endpoint:
             self.pump(max(0.0, left))  # pumped: at least one round, even with timeout 0
             if left <= 0:
                 with self._cond:
-                    return self._inbox.popleft() if self._inbox else None
+                    return self._pop() if self._inbox else None
 
     def drain(self) -> list[Received]:
         """Every queued message, oldest first (the queue is emptied)."""
         with self._cond:
             out = list(self._inbox)
             self._inbox.clear()
+            self._inbox_nbytes = 0
         return out
+
+    def _pop(self) -> Received:
+        rec = self._inbox.popleft()  # caller holds the condition
+        self._inbox_nbytes -= len(rec.raw)
+        return rec
 
     def start(self) -> Endpoint:
         """Run :meth:`pump` in a daemon thread until :meth:`close`."""
