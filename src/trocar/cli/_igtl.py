@@ -1,4 +1,4 @@
-"""``trocar igtl record | replay | monitor``: OpenIGTLink streams to and from run directories.
+"""``trocar igtl record | replay | repair | monitor``: OpenIGTLink streams to and from run directories.
 
 Addresses, the same in every command: ``igtl://HOST:PORT`` connects to a server; ``--serve [HOST:]PORT``
 listens (127.0.0.1 unless a host is given); ``--out DIR`` is a run directory.
@@ -20,11 +20,11 @@ import typer
 from trocar.cli._common import OUT_OPTION_HELP, print_table
 from trocar.errors import ValidationError
 
-__all__ = ["igtl_app", "record", "replay", "monitor"]
+__all__ = ["igtl_app", "record", "replay", "repair", "monitor"]
 
 igtl_app = typer.Typer(
     name="igtl",
-    help="OpenIGTLink: record a stream, replay a recording, monitor a stream.",
+    help="OpenIGTLink: record a stream, replay a recording, repair a cut one, monitor a stream.",
     no_args_is_help=True,
     add_completion=False,
 )
@@ -65,7 +65,10 @@ def record(
         64.0, "--max-body-mb", help="Largest message body accepted (MiB); a larger one closes the connection."
     ),
 ) -> None:
-    """Record every message of a stream, with its receive time, into DIR/recording.mcap (Ctrl-C ends it)."""
+    """Record every message of a stream, with its receive time, into DIR/recording.mcap (Ctrl-C ends it).
+
+    The file is written out at least every 0.5 s (one MCAP chunk), so a killed recorder loses at most that much;
+    'trocar igtl replay' reads such a cut file and 'trocar igtl repair DIR' completes it."""
     from trocar.io.igtl import IgtlClient, parse_connect
     from trocar.io.igtl._recording import RECORDING_NAME, McapRecorder, require_mcap
     from trocar.runner import RunDirectory
@@ -97,6 +100,7 @@ def record(
             while stop["signal"] is None and (duration is None or time.monotonic() - t0 < duration):
                 client.pump(0.02)
                 client.drain()
+                rec.tick()  # the chunk closed and on disk at most 0.5 s after its first message
             if stop["signal"] is not None:
                 ended = stop["signal"]
             _read_what_has_arrived(client)
@@ -156,16 +160,14 @@ def replay(
 ) -> None:
     """Serve a recording to each client that connects, in order, at the recorded pace times --speed."""
     from trocar.io.igtl import IgtlServer, parse_serve
-    from trocar.io.igtl._recording import ReplaySchedule, read_recording
+    from trocar.io.igtl._recording import ReplaySchedule
 
     host, port = parse_serve(serve)
     if not speed > 0:
         raise ValidationError(f"Expected --speed > 0, got {speed}")
     if clients < 0:
         raise ValidationError(f"Expected --clients >= 0, got {clients}")
-    schedule = ReplaySchedule(read_recording(directory), speed)
-    if not len(schedule):
-        raise ValidationError(f"Expected messages in the recording {str(directory)!r}, got none")
+    schedule = ReplaySchedule(_open_for_replay(directory), speed)
     state: dict = {}  # connection -> [next index, start time]
 
     def on_connect(conn):
@@ -202,6 +204,58 @@ def replay(
     finally:
         server.close()
     typer.echo(f"served the recording to {served} client(s)")
+
+
+def _open_for_replay(directory: Path) -> list:
+    """The recording's messages; a cut one (a killed recorder) with a one-line warning, its run marked crashed."""
+    from trocar.io.igtl._recording import open_recording
+    from trocar.runner import recover_run_directory
+
+    got = open_recording(directory)
+    if not got.complete:
+        if Path(directory).is_dir():
+            recover_run_directory(directory)  # its manifest still says running: the recorder died
+        typer.echo(f"warning: {got.describe_cut()}; 'trocar igtl repair {directory}' writes a complete file", err=True)
+    if not got.messages:
+        why = f" ({got.cut_reason}: the recorder was killed before its first chunk)" if not got.complete else ""
+        raise ValidationError(f"Expected messages in the recording {str(directory)!r}, got none{why}")
+    return got.messages
+
+
+@igtl_app.command("repair")
+def repair(
+    directory: Path = typer.Argument(..., help="Run directory of 'trocar igtl record' (or its recording.mcap)."),
+) -> None:
+    """Rewrite a recording cut by a killed recorder as a complete MCAP file (the cut original is kept beside it
+    as recording.cut.mcap)."""
+    from trocar.io.igtl._recording import RECORDING_NAME, open_recording, repair_recording
+    from trocar.runner import RunDirectoryLock, read_json, write_json
+
+    target = Path(directory)
+    lock = RunDirectoryLock(target, command="trocar igtl repair") if target.is_dir() else None
+    try:  # under the run directory's lock: a recorder still writing the file is refused, a dead one marked crashed
+        got = open_recording(target)
+        if got.complete:
+            typer.echo(
+                f"{got.path} is complete ({len(got.messages)} messages over {got.span_s:.1f} s): nothing to repair"
+            )
+            return
+        path, kept, n = repair_recording(target)
+        if lock is not None and (lock.path / "manifest.json").is_file():
+            manifest = read_json(lock.path / "manifest.json")
+            files = manifest.setdefault("files", [])
+            for name in (RECORDING_NAME, kept.name):
+                if name not in files:
+                    files.append(name)
+            manifest["repaired"] = {"file": RECORDING_NAME, "cut_original": kept.name, "messages": n}
+            write_json(lock.path / "manifest.json", manifest)
+    finally:
+        if lock is not None:
+            lock.release()
+    typer.echo(
+        f"repaired {path}: {n} messages over {got.span_s:.1f} s in a complete file ({got.cut_reason}); "
+        f"the cut original is kept as {kept}"
+    )
 
 
 @igtl_app.command("monitor")
