@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from trocar.cli._home_log import LOG_COLUMNS, read_any_log
 from trocar.errors import ValidationError
 
 __all__ = ["home"]
@@ -18,7 +19,7 @@ _CONTACTS = (52.7, 53.3, 53.9)  # == trocar.sim.homing.bench.CONTACT_ANGLES_DEG 
 _METHODS = ("baseline", "improved")
 _UNITS = ("raw", "si")  # == trocar.calibration._sweep_log.UNITS (tested)
 _CURRENT_SIGNS = ("auto", "+1", "-1", "1")
-_LOG_COLUMNS = ("time_s", "present_position", "present_current", "goal_position")  # == homing_run.LOG_HEADER
+_LOG_COLUMNS = LOG_COLUMNS  # == homing_run.LOG_HEADER (tested)
 LOG_NAME = "homing_log.csv"
 LOG_FIGURE = "log_analysis"
 AGREEMENT_DEG = 0.1  # the log analyser and the replay of trocar's own (improved) logs must agree within this
@@ -290,57 +291,6 @@ def _parse_columns(text: str | None) -> dict[str, str]:
         if key in out:
             raise ValidationError(f"Expected each --columns key once, got {key!r} twice")
         out[key] = name
-    return out
-
-
-def read_any_log(path: Path, column_map: dict[str, str]) -> dict:
-    """Columns of a CSV log with a header: ``{"time_s", "present_position", "present_current", "goal_position"}``
-    (None where absent); ``column_map`` renames (our name -> the file's). Raises ValidationError naming the file,
-    line and column."""
-    import csv
-
-    import numpy as np
-
-    path = Path(path)
-    if not path.is_file():
-        raise ValidationError(f"Expected --log to be an existing CSV file, got {str(path)!r}")
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            raise ValidationError(f"Expected a header line in {path}, got an empty file")
-        header = [h.strip() for h in header]
-        names = {k: column_map.get(k, k) for k in _LOG_COLUMNS}
-        for k in ("present_position", "present_current"):
-            if names[k] not in header:
-                hint = "" if column_map else " (map other names with --columns, e.g. present_position=pos)"
-                raise ValidationError(
-                    f"Expected a column {names[k]!r} for {k} in the header of {path}, got the header "
-                    f"{','.join(header)}{hint}"
-                )
-        for k in ("time_s", "goal_position"):
-            if k in column_map and names[k] not in header:
-                raise ValidationError(
-                    f"Expected a column {names[k]!r} for {k} (--columns) in the header of {path}, got "
-                    f"{','.join(header)}"
-                )
-        idx = {k: header.index(v) for k, v in names.items() if v in header}
-        cols: dict[str, list[float]] = {k: [] for k in idx}
-        for n, line in enumerate(reader, start=2):
-            if not line or all(not c.strip() for c in line):
-                continue
-            for k, j in idx.items():
-                try:
-                    cols[k].append(float(line[j]))
-                except (ValueError, IndexError):
-                    got = line[j] if j < len(line) else "nothing"
-                    raise ValidationError(
-                        f"{path}:{n}: expected a number in column {names[k]!r}, got {got!r}"
-                    ) from None
-    if not cols["present_position"]:
-        raise ValidationError(f"Expected at least one sample in {path}")
-    out = {k: (np.asarray(cols[k], dtype=float) if k in cols else None) for k in _LOG_COLUMNS}
-    out["_header"] = tuple(header)
     return out
 
 

@@ -525,8 +525,17 @@ def read_log(path: str | Path) -> list[tuple[float, int, int, int]]:
     path = Path(path)
     if not path.is_file():
         raise ValidationError(f"Expected --log to be an existing CSV file, got {str(path)!r}")
+    try:
+        return _read_log_rows(path)
+    except UnicodeDecodeError as exc:  # a binary file, another encoding: one line, not a traceback
+        raise ValidationError(
+            f"Expected {path} to be a UTF-8 CSV log, got the byte 0x{exc.object[exc.start]:02x} (a binary file?)"
+        ) from None
+
+
+def _read_log_rows(path: Path) -> list[tuple[float, int, int, int]]:
     rows = []
-    with path.open(newline="") as fh:
+    with path.open(newline="", encoding="utf-8") as fh:
         r = csv.reader(fh)
         header = next(r, None)
         if header is None or tuple(h.strip() for h in header) != LOG_HEADER:
