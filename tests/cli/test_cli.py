@@ -78,3 +78,23 @@ def test_reproduce_a_user_study_by_reference_and_rebuild_its_report(tmp_path):
     (out / "report.html").unlink()
     proc = run_cli("report", str(out))
     assert proc.returncode == 0 and (out / "report.html").exists()
+
+
+def test_version_prints_the_installed_version_and_exits_0(capsys, monkeypatch):
+    import importlib.metadata
+
+    import trocar
+    from trocar.cli import version_string
+
+    proc = run_cli("--version")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == f"trocar {importlib.metadata.version('trocar')}\n" and proc.stderr == ""
+    assert main(["--version"]) == 0 and capsys.readouterr().out.strip() == version_string()
+
+    def not_installed(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", not_installed)  # a source tree on sys.path, not installed
+    assert version_string() == f"trocar {trocar.__version__}"
+    monkeypatch.delattr(trocar, "__version__")
+    assert version_string() == "trocar unknown"

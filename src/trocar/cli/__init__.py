@@ -22,8 +22,32 @@ app = typer.Typer(
 )
 
 
+def version_string() -> str:
+    """``"trocar <version>"``: the installed distribution's version (``importlib.metadata``), else the package's
+    ``__version__``, else ``unknown``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("trocar")
+    except PackageNotFoundError:
+        import trocar
+
+        v = getattr(trocar, "__version__", None) or "unknown"
+    return f"trocar {v}"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(version_string())
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", is_eager=True, callback=_print_version, help="Print 'trocar <version>' and exit."
+    ),
+) -> None:
     """trocar: accurate, safe control of minimally invasive surgical instruments."""
 
 
@@ -102,4 +126,4 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "version_string"]
