@@ -1,6 +1,8 @@
 """Fuzz the decoder and the framing: random bytes and mutated valid messages may be rejected (only with
 trocar's IgtlError), never crash otherwise, never hang (hypothesis deadline), never allocate beyond a
-bound of their input (tracemalloc peak)."""
+bound of their input (tracemalloc peak). The parser's in-place path (bodies received into their own
+buffer, CRC computed piece by piece, kept or dropped) cuts any stream, in any pieces, into the same
+frames as the plain path."""
 
 import struct
 import tracemalloc
@@ -13,6 +15,7 @@ from trocar.io.igtl import (
     FrameParser,
     FramingError,
     IgtlError,
+    crc64,
     Image,
     Message,
     PointItem,
@@ -136,3 +139,52 @@ def test_a_header_announcing_4_gib_is_refused_before_the_body():
         assert "4294967296" in str(exc)
     else:
         raise AssertionError("a 4 GiB body was not refused")
+
+
+def _frames(data: bytes, pieces: list[int], **kw) -> list:
+    """Every frame of ``data`` fed in ``pieces`` (cycled); after a FramingError, the string 'framing'."""
+    p = FrameParser(MAX_BODY, **kw)
+    out, i, k = [], 0, 0
+    while i < len(data):
+        n = pieces[k % len(pieces)]
+        k += 1
+        view = p.receive_buffer(n)
+        if view is not None and k % 2:  # the endpoint's recv_into path (every other piece: feed, which may overrun)
+            m = min(len(view), len(data) - i)
+            view[:m] = data[i : i + m]
+            p.received(m)
+        else:
+            m = n
+            p.feed(data[i : i + m])
+        i += m
+        try:
+            while (f := p.next_frame()) is not None:
+                out.append(f)
+        except FramingError:
+            return [*out, "framing"]
+    assert p.buffered <= 58 + MAX_BODY
+    return out
+
+
+@FUZZ
+@given(
+    st.lists(st.one_of(st.sampled_from(VALID), mutated()), min_size=1, max_size=6),
+    st.lists(st.integers(1, 200), min_size=1, max_size=5),
+    st.integers(0, 64),
+    st.booleans(),
+)
+def test_in_place_bodies_frame_like_the_plain_path(messages, pieces, direct_bytes, keep):
+    data = b"".join(messages)
+    ref = _frames(data, [len(data)], direct_bytes=1 << 30)
+    got = _frames(data, pieces, direct_bytes=direct_bytes, keep_bodies=keep)
+    assert len(got) == len(ref)
+    for a, b in zip(ref, got):
+        if a == "framing":
+            assert b == "framing"
+            continue
+        assert (a.header, type(a.error), str(a.error)) == (b.header, type(b.error), str(b.error))
+        if b.body_crc is None:
+            assert bytes(b.raw) == a.raw
+        else:  # received in place: the CRC of exactly the body, computed as it arrived
+            assert b.body_crc == crc64(memoryview(a.raw)[58:])
+            assert bytes(b.raw) == (a.raw if keep else a.raw[:58])

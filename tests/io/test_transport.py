@@ -195,3 +195,166 @@ def test_get_with_zero_timeout_pumps_once_without_a_thread():
     assert got is not None and got.message.content.matrix[0, 3] == 3.0
     cli.close()
     srv.close()
+
+
+# ----------------------------------------------------------------------------- one client cannot stall a server
+def _bad(n=1, device="X"):
+    raw = bytearray(encode(Message(device, Transform(_T(1.0)))))
+    raw[57] ^= 0xFF  # wrong CRC
+    return bytes(raw) * n
+
+
+def _raw_client(port):
+    s = socket.create_connection(("127.0.0.1", port))
+    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return s
+
+
+def test_one_round_reads_at_most_the_budget_from_a_flooding_client_and_serves_the_others_in_it():
+    srv = IgtlServer(port=0, read_budget_bytes=4096, max_consecutive_bad=None)
+    flooder, other = _raw_client(srv.port), _raw_client(srv.port)
+    assert _wait(lambda: len(srv.connections) == 2, pump=[srv])
+    size = len(_bad())
+    flooder.sendall(_bad(2000))  # 212 kB, already in the server's socket buffer when sendall returns
+    other.sendall(encode(Message("Other", Transform(_T(2.0)))))
+    time.sleep(0.05)
+    srv.pump(0.5)
+    # one round: the other's message and at most one budget of the flood (4096 bytes: 38 messages)
+    assert srv.stats["accepted"] == 1 and srv.get().message.device_name == "Other"
+    assert 0 < srv.stats["crc"] <= 4096 // size + 1
+    rounds = 1
+    while srv.stats["crc"] < 2000 and rounds < 1000:
+        srv.pump(0.5)  # the rest waits in the socket: select wakes at once for it
+        rounds += 1
+    assert srv.stats["crc"] == 2000 and rounds >= 2000 * size // 4096
+    flooder.close()
+    other.close()
+    srv.close()
+
+
+def test_a_run_of_consecutive_bad_messages_drops_the_client_and_the_others_stay_served():
+    srv = IgtlServer(port=0, max_consecutive_bad=10).start()
+    good = encode(Message("X", Transform(_T(1.0))))
+    unknown = bytearray(encode(Message("X", String("hi"))))
+    unknown[2:14] = b"FOOBAR\0\0\0\0\0\0"
+    keeper = IgtlClient("127.0.0.1", srv.port).start()
+    bad = _raw_client(srv.port)
+    assert _wait(lambda: len(srv.connections) == 2 and keeper.connected)
+    bad.sendall(_bad(9) + good + _bad(9) + bytes(unknown) * 20)  # never 10 in a row (unknown types do not count)
+    assert _wait(lambda: srv.stats["unknown_type"] == 20)
+    assert len(srv.connections) == 2 and srv.stats["bad_run"] == 0
+    bad.sendall(_bad(1))  # the 10th in a row
+    assert _wait(lambda: srv.stats["bad_run"] == 1 and len(srv.connections) == 1)
+    for _ in range(3):  # it reconnects and floods again; each time dropped, the keeper served throughout
+        again = _raw_client(srv.port)
+        again.sendall(_bad(500))
+        keeper.send(Message("Keeper", Transform(_T(3.0))))
+        r = srv.get(2.0)
+        assert r is not None and r.message.device_name in ("X", "Keeper")
+        again.close()
+    assert _wait(lambda: srv.stats["bad_run"] == 4)
+    assert any("10 bad messages in a row" in text for _, kind, text in srv.events if kind == "disconnected")
+    assert keeper.connected and srv.stats["disconnected"] == 4
+    keeper.close()
+    bad.close()
+    srv.close()
+
+
+def test_each_kind_of_rejection_is_logged_once_per_interval_per_peer_address_with_a_count(caplog):
+    srv = IgtlServer(port=0, max_consecutive_bad=None).start()
+    flooder = _raw_client(srv.port)
+    with caplog.at_level("WARNING", logger="trocar.io.igtl"):
+        flooder.sendall(_bad(3000))
+        assert _wait(lambda: srv.stats["crc"] == 3000)
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("crc:")]
+    assert len(lines) <= 2, lines  # one; a second with its count only if the burst straddled a second
+    assert len(srv.events) == srv.events.maxlen  # every one kept (the last 500) and counted
+    flooder.close()
+    srv.close()
+
+
+def test_rate_limited_log_says_how_many_it_held_back():
+    from trocar.io.igtl._endpoint import RateLimitedLog
+
+    now = [0]
+    out = []
+    lim = RateLimitedLog(1.0, lambda level, line: out.append(line), clock=lambda: now[0])
+    assert lim.log("crc", "127.0.0.1:5555", "127.0.0.1:5555: a", 30)
+    for i in range(4812):
+        now[0] += 100_000  # 0.48 s in all
+        assert not lim.log("crc", f"127.0.0.1:{6000 + i % 7}", "127.0.0.1:6000: b", 30)  # same address
+    assert lim.log("crc", "10.0.0.2:1", "10.0.0.2:1: c", 30)  # another address: its own budget
+    assert lim.log("header", "127.0.0.1:5555", "127.0.0.1:5555: d", 30)  # another kind: its own budget
+    now[0] = 1_200_000_000
+    assert lim.log("crc", "127.0.0.1:5555", "127.0.0.1:5555: e", 30)
+    assert out == [
+        "crc: 127.0.0.1:5555: a",
+        "crc: 10.0.0.2:1: c",
+        "header: 127.0.0.1:5555: d",
+        "crc: 127.0.0.1:5555: e (4,812 more in the last 1.2 s)",
+    ]
+    lim.log("crc", "127.0.0.1:1", "127.0.0.1:1: f", 30)
+    lim.log("crc", "127.0.0.1:1", "127.0.0.1:1: g", 30)
+    now[0] = 2_500_000_000
+    lim.flush()  # a flood that stopped is still reported
+    assert out[-1] == "crc: 127.0.0.1:1: g (the last of 2 in the last 1.3 s)"
+    with pytest.raises(ValidationError, match="log_interval_s"):
+        RateLimitedLog(0.0, print)
+
+
+def test_a_large_message_is_received_in_pieces_with_its_crc_computed_as_it_arrives():
+    from trocar.io.igtl import Image
+
+    srv = IgtlServer(port=0, read_budget_bytes=65536)
+    cli = IgtlClient("127.0.0.1", srv.port)
+    assert _wait(lambda: srv.connected and cli.connected, pump=[srv, cli])
+    pixels = np.arange(512 * 1024, dtype=np.uint16).reshape(512, 1024)
+    raw = encode(Message("Big", Image.from_array(pixels)))
+    wrong = bytearray(raw)
+    wrong[-1] ^= 1  # last pixel byte: the CRC computed piece by piece must see it
+    cli.send(bytes(wrong) + raw)
+    rounds = 0
+    while srv.stats["accepted"] < 1 and rounds < 10000:
+        srv.pump(0.05)
+        cli.pump(0.0)
+        rounds += 1
+    assert srv.stats["crc"] == 1 and srv.stats["accepted"] == 1
+    assert rounds >= 2 * len(raw) // 65536  # in pieces of at most the budget
+    r = srv.get()
+    assert bytes(r.raw) == raw and np.array_equal(r.message.content.pixels[0, :, :, 0], pixels)
+    cli.close()
+    srv.close()
+
+
+def test_a_send_only_server_checks_and_counts_what_it_is_sent_but_keeps_nothing():
+    from trocar.io.igtl import Image
+
+    srv = IgtlServer(port=0, receive=False, max_consecutive_bad=5)
+    cli = IgtlClient("127.0.0.1", srv.port)
+    assert _wait(lambda: srv.connected and cli.connected, pump=[srv, cli])
+    big = encode(Message("Big", Image.from_array(np.ones((1024, 1024), dtype=np.uint16))))
+    cli.send(encode(Message("X", Transform(_T(1.0)))) + big + _bad(3))
+    assert _wait(lambda: srv.stats["discarded"] == 2 and srv.stats["crc"] == 3, pump=[srv, cli])
+    assert srv.stats["accepted"] == 0 and srv.pump(0.0) == 0 and srv.connected
+    assert srv.connections[0].parser.buffered == 0
+    cli.send(_bad(5))  # the bad-run rule holds for it too
+    assert _wait(lambda: srv.stats["bad_run"] == 1, pump=[srv, cli])
+    cli.close()
+    srv.close()
+
+
+def test_the_inbox_is_bounded_in_bytes_oldest_dropped_and_counted():
+    srv = IgtlServer(port=0, inbox_bytes=1000)
+    cli = IgtlClient("127.0.0.1", srv.port)
+    assert _wait(lambda: srv.connected and cli.connected, pump=[srv, cli])
+    one = encode(Message("X", Transform(_T(0.0))))
+    cli.send(b"".join(encode(Message("X", Transform(_T(i)))) for i in range(20)))
+    assert _wait(lambda: srv.stats["accepted"] == 20, pump=[srv, cli])
+    kept = srv.drain()
+    assert len(kept) == 1000 // len(one) and srv.stats["inbox_dropped"] == 20 - len(kept)
+    assert [r.message.content.matrix[0, 3] for r in kept] == list(range(20 - len(kept), 20))  # the newest
+    for bad_arg in ({"inbox_bytes": 0}, {"read_budget_bytes": 1.5}, {"max_consecutive_bad": -1}):
+        with pytest.raises(ValidationError, match=next(iter(bad_arg))):
+            IgtlServer(port=0, **bad_arg)
+    cli.close()
+    srv.close()
