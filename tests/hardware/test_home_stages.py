@@ -32,7 +32,8 @@ def test_emulated_home_records_every_stage_in_order_with_times(tmp_path, capsys)
     assert t == sorted(t) and all(s["at"].endswith("+00:00") for s in stages)
     detail = {s["stage"]: s["detail"] for s in stages}
     assert "no compiled kernels" in detail["warming"] and "3116 samples, done" in detail["warming"]
-    assert "model 321" in detail["connecting"] and "no hardware error" in detail["waiting"]
+    assert "model 321" in detail["connecting"] and "no hardware error" in detail["connecting"]
+    assert detail["waiting"].startswith("first status read: ") and " deg, " in detail["waiting"]
     assert "torque on" in detail["armed"] and "homing done" in detail["stopping"]
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["stage_durations_s"]) == list(HOME_STAGES)
@@ -95,7 +96,7 @@ def test_a_bus_lost_while_homing_ends_in_stopping_with_the_torque_off(tmp_path):
     assert "CommunicationTimeoutError" in stages.entered[-1]["detail"]
     assert "torque switched off" in stages.entered[-1]["detail"]
     assert not emu.torque_enabled
-    assert len((tmp_path / "log.csv").read_text().splitlines()) == 1 + _Flaky.fail_after - 1  # the first read: waiting
+    assert len((tmp_path / "log.csv").read_text().splitlines()) == 1 + _Flaky.fail_after  # no read of its own
 
 
 class _Recorder:
@@ -103,7 +104,8 @@ class _Recorder:
         self.calls = []
 
     def read_raw(self):
-        return 0.0, 0, 0
+        self.calls.append("read")
+        return 0.0, 4096, 0xFFFF  # 360 deg, -3.36 mA
 
     def command(self, cmd):
         self.calls.append((cmd.torque, cmd.goal_position_rad, cmd.profile_velocity_rad_s))
@@ -114,8 +116,11 @@ class _Recorder:
 
 
 def test_staged_servo_enables_the_torque_before_the_first_goal_and_says_so():
-    inner, entered = _Recorder(), []
-    servo = StagedServo(inner, lambda stage, detail="": entered.append(stage))
+    inner, entered, found = _Recorder(), [], []
+    servo = StagedServo(inner, lambda stage, detail="": entered.append(stage), found.append)
+    assert servo.read_raw() == (0.0, 4096, 0xFFFF) and servo.read_raw() == (0.0, 4096, 0xFFFF)
+    assert found == ["first status read: 360.00 deg, -0.003 A"] and entered == []  # told once
+    inner.calls.clear()
     assert servo.command(HomingCommand()) is None and entered == []  # nothing to do yet: no stage
     assert servo.command(HomingCommand(goal_position_rad=1.0, profile_velocity_rad_s=2.0, torque=True)) == 7
     assert entered == ["armed", "homing"]
@@ -157,3 +162,38 @@ def test_staged_servo_makes_the_same_driver_writes_as_the_plain_one():
         p.command(c)
         s.command(c)
     assert staged.log == plain.log == ["torque_on", ("goal", 1.0, 2.0), ("goal", 1.5, None), "torque_off"]
+
+
+def test_the_stages_change_nothing_the_servo_sees(tmp_path):
+    """The same emulated bed homed with the stages (home_servo) and without (run_homing on DriverServo): the
+    same log rows, so the same reads and writes (the emulator's noise is drawn per read)."""
+    import numpy as np
+
+    from trocar.hardware.homing_run import DriverServo, run_homing
+
+    hc = HomingConfig(contact_current_a=1.5)
+
+    def emulator():
+        rng = np.random.default_rng(7)
+        bench = TendonBench.at_start(setup_seeded("half-sine", 53.9, 7), 20.0)
+        return MX106Emulator(bench, step_s=hc.sample_period_s, rng=rng)
+
+    with emulator() as emu, MX106Driver(emu.port_name) as drv:
+        drv.configure(goal_current_a=1.5, watchdog_s=0.1)
+        plain = run_homing(DriverServo(drv), hc)
+
+    @contextlib.contextmanager
+    def bus():
+        with emulator() as emu, MX106Driver(emu.port_name) as drv:
+            yield drv
+
+    staged = home_servo(
+        RunStages(names=HOME_STAGES),
+        bus,
+        hc,
+        log_path=tmp_path / "log.csv",
+        pace=False,
+        warm_sheath="half-sine",
+        where="x",
+    )
+    assert staged.rows == plain.rows and staged.result.home_deg == plain.result.home_deg

@@ -15,8 +15,9 @@ The run goes through :data:`HOME_STAGES`, each recorded with its time in the run
 - ``connecting``: the port opened, the servo pinged and its model checked, then configured (torque off,
   current-based position mode, the Goal Current cap, the bus watchdog); with ``--emulate``, the emulator
   started first.
-- ``waiting``: the first complete sample of the servo, i.e. the first good status read: one sync read of
-  Realtime Tick..Present Position answered (the driver's retries included) and Hardware Error Status 0.
+- ``waiting``: the first complete sample of the servo, i.e. its first good status read: the homing loop's first
+  sync read of Realtime Tick..Present Position answered (the driver's retries included), torque still off
+  (Hardware Error Status was read as 0 by the configuration just before). No extra read is made for it.
 - ``armed``: torque enabled (the state machine's first command), the servo holding where it is.
 - ``homing``: from the first goal sent (the sweeps) to the end of the state machine and its settle time.
 - ``stopping``: the run over (done, or an error, a signal, a lost bus: torque already switched off by
@@ -38,12 +39,13 @@ _WARM_START_DEG = 10.0  # the simulated bed's start, off its home (any start wit
 
 
 class StagedServo:
-    """A servo (:class:`~trocar.hardware.homing_run.Servo`) that enters ``armed`` when the torque is enabled and
-    ``homing`` at the first goal.
+    """A servo (:class:`~trocar.hardware.homing_run.Servo`) that reports its first good status read (``waiting``
+    done), enters ``armed`` when the torque is enabled and ``homing`` at the first goal.
 
     The state machine's first command enables the torque and sends the first goal together; this splits it:
     the torque on alone (the servo then holds its present position), ``armed`` entered, then the goal
-    (``homing``). The servo sees the same writes in the same order as without it.
+    (``homing``). The servo sees the same reads and writes in the same order as without it (so the emulated
+    run's log is the same, byte for byte).
 
     Parameters
     ----------
@@ -51,14 +53,21 @@ class StagedServo:
         What is driven (:class:`~trocar.hardware.homing_run.DriverServo`).
     enter : callable(stage, detail)
         :meth:`trocar.runner.RunStages.enter`.
+    found : callable(str), optional
+        Told the first status read (position, current), in the ``waiting`` stage.
     """
 
-    def __init__(self, servo, enter: Callable[[str, str], None]) -> None:
-        self.servo, self.enter = servo, enter
-        self.armed = self.homing = False
+    def __init__(self, servo, enter: Callable[[str, str], None], found: Callable[[str], None] | None = None) -> None:
+        self.servo, self.enter, self.found = servo, enter, found
+        self.sampled = self.armed = self.homing = False
 
     def read_raw(self) -> tuple[float, int, int]:
-        return self.servo.read_raw()
+        t, pos, cur = self.servo.read_raw()
+        if not self.sampled:
+            self.sampled = True
+            if self.found is not None:
+                self.found(_describe_sample(pos, cur))
+        return t, pos, cur
 
     def command(self, cmd) -> int | None:
         if cmd.torque is True and not self.armed:
@@ -102,21 +111,13 @@ def warm_up(config, sheath: str = "straight") -> str:
     )
 
 
-def _first_status(drv) -> str:
-    """The first good status read of the servo (``waiting``): one sync read of its state, Hardware Error Status 0."""
+def _describe_sample(pos_u32: int, cur_u16: int) -> str:
+    """The first status read, for the ``waiting`` stage: Present Position and Present Current decoded."""
     from trocar.devices import dynamixel as dx
-    from trocar.hardware.driver import DynamixelHardwareError
 
-    _, pos, cur = drv.read_state()
-    status = drv.hardware_error_status()
-    if status:
-        raise DynamixelHardwareError(
-            f"servo id {drv.dxl_id} on {drv.port} reports Hardware Error Status 0x{status:02X} "
-            f"({dx.describe_hardware_error(status)}); reboot it before homing"
-        )
-    deg = math.degrees(dx.rad_from_ticks(dx.to_signed(int(pos), 32)))
-    amps = dx.amps_from_current_raw(int(cur))
-    return f"first status read: {deg:.2f} deg, {amps:.3f} A, no hardware error"
+    deg = math.degrees(dx.rad_from_ticks(dx.to_signed(int(pos_u32) & 0xFFFFFFFF, 32)))
+    amps = dx.amps_from_current_raw(int(cur_u16) & 0xFFFF)
+    return f"first status read: {deg:.2f} deg, {amps:.3f} A"
 
 
 def _done(stages, text: str) -> None:
@@ -155,10 +156,9 @@ def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath
         stages.enter("connecting", where)
         with drv_factory() as drv:
             drv.configure(goal_current_a=config.contact_current_a, watchdog_s=0.1)
-            _done(stages, f"model {drv.model_number}, firmware {drv.firmware_version}, configured")
+            _done(stages, f"model {drv.model_number}, firmware {drv.firmware_version}, configured, no hardware error")
             stages.enter("waiting")
-            _done(stages, _first_status(drv))
-            servo = StagedServo(DriverServo(drv), stages.enter)
+            servo = StagedServo(DriverServo(drv), stages.enter, lambda text: _done(stages, text))
             try:
                 return run_homing(servo, config, log_path=log_path, pace=pace, stop_on_signals=True)
             except BaseException as exc:
