@@ -28,7 +28,7 @@ class LiveOptions:
     watchdog_s: float = 0.030
     tracking_error_limit_m: float = 0.010
     tracker_timeout_s: float = 0.1
-    connect_timeout_s: float = 3.0
+    connect_timeout_s: float = 30.0  # each peer: its connection, BenchSimInfo, its first sample
     heartbeat_hz: float = 100.0  # the watchdogs and the status line; the outer loop itself runs on each tracker sample
     max_wrist_step_m: float = 5e-3  # per tracker update, as the in-process flexion bench (docs/flexion-study.md)
     gain: float = 1.0

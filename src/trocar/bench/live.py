@@ -45,7 +45,6 @@ the per-tick table and summary (``_live_results``).
 from __future__ import annotations
 
 import json
-import logging
 import math
 import sys
 import time
@@ -57,6 +56,7 @@ from trocar.bench._live_diagram import NAN3, LiveSample, build_live_diagram
 from trocar.bench._live_geometry import LiveGeometry, StereoCalibration, load_registration
 from trocar.bench._live_options import DEFAULT_DEVICES, LiveOptions
 from trocar.bench._live_results import COLUMNS, live_summary, live_table, table_row
+from trocar.bench._live_start import wait_for_peers, warm
 from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera
 from trocar.bench._live_warm_up import warm_up_codec, warm_up_controller, warm_up_surface
 from trocar.errors import ValidationError
@@ -71,7 +71,6 @@ __all__ = [
     "LiveOptions",
     "LiveSample",
     "OpenCVStereoCamera",
-    "RateLimitedLog",
     "StereoCalibration",
     "SurfaceFeed",
     "load_registration",
@@ -82,27 +81,6 @@ EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
 
 _STATE = COLUMNS.index("safety_state")  # the safety monitor's state in a row of the table
-
-
-class RateLimitedLog(logging.Filter):
-    """Lets the first ``first`` records of each kind through, then one in ``every``: a sustained flood of
-    malformed messages (each one logged by the OpenIGTLink transport) must not cost the loop its time.
-    Everything stays counted in the endpoints' ``stats``."""
-
-    def __init__(self, first: int = 5, every: int = 1000):
-        super().__init__()
-        self.first, self.every = int(first), int(every)
-        self.seen: dict[str, int] = {}
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        kind = str(record.args[0]) if isinstance(record.args, tuple) and record.args else record.getMessage()[:40]
-        n = self.seen.get(kind, 0) + 1
-        self.seen[kind] = n
-        if n == self.first + 1:
-            record.msg = record.msg + " (further ones: one in %d is logged, all are counted)"
-            record.args = tuple(record.args) + (self.every,)
-            return True
-        return n <= self.first or n % self.every == 0
 
 
 class LiveLoop:
@@ -120,6 +98,14 @@ class LiveLoop:
         Another server for the master (default: the tracker's connection carries it).
     publisher : IgtlScenePublisher, optional
         The scene to 3D Slicer.
+    stream : file, optional
+        Where the status lines go (default stderr).
+    stages : RunStages, optional
+        The run's start-up stages (:mod:`trocar.bench._live_start`), already in ``connecting`` when the caller
+        opened the connections; default: stages of their own, said on ``stream``.
+    table : TableStream, optional
+        Where each row of the per-tick table goes as it is made (:class:`~trocar.runner.TableStream`: on disk at
+        most 0.5 s later, so a crash loses at most that); default: kept in memory only (:attr:`rows`).
     """
 
     def __init__(
@@ -132,6 +118,8 @@ class LiveLoop:
         master=None,
         publisher=None,
         stream=None,
+        stages=None,
+        table=None,
     ):
         options = LiveOptions() if options is None else options
         _check_options(options)
@@ -139,6 +127,11 @@ class LiveLoop:
         self.master = master
         self.publisher = publisher
         self.stream = stream if stream is not None else sys.stderr
+        if stages is None:
+            from trocar.runner import RunStages
+
+            stages = RunStages(None, self._say if options.status else None)
+        self.stages = stages
         self._sources = self._tracker_sources()
         self.surface_feed = (
             SurfaceFeed(options.camera_calibration, options.T_world_tracker) if options.wall == "tracked" else None
@@ -146,6 +139,8 @@ class LiveLoop:
         self.diagram, self.fixture = build_live_diagram(geometry, options, self._command, self._record)
         self.executor = self._executor()
         self._init_counts()
+        if table is not None:  # its rows are the table's (kept in memory too, for the summary)
+            self.rows, self._append_row = table.rows, table.append
 
     def _tracker_sources(self) -> dict:
         """The tracker's devices (tip, wrist sensor, truth; the master on its own connection if given) as sources
@@ -171,6 +166,7 @@ class LiveLoop:
     def _init_counts(self) -> None:
         """The table, the counters and the loop's state before the first update."""
         self.rows: list[tuple] = []
+        self._append_row = self.rows.append
         self.fallbacks: dict[str, int] = {}
         self.safety_events: dict[str, int] = {}
         self.latency_ms: list[float] = []
@@ -182,7 +178,8 @@ class LiveLoop:
         self.publish_errors = 0
         self.servo_sent = 0
         self.servo_failed = 0
-        self._latest: dict[str, Any] = {}
+        self.latest: dict[str, Any] = {}  # the newest sample of each tracker device (by role)
+        self._running = False  # before run(): samples are collected (waiting), not injected
         self._last_tracker_rx = None
         self._last_tip_rx = None
         self._last_wrist = None  # (p, t) of the robot's last valid measured_cp, executor clock
@@ -195,34 +192,46 @@ class LiveLoop:
         self._was_conservative = None
 
     # ------------------------------------------------------------------ clock
-    def _exec_time(self, t_monotonic_s: float) -> float:
+    def exec_time(self, t_monotonic_s: float) -> float:
         return self.executor.to_time(int(round(t_monotonic_s * 1e9)))
 
     # ------------------------------------------------------------------ input
-    def _clients(self):
+    def clients(self) -> list:
+        """The tracker's client, and the master's when it has its own."""
         return [self.tracker] + ([self.master] if self.master is not None else [])
 
     def _fds(self):
         fds = []
-        for c in self._clients():
+        for c in self.clients():
             fds.extend(key.fd for key in c._sel.get_map().values())  # its sockets and its wake-up pair
         return fds
 
     def _robot_wrist(self) -> tuple[np.ndarray, float]:
         m = self.robot.measured_cp()
         if m.valid:
-            self._last_wrist = (np.array(m.p_world), self._exec_time(m.t_s))
+            self._last_wrist = (np.array(m.p_world), self.exec_time(m.t_s))
         if self._last_wrist is None:
             return NAN3, -math.inf
         return self._last_wrist
 
+    def collect(self, t: float) -> None:
+        """Read what the clients received (pumped by the caller) into :attr:`latest`, feeding nothing to the
+        controller: the waiting stage's read, in which the start-up backlog is superseded."""
+        self._on_ready(t)
+
+    def required_samples(self) -> tuple[str, ...]:
+        """The tracker devices (by role) whose first valid sample the run waits for: the tip and the master, and
+        the wrist sensor's tangent for the Flex controllers."""
+        return ("tip", "master") + (("wrist_sensor",) if self.options.controller.startswith("flex") else ())
+
     def _on_ready(self, t: float) -> None:
         new_tip = False
+        running = self._running
         info_device = self.options.devices["info"]
         dev = self.options.devices
         images = {dev.get("left_image", "LeftImage"): "left", dev.get("right_image", "RightImage"): "right"}
         feed = self.surface_feed
-        for c in self._clients():
+        for c in self.clients():
             c.pump(0.0)
             keys = (
                 ("master",)
@@ -239,28 +248,28 @@ class LiveLoop:
                 key = by_device.get(name)
                 if key is None:
                     if name == info_device:
-                        self._latest["info"] = rec.message.content
+                        self.latest["info"] = rec.message.content
                     elif feed is not None and c is self.tracker:
                         self._surface_message(rec, images)
                     continue
                 s = self._sources[key].sample_from(rec)
                 if s is None:  # another type, or units refused (counted by the source)
                     continue
-                if key == "tip":
+                if key == "tip" and running:
                     if new_tip:  # the previous tip of this burst gets its own update (with what came after it) ...
-                        prev = self._latest["tip"]
-                        if t - self._exec_time(prev.t_s) <= self.options.watchdog_s:
+                        prev = self.latest["tip"]
+                        if t - self.exec_time(prev.t_s) <= self.options.watchdog_s:
                             self._inject(t)
                         else:  # ... unless it is already older than the watchdog (a backlog): superseded, counted
                             self.tips_superseded += 1
                     new_tip = True
-                    self._latest["tip"] = s
+                    self.latest["tip"] = s
                     self._last_tip_rx = self.executor.to_time(rec.rx_ns)
-                elif s.valid:
-                    self._latest[key] = s
+                elif key == "tip" or s.valid:
+                    self.latest[key] = s
         if new_tip:
             self._inject(t)
-        if feed is not None:
+        if feed is not None and running:
             self._surface_step(t)
 
     def _surface_message(self, rec, images: dict) -> None:
@@ -278,7 +287,7 @@ class LiveLoop:
             t_send = float(msg.timestamp_s)
             t_cap = min(t_rx, t_send + off) if (off is not None and t_send > 0) else t_rx
             key = msg.metadata.get("FrameNumber") or round(t_send, 6)
-            feed.offer(images[name], key, self._exec_time(t_cap), msg.content.pixels)
+            feed.offer(images[name], key, self.exec_time(t_cap), msg.content.pixels)
         elif (
             name == dev.get("calibration", "CameraCalibration")
             and isinstance(msg.content, String)
@@ -317,14 +326,14 @@ class LiveLoop:
             got = cam.take()
             if got is not None:
                 t_grab, n, left, right = got
-                feed.offer("left", n, self._exec_time(t_grab), left)
-                feed.offer("right", n, self._exec_time(t_grab), right)
+                feed.offer("left", n, self.exec_time(t_grab), left)
+                feed.offer("right", n, self.exec_time(t_grab), right)
         if feed.pending():
-            master = self._latest.get("master")
+            master = self.latest.get("master")
             feed.update(master.p_m if master is not None else None, t)
 
     def _inject(self, t: float) -> None:
-        L = self._latest
+        L = self.latest
         master = L.get("master")
         p_wrist, t_wrist = self._robot_wrist()
         if master is None or not math.isfinite(t_wrist):
@@ -337,7 +346,7 @@ class LiveLoop:
             self._last_tip_rx if self._last_tip_rx is not None else t,
             tip.p_m if tip_ok else None,
             tip.T_world_tool[:3, 2].copy() if tip_ok else None,
-            self._exec_time(tip.t_s) if tip is not None else -math.inf,
+            self.exec_time(tip.t_s) if tip is not None else -math.inf,
             tip.status if tip is not None else "NONE",
             p_wrist,
             t_wrist,
@@ -381,7 +390,7 @@ class LiveLoop:
         s, reg, c, so = r.sample, r.region, r.control, r.safety
         if c.fallback:
             self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
-        self.rows.append(table_row(t, r, self.latency_ms))
+        self._append_row(table_row(t, r, self.latency_ms))
         if self.surface_feed is not None:
             self.conservative_updates += int(reg.conservative)
             if self._was_conservative and not reg.conservative:
@@ -494,35 +503,49 @@ class LiveLoop:
         return warm_up_controller(self.diagram.system("controller"), self.geo)
 
     def start(self) -> None:
-        """Enable (and home if needed) the robot; wait for the tracker's connection."""
-        self.warm_up()
-        deadline = time.monotonic() + self.options.connect_timeout_s
-        for c in self._clients():
-            while not c.connected and time.monotonic() < deadline:
-                c.pump(0.01)
-            if not c.connected:
-                raise RobotError(f"tracker at {c.address} not reachable within {self.options.connect_timeout_s:g} s")
+        """The stages after ``connecting`` (the caller's: the connections and the geometry come first): warming
+        (the kernels, then the real-time options), waiting (the backlog superseded, each peer's first complete
+        sample), armed (:meth:`arm`). See :mod:`trocar.bench._live_start`."""
+        self.stages.enter("warming")
+        warm(self, self.stages)
+        self.stages.enter("waiting")
+        waited = wait_for_peers(self, self.options.connect_timeout_s, self.stages)
+        self.stages.note(f"every peer has delivered ({waited:.2f} s)")
+        self.arm()
+
+    def arm(self) -> None:
+        """Enable (and home if needed) the robot; the safety monitor's setpoint is where the robot is (as after
+        an acknowledged fault), not the bench's nominal start."""
         self.robot.enable()
         if not self.robot.is_homed:
             self.robot.home()
         m = self.robot.measured_cp()
         if not m.valid:
             raise RobotError(f"{self.robot.name} reports no valid measured_cp after enable")
-        # the monitor starts from where the robot is (not from the bench's nominal start): its setpoint is
-        # the measured wrist, as after an acknowledged fault
         self.diagram.system("safety").acknowledge(np.array(m.p_world))
+        self.stages.enter("armed", f"{self.robot.name} enabled")
 
     def run(self) -> int:
-        """Run for the duration (or until a fault or a signal); the robot is disabled at the end."""
+        """Run for the duration (or until a fault or a signal); the robot is disabled at the end and the
+        real-time options put back."""
         if self.options.interactive:
             try:
                 self.executor.add_reader(sys.stdin, self._acknowledge)
             except (OSError, ValueError, AttributeError):
                 pass
+        # the tracker's watchdog arms now (its peer has delivered: the waiting stage); times before the run's
+        # clock started are on another base
+        self._last_tracker_rx, self._last_tip_rx, self._running = 0.0, None, True
+        self.stages.enter("running")
         try:
             self.executor.run(self.options.duration_s, until=self._watch)
         finally:
-            self.robot.disable()
+            self._running = False
+            self.stages.enter("stopping", self.executor.stop_reason or "")
+            try:
+                self.robot.disable()
+            finally:
+                self.executor.release_realtime()
         sr = self.executor.stop_reason
         if self.reason is None:
             self.reason = {

@@ -5,6 +5,7 @@ Devices and units: :mod:`trocar.bench.bench_sim` and ``docs/live.md`` ("Simulate
 
 from __future__ import annotations
 
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -15,6 +16,18 @@ from trocar.cli._common import OUT_OPTION_HELP
 from trocar.errors import ValidationError
 
 __all__ = ["bench_sim"]
+
+#: bench-sim's stages (:class:`~trocar.runner.RunStages`): warm before it listens, then it serves at once.
+_STAGES = ("warming", "serving", "stopping")
+
+
+def _say(text: str) -> None:
+    """A status line on stderr (stdout carries the ``serving on`` line that scripts read)."""
+    try:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def bench_sim(
@@ -66,7 +79,6 @@ def bench_sim(
         DROP_STYLES,
         SENSOR_MODELS,
         SURFACES,
-        BenchSim,
         BenchSimOptions,
         parse_window,
     )
@@ -107,18 +119,7 @@ def bench_sim(
             "cpu": cpu,
         }
         run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
-    server = IgtlServer(host, port, allow=allow)
-    try:
-        bench = BenchSim(server, options, cpu=cpu, **rt_kw)
-        typer.echo(f"bench-sim: serving on {server.address}", err=False)
-        sys.stdout.flush()
-        summary = bench.run(math.inf if duration is None else duration)
-    except BaseException as exc:
-        server.close()
-        if run is not None:
-            run.finish("failed", error=f"{type(exc).__name__}: {exc}")
-        raise
-    server.close()
+    summary = _serve(IgtlServer(host, port, allow=allow, listen=False), options, run, duration, cpu=cpu, **rt_kw)
     t = summary["timing"]
     c = summary["counts"]
     if run is not None:
@@ -131,3 +132,35 @@ def bench_sim(
         f"{c['servo_accepted']} servo_cp accepted, {c['servo_refused']} refused, {summary['igtl'].get('accepted', 0)} messages in, "
         f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t['overruns']} overruns, rt: {applied}"
     )
+
+
+def _serve(server, options, run, duration: float | None, **executor_kwargs) -> dict:
+    """Warm the bench with ``server`` bound but not listening (a client that comes early is refused and retries,
+    instead of connecting to a bench that does not stream yet), apply the real-time options, listen, serve until
+    the duration or a signal; the stages in ``run``'s manifest and on stderr. Returns the bench's summary."""
+    from trocar.bench.bench_sim import BenchSim
+    from trocar.runner import RunStages
+
+    stages = RunStages(run, _say, prefix="bench-sim", names=_STAGES)
+    bench = None
+    try:
+        stages.enter("warming", f"port {server.address} reserved")
+        with stages.noting("compiling the bench's kernels, first run only"):
+            bench = BenchSim(server, options, **executor_kwargs)
+        opts = bench.executor.apply_realtime()  # mlockall stalls the process: before any client is served
+        stages.note("real-time options applied: " + (",".join(k for k, v in opts.items() if v["applied"]) or "none"))
+        server.listen()
+        stages.enter("serving", server.address)
+        typer.echo(f"bench-sim: serving on {server.address}", err=False)
+        sys.stdout.flush()
+        summary = bench.run(math.inf if duration is None else duration)
+        stages.enter("stopping", summary["ended"] or "")
+    except BaseException as exc:
+        if run is not None:
+            run.finish("failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    finally:
+        if bench is not None:
+            bench.executor.release_realtime()
+        server.close()
+    return summary

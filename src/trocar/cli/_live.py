@@ -8,7 +8,6 @@ says why), 2 bad arguments, 3 a fault (tracking error, a lost tracker, a lost ro
 
 from __future__ import annotations
 
-import contextlib
 import shlex
 import sys
 from dataclasses import dataclass, replace
@@ -26,16 +25,39 @@ if TYPE_CHECKING:
 __all__ = ["live"]
 
 _WALLS = ("known", "tracked")
+#: How long ``--bench-sim`` waits for its child to listen (s): it warms first, up to a minute on an empty numba
+#: cache on a loaded 2-core machine, saying so on its own status lines.
+_BENCH_START_S = 180.0
 
 
 def live(
-    tracker: str = typer.Option(
-        ..., "--tracker", help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim)."
+    tracker: str | None = typer.Option(
+        None,
+        "--tracker",
+        help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim) [required unless --bench-sim].",
     ),
-    robot: str = typer.Option(
-        "sim",
+    robot: str | None = typer.Option(
+        None,
         "--robot",
-        help="sim (the PD wrist on the wall clock), igtl://HOST:PORT (a robot behind OpenIGTLink) or dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0).",
+        help="igtl://HOST:PORT (a robot behind OpenIGTLink), dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0) or sim (a PD wrist in this process: the loop is open) [default: the bench's robot, when the tracker is trocar bench-sim].",
+    ),
+    bench_sim: bool = typer.Option(
+        False,
+        "--bench-sim",
+        help="Start trocar bench-sim as a child process on a free loopback port and run against it (tracker and robot); both end together.",
+    ),
+    surface: str | None = typer.Option(
+        None,
+        "--surface",
+        help="With --bench-sim: the bench's tissue surface, static or breathing (bench-sim's option).",
+    ),
+    bench_args: str | None = typer.Option(
+        None,
+        "--bench-args",
+        help='With --bench-sim: more of bench-sim\'s options, as one string (e.g. "--seed 3 --sensor-model ideal").',
+    ),
+    force: bool = typer.Option(
+        False, "--force", help="Reuse an --out directory that already holds a run (it is replaced)."
     ),
     master: str | None = typer.Option(
         None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."
@@ -62,7 +84,9 @@ def live(
         help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's CameraCalibration; docs/live.md) [default: CameraCalibration over the wire].",
     ),
     duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
-    out: Path = typer.Option(Path("runs/live"), "--out", help=OUT_OPTION_HELP),
+    out: Path | None = typer.Option(
+        None, "--out", help=OUT_OPTION_HELP + " [default: runs/live/YYYYmmdd-HHMMSS, a new one each run]"
+    ),
     tip_device: str = typer.Option("TipToTracker", "--tip-device", help="Device of the tracked tip."),
     wrist_device: str = typer.Option(
         "WristToTracker", "--wrist-device", help="Device of the robot's measured_cp (--robot igtl://...)."
@@ -111,7 +135,9 @@ def live(
         0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."
     ),
     connect_timeout: float = typer.Option(
-        3.0, "--connect-timeout", help="How long to wait (s) for the tracker, its BenchSimInfo and the robot."
+        30.0,
+        "--connect-timeout",
+        help="How long to wait (s) for each peer: its connection (bench-sim listens once warm), BenchSimInfo, its first sample.",
     ),
     status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
     mcap: bool = typer.Option(
@@ -129,7 +155,11 @@ def live(
         require_mcap_extra("foxglove", "trocar live --mcap")
     camera_index = _check_wall(controller, wall, camera, camera_calibration)
     _check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
-    tracker_addr, master_addr = _addresses(tracker, master, publish)
+    child_args = _bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
+    tracker_addr, master_addr = _addresses(tracker, master, publish) if not bench_sim else (None, None)
+    if not bench_sim:
+        _check_robot(robot, geometry)
+    out = _out_directory(out, force)
     devices = _devices(
         tip=tip_device,
         wrist=wrist_device,
@@ -143,6 +173,7 @@ def live(
     config = {
         "tracker": tracker,
         "robot": robot,
+        "bench_sim": list(child_args) if child_args is not None else None,
         "master": master,
         "publish": publish,
         "controller": controller,
@@ -190,9 +221,9 @@ def live(
         ids=ids,
         robot_timeout=robot_timeout,
         camera_index=camera_index,
+        bench_sim=child_args,
     )
-    with _igtl_log_rate_limited():
-        return _run(args)
+    return _run(args)  # the transport's log is rate-limited by the transport itself (once a second per kind and peer)
 
 
 @dataclass(frozen=True)
@@ -202,15 +233,16 @@ class _LiveArgs:
     options: LiveOptions  # all but the camera, which _run opens
     out: Path
     config: dict  # the manifest's record of the arguments
-    tracker: tuple[str, int]  # the tracker's server
+    tracker: tuple[str, int] | None  # the tracker's server (None: the --bench-sim child's, known once it listens)
     master: tuple[str, int] | None  # None: the tracker's connection carries the master
     publish: str | None  # igtl://HOST:PORT of 3D Slicer
     geo: LiveGeometry | None  # None: from the bench's BenchSimInfo at connect
-    robot: str  # sim, igtl://HOST:PORT or dxl:PORT
+    robot: str | None  # sim, igtl://HOST:PORT or dxl:PORT (None: the bench's, from BenchSimInfo)
     kinematics: str | None  # with dxl:
     ids: tuple[int, ...]  # with dxl:
     robot_timeout: float  # s
     camera_index: int | None  # --camera opencv:INDEX; None: frames over the wire
+    bench_sim: tuple[str, ...] | None  # --bench-sim: the child's own options; None: no child
 
 
 def _check_wall(controller: str, wall: str, camera: str | None, camera_calibration: Path | None) -> int | None:
@@ -244,21 +276,72 @@ def _addresses(tracker: str, master: str | None, publish: str | None):
     return tracker_addr, master_addr
 
 
-@contextlib.contextmanager
-def _igtl_log_rate_limited():
-    """The OpenIGTLink transport's log rate-limited (:class:`~trocar.bench.live.RateLimitedLog`) for this run
-    only: a caller's own logging is left as it was."""
-    import logging
+def _bench_child_args(bench_sim: bool, tracker, robot, geometry, surface, bench_args) -> tuple[str, ...] | None:
+    """bench-sim's options for ``--bench-sim`` (None without it); ``--tracker`` required without it."""
+    if not bench_sim:
+        if surface is not None or bench_args is not None:
+            raise ValidationError("Expected --surface / --bench-args only with --bench-sim")
+        if tracker is None:
+            raise ValidationError("Expected --tracker igtl://HOST:PORT (or --bench-sim to start the simulated bench)")
+        return None
+    for name, v in (("--tracker", tracker), ("--robot", robot), ("--geometry", geometry)):
+        if v is not None:
+            raise ValidationError(f"Expected no {name} with --bench-sim (the child bench is the tracker and the robot)")
+    args: list[str] = []
+    if surface is not None:
+        from trocar.bench.bench_sim import SURFACES
+        from trocar.geometry import check_choice
 
-    from trocar.bench.live import RateLimitedLog
-
-    igtl_log = logging.getLogger("trocar.io.igtl")
-    limiter = RateLimitedLog()
-    igtl_log.addFilter(limiter)
+        args += ["--surface", check_choice(surface, "--surface", SURFACES)]
     try:
-        yield
-    finally:
-        igtl_log.removeFilter(limiter)
+        extra = shlex.split(bench_args or "")
+    except ValueError as exc:
+        raise ValidationError(f"Expected --bench-args a shell-quoted string of bench-sim options, got: {exc}") from None
+    for a in extra:
+        if a.split("=", 1)[0] in ("--serve", "--duration", "--out"):
+            raise ValidationError(
+                f"Expected --bench-args without {a.split('=', 1)[0]} (live sets it), got {bench_args!r}"
+            )
+    return tuple(args + extra)
+
+
+def _check_robot(robot: str | None, geometry) -> None:
+    """A ``--robot`` is a known kind; without one the tracker must be trocar bench-sim (no ``--geometry``)."""
+    if robot is None:
+        if geometry is not None:
+            raise ValidationError(
+                "Expected --robot igtl://HOST:PORT, dxl:PORT or sim with --geometry (the robot is the bench's only "
+                "when the tracker is trocar bench-sim, which sends its geometry)"
+            )
+        return
+    text = str(robot).strip()
+    if text != "sim" and not text.startswith("igtl://") and not (text.startswith("dxl:") and len(text) > 4):
+        raise ValidationError(
+            f"Expected --robot sim, igtl://HOST:PORT or dxl:PORT (e.g. dxl:/dev/ttyUSB0), got {robot!r}"
+        )
+
+
+def _out_directory(out: Path | None, force: bool) -> Path:
+    """``--out``, or a new ``runs/live/<time>``; one that holds a run is refused unless ``--force`` (a run whose
+    holder died is marked ``crashed`` first, and kept)."""
+    import time
+
+    from trocar.runner import recover_run_directory
+
+    if out is None:
+        base = Path("runs/live") / time.strftime("%Y%m%d-%H%M%S")
+        out, k = base, 1
+        while out.exists():
+            k += 1
+            out = base.with_name(f"{base.name}-{k}")
+        return out
+    status = recover_run_directory(out)
+    if status is not None and status != "running" and not force:
+        raise ValidationError(
+            f"Expected --out {str(out)!r} not to hold a run (it holds one, status {status!r}): choose another, "
+            "leave --out out for a new runs/live/<time>, or add --force to replace it"
+        )
+    return out
 
 
 def _check_times(duration: float, robot_timeout: float, tracker_timeout: float, connect_timeout: float) -> None:
@@ -310,65 +393,127 @@ def _dxl_ids(dxl_ids: str) -> tuple[int, ...]:
         raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
 
 
+class _Opened:
+    """What a run opened, closed in order by :meth:`close`: the robot first (disabled), then the connections, the
+    publisher, the camera, and the ``--bench-sim`` child last (its exit code kept)."""
+
+    def __init__(self):
+        self.child = self.robot = self.tracker = self.master = self.pub = self.cam = self.table = self.loop = None
+        self.child_exit: int | None = None
+
+    def close(self) -> None:
+        if self.robot is not None:
+            self.robot.close()
+        for c in (self.tracker, self.master, self.pub, self.cam):
+            if c is not None:
+                c.close()
+        if self.child is not None:
+            self.child_exit = self.child.stop()
+
+
 def _run(args: _LiveArgs) -> int:
     """Open the run directory, the connections, the robot (and the camera), run the loop and write the results;
     everything opened is closed, and a failed run's directory says why."""
-    from trocar.bench.live import LiveLoop
-    from trocar.io.igtl import IgtlClient
-    from trocar.runner import RunDirectory
+    from trocar.runner import RunDirectory, RunStages
 
     run = RunDirectory(args.out, command=shlex.join(["trocar", *sys.argv[1:]]), config=args.config, seed=0)
-    opts = args.options
-    tracker_client = IgtlClient(*args.tracker, expected_period_s=None)
-    master_client = IgtlClient(*args.master, expected_period_s=None) if args.master else None
-    rob = pub = loop = cam = None
+    stages = RunStages(run, _say if args.options.status else None, prefix="live")
+    o = _Opened()
     try:
-        if args.camera_index is not None:
-            from trocar.bench.live import OpenCVStereoCamera
-
-            cam = OpenCVStereoCamera(args.camera_index)
-        early = []  # what came with BenchSimInfo (bench-sim's CameraCalibration is sent once, at connect)
-        geo = args.geo
-        if geo is None:
-            geo = _geometry_from_bench(
-                tracker_client, opts.devices["info"], opts.T_world_tracker, opts.connect_timeout_s, kept=early
-            )
-        rob = _open_robot(
-            args.robot, geo, opts.devices, opts.T_world_tracker, args.kinematics, args.ids, args.robot_timeout
-        )
-        if args.publish is not None:
-            from trocar.io.igtl import IgtlScenePublisher
-
-            pub = IgtlScenePublisher(args.publish)
-        loop = LiveLoop(tracker_client, rob, geo, replace(opts, camera=cam), master=master_client, publisher=pub)
-        loop.offer_connect_messages(early)
-        loop.start()
-        code = loop.run()
+        o.loop = _connect(args, run, stages, o)
+        o.loop.start()
+        code = o.loop.run()
     except BaseException as exc:
-        if rob is not None:
-            rob.close()
-        if loop is not None and loop.rows:
-            _write(run, loop, args.config.get("mcap", False))
-        run.finish("failed", error=f"{type(exc).__name__}: {exc}")
-        for c in (tracker_client, master_client, pub, cam):
-            if c is not None:
-                c.close()
+        o.close()
+        if o.loop is not None and o.loop.rows:
+            _write(run, o.loop, args.config.get("mcap", False), o.table)
+        run.finish("failed", error=f"{type(exc).__name__}: {exc}", **_child_record(o))
         raise
-    rob.close()
-    for c in (tracker_client, master_client, pub, cam):
-        if c is not None:
-            c.close()
-    summary = _write(run, loop, args.config.get("mcap", False))
-    status_ = "ok" if code == 0 else ("fault" if code == 3 else "interrupted")
+    o.close()
+    summary = _write(run, o.loop, args.config.get("mcap", False), o.table)
     run.finish(
-        status_,
-        reason=loop.reason,
+        "ok" if code == 0 else ("fault" if code == 3 else "interrupted"),
+        reason=o.loop.reason,
         exit_code=code,
-        timing=loop.executor.stats(),
-        robot_events=[list(e) for e in rob.events],
+        timing=o.loop.executor.stats(),
+        robot_events=[list(e) for e in o.robot.events],
+        **_child_record(o),
     )
-    typer.echo(_headline(loop, summary, run))
+    typer.echo(_headline(o.loop, summary, run))
     return code
+
+
+def _child_record(o: _Opened) -> dict:
+    """The ``--bench-sim`` child in the manifest (nothing without one)."""
+    if o.child is None:
+        return {}
+    return {"bench_sim": {"pid": o.child.pid, "command": o.child.command, "exit_code": o.child_exit}}
+
+
+def _connect(args: _LiveArgs, run, stages, o: _Opened):
+    """The connecting stage: the ``--bench-sim`` child, the tracker (and master) connections, the bench's geometry,
+    the robot, the publisher, the camera, the streamed table; returns the loop, built on them."""
+    from trocar.bench._bench_child import BenchSimChild
+    from trocar.bench._live_start import geometry_from_bench, wait_connected
+    from trocar.bench.live import LiveLoop
+    from trocar.io.igtl import IgtlClient
+    from trocar.runner import TableStream
+
+    opts = args.options
+    tracker = args.tracker
+    if args.bench_sim is not None:
+        stages.enter("connecting", "starting trocar bench-sim")
+        o.child = BenchSimChild(
+            args.bench_sim, duration_s=opts.duration_s + 4 * opts.connect_timeout_s + _BENCH_START_S
+        )
+        tracker = o.child.address(_BENCH_START_S, stages.note)
+        stages.note(f"bench-sim (pid {o.child.pid}) serving on {tracker[0]}:{tracker[1]}")
+    else:
+        stages.enter("connecting", f"tracker igtl://{tracker[0]}:{tracker[1]}")
+    o.tracker = IgtlClient(*tracker, expected_period_s=None)
+    o.master = IgtlClient(*args.master, expected_period_s=None) if args.master else None
+    if args.camera_index is not None:
+        from trocar.bench.live import OpenCVStereoCamera
+
+        o.cam = OpenCVStereoCamera(args.camera_index)
+    wait_connected({"tracker": o.tracker, **({"master": o.master} if o.master else {})}, opts.connect_timeout_s, stages)
+    early: list = []  # what came with BenchSimInfo (bench-sim's CameraCalibration is sent once, at connect)
+    geo = args.geo
+    if geo is None:
+        geo = geometry_from_bench(o.tracker, opts.devices["info"], opts.T_world_tracker, opts.connect_timeout_s, early)
+    robot = args.robot if args.robot is not None else f"igtl://{tracker[0]}:{tracker[1]}"  # the bench's own
+    if robot == "sim":
+        _say(
+            "live: warning: --robot sim: the loop is open (a simulated wrist in this process moves; the tracker's "
+            "bench does not): for the bench's robot give --robot igtl://HOST:PORT, or leave --robot out with bench-sim"
+        )
+    o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args.kinematics, args.ids, args.robot_timeout)
+    if args.publish is not None:
+        from trocar.io.igtl import IgtlScenePublisher
+
+        o.pub = IgtlScenePublisher(args.publish)
+    o.table = TableStream(run, "ticks", _columns())
+    loop = LiveLoop(
+        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, publisher=o.pub, stages=stages,
+        table=o.table,
+    )  # fmt: skip
+    loop.offer_connect_messages(early)
+    return loop
+
+
+def _columns() -> tuple[str, ...]:
+    from trocar.bench._live_results import COLUMNS
+
+    return COLUMNS
+
+
+def _say(text: str) -> None:
+    """A status line on stderr."""
+    try:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def _headline(loop, summary: dict, run) -> str:
@@ -393,9 +538,13 @@ def _ms(v) -> str:
     return "-" if v is None else f"{v:.3f}"
 
 
-def _write(run, loop, mcap: bool = False) -> dict:
+def _write(run, loop, mcap: bool = False, table=None) -> dict:
+    """``ticks.parquet`` (the streamed table closed into it), ``summary.json`` and, with ``mcap``, the MCAP log."""
     trace = loop.table()
-    run.write_table("ticks", trace.columns)
+    if table is not None:
+        table.close(trace.columns)
+    else:
+        run.write_table("ticks", trace.columns)
     summary = dict(loop.summary(), scene=trace.scene)
     if mcap and len(trace):
         from trocar.io.mcap import write_trace_mcap
@@ -411,34 +560,6 @@ def _write(run, loop, mcap: bool = False) -> dict:
         }
     run.write_summary(summary)
     return summary
-
-
-def _geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: float = 3.0, kept: list | None = None):
-    """The bench's geometry from its ``BenchSimInfo`` (sent by trocar bench-sim at connect)."""
-    import json
-    import time
-
-    from trocar.bench.live import LiveGeometry
-    from trocar.errors import TrocarError
-
-    deadline = time.monotonic() + timeout_s
-    kept = [] if kept is None else kept
-    while time.monotonic() < deadline:
-        client.pump(0.01)
-        recs = client.drain()
-        for k, rec in enumerate(recs):
-            if rec.message.device_name == info_device:
-                try:
-                    info = json.loads(rec.message.content.text)
-                except (AttributeError, ValueError) as exc:
-                    raise ValidationError(f"Expected {info_device} to be a JSON STRING, got: {exc}") from None
-                kept.extend(r for r in recs[k + 1 :])  # the rest of this read: for the loop (offer_connect_messages)
-                return LiveGeometry.from_info(info, T_world_tracker, info_device)
-            kept.append(rec)
-    where = "connected" if client.connected else "not connected"
-    raise TrocarError(
-        f"no {info_device} from igtl://{client.address} within {timeout_s:g} s ({where}); give the bench's geometry with --geometry FILE"
-    )
 
 
 def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids, robot_timeout: float):

@@ -18,9 +18,11 @@ A verb may use its own names for what lies between (``homing``); each stage is e
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
-from collections.abc import Callable
-from datetime import datetime, timezone
+from collections.abc import Callable, Iterator
+from datetime import UTC, datetime
 
 from trocar.errors import ValidationError
 
@@ -84,7 +86,7 @@ class RunStages:
         entry = {
             "stage": stage,
             "t_s": round(self.clock() - self.t0, 6),
-            "at": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            "at": datetime.now(UTC).isoformat(timespec="milliseconds"),
             "detail": str(detail),
         }
         self.entered.append(entry)
@@ -101,6 +103,29 @@ class RunStages:
             return
         t = self.entered[-1]["t_s"] + self.elapsed_s()
         self.say(f"{self.prefix}: {self.current} ({t:.1f} s)" + (f": {text}" if text else ""))
+
+    @contextlib.contextmanager
+    def noting(self, text: str, *, after_s: float = 1.0, every_s: float = 2.0) -> Iterator[None]:
+        """While the block runs: once it has taken ``after_s``, a status line ``text (N s)`` every ``every_s``
+        (from a thread, since the block may hold the interpreter for seconds, e.g. compiling numba kernels).
+        A block that ends sooner says nothing: a warm cache loads the kernels in well under a second."""
+        done = threading.Event()
+        t0 = time.monotonic()
+
+        def notes():
+            if done.wait(after_s):
+                return
+            while not done.is_set():
+                self.note(f"{text} ({time.monotonic() - t0:.0f} s)")
+                done.wait(every_s)
+
+        th = threading.Thread(target=notes, name="run-stage-notes", daemon=True)
+        th.start()
+        try:
+            yield
+        finally:
+            done.set()
+            th.join(1.0)
 
     def durations_s(self) -> dict[str, float]:
         """Each stage entered and how long it lasted (the last one: until now)."""
