@@ -153,3 +153,123 @@ def test_bad_arguments_exit_2_with_one_line(args, needle, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1, err
+
+
+# -- a recorder killed mid-stream ---------------------------------------------------------------------------------
+
+
+def _stream_144hz(srv, stop, sent):
+    """TRANSFORMs at 144 Hz until ``stop`` is set (a tracker stream, as PLUS or bench-sim sends it)."""
+    i = 0
+    t_next = time.monotonic()
+    while not stop.is_set():
+        srv.send(Message("StylusToTracker", Transform(_T(i * 1e-3)), 2000.0 + i / 144, {"TransformStatus": "OK"}, 2))
+        sent.append(time.monotonic())
+        i += 1
+        t_next += 1 / 144
+        time.sleep(max(0.0, t_next - time.monotonic()))
+
+
+def _killed_recording(out, run_s):
+    import threading
+
+    srv = IgtlServer(port=0).start()
+    proc = _trocar("igtl", "record", f"igtl://127.0.0.1:{srv.port}", "--out", str(out))
+    stop, sent = threading.Event(), []
+    sender = threading.Thread(target=_stream_144hz, args=(srv, stop, sent), daemon=True)
+    try:
+        assert _wait(lambda: srv.connected, 30), proc.stderr.read() if proc.poll() is not None else "no connection"
+        sender.start()
+        time.sleep(run_s)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        stop.set()
+        sender.join(5)
+        proc.kill()
+        srv.close()
+    return len(sent)
+
+
+def _serve_all(directory, speed):
+    """Run ``trocar igtl replay`` for one client and return (messages it received, replay's stderr)."""
+    port = _free_port()
+    proc = _trocar(
+        "igtl", "replay", str(directory), "--serve", f"127.0.0.1:{port}", "--speed", str(speed), "--clients", "1"
+    )
+    got = []
+    try:
+        cli = IgtlClient("127.0.0.1", port, allow_unknown=True, backoff_initial_s=0.02)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            r = cli.get(0.1)
+            if r is not None:
+                got.append(r)
+        while (r := cli.get(0.2)) is not None:
+            got.append(r)
+        cli.close()
+        out_text, err_text = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err_text
+    return got, err_text
+
+
+@pytest.mark.parametrize("run_s, kept_s", [(6.0, 5.0), (21.0, 20.0)])
+def test_a_sigkilled_recorder_leaves_what_replay_serves_and_repair_completes(tmp_path, run_s, kept_s):
+    from mcap.reader import make_reader
+
+    out = tmp_path / "rec"
+    sent = _killed_recording(out, run_s)
+    assert json.loads((out / "manifest.json").read_text())["status"] == "running"
+    msgs = read_recording(out)
+    span = (msgs[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9
+    assert span >= kept_s and len(msgs) >= kept_s * 144 * 0.9, (span, len(msgs), sent)
+    got, err = _serve_all(out, speed=10)
+    assert [r.raw for r in got] == [m.raw for m in msgs]
+    (warning,) = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert "was cut" in warning and f"{len(msgs)} messages" in warning and "trocar igtl repair" in warning
+    assert json.loads((out / "manifest.json").read_text())["status"] == "crashed"  # replay saw the dead holder
+    # repair: a complete file that mcap's own reader reads whole, the cut original kept
+    cut_bytes = (out / "recording.mcap").read_bytes()
+    proc = subprocess.run(
+        [sys.executable, "-m", "trocar", "igtl", "repair", str(out)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"{len(msgs)} messages" in proc.stdout and (out / "recording.cut.mcap").read_bytes() == cut_bytes
+    with open(out / "recording.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == len(msgs)
+        assert [bytes(m.data) for _, _, m in reader.iter_messages()] == [m.raw for m in msgs]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["repaired"]["messages"] == len(msgs) and "recording.cut.mcap" in manifest["files"]
+    again = subprocess.run(
+        [sys.executable, "-m", "trocar", "igtl", "repair", str(out)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=60,
+    )
+    assert again.returncode == 0 and "nothing to repair" in again.stdout
+
+
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        (b"", "is empty (0 bytes): the recorder was killed before its first chunk"),
+        (b"not an mcap file at all", "not starting with the MCAP magic"),
+        (b"\x89MCAP0\r\n\x01", "got none (no footer"),
+    ],
+)
+def test_an_empty_or_garbage_recording_is_one_line_with_a_reason(tmp_path, capsys, content, needle):
+    from trocar.cli import main
+
+    (tmp_path / "recording.mcap").write_bytes(content)
+    assert main(["igtl", "replay", str(tmp_path), "--serve", "0"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len([ln for ln in err.strip().splitlines() if not ln.startswith("warning:")]) == 1, err
+    assert main(["igtl", "repair", str(tmp_path)]) == 2

@@ -236,16 +236,20 @@ def _records_sequential(p: Path) -> tuple[list, str]:
     channels: dict[int, object] = {}
     reason = ""
     with open(p, "rb") as f:
+        good = 0  # where the last record read whole ends
         try:
             for record in StreamReader(f, record_size_limit=1 << 31).records:
                 if isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message) and record.channel_id in channels:
                     pairs.append((channels[record.channel_id], record))
+                good = f.tell()
         except MemoryError:
             raise
         except Exception:  # EndOfFile, a chunk cut short (zstd, struct): the end of what was written
-            reason = f"its last record is cut short at byte {p.stat().st_size}"
+            size = p.stat().st_size
+            cut = size - good
+            reason = f"{cut} bytes of a cut record after byte {good} ignored" if cut > 0 else "ends after a whole chunk"
     return pairs, reason
 
 
