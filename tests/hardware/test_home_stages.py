@@ -164,36 +164,24 @@ def test_staged_servo_makes_the_same_driver_writes_as_the_plain_one():
     assert staged.log == plain.log == ["torque_on", ("goal", 1.0, 2.0), ("goal", 1.5, None), "torque_off"]
 
 
-def test_the_stages_change_nothing_the_servo_sees(tmp_path):
-    """The same emulated bed homed with the stages (home_servo) and without (run_homing on DriverServo): the
-    same log rows, so the same reads and writes (the emulator's noise is drawn per read)."""
+def test_the_stages_change_nothing_the_servo_sees():
+    """The same bed homed through StagedServo and without it: the same log rows, so the same reads and writes
+    (each read advances the physics and draws the noise, as the lockstep emulator does). On the simulated bed
+    (BenchServo), not the emulator: over the pty a read that times out under load is retried and the two
+    runs then differ by a sample, with or without the stages."""
     import numpy as np
 
-    from trocar.hardware.homing_run import DriverServo, run_homing
+    from trocar.hardware.homing_run import run_homing
+    from trocar.sim.homing.bench import BenchServo
 
     hc = HomingConfig(contact_current_a=1.5)
 
-    def emulator():
-        rng = np.random.default_rng(7)
+    def servo():
         bench = TendonBench.at_start(setup_seeded("half-sine", 53.9, 7), 20.0)
-        return MX106Emulator(bench, step_s=hc.sample_period_s, rng=rng)
+        return BenchServo(bench, np.random.default_rng(7), step_s=hc.sample_period_s)
 
-    with emulator() as emu, MX106Driver(emu.port_name) as drv:
-        drv.configure(goal_current_a=1.5, watchdog_s=0.1)
-        plain = run_homing(DriverServo(drv), hc)
-
-    @contextlib.contextmanager
-    def bus():
-        with emulator() as emu, MX106Driver(emu.port_name) as drv:
-            yield drv
-
-    staged = home_servo(
-        RunStages(names=HOME_STAGES),
-        bus,
-        hc,
-        log_path=tmp_path / "log.csv",
-        pace=False,
-        warm_sheath="half-sine",
-        where="x",
-    )
+    plain = run_homing(servo(), hc)
+    entered, found = [], []
+    staged = run_homing(StagedServo(servo(), lambda stage, detail="": entered.append(stage), found.append), hc)
     assert staged.rows == plain.rows and staged.result.home_deg == plain.result.home_deg
+    assert entered == ["armed", "homing"] and len(found) == 1
