@@ -1,6 +1,8 @@
 """``trocar bench-sim``: a real subprocess on loopback, read by our IgtlClient and by pyigtl. The streams and
 their rate (from the sender's timestamps, not from the wall clock of the reader), a servo_cp moving the wrist,
-a flood of malformed input changing nothing, scripted dropouts, SIGTERM ending it cleanly, bad arguments."""
+a flood of malformed input changing nothing, command authority (one client at a time: claim, refusal, a second
+client's commands moving nothing, release by DISABLE and by the holder's loss), scripted dropouts, SIGTERM ending
+it cleanly, bad arguments."""
 
 import json
 import math
@@ -98,7 +100,28 @@ GEO = BenchGeometry.from_config(GEO_CFG)
 P_W0_MM = 1e3 * initial_wrist(GEO_CFG, GEO)
 
 
-def servo(p_mm, status="OK", device=DEVICES["servo"], **meta):
+COMMAND = "RobotCommand"  # bench-sim's command-authority device (BenchSimInfo "command_authority")
+
+
+def claim(client: IgtlClient, name: str = "test", timeout_s: float = 5.0, word: str = "ENABLE", **meta):
+    """Send ``word`` (ENABLE: claim control) on the command device and return the bench's answer
+    ``(word, metadata)`` (and every other message read meanwhile, in ``client.kept``)."""
+    client.send(Message(COMMAND, String(word), time.time(), {"ClientName": name, **meta}, header_version=2))
+    end = time.monotonic() + timeout_s
+    kept = getattr(client, "kept", [])
+    while time.monotonic() < end:
+        client.pump(0.01)
+        for r in client.drain():
+            if r.message.device_name == COMMAND:
+                client.kept = kept
+                return r.message.content.text, r.message.metadata
+            kept.append(r)
+    raise AssertionError(f"no answer on {COMMAND} within {timeout_s} s")
+
+
+def servo(p_mm, status="OK", device=DEVICES["servo"], token=None, **meta):
+    if token is not None:
+        meta["CommandToken"] = token
     return Message(
         device,
         Transform(pose_from_direction(np.asarray(p_mm, dtype=float))),
@@ -147,10 +170,16 @@ def test_streams_servo_flood_and_sigterm(bench):
         np.testing.assert_allclose(wrist, np.tile(P_W0_MM, (len(wrist), 1)), atol=1e-3)
         p_rest = wrist[-1].copy()
 
-        # ---- a flood of malformed input changes nothing ----
-        good = encode(servo(P_W0_MM + [0.0, 5.0, 0.0]))
-        flood = socket.create_connection((b.host, b.port))
+        # ---- a flood of malformed input changes nothing (from the holder of command authority: past that check) ----
+        flood_client = IgtlClient(b.host, b.port)
+        wait_connected(flood_client)
+        word, meta = claim(flood_client, "flood")
+        assert word == "GRANTED", (word, meta)
+        tok = meta["CommandToken"]
+        flood = flood_client.connections[0].sock
+        flood.setblocking(True)
         flood.settimeout(5.0)
+        good = encode(servo(P_W0_MM + [0.0, 5.0, 0.0], token=tok))
         rng = np.random.default_rng(0)
         bad = []
         bad.append(good[:-8] + bytes(8 - 1) + b"\x01")  # wrong CRC (last byte of the body changed)
@@ -160,14 +189,16 @@ def test_streams_servo_flood_and_sigterm(bench):
         bad.append(nan_transform(P_W0_MM + [0.0, 5.0, 0.0]))  # NaN, with a right CRC
         skew = pose_from_direction(P_W0_MM + [0.0, 5.0, 0.0])
         skew[:3, :3] *= 1.5  # not rigid
-        bad.append(encode(Message(DEVICES["servo"], Transform(skew), 0.0, {"TransformStatus": "OK"}, 2)))
-        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], status="INVALID")))
-        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], Units="m")))  # wrong units
-        bad.append(encode(servo(P_W0_MM + [500.0, 0.0, 0.0])))  # outside the workspace
         bad.append(
-            encode(servo(P_W0_MM + [25.0, 0.0, 0.0]))
+            encode(Message(DEVICES["servo"], Transform(skew), 0.0, {"TransformStatus": "OK", "CommandToken": tok}, 2))
+        )
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], status="INVALID", token=tok)))
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], Units="m", token=tok)))  # wrong units
+        bad.append(encode(servo(P_W0_MM + [500.0, 0.0, 0.0], token=tok)))  # outside the workspace
+        bad.append(
+            encode(servo(P_W0_MM + [25.0, 0.0, 0.0], token=tok))
         )  # the straight tip 20 mm deep: through the dish's 15 mm bottom
-        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], device="OtherToTracker")))  # another device
+        bad.append(encode(servo(P_W0_MM + [0.0, 5.0, 0.0], device="OtherToTracker", token=tok)))  # another device
         bad.append(encode(Message(DEVICES["servo"], String("move!"), 0.0, {}, 2)))  # right name, wrong type
         for _ in range(20):
             for m in bad:
@@ -177,7 +208,7 @@ def test_streams_servo_flood_and_sigterm(bench):
         time.sleep(
             0.5
         )  # closing with the bench's stream unread resets the connection, which may discard what it has not read yet
-        flood.close()
+        flood_client.close()  # (the random bytes broke its framing: the bench closed it, and released its authority)
         huge = socket.create_connection((b.host, b.port))
         hdr = bytearray(good[:58])
         struct.pack_into(">Q", hdr, 42, 4 * 1024**3)
@@ -190,9 +221,11 @@ def test_streams_servo_flood_and_sigterm(bench):
         assert len(wrist) > 20
         np.testing.assert_array_equal(wrist, np.tile(p_rest, (len(wrist), 1)))  # not a micrometre of motion
 
-        # ---- a servo_cp moves the wrist ----
+        # ---- a servo_cp moves the wrist (once this client holds command authority) ----
+        word, meta = claim(client, "main")
+        assert word == "GRANTED", (word, meta)  # the flood's authority was released when its connection closed
         target = P_W0_MM + np.array([0.0, 5.0, 0.0])
-        client.send(servo(target))
+        client.send(servo(target, token=meta["CommandToken"]))
         recs = collect(client, 1.5)
         wrist = np.array([m.content.matrix[:3, 3] for m in by_device(recs)[DEVICES["wrist"]]])
         np.testing.assert_allclose(wrist[-1], target, atol=0.2)  # the 8 Hz critically damped PD loop has settled
@@ -206,6 +239,86 @@ def test_streams_servo_flood_and_sigterm(bench):
     # the good one accepted; refused: 20 x (status INVALID, units m, outside the workspace, through the dish); the NaN
     # and the non-rigid ones never got past the codec, the other device and the STRING are ignored
     assert " 1 servo_cp accepted, 80 refused" in line, line
+
+
+def _wrist_mm(recs) -> np.ndarray:
+    return np.array([m.content.matrix[:3, 3] for m in by_device(recs).get(DEVICES["wrist"], [])])
+
+
+def test_one_client_commands_at_a_time(bench, tmp_path):
+    # with no controller a client must claim before it commands; while one holds control a second client's claim
+    # is refused naming the holder, its commands move nothing and the holder is told; the holder's DISABLE, or its
+    # connection closing, releases control
+    b = bench("--duration", "60", "--no-rt", "--out", str(tmp_path / "run"))
+    a, c = IgtlClient(b.host, b.port), IgtlClient(b.host, b.port)
+    try:
+        wait_connected(a)
+        wait_connected(c)
+        recs = collect(a, 0.5)
+        info = json.loads(recs[0].message.content.text)
+        assert info["command_authority"] == {
+            "protocol": "trocar-authority/1",
+            "device": COMMAND,
+            "token_key": "CommandToken",
+            "commands": [DEVICES["servo"]],
+        }
+        a_addr = "127.0.0.1:%d" % a.connections[0].sock.getsockname()[1]
+        c_addr = "127.0.0.1:%d" % c.connections[0].sock.getsockname()[1]
+        # ---- nobody holds control: a command without a claim moves nothing ----
+        for _ in range(50):
+            a.send(servo(P_W0_MM + [0.0, 5.0, 0.0]))
+        wrist = _wrist_mm(collect(a, 0.7))
+        assert len(wrist) > 30
+        np.testing.assert_allclose(wrist, np.tile(P_W0_MM, (len(wrist), 1)), atol=1e-3)
+        # ---- a claims; c's claim is refused naming a ----
+        word, meta = claim(a, "controller-a")
+        assert word == "GRANTED" and len(meta["CommandToken"]) == 32 and meta["Holder"] == f"{a_addr} (controller-a)"
+        tok_a = meta["CommandToken"]
+        word, meta = claim(c, "intruder-c")
+        assert word == "REFUSED" and meta["Holder"] == f"{a_addr} (controller-a)" and "CommandToken" not in meta
+        # ---- c's commands (even with a's token) move nothing; a is told ----
+        a.drain()
+        for _ in range(200):
+            c.send(servo(P_W0_MM + [0.0, -5.0, 0.0], token=tok_a, ClientName="intruder-c"))
+        target_a = P_W0_MM + np.array([0.0, 0.0, 3.0])
+        a.send(servo(target_a, token=tok_a))
+        recs = collect(a, 1.5)
+        reports = [r.message for r in recs if r.message.device_name == COMMAND]
+        assert reports and all(m.content.text == "INTRUSION" for m in reports), reports
+        kinds = {m.metadata["Kind"] for m in reports}
+        assert "command" in kinds and all(c_addr in m.metadata["Intruder"] for m in reports)
+        assert len(reports) <= 3  # the first at once, then at most once a second: not one per command
+        wrist = _wrist_mm(recs)
+        np.testing.assert_allclose(wrist[-1], target_a, atol=0.2)  # a's setpoint, reached
+        assert np.all(wrist[:, 1] > P_W0_MM[1] - 0.01)  # never a step toward c's -5 mm
+        # ---- a releases (DISABLE with its token); c claims and commands ----
+        word, meta = claim(a, "controller-a", word="DISABLE", CommandToken=tok_a)
+        assert word == "RELEASED", (word, meta)
+        word, meta = claim(c, "intruder-c")
+        assert word == "GRANTED", (word, meta)
+        tok_c = meta["CommandToken"]
+        assert tok_c != tok_a
+        # ---- c's connection closes: control is released, a claims again ----
+        c.close()
+        time.sleep(0.3)
+        word, meta = claim(a, "controller-a")
+        assert word == "GRANTED" and meta["CommandToken"] not in (tok_a, tok_c), (word, meta)
+    finally:
+        a.close()
+        c.close()
+    code, out, err = b.stop(signal.SIGTERM)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    counts, auth = summary["counts"], summary["authority"]
+    assert counts["servo_accepted"] == 1 and counts["servo_unauthorised"] == 250, counts
+    assert auth["counts"]["unclaimed"] == 50 and auth["counts"]["unauthorised"] == 200, auth["counts"]
+    assert [h["holder"] for h in auth["holders"]] == [
+        f"{a_addr} (controller-a)",
+        f"{c_addr} (intruder-c)",
+        f"{a_addr} (controller-a)",
+    ]
+    assert auth["holders"][0]["why"] == "DISABLE" and "connection closed" in auth["holders"][1]["why"]
+    assert "authority" in err and err.count(f"{c_addr}") <= 6, err  # logged once per client, not per message
 
 
 def test_scripted_dropouts_and_pyigtl_reads_the_streams(bench):

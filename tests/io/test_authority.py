@@ -146,6 +146,24 @@ def test_release_by_disable_and_by_the_holders_loss(setup):
     assert hist[0]["why"] == "DISABLE" and "connection closed" in hist[1]["why"] and "released_s" not in hist[2]
 
 
+def test_what_the_holder_sent_before_its_connection_closed_stays_its_own(setup):
+    # a server reads a round of messages, then sees the close, then handles the queue: the queued ones are the
+    # holder's (received before the close); nothing received after it, and nothing after a new grant, is
+    ep, auth = setup
+    token = grant(ep, auth, A)
+    queued = servo(A, token)
+    disable = rec(A, Message("RobotCommand", String("DISABLE"), 0.0, {TOKEN_KEY: token}, header_version=2))
+    ep.drop(A, auth)
+    assert auth.holder is None
+    assert auth.authorise(queued) and auth.counts["authorised_before_close"] == 1
+    assert auth.handle(disable) and auth.counts["released_after_close"] == 1
+    late = servo(A, token)
+    object.__setattr__(late, "rx_ns", time.monotonic_ns() + 10**9)  # (received after the close: impossible)
+    assert not auth.authorise(late)
+    grant(ep, auth, B)
+    assert not auth.authorise(queued)  # a new holder: the old one's queue is void
+
+
 def test_the_holder_claiming_again_keeps_its_token(setup):
     ep, auth = setup
     token = grant(ep, auth, A)

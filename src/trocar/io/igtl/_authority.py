@@ -152,6 +152,7 @@ class CommandAuthority:
         self._clock = clock
         self.t0_s = clock()
         self.holder: Holder | None = None
+        self._closed: tuple[Holder, int] | None = None  # the last holder whose connection closed, and when (ns)
         self.counts: collections.Counter = collections.Counter()
         self.history: collections.deque = collections.deque(maxlen=16)  # past and present holders
         self._clients: collections.OrderedDict[str, _Client] = collections.OrderedDict()
@@ -191,6 +192,9 @@ class CommandAuthority:
         if h is not None and rec.peer == h.peer and len(rec.raw) <= MAX_COMMAND_BYTES and _same(token, h.token):
             self.counts["authorised"] += 1
             return True
+        if self._sent_before_close(rec, token):
+            self.counts["authorised_before_close"] += 1
+            return True
         if h is None:
             why, kind = "no client holds command authority (claim it first: ENABLE)", "unclaimed"
         elif rec.peer != h.peer:
@@ -209,6 +213,9 @@ class CommandAuthority:
     def disconnected(self, conn) -> None:
         """The server's ``on_disconnect``: the holder's connection closing releases control."""
         if self.holder is not None and conn.peer == self.holder.peer:
+            # what it sent before it closed may still be queued (read in the same round as the close): those are
+            # the holder's, and stay authorised until a new claim is granted (the queue is in receive order)
+            self._closed = (self.holder, time.monotonic_ns())
             self._end(f"its connection closed ({sanitize(getattr(conn, 'peer', ''))})", "connection_lost")
 
     # ------------------------------------------------------------------ what the server reports
@@ -308,6 +315,7 @@ class CommandAuthority:
             self._report(c, "claim", self.device)
             return
         self.holder = Holder(rec.peer, name, secrets.token_hex(16), self._clock())
+        self._closed = None
         self.counts["granted"] += 1
         self.history.append(
             {"holder": self.holder.describe(), "granted_s": round(self.holder.granted_s - self.t0_s, 6)}
@@ -315,8 +323,18 @@ class CommandAuthority:
         self.endpoint.log_event("authority", f"command authority granted to {self.holder.describe()}", logging.INFO)
         self._reply(rec.peer, "GRANTED", CommandToken=self.holder.token, Holder=self.holder.describe())
 
+    def _sent_before_close(self, rec, token: str) -> bool:
+        if self._closed is None:
+            return False
+        h, closed_ns = self._closed
+        return rec.peer == h.peer and rec.rx_ns <= closed_ns and _same(token, h.token)
+
     def _release(self, rec) -> None:
         h = self.holder
+        token = (rec.message.metadata or {}).get(TOKEN_KEY, "")
+        if h is None and self._sent_before_close(rec, token):
+            self.counts["released_after_close"] += 1  # it was released when its connection closed
+            return
         if h is None or h.peer != rec.peer:
             self.counts["release_refused"] += 1
             self._reply(
