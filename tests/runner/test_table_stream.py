@@ -218,3 +218,16 @@ def test_a_finished_run_is_not_marked_and_a_released_lock_is_not_a_crash_record(
     run.finish("ok")
     assert recover_run_directory(tmp_path / "r") == "ok"
     assert "crashed" not in json.loads((tmp_path / "r" / "manifest.json").read_text())
+
+
+def test_the_rows_of_a_stream_read_back_as_they_were_appended(tmp_path):
+    st = TableStream(tmp_path, "t", COLUMNS)
+    rows = [_row(i) for i in range(50)]
+    for r in rows:
+        st.append(r)
+    st.flush()
+    back = read_table_stream(st.path).rows()
+    assert len(back) == 50 and all(
+        a[0] == b[0] and np.array_equal(a[1], b[1]) and a[2:] == b[2:] for a, b in zip(back, rows)
+    )
+    st.close()

@@ -20,6 +20,7 @@ says the stream was cut; the run directory's next opener converts it to ``<name>
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import threading
@@ -178,6 +179,7 @@ class TableStream:
         self._lock = threading.Lock()  # one writer at a time: the thread, or close()
         self._thread = threading.Thread(target=self._run_writer, name=f"trocar-{name}-stream", daemon=True)
         self._thread.start()
+        atexit.register(self.flush)  # an exception that ends the interpreter still writes the last rows
 
     def append(self, row: tuple) -> None:
         """Add one row (a tuple in the order of :attr:`columns`); it reaches the file within ``interval_s``."""
@@ -245,6 +247,7 @@ class TableStream:
             return self.parquet_path
         self._stop.set()
         self._thread.join()
+        atexit.unregister(self.flush)
         self.flush()
         with self._lock:
             if self.batches and self.error is None:
@@ -299,6 +302,21 @@ class StreamedTable:
 
     def __len__(self) -> int:
         return self.table.num_rows
+
+    def rows(self) -> list[tuple]:
+        """The rows as :meth:`TableStream.append` got them: tuples in the stream's column order, 3-vectors as
+        arrays of shape (3,) (so a caller's row-based table builder runs on a cut stream as on a live one)."""
+        meta = stream_metadata(self.table.schema)
+        if not meta or not self.table.num_rows:
+            return []
+        cols = []
+        for name, kind in meta["columns"]:
+            if kind == "v":
+                xyz = [self.table.column(f"{name}_{a}").to_numpy(zero_copy_only=False) for a in _AXES]
+                cols.append(list(np.column_stack(xyz)))
+            else:
+                cols.append(self.table.column(name).to_pylist())
+        return list(zip(*cols))
 
 
 def read_table_stream(path) -> StreamedTable:
