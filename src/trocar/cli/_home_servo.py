@@ -162,7 +162,8 @@ def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath
             try:
                 return run_homing(servo, config, log_path=log_path, pace=pace, stop_on_signals=True)
             except BaseException as exc:
-                outcome = f"{type(exc).__name__}: {exc}; torque switched off"
+                outcome = f"{type(exc).__name__}: {exc}"
+                outcome += "" if "torque switched off" in outcome else "; torque switched off"
                 raise
             finally:
                 stages.enter("stopping", outcome)
