@@ -55,8 +55,7 @@ def test_close_writes_the_parquet_of_a_trace_and_removes_the_stream(tmp_path):
     path = st.close()
     table = pq.read_table(path)
     want = _trace_table(rows)
-    assert table.schema.remove_metadata().equals(want.schema)
-    assert table.replace_schema_metadata(None).equals(want)
+    assert table.schema.equals(want.schema, check_metadata=True) and table.equals(want)
     assert not (tmp_path / "ticks.arrows").exists() and st.rows == rows
 
 

@@ -271,16 +271,17 @@ class TableStream:
         return self.parquet_path
 
     def _final_table(self):
-        """The streamed rows as one table: from memory when kept (and convertible), else from the file."""
+        """The streamed rows as one table (no schema metadata, as a trace's table): from memory when kept (and
+        convertible), else from the file."""
         import pyarrow as pa
 
         if self.keep_rows and self.rows and self._kinds is not None:
             try:
-                return pa.Table.from_batches([_batch(self.rows, self._kinds, self._schema)])
+                return pa.Table.from_batches([_batch(self.rows, self._kinds, self._schema)]).replace_schema_metadata()
             except Exception:  # the value that stopped the stream: what the file holds
                 pass
         if self.batches:
-            return read_table_stream(self.path).table
+            return read_table_stream(self.path).table.replace_schema_metadata()
         return pa.table({name: pa.array([], pa.float64()) for name in self.columns})
 
     def __enter__(self) -> TableStream:
