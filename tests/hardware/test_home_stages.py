@@ -185,3 +185,30 @@ def test_the_stages_change_nothing_the_servo_sees():
     staged = run_homing(StagedServo(servo(), lambda stage, detail="": entered.append(stage), found.append), hc)
     assert staged.rows == plain.rows and staged.result.home_deg == plain.result.home_deg
     assert entered == ["armed", "homing"] and len(found) == 1
+
+
+@pytest.mark.parametrize("error", ["HomingInterrupted", "KeyboardInterrupt", "TooFewSamplesError"])
+def test_a_signal_during_warming_stops_the_run(monkeypatch, error):
+    """SIGTERM (HomingInterrupted, a HomingError) or Ctrl-C in the warm-up is raised, not taken for the warm-up's
+    own failure; a homing failure of the simulated bed is only reported."""
+    import trocar.calibration.homing as homing
+    from trocar.cli._home_servo import warm_up
+    from trocar.hardware import homing_run
+    from trocar.sim.homing import bench
+
+    exc_type = getattr(homing_run, error, None) or getattr(homing, error, None) or KeyboardInterrupt
+    reads = []
+
+    def read_raw(self):
+        reads.append(1)
+        if len(reads) == 50:
+            raise exc_type("injected")
+        return real(self)
+
+    real = bench.BenchServo.read_raw
+    monkeypatch.setattr(bench.BenchServo, "read_raw", read_raw)
+    if error == "TooFewSamplesError":
+        assert "ended by TooFewSamplesError" in warm_up(HomingConfig())
+    else:
+        with pytest.raises(exc_type, match="injected"):
+            warm_up(HomingConfig())

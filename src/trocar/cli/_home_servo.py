@@ -95,15 +95,15 @@ def warm_up(config, sheath: str = "straight") -> str:
     import time
 
     from trocar.calibration.homing import HomingError
-    from trocar.hardware.homing_run import run_homing
+    from trocar.hardware.homing_run import HomingInterrupted, run_homing
     from trocar.sim.homing.bench import REPORT_CONTACT_CURRENT_A, BenchServo, TendonBench, setup_seeded
 
     t0 = time.monotonic()
     cfg = dataclasses.replace(config, contact_current_a=REPORT_CONTACT_CURRENT_A[sheath])
     bench = TendonBench.at_start(setup_seeded(sheath, 53.3, 0), _WARM_START_DEG)
     run = run_homing(BenchServo(bench, None, step_s=cfg.sample_period_s), cfg, raise_errors=False)
-    if run.error is not None and not isinstance(run.error, HomingError):
-        raise run.error  # Ctrl-C, a signal: not the warm-up's to swallow
+    if run.error is not None and (isinstance(run.error, HomingInterrupted) or not isinstance(run.error, HomingError)):
+        raise run.error  # Ctrl-C, SIGTERM/SIGHUP: not the warm-up's to swallow
     how = "done" if run.error is None else f"ended by {type(run.error).__name__}"
     return (
         f"homing state machine run once on the simulated bed ({len(run.rows)} samples, {how}, "
