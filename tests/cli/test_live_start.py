@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from tests.cli.test_live import Proc, _free_port
 
 
