@@ -216,11 +216,13 @@ class FakeBench:
     and is streamed as ``WristToTracker``; the tip is the straight rod's (eq. (4)) through the port plus
     noise; the master holds still in front of the surface. ``flood`` malformed frames follow every tick (to
     the first client: live's tracker connection);
-    ``wrist_offset_m`` is added to the reported wrist (a spike that trips the tracking-error limit)."""
+    ``wrist_offset_m`` is added to the reported wrist (a spike that trips the tracking-error limit). As bench-sim,
+    it takes ``WristTargetToTracker`` only from the client holding command authority (the same
+    :class:`~trocar.io.igtl.CommandAuthority`, on ``RobotCommand``)."""
 
     def __init__(self, flood: int = 0, seed: int = 0):
         from trocar.bench.bench_sim import bench_sim_config, initial_wrist
-        from trocar.io.igtl import IgtlServer
+        from trocar.io.igtl import CommandAuthority, IgtlServer
         from trocar.sim._wrist import WristPDPlant
         from trocar.sim.flexion.bench import BenchGeometry
 
@@ -237,6 +239,9 @@ class FakeBench:
         self.flood_sent = 0
         self.servo = 0
         self.server = IgtlServer("127.0.0.1", 0, on_connect=self._on_connect)
+        self.authority = CommandAuthority(self.server)
+        self.server.on_disconnect_cb = self.authority.disconnected
+        self.servo_unauthorised = 0
         self.port = self.server.port
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -312,7 +317,12 @@ class FakeBench:
             self.server.pump(max(0.0, min(0.002, t_next - time.monotonic())))
             for rec in self.server.drain():
                 m = rec.message
+                if self.authority.handle(rec):
+                    continue
                 if m.device_name == "WristTargetToTracker" and isinstance(m.content, Transform):
+                    if not self.authority.authorise(rec, "servo_cp"):
+                        self.servo_unauthorised += 1
+                        continue
                     self.target = np.array(m.content.matrix[:3, 3]) * 1e-3
                     self.servo += 1
             now = time.monotonic()
