@@ -8,7 +8,9 @@ The client is what a controller process does, kept to the minimum: on each ``Sty
 sample (the master, sent last in each tracker update) it takes the latest ``TipToTracker``,
 ``WristSensorToTracker`` and ``WristToTracker``, applies the 6 mm wall
 (``ForbiddenRegionFixture.below_surface``), steps Flex-Track through ``supervised_wrist_command`` (the
-safety monitor) on the sender's clock, and sends the setpoint as ``WristTargetToTracker``. The
+safety monitor) on the sender's clock, and sends the setpoint as ``WristTargetToTracker``, with the
+session token it was granted when it claimed command authority (``ENABLE`` on ``RobotCommand``, before its
+first command: bench-sim refuses commands from any client that does not hold it). The
 in-process reference is ``run_flexion_trial("flex_track", ...)`` with the bench's config
 (``bench_sim_config()``), the subject's traits and the same ``rng.spawn(2)`` order. Both runs draw the
 same noise; the wire adds the transport (float32 millimetres), the setpoint's arrival time (the loop
@@ -33,7 +35,7 @@ from trocar.bench.bench_sim import DEVICES, bench_sim_config, initial_wrist, pos
 from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
-from trocar.io.igtl import IgtlClient, Message, Transform
+from trocar.io.igtl import TOKEN_KEY, IgtlClient, Message, String, Transform
 from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial, supervised_wrist_command
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
@@ -54,11 +56,29 @@ def _in_process(cfg, geo, subject: int) -> dict:
     return {"max_depth_mm": 1e3 * float(log.depth_beyond_wall_m.max()), "fallbacks": dict(log.fallbacks)}
 
 
+def _claim(client: IgtlClient, device: str, timeout_s: float = 30.0) -> str:
+    """Claim command authority on ``device`` (``docs/openigtlink.md``, "Command authority"); returns the token."""
+    if not client.wait_connected(timeout_s):
+        raise AssertionError(f"bench-sim at {client.address} did not accept a connection within {timeout_s} s")
+    client.send(Message(device, String("ENABLE"), time.time(), {"ClientName": "bench_bench_sim"}, 2))
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        client.pump(0.01)
+        for rec in client.drain():
+            m = rec.message
+            if m.device_name == device and m.content.text == "GRANTED":
+                return m.metadata[TOKEN_KEY]
+            if m.device_name == device:
+                raise AssertionError(f"command authority not granted: {m.content.text} {m.metadata}")
+    raise AssertionError(f"no answer to the claim on {device} within {timeout_s} s")
+
+
 def _over_the_wire(cfg, geo, subject: int) -> dict:
     proc = subprocess.Popen([sys.executable, "-m", "trocar", "bench-sim", "--serve", "0", "--seed", str(SEED), "--subject", str(subject),
                              "--duration", str(DURATION_S + 3)], stdout=subprocess.PIPE, text=True)  # fmt: skip
     host, port = proc.stdout.readline().strip().rsplit(" ", 1)[-1].rsplit(":", 1)
     client = IgtlClient(host, int(port))
+    token = _claim(client, "RobotCommand")  # the device bench-sim names in BenchSimInfo["command_authority"]
     ctrl = controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m,
                                   straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)  # fmt: skip
     monitor = SafetyMonitor(initial_wrist(cfg, geo), max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
@@ -103,7 +123,7 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                     t, ctrl, monitor, inputs, p_w, w.timestamp_s - epoch0, fallbacks, events
                 )
                 client.send(Message(DEVICES["servo"], Transform(pose_from_direction(1e3 * so.p_wrist_setpoint_world)), time.time(),
-                                    {"TransformStatus": "OK"}, 2))  # fmt: skip
+                                    {"TransformStatus": "OK", TOKEN_KEY: token}, 2))  # fmt: skip
                 compute_ns.append(time.monotonic_ns() - rec.rx_ns)
         proc.wait(timeout=30)
     finally:
