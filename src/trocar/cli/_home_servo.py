@@ -26,6 +26,7 @@ The run goes through :data:`HOME_STAGES`, each recorded with its time in the run
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from collections.abc import Callable
@@ -128,6 +129,15 @@ def _done(stages, text: str) -> None:
     stages.note(text)
 
 
+def _not_found(exc, where: str, waited_s: float):
+    """The bus error of ``connecting`` as one line: which servo, how long it was waited for, what to check."""
+    if "cannot open port" in str(exc) or "baud on port" in str(exc):
+        check = "check the device path, that the adapter is plugged in and that you may open it (the dialout group)"
+    else:
+        check = "check the servo's power, its id (--id), the bus's baud rate (--baud) and the cable"
+    return type(exc)(f"{exc} ({where}: no answer after {waited_s:.2f} s connecting); {check}")
+
+
 def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath: str, where: str):
     """One homing run through :data:`HOME_STAGES`; returns the :class:`~trocar.hardware.homing_run.HomingRun`.
 
@@ -147,6 +157,7 @@ def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath
     where : str
         The servo, for the ``connecting`` line (``"MX-106 id 1 on /dev/ttyUSB0 at 1000000 baud"``).
     """
+    from trocar.hardware.driver import DynamixelCommError
     from trocar.hardware.homing_run import DriverServo, run_homing
 
     stages.enter("warming")
@@ -154,8 +165,12 @@ def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath
     outcome = "homing done and settled; torque off and the port closed next"
     try:
         stages.enter("connecting", where)
-        with drv_factory() as drv:
-            drv.configure(goal_current_a=config.contact_current_a, watchdog_s=0.1)
+        with contextlib.ExitStack() as bus:  # leaving it: torque off, port closed
+            try:
+                drv = bus.enter_context(drv_factory())
+                drv.configure(goal_current_a=config.contact_current_a, watchdog_s=0.1)
+            except DynamixelCommError as exc:
+                raise _not_found(exc, where, stages.elapsed_s()) from exc
             _done(stages, f"model {drv.model_number}, firmware {drv.firmware_version}, configured, no hardware error")
             stages.enter("waiting")
             servo = StagedServo(DriverServo(drv), stages.enter, lambda text: _done(stages, text))
