@@ -221,7 +221,7 @@ def test_a_servo_that_does_not_answer_is_one_line_saying_how_long_and_what_to_ch
         assert main(["home", "--port", emu.port_name, "--id", "2", "--out", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("trocar: error: ") and "during ping of servo id 2" in err[0]
-    assert "no answer after" in err[0] and "s connecting); check the servo's power, its id (--id)" in err[0]
+    assert ", after " in err[0] and " s connecting); check the servo's power, its id (--id)" in err[0]
     assert main(["home", "--port", "/dev/ttyNOPE9", "--out", str(tmp_path / "p")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot open port /dev/ttyNOPE9" in err[0] and "check the device path" in err[0]

@@ -131,11 +131,14 @@ def _done(stages, text: str) -> None:
 
 def _not_found(exc, where: str, waited_s: float):
     """The bus error of ``connecting`` as one line: which servo, how long it was waited for, what to check."""
-    if "cannot open port" in str(exc) or "baud on port" in str(exc):
+    text = str(exc)
+    if any(w in text.lower() for w in ("busy", "in use", "locked", "exclusive")):
+        check = "another process holds the bus: stop it first"
+    elif "cannot open port" in text or "baud on port" in text:
         check = "check the device path, that the adapter is plugged in and that you may open it (the dialout group)"
     else:
         check = "check the servo's power, its id (--id), the bus's baud rate (--baud) and the cable"
-    return type(exc)(f"{exc} ({where}: no answer after {waited_s:.2f} s connecting); {check}")
+    return type(exc)(f"{text} ({where}, after {waited_s:.2f} s connecting); {check}")
 
 
 def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath: str, where: str):
