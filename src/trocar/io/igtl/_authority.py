@@ -333,7 +333,10 @@ class CommandAuthority:
         h = self.holder
         token = (rec.message.metadata or {}).get(TOKEN_KEY, "")
         if h is None and self._sent_before_close(rec, token):
-            self.counts["released_after_close"] += 1  # it was released when its connection closed
+            self.counts["released_after_close"] += 1  # released when its connection closed, read in the same round
+            last = self.history[-1] if self.history else {}
+            if last.get("holder") == self._closed[0].describe():
+                last["why"] = "DISABLE"
             return
         if h is None or h.peer != rec.peer:
             self.counts["release_refused"] += 1
