@@ -303,7 +303,7 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
     p_w0 = geo.p_port_world - 0.15 * geo.normal_out_world
     robot = open_robot("sim", p_wrist_initial_world=p_w0)
     loop = LiveLoop(client, robot, geo, LiveOptions(status=False))
-    loop.start()
+    loop.arm()  # a stub client has nothing to wait for: the robot enabled, the loop armed
     p_tip = geo.p_port_world + 0.25 * (geo.p_port_world - p_w0) / np.linalg.norm(geo.p_port_world - p_w0)
 
     def tick(p, t_send):
@@ -316,7 +316,7 @@ def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_supersed
 
     now = time.time()
     client.batches = [tick(p_tip, now) + tick(p_tip + [0, 1e-3, 0], now + 1 / 144)]
-    t_now = lambda: loop._exec_time(time.monotonic())  # the executor's clock (its now() is only meaningful in run())
+    t_now = lambda: loop.exec_time(time.monotonic())  # the executor's clock (its now() is only meaningful in run())
     loop._on_ready(t_now())
     try:
         assert len(loop.rows) == 2, len(loop.rows)  # diagram.inject would have coalesced them into one
@@ -346,7 +346,7 @@ def test_a_backlog_in_the_first_batch_is_superseded_not_taken_as_fresh():
     p_w0 = geo.p_port_world - 0.15 * geo.normal_out_world
     robot = open_robot("sim", p_wrist_initial_world=p_w0)
     loop = LiveLoop(client, robot, geo, LiveOptions(status=False))
-    loop.start()
+    loop.arm()  # a stub client has nothing to wait for: the robot enabled, the loop armed
     p_tip = geo.p_port_world + 0.25 * (geo.p_port_world - p_w0) / np.linalg.norm(geo.p_port_world - p_w0)
     now = time.time()
     client.batches = [
@@ -357,10 +357,10 @@ def test_a_backlog_in_the_first_batch_is_superseded_not_taken_as_fresh():
         ]
     ]
     try:
-        loop._on_ready(loop._exec_time(time.monotonic()))
+        loop._on_ready(loop.exec_time(time.monotonic()))
         assert loop.tips_superseded == 1 and len(loop.rows) == 1, (loop.tips_superseded, len(loop.rows))
-        tip = loop._latest["tip"]
-        assert loop._exec_time(time.monotonic()) - loop._exec_time(tip.t_s) < 0.25  # the fresh one is kept
+        tip = loop.latest["tip"]
+        assert loop.exec_time(time.monotonic()) - loop.exec_time(tip.t_s) < 0.25  # the fresh one is kept
     finally:
         robot.close()
 
@@ -418,9 +418,10 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     # the surface tracker ran on the frames over the wire (30 Hz for 4 s: 120 pairs; some may be superseded)
     s = summary["surface"]
     assert s["calibrations"] == 1 and s["pairs"] >= 60 and s["updates"] >= 40 and s["lost"] <= s["updates"] // 4, s
-    # the fixture started conservative (no surface yet) and left it; most updates used the tracked wall
+    # the start waits for a stereo pair with its calibration (the waiting stage), so the tracked wall is there from
+    # the first updates (before the stages, the first ones were conservative: no surface yet); most updates use it
     c = t["conservative"]
-    assert c[0] and s["conservative_exits"] >= 1 and np.mean(c) < 0.5, (c[:5], np.mean(c))
+    assert not c[:3].any() and np.mean(c) < 0.5, (c[:5], np.mean(c))
     # the incursion is recorded (against the nominal wall: the tracked wall moves with the +-2.5 mm surface)
     inc = summary["incursion"]
     assert inc["wall"] == "nominal" and 0.0 <= inc["max_depth_mm"] < 8.0 and inc["samples"] == summary["updates"]

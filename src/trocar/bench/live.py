@@ -179,7 +179,7 @@ class LiveLoop:
         self.servo_sent = 0
         self.servo_failed = 0
         self.latest: dict[str, Any] = {}  # the newest sample of each tracker device (by role)
-        self._running = False  # before run(): samples are collected (waiting), not injected
+        self._running = False  # until armed: samples are collected (waiting), not injected
         self._last_tracker_rx = None
         self._last_tip_rx = None
         self._last_wrist = None  # (p, t) of the robot's last valid measured_cp, executor clock
@@ -269,8 +269,8 @@ class LiveLoop:
                     self.latest[key] = s
         if new_tip:
             self._inject(t)
-        if feed is not None and running:
-            self._surface_step(t)
+        if feed is not None:
+            self._surface_step(t, update=running)
 
     def _surface_message(self, rec, images: dict) -> None:
         """An IMAGE of the pair, the CameraCalibration STRING or the LeftCameraToTracker TRANSFORM."""
@@ -318,8 +318,9 @@ class LiveLoop:
             if rec.message.device_name in keep:
                 self._surface_message(rec, {})
 
-    def _surface_step(self, t: float) -> None:
-        """At most one surface update per call, after the tip's update (off the tip path)."""
+    def _surface_step(self, t: float, update: bool = True) -> None:
+        """The camera's newest pair taken, and at most one surface update per call (``update``: armed), after the
+        tip's update (off the tip path)."""
         feed = self.surface_feed
         cam = self.options.camera
         if cam is not None:
@@ -328,7 +329,7 @@ class LiveLoop:
                 t_grab, n, left, right = got
                 feed.offer("left", n, self.exec_time(t_grab), left)
                 feed.offer("right", n, self.exec_time(t_grab), right)
-        if feed.pending():
+        if update and feed.pending():
             master = self.latest.get("master")
             feed.update(master.p_m if master is not None else None, t)
 
@@ -523,6 +524,7 @@ class LiveLoop:
         if not m.valid:
             raise RobotError(f"{self.robot.name} reports no valid measured_cp after enable")
         self.diagram.system("safety").acknowledge(np.array(m.p_world))
+        self._running = True  # from now on a tip sample is an update of the loop
         self.stages.enter("armed", f"{self.robot.name} enabled")
 
     def run(self) -> int:
