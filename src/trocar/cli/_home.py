@@ -215,11 +215,13 @@ def _home(rundir, method, goal_current, emulate, sheath, contact, seed, dxl_id, 
 
     import numpy as np
 
+    from trocar._optional import require
     from trocar.calibration.homing import HomingConfig
     from trocar.cli._home_servo import HOME_STAGES, home_servo
     from trocar.hardware.driver import MX106Driver
     from trocar.runner import RunStages
 
+    require("dynamixel_sdk", "Dynamixel servos")  # the extra's one line before warming, not after it
     if status is None:
         status = sys.stderr.isatty()
     say = (lambda line: typer.echo(line, err=True)) if status else None
