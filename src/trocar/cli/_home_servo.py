@@ -89,9 +89,10 @@ def warm_up(config, sheath: str = "straight") -> str:
     """Run the homing state machine of ``config`` once on the simulated test bed (``sheath``, the report's
     contact current of that sheath, no noise); returns what was done, for the ``warming`` stage.
 
-    Every path of the loop runs once here: the first run in a process takes about 1.7 times as long as the
-    next ones (0.87 s against 0.52 s on the straight sheath), and its slowest step, at the first contact fit,
-    about 6 ms more.
+    Every path of the loop runs once here. Measured on the straight sheath (2 cores, load 3): the first run in a
+    process takes about 1.7 times as long as the next (0.87 s against 0.52 s), and its slowest steps, the contact
+    fits (8-12 ms once warm, longer than the 5 ms sample period; :class:`~trocar.hardware.homing_run.PacedClock` catches up after them),
+    4-6 ms more.
     """
     import time
 
