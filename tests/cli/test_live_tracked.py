@@ -418,10 +418,11 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     # the surface tracker ran on the frames over the wire (30 Hz for 4 s: 120 pairs; some may be superseded)
     s = summary["surface"]
     assert s["calibrations"] == 1 and s["pairs"] >= 60 and s["updates"] >= 40 and s["lost"] <= s["updates"] // 4, s
-    # the start waits for a stereo pair with its calibration (the waiting stage), so the tracked wall is there from
-    # the first updates (before the stages, the first ones were conservative: no surface yet); most updates use it
+    # the start waits for a stereo pair with its calibration (the waiting stage), then drops it (stamped before the
+    # run's clock started): the fixture starts conservative (no surface yet) and leaves it at the first pair of the
+    # run; most updates used the tracked wall
     c = t["conservative"]
-    assert not c[:3].any() and np.mean(c) < 0.5, (c[:5], np.mean(c))
+    assert c[0] and s["conservative_exits"] >= 1 and np.mean(c) < 0.5, (c[:5], np.mean(c))
     # the incursion is recorded (against the nominal wall: the tracked wall moves with the +-2.5 mm surface)
     inc = summary["incursion"]
     assert inc["wall"] == "nominal" and 0.0 <= inc["max_depth_mm"] < 8.0 and inc["samples"] == summary["updates"]

@@ -115,6 +115,13 @@ class SurfaceFeed:
     def pending(self) -> bool:
         return self._pair is not None and self.system is not None
 
+    def drop_pending(self) -> None:
+        """Forget the pair not yet tracked and the unmatched halves (their capture times were stamped on a clock
+        that is about to be restarted: the waiting stage's pair proves the frames flow, the run tracks new ones)."""
+        self._pair = None
+        for half in self._half.values():
+            half.clear()
+
     def update(self, p_master_world, t: float = 0.0):
         """Track the newest pair (if any), then the patch near ``p_master_world``; returns the patch (held)."""
         from trocar.control import SurfacePatch

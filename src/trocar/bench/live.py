@@ -524,6 +524,8 @@ class LiveLoop:
         if not m.valid:
             raise RobotError(f"{self.robot.name} reports no valid measured_cp after enable")
         self.diagram.system("safety").acknowledge(np.array(m.p_world))
+        if self.surface_feed is not None:
+            self.surface_feed.drop_pending()  # stamped before the run's clock starts: the run tracks new pairs
         self._running = True  # from now on a tip sample is an update of the loop
         self.stages.enter("armed", f"{self.robot.name} enabled")
 
