@@ -176,6 +176,7 @@ def test_a_refused_tracker_says_nothing_listens_in_one_line_without_the_geometry
         ([], "--tracker"),
         (["--tracker", "igtl://127.0.0.1:5", "--geometry", "g.json"], "--robot"),
         (["--tracker", "igtl://127.0.0.1:5", "--robot", "usb"], "--robot sim, igtl://"),
+        (["--tracker", "igtl://127.0.0.1:5", "--robot-authority", "some"], "--robot-authority"),
     ],
 )
 def test_bad_start_arguments_exit_2_naming_the_option(tmp_path, capsys, args, needle):
@@ -189,7 +190,7 @@ def test_bad_start_arguments_exit_2_naming_the_option(tmp_path, capsys, args, ne
 
 
 def test_an_out_holding_a_run_is_refused_unless_force_and_the_default_is_new_each_run(tmp_path, monkeypatch):
-    from trocar.cli._live import _out_directory
+    from trocar.cli._live_args import out_directory as _out_directory
     from trocar.errors import ValidationError
     from trocar.runner import RunDirectory
 

@@ -17,6 +17,17 @@ from typing import TYPE_CHECKING
 import typer
 
 from trocar.cli._common import OUT_OPTION_HELP
+from trocar.cli._live_args import (
+    addresses,
+    bench_child_args,
+    check_robot,
+    check_times,
+    check_wall,
+    device_names,
+    load_files,
+    out_directory,
+    parse_dxl_ids,
+)
 from trocar.errors import ValidationError
 
 if TYPE_CHECKING:
@@ -24,7 +35,6 @@ if TYPE_CHECKING:
 
 __all__ = ["live"]
 
-_WALLS = ("known", "tracked")
 #: How long ``--bench-sim`` waits for its child to listen (s): it warms first, up to a minute on an empty numba
 #: cache on a loaded 2-core machine, saying so on its own status lines.
 _BENCH_START_S = 180.0
@@ -131,6 +141,11 @@ def live(
     ),
     cpu: int | None = typer.Option(None, "--cpu", help="Pin the loop to this CPU."),
     robot_timeout: float = typer.Option(0.1, "--robot-timeout", help="A robot silent this long (s) is lost: FAULT."),
+    robot_authority: str = typer.Option(
+        "required",
+        "--robot-authority",
+        help="With --robot igtl://...: required (claim command authority, as trocar bench-sim grants it) or none (a third-party robot server without trocar's claim: keep other clients from commanding it yourself; docs/openigtlink.md).",
+    ),
     tracker_timeout: float = typer.Option(
         0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."
     ),
@@ -153,14 +168,14 @@ def live(
         from trocar.io.mcap import require_mcap_extra
 
         require_mcap_extra("foxglove", "trocar live --mcap")
-    camera_index = _check_wall(controller, wall, camera, camera_calibration)
-    _check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
-    child_args = _bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
-    tracker_addr, master_addr = _addresses(tracker, master, publish) if not bench_sim else (None, None)
+    camera_index = check_wall(controller, wall, camera, camera_calibration)
+    check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
+    child_args = bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
+    tracker_addr, master_addr = addresses(tracker, master, publish) if not bench_sim else (None, None)
     if not bench_sim:
-        _check_robot(robot, geometry)
-    out = _out_directory(out, force)
-    devices = _devices(
+        check_robot(robot, geometry, robot_authority)
+    out = out_directory(out, force)
+    devices = device_names(
         tip=tip_device,
         wrist=wrist_device,
         wrist_sensor=wrist_sensor_device,
@@ -168,8 +183,8 @@ def live(
         servo=servo_device,
         truth=truth_device,
     )
-    T_world_tracker, calib, geo = _load_files(registration, camera_calibration, geometry)
-    ids = _dxl_ids(dxl_ids)
+    T_world_tracker, calib, geo = load_files(registration, camera_calibration, geometry)
+    ids = parse_dxl_ids(dxl_ids)
     config = {
         "tracker": tracker,
         "robot": robot,
@@ -188,6 +203,7 @@ def live(
         "rt": rt,
         "cpu": cpu,
         "robot_timeout_s": robot_timeout,
+        "robot_authority": robot_authority,
         "tracker_timeout_s": tracker_timeout,
         "connect_timeout_s": connect_timeout,
         "camera": camera,
@@ -220,6 +236,7 @@ def live(
         kinematics=kinematics,
         ids=ids,
         robot_timeout=robot_timeout,
+        robot_authority=robot_authority,
         camera_index=camera_index,
         bench_sim=child_args,
     )
@@ -241,156 +258,9 @@ class _LiveArgs:
     kinematics: str | None  # with dxl:
     ids: tuple[int, ...]  # with dxl:
     robot_timeout: float  # s
+    robot_authority: str  # with igtl://: "required" or "none"
     camera_index: int | None  # --camera opencv:INDEX; None: frames over the wire
     bench_sim: tuple[str, ...] | None  # --bench-sim: the child's own options; None: no child
-
-
-def _check_wall(controller: str, wall: str, camera: str | None, camera_calibration: Path | None) -> int | None:
-    """The controller and the wall are known ones; a camera only with ``--wall tracked`` and a calibration file.
-    Returns the camera's OpenCV index (None: frames over the wire)."""
-    from trocar.bench.live import parse_camera
-    from trocar.control.flexion import VARIANTS
-    from trocar.geometry import check_choice
-
-    check_choice(controller, "--controller", tuple(VARIANTS))
-    check_choice(wall, "--wall", _WALLS)
-    if wall != "tracked" and (camera is not None or camera_calibration is not None):
-        raise ValidationError(f"Expected --camera / --camera-calibration only with --wall tracked, got --wall {wall}")
-    camera_index = parse_camera(camera) if camera is not None else None
-    if camera_index is not None and camera_calibration is None:
-        raise ValidationError(
-            "Expected --camera-calibration FILE with --camera opencv:INDEX (a camera sends no calibration)"
-        )
-    return camera_index
-
-
-def _addresses(tracker: str, master: str | None, publish: str | None):
-    """The tracker's ``(host, port)`` and the master's (None: the tracker's connection carries it); ``publish``
-    checked (it is opened by its address)."""
-    from trocar.io.igtl import parse_connect
-
-    tracker_addr = parse_connect(tracker, "--tracker igtl://HOST:PORT")
-    master_addr = None if master is None or master == tracker else parse_connect(master, "--master igtl://HOST:PORT")
-    if publish is not None:
-        parse_connect(publish, "--publish igtl://HOST:PORT")
-    return tracker_addr, master_addr
-
-
-def _bench_child_args(bench_sim: bool, tracker, robot, geometry, surface, bench_args) -> tuple[str, ...] | None:
-    """bench-sim's options for ``--bench-sim`` (None without it); ``--tracker`` required without it."""
-    if not bench_sim:
-        if surface is not None or bench_args is not None:
-            raise ValidationError("Expected --surface / --bench-args only with --bench-sim")
-        if tracker is None:
-            raise ValidationError("Expected --tracker igtl://HOST:PORT (or --bench-sim to start the simulated bench)")
-        return None
-    for name, v in (("--tracker", tracker), ("--robot", robot), ("--geometry", geometry)):
-        if v is not None:
-            raise ValidationError(f"Expected no {name} with --bench-sim (the child bench is the tracker and the robot)")
-    args: list[str] = []
-    if surface is not None:
-        from trocar.bench.bench_sim import SURFACES
-        from trocar.geometry import check_choice
-
-        args += ["--surface", check_choice(surface, "--surface", SURFACES)]
-    try:
-        extra = shlex.split(bench_args or "")
-    except ValueError as exc:
-        raise ValidationError(f"Expected --bench-args a shell-quoted string of bench-sim options, got: {exc}") from None
-    for a in extra:
-        if a.split("=", 1)[0] in ("--serve", "--duration", "--out"):
-            raise ValidationError(
-                f"Expected --bench-args without {a.split('=', 1)[0]} (live sets it), got {bench_args!r}"
-            )
-    return tuple(args + extra)
-
-
-def _check_robot(robot: str | None, geometry) -> None:
-    """A ``--robot`` is a known kind; without one the tracker must be trocar bench-sim (no ``--geometry``)."""
-    if robot is None:
-        if geometry is not None:
-            raise ValidationError(
-                "Expected --robot igtl://HOST:PORT, dxl:PORT or sim with --geometry (the robot is the bench's only "
-                "when the tracker is trocar bench-sim, which sends its geometry)"
-            )
-        return
-    text = str(robot).strip()
-    if text != "sim" and not text.startswith("igtl://") and not (text.startswith("dxl:") and len(text) > 4):
-        raise ValidationError(
-            f"Expected --robot sim, igtl://HOST:PORT or dxl:PORT (e.g. dxl:/dev/ttyUSB0), got {robot!r}"
-        )
-
-
-def _out_directory(out: Path | None, force: bool) -> Path:
-    """``--out``, or a new ``runs/live/<time>``; one that holds a run is refused unless ``--force`` (a run whose
-    holder died is marked ``crashed`` first, and kept)."""
-    import time
-
-    from trocar.runner import recover_run_directory
-
-    if out is None:
-        base = Path("runs/live") / time.strftime("%Y%m%d-%H%M%S")
-        out, k = base, 1
-        while out.exists():
-            k += 1
-            out = base.with_name(f"{base.name}-{k}")
-        return out
-    status = recover_run_directory(out)
-    if status is not None and status != "running" and not force:
-        raise ValidationError(
-            f"Expected --out {str(out)!r} not to hold a run (it holds one, status {status!r}): choose another, "
-            "leave --out out for a new runs/live/<time>, or add --force to replace it"
-        )
-    return out
-
-
-def _check_times(duration: float, robot_timeout: float, tracker_timeout: float, connect_timeout: float) -> None:
-    """The duration is positive; each timeout within its range (s)."""
-    import math
-
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
-    for name, v, hi in (
-        ("--robot-timeout", robot_timeout, 10.0),
-        ("--tracker-timeout", tracker_timeout, 10.0),
-        ("--connect-timeout", connect_timeout, 120.0),
-    ):
-        if not (math.isfinite(v) and 0.02 <= v <= hi):
-            raise ValidationError(f"Expected {name} in [0.02, {hi:g}] s, got {v}")
-
-
-def _devices(**names: str) -> dict:
-    """bench-sim's device names with ``names`` (by role) in their place; each name 1-20 bytes (OpenIGTLink's)."""
-    from trocar.bench.live import DEFAULT_DEVICES
-
-    devices = dict(DEFAULT_DEVICES, **names)
-    for key, name in devices.items():
-        if not name or len(name.encode("utf-8")) > 20:
-            raise ValidationError(
-                f"Expected --{key.replace('_', '-')}-device a device name of 1-20 bytes, got {name!r}"
-            )
-    return devices
-
-
-def _load_files(registration: Path | None, camera_calibration: Path | None, geometry: Path | None):
-    """``T_world_tracker`` (identity without ``--registration``), the stereo calibration and the bench's geometry
-    (None each without its file)."""
-    import numpy as np
-
-    from trocar.bench.live import LiveGeometry, StereoCalibration, load_registration
-
-    T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
-    calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None
-    geo = LiveGeometry.from_file(geometry, T_world_tracker) if geometry is not None else None
-    return T_world_tracker, calib, geo
-
-
-def _dxl_ids(dxl_ids: str) -> tuple[int, ...]:
-    """``"1,2,3"`` -> ``(1, 2, 3)``."""
-    try:
-        return tuple(int(x) for x in dxl_ids.split(","))
-    except ValueError:
-        raise ValidationError(f"Expected --dxl-ids as comma-separated integers, got {dxl_ids!r}") from None
 
 
 class _Opened:
@@ -487,7 +357,7 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
             "live: warning: --robot sim: the loop is open (a simulated wrist in this process moves; the tracker's "
             "bench does not): for the bench's robot give --robot igtl://HOST:PORT, or leave --robot out with bench-sim"
         )
-    o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args.kinematics, args.ids, args.robot_timeout)
+    o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args)
     if args.publish is not None:
         from trocar.io.igtl import IgtlScenePublisher
 
@@ -562,7 +432,8 @@ def _write(run, loop, mcap: bool = False, table=None) -> dict:
     return summary
 
 
-def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids, robot_timeout: float):
+def _open_robot(spec: str, geo, devices: dict, T_world_tracker, args: _LiveArgs):
+    """The robot backend of ``spec`` (``--robot``), with the options of ``args`` it takes."""
     from trocar.bench import open_robot
 
     spec = str(spec)
@@ -575,12 +446,13 @@ def _open_robot(spec: str, geo, devices: dict, T_world_tracker, kinematics, ids,
             measured_device=devices["wrist"],
             servo_device=devices["servo"],
             T_world_tracker=T_world_tracker,
-            peer_timeout_s=robot_timeout,
+            peer_timeout_s=args.robot_timeout,
+            authority=args.robot_authority,
         )
     if spec.startswith("dxl:"):
-        if kinematics is None:
+        if args.kinematics is None:
             raise ValidationError(
                 "Expected --kinematics module:attribute with --robot dxl:... (the controller commands Cartesian poses)"
             )
-        return open_robot(spec, ids=ids, kinematics=kinematics)
+        return open_robot(spec, ids=args.ids, kinematics=args.kinematics)
     return open_robot(spec)
