@@ -317,6 +317,12 @@ class BenchSim:
         }
         self.p_setpoint_world = self.p_w0.copy()
         self._image_matrix = self.endoscope.image_to_tracker_mm() if self.endoscope is not None else None
+        self._attach(server)
+        self._warm_up()
+
+    def _attach(self, server) -> None:
+        """The server's callbacks: ``BenchSimInfo`` at connect; command authority (one client at a time commands
+        the robot; the holder's connection closing releases it)."""
         from trocar.io.igtl import CommandAuthority
 
         self.authority = CommandAuthority(server)
@@ -324,12 +330,11 @@ class BenchSim:
         previous = server.on_disconnect_cb
 
         def on_disconnect(conn, previous=previous):
-            self.authority.disconnected(conn)  # the holder's loss releases control
+            self.authority.disconnected(conn)
             if previous is not None:
                 previous(conn)
 
         server.on_disconnect_cb = on_disconnect
-        self._warm_up()
 
     def _warm_up(self) -> None:
         """One tracker update and one encoded message before the clock starts (the rod's and the codec's

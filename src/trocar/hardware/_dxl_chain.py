@@ -3,7 +3,8 @@
 One ``PortHandler`` and ``PacketHandler`` for the whole chain; the joint state of every servo in
 one ``GroupSyncRead`` of addresses 120-135 (Realtime Tick .. Present Position), the goals of every
 servo in one ``GroupSyncWrite`` of Goal Position (116, 4 bytes): two packets per control tick,
-whatever the number of joints (ROBOTIS e-Manual, Protocol 2.0 Sync Read / Sync Write).
+whatever the number of joints (ROBOTIS e-Manual, Protocol 2.0 Sync Read / Sync Write). The port is this
+process's alone while connected (:class:`~trocar.hardware.driver.PortLock`: lock file, ``TIOCEXCL``).
 
 Single-register reads and writes are retried as :class:`~trocar.hardware.driver.MX106Driver` does
 (a missing or corrupt status packet, a CRC error seen by the servo), then raised naming the
@@ -58,7 +59,7 @@ class DynamixelChain:
         if not 0 <= int(retries) <= 20:
             raise ValidationError(f"Expected retries in [0, 20], got {retries}")
         self.port, self.ids, self.baudrate, self.retries = port, ids, int(baudrate), int(retries)
-        self._port = self._ph = self._sync_read = self._sync_write = None
+        self._port = self._ph = self._sync_read = self._sync_write = self._lock = None
         self._single_reads: dict[int, object] = {}
         self._tick: dict[int, tuple[int, int]] = {}  # id -> (last tick, wraps)
         self.retry_count = 0
@@ -111,18 +112,24 @@ class DynamixelChain:
     # ------------------------------------------------------------------ public
     def connect(self) -> DynamixelChain:
         """Open the port, ping every id and check it is an MX-106 (Protocol 2.0); returns self."""
-        from trocar.hardware.driver import DynamixelCommError, DynamixelModelError
+        from trocar.hardware.driver import DynamixelCommError, DynamixelModelError, PortLock, _busy_reason
 
         sdk = _sdk()
-        port = sdk.PortHandler(self.port)
+        lock = PortLock(self.port).acquire()
+        port = None
         try:
-            opened = port.openPort()
-        except Exception as exc:  # pyserial raises SerialException for a missing device
-            raise DynamixelCommError(f"cannot open port {self.port}: {exc}") from exc
-        if not opened or not port.setBaudRate(self.baudrate):
-            port.closePort()
-            raise DynamixelCommError(f"cannot open port {self.port} at {self.baudrate} baud")
-        self._port, self._ph = port, sdk.PacketHandler(2.0)
+            port = sdk.PortHandler(self.port)
+            try:
+                opened = port.openPort()
+            except Exception as exc:  # pyserial raises SerialException for a missing device
+                raise DynamixelCommError(f"cannot open port {self.port}: {_busy_reason(self.port, exc)}") from exc
+            if not opened or not port.setBaudRate(self.baudrate):
+                raise DynamixelCommError(f"cannot open port {self.port} at {self.baudrate} baud")
+            lock.exclusive(port)
+        except BaseException:
+            lock.release(port if port is not None and port.is_open else None)
+            raise
+        self._lock, self._port, self._ph = lock, port, sdk.PacketHandler(2.0)
         try:
             for i in self.ids:
                 model = int(self._call(lambda i=i: self._ph.ping(self._port, i), "ping", i))
@@ -257,9 +264,9 @@ class DynamixelChain:
         if torque_off:
             self.torque_off_all()
         try:
-            self._port.closePort()
+            self._lock.release(self._port)  # TIOCNXCL, close, unlock: in this order
         finally:
-            self._port = self._ph = self._sync_read = self._sync_write = None
+            self._port = self._ph = self._sync_read = self._sync_write = self._lock = None
             self._single_reads.clear()
 
 

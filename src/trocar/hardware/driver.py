@@ -13,11 +13,21 @@ the servo id and the port. A status packet with the alert bit set raises
 :class:`DynamixelHardwareError` with the decoded Hardware Error Status. Torque goes off on
 :meth:`close`, on leaving a ``with`` block and before any error propagates out of
 :meth:`configure`.
+
+A bus has one master: :meth:`MX106Driver.connect` (and :class:`~trocar.hardware._dxl_chain.DynamixelChain`)
+take the port for this process alone (:class:`PortLock`): a lock file (``flock``, which every trocar process
+takes, root's too, and which names the holder's pid), a check that no other process has the port open, and
+``TIOCEXCL`` on the open tty, so that any other program's ``open`` fails with EBUSY (root's excepted: the kernel
+lets ``CAP_SYS_ADMIN`` past ``TIOCEXCL``, which is why the lock file is there as well). A second process gets one
+line: :class:`DynamixelPortBusyError`, ``cannot open port /dev/ttyUSB0: in use by pid N (its command)``.
 """
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import tempfile
 
 from trocar._optional import require
 from trocar.devices import dynamixel as dx
@@ -30,7 +40,9 @@ __all__ = [
     "DynamixelTimeoutError",
     "DynamixelModelError",
     "DynamixelHardwareError",
+    "DynamixelPortBusyError",
     "MX106Driver",
+    "PortLock",
     "STATE_START_ADDRESS",
     "STATE_LENGTH",
 ]
@@ -52,6 +64,10 @@ class DynamixelTimeoutError(DynamixelCommError, TimeoutError):
     """No (valid) status packet arrived in time."""
 
 
+class DynamixelPortBusyError(DynamixelCommError):
+    """The serial port is in use by another process (or another driver in this one)."""
+
+
 class DynamixelModelError(DynamixelError):
     """The servo answering is not the expected model."""
 
@@ -62,6 +78,182 @@ class DynamixelHardwareError(DynamixelError):
 
 def _sdk():
     return require("dynamixel_sdk", "Dynamixel servos")
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            raw = f.read(400)
+    except OSError:
+        return ""
+    text = " ".join(a.decode("utf-8", "replace") for a in raw.split(b"\0") if a)
+    return "".join(c if " " <= c <= "~" else "?" for c in text)[:120]
+
+
+def _openers(path: str, limit: int = 5) -> list[int]:
+    """Other processes that have ``path`` open (those whose ``/proc/PID/fd`` this user may read; Linux)."""
+    found: list[int] = []
+    try:
+        pids = [int(d) for d in os.listdir("/proc") if d.isdigit()]
+    except OSError:
+        return found
+    me = os.getpid()
+    for pid in pids:
+        if pid == me:
+            continue
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(f"/proc/{pid}/fd/{fd}") == path:
+                    found.append(pid)
+                    break
+            except OSError:
+                continue
+        if len(found) >= limit:
+            break
+    return found
+
+
+def _who(pid: int | None) -> str:
+    if pid is None:
+        return "another process (holder unknown)"
+    cmd = _cmdline(pid)
+    return f"pid {pid}" + (f" ({cmd})" if cmd else "")
+
+
+class PortLock:
+    """This process's exclusive use of a serial port (see the module docstring).
+
+    Parameters
+    ----------
+    port : str
+        The device (``/dev/ttyUSB0``; a symlink such as ``/dev/serial/by-id/...`` is resolved, so both name
+        one lock).
+    lock_dir : str, optional
+        Where the lock file is kept (default ``$TROCAR_LOCK_DIR`` or the system's temporary directory, shared
+        by every user: ``trocar-port-dev_ttyUSB0.lock``).
+
+    Notes
+    -----
+    Without ``fcntl`` (Windows) nothing is locked: Windows opens a COM port exclusively by itself.
+    """
+
+    def __init__(self, port: str, lock_dir: str | None = None):
+        self.port = port
+        self.device = os.path.realpath(port)
+        d = lock_dir or os.environ.get("TROCAR_LOCK_DIR") or tempfile.gettempdir()
+        self.path = os.path.join(d, "trocar-port-" + self.device.strip("/").replace("/", "_") + ".lock")
+        self._fd: int | None = None
+        self._tty_fd: int | None = None
+
+    def _busy(self, holder: str) -> DynamixelPortBusyError:
+        return DynamixelPortBusyError(
+            f"cannot open port {self.port}: in use by {holder} (a Dynamixel bus has one master)"
+        )
+
+    def acquire(self) -> PortLock:
+        """Take the lock file and check that no other process has the device open; raises
+        :class:`DynamixelPortBusyError` naming the holder."""
+        try:
+            import fcntl
+        except ImportError:  # Windows
+            return self
+        if not os.path.exists(self.device):
+            return self  # nothing to share: opening it fails with its own reason
+        fd = None
+        for flags in (os.O_RDWR, os.O_RDONLY, os.O_RDWR | os.O_CREAT):  # an existing file first: /tmp is sticky
+            try:
+                fd = os.open(self.path, flags, 0o666)
+                break
+            except OSError:
+                continue
+        if fd is None:
+            raise DynamixelCommError(f"cannot open port {self.port}: cannot create its lock file {self.path}")
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                os.close(fd)
+                raise DynamixelCommError(f"cannot open port {self.port}: lock file {self.path}: {exc}") from None
+            try:
+                pid = int(os.pread(fd, 32, 0).split(b"\n", 1)[0])
+            except (OSError, ValueError):
+                pid = None
+            os.close(fd)
+            raise self._busy(_who(pid) if pid != os.getpid() else f"this process (pid {pid}): another driver") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n{_cmdline(os.getpid())}\n".encode(), 0)
+        except OSError:
+            pass  # a read-only lock file (another user's): locked all the same, the holder's pid not recorded
+        self._fd = fd
+        # (not for a pseudo-terminal: its other end is another party by design, e.g. the emulator holding both ends)
+        others = [] if self.device.startswith("/dev/pts/") else _openers(self.device)
+        if others:
+            self.release()
+            raise self._busy(", ".join(_who(p) for p in others) + ", which has it open")
+        return self
+
+    def exclusive(self, port_handler) -> None:
+        """``TIOCEXCL`` (and a ``flock``, as pyserial's ``exclusive=True``) on the port handler's open tty: call
+        it after the last ``setBaudRate`` (which reopens the port)."""
+        try:
+            import fcntl
+            import termios
+        except ImportError:
+            return
+        ser = getattr(port_handler, "ser", None)
+        if ser is None:
+            return
+        fd = ser.fileno()
+        try:
+            fcntl.ioctl(fd, termios.TIOCEXCL)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            raise self._busy(f"another program ({exc.strerror or exc})") from None
+        self._tty_fd = fd
+
+    def release(self, port_handler=None) -> None:
+        """``TIOCNXCL`` (the tty outlives this fd when another end holds it, e.g. the emulator's pty), the port
+        handler closed (if given), then the lock file unlocked (left in place: removing it would race a process
+        that opens it now)."""
+        try:
+            import fcntl
+            import termios
+        except ImportError:
+            fcntl = None
+        if self._tty_fd is not None and fcntl is not None:
+            try:
+                fcntl.ioctl(self._tty_fd, termios.TIOCNXCL)
+            except OSError:
+                pass
+        self._tty_fd = None
+        try:
+            if port_handler is not None:
+                port_handler.closePort()
+        finally:
+            self._unlock()
+
+    def _unlock(self) -> None:
+        if self._fd is not None:
+            try:
+                os.ftruncate(self._fd, 0)
+            except OSError:
+                pass
+            os.close(self._fd)  # closing it releases the flock
+            self._fd = None
+
+
+def _busy_reason(port: str, exc: Exception) -> str:
+    """Why opening ``port`` failed, naming the holder when it is an exclusive open (EBUSY)."""
+    if getattr(exc, "errno", None) == errno.EBUSY or "Device or resource busy" in str(exc):
+        others = _openers(os.path.realpath(port))
+        holder = ", ".join(_who(p) for p in others) if others else "another program (holder unknown)"
+        return f"in use by {holder} (opened exclusively)"
+    return str(exc)
 
 
 class MX106Driver:
@@ -107,6 +299,7 @@ class MX106Driver:
         self.firmware_version: int | None = None
         self.retry_count = 0  # transient failures recovered so far
         self._port = None
+        self._lock: PortLock | None = None
         self._ph = None
         self._sync = None
         self._tick_last: int | None = None
@@ -178,16 +371,24 @@ class MX106Driver:
     def connect(self) -> MX106Driver:
         """Open the port, ping the servo, check the model; returns self."""
         sdk = _sdk()
-        port = sdk.PortHandler(self.port)
+        lock = PortLock(self.port).acquire()
+        port = None
         try:
-            opened = port.openPort()
-        except Exception as exc:  # pyserial raises SerialException for a missing device
-            raise DynamixelCommError(f"cannot open port {self.port}: {exc}") from exc
-        if not opened:
-            raise DynamixelCommError(f"cannot open port {self.port}")
-        if not port.setBaudRate(self.baudrate):
-            port.closePort()
-            raise DynamixelCommError(f"cannot set {self.baudrate} baud on port {self.port}")
+            port = sdk.PortHandler(self.port)
+            try:
+                opened = port.openPort()
+            except Exception as exc:  # pyserial raises SerialException for a missing device
+                raise DynamixelCommError(f"cannot open port {self.port}: {_busy_reason(self.port, exc)}") from exc
+            if not opened:
+                raise DynamixelCommError(f"cannot open port {self.port}")
+            if not port.setBaudRate(self.baudrate):
+                port.closePort()
+                raise DynamixelCommError(f"cannot set {self.baudrate} baud on port {self.port}")
+            lock.exclusive(port)
+        except BaseException:
+            lock.release(port if port is not None and port.is_open else None)
+            raise
+        self._lock = lock
         self._port = port
         self._ph = sdk.PacketHandler(2.0)
         try:
@@ -330,10 +531,14 @@ class MX106Driver:
     def _close_port(self) -> None:
         if self._port is not None:
             try:
-                self._port.closePort()
+                if self._lock is not None:
+                    self._lock.release(self._port)  # TIOCNXCL, close, unlock: in this order
+                else:
+                    self._port.closePort()
             finally:
                 self._port = None
                 self._sync = None
+                self._lock = None
 
     def close(self) -> None:
         """Torque off (best effort) and close the port."""
