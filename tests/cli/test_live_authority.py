@@ -86,6 +86,7 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
             manifest["reason"]
         )
         assert summary["robot_state_final"] == "DISABLED"
+        print(manifest["reason"])
         print(
             f"live's fault {1e3 * (summary['fault_monotonic_s'] - t_first):.1f} ms after the intruder's first command"
         )

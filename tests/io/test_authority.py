@@ -299,7 +299,9 @@ def test_a_refused_claim_names_the_holder_and_an_intrusion_faults_the_holder(pee
     live = IgtlRobot(p.address, peer_timeout_s=0.5, client_name="first")
     live.enable()
     other = IgtlRobot(p.address, peer_timeout_s=0.5, client_name="second")
-    with pytest.raises(RobotError, match=r"refused.*held by 127\.0\.0\.1:\d+ \(first\)"):
+    with pytest.raises(
+        RobotError, match=r"refused on RobotCommand: command authority is held by 127\.0\.0\.1:\d+ \(first\)"
+    ):
         other.enable()
     assert other.operating_state is OperatingState.FAULT
     live.update()

@@ -205,18 +205,19 @@ class IgtlRobot(Robot):
             return
         if word == "GRANTED":
             token = (msg.metadata or {}).get(TOKEN_KEY, "")
-            if 0 < len(token) <= 64:
+            if 0 < len(token) <= 64 and sanitize(token) == token:
                 self._token, self._token_conn = token, self._client.stats["connected"]
                 self._grants += 1
         elif word == "REFUSED":
-            self._refusal = f"held by {meta.get('Holder') or 'nobody'}: {meta.get('Reason', 'no reason given')}"
+            holder, reason = meta.get("Holder", ""), meta.get("Reason", "") or "no reason given"
+            self._refusal = reason if holder and holder in reason else f"{reason} (holder: {holder or 'none'})"
         elif word == "RELEASED":
             self._token = None
         elif word == "INTRUSION" and meta.get("Kind") == "command" and self._token is not None:
             self._intrusion = (
                 f"another client commanded the robot: {meta.get('Intruder', 'unknown')} sent "
-                f"{meta.get('Device', 'commands')} ({meta.get('Count', '?')} refused by the server, which holds "
-                f"the robot for this client); treated as a fault"
+                f"{meta.get('Device', 'commands')} (refused by the server: {meta.get('Count', '?')} so far); "
+                f"treated as a fault"
             )
 
     def _claim(self) -> None:
