@@ -194,6 +194,19 @@ def test_refused_clients_tracked_are_bounded_and_log_lines_rate_limited():
     assert auth.counts["unauthorised"] == 297
 
 
+def test_a_flood_of_claims_and_bad_words_is_not_echoed_each_time():
+    ep = FakeEndpoint(A, B, C)
+    auth = CommandAuthority(ep, clock=lambda: 1000.0)  # all within one second
+    grant(ep, auth, A)
+    for _ in range(1000):
+        auth.handle(say(B, "ENABLE"))
+        auth.handle(say(C, "GIMME"))
+    assert auth.counts["claims_refused"] == 1000 and auth.counts["malformed"] == 1000
+    assert len(ep.replies(B)) == 5 and len(ep.replies(C)) == 5  # MAX_REFUSALS_PER_S within the second
+    assert auth.counts["replies_suppressed"] == 2 * 995
+    assert len([1 for w, m in ep.replies(A) if w == "INTRUSION"]) == 1  # the claims reported once
+
+
 @pytest.mark.parametrize(
     "kw, needle",
     [

@@ -63,6 +63,8 @@ MAX_TEXT_CHARS = 64
 MAX_NAME_CHARS = 64
 #: A message on the command device, or a robot command, longer than this (bytes on the wire) is refused.
 MAX_COMMAND_BYTES = 65536
+#: REFUSED answers to one client per second (a flood of claims or bad words is counted, not echoed each time).
+MAX_REFUSALS_PER_S = 5
 CLIENT_WORDS = ("ENABLE", "DISABLE", "PAUSE", "FAULT")
 
 
@@ -89,11 +91,12 @@ class Holder:
 class _Client:
     """What is kept of one client that was refused (bounded: :attr:`CommandAuthority.max_clients`)."""
 
-    __slots__ = ("peer", "name", "refused", "first_s", "reported_s", "logged")
+    __slots__ = ("peer", "name", "refused", "first_s", "reported_s", "logged", "replies")
 
     def __init__(self, peer: str, now: float):
         self.peer, self.name, self.refused, self.first_s = peer, "", 0, now
         self.logged = False
+        self.replies = (0.0, 0)  # (window start s, REFUSED replies in it): a flood of bad words is not echoed
         self.reported_s: dict[str, float] = {}  # per kind ("claim", "command"): the first of each is reported at once
 
     def describe(self) -> str:
@@ -250,6 +253,16 @@ class CommandAuthority:
         from trocar.io.igtl._codec import Message
         from trocar.io.igtl._content import String
 
+        if word == "REFUSED":  # at most MAX_REFUSALS_PER_S a second to one client
+            c = self._client(peer, None)
+            start, n = c.replies
+            now = self._clock()
+            if now - start >= 1.0:
+                start, n = now, 0
+            if n >= MAX_REFUSALS_PER_S:
+                self.counts["replies_suppressed"] += 1
+                return
+            c.replies = (start, n + 1)
         conn = self._conn(peer)
         if conn is None:
             return
