@@ -530,10 +530,9 @@ def test_an_unreachable_tracker_exits_1_with_one_line_and_a_failed_run(tmp_path,
     out = tmp_path / "out"
     assert main(["live", "--tracker", "igtl://127.0.0.1:1", "--out", str(out), "--connect-timeout", "0.3"]) == 1
     err = capsys.readouterr().err
-    assert (
-        "no BenchSimInfo from igtl://127.0.0.1:1 within 0.3 s (not connected); give the bench's geometry with --geometry FILE"
-        in err
-    )
+    # a refused connection is not a missing BenchSimInfo: the line says nothing listens, and no --geometry hint
+    assert "trocar: error: tracker igtl://127.0.0.1:1: not connected after" in err and "ECONNREFUSED" in err, err
+    assert "nothing listens there" in err and "--geometry" not in err
     assert json.loads((out / "manifest.json").read_text())["status"] == "failed"
 
 

@@ -173,7 +173,7 @@ def live(
     child_args = bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
     tracker_addr, master_addr = addresses(tracker, master, publish) if not bench_sim else (None, None)
     if not bench_sim:
-        check_robot(robot, geometry, robot_authority)
+        check_robot(robot, geometry, robot_authority, kinematics)
     out = out_directory(out, force)
     devices = device_names(
         tip=tip_device,

@@ -85,9 +85,9 @@ def bench_child_args(bench_sim: bool, tracker, robot, geometry, surface, bench_a
     return tuple(args + extra)
 
 
-def check_robot(robot: str | None, geometry, authority: str = "required") -> None:
-    """A ``--robot`` is a known kind; without one the tracker must be trocar bench-sim (no ``--geometry``);
-    ``--robot-authority`` is required or none."""
+def check_robot(robot: str | None, geometry, authority: str = "required", kinematics: str | None = None) -> None:
+    """A ``--robot`` is a known kind (``dxl:`` with its ``--kinematics``); without one the tracker must be trocar
+    bench-sim (no ``--geometry``); ``--robot-authority`` is required or none."""
     from trocar.geometry import check_choice
 
     check_choice(authority, "--robot-authority", ("required", "none"))
@@ -102,6 +102,10 @@ def check_robot(robot: str | None, geometry, authority: str = "required") -> Non
     if text != "sim" and not text.startswith("igtl://") and not (text.startswith("dxl:") and len(text) > 4):
         raise ValidationError(
             f"Expected --robot sim, igtl://HOST:PORT or dxl:PORT (e.g. dxl:/dev/ttyUSB0), got {robot!r}"
+        )
+    if text.startswith("dxl:") and kinematics is None:
+        raise ValidationError(
+            "Expected --kinematics module:attribute with --robot dxl:... (the controller commands Cartesian poses)"
         )
 
 
