@@ -1,5 +1,6 @@
 """One controller at a time, end to end: ``trocar live`` controls a real ``trocar bench-sim`` process on loopback
-while an intruder client (another local process would be the same: every local process is 127.0.0.1) sends
+while a second ``trocar live`` tries to take control (its claim is refused naming the first; the first runs on),
+then an intruder client (another local process would be the same: every local process is 127.0.0.1) sends
 ``WristTargetToTracker`` commands to x = 150 mm. bench-sim refuses every one (the intruder never claimed command
 authority) and tells live, which treats it as a fault: exit 3, the reason naming the intruder, the robot disabled,
 and neither the robot's wrist nor the true tip moves toward the intruder's target."""
@@ -62,6 +63,15 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
             time.sleep(0.05)
         else:
             raise AssertionError(f"live never moved the wrist: {''.join(live.err_lines)[-2000:]}")
+        # a second controller's claim is refused naming the first: it never enables, the first runs on
+        live2 = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "5", "--out", str(tmp_path / "live2"),
+                     "--no-rt", "--connect-timeout", "30")  # fmt: skip
+        procs.append(live2)
+        code2, stdout2, stderr2 = live2.finish(90.0)
+        assert code2 != 0 and "command authority is held by 127.0.0.1:" in stderr2 + stdout2, stdout2 + stderr2
+        assert f"(trocar pid {live.proc.pid})" in stderr2 + stdout2, stdout2 + stderr2
+        assert live.proc.poll() is None  # a refused claim moved nothing: the holder is not faulted
+        print(f"second live: exit {code2}: {(stderr2 + stdout2).strip().splitlines()[-1]}")
         time.sleep(1.0)  # a second of live's own control
         read()
         n_before = len(seen)
@@ -94,7 +104,7 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
         for c in (observer, intruder):
             if c is not None:
                 c.close()
-        for p in procs[1:]:  # bench-sim: SIGTERM ends it cleanly, with its summary
+        for p in procs[1:2]:  # bench-sim: SIGTERM ends it cleanly, with its summary
             if p.proc.poll() is None:
                 p.proc.terminate()
                 p.proc.wait(30)
@@ -125,6 +135,7 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
         auth["counts"]["unauthorised"] >= 1
         and auth["counts"].get("unclaimed", 0) + auth["counts"]["unauthorised"] == 300
     )
-    assert auth["counts"]["reports"] >= 1 and auth["counts"]["fault"] == 1  # live said FAULT, then DISABLE
+    assert auth["counts"]["reports"] >= 2 and auth["counts"]["fault"] == 1  # live said FAULT, then DISABLE
+    assert auth["counts"]["claims_refused"] == 1  # the second live's
     assert len(auth["holders"]) == 1 and auth["holders"][0]["why"] == "DISABLE", auth["holders"]
-    assert auth["refused_clients"][0]["client"] == intruder_addr
+    assert auth["refused_clients"][0]["client"] == intruder_addr and auth["refused_clients"][1]["refused"] == 1
