@@ -26,7 +26,9 @@ class FakeClock:
 class IgtlRobotPeer:
     """A robot behind an OpenIGTLink server on loopback: the PD wrist plant stepped on the wall
     clock at 1 kHz, ``WristToTracker`` streamed at ``rate_hz`` (mm, TransformStatus OK),
-    ``WristTargetToTracker`` taken as its setpoint."""
+    ``WristTargetToTracker`` taken as its setpoint from the client holding command authority on
+    ``command_device`` (trocar's protocol, :class:`~trocar.io.igtl.CommandAuthority`); every STRING kept in
+    ``strings``."""
 
     def __init__(
         self,
@@ -34,11 +36,14 @@ class IgtlRobotPeer:
         rate_hz: float = 144.0,
         measured_device="WristToTracker",
         servo_device="WristTargetToTracker",
+        command_device="RobotCommand",
     ):
-        from trocar.io.igtl import IgtlServer
+        from trocar.io.igtl import CommandAuthority, IgtlServer
         from trocar.sim._wrist import WristPDPlant
 
         self.server = IgtlServer("127.0.0.1", 0)
+        self.authority = CommandAuthority(self.server, device=command_device)
+        self.server.on_disconnect_cb = self.authority.disconnected
         self.port = self.server.port
         self.plant = WristPDPlant(np.asarray(p0_world, float), rate_hz=1000.0)
         self.target = np.asarray(p0_world, float).copy()
@@ -68,13 +73,17 @@ class IgtlRobotPeer:
             self.server.pump(max(0.0, min(0.002, next_send - time.monotonic())))
             for rec in self.server.drain():
                 m = rec.message
+                if isinstance(m.content, String):
+                    self.strings.append(m.content.text)
+                if self.authority.handle(rec):
+                    continue
                 if m.device_name == self.servo_device and isinstance(m.content, Transform):
+                    if not self.authority.authorise(rec, "servo_cp"):
+                        continue
                     T = np.array(m.content.matrix)
                     self.target = T[:3, 3] * 1e-3
                     self.R = T[:3, :3]
                     self.received.append(T)
-                elif isinstance(m.content, String):
-                    self.strings.append(m.content.text)
             now = time.monotonic()
             n = int((now - t_plant) * 1000.0)
             u = WristInputs(self.target.copy())

@@ -113,13 +113,19 @@ def test_a_flood_of_malformed_messages_changes_no_command(peer):
             scaled = np.diag([3.0, 1.0, 1.0, 1.0])
             b = bytearray(encode(Message("ArmToBase", Transform(scaled))))  # not rigid, refused
         bad.append(bytes(b))
-    peer.server.send(b"".join(bad), to=conn)
+    # fewer than the transport's max_consecutive_bad (64) in a row: each refused and counted, the link kept
+    peer.server.send(b"".join(bad[:60]), to=conn)
     time.sleep(0.2)
     st = r.stats
-    assert st["crc"] + st["non_rigid"] >= 290
+    assert st["crc"] + st["non_rigid"] >= 58
     assert r.operating_state is OperatingState.ENABLED
     assert np.allclose(r.measured_cp().T_world_tool, before, atol=1e-4)  # still the robot's own pose (holding)
     assert len(peer.received) == n_sent  # nothing commanded by the flood
+    # a run of 240 more: the link is broken; the client closes it, and a robot that lost its link FAULTs (holds)
+    peer.server.send(b"".join(bad[60:]), to=conn)
+    assert _wait(lambda: r.operating_state is OperatingState.FAULT)
+    assert r.stats["bad_run"] >= 1 and "connection lost" in r.fault_reason
+    assert len(peer.received) == n_sent  # nothing commanded by the flood (the fault's hold has no link to go out on)
     r.close()
 
 
@@ -142,7 +148,8 @@ def test_device_names_and_address_are_validated():
         open_robot("ur5")
 
 
-def test_power_state_strings_when_a_command_device_is_set(peer):
+def test_power_state_strings_when_a_command_device_is_set():
+    peer = IgtlRobotPeer(measured_device="ArmToBase", servo_device="ArmTargetToBase", command_device="ArmCommand")
     r = IgtlRobot(
         peer.address, measured_device="ArmToBase", servo_device="ArmTargetToBase", command_device="ArmCommand"
     )
@@ -153,3 +160,4 @@ def test_power_state_strings_when_a_command_device_is_set(peer):
     r.disable()
     assert _wait(lambda: peer.strings[-4:] == ["ENABLE", "PAUSE", "FAULT", "DISABLE"]), peer.strings
     r.close()
+    peer.close()
