@@ -68,7 +68,7 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
                      "--no-rt", "--connect-timeout", "30")  # fmt: skip
         procs.append(live2)
         code2, stdout2, stderr2 = live2.finish(90.0)
-        assert code2 != 0 and "command authority is held by 127.0.0.1:" in stderr2 + stdout2, stdout2 + stderr2
+        assert code2 == 3 and "command authority is held by 127.0.0.1:" in stderr2 + stdout2, stdout2 + stderr2
         assert f"(trocar pid {live.proc.pid})" in stderr2 + stdout2, stdout2 + stderr2
         assert live.proc.poll() is None  # a refused claim moved nothing: the holder is not faulted
         print(f"second live: exit {code2}: {(stderr2 + stdout2).strip().splitlines()[-1]}")

@@ -512,7 +512,10 @@ class LiveLoop:
         self.stages.enter("waiting")
         waited = wait_for_peers(self, self.options.connect_timeout_s, self.stages)
         self.stages.note(f"every peer has delivered ({waited:.2f} s)")
-        self.arm()
+        try:
+            self.arm()
+        except RobotError as exc:  # e.g. command authority refused: a fault of the robot, not a failed start
+            self._fault(f"robot: {exc}")
 
     def arm(self) -> None:
         """Enable (and home if needed) the robot; the safety monitor's setpoint is where the robot is (as after
@@ -540,9 +543,11 @@ class LiveLoop:
         # the tracker's watchdog arms now (its peer has delivered: the waiting stage); times before the run's
         # clock started are on another base
         self._last_tracker_rx, self._last_tip_rx, self._running = 0.0, None, True
-        self.stages.enter("running")
+        if self.reason is None:  # not already faulted while arming
+            self.stages.enter("running")
         try:
-            self.executor.run(self.options.duration_s, until=self._watch)
+            if self.reason is None:
+                self.executor.run(self.options.duration_s, until=self._watch)
         finally:
             self._running = False
             self.stages.enter("stopping", self.executor.stop_reason or "")
