@@ -129,7 +129,10 @@ def bench_sim(
     p99 = t["lateness_p99_ms"]
     typer.echo(
         f"bench-sim: stopped ({summary['ended']}) after {summary['t_s']:.2f} s: {c['tracker_updates']} tracker updates, "
-        f"{c['servo_accepted']} servo_cp accepted, {c['servo_refused']} refused, {summary['igtl'].get('accepted', 0)} messages in, "
+        f"{c['servo_accepted']} servo_cp accepted, {c['servo_refused']} refused, "
+        f"{c.get('servo_unauthorised', 0)} from a client without command authority, control held by "
+        f"{', '.join(str(h.get('holder')) for h in summary['authority']['holders']) or 'nobody'}, "
+        f"{summary['igtl'].get('accepted', 0)} messages in, "
         f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t['overruns']} overruns, rt: {applied}"
     )
 
