@@ -10,24 +10,9 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_table_stream.py -q -s``
 import numpy as np
 import pytest
 
+from trocar.bench._live_results import COLUMNS  # trocar live's ticks table (18 values: 7 of them 3-vectors)
 from trocar.runner import TableStream
 from trocar.runner._table_stream import _batch
-
-# the columns of trocar live's ticks table (trocar.bench._live_results.COLUMNS, 18 values: 7 of them 3-vectors)
-COLUMNS = (
-    "t_s",
-    "t_rx_s",
-    "t_tip_sample_s",
-    "t_wrist_sample_s",
-    *(f"p_{k}_world" for k in ("tip_true", "tip_measured", "tip_desired", "master", "wrist_m", "wrist_d", "wrist_s")),
-    "fallback",
-    "safety_state",
-    "safety_event",
-    "hold",
-    "tip_status",
-    "latency_ms",
-    "conservative",
-)
 
 
 def _row(t=0.0):

@@ -31,13 +31,14 @@ def _read_run(out: Path):
 class Proc:
     """A ``trocar`` subprocess; its stderr read line by line in a thread (the live status lines)."""
 
-    def __init__(self, *args, stdin=None):
+    def __init__(self, *args, stdin=None, env=None):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "trocar", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             stdin=stdin,
             text=True,
+            env=env,
         )
         self.err_lines: list[str] = []
         self._t = threading.Thread(target=self._read_err, daemon=True)

@@ -27,25 +27,6 @@ def _env(cache: Path | None) -> dict:
     return env
 
 
-class EnvProc(Proc):
-    """:class:`Proc` with its own environment (the numba cache folder)."""
-
-    def __init__(self, *args, env: dict, stdin=None):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "trocar", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            stdin=stdin,
-            text=True,
-            env=env,
-        )
-        import threading
-
-        self.err_lines = []
-        self._t = threading.Thread(target=self._read_err, daemon=True)
-        self._t.start()
-
-
 @pytest.fixture
 def procs():
     started: list[Proc] = []
@@ -81,10 +62,10 @@ def test_first_runs_on_an_empty_numba_cache_then_warm_with_default_options(tmp_p
     cache = tmp_path / "numba-cache"
     env = _env(cache)
     port = _free_port()
-    bench = EnvProc("bench-sim", "--serve", f"127.0.0.1:{port}", "--duration", "170", env=env)
+    bench = Proc("bench-sim", "--serve", f"127.0.0.1:{port}", "--duration", "170", env=env)
     procs.append(bench)
     out = tmp_path / "cold"
-    live = EnvProc("live", "--tracker", f"igtl://127.0.0.1:{port}", "--duration", "4", "--out", str(out), env=env)
+    live = Proc("live", "--tracker", f"igtl://127.0.0.1:{port}", "--duration", "4", "--out", str(out), env=env)
     procs.append(live)
     code, stdout, stderr = live.finish(timeout_s=160)
     assert code == 0, stdout + stderr
@@ -95,7 +76,7 @@ def test_first_runs_on_an_empty_numba_cache_then_warm_with_default_options(tmp_p
     assert manifest["config"]["robot"] is None  # the bench's own robot, by default
     # the same cache, now warm: a second start against the same bench
     out2 = tmp_path / "warm"
-    live2 = EnvProc("live", "--tracker", f"igtl://127.0.0.1:{port}", "--duration", "3", "--out", str(out2), env=env)
+    live2 = Proc("live", "--tracker", f"igtl://127.0.0.1:{port}", "--duration", "3", "--out", str(out2), env=env)
     procs.append(live2)
     code, stdout, stderr = live2.finish(timeout_s=60)
     assert code == 0, stdout + stderr

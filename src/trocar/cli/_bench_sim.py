@@ -12,22 +12,13 @@ from pathlib import Path
 
 import typer
 
-from trocar.cli._common import OUT_OPTION_HELP
+from trocar.cli._common import OUT_OPTION_HELP, say
 from trocar.errors import ValidationError
 
 __all__ = ["bench_sim"]
 
 #: bench-sim's stages (:class:`~trocar.runner.RunStages`): warm before it listens, then it serves at once.
 _STAGES = ("warming", "serving", "stopping")
-
-
-def _say(text: str) -> None:
-    """A status line on stderr (stdout carries the ``serving on`` line that scripts read)."""
-    try:
-        sys.stderr.write(text + "\n")
-        sys.stderr.flush()
-    except (OSError, ValueError):
-        pass
 
 
 def bench_sim(
@@ -144,7 +135,7 @@ def _serve(server, options, run, duration: float | None, **executor_kwargs) -> d
     from trocar.bench.bench_sim import BenchSim
     from trocar.runner import RunStages
 
-    stages = RunStages(run, _say, prefix="bench-sim", names=_STAGES)
+    stages = RunStages(run, say, prefix="bench-sim", names=_STAGES)
     bench = None
     try:
         stages.enter("warming", f"port {server.address} reserved")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,3 +21,12 @@ def print_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[Any]
     for r in rows:
         table.add_row(*[str(x) for x in r])
     Console(width=max(100, Console().width)).print(table)
+
+
+def say(text: str) -> None:
+    """A status line on stderr (stdout carries what scripts read: ``serving on``, the headline), never raising."""
+    try:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from trocar.cli._common import OUT_OPTION_HELP
+from trocar.cli._common import OUT_OPTION_HELP, say
 from trocar.cli._live_args import (
     addresses,
     bench_child_args,
@@ -287,7 +287,7 @@ def _run(args: _LiveArgs) -> int:
     from trocar.runner import RunDirectory, RunStages
 
     run = RunDirectory(args.out, command=shlex.join(["trocar", *sys.argv[1:]]), config=args.config, seed=0)
-    stages = RunStages(run, _say if args.options.status else None, prefix="live")
+    stages = RunStages(run, say if args.options.status else None, prefix="live")
     o = _Opened()
     try:
         o.loop = _connect(args, run, stages, o)
@@ -353,7 +353,7 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
         geo = geometry_from_bench(o.tracker, opts.devices["info"], opts.T_world_tracker, opts.connect_timeout_s, early)
     robot = args.robot if args.robot is not None else f"igtl://{tracker[0]}:{tracker[1]}"  # the bench's own
     if robot == "sim":
-        _say(
+        say(
             "live: warning: --robot sim: the loop is open (a simulated wrist in this process moves; the tracker's "
             "bench does not): for the bench's robot give --robot igtl://HOST:PORT, or leave --robot out with bench-sim"
         )
@@ -375,15 +375,6 @@ def _columns() -> tuple[str, ...]:
     from trocar.bench._live_results import COLUMNS
 
     return COLUMNS
-
-
-def _say(text: str) -> None:
-    """A status line on stderr."""
-    try:
-        sys.stderr.write(text + "\n")
-        sys.stderr.flush()
-    except (OSError, ValueError):
-        pass
 
 
 def _headline(loop, summary: dict, run) -> str:
