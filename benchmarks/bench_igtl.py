@@ -17,6 +17,12 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_igtl.py -q -s`` (a short vers
   consumer's hands (median / p99). Goals: 0 lost; median <= 0.5 ms, p99 <= 2 ms.
 - Dead peer: a 144 Hz stream that stops, time from the last receipt to the connection being dropped
   (median, max of 10). Goal: silence of 100 ms.
+- The server's read path (``pump`` + framing + CRC + decode), ours (one ``recv`` of at most the 64 KiB
+  budget per client per round, large bodies received in place with a running CRC) vs the read path before
+  issue 27 (each readable socket read to ``EAGAIN`` in 256 KiB ``recv``s, each frame copied out of the stream
+  buffer, its CRC computed whole): one TRANSFORM (a 144 Hz tick), a burst of 1,000, one 32 MiB IMAGE (and
+  the longest single ``pump`` round while it arrives: the stall the other clients see). Goal: the budget
+  costs nothing measurable on one TRANSFORM.
 """
 
 from __future__ import annotations
@@ -258,5 +264,122 @@ def test_dead_peer_detection(ratios):
     assert np.all(d >= 0.1)  # never before the silence limit
 
 
+# ----------------------------------------------------------------------------- the server's read path
+class _UnbudgetedServer(IgtlServer):
+    """The read path before issue 27 (the reference): every readable socket read to EAGAIN in 256 KiB
+    ``recv``s, every frame copied out of the stream buffer and its CRC computed whole."""
+
+    def _add(self, sock, peer):
+        from trocar.io.igtl import FrameParser
+
+        conn = super()._add(sock, peer)
+        conn.parser = FrameParser(self.max_body_bytes, direct_bytes=1 << 62)  # never in place
+        return conn
+
+    def _read(self, conn):
+        from trocar.io.igtl import FramingError
+
+        while True:
+            try:
+                data = conn.sock.recv(262144)
+            except (BlockingIOError, InterruptedError):
+                return
+            rx_ns = time.monotonic_ns()
+            if not data:
+                self._drop(conn, "closed by peer")
+                return
+            conn.parser.feed(data)
+            try:
+                while (frame := conn.parser.next_frame()) is not None:
+                    self._frame(conn, frame, rx_ns)
+            except FramingError:
+                self._drop(conn, "framing broken")
+                return
+            if len(data) < 262144:
+                return
+
+
+_SERVERS = {"ours": IgtlServer, "reference": _UnbudgetedServer}
+
+
+def _pair(role):
+    srv = _SERVERS[role](port=0, max_consecutive_bad=None)
+    peer = socket.create_connection(("127.0.0.1", srv.port))
+    peer.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    while not srv.connected:
+        srv.pump(0.01)
+    return srv, peer
+
+
+def _pump_until(srv, n, rounds):
+    """Wait in ``select`` outside, then one ``pump(0)`` round timed (its work, not its waiting), until ``n``."""
+    import select
+
+    while srv.stats["accepted"] < n:
+        select.select([key.fd for key in srv._sel.get_map().values()], [], [], 0.5)
+        t0 = time.perf_counter()
+        srv.pump(0.0)
+        rounds.append(time.perf_counter() - t0)
+    srv.drain()
+
+
+@pytest.mark.parametrize("role", ["ours", "reference"])
+@pytest.mark.parametrize("burst", [1, 1000])
+def test_read_path_transforms(benchmark, ratios, role, burst):
+    srv, peer = _pair(role)
+    raw = encode(Message(DEVICE, Transform(_pose()), 1.0)) * burst
+    rounds: list[float] = []
+
+    def one():
+        peer.sendall(raw)
+        _pump_until(srv, srv.stats["accepted"] + burst, rounds)
+
+    benchmark.pedantic(one, rounds=3000 if burst == 1 else 200, iterations=1, warmup_rounds=20)
+    ratios.record(f"server read path: {burst} TRANSFORM(s) sent -> framed, checked, queued", role, benchmark)
+    peer.close()
+    srv.close()
+
+
+def _send_big(port: int, count: int) -> None:
+    """Sender process: a 32 MiB IMAGE each time the server sends a byte, ``count`` times (in its own process:
+    a sender thread would hold the GIL in the pumping thread's rounds; on request: the reference may read
+    several messages in one round)."""
+    side = int(np.sqrt(16 * 1024 * 1024))
+    raw = encode(Message("Big", Image.from_array(np.ones((side, side), dtype=np.uint16))))
+    with socket.create_connection(("127.0.0.1", port)) as s:
+        for _ in range(count):
+            if not s.recv(1):
+                return
+            s.sendall(raw)
+
+
+@pytest.mark.parametrize("role", ["ours", "reference"])
+def test_read_path_32_mib_image(benchmark, ratios, role):
+    srv = _SERVERS[role](port=0)
+    proc = subprocess.Popen([sys.executable, __file__, "big", str(srv.port), "9"])
+    rounds: list[float] = []
+    try:
+        while not srv.connected:
+            srv.pump(0.05)
+
+        def one():
+            srv.send(b"g")
+            _pump_until(srv, srv.stats["accepted"] + 1, rounds)
+
+        benchmark.pedantic(one, rounds=8, iterations=1, warmup_rounds=1)
+    finally:
+        srv.close()
+        proc.wait(30)
+    ratios.record("server read path: one 32 MiB IMAGE sent -> framed, checked, queued", role, benchmark)
+    longest = max(rounds)
+    ratios.rows.setdefault("server read path: pump rounds while 32 MiB IMAGEs arrive (median, longest)", {})[role] = (
+        float(np.median(rounds)),
+        longest,
+    )
+    print(f"\n{role}: 32 MiB IMAGE in {len(rounds) / 9:.0f} pump rounds each, the longest {longest * 1e3:.1f} ms")
+
+
+if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "big":
+    _send_big(int(sys.argv[2]), int(sys.argv[3]))
 if __name__ == "__main__" and len(sys.argv) == 6 and sys.argv[1] == "send":
     _send(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]))
