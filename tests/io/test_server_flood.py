@@ -153,6 +153,7 @@ class _Stream:
         self.device = device
         self.client = IgtlClient("127.0.0.1", port, allow_unknown=True, backoff_initial_s=0.02)
         self.rx: list[float] = []
+        self.sent: list[float] = []  # the sender's header timestamps (its own delays, not the receiver's)
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -162,6 +163,7 @@ class _Stream:
             r = self.client.get(0.05)
             if r is not None and r.message.device_name == self.device:
                 self.rx.append(r.rx_ns * 1e-9)
+                self.sent.append(r.message.timestamp_s)
 
     def wait_for(self, n: int, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -169,9 +171,10 @@ class _Stream:
             time.sleep(0.01)
         return len(self.rx) >= n
 
-    def between(self, t0: float, t1: float) -> np.ndarray:
+    def between(self, t0: float, t1: float, sent: bool = False) -> np.ndarray:
         t = np.asarray(self.rx)
-        return t[(t >= t0) & (t < t1)]
+        keep = (t >= t0) & (t < t1)
+        return np.asarray(self.sent)[keep] if sent else t[keep]
 
     def close(self):
         self._stop = True
@@ -197,6 +200,9 @@ def _run_flood(port: int, stream: _Stream) -> tuple[dict, list[int], float]:
     assert proc.returncode == 0, err
     res = json.loads(out.strip().splitlines()[-1])
     t = stream.between(t0, t0 + FLOOD_S)
+    print(
+        f"\nmax gap of the sender's timestamps during the flood: {_max_gap_ms(stream.between(t0, t0 + FLOOD_S, True)):.1f} ms"
+    )
     return res, _per_second(t, t0, FLOOD_S), _max_gap_ms(t)
 
 
@@ -242,6 +248,7 @@ def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_
     stream = _Stream(port, "TipToTracker")
     try:
         assert stream.wait_for(200, 30.0), f"no TipToTracker stream from bench-sim: {err[-5:]}"
+        n_err = len(err)
         res, per_s, gap = _run_flood(port, stream)
         assert proc.poll() is None, err[-10:]
     finally:
@@ -249,7 +256,8 @@ def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_
     rate = res["sent"] / res["seconds"]
     print(
         f"\nbench-sim under a flood of {res['sent']} wrong-CRC messages in {res['seconds']:.2f} s ({rate:,.0f}/s, "
-        f"{res['connections']} connections): TipToTracker per second {per_s}, max gap {gap:.1f} ms"
+        f"{res['connections']} connections): TipToTracker per second {per_s}, max gap {gap:.1f} ms; "
+        f"{len(err) - n_err} lines on its stderr"
     )
     assert rate >= 40_000 and res["connections"] >= 2, res  # the flood the issue asks for, dropped and back
     assert min(per_s) >= 140, per_s
@@ -273,12 +281,51 @@ def test_large_valid_messages_stall_bench_sims_stream_by_a_few_milliseconds(benc
         stream.close()
     t = stream.between(t0, t1)
     res = json.loads(out.strip().splitlines()[-1])
-    gap = _max_gap_ms(t)
+    gap, sent_gap = _max_gap_ms(t), _max_gap_ms(stream.between(t0, t1, True))
     print(
         f"\nbench-sim while 10 x {res['bytes'] / 2**20:.0f} MiB IMAGE messages arrived in {t1 - t0:.2f} s: "
-        f"TipToTracker max gap {gap:.1f} ms (period 6.9 ms), {t.size / (t1 - t0):.1f} Hz"
+        f"TipToTracker max gap {gap:.1f} ms received, {sent_gap:.1f} ms in its timestamps (period 6.9 ms), "
+        f"{t.size / (t1 - t0):.1f} Hz"
     )
     assert t.size / (t1 - t0) >= 140
+
+
+def test_a_running_live_keeps_running_through_the_flood(bench_sim, tmp_path):
+    proc, port, err = bench_sim
+    out = tmp_path / "run"
+    addr = f"igtl://127.0.0.1:{port}"
+    live = _trocar(
+        "live",
+        "--tracker",
+        addr,
+        "--robot",
+        addr,
+        "--duration",
+        "10",
+        "--out",
+        out,
+        "--no-rt",
+        "--connect-timeout",
+        "30",
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not (out / "manifest.json").exists() and live.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(2.0)  # running (its own timeouts armed) before the flood starts
+        assert live.poll() is None, live.communicate()
+        flooder = _script("flood", port, FLOOD_S, FLOOD_RATE, int(FLOOD_RATE * FLOOD_S * 1.1))
+        fout, ferr = flooder.communicate(timeout=FLOOD_S + 30)
+        stdout, stderr = live.communicate(timeout=60)
+    finally:
+        live.kill()
+    res = json.loads(fout.strip().splitlines()[-1])
+    print(
+        f"\nlive through a flood of {res['sent']} messages ({res['connections']} connections): exit {live.returncode}"
+    )
+    assert res["sent"] / res["seconds"] >= 40_000, res
+    assert live.returncode == 0, stdout[-2000:] + stderr[-2000:]
+    assert proc.poll() is None
 
 
 # ----------------------------------------------------------------------------- igtl replay
