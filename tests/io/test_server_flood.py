@@ -34,12 +34,17 @@ BIG_BYTES = 32 * 1024 * 1024
 
 
 # ----------------------------------------------------------------------------- the flooder process
-def _bad_crc_batch(n: int) -> bytes:
+def _bad_crc_batch(n: int, mixed: bool = False) -> bytes:
+    """``n`` wrong-CRC TRANSFORMs; ``mixed``: every 50th one valid, so the client is never dropped for a
+    run of bad messages (only the read budget protects the others from it)."""
     from trocar.io.igtl import Message, Transform, encode
 
-    raw = bytearray(encode(Message("Flood", Transform(np.eye(4)), 1.0)))
+    good = encode(Message("Flood", Transform(np.eye(4)), 1.0))
+    raw = bytearray(good)
     raw[57] ^= 0xFF  # the CRC's last byte: framed right, checked wrong
-    return bytes(raw) * n
+    if not mixed:
+        return bytes(raw) * n
+    return ((bytes(raw) * 49 + good) * (n // 50 + 1))[: n * len(good)]
 
 
 def _big_image() -> bytes:
@@ -49,10 +54,10 @@ def _big_image() -> bytes:
     return encode(Message("BigImage", Image.from_array(np.ones((side, side), dtype=np.uint16))))
 
 
-def flood(port: int, seconds: float, rate: float, max_messages: int) -> dict:
+def flood(port: int, seconds: float, rate: float, max_messages: int, mixed: bool = False) -> dict:
     """Send wrong-CRC TRANSFORMs to 127.0.0.1:port at ``rate`` a second for ``seconds`` (at most
     ``max_messages``), reconnecting each time the server drops the connection."""
-    batch = _bad_crc_batch(200)
+    batch = _bad_crc_batch(200, mixed)
     size = len(batch) // 200
     sent_bytes, connections, refused = 0, 0, 0
     t0 = time.monotonic()
@@ -190,8 +195,8 @@ def _max_gap_ms(t: np.ndarray) -> float:
     return float(np.diff(t).max() * 1e3) if t.size > 1 else float("nan")
 
 
-def _run_flood(port: int, stream: _Stream) -> tuple[dict, list[int], float]:
-    proc = _script("flood", port, FLOOD_S, FLOOD_RATE, int(FLOOD_RATE * FLOOD_S * 1.1))
+def _run_flood(port: int, stream: _Stream, mixed: bool = False) -> tuple[dict, list[int], float]:
+    proc = _script("flood", port, FLOOD_S, FLOOD_RATE, int(FLOOD_RATE * FLOOD_S * 1.1), int(mixed))
     t0 = time.monotonic()
     try:
         out, err = proc.communicate(timeout=FLOOD_S + 30)
@@ -243,23 +248,24 @@ def bench_sim():
             proc.kill()
 
 
-def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_sim):
+@pytest.mark.parametrize("mixed", [False, True], ids=["dropped", "never-dropped"])
+def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_sim, mixed):
     proc, port, err = bench_sim
     stream = _Stream(port, "TipToTracker")
     try:
         assert stream.wait_for(200, 30.0), f"no TipToTracker stream from bench-sim: {err[-5:]}"
         n_err = len(err)
-        res, per_s, gap = _run_flood(port, stream)
+        res, per_s, gap = _run_flood(port, stream, mixed)
         assert proc.poll() is None, err[-10:]
     finally:
         stream.close()
     rate = res["sent"] / res["seconds"]
     print(
-        f"\nbench-sim under a flood of {res['sent']} wrong-CRC messages in {res['seconds']:.2f} s ({rate:,.0f}/s, "
+        f"\nbench-sim under a {'never-dropped' if mixed else 'dropped'} flood of {res['sent']} wrong-CRC messages in {res['seconds']:.2f} s ({rate:,.0f}/s, "
         f"{res['connections']} connections): TipToTracker per second {per_s}, max gap {gap:.1f} ms; "
         f"{len(err) - n_err} lines on its stderr"
     )
-    assert rate >= 40_000 and res["connections"] >= 2, res  # the flood the issue asks for, dropped and back
+    assert rate >= 40_000 and (res["connections"] == 1 if mixed else res["connections"] >= 2), res
     assert min(per_s) >= 140, per_s
     lines = [e for e in err if "crc:" in e]
     assert len(lines) <= 10 * FLOOD_S, lines[:20]  # once a second per client and kind, with a count
@@ -417,6 +423,7 @@ def test_igtl_replay_memory_stays_bounded_under_large_valid_messages(recording):
 
 if __name__ == "__main__":
     if sys.argv[1] == "flood":
-        print(json.dumps(flood(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))))
+        args = (int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
+        print(json.dumps(flood(*args, mixed=len(sys.argv) > 6 and sys.argv[6] == "1")))
     elif sys.argv[1] == "big":
         print(json.dumps(send_big(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))))

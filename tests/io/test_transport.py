@@ -232,6 +232,27 @@ def test_one_round_reads_at_most_the_budget_from_a_flooding_client_and_serves_th
     srv.close()
 
 
+def test_one_round_handles_at_most_the_frame_budget_and_the_rest_wakes_an_outside_select_at_once():
+    import select
+
+    srv = IgtlServer(port=0, read_budget_frames=10)
+    peer = _raw_client(srv.port)
+    assert _wait(lambda: srv.connected, pump=[srv])
+    peer.sendall(b"".join(encode(Message("X", Transform(_T(i)))) for i in range(25)))  # 2.6 kB: one recv
+    time.sleep(0.05)
+    srv.pump(0.5)
+    assert srv.stats["accepted"] == 10
+    fds = [key.fd for key in srv._sel.get_map().values()]  # as bench-sim's executor selects on them
+    for n in (20, 25):
+        ready, _, _ = select.select(fds, [], [], 0.0)  # nothing more in the socket, yet ready: the wake-up pair
+        assert ready
+        srv.pump(0.0)
+        assert srv.stats["accepted"] == n
+    assert [r.message.content.matrix[0, 3] for r in srv.drain()] == list(range(25))
+    peer.close()
+    srv.close()
+
+
 def test_a_run_of_consecutive_bad_messages_drops_the_client_and_the_others_stay_served():
     srv = IgtlServer(port=0, max_consecutive_bad=10).start()
     good = encode(Message("X", Transform(_T(1.0))))
@@ -252,9 +273,9 @@ def test_a_run_of_consecutive_bad_messages_drops_the_client_and_the_others_stay_
         r = srv.get(2.0)
         assert r is not None and r.message.device_name in ("X", "Keeper")
         again.close()
-    assert _wait(lambda: srv.stats["bad_run"] == 4)
+    assert _wait(lambda: srv.stats["bad_run"] == 4 and srv.stats["disconnected"] == 4)
     assert any("10 bad messages in a row" in text for _, kind, text in srv.events if kind == "disconnected")
-    assert keeper.connected and srv.stats["disconnected"] == 4
+    assert keeper.connected
     keeper.close()
     bad.close()
     srv.close()
@@ -353,7 +374,12 @@ def test_the_inbox_is_bounded_in_bytes_oldest_dropped_and_counted():
     kept = srv.drain()
     assert len(kept) == 1000 // len(one) and srv.stats["inbox_dropped"] == 20 - len(kept)
     assert [r.message.content.matrix[0, 3] for r in kept] == list(range(20 - len(kept), 20))  # the newest
-    for bad_arg in ({"inbox_bytes": 0}, {"read_budget_bytes": 1.5}, {"max_consecutive_bad": -1}):
+    for bad_arg in (
+        {"inbox_bytes": 0},
+        {"read_budget_bytes": 1.5},
+        {"read_budget_frames": 0},
+        {"max_consecutive_bad": -1},
+    ):
         with pytest.raises(ValidationError, match=next(iter(bad_arg))):
             IgtlServer(port=0, **bad_arg)
     cli.close()

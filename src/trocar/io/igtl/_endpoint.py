@@ -4,10 +4,12 @@ received message queued with its receive time, bounded outgoing queues, counted 
 Why not pyigtl's transport (measured in ``docs/openigtlink.md``): its client keeps only the latest
 message per device name, ``wait_for_message`` polls in 10 ms sleeps, its server serves one client and
 installs signal handlers in its constructor. Here one ``select`` round (:meth:`pump`) reads each
-readable socket once, at most ``read_budget_bytes`` (64 KiB) from each, frames and checks each message,
-and queues all of them; a caller waits on the queue (:meth:`get`) and is woken as soon as a message is
-queued. What a peer sent beyond the budget stays in its socket for the next round (``select`` returns
-at once), so a client that floods delays the others by at most one budget's worth of work per round.
+readable socket once, at most ``read_budget_bytes`` (64 KiB) from each, frames, checks and queues at most
+``read_budget_frames`` (64) of its messages; a caller waits on the queue (:meth:`get`) and is woken as
+soon as a message is queued. What a peer sent beyond the budget stays in its socket (or, whole frames
+beyond the frame budget, in its parser, with the wake-up pair made readable) for the next round, which
+comes at once, so a client that floods delays the others by at most one budget's worth of work per round
+(about 1 ms), whether it is dropped or not.
 A body larger than 64 KiB is received in place and its CRC-64 computed piece by piece as it arrives
 (:class:`~trocar.io.igtl._framing.FrameParser`): a 32 MiB message is read over many rounds, none long. ``selectors.SelectSelector``
 is used because epoll rounds its timeout up to whole milliseconds.
@@ -56,6 +58,7 @@ __all__ = ["Received", "Connection", "Endpoint", "dead_peer_timeout_s"]
 
 log = logging.getLogger("trocar.io.igtl")
 READ_BUDGET_BYTES = 65536
+READ_BUDGET_FRAMES = 64
 MAX_CONSECUTIVE_BAD = 64
 INBOX_BYTES = 256 * 1024 * 1024
 _NOT_BAD = frozenset({"unknown_type"})  # a rejection that does not count towards a bad run
@@ -186,8 +189,10 @@ class Endpoint:
     on_frame : callable(raw, header, rx_ns, peer), optional
         Called for every frame whose CRC is right, before decoding (the recorder's tap).
     read_budget_bytes : int
-        At most this many bytes are read from one connection per :meth:`pump` round (default 64 KiB:
-        at most about 600 small messages of work, a few ms, per client per round).
+        At most this many bytes are read from one connection per :meth:`pump` round (default 64 KiB).
+    read_budget_frames : int
+        At most this many frames are handled from one connection per round (default 64, about 1 ms of
+        work); the rest of what was read waits, the next round coming at once.
     max_consecutive_bad : int or None
         Close a connection after this many rejected messages in a row (default 64; None: never).
     inbox_bytes : int
@@ -211,12 +216,15 @@ class Endpoint:
         expected_period_s: float | None = None,
         on_frame: Callable | None = None,
         read_budget_bytes: int = READ_BUDGET_BYTES,
+        read_budget_frames: int = READ_BUDGET_FRAMES,
         max_consecutive_bad: int | None = MAX_CONSECUTIVE_BAD,
         inbox_bytes: int = INBOX_BYTES,
         receive: bool = True,
         log_interval_s: float = 1.0,
     ):
         self.read_budget_bytes = _positive_int(read_budget_bytes, "read_budget_bytes")
+        self.read_budget_frames = _positive_int(read_budget_frames, "read_budget_frames")
+        self._backlog: set[Connection] = set()  # connections with whole frames left over from their budget
         self.max_consecutive_bad = (
             None if max_consecutive_bad is None else _positive_int(max_consecutive_bad, "max_consecutive_bad")
         )
@@ -347,9 +355,13 @@ class Endpoint:
             self._cond.notify_all()
 
     def _read(self, conn: Connection) -> None:
-        """One receive of at most :attr:`read_budget_bytes` (the rest waits for the next round), then every
-        whole frame it completes."""
+        """One receive of at most :attr:`read_budget_bytes` (the rest waits in the socket for the next round),
+        then at most :attr:`read_budget_frames` of the whole frames buffered (the rest: next round)."""
         parser = conn.parser
+        self._backlog.discard(conn)
+        if parser.has_frame():  # frames left over from the last round: handle those, receive nothing more
+            self._handle_frames(conn, time.monotonic_ns())
+            return
         view = parser.receive_buffer(self.read_budget_bytes)  # a large body: straight into its buffer
         try:
             if view is None:
@@ -374,13 +386,22 @@ class Endpoint:
             parser.feed(data)
         else:
             parser.received(n)
+        self._handle_frames(conn, rx_ns)
+
+    def _handle_frames(self, conn: Connection, rx_ns: int) -> None:
+        parser = conn.parser
         try:
-            while (frame := parser.next_frame()) is not None:
+            for _ in range(self.read_budget_frames):
+                frame = parser.next_frame()
+                if frame is None:
+                    return
                 self._frame(conn, frame, rx_ns)
                 if self.max_consecutive_bad is not None and conn.bad_run >= self.max_consecutive_bad:
                     self.stats["bad_run"] += 1
                     self._drop(conn, f"{conn.bad_run} bad messages in a row (max_consecutive_bad)")
                     return
+            if parser.has_frame():
+                self._backlog.add(conn)
         except FramingError as exc:
             self.stats[exc.kind] += 1
             self.log_event(exc.kind, f"{conn.peer}: {exc}", peer=conn.peer)
@@ -435,6 +456,8 @@ class Endpoint:
         now = time.monotonic_ns()
         extra = self._poll_extra(now)
         timeout = timeout_s if extra is None else min(timeout_s, max(0.0, extra))
+        if self._backlog:
+            timeout = 0.0
         if self.silence_s is not None:  # wake up when the first peer would pass its silence limit
             for conn in self.connections:
                 timeout = min(timeout, max(0.0, self.silence_s - (now - conn.last_rx_ns) * 1e-9) + 1e-4)
@@ -444,6 +467,7 @@ class Endpoint:
                 self._sel.modify(conn.sock, ev, conn)
             except (KeyError, ValueError):
                 pass
+        backlog, self._backlog = self._backlog, set()
         for key, mask in self._sel.select(max(0.0, timeout)):
             obj = key.data
             if obj is None:
@@ -454,6 +478,7 @@ class Endpoint:
                     pass
             elif isinstance(obj, Connection):
                 if mask & selectors.EVENT_READ:
+                    backlog.discard(obj)
                     self._read(obj)
                 if mask & selectors.EVENT_WRITE and not obj.closed:
                     with obj.lock:
@@ -463,6 +488,11 @@ class Endpoint:
                             self._drop(obj, f"send failed: {exc}")
             else:
                 obj(mask)
+        for conn in backlog:  # whole frames left over from the last round, their sockets not readable now
+            if not conn.closed:
+                self._read(conn)
+        if self._backlog:
+            self._wake()  # the next round at once, also for a caller that selects on our sockets itself
         self._limiter.flush()
         if self.silence_s is not None:
             now = time.monotonic_ns()

@@ -144,6 +144,15 @@ class FrameParser:
             self._big = None
 
     # ------------------------------------------------------------------ output
+    def has_frame(self) -> bool:
+        """Whether :meth:`next_frame` has something to return (or raise) without more bytes."""
+        if self._done is not None:
+            return True
+        if self._big is not None or len(self._buf) - self._pos < HEADER_SIZE:
+            return False
+        (size,) = _SIZE.unpack_from(self._buf, self._pos + _SIZE_OFFSET)
+        return size > self.max_body_bytes or len(self._buf) - self._pos >= HEADER_SIZE + size
+
     def next_frame(self) -> Frame | None:
         """The next whole frame, or None until more bytes arrive; raises :class:`FramingError`."""
         if self._done is not None:
