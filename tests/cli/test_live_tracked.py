@@ -426,6 +426,17 @@ def test_live_wall_tracked_against_bench_sim_breathing(tmp_path):
     # the incursion is recorded (against the nominal wall: the tracked wall moves with the +-2.5 mm surface)
     inc = summary["incursion"]
     assert inc["wall"] == "nominal" and 0.0 <= inc["max_depth_mm"] < 8.0 and inc["samples"] == summary["updates"]
+    # and against the wall the run enforced (the tracked one) and the true wall beneath the moving surface
+    # (bench-sim's evaluation-only WallTrueToTracker): the tracked wall follows the true one to within a few mm
+    enf, true = summary["incursion_enforced"], summary["incursion_true"]
+    assert enf["wall"] == "enforced" and true["wall"] == "true" and true["samples"] >= summary["updates"] - 5
+    d_enf, d_true = t["depth_beyond_enforced_wall_m"], t["depth_beyond_true_wall_m"]
+    ok = np.isfinite(d_enf) & np.isfinite(d_true) & ~c
+    assert ok.sum() > 100 and np.median(np.abs(d_enf[ok] - d_true[ok])) < 3e-3, np.median(
+        np.abs(d_enf[ok] - d_true[ok])
+    )
+    n = np.stack([t[f"n_wall_out_world_{k}"] for k in "xyz"], axis=1)
+    assert np.allclose(np.linalg.norm(n[ok], axis=1), 1.0)
 
 
 def test_the_calibration_read_with_bench_sim_info_reaches_the_surface_feed(endoscope):

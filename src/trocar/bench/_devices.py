@@ -12,6 +12,7 @@ DEVICES = {
     "wrist": "WristToTracker",
     "master": "StylusTipToTracker",
     "truth": "TipTrueToTracker",
+    "truth_wall": "WallTrueToTracker",
     "servo": "WristTargetToTracker",
     "info": "BenchSimInfo",
     "left_image": "LeftImage",

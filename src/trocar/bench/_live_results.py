@@ -34,16 +34,23 @@ COLUMNS = (
     "tip_status",
     "latency_ms",
     "conservative",
+    "p_wall_world",
+    "n_wall_out_world",
+    "depth_beyond_enforced_wall_m",
+    "depth_beyond_true_wall_m",
 )
 _TEXT = ("fallback", "safety_state", "safety_event", "tip_status")
 _FLAGS = ("hold", "conservative")
 
 
-def table_row(t: float, r, latency_ms: list[float]) -> tuple:
+def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -> tuple:
     """One row of the table from the ``record`` sink's inputs ``r`` (sample, region, control, safety) at ``t``;
-    the latency is the newest of ``latency_ms`` (NaN before the first ``servo_cp``)."""
+    the latency is the newest of ``latency_ms`` (NaN before the first ``servo_cp``). ``wall``: the Plane the run
+    enforces at ``t`` (its point and allowed-side normal, and the true tip's depth beyond it); ``true_wall``: the
+    bench's true wall (evaluation only; None: not streamed), and the true tip's depth beyond it (NaN without)."""
     s, reg, c, so = r.sample, r.region, r.control, r.safety
     p_tip = s.p_tip_world if s.p_tip_world is not None else NAN3
+    p_true = s.p_tip_true_world
     return (
         t,
         s.t_rx_s,
@@ -63,7 +70,18 @@ def table_row(t: float, r, latency_ms: list[float]) -> tuple:
         s.tip_status,
         latency_ms[-1] if latency_ms else math.nan,
         bool(reg.conservative),
+        wall.point if wall is not None else NAN3,
+        wall.normal if wall is not None else NAN3,
+        _depth_beyond(wall, p_true),
+        _depth_beyond(true_wall, p_true),
     )
+
+
+def _depth_beyond(plane, p) -> float:
+    """How far ``p`` is beyond ``plane`` on its forbidden side (> 0 inside; NaN without a plane or a point)."""
+    if plane is None or p is None:
+        return math.nan
+    return float(plane.offset - plane.normal @ np.asarray(p, dtype=float))
 
 
 def live_table(rows: list[tuple], geometry: LiveGeometry, controller: str):
@@ -74,7 +92,7 @@ def live_table(rows: list[tuple], geometry: LiveGeometry, controller: str):
     cols: dict[str, Any] = {}
     for k, name in enumerate(COLUMNS):
         vals = [r[k] for r in rows]
-        if name.startswith("p_"):
+        if name.startswith(("p_", "n_")):
             cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
         else:
             cols[name] = np.array(vals, dtype=str if name in _TEXT else (bool if name in _FLAGS else float))
@@ -124,6 +142,14 @@ def live_summary(loop, trace) -> dict:
         out["surface"] = _surface(loop, c, n)
     if finite.any():
         out["incursion"] = _incursion(d[finite])
+    for key, col, wall in (
+        ("incursion_enforced", "depth_beyond_enforced_wall_m", "enforced"),
+        ("incursion_true", "depth_beyond_true_wall_m", "true"),
+    ):
+        dd = c[col] if col in c else np.zeros(0)
+        ok = np.isfinite(dd)
+        if ok.any():
+            out[key] = dict(_incursion(dd[ok]), wall=wall)
     return out
 
 
@@ -164,8 +190,8 @@ def _incursion(dd: np.ndarray) -> dict:
         "max_depth_mm": 1e3 * max(float(dd.max()), 0.0),
         "time_in_region_pct": 100.0 * float(np.mean(dd > 0)),
         "samples": int(dd.size),
-        # the true tip against the bench's fixed (nominal) wall: with a moving surface (bench-sim
-        # --surface breathing) the tracked wall moves with the tissue, and this is not the incursion
-        # beneath the moving tissue (live does not know the true surface)
+        # the true tip against the bench's fixed (nominal) wall; with a moving surface (bench-sim --surface
+        # breathing) see incursion_enforced (the wall the run enforced: the tracked one) and incursion_true (the
+        # wall beneath the true moving surface, bench-sim's WallTrueToTracker)
         "wall": "nominal",
     }

@@ -17,6 +17,9 @@ device                       type   rate      content (mm, tracker frame = troca
                                               position (identity rotation: a 3-DOF wrist)
 ``StylusTipToTracker``       out    144 Hz    the master: a synthetic subject doing the II-G protocol
 ``TipTrueToTracker``         out    144 Hz    the true tip (evaluation only, never for a controller)
+``WallTrueToTracker``        out    144 Hz    the true wall under the true tip (evaluation only): origin
+                                              on the wall, 6 mm beneath the moving surface's tangent
+                                              plane; z axis = that plane's outward normal
 ``BenchSimInfo``             out    connect   STRING, JSON: geometry (port, surface, wall), rod, devices
 ``WristTargetToTracker``     in     any       ``servo_cp``: the wrist setpoint (TRANSFORM, translation),
                                               from the client holding command authority only
@@ -523,8 +526,19 @@ class BenchSim:
         if o.master:
             send(self._transform(DEVICES["master"], pose_from_direction(1e3 * m.p_master_world), t))
         send(self._transform(DEVICES["truth"], pose_from_direction(1e3 * s.p_tip_true_world), t))
+        send(self._transform(DEVICES["truth_wall"], self._true_wall_mm(t, s.p_tip_true_world), t))
         # no pump here: send() already wrote what each socket takes (and writes a held-back rest first on the
         # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
+
+    def _true_wall_mm(self, t: float, p_tip_true_world) -> np.ndarray:
+        """The true forbidden-region wall under the true tip (evaluation only, ``WallTrueToTracker``): a pose (mm)
+        whose origin lies on the wall, ``wall_depth_m`` beneath the (moving) surface's tangent plane above the tip,
+        and whose z axis is that plane's outward normal; the nominal wall for a static surface."""
+        if self.surface is not None and np.isfinite(p_tip_true_world).all():
+            q, n = self.surface.tangent_plane(t, p_tip_true_world)
+        else:
+            q, n = self.geo.surface_center, self.geo.normal_out
+        return pose_from_direction(1e3 * (q - self.cfg.wall_depth_m * n), n)
 
     # ------------------------------------------------------------------ run
     def run(self, duration_s: float = math.inf) -> dict:

@@ -79,6 +79,10 @@ __all__ = [
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
+#: The tracker's devices (by role) read from the tracker's connection besides the master: the true tip and the true
+#: wall are evaluation only (bench-sim streams them; a real bench does not), never inputs of a controller.
+_TRACKER_KEYS = ("tip", "wrist_sensor", "truth", "truth_wall")
+
 
 _STATE = COLUMNS.index("safety_state")  # the safety monitor's state in a row of the table
 
@@ -149,7 +153,7 @@ class LiveLoop:
 
         dev, T, tracker, master = self.options.devices, self.options.T_world_tracker, self.tracker, self.master
         mk = lambda name, client: IgtlTrackerSource("igtl://x:1", dev[name], T_world_tracker=T, client=client)
-        sources = {k: mk(k, tracker) for k in ("tip", "wrist_sensor", "truth")}
+        sources = {k: mk(k, tracker) for k in _TRACKER_KEYS}
         sources["master"] = mk("master", master if master is not None else tracker)
         return sources
 
@@ -234,9 +238,7 @@ class LiveLoop:
         for c in self.clients():
             c.pump(0.0)
             keys = (
-                ("master",)
-                if c is self.master
-                else (("tip", "wrist_sensor", "truth") + (() if self.master is not None else ("master",)))
+                ("master",) if c is self.master else (_TRACKER_KEYS + (() if self.master is not None else ("master",)))
             )
             by_device = {self._sources[k].device: k for k in keys}
             recs = c.drain()
@@ -391,7 +393,7 @@ class LiveLoop:
         s, reg, c, so = r.sample, r.region, r.control, r.safety
         if c.fallback:
             self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
-        self._append_row(table_row(t, r, self.latency_ms))
+        self._append_row(table_row(t, r, self.latency_ms, self._wall_plane(), self._true_wall()))
         if self.surface_feed is not None:
             self.conservative_updates += int(reg.conservative)
             if self._was_conservative and not reg.conservative:
@@ -413,7 +415,17 @@ class LiveLoop:
                 if self.publish_errors == 1:  # said once, counted in the summary
                     self._say(f"publish failed (the loop goes on): {type(exc).__name__}: {exc}")
 
+    def _true_wall(self):
+        """The bench's true wall (``WallTrueToTracker``, evaluation only) as a Plane, or None when not streamed."""
+        from trocar.geometry import Plane
+
+        w = self.latest.get("truth_wall")
+        if w is None or not w.valid:
+            return None
+        return Plane.from_point_normal(w.p_m, w.T_world_tool[:3, 2])
+
     def _wall_plane(self):
+        """The wall the run enforces now: the bench's nominal wall, or the one beneath the tracked surface."""
         if self.surface_feed is None:
             return self.fixture.plane
         return self.diagram.system("fixture").tracked.fixture.plane

@@ -380,12 +380,13 @@ def _columns() -> tuple[str, ...]:
 def _headline(loop, summary: dict, run) -> str:
     """The run in one line: why it ended, updates and rate, latency, fallbacks, safety, incursion, surface."""
     lat = summary["latency_rx_to_servo_ms"]
-    inc = summary.get("incursion")
+    # the incursion beyond the true wall where the bench streams it (bench-sim), else beyond the wall enforced
+    inc = summary.get("incursion_true") or summary.get("incursion_enforced")
     return (
         f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
         f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
         f"safety {summary['safety_events'] or 'none'}"
-        + (f", max incursion {inc['max_depth_mm']:.2f} mm" if inc else "")
+        + (f", max incursion {inc['max_depth_mm']:.2f} mm ({inc['wall']} wall)" if inc else "")
         + (
             f", surface {summary['surface']['updates']} updates ({summary['surface']['lost']} lost)"
             if "surface" in summary
