@@ -189,7 +189,9 @@ def test_scene_publisher_never_blocks_on_a_stalled_peer():
     lst = socket.socket()
     lst.bind(("127.0.0.1", 0))
     lst.listen(1)
-    pub = IgtlScenePublisher(f"igtl://127.0.0.1:{lst.getsockname()[1]}", max_rate_hz=1e6, out_queue=4)
+    pub = IgtlScenePublisher(
+        f"igtl://127.0.0.1:{lst.getsockname()[1]}", max_rate_hz=1e6, surface_rate_hz=1e6, out_queue=4
+    )
     peer, _ = lst.accept()  # accepts and never reads
     assert _wait(lambda: pub.client.connected)
     G = np.random.default_rng(0).normal(size=(60, 60, 3))

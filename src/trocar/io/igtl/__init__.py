@@ -46,9 +46,9 @@ from trocar.io.igtl._errors import (
 from trocar.io.igtl._framing import Frame, FrameParser
 from trocar.io.igtl._header import HEADER_SIZE, Header, unpack_header
 from trocar.io.igtl._image import Image
-from trocar.io.igtl._polydata import PolyData, mesh_grid
+from trocar.io.igtl._polydata import PolyData, mesh_grid, mesh_points
 from trocar.io.igtl._robot import IgtlRobot
-from trocar.io.igtl._scene import IgtlScenePublisher
+from trocar.io.igtl._scene import PLUS_PORT, SCENE_PORT, SLICER_PORT, IgtlScenePublisher, open_scene_publisher
 from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
 
 __all__ = [
@@ -103,6 +103,11 @@ __all__ = [
     "IgtlTrackerSource",
     "TrackerSample",
     "IgtlScenePublisher",
+    "open_scene_publisher",
+    "PLUS_PORT",
+    "SLICER_PORT",
+    "SCENE_PORT",
+    "mesh_points",
 ]
 
 from trocar.io.igtl._server import IgtlServer  # noqa: E402

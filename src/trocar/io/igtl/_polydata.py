@@ -23,7 +23,7 @@ from trocar._validation import check_array
 from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError
 
-__all__ = ["PolyData", "mesh_grid"]
+__all__ = ["PolyData", "mesh_grid", "mesh_points"]
 
 _HEAD = struct.Struct(">10I")
 _EMPTY = np.zeros(0, dtype=np.uint32)
@@ -143,3 +143,30 @@ def mesh_grid(points_grid, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     ok = np.all(np.isfinite(P), axis=1)
     tri = tri[np.all(ok[tri], axis=1)]
     return np.where(ok[:, None], P, 0.0), tri
+
+
+def mesh_points(points) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate scattered surface points (N, 3), e.g. a tracked patch that is not a whole grid.
+
+    The points are projected on their best-fit plane (the two leading principal axes) and triangulated
+    there (Delaunay, ``scipy.spatial``). Non-finite points are left out; fewer than 3 points, or points on
+    a line, give no triangles (the points are still returned). Returns ``(points (N', 3), triangles (M, 3))``.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValidationError(f"Expected points of shape (N, 3), got {P.shape}")
+    P = P[np.all(np.isfinite(P), axis=1)]
+    none = np.zeros((0, 3), dtype=np.int64)
+    if len(P) < 3:
+        return P, none
+    c = P - P.mean(axis=0)
+    _, s, vt = np.linalg.svd(c, full_matrices=False)
+    if s[1] <= 1e-9 * max(s[0], 1e-300):
+        return P, none
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        tri = Delaunay(c @ vt[:2].T).simplices
+    except QhullError:
+        return P, none
+    return P, np.asarray(tri, dtype=np.int64)
