@@ -1,6 +1,7 @@
 """Study runner and run directories (I/O)."""
 
 from trocar.runner._grid import Trial, expand_grid, trial_rng
+from trocar.runner._index import write_index
 from trocar.runner._mcap import export_run_mcap, mcap_entries
 from trocar.runner._registry import available_studies, get_study
 from trocar.runner._report import rebuild_report
@@ -20,7 +21,7 @@ from trocar.runner._rundir import (
     write_trace,
 )
 from trocar.runner._stages import LIVE_STAGES, RunStages
-from trocar.runner._study import ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
+from trocar.runner._study import Headline, ReportContent, ReportFigure, ReportTable, Study, Trace, TrialOutput
 from trocar.runner._table_stream import StreamedTable, TableStream, read_table_stream
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "available_studies",
     "get_study",
     "rebuild_report",
+    "write_index",
     "EXECUTORS",
     "StudyRun",
     "load_rows",
@@ -52,6 +54,7 @@ __all__ = [
     "write_trace",
     "LIVE_STAGES",
     "RunStages",
+    "Headline",
     "ReportContent",
     "ReportFigure",
     "ReportTable",

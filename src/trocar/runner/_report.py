@@ -11,13 +11,14 @@ import base64
 import html
 import io
 import json
+import re
 from pathlib import Path
 from typing import Any
 
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, load_rows, read_json, to_jsonable, write_json
 from trocar.runner._study import ReportContent, Study
 
-__all__ = ["write_report", "rebuild_report", "render_html"]
+__all__ = ["write_report", "rebuild_report", "render_html", "page_head", "table_html"]
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;color:#222;line-height:1.4}
@@ -26,7 +27,7 @@ table{border-collapse:collapse;margin:.6em 0 1em 0;font-size:.92em} th,td{border
 th{background:#f2f4f7} td:first-child,th:first-child{text-align:left}
 .note{color:#555;font-size:.9em} figure{margin:1em 0} figcaption{color:#444;font-size:.9em}
 img{max-width:100%;border:1px solid #eee} pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em}
-.bad{color:#a00}
+.bad{color:#a00} section{margin-bottom:1.4em} section table{min-width:32em}
 """
 
 
@@ -40,11 +41,29 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _table_html(title: str, columns: list[str], rows: list[list[Any]], note: str = "") -> str:
+def page_head(title: str) -> str:
+    """The start of a trocar page up to its ``<body>``: charset, ``title`` and the reports' style sheet."""
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
+
+
+def table_html(title: str, columns: list[str], rows: list[list[Any]], note: str = "") -> str:
+    """A table as the reports show it: an ``<h3>`` title (none when empty), header, cells (numbers to 4
+    significant digits, ``None`` as "—", NaN as "n/a") and a note under it."""
     head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in r) + "</tr>" for r in rows)
     note_html = f'<p class="note">{html.escape(note)}</p>' if note else ""
-    return f"<h3>{html.escape(title)}</h3><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note_html}"
+    title_html = f"<h3>{html.escape(title)}</h3>" if title else ""
+    return f"{title_html}<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note_html}"
+
+
+#: A column of the source's own numbers: its name starts with "paper" or "report" (Yi's text is a report),
+#: bare or in brackets ("(paper)", "paper [mm]", "report mean err"); not "paper's order" (our count).
+_PAPER_COLUMN = re.compile(r"\(?(paper|report)(?!')\b")
+
+
+def _has_paper_column(tables) -> bool:
+    """Whether any of ``tables`` has a column of the source paper's numbers (:data:`_PAPER_COLUMN`)."""
+    return any(_PAPER_COLUMN.match(str(c).strip().lower()) for t in tables for c in t.columns)
 
 
 def render_html(
@@ -56,9 +75,7 @@ def render_html(
     failed_rows: list[dict],
 ) -> str:
     """The report page as a string (figures given as ``(name, caption, png_bytes)``)."""
-    parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>trocar — {html.escape(study.name)}</title><style>{_CSS}</style></head><body>"
-    ]
+    parts = [page_head(f"trocar — {study.name}")]
     parts.append(f"<h1>trocar reproduce {html.escape(study.name)}</h1><p>{html.escape(study.description)}</p>")
     trials = summary.get("trials", {})
     cls = "bad" if trials.get("failed") else ""
@@ -66,9 +83,10 @@ def render_html(
         f"<p class='{cls}'>Trials: {trials.get('total', '?')} total, {trials.get('failed', '?')} failed. Seed {manifest.get('seed')}; quick = {manifest.get('config', {}).get('quick')}.</p>"
     )
     if content.tables:
-        parts.append("<h2>Results beside the paper</h2>")
+        # "beside the paper" only where a table has the paper's column (a study with no paper: "Results")
+        parts.append("<h2>Results beside the paper</h2>" if _has_paper_column(content.tables) else "<h2>Results</h2>")
         for t in content.tables:
-            parts.append(_table_html(t.title, t.columns, t.rows, t.note))
+            parts.append(table_html(t.title, t.columns, t.rows, t.note))
     if content.notes:
         parts.append("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in content.notes) + "</ul>")
     if figures_png:
@@ -81,7 +99,7 @@ def render_html(
     if failed_rows:
         parts.append("<h2 class='bad'>Failed trials</h2>")
         parts.append(
-            _table_html(
+            table_html(
                 "",
                 ["trial", "attempts", "error"],
                 [[r.get("trial_id"), r.get("attempts"), r.get("error")] for r in failed_rows],
@@ -100,7 +118,7 @@ def render_html(
         ["executor", manifest.get("config", {}).get("executor")],
     ]
     rows += [[k, v] for k, v in versions.items() if v]
-    parts.append("<h2>Manifest</h2>" + _table_html("", ["item", "value"], rows))
+    parts.append("<h2>Manifest</h2>" + table_html("", ["item", "value"], rows))
     parts.append("</body></html>")
     return "\n".join(parts)
 

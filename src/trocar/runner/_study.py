@@ -14,6 +14,9 @@ A study is a set of independent trials over a named parameter grid. It declares
   rows, each row being ``{**params, **record}``.
 - ``report(rows, summary) -> ReportContent``: tables (ours beside the paper's), figures and
   notes for ``report.html``; recomputable from stored records alone.
+- optionally ``headline(summary, paper) -> [(label, ours, paper's)]``: the few numbers ``index.html`` shows
+  for the study, ours from ``summary.json`` beside the paper's from ``Study.paper`` (``None`` where the paper
+  has none); without it, :meth:`Study.headlines` picks the summary's top-level numbers.
 - optionally ``trace_columns``: the documented per-tick table of the trial's loop. A study that declares
   it accepts ``trial(params, rng, trace=True)`` and then returns a :class:`TrialOutput` (the same record
   plus a :class:`Trace`); the runner asks for it only for the trials whose traces are wanted
@@ -32,9 +35,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Study", "ReportContent", "ReportTable", "ReportFigure", "Trace", "TrialOutput", "TRACE_SCALARS"]
+__all__ = ["Study", "ReportContent", "ReportTable", "ReportFigure", "Trace", "TrialOutput", "TRACE_SCALARS", "Headline"]
 
 Record = dict[str, Any]
+
+#: One headline of a study in ``index.html``: a label (with its unit), our value, the paper's value (``None``:
+#: the paper has no such number). Values are numbers or already formatted strings (``"0.09 +- 0.02"``).
+Headline = tuple[str, Any, Any]
+
+_DEFAULT_HEADLINES = 6  # at most this many numbers when a study declares no headline hook
 
 
 TRACE_SCALARS = "fbiU"  # numpy dtype kinds a trace column may have (float, bool, int, fixed-width str)
@@ -196,6 +205,11 @@ class Study:
     trace_columns : mapping of str -> str
         The per-tick trace the trial can return (``trial(params, rng, trace=True) -> TrialOutput``): column
         name -> description with its unit. Empty (the default): the study has no trace.
+    headline : callable or None
+        ``headline(summary, paper) -> list[Headline]``: the numbers ``index.html`` shows first, ``(label, ours,
+        paper's)``, ours read from ``summary`` (``summary.json``), the paper's from ``paper`` (this study's
+        ``paper`` mapping; ``None`` where it has no such number). ``None`` (the default): :meth:`headlines`
+        picks the summary's top-level numbers.
     """
 
     name: str
@@ -211,3 +225,29 @@ class Study:
     requires: tuple[str, ...] = ()
     check_options: Callable[[dict], None] | None = None
     trace_columns: Mapping[str, str] = field(default_factory=dict)
+    headline: Callable[[dict, Mapping[str, Any]], list[Headline]] | None = None
+
+    def headlines(self, summary: Mapping[str, Any]) -> list[Headline]:
+        """The study's headline numbers from its ``summary.json``: ``(label, ours, paper's)`` triples.
+
+        Parameters
+        ----------
+        summary : mapping
+            The study's summary (``summary.json``); an empty one (no successful trial) gives no headline.
+
+        Returns
+        -------
+        list of (str, object, object)
+            From the study's ``headline`` hook if it has one; otherwise the summary's top-level numbers (not the
+            trial counts), those the ``paper`` mapping also has first with its value beside them, at most six.
+        """
+        summary = dict(summary or {})
+        summary.pop("trials", None)
+        if not summary:
+            return []
+        if self.headline is not None:
+            return [(str(label), ours, theirs) for label, ours, theirs in self.headline(summary, self.paper)]
+        numbers = [k for k, v in summary.items() if isinstance(v, int | float) and not isinstance(v, bool)]
+        scalar = (int, float, str)
+        numbers.sort(key=lambda k: not isinstance(self.paper.get(k), scalar))  # stable: the paper's first
+        return [(k.replace("_", " "), summary[k], self.paper.get(k)) for k in numbers[:_DEFAULT_HEADLINES]]

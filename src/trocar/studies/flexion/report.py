@@ -33,6 +33,15 @@ def _fmt(mean, sd=None, digits=1):
     return f"{mean:.{digits}f}" + (f" +- {sd:.{digits}f}" if sd is not None else "")
 
 
+def _spread(s: dict, mean_key: str, sd_key: str, digits: int = 1) -> str:
+    """One controller's ``mean +- sd`` over its subjects, or ``mean (n = 1)`` when one subject leaves the spread
+    unestimated (the summary then stores sd 0)."""
+    n = int(s.get("subjects", 0) or 0)
+    if n < 2:
+        return _fmt(s[mean_key], None, digits) + f" (n = {n})"
+    return _fmt(s[mean_key], s.get(sd_key), digits)
+
+
 #: One colour per controller, the same in every figure of the flexion studies.
 CONTROLLER_COLORS = {
     "straight_calculate": "tab:red",
@@ -94,10 +103,10 @@ def _incursions_table(summary: dict, ctrls: list[str]) -> ReportTable:
         s = summary[c]
         main_rows.append([
             LABELS[c],
-            _fmt(s["time_in_region_pct"], s.get("time_in_region_pct_sd"), 0), PAPER["time_in_region_pct"][c],
-            _fmt(s["max_depth_mm_mean"], s["max_depth_mm_sd"], 2), PAPER["max_depth_mm"][c],
-            _fmt(s["area_trapezoid_mm2"], s.get("area_trapezoid_mm2_sd"), 0), PAPER["area_trapezoid_mm2"][c],
-            _fmt(s["area_projection_mm2"], s.get("area_projection_mm2_sd"), 0), PAPER["area_projection_mm2"][c],
+            _spread(s, "time_in_region_pct", "time_in_region_pct_sd", 0), PAPER["time_in_region_pct"][c],
+            _spread(s, "max_depth_mm_mean", "max_depth_mm_sd", 2), PAPER["max_depth_mm"][c],
+            _spread(s, "area_trapezoid_mm2", "area_trapezoid_mm2_sd", 0), PAPER["area_trapezoid_mm2"][c],
+            _spread(s, "area_projection_mm2", "area_projection_mm2_sd", 0), PAPER["area_projection_mm2"][c],
         ])  # fmt: skip
     return ReportTable(
         "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
@@ -186,8 +195,8 @@ def _tracked_table(summary: dict, ctrls: list[str]) -> ReportTable:
         [
             [
                 LABELS[c],
-                _fmt(summary[c]["max_depth_tracked_mm_mean"], summary[c]["max_depth_tracked_mm_sd"], 2),
-                _fmt(summary[c]["max_depth_mm_mean"], summary[c]["max_depth_mm_sd"], 2),
+                _spread(summary[c], "max_depth_tracked_mm_mean", "max_depth_tracked_mm_sd", 2),
+                _spread(summary[c], "max_depth_mm_mean", "max_depth_mm_sd", 2),
                 PAPER["max_depth_mm"][c],
                 _fmt(summary[c]["time_in_region_tracked_pct"], None, 0),
                 _fmt(summary[c]["time_in_region_pct"], None, 0),
@@ -222,18 +231,30 @@ def _fallbacks_table(summary: dict, ctrls: list[str]) -> ReportTable:
 
 
 def _fig9_depth_histogram(plt, rows: list[dict], ctrls: list[str]) -> ReportFigure:
-    """Fig. 9: the mean time per trial at each incursion depth, one bar series per controller."""
+    """Fig. 9: the mean time per trial at each incursion depth, one bar series per controller; the depth axis
+    spans the bins that hold any time (plus a margin), not the whole stored range."""
     fig, ax = plt.subplots(figsize=(7, 4))
     edges = np.arange(HIST_BINS) * HIST_BIN_MM
     width = HIST_BIN_MM / (len(ctrls) + 1)
+    used = 1  # bins up to the deepest one with time in it, over all controllers (at least one)
     for i, c in enumerate(ctrls):
         rs = [r for r in rows if r["controller"] == c]
         h = np.mean([[r[f"hist_{k:02d}_s"] for k in range(HIST_BINS)] for r in rs], axis=0)
-        ax.bar(edges + i * width, h, width=width, label=LABELS[c], color=CONTROLLER_COLORS[c])
+        ax.bar(edges + i * width, h, width=width, align="edge", label=LABELS[c], color=CONTROLLER_COLORS[c])
+        nonzero = np.flatnonzero(h > 0.0)
+        used = max(used, int(nonzero[-1]) + 1 if nonzero.size else 0)
+    top_mm = used * HIST_BIN_MM
+    ax.set_xlim(-0.03 * top_mm, 1.03 * top_mm)
+    ax.set_xticks(np.arange(used + 1) * HIST_BIN_MM)
     ax.set_xlabel("incursion depth beyond the wall (mm)")
     ax.set_ylabel("mean time per trial (s)")
     ax.legend()
-    return ReportFigure("fig9_depth_histogram", "Average time spent at incursion depths (cf. the paper's Fig. 9).", fig)
+    return ReportFigure(
+        "fig9_depth_histogram",
+        f"Average time spent at incursion depths (cf. the paper's Fig. 9): {HIST_BIN_MM:g} mm bins, one bar per "
+        f"controller side by side within each bin; the axis ends at the deepest bin with time in it.",
+        fig,
+    )
 
 
 def _fig10_max_depth(plt, rows: list[dict], ctrls: list[str]) -> ReportFigure:
@@ -375,3 +396,37 @@ def _disagreement_note(summary: dict) -> str:
         + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
         "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
     )
+
+
+# ------------------------------------------------------------------------------------------------ headline
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): max depth and time in region per controller and the subjects
+    in the paper's order, ours (mean +- sd over subjects) beside Beasley & Howe's Section III."""
+    ctrls = [c for c in CONTROLLERS if c in summary]
+    out = [
+        (
+            f"max depth, {LABELS[c]} (mm)",
+            _spread(summary[c], "max_depth_mm_mean", "max_depth_mm_sd", 2),
+            paper["max_depth_mm"][c],
+        )
+        for c in ctrls
+    ]
+    out += [
+        (
+            f"time in region, {LABELS[c]} (%)",
+            _spread(summary[c], "time_in_region_pct", "time_in_region_pct_sd", 0),
+            paper["time_in_region_pct"][c],
+        )
+        for c in ctrls
+    ]
+    if "ordering_consistent_subjects" in summary:
+        out.append(
+            (
+                "subjects in the order FT < ST < FC < SC (max depth)",
+                f"{summary['ordering_consistent_subjects']} of {summary.get('subjects_complete')}",
+                paper["ordering_consistent_subjects"],
+            )
+        )
+    return out

@@ -246,3 +246,41 @@ def _stick_slip_figure(plt, rows: list[dict]) -> ReportFigure | None:
         f"Stick-slip in the port ({fx.LABELS[r0['controller']]}, subject {r0['subject']}, cell {r0['cell']}): the rod sticks while the servo's spring stays below mu N, then slips; the tip depth beside the frictionless run.",
         fig,
     )
+
+
+# ------------------------------------------------------------------------------------------------ headline
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): the default bench's max depth per controller beside Beasley &
+    Howe's, its subjects in the paper's order, and the cells where the paper's full order holds with support."""
+    cells = summary.get("cells", {})
+    out = []
+    b = cells.get(summary.get("default_cell", "baseline"))
+    if b is not None:
+        out += [
+            (
+                f"default bench: max depth, {fx.LABELS[c]} (mm)",
+                f"{b[f'{SHORT[c]}_mean_mm']:.2f}",
+                paper["max_depth_mm"][c],
+            )
+            for c in ORDER
+            if b.get(f"{SHORT[c]}_mean_mm") is not None
+        ]
+        if b.get("order_fraction") is not None:
+            n = b["subjects"]
+            out.append(
+                (
+                    "default bench: subjects in the order FT < ST < FC < SC",
+                    f"{round(b['order_fraction'] * n)} of {n}",
+                    paper.get("ordering_consistent_subjects"),
+                )
+            )
+    out.append(
+        (
+            "cells where the full order holds with support (Holm p < 0.05)",
+            f"{len(summary.get('cells_with_full_order', []))} of {len(cells)}",
+            None,
+        )
+    )
+    return out

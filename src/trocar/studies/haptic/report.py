@@ -328,3 +328,38 @@ def _notes() -> list[str]:
         "eq. (8)'s tip is l (c1 s2, -s1 c2, c1 c2)/sqrt(e); eq. (9): q2 = atan2(x_p, z_p).",
         "The condition number of the full 4x4 Jacobian of eq. (15) mixes rad/s with m/s (kappa ~ 1/r); Fig. 7 is reproduced with the 3x3 rotational block.",
     ]
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): isotropy, the required torques and the 1 kg tracking errors,
+    ours beside the paper's."""
+    out = [
+        (
+            "max condition number, +-60 deg square, q3 = 0",
+            summary["max_condition_number"],
+            paper["max_condition_number"],
+        ),
+        (
+            "singular points in the workspace",
+            summary["singular_points_in_workspace"],
+            paper["singular_points_in_workspace"],
+        ),
+    ]
+    torque, paper_torque = summary.get("required_torque_nm", {}), paper["required_torque_nm"]
+    out += [(f"required torque, {j} (N m)", torque[j], paper_torque[j]) for j in ("pitch", "yaw") if j in torque]
+    if summary.get("tracking_rms_mm") is not None:
+        out.append(
+            (
+                "1 kg tracking, actual vs desired, max / RMS (mm)",
+                f"{summary['tracking_max_mm']:.2f} / {summary['tracking_rms_mm']:.2f}",
+                f"{paper['tracking_max_mm']:.1f} / {paper['tracking_rms_mm']:.1f}",
+            )
+        )
+        out.append(
+            (
+                "1 kg tracking, control vs actual, max / RMS (mm)",
+                f"{summary['control_vs_actual_max_mm']:.2f} / {summary['control_vs_actual_rms_mm']:.2f}",
+                f"{paper['control_vs_actual_mm']['max']:.1f} / {paper['control_vs_actual_mm']['rms']:.1f}",
+            )
+        )
+    return out

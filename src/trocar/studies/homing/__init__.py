@@ -28,6 +28,7 @@ STUDY = Study(
     trial=trial.trial,
     summarize=summarize,
     report=report.report,
+    headline=report.headline,
     # no_load_current_true_a: the bench's actual I0 (the algorithm always assumes the report's 0.4 A)
     options={
         "setup_seed": 2024,

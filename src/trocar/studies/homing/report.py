@@ -296,3 +296,25 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         figures.append(log_figure)
         notes.append(log_note)
     return ReportContent(tables=tables, figures=figures, notes=notes)
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): each method's mean |error| over the configurations and its
+    failures; the report's (Yi's, the baseline method) is the mean of its Table 1 configuration averages."""
+    averages = list(paper.get("average_error_deg", {}).values())
+    yi = (
+        f"{sum(averages) / len(averages):.2f} (mean of its {len(averages)} configuration averages)"
+        if averages
+        else None
+    )
+    out = []
+    for m in (m for m in METHOD_NAMES if m in summary):
+        out.append(
+            (
+                f"{m}: mean |error| over all configurations (deg)",
+                summary[m]["mean_abs_error_deg"],
+                yi if m == "baseline" else None,
+            )
+        )
+        out.append((f"{m}: failures", summary[m]["failures"], None))
+    return out

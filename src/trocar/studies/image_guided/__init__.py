@@ -46,6 +46,7 @@ STUDY = Study(
     trial=trial.trial,
     summarize=summarize,
     report=report.report,
+    headline=report.headline,
     options=OPTIONS,
     paper=PAPER,
     paired_axes=("surface", "fixture", "controller"),

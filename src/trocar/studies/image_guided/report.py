@@ -15,6 +15,15 @@ def _f(v, d=2):
     return fmt(v, d, missing="n/a")
 
 
+def _mean_sd(v: dict, key: str, d: int = 2) -> str:
+    """``mean +- sd`` over the subjects of one configuration; ``mean (n = 1)`` when a single subject leaves the
+    spread unestimated (the quick grid)."""
+    n = int(v.get("subjects", 0) or 0)
+    if n < 2:
+        return f"{_f(v[f'{key}_mean'], d)} (n = {n})"
+    return f"{_f(v[f'{key}_mean'], d)} +- {_f(v[f'{key}_sd'], d)}"
+
+
 def report(rows: list[dict], summary: dict) -> ReportContent:
     """The study's report: the incursions per configuration, where Flex-Fused's incursion comes from, the goal
     (tables), the max depth per configuration (figure) and the notes on the tool tracker and the goal."""
@@ -43,7 +52,7 @@ def _incursions_table(summary: dict) -> ReportTable:
                         s,
                         f,
                         LABELS[c],
-                        f"{_f(v['max_depth_mm_mean'])} +- {_f(v['max_depth_mm_sd'])}",
+                        _mean_sd(v, "max_depth_mm"),
                         _f(v["time_in_region_pct"], 0),
                         _f(v["area_projection_mm2"], 0),
                         _f(v["wall_error_rms_mm"]),
@@ -56,7 +65,7 @@ def _incursions_table(summary: dict) -> ReportTable:
                     ]
                 )
     return ReportTable(
-        "Incursions beyond the true (moving) wall per configuration (mean over subjects)",
+        "Incursions beyond the true (moving) wall per configuration (ours; mean over subjects, max depth +- sd)",
         ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
          "wall error mean mm", "tip error rms mm", "at max: wall error mm", "at max: tip error mm", "at max: control residual mm", "conservative %"],
         trs, note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): "
@@ -158,3 +167,37 @@ def _notes(rows: list[dict], summary: dict) -> list[str]:
             f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}."
         )
     return notes
+
+
+# ------------------------------------------------------------------------------------------------ headline
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): the goal's ratio, Flex-Fused on the tracked breathing surface,
+    and the static, truly known plane beside Beasley & Howe's static-plane depths (the only numbers with a paper
+    behind them; the integrated study itself has none)."""
+    out = []
+    g = summary.get("goal", {})
+    if g.get("ratio") is not None:
+        out.append(
+            (
+                f"goal: Flex-Fused tracked breathing / Flex-Track static, max depth (target <= {g.get('target_ratio', 1.5):g})",
+                f"{_f(g['ratio'])} ({'met' if g.get('met') else 'not met'})",
+                None,
+            )
+        )
+    rows = (
+        ("breathing/tracked/flex_fused", "max depth, Flex-Fused, tracked breathing surface (mm)", None),
+        (
+            "static/true/flex_track",
+            "max depth, Flex-Track, static plane known exactly (mm)",
+            paper.get("flex_track_max_depth_mm"),
+        ),
+        (
+            "static/true/straight_calculate",
+            "max depth, Straight-Calculate, static plane known exactly (mm)",
+            paper.get("straight_calculate_max_depth_mm"),
+        ),
+    )
+    out += [(label, _mean_sd(summary[key], "max_depth_mm"), theirs) for key, label, theirs in rows if key in summary]
+    return out

@@ -41,6 +41,7 @@ STUDY = Study(
     trial=trial.trial,
     summarize=summarize,
     report=report.report,
+    headline=report.headline,
     options={
         "knots": "8x6",
         "motorcycle_knots": "4x4",

@@ -163,3 +163,41 @@ _NOTES = (
     "(75/min) is from the paper. Table I's numbers did not survive the text extraction; our optics are documented "
     "in trocar.perception.TABLE_I_OPTICS.",
 )
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): the eye testbed's depth resolution beside the paper's ~3 mm/px,
+    the tracker's worst clean disparity error, its standing against SGBM and the recovered rates."""
+    out = []
+    res = summary.get("depth_resolution_mm_per_px", {})
+    if EYE_TESTBED_OPTICS.name in res:
+        out.append(
+            (
+                "depth resolution, eye testbed (mm per px of disparity)",
+                res[EYE_TESTBED_OPTICS.name],
+                paper.get("eye_testbed_depth_resolution_mm_per_px"),
+            )
+        )
+    if "eye_testbed_depth_for_3mm_per_px_m" in summary:
+        out.append(
+            ("eye testbed: working distance for 3 mm/px (m)", summary["eye_testbed_depth_for_3mm_per_px_m"], None)
+        )
+    if "trocar_max_clean_rmse_px" in summary:
+        out.append(("trocar: worst disparity RMSE, clean scenes (px)", summary["trocar_max_clean_rmse_px"], None))
+    if "trocar_better_than_sgbm_on_every_scene" in summary:
+        out.append(
+            (
+                "trocar better than OpenCV SGBM on every scene",
+                str(summary["trocar_better_than_sgbm_on_every_scene"]),
+                None,
+            )
+        )
+    if "respiration_bpm_error_pct" in summary:
+        out.append(
+            (
+                f"respiration rate recovered, error (%; {paper.get('rat_respiration_bpm', 75):g} breaths/min)",
+                summary["respiration_bpm_error_pct"],
+                None,
+            )
+        )
+    return out

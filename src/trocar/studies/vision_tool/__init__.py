@@ -40,6 +40,7 @@ STUDY = Study(
     trial=trial.trial,
     summarize=summarize,
     report=report.report,
+    headline=report.headline,
     options=OPTIONS,
     paper=PAPER,
     trial_timeout_s=600.0,

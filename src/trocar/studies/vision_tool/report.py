@@ -138,3 +138,27 @@ _NOTES = (
     "The kinematic stream reports the axis orientation with 1 deg noise and no orientation offset (the paper's Fig. 13 "
     "also shows a rotational error; not modelled).",
 )
+
+
+def headline(summary: dict, paper) -> list[tuple]:
+    """``index.html``'s numbers (``Study.headline``): the fused tip error beside the paper's ~1 px, the recovered
+    calibration offset beside its 5 mm, and the fused error through the dropouts."""
+    out = []
+    if "fused" in summary:
+        out.append(
+            (
+                "tool tracking error, fused median (px)",
+                summary["fused"]["tip_error_px_median"],
+                f"{paper['tool_tracking_error_px']}",
+            )
+        )
+        out.append(("tip error, fused RMS (mm)", summary["fused"]["tip_error_mm_rms"], None))
+    if "offset_estimate_y_mm" in summary:
+        out.append(("calibration offset recovered, Y (mm)", summary["offset_estimate_y_mm"], paper.get("offset_mm")))
+    if "fused_max_error_in_dropouts_mm" in summary:
+        out.append(
+            ("fused, max error during the vision dropouts (mm)", summary["fused_max_error_in_dropouts_mm"], None)
+        )
+    if "rejected_frame_pct" in summary:
+        out.append(("frames rejected by the tracker (%)", summary["rejected_frame_pct"], None))
+    return out
