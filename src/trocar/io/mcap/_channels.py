@@ -14,6 +14,9 @@ A trace (:class:`trocar.runner.Trace`) is a per-tick table. Its columns map onto
   or every tick if the trace's wall moves (``scene["wall_moving"]``), ``/scene/rod`` every tick (the rod as a
   line strip wrist -> port -> tip and spheres at the true, measured and desired tips).
 - ``/tf/port``: ``world -> port`` once, at the first tick.
+- a wall's ``/scene/wall`` (and bench-sim's true wall, ``/scene/wall_true``): once if ``scene["wall_moving"]`` is
+  false, every tick if it is true, and, when the scene does not say (``trocar live``), at the first tick and at
+  every tick where the wall changed (the tracked wall moves, the nominal one does not).
 
 A trace's camera ``frames`` (and a live loop's :meth:`~trocar.io.mcap.McapSink.image`) become
 ``/camera/<side>/image`` (``foxglove.RawImage``, mono8 or rgb8) with ``/camera/<side>/calibration``
@@ -33,6 +36,8 @@ __all__ = [
     "SCHEMAS",
     "STATE_SCHEMA_NAME",
     "STATE_TOPIC",
+    "LATCHED_TOPICS",
+    "WALLS",
     "frame_topic",
 ]
 
@@ -47,8 +52,15 @@ FRAMES: dict[str, str] = {
     "wrist_measured": "p_wrist_measured_world",
     "wrist_setpoint": "p_wrist_setpoint_world",
 }
-#: columns that are positions but not frames (the wall plane's point and normal: the scene uses them)
-SCENE_VECTORS = ("p_wall_world", "n_wall_world")
+#: wall topic -> (its point column, its normal columns: the first present is used, the entity id suffix); the
+#: study traces' normal is ``n_wall_world``, ``trocar live``'s ``n_wall_out_world`` (the allowed-side normal of the
+#: wall it enforced); ``/scene/wall_true`` is the bench's true wall (bench-sim's truth, evaluation only)
+WALLS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "/scene/wall": ("p_wall_world", ("n_wall_world", "n_wall_out_world"), ""),
+    "/scene/wall_true": ("p_wall_true_world", ("n_wall_true_world",), "_true"),
+}
+#: columns that are positions but not frames (the walls' points and normals: the scene uses them)
+SCENE_VECTORS = tuple(dict.fromkeys(c for p, ns, _ in WALLS.values() for c in (p, *ns)))
 #: columns whose changes are events (``/events``), with the level of a non-default value
 EVENT_COLUMNS: dict[str, str] = {
     "tip_valid": "warning",
@@ -79,7 +91,11 @@ SCHEMAS: dict[str, str] = {
     "/camera/left/calibration": "foxglove.CameraCalibration",
     "/camera/right/calibration": "foxglove.CameraCalibration",
     "/scene/surface": "foxglove.SceneUpdate",
+    # bench-sim's live view (its truth): the true wall beneath the moving surface
+    "/scene/wall_true": "foxglove.SceneUpdate",
 }
+#: topics whose latest message a live view sends again to a client that subscribes late (they change rarely)
+LATCHED_TOPICS = ("/scene/static", PORT_TOPIC, "/tf/camera_left", "/tf/camera_right")
 
 
 def frame_topic(frame: str) -> str:

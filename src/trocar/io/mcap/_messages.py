@@ -145,16 +145,18 @@ def _square(m, ns: int, entity_id: str, position, rot, side_m: float, color):
     )
 
 
-def wall_entities(m, ns: int, p_wall, n_wall, side_m: float, depth_m: float) -> list:
+def wall_entities(m, ns: int, p_wall, n_wall, side_m: float, depth_m: float, suffix: str = "") -> list:
     """The virtual wall (a red square of side ``side_m`` through ``p_wall``, normal ``n_wall``) and the
-    tissue surface ``depth_m`` beyond it along the normal (``/scene/wall``)."""
+    tissue surface ``depth_m`` beyond it along the normal (``/scene/wall``); with ``suffix`` ``"_true"``, the
+    bench's true wall (entities ``wall_true``, ``surface_true``; purple, ``/scene/wall_true``)."""
     qx, qy, qz, qw = quat_z_to(n_wall)
     rot = m.Quaternion(x=qx, y=qy, z=qz, w=qw)
     n = np.asarray(n_wall, dtype=float) / np.linalg.norm(n_wall)
     p_surf = np.asarray(p_wall, dtype=float) + depth_m * n
+    wall = m.Color(r=0.9, g=0.1, b=0.1, a=0.35) if not suffix else m.Color(r=0.6, g=0.2, b=0.9, a=0.3)
     return [
-        _square(m, ns, "wall", p_wall, rot, side_m, m.Color(r=0.9, g=0.1, b=0.1, a=0.35)),
-        _square(m, ns, "surface", p_surf, rot, side_m, m.Color(r=0.95, g=0.75, b=0.6, a=0.25)),
+        _square(m, ns, "wall" + suffix, p_wall, rot, side_m, wall),
+        _square(m, ns, "surface" + suffix, p_surf, rot, side_m, m.Color(r=0.95, g=0.75, b=0.6, a=0.25)),
     ]
 
 

@@ -28,7 +28,9 @@ from trocar.io.mcap._channels import (
     SCENE_VECTORS,
     STATE_SCHEMA_NAME,
     STATE_TOPIC,
+    WALLS,
 )
+from trocar.io.mcap._counts import expected_counts
 from trocar.io.mcap._messages import (
     camera_calibration,
     camera_matrix,
@@ -48,7 +50,14 @@ from trocar.io.mcap._messages import ns_from_s as _ns
 from trocar.io.mcap._messages import quat_from_matrix as _quat_from_matrix  # noqa: F401 - kept importable here
 from trocar.io.mcap._messages import quat_z_to as _quat_z_to  # noqa: F401 - kept importable here
 
-__all__ = ["COMPRESSIONS", "DEFAULT_CHUNK_SIZE", "McapSink", "require_mcap_extra", "write_trace_mcap"]
+__all__ = [
+    "COMPRESSIONS",
+    "DEFAULT_CHUNK_SIZE",
+    "McapSink",
+    "expected_counts",
+    "require_mcap_extra",
+    "write_trace_mcap",
+]
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
@@ -84,8 +93,9 @@ class McapSink:
 
     Parameters
     ----------
-    path : path-like
-        The ``.mcap`` file (overwritten).
+    path : path-like or None
+        The ``.mcap`` file (overwritten); None: no file, the messages go to the sinks of ``context`` only (a
+        live view's WebSocket server, :class:`~trocar.io.mcap.LiveView`).
     scene : mapping
         The static scene (``p_port_world``, ``wall_depth_m``, ``wall_moving``, ...; see :mod:`trocar.io.mcap`).
     columns : sequence of str
@@ -99,6 +109,9 @@ class McapSink:
     scene_period_s : float
         ``/scene/rod`` (and a moving ``/scene/wall``) at most once per this period (0: every tick). A 1 kHz loop
         needs no 1 kHz scene: a viewer draws at display rate; the poses and ``/state`` stay at every tick.
+    context : foxglove.Context, optional
+        Log on this context (and so to every sink it has: the file and, e.g., a WebSocket server) instead of a
+        private one.
 
     Notes
     -----
@@ -116,6 +129,7 @@ class McapSink:
         compression: str = "zstd",
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         scene_period_s: float = 0.0,
+        context=None,
     ):
         if compression not in COMPRESSIONS:
             raise ValidationError(f"Expected compression in {COMPRESSIONS}, got {compression!r}")
@@ -125,13 +139,15 @@ class McapSink:
             raise ValidationError(f"Expected scene_period_s in [0, 10] s, got {scene_period_s!r}")
         fg = require_mcap_extra("foxglove", "writing MCAP logs")
         self._m = require_mcap_extra("foxglove.messages", "writing MCAP logs")
-        self.path = Path(path)
+        self.path = None if path is None else Path(path)
         self.scene = dict(scene)
         columns = list(columns)
         if "t_s" not in columns:
             raise ValidationError(f"Expected a 't_s' column among the trace's columns, got {columns}")
-        self._ctx = fg.Context()
-        self._writer = self._open(fg, compression, chunk_size)
+        self._ctx = fg.Context() if context is None else context
+        self._writer = None if self.path is None else self._open(fg, compression, chunk_size)
+        self.latched: dict[str, tuple] = {}  # topic -> (channel, message): the newest of a rarely changing topic
+        self._last_ns = 0
         self._write_metadata(metadata or {})
         self._open_channels(fg, columns)
         self._last_event: dict[str, Any] = {}
@@ -145,6 +161,8 @@ class McapSink:
         self._image_lock = threading.Lock()
         self._image_error: BaseException | None = None
         self._frames = 0
+        self._camera_logged = None
+        self._cam_tf = None
         self._scene_surface = None
         self.closed = False
 
@@ -161,7 +179,7 @@ class McapSink:
 
     def _write_metadata(self, metadata: Mapping[str, Mapping[str, Any]]) -> None:
         """The metadata records, before any message (values that are not strings as sorted JSON)."""
-        for name, record in metadata.items():
+        for name, record in metadata.items() if self._writer is not None else ():
             self._writer.write_metadata(
                 str(name),
                 {
@@ -185,6 +203,13 @@ class McapSink:
         self._scene_static = SceneUpdateChannel("/scene/static", context=self._ctx)
         self._scene_wall = SceneUpdateChannel("/scene/wall", context=self._ctx)
         self._scene_rod = SceneUpdateChannel("/scene/rod", context=self._ctx)
+        self._walls = {}  # topic -> (point column, normal column, entity suffix, channel)
+        for topic, (pcol, ncols, suffix) in WALLS.items():
+            ncol = next((c for c in ncols if all(f"{c}_{a}" in present for a in "xyz")), None)
+            if ncol is not None and all(f"{pcol}_{a}" in present for a in "xyz"):
+                ch = self._scene_wall if topic == "/scene/wall" else SceneUpdateChannel(topic, context=self._ctx)
+                self._walls[topic] = (pcol, ncol, suffix, ch)
+        self._last_wall: dict[str, tuple] = {}
         self._state = fg.Channel(
             STATE_TOPIC,
             message_encoding="json",
@@ -192,8 +217,9 @@ class McapSink:
             schema=fg.Schema(name=STATE_SCHEMA_NAME, encoding="jsonschema", data=state_schema(self.state_columns)),
         )
         self._events = LogChannel(EVENTS_TOPIC, context=self._ctx)
-        self._has_wall = all(f"{c}_{a}" in present for c in SCENE_VECTORS for a in "xyz")
-        self._wall_moving = bool(self.scene.get("wall_moving", False))
+        # True: every tick; False: once; None (the scene does not say): at the first tick and when it changes
+        wm = self.scene.get("wall_moving")
+        self._wall_moving = None if wm is None else bool(wm)
 
     def _build_constant_parts(self) -> None:
         """The parts of every message that never change, built once."""
@@ -222,17 +248,46 @@ class McapSink:
         ents = []
         if port is not None:
             ents.append(port_entity(m, ns, port))
-            self._tf_port.log(port_transform(m, ns, port), log_time=ns)
-        self._scene_static.log(m.SceneUpdate(entities=ents), log_time=ns)
+            self._log_latched(PORT_TOPIC, self._tf_port, port_transform(m, ns, port), ns)
+        self._log_latched("/scene/static", self._scene_static, m.SceneUpdate(entities=ents), ns)
 
-    def _wall_scene(self, ns: int, p_wall, n_wall) -> None:
+    def _log_latched(self, topic: str, channel, msg, ns: int) -> None:
+        """Log ``msg`` and keep it as ``topic``'s newest (:meth:`resend`)."""
+        self.latched[topic] = (channel, msg)
+        channel.log(msg, log_time=ns)
+
+    def resend(self, topic: str, t_s: float | None = None) -> bool:
+        """Log ``topic``'s newest latched message again (a live viewer that subscribed late gets the port, the
+        wall and the cameras), at ``t_s`` (default: the newest log time); False when there is none."""
+        if topic not in self.latched:
+            return False
+        channel, msg = self.latched[topic]
+        channel.log(msg, log_time=self._last_ns if t_s is None else _ns(t_s))
+        return True
+
+    def set_scene(self, scene: Mapping[str, Any]) -> None:
+        """Replace the static scene (a live loop learns it at connect): the port, the wall's size and depth,
+        ``wall_moving``, ``camera``; after the first tick the static scene is logged again."""
+        self.scene = dict(scene)
+        wm = self.scene.get("wall_moving")
+        self._wall_moving = None if wm is None else bool(wm)
+        self._build_constant_parts()
+        if self._ticks:
+            self._static_scene(self._last_ns)
+
+    def _wall_scene(self, ns: int, topic: str, p_wall, n_wall) -> None:
         m = self._m
         if not (np.isfinite(p_wall).all() and np.isfinite(n_wall).all()):
             return
+        if self._wall_moving is None:  # the scene does not say: log it when it changed
+            key = (*p_wall, *n_wall)
+            if self._last_wall.get(topic) == key:
+                return
+            self._last_wall[topic] = key
         side = float(self.scene.get("wall_size_m", 0.08))
         depth = float(self.scene.get("wall_depth_m", 0.0))
-        ents = wall_entities(m, ns, p_wall, n_wall, side, depth)
-        self._scene_wall.log(m.SceneUpdate(entities=ents), log_time=ns)
+        ents = wall_entities(m, ns, p_wall, n_wall, side, depth, self._walls[topic][2])
+        self._log_latched(topic, self._walls[topic][3], m.SceneUpdate(entities=ents), ns)
 
     def _rod_scene(self, ns: int, poses: dict) -> None:
         m = self._m
@@ -293,6 +348,7 @@ class McapSink:
         """Log one tick: ``row`` maps every column (``t_s`` and the rest) to its value at this tick."""
         t_s = float(row["t_s"])
         ns = _ns(t_s)
+        self._last_ns = ns
         m = self._m
         if self._ticks == 0:
             self._static_scene(ns)
@@ -315,12 +371,10 @@ class McapSink:
                 )
         if ns >= self._next_scene_ns:  # every tick unless scene_period_s decimates the scene
             self._next_scene_ns = ns + self._scene_period_ns if self._scene_period_ns else -(1 << 62)
-            if self._has_wall and (self._ticks == 0 or self._wall_moving):
-                self._wall_scene(
-                    ns,
-                    [float(row[f"p_wall_world_{a}"]) for a in "xyz"],
-                    [float(row[f"n_wall_world_{a}"]) for a in "xyz"],
-                )
+            if self._ticks == 0 or self._wall_moving is not False:
+                for topic, (pcol, ncol, _, _) in self._walls.items():
+                    p_w = [float(row[f"{pcol}_{a}"]) for a in "xyz"]
+                    self._wall_scene(ns, topic, p_w, [float(row[f"{ncol}_{a}"]) for a in "xyz"])
             self._rod_scene(ns, poses)
         state = {c: plain(row[c]) for c in self.state_columns}
         self._state.log(json.dumps(state, allow_nan=False).encode(), log_time=ns)
@@ -384,13 +438,18 @@ class McapSink:
         left: np.ndarray | None = None,
         right: np.ndarray | None = None,
         surface_world: np.ndarray | None = None,
+        camera: Mapping[str, Any] | None = None,
     ) -> None:
         """Log one camera frame of a trace: the stereo endoscope's images with their calibration (from
         ``scene["camera"]``: ``f_px``, ``cx_px``, ``cy_px``, ``cx_right_px``, ``baseline_m``, ``center_world``,
-        ``R_world_cam``) and the tracked surface, a ``(R, C, 3)`` grid of world points, as a triangle mesh."""
+        ``R_world_cam``) and the tracked surface, a ``(R, C, 3)`` grid of world points, as a triangle mesh.
+        ``camera`` (the same keys) overrides the scene's: a live loop's calibration; the camera frames are
+        logged again when it changes."""
         ns = _ns(t_s)
-        cam = self.scene.get("camera") or {}
-        if self._frames == 0 and cam:
+        cam = (self.scene.get("camera") or {}) if camera is None else dict(camera)
+        key = _camera_key(cam) if cam else None
+        if cam and (self._frames == 0 or key != self._camera_logged):
+            self._camera_logged = key
             self._camera_frames(ns, cam)
         self._frames += 1
         K = camera_matrix(cam) if cam else None
@@ -407,8 +466,17 @@ class McapSink:
         from foxglove.channels import FrameTransformChannel
 
         left, right = camera_transforms(self._m, ns, cam, self._ident)
-        FrameTransformChannel("/tf/camera_left", context=self._ctx).log(left, log_time=ns)
-        FrameTransformChannel("/tf/camera_right", context=self._ctx).log(right, log_time=ns)
+        if self._cam_tf is None:
+            self._cam_tf = tuple(
+                FrameTransformChannel(f"/tf/{c}", context=self._ctx) for c in ("camera_left", "camera_right")
+            )
+        self._log_latched("/tf/camera_left", self._cam_tf[0], left, ns)
+        self._log_latched("/tf/camera_right", self._cam_tf[1], right, ns)
+
+    def surface(self, t_s: float, surface_world) -> None:
+        """Log the tracked surface, a ``(R, C, 3)`` grid of world points, as ``/scene/surface`` (a triangle mesh;
+        nothing when the grid is smaller than 2 x 2 or not finite)."""
+        self._surface(_ns(t_s), surface_world)
 
     def _surface(self, ns: int, surface_world) -> None:
         """``/scene/surface``: the tracked surface's mesh when the grid is at least 2 x 2 and finite."""
@@ -430,7 +498,8 @@ class McapSink:
                 self._images.put(None)
                 self._image_thread.join()
         finally:
-            self._writer.close()
+            if self._writer is not None:
+                self._writer.close()
         if self._image_error is not None:
             raise self._image_error
 
@@ -485,56 +554,7 @@ def write_trace_mcap(
     return expected_counts(trace)
 
 
-def expected_counts(trace) -> dict[str, int]:
-    """Messages per topic that :func:`write_trace_mcap` writes for ``trace`` (the documented rules)."""
-    cols = trace.columns
-    n = len(trace)
-    out: dict[str, int] = {}
-    if n == 0:
-        return out
-    for frame, col in FRAMES.items():
-        if f"{col}_x" in cols:
-            fin = np.isfinite(cols[f"{col}_x"]) & np.isfinite(cols[f"{col}_y"]) & np.isfinite(cols[f"{col}_z"])
-            if fin.any():
-                out[f"/tf/{frame}"] = int(fin.sum())
-    out["/scene/static"] = 1
-    if trace.scene.get("p_port_world") is not None:
-        out[PORT_TOPIC] = 1
-    if all(f"{c}_{a}" in cols for c in SCENE_VECTORS for a in "xyz"):
-        fin = np.ones(n, dtype=bool)
-        for c in SCENE_VECTORS:
-            for a in "xyz":
-                fin &= np.isfinite(cols[f"{c}_{a}"])
-        k = int(fin.sum()) if trace.scene.get("wall_moving") else int(fin[0])
-        if k:
-            out["/scene/wall"] = k
-    out["/scene/rod"] = n
-    out[STATE_TOPIC] = n
-    ev = 0
-    for c in EVENT_COLUMNS:
-        if c in cols:
-            v = cols[c]
-            ev += 1 + int(np.count_nonzero(v[1:] != v[:-1]))
-    if ev:
-        out[EVENTS_TOPIC] = ev
-    frames = getattr(trace, "frames", None)
-    if frames is not None and len(frames["t_s"]):
-        nf = len(frames["t_s"])
-        cam = bool(trace.scene.get("camera"))
-        if cam:
-            out["/tf/camera_left"] = out["/tf/camera_right"] = 1
-        for side in ("left", "right"):
-            if side in frames:
-                out[f"/camera/{side}/image"] = nf
-                if cam:
-                    out[f"/camera/{side}/calibration"] = nf
-        if "surface_world" in frames:
-            g = np.asarray(frames["surface_world"], dtype=float)
-            k = (
-                int(np.isfinite(g.reshape(nf, -1)).all(axis=1).sum())
-                if g.ndim == 4 and g.shape[1] >= 2 and g.shape[2] >= 2
-                else 0
-            )
-            if k:
-                out["/scene/surface"] = k
-    return out
+def _camera_key(cam: Mapping[str, Any]) -> tuple:
+    """The values of a camera calibration that place its frames (to see whether it changed)."""
+    keys = ("f_px", "cx_px", "cy_px", "cx_right_px", "baseline_m", "center_world", "R_world_cam")
+    return tuple(tuple(np.ravel(np.asarray(cam[k], dtype=float)).tolist()) for k in keys if cam.get(k) is not None)
