@@ -118,3 +118,133 @@ def test_our_server_to_cpp_client():
     assert lines[4].split()[:5] == ["POINT", "Targets", "1", "1", "Goal"]
     assert lines[5] == "IMAGE Video 1 8 6 1 47"
     assert lines[6].split()[:5] == ["POLYDATA", "TrackedSurface", "1", "4", "2"]
+
+
+# ---------------------------------------------------------------------- the scene, as Slicer's library gets it
+SHAFT = np.array([0.0, 0.6, -0.8])  # the wrist sensor's direction (unit)
+GRID = (20, 20)  # the tracked surface's points (rows, cols)
+
+
+def _scene_parse(out: str) -> dict:
+    """The peer's summary: {device: {"type", "count", "bad", "rate_hz", "detail": [str]}} and "_first": [(type, device)]."""
+    got: dict = {"_first": []}
+    for line in out.splitlines():
+        f = line.split()
+        if f[0] == "FIRST":
+            got["_first"].append((f[2], f[3]))
+        elif f[0] == "DEVICE":
+            got[f[1]] = {"type": f[2], "count": int(f[3]), "bad": int(f[4]), "rate_hz": float(f[5])}
+        elif len(f) >= 2 and f[1] in got and f[0] == got[f[1]]["type"]:
+            got[f[1]]["detail"] = f[2:]
+    return got
+
+
+def _feed_scene(pub, seconds: float, done=lambda: False) -> int:
+    """What trocar live offers: the tip, goal and wrist at 144 Hz (each offer a change), the tracked surface at 30 Hz,
+    the wall, two targets, the state; on an absolute 144 Hz schedule. Returns the number of offers."""
+    G = np.stack(np.meshgrid(np.linspace(-0.02, 0.02, GRID[1]), np.linspace(-0.02, 0.02, GRID[0])), -1)
+    G = np.concatenate([G, np.full((*GRID, 1), 0.05)], -1)
+    from trocar.geometry import Plane
+
+    wall = Plane.from_point_normal([0.0, 0.0, 0.044], [0.0, 0.0, 1.0])
+    pub.warm_up()
+    t0 = time.monotonic()
+    i, surf = 0, G
+    while time.monotonic() - t0 < seconds and not done():
+        if i % 5 == 0:  # 144 / 5 = 28.8 Hz, the surface tracker's rate
+            surf = G + [0.0, 0.0, 1e-3 * np.sin(0.05 * i)]
+        x = 0.01 * np.sin(2 * np.pi * 0.5 * i / 144.0)
+        pub.publish(
+            p_tip_world=[x, 0.0, 0.05],
+            tip_direction=SHAFT,
+            p_tip_desired_world=[x, 0.001, 0.05],
+            p_wrist_world=[x, -0.18, 0.29],
+            wrist_direction=SHAFT,
+            wall=wall,
+            surface_points_world=surf,
+            surface_stride=1,
+            targets_world=[[0.0, 0.0, 0.05], [0.01, 0.0, 0.05]],
+            target_names=["Entry", "Goal"],
+            state="ENABLED",
+        )
+        i += 1
+        time.sleep(max(0.0, t0 + i / 144.0 - time.monotonic()))
+    return i
+
+
+def _check_scene(got: dict, cap_hz: float, surface_hz: float) -> None:
+    names = {"TipToReference", "TipGoalToReference", "WristToReference", "WallToReference", "TrackedSurface"}
+    assert names | {"Targets", "ControllerState"} <= set(got), got
+    assert all(got[n]["bad"] == 0 for n in names | {"Targets", "ControllerState"}), got  # the library's CRC and body
+    rates = {n: got[n]["rate_hz"] for n in names - {"WallToReference"}}
+    print(f"\nrates received by the C++ library at a {cap_hz:g} Hz cap: {rates}")
+    assert got["TipToReference"]["rate_hz"] == pytest.approx(cap_hz, rel=0.05), rates
+    assert got["WristToReference"]["rate_hz"] == pytest.approx(cap_hz, rel=0.05), rates
+    assert got["TrackedSurface"]["rate_hz"] >= 10.0 and got["TrackedSurface"]["rate_hz"] == pytest.approx(
+        surface_hz, rel=0.05
+    ), rates
+    npts, npoly = int(got["TrackedSurface"]["detail"][0]), int(got["TrackedSurface"]["detail"][1])
+    assert (npts, npoly) == (GRID[0] * GRID[1], 2 * (GRID[0] - 1) * (GRID[1] - 1))
+    M = np.array([float(v) for v in got["WristToReference"]["detail"]]).reshape(3, 4)
+    assert np.degrees(np.arccos(np.clip(M[:3, 2] @ SHAFT, -1, 1))) < 2.0, M  # the wrist's z along the shaft
+    np.testing.assert_allclose(M[:3, :3].T @ M[:3, :3], np.eye(3), atol=1e-5)
+    np.testing.assert_allclose(M[1:, 3], [-180.0, 290.0], atol=1e-3)  # mm
+    G = np.array([float(v) for v in got["TipGoalToReference"]["detail"]]).reshape(3, 4)
+    assert np.degrees(np.arccos(np.clip(G[:3, 2] @ SHAFT, -1, 1))) < 2.0, G  # the goal in the shaft's frame
+    pts = got["Targets"]["detail"]
+    assert pts[0] == "2" and pts[1] == "Entry" and pts[5] == "Goal"
+    np.testing.assert_allclose([float(v) for v in pts[6:9]], [10.0, 0.0, 50.0], atol=1e-3)
+
+
+def test_cpp_client_of_our_scene_server_gets_the_latest_scene_then_the_cap_rates():
+    """The peer is Slicer connecting to `trocar live --scene-serve`: on connection it is sent every device's
+    latest value, then the scene at the caps' rates (tip and wrist 60 Hz, surface 12 Hz) with the rotations."""
+    from trocar.io.igtl import open_scene_publisher
+
+    pub = open_scene_publisher(scene_serve="127.0.0.1:0")
+    try:
+        _feed_scene(pub, 0.2)  # before anyone connects: only the latest is kept
+        proc = subprocess.Popen(
+            [str(PEER), "scene-receive", "127.0.0.1", str(pub.server.port), "4"], stdout=subprocess.PIPE, text=True
+        )
+        assert proc.stdout.readline().startswith("CONNECTED")
+        _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
+        out, _ = proc.communicate(timeout=10)
+    finally:
+        pub.close()
+    assert proc.returncode == 0, out
+    got = _scene_parse(out)
+    first = {dev for _, dev in got["_first"][:7]}
+    assert first == {
+        "TipToReference",
+        "TipGoalToReference",
+        "WristToReference",
+        "WallToReference",
+        "TrackedSurface",
+        "Targets",
+        "ControllerState",
+    }, got["_first"]
+    _check_scene(got, 60.0, 12.0)
+
+
+@pytest.mark.parametrize("cap_hz", [30.0, 60.0, 100.0])
+def test_our_publisher_to_a_cpp_server_at_the_caps_rate(cap_hz):
+    """The peer is Slicer's OpenIGTLinkIF server that `trocar live --publish` connects to; changes offered at
+    144 Hz go out at the cap's rate within 5 % (30, 60, 100 Hz), the surface at its own cap."""
+    from trocar.io.igtl import open_scene_publisher
+
+    port = _free_port()
+    proc = subprocess.Popen([str(PEER), "scene-listen", str(port), "4"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith("LISTENING")
+        pub = open_scene_publisher(f"igtl://127.0.0.1:{port}", max_rate_hz=cap_hz)
+        try:
+            assert pub.client.wait_connected(5.0)
+            _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
+            out, _ = proc.communicate(timeout=10)
+        finally:
+            pub.close()
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    _check_scene(_scene_parse(out), cap_hz, 12.0)

@@ -6,7 +6,21 @@
 //                                          POSITION, POINT, IMAGE and POLYDATA; wait for the client to close
 //   igtl_peer receive HOST PORT COUNT      connect, receive COUNT messages (CRC checked by Unpack(1)) and print
 //                                          one line per message; exit 0 after COUNT, 3 on a closed socket
+//   igtl_peer scene-receive HOST PORT SECONDS  connect to a scene server (trocar live --scene-serve), receive for
+//                                          SECONDS (or until the server closes) and print what was decoded (below)
+//   igtl_peer scene-listen PORT SECONDS    be the server a scene publisher connects to (3D Slicer's OpenIGTLinkIF
+//                                          in server mode): print LISTENING, accept one client, then as scene-receive
+//
+// The scene modes print, after the first messages (FIRST i TYPE DEVICE, the first 16), one summary per device:
+//   DEVICE name TYPE count bad rate_hz        rate = (count - 1) / (last - first receive time), steady clock;
+//                                              bad = messages whose CRC or body the library refused
+//   TRANSFORM name m00 m01 m02 m03 m10 .. m23  the last matrix, row-major (mm)
+//   POLYDATA name npoints npolygons x y z     the last one; its first point
+//   POINT name n name_1 x y z ...             the last list
+//   STRING name text                          the last text
+// and END total; exit 0 (2: no connection).
 #include <chrono>
+#include <cstdarg>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -193,9 +207,139 @@ static int receive(const char* host, int port, int count) {
   return 0;
 }
 
+#include <map>
+#include <string>
+
+struct Seen {
+  std::string type;
+  int count = 0, bad = 0;
+  double first = 0, last = 0;
+  std::string detail;
+};
+
+static double now_s() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+static std::string fmt(const char* f, ...) {
+  char buf[4096];
+  va_list ap;
+  va_start(ap, f);
+  std::vsnprintf(buf, sizeof(buf), f, ap);
+  va_end(ap);
+  return buf;
+}
+
+// One message body decoded by the library; its summary line (without the leading TYPE name).
+static std::string decode_scene(igtl::Socket* sock, igtl::MessageHeader* h, const char* type, bool* ok) {
+  if (!std::strcmp(type, "TRANSFORM")) {
+    igtl::TransformMessage::Pointer m = body<igtl::TransformMessage>(sock, h, ok);
+    igtl::Matrix4x4 a;
+    m->GetMatrix(a);
+    std::string s;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 4; ++c) s += fmt(" %.6f", a[r][c]);
+    return s;
+  }
+  if (!std::strcmp(type, "POLYDATA")) {
+    igtl::PolyDataMessage::Pointer m = body<igtl::PolyDataMessage>(sock, h, ok);
+    int np = m->GetPoints() ? m->GetPoints()->GetNumberOfPoints() : 0;
+    int nc = m->GetPolygons() ? m->GetPolygons()->GetNumberOfCells() : 0;
+    float p[3] = {0, 0, 0};
+    if (np) m->GetPoints()->GetPoint(0, p);
+    return fmt(" %d %d %.4f %.4f %.4f", np, nc, p[0], p[1], p[2]);
+  }
+  if (!std::strcmp(type, "POINT")) {
+    igtl::PointMessage::Pointer m = body<igtl::PointMessage>(sock, h, ok);
+    std::string s = fmt(" %d", m->GetNumberOfPointElement());
+    for (int i = 0; i < m->GetNumberOfPointElement(); ++i) {
+      igtl::PointElement::Pointer e;
+      float p[3];
+      m->GetPointElement(i, e);
+      e->GetPosition(p);
+      s += fmt(" %s %.4f %.4f %.4f", e->GetName(), p[0], p[1], p[2]);
+    }
+    return s;
+  }
+  if (!std::strcmp(type, "STRING")) {
+    igtl::StringMessage::Pointer m = body<igtl::StringMessage>(sock, h, ok);
+    return std::string(" ") + m->GetString();
+  }
+  sock->Skip(h->GetBodySizeToRead(), 0);
+  *ok = true;
+  return "";
+}
+
+static int scene_receive(igtl::Socket* sock, double seconds) {
+  igtl::MessageHeader::Pointer h = igtl::MessageHeader::New();
+  std::map<std::string, Seen> seen;
+  const double t_end = now_s() + seconds;
+  int total = 0;
+  while (now_s() < t_end) {
+    h->InitPack();
+    int got = sock->Receive(h->GetPackPointer(), h->GetPackSize());
+    if (got <= 0) break;  // closed by the publisher
+    if (got != h->GetPackSize()) continue;
+    const double t = now_s();
+    h->Unpack();
+    std::string type = h->GetDeviceType(), dev = h->GetDeviceName();
+    bool ok = false;
+    std::string detail = decode_scene(sock, h, type.c_str(), &ok);
+    Seen& s = seen[dev];
+    if (s.count == 0) s.first = t;
+    s.type = type;
+    s.count += 1;
+    s.bad += ok ? 0 : 1;
+    s.last = t;
+    if (ok) s.detail = detail;
+    if (total < 16) std::printf("FIRST %d %s %s\n", total, type.c_str(), dev.c_str());
+    ++total;
+  }
+  for (auto& kv : seen) {
+    const Seen& s = kv.second;
+    double rate = s.count > 1 && s.last > s.first ? (s.count - 1) / (s.last - s.first) : 0.0;
+    std::printf("DEVICE %s %s %d %d %.3f\n", kv.first.c_str(), s.type.c_str(), s.count, s.bad, rate);
+    std::printf("%s %s%s\n", s.type.c_str(), kv.first.c_str(), s.detail.c_str());
+  }
+  std::printf("END %d\n", total);
+  std::fflush(stdout);
+  sock->CloseSocket();
+  return 0;
+}
+
+static int scene_client(const char* host, int port, double seconds) {
+  igtl::ClientSocket::Pointer sock = igtl::ClientSocket::New();
+  int r = -1;
+  for (int i = 0; i < 500 && r != 0; ++i) {
+    r = sock->ConnectToServer(host, port);
+    if (r != 0) usleep(20000);
+  }
+  if (r != 0) { std::fprintf(stderr, "cannot connect to %s:%d\n", host, port); return 2; }
+  std::printf("CONNECTED %s %d\n", host, port);
+  std::fflush(stdout);
+  return scene_receive(sock, seconds);
+}
+
+static int scene_server(int port, double seconds) {
+  igtl::ServerSocket::Pointer server = igtl::ServerSocket::New();
+  if (server->CreateServer(port) < 0) { std::fprintf(stderr, "cannot listen on %d\n", port); return 2; }
+  std::printf("LISTENING %d\n", port);
+  std::fflush(stdout);
+  igtl::Socket::Pointer sock;
+  for (int i = 0; i < 200 && !sock.IsNotNull(); ++i) sock = server->WaitForConnection(50);
+  if (!sock.IsNotNull()) { std::fprintf(stderr, "no client\n"); return 2; }
+  std::printf("CONNECTED\n");
+  std::fflush(stdout);
+  return scene_receive(sock, seconds);
+}
+
 int main(int argc, char** argv) {
   if (argc == 5 && !std::strcmp(argv[1], "serve")) return serve(std::atoi(argv[2]), std::atoi(argv[3]), std::atoi(argv[4]));
   if (argc == 5 && !std::strcmp(argv[1], "receive")) return receive(argv[2], std::atoi(argv[3]), std::atoi(argv[4]));
-  std::fprintf(stderr, "usage: igtl_peer serve PORT COUNT PERIOD_US | receive HOST PORT COUNT\n");
+  if (argc == 5 && !std::strcmp(argv[1], "scene-receive")) return scene_client(argv[2], std::atoi(argv[3]), std::atof(argv[4]));
+  if (argc == 4 && !std::strcmp(argv[1], "scene-listen")) return scene_server(std::atoi(argv[2]), std::atof(argv[3]));
+  std::fprintf(stderr,
+               "usage: igtl_peer serve PORT COUNT PERIOD_US | receive HOST PORT COUNT | scene-receive HOST PORT SECONDS"
+               " | scene-listen PORT SECONDS\n");
   return 2;
 }
