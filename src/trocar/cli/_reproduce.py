@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import html
 import json
-import os
-import sys
 from pathlib import Path
 
 import typer
@@ -61,7 +58,9 @@ def reproduce(
         None, "--subjects", min=1, help="Number of synthetic subjects (studies that have them)."
     ),
     option: list[str] = typer.Option([], "--option", help="Study option KEY=VALUE (repeatable; VALUE parsed as JSON)."),
-    no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar (automatic when not a terminal)."),
+    no_progress: bool = typer.Option(
+        False, "--no-progress", help="No progress (a bar on a terminal, else lines on stderr)."
+    ),
     wait: bool = typer.Option(
         False, "--wait", help="If another process is writing --out, wait for it instead of refusing."
     ),
@@ -102,7 +101,7 @@ def reproduce(
     if in_process and (scheduler or cluster):
         raise ValidationError("Expected --in-process without --scheduler/--cluster, got both")
     executor = "dask" if (scheduler or cluster) else ("inprocess" if in_process else "pool")
-    progress = (not no_progress) and sys.stderr.isatty() and os.environ.get("CI") is None
+    progress = not no_progress  # a bar on a terminal, else a line every few seconds (runner._progress)
     options = _parse_options(option, subjects)
 
     names = list(available_studies()) if study == "all" else [study]
@@ -166,15 +165,9 @@ def _missing_extra(st) -> str | None:
 
 
 def _write_index(base: Path, results) -> None:
-    rows = "".join(
-        f"<tr><td><a href='{html.escape(name)}/report.html'>{html.escape(name)}</a></td><td>{r.total}</td><td>{r.failed}</td></tr>"
-        for name, r in results
-    )
-    (base / "index.html").write_text(
-        "<!doctype html><html><head><meta charset='utf-8'><title>trocar studies</title></head><body>"
-        "<h1>trocar reproduce all</h1><table border=1 cellpadding=4><tr><th>study</th><th>trials</th><th>failed</th></tr>"
-        f"{rows}</table></body></html>"
-    )
+    from trocar.runner import write_index
+
+    write_index(base, [name for name, _ in results])
 
 
 def report(
