@@ -187,6 +187,12 @@ class _Stream:
         self.client.close()
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of a process (s), from /proc/PID/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _per_second(t: np.ndarray, t0: float, seconds: float) -> list[int]:
     return [int(np.count_nonzero((t >= t0 + k) & (t < t0 + k + 1))) for k in range(int(seconds))]
 
@@ -195,7 +201,18 @@ def _max_gap_ms(t: np.ndarray) -> float:
     return float(np.diff(t).max() * 1e3) if t.size > 1 else float("nan")
 
 
-def _run_flood(port: int, stream: _Stream, mixed: bool = False) -> tuple[dict, list[int], float]:
+def _run_flood(
+    port: int, stream: _Stream, mixed: bool = False, pid: int | None = None
+) -> tuple[dict, list[int], float]:
+    """The flood, with the stream's rate in each second of it (and, printed, in the 3 s before it: the
+    same machine's load without the flood)."""
+    assert stream.wait_for(int(3.5 * 144), 30.0), "the stream did not run for 3.5 s before the flood"
+    cpu0 = _cpu_s(pid) if pid else 0.0
+    time.sleep(1.0)
+    t_before = time.monotonic()
+    cpu1 = _cpu_s(pid) if pid else 0.0
+    before = _per_second(stream.between(t_before - 3.0, t_before), t_before - 3.0, 3.0)
+    print(f"\nper second in the 3 s before the flood: {before}", end="")
     proc = _script("flood", port, FLOOD_S, FLOOD_RATE, int(FLOOD_RATE * FLOOD_S * 1.1), int(mixed))
     t0 = time.monotonic()
     try:
@@ -205,9 +222,15 @@ def _run_flood(port: int, stream: _Stream, mixed: bool = False) -> tuple[dict, l
     assert proc.returncode == 0, err
     res = json.loads(out.strip().splitlines()[-1])
     t = stream.between(t0, t0 + FLOOD_S)
-    print(
-        f"\nmax gap of the sender's timestamps during the flood: {_max_gap_ms(stream.between(t0, t0 + FLOOD_S, True)):.1f} ms"
-    )
+    sent_gap = _max_gap_ms(stream.between(t0, t0 + FLOOD_S, True))
+    print(f"; the max gap of the sender's timestamps during it: {sent_gap:.1f} ms", end="")
+    if pid:
+        cpu2 = _cpu_s(pid)
+        print(
+            f"; the server's CPU {100 * (cpu1 - cpu0):.0f} % before, {100 * (cpu2 - cpu1) / (time.monotonic() - t_before):.0f} % during",
+            end="",
+        )
+    print()
     return res, _per_second(t, t0, FLOOD_S), _max_gap_ms(t)
 
 
@@ -255,7 +278,7 @@ def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_
     try:
         assert stream.wait_for(200, 30.0), f"no TipToTracker stream from bench-sim: {err[-5:]}"
         n_err = len(err)
-        res, per_s, gap = _run_flood(port, stream, mixed)
+        res, per_s, gap = _run_flood(port, stream, mixed, proc.pid)
         assert proc.poll() is None, err[-10:]
     finally:
         stream.close()
@@ -265,7 +288,10 @@ def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_
         f"{res['connections']} connections): TipToTracker per second {per_s}, max gap {gap:.1f} ms; "
         f"{len(err) - n_err} lines on its stderr"
     )
-    assert rate >= 40_000 and (res["connections"] == 1 if mixed else res["connections"] >= 2), res
+    if mixed:  # never dropped: it sends as fast as the server reads (TCP's window), up to 50,000 a second
+        assert res["connections"] == 1, res
+    else:  # the flood the issue asks for, dropped and back
+        assert rate >= 40_000 and res["connections"] >= 2, res
     assert min(per_s) >= 140, per_s
     lines = [e for e in err if "crc:" in e]
     assert len(lines) <= 10 * FLOOD_S, lines[:20]  # once a second per client and kind, with a count
@@ -379,7 +405,7 @@ def test_a_reconnecting_wrong_crc_flood_keeps_igtl_replays_stream_at_140_hz(reco
     stream = _Stream(port, "TipToTracker")
     try:
         assert stream.wait_for(200, 30.0), f"no stream from igtl replay: {err[-5:]}"
-        res, per_s, gap = _run_flood(port, stream)
+        res, per_s, gap = _run_flood(port, stream, pid=proc.pid)
         assert proc.poll() is None, err[-10:]
     finally:
         stream.close()
