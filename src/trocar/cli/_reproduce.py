@@ -171,13 +171,36 @@ def _write_index(base: Path, results) -> None:
 
 
 def report(
-    run_dir: Path = typer.Argument(..., help="A run directory written by 'trocar reproduce'."),
+    run_dir: Path = typer.Argument(..., help="A run directory written by 'trocar reproduce' or 'trocar live'."),
     wait: bool = typer.Option(
         False, "--wait", help="If another process is writing the directory, wait for it instead of refusing."
     ),
 ) -> None:
-    """Rebuild summary.json and report.html of a run directory from its stored records (no re-run)."""
-    from trocar.runner import rebuild_report
+    """Rebuild report.html of a run directory from its stored files (no re-run): a study's summary.json and
+    report from its records, a live run's report and figures from its manifest, summary and ticks."""
+    from trocar.runner import RunDirectoryLock, is_live_run, read_json, rebuild_report, recover_run_directory
 
-    path, _ = rebuild_report(run_dir, wait=wait)
+    manifest_path = Path(run_dir) / "manifest.json"
+    if not manifest_path.is_file():
+        raise ValidationError(f"Expected a run directory with manifest.json, got {str(run_dir)!r}")
+    recover_run_directory(run_dir)  # a run whose holder died: marked crashed, its streamed table converted
+    try:
+        manifest = read_json(manifest_path)
+    except ValueError as exc:
+        raise ValidationError(f"Expected a readable manifest.json in {str(run_dir)!r}, got {exc}") from None
+    if not isinstance(manifest, dict):
+        manifest = {}
+    if is_live_run(manifest):
+        from trocar.runner import write_live_report
+
+        with RunDirectoryLock(run_dir, wait=wait, command="trocar report"):
+            path = write_live_report(run_dir)
+    elif manifest.get("config", {}).get("reference"):
+        path, _ = rebuild_report(run_dir, wait=wait)
+    else:
+        command = manifest.get("command") or "none"
+        raise ValidationError(
+            f"Expected a run directory of 'trocar reproduce' or 'trocar live', got {str(run_dir)!r} "
+            f"(its manifest's command: {command!r})"
+        )
     typer.echo(f"report: {path}")

@@ -2,6 +2,7 @@
 
 from trocar.runner._grid import Trial, expand_grid, trial_rng
 from trocar.runner._index import write_index
+from trocar.runner._live_report import is_live_run, write_live_report
 from trocar.runner._mcap import export_run_mcap, mcap_entries
 from trocar.runner._registry import available_studies, get_study
 from trocar.runner._report import rebuild_report
@@ -33,6 +34,8 @@ __all__ = [
     "available_studies",
     "get_study",
     "rebuild_report",
+    "write_live_report",
+    "is_live_run",
     "write_index",
     "EXECUTORS",
     "StudyRun",
