@@ -34,12 +34,16 @@ class IgtlServer(Endpoint):
         but a client's connection is refused until :meth:`listen`, e.g. until a server's own warm-up is done,
         so that no client connects to a server that cannot serve it yet.
     **kwargs
-        Those of :class:`~trocar.io.igtl._endpoint.Endpoint`.
+        Those of :class:`~trocar.io.igtl._endpoint.Endpoint`: among them the read budget per client per round
+        (``read_budget_bytes``, ``read_budget_frames``), ``max_consecutive_bad``, ``inbox_bytes`` and
+        ``receive=False`` for a server that only sends (``trocar igtl replay``).
 
     Notes
     -----
     The socket is bound in the constructor (and listens there unless ``listen=False``); nothing runs until
-    :meth:`pump` or :meth:`start`.
+    :meth:`pump` or :meth:`start`. One client cannot stall the others: each is read at most one budget per
+    round, dropped after a run of bad messages (it may reconnect), and its rejections are logged at most
+    once a second per kind and address (``docs/openigtlink.md``, "Bad input").
     """
 
     def __init__(
