@@ -4,6 +4,9 @@
   ``traces/<trial_id>.parquet`` stores) -> one ``.mcap`` file with foxglove schemas; deterministic.
 - :class:`McapSink`: the same, tick by tick, attached to a running loop (``trocar live``), images on a
   writer thread.
+- :class:`LiveView`: the same channels served live over the Foxglove WebSocket protocol (foxglove-sdk's server,
+  read-only), fed from the loop without waiting (a bounded queue, a background thread), optionally written to an
+  MCAP file as well (``trocar live --foxglove``, ``trocar bench-sim --foxglove``).
 - :func:`read_mcap`, :func:`decode`, :func:`mcap_file_status`: read back (cut files too).
 - :func:`layout_path`: the Foxglove layout shipped with trocar (3-D scene, images, plots of depth and state).
 
@@ -25,6 +28,7 @@ from trocar.io.mcap._channels import (
     SCHEMAS,
     STATE_TOPIC,
 )
+from trocar.io.mcap._live_view import LiveView, parse_view_address
 from trocar.io.mcap._reader import (
     McapContents,
     McapMessage,
@@ -48,6 +52,7 @@ __all__ = [
     "EVENT_COLUMNS",
     "FRAMES",
     "LAYOUT_NAME",
+    "LiveView",
     "PORT_TOPIC",
     "SCENE_TOPICS",
     "SCHEMAS",
@@ -59,6 +64,7 @@ __all__ = [
     "expected_counts",
     "layout_path",
     "mcap_file_status",
+    "parse_view_address",
     "read_mcap",
     "require_mcap_extra",
     "write_trace_mcap",
