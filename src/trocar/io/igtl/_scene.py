@@ -276,7 +276,8 @@ class IgtlScenePublisher:
         return out + ([] if self.server is None else [f"serving {self.server.address}"])
 
     def summary(self) -> dict:
-        """Counts for a run's summary: sent per device, unchanged skips, drops, peers, greetings."""
+        """Counts for a run's summary: messages sent to at least one peer (in all and per device), unchanged
+        values not sent again, drops, peers now, latest-state messages sent to connecting clients, the caps."""
         with self._lock:
             per = {d.name: d.sent for d in self._devices.values()}
         return {
@@ -351,7 +352,7 @@ class IgtlScenePublisher:
         raw = encode(Message(d.name, make(), t_wall, header_version=self.header_version))
         n = sum(ep.send(raw) for ep in self.endpoints)
         d.last_sig, d.last_raw = sig, raw
-        d.sent += 1
+        d.sent += n > 0
         # the grid: the next slot one period on, unless a whole slot passed unused (then from now)
         d.due = d.due + d.period_s if now - d.due < d.period_s else now + d.period_s
         return n
