@@ -508,7 +508,8 @@ def _render(run: _Run, figures: list[tuple[str, str, str, bytes]], notes: list[s
     if stages:
         stage_cols = ["stage", "start (s)", "took (s)", "at (UTC)", "detail"]
         rows = _stage_rows(stages, m.get("wall_time_s"))
-        parts.append("<h2>Start-up stages</h2>" + table_html("", stage_cols, rows, note="Times since the run started."))
+        table = table_html("", stage_cols, rows, note="Times since the run started.")
+        parts.append(f"<h2>Start-up stages</h2><section id='stages'>{table}</section>")
     if run.summary is not None:
         dump = html.escape(json.dumps(to_jsonable(run.summary), indent=2))
         parts.append(f"<h2>Summary (summary.json)</h2><pre>{dump}</pre>")
