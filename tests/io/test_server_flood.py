@@ -159,6 +159,7 @@ class _Stream:
         self.client = IgtlClient("127.0.0.1", port, allow_unknown=True, backoff_initial_s=0.02)
         self.rx: list[float] = []
         self.sent: list[float] = []  # the sender's header timestamps (its own delays, not the receiver's)
+        self.before: list[int] = []  # messages per second in the 3 s before a flood
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -231,6 +232,7 @@ def _run_flood(
             end="",
         )
     print()
+    stream.before = before
     return res, _per_second(t, t0, FLOOD_S), _max_gap_ms(t)
 
 
@@ -292,7 +294,7 @@ def test_a_reconnecting_wrong_crc_flood_keeps_bench_sims_stream_at_140_hz(bench_
         assert res["connections"] == 1, res
     else:  # the flood the issue asks for, dropped and back
         assert rate >= 40_000 and res["connections"] >= 2, res
-    assert min(per_s) >= 140, per_s
+    assert min(per_s) >= 140, f"{per_s} per second in the flood, {stream.before} in the 3 s before it"
     lines = [e for e in err if "crc:" in e]
     assert len(lines) <= 10 * FLOOD_S, lines[:20]  # once a second per client and kind, with a count
 
@@ -417,7 +419,7 @@ def test_a_reconnecting_wrong_crc_flood_keeps_igtl_replays_stream_at_140_hz(reco
         f"{res['connections']} connections): TipToTracker per second {per_s}, max gap {gap:.1f} ms"
     )
     assert rate >= 40_000 and res["connections"] >= 2, res
-    assert min(per_s) >= 140, per_s
+    assert min(per_s) >= 140, f"{per_s} per second in the flood, {stream.before} in the 3 s before it"
     assert len([e for e in err if "crc:" in e]) <= 10 * FLOOD_S
 
 
