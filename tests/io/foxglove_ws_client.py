@@ -49,13 +49,14 @@ class FoxgloveClient:
     def __init__(self, host: str, port: int, *, timeout_s: float = 10.0):
         from websockets.sync.client import connect
 
-        self.ws = connect(
+        self._connection = connect(
             f"ws://{host}:{port}",
             subprotocols=list(SUBPROTOCOLS),
             open_timeout=timeout_s,
             max_size=None,
             compression=None,
         )
+        self.ws = self._connection.__enter__()
         self.subprotocol = self.ws.subprotocol
         self.server_info: dict | None = None
         self.channels: dict[int, dict] = {}  # channel id -> its advertisement
@@ -65,7 +66,7 @@ class FoxgloveClient:
         self.other_ops: list[str] = []
 
     def close(self) -> None:
-        self.ws.close()
+        self._connection.__exit__(None, None, None)
 
     def __enter__(self) -> FoxgloveClient:
         return self

@@ -36,6 +36,10 @@ __all__ = ["LiveView", "parse_view_address"]
 _ROW, _SURFACE, _FRAME, _SCENE, _STOP = range(5)
 #: how long the background thread sleeps when its queue is empty (s): the view's added delay, at most
 POLL_S = 0.004
+#: the background thread's sleep after each item (s): it lets go of the GIL, so a loop thread waiting for the GIL
+#: (after a select, a socket write, a numpy or numba call that released it) waits at most one item's messages
+#: (0.1-0.5 ms), not the interpreter's switch interval (5 ms) while the view works through a backlog
+YIELD_S = 0.0001
 
 
 def parse_view_address(address: str | int) -> tuple[str, int]:
@@ -295,6 +299,7 @@ class LiveView:
                 if self.last_error is None:
                     self.last_error = exc
             self.logged += 1
+            time.sleep(YIELD_S)
 
     def _finish(self) -> None:
         try:
