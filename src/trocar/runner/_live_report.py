@@ -16,7 +16,6 @@ import base64
 import html
 import io
 import json
-import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -129,9 +128,8 @@ def _load(path: Path) -> _Run:
     elif run.n and not run.finite("depth_beyond_true_wall_m"):
         missing.append("no true wall (the bench streamed no WallTrueToTracker): incursion against the truth unknown")
     if run.n and "depth_beyond_wall_m" not in cols:
-        missing.append(
-            "no depth beyond the nominal wall (derived when the run closes its table; not in a killed run's)"
-        )
+        same = " (with --wall known the enforced wall is the nominal one)" if run.wall_kind() == "nominal" else ""
+        missing.append(f"no depth beyond the nominal wall (derived when the run closes its table, not streamed){same}")
     return run
 
 
@@ -155,7 +153,7 @@ def _from_table(run: _Run) -> dict:
     lat = lat[np.isfinite(lat)] if lat is not None else np.zeros(0)
     dur = float(t[-1] - t[0]) if run.n > 1 else 0.0
     out = {
-        "ended": run.manifest.get("reason") or run.manifest.get("status"),
+        "ended": run.manifest.get("reason"),
         "duration_s": float(t[-1]) if run.n else None,
         "updates": run.n,
         "update_rate_hz": (run.n - 1) / dur if dur > 0 else None,
@@ -183,7 +181,8 @@ def _from_table(run: _Run) -> dict:
 def _headline_rows(run: _Run, s: dict) -> list[list[Any]]:
     m, timing = run.manifest, run.manifest.get("timing") or {}
     lat = s.get("latency_rx_to_servo_ms") or {}
-    ended = f"{m.get('status', '?')}: {s.get('ended') or m.get('reason') or '—'}"
+    reason = s.get("ended") or m.get("reason")
+    ended = f"{m.get('status', '?')}: {reason}" if reason else str(m.get("status", "?"))
     if m.get("exit_code") is not None:
         ended += f" (exit {m['exit_code']})"
     rows = [
@@ -234,13 +233,9 @@ def _incursion_rows(run: _Run, s: dict) -> list[list[Any]]:
 
 
 def _surface_rows(surface: dict) -> list[list[Any]]:
-    rows = []
-    for k, v in surface.items():
-        if isinstance(v, dict):
-            rows += [[f"{k} {kk}", vv] for kk, vv in v.items()]
-        else:
-            rows.append([k, v])
-    return rows
+    """The surface feed's counts, one a row (a nested dict's entries as ``"<key> <entry>"``)."""
+    items = [(k, v.items() if isinstance(v, dict) else [("", v)]) for k, v in surface.items()]
+    return [[f"{k} {kk}".strip(), vv] for k, sub in items for kk, vv in sub]
 
 
 # -- figures ---------------------------------------------------------------------------------------------------
@@ -260,14 +255,10 @@ def _event_rows(run: _Run) -> list[tuple[str, np.ndarray]]:
     whose status is not OK, a safety state other than ENABLED; ``(label, times)``, only the ones that happened."""
     t = run.col("t_s")
     marks: list[tuple[str, np.ndarray]] = []
-    for col, prefix in (("safety_event", "safety: "), ("fallback", "fallback: ")):
+    kinds = (("safety_event", "safety: ", ""), ("fallback", "fallback: ", ""))
+    for col, prefix, usual in (*kinds, ("safety_state", "state ", "ENABLED"), ("tip_status", "tip ", "OK")):
         v = np.asarray(run.cols.get(col, np.zeros(0)), dtype=object).astype(str)
-        for kind in sorted(set(v) - {"", "None", "nan"}):
-            marks.append((prefix + kind, t[v == kind]))
-    for col, ok, label in (("safety_state", "ENABLED", "state "), ("tip_status", "OK", "tip ")):
-        v = np.asarray(run.cols.get(col, np.zeros(0)), dtype=object).astype(str)
-        for kind in sorted(set(v) - {ok, "", "None"}):
-            marks.append((label + kind, t[v == kind]))
+        marks += [(prefix + kind, t[v == kind]) for kind in sorted(set(v) - {usual, "", "None", "nan"})]
     if "conservative" in run.cols:
         c = np.asarray(run.cols["conservative"], dtype=bool)
         if c.any():
@@ -277,6 +268,12 @@ def _event_rows(run: _Run) -> list[tuple[str, np.ndarray]]:
     if late.size:
         marks.append(("tick late > 2 ms", late))
     return marks
+
+
+def _time_span(t: np.ndarray) -> tuple[float, float]:
+    """The time axis fitted to the rows, 1 % of margin on each side (a mark at the first update stays visible)."""
+    lo, hi = float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0
+    return lo - 0.01 * (hi - lo), hi + 0.01 * (hi - lo)
 
 
 def _fig_depth(plt, run: _Run):
@@ -308,7 +305,7 @@ def _fig_depth(plt, run: _Run):
     if not marks:
         ev.text(0.5, 0.3, "no safety events, fallbacks or late ticks", ha="center", transform=ev.transAxes, fontsize=8)
     ev.set_xlabel("time since the loop's clock started (s)")
-    ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+    ax.set_xlim(*_time_span(t))
     caption = (
         "Depth of the true tip beyond each wall over time (positive: beyond it, in the forbidden region); beneath, "
         "one mark per update with a safety event, a fallback of the controller, a conservative tracked wall, and "
@@ -339,7 +336,7 @@ def _fig_tip(plt, run: _Run):
     axes[3].set_xlabel("time since the loop's clock started (s)")
     if axes[3].lines:
         axes[3].legend(loc="best", fontsize=8)
-    axes[3].set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+    axes[3].set_xlim(*_time_span(t))
     caption = (
         "The tip against its goal in the world frame: the measured (tracker) and true tips, the desired tip (the "
         "master's projected onto the wall) and the master per axis; at the bottom, each tip's distance to the "
@@ -490,12 +487,13 @@ def _render(run: _Run, figures: list[tuple[str, str, str, bytes]], notes: list[s
     """The report page of ``run`` as a string."""
     m = run.manifest
     s = run.summary if run.summary is not None else _from_table(run)
-    origin = "summary.json" if run.summary is not None else f"recomputed from {run.table_source or 'nothing'}"
+    origin = "from summary.json" if run.summary is not None else f"recomputed from {run.table_source or 'no table'}"
     parts = [page_head(f"trocar live — {run.path.name}")]
     parts.append(f"<h1>trocar live: {html.escape(run.path.name)}</h1>")
     parts.append(f"<p><code>{html.escape(str(m.get('command') or '(no command in the manifest)'))}</code></p>")
     parts.append(
-        f"<p>Started {html.escape(str(m.get('started_at')))}, finished {html.escape(str(m.get('finished_at')))}; "
+        f"<p>Started {html.escape(str(m.get('started_at') or '—'))}, "
+        f"finished {html.escape(str(m.get('finished_at') or '—'))}; "
         f"per-update table: {html.escape(run.table_source or 'none')} ({run.n} rows).</p>"
     )
     if run.missing or notes:
@@ -521,7 +519,7 @@ def _render(run: _Run, figures: list[tuple[str, str, str, bytes]], notes: list[s
 def _headline_html(run: _Run, s: dict, origin: str) -> str:
     """The headline section: how the run went, the incursion against each wall, the surface feed's counts."""
     parts = ["<h2>Headline</h2><section id='headline'>"]
-    parts.append(table_html("", ["quantity", "value"], _headline_rows(run, s), note=f"Numbers from {origin}."))
+    parts.append(table_html("", ["quantity", "value"], _headline_rows(run, s), note=f"Numbers {origin}."))
     parts.append("</section><section id='incursion'>")
     inc = _incursion_rows(run, s)
     cols = ["wall", "which wall", "max depth (mm)", "time beyond (%)", "samples"]
@@ -553,7 +551,7 @@ def _manifest_rows(m: dict) -> list[list[Any]]:
     rows += [[f"timing {k}", v] for k, v in timing.items() if isinstance(v, int | float) and not isinstance(v, bool)]
     rows += [[f"rt {k}", "applied" if (v or {}).get("applied") else "not applied"] for k, v in rt.items()]
     rows += [[k, v] for k, v in (m.get("versions") or {}).items() if v]
-    return [[k, v if not isinstance(v, float) or math.isfinite(v) else None] for k, v in rows]
+    return rows
 
 
 def write_live_report(run_dir, *, run=None) -> Path:
