@@ -134,9 +134,15 @@ __all__ = [
     "bench_sim_config",
     "initial_wrist",
     "motion_period_s",
+    "VIEW_COLUMNS",
     "parse_window",
     "pose_from_direction",
 ]
+
+
+#: served live (``--foxglove``): true tip, EM tip, true wrist, EM wrist sensor, master, nominal wall, true wall
+VIEW_COLUMNS = ("t_s", "p_tip_true_world", "p_tip_measured_world", "p_wrist_world", "p_wrist_measured_world",
+                "p_master_world", "p_wall_world", "n_wall_world", "p_wall_true_world", "n_wall_true_world")  # fmt: skip
 
 
 def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
@@ -322,6 +328,7 @@ class BenchSim:
         self._image_matrix = self.endoscope.image_to_tracker_mm() if self.endoscope is not None else None
         self._attach(server)
         self._warm_up()
+        self.view = None  # attach_view: the truth to a live Foxglove view
 
     def _attach(self, server) -> None:
         """The server's callbacks: ``BenchSimInfo`` at connect; command authority (one client at a time commands
@@ -408,9 +415,33 @@ class BenchSim:
                 self._transform(DEVICES["camera"], np.array(cal["T_tracker_left_camera_mm"]), self.executor.t), to=conn
             )
 
+    def attach_view(self, view) -> None:
+        """Serve the truth live on ``view`` (a :class:`~trocar.io.mcap.LiveView` of :data:`VIEW_COLUMNS`): one row
+        per tracker update; with a breathing surface, each stereo pair and the true surface on a 9 x 9 grid."""
+        g, c = self.geo, self.cfg
+        view.scene(dict(p_port_world=g.p_port.tolist(), wall_depth_m=c.wall_depth_m, rod_diameter_m=c.rod_diameter_m))
+        self._wall0 = (g.surface_center - c.wall_depth_m * g.normal_out, g.normal_out)
+        if self.endoscope is not None:
+            cal = self.endoscope.calibration()
+            T = np.asarray(cal["T_tracker_left_camera_mm"], dtype=float)
+            cam = {"baseline_m": 1e-3 * cal["baseline_mm"], "center_world": 1e-3 * T[:3, 3], "R_world_cam": T[:3, :3]}
+            self._view_camera = dict(cal, **cam)
+            self._grid_yz = np.meshgrid(np.linspace(-0.026, 0.026, 9), np.linspace(-0.026, 0.026, 9), indexing="ij")
+        self.view = view
+
+    def _view_frame(self, f: StereoFrameSample) -> None:
+        """The pair and the true surface (its 9 x 9 grid at the capture time) to the view."""
+        (y, z), sf = self._grid_yz, self.surface
+        h = sf.height(f.t_capture_s, y, z)[..., None]
+        grid = sf.center + y[..., None] * sf.e_lateral + z[..., None] * sf.e_vertical + h * sf.normal_out
+        self.view.frame(f.t_capture_s, f.left_image, f.right_image, self._view_camera)
+        self.view.surface(f.t_capture_s, grid)
+
     def _publish_frames(self, f: StereoFrameSample) -> None:
         from trocar.io.igtl import Image, Message
 
+        if self.view is not None:
+            self._view_frame(f)
         M = self._image_matrix
         ts = self.executor.to_epoch(f.t_capture_s)
         self.counts["frames"] += 1
@@ -426,7 +457,7 @@ class BenchSim:
             )
 
     def _fds(self):
-        return [key.fd for key in self.server._sel.get_map().values()]  # the listener, the clients, the wake-up pair
+        return self.server.fds()  # the listener, the clients, the wake-up pair
 
     def _on_ready(self, t: float) -> None:
         from trocar.io.igtl import Transform
@@ -527,8 +558,16 @@ class BenchSim:
             send(self._transform(DEVICES["master"], pose_from_direction(1e3 * m.p_master_world), t))
         send(self._transform(DEVICES["truth"], pose_from_direction(1e3 * s.p_tip_true_world), t))
         send(self._transform(DEVICES["truth_wall"], self._true_wall_mm(t, s.p_tip_true_world), t))
+        if self.view is not None:
+            self._view_row(t, s, m)
         # no pump here: send() already wrote what each socket takes (and writes a held-back rest first on the
         # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
+
+    def _view_row(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
+        """One row of :data:`VIEW_COLUMNS` to the view (the true wall where ``WallTrueToTracker`` puts it, in m)."""
+        T = self._true_wall_mm(t, s.p_tip_true_world)
+        truth = (s.p_tip_true_world, s.p_tip_world, s.p_wrist_true_world, s.p_wrist_world, m.p_master_world)
+        self.view.row(t, (t, *truth, *self._wall0, 1e-3 * T[:3, 3], T[:3, 2]))
 
     def _true_wall_mm(self, t: float, p_tip_true_world) -> np.ndarray:
         """The true forbidden-region wall under the true tip (evaluation only, ``WallTrueToTracker``): a pose (mm)

@@ -205,9 +205,10 @@ class LiveLoop:
         return [self.tracker] + ([self.master] if self.master is not None else [])
 
     def _fds(self):
-        fds = []
-        for c in self.clients():
-            fds.extend(key.fd for key in c._sel.get_map().values())  # its sockets and its wake-up pair
+        """Every socket the loop reads: the tracker's (and master's) clients, and a pumped robot's link."""
+        fds = [fd for c in self.clients() for fd in c.fds()]
+        if getattr(self.robot, "pumped", False):
+            fds.extend(self.robot.fds())
         return fds
 
     def _robot_wrist(self) -> tuple[np.ndarray, float]:
@@ -231,6 +232,8 @@ class LiveLoop:
     def _on_ready(self, t: float) -> None:
         new_tip = False
         running = self._running
+        if getattr(self.robot, "pumped", False):
+            self.robot.update()  # reads its link (measured_cp, the authority's reports) in this thread
         info_device = self.options.devices["info"]
         dev = self.options.devices
         images = {dev.get("left_image", "LeftImage"): "left", dev.get("right_image", "RightImage"): "right"}

@@ -440,6 +440,7 @@ def _open_robot(spec: str, geo, devices: dict, T_world_tracker, args: _LiveArgs)
             T_world_tracker=T_world_tracker,
             peer_timeout_s=args.robot_timeout,
             authority=args.robot_authority,
+            pumped=True,  # read by the loop's own (real-time) thread: a reader thread of normal priority starves
         )
     if spec.startswith("dxl:"):
         if args.kinematics is None:

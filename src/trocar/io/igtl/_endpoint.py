@@ -277,6 +277,12 @@ class Endpoint:
     def connected(self) -> bool:
         return bool(self.connections)
 
+    def fds(self) -> list[int]:
+        """The file descriptors a caller that pumps this endpoint (no thread) watches for reading: its sockets
+        (the listener, the connections, a pending connect) and its wake-up pair; when one is readable, call
+        :meth:`pump`."""
+        return [key.fd for key in self._sel.get_map().values()]
+
     def _add(self, sock: socket.socket, peer: str) -> Connection:
         conn = Connection(
             sock, peer, self.max_body_bytes, self.out_queue, keep_bodies=self.receive or self.on_frame is not None

@@ -81,6 +81,12 @@ class IgtlRobot(Robot):
         How long :meth:`enable` waits for the connection and a first valid pose (default 2 s).
     client : IgtlClient, optional
         An existing client (tests); by default one is made from ``address`` by :meth:`connect`.
+    pumped : bool
+        ``False`` (default): the client reads in a thread of its own. ``True``: no thread; every
+        :meth:`update` (so every ``measured_cp``, ``servo_cp``) reads what arrived, and :meth:`fds` lists the
+        sockets for the caller's ``select``. A real-time loop wants this: its ``SCHED_FIFO`` thread spinning
+        before each tick starves a normal-priority reader thread on a loaded machine (measured: a 38 ms old
+        ``measured_cp`` in 1 of 20 starts of ``trocar live`` beside ``trocar bench-sim`` on 2 cores).
     **kwargs
         ``sleep``, ``poll_s``, ``position_tolerance_m``, ``rotation_tolerance_rad``: as :class:`~trocar.system.Robot`; the clock is ``time.monotonic`` (the transport's).
     """
@@ -98,6 +104,7 @@ class IgtlRobot(Robot):
         peer_timeout_s: float = 0.1,
         connect_timeout_s: float = 2.0,
         client=None,
+        pumped: bool = False,
         sleep=None,
         **kwargs,
     ):
@@ -122,6 +129,7 @@ class IgtlRobot(Robot):
         self.peer_timeout_s = check_positive(peer_timeout_s, "peer_timeout_s")
         self.connect_timeout_s = check_positive(connect_timeout_s, "connect_timeout_s")
         self._client = client
+        self.pumped = bool(pumped)
         self._source = None
         self._latest = StampedPose.invalid()
         self._last_valid_rx_s = None
@@ -136,7 +144,7 @@ class IgtlRobot(Robot):
 
     # ------------------------------------------------------------------ link
     def connect(self) -> IgtlRobot:
-        """Start the client (its own thread, reconnecting); returns self."""
+        """Start the client (reconnecting; in its own thread unless ``pumped``); returns self."""
         if self._source is None:
             from trocar.io.igtl import IgtlClient
             from trocar.io.igtl._tracker import IgtlTrackerSource
@@ -146,8 +154,14 @@ class IgtlRobot(Robot):
             self._source = IgtlTrackerSource(
                 self.name, self.measured_device, T_world_tracker=self.T_world_tracker, client=self._client
             )
-            self._client.start()
+            if not self.pumped:
+                self._client.start()
         return self
+
+    def fds(self) -> list[int]:
+        """With ``pumped``: the file descriptors to watch for reading (the client's sockets and wake-up pair);
+        when one is readable, call :meth:`update`. Empty before :meth:`connect`."""
+        return [] if self._client is None or self._source is None else self._client.fds()
 
     @property
     def client(self):
@@ -161,6 +175,8 @@ class IgtlRobot(Robot):
     def _refresh(self) -> None:
         if self._source is None:
             return
+        if self.pumped:
+            self._client.pump(0.0)
         recs = self._client.drain()
         self._source.observe_clock(recs)
         for rec in recs:
@@ -321,5 +337,9 @@ class IgtlRobot(Robot):
 
     def _close(self) -> None:
         if self._client is not None:
-            time.sleep(0.005)  # let the thread flush the last hold
+            if self.pumped:  # write the last hold (the socket takes it, or it is lost with the link)
+                for _ in range(5):
+                    self._client.pump(0.001)
+            else:
+                time.sleep(0.005)  # let the thread flush the last hold
             self._client.close()
