@@ -139,9 +139,16 @@ def _scene_parse(out: str) -> dict:
     return got
 
 
-def _feed_scene(pub, seconds: float, done=lambda: False) -> int:
+def _coverage(times, rate_hz: float) -> float:
+    """The fraction of the slots of ``1 / rate_hz`` between the first and the last offer that hold an offer: 1 when
+    the feed kept its pace; less when a loaded machine starved it (a slot without an offer has nothing to send)."""
+    k = np.floor((np.asarray(times) - times[0]) * rate_hz).astype(int)
+    return len(np.unique(k)) / (k[-1] + 1)
+
+
+def _feed_scene(pub, seconds: float, done=lambda: False) -> dict:
     """What trocar live offers: the tip, goal and wrist at 144 Hz (each offer a change), the tracked surface at 30 Hz,
-    the wall, two targets, the state; on an absolute 144 Hz schedule. Returns the number of offers."""
+    the wall, two targets, the state; on an absolute 144 Hz schedule. Returns the offers' and the surfaces' times."""
     G = np.stack(np.meshgrid(np.linspace(-0.02, 0.02, GRID[1]), np.linspace(-0.02, 0.02, GRID[0])), -1)
     G = np.concatenate([G, np.full((*GRID, 1), 0.05)], -1)
     from trocar.geometry import Plane
@@ -149,10 +156,12 @@ def _feed_scene(pub, seconds: float, done=lambda: False) -> int:
     wall = Plane.from_point_normal([0.0, 0.0, 0.044], [0.0, 0.0, 1.0])
     pub.warm_up()
     t0 = time.monotonic()
-    i, surf = 0, G
+    i, surf, offers, surfaces = 0, G, [], []
     while time.monotonic() - t0 < seconds and not done():
+        offers.append(time.monotonic())
         if i % 5 == 0:  # 144 / 5 = 28.8 Hz, the surface tracker's rate
             surf = G + [0.0, 0.0, 1e-3 * np.sin(0.05 * i)]
+            surfaces.append(offers[-1])
         x = 0.01 * np.sin(2 * np.pi * 0.5 * i / 144.0)
         pub.publish(
             p_tip_world=[x, 0.0, 0.05],
@@ -169,20 +178,25 @@ def _feed_scene(pub, seconds: float, done=lambda: False) -> int:
         )
         i += 1
         time.sleep(max(0.0, t0 + i / 144.0 - time.monotonic()))
-    return i
+    return {"offers": offers, "surfaces": surfaces}
 
 
-def _check_scene(got: dict, cap_hz: float, surface_hz: float) -> None:
+def _check_scene(got: dict, cap_hz: float, surface_hz: float, fed: dict) -> None:
+    """What the library decoded. The rates: the cap's within 5 % (the surface's: and >= 10 Hz) in the slots the feed
+    filled (the coverage is 1 on a machine that kept the 144 Hz pace; a slot without an offer has nothing to send,
+    the publisher's doing or not; printed), never above the cap."""
     names = {"TipToReference", "TipGoalToReference", "WristToReference", "WallToReference", "TrackedSurface"}
     assert names | {"Targets", "ControllerState"} <= set(got), got
     assert all(got[n]["bad"] == 0 for n in names | {"Targets", "ControllerState"}), got  # the library's CRC and body
     rates = {n: got[n]["rate_hz"] for n in names - {"WallToReference"}}
-    print(f"\nrates received by the C++ library at a {cap_hz:g} Hz cap: {rates}")
-    assert got["TipToReference"]["rate_hz"] == pytest.approx(cap_hz, rel=0.05), rates
-    assert got["WristToReference"]["rate_hz"] == pytest.approx(cap_hz, rel=0.05), rates
-    assert got["TrackedSurface"]["rate_hz"] >= 10.0 and got["TrackedSurface"]["rate_hz"] == pytest.approx(
-        surface_hz, rel=0.05
-    ), rates
+    cov, cov_s = _coverage(fed["offers"], cap_hz), _coverage(fed["surfaces"], surface_hz)
+    print(
+        f"\nrates received by the C++ library at a {cap_hz:g} Hz cap: {rates} (slots fed: {cov:.3f}, surface {cov_s:.3f})"
+    )
+    for name in ("TipToReference", "WristToReference", "TipGoalToReference"):
+        assert 0.95 * cap_hz * cov <= got[name]["rate_hz"] <= 1.05 * cap_hz, (name, rates, cov)
+    assert 0.95 * surface_hz * cov_s <= got["TrackedSurface"]["rate_hz"] <= 1.05 * surface_hz, (rates, cov_s)
+    assert got["TrackedSurface"]["rate_hz"] >= 10.0 * cov_s, (rates, cov_s)
     npts, npoly = int(got["TrackedSurface"]["detail"][0]), int(got["TrackedSurface"]["detail"][1])
     assert (npts, npoly) == (GRID[0] * GRID[1], 2 * (GRID[0] - 1) * (GRID[1] - 1))
     M = np.array([float(v) for v in got["WristToReference"]["detail"]]).reshape(3, 4)
@@ -208,7 +222,7 @@ def test_cpp_client_of_our_scene_server_gets_the_latest_scene_then_the_cap_rates
             [str(PEER), "scene-receive", "127.0.0.1", str(pub.server.port), "4"], stdout=subprocess.PIPE, text=True
         )
         assert proc.stdout.readline().startswith("CONNECTED")
-        _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
+        fed = _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
         out, _ = proc.communicate(timeout=10)
     finally:
         pub.close()
@@ -224,7 +238,7 @@ def test_cpp_client_of_our_scene_server_gets_the_latest_scene_then_the_cap_rates
         "Targets",
         "ControllerState",
     }, got["_first"]
-    _check_scene(got, 60.0, 12.0)
+    _check_scene(got, 60.0, 12.0, fed)
 
 
 @pytest.mark.parametrize("cap_hz", [30.0, 60.0, 100.0])
@@ -240,11 +254,11 @@ def test_our_publisher_to_a_cpp_server_at_the_caps_rate(cap_hz):
         pub = open_scene_publisher(f"igtl://127.0.0.1:{port}", max_rate_hz=cap_hz)
         try:
             assert pub.client.wait_connected(5.0)
-            _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
+            fed = _feed_scene(pub, 6.0, done=lambda: proc.poll() is not None)
             out, _ = proc.communicate(timeout=10)
         finally:
             pub.close()
     finally:
         proc.kill()
     assert proc.returncode == 0, out
-    _check_scene(_scene_parse(out), cap_hz, 12.0)
+    _check_scene(_scene_parse(out), cap_hz, 12.0, fed)

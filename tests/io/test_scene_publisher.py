@@ -79,9 +79,9 @@ def test_a_cap_gives_its_rate_when_changes_arrive_faster(cap_hz):
     t = _times(ep, "TipToReference")
     assert _rate(t) == pytest.approx(cap_hz, rel=0.05)
     assert len(t) == pytest.approx(20 * cap_hz, rel=0.05)
-    # never more than one send per slot: any window of k periods holds at most k + 1 sends
+    # at most one send per slot, one missed slot caught up: any window of k periods holds at most k + 2 sends
     k = 10
-    assert np.all(t[k + 1 :] - t[: -(k + 1)] >= k / cap_hz - 1e-9)
+    assert np.all(t[k + 2 :] - t[: -(k + 2)] >= k / cap_hz - 1e-9)
 
 
 def test_the_surface_has_its_own_cap_beside_the_poses():
@@ -99,6 +99,24 @@ def test_the_surface_has_its_own_cap_beside_the_poses():
     poly = [m for _, m in ep.sent if m.device_name == "TrackedSurface"][-1].content
     assert poly.points.shape == (63, 3) and poly.triangles.shape == (2 * 6 * 8, 3)
     assert pub.summary()["sent_per_device"]["TrackedSurface"] == len(_times(ep, "TrackedSurface"))
+
+
+def test_a_stalled_tick_is_caught_up_and_a_quiet_spell_restarts_the_grid():
+    pub, ep, now = _fake(max_rate_hz=100.0)
+    offers = [0.0, 0.005, 0.012, 0.025, 0.027, 0.031, 0.2, 0.203, 0.2105]
+    for i, t in enumerate(offers):  # slots 0, 10, 20, 30 ms ...; the offer at 25 ms is 15 ms late for the 10 ms slot
+        now[0] = t
+        pub.publish(state=f"S{i}")
+    # 0: sent; 5: held; 12: slot 10 open; 25: slot 20 open (5 ms late); 27: held for 30; 31: slot 30 open;
+    # 200: the grid restarted (slots 40 .. 190 unused): sent; 203: held for 210; 210.5: sent
+    np.testing.assert_allclose(_times(ep, "ControllerState"), [0.0, 0.012, 0.025, 0.031, 0.2, 0.2105])
+    pub2, ep2, now2 = _fake(max_rate_hz=100.0)
+    for i, t in enumerate([0.0, 0.004, 0.025, 0.026, 0.028, 0.031]):  # slot 10 missed by a stall, caught up at 25
+        now2[0] = t
+        pub2.publish(state=f"S{i}")
+    # 25: slot 10 (caught up); 26: slot 20; 28: held for slot 30; 31: slot 30
+    np.testing.assert_allclose(_times(ep2, "ControllerState"), [0.0, 0.025, 0.026, 0.031])
+    assert [m.content.text for _, m in ep2.sent] == ["S0", "S2", "S3", "S5"]
 
 
 def test_send_on_change_and_no_burst_after_a_quiet_spell():

@@ -28,8 +28,8 @@ wins) and goes out at the next slot -- from the next :meth:`~IgtlScenePublisher.
 :meth:`~IgtlScenePublisher.flush`, or from the publisher's timer thread (``timer=True``, the default on the
 wall clock) at the slot's time. So changes offered faster than the cap go out at the cap's rate (a
 "period since the last send" rule would send at the first offer after the period: 60 Hz on 144 Hz offers
-gives every third offer, 48 Hz). A slot that passes with nothing to send restarts the grid at the next
-change (no burst after a quiet spell).
+gives every third offer, 48 Hz). One slot missed (a stalled tick) is caught up; a longer spell with nothing
+sent restarts the grid at the next change (no burst after a quiet spell).
 
 The desired tip is ``TipGoalToReference``: the name ``TipDesiredToReference`` is 21 bytes and the
 header's device-name field holds 20 (``char[20]`` in both header versions). A call never blocks: the
@@ -353,8 +353,9 @@ class IgtlScenePublisher:
         n = sum(ep.send(raw) for ep in self.endpoints)
         d.last_sig, d.last_raw = sig, raw
         d.sent += n > 0
-        # the grid: the next slot one period on, unless a whole slot passed unused (then from now)
-        d.due = d.due + d.period_s if now - d.due < d.period_s else now + d.period_s
+        # the grid: the next slot one period on (a send one slot late, e.g. after a stalled tick, is caught up:
+        # the next goes out at its own slot), unless more than a whole slot passed unused (then from now)
+        d.due = d.due + d.period_s if now - d.due < 2.0 * d.period_s else now + d.period_s
         return n
 
     def flush(self) -> int:
