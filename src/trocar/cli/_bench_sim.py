@@ -62,6 +62,12 @@ def bench_sim(
         None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."
     ),
     out: Path | None = typer.Option(None, "--out", help=OUT_OPTION_HELP + " Optional: the run's timing and counts."),
+    foxglove: str | None = typer.Option(
+        None,
+        "--foxglove",
+        help="Also serve the bench's truth live to Foxglove / Lichtblick on [HOST:]PORT (WebSocket, read-only; host "
+        "127.0.0.1 unless given; port 0 picks a free one; the channels of docs/viewing.md; the mcap extra).",
+    ),
 ) -> None:
     """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over OpenIGTLink."""
     import math
@@ -77,6 +83,11 @@ def bench_sim(
     from trocar.io.igtl import IgtlServer, parse_serve
 
     host, port = parse_serve(serve)
+    if foxglove is not None:  # a bad address or a missing extra: one line, exit 2, before anything listens
+        from trocar.io.mcap import parse_view_address, require_mcap_extra
+
+        parse_view_address(foxglove)
+        require_mcap_extra("foxglove", "trocar bench-sim --foxglove")
     check_choice(surface, "--surface", SURFACES)
     check_choice(sensor_model, "--sensor-model", SENSOR_MODELS)
     check_choice(drop_style, "--drop-style", DROP_STYLES)
@@ -108,9 +119,11 @@ def bench_sim(
             "master": not no_master,
             "rt": rt,
             "cpu": cpu,
+            "foxglove": foxglove,
         }
         run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
-    summary = _serve(IgtlServer(host, port, allow=allow, listen=False), options, run, duration, cpu=cpu, **rt_kw)
+    server = IgtlServer(host, port, allow=allow, listen=False)
+    summary = _serve(server, options, run, duration, foxglove=foxglove, cpu=cpu, **rt_kw)
     t = summary["timing"]
     c = summary["counts"]
     if run is not None:
@@ -125,27 +138,41 @@ def bench_sim(
         f"{', '.join(str(h.get('holder')) for h in summary['authority']['holders']) or 'nobody'}, "
         f"{summary['igtl'].get('accepted', 0)} messages in, "
         f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t['overruns']} overruns, rt: {applied}"
+        + _view_line(summary.get("foxglove"))
     )
 
 
-def _serve(server, options, run, duration: float | None, **executor_kwargs) -> dict:
+def _view_line(stats: dict | None) -> str:
+    """The live view's part of the closing line (empty without ``--foxglove``)."""
+    if stats is None:
+        return ""
+    return f", foxglove {stats['address']}: {stats['logged']} items served, {stats['dropped']} dropped"
+
+
+def _serve(server, options, run, duration: float | None, foxglove: str | None = None, **executor_kwargs) -> dict:
     """Warm the bench with ``server`` bound but not listening (a client that comes early is refused and retries,
     instead of connecting to a bench that does not stream yet), apply the real-time options, listen, serve until
-    the duration or a signal; the stages in ``run``'s manifest and on stderr. Returns the bench's summary."""
+    the duration or a signal; the stages in ``run``'s manifest and on stderr. Returns the bench's summary. With
+    ``foxglove`` (``[HOST:]PORT``), the truth is also served live (:class:`~trocar.io.mcap.LiveView`)."""
     from trocar.bench.bench_sim import BenchSim
     from trocar.runner import RunStages
 
     stages = RunStages(run, say, prefix="bench-sim", names=_STAGES)
-    bench = None
+    bench = view = None
     try:
         stages.enter("warming", f"port {server.address} reserved")
         with stages.noting("compiling the bench's kernels, first run only"):
             bench = BenchSim(server, options, **executor_kwargs)
+        if foxglove is not None:
+            view = _start_view(bench, foxglove)
+            stages.note(f"foxglove view on ws://{view.address}")
         opts = bench.executor.apply_realtime()  # mlockall stalls the process: before any client is served
         stages.note("real-time options applied: " + (",".join(k for k, v in opts.items() if v["applied"]) or "none"))
         server.listen()
         stages.enter("serving", server.address)
         typer.echo(f"bench-sim: serving on {server.address}", err=False)
+        if view is not None:
+            typer.echo(f"bench-sim: foxglove view on ws://{view.address}", err=False)
         sys.stdout.flush()
         summary = bench.run(math.inf if duration is None else duration)
         stages.enter("stopping", summary["ended"] or "")
@@ -157,4 +184,18 @@ def _serve(server, options, run, duration: float | None, **executor_kwargs) -> d
         if bench is not None:
             bench.executor.release_realtime()
         server.close()
+        if view is not None:
+            view.close()
+    if view is not None:
+        summary["foxglove"] = view.stats()
     return summary
+
+
+def _start_view(bench, foxglove: str):
+    """The live Foxglove view of the bench's truth, attached to ``bench`` (its thread leaves SCHED_FIFO)."""
+    from trocar.bench.bench_sim import VIEW_COLUMNS
+    from trocar.io.mcap import LiveView
+
+    view = LiveView(foxglove, VIEW_COLUMNS, name="trocar bench-sim")
+    bench.attach_view(view)
+    return view
