@@ -194,6 +194,8 @@ def test_targets_and_a_scattered_patch():
     assert by["TrackedSurface"].points.shape == (24, 3) and len(by["TrackedSurface"].triangles) >= 24
     assert [(p.name, p.group) for p in by["Targets"].items] == [("A", "Targets"), ("B", "Targets")]
     np.testing.assert_allclose(by["Targets"].items[1].position, [10, 0, 50], atol=1e-4)
+    now[0] += 1.0
+    assert pub.publish(surface_points_world=np.zeros((0, 3))) == 0  # no patch yet: the last surface stays
     V, tri = mesh_points(np.zeros((2, 3)))
     assert V.shape == (2, 3) and tri.shape == (0, 3)
     with pytest.raises(ValidationError, match="target_names"):

@@ -484,6 +484,8 @@ class IgtlScenePublisher:
             )
         if P.ndim == 3 and (P.shape[0] < 2 or P.shape[1] < 2):
             P = P.reshape(-1, 3)
+        if P.size == 0:
+            return  # no surface yet (the patch before the first tracked pair): nothing to show, nothing sent
         if isinstance(stride, bool) or int(stride) != stride or stride < 1:
             raise ValidationError(f"Expected surface_stride an integer >= 1, got {stride!r}")
         A, t = self.T_reference_world[:3, :3], self.T_reference_world[:3, 3]
