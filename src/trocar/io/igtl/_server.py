@@ -67,6 +67,7 @@ class IgtlServer(Endpoint):
             ) from None
         super().__init__(**kwargs)
         self.on_connect_cb, self.on_disconnect_cb = on_connect, on_disconnect
+        self.listening = False  # before the bind: a failed bind's clean-up reads it
         self._listener = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
         self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -80,7 +81,6 @@ class IgtlServer(Endpoint):
         self._listener.setblocking(False)
         self.host = host
         self.port = self._listener.getsockname()[1]
-        self.listening = False
         if listen:
             self.listen()
 
