@@ -40,7 +40,6 @@ messages (counted in :attr:`~IgtlScenePublisher.dropped`, logged).
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -106,24 +105,6 @@ def _client_address(address: str) -> tuple[str, int]:
     rest = str(address).strip()[len("igtl://") :].rstrip("/")
     explicit = ":" in rest and not (rest.startswith("[") and "]:" not in rest)
     return host, port if explicit else SLICER_PORT
-
-
-def _check_free(host: str, port: int) -> None:
-    """Raise if ``host:port`` cannot be listened on (checked before the server binds it: a bind failure
-    inside :class:`IgtlServer` is reported as an ``AttributeError`` of its clean-up, not as the port taken)."""
-    if port == 0:
-        return
-    probe = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
-    try:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        probe.bind((host, port))
-        probe.listen(1)
-    except OSError as exc:
-        raise ValidationError(
-            f"Expected --scene-serve {host}:{port} to be free to listen on, got: {exc.strerror or exc}"
-        ) from None
-    finally:
-        probe.close()
 
 
 def _rotation_matrix(kind: str, value) -> np.ndarray:
@@ -240,7 +221,6 @@ class IgtlScenePublisher:
 
             host, port = parse_serve(serve, "--scene-serve [HOST:]PORT")
             try:
-                _check_free(host, port)
                 server = IgtlServer(host, port, allow=allow, out_queue=out_queue, receive=False, on_connect=self._greet)
             except ValidationError as exc:
                 if made is not None:
