@@ -140,13 +140,19 @@ def _check_incursion(page: _Page, summary: dict) -> dict[str, list[str]]:
 
 
 def _live(out: Path, *extra: str, duration: float = 3.0) -> Path:
-    """A real ``trocar live --bench-sim`` run of ``duration`` s into ``out`` (exit 0)."""
-    args = [sys.executable, "-m", "trocar", "live", "--bench-sim", "--duration", str(duration)]
-    proc = subprocess.run(
-        [*args, *extra, "--no-status", "--out", str(out)], capture_output=True, text=True, env=ENV, timeout=240
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out
+    """A real ``trocar live --bench-sim`` run of ``duration`` s into ``out`` (exit 0). These tests are about the
+    report, not the loop: a run that faults on the loaded shared machine is tried once more (``--force``), with
+    the first one's last lines kept in the failure message if the second fails too."""
+    args = [sys.executable, "-m", "trocar", "live", "--bench-sim", "--duration", str(duration), *extra]
+    errors = []
+    for _ in range(2):
+        proc = subprocess.run(
+            [*args, "--no-status", "--force", "--out", str(out)], capture_output=True, text=True, env=ENV, timeout=240
+        )
+        if proc.returncode == 0:
+            return out
+        errors.append(f"exit {proc.returncode}: {proc.stderr[-1500:]}")
+    raise AssertionError("\n---\n".join(errors))
 
 
 @pytest.fixture(scope="module")

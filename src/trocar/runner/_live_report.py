@@ -120,7 +120,9 @@ def _read_ticks(path: Path, missing: list[str]) -> tuple[dict[str, np.ndarray], 
 def _load(path: Path) -> _Run:
     missing: list[str] = []
     manifest = _read_json(path / "manifest.json", missing, "no command, stages nor timing") or {}
-    summary = _read_json(path / "summary.json", missing, "the run did not end normally; numbers below from the table")
+    summary = _read_json(
+        path / "summary.json", missing, "numbers below recomputed from the per-update table (a killed run writes none)"
+    )
     cols, source = _read_ticks(path, missing)
     run = _Run(path, manifest, summary, cols, source, missing)
     if run.n and not run.finite("p_tip_true_world_x"):
