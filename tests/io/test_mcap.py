@@ -352,3 +352,89 @@ def test_camera_frames_become_images_calibrations_and_a_surface_mesh(tmp_path):
     # frames are interleaved with the ticks in time order
     times = [m.log_time_ns for m in c.messages if m.topic in ("/camera/left/image", "/state")]
     assert times == sorted(times)
+
+
+# ---------------------------------------------------------------------- trocar live's MCAP
+
+
+def _live_geometry():
+    from trocar.bench._live_geometry import LiveGeometry
+
+    return LiveGeometry(
+        p_port_world=np.array([0.3, 0.0, 0.05]),
+        surface_center_world=np.array([0.5, 0.0, 0.0]),
+        normal_out_world=np.array([0.0, 0.0, 1.0]),
+        wall_depth_m=0.006,
+        rod_length_m=0.6,
+        EI_n_m2=0.4,
+        tracker_rate_hz=144.0,
+    )
+
+
+def _live_rows(n: int, tracked: bool) -> list[tuple]:
+    """Rows of trocar live's table (``bench._live_results.COLUMNS``): the nominal wall, or a tracked one that
+    moves except while it holds (conservative) between rows 40 and 60."""
+    from trocar.bench._live_results import COLUMNS
+
+    rows = []
+    for k in range(n):
+        t = k / 144.0
+        tip = np.array([0.5 + 1e-3 * math.sin(t), 0.0, -0.002])
+        dz = 2e-3 * math.sin(2 * min(t, 40 / 144.0) if 40 <= k < 60 else 2 * t) if tracked else 0.0
+        wall = np.array([0.5, 0.0, -0.006 + dz])
+        v = dict.fromkeys(COLUMNS, math.nan)
+        v.update(
+            t_s=t, p_tip_true_world=tip, p_tip_measured_world=tip, p_tip_desired_world=tip, p_master_world=tip,
+            p_wrist_measured_world=tip + 0.3, p_wrist_desired_world=tip + 0.3, p_wrist_setpoint_world=tip + 0.3,
+            fallback="", safety_state="ENABLED", safety_event="", hold=False, tip_status="OK",
+            conservative=40 <= k < 60, p_wall_world=wall, n_wall_out_world=np.array([0.0, 0.0, 1.0]),
+        )  # fmt: skip
+        rows.append(tuple(v[c] for c in COLUMNS))
+    return rows
+
+
+@pytest.mark.parametrize("tracked", [False, True])
+def test_a_live_table_gets_the_wall_it_enforced_once_or_at_every_change(tmp_path, tracked):
+    from trocar.bench._live_results import live_table
+
+    tr = live_table(_live_rows(144, tracked), _live_geometry(), "flex_track")
+    assert "wall_moving" not in tr.scene  # live's scene does not say: the wall is logged when it changes
+    write_trace_mcap(tmp_path / "live.mcap", tr)
+    c = read_mcap(tmp_path / "live.mcap")
+    by = c.by_topic()
+    assert {t: len(v) for t, v in by.items()} == expected_counts(tr)
+    assert set(c.channels) <= set(SCHEMAS)
+    z = tr.columns["p_wall_world_z"]
+    changes = 1 + int(np.count_nonzero(z[1:] != z[:-1]))
+    assert len(by["/scene/wall"]) == changes == (144 - 19 if tracked else 1)
+    for m in by["/scene/wall"]:
+        k = round(m.log_time_ns * 144e-9)
+        pos = decode(m, c).entities[0].cubes[0].pose.position
+        assert [pos.x, pos.y, pos.z] == pytest.approx([0.5, 0.0, z[k]], abs=1e-12)
+    assert "n_wall_out_world_x" not in decode(by["/state"][0], c)
+
+
+def test_a_live_run_through_the_view_has_the_wall_surface_and_camera_channels_of_a_study(tmp_path):
+    from trocar.bench._live_results import COLUMNS
+    from trocar.io.mcap import LiveView
+
+    cam = {"f_px": 200.0, "cx_px": 8.0, "cy_px": 6.0, "baseline_m": 0.005, "center_world": [0.5, 0.0, 0.1]}
+    cam["R_world_cam"] = np.diag([1.0, -1.0, -1.0])
+    u, v = np.meshgrid(np.linspace(-0.01, 0.01, 5), np.linspace(-0.01, 0.01, 5))
+    scene = dict(_live_geometry().scene(), controller="flex_track")
+    with LiveView(None, COLUMNS, scene=scene, mcap_path=tmp_path / "live.mcap", scene_period_s=0.0) as view:
+        for k, row in enumerate(_live_rows(144, tracked=True)):
+            view.row(k / 144.0, row)
+            if k % 5 == 0:
+                view.surface(k / 144.0, np.stack([0.5 + u, v, np.full_like(u, 1e-4 * k)], axis=-1))
+                view.frame(k / 144.0, np.full((12, 16), k, np.uint8), np.full((12, 16), 255 - k, np.uint8), cam)
+    assert view.dropped == 0 and view.errors == 0
+    c = read_mcap(tmp_path / "live.mcap")
+    by = c.by_topic()
+    for topic, schema in c.channels.items():
+        assert SCHEMAS[topic] == schema
+    layout_3d = {"/scene/wall", "/scene/surface", "/scene/rod", "/scene/static", "/camera/left/image"}
+    cameras = {f"/camera/{s}/{k}" for s in ("left", "right") for k in ("image", "calibration")}
+    assert layout_3d | cameras | {"/tf/camera_left", "/tf/camera_right", "/tf/tip", "/state", "/events"} <= set(by)
+    assert len(by["/scene/wall"]) == 144 - 19 and len(by["/scene/surface"]) == len(by["/camera/left/image"]) == 29
+    assert len(by["/tf/camera_left"]) == 1  # the calibration did not change
