@@ -241,3 +241,35 @@ def test_receipt_latency_with_and_without_the_view():
             f"  {'with the view ' if with_view else 'without       '}: median {r['median']:.3f} p99 {r['p99']:.3f} "
             f"max {r['max']:.3f} (n {r['n']}){extra}"
         )
+
+
+@pytest.fixture(scope="module")
+def bench_sim_view():
+    """A breathing bench-sim (server bound, not serving) with a LiveView attached, one tracker update and one
+    stereo pair to feed it."""
+    from trocar.bench.bench_sim import VIEW_COLUMNS, BenchSim, BenchSimOptions, ServoWrist
+    from trocar.io.igtl import IgtlServer
+
+    server = IgtlServer("127.0.0.1", 0, listen=False)
+    bench = BenchSim(server, BenchSimOptions(surface="breathing"))
+    view = LiveView("127.0.0.1:0", VIEW_COLUMNS, queue_size=1024)
+    bench.attach_view(view)
+    s = bench.diagram.system("rod").step(0.0, ServoWrist(bench.p_w0))
+    m = bench.diagram.system("subject").step(0.0, type("I", (), {"p_tip_seen_world": s.p_tip_true_world})())
+    f = bench.endoscope.step(0.0, None)
+    yield bench, s, m, f
+    view.close()
+    server.close()
+
+
+def test_bench_sim_view_row(benchmark, ratios, bench_sim_view):
+    bench, s, m, _ = bench_sim_view
+    T_wall = bench._true_wall_mm(0.1, s.p_tip_true_world)  # computed once per update for the wire anyway
+    benchmark(bench._view_row, 0.1, s, m, T_wall)
+    ratios.record("bench-sim: feed the view per tracker update", "ours (_view_row)", benchmark)
+
+
+def test_bench_sim_view_frame(benchmark, ratios, bench_sim_view):
+    bench, _, _, f = bench_sim_view
+    benchmark(bench._view_frame, f)
+    ratios.record("bench-sim: feed the view per stereo pair (+ 9 x 9 true surface)", "ours (_view_frame)", benchmark)

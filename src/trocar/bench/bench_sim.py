@@ -557,15 +557,15 @@ class BenchSim:
         if o.master:
             send(self._transform(DEVICES["master"], pose_from_direction(1e3 * m.p_master_world), t))
         send(self._transform(DEVICES["truth"], pose_from_direction(1e3 * s.p_tip_true_world), t))
-        send(self._transform(DEVICES["truth_wall"], self._true_wall_mm(t, s.p_tip_true_world), t))
+        T_wall = self._true_wall_mm(t, s.p_tip_true_world)  # computed once: the wire and the view (40 us)
+        send(self._transform(DEVICES["truth_wall"], T_wall, t))
         if self.view is not None:
-            self._view_row(t, s, m)
+            self._view_row(t, s, m, T_wall)
         # no pump here: send() already wrote what each socket takes (and writes a held-back rest first on the
         # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
 
-    def _view_row(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
-        """One row of :data:`VIEW_COLUMNS` to the view (the true wall where ``WallTrueToTracker`` puts it, in m)."""
-        T = self._true_wall_mm(t, s.p_tip_true_world)
+    def _view_row(self, t: float, s: RodSensorOutputs, m: OperatorOutputs, T: np.ndarray) -> None:
+        """One row of :data:`VIEW_COLUMNS` to the view (the true wall ``T``, mm, as ``WallTrueToTracker``, in m)."""
         truth = (s.p_tip_true_world, s.p_tip_world, s.p_wrist_true_world, s.p_wrist_world, m.p_master_world)
         self.view.row(t, (t, *truth, *self._wall0, 1e-3 * T[:3, 3], T[:3, 2]))
 
