@@ -426,16 +426,16 @@ class BenchSim:
             T = np.asarray(cal["T_tracker_left_camera_mm"], dtype=float)
             cam = {"baseline_m": 1e-3 * cal["baseline_mm"], "center_world": 1e-3 * T[:3, 3], "R_world_cam": T[:3, :3]}
             self._view_camera = dict(cal, **cam)
-            self._grid_yz = np.meshgrid(np.linspace(-0.026, 0.026, 9), np.linspace(-0.026, 0.026, 9), indexing="ij")
+            y, z = np.meshgrid(np.linspace(-0.026, 0.026, 9), np.linspace(-0.026, 0.026, 9), indexing="ij")
+            sf, g = self.surface, np.exp(-(y**2 + z**2) / (2 * self.surface.bump_sigma_m**2))[..., None]
+            self._grid = (sf.center + y[..., None] * sf.e_lateral + z[..., None] * sf.e_vertical, g * sf.normal_out)
         self.view = view
 
     def _view_frame(self, f: StereoFrameSample) -> None:
         """The pair and the true surface (its 9 x 9 grid at the capture time) to the view."""
-        (y, z), sf = self._grid_yz, self.surface
-        h = sf.height(f.t_capture_s, y, z)[..., None]
-        grid = sf.center + y[..., None] * sf.e_lateral + z[..., None] * sf.e_vertical + h * sf.normal_out
+        base, g_n = self._grid  # h(t, y, z) = A(t) g(y, z) along the normal (BreathingSurface.height)
         self.view.frame(f.t_capture_s, f.left_image, f.right_image, self._view_camera)
-        self.view.surface(f.t_capture_s, grid)
+        self.view.surface(f.t_capture_s, base + self.surface.amplitude(f.t_capture_s) * g_n)
 
     def _publish_frames(self, f: StereoFrameSample) -> None:
         from trocar.io.igtl import Image, Message
