@@ -174,7 +174,9 @@ def test_a_live_run_gets_a_report_with_its_figures_headline_and_walls(known_run,
 
     out = tmp_path / "run"
     shutil.copytree(known_run, out)
-    assert not (out / "report.html").exists() and not list((out / "figures").glob("*"))
+    for old in [out / "report.html", *(out / "figures").glob("*")]:  # what the run itself wrote, if it did
+        old.unlink(missing_ok=True)
+    manifest_before = (out / "manifest.json").read_bytes()
     path = write_live_report(out)
     assert path == out / "report.html" and plt.get_fignums() == []  # every figure closed
     page = _page(out)
@@ -195,8 +197,7 @@ def test_a_live_run_gets_a_report_with_its_figures_headline_and_walls(known_run,
     )
     assert all(_close(str(t), s["t_s"]) for (_, t), s in zip(stages, want, strict=True))
     assert any("late_ticks" in c and "not every tick" in c for c in page.captions)  # lateness: what is stored
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["status"] == "ok" and "report.html" not in manifest["files"]  # the manifest is not touched
+    assert (out / "manifest.json").read_bytes() == manifest_before  # without run=, the manifest is not touched
 
 
 def test_trocar_report_on_a_live_directory_exits_0_and_writes_the_report(known_run, tmp_path, capsys):
@@ -322,3 +323,20 @@ def test_a_run_without_the_true_tip_says_so_and_still_draws_what_it_has(known_ru
     assert "incursion" not in page.tables and "Incursion of the true tip" in page.headings
     _check_headline(page, summary)
     assert len(_check_figures(page, out)) == 5
+
+
+def test_with_its_run_directory_the_report_and_figures_are_registered_in_the_manifest(known_run, tmp_path):
+    from trocar.runner import RunDirectory
+
+    run = RunDirectory(tmp_path / "run", command="trocar live --bench-sim --duration 3", config={}, seed=0)
+    for name in ("ticks.parquet", "summary.json"):
+        shutil.copy(known_run / name, run.path / name)
+        run.register_file(name)
+    run.finish("ok", release=False, reason="duration", exit_code=0)
+    try:
+        write_live_report(run.path, run=run)
+    finally:
+        run.close()
+    files = json.loads((run.path / "manifest.json").read_text())["files"]
+    assert "report.html" in files and "figures/depth_beyond_wall.png" in files
+    assert all((run.path / f).is_file() for f in files)

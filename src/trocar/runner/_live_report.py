@@ -184,7 +184,8 @@ def _headline_rows(run: _Run, s: dict) -> list[list[Any]]:
     m, timing = run.manifest, run.manifest.get("timing") or {}
     lat = s.get("latency_rx_to_servo_ms") or {}
     reason = s.get("ended") or m.get("reason")
-    ended = f"{m.get('status', '?')}: {reason}" if reason else str(m.get("status", "?"))
+    status = str(m.get("status", "?"))
+    ended = status if not reason else (str(reason) if str(reason).startswith(status) else f"{status}: {reason}")
     if m.get("exit_code") is not None:
         ended += f" (exit {m['exit_code']})"
     rows = [
@@ -291,6 +292,8 @@ def _fig_depth(plt, run: _Run):
             label = f"{kind} wall" + (f" ({run.wall_kind()})" if kind == "enforced" else "")
             ax.plot(t, 1e3 * run.col(col), lw=0.9, color=_COLORS[kind], label=label, alpha=0.85)
             drawn += 1
+    if run.manifest.get("status") not in (None, "ok"):  # the last update of a run that ended otherwise
+        ax.axvline(float(t[-1]), color="tab:red", ls="--", lw=1, label=f"last update ({run.manifest['status']})")
     if drawn:
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel("true tip beyond the wall (mm)")
