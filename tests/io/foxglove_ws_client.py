@@ -19,6 +19,8 @@ import struct
 import time
 from typing import Any
 
+from websockets.exceptions import ConnectionClosed
+
 SUBPROTOCOLS = ("foxglove.websocket.v1", "foxglove.sdk.v1")
 OP_MESSAGE_DATA = 0x01
 
@@ -64,6 +66,7 @@ class FoxgloveClient:
         self._decoders: dict[int, Any] = {}
         self.messages: dict[str, list[tuple[int, Any]]] = {}  # topic -> [(log time ns, decoded)]
         self.other_ops: list[str] = []
+        self.closed_by_server = False
 
     def close(self) -> None:
         self._connection.__exit__(None, None, None)
@@ -123,6 +126,9 @@ class FoxgloveClient:
                 self._handle(self.ws.recv(timeout=min(left, 0.5)))
             except TimeoutError:
                 continue
+            except ConnectionClosed:  # the server went away (its process ended)
+                self.closed_by_server = True
+                return bool(until(self))
         return True
 
     def subscribe(self, topics, timeout_s: float = 10.0) -> list[str]:
