@@ -136,7 +136,8 @@ def live_summary(loop, trace) -> dict:
         "latency_rx_to_servo_ms": _latency(np.array(loop.latency_ms)),
         "truth_available": bool(finite.any()),
         "igtl_tracker": {k: int(v) for k, v in loop.tracker.stats.items()},
-        "publish": _publish(loop),
+        "publish": (loop.watch_stats or {}).get("publish"),
+        "foxglove": (loop.watch_stats or {}).get("foxglove"),
     }
     if loop.surface_feed is not None:
         out["surface"] = _surface(loop, c, n)
@@ -160,17 +161,6 @@ def _latency(lat: np.ndarray) -> dict:
         "p99": float(np.percentile(lat, 99)) if lat.size else None,
         "max": float(lat.max()) if lat.size else None,
         "n": int(lat.size),
-    }
-
-
-def _publish(loop) -> dict | None:
-    """The scene publisher's counts (None without ``--publish``)."""
-    if loop.publisher is None:
-        return None
-    return {
-        "sent": int(loop.publisher.sent),
-        "errors": loop.publish_errors,
-        "dropped": int(loop.publisher.dropped),
     }
 
 

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -18,7 +19,7 @@ import numpy as np
 from trocar.bench._live_geometry import StereoCalibration
 from trocar.errors import ValidationError
 
-__all__ = ["OpenCVStereoCamera", "SurfaceFeed", "empty_patch", "parse_camera"]
+__all__ = ["OpenCVStereoCamera", "SurfaceFeed", "empty_patch", "parse_camera", "surface_message"]
 
 
 def empty_patch():
@@ -60,6 +61,7 @@ class SurfaceFeed:
         self.update_ms: list[float] = []
         self._half: dict[str, dict] = {"left": {}, "right": {}}
         self._pair = None  # (t_capture_s, left, right), newest complete
+        self.last_pair = None  # the pair tracked last
         self.patch = empty_patch()
         self._last = None
         if calibration is not None:
@@ -130,6 +132,7 @@ class SurfaceFeed:
         if self.pending():
             t_cap, left, right = self._pair
             self._pair = None
+            self.last_pair = (t_cap, left, right)  # the pair tracked last (for the live view)
             if left.shape != right.shape or left.shape != (
                 self.calibration.camera.height,
                 self.calibration.camera.width,
@@ -153,6 +156,16 @@ class SurfaceFeed:
                 pts.flags.writeable = False
                 self.patch = SurfacePatch(float(out.t_capture_s), pts, float(out.confidence), bool(out.lost))
         return self.patch
+
+    def view_points(self, p_world, half_width_m: float = 0.02, count: int = 9):
+        """The tracked surface around ``p_world`` for people watching (Slicer, Foxglove): a ``count x count``
+        grid over ``+-half_width_m`` (the controller's patch is the 5 x 5 over +-5 mm near the tip), N x 3 m
+        world with the NaN disparities dropped; None before the first update."""
+        if self._last is None or p_world is None or not np.isfinite(p_world).all():
+            return None
+        return self.calibration.points_near(
+            self._last.disparity_px, self.system.tracker.roi, p_world, half_width_m=half_width_m, count=count
+        )
 
     def stats(self) -> dict:
         ms = np.array(self.update_ms)
@@ -225,3 +238,42 @@ def parse_camera(spec: str) -> int:
     if kind != "opencv" or not idx.isdigit():
         raise ValidationError(f"Expected --camera opencv:INDEX (INDEX a non-negative integer), got {spec!r}")
     return int(idx)
+
+
+def surface_message(feed: SurfaceFeed, rec, images: dict, options, clock_offset_s, exec_time, say) -> None:
+    """One received message for ``feed``: an IMAGE of the pair (``images``: device -> "left" / "right"; its
+    capture time from the sender's timestamp and the tracker's ``clock_offset_s``, on the loop's clock through
+    ``exec_time``), the ``CameraCalibration`` STRING or the ``LeftCameraToTracker`` TRANSFORM (both ignored when
+    ``options.camera_calibration`` was given); a bad calibration is counted and said (``say``)."""
+    from trocar.io.igtl import Image, String, Transform
+
+    msg, dev = rec.message, options.devices
+    name = msg.device_name
+    if name in images and isinstance(msg.content, Image):
+        if options.camera is not None:  # --camera: its frames only
+            feed.counts["ignored_images"] = feed.counts.get("ignored_images", 0) + 1
+            return
+        t_rx = rec.rx_ns * 1e-9
+        t_send = float(msg.timestamp_s)
+        off = clock_offset_s
+        t_cap = min(t_rx, t_send + off) if (off is not None and t_send > 0) else t_rx
+        key = msg.metadata.get("FrameNumber") or round(t_send, 6)
+        feed.offer(images[name], key, exec_time(t_cap), msg.content.pixels)
+    elif (
+        name == dev.get("calibration", "CameraCalibration")
+        and isinstance(msg.content, String)
+        and options.camera_calibration is None
+    ):
+        try:
+            feed.set_calibration(
+                StereoCalibration.from_json(json.loads(msg.content.text), options.T_world_tracker, name)
+            )
+        except (ValueError, ValidationError) as exc:
+            feed.counts["bad_calibration"] = feed.counts.get("bad_calibration", 0) + 1
+            say(f"{name} refused: {exc}")
+    elif (
+        name == dev.get("camera", "LeftCameraToTracker")
+        and isinstance(msg.content, Transform)
+        and options.camera_calibration is None
+    ):
+        feed.set_pose_mm(np.asarray(msg.content.matrix, dtype=float))

@@ -44,7 +44,6 @@ the per-tick table and summary (``_live_results``).
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -57,8 +56,9 @@ from trocar.bench._live_geometry import LiveGeometry, StereoCalibration, load_re
 from trocar.bench._live_options import DEFAULT_DEVICES, LiveOptions
 from trocar.bench._live_results import COLUMNS, live_summary, live_table, table_row
 from trocar.bench._live_start import wait_for_peers, warm
-from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera
+from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera, surface_message
 from trocar.bench._live_warm_up import warm_up_codec, warm_up_controller, warm_up_surface
+from trocar.bench._live_watch import LiveWatch
 from trocar.errors import ValidationError
 from trocar.system._robot_values import OperatingState, RobotError
 
@@ -101,7 +101,9 @@ class LiveLoop:
     master : IgtlClient, optional
         Another server for the master (default: the tracker's connection carries it).
     publisher : IgtlScenePublisher, optional
-        The scene to 3D Slicer.
+        The scene to 3D Slicer (:func:`~trocar.io.igtl.open_scene_publisher`).
+    view : LiveView, optional
+        The live Foxglove view and / or the run's MCAP log (:class:`~trocar.io.mcap.LiveView`).
     stream : file, optional
         Where the status lines go (default stderr).
     stages : RunStages, optional
@@ -121,6 +123,7 @@ class LiveLoop:
         *,
         master=None,
         publisher=None,
+        view=None,
         stream=None,
         stages=None,
         table=None,
@@ -130,6 +133,8 @@ class LiveLoop:
         self.tracker, self.robot, self.geo, self.options = tracker, robot, geometry, options
         self.master = master
         self.publisher = publisher
+        self.watch = LiveWatch(publisher, view, self._say)
+        self.watch_stats: dict | None = None  # close_watchers()' counts, for the summary
         self.stream = stream if stream is not None else sys.stderr
         if stages is None:
             from trocar.runner import RunStages
@@ -179,7 +184,6 @@ class LiveLoop:
         self.fault_t_monotonic_s: float | None = None
         self.fault_acknowledged = 0
         self.last_fault_reason: str | None = None
-        self.publish_errors = 0
         self.servo_sent = 0
         self.servo_failed = 0
         self.latest: dict[str, Any] = {}  # the newest sample of each tracker device (by role)
@@ -278,39 +282,10 @@ class LiveLoop:
             self._surface_step(t, update=running)
 
     def _surface_message(self, rec, images: dict) -> None:
-        """An IMAGE of the pair, the CameraCalibration STRING or the LeftCameraToTracker TRANSFORM."""
-        from trocar.io.igtl import Image, String, Transform
-
-        feed, msg, dev = self.surface_feed, rec.message, self.options.devices
-        name = msg.device_name
-        if name in images and isinstance(msg.content, Image):
-            if self.options.camera is not None:  # --camera: its frames only
-                feed.counts["ignored_images"] = feed.counts.get("ignored_images", 0) + 1
-                return
-            t_rx = rec.rx_ns * 1e-9
-            off = self._sources["tip"].clock.offset_s
-            t_send = float(msg.timestamp_s)
-            t_cap = min(t_rx, t_send + off) if (off is not None and t_send > 0) else t_rx
-            key = msg.metadata.get("FrameNumber") or round(t_send, 6)
-            feed.offer(images[name], key, self.exec_time(t_cap), msg.content.pixels)
-        elif (
-            name == dev.get("calibration", "CameraCalibration")
-            and isinstance(msg.content, String)
-            and self.options.camera_calibration is None
-        ):
-            try:
-                feed.set_calibration(
-                    StereoCalibration.from_json(json.loads(msg.content.text), self.options.T_world_tracker, name)
-                )
-            except (ValueError, ValidationError) as exc:
-                feed.counts["bad_calibration"] = feed.counts.get("bad_calibration", 0) + 1
-                self._say(f"{name} refused: {exc}")
-        elif (
-            name == dev.get("camera", "LeftCameraToTracker")
-            and isinstance(msg.content, Transform)
-            and self.options.camera_calibration is None
-        ):
-            feed.set_pose_mm(np.asarray(msg.content.matrix, dtype=float))
+        """An IMAGE of the pair, the CameraCalibration STRING or the LeftCameraToTracker TRANSFORM, to the feed."""
+        surface_message(
+            self.surface_feed, rec, images, self.options, self._sources["tip"].clock.offset_s, self.exec_time, self._say
+        )
 
     def offer_connect_messages(self, records) -> None:
         """Messages read before the loop was built (e.g. with ``BenchSimInfo`` at connect): the camera's
@@ -337,6 +312,9 @@ class LiveLoop:
         if update and feed.pending():
             master = self.latest.get("master")
             feed.update(master.p_m if master is not None else None, t)
+            if self.watch.wants_surface:
+                p = master.p_m if master is not None else None
+                self.watch.surface(t, feed.view_points(p), feed.last_pair, feed.calibration)
 
     def _inject(self, t: float) -> None:
         L = self.latest
@@ -392,31 +370,19 @@ class LiveLoop:
             self.latency_ms.append(1e3 * (self.executor.now() - sample.t_rx_s))
 
     def _record(self, t: float, r) -> None:
-        """One row of the table; the fallback and conservative counts; the scene to the publisher."""
+        """One row of the table; the fallback and conservative counts; the row and the scene to the watchers."""
         s, reg, c, so = r.sample, r.region, r.control, r.safety
         if c.fallback:
             self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
-        self._append_row(table_row(t, r, self.latency_ms, self._wall_plane(), self._true_wall()))
+        wall = self._wall_plane()
+        row = table_row(t, r, self.latency_ms, wall, self._true_wall())
+        self._append_row(row)
+        self.watch.update(t, row, s, reg, c, so, wall)
         if self.surface_feed is not None:
             self.conservative_updates += int(reg.conservative)
             if self._was_conservative and not reg.conservative:
                 self.conservative_exits += 1
             self._was_conservative = bool(reg.conservative)
-        if self.publisher is not None:
-            try:
-                self.publisher.publish(
-                    p_tip_world=s.p_tip_world,
-                    tip_direction=s.tip_direction_world,
-                    p_tip_desired_world=reg.p_tip_adjusted_world,
-                    p_wrist_world=s.p_wrist_world,
-                    wall=self._wall_plane(),
-                    state=so.state.value,
-                    fallback=c.fallback or None,
-                )
-            except Exception as exc:  # noqa: BLE001 - the scene is for people watching; a failure never stops the loop
-                self.publish_errors += 1
-                if self.publish_errors == 1:  # said once, counted in the summary
-                    self._say(f"publish failed (the loop goes on): {type(exc).__name__}: {exc}")
 
     def _true_wall(self):
         """The bench's true wall (``WallTrueToTracker``, evaluation only) as a Plane, or None when not streamed."""
@@ -508,12 +474,11 @@ class LiveLoop:
 
     # ------------------------------------------------------------------ run
     def warm_up(self) -> dict:
-        """Step the controller on synthetic samples, then reset it: its compiled kernels (the flexion fit, the
-        Jacobian, the straight fallback) compile or load now, not in the first ticks (1.5-4.5 s on a loaded
-        machine with a cold cache). The samples: a rod through the port bent by a small port force (the
-        small-deflection beam of eq. (5)-(6): end slopes ``beam_slope``), which the flexed model fits, and
-        a straight one, which it cannot (``fit_failed``: the straight fallback). Returns the fallbacks seen."""
+        """Compile (or load) every kernel the loop calls, on synthetic inputs, then reset the controller
+        (:mod:`trocar.bench._live_warm_up`): the codec, the scene publisher, the surface tracker, the controller's
+        flexed fit, Jacobian and straight fallback. Returns the fallbacks the controller saw."""
         warm_up_codec()
+        self.watch.warm_up()
         if self.surface_feed is not None:
             warm_up_surface()
         return warm_up_controller(self.diagram.system("controller"), self.geo)
@@ -579,6 +544,12 @@ class LiveLoop:
             }.get(sr, str(sr))
             self.exit_code = {"SIGINT": EXIT_SIGINT, "SIGTERM": EXIT_SIGTERM}.get(sr, EXIT_OK)
         return self.exit_code
+
+    def close_watchers(self) -> dict:
+        """Close the publisher and the view (the MCAP file finished); their counts, kept for the summary."""
+        if self.watch_stats is None:
+            self.watch_stats = self.watch.close()
+        return self.watch_stats
 
     # ------------------------------------------------------------------ results
     def table(self):

@@ -73,7 +73,19 @@ def live(
         None, "--master", help="The master's OpenIGTLink server, igtl://HOST:PORT [default: the tracker's]."
     ),
     publish: str | None = typer.Option(
-        None, "--publish", help="Publish the scene to 3D Slicer at igtl://HOST:PORT (OpenIGTLinkIF in server mode)."
+        None,
+        "--publish",
+        help="Send the scene to 3D Slicer's OpenIGTLinkIF server at igtl://HOST[:PORT] (port 18945 when omitted: PLUS has 18944).",
+    ),
+    scene_serve: str | None = typer.Option(
+        None,
+        "--scene-serve",
+        help="Serve the scene over OpenIGTLink on [HOST:]PORT (e.g. 18946) for Slicer's OpenIGTLinkIF as a client (127.0.0.1 unless given).",
+    ),
+    foxglove: str | None = typer.Option(
+        None,
+        "--foxglove",
+        help="Serve a live Foxglove view (WebSocket, read-only) on [HOST:]PORT, e.g. 8765 (127.0.0.1 unless given; the mcap extra).",
     ),
     controller: str = typer.Option(
         "flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."
@@ -158,16 +170,13 @@ def live(
     mcap: bool = typer.Option(
         False,
         "--mcap",
-        help="Also write the run as an MCAP log, mcap/live.mcap, from its per-tick table (docs/viewing.md; the mcap extra).",
+        help="Also write the run as an MCAP log, mcap/live.mcap, as it runs: the channels of the live view (docs/viewing.md; the mcap extra).",
     ),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
     from trocar.bench.live import LiveOptions
 
-    if mcap:  # before anything connects: a missing extra is one line, exit 2
-        from trocar.io.mcap import require_mcap_extra
-
-        require_mcap_extra("foxglove", "trocar live --mcap")
+    _check_view(mcap, foxglove)
     camera_index = check_wall(controller, wall, camera, camera_calibration)
     check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
     child_args = bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
@@ -191,6 +200,8 @@ def live(
         "bench_sim": list(child_args) if child_args is not None else None,
         "master": master,
         "publish": publish,
+        "scene_serve": scene_serve,
+        "foxglove": foxglove,
         "controller": controller,
         "wall": wall,
         "duration_s": duration,
@@ -231,6 +242,8 @@ def live(
         tracker=tracker_addr,
         master=master_addr,
         publish=publish,
+        scene_serve=scene_serve,
+        foxglove=foxglove,
         geo=geo,
         robot=robot,
         kinematics=kinematics,
@@ -243,6 +256,17 @@ def live(
     return _run(args)  # the transport's log is rate-limited by the transport itself (once a second per kind and peer)
 
 
+def _check_view(mcap: bool, foxglove: str | None) -> None:
+    """``--mcap`` / ``--foxglove`` need the mcap extra (one line, exit 2, before anything connects); the view's
+    address is checked."""
+    if mcap or foxglove is not None:
+        from trocar.io.mcap import parse_view_address, require_mcap_extra
+
+        require_mcap_extra("foxglove", "trocar live --mcap" if mcap else "trocar live --foxglove")
+        if foxglove is not None:
+            parse_view_address(foxglove)
+
+
 @dataclass(frozen=True)
 class _LiveArgs:
     """What ``live`` hands ``_run``, checked and parsed: the loop's options and how to reach the bench."""
@@ -253,6 +277,8 @@ class _LiveArgs:
     tracker: tuple[str, int] | None  # the tracker's server (None: the --bench-sim child's, known once it listens)
     master: tuple[str, int] | None  # None: the tracker's connection carries the master
     publish: str | None  # igtl://HOST:PORT of 3D Slicer
+    scene_serve: str | None  # [HOST:]PORT of trocar's own scene server
+    foxglove: str | None  # [HOST:]PORT of the live Foxglove view
     geo: LiveGeometry | None  # None: from the bench's BenchSimInfo at connect
     robot: str | None  # sim, igtl://HOST:PORT or dxl:PORT (None: the bench's, from BenchSimInfo)
     kinematics: str | None  # with dxl:
@@ -268,14 +294,17 @@ class _Opened:
     publisher, the camera, and the ``--bench-sim`` child last (its exit code kept)."""
 
     def __init__(self):
-        self.child = self.robot = self.tracker = self.master = self.pub = self.cam = self.table = self.loop = None
+        self.child = self.robot = self.tracker = self.master = self.pub = self.view = self.cam = None
+        self.table = self.loop = None
         self.child_exit: int | None = None
 
     def close(self) -> None:
         if self.robot is not None:
             self.robot.close()
-        for c in (self.tracker, self.master, self.pub, self.cam):
-            if c is not None:
+        if self.loop is not None:  # the publisher and the view, through the loop's watchers
+            self.loop.close_watchers()
+        for c in (self.tracker, self.master, self.pub, self.view, self.cam):
+            if c is not None and (self.loop is None or c not in (self.pub, self.view)):
                 c.close()
         if self.child is not None:
             self.child_exit = self.child.stop()
@@ -297,7 +326,8 @@ def _run(args: _LiveArgs) -> int:
         o.close()
         if o.loop is not None and o.loop.rows:
             _write(run, o.loop, args.config.get("mcap", False), o.table)
-        run.finish("failed", error=f"{type(exc).__name__}: {exc}", **_child_record(o))
+        run.finish("failed", error=f"{type(exc).__name__}: {exc}", release=False, **_child_record(o))
+        _report(run)
         raise
     o.close()
     summary = _write(run, o.loop, args.config.get("mcap", False), o.table)
@@ -307,10 +337,25 @@ def _run(args: _LiveArgs) -> int:
         exit_code=code,
         timing=o.loop.executor.stats(),
         robot_events=[list(e) for e in o.robot.events],
+        release=False,
         **_child_record(o),
     )
+    _report(run)
     typer.echo(_headline(o.loop, summary, run))
     return code
+
+
+def _report(run) -> None:
+    """``report.html`` and its figures from what the run stored (:func:`~trocar.runner.write_live_report`), then
+    the directory released; a report that cannot be made is one line, never a changed exit code."""
+    from trocar.runner import write_live_report
+
+    try:
+        write_live_report(run.path, run=run)
+    except Exception as exc:  # noqa: BLE001 - the report must never change how the run ended
+        say(f"live: no report.html ({type(exc).__name__}: {exc})")
+    finally:
+        run.close()
 
 
 def _child_record(o: _Opened) -> dict:
@@ -358,13 +403,25 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
             "bench does not): for the bench's robot give --robot igtl://HOST:PORT, or leave --robot out with bench-sim"
         )
     o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args)
-    if args.publish is not None:
-        from trocar.io.igtl import IgtlScenePublisher
+    from trocar.io.igtl import open_scene_publisher
 
-        o.pub = IgtlScenePublisher(args.publish)
+    o.pub = open_scene_publisher(publish=args.publish, scene_serve=args.scene_serve)  # None without either
+    if args.foxglove is not None or args.config.get("mcap"):
+        from trocar.io.mcap import LiveView
+
+        o.view = LiveView(
+            args.foxglove,
+            _columns(),
+            scene=dict(geo.scene(), controller=opts.controller),
+            mcap_path=run.path / "mcap" / "live.mcap" if args.config.get("mcap") else None,
+            metadata={"trocar.run": {"command": "trocar live", "source": "the run, as it ran"}},
+        )
+        if args.foxglove is not None:
+            stages.note(f"live Foxglove view on ws://{o.view.address}")
     o.table = TableStream(run, "ticks", _columns())
     loop = LiveLoop(
-        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, publisher=o.pub, stages=stages,
+        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, publisher=o.pub, view=o.view,
+        stages=stages,
         table=o.table,
     )  # fmt: skip
     loop.offer_connect_messages(early)
@@ -407,17 +464,16 @@ def _write(run, loop, mcap: bool = False, table=None) -> dict:
         table.close(trace.columns)
     else:
         run.write_table("ticks", trace.columns)
+    loop.close_watchers()  # the publisher and the view closed: the MCAP file finished
     summary = dict(loop.summary(), scene=trace.scene)
-    if mcap and len(trace):
-        from trocar.io.mcap import write_trace_mcap
+    path = run.path / "mcap" / "live.mcap"
+    if mcap and path.exists():
+        from trocar.io.mcap import read_mcap
 
-        path = run.path / "mcap" / "live.mcap"
-        counts = write_trace_mcap(
-            path, trace, metadata={"trocar.run": {"command": "trocar live", "source": "ticks.parquet"}}
-        )
+        run.register_file("mcap/live.mcap")
         summary["mcap"] = {
             "file": "mcap/live.mcap",
-            "messages": int(sum(counts.values())),
+            "messages": len(read_mcap(path, with_data=False).messages),
             "bytes": path.stat().st_size,
         }
     run.write_summary(summary)
