@@ -316,7 +316,7 @@ def _pump_until(srv, n, rounds):
     import select
 
     while srv.stats["accepted"] < n:
-        select.select([key.fd for key in srv._sel.get_map().values()], [], [], 0.5)
+        select.select(srv.fds(), [], [], 0.5)
         t0 = time.perf_counter()
         srv.pump(0.0)
         rounds.append(time.perf_counter() - t0)

@@ -242,7 +242,7 @@ def test_one_round_handles_at_most_the_frame_budget_and_the_rest_wakes_an_outsid
     time.sleep(0.05)
     srv.pump(0.5)
     assert srv.stats["accepted"] == 10
-    fds = [key.fd for key in srv._sel.get_map().values()]  # as bench-sim's executor selects on them
+    fds = srv.fds()  # as bench-sim's executor selects on them
     for n in (20, 25):
         ready, _, _ = select.select(fds, [], [], 0.0)  # nothing more in the socket, yet ready: the wake-up pair
         assert ready
