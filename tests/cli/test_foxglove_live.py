@@ -135,7 +135,7 @@ def test_live_serves_the_tip_wall_and_surface_to_an_independent_client(wall, tmp
     port = _free_port()
     extra = ["--surface", "breathing", "--wall", "tracked"] if wall == "tracked" else []
     cmd = [sys.executable, "-m", "trocar", "live", "--bench-sim", *extra, "--duration", "25", "--no-rt"]
-    cmd += ["--foxglove", f"127.0.0.1:{port}", "--out", str(tmp_path / "run")]
+    cmd += ["--foxglove", f"127.0.0.1:{port}", "--out", str(tmp_path / "run"), "--mcap"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         client = None
@@ -167,3 +167,13 @@ def test_live_serves_the_tip_wall_and_surface_to_an_independent_client(wall, tmp
     if wall == "tracked":
         mesh = client.messages["/scene/surface"][-1][1].entities[0].triangles[0].points
         assert len(mesh) >= 6 and np.isfinite([p.z for p in mesh]).all()
+    # the run's MCAP (the view's file sink): every channel the client was offered, and the 3-D panel's
+    from trocar.io.mcap import SCHEMAS, read_mcap
+
+    c = read_mcap(tmp_path / "run" / "mcap" / "live.mcap")
+    by = c.by_topic()
+    assert c.complete and set(c.channels) <= set(SCHEMAS) and set(client.topics) <= set(c.channels)
+    assert {"/tf/tip_measured", "/scene/wall", "/scene/rod", "/scene/static", "/state", "/events"} <= set(by)
+    if wall == "tracked":
+        assert {"/scene/surface", "/camera/left/image", "/camera/right/calibration", "/tf/camera_left"} <= set(by)
+        assert len(by["/scene/wall"]) > 10  # the tracked wall moves
