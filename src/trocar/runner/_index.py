@@ -19,7 +19,7 @@ __all__ = ["write_index", "render_index"]
 
 _INTRO = (
     "Each study's headline numbers from its summary.json, beside the paper's where the paper reports that number "
-    "('—': no paper number; the study's report says why). Follow a study's name for its report: every table, "
+    "('—': the paper has no such number). Follow a study's name for its report: every table, "
     "figure and note, the failed trials and the manifest."
 )
 

@@ -1,7 +1,8 @@
 """``report.html``: a self-contained page per run directory.
 
-It holds the study's tables (ours beside the paper's), its figures embedded as PNG, its
-notes, the failed trials, the summary and the manifest (versions, seed, command, wall time).
+It holds the study's tables (headed "Results beside the paper" when one has a column of the paper's
+numbers, else "Results"), its figures embedded as PNG, its notes, the failed trials, the summary and
+the manifest (versions, seed, command, wall time).
 :func:`rebuild_report` recomputes summary and report from ``records.parquet`` alone.
 """
 
