@@ -142,7 +142,7 @@ def reproduce(
         _print_run(name, result)
         results.append((name, result))
     if study == "all":
-        _write_index(base, results)
+        _write_index(base, results, skipped)
         typer.echo(f"all studies done; index: {base / 'index.html'}")
     failed = [(name, r) for name, r in results if r.failed]
     for name, r in failed:
@@ -164,10 +164,10 @@ def _missing_extra(st) -> str | None:
     return None
 
 
-def _write_index(base: Path, results) -> None:
-    from trocar.runner import write_index
+def _write_index(base: Path, results, skipped: list[str]) -> None:
+    from trocar.runner import get_study, write_index
 
-    write_index(base, [name for name, _ in results])
+    write_index(base, [name for name, _ in results], {name: _missing_extra(get_study(name)) for name in skipped})
 
 
 def report(
