@@ -96,7 +96,9 @@ def render_index(base: Path, names: Sequence[str], skipped: Mapping[str, str] | 
     ]
     parts += [_study_section(Path(base), name) for name in names]
     for name, why in (skipped or {}).items():
-        parts.append(f"<section><h2>{html.escape(name)}</h2><p class='bad'>Skipped: {html.escape(why)}</p></section>")
+        parts.append(
+            f"<section><h2>{html.escape(name)}</h2><p class='bad'>Skipped: {html.escape(str(why or 'not run'))}</p></section>"
+        )
     parts.append("</body></html>")
     return "\n".join(parts)
 
