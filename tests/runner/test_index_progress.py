@@ -145,7 +145,7 @@ def test_index_default_headline_and_a_failing_hook_are_shown_not_hidden(tmp_path
 def test_results_heading_says_beside_the_paper_only_with_a_paper_column():
     study = get_study("image-guided")
     summary = json.loads((GOLDEN / "image-guided.json").read_text())
-    for key, v in summary.items():  # wall-error columns newer than the snapshot
+    for key, v in summary.items():  # the snapshot has no wall_error_* (regenerate.is_timing_key: 'wall')
         if "/" in key:
             for col in ("wall_error_rms_mm", "wall_error_mean_mm", "at_max_wall_error_mm"):
                 v.setdefault(col, 0.0)
