@@ -80,7 +80,12 @@ class LiveWatch:
 
     def surface(self, t: float, points_world, pair=None, calibration=None) -> None:
         """After a surface update: the tracked points (N x 3, m, world; to the publisher at its next update, to
-        the view as a grid when they make a square one) and the pair they were tracked on (to the view)."""
+        the view as a grid when they make a square one) and the pair they were tracked on (to the view, with
+        the ``calibration``, a :class:`~trocar.bench._live_geometry.StereoCalibration`)."""
+        self.surface_dict(t, points_world, pair, _calibration_dict(calibration))
+
+    def surface_dict(self, t: float, points_world, pair=None, calibration: dict | None = None) -> None:
+        """:meth:`surface` with the calibration already as the view's dict (the watchers' process gets that)."""
         if points_world is not None:
             self._surface_world = np.array(points_world, dtype=float)  # a new object: the publisher sends it
         if self.view is None:
@@ -92,7 +97,7 @@ class LiveWatch:
                 self.view.surface(t, pts.reshape(k, k, 3))
             if pair is not None and pair[0] != self._last_pair_t:
                 self._last_pair_t = pair[0]
-                self.view.frame(pair[0], pair[1], pair[2], _calibration_dict(calibration))
+                self.view.frame(pair[0], pair[1], pair[2], calibration)
         except Exception as exc:  # noqa: BLE001 - watchers never stop the loop
             self._failed("foxglove view", exc)
 

@@ -104,6 +104,9 @@ class LiveLoop:
         The scene to 3D Slicer (:func:`~trocar.io.igtl.open_scene_publisher`).
     view : LiveView, optional
         The live Foxglove view and / or the run's MCAP log (:class:`~trocar.io.mcap.LiveView`).
+    watch : optional
+        The watchers instead of ``publisher`` and ``view`` in this process: e.g. a
+        :class:`~trocar.bench._watch_process.WatchProcess` (the same interface, in a process of its own).
     stream : file, optional
         Where the status lines go (default stderr).
     stages : RunStages, optional
@@ -124,6 +127,7 @@ class LiveLoop:
         master=None,
         publisher=None,
         view=None,
+        watch=None,
         stream=None,
         stages=None,
         table=None,
@@ -133,7 +137,7 @@ class LiveLoop:
         self.tracker, self.robot, self.geo, self.options = tracker, robot, geometry, options
         self.master = master
         self.publisher = publisher
-        self.watch = LiveWatch(publisher, view, self._say)
+        self.watch = watch if watch is not None else LiveWatch(publisher, view, self._say)
         self.watch_stats: dict | None = None  # close_watchers()' counts, for the summary
         self.stream = stream if stream is not None else sys.stderr
         if stages is None:

@@ -294,17 +294,19 @@ class _Opened:
     publisher, the camera, and the ``--bench-sim`` child last (its exit code kept)."""
 
     def __init__(self):
-        self.child = self.robot = self.tracker = self.master = self.pub = self.view = self.cam = None
+        self.child = self.robot = self.tracker = self.master = self.watch = self.cam = None
         self.table = self.loop = None
         self.child_exit: int | None = None
 
     def close(self) -> None:
         if self.robot is not None:
             self.robot.close()
-        if self.loop is not None:  # the publisher and the view, through the loop's watchers
+        if self.loop is not None:  # the watchers, through the loop (their counts kept for the summary)
             self.loop.close_watchers()
-        for c in (self.tracker, self.master, self.pub, self.view, self.cam):
-            if c is not None and (self.loop is None or c not in (self.pub, self.view)):
+        elif self.watch is not None:
+            self.watch.close()
+        for c in (self.tracker, self.master, self.cam):
+            if c is not None:
                 c.close()
         if self.child is not None:
             self.child_exit = self.child.stop()
@@ -403,25 +405,24 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
             "bench does not): for the bench's robot give --robot igtl://HOST:PORT, or leave --robot out with bench-sim"
         )
     o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args)
-    from trocar.io.igtl import open_scene_publisher
+    if args.publish or args.scene_serve or args.foxglove is not None or args.config.get("mcap"):
+        from trocar.bench._watch_process import WatchProcess
 
-    o.pub = open_scene_publisher(publish=args.publish, scene_serve=args.scene_serve)  # None without either
-    if args.foxglove is not None or args.config.get("mcap"):
-        from trocar.io.mcap import LiveView
-
-        o.view = LiveView(
-            args.foxglove,
-            _columns(),
-            scene=dict(geo.scene(), controller=opts.controller),
+        o.watch = WatchProcess(
+            publish=args.publish,
+            scene_serve=args.scene_serve,
+            foxglove=args.foxglove,
             mcap_path=run.path / "mcap" / "live.mcap" if args.config.get("mcap") else None,
-            metadata={"trocar.run": {"command": "trocar live", "source": "the run, as it ran"}},
+            columns=_columns(),
+            scene=dict(geo.scene(), controller=opts.controller),
+            say=say,
         )
-        if args.foxglove is not None:
-            stages.note(f"live Foxglove view on ws://{o.view.address}")
+        for what, where in o.watch.addresses.items():
+            if where:
+                stages.note(f"{what}: {where}")
     o.table = TableStream(run, "ticks", _columns())
     loop = LiveLoop(
-        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, publisher=o.pub, view=o.view,
-        stages=stages,
+        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, watch=o.watch, stages=stages,
         table=o.table,
     )  # fmt: skip
     loop.offer_connect_messages(early)
