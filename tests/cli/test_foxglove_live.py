@@ -168,7 +168,7 @@ def test_live_serves_the_tip_wall_and_surface_to_an_independent_client(wall, tmp
         mesh = client.messages["/scene/surface"][-1][1].entities[0].triangles[0].points
         assert len(mesh) >= 6 and np.isfinite([p.z for p in mesh]).all()
     # the run's MCAP (the view's file sink): every channel the client was offered, and the 3-D panel's
-    from trocar.io.mcap import SCHEMAS, read_mcap
+    from trocar.io.mcap import SCHEMAS, decode, read_mcap
 
     c = read_mcap(tmp_path / "run" / "mcap" / "live.mcap")
     by = c.by_topic()
@@ -176,4 +176,6 @@ def test_live_serves_the_tip_wall_and_surface_to_an_independent_client(wall, tmp
     assert {"/tf/tip_measured", "/scene/wall", "/scene/rod", "/scene/static", "/state", "/events"} <= set(by)
     if wall == "tracked":
         assert {"/scene/surface", "/camera/left/image", "/camera/right/calibration", "/tf/camera_left"} <= set(by)
-        assert len(by["/scene/wall"]) > 10  # the tracked wall moves
+        # the tracked wall moves: logged when it changes (at most 30 Hz), at several places over the run
+        walls = {round(m.entities[0].cubes[0].pose.position.z, 9) for m in (decode(x, c) for x in by["/scene/wall"])}
+        assert len(walls) >= 3, walls
