@@ -32,3 +32,12 @@ def _numba_cache_warm():
         run_flexion_trial(variant, subject, rng, duration_s=0.5, cfg=cfg)
     decode(encode(Message("TipToTracker", Transform(np.eye(4)), 1.0)))  # the codec's TRANSFORM kernel
     yield
+
+
+@pytest.fixture
+def procs():
+    """The ``trocar`` processes a test started (``tests.cli.test_live.Proc``), killed at its end whatever happened."""
+    started: list = []
+    yield started
+    for p in started:
+        p.kill()

@@ -88,14 +88,6 @@ def _bench_sim(*args, serve: str = "0") -> tuple[Proc, int]:
     return p, int(line.strip().rsplit(":", 1)[-1])
 
 
-@pytest.fixture
-def procs():
-    started: list[Proc] = []
-    yield started
-    for p in started:
-        p.kill()
-
-
 # ---------------------------------------------------------------------- against bench-sim
 
 

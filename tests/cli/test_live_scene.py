@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -58,12 +57,3 @@ def test_a_tracked_wall_run_sends_slicer_the_surface_the_wrist_with_its_rotation
     assert angle < 2.0, (angle, M[:3, 2], z_sensor)
     code, stdout, stderr = live.finish(timeout_s=60)
     assert code == 0, stdout + stderr
-
-
-@pytest.fixture
-def procs():
-    started: list[Proc] = []
-    yield started
-    for p in started:
-        p.kill()
-    time.sleep(0.1)

@@ -27,14 +27,6 @@ def _env(cache: Path | None) -> dict:
     return env
 
 
-@pytest.fixture
-def procs():
-    started: list[Proc] = []
-    yield started
-    for p in started:
-        p.kill()
-
-
 def _check_started_clean(out: Path) -> dict:
     """The run ended on its duration: its stages in order, and no safety hold or stale wrist in the first
     second after it was armed (the start-up backlog superseded, each peer's first sample awaited)."""

@@ -49,7 +49,9 @@ def test_free_motion_is_isotropic_admittance():
 @given(z=unit, F=vec(3.0), tau=vec(0.02))
 def test_insertion_moves_along_the_tool_axis_only(z, F, tau):
     cmd = ToolInsertion().command([0.01, 0.0, 0.02], z, F, tau)
-    np.testing.assert_allclose(cmd.v_world, 0.01 * (F @ z) * z, atol=1e-15)
+    # atol 0.1 nm/s: a force within about 1e-8 of perpendicular to the axis gets no insertion velocity (the
+    # guidance law's rounding floor, control/fixtures/_law.py; hypothesis found z = (1e-12, 0, 1), F = x)
+    np.testing.assert_allclose(cmd.v_world, 0.01 * (F @ z) * z, atol=1e-10)
     assert np.all(cmd.omega_world == 0.0)
 
 

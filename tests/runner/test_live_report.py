@@ -177,8 +177,9 @@ def test_a_live_run_gets_a_report_with_its_figures_headline_and_walls(known_run,
     for old in [out / "report.html", *(out / "figures").glob("*")]:  # what the run itself wrote, if it did
         old.unlink(missing_ok=True)
     manifest_before = (out / "manifest.json").read_bytes()
+    figures_before = set(plt.get_fignums())  # another test's may be open
     path = write_live_report(out)
-    assert path == out / "report.html" and plt.get_fignums() == []  # every figure closed
+    assert path == out / "report.html" and set(plt.get_fignums()) == figures_before  # every figure closed
     page = _page(out)
     summary = json.loads((out / "summary.json").read_text())
     names = _check_figures(page, out)

@@ -126,7 +126,7 @@ def live_summary(loop, trace) -> dict:
         "fallbacks": dict(loop.fallbacks),
         "safety_events": dict(loop.safety_events),
         "safety_state_final": str(c["safety_state"][-1]) if n else None,
-        "robot_state_final": loop.robot._state.value,
+        "robot_state_final": loop.robot.last_state.value,
         "robot_fault_reason": loop.robot.fault_reason,
         "fault_monotonic_s": loop.fault_t_monotonic_s,
         "last_fault_reason": loop.last_fault_reason

@@ -358,7 +358,7 @@ class LiveLoop:
             if so.event == "fault":
                 self._fault(f"safety monitor: {so.message}")
             return
-        if self.robot._state is not OperatingState.ENABLED:
+        if self.robot.last_state is not OperatingState.ENABLED:
             return
         T = np.eye(4)
         T[:3, 3] = so.p_wrist_setpoint_world
@@ -473,7 +473,7 @@ class LiveLoop:
             surf = f"  surface {c['updates']} ({c['lost']} lost){' CONSERVATIVE' if self._was_conservative else ''}"
         self._say(
             f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
-            f"robot {self.robot._state.value}  fallbacks {fb}{surf}"
+            f"robot {self.robot.last_state.value}  fallbacks {fb}{surf}"
         )
 
     # ------------------------------------------------------------------ run

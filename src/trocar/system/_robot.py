@@ -229,7 +229,14 @@ class Robot(ABC):
 
     @property
     def operating_state(self) -> OperatingState:
+        """The operating state after an :meth:`update` (which reads the link and applies the watchdogs)."""
         return self.update()
+
+    @property
+    def last_state(self) -> OperatingState:
+        """The operating state as the last :meth:`update` left it, without reading anything (a status line or a
+        summary reads this; a control loop calls :meth:`update`)."""
+        return self._state
 
     @property
     def fault_reason(self) -> str | None:
