@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,12 +83,23 @@ def test_an_independent_client_decodes_the_tip_wall_and_surface_live_and_the_mca
             assert not set(info["capabilities"]) & FORBIDDEN_CAPABILITIES, info["capabilities"]
             for c in client.channels.values():
                 assert SCHEMAS[c["topic"]] == c["schemaName"] and c["encoding"] in ("protobuf", "json")
-            for k in range(1, 145):
+            # the protocol acknowledges no subscription: the server may take it after the next log, so the feed
+            # starts once the subscription is seen to work (row 0 logged again until its tip arrives)
+            t_end, repeats = time.monotonic() + 10.0, 0
+            while not client.messages.get("/tf/tip") and time.monotonic() < t_end:
+                view.row(0.0, live_row(0))
+                repeats += 1
+                client.pump(lambda c: bool(c.messages.get("/tf/tip")), 0.05)
+            for k in range(1, 145):  # at the tracker's pace, as a live run feeds it (a burst of 1 MB of frames
+                # can overflow a slow client's queue on a loaded machine: the server drops for a slow client)
                 view.row(k / 144.0, live_row(k))
                 if k % 5 == 0:
                     view.surface(k / 144.0, grid(k))
                     view.frame(k / 144.0, *images(k), CAMERA)
-            assert client.collect({"/tf/tip": 144, "/scene/wall": 5, "/scene/surface": 20, "/state": 144}, 20.0)
+                time.sleep(1.0 / 144.0)
+            assert client.collect({"/tf/tip": 145, "/scene/wall": 5, "/scene/surface": 20, "/state": 144}, 20.0), {
+                t: len(v) for t, v in client.messages.items()
+            }
             tips = {t: m for t, m in client.messages["/tf/tip"]}
             m = tips[round(1e9 * 72 / 144.0)]
             assert m.child_frame_id == "tip" and m.parent_frame_id == "world"
@@ -119,7 +131,7 @@ def test_an_independent_client_decodes_the_tip_wall_and_surface_live_and_the_mca
         "/camera/right/calibration",
         "/tf/camera_left",
     } <= set(by)
-    assert len(by["/tf/tip"]) == 145 and len(by["/scene/surface"]) == len(by["/camera/left/image"]) == 29
+    assert len(by["/tf/tip"]) == 145 + repeats and len(by["/scene/surface"]) == len(by["/camera/left/image"]) == 29
     assert decode(by["/camera/right/image"][3], c).data == images(15)[1].tobytes()
     assert c.metadata["trocar.run"]["seed"] == "0"
 
