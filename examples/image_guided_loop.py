@@ -10,12 +10,13 @@ from trocar.control.flexion import controller_for_variant
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, initial_wrist
 from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
 from trocar.sim.image_guided.bench import loop_lag_s
 from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
 from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
 from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
+from trocar.sim.tip_chain import TipChainSources, add_tip_chain
 from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
 DURATION_S, EM_HZ = 4.0, 144.0
@@ -38,11 +39,22 @@ b.add("tip_fusion", TipFusionSystem(TipFusion(sources, kinematic_tip(shaft, p_wr
 b.add("tool_tracker", RenderedToolTrackerSystem("breathing", DURATION_S + 0.1, 0, vision_rng))  # stereo colour tracker, 30 Hz
 b.add("subject", OperatorSystem(subject, rate_hz=EM_HZ))  # the surgeon at the master, watching the tip
 b.add("surface_tracker", SurfaceFramesSystem(frames, latency_s=1 / 30, rate_hz=EM_HZ))  # tracked points near the command
-b.add("forbidden_region", TrackedSurfaceSystem(wall, rate_hz=EM_HZ))  # 6 mm beneath the tracked surface
-b.add("tip_controller", controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, max_wrist_step_m=cfg.max_wrist_step_m,
-                                               straight_tolerance_rad=cfg.straight_tolerance_rad, rate_hz=EM_HZ))  # Fig. 3
-b.add("request", SetpointRequest(rate_hz=EM_HZ))
-b.add("safety", SafetyMonitor(p_wrist0, max_speed_m_s=cfg.max_wrist_step_m * EM_HZ * 1.5, rate_hz=EM_HZ))
+# Fig. 3's chain (fixture, tip controller, setpoint request, safety monitor), wired in one place for every loop
+add_tip_chain(
+    b,
+    fixture=TrackedSurfaceSystem(wall, rate_hz=EM_HZ),  # 6 mm beneath the tracked surface
+    controller=controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, max_wrist_step_m=cfg.max_wrist_step_m,
+                                      straight_tolerance_rad=cfg.straight_tolerance_rad, rate_hz=EM_HZ),
+    safety=SafetyMonitor(p_wrist0, max_speed_m_s=cfg.max_wrist_step_m * EM_HZ * 1.5, rate_hz=EM_HZ),
+    p_port_world=geo.p_port,
+    sources=TipChainSources(
+        p_tip_desired_world="subject.p_master_world", p_wrist_world="instrument.p_wrist_world",
+        wrist_direction_world="instrument.wrist_direction_world", t_wrist_sample_s="instrument.t_wrist_s",
+        p_tip_measured_world="tip_fusion.p_tip_world",  # Track: p_t of eq. (2) is the fused tip
+        tip_direction_world="instrument.tip_direction_world", t_tip_sample_s="tip_fusion.t_s",
+        p_wrist_measured_world="instrument.p_wrist_servo_world", sample_times_s="instrument.sample_times_s",
+    ),
+)
 b.add("wrist_loop", WristPDPlant(p_wrist0))  # the robot's inner loop, 1 kHz
 b.add("kinematics", KinematicsSystem(shaft, geo.p_port, sources.kinematics_noise_m, kinematics_rng))  # straight-rod tip, 1 kHz
 b.add("record", Recorder({"t_tip_s": float, "p_tip_true_world": np.ndarray, "conservative": bool}, rate_hz=EM_HZ))
@@ -59,27 +71,13 @@ b.connect("kinematics.p_tip_world", "tip_fusion.p_kinematics_world")
 b.connect("kinematics.t_sample_s", "tip_fusion.t_kinematics_s")
 b.connect("instrument.p_tip_true_world", "subject.p_tip_seen_world")
 b.connect("subject.p_master_world", "surface_tracker.p_master_world")
-b.connect("surface_tracker", "forbidden_region.surface")
-b.connect("subject.p_master_world", "forbidden_region.p_tip_desired_world")
-b.connect("forbidden_region.p_tip_adjusted_world", "tip_controller.p_tip_desired_world")
-b.connect("instrument.p_wrist_world", "tip_controller.p_wrist_world")
-b.connect("instrument.wrist_direction_world", "tip_controller.wrist_direction_world")
-b.connect("instrument.tip_direction_world", "tip_controller.tip_direction_world")
-b.connect("instrument.t_wrist_s", "tip_controller.t_wrist_sample_s")
-b.fix_input("tip_controller.p_port_world", geo.p_port)
-b.connect("tip_fusion.p_tip_world", "tip_controller.p_tip_measured_world")  # Track: p_t of eq. (2) is the fused tip
-b.connect("tip_fusion.t_s", "tip_controller.t_tip_sample_s")
-b.connect("tip_controller", "request")
-b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")
-b.connect("request", "safety")
-b.connect("instrument.p_wrist_servo_world", "safety.p_wrist_measured_world")
-b.connect("instrument.sample_times_s", "safety.sample_times_s")
+b.connect("surface_tracker", "fixture.surface")
 b.connect("safety.p_wrist_setpoint_world", "wrist_loop.p_wrist_setpoint_world")
 b.connect("wrist_loop.p_wrist_world", "instrument.p_wrist_servo_world")
 b.connect("wrist_loop.p_wrist_world", "kinematics.p_wrist_world")
 b.connect("instrument.t_delivered_s", "record.t_tip_s")
 b.connect("instrument.p_tip_true_world", "record.p_tip_true_world")
-b.connect("forbidden_region.conservative", "record.conservative")
+b.connect("fixture.conservative", "record.conservative")
 diagram = b.build()  # every connection checked here (names, types, frames and units)
 
 SimulatedClock(diagram, 1000.0).run(DURATION_S)

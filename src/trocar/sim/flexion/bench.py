@@ -37,12 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trocar._validation import check_positive
-from trocar.control import ForbiddenRegionSystem
-from trocar.control.flexion import controller_for_variant
-from trocar.control.forbidden_region import ForbiddenRegionFixture
-from trocar.control.safety import SafetyInputs, SafetyMonitor, SafetyState
+from trocar.control.safety import SafetyInputs, SafetyState
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
+from trocar.sim.flexion.loop import FlexionLoopSpec, build_flexion_loop
 from trocar.sim.flexion.plant import (
     NOISE_AXES,
     BenchConfig,
@@ -54,6 +52,7 @@ from trocar.sim.flexion.plant import (
     SiliconeTarget,
 )
 from trocar.sim.flexion.sensors import SensorErrors
+from trocar.sim.tip_chain import TipChainSources
 from trocar.system import (
     Diagram,
     DiagramBuilder,
@@ -62,7 +61,6 @@ from trocar.system import (
     Record,
     Recorder,
     SimulatedClock,
-    all_finite,
     check_finite,
     check_rate,
 )
@@ -84,9 +82,7 @@ __all__ = [
     "ServoWrist",
     "RodSensorOutputs",
     "RodAndSensorsSystem",
-    "RequestInputs",
-    "RequestOutputs",
-    "SetpointRequest",
+    "SimulatedFlexionBench",
 ]
 
 
@@ -218,51 +214,6 @@ class RodAndSensorsSystem(LeafSystem):
         )  # fmt: skip
 
 
-@dataclass(frozen=True)
-class RequestInputs(Record):
-    """The controller's new setpoint and hold flag, and the safety monitor's setpoint in force (m, world)."""
-
-    p_wrist_desired_world: np.ndarray
-    hold: bool
-    p_wrist_setpoint_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class RequestOutputs(Record):
-    """The setpoint requested from the safety monitor (m, world)."""
-
-    p_wrist_requested_world: np.ndarray
-
-
-class SetpointRequest(LeafSystem):
-    """What the controller asks the safety monitor for: its new setpoint, or -- when it holds without
-    one (a hold before its first good update: NaN) -- the monitor's own setpoint in force, so that a
-    controller with nothing to say keeps the robot where it is instead of tripping the monitor's
-    non-finite watchdog (the rule of :func:`supervised_wrist_command`).
-
-    Stateless (``reset()`` does nothing). NaN: a non-finite setpoint of a controller that does not hold
-    is passed on (the monitor holds on it); a non-finite monitor setpoint is passed on the same way.
-    """
-
-    Inputs = RequestInputs
-    Outputs = RequestOutputs
-
-    def __init__(self, rate_hz: float | None = None):
-        self.rate_hz = check_rate(rate_hz)
-
-    def reset(self) -> None:
-        pass
-
-    def initial_output(self) -> RequestOutputs:
-        return RequestOutputs(_NAN3)
-
-    def step(self, t: float, inputs: RequestInputs) -> RequestOutputs:
-        p = inputs.p_wrist_desired_world
-        if not inputs.hold or all_finite(p):
-            return RequestOutputs(p)
-        return RequestOutputs(inputs.p_wrist_setpoint_world)
-
-
 # ---------------------------------------------------------------------------------------------- the trial
 
 
@@ -359,69 +310,82 @@ _FLEXION_RECORD = {
 }
 
 
+class SimulatedFlexionBench:
+    """The simulated plant side of the flexion loop (:class:`~trocar.sim.flexion.loop.FlexionPlantSide`):
+
+    - sensing: ``rod`` (:class:`RodAndSensorsSystem`, the EM tracker's rate) and ``subject``
+      (:class:`~trocar.sim.flexion.operator.OperatorSystem` around ``operator``: it watches the true tip);
+    - actuation: ``plant`` (:class:`~trocar.sim.WristPDPlant`, the servo rate), whose wrist the rod is solved at;
+    - record: ``record`` (:class:`~trocar.system.Recorder`, :data:`_FLEXION_RECORD` at each EM update).
+
+    The controller's wrist is the EM sensor's or the robot's encoders' (``cfg.wrist_position_source``); the safety
+    monitor checks against the encoders.
+    """
+
+    def __init__(self, cfg: BenchConfig, operator, rng: np.random.Generator, faults: tuple = ()):
+        self.cfg, self.operator, self.rng, self.faults = cfg, operator, rng, faults
+        self.geo = BenchGeometry.from_config(cfg)
+        self.p_wrist_initial_world = initial_wrist(cfg, self.geo)
+        self.wrist_source = "rod.p_wrist_world" if cfg.wrist_position_source == "em" else "rod.p_wrist_servo_world"
+
+    def spec(self, variant: str, controller_kwargs: dict | None = None):
+        """The chain of this bench (:class:`~trocar.sim.flexion.loop.FlexionLoopSpec`): the controller's
+        parameters from ``cfg`` (and ``controller_kwargs``), the known wall, periodic at the EM rate."""
+        cfg, geo = self.cfg, self.geo
+        kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad,
+                  method=cfg.method)  # fmt: skip
+        kw.update(controller_kwargs or {})
+        return FlexionLoopSpec(
+            variant, cfg.rod_length_m, cfg.EI, geo.p_port, self.p_wrist_initial_world, geo.surface_center,
+            geo.normal_out, cfg.wall_depth_m, cfg.sensor_rate_hz, controller_kwargs=kw,
+            safety_kwargs=dict(max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5),
+        )  # fmt: skip
+
+    def add_sensing(self, b: DiagramBuilder):
+        from trocar.sim.flexion.operator import OperatorSystem
+
+        cfg, geo = self.cfg, self.geo
+        b.add("rod", RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), self.rng, self.faults))
+        b.add("subject", OperatorSystem(self.operator, rate_hz=cfg.sensor_rate_hz))
+        b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")  # the subject watches the true tip
+        return TipChainSources(
+            p_tip_desired_world="subject.p_master_world",
+            p_wrist_world=self.wrist_source,
+            wrist_direction_world="rod.wrist_direction_world",
+            t_wrist_sample_s="rod.t_wrist_s",
+            p_tip_measured_world="rod.p_tip_world",
+            tip_direction_world="rod.tip_direction_world",
+            t_tip_sample_s="rod.t_tip_s",
+            p_wrist_measured_world="rod.p_wrist_servo_world",  # the robot's encoders
+            sample_times_s="rod.sample_times_s",
+        )
+
+    def add_actuation(self, b: DiagramBuilder, setpoint: str) -> None:
+        cfg = self.cfg
+        b.add("plant", WristPDPlant(self.p_wrist_initial_world, natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+                                    damping_ratio=cfg.wrist_damping_ratio, max_speed_m_s=cfg.wrist_max_speed_m_s,
+                                    rate_hz=cfg.servo_rate_hz))  # fmt: skip
+        b.connect(setpoint, "plant.p_wrist_setpoint_world")
+        b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
+
+    def add_record(self, b: DiagramBuilder, sources) -> None:
+        b.add("record", Recorder({k: tp for k, (_, tp) in _FLEXION_RECORD.items()}, rate_hz=self.cfg.sensor_rate_hz))
+        for port, (src, _) in _FLEXION_RECORD.items():
+            b.connect(self.wrist_source if src is None else src, f"record.{port}")
+
+
 def build_flexion_diagram(variant: str, operator, rng: np.random.Generator, *, cfg: BenchConfig = BenchConfig(), faults: tuple = (),
                           controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
-    """The flexion bench of :func:`run_flexion_trial` as a diagram (the module docstring draws it).
+    """The flexion bench of :func:`run_flexion_trial` as a diagram (the module docstring draws it): the flexion
+    loop (:func:`~trocar.sim.flexion.loop.build_flexion_loop`) with the simulated plant side
+    (:class:`SimulatedFlexionBench`).
 
-    Blocks: ``rod`` (:class:`RodAndSensorsSystem`), ``subject`` (:class:`~trocar.sim.flexion.operator.OperatorSystem`
-    around ``operator``), ``fixture`` (:class:`~trocar.control.ForbiddenRegionSystem`), ``controller``
-    (:class:`~trocar.control.TipController` of ``variant``), ``request`` (:class:`SetpointRequest`), ``safety``
-    (:class:`~trocar.control.SafetyMonitor`), ``plant`` (:class:`~trocar.sim.WristPDPlant`) and ``record``
-    (:class:`~trocar.system.Recorder`). The outer chain runs at the EM rate, the plant at the servo rate.
+    Blocks: ``rod``, ``subject``, then the tip-control chain (``fixture``: :class:`~trocar.control.ForbiddenRegionSystem`,
+    ``controller``: the :class:`~trocar.control.TipController` of ``variant``, ``request``, ``safety``), then ``plant``
+    and ``record``. The outer chain runs at the EM rate, the plant at the servo rate.
     """
-    from trocar.sim.flexion.operator import OperatorSystem
-
-    geo = BenchGeometry.from_config(cfg)
-    rate = cfg.sensor_rate_hz
-    kw = dict(
-        gain=cfg.controller_gain,
-        max_wrist_step_m=cfg.max_wrist_step_m,
-        straight_tolerance_rad=cfg.straight_tolerance_rad,
-        method=cfg.method,
-    )
-    if controller_kwargs:
-        kw.update(controller_kwargs)
-    p_w0 = initial_wrist(cfg, geo)
-    wrist_source = (
-        "rod.p_wrist_world" if cfg.wrist_position_source == "em" else "rod.p_wrist_servo_world"
-    )  # EM sensor or robot encoders
-
-    b = DiagramBuilder()
-    b.add("rod", RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng, faults))
-    b.add("subject", OperatorSystem(operator, rate_hz=rate))
-    b.add(
-        "fixture",
-        ForbiddenRegionSystem(
-            ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m), rate_hz=rate
-        ),
-    )
-    b.add("controller", controller_for_variant(variant, cfg.rod_length_m, cfg.EI, rate_hz=rate, **kw))
-    b.add("request", SetpointRequest(rate_hz=rate))
-    b.add("safety", SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
-    b.add("plant", WristPDPlant(p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-                                max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
-    b.add("record", Recorder({k: tp for k, (_, tp) in _FLEXION_RECORD.items()}, rate_hz=rate))
-
-    b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")  # the subject watches the true tip on the monitor
-    b.connect("subject.p_master_world", "fixture.p_tip_desired_world")
-    b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
-    b.connect(wrist_source, "controller.p_wrist_world")
-    b.connect("rod.wrist_direction_world", "controller.wrist_direction_world")
-    b.fix_input("controller.p_port_world", geo.p_port)
-    b.connect("rod.p_tip_world", "controller.p_tip_measured_world")
-    b.connect("rod.tip_direction_world", "controller.tip_direction_world")
-    b.connect("rod.t_wrist_s", "controller.t_wrist_sample_s")
-    b.connect("rod.t_tip_s", "controller.t_tip_sample_s")
-    b.connect("controller", "request")  # p_wrist_desired_world, hold
-    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")  # the setpoint in force (held)
-    b.connect("request", "safety")  # p_wrist_requested_world
-    b.connect("rod.p_wrist_servo_world", "safety.p_wrist_measured_world")  # the robot's encoders
-    b.connect("rod.sample_times_s", "safety.sample_times_s")
-    b.connect("safety.p_wrist_setpoint_world", "plant.p_wrist_setpoint_world")
-    b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
-    for port, (src, _) in _FLEXION_RECORD.items():
-        b.connect(wrist_source if src is None else src, f"record.{port}")
-    return b.build()
+    bench = SimulatedFlexionBench(cfg, operator, rng, faults)
+    return build_flexion_loop(bench.spec(variant, controller_kwargs), bench)
 
 
 def _first_seen_counts(values) -> dict:

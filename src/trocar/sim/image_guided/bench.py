@@ -75,7 +75,7 @@ from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, Tra
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SetpointRequest, initial_wrist
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, initial_wrist
 from trocar.sim.flexion.operator import OperatorSystem
 from trocar.sim.image_guided.config import (
     FIXTURE_SOURCES,
@@ -100,6 +100,7 @@ from trocar.sim.image_guided.tips import (
     kinematic_tip,
 )
 from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
+from trocar.sim.tip_chain import TipChainSources, add_tip_chain
 from trocar.system import Diagram, DiagramBuilder, LeafSystem, Recorder, SimulatedClock, check_finite, check_rate
 
 __all__ = [
@@ -312,8 +313,7 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     b = DiagramBuilder()
     _add_sensing(b, p)
     b.add("subject", OperatorSystem(operator, rate_hz=p.rate_hz))
-    _add_forbidden_region(b, p)
-    _add_chain(b, p)
+    _add_chain(b, p, _add_forbidden_region(b, p))
     if p.fused:
         _connect_tip_sources(b, p)
     _connect_fig3(b, p)
@@ -354,9 +354,10 @@ def _tool_tracker(p: _Parts) -> LeafSystem:
     return VisionModelSystem(src, p.vis_rng)
 
 
-def _add_forbidden_region(b: DiagramBuilder, p: _Parts) -> None:
+def _add_forbidden_region(b: DiagramBuilder, p: _Parts) -> LeafSystem:
     """The wall 6 mm beneath the surface: from the tracked surface (its frames near the command, then the
-    tracked fixture, with the depth guidance if asked) or the exact tangent plane of the true surface."""
+    tracked fixture, with the depth guidance if asked) or the exact tangent plane of the true surface. Adds the
+    surface's frames (tracked); returns the fixture block (the tip-control chain adds it)."""
     scene, rate, wall = p.scene, p.rate_hz, p.cfg.wall_depth_m
     if scene.fixture_source == "tracked":
         seq = track_surface_sequence(scene.surface, p.duration_s + 0.1, scene.surface_seed, **p.scene_kw)
@@ -370,36 +371,31 @@ def _add_forbidden_region(b: DiagramBuilder, p: _Parts) -> None:
                                         max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
                                         lead_s=p.lead_s if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
         if scene.guidance_depth_m is None:
-            b.add("fixture", TrackedSurfaceSystem(tracked, rate_hz=rate))
-        else:
-            b.add("fixture", GuidedTrackedSurfaceSystem(tracked, scene.guidance_depth_m, rate_hz=rate))
-    else:
-        b.add(
-            "fixture",
-            TrueSurfaceFixture(
-                p.surf,
-                p.geo,
-                wall,
-                lead_s=p.lead_s,
-                lead_mode=scene.fixture_lead_mode,
-                guidance_depth_m=scene.guidance_depth_m,
-                rate_hz=rate,
-            ),
-        )
-
-
-def _add_chain(b: DiagramBuilder, p: _Parts) -> None:
-    """Fig. 3 after the fixture: the tip controller, the setpoint request, the safety monitor and the wrist's PD
-    plant (1 kHz); then the kinematic tip source (Flex-Fused) and the recorder."""
-    cfg, rate, src = p.cfg, p.rate_hz, p.scene.sources
-    b.add(
-        "controller",
-        controller_for_variant(
-            _variant(p.controller, p.scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **p.controller_kw
-        ),
+            return TrackedSurfaceSystem(tracked, rate_hz=rate)
+        return GuidedTrackedSurfaceSystem(tracked, scene.guidance_depth_m, rate_hz=rate)
+    return TrueSurfaceFixture(
+        p.surf,
+        p.geo,
+        wall,
+        lead_s=p.lead_s,
+        lead_mode=scene.fixture_lead_mode,
+        guidance_depth_m=scene.guidance_depth_m,
+        rate_hz=rate,
     )
-    b.add("request", SetpointRequest(rate_hz=rate))
-    b.add("safety", SafetyMonitor(p.p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate))
+
+
+def _add_chain(b: DiagramBuilder, p: _Parts, fixture: LeafSystem) -> None:
+    """Fig. 3 from the fixture on: the tip-control chain (:func:`~trocar.sim.tip_chain.add_tip_chain`: the
+    fixture, the tip controller, the setpoint request, the safety monitor) and the wrist's PD plant (1 kHz);
+    then the kinematic tip source (Flex-Fused) and the recorder."""
+    cfg, rate, src = p.cfg, p.rate_hz, p.scene.sources
+    controller = controller_for_variant(
+        _variant(p.controller, p.scene), cfg.rod_length_m, cfg.EI, rate_hz=rate, **p.controller_kw
+    )
+    safety = SafetyMonitor(p.p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5, rate_hz=rate)
+    add_tip_chain(
+        b, fixture=fixture, controller=controller, safety=safety, p_port_world=p.geo.p_port, sources=_chain_sources(p)
+    )
     b.add("plant", WristPDPlant(p.p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
                                 max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
     if p.fused:
@@ -436,40 +432,40 @@ def _connect_tip_sources(b: DiagramBuilder, p: _Parts) -> None:
     b.connect("plant.p_wrist_world", "kinematics.p_wrist_world")
 
 
-def _connect_fig3(b: DiagramBuilder, p: _Parts) -> None:
-    """Fig. 3: subject -> fixture -> controller -> safety -> wrist -> rod, and the recorder. Flex-oracle's
-    controller sees the true wrist and tip; Flex-Fused's sees the fused tip (no tangent with EM off)."""
+def _chain_sources(p: _Parts) -> TipChainSources:
+    """What feeds the tip-control chain: the subject's hand, the EM wrist, and the EM, fused or true tip.
+    Flex-oracle's controller sees the true wrist and tip; Flex-Fused's sees the fused tip (no tangent with EM
+    off); the safety monitor checks the true wrist."""
     oracle, fused = p.oracle, p.fused
+    tip_direction = "rod.tip_direction_true_world" if oracle else "rod.tip_direction_world"
+    return TipChainSources(
+        p_tip_desired_world="subject.p_master_world",
+        p_wrist_world=_wrist_port(p),
+        wrist_direction_world="rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world",
+        t_wrist_sample_s="rod.t_wrist_s",
+        p_tip_measured_world="fusion.p_tip_world"
+        if fused
+        else ("rod.p_tip_end_true_world" if oracle else "rod.p_tip_world"),
+        tip_direction_world=None if fused and not p.scene.sources.em else tip_direction,
+        t_tip_sample_s="fusion.t_s" if fused else "rod.t_tip_s",
+        p_wrist_measured_world="rod.p_wrist_true_world",
+        sample_times_s="rod.sample_times_s",
+    )
+
+
+def _wrist_port(p: _Parts) -> str:
+    """The wrist the controller uses (and the recorder logs): the true wrist for Flex-oracle, else the EM one."""
+    return "rod.p_wrist_true_world" if p.oracle else "rod.p_wrist_world"
+
+
+def _connect_fig3(b: DiagramBuilder, p: _Parts) -> None:
+    """Fig. 3 around the chain: the subject watches the true tip, the tracked surface near its hand, the wrist's
+    PD plant moves the rod, and the recorder."""
+    wrist = _wrist_port(p)
     b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")
     if p.scene.fixture_source == "tracked":
         b.connect("subject.p_master_world", "surface.p_master_world")
         b.connect("surface", "fixture.surface")
-    b.connect("subject.p_master_world", "fixture.p_tip_desired_world")
-    b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
-    wrist = "rod.p_wrist_true_world" if oracle else "rod.p_wrist_world"
-    b.connect(wrist, "controller.p_wrist_world")
-    b.connect(
-        "rod.wrist_direction_true_world" if oracle else "rod.wrist_direction_world", "controller.wrist_direction_world"
-    )
-    b.fix_input("controller.p_port_world", p.geo.p_port)
-    if fused:
-        b.connect("fusion.p_tip_world", "controller.p_tip_measured_world")
-        b.connect("fusion.t_s", "controller.t_tip_sample_s")
-    else:
-        b.connect("rod.p_tip_end_true_world" if oracle else "rod.p_tip_world", "controller.p_tip_measured_world")
-        b.connect("rod.t_tip_s", "controller.t_tip_sample_s")
-    if fused and not p.scene.sources.em:  # vision may localise the tip but not give its tangent
-        b.fix_input("controller.tip_direction_world", None)
-    else:
-        b.connect(
-            "rod.tip_direction_true_world" if oracle else "rod.tip_direction_world", "controller.tip_direction_world"
-        )
-    b.connect("rod.t_wrist_s", "controller.t_wrist_sample_s")
-    b.connect("controller", "request")
-    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")
-    b.connect("request", "safety")
-    b.connect("rod.p_wrist_true_world", "safety.p_wrist_measured_world")
-    b.connect("rod.sample_times_s", "safety.sample_times_s")
     b.connect("safety.p_wrist_setpoint_world", "plant.p_wrist_setpoint_world")
     b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
     for port, (source, _) in _IG_RECORD.items():
