@@ -1,9 +1,10 @@
 """The simulated bench's own diagram blocks and their records (:mod:`trocar.bench.bench_sim`).
 
-The robot's PD wrist advanced on the wall clock (:class:`WristPlantSystem`), the endoscope's stereo pair
-over the breathing surface (:class:`EndoscopeSystem`), and the records they and the bench's sources
-exchange. The rod, the port, the silicone, the EM sensors and the master are the in-process flexion
-bench's blocks (:mod:`trocar.sim.flexion.bench`, :mod:`trocar.sim.flexion.operator`).
+The endoscope's stereo pair over the breathing surface (:class:`EndoscopeSystem`), and the records it and
+the bench's sources exchange. The robot's wrist is the package's PD wrist block on its wall-clock schedule
+(:func:`wall_clock_wrist`: :class:`~trocar.sim.WristPDPlant` with ``event_driven=True``); the rod, the port, the silicone, the EM
+sensors and the master are the in-process flexion bench's blocks (:mod:`trocar.sim.flexion.bench`,
+:mod:`trocar.sim.flexion.operator`).
 """
 
 from __future__ import annotations
@@ -16,23 +17,32 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
-from trocar.sim._wrist import WristInputs, WristPDPlant
+from trocar.sim._wrist import WristPDPlant
 from trocar.sim.flexion.bench import BenchConfig
 from trocar.system import LeafSystem, Record
 
 __all__ = [
-    "MAX_PLANT_SUBSTEPS",
     "ClockTick",
     "EndoscopeSystem",
     "ServoSample",
     "StereoFrameSample",
-    "WristIn",
-    "WristPlantSystem",
-    "WristState",
     "motion_period_s",
+    "wall_clock_wrist",
 ]
 
-MAX_PLANT_SUBSTEPS = 200  # a stall longer than 0.2 s is not caught up (counted)
+
+def wall_clock_wrist(p_wrist_initial_world, cfg: BenchConfig) -> WristPDPlant:
+    """The robot's PD wrist of the bench (``cfg``'s natural frequency, damping, speed limit and servo rate), on
+    the wall clock: event-driven, stepped at each tracker tick (before the rod reads it) and at each ``servo_cp``
+    arrival, catching up to the 1 kHz servo grid (:class:`~trocar.sim.WristPDPlant`, ``event_driven=True``)."""
+    return WristPDPlant(
+        p_wrist_initial_world,
+        natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+        damping_ratio=cfg.wrist_damping_ratio,
+        max_speed_m_s=cfg.wrist_max_speed_m_s,
+        rate_hz=cfg.servo_rate_hz,
+        event_driven=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -44,79 +54,8 @@ class ServoSample(Record):
 
 
 @dataclass(frozen=True)
-class WristState(Record):
-    """The robot's wrist (m, m/s, world): what its encoders read."""
-
-    p_wrist_world: np.ndarray
-    v_wrist_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class WristIn(Record):
-    p_wrist_setpoint_world: np.ndarray
-    t_tick_s: float = -math.inf  # the tracker clock (its only role: trigger a step at each tick)
-
-
-@dataclass(frozen=True)
 class ClockTick(Record):
     t_tick_s: float
-
-
-class WristPlantSystem(LeafSystem):
-    """The robot's PD wrist (:class:`~trocar.sim.WristPDPlant`, 1 kHz steps) advanced on the wall clock.
-
-    Event-driven: stepped at each tracker tick (before the rod reads it) and on each ``servo_cp``
-    arrival. A step at ``t`` first advances the plant to ``t`` under the setpoint in effect (the
-    plant has then made ``floor(t rate) + 1`` steps of ``1 / rate``), then adopts the input's
-    setpoint: a zero-order hold of each command from its arrival, whatever the executor's lateness.
-    At most ``MAX_PLANT_SUBSTEPS`` steps are made per call; the rest of a longer stall is dropped and
-    counted in :attr:`dropped_substeps`.
-    """
-
-    Inputs = WristIn
-    Outputs = WristState
-    rate_hz = None
-
-    def __init__(self, p_wrist_initial_world, cfg: BenchConfig):
-        self.p0 = np.array(p_wrist_initial_world, dtype=float)
-        self.cfg = cfg
-        self.servo_rate_hz = float(cfg.servo_rate_hz)
-        self.reset()
-
-    def _plant(self) -> WristPDPlant:
-        c = self.cfg
-        return WristPDPlant(
-            self.p0,
-            natural_frequency_hz=c.wrist_natural_frequency_hz,
-            damping_ratio=c.wrist_damping_ratio,
-            max_speed_m_s=c.wrist_max_speed_m_s,
-            rate_hz=c.servo_rate_hz,
-        )
-
-    def initial_output(self) -> WristState:
-        return WristState(self.p0.copy(), np.zeros(3))
-
-    def reset(self) -> None:
-        self.plant = self._plant()
-        self.steps_done = 0
-        self.dropped_substeps = 0
-        self.setpoint = WristInputs(self.p0.copy())
-        self.last = self.initial_output()
-
-    def step(self, t: float, inputs: WristIn) -> WristState:
-        target = math.floor(t * self.servo_rate_hz + 1e-6) + 1
-        n = target - self.steps_done
-        if n > MAX_PLANT_SUBSTEPS:
-            self.dropped_substeps += n - MAX_PLANT_SUBSTEPS
-            n = MAX_PLANT_SUBSTEPS
-        self.steps_done = max(self.steps_done, target)
-        out = None
-        for _ in range(max(0, n)):
-            out = self.plant.step(t, self.setpoint)
-        if out is not None:
-            self.last = WristState(np.array(out.p_wrist_world, dtype=float), np.array(out.v_wrist_world, dtype=float))
-        self.setpoint = WristInputs(np.array(inputs.p_wrist_setpoint_world, dtype=float))
-        return self.last
 
 
 @dataclass(frozen=True)

@@ -73,17 +73,14 @@ from typing import Any
 
 import numpy as np
 
-from trocar.bench._bench_sim_blocks import MAX_PLANT_SUBSTEPS as MAX_PLANT_SUBSTEPS  # re-exported ("X as X")
 from trocar.bench._bench_sim_blocks import (
     ClockTick,
     EndoscopeSystem,
     ServoSample,
     StereoFrameSample,
-    WristPlantSystem,
-    WristState,
     motion_period_s,
+    wall_clock_wrist,
 )
-from trocar.bench._bench_sim_blocks import WristIn as WristIn
 from trocar.bench._bench_sim_config import DROP_STYLES as DROP_STYLES
 from trocar.bench._bench_sim_config import (
     SENSOR_MODELS,
@@ -129,8 +126,6 @@ __all__ = [
     "EndoscopeSystem",
     "ServoSample",
     "StereoFrameSample",
-    "WristPlantSystem",
-    "WristState",
     "bench_sim_config",
     "initial_wrist",
     "motion_period_s",
@@ -287,7 +282,7 @@ class BenchSim:
         b = DiagramBuilder()
         b.add("servo_rx", ExternalSource(ServoSample(self.p_w0.copy(), -math.inf)))
         b.add("clock", FunctionSource(ClockTick, ClockTick, self.cfg.sensor_rate_hz))
-        b.add("wrist", WristPlantSystem(self.p_w0, self.cfg))
+        b.add("wrist", wall_clock_wrist(self.p_w0, self.cfg))
         if self.surface is not None:
             from trocar.sim.image_guided.scene import BreathingSilicone
 

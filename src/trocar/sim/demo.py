@@ -14,9 +14,10 @@ The loop is a :mod:`trocar.system` diagram, the block diagram of Beasley & Howe'
     plant --p_wrist_world--> sensor (100 Hz) --p_wrist_world--> controller (100 Hz)
     targets, plant --> probe --> recorder          (the true tip error, logged outside the loop)
 
-The wrist plant, the wrist sensor and the tip controller enter the diagram through thin
-adapters (:class:`WristPlantSystem`, :class:`WristSensorSystem`, :class:`TipControllerSystem`)
-that keep the classes they wrap unchanged.
+The wrist plant is the package's one PD wrist block (:class:`~trocar.sim.WristPDPlant`, the flexion and
+image-guided benches' too), the sensor is :class:`~trocar.sim.WristSensor`; the strict tip controller
+enters through :class:`TipControllerSystem`, which calls the pure update of
+:class:`~trocar.control.JacobianTipController`.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ from trocar.system import (
     Diagram,
     DiagramBuilder,
     FunctionSource,
-    GeneratorSnapshot,
     LeafSystem,
     Record,
     Recorder,
@@ -50,14 +50,9 @@ __all__ = [
     "run_demo",
     "build_demo_diagram",
     "TipTarget",
-    "WristState",
-    "WristSetpoint",
-    "WristSample",
     "TipCommand",
     "ProbeInputs",
     "DemoSample",
-    "WristPlantSystem",
-    "WristSensorSystem",
     "TipControllerSystem",
     "DemoProbe",
 ]
@@ -132,29 +127,6 @@ class TipTarget(Record):
 
 
 @dataclass(frozen=True)
-class WristSetpoint(Record):
-    """Wrist setpoint (m, world)."""
-
-    p_wrist_setpoint_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class WristState(Record):
-    """True wrist position and velocity (m, m/s, world)."""
-
-    p_wrist_world: np.ndarray
-    v_wrist_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class WristSample(Record):
-    """A timestamped wrist measurement (m, world; s)."""
-
-    p_wrist_world: np.ndarray
-    t_sample_s: float
-
-
-@dataclass(frozen=True)
 class TipCommand(Record):
     """The tip controller's update (the fields of :class:`trocar.control.TipControlOutputs`)."""
 
@@ -195,64 +167,9 @@ class DemoSample(Record):
 # ----------------------------------------------------------------------------- blocks
 
 
-class WristPlantSystem(LeafSystem):
-    """:class:`~trocar.sim.WristPDPlant` as a system at its own rate.
-
-    A non-finite setpoint is refused (``ValidationError`` naming ``p_wrist_setpoint_world``).
-    """
-
-    Inputs = WristSetpoint
-    Outputs = WristState
-
-    def __init__(self, p_wrist_initial_world, *, rate_hz: float = 1000.0, **pd):
-        self._p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
-        self._pd = dict(pd)
-        self.rate_hz = check_positive(rate_hz, "rate_hz")
-        self.reset()
-
-    def reset(self) -> None:
-        self.plant = WristPDPlant(self._p0, rate_hz=self.rate_hz, **self._pd)
-
-    def initial_output(self) -> WristState:
-        return WristState(self._p0, np.zeros(3))
-
-    def step(self, t: float, inputs: WristSetpoint) -> WristState:
-        check_vector(inputs.p_wrist_setpoint_world, "p_wrist_setpoint_world")
-        out = self.plant.step(t, inputs)
-        return WristState(out.p_wrist_world, out.v_wrist_world)
-
-
-class WristSensorSystem(LeafSystem):
-    """:class:`~trocar.sim.WristSensor` (the robot's kinematics) as a system.
-
-    Non-finite true positions propagate into the sample (the controller refuses them).
-    """
-
-    Inputs = WristState
-    Outputs = WristSample
-
-    def __init__(
-        self, rng: np.random.Generator, p_wrist_initial_world, *, noise_m: float = 1e-5, rate_hz: float = 100.0
-    ):
-        self.rng = rng
-        self.sensor = WristSensor(rng, noise_m=noise_m)
-        self._p0 = check_vector(p_wrist_initial_world, "p_wrist_initial_world").copy()
-        self.rate_hz = check_positive(rate_hz, "rate_hz")
-        self._rng0 = GeneratorSnapshot(rng)
-
-    def reset(self) -> None:
-        self._rng0.restore()
-
-    def initial_output(self) -> WristSample:
-        return WristSample(self._p0, -np.inf)
-
-    def step(self, t: float, inputs: WristState) -> WristSample:
-        out = self.sensor.step(t, inputs)
-        return WristSample(out.p_wrist_world, out.t_sample_s)
-
-
 class TipControllerSystem(LeafSystem):
-    """:class:`~trocar.control.JacobianTipController` as a system (its API unchanged).
+    """:class:`~trocar.control.JacobianTipController` as a system: each step calls its pure
+    :meth:`~trocar.control.JacobianTipController.update`.
 
     Inputs are the controller's own :class:`~trocar.control.TipControlInputs`; a non-finite
     input is refused with the controller's ``ValidationError`` naming it. Before its first
@@ -278,7 +195,7 @@ class TipControllerSystem(LeafSystem):
         return TipCommand(self._p0, nan3, np.nan, np.nan, False, False)
 
     def step(self, t: float, inputs: TipControlInputs) -> TipCommand:
-        out: TipControlOutputs = self.controller.step(t, inputs)
+        out: TipControlOutputs = self.controller.update(inputs)
         return TipCommand(
             out.p_wrist_desired_world, out.p_tip_world, out.tip_error_m, out.sigma_min, out.damped, out.step_limited
         )
@@ -335,10 +252,10 @@ def build_demo_diagram(rng: np.random.Generator, targets_world: np.ndarray, conf
 
     b = DiagramBuilder()
     b.add("targets", FunctionSource(target_at, TipTarget, rate_hz=rate))
-    b.add("sensor", WristSensorSystem(rng, WRIST_INITIAL_WORLD, noise_m=config.wrist_noise_m, rate_hz=rate))
+    b.add("sensor", WristSensor(rng, WRIST_INITIAL_WORLD, noise_m=config.wrist_noise_m, rate_hz=rate))
     controller = JacobianTipController(shaft, gain=config.gain, max_wrist_step_m=config.max_wrist_step_m)
     b.add("controller", TipControllerSystem(controller, WRIST_INITIAL_WORLD, rate_hz=rate))
-    b.add("plant", WristPlantSystem(WRIST_INITIAL_WORLD, rate_hz=config.servo_rate_hz))
+    b.add("plant", WristPDPlant(WRIST_INITIAL_WORLD, rate_hz=config.servo_rate_hz))
     b.add("probe", DemoProbe(shaft, PORT_WORLD, rate_hz=rate))
     b.add("recorder", Recorder(record_fields(DemoSample), rate_hz=rate))
 
