@@ -31,7 +31,7 @@ def reference_step(p_d, p_w, p_p, max_step=1e-3):
 def test_reference_matches_ours():
     ours = (
         JacobianTipController(RigidShaft(L), gain=1.0)
-        .step(0.0, TipControlInputs(TARGET, P_WRIST, P_PORT))
+        .update(TipControlInputs(TARGET, P_WRIST, P_PORT))
         .p_wrist_desired_world
     )
     assert np.allclose(ours, reference_step(TARGET, P_WRIST, P_PORT), atol=1e-12)
@@ -41,7 +41,7 @@ def test_ours_jacobian_and_step(benchmark, ratios):
     shaft = RigidShaft(L)
     ctrl = JacobianTipController(shaft, gain=1.0)
     inputs = TipControlInputs(TARGET, P_WRIST, P_PORT)
-    benchmark(ctrl.step, 0.0, inputs)  # the step computes tip, Jacobian, solve and step bound
+    benchmark(ctrl.update, inputs)  # the update computes tip, Jacobian, solve and step bound
     ratios.record("rigid jacobian + controller step", "ours", benchmark)
 
 

@@ -60,7 +60,7 @@ def test_straight_calculate_equals_the_lead_controller():
     ref = JacobianTipController(RigidShaft(L), gain=0.7, max_wrist_step_m=2e-3)
     target = RigidShaft(L).tip_position(P_WRIST, P_PORT) + np.array([0.001, -0.002, 0.0015])
     a = ours.step(0.0, FlexionControlInputs(target, P_WRIST, None, P_PORT))
-    b = ref.step(0.0, TipControlInputs(target, P_WRIST, P_PORT))
+    b = ref.update(TipControlInputs(target, P_WRIST, P_PORT))
     assert np.allclose(a.p_wrist_desired_world, b.p_wrist_desired_world, atol=1e-15)
     assert a.fallback == "" and not a.hold and a.shaft_model_used == "rigid"
     assert a.port_distance_m == pytest.approx(np.linalg.norm(P_PORT - P_WRIST), rel=1e-15)  # the straight rod's a

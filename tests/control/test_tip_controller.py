@@ -15,7 +15,7 @@ def test_inverse_step_reaches_the_target_in_one_update_for_a_small_move():
     ctrl = JacobianTipController(shaft, gain=1.0, max_wrist_step_m=0.05)
     tip0 = shaft.tip_position(P_WRIST, P_PORT)
     target = tip0 + np.array([0.0, 1e-4, -1e-4])
-    out = ctrl.step(0.0, TipControlInputs(target, P_WRIST, P_PORT))
+    out = ctrl.update(TipControlInputs(target, P_WRIST, P_PORT))
     new_tip = shaft.tip_position(out.p_wrist_desired_world, P_PORT)
     assert np.linalg.norm(new_tip - target) < 1e-7  # first-order exact, second-order residual
     assert out.tip_error_m == pytest.approx(np.linalg.norm(target - tip0))
@@ -28,8 +28,8 @@ def test_iterating_converges_for_inverse_and_transpose():
     for method, gain, iters in (("inverse", 0.5, 60), ("transpose", 1.0, 800)):
         ctrl = JacobianTipController(shaft, method=method, gain=gain, max_wrist_step_m=1e-3)
         p_w = P_WRIST.copy()
-        for k in range(iters):
-            p_w = ctrl.step(k * 0.01, TipControlInputs(target, p_w, P_PORT)).p_wrist_desired_world
+        for _ in range(iters):
+            p_w = ctrl.update(TipControlInputs(target, p_w, P_PORT)).p_wrist_desired_world
         assert np.linalg.norm(shaft.tip_position(p_w, P_PORT) - target) < 1e-6, method
 
 
@@ -38,18 +38,18 @@ def test_tracked_tip_enters_eq_2():
     ctrl = JacobianTipController(shaft, tip_source="tracked", gain=1.0, max_wrist_step_m=1.0)
     tip_model = shaft.tip_position(P_WRIST, P_PORT)
     measured = tip_model + np.array([0.0, 0.0, -0.002])  # the real tip sags 2 mm
-    out = ctrl.step(0.0, TipControlInputs(tip_model, P_WRIST, P_PORT, p_tip_measured_world=measured))
+    out = ctrl.update(TipControlInputs(tip_model, P_WRIST, P_PORT, p_tip_measured_world=measured))
     assert np.allclose(out.p_tip_world, measured)
     assert out.tip_error_m == pytest.approx(0.002)
     with pytest.raises(ValueError, match="p_tip_measured_world"):
-        ctrl.step(0.0, TipControlInputs(tip_model, P_WRIST, P_PORT))
+        ctrl.update(TipControlInputs(tip_model, P_WRIST, P_PORT))
 
 
 def test_wrist_step_is_bounded():
     shaft = RigidShaft(0.6)
     ctrl = JacobianTipController(shaft, max_wrist_step_m=5e-4)
     far = shaft.tip_position(P_WRIST, P_PORT) + np.array([0.0, 0.05, 0.0])
-    out = ctrl.step(0.0, TipControlInputs(far, P_WRIST, P_PORT))
+    out = ctrl.update(TipControlInputs(far, P_WRIST, P_PORT))
     assert np.linalg.norm(out.p_wrist_desired_world - P_WRIST) == pytest.approx(5e-4)
     assert out.step_limited
 
@@ -60,7 +60,7 @@ def test_near_singular_jacobian_is_damped_not_blown_up():
     p_p = P_WRIST + np.array([0.6 - 1e-6, 0.0, 0.0])
     ctrl = JacobianTipController(shaft, max_wrist_step_m=1.0)
     target = shaft.tip_position(P_WRIST, p_p) + np.array([0.0, 1e-3, 0.0])
-    out = ctrl.step(0.0, TipControlInputs(target, P_WRIST, p_p))
+    out = ctrl.update(TipControlInputs(target, P_WRIST, p_p))
     assert out.damped and out.sigma_min < 1e-5
     # undamped this would be 1e-3 / 1.7e-6 ~ 600 m; damping bounds it by |b| / (2 lambda)
     assert np.linalg.norm(out.p_wrist_desired_world - P_WRIST) <= 1e-3 / (2 * 0.05) + 1e-12
@@ -86,7 +86,7 @@ def test_limit_step_and_bad_parameters():
     with pytest.raises(ValueError, match="max_wrist_step_m > 0"):
         JacobianTipController(RigidShaft(0.6), max_wrist_step_m=0.0)
     with pytest.raises(ValueError, match="p_wrist_world to be finite"):
-        JacobianTipController(RigidShaft(0.6)).step(0.0, TipControlInputs(np.zeros(3), [np.nan, 0, 0], P_PORT))
+        JacobianTipController(RigidShaft(0.6)).update(TipControlInputs(np.zeros(3), [np.nan, 0, 0], P_PORT))
 
 
 def test_scalar_3x3_damped_solver_agrees_with_the_svd_one():

@@ -14,7 +14,9 @@ rod :class:`~trocar.instruments.RigidShaft`, eq. (3)-(4), or the flexed rod
   the documented fallbacks and holds (see :mod:`trocar.control.flexion` for the four variants of
   Fig. 3 built on it).
 - :class:`JacobianTipController` -- the strict front-end of the rigid-shaft loop of Fig. 2: it
-  refuses bad input with a ``ValidationError`` instead of holding, and keeps no state.
+  refuses bad input with a ``ValidationError`` instead of holding, and keeps no state, so it is a pure
+  function of its inputs (:meth:`~JacobianTipController.update`, no time argument) that a block calls
+  (the demo's ``TipControllerSystem``, :mod:`trocar.sim.demo`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from trocar._contract import Record
 from trocar._validation import check_choice, check_positive, check_vector
 from trocar.control._damped import damped_least_squares3
 from trocar.errors import ValidationError
@@ -44,7 +47,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class TipControlInputs:
+class TipControlInputs(Record):
     """Inputs of one controller update (all m, world frame).
 
     Attributes
@@ -65,7 +68,7 @@ class TipControlInputs:
 
 
 @dataclass(frozen=True)
-class TipControlOutputs:
+class TipControlOutputs(Record):
     """Outputs of one controller update.
 
     Attributes
@@ -218,7 +221,11 @@ class JacobianTipController:
     stateless front-end of :func:`tip_update`.
 
     Bad input raises a ``ValidationError`` naming it (the rigid-shaft demo's contract); there are
-    no holds or fallbacks (those are :class:`~trocar.control.TipController`'s). For the same
+    no holds or fallbacks (those are :class:`~trocar.control.TipController`'s).
+
+    Not a component: it keeps no state and reads no clock, so its update is a pure function of the inputs,
+    :meth:`update` (no ``t``); a block that puts it on a diagram calls it (``trocar.sim.demo``'s
+    ``TipControllerSystem``, which adds the initial output and the rate). For the same
     instrument model and parameters its setpoint is bitwise the one of ``TipController`` on the
     same finite inputs (``tests/control/test_tip_controller_equality.py``).
 
@@ -267,8 +274,15 @@ class JacobianTipController:
         )
         self.sigma_threshold, self.max_damping = self.params.sigma_threshold, self.params.max_damping
 
-    def step(self, t: float, inputs: TipControlInputs) -> TipControlOutputs:
-        """One outer-loop update at time ``t`` (s); pure given the inputs."""
+    def update(self, inputs: TipControlInputs) -> TipControlOutputs:
+        """One outer-loop update, eq. (1)-(2): the new wrist setpoint for ``inputs`` (pure).
+
+        Raises
+        ------
+        ValidationError
+            A non-finite or malformed input (naming it), or a missing ``p_tip_measured_world`` with
+            ``tip_source="tracked"``.
+        """
         p_d = check_vector(inputs.p_tip_desired_world, "p_tip_desired_world")
         p_w = check_vector(inputs.p_wrist_world, "p_wrist_world")
         p_p = check_vector(inputs.p_port_world, "p_port_world")
