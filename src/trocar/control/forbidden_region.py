@@ -45,6 +45,10 @@ class FixtureOutput:
 class ForbiddenRegionFixture:
     """Project desired tip positions beyond a plane onto the plane (II-F).
 
+    Not a component: a fixed wall keeps no state and needs no time, so the fixture is the pure map
+    :meth:`apply` (``p_tip_desired_world -> FixtureOutput``), which the block that puts it on a diagram,
+    :class:`~trocar.control.ForbiddenRegionSystem`, calls at each step.
+
     Parameters
     ----------
     plane : trocar.geometry.Plane
@@ -104,7 +108,3 @@ class ForbiddenRegionFixture:
     def apply_many(self, points) -> np.ndarray:
         """Vectorised form for (N, 3) arrays: :func:`trocar.geometry.clamp_to_half_space` (no nudge)."""
         return clamp_to_half_space(self.plane, points)
-
-    def step(self, t: float, p_tip_desired_world) -> FixtureOutput:
-        """Loop-component form of :meth:`apply`."""
-        return self.apply(p_tip_desired_world)
