@@ -82,6 +82,7 @@ class _Link:
     src_port: str | None  # None: the whole output record
     dst: str
     dst_port: str
+    triggers: bool = True  # False: a sampled input (read when the destination steps; never makes it pending)
 
     def describe(self) -> str:
         return f"{self.src + ('.' + self.src_port if self.src_port else '')} -> {self.dst}.{self.dst_port}"
@@ -127,13 +128,21 @@ class DiagramBuilder:
         self._systems[name] = system
         return system
 
-    def connect(self, src: str, dst: str) -> None:
+    def connect(self, src: str, dst: str, *, triggers: bool = True) -> None:
         """Wire an output to an input.
 
         ``connect("a.x", "b.y")``: output field ``x`` of ``a`` into input field ``y`` of ``b``;
         ``connect("a", "b.y")``: the whole output record of ``a`` into field ``y``;
         ``connect("a", "b")``: every input field of ``b`` from the output field of ``a`` of the same name.
+
+        ``triggers=False`` makes the input *sampled*: an event-driven ``b`` reads the latest value when something
+        else steps it, but a new output of ``a`` does not make it pending. A feedback path between event-driven
+        blocks needs one (the safety monitor's held setpoint back into the setpoint request: otherwise each
+        update would step the chain again); so does a value latched beside a trigger (a tracked surface read with
+        each tracker frame).
         """
+        if not isinstance(triggers, bool):
+            raise WiringError(f"Expected triggers a bool, got {triggers!r}")
         s, sp = _split(src, "a connection's source")
         d, dp = _split(dst, "a connection's destination")
         if dp is None:
@@ -141,9 +150,13 @@ class DiagramBuilder:
                 raise WiringError(
                     f"Expected a destination port for source port {src!r} (as 'system.port'), got {dst!r}"
                 )
+            if not triggers:
+                raise WiringError(
+                    f"Expected a destination port for a sampled connection (as 'system.port'), got {dst!r}"
+                )
             self._pending_by_name.append((s, d))
             return
-        self._links.append((_Link(s, sp, d, dp), f"{src} -> {dst}"))
+        self._links.append((_Link(s, sp, d, dp, triggers), f"{src} -> {dst}"))
 
     def fix_input(self, dst: str, value: Any) -> None:
         """Hold the input port ``dst`` (``"system.port"``) at a constant ``value``."""
@@ -261,7 +274,7 @@ class Diagram:
         self._event_dependents: dict[str, list[str]] = {n: [] for n in systems}
         for link in links:
             self._inputs[link.dst].append((link.dst_port, link.src, link.src_port))
-            if systems[link.dst].rate_hz is None and link.dst not in self._event_dependents[link.src]:
+            if systems[link.dst].rate_hz is None and link.triggers and link.dst not in self._event_dependents[link.src]:
                 self._event_dependents[link.src].append(link.dst)
         for (d, dp), v in fixed.items():
             self._fixed[d][dp] = v
