@@ -17,7 +17,7 @@ import numpy as np
 
 from trocar.sim.cooperative import (
     ControllerInputs,
-    OperatorInputs,
+    OperatorView,
     RobotInputs,
     VisionInputs,
     make_cooperative_bench,
@@ -43,7 +43,7 @@ def reference_trial(seed: int) -> np.ndarray:
     def operator_inputs(t, bus):
         r = bus["robot"]
         g = bus["goal"]
-        return OperatorInputs(r.p_tip_world, r.z_tool_world, g.p_goal_world, g.a_goal_world)
+        return OperatorView(r.p_tip_world, r.z_tool_world, g.p_goal_world, g.a_goal_world)
 
     loop = MultiRateLoop(rate)
     loop.add("record", rec, rate, lambda t, bus: {"p": bus["robot"].p_tip_world})

@@ -6,8 +6,8 @@ import pytest
 from trocar.errors import ValidationError
 from trocar.sim.cooperative import (
     AdmittanceRobot,
-    OperatorInputs,
     OperatorParams,
+    OperatorView,
     RobotInputs,
     RobotParams,
     SyntheticOperator,
@@ -51,12 +51,12 @@ def test_same_seed_same_trial_and_different_seed_differs():
 
 def test_operator_pushes_toward_the_goal_through_a_low_pass():
     op = SyntheticOperator(QUIET_OPERATOR, np.random.default_rng(0), 0.01)
-    inp = OperatorInputs(np.zeros(3), np.array([0, 0, -1.0]), np.array([0.004, 0.0, 0.0]))
+    inp = OperatorView(np.zeros(3), np.array([0, 0, -1.0]), np.array([0.004, 0.0, 0.0]))
     forces = [op.step(0.01 * k, inp).force_world for k in range(200)]
     assert forces[0][0] == pytest.approx(0.8 * 0.01 / 0.16)  # first step of the low-pass
     assert forces[-1][0] == pytest.approx(200.0 * 0.004, rel=1e-5)  # K_h e in steady state
     assert abs(forces[-1][1]) < 1e-15
-    far = OperatorInputs(np.zeros(3), np.array([0, 0, -1.0]), np.array([1.0, 0.0, 0.0]))
+    far = OperatorView(np.zeros(3), np.array([0, 0, -1.0]), np.array([1.0, 0.0, 0.0]))
     op2 = SyntheticOperator(QUIET_OPERATOR, np.random.default_rng(0), 0.01)
     for k in range(300):
         f = op2.step(0.01 * k, far).force_world

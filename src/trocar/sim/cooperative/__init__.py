@@ -11,7 +11,7 @@ from trocar.sim.cooperative.bench import (
     run_cooperative_task,
 )
 from trocar.sim.cooperative.controller import ControllerInputs, ControllerOutputs, FixtureController
-from trocar.sim.cooperative.operator import OperatorInputs, OperatorOutputs, OperatorParams, SyntheticOperator
+from trocar.sim.cooperative.operator import HandWrench, OperatorParams, OperatorView, SyntheticOperator
 from trocar.sim.cooperative.robot import AdmittanceRobot, HandleSensor, RobotInputs, RobotOutputs, RobotParams
 from trocar.sim.cooperative.scene import (
     SURFACES,
@@ -32,8 +32,8 @@ __all__ = [
     "TaskGoal",
     "VisionParams",
     "RobotParams",
-    "OperatorInputs",
-    "OperatorOutputs",
+    "OperatorView",
+    "HandWrench",
     "SyntheticOperator",
     "HandleSensor",
     "VisionInputs",

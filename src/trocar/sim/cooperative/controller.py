@@ -18,7 +18,7 @@ from trocar.control.fixtures import (
     ToolAlignment,
     TransformedSurface,
 )
-from trocar.sim.cooperative.operator import OperatorOutputs
+from trocar.sim.cooperative.operator import HandWrench
 from trocar.sim.cooperative.scene import TaskScene
 from trocar.sim.cooperative.vision import VisionOutputs
 from trocar.system import LeafSystem, Record, all_finite
@@ -38,7 +38,7 @@ def _fixture_for(scene: TaskScene, gains: FixtureGains) -> TaskFixture:
 class ControllerInputs(Record):
     """Handle wrench (robot frame), latest vision estimate, and the robot's own tip position."""
 
-    wrench: OperatorOutputs
+    wrench: HandWrench
     vision: VisionOutputs | None
     p_robot_world: np.ndarray
 
@@ -75,6 +75,7 @@ class FixtureController(LeafSystem):
 
     Inputs = ControllerInputs
     Outputs = ControllerOutputs
+    on_nan = "fallback"  # a non-finite wrench gives a zero twist; a non-finite frame is ignored
 
     def __init__(
         self,

@@ -28,7 +28,7 @@ from trocar._validation import check_positive
 from trocar.geometry import matrix_from_rotation_vector
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite
 
-__all__ = ["OperatorParams", "OperatorInputs", "OperatorOutputs", "SyntheticOperator"]
+__all__ = ["OperatorParams", "OperatorView", "HandWrench", "SyntheticOperator"]
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class OperatorParams:
 
 
 @dataclass(frozen=True)
-class OperatorInputs(Record):
+class OperatorView(Record):
     """What the operator sees: the true tool pose and the task goal.
 
     ``a_goal_world`` is the target tool axis (alignment); ``None`` means no torque intent.
@@ -87,7 +87,7 @@ class OperatorInputs(Record):
 
 
 @dataclass(frozen=True)
-class OperatorOutputs(Record):
+class HandWrench(Record):
     """Wrench the operator applies to the handle (N, N m, world frame)."""
 
     force_world: np.ndarray
@@ -116,8 +116,8 @@ class SyntheticOperator(LeafSystem):
         Tick, s.
     """
 
-    Inputs = OperatorInputs
-    Outputs = OperatorOutputs
+    Inputs = OperatorView
+    Outputs = HandWrench
 
     def __init__(self, params: OperatorParams, rng: np.random.Generator, dt: float):
         self.params = params
@@ -142,10 +142,10 @@ class SyntheticOperator(LeafSystem):
         self._F = np.zeros(3)
         self._tau = np.zeros(3)
 
-    def initial_output(self) -> OperatorOutputs:
-        return OperatorOutputs(np.zeros(3), np.zeros(3))
+    def initial_output(self) -> HandWrench:
+        return HandWrench(np.zeros(3), np.zeros(3))
 
-    def step(self, t: float, inputs: OperatorInputs) -> OperatorOutputs:
+    def step(self, t: float, inputs: OperatorView) -> HandWrench:
         check_finite(inputs, "p_tip_world", "z_tool_world", "p_goal_world", "a_goal_world")
         p, rng = self.params, self.rng
         q = np.sqrt(1.0 - self._phi**2)
@@ -171,4 +171,4 @@ class SyntheticOperator(LeafSystem):
         tr = np.sin(2 * np.pi * self._f_tr * t + self._ph_tr)
         F = self._F + p.tremor_force_n * tr[:3] + rng.normal(0.0, p.force_noise_n, 3)
         tau = self._tau + p.tremor_torque_nm * tr[3:] + rng.normal(0.0, p.torque_noise_nm, 3)
-        return OperatorOutputs(F, tau)
+        return HandWrench(F, tau)

@@ -9,7 +9,7 @@ import numpy as np
 from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_rotation_vector
-from trocar.sim.cooperative.operator import OperatorOutputs
+from trocar.sim.cooperative.operator import HandWrench
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, all_finite
 
 __all__ = ["RobotParams", "HandleSensor", "RobotInputs", "RobotOutputs", "AdmittanceRobot"]
@@ -43,8 +43,8 @@ class HandleSensor(LeafSystem):
     At the robot rate; a non-finite wrench propagates (the controller refuses it).
     """
 
-    Inputs = OperatorOutputs
-    Outputs = OperatorOutputs
+    Inputs = HandWrench
+    Outputs = HandWrench
 
     def __init__(self, params: RobotParams, rng: np.random.Generator):
         self.params = params
@@ -55,11 +55,11 @@ class HandleSensor(LeafSystem):
     def reset(self) -> None:
         self._rng0.restore()
 
-    def initial_output(self) -> OperatorOutputs:
-        return OperatorOutputs(np.zeros(3), np.zeros(3))
+    def initial_output(self) -> HandWrench:
+        return HandWrench(np.zeros(3), np.zeros(3))
 
-    def step(self, t: float, inputs: OperatorOutputs) -> OperatorOutputs:
-        return OperatorOutputs(
+    def step(self, t: float, inputs: HandWrench) -> HandWrench:
+        return HandWrench(
             inputs.force_world + self.rng.normal(0.0, self.params.force_noise_n, 3),
             inputs.torque_world + self.rng.normal(0.0, self.params.torque_noise_nm, 3),
         )
@@ -96,6 +96,7 @@ class AdmittanceRobot(LeafSystem):
 
     Inputs = RobotInputs
     Outputs = RobotOutputs
+    on_nan = "raise"
 
     def __init__(self, params: RobotParams, p0: np.ndarray, R0: np.ndarray):
         self.params = params

@@ -32,7 +32,7 @@ __all__ = [
     "JointTorques",
     "PIDInputs",
     "TipTrackerInputs",
-    "TrackerSample",
+    "OpticalTipSample",
     "JointTrajectorySource",
     "JointPIDController",
     "JointDrivePlant",
@@ -79,7 +79,7 @@ class TipTrackerInputs(Record):
 
 
 @dataclass(frozen=True)
-class TrackerSample(Record):
+class OpticalTipSample(Record):
     """One optical-tracker sample: its time and the tip in the tracker frame, m (before the first:
     time ``-inf`` and a NaN tip)."""
 
@@ -256,7 +256,7 @@ class OpticalTracker(LeafSystem):
     """
 
     Inputs = TipTrackerInputs
-    Outputs = TrackerSample
+    Outputs = OpticalTipSample
 
     def __init__(
         self,
@@ -277,17 +277,17 @@ class OpticalTracker(LeafSystem):
         self.rng = rng
         self._rng0 = GeneratorSnapshot(rng)
 
-    def initial_output(self) -> TrackerSample:
-        return TrackerSample(-math.inf, np.full(3, np.nan))
+    def initial_output(self) -> OpticalTipSample:
+        return OpticalTipSample(-math.inf, np.full(3, np.nan))
 
     def reset(self) -> None:
         self._rng0.restore()
 
-    def step(self, t: float, inputs: TipTrackerInputs) -> TrackerSample:
+    def step(self, t: float, inputs: TipTrackerInputs) -> OpticalTipSample:
         check_finite(inputs, "x_link_rad")
         p_true = true_tip_world(self.cfg, self.device, np.asarray(inputs.x_link_rad, dtype=float)[None, :])
         p = (p_true @ self.R_registration.T) + self.t_registration_m + self.rng.normal(0.0, self.sigma_axis_m, 3)
-        return TrackerSample(float(t), p[0])
+        return OpticalTipSample(float(t), p[0])
 
 
 @dataclass
