@@ -21,13 +21,11 @@ from trocar.devices import dynamixel as dx
 from trocar.hardware.homing_run import (
     HomingInterrupted,
     HomingSupervisor,
-    PacedClock,
     ServoCommandInputs,
     ServoReader,
     ServoWriter,
     SupervisorInputs,
     _raise_as_homing_error,
-    build_homing_diagram,
     read_log,
     run_homing,
 )
@@ -221,18 +219,21 @@ def test_a_torque_off_that_fails_does_not_hide_the_error():
         run_homing(spy, hc)
 
 
-def test_paced_run_keeps_the_sample_period():
-    """Paced: each tick starts on the sample-period grid of the wall clock (the hardware loop's pacing)."""
+def test_paced_run_keeps_the_sample_period_on_the_real_time_executor():
+    """Paced (``pace=True``): the diagram runs on :class:`~trocar.system.RealTimeExecutor`, one read per
+    5 ms instant of the wall clock (never faster), and the run's timing is reported."""
     servo, hc = _servo()
-    d = build_homing_diagram(servo, hc)
-    clock = PacedClock(d, 1.0 / hc.sample_period_s)
+    spy = _Spy(servo)
     t0 = time.monotonic()
-    clock.run(0.2)  # 40 ticks at 5 ms
+    run = run_homing(spy, hc, pace=True, max_time_s=0.2, settle_s=0.0, raise_errors=False)
     elapsed = time.monotonic() - t0
-    assert d.steps_of("reader") == 40
-    assert (
-        elapsed >= 39 * hc.sample_period_s
-    )  # never faster than the period (no upper bound: a loaded machine is slower)
+    reads = sum(1 for c in spy.calls if c[0] == "read")
+    assert isinstance(run.error, HomingError) and "did not finish within 0.2 s" in str(run.error)
+    assert spy.calls[-1] == ("torque_off",) and not servo.bench.torque_enabled
+    assert run.timing is not None and run.timing["ticks"] == reads
+    assert reads >= 40  # the supervisor's 0.2 s on the bench's clock (one period per read)
+    assert elapsed >= (reads - 1) * hc.sample_period_s  # never faster than the period (a loaded machine is slower)
+    assert run_homing(_servo()[0], hc, max_time_s=0.2, raise_errors=False).timing is None  # simulated: no timing
 
 
 def test_supervisor_settles_after_settle_s_and_times_out_after_max_time_s():
@@ -272,7 +273,7 @@ def test_reader_refuses_a_servo_without_the_interface():
 
 def test_paced_homing_on_the_realtime_emulator_keeps_real_time_and_a_timeout_switches_the_torque_off():
     """The hardware path end to end (driver over the pty, the emulator's clock following the wall
-    clock, PacedClock): the device time advances with the wall clock, and the supervisor's timeout
+    clock, RealTimeExecutor): the device time advances with the wall clock, and the supervisor's timeout
     stops the run with the torque off."""
     from trocar.hardware.driver import MX106Driver
     from trocar.hardware.emulator import MX106Emulator

@@ -272,6 +272,7 @@ def _home(rundir, method, goal_current, emulate, sheath, contact, seed, dxl_id, 
             "duration_s": res.duration_s,
             "stage_durations_s": stages.durations_s(),
             **extra,
+            **({} if run.timing is None else {"timing": run.timing}),  # on the wall clock: lateness, skipped instants
         }
     )
     rundir.finish()

@@ -9,9 +9,10 @@ The run goes through :data:`HOME_STAGES`, each recorded with its time in the run
   (:class:`~trocar.sim.homing.bench.BenchServo`, the same :class:`~trocar.calibration.homing.HomingConfig`
   but for the contact current, which the bed's sheath sets), so that every path of the loop (the
   diagram, the contact detection and its fits) has run once before the servo is touched. There is no
-  compiled (numba) kernel on this path, and the homing run applies no real-time options (it is paced by
-  sleeps, :class:`~trocar.hardware.homing_run.PacedClock`), so there is nothing else to warm. It comes
-  first because it needs nothing from the servo: the port is not held while it runs.
+  compiled (numba) kernel on this path, and the homing run requests no real-time options (it runs on
+  :class:`~trocar.system.RealTimeExecutor` with none of ``SCHED_FIFO``, affinity, ``mlockall`` or
+  ``gc.freeze``), so there is nothing else to warm. It comes first because it needs nothing from the
+  servo: the port is not held while it runs.
 - ``connecting``: the port opened, the servo pinged and its model checked, then configured (torque off,
   current-based position mode, the Goal Current cap, the bus watchdog); with ``--emulate``, the emulator
   started first.
@@ -91,8 +92,8 @@ def warm_up(config, sheath: str = "straight") -> str:
 
     Every path of the loop runs once here. Measured on the straight sheath (2 cores, load 3): the first run in a
     process takes about 1.7 times as long as the next (0.87 s against 0.52 s), and its slowest steps, the contact
-    fits (8-12 ms once warm, longer than the 5 ms sample period; :class:`~trocar.hardware.homing_run.PacedClock` catches up after them),
-    4-6 ms more.
+    fits (8-12 ms once warm, longer than the 5 ms sample period: on the wall clock the instants they overrun are
+    skipped and counted, see ``docs/homing.md``), 4-6 ms more.
     """
     import time
 
@@ -155,7 +156,7 @@ def home_servo(stages, drv_factory, config, *, log_path, pace: bool, warm_sheath
     log_path : Path
         The CSV log.
     pace : bool
-        Paced to the wall clock (hardware) or lockstep (the emulator).
+        On the wall clock (:class:`~trocar.system.RealTimeExecutor`: hardware) or lockstep (the emulator).
     warm_sheath : str
         The simulated bed's sheath for ``warming``.
     where : str

@@ -8,8 +8,9 @@ wraps :class:`trocar.hardware.driver.MX106Driver` (a real MX-106 or the emulator
 :func:`build_homing_diagram` wires the servo's read half (:class:`ServoReader`, periodic at the
 sample period), a recorder, the state machine (:class:`~trocar.calibration.HomingStateMachine`,
 event-driven), the servo's write half (:class:`ServoWriter`) and :class:`HomingSupervisor` (when the
-run is over); :func:`run_homing` runs it under the simulated clock, or paced to the wall clock for
-hardware (:class:`PacedClock`), and switches the torque off on any error, signal or lost bus.
+run is over); :func:`run_homing` runs it under the simulated clock, or on the wall clock for hardware
+(:class:`~trocar.system.RealTimeExecutor`, whose late ticks are skipped, not made up: see
+``docs/homing.md``), and switches the torque off on any error, signal or lost bus.
 
 Every run writes the CSV log ``time_s,present_position,present_current,goal_position`` with the
 raw register values as read (position as unsigned 32-bit, current as unsigned 16-bit, before
@@ -46,6 +47,7 @@ from trocar.system import (
     Diagram,
     DiagramBuilder,
     LeafSystem,
+    RealTimeExecutor,
     Record,
     Recorder,
     SimulatedClock,
@@ -63,7 +65,6 @@ __all__ = [
     "SupervisorInputs",
     "HomingStatus",
     "HomingSupervisor",
-    "PacedClock",
     "HomingInterrupted",
     "raise_on_stop_signals",
     "build_homing_diagram",
@@ -316,32 +317,6 @@ class HomingSupervisor(LeafSystem):
         return HomingStatus(-math.inf if self._t_done is None else self._t_done, settled, timed_out)
 
 
-class PacedClock(SimulatedClock):
-    """The simulated clock's schedule held to the wall clock, as the hardware loop always paced itself.
-
-    Before each tick after the first it sleeps until ``k / base_rate_hz`` seconds after the first
-    (``time.monotonic``). The deadlines stay on that grid: after a late tick the following ticks
-    start at once until the grid is caught up (the loop's behaviour, kept; the wall-clock executor
-    of :mod:`trocar.system` skips missed instants instead). The blocks read their own times (the
-    servo's Realtime Tick), so pacing decides only when they run; that executor replaces this class
-    without a change to the blocks.
-    """
-
-    def __init__(self, diagram: Diagram, base_rate_hz: float) -> None:
-        super().__init__(diagram, base_rate_hz)
-        self._deadline: float | None = None
-
-    def tick(self) -> None:
-        if self._deadline is None:
-            self._deadline = time.monotonic()
-        else:
-            self._deadline += 1.0 / self.base_rate_hz
-            dt = self._deadline - time.monotonic()
-            if dt > 0:
-                time.sleep(dt)
-        super().tick()
-
-
 LOG_PORTS = {"time_s": float, "present_position_raw": int, "present_current_raw": int, "goal_position_raw": int | None}
 
 
@@ -420,12 +395,16 @@ def raise_on_stop_signals():
 
 @dataclass
 class HomingRun:
-    """A finished run: result (None on failure), raw log rows, error (None on success)."""
+    """A finished run: result (None on failure), raw log rows, error (None on success), the run's wall
+    time, and on the wall clock (``pace=True``) the executor's timing
+    (:meth:`~trocar.system.RealTimeExecutor.stats`: lateness, ``overruns``, ``skipped_instants``, ...;
+    None under the simulated clock)."""
 
     result: HomingResult | None
     rows: list[tuple[float, int, int, int]]
     error: BaseException | None
     wall_time_s: float
+    timing: dict | None = None
 
 
 def run_homing(
@@ -443,10 +422,14 @@ def run_homing(
 
     Runs until the supervisor says settled or timed out, under :class:`~trocar.system.SimulatedClock`
     (``pace=False``: a lockstep emulator or the direct physics, whose clock advances per read) or
-    :class:`PacedClock` (``pace=True``: hardware, the realtime emulator). On any exception while
-    running (a homing failure, a bus failure, a hardware error, Ctrl-C, and with
-    ``stop_on_signals`` SIGTERM/SIGHUP as :class:`HomingInterrupted`) the torque is switched off
-    (best effort) before anything else; the log is written in every case.
+    :class:`~trocar.system.RealTimeExecutor` (``pace=True``: hardware, the realtime emulator; one read per
+    sample period of the wall clock, a late tick's missed instants skipped, never made up in a burst:
+    ``docs/homing.md`` says why; no real-time options requested). On any exception while running (a
+    homing failure, a bus failure, a hardware error, Ctrl-C, and with ``stop_on_signals`` SIGTERM/SIGHUP
+    as :class:`HomingInterrupted`) the torque is switched off (best effort) before anything else; the
+    log is written in every case. On the wall clock with ``stop_on_signals``, SIGINT and SIGTERM stop
+    the executor at the end of its tick (a bus transaction is never cut in half) and are then raised as
+    ``KeyboardInterrupt`` and :class:`HomingInterrupted`, through the same torque-off.
 
     Parameters
     ----------
@@ -456,12 +439,13 @@ def run_homing(
         Time spent moving to the home after success (logged, not part of the result).
     stop_on_signals : bool
         Turn SIGTERM and SIGHUP into :class:`HomingInterrupted` while running (the command line
-        does; a study worker must not).
+        does; a study worker must not); on the wall clock, SIGINT and SIGTERM are then the executor's.
     """
     t_wall0 = time.monotonic()
     diagram = build_homing_diagram(servo, config, settle_s=settle_s, max_time_s=max_time_s)
     machine = diagram.system("machine")
-    clock = (PacedClock if pace else SimulatedClock)(diagram, 1.0 / config.sample_period_s)
+    rate_hz = 1.0 / config.sample_period_s
+    clock = RealTimeExecutor(diagram, handle_signals=stop_on_signals) if pace else SimulatedClock(diagram, rate_hz)
     err: BaseException | None = None
 
     def over(t, d) -> bool:
@@ -472,6 +456,7 @@ def run_homing(
         with raise_on_stop_signals() if stop_on_signals else contextlib.nullcontext():
             # a backstop a few periods beyond the supervisor's own limit (reached only if the servo's clock stalls)
             clock.run(max_time_s + settle_s + 10 * config.sample_period_s, until=over)
+            _raise_on_stop_reason(getattr(clock, "stop_reason", None))
             status = diagram.output("supervisor")
             if not status.settled:
                 raise HomingError(
@@ -488,10 +473,20 @@ def run_homing(
         rows = log_rows(diagram.system("log"))
         if log_path is not None:
             write_log(log_path, rows)
-    run = HomingRun(machine.result_, rows, err, time.monotonic() - t_wall0)
+    timing = clock.stats() if pace else None
+    run = HomingRun(machine.result_, rows, err, time.monotonic() - t_wall0, timing)
     if err is not None and raise_errors:
         raise err
     return run
+
+
+def _raise_on_stop_reason(reason: str | None) -> None:
+    """A wall-clock run stopped by a signal (:attr:`RealTimeExecutor.stop_reason`) as the error it means:
+    SIGINT as ``KeyboardInterrupt`` (as Ctrl-C always was), SIGTERM as :class:`HomingInterrupted`."""
+    if reason == "SIGINT":
+        raise KeyboardInterrupt
+    if reason == "SIGTERM":
+        raise HomingInterrupted("homing stopped by SIGTERM; torque switched off")
 
 
 def _raise_as_homing_error(exc: BaseException, t0) -> None:

@@ -156,7 +156,8 @@ def add_tip_chain(
     b.connect(s.t_wrist_sample_s, "controller.t_wrist_sample_s")
     b.connect(s.t_tip_sample_s, "controller.t_tip_sample_s")
     b.connect("controller", "request")  # p_wrist_desired_world, hold
-    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world")  # the setpoint in force (held)
+    # the setpoint in force, sampled: for event-driven blocks, a trigger here would step the chain again
+    b.connect("safety.p_wrist_setpoint_world", "request.p_wrist_setpoint_world", triggers=False)
     b.connect("request", "safety")  # p_wrist_requested_world
     b.connect(s.p_wrist_measured_world, "safety.p_wrist_measured_world")
     b.connect(s.sample_times_s, "safety.sample_times_s")

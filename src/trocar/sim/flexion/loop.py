@@ -106,7 +106,8 @@ def build_flexion_loop(
         tracked surface.
     fixture_inputs : dict, optional
         ``{fixture input: "system.port"}``: the fixture's inputs other than the desired tip (e.g.
-        ``{"surface": "surface"}``), from blocks the plant side added.
+        ``{"surface": "surface"}``), from blocks the plant side added; sampled (read with each desired tip, never
+        stepping the chain on their own).
 
     Returns
     -------
@@ -126,7 +127,7 @@ def build_flexion_loop(
         b, fixture=fixture, controller=controller, safety=safety, p_port_world=spec.p_port_world, sources=sources
     )
     for port, src in (fixture_inputs or {}).items():
-        b.connect(src, f"fixture.{port}")
+        b.connect(src, f"fixture.{port}", triggers=False)
     plant.add_actuation(b, "safety.p_wrist_setpoint_world")
     plant.add_record(b, sources)
     return b.build()
