@@ -101,8 +101,7 @@ from trocar.sim.flexion.bench import (
     initial_wrist,
 )
 from trocar.sim.flexion.operator import (
-    OperatorOutputs,
-    OperatorSystem,
+    MasterPosition,
     SyntheticSubject,
     sample_traits,
 )
@@ -171,7 +170,7 @@ def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
 @dataclass(frozen=True)
 class PublishIn(Record):
     sample: RodSensorOutputs
-    master: OperatorOutputs
+    master: MasterPosition
 
 
 class _Publisher(LeafSystem):
@@ -290,9 +289,7 @@ class BenchSim:
         else:
             silicone = SiliconeTarget(self.cfg, self.geo)
         b.add("rod", RodAndSensorsSystem(self.cfg, self.geo, silicone, sensor_rng))
-        b.add(
-            "subject", OperatorSystem(subject, rate_hz=self.cfg.sensor_rate_hz)
-        )  # after the rod: it sees this tick's tip
+        b.add("subject", subject)  # after the rod: it sees this tick's tip (the subject steps at the tracker rate)
         b.add("publish", _Publisher(self))
         b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")
         b.connect("clock.t_tick_s", "wrist.t_tick_s")
@@ -518,7 +515,7 @@ class BenchSim:
             header_version=2,
         )
 
-    def _publish(self, t: float, s: RodSensorOutputs, m: OperatorOutputs) -> None:
+    def _publish(self, t: float, s: RodSensorOutputs, m: MasterPosition) -> None:
         o, send = self.options, self.server.send
         self.counts["tracker_updates"] += 1
         if not s.rod_converged:
@@ -559,7 +556,7 @@ class BenchSim:
         # no pump here: send() already wrote what each socket takes (and writes a held-back rest first on the
         # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
 
-    def _view_row(self, t: float, s: RodSensorOutputs, m: OperatorOutputs, T: np.ndarray) -> None:
+    def _view_row(self, t: float, s: RodSensorOutputs, m: MasterPosition, T: np.ndarray) -> None:
         """One row of :data:`VIEW_COLUMNS` to the view (the true wall ``T``, mm, as ``WallTrueToTracker``, in m)."""
         truth = (s.p_tip_true_world, s.p_tip_world, s.p_wrist_true_world, s.p_wrist_world, m.p_master_world)
         self.view.row(t, (t, *truth, *self._wall0, 1e-3 * T[:3, 3], T[:3, 2]))

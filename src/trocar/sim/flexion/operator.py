@@ -21,13 +21,12 @@ Everything random comes from the :class:`numpy.random.Generator` given to the su
 lifts) or to :func:`sample_traits` (the traits). Controller order is counterbalanced with a Williams
 Latin square (:func:`controller_order`).
 
-:class:`OperatorSystem` puts any such operator (``step(t, p_tip_seen_world) -> p_master_world``) into a
-:mod:`trocar.system` diagram.
+The subject is a :mod:`trocar.system` leaf system (``step(t, SeenTip) -> MasterPosition``): a diagram adds it
+as it is.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ import numpy as np
 
 from trocar._validation import check_positive
 from trocar.errors import ValidationError
-from trocar.system import LeafSystem, Record, check_rate
+from trocar.system import GeneratorSnapshot, LeafSystem, Record
 
 __all__ = [
     "SubjectTraits",
@@ -44,10 +43,13 @@ __all__ = [
     "SyntheticSubject",
     "controller_order",
     "WILLIAMS_SQUARE_4",
-    "OperatorInputs",
-    "OperatorOutputs",
+    "SeenTip",
+    "MasterPosition",
     "OperatorSystem",
 ]
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
 
 WILLIAMS_SQUARE_4 = ((0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1))
 """Williams design for four conditions: each condition once in every position and immediately
@@ -111,8 +113,30 @@ def sample_traits(rng: np.random.Generator) -> SubjectTraits:
     )
 
 
-class SyntheticSubject:
-    """An operator doing the II-G protocol; ``step(t, p_tip_seen_world) -> p_master_world``.
+@dataclass(frozen=True)
+class SeenTip(Record):
+    """What the subject sees: the tip on the monitor (m, world)."""
+
+    p_tip_seen_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class MasterPosition(Record):
+    """Where the subject puts the master: the desired tip before any fixture (m, world)."""
+
+    p_master_world: np.ndarray
+
+
+class SyntheticSubject(LeafSystem):
+    """An operator doing the II-G protocol, a periodic leaf system: ``step(t, SeenTip) -> MasterPosition``.
+
+    A leaf system itself, not a class wrapped by a block: the subject is stateful (the delay line of what the
+    monitor showed, the intended path, the hand's filter, the lift schedule and the generator behind them), and
+    a block holding that state on its behalf only copied it. It steps at ``rate_hz`` (its filters and delay line
+    assume that rate). ``reset()`` puts it back where it was built, its generator included, so a reset subject
+    repeats the first run. NaN: a non-finite seen tip propagates into the master (a subject model has no
+    fallback; the fixture downstream refuses it). Stale samples do not arise: the subject sees the monitor at
+    every update, delayed by its own reaction time. Before its first step the master is NaN.
 
     Parameters
     ----------
@@ -126,8 +150,11 @@ class SyntheticSubject:
     circle_radius_m : float
         Radius of the outline (20 mm).
     rate_hz : float
-        The rate the subject is stepped at (for its filters and delay line).
+        The rate the subject is stepped at (for its filters and delay line; the EM rate on the bench).
     """
+
+    Inputs = SeenTip
+    Outputs = MasterPosition
 
     def __init__(
         self,
@@ -150,8 +177,15 @@ class SyntheticSubject:
         self.e2 = np.asarray(e_vertical, dtype=float)
         self.wall = check_positive(wall_depth_m, "wall_depth_m")
         self.R = check_positive(circle_radius_m, "circle_radius_m")
-        self.dt = 1.0 / check_positive(rate_hz, "rate_hz")
+        self.rate_hz = check_positive(rate_hz, "rate_hz")
+        self.dt = 1.0 / self.rate_hz
         self.delay_n = max(1, int(round(traits.reaction_time_s / self.dt)))
+        self._rng0 = GeneratorSnapshot(rng)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the subject as built: its generator, then the first target and lift time drawn again."""
+        self._rng0.restore()
         self.seen = deque(maxlen=self.delay_n)
         self.pos = np.zeros(2)  # intended lateral position (m, in-surface coordinates)
         self.hand = np.zeros(2)  # hand (master) lateral position, second-order follower
@@ -160,17 +194,19 @@ class SyntheticSubject:
         self.target = self._new_target()
         self.depth_cmd = -0.005  # start 5 mm in front of the surface
         self.lift_until = -1.0
-        self.next_lift = float(rng.exponential(1.0 / traits.lift_rate_hz))
-        self.t_prev = None
+        self.next_lift = float(self.rng.exponential(1.0 / self.tr.lift_rate_hz))
+
+    def initial_output(self) -> MasterPosition:
+        return MasterPosition(_NAN3)
 
     def _new_target(self) -> np.ndarray:
         r = self.tr.reach * self.R * math.sqrt(float(self.rng.uniform()))
         a = float(self.rng.uniform(0.0, 2.0 * math.pi))
         return np.array([r * math.cos(a), r * math.sin(a)])
 
-    def step(self, t: float, p_tip_seen_world) -> np.ndarray:
+    def step(self, t: float, inputs: SeenTip) -> MasterPosition:
         dt = self.dt
-        tip = np.asarray(p_tip_seen_world, dtype=float)
+        tip = np.asarray(inputs.p_tip_seen_world, dtype=float)
         self.seen.append(tip)
         seen = self.seen[0]  # what the monitor showed reaction_time_s ago
         d = seen - self.c
@@ -205,65 +241,21 @@ class SyntheticSubject:
         goal_depth = 0.002 if t < self.lift_until else self.wall + self.tr.press_depth_m
         rate = 0.02  # m/s: the hand pushes in or lifts at 20 mm/s
         self.depth_cmd += float(np.clip(goal_depth - self.depth_cmd, -rate * dt, rate * dt))
-        return self.c + self.hand[0] * self.e1 + self.hand[1] * self.e2 - self.depth_cmd * self.n
+        return MasterPosition(self.c + self.hand[0] * self.e1 + self.hand[1] * self.e2 - self.depth_cmd * self.n)
 
 
-@dataclass(frozen=True)
-class OperatorInputs(Record):
-    """What the operator sees: the tip on the monitor (m, world)."""
+def OperatorSystem(operator: SyntheticSubject, *, rate_hz: float = 144.0) -> SyntheticSubject:  # noqa: N802
+    """Transitional (issue 28): ``operator`` itself, the subject being a leaf system now.
 
-    p_tip_seen_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class OperatorOutputs(Record):
-    """Where the operator puts the master: the desired tip before any fixture (m, world)."""
-
-    p_master_world: np.ndarray
-
-
-class OperatorSystem(LeafSystem):
-    """An operator (a :class:`SyntheticSubject`, or any object with ``step(t, p_tip_seen_world) ->
-    p_master_world``) as a periodic block.
-
-    The operator given is stepped itself (a caller holding it sees its state advance). ``reset()`` replaces
-    it by a copy of the operator as it was when this block was built (its generator included), so a reset
-    block repeats the first run. NaN: a non-finite seen tip propagates into the master (a subject model has
-    no fallback; the fixture downstream refuses it). Stale samples do not arise: the operator sees the
-    monitor at every update, delayed by its own reaction time.
-
-    Parameters
-    ----------
-    operator : object with ``step(t, p_tip_seen_world)``
-    rate_hz : float
-        The rate it is stepped at (the subject's filters assume it; the EM rate on the bench).
+    ``b.add("subject", operator)`` replaces ``b.add("subject", OperatorSystem(operator, rate_hz=r))``; this
+    keeps the old call working (it checks that ``r`` is the rate the subject was built for, which is the rate
+    it steps at) until its last callers (``sim/flexion/bench.py``, ``sim/image_guided/bench.py``,
+    ``examples/image_guided_loop.py``) add the subject directly; then it goes.
     """
-
-    Inputs = OperatorInputs
-    Outputs = OperatorOutputs
-
-    def __init__(self, operator, *, rate_hz: float = 144.0):
-        if not callable(getattr(operator, "step", None)):
-            raise ValidationError(
-                f"Expected operator with a step(t, p_tip_seen_world) method, got {type(operator).__name__}"
-            )
-        self.rate_hz = check_rate(rate_hz)
-        if self.rate_hz is None:
-            raise ValidationError("Expected rate_hz a positive number of Hz for an operator, got None")
-        self._operator0 = copy.deepcopy(operator)
-        self.operator = operator
-        self.rng = getattr(operator, "rng", None)
-
-    def reset(self) -> None:
-        self.operator = copy.deepcopy(self._operator0)
-        self.rng = getattr(self.operator, "rng", None)
-
-    def initial_output(self) -> OperatorOutputs:
-        return OperatorOutputs(_NAN3)
-
-    def step(self, t: float, inputs: OperatorInputs) -> OperatorOutputs:
-        return OperatorOutputs(np.asarray(self.operator.step(t, inputs.p_tip_seen_world), dtype=float))
-
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
+    if not isinstance(operator, SyntheticSubject):
+        raise ValidationError(f"Expected operator a SyntheticSubject (a leaf system), got {type(operator).__name__}")
+    if float(rate_hz) != operator.rate_hz:
+        raise ValidationError(
+            f"Expected rate_hz the subject's own rate_hz = {operator.rate_hz:g} Hz (its filters assume it), got {rate_hz!r}"
+        )
+    return operator
