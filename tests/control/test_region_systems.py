@@ -41,7 +41,7 @@ def test_tracked_surface_system_equals_the_fixture_driven_by_hand(prediction):
         if patch is not None and j > last:
             last = j
             ref.update_surface(patch.t_capture_s, patch.points_world, confidence=patch.confidence, lost=patch.lost)
-        a = ref.step(t, p)
+        a = ref.wall_at(t).apply(p)
         b = block.step(t, TrackedRegionInputs(p, patch))
         assert np.array_equal(a.p_tip_adjusted_world, b.p_tip_adjusted_world) and a.projected == b.projected
         assert b.conservative == (ref.mode == "conservative")

@@ -1,6 +1,6 @@
 """The forbidden-region fixtures as time-stepped systems (the contract of :mod:`trocar.system`).
 
-The fixtures stay what they are: :class:`~trocar.control.ForbiddenRegionFixture` is pure (a wall,
+Neither fixture has a ``step`` of its own: :class:`~trocar.control.ForbiddenRegionFixture` is pure (a wall,
 ``apply`` projects a desired tip beyond it onto it, Beasley & Howe II-F) and
 :class:`~trocar.control.tracked_surface.TrackedSurfaceFixture` holds the tracked surface's state
 (last good frame, conservative mode, latency prediction). These blocks give them ports:
@@ -8,8 +8,8 @@ The fixtures stay what they are: :class:`~trocar.control.ForbiddenRegionFixture`
 - :class:`ForbiddenRegionSystem`: ``p_tip_desired_world -> p_tip_adjusted_world`` at the servo rate;
 - :class:`TrackedSurfaceSystem`: the same, with the tracked surface patch near the tip as a second
   input (:class:`SurfacePatch`, stamped with its capture time): a patch newer than the last one
-  offered updates the surface, then the wall's age at ``t`` is checked (stale -> conservative) and
-  the desired tip is projected.
+  offered updates the surface (``update_surface``), then the wall in force at ``t`` is taken
+  (``wall_at``: stale -> conservative) and the desired tip is projected onto it.
 
 Bad input: a non-finite or malformed desired tip is refused with a ``ValidationError`` naming
 ``p_tip_desired_world``; a repeated or older patch is not offered again; a patch with non-finite
@@ -166,5 +166,5 @@ class TrackedSurfaceSystem(LeafSystem):
             self.tracked.update_surface(
                 patch.t_capture_s, patch.points_world, confidence=patch.confidence, lost=patch.lost
             )
-        out = self.tracked.step(t, inputs.p_tip_desired_world)
+        out = self.tracked.wall_at(t).apply(inputs.p_tip_desired_world)
         return _outputs(self.tracked.fixture, out, self.tracked.mode == "conservative")

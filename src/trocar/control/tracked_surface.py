@@ -9,7 +9,7 @@ plane is oriented outward, and the wall is that plane moved ``depth_m`` inward:
     wall = Plane.from_point_normal(q - depth_m n, n)
 
 and desired tips beyond it are projected onto it by :class:`~trocar.control.forbidden_region.ForbiddenRegionFixture`
-(the same object and interface as the fixed-plane case: ``apply(p)`` / ``step(t, p)``).
+(the same object as the fixed-plane case: ``apply(p)``).
 
 **Conservative mode.** A frame is *bad* when the tracker reports it lost, its confidence is below
 ``min_confidence``, it has fewer than ``min_points`` finite points, the points are degenerate (rank < 2
@@ -62,6 +62,13 @@ def fit_tangent_plane(points, outward_hint) -> tuple[np.ndarray, np.ndarray, flo
 
 class TrackedSurfaceFixture:
     """Forbidden region ``depth_m`` beneath a tracked surface; conservative when the surface is stale or lost.
+
+    Not a component, and it has no ``step`` of its own: it is the tracked surface's estimate (the last good
+    surface, its speed, the mode and the counters, which the image-guided log and ``trocar live`` read), updated
+    by two explicit calls of the one block that puts it on a diagram, :class:`~trocar.control.TrackedSurfaceSystem`:
+    a frame's measurement update (:meth:`update_surface`) and the wall in force at an instant (:meth:`wall_at`),
+    whose :meth:`~ForbiddenRegionFixture.apply` is a pure map. Kept a separate object rather than merged into the
+    block because :class:`TrackedDepthGuidance` and the image-guided bench's guided block read the same estimate.
 
     Parameters
     ----------
@@ -252,13 +259,16 @@ class TrackedSurfaceFixture:
         """Project a desired tip beyond the current wall onto it (as :meth:`ForbiddenRegionFixture.apply`)."""
         return self._fixture.apply(p_tip_desired_world)
 
-    def step(self, t: float, p_tip_desired_world) -> FixtureOutput:
-        """Loop-component form: check the surface's age at ``t`` (stale -> conservative), then :meth:`apply`."""
-        self._rebuild(conservative=self._conservative_at(float(t)), t=float(t))
+    def wall_at(self, t_s: float) -> ForbiddenRegionFixture:
+        """The wall in force at ``t_s`` (s): the surface's age checked (stale -> conservative), the latency
+        prediction applied; counted in :attr:`n_steps` (and :attr:`n_conservative_steps`). Its block calls it
+        once per step, then :meth:`ForbiddenRegionFixture.apply` on the desired tip."""
+        t = float(t_s)
+        self._rebuild(conservative=self._conservative_at(t), t=t)
         self.n_steps += 1
         if self.mode == "conservative":
             self.n_conservative_steps += 1
-        return self._fixture.apply(p_tip_desired_world)
+        return self._fixture
 
     def depth_beyond(self, p_world) -> float:
         return self._fixture.depth_beyond(p_world)
