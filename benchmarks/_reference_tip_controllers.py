@@ -1,7 +1,8 @@
-"""Frozen copy of the tip controllers as they were before the instrument-model refactor (the
-reference of the equality tests): ``JacobianTipController`` and ``FlexionTipController`` exactly as
-committed in 6808b32 (src/trocar/control/_tip_controller.py and flexion.py). Do not edit: the tests
-drive these and the new ``TipController`` on the same inputs and assert equal outputs."""
+"""The speed reference of ``benchmarks/bench_tip_controller.py``: the tip controllers as they were before the
+instrument-model refactor, ``JacobianTipController`` and ``FlexionTipController`` exactly as committed in
+6808b32 (src/trocar/control/_tip_controller.py and flexion.py). Not part of the package and no longer a test
+oracle (``tests/control/test_tip_controller_equality.py`` replays a recorded trace,
+``tests/data/reference_traces/``, checked equal to these classes when recorded)."""
 
 from __future__ import annotations
 

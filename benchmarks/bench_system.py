@@ -4,8 +4,8 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_system.py -s`` (the ratio lin
 
 *ours*: :func:`trocar.sim.cooperative.run_cooperative_task` (a diagram under ``SimulatedClock``:
 input records built from the wiring, outputs type-checked, arrays frozen). *reference*: the same
-blocks, drawn from the same generator, under the legacy ``MultiRateLoop`` (its frozen copy,
-``tests/sim/_legacy_loop.py``) with hand-written input functions (the pre-contract loop). Both give the same trajectory bitwise (checked first),
+blocks, drawn from the same generator, under the legacy ``MultiRateLoop`` (``benchmarks/_reference_loop.py``)
+with hand-written input functions (the pre-contract loop). Both give the same trajectory bitwise (checked first),
 so the ratio is the price of the contract. 2 s of a surface-following trial (201 ticks, 7 blocks).
 """
 
@@ -24,13 +24,19 @@ from trocar.sim.cooperative import (
     run_cooperative_task,
 )
 
-_spec = importlib.util.spec_from_file_location(
-    "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_loop.py"
-)
-_legacy = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = _legacy
-_spec.loader.exec_module(_legacy)
-MultiRateLoop, LoopRecorder = _legacy.MultiRateLoop, _legacy.Recorder
+HERE = Path(__file__).resolve().parent
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+_reference_loop = _load("trocar_reference_loop", HERE / "_reference_loop.py")
+MultiRateLoop, LoopRecorder = _reference_loop.MultiRateLoop, _reference_loop.Recorder
 
 DURATION_S = 2.0
 
@@ -82,7 +88,7 @@ def ours_trial(seed: int) -> np.ndarray:
     ).p_tip_world
 
 
-def test_diagram_and_legacy_loop_agree_bitwise():
+def test_diagram_and_reference_loop_agree_bitwise():
     assert np.array_equal(ours_trial(3), reference_trial(3))
 
 
@@ -91,22 +97,17 @@ def test_bench_diagram(benchmark, ratios):
     ratios.record("cooperative trial, 2 s at 100 Hz", "ours", benchmark)
 
 
-def test_bench_legacy_loop(benchmark, ratios):
+def test_bench_reference_loop(benchmark, ratios):
     benchmark(reference_trial, 0)
     ratios.record("cooperative trial, 2 s at 100 Hz", "reference", benchmark)
 
 
 # ----------------------------------------------------------------------------- the flexion bench (Beasley & Howe Fig. 3)
 # *ours*: run_flexion_trial, the diagram of build_flexion_diagram (8 blocks, 144 Hz outer chain, 1 kHz wrist, a recorder).
-# *reference*: the closure loop it replaced, frozen in tests/sim/_legacy_benches.py (the same components on the legacy
+# *reference*: the closure loop it replaced, benchmarks/_reference_flexion_loop.py (the same components on the legacy
 # MultiRateLoop). Both give the same log bitwise (checked first). 2 s of a Flex-Track trial.
 
-_spec_b = importlib.util.spec_from_file_location(
-    "trocar_legacy_benches", Path(__file__).resolve().parents[1] / "tests" / "sim" / "_legacy_benches.py"
-)
-_legacy_benches = importlib.util.module_from_spec(_spec_b)
-sys.modules[_spec_b.name] = _legacy_benches
-_spec_b.loader.exec_module(_legacy_benches)
+_reference_flexion = _load("trocar_reference_flexion_loop", HERE / "_reference_flexion_loop.py")
 
 FLEXION_S = 2.0
 
@@ -121,10 +122,10 @@ def _flexion(run, seed: int):
     return run("flex_track", subject, np.random.default_rng(seed + 2), duration_s=FLEXION_S)
 
 
-def test_flexion_diagram_and_legacy_loop_agree_bitwise():
+def test_flexion_diagram_and_reference_loop_agree_bitwise():
     from trocar.sim.flexion.bench import run_flexion_trial
 
-    a, b = _flexion(run_flexion_trial, 3), _flexion(_legacy_benches.run_flexion_trial, 3)
+    a, b = _flexion(run_flexion_trial, 3), _flexion(_reference_flexion.run_flexion_trial, 3)
     assert np.array_equal(a.p_tip_true, b.p_tip_true) and np.array_equal(a.p_tip_desired, b.p_tip_desired)
 
 
@@ -135,6 +136,8 @@ def test_bench_flexion_diagram(benchmark, ratios):
     ratios.record("flexion trial, 2 s (Flex-Track)", "ours", benchmark)
 
 
-def test_bench_flexion_legacy_loop(benchmark, ratios):
-    benchmark.pedantic(_flexion, args=(_legacy_benches.run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1)
+def test_bench_flexion_reference_loop(benchmark, ratios):
+    benchmark.pedantic(
+        _flexion, args=(_reference_flexion.run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1
+    )
     ratios.record("flexion trial, 2 s (Flex-Track)", "reference", benchmark)

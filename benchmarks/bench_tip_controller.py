@@ -1,6 +1,6 @@
 """Cost of the tip controller over the instrument-model protocol, beside the two classes it replaced.
 
-The reference is the frozen copy of the previous ``FlexionTipController`` (``tests/control/_legacy_tip_controllers.py``,
+The reference is the frozen copy of the previous ``FlexionTipController`` (``benchmarks/_reference_tip_controllers.py``,
 the same arithmetic, plain dataclasses, a string branch per shaft model). Both run the Flex-Track tick of
 ``benchmarks/bench_flexion.py`` (fit + Jacobian + damped solve + step bound); the inputs are built
 from writeable arrays each tick, as the flexion bench builds them (the new input record copies and freezes
@@ -20,8 +20,8 @@ from trocar.instruments import flexural_rigidity
 from trocar.instruments.elastica import elastica_measurements, solve_elastica
 
 _spec = importlib.util.spec_from_file_location(
-    "trocar_legacy_tip_controllers_bench",
-    Path(__file__).parents[1] / "tests" / "control" / "_legacy_tip_controllers.py",
+    "trocar_reference_tip_controllers",
+    Path(__file__).with_name("_reference_tip_controllers.py"),
 )
 LEGACY = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = LEGACY

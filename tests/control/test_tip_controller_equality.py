@@ -8,11 +8,22 @@ and checked it bitwise equal to the frozen copies of the two classes before the 
 (except the intended change: the straight model's ``port_distance_m`` is ``|p_p - p_w|``, was NaN); those
 copies are gone, the trace guards the same outputs.
 
-Branches, flags, labels and refusals (type and message) are compared exactly. Floats to ``RTOL`` relative
-(and ``ATOL`` absolute, m): the arithmetic runs through BLAS ``dot`` / LAPACK ``svd`` and libm, whose
-kernels are chosen per CPU at run time (OpenBLAS ``DYNAMIC_ARCH``, glibc's FMA variants), so a trace
-recorded on one x86-64 CPU is not bitwise reproducible on every other; 1e-12 is a few thousand ulps, far
-below any change a refactor could make on purpose.
+Branches, flags, labels and refusals (type and message) are compared exactly; floats within a tolerance,
+not bitwise: the arithmetic runs through BLAS ``dot`` / ``matmul`` and libm, whose kernels are chosen per
+CPU at run time (OpenBLAS ``DYNAMIC_ARCH``, numpy's SIMD dispatch, glibc's FMA variants), so a trace recorded
+on one x86-64 CPU is not bitwise reproducible on another. Measured by replaying the trace here under the
+other kernels (``OPENBLAS_CORETYPE=Nehalem`` / ``Sandybridge``, ``NPY_DISABLE_CPU_FEATURES=AVX,AVX2,FMA3``,
+glibc without FMA): positions and errors within 1e-15 relative, but
+
+- ``sigma_min`` within 2e-13 relative: it is the closed-form smallest eigenvalue of ``J^T J``, whose
+  ``acos`` step loses digits near a repeated eigenvalue (the rigid shaft's two lateral singular values are
+  nearly equal): ``RTOL_SIGMA`` = 1e-10;
+- outputs of a near-singular update (the port within 1e-6 of the tip; undamped when ``max_damping = 0``)
+  within 2.6e-11: the solve amplifies rounding by the condition number ``1 / sigma_min``, so such a row's
+  tolerance is ``RTOL / sigma_min``.
+
+Elsewhere ``RTOL`` = 1e-12 relative, ``ATOL`` = 1e-15 absolute (m, or 1 for ``sigma_min``): a few thousand
+ulps, far below any change a refactor could make on purpose.
 """
 
 import importlib.util
@@ -37,13 +48,26 @@ TRACE = T.load("tip_controllers")
 L = float(TRACE["L_m"])
 EI = float(TRACE["EI_Nm2"])
 P_WRIST = np.array([0.22, 0.0, 0.139])
-RTOL, ATOL = 1e-12, 1e-15
+RTOL, ATOL, RTOL_SIGMA = 1e-12, 1e-15, 1e-10
 FLEX_CONFIGS = T.from_json(TRACE["flex_configs"])
 JAC_CONFIGS = T.from_json(TRACE["jac_configs"])
 
 
 def _id(config: dict) -> str:
     return "-".join(f"{k}={v}" for k, v in config.items()) or "defaults"
+
+
+def _assert_floats_close(trace, prefix, i, got, fields, what):
+    """Each float output within its tolerance (the module docstring), row by row."""
+    sigma = trace[f"{prefix}_sigma_min"][i]
+    rtol_row = RTOL / np.clip(np.nan_to_num(sigma, nan=1.0), 1e-12, 1.0)  # 1 / sigma_min: the solve's amplification
+    for f in fields:
+        recorded = trace[f"{prefix}_{f}"][i]
+        if f == "sigma_min":
+            T.assert_close(recorded, got[f], rtol=RTOL_SIGMA, atol=ATOL, what=f"{what}: {f}")
+            continue
+        for k in range(len(recorded)):
+            T.assert_close(recorded[k], got[f][k], rtol=rtol_row[k], atol=ATOL, what=f"{what}: {f}[{k}]")
 
 
 @pytest.mark.parametrize("i", range(len(FLEX_CONFIGS)), ids=[_id(c) for c in FLEX_CONFIGS])
@@ -55,8 +79,7 @@ def test_flexion_controller_replays_its_reference_trace(i):
     got = T.replay_flexion(ctrl, FlexionControlInputs, sequence)
     for f in T.FLEX_EXACT:
         T.assert_close(TRACE[f"flex_out_{f}"][i], got[f], rtol=0, atol=0, what=f"{_id(config)}: {f}")
-    for f in T.FLEX_FLOATS:
-        T.assert_close(TRACE[f"flex_out_{f}"][i], got[f], rtol=RTOL, atol=ATOL, what=f"{_id(config)}: {f}")
+    _assert_floats_close(TRACE, "flex_out", i, got, T.FLEX_FLOATS, _id(config))
     # the sequence reaches the fallbacks and the hold, not only the nominal path
     assert len(set(got["fallback"].tolist()) - {""}) >= 2 and got["hold"].any()
     # a reset controller gives the same outputs again (its state does not leak from the first pass)
@@ -73,8 +96,7 @@ def test_jacobian_controller_replays_its_reference_trace(j):
     T.assert_close(recorded_error, got["error"], rtol=0, atol=0, what=f"{_id(kw)}: refusals")
     for f in T.JAC_EXACT:
         T.assert_close(TRACE[f"jac_out_{f}"][j], got[f], rtol=0, atol=0, what=f"{_id(kw)}: {f}")
-    for f in T.JAC_FLOATS:
-        T.assert_close(TRACE[f"jac_out_{f}"][j], got[f], rtol=RTOL, atol=ATOL, what=f"{_id(kw)}: {f}")
+    _assert_floats_close(TRACE, "jac_out", j, got, T.JAC_FLOATS, _id(kw))
     n_refused = int((recorded_error != "").sum())
     assert len(recorded_error) - n_refused > 150 and n_refused > 15, n_refused
 

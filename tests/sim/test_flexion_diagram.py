@@ -1,10 +1,11 @@
-"""The flexion bench as a diagram: the same trial, bitwise, as the legacy closure loop it replaced (a frozen
-copy of that wiring over today's components, ``_legacy_benches.py``); its wiring; and every LeafSystem of the
-bench modules is in the conformance registry."""
+"""The flexion bench as a diagram: the same trials as its recorded reference trace
+(``tests/data/reference_traces/benches.npz``: made by ``record.py`` there and checked bitwise equal to the
+legacy closure loop the diagram replaced); its wiring; and every LeafSystem of the bench modules is in the
+conformance registry."""
 
-import dataclasses
 import importlib
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -27,7 +28,13 @@ def _load(name, path):
     return module
 
 
-LEGACY = _load("trocar_legacy_benches", HERE / "_legacy_benches.py")
+T = _load("trocar_reference_traces", HERE.parent / "data" / "reference_traces" / "traces.py")
+TRACE = T.load("benches")
+#: Closed-loop trials: recorded on one CPU, replayed on another they differ by rounding (BLAS and libm kernels
+#: are picked per CPU at run time), amplified by the loop: up to 1.7e-9 (m, N) when replayed here under the
+#: Nehalem / Sandybridge kernels without AVX or FMA. Floats within 1e-7 absolute (SI) + 1e-7 relative;
+#: times, counts, flags, labels and the per-sample shapes exactly.
+RTOL_LOOP, ATOL_LOOP = 1e-7, 1e-7
 
 
 def _subject(seed=1, cfg=FB.BenchConfig()):
@@ -36,41 +43,23 @@ def _subject(seed=1, cfg=FB.BenchConfig()):
                             normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
 
 
-def assert_logs_equal(a, b, fields):
+def assert_log_matches_trace(group: str, case: str, log, fields) -> None:
+    """``log``'s recorded fields equal the trace's (floats within the loop tolerance, the rest exactly)."""
+    got = T.log_arrays(log, fields)
     for name in fields:
-        x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray):
-            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), name
-        elif isinstance(x, float) and x != x:
-            assert y != y, name
+        recorded = TRACE[f"{group}/{case}/{name}"]
+        if recorded.dtype.kind == "f" and name != "t_s":
+            T.assert_close(recorded, got[name], rtol=RTOL_LOOP, atol=ATOL_LOOP, what=f"{case}: {name}")
         else:
-            assert x == y, (name, x, y)
+            T.assert_close(recorded, got[name], rtol=0, atol=0, what=f"{case}: {name}")
 
 
-LEGACY_FIELDS = [f.name for f in dataclasses.fields(FB.TrialLog)][:17]  # the fields the legacy loop filled
-
-CASES = {
-    "flex_track": ("flex_track", {}, ()),
-    "friction": ("flex_calculate", dict(port_friction_coefficient=0.2), ()),
-    "faults+latency+encoders": ("straight_track", dict(wrist_position_source="robot", tracker_latency_s=2 / 144),
-                                (FB.SensorFault("nan", 0.5, 0.7), FB.SensorFault("wrist_spike", 1.0, 1.1), FB.SensorFault("freeze", 1.3, 1.6),
-                                 FB.SensorFault("gap", 1.7, 1.9))),
-    "misaligned, NaN tip": ("flex_track", dict(sensor_misalignment_rad=0.01, rod_inclination_deg=0.0), (FB.SensorFault("nan", 0.5, 0.9),)),
-}  # fmt: skip
-
-
-@pytest.mark.parametrize("case", list(CASES))
-def test_diagram_equals_the_legacy_loop_bitwise(case):
-    variant, kw, faults = CASES[case]
-    cfg = FB.BenchConfig(**kw)
-    old = LEGACY.run_flexion_trial(
-        variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults
-    )
-    new = FB.run_flexion_trial(
-        variant, _subject(cfg=cfg), np.random.default_rng(2), duration_s=2.0, cfg=cfg, faults=faults
-    )
-    assert len(new.t_s) == 288
-    assert_logs_equal(old, new, LEGACY_FIELDS)
+@pytest.mark.parametrize("case", list(T.FLEXION_CASES))
+def test_diagram_replays_the_recorded_trials(case):
+    assert T.from_json(TRACE[f"flexion/{case}/case"]) == json.loads(json.dumps(T.FLEXION_CASES[case]))
+    log = T.run_flexion_case(FB.run_flexion_trial, case)
+    assert len(log.t_s) == round(T.FLEXION_CASES[case][3] * 144)
+    assert_log_matches_trace("flexion", case, log, T.FLEXION_FIELDS)
 
 
 def test_per_tick_traces_agree_with_the_summaries():

@@ -1,9 +1,10 @@
-"""The image-guided bench as a diagram: the same trial as the legacy closure loop it replaced (a frozen copy of
-that wiring over today's components, ``_legacy_benches.py``), bitwise, except one count: the kinematic sample of
-the last instant is taken after the estimator's last step and is no longer fused."""
+"""The image-guided bench as a diagram: the same trials as its recorded reference trace
+(``tests/data/reference_traces/benches.npz``: made by ``record.py`` there and checked bitwise equal to the
+legacy closure loop the diagram replaced, except one count: the kinematic sample of the last instant is taken
+after the estimator's last step and is no longer fused); the traces and the fixture mode; the blocks."""
 
-import dataclasses
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -13,29 +14,22 @@ import pytest
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided import bench as IG
-from trocar.sim.image_guided.tips import TipSourceConfig
 
 HERE = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("trocar_legacy_benches", HERE / "_legacy_benches.py")
-LEGACY = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = LEGACY
-_spec.loader.exec_module(LEGACY)
+_spec = importlib.util.spec_from_file_location(
+    "trocar_reference_traces", HERE.parent / "data" / "reference_traces" / "traces.py"
+)
+T = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = T
+_spec.loader.exec_module(T)
+TRACE = T.load("benches")
+#: Closed-loop trials: recorded on one CPU, replayed on another they differ by rounding (BLAS and libm kernels
+#: are picked per CPU at run time), amplified by the loop: up to 1.7e-9 (m, N) when replayed here under the
+#: Nehalem / Sandybridge kernels without AVX or FMA. Floats within 1e-7 absolute (SI) + 1e-7 relative;
+#: times, counts, flags, labels and the per-sample shapes exactly.
+RTOL_LOOP, ATOL_LOOP = 1e-7, 1e-7
 
 C = IG.ImageGuidedConfig
-CASES = {
-    "fused, rendered vision, tracked": ("flex_fused", C(), 0.8),
-    "fused, vision model, no EM": ("flex_fused", C(vision_model="model", sources=TipSourceConfig(em=False)), 1.5),
-    "fused, late vision, true moving wall": (
-        "flex_fused",
-        C(vision_model="model", fixture_source="true", sources=TipSourceConfig(vision_latency_s=0.1)),
-        1.5,
-    ),
-    "oracle, tracked": ("flex_oracle", C(), 1.0),
-    "guided, true wall": ("straight_track", C(fixture_source="true", guidance_depth_m=0.003), 1.0),
-    "guided, tracked, smoke": ("flex_track", C(guidance_depth_m=0.003, surface_dropouts=((0.3, 0.6),)), 1.0),
-    "static": ("straight_calculate", C(surface="static", fixture_source="true"), 1.0),
-}
-LEGACY_FIELDS = [f.name for f in dataclasses.fields(IG.ImageGuidedLog)][:19]  # the fields the legacy loop filled
 
 
 def _subject():
@@ -44,28 +38,20 @@ def _subject():
                             normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_diagram_equals_the_legacy_loop(case):
-    controller, scene, seconds = CASES[case]
-    old = LEGACY.run_image_guided_trial(
-        controller, _subject(), np.random.default_rng(2), duration_s=seconds, scene=scene
-    )
-    new = IG.run_image_guided_trial(controller, _subject(), np.random.default_rng(2), duration_s=seconds, scene=scene)
-    assert len(new.t_s) == len(old.t_s) > 100
-    for name in LEGACY_FIELDS:
-        a, b = getattr(old, name), getattr(new, name)
-        if name == "fusion_counts" and a:
-            assert b["kinematics_accepted"] == a["kinematics_accepted"] - 1 == round(seconds * 1000) - 1
-            a, b = (
-                {k: v for k, v in a.items() if k != "kinematics_accepted"},
-                {k: v for k, v in b.items() if k != "kinematics_accepted"},
-            )
-        if isinstance(a, np.ndarray):
-            assert a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
-        elif isinstance(a, float) and a != a:
-            assert b != b, name
+@pytest.mark.parametrize("case", list(T.IMAGE_GUIDED_CASES))
+def test_diagram_replays_the_recorded_trials(case):
+    assert T.from_json(TRACE[f"image_guided/{case}/case"]) == json.loads(json.dumps(T.IMAGE_GUIDED_CASES[case]))
+    got = T.log_arrays(T.run_image_guided_case(IG.run_image_guided_trial, case), T.IMAGE_GUIDED_FIELDS)
+    assert len(got["t_s"]) > 100
+    for name in T.IMAGE_GUIDED_FIELDS:
+        recorded = TRACE[f"image_guided/{case}/{name}"]
+        if recorded.dtype.kind == "f" and name != "t_s":
+            T.assert_close(recorded, got[name], rtol=RTOL_LOOP, atol=ATOL_LOOP, what=f"{case}: {name}")
         else:
-            assert a == b, (name, a, b)
+            T.assert_close(recorded, got[name], rtol=0, atol=0, what=f"{case}: {name}")
+    counts = T.from_json(got["fusion_counts"])
+    if counts:  # the last instant's kinematic sample comes after the estimator's last step
+        assert counts["kinematics_accepted"] == round(T.IMAGE_GUIDED_CASES[case][2] * 1000) - 1
 
 
 def test_per_tick_traces_and_fixture_mode():

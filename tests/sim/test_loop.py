@@ -1,5 +1,6 @@
-"""The legacy MultiRateLoop's scheduling (its frozen copy, ``_legacy_loop.py``: the reference the diagram
-schedule is compared with), the wrist inner loop and the demo scenario."""
+"""The scheduling of the legacy MultiRateLoop kept as the speed reference of ``benchmarks/bench_system.py``
+(``benchmarks/_reference_loop.py``: the benchmark's comparison is fair only if it steps as the diagram does),
+the wrist inner loop and the demo scenario."""
 
 import importlib.util
 import sys
@@ -12,13 +13,13 @@ from trocar.sim import WristInputs, WristPDPlant
 from trocar.sim.demo import DemoConfig, run_demo
 
 _spec = importlib.util.spec_from_file_location(
-    "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py"
+    "trocar_reference_loop", Path(__file__).resolve().parents[2] / "benchmarks" / "_reference_loop.py"
 )
-_legacy = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = _legacy  # its dataclasses look their module up
-_spec.loader.exec_module(_legacy)
-MultiRateLoop = _legacy.MultiRateLoop
-Recorder = _legacy.Recorder
+_reference = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _reference  # its dataclasses look their module up
+_spec.loader.exec_module(_reference)
+MultiRateLoop = _reference.MultiRateLoop
+Recorder = _reference.Recorder
 
 
 class Counter:

@@ -297,23 +297,26 @@ def test_closed_loop_converges_and_recorder_logs_each_tick():
     assert abs(np.linalg.norm(cols["p_tip_world"][0]) - 0.05) < 0.005
 
 
-def _legacy_multirate_loop():
-    """The frozen copy of the legacy loop (``tests/sim/_legacy_loop.py``)."""
+def _reference_schedule() -> dict:
+    """The step instants of the legacy multi-rate loop, recorded (``tests/data/reference_traces/loop_schedule.npz``)."""
     import importlib.util
     import sys
     from pathlib import Path
 
     spec = importlib.util.spec_from_file_location(
-        "trocar_legacy_loop", Path(__file__).resolve().parents[1] / "sim" / "_legacy_loop.py"
+        "trocar_reference_traces", Path(__file__).resolve().parents[1] / "data" / "reference_traces" / "traces.py"
     )
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
-    return module.MultiRateLoop
+    return module.load("loop_schedule")
 
 
 def test_same_schedule_as_the_legacy_loop_for_rates_that_do_not_divide_the_tick():
-    MultiRateLoop = _legacy_multirate_loop()
+    """Bitwise: a step instant is a tick count over the base rate, one IEEE division (the same on every CPU)."""
+    legacy = _reference_schedule()
+    assert float(legacy["base_rate_hz"]) == 1000.0 and float(legacy["em_rate_hz"]) == 144.0
+    assert float(legacy["cam_rate_hz"]) == 30.0
     b = DiagramBuilder()
     src = b.add("src", ConstantSource(Pos(np.zeros(3)), rate_hz=1000.0))
     em = b.add("em", Counter(rate_hz=144.0))
@@ -321,21 +324,8 @@ def test_same_schedule_as_the_legacy_loop_for_rates_that_do_not_divide_the_tick(
     b.connect("src", "em")
     b.connect("src", "cam")
     SimulatedClock(b.build(), 1000.0).run(1.0)
-    loop = MultiRateLoop(1000.0)
-    seen = {"em": [], "cam": []}
-
-    class Rec:
-        def __init__(self, key):
-            self.key = key
-
-        def step(self, t, inputs):
-            seen[self.key].append(t)
-
-    loop.add("em", Rec("em"), 144.0, lambda t, bus: None)
-    loop.add("cam", Rec("cam"), 30.0, lambda t, bus: None)
-    loop.run(1.0)
-    assert em.times == seen["em"] and len(em.times) == 144
-    assert cam.times == seen["cam"] and len(cam.times) == 30
+    assert em.times == legacy["em_t_s"].tolist() and len(em.times) == 144
+    assert cam.times == legacy["cam_t_s"].tolist() and len(cam.times) == 30
     assert src is not None
     delays = np.array(em.times) - np.arange(144) / 144.0
     assert np.all(delays >= -1e-12) and np.all(delays < 1e-3)
