@@ -3,9 +3,9 @@ instants are skipped, not made up, and that is what homing needs (``docs/homing.
 
 A servo read returns the present state; nothing on the bus can return the sample of an instant that has
 passed. So a tick made up after a stall reads the present again: the catch-up policy (the retired
-``PacedClock``'s, kept below as a contrast) puts a burst of near-duplicate samples, stamped within a
-millisecond or two by the Realtime Tick, into the detector's sample-count windows. The executor's
-policy reads once at the next instant and counts what it missed. Measured here on the realtime
+``PacedClock``'s, kept below as a contrast) puts a burst of samples of the present, stamped by the
+Realtime Tick after the stall rather than at the instants they stand for, into the detector's
+sample-count windows. The executor's policy reads once at the next instant and counts what it missed. Measured here on the realtime
 emulator over the pty, with a step that stalls for three sample periods."""
 
 import os

@@ -24,6 +24,10 @@ from :class:`~trocar.system.SimulatedClock`:
 - **overruns are skipped, never burst.** A tick that starts after the next instant of one of its
   periodic systems steps that system once, and its schedule moves to the first instant after now:
   the missed instants are counted (``overruns`` ticks, ``skipped_instants`` in all) and never made up.
+  This is the one policy, not an option: a periodic boundary block reads the present (a servo's state
+  over its bus), so a made-up step would read the present again, stamped after the stall, not the
+  instant it stands for, and a burst of them would load the bus and make the next instants late
+  (``docs/homing.md``, "Missed ticks", for the MX-106 homing loop).
 - **real-time options where the OS permits.** ``sched_fifo_priority`` (``SCHED_FIFO``), ``cpu``
   (affinity), ``mlockall``, ``gc_freeze`` are applied at the start of :meth:`run` and reverted at its
   end, or applied earlier by :meth:`apply_realtime` (before a robot is enabled: ``mlockall`` stalls the
