@@ -1,24 +1,17 @@
-"""The registry of components checked by ``test_conformance.py`` (scikit-learn's ``check_estimator`` idea).
+"""Representative inputs of every component of the package: what ``trocar.system.testing`` cannot derive.
 
-Each :class:`Entry` says how to build the component from a seeded ``numpy.random.Generator``,
-how to make a valid input record at time ``t``, and the component's documented behaviour on
-bad input:
+The components themselves are discovered (:func:`trocar.system.testing.discover_leaf_systems`)
+and declare on their class what they do with NaN and stale inputs (``on_nan``, ``on_stale``);
+this registry holds, per component, only how to build it from a seeded generator and a valid
+input record at time ``t``, plus scenario functions for documented behaviours that a generic
+check cannot state (a frame delivered after its latency, a setpoint kept by the monitor).
 
-``on_nan``
-    ``"error"``: a NaN in any float input raises a ``ValueError`` naming the input;
-    ``"finite"``: the outputs stay finite (the input is ignored or the component holds);
-    ``"propagate"``: the step succeeds and the NaN may reach the outputs (a plant or sensor
-    model has no fallback; its consumer decides); ``"none"``: no float inputs.
-``nan_outputs``
-    Output fields documented to be NaN before the first step (``initial_output()``).
-``steps_by_injection``
-    An :class:`~trocar.system.ExternalSource`: never stepped; ``inputs`` makes the samples an
-    executor injects, and the checks read them back through a diagram.
-``scenarios``
-    Stale and out-of-order samples: functions ``(rng) -> None`` that assert the documented
-    behaviour (named in their docstrings).
+``test_conformance.py`` runs every check of ``trocar.system.testing`` over each entry, and fails
+if a discovered component has no entry here: a new component cannot go unchecked. To register
+one, add an :class:`Entry` to a list below (and to ``REGISTRY``).
 
-Register every component migrated onto the contract here.
+``PROPOSED`` holds declarations for components in files owned by other work in progress: they
+are set on the class for the conformance tests only, until the class declares them itself.
 """
 
 from __future__ import annotations
@@ -50,17 +43,28 @@ from trocar.instruments import RigidShaft
 from trocar.sim import cooperative as C
 from trocar.sim import demo as D
 from trocar.system import ConstantSource, ExternalSource, FunctionSource, Record, Recorder, freeze_array, records_equal
+from trocar.system.testing import Case
 
 
 @dataclass(frozen=True)
 class Entry:
+    """One component to check: ``make(rng)`` builds it, ``inputs(rng, t)`` makes a valid input record
+    at ``t`` (``None`` for a source; an ExternalSource's injected samples), ``scenarios`` are
+    functions ``(rng) -> None`` asserting documented behaviours (named in their docstrings)."""
+
     name: str
     make: Callable[[np.random.Generator], Any]
     inputs: Callable[[np.random.Generator, float], Any]
-    on_nan: str = "propagate"
-    nan_outputs: frozenset = frozenset()
     scenarios: tuple = field(default=())
-    steps_by_injection: bool = False  # an ExternalSource: never stepped, samples arrive by Diagram.inject
+
+    def case(self) -> Case:
+        """The entry as a :class:`trocar.system.testing.Case` (inputs from a generator seeded 99)."""
+
+        def inputs(times_s):
+            rng = np.random.default_rng(99)
+            return [self.inputs(rng, t) for t in times_s]
+
+        return Case(self.make, inputs, self.name)
 
 
 def _unit(rng, around=(0.0, 0.0, -1.0), spread=0.2):
@@ -92,33 +96,26 @@ SYSTEM = [
         "Recorder(100 Hz)",
         lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}, rate_hz=100.0),
         _recorder_inputs,
-        on_nan="propagate",
     ),
     Entry(
         "Recorder(event)",
         lambda rng: Recorder({"p_tip_world": np.ndarray, "flag": bool}),
         _recorder_inputs,
-        on_nan="propagate",
     ),
     Entry(
         "ConstantSource",
         lambda rng: ConstantSource(_P(np.ones(3), True), rate_hz=10.0),
         lambda rng, t: None,
-        on_nan="none",
     ),
     Entry(
         "ExternalSource",
         lambda rng: ExternalSource(_P(np.full(3, np.nan), False)),
         lambda rng, t: _P(rng.normal(size=3), bool(rng.integers(2))),
-        on_nan="none",
-        nan_outputs=frozenset({"p_tip_world"}),
-        steps_by_injection=True,
     ),
     Entry(
         "FunctionSource",
         lambda rng: FunctionSource(lambda t: _P(np.array([t, 0.0, 0.0]), t > 0.5), _P, rate_hz=50.0),
         lambda rng, t: None,
-        on_nan="none",
     ),
 ]
 
@@ -134,7 +131,7 @@ def _operator_inputs(rng, t):
     sc = _scene("alignment")
     p = sc.p0 + 1e-3 * rng.normal(size=3)
     g, a = sc.goal(t, p)
-    return C.OperatorInputs(p, _unit(rng), g, a)
+    return C.SyntheticOperator.Inputs(p, _unit(rng), g, a)
 
 
 def _vision_inputs(rng, t):
@@ -161,7 +158,7 @@ def _controller(task, fixture=True, pose_source="vision"):
 
 
 def _controller_inputs(rng, t):
-    wrench = C.OperatorOutputs(rng.normal(size=3), 0.01 * rng.normal(size=3))
+    wrench = C.HandleSensor.Inputs(rng.normal(size=3), 0.01 * rng.normal(size=3))
     return C.ControllerInputs(wrench, _vision_outputs(rng, t, new=bool(rng.integers(2))), 1e-2 * rng.normal(size=3))
 
 
@@ -173,7 +170,7 @@ def scenario_controller_ignores_out_of_order_frame(rng):
     """FixtureController: a frame captured before the one in use is ignored (the estimate in use is kept)."""
     make = _controller("surface_following")
     a, b = make(rng), make(rng)
-    wrench = C.OperatorOutputs(np.array([0.2, -0.1, -0.5]), np.zeros(3))
+    wrench = C.HandleSensor.Inputs(np.array([0.2, -0.1, -0.5]), np.zeros(3))
     p = np.array([0.0, 0.0, 0.004])
     f1 = C.VisionOutputs(1.0, p + 1e-4, np.array([0.0, 0.0, -1.0]), _rot(rng), np.array([0.0, 0.0, 1e-3]), True)
     f0 = C.VisionOutputs(0.5, p - 3e-3, np.array([0.0, 0.0, -1.0]), np.eye(3), np.array([0.0, 0.0, -2e-3]), True)
@@ -190,7 +187,7 @@ def scenario_controller_holds_stale_estimate_and_ignores_nan_frame(rng):
     """FixtureController: a stale estimate (no new frame) is held; a non-finite frame is ignored."""
     make = _controller("targeting")
     a, b = make(rng), make(rng)
-    wrench = C.OperatorOutputs(np.array([0.0, 0.3, -0.2]), np.zeros(3))
+    wrench = C.HandleSensor.Inputs(np.array([0.0, 0.3, -0.2]), np.zeros(3))
     p = np.array([0.0, 0.0, 0.01])
     f1 = C.VisionOutputs(0.0, p, np.array([0.0, 0.0, -1.0]), np.eye(3), np.zeros(3), True)
     bad = C.VisionOutputs(0.5, np.full(3, np.nan), np.array([0.0, 0.0, -1.0]), np.eye(3), np.zeros(3), True)
@@ -206,7 +203,11 @@ def scenario_controller_holds_still_on_nan_wrench(rng):
     """FixtureController: a non-finite handle wrench gives a zero twist."""
     ctrl = _controller("alignment")(rng)
     out = _command(
-        ctrl, 0.0, C.OperatorOutputs(np.array([np.nan, 0.0, 0.0]), np.zeros(3)), _vision_outputs(rng, 0.0), np.zeros(3)
+        ctrl,
+        0.0,
+        C.HandleSensor.Inputs(np.array([np.nan, 0.0, 0.0]), np.zeros(3)),
+        _vision_outputs(rng, 0.0),
+        np.zeros(3),
     )
     assert (
         np.array_equal(out.v_world, np.zeros(3))
@@ -234,37 +235,32 @@ COOPERATIVE = [
         "TaskGoal(alignment)",
         lambda rng: C.TaskGoal(_scene("alignment")),
         lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)),
-        on_nan="error",
     ),
     Entry(
         "TaskGoal(surface_following)",
         lambda rng: C.TaskGoal(_scene("surface_following")),
         lambda rng, t: C.GoalInputs(1e-2 * rng.normal(size=3)),
-        on_nan="error",
     ),
     Entry(
         "SyntheticOperator",
         lambda rng: C.SyntheticOperator(C.OperatorParams(), rng, 0.01),
         _operator_inputs,
-        on_nan="error",
     ),
     Entry(
         "HandleSensor",
         lambda rng: C.HandleSensor(C.RobotParams(), rng),
-        lambda rng, t: C.OperatorOutputs(rng.normal(size=3), 0.01 * rng.normal(size=3)),
+        lambda rng, t: C.HandleSensor.Inputs(rng.normal(size=3), 0.01 * rng.normal(size=3)),
     ),
     Entry(
         "VisionSystem",
         lambda rng: C.VisionSystem(C.VisionParams(), rng, np.zeros(3), np.array([0.0, 0.0, -1.0])),
         _vision_inputs,
-        on_nan="error",
         scenarios=(scenario_vision_delivers_after_latency_and_holds,),
     ),
     Entry(
         "FixtureController(surface_following)",
         _controller("surface_following"),
         _controller_inputs,
-        on_nan="finite",
         scenarios=(
             scenario_controller_ignores_out_of_order_frame,
             scenario_controller_holds_stale_estimate_and_ignores_nan_frame,
@@ -275,17 +271,13 @@ COOPERATIVE = [
         "FixtureController(targeting, vision+kinematics)",
         _controller("targeting", pose_source="vision+kinematics"),
         _controller_inputs,
-        on_nan="finite",
     ),
-    Entry("FixtureController(alignment)", _controller("alignment"), _controller_inputs, on_nan="finite"),
-    Entry(
-        "FixtureController(free motion)", _controller("targeting", fixture=False), _controller_inputs, on_nan="finite"
-    ),
+    Entry("FixtureController(alignment)", _controller("alignment"), _controller_inputs),
+    Entry("FixtureController(free motion)", _controller("targeting", fixture=False), _controller_inputs),
     Entry(
         "AdmittanceRobot",
         lambda rng: C.AdmittanceRobot(C.RobotParams(), np.zeros(3), np.eye(3)),
         lambda rng, t: C.RobotInputs(0.01 * rng.normal(size=3), 0.2 * rng.normal(size=3)),
-        on_nan="error",
     ),
 ]
 
@@ -293,8 +285,16 @@ COOPERATIVE = [
 # ----------------------------------------------------------------------------- demo (rigid shaft, Beasley & Howe Fig. 2)
 
 
-def _wrist_state(rng, t):
-    return D.WristState(D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3), 1e-3 * rng.normal(size=3))
+def _wrist_outputs(rng, t):
+    from trocar.sim._wrist import WristOutputs
+
+    return WristOutputs(D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3), 1e-3 * rng.normal(size=3))
+
+
+def _wrist_sensor(rng):
+    from trocar.sim._wrist import WristSensor
+
+    return WristSensor(rng, D.WRIST_INITIAL_WORLD)
 
 
 def _tip_inputs(rng, t):
@@ -306,19 +306,11 @@ def _tip_inputs(rng, t):
 
 
 DEMO = [
-    Entry(
-        "WristPlantSystem",
-        lambda rng: D.WristPlantSystem(D.WRIST_INITIAL_WORLD),
-        lambda rng, t: D.WristSetpoint(D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)),
-        on_nan="error",
-    ),
-    Entry("WristSensorSystem", lambda rng: D.WristSensorSystem(rng, D.WRIST_INITIAL_WORLD), _wrist_state),
+    Entry("WristSensor", _wrist_sensor, _wrist_outputs),
     Entry(
         "TipControllerSystem",
         lambda rng: D.TipControllerSystem(JacobianTipController(RigidShaft(0.6), gain=0.3), D.WRIST_INITIAL_WORLD),
         _tip_inputs,
-        on_nan="error",
-        nan_outputs=frozenset({"p_tip_world", "tip_error_m", "sigma_min"}),
     ),
     Entry(
         "DemoProbe",
@@ -326,8 +318,6 @@ DEMO = [
         lambda rng, t: D.ProbeInputs(
             int(rng.integers(4)), D.default_targets()[0], D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3)
         ),
-        on_nan="error",
-        nan_outputs=frozenset(set(D.DemoSample.__dataclass_fields__) - {"target_index"}),
     ),
 ]
 
@@ -350,7 +340,6 @@ FIXTURES = [
         f"GuidanceFixtureSystem({type(fx).__name__})",
         (lambda fx: lambda rng: GuidanceFixtureSystem(fx))(fx),  # noqa: B023 -- bound by the outer lambda
         _fixture_inputs,
-        on_nan="error",
     )
     for fx in (
         FreeMotion(),
@@ -470,36 +459,18 @@ def scenario_tool_tracker_refuses_a_missing_prediction(rng):
         sys_.step(0.0, dataclasses.replace(a, prediction=None))
 
 
-_TRACKER_NAN = frozenset({"t_capture_s", "disparity_px", "confidence", "residual"})
-_TOOL_NAN = frozenset(
-    {
-        "t_capture_s",
-        "p_tip_camera",
-        "axis_camera",
-        "R_camera_m2",
-        "tip_left_uv_px",
-        "angle_left_rad",
-        "tip_right_uv_px",
-        "angle_right_rad",
-        "dv_px",
-    }
-)
 TRACKERS = [
     Entry(
         "SurfaceTrackerSystem",
         _surface_tracker,
         _surface_inputs,
-        on_nan="none",
-        nan_outputs=_TRACKER_NAN,
         scenarios=(scenario_trackers_hold_on_a_repeated_or_older_frame,),
     ),
-    Entry("ToolTrackerSystem(colour)", _colour_tracker, _tool_inputs("retina"), on_nan="error", nan_outputs=_TOOL_NAN),
+    Entry("ToolTrackerSystem(colour)", _colour_tracker, _tool_inputs("retina")),
     Entry(
         "ToolTrackerSystem(template)",
         _template_tracker,
         _tool_inputs("tissue"),
-        on_nan="error",
-        nan_outputs=_TOOL_NAN,
         scenarios=(scenario_tool_tracker_refuses_a_missing_prediction,),
     ),
 ]
@@ -533,15 +504,31 @@ def _tip_controller(variant):
 
 
 def _tip_controller_inputs(rng, t):
-    """Noisy samples of the flexed rod without sample times (``None``: no age check; the scenario checks
-    staleness), so that a held input in a diagram is a frozen tip (-> Straight-Calculate), not a stale wrist."""
+    """Noisy samples of the flexed rod, stamped with their time ``t`` (the stale checks age them; a held
+    input in a diagram is first a frozen tip, then a stale wrist: both hold or fall back, finite)."""
     from trocar.control import TipControllerInputs
 
     _, _, m = _flexed_rod()
     d_w = m.wrist_direction + 3e-4 * rng.normal(size=3)
     d_t = m.tip_direction + 5e-4 * rng.normal(size=3)
-    return TipControllerInputs(m.p_tip + 2e-3 * rng.normal(size=3), m.p_wrist + 1e-4 * rng.normal(size=3), d_w / np.linalg.norm(d_w),
-                               m.p_port.copy(), m.p_tip + 1e-4 * rng.normal(size=3), d_t / np.linalg.norm(d_t), None, None)  # fmt: skip
+    return TipControllerInputs(
+        m.p_tip + 2e-3 * rng.normal(size=3),
+        m.p_wrist + 1e-4 * rng.normal(size=3),
+        d_w / np.linalg.norm(d_w),
+        m.p_port.copy(),
+        m.p_tip + 1e-4 * rng.normal(size=3),
+        d_t / np.linalg.norm(d_t),
+        t,
+        t,
+    )
+
+
+def _base_tip_controller(rng):
+    from trocar.control import TipController
+    from trocar.instruments import RigidShaft
+
+    L, _, _ = _flexed_rod()
+    return TipController(RigidShaft(L), tip_source="tracked", max_wrist_step_m=1e-3)
 
 
 def scenario_tip_controller_holds_on_nan_and_stale_wrist(rng):
@@ -716,25 +703,21 @@ def _tendon_inputs(rng, t):
     )
 
 
-_TIP_NAN = frozenset({"p_wrist_desired_world", "p_tip_world", "tip_error_m", "sigma_min", "port_distance_m"})
-_REGION_NAN = frozenset({"p_tip_adjusted_world"})
 CONTROL = [
     *[
         Entry(
             f"TipController({v})",
             _tip_controller(v),
             _tip_controller_inputs,
-            on_nan="propagate",
-            nan_outputs=_TIP_NAN,
             scenarios=(scenario_tip_controller_holds_on_nan_and_stale_wrist,) if v == "flex_track" else (),
         )
         for v in ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
     ],
+    Entry("TipController(rigid, tracked tip)", _base_tip_controller, _tip_controller_inputs),
     Entry(
         "FusionEstimator",
         _fusion,
         _fusion_inputs,
-        on_nan="finite",
         scenarios=(scenario_fusion_fuses_late_vision_at_capture_time_and_once,),
     ),
     Entry(
@@ -748,22 +731,17 @@ CONTROL = [
         lambda rng, t: __import__("trocar.control", fromlist=["x"]).RegionInputs(
             np.array([0.0, 0.0, -0.006]) + 1e-3 * rng.normal(size=3)
         ),
-        on_nan="error",
-        nan_outputs=_REGION_NAN,
     ),
     Entry(
         "TrackedSurfaceSystem",
         _tracked_surface,
         _tracked_inputs,
-        on_nan="error",
-        nan_outputs=_REGION_NAN,
         scenarios=(scenario_tracked_surface_goes_conservative_when_stale_or_lost,),
     ),
     Entry(
         "SafetyMonitor",
         lambda rng: __import__("trocar.control", fromlist=["x"]).SafetyMonitor(np.array([0.22, 0.0, 0.139])),
         _safety_inputs,
-        on_nan="finite",
         scenarios=(scenario_safety_holds_on_stale_sample,),
     ),
 ]
@@ -773,10 +751,9 @@ HOMING = [
         "HomingStateMachine",
         _homing_machine,
         _homing_inputs,
-        on_nan="none",
         scenarios=(scenario_homing_machine_fails_on_a_gap_and_on_nan,),
     ),
-    Entry("TendonBenchSystem", _tendon_bench, _tendon_inputs, on_nan="none"),
+    Entry("TendonBenchSystem", _tendon_bench, _tendon_inputs),
 ]
 
 
@@ -853,21 +830,17 @@ HOMING_RUN = [
         "ServoReader(BenchServo)",
         _servo_reader,
         lambda rng, t: None,
-        on_nan="none",
-        nan_outputs=frozenset({"time_s", "position_rad", "current_a", "device_time_s"}),
     ),
     Entry(
         "ServoWriter(BenchServo)",
         _servo_writer,
         _writer_inputs,
-        on_nan="none",
         scenarios=(scenario_servo_writer_sends_each_command_once,),
     ),
     Entry(
         "HomingSupervisor",
-        lambda rng: __import__("trocar.hardware.homing_run", fromlist=["x"]).HomingSupervisor(0.3, 60.0),
+        lambda rng: __import__("trocar.hardware.homing_run", fromlist=["x"]).HomingSupervisor(0.3, 0.1),
         _supervisor_inputs,
-        on_nan="none",
         scenarios=(scenario_homing_supervisor_settles_and_times_out,),
     ),
 ]
@@ -983,34 +956,28 @@ HAPTIC = [
             _tracking_parts()[1]["q_des"], 1000.0
         ),
         lambda rng, t: None,
-        on_nan="none",
     ),
     Entry(
         "JointPIDController",
         _joint_pid,
         _pid_inputs,
-        on_nan="finite",
         scenarios=(scenario_joint_pid_ignores_a_non_finite_reading,),
     ),
     Entry(
         "JointDrivePlant",
         _joint_plant,
         lambda rng, t: __import__("trocar.sim.haptic.tracking", fromlist=["x"]).JointTorques(0.5 * rng.normal(size=3)),
-        on_nan="propagate",
     ),
-    Entry(
-        "OpticalTracker", _optical_tracker, _tracker_inputs, on_nan="error", nan_outputs=frozenset({"p_tip_tracker"})
-    ),
+    Entry("OpticalTracker", _optical_tracker, _tracker_inputs),
     Entry(
         "HandReferenceSource",
         lambda rng: __import__("trocar.sim.haptic.wall", fromlist=["x"]).HandReferenceSource(
             _wall_parts().prep["ref"], 1000.0
         ),
         lambda rng, t: None,
-        on_nan="none",
     ),
-    Entry("VirtualWallRenderer", _wall_renderer, _renderer_inputs, on_nan="finite"),
-    Entry("HandDevicePlant", _hand_plant, _hand_plant_inputs, on_nan="propagate"),
+    Entry("VirtualWallRenderer", _wall_renderer, _renderer_inputs),
+    Entry("HandDevicePlant", _hand_plant, _hand_plant_inputs),
 ]
 
 
@@ -1044,21 +1011,21 @@ def _servo_inputs(rng, t):
 
 
 def _subject(rng):
-    from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
+    from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     _, geo, _ = _bench()
-    return OperatorSystem(SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
-                                           e_lateral=geo.e_lateral, e_vertical=geo.e_vertical))  # fmt: skip
+    return SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
+                            e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
 
 
 def _subject_inputs(rng, t):
-    from trocar.sim.flexion.operator import OperatorInputs
+    from trocar.sim.flexion.operator import SyntheticSubject
 
-    return OperatorInputs(_bench()[1].p_tip_nominal + 1e-3 * rng.normal(size=3))
+    return SyntheticSubject.Inputs(_bench()[1].p_tip_nominal + 1e-3 * rng.normal(size=3))
 
 
 def _request_inputs(rng, t):
-    from trocar.sim.flexion.bench import RequestInputs
+    from trocar.sim.tip_chain import RequestInputs
 
     p = _bench()[2]
     return RequestInputs(p + 1e-3 * rng.normal(size=3), bool(rng.integers(2)), p + 1e-4 * rng.normal(size=3))
@@ -1067,7 +1034,7 @@ def _request_inputs(rng, t):
 def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng):
     """SetpointRequest: a controller holding with no setpoint (NaN, hold) asks for the monitor's setpoint in force;
     a holding controller with a setpoint, or one that does not hold, asks for its own."""
-    from trocar.sim.flexion.bench import RequestInputs, SetpointRequest
+    from trocar.sim.tip_chain import RequestInputs, SetpointRequest
 
     r = SetpointRequest(rate_hz=144.0)
     sp, own = np.array([0.1, 0.0, 0.05]), np.array([0.1, 0.001, 0.05])
@@ -1263,108 +1230,177 @@ BENCHES = [
         "RodAndSensorsSystem",
         _rod(),
         _servo_inputs,
-        on_nan="error",
-        nan_outputs=frozenset(
-            {
-                "p_wrist_world",
-                "wrist_direction_world",
-                "p_tip_world",
-                "tip_direction_world",
-                "p_tip_true_world",
-                "p_wrist_true_world",
-                "p_wrist_servo_world",
-                "tip_direction_true_world",
-                "wrist_direction_true_world",
-                "p_tip_end_true_world",
-            }
-        ),
         scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,),
     ),  # fmt: skip
     Entry(
         "RodAndSensorsSystem(misaligned sensors)",
         _rod(0.01),
         _servo_inputs,
-        on_nan="error",
-        nan_outputs=frozenset(
-            {
-                "p_wrist_world",
-                "wrist_direction_world",
-                "p_tip_world",
-                "tip_direction_world",
-                "p_tip_true_world",
-                "p_wrist_true_world",
-                "p_wrist_servo_world",
-                "tip_direction_true_world",
-                "wrist_direction_true_world",
-                "p_tip_end_true_world",
-            }
-        ),
     ),  # fmt: skip
     Entry(
         "OperatorSystem(SyntheticSubject)",
         _subject,
         _subject_inputs,
-        on_nan="propagate",
-        nan_outputs=frozenset({"p_master_world"}),
     ),
     Entry(
         "SetpointRequest",
-        lambda rng: _lazy("trocar.sim.flexion.bench", "SetpointRequest")(rate_hz=144.0),
+        lambda rng: _lazy("trocar.sim.tip_chain", "SetpointRequest")(rate_hz=144.0),
         _request_inputs,
-        on_nan="propagate",
-        nan_outputs=frozenset({"p_wrist_requested_world"}),
         scenarios=(scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one,),
     ),
-    Entry("WristPDPlant", _wrist_plant, _wrist_inputs, on_nan="propagate"),
+    Entry("WristPDPlant", _wrist_plant, _wrist_inputs),
     Entry(
         "EndoscopeCapture",
         lambda rng: _lazy("trocar.sim.image_guided.tips", "EndoscopeCapture")(),
         _rod_view,
-        on_nan="propagate",
-        nan_outputs=frozenset({"p_tip_true_world", "p_tip_end_true_world", "tip_direction_true_world"}),
     ),
     Entry(
         "VisionModelSystem",
         _vision_model,
         _view,
-        on_nan="propagate",
         scenarios=(scenario_vision_blocks_measure_each_new_frame_once,),
     ),
-    Entry("RenderedToolTrackerSystem", _rendered_tracker, _tracker_block_inputs, on_nan="error"),
+    Entry("RenderedToolTrackerSystem", _rendered_tracker, _tracker_block_inputs),
     Entry(
         "KinematicsSystem",
         _kinematics,
         lambda rng, t: _lazy("trocar.sim.image_guided.tips", "WristPosition")(_bench()[2] + 1e-3 * rng.normal(size=3)),
-        on_nan="error",
-        nan_outputs=frozenset({"p_tip_world"}),
     ),
     Entry(
         "TipFusionSystem",
         _tip_fusion,
         _tip_fusion_inputs,
-        on_nan="finite",
         scenarios=(scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture,),
     ),
     Entry(
         "SurfaceFramesSystem",
         _surface_frames_block,
         _surface_frames_inputs,
-        on_nan="error",
         scenarios=(scenario_surface_frames_give_each_frame_once_after_its_latency,),
     ),
-    Entry(
-        "TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs, on_nan="error", nan_outputs=_REGION_NAN
-    ),
+    Entry("TrueSurfaceFixture(breathing)", _true_fixture(), _true_fixture_inputs),
     Entry(
         "TrueSurfaceFixture(static, guidance)",
         _true_fixture(False, 0.003),
         _true_fixture_inputs,
-        on_nan="error",
-        nan_outputs=_REGION_NAN,
     ),
-    Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs, on_nan="error", nan_outputs=_REGION_NAN),
+    Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs),
+]
+
+# ----------------------------------------------------------------------------- bench/ (the bench-sim process, the live loop)
+
+
+class _WireLog:
+    """Stands in for the bench process behind the publishing sinks: records what they put on the wire."""
+
+    def __init__(self):
+        self.sent = []
+
+    def _publish(self, t, sample, master):
+        self.sent.append(("tracker", t))
+
+    def _publish_frames(self, frame):
+        self.sent.append(("frames", frame.t_capture_s))
+
+
+def _endoscope(rng):
+    from trocar.bench._bench_sim_blocks import EndoscopeSystem
+    from trocar.sim.image_guided.scene import BreathingSurface
+
+    return EndoscopeSystem(BreathingSurface.for_bench(_bench()[1], "static"), rng, width=64)
+
+
+@functools.cache
+def _rod_samples():
+    """Rod sensor outputs of the flexion bench's rod at its initial wrist (a few steps)."""
+    make = _rod()
+    rod = make(np.random.default_rng(0))
+    return [rod.step(k / 144, _servo_inputs(np.random.default_rng(k), k / 144)) for k in range(4)]
+
+
+def _publish_inputs(rng, t):
+    from trocar.bench.bench_sim import PublishIn
+    from trocar.sim.flexion.operator import MasterPosition
+
+    sample = _rod_samples()[int(rng.integers(4))]
+    return PublishIn(sample, MasterPosition(_bench()[1].p_tip_nominal + 1e-3 * rng.normal(size=3)))
+
+
+def _frame_inputs(rng, t):
+    from trocar.bench._bench_sim_blocks import StereoFrameSample
+    from trocar.bench.bench_sim import FramePublishIn
+
+    img = freeze_array(rng.integers(0, 255, size=(12, 16), dtype=np.uint8))
+    return FramePublishIn(StereoFrameSample(img, img, t, int(round(t * 30))))
+
+
+BENCH_PROCESS = [
+    Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
+    Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),
+    Entry("_Publisher", lambda rng: _lazy("trocar.bench.bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
+    Entry("_FramePublisher", lambda rng: _lazy("trocar.bench.bench_sim", "_FramePublisher")(_WireLog()), _frame_inputs),
 ]
 
 REGISTRY: list[Entry] = (
-    SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC
+    SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC + BENCH_PROCESS
 )
+
+
+# ----------------------------------------------------------------------------- proposed declarations
+
+#: ``"module.Class": {"on_nan": ..., "on_stale": ...}`` for classes in files owned by other work in
+#: progress (what each does today, measured by the checks); pasted into the class, an entry here goes.
+PROPOSED: dict[str, dict[str, Any]] = {
+    "trocar.sim.cooperative.operator.SyntheticOperator": {"on_nan": "raise"},
+    "trocar.sim.demo.TipControllerSystem": {"on_nan": "raise"},
+    "trocar.sim.demo.DemoProbe": {"on_nan": "raise"},
+    "trocar.control.fixtures._system.GuidanceFixtureSystem": {"on_nan": "raise"},
+    "trocar.control._tip_system.TipController": {
+        "on_nan": {
+            "*": "propagate",
+            "wrist_direction_world": "fallback",
+            "p_tip_measured_world": "fallback",
+            "tip_direction_world": "fallback",
+            "t_tip_sample_s": "fallback",
+        },
+        "on_stale": "fallback",
+    },
+    "trocar.control._region_systems.ForbiddenRegionSystem": {"on_nan": "raise"},
+    "trocar.control._region_systems.TrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
+    "trocar.control.safety.SafetyMonitor": {"on_nan": "hold"},
+    "trocar.sim.flexion.bench.RodAndSensorsSystem": {"on_nan": "raise"},
+    "trocar.sim.image_guided.tips.VisionModelSystem": {
+        "on_nan": {
+            "*": "propagate",
+            "t_capture_s": "hold",
+            "p_tip_end_true_world": "ignore",
+            "tip_direction_true_world": "ignore",
+        }
+    },
+    "trocar.sim._wrist.WristSensor": {"on_nan": {"*": "propagate", "v_wrist_world": "ignore"}},
+    "trocar.sim.tip_chain.SetpointRequest": {"on_nan": {"*": "propagate", "p_wrist_setpoint_world": "ignore"}},
+    "trocar.sim.image_guided.tips.KinematicsSystem": {"on_nan": "raise"},
+    "trocar.sim.image_guided.tips.TipFusionSystem": {"on_nan": "fallback"},
+    "trocar.sim.image_guided.vision.RenderedToolTrackerSystem": {"on_nan": {"*": "raise", "view.t_capture_s": "hold"}},
+    "trocar.sim.image_guided.scene.SurfaceFramesSystem": {"on_nan": "raise"},
+    "trocar.sim.image_guided.bench.TrueSurfaceFixture": {"on_nan": "raise"},
+    "trocar.sim.image_guided.bench.GuidedTrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
+    "trocar.hardware.homing_run.ServoReader": {"on_nan": "none"},
+    "trocar.hardware.homing_run.ServoWriter": {"on_nan": {"*": "fault", "t_sample_s": "hold"}},
+    "trocar.sim.haptic.tracking_blocks.JointTrajectorySource": {"on_nan": "none"},
+    "trocar.sim.haptic.tracking_blocks.JointPIDController": {"on_nan": "fallback"},
+    "trocar.sim.haptic.tracking_blocks.OpticalTracker": {"on_nan": "raise"},
+    "trocar.bench._live_diagram._Heartbeat": {"on_nan": "none"},
+    "trocar.bench._bench_sim_blocks.EndoscopeSystem": {"on_nan": "none"},
+}
+
+
+def proposed_classes() -> dict[type, dict[str, Any]]:
+    """``PROPOSED`` with the classes imported (a class renamed or gone is left out: its entry then fails)."""
+    out = {}
+    for path, attrs in PROPOSED.items():
+        module, _, name = path.rpartition(".")
+        cls = getattr(importlib.import_module(module), name, None)
+        if cls is not None:
+            out[cls] = {k: v for k, v in attrs.items() if k not in cls.__dict__}
+    return out

@@ -6,12 +6,13 @@ They sit below every layer (beside the validators and the errors) so that the pu
 above them. Users import these names from :mod:`trocar.system`, which re-exports them.
 """
 
-from trocar._contract._leaf import EVENT, GeneratorSnapshot, LeafSystem, check_rate
+from trocar._contract._leaf import EVENT, ON_NAN, ON_STALE, GeneratorSnapshot, LeafSystem, check_rate
 from trocar._contract._records import (
     Record,
     all_finite,
     check_finite,
     freeze_array,
+    is_contract_record,
     is_record_type,
     record_fields,
     records_equal,
@@ -23,12 +24,15 @@ __all__ = [
     "all_finite",
     "check_finite",
     "freeze_array",
+    "is_contract_record",
     "is_record_type",
     "record_fields",
     "records_equal",
     "type_fits",
     "LeafSystem",
     "EVENT",
+    "ON_NAN",
+    "ON_STALE",
     "GeneratorSnapshot",
     "check_rate",
 ]

@@ -18,7 +18,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Record", "all_finite", "check_finite", "freeze_array", "record_fields", "is_record_type", "records_equal"]
+__all__ = [
+    "Record",
+    "all_finite",
+    "check_finite",
+    "freeze_array",
+    "record_fields",
+    "is_record_type",
+    "is_contract_record",
+    "records_equal",
+]
 
 
 def freeze_array(a: np.ndarray) -> np.ndarray:
@@ -52,8 +61,36 @@ class Record:
 
 
 def is_record_type(tp) -> bool:
-    """True for a dataclass type (a port record; :class:`Record` subclasses freeze their arrays)."""
+    """True for a dataclass type (any dataclass; a port needs :func:`is_contract_record`)."""
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def is_contract_record(tp) -> bool:
+    """True for a port record type: a :class:`Record` subclass that is a frozen dataclass.
+
+    A plain dataclass is not one: its arrays stay writeable, so a consumer could change its
+    producer's state. ``DiagramBuilder.add`` and :func:`trocar.system.testing.check_leaf_system`
+    require this of every ``Inputs`` and ``Outputs``.
+    """
+    return (
+        isinstance(tp, type)
+        and issubclass(tp, Record)
+        and dataclasses.is_dataclass(tp)
+        and tp.__dataclass_params__.frozen
+    )
+
+
+def why_not_contract_record(tp) -> str | None:
+    """``None`` for a port record type, else what is missing (for error messages)."""
+    if not isinstance(tp, type):
+        return f"{tp!r} is not a class"
+    if not dataclasses.is_dataclass(tp):
+        return f"{tp.__name__} is not a dataclass"
+    if not issubclass(tp, Record):
+        return f"{tp.__name__} does not subclass trocar.system.Record (its arrays would stay writeable)"
+    if not tp.__dataclass_params__.frozen:
+        return f"{tp.__name__} is not frozen (@dataclass(frozen=True))"
+    return None
 
 
 @typing.no_type_check

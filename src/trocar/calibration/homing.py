@@ -155,6 +155,7 @@ class HomingStateMachine(LeafSystem):
 
     Inputs = HomingSample
     Outputs = HomingCommand
+    on_nan = "fault"  # a non-finite sample fails the homing (CommunicationTimeoutError)
     rate_hz = EVENT
 
     def __init__(self, config: HomingConfig) -> None:

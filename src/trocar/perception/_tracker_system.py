@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_rate
+from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_finite, check_rate
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
 
@@ -150,6 +150,8 @@ class SurfaceTrackerSystem(LeafSystem):
 
     Inputs = TrackerInputs
     Outputs = SurfaceTrackerOutputs
+    on_nan = "hold"  # a NaN capture time is never new: the last output is held
+    on_stale = "hold"
 
     def __init__(self, tracker: SurfaceTracker, rate_hz: float | None = EVENT):
         if not isinstance(tracker, SurfaceTracker):
@@ -184,6 +186,18 @@ class SurfaceTrackerSystem(LeafSystem):
         return self._last
 
 
+#: The float fields of a ToolPrediction.
+_PREDICTION_FLOATS = (
+    "tip_left_uv_px",
+    "angle_left_rad",
+    "tip_right_uv_px",
+    "angle_right_rad",
+    "depth_m",
+    "elevation_rad",
+    "roll_rad",
+)
+
+
 class ToolTrackerSystem(LeafSystem):
     """A stereo tool tracker (colour or template) as an event-driven block (see the module docstring).
 
@@ -198,11 +212,16 @@ class ToolTrackerSystem(LeafSystem):
     Notes
     -----
     A step needs a prediction (``inputs.prediction``; ``None`` is refused: a tool tracker only
-    searches near a predicted pose).
+    searches near a predicted pose). A NaN in a prediction field the tracker reads (its
+    ``prediction_fields``, default all) is refused with a ``ValidationError`` naming the field; a
+    field it does not read (the colour tracker's pose prior) is ignored; a NaN capture time is
+    never new (the last output is held), and so is a frame not newer than the last one.
     """
 
     Inputs = TrackerInputs
     Outputs = ToolTrackerOutputs
+    on_nan = {"*": "raise", "frame.t_capture_s": "hold"}
+    on_stale = "hold"
 
     def __init__(self, tracker, rate_hz: float | None = EVENT):
         if not callable(getattr(tracker, "track_predicted", None)):
@@ -212,6 +231,12 @@ class ToolTrackerSystem(LeafSystem):
         self.tracker = tracker
         self._tracker0 = copy.deepcopy(tracker)
         self.rate_hz = check_rate(rate_hz)
+        reads = tuple(getattr(tracker, "prediction_fields", _PREDICTION_FLOATS))
+        self._checked = tuple(f for f in _PREDICTION_FLOATS if f in reads and not f.endswith("_uv_px"))
+        self.on_nan = {
+            **type(self).on_nan,
+            **{f"prediction.{f}": "ignore" for f in _PREDICTION_FLOATS if f not in reads},
+        }
         nan2, nan3 = np.full(2, np.nan), np.full(3, np.nan)
         self._initial = ToolTrackerOutputs(
             -math.inf, False, "no_frame", nan3, nan3, np.full((3, 3), np.nan), nan2, math.nan, nan2, math.nan, math.nan
@@ -239,6 +264,7 @@ class ToolTrackerSystem(LeafSystem):
                 raise ValidationError(f"Expected ToolPrediction.{name} to be a finite (2,) pixel position, got {v!r}")
         if not _is_new(frame.t_capture_s, self._t_last):
             return self._last
+        check_finite(pred, *self._checked)
         est = self.tracker.track_predicted(frame.left_image, frame.right_image, pred)
         el, er = est.left, est.right
         self._t_last = float(frame.t_capture_s)

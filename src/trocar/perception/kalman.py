@@ -190,6 +190,7 @@ class FusionEstimator(LeafSystem):
 
     Inputs = FusionEstimatorInputs
     Outputs = FusionEstimatorOutputs
+    on_nan = "fallback"  # a non-finite sample is rejected: the estimate goes on without it
 
     def __init__(self, kf: ToolKalmanFilter, *, vision_latency_s: float = 0.0, R_em_m2=None, R_vision_m2=None,
                  em: bool = True, vision: bool = True, kinematics: bool = True, rate_hz: float | None = EVENT):  # fmt: skip

@@ -399,6 +399,9 @@ class StereoColourTracker:
         per image, so ~0.7 px in disparity).
     """
 
+    #: The :class:`~trocar.perception.ToolPrediction` fields it reads (the pose prior is not used).
+    prediction_fields = ("tip_left_uv_px", "angle_left_rad", "tip_right_uv_px", "angle_right_rad")
+
     def __init__(
         self,
         camera: StereoCamera,

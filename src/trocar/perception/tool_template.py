@@ -318,6 +318,17 @@ class TemplateToolTracker:
 class StereoTemplateTracker:
     """Template tracking in both rectified images, the stereo check and triangulation."""
 
+    #: The :class:`~trocar.perception.ToolPrediction` fields it reads (tips, angles and the pose prior).
+    prediction_fields = (
+        "tip_left_uv_px",
+        "angle_left_rad",
+        "tip_right_uv_px",
+        "angle_right_rad",
+        "depth_m",
+        "elevation_rad",
+        "roll_rad",
+    )
+
     def __init__(
         self,
         camera: StereoCamera,

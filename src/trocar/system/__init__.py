@@ -2,7 +2,10 @@
 
 - Records: :class:`Record` -- frozen port records with read-only arrays.
 - Systems: :class:`LeafSystem` -- typed ``Inputs``/``Outputs``, ``rate_hz`` (or event-driven,
-  :data:`EVENT`), ``initial_output()``, ``reset()``, ``step(t, inputs) -> outputs``.
+  :data:`EVENT`), ``initial_output()``, ``reset()``, ``step(t, inputs) -> outputs``, and the
+  declarations ``on_nan`` (:data:`ON_NAN`) and ``on_stale`` (:data:`ON_STALE`).
+- Checks: :mod:`trocar.system.testing` -- ``check_leaf_system(system, inputs)``, the contract's
+  conformance checks, with ``parametrize_with_checks`` and ``discover_leaf_systems`` for test suites.
 - Wiring: :class:`DiagramBuilder` (``connect("a.x", "b.y")``, checked by ``build()``),
   :class:`Diagram`, :class:`WiringError`.
 - Executors: :class:`SimulatedClock` and :class:`RealTimeExecutor` (the wall clock), both
@@ -19,6 +22,8 @@ See ``docs/architecture.md`` for the contract in full and a diagram walked throu
 
 from trocar._contract import (
     EVENT,
+    ON_NAN,
+    ON_STALE,
     GeneratorSnapshot,
     LeafSystem,
     Record,
@@ -26,6 +31,7 @@ from trocar._contract import (
     check_finite,
     check_rate,
     freeze_array,
+    is_contract_record,
     is_record_type,
     record_fields,
     records_equal,
@@ -59,12 +65,15 @@ __all__ = [
     "all_finite",
     "check_finite",
     "freeze_array",
+    "is_contract_record",
     "is_record_type",
     "record_fields",
     "records_equal",
     "type_fits",
     "LeafSystem",
     "EVENT",
+    "ON_NAN",
+    "ON_STALE",
     "GeneratorSnapshot",
     "check_rate",
     "DiagramBuilder",

@@ -21,13 +21,26 @@ class NoOutputs(Record):
     """The output of a sink: nothing."""
 
 
+_INPUT_RECORDS: dict[tuple, type] = {}
+
+
 def _input_record(name: str, ports: Mapping[str, Any]) -> type:
+    """The input record of a recorder with these ports: one type per set of ports and types (two
+    recorders of the same ports take the same records)."""
     if not ports:
         raise ValidationError(f"Expected at least one port for {name}, got none")
     for key in ports:
         if not isinstance(key, str) or not key.isidentifier() or key == "t_s":
             raise ValidationError(f"Expected port names that are identifiers other than 't_s', got {key!r}")
-    return dataclasses.make_dataclass(name, [(k, tp) for k, tp in ports.items()], bases=(Record,), frozen=True)
+    key = (name, *ports.items())
+    try:
+        cached = _INPUT_RECORDS.get(key)
+    except TypeError:  # an unhashable annotation: a type of its own
+        return dataclasses.make_dataclass(name, [(k, tp) for k, tp in ports.items()], bases=(Record,), frozen=True)
+    if cached is None:
+        cached = dataclasses.make_dataclass(name, [(k, tp) for k, tp in ports.items()], bases=(Record,), frozen=True)
+        _INPUT_RECORDS[key] = cached
+    return cached
 
 
 class Recorder(LeafSystem):
@@ -83,6 +96,8 @@ class Recorder(LeafSystem):
 class ConstantSource(LeafSystem):
     """A source whose output is always ``value`` (a record); periodic or, by default, never stepped."""
 
+    on_nan = "none"
+
     def __init__(self, value: Any, rate_hz: float | None = EVENT):
         if not dataclasses.is_dataclass(value) or isinstance(value, type):
             raise ValidationError(f"Expected a record (a dataclass instance) as value, got {type(value).__name__}")
@@ -108,6 +123,8 @@ class FunctionSource(LeafSystem):
     For schedules (a sequence of targets, a reference trajectory). ``fn`` must depend on ``t``
     only (no state, no clock, no randomness); ``initial_output()`` is ``fn(0.0)``.
     """
+
+    on_nan = "none"
 
     def __init__(self, fn: Callable[[float], Any], outputs: type, rate_hz: float):
         self.fn = fn

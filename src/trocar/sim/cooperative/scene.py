@@ -152,6 +152,7 @@ class TaskGoal(LeafSystem):
 
     Inputs = GoalInputs
     Outputs = GoalOutputs
+    on_nan = "raise"
 
     def __init__(self, scene: TaskScene, rate_hz: float = 100.0):
         self.scene = scene

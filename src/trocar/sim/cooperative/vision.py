@@ -102,6 +102,7 @@ class VisionSystem(LeafSystem):
 
     Inputs = VisionInputs
     Outputs = VisionOutputs
+    on_nan = "raise"
 
     def __init__(
         self,

@@ -83,6 +83,7 @@ class HandReferenceSource(LeafSystem):
     ``round(t * rate)`` of the table, the last row held after its end. No inputs."""
 
     Outputs = HandReference
+    on_nan = "none"
 
     def __init__(self, ref_world: np.ndarray, rate_hz: float) -> None:
         ref = np.array(ref_world, dtype=float)
@@ -114,6 +115,7 @@ class VirtualWallRenderer(LeafSystem):
 
     Inputs = RendererInputs
     Outputs = WallCommand
+    on_nan = "fallback"  # a non-finite encoder reading: the last finite command
 
     def __init__(
         self,

@@ -352,6 +352,9 @@ class TendonBenchSystem(LeafSystem):
 
     Inputs = ServoCommandInputs
     Outputs = HomingSample
+    #: A non-finite goal or speed is refused by the servo model (a ValidationError naming its argument);
+    #: the command stamp is not read.
+    on_nan = {"*": "fault", "t_sample_s": "ignore"}
 
     def __init__(self, bench: TendonBench, rng: np.random.Generator | None, rate_hz: float = 100.0) -> None:
         if not isinstance(bench, TendonBench):
