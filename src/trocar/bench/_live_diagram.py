@@ -1,13 +1,18 @@
-"""The blocks of ``trocar live``'s diagram and its wiring: Beasley & Howe's in-process flexion bench (Fig. 3)
-without the bench.
+"""``trocar live``'s diagram: the flexion loop of the in-process bench (Beasley & Howe's Fig. 3, one builder:
+:func:`trocar.sim.flexion.loop.build_flexion_loop`) with its plant side swapped for the boundary blocks of real
+devices (:class:`LiveFlexionBench`)::
 
-- :class:`LiveSample`: one outer-loop input (the tip, the wrist, the master, the truth, the surface), injected
-  into the diagram's ``sample`` source by the loop's I/O edge;
-- the sinks (``command``: the safety monitor's setpoint to the robot; ``record``: one row per update) and the
-  ``heartbeat`` (the executor's periodic tick, at which the watchdogs run); the sinks call back into the loop;
-- :func:`build_live_diagram`: the fixture (the known wall, or the wall beneath the tracked surface), the tip
-  controller of the chosen variant and the safety monitor, wired as the module docstring of
-  :mod:`trocar.bench.live` draws them.
+    tracker (TrackerFrameSource: one TrackerFrame per tip update, injected) --t_rx_s--> robot (RobotStateSource)
+    [surface (the tracked patch near the master, injected with each frame; --wall tracked)]
+    tracker --p_master_world--> fixture -> controller -> request -> safety     (trocar.sim.tip_chain)
+    tracker --tip, tangents--> controller <--measured wrist, its time-- robot
+    safety --state, setpoint--> command (RobotCommandSink: servo_cp)
+    tracker, robot, fixture, controller, safety, command --> record (LiveRecordSink: the per-tick table)
+    heartbeat (periodic): the executor's tick, after which the loop's watchdogs and status line run
+
+In simulated time the same builder takes :class:`~trocar.sim.flexion.bench.SimulatedFlexionBench` (the rod, its
+EM sensors, the subject, the wrist's PD plant and a recorder) and runs the chain at the tracker's 144 Hz; here
+the chain is event-driven (once per tracker update).
 """
 
 from __future__ import annotations
@@ -15,77 +20,33 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from trocar.bench._live_geometry import LiveGeometry
 from trocar.bench._live_options import LiveOptions
-from trocar.bench._live_surface import empty_patch
-from trocar.system import EVENT, ExternalSource, LeafSystem, NoOutputs, Record
+from trocar.bench._live_results import table_row
+from trocar.control import RegionOutputs, TipControllerOutputs
+from trocar.control.safety import SafetyOutputs
+from trocar.io.igtl._tracker_frame import TrackerFrame, TrackerFrameSource
+from trocar.sim.flexion.loop import FlexionLoopSpec, build_flexion_loop
+from trocar.sim.tip_chain import TipChainSources
+from trocar.system import EVENT, DiagramBuilder, ExternalSource, LeafSystem, NoOutputs, Record
+from trocar.system._robot_blocks import RobotCommandSink, RobotStateOutputs, RobotStateSource, ServoReport
 
-__all__ = ["NAN3", "LiveSample", "build_live_diagram"]
-
-#: No point (m, world): a missing tip, wrist or truth; read-only, shared.
-NAN3 = np.full(3, np.nan)
-NAN3.flags.writeable = False
-
-
-@dataclass(frozen=True)
-class LiveSample(Record):
-    """One outer-loop input (m, world; times s on the executor's clock; ``-inf``: never).
-
-    ``p_tip_world`` / ``tip_direction_world`` are None for an invalid tip sample (the controller then
-    falls back); ``p_wrist_world`` is the robot's last valid ``measured_cp`` with its time
-    ``t_wrist_s`` (its age is the watchdog's business); ``p_master_world`` the last valid master (the
-    desired tip); ``t_rx_s`` when the tip message arrived.
-    """
-
-    t_rx_s: float
-    p_tip_world: np.ndarray | None
-    tip_direction_world: np.ndarray | None
-    t_tip_s: float
-    tip_status: str
-    p_wrist_world: np.ndarray
-    t_wrist_s: float
-    wrist_direction_world: np.ndarray | None
-    p_master_world: np.ndarray
-    p_tip_true_world: np.ndarray
-    sample_times_s: tuple = ()
-    surface: Any = None  # --wall tracked: the latest tracked SurfacePatch near the desired tip
-
-    @classmethod
-    def none(cls, p_wrist_world, p_master_world) -> LiveSample:
-        return cls(
-            -math.inf,
-            None,
-            None,
-            -math.inf,
-            "NONE",
-            np.asarray(p_wrist_world, float),
-            -math.inf,
-            None,
-            np.asarray(p_master_world, float),
-            NAN3,
-            (-math.inf,),
-            empty_patch(),
-        )
+__all__ = ["LiveFlexionBench", "LiveRecordSink", "build_live_diagram", "live_spec"]
 
 
 @dataclass(frozen=True)
-class _CommandInputs(Record):
-    state: Any
-    p_wrist_setpoint_world: np.ndarray
-    event: str
-    message: str
+class LiveRecordInputs(Record):
+    """What one row of the live table is made of: the blocks' outputs of this update."""
 
-
-@dataclass(frozen=True)
-class _RecordInputs(Record):
-    sample: LiveSample
-    region: Any
-    control: Any
-    safety: Any
+    tracker: TrackerFrame
+    robot: RobotStateOutputs
+    region: RegionOutputs
+    control: TipControllerOutputs
+    safety: SafetyOutputs
+    command: ServoReport
 
 
 @dataclass(frozen=True)
@@ -94,7 +55,7 @@ class _Beat(Record):
 
 
 class _Heartbeat(LeafSystem):
-    """The executor's periodic tick (the watchdogs and the status line run after each)."""
+    """The executor's periodic tick (the loop's watchdogs and status line run after each)."""
 
     Inputs = None
     Outputs = _Beat
@@ -114,156 +75,154 @@ class _Heartbeat(LeafSystem):
         return _Beat(self.n)
 
 
-class _CommandSink(LeafSystem):
-    """Sends the safety monitor's setpoint to the robot (``servo_cp``, by the loop's ``on_command``); a FAULT
-    goes to the loop."""
-
-    Inputs = _CommandInputs
-    Outputs = NoOutputs
-    rate_hz = EVENT
-
-    def __init__(self, on_command: Callable[[float, _CommandInputs], None]):
-        self.on_command = on_command
-
-    def reset(self) -> None:
-        pass
-
-    def initial_output(self):
-        return NoOutputs()
-
-    def step(self, t: float, inputs: _CommandInputs):
-        self.on_command(t, inputs)
-        return NoOutputs()
-
-
-class _RecordSink(LeafSystem):
-    """Appends one row per outer-loop update to the loop's table (by the loop's ``on_record``)."""
-
-    Inputs = _RecordInputs
-    Outputs = NoOutputs
-    rate_hz = EVENT
-
-    def __init__(self, on_record: Callable[[float, _RecordInputs], None]):
-        self.on_record = on_record
-
-    def reset(self) -> None:
-        pass
-
-    def initial_output(self):
-        return NoOutputs()
-
-    def step(self, t: float, inputs: _RecordInputs):
-        self.on_record(t, inputs)
-        return NoOutputs()
-
-
-def build_live_diagram(
-    geometry: LiveGeometry,
-    options: LiveOptions,
-    on_command: Callable[[float, _CommandInputs], None],
-    on_record: Callable[[float, _RecordInputs], None],
-):
-    """The live diagram: sample -> fixture -> controller -> safety -> command, everything -> record, heartbeat.
+class LiveRecordSink(LeafSystem):
+    """One row of the live table per update (:func:`~trocar.bench._live_results.table_row`), appended as it is
+    made, and the run's counts (fallbacks, safety events, receipt-to-command latency, conservative updates); the
+    row and the scene go to the watchers.
 
     Parameters
     ----------
-    geometry : LiveGeometry
-        The port, the wall and the rod (world frame).
-    options : LiveOptions
-        The controller variant, its gain and step limit, the watchdog, the wall (``known`` / ``tracked``).
-    on_command, on_record : callable ``(t, inputs) -> None``
-        The loop's handlers of the ``command`` and ``record`` sinks.
-
-    Returns
-    -------
-    diagram : trocar.system.Diagram
-    fixture : trocar.control.forbidden_region.ForbiddenRegionFixture
-        The wall below the known surface (with ``wall="tracked"``: the nominal wall, not in the diagram).
+    append : callable ``(row) -> None``
+        Where each row goes (a list's ``append``, or a :class:`~trocar.runner.TableStream`'s).
+    watch : object with ``update(t, row, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
+        region, control, safety, wall)``
+        The watchers (:class:`~trocar.bench._live_watch.LiveWatch` or its process).
     """
-    from trocar.control.forbidden_region import ForbiddenRegionFixture
-    from trocar.system import DiagramBuilder
 
-    p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
-    fixture = ForbiddenRegionFixture.below_surface(
-        geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m
-    )
-    b = DiagramBuilder()
-    b.add("sample", ExternalSource(LiveSample.none(p_w0, geometry.surface_center_world)))
-    _add_fixture(b, geometry, options, fixture)
-    _add_controller_and_safety(b, geometry, options, p_w0)
-    b.add("command", _CommandSink(on_command))
-    b.add("record", _RecordSink(on_record))
-    b.add("heartbeat", _Heartbeat(options.heartbeat_hz))
-    _connect(b, geometry)
-    return b.build(), fixture
+    Inputs = LiveRecordInputs
+    Outputs = NoOutputs
+    rate_hz = EVENT
+
+    def __init__(self, append: Callable[[tuple], None], watch):
+        self.append, self.watch = append, watch
+        self.reset()
+
+    def reset(self) -> None:
+        self.fallbacks: dict[str, int] = {}
+        self.safety_events: dict[str, int] = {}
+        self.latency_ms: list[float] = []
+        self.conservative_updates = 0
+        self.conservative_exits = 0
+        self.was_conservative: bool | None = None
+        self._sent = 0
+
+    def initial_output(self) -> NoOutputs:
+        return NoOutputs()
+
+    def step(self, t: float, r: LiveRecordInputs) -> NoOutputs:
+        from trocar.geometry import Plane
+
+        tr, reg, c, so, cmd = r.tracker, r.region, r.control, r.safety, r.command
+        if c.fallback:
+            self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
+        if so.event:
+            self.safety_events[so.event] = self.safety_events.get(so.event, 0) + 1
+        if cmd.sent > self._sent and math.isfinite(tr.t_rx_s):
+            self.latency_ms.append(1e3 * (cmd.t_sent_s - tr.t_rx_s))
+        self._sent = cmd.sent
+        wall = Plane(reg.wall_normal_world, reg.wall_offset_m)
+        row = table_row(t, r, self.latency_ms, wall, _true_wall(tr))
+        self.append(row)
+        tip_ok = math.isfinite(float(tr.p_tip_world[0]))
+        self.watch.update(t, row, tr.p_tip_world if tip_ok else None, tr.tip_direction_world if tip_ok else None,
+                          r.robot.p_wrist_world, tr.wrist_direction_world, reg, c, so, wall)  # fmt: skip
+        self.conservative_updates += int(reg.conservative)
+        if self.was_conservative and not reg.conservative:
+            self.conservative_exits += 1
+        self.was_conservative = bool(reg.conservative)
+        return NoOutputs()
 
 
-def _add_fixture(b, geometry: LiveGeometry, options: LiveOptions, fixture) -> None:
-    """``fixture``: the known wall (Hager et al.'s forbidden region), or with ``wall="tracked"`` the wall beneath
-    the tracked surface (conservative while the surface is lost or old), fed by ``sample.surface``."""
-    from trocar.control import ForbiddenRegionSystem
+def _true_wall(tr: TrackerFrame):
+    """The bench's true wall (``WallTrueToTracker``, evaluation only) as a Plane, or None when not streamed."""
+    from trocar.geometry import Plane
 
-    if options.wall == "tracked":
-        from trocar.control import TrackedSurfaceSystem
-        from trocar.control.tracked_surface import TrackedSurfaceFixture
+    if not math.isfinite(float(tr.p_true_wall_world[0])):
+        return None
+    return Plane.from_point_normal(tr.p_true_wall_world, tr.n_true_wall_world)
 
-        tracked = TrackedSurfaceFixture(
-            geometry.surface_center_world,
-            geometry.normal_out_world,
-            depth_m=geometry.wall_depth_m,
-            conservative_margin_m=options.conservative_margin_m,
-            max_age_s=options.max_surface_age_s,
+
+class LiveFlexionBench:
+    """The plant side of the flexion loop on real devices (:class:`~trocar.sim.flexion.loop.FlexionPlantSide`).
+
+    - sensing: ``tracker`` (:class:`~trocar.io.igtl.TrackerFrameSource`) and ``robot``
+      (:class:`~trocar.system.RobotStateSource`, read at each frame), and with ``wall="tracked"`` ``surface``
+      (the tracked patch, injected with each frame);
+    - actuation: ``command`` (:class:`~trocar.system.RobotCommandSink`: ``servo_cp``);
+    - record: ``record`` (:class:`LiveRecordSink`) and ``heartbeat`` (the executor's tick).
+
+    Parameters
+    ----------
+    robot : trocar.system.Robot
+    geometry : LiveGeometry
+    options : LiveOptions
+    to_time_s, now_s : callables
+        The robot's time stamps on the executor's clock, and the executor's time now.
+    append, watch
+        The record sink's (:class:`LiveRecordSink`).
+    """
+
+    def __init__(self, robot, geometry: LiveGeometry, options: LiveOptions, to_time_s, now_s, append, watch):
+        self.robot, self.geo, self.options = robot, geometry, options
+        self.to_time_s, self.now_s, self.append, self.watch = to_time_s, now_s, append, watch
+
+    def add_sensing(self, b: DiagramBuilder) -> TipChainSources:
+        from trocar.bench._live_surface import empty_patch
+
+        b.add("tracker", TrackerFrameSource(self.geo.surface_center_world))
+        b.add("robot", RobotStateSource(self.robot, self.to_time_s))
+        b.connect("tracker.t_rx_s", "robot.t_request_s")
+        if self.options.wall == "tracked":
+            b.add("surface", ExternalSource(empty_patch()))
+        return TipChainSources(
+            p_tip_desired_world="tracker.p_master_world",
+            p_wrist_world="robot.p_wrist_world",
+            wrist_direction_world="tracker.wrist_direction_world",
+            t_wrist_sample_s="robot.t_wrist_s",
+            p_tip_measured_world="tracker.p_tip_world",
+            tip_direction_world="tracker.tip_direction_world",
+            t_tip_sample_s="tracker.t_tip_s",
+            p_wrist_measured_world="robot.p_wrist_world",
+            sample_times_s="robot.sample_times_s",
         )
-        b.add("fixture", TrackedSurfaceSystem(tracked))
-        b.connect("sample.surface", "fixture.surface")
-    else:
-        b.add("fixture", ForbiddenRegionSystem(fixture))
+
+    def add_actuation(self, b: DiagramBuilder, setpoint: str) -> None:
+        b.add("command", RobotCommandSink(self.robot, self.now_s))
+        b.connect("safety", "command")  # state, p_wrist_setpoint_world, event, message
+
+    def add_record(self, b: DiagramBuilder, sources: TipChainSources) -> None:
+        b.add("record", LiveRecordSink(self.append, self.watch))
+        for port, src in (("tracker", "tracker"), ("robot", "robot"), ("region", "fixture"), ("control", "controller"),
+                          ("safety", "safety"), ("command", "command")):  # fmt: skip
+            b.connect(src, f"record.{port}")
+        b.add("heartbeat", _Heartbeat(self.options.heartbeat_hz))
 
 
-def _add_controller_and_safety(b, geometry: LiveGeometry, options: LiveOptions, p_w0) -> None:
-    """``controller`` (the tip controller of ``options.controller``) and ``safety`` (the monitor, starting at
-    ``p_w0``; its speed limit 1.5 times the controller's step limit at the tracker's rate)."""
-    from trocar.control.flexion import controller_for_variant
-    from trocar.control.safety import SafetyMonitor
-
-    b.add(
-        "controller",
-        controller_for_variant(
-            options.controller,
-            geometry.rod_length_m,
-            geometry.EI_n_m2,
-            gain=options.gain,
-            max_wrist_step_m=options.max_wrist_step_m,
-            max_sample_age_s=options.watchdog_s,
-        ),
-    )
-    b.add(
-        "safety",
-        SafetyMonitor(
-            p_w0,
-            max_sample_age_s=options.watchdog_s,
-            tracking_error_limit_m=options.tracking_error_limit_m,
-            max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5,
-        ),
-    )
+def live_spec(geometry: LiveGeometry, options: LiveOptions) -> FlexionLoopSpec:
+    """The live chain: the controller of ``options`` (its gain, step limit and watchdog), the bench's wall, the
+    safety monitor's watchdog, tracking-error limit and speed bound (1.5 times the step limit at the tracker's
+    rate); event-driven."""
+    p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
+    return FlexionLoopSpec(
+        options.controller, geometry.rod_length_m, geometry.EI_n_m2, geometry.p_port_world, np.asarray(p_w0, float),
+        geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m, None,
+        controller_kwargs=dict(gain=options.gain, max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s),
+        safety_kwargs=dict(max_sample_age_s=options.watchdog_s, tracking_error_limit_m=options.tracking_error_limit_m,
+                           max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5),
+    )  # fmt: skip
 
 
-def _connect(b, geometry: LiveGeometry) -> None:
-    """The links of the module docstring's diagram (the port fixed at the geometry's)."""
-    b.connect("sample.p_master_world", "fixture.p_tip_desired_world")
-    b.connect("fixture.p_tip_adjusted_world", "controller.p_tip_desired_world")
-    b.connect("sample.p_wrist_world", "controller.p_wrist_world")
-    b.connect("sample.wrist_direction_world", "controller.wrist_direction_world")
-    b.fix_input("controller.p_port_world", geometry.p_port_world)
-    b.connect("sample.p_tip_world", "controller.p_tip_measured_world")
-    b.connect("sample.tip_direction_world", "controller.tip_direction_world")
-    b.connect("sample.t_wrist_s", "controller.t_wrist_sample_s")
-    b.connect("sample.t_tip_s", "controller.t_tip_sample_s")
-    b.connect("controller.p_wrist_desired_world", "safety.p_wrist_requested_world")
-    b.connect("sample.p_wrist_world", "safety.p_wrist_measured_world")
-    b.connect("sample.sample_times_s", "safety.sample_times_s")
-    b.connect("safety", "command")
-    b.connect("sample", "record.sample")
-    b.connect("fixture", "record.region")
-    b.connect("controller", "record.control")
-    b.connect("safety", "record.safety")
+def build_live_diagram(bench: LiveFlexionBench):
+    """The live diagram of ``bench`` (the module docstring draws it): the flexion loop's one builder with the
+    live plant side; with ``wall="tracked"`` the fixture is the wall beneath the tracked surface
+    (:class:`~trocar.control.TrackedSurfaceSystem`, conservative while the surface is lost or old)."""
+    geometry, options = bench.geo, bench.options
+    spec = live_spec(geometry, options)
+    if options.wall != "tracked":
+        return build_flexion_loop(spec, bench)
+    from trocar.control import TrackedSurfaceSystem
+    from trocar.control.tracked_surface import TrackedSurfaceFixture
+
+    tracked = TrackedSurfaceFixture(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
+                                    conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)  # fmt: skip
+    return build_flexion_loop(spec, bench, fixture=TrackedSurfaceSystem(tracked), fixture_inputs={"surface": "surface"})

@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from trocar.bench._live_diagram import NAN3
 from trocar.bench._live_geometry import LiveGeometry
 
 __all__ = ["COLUMNS", "live_summary", "live_table", "table_row"]
@@ -39,39 +38,41 @@ COLUMNS = (
     "depth_beyond_enforced_wall_m",
     "depth_beyond_true_wall_m",
 )
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
 _TEXT = ("fallback", "safety_state", "safety_event", "tip_status")
 _FLAGS = ("hold", "conservative")
 
 
 def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -> tuple:
-    """One row of the table from the ``record`` sink's inputs ``r`` (sample, region, control, safety) at ``t``;
-    the latency is the newest of ``latency_ms`` (NaN before the first ``servo_cp``). ``wall``: the Plane the run
-    enforces at ``t`` (its point and allowed-side normal, and the true tip's depth beyond it); ``true_wall``: the
-    bench's true wall (evaluation only; None: not streamed), and the true tip's depth beyond it (NaN without)."""
-    s, reg, c, so = r.sample, r.region, r.control, r.safety
-    p_tip = s.p_tip_world if s.p_tip_world is not None else NAN3
-    p_true = s.p_tip_true_world
+    """One row of the table from the ``record`` sink's inputs ``r`` (tracker, robot, region, control, safety,
+    command: :class:`~trocar.bench._live_diagram.LiveRecordInputs`) at ``t``; the latency is the newest of
+    ``latency_ms`` (NaN before the first ``servo_cp``). ``wall``: the Plane the run enforces at ``t`` (its point
+    and allowed-side normal, and the true tip's depth beyond it); ``true_wall``: the bench's true wall (evaluation
+    only; None: not streamed), and the true tip's depth beyond it (NaN without)."""
+    tr, rb, reg, c, so = r.tracker, r.robot, r.region, r.control, r.safety
+    p_true = tr.p_tip_true_world
     return (
         t,
-        s.t_rx_s,
-        s.t_tip_s,
-        s.t_wrist_s,
-        s.p_tip_true_world,
-        p_tip,
+        tr.t_rx_s,
+        tr.t_tip_s,
+        rb.t_wrist_s,
+        p_true,
+        tr.p_tip_world,
         reg.p_tip_adjusted_world,
-        s.p_master_world,
-        s.p_wrist_world,
+        tr.p_master_world,
+        rb.p_wrist_world,
         c.p_wrist_desired_world,
         so.p_wrist_setpoint_world,
         c.fallback,
         so.state.value,
         so.event,
         bool(c.hold),
-        s.tip_status,
+        tr.tip_status,
         latency_ms[-1] if latency_ms else math.nan,
         bool(reg.conservative),
-        wall.point if wall is not None else NAN3,
-        wall.normal if wall is not None else NAN3,
+        wall.point if wall is not None else _NAN3,
+        wall.normal if wall is not None else _NAN3,
         _depth_beyond(wall, p_true),
         _depth_beyond(true_wall, p_true),
     )

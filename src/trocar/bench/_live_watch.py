@@ -48,8 +48,10 @@ class LiveWatch:
         if self.publisher is not None:
             self.publisher.warm_up()
 
-    def update(self, t: float, row: tuple, sample, region, control, safety, wall) -> None:
-        """One update: the row to the view, the scene to the publisher."""
+    def update(self, t: float, row: tuple, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
+               region, control, safety, wall) -> None:  # fmt: skip
+        """One update: the row to the view, the scene to the publisher (the tip and its tangent None when the tip
+        sample is invalid, the wrist's tangent None before the wrist sensor's first sample; m, world)."""
         if self.view is not None:
             try:
                 self.view.row(t, row)
@@ -60,11 +62,11 @@ class LiveWatch:
         surface = self._surface_world
         try:
             self.publisher.publish(
-                p_tip_world=sample.p_tip_world,
-                tip_direction=sample.tip_direction_world,
+                p_tip_world=p_tip_world,
+                tip_direction=tip_direction_world,
                 p_tip_desired_world=region.p_tip_adjusted_world,
-                p_wrist_world=sample.p_wrist_world,
-                wrist_direction=sample.wrist_direction_world,
+                p_wrist_world=p_wrist_world,
+                wrist_direction=wrist_direction_world,
                 wall=wall,
                 surface_points_world=surface if surface is not None and len(surface) else None,
                 state=safety.state.value,

@@ -140,7 +140,8 @@ class WatchProcess:
     def warm_up(self) -> None:
         """Done in the child before it said it was ready."""
 
-    def update(self, t: float, row: tuple, sample, region, control, safety, wall) -> None:
+    def update(self, t: float, row: tuple, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
+               region, control, safety, wall) -> None:  # fmt: skip
         """One update: the row, and the scene's parts, as plain floats and tuples (a numpy array pickles ten
         times slower than the tuple of its three floats: 94 against about 10 us an update, measured)."""
         self._put(
@@ -148,11 +149,11 @@ class WatchProcess:
                 "u",
                 t,
                 tuple(_plain(v) for v in row),
-                _plain(sample.p_tip_world),
-                _plain(sample.tip_direction_world),
+                _plain(p_tip_world),
+                _plain(tip_direction_world),
                 _plain(region.p_tip_adjusted_world),
-                _plain(sample.p_wrist_world),
-                _plain(sample.wrist_direction_world),
+                _plain(p_wrist_world),
+                _plain(wrist_direction_world),
                 None if wall is None else (_plain(wall.normal), float(wall.offset)),
                 safety.state.value,
                 control.fallback or None,
@@ -200,14 +201,6 @@ def _read_item(stream):
         return None
     (n,) = _LEN.unpack(head)
     return pickle.loads(stream.read(n))
-
-
-class _Sample:
-    """The parts of a LiveSample the publisher reads, rebuilt in the child."""
-
-    def __init__(self, p_tip, tip_dir, p_wrist, wrist_dir):
-        self.p_tip_world, self.tip_direction_world = p_tip, tip_dir
-        self.p_wrist_world, self.wrist_direction_world = p_wrist, wrist_dir
 
 
 class _Region:
@@ -259,8 +252,9 @@ def _dispatch(watch, item) -> None:
     if item[0] == "u":
         _, t, row, p_tip, tip_dir, p_des, p_wrist, wrist_dir, wall, state, fallback = item
         plane = None if wall is None else Plane(wall[0], wall[1])
-        sample = _Sample(p_tip, tip_dir, p_wrist, wrist_dir)
-        watch.update(t, row, sample, _Region(p_des), _Control(fallback), _Safety(state), plane)
+        watch.update(
+            t, row, p_tip, tip_dir, p_wrist, wrist_dir, _Region(p_des), _Control(fallback), _Safety(state), plane
+        )
     elif item[0] == "s":
         _, t, pts, pair, cal = item
         watch.surface_dict(t, pts, pair, cal)

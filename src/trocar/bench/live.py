@@ -1,27 +1,29 @@
 """``trocar live``: the flexion controllers of Beasley & Howe on the wall clock, against a live tracker and a robot.
 
-The loop is the block diagram of the in-process flexion bench (Fig. 3) without the bench: the tip
-controller (:class:`~trocar.control.TipController` of the chosen variant, Flex-Track by default), the
-forbidden-region wall (:class:`~trocar.control.ForbiddenRegionSystem`) in front of it and the safety
-monitor (:class:`~trocar.control.SafetyMonitor`) behind it, run by
-:class:`~trocar.system.RealTimeExecutor`::
+The loop is the in-process flexion bench's diagram (Fig. 3) from the same builder
+(:func:`trocar.sim.flexion.loop.build_flexion_loop`) with its plant side swapped for boundary blocks
+(:class:`~trocar.bench._live_diagram.LiveFlexionBench`): the tip controller
+(:class:`~trocar.control.TipController` of the chosen variant, Flex-Track by default), the forbidden-region wall
+(:class:`~trocar.control.ForbiddenRegionSystem`) in front of it and the safety monitor
+(:class:`~trocar.control.SafetyMonitor`) behind it, run by :class:`~trocar.system.RealTimeExecutor`::
 
-    sample (ExternalSource: one LiveSample per tip update) --p_master_world--> fixture
-    fixture --p_tip_adjusted_world--> controller <--tip, tangents, wrist, sample times-- sample
-    controller --p_wrist_desired_world--> safety <--measured wrist, its time-- sample
-    safety --state, setpoint--> command (sink: robot.servo_cp)
-    sample, fixture, controller, safety --> record (sink: the per-tick table)
+    tracker (TrackerFrameSource: one TrackerFrame per tip update) --t_rx_s--> robot (RobotStateSource)
+    tracker --p_master_world--> fixture -> controller -> request -> safety   (trocar.sim.tip_chain)
+    tracker --tip, tangents--> controller <--measured wrist, its time-- robot
+    safety --state, setpoint--> command (RobotCommandSink: robot.servo_cp)
+    tracker, robot, fixture, controller, safety, command --> record (LiveRecordSink: the per-tick table)
     heartbeat (periodic): the executor's tick, at which the watchdogs and the status line run
 
 With ``wall="tracked"`` the fixture is :class:`~trocar.control.TrackedSurfaceSystem`, the wall beneath the
 stereo-tracked surface (:class:`SurfaceFeed`: IMAGE pairs over the wire or :class:`OpenCVStereoCamera`
--> :class:`~trocar.perception.SurfaceTrackerSystem` -> the patch near the desired tip, carried by the next
-``LiveSample``); the surface update runs after the tip's update of the same poller callback.
+-> :class:`~trocar.perception.SurfaceTrackerSystem` -> the patch near the desired tip, injected into the
+``surface`` source with the next frame); the surface update runs after the tip's update of the same poller
+callback.
 
 I/O edge (this module): the tracker's OpenIGTLink client is read by the executor's poller as soon as
-a message arrives; each new tip sample (valid or not) becomes one :class:`LiveSample`
-(the latest master, wrist tangent, true tip and the robot's ``measured_cp`` beside it) injected into
-``sample``, so the outer loop runs once per tracker update, not at the next tick.
+a message arrives; each new tip sample (valid or not) becomes one :class:`~trocar.io.igtl.TrackerFrame` (the
+latest master, wrist tangent and true tip beside it) injected into ``tracker`` after the robot's link was read
+(:meth:`~trocar.system.Robot.update`), so the outer loop runs once per tracker update, not at the next tick.
 
 Safety rules (the safety monitor's and the controller's, as documented in :mod:`trocar.control`):
 
@@ -38,7 +40,7 @@ Where it lives: this module holds the loop (:class:`LiveLoop`: its I/O edge, sup
 the rest, each in a module of one concept: the bench as the controller knows it (``_live_geometry``:
 :class:`LiveGeometry`, :class:`StereoCalibration`, :func:`load_registration`), the stereo surface feed
 (``_live_surface``: :class:`SurfaceFeed`, :class:`OpenCVStereoCamera`), the options (``_live_options``), the
-diagram's blocks and wiring (``_live_diagram``: :class:`LiveSample`), the kernels' warm-up (``_live_warm_up``) and
+plant side and its sinks (``_live_diagram``), the kernels' warm-up (``_live_warm_up``) and
 the per-tick table and summary (``_live_results``).
 """
 
@@ -51,15 +53,16 @@ from typing import Any
 
 import numpy as np
 
-from trocar.bench._live_diagram import NAN3, LiveSample, build_live_diagram
+from trocar.bench._live_diagram import LiveFlexionBench, build_live_diagram
 from trocar.bench._live_geometry import LiveGeometry, StereoCalibration, load_registration
 from trocar.bench._live_options import DEFAULT_DEVICES, LiveOptions
-from trocar.bench._live_results import COLUMNS, live_summary, live_table, table_row
+from trocar.bench._live_results import COLUMNS, live_summary, live_table
 from trocar.bench._live_start import wait_for_peers, warm
 from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera, surface_message
 from trocar.bench._live_warm_up import warm_up_codec, warm_up_controller, warm_up_surface
 from trocar.bench._live_watch import LiveWatch
 from trocar.errors import ValidationError
+from trocar.io.igtl._tracker_frame import TrackerFrame
 from trocar.system._robot_values import OperatingState, RobotError
 
 __all__ = [
@@ -69,7 +72,6 @@ __all__ = [
     "LiveGeometry",
     "LiveLoop",
     "LiveOptions",
-    "LiveSample",
     "OpenCVStereoCamera",
     "StereoCalibration",
     "SurfaceFeed",
@@ -149,11 +151,13 @@ class LiveLoop:
         self.surface_feed = (
             SurfaceFeed(options.camera_calibration, options.T_world_tracker) if options.wall == "tracked" else None
         )
-        self.diagram, self.fixture = build_live_diagram(geometry, options, self._command, self._record)
-        self.executor = self._executor()
         self._init_counts()
         if table is not None:  # its rows are the table's (kept in memory too, for the summary)
-            self.rows, self._append_row = table.rows, table.append
+            self.rows = table.rows
+        bench = LiveFlexionBench(robot, geometry, options, self.exec_time, lambda: self.executor.now(),
+                                 table.append if table is not None else self.rows.append, self.watch)  # fmt: skip
+        self.diagram = build_live_diagram(bench)
+        self.executor = self._executor()
 
     def _tracker_sources(self) -> dict:
         """The tracker's devices (tip, wrist sensor, truth; the master on its own connection if given) as sources
@@ -179,29 +183,18 @@ class LiveLoop:
     def _init_counts(self) -> None:
         """The table, the counters and the loop's state before the first update."""
         self.rows: list[tuple] = []
-        self._append_row = self.rows.append
-        self.fallbacks: dict[str, int] = {}
-        self.safety_events: dict[str, int] = {}
-        self.latency_ms: list[float] = []
         self.reason: str | None = None
         self.exit_code = EXIT_OK
         self.fault_t_monotonic_s: float | None = None
         self.fault_acknowledged = 0
         self.last_fault_reason: str | None = None
-        self.servo_sent = 0
-        self.servo_failed = 0
         self.latest: dict[str, Any] = {}  # the newest sample of each tracker device (by role)
         self._running = False  # until armed: samples are collected (waiting), not injected
         self._last_tracker_rx = None
         self._last_tip_rx = None
-        self._last_wrist = None  # (p, t) of the robot's last valid measured_cp, executor clock
         self._awaiting_ack = False
         self._next_status = 0.0
-        self._t_tip_last_injected = -math.inf
-        self.conservative_updates = 0
         self.tips_superseded = 0
-        self.conservative_exits = 0
-        self._was_conservative = None
 
     # ------------------------------------------------------------------ clock
     def exec_time(self, t_monotonic_s: float) -> float:
@@ -218,14 +211,6 @@ class LiveLoop:
         if getattr(self.robot, "pumped", False):
             fds.extend(self.robot.fds())
         return fds
-
-    def _robot_wrist(self) -> tuple[np.ndarray, float]:
-        m = self.robot.measured_cp()
-        if m.valid:
-            self._last_wrist = (np.array(m.p_world), self.exec_time(m.t_s))
-        if self._last_wrist is None:
-            return NAN3, -math.inf
-        return self._last_wrist
 
     def collect(self, t: float) -> None:
         """Read what the clients received (pumped by the caller) into :attr:`latest`, feeding nothing to the
@@ -321,87 +306,56 @@ class LiveLoop:
                 self.watch.surface(t, feed.view_points(p), feed.last_pair, feed.calibration)
 
     def _inject(self, t: float) -> None:
+        """One update: the robot's link read (its watchdogs applied), then the newest tip with the latest of the other
+        tools injected as one frame (and with ``wall="tracked"`` the latest surface patch before it), stepped at once."""
         L = self.latest
         master = L.get("master")
-        p_wrist, t_wrist = self._robot_wrist()
-        if master is None or not math.isfinite(t_wrist):
+        robot = self.robot
+        robot.update()
+        if master is None or not (
+            robot.last_measured_cp.valid or math.isfinite(self.diagram.output("robot").t_wrist_s)
+        ):
             return  # not armed yet: no desired tip or no wrist
-        tip = L.get("tip")
-        ws = L.get("wrist_sensor")
-        truth = L.get("truth")
-        tip_ok = tip is not None and tip.valid
-        sample = LiveSample(
+        frame = TrackerFrame.from_samples(
             self._last_tip_rx if self._last_tip_rx is not None else t,
-            tip.p_m if tip_ok else None,
-            tip.T_world_tool[:3, 2].copy() if tip_ok else None,
-            self.exec_time(tip.t_s) if tip is not None else -math.inf,
-            tip.status if tip is not None else "NONE",
-            p_wrist,
-            t_wrist,
-            ws.T_world_tool[:3, 2].copy() if ws is not None else None,
-            master.p_m,
-            truth.p_m if truth is not None else NAN3,
-            (t_wrist,),
-            self.surface_feed.patch if self.surface_feed is not None else None,
-        )
-        # the executor's inject: this sample is handled now, on its own (diagram.inject would hold it to the
-        # end of the callback, and two tips of one burst would reach the controller as one)
-        self.executor.inject("sample", t, sample)
-
-    # ------------------------------------------------------------------ output
-    def _command(self, t: float, so) -> None:
-        from trocar.control.safety import SafetyState
-
-        if so.event:
-            self.safety_events[so.event] = self.safety_events.get(so.event, 0) + 1
-        if so.state is SafetyState.FAULT:
-            if so.event == "fault":
-                self._fault(f"safety monitor: {so.message}")
-            return
-        if self.robot.last_state is not OperatingState.ENABLED:
-            return
-        T = np.eye(4)
-        T[:3, 3] = so.p_wrist_setpoint_world
-        try:
-            self.robot.servo_cp(T)
-            self.servo_sent += 1
-        except (RobotError, ValidationError) as exc:
-            self.servo_failed += 1
-            self._fault(f"robot: {exc}")
-            return
-        sample = self.diagram.output("sample")
-        if math.isfinite(sample.t_rx_s):
-            self.latency_ms.append(1e3 * (self.executor.now() - sample.t_rx_s))
-
-    def _record(self, t: float, r) -> None:
-        """One row of the table; the fallback and conservative counts; the row and the scene to the watchers."""
-        s, reg, c, so = r.sample, r.region, r.control, r.safety
-        if c.fallback:
-            self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
-        wall = self._wall_plane()
-        row = table_row(t, r, self.latency_ms, wall, self._true_wall())
-        self._append_row(row)
-        self.watch.update(t, row, s, reg, c, so, wall)
+            L.get("tip"), L.get("wrist_sensor"), master, L.get("truth"), L.get("truth_wall"), self.exec_time,
+        )  # fmt: skip
         if self.surface_feed is not None:
-            self.conservative_updates += int(reg.conservative)
-            if self._was_conservative and not reg.conservative:
-                self.conservative_exits += 1
-            self._was_conservative = bool(reg.conservative)
+            self.diagram.inject("surface", t, self.surface_feed.patch)  # held for the frame's update
+        # the executor's inject: this frame is handled now, on its own (diagram.inject would hold it to the end of
+        # the callback, and two tips of one burst would reach the controller as one)
+        self.executor.inject("tracker", t, frame)
 
-    def _true_wall(self):
-        """The bench's true wall (``WallTrueToTracker``, evaluation only) as a Plane, or None when not streamed."""
-        from trocar.geometry import Plane
+    # ------------------------------------------------------------------ counts (the record and command sinks')
+    @property
+    def fallbacks(self) -> dict[str, int]:
+        """The controller's fallbacks by kind (counted by the record sink)."""
+        return self.diagram.system("record").fallbacks
 
-        w = self.latest.get("truth_wall")
-        if w is None or not w.valid:
-            return None
-        return Plane.from_point_normal(w.p_m, w.T_world_tool[:3, 2])
+    @property
+    def safety_events(self) -> dict[str, int]:
+        return self.diagram.system("record").safety_events
 
-    def _wall_plane(self):
-        """The wall the run enforces now: the bench's nominal wall, or the one beneath the tracked surface."""
-        if self.surface_feed is None:
-            return self.fixture.plane
-        return self.diagram.system("fixture").tracked.fixture.plane
+    @property
+    def latency_ms(self) -> list[float]:
+        """Tracker message received -> ``servo_cp`` sent, per command (ms)."""
+        return self.diagram.system("record").latency_ms
+
+    @property
+    def conservative_updates(self) -> int:
+        return self.diagram.system("record").conservative_updates
+
+    @property
+    def conservative_exits(self) -> int:
+        return self.diagram.system("record").conservative_exits
+
+    @property
+    def servo_sent(self) -> int:
+        return self.diagram.output("command").sent
+
+    @property
+    def servo_failed(self) -> int:
+        return self.diagram.output("command").failed
 
     # ------------------------------------------------------------------ supervision
     def _fault(self, reason: str) -> None:
@@ -426,7 +380,8 @@ class LiveLoop:
             line = ""
         if not self._awaiting_ack or line == "":
             return
-        p, _ = self._robot_wrist()
+        m = self.robot.measured_cp()
+        p = np.array(m.p_world) if m.valid else self.diagram.output("robot").p_wrist_world
         try:
             self.robot.enable()
         except RobotError as exc:
@@ -435,12 +390,17 @@ class LiveLoop:
         if np.isfinite(p).all():
             self.diagram.system("safety").acknowledge(p)
         self.diagram.system("controller").reset()
+        self.diagram.system("command").acknowledge()
         self._awaiting_ack = False
         self.fault_acknowledged += 1
         self._say("fault acknowledged: re-enabled")
 
     def _watch(self, t: float, diagram) -> bool:
-        """After each heartbeat tick: the robot's own watchdog, the lost-tracker checks, the status line."""
+        """After each heartbeat tick: the command sink's faults (a safety monitor's FAULT, a refused ``servo_cp``:
+        the robot is already on hold), the robot's own watchdog, the lost-tracker checks, the status line."""
+        sink_fault = self.diagram.output("command").fault_reason
+        if sink_fault and not self._awaiting_ack and self.reason is None:
+            self._fault(sink_fault)
         if self.robot.update() is OperatingState.FAULT and not self._awaiting_ack and self.reason is None:
             self._fault(f"robot: {self.robot.fault_reason}")
         if not self.tracker.connected:
@@ -470,7 +430,8 @@ class LiveLoop:
         surf = ""
         if self.surface_feed is not None:
             c = self.surface_feed.counts
-            surf = f"  surface {c['updates']} ({c['lost']} lost){' CONSERVATIVE' if self._was_conservative else ''}"
+            conservative = self.diagram.system("record").was_conservative
+            surf = f"  surface {c['updates']} ({c['lost']} lost){' CONSERVATIVE' if conservative else ''}"
         self._say(
             f"live t={t:6.1f} s  {rate:5.1f} Hz  lateness p99 {p99:.2f} ms  rx->servo {lat} ms  {state}  "
             f"robot {self.robot.last_state.value}  fallbacks {fb}{surf}"

@@ -239,6 +239,12 @@ class Robot(ABC):
         return self._state
 
     @property
+    def last_measured_cp(self) -> StampedPose:
+        """The measured pose as the last :meth:`update` left it, without reading the link (the state read of a
+        diagram's :class:`~trocar.system.RobotStateSource`; :meth:`measured_cp` updates first)."""
+        return self._measured_cp()
+
+    @property
     def fault_reason(self) -> str | None:
         """Why the robot is (or last was) in FAULT; None once re-enabled."""
         return self._fault_reason

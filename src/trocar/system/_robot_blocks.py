@@ -1,0 +1,204 @@
+"""The robot as blocks of a diagram: its state in (:class:`RobotStateSource`), its setpoint out
+(:class:`RobotCommandSink`), over any :class:`~trocar.system.Robot` backend (simulated wrist, OpenIGTLink,
+Dynamixel).
+
+They are the plant side of a loop on the wall clock (Drake's hardware interface blocks): the same tip-control
+chain that drives the simulated wrist's PD plant in a study drives these in ``trocar live``. Neither reads the
+robot's link: the loop's I/O edge calls :meth:`Robot.update` (which reads it and applies the backend's
+watchdogs) before it delivers a tracker update, and the source reads :attr:`Robot.last_measured_cp`, a read
+without side effects. The sink's ``servo_cp`` is the one command a step sends.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from trocar._contract import EVENT, LeafSystem, Record
+from trocar.control.safety import SafetyState
+from trocar.errors import ValidationError
+from trocar.system._robot import Robot
+from trocar.system._robot_values import OperatingState, RobotError
+
+__all__ = [
+    "RobotReadRequest",
+    "RobotStateOutputs",
+    "RobotStateSource",
+    "RobotCommandInputs",
+    "ServoReport",
+    "RobotCommandSink",
+]
+
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class RobotReadRequest(Record):
+    """When the robot's state is wanted: the time (s, executor clock) of the update that asks for it."""
+
+    t_request_s: float
+
+
+@dataclass(frozen=True)
+class RobotStateOutputs(Record):
+    """The robot's last valid measured wrist (CRTK ``measured_cp``; m, world) and its time (s, executor clock).
+
+    ``p_wrist_world`` is NaN and ``t_wrist_s`` ``-inf`` until the robot has reported a valid pose;
+    ``sample_times_s`` is ``(t_wrist_s,)``, the time the safety monitor's watchdog checks; ``operating_state``
+    the robot's state as its last update left it.
+    """
+
+    p_wrist_world: np.ndarray
+    t_wrist_s: float
+    sample_times_s: tuple
+    operating_state: OperatingState
+
+
+class RobotStateSource(LeafSystem):
+    """The robot's measured wrist as a block, read (without side effects) each time an update asks for it.
+
+    Event-driven: stepped once per new ``t_request_s`` (connect a tracker's receive time to it, so the wrist is
+    read for each tracker update). An invalid ``measured_cp`` keeps the last valid one with its old time (its age
+    is the safety monitor's and the controller's watchdogs' business).
+
+    Parameters
+    ----------
+    robot : trocar.system.Robot
+    to_time_s : callable ``(t_robot_s) -> t_s``
+        The robot's time stamps (``StampedPose.t_s``, ``time.monotonic()`` seconds for trocar's backends) on the
+        executor's clock (:meth:`~trocar.system.RealTimeExecutor.to_time`); arithmetic, no clock read.
+
+    Notes
+    -----
+    Contract: no float input reaches the outputs (the request's time only triggers the read), so a NaN
+    request time changes nothing; ``reset()`` forgets the last valid wrist.
+    """
+
+    Inputs = RobotReadRequest
+    Outputs = RobotStateOutputs
+    rate_hz = EVENT
+
+    def __init__(self, robot: Robot, to_time_s: Callable[[float], float]):
+        if not isinstance(robot, Robot):
+            raise ValidationError(f"Expected robot a trocar.system.Robot, got {type(robot).__name__}")
+        if not callable(to_time_s):
+            raise ValidationError(f"Expected to_time_s a callable (t_robot_s) -> t_s, got {to_time_s!r}")
+        self.robot, self.to_time_s = robot, to_time_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._last = RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED)
+
+    def initial_output(self) -> RobotStateOutputs:
+        return RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED)
+
+    def step(self, t: float, inputs: RobotReadRequest) -> RobotStateOutputs:
+        robot = self.robot
+        m = robot.last_measured_cp
+        if m.valid:
+            t_w = float(self.to_time_s(m.t_s))
+            self._last = RobotStateOutputs(m.p_world, t_w, (t_w,), robot.last_state)
+        elif self._last.operating_state is not robot.last_state:
+            last = self._last
+            self._last = RobotStateOutputs(last.p_wrist_world, last.t_wrist_s, last.sample_times_s, robot.last_state)
+        return self._last
+
+
+@dataclass(frozen=True)
+class RobotCommandInputs(Record):
+    """The safety monitor's verdict and setpoint (m, world) for this update
+    (:class:`~trocar.control.safety.SafetyOutputs`' fields)."""
+
+    state: SafetyState
+    p_wrist_setpoint_world: np.ndarray
+    event: str
+    message: str
+
+
+@dataclass(frozen=True)
+class ServoReport(Record):
+    """What the command sink did (counts since the start; times s, executor clock).
+
+    ``sent`` / ``failed``: ``servo_cp`` commands sent and refused by the robot; ``t_sent_s``: when the last one
+    was sent (``-inf``: none); ``fault_reason``: why the sink put the robot in FAULT (``""``: it did not;
+    kept until :meth:`RobotCommandSink.reset`), e.g. ``"safety monitor: ..."`` or ``"robot: ..."``.
+    """
+
+    sent: int
+    failed: int
+    t_sent_s: float
+    fault_reason: str
+
+
+class RobotCommandSink(LeafSystem):
+    """Sends the safety monitor's setpoint to the robot (CRTK ``servo_cp``: the wrist's translation, identity
+    rotation), once per update, while the robot is ENABLED.
+
+    A safety monitor's FAULT (its ``"fault"`` event) puts the robot in FAULT (:meth:`Robot.fault`: the backend
+    holds, or for a Dynamixel chain switches the torque off) and sends nothing; so does a refused command
+    (:class:`~trocar.system.RobotError` from the backend, or a setpoint it cannot validate). The supervisor reads
+    :attr:`ServoReport.fault_reason` and ends the run or waits for an acknowledgement.
+
+    Parameters
+    ----------
+    robot : trocar.system.Robot
+    now_s : callable ``() -> t_s``
+        The executor's time now (:meth:`~trocar.system.RealTimeExecutor.now`), stamped on each command sent
+        (for the receipt-to-command latency: the wall-clock executor's clock, not a clock this block reads).
+
+    Notes
+    -----
+    Contract: a non-finite setpoint is not sent (the robot's pose check refuses it: counted in ``failed`` and
+    the robot goes to FAULT); ``reset()`` zeroes the counts and forgets the fault.
+    """
+
+    Inputs = RobotCommandInputs
+    Outputs = ServoReport
+    rate_hz = EVENT
+
+    def __init__(self, robot: Robot, now_s: Callable[[], float]):
+        if not isinstance(robot, Robot):
+            raise ValidationError(f"Expected robot a trocar.system.Robot, got {type(robot).__name__}")
+        if not callable(now_s):
+            raise ValidationError(f"Expected now_s a callable () -> t_s, got {now_s!r}")
+        self.robot, self.now_s = robot, now_s
+        self._T = np.eye(4)
+        self.reset()
+
+    def reset(self) -> None:
+        self._report = ServoReport(0, 0, -math.inf, "")
+
+    def initial_output(self) -> ServoReport:
+        return ServoReport(0, 0, -math.inf, "")
+
+    def acknowledge(self) -> None:
+        """Forget the fault (after the operator acknowledged it and the robot was re-enabled); counts kept."""
+        r = self._report
+        self._report = ServoReport(r.sent, r.failed, r.t_sent_s, "")
+
+    def step(self, t: float, inputs: RobotCommandInputs) -> ServoReport:
+        r = self._report
+        if inputs.state is SafetyState.FAULT:
+            if inputs.event == "fault" and not r.fault_reason:
+                reason = f"safety monitor: {inputs.message}"
+                self.robot.fault(reason)
+                self._report = ServoReport(r.sent, r.failed, r.t_sent_s, reason)
+            return self._report
+        robot = self.robot
+        if robot.last_state is not OperatingState.ENABLED:
+            return r
+        T = self._T
+        T[:3, 3] = inputs.p_wrist_setpoint_world
+        try:
+            robot.servo_cp(T)
+        except (RobotError, ValidationError) as exc:
+            if robot.last_state is not OperatingState.FAULT:  # refused before sending (a bad pose): hold it too
+                robot.fault(f"servo_cp refused: {exc}")
+            self._report = ServoReport(r.sent, r.failed + 1, r.t_sent_s, r.fault_reason or f"robot: {exc}")
+            return self._report
+        self._report = ServoReport(r.sent + 1, r.failed, self.now_s(), r.fault_reason)
+        return self._report
