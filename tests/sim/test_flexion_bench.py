@@ -1,5 +1,6 @@
 """The flexion bench: geometry from the paper's numbers, the silicone, the EM sensors, faults, a closed-loop trial."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +10,6 @@ from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import (
     BenchConfig,
     BenchGeometry,
-    RodAndSensors,
     SensorFault,
     SiliconeTarget,
     run_flexion_trial,
@@ -21,6 +21,7 @@ from trocar.sim.flexion.operator import (
     controller_order,
     sample_traits,
 )
+from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist
 
 CFG = BenchConfig()
 GEO = BenchGeometry.from_config(CFG)
@@ -61,17 +62,17 @@ def test_sensors_have_the_papers_noise_and_offset():
     rng = np.random.default_rng(0)
     sil = SiliconeTarget(CFG, GEO)
     rs = RodAndSensors(BenchConfig(include_gravity=False), GEO, sil, rng)
-    samples = [rs.step(0.0, GEO.p_wrist_nominal) for _ in range(400)]
-    true_tip = samples[0].p_tip_true
+    samples = [rs.step(0.0, ServoWrist(GEO.p_wrist_nominal)) for _ in range(400)]
+    true_tip = samples[0].p_tip_true_world
     assert np.allclose(true_tip, GEO.surface_center, atol=1e-7)  # straight weightless rod, no contact
-    e = np.array([s.p_wrist - GEO.p_wrist_nominal for s in samples])
+    e = np.array([s.p_wrist_world - GEO.p_wrist_nominal for s in samples])
     assert np.sqrt(np.mean(np.sum(e**2, axis=1))) == pytest.approx(0.13e-3, rel=0.1)
     u = (GEO.p_port - GEO.p_wrist_nominal) / np.linalg.norm(GEO.p_port - GEO.p_wrist_nominal)
-    ang = np.array([math.acos(min(1.0, float(s.wrist_direction @ u))) for s in samples])
+    ang = np.array([math.acos(min(1.0, float(s.wrist_direction_world @ u))) for s in samples])
     # 3-D rms rotation 0.56 mrad -> the tangent's angular error is rms sqrt(2/3) of it
     assert np.sqrt(np.mean(ang**2)) == pytest.approx(0.00056 * math.sqrt(2 / 3), rel=0.12)
     # the tracked tip: sensor 20 mm from the tip plus 20 mm along its tangent
-    tip_err = np.array([s.p_tip - true_tip for s in samples])
+    tip_err = np.array([s.p_tip_world - true_tip for s in samples])
     assert np.linalg.norm(tip_err.mean(axis=0)) < 3e-5
 
 
@@ -84,19 +85,49 @@ def test_injected_faults():
         SensorFault("wrist_spike", 0.7, 0.8, 0.02),
     )
     rs = RodAndSensors(CFG, GEO, SiliconeTarget(CFG, GEO), rng, faults)
-    s0 = rs.step(0.05, GEO.p_wrist_nominal)
-    assert np.isnan(rs.step(0.15, GEO.p_wrist_nominal).p_tip).all()
-    a = rs.step(0.25, GEO.p_wrist_nominal)
-    fr = rs.step(0.35, GEO.p_wrist_nominal)
-    assert np.array_equal(fr.p_tip, a.p_tip) and fr.t_tip_s == 0.35
-    b = rs.step(0.45, GEO.p_wrist_nominal)
-    gp = rs.step(0.55, GEO.p_wrist_nominal)
-    assert np.array_equal(gp.p_tip, b.p_tip) and gp.t_tip_s == 0.45
-    sp = rs.step(0.75, GEO.p_wrist_nominal)
-    assert sp.p_wrist[1] - GEO.p_wrist_nominal[1] == pytest.approx(0.02, abs=1e-3)
+    s0 = rs.step(0.05, ServoWrist(GEO.p_wrist_nominal))
+    assert np.isnan(rs.step(0.15, ServoWrist(GEO.p_wrist_nominal)).p_tip_world).all()
+    a = rs.step(0.25, ServoWrist(GEO.p_wrist_nominal))
+    fr = rs.step(0.35, ServoWrist(GEO.p_wrist_nominal))
+    assert np.array_equal(fr.p_tip_world, a.p_tip_world) and fr.t_tip_s == 0.35
+    b = rs.step(0.45, ServoWrist(GEO.p_wrist_nominal))
+    gp = rs.step(0.55, ServoWrist(GEO.p_wrist_nominal))
+    assert np.array_equal(gp.p_tip_world, b.p_tip_world) and gp.t_tip_s == 0.45
+    sp = rs.step(0.75, ServoWrist(GEO.p_wrist_nominal))
+    assert sp.p_wrist_world[1] - GEO.p_wrist_nominal[1] == pytest.approx(0.02, abs=1e-3)
     assert s0.t_tip_s == 0.05
     with pytest.raises(ValidationError, match="kind"):
         SensorFault("smoke", 0.0, 1.0)
+
+
+def test_rod_block_refuses_a_non_finite_wrist_and_reset_replays_a_fresh_run():
+    """The block's contract: its initial output, the refused NaN servo wrist, and a reset that puts back the silicone
+    as given, the generator (noise and mounting draws), the port friction and the latency queue."""
+    cfg = BenchConfig(port_friction_coefficient=0.2, tracker_latency_s=1 / 144.0, sensor_misalignment_rad=0.003)
+    faults = (SensorFault("freeze", 0.02, 0.05),)
+    push = np.array([1e-3, 0.0, 0.0])  # 1 mm per tick toward the silicone: the tip embeds and the anchor moves
+
+    def run(rs):
+        return [rs.step(k / 144.0, ServoWrist(GEO.p_wrist_nominal + k * push)) for k in range(12)]
+
+    sil = SiliconeTarget(cfg, GEO)
+    rs = RodAndSensors(cfg, GEO, sil, np.random.default_rng(3), faults)
+    assert rs.rate_hz == cfg.sensor_rate_hz
+    init = rs.initial_output()
+    assert not init.solved and init.t_wrist_s == -math.inf and np.isnan(init.p_tip_world).all()
+    first = run(rs)
+    assert rs.silicone is sil and sil.anchor is not None  # the block updates the silicone it was given
+    assert first[-1].tip_force_n > 0.0 and first[0].t_tip_s == first[1].t_tip_s == 0.0  # latency: one period
+    rs.reset()
+    assert rs.silicone is not sil and rs.silicone.anchor is None and rs.solution is None and rs.not_converged == 0
+    again = run(rs)
+    fresh = run(RodAndSensors(cfg, GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(3), faults))
+    for x, y, z in zip(first, again, fresh):
+        for f in dataclasses.fields(x):
+            a, b, c = (getattr(o, f.name) for o in (x, y, z))
+            assert np.array_equal(a, b, equal_nan=True) and np.array_equal(a, c, equal_nan=True), f.name
+    with pytest.raises(ValidationError, match="p_wrist_servo_world"):
+        rs.step(1.0, ServoWrist(np.array([np.nan, 0.0, 0.0])))
 
 
 def _subject(seed=0):
@@ -205,9 +236,9 @@ def test_bench_port_friction_bounds_the_wrist_and_off_is_todays_bench():
     stuck = []
     for k, x in enumerate(path):
         s = geo.p_wrist_nominal + x * u
-        ea, eb = a.step(k / 144.0, s), b.step(k / 144.0, s)
-        assert np.array_equal(ea.p_wrist_true, s) and np.array_equal(ea.p_wrist_servo, s)
-        dev = eb.p_wrist_true - eb.p_wrist_servo
+        ea, eb = a.step(k / 144.0, ServoWrist(s)), b.step(k / 144.0, ServoWrist(s))
+        assert np.array_equal(ea.p_wrist_true_world, s) and np.array_equal(ea.p_wrist_servo_world, s)
+        dev = eb.p_wrist_true_world - eb.p_wrist_servo_world
         assert np.linalg.norm(np.cross(dev, u)) < 1e-12  # the wrist yields along the rod only
         assert (
             abs(b.friction.delta_m) <= 0.3 * 0.3 / 3500.0 + 1e-12
@@ -232,12 +263,14 @@ def test_tracker_latency_delivers_the_measurement_of_n_periods_ago():
     sa, sb = [], []
     for k in range(8):
         w = GEO.p_wrist_nominal + 1e-3 * k * u
-        sa.append(a.step(k / 144.0, w))
-        sb.append(b.step(k / 144.0, w))
+        sa.append(a.step(k / 144.0, ServoWrist(w)))
+        sb.append(b.step(k / 144.0, ServoWrist(w)))
     for k in range(2, 8):
-        assert np.array_equal(sb[k].p_tip, sa[k - 2].p_tip) and np.array_equal(sb[k].p_wrist, sa[k - 2].p_wrist)
+        assert np.array_equal(sb[k].p_tip_world, sa[k - 2].p_tip_world) and np.array_equal(
+            sb[k].p_wrist_world, sa[k - 2].p_wrist_world
+        )
         assert sb[k].t_tip_s == pytest.approx((k - 2) / 144.0) and sb[k].t_wrist_s == sb[k].t_tip_s
-        assert np.array_equal(sb[k].p_tip_true, sa[k].p_tip_true)  # the truth is now
+        assert np.array_equal(sb[k].p_tip_true_world, sa[k].p_tip_true_world)  # the truth is now
     with pytest.raises(ValidationError, match="tracker_latency_s"):
         BenchConfig(tracker_latency_s=0.05)
     with pytest.raises(ValidationError, match="noise_axes"):
@@ -247,7 +280,9 @@ def test_tracker_latency_delivers_the_measurement_of_n_periods_ago():
 def test_noise_per_axis_is_sqrt3_larger_than_3d():
     cfg = BenchConfig(include_gravity=False, noise_axes="per_axis")
     rs = RodAndSensors(cfg, GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(0))
-    e = np.array([rs.step(0.0, GEO.p_wrist_nominal).p_wrist - GEO.p_wrist_nominal for _ in range(600)])
+    e = np.array(
+        [rs.step(0.0, ServoWrist(GEO.p_wrist_nominal)).p_wrist_world - GEO.p_wrist_nominal for _ in range(600)]
+    )
     assert np.sqrt(np.mean(e**2, axis=0)) == pytest.approx(np.full(3, 0.13e-3), rel=0.12)  # each axis 0.13 mm rms
 
 

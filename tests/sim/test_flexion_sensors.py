@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensors, SiliconeTarget
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist
 from trocar.sim.flexion.sensors import (
     REALISTIC_MINIBIRD,
     DistortionField,
@@ -33,7 +34,7 @@ class _Constant:
 
 def _samples(cfg, seed=0, n=5, errors=None):
     rs = RodAndSensors(cfg, GEO, SiliconeTarget(cfg, GEO), np.random.default_rng(seed), errors=errors)
-    return rs, [rs.step(k / 144.0, GEO.p_wrist_nominal) for k in range(n)]
+    return rs, [rs.step(k / 144.0, ServoWrist(GEO.p_wrist_nominal)) for k in range(n)]
 
 
 def test_defaults_are_the_ideal_bench_bit_for_bit():
@@ -44,9 +45,9 @@ def test_defaults_are_the_ideal_bench_bit_for_bit():
     assert rs0.errors is None and rs1.errors is None
     for x, y in zip(a, b):
         assert (
-            np.array_equal(x.p_tip, y.p_tip)
-            and np.array_equal(x.p_wrist, y.p_wrist)
-            and np.array_equal(x.tip_direction, y.tip_direction)
+            np.array_equal(x.p_tip_world, y.p_tip_world)
+            and np.array_equal(x.p_wrist_world, y.p_wrist_world)
+            and np.array_equal(x.tip_direction_world, y.tip_direction_world)
         )
     assert fx.sensor_error_model({"sensor_model": "ideal"}) is None
     # the study's bench is the class default except the paper's horizontal rod (the class keeps 30 deg for image-guided)
@@ -59,9 +60,9 @@ def test_a_fixed_position_bias_shifts_both_sensors_by_the_bias():
     _, a = _samples(CFG)
     _, b = _samples(CFG, errors=errs)  # same noise sequence
     for x, y in zip(a, b):
-        assert np.allclose(y.p_tip - x.p_tip, bias, atol=1e-15)
-        assert np.allclose(y.p_wrist - x.p_wrist, bias, atol=1e-15)
-        assert np.allclose(y.tip_direction, x.tip_direction, atol=1e-15)
+        assert np.allclose(y.p_tip_world - x.p_tip_world, bias, atol=1e-15)
+        assert np.allclose(y.p_wrist_world - x.p_wrist_world, bias, atol=1e-15)
+        assert np.allclose(y.tip_direction_world, x.tip_direction_world, atol=1e-15)
 
 
 def test_an_orientation_bias_rotates_the_tangent_and_moves_the_tracked_tip_through_the_offset():
@@ -70,11 +71,11 @@ def test_an_orientation_bias_rotates_the_tangent_and_moves_the_tracked_tip_throu
     _, a = _samples(CFG)
     _, b = _samples(CFG, errors=errs)
     for x, y in zip(a, b):
-        ang = math.acos(min(1.0, float(x.tip_direction @ y.tip_direction)))
+        ang = math.acos(min(1.0, float(x.tip_direction_world @ y.tip_direction_world)))
         # the tangent (30 deg below horizontal) is turned by 2 mrad * cos(30 deg) about z
         assert ang == pytest.approx(2e-3 * math.cos(math.radians(30)), rel=1e-3)
-        assert np.linalg.norm(y.p_tip - x.p_tip) == pytest.approx(CFG.tip_sensor_offset_m * ang, rel=1e-3)
-        assert np.array_equal(x.p_wrist, y.p_wrist)
+        assert np.linalg.norm(y.p_tip_world - x.p_tip_world) == pytest.approx(CFG.tip_sensor_offset_m * ang, rel=1e-3)
+        assert np.array_equal(x.p_wrist_world, y.p_wrist_world)
 
 
 def test_distortion_field_rms_and_gradient():

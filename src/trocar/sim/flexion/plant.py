@@ -1,4 +1,4 @@
-"""The physical side of Beasley & Howe's flexion bench (section II-F): rod, port, silicone, EM sensors.
+"""The physical side of Beasley & Howe's flexion bench (section II-F): its parameters, port, silicone, faults.
 
 World frame: origin on the robot base axis, ``x`` forward (toward the port and the silicone), ``z`` up.
 
@@ -9,30 +9,26 @@ World frame: origin on the robot base axis, ``x`` forward (toward the port and t
   material (Dahl-type tearing: the material holds the tip elastically until the spring force reaches
   the tearing force, then the tip cuts through and the anchor follows). Stiffness and tearing force grow
   with the embedded depth. See ``docs/flexion-study.md`` for every parameter and its source.
-- :class:`RodAndSensors` -- at the EM tracker rate (144 Hz): solves the rod's true shape
-  (:class:`trocar.sim.flexion.rod.DiscreteRod`, 3-D large deflection, sliding port, self-weight) at the
-  current true wrist position under the silicone's tip load, updates the silicone, and samples the two
-  EM sensors (wrist; 20 mm from the tip) with the paper's noise. Faults can be injected
-  (:class:`SensorFault`).
+- :class:`SensorFault` -- a fault of the EM tracker over a time window.
 - :class:`PortFriction` -- stick-slip friction of the rod in the port (the wrist's axial compliance).
 
-The blocks and the diagram built on them are in :mod:`trocar.sim.flexion.bench`.
+The rod, the silicone's load and the EM sensors stepped as one block at the tracker rate are
+:class:`trocar.sim.flexion.rod_sensors.RodAndSensors`; the diagram built on them is in
+:mod:`trocar.sim.flexion.bench`.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from trocar._validation import check_positive
 from trocar.errors import ValidationError
-from trocar.geometry import matrix_from_rotation_vector
 from trocar.instruments import STAINLESS_STEEL_YOUNGS_MODULUS_PA, flexural_rigidity
-from trocar.sim.flexion.rod import STEEL_DENSITY_KG_M3, DiscreteRod, TipLoad
-from trocar.sim.flexion.sensors import EMErrorModel, SensorErrors, draw_sensor_errors
+from trocar.sim.flexion.rod import STEEL_DENSITY_KG_M3, TipLoad
+from trocar.sim.flexion.sensors import EMErrorModel
 
 NOISE_AXES = ("3d", "per_axis")
 MAX_LATENCY_PERIODS = 4
@@ -297,26 +293,6 @@ class SensorFault:
             raise ValidationError(f"Expected kind in ('nan', 'freeze', 'gap', 'wrist_spike'), got {self.kind!r}")
 
 
-@dataclass(frozen=True)
-class EMSample:
-    """One EM tracker update (m, world; unit tangents; s)."""
-
-    p_wrist: np.ndarray
-    wrist_direction: np.ndarray
-    t_wrist_s: float
-    p_tip: np.ndarray  # sensor position + offset along its tangent (the tracked tip)
-    tip_direction: np.ndarray
-    t_tip_s: float
-    p_tip_true: np.ndarray
-    p_wrist_true: np.ndarray
-    tip_force_n: float
-    rod_converged: bool
-    p_wrist_servo: np.ndarray | None = (
-        None  # where the robot's servo (encoders) put the wrist; = p_wrist_true without port friction
-    )
-    port_sticking: bool = False
-
-
 class PortFriction:
     """Coulomb friction on the rod's axial sliding in the port (stick-slip), around the frictionless rod solver.
 
@@ -382,119 +358,3 @@ class PortFriction:
             self.a_stuck = float(port_arclength_m)
         self.bow_m = float(port_arclength_m) - float(np.linalg.norm(np.asarray(p_port) - np.asarray(p_wrist)))
         self.normal_force_n = float(np.linalg.norm(port_force_n))
-
-
-class RodAndSensors:
-    """Solve the rod, update the silicone and sample the EM sensors (one 144 Hz component).
-
-    ``errors`` (keyword, optional): a :class:`~trocar.sim.flexion.sensors.SensorErrors` realisation of static
-    tracker errors applied before the noise; by default it is drawn from ``cfg.sensor_errors`` and
-    ``cfg.sensor_error_seed`` (``None`` when those are unset: the paper's noise only, as before).
-    """
-
-    def __init__(
-        self,
-        cfg: BenchConfig,
-        geometry: BenchGeometry,
-        silicone: SiliconeTarget,
-        rng: np.random.Generator,
-        faults: tuple = (),
-        *,
-        errors: SensorErrors | None = None,
-    ):
-        self.cfg, self.geo, self.silicone, self.rng = cfg, geometry, silicone, rng
-        self.rod = DiscreteRod(
-            cfg.rod_length_m, cfg.EI, cfg.EA,
-            segments_wrist_side=cfg.segments_wrist_side, segments_tip_side=cfg.segments_tip_side,
-            linear_mass_kg_m=cfg.linear_mass_kg_m, tol_m=1e-9,
-        )  # fmt: skip
-        self.faults = tuple(faults)
-        per_axis = 1.0 if cfg.noise_axes == "per_axis" else 1.0 / math.sqrt(3.0)
-        self.sigma_p = cfg.position_noise_m * per_axis
-        self.sigma_a = cfg.angle_noise_rad * per_axis
-        self._last_tip: tuple | None = None
-        self._delayed: deque = deque(maxlen=cfg.latency_periods + 1)  # measurements awaiting delivery
-        self.friction = (
-            PortFriction(cfg.port_friction_coefficient, cfg.wrist_axial_stiffness_n_m)
-            if cfg.port_friction_coefficient > 0
-            else None
-        )
-        m = cfg.sensor_misalignment_rad
-        self.R_mount_wrist = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)
-        self.R_mount_tip = matrix_from_rotation_vector(rng.normal(0.0, m, 3)) if m > 0 else np.eye(3)
-        self.solution = None
-        self.not_converged = 0
-        if errors is None and cfg.sensor_errors is not None and not cfg.sensor_errors.is_ideal:
-            errors = draw_sensor_errors(
-                cfg.sensor_errors, np.random.default_rng(np.random.SeedSequence(int(cfg.sensor_error_seed), spawn_key=(0xE3,))),
-                fiducial_center=0.5 * (geometry.p_wrist_nominal + geometry.p_tip_nominal), noise_rms_m=cfg.position_noise_m,
-            )  # fmt: skip
-        self.errors: SensorErrors | None = errors
-
-    def _noisy_dir(self, t: np.ndarray) -> np.ndarray:
-        # a small random rotation (rotation vector w, |w| ~ 1e-3 rad): t + w x t, renormalised (error O(|w|^2))
-        wx, wy, wz = self.rng.normal(0.0, self.sigma_a, 3).tolist()
-        tx, ty, tz = t.tolist()
-        dx, dy, dz = tx + wy * tz - wz * ty, ty + wz * tx - wx * tz, tz + wx * ty - wy * tx
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
-        return np.array([dx / n, dy / n, dz / n])
-
-    def step(self, t: float, p_wrist_servo: np.ndarray) -> EMSample:
-        """One tracker tick with the robot's servo at ``p_wrist_servo``: the wrist (moved by port friction,
-        if any), the rod's solve, the silicone, and the sample delivered now (latency, faults)."""
-        p_wrist_servo = np.asarray(p_wrist_servo, dtype=float)
-        p_wrist_true = (
-            self.friction.wrist(p_wrist_servo, self.geo.p_port) if self.friction is not None else p_wrist_servo
-        )
-        sol = self.rod.solve(p_wrist_true, self.geo.p_port, self.silicone.load())
-        if not sol.converged:
-            self.not_converged += 1
-        if self.friction is not None:
-            self.friction.update(sol.port_arclength, sol.port_force, p_wrist_true, self.geo.p_port)
-        self.silicone.update(sol.tip)
-        self.solution = sol
-        s_sensor = self.cfg.rod_length_m - self.cfg.tip_sensor_offset_m
-        p_s, t_s = self.rod.point_at(sol, s_sensor)
-        t_w = self.rod.wrist_tangent(sol)
-        if self.errors is None:
-            p_w = p_wrist_true + self.rng.normal(0.0, self.sigma_p, 3)
-            d_w = self._noisy_dir(self.R_mount_wrist @ t_w)
-            p_s = p_s + self.rng.normal(0.0, self.sigma_p, 3)
-            d_t = self._noisy_dir(self.R_mount_tip @ t_s)
-        else:  # static errors (field, mounting, registration) first, then the same per-sample noise
-            q_w, u_w = self.errors.measure(p_wrist_true, self.R_mount_wrist @ t_w, "wrist")
-            q_s, u_s = self.errors.measure(p_s, self.R_mount_tip @ t_s, "tip")
-            p_w = q_w + self.rng.normal(0.0, self.sigma_p, 3)
-            d_w = self._noisy_dir(u_w)
-            p_s = q_s + self.rng.normal(0.0, self.sigma_p, 3)
-            d_t = self._noisy_dir(u_s)
-        self._delayed.append((p_w, d_w, p_s + self.cfg.tip_sensor_offset_m * d_t, d_t, t))
-        p_w, d_w, p_tip_m, d_t, t_meas = self._delayed[
-            0
-        ]  # measured latency_periods ticks ago (the oldest at the start)
-        tip = (p_tip_m, d_t, t_meas)
-        for f in self.faults:
-            if f.t_start_s <= t < f.t_end_s:
-                if f.kind == "nan":
-                    tip = (np.full(3, np.nan), np.full(3, np.nan), t)
-                elif f.kind in ("freeze", "gap") and self._last_tip is not None:
-                    tip = (self._last_tip[0], self._last_tip[1], t_meas if f.kind == "freeze" else self._last_tip[2])
-                elif f.kind == "wrist_spike":
-                    p_w = p_w + np.array([0.0, f.spike_m, 0.0])
-        self._last_tip = tip
-        force = float(np.linalg.norm(sol.tip_force))
-        sticking = self.friction is not None and self.friction.sticking
-        return EMSample(
-            p_w,
-            d_w,
-            t_meas,
-            tip[0],
-            tip[1],
-            tip[2],
-            sol.tip.copy(),
-            np.array(p_wrist_true, dtype=float),
-            force,
-            sol.converged,
-            p_wrist_servo.copy(),
-            sticking,
-        )
