@@ -10,8 +10,9 @@ from trocar.control.flexion import controller_for_variant
 from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, initial_wrist
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
 from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
+from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.bench import loop_lag_s
 from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
 from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
@@ -34,7 +35,7 @@ wall = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=cfg.wal
 
 b = DiagramBuilder()  # blocks step in this order within one instant
 b.add("endoscope", EndoscopeCapture(rate_hz=30.0))  # the rod in view at each frame
-b.add("instrument", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, surface), em_rng))  # rod + EM tracker, 144 Hz
+b.add("instrument", RodAndSensors(cfg, geo, BreathingSilicone(cfg, geo, surface), em_rng))  # rod + EM tracker, 144 Hz
 b.add("tip_fusion", TipFusionSystem(TipFusion(sources, kinematic_tip(shaft, p_wrist0, geo.p_port))))  # Kalman filter, 1 kHz
 b.add("tool_tracker", RenderedToolTrackerSystem("breathing", DURATION_S + 0.1, 0, vision_rng))  # stereo colour tracker, 30 Hz
 b.add("subject", OperatorSystem(subject, rate_hz=EM_HZ))  # the surgeon at the master, watching the tip

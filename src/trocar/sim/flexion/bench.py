@@ -5,7 +5,7 @@ World frame: origin on the robot base axis, ``x`` forward (toward the port and t
 Components:
 - the bench's plant (:mod:`trocar.sim.flexion.plant`): :class:`~trocar.sim.flexion.plant.BenchConfig`,
   :class:`~trocar.sim.flexion.plant.BenchGeometry`, the silicone, the port friction and
-  :class:`~trocar.sim.flexion.plant.RodAndSensors` (the rod solved at 144 Hz and the EM sensors sampled);
+  :class:`~trocar.sim.flexion.rod_sensors.RodAndSensors` (the rod solved at 144 Hz and the EM sensors sampled);
   re-exported here, where the bench's users find them;
 - The robot's wrist is :class:`trocar.sim.WristPDPlant` (1 kHz), the controllers are
   :class:`trocar.control.flexion.FlexionTipController`, the wall is
@@ -15,7 +15,7 @@ Components:
 :func:`build_flexion_diagram` wires them as a :mod:`trocar.system` diagram, the block diagram of
 Beasley & Howe's Fig. 3 (blocks stepped in this order within one instant)::
 
-    rod (144 Hz: RodAndSensorsSystem) --p_tip_true_world--> subject (OperatorSystem: sees the true tip)
+    rod (144 Hz: RodAndSensors) --p_tip_true_world--> subject (OperatorSystem: sees the true tip)
     subject --p_master_world--> fixture (ForbiddenRegionSystem) --p_tip_adjusted_world--> controller (TipController)
     rod --EM wrist, tangents, tracked tip, sample times--> controller
     controller --p_wrist_desired_world, hold--> request (SetpointRequest) <--held setpoint-- safety
@@ -29,7 +29,6 @@ Beasley & Howe's Fig. 3 (blocks stepped in this order within one instant)::
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 from dataclasses import dataclass, field
@@ -45,24 +44,19 @@ from trocar.sim.flexion.plant import (
     NOISE_AXES,
     BenchConfig,
     BenchGeometry,
-    EMSample,
     PortFriction,
-    RodAndSensors,
     SensorFault,
     SiliconeTarget,
 )
-from trocar.sim.flexion.sensors import SensorErrors
+from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist  # noqa: F401 (bench_sim, until integrated)
+
+RodAndSensorsSystem = RodAndSensors  # integration: removed once bench_sim.py and the registry import rod_sensors
 from trocar.sim.tip_chain import TipChainSources
 from trocar.system import (
     Diagram,
     DiagramBuilder,
-    GeneratorSnapshot,
-    LeafSystem,
-    Record,
     Recorder,
     SimulatedClock,
-    check_finite,
-    check_rate,
 )
 
 __all__ = [
@@ -72,7 +66,6 @@ __all__ = [
     "BenchGeometry",
     "SiliconeTarget",
     "SensorFault",
-    "EMSample",
     "RodAndSensors",
     "TrialLog",
     "run_flexion_trial",
@@ -81,137 +74,8 @@ __all__ = [
     "supervised_wrist_command",
     "ServoWrist",
     "RodSensorOutputs",
-    "RodAndSensorsSystem",
     "SimulatedFlexionBench",
 ]
-
-
-# ---------------------------------------------------------------------------------------------- blocks
-
-
-@dataclass(frozen=True)
-class ServoWrist(Record):
-    """Where the robot's servo (encoders) holds the wrist (m, world): the rod's input."""
-
-    p_wrist_servo_world: np.ndarray
-
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
-
-
-@dataclass(frozen=True)
-class RodSensorOutputs(Record):
-    """One EM tracker update with the rod's truth (m, world; unit tangents; s; N).
-
-    Attributes
-    ----------
-    p_wrist_world, wrist_direction_world, t_wrist_s
-        The EM wrist sensor: position, tangent (toward the tip) and its measurement time.
-    p_tip_world, tip_direction_world, t_tip_s
-        The tracked tip (tip sensor + its offset along its tangent), its tangent and measurement time
-        (faults applied, :class:`SensorFault`).
-    p_tip_true_world, p_wrist_true_world, p_wrist_servo_world
-        The rod's true tip (the solve's), the true wrist (moved by port friction, if any) and the servo's.
-    tip_direction_true_world, wrist_direction_true_world
-        The rod's exact unit tangents at the tip (``DiscreteRod.point_at(solution, L)``) and at the wrist.
-    p_tip_end_true_world
-        The tip as ``DiscreteRod.point_at(solution, L)`` gives it (what the endoscope sees).
-    tip_force_n, rod_converged
-        Magnitude of the silicone's force on the tip; whether the rod's Newton solve converged.
-    port_sticking, wrist_deflection_m, port_normal_force_n
-        Port friction (:class:`PortFriction`; ``False``, 0, 0 without it).
-    solved
-        False before the first solve (then every position is NaN and every time ``-inf``).
-    t_delivered_s
-        When the tracker delivered this update (the step time; the measurement times above lag it by the
-        tracker's latency).
-    sample_times_s
-        ``(t_wrist_s,)``: the sample times the safety monitor's watchdog checks (derived).
-    """
-
-    p_wrist_world: np.ndarray
-    wrist_direction_world: np.ndarray
-    t_wrist_s: float
-    p_tip_world: np.ndarray
-    tip_direction_world: np.ndarray
-    t_tip_s: float
-    p_tip_true_world: np.ndarray
-    p_wrist_true_world: np.ndarray
-    p_wrist_servo_world: np.ndarray
-    tip_direction_true_world: np.ndarray
-    wrist_direction_true_world: np.ndarray
-    p_tip_end_true_world: np.ndarray
-    tip_force_n: float
-    rod_converged: bool
-    port_sticking: bool
-    wrist_deflection_m: float
-    port_normal_force_n: float
-    solved: bool
-    t_delivered_s: float
-    sample_times_s: tuple = field(init=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "sample_times_s", (self.t_wrist_s,))
-        super().__post_init__()
-
-
-class RodAndSensorsSystem(LeafSystem):
-    """The rod, the silicone and the two EM sensors as one periodic block (the tracker's 144 Hz).
-
-    Wraps a :class:`RodAndSensors` built from the same arguments (kept in :attr:`sensors`; its
-    ``step(t, p_wrist_servo) -> EMSample`` is unchanged): each step sets the tissue's time
-    (``silicone.set_time(t)``), solves the rod at the servo's wrist and samples the sensors.
-
-    Bad input: a non-finite servo wrist is refused (``ValidationError`` naming ``p_wrist_servo_world``: the rod
-    cannot be solved there; the safety monitor upstream never sends one). Stale and out-of-order samples do
-    not arise (the block is the sensor); the latency and fault models
-    of :class:`RodAndSensors` stamp each sample with its measurement time. ``reset()`` rebuilds the rod,
-    the silicone (a copy of the one given, as it was) and the generator's position (so the mounting
-    misalignment is drawn again identically).
-    """
-
-    Inputs = ServoWrist
-    Outputs = RodSensorOutputs
-
-    def __init__(self, cfg: BenchConfig, geometry: BenchGeometry, silicone: SiliconeTarget, rng: np.random.Generator, faults: tuple = (), *,
-                 errors: SensorErrors | None = None, rate_hz: float | None = None):  # fmt: skip
-        self.cfg, self.geo, self.faults, self._errors = cfg, geometry, tuple(faults), errors
-        self.rng = rng
-        self.rate_hz = check_rate(cfg.sensor_rate_hz if rate_hz is None else rate_hz)
-        self._silicone0 = copy.deepcopy(silicone)
-        self._rng0 = GeneratorSnapshot(rng)  # before the constructor's draws (mounting misalignment)
-        self.sensors = RodAndSensors(cfg, geometry, silicone, rng, self.faults, errors=errors)
-
-    def reset(self) -> None:
-        self._rng0.restore()
-        self.sensors = RodAndSensors(
-            self.cfg, self.geo, copy.deepcopy(self._silicone0), self.rng, self.faults, errors=self._errors
-        )
-
-    @property
-    def silicone(self) -> SiliconeTarget:
-        return self.sensors.silicone
-
-    def initial_output(self) -> RodSensorOutputs:
-        n = _NAN3
-        return RodSensorOutputs(
-            n, n, -math.inf, n, n, -math.inf, n, n, n, n, n, n, 0.0, False, False, 0.0, 0.0, False, -math.inf
-        )
-
-    def step(self, t: float, inputs: ServoWrist) -> RodSensorOutputs:
-        check_finite(inputs, "p_wrist_servo_world")
-        sensors = self.sensors
-        sensors.silicone.set_time(t)
-        em: EMSample = sensors.step(t, inputs.p_wrist_servo_world)
-        sol, rod = sensors.solution, sensors.rod
-        p_end, d_end = rod.point_at(sol, self.cfg.rod_length_m)
-        fr = sensors.friction
-        return RodSensorOutputs(
-            em.p_wrist, em.wrist_direction, em.t_wrist_s, em.p_tip, em.tip_direction, em.t_tip_s, em.p_tip_true, em.p_wrist_true,
-            em.p_wrist_servo, d_end, rod.wrist_tangent(sol), p_end, em.tip_force_n, bool(em.rod_converged), bool(em.port_sticking),
-            fr.delta_m if fr is not None else 0.0, fr.normal_force_n if fr is not None else 0.0, True, float(t),
-        )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- the trial
@@ -313,7 +177,7 @@ _FLEXION_RECORD = {
 class SimulatedFlexionBench:
     """The simulated plant side of the flexion loop (:class:`~trocar.sim.flexion.loop.FlexionPlantSide`):
 
-    - sensing: ``rod`` (:class:`RodAndSensorsSystem`, the EM tracker's rate) and ``subject``
+    - sensing: ``rod`` (:class:`~trocar.sim.flexion.rod_sensors.RodAndSensors`, the EM tracker's rate) and ``subject``
       (:class:`~trocar.sim.flexion.operator.OperatorSystem` around ``operator``: it watches the true tip);
     - actuation: ``plant`` (:class:`~trocar.sim.WristPDPlant`, the servo rate), whose wrist the rod is solved at;
     - record: ``record`` (:class:`~trocar.system.Recorder`, :data:`_FLEXION_RECORD` at each EM update).
@@ -345,7 +209,7 @@ class SimulatedFlexionBench:
         from trocar.sim.flexion.operator import OperatorSystem
 
         cfg, geo = self.cfg, self.geo
-        b.add("rod", RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), self.rng, self.faults))
+        b.add("rod", RodAndSensors(cfg, geo, SiliconeTarget(cfg, geo), self.rng, self.faults))
         b.add("subject", OperatorSystem(self.operator, rate_hz=cfg.sensor_rate_hz))
         b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")  # the subject watches the true tip
         return TipChainSources(
@@ -429,7 +293,7 @@ def run_flexion_trial(
     diagram = build_flexion_diagram(variant, operator, rng, cfg=cfg, faults=faults, controller_kwargs=controller_kwargs)
     SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
     geo = BenchGeometry.from_config(cfg)
-    sensors: RodAndSensors = diagram.system("rod").sensors
+    sensors: RodAndSensors = diagram.system("rod")
     c = diagram.system("record").columns()
     K = len(c["t_s"])
 

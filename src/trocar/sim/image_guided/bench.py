@@ -36,7 +36,7 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
 (:mod:`trocar.sim.flexion.bench`) with the vision blocks added, stepped in this order within one instant::
 
     camera (30 Hz: EndoscopeCapture, the rod as it stands) --> tool_tracker
-    rod (144 Hz: RodAndSensorsSystem over the breathing silicone) --EM sample--> fusion, controller
+    rod (144 Hz: RodAndSensors over the breathing silicone) --EM sample--> fusion, controller
     fusion (1 kHz: TipFusionSystem: queued vision, kinematics, EM) --predicted tip--> tool_tracker
     tool_tracker (30 Hz: rendered colour tracker or the measurement model) --vision tip--> fusion (next tick)
     subject (OperatorSystem: sees the true tip) --p_master_world--> surface (SurfaceFramesSystem), fixture
@@ -75,8 +75,9 @@ from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, Tra
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, initial_wrist
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
 from trocar.sim.flexion.operator import OperatorSystem
+from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.config import (
     FIXTURE_SOURCES,
     IG_CONTROLLERS,
@@ -327,7 +328,7 @@ def _add_sensing(b: DiagramBuilder, p: _Parts) -> None:
     cfg, geo, src = p.cfg, p.geo, p.scene.sources
     if p.fused and src.vision:
         b.add("camera", EndoscopeCapture(rate_hz=src.vision_rate_hz))
-    b.add("rod", RodAndSensorsSystem(cfg, geo, BreathingSilicone(cfg, geo, p.surf), p.em_rng))
+    b.add("rod", RodAndSensors(cfg, geo, BreathingSilicone(cfg, geo, p.surf), p.em_rng))
     if p.fused:
         shaft = RigidShaft(cfg.rod_length_m)
         b.add(
