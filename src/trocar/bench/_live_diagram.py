@@ -28,7 +28,7 @@ from trocar.bench._live_options import LiveOptions
 from trocar.bench._live_results import table_row
 from trocar.control import RegionOutputs, TipControllerOutputs
 from trocar.control.safety import SafetyOutputs
-from trocar.io.igtl._tracker_frame import TrackerFrame, TrackerFrameSource
+from trocar.io.igtl import TrackerFrame, TrackerFrameSource
 from trocar.sim.flexion.loop import FlexionLoopSpec, build_flexion_loop
 from trocar.sim.tip_chain import TipChainSources
 from trocar.system import EVENT, DiagramBuilder, ExternalSource, LeafSystem, NoOutputs, Record

@@ -62,7 +62,7 @@ from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_ca
 from trocar.bench._live_warm_up import warm_up_codec, warm_up_controller, warm_up_surface
 from trocar.bench._live_watch import LiveWatch
 from trocar.errors import ValidationError
-from trocar.io.igtl._tracker_frame import TrackerFrame
+from trocar.io.igtl import TrackerFrame
 from trocar.system._robot_values import OperatingState, RobotError
 
 __all__ = [

@@ -270,7 +270,8 @@ class HapticInterface:
         L = self.link_lengths
         return float(L.l4), float(L.l5 - L.l2)
 
-    def _check_q(self, q, name: str = "q") -> np.ndarray:
+    def check_q(self, q, name: str = "q") -> np.ndarray:
+        """``q`` as a float array of shape (4,) or (N, 4) (q1, q2, q3, q4, rad), or ValidationError naming ``name``."""
         arr = check_array(q, name)
         if arr.ndim not in (1, 2) or arr.shape[-1] != 4:
             raise ValidationError(
@@ -281,12 +282,12 @@ class HapticInterface:
     # -------------------------------------------------------------- kinematics
     def insertion(self, q) -> np.ndarray:
         """Insertion ``l = r q4``, eq. (2), m."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         return self.transmission_ratio * q[..., 3]
 
     def alpha(self, q) -> np.ndarray:
         """Yaw Euler angle ``alpha = atan2(c1 s2, c2)``, eq. (6), rad."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         return np.arctan2(np.cos(q[..., 0]) * np.sin(q[..., 1]), np.cos(q[..., 1]))
 
     def forward(self, q) -> tuple[np.ndarray, np.ndarray]:
@@ -309,7 +310,7 @@ class HapticInterface:
             Wrong shape, non-finite joints, or ``|q1| = |q2| = 90 deg`` where the tool axis is
             undefined (``e = 0``).
         """
-        q = self._check_q(q)
+        q = self.check_q(q)
         c1, s1, c2, s2, e = _trig(q[..., 0], q[..., 1])
         bad = e < _E_DEGENERATE
         if np.any(bad):
@@ -413,7 +414,7 @@ class HapticInterface:
 
     def within_limits(self, q) -> np.ndarray:
         """Boolean mask of configurations inside the joint limits."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         lim = self.joint_limits
         lo, hi = self.insertion_range_m
         l = self.transmission_ratio * q[..., 3]
@@ -434,7 +435,7 @@ class HapticInterface:
 
         Block diagonal: the rotational 3x3 block (body-frame angular velocity) and ``r``.
         """
-        q = self._check_q(q)
+        q = self.check_q(q)
         J = np.zeros(q.shape[:-1] + (4, 4))
         J[..., :3, :3] = rotation_jacobian(q)
         J[..., 3, 3] = self.transmission_ratio
@@ -442,7 +443,7 @@ class HapticInterface:
 
     def jacobian_det(self, q) -> np.ndarray:
         """``det J = r c1 c2 / (s2^2 c1^2 + c2^2)^(3/2)``, eq. (16)."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         return self.transmission_ratio * rotation_jacobian_det(q[..., 0], q[..., 1])
 
     def position_jacobian(self, q) -> np.ndarray:
@@ -451,7 +452,7 @@ class HapticInterface:
         Column ``i < 3``: ``l (R omega_i) x z5`` (``omega_i`` the i-th column of eq. (15)'s
         rotational block, rotated into the base frame); column 4: ``r z5``.
         """
-        q = self._check_q(q)
+        q = self.check_q(q)
         R, _ = self.forward(q)
         w_base = R @ rotation_jacobian(q)  # (..., 3, 3): columns are base angular velocities per joint
         z = R[..., :, 2]
@@ -463,7 +464,7 @@ class HapticInterface:
 
     def geometric_jacobian(self, q) -> np.ndarray:
         """Stacked base-frame ``(v_tip, omega)`` Jacobian, shape (6, 4) or (N, 6, 4)."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         R, _ = self.forward(q)
         out = np.zeros(q.shape[:-1] + (6, 4))
         out[..., :3, :] = self.position_jacobian(q)
@@ -477,7 +478,7 @@ class HapticInterface:
         The full matrix is block diagonal, so its singular values are those of the rotational
         block plus ``r`` (rad/s and m/s mixed: the full condition number depends on units).
         """
-        q = self._check_q(q)
+        q = self.check_q(q)
         sv = rotation_singular_values(q[..., 0], q[..., 1])
         if block == "rotation":
             return sv
@@ -498,7 +499,7 @@ class HapticInterface:
 
     def is_singular(self, q, tol: float = 1e-9) -> np.ndarray:
         """True where ``|det J3| = |c1 c2| / e^(3/2) <= tol`` (eq. (16)): ``q1 = +-90`` or ``q2 = +-90 deg``."""
-        q = self._check_q(q)
+        q = self.check_q(q)
         c1, _, c2, _, e = _trig(q[..., 0], q[..., 1])
         return (np.abs(c1 * c2) <= tol * np.maximum(e, _E_DEGENERATE) ** 1.5) | (e < _E_DEGENERATE)
 
@@ -510,7 +511,7 @@ class HapticInterface:
         SingularJacobianError
             If the smallest singular value of the rotational block is below ``sigma_min``.
         """
-        q = self._check_q(q)
+        q = self.check_q(q)
         if q.ndim != 1:
             raise ValidationError(f"Expected a single q with shape (4,) for joint_rates, got {q.shape}")
         w = check_array(omega_tool, "omega_tool", (3,))

@@ -52,7 +52,7 @@ def joint_torques_from_wrench(device: HapticInterface, q, force_base, moment_bas
     -------
     ndarray, shape (4,) or (N, 4): joint torques (N*m for q1..q4; q4 torque = r * axial force).
     """
-    q = device._check_q(q)
+    q = device.check_q(q)
     F = check_array(force_base, "force_base")
     if F.shape != q.shape[:-1] + (3,):
         raise ValidationError(f"Expected force_base with shape {q.shape[:-1] + (3,)}, got {F.shape}")

@@ -50,6 +50,7 @@ from trocar.io.igtl._polydata import PolyData, mesh_grid, mesh_points
 from trocar.io.igtl._robot import IgtlRobot
 from trocar.io.igtl._scene import PLUS_PORT, SCENE_PORT, SLICER_PORT, IgtlScenePublisher, open_scene_publisher
 from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
+from trocar.io.igtl._tracker_frame import TrackerFrame, TrackerFrameSource
 
 __all__ = [
     "IgtlRobot",
@@ -102,6 +103,8 @@ __all__ = [
     "UnitsError",
     "IgtlTrackerSource",
     "TrackerSample",
+    "TrackerFrame",
+    "TrackerFrameSource",
     "IgtlScenePublisher",
     "open_scene_publisher",
     "PLUS_PORT",

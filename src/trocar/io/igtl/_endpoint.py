@@ -277,6 +277,11 @@ class Endpoint:
     def connected(self) -> bool:
         return bool(self.connections)
 
+    @property
+    def threaded(self) -> bool:
+        """True once :meth:`start` gave the endpoint a thread of its own (it then pumps itself)."""
+        return self._thread is not None
+
     def fds(self) -> list[int]:
         """The file descriptors a caller that pumps this endpoint (no thread) watches for reading: its sockets
         (the listener, the connections, a pending connect) and its wake-up pair; when one is readable, call

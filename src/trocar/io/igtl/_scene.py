@@ -501,7 +501,7 @@ class IgtlScenePublisher:
     def pump(self, timeout_s: float = 0.0) -> None:
         """One I/O round of each endpoint (``thread=False`` only; with threads they pump themselves)."""
         for ep in self.endpoints:
-            if ep._thread is None:
+            if not ep.threaded:
                 ep.pump(timeout_s)
 
     def close(self) -> None:

@@ -6,7 +6,7 @@ OpenIGTLink messages (:class:`~trocar.io.igtl.IgtlTrackerSource` per tool: PLUS'
 ``TransformStatus``, the sender's clock onto trocar's) and, for each new tip sample, injects one
 :class:`TrackerFrame` holding it and the latest sample of every other tool (a PLUS ``TRACKEDFRAME`` carries
 all tools of one acquisition the same way). The frame's ports have the names of the simulated rod's
-(:class:`~trocar.sim.flexion.plant.RodSensorOutputs`), so the tip-control chain reads either.
+(:class:`~trocar.sim.flexion.rod_sensors.RodSensorOutputs`), so the tip-control chain reads either.
 """
 
 from __future__ import annotations
