@@ -17,15 +17,8 @@ from trocar.control.safety import SafetyMonitor
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion.bench import (
-    BenchConfig,
-    BenchGeometry,
-    EMSample,
-    RodAndSensors,
-    SiliconeTarget,
-    TrialLog,
-    supervised_wrist_command,
-)
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget, TrialLog, supervised_wrist_command
+from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
 
 _spec = importlib.util.spec_from_file_location(
     "trocar_reference_loop", Path(__file__).resolve().with_name("_reference_loop.py")
@@ -114,25 +107,32 @@ def run_flexion_trial(
         """EM sample -> operator -> fixture -> controller -> safety monitor (one 144 Hz component)."""
 
         def step(self, t, bus):
-            em: EMSample = sensors.step(t, bus["plant"].p_wrist_world)
-            p_master = _master_position(operator, t, em.p_tip_true)
+            em: RodSensorOutputs = sensors.step(t, ServoWrist(bus["plant"].p_wrist_world))
+            p_master = _master_position(operator, t, em.p_tip_true_world)
             p_des = fixture.apply(p_master).p_tip_adjusted_world
             p_w_ctrl = (
-                em.p_wrist if cfg.wrist_position_source == "em" else em.p_wrist_servo
+                em.p_wrist_world if cfg.wrist_position_source == "em" else em.p_wrist_servo_world
             )  # EM sensor or robot encoders
             inputs = FlexionControlInputs(
-                p_des, p_w_ctrl, em.wrist_direction, geo.p_port, em.p_tip, em.tip_direction, em.t_wrist_s, em.t_tip_s
+                p_des,
+                p_w_ctrl,
+                em.wrist_direction_world,
+                geo.p_port,
+                em.p_tip_world,
+                em.tip_direction_world,
+                em.t_wrist_s,
+                em.t_tip_s,
             )
             out, so = supervised_wrist_command(
-                t, ctrl, monitor, inputs, em.p_wrist_servo, em.t_wrist_s, fallbacks, events
+                t, ctrl, monitor, inputs, em.p_wrist_servo_world, em.t_wrist_s, fallbacks, events
             )
             k = counter["k"]
             if k < n_max:
                 log_t[k] = t
-                log_true[k] = em.p_tip_true
+                log_true[k] = em.p_tip_true_world
                 log_des[k] = p_des
                 log_master[k] = p_master
-                log_meas[k] = em.p_tip
+                log_meas[k] = em.p_tip_world
                 if sensors.friction is not None:
                     log_defl[k] = sensors.friction.delta_m
                     log_stick[k] = em.port_sticking
@@ -140,9 +140,9 @@ def run_flexion_trial(
                 counter["k"] = k + 1
             stats["force"] = max(stats["force"], em.tip_force_n)
             straight_tip = straight.tip_position(
-                em.p_wrist_true, geo.p_port
+                em.p_wrist_true_world, geo.p_port
             )  # eq. (4): where a rigid rod's tip would be
-            stats["flex"] = max(stats["flex"], float(np.linalg.norm(em.p_tip_true - straight_tip)))
+            stats["flex"] = max(stats["flex"], float(np.linalg.norm(em.p_tip_true_world - straight_tip)))
             return so.p_wrist_setpoint_world
 
     loop = MultiRateLoop(cfg.servo_rate_hz)

@@ -11,7 +11,7 @@ from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
-from trocar.sim.flexion.operator import OperatorSystem, SyntheticSubject, sample_traits
+from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.bench import loop_lag_s
 from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
@@ -38,7 +38,7 @@ b.add("endoscope", EndoscopeCapture(rate_hz=30.0))  # the rod in view at each fr
 b.add("instrument", RodAndSensors(cfg, geo, BreathingSilicone(cfg, geo, surface), em_rng))  # rod + EM tracker, 144 Hz
 b.add("tip_fusion", TipFusionSystem(TipFusion(sources, kinematic_tip(shaft, p_wrist0, geo.p_port))))  # Kalman filter, 1 kHz
 b.add("tool_tracker", RenderedToolTrackerSystem("breathing", DURATION_S + 0.1, 0, vision_rng))  # stereo colour tracker, 30 Hz
-b.add("subject", OperatorSystem(subject, rate_hz=EM_HZ))  # the surgeon at the master, watching the tip
+b.add("subject", subject)  # the surgeon at the master, watching the tip
 b.add("surface_tracker", SurfaceFramesSystem(frames, latency_s=1 / 30, rate_hz=EM_HZ))  # tracked points near the command
 # Fig. 3's chain (fixture, tip controller, setpoint request, safety monitor), wired in one place for every loop
 add_tip_chain(

@@ -16,6 +16,7 @@ from trocar.sim.flexion.bench import (
 )
 from trocar.sim.flexion.operator import (
     WILLIAMS_SQUARE_4,
+    SeenTip,
     SubjectTraits,
     SyntheticSubject,
     controller_order,
@@ -144,7 +145,7 @@ def _subject(seed=0):
 
 def test_subject_digs_inside_the_circle_beyond_the_wall():
     sub = _subject()
-    pts = np.array([sub.step(k / 144.0, GEO.surface_center) for k in range(144 * 20)])
+    pts = np.array([sub.step(k / 144.0, SeenTip(GEO.surface_center)).p_master_world for k in range(144 * 20)])
     lat = np.array([GEO.lateral(p) for p in pts])
     depth = np.array([GEO.depth(p) for p in pts])
     assert np.max(np.hypot(lat[:, 0], lat[:, 1])) < 0.020 + 0.02  # path within the circle plus the correction bound

@@ -5,7 +5,7 @@ import pytest
 
 from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
-from trocar.sim.flexion.operator import MasterPosition, OperatorSystem, SeenTip, SyntheticSubject, sample_traits
+from trocar.sim.flexion.operator import MasterPosition, SeenTip, SyntheticSubject, check_subject, sample_traits
 from trocar.system import DiagramBuilder, FunctionSource, SimulatedClock
 
 GEO = BenchGeometry.from_config(BenchConfig())
@@ -60,10 +60,10 @@ def test_the_subject_is_added_to_a_diagram_as_it_is():
     assert np.array_equal(d.output("subject").p_master_world, expected[-1])
 
 
-def test_the_transitional_operator_system_returns_the_subject_at_its_own_rate():
+def test_a_bench_takes_a_subject_built_for_its_rate_only():
     sub = _subject(rate_hz=144.0)
-    assert OperatorSystem(sub, rate_hz=144.0) is sub
-    with pytest.raises(ValidationError, match="rate_hz the subject's own rate_hz = 144 Hz"):
-        OperatorSystem(sub, rate_hz=100.0)
+    assert check_subject(sub, 144.0) is sub
+    with pytest.raises(ValidationError, match="bench's rate_hz = 100 Hz .* subject of rate_hz = 144 Hz"):
+        check_subject(sub, 100.0)
     with pytest.raises(ValidationError, match="SyntheticSubject"):
-        OperatorSystem(object(), rate_hz=144.0)
+        check_subject(object(), 144.0)

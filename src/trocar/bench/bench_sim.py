@@ -51,7 +51,7 @@ The tracker frame is the bench's world frame (``T_world_tracker`` = identity): t
 model's estimated registration is already applied to the EM samples, as a real tracker's samples are
 mapped by the registration a lab measured (:mod:`trocar.sim.flexion.sensors`).
 
-The components reuse the in-process bench's: :class:`~trocar.sim.flexion.bench.RodAndSensors` (rod,
+The components reuse the in-process bench's: :class:`~trocar.sim.flexion.rod_sensors.RodAndSensors` (rod,
 port, silicone, EM sensors) at the tracker rate, :class:`~trocar.sim.WristPDPlant` (the robot's PD
 wrist at 1 kHz, advanced on the wall clock to each tracker tick and to each ``servo_cp`` arrival, so a
 late tick does not slow the robot down and a command acts from when it arrived), and
@@ -91,20 +91,13 @@ from trocar.bench._bench_sim_config import (
 )
 from trocar.bench._devices import DEVICES
 from trocar.instruments import RigidShaft
-from trocar.sim.flexion.bench import (
-    BenchConfig,
-    BenchGeometry,
-    RodAndSensorsSystem,
-    RodSensorOutputs,
-    ServoWrist,
-    SiliconeTarget,
-    initial_wrist,
-)
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget, initial_wrist
 from trocar.sim.flexion.operator import (
     MasterPosition,
     SyntheticSubject,
     sample_traits,
 )
+from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
 from trocar.system import (
     DiagramBuilder,
     ExternalSource,
@@ -288,7 +281,7 @@ class BenchSim:
             silicone = BreathingSilicone(self.cfg, self.geo, self.surface)
         else:
             silicone = SiliconeTarget(self.cfg, self.geo)
-        b.add("rod", RodAndSensorsSystem(self.cfg, self.geo, silicone, sensor_rng))
+        b.add("rod", RodAndSensors(self.cfg, self.geo, silicone, sensor_rng))
         b.add("subject", subject)  # after the rod: it sees this tick's tip (the subject steps at the tracker rate)
         b.add("publish", _Publisher(self))
         b.connect("servo_rx.p_wrist_setpoint_world", "wrist.p_wrist_setpoint_world")

@@ -15,7 +15,7 @@ Components:
 :func:`build_flexion_diagram` wires them as a :mod:`trocar.system` diagram, the block diagram of
 Beasley & Howe's Fig. 3 (blocks stepped in this order within one instant)::
 
-    rod (144 Hz: RodAndSensors) --p_tip_true_world--> subject (OperatorSystem: sees the true tip)
+    rod (144 Hz: RodAndSensors) --p_tip_true_world--> subject (SyntheticSubject: sees the true tip)
     subject --p_master_world--> fixture (ForbiddenRegionSystem) --p_tip_adjusted_world--> controller (TipController)
     rod --EM wrist, tangents, tracked tip, sample times--> controller
     controller --p_wrist_desired_world, hold--> request (SetpointRequest) <--held setpoint-- safety
@@ -48,9 +48,7 @@ from trocar.sim.flexion.plant import (
     SensorFault,
     SiliconeTarget,
 )
-from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist  # noqa: F401 (bench_sim, until integrated)
-
-RodAndSensorsSystem = RodAndSensors  # integration: removed once bench_sim.py and the registry import rod_sensors
+from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist  # noqa: F401 (integration: the registry)
 from trocar.sim.tip_chain import TipChainSources
 from trocar.system import (
     Diagram,
@@ -72,11 +70,11 @@ __all__ = [
     "build_flexion_diagram",
     "initial_wrist",
     "supervised_wrist_command",
-    "ServoWrist",
-    "RodSensorOutputs",
     "SimulatedFlexionBench",
 ]
 
+
+RodAndSensorsSystem = RodAndSensors  # integration: removed once the conformance registry imports rod_sensors
 
 # ---------------------------------------------------------------------------------------------- the trial
 
@@ -178,7 +176,7 @@ class SimulatedFlexionBench:
     """The simulated plant side of the flexion loop (:class:`~trocar.sim.flexion.loop.FlexionPlantSide`):
 
     - sensing: ``rod`` (:class:`~trocar.sim.flexion.rod_sensors.RodAndSensors`, the EM tracker's rate) and ``subject``
-      (:class:`~trocar.sim.flexion.operator.OperatorSystem` around ``operator``: it watches the true tip);
+      (``operator``, a :class:`~trocar.sim.flexion.operator.SyntheticSubject`: it watches the true tip);
     - actuation: ``plant`` (:class:`~trocar.sim.WristPDPlant`, the servo rate), whose wrist the rod is solved at;
     - record: ``record`` (:class:`~trocar.system.Recorder`, :data:`_FLEXION_RECORD` at each EM update).
 
@@ -206,11 +204,11 @@ class SimulatedFlexionBench:
         )  # fmt: skip
 
     def add_sensing(self, b: DiagramBuilder):
-        from trocar.sim.flexion.operator import OperatorSystem
+        from trocar.sim.flexion.operator import check_subject
 
         cfg, geo = self.cfg, self.geo
         b.add("rod", RodAndSensors(cfg, geo, SiliconeTarget(cfg, geo), self.rng, self.faults))
-        b.add("subject", OperatorSystem(self.operator, rate_hz=cfg.sensor_rate_hz))
+        b.add("subject", check_subject(self.operator, cfg.sensor_rate_hz))
         b.connect("rod.p_tip_true_world", "subject.p_tip_seen_world")  # the subject watches the true tip
         return TipChainSources(
             p_tip_desired_world="subject.p_master_world",
@@ -279,8 +277,9 @@ def run_flexion_trial(
     Parameters
     ----------
     variant : {"straight_calculate", "straight_track", "flex_calculate", "flex_track"}
-    operator : object with ``step(t, p_tip_seen_world) -> p_master_world`` (see
-        :mod:`trocar.sim.flexion.operator`); it sees the true tip (the monitor's camera view).
+    operator : SyntheticSubject
+        The subject (:class:`~trocar.sim.flexion.operator.SyntheticSubject`, a leaf system built for the EM
+        rate); it sees the true tip (the monitor's camera view).
     rng : numpy.random.Generator
         Sensor noise.
     duration_s : float

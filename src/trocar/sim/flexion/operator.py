@@ -45,7 +45,7 @@ __all__ = [
     "WILLIAMS_SQUARE_4",
     "SeenTip",
     "MasterPosition",
-    "OperatorSystem",
+    "check_subject",
 ]
 
 _NAN3 = np.full(3, np.nan)
@@ -244,18 +244,18 @@ class SyntheticSubject(LeafSystem):
         return MasterPosition(self.c + self.hand[0] * self.e1 + self.hand[1] * self.e2 - self.depth_cmd * self.n)
 
 
-def OperatorSystem(operator: SyntheticSubject, *, rate_hz: float = 144.0) -> SyntheticSubject:  # noqa: N802
-    """Transitional (issue 28): ``operator`` itself, the subject being a leaf system now.
+def check_subject(operator, rate_hz: float) -> SyntheticSubject:
+    """``operator`` if it is a subject a bench can step at ``rate_hz`` (Hz), else ValidationError.
 
-    ``b.add("subject", operator)`` replaces ``b.add("subject", OperatorSystem(operator, rate_hz=r))``; this
-    keeps the old call working (it checks that ``r`` is the rate the subject was built for, which is the rate
-    it steps at) until its last callers (``sim/flexion/bench.py``, ``sim/image_guided/bench.py``,
-    ``examples/image_guided_loop.py``) add the subject directly; then it goes.
+    The builders (:func:`~trocar.sim.flexion.bench.build_flexion_diagram`,
+    :func:`~trocar.sim.image_guided.bench.build_image_guided_diagram`) add the subject as it is (it is a leaf
+    system); its filters were built for its own ``rate_hz``, so it must be the bench's tracker rate.
     """
     if not isinstance(operator, SyntheticSubject):
         raise ValidationError(f"Expected operator a SyntheticSubject (a leaf system), got {type(operator).__name__}")
     if float(rate_hz) != operator.rate_hz:
         raise ValidationError(
-            f"Expected rate_hz the subject's own rate_hz = {operator.rate_hz:g} Hz (its filters assume it), got {rate_hz!r}"
+            f"Expected the subject built for the bench's rate_hz = {float(rate_hz):g} Hz (its filters assume its own), "
+            f"got a subject of rate_hz = {operator.rate_hz:g} Hz"
         )
     return operator

@@ -39,7 +39,7 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
     rod (144 Hz: RodAndSensors over the breathing silicone) --EM sample--> fusion, controller
     fusion (1 kHz: TipFusionSystem: queued vision, kinematics, EM) --predicted tip--> tool_tracker
     tool_tracker (30 Hz: rendered colour tracker or the measurement model) --vision tip--> fusion (next tick)
-    subject (OperatorSystem: sees the true tip) --p_master_world--> surface (SurfaceFramesSystem), fixture
+    subject (SyntheticSubject: sees the true tip) --p_master_world--> surface (SurfaceFramesSystem), fixture
     surface (the tracked surface near the command) --SurfacePatch--> fixture
     fixture (TrackedSurfaceSystem, with the depth guidance, or TrueSurfaceFixture) --> controller
     controller (TipController) --> request (SetpointRequest) --> safety (SafetyMonitor) --> plant (WristPDPlant, 1 kHz)
@@ -76,7 +76,7 @@ from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
-from trocar.sim.flexion.operator import OperatorSystem
+from trocar.sim.flexion.operator import check_subject
 from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.config import (
     FIXTURE_SOURCES,
@@ -313,7 +313,7 @@ def build_image_guided_diagram(controller: str, operator, rng: np.random.Generat
     p = _parts(controller, rng, duration_s, cfg, scene, controller_kwargs)
     b = DiagramBuilder()
     _add_sensing(b, p)
-    b.add("subject", OperatorSystem(operator, rate_hz=p.rate_hz))
+    b.add("subject", check_subject(operator, p.rate_hz))
     _add_chain(b, p, _add_forbidden_region(b, p))
     if p.fused:
         _connect_tip_sources(b, p)
@@ -492,7 +492,8 @@ def run_image_guided_trial(
     Parameters
     ----------
     controller : one of :data:`IG_CONTROLLERS`
-    operator : ``step(t, p_tip_seen_world) -> p_master_world`` (:class:`trocar.sim.flexion.operator.SyntheticSubject`)
+    operator : SyntheticSubject
+        The subject (:class:`trocar.sim.flexion.operator.SyntheticSubject`, built for the EM rate).
     rng : Generator
         EM and vision-model noise.
     duration_s : float
