@@ -278,8 +278,54 @@ def test_connect_by_name_and_bad_names():
         b.add("a", ConstantSource(Count(1)))
     with pytest.raises(WiringError, match="identifier"):
         b.add("a.b", ConstantSource(Count(1)))
-    with pytest.raises(WiringError, match="missing step"):
+    with pytest.raises(WiringError, match=r"Expected system 'x' to be a LeafSystem .* got object"):
         b.add("x", object())
+
+
+def test_add_requires_a_leaf_system_with_contract_records():
+    """Anything with three methods is not a component, and a plain (or unfrozen) dataclass is not a port
+    record: its arrays would stay writeable."""
+    import dataclasses
+
+    class Duck:
+        Inputs, Outputs, rate_hz = None, Count, None
+
+        def step(self, t, inputs):
+            return Count(0)
+
+        def reset(self):
+            pass
+
+        def initial_output(self):
+            return Count(0)
+
+        def output_type(self):
+            return Count
+
+        def input_type(self):
+            return None
+
+    @dataclasses.dataclass(frozen=True)
+    class Plain:
+        n: int
+
+    @dataclasses.dataclass
+    class Unfrozen(Record):
+        n: int
+
+    b = DiagramBuilder()
+    with pytest.raises(WiringError, match=r"Expected system 'duck' to be a LeafSystem .* got Duck"):
+        b.add("duck", Duck())
+    with pytest.raises(WiringError, match=r"Outputs record type .*: Plain does not subclass trocar.system.Record"):
+        b.add("plain", ConstantSource(Plain(1)))
+    with pytest.raises(WiringError, match=r"Outputs record type .*: Unfrozen is not frozen"):
+        b.add("unfrozen", ConstantSource(Unfrozen(1)))
+
+    class TakesPlain(Controller):
+        Inputs = Plain
+
+    with pytest.raises(WiringError, match=r"Inputs record type .* or None: Plain does not subclass"):
+        b.add("c", TakesPlain())
 
 
 # ------------------------------------------------------------------ running

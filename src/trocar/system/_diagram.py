@@ -11,6 +11,8 @@
     builder.fix_input("controller.p_port_world", PORT_WORLD)              # a constant input
     diagram = builder.build()
 
+``add()`` takes only a :class:`~trocar.system.LeafSystem` whose ``Inputs`` (or ``None``) and
+``Outputs`` are contract records (frozen :class:`~trocar.system.Record` dataclasses).
 ``build()`` checks every connection before anything runs (python-control's ``interconnect``
 checks signal names the same way): both ends exist, the output's type fits the input's
 (``X`` fits ``X | None``, not the reverse), no input is driven twice, every input without a
@@ -37,7 +39,14 @@ from typing import Any
 import numpy as np
 
 from trocar._contract._leaf import GeneratorSnapshot, LeafSystem, check_rate
-from trocar._contract._records import freeze_array, is_record_type, record_fields, type_fits, type_name, value_fits
+from trocar._contract._records import (
+    freeze_array,
+    record_fields,
+    type_fits,
+    type_name,
+    value_fits,
+    why_not_contract_record,
+)
 from trocar.errors import ValidationError
 
 __all__ = ["DiagramBuilder", "Diagram", "WiringError", "FRAME_AND_UNIT_TOKENS"]
@@ -110,19 +119,19 @@ class DiagramBuilder:
             raise WiringError(f"Expected a system name that is an identifier (letters, digits, _), got {name!r}")
         if name in self._systems:
             raise WiringError(f"Expected a new system name, got {name!r} twice")
-        for attr in ("step", "reset", "initial_output"):
-            if not callable(getattr(system, attr, None)):
-                raise WiringError(
-                    f"Expected system {name!r} to implement the LeafSystem contract (missing {attr}()), got {type(system).__name__}"
-                )
-        if not is_record_type(system.output_type()):
+        if not isinstance(system, LeafSystem):
             raise WiringError(
-                f"Expected system {name!r} to declare an Outputs record type (a dataclass), got {system.output_type()!r}"
+                f"Expected system {name!r} to be a LeafSystem (trocar.system.LeafSystem subclass), got {type(system).__name__}"
+            )
+        why = why_not_contract_record(system.output_type())
+        if why:
+            raise WiringError(
+                f"Expected system {name!r} to declare an Outputs record type (a frozen Record dataclass): {why}"
             )
         it = system.input_type()
-        if it is not None and not is_record_type(it):
+        if it is not None and (why := why_not_contract_record(it)):
             raise WiringError(
-                f"Expected system {name!r} to declare an Inputs record type (a dataclass) or None, got {it!r}"
+                f"Expected system {name!r} to declare an Inputs record type (a frozen Record dataclass) or None: {why}"
             )
         check_rate(getattr(system, "rate_hz", None), f"rate_hz of system {name!r}")
         self._systems[name] = system

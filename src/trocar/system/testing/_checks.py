@@ -271,9 +271,11 @@ def check_on_stale(s: Subject) -> None:
 
 
 def drive_steps(s: Subject) -> list:
-    """The inputs, with held samples (one repeated 3 times), NaN samples (unless it raises on them)
-    and stale ones (if it holds or falls back on them) woven in: what reaches its state-changing
-    branches (a frozen-sample detector, a hold, a fallback)."""
+    """``(t, record)`` steps: the inputs at their times, with held samples (one repeated), NaN
+    samples (held 3 steps; unless it raises on them) and stale ones (if it holds or falls back
+    on them) woven in between, at times between those of two inputs (so that the inputs' own
+    sample times stay as fresh as they were): what reaches its state-changing branches (a
+    frozen-sample detector, a hold, a fallback)."""
     nan_paths = (
         [
             p
@@ -283,44 +285,66 @@ def drive_steps(s: Subject) -> list:
         if s.on_nan != "none"
         else []
     )
-    out, j = [], 0
-    for k, rec in enumerate(s.inputs):
-        out.append(rec)
-        if s.by_injection:
-            continue
-        if k % 6 == 2:
-            out += [rec, rec]
-        if k % 6 == 3 and nan_paths:
-            p = nan_paths[j % len(nan_paths)]
-            j += 1
-            if p in float_paths(rec):
-                out.append(with_nan(rec, p))
-        if k % 6 == 5 and s.on_stale in ("hold", "fallback") and (paths := stamp_paths(rec)):
-            out.append(with_stamps_shifted(rec, paths, -STALE_AGE_S))
     dt = s.times[1] - s.times[0]
-    return [(i * dt, rec) for i, rec in enumerate(out)]
+    out, j = [], 0
+    for k, (t, rec) in enumerate(zip(s.times, s.inputs)):
+        extra = []
+        if not s.by_injection:
+            if k % 6 == 2:
+                extra += [rec, rec]
+            if k % 6 == 3 and nan_paths:
+                p = nan_paths[j % len(nan_paths)]
+                j += 1
+                if p in float_paths(rec):
+                    extra += [with_nan(rec, p)] * 3  # a bad sample held for three steps, as a diagram holds it
+            if k % 6 == 5 and s.on_stale in ("hold", "fallback") and (paths := stamp_paths(rec)):
+                extra.append(with_stamps_shifted(rec, paths, -STALE_AGE_S))
+        out.append((t, rec))
+        out += [(t + (i + 1) * dt / (len(extra) + 1), r) for i, r in enumerate(extra)]
+    return out
+
+
+def _probes(s: Subject, last, t0: float, dt: float) -> list[tuple[str, list]]:
+    """Short sequences at ``t0`` (the last input's time) that start in a state-sensitive branch (a
+    NaN, stale or held sample first: what a held setpoint, a last sample or a repeat counter left
+    over from before a reset would change), then the last sample held."""
+    out = []
+    if s.on_nan != "none":
+        for p in float_paths(last):
+            if nan_behaviour(s.on_nan, dotted(p)) not in ("raise", "fault"):
+                out.append((f"a NaN in {dotted(p)} first", [with_nan(last, p), last, last]))
+    if s.on_stale in ("hold", "fallback") and (paths := stamp_paths(last)):
+        out.append(("a stale sample first", [with_stamps_shifted(last, paths, -STALE_AGE_S), last, last]))
+    out.append(("the last sample held", [last, last, last, last]))
+    return [(label, [(t0 + i * dt / 4, rec) for i, rec in enumerate(seq)]) for label, seq in out]
 
 
 def check_reset(s: Subject) -> None:
-    """After a drive through its state-changing branches, ``reset()`` gives a fresh instance:
-    the same initial output and, over the same drive, the same outputs."""
+    """After a drive through its state-changing branches that ends on held samples, ``reset()``
+    gives a fresh instance: the same initial output and, over the same drive and over short
+    sequences that start with a NaN, a stale or a held sample, the same outputs."""
     check = "reset"
     drive = drive_steps(s)
+    dt = s.times[1] - s.times[0]
+    last, t_last = s.inputs[-1], s.times[-1]
     system = s.fresh()
-    s.run(check, system, drive)
+    held_end = [] if s.by_injection else [(t_last + (i + 1) * dt / 4, last) for i in range(2)]
+    s.run(check, system, drive + held_end)
     system.reset()
     fresh = s.fresh()
     if (where := first_difference(system.initial_output(), fresh.initial_output())) is not None:
         raise s.fail(check, "after reset(), initial_output() differs from a fresh instance's", where or None)
-    again, first = s.run(check, system, drive), s.run(check, fresh, drive)
-    for k, (x, y) in enumerate(zip(again, first)):
-        if (where := first_difference(x, y)) is not None:
-            raise s.fail(
-                check,
-                f"after a drive and reset(), step {k} (t = {drive[k][0]:g} s) differs from a fresh instance's: "
-                "reset() forgets some state",
-                where or None,
-            )
+    probes = [("the drive", drive)] + ([] if s.by_injection else _probes(s, last, t_last, dt))
+    for label, seq in probes:
+        again, first = s.run(check, clone(system), seq), s.run(check, clone(fresh), seq)
+        for k, (x, y) in enumerate(zip(again, first)):
+            if (where := first_difference(x, y)) is not None:
+                raise s.fail(
+                    check,
+                    f"after a drive and reset(), step {k} (t = {seq[k][0]:g} s) of {label} differs from a fresh "
+                    "instance's: reset() forgets some state",
+                    where or None,
+                )
 
 
 def check_no_clock_read(s: Subject) -> None:
