@@ -23,6 +23,7 @@ nav:
       - The live bench: live.md
       - Viewing runs (MCAP, Foxglove): viewing.md
       - Runner: runner.md
+      - Checking a component: component-checks.md
   - API reference:
       - geometry: api/geometry.md
       - instruments: api/instruments.md
