@@ -187,9 +187,9 @@ def check_options(params: dict) -> None:
     if params.get("track_fit", "p_tip") not in TRACK_FITS:
         raise ValueError(f"Expected track_fit in {TRACK_FITS}, got {params.get('track_fit')!r}")
     mm = params.get("port_mismatch_mm")
-    if mm is not None and not _number(params, "port_mismatch_mm") > 0.0:
+    if mm is not None and not option_number(params, "port_mismatch_mm") > 0.0:
         raise ValueError(f"Expected port_mismatch_mm > 0 (mm) or unset, got {mm!r}")
-    _number(params, "population_seed", 0, int)
+    option_number(params, "population_seed", 0, int)
 
 
 def _subject_traits(subject: int, population_seed: int):
@@ -197,8 +197,9 @@ def _subject_traits(subject: int, population_seed: int):
     return sample_traits(rng)
 
 
-def _number(params: dict, key: str, default=None, cast=float):
-    """An option as a number, or a ValueError that names it."""
+def option_number(params: dict, key: str, default=None, cast=float):
+    """Option ``key`` of ``params`` (``default`` when absent) as ``cast`` of it, or a ValueError that names it
+    (the flexion studies' option checks: this study's and ``flexion-sensitivity``'s)."""
     v = params.get(key, default)
     try:
         return cast(v)
@@ -222,7 +223,7 @@ def sensor_error_model(params: dict) -> EMErrorModel | None:
         ("registration_pointer_mm", "pointer_error_rms_m", 1e-3),
     ):
         if params.get(opt) is not None:
-            kw[attr] = _number(params, opt) * scale
+            kw[attr] = option_number(params, opt) * scale
     return EMErrorModel(**{**m.__dict__, **kw}) if kw else m
 
 
@@ -237,23 +238,23 @@ def wrist_source(params: dict) -> str:
 
 
 def _config(params: dict) -> BenchConfig:
-    sensor_seed = 0 if params.get("sensor_seed") is None else _number(params, "sensor_seed", cast=int)
+    sensor_seed = 0 if params.get("sensor_seed") is None else option_number(params, "sensor_seed", cast=int)
     noise_axes = params.get("noise_axes", OPTIONS["noise_axes"])
     if noise_axes not in ("3d", "per_axis"):
         raise ValueError(f"Expected noise_axes in ('3d', 'per_axis'), got {noise_axes!r}")
     return BenchConfig(
-        rod_inclination_deg=_number(params, "rod_inclination_deg", OPTIONS["rod_inclination_deg"]),
-        lateral_stiffness_factor=_number(params, "lateral_stiffness_factor", OPTIONS["lateral_stiffness_factor"]),
+        rod_inclination_deg=option_number(params, "rod_inclination_deg", OPTIONS["rod_inclination_deg"]),
+        lateral_stiffness_factor=option_number(params, "lateral_stiffness_factor", OPTIONS["lateral_stiffness_factor"]),
         tear_distance_m=BenchConfig.tear_distance_m
         if params.get("tear_distance_mm") is None
-        else _number(params, "tear_distance_mm") / 1000.0,
-        wrist_natural_frequency_hz=_number(params, "wrist_bandwidth_hz", OPTIONS["wrist_bandwidth_hz"]),
-        tracker_latency_s=_number(params, "tracker_latency_ms", OPTIONS["tracker_latency_ms"]) / 1000.0,
+        else option_number(params, "tear_distance_mm") / 1000.0,
+        wrist_natural_frequency_hz=option_number(params, "wrist_bandwidth_hz", OPTIONS["wrist_bandwidth_hz"]),
+        tracker_latency_s=option_number(params, "tracker_latency_ms", OPTIONS["tracker_latency_ms"]) / 1000.0,
         noise_axes=noise_axes,
-        port_friction_coefficient=_number(params, "port_friction", OPTIONS["port_friction"]),
-        wrist_axial_stiffness_n_m=1e3 * _number(params, "wrist_stiffness_n_mm", OPTIONS["wrist_stiffness_n_mm"]),
+        port_friction_coefficient=option_number(params, "port_friction", OPTIONS["port_friction"]),
+        wrist_axial_stiffness_n_m=1e3 * option_number(params, "wrist_stiffness_n_mm", OPTIONS["wrist_stiffness_n_mm"]),
         sensor_misalignment_rad=math.radians(
-            _number(params, "sensor_misalignment_deg", OPTIONS["sensor_misalignment_deg"])
+            option_number(params, "sensor_misalignment_deg", OPTIONS["sensor_misalignment_deg"])
         ),
         sensor_errors=sensor_error_model(params),
         sensor_error_seed=sensor_seed,

@@ -198,12 +198,12 @@ def grid(quick: bool, **options) -> dict:
 
 def check_options(params: dict) -> None:
     """Option values checked before any trial runs."""
-    n = fx_trial._number(params, "subjects", OPTIONS["subjects"], int)
+    n = fx_trial.option_number(params, "subjects", OPTIONS["subjects"], int)
     if n < 2:
         raise ValueError(f"Expected subjects >= 2 (paired tests), got {n}")
-    if not fx_trial._number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
+    if not fx_trial.option_number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
         raise ValueError(f"Expected trial_duration_s > 0 (s), got {params.get('trial_duration_s')!r}")
-    fx_trial._number(params, "population_seed", 0, int)
+    fx_trial.option_number(params, "population_seed", 0, int)
     if params.get("sensor_model", "ideal") not in fx.SENSOR_MODELS:
         raise ValueError(f"Expected sensor_model in {fx.SENSOR_MODELS}, got {params.get('sensor_model')!r}")
 
