@@ -1334,7 +1334,23 @@ def _frame_inputs(rng, t):
     return FramePublishIn(StereoFrameSample(img, img, t, int(round(t * 30))))
 
 
+def _tracker_frame(rng, t):
+    """A valid tracker update at ``t`` (an injected sample) from a simulated bench (truth streamed), no wrist sensor."""
+    from trocar.io.igtl._tracker_frame import TrackerFrame
+
+    _, geo, _ = _bench()
+    p = geo.p_tip_nominal + 1e-3 * rng.normal(size=3)
+    return TrackerFrame(t, p, _unit(rng), t - 0.002, "OK", None, p + 1e-4, p + 1e-5, geo.surface_center, geo.normal_out)
+
+
+def _tracker_frame_source(rng):
+    from trocar.io.igtl._tracker_frame import TrackerFrameSource
+
+    return TrackerFrameSource(_bench()[1].p_tip_nominal)
+
+
 BENCH_PROCESS = [
+    Entry("TrackerFrameSource", _tracker_frame_source, _tracker_frame),
     Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
     Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),
     Entry("_Publisher", lambda rng: _lazy("trocar.bench.bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
@@ -1366,8 +1382,11 @@ PROPOSED: dict[str, dict[str, Any]] = {
         "on_stale": "fallback",
     },
     "trocar.control._region_systems.ForbiddenRegionSystem": {"on_nan": "raise"},
-    "trocar.control._region_systems.TrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
-    "trocar.control.safety.SafetyMonitor": {"on_nan": "hold"},
+    "trocar.control._region_systems.TrackedSurfaceSystem": {
+        "on_nan": {"*": "raise", "surface": "fallback"},
+        "on_stale": "fallback",
+    },
+    "trocar.control.safety.SafetyMonitor": {"on_nan": "hold", "on_stale": "fallback"},
     "trocar.sim.flexion.bench.RodAndSensorsSystem": {"on_nan": "raise"},
     "trocar.sim.image_guided.tips.VisionModelSystem": {
         "on_nan": {
@@ -1381,12 +1400,15 @@ PROPOSED: dict[str, dict[str, Any]] = {
     "trocar.sim.tip_chain.SetpointRequest": {"on_nan": {"*": "propagate", "p_wrist_setpoint_world": "ignore"}},
     "trocar.sim.image_guided.tips.KinematicsSystem": {"on_nan": "raise"},
     "trocar.sim.image_guided.tips.TipFusionSystem": {"on_nan": "fallback"},
-    "trocar.sim.image_guided.vision.RenderedToolTrackerSystem": {"on_nan": {"*": "raise", "view.t_capture_s": "hold"}},
+    "trocar.sim.image_guided.vision.RenderedToolTrackerSystem": {
+        "on_nan": {"*": "raise", "view.t_capture_s": "hold"},
+        "on_stale": "hold",
+    },
     "trocar.sim.image_guided.scene.SurfaceFramesSystem": {"on_nan": "raise"},
     "trocar.sim.image_guided.bench.TrueSurfaceFixture": {"on_nan": "raise"},
     "trocar.sim.image_guided.bench.GuidedTrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
     "trocar.hardware.homing_run.ServoReader": {"on_nan": "none"},
-    "trocar.hardware.homing_run.ServoWriter": {"on_nan": {"*": "fault", "t_sample_s": "hold"}},
+    "trocar.hardware.homing_run.ServoWriter": {"on_nan": {"*": "fault", "t_sample_s": "hold"}, "on_stale": "hold"},
     "trocar.sim.haptic.tracking_blocks.JointTrajectorySource": {"on_nan": "none"},
     "trocar.sim.haptic.tracking_blocks.JointPIDController": {"on_nan": "fallback"},
     "trocar.sim.haptic.tracking_blocks.OpticalTracker": {"on_nan": "raise"},

@@ -90,8 +90,8 @@ def check_leaf_system(
         or ``None`` with ``make``.
     inputs : sequence of records, or callable ``(times_s) -> sequence of records``
         Representative input records, one per step (at least 4), stepped at ``k / rate_hz``
-        (``k / 100`` s if event-driven); ``None`` for a source. For an
-        :class:`~trocar.system.ExternalSource`, the samples injected.
+        (``k / 100`` s if event-driven); ``None`` for a periodic source. For an event-driven
+        source (an :class:`~trocar.system.ExternalSource`: never stepped), the samples injected.
     make : callable ``(numpy.random.Generator) -> LeafSystem``, optional
         Builds a fresh instance (called with ``numpy.random.default_rng(seed)``); default
         ``copy.deepcopy`` of ``system`` as it was when passed.

@@ -313,7 +313,7 @@ def _probes(s: Subject, last, t0: float, dt: float) -> list[tuple[str, list]]:
         for p in float_paths(last):
             if nan_behaviour(s.on_nan, dotted(p)) not in ("raise", "fault"):
                 out.append((f"a NaN in {dotted(p)} first", [with_nan(last, p), last, last]))
-    if s.on_stale in ("hold", "fallback") and (paths := stamp_paths(last)):
+    if s.on_stale == "fallback" and (paths := stamp_paths(last)):  # (a hold is relative to a last sample)
         out.append(("a stale sample first", [with_stamps_shifted(last, paths, -STALE_AGE_S), last, last]))
     out.append(("the last sample held", [last, last, last, last]))
     return [(label, [(t0 + i * dt / 4, rec) for i, rec in enumerate(seq)]) for label, seq in out]

@@ -13,7 +13,6 @@ import numpy as np
 from trocar._contract._leaf import LeafSystem, check_declarations
 from trocar.errors import ValidationError
 from trocar.system._diagram import DiagramBuilder
-from trocar.system._recorder import ExternalSource
 
 __all__ = ["Case", "ContractViolation", "Subject", "DEFAULT_STEPS", "clone"]
 
@@ -52,8 +51,9 @@ class Case:
     make : callable ``(numpy.random.Generator) -> LeafSystem``
         Builds a fresh instance from a seeded generator (the same seed, the same instance).
     inputs : sequence of records, callable ``(times_s) -> sequence of records``, or None
-        One input record per step (``None`` for a source); a callable receives the step times
-        (s) and returns one record per time.
+        One input record per step (``None`` for a periodic source; for an event-driven source,
+        the samples injected); a callable receives the step times (s) and returns one record per
+        time.
     name : str, optional
         Shown in messages and test ids (default: the class name of ``make``'s instance).
     """
@@ -132,7 +132,8 @@ class Subject:
         self.on_nan = getattr(system, "on_nan", "propagate")  # the instance's, if it set its own
         self.on_stale = getattr(system, "on_stale", None)
         check_declarations(self.on_nan, self.on_stale, self.name)
-        self.by_injection = isinstance(system, ExternalSource)
+        # an event-driven source is never stepped by an executor: its samples arrive by Diagram.inject
+        self.by_injection = system.input_type() is None and getattr(system, "rate_hz", None) is None
         self.inputs, self.times = self._resolve_inputs(inputs)
 
     def _resolve_inputs(self, inputs):
@@ -174,9 +175,10 @@ class Subject:
         return clone(self._pristine)
 
     def stepper(self, system: LeafSystem) -> Callable[[float, Any], Any]:
-        """``f(t, inputs) -> outputs``: the step, or for an :class:`ExternalSource` (never stepped)
-        the sample injected into a diagram holding it and read back."""
-        if not isinstance(system, ExternalSource):
+        """``f(t, inputs) -> outputs``: the step, or for an event-driven source (never stepped: an
+        :class:`ExternalSource`, a tracker's frames) the sample injected into a diagram holding it
+        and read back."""
+        if not self.by_injection:
             return system.step
         b = DiagramBuilder()
         b.add("source", system)
