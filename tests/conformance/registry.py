@@ -995,17 +995,18 @@ def _bench():
 
 def _rod(misalignment=0.0):
     def make(rng):
-        from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+        from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+        from trocar.sim.flexion.rod_sensors import RodAndSensors
 
         cfg = BenchConfig(sensor_misalignment_rad=misalignment)
         geo = BenchGeometry.from_config(cfg)
-        return RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng)
+        return RodAndSensors(cfg, geo, SiliconeTarget(cfg, geo), rng)
 
     return make
 
 
 def _servo_inputs(rng, t):
-    from trocar.sim.flexion.bench import ServoWrist
+    from trocar.sim.flexion.rod_sensors import ServoWrist
 
     return ServoWrist(_bench()[2] + np.array([0.004 * t, 0.0, 0.0]) + 2e-4 * rng.normal(size=3))
 
@@ -1044,13 +1045,14 @@ def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng
 
 
 def scenario_rod_stamps_samples_with_their_measurement_time(rng):
-    """RodAndSensorsSystem: with a tracker latency of two periods each sample carries the measurement time two
+    """RodAndSensors: with a tracker latency of two periods each sample carries the measurement time two
     updates back (the first ones their own), delivered at the step time; sample_times_s is (t_wrist_s,)."""
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, RodAndSensorsSystem, SiliconeTarget
+    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+    from trocar.sim.flexion.rod_sensors import RodAndSensors
 
     cfg = BenchConfig(tracker_latency_s=2 / 144)
     geo = BenchGeometry.from_config(cfg)
-    rod = RodAndSensorsSystem(cfg, geo, SiliconeTarget(cfg, geo), rng)
+    rod = RodAndSensors(cfg, geo, SiliconeTarget(cfg, geo), rng)
     outs = [rod.step(k / 144, _servo_inputs(rng, k / 144)) for k in range(6)]
     assert [o.t_wrist_s for o in outs] == [0.0, 0.0, 0.0, 1 / 144, 2 / 144, 3 / 144]
     assert [o.t_delivered_s for o in outs] == [k / 144 for k in range(6)] and all(
@@ -1227,13 +1229,13 @@ def _lazy(module: str, name: str):
 
 BENCHES = [
     Entry(
-        "RodAndSensorsSystem",
+        "RodAndSensors",
         _rod(),
         _servo_inputs,
         scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,),
     ),  # fmt: skip
     Entry(
-        "RodAndSensorsSystem(misaligned sensors)",
+        "RodAndSensors(misaligned sensors)",
         _rod(0.01),
         _servo_inputs,
     ),  # fmt: skip
@@ -1349,8 +1351,93 @@ def _tracker_frame_source(rng):
     return TrackerFrameSource(_bench()[1].p_tip_nominal)
 
 
+class _StubRobot:
+    """A robot backend with a fixed clock: enabled and homed, its wrist measured where it was last commanded."""
+
+    @staticmethod
+    def make():
+        from trocar.system import Robot, StampedPose
+
+        class StubRobot(Robot):
+            def __init__(self):
+                super().__init__("stub", clock=lambda: 1.0, sleep=lambda s: None)
+                self.T = np.eye(4)
+                self.T[:3, 3] = _bench()[2]
+
+            def _refresh(self):
+                pass
+
+            def _measured_cp(self):
+                return StampedPose(1.0, self.T)
+
+            def _send_cp(self, T):
+                self.T = np.array(T)
+
+            def _enable(self):
+                pass
+
+            def _hold(self, kind):
+                pass
+
+        robot = StubRobot()
+        robot.enable()
+        return robot
+
+
+def _robot_state_source(rng):
+    from trocar.system import RobotStateSource
+
+    return RobotStateSource(_StubRobot.make(), lambda t_robot_s: t_robot_s - 1.0)
+
+
+def _robot_command_sink(rng):
+    from trocar.system import RobotCommandSink
+
+    return RobotCommandSink(_StubRobot.make(), lambda: 0.5)
+
+
+def _robot_command_inputs(rng, t):
+    from trocar.control.safety import SafetyState
+    from trocar.system import RobotCommandInputs
+
+    return RobotCommandInputs(SafetyState.ENABLED, _bench()[2] + 1e-4 * rng.normal(size=3), "", "")
+
+
+def _live_record_sink(rng):
+    from trocar.bench._live_diagram import LiveRecordSink
+
+    class _Watch:
+        def update(self, *args):
+            pass
+
+    return LiveRecordSink([].append, _Watch())
+
+
+def _live_record_inputs(rng, t):
+    from trocar.bench._live_diagram import LiveRecordInputs
+    from trocar.control import RegionOutputs, TipControllerOutputs
+    from trocar.control.safety import SafetyOutputs, SafetyState
+    from trocar.system import OperatingState, RobotStateOutputs, ServoReport
+
+    _, geo, p_w = _bench()
+    frame = _tracker_frame(rng, t)
+    p_sp = p_w + 1e-4 * rng.normal(size=3)
+    n = geo.normal_out
+    return LiveRecordInputs(
+        frame,
+        RobotStateOutputs(p_w, t - 0.001, (t - 0.001,), OperatingState.ENABLED),
+        RegionOutputs(frame.p_master_world, False, 0.0, n, float(n @ (geo.surface_center - 0.006 * n)), False),
+        TipControllerOutputs(p_sp, frame.p_tip_world, 1e-4, "flexible", "tracked", "", False, 0.1, False, False, 0.3),
+        SafetyOutputs(SafetyState.ENABLED, p_sp, "", None, ""),
+        ServoReport(int(t * 100), 0, t, ""),
+    )
+
+
 BENCH_PROCESS = [
     Entry("TrackerFrameSource", _tracker_frame_source, _tracker_frame),
+    Entry("RobotStateSource", _robot_state_source, lambda rng, t: _lazy("trocar.system", "RobotReadRequest")(t)),
+    Entry("RobotCommandSink", _robot_command_sink, _robot_command_inputs),
+    Entry("LiveRecordSink", _live_record_sink, _live_record_inputs),
     Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
     Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),
     Entry("_Publisher", lambda rng: _lazy("trocar.bench.bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
@@ -1367,53 +1454,13 @@ REGISTRY: list[Entry] = (
 #: ``"module.Class": {"on_nan": ..., "on_stale": ...}`` for classes in files owned by other work in
 #: progress (what each does today, measured by the checks); pasted into the class, an entry here goes.
 PROPOSED: dict[str, dict[str, Any]] = {
-    "trocar.sim.cooperative.operator.SyntheticOperator": {"on_nan": "raise"},
-    "trocar.sim.demo.TipControllerSystem": {"on_nan": "raise"},
-    "trocar.sim.demo.DemoProbe": {"on_nan": "raise"},
-    "trocar.control.fixtures._system.GuidanceFixtureSystem": {"on_nan": "raise"},
-    "trocar.control._tip_system.TipController": {
-        "on_nan": {
-            "*": "propagate",
-            "wrist_direction_world": "fallback",
-            "p_tip_measured_world": "fallback",
-            "tip_direction_world": "fallback",
-            "t_tip_sample_s": "fallback",
-        },
-        "on_stale": "fallback",
-    },
     "trocar.control._region_systems.ForbiddenRegionSystem": {"on_nan": "raise"},
     "trocar.control._region_systems.TrackedSurfaceSystem": {
         "on_nan": {"*": "raise", "surface": "fallback"},
         "on_stale": "fallback",
     },
-    "trocar.control.safety.SafetyMonitor": {"on_nan": "hold", "on_stale": "fallback"},
-    "trocar.sim.flexion.bench.RodAndSensorsSystem": {"on_nan": "raise"},
-    "trocar.sim.image_guided.tips.VisionModelSystem": {
-        "on_nan": {
-            "*": "propagate",
-            "t_capture_s": "hold",
-            "p_tip_end_true_world": "ignore",
-            "tip_direction_true_world": "ignore",
-        }
-    },
-    "trocar.sim._wrist.WristSensor": {"on_nan": {"*": "propagate", "v_wrist_world": "ignore"}},
-    "trocar.sim.tip_chain.SetpointRequest": {"on_nan": {"*": "propagate", "p_wrist_setpoint_world": "ignore"}},
-    "trocar.sim.image_guided.tips.KinematicsSystem": {"on_nan": "raise"},
-    "trocar.sim.image_guided.tips.TipFusionSystem": {"on_nan": "fallback"},
-    "trocar.sim.image_guided.vision.RenderedToolTrackerSystem": {
-        "on_nan": {"*": "raise", "view.t_capture_s": "hold"},
-        "on_stale": "hold",
-    },
-    "trocar.sim.image_guided.scene.SurfaceFramesSystem": {"on_nan": "raise"},
     "trocar.sim.image_guided.bench.TrueSurfaceFixture": {"on_nan": "raise"},
     "trocar.sim.image_guided.bench.GuidedTrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
-    "trocar.hardware.homing_run.ServoReader": {"on_nan": "none"},
-    "trocar.hardware.homing_run.ServoWriter": {"on_nan": {"*": "fault", "t_sample_s": "hold"}, "on_stale": "hold"},
-    "trocar.sim.haptic.tracking_blocks.JointTrajectorySource": {"on_nan": "none"},
-    "trocar.sim.haptic.tracking_blocks.JointPIDController": {"on_nan": "fallback"},
-    "trocar.sim.haptic.tracking_blocks.OpticalTracker": {"on_nan": "raise"},
-    "trocar.bench._live_diagram._Heartbeat": {"on_nan": "none"},
-    "trocar.bench._bench_sim_blocks.EndoscopeSystem": {"on_nan": "none"},
 }
 
 

@@ -98,6 +98,8 @@ class EndoscopeSystem(LeafSystem):
 
     Outputs = StereoFrameSample
 
+    on_nan = "none"
+
     def __init__(
         self,
         surface,

@@ -129,6 +129,8 @@ class SafetyMonitor(LeafSystem):
 
     Inputs = SafetyInputs
     Outputs = SafetyOutputs
+    on_nan = "hold"
+    on_stale = "fallback"
 
     def __init__(self, p_wrist_initial_world, *, max_sample_age_s: float = 0.030, tracking_error_limit_m=0.010, max_speed_m_s: float = 0.2,
                  rate_hz: float | None = EVENT):  # fmt: skip

@@ -175,6 +175,8 @@ class ServoReader(LeafSystem):
 
     Outputs = ServoReading
 
+    on_nan = "none"
+
     def __init__(self, servo, rate_hz: float) -> None:
         for attr in ("read_raw", "command", "torque_off"):
             if not callable(getattr(servo, attr, None)):
@@ -231,6 +233,8 @@ class ServoWriter(LeafSystem):
 
     Inputs = ServoCommandInputs
     Outputs = ServoGoal
+    on_nan = {"*": "fault", "t_sample_s": "hold"}
+    on_stale = "hold"
     rate_hz = EVENT
 
     def __init__(self, servo) -> None:

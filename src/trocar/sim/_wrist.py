@@ -210,6 +210,7 @@ class WristSensor(LeafSystem):
 
     Inputs = WristOutputs
     Outputs = WristSensorOutputs
+    on_nan = {"*": "propagate", "v_wrist_world": "ignore"}
 
     def __init__(
         self, rng: np.random.Generator, p_wrist_initial_world, *, noise_m: float = 1e-5, rate_hz: float = 100.0

@@ -181,6 +181,7 @@ class TipControllerSystem(LeafSystem):
 
     Inputs = TipControlInputs
     Outputs = TipCommand
+    on_nan = "raise"
 
     def __init__(self, controller: JacobianTipController, p_wrist_initial_world, *, rate_hz: float = 100.0):
         self.controller = controller
@@ -209,6 +210,7 @@ class DemoProbe(LeafSystem):
 
     Inputs = ProbeInputs
     Outputs = DemoSample
+    on_nan = "raise"
 
     def __init__(self, shaft: RigidShaft, p_port_world, *, rate_hz: float = 100.0):
         self.shaft = shaft

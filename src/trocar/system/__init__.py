@@ -11,7 +11,8 @@
 - Executors: :class:`SimulatedClock` and :class:`RealTimeExecutor` (the wall clock), both
   :class:`Executor`.
 - Robots: :class:`Robot`, the CRTK-named robot interface (``measured_cp``, ``servo_cp``, ``move_cp``,
-  ``operating_state``, ...), its stamped values and states; the backends live with their I/O
+  ``operating_state``, ...), its stamped values and states; the robot as blocks of a diagram on the wall clock,
+  :class:`RobotStateSource` and :class:`RobotCommandSink`; the backends live with their I/O
   (:class:`trocar.sim.robot.SimulatedWristRobot`, :class:`trocar.io.igtl.IgtlRobot`,
   :class:`trocar.hardware.dxl_robot.DynamixelRobot`), :func:`trocar.bench.open_robot` picks one.
 - Sinks and sources: :class:`Recorder`, :class:`ConstantSource`, :class:`FunctionSource`,
@@ -61,6 +62,12 @@ __all__ = [
     "RobotError",
     "RobotStateError",
     "StampedPose",
+    "RobotStateSource",
+    "RobotReadRequest",
+    "RobotStateOutputs",
+    "RobotCommandSink",
+    "RobotCommandInputs",
+    "ServoReport",
     "Record",
     "all_finite",
     "check_finite",
@@ -92,3 +99,24 @@ __all__ = [
     "FunctionSource",
     "ExternalSource",
 ]
+
+#: The robot's boundary blocks, imported when first asked for: they read the safety monitor's state
+#: (``trocar.control``), which ``import trocar.system`` alone need not load (0.25 s against 0.8 s).
+_ROBOT_BLOCKS = frozenset(
+    (
+        "RobotStateSource",
+        "RobotReadRequest",
+        "RobotStateOutputs",
+        "RobotCommandSink",
+        "RobotCommandInputs",
+        "ServoReport",
+    )
+)
+
+
+def __getattr__(name: str):
+    if name in _ROBOT_BLOCKS:
+        from trocar.system import _robot_blocks
+
+        return getattr(_robot_blocks, name)
+    raise AttributeError(f"module 'trocar.system' has no attribute {name!r}")

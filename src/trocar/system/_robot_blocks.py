@@ -75,11 +75,12 @@ class RobotStateSource(LeafSystem):
     Notes
     -----
     Contract: no float input reaches the outputs (the request's time only triggers the read), so a NaN
-    request time changes nothing; ``reset()`` forgets the last valid wrist.
+    request time changes nothing (declared ``ignore``); ``reset()`` forgets the last valid wrist.
     """
 
     Inputs = RobotReadRequest
     Outputs = RobotStateOutputs
+    on_nan = "ignore"
     rate_hz = EVENT
 
     def __init__(self, robot: Robot, to_time_s: Callable[[float], float]):
@@ -139,9 +140,11 @@ class RobotCommandSink(LeafSystem):
     rotation), once per update, while the robot is ENABLED.
 
     A safety monitor's FAULT (its ``"fault"`` event) puts the robot in FAULT (:meth:`Robot.fault`: the backend
-    holds, or for a Dynamixel chain switches the torque off) and sends nothing; so does a refused command
-    (:class:`~trocar.system.RobotError` from the backend, or a setpoint it cannot validate). The supervisor reads
-    :attr:`ServoReport.fault_reason` and ends the run or waits for an acknowledgement.
+    holds, or for a Dynamixel chain switches the torque off) and sends nothing. A command the backend refuses
+    (:class:`~trocar.system.RobotError`) has put the robot in FAULT itself; a setpoint the robot's pose check
+    refuses (non-finite: the safety monitor never sends one) is not sent and leaves the robot where it is. Either
+    is counted in ``failed`` and named in :attr:`ServoReport.fault_reason`, which the supervisor reads to end the
+    run or wait for an acknowledgement.
 
     Parameters
     ----------
@@ -152,12 +155,13 @@ class RobotCommandSink(LeafSystem):
 
     Notes
     -----
-    Contract: a non-finite setpoint is not sent (the robot's pose check refuses it: counted in ``failed`` and
-    the robot goes to FAULT); ``reset()`` zeroes the counts and forgets the fault.
+    Contract: a non-finite setpoint is not sent (counted in ``failed``, named in ``fault_reason``: the
+    declared fallback); ``reset()`` zeroes the counts and forgets the fault.
     """
 
     Inputs = RobotCommandInputs
     Outputs = ServoReport
+    on_nan = "fallback"
     rate_hz = EVENT
 
     def __init__(self, robot: Robot, now_s: Callable[[], float]):
@@ -195,9 +199,7 @@ class RobotCommandSink(LeafSystem):
         T[:3, 3] = inputs.p_wrist_setpoint_world
         try:
             robot.servo_cp(T)
-        except (RobotError, ValidationError) as exc:
-            if robot.last_state is not OperatingState.FAULT:  # refused before sending (a bad pose): hold it too
-                robot.fault(f"servo_cp refused: {exc}")
+        except (RobotError, ValidationError) as exc:  # a RobotError faulted the robot; a refused pose sent nothing
             self._report = ServoReport(r.sent, r.failed + 1, r.t_sent_s, r.fault_reason or f"robot: {exc}")
             return self._report
         self._report = ServoReport(r.sent + 1, r.failed, self.now_s(), r.fault_reason)

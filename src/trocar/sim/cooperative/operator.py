@@ -118,6 +118,7 @@ class SyntheticOperator(LeafSystem):
 
     Inputs = OperatorView
     Outputs = HandWrench
+    on_nan = "raise"
 
     def __init__(self, params: OperatorParams, rng: np.random.Generator, dt: float):
         self.params = params

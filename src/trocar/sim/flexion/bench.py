@@ -48,7 +48,7 @@ from trocar.sim.flexion.plant import (
     SensorFault,
     SiliconeTarget,
 )
-from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist  # noqa: F401 (integration: the registry)
+from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.tip_chain import TipChainSources
 from trocar.system import (
     Diagram,
@@ -73,8 +73,6 @@ __all__ = [
     "SimulatedFlexionBench",
 ]
 
-
-RodAndSensorsSystem = RodAndSensors  # integration: removed once the conformance registry imports rod_sensors
 
 # ---------------------------------------------------------------------------------------------- the trial
 

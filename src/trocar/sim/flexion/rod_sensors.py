@@ -141,6 +141,7 @@ class RodAndSensors(LeafSystem):
 
     Inputs = ServoWrist
     Outputs = RodSensorOutputs
+    on_nan = "raise"
 
     def __init__(
         self,

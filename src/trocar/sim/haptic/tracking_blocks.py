@@ -100,6 +100,8 @@ class JointTrajectorySource(LeafSystem):
 
     Outputs = JointSetpoint
 
+    on_nan = "none"
+
     def __init__(self, q_des_rad: np.ndarray, rate_hz: float) -> None:
         q = np.array(q_des_rad, dtype=float)
         if q.ndim != 2 or q.shape[1] != 3 or not np.all(np.isfinite(q)):
@@ -132,6 +134,7 @@ class JointPIDController(LeafSystem):
 
     Inputs = PIDInputs
     Outputs = JointTorques
+    on_nan = "fallback"
 
     def __init__(
         self, gains: np.ndarray, tau_limit_nm: np.ndarray, deriv_cut_rad_s: np.ndarray, rate_hz: float
@@ -257,6 +260,7 @@ class OpticalTracker(LeafSystem):
 
     Inputs = TipTrackerInputs
     Outputs = OpticalTipSample
+    on_nan = "raise"
 
     def __init__(
         self,

@@ -448,6 +448,7 @@ class SurfaceFramesSystem(LeafSystem):
 
     Inputs = SurfaceFramesInputs
     Outputs = SurfacePatch
+    on_nan = "raise"
 
     def __init__(
         self,

@@ -287,6 +287,8 @@ class VisionModelSystem(LeafSystem):
 
     Inputs = EndoscopeView
     Outputs = VisionTipSample
+    on_nan = {"*": "propagate", "t_capture_s": "hold", "p_tip_end_true_world": "ignore", "tip_direction_true_world": "ignore"}
+    on_stale = "hold"
 
     def __init__(self, cfg: TipSourceConfig, rng: np.random.Generator, *, rate_hz: float | None = None):
         self.cfg = cfg
@@ -335,6 +337,7 @@ class KinematicsSystem(LeafSystem):
 
     Inputs = WristPosition
     Outputs = KinematicTipSample
+    on_nan = "raise"
 
     def __init__(
         self, shaft: RigidShaft, p_port_world, noise_m: float, rng: np.random.Generator, *, rate_hz: float = 1000.0
@@ -396,6 +399,7 @@ class TipFusionSystem(LeafSystem):
 
     Inputs = FusionEstimatorInputs
     Outputs = TipFusionOutputs
+    on_nan = "fallback"
 
     def __init__(self, fusion: TipFusion, *, rate_hz: float = 1000.0):
         if not isinstance(fusion, TipFusion):

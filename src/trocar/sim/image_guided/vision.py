@@ -59,6 +59,8 @@ class RenderedToolTrackerSystem(LeafSystem):
 
     Inputs = ToolTrackerBlockInputs
     Outputs = VisionTipSample
+    on_nan = {"*": "raise", "view.t_capture_s": "hold"}
+    on_stale = "hold"
 
     def __init__(
         self,
