@@ -7,7 +7,6 @@ import numpy as np
 
 from trocar.control import SafetyMonitor, TrackedSurfaceSystem
 from trocar.control.flexion import controller_for_variant
-from trocar.control.tracked_surface import TrackedSurfaceFixture
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
@@ -31,7 +30,8 @@ shaft = RigidShaft(cfg.rod_length_m)
 sources = TipSourceConfig(em=True, vision=True, kinematics=True)
 subject = SyntheticSubject(sample_traits(subject_rng), subject_rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
                            e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)
-wall = TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=cfg.wall_depth_m, prediction="linear", lead_s=loop_lag_s(cfg))
+wall = TrackedSurfaceSystem(geo.surface_center, geo.normal_out, depth_m=cfg.wall_depth_m, prediction="linear", lead_s=loop_lag_s(cfg),
+                            rate_hz=EM_HZ)  # 6 mm beneath the tracked surface
 
 b = DiagramBuilder()  # blocks step in this order within one instant
 b.add("endoscope", EndoscopeCapture(rate_hz=30.0))  # the rod in view at each frame
@@ -43,7 +43,7 @@ b.add("surface_tracker", SurfaceFramesSystem(frames, latency_s=1 / 30, rate_hz=E
 # Fig. 3's chain (fixture, tip controller, setpoint request, safety monitor), wired in one place for every loop
 add_tip_chain(
     b,
-    fixture=TrackedSurfaceSystem(wall, rate_hz=EM_HZ),  # 6 mm beneath the tracked surface
+    fixture=wall,
     controller=controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, max_wrist_step_m=cfg.max_wrist_step_m,
                                       straight_tolerance_rad=cfg.straight_tolerance_rad, rate_hz=EM_HZ),
     safety=SafetyMonitor(p_wrist0, max_speed_m_s=cfg.max_wrist_step_m * EM_HZ * 1.5, rate_hz=EM_HZ),

@@ -87,13 +87,10 @@ def test_pairs_are_matched_by_key_and_only_the_newest_pair_is_tracked(endoscope)
 
 def test_a_lost_surface_puts_the_tracked_wall_in_conservative_mode_and_a_good_one_takes_it_out(endoscope):
     from trocar.control import TrackedRegionInputs, TrackedSurfaceSystem
-    from trocar.control.tracked_surface import TrackedSurfaceFixture
 
     cam, _, geo = endoscope
     feed = _feed(endoscope)
-    fixture = TrackedSurfaceSystem(
-        TrackedSurfaceFixture(geo.surface_center, geo.normal_out, depth_m=0.006, max_age_s=0.1)
-    )
+    fixture = TrackedSurfaceSystem(geo.surface_center, geo.normal_out, depth_m=0.006, max_age_s=0.1)
     p = geo.surface_center + 0.004 * geo.normal_out
     modes = []
     for k in range(30):

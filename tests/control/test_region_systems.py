@@ -1,5 +1,5 @@
-"""The forbidden-region blocks return what the fixtures return when driven the way the image-guided
-loop drives them (a new patch offered, then the step at the servo time)."""
+"""The forbidden-region blocks: the fixed wall is its fixture; the tracked-surface block keeps the component
+contract (``trocar.system.testing.check_leaf_system``) over patches that take it through its modes."""
 
 import math
 
@@ -14,7 +14,7 @@ from trocar.control import (
     TrackedRegionInputs,
     TrackedSurfaceSystem,
 )
-from trocar.control.tracked_surface import TrackedSurfaceFixture
+from trocar.system.testing import check_leaf_system
 
 
 def _patch_points(rng, z):
@@ -22,30 +22,36 @@ def _patch_points(rng, z):
     return np.column_stack([g, np.full(len(g), z)]) + 2e-5 * rng.normal(size=(len(g), 3))
 
 
-@pytest.mark.parametrize("prediction", ["none", "linear"])
-def test_tracked_surface_system_equals_the_fixture_driven_by_hand(prediction):
-    kw = dict(prediction=prediction, lead_s=0.02 if prediction == "linear" else 0.0)
-    ref = TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), **kw)
-    block = TrackedSurfaceSystem(TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), **kw))
+def _inputs(times):
+    """30 Hz patches delivered 1/30 s late over a breathing surface: a lost pair, a gap (stale), a NaN-stamped one."""
     rng = np.random.default_rng(0)
-    last = -1
-    for k in range(600):  # 1 s at 600 Hz, 30 Hz frames delivered 1/30 s late, a dropout at 0.4-0.5 s
-        t = k / 600.0
+    seq = []
+    for t in times:
         j = math.floor(t * 30 + 1e-9) - 1
         patch = None
-        if j >= 0:
-            lost = 0.4 <= j / 30.0 < 0.5
+        if j >= 0 and j not in (5, 6, 7, 8):  # frames 5-8 never arrive: the surface goes stale
             pts = _patch_points(np.random.default_rng(j), 0.002 * math.sin(2 * math.pi * j / 30.0))
-            patch = SurfacePatch(j / 30.0, pts, 0.95, lost)
-        p = np.array([0.0, 0.0, -0.004]) + 2e-3 * rng.normal(size=3)
-        if patch is not None and j > last:
-            last = j
-            ref.update_surface(patch.t_capture_s, patch.points_world, confidence=patch.confidence, lost=patch.lost)
-        a = ref.wall_at(t).apply(p)
-        b = block.step(t, TrackedRegionInputs(p, patch))
-        assert np.array_equal(a.p_tip_adjusted_world, b.p_tip_adjusted_world) and a.projected == b.projected
-        assert b.conservative == (ref.mode == "conservative")
-    assert ref.n_conservative_steps > 0 and block.tracked.n_frames == ref.n_frames == 29
+            patch = SurfacePatch(math.nan if j == 10 else j / 30.0, pts, 0.95, j in (2, 3))
+        seq.append(TrackedRegionInputs(np.array([0.0, 0.0, -0.004]) + 2e-3 * rng.normal(size=3), patch))
+    return seq
+
+
+@pytest.mark.parametrize("guidance_depth_m", [None, 0.003])
+@pytest.mark.parametrize("prediction", ["none", "linear"])
+def test_tracked_surface_system_keeps_the_contract(prediction, guidance_depth_m):
+    """The library's checks (declared on_nan / on_stale, reset after lost and stale patches, no clock read, ...)
+    over patches that take the fixture through tracking, lost, stale and back."""
+    kw = dict(prediction=prediction, lead_s=0.02 if prediction == "linear" else 0.0, guidance_depth_m=guidance_depth_m)
+    block = TrackedSurfaceSystem(np.zeros(3), np.array([0.0, 0.0, 1.0]), rate_hz=144.0, **kw)
+    times = [k / 144.0 for k in range(72)]
+    inputs = _inputs(times)
+    reasons = [(block.step(t, x).conservative, block.reason) for t, x in zip(times, inputs)]
+    assert [reasons[k] for k in (0, 12, 20, 35, 71)] == [
+        (True, "no_surface_yet"), (False, ""), (True, "lost"), (True, "stale"), (False, "")
+    ]  # fmt: skip
+    assert (block.n_frames, block.n_bad_frames) == (14 - 4 - 1, 2)  # frames 0-13: 4 never sent, 1 NaN-stamped
+    block.reset()
+    check_leaf_system(block, inputs=inputs)
 
 
 def test_forbidden_region_system_is_the_fixture():

@@ -221,8 +221,7 @@ def build_live_diagram(bench: LiveFlexionBench):
     if options.wall != "tracked":
         return build_flexion_loop(spec, bench)
     from trocar.control import TrackedSurfaceSystem
-    from trocar.control.tracked_surface import TrackedSurfaceFixture
 
-    tracked = TrackedSurfaceFixture(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
-                                    conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)  # fmt: skip
-    return build_flexion_loop(spec, bench, fixture=TrackedSurfaceSystem(tracked), fixture_inputs={"surface": "surface"})
+    tracked = TrackedSurfaceSystem(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
+                                   conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)  # fmt: skip
+    return build_flexion_loop(spec, bench, fixture=tracked, fixture_inputs={"surface": "surface"})

@@ -10,7 +10,7 @@ sensors, wrist PD plant, :class:`~trocar.control.flexion.FlexionTipController`,
   (:func:`~trocar.sim.image_guided.scene.track_surface_sequence`);
 - the forbidden region 6 mm beneath either the *true* surface (its exact local tangent plane under the
   subject's command, every tick) or the *tracked* surface
-  (:class:`~trocar.control.tracked_surface.TrackedSurfaceFixture`: tangent plane fitted to the tracked points
+  (:class:`~trocar.control.TrackedSurfaceSystem`: tangent plane fitted to the tracked points
   near the command at each new frame, available ``surface_latency_s`` after capture; conservative mode when
   lost/stale);
 - tip sources (:mod:`trocar.sim.image_guided.tips`): EM 144 Hz, stereo tool tracker 30 Hz (the colour tracker
@@ -41,7 +41,7 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
     tool_tracker (30 Hz: rendered colour tracker or the measurement model) --vision tip--> fusion (next tick)
     subject (SyntheticSubject: sees the true tip) --p_master_world--> surface (SurfaceFramesSystem), fixture
     surface (the tracked surface near the command) --SurfacePatch--> fixture
-    fixture (TrackedSurfaceSystem, with the depth guidance, or TrueSurfaceFixture) --> controller
+    fixture (TrackedSurfaceSystem, with the depth guidance if asked, or TrueSurfaceFixture) --> controller
     controller (TipController) --> request (SetpointRequest) --> safety (SafetyMonitor) --> plant (WristPDPlant, 1 kHz)
     plant --p_wrist_world--> rod, kinematics (1 kHz: KinematicsSystem) --> fusion (next tick)
     record (Recorder, 144 Hz)
@@ -65,13 +65,12 @@ from trocar.control import (
     RegionInputs,
     RegionOutputs,
     SafetyState,
-    TrackedRegionInputs,
     TrackedSurfaceSystem,
 )
 from trocar.control.flexion import controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
-from trocar.control.tracked_surface import LEAD_MODES, TrackedDepthGuidance, TrackedSurfaceFixture
+from trocar.control.tracked_surface import LEAD_MODES
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
@@ -114,7 +113,6 @@ __all__ = [
     "build_image_guided_diagram",
     "loop_lag_s",
     "TrueSurfaceFixture",
-    "GuidedTrackedSurfaceSystem",
 ]
 
 
@@ -130,6 +128,7 @@ class TrueSurfaceFixture(LeafSystem):
 
     Inputs = RegionInputs
     Outputs = RegionOutputs
+    on_nan = "raise"  # a non-finite command: ValidationError naming p_tip_desired_world
 
     def __init__(self, surface: BreathingSurface, geometry: BenchGeometry, wall_depth_m: float, *, lead_s: float = 0.0, lead_mode: str = "rising",
                  guidance_depth_m: float | None = None, rate_hz: float | None = None):  # fmt: skip
@@ -183,31 +182,6 @@ class TrueSurfaceFixture(LeafSystem):
             float(used.plane.offset),
             False,
         )
-
-
-class GuidedTrackedSurfaceSystem(TrackedSurfaceSystem):
-    """:class:`~trocar.control.TrackedSurfaceSystem` with the depth guidance before its wall
-    (:class:`~trocar.control.tracked_surface.TrackedDepthGuidance`): each step offers the patch and checks the
-    wall's age as the plain block does, then projects the *guided* command (held ``guidance_depth_m``
-    beneath the tracked surface in use) onto the wall. Bad input as :class:`~trocar.control.TrackedSurfaceSystem`.
-    """
-
-    def __init__(self, tracked: TrackedSurfaceFixture, guidance_depth_m: float, rate_hz: float | None = None):
-        super().__init__(tracked, rate_hz=rate_hz)
-        self.guidance_depth_m = check_positive(guidance_depth_m, "guidance_depth_m", allow_zero=True)
-        self.guidance = TrackedDepthGuidance(self.tracked, self.guidance_depth_m)
-
-    def reset(self) -> None:
-        super().reset()
-        self.guidance = TrackedDepthGuidance(self.tracked, self.guidance_depth_m)
-
-    def step(self, t: float, inputs: TrackedRegionInputs) -> RegionOutputs:
-        super().step(t, inputs)  # the surface update, the age check (and the unguided projection, unused)
-        tr = self.tracked
-        out = tr.apply(self.guidance.apply(inputs.p_tip_desired_world))
-        plane = tr.fixture.plane
-        return RegionOutputs(out.p_tip_adjusted_world, bool(out.projected), float(out.excess_depth_m), plane.normal, float(plane.offset),
-                             tr.mode == "conservative")  # fmt: skip
 
 
 #: What the image-guided recorder logs at each EM update: ``{port: (source, type)}`` (None: the controller's wrist).
@@ -368,12 +342,18 @@ def _add_forbidden_region(b: DiagramBuilder, p: _Parts) -> LeafSystem:
                 seq, latency_s=scene.surface_latency_s, half_width_m=scene.patch_half_width_m, rate_hz=rate
             ),
         )
-        tracked = TrackedSurfaceFixture(p.geo.surface_center, p.geo.normal_out, depth_m=wall, conservative_margin_m=scene.conservative_margin_m,
-                                        max_age_s=scene.max_surface_age_s, prediction=scene.surface_prediction,
-                                        lead_s=p.lead_s if scene.surface_prediction == "linear" else 0.0, lead_mode=scene.fixture_lead_mode)  # fmt: skip
-        if scene.guidance_depth_m is None:
-            return TrackedSurfaceSystem(tracked, rate_hz=rate)
-        return GuidedTrackedSurfaceSystem(tracked, scene.guidance_depth_m, rate_hz=rate)
+        return TrackedSurfaceSystem(
+            p.geo.surface_center,
+            p.geo.normal_out,
+            depth_m=wall,
+            conservative_margin_m=scene.conservative_margin_m,
+            max_age_s=scene.max_surface_age_s,
+            prediction=scene.surface_prediction,
+            lead_s=p.lead_s if scene.surface_prediction == "linear" else 0.0,
+            lead_mode=scene.fixture_lead_mode,
+            guidance_depth_m=scene.guidance_depth_m,
+            rate_hz=rate,
+        )
     return TrueSurfaceFixture(
         p.surf,
         p.geo,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar.control import SafetyState
+from trocar.control import SafetyState, TrackedSurfaceSystem
 from trocar.instruments import RigidShaft
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, _first_seen_counts
 from trocar.sim.image_guided.config import ImageGuidedConfig
@@ -100,8 +100,8 @@ def log_from_diagram(
     ]  # eq. (4): a rigid rod's tip
     conservative = np.asarray(c["conservative"], dtype=bool).reshape(K)
     fixture = diagram.system("fixture")
-    tracked = getattr(fixture, "tracked", None)
-    if tracked is not None:
+    tracked = isinstance(fixture, TrackedSurfaceSystem)
+    if tracked:
         mode = np.where(conservative, "conservative", "tracking")
     else:
         mode = np.full(K, fixture.mode)
@@ -114,7 +114,7 @@ def log_from_diagram(
         safety_state_final=states[-1] if states else SafetyState.ENABLED.value,
         rod_not_converged=int(sum(not ok for ok in c["rod_converged"])),
         max_tip_force_n=functools.reduce(max, c["tip_force_n"], 0.0), max_flexion_m=functools.reduce(max, flex, 0.0),
-        surface_bad_frames=0 if tracked is None else tracked.n_bad_frames, surface_frames=0 if tracked is None else tracked.n_frames,
+        surface_bad_frames=fixture.n_bad_frames if tracked else 0, surface_frames=fixture.n_frames if tracked else 0,
         surface_rmse_px=math.nan if seq is None else seq.disparity_rmse_px,
         fusion_counts=_fusion_counts(diagram) if controller == "flex_fused" else {}, variant_used=variant_used,
         p_tip_desired_world=vec("p_tip_desired_world"), p_wrist_world=p_wrist, p_wrist_measured_world=vec("p_wrist_measured_world"),
