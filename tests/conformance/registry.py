@@ -600,9 +600,8 @@ def scenario_fusion_fuses_late_vision_at_capture_time_and_once(rng):
 
 def _tracked_surface(rng):
     from trocar.control import TrackedSurfaceSystem
-    from trocar.control.tracked_surface import TrackedSurfaceFixture
 
-    return TrackedSurfaceSystem(TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"))
+    return TrackedSurfaceSystem(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear")
 
 
 def _patch(rng, t_capture, z=0.0):
@@ -631,7 +630,7 @@ def scenario_tracked_surface_goes_conservative_when_stale_or_lost(rng):
     p = np.array([0.0, 0.0, -0.01])
     good = _patch(rng, 0.0)
     assert not s.step(0.01, TrackedRegionInputs(p, good)).conservative
-    assert s.step(0.05, TrackedRegionInputs(p, good)).conservative is False and s.tracked.n_frames == 1
+    assert s.step(0.05, TrackedRegionInputs(p, good)).conservative is False and s.n_frames == 1
     assert s.step(0.2, TrackedRegionInputs(p, good)).conservative  # 0.2 s old > max_age_s
     lost = dataclasses.replace(_patch(rng, 0.2), lost=True)
     out = s.step(0.21, TrackedRegionInputs(p, lost))
@@ -1203,12 +1202,9 @@ def _true_fixture_inputs(rng, t):
 
 
 def _guided_tracked(rng):
-    from trocar.control.tracked_surface import TrackedSurfaceFixture
-    from trocar.sim.image_guided.bench import GuidedTrackedSurfaceSystem
+    from trocar.control import TrackedSurfaceSystem
 
-    return GuidedTrackedSurfaceSystem(
-        TrackedSurfaceFixture(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear"), 0.003
-    )
+    return TrackedSurfaceSystem(np.zeros(3), np.array([0.0, 0.0, 1.0]), prediction="linear", guidance_depth_m=0.003)
 
 
 def _wrist_plant(rng):
@@ -1286,7 +1282,7 @@ BENCHES = [
         _true_fixture(False, 0.003),
         _true_fixture_inputs,
     ),
-    Entry("GuidedTrackedSurfaceSystem", _guided_tracked, _tracked_inputs),
+    Entry("TrackedSurfaceSystem(guidance)", _guided_tracked, _tracked_inputs),
 ]
 
 # ----------------------------------------------------------------------------- bench/ (the bench-sim process, the live loop)
@@ -1453,15 +1449,7 @@ REGISTRY: list[Entry] = (
 
 #: ``"module.Class": {"on_nan": ..., "on_stale": ...}`` for classes in files owned by other work in
 #: progress (what each does today, measured by the checks); pasted into the class, an entry here goes.
-PROPOSED: dict[str, dict[str, Any]] = {
-    "trocar.control._region_systems.ForbiddenRegionSystem": {"on_nan": "raise"},
-    "trocar.control._region_systems.TrackedSurfaceSystem": {
-        "on_nan": {"*": "raise", "surface": "fallback"},
-        "on_stale": "fallback",
-    },
-    "trocar.sim.image_guided.bench.TrueSurfaceFixture": {"on_nan": "raise"},
-    "trocar.sim.image_guided.bench.GuidedTrackedSurfaceSystem": {"on_nan": {"*": "raise", "surface": "fallback"}},
-}
+PROPOSED: dict[str, dict[str, Any]] = {}
 
 
 def proposed_classes() -> dict[type, dict[str, Any]]:

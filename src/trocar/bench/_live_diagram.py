@@ -31,8 +31,19 @@ from trocar.control.safety import SafetyOutputs
 from trocar.io.igtl import TrackerFrame, TrackerFrameSource
 from trocar.sim.flexion.loop import FlexionLoopSpec, build_flexion_loop
 from trocar.sim.tip_chain import TipChainSources
-from trocar.system import EVENT, DiagramBuilder, ExternalSource, LeafSystem, NoOutputs, Record
-from trocar.system._robot_blocks import RobotCommandSink, RobotStateOutputs, RobotStateSource, ServoReport
+from trocar.system import (
+    EVENT,
+    DiagramBuilder,
+    ExternalSource,
+    LeafSystem,
+    NoOutputs,
+    Record,
+    RobotCommandSink,
+    RobotStateOutputs,
+    RobotStateSource,
+    ServoReport,
+    all_finite,
+)
 
 __all__ = ["LiveFlexionBench", "LiveRecordSink", "build_live_diagram", "live_spec"]
 
@@ -59,6 +70,7 @@ class _Heartbeat(LeafSystem):
 
     Inputs = None
     Outputs = _Beat
+    on_nan = "none"
 
     def __init__(self, rate_hz: float):
         self.rate_hz = float(rate_hz)
@@ -91,7 +103,7 @@ class LiveRecordSink(LeafSystem):
 
     Inputs = LiveRecordInputs
     Outputs = NoOutputs
-    rate_hz = EVENT
+    rate_hz = EVENT  # on_nan: the default (a NaN is logged as it is in its row, never raised on)
 
     def __init__(self, append: Callable[[tuple], None], watch):
         self.append, self.watch = append, watch
@@ -120,10 +132,10 @@ class LiveRecordSink(LeafSystem):
         if cmd.sent > self._sent and math.isfinite(tr.t_rx_s):
             self.latency_ms.append(1e3 * (cmd.t_sent_s - tr.t_rx_s))
         self._sent = cmd.sent
-        wall = Plane(reg.wall_normal_world, reg.wall_offset_m)
+        wall = Plane(reg.wall_normal_world, reg.wall_offset_m) if _finite_plane(reg) else None
         row = table_row(t, r, self.latency_ms, wall, _true_wall(tr))
         self.append(row)
-        tip_ok = math.isfinite(float(tr.p_tip_world[0]))
+        tip_ok = all_finite(tr.p_tip_world)
         self.watch.update(t, row, tr.p_tip_world if tip_ok else None, tr.tip_direction_world if tip_ok else None,
                           r.robot.p_wrist_world, tr.wrist_direction_world, reg, c, so, wall)  # fmt: skip
         self.conservative_updates += int(reg.conservative)
@@ -133,11 +145,16 @@ class LiveRecordSink(LeafSystem):
         return NoOutputs()
 
 
+def _finite_plane(reg: RegionOutputs) -> bool:
+    """The fixture's wall is a plane (a fixture always gives one; a record with a NaN is logged without it)."""
+    return math.isfinite(reg.wall_offset_m) and all_finite(reg.wall_normal_world)
+
+
 def _true_wall(tr: TrackerFrame):
     """The bench's true wall (``WallTrueToTracker``, evaluation only) as a Plane, or None when not streamed."""
     from trocar.geometry import Plane
 
-    if not math.isfinite(float(tr.p_true_wall_world[0])):
+    if not (all_finite(tr.p_true_wall_world) and all_finite(tr.n_true_wall_world)):
         return None
     return Plane.from_point_normal(tr.p_true_wall_world, tr.n_true_wall_world)
 

@@ -47,14 +47,14 @@ class ImageGuidedConfig:
     vision_model : "rendered" (the stereo colour tracker on rendered frames, default) or "model" (true tip + the
         vision-tool study's measured noise and rejection rate)
     guidance_depth_m : None (off) or a depth: the optional guidance fixture holds the command that deep beneath the
-        (true or tracked) surface (:class:`~trocar.control.tracked_surface.TrackedDepthGuidance`), before the wall
+        (true or tracked) surface (``TrackedSurfaceSystem(guidance_depth_m=...)``, :func:`~trocar.control.tracked_surface.guided_tip`), before the wall
     fixture_lead_s : None (auto) or a time: the fixture anticipates a surface rising toward the tip by this much
-        (the shallower of the wall now and ``fixture_lead_s`` ahead; ``TrackedSurfaceFixture(lead_s=...)`` for the
+        (the shallower of the wall now and ``fixture_lead_s`` ahead; ``TrackedSurfaceSystem(lead_s=...)`` for the
         tracked surface, the true surface's own motion for the true one). ``None``: the loop's lag,
         :func:`loop_lag_s` (the wrist PD loop's ramp-following lag ``2 zeta / omega_n`` plus half an outer period:
         40 + 3.5 ms on the bench). 0 disables it.
     fixture_lead_mode : "rising" (anticipate only a surface moving toward the tip; default) or "both" (unbiased
-        delay compensation), as ``TrackedSurfaceFixture(lead_mode=...)``
+        delay compensation), as ``TrackedSurfaceSystem(lead_mode=...)``
     """
 
     surface: str = "breathing"
