@@ -52,6 +52,18 @@ from trocar.system._robot_values import (
     StampedPose,
 )
 
+#: The robot's boundary blocks, imported when first asked for: they read the safety monitor's state
+#: (``trocar.control``), which ``import trocar.system`` alone need not load (0.25 s against 0.8 s).
+_ROBOT_BLOCKS = (
+    "RobotStateSource",
+    "RobotReadRequest",
+    "RobotStateOutputs",
+    "RobotCommandSink",
+    "RobotCommandInputs",
+    "ServoReport",
+)
+
+
 __all__ = [
     "Robot",
     "MoveHandle",
@@ -62,12 +74,7 @@ __all__ = [
     "RobotError",
     "RobotStateError",
     "StampedPose",
-    "RobotStateSource",
-    "RobotReadRequest",
-    "RobotStateOutputs",
-    "RobotCommandSink",
-    "RobotCommandInputs",
-    "ServoReport",
+    *_ROBOT_BLOCKS,
     "Record",
     "all_finite",
     "check_finite",
@@ -99,19 +106,6 @@ __all__ = [
     "FunctionSource",
     "ExternalSource",
 ]
-
-#: The robot's boundary blocks, imported when first asked for: they read the safety monitor's state
-#: (``trocar.control``), which ``import trocar.system`` alone need not load (0.25 s against 0.8 s).
-_ROBOT_BLOCKS = frozenset(
-    (
-        "RobotStateSource",
-        "RobotReadRequest",
-        "RobotStateOutputs",
-        "RobotCommandSink",
-        "RobotCommandInputs",
-        "ServoReport",
-    )
-)
 
 
 def __getattr__(name: str):
