@@ -214,7 +214,13 @@ class TipController(LeafSystem):
 
     Inputs = TipControllerInputs
     Outputs = TipControllerOutputs
-    on_nan = {"*": "propagate", "wrist_direction_world": "fallback", "p_tip_measured_world": "fallback", "tip_direction_world": "fallback", "t_tip_sample_s": "fallback"}
+    on_nan = {
+        "*": "propagate",
+        "wrist_direction_world": "fallback",
+        "p_tip_measured_world": "fallback",
+        "tip_direction_world": "fallback",
+        "t_tip_sample_s": "fallback",
+    }
     on_stale = "fallback"
 
     def __init__(

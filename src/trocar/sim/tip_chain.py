@@ -60,7 +60,10 @@ class SetpointRequest(LeafSystem):
 
     Inputs = RequestInputs
     Outputs = RequestOutputs
-    on_nan = {"*": "propagate", "p_wrist_setpoint_world": "ignore"}  # read only when the controller holds without a setpoint
+    on_nan = {
+        "*": "propagate",
+        "p_wrist_setpoint_world": "ignore",
+    }  # read only when the controller holds without a setpoint
 
     def __init__(self, rate_hz: float | None = None):
         self.rate_hz = check_rate(rate_hz)

@@ -287,7 +287,12 @@ class VisionModelSystem(LeafSystem):
 
     Inputs = EndoscopeView
     Outputs = VisionTipSample
-    on_nan = {"*": "propagate", "t_capture_s": "hold", "p_tip_end_true_world": "ignore", "tip_direction_true_world": "ignore"}
+    on_nan = {
+        "*": "propagate",
+        "t_capture_s": "hold",
+        "p_tip_end_true_world": "ignore",
+        "tip_direction_true_world": "ignore",
+    }
     on_stale = "hold"
 
     def __init__(self, cfg: TipSourceConfig, rng: np.random.Generator, *, rate_hz: float | None = None):
