@@ -1355,6 +1355,9 @@ class _StubRobot:
         from trocar.system import Robot, StampedPose
 
         class StubRobot(Robot):
+            joint_names = ("x", "y", "z")
+            joint_units = ("m", "m", "m")
+
             def __init__(self):
                 super().__init__("stub", clock=lambda: 1.0, sleep=lambda s: None)
                 self.T = np.eye(4)
@@ -1366,8 +1369,17 @@ class _StubRobot:
             def _measured_cp(self):
                 return StampedPose(1.0, self.T)
 
+            def _measured_js(self):
+                from trocar.system import JointState
+
+                q = self.T[:3, 3].copy()
+                return JointState(1.0, q, np.zeros(3), np.full(3, np.nan))
+
             def _send_cp(self, T):
                 self.T = np.array(T)
+
+            def _send_jp(self, q):
+                self.T[:3, 3] = q
 
             def _enable(self):
                 pass
@@ -1421,7 +1433,7 @@ def _live_record_inputs(rng, t):
     n = geo.normal_out
     return LiveRecordInputs(
         frame,
-        RobotStateOutputs(p_w, t - 0.001, (t - 0.001,), OperatingState.ENABLED),
+        RobotStateOutputs(p_w, t - 0.001, (t - 0.001,), OperatingState.ENABLED, p_w, t - 0.001),
         RegionOutputs(frame.p_master_world, False, 0.0, n, float(n @ (geo.surface_center - 0.006 * n)), False),
         TipControllerOutputs(p_sp, frame.p_tip_world, 1e-4, "flexible", "tracked", "", False, 0.1, False, False, 0.3),
         SafetyOutputs(SafetyState.ENABLED, p_sp, "", None, ""),
@@ -1433,6 +1445,11 @@ BENCH_PROCESS = [
     Entry("TrackerFrameSource", _tracker_frame_source, _tracker_frame),
     Entry("RobotStateSource", _robot_state_source, lambda rng, t: _lazy("trocar.system", "RobotReadRequest")(t)),
     Entry("RobotCommandSink", _robot_command_sink, _robot_command_inputs),
+    Entry(
+        "RobotJointCommandSink",
+        lambda rng: _lazy("trocar.system", "RobotJointCommandSink")(_StubRobot.make(), lambda: 0.5),
+        lambda rng, t: _lazy("trocar.system", "JointCommandInputs")(_bench()[2] + 1e-4 * rng.normal(size=3)),
+    ),
     Entry("LiveRecordSink", _live_record_sink, _live_record_inputs),
     Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
     Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),

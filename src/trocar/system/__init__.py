@@ -61,6 +61,8 @@ _ROBOT_BLOCKS = (
     "RobotCommandSink",
     "RobotCommandInputs",
     "ServoReport",
+    "RobotJointCommandSink",
+    "JointCommandInputs",
 )
 
 

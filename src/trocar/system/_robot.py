@@ -245,6 +245,17 @@ class Robot(ABC):
         return self._measured_cp()
 
     @property
+    def last_measured_js(self) -> JointState:
+        """The measured joint state as the last :meth:`update` left it, without reading the link (invalid, of
+        no joints, for a robot without joint feedback)."""
+        if not self.joint_names:
+            return JointState.invalid(0)
+        try:
+            return self._measured_js()
+        except RobotCapabilityError:
+            return JointState.invalid(len(self.joint_names))
+
+    @property
     def fault_reason(self) -> str | None:
         """Why the robot is (or last was) in FAULT; None once re-enabled."""
         return self._fault_reason

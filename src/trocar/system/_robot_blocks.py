@@ -1,5 +1,6 @@
-"""The robot as blocks of a diagram: its state in (:class:`RobotStateSource`), its setpoint out
-(:class:`RobotCommandSink`), over any :class:`~trocar.system.Robot` backend (simulated wrist, OpenIGTLink,
+"""The robot as blocks of a diagram: its state in (:class:`RobotStateSource`: ``measured_cp``, ``measured_js``,
+the operating state), its setpoints out (:class:`RobotCommandSink`: ``servo_cp``; :class:`RobotJointCommandSink`:
+``servo_jp``), over any :class:`~trocar.system.Robot` backend (simulated wrist, OpenIGTLink,
 Dynamixel).
 
 They are the plant side of a loop on the wall clock (Drake's hardware interface blocks): the same tip-control
@@ -30,10 +31,14 @@ __all__ = [
     "RobotCommandInputs",
     "ServoReport",
     "RobotCommandSink",
+    "JointCommandInputs",
+    "RobotJointCommandSink",
 ]
 
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
+_NO_JOINTS = np.zeros(0)
+_NO_JOINTS.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -45,21 +50,26 @@ class RobotReadRequest(Record):
 
 @dataclass(frozen=True)
 class RobotStateOutputs(Record):
-    """The robot's last valid measured wrist (CRTK ``measured_cp``; m, world) and its time (s, executor clock).
+    """The robot's last valid measured wrist (CRTK ``measured_cp``; m, world) and its time (s, executor clock),
+    and its last valid joint positions (CRTK ``measured_js``; the backend's ``joint_units``) with theirs.
 
     ``p_wrist_world`` is NaN and ``t_wrist_s`` ``-inf`` until the robot has reported a valid pose;
-    ``sample_times_s`` is ``(t_wrist_s,)``, the time the safety monitor's watchdog checks; ``operating_state``
-    the robot's state as its last update left it.
+    ``sample_times_s`` is ``(t_wrist_s,)``, the time the safety monitor's watchdog checks; ``q_joints`` has one
+    element per joint of the robot (none for a robot without joint feedback; NaN until the first valid state)
+    and ``t_joints_s`` its time; ``operating_state`` the robot's state as its last update left it.
     """
 
     p_wrist_world: np.ndarray
     t_wrist_s: float
     sample_times_s: tuple
     operating_state: OperatingState
+    q_joints: np.ndarray
+    t_joints_s: float
 
 
 class RobotStateSource(LeafSystem):
-    """The robot's measured wrist as a block, read (without side effects) each time an update asks for it.
+    """The robot's measured wrist (and joints) as a block, read (without side effects) each time an update asks
+    for it (:attr:`Robot.last_measured_cp`, :attr:`Robot.last_measured_js`).
 
     Event-driven: stepped once per new ``t_request_s`` (connect a tracker's receive time to it, so the wrist is
     read for each tracker update). An invalid ``measured_cp`` keeps the last valid one with its old time (its age
@@ -92,20 +102,27 @@ class RobotStateSource(LeafSystem):
         self.reset()
 
     def reset(self) -> None:
-        self._last = RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED)
+        self._last = self.initial_output()
 
     def initial_output(self) -> RobotStateOutputs:
-        return RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED)
+        n = len(self.robot.joint_names)
+        q = np.full(n, np.nan) if n else _NO_JOINTS
+        return RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED, q, -math.inf)
 
     def step(self, t: float, inputs: RobotReadRequest) -> RobotStateOutputs:
-        robot = self.robot
+        robot, last = self.robot, self._last
         m = robot.last_measured_cp
+        p, t_w, times = last.p_wrist_world, last.t_wrist_s, last.sample_times_s
         if m.valid:
             t_w = float(self.to_time_s(m.t_s))
-            self._last = RobotStateOutputs(m.p_world, t_w, (t_w,), robot.last_state)
-        elif self._last.operating_state is not robot.last_state:
-            last = self._last
-            self._last = RobotStateOutputs(last.p_wrist_world, last.t_wrist_s, last.sample_times_s, robot.last_state)
+            p, times = m.p_world, (t_w,)
+        q, t_q = last.q_joints, last.t_joints_s
+        if q.size:
+            js = robot.last_measured_js
+            if js.valid:
+                q, t_q = js.position, float(self.to_time_s(js.t_s))
+        if m.valid or t_q != last.t_joints_s or robot.last_state is not last.operating_state:
+            self._last = RobotStateOutputs(p, t_w, times, robot.last_state, q, t_q)
         return self._last
 
 
@@ -187,10 +204,10 @@ class RobotCommandSink(LeafSystem):
     def step(self, t: float, inputs: RobotCommandInputs) -> ServoReport:
         r = self._report
         if inputs.state is SafetyState.FAULT:
-            if inputs.event == "fault" and not r.fault_reason:
+            if inputs.event == "fault":  # the monitor's transition into FAULT: the robot holds now
                 reason = f"safety monitor: {inputs.message}"
                 self.robot.fault(reason)
-                self._report = ServoReport(r.sent, r.failed, r.t_sent_s, reason)
+                self._report = ServoReport(r.sent, r.failed, r.t_sent_s, r.fault_reason or reason)
             return self._report
         robot = self.robot
         if robot.last_state is not OperatingState.ENABLED:
@@ -200,6 +217,66 @@ class RobotCommandSink(LeafSystem):
         try:
             robot.servo_cp(T)
         except (RobotError, ValidationError) as exc:  # a RobotError faulted the robot; a refused pose sent nothing
+            self._report = ServoReport(r.sent, r.failed + 1, r.t_sent_s, r.fault_reason or f"robot: {exc}")
+            return self._report
+        self._report = ServoReport(r.sent + 1, r.failed, self.now_s(), r.fault_reason)
+        return self._report
+
+
+@dataclass(frozen=True)
+class JointCommandInputs(Record):
+    """A joint-position setpoint (CRTK ``servo_jp``; one element per joint, the backend's ``joint_units``)."""
+
+    q_setpoint_joints: np.ndarray
+
+
+class RobotJointCommandSink(LeafSystem):
+    """Sends each joint-position setpoint to the robot (CRTK ``servo_jp``), once per update, while ENABLED.
+
+    A command the backend refuses (:class:`~trocar.system.RobotError`: it has put the robot in FAULT) or one its
+    check refuses (the wrong number of joints, a non-finite value: nothing is sent) is counted in ``failed`` and
+    named in :attr:`ServoReport.fault_reason` for the supervisor, as :class:`RobotCommandSink` does.
+
+    Parameters
+    ----------
+    robot : trocar.system.Robot
+        A robot with joints (``joint_names``; a Dynamixel chain, the simulated wrist's three axes).
+    now_s : callable ``() -> t_s``
+        The executor's time now, stamped on each command sent.
+
+    Notes
+    -----
+    Contract: a NaN setpoint is not sent (the declared fallback); ``reset()`` zeroes the counts.
+    """
+
+    Inputs = JointCommandInputs
+    Outputs = ServoReport
+    on_nan = "fallback"
+    rate_hz = EVENT
+
+    def __init__(self, robot: Robot, now_s: Callable[[], float]):
+        if not isinstance(robot, Robot):
+            raise ValidationError(f"Expected robot a trocar.system.Robot, got {type(robot).__name__}")
+        if not robot.joint_names:
+            raise ValidationError(f"Expected a robot with joints for servo_jp, got {robot.name} (no joint_names)")
+        if not callable(now_s):
+            raise ValidationError(f"Expected now_s a callable () -> t_s, got {now_s!r}")
+        self.robot, self.now_s = robot, now_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._report = ServoReport(0, 0, -math.inf, "")
+
+    def initial_output(self) -> ServoReport:
+        return ServoReport(0, 0, -math.inf, "")
+
+    def step(self, t: float, inputs: JointCommandInputs) -> ServoReport:
+        r, robot = self._report, self.robot
+        if robot.last_state is not OperatingState.ENABLED:
+            return r
+        try:
+            robot.servo_jp(inputs.q_setpoint_joints)
+        except (RobotError, ValidationError) as exc:
             self._report = ServoReport(r.sent, r.failed + 1, r.t_sent_s, r.fault_reason or f"robot: {exc}")
             return self._report
         self._report = ServoReport(r.sent + 1, r.failed, self.now_s(), r.fault_reason)
