@@ -19,6 +19,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help text verbatim: "trocar[mcap]", "[default: ...]" are text, not rich markup
 )
 
 

@@ -27,6 +27,7 @@ igtl_app = typer.Typer(
     help="OpenIGTLink: record a stream, replay a recording, repair a cut one, monitor a stream.",
     no_args_is_help=True,
     add_completion=False,
+    rich_markup_mode=None,  # help text verbatim: "trocar[mcap]", "[default: ...]" are text, not rich markup
 )
 
 _BACKLOG = 1024  # messages queued to one replay client before holding back
@@ -152,7 +153,10 @@ def replay(
     serve: str = typer.Option("18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given)."),
     speed: float = typer.Option(1.0, "--speed", help="Pace factor: 2 replays twice as fast."),
     clients: int = typer.Option(
-        0, "--clients", help="Exit after serving this many clients the whole recording [default: 0, until Ctrl-C]."
+        0,
+        "--clients",
+        help="Exit after serving this many clients the whole recording [default: 0, until Ctrl-C].",
+        show_default=False,
     ),
     allow: list[str] | None = typer.Option(
         None, "--allow", help="Peer address or network allowed to connect (repeatable) [default: any]."
