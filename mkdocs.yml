@@ -5,6 +5,7 @@ site_dir: .ci/build/site
 strict: true
 nav:
   - Home: index.md
+  - Tutorial: tutorial.md
   - Architecture: architecture.md
   - Conventions: conventions.md
   - References: references.md
