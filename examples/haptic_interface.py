@@ -9,7 +9,7 @@ interface for haptic simulation of large-organ laparoscopic surgery): kinematics
    the closed form along q1 = 0, kappa = (1 + |sin q2|) / cos q2, check it.
 3. Torque sizing by J^T (eq. (19)): the joint torques holding the 1 kg hanging weight of the tracking
    tests (Sec. 3) at the tip at full insertion (gravity along base +z, the tool hanging tip down),
-   and the Table 1 handle moments plus 5 % (Sec. 2.3).
+   and the Table 1 handle moments plus 5 % (Sec. 2.3), which bound it: the 5 % is the robot's own weight.
 4. The tracking test (Sec. 2.4) as a block diagram: desired joints -> joint PIDs on the encoders ->
    joint drives (backlash, friction, 1 kg payload) -> 20 Hz optical tracker, with recorders; one
    short lap, the tracker's tip against the desired circle.
@@ -73,6 +73,8 @@ paper = {"pitch": 8.4, "yaw": 8.2, "roll": 1.05, "insertion": 0.21, "grasp": 0.0
 print("  Table 1 handle loads + 5 % (worst case over signs, roll -90..90 deg in 45 deg steps):")
 for joint, need in req.items():
     print(f"    {joint:9s} ours {need:.3f} N m   (paper {paper[joint]} N m)")
+print(f"  The {MASS_KG:g} kg is the test's external payload, inside Table 1's 5 N m moments ({np.abs(tau[:, 0]).max() / req['pitch']:.0%} "
+      "of the pitch sizing), not the robot's weight that the 5 % (0.25 N m) covers; docs/haptic.md, 'The 1 kg load case'")
 
 # ----------------------------------------------------------------------------- 4. the tracking bench as a diagram
 from trocar.sim.haptic.tracking import (

@@ -15,6 +15,7 @@ from trocar.devices.haptic import (
     binding_constraint,
     condition_number_map,
     design_margins,
+    joint_torques_from_wrench,
     max_condition_by_shape,
     render_wrench,
     required_torques,
@@ -186,3 +187,85 @@ def test_render_wrench_jt_and_saturation():
     assert rm.tau_desired_nm == pytest.approx([0.5 * s_alpha, 0.0, 0.5, 0.0], abs=1e-12)
     with pytest.raises(ValidationError, match="force_base"):
         render_wrench(dev, q, np.zeros(2))
+
+
+# ----------------------------------------------------------------------------- the 1 kg load case (Sec. 2.4)
+def _tip_by_hand(l, q1, q2):
+    """The tip written out from the gimbal's geometry (docs/haptic.md conventions), independent of the device:
+    the pitch arm tilts the shaft in the y-z plane by q1, the yaw arm in the x-z plane by q2."""
+    d = np.array([np.cos(q1) * np.sin(q2), -np.sin(q1) * np.cos(q2), np.cos(q1) * np.cos(q2)])
+    return l * d / np.linalg.norm(d)
+
+
+def test_payload_load_case_against_m_g_r_by_hand():
+    from trocar.devices.haptic._torque import payload_load_case
+
+    m, g = 1.0, 9.81
+    L = PAPER_LINK_LENGTHS
+    l_full = L.l5 - L.l2  # full insertion: the shaft's 300 mm less the pitch yoke's 50 mm
+    assert l_full == pytest.approx(0.250)
+    load = payload_load_case(mass_kg=m, gravity_m_s2=g)
+    assert load.insertion_m == pytest.approx(l_full)
+    i0, i60 = int(np.flatnonzero(load.q1_deg == 0.0)[0]), int(np.argmin(np.abs(load.q1_deg - 60.0)))
+    # yaw edge (0, 60 deg): the weight hangs r = l sin 60 from the vertical through the centre, in the x-z plane
+    r = np.hypot(*_tip_by_hand(l_full, 0.0, np.radians(60.0))[:2])
+    assert r == pytest.approx(l_full * np.sin(np.radians(60.0)), rel=1e-12)
+    assert abs(load.tau_nm[i0, i60, 1]) == pytest.approx(m * g * r, rel=1e-9)  # 2.124 N m
+    assert abs(load.tau_nm[i0, i60, 0]) < 1e-9  # no pitch torque: the arm lies in the yaw plane
+    assert abs(load.tau_nm[i60, i0, 0]) == pytest.approx(m * g * r, rel=1e-9)  # pitch edge, by symmetry
+    assert load.max_by_joint_nm["pitch"] == pytest.approx(m * g * r, rel=1e-9)
+    assert load.max_by_joint_nm["yaw"] == pytest.approx(m * g * r, rel=1e-9)
+    # home pose: the tool hangs straight, the pinion carries the whole weight, m g r_pinion
+    assert abs(load.tau_nm[i0, i0, 3]) == pytest.approx(m * g * 0.0065, rel=1e-9)
+    assert load.max_by_joint_nm["insertion"] == pytest.approx(m * g * 0.0065, rel=1e-9)
+    # the moment about the centre is m g times the horizontal distance, largest at the corners
+    r_corner = np.hypot(*_tip_by_hand(l_full, np.radians(60.0), np.radians(60.0))[:2])
+    assert np.linalg.norm(load.moment_tool_nm[i60, i60]) == pytest.approx(m * g * r_corner, rel=1e-9)
+    assert load.max_moment_nm == pytest.approx(m * g * r_corner, rel=1e-9)  # 2.27 N m
+    assert np.abs(load.moment_tool_nm[..., 2]).max() < 1e-12  # a force on the axis: no roll moment
+
+
+def test_payload_is_inside_the_sizing_and_its_gravity_allowance_is_a_quarter_newton_metre():
+    from trocar.devices.haptic._torque import payload_load_case
+
+    load = payload_load_case()
+    assert load.handle_moments_nm.tolist() == pytest.approx([5.25, 5.25, 1.05])
+    assert load.gravity_allowance_nm.tolist() == pytest.approx([0.25, 0.25, 0.05])  # 5 % of Table 1 (Sec. 2.3)
+    assert load.within_sizing  # 2.27 N m <= 5.25 N m
+    # the weight's torques are eq. (19) applied to its moment: the same map as the handle moments
+    Q1, Q2 = np.meshgrid(np.radians(load.q1_deg), np.radians(load.q2_deg), indexing="ij")
+    J3 = rotation_jacobian(np.stack([Q1, Q2, np.zeros_like(Q1)], -1))
+    assert np.abs(np.einsum("...ki,...k->...i", J3, load.moment_tool_nm) - load.tau_nm[..., :3]).max() < 1e-12
+    req = required_torques()
+    assert np.all(load.tau_nm[..., 0] <= req["pitch"]) and np.all(np.abs(load.tau_nm[..., 1]) <= req["yaw"])
+    heavy = payload_load_case(mass_kg=2.5)  # 2.5 * 2.27 = 5.68 N m > 5.25: outside the sizing
+    assert not heavy.within_sizing
+    assert heavy.max_by_joint_nm["pitch"] == pytest.approx(2.5 * load.max_by_joint_nm["pitch"], rel=1e-12)
+
+
+def test_payload_plus_table1_matches_a_per_pose_recomputation():
+    from trocar.devices.haptic._torque import payload_load_case
+
+    dev = HapticInterface()
+    load = payload_load_case(dev, step_deg=10.0)
+    table1 = torque_scan_loop(step_deg=10.0)[..., :2]  # (roll, n1, n2, 2), per pose |J3|^T m
+    Q1, Q2 = TABLE1_WORKSPACE.grid(10.0)
+    l_full = dev.insertion_range_m[1]
+    tau = np.array(
+        [
+            joint_torques_from_wrench(dev, [a, b, 0.0, l_full / dev.transmission_ratio], [0.0, 0.0, -9.81])[:2]
+            for a, b in zip(Q1.ravel(), Q2.ravel())
+        ]
+    ).reshape(Q1.shape + (2,))
+    expected = (table1 + np.abs(tau)[None]).reshape(-1, 2).max(axis=0)
+    assert load.combined_nm == pytest.approx(expected, rel=1e-12)
+    assert np.all(load.combined_nm > torque_scan(step_deg=10.0).max_by_joint_nm[:2])
+
+
+def test_payload_load_case_rejects_bad_arguments():
+    from trocar.devices.haptic._torque import payload_load_case
+
+    with pytest.raises(ValidationError, match="mass_kg"):
+        payload_load_case(mass_kg=0.0)
+    with pytest.raises(ValidationError, match=r"insertion_m in \[0.05, 0.25\]"):
+        payload_load_case(insertion_m=0.3)

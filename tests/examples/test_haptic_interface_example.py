@@ -50,6 +50,11 @@ def test_example_is_short_and_prints_the_kinematics_isotropy_and_torques():
     assert abs(axial - 9.81) < 1e-6  # the axial force along the hanging tool is at most m g
     m = re.search(rf"J\^T F vs -m g dz_tip/dq by central differences: max diff {NUM} N m", out)
     assert m is not None and float(m.group(1)) < 1e-6, out
+    m = re.search(
+        r"The 1 kg is the test's external payload, inside Table 1's 5 N m moments \(([0-9]+)% of the pitch sizing\)",
+        out,
+    )
+    assert m is not None and int(m.group(1)) == round(100 * pitch / 9.196), out  # docs/haptic.md, "The 1 kg load case"
     m = re.search(rf"pitch +ours {NUM} N m", out)
     assert m is not None and abs(float(m.group(1)) - 9.196) < 0.01, out  # docs/haptic.md torque table
 

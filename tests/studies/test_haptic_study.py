@@ -89,3 +89,24 @@ def test_report_has_tables_and_figures(quick_rows):
 def test_summary_tolerates_missing_cases():
     s = S.summarize([])
     assert s["max_condition_number"] is None and s["tracking_rms_mm"] is None
+
+
+def test_torque_record_and_report_carry_the_1kg_load_case(quick_rows):
+    import matplotlib.pyplot as plt
+
+    tq = next(r for r in quick_rows if r["case"] == "torque")
+    # m g l sin 60 deg at full insertion l = l5 - l2 = 250 mm: the example's 2.12 N m
+    assert tq["payload_nm_pitch"] == pytest.approx(1.0 * 9.81 * 0.250 * np.sin(np.radians(60.0)), rel=1e-9)
+    assert tq["payload_insertion_mm"] == pytest.approx(250.0)
+    assert tq["gravity_allowance_nm"] == pytest.approx(0.25) and tq["payload_within_sizing"] is True
+    assert tq["payload_nm_pitch"] < tq["required_nm_pitch"] < tq["payload_plus_table1_nm_pitch"]
+    rep = S.STUDY.report(quick_rows, S.summarize(quick_rows))
+    try:
+        load = next(t for t in rep.tables if t.title.startswith("The 1 kg load case"))
+        rows = {row[0]: row[1:] for row in load.rows}
+        assert rows["drive margin with the 1 kg load and Table 1's moments together"][0].startswith("not a load case")
+        assert rows["drive margin with the 1 kg load alone"][0] == "+318%"  # 8.88 / 2.124 - 1
+        assert "do not act together" in load.note and "actuators' weights" in load.note
+    finally:
+        for f in rep.figures:
+            plt.close(f.figure)

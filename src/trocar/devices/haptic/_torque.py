@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._validation import check_positive
-from trocar.devices.haptic._kinematics import DEFAULT_TRANSMISSION_RATIO, _k_entries
+from trocar._validation import check_in_range, check_positive
+from trocar.devices.haptic._kinematics import DEFAULT_TRANSMISSION_RATIO, HapticInterface, _k_entries
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
 from trocar.errors import ValidationError
 
@@ -22,6 +22,8 @@ __all__ = [
     "torque_scan_loop",
     "required_torques",
     "actuator_margins",
+    "PayloadLoadCase",
+    "payload_load_case",
 ]
 
 #: Sec. 2.3: gravity was estimated to take < 5 % of the actuator torques, so the handle
@@ -238,3 +240,124 @@ def actuator_margins(
             "ok": bool(avail >= need),
         }
     return out
+
+
+@dataclass(frozen=True)
+class PayloadLoadCase:
+    """A weight hanging at the tool's tip, held by the drives, beside the Table 1 sizing (Sec. 2.3, 2.4).
+
+    Gravity points along base ``+z`` (the tool hangs tip down at home, as in the tracking test).
+    The weight acts on the tool axis, so about the gimbal centre it is a moment perpendicular to
+    the tool (no roll component) plus an axial force: its pitch/yaw/roll torques are eq. (19)
+    applied to that moment, ``tau[:3] = J3^T moment_tool_nm``, the same map the sizing applies
+    to Table 1's handle moments.
+
+    Attributes
+    ----------
+    mass_kg, insertion_m, gravity_m_s2 : float
+        The weight, the tip's distance ``l`` from the gimbal centre, and ``g``.
+    q1_deg, q2_deg : ndarray, shape (n1,), (n2,)
+        The pitch/yaw grid of the workspace.
+    tau_nm : ndarray, shape (n1, n2, 4)
+        Joint torques holding the weight, ``Jp^T F`` with ``F = (0, 0, -m g)`` the force the
+        device applies (q1, q2, q3 in N*m; q4: pinion torque ``r F_axial``, N*m); zero outside
+        a cone workspace.
+    moment_tool_nm : ndarray, shape (n1, n2, 3)
+        The moment the drives hold about the gimbal centre, ``p x F``, in the tool frame at roll 0
+        (its magnitude does not depend on roll).
+    handle_moments_nm : ndarray, shape (3,)
+        The handle moments the sizing applies: Table 1 times ``1 + gravity_allowance``.
+    gravity_allowance_nm : ndarray, shape (3,)
+        Their gravity share: Table 1 times ``gravity_allowance`` (5 % of 5 N*m = 0.25 N*m).
+    combined_nm : ndarray, shape (2,)
+        Pitch and yaw maxima were the weight added to the sizing's worst case (Table 1 + 5 %, any
+        moment signs, the sizing's roll angles): ``max (|J3^T|^T m + |tau|)``; not a load case of
+        the paper (docs/haptic.md, "The 1 kg load case").
+    """
+
+    mass_kg: float
+    insertion_m: float
+    gravity_m_s2: float
+    q1_deg: np.ndarray
+    q2_deg: np.ndarray
+    tau_nm: np.ndarray
+    moment_tool_nm: np.ndarray
+    handle_moments_nm: np.ndarray
+    gravity_allowance_nm: np.ndarray
+    combined_nm: np.ndarray
+
+    @property
+    def max_by_joint_nm(self) -> dict[str, float]:
+        """Largest holding torque per joint over the workspace: pitch, yaw (N*m), insertion (pinion, N*m)."""
+        mx = np.abs(self.tau_nm).reshape(-1, 4).max(axis=0)
+        return {"pitch": float(mx[0]), "yaw": float(mx[1]), "insertion": float(mx[3])}
+
+    @property
+    def max_moment_nm(self) -> float:
+        """Largest magnitude of the weight's moment about the gimbal centre, N*m (``m g`` times the
+        tip's largest horizontal distance from the vertical through the centre)."""
+        return float(np.linalg.norm(self.moment_tool_nm, axis=-1).max())
+
+    @property
+    def within_sizing(self) -> bool:
+        """Whether the weight's moment lies inside the sizing's handle-moment box at every pose and
+        roll: its magnitude is at most the smaller of the pitch and yaw handle moments."""
+        return self.max_moment_nm <= float(min(self.handle_moments_nm[0], self.handle_moments_nm[1]))
+
+
+def payload_load_case(
+    device: HapticInterface | None = None,
+    mass_kg: float = 1.0,
+    insertion_m: float | None = None,
+    workspace: DesiredWorkspace = TABLE1_WORKSPACE,
+    step_deg: float = 1.0,
+    gravity_m_s2: float = 9.81,
+    roll_deg=DEFAULT_ROLL_ANGLES_DEG,
+    gravity_allowance: float = GRAVITY_ALLOWANCE,
+) -> PayloadLoadCase:
+    """Torques holding a hanging weight at the tip over the workspace, beside the Table 1 sizing.
+
+    Parameters
+    ----------
+    device : HapticInterface, optional
+        Default: Table 2 lengths, ``r = 6.5 mm``.
+    mass_kg : float
+        The weight, kg (Sec. 2.4: 1 kg), > 0.
+    insertion_m : float, optional
+        Tip distance from the gimbal centre, m, inside ``device.insertion_range_m``; default the
+        full insertion ``l5 - l2`` (250 mm with Table 2's lengths).
+    workspace, step_deg, roll_deg, gravity_allowance
+        As in :func:`torque_scan` (for ``combined_nm`` and the handle moments).
+    gravity_m_s2 : float
+        ``g``, m/s^2 (9.81, the tracking simulation's value).
+    """
+    device = HapticInterface() if device is None else device
+    mass = check_positive(mass_kg, "mass_kg")
+    g = check_positive(gravity_m_s2, "gravity_m_s2")
+    lo, hi = device.insertion_range_m
+    l_m = hi if insertion_m is None else check_in_range(insertion_m, "insertion_m", lo, hi)
+    Q1, Q2 = workspace.grid(step_deg)
+    q = np.stack([Q1, Q2, np.zeros_like(Q1), np.full_like(Q1, l_m / device.transmission_ratio)], axis=-1)
+    q = q.reshape(-1, 4)  # the device takes (N, 4) batches
+    F_hold = np.zeros((q.shape[0], 3))
+    F_hold[:, 2] = -mass * g
+    R, p = device.forward(q)
+    tau = np.einsum("nki,nk->ni", device.position_jacobian(q), F_hold).reshape(Q1.shape + (4,))
+    moment_tool = np.einsum("nki,nk->ni", R, np.cross(p, F_hold)).reshape(Q1.shape + (3,))
+    if workspace.shape == "cone":
+        inside = workspace.contains(Q1, Q2)[..., None]
+        tau, moment_tool = np.where(inside, tau, 0.0), np.where(inside, moment_tool, 0.0)
+    scan = torque_scan(workspace, roll_deg, step_deg, gravity_allowance)
+    combined = (scan.tau_nm[..., :2] + np.abs(tau[None, ..., :2])).reshape(-1, 2).max(axis=0)
+    return PayloadLoadCase(
+        mass,
+        float(l_m),
+        g,
+        np.rad2deg(Q1[:, 0]),
+        np.rad2deg(Q2[0, :]),
+        tau,
+        moment_tool,
+        scan.handle_moments_nm,
+        workspace.handle_moments_nm * gravity_allowance,
+        combined,
+    )

@@ -211,7 +211,64 @@ def _torque_tables(rows: list[dict]) -> list[ReportTable]:
             for s in rolls
         ],
     )
-    return [required, per_roll]
+    load = _load_case_table(tq)
+    return [required, per_roll] + ([load] if load is not None else [])
+
+
+#: Why the 1 kg weight and Table 1's moments do not act together (docs/haptic.md, "The 1 kg load case").
+LOAD_CASE_DECISION = (
+    "The 1 kg weight and Table 1's moments do not act together in the paper. The sizing (Sec. 2.3) maps 'the external "
+    "payload' onto the drives 'by applying the maximum desired moments on the tool handle' (Table 1), and its 5 % is "
+    "the robot's own weight: 'Using a rough estimation of the actuators' weights and the design requirements (Table 1), "
+    "it was estimated that, with the designed counterbalanced configuration, gravity consumed less than 5% of the total "
+    "actuator output torques.' The 1 kg appears only in the tracking test (Sec. 2.4), position-controlled by "
+    "'a simple independent-joint PID tracking control scheme' with the tip 'subjected to a 1 kg hanging weight', "
+    "a stand-in for the 'relatively large payloads that occur during functioning': no handle moment is rendered "
+    "there, so the weight is the test's external payload, to be compared with Table 1's moments (which bound it), "
+    "not with the 0.25 N m gravity allowance."
+)
+
+
+def _load_case_table(tq: dict) -> ReportTable | None:
+    """The tracking test's 1 kg weight held at full insertion beside the sizing and the chosen drives;
+    ``None`` for a ``torque`` record without the ``payload_*`` fields."""
+    if "payload_nm_pitch" not in tq:
+        return None
+    kg, l_mm = tq["payload_kg"], tq["payload_insertion_mm"]
+    cont = {j: tq[f"continuous_nm_{j}"] for j in ("pitch", "yaw", "insertion")}
+
+    def both(j):
+        need = tq[f"payload_plus_table1_nm_{j}"]
+        return f"{need:.2f} ({cont[j] / need - 1:+.0%})"
+
+    return ReportTable(
+        f"The {kg:g} kg load case (Sec. 2.4) against the torque sizing (Sec. 2.3)",
+        ["quantity", "pitch", "yaw", "insertion (pinion)"],
+        [
+            [
+                f"holding {kg:g} kg at full insertion (l = {l_mm:.0f} mm), max over the Table 1 square [N m]",
+                *(f"{tq[f'payload_nm_{j}']:.3f}" for j in ("pitch", "yaw", "insertion")),
+            ],
+            ["sizing: Table 1 handle loads + 5 % [N m]", *(f"{tq[f'required_nm_{j}']:.3f}" for j in cont)],
+            ["chosen drive, continuous at the joint [N m]", *(f"{cont[j]:.3f}" for j in cont)],
+            [
+                f"drive margin with the {kg:g} kg load alone",
+                *(f"{cont[j] / tq[f'payload_nm_{j}'] - 1:+.0%}" for j in cont),
+            ],
+            [
+                f"drive margin with the {kg:g} kg load and Table 1's moments together",
+                "not a load case of the paper (note)",
+                "-",
+                "-",
+            ],
+            ["  were they added anyway: required [N m] (margin)", both("pitch"), both("yaw"), "-"],
+        ],
+        note=f"{LOAD_CASE_DECISION} The weight's moment about the gimbal centre is at most {tq['payload_max_moment_nm']:.2f} N m "
+        f"over the Table 1 square, inside the sizing's {tq['sizing_handle_moment_nm']:.2f} N m handle moments at every pose and roll: "
+        f"{tq['payload_within_sizing']}; the gravity allowance is {tq['gravity_allowance_nm']:.2f} N m per handle moment "
+        "(5 % of Table 1's 5 N m). Gravity along base +z (the tool hangs tip down at home: our assumption, the paper does not "
+        "say how the weight hung); 9.81 m/s^2.",
+    )
 
 
 def _tracking_table(summary: dict) -> ReportTable | None:

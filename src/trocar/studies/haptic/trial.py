@@ -7,7 +7,9 @@
   several workspace shapes (DESIGN.md erratum: ours 3.73 vs the paper's "about 2");
 - ``synthesis``: eq. (18) minimised with scipy under the documented collision model;
 - ``torque``: eq. (19)-(20) scanned at 1 deg for five roll angles (Fig. 8) plus the decoupled
-  insertion and grasp torques, and the margin against the chosen actuators;
+  insertion and grasp torques, and the margin against the chosen actuators; beside them the
+  1 kg load case (``payload_*``: the torques holding the tracking test's weight at full
+  insertion, its moment against the sizing's handle moments, docs/haptic.md);
 - ``tracking:<k>``: the offset-circle experiment under a 1 kg payload, replicate ``k``
   (Figs. 10-11);
 - ``wall:<K>``: the 1 kHz virtual wall at stiffness ``K`` N/mm.
@@ -38,8 +40,12 @@ from trocar.devices.haptic import (
     synthesize,
     torque_scan,
 )
+from trocar.devices.haptic._torque import payload_load_case
 
 OPTIONS = {"tracking_replicates": 5, "laps": 2, "step_deg": 1.0}
+
+#: The hanging weight of the tracking tests (Sec. 2.4), kg.
+PAYLOAD_KG = 1.0
 
 
 PAPER = {
@@ -121,6 +127,25 @@ def _torque(step: float) -> dict:
         rec[f"margin_{joint}"] = m["margin"]
         rec[f"continuous_nm_{joint}"] = m["continuous_nm"]
         rec[f"actuator_{joint}"] = m["actuator"]
+    rec.update(_payload_case(step))
+    return rec
+
+
+def _payload_case(step: float) -> dict:
+    """The tracking test's 1 kg weight held at full insertion (Sec. 2.4) beside the sizing (Sec. 2.3)."""
+    load = payload_load_case(mass_kg=PAYLOAD_KG, step_deg=step)
+    rec = {
+        "payload_kg": load.mass_kg,
+        "payload_insertion_mm": load.insertion_m * 1e3,
+        "payload_max_moment_nm": load.max_moment_nm,
+        "payload_within_sizing": load.within_sizing,
+        "gravity_allowance_nm": float(load.gravity_allowance_nm[0]),
+        "sizing_handle_moment_nm": float(load.handle_moments_nm[0]),
+    }
+    for j, need in load.max_by_joint_nm.items():
+        rec[f"payload_nm_{j}"] = need
+    for k, j in enumerate(("pitch", "yaw")):
+        rec[f"payload_plus_table1_nm_{j}"] = float(load.combined_nm[k])
     return rec
 
 
