@@ -198,7 +198,7 @@ def _tip_by_hand(l, q1, q2):
 
 
 def test_payload_load_case_against_m_g_r_by_hand():
-    from trocar.devices.haptic._torque import payload_load_case
+    from trocar.devices.haptic import payload_load_case
 
     m, g = 1.0, 9.81
     L = PAPER_LINK_LENGTHS
@@ -226,7 +226,7 @@ def test_payload_load_case_against_m_g_r_by_hand():
 
 
 def test_payload_is_inside_the_sizing_and_its_gravity_allowance_is_a_quarter_newton_metre():
-    from trocar.devices.haptic._torque import payload_load_case
+    from trocar.devices.haptic import payload_load_case
 
     load = payload_load_case()
     assert load.handle_moments_nm.tolist() == pytest.approx([5.25, 5.25, 1.05])
@@ -244,7 +244,7 @@ def test_payload_is_inside_the_sizing_and_its_gravity_allowance_is_a_quarter_new
 
 
 def test_payload_plus_table1_matches_a_per_pose_recomputation():
-    from trocar.devices.haptic._torque import payload_load_case
+    from trocar.devices.haptic import payload_load_case
 
     dev = HapticInterface()
     load = payload_load_case(dev, step_deg=10.0)
@@ -263,7 +263,7 @@ def test_payload_plus_table1_matches_a_per_pose_recomputation():
 
 
 def test_payload_load_case_rejects_bad_arguments():
-    from trocar.devices.haptic._torque import payload_load_case
+    from trocar.devices.haptic import payload_load_case
 
     with pytest.raises(ValidationError, match="mass_kg"):
         payload_load_case(mass_kg=0.0)

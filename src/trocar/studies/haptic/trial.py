@@ -34,13 +34,13 @@ from trocar.devices.haptic import (
     binding_constraint,
     condition_number_map,
     max_condition_by_shape,
+    payload_load_case,
     required_torques,
     singular_points_inside,
     synthesis_cost,
     synthesize,
     torque_scan,
 )
-from trocar.devices.haptic._torque import payload_load_case
 
 OPTIONS = {"tracking_replicates": 5, "laps": 2, "step_deg": 1.0}
 
