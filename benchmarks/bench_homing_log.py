@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trocar.calibration._sweep_log import fit_hinge
-from trocar.calibration.homing import analyse_log
+from trocar.calibration.homing import analyse_log, fit_hinge
 
 
 def _generator():

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from trocar.calibration._sweep_log import fit_hinge
-from trocar.calibration.homing import fit_contact_onset
+from trocar.calibration.homing import fit_contact_onset, fit_hinge
 
 
 def _brute_force(u, y, cands):

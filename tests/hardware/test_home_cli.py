@@ -412,7 +412,7 @@ def test_log_without_time_needs_the_sample_period(tmp_path, capsys):
 
 
 def test_log_units_match_the_analyser():
-    from trocar.calibration._sweep_log import UNITS
+    from trocar.calibration.homing import UNITS
     from trocar.cli._home import _LOG_COLUMNS, _UNITS
     from trocar.hardware.homing_run import LOG_HEADER
 

@@ -14,8 +14,6 @@ import numpy as np
 
 from trocar.errors import ValidationError
 
-__all__ = ["moving_average", "threshold_current", "detect_threshold_contact", "fit_contact_onset"]
-
 
 def moving_average(x: Sequence[float], window: int) -> np.ndarray:
     """Trailing moving average ``MA_t = (1/N) sum_{i<N} x_{t-i}`` (Yi 4.2.2); shorter at the start."""

@@ -9,19 +9,6 @@ from __future__ import annotations
 
 from trocar.errors import TrocarError
 
-__all__ = [
-    "HomingError",
-    "NoContactError",
-    "SingleWallError",
-    "ContactBeforeMovementError",
-    "SafetyLimitError",
-    "CommunicationTimeoutError",
-    "InconsistentSweepsError",
-    "TooFewSamplesError",
-    "TimestampError",
-    "PositionJumpError",
-]
-
 
 class HomingError(TrocarError, RuntimeError):
     """Homing failed; the message says what happened and where."""

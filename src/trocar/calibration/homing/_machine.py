@@ -28,17 +28,15 @@ symmetric response") is what (ii) removes.
 Errors (each names what happened and where): :class:`NoContactError`,
 :class:`ContactBeforeMovementError`, :class:`SafetyLimitError`, :class:`CommunicationTimeoutError`,
 :class:`InconsistentSweepsError` (and, for logs, :class:`SingleWallError`, :class:`TooFewSamplesError`,
-:class:`TimestampError`, :class:`PositionJumpError`; all defined in ``_homing_errors``). When one is
+:class:`TimestampError`, :class:`PositionJumpError`; all defined in ``_errors``). When one is
 raised the caller must switch torque off (the hardware runner does so in a ``finally``);
 :attr:`HomingStateMachine.final_command` is ``torque=False`` after any failure.
 
-:func:`analyse_log` (from ``_sweep_log``) finds the home in *any* recorded sweep log, whatever
-procedure recorded it (segmentation from the motion, hinge fit of the current against position
-with a confidence interval, lag correction where the data identify it).
-
 This module holds the state machine and :func:`replay`; the records and the configuration are defined in
-``_homing_records``, the contact-detection functions (:func:`moving_average`, :func:`threshold_current`,
-:func:`detect_threshold_contact`, :func:`fit_contact_onset`) in ``_homing_detect``; all are importable from here.
+``_records``, the contact-detection functions (:func:`moving_average`, :func:`threshold_current`,
+:func:`detect_threshold_contact`, :func:`fit_contact_onset`) in ``_detect``, and :func:`analyse_log`, which
+finds the home in *any* recorded sweep log, in ``_sweep_log``. All are imported from the package,
+:mod:`trocar.calibration.homing`.
 """
 
 from __future__ import annotations
@@ -50,65 +48,28 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from trocar._contract import EVENT, LeafSystem
-from trocar.calibration._homing_detect import (
+from trocar.calibration.homing._detect import (
     detect_threshold_contact,
     fit_contact_onset,
     moving_average,
     threshold_current,
 )
-from trocar.calibration._homing_errors import (
+from trocar.calibration.homing._errors import (
     CommunicationTimeoutError,
     ContactBeforeMovementError,
     HomingError,
     InconsistentSweepsError,
     NoContactError,
-    PositionJumpError,
     SafetyLimitError,
-    SingleWallError,
-    TimestampError,
-    TooFewSamplesError,
 )
-from trocar.calibration._homing_records import (
-    METHODS,
+from trocar.calibration.homing._records import (
     Contact,
     HomingCommand,
     HomingConfig,
     HomingResult,
     HomingSample,
-    ServoCommandInputs,
 )
-from trocar.calibration._sweep_log import LogAnalysis, SweepSegment, WallContact, analyse_log
 from trocar.errors import ValidationError
-
-__all__ = [
-    "HomingError",
-    "NoContactError",
-    "ContactBeforeMovementError",
-    "SafetyLimitError",
-    "CommunicationTimeoutError",
-    "InconsistentSweepsError",
-    "SingleWallError",
-    "TooFewSamplesError",
-    "TimestampError",
-    "PositionJumpError",
-    "HomingSample",
-    "HomingCommand",
-    "ServoCommandInputs",
-    "HomingConfig",
-    "Contact",
-    "HomingResult",
-    "HomingStateMachine",
-    "moving_average",
-    "threshold_current",
-    "detect_threshold_contact",
-    "fit_contact_onset",
-    "replay",
-    "analyse_log",
-    "LogAnalysis",
-    "WallContact",
-    "SweepSegment",
-    "METHODS",
-]
 
 
 @dataclass

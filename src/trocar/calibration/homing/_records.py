@@ -15,8 +15,6 @@ import numpy as np
 from trocar._contract import Record
 from trocar.errors import ValidationError
 
-__all__ = ["METHODS", "HomingSample", "HomingCommand", "ServoCommandInputs", "HomingConfig", "Contact", "HomingResult"]
-
 METHODS = ("baseline", "improved")
 
 

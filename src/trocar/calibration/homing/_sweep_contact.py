@@ -2,7 +2,7 @@
 
 Yi, *Home position tuning for endoscopic surgical robots*, 3.2 and 4.2.5: a sweep has reached a wall
 where the motor current rises out of its free-motion band. Each sweep is fitted with the continuous
-hinge of :func:`trocar.calibration._sweep_hinge.fit_hinge` (direction-signed current against
+hinge of :func:`trocar.calibration.homing._sweep_hinge.fit_hinge` (direction-signed current against
 direction-signed position), using the whole rise and up to ``free_span_deg`` of free motion before it.
 The transient at the start of a sweep (the tendons unloading and reloading after a reversal, a current
 that climbs to the free line) is found by a mirrored hinge and left out; one robust pass leaves out
@@ -17,11 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.calibration._sweep_hinge import HingeFit, fit_hinge
-from trocar.calibration._sweep_results import WallContact
+from trocar.calibration.homing._sweep_hinge import HingeFit, fit_hinge
+from trocar.calibration.homing._sweep_results import WallContact
 from trocar.devices.dynamixel import CURRENT_A_PER_UNIT
-
-__all__ = ["SweepFit", "fit_sweep"]
 
 
 @dataclass

@@ -15,11 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.calibration._homing_errors import PositionJumpError, TimestampError, TooFewSamplesError
+from trocar.calibration.homing._errors import PositionJumpError, TimestampError, TooFewSamplesError
 from trocar.devices.dynamixel import CURRENT_A_PER_UNIT, DEG_PER_TICK
 from trocar.errors import ValidationError
-
-__all__ = ["UNITS", "MAX_SPEED_DEG_S", "DecodedLog", "decode_log"]
 
 UNITS = ("raw", "si")
 MAX_SPEED_DEG_S = 270.0  # 45 rev/min no-load speed at 12 V (Yi 4.1.1, e-Manual)

@@ -20,8 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HingeFit", "fit_hinge"]
-
 
 @dataclass(frozen=True)
 class HingeFit:

@@ -53,8 +53,8 @@ the logs that procedure wrote), :func:`analyse_log` reads any log of sweeps betw
 This module holds the public entry point; the steps live beside it, one concept each: decoding
 (``_sweep_decode``), segmentation (``_sweep_segments``), the hinge model (``_sweep_hinge``), one
 sweep's contact (``_sweep_contact``), the lag correction, walls and home (``_sweep_walls``) and the
-result types (``_sweep_results``). ``HingeFit``, ``fit_hinge``, the result types and ``UNITS`` are
-re-exported here. Everything is pure: no clock, no I/O, no randomness.
+result types (``_sweep_results``); :mod:`trocar.calibration.homing` exports ``analyse_log``, ``HingeFit``,
+``fit_hinge``, the result types and ``UNITS``. Everything is pure: no clock, no I/O, no randomness.
 """
 
 from __future__ import annotations
@@ -63,12 +63,11 @@ import math
 
 import numpy as np
 
-from trocar.calibration._sweep_contact import fit_sweep
-from trocar.calibration._sweep_decode import MAX_SPEED_DEG_S, UNITS, decode_log
-from trocar.calibration._sweep_hinge import HingeFit, fit_hinge
-from trocar.calibration._sweep_results import LogAnalysis, SweepSegment, WallContact
-from trocar.calibration._sweep_segments import find_sweeps
-from trocar.calibration._sweep_walls import (
+from trocar.calibration.homing._sweep_contact import fit_sweep
+from trocar.calibration.homing._sweep_decode import MAX_SPEED_DEG_S, UNITS, decode_log
+from trocar.calibration.homing._sweep_results import LogAnalysis, SweepSegment
+from trocar.calibration.homing._sweep_segments import find_sweeps
+from trocar.calibration.homing._sweep_walls import (
     combine_walls,
     contacts_by_wall,
     home_uncertainty,
@@ -77,8 +76,6 @@ from trocar.calibration._sweep_walls import (
     pair_homes,
 )
 from trocar.errors import ValidationError
-
-__all__ = ["HingeFit", "fit_hinge", "SweepSegment", "WallContact", "LogAnalysis", "analyse_log", "UNITS"]
 
 
 def _check_arguments(a: dict) -> None:

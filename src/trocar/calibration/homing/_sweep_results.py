@@ -13,8 +13,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SweepSegment", "WallContact", "LogAnalysis"]
-
 
 @dataclass(frozen=True)
 class SweepSegment:

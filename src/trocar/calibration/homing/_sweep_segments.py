@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from trocar.calibration._homing_errors import ContactBeforeMovementError, TooFewSamplesError
-from trocar.calibration._sweep_decode import DecodedLog
-
-__all__ = ["find_sweeps"]
+from trocar.calibration.homing._errors import ContactBeforeMovementError, TooFewSamplesError
+from trocar.calibration.homing._sweep_decode import DecodedLog
 
 
 def _velocity(t: np.ndarray, q: np.ndarray, half_window_s: float) -> np.ndarray:

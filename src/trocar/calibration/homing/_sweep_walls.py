@@ -22,24 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.calibration._homing_errors import (
+from trocar.calibration.homing._errors import (
     InconsistentSweepsError,
     NoContactError,
     SingleWallError,
     TooFewSamplesError,
 )
-from trocar.calibration._sweep_results import WallContact
-
-__all__ = [
-    "LagCorrection",
-    "HomeUncertainty",
-    "contacts_by_wall",
-    "lag_correction",
-    "combine_walls",
-    "home_uncertainty",
-    "identified_note",
-    "pair_homes",
-]
+from trocar.calibration.homing._sweep_results import WallContact
 
 
 def _wmean(x, sd):
