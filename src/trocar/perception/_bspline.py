@@ -20,8 +20,6 @@ from scipy.interpolate import BSpline
 
 from trocar.errors import ValidationError
 
-__all__ = ["clamped_uniform_knots", "bspline_basis", "tensor_basis_matrix"]
-
 
 def clamped_uniform_knots(length: float, count: int, degree: int) -> np.ndarray:
     """Clamped uniform knot vector for ``count`` basis functions over ``[0, length]``."""

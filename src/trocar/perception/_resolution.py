@@ -20,8 +20,6 @@ import numpy as np
 
 from trocar._validation import check_positive
 
-__all__ = ["StereoOptics", "depth_resolution", "TABLE_I_OPTICS", "EYE_TESTBED_OPTICS"]
-
 
 def depth_resolution(z_m, f_px, baseline_m) -> np.ndarray:
     """Depth change per pixel of disparity ``Z^2 / (f B)``, m.

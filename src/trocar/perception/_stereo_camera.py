@@ -23,14 +23,6 @@ from trocar._optional import require
 from trocar._validation import check_array, check_positive, check_rotation_matrix
 from trocar.errors import ValidationError
 
-__all__ = [
-    "StereoCamera",
-    "RectifiedStereo",
-    "rectify_stereo_pair",
-    "disparity_from_opencv",
-    "opencv_from_disparity",
-]
-
 
 @dataclass(frozen=True)
 class StereoCamera:

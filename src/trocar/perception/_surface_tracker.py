@@ -38,8 +38,6 @@ from trocar.errors import ValidationError
 from trocar.perception._bspline import bspline_basis, tensor_basis_matrix
 from trocar.perception._surface_kernels import _eval_spline, _normal_rows, _warp_terms
 
-__all__ = ["SurfaceTracker", "zero_mean_image"]
-
 _GRADIENTS = {"left": 0, "right": 1, "mean": 2}
 
 

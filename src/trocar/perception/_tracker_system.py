@@ -33,16 +33,6 @@ from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_finite
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
 
-__all__ = [
-    "StereoPair",
-    "ToolPrediction",
-    "TrackerInputs",
-    "SurfaceTrackerOutputs",
-    "ToolTrackerOutputs",
-    "SurfaceTrackerSystem",
-    "ToolTrackerSystem",
-]
-
 
 @dataclass(frozen=True)
 class StereoPair(Record):

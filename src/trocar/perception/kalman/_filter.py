@@ -2,8 +2,8 @@
 
 Hager et al., sec. IV-C, Fig. 9, 10. The state, the process and measurement models, the gate, the
 Joseph-form update and the out-of-sequence rule are described in :mod:`trocar.perception.kalman`
-(the public module, which re-exports the public names defined here); the arithmetic runs in the numba kernels of
-:mod:`trocar.perception._kalman_kernels`.
+(the package, which exports the public names defined here); the arithmetic runs in the numba kernels of
+:mod:`trocar.perception.kalman._kernels`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from trocar._validation import check_array, check_positive
 from trocar.errors import ValidationError
-from trocar.perception._kalman_kernels import _OK, _REASONS, _predict_kernel, _update_kernel
+from trocar.perception.kalman._kernels import _OK, _REASONS, _predict_kernel, _update_kernel
 
 N_STATE = 9
 #: Measurement matrix of the kinematic stream: ``z = p + b``.
