@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
+from trocar.sim.haptic.drives import default_drives
 from trocar.sim.haptic.tracking import (
     TrackingConfig,
-    default_drives,
     offset_circle,
     simulate_tracking,
 )
@@ -133,8 +133,8 @@ def test_every_leaf_system_of_the_homing_and_haptic_benches_is_registered():
     from pathlib import Path
 
     from trocar.hardware import homing_run
-    from trocar.sim.haptic import tracking_blocks as haptic_tracking
-    from trocar.sim.haptic import wall_blocks as haptic_wall
+    from trocar.sim.haptic.tracking import _blocks as haptic_tracking
+    from trocar.sim.haptic.wall import _blocks as haptic_wall
     from trocar.sim.homing import bench as tendon_bench
     from trocar.system import LeafSystem
 

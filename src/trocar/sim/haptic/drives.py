@@ -5,7 +5,7 @@ two-mass drive reflected to the joint side: motor, cable transmission with a bac
 module holds its parameters (:class:`JointDrive`, :func:`default_drives`, the kernels' table
 :func:`drive_table`) and the two pieces of it both benches' numba kernels share: the transmission
 torque :func:`backlash_cable_torque` and the motor encoder's quantised reading, defined in
-:mod:`~trocar.sim.haptic.kernels` beside the kernels that call them (numba's cache) and re-exported here.
+:mod:`~trocar.sim.haptic.kernels` beside the kernels that call them (numba's cache), and imported from there.
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 # re-exported: the kernel lives with the kernels that call it
-from trocar.sim.haptic.kernels import backlash_cable_torque
 
-__all__ = ["JOINTS", "JointDrive", "default_drives", "drive_table", "backlash_cable_torque"]
+__all__ = ["JOINTS", "JointDrive", "default_drives", "drive_table"]
 
 #: The simulated joints, in the order of the kernels' rows.
 JOINTS = ("pitch", "yaw", "insertion")

@@ -17,8 +17,6 @@ from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.drives import JOINTS, default_drives, drive_table
 
-__all__ = ["TrackingConfig", "offset_circle", "true_tip_world", "G"]
-
 #: Gravity, m/s^2 (along base +z, the home tool direction).
 G = 9.81
 

@@ -1,32 +1,9 @@
-"""A 1 kHz virtual wall rendered by the haptic interface as a master device.
+"""The virtual-wall trial: its result and verdicts, the two ways to run it, and the stiffness scan.
 
-The operator's hand holds the tool and is modelled as a mass-spring-damper attached to the tip
-(hand mass ``m_h`` added to the tip, grip stiffness ``k_h`` and damping ``b_h`` to a reference
-point that the operator moves into the wall, holds, and pulls back). The virtual organ
-surface is a plane ``n . p = d``: when the tip (computed by forward kinematics from the
-*quantised encoder readings*) penetrates by ``pen > 0``, the wall force is ``F = K pen n``
-(pushing out, zero-order held for 1 ms), mapped to joint torques through ``J^T``
-(:func:`trocar.devices.haptic.render_wrench`) and saturated at the actuator limits. The
-joints are the same two-mass drives with backlash and friction as in
-:mod:`trocar.sim.haptic.tracking` (pitch, yaw, insertion; roll fixed).
-
-Stability and passivity are judged from the simulation:
-
-- ``passive``: the work done by the hand on the device, ``W(t) = int F_hand . v_tip dt``, never
-  drops below ``-passivity_tol_j`` (a passive device cannot return more energy than it received;
-  it starts at rest, so ``W(t) >= 0`` for an ideal passive system).
-- ``stable``: the tip stays bounded and, during the hold phase, the penetration's peak-to-peak
-  oscillation is below ``oscillation_tol_m`` and the wall force's peak-to-peak ripple is at most
-  ``ripple_tol`` times its mean (no buzzing limit cycle).
-
-The friction-free sampled-data bound of Colgate & Schenkel, ``K < 2 b / T`` with ``b`` the
-viscous damping at the tip, is computed by :func:`colgate_bound` for comparison.
-
-The parts, one module each (all re-exported here): the set-up (:mod:`~trocar.sim.haptic.wall_setup`),
-the numba kernels (:mod:`~trocar.sim.haptic.kernels`), the blocks and their diagram
-(:mod:`~trocar.sim.haptic.wall_blocks`), on the drives of :mod:`~trocar.sim.haptic.drives`; this module
-holds the result, the verdicts, the two ways to run the demo (the diagram, and the single kernel it is
-checked against) and the stiffness scan.
+:func:`simulate_wall` runs the block diagram of ``_blocks`` on the simulated clock; :func:`simulate_wall_kernel`
+runs the single numba loop it is checked against; :func:`largest_stable_stiffness` scans the wall stiffness and
+:func:`colgate_bound` gives the friction-free sampled-data bound. The model is described in
+:mod:`trocar.sim.haptic.wall`.
 """
 
 from __future__ import annotations
@@ -36,43 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.devices.haptic import HapticInterface
-from trocar.sim.haptic.drives import JOINTS as JOINTS
 from trocar.sim.haptic.kernels import _simulate_wall, _true_penetration
-from trocar.sim.haptic.wall_blocks import (
-    HandDevicePlant,
-    HandDeviceState,
-    HandPlantInputs,
-    HandReference,
-    HandReferenceSource,
-    RendererInputs,
-    VirtualWallRenderer,
-    WallBench,
-    WallCommand,
+from trocar.sim.haptic.wall._blocks import (
     build_wall_diagram,
     make_wall_bench,
 )
-from trocar.sim.haptic.wall_setup import WallConfig, _prepare
+from trocar.sim.haptic.wall._setup import WallConfig, _prepare
 from trocar.system import SimulatedClock
-
-__all__ = [
-    "WallConfig",
-    "WallResult",
-    "simulate_wall",
-    "simulate_wall_kernel",
-    "largest_stable_stiffness",
-    "colgate_bound",
-    "HandReference",
-    "RendererInputs",
-    "WallCommand",
-    "HandPlantInputs",
-    "HandDeviceState",
-    "HandReferenceSource",
-    "VirtualWallRenderer",
-    "HandDevicePlant",
-    "WallBench",
-    "make_wall_bench",
-    "build_wall_diagram",
-]
 
 
 @dataclass

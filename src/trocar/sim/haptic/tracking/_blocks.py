@@ -12,7 +12,7 @@ import numpy as np
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.kernels import _encoder, _pid_update, _plant_period
-from trocar.sim.haptic.tracking_setup import TrackingConfig, _prepare, true_tip_world
+from trocar.sim.haptic.tracking._setup import TrackingConfig, _prepare, true_tip_world
 from trocar.system import (
     Diagram,
     DiagramBuilder,
@@ -25,22 +25,6 @@ from trocar.system import (
     check_rate,
     freeze_array,
 )
-
-__all__ = [
-    "JointSetpoint",
-    "DriveState",
-    "JointTorques",
-    "PIDInputs",
-    "TipTrackerInputs",
-    "OpticalTipSample",
-    "JointTrajectorySource",
-    "JointPIDController",
-    "JointDrivePlant",
-    "OpticalTracker",
-    "TrackingBench",
-    "make_tracking_bench",
-    "build_tracking_diagram",
-]
 
 
 @dataclass(frozen=True)

@@ -1,34 +1,8 @@
-"""Offset-circle tracking of the haptic interface under a 1 kg payload (Sec. 2.4, Figs. 10-11).
+"""The offset-circle tracking trial (Sec. 2.4, Figs. 10-11): its result and metrics, and the two ways to run it.
 
-The experiment: a desired offset circle for the tool tip, joint trajectories from inverse
-kinematics (eq. (9)), an independent-joint PID per actuator on its encoder, a 1 kg weight
-hanging at the tip, the joints measured by the encoders ("control trajectory" = forward
-kinematics of the encoder readings) and the tip measured by an optical tracker ("actual
-trajectory").
-
-Plant (per joint, pitch q1, yaw q2, insertion q4; roll held at 0 and not simulated): a two-mass
-model reflected to the joint side,
-
-    J_m  x_m'' = tau_u - tau_t - b_m x_m' - F_m tanh(x_m' / v_eps)
-    J_l  x_l'' = tau_t + Q_g(x_l) - b_l x_l' - F_l tanh(x_l' / v_eps)
-    tau_t = k dz(x_m - x_l, delta/2) + d (x_m' - x_l') [engaged]
-
-with ``dz`` the backlash dead zone (total play ``delta``), the cable stiffness ``k`` and the
-payload's generalised gravity force ``Q_g = m g dz_p/dq`` (gravity along base +z, the home
-tool direction). The encoder sits on the motor (``x_m``, quantised); the true tip follows the
-link side ``x_l`` plus the shaft's bending under the payload's lateral weight component, and
-the tracker sees it through a registration error and its noise. Couplings between joints
-other than gravity, and inertial coupling, are neglected (slow motion, Sec. 2.3).
-
-Every parameter's source is listed in :class:`TrackingConfig` and ``docs/haptic.md``; none is
-fitted to the paper's numbers. Randomness (tracker noise, registration, homing offsets) comes
-only from the ``numpy.random.Generator`` passed to :func:`simulate_tracking`.
-
-The parts, one module each (all re-exported here): the drives' parameters
-(:mod:`~trocar.sim.haptic.drives`), the set-up (:mod:`~trocar.sim.haptic.tracking_setup`), the numba
-kernels (:mod:`~trocar.sim.haptic.kernels`), the blocks and their diagram
-(:mod:`~trocar.sim.haptic.tracking_blocks`); this module holds the result, its metrics and the two ways
-to run the test (the diagram, and the single kernel it is checked against).
+:func:`simulate_tracking` runs the block diagram of ``_blocks`` on the simulated clock;
+:func:`simulate_tracking_kernel` runs the single numba loop it is checked against. The model is described in
+:mod:`trocar.sim.haptic.tracking`.
 """
 
 from __future__ import annotations
@@ -38,52 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.devices.haptic import HapticInterface
-from trocar.sim.haptic.drives import JOINTS, JointDrive, default_drives
-from trocar.sim.haptic.drives import backlash_cable_torque as backlash_cable_torque
+from trocar.sim.haptic.drives import JOINTS
 from trocar.sim.haptic.kernels import _simulate
-from trocar.sim.haptic.tracking_blocks import (
-    DriveState,
-    JointDrivePlant,
-    JointPIDController,
-    JointSetpoint,
-    JointTorques,
-    JointTrajectorySource,
-    OpticalTipSample,
-    OpticalTracker,
-    PIDInputs,
-    TipTrackerInputs,
-    TrackingBench,
+from trocar.sim.haptic.tracking._blocks import (
     build_tracking_diagram,
     make_tracking_bench,
 )
-from trocar.sim.haptic.tracking_setup import G as G
-from trocar.sim.haptic.tracking_setup import TrackingConfig, _full, _prepare, offset_circle, true_tip_world
+from trocar.sim.haptic.tracking._setup import TrackingConfig, _full, _prepare, true_tip_world
 from trocar.system import SimulatedClock
-
-__all__ = [
-    "JointDrive",
-    "TrackingConfig",
-    "TrackingResult",
-    "offset_circle",
-    "default_drives",
-    "simulate_tracking",
-    "simulate_tracking_kernel",
-    "true_tip_world",
-    "PAPER_TRACKING",
-    "JointSetpoint",
-    "DriveState",
-    "JointTorques",
-    "PIDInputs",
-    "TipTrackerInputs",
-    "OpticalTipSample",
-    "JointTrajectorySource",
-    "JointPIDController",
-    "JointDrivePlant",
-    "OpticalTracker",
-    "TrackingBench",
-    "make_tracking_bench",
-    "build_tracking_diagram",
-]
 
 #: The paper's measured numbers (Sec. 3), for the report only.
 PAPER_TRACKING = {

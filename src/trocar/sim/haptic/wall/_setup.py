@@ -12,8 +12,6 @@ from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.drives import default_drives, drive_table
 
-__all__ = ["WallConfig"]
-
 
 @dataclass(frozen=True)
 class WallConfig:

@@ -12,7 +12,7 @@ from trocar._validation import check_positive, check_unit_vector
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.kernels import _encoder, _hand_plant_period, _render
-from trocar.sim.haptic.wall_setup import WallConfig, _prepare
+from trocar.sim.haptic.wall._setup import WallConfig, _prepare
 from trocar.system import (
     Diagram,
     DiagramBuilder,
@@ -22,20 +22,6 @@ from trocar.system import (
     check_rate,
     freeze_array,
 )
-
-__all__ = [
-    "HandReference",
-    "RendererInputs",
-    "WallCommand",
-    "HandPlantInputs",
-    "HandDeviceState",
-    "HandReferenceSource",
-    "VirtualWallRenderer",
-    "HandDevicePlant",
-    "WallBench",
-    "make_wall_bench",
-    "build_wall_diagram",
-]
 
 
 @dataclass(frozen=True)
