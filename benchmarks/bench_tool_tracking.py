@@ -23,13 +23,10 @@ from filterpy.kalman import KalmanFilter
 
 from trocar.perception.kalman import H_KINEMATICS, ToolKalmanFilter, process_noise, transition_matrix
 from trocar.perception.tool_color import StereoColourTracker
+from trocar.perception.tool_pipeline import foreshortening
 from trocar.perception.tool_template import StereoTemplateTracker
-from trocar.sim.render.tool_sequences import (
-    foreshortening,
-    render_templates,
-    retina_tool_sequence,
-    tissue_tool_sequence,
-)
+from trocar.sim.render.tool_render import render_templates
+from trocar.sim.render.tool_sequences import retina_tool_sequence, tissue_tool_sequence
 
 
 # ----------------------------------------------------------------------------- Kalman

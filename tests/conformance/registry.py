@@ -384,7 +384,8 @@ def _surface_inputs(rng, t):
 @functools.cache
 def _tool_sequences():
     """Short rendered tool sequences (retina: colour tracker; tissue: template tracker), frames read-only."""
-    from trocar.sim.render.tool_sequences import render_templates, retina_tool_sequence, tissue_tool_sequence
+    from trocar.sim.render.tool_render import render_templates
+    from trocar.sim.render.tool_sequences import retina_tool_sequence, tissue_tool_sequence
 
     out = {}
     for name, make in (("retina", retina_tool_sequence), ("tissue", tissue_tool_sequence)):

@@ -17,7 +17,8 @@ from trocar.perception.tool_color import (
     triangulation_covariance,
     warp_window,
 )
-from trocar.sim.render.tool_sequences import RETINA_TOOL, axis_from_angles, render_tool
+from trocar.perception.tool_pipeline import axis_from_angles
+from trocar.sim.render.tool_render import RETINA_TOOL, render_tool
 
 CAM = StereoCamera(f_px=800.0, cx_px=319.5, cy_px=239.5, baseline_m=0.012, width=640, height=480)
 

@@ -8,14 +8,9 @@ from scipy import ndimage
 
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
+from trocar.perception.tool_pipeline import axis_from_angles, foreshortening
 from trocar.perception.tool_template import StereoTemplateTracker, TemplateToolTracker, ToolTemplate, estimate_epsilon
-from trocar.sim.render.tool_sequences import (
-    DAVINCI_TOOL,
-    axis_from_angles,
-    foreshortening,
-    render_templates,
-    render_tool,
-)
+from trocar.sim.render.tool_render import DAVINCI_TOOL, render_templates, render_tool
 
 CAM = StereoCamera(f_px=800.0, cx_px=319.5, cy_px=239.5, baseline_m=0.012, width=640, height=480)
 

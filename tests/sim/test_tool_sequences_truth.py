@@ -4,18 +4,9 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.render.tool_sequences import (
-    DAVINCI_TOOL,
-    RETINA_TOOL,
-    axis_from_angles,
-    foreshortening,
-    render_templates,
-    render_tool,
-    retina_tool_sequence,
-    save_gif,
-    save_png,
-    tissue_tool_sequence,
-)
+from trocar.perception.tool_pipeline import axis_from_angles, foreshortening
+from trocar.sim.render.tool_render import DAVINCI_TOOL, RETINA_TOOL, render_templates, render_tool
+from trocar.sim.render.tool_sequences import retina_tool_sequence, save_gif, save_png, tissue_tool_sequence
 
 
 @pytest.fixture(scope="module")

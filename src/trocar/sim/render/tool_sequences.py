@@ -29,6 +29,13 @@ flap (a disc of displaced background texture in front of the tool) sweeps across
 Ground truth per frame: the 3-D tip and axis (left camera frame, m), the tip pixel in both
 images (exact projection of the centre of the tool's end face), the image axis angles, and
 flags for occlusion and specular dropout.  All randomness comes from the ``Generator`` passed in.
+
+The tool model, its ray caster and the templates are defined in :mod:`trocar.sim.render.tool_render`
+(:class:`~trocar.sim.render.tool_render.ToolModel`, :data:`~trocar.sim.render.tool_render.RETINA_TOOL`,
+:data:`~trocar.sim.render.tool_render.DAVINCI_TOOL`, :func:`~trocar.sim.render.tool_render.render_tool`,
+:func:`~trocar.sim.render.tool_render.render_templates`), the axis helpers in :mod:`trocar.perception.tool_pipeline`
+(:func:`~trocar.perception.tool_pipeline.axis_from_angles`, :func:`~trocar.perception.tool_pipeline.foreshortening`);
+import them from there.
 """
 
 from __future__ import annotations
@@ -40,28 +47,20 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
-from trocar.perception.tool_pipeline import axis_from_angles, foreshortening
+from trocar.perception.tool_pipeline import axis_from_angles
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
 from trocar.sim.render.tool_render import (
     DAVINCI_TOOL,
     RETINA_TOOL,
     ToolModel,
     _project,
-    render_templates,
     render_tool,
 )
 
 __all__ = [
-    "ToolModel",
     "ToolSequence",
-    "RETINA_TOOL",
-    "DAVINCI_TOOL",
-    "axis_from_angles",
-    "render_tool",
     "retina_tool_sequence",
     "tissue_tool_sequence",
-    "render_templates",
-    "foreshortening",
     "save_png",
     "save_gif",
 ]
