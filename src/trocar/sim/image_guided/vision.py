@@ -2,8 +2,8 @@
 
 The tracker itself -- the rod rendered into the endoscope frames of the breathing silicone and the colour
 tracker of Hager et al. IV-C.1 run on them -- is :class:`~trocar.sim.image_guided.tool_tracker.RenderedToolTracker`
-(:mod:`trocar.sim.image_guided.tool_tracker`, re-exported here with :data:`MARKER_SLEEVE`, :data:`STEEL_ROD` and
-:func:`visible_rod_length`). Here:
+(:mod:`trocar.sim.image_guided.tool_tracker`, with :data:`MARKER_SLEEVE`, :data:`STEEL_ROD` and
+:func:`visible_rod_length`; import them from there). Here:
 
 - :class:`RenderedToolTrackerSystem`, the tracker as a block of the image-guided diagram (:mod:`trocar.system`),
   with its inputs :class:`ToolTrackerBlockInputs`;
@@ -23,14 +23,10 @@ import numpy as np
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface
 from trocar.sim.image_guided.tips import EndoscopeView, VisionTipSample
-from trocar.sim.image_guided.tool_tracker import MARKER_SLEEVE, STEEL_ROD, RenderedToolTracker, visible_rod_length
+from trocar.sim.image_guided.tool_tracker import RenderedToolTracker, visible_rod_length
 from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, check_rate
 
 __all__ = [
-    "MARKER_SLEEVE",
-    "STEEL_ROD",
-    "RenderedToolTracker",
-    "visible_rod_length",
     "ToolTrackerBlockInputs",
     "RenderedToolTrackerSystem",
 ]
