@@ -35,11 +35,14 @@ def percentiles_us(fn, n=20000, warmup=500):
     return float(np.median(t)) / 1e3, float(np.percentile(t, 99)) / 1e3
 
 
-@pytest.mark.parametrize("mode", ["p_port", "p_tip"])
+@pytest.mark.parametrize("mode", ["p_port", "p_tip", "p_tip+port_prior"])
 @pytest.mark.parametrize("correction", ["arclength", "cantilever"])
 def test_fit_plus_jacobian(benchmark, mode, correction):
     shaft = FlexibleShaft(L, EI, length_correction=correction)
-    ref = {mode: getattr(M, mode)}
+    if mode == "p_tip+port_prior":  # Flex-Track's fit: the known port as a prior on a (docs/flexion-model.md)
+        ref = dict(p_tip=M.p_tip, p_port=M.p_port, port_sigma_m=0.0075, tangent_noise_rad=0.00056)
+    else:
+        ref = {mode: getattr(M, mode)}
 
     def tick():
         return shaft.jacobian(shaft.fit(M.p_wrist, M.wrist_direction, M.tip_direction, **ref))

@@ -166,14 +166,19 @@ def test_port_fit_outside_the_shaft_falls_back_to_straight():
     # tip tangent bent the "wrong" way: eq. (9) puts the port outside (0, L)
     bad_tip_dir = m.wrist_direction + 3.0 * (m.wrist_direction - m.tip_direction)
     bad_tip_dir /= np.linalg.norm(bad_tip_dir)
-    for key, source, tdir in (
-        ("flex_track", "tracked", bad_tip_dir),
-        ("flex_calculate", "calculated", -m.tip_direction),
+    for key, source, tdir, kw in (
+        ("flex_track", "tracked", bad_tip_dir, dict(port_prior_sigma_m=None)),  # the paper's eq. (9) alone
+        ("flex_calculate", "calculated", -m.tip_direction, {}),
     ):
-        out = controller_for_variant(key, L, EI).step(0.0, _inputs(m, target, tip_direction_world=tdir))
+        out = controller_for_variant(key, L, EI, **kw).step(0.0, _inputs(m, target, tip_direction_world=tdir))
         assert out.fallback == "fit_failed", key
         assert (out.shaft_model_used, out.tip_source_used) == ("rigid", source)
+        assert out.port_prior_weight == 1.0  # the straight model's a is the port's
         assert not out.hold
+    # with the port prior (Flex-Track's default) the same sample fits: a stays on the shaft
+    out = controller_for_variant("flex_track", L, EI).step(0.0, _inputs(m, target, tip_direction_world=bad_tip_dir))
+    assert out.fallback == "" and out.shaft_model_used == "flexible"
+    assert 0.0 < out.port_distance_m < L and 0.0 <= out.port_prior_weight <= 1.0
     # port beyond the tip (D > L): the p_port fit cannot place it
     out = controller_for_variant("flex_calculate", L, EI).step(
         0.0, _inputs(m, target, p_port_world=m.p_wrist + 0.65 * m.wrist_direction)

@@ -286,7 +286,7 @@ class JacobianTipController:
         p_d = check_vector(inputs.p_tip_desired_world, "p_tip_desired_world")
         p_w = check_vector(inputs.p_wrist_world, "p_wrist_world")
         p_p = check_vector(inputs.p_port_world, "p_port_world")
-        p_t, J, _ = self.shaft.tip_and_jacobian_from(ShaftMeasurement(p_w, p_p))
+        p_t, J = self.shaft.tip_and_jacobian_from(ShaftMeasurement(p_w, p_p))[:2]
         if self._tracked:
             if inputs.p_tip_measured_world is None:
                 raise ValidationError(

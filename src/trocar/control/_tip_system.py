@@ -19,7 +19,9 @@ Fallbacks (documented, never silent: each output names the fallback it took):
 - ``"fit_failed"``: the flexion fit raised (``a`` outside ``(0, L)``, tangent pointing backward,
   load beyond the model's range, ...), left the port unobservable (a straight shaft fitted from
   the tip), or (optional, ``max_port_mismatch_m``) put the port far from the known one.
-  Flex -> Straight, keeping the tip source.
+  Flex -> Straight, keeping the tip source. With the port prior (Flex-Track's default,
+  ``port_prior_sigma_m``) eq. (9) cannot fail: a valid sample (finite, unit tangents pointing along the
+  shaft, port on the shaft) always fits, and ``port_prior_weight`` says how much of ``a`` came from the port.
 - ``"wrist_invalid"``, ``"wrist_stale"``, ``"wrist_spike"``, ``"desired_invalid"``, ``"port_invalid"``,
   ``"jacobian_invalid"``: an essential input is non-finite, older than ``max_sample_age_s``, or the
   measured wrist jumped more than ``max_wrist_jump_m`` from the last setpoint (a sensor spike), or the
@@ -40,7 +42,7 @@ frozen counter); :meth:`reset` clears them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -126,6 +128,15 @@ class TipControllerOutputs(Record):
         The port's arclength ``a`` from the wrist of the model used: fitted (flexed model) or
         ``|p_p - p_w|`` (straight model); NaN on hold. (Before the instrument-model protocol the
         straight model reported NaN here.)
+    port_prior_weight : float, in [0, 1]
+        Share of the information on ``a`` that came from the known port in the model used
+        (:attr:`~trocar.instruments.ShaftFit.port_prior_weight`): 1 for the straight model (so also after
+        a fallback) and for ``p_port`` fits, 0 for eq. (9) alone, between for Flex-Track's port-prior fit;
+        NaN on hold. With ``fallback`` it tells a fit from a fallback and a data-driven ``a`` from a prior one.
+    p_tip_model_world : ndarray, shape (3,), m
+        The tip of the model used (:attr:`~trocar.instruments.ShaftFit.p_tip_world`), also when eq. (2)
+        uses the tracked tip (Track variants): the model's error against the true tip shows what the
+        fit did (a simulation compares it with the true tip; the controller never sees that). NaN on hold.
     """
 
     p_wrist_desired_world: np.ndarray
@@ -139,6 +150,8 @@ class TipControllerOutputs(Record):
     damped: bool
     step_limited: bool
     port_distance_m: float
+    port_prior_weight: float = math.nan
+    p_tip_model_world: np.ndarray = field(default_factory=lambda: _NAN3)
 
 
 _NAN3 = np.full(3, np.nan)
@@ -293,13 +306,16 @@ class TipController(LeafSystem):
     def initial_output(self) -> TipControllerOutputs:
         """Before the first update: no setpoint (NaN, ``hold=True``)."""
         return TipControllerOutputs(
-            _NAN3, _NAN3, math.nan, self.shaft_model, self.tip_source, "", True, math.nan, False, False, math.nan
-        )
+            _NAN3, _NAN3, math.nan, self.shaft_model, self.tip_source, "", True, math.nan, False, False, math.nan,
+            math.nan, _NAN3,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------------------------------ helpers
     def _hold(self, reason: str, shaft: str, source: str) -> TipControllerOutputs:
         sp = self._last_setpoint if self._last_setpoint is not None else _NAN3
-        return TipControllerOutputs(sp, _NAN3, math.nan, shaft, source, reason, True, math.nan, False, False, math.nan)
+        return TipControllerOutputs(
+            sp, _NAN3, math.nan, shaft, source, reason, True, math.nan, False, False, math.nan, math.nan, _NAN3
+        )
 
     def _stale(self, t: float, t_sample) -> bool:
         if t_sample is None:
@@ -398,4 +414,5 @@ class TipController(LeafSystem):
         sp.flags.writeable = False  # a new array no one else holds: frozen in place, not copied by the record
         self._last_setpoint = sp
         return TipControllerOutputs(sp, p_t, _safe_norm(u.dp_tip_world), model.shaft_model, source, fallback, False,
-                                    u.sigma_min, u.damped, u.step_limited, fit.port_distance_m)  # fmt: skip
+                                    u.sigma_min, u.damped, u.step_limited, fit.port_distance_m, fit.port_prior_weight,
+                                    fit.p_tip_world)  # fmt: skip

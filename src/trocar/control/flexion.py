@@ -21,7 +21,9 @@ Fits. Flex-Calculate has no tip position, so the flexion model is fitted with th
 (``FlexibleShaft.fit(..., p_port=...)``: the wrist-to-port distance fixes ``a``); its tip comes from
 the model. Flex-Track fits with the tracked tip (``p_tip=...``: the chord orients the model, eq.
 (10), and ``a`` comes from the end slopes, eq. (9)), as the paper does ("the port position is
-determined" from the two sensors); eq. (2) then uses the tracked tip.
+determined" from the two sensors), with the known port as a prior on ``a`` (``port_prior_sigma_m``,
+:data:`PORT_PRIOR_SIGMA_M` by default): eq. (9) alone divides the slopes' noise by the turning angle and
+puts ``a`` outside ``(0, L)`` on a nearly straight rod; eq. (2) then uses the tracked tip.
 
 ``FlexionControlInputs`` / ``FlexionControlOutputs`` are the names the flexion and image-guided
 benches use for :class:`~trocar.control.TipControllerInputs` / ``TipControllerOutputs``.
@@ -44,6 +46,7 @@ __all__ = [
     "VARIANTS",
     "controller_for_variant",
     "FALLBACKS",
+    "PORT_PRIOR_SIGMA_M",
 ]
 
 VARIANTS = {
@@ -53,6 +56,11 @@ VARIANTS = {
     "flex_track": ("flexible", "tracked"),
 }
 """Study keys of the four controllers of Fig. 3 -> ``(shaft_model, tip_source)``."""
+
+PORT_PRIOR_SIGMA_M = 26e-3 / 12**0.5
+"""Default uncertainty (m, rms) of the port's arclength in Flex-Track's port prior: the paper's port is a
+2.49 mm x 26 mm hole in Teflon (section II-F), and a fulcrum anywhere along its 26 mm has ``26 / sqrt(12)`` =
+7.5 mm rms."""
 
 #: The tip controller's input record under the benches' name.
 FlexionControlInputs = TipControllerInputs
@@ -105,6 +113,14 @@ class FlexionTipController(TipController):
     max_port_mismatch_m : float or None
         With ``track_fit="p_tip"``: a fit whose port lies farther than this from ``p_port_world`` counts as
         ``"fit_failed"`` (Flex -> Straight). ``None`` (default, the paper's controller) disables the check.
+    port_prior_sigma_m : float or None
+        With ``track_fit="p_tip"``: the known port as a Gaussian prior on ``a`` with this standard deviation
+        (m), fused with eq. (9)'s end slopes (MAP; :class:`~trocar.instruments.FlexedShaftModel`,
+        docs/flexion-model.md "Port prior"), so a valid sample never fails the fit. Default 7.5 mm: the
+        paper's port is a 26 mm long hole, and a fulcrum anywhere along it has ``26 / sqrt(12)`` mm rms.
+        ``None``: eq. (9) alone (the paper's fit; ``"fit_failed"`` when ``a`` falls outside ``(0, L)``).
+    tangent_noise_rad : float
+        Tangent noise (rad, per component) the prior is weighed against; the paper's 0.00056 by default.
     rate_hz : float or None
         Declared rate (default event-driven).
     """
@@ -128,18 +144,25 @@ class FlexionTipController(TipController):
         length_correction: Literal["arclength", "cantilever", "none"] = "arclength",
         track_fit: Literal["p_tip", "p_port"] = "p_tip",
         max_port_mismatch_m: float | None = None,
+        port_prior_sigma_m: float | None = PORT_PRIOR_SIGMA_M,
+        tangent_noise_rad: float = 0.00056,
         rate_hz: float | None = EVENT,
     ):
         models = {"rigid": lambda: rigid, "flexible": lambda: FlexedShaftModel(
             FlexibleShaft(rigid.length, EI, length_correction=length_correction, straight_tolerance_rad=straight_tolerance_rad),
-            fit_with=track_fit, max_port_mismatch_m=max_port_mismatch_m)}  # fmt: skip
+            fit_with=track_fit, max_port_mismatch_m=max_port_mismatch_m, port_prior_sigma_m=port_prior_sigma_m,
+            tangent_noise_rad=tangent_noise_rad)}  # fmt: skip
         check_choice(shaft_model, "shaft_model", tuple(models))
         check_choice(track_fit, "track_fit", ("p_tip", "p_port"))
         if max_port_mismatch_m is not None:
             max_port_mismatch_m = check_positive(max_port_mismatch_m, "max_port_mismatch_m")
+        if port_prior_sigma_m is not None:
+            port_prior_sigma_m = check_positive(port_prior_sigma_m, "port_prior_sigma_m")
+        tangent_noise_rad = check_positive(tangent_noise_rad, "tangent_noise_rad")
         rigid = RigidShaft(length)
         self.track_fit = track_fit
         self.max_port_mismatch_m = max_port_mismatch_m
+        self.port_prior_sigma_m = port_prior_sigma_m
         self.length = rigid.length
         super().__init__(
             models[shaft_model](), fallback=rigid, tip_source=tip_source, method=method, gain=gain, max_wrist_step_m=max_wrist_step_m,

@@ -43,6 +43,7 @@ from trocar.instruments._flexible_kernels import (
     _STRAIGHT,
     _TH0,
     _THL,
+    _WPRIOR,
     _X,
     _Y,
     _shape_at_force,
@@ -196,8 +197,13 @@ class FlexState:
         ``straight_tolerance_rad``: the rigid-shaft answer was returned (``F_p = 0``).
     port_observable : bool
         False only for a straight shaft fitted with ``p_tip`` (the slopes cannot place the port).
-    mode : {"p_tip", "p_port"}
-        Which measurement fixed the chord direction.
+    mode : {"p_tip", "p_port", "p_tip+port_prior"}
+        Which measurement fixed the chord direction (and, for ``"p_tip+port_prior"``, that the known port
+        entered as a prior on ``a``).
+    port_prior_weight : float, in [0, 1]
+        Share of the information on ``a`` that came from the known port: 1 for ``p_port`` fits and for a
+        straight shaft fitted with the prior, 0 for eq. (9) alone (``p_tip``), in between for the MAP fit
+        (``2 lam / Phi''(a)``, docs/flexion-model.md, "Port prior").
     """
 
     tip_position: np.ndarray
@@ -214,6 +220,7 @@ class FlexState:
     straight: bool
     port_observable: bool
     mode: str
+    port_prior_weight: float
     _raw: np.ndarray = field(repr=False, compare=False)
     _shaft_key: tuple = field(repr=False, compare=False)
 
@@ -285,7 +292,10 @@ class FlexibleShaft:
         )
 
     # ----------------------------------------------------------------------------------------- fit
-    def fit(self, p_wrist, wrist_direction, tip_direction, *, p_tip=None, p_port=None) -> FlexState:
+    def fit(
+        self, p_wrist, wrist_direction, tip_direction, *, p_tip=None, p_port=None,
+        port_sigma_m=None, tangent_noise_rad=None,
+    ) -> FlexState:  # fmt: skip
         """Fit the flexion model to one set of measurements (eq. (8)-(10), (19)-(20), (24)-(25), (27)).
 
         Parameters
@@ -304,11 +314,17 @@ class FlexibleShaft:
             from ``a = D``); eq. (9) then gives the slopes from the chord and hence the chord direction.
             (Using the port's *direction* instead, eq. (22), leaves ``a`` ill-conditioned: an error in
             the port angle is amplified by ``3 L / (T0 - TL)``; see docs/flexion-model.md.)
+        port_sigma_m, tangent_noise_rad : float, keyword-only
+            Given together, with both ``p_tip`` and ``p_port``: the known port is a Gaussian prior on ``a``
+            (mean ``|p_port - p_wrist|``, standard deviation ``port_sigma_m``, m) and the end slopes have
+            noise ``tangent_noise_rad`` (rad, per component); ``a`` and the bending vector are the MAP
+            estimate (mode ``"p_tip+port_prior"``; docs/flexion-model.md, "Port prior"). Defined for every
+            valid sample: it tends to eq. (9) as the flexion grows and to the rigid rod as it vanishes.
 
         Notes
         -----
-        Exactly one of ``p_tip`` and ``p_port`` must be given. The returned ``tip_position`` is the
-        model's in both modes.
+        Exactly one of ``p_tip`` and ``p_port`` must be given, or both with ``port_sigma_m`` and
+        ``tangent_noise_rad``. The returned ``tip_position`` is the model's in every mode.
 
         Returns
         -------
@@ -321,20 +337,36 @@ class FlexibleShaft:
             from the tip/port, a reference point at the wrist, both or neither of ``p_tip``/``p_port``,
             a fitted ``a`` outside ``(0, L)``, or (``"cantilever"``) a load beyond the eq. (15) table.
         """
-        if (p_tip is None) == (p_port is None):
+        lam = 0.0
+        if (port_sigma_m is None) != (tangent_noise_rad is None):
+            raise ValidationError(
+                f"Expected port_sigma_m and tangent_noise_rad together, got port_sigma_m={port_sigma_m!r}, "
+                f"tangent_noise_rad={tangent_noise_rad!r}"
+            )
+        if port_sigma_m is not None:
+            if p_tip is None or p_port is None:
+                raise ValidationError("Expected both p_tip and p_port with port_sigma_m (the port prior), got one")
+            sigma_a = check_positive(port_sigma_m, "port_sigma_m")
+            lam = (self.length * check_positive(tangent_noise_rad, "tangent_noise_rad") / sigma_a) ** 2
+            mode, ref, ref_name = 2, p_tip, "p_tip"
+        elif (p_tip is None) == (p_port is None):
             given = "both" if p_tip is not None else "neither"
-            raise ValidationError(f"Expected exactly one of p_tip and p_port, got {given}")
-        mode, ref, ref_name = (0, p_tip, "p_tip") if p_tip is not None else (1, p_port, "p_port")
+            raise ValidationError(
+                f"Expected exactly one of p_tip and p_port, got {given} (both only with port_sigma_m, the port prior)"
+            )
+        else:
+            mode, ref, ref_name = (0, p_tip, "p_tip") if p_tip is not None else (1, p_port, "p_port")
         pw = _vec3(p_wrist, "p_wrist")
         tw = _vec3(wrist_direction, "wrist_direction")
         tt = _vec3(tip_direction, "tip_direction")
         pr = _vec3(ref, ref_name)
+        pp = _vec3(p_port, "p_port") if mode == 2 else pr
         status, raw = fit_kernel(
-            mode, pw, tw, tt, pr, self.length, self.EI, self._corr, self.straight_tolerance_rad,
+            mode, pw, tw, tt, pr, pp, lam, self.length, self.EI, self._corr, self.straight_tolerance_rad,
             self._rho, self._drho, self._h, self._amax,
         )  # fmt: skip
         if status:
-            self._raise(status, raw, pw, tw, tt, pr, ref_name)
+            self._raise(status, raw, pw, tw, tt, pr if status != 15 else pp, ref_name if status != 15 else "p_port")
         raw.flags.writeable = False
         return FlexState(
             raw[0:3],
@@ -350,13 +382,20 @@ class FlexibleShaft:
             float(raw[_BETA]),
             bool(raw[_STRAIGHT] != 0.0),
             bool(raw[_OBS] != 0.0),
-            "p_tip" if mode == 0 else "p_port",
+            ("p_tip", "p_port", "p_tip+port_prior")[mode],
+            float(raw[_WPRIOR]),
             raw,
             self._key,
         )
 
     def _raise(self, status, raw, pw, tw, tt, pr, ref_name):
         L = self.length
+        if status == 15:
+            raise ValidationError(f"Expected p_port to be finite, got {pr.tolist()}")
+        if status == 10:
+            raise ValidationError(
+                f"Expected p_port on the shaft (distance from p_wrist in (0, {L:g}) m) for the port prior, got {raw[_A]:.6g} m"
+            )
         if 11 <= status <= 14:
             name, value = [("p_wrist", pw), ("wrist_direction", tw), ("tip_direction", tt), (ref_name, pr)][status - 11]
             raise ValidationError(f"Expected {name} to be finite, got {value.tolist()}")

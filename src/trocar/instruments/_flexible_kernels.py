@@ -10,10 +10,14 @@ about a third more compile time on a cold cache (the stall ``trocar live`` sees 
 two cost no more than the noise of the measurement. Checked against the kernel in one piece: the same bits in
 every fit, Jacobian and forward map of 396 cases (three corrections, both modes, the error paths).
 
-Error codes (``status``, turned into messages by ``FlexibleShaft._raise``): 11-14 a non-finite input,
-22-23 a non-unit direction, 3 the reference point at the wrist, 7-8 a tangent pointing away from it,
-9 tangents that do not turn toward each other, 4 a port distance outside ``(0, L)``, 5 a load beyond the
-eq. (15) table, 6 no convergence of the ``p_port`` Newton iteration.
+Mode 2 (``p_tip`` with the known port as a prior, :func:`_port_prior_fit`) is the MAP estimate of ``a`` and
+the bending vector that stays defined as the flexion vanishes (docs/flexion-model.md, "Port prior").
+
+Error codes (``status``, turned into messages by ``FlexibleShaft._raise``): 11-14 a non-finite input
+(15 the prior's port), 22-23 a non-unit direction, 3 the reference point at the wrist, 7-8 a tangent pointing
+away from it, 9 tangents that do not turn toward each other, 4 a port distance outside ``(0, L)``
+(10 the prior's port farther than ``L`` from the wrist), 5 a load beyond the eq. (15) table, 6 no
+convergence of the ``p_port`` Newton iteration.
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ import numpy as np
 # Layout of the kernel output vector ``FlexState._raw``.
 _TIP, _PORT, _R = 0, 3, 6
 _A, _F, _C, _X, _Y, _TH0, _THL, _BETA, _STRAIGHT, _OBS, _DELTA, _PW = 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26
-_RAW_SIZE = 29
+_WPRIOR = 29  # share of the information on ``a`` that came from the known port (1 p_port, 0 eq. (9), MAP between)
+_RAW_SIZE = 30
+_PRIOR_GRID = 32  # grid cells of the MAP search over s = a / L before the safeguarded Newton refinement
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -238,13 +244,177 @@ def _solve_p_port(D, T0, delta, L, EI, corr, rho, drho, h, amax, out):
 
 
 @numba.njit(cache=True)
-def fit_kernel(mode, pw, tw, tt, pr, L, EI, corr, straight_tol, rho, drho, h, amax):
-    """Fit the flexion model (mode 0 = ``p_tip``, 1 = ``p_port``); returns (status, raw). status 0 = ok, else
-    an error code (module docstring; only the values the message needs are set in ``raw``)."""
+def _prior_objective(s, S00, S01, S11, lam, sp):
+    """MAP objective ``Phi(s) = -q(s) + lam (s - s_p)^2`` over ``s = a / L`` and its first two derivatives.
+
+    ``q(s) = |e0 t0 + e1 tL|^2`` with ``e = (2 - s, -(1 + s)) / |.|`` the direction of the end slopes of a beam
+    with its port at ``s`` (eq. (6)): the part of the measured slope vectors the model can explain at ``s``
+    (``S = [[t0.t0, t0.tL], [t0.tL, tL.tL]]``). Rational in ``s``, no trigonometry.
+    """
+    u, v = 2.0 - s, 1.0 + s
+    N = S00 * u * u - 2.0 * S01 * u * v + S11 * v * v
+    N1 = -2.0 * S00 * u - 2.0 * S01 * (1.0 - 2.0 * s) + 2.0 * S11 * v
+    N2 = 2.0 * S00 + 4.0 * S01 + 2.0 * S11
+    Dn = u * u + v * v
+    D1 = 4.0 * s - 2.0
+    q = N / Dn
+    q1 = (N1 * Dn - N * D1) / (Dn * Dn)
+    q2 = (N2 * Dn - 4.0 * N) / (Dn * Dn) - 2.0 * D1 * q1 / Dn
+    r = s - sp
+    return -q + lam * r * r, -q1 + 2.0 * lam * r, -q2 + 2.0 * lam
+
+
+@numba.njit(cache=True)
+def _prior_minimum(S00, S01, S11, lam, sp):
+    """Global minimum of :func:`_prior_objective` on ``(0, 1)``: the best of ``_PRIOR_GRID`` cell centres, then a
+    safeguarded Newton iteration on ``Phi'`` inside the neighbouring cells (bisection when Newton leaves the
+    bracket). Returns (s, Phi''(s))."""
+    n = _PRIOR_GRID
+    best, ib = math.inf, 0
+    for i in range(n):
+        f, _, _ = _prior_objective((i + 0.5) / n, S00, S01, S11, lam, sp)
+        if f < best:
+            best, ib = f, i
+    lo = (ib - 0.5) / n if ib > 0 else 1e-9
+    hi = (ib + 1.5) / n if ib < n - 1 else 1.0 - 1e-9
+    s = (ib + 0.5) / n
+    _, glo, _ = _prior_objective(lo, S00, S01, S11, lam, sp)
+    _, ghi, _ = _prior_objective(hi, S00, S01, S11, lam, sp)
+    if glo >= 0.0 or ghi <= 0.0:  # no sign change of Phi' in the bracket: the minimum is at one of its ends
+        flo, _, _ = _prior_objective(lo, S00, S01, S11, lam, sp)
+        fhi, _, _ = _prior_objective(hi, S00, S01, S11, lam, sp)
+        if glo >= 0.0 and flo < best:
+            s = lo
+        elif ghi <= 0.0 and fhi < best:
+            s = hi
+        _, _, h = _prior_objective(s, S00, S01, S11, lam, sp)
+        return s, h
+    for _ in range(60):
+        _, g, h = _prior_objective(s, S00, S01, S11, lam, sp)
+        if g < 0.0:
+            lo = s
+        else:
+            hi = s
+        sn = s - g / h if h > 0.0 else 0.5 * (lo + hi)
+        if not (lo < sn < hi):
+            sn = 0.5 * (lo + hi)
+        if abs(sn - s) <= 1e-15:
+            s = sn
+            break
+        s = sn
+    _, _, h = _prior_objective(s, S00, S01, S11, lam, sp)
+    return s, h
+
+
+@numba.njit(cache=True)
+def _slope_vector(tx, ty, tz, c, ux, uy, uz, wx, wy, wz, zx, zy, zz):
+    """A unit tangent as its rotation from the chord ``u``: the angle ``atan2(|t_perp|, t.u)`` along ``t_perp``,
+    in the basis ``(w, z)`` of the plane perpendicular to ``u`` (the tangent-angle reading of the slopes)."""
+    px, py, pz = tx - c * ux, ty - c * uy, tz - c * uz
+    n = math.sqrt(px * px + py * py + pz * pz)
+    if n == 0.0:
+        return 0.0, 0.0
+    k = math.atan2(n, c) / n
+    return k * (px * wx + py * wy + pz * wz), k * (px * zx + py * zy + pz * zz)
+
+
+@numba.njit(cache=True)
+def _port_prior_fit(pw, tw, tt, pp, ux, uy, uz, wx, wy, wz, L, EI, lam, straight_tol, out):
+    """Mode 2: ``a`` and the bending vector from the end slopes with the known port as a Gaussian prior.
+
+    The slopes of eq. (6) as 2-vectors in the plane perpendicular to the chord ``u``: ``t0 = k0(a) f``,
+    ``tL = -kL(a) f`` with ``f = F_p v_y`` (force times bending direction, defined through ``f = 0``),
+    ``k0 = a b (L + b) / (6 EI L)``, ``kL = a b (L + a) / (6 EI L)``. With tangent noise ``sigma_t`` per
+    component and the port's arclength ``a ~ N(|p_p - p_w|, sigma_a^2)``, the MAP estimate minimises
+    ``|t0 - k0 f|^2 + |tL + kL f|^2 + lam (a / L - s_p)^2`` (``lam = (L sigma_t / sigma_a)^2``); ``f`` is linear
+    least squares at each ``a`` and eliminated (:func:`_prior_objective`), ``a`` is a 1-D minimisation
+    (:func:`_prior_minimum`). No flexion (``t0 = tL = 0``) gives ``a = |p_p - p_w|``, ``F_p = 0``: the rigid rod.
+
+    Returns (status, a, F, vyx, vyy, vyz, th0, thL, delta, weight); status 15 (non-finite port) or 10 (the port
+    not on the shaft); ``weight = 2 lam / Phi''`` in [0, 1] is the prior's share of the information on ``a``.
+    """
+    for i in range(3):
+        if not math.isfinite(pp[i]):
+            return 15, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    dx, dy, dz = pp[0] - pw[0], pp[1] - pw[1], pp[2] - pw[2]
+    Dp = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if not (1e-9 * L < Dp < L):
+        out[_A] = Dp
+        return 10, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    zx, zy, zz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    cw = tw[0] * ux + tw[1] * uy + tw[2] * uz
+    ct = tt[0] * ux + tt[1] * uy + tt[2] * uz
+    t0w, t0z = _slope_vector(tw[0], tw[1], tw[2], cw, ux, uy, uz, wx, wy, wz, zx, zy, zz)
+    tLw, tLz = _slope_vector(tt[0], tt[1], tt[2], ct, ux, uy, uz, wx, wy, wz, zx, zy, zz)
+    delta = math.sqrt((t0w - tLw) ** 2 + (t0z - tLz) ** 2)  # measured turning angle
+    if delta <= straight_tol:
+        return 0, Dp, 0.0, wx, wy, wz, t0w, tLw, delta, 1.0
+    s, h = _prior_minimum(t0w * t0w + t0z * t0z, t0w * tLw + t0z * tLz, tLw * tLw + tLz * tLz, lam, Dp / L)
+    a = s * L
+    b = L - a
+    k0 = a * b * (L + b) / (6.0 * EI * L)
+    kL = a * b * (L + a) / (6.0 * EI * L)
+    kk = k0 * k0 + kL * kL
+    fw, fz = (k0 * t0w - kL * tLw) / kk, (k0 * t0z - kL * tLz) / kk
+    F = math.sqrt(fw * fw + fz * fz)
+    weight = min(1.0, 2.0 * lam / h) if h > 0.0 else 1.0
+    if F == 0.0:
+        return 0, a, 0.0, wx, wy, wz, 0.0, 0.0, delta, weight
+    vx, vy, vz = (fw * wx + fz * zx) / F, (fw * wy + fz * zy) / F, (fw * wz + fz * zz) / F
+    return 0, a, F, vx, vy, vz, F * k0, -F * kL, delta, weight
+
+
+@numba.njit(cache=True)
+def _prior_state(pw, tw, tt, pp, ux, uy, uz, wx, wy, wz, L, EI, lam, corr, straight_tol, rho, drho, h, amax, out):
+    """The mode-2 state: :func:`_port_prior_fit`, the shape at its turning angle, the model frame ``v_x = u``
+    (the chord to the tracked tip, eq. (10)), ``v_y`` the fitted bending direction, written into ``out``."""
+    status, a, F, vyx, vyy, vyz, th0, thL, delta, weight = _port_prior_fit(
+        pw, tw, tt, pp, ux, uy, uz, wx, wy, wz, L, EI, lam, straight_tol, out
+    )
+    if status:
+        return status, out
+    straight = F == 0.0
+    if straight:
+        X, Y, c = a, 0.0, L
+    else:
+        dm = F * a * (L - a) / (2.0 * EI)  # the model's turning angle, eq. (8)
+        X, _, Y, _, c, ok = _shape_at_turning(a, dm, L, corr, rho, drho, h, amax)
+        if not ok:
+            out[_A] = a
+            out[_DELTA] = dm
+            return 5, out
+    vzx, vzy, vzz = uy * vyz - uz * vyy, uz * vyx - ux * vyz, ux * vyy - uy * vyx
+    out[_TIP + 0], out[_TIP + 1], out[_TIP + 2] = pw[0] + c * ux, pw[1] + c * uy, pw[2] + c * uz
+    out[_PORT + 0] = pw[0] + X * ux + Y * vyx
+    out[_PORT + 1] = pw[1] + X * uy + Y * vyy
+    out[_PORT + 2] = pw[2] + X * uz + Y * vyz
+    out[_R + 0], out[_R + 1], out[_R + 2] = ux, vyx, vzx
+    out[_R + 3], out[_R + 4], out[_R + 5] = uy, vyy, vzy
+    out[_R + 6], out[_R + 7], out[_R + 8] = uz, vyz, vzz
+    out[_A], out[_F], out[_C], out[_X], out[_Y] = a, F, c, X, Y
+    out[_TH0], out[_THL], out[_BETA] = th0, thL, 0.0
+    out[_STRAIGHT] = 1.0 if straight else 0.0
+    out[_OBS] = 1.0
+    out[_DELTA] = delta
+    out[_PW + 0], out[_PW + 1], out[_PW + 2] = pw[0], pw[1], pw[2]
+    out[_WPRIOR] = weight
+    return 0, out
+
+
+@numba.njit(cache=True)
+def fit_kernel(mode, pw, tw, tt, pr, pp, lam, L, EI, corr, straight_tol, rho, drho, h, amax):
+    """Fit the flexion model (mode 0 = ``p_tip``, 1 = ``p_port``, 2 = ``p_tip`` with the known port ``pp`` as a
+    prior of weight ``lam``, see :func:`_port_prior_fit`; ``pp`` and ``lam`` are unused otherwise); returns
+    (status, raw). status 0 = ok, else an error code (module docstring; only the values the message needs are
+    set in ``raw``)."""
     out = np.empty(_RAW_SIZE)
     status, D, ux, uy, uz, wx, wy, wz, T0, TL = _measured_plane(pw, tw, tt, pr, L, out)
     if status:
         return status, out
+    if mode == 2:
+        return _prior_state(
+            pw, tw, tt, pp, ux, uy, uz, wx, wy, wz, L, EI, lam, corr, straight_tol, rho, drho, h, amax, out
+        )
     delta = T0 - TL
     if delta < -straight_tol:
         # only possible when the tangents have large components out of any common plane with u
@@ -287,6 +457,7 @@ def fit_kernel(mode, pw, tw, tt, pr, L, EI, corr, straight_tol, rho, drho, h, am
         status, a, F, c, X, Y, th0, thL, beta = _solve_p_port(D, T0, delta, L, EI, corr, rho, drho, h, amax, out)
         if status:
             return status, out
+    out[_WPRIOR] = 1.0 if mode == 1 else 0.0
     # model frame: v_x = chord, rotated from u by -beta in the (u, w) plane
     cb, sb = math.cos(beta), math.sin(beta)
     vxx, vxy, vxz = cb * ux - sb * wx, cb * uy - sb * wy, cb * uz - sb * wz

@@ -66,12 +66,15 @@ class ShaftMeasurement:
 
 
 class ShaftFit(NamedTuple):
-    """What a model gives the controller: model tip (m, world), ``J_i`` (3 x 3), and the port's
-    arclength ``a`` from the wrist (m: fitted for the flexed rod, ``|p_p - p_w|`` for the straight one)."""
+    """What a model gives the controller: model tip (m, world), ``J_i`` (3 x 3), the port's
+    arclength ``a`` from the wrist (m: fitted for the flexed rod, ``|p_p - p_w|`` for the straight one),
+    and the share of the information on ``a`` that came from the known port (1: the straight rod and
+    ``p_port`` fits; 0: eq. (9) alone; between: the MAP fit with the port prior)."""
 
     p_tip_world: np.ndarray
     jacobian: np.ndarray
     port_distance_m: float
+    port_prior_weight: float = 1.0
 
 
 @runtime_checkable
@@ -102,6 +105,15 @@ class FlexedShaftModel:
     max_port_mismatch_m : float or None
         A tip-fitted port farther than this from the known one is refused
         (:class:`InstrumentFitError`). ``None`` (default, the paper's controller): no check.
+    port_prior_sigma_m : float or None
+        With ``fit_with="p_tip"``: the known port as a Gaussian prior on ``a`` with this standard
+        deviation (m), fused with eq. (9)'s slopes (:meth:`FlexibleShaft.fit` with ``port_sigma_m``;
+        docs/flexion-model.md, "Port prior"): defined on every valid sample, eq. (9) as the flexion
+        grows, the rigid rod as it vanishes. ``None`` (default here): eq. (9) alone, the paper's fit,
+        which fails when the end slopes put ``a`` outside ``(0, L)``.
+    tangent_noise_rad : float
+        The tangent noise (rad, per component) the prior is weighed against (used only with
+        ``port_prior_sigma_m``). Default 0.00056, the paper's rms figure.
 
     Notes
     -----
@@ -114,6 +126,8 @@ class FlexedShaftModel:
     shaft: FlexibleShaft
     fit_with: Literal["p_tip", "p_port"] = "p_tip"
     max_port_mismatch_m: float | None = None
+    port_prior_sigma_m: float | None = None
+    tangent_noise_rad: float = 0.00056
 
     shaft_model: ClassVar[str] = "flexible"
     needs_tip_direction: ClassVar[bool] = True
@@ -126,6 +140,11 @@ class FlexedShaftModel:
             object.__setattr__(
                 self, "max_port_mismatch_m", check_positive(self.max_port_mismatch_m, "max_port_mismatch_m")
             )
+        if self.port_prior_sigma_m is not None:
+            object.__setattr__(
+                self, "port_prior_sigma_m", check_positive(self.port_prior_sigma_m, "port_prior_sigma_m")
+            )
+        object.__setattr__(self, "tangent_noise_rad", check_positive(self.tangent_noise_rad, "tangent_noise_rad"))
 
     @property
     def length(self) -> float:
@@ -138,9 +157,15 @@ class FlexedShaftModel:
             raise InstrumentFitError("Expected wrist_direction_world for the flexed shaft model, got None")
         p_p = m.p_port_world
         if m.p_tip_measured_world is not None and self.fit_with == "p_tip":
-            state = self.shaft.fit(
-                m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world
-            )
+            if self.port_prior_sigma_m is None:
+                state = self.shaft.fit(
+                    m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world
+                )
+            else:
+                state = self.shaft.fit(
+                    m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world,
+                    p_port=p_p, port_sigma_m=self.port_prior_sigma_m, tangent_noise_rad=self.tangent_noise_rad,
+                )  # fmt: skip
         else:
             state = self.shaft.fit(m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_port=p_p)
         if not state.port_observable:
@@ -153,4 +178,4 @@ class FlexedShaftModel:
                 raise InstrumentFitError(
                     f"Expected the fitted port within max_port_mismatch_m={self.max_port_mismatch_m} m of the known port, got {mismatch:.6g} m"
                 )
-        return ShaftFit(state.tip_position, self.shaft.jacobian(state), state.port_distance)
+        return ShaftFit(state.tip_position, self.shaft.jacobian(state), state.port_distance, state.port_prior_weight)

@@ -123,6 +123,13 @@ class TrialLog:
         None  # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
     )
     hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
+    port_prior_weight: np.ndarray | None = (
+        None  # (K,) the share of a from the known port in the model the controller used (NaN on hold)
+    )
+    p_tip_model_world: np.ndarray | None = (
+        None  # (K, 3) the tip of the controller's model (the fit's, also for Track variants), m, world; NaN on hold
+    )
+    port_distance_m: np.ndarray | None = None  # (K,) the model's port arclength a from the wrist, m (NaN on hold)
 
 
 def supervised_wrist_command(t, ctrl, monitor, inputs, p_wrist_encoder_world, t_wrist_s, fallbacks: dict, events: dict):
@@ -164,6 +171,9 @@ _FLEXION_RECORD = {
     "p_tip_desired_world": ("fixture.p_tip_adjusted_world", np.ndarray),
     "fallback": ("controller.fallback", str),
     "hold": ("controller.hold", bool),
+    "port_prior_weight": ("controller.port_prior_weight", float),
+    "p_tip_model_world": ("controller.p_tip_model_world", np.ndarray),
+    "port_distance_m": ("controller.port_distance_m", float),
     "safety_state": ("safety.state", SafetyState),
     "safety_event": ("safety.event", str),
     "p_wrist_setpoint_world": ("safety.p_wrist_setpoint_world", np.ndarray),
@@ -334,4 +344,7 @@ def run_flexion_trial(
         safety_state=np.array(states, dtype=str),
         safety_event=np.array(c["safety_event"], dtype=str),
         hold=arr("hold", bool),
+        port_prior_weight=arr("port_prior_weight"),
+        p_tip_model_world=arr("p_tip_model_world"),
+        port_distance_m=arr("port_distance_m"),
     )
