@@ -51,7 +51,7 @@ def test_homing_diagram_equals_the_lockstep_runner(method, sheath, seed, start):
 
 def test_a_held_command_is_applied_once_and_an_unstamped_one_never():
     from trocar.calibration import HomingCommand
-    from trocar.sim.homing.bench import ServoCommandInputs
+    from trocar.calibration.homing import ServoCommandInputs
 
     b = _bench("straight", 0, 0.0)
     sys_ = TendonBenchSystem(b, None)

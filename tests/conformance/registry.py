@@ -696,7 +696,7 @@ def _tendon_bench(rng):
 
 def _tendon_inputs(rng, t):
     from trocar.calibration import HomingCommand
-    from trocar.sim.homing.bench import ServoCommandInputs
+    from trocar.calibration.homing import ServoCommandInputs
 
     return ServoCommandInputs(
         HomingCommand(goal_position_rad=0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t)
@@ -781,7 +781,7 @@ def _servo_writer(rng):
 
 def _writer_inputs(rng, t):
     from trocar.calibration import HomingCommand
-    from trocar.hardware.homing_run import ServoCommandInputs
+    from trocar.calibration.homing import ServoCommandInputs
 
     return ServoCommandInputs(
         HomingCommand(goal_position_rad=3.0 + 0.2 * rng.normal(), profile_velocity_rad_s=0.5, torque=True, t_sample_s=t)
@@ -797,7 +797,8 @@ def _supervisor_inputs(rng, t):
 def scenario_servo_writer_sends_each_command_once(rng):
     """ServoWriter: a held command (same stamp) is not re-sent; an older (out-of-order), unstamped or NaN-stamped command is never sent."""
     from trocar.calibration import HomingCommand
-    from trocar.hardware.homing_run import ServoCommandInputs, ServoWriter
+    from trocar.calibration.homing import ServoCommandInputs
+    from trocar.hardware.homing_run import ServoWriter
 
     servo = _bench_servo(rng)
     sent = []

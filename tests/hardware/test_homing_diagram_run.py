@@ -16,12 +16,12 @@ from trocar.calibration.homing import (
     HomingError,
     HomingSample,
     HomingStateMachine,
+    ServoCommandInputs,
 )
 from trocar.devices import dynamixel as dx
 from trocar.hardware.homing_run import (
     HomingInterrupted,
     HomingSupervisor,
-    ServoCommandInputs,
     ServoReader,
     ServoWriter,
     SupervisorInputs,

@@ -14,8 +14,6 @@ import numpy as np
 
 from trocar._validation import check_array, check_points, check_unit_vector, check_vector
 
-__all__ = ["Plane", "signed_distance", "project_onto_plane", "clamp_to_half_space"]
-
 
 @dataclass(frozen=True)
 class Plane:

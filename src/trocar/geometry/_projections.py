@@ -18,8 +18,6 @@ import numpy as np
 
 from trocar._validation import check_array
 
-__all__ = ["span_projection", "kernel_projection", "projection_rank", "RANK_RTOL"]
-
 #: Singular values below ``RANK_RTOL * s_max`` count as zero: directions closer to dependent
 #: than this (about 1e-10 rad between two unit vectors) are treated as one direction, so a
 #: ``D`` built by arithmetic (``I - [D]``, rounding) gets its intended rank.

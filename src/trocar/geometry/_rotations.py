@@ -10,19 +10,6 @@ import numpy as np
 
 from trocar._validation import check_array, check_rotation_matrix, check_unit_vector, check_vector
 
-__all__ = [
-    "skew",
-    "unskew",
-    "matrix_from_axis_angle",
-    "axis_angle_from_matrix",
-    "matrix_from_rotation_vector",
-    "rotation_vector_from_matrix",
-    "active_matrix_from_angle",
-    "matrix_from_euler_xyz",
-    "euler_xyz_from_matrix",
-    "orthonormalize",
-]
-
 
 def skew(v) -> np.ndarray:
     """Skew-symmetric cross-product matrix ``[v]x`` with ``skew(v) @ w == np.cross(v, w)``.

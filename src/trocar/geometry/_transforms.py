@@ -10,15 +10,6 @@ import numpy as np
 
 from trocar._validation import check_points, check_rotation_matrix, check_transform, check_vector
 
-__all__ = [
-    "transform_from",
-    "rotation_of",
-    "translation_of",
-    "invert_transform",
-    "concat",
-    "transform_points",
-]
-
 
 def transform_from(R, p) -> np.ndarray:
     """Homogeneous transform from a rotation matrix ``R`` (3, 3) and a translation ``p`` (3,)."""

@@ -23,8 +23,6 @@ from trocar.devices import dynamixel as dx
 from trocar.devices.dynamixel import MX106
 from trocar.errors import ValidationError
 
-__all__ = ["STATE_LENGTH", "STATE_START", "ChainJointServo", "DynamixelChain"]
-
 STATE_START = MX106.REALTIME_TICK.address  # 120
 STATE_LENGTH = MX106.PRESENT_POSITION.address + 4 - STATE_START  # 16 bytes: 120..135
 SUPPORTED_BAUDRATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)

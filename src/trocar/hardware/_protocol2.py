@@ -16,32 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = [
-    "HEADER",
-    "INST_PING",
-    "INST_READ",
-    "INST_WRITE",
-    "INST_SYNC_READ",
-    "INST_SYNC_WRITE",
-    "INST_STATUS",
-    "BROADCAST_ID",
-    "ERR_RESULT_FAIL",
-    "ERR_INSTRUCTION",
-    "ERR_CRC",
-    "ERR_DATA_RANGE",
-    "ERR_DATA_LENGTH",
-    "ERR_DATA_LIMIT",
-    "ERR_ACCESS",
-    "ERRBIT_ALERT",
-    "crc16",
-    "stuff",
-    "unstuff",
-    "build_packet",
-    "build_status",
-    "Packet",
-    "PacketParser",
-]
-
 HEADER = b"\xff\xff\xfd\x00"
 INST_PING = 0x01
 INST_READ = 0x02

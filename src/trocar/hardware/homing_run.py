@@ -59,7 +59,6 @@ __all__ = [
     "DriverServo",
     "ServoReading",
     "ServoGoal",
-    "ServoCommandInputs",
     "ServoReader",
     "ServoWriter",
     "SupervisorInputs",

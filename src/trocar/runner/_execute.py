@@ -34,8 +34,6 @@ from trocar.runner._grid import Trial, trial_rng
 from trocar.runner._registry import get_study
 from trocar.runner._study import Trace, TrialOutput
 
-__all__ = ["execute_trial", "run_in_process", "run_in_pool", "run_on_dask", "TrialResult"]
-
 TrialResult = dict[str, Any]
 OnResult = Callable[[Trial, TrialResult], None]
 TraceFor = Callable[[Trial], bool]

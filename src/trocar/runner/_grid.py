@@ -11,8 +11,6 @@ import numpy as np
 
 from trocar.errors import StudyError
 
-__all__ = ["Trial", "expand_grid", "trial_rng"]
-
 _SCALARS = (bool, int, float, str, type(None))
 
 

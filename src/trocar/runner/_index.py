@@ -15,8 +15,6 @@ from pathlib import Path
 from trocar.runner._report import page_head, table_html
 from trocar.runner._rundir import read_json
 
-__all__ = ["write_index", "render_index"]
-
 _INTRO = (
     "Each study's headline numbers from its summary.json, beside the paper's where the paper reports that number "
     "('—': the paper has no such number). Follow a study's name for its report: every table, "

@@ -17,8 +17,6 @@ from trocar.errors import ValidationError
 from trocar.runner._grid import Trial
 from trocar.runner._rundir import to_jsonable
 
-__all__ = ["JOURNAL", "journal_entry", "journal_header", "read_journal", "write_journal"]
-
 JOURNAL = "trials.jsonl"
 
 

@@ -27,8 +27,6 @@ import numpy as np
 from trocar.runner._report import page_head, table_html
 from trocar.runner._rundir import read_json, to_jsonable
 
-__all__ = ["write_live_report", "is_live_run"]
-
 #: The depth columns of the per-update table: column, label, what the wall is.
 _WALLS = (
     ("depth_beyond_enforced_wall_m", "enforced", "the wall the run enforced"),

@@ -19,8 +19,6 @@ from trocar.io.mcap._channels import SCHEMAS
 from trocar.io.mcap._reader import mcap_file_status
 from trocar.io.mcap._writer import DEFAULT_CHUNK_SIZE, write_trace_mcap
 
-__all__ = ["MCAP_DIR", "export_run_mcap", "mcap_entries", "run_metadata", "trace_metadata", "write_trial_mcap"]
-
 MCAP_DIR = "mcap"
 _RUN_KEYS = ("command", "seed", "started_at", "versions", "platform")
 

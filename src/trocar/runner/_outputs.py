@@ -16,8 +16,6 @@ from trocar.runner._grid import Trial
 from trocar.runner._rundir import RunDirectory, to_jsonable
 from trocar.runner._study import Study
 
-__all__ = ["TraceWriter", "carry_over_outputs", "old_manifest", "refresh_mcap"]
-
 
 def old_manifest(out: Path) -> dict:
     """The manifest a previous run left in ``out`` (empty if none or unreadable)."""

@@ -15,8 +15,6 @@ import threading
 import time
 from typing import TextIO
 
-__all__ = ["TrialProgress", "progress_line"]
-
 
 def _clock(seconds: float) -> str:
     s = int(round(max(0.0, seconds)))

@@ -18,8 +18,6 @@ from importlib.metadata import entry_points
 from trocar.errors import ValidationError
 from trocar.runner._study import Study
 
-__all__ = ["available_studies", "get_study", "study_reference", "ENTRY_POINT_GROUP"]
-
 #: The entry-point group studies register under.
 ENTRY_POINT_GROUP = "trocar.studies"
 

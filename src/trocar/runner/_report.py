@@ -19,8 +19,6 @@ from typing import Any
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, load_rows, read_json, to_jsonable, write_json
 from trocar.runner._study import ReportContent, Study
 
-__all__ = ["write_report", "rebuild_report", "render_html", "page_head", "table_html"]
-
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;color:#222;line-height:1.4}
 h1{font-size:1.6em;margin-bottom:.2em} h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}

@@ -49,8 +49,6 @@ from trocar.runner._report import write_report
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, rows_from_table, to_jsonable
 from trocar.runner._study import Study
 
-__all__ = ["StudyRun", "run_study", "EXECUTORS", "parse_trial_selection"]
-
 EXECUTORS = ("inprocess", "pool", "dask")
 
 

@@ -42,24 +42,6 @@ import numpy as np
 
 from trocar.errors import RunDirectoryError, ValidationError
 
-__all__ = [
-    "META_COLUMNS",
-    "rows_from_table",
-    "load_rows",
-    "RunDirectory",
-    "RunDirectoryLock",
-    "recover_run_directory",
-    "prepare_run_directory",
-    "dependency_versions",
-    "platform_info",
-    "to_jsonable",
-    "write_json",
-    "read_json",
-    "write_trace",
-    "read_trace",
-    "TRACE_METADATA_KEY",
-]
-
 TRACE_METADATA_KEY = b"trocar.trace"
 
 _DEPENDENCIES = (

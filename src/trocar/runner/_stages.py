@@ -26,8 +26,6 @@ from datetime import UTC, datetime
 
 from trocar.errors import ValidationError
 
-__all__ = ["LIVE_STAGES", "RunStages"]
-
 #: The stages of a live run, in order (:mod:`trocar.runner._stages`).
 LIVE_STAGES = ("connecting", "warming", "waiting", "armed", "running", "stopping")
 

@@ -35,8 +35,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Study", "ReportContent", "ReportTable", "ReportFigure", "Trace", "TrialOutput", "TRACE_SCALARS", "Headline"]
-
 Record = dict[str, Any]
 
 #: One headline of a study in ``index.html``: a label (with its unit), our value, the paper's value (``None``:

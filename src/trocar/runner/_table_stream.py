@@ -33,15 +33,6 @@ import numpy as np
 
 from trocar.errors import RunDirectoryError, ValidationError
 
-__all__ = [
-    "STREAM_SUFFIX",
-    "STREAM_METADATA_KEY",
-    "TableStream",
-    "StreamedTable",
-    "read_table_stream",
-    "convert_table_stream",
-]
-
 STREAM_SUFFIX = ".arrows"
 STREAM_METADATA_KEY = b"trocar.table_stream"
 _AXES = ("x", "y", "z")

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from trocar.errors import ValidationError
 
-__all__ = ["DEFAULT_PORT", "parse_connect", "parse_serve"]
-
 DEFAULT_PORT = 18944
 
 

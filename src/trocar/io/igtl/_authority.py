@@ -41,16 +41,6 @@ from dataclasses import dataclass
 
 from trocar.errors import ValidationError
 
-__all__ = [
-    "AUTHORITY_PROTOCOL",
-    "CLIENT_NAME_KEY",
-    "DEFAULT_COMMAND_DEVICE",
-    "TOKEN_KEY",
-    "CommandAuthority",
-    "Holder",
-    "sanitize",
-]
-
 AUTHORITY_PROTOCOL = "trocar-authority/1"
 DEFAULT_COMMAND_DEVICE = "RobotCommand"
 TOKEN_KEY = "CommandToken"

@@ -17,8 +17,6 @@ from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.io.igtl._endpoint import Endpoint
 
-__all__ = ["IgtlClient"]
-
 
 class IgtlClient(Endpoint):
     """Connect to an OpenIGTLink server at ``host:port`` (PLUS, Slicer in server mode, a replay).

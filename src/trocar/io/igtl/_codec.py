@@ -29,8 +29,6 @@ from trocar.io.igtl._header import (
 from trocar.io.igtl._image import Image
 from trocar.io.igtl._polydata import PolyData
 
-__all__ = ["Message", "encode", "decode", "decode_body", "check_body_size", "CONTENT_TYPES", "DEFAULT_MAX_BODY_BYTES"]
-
 #: Default bound on a body: 64 MiB (a 2048 x 2048 x 4-component float32 image; assumption).
 DEFAULT_MAX_BODY_BYTES = 64 * 1024 * 1024
 CONTENT_TYPES = {c.TYPE: c for c in (Transform, Position, Points, PolyData, String, Status, Image)}

@@ -19,18 +19,6 @@ from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError, NonRigidTransformError
 from trocar.io.igtl._header import ENCODING_ASCII, ENCODING_UTF8
 
-__all__ = [
-    "Transform",
-    "Position",
-    "PointItem",
-    "Points",
-    "String",
-    "Status",
-    "RawContent",
-    "DEFAULT_RIGID_ATOL",
-    "STATUS_CODES",
-]
-
 #: Default tolerance on ``max |R^T R - I|`` of a received TRANSFORM: three orders of magnitude above
 #: float32 rounding (~1e-7, the wire's precision) and 0.01 mm of scale error at 100 mm (assumption).
 DEFAULT_RIGID_ATOL = 1e-4

@@ -21,8 +21,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["POLY_ECMA182", "crc64", "crc64_reference", "warm_up"]
-
 POLY_ECMA182 = 0x42F0E1EBA9EA3693
 _MASK = (1 << 64) - 1
 

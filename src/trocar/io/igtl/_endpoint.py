@@ -54,8 +54,6 @@ from trocar.io.igtl._errors import CrcError, FramingError, IgtlError
 from trocar.io.igtl._framing import Frame, FrameParser
 from trocar.io.igtl._header import HEADER_SIZE
 
-__all__ = ["Received", "Connection", "Endpoint", "dead_peer_timeout_s"]
-
 log = logging.getLogger("trocar.io.igtl")
 READ_BUDGET_BYTES = 65536
 READ_BUDGET_FRAMES = 64

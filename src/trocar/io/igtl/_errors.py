@@ -10,17 +10,6 @@ from __future__ import annotations
 
 from trocar.errors import TrocarError
 
-__all__ = [
-    "IgtlError",
-    "FramingError",
-    "HeaderError",
-    "CrcError",
-    "UnknownTypeError",
-    "MalformedBodyError",
-    "NonRigidTransformError",
-    "UnitsError",
-]
-
 
 class IgtlError(TrocarError, ValueError):
     """An OpenIGTLink message (or stream) was refused; the message says what and why."""

@@ -32,8 +32,6 @@ from trocar.io.igtl._crc import crc64
 from trocar.io.igtl._errors import FramingError, HeaderError
 from trocar.io.igtl._header import HEADER_SIZE, Header, unpack_header
 
-__all__ = ["Frame", "FrameParser"]
-
 _SIZE = struct.Struct(">Q")
 _SIZE_OFFSET = 42  # u16 version + char[12] + char[20] + u32 + u32
 DIRECT_BYTES = 65536

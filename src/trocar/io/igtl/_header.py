@@ -23,20 +23,6 @@ from typing import NamedTuple
 from trocar.errors import ValidationError
 from trocar.io.igtl._errors import HeaderError, MalformedBodyError
 
-__all__ = [
-    "HEADER_SIZE",
-    "EXTENDED_HEADER_SIZE",
-    "Header",
-    "pack_header",
-    "unpack_header",
-    "timestamp_to_wire",
-    "timestamp_from_wire",
-    "pack_metadata",
-    "split_v2_body",
-    "ENCODING_ASCII",
-    "ENCODING_UTF8",
-]
-
 HEADER_SIZE = 58
 EXTENDED_HEADER_SIZE = 12
 ENCODING_ASCII = 3  # IANA MIBenum US-ASCII

@@ -21,8 +21,6 @@ from trocar._validation import check_array
 from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError
 
-__all__ = ["Image", "SCALAR_TYPES"]
-
 SCALAR_TYPES = {
     2: np.int8,
     3: np.uint8,

@@ -23,8 +23,6 @@ from trocar._validation import check_array
 from trocar.errors import ValidationError
 from trocar.io.igtl._errors import MalformedBodyError
 
-__all__ = ["PolyData", "mesh_grid", "mesh_points"]
-
 _HEAD = struct.Struct(">10I")
 _EMPTY = np.zeros(0, dtype=np.uint32)
 

@@ -27,20 +27,6 @@ from trocar._validation import check_positive
 from trocar.errors import MissingExtraError, ValidationError
 from trocar.io.igtl._header import Header
 
-__all__ = [
-    "require_mcap",
-    "RECORDING_NAME",
-    "MESSAGE_ENCODING",
-    "McapRecorder",
-    "RecordedMessage",
-    "Recording",
-    "open_recording",
-    "read_recording",
-    "repair_recording",
-    "ReplaySchedule",
-    "StreamMonitor",
-]
-
 RECORDING_NAME = "recording.mcap"
 CUT_NAME = "recording.cut.mcap"
 MESSAGE_ENCODING = "openigtlink"

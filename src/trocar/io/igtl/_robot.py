@@ -41,8 +41,6 @@ from trocar.io.igtl._authority import CLIENT_NAME_KEY, DEFAULT_COMMAND_DEVICE, T
 from trocar.system._robot import Robot
 from trocar.system._robot_values import RobotError, StampedPose
 
-__all__ = ["AUTHORITY_MODES", "IgtlRobot"]
-
 AUTHORITY_MODES = ("required", "none")
 
 

@@ -60,16 +60,6 @@ from trocar.io.igtl._codec import Message, encode
 from trocar.io.igtl._content import PointItem, Points, String, Transform
 from trocar.io.igtl._polydata import PolyData, mesh_grid, mesh_points
 
-__all__ = [
-    "DEVICES",
-    "PLUS_PORT",
-    "SCENE_PORT",
-    "SLICER_PORT",
-    "IgtlScenePublisher",
-    "frame_with_z",
-    "open_scene_publisher",
-]
-
 #: PlusServer's default listening port (OpenIGTLink's default).
 PLUS_PORT = DEFAULT_PORT
 #: The port to give 3D Slicer's OpenIGTLinkIF server (Slicer proposes 18944, which PLUS holds on one host).

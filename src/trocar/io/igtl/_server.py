@@ -14,8 +14,6 @@ from collections.abc import Callable, Iterable
 from trocar.errors import ValidationError
 from trocar.io.igtl._endpoint import Connection, Endpoint
 
-__all__ = ["IgtlServer"]
-
 
 class IgtlServer(Endpoint):
     """Listen on ``host:port`` (port 0: any free port, read back from :attr:`port`) and serve every client.

@@ -41,8 +41,6 @@ from trocar.io.igtl._endpoint import Received
 from trocar.io.igtl._errors import UnitsError
 from trocar.system import Record
 
-__all__ = ["TrackerSample", "IgtlTrackerSource", "ClockOffset", "sample_status"]
-
 _MM = {"mm", "millimeter", "millimeters", "millimetre", "millimetres"}
 
 

@@ -20,8 +20,6 @@ import numpy as np
 from trocar._contract import EVENT, LeafSystem, Record
 from trocar.io.igtl._tracker import TrackerSample
 
-__all__ = ["TrackerFrame", "TrackerFrameSource"]
-
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
 

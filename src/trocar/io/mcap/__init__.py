@@ -28,6 +28,7 @@ from trocar.io.mcap._channels import (
     SCHEMAS,
     STATE_TOPIC,
 )
+from trocar.io.mcap._counts import expected_counts
 from trocar.io.mcap._live_view import LiveView, parse_view_address
 from trocar.io.mcap._reader import (
     McapContents,
@@ -40,7 +41,6 @@ from trocar.io.mcap._writer import (
     COMPRESSIONS,
     DEFAULT_CHUNK_SIZE,
     McapSink,
-    expected_counts,
     require_mcap_extra,
     write_trace_mcap,
 )

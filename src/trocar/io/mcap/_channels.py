@@ -27,20 +27,6 @@ A trace's camera ``frames`` (and a live loop's :meth:`~trocar.io.mcap.McapSink.i
 
 from __future__ import annotations
 
-__all__ = [
-    "EVENTS_TOPIC",
-    "EVENT_COLUMNS",
-    "FRAMES",
-    "PORT_TOPIC",
-    "SCENE_TOPICS",
-    "SCHEMAS",
-    "STATE_SCHEMA_NAME",
-    "STATE_TOPIC",
-    "LATCHED_TOPICS",
-    "WALLS",
-    "frame_topic",
-]
-
 #: frame id -> the trace's position column (``<column>_x/_y/_z``)
 FRAMES: dict[str, str] = {
     "tip": "p_tip_true_world",

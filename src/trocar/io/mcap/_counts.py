@@ -7,8 +7,6 @@ import numpy as np
 
 from trocar.io.mcap._channels import EVENT_COLUMNS, EVENTS_TOPIC, FRAMES, PORT_TOPIC, STATE_TOPIC, WALLS
 
-__all__ = ["expected_counts"]
-
 
 def expected_counts(trace) -> dict[str, int]:
     """Messages per topic that :func:`write_trace_mcap` writes for ``trace`` (the documented rules)."""

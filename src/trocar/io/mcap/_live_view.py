@@ -31,8 +31,6 @@ import numpy as np
 from trocar.errors import ValidationError
 from trocar.io.mcap._channels import LATCHED_TOPICS, WALLS
 
-__all__ = ["LiveView", "parse_view_address"]
-
 _ROW, _SURFACE, _FRAME, _SCENE, _STOP = range(5)
 #: how long the background thread sleeps when its queue is empty (s): the view's added delay, at most
 POLL_S = 0.004

@@ -16,25 +16,6 @@ import numpy as np
 
 from trocar.io.mcap._channels import STATE_SCHEMA_NAME
 
-__all__ = [
-    "ns_from_s",
-    "plain",
-    "quat_z_to",
-    "quat_from_matrix",
-    "state_schema",
-    "timestamp",
-    "vector3",
-    "port_entity",
-    "port_transform",
-    "wall_entities",
-    "surface_mesh",
-    "camera_transforms",
-    "camera_matrix",
-    "right_projection",
-    "raw_image",
-    "camera_calibration",
-]
-
 
 def ns_from_s(t_s: float) -> int:
     """Log time (ns) of a simulation time (s), rounded to the nearest ns."""

@@ -14,8 +14,6 @@ from typing import Any
 
 from trocar.io.mcap._writer import require_mcap_extra
 
-__all__ = ["McapContents", "McapMessage", "decode", "mcap_file_status", "read_mcap"]
-
 
 @dataclass(frozen=True)
 class McapMessage:

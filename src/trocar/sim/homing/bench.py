@@ -45,7 +45,6 @@ __all__ = [
     "TendonBench",
     "BenchServo",
     "TendonBenchSystem",
-    "ServoCommandInputs",
     "CONTACT_ANGLES_DEG",
     "REPORT_CONTACT_CURRENT_A",
     "setup_config",
