@@ -1,0 +1,184 @@
+"""One definition site per public name: only a package's ``__init__`` re-exports (issue 29, item 1).
+
+Across ``src/trocar``, a module other than a package ``__init__`` lists in ``__all__`` only names it defines
+(``def``, ``class``, an assignment), never a name it imports; and a private module (``_name.py``) has no
+``__all__`` at all: its names reach users through its package's ``__init__``. So a reader goes from an import
+path to the definition in one step.
+
+``ALLOWLIST`` names the modules that still break the rule, in packages another change is reworking; it may only
+shrink: a listed module that now keeps the rule fails the test too, so the entry is removed with the fix.
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
+
+#: Modules (paths from ``src/trocar``) that still re-export or have a private ``__all__``: the packages of
+#: other parts of issue 29 (bench, sim.flexion, control, studies, instruments, devices.haptic, sim.cooperative,
+#: sim.image_guided, system, _contract, cli), and trocar's top-level private helpers and ``sim/_wrist.py``, which
+#: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
+ALLOWLIST = frozenset(
+    {
+        # _contract: reworked by another part of issue 29
+        "_contract/_leaf.py",  # private module has __all__
+        "_contract/_records.py",  # private module has __all__
+        # trocar's own private helpers (no package __init__ re-exports them): outside issue 29's split
+        "_optional.py",  # private module has __all__
+        "_validation.py",  # private module has __all__
+        # bench: reworked by another part of issue 29
+        "bench/_bench_child.py",  # private module has __all__
+        "bench/_bench_sim_blocks.py",  # private module has __all__
+        "bench/_bench_sim_config.py",  # private module has __all__
+        "bench/_devices.py",  # private module has __all__
+        "bench/_live_diagram.py",  # private module has __all__
+        "bench/_live_geometry.py",  # private module has __all__
+        "bench/_live_options.py",  # private module has __all__
+        "bench/_live_results.py",  # private module has __all__
+        "bench/_live_start.py",  # private module has __all__
+        "bench/_live_surface.py",  # private module has __all__
+        "bench/_live_warm_up.py",  # private module has __all__
+        "bench/_live_watch.py",  # private module has __all__
+        "bench/_open.py",  # private module has __all__
+        "bench/_watch_process.py",  # private module has __all__
+        "bench/bench_sim.py",  # re-exports 12 names
+        "bench/live.py",  # re-exports 8 names
+        # cli: reworked by another part of issue 29
+        "cli/_bench_sim.py",  # private module has __all__
+        "cli/_home.py",  # private module has __all__
+        "cli/_home_log.py",  # private module has __all__
+        "cli/_home_servo.py",  # private module has __all__
+        "cli/_igtl.py",  # private module has __all__
+        "cli/_live.py",  # private module has __all__
+        "cli/_live_args.py",  # private module has __all__
+        # control: reworked by another part of issue 29
+        "control/_damped.py",  # private module has __all__
+        "control/_region_systems.py",  # private module has __all__
+        "control/_tip_controller.py",  # private module has __all__
+        "control/_tip_system.py",  # private module has __all__
+        "control/fixtures/_law.py",  # private module has __all__
+        "control/fixtures/_surfaces.py",  # private module has __all__
+        "control/fixtures/_system.py",  # private module has __all__
+        "control/fixtures/_tasks.py",  # private module has __all__
+        "control/flexion.py",  # re-exports FALLBACKS
+        # devices: reworked by another part of issue 29
+        "devices/haptic/_kinematics.py",  # private module has __all__
+        "devices/haptic/_rendering.py",  # private module has __all__
+        "devices/haptic/_synthesis.py",  # private module has __all__
+        "devices/haptic/_torque.py",  # private module has __all__
+        "devices/haptic/_workspace.py",  # private module has __all__
+        # instruments: reworked by another part of issue 29
+        "instruments/_cantilever.py",  # private module has __all__
+        "instruments/_flexible.py",  # private module has __all__
+        "instruments/_model.py",  # private module has __all__
+        "instruments/_rigid.py",  # private module has __all__
+        # sim/_wrist.py: the simulated wrist, outside this change's packages
+        "sim/_wrist.py",  # private module has __all__
+        # sim/flexion: reworked by another part of issue 29
+        "sim/flexion/bench.py",  # re-exports 7 names
+        # sim/image_guided: reworked by another part of issue 29
+        "sim/image_guided/bench.py",  # re-exports 6 names
+        # studies: reworked by another part of issue 29
+        "studies/_common.py",  # private module has __all__
+        # system: reworked by another part of issue 29
+        "system/_diagram.py",  # private module has __all__
+        "system/_executor.py",  # private module has __all__
+        "system/_realtime.py",  # private module has __all__
+        "system/_recorder.py",  # private module has __all__
+        "system/_robot.py",  # private module has __all__
+        "system/_robot_blocks.py",  # private module has __all__
+        "system/_robot_values.py",  # private module has __all__
+        "system/_rt_options.py",  # private module has __all__
+        "system/testing/_checks.py",  # private module has __all__
+        "system/testing/_clock.py",  # private module has __all__
+        "system/testing/_discover.py",  # private module has __all__
+        "system/testing/_subject.py",  # private module has __all__
+        "system/testing/_variants.py",  # private module has __all__
+    }
+)
+
+
+def _all_names(tree: ast.Module) -> list[str] | None:
+    """The names of a module-level ``__all__ = [...]`` (or tuple), ``None`` without one."""
+    for node in tree.body:
+        targets = (
+            node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        )
+        if any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets) and node.value is not None:
+            return [e.value for e in getattr(node.value, "elts", []) if isinstance(e, ast.Constant)]
+    return None
+
+
+def _imported(tree: ast.Module) -> set[str]:
+    """Names bound at module level by an import (``import a.b`` binds ``a``), ``try``/``if`` blocks included."""
+    out: set[str] = set()
+    stack = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            out.update(a.asname or a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, (ast.If, ast.Try)):
+            stack.extend(node.body + node.orelse + getattr(node, "finalbody", []))
+            stack.extend(s for h in getattr(node, "handlers", []) for s in h.body)
+    return out
+
+
+def violations(path: pathlib.Path, root: pathlib.Path = ROOT) -> list[str]:
+    """What breaks the rule in one module: ``"<path>: re-exports a, b"`` and/or ``"<path>: private module has
+    __all__"`` (paths from ``root``); empty for a package ``__init__`` or a module that keeps the rule."""
+    if path.name == "__init__.py":
+        return []
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = _all_names(tree)
+    if names is None:
+        return []
+    rel = path.relative_to(root).as_posix()
+    out = []
+    if path.name.startswith("_"):
+        out.append(f"{rel}: private module has __all__")
+    reexported = sorted(set(names) & _imported(tree))
+    if reexported:
+        out.append(f"{rel}: re-exports {', '.join(reexported)}")
+    return out
+
+
+def _offenders(root: pathlib.Path = ROOT) -> dict[str, list[str]]:
+    found: dict[str, list[str]] = {}
+    for path in sorted(root.rglob("*.py")):
+        v = violations(path, root)
+        if v:
+            found[path.relative_to(root).as_posix()] = v
+    return found
+
+
+def test_only_package_inits_re_export_and_private_modules_have_no_all():
+    found = _offenders()
+    new = [line for rel, lines in found.items() if rel not in ALLOWLIST for line in lines]
+    assert not new, "modules that re-export names they do not define, or private modules with __all__:\n" + "\n".join(
+        new
+    )
+
+
+def test_the_allowlist_only_shrinks():
+    found = _offenders()
+    fixed = sorted(rel for rel in ALLOWLIST if rel not in found)
+    assert not fixed, "these modules keep the rule now; remove them from ALLOWLIST:\n" + "\n".join(fixed)
+
+
+def test_the_check_catches_a_synthetic_shim(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text('from pkg.impl import f\n\n__all__ = ["f"]\n')
+    (pkg / "impl.py").write_text('def f():\n    return 1\n\n\n__all__ = ["f"]\n')
+    (pkg / "shim.py").write_text(
+        'from pkg.impl import f\nfrom pkg import impl as g\n\n\ndef h():\n    return 2\n\n\n__all__ = ["f", "g", "h"]\n'
+    )
+    (pkg / "_private.py").write_text('X = 1\n\n__all__ = ["X"]\n')
+    (pkg / "_plain.py").write_text("from pkg.impl import f\n\nY = f()\n")
+    found = _offenders(tmp_path)
+    assert found == {
+        "pkg/_private.py": ["pkg/_private.py: private module has __all__"],
+        "pkg/shim.py": ["pkg/shim.py: re-exports f, g"],
+    }, found
