@@ -17,7 +17,7 @@ __all__ = ["home"]
 _SHEATHS = ("straight", "half-sine", "sine")  # == trocar.instruments.tendon.SHEATH_SHAPES (tested)
 _CONTACTS = (52.7, 53.3, 53.9)  # == trocar.sim.homing.bench.CONTACT_ANGLES_DEG (tested)
 _METHODS = ("baseline", "improved")
-_UNITS = ("raw", "si")  # == trocar.calibration._sweep_log.UNITS (tested)
+_UNITS = ("raw", "si")  # == trocar.calibration.homing.UNITS (tested)
 _CURRENT_SIGNS = ("auto", "+1", "-1", "1")
 _LOG_COLUMNS = LOG_COLUMNS  # == homing_run.LOG_HEADER (tested)
 LOG_NAME = "homing_log.csv"

@@ -8,7 +8,7 @@ noise, frames dropped at a rate) with the real colour tracker of Hager et al. IV
    saw it (:func:`trocar.sim.image_guided.scene.track_surface_sequence` keeps its uint8 frames: camera
    noise, quantisation and smoke dropouts included), grey, as RGB.
 2. **Rod.** The rod's distal part, a straight cylinder along the rod's true tangent at the tip (2.38 mm, the
-   bench's rod), composited in both cameras with :func:`trocar.sim.render.tool_sequences.render_tool` (exact ray
+   bench's rod), composited in both cameras with :func:`trocar.sim.render.tool_render.render_tool` (exact ray
    cast of the axis, one-pixel antialiasing): a coloured **marker sleeve** on the distal ``sleeve_length_m``
    (green, :data:`MARKER_SLEEVE`) and the stainless rod (matte grey, :data:`STEEL_ROD`) beyond it, up to
    where it leaves the camera's view. The part beneath the silicone is seen through the clear gel

@@ -49,7 +49,6 @@ from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
 from trocar.perception.tool_pipeline import (
     axis_from_angles,
-    foreshortening,  # noqa: F401 (studies.vision_tool.trial imports it from here)
 )
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
 from trocar.sim.render.tool_render import (
@@ -57,7 +56,6 @@ from trocar.sim.render.tool_render import (
     RETINA_TOOL,
     ToolModel,
     _project,
-    render_templates,  # noqa: F401 (studies.vision_tool.trial imports it from here)
     render_tool,
 )
 

@@ -34,15 +34,10 @@ import math
 import numpy as np
 
 from trocar.perception.tool_color import StereoColourTracker
-from trocar.perception.tool_pipeline import predicted_image_pose, track_tool_sequence
+from trocar.perception.tool_pipeline import axis_from_angles, foreshortening, predicted_image_pose, track_tool_sequence
 from trocar.perception.tool_template import StereoTemplateTracker, estimate_epsilon
-from trocar.sim.render.tool_sequences import (
-    axis_from_angles,
-    foreshortening,
-    render_templates,
-    retina_tool_sequence,
-    tissue_tool_sequence,
-)
+from trocar.sim.render.tool_render import render_templates
+from trocar.sim.render.tool_sequences import retina_tool_sequence, tissue_tool_sequence
 
 SEQUENCES = ("retina", "tissue")
 
