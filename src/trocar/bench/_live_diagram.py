@@ -177,9 +177,15 @@ class LiveFlexionBench:
         The robot's time stamps on the executor's clock, and the executor's time now.
     append, watch
         The record sink's (:class:`LiveRecordSink`).
+    max_wrist_extrapolation_s : float
+        The controller's wrist ``p_w`` is ``robot.p_wrist_aligned_world``: the measured wrist moved to the tip
+        sample's time (:class:`~trocar.system.RobotStateSource`'s rule, extrapolated at most this far; 0: the
+        newest measured wrist as it is). The safety monitor keeps the measured wrist.
     """
 
-    def __init__(self, robot, geometry: LiveGeometry, options: LiveOptions, to_time_s, now_s, append, watch):
+    def __init__(self, robot, geometry: LiveGeometry, options: LiveOptions, to_time_s, now_s, append, watch, *,
+                 max_wrist_extrapolation_s: float = 0.020):  # fmt: skip
+        self.max_wrist_extrapolation_s = float(max_wrist_extrapolation_s)
         self.robot, self.geo, self.options = robot, geometry, options
         self.to_time_s, self.now_s, self.append, self.watch = to_time_s, now_s, append, watch
 
@@ -187,13 +193,14 @@ class LiveFlexionBench:
         from trocar.bench._live_surface import empty_patch
 
         b.add("tracker", TrackerFrameSource(self.geo.surface_center_world))
-        b.add("robot", RobotStateSource(self.robot, self.to_time_s))
+        b.add("robot", RobotStateSource(self.robot, self.to_time_s, max_extrapolation_s=self.max_wrist_extrapolation_s))
         b.connect("tracker.t_rx_s", "robot.t_request_s")
+        b.connect("tracker.t_tip_s", "robot.t_align_s")  # the wrist at the tip's sample time (docs/live.md)
         if self.options.wall == "tracked":
             b.add("surface", ExternalSource(empty_patch()))
         return TipChainSources(
             p_tip_desired_world="tracker.p_master_world",
-            p_wrist_world="robot.p_wrist_world",
+            p_wrist_world="robot.p_wrist_aligned_world",
             wrist_direction_world="tracker.wrist_direction_world",
             t_wrist_sample_s="robot.t_wrist_s",
             p_tip_measured_world="tracker.p_tip_world",

@@ -37,6 +37,11 @@ COLUMNS = (
     "n_wall_out_world",
     "depth_beyond_enforced_wall_m",
     "depth_beyond_true_wall_m",
+    "p_wrist_aligned_world",
+    "wrist_alignment_s",
+    "port_prior_weight",
+    "p_tip_model_world",
+    "port_distance_m",
 )
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
@@ -75,6 +80,11 @@ def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -
         wall.normal if wall is not None else _NAN3,
         _depth_beyond(wall, p_true),
         _depth_beyond(true_wall, p_true),
+        rb.p_wrist_aligned_world,
+        rb.wrist_alignment_s,
+        c.port_prior_weight,
+        c.p_tip_model_world,
+        c.port_distance_m,
     )
 
 
@@ -140,6 +150,7 @@ def live_summary(loop, trace) -> dict:
         "publish": (loop.watch_stats or {}).get("publish"),
         "foxglove": (loop.watch_stats or {}).get("foxglove"),
     }
+    out["fit"] = _fit_stats(c, n)
     if loop.surface_feed is not None:
         out["surface"] = _surface(loop, c, n)
     if finite.any():
@@ -153,6 +164,44 @@ def live_summary(loop, trace) -> dict:
         if ok.any():
             out[key] = dict(_incursion(dd[ok]), wall=wall)
     return out
+
+
+def _vec3(c: dict, name: str) -> np.ndarray:
+    """A (K, 3) column of a trace (stored as ``<name>_x/_y/_z``)."""
+    return np.column_stack([c[f"{name}_{axis}"] for axis in "xyz"])
+
+
+def _fit_stats(c: dict, n: int) -> dict:
+    """What the controller's fit did: its fallback rate, the port prior's weight, the model tip's error against
+    the bench's true tip (when streamed), and the wrist alignment's span (ms; > 0 extrapolated forward)."""
+    held = c["hold"] if n else np.zeros(0, dtype=bool)
+    fitted = ~held
+    fb = c["fallback"] if n else np.zeros(0, dtype=str)
+    w = c["port_prior_weight"][fitted] if n else np.zeros(0)
+    span = 1e3 * c["wrist_alignment_s"][fitted] if n else np.zeros(0)
+    err = (
+        np.linalg.norm(_vec3(c, "p_tip_model_world") - _vec3(c, "p_tip_true_world"), axis=1)[fitted]
+        if n
+        else np.zeros(0)
+    )
+    err = err[np.isfinite(err)]
+
+    def stats(v):
+        return (
+            {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+            if v.size
+            else None
+        )
+
+    return {
+        "updates": int(fitted.sum()),
+        "fit_failed": int(np.sum(fb == "fit_failed")),
+        "fit_failed_pct": 100.0 * float(np.mean(fb[fitted] == "fit_failed")) if fitted.any() else None,
+        "tip_invalid": int(np.sum(fb == "tip_invalid")),
+        "port_prior_weight": stats(w[np.isfinite(w)]),
+        "model_tip_error_mm": stats(1e3 * err),
+        "wrist_alignment_ms": stats(span[np.isfinite(span)]),
+    }
 
 
 def _latency(lat: np.ndarray) -> dict:

@@ -346,8 +346,16 @@ class FlexibleShaft:
         if port_sigma_m is not None:
             if p_tip is None or p_port is None:
                 raise ValidationError("Expected both p_tip and p_port with port_sigma_m (the port prior), got one")
-            sigma_a = check_positive(port_sigma_m, "port_sigma_m")
-            lam = (self.length * check_positive(tangent_noise_rad, "tangent_noise_rad") / sigma_a) ** 2
+            sigma_a, sigma_t = port_sigma_m, tangent_noise_rad
+            if not (
+                type(sigma_a) is float
+                and type(sigma_t) is float
+                and 0.0 < sigma_a < math.inf
+                and 0.0 < sigma_t < math.inf
+            ):
+                sigma_a = check_positive(port_sigma_m, "port_sigma_m")  # the slow path names a bad argument
+                sigma_t = check_positive(tangent_noise_rad, "tangent_noise_rad")
+            lam = (self.length * sigma_t / sigma_a) ** 2
             mode, ref, ref_name = 2, p_tip, "p_tip"
         elif (p_tip is None) == (p_port is None):
             given = "both" if p_tip is not None else "neither"
