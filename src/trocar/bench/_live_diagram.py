@@ -2,10 +2,10 @@
 :func:`trocar.sim.flexion.loop.build_flexion_loop`) with its plant side swapped for the boundary blocks of real
 devices (:class:`LiveFlexionBench`)::
 
-    tracker (TrackerFrameSource: one TrackerFrame per tip update, injected) --t_rx_s--> robot (RobotStateSource)
+    tracker (TrackerFrameSource: one TrackerFrame per tip update, injected) --t_rx_s, t_tip_s--> robot (RobotStateSource)
     [surface (the tracked patch near the master, injected with each frame; --wall tracked)]
     tracker --p_master_world--> fixture -> controller -> request -> safety     (trocar.sim.tip_chain)
-    tracker --tip, tangents--> controller <--measured wrist, its time-- robot
+    tracker --tip, tangents--> controller <--wrist at the tip's sample time, the measured wrist's time-- robot
     safety --state, setpoint--> command (RobotCommandSink: servo_cp)
     tracker, robot, fixture, controller, safety, command --> record (LiveRecordSink: the per-tick table)
     heartbeat (periodic): the executor's tick, after which the loop's watchdogs and status line run

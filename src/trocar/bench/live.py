@@ -7,9 +7,9 @@ The loop is the in-process flexion bench's diagram (Fig. 3) from the same builde
 (:class:`~trocar.control.ForbiddenRegionSystem`) in front of it and the safety monitor
 (:class:`~trocar.control.SafetyMonitor`) behind it, run by :class:`~trocar.system.RealTimeExecutor`::
 
-    tracker (TrackerFrameSource: one TrackerFrame per tip update) --t_rx_s--> robot (RobotStateSource)
+    tracker (TrackerFrameSource: one TrackerFrame per tip update) --t_rx_s, t_tip_s--> robot (RobotStateSource)
     tracker --p_master_world--> fixture -> controller -> request -> safety   (trocar.sim.tip_chain)
-    tracker --tip, tangents--> controller <--measured wrist, its time-- robot
+    tracker --tip, tangents--> controller <--wrist at the tip's sample time (docs/live.md), its time-- robot
     safety --state, setpoint--> command (RobotCommandSink: robot.servo_cp)
     tracker, robot, fixture, controller, safety, command --> record (LiveRecordSink: the per-tick table)
     heartbeat (periodic): the executor's tick, at which the watchdogs and the status line run
