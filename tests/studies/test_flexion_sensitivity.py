@@ -14,8 +14,9 @@ from trocar.studies.flexion_sensitivity import trial as fs_trial
 def test_cells_round_trip_and_the_baseline_is_the_flexion_studys_default():
     from trocar.studies import flexion as fx
 
+    bench = fx.trial.bench_parameters(fx.OPTIONS)  # the three unknowns: the named bench's (issue 33: identified)
     for k, v in fs.BASELINE.items():  # the sweeps' centre is the default bench of `trocar reproduce flexion`
-        default = fx.OPTIONS[k] if fx.OPTIONS[k] is not None else 2.38
+        default = bench[k] if k in bench else fx.OPTIONS[k]
         assert default == v, k
     for quick in (True, False):
         for cid in fs_trial._cells(quick):
@@ -31,7 +32,8 @@ def test_cells_round_trip_and_the_baseline_is_the_flexion_studys_default():
     g = fs.grid(True)
     assert len(g["cell"]) == 14 and len(g["subject"]) == 2 and g["trial_s"] == [6.0]
     full = fs.grid(False, **fs.OPTIONS)
-    assert len(full["cell"]) == 32 and len(full["subject"]) == 6 and full["trial_s"] == [20.0]
+    # 33: the inclination sweep has the default bench's (identified, issue 33) beside 0, 15 and 30 deg
+    assert len(full["cell"]) == 33 and len(full["subject"]) == 6 and full["trial_s"] == [20.0]
     # every map cell and sweep value is in the full grid
     for r, rv, c, cv in fs.MAPS.values():
         assert all(fs.cell_id({**fs.BASELINE, r: a, c: b}) in full["cell"] for a in rv for b in cv)

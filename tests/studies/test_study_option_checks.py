@@ -89,7 +89,14 @@ CASES = [
         "flexion",
         "rod_inclination_deg",
         "abc",
-        r"Expected option rod_inclination_deg of study 'flexion' to be a number \(default 0.0\), got 'abc'",
+        # its default is None since issue 33 (the named bench sets it), so the study's own check names it
+        r"Bad option of study 'flexion': Expected option rod_inclination_deg to be a number, got 'abc'",
+    ),
+    (
+        "flexion",
+        "bench",
+        "vertical",
+        r"Bad option of study 'flexion': Expected bench in \('identified', 'horizontal', 'inclined_30'\), got 'vertical'",
     ),
     (
         "image-guided",

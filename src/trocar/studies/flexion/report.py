@@ -14,12 +14,14 @@ from trocar.runner import (
 from trocar.studies._common import pyplot
 from trocar.studies.flexion.summary import _by
 from trocar.studies.flexion.trial import (
+    BENCHES,
     CONTROLLERS,
     FIG8_WINDOW_S,
     HIST_BIN_MM,
     HIST_BINS,
     LABELS,
     PAPER,
+    bench_parameters,
     fig8_path,
     wrist_source,
 )
@@ -68,7 +70,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
 
     content = ReportContent()
     ctrls = [c for c in CONTROLLERS if c in summary]
-    content.tables.append(_incursions_table(summary, ctrls))
+    content.tables.append(_incursions_table(summary, ctrls, _identified_bench(rows)))
     content.tables.append(_reduction_table(summary))
     unavailable = summary.get("anova_unavailable")
     if unavailable:
@@ -96,13 +98,35 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
 # ------------------------------------------------------------------------------------------------ tables
 
 
-def _incursions_table(summary: dict, ctrls: list[str]) -> ReportTable:
-    """The paper's Section III table: time in region, max depth and the two damaged areas, ours beside theirs."""
+#: the role of each arm on the identified bench: Straight-Calculate's depth and time were fitted, the rest predicted
+ROLES = {
+    "straight_calculate": "fitted: depth, time; areas held out",
+    "straight_track": "prediction",
+    "flex_calculate": "prediction",
+    "flex_track": "prediction",
+}
+
+
+def _identified_bench(rows: list[dict]) -> bool:
+    """True when every trial ran the identified bench (:data:`BENCHES`) with none of its three values overridden."""
+    return bool(rows) and all(bench_parameters({"bench": "identified"}) == _row_bench(r) for r in rows)
+
+
+def _row_bench(r: dict) -> dict:
+    """The three unknowns a record ran with (older records without them: the bench they name)."""
+    if all(r.get(k) is not None for k in BENCHES["identified"]):
+        return {k: float(r[k]) for k in BENCHES["identified"]}
+    return bench_parameters({"bench": r.get("bench") or "horizontal"})
+
+
+def _incursions_table(summary: dict, ctrls: list[str], identified: bool = False) -> ReportTable:
+    """The paper's Section III table: time in region, max depth and the two damaged areas, ours beside theirs
+    (on the identified bench each arm's label says whether it was fitted or is a prediction)."""
     main_rows = []
     for c in ctrls:
         s = summary[c]
         main_rows.append([
-            LABELS[c],
+            f"{LABELS[c]} ({ROLES[c]})" if identified else LABELS[c],
             _spread(s, "time_in_region_pct", "time_in_region_pct_sd", 0), PAPER["time_in_region_pct"][c],
             _spread(s, "max_depth_mm_mean", "max_depth_mm_sd", 2), PAPER["max_depth_mm"][c],
             _spread(s, "area_trapezoid_mm2", "area_trapezoid_mm2_sd", 0), PAPER["area_trapezoid_mm2"][c],
@@ -318,7 +342,7 @@ def _fig8_trajectories(plt, by: dict, subs: list, ctrls: list[str]) -> ReportFig
 def _notes(rows: list[dict], summary: dict) -> list[str]:
     """The notes, in order: our reductions and ordering beside the paper's, the sensor set-up, the realistic
     sensor model's caveat, and where we disagree with the paper."""
-    notes = _reduction_notes(summary)
+    notes = [_bench_note(rows)] + _reduction_notes(summary)
     models = sorted({str(r.get("sensor_model") or "ideal") for r in rows})
     notes.append(_sensor_note(rows, summary, models))
     if "realistic" in models:
@@ -332,6 +356,26 @@ def _notes(rows: list[dict], summary: dict) -> list[str]:
         )
     notes.append(_disagreement_note(summary))
     return notes
+
+
+def _bench_note(rows: list[dict]) -> str:
+    """Which bench the trials ran (the three unknowns) and, on the identified one, how it was identified."""
+    sets = sorted({tuple(_row_bench(r).items()) for r in rows})
+    text = "Bench (the paper's three unstated parameters): " + "; ".join(
+        ", ".join(f"{k} = {v:g}" for k, v in s) for s in sets
+    )
+    names = sorted({str(r.get("bench") or "horizontal") for r in rows})
+    text += f" (option bench = {', '.join(names)}{', overridden' if not _identified_bench(rows) and 'identified' in names else ''})."
+    if _identified_bench(rows):
+        text += (
+            " These were identified from the paper's control arm alone: Straight-Calculate's mean max depth and mean time "
+            "in region (paper: "
+            f"{PAPER['max_depth_mm']['straight_calculate']} mm, {PAPER['time_in_region_pct']['straight_calculate']} %), a chi-square over a grid of the three with the study's own trial "
+            "noise (`trocar reproduce flexion-identification --seed 0`; docs/flexion-study.md, section 4b), its two "
+            "areas held out. Straight-Calculate's depth and time here are therefore fitted, not results; the three "
+            "enhanced arms (their ordering, reductions and ANOVA) are predictions: no number of theirs entered the fit."
+        )
+    return text
 
 
 def _reduction_notes(summary: dict) -> list[str]:

@@ -32,9 +32,12 @@ from fiducials (:data:`trocar.sim.flexion.sensors.REALISTIC_MINIBIRD`, drawn onc
 sensitivity runs: ``em_position_bias_mm``, ``em_orientation_bias_deg``, ``em_mount_deg``,
 ``registration_pointer_mm``.
 
-Bench options (defaults: the paper's horizontal rod and our earlier assumptions; sources and ranges in
-``docs/flexion-study.md``, swept by ``trocar reproduce flexion-sensitivity``): ``rod_inclination_deg`` (0),
-``lateral_stiffness_factor`` (3), ``tear_distance_mm`` (one rod diameter), ``wrist_bandwidth_hz`` (8),
+Bench options (sources and ranges in ``docs/flexion-study.md``, swept by ``trocar reproduce
+flexion-sensitivity``): ``bench`` names a set of the three unknowns the paper does not give (:data:`BENCHES`:
+``"identified"``, the default, fitted to the paper's Straight-Calculate arm alone by ``trocar reproduce
+flexion-identification``; ``"horizontal"``, the rod read as horizontal from the paper's distances;
+``"inclined_30"``), each overridden by its own option when given: ``rod_inclination_deg``,
+``lateral_stiffness_factor``, ``tear_distance_mm``; then ``wrist_bandwidth_hz`` (8),
 ``tracker_latency_ms`` (0, whole 6.94 ms periods), ``noise_axes`` (``"3d"`` or ``"per_axis"``),
 ``port_friction`` (0: frictionless) with ``wrist_stiffness_n_mm`` (3.5).
 
@@ -91,11 +94,13 @@ OPTIONS = {
     "subjects": 10,
     "population_seed": 0,
     "faults": "none",
-    # the paper's own geometry: tissue 740 mm, rod 600 mm, port 460 mm fit a horizontal rod exactly (a = 320, b = 280 mm)
-    "rod_inclination_deg": 0.0,
-    # the unknowns of the bench (docs/flexion-study.md, parameter table; swept by flexion-sensitivity)
-    "lateral_stiffness_factor": 3.0,  # c of the silicone's k(d) = k_punch + c E d
-    "tear_distance_mm": None,  # r_tear; None: one rod diameter (2.38 mm)
+    # the bench's three unknowns (docs/flexion-study.md, parameter table): a named set of BENCHES ("identified":
+    # fitted to the paper's Straight-Calculate by `trocar reproduce flexion-identification`), each of the three
+    # overridden by its own option when that is given (not None)
+    "bench": "identified",
+    "rod_inclination_deg": None,  # psi, deg: > 0 the rod runs down to the dish, < 0 up to it
+    "lateral_stiffness_factor": None,  # c of the silicone's k(d) = k_punch + c E d
+    "tear_distance_mm": None,  # r_tear, mm
     "wrist_bandwidth_hz": 8.0,  # the wrist's PD inner loop (WristPDPlant natural frequency, zeta 1)
     "tracker_latency_ms": 0.0,  # rounded to whole tracker periods (6.94 ms), at most 4
     "noise_axes": "3d",  # the paper's rms noise as the 3-D rms ("3d") or per axis ("per_axis")
@@ -120,6 +125,36 @@ OPTIONS = {
 
 
 SENSOR_MODELS = ("ideal", "realistic")
+
+
+BENCH_PARAMETERS = ("rod_inclination_deg", "lateral_stiffness_factor", "tear_distance_mm")
+
+
+BENCHES = {
+    # identified from the paper's Straight-Calculate alone (max depth, time in region; the areas held out):
+    # `trocar reproduce flexion-identification --seed 0`, docs/flexion-study.md section 4b
+    "identified": {"rod_inclination_deg": -30.0, "lateral_stiffness_factor": 3.0, "tear_distance_mm": 1.19},
+    # the paper's distances read as a horizontal rod (a = 320, b = 280 mm): the default until issue 33
+    "horizontal": {"rod_inclination_deg": 0.0, "lateral_stiffness_factor": 3.0, "tear_distance_mm": 2.38},
+    # the rod 30 deg down to the dish (BenchConfig's own default; the first bench of this study)
+    "inclined_30": {"rod_inclination_deg": 30.0, "lateral_stiffness_factor": 3.0, "tear_distance_mm": 2.38},
+}
+
+
+"""Named sets of the bench's three unknowns (option ``bench``); each can be overridden by its own option."""
+
+
+def bench_parameters(params: dict) -> dict:
+    """The bench's three unknowns of a trial's options: the named ``bench`` (:data:`BENCHES`), then each of
+    :data:`BENCH_PARAMETERS` given explicitly (not None) instead of the set's value."""
+    name = params.get("bench", OPTIONS["bench"]) or OPTIONS["bench"]
+    if name not in BENCHES:
+        raise ValueError(f"Expected bench in {tuple(BENCHES)}, got {name!r}")
+    out = dict(BENCHES[name])
+    for k in BENCH_PARAMETERS:
+        if params.get(k) is not None:
+            out[k] = option_number(params, k)
+    return out
 
 
 PAPER = {
@@ -242,12 +277,12 @@ def _config(params: dict) -> BenchConfig:
     noise_axes = params.get("noise_axes", OPTIONS["noise_axes"])
     if noise_axes not in ("3d", "per_axis"):
         raise ValueError(f"Expected noise_axes in ('3d', 'per_axis'), got {noise_axes!r}")
+    bench = bench_parameters(params)
     return BenchConfig(
-        rod_inclination_deg=option_number(params, "rod_inclination_deg", OPTIONS["rod_inclination_deg"]),
-        lateral_stiffness_factor=option_number(params, "lateral_stiffness_factor", OPTIONS["lateral_stiffness_factor"]),
-        tear_distance_m=BenchConfig.tear_distance_m
-        if params.get("tear_distance_mm") is None
-        else option_number(params, "tear_distance_mm") / 1000.0,
+        rod_inclination_deg=bench["rod_inclination_deg"],
+        lateral_stiffness_factor=bench["lateral_stiffness_factor"],
+        # mm -> m by a decimal shift (one rounding): 2.38 mm is BenchConfig's 2.38e-3 m exactly
+        tear_distance_m=float(f"{bench['tear_distance_mm']!r}e-3"),
         wrist_natural_frequency_hz=option_number(params, "wrist_bandwidth_hz", OPTIONS["wrist_bandwidth_hz"]),
         tracker_latency_s=option_number(params, "tracker_latency_ms", OPTIONS["tracker_latency_ms"]) / 1000.0,
         noise_axes=noise_axes,
@@ -461,6 +496,7 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
     rec.update(fig8_fields(log, geo))
     # the options the trial ran with (the report and the sensitivity study read them)
     rec.update({k: params.get(k, v) for k, v in OPTIONS.items() if k != "subjects"})
+    rec.update(bench_parameters(params))  # the three unknowns as the trial ran them (the set's or overridden)
     if trace:
         return TrialOutput(rec, flexion_trace(log, geo, cfg, params))
     return rec

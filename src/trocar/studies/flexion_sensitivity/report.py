@@ -12,7 +12,16 @@ from trocar.sim.flexion.bench import BenchConfig
 from trocar.studies import flexion as fx
 from trocar.studies._common import pyplot
 from trocar.studies.flexion.report import CONTROLLER_COLORS
-from trocar.studies.flexion_sensitivity.trial import CONTROLLERS, LABEL, ORDER, PAPER, SHORT, _fmt_value, cell_overrides
+from trocar.studies.flexion_sensitivity.trial import (
+    BASELINE,
+    CONTROLLERS,
+    LABEL,
+    ORDER,
+    PAPER,
+    SHORT,
+    _fmt_value,
+    cell_overrides,
+)
 
 # ------------------------------------------------------------------------------------------------ report
 
@@ -109,7 +118,7 @@ def _notes(summary: dict, cells: dict) -> list[str]:
     if "baseline" in cells:
         b = cells["baseline"]
         notes.append(
-            f"Default bench (the paper's horizontal rod): max depth FT {b['FT_mean_mm']:.2f}, ST {b['ST_mean_mm']:.2f}, FC {b['FC_mean_mm']:.2f}, "
+            f"Default bench (the flexion study's: {', '.join(f'{k} = {_fmt_value(v)}' for k, v in BASELINE.items())}): max depth FT {b['FT_mean_mm']:.2f}, ST {b['ST_mean_mm']:.2f}, FC {b['FC_mean_mm']:.2f}, "
             f"SC {b['SC_mean_mm']:.2f} mm; subjects in the paper's order {_cell_row('baseline', b)[5]}; orderings with support: {_pair_text(b)}."
         )
     notes.append(

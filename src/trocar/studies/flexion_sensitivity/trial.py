@@ -4,9 +4,9 @@ The paper's result (Flex-Track < Straight-Track < Flex-Calculate < Straight-Calc
 9 of 10 subjects) does not appear on our default bench. The bench has parameters the paper does not give
 (``docs/flexion-study.md``, parameter table); this study shows how the answer moves with each of them:
 
-- **one-at-a-time sweeps** from the default bench (the paper's horizontal rod, ``c = 3``, ``r_tear`` one
-  diameter, an 8 Hz inner loop, no tracker latency, a frictionless port, the noise as a 3-D rms): rod
-  inclination 0/15/30 deg; the silicone's lateral stiffness factor ``c`` 1.5-12 (tip forces about 0.1-1 N);
+- **one-at-a-time sweeps** from the default bench (the flexion study's: the rod inclination, ``c`` and ``r_tear``
+  identified from the paper's Straight-Calculate arm, an 8 Hz inner loop, no tracker latency, a frictionless
+  port, the noise as a 3-D rms): rod inclination (the default's, 0, 15, 30 deg); the silicone's lateral stiffness factor ``c`` 1.5-12 (tip forces about 0.1-1 N);
   its tearing distance ``r_tear`` 1.19-4.76 mm; the inner-loop bandwidth 4-16 Hz; the tracker latency 0-4
   periods (0-27.8 ms); Coulomb port friction 0-0.3; the noise per axis;
 - **pairwise 3x3 maps** of the pairs that matter most: inclination x ``c``, ``c`` x ``r_tear``, inclination x
@@ -38,24 +38,30 @@ from trocar.studies import flexion as fx
 from trocar.studies.flexion import trial as fx_trial
 
 BASELINE = {
-    "rod_inclination_deg": 0.0,
-    "lateral_stiffness_factor": 3.0,
-    "tear_distance_mm": 2.38,
-    "wrist_bandwidth_hz": 8.0,
-    "tracker_latency_ms": 0.0,
-    "port_friction": 0.0,
-    "noise_axes": "3d",
+    **fx_trial.BENCHES[fx.OPTIONS["bench"]],
+    "wrist_bandwidth_hz": fx.OPTIONS["wrist_bandwidth_hz"],
+    "tracker_latency_ms": fx.OPTIONS["tracker_latency_ms"],
+    "port_friction": fx.OPTIONS["port_friction"],
+    "noise_axes": fx.OPTIONS["noise_axes"],
 }
 
 
-"""The default bench of the flexion study (its options), the centre of every sweep."""
+"""The default bench of the flexion study (its options: the identified set of the three unknowns since issue 33),
+the centre of every sweep."""
+
+
+MAP_INCLINATIONS = tuple(sorted({BASELINE["rod_inclination_deg"], 0.0, 30.0}))
+
+
+"""The maps' inclinations: the default bench's, the horizontal rod and the rod 30 deg down to the dish (the
+flexion study's named benches)."""
 
 
 PERIOD_MS = 1000.0 / 144.0
 
 
 SWEEPS = {
-    "rod_inclination_deg": (0.0, 15.0, 30.0),
+    "rod_inclination_deg": tuple(sorted({BASELINE["rod_inclination_deg"], 0.0, 15.0, 30.0})),
     "lateral_stiffness_factor": (1.5, 3.0, 6.0, 12.0),
     "tear_distance_mm": (1.19, 2.38, 4.76),
     "wrist_bandwidth_hz": (4.0, 8.0, 16.0),
@@ -69,7 +75,7 @@ SWEEPS = {
 
 
 QUICK_SWEEPS = {
-    "tear_distance_mm": (2.38, 4.76),
+    "tear_distance_mm": tuple(sorted({BASELINE["tear_distance_mm"], 4.76})),
     "wrist_bandwidth_hz": (4.0, 8.0),
     "tracker_latency_ms": (0.0, round(4 * PERIOD_MS, 3)),
     "port_friction": (0.0, 0.3),
@@ -78,11 +84,11 @@ QUICK_SWEEPS = {
 
 
 MAPS = {
-    "inclination_x_stiffness": ("rod_inclination_deg", (0.0, 15.0, 30.0), "lateral_stiffness_factor", (3.0, 6.0, 12.0)),
+    "inclination_x_stiffness": ("rod_inclination_deg", MAP_INCLINATIONS, "lateral_stiffness_factor", (3.0, 6.0, 12.0)),
     "stiffness_x_tearing": ("lateral_stiffness_factor", (3.0, 6.0, 12.0), "tear_distance_mm", (1.19, 2.38, 4.76)),
     "inclination_x_latency": (
         "rod_inclination_deg",
-        (0.0, 15.0, 30.0),
+        MAP_INCLINATIONS,
         "tracker_latency_ms",
         (0.0, round(2 * PERIOD_MS, 3), round(4 * PERIOD_MS, 3)),
     ),
