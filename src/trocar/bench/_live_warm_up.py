@@ -48,8 +48,8 @@ def warm_up_controller(controller, geometry: LiveGeometry) -> dict:
     fallbacks seen (``{}`` when the wrist's start is not within a rod's length of the port).
 
     The samples: a rod through the port bent by a small port force (the small-deflection beam of eq. (5)-(6):
-    end slopes ``beam_slope``), which the flexed model fits, and a straight one, which it cannot
-    (``fit_failed``: the straight fallback).
+    end slopes ``beam_slope``), which the flexed model fits, a straight one (the port prior's rigid answer), and
+    one whose tip tangent points back along the shaft, an invalid sample (``fit_failed``: the straight fallback).
     """
     from trocar.control import TipControllerInputs
     from trocar.instruments._flexible import beam_slope
@@ -73,6 +73,8 @@ def warm_up_controller(controller, geometry: LiveGeometry) -> dict:
         s0, sL = beam_slope([0.0, g.rod_length_m], a, force_n, g.rod_length_m, g.EI_n_m2)
         t_w = (ex + s0 * ey) / math.hypot(1.0, s0)
         t_t = (ex + sL * ey) / math.hypot(1.0, sL)
+        if force_n == 0.0:
+            t_t = -t_t  # a tip tangent pointing back along the shaft: an invalid sample, the straight fallback
         p_t = p_w + g.rod_length_m * ex
         out = controller.step(
             1e-3 * k,
