@@ -50,8 +50,15 @@ def test_defaults_are_the_ideal_bench_bit_for_bit():
             and np.array_equal(x.tip_direction_world, y.tip_direction_world)
         )
     assert fx.sensor_error_model({"sensor_model": "ideal"}) is None
-    # the study's bench is the class default except the paper's horizontal rod (the class keeps 30 deg for image-guided)
-    assert fx_trial._config(dict(fx.OPTIONS)) == BenchConfig(rod_inclination_deg=0.0)
+    # the study's bench is the class default except the named bench's three unknowns (issue 33: "identified"; the
+    # class keeps 30 deg for image-guided); bench="horizontal" is the earlier default exactly
+    b = fx_trial.BENCHES["identified"]
+    assert fx_trial._config(dict(fx.OPTIONS)) == BenchConfig(
+        rod_inclination_deg=b["rod_inclination_deg"],
+        lateral_stiffness_factor=b["lateral_stiffness_factor"],
+        tear_distance_m=1.19e-3,
+    )
+    assert fx_trial._config({**fx.OPTIONS, "bench": "horizontal"}) == BenchConfig(rod_inclination_deg=0.0)
 
 
 def test_a_fixed_position_bias_shifts_both_sensors_by_the_bias():

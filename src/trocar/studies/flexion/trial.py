@@ -109,6 +109,8 @@ OPTIONS = {
     "sensor_misalignment_deg": 0.0,
     "track_fit": "p_tip",
     "port_mismatch_mm": None,
+    # Flex-Track's port prior: the sd of a (mm; docs/flexion-model.md, "Port prior"); None: eq. (9) alone
+    "track_prior_mm": 7.5,
     # EM tracker static errors: "ideal" = the paper's rms noise only (default, today's bench); "realistic" =
     # field distortion + mounting misalignment + an estimated registration (REALISTIC_MINIBIRD, docs section 4)
     "sensor_model": "ideal",
@@ -224,6 +226,9 @@ def check_options(params: dict) -> None:
     mm = params.get("port_mismatch_mm")
     if mm is not None and not option_number(params, "port_mismatch_mm") > 0.0:
         raise ValueError(f"Expected port_mismatch_mm > 0 (mm) or unset, got {mm!r}")
+    tp = params.get("track_prior_mm", OPTIONS["track_prior_mm"])
+    if tp is not None and not option_number(params, "track_prior_mm") > 0.0:
+        raise ValueError(f"Expected track_prior_mm > 0 (mm) or null (eq. (9) alone), got {tp!r}")
     option_number(params, "population_seed", 0, int)
 
 
@@ -297,6 +302,28 @@ def _config(params: dict) -> BenchConfig:
     )
 
 
+def fit_metrics(log) -> dict:
+    """What the controller's fit did over the trial, so that a silent fallback cannot pass for a fit: the port
+    prior's mean and least weight (1: ``a`` from the known port, 0: from the end slopes, eq. (9)), the model tip's
+    error against the true tip (mm; the model's tip also for the Track variants, which steer the tracked one) and
+    the model's port distance (mm). NaN without an update."""
+    ok = ~np.asarray(log.hold, dtype=bool) if log.hold is not None else np.zeros(0, dtype=bool)
+    if log.port_prior_weight is None or not ok.any():
+        nan = math.nan
+        return dict(port_prior_weight_mean=nan, port_prior_weight_min=nan, model_tip_error_mm_median=nan,
+                    model_tip_error_mm_p95=nan, port_distance_mm_median=nan)  # fmt: skip
+    err = np.linalg.norm(log.p_tip_model_world[ok] - log.p_tip_true[ok], axis=1)
+    err = err[np.isfinite(err)]
+    w = log.port_prior_weight[ok]
+    return dict(
+        port_prior_weight_mean=float(np.nanmean(w)),
+        port_prior_weight_min=float(np.nanmin(w)),
+        model_tip_error_mm_median=1e3 * float(np.median(err)) if err.size else math.nan,
+        model_tip_error_mm_p95=1e3 * float(np.percentile(err, 95)) if err.size else math.nan,
+        port_distance_mm_median=1e3 * float(np.nanmedian(log.port_distance_m[ok])),
+    )
+
+
 def run_trial_log(params: dict, rng: np.random.Generator):
     """The bench log of one trial (used by :func:`trial` and the report's trajectory figure)."""
     cfg = _config(params)
@@ -313,6 +340,8 @@ def run_trial_log(params: dict, rng: np.random.Generator):
         kw["track_fit"] = params.get("track_fit", "p_tip")
         mm = params.get("port_mismatch_mm")
         kw["max_port_mismatch_m"] = None if mm is None else 1e-3 * float(mm)
+        tp = params.get("track_prior_mm", OPTIONS["track_prior_mm"])
+        kw["port_prior_sigma_m"] = None if tp is None else 1e-3 * float(tp)
     log = run_flexion_trial(
         params["controller"],
         op,
@@ -477,6 +506,7 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
         max_tip_force_n=log.max_tip_force_n,
         fallback_tip_invalid=int(log.fallbacks.get("tip_invalid", 0)),
         fallback_fit_failed=int(log.fallbacks.get("fit_failed", 0)),
+        **fit_metrics(log),
         controller_holds=int(sum(v for k, v in log.fallbacks.items() if k not in ("tip_invalid", "fit_failed"))),
         safety_holds=int(log.safety_events.get("hold_stale", 0) + log.safety_events.get("hold_nonfinite", 0)),
         safety_faults=int(log.safety_events.get("fault", 0)),
