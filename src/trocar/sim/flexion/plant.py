@@ -48,10 +48,12 @@ class BenchConfig:
     port_x_m : 0.460 (P: gimbal 460 mm in front of the robot base axis)
     silicone_x_m : 0.740 (P: Petri dish facing the robot 740 mm from the base axis)
     rod_inclination_deg : 30 (A: angle of the nominal rod below the horizontal, i.e. from the dish
-        normal). The paper gives no angle, and its distances fit a horizontal rod exactly (tissue 740 mm,
-        rod 600 mm: wrist at 140 mm; port 460 mm: a = 320 mm, b = 280 mm), so the flexion study passes
-        0 (its option ``rod_inclination_deg``); 30 stays the class default because the image-guided
-        scene (:mod:`trocar.sim.image_guided.bench`) was built and measured with it.
+        normal; negative: the rod rises to the dish). The paper gives no angle; its distances fit any
+        inclination with the wrist at ``740 - 600 cos psi`` mm. The flexion study passes its named bench's
+        (default ``"identified"``: -30 deg, identified from Straight-Calculate alone by the
+        ``flexion-identification`` study; ``"horizontal"``: 0; ``"inclined_30"``: 30); 30 stays the class
+        default because the image-guided scene (:mod:`trocar.sim.image_guided.bench`) was built and measured
+        with it.
     silicone_modulus_pa : 3.4e3 (P)
     silicone_poisson : 0.5 (A: rubber, incompressible)
     lateral_stiffness_factor : 3.0 (A: lateral stiffness of an embedded rod ``~ 3 E d`` per depth ``d``)
