@@ -52,7 +52,8 @@ def live_row(k: int, moving: bool = True) -> tuple:
         "p_wrist_setpoint_world": tip + [0, 0, 0.3], "fallback": "", "safety_state": "ENABLED", "safety_event": "",
         "hold": False, "tip_status": "OK", "latency_ms": 0.5, "conservative": k % 50 == 0, "p_wall_world": wall,
         "n_wall_out_world": n, "depth_beyond_enforced_wall_m": float(wall[2] - tip[2]),
-        "depth_beyond_true_wall_m": math.nan,
+        "depth_beyond_true_wall_m": math.nan, "p_wrist_aligned_world": tip + [0, 0, 0.3], "wrist_alignment_s": 0.0,
+        "port_prior_weight": 0.8, "p_tip_model_world": tip, "port_distance_m": 0.32,
     }  # fmt: skip
     return tuple(vals[c] for c in COLUMNS)
 

@@ -382,7 +382,7 @@ def _live_rows(n: int, tracked: bool) -> list[tuple]:
         tip = np.array([0.5 + 1e-3 * math.sin(t), 0.0, -0.002])
         dz = 2e-3 * math.sin(2 * min(t, 40 / 144.0) if 40 <= k < 60 else 2 * t) if tracked else 0.0
         wall = np.array([0.5, 0.0, -0.006 + dz])
-        v = dict.fromkeys(COLUMNS, math.nan)
+        v = {c: np.full(3, math.nan) if c.startswith(("p_", "n_")) else math.nan for c in COLUMNS}  # vectors NaN-3
         v.update(
             t_s=t, p_tip_true_world=tip, p_tip_measured_world=tip, p_tip_desired_world=tip, p_master_world=tip,
             p_wrist_measured_world=tip + 0.3, p_wrist_desired_world=tip + 0.3, p_wrist_setpoint_world=tip + 0.3,
