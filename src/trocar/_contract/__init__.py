@@ -8,9 +8,11 @@ above them. Users import these names from :mod:`trocar.system`, which re-exports
 
 from trocar._contract._leaf import EVENT, ON_NAN, ON_STALE, GeneratorSnapshot, LeafSystem, check_rate
 from trocar._contract._records import (
+    NAN3,
     Record,
     all_finite,
     check_finite,
+    finite3,
     freeze_array,
     is_contract_record,
     is_record_type,
@@ -24,6 +26,8 @@ __all__ = [
     "all_finite",
     "check_finite",
     "freeze_array",
+    "finite3",
+    "NAN3",
     "is_contract_record",
     "is_record_type",
     "record_fields",

@@ -23,6 +23,8 @@ __all__ = [
     "all_finite",
     "check_finite",
     "freeze_array",
+    "NAN3",
+    "finite3",
     "record_fields",
     "is_record_type",
     "is_contract_record",
@@ -30,12 +32,48 @@ __all__ = [
 ]
 
 
-def freeze_array(a: np.ndarray) -> np.ndarray:
-    """A read-only array equal to ``a`` that shares memory with no writeable array."""
+def freeze_array(a: np.ndarray, *, copy: bool = True) -> np.ndarray:
+    """A read-only array equal to ``a``.
+
+    With ``copy`` (the default) the result shares memory with no writeable array: a writeable array or a view is
+    copied first, an array that is already a frozen owner of its memory is returned as it is. ``copy=False`` marks
+    ``a`` itself read-only and returns it, for an array the caller has just made and holds no other reference to
+    (it saves the copy on a hot path; a caller that keeps a writeable alias must not use it).
+    """
+    if not copy:
+        a.flags.writeable = False
+        return a
     if a.flags.writeable or a.base is not None:
         a = a.copy()
         a.flags.writeable = False
     return a
+
+
+#: A read-only NaN 3-vector: the value of a vector port with nothing to say yet (a tip not yet seen, a model tip
+#: without a fit). One shared object: records may hold it without a copy, no one can write it.
+NAN3: np.ndarray = np.full(3, np.nan)
+NAN3.flags.writeable = False
+
+
+def finite3(v) -> np.ndarray | None:
+    """``v`` as a float64 ``(3,)`` array if it is one and finite, else ``None`` (never raises).
+
+    For inputs that may be missing or bad on a live path (a dropped tracker sample, a NaN from a failed fit): the
+    caller decides what an absent vector means. A float64 ``(3,)`` ndarray is returned as it is (no copy).
+    """
+    if v is None:
+        return None
+    if not (type(v) is np.ndarray and v.dtype == np.float64):
+        try:
+            v = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+    if v.shape != (3,):
+        return None
+    x, y, z = v.tolist()
+    if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+        return v
+    return None
 
 
 class Record:
