@@ -1,8 +1,11 @@
-"""The size rules of the layout, checked on the source tree.
+"""The layout's backstop, checked on the source tree (issue 29, item 1).
 
-Across ``src/trocar`` (the loops and the studies first, then the pure layers and the I/O), no module is longer
-than ``MODULE_LINES`` lines and no function body longer than ``FUNCTION_LINES`` lines of code, unless the code
-states why it is kept whole:
+The rule is one of concepts, not of lines: one concept per module, named for it; one definition site per public
+name (``tests/test_reexports.py``); a package's ``__init__`` is the only place that re-exports. A module may be long
+when it is one concept (its docstring says so); what this file checks is only a generous backstop against a module
+or a function that has stopped being one thing. Across ``src/trocar``, no module is longer than ``MODULE_LINES``
+lines and no function body longer than ``FUNCTION_LINES`` lines of code, unless the code states why it is kept
+whole:
 
 - a module keeps a comment ``# layout: <reason>`` in its first 40 lines;
 - a function keeps a comment ``# layout: <reason>`` on one of the three lines above its ``def`` (or above
@@ -11,6 +14,8 @@ states why it is kept whole:
 A function's body is counted from its first statement after the docstring to its end, without blank and
 comment lines: a typer command's option declarations are its signature, not its body. The rules hold for
 ``src/trocar`` as installed from this checkout; a tree that breaks them fails here with every offender listed.
+The size limits are not a reason to split a concept: the numba kernels that must share a file for the on-disk
+cache and one concept's classes stay together (``docs/architecture.md``, "Where things live").
 """
 
 from __future__ import annotations
@@ -23,8 +28,8 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: Every package of trocar (the top-level modules are checked too).
 SCOPE = tuple(sorted(p.name for p in ROOT.iterdir() if (p / "__init__.py").is_file()))
-MODULE_LINES = 600
-FUNCTION_LINES = 80
+MODULE_LINES = 1000
+FUNCTION_LINES = 120
 MARKER = "# layout:"
 
 
@@ -96,7 +101,7 @@ def test_no_long_function_without_a_reason():
 @pytest.mark.parametrize(
     ("source", "expected"),
     [
-        ("def f():\n    '''doc'''\n" + "    x = 1\n" * 81, 81),
+        ("def f():\n    '''doc'''\n" + "    x = 1\n" * 121, 121),
         ("def f():\n" + "    x = 1\n\n    # c\n" * 10, 10),
         ("def f(\n    a=1,\n    b=2,\n):\n    return a\n", 1),
     ],
