@@ -22,9 +22,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
 ALLOWLIST = frozenset(
     {
-        # _contract: reworked by another part of issue 29
-        "_contract/_leaf.py",  # private module has __all__
-        "_contract/_records.py",  # private module has __all__
         # trocar's own private helpers (no package __init__ re-exports them): outside issue 29's split
         "_optional.py",  # private module has __all__
         "_validation.py",  # private module has __all__
@@ -54,14 +51,8 @@ ALLOWLIST = frozenset(
         "cli/_live.py",  # private module has __all__
         "cli/_live_args.py",  # private module has __all__
         # control: reworked by another part of issue 29
-        "control/_damped.py",  # private module has __all__
-        "control/_region_systems.py",  # private module has __all__
         "control/_tip_controller.py",  # private module has __all__
         "control/_tip_system.py",  # private module has __all__
-        "control/fixtures/_law.py",  # private module has __all__
-        "control/fixtures/_surfaces.py",  # private module has __all__
-        "control/fixtures/_system.py",  # private module has __all__
-        "control/fixtures/_tasks.py",  # private module has __all__
         "control/flexion.py",  # re-exports FALLBACKS
         # devices: reworked by another part of issue 29
         "devices/haptic/_kinematics.py",  # private module has __all__
@@ -74,8 +65,6 @@ ALLOWLIST = frozenset(
         "instruments/_flexible.py",  # private module has __all__
         "instruments/_model.py",  # private module has __all__
         "instruments/_rigid.py",  # private module has __all__
-        # sim/_wrist.py: the simulated wrist, outside this change's packages
-        "sim/_wrist.py",  # private module has __all__
         # sim/flexion: reworked by another part of issue 29
         "sim/flexion/bench.py",  # re-exports 7 names
         # sim/image_guided: reworked by another part of issue 29
@@ -83,19 +72,9 @@ ALLOWLIST = frozenset(
         # studies: reworked by another part of issue 29
         "studies/_common.py",  # private module has __all__
         # system: reworked by another part of issue 29
-        "system/_diagram.py",  # private module has __all__
-        "system/_executor.py",  # private module has __all__
-        "system/_realtime.py",  # private module has __all__
-        "system/_recorder.py",  # private module has __all__
         "system/_robot.py",  # private module has __all__
         "system/_robot_blocks.py",  # private module has __all__
         "system/_robot_values.py",  # private module has __all__
-        "system/_rt_options.py",  # private module has __all__
-        "system/testing/_checks.py",  # private module has __all__
-        "system/testing/_clock.py",  # private module has __all__
-        "system/testing/_discover.py",  # private module has __all__
-        "system/testing/_subject.py",  # private module has __all__
-        "system/testing/_variants.py",  # private module has __all__
     }
 )
 

@@ -81,17 +81,6 @@ import numpy as np
 
 from trocar.errors import ValidationError
 
-__all__ = [
-    "LeafSystem",
-    "EVENT",
-    "ON_NAN",
-    "ON_STALE",
-    "GeneratorSnapshot",
-    "check_declarations",
-    "check_rate",
-    "nan_behaviour",
-]
-
 #: ``rate_hz`` of an event-driven system.
 EVENT = None
 

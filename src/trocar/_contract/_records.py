@@ -18,19 +18,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = [
-    "Record",
-    "all_finite",
-    "check_finite",
-    "freeze_array",
-    "NAN3",
-    "finite3",
-    "record_fields",
-    "is_record_type",
-    "is_contract_record",
-    "records_equal",
-]
-
 
 def freeze_array(a: np.ndarray, *, copy: bool = True) -> np.ndarray:
     """A read-only array equal to ``a``.

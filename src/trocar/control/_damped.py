@@ -7,8 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DampedSolution", "damped_least_squares", "damped_least_squares3"]
-
 
 @dataclass(frozen=True)
 class DampedSolution:

@@ -37,15 +37,6 @@ from trocar.control.tracked_surface import (
 from trocar.errors import ValidationError
 from trocar.geometry import Plane
 
-__all__ = [
-    "RegionInputs",
-    "RegionOutputs",
-    "SurfacePatch",
-    "TrackedRegionInputs",
-    "ForbiddenRegionSystem",
-    "TrackedSurfaceSystem",
-]
-
 _NAN3 = np.full(3, np.nan)
 _NAN3.flags.writeable = False
 

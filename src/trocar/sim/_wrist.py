@@ -27,16 +27,6 @@ from trocar._validation import check_positive, check_vector
 from trocar.errors import ValidationError
 from trocar.system import GeneratorSnapshot, LeafSystem, Record
 
-__all__ = [
-    "MAX_SUBSTEPS",
-    "WristInputs",
-    "WristOutputs",
-    "WristTickInputs",
-    "WristPDPlant",
-    "WristSensor",
-    "WristSensorOutputs",
-]
-
 #: Event-driven wrist: the most servo steps one call catches up (0.2 s at 1 kHz); the rest of a longer
 #: stall is dropped and counted (:attr:`WristPDPlant.dropped_substeps`).
 MAX_SUBSTEPS = 200

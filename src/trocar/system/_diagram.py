@@ -49,8 +49,6 @@ from trocar._contract._records import (
 )
 from trocar.errors import ValidationError
 
-__all__ = ["DiagramBuilder", "Diagram", "WiringError", "FRAME_AND_UNIT_TOKENS"]
-
 #: Last tokens of a port name that say its frame or unit; two connected fields must agree on it.
 FRAME_AND_UNIT_TOKENS = frozenset(
     {

@@ -27,8 +27,6 @@ from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.system._diagram import Diagram
 
-__all__ = ["Executor", "PeriodicSchedule", "SimulatedClock"]
-
 
 class Executor(Protocol):
     """What runs a diagram: ``run(duration_s)`` advances it and returns the time reached."""

@@ -65,8 +65,6 @@ from trocar.system._diagram import Diagram
 from trocar.system._executor import PeriodicSchedule
 from trocar.system._rt_options import apply_realtime_options, undo_realtime_options
 
-__all__ = ["TIMING_KEYS", "RealTimeExecutor", "read_steal_ticks"]
-
 #: The keys of :meth:`RealTimeExecutor.stats` (the manifest's ``timing``).
 TIMING_KEYS = (
     "lateness_median_ms",

@@ -13,8 +13,6 @@ from trocar._contract._leaf import EVENT, LeafSystem, check_rate
 from trocar._contract._records import Record
 from trocar.errors import ValidationError
 
-__all__ = ["Recorder", "NoOutputs", "ConstantSource", "FunctionSource", "ExternalSource"]
-
 
 @dataclass(frozen=True)
 class NoOutputs(Record):

@@ -17,8 +17,6 @@ import gc
 import os
 from collections.abc import Callable
 
-__all__ = ["apply_realtime_options", "undo_realtime_options"]
-
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 

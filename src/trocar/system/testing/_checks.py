@@ -27,8 +27,6 @@ from trocar.system.testing._variants import (
     with_stamps_shifted,
 )
 
-__all__ = ["CHECKS"]
-
 #: Age given to a stale sample by the ``on_stale`` checks (s).
 STALE_AGE_S = 10.0
 

@@ -7,8 +7,6 @@ import datetime as _datetime
 import sys
 import time as _time
 
-__all__ = ["ClockRead", "no_clock_reads"]
-
 _CLOCKS = ("time", "time_ns", "perf_counter", "perf_counter_ns", "monotonic", "monotonic_ns", "process_time")
 
 

@@ -9,8 +9,6 @@ import warnings
 from trocar._contract._leaf import LeafSystem
 from trocar.errors import MissingExtraError
 
-__all__ = ["DiscoveryWarning", "discover_leaf_systems", "is_abstract"]
-
 
 class DiscoveryWarning(UserWarning):
     """A module skipped by :func:`discover_leaf_systems` (an optional dependency is missing)."""

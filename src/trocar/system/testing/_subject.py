@@ -14,8 +14,6 @@ from trocar._contract._leaf import LeafSystem, check_declarations
 from trocar.errors import ValidationError
 from trocar.system._diagram import DiagramBuilder
 
-__all__ = ["Case", "ContractViolation", "Subject", "DEFAULT_STEPS", "clone"]
-
 #: Steps of a run when ``inputs`` is a callable (or ``None``, for a source).
 DEFAULT_STEPS = 25
 

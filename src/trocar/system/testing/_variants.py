@@ -15,8 +15,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Path", "dotted", "float_paths", "leaves", "path_name", "stamp_paths", "with_nan", "with_stamps_shifted"]
-
 Path = tuple  # of str (attribute) and int (tuple index)
 
 #: A field holding a sample's own time, in s: ``t_capture_s``, ``t_wrist_sample_s``, ``time_s``,
