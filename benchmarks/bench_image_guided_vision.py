@@ -18,8 +18,7 @@ import numpy as np
 
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import BreathingSurface, _track
-from trocar.sim.image_guided.tool_tracker import RenderedToolTracker
-from trocar.sim.image_guided.vision import bench_tip_path, run_path
+from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path
 
 DURATION_S = 1.0
 

@@ -13,8 +13,9 @@ from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.bench import loop_lag_s
-from trocar.sim.image_guided.scene import BreathingSilicone, BreathingSurface, SurfaceFramesSystem, track_surface_sequence
-from trocar.sim.image_guided.tips import EndoscopeCapture, KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
+from trocar.sim.image_guided.scene import (BreathingSilicone, BreathingSurface, EndoscopeCapture, SurfaceFramesSystem,
+                                          track_surface_sequence)
+from trocar.sim.image_guided.tips import KinematicsSystem, TipFusion, TipFusionSystem, TipSourceConfig, kinematic_tip
 from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
 from trocar.sim.tip_chain import TipChainSources, add_tip_chain
 from trocar.system import DiagramBuilder, Recorder, SimulatedClock

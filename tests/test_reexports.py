@@ -67,14 +67,9 @@ ALLOWLIST = frozenset(
         "instruments/_rigid.py",  # private module has __all__
         # sim/flexion: reworked by another part of issue 29
         "sim/flexion/bench.py",  # re-exports 7 names
-        # sim/image_guided: reworked by another part of issue 29
-        "sim/image_guided/bench.py",  # re-exports 6 names
         # studies: reworked by another part of issue 29
         "studies/_common.py",  # private module has __all__
         # system: reworked by another part of issue 29
-        "system/_robot.py",  # private module has __all__
-        "system/_robot_blocks.py",  # private module has __all__
-        "system/_robot_values.py",  # private module has __all__
     }
 )
 

@@ -1068,7 +1068,7 @@ def _ig_sources():
 
 
 def _rod_view(rng, t):
-    from trocar.sim.image_guided.tips import RodView
+    from trocar.sim.image_guided.scene import RodView
 
     _, geo, _ = _bench()
     d = (geo.p_tip_nominal - geo.p_port) / np.linalg.norm(geo.p_tip_nominal - geo.p_port)
@@ -1077,14 +1077,14 @@ def _rod_view(rng, t):
 
 
 def _view(rng, t, visible=True):
-    from trocar.sim.image_guided.tips import EndoscopeView
+    from trocar.sim.image_guided.scene import EndoscopeView
 
     v = _rod_view(rng, t)
     return EndoscopeView(t, visible, v.p_tip_true_world, v.p_tip_end_true_world, v.tip_direction_true_world)
 
 
 def _vision_model(rng):
-    from trocar.sim.image_guided.tips import VisionModelSystem
+    from trocar.sim.image_guided.vision import VisionModelSystem
 
     return VisionModelSystem(_ig_sources(), rng)
 
@@ -1251,7 +1251,7 @@ BENCHES = [
     Entry("WristPDPlant", _wrist_plant, _wrist_inputs),
     Entry(
         "EndoscopeCapture",
-        lambda rng: _lazy("trocar.sim.image_guided.tips", "EndoscopeCapture")(),
+        lambda rng: _lazy("trocar.sim.image_guided.scene", "EndoscopeCapture")(),
         _rod_view,
     ),
     Entry(

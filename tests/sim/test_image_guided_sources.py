@@ -7,7 +7,8 @@ from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided.bench import ImageGuidedConfig, run_image_guided_trial
-from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig, VisionToolModel
+from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig
+from trocar.sim.image_guided.vision import VisionToolModel
 
 
 def _feed(cfg, seconds=2.0, bias=np.array([0.0, 0.004, -0.002])):

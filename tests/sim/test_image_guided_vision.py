@@ -11,8 +11,7 @@ from hypothesis import strategies as st
 
 from trocar.errors import ValidationError
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
-from trocar.sim.image_guided.tool_tracker import RenderedToolTracker, visible_rod_length
-from trocar.sim.image_guided.vision import bench_tip_path, run_path
+from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path, visible_rod_length
 
 GEO = BenchGeometry.from_config(BenchConfig())
 DUR = 3.1  # one cached breathing sequence shared by most tests

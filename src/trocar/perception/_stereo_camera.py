@@ -147,6 +147,27 @@ class StereoCamera:
         v = self.f_px * p[..., 1] / z + self.cy_px
         return u, v, self.disparity_from_depth(z)
 
+    def pixels(self, p_left, right: bool = False) -> np.ndarray:
+        """Pixels ``(..., 2)`` (column ``u``, row ``v``) of points in the left image, or in the right one.
+
+        ``u = f (X - o) / Z + c``, ``v = f Y / Z + c_y``, with ``o = 0``, ``c = c_x`` for the left camera and
+        ``o = B`` (``baseline_m``), ``c = c_x'`` (``cx_right_px``, or ``c_x`` when ``None``) for the right one.
+        The one projection of the renderers and the tool trackers; unchecked, for their per-frame and per-pixel
+        paths (a point at ``Z <= 0`` gives a meaningless or non-finite pixel; :meth:`project` checks).
+
+        Parameters
+        ----------
+        p_left : array-like, shape (..., 3)
+            Points in the left camera frame, m.
+        right : bool
+            The right camera's pixels instead of the left's.
+        """
+        X = np.asarray(p_left)
+        ox = self.baseline_m if right else 0.0
+        cx = self.cx_right_px if (right and self.cx_right_px is not None) else self.cx_px
+        f = self.f_px
+        return np.stack([(X[..., 0] - ox) * f / X[..., 2] + cx, X[..., 1] * f / X[..., 2] + self.cy_px], -1)
+
     def depth_resolution(self, z_m) -> np.ndarray:
         """Depth change per pixel of disparity ``|dZ/dd| = Z^2 / (f B)`` in m (Table I)."""
         z = np.asarray(z_m, dtype=np.float64)

@@ -12,10 +12,11 @@ import math
 
 import numpy as np
 
+from trocar.perception._stereo_camera import StereoCamera
 from trocar.perception._tracker_system import StereoPair, ToolPrediction, ToolTrackerSystem, TrackerInputs
 from trocar.perception.kalman import ToolKalmanFilter
 
-__all__ = ["axis_from_angles", "foreshortening", "project_left_right", "predicted_image_pose", "track_tool_sequence"]
+__all__ = ["axis_from_angles", "foreshortening", "predicted_image_pose", "track_tool_sequence"]
 
 
 def axis_from_angles(phi_rad: float, elevation_rad: float) -> np.ndarray:
@@ -34,17 +35,11 @@ def foreshortening(p_m, axis, right: bool = False, baseline_m: float = 0.0) -> f
     return float(np.linalg.norm(a - (a @ r) * r))
 
 
-def project_left_right(cam, p, right=False):
-    """Pixel of the point ``p`` (m, left camera frame) in the left (or the right) image of ``cam``."""
-    ox = cam.baseline_m if right else 0.0
-    cx = cam.cx_right_px if (right and cam.cx_right_px is not None) else cam.cx_px
-    return np.array([(p[0] - ox) * cam.f_px / p[2] + cx, p[1] * cam.f_px / p[2] + cam.cy_px])
-
-
-def predicted_image_pose(cam, p, axis, right):
-    """The tool's predicted tip pixel and image-plane axis angle (rad) from a 3-D tip and axis."""
-    uv = project_left_right(cam, p, right)
-    d = project_left_right(cam, p + 0.01 * axis, right) - uv
+def predicted_image_pose(cam: StereoCamera, p, axis, right: bool):
+    """The tool's tip pixel and image-plane axis angle (rad, ``atan2(dv, du)`` toward the shaft) in the left (or
+    the right) image of ``cam``, from a 3-D tip ``p`` and unit axis (tip -> shaft), m, left camera frame."""
+    uv = cam.pixels(p, right)
+    d = cam.pixels(p + 0.01 * axis, right) - uv
     return uv, math.atan2(d[1], d[0])
 
 
@@ -189,8 +184,8 @@ def _frame_marks(cam, est, p_kin_m, p_fused_m) -> dict:
     and fused tips projected, the tracked axis angle."""
     return dict(
         vision=est.tip_left_uv_px if est.ok else None,
-        kin=project_left_right(cam, p_kin_m),
-        fused=project_left_right(cam, p_fused_m),
+        kin=cam.pixels(p_kin_m),
+        fused=cam.pixels(p_fused_m),
         angle=est.angle_left_rad,
     )
 
@@ -200,7 +195,5 @@ def _left_pixels(cam, positions_m: dict) -> dict:
     uv = {}
     for name, P in positions_m.items():
         with np.errstate(invalid="ignore", divide="ignore"):
-            uv[name] = np.stack(
-                [P[:, 0] * cam.f_px / P[:, 2] + cam.cx_px, P[:, 1] * cam.f_px / P[:, 2] + cam.cy_px], -1
-            )
+            uv[name] = cam.pixels(P)
     return uv

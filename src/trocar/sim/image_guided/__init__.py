@@ -1,5 +1,6 @@
 """The integrated image-guided bench (flexion-corrected tip control with a vision-defined forbidden
-region): the diagram (:mod:`~trocar.sim.image_guided.bench`), the breathing tissue and endoscope
-(:mod:`~trocar.sim.image_guided.scene`), the tip sources and their fusion
-(:mod:`~trocar.sim.image_guided.tips`), the rendered tool tracker (:mod:`~trocar.sim.image_guided.tool_tracker`)
-and its block (:mod:`~trocar.sim.image_guided.vision`)."""
+region), one module per concept: the bench -- its parameters, diagram, trial and log
+(:mod:`~trocar.sim.image_guided.bench`); the breathing tissue and the endoscope that sees it, with the tracked
+surface (:mod:`~trocar.sim.image_guided.scene`); the tip sources and their fusion
+(:mod:`~trocar.sim.image_guided.tips`); the stereo tool tracker, rendered or modelled
+(:mod:`~trocar.sim.image_guided.vision`). Import a name from the module that defines it."""

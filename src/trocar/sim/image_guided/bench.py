@@ -13,10 +13,11 @@ sensors, wrist PD plant, :class:`~trocar.control.flexion.FlexionTipController`,
   (:class:`~trocar.control.TrackedSurfaceSystem`: tangent plane fitted to the tracked points
   near the command at each new frame, available ``surface_latency_s`` after capture; conservative mode when
   lost/stale);
-- tip sources (:mod:`trocar.sim.image_guided.tips`): EM 144 Hz, stereo tool tracker 30 Hz (the colour tracker
-  on the rod rendered into the endoscope frames, :class:`~trocar.sim.image_guided.vision.RenderedToolTracker`;
-  or the measurement model :class:`~trocar.sim.image_guided.tips.VisionToolModel`), kinematics 1 kHz, fused by
-  a Kalman filter (vision one frame late, fused at its capture time).
+- tip sources (:mod:`trocar.sim.image_guided.tips`): EM 144 Hz, stereo tool tracker 30 Hz
+  (:mod:`trocar.sim.image_guided.vision`: the colour tracker on the rod rendered into the endoscope frames,
+  :class:`~trocar.sim.image_guided.vision.RenderedToolTracker`; or the measurement model
+  :class:`~trocar.sim.image_guided.vision.VisionToolModel`), kinematics 1 kHz, fused by a Kalman filter (vision
+  one frame late, fused at its capture time).
 
 Controllers (``controller`` of :func:`run_image_guided_trial`):
 
@@ -49,13 +50,19 @@ The loop is a :mod:`trocar.system` diagram (:func:`build_image_guided_diagram`):
 The camera, the outer chain, the plant and the kinematics step in the legacy loop's order, and the
 estimator is called in the order its numbers depend on (:class:`~trocar.sim.image_guided.tips.TipFusionSystem`).
 
-The scenario's parameters are :mod:`trocar.sim.image_guided.config` (:class:`ImageGuidedConfig`, :func:`loop_lag_s`)
-and the trial's log :mod:`trocar.sim.image_guided.log` (:class:`ImageGuidedLog`), both re-exported here.
+One concept, the bench, in one module: the scenario's parameters (the controllers, fixture sources and vision
+models, :class:`ImageGuidedConfig`, the loop's lag the fixture anticipates, :func:`loop_lag_s`), the true-surface
+fixture (:class:`TrueSurfaceFixture`), the diagram and the trial, and the trial's per-sample log
+(:class:`ImageGuidedLog`, built from the diagram's recorder after the run by :func:`log_from_diagram`: the true
+tip against the true moving wall, the errors of the wall and the tip in use, the counters of the fixture, the
+fusion and the tool tracker).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -74,32 +81,25 @@ from trocar.control.tracked_surface import LEAD_MODES
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
+from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, _first_seen_counts, initial_wrist
 from trocar.sim.flexion.operator import check_subject
 from trocar.sim.flexion.rod_sensors import RodAndSensors
-from trocar.sim.image_guided.config import (
-    FIXTURE_SOURCES,
-    IG_CONTROLLERS,
-    VISION_MODELS,
-    ImageGuidedConfig,
-    loop_lag_s,
-)
-from trocar.sim.image_guided.log import ImageGuidedLog, log_from_diagram
 from trocar.sim.image_guided.scene import (
+    SURFACE_KINDS,
     BreathingSilicone,
     BreathingSurface,
+    EndoscopeCapture,
     SurfaceFramesSystem,
     track_surface_sequence,
 )
 from trocar.sim.image_guided.tips import (
-    EndoscopeCapture,
     KinematicsSystem,
     TipFusion,
     TipFusionSystem,
-    VisionModelSystem,
+    TipSourceConfig,
     kinematic_tip,
 )
-from trocar.sim.image_guided.vision import RenderedToolTrackerSystem
+from trocar.sim.image_guided.vision import RenderedToolTrackerSystem, VisionModelSystem
 from trocar.sim.tip_chain import TipChainSources, add_tip_chain
 from trocar.system import Diagram, DiagramBuilder, LeafSystem, Recorder, SimulatedClock, check_finite, check_rate
 
@@ -108,12 +108,100 @@ __all__ = [
     "FIXTURE_SOURCES",
     "VISION_MODELS",
     "ImageGuidedConfig",
-    "ImageGuidedLog",
-    "run_image_guided_trial",
-    "build_image_guided_diagram",
     "loop_lag_s",
     "TrueSurfaceFixture",
+    "build_image_guided_diagram",
+    "run_image_guided_trial",
+    "ImageGuidedLog",
+    "log_from_diagram",
 ]
+
+# ---------------------------------------------------------------------------------------------- the scenario
+IG_CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track", "flex_fused", "flex_oracle")
+FIXTURE_SOURCES = ("true", "tracked")
+VISION_MODELS = ("rendered", "model")
+
+
+@dataclass(frozen=True)
+class ImageGuidedConfig:
+    """The scenario around the bench (SI; assumptions unless noted).
+
+    Attributes
+    ----------
+    surface : {"static", "breathing"}
+    fixture_source : {"true", "tracked"}
+    sources : TipSourceConfig
+        Tip sources of ``flex_fused``.
+    respiration_amp_m, heart_amp_m : 2 mm, 0.5 mm (the stereo scenes' deforming-surface model)
+    surface_seed : int
+        Texture and camera noise of the endoscope sequence (shared by all controllers of a subject).
+    camera_width : 160 px (reduced resolution for speed), working_distance_m : 0.10
+    camera_noise_sigma : 2 grey levels (the vision study's noisy condition)
+    surface_latency_s : 1/30 (a frame is usable one frame period after capture: tracking time)
+    surface_dropouts : tuple of (t0, t1)
+        Texture-less frames (smoke): the tracker loses the surface, the fixture goes conservative.
+    patch_half_width_m : 5 mm (tracked points within +-5 mm of the command for the tangent plane)
+    conservative_margin_m : 5 mm (the breathing model's peak-to-peak motion), max_surface_age_s : 0.1
+    surface_prediction : "linear" (latency compensation of the tracked wall) or "none"
+    vision_model : "rendered" (the stereo colour tracker on rendered frames, default) or "model" (true tip + the
+        vision-tool study's measured noise and rejection rate)
+    guidance_depth_m : None (off) or a depth: the optional guidance fixture holds the command that deep beneath the
+        (true or tracked) surface (``TrackedSurfaceSystem(guidance_depth_m=...)``,
+        :func:`~trocar.control.tracked_surface.guided_tip`), before the wall
+    fixture_lead_s : None (auto) or a time: the fixture anticipates a surface rising toward the tip by this much
+        (the shallower of the wall now and ``fixture_lead_s`` ahead; ``TrackedSurfaceSystem(lead_s=...)`` for the
+        tracked surface, the true surface's own motion for the true one). ``None``: the loop's lag,
+        :func:`loop_lag_s` (the wrist PD loop's ramp-following lag ``2 zeta / omega_n`` plus half an outer period:
+        40 + 3.5 ms on the bench). 0 disables it.
+    fixture_lead_mode : "rising" (anticipate only a surface moving toward the tip; default) or "both" (unbiased
+        delay compensation), as ``TrackedSurfaceSystem(lead_mode=...)``
+    """
+
+    surface: str = "breathing"
+    fixture_source: str = "tracked"
+    sources: TipSourceConfig = TipSourceConfig()
+    respiration_amp_m: float = 2e-3
+    heart_amp_m: float = 0.5e-3
+    surface_seed: int = 0
+    camera_width: int = 160
+    working_distance_m: float = 0.10
+    camera_noise_sigma: float = 2.0
+    surface_latency_s: float = 1.0 / 30.0
+    surface_dropouts: tuple = ()
+    patch_half_width_m: float = 0.005
+    conservative_margin_m: float = 0.005
+    max_surface_age_s: float = 0.1
+    surface_prediction: str = "linear"
+    guidance_depth_m: float | None = None
+    fixture_lead_s: float | None = None
+    fixture_lead_mode: str = "rising"
+    vision_model: str = "rendered"
+
+    def __post_init__(self):
+        if self.surface not in SURFACE_KINDS:
+            raise ValidationError(f"Expected surface in {SURFACE_KINDS}, got {self.surface!r}")
+        if self.fixture_source not in FIXTURE_SOURCES:
+            raise ValidationError(f"Expected fixture_source in {FIXTURE_SOURCES}, got {self.fixture_source!r}")
+        check_positive(self.surface_latency_s, "surface_latency_s", allow_zero=True)
+        if self.guidance_depth_m is not None:
+            check_positive(self.guidance_depth_m, "guidance_depth_m", allow_zero=True)
+        if self.fixture_lead_mode not in LEAD_MODES:
+            raise ValidationError(f"Expected fixture_lead_mode in {LEAD_MODES}, got {self.fixture_lead_mode!r}")
+        if self.vision_model not in VISION_MODELS:
+            raise ValidationError(f"Expected vision_model in {VISION_MODELS}, got {self.vision_model!r}")
+        if self.fixture_lead_s is not None and not (0.0 <= float(self.fixture_lead_s) <= 0.5):
+            raise ValidationError(f"Expected fixture_lead_s None or in [0, 0.5] s, got {self.fixture_lead_s!r}")
+
+
+def loop_lag_s(cfg: BenchConfig) -> float:
+    """Lag of the tip behind a target moving at constant speed: the critically damped wrist PD loop's
+    ramp-following error ``2 zeta / omega_n`` divided by the speed (40 ms at 8 Hz, zeta 1), plus half a period
+    of the outer loop's sample-and-hold (3.5 ms at 144 Hz). The tip follows the wrist through the rod."""
+    omega = 2.0 * math.pi * cfg.wrist_natural_frequency_hz
+    return 2.0 * cfg.wrist_damping_ratio / omega + 0.5 / cfg.sensor_rate_hz
+
+
+# ---------------------------------------------------------------------------------------------- the bench
 
 
 class TrueSurfaceFixture(LeafSystem):
@@ -130,8 +218,17 @@ class TrueSurfaceFixture(LeafSystem):
     Outputs = RegionOutputs
     on_nan = "raise"  # a non-finite command: ValidationError naming p_tip_desired_world
 
-    def __init__(self, surface: BreathingSurface, geometry: BenchGeometry, wall_depth_m: float, *, lead_s: float = 0.0, lead_mode: str = "rising",
-                 guidance_depth_m: float | None = None, rate_hz: float | None = None):  # fmt: skip
+    def __init__(
+        self,
+        surface: BreathingSurface,
+        geometry: BenchGeometry,
+        wall_depth_m: float,
+        *,
+        lead_s: float = 0.0,
+        lead_mode: str = "rising",
+        guidance_depth_m: float | None = None,
+        rate_hz: float | None = None,
+    ):
         if lead_mode not in LEAD_MODES:
             raise ValidationError(f"Expected lead_mode in {LEAD_MODES}, got {lead_mode!r}")
         self.surface, self.geo = surface, geometry
@@ -264,14 +361,28 @@ def _parts(controller, rng, duration_s, cfg, scene, controller_kwargs) -> _Parts
     )
     if controller_kwargs:
         kw.update(controller_kwargs)
-    scene_kw = dict(dropouts=scene.surface_dropouts, width=scene.camera_width, working_distance_m=scene.working_distance_m,
-                    noise_sigma=scene.camera_noise_sigma, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m)  # fmt: skip
+    scene_kw = dict(
+        dropouts=scene.surface_dropouts,
+        width=scene.camera_width,
+        working_distance_m=scene.working_distance_m,
+        noise_sigma=scene.camera_noise_sigma,
+        respiration_amp_m=scene.respiration_amp_m,
+        heart_amp_m=scene.heart_amp_m,
+    )
     p_w0 = initial_wrist(cfg, geo)
     return _Parts(controller, cfg, scene, duration_s, geo, surf, em_rng, vis_rng, kin_rng, lead, kw, p_w0, scene_kw)
 
 
-def build_image_guided_diagram(controller: str, operator, rng: np.random.Generator, *, duration_s: float = 20.0, cfg: BenchConfig = BenchConfig(),
-                               scene: ImageGuidedConfig = ImageGuidedConfig(), controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
+def build_image_guided_diagram(
+    controller: str,
+    operator,
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 20.0,
+    cfg: BenchConfig = BenchConfig(),
+    scene: ImageGuidedConfig = ImageGuidedConfig(),
+    controller_kwargs: dict | None = None,
+) -> Diagram:
     """The image-guided bench of :func:`run_image_guided_trial` as a diagram (the module docstring draws it).
 
     ``rng`` is split into the EM, vision and kinematics generators (``rng.spawn(3)``, in that order), each
@@ -377,8 +488,16 @@ def _add_chain(b: DiagramBuilder, p: _Parts, fixture: LeafSystem) -> None:
     add_tip_chain(
         b, fixture=fixture, controller=controller, safety=safety, p_port_world=p.geo.p_port, sources=_chain_sources(p)
     )
-    b.add("plant", WristPDPlant(p.p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-                                max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz))  # fmt: skip
+    b.add(
+        "plant",
+        WristPDPlant(
+            p.p_w0,
+            natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+            damping_ratio=cfg.wrist_damping_ratio,
+            max_speed_m_s=cfg.wrist_max_speed_m_s,
+            rate_hz=cfg.servo_rate_hz,
+        ),
+    )
     if p.fused:
         b.add(
             "kinematics",
@@ -487,3 +606,133 @@ def run_image_guided_trial(
     )
     SimulatedClock(diagram, cfg.servo_rate_hz).run(duration_s)
     return log_from_diagram(diagram, controller, _variant(controller, scene), cfg, scene)
+
+
+# ---------------------------------------------------------------------------------------------- the log
+@dataclass
+class ImageGuidedLog:
+    """Per-sample record at the EM rate (m, s) plus counters.
+
+    Per-tick traces (one row per EM update): ``t_s`` to ``conservative`` and ``p_tip_desired_world`` to
+    ``fixture_mode``; the other fields are summaries of the trial.
+    """
+
+    t_s: np.ndarray
+    p_tip_true: np.ndarray
+    p_tip_used: np.ndarray  # the tip the controller used (NaN on hold)
+    p_master: np.ndarray
+    depth_beyond_wall_m: np.ndarray  # true tip beyond the true moving wall
+    wall_error_m: np.ndarray  # how much deeper the wall in use is than the true wall at the true tip (> 0 unsafe)
+    tip_error_normal_m: np.ndarray  # how much deeper the true tip is than the tip in use (> 0 unsafe)
+    conservative: np.ndarray  # bool, fixture in conservative mode
+    fallbacks: dict = field(default_factory=dict)
+    safety_events: dict = field(default_factory=dict)
+    safety_state_final: str = "ENABLED"
+    rod_not_converged: int = 0
+    max_tip_force_n: float = 0.0
+    max_flexion_m: float = 0.0
+    surface_bad_frames: int = 0
+    surface_frames: int = 0
+    surface_rmse_px: float = math.nan
+    fusion_counts: dict = field(default_factory=dict)
+    variant_used: str = ""
+    p_tip_desired_world: np.ndarray | None = None  # (K, 3) the command after the fixture, m, world
+    p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
+    p_wrist_measured_world: np.ndarray | None = None  # (K, 3) the wrist the controller used, m, world
+    # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    p_wrist_setpoint_world: np.ndarray | None = None
+    fallback: np.ndarray | None = None  # (K,) str: the controller's fallback at that update ("" none)
+    safety_state: np.ndarray | None = None  # (K,) str: the safety monitor's state after that update
+    safety_event: np.ndarray | None = None  # (K,) str: the monitor's event at that update ("" none)
+    hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
+    # (K,) str: "tracking" / "conservative" (tracked surface), "moving" / "fixed" (true surface)
+    fixture_mode: np.ndarray | None = None
+
+
+def log_from_diagram(
+    diagram: Diagram, controller: str, variant_used: str, cfg: BenchConfig, scene: ImageGuidedConfig
+) -> ImageGuidedLog:
+    """The log of a run image-guided diagram (:func:`build_image_guided_diagram`),
+    from its recorder's columns and its blocks' counters; the true wall is the one of ``scene`` on the bench of
+    ``cfg``, ``variant_used`` the Beasley & Howe controller the trial ran."""
+    geo = BenchGeometry.from_config(cfg)
+    surf = BreathingSurface.for_bench(
+        geo, scene.surface, respiration_amp_m=scene.respiration_amp_m, heart_amp_m=scene.heart_amp_m
+    )
+    wall = cfg.wall_depth_m
+    c = diagram.system("record").columns()
+    K = len(c["t_s"])
+
+    def vec(name):
+        return np.asarray(c[name], dtype=float).reshape(K, 3)
+
+    t_s = np.asarray(c["t_s"], dtype=float)
+    p_true, p_used, p_wrist = vec("p_tip_true_world"), vec("p_tip_used_world"), vec("p_wrist_world")
+    n_in = -geo.normal_out  # into the tissue
+    true_beyond = np.array([surf.depth(t, p) - wall for t, p in zip(c["t_s"], p_true)])
+    # the wall in use at the true tip (ForbiddenRegionFixture.depth_beyond of the recorded wall)
+    wall_err = np.array(
+        [
+            tb - float(o - (p @ n))
+            for tb, p, n, o in zip(true_beyond, p_true, c["wall_normal_world"], c["wall_offset_m"])
+        ]
+    )
+    tip_err = np.array([float((p_true[k] - p_used[k]) @ n_in) for k in range(K)])
+    shaft = RigidShaft(cfg.rod_length_m)
+    flex = [
+        float(np.linalg.norm(p_true[k] - shaft.tip_position(p_wrist[k], geo.p_port))) for k in range(K)
+    ]  # eq. (4): a rigid rod's tip
+    conservative = np.asarray(c["conservative"], dtype=bool).reshape(K)
+    fixture = diagram.system("fixture")
+    tracked = isinstance(fixture, TrackedSurfaceSystem)
+    if tracked:
+        mode = np.where(conservative, "conservative", "tracking")
+    else:
+        mode = np.full(K, fixture.mode)
+    seq = diagram.system("surface").seq if "surface" in diagram.names else None
+    states = [s.value for s in c["safety_state"]]
+    return ImageGuidedLog(
+        t_s=t_s,
+        p_tip_true=p_true,
+        p_tip_used=p_used,
+        p_master=vec("p_master_world"),
+        depth_beyond_wall_m=true_beyond,
+        wall_error_m=wall_err,
+        tip_error_normal_m=tip_err,
+        conservative=conservative,
+        fallbacks=_first_seen_counts(c["fallback"]),
+        safety_events=_first_seen_counts(c["safety_event"]),
+        safety_state_final=states[-1] if states else SafetyState.ENABLED.value,
+        rod_not_converged=int(sum(not ok for ok in c["rod_converged"])),
+        max_tip_force_n=functools.reduce(max, c["tip_force_n"], 0.0),
+        max_flexion_m=functools.reduce(max, flex, 0.0),
+        surface_bad_frames=fixture.n_bad_frames if tracked else 0,
+        surface_frames=fixture.n_frames if tracked else 0,
+        surface_rmse_px=math.nan if seq is None else seq.disparity_rmse_px,
+        fusion_counts=_fusion_counts(diagram) if controller == "flex_fused" else {},
+        variant_used=variant_used,
+        p_tip_desired_world=vec("p_tip_desired_world"),
+        p_wrist_world=p_wrist,
+        p_wrist_measured_world=vec("p_wrist_measured_world"),
+        p_wrist_setpoint_world=vec("p_wrist_setpoint_world"),
+        fallback=np.array(c["fallback"], dtype=str),
+        safety_state=np.array(states, dtype=str),
+        safety_event=np.array(c["safety_event"], dtype=str),
+        hold=np.asarray(c["hold"], dtype=bool).reshape(K),
+        fixture_mode=mode,
+    )
+
+
+def _fusion_counts(diagram: Diagram) -> dict:
+    """Flex-Fused's counters: samples accepted and rejected per tip source, and the tool tracker's dropped
+    frames (rendered tracker or measurement model; 0 with vision off)."""
+    counts = {}
+    fusion = diagram.system("fusion").fusion
+    for name in ("em", "vision", "kinematics"):
+        counts[f"{name}_accepted"] = fusion.accepted[name]
+        counts[f"{name}_rejected"] = fusion.rejected[name]
+    tt = diagram.system("tool_tracker") if "tool_tracker" in diagram.names else None
+    counts["vision_frames_dropped"] = (
+        0 if tt is None else (tt.tracker.n_rejected if hasattr(tt, "tracker") else tt.model.n_rejected)
+    )
+    return counts

@@ -3,7 +3,8 @@
 World frame as :mod:`trocar.sim.flexion.bench` (``x`` toward the port and the silicone, ``z`` up; the
 silicone's outward normal is ``-x``). The silicone surface moves along its outward normal by
 
-    h(t, y, z) = A(t) exp(-(y^2 + z^2) / (2 sigma^2)),   A(t) = a_r sin(2 pi f_r t) + a_h (sin(2 pi f_h t) + 0.3 sin(4 pi f_h t + 0.5))
+    h(t, y, z) = A(t) exp(-(y^2 + z^2) / (2 sigma^2)),
+    A(t) = a_r sin(2 pi f_r t) + a_h (sin(2 pi f_h t) + 0.3 sin(4 pi f_h t + 0.5))
 
 (``y, z`` measured from the surface centre; the respiration model of ``trocar.sim.render.stereo_scenes``'s
 deforming scene: 75 breaths/min, 2 mm; heartbeat 120/min, 0.5 mm; Gaussian bulge sigma 30 mm), so the
@@ -19,6 +20,9 @@ Pieces:
   in front of the surface centre. The rod is not rendered into these frames (it would occlude part of the
   ROI); :class:`trocar.sim.image_guided.vision.RenderedToolTracker` composites it onto copies of them for the
   stereo tool tracker.
+- :class:`EndoscopeCapture`: the endoscope's shutter as a block of the image-guided diagram: at each frame
+  instant the rod as it stands (:class:`EndoscopeView`, the scene the stereo tool tracker of
+  :mod:`trocar.sim.image_guided.vision` sees).
 - :func:`track_surface_sequence`: renders the pair at 30 Hz, runs
   :class:`trocar.perception.SurfaceTracker` on the ROI and stores, per frame, its control points,
   confidence and ``lost_`` flag (cached per process: the surface does not depend on the controller, so the
@@ -42,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar._validation import check_positive
 from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
@@ -51,6 +56,9 @@ from trocar.sim.render.stereo_scenes import StereoScene, default_stereo_camera, 
 from trocar.system import LeafSystem, Record, check_finite, check_rate
 
 __all__ = [
+    "RodView",
+    "EndoscopeView",
+    "EndoscopeCapture",
     "SurfaceFramesInputs",
     "SurfaceFramesSystem",
     "BreathingSurface",
@@ -75,7 +83,8 @@ class BreathingSurface:
     center, normal_out, e_lateral, e_vertical : ndarray, shape (3,)
         Surface centre and axes (from :class:`~trocar.sim.flexion.bench.BenchGeometry`).
     respiration_bpm, respiration_amp_m, heart_bpm, heart_amp_m, bump_sigma_m : float
-        Motion model (the deforming stereo scene, Hager et al. V-A: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm). Amplitudes 0: static.
+        Motion model (the deforming stereo scene, Hager et al. V-A: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm).
+        Amplitudes 0: static.
     """
 
     center: np.ndarray
@@ -225,6 +234,59 @@ class BreathingSiliconeScene(StereoScene):
         return z, np.isfinite(z) & (z > 0)
 
 
+# ------------------------------------------------------------------------------------------ the endoscope's shutter
+@dataclass(frozen=True)
+class RodView(Record):
+    """The rod as the camera would see it: the true tip (the solve's, and as ``point_at(L)`` gives it), the
+    tangent there (m, world; unit) and whether the rod has been solved yet."""
+
+    solved: bool
+    p_tip_true_world: np.ndarray
+    p_tip_end_true_world: np.ndarray
+    tip_direction_true_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class EndoscopeView(Record):
+    """The scene at a frame's capture instant ``t_capture_s`` (s): the rod's true tip and tangent (m, world),
+    ``visible`` False before the rod's first solve (no frame is taken)."""
+
+    t_capture_s: float
+    visible: bool
+    p_tip_true_world: np.ndarray
+    p_tip_end_true_world: np.ndarray
+    tip_direction_true_world: np.ndarray
+
+
+class EndoscopeCapture(LeafSystem):
+    """The endoscope's shutter: at each frame instant (``rate_hz``, 30 Hz) it samples the rod as it stands
+    (the last solve; placed before the rod's block, it sees the shape of the previous tracker tick).
+
+    Stateless. NaN: a non-finite rod pose propagates (the tracker downstream rejects or raises on it).
+    """
+
+    Inputs = RodView
+    Outputs = EndoscopeView
+
+    def __init__(self, rate_hz: float = 30.0):
+        self.rate_hz = check_rate(rate_hz)
+
+    def reset(self) -> None:
+        pass
+
+    def initial_output(self) -> EndoscopeView:
+        return EndoscopeView(-math.inf, False, NAN3, NAN3, NAN3)
+
+    def step(self, t: float, inputs: RodView) -> EndoscopeView:
+        return EndoscopeView(
+            float(t),
+            bool(inputs.solved),
+            inputs.p_tip_true_world,
+            inputs.p_tip_end_true_world,
+            inputs.tip_direction_true_world,
+        )
+
+
 # ------------------------------------------------------------------------------------------ tracking
 
 
@@ -278,8 +340,7 @@ class TrackedSurfaceSequence:
         cam, (x0, y0, w, h) = self.camera, self.roi
         pc = self.pose.to_camera(p_world)
         zc = max(float(pc[2]), 1e-3)
-        u0 = cam.cx_px + cam.f_px * pc[0] / zc
-        v0 = cam.cy_px + cam.f_px * pc[1] / zc
+        u0, v0 = cam.pixels(np.array([pc[0], pc[1], zc]))
         du = cam.f_px * half_width_m / zc
         off = np.linspace(-du, du, count)
         us = np.unique(np.clip(u0 + off, x0, x0 + w - 1))

@@ -1,33 +1,35 @@
-"""Tip sources of the image-guided bench and their Kalman fusion, each switchable.
+"""The image-guided bench's tip sources and their Kalman fusion: which sources are on and their noise models
+(:class:`TipSourceConfig`), the kinematic source, and the fusion of all three (one concept: the tip the
+controller uses, from the sensors that see it).
 
 - **EM tracker, 144 Hz** (Beasley & Howe II-F): the bench's tip sensor
-  (:class:`trocar.sim.flexion.bench.RodAndSensors`: sensor 20 mm from the tip, 0.13 mm / 0.56 mrad rms,
+  (:class:`trocar.sim.flexion.rod_sensors.RodAndSensors`: sensor 20 mm from the tip, 0.13 mm / 0.56 mrad rms,
   tracked tip = sensor + 20 mm along its tangent). Unbiased: ``update_tracker(..., source="em")``.
-- **Stereo tool tracker, 30 Hz** (Hager et al. IV-C): by default the colour tracker on the rod rendered into
-  the endoscope frames (:class:`trocar.sim.image_guided.vision.RenderedToolTracker`, chosen by
-  :mod:`trocar.sim.image_guided.bench`); or :class:`VisionToolModel`, a *measurement model*: the true tip plus
-  Gaussian noise with the 3-D rms the vision-tool study measured for the vision-only tracker (0.19 mm), and a
-  frame dropped (match rejected) with that study's rejected-frame rate (9.1 %).
+- **Stereo tool tracker, 30 Hz** (Hager et al. IV-C), :mod:`trocar.sim.image_guided.vision`: by default the
+  colour tracker on the rod rendered into the endoscope frames
+  (:class:`~trocar.sim.image_guided.vision.RenderedToolTracker`); or
+  :class:`~trocar.sim.image_guided.vision.VisionToolModel`, a *measurement model*: the true tip plus Gaussian
+  noise with the 3-D rms the vision-tool study measured for the vision-only tracker (0.19 mm), and a frame
+  dropped (match rejected) with that study's rejected-frame rate (9.1 %).
   Unbiased: ``update_vision``. Its **latency** (``vision_latency_s``, one frame period by default:
   the tracking of a frame takes about a frame, as the surface tracker's) is modelled: a frame's tip
   reaches the filter ``vision_latency_s`` after capture, when the EM and kinematic streams have moved
   the filter on, and is fused at its capture time by the filter's exact out-of-sequence update
   (:class:`~trocar.perception.ToolKalmanFilter` ``history_s``).
-- **Kinematics, 1 kHz**: the robot's encoder wrist through the *straight* rod model (eq. (4),
-  :class:`~trocar.instruments.RigidShaft`): ``p_kin = p_w + L (p_p - p_w) / |p_p - p_w|`` plus 0.05 mm
-  noise (assumption). Its error is the rod's flexion -- the offset ``b`` of the filter's
-  ``z = p + b + n`` model (Hager et al.'s "kinematic offset"), here not constant: it follows the tissue load,
-  so its random walk is fast (``q_bias`` 1e-4 m^2/s: 10 mm in one second, the size and speed of the
-  flexion under load; assumption).
+- **Kinematics, 1 kHz** (here: :func:`kinematic_tip`, :class:`KinematicsSystem`): the robot's encoder wrist
+  through the *straight* rod model (eq. (4), :class:`~trocar.instruments.RigidShaft`):
+  ``p_kin = p_w + L (p_p - p_w) / |p_p - p_w|`` plus 0.05 mm noise (assumption). Its error is the rod's
+  flexion -- the offset ``b`` of the filter's ``z = p + b + n`` model (Hager et al.'s "kinematic offset"), here
+  not constant: it follows the tissue load, so its random walk is fast (``q_bias`` 1e-4 m^2/s: 10 mm in one
+  second, the size and speed of the flexion under load; assumption).
 
 :class:`TipFusion` feeds whichever are switched on into one :class:`trocar.perception.FusionEstimator`
 (a :class:`trocar.perception.ToolKalmanFilter` with the vision latency queue; world frame; registration
 perfect: assumption) and returns the fused tip.
 
-Blocks of the image-guided diagram (:mod:`trocar.system`): :class:`EndoscopeCapture` (the scene at each
-frame instant), :class:`VisionModelSystem` (the measurement model on it), :class:`KinematicsSystem`
-(the robot's straight-rod tip at 1 kHz) and :class:`TipFusionSystem` (the estimator, stepped at the
-servo rate in the order the filter's numbers depend on).
+Blocks of the image-guided diagram (:mod:`trocar.system`): :class:`KinematicsSystem` (the robot's straight-rod
+tip at 1 kHz) and :class:`TipFusionSystem` (the estimator, stepped at the servo rate in the order the filter's
+numbers depend on). The endoscope's shutter is :class:`~trocar.sim.image_guided.scene.EndoscopeCapture`.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3, freeze_array
 from trocar._validation import check_positive, check_vector
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
@@ -45,14 +48,8 @@ from trocar.system import GeneratorSnapshot, LeafSystem, Record, check_finite, c
 
 __all__ = [
     "TipSourceConfig",
-    "VisionToolModel",
     "TipFusion",
     "kinematic_tip",
-    "RodView",
-    "EndoscopeView",
-    "EndoscopeCapture",
-    "VisionTipSample",
-    "VisionModelSystem",
     "WristPosition",
     "KinematicTipSample",
     "KinematicsSystem",
@@ -112,27 +109,6 @@ class TipSourceConfig:
         )
 
 
-class VisionToolModel:
-    """The stereo tool tracker as a measurement model: ``z = p_true + n`` or None (match rejected)."""
-
-    def __init__(self, cfg: TipSourceConfig, rng: np.random.Generator):
-        if not isinstance(rng, np.random.Generator):
-            raise ValidationError(f"Expected rng to be a numpy.random.Generator, got {type(rng).__name__}")
-        self.cfg, self.rng = cfg, rng
-        self.sigma = cfg.vision_rms_m / math.sqrt(3.0)
-        self.R = np.eye(3) * self.sigma**2
-        self.n_frames = 0
-        self.n_rejected = 0
-
-    def measure(self, p_tip_true) -> np.ndarray | None:
-        self.n_frames += 1
-        noise = self.rng.normal(0.0, self.sigma, 3)
-        if self.rng.uniform() < self.cfg.vision_dropout:
-            self.n_rejected += 1
-            return None
-        return np.asarray(p_tip_true, dtype=np.float64) + noise
-
-
 def kinematic_tip(shaft: RigidShaft, p_wrist_world, p_port_world) -> np.ndarray:
     """The straight-rod tip of eq. (4) from the robot's wrist and the port."""
     return shaft.tip_and_jacobian(
@@ -155,14 +131,29 @@ class TipFusion:
 
     def __init__(self, cfg: TipSourceConfig, p0_m, t0_s: float = 0.0):
         self.cfg = cfg
-        kf = ToolKalmanFilter(p0_m, t0_s=t0_s, sigma_p0_m=0.01, sigma_b0_m=0.02, q_acc=cfg.q_acc, q_bias=cfg.q_bias,
-                              r_kinematics=cfg.kinematics_noise_m, r_vision=cfg.vision_rms_m / math.sqrt(3.0),
-                              history_s=max(0.2, 3.0 * cfg.vision_latency_s))  # fmt: skip
+        kf = ToolKalmanFilter(
+            p0_m,
+            t0_s=t0_s,
+            sigma_p0_m=0.01,
+            sigma_b0_m=0.02,
+            q_acc=cfg.q_acc,
+            q_bias=cfg.q_bias,
+            r_kinematics=cfg.kinematics_noise_m,
+            r_vision=cfg.vision_rms_m / math.sqrt(3.0),
+            history_s=max(0.2, 3.0 * cfg.vision_latency_s),
+        )
         self.R_em = np.eye(3) * (cfg.em_rms_m**2 / 3.0)
         self.R_vis = np.eye(3) * (cfg.vision_rms_m**2 / 3.0)
         #: The estimator (the component of a diagram).
-        self.estimator = FusionEstimator(kf, vision_latency_s=cfg.vision_latency_s, R_em_m2=self.R_em, R_vision_m2=self.R_vis,
-                                         em=cfg.em, vision=cfg.vision, kinematics=cfg.kinematics)  # fmt: skip
+        self.estimator = FusionEstimator(
+            kf,
+            vision_latency_s=cfg.vision_latency_s,
+            R_em_m2=self.R_em,
+            R_vision_m2=self.R_vis,
+            em=cfg.em,
+            vision=cfg.vision,
+            kinematics=cfg.kinematics,
+        )
 
     @property
     def kf(self) -> ToolKalmanFilter:
@@ -206,117 +197,6 @@ class TipFusion:
 
 
 # ---------------------------------------------------------------------------------------------- blocks
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
-
-
-@dataclass(frozen=True)
-class RodView(Record):
-    """The rod as the camera would see it: the true tip (the solve's, and as ``point_at(L)`` gives it), the
-    tangent there (m, world; unit) and whether the rod has been solved yet."""
-
-    solved: bool
-    p_tip_true_world: np.ndarray
-    p_tip_end_true_world: np.ndarray
-    tip_direction_true_world: np.ndarray
-
-
-@dataclass(frozen=True)
-class EndoscopeView(Record):
-    """The scene at a frame's capture instant ``t_capture_s`` (s): the rod's true tip and tangent (m, world),
-    ``visible`` False before the rod's first solve (no frame is taken)."""
-
-    t_capture_s: float
-    visible: bool
-    p_tip_true_world: np.ndarray
-    p_tip_end_true_world: np.ndarray
-    tip_direction_true_world: np.ndarray
-
-
-class EndoscopeCapture(LeafSystem):
-    """The endoscope's shutter: at each frame instant (``rate_hz``, 30 Hz) it samples the rod as it stands
-    (the last solve; placed before the rod's block, it sees the shape of the previous tracker tick).
-
-    Stateless. NaN: a non-finite rod pose propagates (the tracker downstream rejects or raises on it).
-    """
-
-    Inputs = RodView
-    Outputs = EndoscopeView
-
-    def __init__(self, rate_hz: float = 30.0):
-        self.rate_hz = check_rate(rate_hz)
-
-    def reset(self) -> None:
-        pass
-
-    def initial_output(self) -> EndoscopeView:
-        return EndoscopeView(-math.inf, False, _NAN3, _NAN3, _NAN3)
-
-    def step(self, t: float, inputs: RodView) -> EndoscopeView:
-        return EndoscopeView(
-            float(t),
-            bool(inputs.solved),
-            inputs.p_tip_true_world,
-            inputs.p_tip_end_true_world,
-            inputs.tip_direction_true_world,
-        )
-
-
-@dataclass(frozen=True)
-class VisionTipSample(Record):
-    """A stereo tool tracker's tip (m, world) of the frame captured at ``t_capture_s`` (s), with its covariance
-    (m^2; ``None``: the estimator's default); ``p_tip_world`` None: the frame was rejected."""
-
-    t_capture_s: float
-    p_tip_world: np.ndarray | None
-    R_world_m2: np.ndarray | None
-
-
-class VisionModelSystem(LeafSystem):
-    """:class:`VisionToolModel` (true tip + noise, frames dropped) as a block on the endoscope's frames.
-
-    Each new visible frame (capture time newer than the last) is measured once; otherwise the last sample is
-    held. ``reset()`` restores the generator and the counters. NaN: a non-finite true tip propagates into the
-    measurement (the estimator rejects it).
-    """
-
-    Inputs = EndoscopeView
-    Outputs = VisionTipSample
-    on_nan = {
-        "*": "propagate",
-        "t_capture_s": "hold",
-        "p_tip_end_true_world": "ignore",
-        "tip_direction_true_world": "ignore",
-    }
-    on_stale = "hold"
-
-    def __init__(self, cfg: TipSourceConfig, rng: np.random.Generator, *, rate_hz: float | None = None):
-        self.cfg = cfg
-        self.rng = rng
-        self.rate_hz = check_rate(cfg.vision_rate_hz if rate_hz is None else rate_hz)
-        self._rng0 = GeneratorSnapshot(rng)
-        self.reset()
-
-    def reset(self) -> None:
-        self._rng0.restore()
-        self.model = VisionToolModel(self.cfg, self.rng)
-        self._last = self.initial_output()
-
-    def initial_output(self) -> VisionTipSample:
-        return VisionTipSample(-math.inf, None, None)
-
-    def step(self, t: float, inputs: EndoscopeView) -> VisionTipSample:
-        if inputs.visible and inputs.t_capture_s > self._last.t_capture_s:
-            z = self.model.measure(inputs.p_tip_true_world)
-            self._last = VisionTipSample(inputs.t_capture_s, z, None)
-        return self._last
-
-
 @dataclass(frozen=True)
 class WristPosition(Record):
     """The robot's wrist (m, world), as its encoders give it."""
@@ -358,12 +238,12 @@ class KinematicsSystem(LeafSystem):
         self._rng0.restore()
 
     def initial_output(self) -> KinematicTipSample:
-        return KinematicTipSample(_NAN3, -math.inf)
+        return KinematicTipSample(NAN3, -math.inf)
 
     def step(self, t: float, inputs: WristPosition) -> KinematicTipSample:
         check_finite(inputs, "p_wrist_world")
         p = kinematic_tip(self.shaft, inputs.p_wrist_world, self.p_port_world) + self.rng.normal(0.0, self.noise_m, 3)
-        return KinematicTipSample(_frozen(p), float(t))
+        return KinematicTipSample(freeze_array(p, copy=False), float(t))
 
 
 @dataclass(frozen=True)
@@ -419,7 +299,7 @@ class TipFusionSystem(LeafSystem):
 
     def initial_output(self) -> TipFusionOutputs:
         kf = self.fusion.kf
-        return TipFusionOutputs(_frozen(kf.p_m), _frozen(kf.p_m), kf.t_s)
+        return TipFusionOutputs(freeze_array(kf.p_m, copy=False), freeze_array(kf.p_m, copy=False), kf.t_s)
 
     def _new(self, name: str, t_s) -> bool:
         if t_s is None or not float(t_s) > self._t_last[name]:
@@ -439,4 +319,4 @@ class TipFusionSystem(LeafSystem):
             p = f.estimate(t)
         else:
             p = predicted
-        return TipFusionOutputs(_frozen(p), _frozen(predicted), float(t))
+        return TipFusionOutputs(freeze_array(p, copy=False), freeze_array(predicted, copy=False), float(t))

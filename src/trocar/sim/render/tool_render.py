@@ -248,15 +248,6 @@ def _composite(out: np.ndarray, box, cov, albedo, shade, spec, colour) -> None:
         out[v0:v1, u0:u1] = sub * (1.0 - cov) + tool * cov
 
 
-def _project(camera, X, right):
-    """Pixels ``(..., 2)`` of the points ``X`` (left camera frame, m) in the left or right camera."""
-    ox = camera.baseline_m if right else 0.0
-    cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
-    return np.stack(
-        [(X[..., 0] - ox) * camera.f_px / X[..., 2] + cx, X[..., 1] * camera.f_px / X[..., 2] + camera.cy_px], -1
-    )
-
-
 def render_templates(
     camera: StereoCamera,
     model: ToolModel,
@@ -292,8 +283,8 @@ def render_templates(
             axis = axis_from_angles(-np.pi / 2, 0.5 * (e0 + e1))
             img, cov = render_tool(camera, bg, P, axis, 0.5 * (r0 + r1), model)
             img = np.clip(img, 0, 255).astype(np.float32)
-            uv = _project(camera, P, False)
-            d = _project(camera, P + 0.01 * axis, False) - uv
+            uv = camera.pixels(P)
+            d = camera.pixels(P + 0.01 * axis) - uv
             ang = float(np.arctan2(d[1], d[0]))
             win = warp_scaled_window(img, uv, ang, 1.0, shape, tip_row)
             cw = warp_scaled_window(cov.astype(np.float32), uv, ang, 1.0, shape, tip_row)

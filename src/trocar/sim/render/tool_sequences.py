@@ -47,15 +47,12 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera
-from trocar.perception.tool_pipeline import (
-    axis_from_angles,
-)
+from trocar.perception.tool_pipeline import axis_from_angles
 from trocar.sim.render.stereo_scenes import default_stereo_camera, deforming_surface_scene, spherical_cap_scene
 from trocar.sim.render.tool_render import (
     DAVINCI_TOOL,
     RETINA_TOOL,
     ToolModel,
-    _project,
     render_tool,
 )
 
@@ -341,11 +338,11 @@ def _tool_path(tt, *, ph, amplitude_m, depth_m, phi0, fast_factor, fast_window_s
 def _image_truth(cam, p, axis):
     """Exact tip pixels and image axis angles (tip -> shaft, ``atan2(dv, du)``) in both cameras:
     ``(uv_left, uv_right, angle_left, angle_right)``."""
-    uvl = _project(cam, p, False)
-    uvr = _project(cam, p, True)
+    uvl = cam.pixels(p, False)
+    uvr = cam.pixels(p, True)
     shaft = p + 0.01 * axis
-    dl = _project(cam, shaft, False) - uvl
-    dr = _project(cam, shaft, True) - uvr
+    dl = cam.pixels(shaft, False) - uvl
+    dr = cam.pixels(shaft, True) - uvr
     return uvl, uvr, np.arctan2(dl[:, 1], dl[:, 0]), np.arctan2(dr[:, 1], dr[:, 0])
 
 
