@@ -233,34 +233,78 @@ def test_stream_loss_and_latency(rate_hz, sender, receiver, ratios):
         assert got == n  # TCP delivers everything; our sender and every framing reader must not lose any
 
 
+def _disconnections(endpoint) -> list[tuple[int, str]]:
+    """The endpoint's ``disconnected`` events, oldest first: ``(time_ns, text)`` (``time.monotonic_ns()``)."""
+    return [(t, text) for t, kind, text in list(endpoint.events) if kind == "disconnected"]
+
+
+def _wait_for(cond, timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    while not (got := cond()) and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    return got
+
+
+def _one_dead_peer(srv: IgtlServer, cli: IgtlClient) -> float | None:
+    """One message on a fresh connection, then silence: seconds from the message's receipt (``Received.rx_ns``,
+    the read of its last byte, which is the connection's ``last_rx_ns``) to the client's ``disconnected`` event
+    of that connection, both ``time.monotonic_ns()``, the clock of the drop decision. None when the message did
+    not come (the connection silent since it was made, the server late on a loaded machine): that drop is judged
+    from the connection's making."""
+    n_before = len(_disconnections(cli))
+    assert n_before < 400  # (events keeps the last 500)
+    assert cli.wait_connected(2.0)
+    conns = cli.connections
+    conn = conns[0] if conns else None
+    r = None
+    if conn is not None:
+        try:
+            here = f"127.0.0.1:{conn.sock.getsockname()[1]}"  # how the server names this connection
+        except OSError:  # dropped already
+            here = None
+        theirs = _wait_for(lambda: [c for c in srv.connections if c.peer == here], 2.0) if here else []
+        if theirs:
+            srv.send(Message(DEVICE, Transform(np.eye(4))), to=theirs[0])
+            r = cli.get(1.0)
+    assert _wait_for(lambda: len(_disconnections(cli)) > n_before, 2.0), "never dropped"
+    t_drop, why = _disconnections(cli)[n_before]  # this connection's drop, whether it came early or late
+    assert "dead peer" in why, why
+    if conn is None:
+        return None
+    if r is None:
+        assert t_drop - conn.last_rx_ns >= cli.silence_s * 1e9, why
+        return None
+    assert r.rx_ns == conn.last_rx_ns  # the receipt measured is the stamp the decision used
+    return (t_drop - r.rx_ns) * 1e-9
+
+
 def test_dead_peer_detection(ratios):
-    """A 144 Hz stream that stops: time from the last message's receipt to the connection being dropped
-    (rule: silence > max(100 ms, 5 periods)). Goal: within 100 ms of silence."""
+    """A 144 Hz stream that stops: time from the last message's receipt to the connection being dropped, both on
+    the decision's clock (rule: silence > max(100 ms, 5 periods) since the last received byte), ten connections.
+    Goal: within 100 ms of silence, never before it."""
     srv = IgtlServer(port=0).start()
     cli = IgtlClient("127.0.0.1", srv.port, expected_period_s=1 / 144, backoff_initial_s=0.02).start()
-    delays = []
+    delays, attempts = [], 0
     try:
-        for _ in range(10):
-            assert cli.wait_connected(2.0)
-            deadline = time.monotonic() + 2.0
-            while not srv.connected and time.monotonic() < deadline:
-                time.sleep(0.001)
-            srv.send(Message(DEVICE, Transform(np.eye(4))))
-            r = cli.get(2.0)
-            n0 = cli.stats["silent"]
-            while cli.stats["silent"] == n0:
-                time.sleep(0.0005)
-            t_drop = [e[0] for e in cli.events if e[1] == "disconnected"][-1]
-            delays.append((t_drop - r.rx_ns) * 1e-9)
+        while len(delays) < 10 and attempts < 30:
+            attempts += 1
+            d = _one_dead_peer(srv, cli)
+            if d is not None:
+                delays.append(d)
     finally:
         cli.close()
         srv.close()
+    assert len(delays) == 10, f"{attempts} attempts gave {len(delays)} measurements"
     d = np.array(delays)
     ratios.rows.setdefault("dead peer at 144 Hz: last receipt -> dropped", {})["ours (10 runs)"] = (
         float(np.median(d)),
         float(d.max()),
     )
-    print(f"\ndead peer: dropped {np.median(d) * 1e3:.1f} ms (max {d.max() * 1e3:.1f} ms) after the last message")
+    print(
+        f"\ndead peer: dropped {np.median(d) * 1e3:.1f} ms (min {d.min() * 1e3:.1f}, max {d.max() * 1e3:.1f} ms) "
+        f"after the last message's receipt ({attempts} connections for 10 measurements; sorted, ms: "
+        f"{' '.join(f'{x * 1e3:.1f}' for x in np.sort(d))})"
+    )
     assert np.all(d >= 0.1)  # never before the silence limit
 
 

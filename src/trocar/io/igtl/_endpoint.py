@@ -73,9 +73,19 @@ def dead_peer_timeout_s(expected_period_s: float | None) -> float | None:
     return None if expected_period_s is None else max(0.1, 5.0 * float(expected_period_s))
 
 
+def _bytes_waiting(sock: socket.socket) -> bool:
+    """Whether bytes from the peer wait unread in ``sock`` (a non-blocking peek: nothing is consumed; an end of
+    stream or an error is not a byte)."""
+    try:
+        return bool(sock.recv(1, socket.MSG_PEEK))
+    except OSError:  # BlockingIOError (nothing there) included
+        return False
+
+
 @dataclass(frozen=True)
 class Received:
-    """A received message with its receive time (``time.monotonic_ns()`` when its last byte was read).
+    """A received message with its receive time (``time.monotonic_ns()`` when its last byte was read: the
+    ``recv`` that completed it returned; a frame handled in a later round, over the frame budget, keeps it).
 
     ``raw`` is the message's bytes (``bytes``; for a body over 64 KiB, the :class:`mmap.mmap` it was
     received into, which reads like bytes)."""
@@ -136,7 +146,11 @@ class RateLimitedLog:
 
 
 class Connection:
-    """One TCP peer: its socket, framing state, partial and queued outgoing bytes."""
+    """One TCP peer: its socket, framing state, partial and queued outgoing bytes.
+
+    ``last_rx_ns`` is ``time.monotonic_ns()`` when the last ``recv`` that returned bytes from it returned (at
+    first, when the connection was made): the time of its last received byte, the clock of the dead-peer rule.
+    """
 
     def __init__(self, sock: socket.socket, peer: str, max_body_bytes: int, out_queue: int, keep_bodies: bool = True):
         sock.setblocking(False)
@@ -183,7 +197,8 @@ class Endpoint:
     out_queue : int
         Bound of each connection's outgoing queue (oldest whole message dropped and counted).
     expected_period_s : float, optional
-        The peer's expected message period; silence longer than ``max(0.1, 5 periods)`` s is a dead peer.
+        The peer's expected message period; silence longer than ``max(0.1, 5 periods)`` s since its last
+        received byte is a dead peer (see :meth:`pump`).
     on_frame : callable(raw, header, rx_ns, peer), optional
         Called for every frame whose CRC is right, before decoding (the recorder's tap).
     read_budget_bytes : int
@@ -235,6 +250,7 @@ class Endpoint:
         self.silence_s = dead_peer_timeout_s(
             None if expected_period_s is None else check_positive(expected_period_s, "expected_period_s")
         )
+        self._silence_ns = None if self.silence_s is None else round(self.silence_s * 1e9)
         self.on_frame = on_frame
         warm_up()  # before the first message, not during it
         self.stats: collections.Counter = collections.Counter()
@@ -310,8 +326,8 @@ class Endpoint:
             pass
         self._conns.pop(conn.sock.fileno(), None)
         conn.sock.close()
-        self.stats["disconnected"] += 1
         self.log_event("disconnected", f"{conn.peer}: {why}", logging.INFO, peer=conn.peer)
+        self.stats["disconnected"] += 1  # after the event: a thread that sees the count finds the event
         self._on_disconnect(conn)
 
     def _on_disconnect(self, conn: Connection) -> None:
@@ -369,7 +385,8 @@ class Endpoint:
         parser = conn.parser
         self._backlog.discard(conn)
         if parser.has_frame():  # frames left over from the last round: handle those, receive nothing more
-            self._handle_frames(conn, time.monotonic_ns())
+            # each was completed by the last recv (none comes while whole frames wait), so that is its receive time
+            self._handle_frames(conn, conn.last_rx_ns)
             return
         view = parser.receive_buffer(self.read_budget_bytes)  # a large body: straight into its buffer
         try:
@@ -461,15 +478,25 @@ class Endpoint:
 
     def pump(self, timeout_s: float = 0.0) -> int:
         """One ``select`` round: wait up to ``timeout_s`` for I/O, read, write, detect dead peers.
-        Returns the number of messages now waiting in the queue."""
+        Returns the number of messages now waiting in the queue.
+
+        Dead peers (with ``expected_period_s``): a peer is dropped when more than the silence limit has passed
+        since its last received byte (:attr:`Connection.last_rx_ns`; one clock, ``time.monotonic_ns()``, for
+        the stamp and the decision), and only if, at the decision, no byte of it waits unread in its socket
+        and no whole frame of it waits in its parser. The two exceptions are the receiving side's delays, not
+        the peer's silence: this thread held up after its reads (a slow ``on_frame``, a preempted thread, a
+        caller that pumps late) would otherwise drop a peer whose next bytes arrived in time
+        (``stats["silent_unread"]`` counts the decisions so revised); its frames over the frame budget are
+        handed on before it is dropped. The ``select`` timeout is capped at the first peer's limit, so a
+        silent peer is dropped within about a round of its limit."""
         now = time.monotonic_ns()
         extra = self._poll_extra(now)
         timeout = timeout_s if extra is None else min(timeout_s, max(0.0, extra))
         if self._backlog:
             timeout = 0.0
-        if self.silence_s is not None:  # wake up when the first peer would pass its silence limit
+        if self._silence_ns is not None:  # wake up when the first peer would pass its silence limit
             for conn in self.connections:
-                timeout = min(timeout, max(0.0, self.silence_s - (now - conn.last_rx_ns) * 1e-9) + 1e-4)
+                timeout = min(timeout, max(0, self._silence_ns - (now - conn.last_rx_ns)) * 1e-9 + 1e-4)
         for conn in list(self._conns.values()):
             ev = selectors.EVENT_READ | (selectors.EVENT_WRITE if conn.pending() else 0)
             try:
@@ -503,13 +530,26 @@ class Endpoint:
         if self._backlog:
             self._wake()  # the next round at once, also for a caller that selects on our sockets itself
         self._limiter.flush()
-        if self.silence_s is not None:
-            now = time.monotonic_ns()
-            for conn in self.connections:
-                if (now - conn.last_rx_ns) * 1e-9 > self.silence_s:
-                    self.stats["silent"] += 1
-                    self._drop(conn, f"dead peer: silent for more than {self.silence_s * 1e3:.0f} ms")
+        if self._silence_ns is not None:
+            self._drop_silent()
         return len(self._inbox)
+
+    def _drop_silent(self) -> None:
+        """Drop every peer silent for more than the limit since its last received byte (see :meth:`pump`)."""
+        now = time.monotonic_ns()
+        for conn in self.connections:
+            silent_ns = now - conn.last_rx_ns
+            if silent_ns <= self._silence_ns or conn in self._backlog:
+                continue
+            if _bytes_waiting(conn.sock):  # it did speak; this thread was late to read it
+                self.stats["silent_unread"] += 1
+                continue
+            self._drop(
+                conn,
+                f"dead peer: silent for {silent_ns * 1e-6:.1f} ms since its last byte "
+                f"(limit {self._silence_ns * 1e-6:.0f} ms)",
+            )
+            self.stats["silent"] += 1  # after the drop and its event (see _drop)
 
     def get(self, timeout_s: float = 0.0) -> Received | None:
         """The oldest queued message, waiting up to ``timeout_s`` (pumping itself when no thread runs)."""
