@@ -7,8 +7,6 @@ import math
 
 import numpy as np
 
-__all__ = ["pyplot", "fmt", "finite_values", "mean_or_none", "sd_or_zero"]
-
 
 def pyplot():
     """``matplotlib.pyplot`` with the non-interactive Agg backend (reports write figures to files,
