@@ -67,8 +67,6 @@ ALLOWLIST = frozenset(
         "instruments/_rigid.py",  # private module has __all__
         # sim/flexion: reworked by another part of issue 29
         "sim/flexion/bench.py",  # re-exports 7 names
-        # studies: reworked by another part of issue 29
-        "studies/_common.py",  # private module has __all__
         # system: reworked by another part of issue 29
     }
 )
