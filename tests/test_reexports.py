@@ -22,9 +22,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
 ALLOWLIST = frozenset(
     {
-        # trocar's own private helpers (no package __init__ re-exports them): outside issue 29's split
-        "_optional.py",  # private module has __all__
-        "_validation.py",  # private module has __all__
         # bench: reworked by another part of issue 29
         "bench/_bench_child.py",  # private module has __all__
         "bench/_bench_sim_blocks.py",  # private module has __all__
@@ -54,17 +51,6 @@ ALLOWLIST = frozenset(
         "control/_tip_controller.py",  # private module has __all__
         "control/_tip_system.py",  # private module has __all__
         "control/flexion.py",  # re-exports FALLBACKS
-        # devices: reworked by another part of issue 29
-        "devices/haptic/_kinematics.py",  # private module has __all__
-        "devices/haptic/_rendering.py",  # private module has __all__
-        "devices/haptic/_synthesis.py",  # private module has __all__
-        "devices/haptic/_torque.py",  # private module has __all__
-        "devices/haptic/_workspace.py",  # private module has __all__
-        # instruments: reworked by another part of issue 29
-        "instruments/_cantilever.py",  # private module has __all__
-        "instruments/_flexible.py",  # private module has __all__
-        "instruments/_model.py",  # private module has __all__
-        "instruments/_rigid.py",  # private module has __all__
         # sim/flexion: reworked by another part of issue 29
         "sim/flexion/bench.py",  # re-exports 7 names
         # system: reworked by another part of issue 29

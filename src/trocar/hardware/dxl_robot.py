@@ -114,6 +114,7 @@ class DynamixelRobot(Robot):
             else tuple(f"id{i}" for i in self.chain.ids)
         )
         self.joint_units = ("rad",) * n
+        self.joint_effort_units = ("A",) * n  # measured_js().effort: each motor's Present Current
         super().__init__(f"dxl:{port}", **kwargs)
         lim = getattr(self.kinematics, "joint_limits_rad", None)
         self.joint_limits_rad = None if lim is None else np.asarray(lim, dtype=float).reshape(n, 2)
@@ -187,6 +188,18 @@ class DynamixelRobot(Robot):
                     f"servo id {i}: bus watchdog tripped (no instruction for more than {self.watchdog_s * 1e3:.0f} ms)"
                 )
 
+    @property
+    def capabilities(self) -> frozenset[str]:
+        """Joint feedback and joint position commands; the Cartesian ones with kinematics only. No effort commands:
+        the joints run in current-based position mode (Goal Current is a cap, not a setpoint)."""
+        caps = super().capabilities
+        return caps if self.kinematics is not None else caps - {"measured_cp", "servo_cp", "move_cp"}
+
+    def _capability_hint(self, command: str) -> str:
+        if command in ("measured_cp", "servo_cp", "move_cp") and self.kinematics is None:
+            return f"{command} needs --kinematics module:attribute"
+        return ""
+
     # ------------------------------------------------------------------ values
     def _measured_js(self) -> JointState:
         return self._js
@@ -208,8 +221,8 @@ class DynamixelRobot(Robot):
         for j, (v, (lo, hi)) in enumerate(zip(q, self.joint_limits_rad)):
             if not lo <= v <= hi:
                 raise ValidationError(
-                    f"Expected {what}[{j}] ({self.joint_names[j]}) in [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg, "
-                    f"got {math.degrees(v):.2f} deg"
+                    f"Expected {what}[{j}] ({self.joint_names[j]}) in "
+                    f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg, got {math.degrees(v):.2f} deg"
                 )
 
     def servo_jp(self, q) -> None:
@@ -254,7 +267,8 @@ class DynamixelRobot(Robot):
         status = c.read(MX106.HARDWARE_ERROR_STATUS, i)
         if status:
             raise RobotError(
-                f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)}); reboot it"
+                f"servo id {i} reports Hardware Error Status 0x{status:02X} ({dx.describe_hardware_error(status)}); "
+                f"reboot it"
             )
         if c.read(MX106.OPERATING_MODE, i) != dx.OPERATING_MODE_CURRENT_BASED_POSITION:
             c.write(MX106.OPERATING_MODE, i, dx.OPERATING_MODE_CURRENT_BASED_POSITION)
@@ -262,7 +276,8 @@ class DynamixelRobot(Robot):
         limit = c.read(MX106.CURRENT_LIMIT, i)
         if units > limit:
             raise ValidationError(
-                f"Expected goal current <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A of servo id {i}, got {goal_current_a}"
+                f"Expected goal current <= Current Limit {limit * dx.CURRENT_A_PER_UNIT:.3f} A of servo id {i}, "
+                f"got {goal_current_a}"
             )
         c.write(MX106.GOAL_CURRENT, i, units)
         pv = (

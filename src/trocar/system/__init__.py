@@ -11,7 +11,9 @@
 - Executors: :class:`SimulatedClock` and :class:`RealTimeExecutor` (the wall clock), both
   :class:`Executor`.
 - Robots: :class:`Robot`, the CRTK-named robot interface (``measured_cp``, ``servo_cp``, ``move_cp``,
-  ``operating_state``, ...), its stamped values and states; the robot as blocks of a diagram on the wall clock,
+  ``measured_js``, ``servo_jp``, ``servo_jf``, ``measured_cf``, ``servo_cf``, ``servo_cv``, ``operating_state``,
+  ...; ``Robot.capabilities`` says which a backend offers), its stamped values (:class:`StampedPose`,
+  :class:`JointState`, :class:`StampedWrench`, :class:`StampedTwist`) and states; the robot as blocks of a diagram on the wall clock,
   :class:`RobotStateSource` and :class:`RobotCommandSink`; the backends live with their I/O
   (:class:`trocar.sim.robot.SimulatedWristRobot`, :class:`trocar.io.igtl.IgtlRobot`,
   :class:`trocar.hardware.dxl_robot.DynamixelRobot`), :func:`trocar.bench.open_robot` picks one.
@@ -50,6 +52,8 @@ from trocar.system._robot_values import (
     RobotError,
     RobotStateError,
     StampedPose,
+    StampedTwist,
+    StampedWrench,
 )
 
 #: The robot's boundary blocks, imported when first asked for: they read the safety monitor's state
@@ -76,6 +80,8 @@ __all__ = [
     "RobotError",
     "RobotStateError",
     "StampedPose",
+    "StampedTwist",
+    "StampedWrench",
     *_ROBOT_BLOCKS,
     "Record",
     "all_finite",

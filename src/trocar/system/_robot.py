@@ -6,15 +6,23 @@ the robot is servoing to), ``servo_cp`` (a new setpoint, followed at once by the
 low-level loop, for a caller that streams setpoints), ``move_cp`` (a goal the robot reaches by
 itself, returning a handle with ``wait()`` and ``is_busy``), the joint-space ``measured_js`` /
 ``setpoint_js`` / ``servo_jp`` / ``move_jp``, ``operating_state`` with ``enable`` / ``disable`` /
-``pause`` / ``resume``, and ``home`` / ``is_homed``. Values carry their time; 0 means invalid.
-This module is that contract; the PyPI package named ``crtk`` is unrelated and not used.
+``pause`` / ``resume``, and ``home`` / ``is_homed``. The last letter says what is controlled: ``p`` a position,
+``v`` a velocity (``servo_cv``: a twist), ``f`` an effort (``measured_cf`` / ``servo_cf``: a wrench; ``servo_jf``:
+joint torques or forces). Values carry their time; 0 means invalid. This module is that contract; the PyPI
+package named ``crtk`` is unrelated and not used.
+
+Not every robot offers every command: :attr:`Robot.capabilities` lists the ones a backend offers (a cooperative
+arm with a handle sensor: ``measured_cf`` and ``servo_cv``; a haptic device: ``measured_js`` and ``servo_jf``),
+and every other raises :class:`RobotCapabilityError` naming the robot, its backend and the command: nothing is
+ever silently dropped.
 
 Safety rules every backend obeys (tested by one conformance suite over all backends,
 ``tests/robot/test_conformance.py``):
 
 - motion commands are accepted only when ENABLED and homed; otherwise :class:`RobotStateError`
   (naming the robot, the state and the fault), and nothing is sent;
-- a pose or joint vector is validated before anything is sent (shape, finite, a rigid transform):
+- a command the backend does not offer raises :class:`RobotCapabilityError` before anything else is checked;
+- a pose, twist, wrench or joint vector is validated before anything is sent (shape, finite, a rigid transform):
   :class:`~trocar.errors.ValidationError` naming the argument, and nothing changes;
 - any error while reading or commanding (a lost OpenIGTLink peer, a Dynamixel bus failure) or a
   :meth:`Robot.fault` from a safety monitor puts the robot in FAULT and on hold (the backend's
@@ -41,15 +49,32 @@ import numpy as np
 from trocar.errors import MissingExtraError
 from trocar.geometry import check_array, check_positive, check_transform
 from trocar.system._robot_values import (
+    EFFORT_UNITS,
     JointState,
     OperatingState,
     RobotCapabilityError,
     RobotError,
     RobotStateError,
     StampedPose,
+    StampedTwist,
+    StampedWrench,
 )
 
-__all__ = ["MoveHandle", "Robot", "check_pose"]
+#: The CRTK commands a backend may or may not offer, the hook that provides each, and what it needs (for the
+#: message of :class:`RobotCapabilityError`). The state commands (``enable``, ``disable``, ``pause``, ``resume``,
+#: ``home``, ``operating_state``) every backend offers.
+COMMAND_HOOKS: dict[str, tuple[str, str]] = {
+    "measured_cp": ("_measured_cp", "a measured Cartesian pose"),
+    "servo_cp": ("_send_cp", "Cartesian position commands"),
+    "move_cp": ("_send_cp", "Cartesian position commands"),
+    "measured_js": ("_measured_js", "joint feedback"),
+    "servo_jp": ("_send_jp", "joint position commands"),
+    "move_jp": ("_send_jp", "joint position commands"),
+    "servo_jf": ("_send_jf", "joint effort commands"),
+    "measured_cf": ("_measured_cf", "a force/torque sensor"),
+    "servo_cf": ("_send_cf", "Cartesian force commands"),
+    "servo_cv": ("_send_cv", "Cartesian velocity commands"),
+}
 
 
 def check_pose(value, name: str = "T_world_tool") -> np.ndarray:
@@ -124,6 +149,9 @@ class Robot(ABC):
 
     joint_names: tuple[str, ...] = ()
     joint_units: tuple[str, ...] = ()
+    #: The unit of each joint's effort (``servo_jf``, ``measured_js().effort``); by default ``N*m`` for a revolute
+    #: joint (``rad``) and ``N`` for a prismatic one (``m``).
+    joint_effort_units: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -141,10 +169,14 @@ class Robot(ABC):
         self.poll_s = check_positive(poll_s, "poll_s")
         self.position_tolerance_m = check_positive(position_tolerance_m, "position_tolerance_m")
         self.rotation_tolerance_rad = check_positive(rotation_tolerance_rad, "rotation_tolerance_rad")
+        if not self.joint_effort_units:
+            self.joint_effort_units = tuple(EFFORT_UNITS.get(u, "") for u in self.joint_units)
         self._state = OperatingState.DISABLED
         self._fault_reason: str | None = None
         self._setpoint_cp = StampedPose.invalid()
         self._setpoint_js = JointState.invalid(len(self.joint_names))
+        self._setpoint_cv = StampedTwist.invalid()
+        self._setpoint_cf = StampedWrench.invalid()
         self._generation = 0
         self._move: MoveHandle | None = None
         self._closed = False
@@ -155,19 +187,37 @@ class Robot(ABC):
     def _refresh(self) -> None:
         """Take in new measurements; raise (any exception) when the robot is lost."""
 
-    @abstractmethod
     def _measured_cp(self) -> StampedPose:
         """The latest measured pose (invalid if none)."""
+        raise self._lacks("measured_cp")
 
     def _measured_js(self) -> JointState:
-        raise RobotCapabilityError(f"{self.name} reports no joint state (measured_js)")
+        """The latest measured joint state (invalid if none)."""
+        raise self._lacks("measured_js")
 
-    @abstractmethod
+    def _measured_cf(self) -> StampedWrench:
+        """The latest measured wrench (invalid if none)."""
+        raise self._lacks("measured_cf")
+
     def _send_cp(self, T_world_tool: np.ndarray) -> None:
         """Send a Cartesian setpoint (validated); raise on failure."""
+        raise self._lacks("servo_cp")
 
     def _send_jp(self, q: np.ndarray) -> None:
-        raise RobotCapabilityError(f"{self.name} takes no joint commands (servo_jp)")
+        """Send a joint-position setpoint (validated); raise on failure."""
+        raise self._lacks("servo_jp")
+
+    def _send_jf(self, effort: np.ndarray) -> None:
+        """Send a joint-effort setpoint (validated; ``joint_effort_units``); raise on failure."""
+        raise self._lacks("servo_jf")
+
+    def _send_cv(self, v_world_m_s: np.ndarray, omega_world_rad_s: np.ndarray) -> None:
+        """Send a Cartesian velocity setpoint (validated; world frame); raise on failure."""
+        raise self._lacks("servo_cv")
+
+    def _send_cf(self, force_world_n: np.ndarray, torque_world_nm: np.ndarray) -> None:
+        """Send a Cartesian wrench setpoint (validated; world frame); raise on failure."""
+        raise self._lacks("servo_cf")
 
     @abstractmethod
     def _enable(self) -> None:
@@ -195,10 +245,39 @@ class Robot(ABC):
         )
 
     def _reached_jp(self, q_goal: np.ndarray) -> bool:
-        raise RobotCapabilityError(f"{self.name} takes no joint commands (move_jp)")
+        raise self._lacks("move_jp")
 
     def _close(self) -> None:
         pass
+
+    # ------------------------------------------------------------------ capabilities
+    @property
+    def capabilities(self) -> frozenset[str]:
+        """The CRTK commands of :data:`COMMAND_HOOKS` this robot offers: those whose hook its backend implements
+        (a backend whose offer depends on its configuration narrows this). Any other raises
+        :class:`RobotCapabilityError`."""
+        cls = type(self)
+        return frozenset(c for c, (hook, _) in COMMAND_HOOKS.items() if getattr(cls, hook) is not getattr(Robot, hook))
+
+    def _capability_hint(self, command: str) -> str:
+        """What would give this robot ``command`` (a configuration option), for the message of
+        :class:`RobotCapabilityError`; empty when nothing would."""
+        return ""
+
+    def _lacks(self, command: str) -> RobotCapabilityError:
+        """The error for a command this robot does not offer (raised by the caller)."""
+        need = COMMAND_HOOKS.get(command, ("", command))[1]
+        offers = ", ".join(sorted(self.capabilities)) or "none"
+        hint = self._capability_hint(command)
+        return RobotCapabilityError(
+            f"{self.name} ({type(self).__name__}) offers no {command} (it needs {need}"
+            f"{': ' + hint if hint else ''}); it offers {offers} "
+            f"(check robot.capabilities before starting a loop that needs {command})"
+        )
+
+    def _offers(self, command: str) -> None:
+        if command not in self.capabilities:
+            raise self._lacks(command)
 
     # ------------------------------------------------------------------ state
     def _event(self, kind: str, text: str) -> None:
@@ -241,7 +320,10 @@ class Robot(ABC):
     @property
     def last_measured_cp(self) -> StampedPose:
         """The measured pose as the last :meth:`update` left it, without reading the link (the state read of a
-        diagram's :class:`~trocar.system.RobotStateSource`; :meth:`measured_cp` updates first)."""
+        diagram's :class:`~trocar.system.RobotStateSource`; :meth:`measured_cp` updates first); invalid for a
+        robot that measures no pose."""
+        if "measured_cp" not in self.capabilities:
+            return StampedPose.invalid()
         return self._measured_cp()
 
     @property
@@ -250,10 +332,20 @@ class Robot(ABC):
         no joints, for a robot without joint feedback)."""
         if not self.joint_names:
             return JointState.invalid(0)
+        if "measured_js" not in self.capabilities:
+            return JointState.invalid(len(self.joint_names))
         try:
             return self._measured_js()
         except RobotCapabilityError:
             return JointState.invalid(len(self.joint_names))
+
+    @property
+    def last_measured_cf(self) -> StampedWrench:
+        """The measured wrench as the last :meth:`update` left it, without reading the link; invalid for a robot
+        without a force/torque sensor."""
+        if "measured_cf" not in self.capabilities:
+            return StampedWrench.invalid()
+        return self._measured_cf()
 
     @property
     def fault_reason(self) -> str | None:
@@ -347,6 +439,7 @@ class Robot(ABC):
     # ------------------------------------------------------------------ Cartesian
     def measured_cp(self) -> StampedPose:
         """The measured pose of the tool (wrist) frame in the world, with its time (0: invalid)."""
+        self._offers("measured_cp")
         self.update()
         return self._measured_cp()
 
@@ -360,9 +453,9 @@ class Robot(ABC):
         if not self._homed:
             raise RobotStateError(f"Expected {self.name} homed for {what}, got is_homed False (call home() first)")
 
-    def _command(self, what: str, send, value) -> None:
+    def _command(self, what: str, send, *values) -> None:
         try:
-            send(value)
+            send(*values)
         except RobotCapabilityError:
             raise
         except Exception as exc:
@@ -372,6 +465,7 @@ class Robot(ABC):
 
     def servo_cp(self, T_world_tool) -> None:
         """A new Cartesian setpoint (4x4, m, world frame), followed at once by the robot's low-level loop."""
+        self._offers("servo_cp")
         T = check_pose(T_world_tool, "T_world_tool").copy()
         self._motion("servo_cp")
         self._command("servo_cp", self._send_cp, T)
@@ -384,6 +478,48 @@ class Robot(ABC):
         self._move = MoveHandle(self, self._generation, lambda: self._reached_cp(goal))
         return self._move
 
+    def servo_cv(self, v_world_m_s, omega_world_rad_s=(0.0, 0.0, 0.0)) -> None:
+        """A new Cartesian velocity setpoint (CRTK ``servo_cv``, a twist): the tool (wrist) frame's linear velocity
+        ``v_world_m_s`` (m/s) and angular velocity ``omega_world_rad_s`` (rad/s), world frame, followed by the
+        robot's low-level loop until the next command (an admittance arm's command; Hager et al. IV-A).
+
+        A robot behind a link must stop when the commands stop (its own command timeout); ``disable``, ``pause``
+        and a fault send a zero twist and hold."""
+        self._offers("servo_cv")
+        v = check_array(v_world_m_s, "v_world_m_s", (3,)).copy()
+        w = check_array(omega_world_rad_s, "omega_world_rad_s", (3,)).copy()
+        self._motion("servo_cv")
+        self._command("servo_cv", self._send_cv, v, w)
+        self._setpoint_cv = StampedTwist(self._clock(), v, w)
+
+    def setpoint_cv(self) -> StampedTwist:
+        """The last Cartesian velocity commanded, stamped when it was set (0: none)."""
+        return self._setpoint_cv
+
+    # ------------------------------------------------------------------ forces
+    def measured_cf(self) -> StampedWrench:
+        """The measured wrench (CRTK ``measured_cf``): force (N) and torque about the sensor's origin (N*m), world
+        frame, with its time (0: invalid). For a handle force/torque sensor, the operator's push on the handle,
+        as the sensor reports it (a bias included: taring it is the caller's business)."""
+        self._offers("measured_cf")
+        self.update()
+        return self._measured_cf()
+
+    def servo_cf(self, force_world_n, torque_world_nm=(0.0, 0.0, 0.0)) -> None:
+        """A new Cartesian wrench setpoint (CRTK ``servo_cf``): the force (N) and torque (N*m) the robot applies at
+        its tool frame, world frame (a haptic device rendering a wall). ``disable``, ``pause`` and a fault send a
+        zero wrench."""
+        self._offers("servo_cf")
+        f = check_array(force_world_n, "force_world_n", (3,)).copy()
+        tq = check_array(torque_world_nm, "torque_world_nm", (3,)).copy()
+        self._motion("servo_cf")
+        self._command("servo_cf", self._send_cf, f, tq)
+        self._setpoint_cf = StampedWrench(self._clock(), f, tq)
+
+    def setpoint_cf(self) -> StampedWrench:
+        """The last wrench commanded with :meth:`servo_cf`, stamped when it was set (0: none)."""
+        return self._setpoint_cf
+
     # ------------------------------------------------------------------ joints
     def _check_q(self, q, name: str) -> np.ndarray:
         n = len(self.joint_names)
@@ -392,7 +528,9 @@ class Robot(ABC):
         return check_array(q, name, (n,)).copy()
 
     def measured_js(self) -> JointState:
-        """Measured joint positions (velocities, efforts) with their time (0: invalid)."""
+        """Measured joint positions (velocities, efforts) with their time (0: invalid); units ``joint_units`` (and
+        their rates), efforts ``joint_effort_units``; NaN where not measured."""
+        self._offers("measured_js")
         self.update()
         return self._measured_js()
 
@@ -402,11 +540,24 @@ class Robot(ABC):
 
     def servo_jp(self, q) -> None:
         """A new joint-position setpoint (shape ``(n_joints,)``, units ``joint_units``)."""
+        self._offers("servo_jp")
         q = self._check_q(q, "q")
         self._motion("servo_jp")
         self._command("servo_jp", self._send_jp, q)
         nan = np.full(len(q), np.nan)
         self._setpoint_js = JointState(self._clock(), q, nan, nan)
+
+    def servo_jf(self, effort) -> None:
+        """A new joint-effort setpoint (CRTK ``servo_jf``): shape ``(n_joints,)``, ``joint_effort_units`` (N*m for a
+        revolute joint, N for a prismatic one), applied by the robot's drives until the next command (a haptic
+        device rendering a wall: Sec. 2.4 of the haptic interface paper). ``setpoint_js()`` then holds the effort
+        (its positions NaN). ``disable``, ``pause`` and a fault send zero efforts."""
+        self._offers("servo_jf")
+        tau = self._check_q(effort, "effort")
+        self._motion("servo_jf")
+        self._command("servo_jf", self._send_jf, tau)
+        nan = np.full(len(tau), np.nan)
+        self._setpoint_js = JointState(self._clock(), nan, nan, tau)
 
     def move_jp(self, q) -> MoveHandle:
         """Go to a joint goal; the handle is busy until it is reached."""

@@ -19,25 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record
+from trocar._contract import EVENT, NAN3, LeafSystem, Record
 from trocar.control.safety import SafetyState
 from trocar.errors import ValidationError
 from trocar.system._robot import Robot
 from trocar.system._robot_values import OperatingState, RobotError
 
-__all__ = [
-    "RobotReadRequest",
-    "RobotStateOutputs",
-    "RobotStateSource",
-    "RobotCommandInputs",
-    "ServoReport",
-    "RobotCommandSink",
-    "JointCommandInputs",
-    "RobotJointCommandSink",
-]
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 _NO_JOINTS = np.zeros(0)
 _NO_JOINTS.flags.writeable = False
 
@@ -73,7 +60,7 @@ class RobotStateOutputs(Record):
     operating_state: OperatingState
     q_joints: np.ndarray
     t_joints_s: float
-    p_wrist_aligned_world: np.ndarray = field(default_factory=lambda: _NAN3)
+    p_wrist_aligned_world: np.ndarray = field(default_factory=lambda: NAN3)
     wrist_alignment_s: float = 0.0
 
 
@@ -163,7 +150,7 @@ class RobotStateSource(LeafSystem):
     def initial_output(self) -> RobotStateOutputs:
         n = len(self.robot.joint_names)
         q = np.full(n, np.nan) if n else _NO_JOINTS
-        return RobotStateOutputs(_NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED, q, -math.inf, _NAN3, 0.0)
+        return RobotStateOutputs(NAN3, -math.inf, (-math.inf,), OperatingState.DISABLED, q, -math.inf, NAN3, 0.0)
 
     def step(self, t: float, inputs: RobotReadRequest) -> RobotStateOutputs:
         robot, last = self.robot, self._last

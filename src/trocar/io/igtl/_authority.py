@@ -160,8 +160,11 @@ class CommandAuthority:
         text = getattr(msg.content, "text", None)
         if text is None or len(rec.raw) > MAX_COMMAND_BYTES or len(text) > MAX_TEXT_CHARS:
             self.counts["malformed"] += 1
-            self._log_once(self._client(rec.peer, None), f"{rec.peer}: a {msg.type} of {len(rec.raw)} bytes on {self.device} ignored "
-                           f"(expected a STRING of at most {MAX_TEXT_CHARS} characters: {', '.join(CLIENT_WORDS)})")  # fmt: skip
+            self._log_once(
+                self._client(rec.peer, None),
+                f"{rec.peer}: a {msg.type} of {len(rec.raw)} bytes on {self.device} ignored "
+                f"(expected a STRING of at most {MAX_TEXT_CHARS} characters: {', '.join(CLIENT_WORDS)})",
+            )
             return True
         word = text.strip().upper()
         if word == "ENABLE":
@@ -173,8 +176,11 @@ class CommandAuthority:
                 self.counts[word.lower()] += 1
         else:
             self.counts["malformed"] += 1
-            self._reply(rec.peer, "REFUSED", Reason=f"unknown command {sanitize(text, 20)!r}; expected one of "
-                        f"{', '.join(CLIENT_WORDS)}")  # fmt: skip
+            self._reply(
+                rec.peer,
+                "REFUSED",
+                Reason=f"unknown command {sanitize(text, 20)!r}; expected one of {', '.join(CLIENT_WORDS)}",
+            )
         return True
 
     def authorise(self, rec, what: str = "command") -> bool:
@@ -197,8 +203,9 @@ class CommandAuthority:
         self.counts[kind] += 1
         c = self._client(rec.peer, rec.message.metadata)
         c.refused += 1
-        self._log_once(c, f"{c.describe()}: {what} refused: {why}; further refusals of this client are "
-                       f"counted, not logged")  # fmt: skip
+        self._log_once(
+            c, f"{c.describe()}: {what} refused: {why}; further refusals of this client are counted, not logged"
+        )
         if kind == "unauthorised":
             self._report(c, "command", rec.message.device_name)
         return False

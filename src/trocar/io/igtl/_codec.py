@@ -27,11 +27,13 @@ from trocar.io.igtl._header import (
     unpack_header,
 )
 from trocar.io.igtl._image import Image
+from trocar.io.igtl._ndarray import NDArray
 from trocar.io.igtl._polydata import PolyData
+from trocar.io.igtl._sensor import Sensor
 
 #: Default bound on a body: 64 MiB (a 2048 x 2048 x 4-component float32 image; assumption).
 DEFAULT_MAX_BODY_BYTES = 64 * 1024 * 1024
-CONTENT_TYPES = {c.TYPE: c for c in (Transform, Position, Points, PolyData, String, Status, Image)}
+CONTENT_TYPES = {c.TYPE: c for c in (Transform, Position, Points, PolyData, String, Status, Image, Sensor, NDArray)}
 _EXT = struct.Struct(">HHII")
 
 
@@ -40,7 +42,7 @@ class Message:
     """One OpenIGTLink message.
 
     device_name : str (at most 20 bytes), e.g. ``"NeedleToTracker"``
-    content : Transform | Position | Points | PolyData | String | Status | Image (| RawContent)
+    content : Transform | Position | Points | PolyData | String | Status | Image | Sensor | NDArray (| RawContent)
     timestamp_s : sender's clock, s since 1970 (0: none)
     metadata : key/value strings (header version 2 only)
     header_version : 1 (protocols 1, 2) or 2 (protocol 3: extended header and metadata)
@@ -103,7 +105,8 @@ def decode_body(
         crc = crc64(body)
         if crc != header.crc:
             raise CrcError(
-                f"Expected CRC-64 {header.crc:#018x} of the {header.type_name} {header.device_name!r} body, computed {crc:#018x}"
+                f"Expected CRC-64 {header.crc:#018x} of the {header.type_name} {header.device_name!r} body, "
+                f"computed {crc:#018x}"
             )
     cls = CONTENT_TYPES.get(header.type_name)
     if cls is None and not allow_unknown:

@@ -154,7 +154,8 @@ def split_v2_body(body) -> tuple[memoryview, dict[str, str], int]:
             key_size, enc, value_size = _META_ENTRY.unpack_from(head, 2 + 8 * i)
             if pos + key_size + value_size > end:
                 raise MalformedBodyError(
-                    f"Expected metadata entry {i} ({key_size} + {value_size} bytes) within the {meta_size}-byte metadata"
+                    f"Expected metadata entry {i} ({key_size} + {value_size} bytes) within the "
+                    f"{meta_size}-byte metadata"
                 )
             key = _decode_text(bytes(body[pos : pos + key_size]), ENCODING_UTF8, "metadata key")
             pos += key_size

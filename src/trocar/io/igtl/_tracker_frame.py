@@ -17,11 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record
+from trocar._contract import EVENT, NAN3, LeafSystem, Record
 from trocar.io.igtl._tracker import TrackerSample
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -61,9 +58,7 @@ class TrackerFrame(Record):
     @classmethod
     def none(cls, p_master_world) -> TrackerFrame:
         """No update yet (every time ``-inf``, the tip NaN) with the master at ``p_master_world``."""
-        return cls(
-            -math.inf, _NAN3, _NAN3, -math.inf, "NONE", None, np.asarray(p_master_world, float), _NAN3, _NAN3, _NAN3
-        )
+        return cls(-math.inf, NAN3, NAN3, -math.inf, "NONE", None, np.asarray(p_master_world, float), NAN3, NAN3, NAN3)
 
     @classmethod
     def from_samples(
@@ -82,15 +77,15 @@ class TrackerFrame(Record):
         wall = truth_wall is not None and truth_wall.valid
         return cls(
             t_rx_s,
-            tip.p_m if ok else _NAN3,
-            tip.T_world_tool[:3, 2] if ok else _NAN3,
+            tip.p_m if ok else NAN3,
+            tip.T_world_tool[:3, 2] if ok else NAN3,
             to_time_s(tip.t_s) if tip is not None else -math.inf,
             tip.status if tip is not None else "NONE",
             wrist_sensor.T_world_tool[:3, 2] if wrist_sensor is not None else None,
             master.p_m,
-            truth.p_m if truth is not None else _NAN3,
-            truth_wall.p_m if wall else _NAN3,
-            truth_wall.T_world_tool[:3, 2] if wall else _NAN3,
+            truth.p_m if truth is not None else NAN3,
+            truth_wall.p_m if wall else NAN3,
+            truth_wall.T_world_tool[:3, 2] if wall else NAN3,
         )
 
 
