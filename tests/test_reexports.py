@@ -22,31 +22,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
 ALLOWLIST = frozenset(
     {
-        # bench: reworked by another part of issue 29
-        "bench/_bench_child.py",  # private module has __all__
-        "bench/_bench_sim_blocks.py",  # private module has __all__
-        "bench/_bench_sim_config.py",  # private module has __all__
-        "bench/_devices.py",  # private module has __all__
-        "bench/_live_diagram.py",  # private module has __all__
-        "bench/_live_geometry.py",  # private module has __all__
-        "bench/_live_options.py",  # private module has __all__
-        "bench/_live_results.py",  # private module has __all__
-        "bench/_live_start.py",  # private module has __all__
-        "bench/_live_surface.py",  # private module has __all__
-        "bench/_live_warm_up.py",  # private module has __all__
-        "bench/_live_watch.py",  # private module has __all__
-        "bench/_open.py",  # private module has __all__
-        "bench/_watch_process.py",  # private module has __all__
-        "bench/bench_sim.py",  # re-exports 12 names
-        "bench/live.py",  # re-exports 8 names
-        # cli: reworked by another part of issue 29
-        "cli/_bench_sim.py",  # private module has __all__
-        "cli/_home.py",  # private module has __all__
-        "cli/_home_log.py",  # private module has __all__
-        "cli/_home_servo.py",  # private module has __all__
-        "cli/_igtl.py",  # private module has __all__
-        "cli/_live.py",  # private module has __all__
-        "cli/_live_args.py",  # private module has __all__
         # control: reworked by another part of issue 29
         "control/_tip_controller.py",  # private module has __all__
         "control/_tip_system.py",  # private module has __all__

@@ -14,8 +14,6 @@ from types import ModuleType
 
 from trocar.errors import MissingExtraError
 
-__all__ = ["EXTRAS", "require", "available", "missing_extra"]
-
 EXTRAS: dict[str, tuple[str, str]] = {
     # import name: (extra, distribution name)
     "cv2": ("vision", "opencv-python-headless"),

@@ -14,18 +14,6 @@ import numpy as np
 
 from trocar.errors import ValidationError
 
-__all__ = [
-    "check_array",
-    "check_vector",
-    "check_points",
-    "check_unit_vector",
-    "check_rotation_matrix",
-    "check_transform",
-    "check_positive",
-    "check_in_range",
-    "check_choice",
-]
-
 
 def _short(value) -> str:
     """A compact text of a value for an error message."""

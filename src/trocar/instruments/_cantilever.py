@@ -28,14 +28,6 @@ from scipy.special import roots_jacobi
 
 from trocar.errors import ValidationError
 
-__all__ = [
-    "PHI0_MAX_RAD",
-    "CantileverTable",
-    "cantilever_load_parameter",
-    "cantilever_table",
-    "cantilever_reach_ratio",
-]
-
 PHI0_MAX_RAD = 0.5
 """Largest cantilever end slope of the table (rad), as in the paper."""
 

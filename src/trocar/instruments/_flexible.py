@@ -51,17 +51,6 @@ from trocar.instruments._flexible_kernels import (
     jacobian_kernel,
 )
 
-__all__ = [
-    "STAINLESS_STEEL_YOUNGS_MODULUS_PA",
-    "LENGTH_CORRECTIONS",
-    "flexural_rigidity",
-    "beam_deflection",
-    "beam_slope",
-    "port_from_end_slopes",
-    "FlexState",
-    "FlexibleShaft",
-]
-
 STAINLESS_STEEL_YOUNGS_MODULUS_PA = 193e9
 """Young's modulus of austenitic stainless steel (AISI 304/316, annealed), Pa.
 
@@ -293,9 +282,16 @@ class FlexibleShaft:
 
     # ----------------------------------------------------------------------------------------- fit
     def fit(
-        self, p_wrist, wrist_direction, tip_direction, *, p_tip=None, p_port=None,
-        port_sigma_m=None, tangent_noise_rad=None,
-    ) -> FlexState:  # fmt: skip
+        self,
+        p_wrist,
+        wrist_direction,
+        tip_direction,
+        *,
+        p_tip=None,
+        p_port=None,
+        port_sigma_m=None,
+        tangent_noise_rad=None,
+    ) -> FlexState:
         """Fit the flexion model to one set of measurements (eq. (8)-(10), (19)-(20), (24)-(25), (27)).
 
         Parameters
@@ -370,9 +366,22 @@ class FlexibleShaft:
         pr = _vec3(ref, ref_name)
         pp = _vec3(p_port, "p_port") if mode == 2 else pr
         status, raw = fit_kernel(
-            mode, pw, tw, tt, pr, pp, lam, self.length, self.EI, self._corr, self.straight_tolerance_rad,
-            self._rho, self._drho, self._h, self._amax,
-        )  # fmt: skip
+            mode,
+            pw,
+            tw,
+            tt,
+            pr,
+            pp,
+            lam,
+            self.length,
+            self.EI,
+            self._corr,
+            self.straight_tolerance_rad,
+            self._rho,
+            self._drho,
+            self._h,
+            self._amax,
+        )
         if status:
             self._raise(status, raw, pw, tw, tt, pr if status != 15 else pp, ref_name if status != 15 else "p_port")
         raw.flags.writeable = False

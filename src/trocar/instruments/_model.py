@@ -32,8 +32,6 @@ from trocar._validation import check_choice, check_positive
 from trocar.errors import ValidationError
 from trocar.instruments._flexible import FlexibleShaft
 
-__all__ = ["ShaftMeasurement", "ShaftFit", "InstrumentModel", "InstrumentFitError", "FlexedShaftModel"]
-
 
 class InstrumentFitError(ValidationError):
     """The measurements do not determine the instrument model (a ``ValueError``)."""
@@ -163,9 +161,14 @@ class FlexedShaftModel:
                 )
             else:
                 state = self.shaft.fit(
-                    m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_tip=m.p_tip_measured_world,
-                    p_port=p_p, port_sigma_m=self.port_prior_sigma_m, tangent_noise_rad=self.tangent_noise_rad,
-                )  # fmt: skip
+                    m.p_wrist_world,
+                    m.wrist_direction_world,
+                    m.tip_direction_world,
+                    p_tip=m.p_tip_measured_world,
+                    p_port=p_p,
+                    port_sigma_m=self.port_prior_sigma_m,
+                    tangent_noise_rad=self.tangent_noise_rad,
+                )
         else:
             state = self.shaft.fit(m.p_wrist_world, m.wrist_direction_world, m.tip_direction_world, p_port=p_p)
         if not state.port_observable:

@@ -14,8 +14,6 @@ from trocar.errors import ValidationError
 if TYPE_CHECKING:
     from trocar.instruments._model import ShaftFit, ShaftMeasurement
 
-__all__ = ["RigidShaft"]
-
 
 @dataclass(frozen=True)
 class RigidShaft:

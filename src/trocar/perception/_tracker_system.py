@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record, all_finite, check_finite, check_rate
+from trocar._contract import EVENT, NAN3, LeafSystem, Record, all_finite, check_finite, check_rate, freeze_array
 from trocar.errors import ValidationError
 from trocar.perception._surface_tracker import SurfaceTracker
 
@@ -167,8 +167,7 @@ class SurfaceTrackerSystem(LeafSystem):
         if not _is_new(frame.t_capture_s, self._t_last):
             return self._last
         tr = self.tracker
-        d = tr.update(frame.left_image, frame.right_image)
-        d.flags.writeable = False
+        d = freeze_array(tr.update(frame.left_image, frame.right_image), copy=False)
         self._t_last = float(frame.t_capture_s)
         self._last = SurfaceTrackerOutputs(
             self._t_last, d, float(tr.confidence_), float(tr.residual_), bool(tr.lost_), bool(tr.initialised_)
@@ -227,9 +226,9 @@ class ToolTrackerSystem(LeafSystem):
             **type(self).on_nan,
             **{f"prediction.{f}": "ignore" for f in _PREDICTION_FLOATS if f not in reads},
         }
-        nan2, nan3 = np.full(2, np.nan), np.full(3, np.nan)
+        nan2 = np.full(2, np.nan)
         self._initial = ToolTrackerOutputs(
-            -math.inf, False, "no_frame", nan3, nan3, np.full((3, 3), np.nan), nan2, math.nan, nan2, math.nan, math.nan
+            -math.inf, False, "no_frame", NAN3, NAN3, np.full((3, 3), np.nan), nan2, math.nan, nan2, math.nan, math.nan
         )
         self.reset()
 
@@ -258,7 +257,17 @@ class ToolTrackerSystem(LeafSystem):
         est = self.tracker.track_predicted(frame.left_image, frame.right_image, pred)
         el, er = est.left, est.right
         self._t_last = float(frame.t_capture_s)
-        self._last = ToolTrackerOutputs(self._t_last, bool(est.ok), str(est.reason), est.p_tip_m, est.axis, est.R_m2,
-                                        np.asarray(el.tip_uv, dtype=float), float(el.angle_rad), np.asarray(er.tip_uv, dtype=float),
-                                        float(er.angle_rad), float(est.dv_px))  # fmt: skip
+        self._last = ToolTrackerOutputs(
+            self._t_last,
+            bool(est.ok),
+            str(est.reason),
+            est.p_tip_m,
+            est.axis,
+            est.R_m2,
+            np.asarray(el.tip_uv, dtype=float),
+            float(el.angle_rad),
+            np.asarray(er.tip_uv, dtype=float),
+            float(er.angle_rad),
+            float(est.dv_px),
+        )
         return self._last

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar._optional import require
 from trocar._validation import check_array, check_positive
 from trocar.errors import ValidationError
@@ -442,16 +443,15 @@ def stereo_estimate(
 ) -> StereoToolEstimate:
     """Combine two image estimates: stereo check, triangulated tip, axis and covariance."""
     dv = float(el.tip_uv[1] - er.tip_uv[1])
-    nan3 = np.full(3, np.nan)
     if not (el.ok and er.ok):
         return StereoToolEstimate(
-            el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv, el.reason if not el.ok else er.reason
+            el, er, False, NAN3, NAN3, np.full((3, 3), np.nan), dv, el.reason if not el.ok else er.reason
         )
     if abs(dv) > max_dv_px:
-        return StereoToolEstimate(el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv, "stereo_check")
+        return StereoToolEstimate(el, er, False, NAN3, NAN3, np.full((3, 3), np.nan), dv, "stereo_check")
     d = float(er.tip_uv[0] - el.tip_uv[0])
     if not d < camera.disparity_offset_px:
-        return StereoToolEstimate(el, er, False, nan3, nan3, np.full((3, 3), np.nan), dv, "disparity")
+        return StereoToolEstimate(el, er, False, NAN3, NAN3, np.full((3, 3), np.nan), dv, "disparity")
     p = triangulate_tip(camera, el.tip_uv, er.tip_uv)
     axis = axis_from_image_lines(camera, el.tip_uv, el.angle_rad, er.tip_uv, er.angle_rad)
     R = triangulation_covariance(camera, p, sigma_uv_px, sigma_d_px)

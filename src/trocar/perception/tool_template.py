@@ -397,9 +397,19 @@ class StereoTemplateTracker:
         :class:`~trocar.perception.ToolPrediction` (tips, angles, depth, elevation, roll, search range and
         foreshortenings); the stereo estimate only."""
         p = prediction
-        est, _, _ = self.track(left, right, p.tip_left_uv_px, p.angle_left_rad, p.tip_right_uv_px, p.angle_right_rad, p.depth_m,
-                               p.elevation_rad, p.roll_rad, search_px=p.search_px,
-                               foreshortening=(p.foreshortening_left, p.foreshortening_right))  # fmt: skip
+        est, _, _ = self.track(
+            left,
+            right,
+            p.tip_left_uv_px,
+            p.angle_left_rad,
+            p.tip_right_uv_px,
+            p.angle_right_rad,
+            p.depth_m,
+            p.elevation_rad,
+            p.roll_rad,
+            search_px=p.search_px,
+            foreshortening=(p.foreshortening_left, p.foreshortening_right),
+        )
         return est
 
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar._validation import check_points, check_positive, check_vector
 from trocar.control import JacobianTipController, TipControlInputs, TipControlOutputs
 from trocar.errors import ValidationError
@@ -192,8 +193,7 @@ class TipControllerSystem(LeafSystem):
         pass  # the controller holds no state between updates
 
     def initial_output(self) -> TipCommand:
-        nan3 = np.full(3, np.nan)
-        return TipCommand(self._p0, nan3, np.nan, np.nan, False, False)
+        return TipCommand(self._p0, NAN3, np.nan, np.nan, False, False)
 
     def step(self, t: float, inputs: TipControlInputs) -> TipCommand:
         out: TipControlOutputs = self.controller.update(inputs)

@@ -35,19 +35,6 @@ import numpy as np
 from trocar._validation import check_array, check_positive
 from trocar.errors import SingularJacobianError, ValidationError
 
-__all__ = [
-    "HapticInterface",
-    "LinkLengths",
-    "JointLimits",
-    "PAPER_LINK_LENGTHS",
-    "DEFAULT_TRANSMISSION_RATIO",
-    "tool_axis",
-    "rotation_jacobian",
-    "rotation_singular_values",
-    "rotation_condition_number",
-    "rotation_jacobian_det",
-]
-
 #: Radius of the insertion pinion, m (``r`` of eq. (2), "actuator 4 pulley radius").
 #: The paper does not print it. We take a standard module-0.5, 26-tooth rack-and-pinion
 #: (pitch radius 0.5 * 26 / 2 = 6.5 mm). The paper's 0.21 N*m insertion torque for

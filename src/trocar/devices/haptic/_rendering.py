@@ -10,8 +10,6 @@ from trocar._validation import check_array
 from trocar.devices.haptic._kinematics import HapticInterface
 from trocar.errors import ValidationError
 
-__all__ = ["RenderedWrench", "joint_torques_from_wrench", "render_wrench"]
-
 
 @dataclass(frozen=True)
 class RenderedWrench:

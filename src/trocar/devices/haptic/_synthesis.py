@@ -37,17 +37,6 @@ from trocar.devices.haptic._kinematics import LinkLengths
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
 from trocar.errors import ValidationError
 
-__all__ = [
-    "CollisionModel",
-    "INITIAL_LINK_LENGTHS",
-    "binding_constraint",
-    "design_margins",
-    "sampled_design_margins",
-    "synthesis_cost",
-    "SynthesisResult",
-    "synthesize",
-]
-
 #: Table 2, initial column: l1 = l3 = 141 mm, l2 = l4 = 63 mm, l5 = 300 mm (the ``l_i^*`` of eq. (18)).
 INITIAL_LINK_LENGTHS = LinkLengths(0.141, 0.063, 0.141, 0.063, 0.300)
 

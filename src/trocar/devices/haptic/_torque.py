@@ -11,21 +11,6 @@ from trocar.devices.haptic._kinematics import DEFAULT_TRANSMISSION_RATIO, Haptic
 from trocar.devices.haptic._workspace import TABLE1_WORKSPACE, DesiredWorkspace
 from trocar.errors import ValidationError
 
-__all__ = [
-    "GRAVITY_ALLOWANCE",
-    "DEFAULT_ROLL_ANGLES_DEG",
-    "HandleGeometry",
-    "Actuator",
-    "DEFAULT_ACTUATORS",
-    "TorqueScan",
-    "torque_scan",
-    "torque_scan_loop",
-    "required_torques",
-    "actuator_margins",
-    "PayloadLoadCase",
-    "payload_load_case",
-]
-
 #: Sec. 2.3: gravity was estimated to take < 5 % of the actuator torques, so the handle
 #: moments are increased by 5 %.
 GRAVITY_ALLOWANCE = 0.05

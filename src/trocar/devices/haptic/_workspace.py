@@ -15,15 +15,6 @@ from trocar.devices.haptic._kinematics import (
 )
 from trocar.errors import ValidationError
 
-__all__ = [
-    "DesiredWorkspace",
-    "ConditionMap",
-    "condition_number_map",
-    "singular_points_inside",
-    "max_condition_by_shape",
-    "TABLE1_WORKSPACE",
-]
-
 
 @dataclass(frozen=True)
 class DesiredWorkspace:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record, check_rate
+from trocar._contract import EVENT, LeafSystem, Record, check_rate, freeze_array
 from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.perception.kalman._filter import (
@@ -70,11 +70,6 @@ class FusionEstimatorOutputs(Record):
     vision_in_flight: int
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
-
-
 class FusionEstimator(LeafSystem):
     """The tip-fusion estimator of Hager et al. (Fig. 9, 10) as one component over a :class:`ToolKalmanFilter`.
 
@@ -118,8 +113,18 @@ class FusionEstimator(LeafSystem):
     Outputs = FusionEstimatorOutputs
     on_nan = "fallback"  # a non-finite sample is rejected: the estimate goes on without it
 
-    def __init__(self, kf: ToolKalmanFilter, *, vision_latency_s: float = 0.0, R_em_m2=None, R_vision_m2=None,
-                 em: bool = True, vision: bool = True, kinematics: bool = True, rate_hz: float | None = EVENT):  # fmt: skip
+    def __init__(
+        self,
+        kf: ToolKalmanFilter,
+        *,
+        vision_latency_s: float = 0.0,
+        R_em_m2=None,
+        R_vision_m2=None,
+        em: bool = True,
+        vision: bool = True,
+        kinematics: bool = True,
+        rate_hz: float | None = EVENT,
+    ):
         if not isinstance(kf, ToolKalmanFilter):
             raise ValidationError(f"Expected kf a ToolKalmanFilter, got {type(kf).__name__}")
         self.kf = kf
@@ -173,8 +178,14 @@ class FusionEstimator(LeafSystem):
         if not self.enabled["vision"] or p_world is None:
             self.ignored["vision"] += 1
             return False
-        self._pending.append((t_capture_s + self.vision_latency_s, t_capture_s, np.array(p_world, dtype=np.float64),
-                              self.R_vision_m2 if R_m2 is None else R_m2))  # fmt: skip
+        self._pending.append(
+            (
+                t_capture_s + self.vision_latency_s,
+                t_capture_s,
+                np.array(p_world, dtype=np.float64),
+                self.R_vision_m2 if R_m2 is None else R_m2,
+            )
+        )
         return True
 
     def fuse_em(self, t_s: float, p_world) -> bool:
@@ -199,13 +210,25 @@ class FusionEstimator(LeafSystem):
 
     def initial_output(self) -> FusionEstimatorOutputs:
         kf = self.kf
-        return FusionEstimatorOutputs(_frozen(kf.p_m), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, None, 0)
+        return FusionEstimatorOutputs(
+            freeze_array(kf.p_m, copy=False),
+            freeze_array(kf.v_m_s, copy=False),
+            freeze_array(kf.b_m, copy=False),
+            kf.t_s,
+            None,
+            0,
+        )
 
     def estimate(self, t: float) -> FusionEstimatorOutputs:
         """The output record at ``t`` (no measurement fused)."""
         kf = self.kf
         return FusionEstimatorOutputs(
-            _frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, None, len(self._pending)
+            freeze_array(kf.position_at(t), copy=False),
+            freeze_array(kf.v_m_s, copy=False),
+            freeze_array(kf.b_m, copy=False),
+            kf.t_s,
+            None,
+            len(self._pending),
         )
 
     def step(self, t: float, inputs: FusionEstimatorInputs) -> FusionEstimatorOutputs:
@@ -229,5 +252,10 @@ class FusionEstimator(LeafSystem):
                 self.fuse_kinematics(tm, z)
         kf = self.kf
         return FusionEstimatorOutputs(
-            _frozen(kf.position_at(t)), _frozen(kf.v_m_s), _frozen(kf.b_m), kf.t_s, accepted, len(self._pending)
+            freeze_array(kf.position_at(t), copy=False),
+            freeze_array(kf.v_m_s, copy=False),
+            freeze_array(kf.b_m, copy=False),
+            kf.t_s,
+            accepted,
+            len(self._pending),
         )
