@@ -82,9 +82,12 @@ def run_flexion_trial(
         [math.cos(math.radians(cfg.rod_inclination_deg)), 0.0, -math.sin(math.radians(cfg.rod_inclination_deg))]
     )
     plant = WristPDPlant(
-        p_w0, natural_frequency_hz=cfg.wrist_natural_frequency_hz, damping_ratio=cfg.wrist_damping_ratio,
-        max_speed_m_s=cfg.wrist_max_speed_m_s, rate_hz=cfg.servo_rate_hz,
-    )  # fmt: skip
+        p_w0,
+        natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+        damping_ratio=cfg.wrist_damping_ratio,
+        max_speed_m_s=cfg.wrist_max_speed_m_s,
+        rate_hz=cfg.servo_rate_hz,
+    )
     monitor = SafetyMonitor(p_w0, max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
 
     n_max = int(duration_s * cfg.sensor_rate_hz) + 2

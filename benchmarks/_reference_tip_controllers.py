@@ -535,7 +535,8 @@ class FlexionTipController:
 
 
 def controller_for_variant(variant: str, length: float, EI: float, **kwargs) -> FlexionTipController:
-    """The controller of a study key (``"straight_calculate"``, ``"straight_track"``, ``"flex_calculate"``, ``"flex_track"``)."""
+    """The controller of a study key (``"straight_calculate"``, ``"straight_track"``, ``"flex_calculate"``,
+    ``"flex_track"``)."""
     if variant not in VARIANTS:
         raise ValidationError(f"Expected variant in {tuple(VARIANTS)}, got {variant!r}")
     shaft_model, tip_source = VARIANTS[variant]

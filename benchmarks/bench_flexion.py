@@ -1,6 +1,7 @@
 """Flex-Track controller step per tick (fixture + fit + Jacobian + damped solve + step bound), beside a plain reference.
 
-Target (the 144 Hz outer loop leaves about 7 ms per tick; this budget keeps the controller a small part of it): median < 25 us, p99 < 60 us per tick.
+Target (the 144 Hz outer loop leaves about 7 ms per tick; this budget keeps the controller a small part of it):
+median < 25 us, p99 < 60 us per tick.
 Run: ``.venv/bin/python -m pytest benchmarks/bench_flexion.py``
 """
 

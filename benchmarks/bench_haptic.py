@@ -61,7 +61,8 @@ def test_condition_map_ratio(benchmark):
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
     print(
-        f"\ncondition map 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms, ratio {ratio:.0f}x"
+        f"\ncondition map 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms, "
+        f"ratio {ratio:.0f}x"
     )
     benchmark.pedantic(lambda: None, rounds=1)
 
@@ -80,6 +81,7 @@ def test_torque_scan_ratio(benchmark):
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
     print(
-        f"\ntorque scan 5 x 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms, ratio {ratio:.0f}x"
+        f"\ntorque scan 5 x 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms, ratio "
+        f"{ratio:.0f}x"
     )
     benchmark.pedantic(lambda: None, rounds=1)

@@ -166,26 +166,31 @@ def teardown_module(module):
 def _print_rows():
     print(f"\nRealTimeExecutor alone, {RATE_HZ:g} Hz, {WORK_S * 1e3:g} ms work per tick, {DURATION_S:g} s per row")
     print(
-        f"{'config':7s} {'load':7s} {'median':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s} {'>2ms %':>7s} {'overr':>6s} {'steal ms':>9s} {'loadavg':>7s}  applied"
+        f"{'config':7s} {'load':7s} {'median':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s} {'>2ms %':>7s} {'overr':>6s} "
+        f"{'steal ms':>9s} {'loadavg':>7s}  applied"
     )
     for r in ROWS:
         ov = "-" if r["overruns"] is None else str(r["overruns"])
         steal = "-" if r["steal_ms"] is None else f"{r['steal_ms']:.0f}"
         print(
-            f"{r['config']:7s} {r['load']:7s} {r['lateness_median_ms']:8.3f} {r['lateness_p99_ms']:8.3f} {r['lateness_p999_ms']:8.3f} "
-            f"{r['lateness_max_ms']:8.3f} {100 * r['late_2ms_fraction']:7.3f} {ov:>6s} {steal:>9s} {r['loadavg_1min']:7.2f}  {r['rt_applied']}"
+            f"{r['config']:7s} {r['load']:7s} {r['lateness_median_ms']:8.3f} {r['lateness_p99_ms']:8.3f} "
+            f"{r['lateness_p999_ms']:8.3f} "
+            f"{r['lateness_max_ms']:8.3f} {100 * r['late_2ms_fraction']:7.3f} {ov:>6s} {steal:>9s} "
+            f"{r['loadavg_1min']:7.2f}  {r['rt_applied']}"
         )
 
 
 def _print_latency_and_json():
     if LAT_ROWS:
         print(
-            f"\nInput latency, 144 Hz messages of 100 bytes over loopback TCP from another process (send -> the consumer's step), "
+            "\nInput latency, 144 Hz messages of 100 bytes over loopback TCP from another process (send -> the "
+            "consumer's step), "
             f"executor at 500 Hz with SCHED_FIFO, {DURATION_S:g} s"
         )
         for r in LAT_ROWS:
             print(
-                f"{r['mode']:9s} {r['messages']:6d}/{r['sent']:<6d} median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms"
+                f"{r['mode']:9s} {r['messages']:6d}/{r['sent']:<6d} median {r['median_ms']:.3f} ms  p99 "
+                f"{r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms"
             )
     out = os.environ.get("TROCAR_RT_BENCH_JSON")
     if out:

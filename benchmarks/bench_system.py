@@ -102,8 +102,9 @@ def test_bench_reference_loop(benchmark, ratios):
     ratios.record("cooperative trial, 2 s at 100 Hz", "reference", benchmark)
 
 
-# ----------------------------------------------------------------------------- the flexion bench (Beasley & Howe Fig. 3)
-# *ours*: run_flexion_trial, the diagram of build_flexion_diagram (8 blocks, 144 Hz outer chain, 1 kHz wrist, a recorder).
+# ------------------------------------------------------------------------- the flexion bench (Beasley & Howe Fig. 3)
+# *ours*: run_flexion_trial, the diagram of build_flexion_diagram (8 blocks, 144 Hz outer chain, 1 kHz wrist, a
+# recorder).
 # *reference*: the closure loop it replaced, benchmarks/_reference_flexion_loop.py (the same components on the legacy
 # MultiRateLoop). Both give the same log bitwise (checked first). 2 s of a Flex-Track trial.
 
@@ -117,8 +118,14 @@ def _flexion(run, seed: int):
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     geo = BenchGeometry.from_config(BenchConfig())
-    subject = SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 1), surface_center=geo.surface_center,
-                               normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    subject = SyntheticSubject(
+        sample_traits(np.random.default_rng(seed)),
+        np.random.default_rng(seed + 1),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
     return run("flex_track", subject, np.random.default_rng(seed + 2), duration_s=FLEXION_S)
 
 

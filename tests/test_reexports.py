@@ -22,10 +22,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
 ALLOWLIST = frozenset(
     {
-        # control: reworked by another part of issue 29
-        "control/_tip_controller.py",  # private module has __all__
-        "control/_tip_system.py",  # private module has __all__
-        "control/flexion.py",  # re-exports FALLBACKS
         # sim/flexion: reworked by another part of issue 29
         "sim/flexion/bench.py",  # re-exports 7 names
         # system: reworked by another part of issue 29

@@ -5,9 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trocar.control import JacobianTipController, TipControlInputs
+from trocar.control import FALLBACKS, JacobianTipController, TipControlInputs
 from trocar.control.flexion import (
-    FALLBACKS,
     VARIANTS,
     FlexionControlInputs,
     FlexionTipController,

@@ -47,8 +47,12 @@ def test_tracked_surface_system_keeps_the_contract(prediction, guidance_depth_m)
     inputs = _inputs(times)
     reasons = [(block.step(t, x).conservative, block.reason) for t, x in zip(times, inputs)]
     assert [reasons[k] for k in (0, 12, 20, 35, 71)] == [
-        (True, "no_surface_yet"), (False, ""), (True, "lost"), (True, "stale"), (False, "")
-    ]  # fmt: skip
+        (True, "no_surface_yet"),
+        (False, ""),
+        (True, "lost"),
+        (True, "stale"),
+        (False, ""),
+    ]
     assert (block.n_frames, block.n_bad_frames) == (14 - 4 - 1, 2)  # frames 0-13: 4 never sent, 1 NaN-stamped
     block.reset()
     check_leaf_system(block, inputs=inputs)

@@ -39,8 +39,14 @@ RTOL_LOOP, ATOL_LOOP = 1e-7, 1e-7
 
 def _subject(seed=1, cfg=FB.BenchConfig()):
     geo = FB.BenchGeometry.from_config(cfg)
-    return SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 100), surface_center=geo.surface_center,
-                            normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return SyntheticSubject(
+        sample_traits(np.random.default_rng(seed)),
+        np.random.default_rng(seed + 100),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
 
 
 def assert_log_matches_trace(group: str, case: str, log, fields) -> None:
@@ -113,15 +119,26 @@ def test_reset_diagram_repeats_the_trial():
             assert np.array_equal(first[k], again[k], equal_nan=True), k
 
 
-BENCH_MODULES = ("trocar.sim._wrist", "trocar.sim.flexion.bench", "trocar.sim.flexion.operator", "trocar.sim.image_guided.bench",
-                 "trocar.sim.image_guided.scene", "trocar.sim.image_guided.tips", "trocar.sim.image_guided.vision")  # fmt: skip
+BENCH_MODULES = (
+    "trocar.sim._wrist",
+    "trocar.sim.flexion.bench",
+    "trocar.sim.flexion.operator",
+    "trocar.sim.image_guided.bench",
+    "trocar.sim.image_guided.scene",
+    "trocar.sim.image_guided.tips",
+    "trocar.sim.image_guided.vision",
+)
 
 
 def test_every_leaf_system_of_the_bench_modules_is_registered():
     R = _load("trocar_conformance_registry_benches", HERE.parent / "conformance" / "registry.py")
     registered = {type(e.make(np.random.default_rng(0))) for e in R.REGISTRY}
-    missing = [f"{name}.{v.__name__}" for name in BENCH_MODULES for v in vars(importlib.import_module(name)).values()
-               if isinstance(v, type) and issubclass(v, LeafSystem) and v.__module__ == name and v not in registered]  # fmt: skip
+    missing = [
+        f"{name}.{v.__name__}"
+        for name in BENCH_MODULES
+        for v in vars(importlib.import_module(name)).values()
+        if isinstance(v, type) and issubclass(v, LeafSystem) and v.__module__ == name and v not in registered
+    ]
     assert not missing, f"LeafSystems not in tests/conformance/registry.py: {missing}"
 
 

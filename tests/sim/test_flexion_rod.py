@@ -77,7 +77,7 @@ def test_tearing_spring_force_is_bounded_and_warm_start_converges():
 def _polished_tip(rod, sol, w, p, load):
     """The equilibrium to the rounding floor, by an independent Newton iteration: numpy, central-difference
     Hessian, dense solve, no line search (the solver's answer is close enough for plain Newton)."""
-    from trocar.sim.flexion.rod import _energy_grad, _nodes
+    from trocar.sim.flexion.rod_kernels import _energy_grad, _nodes
 
     q = np.r_[sol.port_arclength, sol.nodes[1 : rod.N1].ravel(), sol.nodes[rod.N1 + 1 :].ravel()]
     n = q.size
@@ -125,7 +125,8 @@ def test_convergence_guarantee_holds_under_rounding_sized_perturbations():
         rng = np.random.default_rng(seed)
 
         def ulps(x):
-            return np.asarray(x) * (1.0 + rng.uniform(-4.0, 4.0, 3) * np.finfo(float).eps)  # noqa: B023 -- used in this iteration
+            # B023: the closure is called in this iteration only
+            return np.asarray(x) * (1.0 + rng.uniform(-4.0, 4.0, 3) * np.finfo(float).eps)  # noqa: B023
 
         rod = DiscreteRod(L, EI, EA)
         w, p = ulps(w0), ulps(p0)

@@ -187,7 +187,8 @@ def _builder():
         (
             "plant.p_tip",
             "controller.p_tip_world",
-            r"plant.p_tip -> controller.p_tip_world: 'plant' has no output port 'p_tip' \(outputs: p_tip_world, t_sample_s\)",
+            r"plant.p_tip -> controller.p_tip_world: 'plant' has no output port 'p_tip' \(outputs: p_tip_world, "
+            r"t_sample_s\)",
         ),
         ("plant.p_tip_world", "controller.p_tp_world", r"'controller' has no input port 'p_tp_world'"),
         (
@@ -222,7 +223,8 @@ def test_missing_and_double_connections():
     b.connect("plant.p_tip_world", "controller.p_goal_world")
     with pytest.raises(
         WiringError,
-        match=r"plant.p_tip_world -> controller.p_goal_world: input controller.p_goal_world is already driven by a fixed value",
+        match=r"plant.p_tip_world -> controller.p_goal_world: input controller.p_goal_world is already driven by "
+        r"a fixed value",
     ):
         b.build()
 
@@ -271,7 +273,8 @@ def test_connect_by_name_and_bad_names():
     b.connect("a", "c")
     with pytest.raises(
         WiringError,
-        match=r"Cannot connect a -> c by name: no input of 'c' \(p_tip_world, p_goal_world, gain\) is named like an output of 'a' \(n\)",
+        match=r"Cannot connect a -> c by name: no input of 'c' \(p_tip_world, p_goal_world, gain\) is named like "
+        r"an output of 'a' \(n\)",
     ):
         b.build()
     with pytest.raises(WiringError, match="twice"):

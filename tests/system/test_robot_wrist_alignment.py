@@ -41,8 +41,16 @@ def _feed(src, times):
     """Feed RobotStateSource samples directly (its history), as a robot at P0 + V t would give them."""
     for t in times:
         src._remember(t, P0 + V * t)
-    src._last = src._last.__class__(P0 + V * times[-1], times[-1], (times[-1],), src._last.operating_state,
-                                    src._last.q_joints, src._last.t_joints_s, P0 + V * times[-1], 0.0)  # fmt: skip
+    src._last = src._last.__class__(
+        P0 + V * times[-1],
+        times[-1],
+        (times[-1],),
+        src._last.operating_state,
+        src._last.q_joints,
+        src._last.t_joints_s,
+        P0 + V * times[-1],
+        0.0,
+    )
 
 
 def test_interpolates_extrapolates_and_limits(robot):

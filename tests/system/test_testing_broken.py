@@ -328,7 +328,7 @@ def test_a_tip_controller_whose_reset_forgets_its_samples_is_caught(monkeypatch)
     repeat counter (and so meets a held sample after reset as a frozen tip) fails the reset check."""
     from tests.conformance import registry as R
 
-    from trocar.control._tip_system import TipController
+    from trocar.control import TipController
 
     for cls, attrs in R.proposed_classes().items():
         for attr, value in attrs.items():

@@ -118,7 +118,8 @@ def check_declarations(on_nan, on_stale, owner: str) -> None:
                 raise ValidationError(f"Expected {owner}.on_nan[{key!r}] one of {allowed}, got {value!r}")
     elif on_nan not in ON_NAN:
         raise ValidationError(
-            f"Expected {owner}.on_nan one of {', '.join(map(repr, ON_NAN))} or a mapping of fields to them, got {on_nan!r}"
+            f"Expected {owner}.on_nan one of {', '.join(map(repr, ON_NAN))} or a mapping of fields to them, got "
+            f"{on_nan!r}"
         )
     if on_stale not in ON_STALE:
         raise ValidationError(f"Expected {owner}.on_stale one of {', '.join(map(repr, ON_STALE))}, got {on_stale!r}")

@@ -3,6 +3,7 @@ the forbidden-region fixture, the safety monitor, and (submodule ``fixtures``) g
 fixtures of Hager et al."""
 
 from trocar.control._damped import DampedSolution, damped_least_squares, damped_least_squares3
+from trocar.control._jacobian_tip_controller import JacobianTipController, TipControlInputs, TipControlOutputs
 from trocar.control._region_systems import (
     ForbiddenRegionSystem,
     RegionInputs,
@@ -11,16 +12,8 @@ from trocar.control._region_systems import (
     TrackedRegionInputs,
     TrackedSurfaceSystem,
 )
-from trocar.control._tip_controller import (
-    JacobianTipController,
-    TipControlInputs,
-    TipControlOutputs,
-    TipStepParameters,
-    TipUpdate,
-    limit_step,
-    tip_update,
-)
-from trocar.control._tip_system import TipController, TipControllerInputs, TipControllerOutputs
+from trocar.control._tip_controller import FALLBACKS, TipController, TipControllerInputs, TipControllerOutputs
+from trocar.control._tip_update import TipStepParameters, TipUpdate, limit_step, tip_update
 from trocar.control.flexion import (
     FlexionControlInputs,
     FlexionControlOutputs,
@@ -44,6 +37,7 @@ __all__ = [
     "TipController",
     "TipControllerInputs",
     "TipControllerOutputs",
+    "FALLBACKS",
     "FlexionControlInputs",
     "FlexionControlOutputs",
     "FlexionTipController",

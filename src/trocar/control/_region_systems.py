@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar._contract import LeafSystem, Record, check_rate
+from trocar._contract import NAN3, LeafSystem, Record, check_rate
 from trocar._validation import check_positive, check_unit_vector, check_vector
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.tracked_surface import (
@@ -36,9 +36,6 @@ from trocar.control.tracked_surface import (
 )
 from trocar.errors import ValidationError
 from trocar.geometry import Plane
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -119,7 +116,7 @@ class ForbiddenRegionSystem(LeafSystem):
         pass
 
     def initial_output(self) -> RegionOutputs:
-        return RegionOutputs(_NAN3, False, 0.0, self.fixture.plane.normal, float(self.fixture.plane.offset), False)
+        return RegionOutputs(NAN3, False, 0.0, self.fixture.plane.normal, float(self.fixture.plane.offset), False)
 
     def step(self, t: float, inputs: RegionInputs) -> RegionOutputs:
         return _outputs(self.fixture, self.fixture.apply(inputs.p_tip_desired_world), False)
@@ -224,7 +221,8 @@ class TrackedSurfaceSystem(LeafSystem):
         self.conservative_margin_m = check_positive(conservative_margin_m, "conservative_margin_m", allow_zero=True)
         if self.conservative_margin_m > self.depth_m:
             raise ValidationError(
-                f"Expected conservative_margin_m <= depth_m = {self.depth_m!r}, got {conservative_margin_m!r} (the wall would rise above the surface)"
+                f"Expected conservative_margin_m <= depth_m = {self.depth_m!r}, got {conservative_margin_m!r} (the "
+                "wall would rise above the surface)"
             )
         self.max_age_s = check_positive(max_age_s, "max_age_s")
         if not (-1.0 <= float(min_confidence) <= 1.0):
@@ -316,7 +314,7 @@ class TrackedSurfaceSystem(LeafSystem):
 
     def initial_output(self) -> RegionOutputs:
         plane = self._initial_wall.plane
-        return RegionOutputs(_NAN3, False, 0.0, plane.normal, float(plane.offset), True)
+        return RegionOutputs(NAN3, False, 0.0, plane.normal, float(plane.offset), True)
 
     def step(self, t: float, inputs: TrackedRegionInputs) -> RegionOutputs:
         patch = inputs.surface
@@ -339,9 +337,15 @@ class TrackedSurfaceSystem(LeafSystem):
         t = float(patch.t_capture_s)
         self._n_frames += 1
         reason, fit = frame_rejection(
-            patch.points_world, patch.confidence, patch.lost, self._hint, min_confidence=self.min_confidence,
-            min_points=self.min_points, max_flatness=self.max_flatness, cos_max_tilt=self._cos_max_tilt,
-        )  # fmt: skip
+            patch.points_world,
+            patch.confidence,
+            patch.lost,
+            self._hint,
+            min_confidence=self.min_confidence,
+            min_points=self.min_points,
+            max_flatness=self.max_flatness,
+            cos_max_tilt=self._cos_max_tilt,
+        )
         if fit is not None:
             if self._have_good and t > self._t_good:
                 self._velocity = surface_speed_m_s(

@@ -15,7 +15,7 @@ All four are one controller, :class:`~trocar.control.TipController`, holding a d
 instrument model (:class:`~trocar.instruments.RigidShaft` or
 :class:`~trocar.instruments.FlexedShaftModel`) and tip source; :class:`FlexionTipController`
 only builds it from a shaft length and ``EI``, and :func:`controller_for_variant` from a study key.
-The fallbacks and holds are documented in :mod:`trocar.control._tip_system`.
+The fallbacks and holds are documented on :class:`~trocar.control.TipController`.
 
 Fits. Flex-Calculate has no tip position, so the flexion model is fitted with the known port
 (``FlexibleShaft.fit(..., p_port=...)``: the wrist-to-port distance fixes ``a``); its tip comes from
@@ -35,7 +35,7 @@ from typing import Literal
 
 from trocar._contract import EVENT
 from trocar._validation import check_choice, check_positive
-from trocar.control._tip_system import FALLBACKS, TipController, TipControllerInputs, TipControllerOutputs
+from trocar.control._tip_controller import TipController, TipControllerInputs, TipControllerOutputs
 from trocar.errors import ValidationError
 from trocar.instruments import FlexedShaftModel, FlexibleShaft, RigidShaft
 
@@ -45,7 +45,6 @@ __all__ = [
     "FlexionTipController",
     "VARIANTS",
     "controller_for_variant",
-    "FALLBACKS",
     "PORT_PRIOR_SIGMA_M",
 ]
 
@@ -148,11 +147,7 @@ class FlexionTipController(TipController):
         tangent_noise_rad: float = 0.00056,
         rate_hz: float | None = EVENT,
     ):
-        models = {"rigid": lambda: rigid, "flexible": lambda: FlexedShaftModel(
-            FlexibleShaft(rigid.length, EI, length_correction=length_correction, straight_tolerance_rad=straight_tolerance_rad),
-            fit_with=track_fit, max_port_mismatch_m=max_port_mismatch_m, port_prior_sigma_m=port_prior_sigma_m,
-            tangent_noise_rad=tangent_noise_rad)}  # fmt: skip
-        check_choice(shaft_model, "shaft_model", tuple(models))
+        check_choice(shaft_model, "shaft_model", ("rigid", "flexible"))
         check_choice(track_fit, "track_fit", ("p_tip", "p_port"))
         if max_port_mismatch_m is not None:
             max_port_mismatch_m = check_positive(max_port_mismatch_m, "max_port_mismatch_m")
@@ -164,15 +159,37 @@ class FlexionTipController(TipController):
         self.max_port_mismatch_m = max_port_mismatch_m
         self.port_prior_sigma_m = port_prior_sigma_m
         self.length = rigid.length
+        model = rigid
+        if shaft_model == "flexible":
+            shaft = FlexibleShaft(
+                rigid.length, EI, length_correction=length_correction, straight_tolerance_rad=straight_tolerance_rad
+            )
+            model = FlexedShaftModel(
+                shaft,
+                fit_with=track_fit,
+                max_port_mismatch_m=max_port_mismatch_m,
+                port_prior_sigma_m=port_prior_sigma_m,
+                tangent_noise_rad=tangent_noise_rad,
+            )
         super().__init__(
-            models[shaft_model](), fallback=rigid, tip_source=tip_source, method=method, gain=gain, max_wrist_step_m=max_wrist_step_m,
-            sigma_threshold=sigma_threshold, max_damping=max_damping, max_sample_age_s=max_sample_age_s,
-            max_wrist_jump_m=max_wrist_jump_m, frozen_updates=frozen_updates, rate_hz=rate_hz,
-        )  # fmt: skip
+            model,
+            fallback=rigid,
+            tip_source=tip_source,
+            method=method,
+            gain=gain,
+            max_wrist_step_m=max_wrist_step_m,
+            sigma_threshold=sigma_threshold,
+            max_damping=max_damping,
+            max_sample_age_s=max_sample_age_s,
+            max_wrist_jump_m=max_wrist_jump_m,
+            frozen_updates=frozen_updates,
+            rate_hz=rate_hz,
+        )
 
 
 def controller_for_variant(variant: str, length: float, EI: float, **kwargs) -> FlexionTipController:
-    """The controller of a study key (``"straight_calculate"``, ``"straight_track"``, ``"flex_calculate"``, ``"flex_track"``)."""
+    """The controller of a study key (``"straight_calculate"``, ``"straight_track"``, ``"flex_calculate"``,
+    ``"flex_track"``)."""
     if variant not in VARIANTS:
         raise ValidationError(f"Expected variant in {tuple(VARIANTS)}, got {variant!r}")
     shaft_model, tip_source = VARIANTS[variant]

@@ -30,7 +30,7 @@ from enum import Enum
 
 import numpy as np
 
-from trocar._contract import EVENT, LeafSystem, Record, check_rate
+from trocar._contract import EVENT, LeafSystem, Record, check_rate, finite3
 from trocar._validation import check_positive, check_vector
 from trocar.errors import ValidationError
 
@@ -94,18 +94,6 @@ class SafetyOutputs(Record):
     message: str
 
 
-def _finite3(v) -> np.ndarray | None:
-    if v is None:
-        return None
-    try:
-        a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if a.shape != (3,) or not all(map(math.isfinite, a.tolist())):
-        return None
-    return a
-
-
 class SafetyMonitor(LeafSystem):
     """Watchdog, tracking-error limit and speed bound on the wrist setpoint (see module docstring).
 
@@ -132,8 +120,15 @@ class SafetyMonitor(LeafSystem):
     on_nan = "hold"
     on_stale = "fallback"
 
-    def __init__(self, p_wrist_initial_world, *, max_sample_age_s: float = 0.030, tracking_error_limit_m=0.010, max_speed_m_s: float = 0.2,
-                 rate_hz: float | None = EVENT):  # fmt: skip
+    def __init__(
+        self,
+        p_wrist_initial_world,
+        *,
+        max_sample_age_s: float = 0.030,
+        tracking_error_limit_m=0.010,
+        max_speed_m_s: float = 0.2,
+        rate_hz: float | None = EVENT,
+    ):
         self.rate_hz = check_rate(rate_hz)
         self.max_sample_age_s = check_positive(max_sample_age_s, "max_sample_age_s")
         raw = np.asarray(tracking_error_limit_m, dtype=np.float64)
@@ -188,8 +183,8 @@ class SafetyMonitor(LeafSystem):
         self._t_prev = t
         if self.state is SafetyState.FAULT:
             return self._out("")
-        measured = _finite3(inputs.p_wrist_measured_world)
-        requested = _finite3(inputs.p_wrist_requested_world)
+        measured = finite3(inputs.p_wrist_measured_world)
+        requested = finite3(inputs.p_wrist_requested_world)
         times = tuple(inputs.sample_times_s or ())
         if (
             measured is None
@@ -206,7 +201,8 @@ class SafetyMonitor(LeafSystem):
             self.faults_reported += 1
             return self._out(
                 "fault",
-                f"tracking error on axis {_AXES[k]}: |setpoint - measured| = {err[k] * 1e3:.3f} mm > limit {self.tracking_error_limit_m[k] * 1e3:.3f} mm",
+                f"tracking error on axis {_AXES[k]}: |setpoint - measured| = {err[k] * 1e3:.3f} mm > limit "
+                f"{self.tracking_error_limit_m[k] * 1e3:.3f} mm",
             )
         oldest = min(times) if times else t
         if t - oldest > self.max_sample_age_s:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import freeze_array
 from trocar._validation import check_positive, check_vector
 from trocar.errors import ValidationError
 from trocar.system import GeneratorSnapshot, LeafSystem, Record
@@ -54,12 +55,6 @@ class WristOutputs(Record):
 
     p_wrist_world: np.ndarray
     v_wrist_world: np.ndarray
-
-
-def _frozen_copy(a: np.ndarray) -> np.ndarray:
-    a = a.copy()
-    a.flags.writeable = False
-    return a
 
 
 class WristPDPlant(LeafSystem):
@@ -136,11 +131,11 @@ class WristPDPlant(LeafSystem):
         self._last = self.initial_output()
 
     def initial_output(self) -> WristOutputs:
-        return WristOutputs(_frozen_copy(self._p0), _frozen_copy(np.zeros(3)))
+        return WristOutputs(freeze_array(self._p0), freeze_array(np.zeros(3), copy=False))
 
     def outputs(self) -> WristOutputs:
         """The current state (read-only copies)."""
-        return WristOutputs(_frozen_copy(self.p), _frozen_copy(self.v))
+        return WristOutputs(freeze_array(self.p), freeze_array(self.v))
 
     def _integrate(self, p_wrist_setpoint_world: np.ndarray) -> None:
         """One servo step (semi-implicit Euler, then the speed limit)."""

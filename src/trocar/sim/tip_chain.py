@@ -22,14 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar.errors import ValidationError
 from trocar.system import DiagramBuilder, LeafSystem, Record, all_finite, check_rate
 
 __all__ = ["TipChainSources", "add_tip_chain", "SetpointRequest", "RequestInputs", "RequestOutputs"]
 
 #: No setpoint (m, world): read-only, shared.
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,7 @@ class SetpointRequest(LeafSystem):
         pass
 
     def initial_output(self) -> RequestOutputs:
-        return RequestOutputs(_NAN3)
+        return RequestOutputs(NAN3)
 
     def step(self, t: float, inputs: RequestInputs) -> RequestOutputs:
         p = inputs.p_wrist_desired_world

@@ -119,7 +119,8 @@ class DiagramBuilder:
             raise WiringError(f"Expected a new system name, got {name!r} twice")
         if not isinstance(system, LeafSystem):
             raise WiringError(
-                f"Expected system {name!r} to be a LeafSystem (trocar.system.LeafSystem subclass), got {type(system).__name__}"
+                f"Expected system {name!r} to be a LeafSystem (trocar.system.LeafSystem subclass), got "
+                f"{type(system).__name__}"
             )
         why = why_not_contract_record(system.output_type())
         if why:
@@ -219,7 +220,8 @@ class DiagramBuilder:
                 out_tp = src.output_type()
             elif link.src_port not in outs:
                 raise WiringError(
-                    f"Cannot connect {how}: {link.src!r} has no output port {link.src_port!r} (outputs: {', '.join(outs)})"
+                    f"Cannot connect {how}: {link.src!r} has no output port {link.src_port!r} (outputs: "
+                    f"{', '.join(outs)})"
                 )
             else:
                 out_tp = outs[link.src_port]
@@ -232,7 +234,8 @@ class DiagramBuilder:
                 a, b = link.src_port.rsplit("_", 1)[-1].lower(), link.dst_port.rsplit("_", 1)[-1].lower()
                 if a != b and a in FRAME_AND_UNIT_TOKENS and b in FRAME_AND_UNIT_TOKENS:
                     raise WiringError(
-                        f"Cannot connect {how}: the frame or unit changes ({a!r} -> {b!r}); convert it in a system of its own"
+                        f"Cannot connect {how}: the frame or unit changes ({a!r} -> {b!r}); convert it in a system of "
+                        "its own"
                     )
             key = (link.dst, link.dst_port)
             if key in driven or key in self._fixed:
@@ -248,7 +251,8 @@ class DiagramBuilder:
             in_tp = record_fields(dst.input_type())[dp]
             if not value_fits(value, in_tp):
                 raise WiringError(
-                    f"Cannot fix input {d}.{dp}: a value of type {type(value).__name__} does not fit input type {type_name(in_tp)}"
+                    f"Cannot fix input {d}.{dp}: a value of type {type(value).__name__} does not fit input type "
+                    f"{type_name(in_tp)}"
                 )
         for name, system in self._systems.items():
             it = system.input_type()
@@ -373,7 +377,8 @@ class Diagram:
         system = self.system(name)
         if system.rate_hz is not None or system.input_type() is not None:
             raise ValidationError(
-                f"Expected an event-driven source without inputs to inject into, got {name!r} (rate_hz={system.rate_hz!r})"
+                f"Expected an event-driven source without inputs to inject into, got {name!r} "
+                f"(rate_hz={system.rate_hz!r})"
             )
         self._check_output(name, outputs, "injected sample")
         self._publish(name, t, outputs)

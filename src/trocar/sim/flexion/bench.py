@@ -98,37 +98,28 @@ class TrialLog:
     max_tip_force_n: float = 0.0
     max_flexion_m: float = 0.0
     registration_fre_m: float = math.nan  # FRE of the estimated tracker-to-world registration (NaN: exact)
-    static_tip_error_m: np.ndarray = field(
-        default_factory=lambda: np.zeros(3)
-    )  # tracked tip's static error at the nominal tip
-    wrist_deflection_m: np.ndarray | None = (
-        None  # (K,) port friction: the wrist's axial offset from the servo (> 0 toward the port)
-    )
+    # the tracked tip's static error at the nominal tip
+    static_tip_error_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # (K,) port friction: the wrist's axial offset from the servo (> 0 toward the port)
+    wrist_deflection_m: np.ndarray | None = None
     port_sticking: np.ndarray | None = None  # (K,) bool: the rod stuck in the port at that tick
     port_normal_force_n: np.ndarray | None = None  # (K,) the port's normal force used for the friction limit
     p_wrist_world: np.ndarray | None = None  # (K, 3) the true wrist (where the rod was solved), m, world
-    p_wrist_measured_world: np.ndarray | None = (
-        None  # (K, 3) the wrist the controller used (EM sensor or encoders), m, world
-    )
-    p_wrist_setpoint_world: np.ndarray | None = (
-        None  # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
-    )
-    fallback: np.ndarray | None = (
-        None  # (K,) str: the controller's fallback at that update ("" none; trocar.control.FALLBACKS)
-    )
-    safety_state: np.ndarray | None = (
-        None  # (K,) str: the safety monitor's state after that update (ENABLED, HOLD, FAULT)
-    )
-    safety_event: np.ndarray | None = (
-        None  # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
-    )
+    # (K, 3) the wrist the controller used (EM sensor or encoders), m, world
+    p_wrist_measured_world: np.ndarray | None = None
+    # (K, 3) the setpoint the safety monitor sent to the wrist's PD loop, m, world
+    p_wrist_setpoint_world: np.ndarray | None = None
+    # (K,) str: the controller's fallback at that update ("" none; trocar.control.FALLBACKS)
+    fallback: np.ndarray | None = None
+    # (K,) str: the safety monitor's state after that update (ENABLED, HOLD, FAULT)
+    safety_state: np.ndarray | None = None
+    # (K,) str: the monitor's event at that update ("" none; trocar.control.safety.EVENTS)
+    safety_event: np.ndarray | None = None
     hold: np.ndarray | None = None  # (K,) bool: the controller held its previous setpoint
-    port_prior_weight: np.ndarray | None = (
-        None  # (K,) the share of a from the known port in the model the controller used (NaN on hold)
-    )
-    p_tip_model_world: np.ndarray | None = (
-        None  # (K, 3) the tip of the controller's model (the fit's, also for Track variants), m, world; NaN on hold
-    )
+    # (K,) the share of a from the known port in the model the controller used (NaN on hold)
+    port_prior_weight: np.ndarray | None = None
+    # (K, 3) the tip of the controller's model (the fit's, also for Track variants), m, world; NaN on hold
+    p_tip_model_world: np.ndarray | None = None
     port_distance_m: np.ndarray | None = None  # (K,) the model's port arclength a from the wrist, m (NaN on hold)
 
 
@@ -202,14 +193,26 @@ class SimulatedFlexionBench:
         """The chain of this bench (:class:`~trocar.sim.flexion.loop.FlexionLoopSpec`): the controller's
         parameters from ``cfg`` (and ``controller_kwargs``), the known wall, periodic at the EM rate."""
         cfg, geo = self.cfg, self.geo
-        kw = dict(gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m, straight_tolerance_rad=cfg.straight_tolerance_rad,
-                  method=cfg.method)  # fmt: skip
+        kw = dict(
+            gain=cfg.controller_gain,
+            max_wrist_step_m=cfg.max_wrist_step_m,
+            straight_tolerance_rad=cfg.straight_tolerance_rad,
+            method=cfg.method,
+        )
         kw.update(controller_kwargs or {})
         return FlexionLoopSpec(
-            variant, cfg.rod_length_m, cfg.EI, geo.p_port, self.p_wrist_initial_world, geo.surface_center,
-            geo.normal_out, cfg.wall_depth_m, cfg.sensor_rate_hz, controller_kwargs=kw,
+            variant,
+            cfg.rod_length_m,
+            cfg.EI,
+            geo.p_port,
+            self.p_wrist_initial_world,
+            geo.surface_center,
+            geo.normal_out,
+            cfg.wall_depth_m,
+            cfg.sensor_rate_hz,
+            controller_kwargs=kw,
             safety_kwargs=dict(max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5),
-        )  # fmt: skip
+        )
 
     def add_sensing(self, b: DiagramBuilder):
         from trocar.sim.flexion.operator import check_subject
@@ -232,9 +235,14 @@ class SimulatedFlexionBench:
 
     def add_actuation(self, b: DiagramBuilder, setpoint: str) -> None:
         cfg = self.cfg
-        b.add("plant", WristPDPlant(self.p_wrist_initial_world, natural_frequency_hz=cfg.wrist_natural_frequency_hz,
-                                    damping_ratio=cfg.wrist_damping_ratio, max_speed_m_s=cfg.wrist_max_speed_m_s,
-                                    rate_hz=cfg.servo_rate_hz))  # fmt: skip
+        plant = WristPDPlant(
+            self.p_wrist_initial_world,
+            natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+            damping_ratio=cfg.wrist_damping_ratio,
+            max_speed_m_s=cfg.wrist_max_speed_m_s,
+            rate_hz=cfg.servo_rate_hz,
+        )
+        b.add("plant", plant)
         b.connect(setpoint, "plant.p_wrist_setpoint_world")
         b.connect("plant.p_wrist_world", "rod.p_wrist_servo_world")
 
@@ -244,15 +252,23 @@ class SimulatedFlexionBench:
             b.connect(self.wrist_source if src is None else src, f"record.{port}")
 
 
-def build_flexion_diagram(variant: str, operator, rng: np.random.Generator, *, cfg: BenchConfig = BenchConfig(), faults: tuple = (),
-                          controller_kwargs: dict | None = None) -> Diagram:  # fmt: skip
+def build_flexion_diagram(
+    variant: str,
+    operator,
+    rng: np.random.Generator,
+    *,
+    cfg: BenchConfig = BenchConfig(),
+    faults: tuple = (),
+    controller_kwargs: dict | None = None,
+) -> Diagram:
     """The flexion bench of :func:`run_flexion_trial` as a diagram (the module docstring draws it): the flexion
     loop (:func:`~trocar.sim.flexion.loop.build_flexion_loop`) with the simulated plant side
     (:class:`SimulatedFlexionBench`).
 
-    Blocks: ``rod``, ``subject``, then the tip-control chain (``fixture``: :class:`~trocar.control.ForbiddenRegionSystem`,
-    ``controller``: the :class:`~trocar.control.TipController` of ``variant``, ``request``, ``safety``), then ``plant``
-    and ``record``. The outer chain runs at the EM rate, the plant at the servo rate.
+    Blocks: ``rod``, ``subject``, then the tip-control chain (``fixture``:
+    :class:`~trocar.control.ForbiddenRegionSystem`, ``controller``: the :class:`~trocar.control.TipController` of
+    ``variant``, ``request``, ``safety``), then ``plant`` and ``record``. The outer chain runs at the EM rate, the
+    plant at the servo rate.
     """
     bench = SimulatedFlexionBench(cfg, operator, rng, faults)
     return build_flexion_loop(bench.spec(variant, controller_kwargs), bench)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar._validation import check_positive
 from trocar.errors import ValidationError
 from trocar.system import GeneratorSnapshot, LeafSystem, Record
@@ -48,8 +49,6 @@ __all__ = [
     "check_subject",
 ]
 
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 
 WILLIAMS_SQUARE_4 = ((0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1))
 """Williams design for four conditions: each condition once in every position and immediately
@@ -57,7 +56,8 @@ preceding every other condition once (balanced for first-order carry-over)."""
 
 
 def controller_order(subject: int, controllers: tuple) -> tuple:
-    """The order in which ``subject`` (0-based) uses the four ``controllers`` (Williams square row ``subject mod 4``)."""
+    """The order in which ``subject`` (0-based) uses the four ``controllers`` (Williams square row
+    ``subject mod 4``)."""
     if len(controllers) != 4:
         raise ValidationError(f"Expected 4 controllers to counterbalance, got {len(controllers)}")
     if int(subject) != subject or subject < 0:
@@ -197,7 +197,7 @@ class SyntheticSubject(LeafSystem):
         self.next_lift = float(self.rng.exponential(1.0 / self.tr.lift_rate_hz))
 
     def initial_output(self) -> MasterPosition:
-        return MasterPosition(_NAN3)
+        return MasterPosition(NAN3)
 
     def _new_target(self) -> np.ndarray:
         r = self.tr.reach * self.R * math.sqrt(float(self.rng.uniform()))

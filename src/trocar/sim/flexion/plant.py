@@ -154,7 +154,8 @@ class BenchConfig:
                 raise ValidationError(f"Expected {name} finite and >= 0, got {v!r}")
         if self.tracker_latency_s * self.sensor_rate_hz > MAX_LATENCY_PERIODS + 0.5:
             raise ValidationError(
-                f"Expected tracker_latency_s in [0, {MAX_LATENCY_PERIODS / self.sensor_rate_hz:.4g}] s ({MAX_LATENCY_PERIODS} tracker periods, "
+                f"Expected tracker_latency_s in [0, {MAX_LATENCY_PERIODS / self.sensor_rate_hz:.4g}] s "
+                f"({MAX_LATENCY_PERIODS} tracker periods, "
                 f"inside the 30 ms watchdogs), got {self.tracker_latency_s!r}"
             )
         check_positive(self.wrist_axial_stiffness_n_m, "wrist_axial_stiffness_n_m")
@@ -200,7 +201,8 @@ class BenchGeometry:
         b = (cfg.silicone_x_m - cfg.port_x_m) / math.cos(psi)
         if not (0.0 < b < cfg.rod_length_m):
             raise ValidationError(
-                f"Expected the silicone within reach of the rod beyond the port, got {b:.4g} m of {cfg.rod_length_m:g} m"
+                f"Expected the silicone within reach of the rod beyond the port, got {b:.4g} m of {cfg.rod_length_m:g} "
+                "m"
             )
         tip = port + b * t
         wrist = port - (cfg.rod_length_m - b) * t

@@ -20,8 +20,9 @@ Equilibrium is the minimum of the total energy over the free nodes and ``a``; it
 method with a finite-difference Hessian of the analytic gradient (LU-factorised) and a backtracking line
 search, warm-started from the previous tick's shape (typically 2-4 iterations), with a convergence test
 that holds on any BLAS kernel (see :class:`DiscreteRod`). The kernels are numba (``cache=True``), in
-:mod:`~trocar.sim.flexion.rod_kernels` (the energy and its gradient, the Newton solver). The model is verified against the reference planar elastica
-:func:`trocar.instruments.elastica.solve_elastica` in ``tests/sim/test_flexion_rod.py``.
+:mod:`~trocar.sim.flexion.rod_kernels` (the energy and its gradient, the Newton solver). The model is verified
+against the reference planar elastica :func:`trocar.instruments.elastica.solve_elastica` in
+``tests/sim/test_flexion_rod.py``.
 """
 
 from __future__ import annotations
@@ -34,22 +35,7 @@ import numpy as np
 
 from trocar._validation import check_positive, check_vector
 from trocar.errors import ValidationError
-
-# The kernels live in their own module; their names stay importable from here.
-from trocar.sim.flexion.rod_kernels import (  # noqa: F401
-    _CRITERIA,
-    _EPS,
-    _FD_STEP_M,
-    ROUNDING_FACTOR,
-    _at_rounding_floor,
-    _energy_grad,
-    _fd_hessian_factor,
-    _lu_factor,
-    _lu_solve,
-    _nodes,
-    _norm,
-    _solve_kernel,
-)
+from trocar.sim.flexion.rod_kernels import _CRITERIA, _FD_STEP_M, _nodes, _solve_kernel
 
 __all__ = ["TipLoad", "RodSolution", "DiscreteRod", "STEEL_DENSITY_KG_M3", "elastica_comparison"]
 
@@ -429,6 +415,8 @@ def elastica_comparison(cases=((0.28, 0.3), (0.28, 0.8), (0.40, 1.0)), segments=
 if __name__ == "__main__":  # pragma: no cover - documentation helper
     for row in elastica_comparison():
         print(
-            f"a={row['port_m']:.2f} m F={row['force_n']:.1f} N N={row['segments']:2d}+{row['segments']:2d}: deflection {1e3 * row['deflection_m']:.1f} mm, "
-            f"tip {1e3 * row['tip_error_m']:.4f} mm, shape {1e3 * row['shape_error_m']:.3f} mm, port {1e3 * row['port_error_m']:.3f} mm"
+            f"a={row['port_m']:.2f} m F={row['force_n']:.1f} N N={row['segments']:2d}+{row['segments']:2d}: deflection "
+            f"{1e3 * row['deflection_m']:.1f} mm, "
+            f"tip {1e3 * row['tip_error_m']:.4f} mm, shape {1e3 * row['shape_error_m']:.3f} mm, port "
+            f"{1e3 * row['port_error_m']:.3f} mm"
         )

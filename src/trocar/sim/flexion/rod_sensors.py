@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar.geometry import matrix_from_rotation_vector
 from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, PortFriction, SensorFault, SiliconeTarget
 from trocar.sim.flexion.rod import DiscreteRod
@@ -34,10 +35,6 @@ class ServoWrist(Record):
     """Where the robot's servo (encoders) holds the wrist (m, world): the rod's input."""
 
     p_wrist_servo_world: np.ndarray
-
-
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -203,7 +200,7 @@ class RodAndSensors(LeafSystem):
         self._start(copy.deepcopy(self._silicone0))
 
     def initial_output(self) -> RodSensorOutputs:
-        n = _NAN3
+        n = NAN3
         return RodSensorOutputs(
             p_wrist_world=n,
             wrist_direction_world=n,
@@ -303,7 +300,7 @@ class RodAndSensors(LeafSystem):
         for f in self.faults:
             if f.t_start_s <= t < f.t_end_s:
                 if f.kind == "nan":
-                    tip = (np.full(3, np.nan), np.full(3, np.nan), t)
+                    tip = (NAN3, NAN3, t)
                 elif f.kind in ("freeze", "gap") and self._last_tip is not None:
                     tip = (self._last_tip[0], self._last_tip[1], t_meas if f.kind == "freeze" else self._last_tip[2])
                 elif f.kind == "wrist_spike":

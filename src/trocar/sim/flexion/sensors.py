@@ -152,7 +152,8 @@ class DistortionField:
 
 
 def fiducial_box(center, edges, n: int) -> np.ndarray:
-    """``n`` fiducial positions: the 8 corners of a box (``edges`` x, y, z, centred on ``center``), then face centres."""
+    """``n`` fiducial positions: the 8 corners of a box (``edges`` x, y, z, centred on ``center``), then face
+    centres."""
     c = np.asarray(center, dtype=float)
     h = 0.5 * np.asarray(edges, dtype=float)
     corners = [c + h * np.array([sx, sy, sz]) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]

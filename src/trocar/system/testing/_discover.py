@@ -25,10 +25,11 @@ def discover_leaf_systems(package: str = "trocar") -> list[type]:
     Imports each module of the package (``pkgutil.walk_packages``; ``__main__`` modules are not
     run), and returns the ``LeafSystem`` subclasses whose ``__module__`` is in the package,
     without the base class, classes defined inside functions, and bases marked
-    ``_abstract = True`` in their own body, sorted by ``module.qualname``. A module that cannot be imported because an optional
-    dependency is missing (:class:`~trocar.errors.MissingExtraError`, ``ModuleNotFoundError``
-    for a module outside the package) is skipped with a :class:`DiscoveryWarning` naming the
-    module and the missing dependency; any other import error is raised.
+    ``_abstract = True`` in their own body, sorted by ``module.qualname``. A module that cannot be
+    imported because an optional dependency is missing (:class:`~trocar.errors.MissingExtraError`,
+    ``ModuleNotFoundError`` for a module outside the package) is skipped with a
+    :class:`DiscoveryWarning` naming the module and the missing dependency; any other import
+    error is raised.
 
     Parameters
     ----------

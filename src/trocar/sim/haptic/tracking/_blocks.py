@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trocar._contract import NAN3
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.kernels import _encoder, _pid_update, _plant_period
@@ -69,13 +70,6 @@ class OpticalTipSample(Record):
 
     t_sample_s: float
     p_tip_tracker: np.ndarray
-
-
-def _owned(a: np.ndarray) -> np.ndarray:
-    """Mark a fresh array (made by this step, referenced nowhere else) read-only, so that the
-    output record keeps it without a copy."""
-    a.flags.writeable = False
-    return a
 
 
 class JointTrajectorySource(LeafSystem):
@@ -157,7 +151,7 @@ class JointPIDController(LeafSystem):
             self.deriv_cut_rad_s,
             self.dt_s,
         )
-        return JointTorques(_owned(tau))
+        return JointTorques(freeze_array(tau, copy=False))  # fresh from the kernel: kept without a copy
 
 
 class JointDrivePlant(LeafSystem):
@@ -202,7 +196,7 @@ class JointDrivePlant(LeafSystem):
         return DriveState(
             freeze_array(self._xm),
             freeze_array(self._xl),
-            _owned(_encoder(self._xm, self.zero_offset_rad, self.counts)),
+            freeze_array(_encoder(self._xm, self.zero_offset_rad, self.counts), copy=False),
         )
 
     def initial_output(self) -> DriveState:
@@ -266,7 +260,7 @@ class OpticalTracker(LeafSystem):
         self._rng0 = GeneratorSnapshot(rng)
 
     def initial_output(self) -> OpticalTipSample:
-        return OpticalTipSample(-math.inf, np.full(3, np.nan))
+        return OpticalTipSample(-math.inf, NAN3)
 
     def reset(self) -> None:
         self._rng0.restore()

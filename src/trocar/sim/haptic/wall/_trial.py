@@ -103,7 +103,8 @@ def simulate_wall_kernel(cfg: WallConfig = WallConfig(), device: HapticInterface
 
 
 def simulate_wall(cfg: WallConfig = WallConfig(), device: HapticInterface | None = None) -> WallResult:
-    """Run the virtual-wall demo once as the block diagram of :func:`build_wall_diagram` (deterministic: no random draws)."""
+    """Run the virtual-wall demo once as the block diagram of :func:`build_wall_diagram` (deterministic: no
+    random draws)."""
     dev = device or HapticInterface()
     bench = make_wall_bench(cfg, dev)
     diagram = build_wall_diagram(bench)
