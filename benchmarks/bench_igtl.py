@@ -11,12 +11,14 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_igtl.py -q -s`` (a short vers
 - Streams over loopback, sender in its own process, at 144 Hz and 1 kHz: for each sender (our
   :class:`IgtlServer`, pyigtl's ``OpenIGTLinkServer`` with ``send_message(wait=False)`` so that it keeps
   the schedule) and each receiver (our :class:`IgtlClient` in its thread with the consumer blocked in
-  ``get``, or pumped by the consumer's own ``get`` without a thread; pyigtl's ``OpenIGTLinkClient`` with the consumer in ``wait_for_message``; the C++ library's
-  client, loss only): messages received of those sent, and the latency from the sender's send call
+  ``get``, or pumped by the consumer's own ``get`` without a thread; pyigtl's ``OpenIGTLinkClient`` with
+  the consumer in ``wait_for_message``; the C++ library's client, loss only): messages received of those
+  sent, and the latency from the sender's send call
   (its header timestamp carries ``time.monotonic()``, a system-wide clock) to the message being in the
   consumer's hands (median / p99). Goals: 0 lost; median <= 0.5 ms, p99 <= 2 ms.
-- Dead peer: a 144 Hz stream that stops, time from the last receipt to the connection being dropped
-  (median, max of 10). Goal: silence of 100 ms.
+- Dead peer: a 144 Hz stream that stops, time from the last receipt (``Received.rx_ns``, the read of the last
+  byte, the stamp the decision uses) to that connection's own ``disconnected`` event, both
+  ``time.monotonic_ns()`` (median, max of 10). Goal: silence of 100 ms, never less.
 - The server's read path (``pump`` + framing + CRC + decode), ours (one ``recv`` of at most the 64 KiB
   budget per client per round, large bodies received in place with a running CRC) vs the read path before
   issue 27 (each readable socket read to ``EAGAIN`` in 256 KiB ``recv``s, each frame copied out of the stream

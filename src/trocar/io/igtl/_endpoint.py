@@ -11,8 +11,12 @@ beyond the frame budget, in its parser, with the wake-up pair made readable) for
 comes at once, so a client that floods delays the others by at most one budget's worth of work per round
 (about 1 ms), whether it is dropped or not.
 A body larger than 64 KiB is received in place and its CRC-64 computed piece by piece as it arrives
-(:class:`~trocar.io.igtl._framing.FrameParser`): a 32 MiB message is read over many rounds, none long. ``selectors.SelectSelector``
-is used because epoll rounds its timeout up to whole milliseconds.
+(:class:`~trocar.io.igtl._framing.FrameParser`): a 32 MiB message is read over many rounds, none long.
+``selectors.SelectSelector`` is used because epoll rounds its timeout up to whole milliseconds.
+
+A peer given an ``expected_period_s`` is dead after ``max(100 ms, 5 periods)`` of silence from its last
+received byte, stamp and decision on one clock (``time.monotonic_ns()``), and never because this side was
+slow to read: see :meth:`Endpoint.pump`.
 
 Run it either pumped by the caller (``pump(timeout_s)`` in the caller's loop; no thread) or in its
 own thread (:meth:`start` / :meth:`close`). No signal handler is installed.

@@ -10,12 +10,12 @@ is returned as a frame with its error, so the caller skips exactly that message.
 A frame whose body is larger than ``direct_bytes`` (64 KiB by default) and has not arrived whole is
 filled in place: its buffer is allocated once when its header is parsed, the rest of it is written
 straight into that buffer (an anonymous memory map: pages are used as bytes arrive, so a header
-announcing a large body reserves address space, not memory) (:meth:`FrameParser.receive_buffer` for ``recv_into``, or :meth:`feed`), and
-the body's CRC-64 is computed piece by piece as it arrives (:attr:`Frame.body_crc`). So a 32 MiB
-message costs one copy of its bytes and no CRC pass at the end, spread over as many reads as it takes
-(no quadratic buffer growth, no single long stall). With ``keep_bodies=False`` (a send-only server)
-such a body is checked and dropped piece by piece: the frame's :attr:`Frame.raw` is then its header
-alone, and the parser holds at most one piece of it.
+announcing a large body reserves address space, not memory) (:meth:`FrameParser.receive_buffer` for
+``recv_into``, or :meth:`feed`), and the body's CRC-64 is computed piece by piece as it arrives
+(:attr:`Frame.body_crc`). So a 32 MiB message costs one copy of its bytes and no CRC pass at the end,
+spread over as many reads as it takes (no quadratic buffer growth, no single long stall). With
+``keep_bodies=False`` (a send-only server) such a body is checked and dropped piece by piece: the frame's
+:attr:`Frame.raw` is then its header alone, and the parser holds at most one piece of it.
 
 The buffer holds at most one partial frame plus the unparsed rest of the last chunk, so it is
 bounded by ``HEADER_SIZE + max_body_bytes + chunk size``.
