@@ -473,6 +473,7 @@ class Robot(ABC):
 
     def move_cp(self, T_world_tool) -> MoveHandle:
         """Go to a Cartesian goal (4x4, m, world frame); the handle is busy until it is reached."""
+        self._offers("move_cp")
         self.servo_cp(T_world_tool)
         goal = self._setpoint_cp.T_world_tool
         self._move = MoveHandle(self, self._generation, lambda: self._reached_cp(goal))
@@ -561,6 +562,7 @@ class Robot(ABC):
 
     def move_jp(self, q) -> MoveHandle:
         """Go to a joint goal; the handle is busy until it is reached."""
+        self._offers("move_jp")
         self.servo_jp(q)
         goal = self._setpoint_js.position
         self._move = MoveHandle(self, self._generation, lambda: self._reached_jp(goal))

@@ -7,7 +7,8 @@ independent peer of the interoperability tests and benchmarks, not a runtime dep
 recording needs the ``mcap`` package (also in the ``igtl`` extra).
 
 See ``docs/openigtlink.md``: device names, units (mm on the wire, metres inside), frames,
-what 3D Slicer shows, how to connect PLUS and Slicer.
+what 3D Slicer shows, how to connect PLUS and Slicer, and how CRTK's commands travel (:class:`CrtkCodec`: poses as
+TRANSFORM, joint states as NDARRAY, joint vectors, wrenches and twists as SENSOR, as the dVRK's sawOpenIGTLink).
 """
 
 from trocar.io.igtl._address import DEFAULT_PORT, parse_connect, parse_serve
@@ -32,6 +33,7 @@ from trocar.io.igtl._content import (
     Transform,
 )
 from trocar.io.igtl._crc import crc64, crc64_reference
+from trocar.io.igtl._crtk import CRTK_COMMANDS, CrtkCodec, CrtkDevices, CrtkValue
 from trocar.io.igtl._endpoint import Connection, Endpoint, Received, dead_peer_timeout_s
 from trocar.io.igtl._errors import (
     CrcError,
@@ -46,14 +48,21 @@ from trocar.io.igtl._errors import (
 from trocar.io.igtl._framing import Frame, FrameParser
 from trocar.io.igtl._header import HEADER_SIZE, Header, unpack_header
 from trocar.io.igtl._image import Image
+from trocar.io.igtl._ndarray import NDARRAY_TYPES, NDArray
 from trocar.io.igtl._polydata import PolyData, mesh_grid, mesh_points
 from trocar.io.igtl._robot import IgtlRobot
 from trocar.io.igtl._scene import PLUS_PORT, SCENE_PORT, SLICER_PORT, IgtlScenePublisher, open_scene_publisher
+from trocar.io.igtl._sensor import Sensor
 from trocar.io.igtl._tracker import IgtlTrackerSource, TrackerSample
 from trocar.io.igtl._tracker_frame import TrackerFrame, TrackerFrameSource
+from trocar.io.igtl._unit import Unit
 
 __all__ = [
     "IgtlRobot",
+    "CrtkDevices",
+    "CrtkCodec",
+    "CrtkValue",
+    "CRTK_COMMANDS",
     "CommandAuthority",
     "Holder",
     "AUTHORITY_PROTOCOL",
@@ -82,6 +91,10 @@ __all__ = [
     "Status",
     "Image",
     "PolyData",
+    "Sensor",
+    "NDArray",
+    "NDARRAY_TYPES",
+    "Unit",
     "RawContent",
     "STATUS_CODES",
     "DEFAULT_RIGID_ATOL",

@@ -1,9 +1,14 @@
-"""A robot seen over OpenIGTLink: ``servo_cp`` goes out as a TRANSFORM, ``measured_cp`` comes in.
+"""A robot seen over OpenIGTLink: ``servo_cp`` goes out as a TRANSFORM, ``measured_cp`` comes in; and, where the
+robot has them, ``measured_js`` (NDARRAY), ``measured_cf`` (SENSOR) in and ``servo_jp``, ``servo_jf``, ``servo_cf``,
+``servo_cv`` (SENSOR) out, mapped as the dVRK's sawOpenIGTLink maps them (:mod:`trocar.io.igtl._crtk`).
 
 The robot (or the simulated bench, ``trocar bench-sim``) runs an OpenIGTLink server that streams
 the wrist pose (default device ``WristToTracker``) and accepts setpoints (``WristTargetToTracker``);
 both in the tracker's frame and in millimetres, as PLUS names and scales transforms. Inside trocar
-they are metres in the world frame: ``T_world_wrist = T_world_tracker @ T_tracker_wrist``.
+they are metres in the world frame: ``T_world_wrist = T_world_tracker @ T_tracker_wrist`` (wrenches and twists
+are rotated the same way). Which devices a robot has is a :class:`~trocar.io.igtl.CrtkDevices`:
+``CrtkDevices.namespace("arm", [...])`` for sawOpenIGTLink's ``<namespace>/<command>`` names; its commands are
+:attr:`IgtlRobot.capabilities`, every other raises :class:`~trocar.system.RobotCapabilityError`.
 
 Incoming poses go through :class:`~trocar.io.igtl.IgtlTrackerSource` (units, ``TransformStatus``,
 the sender's clock mapped onto ``time.monotonic``), so ``measured_cp().t_s`` is the capture time
@@ -11,11 +16,14 @@ on this host's monotonic clock; a sample whose status is not OK makes ``measured
 (t 0). Everything on the wire is untrusted: the transport rejects malformed, non-rigid and
 non-finite messages and counts them (``docs/openigtlink.md``); other devices are ignored.
 
-Safety: once ENABLED, a connection that closes, or no valid ``measured_cp`` for longer than
-``peer_timeout_s`` (default 100 ms, the transport's dead-peer rule at 144 Hz), is a FAULT. On
-disable, pause and fault the robot stops sending setpoints and, if the peer is still there,
-sends the last measured pose once as the setpoint (hold here); on ``command_device`` it also
-sends a STRING (``ENABLE``, ``DISABLE``, ``PAUSE``, ``FAULT``) for a robot that has a power state.
+Safety: once ENABLED, a connection that closes, or no valid sample of a measured device (``measured_cp``,
+``measured_js``, ``measured_cf``: each that the robot has) for longer than ``peer_timeout_s`` (default 100 ms, the
+transport's dead-peer rule at 144 Hz), is a FAULT. On enable, disable, pause and fault the robot stops sending
+setpoints and, if the peer is still there, sends the last measured pose once as the setpoint (hold here) and a
+zero twist, wrench and joint effort on each of those command devices it has; on ``command_device`` it also
+sends a STRING (``ENABLE``, ``DISABLE``, ``PAUSE``, ``FAULT``) for a robot that has a power state. A velocity or
+effort command persists at the robot until the next one: the robot's server must stop by itself when commands
+stop coming (``docs/openigtlink.md``, "CRTK over OpenIGTLink").
 Homing is the remote robot's own business: ``is_homed`` is True.
 
 Command authority (``authority="required"``, the default; ``docs/openigtlink.md``, "Command authority"):
@@ -30,6 +38,7 @@ stops another client from commanding that robot, and the user must provide that 
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -38,18 +47,15 @@ import numpy as np
 from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive, check_transform
 from trocar.io.igtl._authority import CLIENT_NAME_KEY, DEFAULT_COMMAND_DEVICE, TOKEN_KEY, sanitize
+from trocar.io.igtl._crtk import CrtkCodec, CrtkDevices, check_device_name
+from trocar.io.igtl._errors import IgtlError
+from trocar.io.igtl._tracker import ClockOffset
 from trocar.system._robot import Robot
-from trocar.system._robot_values import RobotError, StampedPose
+from trocar.system._robot_values import JointState, RobotError, StampedPose, StampedTwist, StampedWrench
 
 AUTHORITY_MODES = ("required", "none")
-
-
-def _device(name, what: str) -> str:
-    if not isinstance(name, str) or not name or len(name.encode("utf-8")) > 20:
-        raise ValidationError(
-            f"Expected {what} to be a device name of 1-20 bytes (e.g. 'WristToTracker'), got {name!r}"
-        )
-    return name
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 
 
 class IgtlRobot(Robot):
@@ -59,8 +65,18 @@ class IgtlRobot(Robot):
     ----------
     address : str
         ``igtl://HOST:PORT`` of the robot's server.
-    measured_device, servo_device : str
-        Device names of the measured wrist pose (in) and of the setpoint (out).
+    devices : CrtkDevices, optional
+        The device of each CRTK command the robot has (default: ``measured_cp`` from ``measured_device``,
+        ``servo_cp`` to ``servo_device``, nothing else: the flexion bench). At least one measured device (the peer
+        timeout watches each).
+    measured_device, servo_device : str, optional
+        Without ``devices``: the device names of the measured wrist pose (in; default ``WristToTracker``) and of
+        the setpoint (out; default ``WristTargetToTracker``).
+    joint_names : sequence of str
+        The robot's joints, required with a ``measured_js``, ``servo_jp`` or ``servo_jf`` device (e.g. the
+        haptic interface's ``("pitch", "yaw", "insertion")``).
+    joint_units : sequence of {"rad", "m"}, optional
+        One per joint (default all ``"rad"``); the efforts are then N*m or N.
     command_device : str, optional
         Device of the STRING power-state commands and of the authority claim (default ``RobotCommand`` with
         ``authority="required"``; with ``"none"``, None: no STRING is sent).
@@ -74,9 +90,13 @@ class IgtlRobot(Robot):
     T_world_tracker : array-like (4, 4), m, optional
         The robot's (tracker's) frame in trocar's world (default identity).
     peer_timeout_s : float
-        Longest silence of ``measured_cp`` while enabled (default 0.1 s).
+        Longest silence of each measured device while enabled (default 0.1 s).
     connect_timeout_s : float
-        How long :meth:`enable` waits for the connection and a first valid pose (default 2 s).
+        How long :meth:`enable` waits for the connection and a first valid sample of each measured device
+        (default 2 s).
+    joint_tolerance_rad : float
+        When a ``move_jp`` of revolute joints has arrived (default 0.5 deg; prismatic joints use
+        ``position_tolerance_m``).
     client : IgtlClient, optional
         An existing client (tests); by default one is made from ``address`` by :meth:`connect`.
     pumped : bool
@@ -86,21 +106,26 @@ class IgtlRobot(Robot):
         before each tick starves a normal-priority reader thread on a loaded machine (measured: a 38 ms old
         ``measured_cp`` in 1 of 20 starts of ``trocar live`` beside ``trocar bench-sim`` on 2 cores).
     **kwargs
-        ``sleep``, ``poll_s``, ``position_tolerance_m``, ``rotation_tolerance_rad``: as :class:`~trocar.system.Robot`; the clock is ``time.monotonic`` (the transport's).
+        ``sleep``, ``poll_s``, ``position_tolerance_m``, ``rotation_tolerance_rad``: as
+        :class:`~trocar.system.Robot`; the clock is ``time.monotonic`` (the transport's).
     """
 
     def __init__(
         self,
         address: str = "igtl://127.0.0.1:18944",
         *,
-        measured_device: str = "WristToTracker",
-        servo_device: str = "WristTargetToTracker",
+        devices: CrtkDevices | None = None,
+        measured_device: str | None = None,
+        servo_device: str | None = None,
+        joint_names=(),
+        joint_units=None,
         command_device: str | None = None,
         authority: str = "required",
         client_name: str | None = None,
         T_world_tracker=None,
         peer_timeout_s: float = 0.1,
         connect_timeout_s: float = 2.0,
+        joint_tolerance_rad: float = math.radians(0.5),
         client=None,
         pumped: bool = False,
         sleep=None,
@@ -109,13 +134,19 @@ class IgtlRobot(Robot):
         from trocar.io.igtl import parse_connect
 
         self.host, self.port = parse_connect(address, "--robot igtl://HOST:PORT")
+        self.devices = self._devices(devices, measured_device, servo_device)
+        self.joint_names, self.joint_units = self._joints(self.devices, joint_names, joint_units)
         super().__init__(f"igtl://{self.host}:{self.port}", clock=time.monotonic, sleep=sleep, **kwargs)
-        self.measured_device = _device(measured_device, "measured_device (--wrist-device)")
-        self.servo_device = _device(servo_device, "servo_device (--servo-device)")
+        self.measured_device, self.servo_device = self.devices.measured_cp, self.devices.servo_cp
         self.authority = check_choice(authority, "authority", AUTHORITY_MODES)
         if command_device is None and self.authority == "required":
             command_device = DEFAULT_COMMAND_DEVICE
-        self.command_device = None if command_device is None else _device(command_device, "command_device")
+        self.command_device = None if command_device is None else check_device_name(command_device, "command_device")
+        if self.command_device is not None and self.devices.command_of(self.command_device) is not None:
+            raise ValidationError(
+                f"Expected command_device apart from the CRTK devices, got {self.command_device!r} "
+                f"(the {self.devices.command_of(self.command_device)} device)"
+            )
         name = f"trocar pid {os.getpid()}" if client_name is None else client_name
         if not isinstance(name, str) or not 0 < len(name) <= 64 or sanitize(name) != name:
             raise ValidationError(f"Expected client_name printable ASCII of 1-64 characters, got {client_name!r}")
@@ -124,13 +155,22 @@ class IgtlRobot(Robot):
             np.eye(4) if T_world_tracker is None else check_transform(T_world_tracker, "T_world_tracker").copy()
         )
         self.T_tracker_world = np.linalg.inv(self.T_world_tracker)
+        self.codec = CrtkCodec(self.devices, joint_units=self.joint_units, T_world_base=self.T_world_tracker)
         self.peer_timeout_s = check_positive(peer_timeout_s, "peer_timeout_s")
         self.connect_timeout_s = check_positive(connect_timeout_s, "connect_timeout_s")
+        self.joint_tolerance_rad = check_positive(joint_tolerance_rad, "joint_tolerance_rad")
         self._client = client
         self.pumped = bool(pumped)
         self._source = None
+        self._started = False
         self._latest = StampedPose.invalid()
-        self._last_valid_rx_s = None
+        self._latest_js = JointState.invalid(len(self.joint_names))
+        self._latest_cf = StampedWrench.invalid()
+        self._stream_clock = ClockOffset()  # the server's clock on ours, for measured_js / measured_cf
+        #: receive time (monotonic s) of the last valid sample of each measured device (None: never)
+        self._last_valid_rx: dict[str, float | None] = {
+            d: None for d in (self.devices.measured_cp, self.devices.measured_js, self.devices.measured_cf) if d
+        }
         self._was_connected = False
         self.sent = 0
         self._token: str | None = None  # the session token of the command authority we hold
@@ -140,18 +180,83 @@ class IgtlRobot(Robot):
         self._intrusion: str | None = None
         self.authority_events: list[tuple[float, str, dict]] = []  # (monotonic s, word, metadata), bounded
 
+    @staticmethod
+    def _devices(devices, measured_device, servo_device) -> CrtkDevices:
+        if devices is None:
+            return CrtkDevices(
+                measured_cp=check_device_name(
+                    "WristToTracker" if measured_device is None else measured_device, "measured_device (--wrist-device)"
+                ),
+                servo_cp=check_device_name(
+                    "WristTargetToTracker" if servo_device is None else servo_device, "servo_device (--servo-device)"
+                ),
+            )
+        if not isinstance(devices, CrtkDevices):
+            raise ValidationError(f"Expected devices a trocar.io.igtl.CrtkDevices, got {devices!r}")
+        if measured_device is not None or servo_device is not None:
+            raise ValidationError(
+                f"Expected devices or measured_device / servo_device, got both ({devices}, "
+                f"{measured_device!r}, {servo_device!r})"
+            )
+        if not (devices.measured_cp or devices.measured_js or devices.measured_cf):
+            raise ValidationError(
+                f"Expected a measured device (measured_cp, measured_js or measured_cf: the peer timeout watches it), "
+                f"got {devices}"
+            )
+        return devices
+
+    @staticmethod
+    def _joints(devices: CrtkDevices, joint_names, joint_units) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        names = tuple(joint_names)
+        if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+            raise ValidationError(f"Expected joint_names distinct non-empty strings, got {joint_names!r}")
+        uses = [c for c in ("measured_js", "servo_jp", "servo_jf") if getattr(devices, c)]
+        if uses and not names:
+            raise ValidationError(f"Expected joint_names for the {', '.join(uses)} device(s), got none")
+        units = ("rad",) * len(names) if joint_units is None else tuple(joint_units)
+        if len(units) != len(names) or any(u not in ("rad", "m") for u in units):
+            raise ValidationError(
+                f"Expected joint_units one of 'rad' or 'm' per joint ({len(names)}), got {joint_units!r}"
+            )
+        return names, units
+
+    # ------------------------------------------------------------------ capabilities
+    @property
+    def capabilities(self) -> frozenset[str]:
+        """The commands of the devices given: ``move_cp`` / ``move_jp`` need the matching measured device too."""
+        d, caps = self.devices, set()
+        for c in ("measured_cp", "servo_cp", "measured_js", "servo_jp", "servo_jf", "measured_cf", "servo_cf"):
+            if getattr(d, c):
+                caps.add(c)
+        if d.servo_cv:
+            caps.add("servo_cv")
+        if d.servo_cp and d.measured_cp:
+            caps.add("move_cp")
+        if d.servo_jp and d.measured_js:
+            caps.add("move_jp")
+        return frozenset(caps)
+
+    def _capability_hint(self, command: str) -> str:
+        if command == "move_cp" and self.devices.servo_cp:
+            return "a measured_cp device to tell when it has arrived"
+        if command == "move_jp" and self.devices.servo_jp:
+            return "a measured_js device to tell when it has arrived"
+        return f"no {command} device: give IgtlRobot(devices=CrtkDevices(..., {command}='<device>'))"
+
     # ------------------------------------------------------------------ link
     def connect(self) -> IgtlRobot:
         """Start the client (reconnecting; in its own thread unless ``pumped``); returns self."""
-        if self._source is None:
+        if not self._started:
             from trocar.io.igtl import IgtlClient
             from trocar.io.igtl._tracker import IgtlTrackerSource
 
             if self._client is None:
                 self._client = IgtlClient(self.host, self.port, expected_period_s=None)
-            self._source = IgtlTrackerSource(
-                self.name, self.measured_device, T_world_tracker=self.T_world_tracker, client=self._client
-            )
+            if self.measured_device is not None:
+                self._source = IgtlTrackerSource(
+                    self.name, self.measured_device, T_world_tracker=self.T_world_tracker, client=self._client
+                )
+            self._started = True
             if not self.pumped:
                 self._client.start()
         return self
@@ -159,7 +264,7 @@ class IgtlRobot(Robot):
     def fds(self) -> list[int]:
         """With ``pumped``: the file descriptors to watch for reading (the client's sockets and wake-up pair);
         when one is readable, call :meth:`update`. Empty before :meth:`connect`."""
-        return [] if self._client is None or self._source is None else self._client.fds()
+        return [] if self._client is None or not self._started else self._client.fds()
 
     @property
     def client(self):
@@ -170,23 +275,56 @@ class IgtlRobot(Robot):
         """The transport's counters (accepted, rejected by kind, sent ...)."""
         return self._client.stats if self._client is not None else {}
 
+    def _stream_time(self, rec) -> float:
+        """The capture time (monotonic s) of a measured_js / measured_cf message: the sender's stamp on our clock
+        (the offset observed before, :class:`~trocar.io.igtl._tracker.ClockOffset`), never after its receipt."""
+        t_rx, t_send = rec.rx_ns * 1e-9, float(rec.message.timestamp_s)
+        off = self._stream_clock.offset_s
+        return t_rx if t_send <= 0 or off is None else min(t_rx, t_send + off)
+
+    def _take_stream(self, rec) -> None:
+        try:
+            v = self.codec.decode(rec.message, max(self._stream_time(rec), 1e-9))
+        except IgtlError as exc:  # counted and logged as the transport counts a rejected message
+            self._client.stats[exc.kind] += 1
+            self._client.log_event(exc.kind, f"{rec.peer} {rec.message.device_name}: {exc}", peer=rec.peer)
+            return
+        if v.command == "measured_js":
+            self._latest_js = v.value
+        elif v.command == "measured_cf":
+            self._latest_cf = v.value
+        else:
+            return  # a command device of ours echoed back: not a measurement
+        self._last_valid_rx[v.device] = rec.rx_ns * 1e-9
+
     def _refresh(self) -> None:
-        if self._source is None:
+        if not self._started:
             return
         if self.pumped:
             self._client.pump(0.0)
         recs = self._client.drain()
-        self._source.observe_clock(recs)
+        if self._source is not None:
+            self._source.observe_clock(recs)
+        streams = {self.devices.measured_js, self.devices.measured_cf} - {None}
         for rec in recs:
-            if self.command_device is not None and rec.message.device_name == self.command_device:
+            if rec.message.device_name in streams and rec.message.timestamp_s > 0:
+                self._stream_clock.update(rec.rx_ns * 1e-9, float(rec.message.timestamp_s))
+        for rec in recs:
+            dev = rec.message.device_name
+            if self.command_device is not None and dev == self.command_device:
                 self._on_authority(rec.message)
+                continue
+            if dev in streams:
+                self._take_stream(rec)
+                continue
+            if self._source is None:
                 continue
             s = self._source.sample_from(rec)
             if s is None:
                 continue
             if s.valid:
                 self._latest = StampedPose(max(s.t_s, 1e-9), s.T_world_tool)
-                self._last_valid_rx_s = s.t_rx_s
+                self._last_valid_rx[self.measured_device] = s.t_rx_s
             else:
                 self._latest = StampedPose.invalid()
         connected = self._client.connected
@@ -200,13 +338,15 @@ class IgtlRobot(Robot):
         if self._state.value in ("ENABLED", "PAUSED"):
             if self._was_connected and not connected:
                 self._was_connected = False
-                raise RobotError(f"connection lost (device {self.measured_device})")
-            age = None if self._last_valid_rx_s is None else time.monotonic() - self._last_valid_rx_s
-            if age is None or age > self.peer_timeout_s:
-                raise RobotError(
-                    f"no valid {self.measured_device} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
-                    f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)"
-                )
+                raise RobotError(f"connection lost (device {next(iter(self._last_valid_rx))})")
+            now = time.monotonic()
+            for dev, t_rx in self._last_valid_rx.items():
+                age = None if t_rx is None else now - t_rx
+                if age is None or age > self.peer_timeout_s:
+                    raise RobotError(
+                        f"no valid {dev} for {'ever' if age is None else f'{age * 1e3:.0f} ms'} "
+                        f"(peer timeout {self.peer_timeout_s * 1e3:.0f} ms)"
+                    )
 
     def _on_authority(self, msg) -> None:
         """A reply of the robot's server on the command device (``docs/openigtlink.md``, "Command authority")."""
@@ -265,6 +405,20 @@ class IgtlRobot(Robot):
     def _measured_cp(self) -> StampedPose:
         return self._latest
 
+    def _measured_js(self) -> JointState:
+        return self._latest_js
+
+    def _measured_cf(self) -> StampedWrench:
+        return self._latest_cf
+
+    def _reached_jp(self, q_goal: np.ndarray) -> bool:
+        js = self._latest_js
+        if not js.valid:
+            return False
+        tol = np.where(np.array(self.joint_units) == "m", self.position_tolerance_m, self.joint_tolerance_rad)
+        return bool(np.all(np.abs(js.position - q_goal) <= tol))
+
+    # ------------------------------------------------------------------ commands
     def _send(self, message) -> int:
         if self._client is None:
             return 0
@@ -272,21 +426,37 @@ class IgtlRobot(Robot):
         self.sent += n
         return n
 
-    def _transform_message(self, T_world: np.ndarray):
-        from trocar.io.igtl import Message, Transform
+    def _send_command(self, device: str, make) -> None:
+        """Send the command ``make(timestamp_s, token)`` builds, or raise :class:`RobotError` (not sent)."""
+        if self.authority == "required" and self._token is None:
+            raise RobotError(f"no command authority (lost or released): {device} not sent")
+        if self._send(make(time.time(), self._token)) == 0:
+            raise RobotError(f"not connected: {device} not sent")
 
-        T = self.T_tracker_world @ T_world
-        T[:3, 3] *= 1e3  # m -> mm on the wire
-        meta = {"TransformStatus": "OK"}
-        if self._token is not None:
-            meta[TOKEN_KEY] = self._token
-        return Message(self.servo_device, Transform(T), time.time(), meta, header_version=2)
+    def _transform_message(self, T_world: np.ndarray):
+        """The ``servo_cp`` TRANSFORM of ``T_world`` as it goes out now (mm, tracker frame, the token if held)."""
+        return self.codec.servo_cp(T_world, timestamp_s=time.time(), token=self._token)
 
     def _send_cp(self, T: np.ndarray) -> None:
-        if self.authority == "required" and self._token is None:
-            raise RobotError(f"no command authority (lost or released): {self.servo_device} not sent")
-        if self._send(self._transform_message(T)) == 0:
-            raise RobotError(f"not connected: {self.servo_device} not sent")
+        self._send_command(self.servo_device, lambda t, tok: self.codec.servo_cp(T, timestamp_s=t, token=tok))
+
+    def _send_jp(self, q: np.ndarray) -> None:
+        self._send_command(self.devices.servo_jp, lambda t, tok: self.codec.servo_jp(q, timestamp_s=t, token=tok))
+
+    def _send_jf(self, effort: np.ndarray) -> None:
+        self._send_command(self.devices.servo_jf, lambda t, tok: self.codec.servo_jf(effort, timestamp_s=t, token=tok))
+
+    def _send_cv(self, v_world_m_s: np.ndarray, omega_world_rad_s: np.ndarray) -> None:
+        self._send_command(
+            self.devices.servo_cv,
+            lambda t, tok: self.codec.servo_cv(v_world_m_s, omega_world_rad_s, timestamp_s=t, token=tok),
+        )
+
+    def _send_cf(self, force_world_n: np.ndarray, torque_world_nm: np.ndarray) -> None:
+        self._send_command(
+            self.devices.servo_cf,
+            lambda t, tok: self.codec.servo_cf(force_world_n, torque_world_nm, timestamp_s=t, token=tok),
+        )
 
     def _say(self, text: str) -> None:
         if self.command_device is None or (self.authority == "required" and self._token is None):
@@ -296,19 +466,22 @@ class IgtlRobot(Robot):
         meta = {} if self._token is None else {TOKEN_KEY: self._token}
         self._send(Message(self.command_device, String(text), time.time(), meta, header_version=2))
 
+    # ------------------------------------------------------------------ power
     def _enable(self) -> None:
         self.connect()
         deadline = time.monotonic() + self.connect_timeout_s
         while True:
             self._refresh()
-            fresh = (
-                self._last_valid_rx_s is not None and time.monotonic() - self._last_valid_rx_s <= self.peer_timeout_s
-            )
-            if self._client.connected and fresh and self._latest.valid:
+            now = time.monotonic()
+            stale = [d for d, t in self._last_valid_rx.items() if t is None or now - t > self.peer_timeout_s]
+            if not stale and not self._latest.valid and self.measured_device is not None:
+                stale = [self.measured_device]  # the last pose was an invalid sample (TransformStatus not OK)
+            if self._client.connected and not stale:
                 break
-            if time.monotonic() >= deadline:
+            if now >= deadline:
                 raise RobotError(
-                    f"no valid {self.measured_device} from {self.name} within {self.connect_timeout_s:g} s "
+                    f"no valid {(stale or list(self._last_valid_rx))[0]} from {self.name} within "
+                    f"{self.connect_timeout_s:g} s "
                     f"({'connected' if self._client.connected else 'not connected'})"
                 )
             self._sleep(self.poll_s)
@@ -319,16 +492,42 @@ class IgtlRobot(Robot):
         self._hold_here()
 
     def _hold_here(self) -> None:
-        m = self._latest
+        """Hold: a zero twist, wrench and joint effort, the last measured joint positions and pose as the setpoints
+        (each on its device, if the robot has it); nothing without authority or a link. Never raises."""
         if self.authority == "required" and self._token is None:
             return
-        if m.valid and self._client is not None and self._client.connected:
-            T = np.array(m.T_world_tool)
-            if self._send(self._transform_message(T)):
-                self._setpoint_cp = StampedPose(time.monotonic(), T)
+        if self._client is None or not self._client.connected:
+            return
+        now = time.monotonic()
+        d = self.devices
+        try:
+            if d.servo_cv:
+                if self._send(self.codec.servo_cv(_ZERO3, _ZERO3, timestamp_s=time.time(), token=self._token)):
+                    self._setpoint_cv = StampedTwist(now, _ZERO3, _ZERO3)
+            if d.servo_cf:
+                if self._send(self.codec.servo_cf(_ZERO3, _ZERO3, timestamp_s=time.time(), token=self._token)):
+                    self._setpoint_cf = StampedWrench(now, _ZERO3, _ZERO3)
+            if d.servo_jf:
+                zero = np.zeros(len(self.joint_names))
+                if self._send(self.codec.servo_jf(zero, timestamp_s=time.time(), token=self._token)):
+                    nan = np.full(len(zero), np.nan)
+                    self._setpoint_js = JointState(now, nan, nan, zero)
+            js = self._latest_js
+            if d.servo_jp and js.valid and np.all(np.isfinite(js.position)):
+                q = np.array(js.position)
+                if self._send(self.codec.servo_jp(q, timestamp_s=time.time(), token=self._token)):
+                    nan = np.full(len(q), np.nan)
+                    self._setpoint_js = JointState(now, q, nan, nan)
+            m = self._latest
+            if d.servo_cp and m.valid:
+                T = np.array(m.T_world_tool)
+                if self._send(self.codec.servo_cp(T, timestamp_s=time.time(), token=self._token)):
+                    self._setpoint_cp = StampedPose(now, T)
+        except (ValidationError, IgtlError) as exc:  # a measured pose the hold cannot send: say so, hold the rest
+            self._event("hold_failed", f"{type(exc).__name__}: {exc}")
 
     def _hold(self, kind: str) -> None:
-        self._hold_here()  # the hold setpoint first: a DISABLE releases the authority it is sent with
+        self._hold_here()  # the hold setpoints first: a DISABLE releases the authority it is sent with
         self._say(kind.upper())
         if kind == "disable":
             self._token = None
