@@ -31,7 +31,7 @@ import time
 import numpy as np
 import pytest
 
-from trocar.bench.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
+from trocar.bench import DEVICES, bench_sim_config, pose_from_direction
 from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor

@@ -32,17 +32,14 @@ import pytest
 
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'trocar[mcap]')")
 
+from trocar.bench import LIVE_COLUMNS
 from trocar.io.mcap import LiveView
 
 DURATION_S = float(os.environ.get("TROCAR_VIEW_BENCH_S", "5"))
 ROOT = Path(__file__).resolve().parents[1]
-#: trocar live's per-tick columns (bench._live_results.COLUMNS; io may not import bench, the benchmark keeps a copy)
-COLUMNS = (
-    "t_s", "t_rx_s", "t_tip_sample_s", "t_wrist_sample_s", "p_tip_true_world", "p_tip_measured_world",
-    "p_tip_desired_world", "p_master_world", "p_wrist_measured_world", "p_wrist_desired_world",
-    "p_wrist_setpoint_world", "fallback", "safety_state", "safety_event", "hold", "tip_status", "latency_ms",
-    "conservative", "p_wall_world", "n_wall_out_world", "depth_beyond_enforced_wall_m", "depth_beyond_true_wall_m",
-)  # fmt: skip
+#: trocar live's per-tick columns as docs/viewing.md measured them: the first 22 of the table's (:func:`_row` fills
+#: these; the columns added since, the aligned wrist and the fit's, are not fed)
+COLUMNS = LIVE_COLUMNS[:22]
 SCENE = {"p_port_world": [0.3, 0.0, 0.05], "wall_depth_m": 0.006}
 CAMERA = {
     "f_px": 200.0,
@@ -247,12 +244,13 @@ def test_receipt_latency_with_and_without_the_view():
 def bench_sim_view():
     """A breathing bench-sim (server bound, not serving) with a LiveView attached, one tracker update and one
     stereo pair to feed it."""
-    from trocar.bench.bench_sim import VIEW_COLUMNS, BenchSim, BenchSimOptions, ServoWrist
+    from trocar.bench import BENCH_SIM_VIEW_COLUMNS, BenchSim, BenchSimOptions
     from trocar.io.igtl import IgtlServer
+    from trocar.sim.flexion.rod_sensors import ServoWrist
 
     server = IgtlServer("127.0.0.1", 0, listen=False)
     bench = BenchSim(server, BenchSimOptions(surface="breathing"))
-    view = LiveView("127.0.0.1:0", VIEW_COLUMNS, queue_size=1024)
+    view = LiveView("127.0.0.1:0", BENCH_SIM_VIEW_COLUMNS, queue_size=1024)
     bench.attach_view(view)
     s = bench.diagram.system("rod").step(0.0, ServoWrist(bench.p_w0))
     m = bench.diagram.system("subject").step(0.0, type("I", (), {"p_tip_seen_world": s.p_tip_true_world})())

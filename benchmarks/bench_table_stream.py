@@ -10,7 +10,7 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_table_stream.py -q -s``
 import numpy as np
 import pytest
 
-from trocar.bench._live_results import COLUMNS  # trocar live's ticks table (18 values: 7 of them 3-vectors)
+from trocar.bench import LIVE_COLUMNS  # trocar live's ticks table
 from trocar.runner import TableStream
 from trocar.runner._table_stream import _batch
 
@@ -22,7 +22,8 @@ def _row(t=0.0):
 
 @pytest.fixture
 def stream(tmp_path):
-    st = TableStream(tmp_path, "ticks", COLUMNS, keep_rows=False)  # bounded memory over the benchmark's rounds
+    # the table's first 18 columns (7 of them 3-vectors), which _row fills; bounded memory over the benchmark's rounds
+    st = TableStream(tmp_path, "ticks", LIVE_COLUMNS[:18], keep_rows=False)
     yield st
     st.close()
 

@@ -17,15 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.bench.bench_sim import (
-    DEVICES,
-    bench_sim_config,
-    initial_wrist,
-    pose_from_direction,
-)
+from trocar.bench import DEVICES, bench_sim_config, pose_from_direction
 from trocar.cli import main
 from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
-from trocar.sim.flexion.bench import BenchGeometry
+from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
 
 HOOK = Path(__file__).with_name("_blocked_imports.py")
 
@@ -415,7 +410,7 @@ def test_bad_arguments_exit_2_naming_the_option(args, needle, capsys):
 
 
 def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench):
-    from trocar.bench.bench_sim import EndoscopeSystem
+    from trocar.bench import EndoscopeSystem
     from trocar.sim.image_guided.scene import BreathingSurface
 
     b = bench("--surface", "breathing", "--seed", "5", "--duration", "60")

@@ -25,7 +25,7 @@ pytest.importorskip("websockets", reason="websockets not installed (pip install 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))  # the client (--import-mode=importlib)
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
 
-from trocar.bench.bench_sim import bench_sim_config  # noqa: E402
+from trocar.bench import bench_sim_config  # noqa: E402
 from trocar.sim.flexion.bench import BenchGeometry  # noqa: E402
 
 FORBIDDEN_CAPABILITIES = {"clientPublish", "parameters", "parametersSubscribe", "services"}

@@ -214,7 +214,8 @@ class FakeBench:
     :class:`~trocar.io.igtl.CommandAuthority`, on ``RobotCommand``)."""
 
     def __init__(self, flood: int = 0, seed: int = 0):
-        from trocar.bench.bench_sim import bench_sim_config, initial_wrist
+        from trocar.bench import bench_sim_config
+        from trocar.sim.flexion.bench import initial_wrist
         from trocar.io.igtl import CommandAuthority, IgtlServer
         from trocar.sim._wrist import WristPDPlant
         from trocar.sim.flexion.bench import BenchGeometry
@@ -260,7 +261,7 @@ class FakeBench:
         self.server.send(Message("BenchSimInfo", String(json.dumps(self.info()))), to=conn)
 
     def _msg(self, device, p_m, z=None, status="OK"):
-        from trocar.bench.bench_sim import pose_from_direction
+        from trocar.bench import pose_from_direction
         from trocar.io.igtl import Message, Transform
 
         return Message(
@@ -540,7 +541,7 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
     """Goal of the live bench: ``bench-sim`` + ``trocar live`` (Flex-Track, 3 subjects x 20 s, seed 0) give a mean max
     incursion within 1.5x of the in-process trial of the same bench (config, subject traits, seeds, spawn order).
     ``TROCAR_LIVE_COMPARE=1 .venv/bin/python -m pytest tests/cli/test_live.py -k in_process -s`` prints the table."""
-    from trocar.bench.bench_sim import bench_sim_config
+    from trocar.bench import bench_sim_config
     from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
@@ -687,8 +688,7 @@ def test_sigterm_disables_the_robot_and_finishes_the_run_with_the_reason(tmp_pat
 def test_warm_up_runs_the_flexed_fit_and_the_straight_fallback():
     """Both compiled paths of the Flex-Track update run before the clock starts (a cold cache cost the first
     ticks 1.5-4.5 s on the loaded machine: a lost tracker)."""
-    from trocar.bench import SimulatedWristRobot
-    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.bench import LiveGeometry, LiveLoop, LiveOptions, SimulatedWristRobot
     from trocar.io.igtl import IgtlClient
 
     geo = LiveGeometry.from_info(dict(_GEOMETRY, wrist_initial_mm=[100.0, 0.0, 0.0]))

@@ -13,9 +13,9 @@ import time
 import numpy as np
 from tests.cli.test_live import Proc, _bench_sim, _free_port, _read_run
 
-from trocar.bench.bench_sim import DEVICES, bench_sim_config, initial_wrist, pose_from_direction
+from trocar.bench import DEVICES, bench_sim_config, pose_from_direction
 from trocar.io.igtl import IgtlClient, Message, Transform
-from trocar.sim.flexion.bench import BenchGeometry
+from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
 
 CFG = bench_sim_config("realistic")
 GEO = BenchGeometry.from_config(CFG)

@@ -18,7 +18,7 @@ from trocar.errors import MissingExtraError, ValidationError
 @pytest.fixture(scope="module")
 def endoscope():
     """bench-sim's endoscope over the breathing silicone (the frames bench-sim streams), with its surface."""
-    from trocar.bench.bench_sim import EndoscopeSystem
+    from trocar.bench import EndoscopeSystem
     from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
     from trocar.sim.image_guided.scene import BreathingSurface
 
@@ -28,7 +28,7 @@ def endoscope():
 
 
 def _feed(endoscope):
-    from trocar.bench.live import StereoCalibration, SurfaceFeed
+    from trocar.bench import StereoCalibration, SurfaceFeed
 
     cam, _, _ = endoscope
     cam.reset()
@@ -108,7 +108,7 @@ def test_a_lost_surface_puts_the_tracked_wall_in_conservative_mode_and_a_good_on
 
 
 def test_stereo_calibration_file_and_bad_ones(tmp_path, endoscope):
-    from trocar.bench.live import StereoCalibration
+    from trocar.bench import StereoCalibration
 
     cam, _, _ = endoscope
     cal = cam.calibration()
@@ -177,7 +177,7 @@ def fake_cv2(monkeypatch, endoscope):
 
 
 def test_the_opencv_camera_splits_side_by_side_frames(fake_cv2):
-    from trocar.bench.live import OpenCVStereoCamera
+    from trocar.bench import OpenCVStereoCamera
 
     cam = OpenCVStereoCamera(0)
     try:
@@ -197,7 +197,7 @@ def test_the_opencv_camera_splits_side_by_side_frames(fake_cv2):
 
 
 def test_the_opencv_camera_refuses_a_camera_that_does_not_open_and_says_which_extra(fake_cv2, monkeypatch):
-    from trocar.bench.live import OpenCVStereoCamera
+    from trocar.bench import OpenCVStereoCamera
 
     monkeypatch.setattr(_FakeCapture, "opened", False)
     with pytest.raises(ValidationError, match="opencv:3"):
@@ -275,7 +275,7 @@ class _StubClient:
 
 
 def _rec(device, p_m, t_send):
-    from trocar.bench.bench_sim import pose_from_direction
+    from trocar.bench import pose_from_direction
     from trocar.io.igtl import Message, Transform
     from trocar.io.igtl._endpoint import Received
 
@@ -292,8 +292,7 @@ def _rec(device, p_m, t_send):
 def test_two_tips_read_in_one_burst_each_get_an_update_and_a_backlog_is_superseded():
     from tests.cli.test_live import _GEOMETRY
 
-    from trocar.bench import open_robot
-    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.bench import LiveGeometry, LiveLoop, LiveOptions, open_robot
 
     geo = LiveGeometry.from_info(_GEOMETRY)
     client = _StubClient()
@@ -335,8 +334,7 @@ def test_a_backlog_in_the_first_batch_is_superseded_not_taken_as_fresh():
     window's minimum when stamped and looked as fresh as its receipt (two updates, none superseded)."""
     from tests.cli.test_live import _GEOMETRY
 
-    from trocar.bench import open_robot
-    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.bench import LiveGeometry, LiveLoop, LiveOptions, open_robot
 
     geo = LiveGeometry.from_info(_GEOMETRY)
     client = _StubClient()
@@ -441,8 +439,7 @@ def test_the_calibration_read_with_bench_sim_info_reaches_the_surface_feed(endos
     # the geometry, it must not be lost
     from tests.cli.test_live import _GEOMETRY
 
-    from trocar.bench import open_robot
-    from trocar.bench.live import LiveGeometry, LiveLoop, LiveOptions
+    from trocar.bench import LiveGeometry, LiveLoop, LiveOptions, open_robot
     from trocar.io.igtl import Message, String
     from trocar.io.igtl._endpoint import Received
 

@@ -1304,7 +1304,7 @@ class _WireLog:
 
 
 def _endoscope(rng):
-    from trocar.bench._bench_sim_blocks import EndoscopeSystem
+    from trocar.bench import EndoscopeSystem
     from trocar.sim.image_guided.scene import BreathingSurface
 
     return EndoscopeSystem(BreathingSurface.for_bench(_bench()[1], "static"), rng, width=64)
@@ -1319,7 +1319,7 @@ def _rod_samples():
 
 
 def _publish_inputs(rng, t):
-    from trocar.bench.bench_sim import PublishIn
+    from trocar.bench._bench_sim import PublishIn
     from trocar.sim.flexion.operator import MasterPosition
 
     sample = _rod_samples()[int(rng.integers(4))]
@@ -1327,8 +1327,8 @@ def _publish_inputs(rng, t):
 
 
 def _frame_inputs(rng, t):
-    from trocar.bench._bench_sim_blocks import StereoFrameSample
-    from trocar.bench.bench_sim import FramePublishIn
+    from trocar.bench import StereoFrameSample
+    from trocar.bench._bench_sim import FramePublishIn
 
     img = freeze_array(rng.integers(0, 255, size=(12, 16), dtype=np.uint8))
     return FramePublishIn(StereoFrameSample(img, img, t, int(round(t * 30))))
@@ -1455,8 +1455,8 @@ BENCH_PROCESS = [
     Entry("LiveRecordSink", _live_record_sink, _live_record_inputs),
     Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
     Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),
-    Entry("_Publisher", lambda rng: _lazy("trocar.bench.bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
-    Entry("_FramePublisher", lambda rng: _lazy("trocar.bench.bench_sim", "_FramePublisher")(_WireLog()), _frame_inputs),
+    Entry("_Publisher", lambda rng: _lazy("trocar.bench._bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
+    Entry("_FramePublisher", lambda rng: _lazy("trocar.bench._bench_sim", "_FramePublisher")(_WireLog()), _frame_inputs),
 ]
 
 REGISTRY: list[Entry] = (

@@ -23,7 +23,7 @@ pytest.importorskip("mcap_protobuf", reason="mcap-protobuf-support not installed
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the client beside this file (--import-mode=importlib)
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
 
-from trocar.bench._live_results import COLUMNS  # noqa: E402 - the view takes live's columns as an argument
+from trocar.bench import LIVE_COLUMNS as COLUMNS  # noqa: E402 - the view takes live's columns as an argument
 from trocar.errors import ValidationError  # noqa: E402
 from trocar.io.mcap import SCHEMAS, LiveView, decode, read_mcap  # noqa: E402
 

@@ -358,7 +358,7 @@ def test_camera_frames_become_images_calibrations_and_a_surface_mesh(tmp_path):
 
 
 def _live_geometry():
-    from trocar.bench._live_geometry import LiveGeometry
+    from trocar.bench import LiveGeometry
 
     return LiveGeometry(
         p_port_world=np.array([0.3, 0.0, 0.05]),
@@ -372,9 +372,9 @@ def _live_geometry():
 
 
 def _live_rows(n: int, tracked: bool) -> list[tuple]:
-    """Rows of trocar live's table (``bench._live_results.COLUMNS``): the nominal wall, or a tracked one that
+    """Rows of trocar live's table (``trocar.bench.LIVE_COLUMNS``): the nominal wall, or a tracked one that
     moves except while it holds (conservative) between rows 40 and 60."""
-    from trocar.bench._live_results import COLUMNS
+    from trocar.bench import LIVE_COLUMNS as COLUMNS
 
     rows = []
     for k in range(n):
@@ -395,7 +395,7 @@ def _live_rows(n: int, tracked: bool) -> list[tuple]:
 
 @pytest.mark.parametrize("tracked", [False, True])
 def test_a_live_table_gets_the_wall_it_enforced_once_or_at_every_change(tmp_path, tracked):
-    from trocar.bench._live_results import live_table
+    from trocar.bench import live_table
 
     tr = live_table(_live_rows(144, tracked), _live_geometry(), "flex_track")
     assert "wall_moving" not in tr.scene  # live's scene does not say: the wall is logged when it changes
@@ -415,7 +415,7 @@ def test_a_live_table_gets_the_wall_it_enforced_once_or_at_every_change(tmp_path
 
 
 def test_a_live_run_through_the_view_has_the_wall_surface_and_camera_channels_of_a_study(tmp_path):
-    from trocar.bench._live_results import COLUMNS
+    from trocar.bench import LIVE_COLUMNS as COLUMNS
     from trocar.io.mcap import LiveView
 
     cam = {"f_px": 200.0, "cx_px": 8.0, "cy_px": 6.0, "baseline_m": 0.005, "center_world": [0.5, 0.0, 0.1]}

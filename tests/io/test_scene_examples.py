@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trocar.bench._live_geometry import LiveGeometry
-from trocar.bench._live_options import DEFAULT_DEVICES
+from trocar.bench import DEVICES, LiveGeometry
 from trocar.io.igtl import PLUS_PORT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -24,7 +23,7 @@ def test_the_plus_device_set_streams_every_tracker_device_live_needs():
     assert int(server.get("ListeningPort")) == PLUS_PORT
     assert server.get("SendValidTransformsOnly") == "false"  # drop-outs arrive with their status
     names = [t.get("Name") for t in server.iter("Transform")]
-    assert names == [DEFAULT_DEVICES[k] for k in ("tip", "wrist_sensor", "master")]
+    assert names == [DEVICES[k] for k in ("tip", "wrist_sensor", "master")]
     # each streamed name is a tool of the output channel (<Id>To<ToolReferenceFrame>) or reached from one
     # through a CoordinateDefinitions transform (StylusTip -> Stylus)
     dev = root.find("DataCollection/Device")

@@ -242,7 +242,7 @@ _CHILD = """
 import sys, time
 import numpy as np
 import pyarrow.parquet as pq
-from trocar.bench.live import COLUMNS
+from trocar.bench import LIVE_COLUMNS as COLUMNS
 from trocar.runner import RunDirectory, TableStream
 src, out = sys.argv[1], sys.argv[2]
 t = pq.read_table(src).to_pydict()

@@ -19,8 +19,6 @@ import time
 
 from trocar.errors import TrocarError
 
-__all__ = ["BenchSimChild"]
-
 _PR_SET_PDEATHSIG = 1
 
 

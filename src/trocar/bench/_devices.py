@@ -4,8 +4,7 @@ They follow PLUS's ``<Item>To<Frame>`` convention for transforms (``TipToTracker
 the tracker frame) and name the images and strings by what they carry (``docs/live.md``).
 """
 
-__all__ = ["DEVICES"]
-
+#: The simulated bench's OpenIGTLink device names by role (:class:`~trocar.bench.LiveOptions`' defaults).
 DEVICES = {
     "tip": "TipToTracker",
     "wrist_sensor": "WristSensorToTracker",

@@ -2,7 +2,7 @@
 :func:`trocar.sim.flexion.loop.build_flexion_loop`) with its plant side swapped for the boundary blocks of real
 devices (:class:`LiveFlexionBench`)::
 
-    tracker (TrackerFrameSource: one TrackerFrame per tip update, injected) --t_rx_s, t_tip_s--> robot (RobotStateSource)
+    tracker (TrackerFrameSource: one injected TrackerFrame per tip) --t_rx_s, t_tip_s--> robot (RobotStateSource)
     [surface (the tracked patch near the master, injected with each frame; --wall tracked)]
     tracker --p_master_world--> fixture -> controller -> request -> safety     (trocar.sim.tip_chain)
     tracker --tip, tangents--> controller <--wrist at the tip's sample time, the measured wrist's time-- robot
@@ -23,8 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trocar.bench._live_geometry import LiveGeometry
-from trocar.bench._live_options import LiveOptions
+from trocar.bench._live_config import LiveGeometry, LiveOptions
 from trocar.bench._live_results import table_row
 from trocar.control import RegionOutputs, TipControllerOutputs
 from trocar.control.safety import SafetyOutputs
@@ -44,8 +43,6 @@ from trocar.system import (
     ServoReport,
     all_finite,
 )
-
-__all__ = ["LiveFlexionBench", "LiveRecordSink", "build_live_diagram", "live_spec"]
 
 
 @dataclass(frozen=True)
@@ -98,7 +95,7 @@ class LiveRecordSink(LeafSystem):
         Where each row goes (a list's ``append``, or a :class:`~trocar.runner.TableStream`'s).
     watch : object with ``update(t, row, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
         region, control, safety, wall)``
-        The watchers (:class:`~trocar.bench._live_watch.LiveWatch` or its process).
+        The watchers (:class:`~trocar.bench.LiveWatch` or its process).
     """
 
     Inputs = LiveRecordInputs
@@ -136,8 +133,18 @@ class LiveRecordSink(LeafSystem):
         row = table_row(t, r, self.latency_ms, wall, _true_wall(tr))
         self.append(row)
         tip_ok = all_finite(tr.p_tip_world)
-        self.watch.update(t, row, tr.p_tip_world if tip_ok else None, tr.tip_direction_world if tip_ok else None,
-                          r.robot.p_wrist_world, tr.wrist_direction_world, reg, c, so, wall)  # fmt: skip
+        self.watch.update(
+            t,
+            row,
+            tr.p_tip_world if tip_ok else None,
+            tr.tip_direction_world if tip_ok else None,
+            r.robot.p_wrist_world,
+            tr.wrist_direction_world,
+            reg,
+            c,
+            so,
+            wall,
+        )
         self.conservative_updates += int(reg.conservative)
         if self.was_conservative and not reg.conservative:
             self.conservative_exits += 1
@@ -183,8 +190,18 @@ class LiveFlexionBench:
         newest measured wrist as it is). The safety monitor keeps the measured wrist.
     """
 
-    def __init__(self, robot, geometry: LiveGeometry, options: LiveOptions, to_time_s, now_s, append, watch, *,
-                 max_wrist_extrapolation_s: float = 0.020):  # fmt: skip
+    def __init__(
+        self,
+        robot,
+        geometry: LiveGeometry,
+        options: LiveOptions,
+        to_time_s,
+        now_s,
+        append,
+        watch,
+        *,
+        max_wrist_extrapolation_s: float = 0.020,
+    ):
         self.max_wrist_extrapolation_s = float(max_wrist_extrapolation_s)
         self.robot, self.geo, self.options = robot, geometry, options
         self.to_time_s, self.now_s, self.append, self.watch = to_time_s, now_s, append, watch
@@ -216,8 +233,14 @@ class LiveFlexionBench:
 
     def add_record(self, b: DiagramBuilder, sources: TipChainSources) -> None:
         b.add("record", LiveRecordSink(self.append, self.watch))
-        for port, src in (("tracker", "tracker"), ("robot", "robot"), ("region", "fixture"), ("control", "controller"),
-                          ("safety", "safety"), ("command", "command")):  # fmt: skip
+        for port, src in (
+            ("tracker", "tracker"),
+            ("robot", "robot"),
+            ("region", "fixture"),
+            ("control", "controller"),
+            ("safety", "safety"),
+            ("command", "command"),
+        ):
             b.connect(src, f"record.{port}")
         b.add("heartbeat", _Heartbeat(self.options.heartbeat_hz))
 
@@ -228,12 +251,24 @@ def live_spec(geometry: LiveGeometry, options: LiveOptions) -> FlexionLoopSpec:
     rate); event-driven."""
     p_w0 = geometry.p_wrist_initial_world if geometry.p_wrist_initial_world is not None else geometry.p_port_world
     return FlexionLoopSpec(
-        options.controller, geometry.rod_length_m, geometry.EI_n_m2, geometry.p_port_world, np.asarray(p_w0, float),
-        geometry.surface_center_world, geometry.normal_out_world, geometry.wall_depth_m, None,
-        controller_kwargs=dict(gain=options.gain, max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s),
-        safety_kwargs=dict(max_sample_age_s=options.watchdog_s, tracking_error_limit_m=options.tracking_error_limit_m,
-                           max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5),
-    )  # fmt: skip
+        options.controller,
+        geometry.rod_length_m,
+        geometry.EI_n_m2,
+        geometry.p_port_world,
+        np.asarray(p_w0, float),
+        geometry.surface_center_world,
+        geometry.normal_out_world,
+        geometry.wall_depth_m,
+        None,
+        controller_kwargs=dict(
+            gain=options.gain, max_wrist_step_m=options.max_wrist_step_m, max_sample_age_s=options.watchdog_s
+        ),
+        safety_kwargs=dict(
+            max_sample_age_s=options.watchdog_s,
+            tracking_error_limit_m=options.tracking_error_limit_m,
+            max_speed_m_s=options.max_wrist_step_m * geometry.tracker_rate_hz * 1.5,
+        ),
+    )
 
 
 def build_live_diagram(bench: LiveFlexionBench):
@@ -246,6 +281,11 @@ def build_live_diagram(bench: LiveFlexionBench):
         return build_flexion_loop(spec, bench)
     from trocar.control import TrackedSurfaceSystem
 
-    tracked = TrackedSurfaceSystem(geometry.surface_center_world, geometry.normal_out_world, depth_m=geometry.wall_depth_m,
-                                   conservative_margin_m=options.conservative_margin_m, max_age_s=options.max_surface_age_s)  # fmt: skip
+    tracked = TrackedSurfaceSystem(
+        geometry.surface_center_world,
+        geometry.normal_out_world,
+        depth_m=geometry.wall_depth_m,
+        conservative_margin_m=options.conservative_margin_m,
+        max_age_s=options.max_surface_age_s,
+    )
     return build_flexion_loop(spec, bench, fixture=tracked, fixture_inputs={"surface": "surface"})

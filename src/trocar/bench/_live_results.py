@@ -9,12 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from trocar.bench._live_geometry import LiveGeometry
+from trocar._contract import NAN3
+from trocar.bench._live_config import LiveGeometry
 
-__all__ = ["COLUMNS", "live_summary", "live_table", "table_row"]
-
-#: The columns of a row of :func:`table_row`, in order.
-COLUMNS = (
+#: The columns of a row of the live table (:func:`table_row`; the ``ticks`` table of a run), in order.
+LIVE_COLUMNS = (
     "t_s",
     "t_rx_s",
     "t_tip_sample_s",
@@ -43,8 +42,6 @@ COLUMNS = (
     "p_tip_model_world",
     "port_distance_m",
 )
-_NAN3 = np.full(3, np.nan)
-_NAN3.flags.writeable = False
 _TEXT = ("fallback", "safety_state", "safety_event", "tip_status")
 _FLAGS = ("hold", "conservative")
 
@@ -76,8 +73,8 @@ def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -
         tr.tip_status,
         latency_ms[-1] if latency_ms else math.nan,
         bool(reg.conservative),
-        wall.point if wall is not None else _NAN3,
-        wall.normal if wall is not None else _NAN3,
+        wall.point if wall is not None else NAN3,
+        wall.normal if wall is not None else NAN3,
         _depth_beyond(wall, p_true),
         _depth_beyond(true_wall, p_true),
         rb.p_wrist_aligned_world,
@@ -96,12 +93,12 @@ def _depth_beyond(plane, p) -> float:
 
 
 def live_table(rows: list[tuple], geometry: LiveGeometry, controller: str):
-    """The :class:`~trocar.runner.Trace` of ``rows`` (:data:`COLUMNS`), with the depth of the true tip beyond the
+    """The :class:`~trocar.runner.Trace` of ``rows`` (:data:`LIVE_COLUMNS`), with the depth of the true tip beyond the
     nominal wall and whether the measured tip was valid; its scene is the geometry's and the controller's."""
     from trocar.runner import Trace
 
     cols: dict[str, Any] = {}
-    for k, name in enumerate(COLUMNS):
+    for k, name in enumerate(LIVE_COLUMNS):
         vals = [r[k] for r in rows]
         if name.startswith(("p_", "n_")):
             cols[name] = np.array(vals, dtype=float).reshape(-1, 3)
@@ -118,7 +115,7 @@ def live_table(rows: list[tuple], geometry: LiveGeometry, controller: str):
 
 
 def live_summary(loop, trace) -> dict:
-    """Headline numbers of ``loop`` (a :class:`~trocar.bench.live.LiveLoop` after its run) and its ``trace``."""
+    """Headline numbers of ``loop`` (a :class:`~trocar.bench.LiveLoop` after its run) and its ``trace``."""
     c = trace.columns
     n = len(trace)
     d = c["depth_beyond_wall_m"]

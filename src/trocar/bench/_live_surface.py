@@ -2,7 +2,7 @@
 
 - :class:`SurfaceFeed`: LeftImage / RightImage IMAGE pairs (or a camera's frames) matched into pairs, the newest
   pair tracked by :class:`~trocar.perception.SurfaceTrackerSystem` (Hager et al. IV-B), the patch near the
-  desired tip triangulated into the world by the :class:`~trocar.bench._live_geometry.StereoCalibration`;
+  desired tip triangulated into the world by the :class:`~trocar.bench.StereoCalibration`;
 - :class:`OpenCVStereoCamera`: a side-by-side stereo camera through OpenCV (``--camera opencv:INDEX``, the
   vision extra), read by a thread that keeps the newest frame;
 - :func:`parse_camera`: ``opencv:INDEX`` -> INDEX.
@@ -16,33 +16,32 @@ import time
 
 import numpy as np
 
-from trocar.bench._live_geometry import StereoCalibration
+from trocar._contract import freeze_array
+from trocar.bench._live_config import StereoCalibration
 from trocar.errors import ValidationError
-
-__all__ = ["OpenCVStereoCamera", "SurfaceFeed", "empty_patch", "parse_camera", "surface_message"]
 
 
 def empty_patch():
     """A lost patch of no points, captured never (``-inf``): the surface before the first tracked pair."""
     from trocar.control import SurfacePatch
 
-    empty = np.zeros((0, 3))
-    empty.flags.writeable = False
-    return SurfacePatch(-math.inf, empty, 0.0, True)
+    return SurfacePatch(-math.inf, freeze_array(np.zeros((0, 3)), copy=False), 0.0, True)
 
 
 class SurfaceFeed:
     """Stereo frames in, the tracked surface patch near the desired tip out (``--wall tracked``).
 
     Frames arrive as LeftImage / RightImage IMAGE pairs (matched by timestamp, or ``FrameNumber``) or from
-    :class:`OpenCVStereoCamera`; the newest complete pair is tracked by :class:`~trocar.perception.SurfaceTrackerSystem`
-    (Hager et al. IV-B) when :meth:`update` is called -- at most one update per call, older pairs are
-    dropped and counted (the tracker keeps up with the newest frame rather than queueing). The patch is the
-    tracker's disparity near ``p_master_world``, triangulated and mapped to the world by the calibration.
+    :class:`OpenCVStereoCamera`; the newest complete pair is tracked by
+    :class:`~trocar.perception.SurfaceTrackerSystem` (Hager et al. IV-B) when :meth:`update` is called -- at most
+    one update per call, older pairs are dropped and counted (the tracker keeps up with the newest frame rather
+    than queueing). The patch is the tracker's disparity near ``p_master_world``, triangulated and mapped to the
+    world by the calibration.
     """
 
     def __init__(self, calibration: StereoCalibration | None = None, T_world_tracker=None):
-        import trocar.sim.image_guided.scene  # noqa: F401 - imported now: the tracker is made when the calibration arrives, inside the loop
+        # imported now: the tracker is made when the calibration arrives, inside the loop
+        import trocar.sim.image_guided.scene  # noqa: F401
 
         self.T_world_tracker = T_world_tracker
         self.calibration = None
@@ -91,9 +90,8 @@ class SurfaceFeed:
         if a.ndim != 2 or not math.isfinite(t_capture_s):
             self.counts["bad_image"] += 1
             return
-        a = np.array(
-            a, order="C"
-        )  # a copy: IMAGE pixels are a read-only view of the received body (and one kernel layout)
+        # a copy: IMAGE pixels are a read-only view of the received body (and one kernel layout)
+        a = np.array(a, order="C")
         self.counts[side] += 1
         other = self._half["right" if side == "left" else "left"]
         if key in other:
@@ -153,7 +151,7 @@ class SurfaceFeed:
             out = self._last
             if out.t_capture_s > self.patch.t_capture_s:
                 pts = self.calibration.points_near(out.disparity_px, self.system.tracker.roi, p_master_world)
-                pts.flags.writeable = False
+                freeze_array(pts, copy=False)
                 self.patch = SurfacePatch(float(out.t_capture_s), pts, float(out.confidence), bool(out.lost))
         return self.patch
 
@@ -196,7 +194,8 @@ class OpenCVStereoCamera:
         self.cap = cv2.VideoCapture(self.index)
         if not self.cap.isOpened():
             raise ValidationError(
-                f"Expected --camera opencv:{self.index} to be an OpenCV camera that opens, got none at index {self.index}"
+                f"Expected --camera opencv:{self.index} to be an OpenCV camera that opens, "
+                f"got none at index {self.index}"
             )
         self.frames = 0
         self.failed = 0

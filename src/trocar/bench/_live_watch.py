@@ -17,8 +17,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["LiveWatch"]
-
 
 class LiveWatch:
     """The live run's watchers (see the module docstring).
@@ -48,8 +46,19 @@ class LiveWatch:
         if self.publisher is not None:
             self.publisher.warm_up()
 
-    def update(self, t: float, row: tuple, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
-               region, control, safety, wall) -> None:  # fmt: skip
+    def update(
+        self,
+        t: float,
+        row: tuple,
+        p_tip_world,
+        tip_direction_world,
+        p_wrist_world,
+        wrist_direction_world,
+        region,
+        control,
+        safety,
+        wall,
+    ) -> None:
         """One update: the row to the view, the scene to the publisher (the tip and its tangent None when the tip
         sample is invalid, the wrist's tangent None before the wrist sensor's first sample; m, world)."""
         if self.view is not None:
@@ -83,8 +92,8 @@ class LiveWatch:
     def surface(self, t: float, points_world, pair=None, calibration=None) -> None:
         """After a surface update: the tracked points (N x 3, m, world; to the publisher at its next update, to
         the view as a grid when they make a square one) and the pair they were tracked on (to the view, with
-        the ``calibration``, a :class:`~trocar.bench._live_geometry.StereoCalibration`)."""
-        self.surface_dict(t, points_world, pair, _calibration_dict(calibration))
+        the ``calibration``, a :class:`~trocar.bench.StereoCalibration`)."""
+        self.surface_dict(t, points_world, pair, calibration_dict(calibration))
 
     def surface_dict(self, t: float, points_world, pair=None, calibration: dict | None = None) -> None:
         """:meth:`surface` with the calibration already as the view's dict (the watchers' process gets that)."""
@@ -117,8 +126,9 @@ class LiveWatch:
         return out
 
 
-def _calibration_dict(cal) -> dict | None:
-    """A :class:`~trocar.bench._live_geometry.StereoCalibration` as the view's calibration (SI, world frame)."""
+def calibration_dict(cal) -> dict | None:
+    """A :class:`~trocar.bench.StereoCalibration` as the view's calibration (SI, world frame; None without one),
+    in this process or sent to the watchers' process."""
     if cal is None:
         return None
     cam = cal.camera

@@ -2,14 +2,14 @@
 
 Building the scene's OpenIGTLink messages and the Foxglove protobufs, compressing the MCAP chunks and serving
 the clients takes the interpreter's lock for tens to hundreds of microseconds at a time; in the loop's process
-(:class:`~trocar.bench._live_watch.LiveWatch`, threads) the ``SCHED_FIFO`` loop thread then waits for that lock
+(:class:`~trocar.bench.LiveWatch`, threads) the ``SCHED_FIFO`` loop thread then waits for that lock
 behind a normal-priority thread (measured on 2 cores with ``--wall tracked``: receipt -> ``servo_cp`` p99 3-17 ms
 with the watchers against 2.2-2.5 ms without). Here they run in a child process
 (``python -m trocar.bench._watch_process``) with its own interpreter lock: :class:`WatchProcess` (the loop's side)
 writes length-prefixed pickles to the child's stdin without ever blocking (a full pipe keeps the rest for the
 next call, up to 4 MiB, then drops and counts), and the child hosts the publisher
 (:func:`~trocar.io.igtl.open_scene_publisher`) and the view (:class:`~trocar.io.mcap.LiveView`) in a
-:class:`~trocar.bench._live_watch.LiveWatch` of its own. The child dies with its parent (``PR_SET_PDEATHSIG``).
+:class:`~trocar.bench.LiveWatch` of its own. The child dies with its parent (``PR_SET_PDEATHSIG``).
 """
 
 from __future__ import annotations
@@ -27,8 +27,6 @@ import numpy as np
 from trocar.bench._bench_child import _die_with_parent
 from trocar.errors import TrocarError, ValidationError
 
-__all__ = ["WatchProcess"]
-
 _LEN = struct.Struct(">I")
 _MAX_PENDING = 4 << 20  # bytes held for a slow child before items are dropped
 #: Items are written to the child at most this often (s): each write wakes the child, and a wake-up of a process on
@@ -38,7 +36,7 @@ _FLUSH_PERIOD_S = 0.02
 
 
 class WatchProcess:
-    """The loop's side of the watchers' process (the interface of :class:`~trocar.bench._live_watch.LiveWatch`).
+    """The loop's side of the watchers' process (the interface of :class:`~trocar.bench.LiveWatch`).
 
     Parameters
     ----------
@@ -56,8 +54,17 @@ class WatchProcess:
         Where a first failure's line goes.
     """
 
-    def __init__(self, *, publish=None, scene_serve=None, foxglove=None, mcap_path=None, columns=(), scene=None,
-                 say=print):  # fmt: skip
+    def __init__(
+        self,
+        *,
+        publish=None,
+        scene_serve=None,
+        foxglove=None,
+        mcap_path=None,
+        columns=(),
+        scene=None,
+        say=print,
+    ):
         self.say = say
         self.dropped = 0
         self.errors: dict[str, int] = {}
@@ -140,8 +147,19 @@ class WatchProcess:
     def warm_up(self) -> None:
         """Done in the child before it said it was ready."""
 
-    def update(self, t: float, row: tuple, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
-               region, control, safety, wall) -> None:  # fmt: skip
+    def update(
+        self,
+        t: float,
+        row: tuple,
+        p_tip_world,
+        tip_direction_world,
+        p_wrist_world,
+        wrist_direction_world,
+        region,
+        control,
+        safety,
+        wall,
+    ) -> None:
         """One update: the row, and the scene's parts, as plain floats and tuples (a numpy array pickles ten
         times slower than the tuple of its three floats: 94 against about 10 us an update, measured)."""
         self._put(
@@ -162,9 +180,9 @@ class WatchProcess:
 
     def surface(self, t: float, points_world, pair=None, calibration=None) -> None:
         """After a surface update: its points and the pair (copied by the pickle)."""
-        from trocar.bench._live_watch import _calibration_dict
+        from trocar.bench._live_watch import calibration_dict
 
-        self._put(("s", t, points_world, pair, _calibration_dict(calibration)))
+        self._put(("s", t, points_world, pair, calibration_dict(calibration)))
 
     def close(self) -> dict:
         """Send what is held (blocking now), tell the child to finish (the MCAP file closed), read its counts."""

@@ -1,6 +1,6 @@
 """``trocar bench-sim --serve [HOST:]PORT``: the simulated flexion bench as a real-time process on one OpenIGTLink port.
 
-Devices and units: :mod:`trocar.bench.bench_sim` and ``docs/live.md`` ("Simulated bench").
+Devices and units: :class:`trocar.bench.BenchSim` and ``docs/live.md`` ("Simulated bench").
 """
 
 from __future__ import annotations
@@ -14,8 +14,6 @@ import typer
 
 from trocar.cli._common import OUT_OPTION_HELP, say
 from trocar.errors import ValidationError
-
-__all__ = ["bench_sim"]
 
 #: bench-sim's stages (:class:`~trocar.runner.RunStages`): warm before it listens, then it serves at once.
 _STAGES = ("warming", "serving", "stopping")
@@ -69,16 +67,11 @@ def bench_sim(
         "127.0.0.1 unless given; port 0 picks a free one; the channels of docs/viewing.md; the mcap extra).",
     ),
 ) -> None:
-    """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over OpenIGTLink."""
+    """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over
+    OpenIGTLink."""
     import math
 
-    from trocar.bench.bench_sim import (
-        DROP_STYLES,
-        SENSOR_MODELS,
-        SURFACES,
-        BenchSimOptions,
-        parse_window,
-    )
+    from trocar.bench import DROP_STYLES, SENSOR_MODELS, SURFACES, BenchSimOptions, parse_window
     from trocar.geometry import check_choice
     from trocar.io.igtl import IgtlServer, parse_serve
 
@@ -97,11 +90,15 @@ def bench_sim(
         if v < 0:
             raise ValidationError(f"Expected {name} an integer >= 0, got {v}")
     options = BenchSimOptions(
-        surface=surface, seed=seed, subject=subject, sensor_model=sensor_model,
+        surface=surface,
+        seed=seed,
+        subject=subject,
+        sensor_model=sensor_model,
         drop_tip=tuple(parse_window(w, "--drop-tip") for w in drop_tip or ()),
         drop_wrist=tuple(parse_window(w, "--drop-wrist") for w in drop_wrist or ()),
-        drop_style=drop_style, master=not no_master,
-    )  # fmt: skip
+        drop_style=drop_style,
+        master=not no_master,
+    )
     rt_kw = dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {}
     run = None
     if out is not None:
@@ -132,7 +129,8 @@ def bench_sim(
     applied = ",".join(k for k, v in t["rt_options"].items() if v.get("applied")) or "none"
     p99 = t["lateness_p99_ms"]
     typer.echo(
-        f"bench-sim: stopped ({summary['ended']}) after {summary['t_s']:.2f} s: {c['tracker_updates']} tracker updates, "
+        f"bench-sim: stopped ({summary['ended']}) after {summary['t_s']:.2f} s: "
+        f"{c['tracker_updates']} tracker updates, "
         f"{c['servo_accepted']} servo_cp accepted, {c['servo_refused']} refused, "
         f"{c.get('servo_unauthorised', 0)} from a client without command authority, control held by "
         f"{', '.join(str(h.get('holder')) for h in summary['authority']['holders']) or 'nobody'}, "
@@ -154,7 +152,7 @@ def _serve(server, options, run, duration: float | None, foxglove: str | None = 
     instead of connecting to a bench that does not stream yet), apply the real-time options, listen, serve until
     the duration or a signal; the stages in ``run``'s manifest and on stderr. Returns the bench's summary. With
     ``foxglove`` (``[HOST:]PORT``), the truth is also served live (:class:`~trocar.io.mcap.LiveView`)."""
-    from trocar.bench.bench_sim import BenchSim
+    from trocar.bench import BenchSim
     from trocar.runner import RunStages
 
     stages = RunStages(run, say, prefix="bench-sim", names=_STAGES)
@@ -193,9 +191,9 @@ def _serve(server, options, run, duration: float | None, foxglove: str | None = 
 
 def _start_view(bench, foxglove: str):
     """The live Foxglove view of the bench's truth, attached to ``bench`` (its thread leaves SCHED_FIFO)."""
-    from trocar.bench.bench_sim import VIEW_COLUMNS
+    from trocar.bench import BENCH_SIM_VIEW_COLUMNS
     from trocar.io.mcap import LiveView
 
-    view = LiveView(foxglove, VIEW_COLUMNS, name="trocar bench-sim")
+    view = LiveView(foxglove, BENCH_SIM_VIEW_COLUMNS, name="trocar bench-sim")
     bench.attach_view(view)
     return view

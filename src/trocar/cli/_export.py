@@ -42,7 +42,8 @@ def export(
             note = (
                 ""
                 if e["state"] == "complete"
-                else f" ({e['readable_messages']} messages readable in {e['chunks']} complete chunks; {e['error'] or 'manifest says writing'})"
+                else f" ({e['readable_messages']} messages readable in {e['chunks']} complete chunks; "
+                f"{e['error'] or 'manifest says writing'})"
             )
             typer.echo(f"mcap/{tid}.mcap\t{e['state']}\t{e['bytes']} bytes{note}")
             bad += e["state"] != "complete"

@@ -12,8 +12,6 @@ import typer
 from trocar.cli._home_log import LOG_COLUMNS, read_any_log
 from trocar.errors import ValidationError
 
-__all__ = ["home"]
-
 _SHEATHS = ("straight", "half-sine", "sine")  # == trocar.instruments.tendon.SHEATH_SHAPES (tested)
 _CONTACTS = (52.7, 53.3, 53.9)  # == trocar.sim.homing.bench.CONTACT_ANGLES_DEG (tested)
 _METHODS = ("baseline", "improved")
@@ -47,7 +45,8 @@ def home(
     method: str | None = typer.Option(
         None,
         "--method",
-        help="Homing method: baseline (the report's) or improved [default: improved; with --log, the method that recorded it].",
+        help="Homing method: baseline (the report's) or improved [default: improved; with --log, the method that "
+        "recorded it].",
     ),
     emulate: bool = typer.Option(False, "--emulate", help="Home the emulated MX-106 test bed over a pseudo-terminal."),
     sheath: str = typer.Option("straight", "--sheath", help="Emulated sheath shape: straight, half-sine or sine."),
@@ -55,7 +54,8 @@ def home(
     log: Path | None = typer.Option(
         None,
         "--log",
-        help="Analyse a recorded CSV sweep log (any procedure; trocar's own logs are also replayed) instead of moving a servo.",
+        help="Analyse a recorded CSV sweep log (any procedure; trocar's own logs are also replayed) instead of moving "
+        "a servo.",
     ),
     json_out: bool = typer.Option(
         False,

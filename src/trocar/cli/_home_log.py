@@ -16,8 +16,6 @@ from pathlib import Path
 
 from trocar.errors import ValidationError
 
-__all__ = ["LOG_COLUMNS", "read_any_log", "read_log_text"]
-
 LOG_COLUMNS = ("time_s", "present_position", "present_current", "goal_position")  # == homing_run.LOG_HEADER
 _SNIFF_BYTES = 65536  # the start of the file looked at for NUL bytes and byte-order marks
 
@@ -56,8 +54,12 @@ def read_log_text(path, option: str = "--log") -> str:
     if not data:
         raise ValidationError(f"Expected a header line in {path}, got an empty file (0 bytes; {option})")
     head = data[:_SNIFF_BYTES]
-    for bom, enc in ((b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe\x00\x00", "UTF-32"), (b"\xff\xfe", "UTF-16"),
-                     (b"\xfe\xff", "UTF-16")):  # fmt: skip
+    for bom, enc in (
+        (b"\x00\x00\xfe\xff", "UTF-32"),
+        (b"\xff\xfe\x00\x00", "UTF-32"),
+        (b"\xff\xfe", "UTF-16"),
+        (b"\xfe\xff", "UTF-16"),
+    ):
         if head.startswith(bom):
             raise ValidationError(
                 f"Expected {option} {name} to be UTF-8 text, got {enc} text (its byte-order mark); save it as UTF-8 CSV"

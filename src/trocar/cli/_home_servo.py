@@ -32,8 +32,6 @@ import dataclasses
 import math
 from collections.abc import Callable
 
-__all__ = ["HOME_STAGES", "StagedServo", "home_servo", "warm_up"]
-
 #: The stages of a homing run on a servo, in order.
 HOME_STAGES = ("warming", "connecting", "waiting", "armed", "homing", "stopping")
 

@@ -20,8 +20,6 @@ import typer
 from trocar.cli._common import OUT_OPTION_HELP, print_table
 from trocar.errors import ValidationError
 
-__all__ = ["igtl_app", "record", "replay", "repair", "monitor"]
-
 igtl_app = typer.Typer(
     name="igtl",
     help="OpenIGTLink: record a stream, replay a recording, repair a cut one, monitor a stream.",
@@ -124,7 +122,8 @@ def record(
     run.write_summary(summary)
     run.finish("ok", messages=summary["messages"])
     typer.echo(
-        f"recorded {summary['messages']} messages from {len(rec.counts)} device streams into {run.path / RECORDING_NAME} "
+        f"recorded {summary['messages']} messages from {len(rec.counts)} device streams "
+        f"into {run.path / RECORDING_NAME} "
         f"(ended by {ended})"
     )
 
@@ -194,7 +193,8 @@ def replay(
                 now = time.monotonic()
                 wait = 0.05
                 for conn, st in list(state.items()):
-                    # a client slower than the recording gets it late, never with gaps: hold back while its queue is long
+                    # a client slower than the recording gets it late, never with gaps: hold back while its queue
+                    # is long
                     while st[0] < len(schedule) and schedule.due_s(st[0]) <= now - st[1] and len(conn.out) < _BACKLOG:
                         server.send(schedule.messages[st[0]].raw, to=conn)
                         st[0] += 1
@@ -304,7 +304,8 @@ def monitor(
             )
         else:
             print_table(
-                f"igtl://{host}:{port} ({'connected' if client.connected else 'not connected'}; rejected {rejected or 0})",
+                f"igtl://{host}:{port} ({'connected' if client.connected else 'not connected'}; "
+                f"rejected {rejected or 0})",
                 ["device", "type", "count", "rate (Hz)", "last timestamp (s)"],
                 [
                     [r["device"], r["type"], r["count"], f"{r['rate_hz']:.1f}", f"{r['last_timestamp_s']:.3f}"]

@@ -1,6 +1,6 @@
 """``trocar live``: Beasley & Howe's controllers on the wall clock against a live tracker and a robot.
 
-The loop, its safety rules and its run directory: :mod:`trocar.bench.live` and ``docs/live.md``
+The loop, its safety rules and its run directory: :class:`trocar.bench.LiveLoop` and ``docs/live.md``
 ("trocar live", "Safety"). Exit codes: 0 the duration ran out, 1 the run could not start (one line
 says why), 2 bad arguments, 3 a fault (tracking error, a lost tracker, a lost robot), 130 SIGINT,
 143 SIGTERM.
@@ -31,9 +31,7 @@ from trocar.cli._live_args import (
 from trocar.errors import ValidationError
 
 if TYPE_CHECKING:
-    from trocar.bench.live import LiveGeometry, LiveOptions
-
-__all__ = ["live"]
+    from trocar.bench import LiveGeometry, LiveOptions
 
 #: How long ``--bench-sim`` waits for its child to listen (s): it warms first, up to a minute on an empty numba
 #: cache on a loaded 2-core machine, saying so on its own status lines.
@@ -44,17 +42,21 @@ def live(
     tracker: str | None = typer.Option(
         None,
         "--tracker",
-        help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim) [required unless --bench-sim].",
+        help="The tracker's OpenIGTLink server, igtl://HOST:PORT (PLUS, or trocar bench-sim) [required unless "
+        "--bench-sim].",
     ),
     robot: str | None = typer.Option(
         None,
         "--robot",
-        help="igtl://HOST:PORT (a robot behind OpenIGTLink), dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0) or sim (a PD wrist in this process: the loop is open) [default: the bench's robot, when the tracker is trocar bench-sim].",
+        help="igtl://HOST:PORT (a robot behind OpenIGTLink), dxl:PORT (MX-106 joints, e.g. dxl:/dev/ttyUSB0) or sim (a "
+        "PD wrist in this process: the loop is open) [default: the bench's robot, when the tracker is trocar "
+        "bench-sim].",
     ),
     bench_sim: bool = typer.Option(
         False,
         "--bench-sim",
-        help="Start trocar bench-sim as a child process on a free loopback port and run against it (tracker and robot); both end together.",
+        help="Start trocar bench-sim as a child process on a free loopback port and run against it (tracker and "
+        "robot); both end together.",
     ),
     surface: str | None = typer.Option(
         None,
@@ -75,17 +77,20 @@ def live(
     publish: str | None = typer.Option(
         None,
         "--publish",
-        help="Send the scene to 3D Slicer's OpenIGTLinkIF server at igtl://HOST[:PORT] (port 18945 when omitted: PLUS has 18944).",
+        help="Send the scene to 3D Slicer's OpenIGTLinkIF server at igtl://HOST[:PORT] (port 18945 when omitted: PLUS "
+        "has 18944).",
     ),
     scene_serve: str | None = typer.Option(
         None,
         "--scene-serve",
-        help="Serve the scene over OpenIGTLink on [HOST:]PORT (e.g. 18946) for Slicer's OpenIGTLinkIF as a client (127.0.0.1 unless given).",
+        help="Serve the scene over OpenIGTLink on [HOST:]PORT (e.g. 18946) for Slicer's OpenIGTLinkIF as a client "
+        "(127.0.0.1 unless given).",
     ),
     foxglove: str | None = typer.Option(
         None,
         "--foxglove",
-        help="Serve a live Foxglove view (WebSocket, read-only) on [HOST:]PORT, e.g. 8765 (127.0.0.1 unless given; the mcap extra).",
+        help="Serve a live Foxglove view (WebSocket, read-only) on [HOST:]PORT, e.g. 8765 (127.0.0.1 unless given; the "
+        "mcap extra).",
     ),
     controller: str = typer.Option(
         "flex_track", "--controller", help="flex_track, flex_calculate, straight_track or straight_calculate."
@@ -93,17 +98,20 @@ def live(
     wall: str = typer.Option(
         "known",
         "--wall",
-        help="known (the wall of the bench's geometry) or tracked (beneath the stereo-tracked surface: frames over the wire, or --camera).",
+        help="known (the wall of the bench's geometry) or tracked (beneath the stereo-tracked surface: frames over the "
+        "wire, or --camera).",
     ),
     camera: str | None = typer.Option(
         None,
         "--camera",
-        help="With --wall tracked: frames from a side-by-side stereo camera through OpenCV, opencv:INDEX [default: LeftImage/RightImage over the wire].",
+        help="With --wall tracked: frames from a side-by-side stereo camera through OpenCV, opencv:INDEX [default: "
+        "LeftImage/RightImage over the wire].",
     ),
     camera_calibration: Path | None = typer.Option(
         None,
         "--camera-calibration",
-        help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's CameraCalibration; docs/live.md) [default: CameraCalibration over the wire].",
+        help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's "
+        "CameraCalibration; docs/live.md) [default: CameraCalibration over the wire].",
     ),
     duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
     out: Path | None = typer.Option(
@@ -156,7 +164,9 @@ def live(
     robot_authority: str = typer.Option(
         "required",
         "--robot-authority",
-        help="With --robot igtl://...: required (claim command authority, as trocar bench-sim grants it) or none (a third-party robot server without trocar's claim: keep other clients from commanding it yourself; docs/openigtlink.md).",
+        help="With --robot igtl://...: required (claim command authority, as trocar bench-sim grants it) or none (a "
+        "third-party robot server without trocar's claim: keep other clients from commanding it yourself; "
+        "docs/openigtlink.md).",
     ),
     tracker_timeout: float = typer.Option(
         0.1, "--tracker-timeout", help="A tracker silent this long (s) is lost: FAULT."
@@ -164,17 +174,19 @@ def live(
     connect_timeout: float = typer.Option(
         30.0,
         "--connect-timeout",
-        help="How long to wait (s) for each peer: its connection (bench-sim listens once warm), BenchSimInfo, its first sample.",
+        help="How long to wait (s) for each peer: its connection (bench-sim listens once warm), BenchSimInfo, its "
+        "first sample.",
     ),
     status: bool = typer.Option(True, "--status/--no-status", help="Print a status line every second (stderr)."),
     mcap: bool = typer.Option(
         False,
         "--mcap",
-        help="Also write the run as an MCAP log, mcap/live.mcap, as it runs: the channels of the live view (docs/viewing.md; the mcap extra).",
+        help="Also write the run as an MCAP log, mcap/live.mcap, as it runs: the channels of the live view "
+        "(docs/viewing.md; the mcap extra).",
     ),
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
-    from trocar.bench.live import LiveOptions
+    from trocar.bench import LiveOptions
 
     _check_view(mcap, foxglove)
     camera_index = check_wall(controller, wall, camera, camera_calibration)
@@ -370,9 +382,7 @@ def _child_record(o: _Opened) -> dict:
 def _connect(args: _LiveArgs, run, stages, o: _Opened):
     """The connecting stage: the ``--bench-sim`` child, the tracker (and master) connections, the bench's geometry,
     the robot, the publisher, the camera, the streamed table; returns the loop, built on them."""
-    from trocar.bench._bench_child import BenchSimChild
-    from trocar.bench._live_start import geometry_from_bench, wait_connected
-    from trocar.bench.live import LiveLoop
+    from trocar.bench import BenchSimChild, LiveLoop, geometry_from_bench, wait_connected
     from trocar.io.igtl import IgtlClient
     from trocar.runner import TableStream
 
@@ -390,7 +400,7 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
     o.tracker = IgtlClient(*tracker, expected_period_s=None)
     o.master = IgtlClient(*args.master, expected_period_s=None) if args.master else None
     if args.camera_index is not None:
-        from trocar.bench.live import OpenCVStereoCamera
+        from trocar.bench import OpenCVStereoCamera
 
         o.cam = OpenCVStereoCamera(args.camera_index)
     wait_connected({"tracker": o.tracker, **({"master": o.master} if o.master else {})}, opts.connect_timeout_s, stages)
@@ -406,7 +416,7 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
         )
     o.robot = _open_robot(robot, geo, opts.devices, opts.T_world_tracker, args)
     if args.publish or args.scene_serve or args.foxglove is not None or args.config.get("mcap"):
-        from trocar.bench._watch_process import WatchProcess
+        from trocar.bench._watch_process import WatchProcess  # the child's program: not imported by trocar.bench
 
         o.watch = WatchProcess(
             publish=args.publish,
@@ -422,17 +432,23 @@ def _connect(args: _LiveArgs, run, stages, o: _Opened):
                 stages.note(f"{what}: {where}")
     o.table = TableStream(run, "ticks", _columns())
     loop = LiveLoop(
-        o.tracker, o.robot, geo, replace(opts, camera=o.cam), master=o.master, watch=o.watch, stages=stages,
+        o.tracker,
+        o.robot,
+        geo,
+        replace(opts, camera=o.cam),
+        master=o.master,
+        watch=o.watch,
+        stages=stages,
         table=o.table,
-    )  # fmt: skip
+    )
     loop.offer_connect_messages(early)
     return loop
 
 
 def _columns() -> tuple[str, ...]:
-    from trocar.bench._live_results import COLUMNS
+    from trocar.bench import LIVE_COLUMNS
 
-    return COLUMNS
+    return LIVE_COLUMNS
 
 
 def _headline(loop, summary: dict, run) -> str:
@@ -441,8 +457,10 @@ def _headline(loop, summary: dict, run) -> str:
     # the incursion beyond the true wall where the bench streams it (bench-sim), else beyond the wall enforced
     inc = summary.get("incursion_true") or summary.get("incursion_enforced")
     return (
-        f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates ({summary['update_rate_hz']:.1f} Hz), "
-        f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, fallbacks {summary['fallbacks'] or 'none'}, "
+        f"live: {loop.reason} after {summary['duration_s']:.2f} s: {summary['updates']} updates "
+        f"({summary['update_rate_hz']:.1f} Hz), "
+        f"tracker->servo_cp median {_ms(lat['median'])} ms p99 {_ms(lat['p99'])} ms, "
+        f"fallbacks {summary['fallbacks'] or 'none'}, "
         f"safety {summary['safety_events'] or 'none'}"
         + (f", max incursion {inc['max_depth_mm']:.2f} mm ({inc['wall']} wall)" if inc else "")
         + (

@@ -8,19 +8,6 @@ from pathlib import Path
 
 from trocar.errors import ValidationError
 
-__all__ = [
-    "WALLS",
-    "addresses",
-    "bench_child_args",
-    "check_robot",
-    "check_times",
-    "check_wall",
-    "device_names",
-    "parse_dxl_ids",
-    "load_files",
-    "out_directory",
-]
-
 #: ``--wall``'s choices.
 WALLS = ("known", "tracked")
 
@@ -28,7 +15,7 @@ WALLS = ("known", "tracked")
 def check_wall(controller: str, wall: str, camera: str | None, camera_calibration: Path | None) -> int | None:
     """The controller and the wall are known ones; a camera only with ``--wall tracked`` and a calibration file.
     Returns the camera's OpenCV index (None: frames over the wire)."""
-    from trocar.bench.live import parse_camera
+    from trocar.bench import parse_camera
     from trocar.control.flexion import VARIANTS
     from trocar.geometry import check_choice
 
@@ -69,7 +56,7 @@ def bench_child_args(bench_sim: bool, tracker, robot, geometry, surface, bench_a
             raise ValidationError(f"Expected no {name} with --bench-sim (the child bench is the tracker and the robot)")
     args: list[str] = []
     if surface is not None:
-        from trocar.bench.bench_sim import SURFACES
+        from trocar.bench import SURFACES
         from trocar.geometry import check_choice
 
         args += ["--surface", check_choice(surface, "--surface", SURFACES)]
@@ -149,9 +136,9 @@ def check_times(duration: float, robot_timeout: float, tracker_timeout: float, c
 
 def device_names(**names: str) -> dict:
     """bench-sim's device names with ``names`` (by role) in their place; each name 1-20 bytes (OpenIGTLink's)."""
-    from trocar.bench.live import DEFAULT_DEVICES
+    from trocar.bench import DEVICES
 
-    devices = dict(DEFAULT_DEVICES, **names)
+    devices = dict(DEVICES, **names)
     for key, name in devices.items():
         if not name or len(name.encode("utf-8")) > 20:
             raise ValidationError(
@@ -165,7 +152,7 @@ def load_files(registration: Path | None, camera_calibration: Path | None, geome
     (None each without its file)."""
     import numpy as np
 
-    from trocar.bench.live import LiveGeometry, StereoCalibration, load_registration
+    from trocar.bench import LiveGeometry, StereoCalibration, load_registration
 
     T_world_tracker = load_registration(registration) if registration is not None else np.eye(4)
     calib = StereoCalibration.from_file(camera_calibration, T_world_tracker) if camera_calibration is not None else None

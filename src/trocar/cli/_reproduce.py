@@ -67,7 +67,8 @@ def reproduce(
     traces: str = typer.Option(
         None,
         "--traces",
-        help="Write per-tick traces (traces/<trial_id>.parquet) of these trials: all, first, none or a list like 0,3-5 (the study's trial order).",
+        help="Write per-tick traces (traces/<trial_id>.parquet) of these trials: all, first, none or a list like 0,3-5 "
+        "(the study's trial order).",
     ),
     mcap: bool = typer.Option(
         False,

@@ -1,10 +1,8 @@
-"""The simulated bench's own diagram blocks and their records (:mod:`trocar.bench.bench_sim`).
+"""The simulated bench's endoscope: the rectified stereo pair over the breathing surface (``trocar bench-sim
+--surface breathing``), as the image-guided bench renders it (:mod:`trocar.sim.image_guided.scene`).
 
-The endoscope's stereo pair over the breathing surface (:class:`EndoscopeSystem`), and the records it and
-the bench's sources exchange. The robot's wrist is the package's PD wrist block on its wall-clock schedule
-(:func:`wall_clock_wrist`: :class:`~trocar.sim.WristPDPlant` with ``event_driven=True``); the rod, the port, the silicone, the EM
-sensors and the master are the in-process flexion bench's blocks (:mod:`trocar.sim.flexion.bench`,
-:mod:`trocar.sim.flexion.operator`).
+:class:`EndoscopeSystem` (a diagram block at 30 Hz) and its output record :class:`StereoFrameSample`; the motion's
+period (:func:`motion_period_s`), over which the noise-free pairs are rendered once.
 """
 
 from __future__ import annotations
@@ -17,45 +15,7 @@ import numpy as np
 
 from trocar.errors import ValidationError
 from trocar.geometry import check_positive
-from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig
 from trocar.system import LeafSystem, Record
-
-__all__ = [
-    "ClockTick",
-    "EndoscopeSystem",
-    "ServoSample",
-    "StereoFrameSample",
-    "motion_period_s",
-    "wall_clock_wrist",
-]
-
-
-def wall_clock_wrist(p_wrist_initial_world, cfg: BenchConfig) -> WristPDPlant:
-    """The robot's PD wrist of the bench (``cfg``'s natural frequency, damping, speed limit and servo rate), on
-    the wall clock: event-driven, stepped at each tracker tick (before the rod reads it) and at each ``servo_cp``
-    arrival, catching up to the 1 kHz servo grid (:class:`~trocar.sim.WristPDPlant`, ``event_driven=True``)."""
-    return WristPDPlant(
-        p_wrist_initial_world,
-        natural_frequency_hz=cfg.wrist_natural_frequency_hz,
-        damping_ratio=cfg.wrist_damping_ratio,
-        max_speed_m_s=cfg.wrist_max_speed_m_s,
-        rate_hz=cfg.servo_rate_hz,
-        event_driven=True,
-    )
-
-
-@dataclass(frozen=True)
-class ServoSample(Record):
-    """A ``servo_cp`` received (m, world; ``t_sample_s`` its receive time on the bench's clock)."""
-
-    p_wrist_setpoint_world: np.ndarray
-    t_sample_s: float
-
-
-@dataclass(frozen=True)
-class ClockTick(Record):
-    t_tick_s: float
 
 
 @dataclass(frozen=True)
@@ -158,7 +118,8 @@ class EndoscopeSystem(LeafSystem):
         }
 
     def image_to_tracker_mm(self) -> np.ndarray:
-        """IMAGE ``ijk_to_world`` (mm): pixel (i, j) on the plane at the working distance in front of the left camera."""
+        """IMAGE ``ijk_to_world`` (mm): pixel (i, j) on the plane at the working distance in front of the left
+        camera."""
         c, Z = self.camera, 1e3 * self.working_distance_m
         s = Z / c.f_px
         K = np.array(

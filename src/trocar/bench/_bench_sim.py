@@ -43,9 +43,10 @@ Every TRANSFORM is sent with header version 2 and PLUS's ``TransformStatus`` met
 (seconds since 1970). A ``servo_cp`` is accepted when it comes from the client that holds command authority
 and carries its ``CommandToken`` (:class:`~trocar.io.igtl.CommandAuthority`: one client at a time claims
 control on ``RobotCommand``; another client's commands are refused, counted as ``servo_unauthorised``, logged
-once per client and reported to the holder), it is a rigid, finite TRANSFORM (the codec's checks), its status is OK, its units millimetres, and its translation reachable (:meth:`BenchSim.reachable`:
-within ``workspace_m`` of the nominal wrist, the straight rod's tip no deeper than the dish's bottom);
-anything else is counted and changes nothing.
+once per client and reported to the holder), it is a rigid, finite TRANSFORM (the codec's checks), its status
+is OK, its units millimetres, and its translation reachable (:meth:`BenchSim.reachable`: within ``workspace_m``
+of the nominal wrist, the straight rod's tip no deeper than the dish's bottom); anything else is counted and
+changes nothing.
 
 The tracker frame is the bench's world frame (``T_world_tracker`` = identity): the realistic sensor
 model's estimated registration is already applied to the EM samples, as a real tracker's samples are
@@ -58,9 +59,11 @@ late tick does not slow the robot down and a command acts from when it arrived),
 :class:`~trocar.sim.flexion.operator.SyntheticSubject` (the master; it sees the true tip, as the
 paper's subjects saw the rod on a monitor).
 
-The options and the bench's configuration are in :mod:`trocar.bench._bench_sim_config`, the bench's own
-blocks (the wall-clock wrist, the endoscope) and records in :mod:`trocar.bench._bench_sim_blocks`; this
-module is the process (:class:`BenchSim`: the diagram, the wire) and re-exports both.
+One concept, the bench-sim process: what it runs (:class:`BenchSimOptions`, :func:`bench_sim_config`), its own
+blocks and records (the wall-clock wrist, :func:`wall_clock_wrist`; the received ``servo_cp``, :class:`ServoSample`;
+the tracker's clock, :class:`ClockTick`), the sinks that put each update on the wire and the process itself
+(:class:`BenchSim`: the diagram, the wire). The endoscope's stereo pair is a block of its own
+(:class:`~trocar.bench.EndoscopeSystem`).
 """
 
 from __future__ import annotations
@@ -73,24 +76,12 @@ from typing import Any
 
 import numpy as np
 
-from trocar.bench._bench_sim_blocks import (
-    ClockTick,
-    EndoscopeSystem,
-    ServoSample,
-    StereoFrameSample,
-    motion_period_s,
-    wall_clock_wrist,
-)
-from trocar.bench._bench_sim_config import DROP_STYLES as DROP_STYLES
-from trocar.bench._bench_sim_config import (
-    SENSOR_MODELS,
-    SURFACES,
-    BenchSimOptions,
-    bench_sim_config,
-    parse_window,
-)
 from trocar.bench._devices import DEVICES
+from trocar.bench._endoscope import EndoscopeSystem, StereoFrameSample
+from trocar.errors import ValidationError
+from trocar.geometry import check_choice, check_positive
 from trocar.instruments import RigidShaft
+from trocar.sim import WristPDPlant
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget, initial_wrist
 from trocar.sim.flexion.operator import (
     MasterPosition,
@@ -98,6 +89,7 @@ from trocar.sim.flexion.operator import (
     sample_traits,
 )
 from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
+from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD
 from trocar.system import (
     DiagramBuilder,
     ExternalSource,
@@ -108,28 +100,114 @@ from trocar.system import (
     Record,
 )
 
-__all__ = [
-    "DEVICES",
-    "SENSOR_MODELS",
-    "SURFACES",
-    "BenchSim",
-    "BenchSimOptions",
-    "ClockTick",
-    "EndoscopeSystem",
-    "ServoSample",
-    "StereoFrameSample",
-    "bench_sim_config",
-    "initial_wrist",
-    "motion_period_s",
-    "VIEW_COLUMNS",
-    "parse_window",
-    "pose_from_direction",
-]
+# ---------------------------------------------------------------------- what it runs
+
+SURFACES = ("static", "breathing")
+SENSOR_MODELS = ("ideal", "realistic")
+DROP_STYLES = ("status", "silent")
+
+
+def bench_sim_config(sensor_model: str = "realistic") -> BenchConfig:
+    """The bench of ``trocar bench-sim``: the flexion study's geometry (horizontal rod: the paper's distances
+    fit it exactly) with the realistic sensor model (``REALISTIC_MINIBIRD``; ``p_w`` from the robot, as the
+    study does for that model) or the paper's noise only (``"ideal"``)."""
+    check_choice(sensor_model, "sensor_model", SENSOR_MODELS)
+    realistic = sensor_model == "realistic"
+    return BenchConfig(
+        rod_inclination_deg=0.0,
+        sensor_errors=REALISTIC_MINIBIRD if realistic else None,
+        sensor_error_seed=0,
+        wrist_position_source="robot" if realistic else "em",
+    )
+
+
+def parse_window(text: str, what: str) -> tuple[float, float]:
+    """``"START:END"`` (s, 0 <= START < END) -> ``(start, end)``."""
+    try:
+        a, b = (float(x) for x in str(text).split(":"))
+    except ValueError:
+        raise ValidationError(f"Expected {what} as START:END in seconds, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a < b):
+        raise ValidationError(f"Expected {what} as START:END with 0 <= START < END, got {text!r}")
+    return a, b
+
+
+@dataclass(frozen=True)
+class BenchSimOptions:
+    """What ``trocar bench-sim`` runs (times in s on the bench's clock, from its start)."""
+
+    surface: str = "static"
+    seed: int = 0
+    subject: int = 0
+    population_seed: int = 0
+    sensor_model: str = "realistic"
+    drop_tip: tuple = ()  # ((start, end), ...): TipToTracker dropouts
+    drop_wrist: tuple = ()  # WristToTracker (measured_cp) dropouts
+    drop_style: str = "status"  # "status": sent with TransformStatus MISSING (PLUS); "silent": not sent
+    workspace_m: float = 0.10  # a servo_cp farther than this from the nominal wrist is refused (A: the bench's reach)
+    master: bool = True
+
+    def __post_init__(self):
+        check_choice(self.surface, "surface", SURFACES)
+        check_choice(self.sensor_model, "sensor_model", SENSOR_MODELS)
+        check_choice(self.drop_style, "drop_style", DROP_STYLES)
+        check_positive(self.workspace_m, "workspace_m")
+        for name in ("seed", "subject", "population_seed"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValidationError(f"Expected {name} an integer >= 0, got {v!r}")
+        for name in ("drop_tip", "drop_wrist"):
+            for w in getattr(self, name):
+                if len(w) != 2 or not (0.0 <= w[0] < w[1]):
+                    raise ValidationError(f"Expected {name} windows (start, end) with 0 <= start < end, got {w!r}")
+
+
+# ---------------------------------------------------------------------- its own blocks and records
+
+
+def wall_clock_wrist(p_wrist_initial_world, cfg: BenchConfig) -> WristPDPlant:
+    """The robot's PD wrist of the bench (``cfg``'s natural frequency, damping, speed limit and servo rate), on
+    the wall clock: event-driven, stepped at each tracker tick (before the rod reads it) and at each ``servo_cp``
+    arrival, catching up to the 1 kHz servo grid (:class:`~trocar.sim.WristPDPlant`, ``event_driven=True``)."""
+    return WristPDPlant(
+        p_wrist_initial_world,
+        natural_frequency_hz=cfg.wrist_natural_frequency_hz,
+        damping_ratio=cfg.wrist_damping_ratio,
+        max_speed_m_s=cfg.wrist_max_speed_m_s,
+        rate_hz=cfg.servo_rate_hz,
+        event_driven=True,
+    )
+
+
+@dataclass(frozen=True)
+class ServoSample(Record):
+    """A ``servo_cp`` received (m, world; ``t_sample_s`` its receive time on the bench's clock)."""
+
+    p_wrist_setpoint_world: np.ndarray
+    t_sample_s: float
+
+
+@dataclass(frozen=True)
+class ClockTick(Record):
+    t_tick_s: float
+
+
+# ---------------------------------------------------------------------- the wire
 
 
 #: served live (``--foxglove``): true tip, EM tip, true wrist, EM wrist sensor, master, nominal wall, true wall
-VIEW_COLUMNS = ("t_s", "p_tip_true_world", "p_tip_measured_world", "p_wrist_world", "p_wrist_measured_world",
-                "p_master_world", "p_wall_world", "n_wall_world", "p_wall_true_world", "n_wall_true_world")  # fmt: skip
+BENCH_SIM_VIEW_COLUMNS = (
+    "t_s",
+    "p_tip_true_world",
+    "p_tip_measured_world",
+    "p_wrist_world",
+    "p_wrist_measured_world",
+    "p_master_world",
+    "p_wall_world",
+    "n_wall_world",
+    "p_wall_true_world",
+    "n_wall_true_world",
+)
 
 
 def pose_from_direction(p_mm: np.ndarray, direction=None) -> np.ndarray:
@@ -401,8 +479,9 @@ class BenchSim:
             )
 
     def attach_view(self, view) -> None:
-        """Serve the truth live on ``view`` (a :class:`~trocar.io.mcap.LiveView` of :data:`VIEW_COLUMNS`): one row
-        per tracker update; with a breathing surface, each stereo pair and the true surface on a 9 x 9 grid."""
+        """Serve the truth live on ``view`` (a :class:`~trocar.io.mcap.LiveView` of :data:`BENCH_SIM_VIEW_COLUMNS`):
+        one row per tracker update; with a breathing surface, each stereo pair and the true surface on a 9 x 9
+        grid."""
         g, c = self.geo, self.cfg
         view.scene(dict(p_port_world=g.p_port.tolist(), wall_depth_m=c.wall_depth_m, rod_diameter_m=c.rod_diameter_m))
         self._wall0 = (g.surface_center - c.wall_depth_m * g.normal_out, g.normal_out)
@@ -550,7 +629,8 @@ class BenchSim:
         # next send); reading stays with the executor's poller, so a servo_cp is handled the moment it arrives
 
     def _view_row(self, t: float, s: RodSensorOutputs, m: MasterPosition, T: np.ndarray) -> None:
-        """One row of :data:`VIEW_COLUMNS` to the view (the true wall ``T``, mm, as ``WallTrueToTracker``, in m)."""
+        """One row of :data:`BENCH_SIM_VIEW_COLUMNS` to the view (the true wall ``T``, mm, as ``WallTrueToTracker``,
+        in m)."""
         truth = (s.p_tip_true_world, s.p_tip_world, s.p_wrist_true_world, s.p_wrist_world, m.p_master_world)
         self.view.row(t, (t, *truth, *self._wall0, 1e-3 * T[:3, 3], T[:3, 2]))
 

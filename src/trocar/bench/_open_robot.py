@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from trocar.errors import ValidationError
 
-__all__ = ["open_robot"]
-
 
 def open_robot(spec: str, **options):
     """The backend named by ``spec``; ``options`` go to its constructor.
@@ -20,7 +18,7 @@ def open_robot(spec: str, **options):
 
         return SimulatedWristRobot(**options)
     if text.startswith("igtl://"):
-        from trocar.io.igtl._robot import IgtlRobot
+        from trocar.io.igtl import IgtlRobot
 
         return IgtlRobot(text, **options)
     if text.startswith("dxl:") and len(text) > 4:

@@ -1,5 +1,9 @@
-"""What ``trocar live`` knows of the bench: the tracker's registration, the bench's geometry, the stereo calibration.
+"""What ``trocar live`` is told: its options, the tracker's registration, the bench's geometry, the stereo calibration.
 
+One concept, the run's configuration (everything :class:`~trocar.bench.LiveLoop` is given besides its connections):
+
+- :class:`LiveOptions`: the controller, the watchdogs, the wall, the executor, the OpenIGTLink device names
+  (by default those of ``trocar bench-sim``, :data:`~trocar.bench.DEVICES`);
 - :func:`load_registration`: ``T_world_tracker`` from ``--registration FILE``;
 - :class:`LiveGeometry`: the port, the wall and the rod (Beasley & Howe's bench, Fig. 3), from bench-sim's
   ``BenchSimInfo`` or ``--geometry FILE``, mapped into the world;
@@ -14,12 +18,13 @@ Network and file input is untrusted: every key is checked and a bad one is a
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from trocar.bench._devices import DEVICES
 from trocar.errors import ValidationError
 from trocar.geometry import (
     check_positive,
@@ -27,8 +32,6 @@ from trocar.geometry import (
     check_unit_vector,
     check_vector,
 )
-
-__all__ = ["LiveGeometry", "StereoCalibration", "load_registration"]
 
 
 def load_registration(path) -> np.ndarray:
@@ -226,3 +229,29 @@ class StereoCalibration:
             return np.zeros((0, 3))
         pts = cam.points_from_disparity(d[ok], U[ok].astype(float), V[ok].astype(float)).reshape(-1, 3)
         return pts @ R.T + c
+
+
+@dataclass
+class LiveOptions:
+    """What ``trocar live`` runs (see the CLI's help for each)."""
+
+    controller: str = "flex_track"
+    duration_s: float = 60.0
+    devices: dict = field(default_factory=lambda: dict(DEVICES))
+    T_world_tracker: np.ndarray | None = None
+    watchdog_s: float = 0.030
+    tracking_error_limit_m: float = 0.010
+    tracker_timeout_s: float = 0.1
+    connect_timeout_s: float = 30.0  # each peer: its connection, BenchSimInfo, its first sample
+    heartbeat_hz: float = 100.0  # the watchdogs and the status line; the outer loop itself runs on each tracker sample
+    max_wrist_step_m: float = 5e-3  # per tracker update, as the in-process flexion bench (docs/flexion-study.md)
+    gain: float = 1.0
+    interactive: bool = False
+    status: bool = True
+    status_period_s: float = 1.0
+    executor: dict = field(default_factory=dict)
+    wall: str = "known"  # or "tracked": the forbidden region beneath the stereo-tracked surface
+    camera_calibration: StereoCalibration | None = None  # --wall tracked without bench-sim's CameraCalibration
+    camera: Any = None  # an OpenCVStereoCamera (or anything with take() -> (t_monotonic_s, n, left, right) | None)
+    conservative_margin_m: float = 0.005  # the image-guided bench's defaults (docs/image-guided.md)
+    max_surface_age_s: float = 0.1

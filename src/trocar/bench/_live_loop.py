@@ -2,7 +2,7 @@
 
 The loop is the in-process flexion bench's diagram (Fig. 3) from the same builder
 (:func:`trocar.sim.flexion.loop.build_flexion_loop`) with its plant side swapped for boundary blocks
-(:class:`~trocar.bench._live_diagram.LiveFlexionBench`): the tip controller
+(:class:`~trocar.bench.LiveFlexionBench`): the tip controller
 (:class:`~trocar.control.TipController` of the chosen variant, Flex-Track by default), the forbidden-region wall
 (:class:`~trocar.control.ForbiddenRegionSystem`) in front of it and the safety monitor
 (:class:`~trocar.control.SafetyMonitor`) behind it, run by :class:`~trocar.system.RealTimeExecutor`::
@@ -36,16 +36,38 @@ Safety rules (the safety monitor's and the controller's, as documented in :mod:`
   FAULT: :mod:`trocar.bench`), SIGINT / SIGTERM: the robot is disabled (hold; torque off for a
   Dynamixel chain) and the run directory says why.
 
-Where it lives: this module holds the loop (:class:`LiveLoop`: its I/O edge, supervision and run) and re-exports
-the rest, each in a module of one concept: the bench as the controller knows it (``_live_geometry``:
-:class:`LiveGeometry`, :class:`StereoCalibration`, :func:`load_registration`), the stereo surface feed
-(``_live_surface``: :class:`SurfaceFeed`, :class:`OpenCVStereoCamera`), the options (``_live_options``), the
-plant side and its sinks (``_live_diagram``), the kernels' warm-up (``_live_warm_up``) and
-the per-tick table and summary (``_live_results``).
+The start, stage by stage (:class:`~trocar.runner.RunStages`): connecting, warming, waiting, armed.
+
+- **connecting** (:func:`wait_connected`, :func:`geometry_from_bench`, called before the loop is built): each
+  peer's connection, then the bench's geometry from ``BenchSimInfo`` (trocar bench-sim sends it at connect)
+  unless ``--geometry`` gave it. A peer that does not appear is one line (:class:`PeerError`): which peer, how
+  long it was waited for, what to check.
+- **warming** (:func:`warm`): every compiled kernel the loop will call compiled (or loaded from numba's cache)
+  on synthetic inputs and run once (:func:`warm_up_codec`, :func:`warm_up_surface`, :func:`warm_up_controller`:
+  a cold cache must not cost the first ticks, 1.5-4.5 s on a loaded machine: a lost tracker), then the
+  real-time options applied (``mlockall`` stalls the whole process for 100-200 ms: it must happen before any
+  watchdog is armed). On an empty numba cache this takes seconds to a minute, and the status line says so.
+- **waiting** (:func:`wait_for_peers`): what queued while warming (the start-up backlog) is read and superseded,
+  never fed to the controller; then the first complete, fresh sample of each peer is awaited: the tip, the
+  wrist sensor (Flex controllers), the master, the robot's ``measured_cp``, and with ``--wall tracked`` a stereo
+  pair with its calibration.
+- **armed** (:meth:`LiveLoop.arm`): the robot enabled, holding where it is.
+
+The watchdogs arm after this: the tracker's at the first tick of the run (its peer has delivered by then), the
+robot's at ``enable`` (after its first valid sample).
+
+One concept, the live run from its first connection to its stop: the loop (:class:`LiveLoop`: its I/O edge,
+supervision and run) and its start, whose stages read and drive the loop's state. The rest of ``trocar live``
+is in modules of one concept each, all reached through :mod:`trocar.bench`: the run's configuration
+(``_live_config``: :class:`~trocar.bench.LiveOptions`, :class:`~trocar.bench.LiveGeometry`,
+:class:`~trocar.bench.StereoCalibration`), the stereo surface feed (``_live_surface``), the plant side and its
+sinks (``_live_diagram``), the per-tick table and summary (``_live_results``) and the watchers (``_live_watch``,
+``_watch_process``).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -53,31 +75,14 @@ from typing import Any
 
 import numpy as np
 
+from trocar.bench._live_config import LiveGeometry, LiveOptions
 from trocar.bench._live_diagram import LiveFlexionBench, build_live_diagram
-from trocar.bench._live_geometry import LiveGeometry, StereoCalibration, load_registration
-from trocar.bench._live_options import DEFAULT_DEVICES, LiveOptions
-from trocar.bench._live_results import COLUMNS, live_summary, live_table
-from trocar.bench._live_start import wait_for_peers, warm
-from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera, surface_message
-from trocar.bench._live_warm_up import warm_up_codec, warm_up_controller, warm_up_surface
+from trocar.bench._live_results import LIVE_COLUMNS, live_summary, live_table
+from trocar.bench._live_surface import SurfaceFeed, surface_message
 from trocar.bench._live_watch import LiveWatch
-from trocar.errors import ValidationError
+from trocar.errors import TrocarError, ValidationError
 from trocar.io.igtl import TrackerFrame
-from trocar.system._robot_values import OperatingState, RobotError
-
-__all__ = [
-    "DEFAULT_DEVICES",
-    "EXIT_FAULT",
-    "EXIT_OK",
-    "LiveGeometry",
-    "LiveLoop",
-    "LiveOptions",
-    "OpenCVStereoCamera",
-    "StereoCalibration",
-    "SurfaceFeed",
-    "load_registration",
-    "parse_camera",
-]
+from trocar.system import OperatingState, RobotError
 
 EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
@@ -86,7 +91,7 @@ EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 _TRACKER_KEYS = ("tip", "wrist_sensor", "truth", "truth_wall")
 
 
-_STATE = COLUMNS.index("safety_state")  # the safety monitor's state in a row of the table
+_STATE = LIVE_COLUMNS.index("safety_state")  # the safety monitor's state in a row of the table
 
 
 class LiveLoop:
@@ -108,11 +113,12 @@ class LiveLoop:
         The live Foxglove view and / or the run's MCAP log (:class:`~trocar.io.mcap.LiveView`).
     watch : optional
         The watchers instead of ``publisher`` and ``view`` in this process: e.g. a
-        :class:`~trocar.bench._watch_process.WatchProcess` (the same interface, in a process of its own).
+        ``WatchProcess`` (the same interface, in a process of its own, as ``trocar live`` runs them:
+        ``trocar.bench._watch_process``, the child's program).
     stream : file, optional
         Where the status lines go (default stderr).
     stages : RunStages, optional
-        The run's start-up stages (:mod:`trocar.bench._live_start`), already in ``connecting`` when the caller
+        The run's start-up stages (the module docstring), already in ``connecting`` when the caller
         opened the connections; default: stages of their own, said on ``stream``.
     table : TableStream, optional
         Where each row of the per-tick table goes as it is made (:class:`~trocar.runner.TableStream`: on disk at
@@ -154,15 +160,22 @@ class LiveLoop:
         self._init_counts()
         if table is not None:  # its rows are the table's (kept in memory too, for the summary)
             self.rows = table.rows
-        bench = LiveFlexionBench(robot, geometry, options, self.exec_time, lambda: self.executor.now(),
-                                 table.append if table is not None else self.rows.append, self.watch)  # fmt: skip
+        bench = LiveFlexionBench(
+            robot,
+            geometry,
+            options,
+            self.exec_time,
+            lambda: self.executor.now(),
+            table.append if table is not None else self.rows.append,
+            self.watch,
+        )
         self.diagram = build_live_diagram(bench)
         self.executor = self._executor()
 
     def _tracker_sources(self) -> dict:
         """The tracker's devices (tip, wrist sensor, truth; the master on its own connection if given) as sources
         of samples in the world frame."""
-        from trocar.io.igtl._tracker import IgtlTrackerSource
+        from trocar.io.igtl import IgtlTrackerSource
 
         dev, T, tracker, master = self.options.devices, self.options.T_world_tracker, self.tracker, self.master
         mk = lambda name, client: IgtlTrackerSource("igtl://x:1", dev[name], T_world_tracker=T, client=client)
@@ -307,7 +320,8 @@ class LiveLoop:
 
     def _inject(self, t: float) -> None:
         """One update: the robot's link read (its watchdogs applied), then the newest tip with the latest of the other
-        tools injected as one frame (and with ``wall="tracked"`` the latest surface patch before it), stepped at once."""
+        tools injected as one frame (and with ``wall="tracked"`` the latest surface patch before it), stepped at
+        once."""
         L = self.latest
         master = L.get("master")
         robot = self.robot
@@ -318,8 +332,13 @@ class LiveLoop:
             return  # not armed yet: no desired tip or no wrist
         frame = TrackerFrame.from_samples(
             self._last_tip_rx if self._last_tip_rx is not None else t,
-            L.get("tip"), L.get("wrist_sensor"), master, L.get("truth"), L.get("truth_wall"), self.exec_time,
-        )  # fmt: skip
+            L.get("tip"),
+            L.get("wrist_sensor"),
+            master,
+            L.get("truth"),
+            L.get("truth_wall"),
+            self.exec_time,
+        )
         if self.surface_feed is not None:
             self.diagram.inject("surface", t, self.surface_feed.patch)  # held for the frame's update
         # the executor's inject: this frame is handled now, on its own (diagram.inject would hold it to the end of
@@ -440,8 +459,9 @@ class LiveLoop:
     # ------------------------------------------------------------------ run
     def warm_up(self) -> dict:
         """Compile (or load) every kernel the loop calls, on synthetic inputs, then reset the controller
-        (:mod:`trocar.bench._live_warm_up`): the codec, the scene publisher, the surface tracker, the controller's
-        flexed fit, Jacobian and straight fallback. Returns the fallbacks the controller saw."""
+        (:func:`warm_up_codec`, :func:`warm_up_surface`, :func:`warm_up_controller`): the codec, the scene
+        publisher, the surface tracker, the controller's flexed fit, Jacobian and straight fallback. Returns the
+        fallbacks the controller saw."""
         warm_up_codec()
         self.watch.warm_up()
         if self.surface_feed is not None:
@@ -451,7 +471,7 @@ class LiveLoop:
     def start(self) -> None:
         """The stages after ``connecting`` (the caller's: the connections and the geometry come first): warming
         (the kernels, then the real-time options), waiting (the backlog superseded, each peer's first complete
-        sample), armed (:meth:`arm`). See :mod:`trocar.bench._live_start`."""
+        sample), armed (:meth:`arm`). See the module docstring."""
         self.stages.enter("warming")
         warm(self, self.stages)
         self.stages.enter("waiting")
@@ -534,3 +554,233 @@ def _check_options(options: LiveOptions) -> None:
         raise ValidationError(f"Expected --wall in ('known', 'tracked'), got {options.wall!r}")
     if options.controller not in VARIANTS:
         raise ValidationError(f"Expected --controller in {tuple(VARIANTS)}, got {options.controller!r}")
+
+
+# ---------------------------------------------------------------------- the start, stage by stage
+
+#: A status line while a stage waits, this often (s).
+_NOTE_PERIOD_S = 2.0
+
+
+class PeerError(TrocarError):
+    """A peer did not appear during the start: one line naming it, how long it was waited for, what to check."""
+
+
+def _last_connect_error(client) -> str | None:
+    """The reason of the client's last failed connection attempt (``ECONNREFUSED`` ...), from its events."""
+    for _, kind, text in reversed(list(getattr(client, "events", ()))):
+        if kind == "connect_failed":
+            return text.split(": ", 1)[-1].split(" (attempt", 1)[0]
+    return None
+
+
+def wait_connected(clients: dict, timeout_s: float, stages) -> None:
+    """Pump each client of ``clients`` (role -> :class:`~trocar.io.igtl.IgtlClient`) until it is connected, with a
+    status line every 2 s; raise :class:`PeerError` after ``timeout_s``."""
+    t0 = time.monotonic()
+    next_note = t0 + _NOTE_PERIOD_S
+    for role, c in clients.items():
+        while not c.connected:
+            now = time.monotonic()
+            if now - t0 >= timeout_s:
+                why = _last_connect_error(c) or "no answer"
+                hint = (
+                    "nothing listens there: start `trocar bench-sim --serve PORT` (it listens once warm, up to a "
+                    "minute on its first run) or PLUS's server, or check the address"
+                    if "ECONNREFUSED" in why
+                    else "check the address and that the server runs"
+                )
+                raise PeerError(f"{role} igtl://{c.address}: not connected after {now - t0:.1f} s ({why}): {hint}")
+            if now >= next_note:
+                stages.note(f"waiting for {role} igtl://{c.address} ({_last_connect_error(c) or 'connecting'})")
+                next_note = now + _NOTE_PERIOD_S
+            c.pump(0.01)
+
+
+def geometry_from_bench(client, info_device: str, T_world_tracker, timeout_s: float, kept: list) -> LiveGeometry:
+    """The bench's geometry from its ``BenchSimInfo`` (sent by trocar bench-sim at connect); what came after it in
+    the same read goes to ``kept`` (the camera's calibration, sent once)."""
+    deadline = time.monotonic() + timeout_s
+    t0 = time.monotonic()
+    while time.monotonic() < deadline:
+        client.pump(0.01)
+        recs = client.drain()
+        for k, rec in enumerate(recs):
+            if rec.message.device_name == info_device:
+                try:
+                    info = json.loads(rec.message.content.text)
+                except (AttributeError, ValueError) as exc:
+                    raise ValidationError(f"Expected {info_device} to be a JSON STRING, got: {exc}") from None
+                kept.extend(recs[k + 1 :])
+                return LiveGeometry.from_info(info, T_world_tracker, info_device)
+            kept.append(rec)
+    if not client.connected:
+        raise PeerError(
+            f"tracker igtl://{client.address}: the connection closed before its {info_device} "
+            f"({time.monotonic() - t0:.1f} s): check that the server is trocar bench-sim and still runs"
+        )
+    raise PeerError(
+        f"tracker igtl://{client.address}: connected, but no {info_device} within {timeout_s:g} s: trocar bench-sim "
+        f"sends it at connect; another bench (PLUS) sends none: give the bench's geometry with --geometry FILE"
+    )
+
+
+def warm(loop, stages) -> dict:
+    """The loop's kernels compiled and run once, then its real-time options applied; a status line once it
+    takes longer than a warm cache would (it is compiling). Returns the fallbacks the controller's warm-up saw."""
+    with stages.noting("compiling the loop's kernels, first run only"):
+        seen = loop.warm_up()
+    opts = loop.executor.apply_realtime()
+    applied = ",".join(k for k, v in opts.items() if v.get("applied")) or "none"
+    stages.note(f"real-time options applied: {applied}")
+    return seen
+
+
+def _missing(loop, now_s: float, fresh_s: float) -> list[str]:
+    """The peers without a complete sample newer than ``fresh_s`` (s) at ``now_s`` (executor time)."""
+    missing = []
+    for key in loop.required_samples():
+        s = loop.latest.get(key)
+        if s is None or not s.valid or now_s - loop.exec_time(s.t_s) > fresh_s:
+            missing.append(key)
+    m = loop.robot.measured_cp()
+    if not m.valid or now_s - loop.exec_time(m.t_s) > fresh_s:
+        missing.append("robot measured_cp")
+    feed = loop.surface_feed
+    if feed is not None and not feed.pending():
+        missing.append("stereo pair and calibration")
+    return missing
+
+
+def wait_for_peers(loop, timeout_s: float, stages) -> float:
+    """Read every peer (what queued while warming is superseded) until each one's first complete, fresh sample
+    is in (:func:`_missing`); returns the seconds it took, or raises :class:`PeerError` naming what is missing."""
+    t0 = time.monotonic()
+    drained = drain_backlog(loop, timeout_s)
+    if drained:
+        stages.note(f"{drained} messages queued while warming superseded")
+    connect = getattr(loop.robot, "connect", None)  # a robot behind a link opens it now (IgtlRobot)
+    if callable(connect):
+        connect()
+    fresh_s = max(loop.options.tracker_timeout_s, 0.05)
+    next_note = t0 + _NOTE_PERIOD_S
+    missing: list[str] = []
+    while True:
+        now = time.monotonic()
+        for c in loop.clients():
+            c.pump(0.002)
+        loop.collect(loop.exec_time(now))
+        missing = _missing(loop, loop.exec_time(time.monotonic()), fresh_s)
+        if not missing:
+            return time.monotonic() - t0
+        if not all(c.connected for c in loop.clients()):
+            raise PeerError(f"tracker igtl://{loop.tracker.address}: the connection closed while waiting for {missing}")
+        if now - t0 >= timeout_s:
+            raise PeerError(
+                f"no fresh sample of {', '.join(missing)} within {timeout_s:g} s "
+                f"(devices {_device_names(loop, missing)}): check that each is streamed (docs/live.md, Devices)"
+            )
+        if now >= next_note:
+            stages.note(f"waiting for the first sample of {', '.join(missing)}")
+            next_note = now + _NOTE_PERIOD_S
+
+
+def drain_backlog(loop, timeout_s: float) -> int:
+    """Read and drop what the clients queued while the loop was warming, until a round reads nothing (what comes
+    next was sent after it); the camera's calibration and pose (sent once, at connect) are kept. Returns the
+    number of messages dropped.
+
+    A backlog must not reach the samples: its tips are old, and a first batch made only of old messages makes
+    the sender's clock offset (the batch's minimum delay) look that much smaller, so its newest tip would look
+    fresh while more of the backlog is still queued, and the loop would read the rest in its first ticks."""
+    deadline = time.monotonic() + timeout_s
+    n = 0
+    for c in loop.clients():
+        while time.monotonic() < deadline:
+            c.pump(0.0)
+            recs = c.drain()
+            if not recs:
+                break
+            n += len(recs)
+            loop.offer_connect_messages(recs)
+    return n
+
+
+def _device_names(loop, missing: list[str]) -> str:
+    dev = loop.options.devices
+    names = [
+        dev.get(k, k) if k in dev else ({"robot measured_cp": dev.get("wrist", "robot")}.get(k, k)) for k in missing
+    ]
+    return ", ".join(str(n) for n in names) if names else "-"
+
+
+# ---------------------------------------------------------------------- warming: the kernels on synthetic inputs
+
+
+def warm_up_codec() -> None:
+    """Encode and decode one TRANSFORM (header version 2, with metadata): the codec's kernels."""
+    from trocar.io.igtl import Message, Transform, decode, encode
+
+    decode(
+        encode(Message("WarmUp", Transform(np.eye(4)), header_version=2, metadata={"TransformStatus": "OK"}))
+    )  # the codec's kernels
+
+
+def warm_up_surface() -> None:
+    """The surface tracker's kernels on a synthetic textured pair (a throwaway tracker): its first update
+    takes 0.25-0.45 s cold, against 1.5 ms warm, and must not happen inside the loop."""
+    from trocar.io.igtl import Image, Message, decode, encode
+    from trocar.perception import SurfaceTracker
+
+    tex = np.random.default_rng(0).integers(0, 256, (120, 200)).astype(np.uint8)  # a fixed pattern, not a trial's draw
+    # a fronto-parallel plane at 24 px disparity (right = left shifted); C-contiguous and writable as SurfaceFeed
+    # hands them over (numba compiles one kernel per array layout: a view here would warm up the wrong one)
+    left, right = np.ascontiguousarray(tex[:, 24:184]), np.ascontiguousarray(tex[:, :160])
+    decode(encode(Message("WarmUp", Image.from_array(left), header_version=2)))
+    tr = SurfaceTracker((30, 8, 104, 104), knots=(6, 6), disparity_range=(-32.0, -16.0), levels=2)
+    for _ in range(2):
+        tr.update(left, right)
+
+
+def warm_up_controller(controller, geometry: LiveGeometry) -> dict:
+    """Step ``controller`` on synthetic samples of ``geometry``'s rod, resetting it after each; returns the
+    fallbacks seen (``{}`` when the wrist's start is not within a rod's length of the port).
+
+    The samples: a rod through the port bent by a small port force (the small-deflection beam of eq. (5)-(6):
+    end slopes ``beam_slope``), which the flexed model fits, a straight one (the port prior's rigid answer), and
+    one whose tip tangent points back along the shaft, an invalid sample (``fit_failed``: the straight fallback).
+    """
+    from trocar.control import TipControllerInputs
+    from trocar.instruments._flexible import beam_slope
+
+    g = geometry
+    p_w = (
+        g.p_wrist_initial_world
+        if g.p_wrist_initial_world is not None
+        else g.p_port_world + 0.5 * g.rod_length_m * g.normal_out_world
+    )
+    a = float(np.linalg.norm(g.p_port_world - p_w))
+    if not 0.0 < a < g.rod_length_m:
+        return {}
+    ex = (g.p_port_world - p_w) / a
+    ey = np.cross([0.0, 0.0, 1.0], ex)
+    if np.linalg.norm(ey) < 0.1:
+        ey = np.cross([1.0, 0.0, 0.0], ex)
+    ey /= np.linalg.norm(ey)
+    seen: dict[str, int] = {}
+    for k, force_n in enumerate((0.2, 0.0, 0.5)):
+        s0, sL = beam_slope([0.0, g.rod_length_m], a, force_n, g.rod_length_m, g.EI_n_m2)
+        t_w = (ex + s0 * ey) / math.hypot(1.0, s0)
+        t_t = (ex + sL * ey) / math.hypot(1.0, sL)
+        if force_n == 0.0:
+            t_t = -t_t  # a tip tangent pointing back along the shaft: an invalid sample, the straight fallback
+        p_t = p_w + g.rod_length_m * ex
+        out = controller.step(
+            1e-3 * k,
+            TipControllerInputs(
+                p_t + 1e-3 * ex, p_w, t_w, g.p_port_world, p_t + 1e-6 * k * ey, t_t, 1e-3 * k, 1e-3 * k
+            ),
+        )
+        seen[out.fallback or "none"] = seen.get(out.fallback or "none", 0) + 1
+        controller.reset()
+    return seen
