@@ -1,7 +1,8 @@
 """The flexion study of Beasley & Howe (sections II-F, II-G, III): four controllers x synthetic subjects.
 
-The study ``flexion``: trials in :mod:`trocar.studies.flexion.trial`, the summary in :mod:`trocar.studies.flexion.summary`, the report
-(from stored records only) in :mod:`trocar.studies.flexion.report`; ``STUDY`` here."""
+The study ``flexion``: trials in :mod:`trocar.studies.flexion.trial`, the summary in
+:mod:`trocar.studies.flexion.summary`, the report (from stored records only) in :mod:`trocar.studies.flexion.report`;
+``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.flexion import report, trial
@@ -52,7 +53,8 @@ __all__ = [
 
 STUDY = Study(
     name="flexion",
-    description="Beasley & Howe: four Jacobian tip controllers x synthetic subjects, forbidden-region incursions (II-F, II-G, III)",
+    description="Beasley & Howe: four Jacobian tip controllers x synthetic subjects, forbidden-region incursions "
+    "(II-F, II-G, III)",
     grid=grid,
     trial=trial.trial,
     summarize=summarize,

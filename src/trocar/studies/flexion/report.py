@@ -119,19 +119,25 @@ def _row_bench(r: dict) -> dict:
     return bench_parameters({"bench": r.get("bench") or "horizontal"})
 
 
+#: The measures of the paper's Section III table, each ours beside the paper's: (the summary's mean key, its sd key,
+#: decimals, the key of :data:`PAPER`).
+_INCURSION_MEASURES = (
+    ("time_in_region_pct", "time_in_region_pct_sd", 0, "time_in_region_pct"),
+    ("max_depth_mm_mean", "max_depth_mm_sd", 2, "max_depth_mm"),
+    ("area_trapezoid_mm2", "area_trapezoid_mm2_sd", 0, "area_trapezoid_mm2"),
+    ("area_projection_mm2", "area_projection_mm2_sd", 0, "area_projection_mm2"),
+)
+
+
 def _incursions_table(summary: dict, ctrls: list[str], identified: bool = False) -> ReportTable:
     """The paper's Section III table: time in region, max depth and the two damaged areas, ours beside theirs
     (on the identified bench each arm's label says whether it was fitted or is a prediction)."""
     main_rows = []
     for c in ctrls:
-        s = summary[c]
-        main_rows.append([
-            f"{LABELS[c]} ({ROLES[c]})" if identified else LABELS[c],
-            _spread(s, "time_in_region_pct", "time_in_region_pct_sd", 0), PAPER["time_in_region_pct"][c],
-            _spread(s, "max_depth_mm_mean", "max_depth_mm_sd", 2), PAPER["max_depth_mm"][c],
-            _spread(s, "area_trapezoid_mm2", "area_trapezoid_mm2_sd", 0), PAPER["area_trapezoid_mm2"][c],
-            _spread(s, "area_projection_mm2", "area_projection_mm2_sd", 0), PAPER["area_projection_mm2"][c],
-        ])  # fmt: skip
+        row = [f"{LABELS[c]} ({ROLES[c]})" if identified else LABELS[c]]
+        for mean_key, sd_key, digits, paper_key in _INCURSION_MEASURES:
+            row += [_spread(summary[c], mean_key, sd_key, digits), PAPER[paper_key][c]]
+        main_rows.append(row)
     return ReportTable(
         "Forbidden-region incursions per controller (mean +- sd over subjects): ours vs Beasley & Howe",
         [
@@ -200,7 +206,7 @@ def _anova_table(summary: dict) -> ReportTable:
                 PAPER["ordering_consistent_subjects"],
             ],
         ],
-    )  # fmt: skip
+    )
 
 
 def _tracked_table(summary: dict, ctrls: list[str]) -> ReportTable:
@@ -228,8 +234,9 @@ def _tracked_table(summary: dict, ctrls: list[str]) -> ReportTable:
             ]
             for c in ctrls
         ],
-        note=f"Subjects with the paper's order in tracked max depth: {summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
-    )  # fmt: skip
+        note="Subjects with the paper's order in tracked max depth: "
+        f"{summary.get('ordering_consistent_subjects_tracked')} of {summary.get('subjects_complete')}.",
+    )
 
 
 def _fallbacks_table(summary: dict, ctrls: list[str]) -> ReportTable:
@@ -347,12 +354,12 @@ def _notes(rows: list[dict], summary: dict) -> list[str]:
     notes.append(_sensor_note(rows, summary, models))
     if "realistic" in models:
         notes.append(
-            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within published "
-            "accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are what the bench "
-            "gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to orientation errors (the "
-            "slope-fitted port moves by centimetres for a few mrad), so it falls behind Straight-Track; the tracked "
-            "controllers' true tips sit off the wall by the tracked tip's static error, which the tracker's own record "
-            "(the paper's metric) cannot see."
+            "With the realistic sensor model (docs/flexion-study.md, section 6): every static error is within "
+            "published accuracy of 6-DOF EM trackers of the paper's era, drawn once per set-up; the numbers above are "
+            "what the bench gives, not tuned. Flex-Track fitted from the tip (eq. (9)) is the most sensitive to "
+            "orientation errors (the slope-fitted port moves by centimetres for a few mrad), so it falls behind "
+            "Straight-Track; the tracked controllers' true tips sit off the wall by the tracked tip's static error, "
+            "which the tracker's own record (the paper's metric) cannot see."
         )
     notes.append(_disagreement_note(summary))
     return notes
@@ -365,15 +372,19 @@ def _bench_note(rows: list[dict]) -> str:
         ", ".join(f"{k} = {v:g}" for k, v in s) for s in sets
     )
     names = sorted({str(r.get("bench") or "horizontal") for r in rows})
-    text += f" (option bench = {', '.join(names)}{', overridden' if not _identified_bench(rows) and 'identified' in names else ''})."
+    text += (
+        " (option bench = "
+        f"{', '.join(names)}{', overridden' if not _identified_bench(rows) and 'identified' in names else ''})."
+    )
     if _identified_bench(rows):
         text += (
-            " These were identified from the paper's control arm alone: Straight-Calculate's mean max depth and mean time "
-            "in region (paper: "
-            f"{PAPER['max_depth_mm']['straight_calculate']} mm, {PAPER['time_in_region_pct']['straight_calculate']} %), a chi-square over a grid of the three with the study's own trial "
-            "noise (`trocar reproduce flexion-identification --seed 0`; docs/flexion-study.md, section 4b), its two "
-            "areas held out. Straight-Calculate's depth and time here are therefore fitted, not results; the three "
-            "enhanced arms (their ordering, reductions and ANOVA) are predictions: no number of theirs entered the fit."
+            " These were identified from the paper's control arm alone: Straight-Calculate's mean max depth and mean "
+            f"time in region (paper: {PAPER['max_depth_mm']['straight_calculate']} mm, "
+            f"{PAPER['time_in_region_pct']['straight_calculate']} %), a chi-square over a grid of the three with the "
+            "study's own trial noise (`trocar reproduce flexion-identification --seed 0`; docs/flexion-study.md, "
+            "section 4b), its two areas held out. Straight-Calculate's depth and time here are therefore fitted, not "
+            "results; the three enhanced arms (their ordering, reductions and ANOVA) are predictions: no number of "
+            "theirs entered the fit."
         )
     return text
 
@@ -395,7 +406,8 @@ def _reduction_notes(summary: dict) -> list[str]:
             + "."
         )
         notes.append(
-            f"Subjects with the paper's ordering (FT < ST < FC < SC) in max depth: {summary['ordering_consistent_subjects']} of {summary['subjects_complete']} (paper: 9 of 10)."
+            "Subjects with the paper's ordering (FT < ST < FC < SC) in max depth: "
+            f"{summary['ordering_consistent_subjects']} of {summary['subjects_complete']} (paper: 9 of 10)."
         )
     return notes
 
@@ -407,17 +419,19 @@ def _sensor_note(rows: list[dict], summary: dict, models: list[str]) -> str:
     sens = f"Sensor model: {', '.join(models)}; p_w of eq. (1) from: {', '.join(wsrc)}."
     if "registration_fre_mm" in summary:
         sens += (
-            f" Static EM errors (field distortion, mounting, registration estimated from fiducials, sensor seed(s) "
-            f"{', '.join(sorted({str(r.get('sensor_seed', 0)) for r in rows}))}): registration FRE {summary['registration_fre_mm']:.2f} mm; "
-            f"static error of the tracked tip at the surface centre {summary['static_tip_error_mm']:.2f} mm "
-            f"({summary['static_tip_error_depth_mm']:+.2f} mm along the depth: a tracked controller that converges puts the true tip "
-            f"that much {'deeper' if summary['static_tip_error_depth_mm'] < 0 else 'shallower'} than the wall)."
+            " Static EM errors (field distortion, mounting, registration estimated from fiducials, sensor seed(s) "
+            f"{', '.join(sorted({str(r.get('sensor_seed', 0)) for r in rows}))}): registration FRE "
+            f"{summary['registration_fre_mm']:.2f} mm; static error of the tracked tip at the surface centre "
+            f"{summary['static_tip_error_mm']:.2f} mm ({summary['static_tip_error_depth_mm']:+.2f} mm along the "
+            "depth: a tracked controller that converges puts the true tip that much "
+            f"{'deeper' if summary['static_tip_error_depth_mm'] < 0 else 'shallower'} than the wall)."
         )
     nc = sum(int(r.get("rod_not_converged", 0) or 0) for r in rows)
     if nc:
         sens += (
-            f" {nc} rod solve(s) missed their tolerance in {sum(1 for r in rows if r.get('rod_not_converged'))} trial(s); such a tick "
-            "can hold a one-tick jump of the tip that sets that trial's max depth (docs/flexion-study.md, section 6)."
+            f" {nc} rod solve(s) missed their tolerance in {sum(1 for r in rows if r.get('rod_not_converged'))} "
+            "trial(s); such a tick can hold a one-tick jump of the tip that sets that trial's max depth "
+            "(docs/flexion-study.md, section 6)."
         )
     return sens
 
@@ -425,20 +439,21 @@ def _sensor_note(rows: list[dict], summary: dict, models: list[str]) -> str:
 def _disagreement_note(summary: dict) -> str:
     """Where we disagree with the paper and why we believe it does."""
     return (
-        "Where we disagree with the paper and why we believe it does (docs/flexion-study.md): (1) with the ideal sensor model our Flex-Calculate "
-        "is about as good as the tracked controllers, not between them, because our simulated EM sensors have only "
-        "the paper's rms noise (no field distortion, mounting misalignment or registration error, the factors the "
-        "paper names for Flex-Calculate) and the port-based fit is well conditioned; (2) our Flex-Track is not better "
-        "than Straight-Track: both converge on the tracked tip and what limits them is the tip lagging the subject "
-        "while the silicone holds it, which neither Jacobian models, and the slope-fitted port (eq. (9)) makes the "
-        "flexion Jacobian noisy; (3) the tracked controllers spend "
+        "Where we disagree with the paper and why we believe it does (docs/flexion-study.md): (1) with the ideal "
+        "sensor model our Flex-Calculate is about as good as the tracked controllers, not between them, because our "
+        "simulated EM sensors have only the paper's rms noise (no field distortion, mounting misalignment or "
+        "registration error, the factors the paper names for Flex-Calculate) and the port-based fit is well "
+        "conditioned; (2) our Flex-Track is not better than Straight-Track: both converge on the tracked tip and what "
+        "limits them is the tip lagging the subject while the silicone holds it, which neither Jacobian models, and "
+        "the slope-fitted port (eq. (9)) makes the flexion Jacobian noisy; (3) the tracked controllers spend "
         + " and ".join(
             f"{_fmt(summary[c]['time_in_region_pct'], None, 0)} % ({LABELS[c]})"
             for c in ("straight_track", "flex_track")
             if c in summary
         )
-        + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the desired tip on the wall, and a "
-        "converged controller leaves the true tip on either side of it (tracker noise 0.13 mm)."
+        + " of the time beyond the wall, not 11-32 %, because the subjects press beyond it, the fixture puts the "
+        "desired tip on the wall, and a converged controller leaves the true tip on either side of it (tracker noise "
+        "0.13 mm)."
     )
 
 

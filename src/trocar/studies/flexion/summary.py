@@ -1,4 +1,5 @@
-"""The summary of the flexion study: aggregates of the stored trial records (The flexion study of Beasley & Howe (sections II-F, II-G, III): four controllers x synthetic subjects)."""
+"""The summary of the flexion study: aggregates of the stored trial records (The flexion study of Beasley & Howe
+(sections II-F, II-G, III): four controllers x synthetic subjects)."""
 
 from __future__ import annotations
 

@@ -310,8 +310,13 @@ def fit_metrics(log) -> dict:
     ok = ~np.asarray(log.hold, dtype=bool) if log.hold is not None else np.zeros(0, dtype=bool)
     if log.port_prior_weight is None or not ok.any():
         nan = math.nan
-        return dict(port_prior_weight_mean=nan, port_prior_weight_min=nan, model_tip_error_mm_median=nan,
-                    model_tip_error_mm_p95=nan, port_distance_mm_median=nan)  # fmt: skip
+        return dict(
+            port_prior_weight_mean=nan,
+            port_prior_weight_min=nan,
+            model_tip_error_mm_median=nan,
+            model_tip_error_mm_p95=nan,
+            port_distance_mm_median=nan,
+        )
     err = np.linalg.norm(log.p_tip_model_world[ok] - log.p_tip_true[ok], axis=1)
     err = err[np.isfinite(err)]
     w = log.port_prior_weight[ok]
@@ -331,9 +336,16 @@ def run_trial_log(params: dict, rng: np.random.Generator):
     traits = _subject_traits(params["subject"], params.get("population_seed", 0))
     op_rng, sensor_rng = rng.spawn(2)
     op = SyntheticSubject(
-        traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
-        e_vertical=geo.e_vertical, wall_depth_m=cfg.wall_depth_m, circle_radius_m=cfg.circle_diameter_m / 2, rate_hz=cfg.sensor_rate_hz,
-    )  # fmt: skip
+        traits,
+        op_rng,
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+        wall_depth_m=cfg.wall_depth_m,
+        circle_radius_m=cfg.circle_diameter_m / 2,
+        rate_hz=cfg.sensor_rate_hz,
+    )
     faults = FAULT_SCHEDULES[params.get("faults", "none")]
     kw = {}
     if str(params["controller"]).startswith("flex"):
@@ -411,7 +423,8 @@ def trial_metrics(t_s, p_tip, depth_beyond, geo: BenchGeometry) -> dict:
 TRACE_COLUMNS = {
     "t_s": "simulation time of the outer-loop tick (s)",
     "p_tip_true_world_x/_y/_z": "true tip of the flexing rod (m)",
-    "p_tip_measured_world_x/_y/_z": "tip as the EM tip tracker reported it, registered frame (m; NaN on a tracker fault)",
+    "p_tip_measured_world_x/_y/_z": "tip as the EM tip tracker reported it, registered frame (m; NaN on a tracker "
+    "fault)",
     "p_tip_desired_world_x/_y/_z": "desired tip after the forbidden-region fixture (m)",
     "p_master_world_x/_y/_z": "the subject's command before the fixture (m)",
     "p_wrist_world_x/_y/_z": "the true wrist, where the rod was solved (m)",
@@ -436,24 +449,41 @@ def flexion_trace(log, geo: BenchGeometry, cfg: BenchConfig, params: dict) -> Tr
     k = len(log.t_s)
     p_wall = geo.surface_center - cfg.wall_depth_m * geo.normal_out
     scene = {
-        "study": "flexion", "controller": str(params.get("controller")), "rate_hz": float(cfg.sensor_rate_hz),
-        "p_port_world": geo.p_port.tolist(), "surface_center_world": geo.surface_center.tolist(), "normal_out_world": geo.normal_out.tolist(),
-        "wall_depth_m": float(cfg.wall_depth_m), "wall_moving": False, "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
-    }  # fmt: skip
-    return Trace.from_arrays(scene, {
-        "t_s": log.t_s,
-        "p_tip_true_world": log.p_tip_true, "p_tip_measured_world": log.p_tip_measured, "p_tip_desired_world": log.p_tip_desired,
-        "p_master_world": log.p_master,
-        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
-        "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
-        "p_wall_world": np.tile(p_wall, (k, 1)), "n_wall_world": np.tile(geo.normal_out, (k, 1)),
-        "depth_beyond_wall_m": log.depth_beyond_wall_m, "tip_valid": np.isfinite(log.p_tip_measured).all(axis=1),
-        "wrist_deflection_m": log.wrist_deflection_m if log.wrist_deflection_m is not None else np.zeros(k),
-        "port_sticking": log.port_sticking if log.port_sticking is not None else np.zeros(k, dtype=bool),
-        "port_normal_force_n": log.port_normal_force_n if log.port_normal_force_n is not None else np.zeros(k),
-        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None),
-        "safety_event": getattr(log, "safety_event", None), "hold": getattr(log, "hold", None),
-    })  # fmt: skip
+        "study": "flexion",
+        "controller": str(params.get("controller")),
+        "rate_hz": float(cfg.sensor_rate_hz),
+        "p_port_world": geo.p_port.tolist(),
+        "surface_center_world": geo.surface_center.tolist(),
+        "normal_out_world": geo.normal_out.tolist(),
+        "wall_depth_m": float(cfg.wall_depth_m),
+        "wall_moving": False,
+        "rod_length_m": float(cfg.rod_length_m),
+        "rod_diameter_m": float(cfg.rod_diameter_m),
+    }
+    return Trace.from_arrays(
+        scene,
+        {
+            "t_s": log.t_s,
+            "p_tip_true_world": log.p_tip_true,
+            "p_tip_measured_world": log.p_tip_measured,
+            "p_tip_desired_world": log.p_tip_desired,
+            "p_master_world": log.p_master,
+            "p_wrist_world": getattr(log, "p_wrist_world", None),
+            "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
+            "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+            "p_wall_world": np.tile(p_wall, (k, 1)),
+            "n_wall_world": np.tile(geo.normal_out, (k, 1)),
+            "depth_beyond_wall_m": log.depth_beyond_wall_m,
+            "tip_valid": np.isfinite(log.p_tip_measured).all(axis=1),
+            "wrist_deflection_m": log.wrist_deflection_m if log.wrist_deflection_m is not None else np.zeros(k),
+            "port_sticking": log.port_sticking if log.port_sticking is not None else np.zeros(k, dtype=bool),
+            "port_normal_force_n": log.port_normal_force_n if log.port_normal_force_n is not None else np.zeros(k),
+            "fallback": getattr(log, "fallback", None),
+            "safety_state": getattr(log, "safety_state", None),
+            "safety_event": getattr(log, "safety_event", None),
+            "hold": getattr(log, "hold", None),
+        },
+    )
 
 
 #: Fig. 8 of the report: the tip's path in the vertical plane over the first seconds of a trial, stored in

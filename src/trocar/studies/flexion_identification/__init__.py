@@ -51,7 +51,8 @@ __all__ = [
 
 STUDY = Study(
     name="flexion-identification",
-    description="Beasley & Howe: the flexion bench's rod inclination, silicone stiffness and tearing distance fitted to Straight-Calculate's depth and time in region",
+    description="Beasley & Howe: the flexion bench's rod inclination, silicone stiffness and tearing distance fitted "
+    "to Straight-Calculate's depth and time in region",
     grid=grid,
     trial=trial.trial,
     summarize=summarize,

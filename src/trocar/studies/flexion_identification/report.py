@@ -122,7 +122,8 @@ def _profile_figure(plt, summary: dict) -> ReportFigure:
     fig.tight_layout()
     return ReportFigure(
         "profiles",
-        "Profile Delta chi2 of each parameter (the smallest over the other two at each value); dashed 1 sigma, dotted 2 sigma",
+        "Profile Delta chi2 of each parameter (the smallest over the other two at each value); dashed 1 sigma, dotted "
+        "2 sigma",
         fig,
     )
 

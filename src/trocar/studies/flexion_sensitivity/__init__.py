@@ -1,7 +1,8 @@
 """Where does Beasley & Howe's ordering appear? The flexion study over the bench's unknowns (sections II-F, III).
 
-The study ``flexion-sensitivity``: trials in :mod:`trocar.studies.flexion_sensitivity.trial`, the summary in :mod:`trocar.studies.flexion_sensitivity.summary`, the report
-(from stored records only) in :mod:`trocar.studies.flexion_sensitivity.report`; ``STUDY`` here."""
+The study ``flexion-sensitivity``: trials in :mod:`trocar.studies.flexion_sensitivity.trial`, the summary in
+:mod:`trocar.studies.flexion_sensitivity.summary`, the report (from stored records only) in
+:mod:`trocar.studies.flexion_sensitivity.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.flexion_sensitivity import report, trial
@@ -60,7 +61,8 @@ __all__ = [
 
 STUDY = Study(
     name="flexion-sensitivity",
-    description="Beasley & Howe's controller ordering over the bench's unknowns: one-at-a-time sweeps and 3x3 maps, paired trials, Holm-corrected orderings",
+    description="Beasley & Howe's controller ordering over the bench's unknowns: one-at-a-time sweeps and 3x3 maps, "
+    "paired trials, Holm-corrected orderings",
     grid=grid,
     trial=trial.trial,
     summarize=summarize,

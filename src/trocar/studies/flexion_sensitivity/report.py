@@ -118,8 +118,10 @@ def _notes(summary: dict, cells: dict) -> list[str]:
     if "baseline" in cells:
         b = cells["baseline"]
         notes.append(
-            f"Default bench (the flexion study's: {', '.join(f'{k} = {_fmt_value(v)}' for k, v in BASELINE.items())}): max depth FT {b['FT_mean_mm']:.2f}, ST {b['ST_mean_mm']:.2f}, FC {b['FC_mean_mm']:.2f}, "
-            f"SC {b['SC_mean_mm']:.2f} mm; subjects in the paper's order {_cell_row('baseline', b)[5]}; orderings with support: {_pair_text(b)}."
+            "Default bench (the flexion study's: "
+            f"{', '.join(f'{k} = {_fmt_value(v)}' for k, v in BASELINE.items())}): max depth FT "
+            f"{b['FT_mean_mm']:.2f}, ST {b['ST_mean_mm']:.2f}, FC {b['FC_mean_mm']:.2f}, SC {b['SC_mean_mm']:.2f} mm; "
+            f"subjects in the paper's order {_cell_row('baseline', b)[5]}; orderings with support: {_pair_text(b)}."
         )
     notes.append(
         "Cells where Flex-Track beats Straight-Track with support: "
@@ -129,8 +131,8 @@ def _notes(summary: dict, cells: dict) -> list[str]:
         + "."
     )
     notes.append(
-        "Paired t-tests over subjects (common random numbers across cells and controllers), Holm-corrected over the six "
-        "controller pairs of each cell, alpha 0.05; the paper: "
+        "Paired t-tests over subjects (common random numbers across cells and controllers), Holm-corrected over the "
+        "six controller pairs of each cell, alpha 0.05; the paper: "
         + PAPER["order"]
         + " in "
         + PAPER["ordering_consistent_subjects"]
@@ -252,7 +254,8 @@ def _stick_slip_figure(plt, rows: list[dict]) -> ReportFigure | None:
     axes[2].legend(fontsize=7)
     return ReportFigure(
         "stick_slip_trace",
-        f"Stick-slip in the port ({fx.LABELS[r0['controller']]}, subject {r0['subject']}, cell {r0['cell']}): the rod sticks while the servo's spring stays below mu N, then slips; the tip depth beside the frictionless run.",
+        f"Stick-slip in the port ({fx.LABELS[r0['controller']]}, subject {r0['subject']}, cell {r0['cell']}): the rod "
+        "sticks while the servo's spring stays below mu N, then slips; the tip depth beside the frictionless run.",
         fig,
     )
 

@@ -1,4 +1,5 @@
-"""The summary of the flexion-sensitivity study: aggregates of the stored trial records (Where does Beasley & Howe's ordering appear? The flexion study over the bench's unknowns (sections II-F, III))."""
+"""The summary of the flexion-sensitivity study: aggregates of the stored trial records (Where does Beasley & Howe's
+ordering appear? The flexion study over the bench's unknowns (sections II-F, III))."""
 
 from __future__ import annotations
 

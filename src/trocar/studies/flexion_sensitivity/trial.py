@@ -5,10 +5,10 @@ The paper's result (Flex-Track < Straight-Track < Flex-Calculate < Straight-Calc
 (``docs/flexion-study.md``, parameter table); this study shows how the answer moves with each of them:
 
 - **one-at-a-time sweeps** from the default bench (the flexion study's: the rod inclination, ``c`` and ``r_tear``
-  identified from the paper's Straight-Calculate arm, an 8 Hz inner loop, no tracker latency, a frictionless
-  port, the noise as a 3-D rms): rod inclination (the default's, 0, 15, 30 deg); the silicone's lateral stiffness factor ``c`` 1.5-12 (tip forces about 0.1-1 N);
-  its tearing distance ``r_tear`` 1.19-4.76 mm; the inner-loop bandwidth 4-16 Hz; the tracker latency 0-4
-  periods (0-27.8 ms); Coulomb port friction 0-0.3; the noise per axis;
+  identified from the paper's Straight-Calculate arm, an 8 Hz inner loop, no tracker latency, a frictionless port, the
+  noise as a 3-D rms): rod inclination (the default's, 0, 15, 30 deg); the silicone's lateral stiffness factor ``c``
+  1.5-12 (tip forces about 0.1-1 N); its tearing distance ``r_tear`` 1.19-4.76 mm; the inner-loop bandwidth 4-16 Hz; the
+  tracker latency 0-4 periods (0-27.8 ms); Coulomb port friction 0-0.3; the noise per axis;
 - **pairwise 3x3 maps** of the pairs that matter most: inclination x ``c``, ``c`` x ``r_tear``, inclination x
   latency, ``c`` x inner-loop bandwidth.
 
@@ -225,8 +225,15 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     """One subject x one controller on the bench of one cell."""
     cid = str(params["cell"])
     bench = cell_overrides(cid)
-    p = {**fx.OPTIONS, **bench, "subject": int(params["subject"]), "controller": params["controller"], "trial_s": float(params["trial_s"]),
-         "population_seed": int(params.get("population_seed", 0)), "sensor_model": params.get("sensor_model", "ideal")}  # fmt: skip
+    p = {
+        **fx.OPTIONS,
+        **bench,
+        "subject": int(params["subject"]),
+        "controller": params["controller"],
+        "trial_s": float(params["trial_s"]),
+        "population_seed": int(params.get("population_seed", 0)),
+        "sensor_model": params.get("sensor_model", "ideal"),
+    }
     log, geo, cfg, traits = fx.run_trial_log(p, rng)
     m = fx.trial_metrics(log.t_s, log.p_tip_true, log.depth_beyond_wall_m, geo)
     rec = {
@@ -251,11 +258,13 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
         t0 = 0.4 * float(params["trial_s"])
         sel = (log.t_s >= t0) & (log.t_s < t0 + TRACE_WINDOW_S)
         depth = geo.depth  # depth beneath the surface of the true tip
-        rec["trace"] = json.dumps({
-            "t_s": [round(float(x), 4) for x in log.t_s[sel]],
-            "wrist_deflection_um": [round(1e6 * float(x), 3) for x in log.wrist_deflection_m[sel]],
-            "sticking": [int(x) for x in log.port_sticking[sel]],
-            "normal_force_n": [round(float(x), 5) for x in log.port_normal_force_n[sel]],
-            "tip_depth_mm": [round(1e3 * depth(p_), 4) for p_ in log.p_tip_true[sel]],
-        })  # fmt: skip
+        rec["trace"] = json.dumps(
+            {
+                "t_s": [round(float(x), 4) for x in log.t_s[sel]],
+                "wrist_deflection_um": [round(1e6 * float(x), 3) for x in log.wrist_deflection_m[sel]],
+                "sticking": [int(x) for x in log.port_sticking[sel]],
+                "normal_force_n": [round(float(x), 5) for x in log.port_normal_force_n[sel]],
+                "tip_depth_mm": [round(1e3 * depth(p_), 4) for p_ in log.p_tip_true[sel]],
+            }
+        )
     return rec

@@ -139,9 +139,9 @@ def _isotropy_table(rows: list[dict]) -> ReportTable | None:
             ["poses in the 1 deg map", str(iso["n_poses"]), "-"],
             ["singular points inside the workspace", str(iso["singular_points_in_workspace"]), "0"],
         ],
-        note="kappa(0, q2) = (1 + |sin q2|) / cos q2 along the yaw edge: 2.41 at 45 deg, 3.73 at 60 deg; it is 2 only where "
-        "|q2| <= 36.9 deg, or along the pitch edge (q2 = 0). The paper's 'about 2' matches the pitch-only edge, not the "
-        "Table 1 square or cone (see docs/haptic.md).",
+        note="kappa(0, q2) = (1 + |sin q2|) / cos q2 along the yaw edge: 2.41 at 45 deg, 3.73 at 60 deg; it is 2 only "
+        "where |q2| <= 36.9 deg, or along the pitch edge (q2 = 0). The paper's 'about 2' matches the pitch-only edge, "
+        "not the Table 1 square or cone (see docs/haptic.md).",
     )
 
 
@@ -165,9 +165,10 @@ def _synthesis_table(rows: list[dict]) -> ReportTable | None:
             ]
             for k in ("l1", "l2", "l3", "l4", "l5")
         ],
-        note=f"Cost ours {syn['cost']:.3f}; Table 2's optimised lengths cost {syn['paper_lengths_cost']:.3f} and are collision free in our model "
-        f"(tightest: {syn['paper_lengths_tightest']}, {syn['paper_lengths_tightest_margin_mm']:.1f} mm); Table 2's initial lengths are not "
-        "(l5 - l2 - l4 = 174 mm < the 200 mm stroke). The paper's collision model is not printed: ours (docs/haptic.md) decides the numbers.",
+        note=f"Cost ours {syn['cost']:.3f}; Table 2's optimised lengths cost {syn['paper_lengths_cost']:.3f} and are "
+        f"collision free in our model (tightest: {syn['paper_lengths_tightest']}, "
+        f"{syn['paper_lengths_tightest_margin_mm']:.1f} mm); Table 2's initial lengths are not (l5 - l2 - l4 = 174 mm "
+        "< the 200 mm stroke). The paper's collision model is not printed: ours (docs/haptic.md) decides the numbers.",
     )
 
 
@@ -192,8 +193,9 @@ def _torque_tables(rows: list[dict]) -> list[ReportTable]:
             ]
             for j in ("pitch", "yaw", "roll", "insertion", "grasp")
         ],
-        note="Pitch/yaw: worst case over moment signs |J3^T t_e|; the yaw maximum is 5.25 * max(c1/e) * sqrt(2) at q3 = +-45 deg. "
-        "Insertion: 31.5 N on the 6.5 mm pinion; grasp: 15.75 N on a 40 mm finger lever through a 10:1 capstan (assumed geometry).",
+        note="Pitch/yaw: worst case over moment signs |J3^T t_e|; the yaw maximum is 5.25 * max(c1/e) * sqrt(2) at q3 "
+        "= +-45 deg. Insertion: 31.5 N on the 6.5 mm pinion; grasp: 15.75 N on a 40 mm finger lever through a 10:1 "
+        "capstan (assumed geometry).",
     )
     rolls = sorted(
         {k.split("_roll_")[1] for k in tq if k.startswith("pitch_nm_roll_")},
@@ -219,13 +221,13 @@ def _torque_tables(rows: list[dict]) -> list[ReportTable]:
 LOAD_CASE_DECISION = (
     "The 1 kg weight and Table 1's moments do not act together in the paper. The sizing (Sec. 2.3) maps 'the external "
     "payload' onto the drives 'by applying the maximum desired moments on the tool handle' (Table 1), and its 5 % is "
-    "the robot's own weight: 'Using a rough estimation of the actuators' weights and the design requirements (Table 1), "
-    "it was estimated that, with the designed counterbalanced configuration, gravity consumed less than 5% of the total "
-    "actuator output torques.' The 1 kg appears only in the tracking test (Sec. 2.4), position-controlled by "
-    "'a simple independent-joint PID tracking control scheme' with the tip 'subjected to a 1 kg hanging weight', "
-    "a stand-in for the 'relatively large payloads that occur during functioning': no handle moment is rendered "
-    "there, so the weight is the test's external payload, to be compared with Table 1's moments (which bound it), "
-    "not with the 0.25 N m gravity allowance."
+    "the robot's own weight: 'Using a rough estimation of the actuators' weights and the design requirements (Table "
+    "1), it was estimated that, with the designed counterbalanced configuration, gravity consumed less than 5% of the "
+    "total actuator output torques.' The 1 kg appears only in the tracking test (Sec. 2.4), position-controlled by 'a "
+    "simple independent-joint PID tracking control scheme' with the tip 'subjected to a 1 kg hanging weight', a "
+    "stand-in for the 'relatively large payloads that occur during functioning': no handle moment is rendered there, "
+    "so the weight is the test's external payload, to be compared with Table 1's moments (which bound it), not with "
+    "the 0.25 N m gravity allowance."
 )
 
 
@@ -263,11 +265,12 @@ def _load_case_table(tq: dict) -> ReportTable | None:
             ],
             ["  were they added anyway: required [N m] (margin)", both("pitch"), both("yaw"), "-"],
         ],
-        note=f"{LOAD_CASE_DECISION} The weight's moment about the gimbal centre is at most {tq['payload_max_moment_nm']:.2f} N m "
-        f"over the Table 1 square, inside the sizing's {tq['sizing_handle_moment_nm']:.2f} N m handle moments at every pose and roll: "
-        f"{tq['payload_within_sizing']}; the gravity allowance is {tq['gravity_allowance_nm']:.2f} N m per handle moment "
-        "(5 % of Table 1's 5 N m). Gravity along base +z (the tool hangs tip down at home: our assumption, the paper does not "
-        "say how the weight hung); 9.81 m/s^2.",
+        note=f"{LOAD_CASE_DECISION} The weight's moment about the gimbal centre is at most "
+        f"{tq['payload_max_moment_nm']:.2f} N m over the Table 1 square, inside the sizing's "
+        f"{tq['sizing_handle_moment_nm']:.2f} N m handle moments at every pose and roll: "
+        f"{tq['payload_within_sizing']}; the gravity allowance is {tq['gravity_allowance_nm']:.2f} N m per handle "
+        "moment (5 % of Table 1's 5 N m). Gravity along base +z (the tool hangs tip down at home: our assumption, "
+        "the paper does not say how the weight hung); 9.81 m/s^2.",
     )
 
 
@@ -301,9 +304,9 @@ def _tracking_table(summary: dict) -> ReportTable | None:
                 "-",
             ],
         ],
-        note="Parameters from datasheets and stated tolerances (docs/haptic.md), not fitted. Our mechanics error comes from "
-        "slot/rack backlash, cable stretch, shaft bending, homing offsets, tracker registration and 0.25 mm RMS tracker noise; "
-        "the prototype's larger errors include manufacturing faults we do not model.",
+        note="Parameters from datasheets and stated tolerances (docs/haptic.md), not fitted. Our mechanics error "
+        "comes from slot/rack backlash, cable stretch, shaft bending, homing offsets, tracker registration and 0.25 "
+        "mm RMS tracker noise; the prototype's larger errors include manufacturing faults we do not model.",
     )
 
 
@@ -340,8 +343,9 @@ def _wall_table(rows: list[dict], summary: dict) -> ReportTable | None:
             ]
             for r in walls
         ],
-        note=f"Largest stable and passive stiffness found: {_f(summary.get('largest_stable_stiffness_n_per_mm'), '{:g}')} N/mm. "
-        f"Friction-free sampled-data bound 2b/T (Colgate & Schenkel) with the drives' viscous damping: {walls[0]['colgate_bound_n_per_mm']:.2f} N/mm; "
+        note="Largest stable and passive stiffness found: "
+        f"{_f(summary.get('largest_stable_stiffness_n_per_mm'), '{:g}')} N/mm. Friction-free sampled-data bound 2b/T "
+        f"(Colgate & Schenkel) with the drives' viscous damping: {walls[0]['colgate_bound_n_per_mm']:.2f} N/mm; "
         "Coulomb friction absorbs the zero-order hold's energy above it. The paper reports no wall experiment.",
     )
 
@@ -381,9 +385,11 @@ def _figures(rows: list[dict]) -> list[ReportFigure]:
 def _notes() -> list[str]:
     """The errata applied and the choice of Jacobian for the condition number."""
     return [
-        "Errata applied (docs/haptic.md): eq. (7) entry (3,1) = s1 s3 - c1^2 s2 c3/sqrt(e); rotation built from eq. (1) with alpha = atan2(c1 s2, c2); "
-        "eq. (8)'s tip is l (c1 s2, -s1 c2, c1 c2)/sqrt(e); eq. (9): q2 = atan2(x_p, z_p).",
-        "The condition number of the full 4x4 Jacobian of eq. (15) mixes rad/s with m/s (kappa ~ 1/r); Fig. 7 is reproduced with the 3x3 rotational block.",
+        "Errata applied (docs/haptic.md): eq. (7) entry (3,1) = s1 s3 - c1^2 s2 c3/sqrt(e); rotation built from eq. "
+        "(1) with alpha = atan2(c1 s2, c2); eq. (8)'s tip is l (c1 s2, -s1 c2, c1 c2)/sqrt(e); eq. (9): q2 = "
+        "atan2(x_p, z_p).",
+        "The condition number of the full 4x4 Jacobian of eq. (15) mixes rad/s with m/s (kappa ~ 1/r); Fig. 7 is "
+        "reproduced with the 3x3 rotational block.",
     ]
 
 

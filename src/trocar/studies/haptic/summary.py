@@ -1,4 +1,5 @@
-"""The summary of the haptic study: aggregates of the stored trial records (The 5-DOF haptic interface for large-organ laparoscopy (haptic interface paper): reproduction)."""
+"""The summary of the haptic study: aggregates of the stored trial records (The 5-DOF haptic interface for large-organ
+laparoscopy (haptic interface paper): reproduction)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Reproduction of Yi's home-position study (report section 5, Table 1, Fig. 5.1-5.12).
 
-The study ``homing``: trials in :mod:`trocar.studies.homing.trial`, the summary in :mod:`trocar.studies.homing.summary`, the report
-(from stored records only) in :mod:`trocar.studies.homing.report`; ``STUDY`` here."""
+The study ``homing``: trials in :mod:`trocar.studies.homing.trial`, the summary in :mod:`trocar.studies.homing.summary`,
+the report (from stored records only) in :mod:`trocar.studies.homing.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.homing import report, trial
@@ -23,7 +23,8 @@ __all__ = [
 
 STUDY = Study(
     name="homing",
-    description="Yi: sensorless home-position calibration, 3 sheaths x 3 contact angles x 6 trials, baseline vs improved",
+    description="Yi: sensorless home-position calibration, 3 sheaths x 3 contact angles x 6 trials, baseline vs "
+    "improved",
     grid=grid,
     trial=trial.trial,
     summarize=summarize,

@@ -1,4 +1,5 @@
-"""The summary of the homing study: aggregates of the stored trial records (Reproduction of Yi's home-position study (report section 5, Table 1, Fig. 5.1-5.12))."""
+"""The summary of the homing study: aggregates of the stored trial records (Reproduction of Yi's home-position study
+(report section 5, Table 1, Fig. 5.1-5.12))."""
 
 from __future__ import annotations
 

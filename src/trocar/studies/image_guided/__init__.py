@@ -1,7 +1,8 @@
 """The integrated image-guided study: flexion-corrected control with a vision-defined, moving forbidden region.
 
-The study ``image-guided``: trials in :mod:`trocar.studies.image_guided.trial`, the summary in :mod:`trocar.studies.image_guided.summary`, the report
-(from stored records only) in :mod:`trocar.studies.image_guided.report`; ``STUDY`` here."""
+The study ``image-guided``: trials in :mod:`trocar.studies.image_guided.trial`, the summary in
+:mod:`trocar.studies.image_guided.summary`, the report (from stored records only) in
+:mod:`trocar.studies.image_guided.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.image_guided import report, trial
@@ -40,7 +41,8 @@ __all__ = [
 
 STUDY = Study(
     name="image-guided",
-    description="Image-guided, flexion-corrected control: tracked breathing surface as forbidden region, EM/vision/kinematic tip fusion",
+    description="Image-guided, flexion-corrected control: tracked breathing surface as forbidden region, "
+    "EM/vision/kinematic tip fusion",
     grid=grid,
     requires=("cv2",),
     trial=trial.trial,

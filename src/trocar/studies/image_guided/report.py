@@ -66,11 +66,28 @@ def _incursions_table(summary: dict) -> ReportTable:
                 )
     return ReportTable(
         "Incursions beyond the true (moving) wall per configuration (ours; mean over subjects, max depth +- sd)",
-        ["surface", "fixture from", "controller", "max depth mm", "time in region %", "area projections mm^2", "wall error rms mm",
-         "wall error mean mm", "tip error rms mm", "at max: wall error mm", "at max: tip error mm", "at max: control residual mm", "conservative %"],
-        trs, note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): "
-        f"Flex-Track {PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
-    )  # fmt: skip
+        [
+            "surface",
+            "fixture from",
+            "controller",
+            "max depth mm",
+            "time in region %",
+            "area projections mm^2",
+            "wall error rms mm",
+            "wall error mean mm",
+            "tip error rms mm",
+            "at max: wall error mm",
+            "at max: tip error mm",
+            "at max: control residual mm",
+            "conservative %",
+        ],
+        trs,
+        note="Wall error (how much deeper the wall in use is than the true wall at the true tip; negative: "
+        "shallower, the reach the fixture's anticipation costs) over the samples in tracking mode (conservative "
+        "samples excluded: their wall is deliberately shallower). At the deepest sample of each trial: depth = wall "
+        "error + tip error + control residual (exact). Paper (static plane, Beasley & Howe): Flex-Track "
+        f"{PAPER['flex_track_max_depth_mm']} mm, Straight-Calculate {PAPER['straight_calculate_max_depth_mm']} mm.",
+    )
 
 
 def _decomposition_table(summary: dict) -> ReportTable:
@@ -83,9 +100,17 @@ def _decomposition_table(summary: dict) -> ReportTable:
     ]
     return ReportTable(
         "Where the Flex-Fused incursion comes from (max depth, mm; configuration differences)",
-        ["surface", "model (Flex-oracle, true surface)", "tip (Flex-Fused - oracle, true surface)", "surface tracking (tracked - true surface)", "total (Flex-Fused, tracked)"],
-        drows, note="Differences of means over the same subjects and seeds; a negative entry means the source did not add depth.",
-    )  # fmt: skip
+        [
+            "surface",
+            "model (Flex-oracle, true surface)",
+            "tip (Flex-Fused - oracle, true surface)",
+            "surface tracking (tracked - true surface)",
+            "total (Flex-Fused, tracked)",
+        ],
+        drows,
+        note="Differences of means over the same subjects and seeds; a negative entry means the source did not add "
+        "depth.",
+    )
 
 
 def _goal_table(summary: dict) -> ReportTable:
@@ -140,7 +165,8 @@ def _max_depth_figure(plt, summary: dict) -> ReportFigure:
     ax.legend()
     return ReportFigure(
         "max_depth",
-        "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, FF: Flex-Fused, FO: Flex-oracle.",
+        "Max incursion depth per configuration (mean over subjects). SC/ST/FC/FT: Straight/Flex x Calculate/Track, "
+        "FF: Flex-Fused, FO: Flex-oracle.",
         fig,
     )
 
@@ -151,20 +177,21 @@ def _notes(rows: list[dict], summary: dict) -> list[str]:
     vm = str(rows[0].get("vision_model", "rendered")) if rows else "rendered"
     notes = [
         (
-            "Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker sleeve, 640 x 480 "
-            "crops; docs/image-guided-vision.md), one frame late, fused at its capture time. "
+            "Tool tracker: the stereo colour tracker on the rod rendered into the endoscope frames (green marker "
+            "sleeve, 640 x 480 crops; docs/image-guided-vision.md), one frame late, fused at its capture time. "
             if vm == "rendered"
             else "Tool tracker: the measurement model (true tip + 0.19 mm 3-D rms noise, 9.1 % rejected frames). "
         )
-        + "Surface: rendered at 30 Hz at 160 x 120 px and tracked by the B-spline tracker; the tracked wall lags by the frame hold "
-        "plus one frame of latency (linear prediction by default). The wall anticipates a rising surface by the loop's lag "
-        "(43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall error mean' column (negative = "
-        "shallower than the true wall). Trials are paired across surface, fixture and controller (common random numbers). "
-        "See docs/image-guided.md."
+        + "Surface: rendered at 30 Hz at 160 x 120 px and tracked by the B-spline tracker; the tracked wall lags by "
+        "the frame hold plus one frame of latency (linear prediction by default). The wall anticipates a rising "
+        "surface by the loop's lag (43 ms; option fixture_lead_ms, fixture_lead_mode): its price is reach, the 'wall "
+        "error mean' column (negative = shallower than the true wall). Trials are paired across surface, fixture and "
+        "controller (common random numbers). See docs/image-guided.md."
     ]
     if g.get("ratio") is not None:
         notes.append(
-            f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}."
+            f"Goal: Flex-Fused on the tracked breathing surface reaches {_f(g['ratio'])}x the static, perfectly known "
+            f"plane's Flex-Track depth (target 1.5x): {'met' if g['met'] else 'not met'}."
         )
     return notes
 
@@ -181,7 +208,8 @@ def headline(summary: dict, paper) -> list[tuple]:
     if g.get("ratio") is not None:
         out.append(
             (
-                f"goal: Flex-Fused tracked breathing / Flex-Track static, max depth (target <= {g.get('target_ratio', 1.5):g})",
+                "goal: Flex-Fused tracked breathing / Flex-Track static, max depth (target <= "
+                f"{g.get('target_ratio', 1.5):g})",
                 f"{_f(g['ratio'])} ({'met' if g.get('met') else 'not met'})",
                 None,
             )

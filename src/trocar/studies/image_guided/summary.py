@@ -1,4 +1,5 @@
-"""The summary of the image-guided study: aggregates of the stored trial records (The integrated image-guided study: flexion-corrected control with a vision-defined, moving forbidden region)."""
+"""The summary of the image-guided study: aggregates of the stored trial records (The integrated image-guided study:
+flexion-corrected control with a vision-defined, moving forbidden region)."""
 
 from __future__ import annotations
 
@@ -19,17 +20,24 @@ def summarize(rows: list[dict]) -> dict:
         groups.setdefault(config_key(r["surface"], r["fixture"], r["controller"]), []).append(r)
     for key, rs in groups.items():
         out[key] = {
-            "max_depth_mm_mean": _mean(rs, "max_depth_mm"), "max_depth_mm_sd": _sd(rs, "max_depth_mm"),
-            "time_in_region_pct": _mean(rs, "time_in_region_pct"), "time_in_region_pct_sd": _sd(rs, "time_in_region_pct"),
-            "area_trapezoid_mm2": _mean(rs, "area_trapezoid_mm2"), "area_projection_mm2": _mean(rs, "area_projection_mm2"),
-            "wall_error_rms_mm": _mean(rs, "wall_error_rms_mm"), "wall_error_mean_mm": _mean(rs, "wall_error_mean_mm"),
+            "max_depth_mm_mean": _mean(rs, "max_depth_mm"),
+            "max_depth_mm_sd": _sd(rs, "max_depth_mm"),
+            "time_in_region_pct": _mean(rs, "time_in_region_pct"),
+            "time_in_region_pct_sd": _sd(rs, "time_in_region_pct"),
+            "area_trapezoid_mm2": _mean(rs, "area_trapezoid_mm2"),
+            "area_projection_mm2": _mean(rs, "area_projection_mm2"),
+            "wall_error_rms_mm": _mean(rs, "wall_error_rms_mm"),
+            "wall_error_mean_mm": _mean(rs, "wall_error_mean_mm"),
             "tip_error_rms_mm": _mean(rs, "tip_error_rms_mm"),
-            "at_max_wall_error_mm": _mean(rs, "at_max_wall_error_mm"), "at_max_tip_error_mm": _mean(rs, "at_max_tip_error_mm"),
-            "at_max_control_mm": _mean(rs, "at_max_control_mm"), "conservative_pct": _mean(rs, "conservative_pct"),
+            "at_max_wall_error_mm": _mean(rs, "at_max_wall_error_mm"),
+            "at_max_tip_error_mm": _mean(rs, "at_max_tip_error_mm"),
+            "at_max_control_mm": _mean(rs, "at_max_control_mm"),
+            "conservative_pct": _mean(rs, "conservative_pct"),
             "surface_bad_frames": int(sum(int(r["surface_bad_frames"]) for r in rs)),
             "fallbacks": int(sum(int(r["fallback_tip_invalid"]) + int(r["fallback_fit_failed"]) for r in rs)),
-            "safety_faults": int(sum(int(r["safety_faults"]) for r in rs)), "subjects": len(rs),
-        }  # fmt: skip
+            "safety_faults": int(sum(int(r["safety_faults"]) for r in rs)),
+            "subjects": len(rs),
+        }
 
     def md(s, f, c):
         v = out.get(config_key(s, f, c))
@@ -56,8 +64,10 @@ def summarize(rows: list[dict]) -> dict:
     out["decomposition"] = dec
     ref, got = md("static", "true", "flex_track"), md("breathing", "tracked", "flex_fused")
     out["goal"] = {
-        "reference_static_true_flex_track_mm": ref, "breathing_tracked_flex_fused_mm": got,
-        "ratio": (got / ref) if (ref and got is not None) else None, "target_ratio": 1.5,
+        "reference_static_true_flex_track_mm": ref,
+        "breathing_tracked_flex_fused_mm": got,
+        "ratio": (got / ref) if (ref and got is not None) else None,
+        "target_ratio": 1.5,
         "met": bool(ref and got is not None and got <= 1.5 * ref),
-    }  # fmt: skip
+    }
     return out

@@ -34,9 +34,13 @@ from trocar.sim.image_guided.tips import TipSourceConfig
 from trocar.studies.flexion import trial_metrics
 
 LABELS = {
-    "straight_calculate": "Straight-Calculate", "straight_track": "Straight-Track", "flex_calculate": "Flex-Calculate",
-    "flex_track": "Flex-Track", "flex_fused": "Flex-Fused", "flex_oracle": "Flex-oracle (exact tip)",
-}  # fmt: skip
+    "straight_calculate": "Straight-Calculate",
+    "straight_track": "Straight-Track",
+    "flex_calculate": "Flex-Calculate",
+    "flex_track": "Flex-Track",
+    "flex_fused": "Flex-Fused",
+    "flex_oracle": "Flex-oracle (exact tip)",
+}
 
 
 SHORT = {
@@ -72,7 +76,8 @@ DROPOUTS = {"none": (), "smoke": ((3.0, 3.5), (12.0, 12.3))}
 PAPER = {
     "flex_track_max_depth_mm": "1.0 +- 0.5 (Beasley & Howe, static plane)",
     "straight_calculate_max_depth_mm": "6.0 +- 0.5",
-    "goal": "fused tip + tracked breathing surface within 1.5x of Flex-Track on the static plane with perfect knowledge (our goal)",
+    "goal": "fused tip + tracked breathing surface within 1.5x of Flex-Track on the static plane with perfect "
+    "knowledge (our goal)",
 }
 
 
@@ -115,16 +120,19 @@ def _scene(params: dict) -> ImageGuidedConfig:
         kinematics=_bool(params.get("kinematics", True)),
     )
     return ImageGuidedConfig(
-        surface=params["surface"], fixture_source=params["fixture"], sources=src,
+        surface=params["surface"],
+        fixture_source=params["fixture"],
+        sources=src,
         respiration_amp_m=1e-3 * float(params.get("respiration_amp_mm", 2.0)),
         surface_seed=1000 * int(params.get("population_seed", 0)) + int(params["subject"]),
-        camera_width=int(params.get("camera_width", 160)), surface_dropouts=DROPOUTS[drop],
+        camera_width=int(params.get("camera_width", 160)),
+        surface_dropouts=DROPOUTS[drop],
         surface_prediction=str(params.get("surface_prediction", "linear")),
         guidance_depth_m=None if params.get("guidance_depth_mm") is None else 1e-3 * float(params["guidance_depth_mm"]),
         fixture_lead_s=_lead_s(params.get("fixture_lead_ms", "auto")),
         fixture_lead_mode=str(params.get("fixture_lead_mode", "rising")),
         vision_model=str(params.get("vision_model", "rendered")),
-    )  # fmt: skip
+    )
 
 
 def _lead_s(value) -> float | None:
@@ -188,7 +196,8 @@ TRACE_COLUMNS = {
     "p_wrist_world_x/_y/_z": "the true wrist, where the rod was solved (m)",
     "p_wrist_measured_world_x/_y/_z": "the wrist the controller used (m)",
     "p_wrist_setpoint_world_x/_y/_z": "the setpoint the safety monitor sent to the wrist's PD loop (m)",
-    "p_wall_world_x/_y/_z": "the true (moving) wall under the true tip: the surface's tangent-plane point minus 6 mm along its normal (m)",
+    "p_wall_world_x/_y/_z": "the true (moving) wall under the true tip: the surface's tangent-plane point minus 6 mm "
+    "along its normal (m)",
     "n_wall_world_x/_y/_z": "the true surface's unit normal there, out of the tissue",
     "depth_beyond_wall_m": "true tip beyond the true moving wall (m; > 0 inside)",
     "wall_error_m": "how much deeper the wall in use is than the true wall at the true tip (m; > 0 unsafe)",
@@ -215,23 +224,44 @@ def image_guided_trace(log, geo: BenchGeometry, params: dict) -> Trace:
         q, n = surf.tangent_plane(float(log.t_s[i]), log.p_tip_true[i])
         p_wall[i], n_wall[i] = q - cfg.wall_depth_m * n, n
     scene = {
-        "study": "image-guided", "controller": str(params.get("controller")), "surface": sc.surface, "fixture": sc.fixture_source,
-        "rate_hz": float(cfg.sensor_rate_hz), "p_port_world": geo.p_port.tolist(), "surface_center_world": geo.surface_center.tolist(),
-        "normal_out_world": geo.normal_out.tolist(), "wall_depth_m": float(cfg.wall_depth_m), "wall_moving": bool(surf.moving),
-        "rod_length_m": float(cfg.rod_length_m), "rod_diameter_m": float(cfg.rod_diameter_m),
-    }  # fmt: skip
+        "study": "image-guided",
+        "controller": str(params.get("controller")),
+        "surface": sc.surface,
+        "fixture": sc.fixture_source,
+        "rate_hz": float(cfg.sensor_rate_hz),
+        "p_port_world": geo.p_port.tolist(),
+        "surface_center_world": geo.surface_center.tolist(),
+        "normal_out_world": geo.normal_out.tolist(),
+        "wall_depth_m": float(cfg.wall_depth_m),
+        "wall_moving": bool(surf.moving),
+        "rod_length_m": float(cfg.rod_length_m),
+        "rod_diameter_m": float(cfg.rod_diameter_m),
+    }
     frames = _camera_frames(sc, params, float(log.t_s[-1]) if k else 0.0, scene)
-    tr = Trace.from_arrays(scene, {
-        "t_s": log.t_s, "p_tip_true_world": log.p_tip_true, "p_tip_used_world": log.p_tip_used,
-        "p_tip_desired_world": getattr(log, "p_tip_desired_world", None), "p_master_world": log.p_master,
-        "p_wrist_world": getattr(log, "p_wrist_world", None), "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
-        "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
-        "p_wall_world": p_wall, "n_wall_world": n_wall,
-        "depth_beyond_wall_m": log.depth_beyond_wall_m, "wall_error_m": log.wall_error_m, "tip_error_normal_m": log.tip_error_normal_m,
-        "conservative": np.asarray(log.conservative, dtype=bool),
-        "fallback": getattr(log, "fallback", None), "safety_state": getattr(log, "safety_state", None),
-        "safety_event": getattr(log, "safety_event", None), "hold": getattr(log, "hold", None), "fixture_mode": getattr(log, "fixture_mode", None),
-    })  # fmt: skip
+    tr = Trace.from_arrays(
+        scene,
+        {
+            "t_s": log.t_s,
+            "p_tip_true_world": log.p_tip_true,
+            "p_tip_used_world": log.p_tip_used,
+            "p_tip_desired_world": getattr(log, "p_tip_desired_world", None),
+            "p_master_world": log.p_master,
+            "p_wrist_world": getattr(log, "p_wrist_world", None),
+            "p_wrist_measured_world": getattr(log, "p_wrist_measured_world", None),
+            "p_wrist_setpoint_world": getattr(log, "p_wrist_setpoint_world", None),
+            "p_wall_world": p_wall,
+            "n_wall_world": n_wall,
+            "depth_beyond_wall_m": log.depth_beyond_wall_m,
+            "wall_error_m": log.wall_error_m,
+            "tip_error_normal_m": log.tip_error_normal_m,
+            "conservative": np.asarray(log.conservative, dtype=bool),
+            "fallback": getattr(log, "fallback", None),
+            "safety_state": getattr(log, "safety_state", None),
+            "safety_event": getattr(log, "safety_event", None),
+            "hold": getattr(log, "hold", None),
+            "fixture_mode": getattr(log, "fixture_mode", None),
+        },
+    )
     return Trace(tr.columns, tr.scene, frames)
 
 
@@ -249,9 +279,17 @@ def _camera_frames(sc: ImageGuidedConfig, params: dict, t_end_s: float, scene: d
         return None
     from trocar.perception import bspline_basis
 
-    seq = track_surface_sequence(sc.surface, float(params["trial_s"]) + 0.1, sc.surface_seed, dropouts=sc.surface_dropouts, width=sc.camera_width,
-                                 working_distance_m=sc.working_distance_m, noise_sigma=sc.camera_noise_sigma,
-                                 respiration_amp_m=sc.respiration_amp_m, heart_amp_m=sc.heart_amp_m)  # fmt: skip
+    seq = track_surface_sequence(
+        sc.surface,
+        float(params["trial_s"]) + 0.1,
+        sc.surface_seed,
+        dropouts=sc.surface_dropouts,
+        width=sc.camera_width,
+        working_distance_m=sc.working_distance_m,
+        noise_sigma=sc.camera_noise_sigma,
+        respiration_amp_m=sc.respiration_amp_m,
+        heart_amp_m=sc.heart_amp_m,
+    )
     if seq.frames_left is None:
         return None
     keep = seq.t_s <= t_end_s + 1e-9
@@ -268,11 +306,18 @@ def _camera_frames(sc: ImageGuidedConfig, params: dict, t_end_s: float, scene: d
             pts = cam.points_from_disparity(Bv @ seq.control_points[i] @ Bu.T, U, V).reshape(-1, 3)
             grids[i] = seq.pose.to_world(pts).reshape(SURFACE_GRID, SURFACE_GRID, 3)
     scene["camera"] = {
-        "f_px": float(cam.f_px), "cx_px": float(cam.cx_px), "cy_px": float(cam.cy_px),
-        "cx_right_px": None if cam.cx_right_px is None else float(cam.cx_right_px), "baseline_m": float(cam.baseline_m),
-        "width": int(cam.width), "height": int(cam.height), "center_world": seq.pose.center_world.tolist(), "R_world_cam": seq.pose.R_world_cam.tolist(),
-        "rate_hz": 30.0, "frame_stamp": "capture time",
-    }  # fmt: skip
+        "f_px": float(cam.f_px),
+        "cx_px": float(cam.cx_px),
+        "cy_px": float(cam.cy_px),
+        "cx_right_px": None if cam.cx_right_px is None else float(cam.cx_right_px),
+        "baseline_m": float(cam.baseline_m),
+        "width": int(cam.width),
+        "height": int(cam.height),
+        "center_world": seq.pose.center_world.tolist(),
+        "R_world_cam": seq.pose.R_world_cam.tolist(),
+        "rate_hz": 30.0,
+        "frame_stamp": "capture time",
+    }
     return {
         "t_s": seq.t_s[keep],
         "left": seq.frames_left[keep],
@@ -291,18 +336,27 @@ def trial(params: dict, rng: np.random.Generator, trace: bool = False):
     we = float(log.wall_error_m[i]) if np.isfinite(log.wall_error_m[i]) else 0.0
     te = float(log.tip_error_normal_m[i]) if np.isfinite(log.tip_error_normal_m[i]) else 0.0
     rec.update(
-        at_max_wall_error_mm=1e3 * we, at_max_tip_error_mm=1e3 * te, at_max_control_mm=1e3 * (float(d[i]) - we - te),
+        at_max_wall_error_mm=1e3 * we,
+        at_max_tip_error_mm=1e3 * te,
+        at_max_control_mm=1e3 * (float(d[i]) - we - te),
         at_max_t_s=float(log.t_s[i]) if d.size else 0.0,
-        **_stats(np.where(log.conservative, np.nan, log.wall_error_m), "wall_error"), **_stats(log.tip_error_normal_m, "tip_error"),
+        **_stats(np.where(log.conservative, np.nan, log.wall_error_m), "wall_error"),
+        **_stats(log.tip_error_normal_m, "tip_error"),
         conservative_pct=100.0 * float(np.mean(log.conservative)) if log.conservative.size else 0.0,
-        surface_bad_frames=int(log.surface_bad_frames), surface_frames=int(log.surface_frames),
+        surface_bad_frames=int(log.surface_bad_frames),
+        surface_frames=int(log.surface_frames),
         surface_rmse_px=float(log.surface_rmse_px),
-        fallback_tip_invalid=int(log.fallbacks.get("tip_invalid", 0)), fallback_fit_failed=int(log.fallbacks.get("fit_failed", 0)),
+        fallback_tip_invalid=int(log.fallbacks.get("tip_invalid", 0)),
+        fallback_fit_failed=int(log.fallbacks.get("fit_failed", 0)),
         controller_holds=int(sum(v for k, v in log.fallbacks.items() if k not in ("tip_invalid", "fit_failed"))),
-        safety_faults=int(log.safety_events.get("fault", 0)), safety_state_final=log.safety_state_final,
-        rod_not_converged=int(log.rod_not_converged), max_flexion_mm=1e3 * log.max_flexion_m, max_tip_force_n=log.max_tip_force_n,
-        variant_used=log.variant_used, samples=int(len(log.t_s)),
-    )  # fmt: skip
+        safety_faults=int(log.safety_events.get("fault", 0)),
+        safety_state_final=log.safety_state_final,
+        rod_not_converged=int(log.rod_not_converged),
+        max_flexion_mm=1e3 * log.max_flexion_m,
+        max_tip_force_n=log.max_tip_force_n,
+        variant_used=log.variant_used,
+        samples=int(len(log.t_s)),
+    )
     for k in ("em_accepted", "vision_accepted", "kinematics_accepted", "vision_frames_dropped"):
         rec[f"fusion_{k}"] = int(log.fusion_counts.get(k, 0))
     rec.update({k: params.get(k, v) for k, v in OPTIONS.items() if k != "subjects"})

@@ -1,7 +1,8 @@
 """Stereo surface tracking study (Hager et al., sec. IV-B and V-A): ours against OpenCV.
 
-The study ``vision-surface``: trials in :mod:`trocar.studies.vision_surface.trial`, the summary in :mod:`trocar.studies.vision_surface.summary`, the report
-(from stored records only) in :mod:`trocar.studies.vision_surface.report`; ``STUDY`` here."""
+The study ``vision-surface``: trials in :mod:`trocar.studies.vision_surface.trial`, the summary in
+:mod:`trocar.studies.vision_surface.summary`, the report (from stored records only) in
+:mod:`trocar.studies.vision_surface.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.vision_surface import report, trial
@@ -35,7 +36,8 @@ __all__ = [
 STUDY = Study(
     name="vision-surface",
     check_options=check_options,
-    description="Stereo surface tracking (B-spline disparity, ZSSD Gauss-Newton) vs OpenCV SGBM/BM; respiration and heart rates",
+    description="Stereo surface tracking (B-spline disparity, ZSSD Gauss-Newton) vs OpenCV SGBM/BM; respiration and "
+    "heart rates",
     grid=grid,
     requires=("cv2", "skimage"),
     trial=trial.trial,

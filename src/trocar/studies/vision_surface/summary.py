@@ -1,4 +1,5 @@
-"""The summary of the vision-surface study: aggregates of the stored trial records (Stereo surface tracking study (Hager et al., sec. IV-B and V-A): ours against OpenCV)."""
+"""The summary of the vision-surface study: aggregates of the stored trial records (Stereo surface tracking study (Hager
+et al., sec. IV-B and V-A): ours against OpenCV)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ def _scene_key(row):
 
 
 def summarize(rows):
-    """``rmse_px[method][scene]``, rate errors, Table I resolutions (frame rates: ``benchmarks/bench_vision_surface.py``)."""
+    """``rmse_px[method][scene]``, rate errors, Table I resolutions (frame rates:
+    ``benchmarks/bench_vision_surface.py``)."""
     rmse = {m: {} for m in METHODS}
     surf = {m: {} for m in METHODS}
     for row in rows:

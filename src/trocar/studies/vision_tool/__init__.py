@@ -1,7 +1,8 @@
 """Tool tracking fused with kinematics (Hager et al., sec. IV-C and V-A/V-B, Fig. 9-13, 17).
 
-The study ``vision-tool``: trials in :mod:`trocar.studies.vision_tool.trial`, the summary in :mod:`trocar.studies.vision_tool.summary`, the report
-(from stored records only) in :mod:`trocar.studies.vision_tool.report`; ``STUDY`` here."""
+The study ``vision-tool``: trials in :mod:`trocar.studies.vision_tool.trial`, the summary in
+:mod:`trocar.studies.vision_tool.summary`, the report (from stored records only) in
+:mod:`trocar.studies.vision_tool.report`; ``STUDY`` here."""
 
 from trocar.runner import Study
 from trocar.studies.vision_tool import report, trial
@@ -34,7 +35,8 @@ __all__ = [
 
 STUDY = Study(
     name="vision-tool",
-    description="Tool tracking (colour / multi-template SSD) fused with biased kinematics by a Kalman filter; 5 mm offset recovery",
+    description="Tool tracking (colour / multi-template SSD) fused with biased kinematics by a Kalman filter; 5 mm "
+    "offset recovery",
     grid=grid,
     requires=("cv2",),
     trial=trial.trial,

@@ -57,7 +57,8 @@ def _tip_error_table(summary) -> ReportTable:
             "offset estimate mm",
         ],
         rows=t_rows,
-        note="vision: the tracker's accepted, triangulated tip; kinematics: robot report with its 5 mm offset; fused: Kalman filter.",
+        note="vision: the tracker's accepted, triangulated tip; kinematics: robot report with its 5 mm offset; fused: "
+        "Kalman filter.",
     )
 
 
@@ -87,7 +88,8 @@ def _paper_table(rows, summary) -> ReportTable:
             [
                 "fast motion",
                 paper["fast_motion"],
-                f"{rows[0].get('fast_factor', OPTIONS['fast_factor']) if rows else OPTIONS['fast_factor']}x typical speed during 20 % of each sequence",
+                f"{rows[0].get('fast_factor', OPTIONS['fast_factor']) if rows else OPTIONS['fast_factor']}x typical "
+                "speed during 20 % of each sequence",
             ],
             [
                 "tracking failures",
@@ -131,8 +133,8 @@ def _trace_figure(plt, s: str, r: dict) -> ReportFigure:
 
 #: The report's notes: what the sequences render, what vision-only means, what the kinematics do not model.
 _NOTES = (
-    "Backgrounds are a fixed phantom per sequence kind (the stereo-scene renderer, rendered once per process, static during a "
-    "sequence); the tool is ray-cast per frame.",
+    "Backgrounds are a fixed phantom per sequence kind (the stereo-scene renderer, rendered once per process, static "
+    "during a sequence); the tool is ray-cast per frame.",
     "Vision-only errors count only the frames whose match passed; the tracker's window was placed by the fused "
     "prediction (the paper's data flow, Fig. 10), so vision-only is not a stand-alone tracker.",
     "The kinematic stream reports the axis orientation with 1 deg noise and no orientation offset (the paper's Fig. 13 "

@@ -1,4 +1,5 @@
-"""The summary of the vision-tool study: aggregates of the stored trial records (Tool tracking fused with kinematics (Hager et al., sec. IV-C and V-A/V-B, Fig. 9-13, 17))."""
+"""The summary of the vision-tool study: aggregates of the stored trial records (Tool tracking fused with kinematics
+(Hager et al., sec. IV-C and V-A/V-B, Fig. 9-13, 17))."""
 
 from __future__ import annotations
 

@@ -9,15 +9,14 @@ tracker (IV-C.2).  Each sequence has a fast segment (``fast_factor`` = 2.5x the 
 the paper's stress test), a tissue flap occluding the tip, and (tissue) two specular dropouts;
 the kinematic stream (100 Hz) carries a constant 5 mm offset along +y (Fig. 17) and noise.
 
-Pipeline per trial (:func:`track_sequence`, on :func:`trocar.perception.tool_pipeline.track_tool_sequence`): the kinematics update a
-:class:`~trocar.perception.kalman.ToolKalmanFilter` at their own timestamps; at each video
-frame the filter's prediction (and the kinematic axis angles) place the tracker's warped
-window in both images; if the match passes (colour: fill and jump tests; template: ratio
-``>= epsilon``; both: the stereo row check) the triangulated tip updates the filter, unless
-the Mahalanobis gate rejects it; otherwise the filter coasts on the kinematics.  The first
-frame is the user's selection (the exact tool mask and tip) that initialises the colour models
-and gives the first visual fix.  The template tracker's ``epsilon`` comes from a calibration
-phase on a separate clean sequence (mean - 3 std of the matched ratio).
+Pipeline per trial (:func:`track_sequence`, on :func:`trocar.perception.tool_pipeline.track_tool_sequence`): the
+kinematics update a :class:`~trocar.perception.kalman.ToolKalmanFilter` at their own timestamps; at each video frame the
+filter's prediction (and the kinematic axis angles) place the tracker's warped window in both images; if the match
+passes (colour: fill and jump tests; template: ratio ``>= epsilon``; both: the stereo row check) the triangulated tip
+updates the filter, unless the Mahalanobis gate rejects it; otherwise the filter coasts on the kinematics.  The first
+frame is the user's selection (the exact tool mask and tip) that initialises the colour models and gives the first
+visual fix.  The template tracker's ``epsilon`` comes from a calibration phase on a separate clean sequence (mean - 3
+std of the matched ratio).
 
 Errors per video frame against the exact ground truth: pixels -- distance of the estimate's
 projection into the left image from the true tip pixel; millimetres -- 3-D distance.
