@@ -89,7 +89,8 @@ def test_string_utf8_round_trip_and_pyigtl_ascii():
         encode(Message("S", String("ENABLED"), 2.0))
         == pyigtl.StringMessage("ENABLED", timestamp=2.0, device_name="S").pack()
     )
-    with pytest.raises(Exception):  # noqa: B017 -- whatever pyigtl raises; pyigtl cannot send non-ASCII text (its encode_text catches the wrong error)
+    # whatever pyigtl raises: pyigtl cannot send non-ASCII text (its encode_text catches the wrong error)
+    with pytest.raises(Exception):  # noqa: B017
         pyigtl.StringMessage(txt, device_name="S").pack()
 
 

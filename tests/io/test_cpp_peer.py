@@ -1,5 +1,6 @@
 """Interoperability with the reference C++ library (Debian libopenigtlink-dev 1.11, header version 1)
-through the tiny peer of tests/io/peer/igtl_peer.cxx, built by .ci/install-openigtlink.sh."""
+through the tiny peer of tests/io/peer/igtl_peer.cxx, built by .ci/install-openigtlink.sh: every type both ways,
+SENSOR (units packed by the library's C API) and NDARRAY (sawOpenIGTLink's CRTK joint state) included."""
 
 import os
 import socket
@@ -11,17 +12,22 @@ import numpy as np
 import pytest
 
 from trocar.io.igtl import (
+    CrtkCodec,
+    CrtkDevices,
     IgtlClient,
     IgtlServer,
     Image,
     Message,
+    NDArray,
     PointItem,
     Points,
     PolyData,
     Position,
+    Sensor,
     Status,
     String,
     Transform,
+    Unit,
 )
 
 PEER = Path(os.environ.get("TROCAR_IGTL_PEER", Path(__file__).resolve().parents[2] / ".ci" / "build" / "igtl_peer"))
@@ -45,7 +51,7 @@ def test_cpp_server_to_our_client():
         assert proc.stdout.readline().startswith("LISTENING")
         cli = IgtlClient("127.0.0.1", port)
         got = []
-        while len(got) < 56:
+        while len(got) < 60:
             r = cli.get(5.0)
             assert r is not None, f"received {[m.type for m in got]}"
             got.append(r.message)
@@ -53,7 +59,7 @@ def test_cpp_server_to_our_client():
         assert proc.wait(10) == 0
     finally:
         proc.kill()
-    assert cli.stats["crc"] == 0 and cli.stats["accepted"] == 56
+    assert cli.stats["crc"] == 0 and cli.stats["accepted"] == 60
     tr = got[:50]
     assert [m.content.matrix[0, 3] for m in tr] == [float(i) for i in range(50)]
     np.testing.assert_allclose(tr[7].content.matrix[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -77,11 +83,34 @@ def test_cpp_server_to_our_client():
     pd = by["POLYDATA"].content
     np.testing.assert_array_equal(pd.triangles, [[0, 1, 2], [1, 3, 2]])
     np.testing.assert_allclose(pd.points[3], [1, 1, 0.5])
+    dev = {m.device_name: m for m in got[56:]}
+    cf, jf = dev["arm/measured_cf"].content, dev["haptic/servo_jf"].content
+    assert isinstance(cf, Sensor) and cf.unit == Unit() and cf.status == 0
+    assert cf.values.tolist() == [1.5, -2.25, 3.0, 0.125, -0.0625, 0.03125]  # float64 on the wire: exact
+    assert jf.unit == Unit.parse("mN*m") and jf.unit.code == 0xB2C4110000000000  # igtl_unit_pack's code
+    assert jf.values.tolist() == [12.5, -7.25, 1000.0]
+    js, counts = dev["arm/measured_js"].content, dev["Counts"].content
+    assert isinstance(js, NDArray) and js.scalar_type == 11 and js.array.shape == (6, 3)
+    np.testing.assert_array_equal(js.array[1], [0.1, -0.2, 0.3])  # row-major, as the library's Get1DIndex
+    assert counts.scalar_type == 4 and counts.array.shape == (2, 3, 4)
+    np.testing.assert_array_equal(counts.array.ravel(), 100 * np.arange(24) - 1000)
+    assert counts.array[1, 2, 3] == 1300  # the last index varies fastest
+    # the C++ library's messages as sawOpenIGTLink's CRTK bridge sends them, read by trocar's CRTK codec
+    codec = CrtkCodec(CrtkDevices.namespace("arm", ["measured_cf", "measured_js"]), joint_units=("rad", "rad", "rad"))
+    w = codec.decode(dev["arm/measured_cf"], 1.0).value
+    np.testing.assert_array_equal(w.force_world_n, [1.5, -2.25, 3.0])
+    np.testing.assert_array_equal(w.torque_world_nm, [0.125, -0.0625, 0.03125])
+    state = codec.decode(dev["arm/measured_js"], 1.0).value
+    np.testing.assert_array_equal(state.position, [0.1, -0.2, 0.3])
+    np.testing.assert_array_equal(state.velocity, [0.01, 0.02, -0.03])
+    assert np.isnan(state.effort).all()  # the effort flag row is 0: not measured
+    tau = CrtkCodec(CrtkDevices.namespace("haptic", ["servo_jf"]), joint_units=("rad",) * 3)
+    np.testing.assert_allclose(tau.decode(dev["haptic/servo_jf"], 1.0).value.effort, [0.0125, -0.00725, 1.0])
 
 
 def test_our_server_to_cpp_client():
     srv = IgtlServer(port=0).start()
-    proc = subprocess.Popen([str(PEER), "receive", "127.0.0.1", str(srv.port), "7"], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([str(PEER), "receive", "127.0.0.1", str(srv.port), "11"], stdout=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 5
         while not srv.connected and time.monotonic() < deadline:
@@ -103,6 +132,11 @@ def test_our_server_to_cpp_client():
                 ),
             )
         )
+        srv.send(Message("arm/measured_cf", Sensor(np.array([1.5, -2.25, 3.0, 0.125, -1 / 3, 1e-300]))))
+        srv.send(Message("haptic/servo_jf", Sensor(np.array([0.0125, -0.00725, 1.0]), Unit.parse("mN*m"), status=7)))
+        arm = CrtkCodec(CrtkDevices.namespace("arm", ["measured_js"]), joint_units=("rad", "m"), header_version=1)
+        srv.send(arm.measured_js([0.5, -0.25], [np.nan, 2.0], None, timestamp_s=1.7e9))
+        srv.send(Message("Counts", NDArray(np.arange(6, dtype="<f4").reshape(2, 3) / 4)))  # little-endian source
         out, _ = proc.communicate(timeout=10)
     finally:
         proc.kill()
@@ -118,6 +152,21 @@ def test_our_server_to_cpp_client():
     assert lines[4].split()[:5] == ["POINT", "Targets", "1", "1", "Goal"]
     assert lines[5] == "IMAGE Video 1 8 6 1 47"
     assert lines[6].split()[:5] == ["POLYDATA", "TrackedSurface", "1", "4", "2"]
+    # SENSOR: length, the unit code as the library reads it, igtl_unit_unpack's prefix and (unit^exp) slots, values
+    head, values = lines[7].split(" : ")
+    assert head == "SENSOR arm/measured_cf 1 6 0000000000000000 0"
+    assert [float(v) for v in values.split()] == [1.5, -2.25, 3.0, 0.125, -1 / 3, 1e-300]  # %.17g: exact
+    head, values = lines[8].split(" : ")
+    assert head == "SENSOR haptic/servo_jf 1 3 b2c4110000000000 11 11^1 1^1"  # milli, newton^1, metre^1
+    assert [float(v) for v in values.split()] == [0.0125, -0.00725, 1.0]
+    # NDARRAY: type, dim, sizes, the values row-major; the CRTK joint state's flags (NaN -> flag 0, value 0)
+    head, values = lines[9].split(" : ")
+    assert head == "NDARRAY arm/measured_js 1 11 2 6 2"
+    rows = np.array([float(v) for v in values.split()]).reshape(6, 2)
+    np.testing.assert_array_equal(rows, [[1, 1], [0.5, -0.25], [0, 1], [0, 2.0], [0, 0], [0, 0]])
+    head, values = lines[10].split(" : ")
+    assert head == "NDARRAY Counts 1 10 2 2 3"  # float32, converted to big-endian on the wire
+    assert [float(v) for v in values.split()] == (np.arange(6) / 4).tolist()
 
 
 # ---------------------------------------------------------------------- the scene, as Slicer's library gets it
@@ -126,7 +175,8 @@ GRID = (20, 20)  # the tracked surface's points (rows, cols)
 
 
 def _scene_parse(out: str) -> dict:
-    """The peer's summary: {device: {"type", "count", "bad", "rate_hz", "detail": [str]}} and "_first": [(type, device)]."""
+    """The peer's summary: {device: {"type", "count", "bad", "rate_hz", "detail": [str]}} and "_first":
+    [(type, device)]."""
     got: dict = {"_first": []}
     for line in out.splitlines():
         f = line.split()
@@ -191,7 +241,8 @@ def _check_scene(got: dict, cap_hz: float, surface_hz: float, fed: dict) -> None
     rates = {n: got[n]["rate_hz"] for n in names - {"WallToReference"}}
     cov, cov_s = _coverage(fed["offers"], cap_hz), _coverage(fed["surfaces"], surface_hz)
     print(
-        f"\nrates received by the C++ library at a {cap_hz:g} Hz cap: {rates} (slots fed: {cov:.3f}, surface {cov_s:.3f})"
+        f"\nrates received by the C++ library at a {cap_hz:g} Hz cap: {rates} "
+        f"(slots fed: {cov:.3f}, surface {cov_s:.3f})"
     )
     for name in ("TipToReference", "WristToReference", "TipGoalToReference"):
         assert 0.95 * cap_hz * cov <= got[name]["rate_hz"] <= 1.05 * cap_hz, (name, rates, cov)

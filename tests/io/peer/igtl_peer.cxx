@@ -3,9 +3,19 @@
 //
 //   igtl_peer serve PORT COUNT PERIOD_US   accept one client, send COUNT TRANSFORMs "NeedleToTracker" with
 //                                          translation (i, 2, 3) mm every PERIOD_US, then one STRING, STATUS,
-//                                          POSITION, POINT, IMAGE and POLYDATA; wait for the client to close
+//                                          POSITION, POINT, IMAGE and POLYDATA, two SENSORs (a wrench without
+//                                          unit, "arm/measured_cf"; joint torques in mN*m, "haptic/servo_jf") and
+//                                          two NDARRAYs (sawOpenIGTLink's (6, 3) float64 joint state,
+//                                          "arm/measured_js"; an int16 (2, 3, 4) "Counts"); wait for the client to
+//                                          close
 //   igtl_peer receive HOST PORT COUNT      connect, receive COUNT messages (CRC checked by Unpack(1)) and print
-//                                          one line per message; exit 0 after COUNT, 3 on a closed socket
+//                                          one line per message; exit 0 after COUNT, 3 on a closed socket.
+//                                          SENSOR lines: name ok length unit_hex prefix [unit^exp ...] : values;
+//                                          NDARRAY lines: name ok type dim sizes... : values (row-major)
+//
+// Two bugs of Debian's 1.11, both fixed upstream: igtl::Array::SetValue / GetValue index element k * sizeof(T)
+// (the peer uses SetArray / GetRawArray), and igtl::Unit::Append never advances its slot, so a unit of several
+// factors keeps only the last (commit 099ab73, 2016; the peer packs units with the C API, igtl_unit_pack).
 //   igtl_peer scene-receive HOST PORT SECONDS  connect to a scene server (trocar live --scene-serve), receive for
 //                                          SECONDS (or until the server closes) and print what was decoded (below)
 //   igtl_peer scene-listen PORT SECONDS    be the server a scene publisher connects to (3D Slicer's OpenIGTLinkIF
@@ -30,15 +40,18 @@
 #include "igtlClientSocket.h"
 #include "igtlImageMessage.h"
 #include "igtlMessageHeader.h"
+#include "igtlNDArrayMessage.h"
 #include "igtlOSUtil.h"
 #include "igtlPointMessage.h"
 #include "igtlPolyDataMessage.h"
 #include "igtlPositionMessage.h"
+#include "igtlSensorMessage.h"
 #include "igtlServerSocket.h"
 #include "igtlStatusMessage.h"
 #include "igtlStringMessage.h"
 #include "igtlTimeStamp.h"
 #include "igtlTransformMessage.h"
+#include "igtl_unit.h"
 
 static void send(igtl::Socket* s, igtl::MessageBase* m) {
   m->Pack();
@@ -124,6 +137,51 @@ static int serve(int port, int count, int period_us) {
   pd->SetPoints(pts);
   pd->SetPolygons(polys);
   send(sock, pd);
+  igtl::SensorMessage::Pointer cf = igtl::SensorMessage::New();  // sawOpenIGTLink's measured_cf: 6 values, no unit
+  cf->SetDeviceName("arm/measured_cf");
+  cf->SetLength(6);
+  const double wrench[6] = {1.5, -2.25, 3.0, 0.125, -0.0625, 0.03125};
+  for (int i = 0; i < 6; ++i) cf->SetValue(i, wrench[i]);
+  send(sock, cf);
+  igtl::SensorMessage::Pointer jf = igtl::SensorMessage::New();  // joint torques with a unit: milli N*m
+  jf->SetDeviceName("haptic/servo_jf");
+  jf->SetLength(3);
+  igtl_unit_data nm;  // the C API: 1.11's igtl::Unit::Append keeps only the last factor (fixed upstream, 2016)
+  igtl_unit_init(&nm);
+  nm.prefix = IGTL_UNIT_PREFIX_MILLI;
+  nm.unit[0] = IGTL_UNIT_SI_DERIVED_NEWTON;
+  nm.exp[0] = 1;
+  nm.unit[1] = IGTL_UNIT_SI_BASE_METER;
+  nm.exp[1] = 1;
+  jf->SetUnit(igtl_unit_pack(&nm));
+  jf->SetValue(0, 12.5);
+  jf->SetValue(1, -7.25);
+  jf->SetValue(2, 1000.0);
+  send(sock, jf);
+  igtl::NDArrayMessage::Pointer js = igtl::NDArrayMessage::New();  // sawOpenIGTLink's measured_js, 3 joints
+  js->SetDeviceName("arm/measured_js");
+  double rows[18] = {1, 1, 1, 0.1, -0.2, 0.3, 1, 1, 1, 0.01, 0.02, -0.03, 0, 0, 0, 0, 0, 0};
+  igtl::Array<igtl_float64>* ja = new igtl::Array<igtl_float64>;  // the message deletes it
+  igtl::ArrayBase::IndexType js_size(2);
+  js_size[0] = 6;
+  js_size[1] = 3;
+  ja->SetSize(js_size);
+  ja->SetArray(rows);
+  js->SetArray(igtl::NDArrayMessage::TYPE_FLOAT64, ja);
+  send(sock, js);
+  igtl::NDArrayMessage::Pointer counts = igtl::NDArrayMessage::New();
+  counts->SetDeviceName("Counts");
+  igtl_int16 c[24];
+  for (int i = 0; i < 24; ++i) c[i] = (igtl_int16)(100 * i - 1000);
+  igtl::Array<igtl_int16>* ca = new igtl::Array<igtl_int16>;
+  igtl::ArrayBase::IndexType c_size(3);
+  c_size[0] = 2;
+  c_size[1] = 3;
+  c_size[2] = 4;
+  ca->SetSize(c_size);
+  ca->SetArray(c);
+  counts->SetArray(igtl::NDArrayMessage::TYPE_INT16, ca);
+  send(sock, counts);
   char buf[64];
   sock->SetTimeout(5000);
   sock->Receive(buf, sizeof(buf));  // returns when the client closes (or after 5 s)
@@ -196,6 +254,36 @@ static int receive(const char* host, int port, int count) {
       m->GetDimensions(s);
       unsigned char* px = (unsigned char*)m->GetScalarPointer();
       std::printf("IMAGE %s %d %d %d %d %d\n", dev, ok, s[0], s[1], s[2], (int)px[s[0] * s[1] * m->GetNumComponents() - 1]);
+    } else if (!std::strcmp(type, "SENSOR")) {
+      igtl::SensorMessage::Pointer m = body<igtl::SensorMessage>(sock, h, &ok);
+      igtl_unit_data u;
+      igtl_unit_unpack(m->GetUnit(), &u);
+      std::printf("SENSOR %s %d %u %016llx %d", dev, ok, m->GetLength(), (unsigned long long)m->GetUnit(), u.prefix);
+      for (int i = 0; i < 6; ++i)
+        if (u.unit[i]) std::printf(" %d^%d", u.unit[i], u.exp[i]);
+      std::printf(" :");
+      for (unsigned int i = 0; i < m->GetLength(); ++i) std::printf(" %.17g", m->GetValue(i));
+      std::printf("\n");
+    } else if (!std::strcmp(type, "NDARRAY")) {
+      igtl::NDArrayMessage::Pointer m = body<igtl::NDArrayMessage>(sock, h, &ok);
+      igtl::ArrayBase* a = m->GetArray();
+      igtl::ArrayBase::IndexType size = a ? a->GetSize() : igtl::ArrayBase::IndexType();
+      std::printf("NDARRAY %s %d %d %d", dev, ok, m->GetType(), (int)size.size());
+      for (size_t i = 0; i < size.size(); ++i) std::printf(" %d", (int)size[i]);
+      std::printf(" :");
+      unsigned int n = a ? 1 : 0;  // GetNumberOfElements() is protected in 1.11
+      for (size_t i = 0; i < size.size(); ++i) n *= size[i];
+      for (unsigned int i = 0; i < n; ++i) {
+        const void* raw = a->GetRawArray();
+        switch (m->GetType()) {
+          case igtl::NDArrayMessage::TYPE_FLOAT64: std::printf(" %.17g", ((const igtl_float64*)raw)[i]); break;
+          case igtl::NDArrayMessage::TYPE_FLOAT32: std::printf(" %.9g", ((const igtl_float32*)raw)[i]); break;
+          case igtl::NDArrayMessage::TYPE_INT16: std::printf(" %d", ((const igtl_int16*)raw)[i]); break;
+          case igtl::NDArrayMessage::TYPE_UINT8: std::printf(" %d", ((const igtl_uint8*)raw)[i]); break;
+          default: std::printf(" ?"); break;
+        }
+      }
+      std::printf("\n");
     } else {
       sock->Skip(h->GetBodySizeToRead(), 0);
       std::printf("SKIPPED %s %s\n", type, dev);
