@@ -90,7 +90,8 @@ def check_unit_vector(value, name: str, size: int = 3, atol: float = 1e-6) -> np
     norm = float(np.sqrt(arr @ arr))
     if abs(norm - 1.0) > atol:
         raise ValidationError(
-            f"Expected {name} to be a unit vector (|{name}| = 1 within {atol:g}), got {_short(arr)} with norm {norm:.6g}"
+            f"Expected {name} to be a unit vector (|{name}| = 1 within {atol:g}), got {_short(arr)} with norm "
+            f"{norm:.6g}"
         )
     return arr / norm
 

@@ -510,7 +510,10 @@ class MX106Driver:
                 f"not connected: call connect() before reading the state of servo id {self.dxl_id} on {self.port}"
             )
         sdk = _sdk()
-        what = f"sync read of Realtime Tick..Present Position (addresses {STATE_START_ADDRESS}-{STATE_START_ADDRESS + STATE_LENGTH - 1})"
+        what = (
+            "sync read of Realtime Tick..Present Position "
+            f"(addresses {STATE_START_ADDRESS}-{STATE_START_ADDRESS + STATE_LENGTH - 1})"
+        )
         last = None
         for attempt in range(self.retries + 1):
             res = sync.txRxPacket()

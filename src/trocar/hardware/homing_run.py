@@ -180,7 +180,8 @@ class ServoReader(LeafSystem):
         for attr in ("read_raw", "command", "torque_off"):
             if not callable(getattr(servo, attr, None)):
                 raise ValidationError(
-                    f"Expected servo with read_raw(), command() and torque_off(), got {type(servo).__name__} without {attr}()"
+                    f"Expected servo with read_raw(), command() and torque_off(), got {type(servo).__name__} without "
+                    f"{attr}()"
                 )
         self.servo = servo
         self.rate_hz = check_rate(rate_hz)

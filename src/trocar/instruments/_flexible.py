@@ -19,7 +19,8 @@ reference elastica the angle reading is more accurate (at 20 mm deflection, port
 0.0001 mm vs 0.046 mm in p_tip mode, 0.08 mm vs 0.36 mm in p_port mode; ``docs/flexion-model.md``).
 
 Hot path: :meth:`FlexibleShaft.fit` and :meth:`FlexibleShaft.jacobian` run once per servo tick; the
-arithmetic is in two numba kernels on scalars (``_flexible_kernels``, ``cache=True``), with cheap checks in the wrappers.
+arithmetic is in two numba kernels on scalars (``_flexible_kernels``, ``cache=True``), with cheap checks in the
+wrappers.
 """
 
 from __future__ import annotations
@@ -150,7 +151,8 @@ def port_from_end_slopes(slope_wrist: float, slope_tip: float, length: float, EI
     a = L * (2.0 * sL + s0) / (sL - s0)
     if not (0.0 < a < L):
         raise ValidationError(
-            f"Expected the fitted port distance a in (0, {L:g}) m, got a = {a:.6g} m from slope_wrist={s0:.6g}, slope_tip={sL:.6g}"
+            f"Expected the fitted port distance a in (0, {L:g}) m, got a = {a:.6g} m from slope_wrist={s0:.6g}, "
+            f"slope_tip={sL:.6g}"
         )
     return a, 2.0 * EI * (s0 - sL) / (a * (L - a))
 
@@ -411,7 +413,8 @@ class FlexibleShaft:
             raise ValidationError(f"Expected p_port to be finite, got {pr.tolist()}")
         if status == 10:
             raise ValidationError(
-                f"Expected p_port on the shaft (distance from p_wrist in (0, {L:g}) m) for the port prior, got {raw[_A]:.6g} m"
+                f"Expected p_port on the shaft (distance from p_wrist in (0, {L:g}) m) for the port prior, got "
+                f"{raw[_A]:.6g} m"
             )
         if 11 <= status <= 14:
             name, value = [("p_wrist", pw), ("wrist_direction", tw), ("tip_direction", tt), (ref_name, pr)][status - 11]
@@ -419,7 +422,8 @@ class FlexibleShaft:
         if status in (22, 23):
             name, value = ("wrist_direction", tw) if status == 22 else ("tip_direction", tt)
             raise ValidationError(
-                f"Expected {name} to be a unit vector (norm 1 within 1e-06), got {value.tolist()} with norm {raw[0]:.6g}"
+                f"Expected {name} to be a unit vector (norm 1 within 1e-06), got {value.tolist()} with norm "
+                f"{raw[0]:.6g}"
             )
         if status == 3:
             raise ValidationError(
@@ -443,7 +447,8 @@ class FlexibleShaft:
             )
         if status == 9:
             raise ValidationError(
-                f"Expected wrist_direction and tip_direction to turn toward each other in a plane through p_wrist -> {ref_name}, "
+                "Expected wrist_direction and tip_direction to turn toward each other in a plane through p_wrist -> "
+                f"{ref_name}, "
                 f"got turning angle {raw[_DELTA]:.6g} rad (wrist_direction={tw.tolist()}, tip_direction={tt.tolist()})"
             )
         if status == 6:
@@ -458,7 +463,8 @@ class FlexibleShaft:
             )
         if state._shaft_key != self._key:
             raise ValidationError(
-                f"Expected a state fitted by this shaft (length, EI, correction = {self._key}), got one from {state._shaft_key}"
+                f"Expected a state fitted by this shaft (length, EI, correction = {self._key}), got one from "
+                f"{state._shaft_key}"
             )
         if not state.port_observable:
             raise ValidationError(
@@ -504,14 +510,16 @@ class FlexibleShaft:
         )
         if not ok:
             raise ValidationError(
-                f"Expected cantilever end slopes <= {PHI0_MAX_RAD} rad (eq. (15) table) for the Jacobian, got port force "
+                f"Expected cantilever end slopes <= {PHI0_MAX_RAD} rad (eq. (15) table) for the Jacobian, got port "
+                "force "
                 f"{state.port_force:.6g} N at a = {state.port_distance:.6g} m"
             )
         return J
 
     # ----------------------------------------------------------------------------------------- forward map
     def tip_from_wrist(self, state: FlexState, p_wrist) -> np.ndarray:
-        """Model tip after moving the wrist to ``p_wrist``, port and ``F_p`` fixed (the map :meth:`jacobian` differentiates).
+        """Model tip after moving the wrist to ``p_wrist``, port and ``F_p`` fixed (the map :meth:`jacobian`
+        differentiates).
 
         In the bending plane the shaft slides through the fixed port: ``a'`` solves
         ``|p_p - p_w| = |(x_p(a'), y_m(a'))|`` at the state's ``F_p`` (eq. (24)-(25)), the chord makes the

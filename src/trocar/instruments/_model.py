@@ -179,6 +179,7 @@ class FlexedShaftModel:
             mismatch = math.hypot(*(state.port_position - p_p).tolist())
             if mismatch > self.max_port_mismatch_m:
                 raise InstrumentFitError(
-                    f"Expected the fitted port within max_port_mismatch_m={self.max_port_mismatch_m} m of the known port, got {mismatch:.6g} m"
+                    f"Expected the fitted port within max_port_mismatch_m={self.max_port_mismatch_m} m of the known "
+                    f"port, got {mismatch:.6g} m"
                 )
         return ShaftFit(state.tip_position, self.shaft.jacobian(state), state.port_distance, state.port_prior_weight)

@@ -455,7 +455,8 @@ def format_error_table(rows: list[dict]) -> str:
     lines.append("")
     for mode, (w, ratio) in worst.items():
         lines.append(
-            f"default (arclength), {mode}: worst tip error {1e3 * w:.4f} mm; smallest straight/model ratio above 5 mm: {ratio:.0f}x"
+            f"default (arclength), {mode}: worst tip error {1e3 * w:.4f} mm; smallest straight/model ratio above 5 "
+            f"mm: {ratio:.0f}x"
         )
     return "\n".join(lines)
 

@@ -101,7 +101,8 @@ EYE_TESTBED_OPTICS = StereoOptics(
     pixel_pitch_m=6.25e-6,
     baseline_m=0.18,
     working_distance_m=0.6,
-    source="baseline, focal length, distance: paper sec. III-A; pixel pitch: Sony DFW-X700 datasheet (1/2-type, 1024x768)",
+    source="baseline, focal length, distance: paper sec. III-A; "
+    "pixel pitch: Sony DFW-X700 datasheet (1/2-type, 1024x768)",
 )
 
 #: The three setups of Table I with documented optics.

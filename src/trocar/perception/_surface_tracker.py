@@ -136,7 +136,8 @@ def _check_knots(knots, degree, w: int, h: int) -> tuple[int, int, int]:
         raise ValidationError(f"Expected knots as (m, n) integers, got {knots!r}") from exc
     if m < degree + 1 or n < degree + 1:
         raise ValidationError(
-            f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got {knots!r}"
+            f"Expected knots (m, n) >= degree + 1 = {degree + 1} control points per axis for degree {degree}, got "
+            f"{knots!r}"
         )
     if m > w or n > h:
         raise ValidationError(

@@ -215,7 +215,8 @@ class ToolTrackerSystem(LeafSystem):
     def __init__(self, tracker, rate_hz: float | None = EVENT):
         if not callable(getattr(tracker, "track_predicted", None)):
             raise ValidationError(
-                f"Expected tracker a stereo tool tracker (StereoColourTracker, StereoTemplateTracker), got {type(tracker).__name__}"
+                "Expected tracker a stereo tool tracker (StereoColourTracker, StereoTemplateTracker), got "
+                f"{type(tracker).__name__}"
             )
         self.tracker = tracker
         self._tracker0 = copy.deepcopy(tracker)
@@ -245,7 +246,8 @@ class ToolTrackerSystem(LeafSystem):
         _check_frame(frame)
         if not isinstance(pred, ToolPrediction):
             raise ValidationError(
-                f"Expected TrackerInputs.prediction to be a ToolPrediction for a tool tracker, got {type(pred).__name__}"
+                "Expected TrackerInputs.prediction to be a ToolPrediction for a tool tracker, got "
+                f"{type(pred).__name__}"
             )
         for name in ("tip_left_uv_px", "tip_right_uv_px"):
             v = getattr(pred, name)

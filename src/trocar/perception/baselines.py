@@ -56,5 +56,6 @@ def bm_matcher(num_disparities: int = 64):
 
 
 def opencv_disparity(matcher, left_u8: np.ndarray, right_u8: np.ndarray) -> np.ndarray:
-    """The matcher's disparity of a rectified 8-bit pair in our convention (:func:`~trocar.perception.disparity_from_opencv`)."""
+    """The matcher's disparity of a rectified 8-bit pair in our convention
+    (:func:`~trocar.perception.disparity_from_opencv`)."""
     return disparity_from_opencv(matcher.compute(left_u8, right_u8))

@@ -241,7 +241,8 @@ class TemplateToolTracker:
         for t in ts:
             if t.image.shape != shape or t.tip_row != ts[0].tip_row:
                 raise ValidationError(
-                    f"Expected all templates with shape {shape} and tip_row {ts[0].tip_row}, got {t.image.shape}, {t.tip_row}"
+                    f"Expected all templates with shape {shape} and tip_row {ts[0].tip_row}, got {t.image.shape}, "
+                    f"{t.tip_row}"
                 )
         self.templates = ts
         self._T = [np.ascontiguousarray(t.image, dtype=np.float32) for t in ts]

@@ -73,7 +73,8 @@ def _traced(study, params: dict, rng: np.random.Generator) -> tuple[Any, Trace]:
     out = study.trial(params, rng, trace=True)
     if not isinstance(out, TrialOutput) or not isinstance(out.trace, Trace):
         raise StudyError(
-            f"Expected trial(params, rng, trace=True) of study {study.name!r} to return a TrialOutput with a Trace, got {type(out).__name__}"
+            f"Expected trial(params, rng, trace=True) of study {study.name!r} to return a TrialOutput with a Trace, "
+            f"got {type(out).__name__}"
         )
     return out.record, out.trace
 
@@ -423,7 +424,8 @@ def run_on_dask(
                     del inflight[fut]
                     fut.cancel()
                     result = _failure(
-                        f"TrialTimeout: trial not done {2 * timeout_s:g} s after submission to Dask (2 x {timeout_s:g} s); cancelled",
+                        f"TrialTimeout: trial not done {2 * timeout_s:g} s after submission to Dask (2 x "
+                        f"{timeout_s:g} s); cancelled",
                         now - t0,
                     )
                     attempts.finish(trial, attempt, result, requeue)

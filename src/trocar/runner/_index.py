@@ -61,7 +61,10 @@ def _headline_html(study, summary: dict) -> str:
     try:
         rows = study.headlines(summary)
     except Exception as exc:  # noqa: BLE001 - the index must list every study; the failure is shown, not hidden
-        return f"<p class='bad'>Headline numbers unavailable: {html.escape(type(exc).__name__)}: {html.escape(str(exc))}</p>"
+        return (
+            f"<p class='bad'>Headline numbers unavailable: {html.escape(type(exc).__name__)}: "
+            f"{html.escape(str(exc))}</p>"
+        )
     if not rows:
         return "<p class='note'>No headline numbers (no successful trial).</p>"
     has_paper = any(theirs is not None for _, _, theirs in rows)
@@ -95,7 +98,8 @@ def render_index(base: Path, names: Sequence[str], skipped: Mapping[str, str] | 
     parts += [_study_section(Path(base), name) for name in names]
     for name, why in (skipped or {}).items():
         parts.append(
-            f"<section><h2>{html.escape(name)}</h2><p class='bad'>Skipped: {html.escape(str(why or 'not run'))}</p></section>"
+            f"<section><h2>{html.escape(name)}</h2><p class='bad'>Skipped: "
+            f"{html.escape(str(why or 'not run'))}</p></section>"
         )
     parts.append("</body></html>")
     return "\n".join(parts)

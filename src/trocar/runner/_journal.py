@@ -62,7 +62,8 @@ def read_journal(path: Path, header: dict) -> dict[str, dict]:
     if any(old.get(k) != header[k] for k in keys):
         diff = ", ".join(f"{k}: {old.get(k)!r} on disk vs {header[k]!r} now" for k in keys if old.get(k) != header[k])
         raise ValidationError(
-            f"Expected --out to hold a run of the same study and arguments to resume it, got a different one ({diff}); use another --out"
+            "Expected --out to hold a run of the same study and arguments to resume it, got a different one "
+            f"({diff}); use another --out"
         )
     for line in lines[1:]:
         try:

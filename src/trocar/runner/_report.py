@@ -19,15 +19,19 @@ from typing import Any
 from trocar.runner._rundir import RunDirectory, RunDirectoryLock, load_rows, read_json, to_jsonable, write_json
 from trocar.runner._study import ReportContent, Study
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;color:#222;line-height:1.4}
-h1{font-size:1.6em;margin-bottom:.2em} h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}
-table{border-collapse:collapse;margin:.6em 0 1em 0;font-size:.92em} th,td{border:1px solid #ccc;padding:.25em .6em;text-align:right}
-th{background:#f2f4f7} td:first-child,th:first-child{text-align:left}
-.note{color:#555;font-size:.9em} figure{margin:1em 0} figcaption{color:#444;font-size:.9em}
-img{max-width:100%;border:1px solid #eee} pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em}
-.bad{color:#a00} section{margin-bottom:1.4em} section table{min-width:32em}
-"""
+_CSS = (
+    "\n"
+    "body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;color:#222;"
+    "line-height:1.4}\n"
+    "h1{font-size:1.6em;margin-bottom:.2em} "
+    "h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}\n"
+    "table{border-collapse:collapse;margin:.6em 0 1em 0;font-size:.92em} "
+    "th,td{border:1px solid #ccc;padding:.25em .6em;text-align:right}\n"
+    "th{background:#f2f4f7} td:first-child,th:first-child{text-align:left}\n"
+    ".note{color:#555;font-size:.9em} figure{margin:1em 0} figcaption{color:#444;font-size:.9em}\n"
+    "img{max-width:100%;border:1px solid #eee} pre{background:#f7f7f7;padding:.6em;overflow-x:auto;font-size:.85em}\n"
+    ".bad{color:#a00} section{margin-bottom:1.4em} section table{min-width:32em}\n"
+)
 
 
 def _fmt(value: Any) -> str:
@@ -42,7 +46,10 @@ def _fmt(value: Any) -> str:
 
 def page_head(title: str) -> str:
     """The start of a trocar page up to its ``<body>``: charset, ``title`` and the reports' style sheet."""
-    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{_CSS}</style></head><body>"
+    )
 
 
 def table_html(title: str, columns: list[str], rows: list[list[Any]], note: str = "") -> str:
@@ -79,7 +86,8 @@ def render_html(
     trials = summary.get("trials", {})
     cls = "bad" if trials.get("failed") else ""
     parts.append(
-        f"<p class='{cls}'>Trials: {trials.get('total', '?')} total, {trials.get('failed', '?')} failed. Seed {manifest.get('seed')}; quick = {manifest.get('config', {}).get('quick')}.</p>"
+        f"<p class='{cls}'>Trials: {trials.get('total', '?')} total, {trials.get('failed', '?')} failed. Seed "
+        f"{manifest.get('seed')}; quick = {manifest.get('config', {}).get('quick')}.</p>"
     )
     if content.tables:
         # "beside the paper" only where a table has the paper's column (a study with no paper: "Results")
@@ -93,7 +101,8 @@ def render_html(
         for name, caption, png in figures_png:
             b64 = base64.b64encode(png).decode("ascii")
             parts.append(
-                f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'><figcaption>{html.escape(caption)}</figcaption></figure>"
+                f"<figure><img alt='{html.escape(name)}' "
+                f"src='data:image/png;base64,{b64}'><figcaption>{html.escape(caption)}</figcaption></figure>"
             )
     if failed_rows:
         parts.append("<h2 class='bad'>Failed trials</h2>")

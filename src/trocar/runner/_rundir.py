@@ -505,7 +505,8 @@ class RunDirectory:
         return self._register(path)
 
     def write_table(self, name: str, columns) -> Path:
-        """Write a Parquet table ``<name>.parquet`` from a ``pyarrow.Table``, a dict of columns or a list of row dicts."""
+        """Write a Parquet table ``<name>.parquet`` from a ``pyarrow.Table``, a dict of columns or a list of row
+        dicts."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 

@@ -96,7 +96,8 @@ class Trace:
             for k, v in fr.items():
                 if v.ndim < 1 or v.shape[0] != f or v.dtype.kind not in "fbiu":
                     raise ValueError(
-                        f"Expected frames[{k!r}] to be numeric with {f} entries along its first axis, got shape {v.shape}, dtype {v.dtype}"
+                        f"Expected frames[{k!r}] to be numeric with {f} entries along its first axis, got shape "
+                        f"{v.shape}, dtype {v.dtype}"
                     )
             object.__setattr__(self, "frames", fr)
 

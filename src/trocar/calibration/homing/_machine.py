@@ -301,7 +301,8 @@ class HomingStateMachine(LeafSystem):
 
     def _moving(self, sw: _Sweep, q: float, t: float) -> bool:
         """Whether the sweep has moved far enough to look for a contact; fails if it is blocked before moving
-        (:class:`ContactBeforeMovementError`) or has gone the whole travel limit without one (:class:`NoContactError`)."""
+        (:class:`ContactBeforeMovementError`) or has gone the whole travel limit without one
+        (:class:`NoContactError`)."""
         c = self.config
         d = sw.direction
         moved = d * (q - sw.start_pos)
@@ -312,8 +313,10 @@ class HomingStateMachine(LeafSystem):
             if elapsed > c.stall_time_s and (high or moved < math.radians(c.min_movement_deg) / 4):
                 raise self._fail(
                     ContactBeforeMovementError(
-                        f"motor moved {math.degrees(moved):.2f} deg in {elapsed:.2f} s at the start of sweep {sw.index} "
-                        f"toward {self._dir_name(d)} (current {d * ma_now:.3f} A), from {math.degrees(sw.start_pos):.2f} deg"
+                        f"motor moved {math.degrees(moved):.2f} deg in {elapsed:.2f} s at the start of sweep "
+                        f"{sw.index} "
+                        f"toward {self._dir_name(d)} (current {d * ma_now:.3f} A), from "
+                        f"{math.degrees(sw.start_pos):.2f} deg"
                     )
                 )
             return False

@@ -127,7 +127,8 @@ class HomingConfig:
             raise ValidationError(f"Expected baseline_settle_s >= 0 and finite, got {self.baseline_settle_s!r}")
         if self.contact_current_a >= self.safety_current_a:
             raise ValidationError(
-                f"Expected contact_current_a < safety_current_a ({self.safety_current_a} A), got {self.contact_current_a}"
+                f"Expected contact_current_a < safety_current_a ({self.safety_current_a} A), got "
+                f"{self.contact_current_a}"
             )
 
 

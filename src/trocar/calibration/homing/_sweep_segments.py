@@ -76,7 +76,8 @@ def _refuse_blocked_start(log: DecodedLog, segs, min_rise_a: float) -> None:
         i_max = float(np.percentile(np.abs(i_a), 99.5))
         if i_lead >= 0.8 * i_max and i_lead >= 2 * min_rise_a:
             raise ContactBeforeMovementError(
-                f"current {i_lead:.3f} A (the log's maximum is {i_max:.3f} A) from the first sample while the motor stood "
+                f"current {i_lead:.3f} A (the log's maximum is {i_max:.3f} A) from the first sample while the motor "
+                "stood "
                 f"at {q[0]:.2f} deg for {t[max(first - 1, 0)] - t[0]:.2f} s: blocked before moving"
             )
 

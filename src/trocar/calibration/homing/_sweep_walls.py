@@ -280,7 +280,8 @@ def identified_note(identified, u: HomeUncertainty, walls_sd, lag: LagCorrection
         parts.append(f"its lag correction extrapolates the contact rise {abs(lag.lag[worst]):.1f} deg back to I0")
     if u.var_sys > 0:
         parts.append(
-            f"systematic terms (wall compliance, I0, uncorrected lag) +-{coverage_factor * math.sqrt(u.var_sys):.3f} deg"
+            f"systematic terms (wall compliance, I0, uncorrected lag) +-{coverage_factor * math.sqrt(u.var_sys):.3f} "
+            "deg"
         )
     return (
         f"the log does not determine the home to {target_accuracy_deg:g} deg: expanded uncertainty "

@@ -244,7 +244,8 @@ class HapticInterface:
         lo, hi = self.insertion_range_m
         if not (0.0 < lo < hi):
             raise ValidationError(
-                f"Expected an insertion range 0 < l_min < l_max, got [{lo:g}, {hi:g}] m (link lengths {self.link_lengths})"
+                f"Expected an insertion range 0 < l_min < l_max, got [{lo:g}, {hi:g}] m (link lengths "
+                f"{self.link_lengths})"
             )
 
     # ------------------------------------------------------------------ helpers
@@ -304,7 +305,8 @@ class HapticInterface:
             i = int(np.flatnonzero(np.atleast_1d(bad))[0])
             qi = np.atleast_2d(q)[i]
             raise ValidationError(
-                f"Expected q with e = c1^2 s2^2 + c2^2 > 0 (tool axis defined); q[{i}] = ({_fmt_deg(qi[0])}, {_fmt_deg(qi[1])}) "
+                f"Expected q with e = c1^2 s2^2 + c2^2 > 0 (tool axis defined); q[{i}] = ({_fmt_deg(qi[0])}, "
+                f"{_fmt_deg(qi[1])}) "
                 "puts both gimbal arms at +-90 deg, where the tool axis is undefined"
             )
         rs = np.sqrt(e)
@@ -396,7 +398,8 @@ class HapticInterface:
                 where = f"p_tip[{i}]" if p.ndim == 2 else "p_tip"
                 raise ValidationError(
                     f"Target {where} = ({pi[0]:.3f}, {pi[1]:.3f}, {pi[2]:.3f}) mm is outside the reachable workspace: "
-                    f"needs q1 = {_fmt_deg(qi[0])}, q2 = {_fmt_deg(qi[1])}, q3 = {_fmt_deg(qi[2])}, l = {qi[3] * 1e3:.3f} mm; limit: {limit}"
+                    f"needs q1 = {_fmt_deg(qi[0])}, q2 = {_fmt_deg(qi[1])}, q3 = {_fmt_deg(qi[2])}, l = "
+                    f"{qi[3] * 1e3:.3f} mm; limit: {limit}"
                 )
 
     def within_limits(self, q) -> np.ndarray:
@@ -506,7 +509,8 @@ class HapticInterface:
         smin = float(self.singular_values(q)[-1])
         if smin < sigma_min:
             raise SingularJacobianError(
-                f"Rotational Jacobian is singular at q = {np.rad2deg(q[:3]).round(3)} deg (sigma_min = {smin:.3g} < {sigma_min:g})"
+                f"Rotational Jacobian is singular at q = {np.rad2deg(q[:3]).round(3)} deg (sigma_min = {smin:.3g} < "
+                f"{sigma_min:g})"
             )
         dq = np.empty(4)
         dq[:3] = np.linalg.solve(rotation_jacobian(q), w)

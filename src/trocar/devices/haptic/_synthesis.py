@@ -276,7 +276,8 @@ def synthesize(
     msg = (
         res.message
         if feasible
-        else f"no collision-free design inside bounds {bounds_m} m; binding constraint: {binding} (margin {margins[binding] * 1e3:.2f} mm)"
+        else f"no collision-free design inside bounds {bounds_m} m; binding constraint: {binding} "
+        f"(margin {margins[binding] * 1e3:.2f} mm)"
     )
     return SynthesisResult(LinkLengths.from_array(x), cost, bool(feasible), deciding, binding, margins, str(msg))
 

@@ -54,7 +54,8 @@ class DesiredWorkspace:
             check_positive(getattr(self, name), name)
         if self.pitch_range_deg >= 180.0 or self.yaw_range_deg >= 180.0:
             raise ValidationError(
-                f"Expected pitch/yaw ranges < 180 deg (the gimbal is singular at +-90 deg), got {self.pitch_range_deg}, {self.yaw_range_deg}"
+                "Expected pitch/yaw ranges < 180 deg (the gimbal is singular at +-90 deg), got "
+                f"{self.pitch_range_deg}, {self.yaw_range_deg}"
             )
         if self.shape not in ("square", "cone"):
             raise ValidationError(f"Expected shape in {{'square', 'cone'}}, got {self.shape!r}")

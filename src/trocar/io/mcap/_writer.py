@@ -376,7 +376,8 @@ class McapSink:
     # ------------------------------------------------------------------ images (off the caller's thread)
     def image(self, t_s: float, camera: str, pixels: np.ndarray, *, K=None) -> None:
         """Queue an 8-bit frame (``H x W`` mono or ``H x W x 3`` RGB) of ``camera`` (``"left"``, ``"right"``) for the
-        writer thread: ``/camera/<camera>/image`` (RawImage) and, with ``K`` (3x3 intrinsics, px), ``/camera/<camera>/calibration``."""
+        writer thread: ``/camera/<camera>/image`` (RawImage) and, with ``K`` (3x3 intrinsics, px),
+        ``/camera/<camera>/calibration``."""
         if self._image_error is not None:
             raise self._image_error
         if self._images is None:

@@ -205,7 +205,8 @@ class FusionEstimator(LeafSystem):
         return self._count("kinematics", self.kf.update_kinematics(t_s, p_world))
 
     def deliver(self, t: float) -> bool | None:
-        """Fuse every queued vision sample due at or before ``t`` (at its capture time); whether the last was accepted."""
+        """Fuse every queued vision sample due at or before ``t`` (at its capture time); whether the last was
+        accepted."""
         return self._deliver(float(t))
 
     def initial_output(self) -> FusionEstimatorOutputs:

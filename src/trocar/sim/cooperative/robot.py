@@ -121,7 +121,8 @@ class AdmittanceRobot(LeafSystem):
         v, w = inputs.v_world, inputs.omega_world
         if not (all_finite(v) and all_finite(w)):
             raise ValidationError(
-                f"Expected a finite commanded twist (v_world, omega_world), got v_world={v.tolist()}, omega_world={w.tolist()}"
+                f"Expected a finite commanded twist (v_world, omega_world), got v_world={v.tolist()}, "
+                f"omega_world={w.tolist()}"
             )
         sv = float(np.sqrt(v @ v)) / pr.max_speed_m_s
         sw = float(np.sqrt(w @ w)) / pr.max_rate_rad_s

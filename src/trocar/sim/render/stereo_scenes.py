@@ -313,7 +313,8 @@ def slanted_plane_scene(
 def spherical_cap_scene(
     camera: StereoCamera | None = None, *, radius_m: float = 0.075, far_depth_m: float = 0.12
 ) -> StereoScene:
-    """The eye phantom: concave cap of a sphere (radius 75 mm: the 15 cm phantom, deepest point at 0.12 m), retina texture."""
+    """The eye phantom: concave cap of a sphere (radius 75 mm: the 15 cm phantom, deepest point at 0.12 m), retina
+    texture."""
     cam = camera or default_stereo_camera()
     center = (0.0, 0.0, far_depth_m - radius_m)
     span = 2.2 * far_depth_m * cam.width / cam.f_px

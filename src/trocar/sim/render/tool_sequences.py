@@ -11,11 +11,12 @@ Two sequences, as in the paper:
   specular stripe (and specular *dropouts*, when the highlight spreads over most of the tool:
   the failure of Fig. 13), over the deforming tissue texture of :mod:`trocar.sim.render.stereo_scenes`, grey frames.
 
-Both use the :mod:`trocar.sim.render.stereo_scenes` renderer for the background (a fixed phantom texture per kind, rendered
-once per process and static during a sequence: an assumption) and the :class:`~trocar.perception.StereoCamera`
-(640 x 480, f = 800 px, B = 12 mm).  The tool is rendered per frame by exact ray casting of its
-axis (:func:`~trocar.sim.render.tool_render.render_tool`): a pixel's ray is tested against the tool axis segment (closest approach distance vs the
-radius, axial coordinate of the closest point in ``[0, L]``), with a one-pixel linear
+Both use the :mod:`trocar.sim.render.stereo_scenes` renderer for the background (a fixed phantom texture per kind,
+rendered once per process and static during a sequence: an assumption) and the
+:class:`~trocar.perception.StereoCamera` (640 x 480, f = 800 px, B = 12 mm).  The tool is rendered per frame by
+exact ray casting of its axis (:func:`~trocar.sim.render.tool_render.render_tool`): a pixel's ray is tested against
+the tool axis segment (closest approach distance vs the radius, axial coordinate of the closest point in
+``[0, L]``), with a one-pixel linear
 antialiasing ramp across both edges; shading is Lambertian with the light at the camera
 (endoscope), plus a Phong-like highlight for the metal.
 
