@@ -51,7 +51,7 @@ def test_condition_map_reference_loop(benchmark):
     assert out.shape == (121, 121)
 
 
-def test_condition_map_ratio(benchmark):
+def test_condition_map_ratio(benchmark, ratios):
     fast = _best_of(lambda: condition_number_map(TABLE1_WORKSPACE, 1.0), 20)
     t0 = time.perf_counter()
     ref_out = _cond_loop()
@@ -60,10 +60,8 @@ def test_condition_map_ratio(benchmark):
     assert np.max(np.abs(condition_number_map().kappa / ref_out - 1)) < 1e-8
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
-    print(
-        f"\ncondition map 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms, "
-        f"ratio {ratio:.0f}x"
-    )
+    name = f"condition map, 14,641 poses: closed form {fast * 1e3:.2f} ms, per-pose np.linalg.cond {slow * 1e3:.0f} ms"
+    print("\n" + ratios.report(name + "; speed-up", ratio, 50.0))
     benchmark.pedantic(lambda: None, rounds=1)
 
 
@@ -72,7 +70,7 @@ def test_torque_scan_fast(benchmark):
     assert scan.tau_nm.shape == (5, 121, 121, 3)
 
 
-def test_torque_scan_ratio(benchmark):
+def test_torque_scan_ratio(benchmark, ratios):
     fast = _best_of(torque_scan, 10)
     t0 = time.perf_counter()
     ref = torque_scan_loop()
@@ -80,8 +78,6 @@ def test_torque_scan_ratio(benchmark):
     assert np.max(np.abs(torque_scan().tau_nm - ref)) < 1e-12
     ratio = slow / fast
     benchmark.extra_info.update({"fast_ms": fast * 1e3, "loop_ms": slow * 1e3, "ratio": ratio})
-    print(
-        f"\ntorque scan 5 x 14641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms, ratio "
-        f"{ratio:.0f}x"
-    )
+    name = f"torque scan, 5 x 14,641 poses: closed form {fast * 1e3:.2f} ms, per-pose loop {slow * 1e3:.0f} ms"
+    print("\n" + ratios.report(name + "; speed-up", ratio, 50.0))
     benchmark.pedantic(lambda: None, rounds=1)

@@ -10,7 +10,8 @@ Run: ``.venv/bin/python -m pytest benchmarks/bench_haptic_diagram.py -s`` (print
   ``simulate_wall_kernel``.
 
 Each first checks that both give the same trajectories (bitwise, except the tracker's samples to
-rounding), so the times compare equal work. No time is asserted (2 shared cores).
+rounding), so the times compare equal work. Goal (issue 31): each diagram within 3x its kernel's time, with the
+executor stepping every block at every period. Printed beside the goal, not asserted (2 shared cores).
 """
 
 import time
@@ -24,6 +25,8 @@ from trocar.sim.haptic.tracking import (
 )
 from trocar.sim.haptic.wall import WallConfig, simulate_wall, simulate_wall_kernel
 
+GOAL = 3.0  # the diagram's time over its kernel's
+
 
 def _best_of(f, n):
     best = np.inf
@@ -34,7 +37,7 @@ def _best_of(f, n):
     return best
 
 
-def test_tracking_diagram_vs_kernel(benchmark):
+def test_tracking_diagram_vs_kernel(benchmark, ratios):
     cfg = TrackingConfig()
     a = simulate_tracking_kernel(cfg, np.random.default_rng(0))
     b = benchmark.pedantic(
@@ -44,20 +47,28 @@ def test_tracking_diagram_vs_kernel(benchmark):
     assert np.max(np.abs(a.p_tracker - b.p_tracker)) < 1e-15
     t_kernel = _best_of(lambda: simulate_tracking_kernel(cfg, np.random.default_rng(0)), 5)
     t_diagram = _best_of(lambda: simulate_tracking(cfg, np.random.default_rng(0)), 3)
-    print(
-        f"\ntracking, 21,001 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
-        f"x{t_diagram / t_kernel:.1f} ({t_diagram / 21001 * 1e6:.0f} us per period)"
+    line = ratios.report(
+        f"haptic tracking, 21,001 periods: diagram {t_diagram * 1e3:.0f} ms ({t_diagram / 21001 * 1e6:.1f} us per "
+        f"period), kernel {t_kernel * 1e3:.0f} ms; diagram / kernel",
+        t_diagram / t_kernel,
+        GOAL,
+        lower_is_better=True,
     )
+    print("\n" + line)
 
 
-def test_wall_diagram_vs_kernel(benchmark):
+def test_wall_diagram_vs_kernel(benchmark, ratios):
     cfg = WallConfig()
     a = simulate_wall_kernel(cfg)
     b = benchmark.pedantic(simulate_wall, args=(cfg,), rounds=3, iterations=1)
     assert np.array_equal(a.penetration_m, b.penetration_m) and np.array_equal(a.work_j, b.work_j)
     t_kernel = _best_of(lambda: simulate_wall_kernel(cfg), 5)
     t_diagram = _best_of(lambda: simulate_wall(cfg), 3)
-    print(
-        f"\nwall, 4,501 periods: diagram {t_diagram * 1e3:.0f} ms, kernel {t_kernel * 1e3:.0f} ms, "
-        f"x{t_diagram / t_kernel:.1f} ({t_diagram / 4501 * 1e6:.0f} us per period)"
+    line = ratios.report(
+        f"haptic wall, 4,501 periods: diagram {t_diagram * 1e3:.0f} ms ({t_diagram / 4501 * 1e6:.1f} us per period), "
+        f"kernel {t_kernel * 1e3:.0f} ms; diagram / kernel",
+        t_diagram / t_kernel,
+        GOAL,
+        lower_is_better=True,
     )
+    print("\n" + line)

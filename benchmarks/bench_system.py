@@ -1,6 +1,7 @@
 """The diagram executor's overhead: one cooperative trial under trocar.system vs the legacy loop.
 
-Run: ``.venv/bin/python -m pytest benchmarks/bench_system.py -s`` (the ratio line prints at the end).
+Run: ``.venv/bin/python -m pytest benchmarks/bench_system.py -s`` (the ratio lines print at the end).
+Goal (issue 31): every diagram-run trial at least as fast as its hand-wired reference loop (speed-up >= x1.0).
 
 *ours*: :func:`trocar.sim.cooperative.run_cooperative_task` (a diagram under ``SimulatedClock``:
 input records built from the wiring, outputs type-checked, arrays frozen). *reference*: the same
@@ -94,12 +95,12 @@ def test_diagram_and_reference_loop_agree_bitwise():
 
 def test_bench_diagram(benchmark, ratios):
     benchmark(ours_trial, 0)
-    ratios.record("cooperative trial, 2 s at 100 Hz", "ours", benchmark)
+    ratios.record("cooperative trial, 2 s at 100 Hz", "ours", benchmark, goal=1.0)
 
 
 def test_bench_reference_loop(benchmark, ratios):
     benchmark(reference_trial, 0)
-    ratios.record("cooperative trial, 2 s at 100 Hz", "reference", benchmark)
+    ratios.record("cooperative trial, 2 s at 100 Hz", "reference", benchmark, goal=1.0)
 
 
 # ------------------------------------------------------------------------- the flexion bench (Beasley & Howe Fig. 3)
@@ -140,11 +141,11 @@ def test_bench_flexion_diagram(benchmark, ratios):
     from trocar.sim.flexion.bench import run_flexion_trial
 
     benchmark.pedantic(_flexion, args=(run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1)
-    ratios.record("flexion trial, 2 s (Flex-Track)", "ours", benchmark)
+    ratios.record("flexion trial, 2 s (Flex-Track)", "ours", benchmark, goal=1.0)
 
 
 def test_bench_flexion_reference_loop(benchmark, ratios):
     benchmark.pedantic(
         _flexion, args=(_reference_flexion.run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1
     )
-    ratios.record("flexion trial, 2 s (Flex-Track)", "reference", benchmark)
+    ratios.record("flexion trial, 2 s (Flex-Track)", "reference", benchmark, goal=1.0)
