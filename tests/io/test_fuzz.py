@@ -2,7 +2,8 @@
 trocar's IgtlError), never crash otherwise, never hang (hypothesis deadline), never allocate beyond a
 bound of their input (tracemalloc peak). The parser's in-place path (bodies received into their own
 buffer, CRC computed piece by piece, kept or dropped) cuts any stream, in any pieces, into the same
-frames as the plain path."""
+frames as the plain path. The CRTK codec (SENSOR and NDARRAY read as wrenches, twists and joint states) meets
+the same bounds on what the decoder lets through."""
 
 import struct
 import tracemalloc
@@ -12,18 +13,23 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from trocar.io.igtl import (
+    CrtkCodec,
+    CrtkDevices,
     FrameParser,
     FramingError,
     IgtlError,
     Image,
     Message,
+    NDArray,
     PointItem,
     Points,
     PolyData,
     Position,
+    Sensor,
     Status,
     String,
     Transform,
+    Unit,
     crc64,
     decode,
     decode_body,
@@ -42,7 +48,16 @@ VALID = [
     encode(Message("St", Status(1, 0, "", "ok"))),
     encode(Message("I", Image.from_array(np.arange(12, dtype=np.uint16).reshape(3, 4)))),
     encode(Message("M", PolyData.from_triangles(np.eye(3), [[0, 1, 2]]), header_version=2, metadata={"a": "b"})),
+    encode(Message("arm/measured_cf", Sensor(np.array([1.0, -2.0, 3.0, 0.1, 0.2, -0.3])))),
+    encode(Message("arm/servo_jf", Sensor(np.array([0.5, -0.25]), Unit.parse("mN*m")), 3.0, {"CommandToken": "t"}, 2)),
+    encode(Message("arm/measured_js", NDArray(np.array([[1.0, 0], [0.1, 0.0], [1, 1], [2, 3], [0, 0], [0, 0]])))),
+    encode(Message("N", NDArray(np.arange(24, dtype=np.int16).reshape(2, 3, 4)), header_version=2)),
+    encode(Message("C", NDArray(np.array([1 + 2j, -3j])))),
 ]
+CRTK = CrtkCodec(
+    CrtkDevices.namespace("arm", ["measured_cf", "servo_jf", "measured_js", "servo_cv", "servo_cp"]),
+    joint_units=("rad", "m"),
+)
 MAX_BODY = 1 << 20
 FUZZ = settings(
     max_examples=int(__import__("os").environ.get("TROCAR_FUZZ_EXAMPLES", "300")),
@@ -73,6 +88,14 @@ def _decode_unchecked(data: bytes):
     if h.body_size > MAX_BODY or len(data) - 58 != h.body_size:
         return
     decode_body(h, memoryview(data)[58:], check_crc=False)
+
+
+def _decode_crtk(data: bytes):
+    """Past the CRC, then through the CRTK codec (the device names of ``VALID``'s SENSOR and NDARRAY, mutated)."""
+    h = unpack_header(data)
+    if h.body_size > MAX_BODY or len(data) - 58 != h.body_size:
+        return
+    CRTK.decode(decode_body(h, memoryview(data)[58:], check_crc=False), 1.0)
 
 
 def _frame_stream(data: bytes):
@@ -125,6 +148,7 @@ def mutated(draw):
 def test_mutated_valid_messages(data):
     _bounded(_decode_all, data)
     _bounded(_decode_unchecked, data)
+    _bounded(_decode_crtk, data)
     _bounded(_frame_stream, data + VALID[0])
 
 

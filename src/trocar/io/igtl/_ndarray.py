@@ -42,9 +42,10 @@ MAX_NDARRAY_SIZE = 0xFFFF
 
 @dataclass(frozen=True)
 class NDArray:
-    """An NDARRAY message: ``array`` of one of :data:`NDARRAY_TYPES` (either byte order), at most 255 dimensions
-    of at most 65535 elements each. No unit travels with it: its meaning is the sender's convention (the
-    CRTK joint state's: ``docs/openigtlink.md``)."""
+    """An NDARRAY message: ``array`` of one of :data:`NDARRAY_TYPES` (either byte order), of at most 65535
+    elements per dimension and at most 255 dimensions on the wire (numpy's own limit, 64, is lower: a body of more
+    dimensions is refused). No unit travels with it: its meaning is the sender's convention (the CRTK joint
+    state's: ``docs/openigtlink.md``)."""
 
     array: np.ndarray
     TYPE = "NDARRAY"
@@ -89,6 +90,10 @@ class NDArray:
             raise MalformedBodyError(
                 f"Expected {need} data bytes for an NDARRAY of shape {shape} x {dt.itemsize} bytes, got {n_bytes - head}"
             )
-        a = np.frombuffer(content, dtype=dt, count=math.prod(shape), offset=head).reshape(shape)
+        a = np.frombuffer(content, dtype=dt, count=math.prod(shape), offset=head)
+        try:
+            a = a.reshape(shape)
+        except ValueError:  # numpy holds at most 64 dimensions (32 before numpy 2); the wire up to 255
+            raise MalformedBodyError(f"Expected an NDARRAY numpy can hold, got dim {dim} (numpy's limit)") from None
         a.flags.writeable = False
         return cls(a)
