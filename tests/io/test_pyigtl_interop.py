@@ -92,3 +92,31 @@ def test_our_server_to_pyigtl_client_and_back():
     finally:
         cli.stop()
         srv.close()
+
+
+def test_pyigtl_has_no_sensor_or_ndarray_and_its_client_skips_ours():
+    """pyigtl 0.3.4 decodes TRANSFORM, IMAGE, STRING, POINT and POSITION only: a SENSOR or an NDARRAY is read off
+    the socket and dropped (``create_message`` returns None), and the stream goes on."""
+    from pyigtl.messages import message_type_to_class_constructor
+
+    from trocar.io.igtl import NDArray, Sensor, Unit
+
+    assert not {"SENSOR", "NDARRAY"} & set(message_type_to_class_constructor)
+    assert pyigtl.MessageBase.create_message("SENSOR") is None
+    srv = IgtlServer(port=0).start()
+    cli = pyigtl.OpenIGTLinkClient("127.0.0.1", srv.port)
+    try:
+        deadline = time.monotonic() + 3
+        while not srv.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
+        srv.send(Message("arm/measured_cf", Sensor(np.array([1.0, 2, 3, 0, 0, 0]))))
+        srv.send(Message("haptic/servo_jf", Sensor(np.array([0.1, 0.2]), Unit.parse("N*m")), header_version=2))
+        srv.send(Message("arm/measured_js", NDArray(np.zeros((6, 3)))))
+        srv.send(Message("After", Transform(_pose(1.0))))
+        m = cli.wait_for_message("After", timeout=3)
+        assert m is not None
+        np.testing.assert_allclose(m.matrix, _pose(1.0), atol=1e-6)  # the stream stayed in step
+        assert cli.get_latest_messages() == []  # the SENSORs and the NDARRAY were never kept
+    finally:
+        cli.stop()
+        srv.close()
