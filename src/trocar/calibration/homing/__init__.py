@@ -7,25 +7,17 @@ midpoint of the two contact angles, ``theta_home = (theta_1 + theta_2) / 2`` (4.
 This package is the one import path of homing; each name is defined in one private module:
 
 - ``_machine``: :class:`HomingStateMachine` (samples in, commands out; the ``baseline`` and ``improved``
-  methods) and :func:`replay` of a log through it;
+  methods), :func:`replay` of a log through it, and the contact detection it runs (:func:`moving_average`,
+  :func:`threshold_current`, :func:`detect_threshold_contact`, :func:`fit_contact_onset`);
 - ``_records``: :class:`HomingSample`, :class:`HomingCommand`, :class:`ServoCommandInputs`,
   :class:`HomingConfig`, :class:`Contact`, :class:`HomingResult` and :data:`METHODS`;
-- ``_detect``: the contact detection (:func:`moving_average`, :func:`threshold_current`,
-  :func:`detect_threshold_contact`, :func:`fit_contact_onset`);
 - ``_errors``: the named :class:`HomingError` subclasses;
-- ``_sweep_log``: :func:`analyse_log`, the home from *any* recorded sweep log, in steps: ``_sweep_decode``
-  (registers to units, :data:`UNITS`), ``_sweep_segments`` (the sweeps), ``_sweep_hinge`` (the hinge model,
-  :class:`HingeFit`, :func:`fit_hinge`), ``_sweep_contact`` (one sweep's wall contact), ``_sweep_walls`` (lag,
-  walls, home and its uncertainty) and ``_sweep_results`` (:class:`LogAnalysis`, :class:`WallContact`,
-  :class:`SweepSegment`).
+- the home from *any* recorded sweep log, :func:`analyse_log`, by step: ``_log_reading`` (registers to units,
+  :data:`UNITS`; the sweeps, :class:`SweepSegment`), ``_sweep_fit`` (one sweep's wall contact by the hinge model:
+  :class:`HingeFit`, :func:`fit_hinge`, :class:`WallContact`) and ``_log_analysis`` (lag, walls, home and its
+  uncertainty; :func:`analyse_log` and its result :class:`LogAnalysis`).
 """
 
-from trocar.calibration.homing._detect import (
-    detect_threshold_contact,
-    fit_contact_onset,
-    moving_average,
-    threshold_current,
-)
 from trocar.calibration.homing._errors import (
     CommunicationTimeoutError,
     ContactBeforeMovementError,
@@ -38,7 +30,16 @@ from trocar.calibration.homing._errors import (
     TimestampError,
     TooFewSamplesError,
 )
-from trocar.calibration.homing._machine import HomingStateMachine, replay
+from trocar.calibration.homing._log_analysis import LogAnalysis, analyse_log
+from trocar.calibration.homing._log_reading import UNITS, SweepSegment
+from trocar.calibration.homing._machine import (
+    HomingStateMachine,
+    detect_threshold_contact,
+    fit_contact_onset,
+    moving_average,
+    replay,
+    threshold_current,
+)
 from trocar.calibration.homing._records import (
     METHODS,
     Contact,
@@ -48,10 +49,7 @@ from trocar.calibration.homing._records import (
     HomingSample,
     ServoCommandInputs,
 )
-from trocar.calibration.homing._sweep_decode import UNITS
-from trocar.calibration.homing._sweep_hinge import HingeFit, fit_hinge
-from trocar.calibration.homing._sweep_log import analyse_log
-from trocar.calibration.homing._sweep_results import LogAnalysis, SweepSegment, WallContact
+from trocar.calibration.homing._sweep_fit import HingeFit, WallContact, fit_hinge
 
 __all__ = [
     "HomingError",
