@@ -146,13 +146,8 @@ def _tool_box(camera: StereoCamera, P, a, model: ToolModel, right: bool, H: int,
     """Pixel box ``(u0, u1, v0, v1)`` of the projected axis segment, padded by the radius and 3 px, clipped
     to the image (empty when ``u1 <= u0`` or ``v1 <= v0``)."""
     f = camera.f_px
-    ox, cx = _camera_centre(camera, right)
-    cy = camera.cy_px
     Q = P + model.length_m * a
-    pts = []
-    for X in (P, Q):
-        z = max(X[2], 1e-3)
-        pts.append(((X[0] - ox) * f / z + cx, X[1] * f / z + cy))
+    pts = [camera.pixels(np.array([X[0], X[1], max(X[2], 1e-3)]), right) for X in (P, Q)]  # depth clamped
     pad = model.radius_m * f / max(min(P[2], Q[2]), 1e-3) + 3
     u0 = int(max(0, math.floor(min(pts[0][0], pts[1][0]) - pad)))
     u1 = int(min(W, math.ceil(max(pts[0][0], pts[1][0]) + pad) + 1))

@@ -169,11 +169,8 @@ class ToolSequence:
 def _draw_occluder(camera, img, bg, occ, right):
     """A tissue flap: a disc (3-D centre, radius) filled with background texture shifted by 60 px."""
     centre, radius_m = occ
-    ox = camera.baseline_m if right else 0.0
-    cx = camera.cx_right_px if (right and camera.cx_right_px is not None) else camera.cx_px
     z = centre[2]
-    uc = (centre[0] - ox) * camera.f_px / z + cx
-    vc = centre[1] * camera.f_px / z + camera.cy_px
+    uc, vc = camera.pixels(centre, right)
     rp = radius_m * camera.f_px / z
     H, W = img.shape[:2]
     u0, u1 = int(max(0, uc - rp - 2)), int(min(W, uc + rp + 3))
