@@ -8,6 +8,7 @@ from trocar.runner import Study
 from trocar.studies.flexion import report, trial
 from trocar.studies.flexion.summary import summarize
 from trocar.studies.flexion.trial import (
+    BENCHES,
     CONTROLLERS,
     FAULT_SCHEDULES,
     HIST_BIN_MM,
@@ -22,14 +23,18 @@ from trocar.studies.flexion.trial import (
     check_options,
     flexion_trace,
     grid,
+    option_number,
     run_trial_log,
     sensor_error_model,
+    subject_traits,
+    synthetic_subject,
     trial_metrics,
     wrist_source,
 )
 
 __all__ = [
     "STUDY",
+    "BENCHES",
     "CONTROLLERS",
     "FAULT_SCHEDULES",
     "HIST_BINS",
@@ -44,9 +49,12 @@ __all__ = [
     "check_options",
     "flexion_trace",
     "grid",
+    "option_number",
     "run_trial_log",
     "sensor_error_model",
+    "subject_traits",
     "summarize",
+    "synthetic_subject",
     "trial_metrics",
     "wrist_source",
 ]

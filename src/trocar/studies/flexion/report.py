@@ -12,7 +12,7 @@ from trocar.runner import (
     ReportTable,
 )
 from trocar.studies._common import pyplot
-from trocar.studies.flexion.summary import _by
+from trocar.studies.flexion.summary import records_by_subject
 from trocar.studies.flexion.trial import (
     BENCHES,
     CONTROLLERS,
@@ -80,7 +80,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
         content.tables.append(_tracked_table(summary, ctrls))
     content.tables.append(_fallbacks_table(summary, ctrls))
 
-    by = _by(rows)
+    by = records_by_subject(rows)
     content.figures.append(_fig9_depth_histogram(plt, rows, ctrls))
     content.figures.append(_fig10_max_depth(plt, rows, ctrls))
     # Fig. 12-13: per subject, ordered by Straight-Calculate max depth

@@ -13,7 +13,8 @@ from trocar.studies.flexion.trial import CONTROLLERS, ORDER_EXPECTED
 # ------------------------------------------------------------------------------------------------ summary
 
 
-def _by(rows: list[dict]) -> dict:
+def records_by_subject(rows: list[dict]) -> dict:
+    """``{subject: {controller: record}}`` of the subjects whose trials ran every controller (the complete ones)."""
     table: dict = {}
     for r in rows:
         table.setdefault(int(r["subject"]), {})[r["controller"]] = r
@@ -44,7 +45,7 @@ def _anova_p(rows_by_subject: dict, key: str) -> float | None:
 
 def summarize(rows: list[dict]) -> dict:
     """Per-controller means (sd over subjects), reductions vs Straight-Calculate, ordering count, ANOVA."""
-    by = _by(rows)
+    by = records_by_subject(rows)
     out: dict = {}
     for c in CONTROLLERS:
         rs = [r for r in rows if r["controller"] == c]

@@ -63,11 +63,7 @@ from trocar.sim.flexion.bench import (
     SensorFault,
     run_flexion_trial,
 )
-from trocar.sim.flexion.operator import (
-    SyntheticSubject,
-    controller_order,
-    sample_traits,
-)
+from trocar.sim.flexion.operator import SubjectTraits, SyntheticSubject, controller_order, sample_traits
 from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, EMErrorModel
 
 CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track")
@@ -232,9 +228,29 @@ def check_options(params: dict) -> None:
     option_number(params, "population_seed", 0, int)
 
 
-def _subject_traits(subject: int, population_seed: int):
+def subject_traits(subject: int, population_seed: int) -> SubjectTraits:
+    """The traits of synthetic subject ``subject`` of population ``population_seed``: the same subject in every
+    trial, controller and study that names it (drawn from ``SeedSequence(population_seed, spawn_key=(subject,))``)."""
     rng = np.random.default_rng(np.random.SeedSequence(int(population_seed), spawn_key=(int(subject),)))
     return sample_traits(rng)
+
+
+def synthetic_subject(
+    traits: SubjectTraits, rng: np.random.Generator, geo: BenchGeometry, cfg: BenchConfig
+) -> SyntheticSubject:
+    """The subject with ``traits`` at work on the bench (``geo``, ``cfg``): inside its circle on the silicone,
+    relying on the virtual wall, at the tracker's rate; ``rng`` draws its path."""
+    return SyntheticSubject(
+        traits,
+        rng,
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+        wall_depth_m=cfg.wall_depth_m,
+        circle_radius_m=cfg.circle_diameter_m / 2,
+        rate_hz=cfg.sensor_rate_hz,
+    )
 
 
 def option_number(params: dict, key: str, default=None, cast=float):
@@ -333,19 +349,9 @@ def run_trial_log(params: dict, rng: np.random.Generator):
     """The bench log of one trial (used by :func:`trial` and the report's trajectory figure)."""
     cfg = _config(params)
     geo = BenchGeometry.from_config(cfg)
-    traits = _subject_traits(params["subject"], params.get("population_seed", 0))
+    traits = subject_traits(params["subject"], params.get("population_seed", 0))
     op_rng, sensor_rng = rng.spawn(2)
-    op = SyntheticSubject(
-        traits,
-        op_rng,
-        surface_center=geo.surface_center,
-        normal_out=geo.normal_out,
-        e_lateral=geo.e_lateral,
-        e_vertical=geo.e_vertical,
-        wall_depth_m=cfg.wall_depth_m,
-        circle_radius_m=cfg.circle_diameter_m / 2,
-        rate_hz=cfg.sensor_rate_hz,
-    )
+    op = synthetic_subject(traits, op_rng, geo, cfg)
     faults = FAULT_SCHEDULES[params.get("faults", "none")]
     kw = {}
     if str(params["controller"]).startswith("flex"):

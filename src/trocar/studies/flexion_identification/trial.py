@@ -25,7 +25,6 @@ from __future__ import annotations
 import numpy as np
 
 from trocar.studies import flexion as fx
-from trocar.studies.flexion import trial as fx_trial
 
 PARAMETERS = ("rod_inclination_deg", "lateral_stiffness_factor", "tear_distance_mm")
 
@@ -87,22 +86,22 @@ PAPER = {
 
 def grid(quick: bool, **options) -> dict:
     """Cells (the three parameters) x subjects (quick: 2 cells x 2 subjects x 4 s)."""
-    n = 2 if quick else fx_trial.option_number(options, "subjects", OPTIONS["subjects"], int)
+    n = 2 if quick else fx.option_number(options, "subjects", OPTIONS["subjects"], int)
     if n < 2:
         raise ValueError(f"Expected subjects >= 2 (a standard error per cell), got {n}")
-    trial_s = 4.0 if quick else fx_trial.option_number(options, "trial_duration_s", OPTIONS["trial_duration_s"])
+    trial_s = 4.0 if quick else fx.option_number(options, "trial_duration_s", OPTIONS["trial_duration_s"])
     g = QUICK_GRID if quick else GRID
     return {**{k: list(g[k]) for k in PARAMETERS}, "subject": list(range(n)), "trial_s": [trial_s]}
 
 
 def check_options(params: dict) -> None:
     """Option values checked before any trial runs (raises ValueError naming the option)."""
-    n = fx_trial.option_number(params, "subjects", OPTIONS["subjects"], int)
+    n = fx.option_number(params, "subjects", OPTIONS["subjects"], int)
     if n < 2:
         raise ValueError(f"Expected subjects >= 2 (a standard error per cell), got {n}")
-    if not fx_trial.option_number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
+    if not fx.option_number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
         raise ValueError(f"Expected trial_duration_s > 0 (s), got {params.get('trial_duration_s')!r}")
-    fx_trial.option_number(params, "population_seed", 0, int)
+    fx.option_number(params, "population_seed", 0, int)
 
 
 def trial(params: dict, rng: np.random.Generator) -> dict:

@@ -19,8 +19,8 @@ from trocar.studies.flexion_sensitivity.trial import (
     ORDER,
     PAPER,
     SHORT,
-    _fmt_value,
     cell_overrides,
+    value_text,
 )
 
 # ------------------------------------------------------------------------------------------------ report
@@ -119,7 +119,7 @@ def _notes(summary: dict, cells: dict) -> list[str]:
         b = cells["baseline"]
         notes.append(
             "Default bench (the flexion study's: "
-            f"{', '.join(f'{k} = {_fmt_value(v)}' for k, v in BASELINE.items())}): max depth FT "
+            f"{', '.join(f'{k} = {value_text(v)}' for k, v in BASELINE.items())}): max depth FT "
             f"{b['FT_mean_mm']:.2f}, ST {b['ST_mean_mm']:.2f}, FC {b['FC_mean_mm']:.2f}, SC {b['SC_mean_mm']:.2f} mm; "
             f"subjects in the paper's order {_cell_row('baseline', b)[5]}; orderings with support: {_pair_text(b)}."
         )
@@ -176,8 +176,8 @@ def _map_figure(plt, name: str, m: dict, cells: dict) -> ReportFigure:
         (axes[0], "Flex-Track minus Straight-Track (* FT<ST, x FT>ST with support)"),
         (axes[1], "paper's full order (* with support)"),
     ):
-        ax.set_xticks(range(len(cv)), [_fmt_value(v) for v in cv])
-        ax.set_yticks(range(len(rv)), [_fmt_value(v) for v in rv])
+        ax.set_xticks(range(len(cv)), [value_text(v) for v in cv])
+        ax.set_yticks(range(len(rv)), [value_text(v) for v in rv])
         ax.set_xlabel(LABEL[cname])
         ax.set_ylabel(LABEL[rname])
         ax.set_title(title, fontsize=9)
@@ -202,7 +202,7 @@ def _sweeps_figure(plt, sweeps: dict, cells: dict) -> ReportFigure:
             ax.plot(
                 xs, [cells[i][f"{SHORT[c]}_mean_mm"] for i in ids], "o-", color=CONTROLLER_COLORS[c], label=SHORT[c]
             )
-        ax.set_xticks(xs, [_fmt_value(cell_overrides(i)[k]) for i in ids], fontsize=7)
+        ax.set_xticks(xs, [value_text(cell_overrides(i)[k]) for i in ids], fontsize=7)
         ax.set_xlabel(LABEL[k], fontsize=8)
         ax.set_ylabel("mean max depth (mm)", fontsize=8)
     axes[0][0].legend(fontsize=7)

@@ -35,10 +35,9 @@ import json
 import numpy as np
 
 from trocar.studies import flexion as fx
-from trocar.studies.flexion import trial as fx_trial
 
 BASELINE = {
-    **fx_trial.BENCHES[fx.OPTIONS["bench"]],
+    **fx.BENCHES[fx.OPTIONS["bench"]],
     "wrist_bandwidth_hz": fx.OPTIONS["wrist_bandwidth_hz"],
     "tracker_latency_ms": fx.OPTIONS["tracker_latency_ms"],
     "port_friction": fx.OPTIONS["port_friction"],
@@ -151,7 +150,8 @@ PAPER = {
 # ------------------------------------------------------------------------------------------------ cells
 
 
-def _fmt_value(v) -> str:
+def value_text(v) -> str:
+    """A cell parameter's value as text: a string as it is, a number as ``%g`` (cell names, axis labels)."""
     return v if isinstance(v, str) else f"{float(v):g}"
 
 
@@ -160,7 +160,7 @@ def cell_id(overrides: dict) -> str:
     diff = {k: v for k, v in overrides.items() if BASELINE[k] != v}
     if not diff:
         return "baseline"
-    return ";".join(f"{k}={_fmt_value(diff[k])}" for k in sorted(diff))
+    return ";".join(f"{k}={value_text(diff[k])}" for k in sorted(diff))
 
 
 def cell_overrides(cid: str) -> dict:
@@ -204,12 +204,12 @@ def grid(quick: bool, **options) -> dict:
 
 def check_options(params: dict) -> None:
     """Option values checked before any trial runs."""
-    n = fx_trial.option_number(params, "subjects", OPTIONS["subjects"], int)
+    n = fx.option_number(params, "subjects", OPTIONS["subjects"], int)
     if n < 2:
         raise ValueError(f"Expected subjects >= 2 (paired tests), got {n}")
-    if not fx_trial.option_number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
+    if not fx.option_number(params, "trial_duration_s", OPTIONS["trial_duration_s"]) > 0.0:
         raise ValueError(f"Expected trial_duration_s > 0 (s), got {params.get('trial_duration_s')!r}")
-    fx_trial.option_number(params, "population_seed", 0, int)
+    fx.option_number(params, "population_seed", 0, int)
     if params.get("sensor_model", "ideal") not in fx.SENSOR_MODELS:
         raise ValueError(f"Expected sensor_model in {fx.SENSOR_MODELS}, got {params.get('sensor_model')!r}")
 

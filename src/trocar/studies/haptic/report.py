@@ -13,7 +13,7 @@ from trocar.devices.haptic import (
 )
 from trocar.runner import ReportContent, ReportFigure, ReportTable
 from trocar.studies._common import pyplot
-from trocar.studies.haptic.summary import _one
+from trocar.studies.haptic.summary import case_record
 from trocar.studies.haptic.trial import PAPER
 
 
@@ -64,7 +64,7 @@ def _fig10_11(rows):
     (desired, control, actual); ``(None, None)`` when no trajectory was stored."""
     plt = pyplot()
 
-    r0 = _one(rows, "tracking:0")
+    r0 = case_record(rows, "tracking:0")
     if r0 is None or not r0.get("trajectory_json"):
         return None, None
     tr = json.loads(r0["trajectory_json"])
@@ -114,7 +114,7 @@ def report(rows: list[dict], summary: dict) -> ReportContent:
 def _isotropy_table(rows: list[dict]) -> ReportTable | None:
     """Isotropy (eq. (17)): the condition number's maxima over the Table 1 square, the +-45 deg square and
     the 60 deg cone, and the singular points; ``None`` without the ``isotropy`` record."""
-    iso = _one(rows, "isotropy")
+    iso = case_record(rows, "isotropy")
     if not iso:
         return None
     return ReportTable(
@@ -148,7 +148,7 @@ def _isotropy_table(rows: list[dict]) -> ReportTable | None:
 def _synthesis_table(rows: list[dict]) -> ReportTable | None:
     """The link lengths of eq. (18) beside Table 2's, with the constraint that decides each; ``None``
     without the ``synthesis`` record."""
-    syn = _one(rows, "synthesis")
+    syn = case_record(rows, "synthesis")
     if not syn:
         return None
     p = PAPER["optimal_link_lengths_mm"]
@@ -175,7 +175,7 @@ def _synthesis_table(rows: list[dict]) -> ReportTable | None:
 def _torque_tables(rows: list[dict]) -> list[ReportTable]:
     """The required actuator torques (eqs. (19)-(20)) beside the paper's and the chosen actuators, and
     the pitch/yaw maxima per roll angle (Fig. 8); none without the ``torque`` record."""
-    tq = _one(rows, "torque")
+    tq = case_record(rows, "torque")
     if not tq:
         return []
     p = PAPER["required_torque_nm"]

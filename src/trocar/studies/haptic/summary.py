@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def _one(rows, case):
+def case_record(rows: list[dict], case: str) -> dict | None:
+    """The record of trial case ``case`` (``"isotropy"``, ``"torque"``, ``"tracking:0"``, ...); ``None`` without one."""
     for r in rows:
         if r.get("case") == case:
             return r
@@ -16,19 +17,19 @@ def _one(rows, case):
 def summarize(rows: list[dict]) -> dict:
     """Headline numbers (see the module docstring); missing cases give ``None``."""
     out: dict = {}
-    iso = _one(rows, "isotropy")
+    iso = case_record(rows, "isotropy")
     out["max_condition_number"] = iso["max_condition_number"] if iso else None
     out["singular_points_in_workspace"] = iso["singular_points_in_workspace"] if iso else None
     if iso:
         out["condition_number_by_shape"] = {k: v for k, v in iso.items() if k.startswith("kappa_")}
         out["max_condition_at_deg"] = [iso["argmax_q1_deg"], iso["argmax_q2_deg"]]
-    syn = _one(rows, "synthesis")
+    syn = case_record(rows, "synthesis")
     out["optimal_link_lengths_mm"] = {k: syn[f"{k}_mm"] for k in ("l1", "l2", "l3", "l4", "l5")} if syn else None
     if syn:
         out["deciding_constraints"] = {k: syn[f"decides_{k}"] for k in ("l1", "l2", "l3", "l4", "l5")}
         out["synthesis_cost"] = syn["cost"]
         out["paper_lengths_cost"] = syn["paper_lengths_cost"]
-    tq = _one(rows, "torque")
+    tq = case_record(rows, "torque")
     out["required_torque_nm"] = (
         {j: tq[f"required_nm_{j}"] for j in ("pitch", "yaw", "roll", "insertion", "grasp")} if tq else None
     )

@@ -7,11 +7,12 @@ from trocar.runner import Study
 from trocar.studies.homing import report, trial
 from trocar.studies.homing.report import log_analysis_figure
 from trocar.studies.homing.summary import summarize
-from trocar.studies.homing.trial import METHOD_NAMES, PAPER, SHEATHS, check_options, grid, log_plot_data
+from trocar.studies.homing.trial import METHOD_NAMES, OPTIONS, PAPER, SHEATHS, check_options, grid, log_plot_data
 
 __all__ = [
     "STUDY",
     "METHOD_NAMES",
+    "OPTIONS",
     "PAPER",
     "SHEATHS",
     "check_options",
@@ -30,15 +31,7 @@ STUDY = Study(
     summarize=summarize,
     report=report.report,
     headline=report.headline,
-    # no_load_current_true_a: the bench's actual I0 (the algorithm always assumes the report's 0.4 A)
-    options={
-        "setup_seed": 2024,
-        "current_noise_a": 0.02,
-        "pairs": 3,
-        "trials": 6,
-        "wall_stiffness_nm_per_rad": 30.0,
-        "no_load_current_true_a": 0.4,
-    },
+    options=OPTIONS,
     paper=PAPER,
     trial_timeout_s=120.0,
     check_options=check_options,

@@ -11,7 +11,7 @@ from trocar.sim.homing.bench import (
     CONTACT_ANGLES_DEG,
 )
 from trocar.studies._common import fmt, pyplot
-from trocar.studies.homing.trial import _SHEATH_LABEL, METHOD_NAMES, PAPER, SHEATHS, _key
+from trocar.studies.homing.trial import METHOD_NAMES, PAPER, SHEATH_LABELS, SHEATHS, configuration_key
 
 
 def log_analysis_figure(data: dict, title: str | None = None):
@@ -76,12 +76,12 @@ def _configuration_table(summary: dict) -> ReportTable:
     trows = []
     for sh in SHEATHS:
         for ca in CONTACT_ANGLES_DEG:
-            k = _key(sh, ca)
+            k = configuration_key(sh, ca)
             b = summary["baseline"]["per_configuration"].get(k, {})
             im = summary["improved"]["per_configuration"].get(k, {})
             trows.append(
                 [
-                    _SHEATH_LABEL[sh],
+                    SHEATH_LABELS[sh],
                     f"{ca:.1f}",
                     fmt(PAPER["average_error_deg"][k]),
                     fmt(PAPER["sigma_deg"][k]),
@@ -113,12 +113,12 @@ def _trial_table(rows: list[dict]) -> ReportTable:
     """Each trial's theta_err beside Yi Table 1's trial of the same configuration and number."""
     trial_rows = []
     for r in sorted(rows, key=lambda r: (SHEATHS.index(r["sheath"]), r["contact_deg"], r["trial"])):
-        k = _key(r["sheath"], float(r["contact_deg"]))
+        k = configuration_key(r["sheath"], float(r["contact_deg"]))
         paper_trials = PAPER["table1_theta_err_deg"][k]
         pt = paper_trials[int(r["trial"])] if int(r["trial"]) < len(paper_trials) else None
         trial_rows.append(
             [
-                _SHEATH_LABEL[r["sheath"]],
+                SHEATH_LABELS[r["sheath"]],
                 f"{float(r['contact_deg']):.1f}",
                 int(r["trial"]) + 1,
                 fmt(pt),
@@ -172,7 +172,7 @@ def _current_traces_figure(rows: list[dict]) -> ReportFigure:
                         ax.plot(d["t"], d["i"], color=color, lw=0.7, label=m)
                         ti = np.interp(d["contacts_t"], d["t"], d["i"]) if d["contacts_t"] else []
                         ax.plot(d["contacts_t"], ti, "v", color=color, ms=5)
-            ax.set_title(f"{_SHEATH_LABEL[sh]}, {ca:.1f} deg", fontsize=9)
+            ax.set_title(f"{SHEATH_LABELS[sh]}, {ca:.1f} deg", fontsize=9)
             ax.set_xlabel("time (s)")
             ax.set_ylabel("current (A)")
             ax.grid(alpha=0.3)
@@ -187,9 +187,9 @@ def _current_traces_figure(rows: list[dict]) -> ReportFigure:
 
 def _error_bars(ax, summary: dict) -> None:
     """Fig. 5.10-5.11: mean |error| (bars, SD as error bars) per configuration, the report's beside ours."""
-    labels = [f"{_SHEATH_LABEL[sh]}\n{ca:.1f}" for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
+    labels = [f"{SHEATH_LABELS[sh]}\n{ca:.1f}" for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
     x = np.arange(len(labels))
-    keys = [_key(sh, ca) for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
+    keys = [configuration_key(sh, ca) for sh in SHEATHS for ca in CONTACT_ANGLES_DEG]
     w = 0.27
     ax.bar(x - w, [PAPER["average_error_deg"][k] for k in keys], w, label="report", color="0.6")
     for off, (m, color) in zip((0.0, w), _METHOD_COLORS):
@@ -207,7 +207,7 @@ def _error_vs_contact_angle(ax, summary: dict) -> None:
     for m, marker in (("baseline", "o"), ("improved", "s")):
         for sh, color in zip(SHEATHS, _SHEATH_COLORS):
             vals = [
-                summary[m]["per_configuration"].get(_key(sh, ca), {}).get("mean_abs_error_deg")
+                summary[m]["per_configuration"].get(configuration_key(sh, ca), {}).get("mean_abs_error_deg")
                 for ca in CONTACT_ANGLES_DEG
             ]
             ax.plot(
@@ -216,17 +216,17 @@ def _error_vs_contact_angle(ax, summary: dict) -> None:
                 marker=marker,
                 color=color,
                 ls="-" if m == "baseline" else "--",
-                label=f"{m} {_SHEATH_LABEL[sh]}",
+                label=f"{m} {SHEATH_LABELS[sh]}",
             )
     for sh, color in zip(SHEATHS, _SHEATH_COLORS):
         ax.plot(
             CONTACT_ANGLES_DEG,
-            [PAPER["average_error_deg"][_key(sh, ca)] for ca in CONTACT_ANGLES_DEG],
+            [PAPER["average_error_deg"][configuration_key(sh, ca)] for ca in CONTACT_ANGLES_DEG],
             marker="x",
             color=color,
             ls=":",
             alpha=0.6,
-            label=f"report {_SHEATH_LABEL[sh]}",
+            label=f"report {SHEATH_LABELS[sh]}",
         )
     ax.set_xlabel("contact angle (deg)")
     ax.set_ylabel("mean |error| (deg)")
@@ -260,7 +260,7 @@ def _log_analysis_section(rows: list[dict]) -> tuple[ReportFigure | None, str | 
         data = json.loads(r["log_plot_json"])
         if "error" in data:
             continue
-        lbl = f"{_SHEATH_LABEL[r['sheath']]}, {float(r['contact_deg']):.1f} deg, trial 1"
+        lbl = f"{SHEATH_LABELS[r['sheath']]}, {float(r['contact_deg']):.1f} deg, trial 1"
         fig = log_analysis_figure(
             data,
             title=f"{lbl}: analyse_log home {data['home_deg']:.3f} +- "

@@ -8,7 +8,7 @@ import numpy as np
 from trocar.sim.homing.bench import (
     CONTACT_ANGLES_DEG,
 )
-from trocar.studies.homing.trial import METHOD_NAMES, SHEATHS, _key
+from trocar.studies.homing.trial import METHOD_NAMES, SHEATHS, configuration_key
 
 
 def _stats(errs: list[float]) -> dict:
@@ -36,7 +36,7 @@ def summarize(rows: list[dict]) -> dict:
                     and r.get(f"{m}_error_deg") is not None
                 ]
                 if e:
-                    per[_key(sh, ca)] = _stats(e)
+                    per[configuration_key(sh, ca)] = _stats(e)
         durs = [r[f"{m}_duration_s"] for r in rows if r.get(f"{m}_duration_s") is not None]
         out[m] = {
             **_stats(errs),

@@ -39,7 +39,20 @@ SHEATHS = SHEATH_SHAPES
 METHOD_NAMES = ("baseline", "improved")
 
 
-_SHEATH_LABEL = {"straight": "Straight", "half-sine": "Sin(0.5x)", "sine": "Sin(x)"}
+#: The report's name of each sheath shape (Yi's).
+SHEATH_LABELS = {"straight": "Straight", "half-sine": "Sin(0.5x)", "sine": "Sin(x)"}
+
+
+#: The study's options and their defaults. ``no_load_current_true_a``: the bench's actual no-load current I0 (the
+#: algorithm always assumes the report's 0.4 A).
+OPTIONS = {
+    "setup_seed": 2024,
+    "current_noise_a": 0.02,
+    "pairs": 3,
+    "trials": 6,
+    "wall_stiffness_nm_per_rad": 30.0,
+    "no_load_current_true_a": 0.4,
+}
 
 
 # Yi, Table 1 and Tables 2-10 (theta_err per trial, its average and population sigma), degrees.
@@ -120,17 +133,19 @@ def check_options(options: dict) -> None:
         setup_seeded(
             sheath,
             CONTACT_ANGLES_DEG[0],
-            int(options.get("setup_seed", 2024)),
-            current_noise_a=float(options.get("current_noise_a", 0.02)),
-            wall_stiffness_nm_per_rad=float(options.get("wall_stiffness_nm_per_rad", 30.0)),
-            no_load_current_a=float(options.get("no_load_current_true_a", 0.4)),
+            int(options.get("setup_seed", OPTIONS["setup_seed"])),
+            current_noise_a=float(options.get("current_noise_a", OPTIONS["current_noise_a"])),
+            wall_stiffness_nm_per_rad=float(
+                options.get("wall_stiffness_nm_per_rad", OPTIONS["wall_stiffness_nm_per_rad"])
+            ),
+            no_load_current_a=float(options.get("no_load_current_true_a", OPTIONS["no_load_current_true_a"])),
         )
         HomingConfig(
             method=METHOD_NAMES[0],
             contact_current_a=REPORT_CONTACT_CURRENT_A[sheath],
-            pairs=int(options.get("pairs", 3)),
+            pairs=int(options.get("pairs", OPTIONS["pairs"])),
         )
-    if int(options.get("trials", 6)) < 1:
+    if int(options.get("trials", OPTIONS["trials"])) < 1:
         raise ValueError(f"Expected trials >= 1, got {options.get('trials')!r}")
 
 
@@ -139,11 +154,12 @@ def grid(quick: bool = False, **options) -> dict:
     return {
         "sheath": list(SHEATHS),
         "contact_deg": list(CONTACT_ANGLES_DEG),
-        "trial": list(range(2 if quick else int(options.get("trials", 6)))),
+        "trial": list(range(2 if quick else int(options.get("trials", OPTIONS["trials"])))),
     }
 
 
-def _key(sheath: str, contact_deg: float) -> str:
+def configuration_key(sheath: str, contact_deg: float) -> str:
+    """A configuration's key in the summary and in :data:`PAPER`: ``"<sheath>/<contact angle, deg, 1 decimal>"``."""
     return f"{sheath}/{contact_deg:.1f}"
 
 
@@ -162,10 +178,10 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     cfg = setup_seeded(
         sheath,
         contact,
-        int(params.get("setup_seed", 2024)),
-        current_noise_a=float(params.get("current_noise_a", 0.02)),
-        wall_stiffness_nm_per_rad=float(params.get("wall_stiffness_nm_per_rad", 30.0)),
-        no_load_current_a=float(params.get("no_load_current_true_a", 0.4)),
+        int(params.get("setup_seed", OPTIONS["setup_seed"])),
+        current_noise_a=float(params.get("current_noise_a", OPTIONS["current_noise_a"])),
+        wall_stiffness_nm_per_rad=float(params.get("wall_stiffness_nm_per_rad", OPTIONS["wall_stiffness_nm_per_rad"])),
+        no_load_current_a=float(params.get("no_load_current_true_a", OPTIONS["no_load_current_true_a"])),
     )
     start_deg = float(rng.uniform(-0.8, 0.8) * contact)
     lag_deg = math.degrees(cfg.transmission().lag_rad(+1))
@@ -179,7 +195,9 @@ def trial(params: dict, rng: np.random.Generator) -> dict:
     traces = {}
     for method, s in zip(METHOD_NAMES, seeds):
         hc = HomingConfig(
-            method=method, contact_current_a=REPORT_CONTACT_CURRENT_A[sheath], pairs=int(params.get("pairs", 3))
+            method=method,
+            contact_current_a=REPORT_CONTACT_CURRENT_A[sheath],
+            pairs=int(params.get("pairs", OPTIONS["pairs"])),
         )
         bench = TendonBench.at_start(cfg, start_deg, distal_lag_deg)
         bench.goal_current_a = hc.contact_current_a

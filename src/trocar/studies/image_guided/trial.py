@@ -27,20 +27,14 @@ import numpy as np
 
 from trocar.runner import Trace, TrialOutput
 from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
-from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.image_guided.bench import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
 from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
 from trocar.sim.image_guided.tips import TipSourceConfig
-from trocar.studies.flexion import trial_metrics
+from trocar.studies.flexion import LABELS as FLEXION_LABELS
+from trocar.studies.flexion import subject_traits, synthetic_subject, trial_metrics
 
-LABELS = {
-    "straight_calculate": "Straight-Calculate",
-    "straight_track": "Straight-Track",
-    "flex_calculate": "Flex-Calculate",
-    "flex_track": "Flex-Track",
-    "flex_fused": "Flex-Fused",
-    "flex_oracle": "Flex-oracle (exact tip)",
-}
+#: The controllers' names: the flexion study's four, then the two of this study.
+LABELS = {**FLEXION_LABELS, "flex_fused": "Flex-Fused", "flex_oracle": "Flex-oracle (exact tip)"}
 
 
 SHORT = {
@@ -149,25 +143,13 @@ def _lead_s(value) -> float | None:
 
 
 def run_trial_log(params: dict, rng: np.random.Generator):
+    """The bench log and geometry of one trial: the flexion study's subject
+    (:func:`trocar.studies.flexion.synthetic_subject`) on the image-guided bench of the trial's scene."""
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
-    traits = sample_traits(
-        np.random.default_rng(
-            np.random.SeedSequence(int(params.get("population_seed", 0)), spawn_key=(int(params["subject"]),))
-        )
-    )
+    traits = subject_traits(params["subject"], params.get("population_seed", 0))
     op_rng, sensor_rng = rng.spawn(2)
-    op = SyntheticSubject(
-        traits,
-        op_rng,
-        surface_center=geo.surface_center,
-        normal_out=geo.normal_out,
-        e_lateral=geo.e_lateral,
-        e_vertical=geo.e_vertical,
-        wall_depth_m=cfg.wall_depth_m,
-        circle_radius_m=cfg.circle_diameter_m / 2,
-        rate_hz=cfg.sensor_rate_hz,
-    )
+    op = synthetic_subject(traits, op_rng, geo, cfg)
     log = run_image_guided_trial(
         params["controller"], op, sensor_rng, duration_s=float(params["trial_s"]), cfg=cfg, scene=_scene(params)
     )

@@ -43,6 +43,31 @@ from trocar.perception.rates import estimate_rates
 SCENES = ("slanted_plane", "spherical_cap", "deforming", "motorcycle")
 
 
+#: The study's options and their defaults: the tracker's control points (``"MxN"``; the motorcycle regions' own),
+#: its Gauss-Newton iterations per frame, the frame rate, the deforming scene's rates and the Savitzky-Golay filter.
+OPTIONS = {
+    "knots": "8x6",
+    "motorcycle_knots": "4x4",
+    "iterations": 10,
+    "frame_rate_hz": 30.0,
+    "respiration_bpm": 75.0,
+    "heart_bpm": 120.0,
+    "savgol_window_s": 0.7,
+    "savgol_polyorder": 2,
+}
+
+
+#: The paper's numbers (Hager et al. sec. IV-B, V-A, Table I).
+PAPER = {
+    "eye_testbed_depth_resolution_mm_per_px": 3.0,
+    "eye_testbed_baseline_m": 0.18,
+    "eye_testbed_focal_length_m": 0.012,
+    "rat_respiration_bpm": 75.0,
+    "video_rate_fps": 30.0,
+    "table_i": "not recoverable from the extracted text",
+}
+
+
 CONDITIONS = ("clean", "noisy")
 
 
