@@ -40,6 +40,7 @@ import numpy as np
 
 from trocar._contract._leaf import GeneratorSnapshot, LeafSystem, check_rate
 from trocar._contract._records import (
+    Record,
     freeze_array,
     record_fields,
     type_fits,
@@ -269,27 +270,80 @@ class DiagramBuilder:
         return Diagram(dict(self._systems), [l for l, _ in links], dict(self._fixed))
 
 
+def _fast_input_record(tp: type) -> bool:
+    """True if an input record of type ``tp`` can be made without its ``__init__``: a :class:`Record` dataclass whose
+    ``__post_init__`` is :class:`Record`'s own (no validation or derived field of its own), every field a constructor
+    field, instances with a ``__dict__`` (no ``__slots__``)."""
+    return (
+        getattr(tp, "__post_init__", None) is Record.__post_init__
+        and all(f.init for f in dataclasses.fields(tp))
+        and getattr(tp, "__dictoffset__", 0) != 0
+    )
+
+
+class _Slot:
+    """One system of a built diagram, its wiring resolved once: where each input port is read from, the constant and
+    default values, which event-driven systems a new output wakes, and the step that does all of it.
+
+    The step (:meth:`Diagram.step`, :meth:`Diagram.stepper`) builds the input record and stores the output. The
+    input record of a plain :class:`Record` type (:func:`_fast_input_record`) is made without running its
+    ``__init__`` and ``__post_init__``: its values are the held outputs' fields, whose arrays those records already
+    froze and own (``Record.__post_init__`` copies a writeable array or a view when a record is made, and
+    :meth:`Diagram.reset` checks every initial output), and the fixed inputs, frozen by ``fix_input``. So the record
+    holds exactly the objects its constructor would have kept, and no array is copied or re-checked per step.
+    """
+
+    __slots__ = ("name", "index", "system", "inputs_type", "output_type", "links", "base", "fast", "dependents")
+
+    def __init__(self, name: str, index: int, system: LeafSystem):
+        self.name, self.index, self.system = name, index, system
+        self.inputs_type = system.input_type()
+        self.output_type = system.output_type()
+        self.links: tuple = ()
+        self.base: dict[str, Any] = {}
+        self.fast = False
+        self.dependents: tuple[str, ...] = ()
+
+
 class Diagram:
     """Built systems and their wiring; holds each system's latest output (sample and hold).
 
-    Executors drive it through :meth:`step` (one system at time ``t``), :meth:`is_pending`
-    (an event-driven system whose sources produced new samples) and :meth:`inject` (an
-    external sample arriving, for the wall-clock executor's boundary inputs).
+    Executors drive it through :meth:`step` (one system at time ``t``; :meth:`stepper` gives the same step as a
+    callable, resolved once), :meth:`is_pending` (an event-driven system whose sources produced new samples) and
+    :meth:`inject` (an external sample arriving, for the wall-clock executor's boundary inputs).
     """
 
     def __init__(self, systems: dict[str, LeafSystem], links: list[_Link], fixed: dict[tuple[str, str], Any]):
         self._systems = systems
         self.names: tuple[str, ...] = tuple(systems)
-        self._inputs: dict[str, list[tuple[str, str, str | None]]] = {n: [] for n in systems}
-        self._fixed: dict[str, dict[str, Any]] = {n: {} for n in systems}
-        self._event_dependents: dict[str, list[str]] = {n: [] for n in systems}
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self._slots = [_Slot(n, i, s) for i, (n, s) in enumerate(systems.items())]
+        inputs: dict[str, list[tuple[str, int, str | None]]] = {n: [] for n in systems}
+        dependents: dict[str, list[str]] = {n: [] for n in systems}
         for link in links:
-            self._inputs[link.dst].append((link.dst_port, link.src, link.src_port))
-            if systems[link.dst].rate_hz is None and link.triggers and link.dst not in self._event_dependents[link.src]:
-                self._event_dependents[link.src].append(link.dst)
+            inputs[link.dst].append((link.dst_port, self._index[link.src], link.src_port))
+            if systems[link.dst].rate_hz is None and link.triggers and link.dst not in dependents[link.src]:
+                dependents[link.src].append(link.dst)
+        fixed_by: dict[str, dict[str, Any]] = {n: {} for n in systems}
         for (d, dp), v in fixed.items():
-            self._fixed[d][dp] = v
-        self._output_types = {n: s.output_type() for n, s in systems.items()}
+            fixed_by[d][dp] = v
+        for slot in self._slots:
+            slot.links = tuple(inputs[slot.name])
+            slot.dependents = tuple(dependents[slot.name])
+            tp = slot.inputs_type
+            if tp is None:
+                continue
+            slot.base = dict(fixed_by[slot.name])
+            slot.fast = _fast_input_record(tp)
+            if slot.fast:
+                driven = set(slot.base) | {port for port, _, _ in slot.links}
+                for f in dataclasses.fields(tp):
+                    if f.name in driven:
+                        continue
+                    if f.default_factory is not dataclasses.MISSING:  # a fresh default each step: the constructor
+                        slot.fast = False
+                        break
+                    slot.base[f.name] = f.default
         self._generators = []
         seen = set()
         for s in systems.values():
@@ -297,22 +351,97 @@ class Diagram:
             if rng is not None and id(rng) not in seen:
                 seen.add(id(rng))
                 self._generators.append(GeneratorSnapshot(rng))
+        # the held state: containers made once (the steppers hold them), refilled by reset()
+        n = len(self.names)
+        self._held: list[Any] = [None] * n
+        self._time_of: list[float] = [-math.inf] * n
+        self._count: list[int] = [0] * n
+        self._pending: set[str] = set()
+        self._steppers = [self._make_stepper(slot) for slot in self._slots]
+        self._stepper_by_name = dict(zip(self.names, self._steppers))
         self._init_state()
 
     def _init_state(self) -> None:
-        self._outputs: dict[str, Any] = {}
-        for name, s in self._systems.items():
-            out = s.initial_output()
-            self._check_output(name, out, "initial_output()")
-            self._outputs[name] = out
-        self._times: dict[str, float] = {n: -math.inf for n in self._systems}
-        self._steps: dict[str, int] = {n: 0 for n in self._systems}
-        self._pending: set[str] = set()
+        for slot in self._slots:
+            out = slot.system.initial_output()
+            self._check_output(slot.name, out, "initial_output()")
+            self._check_frozen(slot.name, out)
+            self._held[slot.index] = out
+        n = len(self.names)
+        self._time_of[:] = [-math.inf] * n
+        self._count[:] = [0] * n
+        self._pending.clear()
 
     def _check_output(self, name: str, out: Any, what: str) -> None:
         tp = self._systems[name].output_type()
         if not isinstance(out, tp):
             raise ValidationError(f"Expected {name}.{what} to return a {tp.__name__}, got {type(out).__name__}")
+
+    def _check_frozen(self, name: str, out: Any) -> None:
+        """Refuse an initial output with a writeable array: its record type skipped ``Record.__post_init__``, so its
+        arrays would reach the consumers' input records unfrozen (checked once per build and reset, not per step)."""
+        for f in dataclasses.fields(out):
+            v = getattr(out, f.name, None)
+            if isinstance(v, np.ndarray) and v.flags.writeable:
+                raise ValidationError(
+                    f"Expected {name}.initial_output().{f.name} to be read-only (a Record's arrays are frozen; does "
+                    f"{type(out).__name__}.__post_init__ call super().__post_init__()?), got a writeable array"
+                )
+
+    def _input_maker(self, slot: _Slot):
+        """A function of no arguments that builds ``slot``'s input record from the held outputs (``None`` for a
+        source)."""
+        tp = slot.inputs_type
+        if tp is None:
+            return lambda: None
+        held, base, links = self._held, slot.base, slot.links
+        if not slot.fast:
+
+            def make_with_constructor():
+                values = dict(base)
+                for port, src, src_port in links:
+                    values[port] = held[src] if src_port is None else getattr(held[src], src_port)
+                return tp(**values)
+
+            return make_with_constructor
+        new, set_dict = object.__new__, object.__setattr__
+
+        def make():
+            values = base.copy()
+            for port, src, src_port in links:
+                values[port] = held[src] if src_port is None else getattr(held[src], src_port)
+            record = new(tp)
+            set_dict(record, "__dict__", values)
+            return record
+
+        return make
+
+    def _make_stepper(self, slot: _Slot):
+        make_inputs = self._input_maker(slot)
+        system_step, out_type, name, i = slot.system.step, slot.output_type, slot.name, slot.index
+        held, time_of, count, pending, dependents = (
+            self._held,
+            self._time_of,
+            self._count,
+            self._pending,
+            slot.dependents,
+        )
+        check_output = self._check_output
+
+        def step(t: float):
+            out = system_step(t, make_inputs())
+            if type(out) is not out_type:
+                check_output(name, out, "step()")
+            count[i] += 1
+            pending.discard(name)
+            held[i] = out
+            time_of[i] = t
+            for d in dependents:
+                pending.add(d)
+            return out
+
+        step.make_inputs = make_inputs  # type: ignore[attr-defined]
+        return step
 
     def system(self, name: str) -> LeafSystem:
         """The system added under ``name``."""
@@ -328,17 +457,17 @@ class Diagram:
     def output(self, name: str) -> Any:
         """Latest output record of ``name`` (its initial output before its first step)."""
         self.system(name)
-        return self._outputs[name]
+        return self._held[self._index[name]]
 
     def output_time(self, name: str) -> float:
         """Time of ``name``'s latest output (``-inf`` before its first step or sample)."""
         self.system(name)
-        return self._times[name]
+        return self._time_of[self._index[name]]
 
     def steps_of(self, name: str) -> int:
         """How many times ``name`` has stepped."""
         self.system(name)
-        return self._steps[name]
+        return self._count[self._index[name]]
 
     def is_pending(self, name: str) -> bool:
         """True if ``name`` is event-driven and one of its sources has a sample it has not read."""
@@ -346,42 +475,32 @@ class Diagram:
 
     def inputs_of(self, name: str) -> Any:
         """The input record ``name`` would read now (``None`` for a source)."""
-        tp = self._systems[name].input_type()
-        if tp is None:
-            return None
-        values = dict(self._fixed[name])
-        outputs = self._outputs
-        for port, src, src_port in self._inputs[name]:
-            values[port] = outputs[src] if src_port is None else getattr(outputs[src], src_port)
-        return tp(**values)
+        self.system(name)
+        return self._steppers[self._index[name]].make_inputs()
 
-    def _publish(self, name: str, t: float, out: Any) -> None:
-        self._outputs[name] = out
-        self._times[name] = t
-        for d in self._event_dependents[name]:
-            self._pending.add(d)
+    def stepper(self, name: str):
+        """``step(t)``: :meth:`step` of system ``name``, its wiring resolved once (an executor's inner loop)."""
+        self.system(name)
+        return self._stepper_by_name[name]
 
     def step(self, name: str, t: float) -> Any:
         """Step system ``name`` at time ``t`` on its current inputs; store and return its output."""
-        system = self._systems[name]
-        out = system.step(t, self.inputs_of(name))
-        if type(out) is not self._output_types[name]:
-            self._check_output(name, out, "step()")
-        self._steps[name] += 1
-        self._pending.discard(name)
-        self._publish(name, t, out)
-        return out
+        return self._stepper_by_name[name](t)
 
     def inject(self, name: str, t: float, outputs: Any) -> None:
         """Set the output of an event-driven source (no inputs) from outside: an arriving sample."""
         system = self.system(name)
         if system.rate_hz is not None or system.input_type() is not None:
             raise ValidationError(
-                f"Expected an event-driven source without inputs to inject into, got {name!r} "
-                f"(rate_hz={system.rate_hz!r})"
+                "Expected an event-driven source without inputs to inject into, got "
+                f"{name!r} (rate_hz={system.rate_hz!r})"
             )
         self._check_output(name, outputs, "injected sample")
-        self._publish(name, t, outputs)
+        i = self._index[name]
+        self._held[i] = outputs
+        self._time_of[i] = t
+        for d in self._slots[i].dependents:
+            self._pending.add(d)
 
     def reset(self) -> None:
         """Reset every system and the held outputs; generators back to where they were at build."""

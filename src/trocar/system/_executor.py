@@ -42,21 +42,26 @@ class PeriodicSchedule:
     ``due(t)`` is true at the first tick at or after the next sample instant (within ``eps``);
     ``advance(t)`` moves to the first sample instant strictly after ``t``, so a system slower
     than the tick never steps twice for one instant and one faster than it would skip.
+    ``next_due_s`` is that instant, ``next_sample / rate_hz``, computed once per advance (an executor's
+    inner loop compares ``t + eps_s >= next_due_s``, the same test as ``due``).
     """
 
     def __init__(self, rate_hz: float, eps_s: float):
         self.rate_hz = float(rate_hz)
         self.eps_s = float(eps_s)
         self.next_sample = 0
+        self.next_due_s = 0.0
 
     def due(self, t: float) -> bool:
-        return t + self.eps_s >= self.next_sample / self.rate_hz
+        return t + self.eps_s >= self.next_due_s
 
     def advance(self, t: float) -> None:
         self.next_sample = math.floor((t + self.eps_s) * self.rate_hz) + 1
+        self.next_due_s = self.next_sample / self.rate_hz
 
     def reset(self) -> None:
         self.next_sample = 0
+        self.next_due_s = 0.0
 
 
 class SimulatedClock:
@@ -85,6 +90,8 @@ class SimulatedClock:
                 )
         eps = 1e-9 / self.base_rate_hz
         self._schedules = {n: PeriodicSchedule(r, eps) for n, r in rates.items() if r is not None}
+        # in the diagram's order: each system's step (its wiring resolved once) and schedule (None: event-driven)
+        self._plan = tuple((n, diagram.stepper(n), self._schedules.get(n)) for n in diagram.names)
         self._tick = 0
         self.t = 0.0
 
@@ -100,15 +107,14 @@ class SimulatedClock:
         """Advance one base tick: step every due periodic and every pending event-driven system."""
         t = self._tick / self.base_rate_hz
         self.t = t
-        d = self.diagram
-        for name in d.names:
-            sched = self._schedules.get(name)
+        is_pending = self.diagram.is_pending
+        for name, step, sched in self._plan:
             if sched is not None:
-                if sched.due(t):
-                    d.step(name, t)
+                if t + sched.eps_s >= sched.next_due_s:
+                    step(t)
                     sched.advance(t)
-            elif d.is_pending(name):
-                d.step(name, t)
+            elif is_pending(name):
+                step(t)
         self._tick += 1
 
     def run(self, duration_s: float, *, until: Callable[[float, Diagram], bool] | None = None) -> float:
