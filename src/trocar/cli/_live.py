@@ -22,6 +22,7 @@ from trocar.cli._live_args import (
     bench_child_args,
     check_robot,
     check_times,
+    check_view,
     check_wall,
     device_names,
     load_files,
@@ -188,7 +189,7 @@ def live(
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
     from trocar.bench import LiveOptions
 
-    _check_view(mcap, foxglove)
+    check_view(mcap, foxglove)
     camera_index = check_wall(controller, wall, camera, camera_calibration)
     check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
     child_args = bench_child_args(bench_sim, tracker, robot, geometry, surface, bench_args)
@@ -266,17 +267,6 @@ def live(
         bench_sim=child_args,
     )
     return _run(args)  # the transport's log is rate-limited by the transport itself (once a second per kind and peer)
-
-
-def _check_view(mcap: bool, foxglove: str | None) -> None:
-    """``--mcap`` / ``--foxglove`` need the mcap extra (one line, exit 2, before anything connects); the view's
-    address is checked."""
-    if mcap or foxglove is not None:
-        from trocar.io.mcap import parse_view_address, require_mcap_extra
-
-        require_mcap_extra("foxglove", "trocar live --mcap" if mcap else "trocar live --foxglove")
-        if foxglove is not None:
-            parse_view_address(foxglove)
 
 
 @dataclass(frozen=True)

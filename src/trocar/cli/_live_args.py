@@ -31,6 +31,17 @@ def check_wall(controller: str, wall: str, camera: str | None, camera_calibratio
     return camera_index
 
 
+def check_view(mcap: bool, foxglove: str | None) -> None:
+    """``--mcap`` / ``--foxglove`` need the mcap extra (one line, exit 2, before anything connects); the view's
+    address is checked."""
+    if mcap or foxglove is not None:
+        from trocar.io.mcap import parse_view_address, require_mcap_extra
+
+        require_mcap_extra("foxglove", "trocar live --mcap" if mcap else "trocar live --foxglove")
+        if foxglove is not None:
+            parse_view_address(foxglove)
+
+
 def addresses(tracker: str, master: str | None, publish: str | None):
     """The tracker's ``(host, port)`` and the master's (None: the tracker's connection carries it); ``publish``
     checked (it is opened by its address)."""
