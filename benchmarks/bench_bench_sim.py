@@ -17,8 +17,8 @@ same noise; the wire adds the transport (float32 millimetres), the setpoint's ar
 delay through the client) and the wall clock. The table prints the max depth beyond the wall
 (true tip), the fallbacks, the client's receive-to-send time, and the tip sample's age when the client
 receives it (its measurement time on the sender's clock to the receipt: the bench's rod solve and
-the transport; the two clocks are the same machine's ``time.time()`` and ``time.monotonic()``). It is the side-by-side of ``trocar live``
-in miniature, not a replacement for it.
+the transport; the two clocks are the same machine's ``time.time()`` and ``time.monotonic()``). It is the
+side-by-side of ``trocar live`` in miniature, not a replacement for it.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.io.igtl import TOKEN_KEY, IgtlClient, Message, String, Transform
-from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial, supervised_wrist_command
+from trocar.sim.flexion.bench import BenchGeometry, initial_wrist, run_flexion_trial, supervised_wrist_command
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
 DURATION_S = float(os.environ.get("TROCAR_BENCH_SIM_S", "20"))
@@ -49,9 +49,17 @@ def _in_process(cfg, geo, subject: int) -> dict:
     rng = np.random.default_rng(SEED)
     op_rng, sensor_rng = rng.spawn(2)
     traits = sample_traits(np.random.default_rng(np.random.SeedSequence(0, spawn_key=(subject,))))
-    op = SyntheticSubject(traits, op_rng, surface_center=geo.surface_center, normal_out=geo.normal_out, e_lateral=geo.e_lateral,
-                          e_vertical=geo.e_vertical, wall_depth_m=cfg.wall_depth_m, circle_radius_m=cfg.circle_diameter_m / 2,
-                          rate_hz=cfg.sensor_rate_hz)  # fmt: skip
+    op = SyntheticSubject(
+        traits,
+        op_rng,
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+        wall_depth_m=cfg.wall_depth_m,
+        circle_radius_m=cfg.circle_diameter_m / 2,
+        rate_hz=cfg.sensor_rate_hz,
+    )
     log = run_flexion_trial("flex_track", op, sensor_rng, duration_s=DURATION_S, cfg=cfg)
     return {"max_depth_mm": 1e3 * float(log.depth_beyond_wall_m.max()), "fallbacks": dict(log.fallbacks)}
 
@@ -74,13 +82,36 @@ def _claim(client: IgtlClient, device: str, timeout_s: float = 30.0) -> str:
 
 
 def _over_the_wire(cfg, geo, subject: int) -> dict:
-    proc = subprocess.Popen([sys.executable, "-m", "trocar", "bench-sim", "--serve", "0", "--seed", str(SEED), "--subject", str(subject),
-                             "--duration", str(DURATION_S + 3)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trocar",
+            "bench-sim",
+            "--serve",
+            "0",
+            "--seed",
+            str(SEED),
+            "--subject",
+            str(subject),
+            "--duration",
+            str(DURATION_S + 3),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     host, port = proc.stdout.readline().strip().rsplit(" ", 1)[-1].rsplit(":", 1)
     client = IgtlClient(host, int(port))
     token = _claim(client, "RobotCommand")  # the device bench-sim names in BenchSimInfo["command_authority"]
-    ctrl = controller_for_variant("flex_track", cfg.rod_length_m, cfg.EI, gain=cfg.controller_gain, max_wrist_step_m=cfg.max_wrist_step_m,
-                                  straight_tolerance_rad=cfg.straight_tolerance_rad, method=cfg.method)  # fmt: skip
+    ctrl = controller_for_variant(
+        "flex_track",
+        cfg.rod_length_m,
+        cfg.EI,
+        gain=cfg.controller_gain,
+        max_wrist_step_m=cfg.max_wrist_step_m,
+        straight_tolerance_rad=cfg.straight_tolerance_rad,
+        method=cfg.method,
+    )
     monitor = SafetyMonitor(initial_wrist(cfg, geo), max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
     fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
     latest, depth_mm, fallbacks, events, compute_ns, age_s = {}, [], {}, {}, [], []
@@ -117,13 +148,28 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                 tip, ws, w = latest[DEVICES["tip"]], latest[DEVICES["wrist_sensor"]], latest[DEVICES["wrist"]]
                 p_des = fixture.apply(m.content.matrix[:3, 3] * 1e-3).p_tip_adjusted_world
                 p_w = w.content.matrix[:3, 3] * 1e-3  # the robot's measured_cp (the realistic model's p_w source)
-                inputs = FlexionControlInputs(p_des, p_w, ws.content.matrix[:3, 2], geo.p_port, tip.content.matrix[:3, 3] * 1e-3,
-                                              tip.content.matrix[:3, 2], ws.timestamp_s - epoch0, tip.timestamp_s - epoch0)  # fmt: skip
+                inputs = FlexionControlInputs(
+                    p_des,
+                    p_w,
+                    ws.content.matrix[:3, 2],
+                    geo.p_port,
+                    tip.content.matrix[:3, 3] * 1e-3,
+                    tip.content.matrix[:3, 2],
+                    ws.timestamp_s - epoch0,
+                    tip.timestamp_s - epoch0,
+                )
                 _, so = supervised_wrist_command(
                     t, ctrl, monitor, inputs, p_w, w.timestamp_s - epoch0, fallbacks, events
                 )
-                client.send(Message(DEVICES["servo"], Transform(pose_from_direction(1e3 * so.p_wrist_setpoint_world)), time.time(),
-                                    {"TransformStatus": "OK", TOKEN_KEY: token}, 2))  # fmt: skip
+                client.send(
+                    Message(
+                        DEVICES["servo"],
+                        Transform(pose_from_direction(1e3 * so.p_wrist_setpoint_world)),
+                        time.time(),
+                        {"TransformStatus": "OK", TOKEN_KEY: token},
+                        2,
+                    )
+                )
                 compute_ns.append(time.monotonic_ns() - rec.rx_ns)
         proc.wait(timeout=30)
     finally:
@@ -131,10 +177,17 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
         if proc.poll() is None:
             proc.kill()
     line = proc.stdout.read().strip().splitlines()[-1]
-    return {"max_depth_mm": max(depth_mm), "fallbacks": fallbacks, "events": events, "samples": len(depth_mm),
-            "tip_age_median_ms": 1e3 * float(np.median(age_s)), "tip_age_p99_ms": 1e3 * float(np.percentile(age_s, 99)),
-            "rx_to_send_median_ms": float(np.median(compute_ns)) * 1e-6, "rx_to_send_p99_ms": float(np.percentile(compute_ns, 99)) * 1e-6,
-            "bench_sim": line}  # fmt: skip
+    return {
+        "max_depth_mm": max(depth_mm),
+        "fallbacks": fallbacks,
+        "events": events,
+        "samples": len(depth_mm),
+        "tip_age_median_ms": 1e3 * float(np.median(age_s)),
+        "tip_age_p99_ms": 1e3 * float(np.percentile(age_s, 99)),
+        "rx_to_send_median_ms": float(np.median(compute_ns)) * 1e-6,
+        "rx_to_send_p99_ms": float(np.percentile(compute_ns, 99)) * 1e-6,
+        "bench_sim": line,
+    }
 
 
 @pytest.mark.parametrize("subject", range(SUBJECTS))
@@ -152,16 +205,20 @@ def teardown_module(module):
         return
     print(f"\nFlex-Track, bench-sim (realistic sensor model), seed {SEED}, {DURATION_S:g} s per subject")
     print(
-        f"{'subject':>7s} {'in-process mm':>13s} {'wire mm':>8s} {'ratio':>6s}  {'fallbacks in-process / wire':34s} {'rx->send med/p99 ms':>20s}"
+        f"{'subject':>7s} {'in-process mm':>13s} {'wire mm':>8s} {'ratio':>6s}  "
+        f"{'fallbacks in-process / wire':34s} {'rx->send med/p99 ms':>20s}"
     )
     for r in ROWS:
         a, b = r["in_process"], r["wire"]
         print(
-            f"{r['subject']:7d} {a['max_depth_mm']:13.3f} {b['max_depth_mm']:8.3f} {b['max_depth_mm'] / a['max_depth_mm']:6.2f}  "
-            f"{str(a['fallbacks']) + ' / ' + str(b['fallbacks']):34s} {b['rx_to_send_median_ms']:9.3f} / {b['rx_to_send_p99_ms']:.3f}"
+            f"{r['subject']:7d} {a['max_depth_mm']:13.3f} {b['max_depth_mm']:8.3f} "
+            f"{b['max_depth_mm'] / a['max_depth_mm']:6.2f}  "
+            f"{str(a['fallbacks']) + ' / ' + str(b['fallbacks']):34s} "
+            f"{b['rx_to_send_median_ms']:9.3f} / {b['rx_to_send_p99_ms']:.3f}"
         )
         print(
-            f"        tip sample age at receipt (measurement -> client): median {b['tip_age_median_ms']:.3f} ms, p99 {b['tip_age_p99_ms']:.3f} ms"
+            f"        tip sample age at receipt (measurement -> client): median {b['tip_age_median_ms']:.3f} ms, "
+            f"p99 {b['tip_age_p99_ms']:.3f} ms"
         )
         print(f"        {b['bench_sim']}")
     a = np.mean([r["in_process"]["max_depth_mm"] for r in ROWS])

@@ -226,7 +226,8 @@ def test_receipt_latency_with_and_without_the_view():
         r = _paced_run(with_view)
         rows.append((with_view, r))
     print(
-        f"\n144 Hz sender in another process -> this process awake (ms), {DURATION_S:.0f} s each, load {os.getloadavg()[0]:.1f}:"
+        f"\n144 Hz sender in another process -> this process awake (ms), {DURATION_S:.0f} s each, "
+        f"load {os.getloadavg()[0]:.1f}:"
     )
     for with_view, r in rows:
         extra = (

@@ -429,7 +429,8 @@ def test_breathing_surface_streams_the_endoscope_pair_and_its_calibration(bench)
     np.testing.assert_allclose(dev[DEVICES["camera"]][0].content.matrix, cal["T_tracker_left_camera_mm"], atol=1e-3)
     info = json.loads(dev[DEVICES["info"]][0].content.text)
     assert info["surface"] == "breathing" and info["breathing"]["respiration_bpm"] == 75.0
-    # the expected noise-free pairs: the same camera generator (the third child of --seed, after the subject's and the sensors')
+    # the expected noise-free pairs: the same camera generator (the third child of --seed, after the subject's and
+    # the sensors')
     geo_surface = BreathingSurface.for_bench(GEO, "breathing")
     ref = EndoscopeSystem(geo_surface, np.random.default_rng(5).spawn(3)[2])
     for side, base in (("left_image", ref.left), ("right_image", ref.right)):

@@ -215,10 +215,9 @@ class FakeBench:
 
     def __init__(self, flood: int = 0, seed: int = 0):
         from trocar.bench import bench_sim_config
-        from trocar.sim.flexion.bench import initial_wrist
         from trocar.io.igtl import CommandAuthority, IgtlServer
         from trocar.sim._wrist import WristPDPlant
-        from trocar.sim.flexion.bench import BenchGeometry
+        from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
 
         self.cfg = cfg = bench_sim_config("ideal")
         self.geo = geo = BenchGeometry.from_config(cfg)
@@ -610,11 +609,13 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
             )
         )
     print(
-        "\nsubject | in-process max depth mm | live max depth mm | ratio | fit_failed in-process / live | rx->servo median / p99 ms | live lateness p99 ms | SCHED_FIFO"
+        "\nsubject | in-process max depth mm | live max depth mm | ratio | fit_failed in-process / live | "
+        "rx->servo median / p99 ms | live lateness p99 ms | SCHED_FIFO"
     )
     for r in rows:
         print(
-            f"{r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[2] / r[1]:.2f} | {r[3]} / {r[4]} | {r[5]:.2f} / {r[6]:.2f} | {r[7]:.3f} | {r[8]}"
+            f"{r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[2] / r[1]:.2f} | {r[3]} / {r[4]} | "
+            f"{r[5]:.2f} / {r[6]:.2f} | {r[7]:.3f} | {r[8]}"
         )
     a, b = np.mean([r[1] for r in rows]), np.mean([r[2] for r in rows])
     print(f"mean | {a:.3f} | {b:.3f} | {b / a:.2f}")

@@ -39,8 +39,24 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
     observer = intruder = None
     try:
         # live first, waiting for the bench (start-up is not what this test is about: --no-rt, generous timeouts)
-        live = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "40", "--out", str(out), "--no-rt",
-                    "--tracker-timeout", "0.5", "--robot-timeout", "0.5", "--connect-timeout", "30")  # fmt: skip
+        live = Proc(
+            "live",
+            "--tracker",
+            addr,
+            "--robot",
+            addr,
+            "--duration",
+            "40",
+            "--out",
+            str(out),
+            "--no-rt",
+            "--tracker-timeout",
+            "0.5",
+            "--robot-timeout",
+            "0.5",
+            "--connect-timeout",
+            "30",
+        )
         procs.append(live)
         bench, _ = _bench_sim("--duration", "90", "--out", str(bench_out), serve=f"127.0.0.1:{port}")
         procs.append(bench)
@@ -64,8 +80,20 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
         else:
             raise AssertionError(f"live never moved the wrist: {''.join(live.err_lines)[-2000:]}")
         # a second controller's claim is refused naming the first: it never enables, the first runs on
-        live2 = Proc("live", "--tracker", addr, "--robot", addr, "--duration", "5", "--out", str(tmp_path / "live2"),
-                     "--no-rt", "--connect-timeout", "30")  # fmt: skip
+        live2 = Proc(
+            "live",
+            "--tracker",
+            addr,
+            "--robot",
+            addr,
+            "--duration",
+            "5",
+            "--out",
+            str(tmp_path / "live2"),
+            "--no-rt",
+            "--connect-timeout",
+            "30",
+        )
         procs.append(live2)
         code2, stdout2, stderr2 = live2.finish(90.0)
         assert code2 == 3 and "command authority is held by 127.0.0.1:" in stderr2 + stdout2, stdout2 + stderr2
@@ -83,8 +111,15 @@ def test_an_intruders_commands_move_nothing_and_fault_live(tmp_path):
         target[0] = 150.0
         t_first = time.monotonic()
         for _ in range(300):
-            intruder.send(Message(DEVICES["servo"], Transform(pose_from_direction(target)), time.time(),
-                                  {"TransformStatus": "OK"}, header_version=2))  # fmt: skip
+            intruder.send(
+                Message(
+                    DEVICES["servo"],
+                    Transform(pose_from_direction(target)),
+                    time.time(),
+                    {"TransformStatus": "OK"},
+                    header_version=2,
+                )
+            )
             time.sleep(0.005)
         code, stdout, stderr = live.finish(60.0)
         time.sleep(0.5)  # the bench keeps streaming: the robot held where live left it

@@ -1,6 +1,7 @@
-"""The whole scene from a live run to 3D Slicer's connector library: ``trocar live --wall tracked --scene-serve`` against
-``trocar bench-sim --surface breathing``, received by the reference C++ OpenIGTLink library (the peer of
-``tests/io/test_cpp_peer.py``, built by ``.ci/install-openigtlink.sh``) as Slicer's OpenIGTLinkIF would as a client."""
+"""The whole scene from a live run to 3D Slicer's connector library: ``trocar live --wall tracked --scene-serve``
+against ``trocar bench-sim --surface breathing``, received by the reference C++ OpenIGTLink library (the peer of
+``tests/io/test_cpp_peer.py``, built by ``.ci/install-openigtlink.sh``) as Slicer's OpenIGTLinkIF would as a
+client."""
 
 from __future__ import annotations
 
@@ -25,10 +26,22 @@ def test_a_tracked_wall_run_sends_slicer_the_surface_the_wrist_with_its_rotation
     procs.append(bench)
     scene_port = _free_port()
     live = Proc(
-        "live", "--tracker", f"igtl://127.0.0.1:{port}", "--wall", "tracked", "--duration", "12",
-        "--scene-serve", str(scene_port), "--out", str(tmp_path / "run"), "--tracker-timeout", "0.5",
-        "--robot-timeout", "0.5",
-    )  # fmt: skip
+        "live",
+        "--tracker",
+        f"igtl://127.0.0.1:{port}",
+        "--wall",
+        "tracked",
+        "--duration",
+        "12",
+        "--scene-serve",
+        str(scene_port),
+        "--out",
+        str(tmp_path / "run"),
+        "--tracker-timeout",
+        "0.5",
+        "--robot-timeout",
+        "0.5",
+    )
     procs.append(live)
     assert live.wait_err("live: running", timeout_s=90), "".join(live.err_lines)
     sensor = IgtlClient("127.0.0.1", port).start()  # the wrist sensor's direction, read beside the scene

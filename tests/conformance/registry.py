@@ -1456,7 +1456,9 @@ BENCH_PROCESS = [
     Entry("EndoscopeSystem", _endoscope, lambda rng, t: None),
     Entry("_Heartbeat", lambda rng: _lazy("trocar.bench._live_diagram", "_Heartbeat")(100.0), lambda rng, t: None),
     Entry("_Publisher", lambda rng: _lazy("trocar.bench._bench_sim", "_Publisher")(_WireLog()), _publish_inputs),
-    Entry("_FramePublisher", lambda rng: _lazy("trocar.bench._bench_sim", "_FramePublisher")(_WireLog()), _frame_inputs),
+    Entry(
+        "_FramePublisher", lambda rng: _lazy("trocar.bench._bench_sim", "_FramePublisher")(_WireLog()), _frame_inputs
+    ),
 ]
 
 REGISTRY: list[Entry] = (
