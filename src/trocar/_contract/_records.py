@@ -14,6 +14,7 @@ import dataclasses
 import math
 import types
 import typing
+import weakref
 from typing import Any
 
 import numpy as np
@@ -75,14 +76,27 @@ class Record:
         if names is None:  # cached on the class itself (not inherited: a subclass has its own fields)
             names = tuple(f.name for f in dataclasses.fields(self))
             type.__setattr__(cls, "_record_field_names", names)
-        for name in names:
-            v = getattr(self, name)
-            if isinstance(v, np.ndarray):
-                flags = v.flags
-                if flags.writeable or v.base is not None:
+        try:
+            values = self.__dict__  # the fields themselves (a frozen dataclass without __slots__)
+        except AttributeError:
+            values = None
+        if values is None:
+            for name in names:
+                v = getattr(self, name)
+                if isinstance(v, _ndarray) and (v.flags.writeable or v.base is not None):
                     v = v.copy()
                     v.flags.writeable = False
                     object.__setattr__(self, name, v)
+            return
+        for name in names:
+            v = values[name] if name in values else getattr(self, name)  # (an unset field raises as before)
+            if isinstance(v, _ndarray) and (v.flags.writeable or v.base is not None):
+                v = v.copy()
+                v.flags.writeable = False
+                values[name] = v
+
+
+_ndarray = np.ndarray
 
 
 def is_record_type(tp) -> bool:
@@ -118,6 +132,12 @@ def why_not_contract_record(tp) -> str | None:
     return None
 
 
+#: ``{record type: ((field, annotated type, constructor field), ...)}``: a type's annotations resolved once (with
+#: ``from __future__ import annotations`` each resolution compiles every annotation string again; a diagram's build
+#: asks for each port type several times).
+_FIELD_TYPES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 @typing.no_type_check
 def record_fields(tp: type, *, derived: bool = False) -> dict[str, Any]:
     """``{field: annotated type}`` of a record type, in declaration order.
@@ -125,8 +145,12 @@ def record_fields(tp: type, *, derived: bool = False) -> dict[str, Any]:
     Only the constructor's fields, unless ``derived`` (fields computed in ``__post_init__``,
     ``field(init=False)``, are output ports too but cannot be inputs).
     """
-    hints = typing.get_type_hints(tp)
-    return {f.name: hints.get(f.name, Any) for f in dataclasses.fields(tp) if f.init or derived}
+    fields = _FIELD_TYPES.get(tp)
+    if fields is None:
+        hints = typing.get_type_hints(tp)
+        fields = tuple((f.name, hints.get(f.name, Any), f.init) for f in dataclasses.fields(tp))
+        _FIELD_TYPES[tp] = fields
+    return {name: hint for name, hint, init in fields if init or derived}
 
 
 def _union_members(tp) -> tuple:
