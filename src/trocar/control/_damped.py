@@ -89,16 +89,11 @@ def _solve3(m, v):
     return x0, x1, x2
 
 
-def damped_least_squares3(J: np.ndarray, b: np.ndarray, sigma_threshold: float, max_damping: float) -> DampedSolution:
-    """:func:`damped_least_squares` for a 3x3 ``J`` in scalar arithmetic (once per servo tick).
-
-    ``s_min`` comes from the closed-form smallest eigenvalue of ``J^T J``; the solution is
-    ``J^-1 b`` (adjugate) when ``s_min >= sigma_threshold`` and
-    ``(J^T J + lambda^2 I)^-1 J^T b`` otherwise, equal to the SVD form. Agrees with
-    :func:`damped_least_squares` to rounding (tested).
-    """
-    (j11, j12, j13), (j21, j22, j23), (j31, j32, j33) = J.tolist()
-    b1, b2, b3 = b.tolist()
+def damped_step3(J_rows, b1: float, b2: float, b3: float, sigma_threshold: float, max_damping: float):
+    """The scalar core of :func:`damped_least_squares3`: ``(x, s_min, damping)`` for ``J`` as nested row tuples
+    and ``b`` as three floats, ``x`` a tuple of three floats; ``x`` is ``None`` when ``J`` is singular and no
+    damping is allowed (the caller takes the SVD's least-norm solution, :func:`damped_least_squares`)."""
+    (j11, j12, j13), (j21, j22, j23), (j31, j32, j33) = J_rows
     a11 = j11 * j11 + j21 * j21 + j31 * j31
     a12 = j11 * j12 + j21 * j22 + j31 * j32
     a13 = j11 * j13 + j21 * j23 + j31 * j33
@@ -107,11 +102,25 @@ def damped_least_squares3(J: np.ndarray, b: np.ndarray, sigma_threshold: float, 
     a33 = j13 * j13 + j23 * j23 + j33 * j33
     s_min = math.sqrt(max(_eigvalsh3_min(a11, a12, a13, a22, a23, a33), 0.0))
     if s_min >= sigma_threshold:
-        x = _solve3(((j11, j12, j13), (j21, j22, j23), (j31, j32, j33)), (b1, b2, b3))
-        return DampedSolution(x=np.array(x), sigma_min=s_min, damping=0.0)
+        return _solve3(J_rows, (b1, b2, b3)), s_min, 0.0
     lam2 = (1.0 - (s_min / sigma_threshold) ** 2) * max_damping**2
     if lam2 == 0.0 and s_min == 0.0:  # singular and no damping allowed: least-norm solution
-        return damped_least_squares(J, b, sigma_threshold, max_damping)
+        return None, s_min, 0.0
     jtb = (j11 * b1 + j21 * b2 + j31 * b3, j12 * b1 + j22 * b2 + j32 * b3, j13 * b1 + j23 * b2 + j33 * b3)
     x = _solve3(((a11 + lam2, a12, a13), (a12, a22 + lam2, a23), (a13, a23, a33 + lam2)), jtb)
-    return DampedSolution(x=np.array(x), sigma_min=s_min, damping=math.sqrt(lam2))
+    return x, s_min, math.sqrt(lam2)
+
+
+def damped_least_squares3(J: np.ndarray, b: np.ndarray, sigma_threshold: float, max_damping: float) -> DampedSolution:
+    """:func:`damped_least_squares` for a 3x3 ``J`` in scalar arithmetic (once per servo tick).
+
+    ``s_min`` comes from the closed-form smallest eigenvalue of ``J^T J``; the solution is
+    ``J^-1 b`` (adjugate) when ``s_min >= sigma_threshold`` and
+    ``(J^T J + lambda^2 I)^-1 J^T b`` otherwise, equal to the SVD form. Agrees with
+    :func:`damped_least_squares` to rounding (tested). The arithmetic is :func:`damped_step3`'s.
+    """
+    b1, b2, b3 = b.tolist()
+    x, s_min, damping = damped_step3(J.tolist(), b1, b2, b3, sigma_threshold, max_damping)
+    if x is None:
+        return damped_least_squares(J, b, sigma_threshold, max_damping)
+    return DampedSolution(x=np.array(x), sigma_min=s_min, damping=damping)

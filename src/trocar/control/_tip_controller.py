@@ -49,7 +49,7 @@ import numpy as np
 
 from trocar._contract import EVENT, NAN3, LeafSystem, Record, check_rate, finite3
 from trocar._validation import check_choice, check_positive
-from trocar.control._tip_update import TipStepParameters, tip_update
+from trocar.control._tip_update import TipStepParameters, inverse_update, tip_update
 from trocar.errors import ValidationError
 from trocar.instruments import InstrumentModel, RigidShaft, ShaftMeasurement
 
@@ -150,9 +150,31 @@ class TipControllerOutputs(Record):
     p_tip_model_world: np.ndarray = field(default_factory=lambda: NAN3)
 
 
-def _safe_norm(v: np.ndarray) -> float:
-    """Euclidean norm of a (3,) vector without overflow for huge finite entries."""
-    return math.hypot(*v.tolist())
+def _measurement(p_w, p_p, wrist_direction, tip_direction, p_tip) -> ShaftMeasurement:
+    """The shaft measurement for the model, its vectors copied into one fresh writeable block.
+
+    :meth:`~trocar.instruments.FlexibleShaft.fit` hands its vectors to a numba kernel compiled for writeable
+    arrays and copies (and re-checks) each read-only one it gets; the controller's inputs are read-only record
+    arrays, so one copy of the block here replaces five checked copies there. The block is new at each update
+    and referenced only by this measurement, so nothing the model keeps can change afterwards, and no record
+    holds it (the outputs keep the controller's own arrays).
+    """
+    rows = [p_w, p_p]
+    if wrist_direction is not None:
+        rows.append(wrist_direction)
+    if tip_direction is not None:
+        rows.append(tip_direction)
+    if p_tip is not None:
+        rows.append(p_tip)
+    block = np.array(rows)
+    k = 2
+    if wrist_direction is not None:
+        wrist_direction, k = block[k], k + 1
+    if tip_direction is not None:
+        tip_direction, k = block[k], k + 1
+    if p_tip is not None:
+        p_tip = block[k]
+    return ShaftMeasurement(block[0], block[1], wrist_direction, tip_direction, p_tip)
 
 
 def _unit3(v) -> np.ndarray | None:
@@ -244,6 +266,7 @@ class TipController(LeafSystem):
         self.params = TipStepParameters(method, gain, max_wrist_step_m, sigma_threshold, max_damping)
         self.max_sample_age_s = check_positive(max_sample_age_s, "max_sample_age_s")
         self.max_wrist_jump_m = check_positive(max_wrist_jump_m, "max_wrist_jump_m")
+        self._max_jump2 = self.max_wrist_jump_m**2
         if int(frozen_updates) != frozen_updates or frozen_updates < 2:
             raise ValidationError(f"Expected frozen_updates an integer >= 2, got {frozen_updates!r}")
         self.frozen_updates = int(frozen_updates)
@@ -346,23 +369,25 @@ class TipController(LeafSystem):
         -------
         TipControllerOutputs
         """
-        if not isinstance(inputs, TipControllerInputs):
+        if type(inputs) is not TipControllerInputs and not isinstance(inputs, TipControllerInputs):
             raise ValidationError(f"Expected inputs to be TipControllerInputs, got {type(inputs).__name__}")
         model, tracked = self.model, self._tracked
         shaft, source = model.shaft_model, self.tip_source
-        p_d = finite3(inputs.p_tip_desired_world)
         p_w = finite3(inputs.p_wrist_world)
-        p_p = finite3(inputs.p_port_world)
         if p_w is None:
             return self._hold("wrist_invalid", shaft, source)
-        if self._stale(t, inputs.t_wrist_sample_s):
+        t_w = inputs.t_wrist_sample_s
+        if t_w is not None and self._stale(t, t_w):
             return self._hold("wrist_stale", shaft, source)
-        if self._last_setpoint is not None:
-            dj = p_w - self._last_setpoint
-            if float(dj @ dj) > self.max_wrist_jump_m**2:
+        last = self._last_setpoint
+        if last is not None:
+            dj = p_w - last
+            if float(dj @ dj) > self._max_jump2:
                 return self._hold("wrist_spike", shaft, source)
+        p_d = finite3(inputs.p_tip_desired_world)
         if p_d is None:
             return self._hold("desired_invalid", shaft, source)
+        p_p = finite3(inputs.p_port_world)
         if p_p is None:
             return self._hold("port_invalid", shaft, source)
         dpw = p_p - p_w
@@ -380,11 +405,10 @@ class TipController(LeafSystem):
 
         fit = None
         if model is not self.fallback:
-            measurement = ShaftMeasurement(
-                p_w, p_p, _unit3(inputs.wrist_direction_world), t_dir, p_tip_meas if tracked else None
-            )
             try:
-                fit = model.tip_and_jacobian_from(measurement)
+                fit = model.tip_and_jacobian_from(
+                    _measurement(p_w, p_p, _unit3(inputs.wrist_direction_world), t_dir, p_tip_meas if tracked else None)
+                )
             except (ValueError, ArithmeticError):
                 fit = None
             if fit is None:
@@ -394,23 +418,34 @@ class TipController(LeafSystem):
             fit = model.tip_and_jacobian_from(ShaftMeasurement(p_w, p_p))
         p_t = p_tip_meas if tracked else fit.p_tip_world
 
-        u = tip_update(fit.jacobian, p_d, p_t, p_w, self.params)
-        if not u.finite:
-            return self._hold("jacobian_invalid", self.shaft_model, self.tip_source)
-        sp = u.p_wrist_desired_world
+        params = self.params
+        if params.method == "inverse":
+            setpoint, (dx, dy, dz), sigma_min, damped, limited, finite = inverse_update(
+                fit.jacobian, p_d, p_t, p_w, params
+            )
+            if not finite:
+                return self._hold("jacobian_invalid", self.shaft_model, self.tip_source)
+            sp = np.array(setpoint)
+            tip_error_m = math.hypot(dx, dy, dz)  # no overflow for huge finite entries
+        else:
+            u = tip_update(fit.jacobian, p_d, p_t, p_w, params)
+            if not u.finite:
+                return self._hold("jacobian_invalid", self.shaft_model, self.tip_source)
+            sp, sigma_min, damped, limited = u.p_wrist_desired_world, u.sigma_min, u.damped, u.step_limited
+            tip_error_m = math.hypot(*u.dp_tip_world.tolist())
         sp.flags.writeable = False  # a new array no one else holds: frozen in place, not copied by the record
         self._last_setpoint = sp
         return TipControllerOutputs(
             p_wrist_desired_world=sp,
             p_tip_world=p_t,
-            tip_error_m=_safe_norm(u.dp_tip_world),
+            tip_error_m=tip_error_m,
             shaft_model_used=model.shaft_model,
             tip_source_used=source,
             fallback=fallback,
             hold=False,
-            sigma_min=u.sigma_min,
-            damped=u.damped,
-            step_limited=u.step_limited,
+            sigma_min=sigma_min,
+            damped=damped,
+            step_limited=limited,
             port_distance_m=fit.port_distance_m,
             port_prior_weight=fit.port_prior_weight,
             p_tip_model_world=fit.p_tip_world,

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trocar._validation import check_choice, check_positive
-from trocar.control._damped import damped_least_squares3
+from trocar.control._damped import damped_least_squares, damped_least_squares3, damped_step3
 from trocar.errors import ValidationError
 
 
@@ -119,6 +119,45 @@ class TipUpdate(NamedTuple):
     finite: bool
 
 
+def inverse_update(
+    J: np.ndarray,
+    p_tip_desired_world: np.ndarray,
+    p_tip_world: np.ndarray,
+    p_wrist_world: np.ndarray,
+    params: TipStepParameters,
+) -> tuple[tuple[float, float, float], tuple[float, float, float], float, bool, bool, bool]:
+    """:func:`tip_update` with ``method="inverse"`` in scalar arithmetic, the once-per-tick form:
+    ``(setpoint, tip error, sigma_min, damped, step_limited, finite)`` with the setpoint ``p_w + Delta p_w`` and the
+    tip error ``Delta p_t`` as float triples (m, world).
+
+    The same operations in the same order as :func:`jacobian_wrist_step` and :func:`limit_step` over arrays
+    (elementwise array arithmetic is the scalar arithmetic), so the numbers are bitwise :func:`tip_update`'s; no
+    array is made on the way.
+    """
+    pdx, pdy, pdz = p_tip_desired_world.tolist()
+    ptx, pty, ptz = p_tip_world.tolist()
+    dx, dy, dz = pdx - ptx, pdy - pty, pdz - ptz  # eq. (2)
+    g = params.gain
+    bx, by, bz = g * dx, g * dy, g * dz
+    x, sigma_min, damping = damped_step3(J.tolist(), bx, by, bz, params.sigma_threshold, params.max_damping)
+    if x is None:  # singular and no damping allowed: the SVD's least-norm solution (and its sigma_min)
+        sol = damped_least_squares(J, np.array([bx, by, bz]), params.sigma_threshold, params.max_damping)
+        x, sigma_min, damping = sol.x.tolist(), sol.sigma_min, sol.damping
+    x0, x1, x2 = x
+    finite = math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)
+    max_norm = params.max_wrist_step_m
+    n = math.hypot(x0, x1, x2)  # no overflow for huge finite entries
+    limited = n > max_norm
+    if limited:
+        f = max_norm / n
+        x0, x1, x2 = x0 * f, x1 * f, x2 * f
+        if math.hypot(x0, x1, x2) > max_norm:  # rounding guard
+            f = 1.0 - 1e-15
+            x0, x1, x2 = x0 * f, x1 * f, x2 * f
+    wx, wy, wz = p_wrist_world.tolist()
+    return (wx + x0, wy + x1, wz + x2), (dx, dy, dz), sigma_min, damping > 0.0, limited, finite
+
+
 def tip_update(
     J: np.ndarray,
     p_tip_desired_world: np.ndarray,
@@ -139,6 +178,11 @@ def tip_update(
         Finite (the callers validate them).
     params : TipStepParameters
     """
+    if params.method == "inverse":
+        sp, dp_t, sigma_min, damped, limited, finite = inverse_update(
+            J, p_tip_desired_world, p_tip_world, p_wrist_world, params
+        )
+        return TipUpdate(np.array(sp), np.array(dp_t), sigma_min, damped, limited, finite)
     dp_t = p_tip_desired_world - p_tip_world  # eq. (2)
     dp_w, sigma_min, damped = jacobian_wrist_step(
         J, dp_t, params.method, params.gain, params.sigma_threshold, params.max_damping

@@ -99,7 +99,8 @@ class ForbiddenRegionFixture:
         q = np.array([x + e * nx, y + e * ny, z + e * nz])
         n = self.plane.normal
         for _ in range(8):
-            r = min(float(q @ n), nx * q[0] + ny * q[1] + nz * q[2]) - self._offset
+            qx, qy, qz = q.tolist()  # Python floats: the same products and sums as on numpy's scalars
+            r = min(float(q @ n), nx * qx + ny * qy + nz * qz) - self._offset
             if r >= 0.0:
                 break
             q = q + (-r + 8.0 * math.ulp(scale)) * n
