@@ -13,8 +13,8 @@
 - Robots: :class:`Robot`, the CRTK-named robot interface (``measured_cp``, ``servo_cp``, ``move_cp``,
   ``measured_js``, ``servo_jp``, ``servo_jf``, ``measured_cf``, ``servo_cf``, ``servo_cv``, ``operating_state``,
   ...; ``Robot.capabilities`` says which a backend offers), its stamped values (:class:`StampedPose`,
-  :class:`JointState`, :class:`StampedWrench`, :class:`StampedTwist`) and states; the robot as blocks of a diagram on the wall clock,
-  :class:`RobotStateSource` and :class:`RobotCommandSink`; the backends live with their I/O
+  :class:`JointState`, :class:`StampedWrench`, :class:`StampedTwist`) and states; the robot as blocks of a diagram
+  on the wall clock, :class:`RobotStateSource` and :class:`RobotCommandSink`; the backends live with their I/O
   (:class:`trocar.sim.robot.SimulatedWristRobot`, :class:`trocar.io.igtl.IgtlRobot`,
   :class:`trocar.hardware.dxl_robot.DynamixelRobot`), :func:`trocar.bench.open_robot` picks one.
 - Sinks and sources: :class:`Recorder`, :class:`ConstantSource`, :class:`FunctionSource`,

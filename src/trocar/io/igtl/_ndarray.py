@@ -88,7 +88,8 @@ class NDArray:
         need = math.prod(shape) * dt.itemsize  # Python integers: no overflow, nothing allocated
         if n_bytes - head != need:
             raise MalformedBodyError(
-                f"Expected {need} data bytes for an NDARRAY of shape {shape} x {dt.itemsize} bytes, got {n_bytes - head}"
+                f"Expected {need} data bytes for an NDARRAY of shape {shape} x {dt.itemsize} bytes, "
+                f"got {n_bytes - head}"
             )
         a = np.frombuffer(content, dtype=dt, count=math.prod(shape), offset=head)
         try:
