@@ -137,8 +137,6 @@ BENCHES = {
     # the rod 30 deg down to the dish (BenchConfig's own default; the first bench of this study)
     "inclined_30": {"rod_inclination_deg": 30.0, "lateral_stiffness_factor": 3.0, "tear_distance_mm": 2.38},
 }
-
-
 """Named sets of the bench's three unknowns (option ``bench``); each can be overridden by its own option."""
 
 

@@ -25,8 +25,6 @@ import numpy as np
 from trocar.studies.flexion_identification.trial import FIT_TARGETS, HELD_OUT, PAPER, PARAMETERS
 
 ACCEPT_Z = {"max_depth_mm": 3.0, "time_in_region_pct": 1.5}
-
-
 """The flexion study's acceptance of its default (issue 33): within 3 (depth) and 1.5 (time) of the paper's SDs."""
 
 

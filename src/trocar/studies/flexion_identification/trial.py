@@ -27,8 +27,6 @@ import numpy as np
 from trocar.studies import flexion as fx
 
 PARAMETERS = ("rod_inclination_deg", "lateral_stiffness_factor", "tear_distance_mm")
-
-
 """The identified parameters: the grid axes of this study, in this order."""
 
 
@@ -37,8 +35,6 @@ GRID = {
     "lateral_stiffness_factor": (1.5, 3.0, 6.0),
     "tear_distance_mm": (1.19, 2.38, 4.76),
 }
-
-
 """Full mode: 7 x 3 x 3 = 63 cells (the sensitivity study's ranges of ``c`` and ``r_tear``; the inclination
 from the horizontal rod to 30 deg either way, finer where the rod rises to the dish)."""
 
@@ -47,8 +43,6 @@ QUICK_GRID = {"rod_inclination_deg": (-20.0, 0.0), "lateral_stiffness_factor": (
 
 
 OPTIONS = {"subjects": 3, "trial_duration_s": 60.0, "population_seed": 0}
-
-
 """``subjects`` per cell (the flexion study's first ones), the trial length (the paper's minute)."""
 
 
@@ -56,14 +50,10 @@ CONTROLLER = "straight_calculate"
 
 
 FIT_TARGETS = ("max_depth_mm", "time_in_region_pct")
-
-
 """The two numbers of the paper the fit uses (Straight-Calculate only)."""
 
 
 HELD_OUT = ("area_trapezoid_mm2", "area_projection_mm2")
-
-
 """Straight-Calculate's numbers the fit does not use: the check of the identified set."""
 
 

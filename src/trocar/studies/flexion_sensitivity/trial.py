@@ -43,15 +43,11 @@ BASELINE = {
     "port_friction": fx.OPTIONS["port_friction"],
     "noise_axes": fx.OPTIONS["noise_axes"],
 }
-
-
 """The default bench of the flexion study (its options: the identified set of the three unknowns since issue 33),
 the centre of every sweep."""
 
 
 MAP_INCLINATIONS = tuple(sorted({BASELINE["rod_inclination_deg"], 0.0, 30.0}))
-
-
 """The maps' inclinations: the default bench's, the horizontal rod and the rod 30 deg down to the dish (the
 flexion study's named benches)."""
 
@@ -68,8 +64,6 @@ SWEEPS = {
     "port_friction": (0.0, 0.1, 0.3),
     "noise_axes": ("3d", "per_axis"),
 }
-
-
 """One-at-a-time sweeps (full mode): each value with the other parameters at :data:`BASELINE`."""
 
 
@@ -93,8 +87,6 @@ MAPS = {
     ),
     "stiffness_x_bandwidth": ("lateral_stiffness_factor", (3.0, 6.0, 12.0), "wrist_bandwidth_hz", (4.0, 8.0, 16.0)),
 }
-
-
 """Pairwise 3x3 maps (full mode): ``name -> (row parameter, values, column parameter, values)``."""
 
 
@@ -119,8 +111,6 @@ TRACE_WINDOW_S = 3.0
 
 
 OPTIONS = {"subjects": 6, "trial_duration_s": 20.0, "population_seed": 0, "sensor_model": "ideal"}
-
-
 """``sensor_model``: the flexion study's tracker error model for every cell (``"ideal"``: the paper's rms noise;
 ``"realistic"``: plus static field distortion, mounting and registration errors, ``p_w`` from the robot)."""
 
