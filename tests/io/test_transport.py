@@ -114,16 +114,27 @@ def test_allow_list_and_many_clients():
     srv.close()
 
 
+def _drops(endpoint) -> list[tuple[int, str]]:
+    return [(t, text) for t, kind, text in list(endpoint.events) if kind == "disconnected"]
+
+
 def test_dead_peer_detected_within_100_ms_and_the_client_reconnects():
     srv = IgtlServer(port=0).start()
     cli = IgtlClient("127.0.0.1", srv.port, expected_period_s=1 / 144, backoff_initial_s=0.02).start()
-    assert _wait(lambda: cli.connected)
-    srv.send(Message("X", Transform(_T(0))))
-    assert cli.get(1.0) is not None
-    t0 = time.monotonic()
-    assert _wait(lambda: cli.stats["silent"] >= 1, 1.0)  # nothing sent: silent > max(100 ms, 5 periods)
-    dt = time.monotonic() - t0
-    assert 0.09 < dt < 2.0, dt  # not before max(100 ms, 5 periods); the upper bound only guards against never
+    for _ in range(5):  # a loaded machine may keep the server from sending within 100 ms of the connection
+        assert _wait(lambda: cli.connected and srv.connected)  # the server's side too, or the send goes nowhere
+        n_drops = len(_drops(cli))  # the drops of the connections before this one
+        srv.send(Message("X", Transform(_T(0))))
+        r = cli.get(0.5)
+        if r is not None:
+            break
+    assert r is not None
+    assert _wait(lambda: len(_drops(cli)) > n_drops, 1.0)  # nothing sent: silent > max(100 ms, 5 periods)
+    t_drop, text = _drops(cli)[n_drops]  # this connection's
+    assert "dead peer" in text, text
+    assert _wait(lambda: cli.stats["silent"] >= 1, 1.0)  # counted (just after its event)
+    silence_s = (t_drop - r.rx_ns) * 1e-9  # from the last byte's read, both time.monotonic_ns()
+    assert 0.1 <= silence_s < 2.0, silence_s  # not before the limit; the upper bound only guards against never
     assert _wait(lambda: cli.stats["connected"] >= 2, 2.0)  # reconnected after the backoff
     cli.close()
     srv.close()
