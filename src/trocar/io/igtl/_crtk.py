@@ -33,11 +33,13 @@ base frame into it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
 
+from trocar._contract import freeze_array
 from trocar._validation import check_array, check_transform
 from trocar.errors import ValidationError
 from trocar.io.igtl._authority import TOKEN_KEY
@@ -169,6 +171,7 @@ class CrtkCodec:
         self.T_world_base = np.eye(4) if T_world_base is None else check_transform(T_world_base, "T_world_base").copy()
         self.T_base_world = np.linalg.inv(self.T_world_base)
         self._R_wb, self._R_bw = self.T_world_base[:3, :3].copy(), self.T_base_world[:3, :3].copy()
+        self._scales: dict[tuple[Unit, Unit], float] = {}  # (received, expected) -> the prefix's scale
         self.position_unit = _uniform_unit(units)
         self.effort_unit = _uniform_unit(tuple(EFFORT_UNITS[u] for u in units))
 
@@ -211,18 +214,21 @@ class CrtkCodec:
 
     def measured_js(self, position, velocity=None, effort=None, *, timestamp_s: float = 0.0) -> Message:
         """The joint state as sawOpenIGTLink's NDARRAY (6, n) (flags 0 and values 0 for what is NaN or None)."""
-        p = np.asarray(position, dtype=np.float64)
-        n = len(self.joint_units) or p.size
-        rows = np.zeros((6, n))
-        for k, (v, name) in enumerate(((position, "position"), (velocity, "velocity"), (effort, "effort"))):
+        n = len(self.joint_units) or np.asarray(position, dtype=np.float64).size
+        rows = []
+        for v, name in ((position, "position"), (velocity, "velocity"), (effort, "effort")):
             if v is None:
+                rows += [[0.0] * n, [0.0] * n]
                 continue
             a = np.asarray(v, dtype=np.float64)
-            if a.shape != (n,) or np.isinf(a).any():
+            if a.shape != (n,):
                 raise ValidationError(f"Expected {name} with shape ({n},), finite or NaN (not measured), got {v!r}")
-            ok = np.isfinite(a)
-            rows[2 * k] = ok
-            rows[2 * k + 1] = np.where(ok, a, 0.0)
+            vals = a.tolist()
+            if any(math.isinf(x) for x in vals):
+                raise ValidationError(f"Expected {name} with shape ({n},), finite or NaN (not measured), got {v!r}")
+            ok = [x == x for x in vals]  # NaN: not measured
+            rows += [[1.0 if k else 0.0 for k in ok], [x if k else 0.0 for x, k in zip(vals, ok)]]
+        rows = np.array(rows, dtype=np.float64)
         return self._message("measured_js", NDArray(rows), timestamp_s, None)
 
     def servo_jp(self, q, *, timestamp_s: float = 0.0, token: str | None = None) -> Message:
@@ -295,10 +301,15 @@ class CrtkCodec:
             raise MalformedBodyError(f"Expected a SENSOR of {n} values on {dev!r}, got {c.values.size}")
         if c.unit == _NO_UNIT:
             return c.values
-        if unit == _NO_UNIT or not Unit(factors=c.unit.factors).equivalent(unit):
-            want = f"no unit or {unit}" if unit != _NO_UNIT else "no unit (SI values in the stated order)"
-            raise UnitsError(f"Expected {want} on {dev!r}, got unit {c.unit} (code {c.unit.code:#018x})")
-        return c.values * c.unit.scale
+        scale = self._scales.get((c.unit, unit))
+        if scale is None:
+            if unit == _NO_UNIT or not Unit(factors=c.unit.factors).equivalent(unit):
+                want = f"no unit or {unit}" if unit != _NO_UNIT else "no unit (SI values in the stated order)"
+                raise UnitsError(f"Expected {want} on {dev!r}, got unit {c.unit} (code {c.unit.code:#018x})")
+            if len(self._scales) >= 64:
+                self._scales.clear()
+            scale = self._scales[(c.unit, unit)] = c.unit.scale
+        return freeze_array(c.values * scale, copy=False)
 
     def _decode_js(self, c, dev: str, t_s: float) -> JointState:
         if not isinstance(c, NDArray):
@@ -308,12 +319,20 @@ class CrtkCodec:
         if a.ndim != 2 or a.shape[0] != 6 or (n and a.shape[1] != n) or a.dtype.kind != "f":
             want = f"(6, {n})" if n else "(6, n)"
             raise MalformedBodyError(f"Expected a float NDARRAY of shape {want} on {dev!r}, got {a.dtype} {a.shape}")
-        a = a.astype(np.float64)
-        flags, values = a[0::2], a[1::2]
-        if not np.all((flags == 0.0) | (flags == 1.0)):
-            raise MalformedBodyError(f"Expected flags 0 or 1 in rows 0, 2, 4 of {dev!r}, got {flags.tolist()}")
-        ok = flags == 1.0
-        if not np.all(np.isfinite(values[ok])):
-            raise MalformedBodyError(f"Expected finite joint values where flagged on {dev!r}, got {values.tolist()}")
-        out = np.where(ok, values, np.nan)
+        rows = a.tolist()  # a handful of floats: Python is faster than numpy's per-call cost here
+        out = []
+        for k in range(3):
+            r = []
+            for flag, v in zip(rows[2 * k], rows[2 * k + 1]):
+                if flag == 1.0 and math.isfinite(v):
+                    r.append(v)
+                elif flag == 0.0:
+                    r.append(math.nan)
+                elif flag == 1.0:
+                    raise MalformedBodyError(
+                        f"Expected finite joint values where flagged on {dev!r}, got {rows[2 * k + 1]}"
+                    )
+                else:
+                    raise MalformedBodyError(f"Expected flags 0 or 1 in rows 0, 2, 4 of {dev!r}, got {rows[2 * k]}")
+            out.append(freeze_array(np.array(r, dtype=np.float64), copy=False))
         return JointState(t_s, out[0], out[1], out[2])

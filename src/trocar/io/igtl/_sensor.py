@@ -12,6 +12,7 @@ and a stated order (``docs/openigtlink.md``, "CRTK over OpenIGTLink").
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 
@@ -64,7 +65,8 @@ class Sensor:
             )
         unit = Unit.from_code(code)
         v = np.frombuffer(content, dtype=">f8", count=n, offset=_HEAD.size).astype(np.float64)
-        if not np.all(np.isfinite(v)):
+        finite = all(map(math.isfinite, v.tolist())) if n <= 16 else bool(np.isfinite(v).all())  # small: no ufunc
+        if not finite:
             raise MalformedBodyError(f"Expected finite SENSOR values, got {v.tolist()}")
         v.flags.writeable = False
         return cls(v, unit, status)

@@ -13,6 +13,7 @@ it, ``"N*m"``, ``"m/s^2"``, ``"mm"`` (the prefix on the first factor), and :meth
 
 from __future__ import annotations
 
+import functools
 import re
 from collections import Counter
 from dataclasses import dataclass
@@ -161,7 +162,10 @@ class Unit:
     def from_code(cls, code: int) -> Unit:
         """Decode a wire code (``igtl_unit_unpack``), refusing what the specification does not define:
         prefix 8, unit codes 28-63, exponent -8, an exponent on an empty slot (:class:`MalformedBodyError`)."""
-        code = int(code)
+        return _unit_from_code(int(code)) if cls is Unit else cls._from_code(int(code))
+
+    @classmethod
+    def _from_code(cls, code: int) -> Unit:
         if not 0 <= code < 1 << 64:
             raise MalformedBodyError(f"Expected a 64-bit unit code, got {code}")
         p = code >> 60
@@ -204,3 +208,9 @@ class Unit:
             return {k: v for k, v in c.items() if v}
 
         return self.scale == other.scale and dims(self) == dims(other)
+
+
+@functools.lru_cache(maxsize=256)
+def _unit_from_code(code: int) -> Unit:
+    """:meth:`Unit.from_code`, remembered: a stream repeats a few codes (a refused code raises, and is not kept)."""
+    return Unit._from_code(code)
