@@ -19,6 +19,10 @@ class NoOutputs(Record):
     """The output of a sink: nothing."""
 
 
+#: The one ``NoOutputs`` value a sink returns at every step (a record without fields: nothing to copy or change).
+_NOTHING = NoOutputs()
+
+
 _INPUT_RECORDS: dict[tuple, type] = {}
 
 
@@ -69,17 +73,18 @@ class Recorder(LeafSystem):
         return self._Inputs
 
     def initial_output(self) -> NoOutputs:
-        return NoOutputs()
+        return _NOTHING
 
     def reset(self) -> None:
         self._t: list[float] = []
         self._rows: dict[str, list] = {k: [] for k in self.ports}
+        self._appends = tuple((k, col.append) for k, col in self._rows.items())
 
     def step(self, t: float, inputs) -> NoOutputs:
         self._t.append(t)
-        for k, col in self._rows.items():
-            col.append(getattr(inputs, k))
-        return NoOutputs()
+        for k, append in self._appends:
+            append(getattr(inputs, k))
+        return _NOTHING
 
     def columns(self) -> dict[str, list]:
         return {"t_s": list(self._t), **{k: list(v) for k, v in self._rows.items()}}

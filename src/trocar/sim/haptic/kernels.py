@@ -39,13 +39,30 @@ def backlash_cable_torque(dx, dv, half_gap, k, d):
 
 
 @numba.njit(cache=True)
-def _encoder(xm, zero_off, counts):
-    """Encoder readings of the motor angles: ``floor((x_m + offset) / q) q`` with ``q = 2 pi / counts``."""
-    out = np.empty(3)
+def _encoder_into(xm, zero_off, counts, out):
+    """Encoder readings of the motor angles, ``floor((x_m + offset) / q) q`` with ``q = 2 pi / counts``, into
+    ``out``."""
     for j in range(3):
         qz = 2.0 * np.pi / counts[j]
         out[j] = np.floor((xm[j] + zero_off[j]) / qz) * qz
+
+
+@numba.njit(cache=True)
+def _encoder(xm, zero_off, counts):
+    """Encoder readings of the motor angles (:func:`_encoder_into`) as a new array."""
+    out = np.empty(3)
+    _encoder_into(xm, zero_off, counts, out)
     return out
+
+
+@numba.njit(cache=True)
+def _drive_state_into(xm, xl, zero_off, counts, xm_out, xl_out, enc_out):
+    """The drives' state after a period, for a block's output record: copies of the motor and link angles and the
+    encoder readings, each into a fresh array of the caller's (the record keeps them without copying)."""
+    for j in range(3):
+        xm_out[j] = xm[j]
+        xl_out[j] = xl[j]
+    _encoder_into(xm, zero_off, counts, enc_out)
 
 
 # ---------------------------------------------------------------- offset-circle tracking
@@ -145,15 +162,17 @@ def _simulate(q_des, x0, P, r, m_payload, dt_ctrl, substeps, counts, zero_off, t
 
 
 @numba.njit(cache=True)
-def _pid_update(q_des, meas, integ, dfilt, prev_meas, gains, tau_lim, deriv_cut, dt_ctrl):
+def _pid_update(q_des, meas, integ, dfilt, prev_meas, gains, tau_lim, deriv_cut, dt_ctrl, tau):
     """One period of the three independent-joint PIDs (the controller half of :func:`_simulate`):
     derivative on the measurement through a first-order filter, torque saturation, conditional
-    integration (anti-windup). Updates ``integ``, ``dfilt``, ``prev_meas`` in place and returns the
-    torques; if any setpoint or measurement is not finite, returns zero torques and changes nothing."""
-    tau = np.zeros(3)
+    integration (anti-windup). Updates ``integ``, ``dfilt``, ``prev_meas`` in place and writes the
+    torques into ``tau``; if any setpoint or measurement is not finite, writes zero torques and changes
+    nothing else."""
+    for j in range(3):
+        tau[j] = 0.0
     for j in range(3):
         if not (np.isfinite(q_des[j]) and np.isfinite(meas[j])):
-            return tau
+            return
     for j in range(3):
         e = q_des[j] - meas[j]
         raw_d = -(meas[j] - prev_meas[j]) / dt_ctrl
@@ -169,7 +188,13 @@ def _pid_update(q_des, meas, integ, dfilt, prev_meas, gains, tau_lim, deriv_cut,
         else:
             integ[j] += e * dt_ctrl
         tau[j] = u
-    return tau
+
+
+@numba.njit(cache=True)
+def _plant_step(xm, xl, vm, vl, tau, P, r, m_payload, h, substeps, zero_off, counts, xm_out, xl_out, enc_out):
+    """The plant block's whole step in one call: :func:`_plant_period`, then :func:`_drive_state_into`."""
+    _plant_period(xm, xl, vm, vl, tau, P, r, m_payload, h, substeps)
+    _drive_state_into(xm, xl, zero_off, counts, xm_out, xl_out, enc_out)
 
 
 @numba.njit(cache=True)
@@ -316,14 +341,16 @@ def _true_penetration(xl_rows, r, nrm, dwall):
 
 
 @numba.njit(cache=True)
-def _render(qm, r, K, nrm, dwall, tau_lim):
+def _render(qm, r, K, nrm, dwall, tau_lim, tau):
     """The wall at the encoder pose (the renderer half of :func:`_simulate_wall`): forward kinematics,
-    penetration, ``F = K pen n``, ``tau = J^T F``, scaled as a whole to the torque limits. Returns
-    (tau, commanded force magnitude, saturated); a non-finite reading gives zero torque."""
-    tau = np.zeros(3)
+    penetration, ``F = K pen n``, ``tau = J^T F``, scaled as a whole to the torque limits. Writes the
+    torques into ``tau`` and returns (commanded force magnitude, saturated); a non-finite reading gives
+    zero torque."""
+    for j in range(3):
+        tau[j] = 0.0
     for j in range(3):
         if not np.isfinite(qm[j]):
-            return tau, 0.0, False
+            return 0.0, False
     p, Jp = _tip_and_jac(qm[0], qm[1], r * qm[2], r)
     pen = dwall - (nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2])
     fmag = K * pen if pen > 0.0 else 0.0
@@ -339,7 +366,14 @@ def _render(qm, r, K, nrm, dwall, tau_lim):
         sat = True
         for j in range(3):
             tau[j] = tau[j] / worst
-    return tau, fmag / worst, sat
+    return fmag / worst, sat
+
+
+@numba.njit(cache=True)
+def _hand_plant_step(xm, xl, vm, vl, tau, ref, P, r, hand, h, substeps, acc, zero_off, counts, xm_out, xl_out, enc_out):
+    """The hand plant block's whole step in one call: :func:`_hand_plant_period`, then :func:`_drive_state_into`."""
+    _hand_plant_period(xm, xl, vm, vl, tau, ref, P, r, hand, h, substeps, acc)
+    _drive_state_into(xm, xl, zero_off, counts, xm_out, xl_out, enc_out)
 
 
 @numba.njit(cache=True)

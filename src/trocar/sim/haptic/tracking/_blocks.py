@@ -12,7 +12,7 @@ import numpy as np
 from trocar._contract import NAN3
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.sim.haptic.kernels import _encoder, _pid_update, _plant_period
+from trocar.sim.haptic.kernels import _drive_state_into, _pid_update, _plant_step
 from trocar.sim.haptic.tracking._setup import TrackingConfig, _prepare, true_tip_world
 from trocar.system import (
     Diagram,
@@ -140,7 +140,8 @@ class JointPIDController(LeafSystem):
             if not all_finite(meas):
                 return JointTorques(np.zeros(3))
             self._prev = np.array(meas, dtype=float)
-        tau = _pid_update(
+        tau = np.empty(3)
+        _pid_update(
             q_des,
             meas,
             self._integ,
@@ -150,15 +151,17 @@ class JointPIDController(LeafSystem):
             self.tau_limit_nm,
             self.deriv_cut_rad_s,
             self.dt_s,
+            tau,
         )
-        return JointTorques(freeze_array(tau, copy=False))  # fresh from the kernel: kept without a copy
+        return JointTorques(freeze_array(tau, copy=False))  # fresh, filled by the kernel: kept without a copy
 
 
 class JointDrivePlant(LeafSystem):
     """The three joint drives (two-mass, backlash, friction, payload gravity) with their encoders.
 
-    Each step holds the torques for one control period and integrates it in ``substeps`` (one
-    numba call, :func:`_plant_period`), then reads the encoders. A NaN torque propagates into the
+    Each step holds the torques for one control period and integrates it in ``substeps``, then reads the
+    encoders: one numba call (:func:`~trocar.sim.haptic.kernels._plant_step`), which also writes the output
+    record's three arrays (fresh ones, frozen in place: no copy). A NaN torque propagates into the
     state (a plant model has no fallback; the controller never sends one). ``reset()`` returns
     to the start state.
     """
@@ -193,11 +196,9 @@ class JointDrivePlant(LeafSystem):
         self.reset()
 
     def _out(self) -> DriveState:
-        return DriveState(
-            freeze_array(self._xm),
-            freeze_array(self._xl),
-            freeze_array(_encoder(self._xm, self.zero_offset_rad, self.counts), copy=False),
-        )
+        xm, xl, enc = np.empty(3), np.empty(3), np.empty(3)
+        _drive_state_into(self._xm, self._xl, self.zero_offset_rad, self.counts, xm, xl, enc)
+        return DriveState(freeze_array(xm, copy=False), freeze_array(xl, copy=False), freeze_array(enc, copy=False))
 
     def initial_output(self) -> DriveState:
         return self._init
@@ -210,19 +211,25 @@ class JointDrivePlant(LeafSystem):
         self._init = self._out()
 
     def step(self, t: float, inputs: JointTorques) -> DriveState:
-        _plant_period(
+        xm, xl, enc = np.empty(3), np.empty(3), np.empty(3)
+        _plant_step(
             self._xm,
             self._xl,
             self._vm,
             self._vl,
-            np.asarray(inputs.tau_nm, dtype=float),
+            inputs.tau_nm,
             self.P,
             self.r_m,
             self.payload_kg,
             self.h_s,
             self.substeps,
+            self.zero_offset_rad,
+            self.counts,
+            xm,
+            xl,
+            enc,
         )
-        return self._out()
+        return DriveState(freeze_array(xm, copy=False), freeze_array(xl, copy=False), freeze_array(enc, copy=False))
 
 
 class OpticalTracker(LeafSystem):

@@ -11,7 +11,7 @@ import numpy as np
 from trocar._validation import check_positive, check_unit_vector
 from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
-from trocar.sim.haptic.kernels import _encoder, _hand_plant_period, _render
+from trocar.sim.haptic.kernels import _drive_state_into, _hand_plant_step, _render
 from trocar.sim.haptic.wall._setup import WallConfig, _prepare
 from trocar.system import (
     Diagram,
@@ -126,17 +126,25 @@ class VirtualWallRenderer(LeafSystem):
         pass
 
     def step(self, t: float, inputs: RendererInputs) -> WallCommand:
-        tau, f, sat = _render(
-            inputs.q_encoder_rad, self.r_m, self.stiffness_n_per_m, self.normal_world, self.d_wall_m, self.tau_limit_nm
+        tau = np.empty(3)
+        f, sat = _render(
+            inputs.q_encoder_rad,
+            self.r_m,
+            self.stiffness_n_per_m,
+            self.normal_world,
+            self.d_wall_m,
+            self.tau_limit_nm,
+            tau,
         )
         tau.flags.writeable = False  # fresh from this step: the record keeps it without a copy
-        return WallCommand(tau, float(f), bool(sat))
+        return WallCommand(tau, f, sat)
 
 
 class HandDevicePlant(LeafSystem):
     """The three joint drives with the operator's hand on the tip (a mass on the tip, a grip spring
-    and damper to the hand's reference), integrated over one period in ``substeps`` (one numba call,
-    :func:`_hand_plant_period`), then the encoders read (no homing offset in this demo). It also
+    and damper to the hand's reference), integrated over one period in ``substeps``, then the encoders read (no
+    homing offset in this demo): one numba call (:func:`~trocar.sim.haptic.kernels._hand_plant_step`), which
+    also writes the output record's three arrays (fresh ones, frozen in place: no copy). It also
     integrates the hand's work ``int F_hand . v_tip dt`` and the wall's energy ``int tau . dq_m``.
     A NaN input propagates (a plant model has no fallback). ``reset()`` returns to the start state.
     """
@@ -170,10 +178,14 @@ class HandDevicePlant(LeafSystem):
         self.reset()
 
     def _out(self) -> HandDeviceState:
-        enc = _encoder(self._xm, self._no_offset, self.counts)
-        enc.flags.writeable = False
+        xm, xl, enc = np.empty(3), np.empty(3), np.empty(3)
+        _drive_state_into(self._xm, self._xl, self._no_offset, self.counts, xm, xl, enc)
+        return self._record(xm, xl, enc)
+
+    def _record(self, xm: np.ndarray, xl: np.ndarray, enc: np.ndarray) -> HandDeviceState:
+        acc = self._acc.tolist()
         return HandDeviceState(
-            freeze_array(self._xm), freeze_array(self._xl), enc, float(self._acc[0]), float(self._acc[1])
+            freeze_array(xm, copy=False), freeze_array(xl, copy=False), freeze_array(enc, copy=False), acc[0], acc[1]
         )
 
     def initial_output(self) -> HandDeviceState:
@@ -188,21 +200,27 @@ class HandDevicePlant(LeafSystem):
         self._init = self._out()
 
     def step(self, t: float, inputs: HandPlantInputs) -> HandDeviceState:
-        _hand_plant_period(
+        xm, xl, enc = np.empty(3), np.empty(3), np.empty(3)
+        _hand_plant_step(
             self._xm,
             self._xl,
             self._vm,
             self._vl,
-            np.asarray(inputs.tau_nm, dtype=float),
-            np.asarray(inputs.p_hand_ref_world, dtype=float),
+            inputs.tau_nm,
+            inputs.p_hand_ref_world,
             self.P,
             self.r_m,
             self.hand,
             self.h_s,
             self.substeps,
             self._acc,
+            self._no_offset,
+            self.counts,
+            xm,
+            xl,
+            enc,
         )
-        return self._out()
+        return self._record(xm, xl, enc)
 
 
 @dataclass
