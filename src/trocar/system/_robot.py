@@ -254,8 +254,8 @@ class Robot(ABC):
     @property
     def capabilities(self) -> frozenset[str]:
         """The CRTK commands of :data:`COMMAND_HOOKS` this robot offers: those whose hook its backend implements
-        (a backend whose offer depends on its configuration narrows this). Any other raises
-        :class:`RobotCapabilityError`."""
+        (a backend whose offer depends on its configuration narrows this; the offer is fixed when the robot is
+        made, and read once). Any other raises :class:`RobotCapabilityError`."""
         cls = type(self)
         return frozenset(c for c, (hook, _) in COMMAND_HOOKS.items() if getattr(cls, hook) is not getattr(Robot, hook))
 
@@ -275,8 +275,14 @@ class Robot(ABC):
             f"(check robot.capabilities before starting a loop that needs {command})"
         )
 
+    def _has(self, command: str) -> bool:
+        caps = self.__dict__.get("_capabilities_seen")  # a backend's offer is fixed when it is made: ask once
+        if caps is None:
+            caps = self._capabilities_seen = self.capabilities
+        return command in caps
+
     def _offers(self, command: str) -> None:
-        if command not in self.capabilities:
+        if not self._has(command):
             raise self._lacks(command)
 
     # ------------------------------------------------------------------ state
@@ -322,7 +328,7 @@ class Robot(ABC):
         """The measured pose as the last :meth:`update` left it, without reading the link (the state read of a
         diagram's :class:`~trocar.system.RobotStateSource`; :meth:`measured_cp` updates first); invalid for a
         robot that measures no pose."""
-        if "measured_cp" not in self.capabilities:
+        if not self._has("measured_cp"):
             return StampedPose.invalid()
         return self._measured_cp()
 
@@ -332,7 +338,7 @@ class Robot(ABC):
         no joints, for a robot without joint feedback)."""
         if not self.joint_names:
             return JointState.invalid(0)
-        if "measured_js" not in self.capabilities:
+        if not self._has("measured_js"):
             return JointState.invalid(len(self.joint_names))
         try:
             return self._measured_js()
@@ -343,7 +349,7 @@ class Robot(ABC):
     def last_measured_cf(self) -> StampedWrench:
         """The measured wrench as the last :meth:`update` left it, without reading the link; invalid for a robot
         without a force/torque sensor."""
-        if "measured_cf" not in self.capabilities:
+        if not self._has("measured_cf"):
             return StampedWrench.invalid()
         return self._measured_cf()
 
