@@ -23,6 +23,10 @@ defined once, in a private module of one concept:
   device), :class:`BenchSimOptions`, :func:`bench_sim_config`, :func:`pose_from_direction` and the rest of its
   wire; its endoscope (``_endoscope``): :class:`EndoscopeSystem`; the bench as a child of ``trocar live
   --bench-sim`` (``_bench_child``): :class:`BenchSimChild`;
+- the haptic scenario (``trocar bench-sim --scenario haptic``; ``_haptic_bench``): :class:`HapticBenchSim` (the
+  haptic interface with a hand on its tip at 1 kHz, ``measured_js`` out, ``servo_jf`` in), :func:`serve_haptic_bench`;
+  and live (``trocar live --scenario haptic``; ``_haptic_live``): :class:`HapticLive` (the study's virtual wall
+  rendered one round trip from the device, with a passivity observer), :func:`run_haptic_live`;
 - the OpenIGTLink device names both sides use (``_devices``): :data:`DEVICES`;
 - :func:`open_robot` (``_open_robot``): ``"sim"``, ``"igtl://HOST:PORT"``, ``"dxl:/dev/ttyUSB0"`` -> a robot
   backend.
@@ -55,6 +59,8 @@ from trocar.bench._bench_sim import (
 )
 from trocar.bench._devices import DEVICES
 from trocar.bench._endoscope import EndoscopeSystem, StereoFrameSample, motion_period_s
+from trocar.bench._haptic_bench import HAPTIC_DEVICES, HapticBenchOptions, HapticBenchSim, serve_haptic_bench
+from trocar.bench._haptic_live import HAPTIC_LIVE_COLUMNS, HapticLive, open_haptic_robot, run_haptic_live
 from trocar.bench._live_config import LiveGeometry, LiveOptions, StereoCalibration, load_registration
 from trocar.bench._live_diagram import LiveFlexionBench, build_live_diagram
 from trocar.bench._live_loop import EXIT_FAULT, EXIT_OK, LiveLoop, PeerError, geometry_from_bench, wait_connected
@@ -116,6 +122,15 @@ __all__ = [
     "parse_window",
     "pose_from_direction",
     "wall_clock_wrist",
+    # the haptic scenario (bench-sim and live --scenario haptic)
+    "HAPTIC_DEVICES",
+    "HAPTIC_LIVE_COLUMNS",
+    "HapticBenchOptions",
+    "HapticBenchSim",
+    "HapticLive",
+    "open_haptic_robot",
+    "run_haptic_live",
+    "serve_haptic_bench",
     # the robot interface and its backends
     "DynamixelRobot",
     "IgtlRobot",
