@@ -1,8 +1,11 @@
 """Cooperative (Steady-Hand) robot with vision-based guidance fixtures (Hager et al. V-B), a
-:mod:`trocar.system` diagram: :mod:`~trocar.sim.cooperative.bench` wires and runs it, one module per
-block (operator, vision, robot, scene, controller)."""
+:mod:`trocar.system` diagram: :mod:`~trocar.sim.cooperative.loop` builds the loop once with its plant side a
+parameter (the study's simulated bench, bench-sim's arm in process, boundary blocks over a robot),
+:mod:`~trocar.sim.cooperative.bench` runs the study's trials, one module per block (operator, vision, robot,
+handle, scene, controller)."""
 
 from trocar.sim.cooperative.bench import (
+    POSE_SOURCES,
     CooperativeBench,
     CooperativeResult,
     build_cooperative_diagram,
@@ -11,6 +14,39 @@ from trocar.sim.cooperative.bench import (
     run_cooperative_task,
 )
 from trocar.sim.cooperative.controller import ControllerInputs, ControllerOutputs, FixtureController
+from trocar.sim.cooperative.handle import (
+    GRAVITY_WORLD_M_S2,
+    BiasedHandleSensor,
+    HandleCompensation,
+    HandleCompensationInputs,
+    HandleModel,
+    HandleReading,
+    compensate_wrench,
+    gravity_wrench,
+    tare_bias,
+)
+from trocar.sim.cooperative.loop import (
+    FIXTURES,
+    ArmSample,
+    ArmSensing,
+    ArmServoCv,
+    CooperativeArm,
+    CooperativePlantSide,
+    CooperativeSources,
+    DeadmanGate,
+    DeadmanInputs,
+    GripInputs,
+    GripOutputs,
+    GrippingOperator,
+    RobotArmPlant,
+    SimulatedArmPlant,
+    SimulatedCooperativePlant,
+    build_cooperative_loop,
+    controller_for_fixture,
+    make_cooperative_arm,
+    run_cooperative_twin,
+    task_measure,
+)
 from trocar.sim.cooperative.operator import HandWrench, OperatorParams, OperatorView, SyntheticOperator
 from trocar.sim.cooperative.robot import AdmittanceRobot, HandleSensor, RobotInputs, RobotOutputs, RobotParams
 from trocar.sim.cooperative.scene import (
@@ -56,4 +92,34 @@ __all__ = [
     "run_cooperative_task",
     "TASKS",
     "SURFACES",
+    "POSE_SOURCES",
+    "GRAVITY_WORLD_M_S2",
+    "HandleModel",
+    "gravity_wrench",
+    "tare_bias",
+    "compensate_wrench",
+    "HandleReading",
+    "BiasedHandleSensor",
+    "HandleCompensationInputs",
+    "HandleCompensation",
+    "FIXTURES",
+    "CooperativeSources",
+    "CooperativePlantSide",
+    "build_cooperative_loop",
+    "DeadmanInputs",
+    "DeadmanGate",
+    "SimulatedCooperativePlant",
+    "CooperativeArm",
+    "make_cooperative_arm",
+    "GripInputs",
+    "GripOutputs",
+    "GrippingOperator",
+    "SimulatedArmPlant",
+    "ArmSample",
+    "ArmSensing",
+    "ArmServoCv",
+    "RobotArmPlant",
+    "controller_for_fixture",
+    "task_measure",
+    "run_cooperative_twin",
 ]

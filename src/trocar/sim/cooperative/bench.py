@@ -32,13 +32,15 @@ from trocar.control.fixtures import FixtureGains
 from trocar.errors import ValidationError
 from trocar.geometry import matrix_from_rotation_vector
 from trocar.sim.cooperative.controller import FixtureController
+from trocar.sim.cooperative.loop import SimulatedCooperativePlant, build_cooperative_loop
 from trocar.sim.cooperative.operator import OperatorParams, SyntheticOperator
 from trocar.sim.cooperative.robot import AdmittanceRobot, HandleSensor, RobotParams
 from trocar.sim.cooperative.scene import TaskGoal, TaskScene, make_scene
 from trocar.sim.cooperative.vision import VisionParams, VisionSystem
-from trocar.system import Diagram, DiagramBuilder, Recorder, SimulatedClock
+from trocar.system import Diagram, Recorder, SimulatedClock
 
 __all__ = [
+    "POSE_SOURCES",
     "CooperativeBench",
     "make_cooperative_bench",
     "build_cooperative_diagram",
@@ -46,6 +48,11 @@ __all__ = [
     "cooperative_result",
     "run_cooperative_task",
 ]
+
+
+POSE_SOURCES = ("vision", "vision+kinematics", "kinematics")
+"""Where the fixture controller takes the tool pose from: the held vision estimate (the paper's), the estimate
+propagated with the robot's motion, or the robot's own kinematics (the live bench: no camera in the loop)."""
 
 
 @dataclass
@@ -96,7 +103,7 @@ def make_cooperative_bench(
     vision: VisionParams | None = None,
     robot: RobotParams | None = None,
     offset_m: float = 3e-3,
-    pose_source: Literal["vision", "vision+kinematics"] = "vision",
+    pose_source: Literal["vision", "vision+kinematics", "kinematics"] = "vision",
 ) -> CooperativeBench:
     """Draw one trial's scene and build its blocks (all draws from ``rng``, in a fixed order:
     scene, operator, vision biases, calibration error)."""
@@ -104,13 +111,14 @@ def make_cooperative_bench(
     op_p = operator or OperatorParams()
     vis_p = vision or VisionParams()
     rob_p = robot or RobotParams()
-    if pose_source not in ("vision", "vision+kinematics"):
-        raise ValidationError(f"Expected pose_source in ('vision', 'vision+kinematics'), got {pose_source!r}")
+    if pose_source not in POSE_SOURCES:
+        raise ValidationError(f"Expected pose_source in {POSE_SOURCES}, got {pose_source!r}")
     scene = make_scene(task, surface_kind, rng, offset_m)
     rate = rob_p.rate_hz
     op = SyntheticOperator(op_p, rng, 1.0 / rate)
     sensor = HandleSensor(rob_p, rng)
-    cam = VisionSystem(vis_p, rng, scene.p0, scene.R0[:, 2], step_rate_hz=rate) if fixture else None
+    with_camera = fixture and pose_source != "kinematics"
+    cam = VisionSystem(vis_p, rng, scene.p0, scene.R0[:, 2], step_rate_hz=rate) if with_camera else None
     bot = AdmittanceRobot(rob_p, scene.p0, scene.R0)
     R_cal = matrix_from_rotation_vector(rng.normal(0.0, vis_p.calibration_rot_rad, 3))
     ctrl = FixtureController(scene, gains, fixture, R_cal, pose_source, rate_hz=rate)
@@ -118,37 +126,11 @@ def make_cooperative_bench(
 
 
 def build_cooperative_diagram(bench: CooperativeBench) -> Diagram:
-    """Wire the bench's blocks (causal order within a tick: record, goal, operator, sensor,
-    vision, controller, robot -- the recorder logs the pose the tick starts from)."""
-    b = DiagramBuilder()
-    b.add(
-        "record",
-        Recorder({"p_tip_world": np.ndarray, "z_tool_world": np.ndarray, "switched": bool}, rate_hz=bench.rate_hz),
-    )
-    b.add("goal", bench.goal)
-    b.add("operator", bench.operator)
-    b.add("sensor", bench.sensor)
-    if bench.vision is not None:
-        b.add("vision", bench.vision)
-    b.add("controller", bench.controller)
-    b.add("robot", bench.robot)
-
-    b.connect("robot.p_tip_world", "record.p_tip_world")
-    b.connect("robot.z_tool_world", "record.z_tool_world")
-    b.connect("controller.switched", "record.switched")
-    b.connect("robot.p_tip_world", "goal.p_tip_world")
-    b.connect("robot", "operator")  # p_tip_world, z_tool_world
-    b.connect("goal", "operator")  # p_goal_world, a_goal_world
-    b.connect("operator", "sensor")  # force_world, torque_world
-    if bench.vision is not None:
-        b.connect("robot", "vision")  # the true pose the camera sees
-        b.connect("vision", "controller.vision")
-    else:
-        b.fix_input("controller.vision", None)
-    b.connect("sensor", "controller.wrench")
-    b.connect("robot.p_tip_world", "controller.p_robot_world")
-    b.connect("controller", "robot")  # v_world, omega_world
-    return b.build()
+    """The study's diagram: :func:`~trocar.sim.cooperative.loop.build_cooperative_loop` with the simulated arm,
+    operator, sensor and vision (:class:`~trocar.sim.cooperative.loop.SimulatedCooperativePlant`) as its plant side
+    (causal order within a tick: record, goal, operator, sensor, vision, controller, robot -- the recorder logs the
+    pose the tick starts from)."""
+    return build_cooperative_loop(bench.controller, SimulatedCooperativePlant(bench))
 
 
 def run_cooperative_task(
@@ -162,7 +144,7 @@ def run_cooperative_task(
     vision: VisionParams | None = None,
     robot: RobotParams | None = None,
     offset_m: float = 3e-3,
-    pose_source: Literal["vision", "vision+kinematics"] = "vision",
+    pose_source: Literal["vision", "vision+kinematics", "kinematics"] = "vision",
     duration_s: float | None = None,
 ) -> CooperativeResult:
     """Simulate one cooperative trial with (``fixture=True``) or without a guidance fixture.

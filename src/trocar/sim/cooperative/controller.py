@@ -36,11 +36,13 @@ def _fixture_for(scene: TaskScene, gains: FixtureGains) -> TaskFixture:
 
 @dataclass(frozen=True)
 class ControllerInputs(Record):
-    """Handle wrench (robot frame), latest vision estimate, and the robot's own tip position."""
+    """Handle wrench (robot frame), latest vision estimate, and the robot's own tip position and tool axis
+    (``z_robot_world``: read by ``pose_source="kinematics"`` only)."""
 
     wrench: HandWrench
     vision: VisionOutputs | None
     p_robot_world: np.ndarray
+    z_robot_world: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,10 @@ class FixtureController(LeafSystem):
     - a frame captured before the one in use (out of order) or with a non-finite pose or
       surface is ignored, the estimate in use is kept;
     - a non-finite handle wrench or robot position gives a zero twist (the robot holds still).
+
+    ``pose_source="kinematics"`` (the live bench's: no camera in the loop): the rule runs on the robot's own tip
+    and tool axis (``p_robot_world``, ``z_robot_world``) against the known surface or target, in the robot's frame
+    (``R_cal`` unused); a non-finite or missing tool axis gives a zero twist.
     """
 
     Inputs = ControllerInputs
@@ -117,6 +123,12 @@ class FixtureController(LeafSystem):
                 inputs.p_robot_world, np.array([0.0, 0.0, -1.0]), w.force_world, w.torque_world
             )
             return ControllerOutputs(cmd.v_world, cmd.omega_world, False)
+        if self.pose_source == "kinematics":
+            z = inputs.z_robot_world
+            if z is None or not all_finite(z):
+                return ControllerOutputs(np.zeros(3), np.zeros(3), False)
+            cmd = self._fx.command_unchecked(inputs.p_robot_world, z, w.force_world, w.torque_world)
+            return ControllerOutputs(cmd.v_world, cmd.omega_world, cmd.switched)
         self._history.append((t, inputs.p_robot_world))
         est = inputs.vision
         if self._accept(est):
