@@ -51,7 +51,7 @@ def test_cpp_server_to_our_client():
         assert proc.stdout.readline().startswith("LISTENING")
         cli = IgtlClient("127.0.0.1", port)
         got = []
-        while len(got) < 60:
+        while len(got) < 61:
             r = cli.get(5.0)
             assert r is not None, f"received {[m.type for m in got]}"
             got.append(r.message)
@@ -59,7 +59,7 @@ def test_cpp_server_to_our_client():
         assert proc.wait(10) == 0
     finally:
         proc.kill()
-    assert cli.stats["crc"] == 0 and cli.stats["accepted"] == 60
+    assert cli.stats["crc"] == 0 and cli.stats["accepted"] == 61
     tr = got[:50]
     assert [m.content.matrix[0, 3] for m in tr] == [float(i) for i in range(50)]
     np.testing.assert_allclose(tr[7].content.matrix[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -104,13 +104,16 @@ def test_cpp_server_to_our_client():
     np.testing.assert_array_equal(state.position, [0.1, -0.2, 0.3])
     np.testing.assert_array_equal(state.velocity, [0.01, 0.02, -0.03])
     assert np.isnan(state.effort).all()  # the effort flag row is 0: not measured
+    arm = CrtkCodec(CrtkDevices.namespace("arm", ["servo_cv"]))
+    twist = arm.decode(dev["arm/servo_cv"], 1.0).value
+    assert twist.v_world_m_s.tolist() == [0.01, -0.005, 0.0] and twist.omega_world_rad_s.tolist() == [0, 0, 0.25]
     tau = CrtkCodec(CrtkDevices.namespace("haptic", ["servo_jf"]), joint_units=("rad",) * 3)
     np.testing.assert_allclose(tau.decode(dev["haptic/servo_jf"], 1.0).value.effort, [0.0125, -0.00725, 1.0])
 
 
 def test_our_server_to_cpp_client():
     srv = IgtlServer(port=0).start()
-    proc = subprocess.Popen([str(PEER), "receive", "127.0.0.1", str(srv.port), "11"], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([str(PEER), "receive", "127.0.0.1", str(srv.port), "13"], stdout=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 5
         while not srv.connected and time.monotonic() < deadline:
@@ -137,6 +140,12 @@ def test_our_server_to_cpp_client():
         arm = CrtkCodec(CrtkDevices.namespace("arm", ["measured_js"]), joint_units=("rad", "m"), header_version=1)
         srv.send(arm.measured_js([0.5, -0.25], [np.nan, 2.0], None, timestamp_s=1.7e9))
         srv.send(Message("Counts", NDArray(np.arange(6, dtype="<f4").reshape(2, 3) / 4)))  # little-endian source
+        # the scenarios' messages as their codecs make them (header version 1: the library reads no other; a
+        # command's body is the same, its CommandToken aside)
+        haptic = CrtkCodec(CrtkDevices.namespace("haptic", ["measured_js"]), joint_units=("rad",) * 3, header_version=1)
+        srv.send(haptic.measured_js([0.1, -0.2, 0.3], [1.0, 2.0, 3.0], [0.01, 0.02, -0.03], timestamp_s=1.7e9))
+        cv = CrtkCodec(CrtkDevices.namespace("arm", ["servo_cv"])).servo_cv([0.01, 0, 0], [0, 0, -0.5], token="t")
+        srv.send(Message(cv.device_name, cv.content, cv.timestamp_s))
         out, _ = proc.communicate(timeout=10)
     finally:
         proc.kill()
@@ -167,6 +176,13 @@ def test_our_server_to_cpp_client():
     head, values = lines[10].split(" : ")
     assert head == "NDARRAY Counts 1 10 2 2 3"  # float32, converted to big-endian on the wire
     assert [float(v) for v in values.split()] == (np.arange(6) / 4).tolist()
+    head, values = lines[11].split(" : ")
+    assert head == "NDARRAY haptic/measured_js 1 11 2 6 3"
+    rows = np.array([float(v) for v in values.split()]).reshape(6, 3)
+    np.testing.assert_array_equal(rows, [[1] * 3, [0.1, -0.2, 0.3], [1] * 3, [1, 2, 3], [1] * 3, [0.01, 0.02, -0.03]])
+    head, values = lines[12].split(" : ")
+    assert head == "SENSOR arm/servo_cv 1 6 0000000000000000 0"
+    assert [float(v) for v in values.split()] == [0.01, 0, 0, 0, 0, -0.5]
 
 
 # ---------------------------------------------------------------------- the scene, as Slicer's library gets it

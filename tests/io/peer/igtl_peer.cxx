@@ -3,8 +3,9 @@
 //
 //   igtl_peer serve PORT COUNT PERIOD_US   accept one client, send COUNT TRANSFORMs "NeedleToTracker" with
 //                                          translation (i, 2, 3) mm every PERIOD_US, then one STRING, STATUS,
-//                                          POSITION, POINT, IMAGE and POLYDATA, two SENSORs (a wrench without
-//                                          unit, "arm/measured_cf"; joint torques in mN*m, "haptic/servo_jf") and
+//                                          POSITION, POINT, IMAGE and POLYDATA, three SENSORs (a wrench and a
+//                                          twist without unit, "arm/measured_cf", "arm/servo_cv"; joint torques
+//                                          in mN*m, "haptic/servo_jf") and
 //                                          two NDARRAYs (sawOpenIGTLink's (6, 3) float64 joint state,
 //                                          "arm/measured_js"; an int16 (2, 3, 4) "Counts"); wait for the client to
 //                                          close
@@ -143,6 +144,12 @@ static int serve(int port, int count, int period_us) {
   const double wrench[6] = {1.5, -2.25, 3.0, 0.125, -0.0625, 0.03125};
   for (int i = 0; i < 6; ++i) cf->SetValue(i, wrench[i]);
   send(sock, cf);
+  igtl::SensorMessage::Pointer cv = igtl::SensorMessage::New();  // a twist (servo_cv): m/s then rad/s, no unit
+  cv->SetDeviceName("arm/servo_cv");
+  cv->SetLength(6);
+  const double twist[6] = {0.01, -0.005, 0.0, 0.0, 0.0, 0.25};
+  for (int i = 0; i < 6; ++i) cv->SetValue(i, twist[i]);
+  send(sock, cv);
   igtl::SensorMessage::Pointer jf = igtl::SensorMessage::New();  // joint torques with a unit: milli N*m
   jf->SetDeviceName("haptic/servo_jf");
   jf->SetLength(3);
