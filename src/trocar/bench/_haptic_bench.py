@@ -342,13 +342,32 @@ class HapticBenchSim:
         }
 
 
-def serve_haptic_bench(server, options: HapticBenchOptions, duration_s: float, stages, **executor_kwargs) -> dict:
-    """Warm the haptic bench with ``server`` bound but not listening, apply the real-time options, listen, serve
-    until the duration or a signal (stages ``warming``, ``serving``, ``stopping`` in ``stages``, a
-    :class:`~trocar.runner.RunStages`); prints ``bench-sim: serving on HOST:PORT`` on stdout once it listens (what
-    ``trocar live --bench-sim`` waits for). Returns the bench's summary; the server is closed."""
-    import sys
+def serve_haptic_bench(
+    server, options: HapticBenchOptions, duration_s: float, stages, *, on_listening=None, **executor_kwargs
+) -> dict:
+    """Warm the haptic bench with ``server`` bound but not listening (a client that comes early is refused and
+    retries), apply the real-time options, listen, serve until the duration or a signal.
 
+    Parameters
+    ----------
+    server : IgtlServer
+        Bound with ``listen=False``.
+    options : HapticBenchOptions
+    duration_s : float
+        s (``math.inf``: until SIGINT / SIGTERM).
+    stages : RunStages
+        The stages ``warming``, ``serving``, ``stopping`` are entered there.
+    on_listening : callable, optional
+        ``on_listening("HOST:PORT")`` once it listens (``trocar bench-sim`` prints ``bench-sim: serving on
+        HOST:PORT``, what ``trocar live --bench-sim`` waits for).
+    **executor_kwargs
+        Those of :class:`~trocar.system.RealTimeExecutor`.
+
+    Returns
+    -------
+    dict
+        The bench's summary (:meth:`HapticBenchSim.summary`); the server is closed.
+    """
     bench = None
     try:
         stages.enter("warming", f"port {server.address} reserved")
@@ -358,8 +377,8 @@ def serve_haptic_bench(server, options: HapticBenchOptions, duration_s: float, s
         stages.note("real-time options applied: " + (",".join(k for k, v in opts.items() if v["applied"]) or "none"))
         server.listen()
         stages.enter("serving", server.address)
-        print(f"bench-sim: serving on {server.address}", flush=True)
-        sys.stdout.flush()
+        if on_listening is not None:
+            on_listening(server.address)
         summary = bench.run(duration_s)
         stages.enter("stopping", summary["ended"] or "")
     finally:

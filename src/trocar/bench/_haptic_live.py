@@ -196,10 +196,12 @@ class HapticLive:
         """Enable the device (claim command authority), render until ``duration_s``, a signal or a fault; the
         device is disabled (zero torques) on every way out. Returns the exit code."""
         try:
+            self.executor.apply_realtime()  # before enable: mlockall stalls 100-200 ms, past the device's timeout
             self.robot.enable()
             self.executor.run(duration_s)
         finally:
             self.robot.disable()
+            self.executor.release_realtime()
         ended = self.executor.stop_reason or "duration"
         if self.reason is None:
             self.reason = ended if ended in _EXIT else "duration"

@@ -19,7 +19,17 @@ from trocar.errors import ValidationError
 _STAGES = ("warming", "serving", "stopping")
 
 
+#: ``--scenario``'s choices (flexion: Beasley & Howe's bench, the default).
+SCENARIOS = ("flexion", "haptic", "cooperative")
+
+
 def bench_sim(
+    scenario: str = typer.Option(
+        "flexion",
+        "--scenario",
+        help="Which bench: flexion (rod, port, EM tracker, PD wrist), haptic (the 5-DOF haptic interface with a hand "
+        "on its tip: measured_js out, servo_jf in at 1 kHz) or cooperative (an admittance arm with a handle sensor).",
+    ),
     serve: str = typer.Option(
         "18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."
     ),
@@ -67,15 +77,21 @@ def bench_sim(
         "127.0.0.1 unless given; port 0 picks a free one; the channels of docs/viewing.md; the mcap extra).",
     ),
 ) -> None:
-    """Serve the simulated flexion bench (rod, port, silicone, EM tracker, PD wrist, a synthetic master) over
-    OpenIGTLink."""
-    import math
+    """Serve a simulated bench over OpenIGTLink: the flexion bench (rod, port, silicone, EM tracker, PD wrist, a
+    synthetic master; the default), the haptic device or the cooperative arm (--scenario)."""
 
     from trocar.bench import DROP_STYLES, SENSOR_MODELS, SURFACES, BenchSimOptions, parse_window
     from trocar.geometry import check_choice
     from trocar.io.igtl import IgtlServer, parse_serve
 
+    check_choice(scenario, "--scenario", SCENARIOS)
     host, port = parse_serve(serve)
+    if scenario != "flexion":
+        _check_duration(duration)
+        if seed < 0:
+            raise ValidationError(f"Expected --seed an integer >= 0, got {seed}")
+        _serve_scenario(scenario, (host, port), allow, out, seed, duration, rt, cpu)
+        return
     if foxglove is not None:  # a bad address or a missing extra: one line, exit 2, before anything listens
         from trocar.io.mcap import parse_view_address, require_mcap_extra
 
@@ -84,8 +100,7 @@ def bench_sim(
     check_choice(surface, "--surface", SURFACES)
     check_choice(sensor_model, "--sensor-model", SENSOR_MODELS)
     check_choice(drop_style, "--drop-style", DROP_STYLES)
-    if duration is not None and not (duration > 0 and math.isfinite(duration)):
-        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
+    _check_duration(duration)
     for name, v in (("--seed", seed), ("--subject", subject)):
         if v < 0:
             raise ValidationError(f"Expected {name} an integer >= 0, got {v}")
@@ -138,6 +153,74 @@ def bench_sim(
         f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t['overruns']} overruns, rt: {applied}"
         + _view_line(summary.get("foxglove"))
     )
+
+
+def _check_duration(duration: float | None) -> None:
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        raise ValidationError(f"Expected --duration > 0 s, got {duration}")
+
+
+def _serve_scenario(scenario: str, address, allow, out: Path | None, seed: int, duration, rt: bool, cpu) -> None:
+    """``--scenario haptic`` or ``cooperative``: the library's entry point serves it; the run directory (``--out``:
+    the bench's timing and counts) and the closing line here."""
+    from trocar.runner import RunDirectory, RunStages
+
+    host, port = address
+    config = {"scenario": scenario, "serve": f"{host}:{port}", "duration_s": duration, "rt": rt, "cpu": cpu}
+    run = None
+    if out is not None:
+        run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
+    try:
+        if scenario == "haptic":
+            from trocar.bench import HapticBenchOptions, serve_haptic_bench
+            from trocar.io.igtl import IgtlServer
+
+            rt_kw = dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if rt else {}
+            summary = serve_haptic_bench(
+                IgtlServer(host, port, allow=allow, listen=False),
+                HapticBenchOptions(seed=seed),
+                math.inf if duration is None else duration,
+                RunStages(run, say, prefix="bench-sim", names=_STAGES),
+                cpu=cpu,
+                on_listening=_say_listening,
+                **rt_kw,
+            )
+        else:
+            summary = _serve_cooperative(f"{host}:{port}", host, seed, duration, rt)
+    except BaseException as exc:
+        if run is not None:
+            run.finish("failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    t = summary.get("timing") or {}
+    if run is not None:
+        run.write_summary({k: v for k, v in summary.items() if k != "timing"})
+        run.finish("ok", timing=t)
+    applied = ",".join(k for k, v in (t.get("rt_options") or {}).items() if v.get("applied")) or "none"
+    p99 = t.get("lateness_p99_ms")
+    counts = ", ".join(f"{v} {k}" for k, v in (summary.get("counts") or {}).items())
+    typer.echo(
+        f"bench-sim ({scenario}): stopped ({summary.get('ended')}) after {summary.get('t_s', 0.0):.2f} s: {counts}; "
+        f"lateness p99 {'-' if p99 is None else f'{p99:.3f}'} ms, {t.get('overruns')} overruns, rt: {applied}"
+    )
+
+
+def _serve_cooperative(serve: str, host: str, seed: int, duration, rt: bool) -> dict:
+    """The cooperative bench (``trocar.bench.serve_cooperative_bench``, helper R's), imported when asked for; its
+    port on stdout once it listens (what ``trocar live --bench-sim`` waits for)."""
+    try:
+        from trocar.bench import serve_cooperative_bench
+    except ImportError:
+        raise ValidationError("Expected --scenario flexion or haptic: the cooperative bench is not built yet") from None
+
+    return serve_cooperative_bench(
+        serve, seed=seed, duration_s=duration, rt=rt, on_listening=lambda port: _say_listening(f"{host}:{port}")
+    )
+
+
+def _say_listening(address: str) -> None:
+    """The one stdout line a parent (``trocar live --bench-sim``) waits for."""
+    typer.echo(f"bench-sim: serving on {address}")
+    sys.stdout.flush()
 
 
 def _view_line(stats: dict | None) -> str:

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from trocar.cli._bench_sim import SCENARIOS
 from trocar.cli._common import OUT_OPTION_HELP, say
 from trocar.cli._live_args import (
     addresses,
@@ -34,12 +35,28 @@ from trocar.errors import ValidationError
 if TYPE_CHECKING:
     from trocar.bench import LiveGeometry, LiveOptions
 
+#: ``--duration``'s default per ``--scenario`` (s): flexion's minute; the haptic study's trial (approach, hold,
+#: withdraw, rest: 4.5 s) and a margin; the cooperative study's.
+SCENARIO_DURATIONS_S = {"flexion": 60.0, "haptic": 6.0, "cooperative": 10.0}
+
 #: How long ``--bench-sim`` waits for its child to listen (s): it warms first, up to a minute on an empty numba
 #: cache on a loaded 2-core machine, saying so on its own status lines.
 _BENCH_START_S = 180.0
 
 
 def live(
+    scenario: str = typer.Option(
+        "flexion",
+        "--scenario",
+        help="Which loop: flexion (Beasley & Howe's tip controller; the default), haptic (the haptic study's virtual "
+        "wall rendered at 1 kHz from a haptic device's measured_js, servo_jf back) or cooperative (admittance "
+        "control with a virtual fixture, --fixture).",
+    ),
+    fixture: str = typer.Option(
+        "alignment",
+        "--fixture",
+        help="With --scenario cooperative: the virtual fixture, free, surface_following, alignment or targeting.",
+    ),
     tracker: str | None = typer.Option(
         None,
         "--tracker",
@@ -114,7 +131,12 @@ def live(
         help="With --wall tracked: the rectified pair's calibration as JSON (the keys of bench-sim's "
         "CameraCalibration; docs/live.md) [default: CameraCalibration over the wire].",
     ),
-    duration: float = typer.Option(60.0, "--duration", help="Seconds to run (Ctrl-C / SIGTERM end it earlier)."),
+    duration: float | None = typer.Option(
+        None,
+        "--duration",
+        help="Seconds to run [default: 60; 6 with --scenario haptic: the study's 4.5 s trial and a margin; 10 with "
+        "cooperative] (Ctrl-C / SIGTERM end it earlier).",
+    ),
     out: Path | None = typer.Option(
         None, "--out", help=OUT_OPTION_HELP + " [default: runs/live/YYYYmmdd-HHMMSS, a new one each run]"
     ),
@@ -188,7 +210,29 @@ def live(
 ) -> int:
     """Run a tip controller live: tracker in, the controller diagram on the wall clock, servo_cp out."""
     from trocar.bench import LiveOptions
+    from trocar.geometry import check_choice
 
+    check_choice(scenario, "--scenario", SCENARIOS)
+    if duration is None:
+        duration = SCENARIO_DURATIONS_S[scenario]
+    if scenario != "flexion":
+        check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
+        args = _ScenarioArgs(
+            scenario,
+            fixture,
+            robot,
+            bench_sim,
+            bench_args,
+            duration,
+            out,
+            force,
+            rt,
+            cpu,
+            robot_timeout,
+            connect_timeout,
+            status,
+        )
+        return _run_cooperative(args) if scenario == "cooperative" else _run_haptic(args)
     check_view(mcap, foxglove)
     camera_index = check_wall(controller, wall, camera, camera_calibration)
     check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
@@ -514,3 +558,143 @@ def _open_robot(spec: str, geo, devices: dict, T_world_tracker, args: _LiveArgs)
             )
         return open_robot(spec, ids=args.ids, kinematics=args.kinematics)
     return open_robot(spec)
+
+
+@dataclass(frozen=True)
+class _ScenarioArgs:
+    """What ``live --scenario haptic|cooperative`` uses of live's options (the others are flexion's)."""
+
+    scenario: str
+    fixture: str
+    robot: str | None  # igtl://HOST:PORT of the device (None: the --bench-sim child)
+    bench_sim: bool
+    bench_args: str | None
+    duration_s: float
+    out: Path | None
+    force: bool
+    rt: bool
+    cpu: int | None
+    robot_timeout_s: float
+    connect_timeout_s: float
+    status: bool
+
+
+def _scenario_child(args: _ScenarioArgs, out: Path, stages):
+    """The ``--bench-sim --scenario S`` child (its run directory ``<out>/bench-sim``) and the device's address."""
+    from trocar.bench import BenchSimChild
+
+    if args.robot is not None:
+        raise ValidationError("Expected no --robot with --bench-sim (the child bench is the device)")
+    extra = bench_child_args(True, None, None, None, None, args.bench_args)
+    child_args = ("--scenario", args.scenario, "--out", str(out / "bench-sim"), *extra)
+    stages.enter("connecting", f"starting trocar bench-sim --scenario {args.scenario}")
+    child = BenchSimChild(child_args, duration_s=args.duration_s + 4 * args.connect_timeout_s + _BENCH_START_S)
+    try:
+        host, port = child.address(_BENCH_START_S, stages.note)
+    except BaseException:
+        child.stop()
+        raise
+    stages.note(f"bench-sim (pid {child.pid}) serving on {host}:{port}")
+    return child, f"igtl://{host}:{port}"
+
+
+def _run_haptic(args: _ScenarioArgs) -> int:
+    """``live --scenario haptic``: the virtual wall against a haptic device (``trocar.bench.run_haptic_live``); with
+    ``--bench-sim`` the bench's own summary (the round trip it sees, the device's truth) joins ``summary.json``."""
+    import json
+
+    from trocar.bench import open_haptic_robot, run_haptic_live
+    from trocar.runner import RunDirectory, RunStages
+
+    if not args.bench_sim:
+        check_robot(args.robot, None)
+        if args.robot is None or not args.robot.startswith("igtl://"):
+            raise ValidationError(
+                f"Expected --robot igtl://HOST:PORT (the haptic device) or --bench-sim, got {args.robot!r}"
+            )
+    out = out_directory(args.out, args.force)
+    config = {k: v for k, v in vars(args).items() if k not in ("out", "fixture")}
+    run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=0)
+    stages = RunStages(run, say if args.status else None, prefix="live", names=("connecting", "running", "stopping"))
+    child, child_exit, summary = None, None, None
+    try:
+        if args.bench_sim:
+            child, address = _scenario_child(args, out, stages)
+        else:
+            address = args.robot
+            stages.enter("connecting", address)
+        robot = open_haptic_robot(
+            address, peer_timeout_s=args.robot_timeout_s, connect_timeout_s=args.connect_timeout_s
+        )
+        stages.enter("running", f"the wall rendered here, 1 kHz from {address}")
+        rt_kw = dict(sched_fifo_priority=50, mlockall=True, gc_freeze=True) if args.rt else {}
+        code, summary = run_haptic_live(robot, args.duration_s, run=run, say=say, cpu=args.cpu, **rt_kw)
+        stages.enter("stopping", summary["ended"] or "")
+    except BaseException as exc:
+        if child is not None:
+            child.stop()
+        run.finish("failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    if child is not None:
+        child_exit = child.stop()
+        bench_summary = out / "bench-sim" / "summary.json"
+        if bench_summary.exists():
+            b = json.loads(bench_summary.read_text())
+            keep = ("round_trip_ms", "truth", "counts", "t_start_s")
+            summary["bench"] = {k: b.get(k) for k in keep}
+            run.write_summary({k: v for k, v in summary.items() if k != "timing"})
+    run.finish(
+        "ok" if code == 0 else ("fault" if code == 3 else "interrupted"),
+        reason=summary["reason"],
+        exit_code=code,
+        timing=summary["timing"],
+        **({"bench_sim": {"pid": child.pid, "command": child.command, "exit_code": child_exit}} if child else {}),
+    )
+    rtt = (summary.get("bench") or {}).get("round_trip_ms") or {}
+    pas = summary["passivity"]
+    typer.echo(
+        f"live (haptic): {summary['reason']} after {summary['duration_s']:.2f} s: {summary['samples']} samples rendered, "
+        f"max penetration {_mm(summary['max_penetration_mm'])} mm, observer energy {_mm(pas['energy_final_mj'])} mJ "
+        f"(min {_mm(pas['energy_min_mj'])}), render p99 {_ms(summary['render_ms']['p99'])} ms, bench round trip p99 "
+        f"{_ms(rtt.get('p99'))} ms; run {out}"
+    )
+    return code
+
+
+def _mm(v) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def _run_cooperative(args: _ScenarioArgs) -> int:
+    """``live --scenario cooperative``: helper R's ``trocar.bench.run_cooperative_live`` (imported when asked for)."""
+    try:
+        from trocar.bench import check_fixture, run_cooperative_live
+    except ImportError:
+        raise ValidationError("Expected --scenario flexion or haptic: the cooperative loop is not built yet") from None
+    check_fixture(args.fixture)
+    child = None
+    robot = args.robot
+    if args.bench_sim:
+        from trocar.runner import RunStages
+
+        out = out_directory(args.out, args.force)
+        child, robot = _scenario_child(args, out, RunStages(None, say if args.status else None, prefix="live"))
+        args = replace(args, out=out, force=True)
+    elif robot is None:
+        raise ValidationError("Expected --robot igtl://HOST:PORT (the cooperative arm) or --bench-sim")
+    try:
+        result = run_cooperative_live(
+            robot,
+            fixture=args.fixture,
+            duration_s=args.duration_s,
+            out=args.out,
+            force=args.force,
+            connect_timeout_s=args.connect_timeout_s,
+            peer_timeout_s=args.robot_timeout_s,
+            rt=args.rt,
+            command=shlex.join(["trocar", *sys.argv[1:]]),
+        )
+    finally:
+        if child is not None:
+            child.stop()
+    return result.exit_code
