@@ -653,7 +653,8 @@ def _run_haptic(args: _ScenarioArgs) -> int:
     rtt = (summary.get("bench") or {}).get("round_trip_ms") or {}
     pas = summary["passivity"]
     typer.echo(
-        f"live (haptic): {summary['reason']} after {summary['duration_s']:.2f} s: {summary['samples']} samples rendered, "
+        f"live (haptic): {summary['reason']} after {summary['duration_s']:.2f} s: "
+        f"{summary['samples']} samples rendered, "
         f"max penetration {_mm(summary['max_penetration_mm'])} mm, observer energy {_mm(pas['energy_final_mj'])} mJ "
         f"(min {_mm(pas['energy_min_mj'])}), render p99 {_ms(summary['render_ms']['p99'])} ms, bench round trip p99 "
         f"{_ms(rtt.get('p99'))} ms; run {out}"
