@@ -52,7 +52,7 @@ def test_bench_sim_and_live_haptic_two_processes_default_options(tmp_path):
                 f"igtl://{address}",
                 "--out",
                 str(out),
-            ],  # fmt: skip -- one command line
+            ],
             capture_output=True,
             text=True,
             timeout=120,
