@@ -27,6 +27,12 @@ defined once, in a private module of one concept:
   haptic interface with a hand on its tip at 1 kHz, ``measured_js`` out, ``servo_jf`` in), :func:`serve_haptic_bench`;
   and live (``trocar live --scenario haptic``; ``_haptic_live``): :class:`HapticLive` (the study's virtual wall
   rendered one round trip from the device, with a passivity observer), :func:`run_haptic_live`;
+- the cooperative scenario (``trocar bench-sim --scenario cooperative``; ``_cooperative_bench``):
+  :func:`serve_cooperative_bench` (Hager et al.'s admittance arm at 100 Hz with a biased handle sensor, a synthetic
+  operator and its deadman; ``arm/measured_cp``, ``arm/measured_cf`` out, ``arm/servo_cv`` in); and live
+  (``trocar live --scenario cooperative --fixture F``; ``_cooperative_live``): :func:`run_cooperative_live` (the
+  sensor tared, the handle's weight compensated, the fixture's admittance law, the deadman respected),
+  :data:`COOPERATIVE_FIXTURES`, :func:`check_fixture`, :class:`CooperativeLiveResult`;
 - the OpenIGTLink device names both sides use (``_devices``): :data:`DEVICES`;
 - :func:`open_robot` (``_open_robot``): ``"sim"``, ``"igtl://HOST:PORT"``, ``"dxl:/dev/ttyUSB0"`` -> a robot
   backend.
@@ -56,6 +62,13 @@ from trocar.bench._bench_sim import (
     parse_window,
     pose_from_direction,
     wall_clock_wrist,
+)
+from trocar.bench._cooperative_bench import serve_cooperative_bench
+from trocar.bench._cooperative_live import (
+    COOPERATIVE_FIXTURES,
+    CooperativeLiveResult,
+    check_fixture,
+    run_cooperative_live,
 )
 from trocar.bench._devices import DEVICES
 from trocar.bench._endoscope import EndoscopeSystem, StereoFrameSample, motion_period_s
@@ -131,6 +144,12 @@ __all__ = [
     "open_haptic_robot",
     "run_haptic_live",
     "serve_haptic_bench",
+    # the cooperative scenario (bench-sim and live --scenario cooperative)
+    "COOPERATIVE_FIXTURES",
+    "CooperativeLiveResult",
+    "check_fixture",
+    "run_cooperative_live",
+    "serve_cooperative_bench",
     # the robot interface and its backends
     "DynamixelRobot",
     "IgtlRobot",
