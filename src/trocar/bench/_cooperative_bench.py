@@ -154,7 +154,9 @@ def serve_cooperative_bench(
     Returns
     -------
     dict
-        The run's summary: ticks, lateness, commands accepted / refused, watchdog stops, grip time, authority.
+        The run's summary: ``ended`` (``duration``, ``stop``, ``SIGINT``, ``SIGTERM``), ``t_s``, ``ticks``,
+        ``timing`` (lateness, overruns, the real-time options), ``counts`` (``servo_cv`` accepted, refused,
+        malformed, watchdog stops, ticks the arm moved), the grip time, the authority's summary.
     """
     if task not in TASKS:
         raise ValidationError(f"Expected task in {TASKS}, got {task!r}")
@@ -274,7 +276,8 @@ def serve_cooperative_bench(
         "port": server.port,
         "ticks": len(lateness),
         "rate_hz": arm.rate_hz,
-        "stop_reason": sig.reason or ("stop" if stop.is_set() else "duration"),
+        "ended": sig.reason or ("stop" if stop.is_set() else "duration"),
+        "t_s": len(lateness) * period,
         "grip_s": grip_t,
         "timing": {
             "lateness_median_ms": float(np.median(lat)),
@@ -283,7 +286,7 @@ def serve_cooperative_bench(
             "overruns": overruns,
             "rt_options": {"sched_fifo": {k: v for k, v in rt_info.items() if k != "old"}},
         },
-        "commands": counts,
+        "counts": counts,
         "authority": authority.summary(),
         "p_tip_final_world_m": [float(x) for x in robot.p],
     }
