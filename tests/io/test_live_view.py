@@ -54,6 +54,8 @@ def live_row(k: int, moving: bool = True) -> tuple:
         "n_wall_out_world": n, "depth_beyond_enforced_wall_m": float(wall[2] - tip[2]),
         "depth_beyond_true_wall_m": math.nan, "p_wrist_aligned_world": tip + [0, 0, 0.3], "wrist_alignment_s": 0.0,
         "port_prior_weight": 0.8, "p_tip_model_world": tip, "port_distance_m": 0.32,
+        "t_readable_s": t, "t_decoded_s": t, "t_sample_s": t, "t_fixture_s": t, "t_controller_s": t,
+        "t_safety_s": t, "t_sent_s": t + 5e-4,
     }  # fmt: skip
     return tuple(vals[c] for c in COLUMNS)
 

@@ -13,7 +13,8 @@ defined once, in a private module of one concept:
   :func:`build_live_diagram`;
 - the stereo-tracked wall (``_live_surface``): :class:`SurfaceFeed`, :class:`OpenCVStereoCamera`,
   :func:`parse_camera`;
-- its results (``_live_results``): :data:`LIVE_COLUMNS` (the per-tick table), :func:`live_table`,
+- its results (``_live_results``): :data:`LIVE_COLUMNS` (the per-tick table; its stage stamps :data:`STAGE_COLUMNS`),
+  :func:`live_table`,
   :func:`live_summary`;
 - its watchers (``_live_watch``): :class:`LiveWatch` (the scene to 3D Slicer, the Foxglove view, the MCAP log);
   ``trocar live`` runs them in a child process (``trocar.bench._watch_process``, the child's program, which this
@@ -77,7 +78,7 @@ from trocar.bench._haptic_live import HAPTIC_LIVE_COLUMNS, HapticLive, open_hapt
 from trocar.bench._live_config import LiveGeometry, LiveOptions, StereoCalibration, load_registration
 from trocar.bench._live_diagram import LiveFlexionBench, build_live_diagram
 from trocar.bench._live_loop import EXIT_FAULT, EXIT_OK, LiveLoop, PeerError, geometry_from_bench, wait_connected
-from trocar.bench._live_results import LIVE_COLUMNS, live_summary, live_table
+from trocar.bench._live_results import LIVE_COLUMNS, STAGE_COLUMNS, live_summary, live_table
 from trocar.bench._live_surface import OpenCVStereoCamera, SurfaceFeed, parse_camera
 from trocar.bench._live_watch import LiveWatch
 from trocar.bench._open_robot import open_robot
@@ -101,6 +102,7 @@ __all__ = [
     "EXIT_FAULT",
     "EXIT_OK",
     "LIVE_COLUMNS",
+    "STAGE_COLUMNS",
     "LiveFlexionBench",
     "LiveGeometry",
     "LiveLoop",

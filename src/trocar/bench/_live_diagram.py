@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trocar.bench._live_config import LiveGeometry, LiveOptions
-from trocar.bench._live_results import table_row
+from trocar.bench._live_results import STAGE_COLUMNS, table_row
 from trocar.control import RegionOutputs, TipControllerOutputs
 from trocar.control.safety import SafetyOutputs
 from trocar.io.igtl import TrackerFrame, TrackerFrameSource
@@ -96,14 +96,19 @@ class LiveRecordSink(LeafSystem):
     watch : object with ``update(t, row, p_tip_world, tip_direction_world, p_wrist_world, wrist_direction_world,
         region, control, safety, wall)``
         The watchers (:class:`~trocar.bench.LiveWatch` or its process).
+    stages : list of float, optional
+        The update's stage stamps up to the safety monitor (the first six of
+        :data:`~trocar.bench._live_results.STAGE_COLUMNS`, executor time, s), written by the loop as the update
+        passes each stage and read here when its row is made; ``t_sent_s`` is the command's. Default: NaN.
     """
 
     Inputs = LiveRecordInputs
     Outputs = NoOutputs
     rate_hz = EVENT  # on_nan: the default (a NaN is logged as it is in its row, never raised on)
 
-    def __init__(self, append: Callable[[tuple], None], watch):
+    def __init__(self, append: Callable[[tuple], None], watch, stages: list[float] | None = None):
         self.append, self.watch = append, watch
+        self.stages = stages if stages is not None else [math.nan] * (len(STAGE_COLUMNS) - 1)
         self.reset()
 
     def reset(self) -> None:
@@ -126,11 +131,13 @@ class LiveRecordSink(LeafSystem):
             self.fallbacks[c.fallback] = self.fallbacks.get(c.fallback, 0) + 1
         if so.event:
             self.safety_events[so.event] = self.safety_events.get(so.event, 0) + 1
-        if cmd.sent > self._sent and math.isfinite(tr.t_rx_s):
+        sent = cmd.sent > self._sent
+        if sent and math.isfinite(tr.t_rx_s):
             self.latency_ms.append(1e3 * (cmd.t_sent_s - tr.t_rx_s))
         self._sent = cmd.sent
         wall = Plane(reg.wall_normal_world, reg.wall_offset_m) if _finite_plane(reg) else None
-        row = table_row(t, r, self.latency_ms, wall, _true_wall(tr))
+        stages = (*self.stages, cmd.t_sent_s if sent else math.nan)
+        row = table_row(t, r, self.latency_ms, wall, _true_wall(tr), stages)
         self.append(row)
         tip_ok = all_finite(tr.p_tip_world)
         self.watch.update(
@@ -184,6 +191,8 @@ class LiveFlexionBench:
         The robot's time stamps on the executor's clock, and the executor's time now.
     append, watch
         The record sink's (:class:`LiveRecordSink`).
+    stages : list of float, optional
+        The record sink's: the update's stage stamps, written by the loop (:class:`~trocar.bench.LiveLoop`).
     max_wrist_extrapolation_s : float
         The controller's wrist ``p_w`` is ``robot.p_wrist_aligned_world``: the measured wrist moved to the tip
         sample's time (:class:`~trocar.system.RobotStateSource`'s rule, extrapolated at most this far; 0: the
@@ -200,8 +209,10 @@ class LiveFlexionBench:
         append,
         watch,
         *,
+        stages: list[float] | None = None,
         max_wrist_extrapolation_s: float = 0.020,
     ):
+        self.stages = stages
         self.max_wrist_extrapolation_s = float(max_wrist_extrapolation_s)
         self.robot, self.geo, self.options = robot, geometry, options
         self.to_time_s, self.now_s, self.append, self.watch = to_time_s, now_s, append, watch
@@ -232,7 +243,7 @@ class LiveFlexionBench:
         b.connect("safety", "command")  # state, p_wrist_setpoint_world, event, message
 
     def add_record(self, b: DiagramBuilder, sources: TipChainSources) -> None:
-        b.add("record", LiveRecordSink(self.append, self.watch))
+        b.add("record", LiveRecordSink(self.append, self.watch, self.stages))
         for port, src in (
             ("tracker", "tracker"),
             ("robot", "robot"),

@@ -143,6 +143,7 @@ class LiveLoop:
         options = LiveOptions() if options is None else options
         _check_options(options)
         self.tracker, self.robot, self.geo, self.options = tracker, robot, geometry, options
+        self._robot_pumped = bool(getattr(robot, "pumped", False))  # read in this thread (docs: _on_ready)
         self.master = master
         self.publisher = publisher
         self.watch = watch if watch is not None else LiveWatch(publisher, view, self._say)
@@ -158,6 +159,10 @@ class LiveLoop:
             SurfaceFeed(options.camera_calibration, options.T_world_tracker) if options.wall == "tracked" else None
         )
         self._init_counts()
+        #: the current update's stamps (executor time, s): readable, decoded, sample complete, then the fixture,
+        #: controller and safety monitor stepped (:data:`~trocar.bench._live_results.STAGE_COLUMNS`, written in
+        #: place: the record sink reads this list when it makes the row)
+        self.stage_s = [math.nan] * 6
         if table is not None:  # its rows are the table's (kept in memory too, for the summary)
             self.rows = table.rows
         bench = LiveFlexionBench(
@@ -168,9 +173,11 @@ class LiveLoop:
             lambda: self.executor.now(),
             table.append if table is not None else self.rows.append,
             self.watch,
+            stages=self.stage_s,
         )
         self.diagram = build_live_diagram(bench)
         self.executor = self._executor()
+        self._chain = self._event_chain()
 
     def _tracker_sources(self) -> dict:
         """The tracker's devices (tip, wrist sensor, truth; the master on its own connection if given) as sources
@@ -192,6 +199,14 @@ class LiveLoop:
         # poller pumps the tracker's client: a pump elsewhere would read messages the select then never sees
         executor.add_poller(self._fds, self._on_ready, every_s=0.005)
         return executor
+
+    def _event_chain(self) -> list[tuple]:
+        """The diagram's event-driven systems in its order, each with its stepper and the index of its stamp in
+        :attr:`stage_s` (None: not stamped): what :meth:`~trocar.system.RealTimeExecutor.inject` steps, stepped
+        here so that the fixture, the controller and the safety monitor are stamped as they finish."""
+        d = self.diagram
+        stamped = {"fixture": 3, "controller": 4, "safety": 5}
+        return [(n, d.stepper(n), stamped.get(n)) for n in d.names if d.rate_hz(n) is None]
 
     def _init_counts(self) -> None:
         """The table, the counters and the loop's state before the first update."""
@@ -238,12 +253,14 @@ class LiveLoop:
     def _on_ready(self, t: float) -> None:
         new_tip = False
         running = self._running
-        if getattr(self.robot, "pumped", False):
+        if self._robot_pumped:
             self.robot.update()  # reads its link (measured_cp, the authority's reports) in this thread
         info_device = self.options.devices["info"]
         dev = self.options.devices
         images = {dev.get("left_image", "LeftImage"): "left", dev.get("right_image", "RightImage"): "right"}
         feed = self.surface_feed
+        stages, now = self.stage_s, self.executor.now
+        stages[0] = t
         for c in self.clients():
             c.pump(0.0)
             keys = (
@@ -251,6 +268,7 @@ class LiveLoop:
             )
             by_device = {self._sources[k].device: k for k in keys}
             recs = c.drain()
+            stages[1] = now()
             for k in keys:  # the clock offsets from the whole batch first: a backlog keeps its capture times
                 self._sources[k].observe_clock(recs)
             for rec in recs:
@@ -321,11 +339,17 @@ class LiveLoop:
     def _inject(self, t: float) -> None:
         """One update: the robot's link read (its watchdogs applied), then the newest tip with the latest of the other
         tools injected as one frame (and with ``wall="tracked"`` the latest surface patch before it), stepped at
-        once."""
+        once.
+
+        A pumped robot's link was read at the start of this poller callback (:meth:`_on_ready`), a fraction of a
+        millisecond ago: it is not read again here (a second read cost 0.1-0.3 ms of every update, docs/live.md,
+        "Where an update's time goes"); a robot read by its own thread is (the read takes what its thread
+        queued)."""
         L = self.latest
         master = L.get("master")
         robot = self.robot
-        robot.update()
+        if not self._robot_pumped:
+            robot.update()
         if master is None or not (
             robot.last_measured_cp.valid or math.isfinite(self.diagram.output("robot").t_wrist_s)
         ):
@@ -339,11 +363,19 @@ class LiveLoop:
             L.get("truth_wall"),
             self.exec_time,
         )
+        stages, now, d = self.stage_s, self.executor.now, self.diagram
+        stages[2], stages[3], stages[4], stages[5] = now(), math.nan, math.nan, math.nan
         if self.surface_feed is not None:
-            self.diagram.inject("surface", t, self.surface_feed.patch)  # held for the frame's update
-        # the executor's inject: this frame is handled now, on its own (diagram.inject would hold it to the end of
-        # the callback, and two tips of one burst would reach the controller as one)
-        self.executor.inject("tracker", t, frame)
+            d.inject("surface", t, self.surface_feed.patch)  # held for the frame's update
+        # the executor's inject (the event-driven systems it made pending, stepped in the diagram's order): this
+        # frame is handled now, on its own (diagram.inject alone would hold it to the end of the callback, and two
+        # tips of one burst would reach the controller as one); the fixture, controller and safety stamped
+        d.inject("tracker", t, frame)
+        for name, step, k in self._chain:
+            if d.is_pending(name):
+                step(t)
+                if k is not None:
+                    stages[k] = now()
 
     # ------------------------------------------------------------------ counts (the record and command sinks')
     @property

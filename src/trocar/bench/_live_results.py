@@ -12,6 +12,23 @@ import numpy as np
 from trocar._contract import NAN3
 from trocar.bench._live_config import LiveGeometry
 
+#: When one update passed each stage, on the executor's clock (s, as ``t_rx_s``, the tip message's receipt: its
+#: ``recv``): the tracker's socket seen readable (the poller's callback), its messages decoded (the client pumped
+#: and drained), the sample complete (the tracker frame made), the fixture, the controller and the safety monitor
+#: stepped, and ``servo_cp`` sent (the command sink's ``t_sent_s``, after the robot encoded and wrote it; NaN when
+#: this update sent none). ``t_readable_s`` can be later than ``t_rx_s`` when a burst held two tips: the second
+#: one's update reuses the callback's stamps. Stage durations are differences of consecutive columns (docs/live.md,
+#: "Where an update's time goes").
+STAGE_COLUMNS = (
+    "t_readable_s",
+    "t_decoded_s",
+    "t_sample_s",
+    "t_fixture_s",
+    "t_controller_s",
+    "t_safety_s",
+    "t_sent_s",
+)
+
 #: The columns of a row of the live table (:func:`table_row`; the ``ticks`` table of a run), in order.
 LIVE_COLUMNS = (
     "t_s",
@@ -41,17 +58,21 @@ LIVE_COLUMNS = (
     "port_prior_weight",
     "p_tip_model_world",
     "port_distance_m",
+    *STAGE_COLUMNS,
 )
+#: A row's stage stamps when the update was not stamped (:func:`table_row`'s default).
+_NO_STAGES = (math.nan,) * len(STAGE_COLUMNS)
 _TEXT = ("fallback", "safety_state", "safety_event", "tip_status")
 _FLAGS = ("hold", "conservative")
 
 
-def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -> tuple:
+def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None, stages=_NO_STAGES) -> tuple:
     """One row of the table from the ``record`` sink's inputs ``r`` (tracker, robot, region, control, safety,
     command: :class:`~trocar.bench._live_diagram.LiveRecordInputs`) at ``t``; the latency is the newest of
     ``latency_ms`` (NaN before the first ``servo_cp``). ``wall``: the Plane the run enforces at ``t`` (its point
     and allowed-side normal, and the true tip's depth beyond it); ``true_wall``: the bench's true wall (evaluation
-    only; None: not streamed), and the true tip's depth beyond it (NaN without)."""
+    only; None: not streamed), and the true tip's depth beyond it (NaN without); ``stages``: the update's
+    :data:`STAGE_COLUMNS` values, in order (NaN: not stamped)."""
     tr, rb, reg, c, so = r.tracker, r.robot, r.region, r.control, r.safety
     p_true = tr.p_tip_true_world
     return (
@@ -82,6 +103,7 @@ def table_row(t: float, r, latency_ms: list[float], wall=None, true_wall=None) -
         c.port_prior_weight,
         c.p_tip_model_world,
         c.port_distance_m,
+        *stages,
     )
 
 
