@@ -90,7 +90,8 @@ class JointState(Record):
     position : ndarray, shape (n,)
         rad for revolute joints, m for prismatic ones (the backend's ``joint_units`` says which).
     velocity, effort : ndarray, shape (n,)
-        rad/s or m/s; N*m or N (A for a Dynamixel's current). NaN where not measured.
+        rad/s or m/s; N*m or N (the backend's ``joint_effort_units``: A for a Dynamixel's current). NaN where not
+        measured. A ``servo_jf`` setpoint (``setpoint_js``) holds the efforts, its positions NaN.
     """
 
     t_s: float
