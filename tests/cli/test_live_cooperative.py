@@ -1,0 +1,180 @@
+"""The cooperative scenario end to end over loopback: bench-sim's arm (trocar.bench.serve_cooperative_bench) and the
+live loop (trocar.bench.run_cooperative_live), as library calls (the bench in a thread) and through the CLI
+(``trocar live --bench-sim --scenario cooperative``: two processes)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from trocar.bench import check_fixture, run_cooperative_live, serve_cooperative_bench
+from trocar.errors import ValidationError
+from trocar.io.igtl import CrtkDevices, IgtlRobot
+from trocar.sim.cooperative import HandleModel, make_cooperative_arm
+
+
+class _Bench:
+    """serve_cooperative_bench in a thread on a free loopback port; its summary once stopped."""
+
+    def __init__(self, **kw):
+        self.port: list[int] = []
+        self.stop = threading.Event()
+        self.summary: dict = {}
+        self.thread = threading.Thread(target=self._run, kwargs=kw, daemon=True)
+        self.thread.start()
+        t_end = time.monotonic() + 20.0
+        while not self.port and time.monotonic() < t_end:
+            time.sleep(0.01)
+        assert self.port, "the cooperative bench did not listen within 20 s"
+
+    def _run(self, **kw):
+        self.summary.update(
+            serve_cooperative_bench(
+                "127.0.0.1:0", on_listening=self.port.append, stop_event=self.stop, handle_signals=False, **kw
+            )
+        )
+
+    @property
+    def address(self) -> str:
+        return f"igtl://127.0.0.1:{self.port[0]}"
+
+    def close(self) -> dict:
+        self.stop.set()
+        self.thread.join(10.0)
+        return self.summary
+
+
+class _BenchProcess:
+    """serve_cooperative_bench in a process of its own (a thread would share the live loop's interpreter lock):
+    its port, then its summary as JSON when SIGTERM ends it."""
+
+    def __init__(self, **kw):
+        code = (
+            "import json; from trocar.bench import serve_cooperative_bench; "
+            f"s = serve_cooperative_bench('127.0.0.1:0', on_listening=lambda p: print(p, flush=True), **{kw!r}); "
+            "print(json.dumps(s), flush=True)"
+        )
+        self.proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+        self.address = f"igtl://127.0.0.1:{int(self.proc.stdout.readline())}"
+
+    def close(self) -> dict:
+        self.proc.terminate()
+        out, _ = self.proc.communicate(timeout=20)
+        return json.loads(out.strip().splitlines()[-1])
+
+
+def test_live_alignment_against_the_bench_tares_and_measures(tmp_path):
+    bench = _BenchProcess(task="alignment", grip_delay_s=0.2)
+    try:
+        res = run_cooperative_live(
+            bench.address, fixture="alignment", duration_s=2.5, out=tmp_path / "run", peer_timeout_s=0.5
+        )
+    finally:
+        served = bench.close()
+    assert served["ended"] == "SIGTERM"
+    assert res.exit_code == 0, res.summary["reason"]
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["reason"] == "duration"
+    # the tare found the bench's bias (50 readings of 0.01 N noise), which the bench never said
+    np.testing.assert_allclose(s["tare"]["bias_sensor"][:3], HandleModel().bias_sensor[:3], atol=0.01)
+    m = s["measure"]
+    assert m["task"] == "alignment" and m["unit"] == "deg"
+    # it starts 20-30 deg off the normal; the fixture brings it within a few degrees in 2 s (1 deg in process; a
+    # third of the start here, for a loaded machine without SCHED_FIFO)
+    assert m["max_error"] > 15.0 and m["final_error"] < m["max_error"] / 3
+    assert s["deadman_ticks"] > 150 and s["moving_ticks_without_deadman"] == 0
+    assert s["timing"]["ticks"] >= 200  # 100 Hz for 2.5 s, a loaded machine's skips allowed
+    assert served["counts"]["servo_cv"] >= 200 and served["counts"]["refused"] == 0
+
+
+def _robot(address: str) -> IgtlRobot:
+    dev = CrtkDevices.namespace("arm", ["measured_cp", "measured_cf", "servo_cv"])
+    return IgtlRobot(address, devices=dev, pumped=True, peer_timeout_s=0.5, connect_timeout_s=5.0).connect()
+
+
+def _command_for(robot: IgtlRobot, seconds: float, v, *, then_silent_s: float = 0.0) -> None:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        robot.servo_cv(v, np.zeros(3))
+        time.sleep(0.01)
+    t_end = time.monotonic() + then_silent_s
+    while time.monotonic() < t_end:
+        robot.update()
+        time.sleep(0.01)
+
+
+@pytest.mark.parametrize("grip", [False, True])
+def test_no_motion_without_the_deadman(grip):
+    # the operator grips (and holds the enable) 0.1 s after the ENABLE, or never; the client commands 10 mm/s
+    bench = _Bench(task="targeting", seed=2, grip_delay_s=0.1 if grip else 60.0)
+    p0 = make_cooperative_arm("targeting", "plane", 2).scene.p0
+    robot = _robot(bench.address)
+    try:
+        robot.enable()
+        _command_for(robot, 0.2, np.zeros(3))  # past the grip
+        _command_for(robot, 0.5, np.array([0.01, 0.0, 0.0]))
+    finally:
+        robot.disable()
+        robot.close()
+        served = bench.close()
+    moved = np.asarray(served["p_tip_final_world_m"]) - p0
+    if grip:
+        assert 0.002 < moved[0] < 0.008 and served["counts"]["moving_ticks"] > 20
+    else:
+        np.testing.assert_array_equal(moved, 0.0)
+        assert served["counts"]["moving_ticks"] == 0 and served["counts"]["servo_cv"] > 20
+
+
+def test_the_bench_stops_when_servo_cv_falls_silent():
+    bench = _Bench(task="targeting", seed=2, grip_delay_s=0.0, command_timeout_s=0.1)
+    p0 = make_cooperative_arm("targeting", "plane", 2).scene.p0
+    robot = _robot(bench.address)
+    try:
+        robot.enable()
+        _command_for(robot, 0.3, np.array([0.01, 0.0, 0.0]), then_silent_s=0.6)
+        # silent for 0.6 s: the arm moved for the 0.3 s of commands and at most the 0.1 s watchdog more
+        moved = robot.measured_cp().T_world_tool[0, 3] - p0[0]
+    finally:
+        robot.disable()
+        robot.close()
+        served = bench.close()
+    assert 0.0015 < moved < 0.0045
+    assert served["counts"]["watchdog_stops"] >= 1
+
+
+def test_bad_fixture_names_the_allowed_values(tmp_path):
+    with pytest.raises(ValidationError, match="free, surface_following, alignment, targeting.*'gentle'"):
+        check_fixture("gentle")
+    with pytest.raises(ValidationError, match="--fixture"):
+        run_cooperative_live("igtl://127.0.0.1:1", fixture="gentle", out=tmp_path / "r")
+    with pytest.raises(ValidationError, match="task in"):
+        serve_cooperative_bench("127.0.0.1:0", task="suturing")
+
+
+def test_cli_bench_sim_and_live_alignment(tmp_path):
+    """``trocar live --bench-sim --scenario cooperative --fixture alignment``: bench-sim in a child process."""
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "trocar", "live", "--bench-sim", "--scenario", "cooperative"]
+    cmd += ["--fixture", "alignment", "--duration", "2", "--out", str(out), "--robot-timeout", "0.5"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["reason"] == "duration" and s["measure"]["unit"] == "deg"
+    assert s["measure"]["max_error"] > 15.0 and np.isfinite(s["measure"]["mean_error"])
+
+
+def test_cli_bad_fixture_exits_2_naming_the_values(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "gentle"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2
+    assert "gentle" in p.stderr and "alignment" in p.stderr
