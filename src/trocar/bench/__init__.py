@@ -33,7 +33,8 @@ defined once, in a private module of one concept:
   operator and its deadman; ``arm/measured_cp``, ``arm/measured_cf`` out, ``arm/servo_cv`` in); and live
   (``trocar live --scenario cooperative --fixture F``; ``_cooperative_live``): :func:`run_cooperative_live` (the
   sensor tared, the handle's weight compensated, the fixture's admittance law, the deadman respected),
-  :data:`COOPERATIVE_FIXTURES`, :func:`check_fixture`, :class:`CooperativeLiveResult`;
+  :data:`COOPERATIVE_FIXTURES`, :func:`check_fixture`, :class:`CooperativeLiveResult`; beside its in-process twin
+  (``_cooperative_twin``): :func:`compare_cooperative_twin`;
 - the OpenIGTLink device names both sides use (``_devices``): :data:`DEVICES`;
 - :func:`open_robot` (``_open_robot``): ``"sim"``, ``"igtl://HOST:PORT"``, ``"dxl:/dev/ttyUSB0"`` -> a robot
   backend.
@@ -71,6 +72,7 @@ from trocar.bench._cooperative_live import (
     check_fixture,
     run_cooperative_live,
 )
+from trocar.bench._cooperative_twin import compare_cooperative_twin
 from trocar.bench._devices import DEVICES
 from trocar.bench._endoscope import EndoscopeSystem, StereoFrameSample, motion_period_s
 from trocar.bench._haptic_bench import HAPTIC_DEVICES, HapticBenchOptions, HapticBenchSim, serve_haptic_bench
@@ -150,6 +152,7 @@ __all__ = [
     "COOPERATIVE_FIXTURES",
     "CooperativeLiveResult",
     "check_fixture",
+    "compare_cooperative_twin",
     "run_cooperative_live",
     "serve_cooperative_bench",
     # the robot interface and its backends
