@@ -98,3 +98,16 @@ def test_bad_scenario_names_the_allowed_values(verb, capsys):
     assert main([verb, "--scenario", "surgical"]) == 2
     err = capsys.readouterr().err
     assert "--scenario" in err and "'flexion', 'haptic', 'cooperative'" in err and "'surgical'" in err
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["bench-sim", "--scenario", "haptic", "--surface", "breathing"], "--surface only with --scenario flexion"),
+        (["live", "--scenario", "haptic", "--bench-sim", "--wall", "tracked"], "--wall only with --scenario flexion"),
+        (["live", "--scenario", "haptic", "--robot", "sim"], "Expected --robot igtl://HOST:PORT"),
+    ],
+)
+def test_flexion_only_options_refused_with_haptic(args, needle, capsys):
+    assert main(args) == 2
+    assert needle in capsys.readouterr().err

@@ -87,6 +87,21 @@ def bench_sim(
     check_choice(scenario, "--scenario", SCENARIOS)
     host, port = parse_serve(serve)
     if scenario != "flexion":
+        flexion_only = {
+            "--surface": surface != "static",
+            "--subject": subject != 0,
+            "--sensor-model": sensor_model != "realistic",
+            "--drop-tip": bool(drop_tip),
+            "--drop-wrist": bool(drop_wrist),
+            "--drop-style": drop_style != "status",
+            "--no-master": no_master,
+            "--foxglove": foxglove is not None,
+        }
+        given = [name for name, on in flexion_only.items() if on]
+        if given:
+            raise ValidationError(
+                f"Expected {', '.join(given)} only with --scenario flexion, got --scenario {scenario}"
+            )
         _check_duration(duration)
         if seed < 0:
             raise ValidationError(f"Expected --seed an integer >= 0, got {seed}")

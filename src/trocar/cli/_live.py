@@ -216,6 +216,24 @@ def live(
     if duration is None:
         duration = SCENARIO_DURATIONS_S[scenario]
     if scenario != "flexion":
+        flexion_only = {
+            "--tracker": tracker is not None,
+            "--surface": surface is not None,
+            "--master": master is not None,
+            "--publish": publish is not None,
+            "--scene-serve": scene_serve is not None,
+            "--foxglove": foxglove is not None,
+            "--mcap": mcap,
+            "--wall": wall != "known",
+            "--camera": camera is not None,
+            "--geometry": geometry is not None,
+            "--registration": registration is not None,
+        }
+        given = [name for name, on in flexion_only.items() if on]
+        if given:
+            raise ValidationError(
+                f"Expected {', '.join(given)} only with --scenario flexion, got --scenario {scenario}"
+            )
         check_times(duration, robot_timeout, tracker_timeout, connect_timeout)
         args = _ScenarioArgs(
             scenario,
