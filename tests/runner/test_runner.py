@@ -193,3 +193,33 @@ def test_bad_option_values_are_refused_before_any_trial(tmp_path):
     with pytest.raises(ValidationError, match=r"Bad option of study 'selftest-paired': Expected n >= 1, got 0"):
         check_study_options(PAIRED, {"n": 0}, {"n"})
     check_study_options(PAIRED, {"n": 2}, {"n"})
+
+
+def test_an_empty_numba_cache_is_told_from_one_that_holds_a_trocar_kernel(tmp_path, monkeypatch):
+    from trocar.runner._execute import cold_numba_cache
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert cold_numba_cache()
+    (tmp_path / "other" / "__pycache__").mkdir(parents=True)
+    (tmp_path / "other" / "__pycache__" / "k.nbi").write_bytes(b"")  # another package's kernel
+    assert cold_numba_cache()
+    (tmp_path / "src_trocar_sim" / "trocar").mkdir(parents=True)
+    (tmp_path / "src_trocar_sim" / "trocar" / "rod.solve-1.py311.nbi").write_bytes(b"")
+    assert not cold_numba_cache()
+
+
+@pytest.mark.parametrize("cold", [True, False])
+def test_on_a_cold_numba_cache_the_pool_runs_its_first_trial_alone(tmp_path, monkeypatch, cold):
+    """Cold: the first trial (here one that hangs until its timeout) runs before any other is dispatched, so its
+    result comes first; warm: every worker starts at once and the others finish before it times out."""
+    import trocar.runner._execute as ex
+    from trocar.runner import expand_grid
+
+    monkeypatch.setattr(ex, "cold_numba_cache", lambda: cold)
+    order: list[str] = []
+    trials = expand_grid({"i": [0, 1, 2, 3]}, {"n": 4, "fail": [], "hang": [0], "sleep_s": 0.05, "fail_once_dir": ""})
+    ex.run_in_pool(
+        trials, FLAKY, 0, workers=2, timeout_s=2.0, retries=0, on_result=lambda tr, r: order.append(tr.trial_id)
+    )
+    assert sorted(order) == ["0", "1", "2", "3"]
+    assert (order[0] == "0") is cold, order

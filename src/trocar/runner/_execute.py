@@ -174,6 +174,29 @@ def run_in_process(
             signal.signal(signal.SIGALRM, previous)
 
 
+# ----------------------------------------------------------------------------- one compile per machine
+
+
+def cold_numba_cache() -> bool:
+    """True when numba's on-disk cache holds no compiled kernel of trocar yet (a new machine, a new clone, or an
+    empty ``NUMBA_CACHE_DIR``): where numba keeps it, ``NUMBA_CACHE_DIR`` if set, else the ``__pycache__`` folders
+    beside trocar's modules and the user-wide ``~/.cache/numba`` (numba's fallback for a read-only install).
+
+    Then a pool or a local Dask cluster runs its first trial alone (:func:`run_in_pool`, :func:`run_on_dask`): that
+    trial's worker compiles the kernels it calls, exactly the specialisations the study runs, and writes them to the
+    cache; the other workers start after it and load them instead of compiling the same kernels again, each in its
+    own process. A warm cache starts every worker at once, as before."""
+    import trocar
+
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    roots = [env] if env else [os.path.dirname(trocar.__file__), os.path.expanduser("~/.cache/numba")]
+    for root in roots:
+        for dirpath, _, files in os.walk(root):
+            if "trocar" in dirpath and any(f.endswith(".nbi") for f in files):
+                return False
+    return True
+
+
 # ----------------------------------------------------------------------------- process pool
 
 
@@ -239,7 +262,8 @@ def run_in_pool(
     on_result: OnResult,
     trace_for: TraceFor = _no_trace,
 ) -> None:
-    """Run trials on ``workers`` local processes; a trial past ``timeout_s`` has its worker killed and replaced."""
+    """Run trials on ``workers`` local processes; a trial past ``timeout_s`` has its worker killed and replaced.
+    On a cold numba cache the first trial runs alone (:func:`cold_numba_cache`: the kernels compiled once)."""
     if workers < 1:
         raise ValidationError(f"Expected --workers >= 1, got {workers}")
     attempts = _Attempts(retries, on_result)
@@ -249,6 +273,7 @@ def run_in_pool(
     ctx = _pool_context()
     pool: list[_PoolWorker] = []
     next_id = 0
+    alone = cold_numba_cache() and workers > 1 and len(queue) > 1  # the first trial alone until it returns
     try:
         for _ in range(min(workers, max(1, len(queue)))):
             pool.append(_PoolWorker(ctx))  # appended one by one: a failed start leaves the others to clean up
@@ -260,7 +285,7 @@ def run_in_pool(
         requeue = lambda tr, a: queue.appendleft((tr, a))  # noqa: E731
         while queue or any(w.task for w in pool):
             for w in pool:
-                if w.task is None and queue:
+                if w.task is None and queue and not (alone and next_id > 0):
                     trial, attempt = queue.popleft()
                     w.task = (next_id, trial, attempt)
                     w.started = time.perf_counter()
@@ -302,6 +327,7 @@ def run_in_pool(
                     w.kill()
                     pool[i] = w = _PoolWorker(ctx)
                 w.task, w.deadline = None, math.inf
+                alone = False
                 attempts.finish(trial, attempt, result, requeue)
     finally:
         for k, v in saved.items():
@@ -355,8 +381,9 @@ def run_on_dask(
     At most two trials per worker thread are in flight (one running, one queued behind it,
     so workers never idle waiting for the client), so a trial is declared timed out
     ``2 * timeout_s`` after its submission; a timed-out trial is cancelled (its worker thread
-    may run on until the trial returns). Workers must have the same trocar installed. Returns a description of
-    the cluster for the manifest.
+    may run on until the trial returns). Workers must have the same trocar installed. On a cold numba cache a local
+    cluster runs its first trial alone (:func:`cold_numba_cache`: the kernels compiled once, then loaded by the
+    other workers). Returns a description of the cluster for the manifest.
     """
     distributed = require("distributed", "Dask executors")
     Client, LocalCluster = distributed.Client, distributed.LocalCluster
@@ -390,8 +417,9 @@ def run_on_dask(
         inflight: dict[Any, tuple[Trial, int, float]] = {}
         finished: _queue.SimpleQueue = _queue.SimpleQueue()  # futures, pushed by Dask's callback thread
         requeue = lambda tr, a: queue.appendleft((tr, a))  # noqa: E731
+        alone = cluster is not None and cold_numba_cache() and nthreads > 1 and len(queue) > 1
         while queue or inflight:
-            while queue and len(inflight) < 2 * nthreads:
+            while queue and len(inflight) < (1 if alone else 2 * nthreads):
                 trial, attempt = queue.popleft()
                 fut = client.submit(
                     execute_trial, study_ref, seed, trial.rng_coords, trial.params, trace_for(trial), pure=False
@@ -408,6 +436,7 @@ def run_on_dask(
             done = [f for f in done if f in inflight]  # not those cancelled after a timeout
             ok = [f for f in done if f.status == "finished"]
             gathered = _gather_batch(client, ok)
+            alone = alone and not done
             for fut in done:
                 trial, attempt, t0 = inflight.pop(fut)
                 if fut in gathered:
