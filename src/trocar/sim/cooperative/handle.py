@@ -197,7 +197,6 @@ class HandleCompensation(LeafSystem):
 
     Inputs = HandleCompensationInputs
     Outputs = HandWrench
-    on_nan = "fallback"
 
     def __init__(self, handle: HandleModel, bias_sensor, *, rate_hz: float = 100.0):
         self.handle = handle

@@ -31,7 +31,16 @@ from trocar.sim.cooperative.handle import BiasedHandleSensor, HandleCompensation
 from trocar.sim.cooperative.operator import OperatorParams, SyntheticOperator
 from trocar.sim.cooperative.robot import AdmittanceRobot, RobotParams
 from trocar.sim.cooperative.scene import TaskGoal, TaskScene, make_scene
-from trocar.system import Diagram, DiagramBuilder, LeafSystem, Record, Recorder, SimulatedClock, all_finite
+from trocar.system import (
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    Record,
+    Recorder,
+    SimulatedClock,
+    all_finite,
+    check_finite,
+)
 
 if TYPE_CHECKING:
     from trocar.sim.cooperative.bench import CooperativeBench
@@ -277,6 +286,7 @@ class GrippingOperator(LeafSystem):
         return GripOutputs(np.zeros(3), np.zeros(3), False)
 
     def step(self, t: float, inputs: GripInputs) -> GripOutputs:
+        check_finite(inputs, "p_tip_world", "z_tool_world")
         if self.grip_s is None or t + 1e-9 < self.grip_s:
             return GripOutputs(np.zeros(3), np.zeros(3), False)
         tt = max(t - self.grip_s, 0.0)
@@ -335,11 +345,6 @@ class ArmSample(Record):
     t_wrench_s: float
 
 
-@dataclass(frozen=True)
-class _NoInputs(Record):
-    pass
-
-
 class ArmSensing(LeafSystem):
     """Boundary block: each tick, the robot's ``measured_cp`` and ``measured_cf`` and the enable (``deadman()``).
 
@@ -347,9 +352,9 @@ class ArmSensing(LeafSystem):
     An invalid sample is NaN (the compensation and the controller then give a zero twist).
     """
 
-    Inputs = _NoInputs
+    Inputs = None  # a periodic source: what it reads comes from the robot
     Outputs = ArmSample
-    on_nan = "fallback"
+    on_nan = "none"
 
     def __init__(self, robot: Robot, deadman: Callable[[], bool], *, rate_hz: float = 100.0):
         self.robot, self.deadman = robot, deadman
@@ -362,7 +367,7 @@ class ArmSensing(LeafSystem):
         nan = np.full(3, np.nan)
         return ArmSample(nan, np.full((3, 3), np.nan), nan, nan, nan, False, 0.0, 0.0)
 
-    def step(self, t: float, inputs: _NoInputs) -> ArmSample:
+    def step(self, t: float, inputs=None) -> ArmSample:
         cp = self.robot.measured_cp()
         cf = self.robot.measured_cf()
         T = cp.T_world_tool
