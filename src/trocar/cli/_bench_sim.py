@@ -30,6 +30,11 @@ def bench_sim(
         help="Which bench: flexion (rod, port, EM tracker, PD wrist), haptic (the 5-DOF haptic interface with a hand "
         "on its tip: measured_js out, servo_jf in at 1 kHz) or cooperative (an admittance arm with a handle sensor).",
     ),
+    task: str = typer.Option(
+        "alignment",
+        "--task",
+        help="With --scenario cooperative: the synthetic operator's task, surface_following, alignment or targeting.",
+    ),
     serve: str = typer.Option(
         "18944", "--serve", help="Listen on [HOST:]PORT (host 127.0.0.1 unless given; port 0 picks a free one)."
     ),
@@ -105,7 +110,9 @@ def bench_sim(
         _check_duration(duration)
         if seed < 0:
             raise ValidationError(f"Expected --seed an integer >= 0, got {seed}")
-        _serve_scenario(scenario, (host, port), allow, out, seed, duration, rt, cpu)
+        if scenario == "haptic" and task != "alignment":
+            raise ValidationError("Expected --task only with --scenario cooperative, got --scenario haptic")
+        _serve_scenario(scenario, (host, port), allow, out, seed, duration, rt, cpu, task)
         return
     if foxglove is not None:  # a bad address or a missing extra: one line, exit 2, before anything listens
         from trocar.io.mcap import parse_view_address, require_mcap_extra
@@ -175,13 +182,17 @@ def _check_duration(duration: float | None) -> None:
         raise ValidationError(f"Expected --duration > 0 s, got {duration}")
 
 
-def _serve_scenario(scenario: str, address, allow, out: Path | None, seed: int, duration, rt: bool, cpu) -> None:
+def _serve_scenario(
+    scenario: str, address, allow, out: Path | None, seed: int, duration, rt: bool, cpu, task: str = "alignment"
+) -> None:
     """``--scenario haptic`` or ``cooperative``: the library's entry point serves it; the run directory (``--out``:
     the bench's timing and counts) and the closing line here."""
     from trocar.runner import RunDirectory, RunStages
 
     host, port = address
     config = {"scenario": scenario, "serve": f"{host}:{port}", "duration_s": duration, "rt": rt, "cpu": cpu}
+    if scenario == "cooperative":
+        config["task"] = task
     run = None
     if out is not None:
         run = RunDirectory(out, command=shlex.join(["trocar", *sys.argv[1:]]), config=config, seed=seed)
@@ -201,7 +212,7 @@ def _serve_scenario(scenario: str, address, allow, out: Path | None, seed: int, 
                 **rt_kw,
             )
         else:
-            summary = _serve_cooperative(f"{host}:{port}", host, seed, duration, rt)
+            summary = _serve_cooperative(f"{host}:{port}", host, seed, duration, rt, task)
     except BaseException as exc:
         if run is not None:
             run.finish("failed", error=f"{type(exc).__name__}: {exc}")
@@ -219,7 +230,7 @@ def _serve_scenario(scenario: str, address, allow, out: Path | None, seed: int, 
     )
 
 
-def _serve_cooperative(serve: str, host: str, seed: int, duration, rt: bool) -> dict:
+def _serve_cooperative(serve: str, host: str, seed: int, duration, rt: bool, task: str) -> dict:
     """The cooperative bench (``trocar.bench.serve_cooperative_bench``, helper R's), imported when asked for; its
     port on stdout once it listens (what ``trocar live --bench-sim`` waits for)."""
     try:
@@ -228,7 +239,12 @@ def _serve_cooperative(serve: str, host: str, seed: int, duration, rt: bool) -> 
         raise ValidationError("Expected --scenario flexion or haptic: the cooperative bench is not built yet") from None
 
     return serve_cooperative_bench(
-        serve, seed=seed, duration_s=duration, rt=rt, on_listening=lambda port: _say_listening(f"{host}:{port}")
+        serve,
+        task=task,
+        seed=seed,
+        duration_s=duration,
+        rt=rt,
+        on_listening=lambda port: _say_listening(f"{host}:{port}"),
     )
 
 

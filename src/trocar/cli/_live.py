@@ -604,7 +604,10 @@ def _scenario_child(args: _ScenarioArgs, out: Path, stages):
     if args.robot is not None:
         raise ValidationError("Expected no --robot with --bench-sim (the child bench is the device)")
     extra = bench_child_args(True, None, None, None, None, args.bench_args)
-    child_args = ("--scenario", args.scenario, "--out", str(out / "bench-sim"), *extra)
+    child_args = ("--scenario", args.scenario, "--out", str(out / "bench-sim"))
+    if args.scenario == "cooperative" and args.fixture != "free":
+        child_args += ("--task", args.fixture)  # the synthetic operator does the task the fixture guides
+    child_args += extra
     stages.enter("connecting", f"starting trocar bench-sim --scenario {args.scenario}")
     child = BenchSimChild(child_args, duration_s=args.duration_s + 4 * args.connect_timeout_s + _BENCH_START_S)
     try:
