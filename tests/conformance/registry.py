@@ -1461,8 +1461,101 @@ BENCH_PROCESS = [
     ),
 ]
 
+
+# ----------------------------------------------------------------------------- the haptic scenario, live (issue 30)
+
+
+class _HapticWireLog:
+    """Stands in for the haptic bench and the live loop behind their blocks: a command authority's holder, the
+    bench's start instant, what they put on the wire."""
+
+    authority = type("HeldAuthority", (), {"holder": "test client"})()
+    t_start_s = 0.0
+
+    def __init__(self):
+        self.sent = []
+
+    def _publish(self, t, state, applied):
+        self.sent.append(("measured_js", t))
+
+    def _send(self, t, command, energy, sample):
+        self.sent.append(("servo_jf", t))
+
+
+def _passivity_inputs(rng, t):
+    from trocar.sim.haptic.passivity import PassivityInputs
+
+    return PassivityInputs(_wall_parts().prep["x0"] + 1e-3 * rng.normal(size=3), 0.1 * rng.normal(size=3))
+
+
+def _torque_hold_inputs(rng, t):
+    from trocar.bench._haptic_bench import TorqueSample, _HoldInputs
+
+    return _HoldInputs(TorqueSample(0.1 * rng.normal(size=3), t - 0.01 * rng.uniform()))
+
+
+def _haptic_publish_inputs(rng, t):
+    from trocar.bench._haptic_bench import AppliedTorque, _PublishInputs
+
+    return _PublishInputs(_hand_plant(rng).initial_output(), AppliedTorque(0.1 * rng.normal(size=3), False))
+
+
+def _torque_send_inputs(rng, t):
+    from trocar.bench._haptic_live import EncoderSample, _SendInputs
+    from trocar.sim.haptic.passivity import PassivityEnergy
+    from trocar.sim.haptic.wall import WallCommand
+
+    q = _wall_parts().prep["x0"] + 1e-3 * rng.normal(size=3)
+    return _SendInputs(
+        WallCommand(0.1 * rng.normal(size=3), 1.0, False), PassivityEnergy(1e-3, 1e-6, 0.0), EncoderSample(q, t, t)
+    )
+
+
+def _started_hand(rng):
+    from trocar.sim.haptic.wall import HandReferenceSource
+
+    source = HandReferenceSource(_wall_parts().prep["ref"], 1000.0)
+    return _lazy("trocar.bench._haptic_bench", "_StartedHand")(source, _HapticWireLog())
+
+
+HAPTIC_LIVE = [
+    Entry(
+        "PassivityObserver",
+        lambda rng: _lazy("trocar.sim.haptic.passivity", "PassivityObserver")(1000.0),
+        _passivity_inputs,
+    ),
+    Entry("_StartedHand", _started_hand, lambda rng, t: None),
+    Entry(
+        "_TorqueHold",
+        lambda rng: _lazy("trocar.bench._haptic_bench", "_TorqueHold")(_HapticWireLog(), 0.05, 1000.0),
+        _torque_hold_inputs,
+    ),
+    Entry(
+        "_JointStatePublisher",
+        lambda rng: _lazy("trocar.bench._haptic_bench", "_JointStatePublisher")(_HapticWireLog(), 1000.0),
+        _haptic_publish_inputs,
+    ),
+    Entry(
+        "_TorqueSender",
+        lambda rng: _lazy("trocar.bench._haptic_live", "_TorqueSender")(_HapticWireLog()),
+        _torque_send_inputs,
+    ),
+]
+
+
 REGISTRY: list[Entry] = (
-    SYSTEM + COOPERATIVE + DEMO + FIXTURES + TRACKERS + CONTROL + HOMING + BENCHES + HOMING_RUN + HAPTIC + BENCH_PROCESS
+    SYSTEM
+    + COOPERATIVE
+    + DEMO
+    + FIXTURES
+    + TRACKERS
+    + CONTROL
+    + HOMING
+    + BENCHES
+    + HOMING_RUN
+    + HAPTIC
+    + BENCH_PROCESS
+    + HAPTIC_LIVE
 )
 
 
