@@ -134,11 +134,16 @@ class WristPDPlant(LeafSystem):
         return WristOutputs(freeze_array(self._p0), freeze_array(np.zeros(3), copy=False))
 
     def outputs(self) -> WristOutputs:
-        """The current state (read-only copies)."""
-        return WristOutputs(freeze_array(self.p), freeze_array(self.v))
+        """The current state, its arrays handed on without a copy.
+
+        Safe because :meth:`_integrate` never writes into the state arrays it leaves: each step makes new ones
+        (``v + a dt``, then the speed limit on that new array, then ``p + v dt``), so the arrays frozen here are
+        never changed again, and nothing else holds them writeable.
+        """
+        return WristOutputs(freeze_array(self.p, copy=False), freeze_array(self.v, copy=False))
 
     def _integrate(self, p_wrist_setpoint_world: np.ndarray) -> None:
-        """One servo step (semi-implicit Euler, then the speed limit)."""
+        """One servo step (semi-implicit Euler, then the speed limit), into new state arrays."""
         a = self.wn**2 * (p_wrist_setpoint_world - self.p) - 2 * self.zeta * self.wn * self.v
         self.v = self.v + a * self.dt
         speed = float(np.sqrt(self.v @ self.v))
