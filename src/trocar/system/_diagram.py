@@ -388,59 +388,60 @@ class Diagram:
                     f"{type(out).__name__}.__post_init__ call super().__post_init__()?), got a writeable array"
                 )
 
-    def _input_maker(self, slot: _Slot):
-        """A function of no arguments that builds ``slot``'s input record from the held outputs (``None`` for a
-        source)."""
-        tp = slot.inputs_type
-        if tp is None:
-            return lambda: None
-        held, base, links = self._held, slot.base, slot.links
-        if not slot.fast:
-
-            def make_with_constructor():
-                values = dict(base)
-                for port, src, src_port in links:
-                    values[port] = held[src] if src_port is None else getattr(held[src], src_port)
-                return tp(**values)
-
-            return make_with_constructor
-        new, set_dict = object.__new__, object.__setattr__
-
-        def make():
-            values = base.copy()
-            for port, src, src_port in links:
-                values[port] = held[src] if src_port is None else getattr(held[src], src_port)
-            record = new(tp)
-            set_dict(record, "__dict__", values)
-            return record
-
-        return make
-
     def _make_stepper(self, slot: _Slot):
-        make_inputs = self._input_maker(slot)
-        system_step, out_type, name, i = slot.system.step, slot.output_type, slot.name, slot.index
-        held, time_of, count, pending, dependents = (
-            self._held,
-            self._time_of,
-            self._count,
-            self._pending,
-            slot.dependents,
-        )
-        check_output = self._check_output
-
-        def step(t: float):
-            out = system_step(t, make_inputs())
-            if type(out) is not out_type:
-                check_output(name, out, "step()")
-            count[i] += 1
-            pending.discard(name)
-            held[i] = out
-            time_of[i] = t
-            for d in dependents:
-                pending.add(d)
-            return out
-
-        step.make_inputs = make_inputs  # type: ignore[attr-defined]
+        """``step(t)`` of one system, generated once at build (as ``dataclasses`` generates ``__init__``): the input
+        record's values read straight from the held outputs' fields (one expression per port, no loop over the
+        wiring), the system stepped, its output checked and stored, the event-driven systems it feeds marked.
+        ``step.make_inputs()`` builds the input record alone (:meth:`inputs_of`)."""
+        tp = slot.inputs_type
+        env: dict[str, Any] = {
+            "system_step": slot.system.step,
+            "out_type": slot.output_type,
+            "check_output": self._check_output,
+            "held": self._held,
+            "time_of": self._time_of,
+            "count": self._count,
+            "pending": self._pending,
+            "tp": tp,
+            "new": object.__new__,
+            "set_dict": object.__setattr__,
+            "name": slot.name,
+        }
+        if tp is None:
+            make = ["    r = None"]
+        else:
+            items = []
+            for k, (port, value) in enumerate(slot.base.items()):
+                env[f"base_{k}"] = value
+                items.append(f"{port!r}: base_{k}")
+            for port, src, src_port in slot.links:  # ports and fields are identifiers (checked by build)
+                items.append(f"{port!r}: held[{src}]" + (f".{src_port}" if src_port is not None else ""))
+            values = "{" + ", ".join(items) + "}"
+            if slot.fast:
+                make = ["    r = new(tp)", f'    set_dict(r, "__dict__", {values})']
+            else:
+                make = [f"    r = tp(**{values})"]
+        i = slot.index
+        lines = [
+            "def make_inputs():",
+            *make,
+            "    return r",
+            "def step(t):",
+            *make,
+            "    out = system_step(t, r)",
+            "    if type(out) is not out_type:",
+            '        check_output(name, out, "step()")',
+            f"    count[{i}] += 1",
+            f"    held[{i}] = out",
+            f"    time_of[{i}] = t",
+        ]
+        if slot.system.rate_hz is None:  # only event-driven systems are ever pending
+            lines.append("    pending.discard(name)")
+        lines += [f"    pending.add({d!r})" for d in slot.dependents]
+        lines.append("    return out")
+        exec(compile("\n".join(lines), f"<diagram step of {slot.name}>", "exec"), env)
+        step = env["step"]
+        step.make_inputs = env["make_inputs"]  # type: ignore[attr-defined]
         return step
 
     def system(self, name: str) -> LeafSystem:

@@ -89,16 +89,29 @@ class SimulatedClock:
                     f"Expected rate_hz <= base_rate_hz = {self.base_rate_hz:g} for system {name!r}, got {r!r}"
                 )
         eps = 1e-9 / self.base_rate_hz
-        self._schedules = {n: PeriodicSchedule(r, eps) for n, r in rates.items() if r is not None}
-        # in the diagram's order: each system's step (its wiring resolved once) and schedule (None: event-driven)
-        self._plan = tuple((n, diagram.stepper(n), self._schedules.get(n)) for n in diagram.names)
+        # The plan, in the diagram's order: runs of consecutive periodic systems of one rate share a schedule (their
+        # sample instants are the same, so they are due at the same ticks and step one after the other, as one by
+        # one), each event-driven system stands alone; each system's step has its wiring resolved once.
+        self._schedules: dict[str, PeriodicSchedule] = {}
+        plan: list[tuple[PeriodicSchedule | None, str, list]] = []
+        for n in diagram.names:
+            r = rates[n]
+            if r is not None and plan and plan[-1][0] is not None and plan[-1][0].rate_hz == float(r):
+                plan[-1][2].append(diagram.stepper(n))
+                self._schedules[n] = plan[-1][0]
+                continue
+            sched = PeriodicSchedule(r, eps) if r is not None else None
+            if sched is not None:
+                self._schedules[n] = sched
+            plan.append((sched, n, [diagram.stepper(n)]))
+        self._plan = tuple((sched, n, tuple(steps)) for sched, n, steps in plan)
         self._tick = 0
         self.t = 0.0
 
     def reset(self) -> None:
         """Reset the diagram and the clock to time 0."""
         self.diagram.reset()
-        for s in self._schedules.values():
+        for s in {id(s): s for s in self._schedules.values()}.values():
             s.reset()
         self._tick = 0
         self.t = 0.0
@@ -108,13 +121,14 @@ class SimulatedClock:
         t = self._tick / self.base_rate_hz
         self.t = t
         is_pending = self.diagram.is_pending
-        for name, step, sched in self._plan:
+        for sched, name, steps in self._plan:
             if sched is not None:
                 if t + sched.eps_s >= sched.next_due_s:
-                    step(t)
+                    for step in steps:
+                        step(t)
                     sched.advance(t)
             elif is_pending(name):
-                step(t)
+                steps[0](t)
         self._tick += 1
 
     def run(self, duration_s: float, *, until: Callable[[float, Diagram], bool] | None = None) -> float:
