@@ -70,10 +70,12 @@ class _BenchProcess:
 
 
 def test_live_alignment_against_the_bench_tares_and_measures(tmp_path):
-    bench = _BenchProcess(task="alignment", grip_delay_s=0.2)
+    # real-time on both sides where granted, as the CLI's default (--rt): without it a loaded 2-core machine slows
+    # the loop (measured: 189 of 250 ticks, the alignment half done in 2.5 s)
+    bench = _BenchProcess(task="alignment", grip_delay_s=0.2, rt=True)
     try:
         res = run_cooperative_live(
-            bench.address, fixture="alignment", duration_s=2.5, out=tmp_path / "run", peer_timeout_s=0.5
+            bench.address, fixture="alignment", duration_s=2.5, out=tmp_path / "run", peer_timeout_s=0.5, rt=True
         )
     finally:
         served = bench.close()
@@ -91,6 +93,21 @@ def test_live_alignment_against_the_bench_tares_and_measures(tmp_path):
     assert s["deadman_ticks"] > 150 and s["moving_ticks_without_deadman"] == 0
     assert s["timing"]["ticks"] >= 200  # 100 Hz for 2.5 s, a loaded machine's skips allowed
     assert served["counts"]["servo_cv"] >= 200 and served["counts"]["refused"] == 0
+
+
+@pytest.mark.parametrize(("task", "fixture"), [("targeting", "targeting"), ("surface_following", "free")])
+def test_every_fixture_ends_on_its_duration_with_its_measure(tmp_path, task, fixture):
+    bench = _BenchProcess(task=task, grip_delay_s=0.1, rt=True)
+    try:
+        res = run_cooperative_live(
+            bench.address, fixture=fixture, duration_s=1.5, out=tmp_path / "run", peer_timeout_s=0.5, rt=True
+        )
+    finally:
+        bench.close()
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res.exit_code == 0 and s["reason"] == "duration", s["reason"]
+    assert s["fixture"] == fixture and s["measure"]["task"] == task and s["measure"]["unit"] == "mm"
+    assert np.isfinite(s["measure"]["mean_error"]) and s["measure"]["samples"] > 100
 
 
 def _robot(address: str) -> IgtlRobot:
