@@ -93,6 +93,12 @@ def test_live_alignment_against_the_bench_tares_and_measures(tmp_path):
     assert s["deadman_ticks"] > 150 and s["moving_ticks_without_deadman"] == 0
     assert s["timing"]["ticks"] >= 200  # 100 Hz for 2.5 s, a loaded machine's skips allowed
     assert served["counts"]["servo_cv"] >= 200 and served["counts"]["refused"] == 0
+    import pyarrow.parquet as pq
+
+    ticks = pq.read_table(tmp_path / "run" / "ticks.parquet").to_pydict()
+    assert len(ticks["t_s"]) == s["ticks"] and sum(ticks["deadman"]) == s["deadman_ticks"]
+    moving = [any(ticks[f"v_world_{a}_m_s"][i] != 0.0 for a in "xyz") for i in range(len(ticks["t_s"]))]
+    assert not any(m and not d for m, d in zip(moving, ticks["deadman"]))  # never a twist without the deadman
 
 
 @pytest.mark.parametrize(("task", "fixture"), [("targeting", "targeting"), ("surface_following", "free")])

@@ -18,7 +18,8 @@ The run, in stages:
 5. **stopping**: a zero twist, the robot disabled (on the duration, any error, a signal or a lost peer).
 
 ``summary.json`` has the task measure (the study's, :func:`~trocar.sim.cooperative.task_measure`, from the
-measured pose over the ticks with the deadman held), the tare, the deadman's ticks and the executor's timing.
+measured pose over the ticks with the deadman held), the tare, the deadman's ticks and the executor's timing;
+``ticks.parquet`` one row per tick (:func:`_tick_columns`).
 """
 
 from __future__ import annotations
@@ -278,11 +279,28 @@ def run_cooperative_live(
     summary["reason"], summary["exit_code"] = reason, exit_code
     summary["stages"] = [{"stage": s, "t_s": round(t, 4)} for s, t in stages]
     rd.write_summary(summary)
+    if diagram is not None:
+        rd.write_table("ticks", _tick_columns(diagram.system("record").columns()))
     if executor is not None:
         rd.manifest["timing"] = executor.stats()
     status = "ok" if exit_code == EXIT_OK else ("interrupted" if exit_code in (EXIT_SIGINT, EXIT_SIGTERM) else "fault")
     rd.finish(status if exit_code != EXIT_START else "failed", reason=reason)
     return CooperativeLiveResult(exit_code, rd.path, summary)
+
+
+def _tick_columns(cols: dict) -> dict:
+    """The per-tick table (``ticks.parquet``): time, the measured tip and tool axis (m, world), the gain switch, the
+    deadman, the twist sent (m/s) and the operator's force after the tare and gravity compensation (N, world)."""
+    out = {"t_s": np.asarray(cols["t_s"], dtype=float)}
+    for name in ("p_tip_world", "z_tool_world", "v_world", "force_world"):
+        a = np.asarray(cols[name], dtype=float).reshape(-1, 3)
+        unit = {"p_tip_world": "_m", "v_world": "_m_s", "force_world": "_n"}.get(name, "")
+        for k, axis in enumerate("xyz"):
+            out[f"{name}_{axis}{unit}"] = a[:, k]
+    out["switched"] = np.asarray(cols["switched"], dtype=bool)
+    out["deadman"] = np.asarray(cols["deadman"], dtype=bool)
+    out["t_pose_s"] = np.asarray(cols["t_pose_s"], dtype=float)
+    return out
 
 
 def _results(diagram, executor, scene, client: _ArmClient) -> dict:
