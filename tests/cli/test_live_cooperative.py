@@ -192,6 +192,34 @@ def test_cli_bench_sim_and_live_alignment(tmp_path):
     assert s["measure"]["max_error"] > 15.0 and np.isfinite(s["measure"]["mean_error"])
 
 
+def test_cli_two_terminals_bench_sim_then_live_targeting(tmp_path):
+    """``trocar bench-sim --scenario cooperative --task targeting`` and ``trocar live --scenario cooperative --fixture
+    targeting --robot igtl://...``: two processes, as in two terminals; live ends on its duration with exit 0."""
+    bench = subprocess.Popen(
+        [sys.executable, "-m", "trocar", "bench-sim", "--scenario", "cooperative", "--task", "targeting"]
+        + ["--serve", "127.0.0.1:0", "--duration", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = ""
+        while "serving on" not in line:
+            line = bench.stdout.readline()
+            assert line, f"bench-sim ended before serving: {bench.stderr.read()[-2000:]}"
+        address = line.strip().rsplit(" ", 1)[-1]
+        out = tmp_path / "two"
+        cmd = [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "targeting"]
+        cmd += ["--robot", f"igtl://{address}", "--duration", "2", "--out", str(out), "--robot-timeout", "0.5"]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    finally:
+        bench.terminate()
+        bench.communicate(timeout=30)
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["reason"] == "duration" and s["measure"]["task"] == "targeting" and s["measure"]["unit"] == "mm"
+
+
 def test_cli_bad_fixture_exits_2_naming_the_values(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "gentle"],
