@@ -220,6 +220,43 @@ def test_cli_two_terminals_bench_sim_then_live_targeting(tmp_path):
     assert s["reason"] == "duration" and s["measure"]["task"] == "targeting" and s["measure"]["unit"] == "mm"
 
 
+def test_no_bench_is_a_failed_start_with_exit_1(tmp_path):
+    import socket
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    t0 = time.monotonic()
+    res = run_cooperative_live(f"igtl://127.0.0.1:{port}", out=tmp_path / "r", connect_timeout_s=1.0)
+    assert res.exit_code == 1 and time.monotonic() - t0 < 10.0
+    assert "CooperativeInfo" in res.summary["reason"]
+    manifest = json.loads((tmp_path / "r" / "manifest.json").read_text())
+    assert manifest["status"] == "failed"
+
+
+def test_sigterm_stops_the_arm_and_exits_143(tmp_path):
+    bench = _BenchProcess(task="alignment", grip_delay_s=0.1, rt=True)
+    out = tmp_path / "sig"
+    cmd = [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "alignment"]
+    cmd += ["--robot", bench.address, "--duration", "30", "--out", str(out), "--robot-timeout", "0.5"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + 60.0
+        while time.monotonic() < t_end and not (out / "manifest.json").exists():
+            time.sleep(0.1)
+        time.sleep(4.0)  # connected, tared, running
+        p.terminate()
+        p.communicate(timeout=30)
+    finally:
+        served = bench.close()
+    assert p.returncode == 143
+    s = json.loads((out / "summary.json").read_text())
+    assert s["reason"] == "terminated (SIGTERM)"
+    assert [st["stage"] for st in s["stages"]][-2:] == ["running", "stopping"]
+    # the arm is left without a holder (released by the DISABLE or the closed connection): it cannot move
+    assert served["authority"]["holder"] is None and served["counts"]["servo_cv"] > 0
+
+
 def test_cli_bad_fixture_exits_2_naming_the_values(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "gentle"],
