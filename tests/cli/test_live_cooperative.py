@@ -257,6 +257,22 @@ def test_sigterm_stops_the_arm_and_exits_143(tmp_path):
     assert served["authority"]["holder"] is None and served["counts"]["servo_cv"] > 0
 
 
+def test_a_lost_arm_is_a_fault_with_exit_3(tmp_path):
+    bench = _BenchProcess(task="alignment", grip_delay_s=0.1, rt=True)
+    killer = threading.Timer(2.5, bench.proc.kill)  # SIGKILL: the connection closes mid-run
+    killer.start()
+    try:
+        res = run_cooperative_live(bench.address, fixture="alignment", duration_s=20.0, out=tmp_path / "r", rt=True)
+    finally:
+        killer.cancel()
+        bench.proc.kill()
+        bench.proc.wait(10)
+    assert res.exit_code == 3, res.summary["reason"]
+    assert "igtl://127.0.0.1" in res.summary["reason"]  # the robot named
+    assert res.summary["timing"]["duration_s"] < 5.0  # stopped at once, not at the duration
+    assert json.loads((tmp_path / "r" / "manifest.json").read_text())["status"] == "fault"
+
+
 def test_cli_bad_fixture_exits_2_naming_the_values(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "trocar", "live", "--scenario", "cooperative", "--fixture", "gentle"],
