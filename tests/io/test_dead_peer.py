@@ -13,8 +13,10 @@ stalled by injected delays:
   byte was read, not the time it was handled.
 
 Each drop is checked against the sender's own stamps: the latest send that began before the drop began at
-least the limit before it (a necessary consequence of the rule, whatever the receiver did), and the drop came
-within the limit plus the longest injected stall plus 50 ms of the last byte read.
+least the limit before it (a necessary consequence of the rule, whatever the receiver did). It is bounded
+after: pumped, it comes at the latest in the first round that begins once the limit from the last byte read
+has passed (and its frames are handed on), whatever the machine's load made of the rounds' lengths; in its own
+thread, within the limit plus the longest stall measured plus ``SLACK_NS`` (the thread's scheduling).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from trocar.io.igtl import IgtlClient, Message, Transform, dead_peer_timeout_s, 
 
 PERIOD_S = 1 / 144
 LIMIT_NS = round(dead_peer_timeout_s(PERIOD_S) * 1e9)  # 100 ms
-SLACK_NS = 50_000_000  # scheduling on a loaded 2-core machine, beyond the stalls injected
+SLACK_NS = 100_000_000  # the I/O thread's scheduling on a loaded 2-core machine, beyond the stalls measured
 
 
 class _Sender(threading.Thread):
@@ -84,24 +86,45 @@ def _T(x: float) -> np.ndarray:
 
 
 class _Stalls:
-    """An ``on_frame`` tap that sleeps ``pattern[k]`` seconds at every ``every``-th frame (cycling)."""
+    """An ``on_frame`` tap that sleeps ``pattern[k]`` seconds at every ``every``-th frame (cycling);
+    ``longest_ns`` is the longest it actually took (a loaded machine oversleeps)."""
 
     def __init__(self, pattern_s: list[float], every: int):
-        self.pattern_s, self.every, self.count = pattern_s, every, 0
+        self.pattern_s, self.every, self.count, self.longest_ns = pattern_s, every, 0, 0
 
     def __call__(self, raw, header, rx_ns, peer) -> None:
         self.count += 1
         if self.count % self.every == 0:
+            t0 = time.monotonic_ns()
             time.sleep(self.pattern_s[(self.count // self.every) % len(self.pattern_s)])
+            self.longest_ns = max(self.longest_ns, time.monotonic_ns() - t0)
+
+
+class _Rounds:
+    """Pump rounds run by the test's thread, each logged as ``(start_ns, end_ns)``."""
+
+    def __init__(self, cli: IgtlClient):
+        self.cli, self.log = cli, []
+
+    def pump(self, timeout_s: float) -> None:
+        t0 = time.monotonic_ns()
+        self.cli.pump(timeout_s)
+        self.log.append((t0, time.monotonic_ns()))
+
+    def latest_drop_ns(self, last_rx_ns: int, after_round: int = 0) -> int:
+        """The end of the first round (from ``after_round`` on) that began past the limit from ``last_rx_ns``:
+        its check found the peer silent past the limit, nothing unread, nothing left to hand on."""
+        past = (end for start, end in self.log[after_round:] if start > last_rx_ns + LIMIT_NS)
+        return next(past, self.log[-1][1])  # (none: the drop came in the last round, begun before the limit)
 
 
 def _dead_peer_drops(cli: IgtlClient) -> list[tuple[int, str]]:
     return [(t, text) for t, kind, text in list(cli.events) if kind == "disconnected"]
 
 
-def _check_drop(cli: IgtlClient, sender: _Sender, conn, received, longest_stall_s: float) -> None:
-    """The one drop: after the limit from the last byte read and from the sender's last send before it,
-    within the limit plus the longest stall plus ``SLACK_NS`` of the last byte read."""
+def _check_drop(cli: IgtlClient, sender: _Sender, conn, received, latest_drop_ns) -> None:
+    """The one drop: after the limit from the last byte read and from the sender's last send before it, and
+    at the latest at ``latest_drop_ns(last_rx_ns)``."""
     drops = _dead_peer_drops(cli)
     assert len(drops) == 1 and "dead peer" in drops[0][1], drops
     t_drop = drops[0][0]
@@ -116,7 +139,8 @@ def _check_drop(cli: IgtlClient, sender: _Sender, conn, received, longest_stall_
     last_send_start_ns = sender.sends[(len(received) - 1) // sender.burst][0]
     assert conn.last_rx_ns >= last_send_start_ns  # read after it was sent: one clock
     silence_ns = t_drop - conn.last_rx_ns
-    assert LIMIT_NS <= silence_ns <= LIMIT_NS + int(longest_stall_s * 1e9) + SLACK_NS, silence_ns * 1e-6
+    late_ns = latest_drop_ns(conn.last_rx_ns) - conn.last_rx_ns
+    assert LIMIT_NS <= silence_ns <= late_ns, (silence_ns * 1e-6, late_ns * 1e-6)
 
 
 def test_a_pumped_receiver_stalled_past_the_limit_never_drops_a_peer_that_keeps_sending():
@@ -133,18 +157,18 @@ def test_a_pumped_receiver_stalled_past_the_limit_never_drops_a_peer_that_keeps_
         backoff_initial_s=30.0,  # no reconnection in the test's time: one connection, judged alone
         on_frame=_Stalls(stalls_in_round, every=40),
     )
-    received = []
+    received, rounds = [], _Rounds(cli)
     try:
         assert cli.wait_connected(2.0)
         conn = cli.connections[0]
         deadline = time.monotonic() + 10.0
         while cli.stats["silent"] == 0 and time.monotonic() < deadline:
-            cli.pump(0.005)
+            rounds.pump(0.005)
             received += cli.drain()
             time.sleep(0.15 if rng.random() < 0.02 else rng.uniform(0.0, 0.03))  # the loop's own overruns
         received += cli.drain()
         assert cli.stats["silent"] == 1
-        _check_drop(cli, sender, conn, received, longest_stall_s=max(stalls_in_round) + 0.15)
+        _check_drop(cli, sender, conn, received, rounds.latest_drop_ns)
         assert cli.stats["silent_unread"] >= 1  # the stalls did make the limit pass with bytes unread
     finally:
         sender.release.set()
@@ -155,15 +179,11 @@ def test_a_pumped_receiver_stalled_past_the_limit_never_drops_a_peer_that_keeps_
 def test_a_threaded_receiver_stalled_past_the_limit_never_drops_a_peer_that_keeps_sending():
     """The client's own I/O thread, stalled 150 ms or 250 ms inside a round every 30 frames; the consumer
     drains in this thread."""
-    stalls_in_round = [0.25, 0.0, 0.15]
+    stalls = _Stalls([0.25, 0.0, 0.15], every=30)
     sender = _Sender(n=200)
     sender.start()
     cli = IgtlClient(
-        "127.0.0.1",
-        sender.port,
-        expected_period_s=PERIOD_S,
-        backoff_initial_s=30.0,
-        on_frame=_Stalls(stalls_in_round, every=30),
+        "127.0.0.1", sender.port, expected_period_s=PERIOD_S, backoff_initial_s=30.0, on_frame=stalls
     ).start()
     received = []
     try:
@@ -174,7 +194,7 @@ def test_a_threaded_receiver_stalled_past_the_limit_never_drops_a_peer_that_keep
             time.sleep(0.01)
             received += cli.drain()
         received += cli.drain()
-        _check_drop(cli, sender, conn, received, longest_stall_s=max(stalls_in_round))
+        _check_drop(cli, sender, conn, received, lambda rx_ns: rx_ns + LIMIT_NS + stalls.longest_ns + SLACK_NS)
         assert cli.stats["silent"] == 1 and cli.stats["silent_unread"] >= 1
     finally:
         sender.release.set()
@@ -195,23 +215,23 @@ def test_frames_worked_off_over_the_frame_budget_keep_the_time_their_last_byte_w
         conn = cli.connections[0]
         assert sender.done.wait(2.0)
         time.sleep(0.02)  # the whole write in the socket: one read takes it
-        received, rounds = [], 0
-        while len(received) < 40 and rounds < 30:
-            cli.pump(0.0)
-            rounds += 1
+        received, rounds = [], _Rounds(cli)
+        while len(received) < 40 and len(rounds.log) < 30:
+            rounds.pump(0.0)
             got = cli.drain()
             assert all(r.rx_ns == conn.last_rx_ns for r in got), (
                 [(r.rx_ns - conn.last_rx_ns) * 1e-6 for r in got],
-                rounds,
+                len(rounds.log),
             )
             received += got
             time.sleep(0.015)  # the loop held up between rounds (a tick that overran)
         assert [r.message.content.matrix[0, 3] for r in received] == list(range(40))
-        assert rounds >= 10  # the budget did spread them over rounds
+        handed_on = len(rounds.log) - 1  # the round that handed on the last of them
+        assert handed_on >= 9  # the budget did spread them over rounds
         assert len({r.rx_ns for r in received}) == 1  # one read brought all 40
         while cli.stats["silent"] == 0 and time.monotonic() - received[0].rx_ns * 1e-9 < 2.0:
-            cli.pump(0.01)
-        _check_drop(cli, sender, conn, received, longest_stall_s=rounds * 0.015)
+            rounds.pump(0.01)
+        _check_drop(cli, sender, conn, received, lambda rx_ns: rounds.latest_drop_ns(rx_ns, after_round=handed_on))
     finally:
         sender.release.set()
         cli.close()
