@@ -17,7 +17,8 @@ from trocar.control.safety import SafetyMonitor
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristInputs, WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget, TrialLog, supervised_wrist_command
+from trocar.sim.flexion.bench import TrialLog, supervised_wrist_command
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
 
 _spec = importlib.util.spec_from_file_location(

@@ -36,7 +36,8 @@ from trocar.control.flexion import FlexionControlInputs, controller_for_variant
 from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.io.igtl import TOKEN_KEY, IgtlClient, Message, String, Transform
-from trocar.sim.flexion.bench import BenchGeometry, initial_wrist, run_flexion_trial, supervised_wrist_command
+from trocar.sim.flexion.bench import initial_wrist, run_flexion_trial, supervised_wrist_command
+from trocar.sim.flexion.plant import BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
 DURATION_S = float(os.environ.get("TROCAR_BENCH_SIM_S", "20"))

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import BreathingSurface, _track
 from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path
 

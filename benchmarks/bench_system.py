@@ -115,8 +115,8 @@ FLEXION_S = 2.0
 
 
 def _flexion(run, seed: int):
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 
     geo = BenchGeometry.from_config(BenchConfig())
     subject = SyntheticSubject(

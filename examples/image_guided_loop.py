@@ -9,7 +9,8 @@ from trocar.control import SafetyMonitor, TrackedSurfaceSystem
 from trocar.control.flexion import controller_for_variant
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
+from trocar.sim.flexion.bench import initial_wrist
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.bench import loop_lag_s

@@ -22,8 +22,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
 #: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
 ALLOWLIST = frozenset(
     {
-        # sim/flexion: reworked by another part of issue 29
-        "sim/flexion/bench.py",  # re-exports 7 names
         # system: reworked by another part of issue 29
     }
 )

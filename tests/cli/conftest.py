@@ -14,8 +14,9 @@ import pytest
 @pytest.fixture(scope="session", autouse=True)
 def _numba_cache_warm():
     from trocar.io.igtl import Message, Transform, decode, encode
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, run_flexion_trial
+    from trocar.sim.flexion.bench import run_flexion_trial
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)

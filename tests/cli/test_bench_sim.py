@@ -20,7 +20,8 @@ import pytest
 from trocar.bench import DEVICES, bench_sim_config, pose_from_direction
 from trocar.cli import main
 from trocar.io.igtl import IgtlClient, Message, String, Transform, crc64, encode
-from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
+from trocar.sim.flexion.bench import initial_wrist
+from trocar.sim.flexion.plant import BenchGeometry
 
 HOOK = Path(__file__).with_name("_blocked_imports.py")
 

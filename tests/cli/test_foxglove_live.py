@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))  # the clien
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
 
 from trocar.bench import bench_sim_config  # noqa: E402
-from trocar.sim.flexion.bench import BenchGeometry  # noqa: E402
+from trocar.sim.flexion.plant import BenchGeometry  # noqa: E402
 
 FORBIDDEN_CAPABILITIES = {"clientPublish", "parameters", "parametersSubscribe", "services"}
 

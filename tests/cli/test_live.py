@@ -217,7 +217,8 @@ class FakeBench:
         from trocar.bench import bench_sim_config
         from trocar.io.igtl import CommandAuthority, IgtlServer
         from trocar.sim._wrist import WristPDPlant
-        from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
+        from trocar.sim.flexion.bench import initial_wrist
+        from trocar.sim.flexion.plant import BenchGeometry
 
         self.cfg = cfg = bench_sim_config("ideal")
         self.geo = geo = BenchGeometry.from_config(cfg)
@@ -541,8 +542,9 @@ def test_flex_track_through_live_beside_the_in_process_trial(tmp_path, procs):
     incursion within 1.5x of the in-process trial of the same bench (config, subject traits, seeds, spawn order).
     ``TROCAR_LIVE_COMPARE=1 .venv/bin/python -m pytest tests/cli/test_live.py -k in_process -s`` prints the table."""
     from trocar.bench import bench_sim_config
-    from trocar.sim.flexion.bench import BenchGeometry, run_flexion_trial
+    from trocar.sim.flexion.bench import run_flexion_trial
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.plant import BenchGeometry
 
     cfg = bench_sim_config()
     geo = BenchGeometry.from_config(cfg)

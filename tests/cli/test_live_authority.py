@@ -15,7 +15,8 @@ from tests.cli.test_live import Proc, _bench_sim, _free_port, _read_run
 
 from trocar.bench import DEVICES, bench_sim_config, pose_from_direction
 from trocar.io.igtl import IgtlClient, Message, Transform
-from trocar.sim.flexion.bench import BenchGeometry, initial_wrist
+from trocar.sim.flexion.bench import initial_wrist
+from trocar.sim.flexion.plant import BenchGeometry
 
 CFG = bench_sim_config("realistic")
 GEO = BenchGeometry.from_config(CFG)

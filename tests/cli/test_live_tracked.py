@@ -19,7 +19,7 @@ from trocar.errors import MissingExtraError, ValidationError
 def endoscope():
     """bench-sim's endoscope over the breathing silicone (the frames bench-sim streams), with its surface."""
     from trocar.bench import EndoscopeSystem
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
     from trocar.sim.image_guided.scene import BreathingSurface
 
     geo = BenchGeometry.from_config(BenchConfig())

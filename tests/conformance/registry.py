@@ -987,7 +987,8 @@ HAPTIC = [
 
 @functools.cache
 def _bench():
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, initial_wrist
+    from trocar.sim.flexion.bench import initial_wrist
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 
     cfg = BenchConfig()
     geo = BenchGeometry.from_config(cfg)
@@ -996,7 +997,7 @@ def _bench():
 
 def _rod(misalignment=0.0):
     def make(rng):
-        from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+        from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
         from trocar.sim.flexion.rod_sensors import RodAndSensors
 
         cfg = BenchConfig(sensor_misalignment_rad=misalignment)
@@ -1048,7 +1049,7 @@ def scenario_request_keeps_the_monitor_setpoint_for_a_controller_without_one(rng
 def scenario_rod_stamps_samples_with_their_measurement_time(rng):
     """RodAndSensors: with a tracker latency of two periods each sample carries the measurement time two
     updates back (the first ones their own), delivered at the step time; sample_times_s is (t_wrist_s,)."""
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
     from trocar.sim.flexion.rod_sensors import RodAndSensors
 
     cfg = BenchConfig(tracker_latency_s=2 / 144)

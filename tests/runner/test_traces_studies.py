@@ -99,7 +99,7 @@ def test_image_guided_trace_follows_the_moving_wall(tmp_path):
 
 def test_image_guided_tracked_trial_carries_the_endoscope_frames_and_the_tracked_surface(tmp_path):
     pytest.importorskip("cv2", reason="opencv not installed (pip install 'trocar[vision]')")
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
     from trocar.sim.image_guided.scene import BreathingSurface
     from trocar.studies import image_guided as ig
 

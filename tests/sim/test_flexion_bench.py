@@ -7,13 +7,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import (
-    BenchConfig,
-    BenchGeometry,
-    SensorFault,
-    SiliconeTarget,
-    run_flexion_trial,
-)
+from trocar.sim.flexion.bench import run_flexion_trial
 from trocar.sim.flexion.operator import (
     WILLIAMS_SQUARE_4,
     SeenTip,
@@ -22,6 +16,7 @@ from trocar.sim.flexion.operator import (
     controller_order,
     sample_traits,
 )
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, PortFriction, SensorFault, SiliconeTarget
 from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist
 
 CFG = BenchConfig()
@@ -188,8 +183,6 @@ def test_closed_loop_trial_tracks_and_falls_back(faults):
 
 
 # ---------------------------------------------------------------------------------- tracker model, port friction
-
-from trocar.sim.flexion.bench import PortFriction  # noqa: E402
 
 
 def test_port_friction_sticks_then_slips_with_hysteresis():

@@ -14,6 +14,7 @@ import pytest
 
 from trocar.sim import WristPDPlant
 from trocar.sim.flexion import bench as FB
+from trocar.sim.flexion import plant as FP
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 from trocar.system import DiagramBuilder, LeafSystem, SimulatedClock, WiringError
 
@@ -37,8 +38,8 @@ TRACE = T.load("benches")
 RTOL_LOOP, ATOL_LOOP = 1e-7, 1e-7
 
 
-def _subject(seed=1, cfg=FB.BenchConfig()):
-    geo = FB.BenchGeometry.from_config(cfg)
+def _subject(seed=1, cfg=FP.BenchConfig()):
+    geo = FP.BenchGeometry.from_config(cfg)
     return SyntheticSubject(
         sample_traits(np.random.default_rng(seed)),
         np.random.default_rng(seed + 100),
@@ -69,8 +70,8 @@ def test_diagram_replays_the_recorded_trials(case):
 
 
 def test_per_tick_traces_agree_with_the_summaries():
-    cfg = FB.BenchConfig(tracker_latency_s=2 / 144)
-    faults = (FB.SensorFault("nan", 0.5, 0.7), FB.SensorFault("wrist_spike", 1.0, 1.05))
+    cfg = FP.BenchConfig(tracker_latency_s=2 / 144)
+    faults = (FP.SensorFault("nan", 0.5, 0.7), FP.SensorFault("wrist_spike", 1.0, 1.05))
     log = FB.run_flexion_trial(
         "flex_track", _subject(cfg=cfg), np.random.default_rng(3), duration_s=1.5, cfg=cfg, faults=faults
     )
@@ -91,7 +92,7 @@ def test_per_tick_traces_agree_with_the_summaries():
 
 
 def test_diagram_blocks_and_wiring():
-    cfg = FB.BenchConfig(wrist_position_source="robot")
+    cfg = FP.BenchConfig(wrist_position_source="robot")
     d = FB.build_flexion_diagram("flex_calculate", _subject(), np.random.default_rng(0), cfg=cfg)
     assert d.names == ("rod", "subject", "fixture", "controller", "request", "safety", "plant", "record")
     assert [d.rate_hz(n) for n in d.names] == [144.0] * 6 + [1000.0, 144.0]
@@ -106,7 +107,7 @@ def test_diagram_blocks_and_wiring():
 
 def test_reset_diagram_repeats_the_trial():
     d = FB.build_flexion_diagram(
-        "flex_track", _subject(), np.random.default_rng(5), cfg=FB.BenchConfig(sensor_misalignment_rad=0.01)
+        "flex_track", _subject(), np.random.default_rng(5), cfg=FP.BenchConfig(sensor_misalignment_rad=0.01)
     )
     clock = SimulatedClock(d, 1000.0)
     clock.run(0.5)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.flexion.rod_sensors import RodAndSensors, ServoWrist
 from trocar.sim.flexion.sensors import (
     REALISTIC_MINIBIRD,

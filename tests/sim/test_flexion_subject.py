@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import MasterPosition, SeenTip, SyntheticSubject, check_subject, sample_traits
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.system import DiagramBuilder, FunctionSource, SimulatedClock
 
 GEO = BenchGeometry.from_config(BenchConfig())

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided import bench as IG
 
 HERE = Path(__file__).resolve().parent

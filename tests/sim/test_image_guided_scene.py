@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import (
     BreathingSilicone,
     BreathingSiliconeScene,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.bench import ImageGuidedConfig, run_image_guided_trial
 from trocar.sim.image_guided.tips import TipFusion, TipSourceConfig
 from trocar.sim.image_guided.vision import VisionToolModel

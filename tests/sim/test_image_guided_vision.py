@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trocar.errors import ValidationError
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.vision import RenderedToolTracker, bench_tip_path, run_path, visible_rod_length
 
 GEO = BenchGeometry.from_config(BenchConfig())

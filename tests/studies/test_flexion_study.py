@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.studies import flexion as fx
 from trocar.studies.flexion import report as fx_report
 

@@ -82,12 +82,13 @@ from trocar.errors import ValidationError
 from trocar.geometry import check_choice, check_positive
 from trocar.instruments import RigidShaft
 from trocar.sim import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget, initial_wrist
+from trocar.sim.flexion.bench import initial_wrist
 from trocar.sim.flexion.operator import (
     MasterPosition,
     SyntheticSubject,
     sample_traits,
 )
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
 from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD
 from trocar.system import (

@@ -244,7 +244,7 @@ OFFSET = np.array([0.0, 5e-3, 0.0])
 
 def _tip_fusion_calls(scene_kw: dict, seconds: float) -> list:
     """Every call the image-guided trial makes on its ``TipFusion`` (method, arguments copied)."""
-    from trocar.sim.flexion.bench import BenchConfig
+    from trocar.sim.flexion.plant import BenchConfig
     from trocar.sim.image_guided import bench as IG
 
     logs = []
@@ -282,8 +282,8 @@ def _tip_fusion_calls(scene_kw: dict, seconds: float) -> list:
 
 
 def _fusion_subject():
-    from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 
     geo = BenchGeometry.from_config(BenchConfig())
     return SyntheticSubject(sample_traits(np.random.default_rng(4)), np.random.default_rng(5), surface_center=geo.surface_center,

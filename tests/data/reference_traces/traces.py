@@ -215,8 +215,8 @@ FLEXION_FIELDS = ("t_s", "p_tip_true", "p_tip_desired", "p_master", "p_tip_measu
 
 
 def _subject(cfg, seed: int):
-    from trocar.sim.flexion.bench import BenchGeometry
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+    from trocar.sim.flexion.plant import BenchGeometry
 
     geo = BenchGeometry.from_config(cfg)
     return SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 100), surface_center=geo.surface_center,
@@ -226,7 +226,7 @@ def _subject(cfg, seed: int):
 def run_flexion_case(run_flexion_trial, case: str):
     """One recorded flexion case under ``run_flexion_trial`` (today's or the legacy loop's): subject seed 1,
     sensor-noise seed 2."""
-    from trocar.sim.flexion.bench import BenchConfig, SensorFault
+    from trocar.sim.flexion.plant import BenchConfig, SensorFault
 
     variant, kw, faults, seconds = FLEXION_CASES[case]
     cfg = BenchConfig(**kw)
@@ -266,7 +266,7 @@ def image_guided_scene(kw: dict):
 
 def run_image_guided_case(run_image_guided_trial, case: str):
     """One recorded image-guided case under ``run_image_guided_trial`` (subject seed 1, noise seed 2)."""
-    from trocar.sim.flexion.bench import BenchConfig
+    from trocar.sim.flexion.plant import BenchConfig
 
     controller, kw, seconds = IMAGE_GUIDED_CASES[case]
     return run_image_guided_trial(controller, _subject(BenchConfig(), 1), np.random.default_rng(2), duration_s=seconds,

@@ -5,8 +5,8 @@ World frame: origin on the robot base axis, ``x`` forward (toward the port and t
 Components:
 - the bench's plant (:mod:`trocar.sim.flexion.plant`): :class:`~trocar.sim.flexion.plant.BenchConfig`,
   :class:`~trocar.sim.flexion.plant.BenchGeometry`, the silicone, the port friction and
-  :class:`~trocar.sim.flexion.rod_sensors.RodAndSensors` (the rod solved at 144 Hz and the EM sensors sampled);
-  re-exported here, where the bench's users find them;
+  :class:`~trocar.sim.flexion.rod_sensors.RodAndSensors` (the rod solved at 144 Hz and the EM sensors sampled),
+  imported from those modules;
 - The robot's wrist is :class:`trocar.sim.WristPDPlant` (1 kHz), the controllers are
   :class:`trocar.control.flexion.FlexionTipController`, the wall is
   :class:`trocar.control.forbidden_region.ForbiddenRegionFixture`, the loop is watched by
@@ -41,11 +41,8 @@ from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
 from trocar.sim.flexion.loop import FlexionLoopSpec, build_flexion_loop
 from trocar.sim.flexion.plant import (
-    NOISE_AXES,
     BenchConfig,
     BenchGeometry,
-    PortFriction,
-    SensorFault,
     SiliconeTarget,
 )
 from trocar.sim.flexion.rod_sensors import RodAndSensors
@@ -58,13 +55,6 @@ from trocar.system import (
 )
 
 __all__ = [
-    "BenchConfig",
-    "PortFriction",
-    "NOISE_AXES",
-    "BenchGeometry",
-    "SiliconeTarget",
-    "SensorFault",
-    "RodAndSensors",
     "TrialLog",
     "run_flexion_trial",
     "build_flexion_diagram",

@@ -18,7 +18,7 @@ each optional, with sources in ``docs/flexion-study.md``:
   not the true one, maps every measurement into the world frame.
 
 :func:`draw_sensor_errors` draws one realisation (:class:`SensorErrors`) from a generator; the bench
-(:class:`trocar.sim.flexion.bench.RodAndSensors`) applies it before the per-sample noise. With
+(:class:`trocar.sim.flexion.rod_sensors.RodAndSensors`) applies it before the per-sample noise. With
 :class:`EMErrorModel` left at its defaults (all zero, no registration) the realisation is exact (the
 identity), and the bench's behaviour is today's.
 """

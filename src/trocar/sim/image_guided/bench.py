@@ -81,8 +81,9 @@ from trocar.control.tracked_surface import LEAD_MODES
 from trocar.errors import ValidationError
 from trocar.instruments import RigidShaft
 from trocar.sim._wrist import WristPDPlant
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, _first_seen_counts, initial_wrist
+from trocar.sim.flexion.bench import _first_seen_counts, initial_wrist
 from trocar.sim.flexion.operator import check_subject
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.flexion.rod_sensors import RodAndSensors
 from trocar.sim.image_guided.scene import (
     SURFACE_KINDS,

@@ -51,7 +51,7 @@ from trocar._validation import check_positive
 from trocar.control import SurfacePatch
 from trocar.errors import ValidationError
 from trocar.perception import StereoCamera, SurfaceTracker, bspline_basis
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry, SiliconeTarget
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.render.stereo_scenes import StereoScene, default_stereo_camera, random_texture
 from trocar.system import LeafSystem, Record, check_finite, check_rate
 

@@ -65,7 +65,7 @@ from trocar._validation import check_in_range, check_positive, check_unit_vector
 from trocar.errors import ValidationError
 from trocar.perception.tool_color import StereoColourTracker
 from trocar.perception.tool_pipeline import predicted_image_pose
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, EndoscopeView, track_surface_sequence
 from trocar.sim.image_guided.tips import TipSourceConfig
 from trocar.sim.render.stereo_scenes import default_stereo_camera

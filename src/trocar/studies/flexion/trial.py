@@ -57,13 +57,9 @@ from trocar.runner import (
     Trace,
     TrialOutput,
 )
-from trocar.sim.flexion.bench import (
-    BenchConfig,
-    BenchGeometry,
-    SensorFault,
-    run_flexion_trial,
-)
+from trocar.sim.flexion.bench import run_flexion_trial
 from trocar.sim.flexion.operator import SubjectTraits, SyntheticSubject, controller_order, sample_traits
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SensorFault
 from trocar.sim.flexion.sensors import REALISTIC_MINIBIRD, EMErrorModel
 
 CONTROLLERS = ("straight_calculate", "straight_track", "flex_calculate", "flex_track")

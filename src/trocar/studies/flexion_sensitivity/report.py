@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from trocar.runner import ReportContent, ReportFigure, ReportTable
-from trocar.sim.flexion.bench import BenchConfig
+from trocar.sim.flexion.plant import BenchConfig
 from trocar.studies import flexion as fx
 from trocar.studies._common import pyplot
 from trocar.studies.flexion.report import CONTROLLER_COLORS

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from trocar.runner import Trace, TrialOutput
-from trocar.sim.flexion.bench import BenchConfig, BenchGeometry
+from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 from trocar.sim.image_guided.bench import FIXTURE_SOURCES, IG_CONTROLLERS, ImageGuidedConfig, run_image_guided_trial
 from trocar.sim.image_guided.scene import SURFACE_KINDS, BreathingSurface, track_surface_sequence
 from trocar.sim.image_guided.tips import TipSourceConfig
