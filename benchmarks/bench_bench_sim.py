@@ -2,7 +2,10 @@
 ``trocar bench-sim``, beside the in-process trial of the same bench with the same seeds.
 
 Run: ``.venv/bin/python -m pytest benchmarks/bench_bench_sim.py -q -s`` (3 subjects x 20 s, seed 0;
-``TROCAR_BENCH_SIM_S`` and ``TROCAR_BENCH_SIM_SUBJECTS`` change them).
+``TROCAR_BENCH_SIM_S`` and ``TROCAR_BENCH_SIM_SUBJECTS`` change them). The client runs under ``SCHED_FIFO``
+(priority 50) with ``gc.freeze()``, as ``trocar live`` does by default (``TROCAR_BENCH_SIM_RT=0``: without),
+so that its receive-to-send time stands beside live's receipt -> ``servo_cp`` (docs/live.md, "Where an
+update's time goes").
 
 The client is what a controller process does, kept to the minimum: on each ``StylusTipToTracker``
 sample (the master, sent last in each tracker update) it takes the latest ``TipToTracker``,
@@ -23,6 +26,7 @@ side-by-side of ``trocar live`` in miniature, not a replacement for it.
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -37,11 +41,12 @@ from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.io.igtl import TOKEN_KEY, IgtlClient, Message, String, Transform
 from trocar.sim.flexion.bench import initial_wrist, run_flexion_trial, supervised_wrist_command
-from trocar.sim.flexion.plant import BenchGeometry
 from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
+from trocar.sim.flexion.plant import BenchGeometry
 
 DURATION_S = float(os.environ.get("TROCAR_BENCH_SIM_S", "20"))
 SUBJECTS = int(os.environ.get("TROCAR_BENCH_SIM_SUBJECTS", "3"))
+RT = os.environ.get("TROCAR_BENCH_SIM_RT", "1") != "0"  # the client under SCHED_FIFO, as trocar live's default
 SEED = 0
 ROWS: list[dict] = []
 
@@ -82,6 +87,18 @@ def _claim(client: IgtlClient, device: str, timeout_s: float = 30.0) -> str:
     raise AssertionError(f"no answer to the claim on {device} within {timeout_s} s")
 
 
+def _realtime() -> str:
+    """The client's real-time options, as ``trocar live``'s defaults: ``SCHED_FIFO`` priority 50 and
+    ``gc.freeze()`` (no ``mlockall``: it would lock the whole pytest process); put back after the run. Returns what
+    took effect (``"sched_fifo,gc_freeze"``, or the OS's refusal)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except (OSError, AttributeError) as exc:
+        return f"refused ({exc})"
+    gc.freeze()
+    return "sched_fifo,gc_freeze"
+
+
 def _over_the_wire(cfg, geo, subject: int) -> dict:
     proc = subprocess.Popen(
         [
@@ -113,6 +130,7 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
         straight_tolerance_rad=cfg.straight_tolerance_rad,
         method=cfg.method,
     )
+    rt = _realtime() if RT else "off"
     monitor = SafetyMonitor(initial_wrist(cfg, geo), max_speed_m_s=cfg.max_wrist_step_m * cfg.sensor_rate_hz * 1.5)
     fixture = ForbiddenRegionFixture.below_surface(geo.surface_center, geo.normal_out, cfg.wall_depth_m)
     latest, depth_mm, fallbacks, events, compute_ns, age_s = {}, [], {}, {}, [], []
@@ -174,6 +192,9 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
                 compute_ns.append(time.monotonic_ns() - rec.rx_ns)
         proc.wait(timeout=30)
     finally:
+        if rt.startswith("sched_fifo"):
+            gc.unfreeze()
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         client.close()
         if proc.poll() is None:
             proc.kill()
@@ -188,6 +209,7 @@ def _over_the_wire(cfg, geo, subject: int) -> dict:
         "rx_to_send_median_ms": float(np.median(compute_ns)) * 1e-6,
         "rx_to_send_p99_ms": float(np.percentile(compute_ns, 99)) * 1e-6,
         "bench_sim": line,
+        "rt": rt,
     }
 
 
@@ -222,6 +244,7 @@ def teardown_module(module):
             f"p99 {b['tip_age_p99_ms']:.3f} ms"
         )
         print(f"        {b['bench_sim']}")
+        print(f"        client real-time options: {b['rt']}")
     a = np.mean([r["in_process"]["max_depth_mm"] for r in ROWS])
     b = np.mean([r["wire"]["max_depth_mm"] for r in ROWS])
     print(f"mean max depth beyond the wall: in-process {a:.3f} mm, over the wire {b:.3f} mm (x{b / a:.2f})")
