@@ -42,7 +42,17 @@ from trocar.geometry import Plane
 from trocar.instruments import RigidShaft
 from trocar.sim import cooperative as C
 from trocar.sim import demo as D
-from trocar.system import ConstantSource, ExternalSource, FunctionSource, Record, Recorder, freeze_array, records_equal
+from trocar.system import (
+    ConstantSource,
+    ExternalSource,
+    FunctionSource,
+    Record,
+    Recorder,
+    StampedPose,
+    StampedWrench,
+    freeze_array,
+    records_equal,
+)
 from trocar.system.testing import Case
 
 
@@ -303,6 +313,65 @@ def _tip_inputs(rng, t):
         D.WRIST_INITIAL_WORLD + 1e-3 * rng.normal(size=3),
         D.PORT_WORLD.copy(),
     )
+
+
+# ----------------------------------------------------------------------------- the cooperative scenario, live (issue 30)
+
+
+class _FakeArm:
+    """A still robot with measured_cp / measured_cf / servo_cv for the boundary blocks (no I/O; what it reports
+    does not change, so a reset block reads what a fresh one reads)."""
+
+    def __init__(self, rng):
+        self.sent = []
+        self.T = np.eye(4)
+        self.T[:3, 3] = 1e-2 * rng.normal(size=3)
+        self.f, self.tq = rng.normal(size=3), 0.01 * rng.normal(size=3)
+
+    def measured_cp(self):
+        return StampedPose(1.0, self.T)
+
+    def measured_cf(self):
+        return StampedWrench(1.0, self.f, self.tq)
+
+    def servo_cv(self, v, w):
+        self.sent.append((np.array(v), np.array(w)))
+
+
+def _arm(task="alignment"):
+    return C.make_cooperative_arm(task, "plane", 4, grip_s=0.02)
+
+
+COOPERATIVE_LIVE = [
+    Entry(
+        "BiasedHandleSensor",
+        lambda rng: C.BiasedHandleSensor(C.RobotParams(), C.HandleModel(), rng, np.eye(3)),
+        lambda rng, t: C.BiasedHandleSensor.Inputs(rng.normal(size=3), 0.01 * rng.normal(size=3), np.eye(3)),
+    ),
+    Entry(
+        "HandleCompensation",
+        lambda rng: C.HandleCompensation(C.HandleModel(), np.array(C.HandleModel().bias_sensor)),
+        lambda rng, t: C.HandleCompensationInputs(rng.normal(size=3), 0.01 * rng.normal(size=3), np.eye(3)),
+    ),
+    Entry(
+        "DeadmanGate",
+        lambda rng: C.DeadmanGate(),
+        lambda rng, t: C.DeadmanInputs(0.01 * rng.normal(size=3), 0.1 * rng.normal(size=3), bool(rng.integers(2))),
+    ),
+    Entry(
+        "GrippingOperator",
+        lambda rng: _arm().operator,
+        lambda rng, t: C.GripInputs(_arm().scene.p0 + 1e-3 * rng.normal(size=3), _arm().scene.R0[:, 2]),
+    ),
+    Entry(
+        "ArmSensing", lambda rng: C.ArmSensing(_FakeArm(np.random.default_rng(7)), lambda: True), lambda rng, t: None
+    ),
+    Entry(
+        "ArmServoCv",
+        lambda rng: C.ArmServoCv(_FakeArm(np.random.default_rng(7))),
+        lambda rng, t: C.ArmServoCv.Inputs(0.01 * rng.normal(size=3), 0.1 * rng.normal(size=3)),
+    ),
+]
 
 
 DEMO = [
@@ -1557,6 +1626,7 @@ REGISTRY: list[Entry] = (
     + HAPTIC
     + BENCH_PROCESS
     + HAPTIC_LIVE
+    + COOPERATIVE_LIVE
 )
 
 
