@@ -1086,8 +1086,14 @@ def _subject(rng):
     from trocar.sim.flexion.operator import SyntheticSubject, sample_traits
 
     _, geo, _ = _bench()
-    return SyntheticSubject(sample_traits(rng), rng, surface_center=geo.surface_center, normal_out=geo.normal_out,
-                            e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return SyntheticSubject(
+        sample_traits(rng),
+        rng,
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
 
 
 def _subject_inputs(rng, t):
@@ -1177,8 +1183,10 @@ def scenario_vision_blocks_measure_each_new_frame_once(rng):
     is not measured again (the last sample is held); a newer one is."""
     from trocar.sim.image_guided.vision import ToolTrackerBlockInputs
 
-    for make, inputs in ((_vision_model, lambda r, t, vis=True: _view(r, t, vis)),
-                         (_rendered_tracker, lambda r, t, vis=True: ToolTrackerBlockInputs(_view(r, t, vis), None))):  # fmt: skip
+    for make, inputs in (
+        (_vision_model, lambda r, t, vis=True: _view(r, t, vis)),
+        (_rendered_tracker, lambda r, t, vis=True: ToolTrackerBlockInputs(_view(r, t, vis), None)),
+    ):
         b = make(rng)
         first = b.step(0.1, inputs(rng, 0.1))
         assert b.step(0.13, inputs(rng, 0.1)) is first and b.step(0.16, inputs(rng, 0.05)) is first  # repeated, older
@@ -1207,8 +1215,15 @@ def _tip_fusion_inputs(rng, t):
 
     _, geo, _ = _bench()
     p = geo.p_tip_nominal + np.array([0.005 * t, 0.0, 0.0])
-    return FusionEstimatorInputs(p + 1e-4 * rng.normal(size=3), t, p + 1e-4 * rng.normal(size=3), t - 0.01, None,
-                                 p + np.array([0.0, 0.003, 0.0]) + 5e-5 * rng.normal(size=3), t - 0.001)  # fmt: skip
+    return FusionEstimatorInputs(
+        p + 1e-4 * rng.normal(size=3),
+        t,
+        p + 1e-4 * rng.normal(size=3),
+        t - 0.01,
+        None,
+        p + np.array([0.0, 0.003, 0.0]) + 5e-5 * rng.normal(size=3),
+        t - 0.001,
+    )
 
 
 def scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture(rng):
@@ -1221,8 +1236,17 @@ def scenario_tip_fusion_fuses_each_sample_once_vision_late_at_capture(rng):
     p = geo.p_tip_nominal
     for k in range(60):
         t = k / 1000.0
-        f.step(t, FusionEstimatorInputs(p_kinematics_world=p + np.array([0.0, 0.003, 0.0]), t_kinematics_s=t - 0.001 if k else None,
-                                        p_em_world=p, t_em_s=0.0, p_vision_world=p + 1e-4, t_vision_capture_s=0.01))  # fmt: skip
+        f.step(
+            t,
+            FusionEstimatorInputs(
+                p_kinematics_world=p + np.array([0.0, 0.003, 0.0]),
+                t_kinematics_s=t - 0.001 if k else None,
+                p_em_world=p,
+                t_em_s=0.0,
+                p_vision_world=p + 1e-4,
+                t_vision_capture_s=0.01,
+            ),
+        )
     acc = f.fusion.accepted
     assert acc["em"] == 1 and acc["kinematics"] == 59 and acc["vision"] == 1 and f.fusion.kf.n_out_of_sequence == 1
     out = f.step(0.06, FusionEstimatorInputs(p_em_world=p + 1e-3, t_em_s=0.06))
@@ -1301,12 +1325,12 @@ BENCHES = [
         _rod(),
         _servo_inputs,
         scenarios=(scenario_rod_stamps_samples_with_their_measurement_time,),
-    ),  # fmt: skip
+    ),
     Entry(
         "RodAndSensors(misaligned sensors)",
         _rod(0.01),
         _servo_inputs,
-    ),  # fmt: skip
+    ),
     Entry(
         "OperatorSystem(SyntheticSubject)",
         _subject,

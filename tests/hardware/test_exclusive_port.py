@@ -75,10 +75,14 @@ def test_another_process_that_has_the_port_open_is_named(tmp_path, monkeypatch):
     dev = tmp_path / "ttyFAKE"
     dev.write_bytes(b"")
     holder = subprocess.Popen(
-        [sys.executable, "-c", f"import os, time; fd = os.open({str(dev)!r}, os.O_RDWR); print('open', flush=True); time.sleep(60)"],
+        [
+            sys.executable,
+            "-c",
+            f"import os, time; fd = os.open({str(dev)!r}, os.O_RDWR); print('open', flush=True); time.sleep(60)",
+        ],
         stdout=subprocess.PIPE,
         text=True,
-    )  # fmt: skip
+    )
     try:
         assert holder.stdout.readline().strip() == "open"
         with pytest.raises(DynamixelPortBusyError, match=rf"in use by pid {holder.pid} .*which has it open"):

@@ -70,8 +70,14 @@ def _reference_map(tw, tt, p_tip, p_port, sigma_a):
 
     best = None
     for s0 in np.linspace(0.05, 0.95, 10):
-        r = least_squares(res, np.concatenate([[s0], np.zeros(3)]), bounds=([1e-6, -np.inf, -np.inf, -np.inf], [1 - 1e-6, np.inf, np.inf, np.inf]),
-                          xtol=1e-15, ftol=1e-15, gtol=1e-15)  # fmt: skip
+        r = least_squares(
+            res,
+            np.concatenate([[s0], np.zeros(3)]),
+            bounds=([1e-6, -np.inf, -np.inf, -np.inf], [1 - 1e-6, np.inf, np.inf, np.inf]),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
         if best is None or r.cost < best.cost:
             best = r
     s, f = best.x[0], best.x[1:]

@@ -384,11 +384,23 @@ def _live_rows(n: int, tracked: bool) -> list[tuple]:
         wall = np.array([0.5, 0.0, -0.006 + dz])
         v = {c: np.full(3, math.nan) if c.startswith(("p_", "n_")) else math.nan for c in COLUMNS}  # vectors NaN-3
         v.update(
-            t_s=t, p_tip_true_world=tip, p_tip_measured_world=tip, p_tip_desired_world=tip, p_master_world=tip,
-            p_wrist_measured_world=tip + 0.3, p_wrist_desired_world=tip + 0.3, p_wrist_setpoint_world=tip + 0.3,
-            fallback="", safety_state="ENABLED", safety_event="", hold=False, tip_status="OK",
-            conservative=40 <= k < 60, p_wall_world=wall, n_wall_out_world=np.array([0.0, 0.0, 1.0]),
-        )  # fmt: skip
+            t_s=t,
+            p_tip_true_world=tip,
+            p_tip_measured_world=tip,
+            p_tip_desired_world=tip,
+            p_master_world=tip,
+            p_wrist_measured_world=tip + 0.3,
+            p_wrist_desired_world=tip + 0.3,
+            p_wrist_setpoint_world=tip + 0.3,
+            fallback="",
+            safety_state="ENABLED",
+            safety_event="",
+            hold=False,
+            tip_status="OK",
+            conservative=40 <= k < 60,
+            p_wall_world=wall,
+            n_wall_out_world=np.array([0.0, 0.0, 1.0]),
+        )
         rows.append(tuple(v[c] for c in COLUMNS))
     return rows
 

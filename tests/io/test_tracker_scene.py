@@ -74,9 +74,14 @@ def test_a_backlog_read_at_once_keeps_its_capture_times():
     t_rx_s, offset_s, latency_s = 50.0, -1.0e6, 0.002  # trocar's clock runs 10^6 s behind the sender's
     t_send = [t_rx_s - latency_s - offset_s - 0.01 * (9 - i) for i in range(10)]
     recs = [
-        Received(Message("NeedleToTracker", Transform(_T_mm(float(i))), t, {"TransformStatus": "OK"}, 2), int(t_rx_s * 1e9), "peer", b"")
+        Received(
+            Message("NeedleToTracker", Transform(_T_mm(float(i))), t, {"TransformStatus": "OK"}, 2),
+            int(t_rx_s * 1e9),
+            "peer",
+            b"",
+        )
         for i, t in enumerate(t_send)
-    ]  # fmt: skip
+    ]
     src = IgtlTrackerSource("igtl://127.0.0.1:1", "NeedleToTracker", client=_Client(recs))
     samples = src.poll()
     ages = [t_rx_s - s.t_s for s in samples]

@@ -47,8 +47,12 @@ def test_tip_fusion_replays_the_recorded_trial_calls(scene):
     T.assert_close(TRACE[f"{scene}/out_returns"], got["returns"], rtol=0, atol=0, what=f"{scene}: returns")
     T.assert_close(TRACE[f"{scene}/out_estimates"], got["estimates"], rtol=0, atol=ATOL_M, what=f"{scene}: estimates")
     counts = T.from_json(TRACE[f"{scene}/out_counts"])
-    assert counts == {"accepted": fusion.accepted, "rejected": fusion.rejected, "ignored": fusion.ignored,
-                      "vision_in_flight": fusion.vision_in_flight}  # fmt: skip
+    assert counts == {
+        "accepted": fusion.accepted,
+        "rejected": fusion.rejected,
+        "ignored": fusion.ignored,
+        "vision_in_flight": fusion.vision_in_flight,
+    }
     x, P = TRACE[f"{scene}/out_kf_x"], TRACE[f"{scene}/out_kf_P"]
     T.assert_close(x, fusion.kf.x, rtol=0, atol=ATOL_M, what=f"{scene}: kf.x")
     T.assert_close(P, fusion.kf.P, rtol=RTOL_P, atol=RTOL_P * float(np.max(np.abs(P))), what=f"{scene}: kf.P")
@@ -70,8 +74,11 @@ def test_estimator_replays_the_recorded_held_sequence(kind):
         T.assert_close(TRACE[f"{kind}/out_{f}"], got[f], rtol=0, atol=ATOL_M, what=f"{kind}: {f}")
     T.assert_close(TRACE[f"{kind}/out_t_filter_s"], got["t_filter_s"], rtol=0, atol=0, what=f"{kind}: t_filter_s")
     counts = T.from_json(TRACE[f"{kind}/out_counts"])
-    assert counts == {"n_accepted": est.kf.n_accepted, "n_rejected": est.kf.n_rejected,
-                      "n_out_of_sequence": est.kf.n_out_of_sequence}  # fmt: skip
+    assert counts == {
+        "n_accepted": est.kf.n_accepted,
+        "n_rejected": est.kf.n_rejected,
+        "n_out_of_sequence": est.kf.n_out_of_sequence,
+    }
     n_vision = int((got["vision_accepted"] >= 0).sum())
     assert n_vision >= 14  # 0.5 s of 30 Hz vision
     if kind == "late-without-history":

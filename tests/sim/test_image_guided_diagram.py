@@ -34,8 +34,14 @@ C = IG.ImageGuidedConfig
 
 def _subject():
     geo = BenchGeometry.from_config(BenchConfig())
-    return SyntheticSubject(sample_traits(np.random.default_rng(1)), np.random.default_rng(101), surface_center=geo.surface_center,
-                            normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return SyntheticSubject(
+        sample_traits(np.random.default_rng(1)),
+        np.random.default_rng(101),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
 
 
 @pytest.mark.parametrize("case", list(T.IMAGE_GUIDED_CASES))
@@ -55,8 +61,13 @@ def test_diagram_replays_the_recorded_trials(case):
 
 
 def test_per_tick_traces_and_fixture_mode():
-    log = IG.run_image_guided_trial("flex_fused", _subject(), np.random.default_rng(2), duration_s=1.0,
-                                    scene=C(vision_model="model", surface_dropouts=((0.3, 0.6),)))  # fmt: skip
+    log = IG.run_image_guided_trial(
+        "flex_fused",
+        _subject(),
+        np.random.default_rng(2),
+        duration_s=1.0,
+        scene=C(vision_model="model", surface_dropouts=((0.3, 0.6),)),
+    )
     K = len(log.t_s)
     for name in ("p_tip_desired_world", "p_wrist_world", "p_wrist_measured_world", "p_wrist_setpoint_world"):
         assert getattr(log, name).shape == (K, 3) and np.isfinite(getattr(log, name)).all(), name
@@ -71,8 +82,21 @@ def test_per_tick_traces_and_fixture_mode():
 
 def test_diagram_blocks_in_the_legacy_order():
     d = IG.build_image_guided_diagram("flex_fused", _subject(), np.random.default_rng(0), duration_s=0.5)
-    assert d.names == ("camera", "rod", "fusion", "tool_tracker", "subject", "surface", "fixture", "controller", "request", "safety",
-                       "plant", "kinematics", "record")  # fmt: skip
+    assert d.names == (
+        "camera",
+        "rod",
+        "fusion",
+        "tool_tracker",
+        "subject",
+        "surface",
+        "fixture",
+        "controller",
+        "request",
+        "safety",
+        "plant",
+        "kinematics",
+        "record",
+    )
     d = IG.build_image_guided_diagram(
         "flex_track", _subject(), np.random.default_rng(0), duration_s=0.5, scene=C(fixture_source="true")
     )

@@ -25,11 +25,19 @@ def _synthetic_rows(truth=(-20.0, 3.0, 2.38), sd=(0.5, 5.0)):
                 depth = 6.0 - 0.3 * (psi - truth[0]) + 0.8 * math.log(c / truth[1]) + 0.2 * (r - truth[2])
                 tir = 78.0 - 1.5 * abs(psi - truth[0]) - 4.0 * abs(math.log(c / truth[1])) - 3.0 * abs(r - truth[2])
                 for k in (-1, 0, 1):
-                    rows.append({
-                        "rod_inclination_deg": psi, "lateral_stiffness_factor": c, "tear_distance_mm": r, "subject": k + 1,
-                        "max_depth_mm": depth + k * sd[0], "time_in_region_pct": tir + k * sd[1],
-                        "area_trapezoid_mm2": 100.0, "area_projection_mm2": 50.0, "rod_not_converged": 0,
-                    })  # fmt: skip
+                    rows.append(
+                        {
+                            "rod_inclination_deg": psi,
+                            "lateral_stiffness_factor": c,
+                            "tear_distance_mm": r,
+                            "subject": k + 1,
+                            "max_depth_mm": depth + k * sd[0],
+                            "time_in_region_pct": tir + k * sd[1],
+                            "area_trapezoid_mm2": 100.0,
+                            "area_projection_mm2": 50.0,
+                            "rod_not_converged": 0,
+                        }
+                    )
     return rows
 
 
@@ -51,9 +59,12 @@ def test_the_fit_finds_a_known_optimum_with_its_profiles_and_regions():
     prof = s["profiles"]["rod_inclination_deg"]
     assert prof["values"] == list(fi.GRID["rod_inclination_deg"])
     assert prof["chi2"][prof["values"].index(-25.0)] == pytest.approx(
-        min(fi.chi_square(stats[(-25.0, c, r)], fi.PAPER["straight_calculate"], 10)
-            for c in fi.GRID["lateral_stiffness_factor"] for r in fi.GRID["tear_distance_mm"])
-    )  # fmt: skip
+        min(
+            fi.chi_square(stats[(-25.0, c, r)], fi.PAPER["straight_calculate"], 10)
+            for c in fi.GRID["lateral_stiffness_factor"]
+            for r in fi.GRID["tear_distance_mm"]
+        )
+    )
     assert prof["within_1_sigma"] == [-20.0] and prof["within_2_sigma"] == [-20.0]
     assert s["cells"][0]["chi2"] == s["chi2_min"] and s["cells"][0]["accepted"]
     assert {"rod_inclination_deg": -20.0, "lateral_stiffness_factor": 3.0, "tear_distance_mm": 2.38} in s[
@@ -111,8 +122,19 @@ def test_quick_run_writes_the_summary_fields(tmp_path):
     run = run_study(REF, tmp_path / "d", quick=True, seed=0, executor="pool", workers=2)
     assert run.failed == 0 and run.total == 4
     s = json.loads((tmp_path / "d" / "summary.json").read_text())
-    for key in ("best", "chi2_min", "best_cell", "residual_z_paper_sd", "held_out_z_paper_sd", "profiles",
-                "cells_within_1_sigma", "cells_within_2_sigma", "cells_accepted", "cells", "subjects_per_cell"):  # fmt: skip
+    for key in (
+        "best",
+        "chi2_min",
+        "best_cell",
+        "residual_z_paper_sd",
+        "held_out_z_paper_sd",
+        "profiles",
+        "cells_within_1_sigma",
+        "cells_within_2_sigma",
+        "cells_accepted",
+        "cells",
+        "subjects_per_cell",
+    ):
         assert key in s, key
     assert set(s["best"]) == set(fi.PARAMETERS) and math.isfinite(s["chi2_min"])
     for k in fi.FIT_TARGETS + fi.HELD_OUT:

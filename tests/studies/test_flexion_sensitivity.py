@@ -62,8 +62,20 @@ def test_holm_matches_statsmodels():
 
 
 def _rows(depths: dict) -> list[dict]:
-    return [{"cell": "baseline", "subject": s, "controller": c, "max_depth_mm": d[s], "max_flexion_mm": 10.0, "max_tip_force_n": 0.2,
-             "port_stick_pct": 0.0, "max_wrist_deflection_um": 0.0} for c, d in depths.items() for s in range(len(d))]  # fmt: skip
+    return [
+        {
+            "cell": "baseline",
+            "subject": s,
+            "controller": c,
+            "max_depth_mm": d[s],
+            "max_flexion_mm": 10.0,
+            "max_tip_force_n": 0.2,
+            "port_stick_pct": 0.0,
+            "max_wrist_deflection_um": 0.0,
+        }
+        for c, d in depths.items()
+        for s in range(len(d))
+    ]
 
 
 def test_cell_summary_paired_t_and_holm_against_scipy():
@@ -71,8 +83,12 @@ def test_cell_summary_paired_t_and_holm_against_scipy():
 
     rng = np.random.default_rng(0)
     base = rng.uniform(1.0, 2.0, 6)
-    depths = {"flex_track": base, "straight_track": base + 0.5 + rng.normal(0, 0.05, 6), "flex_calculate": base + 1.0 + rng.normal(0, 0.05, 6),
-              "straight_calculate": base + 3.0 + rng.normal(0, 0.05, 6)}  # fmt: skip
+    depths = {
+        "flex_track": base,
+        "straight_track": base + 0.5 + rng.normal(0, 0.05, 6),
+        "flex_calculate": base + 1.0 + rng.normal(0, 0.05, 6),
+        "straight_calculate": base + 3.0 + rng.normal(0, 0.05, 6),
+    }
     s = fs.cell_summary(_rows(depths))
     assert s["order_fraction"] == 1.0 and s["full_order_supported"] and s["ft_beats_st"]
     p = stats.ttest_rel(depths["flex_track"], depths["straight_track"]).pvalue

@@ -64,8 +64,12 @@ FLEX_CONFIGS = [
         dict(length_correction="none", frozen_updates=2, max_sample_age_s=0.003),
     )
 ]
-JAC_CONFIGS = [dict(), dict(tip_source="tracked"), dict(method="transpose", gain=0.3),
-               dict(gain=0.4, max_wrist_step_m=0.05, sigma_threshold=0.1, max_damping=0.0)]  # fmt: skip
+JAC_CONFIGS = [
+    dict(),
+    dict(tip_source="tracked"),
+    dict(method="transpose", gain=0.3),
+    dict(gain=0.4, max_wrist_step_m=0.05, sigma_threshold=0.1, max_damping=0.0),
+]
 
 
 def _load(name: str, path: Path):
@@ -118,8 +122,14 @@ def _sequence(rng, meas, n=N_STEPS):
         )
         r = rng.uniform()
         if r < 0.03:
-            bad = ["p_wrist_world", "p_tip_desired_world", "p_port_world", "p_tip_measured_world", "tip_direction_world",
-                   "wrist_direction_world"]  # fmt: skip
+            bad = [
+                "p_wrist_world",
+                "p_tip_desired_world",
+                "p_port_world",
+                "p_tip_measured_world",
+                "tip_direction_world",
+                "wrist_direction_world",
+            ]
             fields[str(rng.choice(bad))] = np.array([np.nan, 0.0, 0.0])
         elif r < 0.06:
             fields[str(rng.choice(["p_tip_measured_world", "tip_direction_world", "wrist_direction_world"]))] = None
@@ -167,9 +177,13 @@ def record_tip_controllers(legacy) -> dict[str, np.ndarray]:
     EI = flexural_rigidity(193e9, 2.38e-3)
     meas = _measurements()
     seqs = [_sequence(np.random.default_rng(seed), meas) for seed in range(N_SEQUENCES)]
-    out = {"L_m": np.array(L), "EI_Nm2": np.array(EI), "flex_configs": T.as_json(FLEX_CONFIGS),
-           "flex_sequence_of_config": np.arange(len(FLEX_CONFIGS)) % N_SEQUENCES,
-           "flex_in_t": np.array([[t for t, _ in s] for s in seqs])}  # fmt: skip
+    out = {
+        "L_m": np.array(L),
+        "EI_Nm2": np.array(EI),
+        "flex_configs": T.as_json(FLEX_CONFIGS),
+        "flex_sequence_of_config": np.arange(len(FLEX_CONFIGS)) % N_SEQUENCES,
+        "flex_in_t": np.array([[t for t, _ in s] for s in seqs]),
+    }
     for f in T.FLEX_VECTORS:
         pairs = [T.optional_vectors([fields[f] for _, fields in s]) for s in seqs]
         out[f"flex_in_{f}"], out[f"flex_in_{f}_none"] = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
@@ -233,11 +247,17 @@ TIP_FUSION_SCENES = {  # ImageGuidedConfig arguments, seconds
     "rendered": ({}, 0.3),
     "model": ({"vision_model": "model", "surface": "static", "fixture_source": "true"}, 0.5),
     "no-em": ({"vision_model": "model", "surface": "static", "fixture_source": "true", "sources": {"em": False}}, 0.5),
-    "late-vision": ({"vision_model": "model", "surface": "static", "fixture_source": "true",
-                     "sources": {"vision_latency_s": 0.1}}, 0.5),
-}  # fmt: skip
-HELD_KINDS = {"in-order": (1, False, False, 0.0), "late-with-history": (2, True, False, 0.2),
-              "late-without-history": (3, True, False, 0.0), "bad-samples": (4, False, True, 0.0)}  # fmt: skip
+    "late-vision": (
+        {"vision_model": "model", "surface": "static", "fixture_source": "true", "sources": {"vision_latency_s": 0.1}},
+        0.5,
+    ),
+}
+HELD_KINDS = {
+    "in-order": (1, False, False, 0.0),
+    "late-with-history": (2, True, False, 0.2),
+    "late-without-history": (3, True, False, 0.0),
+    "bad-samples": (4, False, True, 0.0),
+}
 HELD_SECONDS = 0.5
 OFFSET = np.array([0.0, 5e-3, 0.0])
 
@@ -273,8 +293,14 @@ def _tip_fusion_calls(scene_kw: dict, seconds: float) -> list:
 
     original, IG.TipFusion = IG.TipFusion, Recording
     try:
-        IG.run_image_guided_trial("flex_fused", _fusion_subject(), np.random.default_rng(6), duration_s=seconds,
-                                  cfg=BenchConfig(), scene=T.image_guided_scene(scene_kw))  # fmt: skip
+        IG.run_image_guided_trial(
+            "flex_fused",
+            _fusion_subject(),
+            np.random.default_rng(6),
+            duration_s=seconds,
+            cfg=BenchConfig(),
+            scene=T.image_guided_scene(scene_kw),
+        )
     finally:
         IG.TipFusion = original
     (calls,) = logs
@@ -286,8 +312,14 @@ def _fusion_subject():
     from trocar.sim.flexion.plant import BenchConfig, BenchGeometry
 
     geo = BenchGeometry.from_config(BenchConfig())
-    return SyntheticSubject(sample_traits(np.random.default_rng(4)), np.random.default_rng(5), surface_center=geo.surface_center,
-                            normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return SyntheticSubject(
+        sample_traits(np.random.default_rng(4)),
+        np.random.default_rng(5),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
 
 
 def _copy(v):
@@ -330,9 +362,13 @@ def record_fusion(legacy) -> dict[str, np.ndarray]:
         assert len(calls) > 500 and {c[0] for c in calls} >= {"em", "kinematics", "estimate", "vision"}
         _, (cfg, p0, t0) = calls[0]
         assert isinstance(cfg, TipSourceConfig)
-        g = {"cfg": T.as_json(asdict(cfg)), "p0": p0, "t0": np.array(float(t0)),
-             "call": np.array([T.TIP_FUSION_CALLS.index(c[0]) for c in calls[1:]], dtype=np.int8),
-             "t": np.array([c[1][0] for c in calls[1:]], dtype=float)}  # fmt: skip
+        g = {
+            "cfg": T.as_json(asdict(cfg)),
+            "p0": p0,
+            "t0": np.array(float(t0)),
+            "call": np.array([T.TIP_FUSION_CALLS.index(c[0]) for c in calls[1:]], dtype=np.int8),
+            "t": np.array([c[1][0] for c in calls[1:]], dtype=float),
+        }
         g["p"], g["p_none"] = T.optional_vectors([c[1][1] if len(c[1]) > 1 else None for c in calls[1:]])
         Rs = [c[1][2] for c in calls[1:] if c[0] == "vision"]
         g["R"] = np.array([np.full((3, 3), np.nan) if R is None else R for R in Rs]).reshape(-1, 3, 3)
@@ -346,18 +382,27 @@ def record_fusion(legacy) -> dict[str, np.ndarray]:
             assert f_old.vision_in_flight == f_new.vision_in_flight
             assert np.array_equal(f_old.kf.x, f_new.kf.x) and np.array_equal(f_old.kf.P, f_new.kf.P)
         out.update({f"{scene}/out_{k}": v for k, v in new.items()})
-        out[f"{scene}/out_counts"] = T.as_json({"accepted": f_new.accepted, "rejected": f_new.rejected,
-                                                "ignored": f_new.ignored, "vision_in_flight": f_new.vision_in_flight})  # fmt: skip
+        out[f"{scene}/out_counts"] = T.as_json(
+            {
+                "accepted": f_new.accepted,
+                "rejected": f_new.rejected,
+                "ignored": f_new.ignored,
+                "vision_in_flight": f_new.vision_in_flight,
+            }
+        )
         out[f"{scene}/out_kf_x"], out[f"{scene}/out_kf_P"] = np.array(f_new.kf.x), np.array(f_new.kf.P)
     R = np.eye(3) * 4e-8
     out["held/R_vision_m2"], out["held/p0"] = R, _truth(0.0) + OFFSET
     for kind, (seed, late, bad, history) in HELD_KINDS.items():
         steps = _held_sequence(np.random.default_rng(seed), HELD_SECONDS, late=late, bad=bad)
-        g = {"t": np.array([s[0] for s in steps]), "t_kin": np.array([s[1][0] for s in steps]),
-             "p_kin": np.array([s[1][1] for s in steps]),
-             "t_vis": np.array([np.nan if s[2][0] is None else s[2][0] for s in steps]),
-             "p_vis": np.array([np.full(3, np.nan) if s[2][1] is None else s[2][1] for s in steps]),
-             "history_s": np.array(history)}  # fmt: skip
+        g = {
+            "t": np.array([s[0] for s in steps]),
+            "t_kin": np.array([s[1][0] for s in steps]),
+            "p_kin": np.array([s[1][1] for s in steps]),
+            "t_vis": np.array([np.nan if s[2][0] is None else s[2][0] for s in steps]),
+            "p_vis": np.array([np.full(3, np.nan) if s[2][1] is None else s[2][1] for s in steps]),
+            "history_s": np.array(history),
+        }
         out.update({f"{kind}/{k}": v for k, v in g.items()})
 
         def kf(history=history):
@@ -368,8 +413,13 @@ def record_fusion(legacy) -> dict[str, np.ndarray]:
         if legacy is not None:
             _check_estimator_against_tool_fusion(legacy, kf(), T.held_steps(out, kind), R, new, est)
         out.update({f"{kind}/out_{k}": v for k, v in new.items()})
-        out[f"{kind}/out_counts"] = T.as_json({"n_accepted": est.kf.n_accepted, "n_rejected": est.kf.n_rejected,
-                                               "n_out_of_sequence": est.kf.n_out_of_sequence})  # fmt: skip
+        out[f"{kind}/out_counts"] = T.as_json(
+            {
+                "n_accepted": est.kf.n_accepted,
+                "n_rejected": est.kf.n_rejected,
+                "n_out_of_sequence": est.kf.n_out_of_sequence,
+            }
+        )
     return out
 
 
@@ -440,14 +490,23 @@ def record_loop_schedule(legacy_loop) -> dict[str, np.ndarray]:
     loop.add("em", Rec("em"), 144.0, lambda t, bus: None)
     loop.add("cam", Rec("cam"), 30.0, lambda t, bus: None)
     loop.run(1.0)
-    return {"base_rate_hz": np.array(1000.0), "em_rate_hz": np.array(144.0), "cam_rate_hz": np.array(30.0),
-            "em_t_s": np.array(seen["em"]), "cam_t_s": np.array(seen["cam"])}  # fmt: skip
+    return {
+        "base_rate_hz": np.array(1000.0),
+        "em_rate_hz": np.array(144.0),
+        "cam_rate_hz": np.array(30.0),
+        "em_t_s": np.array(seen["em"]),
+        "cam_t_s": np.array(seen["cam"]),
+    }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--legacy-root", type=Path, default=None,
-                        help="a checkout whose tests/ holds the frozen legacy copies (commit bab6b0c): check equality")  # fmt: skip
+    parser.add_argument(
+        "--legacy-root",
+        type=Path,
+        default=None,
+        help="a checkout whose tests/ holds the frozen legacy copies (commit bab6b0c): check equality",
+    )
     parser.add_argument("--out", type=Path, default=HERE, help="directory for the .npz files (default: here)")
     args = parser.parse_args(argv)
     legacy = {}

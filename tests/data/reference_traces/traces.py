@@ -70,8 +70,14 @@ def assert_close(recorded: np.ndarray, actual: np.ndarray, *, rtol: float, atol:
 
 
 # ----------------------------------------------------------------------------- tip controllers
-FLEX_VECTORS = ("p_tip_desired_world", "p_wrist_world", "wrist_direction_world", "p_port_world",
-                "p_tip_measured_world", "tip_direction_world")  # fmt: skip
+FLEX_VECTORS = (
+    "p_tip_desired_world",
+    "p_wrist_world",
+    "wrist_direction_world",
+    "p_port_world",
+    "p_tip_measured_world",
+    "tip_direction_world",
+)
 FLEX_TIMES = ("t_wrist_sample_s", "t_tip_sample_s")
 FLEX_FLOATS = ("p_wrist_desired_world", "p_tip_world", "tip_error_m", "sigma_min", "port_distance_m")
 FLEX_EXACT = ("shaft_model_used", "tip_source_used", "fallback", "hold", "damped", "step_limited")
@@ -100,9 +106,13 @@ def replay_flexion(controller, inputs_cls, sequence: list[tuple[float, dict]]) -
 def jacobian_cases(trace: dict) -> list[tuple[float, tuple]]:
     """The recorded strict-controller cases as ``(t, (p_tip_desired, p_wrist, p_port, p_tip_measured))``."""
     n = len(trace["jac_in_t"])
-    return [(float(trace["jac_in_t"][k]),
-             tuple(optional_vector(trace[f"jac_in_{f}"], trace[f"jac_in_{f}_none"], k) for f in JAC_VECTORS))
-            for k in range(n)]  # fmt: skip
+    return [
+        (
+            float(trace["jac_in_t"][k]),
+            tuple(optional_vector(trace[f"jac_in_{f}"], trace[f"jac_in_{f}_none"], k) for f in JAC_VECTORS),
+        )
+        for k in range(n)
+    ]
 
 
 def replay_jacobian(update, inputs_cls, cases) -> dict[str, np.ndarray]:
@@ -173,8 +183,14 @@ def replay_estimator(estimator, inputs_cls, steps, R_m2: np.ndarray) -> dict[str
     (``vision_accepted``: -1 for none)."""
     rows = []
     for t, (tk, pk), (tv, pv) in steps:
-        rows.append(estimator.step(t, inputs_cls(p_vision_world=pv, t_vision_capture_s=tv, R_vision_m2=R_m2,
-                                                 p_kinematics_world=pk, t_kinematics_s=tk)))  # fmt: skip
+        rows.append(
+            estimator.step(
+                t,
+                inputs_cls(
+                    p_vision_world=pv, t_vision_capture_s=tv, R_vision_m2=R_m2, p_kinematics_world=pk, t_kinematics_s=tk
+                ),
+            )
+        )
     out = {f: np.array([getattr(r, f) for r in rows]) for f in HELD_FLOATS}
     out["vision_accepted"] = np.array(
         [-1 if r.vision_accepted is None else int(r.vision_accepted) for r in rows], np.int8
@@ -202,16 +218,39 @@ def log_arrays(log, fields) -> dict[str, np.ndarray]:
 FLEXION_CASES = {
     "flex_track": ("flex_track", {}, [], 1.0),
     "friction": ("flex_calculate", {"port_friction_coefficient": 0.2}, [], 1.0),
-    "faults+latency+encoders": ("straight_track", {"wrist_position_source": "robot", "tracker_latency_s": 2 / 144},
-                                [["nan", 0.5, 0.7], ["wrist_spike", 1.0, 1.1], ["freeze", 1.3, 1.6], ["gap", 1.7, 1.9]], 2.0),
-    "misaligned, NaN tip": ("flex_track", {"sensor_misalignment_rad": 0.01, "rod_inclination_deg": 0.0},
-                            [["nan", 0.5, 0.9]], 1.0),
-}  # fmt: skip
+    "faults+latency+encoders": (
+        "straight_track",
+        {"wrist_position_source": "robot", "tracker_latency_s": 2 / 144},
+        [["nan", 0.5, 0.7], ["wrist_spike", 1.0, 1.1], ["freeze", 1.3, 1.6], ["gap", 1.7, 1.9]],
+        2.0,
+    ),
+    "misaligned, NaN tip": (
+        "flex_track",
+        {"sensor_misalignment_rad": 0.01, "rod_inclination_deg": 0.0},
+        [["nan", 0.5, 0.9]],
+        1.0,
+    ),
+}
 #: The TrialLog fields the legacy closure loop filled (the recorded ones).
-FLEXION_FIELDS = ("t_s", "p_tip_true", "p_tip_desired", "p_master", "p_tip_measured", "depth_beyond_wall_m",
-                  "fallbacks", "safety_events", "safety_state_final", "rod_not_converged", "max_tip_force_n",
-                  "max_flexion_m", "registration_fre_m", "static_tip_error_m", "wrist_deflection_m", "port_sticking",
-                  "port_normal_force_n")  # fmt: skip
+FLEXION_FIELDS = (
+    "t_s",
+    "p_tip_true",
+    "p_tip_desired",
+    "p_master",
+    "p_tip_measured",
+    "depth_beyond_wall_m",
+    "fallbacks",
+    "safety_events",
+    "safety_state_final",
+    "rod_not_converged",
+    "max_tip_force_n",
+    "max_flexion_m",
+    "registration_fre_m",
+    "static_tip_error_m",
+    "wrist_deflection_m",
+    "port_sticking",
+    "port_normal_force_n",
+)
 
 
 def _subject(cfg, seed: int):
@@ -219,8 +258,14 @@ def _subject(cfg, seed: int):
     from trocar.sim.flexion.plant import BenchGeometry
 
     geo = BenchGeometry.from_config(cfg)
-    return SyntheticSubject(sample_traits(np.random.default_rng(seed)), np.random.default_rng(seed + 100), surface_center=geo.surface_center,
-                            normal_out=geo.normal_out, e_lateral=geo.e_lateral, e_vertical=geo.e_vertical)  # fmt: skip
+    return SyntheticSubject(
+        sample_traits(np.random.default_rng(seed)),
+        np.random.default_rng(seed + 100),
+        surface_center=geo.surface_center,
+        normal_out=geo.normal_out,
+        e_lateral=geo.e_lateral,
+        e_vertical=geo.e_vertical,
+    )
 
 
 def run_flexion_case(run_flexion_trial, case: str):
@@ -230,26 +275,52 @@ def run_flexion_case(run_flexion_trial, case: str):
 
     variant, kw, faults, seconds = FLEXION_CASES[case]
     cfg = BenchConfig(**kw)
-    return run_flexion_trial(variant, _subject(cfg, 1), np.random.default_rng(2), duration_s=seconds, cfg=cfg,
-                             faults=tuple(SensorFault(*f) for f in faults))  # fmt: skip
+    return run_flexion_trial(
+        variant,
+        _subject(cfg, 1),
+        np.random.default_rng(2),
+        duration_s=seconds,
+        cfg=cfg,
+        faults=tuple(SensorFault(*f) for f in faults),
+    )
 
 
 #: Image-guided bench trials: controller, ImageGuidedConfig arguments (``sources``: TipSourceConfig's), seconds.
 IMAGE_GUIDED_CASES = {
     "fused, rendered vision, tracked": ("flex_fused", {}, 0.8),
     "fused, vision model, no EM": ("flex_fused", {"vision_model": "model", "sources": {"em": False}}, 0.8),
-    "fused, late vision, true moving wall": ("flex_fused", {"vision_model": "model", "fixture_source": "true",
-                                                            "sources": {"vision_latency_s": 0.1}}, 0.8),
+    "fused, late vision, true moving wall": (
+        "flex_fused",
+        {"vision_model": "model", "fixture_source": "true", "sources": {"vision_latency_s": 0.1}},
+        0.8,
+    ),
     "oracle, tracked": ("flex_oracle", {}, 0.8),
     "guided, true wall": ("straight_track", {"fixture_source": "true", "guidance_depth_m": 0.003}, 0.8),
     "guided, tracked, smoke": ("flex_track", {"guidance_depth_m": 0.003, "surface_dropouts": [[0.3, 0.6]]}, 0.8),
     "static": ("straight_calculate", {"surface": "static", "fixture_source": "true"}, 0.8),
-}  # fmt: skip
+}
 #: The ImageGuidedLog fields the legacy closure loop filled (the recorded ones).
-IMAGE_GUIDED_FIELDS = ("t_s", "p_tip_true", "p_tip_used", "p_master", "depth_beyond_wall_m", "wall_error_m",
-                       "tip_error_normal_m", "conservative", "fallbacks", "safety_events", "safety_state_final",
-                       "rod_not_converged", "max_tip_force_n", "max_flexion_m", "surface_bad_frames", "surface_frames",
-                       "surface_rmse_px", "fusion_counts", "variant_used")  # fmt: skip
+IMAGE_GUIDED_FIELDS = (
+    "t_s",
+    "p_tip_true",
+    "p_tip_used",
+    "p_master",
+    "depth_beyond_wall_m",
+    "wall_error_m",
+    "tip_error_normal_m",
+    "conservative",
+    "fallbacks",
+    "safety_events",
+    "safety_state_final",
+    "rod_not_converged",
+    "max_tip_force_n",
+    "max_flexion_m",
+    "surface_bad_frames",
+    "surface_frames",
+    "surface_rmse_px",
+    "fusion_counts",
+    "variant_used",
+)
 
 
 def image_guided_scene(kw: dict):
@@ -269,5 +340,10 @@ def run_image_guided_case(run_image_guided_trial, case: str):
     from trocar.sim.flexion.plant import BenchConfig
 
     controller, kw, seconds = IMAGE_GUIDED_CASES[case]
-    return run_image_guided_trial(controller, _subject(BenchConfig(), 1), np.random.default_rng(2), duration_s=seconds,
-                                  scene=image_guided_scene(kw))  # fmt: skip
+    return run_image_guided_trial(
+        controller,
+        _subject(BenchConfig(), 1),
+        np.random.default_rng(2),
+        duration_s=seconds,
+        scene=image_guided_scene(kw),
+    )
