@@ -116,3 +116,29 @@ def test_reason_is_read_above_the_decorators():
     node = ast.parse(source).body[0]
     assert _stated(node, source.splitlines())
     assert not _stated(ast.parse("def f():\n    pass\n").body[0], ["def f():", "    pass"])
+
+
+#: Lines at most this long in ``src/trocar`` (ruff's ``line-length``, ``pyproject.toml``).
+LINE_CHARS = 120
+
+
+def test_no_line_longer_than_the_formatter_width():
+    long_lines = [
+        f"{path.relative_to(ROOT.parent)}:{i}: {len(line)} characters"
+        for path in _modules()
+        for i, line in enumerate(path.read_text().splitlines(), 1)
+        if len(line) > LINE_CHARS
+    ]
+    assert not long_lines, "lines over %d characters:\n%s" % (LINE_CHARS, "\n".join(long_lines))
+
+
+def test_no_fmt_skip_without_a_reason():
+    """``# fmt: skip`` only where a table is laid out by hand, the reason on the line (``# fmt: skip -- <why>``):
+    issue 29 found 44 of them packing calls onto one line to pass the old line counter."""
+    bare = [
+        f"{path.relative_to(ROOT.parent)}:{i}"
+        for path in _modules()
+        for i, line in enumerate(path.read_text().splitlines(), 1)
+        if "# fmt: skip" in line and not line.split("# fmt: skip", 1)[1].lstrip().startswith("--")
+    ]
+    assert not bare, "'# fmt: skip' without a reason ('# fmt: skip -- <why>'):\n" + "\n".join(bare)

@@ -5,8 +5,7 @@ Across ``src/trocar``, a module other than a package ``__init__`` lists in ``__a
 ``__all__`` at all: its names reach users through its package's ``__init__``. So a reader goes from an import
 path to the definition in one step.
 
-``ALLOWLIST`` names the modules that still break the rule, in packages another change is reworking; it may only
-shrink: a listed module that now keeps the rule fails the test too, so the entry is removed with the fix.
+No module is exempt (the allowlist the rule started with, of modules still being reworked, is empty and gone).
 """
 
 from __future__ import annotations
@@ -15,16 +14,6 @@ import ast
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "src" / "trocar"
-
-#: Modules (paths from ``src/trocar``) that still re-export or have a private ``__all__``: the packages of
-#: other parts of issue 29 (bench, sim.flexion, control, studies, instruments, devices.haptic, sim.cooperative,
-#: sim.image_guided, system, _contract, cli), and trocar's top-level private helpers and ``sim/_wrist.py``, which
-#: no part has taken yet. Remove an entry when its module keeps the rule; never add one.
-ALLOWLIST = frozenset(
-    {
-        # system: reworked by another part of issue 29
-    }
-)
 
 
 def _all_names(tree: ast.Module) -> list[str] | None:
@@ -82,16 +71,10 @@ def _offenders(root: pathlib.Path = ROOT) -> dict[str, list[str]]:
 
 def test_only_package_inits_re_export_and_private_modules_have_no_all():
     found = _offenders()
-    new = [line for rel, lines in found.items() if rel not in ALLOWLIST for line in lines]
+    new = [line for lines in found.values() for line in lines]
     assert not new, "modules that re-export names they do not define, or private modules with __all__:\n" + "\n".join(
         new
     )
-
-
-def test_the_allowlist_only_shrinks():
-    found = _offenders()
-    fixed = sorted(rel for rel in ALLOWLIST if rel not in found)
-    assert not fixed, "these modules keep the rule now; remove them from ALLOWLIST:\n" + "\n".join(fixed)
 
 
 def test_the_check_catches_a_synthetic_shim(tmp_path):
