@@ -62,8 +62,9 @@ class LiveView:
         ``[HOST:]PORT`` to serve on (host 127.0.0.1 unless given; port 0 picks a free one, :attr:`port`). None:
         no server (only the MCAP file of ``mcap_path``).
     columns : sequence of str
-        The names of a row's values, in order (``trocar live``'s ``COLUMNS``); ``t_s`` and the rest. A name in
-        ``vectors`` (default: every name starting with ``p_`` or ``n_``) is a 3-vector (metres, world frame),
+        The names of a row's values, in order (``trocar live``'s ``trocar.bench.LIVE_COLUMNS``); ``t_s`` and the
+        rest. A name in ``vectors`` (default: every name starting with ``p_`` or ``n_``) is a 3-vector (metres,
+        world frame),
         logged as ``<name>_x/_y/_z`` (a pose in ``FRAMES`` becomes ``/tf/<frame>``, a wall in ``WALLS`` its
         scene); the others are ``/state`` fields and, for ``EVENT_COLUMNS``, ``/events``.
     scene : mapping, optional
