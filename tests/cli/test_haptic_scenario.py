@@ -3,6 +3,7 @@
 measure in summary.json), live starting the bench as its child (``--bench-sim``), and a bad ``--scenario``."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,9 +13,10 @@ import pytest
 from trocar.cli import main
 
 
-def _bench():
+def _bench(env=None):
     proc = subprocess.Popen(
         [sys.executable, "-m", "trocar", "bench-sim", "--scenario", "haptic", "--serve", "0"],
+        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -37,7 +39,9 @@ def _check_summary(s: dict) -> None:
 
 
 def test_bench_sim_and_live_haptic_two_processes_default_options(tmp_path):
-    bench, address = _bench()
+    """A new user's first run: both processes on one empty numba cache, default options."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    bench, address = _bench(env)
     try:
         out = tmp_path / "run"
         live = subprocess.run(
@@ -53,6 +57,7 @@ def test_bench_sim_and_live_haptic_two_processes_default_options(tmp_path):
                 "--out",
                 str(out),
             ],
+            env=env,
             capture_output=True,
             text=True,
             timeout=120,

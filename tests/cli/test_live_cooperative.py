@@ -5,6 +5,7 @@ live loop (trocar.bench.run_cooperative_live), as library calls (the bench in a 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -181,11 +182,13 @@ def test_bad_fixture_names_the_allowed_values(tmp_path):
 
 
 def test_cli_bench_sim_and_live_alignment(tmp_path):
-    """``trocar live --bench-sim --scenario cooperative --fixture alignment``: bench-sim in a child process."""
+    """``trocar live --bench-sim --scenario cooperative --fixture alignment``: bench-sim in a child process; a new
+    user's first run (an empty numba cache, the default options but the fixture and a short duration)."""
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "trocar", "live", "--bench-sim", "--scenario", "cooperative"]
-    cmd += ["--fixture", "alignment", "--duration", "2", "--out", str(out), "--robot-timeout", "0.5"]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    cmd += ["--fixture", "alignment", "--duration", "2", "--out", str(out)]
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["reason"] == "duration" and s["measure"]["unit"] == "deg"
