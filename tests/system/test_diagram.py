@@ -462,3 +462,111 @@ def test_clock_rejects_systems_faster_than_the_tick_and_function_source_is_pure_
         SimulatedClock(d, 100.0)
     SimulatedClock(d).run(0.5)
     assert d.output("f") == Count(4)
+
+
+# ----------------------------------------------------------------------------- what a step no longer redoes (issue 31)
+
+
+@dataclass(frozen=True)
+class Raw(Record):
+    """A broken record: its __post_init__ skips Record's, so its arrays stay writeable."""
+
+    p_tip_world: np.ndarray
+
+    def __post_init__(self):
+        pass
+
+
+class RawSource(LeafSystem):
+    Outputs = Raw
+    rate_hz = 10.0
+
+    def initial_output(self):
+        return Raw(np.zeros(3))
+
+    def reset(self):
+        pass
+
+    def step(self, t, inputs=None):
+        return Raw(np.full(3, t))
+
+
+class Echo(LeafSystem):
+    Inputs = Pos
+    Outputs = Pos
+    rate_hz = 10.0
+
+    def __init__(self):
+        self.seen = []
+
+    def initial_output(self):
+        return Pos(np.zeros(3))
+
+    def reset(self):
+        self.seen = []
+
+    def step(self, t, inputs):
+        self.seen.append(inputs)
+        return Pos(inputs.p_tip_world + 1.0, t)
+
+
+def test_a_writeable_initial_output_is_refused_at_build_and_names_the_field():
+    b = DiagramBuilder()
+    b.add("raw", RawSource())
+    with pytest.raises(ValueError, match=r"raw.initial_output\(\).p_tip_world to be read-only"):
+        b.build()
+
+
+def test_input_records_hold_the_producers_frozen_arrays_without_a_copy():
+    b = DiagramBuilder()
+    src = b.add("src", FunctionSource(lambda t: Pos(np.array([t, 0.0, 0.0]), t), Pos, rate_hz=10.0))
+    echo = b.add("echo", Echo())
+    b.connect("src", "echo")
+    d = b.build()
+    SimulatedClock(d, 10.0).run(0.3)
+    assert len(echo.seen) == 3 and src is d.system("src")
+    for record in echo.seen:
+        assert type(record) is Pos and not record.p_tip_world.flags.writeable
+    # the last input record holds the very array of the source's last output (nothing copied), and equals the
+    # record its constructor would make from the same values
+    assert d.inputs_of("echo").p_tip_world is d.output("src").p_tip_world
+    assert records_equal(d.inputs_of("echo"), Pos(d.output("src").p_tip_world, d.output("src").t_sample_s))
+
+
+@dataclass(frozen=True)
+class Checked(Record):
+    """An input record that validates itself: the diagram still makes it with its constructor at each step."""
+
+    p_tip_world: np.ndarray
+    t_sample_s: float = 0.0
+
+    def __post_init__(self):
+        if self.t_sample_s < 0.0:
+            raise ValueError(f"Expected t_sample_s >= 0, got {self.t_sample_s}")
+        super().__post_init__()
+
+
+class CheckedSink(LeafSystem):
+    Inputs = Checked
+    Outputs = Pos
+    rate_hz = 10.0
+
+    def initial_output(self):
+        return Pos(np.zeros(3))
+
+    def reset(self):
+        pass
+
+    def step(self, t, inputs):
+        return Pos(inputs.p_tip_world, t)
+
+
+def test_an_input_record_with_its_own_post_init_still_runs_it_at_every_step():
+    b = DiagramBuilder()
+    b.add("src", FunctionSource(lambda t: Pos(np.zeros(3), 0.15 - t), Pos, rate_hz=10.0))
+    b.add("sink", CheckedSink())
+    b.connect("src", "sink")
+    clock = SimulatedClock(b.build(), 10.0)
+    clock.run(0.2)  # sample times 0.15, 0.05: valid
+    with pytest.raises(ValueError, match="Expected t_sample_s >= 0"):
+        clock.run(0.1)  # 0.15 - 0.2 < 0: the record's own check, run by its constructor

@@ -281,6 +281,11 @@ def _fast_input_record(tp: type) -> bool:
     )
 
 
+#: The generated steps' code by source text: what differs between two builds of one diagram (the systems, the
+#: fixed values) is in each step's namespace, not in its source, so the compiled code is shared.
+_STEP_CODE: dict[str, Any] = {}
+
+
 class _Slot:
     """One system of a built diagram, its wiring resolved once: where each input port is read from, the constant and
     default values, which event-driven systems a new output wakes, and the step that does all of it.
@@ -439,7 +444,11 @@ class Diagram:
             lines.append("    pending.discard(name)")
         lines += [f"    pending.add({d!r})" for d in slot.dependents]
         lines.append("    return out")
-        exec(compile("\n".join(lines), f"<diagram step of {slot.name}>", "exec"), env)
+        source = "\n".join(lines)
+        code = _STEP_CODE.get(source)
+        if code is None:  # compiled once per shape of wiring (a study builds the same diagram for every trial)
+            code = _STEP_CODE[source] = compile(source, f"<diagram step of {slot.name}>", "exec")
+        exec(code, env)
         step = env["step"]
         step.make_inputs = env["make_inputs"]  # type: ignore[attr-defined]
         return step
