@@ -122,3 +122,8 @@ def test_ours_flex_track_tick(benchmark, ratios):
 def test_reference_flex_track_tick(benchmark, ratios):
     benchmark(Reference())
     ratios.record(GROUP, "reference", benchmark, goal=1.5)
+
+
+def test_flex_track_tick_ratio_interleaved(ratios):
+    ours, ref = Ours(), Reference()
+    print("\n" + ratios.interleaved(GROUP, ours, ref, 1.5, rounds=7, repeat=500))

@@ -1,7 +1,8 @@
 """What the component contract costs the haptic benches: each diagram beside the single numba
 kernel it replaced (the kernels stay as the references of the equality tests).
 
-Run: ``.venv/bin/python -m pytest benchmarks/bench_haptic_diagram.py -s`` (prints the ratios).
+Run: ``.venv/bin/python -m pytest benchmarks/bench_haptic_diagram.py -s`` (prints the ratios: the least CPU
+time of repeated runs).
 
 - The offset-circle tracking test (21 s simulated: 21,001 control periods of 20 plant substeps,
   421 tracker samples): ``simulate_tracking`` (trajectory source, PIDs, plant with one numba call
@@ -29,11 +30,13 @@ GOAL = 3.0  # the diagram's time over its kernel's
 
 
 def _best_of(f, n):
+    """The least CPU time of ``n`` runs (``time.process_time``: what other processes take from the cores of a shared
+    machine is not counted)."""
     best = np.inf
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 

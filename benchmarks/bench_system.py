@@ -6,8 +6,10 @@ Goal (issue 31): every diagram-run trial at least as fast as its hand-wired refe
 *ours*: :func:`trocar.sim.cooperative.run_cooperative_task` (a diagram under ``SimulatedClock``:
 input records built from the wiring, outputs type-checked, arrays frozen). *reference*: the same
 blocks, drawn from the same generator, under the legacy ``MultiRateLoop`` (``benchmarks/_reference_loop.py``)
-with hand-written input functions (the pre-contract loop). Both give the same trajectory bitwise (checked first),
-so the ratio is the price of the contract. 2 s of a surface-following trial (201 ticks, 7 blocks).
+with hand-written input functions (the pre-contract loop), logging the same three values and turned into the
+same result (:func:`trocar.sim.cooperative.cooperative_result`: the true task error per sample). Both give the
+same trajectory bitwise (checked first), so the ratio is the price of the contract. 2 s of a surface-following
+trial (201 ticks, 7 blocks).
 """
 
 import importlib.util
@@ -21,6 +23,7 @@ from trocar.sim.cooperative import (
     OperatorView,
     RobotInputs,
     VisionInputs,
+    cooperative_result,
     make_cooperative_bench,
     run_cooperative_task,
 )
@@ -53,7 +56,16 @@ def reference_trial(seed: int) -> np.ndarray:
         return OperatorView(r.p_tip_world, r.z_tool_world, g.p_goal_world, g.a_goal_world)
 
     loop = MultiRateLoop(rate)
-    loop.add("record", rec, rate, lambda t, bus: {"p": bus["robot"].p_tip_world})
+    loop.add(
+        "record",
+        rec,
+        rate,
+        lambda t, bus: {
+            "p_tip_world": bus["robot"].p_tip_world,
+            "z_tool_world": bus["robot"].z_tool_world,
+            "switched": bus["controller"].switched,
+        },
+    )
     loop.add("goal", bench.goal, rate, lambda t, bus: type(bench.goal).Inputs(bus["robot"].p_tip_world))
     loop.add("operator", bench.operator, rate, operator_inputs)
     loop.add("sensor", bench.sensor, rate, lambda t, bus: bus["operator"])
@@ -80,7 +92,7 @@ def reference_trial(seed: int) -> np.ndarray:
     )
     n = int(round(DURATION_S * rate)) + 1
     loop.run(n / rate)
-    return np.array(rec.columns()["p"])
+    return cooperative_result(bench.scene, rec).p_tip_world
 
 
 def ours_trial(seed: int) -> np.ndarray:
@@ -149,3 +161,20 @@ def test_bench_flexion_reference_loop(benchmark, ratios):
         _flexion, args=(_reference_flexion.run_flexion_trial, 0), rounds=5, iterations=1, warmup_rounds=1
     )
     ratios.record("flexion trial, 2 s (Flex-Track)", "reference", benchmark, goal=1.0)
+
+
+def test_trial_ratios_interleaved(ratios):
+    from trocar.sim.flexion.bench import run_flexion_trial
+
+    line = ratios.interleaved(
+        "cooperative trial, 2 s at 100 Hz", lambda: ours_trial(0), lambda: reference_trial(0), 1.0, rounds=5
+    )
+    print("\n" + line)
+    line = ratios.interleaved(
+        "flexion trial, 2 s (Flex-Track)",
+        lambda: _flexion(run_flexion_trial, 0),
+        lambda: _flexion(_reference_flexion.run_flexion_trial, 0),
+        1.0,
+        rounds=3,
+    )
+    print(line)

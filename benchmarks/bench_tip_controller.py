@@ -83,3 +83,17 @@ def test_tip_controller_tick_reference_legacy_class(benchmark, ratios):
     )
     assert not out.hold and out.fallback == ""
     ratios.record(GROUP, "reference", benchmark, goal=1.0)
+
+
+def test_tip_controller_tick_ratio_interleaved(ratios):
+    ours = controller_for_variant("flex_track", L, EI, max_wrist_step_m=5e-3, port_prior_sigma_m=None)
+    legacy = LEGACY.controller_for_variant("flex_track", L, EI, max_wrist_step_m=5e-3)
+    line = ratios.interleaved(
+        GROUP,
+        lambda: _tick(ours, FlexionControlInputs),
+        lambda: _tick(legacy, LEGACY.FlexionControlInputs),
+        1.0,
+        rounds=7,
+        repeat=500,
+    )
+    print("\n" + line)

@@ -15,6 +15,8 @@ one run beside the others, not gated on.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -41,6 +43,28 @@ class _Ratios:
         median, p99 = float(np.median(data)), float(np.percentile(data, 99))
         self.rows.setdefault(group, {})[role] = (median, p99)
         return median, p99
+
+    def interleaved(self, name: str, ours, reference, goal: float, *, rounds: int, repeat: int = 1) -> str:
+        """Time ``ours`` and ``reference`` alternately ``rounds`` times each (``repeat`` calls per timing) in this
+        process's CPU time (``time.process_time``: what another process takes from the cores is not counted) and
+        report ``min(reference) / min(ours)`` beside ``goal`` (a speed-up). On a shared, loaded machine the minimum
+        of alternated timings moves far less than two medians taken in turn; both are printed."""
+        ours(), reference()  # warm (numba's cache, first-call allocations)
+        t_ours = t_ref = float("inf")
+        for _ in range(rounds):
+            for f, which in ((ours, 0), (reference, 1)):
+                t0 = time.process_time()
+                for _ in range(repeat):
+                    f()
+                dt = (time.process_time() - t0) / repeat
+                if which == 0:
+                    t_ours = min(t_ours, dt)
+                else:
+                    t_ref = min(t_ref, dt)
+        label = (
+            f"{name} (interleaved, CPU time, min of {rounds}: ours {_fmt(t_ours)}, reference {_fmt(t_ref)}); speed-up"
+        )
+        return self.report(label, t_ref / t_ours, goal)
 
     def report(self, name: str, ratio: float, goal: float, *, lower_is_better: bool = False) -> str:
         """A ratio measured by hand: its :func:`goal_line`, kept for the end-of-run table and returned to print."""
