@@ -341,15 +341,14 @@ class LiveLoop:
         tools injected as one frame (and with ``wall="tracked"`` the latest surface patch before it), stepped at
         once.
 
-        A pumped robot's link was read at the start of this poller callback (:meth:`_on_ready`), a fraction of a
-        millisecond ago: it is not read again here (a second read cost 0.1-0.3 ms of every update, docs/live.md,
-        "Where an update's time goes"); a robot read by its own thread is (the read takes what its thread
-        queued)."""
+        The robot's link is read again here, after the tracker's, though a pumped robot was read at the start of
+        the callback: the wrist bench-sim sends with this tip comes in just after it (without this read the
+        controller got the previous tracker period's wrist, extrapolated 6.7 ms: docs/live.md, "Where an update's
+        time goes")."""
         L = self.latest
         master = L.get("master")
         robot = self.robot
-        if not self._robot_pumped:
-            robot.update()
+        robot.update()
         if master is None or not (
             robot.last_measured_cp.valid or math.isfinite(self.diagram.output("robot").t_wrist_s)
         ):
