@@ -9,8 +9,9 @@ Usage in a benchmark::
 ``goal`` is the speed-up ``reference median / ours median`` the benchmark aims at (any of the group's records may
 give it). At the end of the run a table prints, per group, the median and p99 of each role, the ratio and its goal
 ("met" or "MISSED"). A ratio measured by hand (two timed loops in one test) prints the same way through
-``ratios.report(name, ratio, goal)``. Goals are printed, never asserted here: the machine is shared and noisy, so a ratio is read in
-one run beside the others, not gated on.
+``ratios.report(name, ratio, goal)``, and ``ratios.interleaved`` measures one (ours and the reference alternated,
+least CPU time). Goals are printed, not asserted: the machine is shared and noisy, so a ratio is read in one run
+beside the others, not gated on (and ``pytest benchmarks`` passes with a goal missed, saying so).
 """
 
 from __future__ import annotations
