@@ -13,7 +13,7 @@ wall 6 mm beneath it moves too. ``h = 0`` everywhere is the static bench.
 Pieces:
 
 - :class:`BreathingSurface`: the analytic surface (height, local tangent plane, depth of a point).
-- :class:`BreathingSilicone`: the bench's :class:`~trocar.sim.flexion.bench.SiliconeTarget` with the
+- :class:`BreathingSilicone`: the bench's :class:`~trocar.sim.flexion.plant.SiliconeTarget` with the
   moving surface (the embedded anchor moves with the material).
 - :class:`BreathingSiliconeScene`: the same surface as a :class:`~trocar.sim.render.stereo_scenes.StereoScene`
   (ray cast, band-limited random texture), seen frontally by a rectified pair ``working_distance_m``
@@ -81,7 +81,7 @@ class BreathingSurface:
     Attributes
     ----------
     center, normal_out, e_lateral, e_vertical : ndarray, shape (3,)
-        Surface centre and axes (from :class:`~trocar.sim.flexion.bench.BenchGeometry`).
+        Surface centre and axes (from :class:`~trocar.sim.flexion.plant.BenchGeometry`).
     respiration_bpm, respiration_amp_m, heart_bpm, heart_amp_m, bump_sigma_m : float
         Motion model (the deforming stereo scene, Hager et al. V-A: 75/min, 2 mm; 120/min, 0.5 mm; sigma 30 mm).
         Amplitudes 0: static.
@@ -145,7 +145,7 @@ class BreathingSurface:
 
 
 class BreathingSilicone(SiliconeTarget):
-    """:class:`~trocar.sim.flexion.bench.SiliconeTarget` under a moving surface.
+    """:class:`~trocar.sim.flexion.plant.SiliconeTarget` under a moving surface.
 
     Call :meth:`set_time` before each rod solve: the embedded anchor (a material point) moves with the
     tissue by the change of ``h`` along the outward normal; the depth used by the stiffness law and the

@@ -13,12 +13,11 @@ from trocar.devices.haptic import HapticInterface
 from trocar.errors import ValidationError
 from trocar.sim.haptic.kernels import _drive_state_into, _hand_plant_step, _render
 from trocar.sim.haptic.wall._setup import WallConfig, _prepare
+from trocar.sim.haptic.wall_loop import SimulatedWallSide, build_wall_loop
 from trocar.system import (
     Diagram,
-    DiagramBuilder,
     LeafSystem,
     Record,
-    Recorder,
     check_rate,
     freeze_array,
 )
@@ -257,19 +256,8 @@ def build_wall_diagram(bench: WallBench) -> Diagram:
         plant     --work_hand_j, wall_energy_out_j--> energy  (after the period)
 
     Order within a rendering period: the hand's reference, the renderer on the encoders, the log,
-    the plant (device and hand) over the period, the energy log.
+    the plant (device and hand) over the period, the energy log. Built by
+    :func:`trocar.sim.haptic.wall_loop.build_wall_loop` with its simulated side (the same builder ``trocar live
+    --scenario haptic`` runs with boundary blocks).
     """
-    rate = bench.cfg.rate_hz
-    b = DiagramBuilder()
-    b.add("reference", bench.reference)
-    b.add("renderer", bench.renderer)
-    b.add("log", Recorder({"x_link_rad": np.ndarray, "force_n": float, "saturated": bool}, rate_hz=rate))
-    b.add("plant", bench.plant)
-    b.add("energy", Recorder({"work_hand_j": float, "wall_energy_out_j": float}, rate_hz=rate))
-    b.connect("reference", "plant")
-    b.connect("plant", "renderer")
-    b.connect("renderer", "plant")
-    b.connect("plant", "log")
-    b.connect("renderer", "log")
-    b.connect("plant", "energy")
-    return b.build()
+    return build_wall_loop(bench.renderer, SimulatedWallSide(bench.reference, bench.plant, bench.cfg.rate_hz))
