@@ -1,4 +1,4 @@
-"""Named homing errors, shared by the state machine (``homing``) and the log analyser (``_sweep_log``).
+"""Named homing errors, shared by the state machine (``_machine``) and the log analysis (``_log_analysis``).
 
 Every error is a :class:`HomingError` (``TrocarError``, ``RuntimeError``): the command line prints
 its message as one line and exits 1. The message says what happened, in which sweep and

@@ -587,7 +587,7 @@ def run_image_guided_trial(
 
     The bench is the diagram of :func:`build_image_guided_diagram`, run under
     :class:`~trocar.system.SimulatedClock` at the servo rate; the log is built from its recorder
-    (:func:`~trocar.sim.image_guided.log.log_from_diagram`).
+    (:func:`~trocar.sim.image_guided.bench.log_from_diagram`).
 
     Parameters
     ----------
