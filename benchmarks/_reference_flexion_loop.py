@@ -16,7 +16,7 @@ from trocar.control.forbidden_region import ForbiddenRegionFixture
 from trocar.control.safety import SafetyMonitor
 from trocar.geometry import check_positive
 from trocar.instruments import RigidShaft
-from trocar.sim._wrist import WristInputs, WristPDPlant
+from trocar.sim import WristInputs, WristPDPlant
 from trocar.sim.flexion.bench import TrialLog, supervised_wrist_command
 from trocar.sim.flexion.plant import BenchConfig, BenchGeometry, SiliconeTarget
 from trocar.sim.flexion.rod_sensors import RodAndSensors, RodSensorOutputs, ServoWrist
