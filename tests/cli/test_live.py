@@ -139,6 +139,18 @@ def test_live_against_bench_sim_closes_the_loop_handles_dropouts_and_faults_when
         )
     )
     assert summary["latency_rx_to_servo_ms"]["median"] < 5.0  # goal 1 ms (docs/live.md has the measured numbers)
+    # each update's stage stamps (STAGE_COLUMNS) in the order the update passes them, and its receipt -> servo_cp
+    # the sent stamp minus the receipt
+    from trocar.bench import STAGE_COLUMNS
+
+    sent = np.isfinite(t["t_sent_s"])
+    assert sent.sum() >= n - 2
+    stamps = np.stack([t[c][sent] for c in STAGE_COLUMNS])
+    assert np.all(np.diff(stamps, axis=0) >= 0.0)
+    assert np.all(t["t_readable_s"][sent] <= t["t_sent_s"][sent])
+    np.testing.assert_allclose(
+        1e3 * (t["t_sent_s"] - t["t_rx_s"])[sent][-50:], t["latency_ms"][sent][-50:], rtol=0, atol=1e-9
+    )
     # tip dropout: every update on a MISSING tip took the Track -> Calculate fallback, none otherwise
     missing = t["tip_status"] == "MISSING"
     assert missing.sum() >= 60, missing.sum()
