@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from trocar.sim.haptic.passivity import PassivityInputs, PassivityObserver, observed_energy
-from trocar.sim.haptic.wall import WallConfig, build_wall_diagram, make_wall_bench, simulate_wall
-from trocar.sim.haptic.wall_loop import SimulatedWallSide, build_wall_loop, simulate_observed_wall
+from trocar.sim.haptic.wall import (
+    WallConfig,
+    build_wall_diagram,
+    make_wall_bench,
+    simulate_observed_wall,
+    simulate_wall,
+)
+from trocar.sim.haptic.wall_loop import SimulatedWallSide, build_wall_loop
 from trocar.system import SimulatedClock
 
 SHORT = WallConfig(phases_s=(0.3, 0.2, 0.2, 0.05))  # a short push into the wall: the same blocks, 0.75 s

@@ -49,6 +49,7 @@ from trocar.sim.haptic.wall._trial import (
     WallResult,
     colgate_bound,
     largest_stable_stiffness,
+    simulate_observed_wall,
     simulate_wall,
     simulate_wall_kernel,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "WallResult",
     "simulate_wall",
     "simulate_wall_kernel",
+    "simulate_observed_wall",
     "largest_stable_stiffness",
     "colgate_bound",
     "HandReference",

@@ -2,7 +2,8 @@
 
 :func:`simulate_wall` runs the block diagram of ``_blocks`` on the simulated clock; :func:`simulate_wall_kernel`
 runs the single numba loop it is checked against; :func:`largest_stable_stiffness` scans the wall stiffness and
-:func:`colgate_bound` gives the friction-free sampled-data bound. The model is described in
+:func:`colgate_bound` gives the friction-free sampled-data bound; :func:`simulate_observed_wall` is the study's run with
+the passivity observer at the wall's port (the in-process twin of ``trocar live --scenario haptic``). The model is described in
 :mod:`trocar.sim.haptic.wall`.
 """
 
@@ -19,7 +20,8 @@ from trocar.sim.haptic.wall._blocks import (
     make_wall_bench,
 )
 from trocar.sim.haptic.wall._setup import WallConfig, _prepare
-from trocar.system import SimulatedClock
+from trocar.sim.haptic.wall_loop import SimulatedWallSide, build_wall_loop
+from trocar.system import DiagramBuilder, Recorder, SimulatedClock
 
 
 @dataclass
@@ -169,3 +171,46 @@ def colgate_bound(cfg: WallConfig = WallConfig(), device: HapticInterface | None
     n = np.asarray(cfg.wall_normal, float)
     mob = float(n @ Jp @ np.diag(1.0 / b) @ Jp.T @ n)
     return 2.0 * (1.0 / mob) * cfg.rate_hz
+
+
+class _ObservedSide(SimulatedWallSide):
+    """The study's plant side with the observer's energy and the encoders the period ends on recorded too."""
+
+    def add_actuation(self, b: DiagramBuilder, command: str) -> None:
+        super().add_actuation(b, command)
+        b.add("observed", Recorder({"energy_in_j": float, "q_encoder_rad": np.ndarray}, rate_hz=self.rate_hz))
+        b.connect("passivity.energy_in_j", "observed.energy_in_j")
+        b.connect("plant.q_encoder_rad", "observed.q_encoder_rad")
+
+
+def simulate_observed_wall(cfg=None) -> dict:
+    """The study's virtual-wall run (:func:`~trocar.sim.haptic.wall.simulate_wall`'s diagram, the same records)
+    with the passivity observer at the wall's port: the in-process twin of ``trocar live --scenario haptic``.
+
+    Returns
+    -------
+    dict
+        ``max_penetration_mm`` (true: the link angles), ``max_penetration_encoder_mm`` (on the encoders, as the
+        renderer sees it), ``energy_final_mj`` / ``energy_min_mj`` (the observer's ``E``), ``wall_energy_out_mj``
+        (the plant's ``int tau . dq_m`` at the end), ``samples``.
+    """
+    cfg = WallConfig() if cfg is None else cfg
+    bench = make_wall_bench(cfg)
+    side = _ObservedSide(bench.reference, bench.plant, cfg.rate_hz)
+    diagram = build_wall_loop(bench.renderer, side, observer=True)
+    n = len(bench.prep["t"])
+    SimulatedClock(diagram, cfg.rate_hz).run(n / cfg.rate_hz)
+    p = bench.prep
+    xl = np.array(diagram.system("log").columns()["x_link_rad"])
+    obs = diagram.system("observed").columns()
+    enc = np.array(obs["q_encoder_rad"])
+    e = np.array(obs["energy_in_j"], dtype=float)
+    eout = np.array(diagram.system("energy").columns()["wall_energy_out_j"], dtype=float)
+    return {
+        "max_penetration_mm": 1e3 * float(np.max(_true_penetration(xl, p["r"], p["n_vec"], p["dwall"]))),
+        "max_penetration_encoder_mm": 1e3 * float(np.max(_true_penetration(enc, p["r"], p["n_vec"], p["dwall"]))),
+        "energy_final_mj": 1e3 * float(e[-1]),
+        "energy_min_mj": 1e3 * float(np.min(e)),
+        "wall_energy_out_mj": 1e3 * float(eout[-1]),
+        "samples": int(len(e)),
+    }
