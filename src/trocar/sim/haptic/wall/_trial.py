@@ -2,9 +2,9 @@
 
 :func:`simulate_wall` runs the block diagram of ``_blocks`` on the simulated clock; :func:`simulate_wall_kernel`
 runs the single numba loop it is checked against; :func:`largest_stable_stiffness` scans the wall stiffness and
-:func:`colgate_bound` gives the friction-free sampled-data bound; :func:`simulate_observed_wall` is the study's run with
-the passivity observer at the wall's port (the in-process twin of ``trocar live --scenario haptic``). The model is described in
-:mod:`trocar.sim.haptic.wall`.
+:func:`colgate_bound` gives the friction-free sampled-data bound; :func:`simulate_observed_wall` is the study's
+run with the passivity observer at the wall's port (the in-process twin of ``trocar live --scenario haptic``). The
+model is described in :mod:`trocar.sim.haptic.wall`.
 """
 
 from __future__ import annotations
