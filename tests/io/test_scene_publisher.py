@@ -255,6 +255,25 @@ def test_server_mode_gives_every_client_the_latest_scene_when_it_connects():
         pub.close()
 
 
+def test_a_client_that_connects_while_a_change_is_held_is_greeted_with_the_change():
+    """The greeting is the latest value, a change held by the rate cap included (not only the last one sent):
+    without the timer and at 1 Hz, the second publish is held for a second; a client connecting in that second
+    gets it (this failed before: the greeting sent the first value)."""
+    pub = open_scene_publisher(scene_serve="127.0.0.1:0", max_rate_hz=1.0, timer=False)
+    cli = None
+    try:
+        pub.publish(p_tip_world=[0.01, 0, 0], p_wrist_world=[0, 0, 0.3], wrist_direction=[0, 0, 1], state="HOLD")
+        pub.publish(p_tip_world=[0.02, 0, 0])  # within the 1 s slot: held
+        cli = IgtlClient("127.0.0.1", pub.server.port).start()
+        assert _wait(lambda: cli.stats["accepted"] >= 3)
+        got = {r.message.device_name: r.message.content for r in cli.drain()}
+        np.testing.assert_allclose(got["TipToReference"].matrix[:3, 3], [20, 0, 0], atol=1e-4)
+    finally:
+        if cli is not None:
+            cli.close()
+        pub.close()
+
+
 def test_client_mode_resends_the_latest_scene_after_a_reconnection_and_the_timer_sends_a_held_change():
     srv = IgtlServer(port=0).start()
     pub = IgtlScenePublisher(f"igtl://127.0.0.1:{srv.port}", max_rate_hz=5.0)

@@ -364,11 +364,20 @@ class IgtlScenePublisher:
             except Exception:  # noqa: BLE001 - the timer must not die; the next publish raises it to the caller
                 time.sleep(0.01)
 
+    def _latest_raw(self, d: _Device) -> bytes | None:
+        """The latest value of ``d`` as a message: its held change if it has one (not yet due under the rate
+        cap), else the last one sent; ``None`` before any. A held change stays held for the other peers."""
+        if d.pending is None:
+            return d.last_raw
+        _, make, t_wall = d.pending
+        return encode(Message(d.name, make(), t_wall, header_version=self.header_version))
+
     def _greet(self, conn) -> None:
-        """A client connected to our server: the latest value of every device, now."""
+        """A client connected to our server: the latest value of every device (a held change included), now."""
         with self._lock:
             for d in self._devices.values():
-                if d.last_raw is not None and self.server is not None and self.server.send(d.last_raw, to=conn):
+                raw = self._latest_raw(d)
+                if raw is not None and self.server is not None and self.server.send(raw, to=conn):
                     self.greeted += 1
 
     def _greet_reconnected(self) -> None:
@@ -377,7 +386,7 @@ class IgtlScenePublisher:
         if ep is None or ep.stats["connected"] == self._connects[id(ep)] or not ep.connected:
             return
         self._connects[id(ep)] = ep.stats["connected"]
-        for d in self._devices.values():
+        for d in self._devices.values():  # the last sent: the flush that calls this sends what is held and due
             if d.last_raw is not None and ep.send(d.last_raw):
                 self.greeted += 1
 
