@@ -29,7 +29,8 @@ from trocar.io.mcap import (
     require_mcap_extra,
     write_trace_mcap,
 )
-from trocar.io.mcap._writer import _quat_from_matrix, _quat_z_to
+from trocar.io.mcap._messages import quat_from_matrix as _quat_from_matrix
+from trocar.io.mcap._messages import quat_z_to as _quat_z_to
 from trocar.runner import Trace
 
 

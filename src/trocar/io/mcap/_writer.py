@@ -47,8 +47,6 @@ from trocar.io.mcap._messages import (
     wall_entities,
 )
 from trocar.io.mcap._messages import ns_from_s as _ns
-from trocar.io.mcap._messages import quat_from_matrix as _quat_from_matrix  # noqa: F401 - kept importable here
-from trocar.io.mcap._messages import quat_z_to as _quat_z_to  # noqa: F401 - kept importable here
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEFAULT_CHUNK_SIZE = 1 << 20  # bytes of uncompressed messages per chunk (foxglove-sdk's default)
