@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import time
@@ -40,8 +41,8 @@ class SurfaceFeed:
     """
 
     def __init__(self, calibration: StereoCalibration | None = None, T_world_tracker=None):
-        # imported now: the tracker is made when the calibration arrives, inside the loop
-        import trocar.sim.image_guided.scene  # noqa: F401
+        # imported now (a side effect only): the tracker is made when the calibration arrives, inside the loop
+        importlib.import_module("trocar.sim.image_guided.scene")
 
         self.T_world_tracker = T_world_tracker
         self.calibration = None

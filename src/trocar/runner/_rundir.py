@@ -220,8 +220,10 @@ def _blas_info() -> list[dict[str, Any]]:
         from threadpoolctl import threadpool_info
     except ImportError:  # pragma: no cover - a core dependency
         return []
-    import numpy  # noqa: F401  (load the libraries threadpoolctl inspects)
-    import scipy.linalg  # noqa: F401
+    import importlib
+
+    for module in ("numpy", "scipy.linalg"):  # load the libraries threadpoolctl inspects (a side effect only)
+        importlib.import_module(module)
 
     keys = ("user_api", "internal_api", "version", "architecture", "threading_layer", "num_threads", "prefix")
     return [{k: lib.get(k) for k in keys} for lib in threadpool_info()]
